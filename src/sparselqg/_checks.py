@@ -1,0 +1,162 @@
+"""Input validation in one place.
+
+Every check names the field (``"V[1]"``), and where the data vary over time the
+first offending time step, so that a user can find the bad number at once.
+Players and agents are counted from 0, time steps from t=0 (the paper's t=1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import (
+    DimensionError,
+    NotFiniteError,
+    NotPositiveDefiniteError,
+    NotSymmetricError,
+    SparseLQGError,
+)
+
+#: Relative tolerance for symmetry and semidefiniteness checks.
+SYMMETRY_RTOL = 1e-9
+
+
+def as_float_array(name: str, value) -> np.ndarray:
+    """Convert ``value`` to a float64 array, refusing what cannot be."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DimensionError(f"{name} must be a numeric array ({exc})") from None
+    return arr
+
+
+def check_finite(name: str, arr: np.ndarray, time_axis: bool = False) -> None:
+    """Raise :class:`NotFiniteError` naming the first step holding NaN or inf."""
+    bad = ~np.isfinite(arr)
+    if not bad.any():
+        return
+    if time_axis and arr.ndim >= 1:
+        t = int(np.argmax(bad.reshape(arr.shape[0], -1).any(axis=1)))
+        raise NotFiniteError(f"{name} at t={t} holds NaN or inf")
+    raise NotFiniteError(f"{name} holds NaN or inf")
+
+
+def time_series(name: str, value, length: int | None, inner_ndim: int) -> np.ndarray:
+    """Return ``value`` as an array with a leading time axis.
+
+    A value with ``inner_ndim`` dimensions is constant and is broadcast over
+    ``length`` steps; one with ``inner_ndim + 1`` dimensions already varies over
+    time and must have ``length`` steps. Anything else is refused: a shape is
+    never guessed.
+    """
+    arr = as_float_array(name, value)
+    if arr.ndim == inner_ndim:
+        if length is None:
+            raise DimensionError(f"{name} is constant and no horizon is known: pass horizon=")
+        arr = np.broadcast_to(arr, (length, *arr.shape)).copy()
+    elif arr.ndim == inner_ndim + 1:
+        if length is not None and arr.shape[0] != length:
+            raise DimensionError(
+                f"{name} has {arr.shape[0]} time steps, expected {length}"
+            )
+    else:
+        raise DimensionError(
+            f"{name} must have {inner_ndim} dimensions (constant) or {inner_ndim + 1} "
+            f"(time first), got shape {arr.shape}"
+        )
+    check_finite(name, arr, time_axis=True)
+    return arr
+
+
+def check_shape(name: str, arr: np.ndarray, expected: tuple[int, ...]) -> None:
+    """Raise :class:`DimensionError` unless ``arr.shape == expected``."""
+    if arr.shape != tuple(expected):
+        raise DimensionError(f"{name} has shape {arr.shape}, expected {tuple(expected)}")
+
+
+def _scale(mats: np.ndarray) -> np.ndarray:
+    return np.maximum(np.abs(mats).reshape(mats.shape[0], -1).max(axis=1), 1.0)
+
+
+def check_symmetric(name: str, mats: np.ndarray) -> None:
+    """``mats`` is ``(L, k, k)``; raise naming the first asymmetric step."""
+    asym = np.abs(mats - np.swapaxes(mats, -1, -2)).reshape(mats.shape[0], -1).max(axis=1)
+    bad = asym > SYMMETRY_RTOL * _scale(mats)
+    if bad.any():
+        t = int(np.argmax(bad))
+        raise NotSymmetricError(
+            f"{name} at t={t} is not symmetric (largest asymmetry {asym[t]:.3g})"
+        )
+
+
+def check_definite(name: str, mats: np.ndarray, strict: bool) -> None:
+    """``mats`` is ``(L, k, k)`` symmetric; raise naming the first step that is not
+    positive definite (``strict``) or semidefinite."""
+    if mats.shape[-1] == 0:
+        return
+    sym = 0.5 * (mats + np.swapaxes(mats, -1, -2))
+    smallest = np.linalg.eigvalsh(sym)[:, 0]
+    tol = SYMMETRY_RTOL * _scale(mats)
+    bad = smallest <= tol if strict else smallest < -tol
+    if bad.any():
+        t = int(np.argmax(bad))
+        kind = "positive definite" if strict else "positive semidefinite"
+        raise NotPositiveDefiniteError(
+            f"{name} at t={t} is not {kind} (smallest eigenvalue {smallest[t]:.3g})"
+        )
+
+
+def check_covariance(name: str, mats: np.ndarray, strict: bool) -> None:
+    """Symmetric and positive (semi)definite, checked step by step."""
+    check_symmetric(name, mats)
+    check_definite(name, mats, strict)
+
+
+def check_dims(name: str, dims, total: int | None, total_name: str) -> tuple[int, ...]:
+    """Positive integer block sizes that add up to ``total`` (if known)."""
+    if isinstance(dims, (str, bytes)) or not isinstance(dims, Sequence | np.ndarray):
+        raise DimensionError(f"{name} must be a list of positive integers, got {dims!r}")
+    out = []
+    for k, d in enumerate(dims):
+        if isinstance(d, bool) or not float(d).is_integer() or int(d) <= 0:
+            raise DimensionError(f"{name}[{k}] must be a positive integer, got {d!r}")
+        out.append(int(d))
+    if not out:
+        raise DimensionError(f"{name} is empty")
+    if total is not None and sum(out) != total:
+        raise DimensionError(f"{name} sum to {sum(out)}, but {total_name} is {total}")
+    return tuple(out)
+
+
+def offsets(dims: Sequence[int]) -> list[slice]:
+    """Contiguous slices of the given sizes."""
+    edges = np.concatenate([[0], np.cumsum(dims)]).astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def check_per_agent(name: str, value, n_agents: int | None) -> list:
+    """A list with one entry per agent."""
+    if isinstance(value, np.ndarray) and value.ndim >= 1:
+        items = list(value)
+    elif isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
+        items = list(value)
+    else:
+        raise DimensionError(f"{name} must be a list with one entry per player or agent")
+    if n_agents is not None and len(items) != n_agents:
+        raise DimensionError(f"{name} has {len(items)} entries, expected {n_agents} (one per agent)")
+    if not items:
+        raise DimensionError(f"{name} is empty")
+    return items
+
+
+def check_r_th(r_th) -> float:
+    """The reset threshold of the paper's eq. (reset_rule) lies in (0, 1]."""
+    try:
+        value = float(r_th)
+    except (TypeError, ValueError):
+        raise SparseLQGError(f"r_th must be a number in (0, 1], got {r_th!r}") from None
+    if not (0.0 < value <= 1.0):
+        raise SparseLQGError(f"r_th must lie in (0, 1], got {value}")
+    return value

@@ -1,0 +1,48 @@
+"""The package's exception family.
+
+Every error a user can cause is a :class:`SparseLQGError`, itself a
+:class:`ValueError`, so ``except ValueError`` keeps working for callers who do
+not care about the finer kinds. Messages name the field, the player or agent
+and the time step, e.g. ``"V[1] at t=0 is not positive definite (smallest
+eigenvalue -0.2)"``.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "SparseLQGError",
+    "DimensionError",
+    "NotFiniteError",
+    "NotSymmetricError",
+    "NotPositiveDefiniteError",
+    "ScenarioError",
+    "SolverError",
+]
+
+
+class SparseLQGError(ValueError):
+    """Base class of every error raised by sparselqg for bad input or failure."""
+
+
+class DimensionError(SparseLQGError):
+    """An array has the wrong number of dimensions or the wrong shape."""
+
+
+class NotFiniteError(SparseLQGError):
+    """An array holds NaN or infinity."""
+
+
+class NotSymmetricError(SparseLQGError):
+    """A matrix that must be symmetric is not."""
+
+
+class NotPositiveDefiniteError(SparseLQGError):
+    """A matrix that must be positive (semi)definite is not."""
+
+
+class ScenarioError(SparseLQGError):
+    """A scenario or sweep file, or a command-line option, is invalid."""
+
+
+class SolverError(SparseLQGError):
+    """A numerical solver failed (singular system, solver status not optimal)."""

@@ -1,0 +1,158 @@
+"""Feedback Nash equilibrium of the noise-free LQ game (paper, Section II-C).
+
+Backward in time, with player i's value function
+:math:`V^i_t(x) = \\tfrac12 x^\\top P^i_t x + p^{i\\top}_t x + \\kappa^i_t`, every
+player's first-order condition for :math:`u_t = -\\Gamma_t x - \\alpha_t` is
+
+.. math::
+
+    (R^i_{t,i:} + B_{t,i}^\\top P^i_{t+1} B_t)\\,\\Gamma_t = B_{t,i}^\\top P^i_{t+1} A_t,
+    \\qquad
+    (R^i_{t,i:} + B_{t,i}^\\top P^i_{t+1} B_t)\\,\\alpha_t = B_{t,i}^\\top p^i_{t+1} + r^i_{t,i},
+
+where :math:`R^i_{t,i:}` are player i's rows of its joint-control weight and
+:math:`B_{t,i}` its columns of B. Stacking the N row blocks gives one square
+system :math:`S_t [\\Gamma_t\\;\\alpha_t] = Y_t` per step (Başar & Olsder, Cor. 6.1,
+with linear terms), solved by one LU factorisation. Process noise leaves the
+gains unchanged (certainty equivalence of the full-information game) and adds
+:math:`\\tfrac12\\operatorname{tr}(P^i_{t+1} W_t)` to each constant.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg as sla
+
+from .errors import SolverError
+from .game import LQGame
+
+__all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual"]
+
+#: Reciprocal condition number below which a step's system counts as singular.
+RCOND_MIN = 1e-13
+
+
+class NashStrategy(NamedTuple):
+    """Feedback Nash strategy :math:`u_t = -\\Gamma_t x_t - \\alpha_t` and value functions.
+
+    Attributes
+    ----------
+    Gamma : (T, m, n) ndarray
+    alpha : (T, m) ndarray
+    P : (N, T+1, n, n) ndarray
+        Quadratic part of each player's value function.
+    p : (N, T+1, n) ndarray
+        Linear part.
+    kappa : (N, T+1) ndarray
+        Constant part, including the process-noise term and the cost constants.
+    certificate : float or None
+        Largest relative best-response residual over players and steps, when asked.
+    """
+
+    Gamma: np.ndarray
+    alpha: np.ndarray
+    P: np.ndarray
+    p: np.ndarray
+    kappa: np.ndarray
+    certificate: float | None = None
+
+    def value(self, x0) -> np.ndarray:
+        """Each player's noise-free-policy expected cost from a known x_0, shape (N,)."""
+        x0 = np.asarray(x0, dtype=float)
+        return (0.5 * np.einsum("a,iab,b->i", x0, self.P[:, 0], x0)
+                + self.p[:, 0] @ x0 + self.kappa[:, 0])
+
+
+def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
+    """Solve the coupled Riccati recursion of the feedback Nash equilibrium.
+
+    Parameters
+    ----------
+    game : LQGame
+    certify : bool
+        Also compute :func:`best_response_residual` (stored in ``.certificate``).
+
+    Raises
+    ------
+    SolverError
+        When the stacked system of some step is singular or badly conditioned.
+    """
+    T, n, m, N = game.horizon, game.n_states, game.n_controls, game.n_players
+    Gamma = np.empty((T, m, n))
+    alpha = np.empty((T, m))
+    P = np.empty((N, T + 1, n, n))
+    p = np.empty((N, T + 1, n))
+    kappa = np.empty((N, T + 1))
+    P[:, T] = game.Q[:, T]
+    p[:, T] = game.q[:, T]
+    kappa[:, T] = game.c[:, T]
+    for t in range(T - 1, -1, -1):
+        A, B, W = game.A[t], game.B[t], game.W[t]
+        S = np.empty((m, m))
+        Y = np.empty((m, n + 1))
+        for i, ui in enumerate(game.control_slices):
+            Bi_P = B[:, ui].T @ P[i, t + 1]
+            S[ui] = game.R[i, t, ui, :] + Bi_P @ B
+            Y[ui, :n] = Bi_P @ A
+            Y[ui, n] = B[:, ui].T @ p[i, t + 1] + game.r[i, t, ui]
+        lu, piv, info = sla.lapack.dgetrf(S)
+        rcond = sla.lapack.dgecon(lu, np.linalg.norm(S, 1), norm="1")[0] if info == 0 else 0.0
+        if info != 0 or rcond < RCOND_MIN:
+            raise SolverError(
+                f"the stacked Nash system at t={t} is singular or badly conditioned "
+                f"(reciprocal condition number {rcond:.3g}): no unique feedback Nash "
+                "equilibrium at this step"
+            )
+        sol = sla.lu_solve((lu, piv), Y)
+        Gamma[t], alpha[t] = sol[:, :n], sol[:, n]
+        F = A - B @ Gamma[t]          # closed loop
+        beta = -B @ alpha[t]          # closed-loop offset
+        for i in range(N):
+            Ri, ri, Pn, pn = game.R[i, t], game.r[i, t], P[i, t + 1], p[i, t + 1]
+            Pt = game.Q[i, t] + Gamma[t].T @ Ri @ Gamma[t] + F.T @ Pn @ F
+            P[i, t] = 0.5 * (Pt + Pt.T)
+            p[i, t] = (game.q[i, t] + Gamma[t].T @ (Ri @ alpha[t] - ri)
+                       + F.T @ (pn + Pn @ beta))
+            kappa[i, t] = (kappa[i, t + 1] + game.c[i, t]
+                           + 0.5 * alpha[t] @ Ri @ alpha[t] - ri @ alpha[t]
+                           + 0.5 * beta @ Pn @ beta + pn @ beta
+                           + 0.5 * np.tensordot(Pn, W))
+    strategy = NashStrategy(Gamma, alpha, P, p, kappa)
+    if certify:
+        strategy = strategy._replace(certificate=best_response_residual(game, strategy))
+    return strategy
+
+
+def best_response_residual(game: LQGame, strategy: NashStrategy) -> float:
+    """Largest relative distance between a player's gains and its best response.
+
+    For each player i and step t, with the others' gains fixed and player i's
+    own next-step value function, the best response is
+
+    .. math::
+
+        \\Gamma^{i,\\mathrm{BR}}_t = (R^i_{ii} + B_i^\\top P' B_i)^{-1}
+        \\big(B_i^\\top P' A - (R^i_{i,-i} + B_i^\\top P' B_{-i})\\Gamma_{-i}\\big),
+
+    and similarly for :math:`\\alpha`. Returns the largest
+    ``|[Γ_i α_i] - [Γ_i α_i]_BR|_F / max(|[Γ_i α_i]|_F, 1e-300)``.
+    """
+    worst = 0.0
+    m = game.n_controls
+    for t in range(game.horizon):
+        A, B = game.A[t], game.B[t]
+        G = np.column_stack([strategy.Gamma[t], strategy.alpha[t]])
+        for i, ui in enumerate(game.control_slices):
+            others = np.setdiff1d(np.arange(m), np.arange(m)[ui])
+            Pn, pn = strategy.P[i, t + 1], strategy.p[i, t + 1]
+            Bi = B[:, ui]
+            H = game.R[i, t][ui, ui] + Bi.T @ Pn @ Bi
+            cross = game.R[i, t][ui][:, others] + Bi.T @ Pn @ B[:, others]
+            rhs_gain = Bi.T @ Pn @ A - cross @ strategy.Gamma[t][others]
+            rhs_off = Bi.T @ pn + game.r[i, t, ui] - cross @ strategy.alpha[t][others]
+            br = np.linalg.solve(H, np.column_stack([rhs_gain, rhs_off]))
+            worst = max(worst, float(np.linalg.norm(G[ui] - br)
+                                     / max(np.linalg.norm(G[ui]), 1e-300)))
+    return worst
