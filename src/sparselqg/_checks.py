@@ -77,7 +77,7 @@ def check_shape(name: str, arr: np.ndarray, expected: tuple[int, ...]) -> None:
 
 
 def _scale(mats: np.ndarray) -> np.ndarray:
-    return np.maximum(np.abs(mats).reshape(mats.shape[0], -1).max(axis=1), 1.0)
+    return np.abs(mats).reshape(mats.shape[0], -1).max(axis=1, initial=0.0)
 
 
 def check_symmetric(name: str, mats: np.ndarray) -> None:

@@ -17,6 +17,7 @@ __all__ = [
     "NotPositiveDefiniteError",
     "ScenarioError",
     "SolverError",
+    "ScenarioWarning",
 ]
 
 
@@ -46,3 +47,7 @@ class ScenarioError(SparseLQGError):
 
 class SolverError(SparseLQGError):
     """A numerical solver failed (singular system, solver status not optimal)."""
+
+
+class ScenarioWarning(UserWarning):
+    """A scenario is valid but suspicious (e.g. inconsistent formation displacements)."""

@@ -57,6 +57,13 @@ def _infer_horizon(A, B, horizon):
     return T
 
 
+def _per_step(name, value, length, inner_shape):
+    """``time_series`` followed by the exact shape check."""
+    arr = time_series(name, value, length, len(inner_shape))
+    check_shape(name, arr, (length, *inner_shape))
+    return arr
+
+
 class LQGame:
     """An N-player LQ game; validated and broadcast over time once, at construction.
 
@@ -107,15 +114,13 @@ class LQGame:
         qs = check_per_agent("q", q, N)
         Rs = check_per_agent("R", R, N)
         rs = check_per_agent("r", r, N)
-        Q = np.stack([time_series(f"Q[{i}]", Qs[i], T + 1, 2) for i in range(N)])
-        q = np.stack([time_series(f"q[{i}]", qs[i], T + 1, 1) for i in range(N)])
-        R = np.stack([time_series(f"R[{i}]", Rs[i], T, 2) for i in range(N)])
-        r = np.stack([time_series(f"r[{i}]", rs[i], T, 1) for i in range(N)])
+        # each player's shape is checked before stacking, so that a wrong size is
+        # reported by name, not as numpy's "all input arrays must have the same shape"
+        Q = np.stack([_per_step(f"Q[{i}]", Qs[i], T + 1, (n, n)) for i in range(N)])
+        q = np.stack([_per_step(f"q[{i}]", qs[i], T + 1, (n,)) for i in range(N)])
+        R = np.stack([_per_step(f"R[{i}]", Rs[i], T, (m, m)) for i in range(N)])
+        r = np.stack([_per_step(f"r[{i}]", rs[i], T, (m,)) for i in range(N)])
         for i in range(N):
-            check_shape(f"Q[{i}]", Q[i], (T + 1, n, n))
-            check_shape(f"q[{i}]", q[i], (T + 1, n))
-            check_shape(f"R[{i}]", R[i], (T, m, m))
-            check_shape(f"r[{i}]", r[i], (T, m))
             check_covariance(f"Q[{i}]", Q[i], strict=False)
             check_symmetric(f"R[{i}]", R[i])
         cu = offsets(control_dims)

@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.linalg as sla
 
+from ._checks import offsets
 from .errors import SolverError
 from .game import LQGame
 
@@ -49,6 +50,9 @@ class NashStrategy(NamedTuple):
         Constant part, including the process-noise term and the cost constants.
     certificate : float or None
         Largest relative best-response residual over players and steps, when asked.
+    state_dims, control_dims : tuple of int
+        The players' slices of the joint state and control, so that blocks such as
+        :math:`\\Gamma^i_t[j]` (NOTES 14) can be read off the strategy alone.
     """
 
     Gamma: np.ndarray
@@ -57,6 +61,14 @@ class NashStrategy(NamedTuple):
     p: np.ndarray
     kappa: np.ndarray
     certificate: float | None = None
+    state_dims: tuple[int, ...] = ()
+    control_dims: tuple[int, ...] = ()
+
+    def gain_block(self, t: int, player: int, agent: int) -> np.ndarray:
+        r""":math:`\Gamma^i_t[j]`: player i's rows, agent j's state columns (NOTES 14)."""
+        cu = offsets(self.control_dims)[player]
+        xs = offsets(self.state_dims)[agent]
+        return self.Gamma[t, cu, xs]
 
     def value(self, x0) -> np.ndarray:
         """Each player's noise-free-policy expected cost from a known x_0, shape (N,)."""
@@ -119,7 +131,7 @@ def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
                            + 0.5 * alpha[t] @ Ri @ alpha[t] - ri @ alpha[t]
                            + 0.5 * beta @ Pn @ beta + pn @ beta
                            + 0.5 * np.tensordot(Pn, W))
-    strategy = NashStrategy(Gamma, alpha, P, p, kappa)
+    strategy = NashStrategy(Gamma, alpha, P, p, kappa, None, game.state_dims, game.control_dims)
     if certify:
         strategy = strategy._replace(certificate=best_response_residual(game, strategy))
     return strategy

@@ -1,0 +1,129 @@
+"""The ``sparselqg`` command.
+
+A user error (bad input, a folder that already holds results) prints one line to
+stderr and exits 2; an unexpected internal error prints one line naming the log
+file that holds the traceback and exits 1. Nobody sees a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import traceback
+
+from . import __version__
+from .errors import SparseLQGError
+
+__all__ = ["main", "build_parser"]
+
+EXIT_USER_ERROR = 2
+EXIT_INTERNAL_ERROR = 1
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and exit code 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USER_ERROR, f"sparselqg: error: {message}\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+    return value
+
+
+def _r_th(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}") from None
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="sparselqg", description="LQG games with distributed sparse "
+                     "estimation: reproduce the paper, run scenarios, sweep parameters.")
+    parser.add_argument("--version", action="version", version=f"sparselqg {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    rep = sub.add_parser("reproduce", help="the paper's experiment: four cases, figures, "
+                         "summary.json, report.md")
+    rep.add_argument("--out", default="sparselqg-results", help="output folder "
+                     "(default: sparselqg-results)")
+    rep.add_argument("--rollouts", type=_positive_int, default=1000,
+                     help="Monte Carlo rollouts per case (default 1000)")
+    rep.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    rep.add_argument("--solver", choices=("native", "clarabel"), default="native",
+                     help="group-lasso solver (default native)")
+    rep.add_argument("--horizon", type=_positive_int, default=150,
+                     help="T (default 150, the paper's)")
+    rep.add_argument("--r-th", type=_r_th, default=0.5, dest="r_th",
+                     help="reset threshold r_th in (0, 1] (default 0.5)")
+    rep.add_argument("--force", action="store_true", help="replace a folder that holds results")
+    rep.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    run = sub.add_parser("run", help="one scenario file (TOML)")
+    run.add_argument("scenario", help="the scenario file")
+    run.add_argument("--out", default=None, help="output folder (default: the file's name "
+                     "without .toml, under sparselqg-results/)")
+    run.add_argument("--force", action="store_true", help="replace a folder that holds results")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _reproduce(args) -> None:
+    from .experiment import reproduce
+
+    reproduce(args.out, n_rollouts=args.rollouts, seed=args.seed, solver=args.solver,
+              force=args.force, horizon=args.horizon, r_th=args.r_th,
+              show_progress=not args.quiet)
+    print(f"results written to {args.out}/ (summary.json, report.md, figures)")
+
+
+def _run(args) -> None:
+    from .scenarios.files import run_scenario_file
+
+    out = run_scenario_file(args.scenario, out=args.out, force=args.force,
+                            show_progress=not args.quiet)
+    print(f"results written to {out}/")
+
+
+COMMANDS = {"reproduce": _reproduce, "run": _run}
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        COMMANDS[args.command](args)
+    except SparseLQGError as exc:
+        print(f"sparselqg: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("sparselqg: interrupted; earlier results are untouched", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the one place that turns bugs into a log file
+        with tempfile.NamedTemporaryFile("w", prefix="sparselqg-error-", suffix=".log",
+                                         delete=False) as log:
+            traceback.print_exc(file=log)
+        print(f"sparselqg: internal error ({type(exc).__name__}: {exc}); full log in {log.name}",
+              file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
+    return 0

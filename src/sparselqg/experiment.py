@@ -1,0 +1,149 @@
+"""Running cases (design, Monte Carlo, exact costs) and writing their results.
+
+``sparselqg reproduce`` is :func:`reproduce`: the paper's four cases on the
+formation game (Section IV). ``sparselqg run`` uses the same machinery for one
+scenario file.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .design import EstimatorDesign, design_estimator
+from .errors import ScenarioWarning
+from .io import atomic_write_text, results_folder, write_json
+from .metrics import case_summary, overall_sensor_usage, to_builtin
+from .nash import NashStrategy, solve_feedback_nash
+from .regularization import ConstantRegularization, ControlAdaptiveRegularization
+from .scenarios import Scenario, formation_game
+from .simulate import Rollouts, expected_cost, simulate
+
+__all__ = ["CaseResult", "paper_cases", "run_case", "run_cases", "write_case_outputs",
+           "reproduce"]
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    """One case: its design, its rollouts and its exact expected costs."""
+
+    name: str
+    label: str
+    regularization: object
+    design: EstimatorDesign
+    rollouts: Rollouts
+    expected_cost: np.ndarray
+
+
+def paper_cases(sensor_targets=None) -> dict:
+    """The four cases of Section IV: λ = 0, 50, 1000 and control-adaptive (1000, 250)."""
+    return {
+        "lambda_0": ("λ = 0", ConstantRegularization(0.0)),
+        "lambda_50": ("λ = 50", ConstantRegularization(50.0)),
+        "lambda_1000": ("λ = 1000", ConstantRegularization(1000.0)),
+        "adaptive": ("adaptive (L1 = 1000, L2 = 250)",
+                     ControlAdaptiveRegularization(1000.0, 250.0,
+                                                   sensor_targets=sensor_targets)),
+    }
+
+
+def run_case(scenario: Scenario, strategy: NashStrategy, name: str, label: str,
+             regularization, *, r_th: float, solver: str, n_rollouts: int, seed,
+             keep=("x",)) -> CaseResult:
+    """Design, simulate and evaluate one regularisation on one scenario.
+
+    Every case of a run uses the same seed (common random numbers), so that the
+    differences between cases are not noise (docs/decisions.md).
+    """
+    design = design_estimator(scenario.game, strategy, scenario.observations,
+                              scenario.prior_cov, regularization, r_th=r_th, solver=solver)
+    rollouts = simulate(scenario.game, strategy, scenario.observations, design,
+                        scenario.x0_mean, scenario.prior_cov, n_rollouts, seed, keep=keep)
+    exact = expected_cost(scenario.game, strategy, scenario.observations, design,
+                          scenario.x0_mean, scenario.prior_cov)
+    return CaseResult(name, label, regularization, design, rollouts, exact)
+
+
+def run_cases(scenario: Scenario, cases: dict, *, r_th: float, solver: str, n_rollouts: int,
+              seed, progress=None, keep=("x",)):
+    """Run every case; ``progress`` (a tqdm bar or None) advances once per case."""
+    strategy = solve_feedback_nash(scenario.game)
+    results = {}
+    for name, (label, regularization) in cases.items():
+        if progress is not None:
+            progress.set_postfix_str(label)
+        results[name] = run_case(scenario, strategy, name, label, regularization, r_th=r_th,
+                                 solver=solver, n_rollouts=n_rollouts, seed=seed, keep=keep)
+        if progress is not None:
+            progress.update(1)
+    return strategy, results
+
+
+def _agent_names(scenario):
+    return [f"R{i + 1}" for i in range(scenario.game.n_players)]
+
+
+def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict,
+                       parameters: dict) -> dict:
+    """``summary.json`` and the figures for a set of cases; returns the summary."""
+    from . import plots
+
+    summary = {
+        "package": "sparselqg",
+        "version": __version__,
+        "scenario": scenario.name,
+        "parameters": to_builtin(parameters),
+        "scenario_parameters": to_builtin(scenario.params),
+        "cases": {name: case_summary(r.design, r.rollouts, r.expected_cost,
+                                     scenario.observations.names, r.label)
+                  for name, r in results.items()},
+    }
+    write_json(folder / "summary.json", summary)
+    dt = float(scenario.params.get("dt", 1.0))
+    names = scenario.observations.names
+    sparse_cases = {r.label: r.design for r in results.values()
+                    if overall_sensor_usage(r.design) < 1.0 or len(results) == 1}
+    plots.plot_sensor_usage(sparse_cases or {r.label: r.design for r in results.values()},
+                            names, _agent_names(scenario), dt, folder / "fig2_sensor_usage")
+    for r in results.values():
+        if isinstance(r.regularization, ControlAdaptiveRegularization):
+            reg = r.regularization
+            T = scenario.game.horizon
+            norms = [np.array([reg.block_norms(t, i, strategy) for t in range(T + 1)])
+                     for i in range(scenario.game.n_players)]
+            plots.plot_adaptive_lambda(list(r.design.lam), norms, names, _agent_names(scenario),
+                                       dt, reg.L1, reg.L2, folder / "fig3_adaptive_lambda")
+            break
+    if scenario.reference is not None and all(r.rollouts.x is not None
+                                              for r in results.values()):
+        plots.plot_trajectories({r.label: {"x": r.rollouts.x} for r in results.values()},
+                                scenario.reference, folder / "fig4_trajectories")
+    return summary
+
+
+def reproduce(out="sparselqg-results", n_rollouts: int = 1000, seed: int = 0,
+              solver: str = "native", force: bool = False, horizon: int = 150,
+              r_th: float = 0.5, show_progress: bool = True) -> dict:
+    """The paper's experiment (Section IV): four cases, figures, summary, report."""
+    from tqdm.auto import tqdm
+
+    from .report import paper_report
+
+    with results_folder(out, force) as staging:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)   # reported in report.md
+            scenario = formation_game("paper", horizon=horizon)
+        cases = paper_cases(scenario.sensor_targets)
+        with tqdm(total=len(cases), desc="reproduce", unit="case",
+                  disable=not show_progress) as bar:
+            strategy, results = run_cases(scenario, cases, r_th=r_th, solver=solver,
+                                          n_rollouts=n_rollouts, seed=seed, progress=bar)
+        parameters = {"r_th": r_th, "solver": solver, "rollouts": n_rollouts, "seed": seed,
+                      "horizon": horizon}
+        summary = write_case_outputs(staging, scenario, strategy, results, parameters)
+        atomic_write_text(staging / "report.md", paper_report(scenario, results, summary))
+    return summary

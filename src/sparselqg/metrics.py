@@ -1,0 +1,55 @@
+"""Numbers that describe a design and its rollouts (NOTES 13, 17)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["sensor_usage", "overall_sensor_usage", "mean_trace_post", "case_summary",
+           "to_builtin"]
+
+
+def sensor_usage(design) -> list[np.ndarray]:
+    """Fraction of the T control steps (t = 0..T-1) at which each sensor is used."""
+    return [u[:-1].mean(axis=0) for u in design.used]
+
+
+def overall_sensor_usage(design) -> float:
+    """The fraction over agents, sensors and control steps."""
+    return float(np.concatenate([u[:-1].ravel() for u in design.used]).mean())
+
+
+def mean_trace_post(design) -> np.ndarray:
+    """Each agent's trace of Σ_post averaged over the T control steps, shape (N,)."""
+    return design.trace_post[:, :-1].mean(axis=1)
+
+
+def to_builtin(value):
+    """numpy scalars and arrays to plain Python numbers and lists (for JSON)."""
+    if isinstance(value, dict):
+        return {str(k): to_builtin(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_builtin(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_builtin(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        return float(value)
+    return value
+
+
+def case_summary(design, rollouts, expected_cost, sensor_names, label: str) -> dict:
+    """One case of ``summary.json`` (DESIGN.md, contract)."""
+    return to_builtin({
+        "regularization": label,
+        "sensor_names": sensor_names,
+        "sensor_usage": sensor_usage(design),
+        "overall_sensor_usage": overall_sensor_usage(design),
+        "mean_trace_Sigma_post": mean_trace_post(design),
+        "mean_cost": rollouts.mean_cost,
+        "std_cost": rollouts.std_cost,
+        "expected_cost": expected_cost,
+        "reset_guaranteed_fraction": design.guaranteed[:, :-1].mean(axis=1),
+    })

@@ -1,0 +1,555 @@
+"""Figures of the paper's Section IV, and trade-off plots for sweeps.
+
+This is the only module that imports matplotlib; ``import sparselqg`` does not
+load it. Figures are built on :class:`matplotlib.figure.Figure` directly (no
+pyplot, no global figure state) and rendered by the Agg and PDF backends, so no
+display is needed.
+
+Every ``plot_*`` function takes plain data and an output *stem*, a path
+without suffix: it writes ``<stem>.png`` (200 dpi) and ``<stem>.pdf``, each
+atomically (a temporary file in the same directory, then :func:`os.replace`),
+creates missing parent directories, and returns the two paths written. PDFs
+carry no creation date, so the same data give the same file.
+
+Time axes show seconds: code step t = 0..T is drawn at ``t * dt`` (steps
+0..T-1 are the T control steps, step T the terminal measurement).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from .errors import DimensionError
+
+__all__ = [
+    "pareto_front",
+    "plot_sensor_usage",
+    "plot_adaptive_lambda",
+    "plot_trajectories",
+    "plot_tradeoff",
+]
+
+PNG_DPI = 200
+PAGE_WIDTH_IN = 7.0  # a two-column paper's full text width
+PANEL_LETTERS = "abcdefghijklmnopqrstuvwxyz"
+MAX_OVERLAID_ROLLOUTS = 20
+
+# Sizes for figures printed at page or column width: nothing below 7 pt.
+STYLE = {
+    "font.size": 8,
+    "axes.titlesize": 8,
+    "axes.labelsize": 8,
+    "xtick.labelsize": 7,
+    "ytick.labelsize": 7,
+    "legend.fontsize": 7,
+    "lines.linewidth": 1.0,
+    "axes.linewidth": 0.6,
+    "grid.linewidth": 0.4,
+    "grid.alpha": 0.5,
+    "pdf.fonttype": 42,  # embed TrueType, so text stays text in the PDF
+}
+
+
+def _colors(count: int) -> list:
+    """``count`` distinct colours, from matplotlib's tab10 (tab20 beyond ten)."""
+    cmap = matplotlib.colormaps["tab10" if count <= 10 else "tab20"]
+    return [cmap(k % cmap.N) for k in range(count)]
+
+
+def _save(fig: Figure, stem: str | os.PathLike) -> list[Path]:
+    """Write ``fig`` to ``<stem>.png`` and ``<stem>.pdf`` atomically.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    stem : str or path-like
+        Output path without suffix; the suffixes are appended (so a stem such
+        as ``"lambda_0.5"`` keeps its dot).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and the PDF written.
+    """
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt, options in (
+        ("png", {"dpi": PNG_DPI}),
+        ("pdf", {"metadata": {"CreationDate": None}}),
+    ):
+        target = stem.parent / f"{stem.name}.{fmt}"
+        fd, tmp = tempfile.mkstemp(dir=stem.parent, prefix=f".{stem.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as handle:
+                fig.savefig(handle, format=fmt, **options)
+            os.replace(tmp, target)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+        written.append(target)
+    return written
+
+
+def _used_runs(used: np.ndarray) -> list[tuple[int, int]]:
+    """Runs of consecutive True entries of a 1-D bool array, as (start, length)."""
+    edges = np.diff(np.concatenate(([0], used.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    stops = np.flatnonzero(edges == -1)
+    return list(zip(starts.tolist(), (stops - starts).tolist(), strict=True))
+
+
+def pareto_front(usage: Sequence[float], cost: Sequence[float]) -> np.ndarray:
+    """Indices of the points that no other point dominates, minimising both.
+
+    Point a dominates point b when ``usage[a] <= usage[b]`` and
+    ``cost[a] <= cost[b]`` with at least one inequality strict. Duplicated
+    points do not dominate each other, so all copies of a non-dominated point
+    are returned. Points with a NaN or infinite coordinate are never on the
+    front.
+
+    Parameters
+    ----------
+    usage, cost : (K,) array_like
+        Sensor usage and cost of each point.
+
+    Returns
+    -------
+    (F,) ndarray of int
+        The non-dominated points, sorted by usage (then cost, then index).
+    """
+    usage = np.asarray(usage, dtype=float)
+    cost = np.asarray(cost, dtype=float)
+    if usage.ndim != 1 or usage.shape != cost.shape:
+        raise DimensionError(
+            f"usage and cost must be 1-D of the same length, got shapes "
+            f"{usage.shape} and {cost.shape}"
+        )
+    finite = np.flatnonzero(np.isfinite(usage) & np.isfinite(cost))
+    order = finite[np.lexsort((finite, cost[finite], usage[finite]))]
+    front: list[int] = []
+    for k in order:
+        if not front or cost[k] < cost[front[-1]]:
+            front.append(int(k))
+        elif usage[k] == usage[front[-1]] and cost[k] == cost[front[-1]]:
+            front.append(int(k))
+    return np.array(front, dtype=int)
+
+
+def plot_sensor_usage(
+    cases: Mapping[str, object],
+    sensor_names: Sequence[Sequence[str]],
+    agent_names: Sequence[str],
+    dt: float,
+    stem: str | os.PathLike,
+    agents: Sequence[int] | None = (0, 1),
+) -> list[Path]:
+    """The paper's Fig. 2: which sensors each agent uses, and its covariance norm.
+
+    One column per case, two stacked panels per agent: above, one lane per
+    sensor with a coloured bar at every step the sensor is used (the tick label
+    gives its usage over the T control steps, NOTES 13); below, the Frobenius
+    norm of the agent's own posterior covariance :math:`\\|\\Sigma^i_t\\|_F`, on a
+    y axis shared across the cases.
+
+    Parameters
+    ----------
+    cases : mapping of str to EstimatorDesign
+        Column title -> design; each needs ``used`` (list of (T+1, P_i) bool)
+        and ``norm_post`` ((N, T+1)). All designs must have the same T.
+    sensor_names : sequence of sequence of str
+        Sensor names of each agent; the same name gets the same colour
+        everywhere.
+    agent_names : sequence of str
+    dt : float
+        Time step in seconds.
+    stem : str or path-like
+        Output path without suffix.
+    agents : sequence of int or None, optional
+        Agents to show, as rows; the paper shows R1 and R2 (the default).
+        ``None`` shows all agents.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and PDF written.
+    """
+    agents = list(range(len(agent_names)) if agents is None else agents)
+    designs = list(cases.values())
+    steps = {np.asarray(d.norm_post).shape[1] for d in designs}
+    if len(steps) != 1:
+        raise DimensionError(f"all designs must have the same horizon, got T+1 in {sorted(steps)}")
+    n_steps = steps.pop()
+    time = np.arange(n_steps) * dt
+    unique_names = list(dict.fromkeys(name for i in agents for name in sensor_names[i]))
+    color_of = dict(zip(unique_names, _colors(len(unique_names)), strict=True))
+
+    with matplotlib.rc_context(STYLE):
+        height_ratios = []
+        for i in agents:
+            height_ratios += [0.35 + 0.2 * len(sensor_names[i]), 1.4]
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 0.45 + sum(height_ratios)), layout="constrained")
+        grid = fig.add_gridspec(len(height_ratios), len(designs), height_ratios=height_ratios)
+        norm_axes_of_agent: dict[int, list] = {i: [] for i in agents}
+        time_axis = None  # every panel shares the first one's time axis
+        for col, (case, design) in enumerate(cases.items()):
+            for row, i in enumerate(agents):
+                used = np.asarray(design.used[i], dtype=bool)
+                n_sensors = used.shape[1]
+                lane_ax = fig.add_subplot(grid[2 * row, col], sharex=time_axis)
+                time_axis = time_axis if time_axis is not None else lane_ax
+                norm_ax = fig.add_subplot(
+                    grid[2 * row + 1, col],
+                    sharex=lane_ax,
+                    sharey=norm_axes_of_agent[i][0] if norm_axes_of_agent[i] else None,
+                )
+                norm_axes_of_agent[i].append(norm_ax)
+
+                fractions = used[:-1].mean(axis=0)  # over the T control steps (NOTES 13)
+                for rho, name in enumerate(sensor_names[i]):
+                    lane = n_sensors - 1 - rho  # the first sensor on top
+                    runs = [((s - 0.5) * dt, length * dt) for s, length in _used_runs(used[:, rho])]
+                    lane_ax.broken_barh(runs, (lane - 0.38, 0.76), facecolors=color_of[name])
+                lane_ax.set_yticks(
+                    range(n_sensors),
+                    [
+                        f"{name} {100 * fraction:.0f}%"
+                        for name, fraction in zip(
+                            sensor_names[i][::-1], fractions[::-1], strict=True
+                        )
+                    ],
+                )
+                lane_ax.set_ylim(-0.6, n_sensors - 0.4)
+                lane_ax.tick_params(axis="x", labelbottom=False, length=0)
+                lane_ax.tick_params(axis="y", length=0)
+                for side in ("top", "right"):
+                    lane_ax.spines[side].set_visible(False)
+                if row == 0:
+                    lane_ax.set_title(f"({PANEL_LETTERS[col]}) {case}")
+                if col == 0:
+                    lane_ax.set_ylabel(f"{agent_names[i]}\nsensors")
+
+                norm_ax.plot(time, np.asarray(design.norm_post)[i], color="black")
+                norm_ax.grid(True)
+                norm_ax.set_xlim(-0.5 * dt, time[-1] + 0.5 * dt)
+                if col == 0:
+                    norm_ax.set_ylabel(rf"{agent_names[i]}: $\|\Sigma^i_t\|_F$")
+                else:
+                    norm_ax.tick_params(axis="y", labelleft=False)
+                if row == len(agents) - 1:
+                    norm_ax.set_xlabel("time [s]")
+                else:
+                    norm_ax.tick_params(axis="x", labelbottom=False)
+        handles = [Patch(color=color_of[name], label=f"measures {name}") for name in unique_names]
+        handles.append(
+            Line2D([], [], color="black", label=r"$\|\Sigma^i_t\|_F$ (own posterior covariance)")
+        )
+        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+        fig.align_ylabels()
+        return _save(fig, stem)
+
+
+def plot_adaptive_lambda(
+    lam: Sequence[np.ndarray],
+    gain_norms: Sequence[np.ndarray],
+    sensor_names: Sequence[Sequence[str]],
+    agent_names: Sequence[str],
+    dt: float,
+    L1: float,
+    L2: float,
+    stem: str | os.PathLike,
+) -> list[Path]:
+    """The paper's Fig. 3: control-adaptive regularisation and the Nash gains behind it.
+
+    One row per agent i. Left: :math:`\\lambda^{ij}_t` (log scale), one line per
+    j, with a dotted line at :math:`L_2` and markers where
+    :math:`\\lambda^{ij}_t = L_2`, the case :math:`\\Gamma^i_t[j] = 0` (NOTES 15).
+    Right: :math:`\\|\\Gamma^i_t[j]\\|_F`, in the same colours, with the same
+    markers at those steps (where the lines of several j coincide, the markers
+    are staggered so each colour shows). Away from the
+    :math:`L_2` case, :math:`\\lambda^{ij}_t = L_1 / \\|\\Gamma^i_t[j]\\|_F`.
+
+    Parameters
+    ----------
+    lam : sequence of (T+1, P_i) ndarray
+        Regularisation of each agent per sensor (NaN where none applies is
+        drawn as a gap).
+    gain_norms : sequence of (T+1, P_i) ndarray
+        :math:`\\|\\Gamma^i_t[j]\\|_F` that produced ``lam``.
+    sensor_names : sequence of sequence of str
+        Names of agent i's sensors, i.e. of the j the lines stand for.
+    agent_names : sequence of str
+    dt : float
+        Time step in seconds.
+    L1, L2 : float
+        The parameters of the control-adaptive rule.
+    stem : str or path-like
+        Output path without suffix.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and PDF written.
+    """
+    if len(lam) != len(gain_norms) or len(lam) != len(agent_names):
+        raise DimensionError(
+            f"lam, gain_norms and agent_names must have one entry per agent, got "
+            f"{len(lam)}, {len(gain_norms)} and {len(agent_names)}"
+        )
+    unique_names = list(dict.fromkeys(name for names in sensor_names for name in names))
+    color_of = dict(zip(unique_names, _colors(len(unique_names)), strict=True))
+
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 0.6 + 1.5 * len(lam)), layout="constrained")
+        axes = fig.subplots(len(lam), 2, sharex=True, squeeze=False)
+        for i, (lam_i, gain_i) in enumerate(zip(lam, gain_norms, strict=True)):
+            lam_i = np.asarray(lam_i, dtype=float)
+            gain_i = np.asarray(gain_i, dtype=float)
+            if lam_i.shape != gain_i.shape or lam_i.shape[1] != len(sensor_names[i]):
+                raise DimensionError(
+                    f"lam[{i}] {lam_i.shape} and gain_norms[{i}] {gain_i.shape} must both be "
+                    f"(T+1, {len(sensor_names[i])})"
+                )
+            time = np.arange(lam_i.shape[0]) * dt
+            lam_ax, gain_ax = axes[i]
+            lam_ax.axhline(L2, color="0.4", linestyle=":", linewidth=0.8)
+            n_sensors = len(sensor_names[i])
+            for j, name in enumerate(sensor_names[i]):
+                color = color_of[name]
+                lam_ax.plot(time, lam_i[:, j], color=color)
+                gain_ax.plot(time, gain_i[:, j], color=color)
+                # Lines at L2 (and at zero gain) coincide: stagger their markers by j.
+                at_L2 = np.flatnonzero(np.isclose(lam_i[:, j], L2, rtol=1e-9, atol=0.0))
+                spacing = max(n_sensors, at_L2.size // 15)
+                for ax, values in ((lam_ax, lam_i), (gain_ax, gain_i)):
+                    ax.plot(
+                        time[at_L2],
+                        values[at_L2, j],
+                        linestyle="none",
+                        marker="o",
+                        markersize=3.5,
+                        markerfacecolor="none",
+                        markeredgecolor=color,
+                        markevery=(j * spacing // n_sensors, spacing),
+                    )
+            lam_ax.set_yscale("log")
+            lam_ax.set_ylabel(rf"{agent_names[i]}: $\lambda^{{ij}}_t$")
+            gain_ax.set_ylabel(rf"{agent_names[i]}: $\|\Gamma^i_t[j]\|_F$")
+            for ax in (lam_ax, gain_ax):
+                ax.grid(True, which="major")
+                ax.set_xlim(time[0], time[-1])
+        axes[0, 0].set_title(rf"regularisation ($L_1 = {L1:g}$, $L_2 = {L2:g}$)")
+        axes[0, 1].set_title("Nash gain block norm")
+        for ax in axes[-1]:
+            ax.set_xlabel("time [s]")
+        handles = [
+            Line2D([], [], color=color_of[name], label=f"j = {name}") for name in unique_names
+        ]
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="0.4",
+                linestyle=":",
+                marker="o",
+                markerfacecolor="none",
+                markersize=3.5,
+                label=r"$\lambda^{ij}_t = L_2$ ($\Gamma^i_t[j] = 0$)",
+            )
+        )
+        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+        return _save(fig, stem)
+
+
+def plot_trajectories(
+    cases: Mapping[str, Mapping[str, np.ndarray]],
+    reference: np.ndarray,
+    stem: str | os.PathLike,
+    robot_names: Sequence[str] | None = None,
+) -> list[Path]:
+    """The paper's Fig. 4: the robots' paths under each regularisation.
+
+    One panel per case, in equal aspect: every robot's path in rollout 0 (solid),
+    up to 20 rollouts as a light overlay to show the spread, the mean path
+    (dotted) and the leader's reference path (dashed black). Robot j's
+    position is ``x[..., 4j:4j+2]``.
+
+    Parameters
+    ----------
+    cases : mapping of str to mapping
+        Panel title -> ``{"x": (R, T+1, n) ndarray, "x_mean": (T+1, n) ndarray}``;
+        ``x_mean`` (the mean over rollouts or the noise-free nominal path) is
+        optional and defaults to the mean of ``x`` over rollouts. ``n`` is
+        ``4 * n_robots``.
+    reference : (T+1, 2) ndarray
+        The leader's reference positions.
+    stem : str or path-like
+        Output path without suffix.
+    robot_names : sequence of str, optional
+        Defaults to ``R1, R2, ...``.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and PDF written.
+    """
+    reference = np.asarray(reference, dtype=float)
+    if reference.ndim != 2 or reference.shape[1] != 2:
+        raise DimensionError(f"reference must be (T+1, 2), got {reference.shape}")
+    n_cases = len(cases)
+    ncols = math.ceil(math.sqrt(n_cases))
+    nrows = math.ceil(n_cases / ncols)
+
+    with matplotlib.rc_context(STYLE):
+        panel_width = PAGE_WIDTH_IN / ncols
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 0.5 + nrows * 0.9 * panel_width), layout="constrained")
+        axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False).ravel()
+        for ax in axes[n_cases:]:
+            ax.set_visible(False)
+        for k, (case, data) in enumerate(cases.items()):
+            x = np.asarray(data["x"], dtype=float)
+            if x.ndim != 3 or x.shape[2] % 4 != 0:
+                raise DimensionError(
+                    f"cases[{case!r}]['x'] must be (R, T+1, 4 * n_robots), got {x.shape}"
+                )
+            x_mean = np.asarray(data["x_mean"]) if "x_mean" in data else x.mean(axis=0)
+            n_robots = x.shape[2] // 4
+            names = robot_names or [f"R{j + 1}" for j in range(n_robots)]
+            colors = _colors(n_robots)
+            ax = axes[k]
+            ax.plot(
+                reference[:, 0], reference[:, 1], color="black", linestyle="--", lw=0.9, zorder=3
+            )
+            for j in range(n_robots):
+                px, py = 4 * j, 4 * j + 1
+                overlay = x[1:MAX_OVERLAID_ROLLOUTS, :, px : py + 1]
+                for path in overlay:
+                    ax.plot(path[:, 0], path[:, 1], color=colors[j], alpha=0.12, lw=0.6)
+                ax.plot(x[0, :, px], x[0, :, py], color=colors[j], lw=1.1)
+                ax.plot(x_mean[:, px], x_mean[:, py], color=colors[j], lw=0.9, linestyle=":")
+                ax.plot(x[0, 0, px], x[0, 0, py], marker="o", markersize=3, color=colors[j])
+            ax.set_title(f"({PANEL_LETTERS[k]}) {case}")
+            ax.set_aspect("equal", adjustable="box")
+            ax.grid(True)
+        for ax in axes[:n_cases]:
+            if ax.get_subplotspec().is_last_row():
+                ax.set_xlabel("x [m]")
+            if ax.get_subplotspec().is_first_col():
+                ax.set_ylabel("y [m]")
+        handles = [Line2D([], [], color=colors[j], label=names[j]) for j in range(n_robots)]
+        handles += [
+            Line2D([], [], color="0.3", lw=1.1, label="rollout 0"),
+            Line2D(
+                [],
+                [],
+                color="0.3",
+                lw=0.6,
+                alpha=0.3,
+                label=f"rollouts (up to {MAX_OVERLAID_ROLLOUTS})",
+            ),
+            Line2D([], [], color="0.3", lw=0.9, linestyle=":", label="mean path"),
+            Line2D([], [], color="0.3", marker="o", markersize=3, linestyle="none", label="start"),
+            Line2D([], [], color="black", lw=0.9, linestyle="--", label="reference (leader)"),
+        ]
+        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+        return _save(fig, stem)
+
+
+def plot_tradeoff(
+    usage: Sequence[float],
+    cost: Sequence[float],
+    labels: Sequence[str] | None,
+    stem: str | os.PathLike,
+    pareto: bool = True,
+    groups: Sequence[str] | None = None,
+) -> list[Path]:
+    """Sensor usage against mean cost, with the Pareto front (minimising both).
+
+    Parameters
+    ----------
+    usage : (K,) array_like
+        Sensor usage of each design, a fraction in [0, 1].
+    cost : (K,) array_like
+        Mean cost of each design.
+    labels : sequence of str or None
+        A short annotation per point (e.g. ``"λ = 50"``), or None for none.
+    stem : str or path-like
+        Output path without suffix.
+    pareto : bool, optional
+        Draw the Pareto front (:func:`pareto_front`) as a step line and ring its
+        points.
+    groups : sequence of str, optional
+        Method name of each point; points are coloured by group with one
+        legend entry per group.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and PDF written.
+    """
+    usage = np.asarray(usage, dtype=float)
+    cost = np.asarray(cost, dtype=float)
+    if usage.ndim != 1 or usage.shape != cost.shape:
+        raise DimensionError(
+            f"usage and cost must be 1-D of the same length, got {usage.shape} and {cost.shape}"
+        )
+    for field, values in (("labels", labels), ("groups", groups)):
+        if values is not None and len(values) != usage.size:
+            raise DimensionError(f"{field} must have {usage.size} entries, got {len(values)}")
+    group_of_point = list(groups) if groups is not None else ["designs"] * usage.size
+    group_names = list(dict.fromkeys(group_of_point))
+    color_of = dict(zip(group_names, _colors(len(group_names)), strict=True))
+
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(PAGE_WIDTH_IN / 2, 2.8), layout="constrained")
+        ax = fig.add_subplot()
+        for name in group_names:
+            members = [k for k, g in enumerate(group_of_point) if g == name]
+            ax.scatter(
+                usage[members], cost[members], s=16, color=color_of[name], label=name, zorder=3
+            )
+        if pareto:
+            front = pareto_front(usage, cost)
+            ax.plot(
+                usage[front],
+                cost[front],
+                drawstyle="steps-post",
+                color="black",
+                lw=0.9,
+                zorder=2,
+                label="Pareto front",
+            )
+            ax.scatter(
+                usage[front],
+                cost[front],
+                s=42,
+                facecolors="none",
+                edgecolors="black",
+                linewidths=0.8,
+                zorder=4,
+            )
+        if labels is not None:
+            for k, text in enumerate(labels):
+                ax.annotate(
+                    text,
+                    (usage[k], cost[k]),
+                    xytext=(4, 3),
+                    textcoords="offset points",
+                    fontsize=7,
+                )
+        ax.set_xlim(-0.03, 1.03)
+        ax.set_xlabel("sensor usage (fraction of control steps)")
+        ax.set_ylabel("mean cost")
+        ax.grid(True)
+        ax.legend(loc="best")
+        return _save(fig, stem)

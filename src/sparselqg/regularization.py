@@ -1,0 +1,127 @@
+"""Regularisation schedules :math:`\\lambda^{i\\rho}_t` for the group lasso.
+
+A schedule is any callable ``(t, agent, strategy) -> λ`` returning a scalar or
+one non-negative value per sensor of that agent. Two are provided: a constant
+level, and the paper's control-adaptive rule (eq. adaptive_lambda).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import SparseLQGError
+
+__all__ = ["ConstantRegularization", "ControlAdaptiveRegularization", "describe", "evaluate"]
+
+
+def _non_negative(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim > 1:
+        raise SparseLQGError(f"{name} must be a scalar or one value per sensor, got shape {arr.shape}")
+    bad = ~np.isfinite(arr) | (arr < 0)
+    if bad.any():
+        where = "" if arr.ndim == 0 else f" (sensor {int(np.argmax(bad))})"
+        raise SparseLQGError(f"{name} must be finite and non-negative{where}, got {value!r}")
+    return arr
+
+
+class ConstantRegularization:
+    """The same λ at every step: a scalar, or one value per sensor.
+
+    Parameters
+    ----------
+    value : float or (P,) array_like
+        λ ≥ 0. A per-sensor array applies to every agent (all must have P sensors).
+    """
+
+    def __init__(self, value):
+        self.value = _non_negative("lam", value)
+
+    def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
+        return self.value
+
+    def __repr__(self) -> str:
+        v = self.value
+        return f"ConstantRegularization({float(v) if v.ndim == 0 else v.tolist()})"
+
+    def label(self) -> str:
+        v = self.value
+        return f"constant {float(v):g}" if v.ndim == 0 else f"constant {v.tolist()}"
+
+
+class ControlAdaptiveRegularization:
+    """The paper's control-adaptive rule (eq. adaptive_lambda), interagent case.
+
+    .. math::
+
+        \\lambda^{ij}_{t+1} = \\begin{cases} L_1 / \\|\\Gamma^i_t[j]\\|_F &
+        \\|\\Gamma^i_t[j]\\|_F \\neq 0 \\\\ L_2 & \\text{otherwise} \\end{cases}
+
+    where :math:`\\Gamma^i_t[j]` is player i's gain block on agent j's state
+    (NOTES 14). Code step t uses :math:`\\Gamma_{t-1}` and step 0 uses
+    :math:`\\Gamma_0` (NOTES 10). A block whose norm is at most
+    ``zero_tol · ‖Γ_t‖_F`` counts as zero (NOTES 15).
+
+    Parameters
+    ----------
+    L1, L2 : float
+        Positive tuning parameters.
+    zero_tol : float
+        Relative tolerance for "zero" blocks.
+    sensor_targets : sequence of sequences of int, optional
+        ``sensor_targets[i][ρ]`` is the agent whose state agent i's sensor ρ
+        measures. Default: sensor ρ measures agent ρ (every agent sees every agent).
+    """
+
+    def __init__(self, L1: float, L2: float, zero_tol: float = 1e-9,
+                 sensor_targets: Sequence[Sequence[int]] | None = None):
+        for name, v in (("L1", L1), ("L2", L2)):
+            if not np.isfinite(v) or v <= 0:
+                raise SparseLQGError(f"{name} must be positive, got {v!r}")
+        if not np.isfinite(zero_tol) or zero_tol < 0:
+            raise SparseLQGError(f"zero_tol must be non-negative, got {zero_tol!r}")
+        self.L1, self.L2, self.zero_tol = float(L1), float(L2), float(zero_tol)
+        self.sensor_targets = (None if sensor_targets is None
+                               else [list(map(int, s)) for s in sensor_targets])
+
+    def block_norms(self, t: int, agent: int, strategy) -> np.ndarray:
+        """:math:`\\|\\Gamma^i_{t'}[j]\\|_F` for each target j of agent i's sensors, with
+        t' = max(t-1, 0) capped at T-1 (NOTES 10)."""
+        T = strategy.Gamma.shape[0]
+        step = min(max(t - 1, 0), T - 1)
+        N = len(strategy.state_dims)
+        targets = range(N) if self.sensor_targets is None else self.sensor_targets[agent]
+        return np.array([np.linalg.norm(strategy.gain_block(step, agent, j)) for j in targets])
+
+    def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
+        T = strategy.Gamma.shape[0]
+        step = min(max(t - 1, 0), T - 1)
+        norms = self.block_norms(t, agent, strategy)
+        zero = norms <= self.zero_tol * np.linalg.norm(strategy.Gamma[step])
+        return np.where(zero, self.L2, self.L1 / np.where(zero, 1.0, norms))
+
+    def __repr__(self) -> str:
+        return f"ControlAdaptiveRegularization(L1={self.L1:g}, L2={self.L2:g})"
+
+    def label(self) -> str:
+        return f"adaptive L1={self.L1:g} L2={self.L2:g}"
+
+
+def describe(regularization) -> str:
+    """A short readable label for a schedule (used in tables and sweeps)."""
+    label = getattr(regularization, "label", None)
+    return label() if callable(label) else repr(regularization)
+
+
+def evaluate(regularization, t: int, agent: int, strategy, n_sensors: int) -> np.ndarray:
+    """Call a schedule and check its answer: ``n_sensors`` non-negative values."""
+    lam = _non_negative(f"lam[{agent}] at t={t}", regularization(t, agent, strategy))
+    if lam.ndim == 0:
+        return np.full(n_sensors, float(lam))
+    if lam.shape != (n_sensors,):
+        raise SparseLQGError(
+            f"lam[{agent}] at t={t} has {lam.shape[0]} values, expected {n_sensors} (one per sensor)"
+        )
+    return lam

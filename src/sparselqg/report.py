@@ -1,0 +1,138 @@
+"""``report.md``: each claim of the paper's Section IV-B with our numbers.
+
+Each claim is tested by a plain, stated criterion and reported as supported or
+not, with the numbers; a faithful negative is worth more than a tuned positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .metrics import overall_sensor_usage
+
+__all__ = ["paper_report"]
+
+
+def _verdict(ok: bool) -> str:
+    return "**supported**" if ok else "**not supported**"
+
+
+def _usage_table(results, names) -> list[str]:
+    lines = ["| case | agent | " + " | ".join(f"uses {s}" for s in names[0]) + " | overall |",
+             "|---|---|" + "---|" * len(names[0]) + "---|"]
+    for r in results.values():
+        for i, u in enumerate(r.design.sensor_usage()):
+            lines.append(f"| {r.label} | R{i + 1} | " + " | ".join(f"{x:.3f}" for x in u)
+                         + f" | {u.mean():.3f} |")
+    return lines
+
+
+def _skip_and_drop(design):
+    """Mean change of agents' trace Σ_post after a step with no sensor and with all."""
+    rises, drops = [], []
+    for i, used in enumerate(design.used):
+        tr = design.trace_post[i]
+        for t in range(1, design.horizon):
+            step = tr[t] - tr[t - 1]
+            if not used[t].any():
+                rises.append(step)
+            elif used[t].all():
+                drops.append(step)
+    return (np.array(rises), np.array(drops))
+
+
+def paper_report(scenario, results, summary) -> str:
+    """The markdown report of ``sparselqg reproduce``."""
+    c = summary["cases"]
+    names = scenario.observations.names
+    const = [k for k in ("lambda_0", "lambda_50", "lambda_1000") if k in results]
+    usage = {k: overall_sensor_usage(results[k].design) for k in results}
+    total_exp = {k: float(np.sum(results[k].expected_cost)) for k in results}
+    p = summary["parameters"]
+    out = ["# Reproduction of Section IV-B", "",
+           f"sparselqg {summary['version']}, formation game ({scenario.name}), "
+           f"T = {p['horizon']}, r_th = {p['r_th']}, solver {p['solver']}, "
+           f"{p['rollouts']} rollouts, seed {p['seed']}. Costs are the J^i as printed "
+           "(NOTES 17); 'expected' is exact (no sampling), 'MC' the Monte Carlo mean ± its "
+           "standard error.", ""]
+    if scenario.warnings:
+        out += ["Note: the printed displacements are inconsistent (NOTES 4): "
+                + "; ".join(scenario.warnings) + ". The paper's values are used as printed.",
+                ""]
+    out += ["## Sensor usage (fraction of the T control steps)", "",
+            *_usage_table(results, names), "",
+            "## Costs", "",
+            "| case | player | expected | MC mean ± s.e. |", "|---|---|---|---|"]
+    for k, r in results.items():
+        se = r.rollouts.std_cost / np.sqrt(p["rollouts"])
+        for i in range(len(r.expected_cost)):
+            out.append(f"| {r.label} | R{i + 1} | {r.expected_cost[i]:.2f} | "
+                       f"{r.rollouts.mean_cost[i]:.2f} ± {se[i]:.2f} |")
+        out.append(f"| {r.label} | total | {total_exp[k]:.2f} | |")
+    out.append("")
+
+    # (i) usage decreases as λ increases
+    u = [usage[k] for k in const]
+    ok1 = all(a >= b for a, b in zip(u, u[1:], strict=False)) and u[0] > u[-1]
+    out += ["## Claim (i): sensor usage decreases as the regularisation level increases", "",
+            "Overall usage: " + ", ".join(f"{results[k].label}: {usage[k]:.3f}" for k in const)
+            + f". Criterion: non-increasing in λ and lower at the largest λ. {_verdict(ok1)}.",
+            ""]
+    # (ii) stronger regularisation degrades control performance
+    e = [total_exp[k] for k in const]
+    ok2 = all(a <= b for a, b in zip(e, e[1:], strict=False)) and e[0] < e[-1]
+    out += ["## Claim (ii): stronger regularisation reduces sensing but degrades control "
+            "performance", "",
+            "Total expected cost (sum over robots): "
+            + ", ".join(f"{results[k].label}: {total_exp[k]:.2f}" for k in const)
+            + f". Criterion: non-decreasing in λ, higher at the largest λ. {_verdict(ok2)}.", ""]
+    # (iii) covariance rises when skipped, drops when dense, stays bounded
+    lines = []
+    ok3 = True
+    for k in const[1:]:
+        d = results[k].design
+        rises, drops = _skip_and_drop(d)
+        peak = float(d.trace_post[:, :-1].max())
+        late = float(d.trace_post[:, d.horizon // 2:-1].max())
+        bounded = late <= 1.5 * float(d.trace_post[:, :d.horizon // 2].max()) + 1e-12
+        rise_ok = rises.size == 0 or rises.mean() > 0
+        drop_ok = drops.size == 0 or drops.mean() < 0
+        ok3 &= rise_ok and drop_ok and bounded
+        lines.append(
+            f"- {results[k].label}: {rises.size} agent-steps with no sensor, mean change of "
+            f"tr Σ_post {rises.mean() if rises.size else float('nan'):+.3f}; {drops.size} "
+            f"agent-steps with all sensors, mean change "
+            f"{drops.mean() if drops.size else float('nan'):+.3f}; peak tr Σ_post {peak:.3f} "
+            f"(second half {late:.3f})")
+    out += ["## Claim (iii): the error grows when measurements are skipped, drops sharply "
+            "when dense measurements are taken, and stays bounded", "", *lines, "",
+            "Criterion: a positive mean change after skipped steps, a negative one after "
+            "dense steps, and no growth of the peak from the first to the second half of the "
+            f"horizon (within 50 %). {_verdict(ok3)}.", ""]
+    # adaptive paragraph
+    if "adaptive" in results:
+        a = results["adaptive"].design.sensor_usage()
+        r1_self = a[0][0] >= max(a[0][1:])
+        followers_all = all(a[i].min() > 0 for i in (1, 2))
+        leader_first = all(a[i][0] >= a[i][3 - i] for i in (1, 2))
+        dominated_by = [results[k].label for k in const
+                        if usage[k] <= usage["adaptive"] and total_exp[k] <= total_exp["adaptive"]
+                        and (usage[k], total_exp[k]) != (usage["adaptive"], total_exp["adaptive"])]
+        out += ["## Control-adaptive regularisation", "",
+                f"- R1 prioritises self-measurement: R1 uses R1 {a[0][0]:.3f}, R2 {a[0][1]:.3f},"
+                f" R3 {a[0][2]:.3f}. {_verdict(r1_self)}.",
+                f"- R2 and R3 still measure all robots: R2 {np.round(a[1], 3).tolist()}, "
+                f"R3 {np.round(a[2], 3).tolist()}. {_verdict(followers_all)} "
+                "(criterion: every sensor used at some step).",
+                f"- R2 and R3 measure R1 more often than each other: R2 uses R1 {a[1][0]:.3f} vs "
+                f"R3 {a[1][2]:.3f}; R3 uses R1 {a[2][0]:.3f} vs R2 {a[2][1]:.3f}. "
+                f"{_verdict(leader_first)}.",
+                f"- A better balance than static regularisation: adaptive uses "
+                f"{usage['adaptive']:.3f} of the sensing at a total expected cost of "
+                f"{total_exp['adaptive']:.2f}. "
+                + (f"It is dominated (less or equal sensing and cost) by: {', '.join(dominated_by)}"
+                   f". {_verdict(False)}." if dominated_by else
+                   f"No constant case has both less sensing and a lower cost. {_verdict(True)} "
+                   "(criterion: adaptive lies on the Pareto front of the four cases)."),
+                ""]
+    return "\n".join(out)

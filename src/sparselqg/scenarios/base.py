@@ -1,0 +1,139 @@
+"""Building blocks shared by the built-in scenarios: a scenario container,
+double-integrator robots and formation costs."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..game import LQGame
+from ..observation import Observations
+
+__all__ = [
+    "Scenario",
+    "double_integrator",
+    "formation_costs",
+    "robot_block",
+    "build_robot_game",
+    "interagent_observations",
+]
+
+#: Components of a robot's state [p_x, p_y, v_x, v_y].
+ROBOT_STATE, ROBOT_CONTROL = 4, 2
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete problem: the game, every agent's observations and the prior.
+
+    Attributes
+    ----------
+    game : LQGame
+    observations : Observations
+    prior_cov : (n, n) ndarray
+        :math:`\\Sigma^-_{x,1}`.
+    x0_mean : (n,) ndarray
+        :math:`\\bar x_1`, the common-knowledge prior mean.
+    name : str
+    params : dict
+        The parameters that built it (written to summaries).
+    reference : (T+1, 2) ndarray or None
+        The leader's reference path, for figures.
+    sensor_targets : list of list of int or None
+        For interagent sensing: the agent each sensor of each agent measures.
+    warnings : tuple of str
+    """
+
+    game: LQGame
+    observations: Observations
+    prior_cov: np.ndarray
+    x0_mean: np.ndarray
+    name: str = "custom"
+    params: dict = field(default_factory=dict)
+    reference: np.ndarray | None = None
+    sensor_targets: list | None = None
+    warnings: tuple = ()
+
+
+def double_integrator(dt: float):
+    """One robot's discretised double integrator (paper, Section IV-A)."""
+    I2 = np.eye(2)
+    A = np.block([[I2, dt * I2], [np.zeros((2, 2)), I2]])
+    B = np.vstack([0.5 * dt**2 * I2, dt * I2])
+    return A, B
+
+
+def _position_selector(robot: int, n_robots: int) -> np.ndarray:
+    S = np.zeros((2, ROBOT_STATE * n_robots))
+    S[:, ROBOT_STATE * robot:ROBOT_STATE * robot + 2] = np.eye(2)
+    return S
+
+
+def formation_costs(n_robots: int, horizon: int, leader: int, reference: np.ndarray,
+                    displacements: Mapping[tuple[int, int], np.ndarray],
+                    control_weights: np.ndarray):
+    """Costs of a leader-follower formation game, in the package's convention.
+
+    The leader pays :math:`\\|p^\\ell_t - p_{\\mathrm{ref},t}\\|^2 + w_\\ell\\|u^\\ell_t\\|^2`; a
+    follower i pays :math:`\\sum_{j:(i,j)\\in D}\\|p^i_t - p^j_t - d^{ij}\\|^2 + w_i\\|u^i_t\\|^2`.
+    With the package's ½-convention, a squared norm :math:`\\|Dx - d\\|^2` is
+    :math:`\\tfrac12(x^\\top (2D^\\top D) x + 2(-2D^\\top d)^\\top x) + \\|d\\|^2`, so the
+    weights are doubled and the constants kept: the realised cost is the paper's
+    :math:`J^i` exactly (NOTES 6, 17).
+
+    Returns ``Q (N, T+1, n, n), q (N, T+1, n), R (N, m, m), c (N, T+1)``.
+    """
+    n = ROBOT_STATE * n_robots
+    m = ROBOT_CONTROL * n_robots
+    T = horizon
+    Q = np.zeros((n_robots, T + 1, n, n))
+    q = np.zeros((n_robots, T + 1, n))
+    c = np.zeros((n_robots, T + 1))
+    R = np.zeros((n_robots, m, m))
+    S_lead = _position_selector(leader, n_robots)
+    Q[leader] += 2 * S_lead.T @ S_lead
+    q[leader] -= 2 * reference @ S_lead
+    c[leader] += np.sum(reference**2, axis=1)
+    for (i, j), d in displacements.items():
+        D = _position_selector(i, n_robots) - _position_selector(j, n_robots)
+        d = np.asarray(d, dtype=float)
+        Q[i] += 2 * D.T @ D
+        q[i] -= 2 * D.T @ d
+        c[i] += d @ d
+    for i in range(n_robots):
+        cu = slice(ROBOT_CONTROL * i, ROBOT_CONTROL * (i + 1))
+        R[i, cu, cu] = 2 * control_weights[i] * np.eye(ROBOT_CONTROL)
+    return Q, q, R, c
+
+
+def robot_block(position_var: float, velocity_var: float) -> np.ndarray:
+    """blockdiag(σ_p² I₂, σ_v² I₂), one robot's covariance."""
+    return np.diag([position_var, position_var, velocity_var, velocity_var])
+
+
+def build_robot_game(n_robots, horizon, dt, Q, q, R, c, process_velocity_std) -> LQGame:
+    """The joint double-integrator game with velocity process noise."""
+    A1, B1 = double_integrator(dt)
+    I = np.eye(n_robots)
+    W = np.kron(I, robot_block(0.0, process_velocity_std**2))
+    return LQGame(np.kron(I, A1), np.kron(I, B1), Q, q, R, np.zeros((n_robots, horizon,
+                  ROBOT_CONTROL * n_robots)), W=W, state_dims=[ROBOT_STATE] * n_robots,
+                  control_dims=[ROBOT_CONTROL] * n_robots, c=c, horizon=horizon)
+
+
+def interagent_observations(n_robots, horizon, targets, position_std, velocity_std):
+    """Robot i measures the full state of each robot in ``targets[i]``, one sensor each."""
+    n = ROBOT_STATE * n_robots
+    C, V, groups, names = [], [], [], []
+    for tgt in targets:
+        rows = np.zeros((ROBOT_STATE * len(tgt), n))
+        for k, j in enumerate(tgt):
+            rows[ROBOT_STATE * k:ROBOT_STATE * (k + 1), ROBOT_STATE * j:ROBOT_STATE * (j + 1)] = \
+                np.eye(ROBOT_STATE)
+        C.append(rows)
+        V.append(np.kron(np.eye(len(tgt)), robot_block(position_std**2, velocity_std**2)))
+        groups.append([ROBOT_STATE] * len(tgt))
+        names.append([f"R{j + 1}" for j in tgt])
+    return Observations(C, V, groups, names, horizon=horizon)

@@ -1,0 +1,311 @@
+"""Scenario files (TOML): a whole run in one file.
+
+Two forms (docs/scenarios.md):
+
+* a built-in scenario with overrides: ``[scenario] builtin = "formation"`` and any
+  keyword of :func:`~sparselqg.scenarios.formation_game` (or ``"swarm"`` and
+  :func:`~sparselqg.scenarios.swarm_formation`);
+* a custom game: ``[game]``, ``[observations]`` and ``[prior]`` tables holding the
+  matrices inline, or naming an ``.npz`` file (relative to the scenario file).
+
+Then ``[regularization]``, ``[design]`` and ``[simulation]`` say how to run it.
+Unknown keys and wrong types are errors naming the key; syntax errors name the line.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..game import LQGame
+from ..observation import Observations
+from ..regularization import ConstantRegularization, ControlAdaptiveRegularization
+from .base import Scenario
+
+__all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
+           "regularization_from_table", "run_scenario_file", "BUILTINS"]
+
+NUMBER = (int, float)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything one run needs: the scenario and how to design and simulate."""
+
+    scenario: Scenario
+    regularization: object
+    regularization_label: str
+    r_th: float = 0.5
+    solver: str = "native"
+    rollouts: int = 1000
+    seed: int = 0
+    source: str = ""
+
+
+def _builtins():
+    from .formation import formation_game
+    from .swarm import swarm_formation
+
+    return {"formation": formation_game, "swarm": swarm_formation}
+
+
+BUILTINS = ("formation", "swarm")
+
+
+def _type_name(types) -> str:
+    names = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
+             list: "an array", dict: "a table"}
+    types = types if isinstance(types, tuple) else (types,)
+    return " or ".join(dict.fromkeys(names.get(t, t.__name__) for t in types))
+
+
+def _check_table(where: str, table: dict, schema: dict, required=()) -> None:
+    """Every key known, every value of its type (bool is not a number)."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where} must be a table")
+    for key, value in table.items():
+        if key not in schema:
+            raise ScenarioError(f"unknown key '{where}.{key}' (allowed: {', '.join(schema)})")
+        types = schema[key]
+        if types is None:
+            continue
+        types_t = types if isinstance(types, tuple) else (types,)
+        if isinstance(value, bool) and bool not in types_t:
+            raise ScenarioError(f"'{where}.{key}' must be {_type_name(types)}, got {value!r}")
+        if not isinstance(value, types_t):
+            raise ScenarioError(f"'{where}.{key}' must be {_type_name(types)}, got {value!r}")
+    for key in required:
+        if key not in table:
+            raise ScenarioError(f"'{where}' needs the key '{key}'")
+
+
+REGULARIZATION_SCHEMA = {"kind": str, "value": (*NUMBER, list), "L1": NUMBER, "L2": NUMBER,
+                         "zero_tol": NUMBER}
+DESIGN_SCHEMA = {"r_th": NUMBER, "solver": str}
+SIMULATION_SCHEMA = {"rollouts": int, "seed": int}
+TOP_SCHEMA = {"name": str, "scenario": dict, "game": dict, "observations": dict,
+              "prior": dict, "regularization": dict, "design": dict, "simulation": dict}
+GAME_SCHEMA = {"file": str, "horizon": int, "state_dims": list, "control_dims": list,
+               "A": list, "B": list, "Q": list, "q": list, "R": list, "r": list, "W": list,
+               "c": list, "dt": NUMBER}
+OBS_SCHEMA = {"file": str, "C": list, "V": list, "groups": list, "names": list}
+PRIOR_SCHEMA = {"file": str, "mean": list, "cov": list}
+
+
+def regularization_from_table(table: dict, where: str = "regularization", sensor_targets=None):
+    """``{kind = "constant", value = 50}`` or ``{kind = "adaptive", L1, L2}`` -> (schedule, label)."""
+    _check_table(where, table, REGULARIZATION_SCHEMA, required=("kind",))
+    kind = table["kind"]
+    if kind == "constant":
+        allowed = {"kind", "value"}
+        if "value" not in table:
+            raise ScenarioError(f"'{where}' of kind constant needs 'value'")
+        reg = ConstantRegularization(table["value"])
+        label = f"constant {table['value']}"
+    elif kind == "adaptive":
+        allowed = {"kind", "L1", "L2", "zero_tol"}
+        for key in ("L1", "L2"):
+            if key not in table:
+                raise ScenarioError(f"'{where}' of kind adaptive needs '{key}'")
+        reg = ControlAdaptiveRegularization(table["L1"], table["L2"],
+                                            table.get("zero_tol", 1e-9),
+                                            sensor_targets=sensor_targets)
+        label = f"adaptive L1={table['L1']:g} L2={table['L2']:g}"
+    else:
+        raise ScenarioError(f"'{where}.kind' must be 'constant' or 'adaptive', got {kind!r}")
+    extra = set(table) - allowed
+    if extra:
+        raise ScenarioError(f"'{where}' of kind {kind} does not take {sorted(extra)}")
+    return reg, label
+
+
+def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
+    """A built-in scenario by name, with keyword overrides (errors name the key)."""
+    import inspect
+    import warnings
+
+    from ..errors import ScenarioWarning
+
+    factories = _builtins()
+    if name not in factories:
+        raise ScenarioError(f"unknown built-in scenario {name!r} (known: {', '.join(factories)})")
+    factory = factories[name]
+    overrides = dict(overrides or {})
+    params = inspect.signature(factory).parameters
+    for key in overrides:
+        if key not in params:
+            raise ScenarioError(f"unknown key 'scenario.{key}' for the {name} scenario "
+                                f"(allowed: {', '.join(p for p in params)})")
+    if "displacements" in overrides and isinstance(overrides["displacements"], dict):
+        try:
+            overrides["displacements"] = {(int(k[0]) - 1, int(k[1]) - 1): v
+                                          for k, v in overrides["displacements"].items()}
+        except (ValueError, IndexError):
+            raise ScenarioError("scenario.displacements keys must be two robot numbers "
+                                "such as \"21\" (d^21)") from None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)   # kept in scenario.warnings
+        try:
+            return factory(**overrides)
+        except TypeError as exc:
+            raise ScenarioError(f"scenario: {exc}") from None
+
+
+def _load_npz(base: Path, where: str, filename: str) -> dict:
+    path = (base / filename).resolve()
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except FileNotFoundError:
+        raise ScenarioError(f"'{where}.file': no such file {path}") from None
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"'{where}.file': cannot read {path} as .npz ({exc})") from None
+
+
+def _per_agent_arrays(values: dict, key: str, n_agents: int | None):
+    """``key`` as one stacked array or as ``key_0, key_1, ...`` from an .npz."""
+    if key in values:
+        return values[key]
+    items, k = [], 0
+    while f"{key}_{k}" in values:
+        items.append(values[f"{key}_{k}"])
+        k += 1
+    return items or None
+
+
+def _custom_scenario(doc: dict, base: Path) -> Scenario:
+    for table in ("game", "observations", "prior"):
+        if table not in doc:
+            raise ScenarioError(f"a custom scenario needs a [{table}] table")
+    g, o, p = doc["game"], doc["observations"], doc["prior"]
+    _check_table("game", g, GAME_SCHEMA, required=("state_dims", "control_dims"))
+    _check_table("observations", o, OBS_SCHEMA, required=("groups",))
+    _check_table("prior", p, PRIOR_SCHEMA)
+    gv = {**(_load_npz(base, "game", g["file"]) if "file" in g else {}), **g}
+    ov = {**(_load_npz(base, "observations", o["file"]) if "file" in o else {}), **o}
+    pv = {**(_load_npz(base, "prior", p["file"]) if "file" in p else {}), **p}
+    for key in ("A", "B", "Q", "q", "R", "r"):
+        if key not in gv:
+            raise ScenarioError(f"'game.{key}' is missing (inline or in game.file)")
+    for key in ("mean", "cov"):
+        if key not in pv:
+            raise ScenarioError(f"'prior.{key}' is missing (inline or in prior.file)")
+    horizon = gv.get("horizon")
+    game = LQGame(gv["A"], gv["B"], gv["Q"], gv["q"], gv["R"], gv["r"], W=gv.get("W"),
+                  state_dims=list(np.ravel(gv["state_dims"])),
+                  control_dims=list(np.ravel(gv["control_dims"])), c=gv.get("c"),
+                  horizon=None if horizon is None else int(horizon))
+    C = _per_agent_arrays(ov, "C", game.n_players)
+    V = _per_agent_arrays(ov, "V", game.n_players)
+    if C is None or V is None:
+        raise ScenarioError("'observations.C' and 'observations.V' are needed "
+                            "(inline, or C_0, C_1, ... and V_0, ... in observations.file)")
+    obs = Observations(C, V, ov["groups"], ov.get("names"), horizon=game.horizon)
+    mean = np.asarray(pv["mean"], dtype=float)
+    cov = np.asarray(pv["cov"], dtype=float)
+    if mean.shape != (game.n_states,):
+        raise ScenarioError(f"'prior.mean' has shape {mean.shape}, expected ({game.n_states},)")
+    if cov.shape != (game.n_states, game.n_states):
+        raise ScenarioError(f"'prior.cov' has shape {cov.shape}, expected "
+                            f"({game.n_states}, {game.n_states})")
+    params = {"horizon": game.horizon, "dt": float(gv.get("dt", 1.0))}
+    return Scenario(game, obs, cov, mean, name=doc.get("name", "custom"), params=params)
+
+
+def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
+                   overrides: dict | None = None) -> RunSpec:
+    """A :class:`RunSpec` from a parsed TOML document.
+
+    ``overrides`` (from a sweep) may set scenario parameters (for a built-in
+    scenario), ``regularization`` (a table), ``r_th``, ``solver``, ``rollouts`` and
+    ``seed``.
+    """
+    _check_table("(top level)", doc, TOP_SCHEMA)
+    overrides = dict(overrides or {})
+    run_keys = {k: overrides.pop(k) for k in ("regularization", "r_th", "solver", "rollouts",
+                                              "seed") if k in overrides}
+    if "scenario" in doc:
+        if "game" in doc or "observations" in doc:
+            raise ScenarioError("give either [scenario] (built-in) or [game] and "
+                                "[observations] (custom), not both")
+        table = dict(doc["scenario"])
+        if "builtin" not in table:
+            raise ScenarioError("'scenario.builtin' is needed (e.g. \"formation\")")
+        name = table.pop("builtin")
+        if not isinstance(name, str):
+            raise ScenarioError(f"'scenario.builtin' must be a string, got {name!r}")
+        scenario = builtin_scenario(name, {**table, **overrides})
+    else:
+        if overrides:
+            raise ScenarioError(f"a custom scenario has no parameters {sorted(overrides)} "
+                                "to override")
+        scenario = _custom_scenario(doc, base)
+    reg_table = run_keys.get("regularization", doc.get("regularization",
+                                                        {"kind": "constant", "value": 0.0}))
+    reg, label = regularization_from_table(reg_table, sensor_targets=scenario.sensor_targets)
+    design = doc.get("design", {})
+    _check_table("design", design, DESIGN_SCHEMA)
+    sim = doc.get("simulation", {})
+    _check_table("simulation", sim, SIMULATION_SCHEMA)
+    from .._checks import check_r_th
+
+    r_th = check_r_th(run_keys.get("r_th", design.get("r_th", 0.5)))
+    solver = run_keys.get("solver", design.get("solver", "native"))
+    if solver not in ("native", "clarabel"):
+        raise ScenarioError(f"'design.solver' must be 'native' or 'clarabel', got {solver!r}")
+    rollouts = run_keys.get("rollouts", sim.get("rollouts", 1000))
+    seed = run_keys.get("seed", sim.get("seed", 0))
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise ScenarioError(f"'simulation.rollouts' must be a positive integer, got {rollouts!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"'simulation.seed' must be a non-negative integer, got {seed!r}")
+    if "name" in doc:
+        scenario = replace(scenario, name=doc["name"])
+    return RunSpec(scenario, reg, label, r_th, solver, rollouts, seed, source)
+
+
+def read_toml(path: str | Path) -> dict:
+    """Parse a TOML file; a syntax error names the file and the line."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError(f"no such file: {path}") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{path} is a folder, not a TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
+
+
+def load_run_spec(path: str | Path, overrides: dict | None = None) -> RunSpec:
+    """Read a scenario file into a :class:`RunSpec`."""
+    path = Path(path)
+    return parse_run_spec(read_toml(path), path.parent, str(path), overrides)
+
+
+def run_scenario_file(path, out=None, force: bool = False, show_progress: bool = True) -> Path:
+    """``sparselqg run``: design, simulate and write summary.json and the figures."""
+    from tqdm.auto import tqdm
+
+    from ..experiment import run_cases, write_case_outputs
+    from ..io import results_folder
+
+    spec = load_run_spec(path)
+    out = Path(out) if out is not None else Path("sparselqg-results") / Path(path).stem
+    with results_folder(out, force) as staging:
+        cases = {"case": (spec.regularization_label, spec.regularization)}
+        with tqdm(total=1, desc=f"run {Path(path).name}", unit="case",
+                  disable=not show_progress) as bar:
+            strategy, results = run_cases(spec.scenario, cases, r_th=spec.r_th,
+                                          solver=spec.solver, n_rollouts=spec.rollouts,
+                                          seed=spec.seed, progress=bar)
+        parameters = {"source": spec.source, "regularization": spec.regularization_label,
+                      "r_th": spec.r_th, "solver": spec.solver, "rollouts": spec.rollouts,
+                      "seed": spec.seed}
+        write_case_outputs(staging, spec.scenario, strategy, results, parameters)
+    return out

@@ -1,0 +1,127 @@
+"""The paper's three-robot formation game (Section IV-A)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ..errors import ScenarioError, ScenarioWarning
+from .base import (
+    ROBOT_STATE,
+    Scenario,
+    build_robot_game,
+    formation_costs,
+    interagent_observations,
+    robot_block,
+)
+
+__all__ = ["formation_game", "paper_reference", "displacement_inconsistencies"]
+
+#: The displacements d^{ij} (p^i - p^j) as printed; robots 0, 1, 2 are R1, R2, R3.
+PAPER_DISPLACEMENTS = {(1, 0): (-2.0, -2.0), (2, 0): (2.0, -2.0),
+                       (1, 2): (4.0, 0.0), (2, 1): (-4.0, 0.0)}
+#: NOTES 4: d^{23} = [-4, 0] makes the three displacements agree.
+CONSISTENT_DISPLACEMENTS = {(1, 0): (-2.0, -2.0), (2, 0): (2.0, -2.0),
+                            (1, 2): (-4.0, 0.0), (2, 1): (4.0, 0.0)}
+
+
+def paper_reference(horizon: int, dt: float, radius_x: float = 30.0, radius_y: float = 30.0,
+                    frequency_y: float = 3.0) -> np.ndarray:
+    """R1's reference at code steps t = 0..T, i.e. k = t+1 (NOTES 7), shape (T+1, 2)."""
+    k = np.arange(1, horizon + 2)
+    return np.column_stack([radius_x * np.cos(k * dt), radius_y * np.sin(frequency_y * k * dt)])
+
+
+def displacement_inconsistencies(displacements) -> list[str]:
+    """Every pair or triple of displacements that cannot hold at once."""
+    problems = []
+    d = {key: np.asarray(v, dtype=float) for key, v in displacements.items()}
+    for (i, j), dij in d.items():
+        if (j, i) in d and i < j and not np.allclose(dij, -d[(j, i)]):
+            problems.append(f"d^{i + 1}{j + 1} != -d^{j + 1}{i + 1}")
+        for (a, k), djk in d.items():
+            if a == j and k != i and (i, k) in d and not np.allclose(dij + djk, d[(i, k)]):
+                problems.append(f"d^{i + 1}{j + 1} + d^{j + 1}{k + 1} != d^{i + 1}{k + 1}")
+    return problems
+
+
+def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.05,
+                   leader_control_weight: float = 1.0, follower_control_weight: float = 2.0,
+                   displacements=None, reference=None, x0_mean=None,
+                   position_noise_std: float = 0.25, velocity_noise_std: float = 1.2,
+                   process_velocity_std: float = 1.2, prior_position_std: float = 0.25,
+                   prior_velocity_std: float = 1.2) -> Scenario:
+    """The three-robot formation game of the paper, every number overridable.
+
+    Parameters
+    ----------
+    variant : {"paper", "consistent"}
+        ``"paper"`` uses the displacements as printed (inconsistent, NOTES 4; a
+        :class:`~sparselqg.errors.ScenarioWarning` says so); ``"consistent"`` uses
+        :math:`d^{23} = [-4, 0]`.
+    horizon, dt : int, float
+        T = 150 and Δt = 0.05 s.
+    leader_control_weight, follower_control_weight : float
+        Weights on ‖u^i‖²: 1 for R1; 2 for the followers, since the printed J^i puts
+        ‖u^i‖² inside the sum over the two other robots (NOTES 5).
+    displacements : dict {(i, j): (dx, dy)}, optional
+        d^{ij} with robots counted from 0; overrides the variant's.
+    reference : (T+1, 2) array_like, optional
+        R1's reference path at t = 0..T (default: NOTES 7).
+    x0_mean : (12,) array_like, optional
+        Default (NOTES 8): R1 at the reference at k = 0, i.e. (30, 0), R2 and R3 at
+        R1's position plus d^{21} and d^{31}, all velocities zero.
+    position_noise_std, velocity_noise_std : float
+        Observation noise, :math:`V^i = I_3\\otimes\\mathrm{blockdiag}(0.25^2I_2, 1.2^2I_2)`.
+    process_velocity_std : float
+        :math:`W^i = \\mathrm{blockdiag}(0_{2}, 1.2^2 I_2)`.
+    prior_position_std, prior_velocity_std : float
+        :math:`\\Sigma^-_{x,1} = I_3\\otimes\\mathrm{blockdiag}(0.25^2I_2, 1.2^2I_2)`.
+    """
+    if variant not in ("paper", "consistent"):
+        raise ScenarioError(f"variant must be 'paper' or 'consistent', got {variant!r}")
+    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
+        raise ScenarioError(f"horizon must be a positive integer, got {horizon!r}")
+    horizon = int(horizon)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ScenarioError(f"dt must be positive, got {dt!r}")
+    n_robots = 3
+    if displacements is None:
+        displacements = PAPER_DISPLACEMENTS if variant == "paper" else CONSISTENT_DISPLACEMENTS
+    displacements = {(int(i), int(j)): np.asarray(d, dtype=float)
+                     for (i, j), d in displacements.items()}
+    ref = (paper_reference(horizon, dt) if reference is None
+           else np.asarray(reference, dtype=float))
+    if ref.shape != (horizon + 1, 2):
+        raise ScenarioError(f"reference has shape {ref.shape}, expected {(horizon + 1, 2)}")
+    problems = tuple(displacement_inconsistencies(displacements))
+    if problems:
+        warnings.warn("formation displacements are inconsistent (NOTES 4): "
+                      + "; ".join(problems), ScenarioWarning, stacklevel=2)
+    weights = np.array([leader_control_weight] + [follower_control_weight] * 2, dtype=float)
+    Q, q, R, c = formation_costs(n_robots, horizon, 0, ref, displacements, weights)
+    game = build_robot_game(n_robots, horizon, dt, Q, q, R, c, process_velocity_std)
+    observations = interagent_observations(n_robots, horizon, [list(range(n_robots))] * 3,
+                                           position_noise_std, velocity_noise_std)
+    if x0_mean is None:
+        start = np.array([30.0, 0.0])
+        positions = [start, start + displacements.get((1, 0), 0.0),
+                     start + displacements.get((2, 0), 0.0)]
+        x0_mean = np.concatenate([np.concatenate([p, np.zeros(2)]) for p in positions])
+    x0_mean = np.asarray(x0_mean, dtype=float)
+    if x0_mean.shape != (ROBOT_STATE * n_robots,):
+        raise ScenarioError(f"x0_mean has shape {x0_mean.shape}, expected (12,)")
+    prior_cov = np.kron(np.eye(n_robots), robot_block(prior_position_std**2,
+                                                      prior_velocity_std**2))
+    params = dict(variant=variant, horizon=horizon, dt=dt,
+                  leader_control_weight=leader_control_weight,
+                  follower_control_weight=follower_control_weight,
+                  displacements={f"{i + 1}{j + 1}": d.tolist()
+                                 for (i, j), d in sorted(displacements.items())},
+                  position_noise_std=position_noise_std, velocity_noise_std=velocity_noise_std,
+                  process_velocity_std=process_velocity_std,
+                  prior_position_std=prior_position_std, prior_velocity_std=prior_velocity_std)
+    return Scenario(game, observations, prior_cov, x0_mean, name=f"formation-{variant}",
+                    params=params, reference=ref, sensor_targets=[[0, 1, 2]] * 3,
+                    warnings=problems)

@@ -1,0 +1,606 @@
+"""Batched Monte Carlo play of the LQG game with distributed estimation (Algorithm 1).
+
+Code time runs t = 0..T (the paper's t = 1..T+1). At every step t = 0..T-1
+(NOTES 16) each agent i
+
+1. measures :math:`y^i_t = C^i_t x_t + v^i_t`, :math:`v^i_t \\sim \\mathcal N(0, V^i_t)`,
+   independent across agents (eq. ind_obs, NOTES 3);
+2. updates its estimate with its gain (eq. post_x_update),
+   :math:`\\hat x^i_t = \\hat x^{i-}_t + K^i_t (y^i_t - C^i_t \\hat x^{i-}_t)`;
+3. estimates the joint control :math:`\\hat u^i_t = -\\Gamma_t \\hat x^i_t - \\alpha_t`
+   (eq. estimated_control) and applies its own block,
+   :math:`u_t = \\sum_j E^j \\hat u^j_t` (eq. actual_control);
+4. predicts :math:`\\hat x^{i-}_{t+1} = A_t \\hat x^i_t + B_t \\hat u^i_t` with its
+   *own* estimate of the joint control (eq. prior_x_update),
+
+while the state moves by :math:`x_{t+1} = A_t x_t + B_t u_t + w_t`, with the same
+:math:`w_t \\sim \\mathcal N(0, W_t)` for everyone (eq. lqgg_dyn, NOTES 1). At t = T
+the agents measure and update once more, with no control. Initially
+:math:`x_0 \\sim \\mathcal N(\\bar x, \\Sigma^-_{x})` and every agent's prior estimate is
+:math:`\\bar x` (NOTES 2). No agent reads another's observations or estimates.
+
+:func:`simulate` plays many rollouts at once; :func:`expected_cost` gives the
+exact expected cost of the same play from the propagated first two moments.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from ._checks import as_float_array, check_covariance, check_finite, check_shape
+from .errors import DimensionError, SparseLQGError
+from .game import LQGame
+from .nash import NashStrategy
+from .observation import Observations
+
+__all__ = ["Rollouts", "simulate", "expected_cost", "STREAM_BLOCK", "DEFAULT_CHUNK_SIZE"]
+
+#: Rollouts sharing one random stream. Rollouts ``[b*STREAM_BLOCK, (b+1)*STREAM_BLOCK)``
+#: draw from the b-th child of ``SeedSequence(seed)``, so the numbers do not depend
+#: on how the rollouts are cut into chunks.
+STREAM_BLOCK = 1024
+
+#: Rollouts simulated at once unless ``chunk_size`` says otherwise.
+DEFAULT_CHUNK_SIZE = 8 * STREAM_BLOCK
+
+#: The trajectories :func:`simulate` can keep.
+KEEPABLE = ("x", "x_hat", "u", "y")
+
+#: Eigenvalues of a PSD matrix below this fraction of the largest count as zero
+#: when taking its square root (a singular W draws fewer normals).
+RANK_RTOL = 1e-12
+
+
+class Rollouts(NamedTuple):
+    """Monte Carlo rollouts of the game (batch first).
+
+    Attributes
+    ----------
+    cost : (R, N) ndarray
+        Player i's realised cost in rollout r, in the game's convention (see
+        :class:`~sparselqg.game.LQGame`; with a scenario's constants this is the
+        paper's printed :math:`J^i`, NOTES 17).
+    x : (R, T+1, n) ndarray or None
+        The true joint state.
+    x_hat : (R, T+1, N, n) ndarray or None
+        Every agent's posterior estimate :math:`\\hat x^i_t` (after the measurement
+        update at t).
+    u : (R, T, m) ndarray or None
+        The applied joint control :math:`u_t` (eq. actual_control).
+    y : list of N (R, T+1, p_i) ndarrays, or None
+        Every agent's measurements.
+
+    A trajectory not named in ``keep`` is ``None``.
+    """
+
+    cost: np.ndarray
+    x: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
+    u: np.ndarray | None = None
+    y: list[np.ndarray] | None = None
+
+    @property
+    def n_rollouts(self) -> int:
+        return self.cost.shape[0]
+
+    @property
+    def mean_cost(self) -> np.ndarray:
+        """(N,) sample mean of each player's realised cost."""
+        return self.cost.mean(axis=0)
+
+    @property
+    def std_cost(self) -> np.ndarray:
+        """(N,) sample standard deviation (ddof=1; 0 for a single rollout)."""
+        if self.n_rollouts < 2:
+            return np.zeros(self.cost.shape[1])
+        return self.cost.std(axis=0, ddof=1)
+
+    @property
+    def sem_cost(self) -> np.ndarray:
+        """(N,) standard error of ``mean_cost``, ``std_cost / sqrt(R)``."""
+        return self.std_cost / np.sqrt(self.n_rollouts)
+
+
+# ----------------------------------------------------------------------------- inputs
+
+
+@dataclass(frozen=True)
+class _Play:
+    """Validated inputs, time-first, shared by :func:`simulate` and :func:`expected_cost`."""
+
+    A: np.ndarray            # (T, n, n)
+    B: np.ndarray            # (T, n, m)
+    W: np.ndarray            # (T, n, n)
+    Q: np.ndarray            # (N, T+1, n, n)
+    q: np.ndarray            # (N, T+1, n)
+    R: np.ndarray            # (N, T, m, m)
+    r: np.ndarray            # (N, T, m)
+    c: np.ndarray            # (N, T+1)
+    Gamma: np.ndarray        # (T, m, n)
+    alpha: np.ndarray        # (T, m)
+    C: list                  # N x (T+1, p_i, n)
+    V: list                  # N x (T+1, p_i, p_i)
+    K: list                  # N x (T+1, n, p_i)
+    x0_mean: np.ndarray      # (n,)
+    prior_cov: np.ndarray    # (n, n)
+    control_slices: list
+
+    @property
+    def T(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[2]
+
+    @property
+    def N(self) -> int:
+        return len(self.C)
+
+
+def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, design,
+              x0_mean, prior_cov) -> _Play:
+    T, n, m, N = game.horizon, game.n_states, game.n_controls, game.n_players
+    if observations.n_agents != N:
+        raise DimensionError(
+            f"observations has {observations.n_agents} agents, the game {N} players"
+        )
+    if observations.horizon != T:
+        raise DimensionError(
+            f"observations covers T={observations.horizon} steps, the game T={T}"
+        )
+    if observations.n_states != n:
+        raise DimensionError(
+            f"observations measures a state of dimension {observations.n_states}, "
+            f"the game's is n={n}"
+        )
+    Gamma = as_float_array("strategy.Gamma", strategy.Gamma)
+    alpha = as_float_array("strategy.alpha", strategy.alpha)
+    check_shape("strategy.Gamma", Gamma, (T, m, n))
+    check_shape("strategy.alpha", alpha, (T, m))
+    check_finite("strategy.Gamma", Gamma, time_axis=True)
+    check_finite("strategy.alpha", alpha, time_axis=True)
+    gains = getattr(design, "K", None)
+    if gains is None:
+        raise SparseLQGError(
+            "design must have an attribute K: a list of N gain arrays (T+1, n, p_i)"
+        )
+    if isinstance(gains, np.ndarray) or not isinstance(gains, Sequence) or len(gains) != N:
+        raise DimensionError(f"design.K must be a list of {N} arrays, one per agent")
+    K = []
+    for i in range(N):
+        Ki = as_float_array(f"design.K[{i}]", gains[i])
+        check_shape(f"design.K[{i}] (agent {i})", Ki, (T + 1, n, observations.C[i].shape[1]))
+        check_finite(f"design.K[{i}] (agent {i})", Ki, time_axis=True)
+        K.append(Ki)
+    x0_mean = as_float_array("x0_mean", x0_mean)
+    check_shape("x0_mean", x0_mean, (n,))
+    check_finite("x0_mean", x0_mean)
+    prior_cov = as_float_array("prior_cov", prior_cov)
+    check_shape("prior_cov", prior_cov, (n, n))
+    check_finite("prior_cov", prior_cov)
+    check_covariance("prior_cov", prior_cov[None], strict=False)
+    return _Play(game.A, game.B, game.W, game.Q, game.q, game.R, game.r, game.c,
+                 Gamma, alpha, list(observations.C), list(observations.V), K,
+                 x0_mean, prior_cov, list(game.control_slices))
+
+
+def _check_count(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise SparseLQGError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _check_keep(keep) -> tuple[str, ...]:
+    if isinstance(keep, str):
+        keep = (keep,)
+    keep = tuple(keep)
+    unknown = [k for k in keep if k not in KEEPABLE]
+    if unknown:
+        raise SparseLQGError(f"keep names unknown trajectories {unknown}; choose from {KEEPABLE}")
+    return keep
+
+
+def _root_entropy(seed) -> int | list[int]:
+    """Entropy for ``SeedSequence``: the int itself, or numbers drawn from a Generator."""
+    if isinstance(seed, np.random.Generator):
+        # Advances the caller's generator, as any draw from it would.
+        return [int(v) for v in seed.integers(0, 2**63, size=4)]
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise SparseLQGError(
+            f"seed must be a non-negative int or a numpy.random.Generator, got {seed!r}"
+        )
+    return int(seed)
+
+
+# ------------------------------------------------------------------------ linear algebra
+
+
+def _psd_root(mats: np.ndarray) -> np.ndarray:
+    """Square roots :math:`L_t L_t^\\top = S_t` of PSD matrices, ``(L, k, k) -> (L, k, r)``.
+
+    Eigen-based, so a singular S (a W acting on some states only) is fine; r is
+    the largest numerical rank over t, so no normals are drawn for directions
+    that carry no noise at any step.
+    """
+    eigval, eigvec = np.linalg.eigh(0.5 * (mats + np.swapaxes(mats, -1, -2)))
+    eigval, eigvec = eigval[:, ::-1], eigvec[:, :, ::-1]      # descending
+    scale = np.maximum(eigval[:, :1], 0.0)
+    rank = int(np.max(np.sum(eigval > RANK_RTOL * scale, axis=1), initial=0))
+    root = eigvec[:, :, :rank] * np.sqrt(np.clip(eigval[:, None, :rank], 0.0, None))
+    return root
+
+
+def _block_diag_over_time(blocks: list[np.ndarray]) -> np.ndarray:
+    """``(L, a_i, b_i)`` per block -> ``(L, sum a_i, sum b_i)`` block-diagonal."""
+    L = blocks[0].shape[0]
+    rows = sum(b.shape[1] for b in blocks)
+    cols = sum(b.shape[2] for b in blocks)
+    out = np.zeros((L, rows, cols))
+    r0 = c0 = 0
+    for b in blocks:
+        out[:, r0:r0 + b.shape[1], c0:c0 + b.shape[2]] = b
+        r0 += b.shape[1]
+        c0 += b.shape[2]
+    return out
+
+
+# ------------------------------------------------------------------------------ rollouts
+
+
+@dataclass(frozen=True)
+class _StepMaps:
+    """Per-step matrices, transposed for row-vector batches ``(R, k) @ (k, l)``.
+
+    Precomputed once for all chunks, so that a step of a chunk is a handful of
+    matrix products and no factorisation.
+    """
+
+    update_prior: np.ndarray     # (T+1, N, n, n)  (I - K^i C^i)^T
+    update_state: np.ndarray     # (T+1, N, n, n)  (K^i C^i)^T
+    update_noise: list           # N x (T+1, p_i, n)  (K^i L_V^i)^T, v^i = L_V^i xi
+    measure: list                # N x (T+1, n, p_i)  C^{iT}
+    measure_noise: list          # N x (T+1, p_i, p_i)  L_V^{iT}
+    neg_gain: np.ndarray         # (T, n, m)  -Gamma^T
+    dynamics: np.ndarray         # (T, n+m, n)  [A^T; B^T]
+    process_noise: np.ndarray    # (T, r_w, n)  L_W^T, w = L_W xi
+    predict: np.ndarray          # (T, n, n)  (A - B Gamma)^T
+    predict_offset: np.ndarray   # (T, n)  -B alpha
+    prior_root: np.ndarray       # (r_0, n)  L_0^T, x_0 = xbar + L_0 xi
+    stage_weight: np.ndarray     # (T, n+m, N(n+m))  blockdiag(Q^i_t, R^i_t), players side by side
+    stage_linear: np.ndarray     # (T, n+m, N)  [q^i_t; r^i_t]
+    terminal_weight: np.ndarray  # (n, N n)  Q^i_T side by side
+    terminal_linear: np.ndarray  # (n, N)
+    constant: np.ndarray         # (N,)  sum_t c^i_t
+    v_slices: list               # agent i's columns of the stacked measurement noise
+    n_v: int                     # p = sum_i p_i
+    n_w: int                     # r_w
+
+
+def _step_maps(play: _Play) -> _StepMaps:
+    T, n, m, N = play.T, play.n, play.m, play.N
+    eye = np.eye(n)
+    KC = np.stack([play.K[i] @ play.C[i] for i in range(N)], axis=1)        # (T+1, N, n, n)
+    V_root = [np.linalg.cholesky(V) for V in play.V]                       # V^i > 0
+    k = n + m
+    stage = np.zeros((T, k, N, k))
+    stage[:, :n, :, :n] = np.moveaxis(play.Q[:, :T], 0, 2)
+    stage[:, n:, :, n:] = np.moveaxis(play.R, 0, 2)
+    p_edges = np.cumsum([0] + [C.shape[1] for C in play.C])
+    W_root = _psd_root(play.W)
+    return _StepMaps(
+        update_prior=np.swapaxes(eye - KC, -1, -2).copy(),
+        update_state=np.swapaxes(KC, -1, -2).copy(),
+        update_noise=[np.swapaxes(play.K[i] @ V_root[i], -1, -2).copy() for i in range(N)],
+        measure=[np.swapaxes(C, -1, -2).copy() for C in play.C],
+        measure_noise=[np.swapaxes(L, -1, -2).copy() for L in V_root],
+        neg_gain=-np.swapaxes(play.Gamma, -1, -2),
+        dynamics=np.concatenate([np.swapaxes(play.A, -1, -2), np.swapaxes(play.B, -1, -2)],
+                                axis=1),
+        process_noise=np.swapaxes(W_root, -1, -2).copy(),
+        predict=np.swapaxes(play.A - play.B @ play.Gamma, -1, -2).copy(),
+        predict_offset=-np.einsum("tab,tb->ta", play.B, play.alpha),
+        prior_root=_psd_root(play.prior_cov[None])[0].T.copy(),
+        stage_weight=stage.reshape(T, k, N * k),
+        stage_linear=np.concatenate([np.moveaxis(play.q[:, :T], 0, 2),
+                                     np.moveaxis(play.r, 0, 2)], axis=1),
+        terminal_weight=np.moveaxis(play.Q[:, T], 0, 1).reshape(n, N * n),
+        terminal_linear=play.q[:, T].T.copy(),
+        constant=play.c.sum(axis=1),
+        v_slices=[slice(int(a), int(b)) for a, b in zip(p_edges[:-1], p_edges[1:], strict=True)],
+        n_v=int(p_edges[-1]),
+        n_w=W_root.shape[2],
+    )
+
+
+def _draw(streams: list, block_rows: list[int], out: np.ndarray) -> np.ndarray:
+    """Fill ``out`` (rows, k) with standard normals, each stream its own row block.
+
+    Row slices of a C-ordered array are contiguous, so every stream writes in place.
+    """
+    start = 0
+    for stream, rows in zip(streams, block_rows, strict=True):
+        stream.standard_normal(out=out[start:start + rows])
+        start += rows
+    return out
+
+
+def _quadratic_cost(z: np.ndarray, weight: np.ndarray, linear: np.ndarray) -> np.ndarray:
+    """Every player's :math:`\\tfrac12 z^\\top H^i z + h^{i\\top} z` for a batch ``z (R, k)``."""
+    rows, k = z.shape
+    weighted = (z @ weight).reshape(rows, -1, k)          # (R, N, k): H^i z, all players
+    return 0.5 * np.einsum("rik,rk->ri", weighted, z) + z @ linear
+
+
+def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: list[int],
+                    store: dict) -> np.ndarray:
+    """Play ``sum(block_rows)`` rollouts; fill the views in ``store``; return (rows, N) costs.
+
+    Agents are batched on the leading axis of ``(N, rows, n)`` estimate arrays, so
+    each per-agent product is one batched matrix product over agents.
+    """
+    T, n, m, N = play.T, play.n, play.m, play.N
+    rows = sum(block_rows)
+    state_control = np.empty((rows, n + m))     # [x_t, u_t]: one product moves the state
+    x, u = state_control[:, :n], state_control[:, n:]
+    x_next = np.empty((rows, n))
+    noise = np.empty((rows, maps.n_v + maps.n_w))
+    xi_v, xi_w = noise[:, :maps.n_v], noise[:, maps.n_v:]
+
+    x0_noise = _draw(streams, block_rows, np.empty((rows, maps.prior_root.shape[0])))
+    np.matmul(x0_noise, maps.prior_root, out=x)
+    x += play.x0_mean
+    x_prior = np.broadcast_to(play.x0_mean, (N, rows, n)).copy()    # NOTES 2
+    x_post = np.empty((N, rows, n))
+    cost = np.broadcast_to(maps.constant, (rows, N)).copy()
+
+    for t in range(T + 1):
+        # One draw per step for every agent's v and the common w; at t = T the w
+        # columns go unused, which keeps every step's draw the same size.
+        _draw(streams, block_rows, noise)
+        # eq. post_x_update, as x̂ = (I - KC) x̂⁻ + KC x + K v (y = C x + v).
+        np.matmul(x_prior, maps.update_prior[t], out=x_post)
+        x_post += np.matmul(x, maps.update_state[t])
+        for i, vs in enumerate(maps.v_slices):
+            x_post[i] += xi_v[:, vs] @ maps.update_noise[i][t]
+        if "y" in store:
+            for i, vs in enumerate(maps.v_slices):
+                store["y"][i][:, t] = (x @ maps.measure[i][t]
+                                       + xi_v[:, vs] @ maps.measure_noise[i][t])
+        if "x" in store:
+            store["x"][:, t] = x
+        if "x_hat" in store:
+            store["x_hat"][:, t] = x_post.transpose(1, 0, 2)
+        if t == T:
+            break
+        # eq. actual_control: player j applies its own block of its estimate û^j.
+        for j, cj in enumerate(play.control_slices):
+            np.matmul(x_post[j], maps.neg_gain[t][:, cj], out=u[:, cj])
+        u -= play.alpha[t]
+        if "u" in store:
+            store["u"][:, t] = u
+        cost += _quadratic_cost(state_control, maps.stage_weight[t], maps.stage_linear[t])
+        # eq. lqgg_dyn: x_{t+1} = A x + B u + w, the same w for every agent (NOTES 1).
+        np.matmul(state_control, maps.dynamics[t], out=x_next)
+        x_next += xi_w @ maps.process_noise[t]
+        # eq. prior_x_update: A x̂ + B û with û = -Γ x̂ - α, the same map for every agent.
+        np.matmul(x_post.reshape(N * rows, n), maps.predict[t], out=x_prior.reshape(N * rows, n))
+        x_prior += maps.predict_offset[t]
+        x[...] = x_next
+    cost += _quadratic_cost(x, maps.terminal_weight, maps.terminal_linear)
+    return cost
+
+
+def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, design,
+             x0_mean, prior_cov, n_rollouts: int, seed, *, chunk_size: int | None = None,
+             keep: Sequence[str] = KEEPABLE) -> Rollouts:
+    """Play the game ``n_rollouts`` times with distributed estimation (Algorithm 1).
+
+    Every rollout follows the recursion of the module docstring: for t = 0..T-1
+
+    .. math::
+
+        \\hat x^i_t &= \\hat x^{i-}_t + K^i_t (y^i_t - C^i_t \\hat x^{i-}_t),
+        \\qquad y^i_t = C^i_t x_t + v^i_t,\\\\
+        u_t &= \\textstyle\\sum_j E^j(-\\Gamma_t \\hat x^j_t - \\alpha_t),\\qquad
+        x_{t+1} = A_t x_t + B_t u_t + w_t,\\\\
+        \\hat x^{i-}_{t+1} &= A_t \\hat x^i_t + B_t(-\\Gamma_t \\hat x^i_t - \\alpha_t),
+
+    (eqs. ind_obs, post_x_update, estimated_control, actual_control, lqgg_dyn,
+    prior_x_update), with a last measurement update at t = T.
+
+    Parameters
+    ----------
+    game : LQGame
+    strategy : NashStrategy
+        ``Gamma (T, m, n)``, ``alpha (T, m)``.
+    observations : Observations
+        ``C[i] (T+1, p_i, n)``, ``V[i] (T+1, p_i, p_i)``.
+    design : object with attribute ``K``
+        ``K[i] (T+1, n, p_i)``, agent i's gains (e.g. an ``EstimatorDesign``).
+    x0_mean : (n,) array_like
+        :math:`\\bar x`, the mean of :math:`x_0` and every agent's prior estimate.
+    prior_cov : (n, n) array_like
+        :math:`\\Sigma^-_{x}`, positive semidefinite.
+    n_rollouts : int
+    seed : int or numpy.random.Generator
+        Rollouts ``[b*STREAM_BLOCK, (b+1)*STREAM_BLOCK)`` draw from the b-th child
+        of ``numpy.random.SeedSequence(seed)`` (for a Generator, from entropy
+        drawn from it). The numbers therefore depend on the seed and on
+        ``n_rollouts`` only, not on ``chunk_size``.
+    chunk_size : int, optional
+        Rollouts played at once (default ``DEFAULT_CHUNK_SIZE``), rounded up to a
+        multiple of ``STREAM_BLOCK``. It bounds the working memory.
+    keep : sequence of {"x", "x_hat", "u", "y"}
+        The trajectories to return. With ``keep=()`` only the costs are stored,
+        so memory stays bounded for any ``n_rollouts``.
+
+    Returns
+    -------
+    Rollouts
+
+    Notes
+    -----
+    Per step a rollout draws :math:`p + r_W` standard normals (:math:`p = \\sum_i
+    p_i`, :math:`r_W` the largest rank of :math:`W_t`), mapped through Cholesky
+    factors of :math:`V^i_t` and an eigen-based square root of :math:`W_t`; the
+    factors are computed once. A rank-deficient ``prior_cov`` or ``W`` is fine.
+    """
+    play = _validate(game, strategy, observations, design, x0_mean, prior_cov)
+    n_rollouts = _check_count("n_rollouts", n_rollouts)
+    if chunk_size is None:
+        chunk_size = DEFAULT_CHUNK_SIZE
+    chunk_size = _check_count("chunk_size", chunk_size)
+    chunk_size = -(-chunk_size // STREAM_BLOCK) * STREAM_BLOCK
+    keep = _check_keep(keep)
+    root = _root_entropy(seed)
+    maps = _step_maps(play)
+    T, n, m, N = play.T, play.n, play.m, play.N
+
+    out = {}
+    if "x" in keep:
+        out["x"] = np.empty((n_rollouts, T + 1, n))
+    if "x_hat" in keep:
+        out["x_hat"] = np.empty((n_rollouts, T + 1, N, n))
+    if "u" in keep:
+        out["u"] = np.empty((n_rollouts, T, m))
+    if "y" in keep:
+        out["y"] = [np.empty((n_rollouts, T + 1, C.shape[1])) for C in play.C]
+    cost = np.empty((n_rollouts, N))
+
+    for start in range(0, n_rollouts, chunk_size):
+        stop = min(start + chunk_size, n_rollouts)
+        blocks = range(start // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
+        streams = [np.random.Generator(np.random.PCG64(
+            np.random.SeedSequence(root, spawn_key=(b,)))) for b in blocks]
+        block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
+        store = {key: ([a[start:stop] for a in arr] if key == "y" else arr[start:stop])
+                 for key, arr in out.items()}
+        cost[start:stop] = _simulate_chunk(play, maps, streams, block_rows, store)
+    return Rollouts(cost=cost, **out)
+
+
+# ------------------------------------------------------------------------- exact moments
+
+
+def _joint_moments(play: _Play):
+    """Yield, for t = 0..T, the mean of :math:`x_t` and the covariance of
+    :math:`z_t = (x_t, e^1_t, \\dots, e^N_t)` after the measurement update at t.
+
+    The errors :math:`e^i = x - \\hat x^i` have mean zero. With
+    :math:`F_t = A_t - B_t\\Gamma_t` and :math:`G^j_t = B_t E^j \\Gamma_t`,
+
+    .. math::
+
+        x_{t+1} &= F_t x_t + \\textstyle\\sum_j G^j_t e^j_t - B_t\\alpha_t + w_t
+        \\quad\\text{(eq. x_update)},\\\\
+        e^{i-}_{t+1} &= F_t e^i_t + \\textstyle\\sum_j G^j_t e^j_t + w_t
+        \\quad\\text{(eq. ind_err_prior_update)},\\\\
+        e^i_{t+1} &= (I - K^i_{t+1} C^i_{t+1}) e^{i-}_{t+1} - K^i_{t+1} v^i_{t+1}
+        \\quad\\text{(eq. ind_err_post_update)},
+
+    the same :math:`w_t` entering every row (NOTES 1), and initially
+    :math:`x_0 - \\bar x = e^{i-}_0` for every i, so the prior covariance of
+    :math:`z_0` is :math:`(1 1^\\top) \\otimes \\Sigma^-_x` (NOTES 2).
+    """
+    T, n, N = play.T, play.n, play.N
+    blocks = N + 1
+    ones = np.ones((blocks, blocks))
+    mean = play.x0_mean.copy()
+    cov = np.kron(ones, play.prior_cov)
+    update = np.zeros((T + 1, blocks * n, blocks * n))
+    update[:, :n, :n] = np.eye(n)
+    noise_cov = np.zeros((T + 1, blocks * n, blocks * n))
+    for i in range(N):
+        zi = slice((i + 1) * n, (i + 2) * n)
+        update[:, zi, zi] = np.eye(n) - play.K[i] @ play.C[i]
+        noise_cov[:, zi, zi] = play.K[i] @ play.V[i] @ np.swapaxes(play.K[i], -1, -2)
+    for t in range(T + 1):
+        cov = update[t] @ cov @ update[t].T + noise_cov[t]    # Joseph form, blockwise
+        cov = 0.5 * (cov + cov.T)
+        yield mean, cov
+        if t == T:
+            return
+        F = play.A[t] - play.B[t] @ play.Gamma[t]
+        transition = np.zeros((blocks * n, blocks * n))
+        for j, cj in enumerate(play.control_slices):
+            coupling = play.B[t][:, cj] @ play.Gamma[t][cj]            # B E^j Γ
+            transition[:, (j + 1) * n:(j + 2) * n] = np.tile(coupling, (blocks, 1))
+        for b in range(blocks):
+            transition[b * n:(b + 1) * n, b * n:(b + 1) * n] += F
+        cov = transition @ cov @ transition.T + np.kron(ones, play.W[t])
+        mean = F @ mean - play.B[t] @ play.alpha[t]
+
+
+def _control_map(play: _Play, t: int) -> np.ndarray:
+    """:math:`L` with :math:`u_t = L z_t - \\alpha_t`, i.e.
+    :math:`[-\\Gamma_t, E^1\\Gamma_t, \\dots, E^N\\Gamma_t]` (eq. actual_control)."""
+    n, m, N = play.n, play.m, play.N
+    L = np.zeros((m, (N + 1) * n))
+    L[:, :n] = -play.Gamma[t]
+    for j, cj in enumerate(play.control_slices):
+        L[cj, (j + 1) * n:(j + 2) * n] = play.Gamma[t][cj]
+    return L
+
+
+def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observations, design,
+                  x0_mean, prior_cov, *, per_step: bool = False) -> np.ndarray:
+    """Each player's exact expected cost of the play that :func:`simulate` samples.
+
+    From the mean :math:`\\mu_t` of :math:`x_t` and the covariance of
+    :math:`z_t = (x_t, e^1_t, \\dots, e^N_t)` (see the propagation below), with
+    :math:`u_t = -\\Gamma_t x_t - \\alpha_t + \\sum_j E^j\\Gamma_t e^j_t`
+    (eq. actual_control), so :math:`\\mathbb E u_t = -\\Gamma_t\\mu_t - \\alpha_t`,
+
+    .. math::
+
+        \\mathbb E[x^\\top Q x] = \\operatorname{tr}(Q\\,\\Sigma_{xx}) + \\mu^\\top Q \\mu,
+        \\qquad
+        \\mathbb E[u^\\top R u] = \\operatorname{tr}(R\\, L \\Sigma_z L^\\top)
+        + \\bar u^\\top R \\bar u,
+
+    summed over t in the game's cost convention. No sampling: exact up to round-off.
+
+    Parameters
+    ----------
+    game, strategy, observations, design, x0_mean, prior_cov
+        As for :func:`simulate`.
+    per_step : bool
+        Return the ``(N, T+1)`` expected cost of every step (stage costs with
+        their constants, the terminal cost last) instead of the ``(N,)`` total.
+
+    Returns
+    -------
+    (N,) or (N, T+1) ndarray
+
+    Notes
+    -----
+    The covariance has :math:`(N+1)n` rows, so the cost is
+    :math:`O(T (N+1)^3 n^3)`: instant for a few players, slow for a large swarm.
+    """
+    play = _validate(game, strategy, observations, design, x0_mean, prior_cov)
+    T, n, N = play.T, play.n, play.N
+    costs = np.empty((N, T + 1))
+    for t, (mean, cov) in enumerate(_joint_moments(play)):
+        cov_x = cov[:n, :n]
+        costs[:, t] = (0.5 * (np.einsum("iab,ba->i", play.Q[:, t], cov_x)
+                              + np.einsum("a,iab,b->i", mean, play.Q[:, t], mean))
+                       + play.q[:, t] @ mean + play.c[:, t])
+        if t == T:
+            break
+        L = _control_map(play, t)
+        cov_u = L @ cov @ L.T
+        mean_u = -play.Gamma[t] @ mean - play.alpha[t]
+        costs[:, t] += (0.5 * (np.einsum("iab,ba->i", play.R[:, t], cov_u)
+                               + np.einsum("a,iab,b->i", mean_u, play.R[:, t], mean_u))
+                        + play.r[:, t] @ mean_u)
+    return costs if per_step else costs.sum(axis=1)

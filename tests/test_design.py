@@ -1,0 +1,216 @@
+"""The offline design against an independent, literal implementation of the paper.
+
+The reference below builds the paper's stacked matrices (Section III-A) as
+printed, with the stacked noise of NOTES 1-3, solves every group lasso with its
+own cvxpy/Clarabel model written here, and applies eq. reset_rule by hand.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import cvxpy as cp
+import numpy as np
+import pytest
+from scipy.linalg import block_diag
+
+import sparselqg as sl
+from sparselqg.errors import DimensionError, ScenarioWarning, SparseLQGError
+
+
+@pytest.fixture(scope="module")
+def short_formation():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        sc = sl.scenarios.formation_game(horizon=20)
+    return sc, sl.solve_feedback_nash(sc.game)
+
+
+def reference_design(game, Gamma, C, V, groups, prior, lam_of, r_th):
+    """Algorithm 1's estimation part, written from the paper's equations."""
+    T, n, N = game.horizon, game.n_states, game.n_players
+    m = game.n_controls
+    E = []
+    for cu in game.control_slices:
+        Ej = np.zeros((m, m))
+        Ej[cu, cu] = np.eye(cu.stop - cu.start)
+        E.append(Ej)
+    Sigma = np.kron(np.ones((N, N)), prior)                      # NOTES 2
+    used_all, traces = [], []
+    for t in range(T + 1):
+        if t > 0:
+            A, B, W, G = game.A[t - 1], game.B[t - 1], game.W[t - 1], Gamma[t - 1]
+            calA = np.kron(np.eye(N), A - B @ G)
+            calB = np.vstack([np.hstack([B @ E[j] @ G for j in range(N)])] * N)
+            Sigma = (calA + calB) @ Sigma @ (calA + calB).T + np.kron(np.ones((N, N)), W)
+        Ks, used_t = [], []
+        for i in range(N):
+            S = Sigma[i * n:(i + 1) * n, i * n:(i + 1) * n]
+            Ci, Vi = C[i][t], V[i][t]
+            M = Ci @ S @ Ci.T + Vi
+            K_star = S @ Ci.T @ np.linalg.inv(M)
+            lam = lam_of(t, i)
+            K = cp.Variable(K_star.shape)
+            edges = np.cumsum([0, *groups[i]])
+            penalty = sum(lam[g] * cp.norm(K[:, edges[g]:edges[g + 1]], "fro")
+                          for g in range(len(groups[i])))
+            scale = np.linalg.norm(S @ Ci.T) ** 2
+            prob = cp.Problem(cp.Minimize((cp.sum_squares(K @ M - S @ Ci.T) + penalty) / scale))
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11,
+                       tol_feas=1e-11, max_iter=400)
+            Kl = K.value
+            Kr = np.zeros_like(K_star)
+            u = []
+            for g in range(len(groups[i])):
+                cols = slice(edges[g], edges[g + 1])
+                keep = np.linalg.norm(Kl[:, cols]) >= r_th * np.linalg.norm(K_star[:, cols])
+                u.append(keep)
+                if keep:
+                    Kr[:, cols] = K_star[:, cols]
+            Ks.append(Kr)
+            used_t.append(u)
+        calK = block_diag(*[Ks[i] @ C[i][t] for i in range(N)])
+        KK = block_diag(*Ks)
+        L = np.eye(n * N) - calK
+        Sigma = L @ Sigma @ L.T + KK @ block_diag(*[V[i][t] for i in range(N)]) @ KK.T
+        used_all.append(used_t)
+        traces.append([np.trace(Sigma[i * n:(i + 1) * n, i * n:(i + 1) * n]) for i in range(N)])
+    return np.array(used_all, dtype=bool), np.array(traces)
+
+
+def adaptive_reference(strategy, L1, L2, N, dims):
+    """Eq. adaptive_lambda with NOTES 10, 14, 15, independently of the package."""
+    edges = np.cumsum([0, *dims])
+    cedges = np.cumsum([0] + [2] * N)
+
+    def lam(t, i):
+        G = strategy.Gamma[min(max(t - 1, 0), strategy.Gamma.shape[0] - 1)]
+        out = []
+        for j in range(N):
+            block = G[cedges[i]:cedges[i + 1], edges[j]:edges[j + 1]]
+            norm = np.linalg.norm(block)
+            out.append(L2 if norm <= 1e-9 * np.linalg.norm(G) else L1 / norm)
+        return np.array(out)
+    return lam
+
+
+@pytest.mark.parametrize("case", ["lambda_0", "lambda_50", "lambda_1000", "adaptive"])
+def test_formation_design_matches_literal_paper(short_formation, case):
+    sc, strategy = short_formation
+    obs = sc.observations
+    if case == "adaptive":
+        reg = sl.ControlAdaptiveRegularization(1000.0, 250.0)
+        lam_of = adaptive_reference(strategy, 1000.0, 250.0, 3, [4, 4, 4])
+    else:
+        value = float(case.split("_")[1])
+        reg = sl.ConstantRegularization(value)
+        lam_of = lambda t, i: np.full(3, value)  # noqa: E731
+    design = sl.design_estimator(sc.game, strategy, obs, sc.prior_cov, reg, r_th=0.5)
+    used_ref, traces_ref = reference_design(sc.game, strategy.Gamma, obs.C, obs.V, obs.groups,
+                                            sc.prior_cov, lam_of, 0.5)
+    for i in range(3):
+        np.testing.assert_array_equal(design.used[i], used_ref[:, i])
+        np.testing.assert_allclose(design.trace_post[i], traces_ref[:, i], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(design.lam[i], np.array([lam_of(t, i) for t in range(21)]),
+                                   rtol=1e-12)
+
+
+def random_problem(seed, N=3, T=8, general_C=True):
+    rng = np.random.default_rng(seed)
+    dims = rng.integers(1, 3, size=N).tolist()
+    cdims = [1] * N
+    n, m = sum(dims), N
+    A = np.eye(n) + 0.2 * rng.normal(size=(n, n))
+    B = rng.normal(size=(n, m))
+    Q = []
+    for _ in range(N):
+        X = rng.normal(size=(n, n))
+        Q.append(X @ X.T / n)
+    R = [np.eye(m) for _ in range(N)]
+    Wh = rng.normal(size=(n, n))
+    game = sl.LQGame(A, B, Q, np.zeros((N, n)), R, np.zeros((N, m)), W=0.1 * Wh @ Wh.T,
+                     state_dims=dims, control_dims=cdims, horizon=T)
+    C, V, groups = [], [], []
+    for _ in range(N):
+        p = int(rng.integers(2, 5))
+        C.append(rng.normal(size=(p, n)) if general_C else np.eye(n)[:p])
+        Vh = rng.normal(size=(p, p))
+        V.append(Vh @ Vh.T + 0.5 * np.eye(p))
+        cut = int(rng.integers(1, p))
+        groups.append([cut, p - cut])
+    obs = sl.Observations(C, V, groups, horizon=T)
+    prior = np.eye(n)
+    return game, sl.solve_feedback_nash(game), obs, prior
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_structured_equals_dense(seed):
+    game, strategy, obs, prior = random_problem(seed)
+    reg = sl.ConstantRegularization(0.7)
+    dense = sl.design_estimator(game, strategy, obs, prior, reg, propagation="dense",
+                                store_stacked=True)
+    structured = sl.design_estimator(game, strategy, obs, prior, reg, propagation="structured",
+                                     store_stacked=True)
+    scale = np.abs(dense.Sigma_stacked_post).max()
+    assert np.abs(dense.Sigma_stacked_post - structured.Sigma_stacked_post).max() <= 1e-12 * scale
+    assert np.abs(dense.Sigma_stacked_prior - structured.Sigma_stacked_prior).max() <= \
+        1e-12 * scale
+    for i in range(game.n_players):
+        np.testing.assert_array_equal(dense.used[i], structured.used[i])
+
+
+def test_lambda_zero_is_the_optimal_gain_everywhere(short_formation):
+    sc, strategy = short_formation
+    d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                            sl.ConstantRegularization(0.0), store=("K", "K_star", "Sigma_prior"))
+    for i in range(3):
+        assert d.used[i].all()
+        np.testing.assert_array_equal(d.K[i], d.K_star[i])
+        S = d.Sigma_prior[i][5]
+        np.testing.assert_allclose(d.K[i][5], S @ np.linalg.inv(S + sc.observations.V[i][5]),
+                                   rtol=1e-10, atol=1e-12)
+
+
+def test_sensor_usage_falls_as_lambda_grows(short_formation):
+    sc, strategy = short_formation
+    usage = []
+    for lam in (0.0, 50.0, 1000.0, 1e7):
+        d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                                sl.ConstantRegularization(lam))
+        usage.append(np.mean([u.mean() for u in d.sensor_usage()]))
+    assert usage[0] == 1.0
+    assert all(a >= b for a, b in zip(usage, usage[1:], strict=False))
+    assert usage[-1] == 0.0
+
+
+def test_guaranteed_steps_reset_every_sensor(short_formation):
+    sc, strategy = short_formation
+    d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                            sl.ConstantRegularization(0.01))
+    assert d.guaranteed.any()
+    for i in range(3):
+        assert d.used[i][d.guaranteed[i]].all()
+
+
+def test_design_validation(short_formation):
+    sc, strategy = short_formation
+    reg = sl.ConstantRegularization(1.0)
+    with pytest.raises(SparseLQGError, match="r_th"):
+        sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg, r_th=0.0)
+    with pytest.raises(SparseLQGError, match="solver"):
+        sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg, solver="x")
+    with pytest.raises(SparseLQGError, match="propagation"):
+        sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg,
+                            propagation="x")
+    with pytest.raises(SparseLQGError, match=r"lam\[0\] at t=0 has 2 values"):
+        sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                            lambda t, i, s: [1.0, 2.0])
+    with pytest.raises(SparseLQGError, match=r"lam\[1\] at t=3"):
+        sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                            lambda t, i, s: -1.0 if (t, i) == (3, 1) else 1.0)
+    with pytest.raises(DimensionError, match="prior_cov"):
+        sl.design_estimator(sc.game, strategy, sc.observations, np.eye(3), reg)
+    two = sl.Observations(sc.observations.C[:2], sc.observations.V[:2],
+                          sc.observations.groups[:2])
+    with pytest.raises(DimensionError, match="3 players .* 2 agents"):
+        sl.design_estimator(sc.game, strategy, two, sc.prior_cov, reg)

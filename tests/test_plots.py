@@ -1,0 +1,184 @@
+"""Figures: every plot writes a readable PNG and a PDF, atomically; the Pareto front.
+
+The designs here are stand-ins with only the attributes the plots read
+(``used``, ``norm_post``), filled with seeded random data, N = 3, small T.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import matplotlib.figure
+import matplotlib.image
+import numpy as np
+import pytest
+
+from sparselqg import plots
+from sparselqg.errors import DimensionError
+
+T, N, DT = 12, 3, 0.05
+SENSORS = [["R1", "R2", "R3"]] * N
+AGENTS = ["R1", "R2", "R3"]
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def fake_design(rng, p_used, horizon=T):
+    """Sensor masks and covariance norms shaped like an EstimatorDesign's."""
+    return SimpleNamespace(
+        used=[rng.random((horizon + 1, 3)) < p_used for _ in range(N)],
+        norm_post=rng.random((N, horizon + 1)) + 0.5,
+    )
+
+
+def check_outputs(paths, folder, stem_name):
+    """Exactly ``<stem>.png`` and ``<stem>.pdf`` exist, valid, and nothing else."""
+    assert [p.name for p in paths] == [f"{stem_name}.png", f"{stem_name}.pdf"]
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in paths)
+    png, pdf = paths
+    assert png.read_bytes()[:8] == PNG_SIGNATURE
+    image = matplotlib.image.imread(png)
+    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    assert pdf.read_bytes()[:4] == b"%PDF"
+
+
+def test_plot_sensor_usage_writes_png_and_pdf(tmp_path):
+    rng = np.random.default_rng(0)
+    cases = {"λ = 50": fake_design(rng, 0.7), "adaptive": fake_design(rng, 0.3)}
+    paths = plots.plot_sensor_usage(cases, SENSORS, AGENTS, DT, tmp_path / "fig2")
+    check_outputs(paths, tmp_path, "fig2")
+
+
+def test_plot_sensor_usage_all_agents_and_dotted_stem(tmp_path):
+    rng = np.random.default_rng(1)
+    cases = {"λ = 0.5": fake_design(rng, 0.5)}
+    paths = plots.plot_sensor_usage(cases, SENSORS, AGENTS, DT, tmp_path / "lam_0.5", agents=None)
+    check_outputs(paths, tmp_path, "lam_0.5")
+
+
+def test_plot_sensor_usage_refuses_different_horizons(tmp_path):
+    rng = np.random.default_rng(2)
+    cases = {"a": fake_design(rng, 0.5), "b": fake_design(rng, 0.5, horizon=T + 1)}
+    with pytest.raises(DimensionError, match="same horizon"):
+        plots.plot_sensor_usage(cases, SENSORS, AGENTS, DT, tmp_path / "fig2")
+
+
+def test_plot_adaptive_lambda_writes_png_and_pdf(tmp_path):
+    rng = np.random.default_rng(3)
+    L1, L2 = 1000.0, 250.0
+    gain_norms = [rng.random((T + 1, 3)) + 0.1 for _ in range(N)]
+    gain_norms[0][:, 1:] = 0.0  # the leader's gains on the followers vanish (NOTES 15)
+    lam = [np.where(g > 0, L1 / np.maximum(g, 1e-300), L2) for g in gain_norms]
+    paths = plots.plot_adaptive_lambda(
+        lam, gain_norms, SENSORS, AGENTS, DT, L1, L2, tmp_path / "fig3"
+    )
+    check_outputs(paths, tmp_path, "fig3")
+
+
+def test_plot_trajectories_writes_png_and_pdf(tmp_path):
+    rng = np.random.default_rng(4)
+    k = np.arange(T + 1)
+    reference = np.stack([30 * np.cos(k * DT), 30 * np.sin(3 * k * DT)], axis=1)
+    cases = {}
+    for name in ("λ = 0", "λ = 50", "λ = 1000", "adaptive"):
+        x = rng.normal(size=(25, T + 1, 4 * N)).cumsum(axis=1)
+        cases[name] = {"x": x}
+    cases["adaptive"]["x_mean"] = cases["adaptive"]["x"].mean(axis=0)
+    paths = plots.plot_trajectories(cases, reference, tmp_path / "fig4")
+    check_outputs(paths, tmp_path, "fig4")
+
+
+def test_plot_trajectories_refuses_bad_state_size(tmp_path):
+    reference = np.zeros((T + 1, 2))
+    cases = {"a": {"x": np.zeros((2, T + 1, 6))}}
+    with pytest.raises(DimensionError, match="4 \\* n_robots"):
+        plots.plot_trajectories(cases, reference, tmp_path / "fig4")
+
+
+def test_plot_tradeoff_writes_png_and_pdf_reproducibly(tmp_path):
+    rng = np.random.default_rng(5)
+    usage = rng.random(8)
+    cost = 100 + 50 / (usage + 0.1) + rng.normal(0, 10, 8)
+    labels = [f"design {k}" for k in range(8)]
+    groups = ["constant"] * 4 + ["adaptive"] * 4
+    first = plots.plot_tradeoff(usage, cost, labels, tmp_path / "a" / "tradeoff", groups=groups)
+    check_outputs(first, tmp_path / "a", "tradeoff")
+    second = plots.plot_tradeoff(usage, cost, labels, tmp_path / "b" / "tradeoff", groups=groups)
+    assert first[1].read_bytes() == second[1].read_bytes()  # no timestamp in the PDF
+
+
+def test_plot_tradeoff_without_labels_or_front(tmp_path):
+    paths = plots.plot_tradeoff([0.2, 0.8], [3.0, 1.0], None, tmp_path / "t", pareto=False)
+    check_outputs(paths, tmp_path, "t")
+
+
+def test_plot_tradeoff_refuses_mismatched_lengths(tmp_path):
+    with pytest.raises(DimensionError, match="groups must have 2 entries"):
+        plots.plot_tradeoff([0.2, 0.8], [3.0, 1.0], None, tmp_path / "t", groups=["a"])
+
+
+def test_failed_save_leaves_no_temporary_file(tmp_path, monkeypatch):
+    def broken_savefig(self, handle, **kwargs):
+        handle.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", broken_savefig)
+    with pytest.raises(OSError, match="disk full"):
+        plots.plot_tradeoff([0.2, 0.8], [3.0, 1.0], None, tmp_path / "t")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("usage", "cost", "expected"),
+    [
+        # (0.3, 4) is dominated by (0.2, 3); given out of order on purpose
+        ([0.5, 0.1, 0.3, 0.2], [1.0, 5.0, 4.0, 3.0], [1, 3, 0]),
+        # equal usage: the higher cost is dominated; equal cost: the higher usage
+        ([0.2, 0.2, 0.3, 0.5], [4.0, 3.0, 1.0, 1.0], [1, 2]),
+        # duplicates do not dominate each other: both copies stay, in index order
+        ([0.4, 0.2, 0.2, 0.1], [2.0, 3.0, 3.0, 3.0], [3, 0]),
+        ([0.4, 0.2, 0.2, 0.6], [2.0, 3.0, 3.0, 1.0], [1, 2, 0, 3]),
+        # equal cost at higher usage is dominated, as is anything worse in both
+        ([0.1, 0.2, 0.3], [1.0, 2.0, 1.0], [0]),
+        # NaN or infinite points are never on the front
+        ([0.1, np.nan, 0.3, np.inf], [5.0, 0.0, 1.0, 0.0], [0, 2]),
+        ([], [], []),
+    ],
+)
+def test_pareto_front_hand_made(usage, cost, expected):
+    front = plots.pareto_front(usage, cost)
+    assert front.dtype.kind == "i"
+    assert front.tolist() == expected
+
+
+def test_pareto_front_matches_the_definition_on_a_grid_with_ties():
+    rng = np.random.default_rng(6)
+    usage = rng.integers(0, 6, 60) / 5  # few values: many ties and duplicates
+    cost = rng.integers(0, 6, 60).astype(float)
+    dominated = [
+        any(
+            usage[a] <= usage[b]
+            and cost[a] <= cost[b]
+            and (usage[a], cost[a]) != (usage[b], cost[b])
+            for a in range(60)
+        )
+        for b in range(60)
+    ]
+    expected = sorted(
+        (k for k in range(60) if not dominated[k]), key=lambda k: (usage[k], cost[k], k)
+    )
+    assert plots.pareto_front(usage, cost).tolist() == expected
+
+
+def test_pareto_front_refuses_mismatched_shapes():
+    with pytest.raises(DimensionError, match="same length"):
+        plots.pareto_front([0.1, 0.2], [1.0])
+
+
+def test_importing_the_package_does_not_import_matplotlib():
+    code = "import sys, sparselqg; print('matplotlib' in sys.modules)"
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    assert result.stdout.strip() == "False"
