@@ -272,6 +272,9 @@ def test_chunking_and_keep_do_not_change_the_numbers(prob, design):
     np.testing.assert_allclose(chunked.cost, whole.cost, rtol=1e-13)
     np.testing.assert_allclose(lean.cost, whole.cost, rtol=1e-13)
     assert lean.x is None and lean.x_hat is None and lean.u is None and lean.y is None
+    # A full stream block does not depend on how many rollouts follow it.
+    first = simulate(*play_args(prob, design), n_rollouts=STREAM_BLOCK, seed=8, keep=("x",))
+    np.testing.assert_array_equal(first.x, whole.x[:STREAM_BLOCK])
     assert isinstance(whole, Rollouts)
     assert whole.x.shape == (n_rollouts, prob.T + 1, prob.n)
     assert whole.x_hat.shape == (n_rollouts, prob.T + 1, prob.N, prob.n)

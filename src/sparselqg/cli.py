@@ -86,6 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "without .toml, under sparselqg-results/)")
     run.add_argument("--force", action="store_true", help="replace a folder that holds results")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    from .sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
     return parser
 
 
@@ -106,7 +110,13 @@ def _run(args) -> None:
     print(f"results written to {out}/")
 
 
-COMMANDS = {"reproduce": _reproduce, "run": _run}
+def _sweep(args) -> None:
+    from .sweep import sweep_command
+
+    sweep_command(args)
+
+
+COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep}
 
 
 def main(argv=None) -> int:

@@ -244,8 +244,7 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         lam = evaluate(regularization, t, i, strategy, len(groups))
         M, _, SCt, K_star = prior_solve(Sigma_prior_i, C_i, V_i)
         if solver == "native":
-            result = solve_group_lasso(M @ M, SCt @ M, groups, lam,
-                                       warm=warm)
+            result = solve_group_lasso(M, SCt, groups, lam, warm=warm)
             K_lasso, state = result.K, result
         else:
             K_lasso, state = group_lasso_gain(Sigma_prior_i, C_i, V_i, groups, lam,

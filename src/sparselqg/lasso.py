@@ -72,19 +72,21 @@ sensor decision: each block becomes :math:`K^\star[\rho]` or zero.
 from __future__ import annotations
 
 import threading
+import warnings
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
-from scipy.linalg.lapack import dpotrf, dpotri, dpotrs
+from scipy.linalg.lapack import dgeqrf, dgesv, dpotrf, dpotrs, dtrtri
 
 from ._checks import (
+    SYMMETRY_RTOL,
     as_float_array,
-    check_covariance,
+    check_definite,
     check_dims,
     check_finite,
     check_r_th,
     check_shape,
+    check_symmetric,
     offsets,
 )
 from .errors import DimensionError, NotPositiveDefiniteError, SolverError, SparseLQGError
@@ -100,17 +102,18 @@ __all__ = [
 
 #: Stopping tolerance of the native solver: KKT residual relative to ``‖2G‖_F``.
 KKT_TOL = 1e-12
+#: Residual (relative to ``max(1, ‖2SM‖_F)``) still accepted when round-off stops
+#: the iteration short of ``KKT_TOL``; beyond it the solver raises.
+ACCEPT_TOL = 1e-10
 #: Newton iterations (steps that change the weights or the support) before giving up.
 MAX_ITER = 200
-#: Clarabel settings: tight enough that the reference agrees with the native
-#: solver to about 1e-8 relative to ‖K*‖ on well-scaled problems.
-CLARABEL_SETTINGS = {
-    "tol_gap_abs": 1e-10,
-    "tol_gap_rel": 1e-10,
-    "tol_feas": 1e-10,
-    "tol_ktratio": 1e-8,
-    "max_iter": 500,
-}
+#: Clarabel tolerances (gap and feasibility), tried in turn while Clarabel stops
+#: short of ``optimal`` (at 1e-10 it does on about 1% of random problems). An
+#: interior-point method gives K only to about the square root of its duality
+#: gap (1e-6 to 1e-5 relative to ‖K*‖ here), so the native solver is the accurate
+#: one and Clarabel the independent check.
+CLARABEL_TOLERANCES = (1e-10, 1e-9, 1e-8)
+CLARABEL_MAX_ITER = 500
 
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 60
@@ -146,9 +149,19 @@ class LassoResult(NamedTuple):
 
 
 def _check_matrix_covariance(name: str, mat: np.ndarray, strict: bool) -> None:
-    """The shared covariance check, for one matrix: no time step to name."""
+    """The shared covariance check, for one matrix (no time step to name).
+
+    A Cholesky factorisation of the matrix shifted by the shared tolerance
+    settles the common, valid case in microseconds; only a matrix that fails it
+    goes through the eigenvalue check, which words the error.
+    """
+    tol = SYMMETRY_RTOL * max(float(np.abs(mat).max(initial=0.0)), 1.0)
+    shifted = mat - tol * np.eye(mat.shape[0]) if strict else mat + tol * np.eye(mat.shape[0])
     try:
-        check_covariance(name, mat[None], strict=strict)
+        check_symmetric(name, mat[None])
+        if mat.shape[0] == 0 or dpotrf(shifted, lower=0, clean=0)[1] == 0:
+            return
+        check_definite(name, mat[None], strict=strict)
     except SparseLQGError as exc:
         raise type(exc)(str(exc).replace(" at t=0", "", 1)) from None
 
@@ -201,13 +214,15 @@ def _innovation(Sigma: np.ndarray, C: np.ndarray, V: np.ndarray) -> tuple[np.nda
     return 0.5 * (M + M.T), S
 
 
-def _cholesky(name: str, M: np.ndarray):
-    try:
-        return cho_factor(M, check_finite=False)
-    except np.linalg.LinAlgError:
+def _right_solve(M: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """B M⁻¹ for symmetric positive definite M, by Cholesky (raw LAPACK: the
+    scipy.linalg wrappers cost more than the factorisation at these sizes)."""
+    factor, info = dpotrf(M, lower=0, clean=0)
+    if info != 0:
         raise NotPositiveDefiniteError(
-            f"{name} = C_i Sigma_prior_i C_i^T + V_i is not positive definite"
-        ) from None
+            "M = C_i Sigma_prior_i C_i^T + V_i is not positive definite"
+        )
+    return dpotrs(factor, B.T, lower=0)[0].T
 
 
 # --------------------------------------------------------------------------- K*
@@ -236,14 +251,10 @@ def optimal_gain(Sigma_prior_i, C_i, V_i) -> np.ndarray:
     """
     Sigma, C, V = _validate_model(Sigma_prior_i, C_i, V_i)
     M, S = _innovation(Sigma, C, V)
-    return cho_solve(_cholesky("M", M), S.T, check_finite=False).T
+    return _right_solve(M, S)
 
 
 # --------------------------------------------------------------------------- native solver
-
-
-def _block_sums(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    return np.add.reduceat(values, starts)
 
 
 def _group_layout(sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,148 +264,293 @@ def _group_layout(sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return starts, np.repeat(np.arange(sizes.size), sizes)
 
 
-class _Support:
-    """The columns of the groups currently allowed to be nonzero.
+class _Problem:
+    """The data of one solve: M, S, G = SM, the group layout and λ."""
 
-    Rebuilt only when the set changes (a few times per solve), so that each
-    Newton iteration works on contiguous arrays without fancy indexing.
+    __slots__ = ("M", "S", "G", "sizes", "starts", "group_of_col", "lam", "scale")
+
+    def __init__(self, M, S, groups, lam):
+        self.M = M
+        self.S = S
+        self.G = S @ M
+        self.sizes = np.asarray(groups, dtype=np.intp)
+        self.starts, self.group_of_col = _group_layout(self.sizes)
+        self.lam = np.asarray(lam, dtype=float)
+        self.scale = 2.0 * float(np.linalg.norm(self.G))
+
+    def block_norms(self, X: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", X, X), self.starts))
+
+
+class _Support:
+    """The groups currently allowed to be nonzero, and their columns.
+
+    Rebuilt only when the set changes (a few times per solve at most), so that
+    the Newton iterations work on contiguous arrays without fancy indexing.
     """
 
-    __slots__ = ("groups", "cols", "H", "G", "starts", "col_local", "pen", "lam", "size")
+    __slots__ = (
+        "mask", "groups", "size", "starts", "col_local", "lam", "pen", "pen_idx", "all_pen",
+        "stacked", "diag_idx", "Gt", "M_rows", "S", "lam_sq_quarter",
+    )  # fmt: skip
 
-    def __init__(self, mask, H, G, sizes, group_of_col, lam):
+    def __init__(self, prob: _Problem, mask: np.ndarray):
+        self.mask = mask
         self.groups = np.flatnonzero(mask)
-        in_support = mask[group_of_col]
-        self.cols = np.flatnonzero(in_support)
-        self.size = self.cols.size
-        self.H = np.ascontiguousarray(H[np.ix_(self.cols, self.cols)])
-        self.G = np.ascontiguousarray(G[:, self.cols])
-        local_sizes = sizes[self.groups]
-        self.starts, self.col_local = _group_layout(local_sizes)
-        self.lam = lam[self.groups]
+        cols = np.flatnonzero(mask[prob.group_of_col])
+        k = self.size = cols.size
+        p = prob.M.shape[0]
+        self.starts, self.col_local = _group_layout(prob.sizes[self.groups])
+        self.lam = prob.lam[self.groups]
         self.pen = self.lam > 0
+        self.pen_idx = np.flatnonzero(self.pen)
+        self.all_pen = bool(self.pen.all())
+        self.lam_sq_quarter = 0.25 * self.lam**2
+        # [M[:, S]; diag(√θ)]: its R factor gives (M² + D)_SS = RᵀR.
+        self.stacked = np.zeros((p + k, k))
+        self.stacked[:p] = prob.M[:, cols]
+        self.diag_idx = (p + np.arange(k)) * k + np.arange(k)
+        self.Gt = np.ascontiguousarray(prob.G[:, cols].T)
+        self.M_rows = np.ascontiguousarray(prob.M[cols])
+        self.S = prob.S
 
 
 class _Point:
-    """K(η) on a support, and g(η)."""
+    r"""K(θ) on a support, with θ_ρ = λ_ρ/(2η_ρ) the ridge weight of group ρ.
 
-    __slots__ = ("support", "eta", "chol", "K", "g", "sq_norms")
+    :math:`(H + D)_{SS} = M_{:S}^\top M_{:S} + D_S = R^\top R`, with R from the QR
+    factorisation of :math:`[M_{:S}; D_S^{1/2}]`: the factor is as well
+    conditioned as M, where a Cholesky factorisation of :math:`M^2 + D` would
+    square its condition number. ``g`` is g(η) + ‖S‖², evaluated as the joint
+    objective :math:`\|KM - S\|^2 + \sum_\rho (\theta_\rho \|K[\rho]\|^2 +
+    \lambda_\rho^2 / (4\theta_\rho))`, which does not cancel against ‖S‖².
+    """
 
-    def __init__(self, support: _Support, eta_local: np.ndarray):
+    __slots__ = ("support", "theta", "factor", "Kt", "sq_norms", "g")
+
+    def __init__(self, support: _Support, theta: np.ndarray):
         self.support = support
-        self.eta = eta_local
-        lam = support.lam
-        weight = np.zeros_like(eta_local)
-        pen = support.pen
-        weight[pen] = lam[pen] / (2.0 * eta_local[pen])
+        self.theta = theta
         if support.size == 0:
-            self.chol = None
-            self.K = support.G.copy()
+            self.factor = None
+            self.Kt = np.zeros((0, support.S.shape[0]))
             self.sq_norms = np.zeros(0)
-            self.g = 0.0
+            self.g = float(np.vdot(support.S, support.S))
             return
-        shifted = support.H.copy()
-        shifted.flat[:: support.size + 1] += weight[support.col_local]
-        chol, info = dpotrf(shifted, lower=0, clean=1, overwrite_a=1)
-        if info != 0:
-            raise SolverError(f"group lasso: H + D is not positive definite (dpotrf info {info})")
-        Kt, _ = dpotrs(chol, support.G.T, lower=0)
-        self.chol = chol
-        self.K = Kt.T
-        self.sq_norms = _block_sums(np.einsum("ij,ij->j", self.K, self.K), support.starts)
-        self.g = float(-np.vdot(self.K, support.G) + 0.5 * np.dot(lam[pen], eta_local[pen]))
+        stacked = support.stacked.copy()
+        stacked.flat[support.diag_idx] = np.sqrt(theta[support.col_local])
+        self.factor = dgeqrf(stacked, overwrite_a=1)[0][: support.size]
+        # dpotrs and dtrtri read only the upper triangle: R itself.
+        self.Kt = dpotrs(self.factor, support.Gt, lower=0)[0]
+        self.sq_norms = np.add.reduceat(np.einsum("ij,ij->i", self.Kt, self.Kt), support.starts)
+        residual = self.Kt.T @ support.M_rows - support.S
+        penalty = np.dot(theta, self.sq_norms) + np.sum(
+            np.divide(support.lam_sq_quarter, theta, out=np.zeros_like(theta), where=support.pen)
+        )
+        self.g = float(np.vdot(residual, residual) + penalty)
+        if not np.isfinite(self.g):
+            self.g = np.inf  # a singular factor: a trial point to reject
 
     def active_residual(self) -> float:
-        """max_ρ λ_ρ |‖K[ρ]‖/η_ρ − 1| over penalised groups: the KKT residual of the
-        support groups, because K(η) satisfies 2(KH − G)[ρ] = −λ_ρ K[ρ]/η_ρ exactly."""
-        pen = self.support.pen
-        if not pen.any():
+        """max_ρ |2θ_ρ‖K[ρ]‖ − λ_ρ| = max_ρ λ_ρ |‖K[ρ]‖/η_ρ − 1| over penalised groups.
+
+        This is their KKT residual, because K(θ) satisfies
+        2(KH − G)[ρ] = −2θ_ρ K[ρ] exactly.
+        """
+        sup = self.support
+        if self.support.size == 0:
             return 0.0
-        ratio = np.sqrt(self.sq_norms[pen]) / self.eta[pen]
-        return float(np.max(self.support.lam[pen] * np.abs(ratio - 1.0)))
+        return float(np.max(np.abs(2.0 * self.theta * np.sqrt(self.sq_norms) - sup.lam)))
+
+    def full_gain(self, prob: _Problem) -> np.ndarray:
+        K = np.zeros(prob.S.shape)
+        K[:, np.flatnonzero(self.support.mask[prob.group_of_col])] = self.Kt.T
+        return K
+
+    def theta_full(self, n_groups: int) -> np.ndarray:
+        theta = np.full(n_groups, np.inf)
+        theta[self.support.groups] = self.theta
+        return theta
 
 
-def _newton_direction(point: _Point) -> tuple[np.ndarray, np.ndarray]:
-    """Gradient and Newton direction of g in the penalised support weights."""
+def _coupling(point: _Point) -> np.ndarray:
+    r"""Z_ρσ = Σ_{a∈ρ, b∈σ} (KᵀK)_ab (H + D)⁻¹_ab, so that ∂‖K[ρ]‖²/∂θ_σ = −2 Z_ρσ."""
     sup = point.support
-    pen = sup.pen
-    inv_upper, _ = dpotri(point.chol, lower=0)
-    inv = np.triu(inv_upper) + np.triu(inv_upper, 1).T
-    gram = point.K.T @ point.K
+    # (RᵀR)⁻¹ = R⁻¹R⁻ᵀ. Not dpotri: OpenBLAS threads it even for tiny matrices,
+    # which costs milliseconds on a busy machine.
+    r_inv = np.triu(dtrtri(point.factor, lower=0)[0])
+    inv = r_inv @ r_inv.T
+    gram = point.Kt @ point.Kt.T
     Z = np.add.reduceat(np.add.reduceat(gram * inv, sup.starts, axis=0), sup.starts, axis=1)
-    lam = sup.lam[pen]
-    eta = point.eta[pen]
-    sq = point.sq_norms[pen]
+    return Z if sup.all_pen else Z[np.ix_(sup.pen_idx, sup.pen_idx)]
+
+
+def _theta_step(point: _Point, Z: np.ndarray) -> _Point | None:
+    r"""Newton's method on the secular equations ψ_ρ(θ) = 1/‖K[ρ]‖ − 2θ_ρ/λ_ρ = 0.
+
+    These are exactly linear for one group with H = hI (then ‖K‖ = ‖G‖/(h + θ)),
+    so Newton converges in a step or two; the Jacobian is
+    diag(‖K[ρ]‖⁻³) Z − diag(2/λ). The step is kept only if it stays in θ > 0 and
+    does not raise g: the globalisation is :func:`_eta_step`'s.
+    """
+    sup = point.support
+    idx = sup.pen_idx
+    lam, theta, sq = sup.lam[idx], point.theta[idx], point.sq_norms[idx]
+    if not np.all(sq > 0):
+        return None
+    norm = np.sqrt(sq)
+    psi = 1.0 / norm - 2.0 * theta / lam
+    jac = Z / (sq * norm)[:, None]
+    jac.flat[:: lam.size + 1] -= 2.0 / lam
+    _, _, step, info = dgesv(jac, psi)
+    if info != 0:
+        return None
+    new = theta - step
+    if not np.all(new > 0):
+        return None
+    trial_theta = point.theta.copy()
+    trial_theta[idx] = new
+    trial = _Point(sup, trial_theta)
+    if trial.g <= point.g or (
+        trial.g <= point.g + 1e-13 * abs(point.g)
+        and trial.active_residual() < 0.5 * point.active_residual()
+    ):
+        return trial
+    return None
+
+
+def _eta_step(point: _Point, Z: np.ndarray, prob: _Problem) -> _Point | None:
+    """A projected Newton step in η = λ/(2θ) on the convex g, with Armijo backtracking.
+
+    Weights that the step takes to zero or below leave the support. Near the
+    optimum the decrease of g falls below its round-off, so a full step on an
+    unchanged support is accepted when its predicted decrease is that small.
+    When round-off spoils the Hessian (M very ill conditioned) and the Newton
+    direction finds no decrease, the gradient scaled by η/λ (the inverse of the
+    Hessian's diagonal at the optimum) is tried instead.
+    """
+    sup = point.support
+    idx = sup.pen_idx
+    lam, sq = sup.lam[idx], point.sq_norms[idx]
+    eta = 0.5 * lam / point.theta[idx]
     grad = 0.5 * lam * (1.0 - sq / eta**2)
     w = lam / eta**2
-    hess = -0.5 * np.outer(w, w) * Z[np.ix_(pen, pen)]
+    hess = -0.5 * np.outer(w, w) * Z
     hess.flat[:: lam.size + 1] += lam * sq / eta**3
     chol, info = dpotrf(hess, lower=0, clean=1)
     if info == 0:
-        step, _ = dpotrs(chol, -grad, lower=0)
+        newton = dpotrs(chol, -grad, lower=0)[0]
     else:
-        # Round-off can make a nearly singular Hessian indefinite: clip its spectrum.
+        # Round-off can make a nearly singular Hessian indefinite: use |spectrum|.
         vals, vecs = np.linalg.eigh(hess)
-        vals = np.maximum(vals, 1e-14 * max(vals.max(), 1e-300))
-        step = -vecs @ ((vecs.T @ grad) / vals)
-    return grad, step
+        vals = np.maximum(np.abs(vals), 1e-12 * np.abs(vals).max())
+        newton = -vecs @ ((vecs.T @ grad) / vals)
+    for direction in (newton, -grad * eta / lam):
+        predicted = float(-grad @ direction)
+        if predicted > 0.0:
+            trial = _line_search(point, prob, eta, grad, direction, predicted)
+            if trial is not None:
+                return trial
+    return None
 
 
-def _zero_group_violation(point: _Point, H, G, sizes, lam, support_mask, group_of_col):
-    """‖2(KH − G)[ρ]‖_F − λ_ρ for the groups outside the support (−inf inside)."""
-    outside = np.flatnonzero(~support_mask)
-    out_cols = np.flatnonzero(~support_mask[group_of_col])
+def _line_search(point, prob, eta, grad, direction, predicted):
     sup = point.support
-    grad_out = 2.0 * (point.K @ H[np.ix_(sup.cols, out_cols)] - G[:, out_cols])
-    sq = np.einsum("ij,ij->j", grad_out, grad_out)
-    local_starts, _ = _group_layout(sizes[outside])
-    violation = np.full(lam.size, -np.inf)
-    violation[outside] = np.sqrt(_block_sums(sq, local_starts)) - lam[outside]
+    pen_groups = sup.groups[sup.pen_idx]
+    negligible = predicted <= 1e-11 * abs(point.g)
+    alpha = 1.0
+    for _ in range(_MAX_HALVINGS):
+        trial_eta = np.maximum(eta + alpha * direction, 0.0)
+        leaving = trial_eta == 0.0
+        theta = point.theta_full(prob.lam.size)
+        with np.errstate(divide="ignore"):
+            theta[pen_groups] = 0.5 * sup.lam[sup.pen_idx] / trial_eta
+        if leaving.any():
+            mask = sup.mask.copy()
+            mask[pen_groups[leaving]] = False
+            trial = _Point(_Support(prob, mask), theta[mask])
+        else:
+            trial = _Point(sup, theta[sup.mask])
+        decrease = float(grad @ (trial_eta - eta))
+        if trial.g <= point.g + _ARMIJO * decrease or (negligible and not leaving.any()):
+            return trial
+        alpha *= 0.5
+    return None
+
+
+def _zero_group_violation(point: _Point, prob: _Problem) -> np.ndarray:
+    """‖2(KH − G)[ρ]‖_F − λ_ρ for the groups outside the support (−inf inside)."""
+    mask = point.support.mask
+    outside = np.flatnonzero(~mask)
+    out_cols = np.flatnonzero(~mask[prob.group_of_col])
+    residual = point.Kt.T @ point.support.M_rows - prob.S
+    grad_out = 2.0 * (residual @ prob.M[:, out_cols])
+    local_starts, _ = _group_layout(prob.sizes[outside])
+    violation = np.full(prob.lam.size, -np.inf)
+    norms = np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", grad_out, grad_out), local_starts))
+    violation[outside] = norms - prob.lam[outside]
     return violation
 
 
-def _explicit_kkt(K, H, G, starts, lam) -> float:
-    """The KKT residual of K, computed from its definition (not from η)."""
-    grad = 2.0 * (K @ H - G)
-    residual = 0.0
-    for rho, (a, b) in enumerate(zip(starts, [*starts[1:], K.shape[1]], strict=True)):
-        block = K[:, a:b]
-        norm = np.linalg.norm(block)
-        if norm > 0:
-            r = np.linalg.norm(grad[:, a:b] + lam[rho] * block / norm)
-        else:
-            r = max(0.0, np.linalg.norm(grad[:, a:b]) - lam[rho])
-        residual = max(residual, r)
-    return residual / max(1.0, 2.0 * np.linalg.norm(G))
+def _add_groups(point: _Point, prob: _Problem, entering, violation, h_trace) -> _Point | None:
+    """Bring the zero groups that violate their optimality condition into the support.
+
+    Their starting η is the single-group solution with H[ρ, ρ] replaced by its
+    trace (an upper bound, so the guess is small); it is halved until g
+    decreases, which it must since ∂g/∂η_ρ < 0 at η_ρ = 0 for a violator.
+    """
+    mask = point.support.mask | entering
+    support = _Support(prob, mask)
+    theta = point.theta_full(prob.lam.size)
+    eta_new = violation[entering] / (2.0 * h_trace[entering])
+    for _ in range(_MAX_HALVINGS):
+        theta[entering] = 0.5 * prob.lam[entering] / eta_new
+        trial = _Point(support, theta[mask])
+        if trial.g < point.g:
+            return trial
+        eta_new *= 0.5
+    return None
 
 
-def solve_group_lasso(H, G, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_ITER):
-    r"""Exact native solver of eq. lasso_sparse_estimation in its (H, G) form.
+def _kkt(K: np.ndarray, prob: _Problem) -> float:
+    """The KKT residual of K, from its definition, relative to max(1, ‖2G‖_F)."""
+    grad = 2.0 * ((K @ prob.M - prob.S) @ prob.M)
+    norms = prob.block_norms(K)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.where(norms > 0, prob.lam / norms, 0.0)
+    active_res = prob.block_norms(grad + K * unit[prob.group_of_col])
+    zero_res = np.maximum(prob.block_norms(grad) - prob.lam, 0.0)
+    residual = np.where(norms > 0, active_res, zero_res).max()
+    return float(residual) / max(1.0, prob.scale)
 
-    Minimises :math:`\operatorname{tr}(K H K^\top) - 2\operatorname{tr}(K G^\top) +
-    \sum_\rho \lambda_\rho \|K[\rho]\|_F`, which equals the paper's objective up to the
-    constant :math:`\|S\|_F^2` when :math:`H = M^2` and :math:`G = S M`, by Newton's
-    method on the variational weights η (see the module docstring).
+
+def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_ITER):
+    r"""Exact native solver of eq. lasso_sparse_estimation.
+
+    Minimises :math:`\|K M - S\|_F^2 + \sum_\rho \lambda_\rho \|K[\rho]\|_F` by
+    Newton's method on the per-group ridge weights (see the module docstring):
+    O(p³) per iteration, typically 2 to 5 iterations.
 
     The inputs are **not validated**: this is the inner routine that
-    :func:`group_lasso_gain` calls after its checks, and that a design loop calls
-    directly with precomputed matrices.
+    :func:`group_lasso_gain` calls after its checks, and that a design loop may
+    call directly with matrices it has already built and checked.
 
     Parameters
     ----------
-    H : ndarray, (p, p)
-        Symmetric positive definite (:math:`M^2`).
-    G : ndarray, (n, p)
-        :math:`\Sigma C^\top M`.
+    M : ndarray, (p, p)
+        :math:`C \Sigma C^\top + V`, symmetric positive definite.
+    S : ndarray, (n, p)
+        :math:`\Sigma C^\top`.
     groups : sequence of int, length P
-        Column-block sizes, adding up to p.
+        Column-block (sensor) sizes, adding up to p.
     lam : ndarray, (P,)
         λ_ρ ≥ 0; a group with λ_ρ = 0 is unpenalised.
     warm : LassoResult or ndarray (P,), optional
-        A previous solution (or its ``eta``) for a nearby problem; groups with
-        η_ρ > 0 start in the support with that weight.
+        A previous solution (or its ``eta``) of a nearby problem, e.g. the
+        previous time step; groups with η_ρ > 0 start in the support with that
+        weight. A poor warm start costs iterations, never accuracy.
     tol : float
-        Stop when the KKT residual is at most ``tol · ‖2G‖_F``.
+        Stop when the KKT residual is at most ``tol · ‖2SM‖_F``.
     max_iter : int
 
     Returns
@@ -404,28 +560,25 @@ def solve_group_lasso(H, G, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     Raises
     ------
     SolverError
-        If the iteration does not converge (it does on every tested problem).
+        If the residual cannot be brought below ``ACCEPT_TOL`` (relative to
+        ``max(1, ‖2SM‖_F)``), e.g. for a numerically singular M.
     """
-    sizes = np.asarray(groups, dtype=np.intp)
-    lam = np.asarray(lam, dtype=float)
-    n, p = G.shape
-    n_groups = sizes.size
-    starts, group_of_col = _group_layout(sizes)
-    g_block = np.sqrt(_block_sums(np.einsum("ij,ij->j", G, G), starts))
-    scale = 2.0 * float(np.sqrt(np.sum(g_block**2)))
-    free = lam == 0
-    zero_threshold = 2.0 * g_block
+    prob = _Problem(M, S, groups, lam)
+    n_groups = prob.sizes.size
+    zero_threshold = prob.block_norms(2.0 * prob.G)
+    free = prob.lam == 0
 
-    def finish(K, iterations):
-        eta = np.sqrt(_block_sums(np.einsum("ij,ij->j", K, K), starts))
-        return LassoResult(K, eta, eta > 0, iterations, _explicit_kkt(K, H, G, starts, lam))
+    def finish(K, iterations, residual):
+        eta = prob.block_norms(K)
+        return LassoResult(K, eta, eta > 0, iterations, residual / max(1.0, prob.scale))
 
     # Closed forms: K = 0 is optimal iff ‖2G[ρ]‖ ≤ λ_ρ for every group; with no
-    # penalty at all K = G H⁻¹ = K*.
-    if np.all(zero_threshold <= lam):
-        return finish(np.zeros((n, p)), 0)
+    # penalty at all the minimiser is K* = S M⁻¹.
+    if np.all(zero_threshold <= prob.lam):
+        return finish(np.zeros(S.shape), 0, 0.0)
+    K_star = _right_solve(M, S)
     if free.all():
-        return finish(cho_solve(cho_factor(H, check_finite=False), G.T, check_finite=False).T, 0)
+        return finish(K_star, 0, _kkt(K_star, prob) * max(1.0, prob.scale))
 
     if warm is not None:
         eta = np.array(getattr(warm, "eta", warm), dtype=float)
@@ -433,111 +586,56 @@ def solve_group_lasso(H, G, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
             raise DimensionError(f"warm has {eta.size} weights, expected {n_groups} (one per group)")
         eta = np.where(np.isfinite(eta) & (eta > 0), eta, 0.0)
     else:
-        # Start from the single-group solution with H ≈ hI: ‖K[ρ]‖ = ‖K*[ρ]‖(1 − λ/‖2G[ρ]‖),
-        # for the groups that K = 0 does not already satisfy.
-        K_star = cho_solve(cho_factor(H, check_finite=False), G.T, check_finite=False).T
-        k_block = np.sqrt(_block_sums(np.einsum("ij,ij->j", K_star, K_star), starts))
+        # Single-group solution with H ≈ hI: ‖K[ρ]‖ = ‖K*[ρ]‖ (1 − λ_ρ/‖2G[ρ]‖), for
+        # the groups whose condition K[ρ] = 0 fails at K = 0.
         with np.errstate(divide="ignore", invalid="ignore"):
-            shrink = np.where(zero_threshold > 0, 1.0 - lam / zero_threshold, 0.0)
-        eta = np.where(shrink > 0, k_block * shrink, 0.0)
-
-    support_mask = free | (eta > 0)
-    point = _Point(_Support(support_mask, H, G, sizes, group_of_col, lam), eta[support_mask])
-    h_trace = _block_sums(np.diag(H).copy(), starts)
-    target = tol * scale
-
+            shrink = np.where(zero_threshold > 0, 1.0 - prob.lam / zero_threshold, 0.0)
+        eta = np.where(shrink > 0, prob.block_norms(K_star) * shrink, 0.0)
+    mask = free | (eta > 0)
+    with np.errstate(divide="ignore"):
+        theta = np.where(free, 0.0, 0.5 * prob.lam / eta)
+    point = _Point(_Support(prob, mask), theta[mask])
+    h_trace = np.add.reduceat(np.einsum("ij,ij->j", M, M), prob.starts)
+    target = tol * prob.scale
     for iteration in range(max_iter + 1):
         active_res = point.active_residual()
-        if support_mask.all():
-            violation = np.full(n_groups, -np.inf)
+        if point.support.mask.all():
+            violation = None
+            residual = active_res
         else:
-            violation = _zero_group_violation(point, H, G, sizes, lam, support_mask, group_of_col)
-        worst_violation = max(float(violation.max()), 0.0)
-        if max(active_res, worst_violation) <= target:
-            K = np.zeros((n, p))
-            K[:, point.support.cols] = point.K
-            return finish(K, iteration)
-        if iteration == max_iter:
+            violation = _zero_group_violation(point, prob)
+            residual = max(active_res, float(violation.max()))
+        if residual <= target or iteration == max_iter:
             break
-        if worst_violation > active_res:
-            point, support_mask = _add_groups(
-                point, violation, target, h_trace, H, G, sizes, group_of_col, lam, support_mask
-            )
+        if residual > active_res:
+            trial = _add_groups(point, prob, violation > target, violation, h_trace)
         else:
-            point, support_mask = _newton_step(point, H, G, sizes, group_of_col, lam, support_mask)
-    raise SolverError(
-        f"group lasso did not converge in {max_iter} iterations "
-        f"(KKT residual {max(active_res, worst_violation) / max(scale, 1.0):.3g})"
-    )
-
-
-def _add_groups(point, violation, target, h_trace, H, G, sizes, group_of_col, lam, support_mask):
-    """Bring the zero groups that violate their optimality condition into the support.
-
-    Their starting weight is the single-group solution with H[ρ, ρ] replaced by
-    its trace (an upper bound, so the guess is small); it is halved until g
-    decreases, which it must since ∂g/∂η_ρ < 0 at η_ρ = 0 for a violator.
-    """
-    entering = violation > target
-    new_mask = support_mask | entering
-    support = _Support(new_mask, H, G, sizes, group_of_col, lam)
-    eta_full = np.zeros(lam.size)
-    eta_full[point.support.groups] = point.eta
-    guess = np.zeros(lam.size)
-    guess[entering] = violation[entering] / (2.0 * h_trace[entering])
-    for _ in range(_MAX_HALVINGS):
-        trial = _Point(support, (eta_full + guess)[new_mask])
-        if trial.g < point.g:
-            return trial, new_mask
-        guess *= 0.5
-    # Within round-off of optimal: keep the enlarged support anyway so that the
-    # Newton step can settle the new weights.
-    return trial, new_mask
-
-
-def _newton_step(point, H, G, sizes, group_of_col, lam, support_mask):
-    """One projected Newton step on the support weights, with Armijo backtracking.
-
-    Weights that the step takes to zero or below leave the support. Near the
-    optimum the decrease of g drops below its round-off, so a full step with an
-    unchanged support is accepted when its predicted decrease is that small.
-    """
-    sup = point.support
-    pen = sup.pen
-    grad, step = _newton_direction(point)
-    eta_pen = point.eta[pen]
-    pen_groups = sup.groups[pen]
-    predicted = float(-grad @ step)
-    negligible = predicted <= 1e-11 * (abs(point.g) + float(np.dot(sup.lam[pen], eta_pen)))
-    alpha = 1.0
-    for _ in range(_MAX_HALVINGS):
-        trial_eta = eta_pen + alpha * step
-        leaving = trial_eta <= 0.0
-        if leaving.any():
-            new_mask = support_mask.copy()
-            new_mask[pen_groups[leaving]] = False
-            support = _Support(new_mask, H, G, sizes, group_of_col, lam)
-            eta_full = np.zeros(lam.size)
-            eta_full[sup.groups] = point.eta
-            eta_full[pen_groups] = np.maximum(trial_eta, 0.0)
-            trial = _Point(support, eta_full[new_mask])
-        else:
-            new_mask = support_mask
-            eta_local = point.eta.copy()
-            eta_local[pen] = trial_eta
-            trial = _Point(sup, eta_local)
-        decrease = float(grad @ (np.maximum(trial_eta, 0.0) - eta_pen))
-        if trial.g <= point.g + _ARMIJO * decrease or (negligible and not leaving.any()):
-            return trial, new_mask
-        alpha *= 0.5
-    raise SolverError("group lasso: the line search found no decrease of the objective")
+            Z = _coupling(point)
+            trial = _theta_step(point, Z) or _eta_step(point, Z, prob)
+        if trial is None:  # no decrease left to find: round-off level
+            break
+        point = trial
+    if residual > ACCEPT_TOL * max(1.0, prob.scale):
+        raise SolverError(
+            f"group lasso did not converge in {iteration} iterations "
+            f"(KKT residual {residual / max(1.0, prob.scale):.3g})"
+        )
+    return finish(point.full_gain(prob), iteration, max(residual, 0.0))
 
 
 # --------------------------------------------------------------------------- Clarabel
 
 
 class _ClarabelProblem:
-    """The SOCP for one shape, compiled once (DPP) and reused under a lock."""
+    """The SOCP for one shape, compiled once (DPP) and reused under a lock.
+
+    The loss enters through its epigraph, :math:`\|KM - S\|_F^2 \le u`, as the
+    rotated cone :math:`\|(u - 1, 2\,\mathrm{vec}(KM - S))\| \le u + 1`, and each
+    group through :math:`\|K[\rho]\|_F \le s_\rho`: a pure second-order cone
+    program, the paper's proposition. Clarabel reaches ``optimal`` on it at the
+    tolerances of ``CLARABEL_TOLERANCES`` where the quadratic-objective form of the
+    same problem often stops at ``optimal_inaccurate``.
+    """
 
     def __init__(self, n: int, p: int, groups: tuple[int, ...]):
         import cvxpy as cp
@@ -546,9 +644,13 @@ class _ClarabelProblem:
         self.M = cp.Parameter((p, p))
         self.S = cp.Parameter((n, p))
         self.lam = cp.Parameter(len(groups), nonneg=True)
+        loss = cp.Variable()
+        residual = cp.vec(self.K @ self.M - self.S, order="F")
         norms = cp.hstack([cp.norm(self.K[:, sl], "fro") for sl in offsets(groups)])
-        objective = cp.sum_squares(self.K @ self.M - self.S) + self.lam @ norms
-        self.problem = cp.Problem(cp.Minimize(objective))
+        self.problem = cp.Problem(
+            cp.Minimize(loss + self.lam @ norms),
+            [cp.SOC(loss + 1, cp.hstack([loss - 1, 2 * residual]))],
+        )
         self.lock = threading.Lock()
         self.solver = cp.CLARABEL
 
@@ -557,14 +659,24 @@ class _ClarabelProblem:
             self.M.value = M
             self.S.value = S
             self.lam.value = lam
-            try:
-                self.problem.solve(solver=self.solver, **CLARABEL_SETTINGS)
-            except Exception as exc:  # cvxpy wraps solver failures in its own error type
-                raise SolverError(f"Clarabel failed: {exc}") from None
-            status = self.problem.status
-            if status != "optimal":
-                raise SolverError(f"Clarabel returned status {status!r}, not 'optimal'")
-            return np.array(self.K.value)
+            for tol in CLARABEL_TOLERANCES:
+                try:
+                    with warnings.catch_warnings():
+                        # An inaccurate status is handled here: a looser retry, then an error.
+                        warnings.simplefilter("ignore", UserWarning)
+                        self.problem.solve(
+                            solver=self.solver,
+                            tol_gap_abs=tol,
+                            tol_gap_rel=tol,
+                            tol_feas=tol,
+                            max_iter=CLARABEL_MAX_ITER,
+                        )
+                except Exception as exc:  # cvxpy wraps solver failures in its own error type
+                    raise SolverError(f"Clarabel failed: {exc}") from None
+                status = self.problem.status
+                if status == "optimal":
+                    return np.array(self.K.value)
+            raise SolverError(f"Clarabel returned status {status!r}, not 'optimal'")
 
 
 _CLARABEL_CACHE: dict[tuple[int, int, tuple[int, ...]], _ClarabelProblem] = {}
@@ -631,13 +743,12 @@ def group_lasso_gain(
     sizes = check_dims("groups_i", groups_i, C.shape[0], "the number of rows of C_i")
     lam = _validate_lam(lam_i, len(sizes))
     M, S = _innovation(Sigma, C, V)
-    factor = _cholesky("M", M)
-    K_star = cho_solve(factor, S.T, check_finite=False).T
+    if solver == "native" and lam.any():
+        return solve_group_lasso(M, S, sizes, lam, warm=warm_start).K
+    K_star = _right_solve(M, S)
     if not lam.any():
         return K_star
-    if solver == "clarabel":
-        return _clarabel_gain(M, S, K_star, sizes, lam)
-    return solve_group_lasso(M @ M, S @ M, sizes, lam, warm=warm_start).K
+    return _clarabel_gain(M, S, K_star, sizes, lam)
 
 
 def kkt_residual(K, Sigma_prior_i, C_i, V_i, groups_i, lam_i) -> float:
@@ -659,8 +770,7 @@ def kkt_residual(K, Sigma_prior_i, C_i, V_i, groups_i, lam_i) -> float:
     K = as_float_array("K", K)
     check_shape("K", K, (C.shape[1], C.shape[0]))
     M, S = _innovation(Sigma, C, V)
-    starts, _ = _group_layout(np.asarray(sizes, dtype=np.intp))
-    return _explicit_kkt(K, M @ M, S @ M, starts, lam)
+    return _kkt(K, _Problem(M, S, sizes, lam))
 
 
 def reset_rule(K, K_star, groups_i, r_th) -> tuple[np.ndarray, np.ndarray]:

@@ -200,7 +200,7 @@ def plot_sensor_usage(
             height_ratios += [0.35 + 0.2 * len(sensor_names[i]), 1.4]
         fig = Figure(figsize=(PAGE_WIDTH_IN, 0.45 + sum(height_ratios)), layout="constrained")
         grid = fig.add_gridspec(len(height_ratios), len(designs), height_ratios=height_ratios)
-        norm_axes_of_agent: dict[int, list] = {i: [] for i in agents}
+        norm_axis_of_agent: dict = {}  # the first column's, shared along the row
         time_axis = None  # every panel shares the first one's time axis
         for col, (case, design) in enumerate(cases.items()):
             for row, i in enumerate(agents):
@@ -211,9 +211,9 @@ def plot_sensor_usage(
                 norm_ax = fig.add_subplot(
                     grid[2 * row + 1, col],
                     sharex=lane_ax,
-                    sharey=norm_axes_of_agent[i][0] if norm_axes_of_agent[i] else None,
+                    sharey=norm_axis_of_agent.get(i),
                 )
-                norm_axes_of_agent[i].append(norm_ax)
+                norm_axis_of_agent.setdefault(i, norm_ax)
 
                 fractions = used[:-1].mean(axis=0)  # over the T control steps (NOTES 13)
                 for rho, name in enumerate(sensor_names[i]):
@@ -250,7 +250,9 @@ def plot_sensor_usage(
                     norm_ax.set_xlabel("time [s]")
                 else:
                     norm_ax.tick_params(axis="x", labelbottom=False)
-        handles = [Patch(color=color_of[name], label=f"measures {name}") for name in unique_names]
+        handles = [
+            Patch(color=color_of[name], label=f"sensor {name} used") for name in unique_names
+        ]
         handles.append(
             Line2D([], [], color="black", label=r"$\|\Sigma^i_t\|_F$ (own posterior covariance)")
         )

@@ -45,8 +45,10 @@ __all__ = ["Rollouts", "simulate", "expected_cost", "STREAM_BLOCK", "DEFAULT_CHU
 #: on how the rollouts are cut into chunks.
 STREAM_BLOCK = 1024
 
-#: Rollouts simulated at once unless ``chunk_size`` says otherwise.
-DEFAULT_CHUNK_SIZE = 8 * STREAM_BLOCK
+#: Rollouts simulated at once unless ``chunk_size`` says otherwise. The matrices
+#: are tiny, so larger chunks gain nothing, and they make a multithreaded BLAS
+#: spread each product over threads, which is several times slower on a busy machine.
+DEFAULT_CHUNK_SIZE = STREAM_BLOCK
 
 #: The trajectories :func:`simulate` can keep.
 KEEPABLE = ("x", "x_hat", "u", "y")
@@ -240,20 +242,6 @@ def _psd_root(mats: np.ndarray) -> np.ndarray:
     return root
 
 
-def _block_diag_over_time(blocks: list[np.ndarray]) -> np.ndarray:
-    """``(L, a_i, b_i)`` per block -> ``(L, sum a_i, sum b_i)`` block-diagonal."""
-    L = blocks[0].shape[0]
-    rows = sum(b.shape[1] for b in blocks)
-    cols = sum(b.shape[2] for b in blocks)
-    out = np.zeros((L, rows, cols))
-    r0 = c0 = 0
-    for b in blocks:
-        out[:, r0:r0 + b.shape[1], c0:c0 + b.shape[2]] = b
-        r0 += b.shape[1]
-        c0 += b.shape[2]
-    return out
-
-
 # ------------------------------------------------------------------------------ rollouts
 
 
@@ -261,20 +249,20 @@ def _block_diag_over_time(blocks: list[np.ndarray]) -> np.ndarray:
 class _StepMaps:
     """Per-step matrices, transposed for row-vector batches ``(R, k) @ (k, l)``.
 
-    Precomputed once for all chunks, so that a step of a chunk is a handful of
-    matrix products and no factorisation.
+    Every agent's posterior estimate is carried as the row :math:`[\\hat x^{i\\top}_t, 1]`,
+    so that the offsets :math:`\\alpha_t` and :math:`B_t\\alpha_t` ride in the
+    matrices. Precomputed once for all chunks, so that a step of a chunk is a
+    handful of matrix products and no factorisation.
     """
 
-    update_prior: np.ndarray     # (T+1, N, n, n)  (I - K^i C^i)^T
-    update_state: np.ndarray     # (T+1, N, n, n)  (K^i C^i)^T
-    update_noise: list           # N x (T+1, p_i, n)  (K^i L_V^i)^T, v^i = L_V^i xi
+    estimate: np.ndarray         # (T+1, N, n+1, n+1)  [x̂_{t-1}, 1] -> part of [x̂_t, 1]
+    measure_gain: np.ndarray     # (T+1, N, n, n+1)  [(K^i C^i)^T, 0]
+    noise_gain: list             # N x (T+1, p_i, n+1)  [(K^i L_V^i)^T, 0], v^i = L_V^i xi
     measure: list                # N x (T+1, n, p_i)  C^{iT}
     measure_noise: list          # N x (T+1, p_i, p_i)  L_V^{iT}
-    neg_gain: np.ndarray         # (T, n, m)  -Gamma^T
+    control: np.ndarray          # (T, n+1, m)  [-Gamma^T; -alpha^T]
     dynamics: np.ndarray         # (T, n+m, n)  [A^T; B^T]
     process_noise: np.ndarray    # (T, r_w, n)  L_W^T, w = L_W xi
-    predict: np.ndarray          # (T, n, n)  (A - B Gamma)^T
-    predict_offset: np.ndarray   # (T, n)  -B alpha
     prior_root: np.ndarray       # (r_0, n)  L_0^T, x_0 = xbar + L_0 xi
     stage_weight: np.ndarray     # (T, n+m, N(n+m))  blockdiag(Q^i_t, R^i_t), players side by side
     stage_linear: np.ndarray     # (T, n+m, N)  [q^i_t; r^i_t]
@@ -287,10 +275,39 @@ class _StepMaps:
 
 
 def _step_maps(play: _Play) -> _StepMaps:
+    """Fold eqs. prior_x_update and post_x_update into one affine map per agent.
+
+    With :math:`F^i_t = I - K^i_t C^i_t` and the prediction
+    :math:`\\hat x^{i-}_t = (A_{t-1} - B_{t-1}\\Gamma_{t-1})\\hat x^i_{t-1} - B_{t-1}\\alpha_{t-1}`
+    (eq. prior_x_update with :math:`\\hat u^i = -\\Gamma\\hat x^i - \\alpha`),
+
+    .. math::
+
+        \\hat x^i_t = F^i_t\\big((A - B\\Gamma)_{t-1}\\hat x^i_{t-1} - (B\\alpha)_{t-1}\\big)
+        + K^i_t C^i_t x_t + K^i_t v^i_t,
+
+    and at t = 0 the prediction is replaced by the common prior mean (NOTES 2).
+    """
     T, n, m, N = play.T, play.n, play.m, play.N
     eye = np.eye(n)
     KC = np.stack([play.K[i] @ play.C[i] for i in range(N)], axis=1)        # (T+1, N, n, n)
+    F_T = np.swapaxes(eye - KC, -1, -2)                                     # (T+1, N, n, n)
+    closed_loop_T = np.swapaxes(play.A - play.B @ play.Gamma, -1, -2)       # (T, n, n)
+    offset = -np.einsum("tab,tb->ta", play.B, play.alpha)                   # (T, n)
+    estimate = np.zeros((T + 1, N, n + 1, n + 1))
+    estimate[:, :, n, n] = 1.0
+    estimate[0, :, :n, :n] = F_T[0]
+    estimate[1:, :, :n, :n] = closed_loop_T[:, None] @ F_T[1:]
+    estimate[1:, :, n, :n] = np.einsum("ta,tiab->tib", offset, F_T[1:])
+    measure_gain = np.zeros((T + 1, N, n, n + 1))
+    measure_gain[..., :n] = np.swapaxes(KC, -1, -2)
     V_root = [np.linalg.cholesky(V) for V in play.V]                       # V^i > 0
+    noise_gain = []
+    for i in range(N):
+        gain = np.zeros((T + 1, play.C[i].shape[1], n + 1))
+        gain[..., :n] = np.swapaxes(play.K[i] @ V_root[i], -1, -2)
+        noise_gain.append(gain)
+    control = -np.concatenate([np.swapaxes(play.Gamma, -1, -2), play.alpha[:, None, :]], axis=1)
     k = n + m
     stage = np.zeros((T, k, N, k))
     stage[:, :n, :, :n] = np.moveaxis(play.Q[:, :T], 0, 2)
@@ -298,17 +315,15 @@ def _step_maps(play: _Play) -> _StepMaps:
     p_edges = np.cumsum([0] + [C.shape[1] for C in play.C])
     W_root = _psd_root(play.W)
     return _StepMaps(
-        update_prior=np.swapaxes(eye - KC, -1, -2).copy(),
-        update_state=np.swapaxes(KC, -1, -2).copy(),
-        update_noise=[np.swapaxes(play.K[i] @ V_root[i], -1, -2).copy() for i in range(N)],
+        estimate=estimate,
+        measure_gain=measure_gain,
+        noise_gain=noise_gain,
         measure=[np.swapaxes(C, -1, -2).copy() for C in play.C],
         measure_noise=[np.swapaxes(L, -1, -2).copy() for L in V_root],
-        neg_gain=-np.swapaxes(play.Gamma, -1, -2),
+        control=control,
         dynamics=np.concatenate([np.swapaxes(play.A, -1, -2), np.swapaxes(play.B, -1, -2)],
                                 axis=1),
         process_noise=np.swapaxes(W_root, -1, -2).copy(),
-        predict=np.swapaxes(play.A - play.B @ play.Gamma, -1, -2).copy(),
-        predict_offset=-np.einsum("tab,tb->ta", play.B, play.alpha),
         prior_root=_psd_root(play.prior_cov[None])[0].T.copy(),
         stage_weight=stage.reshape(T, k, N * k),
         stage_linear=np.concatenate([np.moveaxis(play.q[:, :T], 0, 2),
@@ -342,11 +357,14 @@ def _quadratic_cost(z: np.ndarray, weight: np.ndarray, linear: np.ndarray) -> np
 
 
 def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: list[int],
-                    store: dict) -> np.ndarray:
-    """Play ``sum(block_rows)`` rollouts; fill the views in ``store``; return (rows, N) costs.
+                    keep: tuple[str, ...]) -> tuple[np.ndarray, dict]:
+    """Play ``sum(block_rows)`` rollouts; return their (rows, N) costs and the kept
+    trajectories, time first (``x (T+1, rows, n)``, ``x_hat (T+1, N, rows, n)``,
+    ``u (T, rows, m)``, ``y (T+1, rows, p)``), so that every step writes a contiguous slab.
 
-    Agents are batched on the leading axis of ``(N, rows, n)`` estimate arrays, so
-    each per-agent product is one batched matrix product over agents.
+    Agents are batched on the leading axis of ``(N, rows, n+1)`` estimate arrays
+    (the last column is the constant 1 of :class:`_StepMaps`), so each per-agent
+    product is one batched matrix product over agents.
     """
     T, n, m, N = play.T, play.n, play.m, play.N
     rows = sum(block_rows)
@@ -355,49 +373,55 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
     x_next = np.empty((rows, n))
     noise = np.empty((rows, maps.n_v + maps.n_w))
     xi_v, xi_w = noise[:, :maps.n_v], noise[:, maps.n_v:]
+    measured = np.empty((N, rows, n + 1))
+    shapes = {"x": (T + 1, rows, n), "x_hat": (T + 1, N, rows, n), "u": (T, rows, m),
+              "y": (T + 1, rows, maps.n_v)}
+    store = {key: np.empty(shapes[key]) for key in keep}
 
     x0_noise = _draw(streams, block_rows, np.empty((rows, maps.prior_root.shape[0])))
     np.matmul(x0_noise, maps.prior_root, out=x)
     x += play.x0_mean
-    x_prior = np.broadcast_to(play.x0_mean, (N, rows, n)).copy()    # NOTES 2
-    x_post = np.empty((N, rows, n))
+    # Every agent's prior is the common mean (NOTES 2); estimate[0] applies only
+    # its measurement update.
+    x_previous = np.empty((N, rows, n + 1))
+    x_previous[..., :n] = play.x0_mean
+    x_previous[..., n] = 1.0
+    x_post = np.empty((N, rows, n + 1))
     cost = np.broadcast_to(maps.constant, (rows, N)).copy()
 
     for t in range(T + 1):
         # One draw per step for every agent's v and the common w; at t = T the w
         # columns go unused, which keeps every step's draw the same size.
         _draw(streams, block_rows, noise)
-        # eq. post_x_update, as x̂ = (I - KC) x̂⁻ + KC x + K v (y = C x + v).
-        np.matmul(x_prior, maps.update_prior[t], out=x_post)
-        x_post += np.matmul(x, maps.update_state[t])
+        # eqs. prior_x_update and post_x_update (see _step_maps), y = C x + v.
+        np.matmul(x_previous, maps.estimate[t], out=x_post)
+        x_post += np.matmul(x, maps.measure_gain[t], out=measured)
         for i, vs in enumerate(maps.v_slices):
-            x_post[i] += xi_v[:, vs] @ maps.update_noise[i][t]
+            x_post[i] += xi_v[:, vs] @ maps.noise_gain[i][t]
         if "y" in store:
             for i, vs in enumerate(maps.v_slices):
-                store["y"][i][:, t] = (x @ maps.measure[i][t]
-                                       + xi_v[:, vs] @ maps.measure_noise[i][t])
+                y = store["y"][t][:, vs]
+                np.matmul(x, maps.measure[i][t], out=y)
+                y += xi_v[:, vs] @ maps.measure_noise[i][t]
         if "x" in store:
-            store["x"][:, t] = x
+            store["x"][t] = x
         if "x_hat" in store:
-            store["x_hat"][:, t] = x_post.transpose(1, 0, 2)
+            store["x_hat"][t] = x_post[..., :n]
         if t == T:
             break
-        # eq. actual_control: player j applies its own block of its estimate û^j.
+        # eq. actual_control: player j applies its own block of û^j = -Γ x̂^j - α.
         for j, cj in enumerate(play.control_slices):
-            np.matmul(x_post[j], maps.neg_gain[t][:, cj], out=u[:, cj])
-        u -= play.alpha[t]
+            np.matmul(x_post[j], maps.control[t][:, cj], out=u[:, cj])
         if "u" in store:
-            store["u"][:, t] = u
+            store["u"][t] = u
         cost += _quadratic_cost(state_control, maps.stage_weight[t], maps.stage_linear[t])
         # eq. lqgg_dyn: x_{t+1} = A x + B u + w, the same w for every agent (NOTES 1).
         np.matmul(state_control, maps.dynamics[t], out=x_next)
         x_next += xi_w @ maps.process_noise[t]
-        # eq. prior_x_update: A x̂ + B û with û = -Γ x̂ - α, the same map for every agent.
-        np.matmul(x_post.reshape(N * rows, n), maps.predict[t], out=x_prior.reshape(N * rows, n))
-        x_prior += maps.predict_offset[t]
         x[...] = x_next
+        x_previous, x_post = x_post, x_previous
     cost += _quadratic_cost(x, maps.terminal_weight, maps.terminal_linear)
-    return cost
+    return cost, store
 
 
 def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, design,
@@ -483,9 +507,15 @@ def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, d
         streams = [np.random.Generator(np.random.PCG64(
             np.random.SeedSequence(root, spawn_key=(b,)))) for b in blocks]
         block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
-        store = {key: ([a[start:stop] for a in arr] if key == "y" else arr[start:stop])
-                 for key, arr in out.items()}
-        cost[start:stop] = _simulate_chunk(play, maps, streams, block_rows, store)
+        cost[start:stop], store = _simulate_chunk(play, maps, streams, block_rows, keep)
+        for key, series in store.items():
+            if key == "y":
+                for i, vs in enumerate(maps.v_slices):
+                    out["y"][i][start:stop] = series[:, :, vs].transpose(1, 0, 2)
+            elif key == "x_hat":
+                out["x_hat"][start:stop] = series.transpose(2, 0, 1, 3)
+            else:
+                out[key][start:stop] = series.transpose(1, 0, 2)
     return Rollouts(cost=cost, **out)
 
 

@@ -1,0 +1,619 @@
+"""Parameter sweeps: many designs and Monte Carlo runs, on Dask.
+
+A sweep file (TOML, docs/sweeps.md) names a scenario and a grid of parameters.
+Every point of the grid's Cartesian product, for every seed, is one task: design
+the estimator, simulate the rollouts, keep a handful of numbers. The tasks run on
+Dask's distributed scheduler, either a :class:`distributed.LocalCluster` started
+here or an existing cluster named by its scheduler's address, or in this process
+(for comparison).
+
+The output folder holds
+
+* ``sweep.toml`` and ``sweep.json``: the sweep file as given, and the resolved
+  sweep (the file and its scenario) that ``--resume`` compares against;
+* ``tasks/<id>.json``: each task's row, written atomically as the task completes,
+  so an interrupted sweep resumes without recomputing anything;
+* ``results.csv``: one row per point and seed, in grid order then seed order;
+  only numbers that the inputs determine, printed at full precision, so the
+  same sweep gives the same bytes on any engine;
+* ``tradeoff.png`` (and ``.pdf``): sensor usage against mean cost, one point per
+  grid point (averaged over the seeds), with the Pareto front.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import hashlib
+import io
+import itertools
+import json
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScenarioError, SparseLQGError
+from .io import atomic_write_bytes, atomic_write_text, holds_results, json_dumps, write_json
+from .scenarios.files import BUILTINS, parse_run_spec, read_toml
+
+__all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep",
+           "add_sweep_parser", "sweep_command"]
+
+#: The ``scheduler`` that runs every task in this process, without Dask.
+IN_PROCESS = "in-process"
+
+#: Keys that set how a run is designed and simulated rather than the scenario.
+RUN_KEYS = ("regularization", "r_th", "solver", "rollouts")
+
+#: The top-level keys of a sweep file and their TOML types.
+SWEEP_SCHEMA = {"scenario": str, "rollouts": int, "seeds": list, "solver": str,
+                "r_th": (int, float), "regularization": dict, "overrides": dict,
+                "grid": dict}
+
+#: How many times a task that raises is resubmitted (a task whose worker dies is
+#: rescheduled by Dask on its own, up to ``distributed.scheduler.allowed-failures``).
+TASK_RETRIES = 2
+
+#: The tradeoff figure annotates its points only up to this many grid points.
+MAX_LABELLED_POINTS = 12
+
+RESULTS_CSV = "results.csv"
+TRADEOFF_STEM = "tradeoff"
+TASKS_FOLDER = "tasks"
+RESOLVED_SWEEP = "sweep.json"
+SWEEP_COPY = "sweep.toml"
+
+
+def _canonical_json(value) -> str:
+    """One spelling per value: sorted keys, no spaces, floats as ``repr``."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def _value_label(value) -> str:
+    """A grid value as it appears in ``results.csv``."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (int, str)):
+        return str(value)
+    return _canonical_json(value)
+
+
+@dataclass(frozen=True, eq=False)
+class SweepTask:
+    """One grid point and one seed: everything a worker needs to run it.
+
+    Attributes
+    ----------
+    task_id : str
+        A stable name: a hash of the canonical JSON of ``point`` and ``seed``.
+    point : dict
+        Grid key -> value, in the grid's order (the TOML values as written).
+    seed : int
+        The simulation seed.
+    fixed : dict
+        The sweep's fixed settings: top-level ``rollouts``, ``solver``, ``r_th``,
+        ``regularization`` and the ``[overrides]`` table.
+    scenario_doc : dict
+        The scenario document given to
+        :func:`~sparselqg.scenarios.files.parse_run_spec`.
+    scenario_base : str
+        The folder that the scenario's relative paths (``.npz`` files) start from.
+    scenario_source : str
+        Where the scenario came from (a built-in name or a file path).
+    """
+
+    task_id: str
+    point: dict
+    seed: int
+    fixed: dict
+    scenario_doc: dict
+    scenario_base: str
+    scenario_source: str
+
+    @property
+    def key(self) -> str:
+        """The task's Dask key."""
+        return f"sparselqg-sweep-{self.task_id}"
+
+    @property
+    def overrides(self) -> dict:
+        """The ``overrides`` of :func:`~sparselqg.scenarios.files.parse_run_spec`."""
+        return {**self.fixed, **self.point, "seed": self.seed}
+
+
+@dataclass(frozen=True, eq=False)
+class Sweep:
+    """A validated sweep file.
+
+    Attributes
+    ----------
+    source : pathlib.Path
+        The sweep file.
+    grid : dict
+        Grid key -> list of values, in the file's order.
+    seeds : tuple of int
+    n_players : int
+        The most players of any grid point (``results.csv`` has one
+        ``mean_cost_R<i>`` column per player).
+    resolved : dict
+        The sweep document and the scenario document it names: what
+        ``--resume`` checks against the folder's ``sweep.json``.
+    tasks : tuple of SweepTask
+        Grid order (the first key varies slowest), then seed order.
+    """
+
+    source: Path
+    grid: dict
+    seeds: tuple
+    n_players: int
+    resolved: dict
+    tasks: tuple
+
+    @property
+    def columns(self) -> list[str]:
+        """The header of ``results.csv``."""
+        costs = [f"mean_cost_R{i + 1}" for i in range(self.n_players)]
+        return [*self.grid, "seed", "sensor_usage", *costs, "mean_cost",
+                "mean_trace_Sigma_post"]
+
+
+def _check_sweep_doc(doc: dict, source: str) -> None:
+    """Every top-level key known and of its type; seeds and grid well formed."""
+    for key, value in doc.items():
+        if key not in SWEEP_SCHEMA:
+            raise ScenarioError(f"{source}: unknown key '{key}' (allowed: "
+                                f"{', '.join(SWEEP_SCHEMA)})")
+        types = SWEEP_SCHEMA[key]
+        if isinstance(value, bool) or not isinstance(value, types):
+            kind = {str: "a string", int: "an integer", list: "an array",
+                    dict: "a table"}.get(types, "a number")
+            raise ScenarioError(f"{source}: '{key}' must be {kind}, got {value!r}")
+    if "scenario" not in doc:
+        raise ScenarioError(f"{source}: the key 'scenario' is needed (a built-in scenario, "
+                            f"{' or '.join(map(repr, BUILTINS))}, or a scenario file)")
+    if "rollouts" in doc and doc["rollouts"] < 1:
+        raise ScenarioError(f"{source}: 'rollouts' must be a positive integer, "
+                            f"got {doc['rollouts']}")
+    if "seeds" in doc:
+        seeds = doc["seeds"]
+        if not seeds:
+            raise ScenarioError(f"{source}: 'seeds' must not be empty")
+        for seed in seeds:
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise ScenarioError(f"{source}: 'seeds' must hold non-negative integers, "
+                                    f"got {seed!r}")
+        if len(set(seeds)) != len(seeds):
+            raise ScenarioError(f"{source}: 'seeds' lists a seed twice: {seeds}")
+    overrides = doc.get("overrides", {})
+    for key in overrides:
+        if key in RUN_KEYS or key == "seed":
+            raise ScenarioError(f"{source}: 'overrides.{key}' is not a scenario parameter: "
+                                f"give '{key}' at the top level (or 'seeds')")
+    for key, values in doc.get("grid", {}).items():
+        if key in ("seed", "seeds"):
+            raise ScenarioError(f"{source}: 'grid.{key}': give the seeds as the top-level "
+                                "'seeds'")
+        if key in doc or key in overrides:
+            where = "the top level" if key in doc else "[overrides]"
+            raise ScenarioError(f"{source}: 'grid.{key}' is also fixed at {where}: "
+                                "give it in one place")
+        if not isinstance(values, list) or not values:
+            raise ScenarioError(f"{source}: 'grid.{key}' must be a non-empty array of "
+                                f"values, got {values!r}")
+        if key == "regularization":
+            for value in values:
+                if not isinstance(value, dict):
+                    raise ScenarioError(f"{source}: 'grid.regularization' must hold tables "
+                                        f"such as {{kind = \"constant\", value = 50.0}}, "
+                                        f"got {value!r}")
+        spellings = [_canonical_json(v) for v in values]
+        if len(set(spellings)) != len(spellings):
+            raise ScenarioError(f"{source}: 'grid.{key}' lists a value twice: {values}")
+
+
+def _scenario_document(name: str, sweep_folder: Path, source: str) -> tuple[dict, Path, str]:
+    """(document, base folder, source) of a built-in name or a scenario file."""
+    if name in BUILTINS:
+        return {"scenario": {"builtin": name}}, sweep_folder, name
+    path = (sweep_folder / name).resolve()
+    if not path.is_file():
+        raise ScenarioError(f"{source}: 'scenario' = {name!r} is neither a built-in scenario "
+                            f"({', '.join(BUILTINS)}) nor a file (no such file {path})")
+    return read_toml(path), path.parent, str(path)
+
+
+def _parse(where: str, doc: dict, base: Path, source: str, overrides: dict):
+    """:func:`parse_run_spec`, its error prefixed with where the values came from."""
+    try:
+        return parse_run_spec(doc, base, source, overrides)
+    except SparseLQGError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+
+
+def _task_id(point: dict, seed: int) -> str:
+    return hashlib.sha256(_canonical_json({"point": point, "seed": seed}).encode()
+                          ).hexdigest()[:20]
+
+
+def load_sweep(path: str | os.PathLike) -> Sweep:
+    """Read and validate a sweep file; every grid point is parsed once here.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The sweep file (TOML, docs/sweeps.md).
+
+    Returns
+    -------
+    Sweep
+
+    Raises
+    ------
+    sparselqg.errors.ScenarioError
+        For an unknown key, a wrong type or a value that a run refuses, naming
+        the key (``'grid.r_th' = 1.5: r_th must lie in (0, 1], got 1.5``).
+    """
+    path = Path(path)
+    doc = read_toml(path)
+    source = str(path)
+    _check_sweep_doc(doc, source)
+    scenario_doc, base, scenario_source = _scenario_document(doc["scenario"],
+                                                             path.parent.resolve(), source)
+    fixed = {**doc.get("overrides", {}), **{k: doc[k] for k in RUN_KEYS if k in doc}}
+    grid = doc.get("grid", {})
+    base_spec = _parse(source, scenario_doc, base, scenario_source, fixed)
+    for key, values in grid.items():
+        for value in values:
+            _parse(f"{source}: 'grid.{key}' = {value!r}", scenario_doc, base,
+                   scenario_source, {**fixed, key: value})
+    seeds = tuple(doc.get("seeds", [base_spec.seed]))
+    n_players = 0
+    tasks = []
+    for values in itertools.product(*grid.values()):
+        point = dict(zip(grid, values, strict=True))
+        spec = _parse(f"{source}: grid point {_canonical_json(point)}", scenario_doc, base,
+                      scenario_source, {**fixed, **point})
+        n_players = max(n_players, spec.scenario.game.n_players)
+        tasks.extend(SweepTask(_task_id(point, seed), point, seed, fixed, scenario_doc,
+                               str(base), scenario_source) for seed in seeds)
+    resolved = {"sweep": doc, "scenario": scenario_doc}
+    return Sweep(path, grid, seeds, n_players, resolved, tuple(tasks))
+
+
+def run_sweep_task(task: SweepTask) -> dict:
+    """Run one task: design, simulate (no trajectories kept), summarise.
+
+    BLAS runs on one thread, so that a task gives the same bits in this process
+    and on any worker.
+
+    Parameters
+    ----------
+    task : SweepTask
+
+    Returns
+    -------
+    dict
+        The row of ``results.csv``: each grid parameter (a regularisation by its
+        label, e.g. ``"adaptive L1=1000 L2=250"``), ``seed``, ``sensor_usage``
+        (the fraction over agents, sensors and control steps), ``mean_cost_R<i>``
+        (player i's mean cost over the rollouts), ``mean_cost`` (their sum) and
+        ``mean_trace_Sigma_post`` (the agents' mean of the trace of Σ_post over
+        the control steps).
+    """
+    from threadpoolctl import threadpool_limits
+
+    from .experiment import run_case
+    from .metrics import mean_trace_post, overall_sensor_usage
+    from .nash import solve_feedback_nash
+
+    with threadpool_limits(limits=1):
+        spec = parse_run_spec(task.scenario_doc, Path(task.scenario_base),
+                              task.scenario_source, task.overrides)
+        strategy = solve_feedback_nash(spec.scenario.game)
+        result = run_case(spec.scenario, strategy, task.task_id, spec.regularization_label,
+                          spec.regularization, r_th=spec.r_th, solver=spec.solver,
+                          n_rollouts=spec.rollouts, seed=spec.seed, keep=())
+    row = {key: spec.regularization_label if key == "regularization" else _value_label(value)
+           for key, value in task.point.items()}
+    row["seed"] = task.seed
+    row["sensor_usage"] = overall_sensor_usage(result.design)
+    mean_cost = result.rollouts.mean_cost
+    for i, cost in enumerate(mean_cost):
+        row[f"mean_cost_R{i + 1}"] = float(cost)
+    row["mean_cost"] = float(np.sum(mean_cost))
+    row["mean_trace_Sigma_post"] = float(np.mean(mean_trace_post(result.design)))
+    return row
+
+
+# ----------------------------------------------------------------------------- the folder
+
+
+def _replaced_folder(out: Path) -> Path:
+    """Where ``--force`` keeps the previous results until the new sweep completes."""
+    return out.parent / f".{out.name}.replaced"
+
+
+def _prepare_folder(out: Path, sweep: Sweep, resume: bool, force: bool) -> None:
+    """Refuse, resume or set aside what ``out`` holds; record the sweep in it."""
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"--out {out} exists and is not a folder")
+    if holds_results(out):
+        if resume:
+            _check_same_sweep(out, sweep)
+        elif force:
+            replaced = _replaced_folder(out)
+            if replaced.exists():
+                # out holds the unfinished sweep of an earlier --force; the results
+                # it was replacing are still set aside and stay so.
+                shutil.rmtree(out)
+            else:
+                os.replace(out, replaced)
+        else:
+            raise ScenarioError(f"--out {out} already holds results: pass --resume to continue "
+                                "that sweep or --force to replace it")
+    (out / TASKS_FOLDER).mkdir(parents=True, exist_ok=True)
+    if not (out / RESOLVED_SWEEP).exists():
+        atomic_write_bytes(out / SWEEP_COPY, sweep.source.read_bytes())
+        write_json(out / RESOLVED_SWEEP, sweep.resolved)
+
+
+def _check_same_sweep(out: Path, sweep: Sweep) -> None:
+    stored = out / RESOLVED_SWEEP
+    if not stored.is_file():
+        raise ScenarioError(f"--resume: {out} holds files but no {RESOLVED_SWEEP}, so it is "
+                            "not a sweep's folder: choose another --out")
+    try:
+        previous = json.loads(stored.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"--resume: cannot read {stored} ({exc})") from None
+    if _canonical_json(previous) != _canonical_json(sweep.resolved):
+        raise ScenarioError(f"--resume: {sweep.source} is not the sweep whose results are in "
+                            f"{out} (the sweep file or its scenario changed; the original is "
+                            f"{out / SWEEP_COPY}): use another --out, or --force to start over")
+
+
+def _stored_rows(out: Path, sweep: Sweep) -> dict:
+    """Task id -> row for every task of ``sweep`` already stored in ``out``."""
+    rows = {}
+    for task in sweep.tasks:
+        path = out / TASKS_FOLDER / f"{task.task_id}.json"
+        try:
+            record = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue            # not run yet (an unreadable record is run again)
+        if record.get("point") == task.point and record.get("seed") == task.seed:
+            rows[task.task_id] = record["row"]
+    return rows
+
+
+def _store_row(out: Path, task: SweepTask, row: dict) -> dict:
+    """Write a task's row atomically; return it as it reads back."""
+    record = {"id": task.task_id, "point": task.point, "seed": task.seed, "row": row}
+    text = json_dumps(record)
+    atomic_write_text(out / TASKS_FOLDER / f"{task.task_id}.json", text)
+    return json.loads(text)["row"]
+
+
+def _csv_cell(value) -> str:
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def _coincident_labels(usage, cost, labels: list[str]) -> list[str]:
+    """One annotation per distinct point: the first label, and how many more share it."""
+    first_at: dict = {}
+    for k, xy in enumerate(zip(usage, cost, strict=True)):
+        first_at.setdefault(xy, []).append(k)
+    merged = [""] * len(labels)
+    for members in first_at.values():
+        extra = f" (+{len(members) - 1} more)" if len(members) > 1 else ""
+        merged[members[0]] = labels[members[0]] + extra
+    return merged
+
+
+def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
+    """``results.csv`` and the tradeoff figure, from every task's row."""
+    from . import plots
+
+    ordered = [rows[task.task_id] for task in sweep.tasks]
+    columns = sweep.columns
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in ordered:
+        writer.writerow([_csv_cell(row.get(column, "")) for column in columns])
+    atomic_write_text(out / RESULTS_CSV, buffer.getvalue())
+
+    per_point = [ordered[k:k + len(sweep.seeds)]
+                 for k in range(0, len(ordered), len(sweep.seeds))]
+    usage = [np.mean([row["sensor_usage"] for row in point]) for point in per_point]
+    cost = [np.mean([row["mean_cost"] for row in point]) for point in per_point]
+    labels = None
+    if sweep.grid and len(per_point) <= MAX_LABELLED_POINTS:
+        labels = _coincident_labels(usage, cost, [
+            ", ".join(point[0][key] if key == "regularization" else f"{key}={point[0][key]}"
+                      for key in sweep.grid) for point in per_point])
+    groups = None
+    if "regularization" in sweep.grid:
+        groups = [point[0]["regularization"].split()[0] for point in per_point]
+    plots.plot_tradeoff(usage, cost, labels, out / TRADEOFF_STEM, pareto=True, groups=groups)
+
+
+# ----------------------------------------------------------------------------- engines
+
+
+def _run_on_client(client, tasks: list[SweepTask], store) -> None:
+    """Submit every task, store each result as it completes."""
+    from distributed import as_completed
+
+    futures = [client.submit(run_sweep_task, task, key=task.key, retries=TASK_RETRIES)
+               for task in tasks]
+    task_of = {future.key: task for future, task in zip(futures, tasks, strict=True)}
+    try:
+        for future in as_completed(futures):
+            store(task_of[future.key], future.result())
+            future.release()
+    finally:
+        client.cancel([future for future in futures if not future.done()])
+
+
+def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client) -> None:
+    """Run ``tasks`` on the engine asked for, calling ``store(task, row)`` per task."""
+    if scheduler == IN_PROCESS:
+        for task in tasks:
+            store(task, run_sweep_task(task))
+        return
+    if client is not None:
+        _run_on_client(client, tasks, store)
+        return
+    from distributed import Client, LocalCluster
+
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                processes=True, dashboard_address=":0"))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler))
+            except OSError as exc:
+                raise SparseLQGError(f"--scheduler {scheduler}: cannot reach a Dask "
+                                     f"scheduler there ({exc})") from None
+        _run_on_client(client, tasks, store)
+
+
+def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
+              scheduler: str | None = None, workers: int | None = None, resume: bool = False,
+              force: bool = False, client=None, show_progress: bool = True) -> Path:
+    """Run a sweep file and write ``results.csv`` and ``tradeoff.png`` into ``out``.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The sweep file (docs/sweeps.md).
+    out : str or path-like, optional
+        The output folder; default ``sparselqg-results/sweep-<file stem>``.
+    scheduler : str, optional
+        A Dask scheduler's address (``tcp://HOST:8786``) to run on an existing
+        cluster; :data:`IN_PROCESS` (``"in-process"``) to run every task here,
+        without Dask; None (default) for a :class:`distributed.LocalCluster`.
+    workers : int, optional
+        The LocalCluster's worker processes (one thread each); default the
+        number of cores.
+    resume : bool
+        Continue the sweep whose results ``out`` holds, running only the tasks
+        not stored yet; refused when the sweep file (or its scenario) changed.
+    force : bool
+        Replace the results in ``out``; they are set aside, and deleted only when
+        the new sweep completes.
+    client : distributed.Client, optional
+        Run on this client's cluster (instead of ``scheduler``).
+    show_progress : bool
+        A progress bar on stderr: tasks done, total, time left.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out``.
+
+    Raises
+    ------
+    sparselqg.errors.ScenarioError
+        For a bad sweep file (naming the key), or an output folder that holds
+        results without ``resume`` or ``force``, before any task runs.
+    """
+    from tqdm.auto import tqdm
+
+    if resume and force:
+        raise ScenarioError("--resume and --force exclude each other: --resume continues "
+                            "the sweep in --out, --force replaces it")
+    if client is not None and scheduler is not None:
+        raise ScenarioError("give a scheduler address or a client, not both")
+    if workers is not None and (scheduler is not None or client is not None):
+        raise ScenarioError("--workers sizes the local cluster: an existing cluster "
+                            "(--scheduler) has the workers it has")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ScenarioError(f"--workers must be a positive integer, got {workers!r}")
+    sweep = load_sweep(path)
+    out = Path(out) if out is not None else (Path("sparselqg-results")
+                                             / f"sweep-{Path(path).stem}")
+    _prepare_folder(out, sweep, resume, force)
+    rows = _stored_rows(out, sweep)
+    pending = [task for task in sweep.tasks if task.task_id not in rows]
+    with tqdm(total=len(sweep.tasks), initial=len(rows), desc=f"sweep {sweep.source.name}",
+              unit="task", file=sys.stderr, disable=not show_progress) as bar:
+
+        def store(task: SweepTask, row: dict) -> None:
+            rows[task.task_id] = _store_row(out, task, row)
+            bar.update(1)
+
+        _compute(pending, store, scheduler=scheduler, workers=workers, client=client)
+    _write_results(out, sweep, rows)
+    shutil.rmtree(_replaced_folder(out), ignore_errors=True)
+    return out
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def _worker_count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``sweep`` subcommand to the ``sparselqg`` parser's subparsers.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The ``sweep`` parser; :func:`sweep_command` runs what it parses.
+    """
+    parser = subparsers.add_parser(
+        "sweep", help="a parameter sweep (TOML) on Dask: results.csv and tradeoff.png",
+        description="Run every point of a sweep file's grid, for every seed, on a Dask "
+                    "cluster (docs/sweeps.md).")
+    parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="output folder (default: sparselqg-results/sweep-<file name "
+                             "without .toml>)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                        help="run on the Dask cluster whose scheduler is at ADDRESS "
+                             f"(tcp://HOST:8786), or '{IN_PROCESS}' for no Dask at all "
+                             "(default: a local cluster)")
+    parser.add_argument("--workers", metavar="K", type=_worker_count, default=None,
+                        help="worker processes of the local cluster (default: the number "
+                             "of cores)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the interrupted sweep in DIR, running only what is "
+                             "not done")
+    parser.add_argument("--force", action="store_true",
+                        help="replace a folder that holds results (kept until the new sweep "
+                             "completes)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def sweep_command(args: argparse.Namespace) -> None:
+    """``sparselqg sweep``: run :func:`run_sweep` with the parsed arguments."""
+    out = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
+                    resume=args.resume, force=args.force, show_progress=not args.quiet)
+    print(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")

@@ -1,0 +1,146 @@
+"""The command line end to end: reproduce on a short horizon, run, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sparselqg.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def check_image(path: Path):
+    data = path.read_bytes()
+    assert data.startswith(PNG_SIGNATURE), path
+    import matplotlib.image
+
+    img = matplotlib.image.imread(path)
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    assert np.ptp(img) > 0                            # not a blank canvas
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep") / "results"
+    rc = main(["reproduce", "--out", str(out), "--rollouts", "40", "--horizon", "30",
+               "--quiet"])
+    assert rc == 0
+    return out
+
+
+def test_reproduce_writes_everything(reproduced):
+    names = {p.name for p in reproduced.iterdir()}
+    for stem in ("fig2_sensor_usage", "fig3_adaptive_lambda", "fig4_trajectories"):
+        assert f"{stem}.png" in names and f"{stem}.pdf" in names
+        check_image(reproduced / f"{stem}.png")
+        assert (reproduced / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
+    assert {"summary.json", "report.md"} <= names
+    assert not [n for n in names if n.startswith(".")]     # no temporary files left
+
+
+def test_summary_schema(reproduced):
+    s = json.loads((reproduced / "summary.json").read_text())
+    assert set(s["cases"]) == {"lambda_0", "lambda_50", "lambda_1000", "adaptive"}
+    assert s["parameters"]["seed"] == 0 and s["parameters"]["rollouts"] == 40
+    assert "version" in s
+    for case in s["cases"].values():
+        usage = np.array(case["sensor_usage"])
+        assert usage.shape == (3, 3) and ((0 <= usage) & (usage <= 1)).all()
+        for key in ("mean_trace_Sigma_post", "mean_cost", "std_cost", "expected_cost"):
+            assert len(case[key]) == 3 and all(np.isfinite(case[key]))
+    assert np.all(np.array(s["cases"]["lambda_0"]["sensor_usage"]) == 1.0)
+    # usage of a sensor is a multiple of 1/T (NOTES 13: fractions of the T control steps)
+    steps = np.array(s["cases"]["lambda_50"]["sensor_usage"]) * 30
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+
+
+def test_mean_costs_agree_with_expected_costs(reproduced):
+    s = json.loads((reproduced / "summary.json").read_text())
+    for case in s["cases"].values():
+        mean, std, exact = (np.array(case[k]) for k in ("mean_cost", "std_cost",
+                                                        "expected_cost"))
+        assert np.all(np.abs(mean - exact) <= 5 * std / np.sqrt(40))
+
+
+def test_report_states_each_claim(reproduced):
+    text = (reproduced / "report.md").read_text()
+    for claim in ("Claim (i)", "Claim (ii)", "Claim (iii)", "Control-adaptive"):
+        assert claim in text
+    assert text.count("supported**") >= 4
+
+
+def test_reproduce_is_byte_for_byte_deterministic(reproduced, tmp_path):
+    again = tmp_path / "again"
+    assert main(["reproduce", "--out", str(again), "--rollouts", "40", "--horizon", "30",
+                 "--quiet"]) == 0
+    assert (again / "summary.json").read_bytes() == (reproduced / "summary.json").read_bytes()
+    assert (again / "report.md").read_bytes() == (reproduced / "report.md").read_bytes()
+
+
+def test_existing_results_are_kept_without_force(reproduced, capsys):
+    before = (reproduced / "summary.json").read_bytes()
+    rc = main(["reproduce", "--out", str(reproduced), "--rollouts", "5", "--horizon", "5",
+               "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and "--force" in err
+    assert (reproduced / "summary.json").read_bytes() == before
+
+
+def test_force_replaces_results(tmp_path):
+    out = tmp_path / "r"
+    assert main(["reproduce", "--out", str(out), "--rollouts", "5", "--horizon", "5",
+                 "--quiet"]) == 0
+    assert main(["reproduce", "--out", str(out), "--rollouts", "6", "--horizon", "5",
+                 "--quiet", "--force"]) == 0
+    assert json.loads((out / "summary.json").read_text())["parameters"]["rollouts"] == 6
+
+
+@pytest.mark.parametrize("argv, word", [
+    (["reproduce", "--rollouts", "0"], "rollouts"),
+    (["reproduce", "--seed", "-1"], "seed"),
+    (["reproduce", "--r-th", "1.5"], "r-th"),
+    (["reproduce", "--solver", "gurobi"], "solver"),
+    (["run", "does-not-exist.toml"], "does-not-exist.toml"),
+    (["frobnicate"], "frobnicate"),
+])
+def test_user_errors_are_one_line_and_exit_2(argv, word, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "sparselqg", *argv], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert word in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_internal_error_is_one_line_with_a_log(monkeypatch, capsys):
+    import sparselqg.cli as cli
+
+    def boom(args):
+        raise RuntimeError("kaboom")
+
+    monkeypatch.setitem(cli.COMMANDS, "reproduce", boom)
+    assert cli.main(["reproduce"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "kaboom" in err
+    log = Path(err.split("full log in ")[1])
+    assert "Traceback" in log.read_text()
+    log.unlink()
+
+
+def test_run_builtin_and_custom_scenarios(tmp_path):
+    out = tmp_path / "custom"
+    assert main(["run", str(ROOT / "scenarios" / "two_player_partial.toml"), "--out", str(out),
+                 "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    case = s["cases"]["case"]
+    assert np.array(case["sensor_usage"]).shape == (2, 2)
+    check_image(out / "fig2_sensor_usage.png")

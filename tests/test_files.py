@@ -1,0 +1,109 @@
+"""Scenario files: round trips, custom games, and every error naming its key."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sparselqg as sl
+from sparselqg.errors import ScenarioError, ScenarioWarning, SparseLQGError
+from sparselqg.scenarios.files import load_run_spec, parse_run_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_formation_file_is_the_adaptive_case_of_reproduce():
+    spec = load_run_spec(ROOT / "scenarios" / "formation.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        ref = sl.scenarios.formation_game("paper", horizon=150)
+    for name in ("A", "B", "Q", "q", "R", "c", "W"):
+        np.testing.assert_array_equal(getattr(spec.scenario.game, name), getattr(ref.game, name))
+    np.testing.assert_array_equal(spec.scenario.prior_cov, ref.prior_cov)
+    assert isinstance(spec.regularization, sl.ControlAdaptiveRegularization)
+    assert (spec.regularization.L1, spec.regularization.L2) == (1000.0, 250.0)
+    assert (spec.r_th, spec.solver, spec.rollouts, spec.seed) == (0.5, "native", 1000, 0)
+
+
+def test_custom_file_builds_the_game_it_describes():
+    spec = load_run_spec(ROOT / "scenarios" / "two_player_partial.toml")
+    g = spec.scenario.game
+    assert (g.n_players, g.n_states, g.n_controls, g.horizon) == (2, 4, 2, 40)
+    assert spec.scenario.observations.groups == [(1, 1), (1, 1)]
+    np.testing.assert_array_equal(spec.scenario.observations.C[0][3],
+                                  [[1, 0, 0, 0], [0, 0, 1, 0]])
+
+
+def test_npz_game_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    n, m, N, T = 4, 2, 2, 6
+    arrays = dict(A=np.eye(n) + 0.1 * rng.normal(size=(n, n)), B=rng.normal(size=(n, m)),
+                  Q=np.stack([np.eye(n)] * N), q=np.zeros((N, n)),
+                  R=np.stack([np.eye(m)] * N), r=np.zeros((N, m)), W=0.1 * np.eye(n))
+    np.savez(tmp_path / "game.npz", **arrays)
+    np.savez(tmp_path / "obs.npz", C_0=np.eye(n), C_1=np.eye(n)[:2], V_0=np.eye(n),
+             V_1=0.5 * np.eye(2))
+    (tmp_path / "s.toml").write_text(
+        '[game]\nfile = "game.npz"\nhorizon = 6\nstate_dims = [2, 2]\ncontrol_dims = [1, 1]\n'
+        '[observations]\nfile = "obs.npz"\ngroups = [[2, 2], [1, 1]]\n'
+        '[prior]\nmean = [0.0, 1.0, 0.0, 0.0]\ncov = [[1.0, 0, 0, 0], [0, 1.0, 0, 0], '
+        '[0, 0, 1.0, 0], [0, 0, 0, 1.0]]\n'
+        '[regularization]\nkind = "constant"\nvalue = [0.1, 0.2]\n')
+    spec = load_run_spec(tmp_path / "s.toml")
+    direct = sl.LQGame(state_dims=[2, 2], control_dims=[1, 1], horizon=T, **arrays)
+    np.testing.assert_array_equal(spec.scenario.game.A, direct.A)
+    np.testing.assert_array_equal(spec.scenario.game.W, direct.W)
+    assert spec.scenario.observations.C[1].shape == (T + 1, 2, n)
+    design = sl.design_estimator(spec.scenario.game, sl.solve_feedback_nash(spec.scenario.game),
+                                 spec.scenario.observations, spec.scenario.prior_cov,
+                                 spec.regularization)
+    np.testing.assert_array_equal(design.lam[0][0], [0.1, 0.2])
+
+
+BASE = {"scenario": {"builtin": "formation", "horizon": 5}}
+
+
+@pytest.mark.parametrize("doc, words", [
+    ({**BASE, "design": {"rth": 0.5}}, ["design.rth"]),
+    ({**BASE, "bogus": 1}, ["bogus"]),
+    ({"scenario": {"builtin": "formation", "horizn": 5}}, ["scenario.horizn"]),
+    ({"scenario": {"builtin": "moon"}}, ["moon"]),
+    ({"scenario": {"horizon": 5}}, ["scenario.builtin"]),
+    ({**BASE, "design": {"r_th": "half"}}, ["design.r_th", "number"]),
+    ({**BASE, "design": {"r_th": 0.0}}, ["r_th"]),
+    ({**BASE, "design": {"solver": "gurobi"}}, ["design.solver"]),
+    ({**BASE, "simulation": {"rollouts": 2.5}}, ["simulation.rollouts", "integer"]),
+    ({**BASE, "simulation": {"rollouts": True}}, ["simulation.rollouts"]),
+    ({**BASE, "simulation": {"seed": -3}}, ["simulation.seed"]),
+    ({**BASE, "regularization": {"kind": "quadratic"}}, ["regularization.kind"]),
+    ({**BASE, "regularization": {"kind": "constant", "value": -1.0}}, ["non-negative"]),
+    ({**BASE, "regularization": {"kind": "adaptive", "L1": 1.0}}, ["L2"]),
+    ({**BASE, "regularization": {"kind": "constant", "value": 1.0, "L1": 2.0}}, ["L1"]),
+    ({"game": {"state_dims": [1]}}, ["[observations]"]),
+])
+def test_bad_documents_name_the_key(doc, words):
+    with pytest.raises(SparseLQGError) as info:
+        parse_run_spec(doc)
+    for word in words:
+        assert word in str(info.value)
+
+
+def test_syntax_error_names_the_line(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('[scenario]\nbuiltin = "formation"\nhorizon = = 3\n')
+    with pytest.raises(ScenarioError, match="line 3"):
+        load_run_spec(path)
+
+
+def test_custom_game_errors_name_field_and_agent(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(
+        '[game]\nhorizon = 3\nstate_dims = [1]\ncontrol_dims = [1]\nA = [[1.0]]\n'
+        'B = [[1.0]]\nQ = [[[1.0]]]\nq = [[0.0]]\nR = [[[1.0]]]\nr = [[0.0]]\n'
+        '[observations]\nC = [[[1.0]]]\nV = [[[-1.0]]]\ngroups = [[1]]\n'
+        '[prior]\nmean = [0.0]\ncov = [[1.0]]\n')
+    with pytest.raises(SparseLQGError, match=r"V\[0\] at t=0 is not positive definite"):
+        load_run_spec(path)
