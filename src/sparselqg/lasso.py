@@ -291,7 +291,7 @@ class _Support:
 
     __slots__ = (
         "mask", "groups", "size", "starts", "col_local", "lam", "pen", "pen_idx", "all_pen",
-        "stacked", "diag_idx", "Gt", "M_rows", "S", "lam_sq_quarter",
+        "stacked", "diag_idx", "Gt", "M_rows", "S", "lam_sq_quarter", "upper",
     )  # fmt: skip
 
     def __init__(self, prob: _Problem, mask: np.ndarray):
@@ -306,6 +306,7 @@ class _Support:
         self.pen_idx = np.flatnonzero(self.pen)
         self.all_pen = bool(self.pen.all())
         self.lam_sq_quarter = 0.25 * self.lam**2
+        self.upper = np.triu(np.ones((k, k)))
         # [M[:, S]; diag(√θ)]: its R factor gives (M² + D)_SS = RᵀR.
         self.stacked = np.zeros((p + k, k))
         self.stacked[:p] = prob.M[:, cols]
@@ -344,9 +345,9 @@ class _Point:
         self.Kt = dpotrs(self.factor, support.Gt, lower=0)[0]
         self.sq_norms = np.add.reduceat(np.einsum("ij,ij->i", self.Kt, self.Kt), support.starts)
         residual = self.Kt.T @ support.M_rows - support.S
-        penalty = np.dot(theta, self.sq_norms) + np.sum(
-            np.divide(support.lam_sq_quarter, theta, out=np.zeros_like(theta), where=support.pen)
-        )
+        # λ²/(4θ) vanishes for the unpenalised groups (λ = 0, θ = 0).
+        safe_theta = theta if support.all_pen else np.where(support.pen, theta, 1.0)
+        penalty = np.dot(theta, self.sq_norms) + np.dot(support.lam_sq_quarter, 1.0 / safe_theta)
         self.g = float(np.vdot(residual, residual) + penalty)
         if not np.isfinite(self.g):
             self.g = np.inf  # a singular factor: a trial point to reject
@@ -378,7 +379,7 @@ def _coupling(point: _Point) -> np.ndarray:
     sup = point.support
     # (RᵀR)⁻¹ = R⁻¹R⁻ᵀ. Not dpotri: OpenBLAS threads it even for tiny matrices,
     # which costs milliseconds on a busy machine.
-    r_inv = np.triu(dtrtri(point.factor, lower=0)[0])
+    r_inv = dtrtri(point.factor, lower=0)[0] * sup.upper
     inv = r_inv @ r_inv.T
     gram = point.Kt @ point.Kt.T
     Z = np.add.reduceat(np.add.reduceat(gram * inv, sup.starts, axis=0), sup.starts, axis=1)

@@ -12,6 +12,9 @@ from .metrics import overall_sensor_usage
 
 __all__ = ["paper_report"]
 
+#: "Frequently measure": a sensor used in at least this fraction of the control steps.
+FREQUENT = 0.25
+
 
 def _verdict(ok: bool) -> str:
     return "**supported**" if ok else "**not supported**"
@@ -113,8 +116,8 @@ def paper_report(scenario, results, summary) -> str:
     if "adaptive" in results:
         a = results["adaptive"].design.sensor_usage()
         r1_self = a[0][0] >= max(a[0][1:])
-        followers_all = all(a[i].min() > 0 for i in (1, 2))
-        leader_first = all(a[i][0] >= a[i][3 - i] for i in (1, 2))
+        followers_all = all(a[i].min() >= FREQUENT for i in (1, 2))
+        leader_first = all(a[i][0] > a[i][3 - i] for i in (1, 2))
         dominated_by = [results[k].label for k in const
                         if usage[k] <= usage["adaptive"] and total_exp[k] <= total_exp["adaptive"]
                         and (usage[k], total_exp[k]) != (usage["adaptive"], total_exp["adaptive"])]
