@@ -186,8 +186,8 @@ def test_sensor_usage_falls_as_lambda_grows(short_formation):
 def test_guaranteed_steps_reset_every_sensor(short_formation):
     sc, strategy = short_formation
     d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
-                            sl.ConstantRegularization(0.01))
-    assert d.guaranteed.any()
+                            sl.ConstantRegularization(1e-6))
+    assert d.guaranteed[:, :-1].all()
     for i in range(3):
         assert d.used[i][d.guaranteed[i]].all()
 

@@ -23,33 +23,41 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 
 from . import estimation
 from ._checks import as_float_array, check_covariance, check_r_th, check_shape
-from .errors import DimensionError, SparseLQGError
+from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
-from .lasso import group_lasso_gain, reset_rule, solve_group_lasso
+from .lasso import group_lasso_gain, solve_group_lasso
 from .nash import NashStrategy
 from .observation import Observations
-from .regularization import describe, evaluate
-from .theory import reset_guarantee_bound
+from .regularization import describe, schedule
+from .theory import bound_from_extremes
 
-__all__ = ["EstimatorDesign", "AgentGain", "design_estimator", "run_design", "prior_solve"]
+__all__ = [
+    "EstimatorDesign",
+    "BatchGain",
+    "AgentBatch",
+    "agent_batches",
+    "design_estimator",
+    "run_design",
+    "prior_solve",
+    "group_norms",
+]
 
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
 
 
 @dataclass(frozen=True)
-class AgentGain:
-    """What a gain chooser returns for one agent at one step."""
+class BatchGain:
+    """What a gain chooser returns for a batch of k agents at one step."""
 
-    K: np.ndarray                 # (n, p_i) the gain used
-    used: np.ndarray              # (P_i,) bool, sensor ρ's block is nonzero
-    lam: np.ndarray               # (P_i,) regularisation (NaN where none applies)
-    K_star: np.ndarray            # (n, p_i) the optimal full-sensor gain
-    bound: float = float("nan")   # the theorem's bound (C^i = I only)
-    state: object = None          # solver state carried to the agent's next step
+    K: np.ndarray                 # (k, n, p) the gains used
+    used: np.ndarray              # (k, P) bool: eq. reset_rule took the reset branch
+    lam: np.ndarray               # (k, P) regularisation (NaN where none applies)
+    K_star: np.ndarray            # (k, n, p) the optimal full-sensor gains
+    bound: np.ndarray             # (k,) the theorem's bound (NaN unless C^i = I)
+    states: list                  # per agent, solver state carried to its next step
 
 
 @dataclass(frozen=True)
@@ -109,17 +117,37 @@ class EstimatorDesign:
         return [u[:-1].mean(axis=0) for u in self.used]
 
 
-def prior_solve(Sigma_prior_i, C_i, V_i):
-    """Cholesky of :math:`M = C\\Sigma^{i-}C^\\top + V` and :math:`\\Sigma^{i-}C^\\top`.
+def prior_solve(Sigma_prior, C, V):
+    """:math:`S = \\Sigma^{i-}C^\\top`, :math:`M = CS + V` and :math:`K^\\star = SM^{-1}`
+    (eq. alternating_kalman), batched over agents: shapes (k, n, n), (k, p, n), (k, p, p).
 
-    Returns ``(M, chol, SCt, K_star)`` where ``K_star`` is eq. alternating_kalman.
+    Raises :class:`~sparselqg.errors.NotPositiveDefiniteError` if some M is not
+    positive definite (only possible with a V that is not).
     """
-    SCt = Sigma_prior_i @ C_i.T
-    M = C_i @ SCt + V_i
-    M = 0.5 * (M + M.T)
-    chol = sla.cho_factor(M, lower=True, check_finite=False)
-    K_star = sla.cho_solve(chol, SCt.T, check_finite=False).T
-    return M, chol, SCt, K_star
+    S = Sigma_prior @ np.swapaxes(C, 1, 2)
+    M = C @ S + V
+    M = 0.5 * (M + np.swapaxes(M, 1, 2))
+    try:
+        np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        raise NotPositiveDefiniteError("C Σ Cᵀ + V is not positive definite") from None
+    K_star = np.swapaxes(np.linalg.solve(M, np.swapaxes(S, 1, 2)), 1, 2)
+    return S, M, K_star
+
+
+def group_norms(X, starts):
+    """Frobenius norm of every column block of every matrix in X (k, n, p) -> (k, P)."""
+    return np.sqrt(np.add.reduceat(np.einsum("kab,kab->kb", X, X), starts, axis=1))
+
+
+def _theorem_bounds(Sigma_prior, V_extremes, r_th, n_groups, identity):
+    """The Theorem's bound per agent of a batch (NaN where C^i ≠ I, NOTES 12)."""
+    out = np.full(Sigma_prior.shape[0], np.nan)
+    if identity.any():
+        ev = np.linalg.eigvalsh(Sigma_prior[identity])
+        out[identity] = bound_from_extremes(ev[:, 0], ev[:, -1], V_extremes[identity, 0],
+                                            V_extremes[identity, 1], r_th, n_groups)
+    return out
 
 
 def _check_prior(prior_cov, n):
@@ -150,15 +178,64 @@ def _check_consistent(game: LQGame, observations: Observations, strategy: NashSt
         )
 
 
+@dataclass(frozen=True)
+class AgentBatch:
+    """Agents that share an observation layout (p and sensor groups), processed together."""
+
+    agents: np.ndarray            # indices
+    groups: tuple                 # sensor group sizes
+    starts: np.ndarray            # first column of each group
+    C: list                       # per agent (T+1, p, n)
+    V: list
+    identity: np.ndarray          # (T+1, k) bool: C^i_t = I
+    V_extremes: np.ndarray        # (T+1, k, 2): smallest and largest eigenvalue of V^i_t
+
+    def at(self, t):
+        return (np.stack([c[t] for c in self.C]), np.stack([v[t] for v in self.V]))
+
+
+def _eig_extremes(mats):
+    """(smallest, largest) eigenvalue of each step's matrix, computed once per distinct one."""
+    out = np.empty((mats.shape[0], 2))
+    for t in range(mats.shape[0]):
+        if t > 0 and (mats.strides[0] == 0 or np.array_equal(mats[t], mats[t - 1])):
+            out[t] = out[t - 1]
+        else:
+            ev = np.linalg.eigvalsh(mats[t])
+            out[t] = ev[0], ev[-1]
+    return out
+
+
+def agent_batches(observations: Observations) -> list[AgentBatch]:
+    """Group the agents by observation layout, so that a step is a few batched calls."""
+    layout = {}
+    for i in range(observations.n_agents):
+        layout.setdefault(observations.groups[i], []).append(i)
+    batches = []
+    for groups, agents in layout.items():
+        C = [observations.C[i] for i in agents]
+        V = [observations.V[i] for i in agents]
+        identity = np.array([[c[t].shape[0] == c[t].shape[1] and np.array_equal(
+            c[t], np.eye(c[t].shape[0])) for c in C] for t in range(C[0].shape[0])])
+        extremes = np.stack([_eig_extremes(v) for v in V], axis=1)
+        starts = np.concatenate([[0], np.cumsum(groups)[:-1]]).astype(int)
+        batches.append(AgentBatch(np.array(agents), groups, starts, C, V, identity, extremes))
+    return batches
+
+
 def run_design(game: LQGame, strategy: NashStrategy, observations: Observations, prior_cov,
-               choose: Callable[..., AgentGain], *, r_th: float = float("nan"),
-               propagation: str = "structured", store: Sequence[str] = ("K", "Sigma_prior",
-               "Sigma_post"), store_stacked: bool = False, method: str = "") -> EstimatorDesign:
+               choose: Callable[..., BatchGain], *, r_th: float = float("nan"),
+               propagation: str = "structured",
+               store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
+               store_stacked: bool = False, method: str = "") -> EstimatorDesign:
     """Propagate the stacked covariance with gains picked by ``choose``.
 
-    ``choose(t, agent, Sigma_prior_i, C_i, V_i, state)`` returns an
-    :class:`AgentGain`; ``state`` is what it returned for the same agent at the
-    previous step (``None`` at t = 0), which lets a solver warm-start.
+    ``choose(t, batch, Sigma_prior, C, V, states)`` gets a batch of agents that
+    share their observation layout (:class:`AgentBatch`), their prior blocks
+    (k, n, n), observation matrices (k, p, n) and noise covariances (k, p, p) at
+    step t, and what it returned as ``states`` for the same agents at the
+    previous step (``None`` at t = 0), which lets a solver warm-start. It
+    returns a :class:`BatchGain`.
     """
     _check_consistent(game, observations, strategy)
     if propagation not in estimation.PROPAGATIONS:
@@ -183,76 +260,98 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     S_post = series(lambda i: (n, n)) if "Sigma_post" in store else None
     used = [np.zeros((T + 1, P[i]), dtype=bool) for i in range(N)]
     lam = [np.zeros((T + 1, P[i])) for i in range(N)]
-    trace_prior, trace_post, norm_post, bound = (np.zeros((N, T + 1)) for _ in range(4))
-    guaranteed = np.zeros((N, T + 1), dtype=bool)
+    bound = np.zeros((N, T + 1))
     stacked_prior = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
     stacked_post = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
+    diagonal = np.arange(N)
+    batches = agent_batches(observations)
 
     Sigma = estimation.initial_stacked_prior(P0, N)
-    states = [None] * N
+    states = [None] * len(batches)
+    blocks_prior = np.empty((T + 1, N, n, n)) if S_prior is not None else None
+    trace_prior, trace_post, norm_post = (np.zeros((N, T + 1)) for _ in range(3))
     for t in range(T + 1):
         if t > 0:
             Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
                             game.W[t - 1], game.control_slices)
-        gains = []
-        for i in range(N):
-            block = Sigma[i * n:(i + 1) * n, i * n:(i + 1) * n]
-            g = choose(t, i, block, observations.C[i][t], observations.V[i][t], states[i])
-            states[i] = g.state
-            gains.append(g.K)
-            used[i][t], lam[i][t], bound[i, t] = g.used, g.lam, g.bound
-            guaranteed[i, t] = bool(np.nanmax(g.lam, initial=0.0) <= g.bound)
-            trace_prior[i, t] = np.trace(block)
-            if K is not None:
-                K[i][t] = g.K
-            if K_star is not None:
-                K_star[i][t] = g.K_star
-            if S_prior is not None:
-                S_prior[i][t] = block
         if stacked_prior is not None:
             stacked_prior[t] = Sigma
-        Sigma = update(Sigma, gains, [observations.C[i][t] for i in range(N)],
-                       [observations.V[i][t] for i in range(N)])
+        own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]          # (N, n, n)
+        trace_prior[:, t] = np.einsum("kaa->k", own)
+        if blocks_prior is not None:
+            blocks_prior[t] = own
+        gains, Cs, Vs = [None] * N, [None] * N, [None] * N
+        for b, batch in enumerate(batches):
+            C_t, V_t = batch.at(t)
+            g = choose(t, batch, own[batch.agents], C_t, V_t, states[b])
+            states[b] = g.states
+            for k, i in enumerate(batch.agents):
+                gains[i], Cs[i], Vs[i] = g.K[k], C_t[k], V_t[k]
+                used[i][t], lam[i][t], bound[i, t] = g.used[k], g.lam[k], g.bound[k]
+                if K is not None:
+                    K[i][t] = g.K[k]
+                if K_star is not None:
+                    K_star[i][t] = g.K_star[k]
+        Sigma = update(Sigma, gains, Cs, Vs)
         if stacked_post is not None:
             stacked_post[t] = Sigma
+        own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]
+        trace_post[:, t] = np.einsum("kaa->k", own)
+        norm_post[:, t] = np.linalg.norm(own, axis=(1, 2))
+        if S_post is not None:
+            for i in range(N):
+                S_post[i][t] = own[i]
+    if S_prior is not None:
         for i in range(N):
-            block = Sigma[i * n:(i + 1) * n, i * n:(i + 1) * n]
-            trace_post[i, t] = np.trace(block)
-            norm_post[i, t] = np.linalg.norm(block)
-            if S_post is not None:
-                S_post[i][t] = block
-    arrays = [a for a in (K, K_star, S_prior, S_post) if a is not None]
-    for series_list in (*arrays, used, lam):
-        for a in series_list:
+            S_prior[i][:] = blocks_prior[:, i]
+    max_lam = np.array([np.nanmax(np.where(np.isnan(x), -np.inf, x), axis=1, initial=0.0)
+                        for x in lam])
+    guaranteed = max_lam <= bound            # NaN bounds compare False: never guaranteed
+    for series_list in (K, K_star, S_prior, S_post, used, lam):
+        for a in series_list or ():
             a.setflags(write=False)
     return EstimatorDesign(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post,
                            used, lam, bound, guaranteed, stacked_prior, stacked_post,
                            r_th, method)
 
 
-def _is_identity(C):
-    return C.shape[0] == C.shape[1] and np.array_equal(C, np.eye(C.shape[0]))
-
-
 def lasso_chooser(strategy, observations, regularization, r_th, solver):
-    """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`."""
+    """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`.
+
+    Two exact shortcuts avoid most solves: when every group's optimality
+    condition at K = 0 holds, :math:`\\|2(SM)[\\rho]\\|_F \\le \\lambda_\\rho`, the
+    minimiser is K = 0 (NOTES 11: it is unique); when every λ is 0 it is K*.
+    """
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
+    n_sensors = [observations.n_sensors(i) for i in range(observations.n_agents)]
+    lam_all = schedule(regularization, strategy, n_sensors, observations.horizon)
 
-    def choose(t, i, Sigma_prior_i, C_i, V_i, warm):
-        groups = observations.groups[i]
-        lam = evaluate(regularization, t, i, strategy, len(groups))
-        M, _, SCt, K_star = prior_solve(Sigma_prior_i, C_i, V_i)
-        if solver == "native":
-            result = solve_group_lasso(M, SCt, groups, lam, warm=warm)
-            K_lasso, state = result.K, result
-        else:
-            K_lasso, state = group_lasso_gain(Sigma_prior_i, C_i, V_i, groups, lam,
-                                              solver="clarabel"), None
-        K_reset, used = reset_rule(K_lasso, K_star, groups, r_th)
-        bound = (reset_guarantee_bound(Sigma_prior_i, V_i, r_th, len(groups))
-                 if _is_identity(C_i) else float("nan"))
-        return AgentGain(K_reset, used, lam, K_star, bound, state)
+    def choose(t, batch, Sigma_prior, C, V, warm):
+        S, M, K_star = prior_solve(Sigma_prior, C, V)
+        lam = np.stack([lam_all[i][t] for i in batch.agents])
+        k = len(batch.agents)
+        K_lasso = np.zeros_like(K_star)
+        zero = (group_norms(2.0 * S @ M, batch.starts) <= lam).all(axis=1)
+        unpenalised = (lam == 0).all(axis=1)
+        warm = warm or [None] * k
+        states = list(warm)
+        for j in range(k):
+            if unpenalised[j]:
+                K_lasso[j] = K_star[j]
+            elif not zero[j] and solver == "native":
+                result = solve_group_lasso(M[j], S[j], batch.groups, lam[j], warm=warm[j])
+                K_lasso[j], states[j] = result.K, result
+            elif not zero[j]:
+                K_lasso[j] = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
+                                              solver="clarabel")
+        # eq. reset_rule, taken literally as in sparselqg.lasso.reset_rule
+        used = group_norms(K_lasso, batch.starts) >= r_th * group_norms(K_star, batch.starts)
+        columns = np.repeat(used, batch.groups, axis=1)                   # (k, p)
+        K_reset = K_star * columns[:, None, :]
+        bound = _theorem_bounds(Sigma_prior, batch.V_extremes[t], r_th, len(batch.groups),
+                                batch.identity[t])
+        return BatchGain(K_reset, used, lam, K_star, bound, states)
 
     return choose
 

@@ -30,35 +30,41 @@ every group
 Two solvers give that minimiser:
 
 ``"native"`` (:func:`solve_group_lasso`)
-    Newton's method on the variational weights. Since
+    Newton's method on one weight per group. Since
     :math:`\lambda\|k\| = \min_{\eta > 0} \tfrac{\lambda}{2}(\|k\|^2/\eta + \eta)`,
-    the problem is jointly convex in :math:`(K, \eta)` and
+    the problem is jointly convex in :math:`(K, \eta)`, and with the ridge weights
+    :math:`\theta_\rho = \lambda_\rho / (2\eta_\rho)` and :math:`D = \operatorname{diag}(\theta)`,
 
     .. math::
 
-        g(\eta) = \min_K \operatorname{tr}(K (H + D_\eta) K^\top)
-                  - 2 \operatorname{tr}(K G^\top)
-                  + \sum_\rho \tfrac{\lambda_\rho}{2} \eta_\rho,
-        \qquad D_\eta = \operatorname{diag}\bigl(\lambda_\rho / (2\eta_\rho)\bigr),
+        g(\eta) = \min_K \|KM - S\|_F^2 + \sum_\rho \theta_\rho \|K[\rho]\|_F^2
+                  + \tfrac{\lambda_\rho}{2} \eta_\rho,
+        \qquad K(\eta) = G (H + D)^{-1},
 
-    is convex on :math:`\eta \ge 0`, with minimiser :math:`K(\eta) = G (H + D_\eta)^{-1}`
-    (a group with :math:`\eta_\rho = 0` is removed, i.e. exactly zero). At the
-    optimum :math:`\eta_\rho = \|K[\rho]\|_F`. The gradient and Hessian are
+    is convex on :math:`\eta \ge 0` (a group with :math:`\eta_\rho = 0` is out of
+    the support, exactly zero); at its minimum :math:`\eta_\rho = \|K[\rho]\|_F`
+    and :math:`K(\eta)` is the lasso solution. With
+    :math:`Z_{\rho\sigma} = \sum_{a \in \rho, b \in \sigma} (K^\top K)_{ab} (H + D)^{-1}_{ab}`
+    (so :math:`\partial \|K[\rho]\|^2 / \partial \theta_\sigma = -2 Z_{\rho\sigma}`),
 
     .. math::
 
-        \partial_\rho g = \tfrac{\lambda_\rho}{2}\Bigl(1 - \frac{\|K[\rho]\|_F^2}{\eta_\rho^2}\Bigr),
+        \partial_\rho g = \tfrac{\lambda_\rho}{2}
+            \Bigl(1 - \frac{\|K[\rho]\|^2}{\eta_\rho^2}\Bigr),
         \qquad
-        \partial_{\rho\sigma} g = \delta_{\rho\sigma} \frac{\lambda_\rho \|K[\rho]\|_F^2}{\eta_\rho^3}
-        - \frac{\lambda_\rho \lambda_\sigma}{2 \eta_\rho^2 \eta_\sigma^2} Z_{\rho\sigma},
-        \qquad
-        Z_{\rho\sigma} = \sum_{a \in \rho,\, b \in \sigma} (K^\top K)_{ab} (H + D_\eta)^{-1}_{ab},
+        \partial_{\rho\sigma} g = \delta_{\rho\sigma}
+            \frac{\lambda_\rho \|K[\rho]\|^2}{\eta_\rho^3}
+            - \frac{\lambda_\rho \lambda_\sigma}{2 \eta_\rho^2 \eta_\sigma^2} Z_{\rho\sigma}.
 
-    so a Newton step costs one :math:`p \times p` Cholesky factorisation and a
-    :math:`P \times P` solve, never an :math:`np \times np` Hessian. Groups are
-    dropped when the projected step takes their weight to zero and re-added
-    when their zero-block optimality condition fails; every accepted step
-    lowers :math:`g`.
+    Each iteration first tries Newton on the secular equations
+    :math:`1/\|K[\rho](\theta)\| = 2\theta_\rho/\lambda_\rho` (exactly linear for
+    one group with :math:`H = hI`, so it converges in a few steps), and falls
+    back to a projected Newton step on :math:`g` in η with Armijo backtracking,
+    which drops groups whose weight reaches zero. Zero groups whose condition
+    :math:`\|2(KH - G)[\rho]\| \le \lambda_\rho` fails are re-added. Every
+    accepted step lowers g. A step costs a QR factorisation of
+    :math:`[M_{:S}; D^{1/2}]` (p × p, conditioned like M, not like
+    :math:`M^2`) and a P × P solve: never an np × np Hessian.
 
 ``"clarabel"``
     The paper's second-order cone program through cvxpy and Clarabel, the
@@ -584,7 +590,9 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     if warm is not None:
         eta = np.array(getattr(warm, "eta", warm), dtype=float)
         if eta.shape != (n_groups,):
-            raise DimensionError(f"warm has {eta.size} weights, expected {n_groups} (one per group)")
+            raise DimensionError(
+                f"warm has {eta.size} weights, expected {n_groups} (one per group)"
+            )
         eta = np.where(np.isfinite(eta) & (eta > 0), eta, 0.0)
     else:
         # Single-group solution with H ≈ hI: ‖K[ρ]‖ = ‖K*[ρ]‖ (1 − λ_ρ/‖2G[ρ]‖), for
@@ -628,7 +636,7 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
 
 
 class _ClarabelProblem:
-    """The SOCP for one shape, compiled once (DPP) and reused under a lock.
+    r"""The SOCP for one shape, compiled once (DPP) and reused under a lock.
 
     The loss enters through its epigraph, :math:`\|KM - S\|_F^2 \le u`, as the
     rotated cone :math:`\|(u - 1, 2\,\mathrm{vec}(KM - S))\| \le u + 1`, and each

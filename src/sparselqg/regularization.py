@@ -11,9 +11,16 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ._checks import offsets
 from .errors import SparseLQGError
 
-__all__ = ["ConstantRegularization", "ControlAdaptiveRegularization", "describe", "evaluate"]
+__all__ = [
+    "ConstantRegularization",
+    "ControlAdaptiveRegularization",
+    "describe",
+    "evaluate",
+    "schedule",
+]
 
 
 def _non_negative(name: str, value) -> np.ndarray:
@@ -41,6 +48,10 @@ class ConstantRegularization:
 
     def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
         return self.value
+
+    def schedule(self, strategy, n_sensors, horizon) -> list[np.ndarray]:
+        """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
+        return [np.broadcast_to(self.value, (horizon + 1, P)).astype(float) for P in n_sensors]
 
     def __repr__(self) -> str:
         v = self.value
@@ -95,12 +106,36 @@ class ControlAdaptiveRegularization:
         targets = range(N) if self.sensor_targets is None else self.sensor_targets[agent]
         return np.array([np.linalg.norm(strategy.gain_block(step, agent, j)) for j in targets])
 
+    def _rule(self, norms: np.ndarray, gamma_norm) -> np.ndarray:
+        """Eq. adaptive_lambda on block norms, with the zero test of NOTES 15."""
+        zero = norms <= self.zero_tol * gamma_norm
+        return np.where(zero, self.L2, self.L1 / np.where(zero, 1.0, norms))
+
     def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
         T = strategy.Gamma.shape[0]
         step = min(max(t - 1, 0), T - 1)
-        norms = self.block_norms(t, agent, strategy)
-        zero = norms <= self.zero_tol * np.linalg.norm(strategy.Gamma[step])
-        return np.where(zero, self.L2, self.L1 / np.where(zero, 1.0, norms))
+        return self._rule(self.block_norms(t, agent, strategy),
+                          np.linalg.norm(strategy.Gamma[step]))
+
+    def schedule(self, strategy, n_sensors, horizon) -> list[np.ndarray]:
+        """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
+        T = strategy.Gamma.shape[0]
+        steps = np.minimum(np.maximum(np.arange(horizon + 1) - 1, 0), T - 1)   # NOTES 10
+        Gamma = strategy.Gamma[steps]                                          # (T+1, m, n)
+        cu, xs = offsets(strategy.control_dims), offsets(strategy.state_dims)
+        N = len(xs)
+        gamma_norm = np.linalg.norm(Gamma, axis=(1, 2))
+        out = []
+        for i in range(N):
+            rows = Gamma[:, cu[i], :]
+            norms = np.stack([np.linalg.norm(rows[:, :, x], axis=(1, 2)) for x in xs], axis=1)
+            targets = list(range(N)) if self.sensor_targets is None else self.sensor_targets[i]
+            if len(targets) != n_sensors[i]:
+                raise SparseLQGError(
+                    f"agent {i} has {n_sensors[i]} sensors but the adaptive rule knows "
+                    f"{len(targets)} targets: pass sensor_targets")
+            out.append(self._rule(norms[:, targets], gamma_norm[:, None]))
+        return out
 
     def __repr__(self) -> str:
         return f"ControlAdaptiveRegularization(L1={self.L1:g}, L2={self.L2:g})"
@@ -113,6 +148,25 @@ def describe(regularization) -> str:
     """A short readable label for a schedule (used in tables and sweeps)."""
     label = getattr(regularization, "label", None)
     return label() if callable(label) else repr(regularization)
+
+
+def schedule(regularization, strategy, n_sensors, horizon) -> list[np.ndarray]:
+    """λ for every step t = 0..T and agent: a list of checked (T+1, P_i) arrays.
+
+    Uses the schedule's own vectorised ``schedule`` method where it has one,
+    and otherwise calls it once per step and agent.
+    """
+    fast = getattr(regularization, "schedule", None)
+    if callable(fast):
+        lam = fast(strategy, n_sensors, horizon)
+        for i, values in enumerate(lam):
+            bad = ~np.isfinite(values) | (values < 0)
+            if bad.any():
+                t = int(np.argmax(bad.any(axis=1)))
+                raise SparseLQGError(f"lam[{i}] at t={t} must be finite and non-negative")
+        return lam
+    return [np.array([evaluate(regularization, t, i, strategy, P) for t in range(horizon + 1)])
+            .reshape(horizon + 1, P) for i, P in enumerate(n_sensors)]
 
 
 def evaluate(regularization, t: int, agent: int, strategy, n_sensors: int) -> np.ndarray:

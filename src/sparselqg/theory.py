@@ -1,24 +1,76 @@
-"""The reset guarantee of the paper's Theorem (interagent case, C^i = I)."""
+"""The reset guarantee of the paper's Theorem (interagent case, :math:`C^i = I`).
+
+If :math:`\\max_\\rho \\lambda^{i\\rho}_t` is at most
+
+.. math::
+
+    \\beta = \\frac{2(1-r_{th})}{\\sqrt{P_i}}\\cdot
+    \\frac{\\sigma_{\\min}(\\Sigma^{i-}_t)\\,[\\sigma_{\\min}(\\Sigma^{i-}_t)+\\sigma_{\\min}(V^i_t)]^2}
+         {\\sigma_{\\max}(\\Sigma^{i-}_t)+\\sigma_{\\max}(V^i_t)},
+
+every group of agent i's gain is reset to :math:`K^{i\\star}_t[\\rho]`. For symmetric
+positive semidefinite matrices the singular values are the eigenvalues. The
+bound needs :math:`\\sigma_{\\min}(\\Sigma^{i-}_t) > 0` (NOTES 12): for a singular
+:math:`\\Sigma^{i-}_t` it is 0.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ._checks import check_r_th
+from ._checks import as_float_array, check_finite, check_r_th
+from .errors import DimensionError, SparseLQGError
 
-__all__ = ["reset_guarantee_bound", "reset_guaranteed"]
+__all__ = ["reset_guarantee_bound", "reset_guaranteed", "bound_from_extremes",
+           "SINGULAR_RTOL"]
+
+#: σ_min(Σ) at most this fraction of σ_max(Σ) counts as singular.
+SINGULAR_RTOL = 1e-12
+
+
+def bound_from_extremes(s_min, s_max, v_min, v_max, r_th: float, n_groups: int):
+    """The Theorem's bound from the extreme eigenvalues of Σ^{i-} and V^i (vectorised)."""
+    s_min, s_max = np.asarray(s_min, dtype=float), np.asarray(s_max, dtype=float)
+    value = (2.0 * (1.0 - r_th) / np.sqrt(n_groups) * s_min * (s_min + v_min) ** 2
+             / (s_max + v_max))
+    return np.where(s_min <= SINGULAR_RTOL * s_max, 0.0, value)
+
+
+def _symmetric_eigvals(name: str, value) -> np.ndarray:
+    mat = as_float_array(name, value)
+    if mat.ndim != 2 or mat.shape[0] != mat.shape[1]:
+        raise DimensionError(f"{name} must be a square matrix, got shape {mat.shape}")
+    check_finite(name, mat)
+    return np.linalg.eigvalsh(0.5 * (mat + mat.T))
 
 
 def reset_guarantee_bound(Sigma_prior_i, V_i, r_th, n_groups) -> float:
-    """The Theorem's right-hand side (0 when Σ is singular, NOTES 12)."""
+    """The Theorem's bound β for one agent and step (0 when Σ is singular).
+
+    Parameters
+    ----------
+    Sigma_prior_i : (n, n) array_like
+        :math:`\\Sigma^{i-}_t`, symmetric positive semidefinite.
+    V_i : (n, n) array_like
+        :math:`V^i_t` (the interagent case: one row of y per state).
+    r_th : float in (0, 1]
+    n_groups : int
+        :math:`P_i`, the number of sensors.
+    """
     r_th = check_r_th(r_th)
-    s = np.linalg.eigvalsh(0.5 * (Sigma_prior_i + np.asarray(Sigma_prior_i).T))
-    v = np.linalg.eigvalsh(0.5 * (V_i + np.asarray(V_i).T))
-    if s[0] <= 1e-12 * max(s[-1], 1e-300):
-        return 0.0
-    return float(2 * (1 - r_th) / np.sqrt(n_groups) * s[0] * (s[0] + v[0]) ** 2
-                 / (s[-1] + v[-1]))
+    if isinstance(n_groups, bool) or int(n_groups) != n_groups or n_groups < 1:
+        raise SparseLQGError(f"n_groups must be a positive integer, got {n_groups!r}")
+    s = _symmetric_eigvals("Sigma_prior_i", Sigma_prior_i)
+    v = _symmetric_eigvals("V_i", V_i)
+    if s.shape != v.shape:
+        raise DimensionError(f"V_i has shape {(v.size, v.size)}, expected {(s.size, s.size)} "
+                             "(the theorem is for C^i = I)")
+    if s[0] < -SINGULAR_RTOL * max(abs(s[-1]), 1.0):
+        raise SparseLQGError(f"Sigma_prior_i is not positive semidefinite (smallest "
+                             f"eigenvalue {s[0]:.3g})")
+    return float(bound_from_extremes(max(s[0], 0.0), s[-1], v[0], v[-1], r_th, int(n_groups)))
 
 
-def reset_guaranteed(lam_i, bound) -> bool:
-    return bool(np.max(lam_i) <= bound)
+def reset_guaranteed(lam_i, bound: float) -> bool:
+    """Whether the Theorem guarantees a reset: max λ ≤ β."""
+    return bool(np.max(np.asarray(lam_i, dtype=float)) <= bound)

@@ -1,0 +1,386 @@
+"""The group lasso of eq. lasso_sparse_estimation, its two solvers, and eq. reset_rule.
+
+The objective and the optimality conditions are written out here again, from
+the paper, independently of the solver code.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import sparselqg as sl
+from sparselqg import lasso
+from sparselqg.errors import (
+    DimensionError,
+    NotPositiveDefiniteError,
+    NotSymmetricError,
+    SparseLQGError,
+)
+
+# Clarabel (an interior-point method) gives K only to about the square root of
+# its duality gap: 1e-6 to 1e-5 of ‖K*‖ on these problems. The native solver is
+# held to its KKT residual and to never losing to Clarabel on the objective.
+CLARABEL_GAIN_RTOL = 1e-4
+CLARABEL_ZERO_RTOL = 1e-6
+
+
+def random_spd(k, rng, cond=10.0, scale=1.0):
+    Q, _ = np.linalg.qr(rng.standard_normal((k, k)))
+    w = np.exp(rng.uniform(0.0, np.log(cond), k))
+    return scale * (Q * w) @ Q.T
+
+
+def blocks(groups):
+    edges = np.concatenate([[0], np.cumsum(groups)])
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def objective(K, Sigma, C, V, groups, lam):
+    """The paper's objective, no 1/2 (NOTES 18)."""
+    M = C @ Sigma @ C.T + V
+    lam = np.broadcast_to(lam, (len(groups),))
+    penalty = sum(lam[r] * np.linalg.norm(K[:, s]) for r, s in enumerate(blocks(groups)))
+    return np.linalg.norm(K @ M - Sigma @ C.T) ** 2 + penalty
+
+
+def zero_thresholds(Sigma, C, V, groups):
+    """‖2 Σ Cᵀ M [ρ]‖_F: K = 0 is optimal iff every λ_ρ is at least this."""
+    M = C @ Sigma @ C.T + V
+    G = Sigma @ C.T @ M
+    return np.array([2 * np.linalg.norm(G[:, s]) for s in blocks(groups)])
+
+
+def kkt_violation(K, Sigma, C, V, groups, lam):
+    """Subgradient optimality, from the definition: 0 ∈ 2(KM − S)M + λ ∂‖K[ρ]‖."""
+    M = C @ Sigma @ C.T + V
+    grad = 2 * (K @ M - Sigma @ C.T) @ M
+    lam = np.broadcast_to(lam, (len(groups),))
+    worst = 0.0
+    for r, s in enumerate(blocks(groups)):
+        norm = np.linalg.norm(K[:, s])
+        if norm > 0:
+            worst = max(worst, np.linalg.norm(grad[:, s] + lam[r] * K[:, s] / norm))
+        else:
+            worst = max(worst, np.linalg.norm(grad[:, s]) - lam[r])
+    return worst / max(1.0, 2 * np.linalg.norm(Sigma @ C.T @ M))
+
+
+def random_problem(rng, n, groups, cond=20.0):
+    p = sum(groups)
+    Sigma = random_spd(n, rng, cond, scale=10 ** rng.uniform(-1, 1))
+    C = rng.standard_normal((p, n))
+    V = random_spd(p, rng, cond, scale=10 ** rng.uniform(-1, 1))
+    return Sigma, C, V
+
+
+def paper_problem(rng):
+    V = np.kron(np.eye(3), np.diag([0.25**2, 0.25**2, 1.2**2, 1.2**2]))
+    return random_spd(12, rng, 30.0), np.eye(12), V, [4, 4, 4]
+
+
+def is_degenerate(K, Sigma, C, V, groups, lam, K_star):
+    """A group on the edge of switching on or off: there an interior-point
+    method converges only like the square root of its gap."""
+    M = C @ Sigma @ C.T + V
+    grad = 2 * (K @ M - Sigma @ C.T) @ M
+    scale = np.linalg.norm(K_star)
+    for r, s in enumerate(blocks(groups)):
+        norm = np.linalg.norm(K[:, s])
+        if 0 < norm < 1e-3 * scale:
+            return True
+        if norm == 0 and lam[r] - np.linalg.norm(grad[:, s]) < 1e-3 * lam[r]:
+            return True
+    return False
+
+
+SHAPES = [
+    (3, (2, 3)),
+    (4, (1, 3, 3)),
+    (6, (2, 2)),
+    (2, (1, 2, 3)),
+    (5, (3, 3, 3)),
+    (12, (4, 4, 4)),
+]
+LAMBDA_FRACTIONS = [0.0, 0.02, 0.2, 0.5, 0.8, 1.0, 1.5]
+
+
+def comparison_cases():
+    rng = np.random.default_rng(20240611)
+    for n, groups in SHAPES:
+        Sigma, C, V = random_problem(rng, n, groups)
+        thresholds = zero_thresholds(Sigma, C, V, groups)
+        for fraction in LAMBDA_FRACTIONS:
+            # Per-group λ around the given fraction of each group's threshold.
+            lam = fraction * thresholds * rng.uniform(0.5, 1.3, len(groups))
+            yield Sigma, C, V, groups, lam
+
+
+def test_native_matches_clarabel_on_random_problems():
+    compared = 0
+    for Sigma, C, V, groups, lam in comparison_cases():
+        K_star = sl.optimal_gain(Sigma, C, V)
+        K_native = sl.group_lasso_gain(Sigma, C, V, groups, lam)
+        if is_degenerate(K_native, Sigma, C, V, groups, lam, K_star):
+            continue
+        K_clarabel = sl.group_lasso_gain(Sigma, C, V, groups, lam, solver="clarabel")
+        f_native = objective(K_native, Sigma, C, V, groups, lam)
+        f_clarabel = objective(K_clarabel, Sigma, C, V, groups, lam)
+        scale = max(1.0, f_clarabel)
+        assert f_native <= f_clarabel + 1e-12 * scale
+        # Strong convexity: f(K) − f(K_opt) ≥ ‖(K − K_opt) M‖², so Clarabel's
+        # distance from the native gain must be paid for in objective.
+        M = C @ Sigma @ C.T + V
+        distance = np.linalg.norm((K_clarabel - K_native) @ M) ** 2
+        assert distance <= f_clarabel - f_native + 1e-12 * scale
+        assert np.linalg.norm(K_native - K_clarabel) <= CLARABEL_GAIN_RTOL * np.linalg.norm(K_star)
+        native_zero = [not K_native[:, s].any() for s in blocks(groups)]
+        clarabel_zero = [
+            np.linalg.norm(K_clarabel[:, s]) <= CLARABEL_ZERO_RTOL * np.linalg.norm(K_star)
+            for s in blocks(groups)
+        ]
+        assert native_zero == clarabel_zero
+        assert kkt_violation(K_native, Sigma, C, V, groups, lam) <= 1e-10
+        assert lasso.kkt_residual(K_native, Sigma, C, V, groups, lam) <= 1e-10
+        compared += 1
+    assert compared >= 30
+
+
+def test_zero_lambda_gives_the_optimal_gain_exactly():
+    rng = np.random.default_rng(1)
+    Sigma, C, V = random_problem(rng, 4, (2, 3))
+    K_star = sl.optimal_gain(Sigma, C, V)
+    # eq. alternating_kalman: K* (CΣCᵀ + V) = ΣCᵀ.
+    np.testing.assert_allclose(K_star @ (C @ Sigma @ C.T + V), Sigma @ C.T, atol=1e-12)
+    for solver in ("native", "clarabel"):
+        K = sl.group_lasso_gain(Sigma, C, V, [2, 3], 0.0, solver=solver)
+        np.testing.assert_array_equal(K, K_star)
+
+
+def test_lambda_at_the_threshold_zeroes_every_group():
+    rng = np.random.default_rng(2)
+    Sigma, C, V = random_problem(rng, 5, (2, 2, 3))
+    thresholds = zero_thresholds(Sigma, C, V, [2, 2, 3])
+    for lam in (thresholds.max(), thresholds, 10 * thresholds):
+        K = sl.group_lasso_gain(Sigma, C, V, [2, 2, 3], lam)
+        assert not K.any()
+
+
+def test_single_group_just_below_its_threshold_stays_active():
+    rng = np.random.default_rng(3)
+    Sigma, C, V = random_problem(rng, 3, (4,))
+    (threshold,) = zero_thresholds(Sigma, C, V, [4])
+    K = sl.group_lasso_gain(Sigma, C, V, [4], 0.999 * threshold)
+    assert np.linalg.norm(K) > 0
+    assert kkt_violation(K, Sigma, C, V, [4], 0.999 * threshold) <= 1e-10
+    assert not sl.group_lasso_gain(Sigma, C, V, [4], threshold).any()
+
+
+def test_unpenalised_group_is_kept_and_exact():
+    rng = np.random.default_rng(4)
+    Sigma, C, V = random_problem(rng, 4, (2, 2, 2))
+    lam = zero_thresholds(Sigma, C, V, [2, 2, 2]) * np.array([0.0, 2.0, 0.5])
+    K = sl.group_lasso_gain(Sigma, C, V, [2, 2, 2], lam)
+    assert np.linalg.norm(K[:, 0:2]) > 0
+    assert not K[:, 2:4].any()
+    assert kkt_violation(K, Sigma, C, V, [2, 2, 2], lam) <= 1e-10
+
+
+def test_no_perturbation_lowers_the_objective():
+    rng = np.random.default_rng(5)
+    for n, groups in SHAPES[:4]:
+        Sigma, C, V = random_problem(rng, n, groups)
+        lam = zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.1, 1.2, len(groups))
+        K = sl.group_lasso_gain(Sigma, C, V, groups, lam)
+        f_opt = objective(K, Sigma, C, V, groups, lam)
+        size = np.linalg.norm(sl.optimal_gain(Sigma, C, V))
+        for scale in (1e-1, 1e-3, 1e-5):
+            for _ in range(50):
+                delta = rng.standard_normal(K.shape) * scale * size
+                if rng.uniform() < 0.5:  # perturb one group only, e.g. a zero one
+                    mask = np.zeros(K.shape[1], dtype=bool)
+                    mask[blocks(groups)[rng.integers(len(groups))]] = True
+                    delta[:, ~mask] = 0.0
+                assert objective(K + delta, Sigma, C, V, groups, lam) >= f_opt - 1e-12 * f_opt
+
+
+def test_scalar_lambda_broadcasts():
+    rng = np.random.default_rng(6)
+    Sigma, C, V = random_problem(rng, 4, (2, 3))
+    np.testing.assert_array_equal(
+        sl.group_lasso_gain(Sigma, C, V, [2, 3], 1.5),
+        sl.group_lasso_gain(Sigma, C, V, [2, 3], [1.5, 1.5]),
+    )
+
+
+def test_warm_start_reaches_the_same_solution():
+    rng = np.random.default_rng(7)
+    Sigma, V = random_spd(12, rng, 30.0), random_spd(12, rng, 30.0)
+    M = Sigma + V
+    S = Sigma.copy()
+    lam = zero_thresholds(Sigma, np.eye(12), V, [4, 4, 4]) * np.array([0.3, 0.9, 1.1])
+    cold = lasso.solve_group_lasso(M, S, [4, 4, 4], lam)
+    for warm in (cold, cold.eta, np.zeros(3), np.full(3, 1e3)):
+        hot = lasso.solve_group_lasso(M, S, [4, 4, 4], lam * 1.05, warm=warm)
+        ref = lasso.solve_group_lasso(M, S, [4, 4, 4], lam * 1.05)
+        np.testing.assert_allclose(hot.K, ref.K, atol=1e-10 * np.linalg.norm(ref.K))
+        assert hot.kkt_residual <= 1e-10
+    assert lasso.solve_group_lasso(M, S, [4, 4, 4], lam, warm=cold).iterations <= 1
+    with pytest.raises(DimensionError, match="warm"):
+        lasso.solve_group_lasso(M, S, [4, 4, 4], lam, warm=np.ones(2))
+
+
+def test_result_fields_describe_the_solution():
+    rng = np.random.default_rng(8)
+    Sigma, C, V, groups = paper_problem(rng)
+    M, S = C @ Sigma @ C.T + V, Sigma @ C.T
+    lam = zero_thresholds(Sigma, C, V, groups) * np.array([0.2, 1.5, 0.6])
+    result = lasso.solve_group_lasso(M, S, groups, lam)
+    norms = np.array([np.linalg.norm(result.K[:, s]) for s in blocks(groups)])
+    np.testing.assert_allclose(result.eta, norms)
+    np.testing.assert_array_equal(result.active, norms > 0)
+    assert 0 < result.active.sum() < 3
+    assert result.kkt_residual <= 1e-10
+
+
+def test_swarm_sized_problem():
+    """n = p = 200 with 50 sensors of 4 (a 50-robot swarm): exact, no np × np Hessian."""
+    rng = np.random.default_rng(9)
+    Sigma = random_spd(200, rng, 50.0)
+    V = np.kron(np.eye(50), np.diag([0.0625, 0.0625, 1.44, 1.44]))
+    groups = [4] * 50
+    C = np.eye(200)
+    lam = zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.2, 1.2, 50)
+    K = sl.group_lasso_gain(Sigma, C, V, groups, lam)
+    assert 0 < sum(K[:, s].any() for s in blocks(groups)) < 50
+    assert kkt_violation(K, Sigma, C, V, groups, lam) <= 1e-10
+
+
+def test_clarabel_problem_is_compiled_once_per_shape():
+    rng = np.random.default_rng(10)
+    Sigma, C, V = random_problem(rng, 3, (1, 2))
+    key = (3, 3, (1, 2))
+    sl.group_lasso_gain(Sigma, C, V, [1, 2], 0.1, solver="clarabel")
+    compiled = lasso._CLARABEL_CACHE[key]
+    sl.group_lasso_gain(2 * Sigma, C, V, [1, 2], 0.3, solver="clarabel")
+    assert lasso._CLARABEL_CACHE[key] is compiled
+
+
+def test_import_does_not_load_cvxpy():
+    code = "import sys, sparselqg.lasso, sparselqg.theory; sys.exit('cvxpy' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+@pytest.fixture
+def good():
+    rng = np.random.default_rng(11)
+    Sigma, C, V = random_problem(rng, 3, (2, 2))
+    return Sigma, C, V
+
+
+def test_negative_or_nan_lambda_names_the_sensor(good):
+    Sigma, C, V = good
+    with pytest.raises(SparseLQGError, match=r"lam_i\[1\] \(sensor 1\)"):
+        sl.group_lasso_gain(Sigma, C, V, [2, 2], [1.0, -0.5])
+    with pytest.raises(SparseLQGError, match=r"lam_i\[0\]"):
+        sl.group_lasso_gain(Sigma, C, V, [2, 2], [np.nan, 1.0])
+    with pytest.raises(DimensionError, match="lam_i"):
+        sl.group_lasso_gain(Sigma, C, V, [2, 2], [1.0, 1.0, 1.0])
+
+
+def test_bad_groups_shapes_and_covariances(good):
+    Sigma, C, V = good
+    with pytest.raises(DimensionError, match="groups_i"):
+        sl.group_lasso_gain(Sigma, C, V, [2, 3], 1.0)
+    with pytest.raises(DimensionError, match="groups_i"):
+        sl.group_lasso_gain(Sigma, C, V, [4, 0], 1.0)
+    with pytest.raises(DimensionError, match="C_i"):
+        sl.group_lasso_gain(Sigma, C[:, :2], V, [2, 2], 1.0)
+    with pytest.raises(DimensionError, match="V_i"):
+        sl.group_lasso_gain(Sigma, C, V[:3, :3], [2, 2], 1.0)
+    not_pd = V - 2 * np.linalg.eigvalsh(V).max() * np.eye(4)
+    with pytest.raises(NotPositiveDefiniteError, match=r"^V_i is not positive definite"):
+        sl.group_lasso_gain(Sigma, C, not_pd, [2, 2], 1.0)
+    asymmetric = V.copy()
+    asymmetric[0, 1] += 1.0
+    with pytest.raises(NotSymmetricError, match="V_i"):
+        sl.optimal_gain(Sigma, C, asymmetric)
+    with pytest.raises(NotPositiveDefiniteError, match="Sigma_prior_i"):
+        sl.optimal_gain(-Sigma, C, V)
+    with pytest.raises(SparseLQGError, match="solver"):
+        sl.group_lasso_gain(Sigma, C, V, [2, 2], 1.0, solver="scs")
+
+
+def test_singular_prior_is_allowed(good):
+    _, C, V = good
+    K = sl.group_lasso_gain(np.zeros((3, 3)), C, V, [2, 2], 1.0)
+    assert not K.any()
+
+
+# --------------------------------------------------------------------------- reset rule
+
+
+def test_reset_rule_hand_built():
+    K_star = np.array([[2.0, 0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 3.0, 0.0]])
+    # Blocks of sizes 2, 2, 1: ‖K*[0]‖ = 2, ‖K*[1]‖ = √10, ‖K*[2]‖ = 0.
+    K = np.array([[1.0, 0.0, 0.1, 0.0, 0.0], [0.0, 0.0, 0.0, 0.2, 0.0]])
+    K_reset, used = sl.reset_rule(K, K_star, [2, 2, 1], 0.5)
+    # ‖K[0]‖ = 1 = 0.5·2 exactly: reset (≥). ‖K[1]‖ = √0.05 < 0.5√10: zero-out.
+    # K*[2] = 0 and K[2] = 0: 0 ≥ 0, the reset branch, to the zero block.
+    expected = np.array([[2.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(K_reset, expected)
+    assert used.tolist() == [True, False, True]
+
+
+def test_reset_rule_threshold_boundaries():
+    K_star = np.array([[4.0, 0.0]])
+    for scale, r_th, expect in [
+        (0.25, 0.25, True),
+        (np.nextafter(0.25, 0.0), 0.25, False),
+        (1.0, 1.0, True),
+        (0.999, 1.0, False),
+        (2.0, 1.0, True),
+    ]:
+        K_reset, used = sl.reset_rule(scale * K_star, K_star, [1, 1], r_th)
+        assert used.tolist() == [expect, True]
+        np.testing.assert_array_equal(K_reset, K_star if expect else 0 * K_star)
+
+
+def test_reset_rule_bad_input():
+    K = np.ones((2, 3))
+    for r_th in (0.0, 1.5, -0.1, "a"):
+        with pytest.raises(SparseLQGError, match="r_th"):
+            sl.reset_rule(K, K, [1, 2], r_th)
+    with pytest.raises(DimensionError, match="K_star"):
+        sl.reset_rule(K, np.ones((3, 3)), [1, 2], 0.5)
+    with pytest.raises(DimensionError, match="groups_i"):
+        sl.reset_rule(K, K, [1, 1], 0.5)
+
+
+# --------------------------------------------------------------------------- property
+
+
+@settings(max_examples=15, deadline=None, derandomize=True)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 4),
+    groups=st.lists(st.integers(1, 3), min_size=1, max_size=3),
+    fraction=st.floats(0.0, 1.5),
+)
+def test_native_never_loses_to_clarabel(seed, n, groups, fraction):
+    rng = np.random.default_rng(seed)
+    Sigma, C, V = random_problem(rng, n, groups)
+    lam = fraction * zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.5, 1.5, len(groups))
+    K_native = sl.group_lasso_gain(Sigma, C, V, groups, lam)
+    K_clarabel = sl.group_lasso_gain(Sigma, C, V, groups, lam, solver="clarabel")
+    f_clarabel = objective(K_clarabel, Sigma, C, V, groups, lam)
+    assert objective(K_native, Sigma, C, V, groups, lam) <= f_clarabel + 1e-9 * max(1.0, f_clarabel)
+    assert kkt_violation(K_native, Sigma, C, V, groups, lam) <= 1e-10
