@@ -4,7 +4,8 @@ Run as ``python benchmarks/bench_lasso.py``. Two problems:
 
 * the paper's: n = p = 12, three sensors of 4, V = I₃ ⊗ blockdiag(0.0625 I₂, 1.44 I₂),
   a random SPD prior, λ ∈ {50, 1000, mixed};
-* a 50-robot swarm: n = p = 200, fifty sensors of 4 (Clarabel on one λ only).
+* a 50-robot swarm: n = p = 200, fifty sensors of 4 (native only: cvxpy cannot
+  compile it in memory).
 
 Times are medians of repeated calls of :func:`sparselqg.group_lasso_gain`
 (validation included); the Clarabel problem is compiled before timing, as a
@@ -14,12 +15,18 @@ and the native KKT residual.
 
 from __future__ import annotations
 
-import time
+import os
 
-import numpy as np
+# One BLAS thread, set before numpy loads: these matrices are far too small for
+# OpenBLAS's threads, which on a busy machine turn microseconds into milliseconds.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import sparselqg as sl
-from sparselqg.lasso import kkt_residual
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import sparselqg as sl  # noqa: E402
+from sparselqg.lasso import kkt_residual  # noqa: E402
 
 
 def random_spd(k, rng, cond):
@@ -88,7 +95,9 @@ def main():
     G = Sigma @ (Sigma + V)
     thresholds = np.array([2 * np.linalg.norm(G[:, s]) for s in _blocks(groups)])
     row("swarm, 0.1 thr", (Sigma, C, V, groups, 0.1 * thresholds), 5, 0)
-    row("swarm, mixed", (Sigma, C, V, groups, rng.uniform(0.2, 1.2, 50) * thresholds), 5, 1)
+    # Clarabel is not timed here: cvxpy's canonicalisation of K @ M for
+    # 40 000 variables asks for tens of GiB.
+    row("swarm, mixed", (Sigma, C, V, groups, rng.uniform(0.2, 1.2, 50) * thresholds), 5, 0)
 
 
 if __name__ == "__main__":

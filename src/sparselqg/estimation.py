@@ -44,10 +44,25 @@ __all__ = [
 ]
 
 
+#: Tile size of the blocked symmetrisation (a whole-matrix ``S + S.T`` walks memory
+#: with a stride of one row per element and is several times slower).
+SYMMETRIZE_TILE = 64
+
+
 def symmetrize(S: np.ndarray) -> np.ndarray:
-    """Remove round-off asymmetry in place and return ``S``."""
-    S += S.T
-    S *= 0.5
+    """Replace ``S`` in place by ``(S + Sᵀ)/2`` tile by tile, and return it."""
+    size = S.shape[0]
+    tile = SYMMETRIZE_TILE
+    for a in range(0, size, tile):
+        rows = slice(a, a + tile)
+        diag = S[rows, rows]
+        diag += diag.T.copy()
+        diag *= 0.5
+        for b in range(a + tile, size, tile):
+            cols = slice(b, b + tile)
+            mean = 0.5 * (S[rows, cols] + S[cols, rows].T)
+            S[rows, cols] = mean
+            S[cols, rows] = mean.T
     return S
 
 
@@ -73,20 +88,29 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 
 
 def predict_structured(Sigma, A, B, Gamma, W, control_slices):
-    """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`."""
+    """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
+
+    With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G`,
+    :math:`X = (\\mathcal A+\\mathcal B)\\Sigma = (I\\otimes F)\\Sigma + 1_N\\otimes(G\\Sigma)` and
+    :math:`\\Sigma^- = X(I\\otimes F^\\top) + (XG^\\top)\\otimes 1_N^\\top + (1 1^\\top)\\otimes W`.
+    The products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
+    """
     N = len(control_slices)
     n = A.shape[0]
-    F, G = closed_loop_terms(A, B, Gamma, control_slices)
-    H = G @ Sigma                                   # (n, nN): block k is Cov(Σ_j G^j e^j, e^k)
-    common = H @ G.T + W                            # Cov of the common term, plus process noise
-    # F Σ_ik Fᵀ for every block: F on each block row, then Fᵀ on each block column.
-    out = (np.matmul(F, Sigma.reshape(N, n, N * n)).reshape(N * n * N, n) @ F.T)
-    out = out.reshape(N, n, N, n)
-    FHt = np.matmul(F, H.reshape(n, N, n).transpose(1, 2, 0))   # (N, n, n): F H_iᵀ
-    out += FHt[:, :, None, :]                                   # depends on the row block i
-    out += FHt.transpose(2, 0, 1)[None]                         # H_k Fᵀ, on the column block k
-    out += common[None, :, None, :]
-    return symmetrize(out.reshape(N * n, N * n))
+    F = A - B @ Gamma
+    rows = Sigma.reshape(N, n, N * n)
+    # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones.
+    H = B @ np.concatenate([Gamma[cu] @ rows[j] for j, cu in enumerate(control_slices)])
+    X = np.matmul(F, rows)                                     # (I ⊗ F) Σ, block rows
+    X += H[None]
+    X = X.reshape(N * n, N * n)
+    # X Gᵀ = Σ_j (X_{·j} Γ_jᵀ) B_jᵀ, plus the noise W of every block (NOTES 1)
+    XG = np.concatenate([X[:, j * n:(j + 1) * n] @ Gamma[cu].T
+                         for j, cu in enumerate(control_slices)], axis=1) @ B.T
+    XG += np.tile(W, (N, 1))
+    out = (X.reshape(N * n * N, n) @ F.T).reshape(N * n, N, n)  # X (I ⊗ Fᵀ), block columns
+    out += XG[:, None, :]
+    return out.reshape(N * n, N * n)
 
 
 def update_dense(Sigma_prior, K, C, V):
@@ -97,19 +121,43 @@ def update_dense(Sigma_prior, K, C, V):
     return symmetrize(L @ Sigma_prior @ L.T + Kbb @ block_diag(*V) @ Kbb.T)
 
 
+def _used_columns(K):
+    """The gain's nonzero columns: an unused sensor's block is exactly zero."""
+    return np.flatnonzero(np.any(K != 0, axis=0))
+
+
 def update_structured(Sigma_prior, K, C, V):
-    """Eq. post_cov_update block by block: :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top
-    + \\delta_{ik} K_i V_i K_i^\\top` with :math:`L_i = I - K_iC_i`."""
+    """Eq. post_cov_update block by block, exploiting the zeroed sensors.
+
+    :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top + \\delta_{ik}K_iV_iK_i^\\top` with
+    :math:`L_i = I - K_iC_i`. Only the used columns of :math:`K_i` matter, so
+    :math:`K_iC_i = K_{i,u}C_{i,u}` has rank r_i (the rows its used sensors give):
+    an agent that uses no sensor leaves its block row and column untouched, and
+    one that uses few costs O(r_i n · nN) instead of O(n² · nN).
+    """
     N = len(K)
     n = Sigma_prior.shape[0] // N
-    L = np.stack([np.eye(n) - Ki @ Ci for Ki, Ci in zip(K, C, strict=True)])
-    rows = np.matmul(L, Sigma_prior.reshape(N, n, N * n))           # L_i on block row i
-    cols = rows.reshape(N * n, N, n).transpose(1, 0, 2)              # (k, ia, b)
-    out = np.matmul(cols, L.transpose(0, 2, 1))                      # L_kᵀ on block column k
-    out = out.transpose(1, 0, 2).reshape(N, n, N, n)
+    Y = Sigma_prior.copy()
+    factors = []
     for i in range(N):
-        out[i, :, i, :] += K[i] @ V[i] @ K[i].T
-    return symmetrize(out.reshape(N * n, N * n))
+        u = _used_columns(K[i])
+        if u.size == 0:
+            factors.append(None)
+            continue
+        Ku, Cu = K[i][:, u], C[i][u]
+        rows = slice(i * n, (i + 1) * n)
+        if 2 * u.size < n:                                     # low rank: I - Ku Cu
+            Y[rows] -= Ku @ (Cu @ Y[rows])
+        else:
+            Y[rows] = (np.eye(n) - Ku @ Cu) @ Y[rows]
+        factors.append((rows, Ku, Cu, K[i][:, u] @ V[i][np.ix_(u, u)] @ Ku.T))
+    for factor in factors:                                     # L_kᵀ on block column k
+        if factor is None:
+            continue
+        cols, Ku, Cu, noise = factor
+        Y[:, cols] -= (Y[:, cols] @ Cu.T) @ Ku.T
+        Y[cols, cols] += noise
+    return symmetrize(Y)
 
 
 PROPAGATIONS = {

@@ -106,8 +106,10 @@ __all__ = [
     "reset_rule",
 ]
 
-#: Stopping tolerance of the native solver: KKT residual relative to ``‖2G‖_F``.
-KKT_TOL = 1e-12
+#: Stopping tolerance of the native solver: KKT residual relative to
+#: ``max(1, ‖2SM‖_F)``, five times below the 1e-10 promised to callers, so that
+#: the residual recomputed from K (:func:`kkt_residual`) stays below it too.
+KKT_TOL = 2e-11
 #: Residual (relative to ``max(1, ‖2SM‖_F)``) still accepted when round-off stops
 #: the iteration short of ``KKT_TOL``; beyond it the solver raises.
 ACCEPT_TOL = 1e-10
@@ -225,9 +227,7 @@ def _right_solve(M: np.ndarray, B: np.ndarray) -> np.ndarray:
     scipy.linalg wrappers cost more than the factorisation at these sizes)."""
     factor, info = dpotrf(M, lower=0, clean=0)
     if info != 0:
-        raise NotPositiveDefiniteError(
-            "M = C_i Sigma_prior_i C_i^T + V_i is not positive definite"
-        )
+        raise NotPositiveDefiniteError("M = C_i Sigma_prior_i C_i^T + V_i is not positive definite")
     return dpotrs(factor, B.T, lower=0)[0].T
 
 
@@ -557,7 +557,7 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
         previous time step; groups with η_ρ > 0 start in the support with that
         weight. A poor warm start costs iterations, never accuracy.
     tol : float
-        Stop when the KKT residual is at most ``tol · ‖2SM‖_F``.
+        Stop when the KKT residual is at most ``tol · max(1, ‖2SM‖_F)``.
     max_iter : int
 
     Returns
@@ -605,7 +605,7 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
         theta = np.where(free, 0.0, 0.5 * prob.lam / eta)
     point = _Point(_Support(prob, mask), theta[mask])
     h_trace = np.add.reduceat(np.einsum("ij,ij->j", M, M), prob.starts)
-    target = tol * prob.scale
+    target = tol * max(1.0, prob.scale)
     for iteration in range(max_iter + 1):
         active_res = point.active_residual()
         if point.support.mask.all():
@@ -831,4 +831,3 @@ def reset_rule(K, K_star, groups_i, r_th) -> tuple[np.ndarray, np.ndarray]:
             K_reset[:, cols] = K_star[:, cols]
             used[rho] = True
     return K_reset, used
-
