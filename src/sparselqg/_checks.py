@@ -55,7 +55,8 @@ def time_series(name: str, value, length: int | None, inner_ndim: int) -> np.nda
     if arr.ndim == inner_ndim:
         if length is None:
             raise DimensionError(f"{name} is constant and no horizon is known: pass horizon=")
-        arr = np.broadcast_to(arr, (length, *arr.shape)).copy()
+        # a read-only view: a constant matrix costs its own memory once, not T+1 times
+        arr = np.broadcast_to(arr, (length, *arr.shape))
     elif arr.ndim == inner_ndim + 1:
         if length is not None and arr.shape[0] != length:
             raise DimensionError(
@@ -114,13 +115,25 @@ def check_covariance(name: str, mats: np.ndarray, strict: bool) -> None:
     check_definite(name, mats, strict)
 
 
+def check_matrix_covariance(name: str, mat: np.ndarray, strict: bool) -> None:
+    """One constant matrix (no time axis): finite, symmetric, positive (semi)definite.
+
+    The messages are those of :func:`check_covariance` without a time step.
+    """
+    check_finite(name, mat)
+    try:
+        check_covariance(name, mat[None], strict)
+    except SparseLQGError as exc:
+        raise type(exc)(str(exc).replace(" at t=0", "", 1)) from None
+
+
 def check_dims(name: str, dims, total: int | None, total_name: str) -> tuple[int, ...]:
     """Positive integer block sizes that add up to ``total`` (if known)."""
     if isinstance(dims, (str, bytes)) or not isinstance(dims, Sequence | np.ndarray):
         raise DimensionError(f"{name} must be a list of positive integers, got {dims!r}")
     out = []
     for k, d in enumerate(dims):
-        if isinstance(d, bool) or not float(d).is_integer() or int(d) <= 0:
+        if not is_positive_integer(d):
             raise DimensionError(f"{name}[{k}] must be a positive integer, got {d!r}")
         out.append(int(d))
     if not out:
@@ -128,6 +141,24 @@ def check_dims(name: str, dims, total: int | None, total_name: str) -> tuple[int
     if total is not None and sum(out) != total:
         raise DimensionError(f"{name} sum to {sum(out)}, but {total_name} is {total}")
     return tuple(out)
+
+
+def is_positive_integer(value) -> bool:
+    """An int (or an integral float / numpy number) of at least 1; never a bool or a string."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return False
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return False
+    return np.isfinite(number) and number.is_integer() and number >= 1
+
+
+def check_horizon(name: str, value) -> int:
+    """A horizon T: a positive integer."""
+    if not is_positive_integer(value):
+        raise DimensionError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
 
 
 def offsets(dims: Sequence[int]) -> list[slice]:

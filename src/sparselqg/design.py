@@ -19,6 +19,8 @@ same propagation as the group-lasso design.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -46,6 +48,21 @@ __all__ = [
 ]
 
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
+#: Below this stacked size (nN) the whole design runs on one BLAS thread: OpenBLAS
+#: threads on tiny matrices cost far more than they give on a few cores.
+SINGLE_THREAD_SIZE = 512
+
+
+@functools.cache
+def _blas_controller():
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def single_blas_thread():
+    """A context in which BLAS and LAPACK use one thread (per-agent solves are tiny)."""
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -246,8 +263,19 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     if unknown:
         raise SparseLQGError(f"store may name {STORABLE}, got {sorted(unknown)}")
     predict, update = estimation.PROPAGATIONS[propagation]
-    T, n, N = game.horizon, game.n_states, game.n_players
+    n, N = game.n_states, game.n_players
     P0 = _check_prior(prior_cov, n)
+    batches = agent_batches(observations)
+    whole_single = n * N <= SINGLE_THREAD_SIZE
+    with single_blas_thread() if whole_single else contextlib.nullcontext():
+        return _design_loop(game, strategy, observations, P0, choose, predict, update, batches,
+                            store, store_stacked, r_th, method, whole_single)
+
+
+def _design_loop(game, strategy, observations, P0, choose, predict, update, batches, store,
+                 store_stacked, r_th, method, whole_single):
+    """The loop of :func:`run_design` over t = 0..T (inputs already checked)."""
+    T, n, N = game.horizon, game.n_states, game.n_players
     P = [observations.n_sensors(i) for i in range(N)]
     p = [observations.C[i].shape[1] for i in range(N)]
 
@@ -264,8 +292,6 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     stacked_prior = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
     stacked_post = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
     diagonal = np.arange(N)
-    batches = agent_batches(observations)
-
     Sigma = estimation.initial_stacked_prior(P0, N)
     states = [None] * len(batches)
     blocks_prior = np.empty((T + 1, N, n, n)) if S_prior is not None else None
@@ -283,7 +309,8 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
         gains, Cs, Vs = [None] * N, [None] * N, [None] * N
         for b, batch in enumerate(batches):
             C_t, V_t = batch.at(t)
-            g = choose(t, batch, own[batch.agents], C_t, V_t, states[b])
+            with contextlib.nullcontext() if whole_single else single_blas_thread():
+                g = choose(t, batch, own[batch.agents], C_t, V_t, states[b])
             states[b] = g.states
             for k, i in enumerate(batch.agents):
                 gains[i], Cs[i], Vs[i] = g.K[k], C_t[k], V_t[k]
@@ -304,7 +331,7 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     if S_prior is not None:
         for i in range(N):
             S_prior[i][:] = blocks_prior[:, i]
-    max_lam = np.array([np.nanmax(np.where(np.isnan(x), -np.inf, x), axis=1, initial=0.0)
+    max_lam = np.array([np.max(np.nan_to_num(x, nan=-np.inf), axis=1, initial=0.0)
                         for x in lam])
     guaranteed = max_lam <= bound            # NaN bounds compare False: never guaranteed
     for series_list in (K, K_star, S_prior, S_post, used, lam):

@@ -25,6 +25,7 @@ from ._checks import (
     check_covariance,
     check_definite,
     check_dims,
+    check_horizon,
     check_per_agent,
     check_shape,
     check_symmetric,
@@ -43,9 +44,7 @@ def _infer_horizon(A, B, horizon):
         if arr.ndim == inner + 1:
             candidates[name] = arr.shape[0]
     if horizon is not None:
-        if isinstance(horizon, bool) or int(horizon) != horizon or int(horizon) < 1:
-            raise DimensionError(f"horizon must be a positive integer, got {horizon!r}")
-        candidates["horizon"] = int(horizon)
+        candidates["horizon"] = check_horizon("horizon", horizon)
     values = set(candidates.values())
     if len(values) > 1:
         raise DimensionError(f"the horizons disagree: {candidates}")

@@ -12,6 +12,7 @@ import numpy as np
 from ._checks import (
     check_covariance,
     check_dims,
+    check_horizon,
     check_per_agent,
     check_shape,
     offsets,
@@ -51,7 +52,7 @@ class Observations:
         N = len(Cs)
         Vs = check_per_agent("V", V, N)
         gs = check_per_agent("groups", groups, N)
-        length = None if horizon is None else int(horizon) + 1
+        length = None if horizon is None else check_horizon("horizon", horizon) + 1
         for name, items, inner in (("C", Cs, 2), ("V", Vs, 2)):
             for i, item in enumerate(items):
                 arr = np.asarray(item)

@@ -23,15 +23,30 @@ __all__ = [
 ]
 
 
-def _non_negative(name: str, value) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+def _non_negative(name: str, value, where: str = "") -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SparseLQGError(f"{name}{where} must be a number or one number per sensor, "
+                             f"got {value!r}") from None
     if arr.ndim > 1:
-        raise SparseLQGError(f"{name} must be a scalar or one value per sensor, got shape {arr.shape}")
+        raise SparseLQGError(f"{name}{where} must be a scalar or one value per sensor, "
+                             f"got shape {arr.shape}")
     bad = ~np.isfinite(arr) | (arr < 0)
     if bad.any():
-        where = "" if arr.ndim == 0 else f" (sensor {int(np.argmax(bad))})"
-        raise SparseLQGError(f"{name} must be finite and non-negative{where}, got {value!r}")
+        if arr.ndim == 0:
+            raise SparseLQGError(f"{name}{where} must be finite and non-negative, "
+                                 f"got {float(arr)!r}")
+        rho = int(np.argmax(bad))
+        raise SparseLQGError(f"{name}{where}, sensor {rho}, must be finite and non-negative, "
+                             f"got {float(arr[rho])!r}")
     return arr
+
+
+def _is_number(value) -> bool:
+    """A real number (not a bool, not a string)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_))
 
 
 class ConstantRegularization:
@@ -51,6 +66,11 @@ class ConstantRegularization:
 
     def schedule(self, strategy, n_sensors, horizon) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
+        for i, P in enumerate(n_sensors):
+            if self.value.ndim == 1 and self.value.shape[0] != P:
+                raise SparseLQGError(
+                    f"lam has {self.value.shape[0]} values (one per sensor), but agent {i} "
+                    f"has {P} sensors")
         return [np.broadcast_to(self.value, (horizon + 1, P)).astype(float) for P in n_sensors]
 
     def __repr__(self) -> str:
@@ -89,13 +109,32 @@ class ControlAdaptiveRegularization:
     def __init__(self, L1: float, L2: float, zero_tol: float = 1e-9,
                  sensor_targets: Sequence[Sequence[int]] | None = None):
         for name, v in (("L1", L1), ("L2", L2)):
-            if not np.isfinite(v) or v <= 0:
-                raise SparseLQGError(f"{name} must be positive, got {v!r}")
-        if not np.isfinite(zero_tol) or zero_tol < 0:
-            raise SparseLQGError(f"zero_tol must be non-negative, got {zero_tol!r}")
+            if not _is_number(v) or not np.isfinite(v) or v <= 0:
+                raise SparseLQGError(f"{name} must be a positive number, got {v!r}")
+        if not _is_number(zero_tol) or not np.isfinite(zero_tol) or zero_tol < 0:
+            raise SparseLQGError(f"zero_tol must be a non-negative number, got {zero_tol!r}")
         self.L1, self.L2, self.zero_tol = float(L1), float(L2), float(zero_tol)
-        self.sensor_targets = (None if sensor_targets is None
-                               else [list(map(int, s)) for s in sensor_targets])
+        if sensor_targets is not None:
+            try:
+                sensor_targets = [[int(j) for j in s] for s in sensor_targets]
+            except (TypeError, ValueError):
+                raise SparseLQGError("sensor_targets must be one list of agent numbers per "
+                                     f"agent, got {sensor_targets!r}") from None
+        self.sensor_targets = sensor_targets
+
+    def _targets(self, agent: int, n_agents: int) -> list[int]:
+        """The agent each of ``agent``'s sensors measures, checked to exist."""
+        if self.sensor_targets is None:
+            return list(range(n_agents))
+        if agent >= len(self.sensor_targets):
+            raise SparseLQGError(f"sensor_targets has {len(self.sensor_targets)} entries, but "
+                                 f"there are {n_agents} agents (one list per agent)")
+        targets = self.sensor_targets[agent]
+        for rho, j in enumerate(targets):
+            if not 0 <= j < n_agents:
+                raise SparseLQGError(f"sensor_targets[{agent}][{rho}] (agent {agent}, sensor "
+                                     f"{rho}) is {j}, but the agents are 0..{n_agents - 1}")
+        return targets
 
     def block_norms(self, t: int, agent: int, strategy) -> np.ndarray:
         """:math:`\\|\\Gamma^i_{t'}[j]\\|_F` for each target j of agent i's sensors, with
@@ -103,7 +142,7 @@ class ControlAdaptiveRegularization:
         T = strategy.Gamma.shape[0]
         step = min(max(t - 1, 0), T - 1)
         N = len(strategy.state_dims)
-        targets = range(N) if self.sensor_targets is None else self.sensor_targets[agent]
+        targets = self._targets(agent, N)
         return np.array([np.linalg.norm(strategy.gain_block(step, agent, j)) for j in targets])
 
     def _rule(self, norms: np.ndarray, gamma_norm) -> np.ndarray:
@@ -129,7 +168,7 @@ class ControlAdaptiveRegularization:
         for i in range(N):
             rows = Gamma[:, cu[i], :]
             norms = np.stack([np.linalg.norm(rows[:, :, x], axis=(1, 2)) for x in xs], axis=1)
-            targets = list(range(N)) if self.sensor_targets is None else self.sensor_targets[i]
+            targets = self._targets(i, N)
             if len(targets) != n_sensors[i]:
                 raise SparseLQGError(
                     f"agent {i} has {n_sensors[i]} sensors but the adaptive rule knows "
@@ -163,19 +202,27 @@ def schedule(regularization, strategy, n_sensors, horizon) -> list[np.ndarray]:
             bad = ~np.isfinite(values) | (values < 0)
             if bad.any():
                 t = int(np.argmax(bad.any(axis=1)))
-                raise SparseLQGError(f"lam[{i}] at t={t} must be finite and non-negative")
+                rho = int(np.argmax(bad[t]))
+                raise SparseLQGError(f"lam[{i}] (agent {i}) at t={t}, sensor {rho}, must be "
+                                     f"finite and non-negative, got {float(values[t, rho])!r}")
         return lam
+    if not callable(regularization):
+        raise SparseLQGError("regularization must be a schedule such as "
+                             "ConstantRegularization(50.0), or a callable (t, agent, strategy) "
+                             f"-> λ, got {regularization!r}")
     return [np.array([evaluate(regularization, t, i, strategy, P) for t in range(horizon + 1)])
             .reshape(horizon + 1, P) for i, P in enumerate(n_sensors)]
 
 
 def evaluate(regularization, t: int, agent: int, strategy, n_sensors: int) -> np.ndarray:
     """Call a schedule and check its answer: ``n_sensors`` non-negative values."""
-    lam = _non_negative(f"lam[{agent}] at t={t}", regularization(t, agent, strategy))
+    where = f" (agent {agent}) at t={t}"
+    lam = _non_negative(f"lam[{agent}]", regularization(t, agent, strategy), where)
     if lam.ndim == 0:
         return np.full(n_sensors, float(lam))
     if lam.shape != (n_sensors,):
         raise SparseLQGError(
-            f"lam[{agent}] at t={t} has {lam.shape[0]} values, expected {n_sensors} (one per sensor)"
+            f"lam[{agent}]{where} has {lam.shape[0]} values, expected {n_sensors} "
+            "(one per sensor)"
         )
     return lam

@@ -1,0 +1,78 @@
+"""Structured against dense propagation of the stacked error covariance.
+
+One predict + update step on the swarm game (``swarm_formation(N)``, n = 4N,
+stacked size nN = 4N²) with gains that use a realistic fraction of the sensors,
+both implementations from the same Σ in the same run: the time per step, the
+ratio, the largest relative disagreement, and the fitted exponent of each in N.
+
+Run ``python benchmarks/bench_propagation.py [--robots 4 8 12 16 20] [--usage 0.3]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import sparselqg as sl
+from sparselqg import estimation
+
+
+def step_inputs(n_robots: int, usage: float, seed: int = 0):
+    sc = sl.scenarios.swarm_formation(n_robots, horizon=2)
+    strategy = sl.solve_feedback_nash(sc.game)
+    g = sc.game
+    n = g.n_states
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((n * n_robots, n * n_robots))
+    Sigma = X @ X.T / n
+    K = []
+    for _ in range(n_robots):
+        gain = 0.1 * rng.standard_normal((n, n))
+        gain[:, ~np.repeat(rng.random(n_robots) < usage, 4)] = 0.0   # unused sensors
+        K.append(gain)
+    C = [np.eye(n)] * n_robots
+    V = [np.diag(1.0 + rng.random(n))] * n_robots
+    return (Sigma, g.A[0], g.B[0], strategy.Gamma[0], g.W[0], g.control_slices), K, C, V
+
+
+def time_step(method: str, args, K, C, V, repeat: int):
+    predict, update = estimation.PROPAGATIONS[method]
+    times, out = [], None
+    for _ in range(repeat):
+        start = time.perf_counter()
+        out = update(predict(*args), K, C, V)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, nargs="+", default=[4, 8, 12, 16, 20])
+    parser.add_argument("--usage", type=float, default=0.3,
+                        help="fraction of sensors each agent uses")
+    parser.add_argument("--repeat", type=int, default=5)
+    args = parser.parse_args()
+    print(f"stacked covariance, one predict+update step, sensor usage {args.usage:.0%}")
+    print(f"{'N':>4} {'nN':>6} {'dense [s]':>10} {'structured [s]':>15} {'ratio':>7} "
+          f"{'max rel diff':>13}")
+    rows = []
+    for N in args.robots:
+        inputs, K, C, V = step_inputs(N, args.usage)
+        repeat = args.repeat if N <= 16 else max(2, args.repeat // 2)
+        t_dense, dense = time_step("dense", inputs, K, C, V, repeat)
+        t_struct, struct = time_step("structured", inputs, K, C, V, repeat)
+        diff = float(np.abs(dense - struct).max() / np.abs(dense).max())
+        rows.append((N, t_dense, t_struct))
+        print(f"{N:>4} {4 * N * N:>6} {t_dense:>10.4f} {t_struct:>15.4f} "
+              f"{t_dense / t_struct:>7.1f} {diff:>13.1e}")
+    Ns, dense_t, struct_t = (np.array(c, dtype=float) for c in zip(*rows, strict=True))
+    big = Ns >= 8
+    fit = lambda t: np.polyfit(np.log(Ns[big]), np.log(t[big]), 1)[0]  # noqa: E731
+    print(f"fitted exponent in N (N >= 8): dense {fit(dense_t):.2f} (theory 6), "
+          f"structured {fit(struct_t):.2f} (theory 5 = n³N² with n = 4N)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,89 @@
+"""Scale: the offline design of a large swarm, its time, peak memory and flop rate.
+
+``swarm_formation(N)`` with every robot observing every robot (C^i = I): for
+N = 50 the joint state has n = 200 components and the stacked error covariance
+is 10,000 × 10,000. The design runs with ``store=()`` (decisions, traces, norms
+and bounds are kept; per-step gains and covariance blocks would be gigabytes).
+The flop rate counts the propagation's matrix products (the dominant work, from
+the sensors each agent actually used) and is compared with numpy's
+matrix-multiply rate measured in the same run.
+
+Run ``python benchmarks/bench_swarm.py [--robots 50] [--horizon 150] [--lam 50]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numpy as np
+
+import sparselqg as sl
+
+
+def matmul_rate(size: int = 3000, repeat: int = 3) -> float:
+    """numpy's double-precision matrix-multiply rate on this machine, flop/s."""
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal((size, size)), rng.standard_normal((size, size))
+    a @ b
+    best = min(_timed(lambda: a @ b) for _ in range(repeat))
+    return 2.0 * size**3 / best
+
+
+def _timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def propagation_flops(design, n: int, N: int, control_dims) -> float:
+    """Flops of the structured predict and update over the design's steps.
+
+    Predict: the block-row and block-column products with F, 2·2n³N², plus the
+    low-rank products with G. Update: per agent using r rows, 8 r n · nN when
+    2r < n (low rank) and 2n²·nN + 4 r n · nN otherwise (``update_structured``).
+    """
+    nN = n * N
+    m = sum(control_dims)
+    predict = 4.0 * n**3 * N**2 + 2.0 * m * n * nN + 2.0 * n * m * nN + 2 * nN * n * m
+    total = predict * design.horizon
+    for i in range(N):
+        rows = 4 * design.used[i].sum(axis=1)           # 4 rows per robot sensor
+        low = 2 * rows < n
+        total += np.sum(np.where(low, 8.0 * rows * n * nN,
+                                 2.0 * n * n * nN + 4.0 * rows * n * nN))
+    return float(total)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=50)
+    parser.add_argument("--horizon", type=int, default=150)
+    parser.add_argument("--lam", type=float, default=50.0, help="constant regularisation")
+    args = parser.parse_args()
+    rate = matmul_rate()
+    start = time.perf_counter()
+    sc = sl.scenarios.swarm_formation(args.robots, horizon=args.horizon)
+    built = time.perf_counter()
+    strategy = sl.solve_feedback_nash(sc.game)
+    solved = time.perf_counter()
+    design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                                 sl.ConstantRegularization(args.lam), store=())
+    done = time.perf_counter()
+    peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    n, N = sc.game.n_states, sc.game.n_players
+    flops = propagation_flops(design, n, N, sc.game.control_dims)
+    usage = np.mean([u[:-1].mean() for u in design.used])
+    print(f"swarm N = {N}, n = {n}, stacked covariance {n * N} x {n * N}, T = {args.horizon}, "
+          f"λ = {args.lam:g}: sensor usage {usage:.3f}")
+    print(f"build {built - start:.1f} s, Nash {solved - built:.1f} s, "
+          f"design {done - solved:.1f} s ({(done - solved) / (args.horizon + 1):.2f} s/step)")
+    print(f"peak memory (max RSS) {peak_gib:.2f} GiB")
+    print(f"numpy matmul rate {rate / 1e9:.1f} GFLOP/s; propagation {flops / 1e12:.2f} TFLOP "
+          f"in the design, {flops / (done - solved) / 1e9:.1f} GFLOP/s = "
+          f"{flops / (done - solved) / rate:.0%} of the matmul rate (whole design time)")
+
+
+if __name__ == "__main__":
+    main()
