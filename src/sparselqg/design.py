@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import estimation
-from ._checks import as_float_array, check_covariance, check_r_th, check_shape
+from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
 from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
 from .lasso import group_lasso_gain, solve_group_lasso
@@ -170,11 +170,19 @@ def _theorem_bounds(Sigma_prior, V_extremes, r_th, n_groups, identity):
 def _check_prior(prior_cov, n):
     P0 = as_float_array("prior_cov", prior_cov)
     check_shape("prior_cov", P0, (n, n))
-    check_covariance("prior_cov", P0[None], strict=False)
+    check_matrix_covariance("prior_cov", P0, strict=False)
     return P0
 
 
 def _check_consistent(game: LQGame, observations: Observations, strategy: NashStrategy):
+    if not isinstance(game, LQGame):
+        raise SparseLQGError(f"game must be an LQGame, got {type(game).__name__}")
+    if not isinstance(observations, Observations):
+        raise SparseLQGError(
+            f"observations must be an Observations, got {type(observations).__name__}")
+    if not isinstance(getattr(strategy, "Gamma", None), np.ndarray):
+        raise SparseLQGError("strategy must be a NashStrategy (from solve_feedback_nash), "
+                             f"got {type(strategy).__name__}")
     if observations.n_agents != game.n_players:
         raise DimensionError(
             f"the game has {game.n_players} players but the observations describe "
@@ -417,6 +425,7 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
     EstimatorDesign
     """
     r_th = check_r_th(r_th)
+    _check_consistent(game, observations, strategy)     # before the schedule reads them
     choose = lasso_chooser(strategy, observations, regularization, r_th, solver)
     return run_design(game, strategy, observations, prior_cov, choose, r_th=r_th,
                       propagation=propagation, store=store, store_stacked=store_stacked,

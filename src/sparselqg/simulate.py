@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._checks import as_float_array, check_covariance, check_finite, check_shape
+from ._checks import as_float_array, check_finite, check_matrix_covariance, check_shape
 from .errors import DimensionError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy
@@ -189,8 +189,7 @@ def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, 
     check_finite("x0_mean", x0_mean)
     prior_cov = as_float_array("prior_cov", prior_cov)
     check_shape("prior_cov", prior_cov, (n, n))
-    check_finite("prior_cov", prior_cov)
-    check_covariance("prior_cov", prior_cov[None], strict=False)
+    check_matrix_covariance("prior_cov", prior_cov, strict=False)
     return _Play(game.A, game.B, game.W, game.Q, game.q, game.R, game.r, game.c,
                  Gamma, alpha, list(observations.C), list(observations.V), K,
                  x0_mean, prior_cov, list(game.control_slices))

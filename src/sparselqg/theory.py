@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import as_float_array, check_finite, check_r_th
+from ._checks import as_float_array, check_finite, check_r_th, is_positive_integer
 from .errors import DimensionError, SparseLQGError
 
 __all__ = ["reset_guarantee_bound", "reset_guaranteed", "bound_from_extremes",
@@ -58,7 +58,7 @@ def reset_guarantee_bound(Sigma_prior_i, V_i, r_th, n_groups) -> float:
         :math:`P_i`, the number of sensors.
     """
     r_th = check_r_th(r_th)
-    if isinstance(n_groups, bool) or int(n_groups) != n_groups or n_groups < 1:
+    if not is_positive_integer(n_groups):
         raise SparseLQGError(f"n_groups must be a positive integer, got {n_groups!r}")
     s = _symmetric_eigvals("Sigma_prior_i", Sigma_prior_i)
     v = _symmetric_eigvals("V_i", V_i)
