@@ -82,7 +82,7 @@ import warnings
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dgeqrf, dgesv, dpotrf, dpotrs, dtrtri
+from scipy.linalg.lapack import dgeqrf, dgesv, dposv, dpotrf, dpotrs, dtrtri
 
 from ._checks import (
     SYMMETRY_RTOL,
@@ -570,6 +570,16 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
         If the residual cannot be brought below ``ACCEPT_TOL`` (relative to
         ``max(1, ‖2SM‖_F)``), e.g. for a numerically singular M.
     """
+    layout = _layout(groups)
+    lam = np.asarray(lam, dtype=float)
+    fast = _fast_solve(M, S, layout, lam, warm, tol, max_iter)
+    if fast is not None:
+        return fast
+    return _solve_robust(M, S, groups, lam, warm, tol, max_iter)
+
+
+def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
+    """The globalised solver (projected Newton in η with line searches, support changes)."""
     prob = _Problem(M, S, groups, lam)
     n_groups = prob.sizes.size
     zero_threshold = prob.block_norms(2.0 * prob.G)
@@ -630,6 +640,227 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
             f"(KKT residual {residual / max(1.0, prob.scale):.3g})"
         )
     return finish(point.full_gain(prob), iteration, max(residual, 0.0))
+
+
+# --------------------------------------------------------------------------- fast path
+#
+# At the paper's sizes (p = 12) every numpy call costs a microsecond or more, more
+# than the arithmetic, so the fast path counts calls: the group layout (and the
+# column layout of every support met) is built once per ``groups`` and cached,
+# LAPACK is called through scipy's raw wrappers, and each Newton iteration is one
+# ``dposv`` (factor and solve), one ``dpotrs`` (the inverse), one P × P solve and a
+# dozen small array operations. It runs the secular Newton iteration of
+# ``_theta_step`` on a fixed support from the warm start, admits the zero groups
+# that violate their optimality condition, and returns only when the KKT residual
+# recomputed from K by its definition is below ``tol``; anything else (a group
+# leaving the support, an unpenalised group, slow convergence, round-off) hands
+# the problem to the globalised solver, so the fast path changes the cost, never
+# the answer.
+
+#: Secular Newton iterations the fast path takes before handing over.
+_FAST_MAX_ITER = 12
+
+
+class _FastSupport:
+    """Column layout of one support: its columns, local group starts and sizes."""
+
+    __slots__ = ("groups", "cols", "k", "n_groups", "equal", "starts", "col_group", "eye",
+                 "all", "out_groups", "out_cols", "out_starts", "out_equal")
+
+    def __init__(self, layout: _Layout, mask: np.ndarray):
+        sizes = layout.sizes
+        self.groups = np.flatnonzero(mask)
+        self.all = bool(mask.all())
+        col_mask = mask[layout.col_group]
+        self.cols = np.flatnonzero(col_mask)
+        self.k = self.cols.size
+        self.n_groups = self.groups.size
+        sub = sizes[self.groups]
+        self.equal = int(sub[0]) if sub.size and (sub == sub[0]).all() else 0
+        self.starts = np.zeros(sub.size, dtype=np.intp)
+        np.cumsum(sub[:-1], out=self.starts[1:])
+        self.col_group = np.repeat(np.arange(sub.size), sub)
+        self.eye = np.eye(self.k)
+        self.out_groups = np.flatnonzero(~mask)
+        self.out_cols = np.flatnonzero(~col_mask)
+        out = sizes[self.out_groups]
+        self.out_equal = int(out[0]) if out.size and (out == out[0]).all() else 0
+        self.out_starts = np.zeros(out.size, dtype=np.intp)
+        np.cumsum(out[:-1], out=self.out_starts[1:])
+
+    def sq_norms(self, K: np.ndarray) -> np.ndarray:
+        """‖K[ρ]‖² per group of the support, K (n, k) C-contiguous."""
+        if self.equal:
+            R = K.reshape(K.shape[0], self.n_groups, self.equal)
+            return np.einsum("ijk,ijk->j", R, R)
+        return np.add.reduceat(np.einsum("ij,ij->j", K, K), self.starts)
+
+    def block_sums(self, W: np.ndarray) -> np.ndarray:
+        """Σ_{a∈ρ, b∈σ} W_ab, (k, k) -> (P_S, P_S)."""
+        if self.equal:
+            g, q = self.equal, self.n_groups
+            return W.reshape(q, g, q, g).sum(axis=(1, 3))
+        return np.add.reduceat(np.add.reduceat(W, self.starts, axis=0), self.starts, axis=1)
+
+    def out_sq_norms(self, X: np.ndarray) -> np.ndarray:
+        """‖X[ρ]‖² per group outside the support, X (n, p − k)."""
+        if self.out_equal:
+            R = X.reshape(X.shape[0], self.out_groups.size, self.out_equal)
+            return np.einsum("ijk,ijk->j", R, R)
+        return np.add.reduceat(np.einsum("ij,ij->j", X, X), self.out_starts)
+
+
+class _Layout:
+    """Everything about a ``groups`` tuple that does not depend on the data."""
+
+    __slots__ = ("sizes", "starts", "col_group", "n_groups", "p", "equal", "supports")
+
+    def __init__(self, key: tuple[int, ...]):
+        self.sizes = np.array(key, dtype=np.intp)
+        self.n_groups = len(key)
+        self.p = int(self.sizes.sum())
+        self.starts, self.col_group = _group_layout(self.sizes)
+        self.equal = key[0] if all(s == key[0] for s in key) else 0
+        self.supports: dict[bytes, _FastSupport] = {}
+
+    def support(self, mask: np.ndarray) -> _FastSupport:
+        key = mask.tobytes()
+        sup = self.supports.get(key)
+        if sup is None:
+            if len(self.supports) > 4096:  # many groups: do not grow without bound
+                self.supports.clear()
+            sup = self.supports[key] = _FastSupport(self, mask)
+        return sup
+
+    def sq_norms(self, X: np.ndarray) -> np.ndarray:
+        if self.equal:
+            R = X.reshape(X.shape[0], self.n_groups, self.equal)
+            return np.einsum("ijk,ijk->j", R, R)
+        return np.add.reduceat(np.einsum("ij,ij->j", X, X), self.starts)
+
+
+_LAYOUTS: dict[tuple[int, ...], _Layout] = {}
+
+
+def _layout(groups) -> _Layout:
+    key = tuple(int(g) for g in groups)
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        layout = _LAYOUTS[key] = _Layout(key)
+    return layout
+
+
+def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
+    """The fast path of :func:`solve_group_lasso`: a result, or None to hand over."""
+    G = S @ M
+    scale = max(1.0, 2.0 * float(np.sqrt(np.vdot(G, G))))
+    target = tol * scale
+    n_groups = layout.n_groups
+    zero_sq = layout.sq_norms(G)                       # ‖G[ρ]‖²
+    lam_sq = 0.25 * lam * lam
+    if (zero_sq <= lam_sq).all():                      # ‖2G[ρ]‖ ≤ λ_ρ: K = 0 is optimal
+        return LassoResult(np.zeros(S.shape), np.zeros(n_groups), np.zeros(n_groups, bool), 0,
+                           0.0)
+    if not lam.all():   # unpenalised groups (and K* itself): the general solver
+        return None
+    if warm is not None:
+        eta = np.asarray(getattr(warm, "eta", warm), dtype=float)
+        if eta.shape != (n_groups,):
+            raise DimensionError(
+                f"warm has {eta.size} weights, expected {n_groups} (one per group)"
+            )
+        mask = eta > 0                                  # False for NaN
+        if not mask.any() or not np.isfinite(eta[mask]).all():
+            return None
+    else:
+        # The single-group guess with H ≈ ‖M‖²/p I, for groups that fail K = 0.
+        mask = zero_sq > lam_sq
+        h = float(np.vdot(M, M)) / layout.p
+        eta = np.sqrt(zero_sq) / h - 0.5 * lam / h
+    H = M @ M
+    theta = None
+    iterations = 0
+    for _ in range(3):                                  # support growths
+        sup = layout.support(mask)
+        lam_s = lam[sup.groups]
+        theta_s = 0.5 * lam_s / eta[sup.groups] if theta is None else theta
+        if sup.all:
+            Hs, Gt = H, G.T
+        else:
+            Hs, Gt = H[np.ix_(sup.cols, sup.cols)], G.T[sup.cols]
+        k = sup.k
+        for _ in range(_FAST_MAX_ITER):
+            A = Hs.copy()
+            A.flat[:: k + 1] += theta_s[sup.col_group]
+            c, Kt, info = dposv(A, Gt)
+            if info != 0:
+                return None
+            K = Kt.T                                    # (n, k), C-contiguous
+            sq = sup.sq_norms(K)
+            nrm = np.sqrt(sq)
+            res = float(np.abs(2.0 * theta_s * nrm - lam_s).max())
+            if res <= target:
+                break
+            if iterations >= max_iter or not (sq > 0).all():
+                return None
+            iterations += 1
+            Ainv = dpotrs(c, sup.eye)[0]
+            Z = sup.block_sums((K.T @ K) * Ainv)
+            cube = sq * nrm
+            rhs = sq - 2.0 * theta_s * cube / lam_s     # ‖K‖³ ψ
+            Z.flat[:: sup.n_groups + 1] -= 2.0 * cube / lam_s
+            if sup.n_groups == 1:
+                step = rhs / Z[0]
+            else:
+                step, info = dgesv(Z, rhs)[2:]
+                if info != 0:
+                    return None
+            new = theta_s - step
+            if not (new > 0).all():
+                return None
+            theta_s = new
+        else:
+            return None
+        # Optimality of the zero groups, and the whole KKT residual from K itself.
+        if sup.all:
+            K_full = K
+        else:
+            K_full = np.zeros(S.shape)
+            K_full[:, sup.cols] = K
+        grad = 2.0 * ((K_full @ M - S) @ M)
+        if sup.all:
+            U = grad + K * (lam_s / nrm)[sup.col_group]
+            res = float(np.sqrt(sup.sq_norms(U).max()))
+            violation = None
+        else:
+            U = grad[:, sup.cols] + K * (lam_s / nrm)[sup.col_group]
+            res = float(np.sqrt(sup.sq_norms(U).max()))
+            violation = np.sqrt(sup.out_sq_norms(grad[:, sup.out_cols])) - lam[sup.out_groups]
+            entering = violation > target
+            if entering.any():
+                # Newton from the single-group guess for the entering groups.
+                new_groups = sup.out_groups[entering]
+                eta = np.zeros(n_groups)
+                eta[sup.groups] = nrm
+                h = np.array([float(np.vdot(M[:, layout.starts[r]:layout.starts[r]
+                                                 + layout.sizes[r]],
+                                               M[:, layout.starts[r]:layout.starts[r]
+                                                 + layout.sizes[r]]))
+                              for r in new_groups])
+                eta[new_groups] = violation[entering] / (2.0 * h)
+                mask = eta > 0
+                theta = None
+                continue
+            res = max(res, float(violation.max(initial=0.0)))
+        if res > target:
+            return None
+        eta = np.zeros(n_groups)
+        eta[sup.groups] = nrm
+        active = np.zeros(n_groups, dtype=bool)
+        active[sup.groups] = True
+        return LassoResult(K_full if sup.all else K_full, eta, active, iterations,
+                           max(res, 0.0) / scale)
+    return None
 
 
 # --------------------------------------------------------------------------- Clarabel

@@ -151,6 +151,13 @@ class _Play:
 
 def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, design,
               x0_mean, prior_cov) -> _Play:
+    for name, value, kind in (("game", game, LQGame), ("observations", observations,
+                                                      Observations)):
+        if not isinstance(value, kind):
+            raise SparseLQGError(f"{name} must be {kind.__name__}, got {type(value).__name__}")
+    if getattr(strategy, "Gamma", None) is None or getattr(strategy, "alpha", None) is None:
+        raise SparseLQGError("strategy must be a NashStrategy (from solve_feedback_nash), "
+                             f"got {type(strategy).__name__}")
     T, n, m, N = game.horizon, game.n_states, game.n_controls, game.n_players
     if observations.n_agents != N:
         raise DimensionError(

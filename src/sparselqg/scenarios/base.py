@@ -8,11 +8,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._checks import is_positive_integer
+from ..errors import ScenarioError
 from ..game import LQGame
 from ..observation import Observations
 
 __all__ = [
     "Scenario",
+    "check_parameters",
     "double_integrator",
     "formation_costs",
     "robot_block",
@@ -55,6 +58,22 @@ class Scenario:
     reference: np.ndarray | None = None
     sensor_targets: list | None = None
     warnings: tuple = ()
+
+
+def check_parameters(*, integers=(), positive=(), non_negative=()) -> None:
+    """A scenario factory's scalar parameters, given as ``(name, value)`` pairs:
+    positive integers, positive numbers and non-negative numbers (never bools or strings)."""
+    for name, value, minimum in integers:
+        if not is_positive_integer(value) or int(value) < minimum:
+            what = "a positive integer" if minimum == 1 else f"an integer of at least {minimum}"
+            raise ScenarioError(f"{name} must be {what}, got {value!r}")
+    for pairs, strict in ((positive, True), (non_negative, False)):
+        for name, value in pairs:
+            number = isinstance(value, (int, float, np.integer, np.floating)) and not \
+                isinstance(value, (bool, np.bool_))
+            if not number or not np.isfinite(value) or (value <= 0 if strict else value < 0):
+                what = "a positive number" if strict else "a non-negative number"
+                raise ScenarioError(f"{name} must be {what}, got {value!r}")
 
 
 def double_integrator(dt: float):

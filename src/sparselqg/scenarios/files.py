@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError
+from .._checks import as_float_array, check_finite, check_matrix_covariance
+from ..errors import ScenarioError, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
 from ..regularization import ConstantRegularization, ControlAdaptiveRegularization
@@ -30,6 +31,8 @@ __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
            "regularization_from_table", "run_scenario_file", "BUILTINS"]
 
 NUMBER = (int, float)
+#: A factory parameter's annotation -> the TOML types it accepts.
+_ANNOTATION_TYPES = {"int": int, "float": NUMBER, "str": str, "bool": bool}
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,8 @@ def _type_name(types) -> str:
     names = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
              list: "an array", dict: "a table"}
     types = types if isinstance(types, tuple) else (types,)
+    if int in types and float in types:
+        types = tuple(t for t in types if t is not int)     # "a number", not "an integer or ..."
     return " or ".join(dict.fromkeys(names.get(t, t.__name__) for t in types))
 
 
@@ -104,16 +109,22 @@ def regularization_from_table(table: dict, where: str = "regularization", sensor
         allowed = {"kind", "value"}
         if "value" not in table:
             raise ScenarioError(f"'{where}' of kind constant needs 'value'")
-        reg = ConstantRegularization(table["value"])
+        try:
+            reg = ConstantRegularization(table["value"])
+        except SparseLQGError as exc:
+            raise ScenarioError(f"'{where}.value': {exc}") from None
         label = f"constant {table['value']}"
     elif kind == "adaptive":
         allowed = {"kind", "L1", "L2", "zero_tol"}
         for key in ("L1", "L2"):
             if key not in table:
                 raise ScenarioError(f"'{where}' of kind adaptive needs '{key}'")
-        reg = ControlAdaptiveRegularization(table["L1"], table["L2"],
-                                            table.get("zero_tol", 1e-9),
-                                            sensor_targets=sensor_targets)
+        try:
+            reg = ControlAdaptiveRegularization(table["L1"], table["L2"],
+                                                table.get("zero_tol", 1e-9),
+                                                sensor_targets=sensor_targets)
+        except SparseLQGError as exc:
+            raise ScenarioError(f"'{where}': {exc}") from None
         label = f"adaptive L1={table['L1']:g} L2={table['L2']:g}"
     else:
         raise ScenarioError(f"'{where}.kind' must be 'constant' or 'adaptive', got {kind!r}")
@@ -147,11 +158,21 @@ def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
         except (ValueError, IndexError):
             raise ScenarioError("scenario.displacements keys must be two robot numbers "
                                 "such as \"21\" (d^21)") from None
+    for key, value in overrides.items():
+        # the factories' scalar parameters, by their annotations: 'scenario.dt' must be a number
+        expected = _ANNOTATION_TYPES.get(str(params[key].annotation).replace(" | None", ""))
+        if expected is not None and (isinstance(value, bool) or not isinstance(value, expected)):
+            raise ScenarioError(f"'scenario.{key}' must be {_type_name(expected)}, "
+                                f"got {value!r}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScenarioWarning)   # kept in scenario.warnings
         try:
             return factory(**overrides)
-        except TypeError as exc:
+        except ScenarioError:
+            raise
+        except SparseLQGError as exc:
+            raise type(exc)(f"scenario: {exc}") from None
+        except (TypeError, ValueError) as exc:     # e.g. a reference that is not numbers
             raise ScenarioError(f"scenario: {exc}") from None
 
 
@@ -205,13 +226,15 @@ def _custom_scenario(doc: dict, base: Path) -> Scenario:
         raise ScenarioError("'observations.C' and 'observations.V' are needed "
                             "(inline, or C_0, C_1, ... and V_0, ... in observations.file)")
     obs = Observations(C, V, ov["groups"], ov.get("names"), horizon=game.horizon)
-    mean = np.asarray(pv["mean"], dtype=float)
-    cov = np.asarray(pv["cov"], dtype=float)
+    mean = as_float_array("'prior.mean'", pv["mean"])
+    cov = as_float_array("'prior.cov'", pv["cov"])
     if mean.shape != (game.n_states,):
         raise ScenarioError(f"'prior.mean' has shape {mean.shape}, expected ({game.n_states},)")
     if cov.shape != (game.n_states, game.n_states):
         raise ScenarioError(f"'prior.cov' has shape {cov.shape}, expected "
                             f"({game.n_states}, {game.n_states})")
+    check_finite("'prior.mean'", mean)
+    check_matrix_covariance("'prior.cov'", cov, strict=False)
     params = {"horizon": game.horizon, "dt": float(gv.get("dt", 1.0))}
     return Scenario(game, obs, cov, mean, name=doc.get("name", "custom"), params=params)
 
@@ -247,6 +270,12 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
     reg_table = run_keys.get("regularization", doc.get("regularization",
                                                         {"kind": "constant", "value": 0.0}))
     reg, label = regularization_from_table(reg_table, sensor_targets=scenario.sensor_targets)
+    if isinstance(reg, ConstantRegularization) and reg.value.ndim == 1:
+        for i in range(scenario.observations.n_agents):
+            P = scenario.observations.n_sensors(i)
+            if reg.value.shape[0] != P:
+                raise ScenarioError(f"'regularization.value' has {reg.value.shape[0]} values "
+                                    f"(one per sensor), but agent {i} has {P} sensors")
     design = doc.get("design", {})
     _check_table("design", design, DESIGN_SCHEMA)
     sim = doc.get("simulation", {})

@@ -11,6 +11,7 @@ from .base import (
     ROBOT_STATE,
     Scenario,
     build_robot_game,
+    check_parameters,
     formation_costs,
     interagent_observations,
     robot_block,
@@ -81,11 +82,16 @@ def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.
     """
     if variant not in ("paper", "consistent"):
         raise ScenarioError(f"variant must be 'paper' or 'consistent', got {variant!r}")
-    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
-        raise ScenarioError(f"horizon must be a positive integer, got {horizon!r}")
+    check_parameters(
+        integers=[("horizon", horizon, 1)],
+        positive=[("dt", dt), ("leader_control_weight", leader_control_weight),
+                  ("follower_control_weight", follower_control_weight),
+                  ("position_noise_std", position_noise_std),
+                  ("velocity_noise_std", velocity_noise_std)],
+        non_negative=[("process_velocity_std", process_velocity_std),
+                      ("prior_position_std", prior_position_std),
+                      ("prior_velocity_std", prior_velocity_std)])
     horizon = int(horizon)
-    if not (np.isfinite(dt) and dt > 0):
-        raise ScenarioError(f"dt must be positive, got {dt!r}")
     n_robots = 3
     if displacements is None:
         displacements = PAPER_DISPLACEMENTS if variant == "paper" else CONSISTENT_DISPLACEMENTS

@@ -8,6 +8,7 @@ from ..errors import ScenarioError
 from .base import (
     Scenario,
     build_robot_game,
+    check_parameters,
     formation_costs,
     interagent_observations,
     robot_block,
@@ -63,10 +64,17 @@ def swarm_formation(n_robots: int = 20, horizon: int = 150, *, dt: float = 0.05,
         Default: the number of robots a follower is coupled to, as the printed J^i
         puts ‖u^i‖² inside the sum over the others (NOTES 5).
     """
-    if isinstance(n_robots, bool) or int(n_robots) != n_robots or n_robots < 2:
-        raise ScenarioError(f"n_robots must be an integer of at least 2, got {n_robots!r}")
-    if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
-        raise ScenarioError(f"horizon must be a positive integer, got {horizon!r}")
+    check_parameters(
+        integers=[("n_robots", n_robots, 2), ("horizon", horizon, 1)],
+        positive=[("dt", dt), ("spacing", spacing),
+                  ("leader_control_weight", leader_control_weight),
+                  *([] if follower_control_weight is None
+                    else [("follower_control_weight", follower_control_weight)]),
+                  ("position_noise_std", position_noise_std),
+                  ("velocity_noise_std", velocity_noise_std)],
+        non_negative=[("process_velocity_std", process_velocity_std),
+                      ("prior_position_std", prior_position_std),
+                      ("prior_velocity_std", prior_velocity_std)])
     n_robots, horizon = int(n_robots), int(horizon)
     for name, radius in (("coupling_radius", coupling_radius),
                          ("sensing_radius", sensing_radius)):
