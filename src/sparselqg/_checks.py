@@ -167,8 +167,8 @@ def offsets(dims: Sequence[int]) -> list[slice]:
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
-def check_per_agent(name: str, value, n_agents: int | None) -> list:
-    """A list with one entry per agent."""
+def check_per_agent(name: str, value, n_agents: int | None, per: str = "agent") -> list:
+    """A list with one entry per agent (``per="player"`` for a game's costs)."""
     if isinstance(value, np.ndarray) and value.ndim >= 1:
         items = list(value)
     elif isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
@@ -176,7 +176,8 @@ def check_per_agent(name: str, value, n_agents: int | None) -> list:
     else:
         raise DimensionError(f"{name} must be a list with one entry per player or agent")
     if n_agents is not None and len(items) != n_agents:
-        raise DimensionError(f"{name} has {len(items)} entries, expected {n_agents} (one per agent)")
+        raise DimensionError(
+            f"{name} has {len(items)} entries, expected {n_agents} (one per {per})")
     if not items:
         raise DimensionError(f"{name} is empty")
     return items

@@ -356,7 +356,14 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
     Two exact shortcuts avoid most solves: when every group's optimality
     condition at K = 0 holds, :math:`\\|2(SM)[\\rho]\\|_F \\le \\lambda_\\rho`, the
     minimiser is K = 0 (NOTES 11: it is unique); when every λ is 0 it is K*.
+
+    The native solver is warm-started from the most similar of the agent's last
+    eight solved problems (nearest in (M, S, λ), each scaled to unit norm;
+    :class:`~sparselqg.lasso.WarmStarts`), not simply the previous step's. A warm
+    start changes the cost of a solve, never its result.
     """
+    from .lasso import WarmStarts
+
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
     n_sensors = [observations.n_sensors(i) for i in range(observations.n_agents)]
@@ -369,14 +376,18 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         K_lasso = np.zeros_like(K_star)
         zero = (group_norms(2.0 * S @ M, batch.starts) <= lam).all(axis=1)
         unpenalised = (lam == 0).all(axis=1)
-        warm = warm or [None] * k
-        states = list(warm)
+        history = warm if isinstance(warm, WarmStarts) else WarmStarts(k)
+        solve = ~(zero | unpenalised)
+        if solver == "native" and solve.any():
+            features = history.features(M, S, lam)
+            starts = history.nearest(features, solve)
         for j in range(k):
             if unpenalised[j]:
                 K_lasso[j] = K_star[j]
             elif not zero[j] and solver == "native":
-                result = solve_group_lasso(M[j], S[j], batch.groups, lam[j], warm=warm[j])
-                K_lasso[j], states[j] = result.K, result
+                result = solve_group_lasso(M[j], S[j], batch.groups, lam[j], warm=starts[j])
+                K_lasso[j] = result.K
+                history.record(j, features[j], result)
             elif not zero[j]:
                 K_lasso[j] = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
                                               solver="clarabel")
@@ -386,7 +397,7 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         K_reset = K_star * columns[:, None, :]
         bound = _theorem_bounds(Sigma_prior, batch.V_extremes[t], r_th, len(batch.groups),
                                 batch.identity[t])
-        return BatchGain(K_reset, used, lam, K_star, bound, states)
+        return BatchGain(K_reset, used, lam, K_star, bound, history)
 
     return choose
 

@@ -8,9 +8,10 @@ Agent i's error :math:`e^i = x - \\hat x^i` obeys (eq. ind_err_prior_update)
     F_t = A_t - B_t\\Gamma_t,\\quad G^j_t = B_t E^j \\Gamma_t,
 
 so the stacked error :math:`e = (e^1,\\dots,e^N)` has
-:math:`\\Sigma^-_{t+1} = (\\mathcal A_t + \\mathcal B_t)\\Sigma_t(\\mathcal A_t + \\mathcal B_t)^\\top
-+ (1_N 1_N^\\top) \\otimes W_t` (eq. prior_cov_update with NOTES 1), and the Joseph-form
-update :math:`\\Sigma_t = (I - \\mathcal K_t)\\Sigma^-_t(I - \\mathcal K_t)^\\top
+:math:`\\Sigma^-_{t+1} = (\\mathcal A_t + \\mathcal B_t)\\Sigma_t
+(\\mathcal A_t + \\mathcal B_t)^\\top + (1_N 1_N^\\top) \\otimes W_t`
+(eq. prior_cov_update with NOTES 1), and the Joseph-form update
+:math:`\\Sigma_t = (I - \\mathcal K_t)\\Sigma^-_t(I - \\mathcal K_t)^\\top
 + \\mathbb K_t V_t \\mathbb K_t^\\top` (eq. post_cov_update, NOTES 3).
 
 Two implementations of the same mathematics:

@@ -109,10 +109,10 @@ class LQGame:
             raise DimensionError(
                 f"state_dims names {N} players but control_dims names {len(control_dims)}"
             )
-        Qs = check_per_agent("Q", Q, N)
-        qs = check_per_agent("q", q, N)
-        Rs = check_per_agent("R", R, N)
-        rs = check_per_agent("r", r, N)
+        Qs = check_per_agent("Q", Q, N, "player")
+        qs = check_per_agent("q", q, N, "player")
+        Rs = check_per_agent("R", R, N, "player")
+        rs = check_per_agent("r", r, N, "player")
         # each player's shape is checked before stacking, so that a wrong size is
         # reported by name, not as numpy's "all input arrays must have the same shape"
         Q = np.stack([_per_step(f"Q[{i}]", Qs[i], T + 1, (n, n)) for i in range(N)])
@@ -135,7 +135,7 @@ class LQGame:
         if c is None:
             c = np.zeros((N, T + 1))
         else:
-            cs = check_per_agent("c", c, N)
+            cs = check_per_agent("c", c, N, "player")
             c = np.stack([time_series(f"c[{i}]", cs[i], T + 1, 0) for i in range(N)])
         self.A, self.B, self.W = A, B, W
         self.Q, self.q, self.R, self.r, self.c = Q, q, R, r, c

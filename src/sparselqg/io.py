@@ -76,10 +76,17 @@ def results_folder(out: str | os.PathLike, force: bool):
         shutil.rmtree(staging, ignore_errors=True)
         raise
     old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-    os.replace(staging, out)
+    try:
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(out, old)
+        os.replace(staging, out)
+    except BaseException:
+        # the swap itself failed or was interrupted: put the previous results back
+        if old is not None and old.exists() and not out.exists():
+            os.replace(old, out)
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)

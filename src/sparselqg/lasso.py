@@ -104,6 +104,7 @@ __all__ = [
     "solve_group_lasso",
     "kkt_residual",
     "reset_rule",
+    "WarmStarts",
 ]
 
 #: Stopping tolerance of the native solver: KKT residual relative to
@@ -861,6 +862,44 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
         return LassoResult(K_full if sup.all else K_full, eta, active, iterations,
                            max(res, 0.0) / scale)
     return None
+
+
+#: How many solved problems per agent :class:`WarmStarts` remembers.
+WARM_HISTORY = 8
+
+
+class WarmStarts(list):
+    """Warm starts for a design loop: per agent of a batch, its latest result (the
+    list items) and its last ``WARM_HISTORY`` solved problems, as (M, S, λ) each
+    scaled to unit norm, so that :meth:`nearest` offers the result of the most
+    similar one. Observation models that cycle make the previous step a poor
+    guess; a warm start changes the cost of a solve, never its result."""
+
+    def __init__(self, k):
+        super().__init__([None] * k)
+        self.F = None                                   # (L, k, D) features
+        self.results = [[None] * k for _ in range(WARM_HISTORY)]
+        self.slot = np.zeros(k, dtype=np.intp)          # next ring slot per agent
+
+    def features(self, M, S, lam):
+        k = M.shape[0]
+        parts = [M.reshape(k, -1), S.reshape(k, -1), lam]
+        scaled = [x / np.maximum(np.linalg.norm(x, axis=1), 1e-300)[:, None] for x in parts]
+        return np.concatenate(scaled, axis=1)
+
+    def nearest(self, features, solve):
+        if self.F is None:
+            self.F = np.full((WARM_HISTORY, *features.shape), np.inf)
+        diff = self.F - features
+        best = np.argmin(np.einsum("lkd,lkd->lk", diff, diff), axis=0)
+        return [self.results[best[j]][j] if solve[j] else None for j in range(len(solve))]
+
+    def record(self, j, feature, result):
+        slot = self.slot[j]
+        self.F[slot, j] = feature
+        self.results[slot][j] = result
+        self.slot[j] = (slot + 1) % WARM_HISTORY
+        self[j] = result
 
 
 # --------------------------------------------------------------------------- Clarabel

@@ -37,6 +37,7 @@ __all__ = [
     "plot_adaptive_lambda",
     "plot_trajectories",
     "plot_tradeoff",
+    "plot_comparison",
 ]
 
 PNG_DPI = 200
@@ -554,4 +555,96 @@ def plot_tradeoff(
         ax.set_ylabel("mean cost")
         ax.grid(True)
         ax.legend(loc="best")
+        return _save(fig, stem)
+
+
+#: Marker and line style of each gain option in :func:`plot_comparison`.
+GAIN_STYLES = {"paper": ("o", "-"), "refit": ("^", "--")}
+
+
+def plot_comparison(
+    usage: Sequence[float],
+    cost: Sequence[float],
+    methods: Sequence[str],
+    gains: Sequence[str],
+    stem: str | os.PathLike,
+    zoom: float = 1.25,
+) -> list[Path]:
+    """Expected cost against sensor usage for many methods, with Pareto fronts.
+
+    Two panels: (a) every design, cost on a log scale; (b) the designs that cost
+    at most ``zoom`` times the cheapest, on a linear scale. Each method and gain
+    option is one colour (the method) and one marker and line style (the gain
+    option, :data:`GAIN_STYLES`): every design is a marker, and the curve joins
+    that method's own Pareto front (:func:`pareto_front`). The Pareto front of
+    all designs is the black step line.
+
+    Parameters
+    ----------
+    usage : (K,) array_like
+        Sensor usage of each design, a fraction in [0, 1].
+    cost : (K,) array_like
+        Its cost (positive, for the log scale).
+    methods : sequence of K str
+        Each design's method (e.g. ``"greedy"``).
+    gains : sequence of K str
+        Each design's gain option (``"paper"`` or ``"refit"``; another name is
+        drawn with squares and dotted lines).
+    stem : str or path-like
+        Output path without suffix.
+    zoom : float, optional
+        The cost range of panel (b), as a multiple of the lowest cost.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The PNG and PDF written.
+    """
+    usage = np.asarray(usage, dtype=float)
+    cost = np.asarray(cost, dtype=float)
+    if usage.ndim != 1 or usage.shape != cost.shape:
+        raise DimensionError(
+            f"usage and cost must be 1-D of the same length, got {usage.shape} and {cost.shape}"
+        )
+    for field, values in (("methods", methods), ("gains", gains)):
+        if len(values) != usage.size:
+            raise DimensionError(f"{field} must have {usage.size} entries, got {len(values)}")
+    method_names = list(dict.fromkeys(methods))
+    color_of = dict(zip(method_names, _colors(len(method_names)), strict=True))
+    curves = list(dict.fromkeys(zip(methods, gains, strict=True)))
+    front = pareto_front(usage, cost)
+    lowest = float(np.min(cost[np.isfinite(cost)]))
+
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 3.0), layout="constrained")
+        axes = fig.subplots(1, 2)
+        for ax in axes:
+            for method, gain in curves:
+                members = np.array([k for k in range(usage.size)
+                                    if methods[k] == method and gains[k] == gain])
+                marker, line = GAIN_STYLES.get(gain, ("s", ":"))
+                own = members[pareto_front(usage[members], cost[members])]
+                ax.plot(usage[own], cost[own], linestyle=line, color=color_of[method], lw=0.9,
+                        zorder=2)
+                ax.scatter(usage[members], cost[members], s=14, marker=marker,
+                           facecolors="none" if gain == "refit" else color_of[method],
+                           edgecolors=color_of[method], linewidths=0.7, zorder=3)
+            ax.plot(usage[front], cost[front], drawstyle="steps-post", color="black", lw=0.7,
+                    zorder=4)
+            ax.set_xlim(-0.03, 1.03)
+            ax.set_xlabel("sensor usage (fraction of sensors and control steps)")
+            ax.grid(True)
+        axes[0].set_yscale("log")
+        axes[0].set_ylabel("expected cost (all players)")
+        axes[0].set_title("(a) all designs", loc="left")
+        axes[1].set_ylim(lowest * (1 - 0.05 * (zoom - 1)), lowest * zoom)
+        axes[1].set_title(f"(b) cost within {zoom:g}× the lowest", loc="left")
+        handles = [Patch(color=color_of[name], label=name) for name in method_names]
+        handles += [Line2D([], [], color="0.3", marker=GAIN_STYLES[g][0],
+                           linestyle=GAIN_STYLES[g][1], markerfacecolor="none" if g == "refit"
+                           else "0.3", label=f"{g} gains") for g in GAIN_STYLES
+                    if g in set(gains)]
+        handles.append(Line2D([], [], color="black", lw=0.7, drawstyle="steps-post",
+                              label="Pareto front (all)"))
+        fig.legend(handles=handles, loc="outside right center", frameon=False)
         return _save(fig, stem)

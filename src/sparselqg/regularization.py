@@ -23,22 +23,30 @@ __all__ = [
 ]
 
 
-def _non_negative(name: str, value, where: str = "") -> np.ndarray:
+def _non_negative(name: str, value, agent: int | None = None) -> np.ndarray:
+    """λ as a float array, scalar or one per sensor, every entry finite and ≥ 0.
+
+    With ``agent`` given, a message names it and the offending sensor:
+    ``lam[1] at t=3 (agent 1, sensor 0) must be finite and non-negative, got -1.0``.
+    """
+    who = "" if agent is None else f" (agent {agent})"
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise SparseLQGError(f"{name}{where} must be a number or one number per sensor, "
+        raise SparseLQGError(f"{name}{who} must be a number or one number per sensor, "
                              f"got {value!r}") from None
     if arr.ndim > 1:
-        raise SparseLQGError(f"{name}{where} must be a scalar or one value per sensor, "
+        raise SparseLQGError(f"{name}{who} must be a scalar or one value per sensor, "
                              f"got shape {arr.shape}")
     bad = ~np.isfinite(arr) | (arr < 0)
     if bad.any():
         if arr.ndim == 0:
-            raise SparseLQGError(f"{name}{where} must be finite and non-negative, "
+            who = "" if agent is None else f" (agent {agent}, every sensor)"
+            raise SparseLQGError(f"{name}{who} must be finite and non-negative, "
                                  f"got {float(arr)!r}")
         rho = int(np.argmax(bad))
-        raise SparseLQGError(f"{name}{where}, sensor {rho}, must be finite and non-negative, "
+        who = f" (sensor {rho})" if agent is None else f" (agent {agent}, sensor {rho})"
+        raise SparseLQGError(f"{name}{who} must be finite and non-negative, "
                              f"got {float(arr[rho])!r}")
     return arr
 
@@ -203,7 +211,7 @@ def schedule(regularization, strategy, n_sensors, horizon) -> list[np.ndarray]:
             if bad.any():
                 t = int(np.argmax(bad.any(axis=1)))
                 rho = int(np.argmax(bad[t]))
-                raise SparseLQGError(f"lam[{i}] (agent {i}) at t={t}, sensor {rho}, must be "
+                raise SparseLQGError(f"lam[{i}] at t={t} (agent {i}, sensor {rho}) must be "
                                      f"finite and non-negative, got {float(values[t, rho])!r}")
         return lam
     if not callable(regularization):
@@ -216,13 +224,12 @@ def schedule(regularization, strategy, n_sensors, horizon) -> list[np.ndarray]:
 
 def evaluate(regularization, t: int, agent: int, strategy, n_sensors: int) -> np.ndarray:
     """Call a schedule and check its answer: ``n_sensors`` non-negative values."""
-    where = f" (agent {agent}) at t={t}"
-    lam = _non_negative(f"lam[{agent}]", regularization(t, agent, strategy), where)
+    lam = _non_negative(f"lam[{agent}] at t={t}", regularization(t, agent, strategy), agent)
     if lam.ndim == 0:
         return np.full(n_sensors, float(lam))
     if lam.shape != (n_sensors,):
         raise SparseLQGError(
-            f"lam[{agent}]{where} has {lam.shape[0]} values, expected {n_sensors} "
-            "(one per sensor)"
+            f"lam[{agent}] at t={t} has {lam.shape[0]} values, expected {n_sensors} "
+            f"(one per sensor of agent {agent})"
         )
     return lam

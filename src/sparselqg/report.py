@@ -46,7 +46,6 @@ def _skip_and_drop(design):
 
 def paper_report(scenario, results, summary) -> str:
     """The markdown report of ``sparselqg reproduce``."""
-    c = summary["cases"]
     names = scenario.observations.names
     const = [k for k in ("lambda_0", "lambda_50", "lambda_1000") if k in results]
     usage = {k: overall_sensor_usage(results[k].design) for k in results}

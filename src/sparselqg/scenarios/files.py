@@ -102,7 +102,8 @@ PRIOR_SCHEMA = {"file": str, "mean": list, "cov": list}
 
 
 def regularization_from_table(table: dict, where: str = "regularization", sensor_targets=None):
-    """``{kind = "constant", value = 50}`` or ``{kind = "adaptive", L1, L2}`` -> (schedule, label)."""
+    """``{kind = "constant", value = 50}`` or ``{kind = "adaptive", L1, L2}``
+    -> (schedule, label)."""
     _check_table(where, table, REGULARIZATION_SCHEMA, required=("kind",))
     kind = table["kind"]
     if kind == "constant":

@@ -1,0 +1,546 @@
+"""Is the group lasso worth it? Every method at every sensing budget, side by side.
+
+``sparselqg compare`` designs, on one scenario (the paper's formation game by
+default), the group-lasso estimator over a range of λ and the sensor schedules
+of :mod:`sparselqg.schedules` over a range of budgets, each with both gain
+options (``"paper"``: :math:`K^\\star[\\rho]` on the used sensors, eq. reset_rule;
+``"refit"``: the optimal gain for the used sensors), and evaluates every design
+the same way: the exact expected cost of every player
+(:func:`~sparselqg.expected_cost`), the sensor usage (NOTES 13), the mean trace
+of the posterior covariances, and a Monte Carlo mean cost with a modest number
+of rollouts as a sanity check of the exact one.
+
+The output folder holds
+
+* ``comparison.csv``: one row per method, parameter and gain option;
+* ``comparison.png`` (and ``.pdf``): expected cost against sensor usage, one
+  curve per method and gain option (its own Pareto front) and the Pareto front
+  of all designs;
+* ``comparison.md``: which method has the lowest expected cost in each band of
+  sensor usage, with the numbers, and what refitting the gains changes.
+
+Every (method, parameter) pair is one task, giving the rows of both gain
+options. With more than :data:`DASK_MIN_TASKS` tasks they run on Dask (a
+:class:`distributed.LocalCluster`, or the cluster of ``--scheduler``), else in
+this process; BLAS runs on one thread in every task, so the numbers are the same
+on any engine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import csv
+import io
+import os
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScenarioError, ScenarioWarning, SparseLQGError
+from .io import atomic_write_text, results_folder
+
+__all__ = ["LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS", "DASK_MIN_TASKS",
+           "CompareTask", "CompareSetting", "comparison_tasks", "run_compare_task",
+           "run_comparison", "write_comparison", "compare", "add_compare_parser",
+           "compare_command"]
+
+#: λ of the group-lasso designs (constant regularisation).
+LAMBDAS = (0.0, 10.0, 25.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 2000.0, 5000.0)
+#: Periods k of the periodic schedules.
+PERIODS = tuple(range(1, 11))
+#: Probabilities p of the random schedules (all drawn from the run's seed).
+PROBABILITIES = (0.05, 0.1, 0.25, 0.5, 0.75)
+#: The methods, in the order of the rows; greedy budgets run from 0 to the
+#: largest number of sensors of an agent.
+METHODS = ("group_lasso", "dense", "periodic", "round_robin", "random", "greedy")
+#: What each method's ``parameter`` column holds.
+PARAMETER_NAMES = {"group_lasso": "λ", "periodic": "k", "random": "p", "greedy": "budget"}
+#: Bands of overall sensor usage for the summary: (low, high], the first [0, 0.1].
+USAGE_BINS = ((0.0, 0.10), (0.10, 0.25), (0.25, 0.50), (0.50, 1.0))
+#: More tasks than this run on Dask unless ``workers=0``.
+DASK_MIN_TASKS = 20
+#: How many times a task that raises on a Dask worker is resubmitted.
+TASK_RETRIES = 2
+GAIN_OPTIONS = ("paper", "refit")
+
+CSV_NAME = "comparison.csv"
+FIGURE_STEM = "comparison"
+REPORT_NAME = "comparison.md"
+
+
+@dataclass(frozen=True)
+class CompareTask:
+    """One method at one parameter (None for ``dense`` and ``round_robin``)."""
+
+    method: str
+    parameter: float | int | None = None
+
+    @property
+    def label(self) -> str:
+        if self.parameter is None:
+            return self.method
+        return f"{self.method} {PARAMETER_NAMES[self.method]}={self.parameter:g}"
+
+
+@dataclass(frozen=True, eq=False)
+class CompareSetting:
+    """What every task shares: the scenario, its Nash strategy and how to evaluate."""
+
+    scenario: object
+    strategy: object
+    r_th: float
+    solver: str
+    n_rollouts: int
+    seed: int
+
+
+def comparison_tasks(max_sensors: int, lambdas=LAMBDAS, periods=PERIODS,
+                     probabilities=PROBABILITIES) -> tuple[CompareTask, ...]:
+    """Every method over its range of budgets, in :data:`METHODS` order.
+
+    Parameters
+    ----------
+    max_sensors : int
+        The largest number of sensors :math:`P_i` of an agent: the greedy budgets
+        are 0..max_sensors.
+    lambdas, periods, probabilities : sequences
+        The group lasso's λ, the periodic schedules' k, the random schedules' p.
+    """
+    return (*(CompareTask("group_lasso", float(lam)) for lam in lambdas),
+            CompareTask("dense"),
+            *(CompareTask("periodic", int(k)) for k in periods),
+            CompareTask("round_robin"),
+            *(CompareTask("random", float(p)) for p in probabilities),
+            *(CompareTask("greedy", b) for b in range(max_sensors + 1)))
+
+
+def _designs(task: CompareTask, setting: CompareSetting):
+    """(gains, design) for both gain options of one task."""
+    from . import schedules
+    from .design import design_estimator
+    from .regularization import ConstantRegularization
+
+    sc = setting.scenario
+    args = (sc.game, setting.strategy, sc.observations, sc.prior_cov)
+    if task.method == "group_lasso":
+        paper = design_estimator(*args, ConstantRegularization(task.parameter),
+                                 r_th=setting.r_th, solver=setting.solver)
+        return [("paper", paper), ("refit", schedules.refit_design(*args, paper))]
+    schedule = {
+        "dense": schedules.dense,
+        "periodic": lambda: schedules.periodic(task.parameter),
+        "round_robin": schedules.round_robin,
+        "random": lambda: schedules.random(task.parameter, setting.seed),
+        "greedy": lambda: schedules.greedy(task.parameter),
+    }[task.method]()
+    return [(gains, schedules.schedule_design(*args, schedule, gains)) for gains in GAIN_OPTIONS]
+
+
+def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
+    """Design and evaluate one task with both gain options (BLAS on one thread).
+
+    Returns
+    -------
+    list of two dict
+        The rows of ``comparison.csv``: ``method``, ``parameter`` (λ, k, p or the
+        budget; empty for none), ``gains``, ``sensor_usage`` (the fraction over
+        agents, sensors and control steps), ``expected_cost_R<i>`` (exact) and
+        their sum ``expected_cost``, ``mc_mean_cost`` and ``mc_std_error`` (the
+        Monte Carlo mean of the total cost and its standard error), and
+        ``mean_trace_Sigma_post`` (the agents' mean trace of Σ_post over the
+        control steps).
+    """
+    from threadpoolctl import threadpool_limits
+
+    from .metrics import mean_trace_post, overall_sensor_usage
+    from .simulate import expected_cost, simulate
+
+    sc = setting.scenario
+    rows = []
+    with threadpool_limits(limits=1):
+        for gains, design in _designs(task, setting):
+            exact = expected_cost(sc.game, setting.strategy, sc.observations, design,
+                                  sc.x0_mean, sc.prior_cov)
+            total = simulate(sc.game, setting.strategy, sc.observations, design, sc.x0_mean,
+                             sc.prior_cov, setting.n_rollouts, setting.seed,
+                             keep=()).cost.sum(axis=1)
+            row = {"method": task.method,
+                   "parameter": "" if task.parameter is None else task.parameter,
+                   "gains": gains, "sensor_usage": overall_sensor_usage(design)}
+            for i, cost in enumerate(exact):
+                row[f"expected_cost_R{i + 1}"] = float(cost)
+            row["expected_cost"] = float(exact.sum())
+            row["mc_mean_cost"] = float(total.mean())
+            row["mc_std_error"] = float(total.std(ddof=1) / np.sqrt(total.size)
+                                        if total.size > 1 else np.nan)
+            row["mean_trace_Sigma_post"] = float(np.mean(mean_trace_post(design)))
+            rows.append(row)
+    return rows
+
+
+# ----------------------------------------------------------------------------- engines
+
+
+def _on_client(client, tasks, setting, store) -> None:
+    from distributed import as_completed
+
+    shared = client.scatter(setting, broadcast=True)
+    futures = [client.submit(run_compare_task, task, shared, retries=TASK_RETRIES)
+               for task in tasks]
+    index = {future.key: k for k, future in enumerate(futures)}
+    try:
+        for future in as_completed(futures):
+            store(index[future.key], future.result())
+            future.release()
+    finally:
+        client.cancel([future for future in futures if not future.done()])
+
+
+def _compute(tasks, setting, store, *, scheduler, workers) -> None:
+    """Run the tasks in this process or on Dask, calling ``store(k, rows)`` per task."""
+    if workers == 0 or (scheduler is None and workers is None
+                        and len(tasks) <= DASK_MIN_TASKS):
+        for k, task in enumerate(tasks):
+            store(k, run_compare_task(task, setting))
+        return
+    from distributed import Client, LocalCluster
+
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                processes=True, dashboard_address=":0"))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler))
+            except OSError as exc:
+                raise SparseLQGError(f"--scheduler {scheduler}: cannot reach a Dask "
+                                     f"scheduler there ({exc})") from None
+        _on_client(client, tasks, setting, store)
+
+
+def _check_count(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        kind = "a positive" if minimum == 1 else "a non-negative"
+        raise ScenarioError(f"{name} must be {kind} integer, got {value!r}")
+    return value
+
+
+def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
+                   n_rollouts: int = 200, seed: int = 0, tasks=None,
+                   scheduler: str | None = None, workers: int | None = None,
+                   show_progress: bool = False) -> list[dict]:
+    """Every task's rows, in task order then gain order (see :func:`run_compare_task`).
+
+    Parameters
+    ----------
+    scenario : sparselqg.scenarios.Scenario
+    r_th, solver
+        The group lasso's reset threshold and solver.
+    n_rollouts, seed
+        The Monte Carlo sanity check (every design plays the same random
+        numbers); ``seed`` also draws the random schedules.
+    tasks : sequence of CompareTask, optional
+        Default :func:`comparison_tasks` for the scenario.
+    scheduler : str, optional
+        A Dask scheduler's address; None for a LocalCluster when there are more
+        than :data:`DASK_MIN_TASKS` tasks (in this process otherwise).
+    workers : int, optional
+        The LocalCluster's worker processes (default the number of cores);
+        0 runs every task in this process.
+    show_progress : bool
+        A progress bar on stderr.
+    """
+    from tqdm.auto import tqdm
+
+    from ._checks import check_r_th
+    from .nash import solve_feedback_nash
+
+    n_rollouts = _check_count("--rollouts", n_rollouts, 1)
+    seed = _check_count("--seed", seed, 0)
+    if workers is not None:
+        _check_count("--workers", workers, 0)
+        if scheduler is not None:
+            raise ScenarioError("--workers sizes the local cluster: an existing cluster "
+                                "(--scheduler) has the workers it has")
+    if solver not in ("native", "clarabel"):
+        raise ScenarioError(f"solver must be 'native' or 'clarabel', got {solver!r}")
+    obs = scenario.observations
+    if tasks is None:
+        tasks = comparison_tasks(max(obs.n_sensors(i) for i in range(obs.n_agents)))
+    tasks = tuple(tasks)
+    for task in tasks:
+        if task.method not in METHODS:
+            raise ScenarioError(f"task method must be one of {METHODS}, got {task.method!r}")
+    setting = CompareSetting(scenario, solve_feedback_nash(scenario.game), check_r_th(r_th),
+                             solver, n_rollouts, seed)
+    results: dict = {}
+    with tqdm(total=len(tasks), desc="compare", unit="task", file=sys.stderr,
+              disable=not show_progress) as bar:
+
+        def store(k: int, rows: list[dict]) -> None:
+            results[k] = rows
+            bar.update(1)
+
+        _compute(list(tasks), setting, store, scheduler=scheduler, workers=workers)
+    return [row for k in range(len(tasks)) for row in results[k]]
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def _cell(value) -> str:
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def _columns(rows: list[dict]) -> list[str]:
+    players = sorted({key for row in rows for key in row if key.startswith("expected_cost_R")},
+                     key=lambda key: int(key.removeprefix("expected_cost_R")))
+    return ["method", "parameter", "gains", "sensor_usage", *players, "expected_cost",
+            "mc_mean_cost", "mc_std_error", "mean_trace_Sigma_post"]
+
+
+def _name(row: dict) -> str:
+    """A row as prose, e.g. ``greedy (budget=1, refit gains)``."""
+    if row["parameter"] == "":
+        return f"{row['method']} ({row['gains']} gains)"
+    return (f"{row['method']} ({PARAMETER_NAMES[row['method']]}={row['parameter']:g}, "
+            f"{row['gains']} gains)")
+
+
+def _in_bin(usage: float, low: float, high: float) -> bool:
+    return (low < usage <= high) or (low == 0.0 and usage == 0.0)
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f}%"
+
+
+def _report(rows: list[dict], scenario, parameters: dict) -> str:
+    """``comparison.md``: the best method per band of sensor usage, refit against paper."""
+    from .plots import pareto_front
+
+    usage = np.array([row["sensor_usage"] for row in rows])
+    cost = np.array([row["expected_cost"] for row in rows])
+    lines = [f"# Comparison of sensing methods: {scenario.name}", "",
+             f"{len(rows)} designs ({len(rows) // 2} methods × parameters, each with the "
+             "paper's gains, K*[ρ] on the used sensors, and refitted optimal gains), "
+             f"horizon T = {scenario.game.horizon}, group lasso with r_th = "
+             f"{parameters['r_th']:g} ({parameters['solver']} solver). Costs are the exact "
+             "expected total cost of all players (sum of J^i, NOTES 17); sensor usage is "
+             "the fraction of sensors used over agents and control steps (NOTES 13). "
+             "Lower is better for both.", "",
+             "## Best method by sensing budget", ""]
+    for low, high in USAGE_BINS:
+        members = [k for k in range(len(rows)) if _in_bin(usage[k], low, high)]
+        band = f"{_pct(low)}–{_pct(high)}" if low > 0 else f"≤ {_pct(high)}"
+        if not members:
+            lines += [f"- **usage {band}**: no design falls in this band.", ""]
+            continue
+        best = min(members, key=lambda k: (cost[k], usage[k], k))
+        lines.append(f"- **usage {band}**: lowest expected cost {cost[best]:,.1f} by "
+                     f"{_name(rows[best])} at usage {_pct(usage[best])}.")
+        per_method = {}
+        for k in sorted(members, key=lambda k: (cost[k], usage[k], k)):
+            per_method.setdefault(rows[k]["method"], k)
+        others = [k for method, k in per_method.items() if method != rows[best]["method"]]
+        if others:
+            lines.append("  Best of each other method in this band: " + "; ".join(
+                f"{_name(rows[k])} {cost[k]:,.1f} at {_pct(usage[k])} "
+                f"(+{100 * (cost[k] / cost[best] - 1):.2f}%)" for k in others) + ".")
+        lasso = per_method.get("group_lasso")
+        if lasso is None:
+            lines.append("  No group-lasso design falls in this band.")
+        elif lasso == best:
+            lines.append("  The group lasso is the best method in this band.")
+        else:
+            lines.append(f"  The best group-lasso design here costs "
+                         f"{100 * (cost[lasso] / cost[best] - 1):.2f}% more than the best "
+                         "design.")
+        lines.append("")
+    front = pareto_front(usage, cost)
+    lines += ["## Pareto front (no design uses fewer sensors and costs less)", "",
+              "| usage | expected cost | design |", "|---:|---:|---|"]
+    lines += [f"| {_pct(usage[k])} | {cost[k]:,.1f} | {_name(rows[k])} |" for k in front]
+    lines += ["", "## Refitted gains against the paper's gains", "",
+              "Same method and parameter; for the group lasso the refit keeps the paper "
+              "design's support, for greedy the selection itself uses the gain option. "
+              "Negative means the refit costs less.", "",
+              "| method | designs | refit cheaper | change in expected cost (min / median / "
+              "max) |", "|---|---:|---:|---|"]
+    for method in dict.fromkeys(row["method"] for row in rows):
+        pairs = [(rows[k], rows[k + 1]) for k in range(0, len(rows) - 1, 2)
+                 if rows[k]["method"] == method]
+        change = np.array([refit["expected_cost"] / paper["expected_cost"] - 1
+                           for paper, refit in pairs])
+        lines.append(f"| {method} | {len(pairs)} | {int(np.sum(change < 0))} | "
+                     f"{100 * change.min():+.3f}% / {100 * np.median(change):+.3f}% / "
+                     f"{100 * change.max():+.3f}% |")
+    lines += ["", "The refit minimises each agent's own posterior trace at every step "
+              "from the same prior (never worse there), but the cost of the game also "
+              "depends on the cross-covariances of the agents' errors and weighs the "
+              "state's components unequally, so over a whole play it need not be cheaper.",
+              ""]
+    se = np.array([row["mc_std_error"] for row in rows])
+    mc = np.array([row["mc_mean_cost"] for row in rows])
+    z = np.abs(mc - cost) / se
+    lines += ["## Monte Carlo sanity check", "",
+              f"{parameters['rollouts']} rollouts per design (seed {parameters['seed']}): "
+              f"the largest |Monte Carlo mean − exact| is {np.nanmax(z):.2f} standard "
+              f"errors (median {np.nanmedian(z):.2f}).", ""]
+    return "\n".join(lines)
+
+
+def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
+                     parameters: dict) -> None:
+    """``comparison.csv``, ``comparison.png``/``.pdf`` and ``comparison.md`` in ``folder``."""
+    from . import plots
+
+    folder = Path(folder)
+    columns = _columns(rows)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell(row.get(column, "")) for column in columns])
+    atomic_write_text(folder / CSV_NAME, buffer.getvalue())
+    plots.plot_comparison([row["sensor_usage"] for row in rows],
+                          [row["expected_cost"] for row in rows],
+                          [row["method"] for row in rows], [row["gains"] for row in rows],
+                          folder / FIGURE_STEM)
+    atomic_write_text(folder / REPORT_NAME, _report(rows, scenario, parameters))
+
+
+def _load(scenario: str | None, horizon: int | None):
+    """(scenario, r_th, solver) of the default, a built-in name or a scenario file."""
+    from .scenarios.files import BUILTINS, builtin_scenario, load_run_spec
+
+    overrides = {} if horizon is None else {"horizon": horizon}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)   # e.g. NOTES 4, known
+        if scenario is None or scenario in BUILTINS:
+            return builtin_scenario(scenario or "formation", overrides), 0.5, "native"
+        if not Path(scenario).is_file():
+            raise ScenarioError(f"SCENARIO {scenario!r} is neither a built-in scenario "
+                                f"({', '.join(BUILTINS)}) nor a file")
+        spec = load_run_spec(scenario, overrides)
+    return spec.scenario, spec.r_th, spec.solver
+
+
+def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *,
+            n_rollouts: int = 200, seed: int = 0, horizon: int | None = None,
+            scheduler: str | None = None, workers: int | None = None, force: bool = False,
+            show_progress: bool = True) -> Path:
+    """``sparselqg compare``: every method at every budget; csv, figure and summary.
+
+    Parameters
+    ----------
+    scenario : str, optional
+        A built-in scenario (``"formation"``, the default, or ``"swarm"``) or a
+        scenario file (docs/scenarios.md), whose ``r_th`` and ``solver`` the
+        group lasso uses (its rollouts and seed are not used: see
+        ``n_rollouts`` and ``seed``).
+    out : str or path-like, optional
+        The output folder; default ``sparselqg-results/compare-<scenario>``.
+        Written as a whole when everything is done.
+    n_rollouts, seed
+        The Monte Carlo sanity check; ``seed`` also draws the random schedules.
+    horizon : int, optional
+        Override T (a built-in scenario or a scenario file of the built-in form).
+    scheduler, workers
+        As for :func:`run_comparison`.
+    force : bool
+        Replace a folder that holds results.
+    show_progress : bool
+
+    Returns
+    -------
+    pathlib.Path
+        ``out``.
+    """
+    if horizon is not None:
+        _check_count("--horizon", horizon, 1)
+    name = "formation" if scenario is None else Path(scenario).stem
+    out = Path(out) if out is not None else Path("sparselqg-results") / f"compare-{name}"
+    with results_folder(out, force) as staging:
+        sc, r_th, solver = _load(scenario, horizon)
+        rows = run_comparison(sc, r_th=r_th, solver=solver, n_rollouts=n_rollouts, seed=seed,
+                              scheduler=scheduler, workers=workers,
+                              show_progress=show_progress)
+        write_comparison(staging, rows, sc, {"r_th": r_th, "solver": solver,
+                                             "rollouts": n_rollouts, "seed": seed})
+    return out
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def _count(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def add_compare_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``compare`` subcommand to the ``sparselqg`` parser's subparsers.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        What ``ArgumentParser.add_subparsers`` returned.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The ``compare`` parser; :func:`compare_command` runs what it parses.
+    """
+    parser = subparsers.add_parser(
+        "compare", help="group lasso against sensor schedules at equal sensing budgets: "
+                        "comparison.csv, comparison.png, comparison.md",
+        description="Design the group lasso over λ and the sensor schedules (dense, "
+                    "periodic, round robin, random, greedy) over their budgets, with the "
+                    "paper's and refitted gains, and compare their exact expected costs "
+                    "against sensor usage (docs/compare.md).")
+    parser.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
+                        help="a scenario file, or 'formation' (default) or 'swarm'")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="output folder (default: sparselqg-results/compare-<scenario>)")
+    parser.add_argument("--rollouts", metavar="N", type=_count(1), default=200,
+                        help="Monte Carlo rollouts per design, a sanity check of the exact "
+                             "costs (default 200)")
+    parser.add_argument("--seed", metavar="S", type=_count(0), default=0,
+                        help="seed of the rollouts and of the random schedules (default 0)")
+    parser.add_argument("--horizon", metavar="T", type=_count(1), default=None,
+                        help="override the horizon T (default: the scenario's, 150 for "
+                             "the formation game)")
+    parser.add_argument("--workers", metavar="K", type=_count(0), default=None,
+                        help="worker processes of the local Dask cluster (default: the "
+                             f"number of cores when there are more than {DASK_MIN_TASKS} "
+                             "tasks); 0 runs everything in this process")
+    parser.add_argument("--scheduler", metavar="ADDR", default=None,
+                        help="run on the Dask cluster whose scheduler is at ADDR "
+                             "(tcp://HOST:8786)")
+    parser.add_argument("--force", action="store_true", help="replace a folder that holds "
+                        "results")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def compare_command(args: argparse.Namespace) -> None:
+    """``sparselqg compare``: run :func:`compare` with the parsed arguments."""
+    out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
+                  horizon=args.horizon, scheduler=args.scheduler, workers=args.workers,
+                  force=args.force, show_progress=not args.quiet)
+    print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
