@@ -384,3 +384,66 @@ def test_native_never_loses_to_clarabel(seed, n, groups, fraction):
     f_clarabel = objective(K_clarabel, Sigma, C, V, groups, lam)
     assert objective(K_native, Sigma, C, V, groups, lam) <= f_clarabel + 1e-9 * max(1.0, f_clarabel)
     assert kkt_violation(K_native, Sigma, C, V, groups, lam) <= 1e-10
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fast_path_agrees_with_the_globalised_solver(seed):
+    """Warm starts from a nearby problem (right or wrong support) give the same minimiser."""
+    rng = np.random.default_rng(100 + seed)
+    groups = [4, 4, 4] if seed % 2 else [3, 5, 4]
+    Sigma, C, V = random_spd(12, rng, cond=30.0), np.eye(12), random_spd(12, rng, cond=20.0)
+    M, S = lasso._innovation(Sigma, C, V)
+    lam = 0.5 * zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.3, 1.2, 3)
+    reference = lasso._solve_robust(M, S, groups, lam, None, lasso.KKT_TOL, lasso.MAX_ITER)
+    for warm in (None, reference, reference.eta * rng.uniform(0.5, 2.0, 3), np.ones(3)):
+        result = lasso.solve_group_lasso(M, S, groups, lam, warm=warm)
+        assert result.kkt_residual <= 1e-10
+        assert lasso.kkt_residual(result.K, Sigma, C, V, groups, lam) <= 1e-10
+        np.testing.assert_array_equal(result.active, reference.active)
+        np.testing.assert_allclose(
+            result.K, reference.K, rtol=0, atol=1e-8 * np.abs(reference.K).max(initial=1.0)
+        )
+
+
+def test_warm_starts_offer_the_nearest_problem():
+    rng = np.random.default_rng(7)
+    history = lasso.WarmStarts(2)
+    M = np.stack([random_spd(4, rng), random_spd(4, rng)])
+    S = rng.standard_normal((2, 4, 4))
+    lam = np.ones((2, 2))
+    solve = np.array([True, False])
+    assert history.nearest(history.features(M, S, lam), solve) == [None, None]
+    marker = []
+    for shift in (1.0, 3.0):
+        features = history.features(M + np.eye(4) * shift, S, lam)
+        history.nearest(features, solve)
+        history.record(0, features[0], (marker, shift))
+    near = history.features(M + np.eye(4) * 2.9, S, lam)
+    assert history.nearest(near, solve)[0] == (marker, 3.0)
+    assert history[0] == (marker, 3.0) and history[1] is None
+
+
+def test_certified_decisions_are_never_wrong():
+    """Every decision the certificate proves equals the exact minimiser's (eq. reset_rule)."""
+    from sparselqg.lasso import certified_decisions, optimal_gain, reset_rule, solve_group_lasso
+
+    rng = np.random.default_rng(11)
+    proved = 0
+    for _ in range(150):
+        n, groups = 6, (2, 2, 2)
+        X = rng.normal(size=(n, n))
+        Sigma = X @ X.T / n + 0.05 * np.eye(n)
+        V = np.diag(rng.uniform(0.05, 2.0, n))
+        M = Sigma + V
+        K_star = optimal_gain(Sigma, np.eye(n), V)
+        G2 = 2 * Sigma @ M
+        lam = rng.uniform(0.2, 1.5, 3) * np.linalg.norm(G2[:, :2])
+        exact = solve_group_lasso(M, Sigma, groups, lam)
+        _, used_exact = reset_rule(exact.K, K_star, groups, 0.5)
+        guess = exact.eta * rng.uniform(0.5, 1.5, 3)          # a perturbed warm start
+        used, certified = certified_decisions(guess[None], K_star[None], M[None], Sigma[None],
+                                              lam[None], np.array([0, 2, 4]), 0.5)
+        if certified[0]:
+            proved += 1
+            np.testing.assert_array_equal(used[0], used_exact)
+    assert proved > 20          # the certificate is not vacuous

@@ -30,7 +30,7 @@ from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
 from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
-from .lasso import group_lasso_gain, solve_group_lasso
+from .lasso import certified_decisions, group_lasso_gain, solve_group_lasso
 from .nash import NashStrategy
 from .observation import Observations
 from .regularization import describe, schedule
@@ -372,27 +372,38 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
     def choose(t, batch, Sigma_prior, C, V, warm):
         S, M, K_star = prior_solve(Sigma_prior, C, V)
         lam = np.stack([lam_all[i][t] for i in batch.agents])
-        k = len(batch.agents)
         K_lasso = np.zeros_like(K_star)
         zero = (group_norms(2.0 * S @ M, batch.starts) <= lam).all(axis=1)
         unpenalised = (lam == 0).all(axis=1)
-        history = warm if isinstance(warm, WarmStarts) else WarmStarts(k)
-        solve = ~(zero | unpenalised)
-        if solver == "native" and solve.any():
+        K_lasso[unpenalised] = K_star[unpenalised]
+        history = warm if isinstance(warm, WarmStarts) else WarmStarts(len(batch.agents))
+        solve = np.flatnonzero(~(zero | unpenalised))
+        proved = np.zeros((len(batch.agents), len(batch.groups)), dtype=bool)
+        if solver == "native" and solve.size:
             features = history.features(M, S, lam)
-            starts = history.nearest(features, solve)
-        for j in range(k):
-            if unpenalised[j]:
-                K_lasso[j] = K_star[j]
-            elif not zero[j] and solver == "native":
+            starts = history.nearest(features, ~(zero | unpenalised))
+            # Most problems recur (the formation game's cycle with period 4): the
+            # nearest solved one often proves every decision without a solve.
+            near = np.array([j for j in solve if starts[j] is not None], dtype=int)
+            if near.size:
+                decided, certified = certified_decisions(
+                    np.stack([starts[j].eta for j in near]), K_star[near], M[near], S[near],
+                    lam[near], batch.starts, r_th)
+                proved[near[certified]] = decided[certified]
+                solve = np.setdiff1d(solve, near[certified])
+            for j in solve:
                 result = solve_group_lasso(M[j], S[j], batch.groups, lam[j], warm=starts[j])
                 K_lasso[j] = result.K
                 history.record(j, features[j], result)
-            elif not zero[j]:
+        else:
+            for j in solve:
                 K_lasso[j] = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
                                               solver="clarabel")
         # eq. reset_rule, taken literally as in sparselqg.lasso.reset_rule
         used = group_norms(K_lasso, batch.starts) >= r_th * group_norms(K_star, batch.starts)
+        if solver == "native":
+            certified_rows = np.setdiff1d(np.flatnonzero(~(zero | unpenalised)), solve)
+            used[certified_rows] = proved[certified_rows]
         columns = np.repeat(used, batch.groups, axis=1)                   # (k, p)
         K_reset = K_star * columns[:, None, :]
         bound = _theorem_bounds(Sigma_prior, batch.V_extremes[t], r_th, len(batch.groups),

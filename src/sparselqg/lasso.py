@@ -105,6 +105,7 @@ __all__ = [
     "kkt_residual",
     "reset_rule",
     "WarmStarts",
+    "certified_decisions",
 ]
 
 #: Stopping tolerance of the native solver: KKT residual relative to
@@ -665,8 +666,21 @@ _FAST_MAX_ITER = 12
 class _FastSupport:
     """Column layout of one support: its columns, local group starts and sizes."""
 
-    __slots__ = ("groups", "cols", "k", "n_groups", "equal", "starts", "col_group", "eye",
-                 "all", "out_groups", "out_cols", "out_starts", "out_equal")
+    __slots__ = (
+        "groups",
+        "cols",
+        "k",
+        "n_groups",
+        "equal",
+        "starts",
+        "col_group",
+        "eye",
+        "all",
+        "out_groups",
+        "out_cols",
+        "out_starts",
+        "out_equal",
+    )
 
     def __init__(self, layout: _Layout, mask: np.ndarray):
         sizes = layout.sizes
@@ -757,12 +771,11 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
     scale = max(1.0, 2.0 * float(np.sqrt(np.vdot(G, G))))
     target = tol * scale
     n_groups = layout.n_groups
-    zero_sq = layout.sq_norms(G)                       # ‖G[ρ]‖²
+    zero_sq = layout.sq_norms(G)  # ‖G[ρ]‖²
     lam_sq = 0.25 * lam * lam
-    if (zero_sq <= lam_sq).all():                      # ‖2G[ρ]‖ ≤ λ_ρ: K = 0 is optimal
-        return LassoResult(np.zeros(S.shape), np.zeros(n_groups), np.zeros(n_groups, bool), 0,
-                           0.0)
-    if not lam.all():   # unpenalised groups (and K* itself): the general solver
+    if (zero_sq <= lam_sq).all():  # ‖2G[ρ]‖ ≤ λ_ρ: K = 0 is optimal
+        return LassoResult(np.zeros(S.shape), np.zeros(n_groups), np.zeros(n_groups, bool), 0, 0.0)
+    if not lam.all():  # unpenalised groups (and K* itself): the general solver
         return None
     if warm is not None:
         eta = np.asarray(getattr(warm, "eta", warm), dtype=float)
@@ -770,7 +783,7 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
             raise DimensionError(
                 f"warm has {eta.size} weights, expected {n_groups} (one per group)"
             )
-        mask = eta > 0                                  # False for NaN
+        mask = eta > 0  # False for NaN
         if not mask.any() or not np.isfinite(eta[mask]).all():
             return None
     else:
@@ -781,7 +794,7 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
     H = M @ M
     theta = None
     iterations = 0
-    for _ in range(3):                                  # support growths
+    for _ in range(3):  # support growths
         sup = layout.support(mask)
         lam_s = lam[sup.groups]
         theta_s = 0.5 * lam_s / eta[sup.groups] if theta is None else theta
@@ -796,7 +809,7 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
             c, Kt, info = dposv(A, Gt)
             if info != 0:
                 return None
-            K = Kt.T                                    # (n, k), C-contiguous
+            K = Kt.T  # (n, k), C-contiguous
             sq = sup.sq_norms(K)
             nrm = np.sqrt(sq)
             res = float(np.abs(2.0 * theta_s * nrm - lam_s).max())
@@ -808,7 +821,7 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
             Ainv = dpotrs(c, sup.eye)[0]
             Z = sup.block_sums((K.T @ K) * Ainv)
             cube = sq * nrm
-            rhs = sq - 2.0 * theta_s * cube / lam_s     # ‖K‖³ ψ
+            rhs = sq - 2.0 * theta_s * cube / lam_s  # ‖K‖³ ψ
             Z.flat[:: sup.n_groups + 1] -= 2.0 * cube / lam_s
             if sup.n_groups == 1:
                 step = rhs / Z[0]
@@ -843,11 +856,7 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
                 new_groups = sup.out_groups[entering]
                 eta = np.zeros(n_groups)
                 eta[sup.groups] = nrm
-                h = np.array([float(np.vdot(M[:, layout.starts[r]:layout.starts[r]
-                                                 + layout.sizes[r]],
-                                               M[:, layout.starts[r]:layout.starts[r]
-                                                 + layout.sizes[r]]))
-                              for r in new_groups])
+                h = layout.sq_norms(M)[new_groups]  # trace of H[ρ, ρ]
                 eta[new_groups] = violation[entering] / (2.0 * h)
                 mask = eta > 0
                 theta = None
@@ -859,8 +868,7 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
         eta[sup.groups] = nrm
         active = np.zeros(n_groups, dtype=bool)
         active[sup.groups] = True
-        return LassoResult(K_full if sup.all else K_full, eta, active, iterations,
-                           max(res, 0.0) / scale)
+        return LassoResult(K_full, eta, active, iterations, max(res, 0.0) / scale)
     return None
 
 
@@ -877,9 +885,9 @@ class WarmStarts(list):
 
     def __init__(self, k):
         super().__init__([None] * k)
-        self.F = None                                   # (L, k, D) features
+        self.F = None  # (L, k, D) features
         self.results = [[None] * k for _ in range(WARM_HISTORY)]
-        self.slot = np.zeros(k, dtype=np.intp)          # next ring slot per agent
+        self.slot = np.zeros(k, dtype=np.intp)  # next ring slot per agent
 
     def features(self, M, S, lam):
         k = M.shape[0]
@@ -900,6 +908,70 @@ class WarmStarts(list):
         self.results[slot][j] = result
         self.slot[j] = (slot + 1) % WARM_HISTORY
         self[j] = result
+
+
+#: Reweighting iterations before the certificate of :func:`certified_decisions`.
+CERTIFY_ITERATIONS = 3
+
+
+def _group_norms(X, starts):
+    return np.sqrt(np.add.reduceat(np.einsum("kab,kab->kb", X, X), starts, axis=1))
+
+
+def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
+                        iterations=CERTIFY_ITERATIONS):
+    r"""The reset decisions of the exact minimiser, proved without solving exactly.
+
+    Batched over k problems: K_star, S (k, n, p), M (k, p, p), lam and eta (k, P),
+    ``eta`` being a guess of the group norms (e.g. the previous step's). A few
+    reweighting steps :math:`K = G(H + D)^{-1}`, :math:`D = \operatorname{diag}
+    (\lambda_\rho / 2\eta_\rho)`, :math:`\eta_\rho \leftarrow \|K[\rho]\|_F` give a gain
+    K near the minimiser :math:`\hat K`. The dual of eq. lasso_sparse_estimation is
+
+    .. math::
+
+        \max_{\|Z[\rho]\|_F \le \lambda_\rho} d(Z) = \langle Z, K^\star\rangle
+        - \tfrac14 \|Z M^{-1}\|_F^2 ,
+
+    so, for any K and feasible Z, :math:`f(K) - d(Z) \ge f(K) - f^\star \ge
+    \|(K - \hat K)M\|_F^2 \ge \sigma_{\min}(M)^2 \|K - \hat K\|_F^2` (strong
+    convexity, NOTES 11). With :math:`Z = -2(KM - S)M` scaled into the balls, every
+    :math:`\|\hat K[\rho]\|_F` lies within :math:`\delta = \sqrt{f(K) - d(Z)}/
+    \sigma_{\min}(M)` of :math:`\|K[\rho]\|_F`: where that interval lies wholly on
+    one side of :math:`r_{th}\|K^\star[\rho]\|_F`, eq. reset_rule's decision is proved.
+
+    Returns
+    -------
+    used : (k, P) bool ndarray
+        The decisions (meaningful where ``certified``).
+    certified : (k,) bool ndarray
+        True where every group's decision is proved.
+    """
+    sizes = np.diff(np.append(starts, M.shape[2]))
+    H = M @ M
+    G = S @ M
+    scale = np.einsum("kaa->k", H)[:, None]
+    for _ in range(iterations):
+        weight = np.where(lam > 0, lam / (2.0 * np.maximum(eta, 1e-12)), 0.0)
+        D = np.minimum(weight, 1e12 * scale)                    # η = 0: the group stays 0
+        Hd = H + np.einsum("kb,bc->kbc", np.repeat(D, sizes, axis=1), np.eye(H.shape[1]))
+        K = np.swapaxes(np.linalg.solve(Hd, np.swapaxes(G, 1, 2)), 1, 2)
+        eta = _group_norms(K, starts)
+    R = K @ M - S                                               # (K - K*) M
+    Z = -2.0 * R @ M                                            # minus the loss gradient
+    z_norm = _group_norms(Z, starts)
+    shrink = np.where(z_norm > lam, lam / np.where(z_norm > 0, z_norm, 1.0), 1.0)
+    Z *= np.repeat(shrink, sizes, axis=1)[:, None, :]
+    primal = np.einsum("kab,kab->k", R, R) + np.einsum("kr,kr->k", lam, eta)
+    ZMinv = np.swapaxes(np.linalg.solve(M, np.swapaxes(Z, 1, 2)), 1, 2)
+    dual = np.einsum("kab,kab->k", Z, K_star) - 0.25 * np.einsum("kab,kab->k", ZMinv, ZMinv)
+    # an allowance far above the round-off in f and d
+    gap = np.maximum(primal - dual, 0.0) + 1e-12 * (np.abs(primal) + np.abs(dual) + 1.0)
+    delta = np.sqrt(gap) / np.linalg.eigvalsh(M)[:, 0]
+    threshold = r_th * _group_norms(K_star, starts)
+    reset = eta - delta[:, None] >= threshold
+    zero_out = eta + delta[:, None] < threshold
+    return reset, (reset | zero_out).all(axis=1)
 
 
 # --------------------------------------------------------------------------- Clarabel

@@ -1,0 +1,102 @@
+"""The whole offline design of the formation game, native lasso against Clarabel.
+
+Run as ``python benchmarks/bench_design.py [--native-runs 5] [--clarabel-runs 1]``.
+For the adaptive regularisation of the paper (ControlAdaptiveRegularization(1000,
+250)) and the constant λ = 50 and λ = 1000, it times
+``sl.design_estimator(..., solver="native")`` (median of several runs) and
+``solver="clarabel"`` (median of one or two), with BLAS limited to one thread and
+with the default threads, checks that the sensor decisions ``design.used`` are
+identical, and prints the ratio and the number of real lasso solves (agent-steps
+where neither K = 0 nor K* is optimal in closed form).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+import sparselqg as sl
+from sparselqg import lasso
+
+
+def count_solves(run):
+    """Real solves of one design: calls of the native solver that the chooser makes."""
+    calls = [0]
+    original = lasso.solve_group_lasso
+
+    def counting(*args, **kwargs):
+        calls[0] += 1
+        return original(*args, **kwargs)
+
+    import sparselqg.design as design
+
+    design.solve_group_lasso = counting
+    try:
+        run("native")
+    finally:
+        design.solve_group_lasso = original
+    return calls[0]
+
+
+def median_time(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--native-runs", type=int, default=7)
+    parser.add_argument("--clarabel-runs", type=int, default=1)
+    args = parser.parse_args()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = sl.scenarios.formation_game()
+    strategy = sl.solve_feedback_nash(sc.game)
+    cases = [
+        ("adaptive(1000, 250)", sl.ControlAdaptiveRegularization(1000, 250)),
+        ("constant 50", sl.ConstantRegularization(50)),
+        ("constant 1000", sl.ConstantRegularization(1000)),
+    ]
+    print(
+        f"{'case':<20} {'threads':>7} {'solves':>6} {'native s':>9} {'clarabel s':>10} "
+        f"{'ratio':>7} {'same used':>9}"
+    )
+    worst = np.inf
+    for label, reg in cases:
+
+        def run(solver, reg=reg):
+            return sl.design_estimator(
+                sc.game, strategy, sc.observations, sc.prior_cov, reg, solver=solver
+            )
+
+        solves = count_solves(run)
+        for threads in (1, None):
+            with threadpool_limits(threads):
+                native = run("native")  # warm-up (layouts, caches)
+                clarabel = run("clarabel")  # warm-up (compiles the SOCP)
+                t_native = median_time(lambda: run("native"), args.native_runs)
+                t_clarabel = median_time(lambda: run("clarabel"), args.clarabel_runs)
+            same = all(
+                np.array_equal(a, b) for a, b in zip(native.used, clarabel.used, strict=True)
+            )
+            ratio = t_clarabel / t_native
+            worst = min(worst, ratio)
+            name = "1" if threads == 1 else "default"
+            print(
+                f"{label:<20} {name:>7} {solves:>6} {t_native:9.4f} {t_clarabel:10.3f} "
+                f"{ratio:6.1f}x {str(same):>9}"
+            )
+            assert same, f"{label}: native and Clarabel sensor decisions differ"
+    print(f"smallest ratio: {worst:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
