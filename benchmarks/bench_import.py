@@ -40,10 +40,9 @@ def main() -> None:
     base = [run(BASELINE)["seconds"] for _ in range(5)]
     seconds = np.median([p["seconds"] for p in probes])
     core = np.median([p["core"] for p in probes])
-    print(f"import sparselqg: {seconds * 1e3:.1f} ms (lazy: loads nothing yet); with the core "
-          f"API loaded (design_estimator, simulate, scenarios): {core * 1e3:.1f} ms; "
-          f"numpy + scipy.linalg alone: {np.median(base) * 1e3:.1f} ms (median of 5 fresh "
-          "interpreters each)")
+    print(f"import sparselqg: {seconds * 1e3:.1f} ms (core API included: "
+          f"{core * 1e3:.1f} ms); numpy + scipy.linalg alone: {np.median(base) * 1e3:.1f} ms "
+          "(median of 5 fresh interpreters each)")
     heavy = probes[0]["heavy"]
     print("heavy modules loaded by import and core API: "
           + (", ".join(heavy) if heavy else "none (no cvxpy, matplotlib, dask)"))

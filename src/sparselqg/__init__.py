@@ -20,54 +20,57 @@ code                   paper
 ``prior_cov``          :math:`\\Sigma^-_{x,1}`; ``x0_mean``: :math:`\\bar x_1`
 =====================  ===========================================================
 
-Heavy libraries (cvxpy, matplotlib, dask) load only when a function needs them.
+Heavy libraries (cvxpy, matplotlib, dask) load only when a function needs them;
+the core needs numpy and scipy alone.
 """
 
 from __future__ import annotations
 
-import importlib
-
 __version__ = "0.1.0"
 
-_EXPORTS = {
-    "LQGame": "game",
-    "NashStrategy": "nash",
-    "solve_feedback_nash": "nash",
-    "best_response_residual": "nash",
-    "Observations": "observation",
-    "optimal_gain": "lasso",
-    "group_lasso_gain": "lasso",
-    "reset_rule": "lasso",
-    "ConstantRegularization": "regularization",
-    "ControlAdaptiveRegularization": "regularization",
-    "reset_guarantee_bound": "theory",
-    "EstimatorDesign": "design",
-    "design_estimator": "design",
-    "Rollouts": "simulate",
-    "simulate": "simulate",
-    "expected_cost": "simulate",
-    "SparseLQGError": "errors",
-    "DimensionError": "errors",
-    "NotFiniteError": "errors",
-    "NotSymmetricError": "errors",
-    "NotPositiveDefiniteError": "errors",
-    "ScenarioError": "errors",
-    "SolverError": "errors",
-}
+from . import scenarios  # noqa: E402  (after __version__, which submodules read)
+from .design import EstimatorDesign, design_estimator
+from .errors import (
+    DimensionError,
+    NotFiniteError,
+    NotPositiveDefiniteError,
+    NotSymmetricError,
+    ScenarioError,
+    SolverError,
+    SparseLQGError,
+)
+from .game import LQGame
+from .lasso import group_lasso_gain, optimal_gain, reset_rule
+from .nash import NashStrategy, best_response_residual, solve_feedback_nash
+from .observation import Observations
+from .regularization import ConstantRegularization, ControlAdaptiveRegularization
+from .simulate import Rollouts, expected_cost, simulate
+from .theory import reset_guarantee_bound
 
-__all__ = sorted([*_EXPORTS, "scenarios", "__version__"])
-
-
-def __getattr__(name: str):
-    if name == "scenarios":
-        return importlib.import_module(".scenarios", __name__)
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'sparselqg' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return __all__
+__all__ = [
+    "LQGame",
+    "NashStrategy",
+    "solve_feedback_nash",
+    "best_response_residual",
+    "Observations",
+    "optimal_gain",
+    "group_lasso_gain",
+    "reset_rule",
+    "ConstantRegularization",
+    "ControlAdaptiveRegularization",
+    "reset_guarantee_bound",
+    "EstimatorDesign",
+    "design_estimator",
+    "Rollouts",
+    "simulate",
+    "expected_cost",
+    "SparseLQGError",
+    "DimensionError",
+    "NotFiniteError",
+    "NotSymmetricError",
+    "NotPositiveDefiniteError",
+    "ScenarioError",
+    "SolverError",
+    "scenarios",
+    "__version__",
+]

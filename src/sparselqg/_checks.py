@@ -134,7 +134,8 @@ def check_dims(name: str, dims, total: int | None, total_name: str) -> tuple[int
     out = []
     for k, d in enumerate(dims):
         if not is_positive_integer(d):
-            raise DimensionError(f"{name}[{k}] must be a positive integer, got {d!r}")
+            shown = d.item() if isinstance(d, np.generic) else d      # 'one', not np.str_('one')
+            raise DimensionError(f"{name}[{k}] must be a positive integer, got {shown!r}")
         out.append(int(d))
     if not out:
         raise DimensionError(f"{name} is empty")

@@ -90,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .sweep import add_sweep_parser
 
     add_sweep_parser(sub)
+
+    from .compare import add_compare_parser
+
+    add_compare_parser(sub)
     return parser
 
 
@@ -116,7 +120,13 @@ def _sweep(args) -> None:
     sweep_command(args)
 
 
-COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep}
+def _compare(args) -> None:
+    from .compare import compare_command
+
+    compare_command(args)
+
+
+COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _compare}
 
 
 def main(argv=None) -> int:

@@ -61,6 +61,10 @@ METHODS = ("group_lasso", "dense", "periodic", "round_robin", "random", "greedy"
 PARAMETER_NAMES = {"group_lasso": "λ", "periodic": "k", "random": "p", "greedy": "budget"}
 #: Bands of overall sensor usage for the summary: (low, high], the first [0, 0.1].
 USAGE_BINS = ((0.0, 0.10), (0.10, 0.25), (0.25, 0.50), (0.50, 1.0))
+#: Sensing budgets of the summary's table (usage at most this fraction).
+BUDGETS = (0.05, 0.10, 0.25, 1 / 3, 0.50, 0.75, 1.0)
+#: Costs this close (relative) count as tied in the summary.
+TIE_RTOL = 1e-9
 #: More tasks than this run on Dask unless ``workers=0``.
 DASK_MIN_TASKS = 20
 #: How many times a task that raises on a Dask worker is resubmitted.
@@ -321,12 +325,28 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f}%"
 
 
+def _short(row: dict) -> str:
+    """A row's parameter and gain option, e.g. ``λ=50, refit``."""
+    if row["parameter"] == "":
+        return row["gains"]
+    return f"{PARAMETER_NAMES[row['method']]}={row['parameter']:g}, {row['gains']}"
+
+
+def _tied(a: float, b: float) -> bool:
+    return abs(a - b) <= TIE_RTOL * abs(b)
+
+
+def _excess(a: float, best: float) -> str:
+    return "tied" if _tied(a, best) else f"+{100 * (a / best - 1):.2f}%"
+
+
 def _report(rows: list[dict], scenario, parameters: dict) -> str:
     """``comparison.md``: the best method per band of sensor usage, refit against paper."""
     from .plots import pareto_front
 
     usage = np.array([row["sensor_usage"] for row in rows])
     cost = np.array([row["expected_cost"] for row in rows])
+    methods = list(dict.fromkeys(row["method"] for row in rows))
     lines = [f"# Comparison of sensing methods: {scenario.name}", "",
              f"{len(rows)} designs ({len(rows) // 2} methods × parameters, each with the "
              "paper's gains, K*[ρ] on the used sensors, and refitted optimal gains), "
@@ -352,33 +372,55 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
         if others:
             lines.append("  Best of each other method in this band: " + "; ".join(
                 f"{_name(rows[k])} {cost[k]:,.1f} at {_pct(usage[k])} "
-                f"(+{100 * (cost[k] / cost[best] - 1):.2f}%)" for k in others) + ".")
+                f"({_excess(cost[k], cost[best])})" for k in others) + ".")
         lasso = per_method.get("group_lasso")
         if lasso is None:
             lines.append("  No group-lasso design falls in this band.")
-        elif lasso == best:
-            lines.append("  The group lasso is the best method in this band.")
+        elif _tied(cost[lasso], cost[best]):
+            lines.append("  The group lasso is the best method in this band"
+                         + (" (tied)." if lasso != best else "."))
         else:
             lines.append(f"  The best group-lasso design here costs "
                          f"{100 * (cost[lasso] / cost[best] - 1):.2f}% more than the best "
                          "design.")
         lines.append("")
+    lines += ["## Lowest cost within a sensing budget", "",
+              "Each method's lowest expected cost among its designs whose usage is at most "
+              "the budget (its parameter in brackets; – where none is that sparse).", "",
+              "| budget | " + " | ".join(methods) + " |",
+              "|---:|" + "---:|" * len(methods)]
+    for budget in BUDGETS:
+        cells = []
+        for method in methods:
+            within = [k for k in range(len(rows))
+                      if rows[k]["method"] == method and usage[k] <= budget + 1e-12]
+            k = min(within, key=lambda k: (cost[k], usage[k], k)) if within else None
+            cells.append("–" if k is None else
+                         f"{cost[k]:,.0f} ({_short(rows[k])})")
+        lines.append(f"| ≤ {_pct(budget)} | " + " | ".join(cells) + " |")
     front = pareto_front(usage, cost)
-    lines += ["## Pareto front (no design uses fewer sensors and costs less)", "",
-              "| usage | expected cost | design |", "|---:|---:|---|"]
-    lines += [f"| {_pct(usage[k])} | {cost[k]:,.1f} | {_name(rows[k])} |" for k in front]
+    lines += ["", "## Pareto front (no design uses fewer sensors and costs less)", "",
+              "| usage | expected cost | designs |", "|---:|---:|---|"]
+    same: dict = {}
+    for k in front:
+        same.setdefault((usage[k], cost[k]), []).append(_name(rows[k]))
+    lines += [f"| {_pct(u)} | {c:,.1f} | {'; '.join(names)} |"
+              for (u, c), names in same.items()]
     lines += ["", "## Refitted gains against the paper's gains", "",
               "Same method and parameter; for the group lasso the refit keeps the paper "
               "design's support, for greedy the selection itself uses the gain option. "
               "Negative means the refit costs less.", "",
-              "| method | designs | refit cheaper | change in expected cost (min / median / "
-              "max) |", "|---|---:|---:|---|"]
-    for method in dict.fromkeys(row["method"] for row in rows):
+              "| method | designs | refit cheaper | identical | change in expected cost "
+              "(min / median / max) |", "|---|---:|---:|---:|---|"]
+    for method in methods:
         pairs = [(rows[k], rows[k + 1]) for k in range(0, len(rows) - 1, 2)
                  if rows[k]["method"] == method]
         change = np.array([refit["expected_cost"] / paper["expected_cost"] - 1
                            for paper, refit in pairs])
-        lines.append(f"| {method} | {len(pairs)} | {int(np.sum(change < 0))} | "
+        tied = np.array([_tied(refit["expected_cost"], paper["expected_cost"])
+                         for paper, refit in pairs])
+        lines.append(f"| {method} | {len(pairs)} | {int(np.sum((change < 0) & ~tied))} | "
+                     f"{int(tied.sum())} | "
                      f"{100 * change.min():+.3f}% / {100 * np.median(change):+.3f}% / "
                      f"{100 * change.max():+.3f}% |")
     lines += ["", "The refit minimises each agent's own posterior trace at every step "

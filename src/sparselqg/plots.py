@@ -573,7 +573,8 @@ def plot_comparison(
     """Expected cost against sensor usage for many methods, with Pareto fronts.
 
     Two panels: (a) every design, cost on a log scale; (b) the designs that cost
-    at most ``zoom`` times the cheapest, on a linear scale. Each method and gain
+    at most ``zoom`` times the cheapest, on a linear scale. Sensor usage is the
+    fraction of sensors used over agents and control steps (NOTES 13). Each method and gain
     option is one colour (the method) and one marker and line style (the gain
     option, :data:`GAIN_STYLES`): every design is a marker, and the curve joins
     that method's own Pareto front (:func:`pareto_front`). The Pareto front of
@@ -632,12 +633,13 @@ def plot_comparison(
             ax.plot(usage[front], cost[front], drawstyle="steps-post", color="black", lw=0.7,
                     zorder=4)
             ax.set_xlim(-0.03, 1.03)
-            ax.set_xlabel("sensor usage (fraction of sensors and control steps)")
+            ax.set_xlabel("sensor usage")
             ax.grid(True)
         axes[0].set_yscale("log")
         axes[0].set_ylabel("expected cost (all players)")
         axes[0].set_title("(a) all designs", loc="left")
-        axes[1].set_ylim(lowest * (1 - 0.05 * (zoom - 1)), lowest * zoom)
+        top = min(lowest * zoom, float(np.max(cost[np.isfinite(cost)])))
+        axes[1].set_ylim(lowest - 0.05 * (top - lowest), top + 0.05 * (top - lowest))
         axes[1].set_title(f"(b) cost within {zoom:g}× the lowest", loc="left")
         handles = [Patch(color=color_of[name], label=name) for name in method_names]
         handles += [Line2D([], [], color="0.3", marker=GAIN_STYLES[g][0],
