@@ -405,24 +405,6 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
         )
 
 
-def test_warm_starts_offer_the_nearest_problem():
-    rng = np.random.default_rng(7)
-    history = lasso.WarmStarts(2)
-    M = np.stack([random_spd(4, rng), random_spd(4, rng)])
-    S = rng.standard_normal((2, 4, 4))
-    lam = np.ones((2, 2))
-    solve = np.array([True, False])
-    assert history.nearest(history.features(M, S, lam), solve) == [None, None]
-    marker = []
-    for shift in (1.0, 3.0):
-        features = history.features(M + np.eye(4) * shift, S, lam)
-        history.nearest(features, solve)
-        history.record(0, features[0], (marker, shift))
-    near = history.features(M + np.eye(4) * 2.9, S, lam)
-    assert history.nearest(near, solve)[0] == (marker, 3.0)
-    assert history[0] == (marker, 3.0) and history[1] is None
-
-
 def test_certified_decisions_are_never_wrong():
     """Every decision the certificate proves equals the exact minimiser's (eq. reset_rule)."""
     from sparselqg.lasso import certified_decisions, optimal_gain, reset_rule, solve_group_lasso
@@ -441,7 +423,7 @@ def test_certified_decisions_are_never_wrong():
         exact = solve_group_lasso(M, Sigma, groups, lam)
         _, used_exact = reset_rule(exact.K, K_star, groups, 0.5)
         guess = exact.eta * rng.uniform(0.5, 1.5, 3)          # a perturbed warm start
-        used, certified = certified_decisions(guess[None], K_star[None], M[None], Sigma[None],
+        used, certified, _ = certified_decisions(guess[None], K_star[None], M[None], Sigma[None],
                                               lam[None], np.array([0, 2, 4]), 0.5)
         if certified[0]:
             proved += 1

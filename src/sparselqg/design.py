@@ -28,9 +28,9 @@ import numpy as np
 
 from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
-from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
+from .errors import DimensionError, NotPositiveDefiniteError, SolverError, SparseLQGError
 from .game import LQGame
-from .lasso import certified_decisions, group_lasso_gain, solve_group_lasso
+from .lasso import WarmStarts, certified_decisions, group_lasso_gain, solve_group_lasso
 from .nash import NashStrategy
 from .observation import Observations
 from .regularization import describe, schedule
@@ -353,57 +353,60 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
 def lasso_chooser(strategy, observations, regularization, r_th, solver):
     """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`.
 
-    Two exact shortcuts avoid most solves: when every group's optimality
-    condition at K = 0 holds, :math:`\\|2(SM)[\\rho]\\|_F \\le \\lambda_\\rho`, the
-    minimiser is K = 0 (NOTES 11: it is unique); when every λ is 0 it is K*.
-
-    The native solver is warm-started from the most similar of the agent's last
-    eight solved problems (nearest in (M, S, λ), each scaled to unit norm;
-    :class:`~sparselqg.lasso.WarmStarts`), not simply the previous step's. A warm
-    start changes the cost of a solve, never its result.
+    The design needs the decisions of eq. reset_rule, which the exact minimiser
+    (NOTES 11: it is unique) determines. Three exact routes avoid most solves:
+    when every group's optimality condition at K = 0 holds,
+    :math:`\\|2(SM)[\\rho]\\|_F \\le \\lambda_\\rho`, the minimiser is 0; when every λ is 0
+    it is K*; otherwise a few Newton steps from the previous step's group norms
+    and a duality-gap certificate usually prove every decision
+    (:func:`~sparselqg.lasso.certified_decisions`). The rest are solved exactly
+    (``solve_group_lasso``, warm-started from the same norms), or by Clarabel.
+    The state carried from step to step is a :class:`~sparselqg.lasso.WarmStarts`:
+    the group norms of each agent's recent minimisers.
     """
-    from .lasso import WarmStarts
-
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
     n_sensors = [observations.n_sensors(i) for i in range(observations.n_agents)]
     lam_all = schedule(regularization, strategy, n_sensors, observations.horizon)
 
-    def choose(t, batch, Sigma_prior, C, V, warm):
+    def choose(t, batch, Sigma_prior, C, V, previous):
         S, M, K_star = prior_solve(Sigma_prior, C, V)
         lam = np.stack([lam_all[i][t] for i in batch.agents])
-        K_lasso = np.zeros_like(K_star)
+        star_norms = group_norms(K_star, batch.starts)
         zero = (group_norms(2.0 * S @ M, batch.starts) <= lam).all(axis=1)
         unpenalised = (lam == 0).all(axis=1)
-        K_lasso[unpenalised] = K_star[unpenalised]
-        history = warm if isinstance(warm, WarmStarts) else WarmStarts(len(batch.agents))
-        solve = np.flatnonzero(~(zero | unpenalised))
-        proved = np.zeros((len(batch.agents), len(batch.groups)), dtype=bool)
-        if solver == "native" and solve.size:
-            features = history.features(M, S, lam)
-            starts = history.nearest(features, ~(zero | unpenalised))
-            # Most problems recur (the formation game's cycle with period 4): the
-            # nearest solved one often proves every decision without a solve.
-            near = np.array([j for j in solve if starts[j] is not None], dtype=int)
-            if near.size:
-                decided, certified = certified_decisions(
-                    np.stack([starts[j].eta for j in near]), K_star[near], M[near], S[near],
-                    lam[near], batch.starts, r_th)
-                proved[near[certified]] = decided[certified]
-                solve = np.setdiff1d(solve, near[certified])
-            for j in solve:
-                result = solve_group_lasso(M[j], S[j], batch.groups, lam[j], warm=starts[j])
-                K_lasso[j] = result.K
-                history.record(j, features[j], result)
-        else:
-            for j in solve:
-                K_lasso[j] = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
-                                              solver="clarabel")
+        lasso_norms = np.where(unpenalised[:, None], star_norms, 0.0)
+        pending = ~(zero | unpenalised)
+        proved = np.zeros_like(pending)
+        history = previous if previous is not None else WarmStarts(*lam.shape)
+        if solver == "native" and pending.any():
+            features = WarmStarts.describe(M, S, lam)
+            eta = history.nearest(features)
+            guessed = np.flatnonzero(pending & (eta > 0).any(axis=1))
+            if guessed.size:
+                decided, certified, refined = certified_decisions(
+                    eta[guessed], K_star[guessed], M[guessed], S[guessed], lam[guessed],
+                    batch.starts, r_th)
+                rows = guessed[certified]
+                proved[rows] = True
+                lasso_norms[rows] = refined[certified]
+            for j in np.flatnonzero(pending & ~proved):
+                try:
+                    result = solve_group_lasso(M[j], S[j], batch.groups, lam[j],
+                                               warm=eta[j] if (eta[j] > 0).any() else None)
+                except SolverError:         # a misleading warm start: solve from scratch
+                    result = solve_group_lasso(M[j], S[j], batch.groups, lam[j])
+                lasso_norms[j] = result.eta
+            history.record(np.flatnonzero(pending), features, lasso_norms)
+        elif solver == "clarabel":
+            for j in np.flatnonzero(pending):
+                K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
+                                     solver="clarabel")
+                lasso_norms[j] = group_norms(K[None], batch.starts)[0]
         # eq. reset_rule, taken literally as in sparselqg.lasso.reset_rule
-        used = group_norms(K_lasso, batch.starts) >= r_th * group_norms(K_star, batch.starts)
-        if solver == "native":
-            certified_rows = np.setdiff1d(np.flatnonzero(~(zero | unpenalised)), solve)
-            used[certified_rows] = proved[certified_rows]
+        used = lasso_norms >= r_th * star_norms
+        if proved.any():
+            used[proved] = decided[certified]
         columns = np.repeat(used, batch.groups, axis=1)                   # (k, p)
         K_reset = K_star * columns[:, None, :]
         bound = _theorem_bounds(Sigma_prior, batch.V_extremes[t], r_th, len(batch.groups),

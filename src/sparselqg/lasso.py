@@ -876,46 +876,95 @@ def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
 WARM_HISTORY = 8
 
 
-class WarmStarts(list):
-    """Warm starts for a design loop: per agent of a batch, its latest result (the
-    list items) and its last ``WARM_HISTORY`` solved problems, as (M, S, λ) each
-    scaled to unit norm, so that :meth:`nearest` offers the result of the most
-    similar one. Observation models that cycle make the previous step a poor
-    guess; a warm start changes the cost of a solve, never its result."""
+class WarmStarts:
+    """Warm starts for a design loop: per agent of a batch, its last
+    ``WARM_HISTORY`` problems (M, S and λ, each scaled to unit norm) and the group
+    norms of their minimisers. :meth:`nearest` offers the norms of the most similar
+    problem: observation models that cycle (the formation game's resets repeat
+    every few steps) make the previous step a poor guess. A warm start changes the
+    cost of a decision or a solve, never its result."""
 
-    def __init__(self, k):
-        super().__init__([None] * k)
-        self.F = None  # (L, k, D) features
-        self.results = [[None] * k for _ in range(WARM_HISTORY)]
-        self.slot = np.zeros(k, dtype=np.intp)  # next ring slot per agent
+    def __init__(self, k: int, n_groups: int):
+        self.features = None                                   # (L, k, D)
+        self.eta = np.zeros((WARM_HISTORY, k, n_groups))
+        self.slot = np.zeros(k, dtype=np.intp)                 # next ring slot per agent
 
-    def features(self, M, S, lam):
+    @staticmethod
+    def describe(M, S, lam):
+        """The features of k problems, (k, D)."""
         k = M.shape[0]
         parts = [M.reshape(k, -1), S.reshape(k, -1), lam]
         scaled = [x / np.maximum(np.linalg.norm(x, axis=1), 1e-300)[:, None] for x in parts]
         return np.concatenate(scaled, axis=1)
 
-    def nearest(self, features, solve):
-        if self.F is None:
-            self.F = np.full((WARM_HISTORY, *features.shape), np.inf)
-        diff = self.F - features
+    def nearest(self, features):
+        """The stored group norms of each agent's most similar problem (zeros if none)."""
+        if self.features is None:
+            self.features = np.full((WARM_HISTORY, *features.shape), np.inf)
+        diff = self.features - features
         best = np.argmin(np.einsum("lkd,lkd->lk", diff, diff), axis=0)
-        return [self.results[best[j]][j] if solve[j] else None for j in range(len(solve))]
+        return self.eta[best, np.arange(features.shape[0])]
 
-    def record(self, j, feature, result):
-        slot = self.slot[j]
-        self.F[slot, j] = feature
-        self.results[slot][j] = result
-        self.slot[j] = (slot + 1) % WARM_HISTORY
-        self[j] = result
+    def record(self, rows, features, eta):
+        """Remember the problems of the given rows and their minimisers' group norms."""
+        slots = self.slot[rows]
+        self.features[slots, rows] = features[rows]
+        self.eta[slots, rows] = eta[rows]
+        self.slot[rows] = (slots + 1) % WARM_HISTORY
 
 
-#: Reweighting iterations before the certificate of :func:`certified_decisions`.
-CERTIFY_ITERATIONS = 3
+#: Newton steps on the ridge weights before the certificate of :func:`certified_decisions`.
+CERTIFY_ITERATIONS = 4
 
 
 def _group_norms(X, starts):
     return np.sqrt(np.add.reduceat(np.einsum("kab,kab->kb", X, X), starts, axis=1))
+
+
+def _block_sums(X, starts):
+    """(k, p, p) -> (k, P, P): sums over the group blocks."""
+    return np.add.reduceat(np.add.reduceat(X, starts, axis=1), starts, axis=2)
+
+
+def _ridge_gain(H, G, theta, sizes):
+    """:math:`K = G(H + D)^{-1}` with :math:`D` the ridge weights θ on each group's columns."""
+    Hd = H + np.einsum("kb,bc->kbc", np.repeat(theta, sizes, axis=1), np.eye(H.shape[1]))
+    Minv = np.linalg.inv(Hd)
+    return G @ Minv, Minv
+
+
+def _refine(eta, M, S, lam, starts, iterations):
+    """Newton on the secular equations
+    :math:`2\\theta_\\rho\\|K[\\rho](\\theta)\\|_F = \\lambda_\\rho` of the groups in the
+    guessed support (η > 0), batched; the others stay at zero.
+
+    Returns the gain and which penalised groups were kept out of the support."""
+    sizes = np.diff(np.append(starts, M.shape[2]))
+    H, G = M @ M, S @ M
+    frozen = (eta <= 0) | (lam <= 0)
+    big = 1e12 * np.einsum("kaa->k", H)[:, None]
+    theta = np.where(lam > 0, lam / (2.0 * np.where(eta > 0, eta, 1.0)), 0.0)
+    theta = np.where(eta <= 0, np.where(lam > 0, big, 0.0), theta)
+    for _ in range(iterations):
+        K, Minv = _ridge_gain(H, G, theta, sizes)
+        norms = _group_norms(K, starts)
+        frozen = frozen | (norms <= 0)
+        phi = np.where(frozen, 0.0, 2.0 * theta * norms - lam)
+        Z = _block_sums(np.swapaxes(K, 1, 2) @ K * Minv, starts)     # ⟨K[σ], K[ρ]Minv_ρσ⟩
+        safe = np.where(norms > 0, norms, 1.0)
+        J = np.einsum("kr,rs->krs", 2.0 * norms, np.eye(len(starts))) \
+            - 2.0 * (theta / safe)[:, :, None] * Z
+        J = np.where(frozen[:, :, None] | frozen[:, None, :],
+                     np.eye(len(starts))[None], J)
+        try:
+            step = np.linalg.solve(J, -phi[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:       # a degenerate guess: the certificate will tell
+            break
+        new = theta + step
+        ok = np.isfinite(new).all(axis=1) & ((new > 0) | frozen).all(axis=1)
+        theta = np.where(ok[:, None], new, theta)
+    K, _ = _ridge_gain(H, G, theta, sizes)
+    return K, frozen & (lam > 0)
 
 
 def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
@@ -923,10 +972,10 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
     r"""The reset decisions of the exact minimiser, proved without solving exactly.
 
     Batched over k problems: K_star, S (k, n, p), M (k, p, p), lam and eta (k, P),
-    ``eta`` being a guess of the group norms (e.g. the previous step's). A few
-    reweighting steps :math:`K = G(H + D)^{-1}`, :math:`D = \operatorname{diag}
-    (\lambda_\rho / 2\eta_\rho)`, :math:`\eta_\rho \leftarrow \|K[\rho]\|_F` give a gain
-    K near the minimiser :math:`\hat K`. The dual of eq. lasso_sparse_estimation is
+    ``eta`` being a guess of the group norms (e.g. a previous step's). A few Newton
+    steps on the ridge weights of the guessed support, :math:`K = G(H + D)^{-1}`
+    with :math:`2 D_\rho \|K[\rho]\|_F = \lambda_\rho`, give a gain K near the
+    minimiser :math:`\hat K`. The dual of eq. lasso_sparse_estimation is
 
     .. math::
 
@@ -938,7 +987,8 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
     convexity, NOTES 11). With :math:`Z = -2(KM - S)M` scaled into the balls, every
     :math:`\|\hat K[\rho]\|_F` lies within :math:`\delta = \sqrt{f(K) - d(Z)}/
     \sigma_{\min}(M)` of :math:`\|K[\rho]\|_F`: where that interval lies wholly on
-    one side of :math:`r_{th}\|K^\star[\rho]\|_F`, eq. reset_rule's decision is proved.
+    one side of :math:`r_{th}\|K^\star[\rho]\|_F`, eq. reset_rule's decision is
+    proved, whatever the guess was.
 
     Returns
     -------
@@ -946,22 +996,16 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
         The decisions (meaningful where ``certified``).
     certified : (k,) bool ndarray
         True where every group's decision is proved.
+    eta : (k, P) ndarray
+        The refined group norms, a warm start for the next problem.
     """
-    sizes = np.diff(np.append(starts, M.shape[2]))
-    H = M @ M
-    G = S @ M
-    scale = np.einsum("kaa->k", H)[:, None]
-    for _ in range(iterations):
-        weight = np.where(lam > 0, lam / (2.0 * np.maximum(eta, 1e-12)), 0.0)
-        D = np.minimum(weight, 1e12 * scale)                    # η = 0: the group stays 0
-        Hd = H + np.einsum("kb,bc->kbc", np.repeat(D, sizes, axis=1), np.eye(H.shape[1]))
-        K = np.swapaxes(np.linalg.solve(Hd, np.swapaxes(G, 1, 2)), 1, 2)
-        eta = _group_norms(K, starts)
+    K, out_of_support = _refine(eta, M, S, lam, starts, iterations)
+    eta = _group_norms(K, starts)
     R = K @ M - S                                               # (K - K*) M
     Z = -2.0 * R @ M                                            # minus the loss gradient
     z_norm = _group_norms(Z, starts)
     shrink = np.where(z_norm > lam, lam / np.where(z_norm > 0, z_norm, 1.0), 1.0)
-    Z *= np.repeat(shrink, sizes, axis=1)[:, None, :]
+    Z *= np.repeat(shrink, np.diff(np.append(starts, M.shape[2])), axis=1)[:, None, :]
     primal = np.einsum("kab,kab->k", R, R) + np.einsum("kr,kr->k", lam, eta)
     ZMinv = np.swapaxes(np.linalg.solve(M, np.swapaxes(Z, 1, 2)), 1, 2)
     dual = np.einsum("kab,kab->k", Z, K_star) - 0.25 * np.einsum("kab,kab->k", ZMinv, ZMinv)
@@ -971,7 +1015,7 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
     threshold = r_th * _group_norms(K_star, starts)
     reset = eta - delta[:, None] >= threshold
     zero_out = eta + delta[:, None] < threshold
-    return reset, (reset | zero_out).all(axis=1)
+    return reset, (reset | zero_out).all(axis=1), np.where(out_of_support, 0.0, eta)
 
 
 # --------------------------------------------------------------------------- Clarabel
