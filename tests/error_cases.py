@@ -629,6 +629,16 @@ CLI_CASES = [
             "sparselqg: error: --out old already holds results: pass --force to replace them",
             lambda tmp: (holding_results("old")(tmp), write(
                 "ok.toml", '[scenario]\nbuiltin = "formation"\nhorizon = 2\n')(tmp))),
+    CliCase("cli-compare-rollouts", "compare --rollouts 0", ("compare", "--rollouts", "0"),
+            "sparselqg: error: argument --rollouts: expected an integer >= 1, got 0"),
+    CliCase("cli-compare-holds", "compare into a folder that holds results",
+            ("compare", "--out", "old", "--horizon", "3", "--rollouts", "2", "--quiet"),
+            "sparselqg: error: --out old already holds results: pass --force to replace them",
+            holding_results("old")),
+    CliCase("cli-compare-scenario", "compare a scenario that does not exist",
+            ("compare", "nowhere.toml", "--quiet"),
+            "sparselqg: error: SCENARIO 'nowhere.toml' is neither a built-in scenario "
+            "(formation, swarm) nor a file"),
     CliCase("cli-sweep-key", "sweep a file with an unknown key", ("sweep", "sw.toml"),
             "sparselqg: error: sw.toml: unknown key 'rollout' (allowed: scenario, rollouts, "
             "seeds, solver, r_th, regularization, overrides, grid)",

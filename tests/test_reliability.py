@@ -191,3 +191,10 @@ def test_reproduce_is_byte_identical_in_another_process(no_figures, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "there" / "summary.json").read_bytes() == \
         (tmp_path / "here" / "summary.json").read_bytes()
+
+
+def test_a_failed_run_removes_the_parent_folders_it_made(tmp_path):
+    with pytest.raises(ScenarioError), sio.results_folder(tmp_path / "a" / "b" / "out",
+                                                          force=False):
+        raise ScenarioError("a bad scenario, found after the folder was prepared")
+    assert leftovers(tmp_path, set()) == []

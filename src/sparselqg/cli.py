@@ -22,7 +22,12 @@ EXIT_INTERNAL_ERROR = 1
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line and exit code 2."""
+    """argparse, but a usage error is one line and exit code 2, and an option must be
+    spelt out (``--rollout`` is not taken for ``--rollouts``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(EXIT_USER_ERROR, f"sparselqg: error: {message}\n")

@@ -28,7 +28,7 @@ import numpy as np
 
 from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
-from .errors import DimensionError, NotPositiveDefiniteError, SolverError, SparseLQGError
+from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
 from .lasso import WarmStarts, certified_decisions, group_lasso_gain, solve_group_lasso
 from .nash import NashStrategy
@@ -391,11 +391,8 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
                 proved[rows] = True
                 lasso_norms[rows] = refined[certified]
             for j in np.flatnonzero(pending & ~proved):
-                try:
-                    result = solve_group_lasso(M[j], S[j], batch.groups, lam[j],
-                                               warm=eta[j] if (eta[j] > 0).any() else None)
-                except SolverError:         # a misleading warm start: solve from scratch
-                    result = solve_group_lasso(M[j], S[j], batch.groups, lam[j])
+                result = solve_group_lasso(M[j], S[j], batch.groups, lam[j],
+                                           warm=eta[j] if (eta[j] > 0).any() else None)
                 lasso_norms[j] = result.eta
             history.record(np.flatnonzero(pending), features, lasso_norms)
         elif solver == "clarabel":

@@ -111,7 +111,7 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     XG += np.tile(W, (N, 1))
     out = (X.reshape(N * n * N, n) @ F.T).reshape(N * n, N, n)  # X (I ⊗ Fᵀ), block columns
     out += XG[:, None, :]
-    return out.reshape(N * n, N * n)
+    return symmetrize(out.reshape(N * n, N * n))
 
 
 def update_dense(Sigma_prior, K, C, V):

@@ -68,12 +68,22 @@ def results_folder(out: str | os.PathLike, force: bool):
         raise ScenarioError(f"--out {out} exists and is not a folder")
     if holds_results(out) and not force:
         raise ScenarioError(f"--out {out} already holds results: pass --force to replace them")
+    missing = []                      # parents made here, removed again if the run fails
+    parent = out.parent
+    while not parent.exists():
+        missing.append(parent)
+        parent = parent.parent
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
     try:
         yield staging
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
+        for folder in missing:        # deepest first; stop at one that is not empty
+            try:
+                folder.rmdir()
+            except OSError:
+                break
         raise
     old = None
     try:

@@ -557,7 +557,8 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     warm : LassoResult or ndarray (P,), optional
         A previous solution (or its ``eta``) of a nearby problem, e.g. the
         previous time step; groups with η_ρ > 0 start in the support with that
-        weight. A poor warm start costs iterations, never accuracy.
+        weight. A poor warm start costs iterations, never accuracy: if the
+        solver fails from it, it starts again from scratch.
     tol : float
         Stop when the KKT residual is at most ``tol · max(1, ‖2SM‖_F)``.
     max_iter : int
@@ -577,7 +578,13 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     fast = _fast_solve(M, S, layout, lam, warm, tol, max_iter)
     if fast is not None:
         return fast
-    return _solve_robust(M, S, groups, lam, warm, tol, max_iter)
+    if warm is None:
+        return _solve_robust(M, S, groups, lam, None, tol, max_iter)
+    try:
+        with np.errstate(over="ignore", invalid="ignore"):
+            return _solve_robust(M, S, groups, lam, warm, tol, max_iter)
+    except (SolverError, np.linalg.LinAlgError):
+        return _solve_robust(M, S, groups, lam, None, tol, max_iter)
 
 
 def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
