@@ -630,7 +630,7 @@ CLI_CASES = [
             lambda tmp: (holding_results("old")(tmp), write(
                 "ok.toml", '[scenario]\nbuiltin = "formation"\nhorizon = 2\n')(tmp))),
     CliCase("cli-compare-rollouts", "compare --rollouts 0", ("compare", "--rollouts", "0"),
-            "sparselqg: error: argument --rollouts: expected an integer >= 1, got 0"),
+            "sparselqg: error: argument --rollouts: expected a positive integer, got 0"),
     CliCase("cli-compare-holds", "compare into a folder that holds results",
             ("compare", "--out", "old", "--horizon", "3", "--rollouts", "2", "--quiet"),
             "sparselqg: error: --out old already holds results: pass --force to replace them",

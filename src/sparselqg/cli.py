@@ -13,6 +13,7 @@ import tempfile
 import traceback
 
 from . import __version__
+from .argtypes import integer_at_least, unit_interval
 from .errors import SparseLQGError
 
 __all__ = ["main", "build_parser"]
@@ -33,36 +34,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USER_ERROR, f"sparselqg: error: {message}\n")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
-
-
-def _r_th(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}") from None
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {value}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sparselqg", description="LQG games with distributed sparse "
                      "estimation: reproduce the paper, run scenarios, sweep parameters.")
@@ -73,14 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
                          "summary.json, report.md")
     rep.add_argument("--out", default="sparselqg-results", help="output folder "
                      "(default: sparselqg-results)")
-    rep.add_argument("--rollouts", type=_positive_int, default=1000,
+    rep.add_argument("--rollouts", type=integer_at_least(1), default=1000,
                      help="Monte Carlo rollouts per case (default 1000)")
-    rep.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    rep.add_argument("--seed", type=integer_at_least(0), default=0, help="random seed (default 0)")
     rep.add_argument("--solver", choices=("native", "clarabel"), default="native",
                      help="group-lasso solver (default native)")
-    rep.add_argument("--horizon", type=_positive_int, default=150,
+    rep.add_argument("--horizon", type=integer_at_least(1), default=150,
                      help="T (default 150, the paper's)")
-    rep.add_argument("--r-th", type=_r_th, default=0.5, dest="r_th",
+    rep.add_argument("--r-th", type=unit_interval, default=0.5, dest="r_th",
                      help="reset threshold r_th in (0, 1] (default 0.5)")
     rep.add_argument("--force", action="store_true", help="replace a folder that holds results")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -29,7 +29,6 @@ on any engine.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import io
 import os
@@ -40,7 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ScenarioError, ScenarioWarning, SparseLQGError
+from .argtypes import integer_at_least
+from .cluster import dask_client, drain
+from .errors import ScenarioError, ScenarioWarning
 from .io import atomic_write_text, results_folder
 
 __all__ = ["LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS", "DASK_MIN_TASKS",
@@ -189,21 +190,6 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
 # ----------------------------------------------------------------------------- engines
 
 
-def _on_client(client, tasks, setting, store) -> None:
-    from distributed import as_completed
-
-    shared = client.scatter(setting, broadcast=True)
-    futures = [client.submit(run_compare_task, task, shared, retries=TASK_RETRIES)
-               for task in tasks]
-    index = {future.key: k for k, future in enumerate(futures)}
-    try:
-        for future in as_completed(futures):
-            store(index[future.key], future.result())
-            future.release()
-    finally:
-        client.cancel([future for future in futures if not future.done()])
-
-
 def _compute(tasks, setting, store, *, scheduler, workers) -> None:
     """Run the tasks in this process or on Dask, calling ``store(k, rows)`` per task."""
     if workers == 0 or (scheduler is None and workers is None
@@ -211,21 +197,11 @@ def _compute(tasks, setting, store, *, scheduler, workers) -> None:
         for k, task in enumerate(tasks):
             store(k, run_compare_task(task, setting))
         return
-    from distributed import Client, LocalCluster
-
-    with contextlib.ExitStack() as stack:
-        if scheduler is None:
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                processes=True, dashboard_address=":0"))
-            client = stack.enter_context(Client(cluster))
-        else:
-            try:
-                client = stack.enter_context(Client(scheduler))
-            except OSError as exc:
-                raise SparseLQGError(f"--scheduler {scheduler}: cannot reach a Dask "
-                                     f"scheduler there ({exc})") from None
-        _on_client(client, tasks, setting, store)
+    with dask_client(scheduler, workers) as client:
+        shared = client.scatter(setting, broadcast=True)
+        futures = [client.submit(run_compare_task, task, shared, retries=TASK_RETRIES)
+                   for task in tasks]
+        drain(client, futures, store)
 
 
 def _check_count(name: str, value, minimum: int) -> int:
@@ -522,19 +498,6 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
 # ----------------------------------------------------------------------------- command line
 
 
-def _count(minimum: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
 def add_compare_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``compare`` subcommand to the ``sparselqg`` parser's subparsers.
 
@@ -559,15 +522,15 @@ def add_compare_parser(subparsers) -> argparse.ArgumentParser:
                         help="a scenario file, or 'formation' (default) or 'swarm'")
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="output folder (default: sparselqg-results/compare-<scenario>)")
-    parser.add_argument("--rollouts", metavar="N", type=_count(1), default=200,
+    parser.add_argument("--rollouts", metavar="N", type=integer_at_least(1), default=200,
                         help="Monte Carlo rollouts per design, a sanity check of the exact "
                              "costs (default 200)")
-    parser.add_argument("--seed", metavar="S", type=_count(0), default=0,
+    parser.add_argument("--seed", metavar="S", type=integer_at_least(0), default=0,
                         help="seed of the rollouts and of the random schedules (default 0)")
-    parser.add_argument("--horizon", metavar="T", type=_count(1), default=None,
+    parser.add_argument("--horizon", metavar="T", type=integer_at_least(1), default=None,
                         help="override the horizon T (default: the scenario's, 150 for "
                              "the formation game)")
-    parser.add_argument("--workers", metavar="K", type=_count(0), default=None,
+    parser.add_argument("--workers", metavar="K", type=integer_at_least(0), default=None,
                         help="worker processes of the local Dask cluster (default: the "
                              f"number of cores when there are more than {DASK_MIN_TASKS} "
                              "tasks); 0 runs everything in this process")

@@ -23,7 +23,6 @@ The output folder holds
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import hashlib
 import io
@@ -37,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .argtypes import integer_at_least
+from .cluster import dask_client, drain
 from .errors import ScenarioError, SparseLQGError
 from .io import atomic_write_bytes, atomic_write_text, holds_results, json_dumps, write_json
 from .scenarios.files import BUILTINS, parse_run_spec, read_toml
@@ -450,17 +451,9 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
 
 def _run_on_client(client, tasks: list[SweepTask], store) -> None:
     """Submit every task, store each result as it completes."""
-    from distributed import as_completed
-
     futures = [client.submit(run_sweep_task, task, key=task.key, retries=TASK_RETRIES)
                for task in tasks]
-    task_of = {future.key: task for future, task in zip(futures, tasks, strict=True)}
-    try:
-        for future in as_completed(futures):
-            store(task_of[future.key], future.result())
-            future.release()
-    finally:
-        client.cancel([future for future in futures if not future.done()])
+    drain(client, futures, lambda k, row: store(tasks[k], row))
 
 
 def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client) -> None:
@@ -472,20 +465,7 @@ def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client) -> No
     if client is not None:
         _run_on_client(client, tasks, store)
         return
-    from distributed import Client, LocalCluster
-
-    with contextlib.ExitStack() as stack:
-        if scheduler is None:
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                processes=True, dashboard_address=":0"))
-            client = stack.enter_context(Client(cluster))
-        else:
-            try:
-                client = stack.enter_context(Client(scheduler))
-            except OSError as exc:
-                raise SparseLQGError(f"--scheduler {scheduler}: cannot reach a Dask "
-                                     f"scheduler there ({exc})") from None
+    with dask_client(scheduler, workers) as client:
         _run_on_client(client, tasks, store)
 
 
@@ -564,16 +544,6 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
 # ----------------------------------------------------------------------------- command line
 
 
-def _worker_count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
 def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``sweep`` subcommand to the ``sparselqg`` parser's subparsers.
 
@@ -599,7 +569,7 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
                         help="run on the Dask cluster whose scheduler is at ADDRESS "
                              f"(tcp://HOST:8786), or '{IN_PROCESS}' for no Dask at all "
                              "(default: a local cluster)")
-    parser.add_argument("--workers", metavar="K", type=_worker_count, default=None,
+    parser.add_argument("--workers", metavar="K", type=integer_at_least(1), default=None,
                         help="worker processes of the local cluster (default: the number "
                              "of cores)")
     parser.add_argument("--resume", action="store_true",
