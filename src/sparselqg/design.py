@@ -51,6 +51,9 @@ STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
 #: Below this stacked size (nN) the whole design runs on one BLAS thread: OpenBLAS
 #: threads on tiny matrices cost far more than they give on a few cores.
 SINGLE_THREAD_SIZE = 512
+#: Up to this observation size the certificate computes σ_min(M) exactly; above,
+#: it uses the bound σ_min(V) (an eigen-solve per agent and step would dominate).
+EXACT_SPECTRUM_SIZE = 64
 
 
 @functools.cache
@@ -384,9 +387,12 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
             eta = history.nearest(features)
             guessed = np.flatnonzero(pending & (eta > 0).any(axis=1))
             if guessed.size:
+                # σ_min(M) ≥ σ_min(V): exact where an eigen-solve is cheap
+                m_min = (None if M.shape[1] <= EXACT_SPECTRUM_SIZE
+                         else batch.V_extremes[t][guessed, 0])
                 decided, certified, refined = certified_decisions(
                     eta[guessed], K_star[guessed], M[guessed], S[guessed], lam[guessed],
-                    batch.starts, r_th)
+                    batch.starts, r_th, m_min)
                 rows = guessed[certified]
                 proved[rows] = True
                 lasso_norms[rows] = refined[certified]

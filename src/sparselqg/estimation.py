@@ -47,11 +47,16 @@ __all__ = [
 
 #: Tile size of the blocked symmetrisation (a whole-matrix ``S + S.T`` walks memory
 #: with a stride of one row per element and is several times slower).
-SYMMETRIZE_TILE = 64
+SYMMETRIZE_TILE = 128
 
 
 def symmetrize(S: np.ndarray) -> np.ndarray:
-    """Replace ``S`` in place by ``(S + Sᵀ)/2`` tile by tile, and return it."""
+    """Make ``S`` exactly symmetric in place, tile by tile, and return it.
+
+    The diagonal tiles are averaged with their transposes; each tile below them
+    takes the transpose of its mirror image above (the two differ by round-off
+    only, and copying reads half the memory that averaging does).
+    """
     size = S.shape[0]
     tile = SYMMETRIZE_TILE
     for a in range(0, size, tile):
@@ -60,10 +65,7 @@ def symmetrize(S: np.ndarray) -> np.ndarray:
         diag += diag.T.copy()
         diag *= 0.5
         for b in range(a + tile, size, tile):
-            cols = slice(b, b + tile)
-            mean = 0.5 * (S[rows, cols] + S[cols, rows].T)
-            S[rows, cols] = mean
-            S[cols, rows] = mean.T
+            S[b:b + tile, rows] = S[rows, b:b + tile].T
     return S
 
 
@@ -91,10 +93,13 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
-    With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G`,
-    :math:`X = (\\mathcal A+\\mathcal B)\\Sigma = (I\\otimes F)\\Sigma + 1_N\\otimes(G\\Sigma)` and
-    :math:`\\Sigma^- = X(I\\otimes F^\\top) + (XG^\\top)\\otimes 1_N^\\top + (1 1^\\top)\\otimes W`.
-    The products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
+    With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
+    :math:`H = G\\Sigma`, :math:`X = (\\mathcal A+\\mathcal B)\\Sigma = (I\\otimes F)\\Sigma
+    + 1_N\\otimes H` and :math:`\\Sigma^- = X(I\\otimes F^\\top) + (XG^\\top)\\otimes 1_N^\\top
+    + (1 1^\\top)\\otimes W`, where, Σ being symmetric, :math:`XG^\\top = (I\\otimes F)H^\\top
+    + 1_N\\otimes(HG^\\top)` costs only n × n products. The products with G use its low
+    rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns). The result is symmetric to
+    round-off; the update that follows symmetrises.
     """
     N = len(control_slices)
     n = A.shape[0]
@@ -102,16 +107,15 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     rows = Sigma.reshape(N, n, N * n)
     # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones.
     H = B @ np.concatenate([Gamma[cu] @ rows[j] for j, cu in enumerate(control_slices)])
-    X = np.matmul(F, rows)                                     # (I ⊗ F) Σ, block rows
+    H_blocks = H.reshape(n, N, n).transpose(1, 0, 2)                   # H_j, (N, n, n)
+    HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
+    XG = np.matmul(F, H_blocks.transpose(0, 2, 1)).reshape(N * n, n)   # F H_iᵀ, block rows
+    XG += np.tile(HGt + W, (N, 1))                                     # + H Gᵀ + W (NOTES 1)
+    X = np.matmul(F, rows)                                             # (I ⊗ F) Σ
     X += H[None]
-    X = X.reshape(N * n, N * n)
-    # X Gᵀ = Σ_j (X_{·j} Γ_jᵀ) B_jᵀ, plus the noise W of every block (NOTES 1)
-    XG = np.concatenate([X[:, j * n:(j + 1) * n] @ Gamma[cu].T
-                         for j, cu in enumerate(control_slices)], axis=1) @ B.T
-    XG += np.tile(W, (N, 1))
-    out = (X.reshape(N * n * N, n) @ F.T).reshape(N * n, N, n)  # X (I ⊗ Fᵀ), block columns
+    out = (X.reshape(N * n * N, n) @ F.T).reshape(N * n, N, n)         # X (I ⊗ Fᵀ)
     out += XG[:, None, :]
-    return symmetrize(out.reshape(N * n, N * n))
+    return out.reshape(N * n, N * n)
 
 
 def update_dense(Sigma_prior, K, C, V):

@@ -974,7 +974,7 @@ def _refine(eta, M, S, lam, starts, iterations):
     return K, frozen & (lam > 0)
 
 
-def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
+def certified_decisions(eta, K_star, M, S, lam, starts, r_th, m_min=None,
                         iterations=CERTIFY_ITERATIONS):
     r"""The reset decisions of the exact minimiser, proved without solving exactly.
 
@@ -997,6 +997,10 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
     one side of :math:`r_{th}\|K^\star[\rho]\|_F`, eq. reset_rule's decision is
     proved, whatever the guess was.
 
+    ``m_min`` (k,), optional, is a lower bound on :math:`\sigma_{\min}(M)` to use
+    instead of computing it (e.g. :math:`\sigma_{\min}(V)`, since :math:`M \succeq V`):
+    a weaker bound proves fewer decisions, never a wrong one.
+
     Returns
     -------
     used : (k, P) bool ndarray
@@ -1018,7 +1022,9 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th,
     dual = np.einsum("kab,kab->k", Z, K_star) - 0.25 * np.einsum("kab,kab->k", ZMinv, ZMinv)
     # an allowance far above the round-off in f and d
     gap = np.maximum(primal - dual, 0.0) + 1e-12 * (np.abs(primal) + np.abs(dual) + 1.0)
-    delta = np.sqrt(gap) / np.linalg.eigvalsh(M)[:, 0]
+    if m_min is None:
+        m_min = np.linalg.eigvalsh(M)[:, 0]
+    delta = np.sqrt(gap) / m_min
     threshold = r_th * _group_norms(K_star, starts)
     reset = eta - delta[:, None] >= threshold
     zero_out = eta + delta[:, None] < threshold
