@@ -30,7 +30,13 @@ from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
 from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
-from .lasso import WarmStarts, certified_decisions, group_lasso_gain, solve_group_lasso
+from .lasso import (
+    WarmStarts,
+    certified_decisions,
+    group_lasso_gain,
+    group_norms,
+    solve_group_lasso,
+)
 from .nash import NashStrategy
 from .observation import Observations
 from .regularization import describe, schedule
@@ -44,7 +50,6 @@ __all__ = [
     "design_estimator",
     "run_design",
     "prior_solve",
-    "group_norms",
 ]
 
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
@@ -153,11 +158,6 @@ def prior_solve(Sigma_prior, C, V):
         raise NotPositiveDefiniteError("C Σ Cᵀ + V is not positive definite") from None
     K_star = np.swapaxes(np.linalg.solve(M, np.swapaxes(S, 1, 2)), 1, 2)
     return S, M, K_star
-
-
-def group_norms(X, starts):
-    """Frobenius norm of every column block of every matrix in X (k, n, p) -> (k, P)."""
-    return np.sqrt(np.add.reduceat(np.einsum("kab,kab->kb", X, X), starts, axis=1))
 
 
 def _theorem_bounds(Sigma_prior, V_extremes, r_th, n_groups, identity):

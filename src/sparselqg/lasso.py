@@ -106,6 +106,7 @@ __all__ = [
     "reset_rule",
     "WarmStarts",
     "certified_decisions",
+    "group_norms",
 ]
 
 #: Stopping tolerance of the native solver: KKT residual relative to
@@ -924,7 +925,9 @@ class WarmStarts:
 CERTIFY_ITERATIONS = 4
 
 
-def _group_norms(X, starts):
+def group_norms(X, starts):
+    """Frobenius norm of every column block of every matrix in X (k, n, p) -> (k, P);
+    ``starts`` are the blocks' first columns."""
     return np.sqrt(np.add.reduceat(np.einsum("kab,kab->kb", X, X), starts, axis=1))
 
 
@@ -954,7 +957,7 @@ def _refine(eta, M, S, lam, starts, iterations):
     theta = np.where(eta <= 0, np.where(lam > 0, big, 0.0), theta)
     for _ in range(iterations):
         K, Minv = _ridge_gain(H, G, theta, sizes)
-        norms = _group_norms(K, starts)
+        norms = group_norms(K, starts)
         frozen = frozen | (norms <= 0)
         phi = np.where(frozen, 0.0, 2.0 * theta * norms - lam)
         Z = _block_sums(np.swapaxes(K, 1, 2) @ K * Minv, starts)     # ⟨K[σ], K[ρ]Minv_ρσ⟩
@@ -1011,10 +1014,10 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th, m_min=None,
         The refined group norms, a warm start for the next problem.
     """
     K, out_of_support = _refine(eta, M, S, lam, starts, iterations)
-    eta = _group_norms(K, starts)
+    eta = group_norms(K, starts)
     R = K @ M - S                                               # (K - K*) M
     Z = -2.0 * R @ M                                            # minus the loss gradient
-    z_norm = _group_norms(Z, starts)
+    z_norm = group_norms(Z, starts)
     shrink = np.where(z_norm > lam, lam / np.where(z_norm > 0, z_norm, 1.0), 1.0)
     Z *= np.repeat(shrink, np.diff(np.append(starts, M.shape[2])), axis=1)[:, None, :]
     primal = np.einsum("kab,kab->k", R, R) + np.einsum("kr,kr->k", lam, eta)
@@ -1025,7 +1028,7 @@ def certified_decisions(eta, K_star, M, S, lam, starts, r_th, m_min=None,
     if m_min is None:
         m_min = np.linalg.eigvalsh(M)[:, 0]
     delta = np.sqrt(gap) / m_min
-    threshold = r_th * _group_norms(K_star, starts)
+    threshold = r_th * group_norms(K_star, starts)
     reset = eta - delta[:, None] >= threshold
     zero_out = eta + delta[:, None] < threshold
     return reset, (reset | zero_out).all(axis=1), np.where(out_of_support, 0.0, eta)

@@ -10,7 +10,7 @@ __all__ = ["sensor_usage", "overall_sensor_usage", "mean_trace_post", "case_summ
 
 def sensor_usage(design) -> list[np.ndarray]:
     """Fraction of the T control steps (t = 0..T-1) at which each sensor is used."""
-    return [u[:-1].mean(axis=0) for u in design.used]
+    return design.sensor_usage()
 
 
 def overall_sensor_usage(design) -> float:
