@@ -81,8 +81,15 @@ def _scale(mats: np.ndarray) -> np.ndarray:
     return np.abs(mats).reshape(mats.shape[0], -1).max(axis=1, initial=0.0)
 
 
+def _distinct(mats: np.ndarray) -> np.ndarray:
+    """The steps worth checking: one, for a constant broadcast over time (a view
+    with a zero time stride), else all."""
+    return mats[:1] if mats.ndim == 3 and mats.strides[0] == 0 else mats
+
+
 def check_symmetric(name: str, mats: np.ndarray) -> None:
     """``mats`` is ``(L, k, k)``; raise naming the first asymmetric step."""
+    mats = _distinct(mats)
     asym = np.abs(mats - np.swapaxes(mats, -1, -2)).reshape(mats.shape[0], -1).max(axis=1)
     bad = asym > SYMMETRY_RTOL * _scale(mats)
     if bad.any():
@@ -97,6 +104,7 @@ def check_definite(name: str, mats: np.ndarray, strict: bool) -> None:
     positive definite (``strict``) or semidefinite."""
     if mats.shape[-1] == 0:
         return
+    mats = _distinct(mats)
     sym = 0.5 * (mats + np.swapaxes(mats, -1, -2))
     smallest = np.linalg.eigvalsh(sym)[:, 0]
     tol = SYMMETRY_RTOL * _scale(mats)

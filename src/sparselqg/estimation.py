@@ -131,6 +131,17 @@ def _used_columns(K):
     return np.flatnonzero(np.any(K != 0, axis=0))
 
 
+def _selected_components(Cu):
+    """The state components Cu reads if it is a selection (one 1 per row), else None.
+
+    Interagent sensors (C^i = I, or rows of it) read components directly, and a
+    product with them is a gather."""
+    nonzero = Cu != 0
+    if not (nonzero.sum(axis=1) == 1).all() or not (Cu[nonzero] == 1).all():
+        return None
+    return np.argmax(nonzero, axis=1)
+
+
 def update_structured(Sigma_prior, K, C, V):
     """Eq. post_cov_update block by block, exploiting the zeroed sensors.
 
@@ -147,20 +158,22 @@ def update_structured(Sigma_prior, K, C, V):
     for i in range(N):
         u = _used_columns(K[i])
         if u.size == 0:
-            factors.append(None)
             continue
         Ku, Cu = K[i][:, u], C[i][u]
         rows = slice(i * n, (i + 1) * n)
-        if 2 * u.size < n:                                     # low rank: I - Ku Cu
-            Y[rows] -= Ku @ (Cu @ Y[rows])
-        else:
+        read = _selected_components(Cu)
+        if 2 * u.size >= n:                                    # nearly full: L_i itself
             Y[rows] = (np.eye(n) - Ku @ Cu) @ Y[rows]
-        factors.append((rows, Ku, Cu, K[i][:, u] @ V[i][np.ix_(u, u)] @ Ku.T))
-    for factor in factors:                                     # L_kᵀ on block column k
-        if factor is None:
-            continue
-        cols, Ku, Cu, noise = factor
-        Y[:, cols] -= (Y[:, cols] @ Cu.T) @ Ku.T
+        elif read is not None:                                 # low rank, a gather
+            Y[rows] -= Ku @ Y[i * n + read]
+        else:                                                  # low rank: I - Ku Cu
+            Y[rows] -= Ku @ (Cu @ Y[rows])
+        factors.append((i, rows, Ku, Cu, read, Ku @ V[i][np.ix_(u, u)] @ Ku.T))
+    for i, cols, Ku, Cu, read, noise in factors:               # L_kᵀ on block column k
+        if read is not None:
+            Y[:, cols] -= Y[:, i * n + read] @ Ku.T
+        else:
+            Y[:, cols] -= (Y[:, cols] @ Cu.T) @ Ku.T
         Y[cols, cols] += noise
     return symmetrize(Y)
 

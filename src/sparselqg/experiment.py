@@ -96,6 +96,7 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
         "package": "sparselqg",
         "version": __version__,
         "scenario": scenario.name,
+        "seed": to_builtin(parameters.get("seed")),
         "parameters": to_builtin(parameters),
         "scenario_parameters": to_builtin(scenario.params),
         "cases": {name: case_summary(r.design, r.rollouts, r.expected_cost,

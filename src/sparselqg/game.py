@@ -115,17 +115,18 @@ class LQGame:
         rs = check_per_agent("r", r, N, "player")
         # each player's shape is checked before stacking, so that a wrong size is
         # reported by name, not as numpy's "all input arrays must have the same shape"
-        Q = np.stack([_per_step(f"Q[{i}]", Qs[i], T + 1, (n, n)) for i in range(N)])
+        # (checked before stacking, while a constant is still one matrix seen T+1 times)
+        Q = [_per_step(f"Q[{i}]", Qs[i], T + 1, (n, n)) for i in range(N)]
         q = np.stack([_per_step(f"q[{i}]", qs[i], T + 1, (n,)) for i in range(N)])
-        R = np.stack([_per_step(f"R[{i}]", Rs[i], T, (m, m)) for i in range(N)])
+        R = [_per_step(f"R[{i}]", Rs[i], T, (m, m)) for i in range(N)]
         r = np.stack([_per_step(f"r[{i}]", rs[i], T, (m,)) for i in range(N)])
+        cu = offsets(control_dims)
         for i in range(N):
             check_covariance(f"Q[{i}]", Q[i], strict=False)
             check_symmetric(f"R[{i}]", R[i])
-        cu = offsets(control_dims)
-        for i in range(N):
             own = R[i][:, cu[i], cu[i]]
             check_definite(f"R[{i}] own block (player {i}'s control cost)", own, strict=True)
+        Q, R = np.stack(Q), np.stack(R)
         if W is None:
             W = np.zeros((T, n, n))
         else:

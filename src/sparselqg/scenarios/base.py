@@ -102,12 +102,12 @@ def formation_costs(n_robots: int, horizon: int, leader: int, reference: np.ndar
     weights are doubled and the constants kept: the realised cost is the paper's
     :math:`J^i` exactly (NOTES 6, 17).
 
-    Returns ``Q (N, T+1, n, n), q (N, T+1, n), R (N, m, m), c (N, T+1)``.
+    Returns ``Q (N, n, n), q (N, T+1, n), R (N, m, m), c (N, T+1)``.
     """
     n = ROBOT_STATE * n_robots
     m = ROBOT_CONTROL * n_robots
     T = horizon
-    Q = np.zeros((n_robots, T + 1, n, n))
+    Q = np.zeros((n_robots, n, n))              # constant over time: only q and c vary
     q = np.zeros((n_robots, T + 1, n))
     c = np.zeros((n_robots, T + 1))
     R = np.zeros((n_robots, m, m))
