@@ -21,12 +21,19 @@ __all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "results_fol
            "json_dumps"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())          # mkstemp's 0600 is for secrets, not results
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

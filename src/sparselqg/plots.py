@@ -17,9 +17,9 @@ Time axes show seconds: code step t = 0..T is drawn at ``t * dt`` (steps
 
 from __future__ import annotations
 
+import io
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -30,6 +30,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from .errors import DimensionError
+from .io import atomic_write_bytes
 
 __all__ = [
     "pareto_front",
@@ -89,16 +90,10 @@ def _save(fig: Figure, stem: str | os.PathLike) -> list[Path]:
         ("png", {"dpi": PNG_DPI}),
         ("pdf", {"metadata": {"CreationDate": None}}),
     ):
-        target = stem.parent / f"{stem.name}.{fmt}"
-        fd, tmp = tempfile.mkstemp(dir=stem.parent, prefix=f".{stem.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                fig.savefig(handle, format=fmt, **options)
-            os.replace(tmp, target)
-        except BaseException:
-            os.unlink(tmp)
-            raise
-        written.append(target)
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=fmt, **options)
+        written.append(atomic_write_bytes(stem.parent / f"{stem.name}.{fmt}",
+                                          buffer.getvalue()))
     return written
 
 

@@ -123,9 +123,10 @@ def paper_report(scenario, results, summary) -> str:
         out += ["## Control-adaptive regularisation", "",
                 f"- R1 prioritises self-measurement: R1 uses R1 {a[0][0]:.3f}, R2 {a[0][1]:.3f},"
                 f" R3 {a[0][2]:.3f}. {_verdict(r1_self)}.",
-                f"- R2 and R3 still measure all robots: R2 {np.round(a[1], 3).tolist()}, "
-                f"R3 {np.round(a[2], 3).tolist()}. {_verdict(followers_all)} "
-                "(criterion: every sensor used at some step).",
+                f"- R2 and R3 still frequently measure all robots: R2 "
+                f"{np.round(a[1], 3).tolist()}, R3 {np.round(a[2], 3).tolist()}. "
+                f"{_verdict(followers_all)} (criterion: every sensor of R2 and R3 used in at "
+                f"least {FREQUENT:.0%} of the steps).",
                 f"- R2 and R3 measure R1 more often than each other: R2 uses R1 {a[1][0]:.3f} vs "
                 f"R3 {a[1][2]:.3f}; R3 uses R1 {a[2][0]:.3f} vs R2 {a[2][1]:.3f}. "
                 f"{_verdict(leader_first)}.",
