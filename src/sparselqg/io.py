@@ -82,6 +82,7 @@ def results_folder(out: str | os.PathLike, force: bool):
         parent = parent.parent
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=out.parent))
+    os.chmod(staging, 0o777 & ~_umask())          # mkdtemp's 0700, as for a plain folder
     try:
         yield staging
     except BaseException:
