@@ -579,13 +579,15 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     fast = _fast_solve(M, S, layout, lam, warm, tol, max_iter)
     if fast is not None:
         return fast
-    if warm is None:
-        return _solve_robust(M, S, groups, lam, None, tol, max_iter)
-    try:
-        with np.errstate(over="ignore", invalid="ignore"):
+    # the robust solver checks its answer's KKT residual, so overflow on the way
+    # (extreme λ) cannot pass unnoticed
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        if warm is None:
+            return _solve_robust(M, S, groups, lam, None, tol, max_iter)
+        try:
             return _solve_robust(M, S, groups, lam, warm, tol, max_iter)
-    except (SolverError, np.linalg.LinAlgError):
-        return _solve_robust(M, S, groups, lam, None, tol, max_iter)
+        except (SolverError, np.linalg.LinAlgError):
+            return _solve_robust(M, S, groups, lam, None, tol, max_iter)
 
 
 def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
@@ -977,6 +979,9 @@ def _refine(eta, M, S, lam, starts, iterations):
     return K, frozen & (lam > 0)
 
 
+# Extreme weights (vanishing Nash gains make λ huge) may overflow on the way; a gain
+# that is not finite fails every comparison below, so nothing wrong is ever proved.
+@np.errstate(over="ignore", invalid="ignore", divide="ignore")
 def certified_decisions(eta, K_star, M, S, lam, starts, r_th, m_min=None,
                         iterations=CERTIFY_ITERATIONS):
     r"""The reset decisions of the exact minimiser, proved without solving exactly.
