@@ -962,6 +962,8 @@ def _refine(eta, M, S, lam, starts, iterations):
         norms = group_norms(K, starts)
         frozen = frozen | (norms <= 0)
         phi = np.where(frozen, 0.0, 2.0 * theta * norms - lam)
+        if (np.abs(phi) <= 1e-12 * lam).all():                # converged: stop early
+            return K, frozen & (lam > 0)
         Z = _block_sums(np.swapaxes(K, 1, 2) @ K * Minv, starts)     # ⟨K[σ], K[ρ]Minv_ρσ⟩
         safe = np.where(norms > 0, norms, 1.0)
         J = np.einsum("kr,rs->krs", 2.0 * norms, np.eye(len(starts))) \
