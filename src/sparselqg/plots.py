@@ -97,6 +97,21 @@ def _save(fig: Figure, stem: str | os.PathLike) -> list[Path]:
     return written
 
 
+def _points(usage, cost, **per_point):
+    """Checked 1-D arrays of sensor usage and cost, with one entry of every given
+    ``per_point`` sequence (None: not given) per point."""
+    usage = np.asarray(usage, dtype=float)
+    cost = np.asarray(cost, dtype=float)
+    if usage.ndim != 1 or usage.shape != cost.shape:
+        raise DimensionError(
+            f"usage and cost must be 1-D of the same length, got {usage.shape} and {cost.shape}"
+        )
+    for field, values in per_point.items():
+        if values is not None and len(values) != usage.size:
+            raise DimensionError(f"{field} must have {usage.size} entries, got {len(values)}")
+    return usage, cost
+
+
 def _used_runs(used: np.ndarray) -> list[tuple[int, int]]:
     """Runs of consecutive True entries of a 1-D bool array, as (start, length)."""
     edges = np.diff(np.concatenate(([0], used.astype(np.int8), [0])))
@@ -495,15 +510,7 @@ def plot_tradeoff(
     list of pathlib.Path
         The PNG and PDF written.
     """
-    usage = np.asarray(usage, dtype=float)
-    cost = np.asarray(cost, dtype=float)
-    if usage.ndim != 1 or usage.shape != cost.shape:
-        raise DimensionError(
-            f"usage and cost must be 1-D of the same length, got {usage.shape} and {cost.shape}"
-        )
-    for field, values in (("labels", labels), ("groups", groups)):
-        if values is not None and len(values) != usage.size:
-            raise DimensionError(f"{field} must have {usage.size} entries, got {len(values)}")
+    usage, cost = _points(usage, cost, labels=labels, groups=groups)
     group_of_point = list(groups) if groups is not None else ["designs"] * usage.size
     group_names = list(dict.fromkeys(group_of_point))
     color_of = dict(zip(group_names, _colors(len(group_names)), strict=True))
@@ -596,15 +603,7 @@ def plot_comparison(
     list of pathlib.Path
         The PNG and PDF written.
     """
-    usage = np.asarray(usage, dtype=float)
-    cost = np.asarray(cost, dtype=float)
-    if usage.ndim != 1 or usage.shape != cost.shape:
-        raise DimensionError(
-            f"usage and cost must be 1-D of the same length, got {usage.shape} and {cost.shape}"
-        )
-    for field, values in (("methods", methods), ("gains", gains)):
-        if len(values) != usage.size:
-            raise DimensionError(f"{field} must have {usage.size} entries, got {len(values)}")
+    usage, cost = _points(usage, cost, methods=methods, gains=gains)
     method_names = list(dict.fromkeys(methods))
     color_of = dict(zip(method_names, _colors(len(method_names)), strict=True))
     curves = list(dict.fromkeys(zip(methods, gains, strict=True)))
