@@ -13,7 +13,6 @@ where neither K = 0 nor K* is optimal in closed form).
 from __future__ import annotations
 
 import argparse
-import time
 import warnings
 
 import numpy as np
@@ -21,6 +20,7 @@ from threadpoolctl import threadpool_limits
 
 import sparselqg as sl
 from sparselqg import lasso
+from timing import median_time
 
 
 def count_solves(run):
@@ -40,15 +40,6 @@ def count_solves(run):
     finally:
         design.solve_group_lasso = original
     return calls[0]
-
-
-def median_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
 
 
 def main():
@@ -82,8 +73,8 @@ def main():
             with threadpool_limits(threads):
                 native = run("native")  # warm-up (layouts, caches)
                 clarabel = run("clarabel")  # warm-up (compiles the SOCP)
-                t_native = median_time(lambda: run("native"), args.native_runs)
-                t_clarabel = median_time(lambda: run("clarabel"), args.clarabel_runs)
+                t_native = median_time(lambda: run("native"), args.native_runs, warm_up=False)
+                t_clarabel = median_time(lambda: run("clarabel"), args.clarabel_runs, warm_up=False)
             same = all(
                 np.array_equal(a, b) for a, b in zip(native.used, clarabel.used, strict=True)
             )

@@ -21,28 +21,18 @@ import os
 # OpenBLAS's threads, which on a busy machine turn microseconds into milliseconds.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 import sparselqg as sl  # noqa: E402
 from sparselqg.lasso import kkt_residual  # noqa: E402
+from timing import median_time
 
 
 def random_spd(k, rng, cond):
     Q, _ = np.linalg.qr(rng.standard_normal((k, k)))
     w = np.exp(rng.uniform(0.0, np.log(cond), k))
     return (Q * w) @ Q.T
-
-
-def median_time(fn, repeats):
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times))
 
 
 def row(label, args, native_repeats, clarabel_repeats):
