@@ -51,19 +51,19 @@ SYMMETRIZE_TILE = 128
 
 
 def symmetrize(S: np.ndarray) -> np.ndarray:
-    """Make ``S`` exactly symmetric in place, tile by tile, and return it.
+    """Make ``S`` exactly symmetric in place by copying its upper triangle onto the
+    lower one, tile by tile, and return it.
 
-    The diagonal tiles are averaged with their transposes; each tile below them
-    takes the transpose of its mirror image above (the two differ by round-off
-    only, and copying reads half the memory that averaging does).
+    Where both triangles are computed they differ by round-off only; callers that
+    compute only the upper triangle (:func:`update_structured`) rely on this.
     """
     size = S.shape[0]
     tile = SYMMETRIZE_TILE
     for a in range(0, size, tile):
         rows = slice(a, a + tile)
         diag = S[rows, rows]
-        diag += diag.T.copy()
-        diag *= 0.5
+        lower = np.tril_indices(diag.shape[0], -1)
+        diag[lower] = diag.T[lower]
         for b in range(a + tile, size, tile):
             S[b:b + tile, rows] = S[rows, b:b + tile].T
     return S
@@ -169,11 +169,14 @@ def update_structured(Sigma_prior, K, C, V):
         else:                                                  # low rank: I - Ku Cu
             Y[rows] -= Ku @ (Cu @ Y[rows])
         factors.append((i, rows, Ku, Cu, read, Ku @ V[i][np.ix_(u, u)] @ Ku.T))
-    for i, cols, Ku, Cu, read, noise in factors:               # L_kᵀ on block column k
+    # L_kᵀ on block column k, on the rows above its diagonal block only: the
+    # result is symmetric, and symmetrize() copies the upper triangle down.
+    for i, cols, Ku, Cu, read, noise in factors:
+        upper = slice(0, (i + 1) * n)
         if read is not None:
-            Y[:, cols] -= Y[:, i * n + read] @ Ku.T
+            Y[upper, cols] -= Y[upper, i * n + read] @ Ku.T
         else:
-            Y[:, cols] -= (Y[:, cols] @ Cu.T) @ Ku.T
+            Y[upper, cols] -= (Y[upper, cols] @ Cu.T) @ Ku.T
         Y[cols, cols] += noise
     return symmetrize(Y)
 
