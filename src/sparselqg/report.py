@@ -120,6 +120,13 @@ def paper_report(scenario, results, summary) -> str:
         dominated_by = [results[k].label for k in const
                         if usage[k] <= usage["adaptive"] and total_exp[k] <= total_exp["adaptive"]
                         and (usage[k], total_exp[k]) != (usage["adaptive"], total_exp["adaptive"])]
+        lam0 = [results["adaptive"].design.lam[i][1] for i in range(3)]
+        why = (f"Why: at the start of the horizon R1's λ on R2 and R3 is {lam0[0][1]:.0f} "
+               f"(L2: its Nash gain on them is zero), below its λ on itself, "
+               f"{lam0[0][0]:.0f} (L1/‖Γ¹[1]‖); R2's λ on R1, R2, R3 is "
+               f"{', '.join(f'{x:.0f}' for x in lam0[1])}, so the followers are pushed to "
+               "measure themselves. Near the end the Nash gains vanish and every λ grows "
+               "without bound.")
         out += ["## Control-adaptive regularisation", "",
                 f"- R1 prioritises self-measurement: R1 uses R1 {a[0][0]:.3f}, R2 {a[0][1]:.3f},"
                 f" R3 {a[0][2]:.3f}. {_verdict(r1_self)}.",
@@ -137,5 +144,5 @@ def paper_report(scenario, results, summary) -> str:
                    f". {_verdict(False)}." if dominated_by else
                    f"No constant case has both less sensing and a lower cost. {_verdict(True)} "
                    "(criterion: adaptive lies on the Pareto front of the four cases)."),
-                ""]
+                "", why, ""]
     return "\n".join(out)
