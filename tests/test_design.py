@@ -15,6 +15,7 @@ import pytest
 from scipy.linalg import block_diag
 
 import sparselqg as sl
+from helpers import random_game
 from sparselqg.errors import DimensionError, ScenarioWarning, SparseLQGError
 
 
@@ -117,19 +118,8 @@ def test_formation_design_matches_literal_paper(short_formation, case):
 
 def random_problem(seed, N=3, T=8, general_C=True):
     rng = np.random.default_rng(seed)
-    dims = rng.integers(1, 3, size=N).tolist()
-    cdims = [1] * N
-    n, m = sum(dims), N
-    A = np.eye(n) + 0.2 * rng.normal(size=(n, n))
-    B = rng.normal(size=(n, m))
-    Q = []
-    for _ in range(N):
-        X = rng.normal(size=(n, n))
-        Q.append(X @ X.T / n)
-    R = [np.eye(m) for _ in range(N)]
-    Wh = rng.normal(size=(n, n))
-    game = sl.LQGame(A, B, Q, np.zeros((N, n)), R, np.zeros((N, m)), W=0.1 * Wh @ Wh.T,
-                     state_dims=dims, control_dims=cdims, horizon=T)
+    game = random_game(rng, N, T)
+    n = game.n_states
     C, V, groups = [], [], []
     for _ in range(N):
         p = int(rng.integers(2, 5))

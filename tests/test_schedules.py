@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
+from helpers import random_game
 from sparselqg import schedules
 from sparselqg.errors import DimensionError, ScenarioWarning, SparseLQGError
 
@@ -29,17 +30,8 @@ def formation():
 def random_problem(seed, N=3, T=8):
     """Agents with 3-4 sensors each, general C and correlated V (so refit ≠ paper)."""
     rng = np.random.default_rng(seed)
-    dims = rng.integers(1, 3, size=N).tolist()
-    n, m = sum(dims), N
-    A = np.eye(n) + 0.2 * rng.normal(size=(n, n))
-    B = rng.normal(size=(n, m))
-    Q = []
-    for _ in range(N):
-        X = rng.normal(size=(n, n))
-        Q.append(X @ X.T / n)
-    Wh = rng.normal(size=(n, n))
-    game = sl.LQGame(A, B, Q, np.zeros((N, n)), [np.eye(m)] * N, np.zeros((N, m)),
-                     W=0.1 * Wh @ Wh.T, state_dims=dims, control_dims=[1] * N, horizon=T)
+    game = random_game(rng, N, T)
+    n = game.n_states
     C, V, groups = [], [], []
     for _ in range(N):
         sizes = rng.integers(1, 3, size=int(rng.integers(3, 5))).tolist()

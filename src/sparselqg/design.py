@@ -22,7 +22,7 @@ from __future__ import annotations
 import contextlib
 import functools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -127,7 +127,6 @@ class EstimatorDesign:
     Sigma_stacked_post: np.ndarray | None = None
     r_th: float = float("nan")
     method: str = ""
-    info: dict = field(default_factory=dict)
 
     @property
     def n_agents(self) -> int:
