@@ -403,29 +403,3 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
         np.testing.assert_allclose(
             result.K, reference.K, rtol=0, atol=1e-8 * np.abs(reference.K).max(initial=1.0)
         )
-
-
-def test_certified_decisions_are_never_wrong():
-    """Every decision the certificate proves equals the exact minimiser's (eq. reset_rule)."""
-    from sparselqg.lasso import certified_decisions, optimal_gain, reset_rule, solve_group_lasso
-
-    rng = np.random.default_rng(11)
-    proved = 0
-    for _ in range(150):
-        n, groups = 6, (2, 2, 2)
-        X = rng.normal(size=(n, n))
-        Sigma = X @ X.T / n + 0.05 * np.eye(n)
-        V = np.diag(rng.uniform(0.05, 2.0, n))
-        M = Sigma + V
-        K_star = optimal_gain(Sigma, np.eye(n), V)
-        G2 = 2 * Sigma @ M
-        lam = rng.uniform(0.2, 1.5, 3) * np.linalg.norm(G2[:, :2])
-        exact = solve_group_lasso(M, Sigma, groups, lam)
-        _, used_exact = reset_rule(exact.K, K_star, groups, 0.5)
-        guess = exact.eta * rng.uniform(0.5, 1.5, 3)          # a perturbed warm start
-        used, certified, _ = certified_decisions(guess[None], K_star[None], M[None], Sigma[None],
-                                              lam[None], np.array([0, 2, 4]), 0.5)
-        if certified[0]:
-            proved += 1
-            np.testing.assert_array_equal(used[0], used_exact)
-    assert proved > 20          # the certificate is not vacuous

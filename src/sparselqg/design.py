@@ -30,13 +30,7 @@ from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
 from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
-from .lasso import (
-    WarmStarts,
-    certified_decisions,
-    group_lasso_gain,
-    group_norms,
-    solve_group_lasso,
-)
+from .lasso import KKT_TOL, MAX_ITER, group_lasso_gain, group_norms, kernels, solve_group_lasso
 from .nash import NashStrategy
 from .observation import Observations
 from .regularization import describe, schedule
@@ -56,9 +50,8 @@ STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
 #: Below this stacked size (nN) the whole design runs on one BLAS thread: OpenBLAS
 #: threads on tiny matrices cost far more than they give on a few cores.
 SINGLE_THREAD_SIZE = 512
-#: Up to this observation size the certificate computes σ_min(M) exactly; above,
-#: it uses the bound σ_min(V) (an eigen-solve per agent and step would dominate).
-EXACT_SPECTRUM_SIZE = 64
+#: How many solved problems per agent the lasso design remembers for warm starts.
+WARM_HISTORY = 8
 
 
 @functools.cache
@@ -81,7 +74,6 @@ class BatchGain:
     used: np.ndarray              # (k, P) bool: eq. reset_rule took the reset branch
     lam: np.ndarray               # (k, P) regularisation (NaN where none applies)
     K_star: np.ndarray            # (k, n, p) the optimal full-sensor gains
-    bound: np.ndarray             # (k,) the theorem's bound (NaN unless C^i = I)
     states: list                  # per agent, solver state carried to its next step
 
 
@@ -148,25 +140,51 @@ def prior_solve(Sigma_prior, C, V):
     Raises :class:`~sparselqg.errors.NotPositiveDefiniteError` if some M is not
     positive definite (only possible with a V that is not).
     """
-    S = Sigma_prior @ np.swapaxes(C, 1, 2)
-    M = C @ S + V
-    M = 0.5 * (M + np.swapaxes(M, 1, 2))
-    try:
-        np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
-        raise NotPositiveDefiniteError("C Σ Cᵀ + V is not positive definite") from None
-    K_star = np.swapaxes(np.linalg.solve(M, np.swapaxes(S, 1, 2)), 1, 2)
+    k, n, p = Sigma_prior.shape[0], Sigma_prior.shape[1], C.shape[1]
+    S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
+    definite = kernels().prior_batch(*(np.ascontiguousarray(x) for x in (Sigma_prior, C, V)),
+                                     S, M, K_star)
+    if not definite.all():
+        raise _not_definite()
     return S, M, K_star
 
 
-def _theorem_bounds(Sigma_prior, V_extremes, r_th, n_groups, identity):
-    """The Theorem's bound per agent of a batch (NaN where C^i ≠ I, NOTES 12)."""
-    out = np.full(Sigma_prior.shape[0], np.nan)
-    if identity.any():
-        ev = np.linalg.eigvalsh(Sigma_prior[identity])
-        out[identity] = bound_from_extremes(ev[:, 0], ev[:, -1], V_extremes[identity, 0],
-                                            V_extremes[identity, 1], r_th, n_groups)
-    return out
+def _not_definite():
+    return NotPositiveDefiniteError("C Σ Cᵀ + V is not positive definite")
+
+
+class _TheoremBound:
+    """The Theorem's bound per agent and step, from the extreme eigenvalues of the
+    prior blocks Σ^{i-}_t (collected during the loop) and of V^i_t; NaN where
+    C^i_t ≠ I (NOTES 12) or no reset threshold applies (sensor schedules)."""
+
+    def __init__(self, batches, T, N, r_th):
+        self.identity = np.zeros((T + 1, N), dtype=bool)
+        self.V_extremes = np.full((T + 1, N, 2), np.nan)
+        self.n_groups = np.zeros(N, dtype=int)
+        for batch in batches:
+            self.identity[:, batch.agents] = batch.identity
+            self.V_extremes[:, batch.agents] = batch.V_extremes
+            self.n_groups[batch.agents] = len(batch.groups)
+        self.active = bool(np.isfinite(r_th)) and self.identity.any()
+        self.r_th = r_th
+        self.Sigma_extremes = np.full((T + 1, N, 2), np.nan)
+
+    def observe(self, t, own):
+        """Record the extreme eigenvalues of step t's prior blocks (N, n, n)."""
+        if self.active and self.identity[t].any():
+            ev = np.linalg.eigvalsh(own[self.identity[t]])
+            self.Sigma_extremes[t, self.identity[t]] = ev[:, [0, -1]]
+
+    def bound(self):
+        """(N, T+1)."""
+        if not self.active:
+            return np.full(self.identity.shape[::-1], np.nan)
+        s, v = self.Sigma_extremes, self.V_extremes
+        with np.errstate(invalid="ignore"):
+            value = bound_from_extremes(s[..., 0], s[..., 1], v[..., 0], v[..., 1], self.r_th,
+                                        self.n_groups[None, :])
+        return np.where(self.identity, value, np.nan).T
 
 
 def _check_prior(prior_cov, n):
@@ -211,6 +229,8 @@ class AgentBatch:
 
     agents: np.ndarray            # indices
     groups: tuple                 # sensor group sizes
+    sizes: np.ndarray             # the same, as an int64 array
+    col_group: np.ndarray         # the group of each column
     starts: np.ndarray            # first column of each group
     C: list                       # per agent (T+1, p, n)
     V: list
@@ -246,7 +266,10 @@ def agent_batches(observations: Observations) -> list[AgentBatch]:
             c[t], np.eye(c[t].shape[0])) for c in C] for t in range(C[0].shape[0])])
         extremes = np.stack([_eig_extremes(v) for v in V], axis=1)
         starts = np.concatenate([[0], np.cumsum(groups)[:-1]]).astype(int)
-        batches.append(AgentBatch(np.array(agents), groups, starts, C, V, identity, extremes))
+        sizes = np.array(groups, dtype=np.int64)
+        batches.append(AgentBatch(np.array(agents), groups, sizes,
+                                  np.repeat(np.arange(sizes.size), sizes), starts, C, V, identity,
+                                  extremes))
     return batches
 
 
@@ -298,7 +321,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
     S_post = series(lambda i: (n, n)) if "Sigma_post" in store else None
     used = [np.zeros((T + 1, P[i]), dtype=bool) for i in range(N)]
     lam = [np.zeros((T + 1, P[i])) for i in range(N)]
-    bound = np.zeros((N, T + 1))
+    theorem = _TheoremBound(batches, T, N, r_th)
     stacked_prior = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
     stacked_post = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
     diagonal = np.arange(N)
@@ -316,6 +339,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
         trace_prior[:, t] = np.einsum("kaa->k", own)
         if blocks_prior is not None:
             blocks_prior[t] = own
+        theorem.observe(t, own)
         gains, Cs, Vs = [None] * N, [None] * N, [None] * N
         for b, batch in enumerate(batches):
             C_t, V_t = batch.at(t)
@@ -324,7 +348,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
             states[b] = g.states
             for k, i in enumerate(batch.agents):
                 gains[i], Cs[i], Vs[i] = g.K[k], C_t[k], V_t[k]
-                used[i][t], lam[i][t], bound[i, t] = g.used[k], g.lam[k], g.bound[k]
+                used[i][t], lam[i][t] = g.used[k], g.lam[k]
                 if K is not None:
                     K[i][t] = g.K[k]
                 if K_star is not None:
@@ -341,6 +365,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
     if S_prior is not None:
         for i in range(N):
             S_prior[i][:] = blocks_prior[:, i]
+    bound = theorem.bound()
     max_lam = np.array([np.max(np.nan_to_num(x, nan=-np.inf), axis=1, initial=0.0)
                         for x in lam])
     guaranteed = max_lam <= bound            # NaN bounds compare False: never guaranteed
@@ -352,68 +377,67 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
                            r_th, method)
 
 
+class _WarmStarts:
+    """Warm starts for the lasso design: per agent of a batch, its last
+    ``WARM_HISTORY`` problems (M, S and λ, each scaled to unit norm) and the group
+    norms of their minimisers, in rings that the compiled step reads and fills.
+    The solver starts from the most similar problem: observation models that
+    cycle (the formation game's resets repeat every few steps) make the previous
+    step a poor guess. A warm start changes the cost of a solve, never its result."""
+
+    def __init__(self, k: int, n: int, p: int, n_groups: int):
+        self.features = np.zeros((WARM_HISTORY, k, p * p + n * p + n_groups))
+        self.eta = np.zeros((WARM_HISTORY, k, n_groups))
+        self.filled = np.zeros(k, dtype=np.int64)
+
+
 def lasso_chooser(strategy, observations, regularization, r_th, solver):
     """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`.
 
     The design needs the decisions of eq. reset_rule, which the exact minimiser
-    (NOTES 11: it is unique) determines. Three exact routes avoid most solves:
-    when every group's optimality condition at K = 0 holds,
-    :math:`\\|2(SM)[\\rho]\\|_F \\le \\lambda_\\rho`, the minimiser is 0; when every λ is 0
-    it is K*; otherwise a few Newton steps from the previous step's group norms
-    and a duality-gap certificate usually prove every decision
-    (:func:`~sparselqg.lasso.certified_decisions`). The rest are solved exactly
-    (``solve_group_lasso``, warm-started from the same norms), or by Clarabel.
-    The state carried from step to step is a :class:`~sparselqg.lasso.WarmStarts`:
-    the group norms of each agent's recent minimisers.
+    (NOTES 11: it is unique) determines. One compiled call per batch and step
+    (:func:`sparselqg._kernels.lasso_batch`) computes K*, settles the closed
+    forms (K = 0 is optimal when every :math:`\\|2(SM)[\\rho]\\|_F \\le
+    \\lambda_\\rho`; with every λ = 0 the minimiser is K*) and solves the rest
+    exactly, warm-started from the agent's most similar recent problem. What it
+    leaves pending is solved here by the globalised native solver, or, with
+    ``solver="clarabel"``, every non-closed-form case by Clarabel.
     """
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
     n_sensors = [observations.n_sensors(i) for i in range(observations.n_agents)]
     lam_all = schedule(regularization, strategy, n_sensors, observations.horizon)
+    compiled = kernels()
+    lam_of_batch = {}
 
     def choose(t, batch, Sigma_prior, C, V, previous):
-        S, M, K_star = prior_solve(Sigma_prior, C, V)
-        lam = np.stack([lam_all[i][t] for i in batch.agents])
-        star_norms = group_norms(K_star, batch.starts)
-        zero = (group_norms(2.0 * S @ M, batch.starts) <= lam).all(axis=1)
-        unpenalised = (lam == 0).all(axis=1)
-        lasso_norms = np.where(unpenalised[:, None], star_norms, 0.0)
-        pending = ~(zero | unpenalised)
-        proved = np.zeros_like(pending)
-        history = previous if previous is not None else WarmStarts(*lam.shape)
-        if solver == "native" and pending.any():
-            features = WarmStarts.describe(M, S, lam)
-            eta = history.nearest(features)
-            guessed = np.flatnonzero(pending & (eta > 0).any(axis=1))
-            if guessed.size:
-                # σ_min(M) ≥ σ_min(V): exact where an eigen-solve is cheap
-                m_min = (None if M.shape[1] <= EXACT_SPECTRUM_SIZE
-                         else batch.V_extremes[t][guessed, 0])
-                decided, certified, refined = certified_decisions(
-                    eta[guessed], K_star[guessed], M[guessed], S[guessed], lam[guessed],
-                    batch.starts, r_th, m_min)
-                rows = guessed[certified]
-                proved[rows] = True
-                lasso_norms[rows] = refined[certified]
-            for j in np.flatnonzero(pending & ~proved):
-                result = solve_group_lasso(M[j], S[j], batch.groups, lam[j],
-                                           warm=eta[j] if (eta[j] > 0).any() else None)
-                lasso_norms[j] = result.eta
-            history.record(np.flatnonzero(pending), features, lasso_norms)
-        elif solver == "clarabel":
-            for j in np.flatnonzero(pending):
+        key = batch.agents.tobytes()
+        if key not in lam_of_batch:
+            lam_of_batch[key] = np.stack([lam_all[i] for i in batch.agents], axis=1)
+        lam = lam_of_batch[key][t]
+        (k, n_groups), n, p = lam.shape, Sigma_prior.shape[1], C.shape[1]
+        history = previous if previous is not None else _WarmStarts(k, n, p, n_groups)
+        S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
+        star_norms, lasso_norms = np.empty((k, n_groups)), np.empty((k, n_groups))
+        status = np.empty(k, dtype=np.int64)
+        compiled.lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solver == "native", KKT_TOL,
+                             MAX_ITER, history.features, history.eta, history.filled,
+                             S, M, K_star, star_norms, lasso_norms, status)
+        if status.any() and (status == compiled.NOT_PD).any():
+            raise _not_definite()
+        for j in np.flatnonzero(status == compiled.PENDING) if status.any() else ():
+            if solver == "native":
+                lasso_norms[j] = solve_group_lasso(M[j], S[j], batch.groups, lam[j]).eta
+                compiled.record(history.features, history.eta, history.filled, j, M[j], S[j],
+                                lam[j], lasso_norms[j])
+            else:
                 K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
                                      solver="clarabel")
                 lasso_norms[j] = group_norms(K[None], batch.starts)[0]
         # eq. reset_rule, taken literally as in sparselqg.lasso.reset_rule
         used = lasso_norms >= r_th * star_norms
-        if proved.any():
-            used[proved] = decided[certified]
-        columns = np.repeat(used, batch.groups, axis=1)                   # (k, p)
-        K_reset = K_star * columns[:, None, :]
-        bound = _theorem_bounds(Sigma_prior, batch.V_extremes[t], r_th, len(batch.groups),
-                                batch.identity[t])
-        return BatchGain(K_reset, used, lam, K_star, bound, history)
+        K_reset = K_star * used[:, batch.col_group][:, None, :]
+        return BatchGain(K_reset, used, lam, K_star, history)
 
     return choose
 

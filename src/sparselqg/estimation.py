@@ -33,6 +33,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import block_diag
 
+from .lasso import kernels
+
 __all__ = [
     "initial_stacked_prior",
     "closed_loop_terms",
@@ -45,6 +47,9 @@ __all__ = [
 ]
 
 
+#: Up to this stacked size (nN) the structured propagation runs compiled
+#: (:mod:`sparselqg._kernels`): below it a numpy step is all call overhead.
+COMPILED_SIZE = 128
 #: Tile size of the blocked symmetrisation (a whole-matrix ``S + S.T`` walks memory
 #: with a stride of one row per element and is several times slower).
 SYMMETRIZE_TILE = 128
@@ -103,6 +108,10 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     """
     N = len(control_slices)
     n = A.shape[0]
+    if N * n <= COMPILED_SIZE:
+        starts = np.array([cu.start for cu in control_slices] + [control_slices[-1].stop])
+        arrays = (np.ascontiguousarray(x) for x in (Sigma, A, B, Gamma, W))
+        return kernels().predict_stacked(*arrays, starts)
     F = A - B @ Gamma
     rows = Sigma.reshape(N, n, N * n)
     # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones.
@@ -142,6 +151,19 @@ def _selected_components(Cu):
     return np.argmax(nonzero, axis=1)
 
 
+def _padded(K, C, V):
+    """Every agent's K, C, V stacked, (N, n, p), (N, p, n), (N, p, p), padding with
+    zero sensors where the agents' p differ (a zero column of K reads nothing)."""
+    if len({Ki.shape for Ki in K}) == 1:
+        return np.stack(K), np.stack(C), np.stack(V)
+    N, n, p = len(K), K[0].shape[0], max(Ki.shape[1] for Ki in K)
+    Kp, Cp, Vp = np.zeros((N, n, p)), np.zeros((N, p, n)), np.zeros((N, p, p))
+    for i, (Ki, Ci, Vi) in enumerate(zip(K, C, V, strict=True)):
+        q = Ki.shape[1]
+        Kp[i, :, :q], Cp[i, :q], Vp[i, :q, :q] = Ki, Ci, Vi
+    return Kp, Cp, Vp
+
+
 def update_structured(Sigma_prior, K, C, V):
     """Eq. post_cov_update block by block, exploiting the zeroed sensors.
 
@@ -153,6 +175,8 @@ def update_structured(Sigma_prior, K, C, V):
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
+    if N * n <= COMPILED_SIZE:
+        return kernels().joseph_update(np.ascontiguousarray(Sigma_prior), *_padded(K, C, V))
     Y = Sigma_prior.copy()
     factors = []
     for i in range(N):

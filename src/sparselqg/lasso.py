@@ -56,10 +56,13 @@ Two solvers give that minimiser:
             \frac{\lambda_\rho \|K[\rho]\|^2}{\eta_\rho^3}
             - \frac{\lambda_\rho \lambda_\sigma}{2 \eta_\rho^2 \eta_\sigma^2} Z_{\rho\sigma}.
 
-    Each iteration first tries Newton on the secular equations
+    A compiled active-set Newton iteration on the secular equations
     :math:`1/\|K[\rho](\theta)\| = 2\theta_\rho/\lambda_\rho` (exactly linear for
-    one group with :math:`H = hI`, so it converges in a few steps), and falls
-    back to a projected Newton step on :math:`g` in η with Armijo backtracking,
+    one group with :math:`H = hI`, so it converges in a few steps) solves almost
+    every problem (:mod:`sparselqg._kernels`); what it does not, the globalised
+    solver here does. Each of its iterations first tries the secular Newton
+    step, and falls back to a projected Newton step on :math:`g` in η with
+    Armijo backtracking,
     which drops groups whose weight reaches zero. Zero groups whose condition
     :math:`\|2(KH - G)[\rho]\| \le \lambda_\rho` fails are re-added. Every
     accepted step lowers g. A step costs a QR factorisation of
@@ -77,12 +80,13 @@ sensor decision: each block becomes :math:`K^\star[\rho]` or zero.
 
 from __future__ import annotations
 
+import functools
 import threading
 import warnings
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dgeqrf, dgesv, dposv, dpotrf, dpotrs, dtrtri
+from scipy.linalg.lapack import dgeqrf, dgesv, dpotrf, dpotrs, dtrtri
 
 from ._checks import (
     SYMMETRY_RTOL,
@@ -104,8 +108,6 @@ __all__ = [
     "solve_group_lasso",
     "kkt_residual",
     "reset_rule",
-    "WarmStarts",
-    "certified_decisions",
     "group_norms",
 ]
 
@@ -539,7 +541,9 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
 
     Minimises :math:`\|K M - S\|_F^2 + \sum_\rho \lambda_\rho \|K[\rho]\|_F` by
     Newton's method on the per-group ridge weights (see the module docstring):
-    O(p³) per iteration, typically 2 to 5 iterations.
+    O(p³) per iteration, typically 2 to 5 iterations, compiled
+    (:func:`sparselqg._kernels.group_lasso`); the globalised solver takes over
+    where that iteration does not reach a verified minimiser.
 
     The inputs are **not validated**: this is the inner routine that
     :func:`group_lasso_gain` calls after its checks, and that a design loop may
@@ -574,11 +578,20 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
         If the residual cannot be brought below ``ACCEPT_TOL`` (relative to
         ``max(1, ‖2SM‖_F)``), e.g. for a numerically singular M.
     """
-    layout = _layout(groups)
+    sizes = np.asarray(groups, dtype=np.int64)
     lam = np.asarray(lam, dtype=float)
-    fast = _fast_solve(M, S, layout, lam, warm, tol, max_iter)
-    if fast is not None:
-        return fast
+    start = np.zeros(sizes.size)
+    if warm is not None:
+        start = np.array(getattr(warm, "eta", warm), dtype=float)
+        if start.shape != sizes.shape:
+            raise DimensionError(
+                f"warm has {start.size} weights, expected {sizes.size} (one per group)"
+            )
+    ok, K, eta, iterations, residual = kernels().group_lasso(
+        np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(S, dtype=float), sizes, lam,
+        start, tol, max_iter)
+    if ok:
+        return LassoResult(K, eta, eta > 0, iterations, residual)
     # the robust solver checks its answer's KKT residual, so overflow on the way
     # (extreme λ) cannot pass unnoticed
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -654,391 +667,22 @@ def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
     return finish(point.full_gain(prob), iteration, max(residual, 0.0))
 
 
-# --------------------------------------------------------------------------- fast path
-#
-# At the paper's sizes (p = 12) every numpy call costs a microsecond or more, more
-# than the arithmetic, so the fast path counts calls: the group layout (and the
-# column layout of every support met) is built once per ``groups`` and cached,
-# LAPACK is called through scipy's raw wrappers, and each Newton iteration is one
-# ``dposv`` (factor and solve), one ``dpotrs`` (the inverse), one P × P solve and a
-# dozen small array operations. It runs the secular Newton iteration of
-# ``_theta_step`` on a fixed support from the warm start, admits the zero groups
-# that violate their optimality condition, and returns only when the KKT residual
-# recomputed from K by its definition is below ``tol``; anything else (a group
-# leaving the support, an unpenalised group, slow convergence, round-off) hands
-# the problem to the globalised solver, so the fast path changes the cost, never
-# the answer.
-
-#: Secular Newton iterations the fast path takes before handing over.
-_FAST_MAX_ITER = 12
+# --------------------------------------------------------------------------- compiled path
 
 
-class _FastSupport:
-    """Column layout of one support: its columns, local group starts and sizes."""
+@functools.cache
+def kernels():
+    """The compiled inner loops (:mod:`sparselqg._kernels`), imported on first use
+    so that ``import sparselqg`` does not load numba."""
+    from . import _kernels
 
-    __slots__ = (
-        "groups",
-        "cols",
-        "k",
-        "n_groups",
-        "equal",
-        "starts",
-        "col_group",
-        "eye",
-        "all",
-        "out_groups",
-        "out_cols",
-        "out_starts",
-        "out_equal",
-    )
-
-    def __init__(self, layout: _Layout, mask: np.ndarray):
-        sizes = layout.sizes
-        self.groups = np.flatnonzero(mask)
-        self.all = bool(mask.all())
-        col_mask = mask[layout.col_group]
-        self.cols = np.flatnonzero(col_mask)
-        self.k = self.cols.size
-        self.n_groups = self.groups.size
-        sub = sizes[self.groups]
-        self.equal = int(sub[0]) if sub.size and (sub == sub[0]).all() else 0
-        self.starts = np.zeros(sub.size, dtype=np.intp)
-        np.cumsum(sub[:-1], out=self.starts[1:])
-        self.col_group = np.repeat(np.arange(sub.size), sub)
-        self.eye = np.eye(self.k)
-        self.out_groups = np.flatnonzero(~mask)
-        self.out_cols = np.flatnonzero(~col_mask)
-        out = sizes[self.out_groups]
-        self.out_equal = int(out[0]) if out.size and (out == out[0]).all() else 0
-        self.out_starts = np.zeros(out.size, dtype=np.intp)
-        np.cumsum(out[:-1], out=self.out_starts[1:])
-
-    def sq_norms(self, K: np.ndarray) -> np.ndarray:
-        """‖K[ρ]‖² per group of the support, K (n, k) C-contiguous."""
-        if self.equal:
-            R = K.reshape(K.shape[0], self.n_groups, self.equal)
-            return np.einsum("ijk,ijk->j", R, R)
-        return np.add.reduceat(np.einsum("ij,ij->j", K, K), self.starts)
-
-    def block_sums(self, W: np.ndarray) -> np.ndarray:
-        """Σ_{a∈ρ, b∈σ} W_ab, (k, k) -> (P_S, P_S)."""
-        if self.equal:
-            g, q = self.equal, self.n_groups
-            return W.reshape(q, g, q, g).sum(axis=(1, 3))
-        return np.add.reduceat(np.add.reduceat(W, self.starts, axis=0), self.starts, axis=1)
-
-    def out_sq_norms(self, X: np.ndarray) -> np.ndarray:
-        """‖X[ρ]‖² per group outside the support, X (n, p − k)."""
-        if self.out_equal:
-            R = X.reshape(X.shape[0], self.out_groups.size, self.out_equal)
-            return np.einsum("ijk,ijk->j", R, R)
-        return np.add.reduceat(np.einsum("ij,ij->j", X, X), self.out_starts)
-
-
-class _Layout:
-    """Everything about a ``groups`` tuple that does not depend on the data."""
-
-    __slots__ = ("sizes", "starts", "col_group", "n_groups", "p", "equal", "supports")
-
-    def __init__(self, key: tuple[int, ...]):
-        self.sizes = np.array(key, dtype=np.intp)
-        self.n_groups = len(key)
-        self.p = int(self.sizes.sum())
-        self.starts, self.col_group = _group_layout(self.sizes)
-        self.equal = key[0] if all(s == key[0] for s in key) else 0
-        self.supports: dict[bytes, _FastSupport] = {}
-
-    def support(self, mask: np.ndarray) -> _FastSupport:
-        key = mask.tobytes()
-        sup = self.supports.get(key)
-        if sup is None:
-            if len(self.supports) > 4096:  # many groups: do not grow without bound
-                self.supports.clear()
-            sup = self.supports[key] = _FastSupport(self, mask)
-        return sup
-
-    def sq_norms(self, X: np.ndarray) -> np.ndarray:
-        if self.equal:
-            R = X.reshape(X.shape[0], self.n_groups, self.equal)
-            return np.einsum("ijk,ijk->j", R, R)
-        return np.add.reduceat(np.einsum("ij,ij->j", X, X), self.starts)
-
-
-_LAYOUTS: dict[tuple[int, ...], _Layout] = {}
-
-
-def _layout(groups) -> _Layout:
-    key = tuple(int(g) for g in groups)
-    layout = _LAYOUTS.get(key)
-    if layout is None:
-        layout = _LAYOUTS[key] = _Layout(key)
-    return layout
-
-
-def _fast_solve(M, S, layout: _Layout, lam, warm, tol, max_iter):
-    """The fast path of :func:`solve_group_lasso`: a result, or None to hand over."""
-    G = S @ M
-    scale = max(1.0, 2.0 * float(np.sqrt(np.vdot(G, G))))
-    target = tol * scale
-    n_groups = layout.n_groups
-    zero_sq = layout.sq_norms(G)  # ‖G[ρ]‖²
-    lam_sq = 0.25 * lam * lam
-    if (zero_sq <= lam_sq).all():  # ‖2G[ρ]‖ ≤ λ_ρ: K = 0 is optimal
-        return LassoResult(np.zeros(S.shape), np.zeros(n_groups), np.zeros(n_groups, bool), 0, 0.0)
-    if not lam.all():  # unpenalised groups (and K* itself): the general solver
-        return None
-    if warm is not None:
-        eta = np.asarray(getattr(warm, "eta", warm), dtype=float)
-        if eta.shape != (n_groups,):
-            raise DimensionError(
-                f"warm has {eta.size} weights, expected {n_groups} (one per group)"
-            )
-        mask = eta > 0  # False for NaN
-        if not mask.any() or not np.isfinite(eta[mask]).all():
-            return None
-    else:
-        # The single-group guess with H ≈ ‖M‖²/p I, for groups that fail K = 0.
-        mask = zero_sq > lam_sq
-        h = float(np.vdot(M, M)) / layout.p
-        eta = np.sqrt(zero_sq) / h - 0.5 * lam / h
-    H = M @ M
-    theta = None
-    iterations = 0
-    for _ in range(3):  # support growths
-        sup = layout.support(mask)
-        lam_s = lam[sup.groups]
-        theta_s = 0.5 * lam_s / eta[sup.groups] if theta is None else theta
-        if sup.all:
-            Hs, Gt = H, G.T
-        else:
-            Hs, Gt = H[np.ix_(sup.cols, sup.cols)], G.T[sup.cols]
-        k = sup.k
-        for _ in range(_FAST_MAX_ITER):
-            A = Hs.copy()
-            A.flat[:: k + 1] += theta_s[sup.col_group]
-            c, Kt, info = dposv(A, Gt)
-            if info != 0:
-                return None
-            K = Kt.T  # (n, k), C-contiguous
-            sq = sup.sq_norms(K)
-            nrm = np.sqrt(sq)
-            res = float(np.abs(2.0 * theta_s * nrm - lam_s).max())
-            if res <= target:
-                break
-            if iterations >= max_iter or not (sq > 0).all():
-                return None
-            iterations += 1
-            Ainv = dpotrs(c, sup.eye)[0]
-            Z = sup.block_sums((K.T @ K) * Ainv)
-            cube = sq * nrm
-            rhs = sq - 2.0 * theta_s * cube / lam_s  # ‖K‖³ ψ
-            Z.flat[:: sup.n_groups + 1] -= 2.0 * cube / lam_s
-            if sup.n_groups == 1:
-                step = rhs / Z[0]
-            else:
-                step, info = dgesv(Z, rhs)[2:]
-                if info != 0:
-                    return None
-            new = theta_s - step
-            if not (new > 0).all():
-                return None
-            theta_s = new
-        else:
-            return None
-        # Optimality of the zero groups, and the whole KKT residual from K itself.
-        if sup.all:
-            K_full = K
-        else:
-            K_full = np.zeros(S.shape)
-            K_full[:, sup.cols] = K
-        grad = 2.0 * ((K_full @ M - S) @ M)
-        if sup.all:
-            U = grad + K * (lam_s / nrm)[sup.col_group]
-            res = float(np.sqrt(sup.sq_norms(U).max()))
-            violation = None
-        else:
-            U = grad[:, sup.cols] + K * (lam_s / nrm)[sup.col_group]
-            res = float(np.sqrt(sup.sq_norms(U).max()))
-            violation = np.sqrt(sup.out_sq_norms(grad[:, sup.out_cols])) - lam[sup.out_groups]
-            entering = violation > target
-            if entering.any():
-                # Newton from the single-group guess for the entering groups.
-                new_groups = sup.out_groups[entering]
-                eta = np.zeros(n_groups)
-                eta[sup.groups] = nrm
-                h = layout.sq_norms(M)[new_groups]  # trace of H[ρ, ρ]
-                eta[new_groups] = violation[entering] / (2.0 * h)
-                mask = eta > 0
-                theta = None
-                continue
-            res = max(res, float(violation.max(initial=0.0)))
-        if res > target:
-            return None
-        eta = np.zeros(n_groups)
-        eta[sup.groups] = nrm
-        active = np.zeros(n_groups, dtype=bool)
-        active[sup.groups] = True
-        return LassoResult(K_full, eta, active, iterations, max(res, 0.0) / scale)
-    return None
-
-
-#: How many solved problems per agent :class:`WarmStarts` remembers.
-WARM_HISTORY = 8
-
-
-class WarmStarts:
-    """Warm starts for a design loop: per agent of a batch, its last
-    ``WARM_HISTORY`` problems (M, S and λ, each scaled to unit norm) and the group
-    norms of their minimisers. :meth:`nearest` offers the norms of the most similar
-    problem: observation models that cycle (the formation game's resets repeat
-    every few steps) make the previous step a poor guess. A warm start changes the
-    cost of a decision or a solve, never its result."""
-
-    def __init__(self, k: int, n_groups: int):
-        self.features = None                                   # (L, k, D)
-        self.eta = np.zeros((WARM_HISTORY, k, n_groups))
-        self.slot = np.zeros(k, dtype=np.intp)                 # next ring slot per agent
-
-    @staticmethod
-    def describe(M, S, lam):
-        """The features of k problems, (k, D)."""
-        k = M.shape[0]
-        parts = [M.reshape(k, -1), S.reshape(k, -1), lam]
-        scaled = [x / np.maximum(np.linalg.norm(x, axis=1), 1e-300)[:, None] for x in parts]
-        return np.concatenate(scaled, axis=1)
-
-    def nearest(self, features):
-        """The stored group norms of each agent's most similar problem (zeros if none)."""
-        if self.features is None:
-            self.features = np.full((WARM_HISTORY, *features.shape), np.inf)
-        diff = self.features - features
-        best = np.argmin(np.einsum("lkd,lkd->lk", diff, diff), axis=0)
-        return self.eta[best, np.arange(features.shape[0])]
-
-    def record(self, rows, features, eta):
-        """Remember the problems of the given rows and their minimisers' group norms."""
-        slots = self.slot[rows]
-        self.features[slots, rows] = features[rows]
-        self.eta[slots, rows] = eta[rows]
-        self.slot[rows] = (slots + 1) % WARM_HISTORY
-
-
-#: Newton steps on the ridge weights before the certificate of :func:`certified_decisions`.
-CERTIFY_ITERATIONS = 4
+    return _kernels
 
 
 def group_norms(X, starts):
     """Frobenius norm of every column block of every matrix in X (k, n, p) -> (k, P);
     ``starts`` are the blocks' first columns."""
     return np.sqrt(np.add.reduceat(np.einsum("kab,kab->kb", X, X), starts, axis=1))
-
-
-def _block_sums(X, starts):
-    """(k, p, p) -> (k, P, P): sums over the group blocks."""
-    return np.add.reduceat(np.add.reduceat(X, starts, axis=1), starts, axis=2)
-
-
-def _ridge_gain(H, G, theta, sizes):
-    """:math:`K = G(H + D)^{-1}` with :math:`D` the ridge weights θ on each group's columns."""
-    Hd = H + np.einsum("kb,bc->kbc", np.repeat(theta, sizes, axis=1), np.eye(H.shape[1]))
-    Minv = np.linalg.inv(Hd)
-    return G @ Minv, Minv
-
-
-def _refine(eta, M, S, lam, starts, iterations):
-    """Newton on the secular equations
-    :math:`2\\theta_\\rho\\|K[\\rho](\\theta)\\|_F = \\lambda_\\rho` of the groups in the
-    guessed support (η > 0), batched; the others stay at zero.
-
-    Returns the gain and which penalised groups were kept out of the support."""
-    sizes = np.diff(np.append(starts, M.shape[2]))
-    H, G = M @ M, S @ M
-    frozen = (eta <= 0) | (lam <= 0)
-    big = 1e12 * np.einsum("kaa->k", H)[:, None]
-    theta = np.where(lam > 0, lam / (2.0 * np.where(eta > 0, eta, 1.0)), 0.0)
-    theta = np.where(eta <= 0, np.where(lam > 0, big, 0.0), theta)
-    for _ in range(iterations):
-        K, Minv = _ridge_gain(H, G, theta, sizes)
-        norms = group_norms(K, starts)
-        frozen = frozen | (norms <= 0)
-        phi = np.where(frozen, 0.0, 2.0 * theta * norms - lam)
-        if (np.abs(phi) <= 1e-12 * lam).all():                # converged: stop early
-            return K, frozen & (lam > 0)
-        Z = _block_sums(np.swapaxes(K, 1, 2) @ K * Minv, starts)     # ⟨K[σ], K[ρ]Minv_ρσ⟩
-        safe = np.where(norms > 0, norms, 1.0)
-        J = np.einsum("kr,rs->krs", 2.0 * norms, np.eye(len(starts))) \
-            - 2.0 * (theta / safe)[:, :, None] * Z
-        J = np.where(frozen[:, :, None] | frozen[:, None, :],
-                     np.eye(len(starts))[None], J)
-        try:
-            step = np.linalg.solve(J, -phi[:, :, None])[:, :, 0]
-        except np.linalg.LinAlgError:       # a degenerate guess: the certificate will tell
-            break
-        new = theta + step
-        ok = np.isfinite(new).all(axis=1) & ((new > 0) | frozen).all(axis=1)
-        theta = np.where(ok[:, None], new, theta)
-    K, _ = _ridge_gain(H, G, theta, sizes)
-    return K, frozen & (lam > 0)
-
-
-# Extreme weights (vanishing Nash gains make λ huge) may overflow on the way; a gain
-# that is not finite fails every comparison below, so nothing wrong is ever proved.
-@np.errstate(over="ignore", invalid="ignore", divide="ignore")
-def certified_decisions(eta, K_star, M, S, lam, starts, r_th, m_min=None,
-                        iterations=CERTIFY_ITERATIONS):
-    r"""The reset decisions of the exact minimiser, proved without solving exactly.
-
-    Batched over k problems: K_star, S (k, n, p), M (k, p, p), lam and eta (k, P),
-    ``eta`` being a guess of the group norms (e.g. a previous step's). A few Newton
-    steps on the ridge weights of the guessed support, :math:`K = G(H + D)^{-1}`
-    with :math:`2 D_\rho \|K[\rho]\|_F = \lambda_\rho`, give a gain K near the
-    minimiser :math:`\hat K`. The dual of eq. lasso_sparse_estimation is
-
-    .. math::
-
-        \max_{\|Z[\rho]\|_F \le \lambda_\rho} d(Z) = \langle Z, K^\star\rangle
-        - \tfrac14 \|Z M^{-1}\|_F^2 ,
-
-    so, for any K and feasible Z, :math:`f(K) - d(Z) \ge f(K) - f^\star \ge
-    \|(K - \hat K)M\|_F^2 \ge \sigma_{\min}(M)^2 \|K - \hat K\|_F^2` (strong
-    convexity, NOTES 11). With :math:`Z = -2(KM - S)M` scaled into the balls, every
-    :math:`\|\hat K[\rho]\|_F` lies within :math:`\delta = \sqrt{f(K) - d(Z)}/
-    \sigma_{\min}(M)` of :math:`\|K[\rho]\|_F`: where that interval lies wholly on
-    one side of :math:`r_{th}\|K^\star[\rho]\|_F`, eq. reset_rule's decision is
-    proved, whatever the guess was.
-
-    ``m_min`` (k,), optional, is a lower bound on :math:`\sigma_{\min}(M)` to use
-    instead of computing it (e.g. :math:`\sigma_{\min}(V)`, since :math:`M \succeq V`):
-    a weaker bound proves fewer decisions, never a wrong one.
-
-    Returns
-    -------
-    used : (k, P) bool ndarray
-        The decisions (meaningful where ``certified``).
-    certified : (k,) bool ndarray
-        True where every group's decision is proved.
-    eta : (k, P) ndarray
-        The refined group norms, a warm start for the next problem.
-    """
-    K, out_of_support = _refine(eta, M, S, lam, starts, iterations)
-    eta = group_norms(K, starts)
-    R = K @ M - S                                               # (K - K*) M
-    Z = -2.0 * R @ M                                            # minus the loss gradient
-    z_norm = group_norms(Z, starts)
-    shrink = np.where(z_norm > lam, lam / np.where(z_norm > 0, z_norm, 1.0), 1.0)
-    Z *= np.repeat(shrink, np.diff(np.append(starts, M.shape[2])), axis=1)[:, None, :]
-    primal = np.einsum("kab,kab->k", R, R) + np.einsum("kr,kr->k", lam, eta)
-    ZMinv = np.swapaxes(np.linalg.solve(M, np.swapaxes(Z, 1, 2)), 1, 2)
-    dual = np.einsum("kab,kab->k", Z, K_star) - 0.25 * np.einsum("kab,kab->k", ZMinv, ZMinv)
-    # an allowance far above the round-off in f and d
-    gap = np.maximum(primal - dual, 0.0) + 1e-12 * (np.abs(primal) + np.abs(dual) + 1.0)
-    if m_min is None:
-        m_min = np.linalg.eigvalsh(M)[:, 0]
-    delta = np.sqrt(gap) / m_min
-    threshold = r_th * group_norms(K_star, starts)
-    reset = eta - delta[:, None] >= threshold
-    zero_out = eta + delta[:, None] < threshold
-    return reset, (reset | zero_out).all(axis=1), np.where(out_of_support, 0.0, eta)
 
 
 # --------------------------------------------------------------------------- Clarabel

@@ -408,9 +408,7 @@ def schedule_chooser(schedule: Schedule, gains: str = "paper"):
         used = schedule.select(t, batch, S, M, K_star, gain)
         columns = np.repeat(used, batch.groups, axis=1)
         K = np.stack([gain(S[j], M[j], K_star[j], columns[j]) for j in range(len(used))])
-        k = len(batch.agents)
-        return BatchGain(K, used, np.full(used.shape, np.nan), K_star, np.full(k, np.nan),
-                         [None] * k)
+        return BatchGain(K, used, np.full(used.shape, np.nan), K_star, [None] * len(used))
 
     return choose
 
