@@ -6,8 +6,8 @@ For the adaptive regularisation of the paper (ControlAdaptiveRegularization(1000
 ``sl.design_estimator(..., solver="native")`` (median of several runs) and
 ``solver="clarabel"`` (median of one or two), with BLAS limited to one thread and
 with the default threads, checks that the sensor decisions ``design.used`` are
-identical, and prints the ratio and the number of real lasso solves (agent-steps
-where neither K = 0 nor K* is optimal in closed form).
+identical, and prints the ratio and the number of agent-steps that the compiled step
+left to the globalised native solver.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from timing import median_time
 
 
 def count_solves(run):
-    """Real solves of one design: calls of the native solver that the chooser makes."""
+    """Agent-steps of one design that the compiled step hands to the globalised solver."""
     calls = [0]
     original = lasso.solve_group_lasso
 
@@ -57,7 +57,7 @@ def main():
         ("constant 1000", sl.ConstantRegularization(1000)),
     ]
     print(
-        f"{'case':<20} {'threads':>7} {'solves':>6} {'native s':>9} {'clarabel s':>10} "
+        f"{'case':<20} {'threads':>7} {'global':>6} {'native s':>9} {'clarabel s':>10} "
         f"{'ratio':>7} {'same used':>9}"
     )
     worst = np.inf

@@ -43,6 +43,70 @@ ZERO_SLACK = 1e-14
 _OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
+#: Above this size the helpers below hand over to LAPACK; at or below it numba's
+#: LAPACK wrappers (copies, workspace queries) cost more than the arithmetic.
+SMALL = 32
+
+
+@njit(**_OPTIONS)
+def _lower_inverse(L):
+    """L⁻¹ of a lower triangular L, by forward substitution."""
+    p = L.shape[0]
+    out = np.zeros((p, p))
+    for j in range(p):
+        out[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, p):
+            acc = 0.0
+            for k in range(j, i):
+                acc += L[i, k] * out[k, j]
+            out[i, j] = -acc / L[i, i]
+    return out
+
+
+@njit(**_OPTIONS)
+def _spd_inverse(A):
+    """(ok, A⁻¹) for a symmetric positive definite A, through its Cholesky factor;
+    ok is False when A is not numerically positive definite."""
+    try:
+        L = np.linalg.cholesky(A)
+    except Exception:  # noqa: BLE001 - numba raises a generic error
+        return False, A
+    if A.shape[0] > SMALL:
+        return True, np.ascontiguousarray(np.linalg.inv(A))
+    Linv = _lower_inverse(L)
+    return True, Linv.T @ Linv
+
+
+@njit(**_OPTIONS)
+def _solve(Z, rhs):
+    """(ok, Z⁻¹ rhs) by Gaussian elimination with partial pivoting (Z small)."""
+    q = Z.shape[0]
+    A = Z.copy()
+    x = rhs.copy()
+    for c in range(q):
+        pivot = c
+        for r in range(c + 1, q):
+            if abs(A[r, c]) > abs(A[pivot, c]):
+                pivot = r
+        if not abs(A[pivot, c]) > 0.0:
+            return False, x
+        if pivot != c:
+            for b in range(q):
+                A[c, b], A[pivot, b] = A[pivot, b], A[c, b]
+            x[c], x[pivot] = x[pivot], x[c]
+        for r in range(c + 1, q):
+            f = A[r, c] / A[c, c]
+            for b in range(c, q):
+                A[r, b] -= f * A[c, b]
+            x[r] -= f * x[c]
+    for c in range(q - 1, -1, -1):
+        acc = x[c]
+        for b in range(c + 1, q):
+            acc -= A[c, b] * x[b]
+        x[c] = acc / A[c, c]
+    return True, x
+
+
 @njit(**_OPTIONS)
 def _group_sq_norms(X, col_group, n_groups):
     """‖X[ρ]‖_F² per column block ρ."""
@@ -92,9 +156,8 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
             for b in range(k):
                 A[a, b] = H[cols[a], cols[b]]
             A[a, a] += theta[groups[local_group[a]]]
-        try:
-            Ainv = np.linalg.inv(A)
-        except Exception:  # noqa: BLE001 - numba raises a generic error on singular A
+        ok, Ainv = _spd_inverse(A)
+        if not ok:
             return 2, Gs, np.zeros(q), iterations
         KS = Gs @ Ainv
         sq = _group_sq_norms(KS, local_group, q)
@@ -119,9 +182,8 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
             cube = sq[r] * np.sqrt(sq[r])
             rhs[r] = sq[r] - 2.0 * theta[g] * cube / lam[g]       # ‖K‖³ ψ_ρ
             Z[r, r] -= 2.0 * cube / lam[g]
-        try:
-            step = np.linalg.solve(Z, rhs)
-        except Exception:  # noqa: BLE001
+        ok, step = _solve(Z, rhs)
+        if not ok:
             return 2, KS, np.sqrt(sq), iterations
         leaving = False
         for r in range(q):
@@ -282,24 +344,22 @@ def prior_batch(Sigma, C, V, S_out, M_out, K_star_out):
         M = 0.5 * (M + M.T)
         S_out[j] = S
         M_out[j] = M
-        try:
-            np.linalg.cholesky(M)
-        except Exception:  # noqa: BLE001 - numba raises a generic error
-            definite[j] = False
-            continue
-        K_star_out[j] = np.linalg.solve(M, S.T).T
+        definite[j], Minv = _spd_inverse(M)
+        if definite[j]:
+            K_star_out[j] = S @ Minv
     return definite
 
 
 @njit(**_OPTIONS)
 def lasso_batch(Sigma, C, V, lam, sizes, solve, tol, max_iter, history_features,
                 history_eta, filled, S_out, M_out, K_star_out, star_norms, lasso_norms,
-                status):
+                status, given):
     """One step of the group-lasso design for a batch of agents sharing ``sizes``.
 
     Fills S, M, K*, the group norms of K* and of the lasso minimiser, and each
     row's status (SOLVED, PENDING, NOT_PD). With ``solve`` False (Clarabel does
-    the solves) only the closed forms are settled and the rest is PENDING.
+    the solves) only the closed forms are settled and the rest is PENDING. Rows
+    with ``given`` True already hold their minimiser's norms in ``lasso_norms``.
     """
     k, P = lam.shape
     col_group = _column_groups(sizes)
@@ -311,6 +371,8 @@ def lasso_batch(Sigma, C, V, lam, sizes, solve, tol, max_iter, history_features,
         M, S = M_out[j], S_out[j]
         star_norms[j] = np.sqrt(_group_sq_norms(K_star_out[j], col_group, P))
         status[j] = SOLVED
+        if given[j]:
+            continue
         if _zero_is_optimal(S @ M, col_group, lam[j]):
             lasso_norms[j] = 0.0
         elif np.all(lam[j] == 0.0):                       # no penalty: K*
@@ -330,29 +392,34 @@ def lasso_batch(Sigma, C, V, lam, sizes, solve, tol, max_iter, history_features,
 
 @njit(**_OPTIONS)
 def predict_stacked(Sigma, A, B, Gamma, W, control_starts):
-    """Eq. prior_cov_update for a small stacked covariance, by the block formulas of
-    :func:`sparselqg.estimation.predict_structured` (NOTES 1: the noise term is
-    :math:`(1_N 1_N^\\top) \\otimes W`)."""
+    """Eq. prior_cov_update for a small stacked covariance, with the paper's matrices:
+    :math:`(\\mathcal A + \\mathcal B)\\Sigma(\\mathcal A + \\mathcal B)^\\top
+    + (1_N 1_N^\\top) \\otimes W` (NOTES 1), :math:`\\mathcal A + \\mathcal B =
+    I_N \\otimes F + 1_N \\otimes [G^1 \\dots G^N]`, :math:`F = A - B\\Gamma`,
+    :math:`G^j = B E^j \\Gamma`. At these sizes two dense products cost less than the
+    many small ones of the block formulas. Exactly symmetric."""
     N = control_starts.size - 1
     n = A.shape[0]
     F = A - B @ Gamma
-    G = np.empty((n, N * n))                              # [G^1 … G^N], G^j = B E^j Γ
-    for j in range(N):
-        cu = slice(control_starts[j], control_starts[j + 1])
-        G[:, j * n:(j + 1) * n] = np.ascontiguousarray(B[:, cu]) @ np.ascontiguousarray(
-            Gamma[cu])
-    H = G @ Sigma                                         # covariance of the common term
-    out = np.empty_like(Sigma)
-    Ft = np.ascontiguousarray(F.T)
-    Gt = np.ascontiguousarray(G.T)
-    for i in range(N):
-        rows = slice(i * n, (i + 1) * n)
-        X = F @ Sigma[rows] + H                           # block row i of (𝒜 + ℬ)Σ
-        common = X @ Gt + W                               # X_i· Gᵀ + W
-        XF = X.reshape(N * n, n) @ Ft                     # row a of X_ik Fᵀ at a N + k
+    AB = np.zeros((N * n, N * n))
+    for j in range(N):                                    # the common block row [G^j]
         for a in range(n):
-            for k in range(N):
-                out[i * n + a, k * n:(k + 1) * n] = XF[a * N + k] + common[a]
+            for b in range(n):
+                acc = 0.0
+                for u in range(control_starts[j], control_starts[j + 1]):
+                    acc += B[a, u] * Gamma[u, b]
+                for i in range(N):
+                    AB[i * n + a, j * n + b] = acc
+    for i in range(N):
+        AB[i * n:(i + 1) * n, i * n:(i + 1) * n] += F
+    out = (AB @ Sigma) @ np.ascontiguousarray(AB.T)
+    for i in range(N):
+        for k in range(N):
+            out[i * n:(i + 1) * n, k * n:(k + 1) * n] += W
+    size = out.shape[0]
+    for a in range(size):
+        for b in range(a + 1, size):
+            out[b, a] = out[a, b]
     return out
 
 
@@ -383,3 +450,66 @@ def joseph_update(Sigma_prior, K, C, V):
         for b in range(a + 1, size):
             out[b, a] = out[a, b]
     return out
+
+
+@njit(**_OPTIONS)
+def lasso_design(t0, Sigma, given, A, B, Gamma, W, control_starts, C, V, lam, sizes, r_th,
+                 tol, max_iter, identity, history_features, history_eta, filled, S_buf, M_buf,
+                 K_star_buf, star_norms, lasso_norms, status, K_out, K_star_out, prior_out,
+                 post_out, stacked_prior, stacked_post, trace_prior, trace_post, norm_post,
+                 used_out, sigma_extremes):
+    """Algorithm 1's design loop, compiled, for every agent sharing one layout and a
+    small stacked covariance: the steps of :func:`sparselqg.design.run_design` with
+    the native lasso chooser, from step ``t0`` whose prior is ``Sigma``.
+
+    Runs to the end and returns T + 1, or stops at the first step t where some
+    agent's problem is PENDING or NOT_PD (``status``) and returns t, with
+    ``Sigma`` that step's prior and S_buf, M_buf its problems: the caller solves
+    them, puts the norms in ``lasso_norms``, sets ``given`` and calls again from t.
+    Outputs with a leading dimension of 0 are not stored.
+    """
+    T = C.shape[0] - 1
+    k, n = C.shape[1], A.shape[1]
+    col_group = _column_groups(sizes)
+    not_given = np.zeros(k, np.bool_)
+    own = np.empty((k, n, n))
+    K = np.empty(K_star_buf.shape)
+    for t in range(t0, T + 1):
+        if t > t0:
+            Sigma[:] = predict_stacked(Sigma, A[t - 1], B[t - 1], Gamma[t - 1], W[t - 1],
+                                       control_starts)
+        for j in range(k):
+            own[j] = Sigma[j * n:(j + 1) * n, j * n:(j + 1) * n]
+        lasso_batch(own, C[t], V[t], lam[t], sizes, True, tol, max_iter, history_features,
+                    history_eta, filled, S_buf, M_buf, K_star_buf, star_norms, lasso_norms,
+                    status, given if t == t0 else not_given)
+        if np.any(status != SOLVED):
+            return t
+        for j in range(k):
+            trace_prior[j, t] = np.trace(own[j])
+            if identity[t, j]:
+                ev = np.linalg.eigvalsh(own[j])
+                sigma_extremes[t, j, 0], sigma_extremes[t, j, 1] = ev[0], ev[-1]
+            for r in range(sizes.size):                   # eq. reset_rule, literally
+                used_out[t, j, r] = lasso_norms[j, r] >= r_th * star_norms[j, r]
+            for a in range(n):
+                for b in range(K.shape[2]):
+                    K[j, a, b] = K_star_buf[j, a, b] if used_out[t, j, col_group[b]] else 0.0
+        if prior_out.shape[0]:
+            prior_out[t] = own
+        if stacked_prior.shape[0]:
+            stacked_prior[t] = Sigma
+        if K_out.shape[0]:
+            K_out[t] = K
+        if K_star_out.shape[0]:
+            K_star_out[t] = K_star_buf
+        Sigma[:] = joseph_update(Sigma, K, C[t], V[t])
+        if stacked_post.shape[0]:
+            stacked_post[t] = Sigma
+        for j in range(k):
+            block = Sigma[j * n:(j + 1) * n, j * n:(j + 1) * n]
+            trace_post[j, t] = np.trace(block)
+            norm_post[j, t] = np.sqrt(np.sum(block * block))
+            if post_out.shape[0]:
+                post_out[t, j] = block
+    return T + 1

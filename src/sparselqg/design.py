@@ -187,6 +187,18 @@ class _TheoremBound:
         return np.where(self.identity, value, np.nan).T
 
 
+def _check_store(store):
+    unknown = set(store) - set(STORABLE)
+    if unknown:
+        raise SparseLQGError(f"store may name {STORABLE}, got {sorted(unknown)}")
+
+
+def _lambda_schedule(regularization, strategy, observations):
+    """Every agent's λ^{iρ}_t, (T+1, P_i) each."""
+    n_sensors = [observations.n_sensors(i) for i in range(observations.n_agents)]
+    return schedule(regularization, strategy, n_sensors, observations.horizon)
+
+
 def _check_prior(prior_cov, n):
     P0 = as_float_array("prior_cov", prior_cov)
     check_shape("prior_cov", P0, (n, n))
@@ -242,15 +254,23 @@ class AgentBatch:
 
 
 def _eig_extremes(mats):
-    """(smallest, largest) eigenvalue of each step's matrix, computed once per distinct one."""
-    out = np.empty((mats.shape[0], 2))
-    for t in range(mats.shape[0]):
-        if t > 0 and (mats.strides[0] == 0 or np.array_equal(mats[t], mats[t - 1])):
-            out[t] = out[t - 1]
-        else:
-            ev = np.linalg.eigvalsh(mats[t])
-            out[t] = ev[0], ev[-1]
-    return out
+    """(smallest, largest) eigenvalue of each step's matrix, (T+1, p, p) -> (T+1, 2)."""
+    if mats.strides[0] == 0:                               # one matrix for every step
+        ev = np.linalg.eigvalsh(mats[0])
+        return np.tile([ev[0], ev[-1]], (mats.shape[0], 1))
+    diagonal = np.einsum("tii->ti", mats)
+    if np.count_nonzero(mats) == np.count_nonzero(diagonal):  # diagonal matrices
+        return np.stack([diagonal.min(axis=1), diagonal.max(axis=1)], axis=1)
+    return np.linalg.eigvalsh(mats)[:, [0, -1]]
+
+
+def _is_identity(mats):
+    """Per step, whether the (T+1, p, n) matrices are the identity."""
+    if mats.shape[1] != mats.shape[2]:
+        return np.zeros(mats.shape[0], dtype=bool)
+    if mats.strides[0] == 0:
+        return np.full(mats.shape[0], np.array_equal(mats[0], np.eye(mats.shape[1])))
+    return (mats == np.eye(mats.shape[1])).all(axis=(1, 2))
 
 
 def agent_batches(observations: Observations) -> list[AgentBatch]:
@@ -262,8 +282,7 @@ def agent_batches(observations: Observations) -> list[AgentBatch]:
     for groups, agents in layout.items():
         C = [observations.C[i] for i in agents]
         V = [observations.V[i] for i in agents]
-        identity = np.array([[c[t].shape[0] == c[t].shape[1] and np.array_equal(
-            c[t], np.eye(c[t].shape[0])) for c in C] for t in range(C[0].shape[0])])
+        identity = np.stack([_is_identity(c) for c in C], axis=1)
         extremes = np.stack([_eig_extremes(v) for v in V], axis=1)
         starts = np.concatenate([[0], np.cumsum(groups)[:-1]]).astype(int)
         sizes = np.array(groups, dtype=np.int64)
@@ -292,9 +311,7 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
         raise SparseLQGError(
             f"propagation must be one of {sorted(estimation.PROPAGATIONS)}, got {propagation!r}"
         )
-    unknown = set(store) - set(STORABLE)
-    if unknown:
-        raise SparseLQGError(f"store may name {STORABLE}, got {sorted(unknown)}")
+    _check_store(store)
     predict, update = estimation.PROPAGATIONS[propagation]
     n, N = game.n_states, game.n_players
     P0 = _check_prior(prior_cov, n)
@@ -365,7 +382,13 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
     if S_prior is not None:
         for i in range(N):
             S_prior[i][:] = blocks_prior[:, i]
-    bound = theorem.bound()
+    return _finish(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post, used, lam,
+                   theorem.bound(), stacked_prior, stacked_post, r_th, method)
+
+
+def _finish(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post, used, lam, bound,
+            stacked_prior, stacked_post, r_th, method) -> EstimatorDesign:
+    """The design's outputs, read-only, with the theorem's verdict per agent and step."""
     max_lam = np.array([np.max(np.nan_to_num(x, nan=-np.inf), axis=1, initial=0.0)
                         for x in lam])
     guaranteed = max_lam <= bound            # NaN bounds compare False: never guaranteed
@@ -405,8 +428,7 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
     """
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
-    n_sensors = [observations.n_sensors(i) for i in range(observations.n_agents)]
-    lam_all = schedule(regularization, strategy, n_sensors, observations.horizon)
+    lam_all = _lambda_schedule(regularization, strategy, observations)
     compiled = kernels()
     lam_of_batch = {}
 
@@ -422,7 +444,7 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         status = np.empty(k, dtype=np.int64)
         compiled.lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solver == "native", KKT_TOL,
                              MAX_ITER, history.features, history.eta, history.filled,
-                             S, M, K_star, star_norms, lasso_norms, status)
+                             S, M, K_star, star_norms, lasso_norms, status, np.zeros(k, bool))
         if status.any() and (status == compiled.NOT_PD).any():
             raise _not_definite()
         for j in np.flatnonzero(status == compiled.PENDING) if status.any() else ():
@@ -440,6 +462,70 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         return BatchGain(K_reset, used, lam, K_star, history)
 
     return choose
+
+
+def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, store,
+                     store_stacked, method) -> EstimatorDesign:
+    """:func:`design_estimator` with the native solver through the compiled loop
+    (:func:`sparselqg._kernels.lasso_design`): the same steps as :func:`run_design`
+    with :func:`lasso_chooser`, for agents sharing one layout and a small stack.
+    The problems the compiled solver leaves pending are solved here."""
+    compiled = kernels()
+    T, n, N = game.horizon, game.n_states, game.n_players
+    p, n_groups = batch.C[0].shape[1], len(batch.groups)
+
+    def contiguous(x):
+        return np.ascontiguousarray(x, dtype=float)
+
+    A, B, Gamma, W = (contiguous(x) for x in (game.A, game.B, strategy.Gamma, game.W))
+    C = contiguous(np.stack(batch.C, axis=1))                     # (T+1, N, p, n)
+    V = contiguous(np.stack(batch.V, axis=1))
+    lam = np.stack(lam_all, axis=1)                               # (T+1, N, P)
+    starts = np.array([cu.start for cu in game.control_slices] + [game.n_controls])
+
+    def output(name, *shape):
+        return np.zeros((T + 1, *shape)) if name in store else np.zeros((0, *shape))
+
+    K, K_star = output("K", N, n, p), output("K_star", N, n, p)
+    prior, post = output("Sigma_prior", N, n, n), output("Sigma_post", N, n, n)
+    stacked_prior, stacked_post = (np.zeros((T + 1 if store_stacked else 0, n * N, n * N))
+                                   for _ in range(2))
+    trace_prior, trace_post, norm_post = (np.zeros((N, T + 1)) for _ in range(3))
+    used = np.zeros((T + 1, N, n_groups), dtype=bool)
+    theorem = _TheoremBound([batch], T, N, r_th)
+    history = _WarmStarts(N, n, p, n_groups)
+    S_buf, M_buf, K_star_buf = np.empty((N, n, p)), np.empty((N, p, p)), np.empty((N, n, p))
+    star_norms, lasso_norms = np.empty((N, n_groups)), np.empty((N, n_groups))
+    status = np.empty(N, dtype=np.int64)
+    given = np.zeros(N, dtype=bool)
+    Sigma = estimation.initial_stacked_prior(P0, N)
+    t = 0
+    with single_blas_thread():
+        while True:
+            t = compiled.lasso_design(
+                t, Sigma, given, A, B, Gamma, W, starts, C, V, lam, batch.sizes, r_th, KKT_TOL,
+                MAX_ITER, batch.identity, history.features, history.eta, history.filled,
+                S_buf, M_buf, K_star_buf, star_norms, lasso_norms, status, K, K_star, prior,
+                post, stacked_prior, stacked_post, trace_prior, trace_post, norm_post, used,
+                theorem.Sigma_extremes)
+            if t > T:
+                break
+            if (status == compiled.NOT_PD).any():
+                raise _not_definite()
+            for j in np.flatnonzero(status == compiled.PENDING):
+                lasso_norms[j] = solve_group_lasso(M_buf[j], S_buf[j], batch.groups,
+                                                   lam[t, j]).eta
+                compiled.record(history.features, history.eta, history.filled, j, M_buf[j],
+                                S_buf[j], lam[t, j], lasso_norms[j])
+            given[:] = True           # every row of step t now has its minimiser's norms
+
+    def per_agent(x):
+        return [np.ascontiguousarray(x[:, i]) for i in range(N)] if x.shape[0] else None
+
+    stacked = (stacked_prior, stacked_post) if store_stacked else (None, None)
+    return _finish(per_agent(K), per_agent(K_star), per_agent(prior), per_agent(post),
+                   trace_prior, trace_post, norm_post, per_agent(used), per_agent(lam),
+                   theorem.bound(), *stacked, r_th, method)
 
 
 def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observations,
@@ -477,7 +563,16 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
     """
     r_th = check_r_th(r_th)
     _check_consistent(game, observations, strategy)     # before the schedule reads them
+    method = f"group lasso, {describe(regularization)}, solver {solver}"
+    batches = agent_batches(observations)
+    if (solver == "native" and propagation == "structured" and len(batches) == 1
+            and game.n_states * game.n_players <= estimation.COMPILED_SIZE):
+        _check_store(store)
+        lam_all = _lambda_schedule(regularization, strategy, observations)
+        return _compiled_design(game, strategy, observations,
+                                _check_prior(prior_cov, game.n_states), batches[0], lam_all,
+                                r_th, store, store_stacked, method)
     choose = lasso_chooser(strategy, observations, regularization, r_th, solver)
     return run_design(game, strategy, observations, prior_cov, choose, r_th=r_th,
                       propagation=propagation, store=store, store_stacked=store_stacked,
-                      method=f"group lasso, {describe(regularization)}, solver {solver}")
+                      method=method)
