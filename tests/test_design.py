@@ -16,6 +16,8 @@ from scipy.linalg import block_diag
 
 import sparselqg as sl
 from helpers import random_game
+from sparselqg import design as design_module
+from sparselqg import estimation
 from sparselqg.errors import DimensionError, ScenarioWarning, SparseLQGError
 
 
@@ -133,8 +135,13 @@ def random_problem(seed, N=3, T=8, general_C=True):
     return game, sl.solve_feedback_nash(game), obs, prior
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 @pytest.mark.parametrize("seed", range(4))
-def test_structured_equals_dense(seed):
+def test_structured_equals_dense(seed, compiled, monkeypatch):
+    """Both structured implementations (the compiled step of small stacks, the numpy
+    block formulas of large ones) against the paper's matrices built literally."""
+    if not compiled:
+        monkeypatch.setattr(estimation, "COMPILED_SIZE", 0)
     game, strategy, obs, prior = random_problem(seed)
     reg = sl.ConstantRegularization(0.7)
     dense = sl.design_estimator(game, strategy, obs, prior, reg, propagation="dense",
@@ -147,6 +154,59 @@ def test_structured_equals_dense(seed):
         1e-12 * scale
     for i in range(game.n_players):
         np.testing.assert_array_equal(dense.used[i], structured.used[i])
+
+
+def shared_layout_problem(seed, N, T=12):
+    """Every agent with the same sensor layout: the compiled design loop's case."""
+    rng = np.random.default_rng(seed)
+    game = random_game(rng, N, T)
+    n = game.n_states
+    groups = [1] * n                                       # one sensor per state
+    V = []
+    for _ in range(N):
+        Vh = rng.normal(size=(n, n))
+        V.append(Vh @ Vh.T / n + 0.3 * np.eye(n))
+    obs = sl.Observations([np.eye(n)] * N, V, [groups] * N, horizon=T)
+    return game, sl.solve_feedback_nash(game), obs, np.eye(n)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_design_loop_equals_the_python_loop(seed, monkeypatch):
+    """The compiled loop (one layout, small stack) gives the design of the Python
+    loop with the paper's dense matrices, and the same when every lasso is left to
+    the globalised solver (its hand-back path)."""
+    game, strategy, obs, prior = shared_layout_problem(seed, N=1 + seed % 4)
+    rng = np.random.default_rng(seed)
+    # λ around the size of ‖2(SM)[ρ]‖ at t = 0 (Σ = I, C = I: 2‖(I + V)[:, ρ]‖)
+    scale = 2.0 * np.linalg.norm(np.eye(game.n_states) + obs.V[0][0], axis=0).mean()
+    reg = sl.ConstantRegularization(float(rng.uniform(0.2, 0.6)) * scale)
+    store = ("K", "K_star", "Sigma_prior", "Sigma_post")
+    compiled = sl.design_estimator(game, strategy, obs, prior, reg, store=store,
+                                   store_stacked=True)
+    reference = sl.design_estimator(game, strategy, obs, prior, reg, propagation="dense",
+                                    store=store, store_stacked=True)
+    monkeypatch.setattr(design_module, "MAX_ITER", 0)     # the compiled solver gives up
+    solves = []
+    original = design_module.solve_group_lasso
+    monkeypatch.setattr(design_module, "solve_group_lasso",
+                        lambda *a, **k: solves.append(1) or original(*a, **k))
+    handed_back = sl.design_estimator(game, strategy, obs, prior, reg, store=store)
+    assert solves                                         # the hand-back path ran
+    scale = np.abs(reference.Sigma_stacked_post).max()
+    assert np.abs(compiled.Sigma_stacked_post - reference.Sigma_stacked_post).max() <= \
+        1e-12 * scale
+    assert np.abs(compiled.Sigma_stacked_prior - reference.Sigma_stacked_prior).max() <= \
+        1e-12 * scale
+    decisions = np.concatenate([u[:-1].ravel() for u in reference.used])
+    assert decisions.any() and not decisions.all()       # real lassos, not closed forms
+    for i in range(game.n_players):
+        for d in (compiled, handed_back):
+            np.testing.assert_array_equal(d.used[i], reference.used[i])
+            np.testing.assert_allclose(d.K[i], reference.K[i], rtol=0,
+                                       atol=1e-10 * np.abs(reference.K_star[i]).max())
+            np.testing.assert_allclose(d.trace_post[i], reference.trace_post[i], rtol=1e-12)
+            np.testing.assert_allclose(d.bound[i], reference.bound[i], rtol=1e-10)
+            np.testing.assert_array_equal(d.guaranteed[i], reference.guaranteed[i])
 
 
 def test_lambda_zero_is_the_optimal_gain_everywhere(short_formation):
