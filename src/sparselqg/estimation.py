@@ -26,6 +26,11 @@ Two implementations of the same mathematics:
 
 Both store the stacked covariance as an ``(nN, nN)`` array whose ``(i, k)`` block
 is :math:`\\mathrm{Cov}(e^i, e^k)`.
+
+Up to ``COMPILED_SIZE`` (nN ≤ 128) the structured step runs compiled
+(:func:`sparselqg._kernels.predict_stacked`, :func:`~sparselqg._kernels.joseph_update`):
+there a numpy step is call overhead, and two dense products of the paper's
+matrices cost less than the many small ones of the block formulas.
 """
 
 from __future__ import annotations
@@ -102,9 +107,10 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     :math:`H = G\\Sigma`, :math:`X = (\\mathcal A+\\mathcal B)\\Sigma = (I\\otimes F)\\Sigma
     + 1_N\\otimes H` and :math:`\\Sigma^- = X(I\\otimes F^\\top) + (XG^\\top)\\otimes 1_N^\\top
     + (1 1^\\top)\\otimes W`, where, Σ being symmetric, :math:`XG^\\top = (I\\otimes F)H^\\top
-    + 1_N\\otimes(HG^\\top)` costs only n × n products. The products with G use its low
-    rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns). The result is symmetric to
-    round-off; the update that follows symmetrises.
+    + 1_N\\otimes(HG^\\top)` costs only n × n products; block (i, k) is
+    :math:`F\\Sigma_{ik}F^\\top + H_kF^\\top + (FH_i^\\top + HG^\\top + W)`. The
+    products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
+    The result is symmetric to round-off; the update that follows symmetrises.
     """
     N = len(control_slices)
     n = A.shape[0]
@@ -118,13 +124,11 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     H = B @ np.concatenate([Gamma[cu] @ rows[j] for j, cu in enumerate(control_slices)])
     H_blocks = H.reshape(n, N, n).transpose(1, 0, 2)                   # H_j, (N, n, n)
     HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
-    XG = np.matmul(F, H_blocks.transpose(0, 2, 1)).reshape(N * n, n)   # F H_iᵀ, block rows
-    XG += np.tile(HGt + W, (N, 1))                                     # + H Gᵀ + W (NOTES 1)
-    X = np.matmul(F, rows)                                             # (I ⊗ F) Σ
-    X += H[None]
-    out = (X.reshape(N * n * N, n) @ F.T).reshape(N * n, N, n)         # X (I ⊗ Fᵀ)
-    out += XG[:, None, :]
-    return out.reshape(N * n, N * n)
+    by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
+    by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
+    out = np.matmul(F, rows).reshape(N * n * N, n) @ F.T               # (I⊗F) Σ (I⊗Fᵀ)
+    # one pass over the big matrix for both corrections (NOTES 1: W in every block)
+    return kernels().add_block_terms(out.reshape(N * n, N * n), by_row, by_column)
 
 
 def update_dense(Sigma_prior, K, C, V):
