@@ -403,3 +403,26 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
         np.testing.assert_allclose(
             result.K, reference.K, rtol=0, atol=1e-8 * np.abs(reference.K).max(initial=1.0)
         )
+
+
+def test_compiled_linear_algebra_against_numpy():
+    """The hand-written small-matrix routines of the compiled solver, and the LAPACK
+    branch above their size, against numpy."""
+    from sparselqg import _kernels
+
+    rng = np.random.default_rng(21)
+    for p in (1, 3, 12, _kernels.SMALL + 8):
+        X = rng.normal(size=(p, p))
+        A = X @ X.T + 0.1 * np.eye(p)
+        ok, inverse = _kernels._spd_inverse(A)
+        assert ok
+        np.testing.assert_allclose(inverse @ A, np.eye(p), rtol=0, atol=1e-9)
+        L = np.linalg.cholesky(A)
+        np.testing.assert_allclose(_kernels._lower_inverse(L), np.linalg.inv(L), rtol=1e-10,
+                                   atol=1e-12)
+        Z, rhs = rng.normal(size=(p, p)), rng.normal(size=p)
+        ok, x = _kernels._solve(Z, rhs)
+        assert ok
+        np.testing.assert_allclose(x, np.linalg.solve(Z, rhs), rtol=1e-9, atol=1e-12)
+    assert not _kernels._spd_inverse(-np.eye(3))[0]
+    assert not _kernels._solve(np.zeros((2, 2)), np.ones(2))[0]

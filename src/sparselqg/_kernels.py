@@ -2,15 +2,17 @@ r"""Compiled (numba) inner loops of the native group lasso and of the design.
 
 At the paper's sizes (p = 12, three sensors) one group lasso is a few hundred
 flops per Newton iteration, so a numpy implementation is all call overhead: a
-formation design took ~0.3 s against Clarabel's ~2 s. Here one call does, for
-every agent of a batch at one step, the innovation covariance, K*, the closed
-forms (K = 0, unpenalised) and the exact native solve, warm-started from the
-agent's most similar recent problem. What these kernels cannot settle (a
-support that the active-set Newton iteration below does not find, an
-unpenalised group next to penalised ones) they report, and the caller hands it
-to the globalised solver in :mod:`sparselqg.lasso`: this module changes the
-cost of a result, never the result, since every answer it returns has passed
-the KKT test of that solver.
+formation design took ~0.3 s against Clarabel's ~2 s. Here
+:func:`lasso_batch` does, for every agent of a batch at one step, the
+innovation covariance, K*, the closed forms (K = 0, unpenalised) and the exact
+native solve, warm-started from the agent's most similar recent problem;
+:func:`lasso_design` runs the whole design loop with it for a small stacked
+covariance (:func:`predict_stacked`, :func:`joseph_update`). What these kernels
+cannot settle (a support that the active-set Newton iteration below does not
+find, an unpenalised group next to penalised ones) they report, and the caller
+hands it to the globalised solver in :mod:`sparselqg.lasso`: this module
+changes the cost of a result, never the result, since every answer it returns
+has passed the KKT test of that solver.
 
 The native solver (see the docstring of :mod:`sparselqg.lasso` for the
 mathematics) is Newton's method on the secular equations
@@ -24,7 +26,8 @@ iteration goes on. An answer is returned only when the KKT residual recomputed
 from K by its definition is below the tolerance.
 
 Compiled on first use and cached on disk (``cache=True``): the first design on
-a machine pays a few seconds of compilation, later processes load it.
+a machine pays the compilation (about 50 s on a 2-core machine), later
+processes load it in well under a second.
 """
 
 from __future__ import annotations
