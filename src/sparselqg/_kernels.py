@@ -429,12 +429,13 @@ def predict_stacked(Sigma, A, B, Gamma, W, control_starts):
 @njit(**_OPTIONS)
 def add_block_terms(out, by_row, by_column):
     """out[i-th block row, k-th block column] += by_row[i] + by_column[k], in place, in
-    one pass (the large structured prediction is bound by passes over memory)."""
-    N, n = by_row.shape[0], by_row.shape[1]
-    for i in range(N):
+    one pass (the large structured prediction is bound by passes over memory);
+    ``out`` may be a band of block rows, ``by_row`` its rows' terms."""
+    n = by_row.shape[1]
+    for i in range(by_row.shape[0]):
         for a in range(n):
             row = out[i * n + a]
-            for k in range(N):
+            for k in range(by_column.shape[0]):
                 for b in range(n):
                     row[k * n + b] += by_row[i, a, b] + by_column[k, a, b]
     return out
