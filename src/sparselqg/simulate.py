@@ -25,6 +25,7 @@ exact expected cost of the same play from the propagated first two moments.
 
 from __future__ import annotations
 
+import contextlib
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._checks import as_float_array, check_finite, check_matrix_covariance, check_shape
+from .design import SINGLE_THREAD_SIZE, single_blas_thread
 from .errors import DimensionError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy
@@ -507,6 +509,16 @@ def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, d
         out["y"] = [np.empty((n_rollouts, T + 1, C.shape[1])) for C in play.C]
     cost = np.empty((n_rollouts, N))
 
+    # the per-step products are (rollouts × n) by (n × n): for small games BLAS
+    # threads cost more than they give (as in the design, decision 10)
+    small = n * N <= SINGLE_THREAD_SIZE
+    with single_blas_thread() if small else contextlib.nullcontext():
+        _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out)
+    return Rollouts(cost=cost, **out)
+
+
+def _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out):
+    """Every chunk of rollouts, each from its own streams, into ``cost`` and ``out``."""
     for start in range(0, n_rollouts, chunk_size):
         stop = min(start + chunk_size, n_rollouts)
         blocks = range(start // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
@@ -522,7 +534,6 @@ def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, d
                 out["x_hat"][start:stop] = series.transpose(2, 0, 1, 3)
             else:
                 out[key][start:stop] = series.transpose(1, 0, 2)
-    return Rollouts(cost=cost, **out)
 
 
 # ------------------------------------------------------------------------- exact moments
