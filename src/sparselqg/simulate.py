@@ -266,8 +266,8 @@ class _StepMaps:
     estimate: np.ndarray         # (T+1, N, n+1, n+1)  [x̂_{t-1}, 1] -> part of [x̂_t, 1]
     measure_gain: np.ndarray     # (T+1, N, n, n+1)  [(K^i C^i)^T, 0]
     noise_gain: list             # N x (T+1, p_i, n+1)  [(K^i L_V^i)^T, 0], v^i = L_V^i xi
-    measure: list                # N x (T+1, n, p_i)  C^{iT}
-    measure_noise: list          # N x (T+1, p_i, p_i)  L_V^{iT}
+    measure: np.ndarray          # (T+1, n, p)  [C^{1T} ... C^{NT}]
+    measure_noise: np.ndarray    # (T+1, p, p)  blockdiag(L_V^{iT}): y = x C^T + xi L_V^T
     control: np.ndarray          # (T, n+1, m)  [-Gamma^T; -alpha^T]
     dynamics: np.ndarray         # (T, n+m, n)  [A^T; B^T]
     process_noise: np.ndarray    # (T, r_w, n)  L_W^T, w = L_W xi
@@ -321,13 +321,17 @@ def _step_maps(play: _Play) -> _StepMaps:
     stage[:, :n, :, :n] = np.moveaxis(play.Q[:, :T], 0, 2)
     stage[:, n:, :, n:] = np.moveaxis(play.R, 0, 2)
     p_edges = np.cumsum([0] + [C.shape[1] for C in play.C])
+    measure_noise = np.zeros((T + 1, p_edges[-1], p_edges[-1]))
+    for i, L in enumerate(V_root):
+        vs = slice(p_edges[i], p_edges[i + 1])
+        measure_noise[:, vs, vs] = np.swapaxes(L, -1, -2)
     W_root = _psd_root(play.W)
     return _StepMaps(
         estimate=estimate,
         measure_gain=measure_gain,
         noise_gain=noise_gain,
-        measure=[np.swapaxes(C, -1, -2).copy() for C in play.C],
-        measure_noise=[np.swapaxes(L, -1, -2).copy() for L in V_root],
+        measure=np.concatenate([np.swapaxes(C, -1, -2) for C in play.C], axis=2),
+        measure_noise=measure_noise,
         control=control,
         dynamics=np.concatenate([np.swapaxes(play.A, -1, -2), np.swapaxes(play.B, -1, -2)],
                                 axis=1),
@@ -365,10 +369,11 @@ def _quadratic_cost(z: np.ndarray, weight: np.ndarray, linear: np.ndarray) -> np
 
 
 def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: list[int],
-                    keep: tuple[str, ...]) -> tuple[np.ndarray, dict]:
-    """Play ``sum(block_rows)`` rollouts; return their (rows, N) costs and the kept
-    trajectories, time first (``x (T+1, rows, n)``, ``x_hat (T+1, N, rows, n)``,
-    ``u (T, rows, m)``, ``y (T+1, rows, p)``), so that every step writes a contiguous slab.
+                    store: dict) -> np.ndarray:
+    """Play ``sum(block_rows)`` rollouts; return their (rows, N) costs and write the
+    kept trajectories into ``store``, views of the results indexed time first
+    (``x (T+1, rows, n)``, ``x_hat (T+1, N, rows, n)``, ``u (T, rows, m)``, ``y``: per
+    agent ``(T+1, rows, p_i)``), so that nothing is copied twice.
 
     Agents are batched on the leading axis of ``(N, rows, n+1)`` estimate arrays
     (the last column is the constant 1 of :class:`_StepMaps`), so each per-agent
@@ -382,9 +387,6 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
     noise = np.empty((rows, maps.n_v + maps.n_w))
     xi_v, xi_w = noise[:, :maps.n_v], noise[:, maps.n_v:]
     measured = np.empty((N, rows, n + 1))
-    shapes = {"x": (T + 1, rows, n), "x_hat": (T + 1, N, rows, n), "u": (T, rows, m),
-              "y": (T + 1, rows, maps.n_v)}
-    store = {key: np.empty(shapes[key]) for key in keep}
 
     x0_noise = _draw(streams, block_rows, np.empty((rows, maps.prior_root.shape[0])))
     np.matmul(x0_noise, maps.prior_root, out=x)
@@ -407,10 +409,10 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
         for i, vs in enumerate(maps.v_slices):
             x_post[i] += xi_v[:, vs] @ maps.noise_gain[i][t]
         if "y" in store:
+            y = x @ maps.measure[t]
+            y += xi_v @ maps.measure_noise[t]
             for i, vs in enumerate(maps.v_slices):
-                y = store["y"][t][:, vs]
-                np.matmul(x, maps.measure[i][t], out=y)
-                y += xi_v[:, vs] @ maps.measure_noise[i][t]
+                store["y"][i][t] = y[:, vs]
         if "x" in store:
             store["x"][t] = x
         if "x_hat" in store:
@@ -429,7 +431,7 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
         x[...] = x_next
         x_previous, x_post = x_post, x_previous
     cost += _quadratic_cost(x, maps.terminal_weight, maps.terminal_linear)
-    return cost, store
+    return cost
 
 
 def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, design,
@@ -525,15 +527,12 @@ def _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out):
         streams = [np.random.Generator(np.random.PCG64(
             np.random.SeedSequence(root, spawn_key=(b,)))) for b in blocks]
         block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
-        cost[start:stop], store = _simulate_chunk(play, maps, streams, block_rows, keep)
-        for key, series in store.items():
-            if key == "y":
-                for i, vs in enumerate(maps.v_slices):
-                    out["y"][i][start:stop] = series[:, :, vs].transpose(1, 0, 2)
-            elif key == "x_hat":
-                out["x_hat"][start:stop] = series.transpose(2, 0, 1, 3)
-            else:
-                out[key][start:stop] = series.transpose(1, 0, 2)
+        store = {key: out[key][start:stop].swapaxes(0, 1) for key in keep if key != "y"}
+        if "x_hat" in store:                                   # (T+1, N, rows, n)
+            store["x_hat"] = out["x_hat"][start:stop].transpose(1, 2, 0, 3)
+        if "y" in keep:
+            store["y"] = [y[start:stop].swapaxes(0, 1) for y in out["y"]]
+        cost[start:stop] = _simulate_chunk(play, maps, streams, block_rows, store)
 
 
 # ------------------------------------------------------------------------- exact moments
