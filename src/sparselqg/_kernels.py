@@ -394,6 +394,16 @@ def lasso_batch(Sigma, C, V, lam, sizes, solve, tol, max_iter, history_features,
 
 
 @njit(**_OPTIONS)
+def _mirror_upper(out):
+    """Copy the upper triangle onto the lower one: exactly symmetric, in place."""
+    size = out.shape[0]
+    for a in range(size):
+        for b in range(a + 1, size):
+            out[b, a] = out[a, b]
+    return out
+
+
+@njit(**_OPTIONS)
 def predict_stacked(Sigma, A, B, Gamma, W, control_starts):
     """Eq. prior_cov_update for a small stacked covariance, with the paper's matrices:
     :math:`(\\mathcal A + \\mathcal B)\\Sigma(\\mathcal A + \\mathcal B)^\\top
@@ -419,11 +429,7 @@ def predict_stacked(Sigma, A, B, Gamma, W, control_starts):
     for i in range(N):
         for k in range(N):
             out[i * n:(i + 1) * n, k * n:(k + 1) * n] += W
-    size = out.shape[0]
-    for a in range(size):
-        for b in range(a + 1, size):
-            out[b, a] = out[a, b]
-    return out
+    return _mirror_upper(out)
 
 
 @njit(**_OPTIONS)
@@ -463,11 +469,7 @@ def joseph_update(Sigma_prior, K, C, V):
         rows = slice(i * n, (i + 1) * n)
         out[rows] = L[i] @ Yt[rows]
         out[rows, rows] += Q[i]
-    size = out.shape[0]
-    for a in range(size):
-        for b in range(a + 1, size):
-            out[b, a] = out[a, b]
-    return out
+    return _mirror_upper(out)
 
 
 @njit(**_OPTIONS)
