@@ -8,7 +8,7 @@ import os
 
 from .errors import SparseLQGError
 
-__all__ = ["dask_client", "drain"]
+__all__ = ["dask_client", "drain", "compile_kernels"]
 
 
 @contextlib.contextmanager
@@ -20,6 +20,9 @@ def dask_client(scheduler: str | None = None, workers: int | None = None):
 
     with contextlib.ExitStack() as stack:
         if scheduler is None:
+            # compiled here once, the kernels are loaded from the on-disk cache by
+            # every worker instead of being compiled by each of them at once
+            compile_kernels()
             cluster = stack.enter_context(LocalCluster(
                 n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                 processes=True, dashboard_address=":0"))
@@ -31,6 +34,21 @@ def dask_client(scheduler: str | None = None, workers: int | None = None):
                 raise SparseLQGError(f"--scheduler {scheduler}: cannot reach a Dask "
                                      f"scheduler there ({exc})") from None
         yield client
+
+
+def compile_kernels() -> None:
+    """Compile (or load from the cache) the numba kernels of the designs: a tiny
+    group-lasso design through the compiled loop and through the Python loop."""
+    from .design import design_estimator
+    from .nash import solve_feedback_nash
+    from .regularization import ConstantRegularization
+    from .scenarios import formation_game
+
+    sc = formation_game(variant="consistent", horizon=2)
+    strategy = solve_feedback_nash(sc.game)
+    for propagation in ("structured", "dense"):
+        design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                         ConstantRegularization(50.0), propagation=propagation)
 
 
 def drain(client, futures, store) -> None:
