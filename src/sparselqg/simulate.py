@@ -25,6 +25,7 @@ exact expected cost of the same play from the propagated first two moments.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import numbers
 from collections.abc import Sequence
@@ -349,6 +350,23 @@ def _step_maps(play: _Play) -> _StepMaps:
     )
 
 
+def _noise_steps(streams: list, block_rows: list[int], shape: tuple[int, int], steps: int):
+    """Each step's standard normals, drawn one step ahead by a background thread.
+
+    The draws release the GIL, so they overlap the previous step's products; one
+    thread draws them all, in order, so the numbers are those of drawing inline.
+    Two buffers alternate: step t+1 is drawn while step t's buffer is in use.
+    """
+    buffers = (np.empty(shape), np.empty(shape))
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(_draw, streams, block_rows, buffers[0])
+        for t in range(steps):
+            current = pending.result()
+            if t + 1 < steps:
+                pending = pool.submit(_draw, streams, block_rows, buffers[(t + 1) % 2])
+            yield current
+
+
 def _draw(streams: list, block_rows: list[int], out: np.ndarray) -> np.ndarray:
     """Fill ``out`` (rows, k) with standard normals, each stream its own row block.
 
@@ -384,8 +402,6 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
     state_control = np.empty((rows, n + m))     # [x_t, u_t]: one product moves the state
     x, u = state_control[:, :n], state_control[:, n:]
     x_next = np.empty((rows, n))
-    noise = np.empty((rows, maps.n_v + maps.n_w))
-    xi_v, xi_w = noise[:, :maps.n_v], noise[:, maps.n_v:]
     measured = np.empty((N, rows, n + 1))
 
     x0_noise = _draw(streams, block_rows, np.empty((rows, maps.prior_root.shape[0])))
@@ -399,10 +415,11 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
     x_post = np.empty((N, rows, n + 1))
     cost = np.broadcast_to(maps.constant, (rows, N)).copy()
 
-    for t in range(T + 1):
-        # One draw per step for every agent's v and the common w; at t = T the w
-        # columns go unused, which keeps every step's draw the same size.
-        _draw(streams, block_rows, noise)
+    # One draw per step for every agent's v and the common w; at t = T the w
+    # columns go unused, which keeps every step's draw the same size.
+    draws = _noise_steps(streams, block_rows, (rows, maps.n_v + maps.n_w), T + 1)
+    for t, noise in enumerate(draws):
+        xi_v, xi_w = noise[:, :maps.n_v], noise[:, maps.n_v:]
         # eqs. prior_x_update and post_x_update (see _step_maps), y = C x + v.
         np.matmul(x_previous, maps.estimate[t], out=x_post)
         x_post += np.matmul(x, maps.measure_gain[t], out=measured)
