@@ -550,7 +550,11 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
         The group-lasso solver (the paper uses Clarabel; both give one minimiser,
         NOTES 11).
     propagation : {"structured", "dense"}
-        How the stacked covariance is propagated (same mathematics).
+        How the stacked covariance is propagated (same mathematics). With
+        ``"structured"`` and the native solver, a game whose agents share one
+        sensor layout and whose stack nN is at most 128 runs the whole loop
+        compiled (:mod:`sparselqg._kernels`); ``"dense"`` is the literal
+        reference of the paper's matrices.
     store : sequence of str
         Which per-step arrays to keep (``"K"``, ``"K_star"``, ``"Sigma_prior"``,
         ``"Sigma_post"``); traces, norms, decisions and bounds are always kept.
