@@ -26,7 +26,7 @@ from timing import median_time
 def count_solves(run):
     """Agent-steps of one design that the compiled step hands to the globalised solver."""
     calls = [0]
-    original = lasso.solve_group_lasso
+    original = lasso.solve_globalised
 
     def counting(*args, **kwargs):
         calls[0] += 1
@@ -34,11 +34,11 @@ def count_solves(run):
 
     import sparselqg.design as design
 
-    design.solve_group_lasso = counting
+    design.solve_globalised = counting
     try:
         run("native")
     finally:
-        design.solve_group_lasso = original
+        design.solve_globalised = original
     return calls[0]
 
 

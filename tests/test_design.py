@@ -187,8 +187,8 @@ def test_compiled_design_loop_equals_the_python_loop(seed, monkeypatch):
                                     store=store, store_stacked=True)
     monkeypatch.setattr(design_module, "MAX_ITER", 0)     # the compiled solver gives up
     solves = []
-    original = design_module.solve_group_lasso
-    monkeypatch.setattr(design_module, "solve_group_lasso",
+    original = design_module.solve_globalised
+    monkeypatch.setattr(design_module, "solve_globalised",
                         lambda *a, **k: solves.append(1) or original(*a, **k))
     handed_back = sl.design_estimator(game, strategy, obs, prior, reg, store=store)
     assert solves                                         # the hand-back path ran

@@ -30,7 +30,7 @@ from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
 from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
-from .lasso import KKT_TOL, MAX_ITER, group_lasso_gain, group_norms, kernels, solve_group_lasso
+from .lasso import KKT_TOL, MAX_ITER, group_lasso_gain, group_norms, kernels, solve_globalised
 from .nash import NashStrategy
 from .observation import Observations
 from .regularization import describe, schedule
@@ -413,6 +413,13 @@ class _WarmStarts:
         self.eta = np.zeros((WARM_HISTORY, k, n_groups))
         self.filled = np.zeros(k, dtype=np.int64)
 
+    def solve_pending(self, j, M, S, groups, lam):
+        """Agent j's problem that the compiled step handed back, solved by the
+        globalised solver and remembered; its minimiser's group norms."""
+        eta = solve_globalised(M, S, groups, lam).eta
+        kernels().record(self.features, self.eta, self.filled, j, M, S, lam, eta)
+        return eta
+
 
 def lasso_chooser(strategy, observations, regularization, r_th, solver):
     """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`.
@@ -445,13 +452,11 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         compiled.lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solver == "native", KKT_TOL,
                              MAX_ITER, history.features, history.eta, history.filled,
                              S, M, K_star, star_norms, lasso_norms, status, np.zeros(k, bool))
-        if status.any() and (status == compiled.NOT_PD).any():
+        if (status == compiled.NOT_PD).any():
             raise _not_definite()
-        for j in np.flatnonzero(status == compiled.PENDING) if status.any() else ():
+        for j in np.flatnonzero(status == compiled.PENDING):
             if solver == "native":
-                lasso_norms[j] = solve_group_lasso(M[j], S[j], batch.groups, lam[j]).eta
-                compiled.record(history.features, history.eta, history.filled, j, M[j], S[j],
-                                lam[j], lasso_norms[j])
+                lasso_norms[j] = history.solve_pending(j, M[j], S[j], batch.groups, lam[j])
             else:
                 K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
                                      solver="clarabel")
@@ -481,7 +486,7 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
     C = contiguous(np.stack(batch.C, axis=1))                     # (T+1, N, p, n)
     V = contiguous(np.stack(batch.V, axis=1))
     lam = np.stack(lam_all, axis=1)                               # (T+1, N, P)
-    starts = np.array([cu.start for cu in game.control_slices] + [game.n_controls])
+    starts = estimation.control_starts(game.control_slices)
 
     def output(name, *shape):
         return np.zeros((T + 1, *shape)) if name in store else np.zeros((0, *shape))
@@ -513,10 +518,8 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
             if (status == compiled.NOT_PD).any():
                 raise _not_definite()
             for j in np.flatnonzero(status == compiled.PENDING):
-                lasso_norms[j] = solve_group_lasso(M_buf[j], S_buf[j], batch.groups,
-                                                   lam[t, j]).eta
-                compiled.record(history.features, history.eta, history.filled, j, M_buf[j],
-                                S_buf[j], lam[t, j], lasso_norms[j])
+                lasso_norms[j] = history.solve_pending(j, M_buf[j], S_buf[j], batch.groups,
+                                                       lam[t, j])
             given[:] = True           # every row of step t now has its minimiser's norms
 
     def per_agent(x):

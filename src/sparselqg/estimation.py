@@ -43,6 +43,7 @@ from .lasso import kernels
 __all__ = [
     "initial_stacked_prior",
     "closed_loop_terms",
+    "control_starts",
     "predict_dense",
     "predict_structured",
     "update_dense",
@@ -85,6 +86,12 @@ def initial_stacked_prior(prior_cov: np.ndarray, n_agents: int) -> np.ndarray:
     return np.kron(np.ones((n_agents, n_agents)), prior_cov)
 
 
+def control_starts(control_slices):
+    """The players' first control columns and the total, (N+1,): the compiled
+    steps' form of ``control_slices``."""
+    return np.array([cu.start for cu in control_slices] + [control_slices[-1].stop])
+
+
 def closed_loop_terms(A, B, Gamma, control_slices):
     """``F = A - BΓ`` and the stacked ``[G^1 … G^N]`` with ``G^j = B E^j Γ`` (n, nN)."""
     F = A - B @ Gamma
@@ -115,9 +122,8 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     N = len(control_slices)
     n = A.shape[0]
     if N * n <= COMPILED_SIZE:
-        starts = np.array([cu.start for cu in control_slices] + [control_slices[-1].stop])
         arrays = (np.ascontiguousarray(x) for x in (Sigma, A, B, Gamma, W))
-        return kernels().predict_stacked(*arrays, starts)
+        return kernels().predict_stacked(*arrays, control_starts(control_slices))
     F = A - B @ Gamma
     rows = Sigma.reshape(N, n, N * n)
     # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones.

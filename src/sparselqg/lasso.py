@@ -106,6 +106,7 @@ __all__ = [
     "optimal_gain",
     "group_lasso_gain",
     "solve_group_lasso",
+    "solve_globalised",
     "kkt_residual",
     "reset_rule",
     "group_norms",
@@ -592,6 +593,14 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
         start, tol, max_iter)
     if ok:
         return LassoResult(K, eta, eta > 0, iterations, residual)
+    return solve_globalised(M, S, groups, lam, warm, tol=tol, max_iter=max_iter)
+
+
+def solve_globalised(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_ITER):
+    """The globalised native solver alone (projected Newton in η with line searches
+    and support changes): what :func:`solve_group_lasso` falls back on, for the
+    problems the compiled iteration hands back. Same arguments and result."""
+    lam = np.asarray(lam, dtype=float)
     # the robust solver checks its answer's KKT residual, so overflow on the way
     # (extreme λ) cannot pass unnoticed
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
