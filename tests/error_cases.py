@@ -657,3 +657,24 @@ CLI_CASES = [
             lambda tmp: (holding_results("old")(tmp), write(
                 "sw.toml", 'scenario = "formation"\n[overrides]\nhorizon = 2\n')(tmp))),
 ]
+
+# Each probe topic keeps its cases in its own module (tests/error_cases_<topic>.py),
+# listed here in catalogue order; each module defines CASES and CLI_CASES.
+PROBE_TOPICS = ("folders", "sweeps", "numerics", "outputs", "inputs")
+
+
+def _probe_cases():
+    import importlib
+
+    for topic in PROBE_TOPICS:
+        try:
+            module = importlib.import_module(f"error_cases_{topic}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"error_cases_{topic}":
+                raise
+            continue
+        CASES.extend(module.CASES)
+        CLI_CASES.extend(module.CLI_CASES)
+
+
+_probe_cases()
