@@ -33,6 +33,7 @@ from sparselqg.errors import (
     SolverError,
     SparseLQGError,
 )
+from sparselqg.io import write_marker
 from sparselqg.scenarios.files import load_run_spec, parse_run_spec
 from sparselqg.sweep import load_sweep
 
@@ -200,9 +201,11 @@ def sweep(text: str):
 
 
 def holding_results(folder: str):
+    """A results folder as sparselqg writes it: its marker and a summary."""
     def setup(tmp):
         (tmp / folder).mkdir()
         (tmp / folder / "summary.json").write_text("{}\n")
+        write_marker(tmp / folder, "run")
     return setup
 
 

@@ -30,6 +30,7 @@ def old_results(folder: Path) -> Path:
     folder.mkdir()
     (folder / "summary.json").write_text(OLD)
     (folder / "report.md").write_text("old report\n")
+    sio.write_marker(folder, "reproduce")
     return folder
 
 
@@ -110,7 +111,7 @@ def test_force_replaces_the_whole_folder(no_figures, tmp_path):
     out = old_results(tmp_path / "results")
     (out / "stale.txt").write_text("from an older run\n")
     summary = reproduce(out, force=True, seed=1, **SMALL)
-    assert sorted(p.name for p in out.iterdir()) == ["report.md", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "report.md", "summary.json"]
     assert json.loads((out / "summary.json").read_text()) == summary
     assert leftovers(tmp_path, {"results"}) == []
 
@@ -128,7 +129,8 @@ def test_a_failed_swap_puts_the_old_results_back(monkeypatch, tmp_path):
         return real_replace(src, dst)
 
     monkeypatch.setattr(sio.os, "replace", replace)
-    with pytest.raises(OSError), sio.results_folder(out, force=True) as staging:
+    with pytest.raises(OSError), sio.results_folder(out, force=True,
+                                                         command="run") as staging:
         (staging / "summary.json").write_text("{}\n")
     assert snapshot(out) == before
     assert leftovers(tmp_path, {"results"}) == []
@@ -195,6 +197,6 @@ def test_reproduce_is_byte_identical_in_another_process(no_figures, tmp_path):
 
 def test_a_failed_run_removes_the_parent_folders_it_made(tmp_path):
     with pytest.raises(ScenarioError), sio.results_folder(tmp_path / "a" / "b" / "out",
-                                                          force=False):
+                                                          force=False, command="run"):
         raise ScenarioError("a bad scenario, found after the folder was prepared")
     assert leftovers(tmp_path, set()) == []

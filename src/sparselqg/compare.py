@@ -485,7 +485,11 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
         _check_count("--horizon", horizon, 1)
     name = "formation" if scenario is None else Path(scenario).stem
     out = Path(out) if out is not None else Path("sparselqg-results") / f"compare-{name}"
-    with results_folder(out, force) as staging:
+    from .scenarios.files import BUILTINS, scenario_inputs
+
+    is_file = scenario not in (None, *BUILTINS) and Path(scenario).is_file()
+    inputs = scenario_inputs(scenario) if is_file else ()
+    with results_folder(out, force, command="compare", inputs=inputs) as staging:
         sc, r_th, solver = _load(scenario, horizon)
         rows = run_comparison(sc, r_th=r_th, solver=solver, n_rollouts=n_rollouts, seed=seed,
                               scheduler=scheduler, workers=workers,

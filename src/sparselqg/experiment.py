@@ -134,7 +134,7 @@ def reproduce(out="sparselqg-results", n_rollouts: int = 1000, seed: int = 0,
 
     from .report import paper_report
 
-    with results_folder(out, force) as staging:
+    with results_folder(out, force, command="reproduce") as staging:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ScenarioWarning)   # reported in report.md
             scenario = formation_game("paper", horizon=horizon)

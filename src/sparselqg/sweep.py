@@ -39,8 +39,19 @@ import numpy as np
 from .argtypes import integer_at_least
 from .cluster import dask_client, drain
 from .errors import ScenarioError, SparseLQGError
-from .io import atomic_write_bytes, atomic_write_text, holds_results, json_dumps, write_json
-from .scenarios.files import BUILTINS, parse_run_spec, read_toml
+from .io import (
+    atomic_write_bytes,
+    atomic_write_text,
+    check_replaceable,
+    exclusive_destination,
+    holds_results,
+    is_results_folder,
+    json_dumps,
+    staging_folder,
+    write_json,
+    write_marker,
+)
+from .scenarios.files import BUILTINS, parse_run_spec, read_toml, scenario_inputs
 
 __all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep",
            "add_sweep_parser", "sweep_command"]
@@ -336,33 +347,47 @@ def run_sweep_task(task: SweepTask) -> dict:
 # ----------------------------------------------------------------------------- the folder
 
 
-def _replaced_folder(out: Path) -> Path:
+def _replaced_folder(real: Path) -> Path:
     """Where ``--force`` keeps the previous results until the new sweep completes."""
-    return out.parent / f".{out.name}.replaced"
+    return real.parent / f".{real.name}.replaced"
 
 
-def _prepare_folder(out: Path, sweep: Sweep, resume: bool, force: bool) -> None:
-    """Refuse, resume or set aside what ``out`` holds; record the sweep in it."""
-    if out.exists() and not out.is_dir():
-        raise ScenarioError(f"--out {out} exists and is not a folder")
-    if holds_results(out):
+def _inputs(sweep: Sweep) -> list[Path]:
+    """The files the sweep reads: the sweep file, its scenario file and the scenario's
+    ``.npz`` files (a folder holding one is never replaced)."""
+    scenario = sweep.tasks[0].scenario_source
+    return [sweep.source, *(() if scenario in BUILTINS else scenario_inputs(scenario))]
+
+
+def _prepare_folder(real: Path, out: Path, sweep: Sweep, resume: bool, force: bool) -> None:
+    """Refuse, resume or set aside what ``out`` (whose folder is ``real``) holds.
+
+    A new sweep's folder appears whole, with its marker, ``sweep.toml`` and
+    ``sweep.json`` already in it, so an interrupted sweep can always be resumed.
+    """
+    if holds_results(real):
         if resume:
             _check_same_sweep(out, sweep)
-        elif force:
-            replaced = _replaced_folder(out)
-            if replaced.exists():
-                # out holds the unfinished sweep of an earlier --force; the results
-                # it was replacing are still set aside and stay so.
-                shutil.rmtree(out)
-            else:
-                os.replace(out, replaced)
-        else:
+            if not is_results_folder(real):        # a sweep folder of an earlier version
+                write_marker(real, "sweep")
+            return
+        check_replaceable(real, out, _inputs(sweep))
+        if not force:
             raise ScenarioError(f"--out {out} already holds results: pass --resume to continue "
                                 "that sweep or --force to replace it")
-    (out / TASKS_FOLDER).mkdir(parents=True, exist_ok=True)
-    if not (out / RESOLVED_SWEEP).exists():
-        atomic_write_bytes(out / SWEEP_COPY, sweep.source.read_bytes())
-        write_json(out / RESOLVED_SWEEP, sweep.resolved)
+        replaced = _replaced_folder(real)
+        if replaced.exists():
+            # out holds the unfinished sweep of an earlier --force; the results
+            # it was replacing are still set aside and stay so.
+            shutil.rmtree(real)
+        else:
+            os.replace(real, replaced)
+    with staging_folder(real, out) as staging:
+        write_marker(staging, "sweep")
+        atomic_write_bytes(staging / SWEEP_COPY, sweep.source.read_bytes())
+        write_json(staging / RESOLVED_SWEEP, sweep.resolved)
+        (staging / TASKS_FOLDER).mkdir()
+        os.replace(staging, real)                  # real is gone or an empty folder
 
 
 def _check_same_sweep(out: Path, sweep: Sweep) -> None:
@@ -525,19 +550,20 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
     sweep = load_sweep(path)
     out = Path(out) if out is not None else (Path("sparselqg-results")
                                              / f"sweep-{Path(path).stem}")
-    _prepare_folder(out, sweep, resume, force)
-    rows = _stored_rows(out, sweep)
-    pending = [task for task in sweep.tasks if task.task_id not in rows]
-    with tqdm(total=len(sweep.tasks), initial=len(rows), desc=f"sweep {sweep.source.name}",
-              unit="task", file=sys.stderr, disable=not show_progress) as bar:
+    with exclusive_destination(out) as real:
+        _prepare_folder(real, out, sweep, resume, force)
+        rows = _stored_rows(out, sweep)
+        pending = [task for task in sweep.tasks if task.task_id not in rows]
+        with tqdm(total=len(sweep.tasks), initial=len(rows), desc=f"sweep {sweep.source.name}",
+                  unit="task", file=sys.stderr, disable=not show_progress) as bar:
 
-        def store(task: SweepTask, row: dict) -> None:
-            rows[task.task_id] = _store_row(out, task, row)
-            bar.update(1)
+            def store(task: SweepTask, row: dict) -> None:
+                rows[task.task_id] = _store_row(out, task, row)
+                bar.update(1)
 
-        _compute(pending, store, scheduler=scheduler, workers=workers, client=client)
-    _write_results(out, sweep, rows)
-    shutil.rmtree(_replaced_folder(out), ignore_errors=True)
+            _compute(pending, store, scheduler=scheduler, workers=workers, client=client)
+        _write_results(out, sweep, rows)
+        shutil.rmtree(_replaced_folder(real), ignore_errors=True)
     return out
 
 

@@ -14,6 +14,10 @@ Unknown keys and wrong types are errors naming the key; syntax errors name the l
 
 from __future__ import annotations
 
+import io
+import os
+import re
+import stat
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -28,7 +32,7 @@ from ..regularization import ConstantRegularization, ControlAdaptiveRegularizati
 from .base import Scenario
 
 __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
-           "regularization_from_table", "run_scenario_file", "BUILTINS"]
+           "regularization_from_table", "run_scenario_file", "scenario_inputs", "BUILTINS"]
 
 NUMBER = (int, float)
 #: A factory parameter's annotation -> the TOML types it accepts.
@@ -135,6 +139,24 @@ def regularization_from_table(table: dict, where: str = "regularization", sensor
     return reg, label
 
 
+def _robot_pairs(table) -> dict:
+    """``scenario.displacements``: keys ``"ij"`` (d^ij, robots numbered from 1) ->
+    the factory's ``(i - 1, j - 1)``; anything else is refused, never half read."""
+    from .formation import N_ROBOTS
+
+    if not isinstance(table, dict):
+        raise ScenarioError("'scenario.displacements' must be a table such as "
+                            f"{{21 = [-2.0, -2.0]}} (d^21), got {table!r}")
+    pairs = {}
+    for key, value in table.items():
+        if (not re.fullmatch(f"[1-{N_ROBOTS}]{{2}}", key, flags=re.ASCII)
+                or key[0] == key[1]):
+            raise ScenarioError(f"'scenario.displacements' key {key!r} must be two different "
+                                f"robot numbers from 1 to {N_ROBOTS}, such as \"21\" (d^21)")
+        pairs[(int(key[0]) - 1, int(key[1]) - 1)] = value
+    return pairs
+
+
 def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
     """A built-in scenario by name, with keyword overrides (errors name the key)."""
     import inspect
@@ -152,13 +174,8 @@ def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
         if key not in params:
             raise ScenarioError(f"unknown key 'scenario.{key}' for the {name} scenario "
                                 f"(allowed: {', '.join(p for p in params)})")
-    if "displacements" in overrides and isinstance(overrides["displacements"], dict):
-        try:
-            overrides["displacements"] = {(int(k[0]) - 1, int(k[1]) - 1): v
-                                          for k, v in overrides["displacements"].items()}
-        except (ValueError, IndexError):
-            raise ScenarioError("scenario.displacements keys must be two robot numbers "
-                                "such as \"21\" (d^21)") from None
+    if "displacements" in overrides:
+        overrides["displacements"] = _robot_pairs(overrides["displacements"])
     for key, value in overrides.items():
         # the factories' scalar parameters, by their annotations: 'scenario.dt' must be a number
         expected = _ANNOTATION_TYPES.get(str(params[key].annotation).replace(" | None", ""))
@@ -177,14 +194,21 @@ def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
             raise ScenarioError(f"scenario: {exc}") from None
 
 
+#: The first bytes of an .npy file (numpy.save), which np.load reads as one array.
+NPY_MAGIC = b"\x93NUMPY"
+
+
 def _load_npz(base: Path, where: str, filename: str) -> dict:
     path = (base / filename).resolve()
+    data = read_regular_file(path, "an .npz file", f"'{where}.file': ")
+    if data.startswith(NPY_MAGIC):
+        raise ScenarioError(f"'{where}.file': {path} is an .npy file (one array); "
+                            f"'{where}.file' needs an .npz archive of named arrays "
+                            "(numpy.savez)")
     try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise ScenarioError(f"'{where}.file': no such file {path}") from None
-    except (OSError, ValueError) as exc:
+        with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+            return {k: archive[k] for k in archive.files}
+    except (OSError, ValueError, EOFError) as exc:
         raise ScenarioError(f"'{where}.file': cannot read {path} as .npz ({exc})") from None
 
 
@@ -197,6 +221,26 @@ def _per_agent_arrays(values: dict, key: str, n_agents: int | None):
         items.append(values[f"{key}_{k}"])
         k += 1
     return items or None
+
+
+def _block_sizes(value):
+    """``state_dims`` / ``control_dims`` as given: a TOML list, or a 1-d array from an
+    .npz (a nested list is refused by the game, not flattened)."""
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        return value.tolist()
+    return value
+
+
+def _time_step(dt, horizon: int) -> float:
+    """``game.dt``: the time axis of the figures, t·dt for t = 0..T, must be finite."""
+    if isinstance(dt, np.ndarray) and dt.ndim == 0:     # from an .npz
+        dt = dt.item()
+    if isinstance(dt, bool) or not isinstance(dt, NUMBER) or not 0 < dt < np.inf:
+        raise ScenarioError(f"'game.dt' must be a positive finite number, got {dt!r}")
+    if not np.isfinite(float(dt) * horizon):
+        raise ScenarioError(f"'game.dt' = {dt!r} is too large: the time axis T*dt = "
+                            f"{horizon}*{dt!r} overflows")
+    return float(dt)
 
 
 def _custom_scenario(doc: dict, base: Path) -> Scenario:
@@ -218,9 +262,10 @@ def _custom_scenario(doc: dict, base: Path) -> Scenario:
             raise ScenarioError(f"'prior.{key}' is missing (inline or in prior.file)")
     horizon = gv.get("horizon")
     game = LQGame(gv["A"], gv["B"], gv["Q"], gv["q"], gv["R"], gv["r"], W=gv.get("W"),
-                  state_dims=list(np.ravel(gv["state_dims"])),
-                  control_dims=list(np.ravel(gv["control_dims"])), c=gv.get("c"),
+                  state_dims=_block_sizes(gv["state_dims"]),
+                  control_dims=_block_sizes(gv["control_dims"]), c=gv.get("c"),
                   horizon=None if horizon is None else int(horizon))
+    dt = _time_step(gv.get("dt", 1.0), game.horizon)
     C = _per_agent_arrays(ov, "C", game.n_players)
     V = _per_agent_arrays(ov, "V", game.n_players)
     if C is None or V is None:
@@ -236,7 +281,7 @@ def _custom_scenario(doc: dict, base: Path) -> Scenario:
                             f"({game.n_states}, {game.n_states})")
     check_finite("'prior.mean'", mean)
     check_matrix_covariance("'prior.cov'", cov, strict=False)
-    params = {"horizon": game.horizon, "dt": float(gv.get("dt", 1.0))}
+    params = {"horizon": game.horizon, "dt": dt}
     return Scenario(game, obs, cov, mean, name=doc.get("name", "custom"), params=params)
 
 
@@ -284,30 +329,90 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
     from .._checks import check_r_th
 
     r_th = check_r_th(run_keys.get("r_th", design.get("r_th", 0.5)))
-    solver = run_keys.get("solver", design.get("solver", "native"))
+
+    def setting(key: str, table: dict, table_name: str, default):
+        """(value, its name where given): an override keeps its own name."""
+        if key in run_keys:
+            return run_keys[key], key
+        return table.get(key, default), f"{table_name}.{key}"
+
+    solver, solver_key = setting("solver", design, "design", "native")
     if solver not in ("native", "clarabel"):
-        raise ScenarioError(f"'design.solver' must be 'native' or 'clarabel', got {solver!r}")
-    rollouts = run_keys.get("rollouts", sim.get("rollouts", 1000))
-    seed = run_keys.get("seed", sim.get("seed", 0))
+        raise ScenarioError(f"'{solver_key}' must be 'native' or 'clarabel', got {solver!r}")
+    rollouts, rollouts_key = setting("rollouts", sim, "simulation", 1000)
+    seed, seed_key = setting("seed", sim, "simulation", 0)
     if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
-        raise ScenarioError(f"'simulation.rollouts' must be a positive integer, got {rollouts!r}")
+        raise ScenarioError(f"'{rollouts_key}' must be a positive integer, got {rollouts!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"'simulation.seed' must be a non-negative integer, got {seed!r}")
+        raise ScenarioError(f"'{seed_key}' must be a non-negative integer, got {seed!r}")
     if "name" in doc:
         scenario = replace(scenario, name=doc["name"])
     return RunSpec(scenario, reg, label, r_th, solver, rollouts, seed, source)
 
 
-def read_toml(path: str | Path) -> dict:
-    """Parse a TOML file; a syntax error names the file and the line."""
-    path = Path(path)
+#: The UTF-8 byte order mark that some editors put at the start of a text file.
+UTF8_BOM = b"\xef\xbb\xbf"
+
+
+def _file_kind(mode: int) -> str:
+    if stat.S_ISFIFO(mode):
+        return "a named pipe (FIFO)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def read_regular_file(path: Path, what: str, prefix: str = "") -> bytes:
+    """The bytes of ``path``, which must be a regular file; else a
+    :class:`ScenarioError` (``prefix`` + the reason) naming the file.
+
+    It is opened without blocking and checked before anything is read: a named
+    pipe or a device would otherwise wait for a writer forever.
+    """
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ScenarioError(f"no such file: {path}") from None
-    except IsADirectoryError:
-        raise ScenarioError(f"{path} is a folder, not a TOML file") from None
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except (FileNotFoundError, NotADirectoryError):
+        raise ScenarioError(f"{prefix}no such file: {path}") from None
+    except IsADirectoryError:       # where a folder cannot be opened at all
+        raise ScenarioError(f"{prefix}{path} is a folder, not {what}") from None
+    except PermissionError:
+        raise ScenarioError(f"{prefix}cannot read {path}: permission denied") from None
+    except OSError as exc:
+        raise ScenarioError(f"{prefix}cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise ScenarioError(f"{prefix}{path} is a folder, not {what}")
+        if not stat.S_ISREG(mode):
+            raise ScenarioError(f"{prefix}{path} is {_file_kind(mode)}, not {what}: only "
+                                "regular files are read")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            return fh.read()
+    except OSError as exc:          # e.g. EIO, or a folder on a system that opens one
+        raise ScenarioError(f"{prefix}cannot read {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+
+
+def read_toml(path: str | Path) -> dict:
+    """Parse a TOML file; a syntax error names the file and the line.
+
+    The file must be UTF-8 (TOML's rule); a UTF-8 byte order mark at its start,
+    as some editors write, is skipped.
+    """
+    path = Path(path)
+    data = read_regular_file(path, "a TOML file")
+    data = data.removeprefix(UTF8_BOM)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path} is not UTF-8 text (byte 0x{data[exc.start]:02x} at "
+                            f"offset {exc.start}): TOML files are UTF-8; save it as UTF-8"
+                            ) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
 
@@ -316,6 +421,17 @@ def load_run_spec(path: str | Path, overrides: dict | None = None) -> RunSpec:
     """Read a scenario file into a :class:`RunSpec`."""
     path = Path(path)
     return parse_run_spec(read_toml(path), path.parent, str(path), overrides)
+
+
+def scenario_inputs(path: str | Path) -> list[Path]:
+    """The files a run of the scenario file reads: the file and the ``.npz`` files
+    that its tables name (a results folder holding one is never replaced)."""
+    path = Path(path)
+    doc = read_toml(path)
+    named = [table.get("file") for table in (doc.get(key) for key in ("game", "observations",
+                                                                       "prior"))
+             if isinstance(table, dict)]
+    return [path, *(path.parent / name for name in named if isinstance(name, str))]
 
 
 def run_scenario_file(path, out=None, force: bool = False, show_progress: bool = True) -> Path:
@@ -327,7 +443,7 @@ def run_scenario_file(path, out=None, force: bool = False, show_progress: bool =
 
     spec = load_run_spec(path)
     out = Path(out) if out is not None else Path("sparselqg-results") / Path(path).stem
-    with results_folder(out, force) as staging:
+    with results_folder(out, force, command="run", inputs=scenario_inputs(path)) as staging:
         cases = {"case": (spec.regularization_label, spec.regularization)}
         with tqdm(total=1, desc=f"run {Path(path).name}", unit="case",
                   disable=not show_progress) as bar:
