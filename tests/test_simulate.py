@@ -289,7 +289,8 @@ def test_summary_statistics(prob, design):
     np.testing.assert_allclose(ro.std_cost, ro.cost.std(axis=0, ddof=1))
     np.testing.assert_allclose(ro.sem_cost, ro.std_cost / np.sqrt(40))
     one = simulate(*play_args(prob, design), n_rollouts=1, seed=1, keep=())
-    np.testing.assert_array_equal(one.std_cost, 0.0)
+    # one rollout has no spread to estimate: undefined, not 0
+    assert np.isnan(one.std_cost).all() and np.isnan(one.sem_cost).all()
 
 
 def test_deterministic_play_without_noise(prob, design):

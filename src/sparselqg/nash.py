@@ -26,7 +26,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ._checks import offsets
-from .errors import SolverError
+from .errors import NotFiniteError, SolverError
 from .game import LQGame
 
 __all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual"]
@@ -90,7 +90,34 @@ def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
     ------
     SolverError
         When the stacked system of some step is singular or badly conditioned.
+    NotFiniteError
+        When the recursion overflows (an unbounded game over a long horizon, or
+        numbers too large), naming the quantity, the player and the step.
     """
+    # overflow is checked step by step (_check_step) and raised, not warned about
+    with np.errstate(over="ignore", invalid="ignore"):
+        strategy = _nash_recursion(game)
+    if certify:
+        strategy = strategy._replace(certificate=best_response_residual(game, strategy))
+    return strategy
+
+
+def _check_step(t: int, *quantities) -> None:
+    """Raise :class:`NotFiniteError` naming the first of ``quantities``, ``(name, values,
+    per_player)``, that holds NaN or inf at step t (player i's entries on axis 0)."""
+    for name, values, per_player in quantities:
+        bad = ~np.isfinite(values)
+        if bad.any():
+            who = (f" of player {int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1)))}"
+                   if per_player else "")
+            raise NotFiniteError(
+                f"the Nash recursion overflows at t={t}: {name}{who} exceeds the largest "
+                "float (the game is unbounded over this horizon, or its numbers are too "
+                "large)")
+
+
+def _nash_recursion(game: LQGame) -> NashStrategy:
+    """The backward recursion of :func:`solve_feedback_nash`, checked at every step."""
     T, n, m, N = game.horizon, game.n_states, game.n_controls, game.n_players
     Gamma = np.empty((T, m, n))
     alpha = np.empty((T, m))
@@ -109,6 +136,8 @@ def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
             S[ui] = game.R[i, t, ui, :] + Bi_P @ B
             Y[ui, :n] = Bi_P @ A
             Y[ui, n] = B[:, ui].T @ p[i, t + 1] + game.r[i, t, ui]
+        _check_step(t, ("the stacked system's matrix", S, False),
+                    ("the stacked system's right-hand side", Y, False))
         lu, piv, info = sla.lapack.dgetrf(S)
         rcond = sla.lapack.dgecon(lu, np.linalg.norm(S, 1), norm="1")[0] if info == 0 else 0.0
         if info != 0 or rcond < RCOND_MIN:
@@ -131,10 +160,11 @@ def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
                            + 0.5 * alpha[t] @ Ri @ alpha[t] - ri @ alpha[t]
                            + 0.5 * beta @ Pn @ beta + pn @ beta
                            + 0.5 * np.tensordot(Pn, W))
-    strategy = NashStrategy(Gamma, alpha, P, p, kappa, None, game.state_dims, game.control_dims)
-    if certify:
-        strategy = strategy._replace(certificate=best_response_residual(game, strategy))
-    return strategy
+        _check_step(t, ("the gain Γ", Gamma[t], False), ("the offset α", alpha[t], False),
+                    ("the value function's quadratic part P", P[:, t], True),
+                    ("the value function's linear part p", p[:, t], True),
+                    ("the value function's constant κ", kappa[:, t], True))
+    return NashStrategy(Gamma, alpha, P, p, kappa, None, game.state_dims, game.control_dims)
 
 
 def best_response_residual(game: LQGame, strategy: NashStrategy) -> float:

@@ -45,6 +45,8 @@ PNG_DPI = 200
 PAGE_WIDTH_IN = 7.0  # a two-column paper's full text width
 PANEL_LETTERS = "abcdefghijklmnopqrstuvwxyz"
 MAX_OVERLAID_ROLLOUTS = 20
+#: The agents of the paper's Fig. 2, R1 and R2: :func:`plot_sensor_usage`'s default.
+PAPER_AGENTS = (0, 1)
 
 # Sizes for figures printed at page or column width: nothing below 7 pt.
 STYLE = {
@@ -120,6 +122,23 @@ def _used_runs(used: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), (stops - starts).tolist(), strict=True))
 
 
+def _shown_agents(agents, n_agents: int) -> list[int]:
+    """The agents of :func:`plot_sensor_usage`'s rows, each one of the ``n_agents``."""
+    if agents is None:
+        return list(range(n_agents))
+    if agents is PAPER_AGENTS:
+        return list(PAPER_AGENTS[:n_agents])
+    agents = list(agents)
+    for k, i in enumerate(agents):
+        if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)) \
+                or not 0 <= i < n_agents:
+            raise DimensionError(f"agents[{k}] is {i!r}, not one of the {n_agents} agents "
+                                 f"(0 to {n_agents - 1})")
+    if not agents:
+        raise DimensionError("agents is empty: name at least one agent to show")
+    return agents
+
+
 def pareto_front(usage: Sequence[float], cost: Sequence[float]) -> np.ndarray:
     """Indices of the points that no other point dominates, minimising both.
 
@@ -163,7 +182,7 @@ def plot_sensor_usage(
     agent_names: Sequence[str],
     dt: float,
     stem: str | os.PathLike,
-    agents: Sequence[int] | None = (0, 1),
+    agents: Sequence[int] | None = PAPER_AGENTS,
 ) -> list[Path]:
     """The paper's Fig. 2: which sensors each agent uses, and its covariance norm.
 
@@ -187,16 +206,23 @@ def plot_sensor_usage(
     stem : str or path-like
         Output path without suffix.
     agents : sequence of int or None, optional
-        Agents to show, as rows; the paper shows R1 and R2 (the default).
-        ``None`` shows all agents.
+        Agents to show, as rows; by default the first two, as the paper shows
+        R1 and R2 (the only agent of a one-player game). ``None`` shows all
+        agents.
 
     Returns
     -------
     list of pathlib.Path
         The PNG and PDF written.
     """
-    agents = list(range(len(agent_names)) if agents is None else agents)
+    agents = _shown_agents(agents, len(agent_names))
     designs = list(cases.values())
+    for case, design in cases.items():
+        if len(design.used) != len(agent_names) or len(sensor_names) != len(agent_names):
+            raise DimensionError(
+                f"case {case!r} has {len(design.used)} agents, sensor_names "
+                f"{len(sensor_names)} and agent_names {len(agent_names)}: one entry per agent"
+            )
     steps = {np.asarray(d.norm_post).shape[1] for d in designs}
     if len(steps) != 1:
         raise DimensionError(f"all designs must have the same horizon, got T+1 in {sorted(steps)}")

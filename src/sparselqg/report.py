@@ -16,8 +16,25 @@ __all__ = ["paper_report"]
 FREQUENT = 0.25
 
 
-def _verdict(ok: bool) -> str:
+def _verdict(ok: bool | None) -> str:
+    """A claim's verdict; None: the run cannot test it (e.g. a horizon too short)."""
+    if ok is None:
+        return "**not testable** in this run"
     return "**supported**" if ok else "**not supported**"
+
+
+def _mean_change(changes: np.ndarray, what: str) -> str:
+    """``changes.size`` agent-steps and their mean, in words when there is none."""
+    if changes.size == 0:
+        return f"no agent-step {what}"
+    return f"{changes.size} agent-steps {what}, mean change of tr Σ_post {changes.mean():+.3f}"
+
+
+def _monte_carlo(mean: float, standard_error: float) -> str:
+    """A Monte Carlo mean ± its standard error (undefined for a single rollout)."""
+    if not np.isfinite(standard_error):
+        return f"{mean:.2f} (one rollout: no standard error)"
+    return f"{mean:.2f} ± {standard_error:.2f}"
 
 
 def _usage_table(results, names) -> list[str]:
@@ -44,6 +61,25 @@ def _skip_and_drop(design):
     return (np.array(rises), np.array(drops))
 
 
+def _covariance_claim(design) -> tuple[str, bool | None]:
+    """Claim (iii) for one design: its numbers in words, and whether they support it
+    (None when the horizon has no first half to compare the second with, T = 1)."""
+    rises, drops = _skip_and_drop(design)
+    control_steps = design.trace_post[:, :-1]            # t = 0..T-1, T >= 1
+    half = design.horizon // 2
+    peak = float(control_steps.max())
+    rise_ok = rises.size == 0 or rises.mean() > 0
+    drop_ok = drops.size == 0 or drops.mean() < 0
+    line = (f"{_mean_change(rises, 'with no sensor')}; "
+            f"{_mean_change(drops, 'with all sensors')}; peak tr Σ_post {peak:.3f}")
+    if half == 0:
+        return (line + " (one control step: no halves to compare)",
+                False if not (rise_ok and drop_ok) else None)
+    late = float(control_steps[:, half:].max())
+    bounded = late <= 1.5 * float(control_steps[:, :half].max()) + 1e-12
+    return line + f" (second half {late:.3f})", rise_ok and drop_ok and bounded
+
+
 def paper_report(scenario, results, summary) -> str:
     """The markdown report of ``sparselqg reproduce``."""
     names = scenario.observations.names
@@ -66,10 +102,10 @@ def paper_report(scenario, results, summary) -> str:
             "## Costs", "",
             "| case | player | expected | MC mean ± s.e. |", "|---|---|---|---|"]
     for k, r in results.items():
-        se = r.rollouts.std_cost / np.sqrt(p["rollouts"])
+        se = r.rollouts.sem_cost
         for i in range(len(r.expected_cost)):
             out.append(f"| {r.label} | R{i + 1} | {r.expected_cost[i]:.2f} | "
-                       f"{r.rollouts.mean_cost[i]:.2f} ± {se[i]:.2f} |")
+                       f"{_monte_carlo(r.rollouts.mean_cost[i], se[i])} |")
         out.append(f"| {r.label} | total | {total_exp[k]:.2f} | |")
     out.append("")
 
@@ -89,28 +125,18 @@ def paper_report(scenario, results, summary) -> str:
             + ", ".join(f"{results[k].label}: {total_exp[k]:.2f}" for k in const)
             + f". Criterion: non-decreasing in λ, higher at the largest λ. {_verdict(ok2)}.", ""]
     # (iii) covariance rises when skipped, drops when dense, stays bounded
-    lines = []
-    ok3 = True
+    lines, verdicts = [], []
     for k in const[1:]:
-        d = results[k].design
-        rises, drops = _skip_and_drop(d)
-        peak = float(d.trace_post[:, :-1].max())
-        late = float(d.trace_post[:, d.horizon // 2:-1].max())
-        bounded = late <= 1.5 * float(d.trace_post[:, :d.horizon // 2].max()) + 1e-12
-        rise_ok = rises.size == 0 or rises.mean() > 0
-        drop_ok = drops.size == 0 or drops.mean() < 0
-        ok3 &= rise_ok and drop_ok and bounded
-        lines.append(
-            f"- {results[k].label}: {rises.size} agent-steps with no sensor, mean change of "
-            f"tr Σ_post {rises.mean() if rises.size else float('nan'):+.3f}; {drops.size} "
-            f"agent-steps with all sensors, mean change "
-            f"{drops.mean() if drops.size else float('nan'):+.3f}; peak tr Σ_post {peak:.3f} "
-            f"(second half {late:.3f})")
+        line, ok = _covariance_claim(results[k].design)
+        lines.append(f"- {results[k].label}: {line}")
+        verdicts.append(ok)
+    ok3 = (False if False in verdicts else None if None in verdicts or not verdicts
+           else True)
     out += ["## Claim (iii): the error grows when measurements are skipped, drops sharply "
             "when dense measurements are taken, and stays bounded", "", *lines, "",
             "Criterion: a positive mean change after skipped steps, a negative one after "
             "dense steps, and no growth of the peak from the first to the second half of the "
-            f"horizon (within 50 %). {_verdict(ok3)}.", ""]
+            f"horizon (within 50 %; it takes T ≥ 2). {_verdict(ok3)}.", ""]
     # adaptive paragraph
     if "adaptive" in results:
         a = results["adaptive"].design.sensor_usage()

@@ -36,7 +36,7 @@ import numpy as np
 
 from ._checks import as_float_array, check_finite, check_matrix_covariance, check_shape
 from .design import SINGLE_THREAD_SIZE, single_blas_thread
-from .errors import DimensionError, SparseLQGError
+from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy
 from .observation import Observations
@@ -100,14 +100,14 @@ class Rollouts(NamedTuple):
 
     @property
     def std_cost(self) -> np.ndarray:
-        """(N,) sample standard deviation (ddof=1; 0 for a single rollout)."""
+        """(N,) sample standard deviation (ddof=1); NaN, undefined, for a single rollout."""
         if self.n_rollouts < 2:
-            return np.zeros(self.cost.shape[1])
+            return np.full(self.cost.shape[1], np.nan)
         return self.cost.std(axis=0, ddof=1)
 
     @property
     def sem_cost(self) -> np.ndarray:
-        """(N,) standard error of ``mean_cost``, ``std_cost / sqrt(R)``."""
+        """(N,) standard error of ``mean_cost``, ``std_cost / sqrt(R)`` (NaN for one rollout)."""
         return self.std_cost / np.sqrt(self.n_rollouts)
 
 
@@ -214,6 +214,9 @@ def _check_count(name: str, value) -> int:
 def _check_keep(keep) -> tuple[str, ...]:
     if isinstance(keep, str):
         keep = (keep,)
+    if not isinstance(keep, Sequence | set | frozenset):
+        raise SparseLQGError(f"keep must be a sequence of trajectory names from {KEEPABLE} "
+                             f"(keep=() keeps none), got {keep!r}")
     keep = tuple(keep)
     unknown = [k for k in keep if k not in KEEPABLE]
     if unknown:
@@ -386,8 +389,28 @@ def _quadratic_cost(z: np.ndarray, weight: np.ndarray, linear: np.ndarray) -> np
     return 0.5 * np.einsum("rik,rk->ri", weighted, z) + z @ linear
 
 
+def _check_step(t: int, first_rollout: int, *quantities) -> None:
+    """Raise :class:`NotFiniteError` naming the first of ``quantities`` that holds NaN
+    or inf at step t: ``(name, values, per)`` with ``values`` of shape ``(rows, ...)``,
+    or ``(K, rows, ...)`` with one entry per ``per`` (``"agent"``, ``"player"``)."""
+    for name, values, per in quantities:
+        bad = ~np.isfinite(values)
+        if not bad.any():
+            continue
+        if per is None:
+            row, who = int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1))), ""
+        else:
+            k, row = np.unravel_index(np.argmax(bad.reshape(*bad.shape[:2], -1).any(axis=2)),
+                                      bad.shape[:2])
+            row, who = int(row), f" of {per} {int(k)}"
+        raise NotFiniteError(
+            f"simulate: {name}{who} overflows at t={t} (rollout {first_rollout + row}): "
+            "the play's numbers exceed the largest float; the game is unbounded over "
+            "this horizon or its scales (x0_mean, prior_cov, W, V, costs) are too large")
+
+
 def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: list[int],
-                    store: dict) -> np.ndarray:
+                    store: dict, watch: int | None = None) -> np.ndarray:
     """Play ``sum(block_rows)`` rollouts; return their (rows, N) costs and write the
     kept trajectories into ``store``, views of the results indexed time first
     (``x (T+1, rows, n)``, ``x_hat (T+1, N, rows, n)``, ``u (T, rows, m)``, ``y``: per
@@ -396,6 +419,10 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
     Agents are batched on the leading axis of ``(N, rows, n+1)`` estimate arrays
     (the last column is the constant 1 of :class:`_StepMaps`), so each per-agent
     product is one batched matrix product over agents.
+
+    ``watch``, the index of the chunk's first rollout, checks every step's numbers
+    and raises at the first that is not finite (:func:`_check_step`): the replay of
+    a chunk whose results were not all finite, so the checks cost nothing otherwise.
     """
     T, n, m, N = play.T, play.n, play.m, play.N
     rows = sum(block_rows)
@@ -430,6 +457,10 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
             y += xi_v @ maps.measure_noise[t]
             for i, vs in enumerate(maps.v_slices):
                 store["y"][i][t] = y[:, vs]
+            if watch is not None:
+                _check_step(t, watch, ("the measurements y", y, None))
+        if watch is not None:
+            _check_step(t, watch, ("the estimate x̂", x_post[..., :n], "agent"))
         if "x" in store:
             store["x"][t] = x
         if "x_hat" in store:
@@ -445,9 +476,15 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
         # eq. lqgg_dyn: x_{t+1} = A x + B u + w, the same w for every agent (NOTES 1).
         np.matmul(state_control, maps.dynamics[t], out=x_next)
         x_next += xi_w @ maps.process_noise[t]
+        if watch is not None:
+            _check_step(t, watch, ("the control u", u, None),
+                        ("the realised cost", cost.T, "player"))
+            _check_step(t + 1, watch, ("the state x", x_next, None))
         x[...] = x_next
         x_previous, x_post = x_post, x_previous
     cost += _quadratic_cost(x, maps.terminal_weight, maps.terminal_linear)
+    if watch is not None:
+        _check_step(T, watch, ("the realised cost (with the terminal cost)", cost.T, "player"))
     return cost
 
 
@@ -514,42 +551,98 @@ def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, d
     chunk_size = -(-chunk_size // STREAM_BLOCK) * STREAM_BLOCK
     keep = _check_keep(keep)
     root = _root_entropy(seed)
+    _check_constants(play.c)
     maps = _step_maps(play)
-    T, n, m, N = play.T, play.n, play.m, play.N
-
-    out = {}
-    if "x" in keep:
-        out["x"] = np.empty((n_rollouts, T + 1, n))
-    if "x_hat" in keep:
-        out["x_hat"] = np.empty((n_rollouts, T + 1, N, n))
-    if "u" in keep:
-        out["u"] = np.empty((n_rollouts, T, m))
-    if "y" in keep:
-        out["y"] = [np.empty((n_rollouts, T + 1, C.shape[1])) for C in play.C]
-    cost = np.empty((n_rollouts, N))
+    n, N = play.n, play.N
+    cost, out = _allocate_results(play, n_rollouts, keep)
 
     # the per-step products are (rollouts × n) by (n × n): for small games BLAS
     # threads cost more than they give (as in the design, decision 10)
     small = n * N <= SINGLE_THREAD_SIZE
     with single_blas_thread() if small else contextlib.nullcontext():
-        _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out)
+        try:
+            _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out)
+        except MemoryError:
+            rows = min(chunk_size, n_rollouts)
+            raise SparseLQGError(
+                f"simulate ran out of memory playing {rows} rollouts at once: pass a "
+                f"smaller chunk_size (now {chunk_size})") from None
     return Rollouts(cost=cost, **out)
 
 
+def _check_constants(c: np.ndarray) -> None:
+    """Every player's cost constants must sum (over the steps) to a finite number."""
+    running = np.cumsum(c, axis=1)
+    bad = ~np.isfinite(running)
+    if bad.any():
+        i, t = np.unravel_index(np.argmax(bad), bad.shape)
+        raise NotFiniteError(f"simulate: the cost constants c of player {i} summed up to "
+                             f"t={t} overflow (exceed the largest float)")
+
+
+def _byte_size(count: float) -> str:
+    """A number of bytes for people: ``"1.2 TB"``."""
+    for unit in ("bytes", "kB", "MB", "GB", "TB", "PB"):
+        if count < 1000 or unit == "PB":
+            return f"{count:.0f} {unit}" if unit == "bytes" else f"{count:.1f} {unit}"
+        count /= 1000
+    raise AssertionError("unreachable")
+
+
+def _allocate_results(play: _Play, n_rollouts: int, keep: tuple[str, ...]):
+    """The (R, N) costs and the kept trajectories, or an error saying how much memory
+    they need when that cannot be had."""
+    T, n, m, N = play.T, play.n, play.m, play.N
+    shapes = {"x": [(n_rollouts, T + 1, n)], "x_hat": [(n_rollouts, T + 1, N, n)],
+              "u": [(n_rollouts, T, m)],
+              "y": [(n_rollouts, T + 1, C.shape[1]) for C in play.C]}
+    wanted = [("cost", [(n_rollouts, N)])] + [(key, shapes[key]) for key in KEEPABLE
+                                              if key in keep]
+    needed = 8 * sum(float(np.prod(shape, dtype=float)) for _, group in wanted
+                     for shape in group)
+    try:
+        arrays = {key: [np.empty(shape) for shape in group] for key, group in wanted}
+    except (MemoryError, ValueError):       # ValueError: more than an address space holds
+        kept = ", ".join(key for key, _ in wanted[1:]) or "no trajectories"
+        raise SparseLQGError(
+            f"simulate needs {_byte_size(needed)} of memory for the costs and the kept "
+            f"trajectories ({kept}) of {n_rollouts} rollouts over {T + 1} steps, more "
+            "than can be allocated: keep fewer trajectories (keep=()) or play fewer "
+            "rollouts") from None
+    cost = arrays.pop("cost")[0]
+    out = {key: group if key == "y" else group[0] for key, group in arrays.items()}
+    return cost, out
+
+
+def _streams(root, blocks: range) -> list:
+    """The random streams of the given blocks of rollouts (see :data:`STREAM_BLOCK`)."""
+    return [np.random.Generator(np.random.PCG64(np.random.SeedSequence(root, spawn_key=(b,))))
+            for b in blocks]
+
+
 def _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out):
-    """Every chunk of rollouts, each from its own streams, into ``cost`` and ``out``."""
+    """Every chunk of rollouts, each from its own streams, into ``cost`` and ``out``.
+
+    A chunk whose costs or kept trajectories are not all finite is played again
+    from the same streams with every step checked, which names the quantity and
+    the step where the overflow first appears.
+    """
     for start in range(0, n_rollouts, chunk_size):
         stop = min(start + chunk_size, n_rollouts)
         blocks = range(start // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
-        streams = [np.random.Generator(np.random.PCG64(
-            np.random.SeedSequence(root, spawn_key=(b,)))) for b in blocks]
         block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
         store = {key: out[key][start:stop].swapaxes(0, 1) for key in keep if key != "y"}
         if "x_hat" in store:                                   # (T+1, N, rows, n)
             store["x_hat"] = out["x_hat"][start:stop].transpose(1, 2, 0, 3)
         if "y" in keep:
             store["y"] = [y[start:stop].swapaxes(0, 1) for y in out["y"]]
-        cost[start:stop] = _simulate_chunk(play, maps, streams, block_rows, store)
+        cost[start:stop] = _simulate_chunk(play, maps, _streams(root, blocks), block_rows,
+                                           store)
+        kept = [store[key] for key in store if key != "y"] + store.get("y", [])
+        if not all(np.isfinite(a).all() for a in (cost[start:stop], *kept)):
+            _simulate_chunk(play, maps, _streams(root, blocks), block_rows, store, watch=start)
+            raise NotFiniteError(f"simulate: the results of rollouts {start} to {stop - 1} "
+                                 "are not finite")
 
 
 # ------------------------------------------------------------------------- exact moments
@@ -645,15 +738,44 @@ def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observatio
     -------
     (N,) or (N, T+1) ndarray
 
+    Raises
+    ------
+    NotFiniteError
+        When a moment or a cost overflows, naming it, the player and the step.
+
     Notes
     -----
     The covariance has :math:`(N+1)n` rows, so the cost is
     :math:`O(T (N+1)^3 n^3)`: instant for a few players, slow for a large swarm.
     """
     play = _validate(game, strategy, observations, design, x0_mean, prior_cov)
+    # every step is checked (_check_moments), so an overflow is an error, not a warning
+    with np.errstate(over="ignore", invalid="ignore"):
+        costs = _expected_step_costs(play)
+    total = costs.sum(axis=1)
+    _check_moments("the sum over the steps of the expected cost", play.T, total, "player")
+    return costs if per_step else total
+
+
+def _check_moments(name: str, t: int, values: np.ndarray, per: str | None = None) -> None:
+    """Raise :class:`NotFiniteError` if ``values`` (one per ``per`` on axis 0) overflowed."""
+    bad = ~np.isfinite(values)
+    if bad.any():
+        who = f" of {per} {int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1)))}" \
+            if per else ""
+        raise NotFiniteError(
+            f"expected_cost: {name}{who} overflows at t={t}: the play's numbers exceed the "
+            "largest float; the game is unbounded over this horizon or its scales "
+            "(x0_mean, prior_cov, W, V, costs) are too large")
+
+
+def _expected_step_costs(play: _Play) -> np.ndarray:
+    """The (N, T+1) expected cost of every step (see :func:`expected_cost`), checked."""
     T, n, N = play.T, play.n, play.N
     costs = np.empty((N, T + 1))
     for t, (mean, cov) in enumerate(_joint_moments(play)):
+        _check_moments("the mean of the state", t, mean)
+        _check_moments("the covariance of the state and the estimation errors", t, cov)
         cov_x = cov[:n, :n]
         costs[:, t] = (0.5 * (np.einsum("iab,ba->i", play.Q[:, t], cov_x)
                               + np.einsum("a,iab,b->i", mean, play.Q[:, t], mean))
@@ -666,4 +788,6 @@ def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observatio
         costs[:, t] += (0.5 * (np.einsum("iab,ba->i", play.R[:, t], cov_u)
                                + np.einsum("a,iab,b->i", mean_u, play.R[:, t], mean_u))
                         + play.r[:, t] @ mean_u)
-    return costs if per_step else costs.sum(axis=1)
+        _check_moments("the expected cost", t, costs[:, t], "player")
+    _check_moments("the expected cost (with the terminal cost)", T, costs[:, T], "player")
+    return costs

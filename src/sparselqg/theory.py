@@ -31,8 +31,18 @@ SINGULAR_RTOL = 1e-12
 def bound_from_extremes(s_min, s_max, v_min, v_max, r_th: float, n_groups: int):
     """The Theorem's bound from the extreme eigenvalues of Σ^{i-} and V^i (vectorised)."""
     s_min, s_max = np.asarray(s_min, dtype=float), np.asarray(s_max, dtype=float)
-    value = (2.0 * (1.0 - r_th) / np.sqrt(n_groups) * s_min * (s_min + v_min) ** 2
-             / (s_max + v_max))
+    coefficient = 2.0 * (1.0 - r_th) / np.sqrt(n_groups)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        value = coefficient * s_min * (s_min + v_min) ** 2 / (s_max + v_max)
+        overflowed = ~np.isfinite(value)
+        if overflowed.any():
+            # An intermediate product overflowed; the quotient may still be a float.
+            # In logarithms nothing overflows, and a β beyond the largest float is +inf,
+            # which every finite λ is below, as it is below the exact β.
+            log_value = (np.log(coefficient) + np.log(s_min)
+                         + 2.0 * np.logaddexp(np.log(s_min), np.log(v_min))
+                         - np.logaddexp(np.log(s_max), np.log(v_max)))
+            value = np.where(overflowed, np.exp(log_value), value)
     return np.where(s_min <= SINGULAR_RTOL * s_max, 0.0, value)
 
 
