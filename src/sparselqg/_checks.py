@@ -7,6 +7,7 @@ Players and agents are counted from 0, time steps from t=0 (the paper's t=1).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,13 +24,90 @@ from .errors import (
 SYMMETRY_RTOL = 1e-9
 
 
-def as_float_array(name: str, value) -> np.ndarray:
-    """Convert ``value`` to a float64 array, refusing what cannot be."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise DimensionError(f"{name} must be a numeric array ({exc})") from None
+#: numpy's kinds of real numbers: signed and unsigned integers, floats.
+REAL_KINDS = "iuf"
+#: How a refused dtype kind is named in a message.
+_KIND_NAMES = {"b": "true/false values", "c": "complex numbers", "U": "strings",
+               "S": "byte strings", "M": "dates", "m": "time spans", "O": "Python objects",
+               "V": "structured records"}
+
+
+def _is_real_scalar(value) -> bool:
+    """An int or float, Python's or numpy's; never a bool (True is not 1.0 here)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_))
+
+
+def _scalar_kind(value) -> str:
+    """What a refused array element is, in words: ``a string '1.0'``."""
+    if value is None:
+        return "None"
+    if isinstance(value, (bool, np.bool_)):
+        return f"true/false ({value!r})"
+    if isinstance(value, (str, np.str_)):
+        return f"a string {str(value)!r}"
+    if isinstance(value, (complex, np.complexfloating)):
+        return f"a complex number {complex(value)!r}"
+    return f"{type(value).__name__} {value!r}"
+
+
+def _shape_words(shape: tuple[int, ...]) -> str:
+    if not shape:
+        return "one number"
+    if len(shape) == 1:
+        return "1 entry" if shape[0] == 1 else f"{shape[0]} entries"
+    return f"shape {shape}"
+
+
+def _nested_shape(name: str, where: str, value) -> tuple[int, ...]:
+    """The shape of nested lists of numbers, refusing what numpy would misread.
+
+    numpy turns ``[True, 2.0]`` into ``[1.0, 2.0]`` and ``["1.0"]`` into 1.0, and
+    reports ragged rows as an "inhomogeneous shape": each element is checked
+    here, and the first bad one named by its index (``A[1][0]``).
+    """
+    if isinstance(value, (list, tuple)):
+        shapes = [_nested_shape(name, f"{where}[{k}]", item) for k, item in enumerate(value)]
+        for k, shape in enumerate(shapes[1:], start=1):
+            if shape != shapes[0]:
+                raise DimensionError(f"{name} is ragged: {where}[{k}] has "
+                                     f"{_shape_words(shape)} but {where}[0] has "
+                                     f"{_shape_words(shapes[0])}")
+        return (len(value), *(shapes[0] if shapes else ()))
+    if _is_real_scalar(value):
+        return ()
+    return _real_array(where, value, element=True).shape
+
+
+def _real_array(where: str, value, element: bool = False) -> np.ndarray:
+    """``value`` as an array of real numbers (any integer or float dtype), or an error."""
+    if isinstance(value, np.ma.MaskedArray):
+        raise DimensionError(f"{where} is a masked array: fill or drop its masked entries "
+                             "(e.g. with .filled()) before passing it")
+    arr = np.asarray(value)
+    if arr.dtype.kind not in REAL_KINDS:
+        if arr.ndim == 0:
+            what = "a real number" if element else "a numeric array"
+            raise DimensionError(f"{where} must be {what}, got "
+                                 f"{_scalar_kind(value if arr.dtype.kind == 'O' else arr.item())}")
+        kind = _KIND_NAMES.get(arr.dtype.kind, arr.dtype.kind)
+        raise DimensionError(f"{where} must hold real numbers, got an array of {kind} "
+                             f"(dtype {arr.dtype})")
     return arr
+
+
+def as_float_array(name: str, value) -> np.ndarray:
+    """``value`` as a new C-ordered float64 array, refusing what is not real numbers.
+
+    Refused, naming ``name`` (and the element): booleans, strings (even ``"1.0"``),
+    complex numbers (their imaginary part would be dropped), dates, Python
+    objects, masked arrays and ragged nested lists. The memory layout is made C
+    order here, once, so that a Fortran-ordered input gives the same bits as a
+    C-ordered one.
+    """
+    if isinstance(value, (list, tuple)):
+        _nested_shape(name, name, value)
+    return np.array(_real_array(name, value), dtype=float, order="C")
 
 
 def check_finite(name: str, arr: np.ndarray, time_axis: bool = False) -> None:
@@ -55,6 +133,7 @@ def time_series(name: str, value, length: int | None, inner_ndim: int) -> np.nda
     if arr.ndim == inner_ndim:
         if length is None:
             raise DimensionError(f"{name} is constant and no horizon is known: pass horizon=")
+        check_fits_in_memory(name, length, arr.nbytes)
         # a read-only view: a constant matrix costs its own memory once, not T+1 times
         arr = np.broadcast_to(arr, (length, *arr.shape))
     elif arr.ndim == inner_ndim + 1:
@@ -69,6 +148,24 @@ def time_series(name: str, value, length: int | None, inner_ndim: int) -> np.nda
         )
     check_finite(name, arr, time_axis=True)
     return arr
+
+
+def physical_memory() -> int:
+    """This machine's memory in bytes (2**48 where the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):      # no sysconf (Windows)
+        return 2**48
+
+
+def check_fits_in_memory(name: str, steps: int, bytes_per_step: int) -> None:
+    """Refuse, before anything is allocated, ``steps`` steps of ``bytes_per_step``
+    that this machine could not hold: a horizon of 2**63 - 1 is a typing error,
+    not a computation to start."""
+    n_bytes = steps * bytes_per_step
+    if n_bytes > physical_memory():
+        raise DimensionError(f"{name} over {steps} steps would need {n_bytes / 2**30:.3g} GiB, "
+                             "more than this machine's memory: is the horizon right?")
 
 
 def check_shape(name: str, arr: np.ndarray, expected: tuple[int, ...]) -> None:
@@ -105,13 +202,22 @@ def check_definite(name: str, mats: np.ndarray, strict: bool) -> None:
     if mats.shape[-1] == 0:
         return
     mats = _distinct(mats)
-    sym = 0.5 * (mats + np.swapaxes(mats, -1, -2))
+    # halves first: the same bits as 0.5 * (M + M^T), but no overflow near 1.8e308
+    sym = 0.5 * mats + 0.5 * np.swapaxes(mats, -1, -2)
     smallest = np.linalg.eigvalsh(sym)[:, 0]
-    tol = SYMMETRY_RTOL * _scale(mats)
+    scale = _scale(mats)
+    tol = SYMMETRY_RTOL * scale
     bad = smallest <= tol if strict else smallest < -tol
     if bad.any():
         t = int(np.argmax(bad))
         kind = "positive definite" if strict else "positive semidefinite"
+        if smallest[t] > 0:
+            # positive, but too small beside the largest entry for double precision:
+            # "not positive definite (smallest eigenvalue 0.0625)" alone would puzzle
+            raise NotPositiveDefiniteError(
+                f"{name} at t={t} is not {kind} in double precision: its smallest "
+                f"eigenvalue {smallest[t]:.3g} is below {SYMMETRY_RTOL:g} times its largest "
+                f"entry {scale[t]:.3g}")
         raise NotPositiveDefiniteError(
             f"{name} at t={t} is not {kind} (smallest eigenvalue {smallest[t]:.3g})"
         )

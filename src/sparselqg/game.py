@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._checks import (
+    as_float_array,
     check_covariance,
     check_definite,
     check_dims,
@@ -37,11 +38,10 @@ from .errors import DimensionError
 __all__ = ["LQGame"]
 
 
-def _infer_horizon(A, B, horizon):
+def _infer_horizon(A: np.ndarray, B: np.ndarray, horizon):
     candidates = {}
-    for name, value, inner in (("A", A, 2), ("B", B, 2)):
-        arr = np.asarray(value)
-        if arr.ndim == inner + 1:
+    for name, arr in (("A", A), ("B", B)):
+        if arr.ndim == 3:
             candidates[name] = arr.shape[0]
     if horizon is not None:
         candidates["horizon"] = check_horizon("horizon", horizon)
@@ -92,8 +92,10 @@ class LQGame:
     R (N, T, m, m), r (N, T, m), c (N, T+1), state_slices, control_slices.
     """
 
+    @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
     def __init__(self, A, B, Q, q, R, r, W=None, *, state_dims, control_dims, c=None,
                  horizon=None):
+        A, B = as_float_array("A", A), as_float_array("B", B)
         T = _infer_horizon(A, B, horizon)
         A = time_series("A", A, T, 2)
         B = time_series("B", B, T, 2)

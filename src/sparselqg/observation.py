@@ -7,9 +7,12 @@ independent across agents (NOTES 3). The rows of :math:`y^i` are cut into
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from ._checks import (
+    as_float_array,
     check_covariance,
     check_dims,
     check_horizon,
@@ -21,6 +24,40 @@ from ._checks import (
 from .errors import DimensionError
 
 __all__ = ["Observations"]
+
+
+def _sensor_names(agent: int, names, n_sensors: int) -> list[str]:
+    """Agent ``agent``'s sensor names: ``n_sensors`` strings that the figures can draw."""
+    if isinstance(names, str) or not isinstance(names, Sequence | np.ndarray):
+        raise DimensionError(f"names[{agent}] must be a list of sensor names (one string per "
+                             f"sensor), got {names!r}")
+    if len(names) != n_sensors:
+        raise DimensionError(f"names[{agent}] has {len(names)} names for {n_sensors} sensors")
+    for rho, name in enumerate(names):
+        where = f"names[{agent}][{rho}] (agent {agent}, sensor {rho})"
+        if not isinstance(name, str):
+            raise DimensionError(f"{where} must be a string, got {name!r}")
+        if not _drawable(name):
+            raise DimensionError(f"{where} = {name!r} is not valid matplotlib mathtext, so no "
+                                 "figure could show it: write \\$ for a literal dollar sign")
+    return [str(name) for name in names]
+
+
+def _drawable(name: str) -> bool:
+    """Whether matplotlib can draw ``name`` as a label: text between two ``$`` is
+    mathtext (matplotlib's own rule), which must parse."""
+    if "$" not in name:
+        return True
+    from matplotlib import cbook
+    from matplotlib.mathtext import MathTextParser
+
+    if not cbook.is_math_text(name):
+        return True
+    try:
+        MathTextParser("path").parse(name)
+    except ValueError:
+        return False
+    return True
 
 
 class Observations:
@@ -47,6 +84,7 @@ class Observations:
     names : list of list of str
     """
 
+    @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
     def __init__(self, C, V, groups, names=None, *, horizon=None):
         Cs = check_per_agent("C", C, None)
         N = len(Cs)
@@ -55,7 +93,7 @@ class Observations:
         length = None if horizon is None else check_horizon("horizon", horizon) + 1
         for name, items, inner in (("C", Cs, 2), ("V", Vs, 2)):
             for i, item in enumerate(items):
-                arr = np.asarray(item)
+                arr = as_float_array(f"{name}[{i}]", item)
                 if arr.ndim == inner + 1:
                     if length is not None and arr.shape[0] != length:
                         raise DimensionError(
@@ -69,6 +107,9 @@ class Observations:
         self.V = []
         for i in range(N):
             p_i = self.C[i].shape[1]
+            if p_i == 0:
+                raise DimensionError(f"C[{i}] has no rows: agent {i} has no sensor (every "
+                                     "agent needs at least one)")
             check_shape(f"C[{i}]", self.C[i], (length, p_i, n))
             Vi = time_series(f"V[{i}]", Vs[i], length, 2)
             check_shape(f"V[{i}]", Vi, (length, p_i, p_i))
@@ -80,14 +121,8 @@ class Observations:
         if names is None:
             names = [[f"s{k}" for k in range(len(g))] for g in self.groups]
         names = check_per_agent("names", names, N)
-        self.names = []
-        for i, agent_names in enumerate(names):
-            agent_names = [str(s) for s in agent_names]
-            if len(agent_names) != len(self.groups[i]):
-                raise DimensionError(
-                    f"names[{i}] has {len(agent_names)} names for {len(self.groups[i])} sensors"
-                )
-            self.names.append(agent_names)
+        self.names = [_sensor_names(i, agent_names, len(self.groups[i]))
+                      for i, agent_names in enumerate(names)]
         for arr in (*self.C, *self.V):
             arr.setflags(write=False)
 

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ._checks import offsets
+from ._checks import as_float_array, offsets
 from .errors import SparseLQGError
 
 __all__ = [
@@ -31,8 +31,8 @@ def _non_negative(name: str, value, agent: int | None = None) -> np.ndarray:
     """
     who = "" if agent is None else f" (agent {agent})"
     try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+        arr = as_float_array(name, value)       # "1.0" or True is not a level
+    except SparseLQGError:
         raise SparseLQGError(f"{name}{who} must be a number or one number per sensor, "
                              f"got {value!r}") from None
     if arr.ndim > 1:
@@ -224,7 +224,11 @@ def schedule(regularization, strategy, n_sensors, horizon) -> list[np.ndarray]:
 
 def evaluate(regularization, t: int, agent: int, strategy, n_sensors: int) -> np.ndarray:
     """Call a schedule and check its answer: ``n_sensors`` non-negative values."""
-    lam = _non_negative(f"lam[{agent}] at t={t}", regularization(t, agent, strategy), agent)
+    value = regularization(t, agent, strategy)
+    if value is None:       # a schedule that forgot to return: not NaN, say so
+        raise SparseLQGError(f"lam[{agent}] at t={t} (agent {agent}): the schedule returned "
+                             "None; it must return a number or one number per sensor")
+    lam = _non_negative(f"lam[{agent}] at t={t}", value, agent)
     if lam.ndim == 0:
         return np.full(n_sensors, float(lam))
     if lam.shape != (n_sensors,):

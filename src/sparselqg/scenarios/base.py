@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._checks import is_positive_integer
+from .._checks import SYMMETRY_RTOL, check_fits_in_memory, is_positive_integer
 from ..errors import ScenarioError
 from ..game import LQGame
 from ..observation import Observations
@@ -16,6 +16,7 @@ from ..observation import Observations
 __all__ = [
     "Scenario",
     "check_parameters",
+    "check_robot_horizon",
     "double_integrator",
     "formation_costs",
     "robot_block",
@@ -60,9 +61,11 @@ class Scenario:
     warnings: tuple = ()
 
 
-def check_parameters(*, integers=(), positive=(), non_negative=()) -> None:
+def check_parameters(*, integers=(), positive=(), non_negative=(), squared=()) -> None:
     """A scenario factory's scalar parameters, given as ``(name, value)`` pairs:
-    positive integers, positive numbers and non-negative numbers (never bools or strings)."""
+    positive integers, positive numbers and non-negative numbers (never bools or
+    strings). ``squared`` names the numbers the factory squares (a time step in
+    the dynamics, a noise level into a variance): their squares must be finite."""
     for name, value, minimum in integers:
         if not is_positive_integer(value) or int(value) < minimum:
             what = "a positive integer" if minimum == 1 else f"an integer of at least {minimum}"
@@ -74,6 +77,17 @@ def check_parameters(*, integers=(), positive=(), non_negative=()) -> None:
             if not number or not np.isfinite(value) or (value <= 0 if strict else value < 0):
                 what = "a positive number" if strict else "a non-negative number"
                 raise ScenarioError(f"{name} must be {what}, got {value!r}")
+            with np.errstate(over="ignore"):
+                square = np.square(np.float64(value))
+            if name in squared and not np.isfinite(square):
+                raise ScenarioError(f"{name} = {value!r} is too large: its square overflows")
+
+
+def check_robot_horizon(n_robots: int, horizon: int) -> None:
+    """The formation costs (:func:`formation_costs`, N x (T+1) x n numbers) must fit
+    in memory: checked before they are allocated."""
+    check_fits_in_memory(f"horizon={horizon}: the cost vectors q", horizon + 1,
+                         8 * n_robots * ROBOT_STATE * n_robots)
 
 
 def double_integrator(dt: float):
@@ -144,6 +158,15 @@ def build_robot_game(n_robots, horizon, dt, Q, q, R, c, process_velocity_std) ->
 
 def interagent_observations(n_robots, horizon, targets, position_std, velocity_std):
     """Robot i measures the full state of each robot in ``targets[i]``, one sensor each."""
+    low, high = sorted((position_std**2, velocity_std**2))
+    if low <= SYMMETRY_RTOL * high:
+        # V's smallest eigenvalue would be lost beside its largest in double precision
+        raise ScenarioError(
+            f"position_noise_std = {position_std!r} and velocity_noise_std = {velocity_std!r} "
+            f"are too far apart: the observation noise covariance V would hold the variances "
+            f"{position_std**2:.3g} and {velocity_std**2:.3g}, and the larger must be less than "
+            f"{1 / SYMMETRY_RTOL:.0e} times the smaller to stay positive definite in double "
+            "precision")
     n = ROBOT_STATE * n_robots
     C, V, groups, names = [], [], [], []
     for tgt in targets:

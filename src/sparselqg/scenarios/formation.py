@@ -3,25 +3,34 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 
 import numpy as np
 
+from .._checks import as_float_array, check_finite
 from ..errors import ScenarioError, ScenarioWarning
 from .base import (
     ROBOT_STATE,
     Scenario,
     build_robot_game,
     check_parameters,
+    check_robot_horizon,
     formation_costs,
     interagent_observations,
     robot_block,
 )
 
-__all__ = ["formation_game", "paper_reference", "displacement_inconsistencies"]
+__all__ = ["formation_game", "paper_reference", "displacement_inconsistencies",
+           "checked_displacements", "N_ROBOTS"]
 
 #: The displacements d^{ij} (p^i - p^j) as printed; robots 0, 1, 2 are R1, R2, R3.
 PAPER_DISPLACEMENTS = {(1, 0): (-2.0, -2.0), (2, 0): (2.0, -2.0),
                        (1, 2): (4.0, 0.0), (2, 1): (-4.0, 0.0)}
+#: The formation's robots: R1 leads, R2 and R3 follow.
+N_ROBOTS = 3
+#: The parameters the factory squares (dt in B, the noise levels into variances).
+SQUARED_PARAMETERS = ("dt", "position_noise_std", "velocity_noise_std",
+                      "process_velocity_std", "prior_position_std", "prior_velocity_std")
 #: NOTES 4: d^{23} = [-4, 0] makes the three displacements agree.
 CONSISTENT_DISPLACEMENTS = {(1, 0): (-2.0, -2.0), (2, 0): (2.0, -2.0),
                             (1, 2): (-4.0, 0.0), (2, 1): (4.0, 0.0)}
@@ -47,6 +56,30 @@ def displacement_inconsistencies(displacements) -> list[str]:
     return problems
 
 
+def checked_displacements(displacements, n_robots: int) -> dict:
+    """``{(i, j): d^{ij}}`` with i != j robots counted from 0 and each d two finite numbers."""
+    if not isinstance(displacements, Mapping):
+        raise ScenarioError("displacements must map robot pairs (i, j) to d^ij = (dx, dy), "
+                            f"got {displacements!r}")
+    out = {}
+    for key, d in displacements.items():
+        robots = key if isinstance(key, tuple) and len(key) == 2 else ()
+        if len(robots) != 2 or robots[0] == robots[1] or not all(
+                isinstance(k, (int, np.integer)) and not isinstance(k, (bool, np.bool_))
+                and 0 <= k < n_robots for k in robots):
+            raise ScenarioError(f"displacements key {key!r} must be two different robots "
+                                f"(i, j), counted from 0 to {n_robots - 1}")
+        i, j = int(robots[0]), int(robots[1])
+        name = f"displacement d^{i + 1}{j + 1}"
+        vector = as_float_array(name, d)
+        if vector.shape != (2,):
+            raise ScenarioError(f"{name} has shape {vector.shape}, expected (2,): (dx, dy)")
+        check_finite(name, vector)
+        out[(i, j)] = vector
+    return out
+
+
+@np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
 def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.05,
                    leader_control_weight: float = 1.0, follower_control_weight: float = 2.0,
                    displacements=None, reference=None, x0_mean=None,
@@ -90,15 +123,17 @@ def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.
                   ("velocity_noise_std", velocity_noise_std)],
         non_negative=[("process_velocity_std", process_velocity_std),
                       ("prior_position_std", prior_position_std),
-                      ("prior_velocity_std", prior_velocity_std)])
+                      ("prior_velocity_std", prior_velocity_std)],
+        squared=SQUARED_PARAMETERS)
     horizon = int(horizon)
-    n_robots = 3
+    n_robots = N_ROBOTS
+    check_robot_horizon(n_robots, horizon)
     if displacements is None:
         displacements = PAPER_DISPLACEMENTS if variant == "paper" else CONSISTENT_DISPLACEMENTS
-    displacements = {(int(i), int(j)): np.asarray(d, dtype=float)
-                     for (i, j), d in displacements.items()}
+    displacements = checked_displacements(displacements, n_robots)
     ref = (paper_reference(horizon, dt) if reference is None
-           else np.asarray(reference, dtype=float))
+           else as_float_array("reference", reference))
+    check_finite("reference", ref)
     if ref.shape != (horizon + 1, 2):
         raise ScenarioError(f"reference has shape {ref.shape}, expected {(horizon + 1, 2)}")
     problems = tuple(displacement_inconsistencies(displacements))
@@ -115,9 +150,10 @@ def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.
         positions = [start, start + displacements.get((1, 0), 0.0),
                      start + displacements.get((2, 0), 0.0)]
         x0_mean = np.concatenate([np.concatenate([p, np.zeros(2)]) for p in positions])
-    x0_mean = np.asarray(x0_mean, dtype=float)
+    x0_mean = as_float_array("x0_mean", x0_mean)
     if x0_mean.shape != (ROBOT_STATE * n_robots,):
         raise ScenarioError(f"x0_mean has shape {x0_mean.shape}, expected (12,)")
+    check_finite("x0_mean", x0_mean)
     prior_cov = np.kron(np.eye(n_robots), robot_block(prior_position_std**2,
                                                       prior_velocity_std**2))
     params = dict(variant=variant, horizon=horizon, dt=dt,

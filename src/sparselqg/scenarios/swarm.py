@@ -9,11 +9,12 @@ from .base import (
     Scenario,
     build_robot_game,
     check_parameters,
+    check_robot_horizon,
     formation_costs,
     interagent_observations,
     robot_block,
 )
-from .formation import paper_reference
+from .formation import SQUARED_PARAMETERS, paper_reference
 
 __all__ = ["swarm_formation", "triangle_offsets"]
 
@@ -37,6 +38,7 @@ def triangle_offsets(n_robots: int, spacing: float = 2.0) -> np.ndarray:
     return np.array(offsets)
 
 
+@np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
 def swarm_formation(n_robots: int = 20, horizon: int = 150, *, dt: float = 0.05,
                     spacing: float = 2.0, coupling_radius: float | None = None,
                     sensing_radius: float | None = None,
@@ -74,8 +76,10 @@ def swarm_formation(n_robots: int = 20, horizon: int = 150, *, dt: float = 0.05,
                   ("velocity_noise_std", velocity_noise_std)],
         non_negative=[("process_velocity_std", process_velocity_std),
                       ("prior_position_std", prior_position_std),
-                      ("prior_velocity_std", prior_velocity_std)])
+                      ("prior_velocity_std", prior_velocity_std)],
+        squared=SQUARED_PARAMETERS)
     n_robots, horizon = int(n_robots), int(horizon)
+    check_robot_horizon(n_robots, horizon)
     for name, radius in (("coupling_radius", coupling_radius),
                          ("sensing_radius", sensing_radius)):
         if radius is not None and not radius > 0:
