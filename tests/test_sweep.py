@@ -21,6 +21,7 @@ from distributed import Client, LocalCluster, WorkerPlugin
 
 from sparselqg import sweep as sweep_module
 from sparselqg.errors import ScenarioError
+from sparselqg.io import MARKER
 from sparselqg.sweep import IN_PROCESS, add_sweep_parser, load_sweep, run_sweep, sweep_command
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,7 +117,8 @@ def test_sweep_end_to_end(via_cli):
     image = matplotlib.image.imread(png)
     assert image.shape[0] > 100 and image.shape[1] > 100 and np.ptp(image) > 0
     assert len(task_files(via_cli)) == N_TASKS
-    assert not [p for p in via_cli.rglob(".*")]           # no temporary files left
+    # no temporary files left (the marker says the folder holds results)
+    assert [p.name for p in via_cli.rglob(".*")] == [MARKER]
 
 
 def test_same_bytes_on_a_cluster_as_in_process(via_cli, in_process, client, tmp_path):
@@ -168,7 +170,7 @@ def test_a_worker_killed_mid_sweep_loses_no_row(client, in_process, tmp_path):
     assert (out / "results.csv").read_bytes() == (in_process / "results.csv").read_bytes()
 
 
-class Interrupt(Exception):
+class Interrupt(BaseException):
     """Stands for Ctrl-C in the middle of a sweep."""
 
 
@@ -201,7 +203,8 @@ def test_an_interrupted_sweep_resumes_without_recomputing(monkeypatch, client, i
     with pytest.raises(ScenarioError, match="--resume"):
         run_sweep(path, out, scheduler=IN_PROCESS, show_progress=False)
     changed = write_sweep(tmp_path, SWEEP.replace("rollouts = 20", "rollouts = 21"), "b.toml")
-    with pytest.raises(ScenarioError, match="is not the sweep whose results are in"):
+    with pytest.raises(ScenarioError, match="the sweep file .*b.toml .* changed since the "
+                                            "sweep in"):
         run_sweep(changed, out, resume=True, scheduler=IN_PROCESS, show_progress=False)
     # resume on the cluster: the 7 missing tasks run, the 5 stored ones are not touched
     run_sweep(path, out, resume=True, client=client, show_progress=False)

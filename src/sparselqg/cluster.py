@@ -1,38 +1,188 @@
-"""Dask for work that outgrows one process: one place that opens a client and
-drains futures as they complete (used by sweeps and comparisons)."""
+"""Dask for work that outgrows one process: one place that checks a scheduler's
+address, opens a client (never waiting forever), and drains futures as they
+complete, turning a task's failure into one message (used by sweeps and
+comparisons)."""
 
 from __future__ import annotations
 
+import argparse
+import asyncio
+import concurrent.futures
 import contextlib
+import logging
+import math
 import os
+import re
+import sys
 
+from ._signals import interrupts_left_to_this_process
 from .errors import SparseLQGError
 
-__all__ = ["dask_client", "drain", "compile_kernels"]
+__all__ = ["SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "check_scheduler_address",
+           "check_seconds", "add_cluster_options", "dask_client", "wait_for_a_worker", "drain",
+           "task_error", "compile_kernels"]
+
+#: The transports of a Dask scheduler's address, ``SCHEME://HOST:PORT``.
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
+_ADDRESS = re.compile(r"(?P<scheme>[a-z]+)://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+)"
+                      r":(?P<port>[0-9]{1,5})")
+
+#: Seconds to wait for a scheduler to answer (``--connect-timeout``).
+CONNECT_TIMEOUT = 30.0
+#: Seconds to wait for a cluster without workers to get one (``--worker-timeout``).
+WORKER_TIMEOUT = 120.0
+
+#: Dask's own loggers: silenced while sparselqg drives a cluster, since every
+#: failure they would log (a task's traceback, a lost worker) is reported once,
+#: in one line, by :func:`drain`.
+DASK_LOGGERS = ("distributed", "tornado")
+
+
+def check_scheduler_address(address, alternative: str = "") -> str:
+    """``address`` if it has the form ``SCHEME://HOST:PORT`` of a Dask scheduler.
+
+    ``alternative`` ends the message of a refused address, e.g. ``", or
+    'in-process' to run every task here"``.
+    """
+    match = _ADDRESS.fullmatch(address) if isinstance(address, str) else None
+    if (match is None or match["scheme"] not in SCHEDULER_SCHEMES
+            or not 0 < int(match["port"]) < 2 ** 16):
+        schemes = ", ".join(f"{s}://" for s in SCHEDULER_SCHEMES[1:])
+        raise SparseLQGError(f"--scheduler {address!r} is not a Dask scheduler's address: "
+                             f"give tcp://HOST:PORT (or {schemes}){alternative}")
+    return address
+
+
+def check_seconds(name: str, value) -> float:
+    """A positive, finite number of seconds (an int or a float, not a bool)."""
+    if (isinstance(value, bool) or not isinstance(value, (int, float))
+            or not math.isfinite(value) or value <= 0):
+        raise SparseLQGError(f"{name} must be a positive number of seconds, got {value!r}")
+    return float(value)
+
+
+def _seconds(text: str) -> float:
+    """An argparse type: a positive, finite number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+def add_cluster_options(parser: argparse.ArgumentParser) -> None:
+    """``--connect-timeout`` and ``--worker-timeout``: how long to wait for a cluster."""
+    parser.add_argument("--connect-timeout", metavar="SECONDS", type=_seconds,
+                        default=CONNECT_TIMEOUT,
+                        help="with --scheduler: how long to wait for the scheduler to "
+                             f"answer (default {CONNECT_TIMEOUT:g})")
+    parser.add_argument("--worker-timeout", metavar="SECONDS", type=_seconds,
+                        default=WORKER_TIMEOUT,
+                        help="with --scheduler: how long to wait for a cluster without "
+                             f"workers to get one (default {WORKER_TIMEOUT:g})")
 
 
 @contextlib.contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None):
+def _quiet_dask_logs():
+    """Dask's loggers at CRITICAL, restored on exit (see :data:`DASK_LOGGERS`)."""
+    loggers = [logging.getLogger(name) for name in DASK_LOGGERS]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for logger, level in zip(loggers, levels, strict=True):
+            logger.setLevel(level)
+
+
+async def _identity(address: str, timeout: float) -> dict:
+    """What the server at ``address`` says it is, through Dask's own protocol."""
+    from distributed.comm import connect
+
+    comm = await connect(address, timeout=timeout)
+    try:
+        await comm.write({"op": "identity", "reply": True})
+        return await comm.read()
+    finally:
+        comm.abort()
+
+
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Refuse, within ``timeout`` seconds, an address where no Dask scheduler answers.
+
+    ``distributed.Client`` waits forever for the handshake of a server that
+    accepts the connection but never answers (a silent listener, an HTTP
+    server); the probe runs in a thread of its own, on an event loop of its
+    own, so it works where a loop is already running (a notebook).
+    """
+    advice = "check the address, or pass --connect-timeout SECONDS to wait longer"
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        answer = pool.submit(asyncio.run, asyncio.wait_for(_identity(address, timeout),
+                                                           timeout))
+        try:
+            identity = answer.result()
+        except TimeoutError:
+            raise SparseLQGError(f"--scheduler {address}: no Dask scheduler answered there "
+                                 f"within {timeout:g} s (nothing listening, or a server "
+                                 f"that is not a Dask scheduler): {advice}") from None
+        except Exception as exc:  # noqa: BLE001 - whatever the server sent, it is not Dask
+            raise SparseLQGError(f"--scheduler {address}: cannot talk to a Dask scheduler "
+                                 f"there ({type(exc).__name__}: {exc}): {advice}") from None
+    kind = identity.get("type") if isinstance(identity, dict) else None
+    if kind != "Scheduler":
+        raise SparseLQGError(f"--scheduler {address}: the server there is not a Dask "
+                             f"scheduler (it says it is {kind!r}): {advice}")
+
+
+def wait_for_a_worker(client, timeout: float = WORKER_TIMEOUT) -> None:
+    """Return when the client's cluster has a worker; warn (one line on stderr) if it
+    has none yet, and refuse after ``timeout`` seconds without one."""
+    if client.scheduler_info()["workers"]:
+        return
+    address = client.scheduler.address
+    print(f"sparselqg: warning: the Dask cluster at {address} has no workers; waiting up to "
+          f"{timeout:g} s for one", file=sys.stderr, flush=True)
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except TimeoutError:
+        raise SparseLQGError(f"--scheduler {address}: no worker joined the cluster within "
+                             f"{timeout:g} s: start workers (dask worker {address}), or pass "
+                             "--worker-timeout SECONDS to wait longer") from None
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None, *,
+                connect_timeout: float = CONNECT_TIMEOUT,
+                worker_timeout: float = WORKER_TIMEOUT):
     """A ``distributed.Client``: on the cluster whose scheduler is at ``scheduler``
-    (``tcp://HOST:8786``), or on a new ``LocalCluster`` of ``workers`` processes
-    with one thread each (default: one per core), closed on exit."""
+    (``tcp://HOST:8786``, checked by :func:`check_scheduler_address`), or on a new
+    ``LocalCluster`` of ``workers`` processes with one thread each (default: one
+    per core), closed on exit. An existing cluster must answer within
+    ``connect_timeout`` seconds and have a worker within ``worker_timeout``."""
     from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:
+        stack.enter_context(_quiet_dask_logs())
         if scheduler is None:
             # compiled here once, the kernels are loaded from the on-disk cache by
             # every worker instead of being compiled by each of them at once
             compile_kernels()
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                processes=True, dashboard_address=":0"))
+            with interrupts_left_to_this_process():         # Ctrl-C is for this process
+                cluster = stack.enter_context(LocalCluster(
+                    n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                    processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL))
             client = stack.enter_context(Client(cluster))
         else:
+            _probe_scheduler(scheduler, connect_timeout)
             try:
-                client = stack.enter_context(Client(scheduler))
+                client = stack.enter_context(Client(scheduler, timeout=connect_timeout))
             except OSError as exc:
                 raise SparseLQGError(f"--scheduler {scheduler}: cannot reach a Dask "
                                      f"scheduler there ({exc})") from None
+            wait_for_a_worker(client, worker_timeout)
         yield client
 
 
@@ -51,15 +201,50 @@ def compile_kernels() -> None:
                          ConstantRegularization(50.0), propagation=propagation)
 
 
-def drain(client, futures, store) -> None:
-    """Call ``store(k, result)`` for each future as it completes (k its position);
-    on any failure the futures not done yet are cancelled."""
+def task_error(exc: Exception, task: str) -> Exception:
+    """A task's error, prefixed with the task in words: a
+    :class:`~sparselqg.errors.SparseLQGError` keeps its class (a user error), any
+    other becomes a RuntimeError (a bug)."""
+    if isinstance(exc, SparseLQGError):
+        return type(exc)(f"{task}: {exc}")
+    return RuntimeError(f"{task} failed: {type(exc).__name__}: {exc}")
+
+
+def _task_failure(exc: Exception, task: str, client, lost_hint: str) -> Exception:
+    """The one error that says which task failed on a cluster, and why."""
+    from distributed import KilledWorker
+    from distributed.comm import CommClosedError
+
+    if client.status != "running" or isinstance(exc, CommClosedError):
+        return SparseLQGError(f"lost the Dask scheduler at {client.scheduler.address} while "
+                              f"running {task} ({type(exc).__name__}: {exc}){lost_hint}")
+    if isinstance(exc, KilledWorker):
+        return SparseLQGError(f"{task}: every worker that ran it died (a crash, or not "
+                              "enough memory: a worker is restarted, and Dask gives up after "
+                              "distributed.scheduler.allowed-failures deaths)")
+    return task_error(exc, task)
+
+
+def drain(client, futures, store, describe, lost_hint: str = "") -> None:
+    """Call ``store(k, result)`` for each future as it completes (k its position).
+
+    A failure stops the draining, cancels the futures not done yet and raises one
+    error naming the task (``describe(k)``): the task's own error (a
+    :class:`~sparselqg.errors.SparseLQGError` keeps its class), a worker that
+    died too often, or the scheduler lost (its message ending with ``lost_hint``).
+    """
     from distributed import as_completed
 
     index = {future.key: k for k, future in enumerate(futures)}
     try:
         for future in as_completed(futures):
-            store(index[future.key], future.result())
+            k = index[future.key]
+            try:
+                result = future.result()
+            except Exception as exc:  # noqa: BLE001 - re-raised as one message
+                raise _task_failure(exc, describe(k), client, lost_hint) from exc
+            store(k, result)
             future.release()
     finally:
-        client.cancel([future for future in futures if not future.done()])
+        if client.status == "running":
+            client.cancel([future for future in futures if not future.done()])

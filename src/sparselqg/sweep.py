@@ -36,8 +36,19 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .argtypes import integer_at_least
-from .cluster import dask_client, drain
+from .cluster import (
+    CONNECT_TIMEOUT,
+    WORKER_TIMEOUT,
+    add_cluster_options,
+    check_scheduler_address,
+    check_seconds,
+    dask_client,
+    drain,
+    task_error,
+    wait_for_a_worker,
+)
 from .errors import ScenarioError, SparseLQGError
 from .io import (
     atomic_write_bytes,
@@ -67,9 +78,12 @@ SWEEP_SCHEMA = {"scenario": str, "rollouts": int, "seeds": list, "solver": str,
                 "r_th": (int, float), "regularization": dict, "overrides": dict,
                 "grid": dict}
 
-#: How many times a task that raises is resubmitted (a task whose worker dies is
-#: rescheduled by Dask on its own, up to ``distributed.scheduler.allowed-failures``).
-TASK_RETRIES = 2
+#: The tables of a custom scenario whose ``file`` names a matrix file (``.npz``).
+MATRIX_TABLES = ("game", "observations", "prior")
+
+#: How the message of a scheduler lost mid-sweep ends.
+RESUME_HINT = ("; the finished tasks are stored: start the cluster again and rerun with "
+               "--resume")
 
 #: The tradeoff figure annotates its points only up to this many grid points.
 MAX_LABELLED_POINTS = 12
@@ -84,6 +98,31 @@ SWEEP_COPY = "sweep.toml"
 def _canonical_json(value) -> str:
     """One spelling per value: sorted keys, no spaces, floats as ``repr``."""
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def _digest(value) -> str:
+    """A short hash of a value's canonical JSON."""
+    return hashlib.sha256(_canonical_json(value).encode()).hexdigest()[:20]
+
+
+def _as_numbers(value):
+    """``value`` with every integer as a float (not a bool): ``1`` and ``1.0`` are one
+    grid value."""
+    if isinstance(value, dict):
+        return {key: _as_numbers(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_as_numbers(item) for item in value]
+    if isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _value_label(value) -> str:
@@ -104,7 +143,8 @@ class SweepTask:
     Attributes
     ----------
     task_id : str
-        A stable name: a hash of the canonical JSON of ``point`` and ``seed``.
+        A stable name: a hash of ``point``, ``seed``, ``fixed`` and ``inputs``,
+        so that a stored row is adopted only by the very same task.
     point : dict
         Grid key -> value, in the grid's order (the TOML values as written).
     seed : int
@@ -119,6 +159,12 @@ class SweepTask:
         The folder that the scenario's relative paths (``.npz`` files) start from.
     scenario_source : str
         Where the scenario came from (a built-in name or a file path).
+    inputs : str
+        A hash of everything the results depend on: the sweep and scenario
+        documents, the content of every matrix file and the package version.
+    matrix_files : dict
+        ``"game.file"`` -> ``{"path": ..., "sha256": ...}`` for every ``.npz``
+        file the scenario names: a worker checks the file it reads is that one.
     """
 
     task_id: str
@@ -128,6 +174,8 @@ class SweepTask:
     scenario_doc: dict
     scenario_base: str
     scenario_source: str
+    inputs: str
+    matrix_files: dict
 
     @property
     def key(self) -> str:
@@ -138,6 +186,17 @@ class SweepTask:
     def overrides(self) -> dict:
         """The ``overrides`` of :func:`~sparselqg.scenarios.files.parse_run_spec`."""
         return {**self.fixed, **self.point, "seed": self.seed}
+
+    @property
+    def identity(self) -> dict:
+        """What the task's results depend on, as stored with its row."""
+        return {"id": self.task_id, "point": self.point, "seed": self.seed,
+                "fixed": self.fixed, "inputs": self.inputs}
+
+    @property
+    def description(self) -> str:
+        """The task in words, for a message: ``grid point {"r_th":0.5} seed 0``."""
+        return f"grid point {_canonical_json(self.point)} seed {self.seed}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,8 +214,11 @@ class Sweep:
         The most players of any grid point (``results.csv`` has one
         ``mean_cost_R<i>`` column per player).
     resolved : dict
-        The sweep document and the scenario document it names: what
-        ``--resume`` checks against the folder's ``sweep.json``.
+        The fingerprint of the sweep's inputs, what ``--resume`` checks against
+        the folder's ``sweep.json``: the sweep document (``"sweep"``), the
+        scenario document it names (``"scenario"``, and ``"scenario_file"``, its
+        path), the path and SHA-256 of every matrix file the scenario names
+        (``"matrix_files"``) and the package version (``"sparselqg"``).
     tasks : tuple of SweepTask
         Grid order (the first key varies slowest), then seed order.
     """
@@ -225,9 +287,10 @@ def _check_sweep_doc(doc: dict, source: str) -> None:
                     raise ScenarioError(f"{source}: 'grid.regularization' must hold tables "
                                         f"such as {{kind = \"constant\", value = 50.0}}, "
                                         f"got {value!r}")
-        spellings = [_canonical_json(v) for v in values]
+        spellings = [_canonical_json(_as_numbers(v)) for v in values]
         if len(set(spellings)) != len(spellings):
-            raise ScenarioError(f"{source}: 'grid.{key}' lists a value twice: {values}")
+            raise ScenarioError(f"{source}: 'grid.{key}' lists a value twice: {values} "
+                                "(values equal as numbers are the same value)")
 
 
 def _scenario_document(name: str, sweep_folder: Path, source: str) -> tuple[dict, Path, str]:
@@ -249,9 +312,38 @@ def _parse(where: str, doc: dict, base: Path, source: str, overrides: dict):
         raise ScenarioError(f"{where}: {exc}") from None
 
 
-def _task_id(point: dict, seed: int) -> str:
-    return hashlib.sha256(_canonical_json({"point": point, "seed": seed}).encode()
-                          ).hexdigest()[:20]
+def _task_id(point: dict, seed: int, fixed: dict, inputs: str) -> str:
+    return _digest({"point": point, "seed": seed, "fixed": fixed, "inputs": inputs})
+
+
+def _matrix_files(scenario_doc: dict, base: Path) -> dict:
+    """``"game.file"`` -> its path and SHA-256, for every matrix file the scenario
+    names (a scenario that :func:`parse_run_spec` accepted)."""
+    files = {}
+    for name in MATRIX_TABLES:
+        table = scenario_doc.get(name)
+        if isinstance(table, dict) and "file" in table:
+            path = (base / table["file"]).resolve()
+            files[f"{name}.file"] = {"path": str(path), "sha256": _file_sha256(path)}
+    return files
+
+
+def _inputs_digest(resolved: dict) -> str:
+    """The hash of a fingerprint's contents; paths left out, so that a moved
+    project keeps its task ids."""
+    return _digest({"sweep": resolved["sweep"], "scenario": resolved["scenario"],
+                    "sparselqg": resolved["sparselqg"],
+                    "matrix_files": {key: entry["sha256"]
+                                     for key, entry in resolved["matrix_files"].items()}})
+
+
+def _check_regularization_labels(source: str, values: list, labels: list[str]) -> None:
+    """Two regularisations of the grid that are one (same label) are refused."""
+    for k, label in enumerate(labels):
+        if label in labels[:k]:
+            raise ScenarioError(f"{source}: 'grid.regularization' lists the regularisation "
+                                f"'{label}' twice: {values[labels.index(label)]!r} and "
+                                f"{values[k]!r}")
 
 
 def load_sweep(path: str | os.PathLike) -> Sweep:
@@ -282,9 +374,15 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     grid = doc.get("grid", {})
     base_spec = _parse(source, scenario_doc, base, scenario_source, fixed)
     for key, values in grid.items():
-        for value in values:
-            _parse(f"{source}: 'grid.{key}' = {value!r}", scenario_doc, base,
-                   scenario_source, {**fixed, key: value})
+        specs = [_parse(f"{source}: 'grid.{key}' = {value!r}", scenario_doc, base,
+                        scenario_source, {**fixed, key: value}) for value in values]
+        if key == "regularization":
+            _check_regularization_labels(source, values,
+                                         [spec.regularization_label for spec in specs])
+    resolved = {"sweep": doc, "scenario": scenario_doc,
+                "scenario_file": None if scenario_source in BUILTINS else scenario_source,
+                "matrix_files": _matrix_files(scenario_doc, base), "sparselqg": __version__}
+    inputs = _inputs_digest(resolved)
     seeds = tuple(doc.get("seeds", [base_spec.seed]))
     n_players = 0
     tasks = []
@@ -293,10 +391,20 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         spec = _parse(f"{source}: grid point {_canonical_json(point)}", scenario_doc, base,
                       scenario_source, {**fixed, **point})
         n_players = max(n_players, spec.scenario.game.n_players)
-        tasks.extend(SweepTask(_task_id(point, seed), point, seed, fixed, scenario_doc,
-                               str(base), scenario_source) for seed in seeds)
-    resolved = {"sweep": doc, "scenario": scenario_doc}
+        tasks.extend(SweepTask(_task_id(point, seed, fixed, inputs), point, seed, fixed,
+                               scenario_doc, str(base), scenario_source, inputs,
+                               resolved["matrix_files"]) for seed in seeds)
     return Sweep(path, grid, seeds, n_players, resolved, tuple(tasks))
+
+
+def _check_matrix_files(task: SweepTask) -> None:
+    """The matrix files a task reads are those the sweep started with (a missing
+    one is reported by the parser)."""
+    for key, entry in task.matrix_files.items():
+        path = Path(entry["path"])
+        if path.is_file() and _file_sha256(path) != entry["sha256"]:
+            raise ScenarioError(f"'{key}' {path} changed while the sweep ran: start the "
+                                "sweep again (--force) to use the new file")
 
 
 def run_sweep_task(task: SweepTask) -> dict:
@@ -325,6 +433,7 @@ def run_sweep_task(task: SweepTask) -> dict:
     from .metrics import mean_trace_post, overall_sensor_usage
     from .nash import solve_feedback_nash
 
+    _check_matrix_files(task)
     with threadpool_limits(limits=1):
         spec = parse_run_spec(task.scenario_doc, Path(task.scenario_base),
                               task.scenario_source, task.overrides)
@@ -399,10 +508,33 @@ def _check_same_sweep(out: Path, sweep: Sweep) -> None:
         previous = json.loads(stored.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ScenarioError(f"--resume: cannot read {stored} ({exc})") from None
-    if _canonical_json(previous) != _canonical_json(sweep.resolved):
-        raise ScenarioError(f"--resume: {sweep.source} is not the sweep whose results are in "
-                            f"{out} (the sweep file or its scenario changed; the original is "
-                            f"{out / SWEEP_COPY}): use another --out, or --force to start over")
+    changed = _changed_inputs(previous if isinstance(previous, dict) else {}, sweep, out)
+    if changed:
+        what = changed[0] if len(changed) == 1 else ", ".join(changed[:-1]) + " and " + \
+            changed[-1]
+        raise ScenarioError(f"--resume: {what} changed since the sweep in {out} started: "
+                            "use another --out, or --force to start over")
+
+
+def _changed_inputs(previous: dict, sweep: Sweep, out: Path) -> list[str]:
+    """Each input whose fingerprint differs from the one stored (``sweep.json``), in
+    words: the sweep file, the scenario file, a matrix file, the package version."""
+    current = sweep.resolved
+    changed = []
+    if _canonical_json(previous.get("sweep")) != _canonical_json(current["sweep"]):
+        changed.append(f"the sweep file {sweep.source} (the original is {out / SWEEP_COPY})")
+    elif _canonical_json(previous.get("scenario")) != _canonical_json(current["scenario"]):
+        changed.append(f"the scenario file {current['scenario_file']}")
+    stored_files = previous.get("matrix_files")
+    stored_files = stored_files if isinstance(stored_files, dict) else {}
+    for key, entry in current["matrix_files"].items():
+        stored = stored_files.get(key)
+        if not isinstance(stored, dict) or stored.get("sha256") != entry["sha256"]:
+            changed.append(f"'{key}' {entry['path']}")
+    if previous.get("sparselqg") != __version__:
+        changed.append(f"the sparselqg version (was {previous.get('sparselqg', 'not recorded')}"
+                       f", now {__version__})")
+    return changed
 
 
 def _stored_rows(out: Path, sweep: Sweep) -> dict:
@@ -414,14 +546,16 @@ def _stored_rows(out: Path, sweep: Sweep) -> dict:
             record = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue            # not run yet (an unreadable record is run again)
-        if record.get("point") == task.point and record.get("seed") == task.seed:
+        identity = task.identity
+        if isinstance(record, dict) and "row" in record and _canonical_json(
+                {key: record.get(key) for key in identity}) == _canonical_json(identity):
             rows[task.task_id] = record["row"]
     return rows
 
 
 def _store_row(out: Path, task: SweepTask, row: dict) -> dict:
     """Write a task's row atomically; return it as it reads back."""
-    record = {"id": task.task_id, "point": task.point, "seed": task.seed, "row": row}
+    record = {**task.identity, "row": row}
     text = json_dumps(record)
     atomic_write_text(out / TASKS_FOLDER / f"{task.task_id}.json", text)
     return json.loads(text)["row"]
@@ -475,28 +609,44 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
 
 
 def _run_on_client(client, tasks: list[SweepTask], store) -> None:
-    """Submit every task, store each result as it completes."""
-    futures = [client.submit(run_sweep_task, task, key=task.key, retries=TASK_RETRIES)
-               for task in tasks]
-    drain(client, futures, lambda k, row: store(tasks[k], row))
+    """Submit every task, store each result as it completes.
+
+    A task that raises is not resubmitted: on the same inputs it raises again (a
+    task whose worker dies is rescheduled by Dask, up to
+    ``distributed.scheduler.allowed-failures`` times).
+    """
+    futures = [client.submit(run_sweep_task, task, key=task.key) for task in tasks]
+    drain(client, futures, lambda k, row: store(tasks[k], row),
+          lambda k: tasks[k].description, RESUME_HINT)
 
 
-def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client) -> None:
+def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client,
+             connect_timeout: float, worker_timeout: float) -> None:
     """Run ``tasks`` on the engine asked for, calling ``store(task, row)`` per task."""
+    if not tasks:
+        return
     if scheduler == IN_PROCESS:
         for task in tasks:
-            store(task, run_sweep_task(task))
+            try:
+                row = run_sweep_task(task)
+            except Exception as exc:  # noqa: BLE001 - re-raised naming the task
+                raise task_error(exc, task.description) from exc
+            store(task, row)
         return
     if client is not None:
+        wait_for_a_worker(client, worker_timeout)
         _run_on_client(client, tasks, store)
         return
-    with dask_client(scheduler, workers) as client:
+    with dask_client(scheduler, workers, connect_timeout=connect_timeout,
+                     worker_timeout=worker_timeout) as client:
         _run_on_client(client, tasks, store)
 
 
 def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
               scheduler: str | None = None, workers: int | None = None, resume: bool = False,
-              force: bool = False, client=None, show_progress: bool = True) -> Path:
+              force: bool = False, client=None, show_progress: bool = True,
+              connect_timeout: float = CONNECT_TIMEOUT,
+              worker_timeout: float = WORKER_TIMEOUT) -> Path:
     """Run a sweep file and write ``results.csv`` and ``tradeoff.png`` into ``out``.
 
     Parameters
@@ -522,6 +672,11 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
         Run on this client's cluster (instead of ``scheduler``).
     show_progress : bool
         A progress bar on stderr: tasks done, total, time left.
+    connect_timeout : float
+        With ``scheduler``: seconds to wait for the scheduler to answer.
+    worker_timeout : float
+        With ``scheduler`` or ``client``: seconds to wait for a cluster without
+        workers to get one (a one-line warning on stderr says it is waiting).
 
     Returns
     -------
@@ -533,6 +688,10 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
     sparselqg.errors.ScenarioError
         For a bad sweep file (naming the key), or an output folder that holds
         results without ``resume`` or ``force``, before any task runs.
+    sparselqg.errors.SparseLQGError
+        For a malformed scheduler address, a scheduler that does not answer, a
+        cluster without workers, or a task that failed (naming its grid point
+        and seed); the finished tasks are stored for ``resume``.
     """
     from tqdm.auto import tqdm
 
@@ -541,6 +700,11 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
                             "the sweep in --out, --force replaces it")
     if client is not None and scheduler is not None:
         raise ScenarioError("give a scheduler address or a client, not both")
+    if scheduler is not None and scheduler != IN_PROCESS:
+        check_scheduler_address(scheduler, f", or '{IN_PROCESS}' to run every task in this "
+                                           "process")
+    connect_timeout = check_seconds("--connect-timeout", connect_timeout)
+    worker_timeout = check_seconds("--worker-timeout", worker_timeout)
     if workers is not None and (scheduler is not None or client is not None):
         raise ScenarioError("--workers sizes the local cluster: an existing cluster "
                             "(--scheduler) has the workers it has")
@@ -561,7 +725,8 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
                 rows[task.task_id] = _store_row(out, task, row)
                 bar.update(1)
 
-            _compute(pending, store, scheduler=scheduler, workers=workers, client=client)
+            _compute(pending, store, scheduler=scheduler, workers=workers, client=client,
+                     connect_timeout=connect_timeout, worker_timeout=worker_timeout)
         _write_results(out, sweep, rows)
         shutil.rmtree(_replaced_folder(real), ignore_errors=True)
     return out
@@ -604,6 +769,7 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--force", action="store_true",
                         help="replace a folder that holds results (kept until the new sweep "
                              "completes)")
+    add_cluster_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -611,5 +777,6 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
 def sweep_command(args: argparse.Namespace) -> None:
     """``sparselqg sweep``: run :func:`run_sweep` with the parsed arguments."""
     out = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
-                    resume=args.resume, force=args.force, show_progress=not args.quiet)
+                    resume=args.resume, force=args.force, show_progress=not args.quiet,
+                    connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
     print(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")

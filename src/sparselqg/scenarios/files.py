@@ -105,6 +105,13 @@ OBS_SCHEMA = {"file": str, "C": list, "V": list, "groups": list, "names": list}
 PRIOR_SCHEMA = {"file": str, "mean": list, "cov": list}
 
 
+def _number_label(value: float) -> str:
+    """A number in a label: every digit that tells two floats apart (``repr``), and
+    an integer without its ``.0`` (``1000``, ``1000.0001``, ``1234567``)."""
+    text = repr(float(value))
+    return text.removesuffix(".0")
+
+
 def regularization_from_table(table: dict, where: str = "regularization", sensor_targets=None):
     """``{kind = "constant", value = 50}`` or ``{kind = "adaptive", L1, L2}``
     -> (schedule, label)."""
@@ -130,7 +137,9 @@ def regularization_from_table(table: dict, where: str = "regularization", sensor
                                                 sensor_targets=sensor_targets)
         except SparseLQGError as exc:
             raise ScenarioError(f"'{where}': {exc}") from None
-        label = f"adaptive L1={table['L1']:g} L2={table['L2']:g}"
+        label = f"adaptive L1={_number_label(reg.L1)} L2={_number_label(reg.L2)}"
+        if reg.zero_tol != 1e-9:                   # the default, shown only when changed
+            label += f" zero_tol={_number_label(reg.zero_tol)}"
     else:
         raise ScenarioError(f"'{where}.kind' must be 'constant' or 'adaptive', got {kind!r}")
     extra = set(table) - allowed
@@ -409,7 +418,7 @@ def read_toml(path: str | Path) -> dict:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{path} is not UTF-8 text (byte 0x{data[exc.start]:02x} at "
-                            f"offset {exc.start}): TOML files are UTF-8; save it as UTF-8"
+                            f"offset {exc.start}): save it as UTF-8, as TOML requires"
                             ) from None
     try:
         return tomllib.loads(text)
