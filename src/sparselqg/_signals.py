@@ -1,0 +1,78 @@
+"""Signals on the command line.
+
+SIGTERM and SIGHUP stop a command as Ctrl-C does: an exception in the main
+thread, so that every ``with`` block cleans up (staging folders, locks, a Dask
+cluster) and the command exits with one line. A terminal's Ctrl-C reaches the
+whole process group, the worker processes of a local Dask cluster included;
+they are started with SIGINT blocked, so that this process alone handles it and
+closes them, instead of each printing its traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from multiprocessing import resource_tracker
+
+__all__ = ["Interrupted", "stop_on_signals", "interrupts_left_to_this_process"]
+
+#: The signals that stop a command: Ctrl-C, ``kill``, a closed terminal.
+STOPPING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A command stopped by SIGTERM or SIGHUP (Ctrl-C stays a plain KeyboardInterrupt)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
+
+
+def exit_status(exc: KeyboardInterrupt) -> int:
+    """128 + the signal's number, as a shell reports a command the signal ended."""
+    return 128 + getattr(exc, "signum", signal.SIGINT)
+
+
+@contextlib.contextmanager
+def stop_on_signals():
+    """For the block, Ctrl-C raises KeyboardInterrupt and SIGTERM and SIGHUP raise
+    :class:`Interrupted`; a signal that was ignored when the command started (as
+    ``nohup`` ignores SIGHUP) stays ignored. Outside the main thread, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {signum: signal.getsignal(signum) for signum in STOPPING}
+    for signum, handler in previous.items():
+        if handler is not signal.SIG_IGN:
+            signal.signal(signum, signal.default_int_handler if signum == signal.SIGINT
+                          else _raise_interrupted)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            if handler is not None:
+                signal.signal(signum, handler)
+
+
+@contextlib.contextmanager
+def interrupts_left_to_this_process():
+    """SIGINT blocked in this thread for the block, and so in the threads started
+    meanwhile (a local Dask cluster's event loop) and in the processes they start
+    (its workers), which keep it blocked: Ctrl-C then stops this process alone,
+    which closes them. A Ctrl-C during the block takes effect at its end."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    # multiprocessing unblocks SIGINT in the thread that starts its resource
+    # tracker; started now, it is not started from inside the block
+    resource_tracker.ensure_running()
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
