@@ -350,6 +350,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
         if t > 0:
             Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
                             game.W[t - 1], game.control_slices)
+            estimation.check_overflow(Sigma, t, "prior", n)
         if stacked_prior is not None:
             stacked_prior[t] = Sigma
         own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]          # (N, n, n)
@@ -371,6 +372,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
                 if K_star is not None:
                     K_star[i][t] = g.K_star[k]
         Sigma = update(Sigma, gains, Cs, Vs)
+        estimation.check_overflow(Sigma, t, "posterior", n)
         if stacked_post is not None:
             stacked_post[t] = Sigma
         own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]
@@ -576,9 +578,12 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
             and game.n_states * game.n_players <= estimation.COMPILED_SIZE):
         _check_store(store)
         lam_all = _lambda_schedule(regularization, strategy, observations)
-        return _compiled_design(game, strategy, observations,
-                                _check_prior(prior_cov, game.n_states), batches[0], lam_all,
-                                r_th, store, store_stacked, method)
+        try:
+            return _compiled_design(game, strategy, observations,
+                                    _check_prior(prior_cov, game.n_states), batches[0],
+                                    lam_all, r_th, store, store_stacked, method)
+        except np.linalg.LinAlgError:
+            pass    # a covariance overflowed: the loop below names the step where it did
     choose = lasso_chooser(strategy, observations, regularization, r_th, solver)
     return run_design(game, strategy, observations, prior_cov, choose, r_th=r_th,
                       propagation=propagation, store=store, store_stacked=store_stacked,

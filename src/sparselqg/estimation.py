@@ -35,9 +35,12 @@ matrices cost less than the many small ones of the block formulas.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.linalg import block_diag
 
+from .errors import NotFiniteError
 from .lasso import kernels
 
 __all__ = [
@@ -49,6 +52,7 @@ __all__ = [
     "update_dense",
     "update_structured",
     "symmetrize",
+    "check_overflow",
     "PROPAGATIONS",
 ]
 
@@ -59,6 +63,30 @@ COMPILED_SIZE = 128
 #: Tile size of the blocked symmetrisation (a whole-matrix ``S + S.T`` walks memory
 #: with a stride of one row per element and is several times slower).
 SYMMETRIZE_TILE = 128
+
+
+def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
+    """Raise :class:`NotFiniteError` when the stacked covariance of step t (its
+    ``stage``, ``"prior"`` or ``"posterior"``, blocks of n rows per agent) holds NaN
+    or inf, naming the first agent whose rows do."""
+    bad_rows = ~np.isfinite(Sigma).all(axis=1)
+    if bad_rows.any():
+        agent = int(np.argmax(bad_rows)) // n
+        raise NotFiniteError(
+            f"the {stage} error covariance of agent {agent} overflows at t={t}: the "
+            "estimation errors grow beyond the largest float (the game is unbounded over "
+            "this horizon for the sensors used, or its scales, prior_cov, W or V, are too "
+            "large)")
+
+
+def _overflow_checked(propagate):
+    """No overflow warnings from ``propagate``: its caller checks the result
+    (:func:`check_overflow`) and raises, naming the step."""
+    @functools.wraps(propagate)
+    def checked(*args):
+        with np.errstate(over="ignore", invalid="ignore"):
+            return propagate(*args)
+    return checked
 
 
 def symmetrize(S: np.ndarray) -> np.ndarray:
@@ -99,6 +127,7 @@ def closed_loop_terms(A, B, Gamma, control_slices):
     return F, G
 
 
+@_overflow_checked
 def predict_dense(Sigma, A, B, Gamma, W, control_slices):
     """Eq. prior_cov_update with the paper's matrices built literally."""
     N = len(control_slices)
@@ -107,6 +136,7 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
     return symmetrize(AB @ Sigma @ AB.T + np.kron(np.ones((N, N)), W))
 
 
+@_overflow_checked
 def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
@@ -137,6 +167,7 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     return kernels().add_block_terms(out.reshape(N * n, N * n), by_row, by_column)
 
 
+@_overflow_checked
 def update_dense(Sigma_prior, K, C, V):
     """Eq. post_cov_update in Joseph form with the block-diagonal gains built literally."""
     KC = block_diag(*[Ki @ Ci for Ki, Ci in zip(K, C, strict=True)])
@@ -174,6 +205,7 @@ def _padded(K, C, V):
     return Kp, Cp, Vp
 
 
+@_overflow_checked
 def update_structured(Sigma_prior, K, C, V):
     """Eq. post_cov_update block by block, exploiting the zeroed sensors.
 

@@ -24,7 +24,11 @@ def mean_trace_post(design) -> np.ndarray:
 
 
 def to_builtin(value):
-    """numpy scalars and arrays to plain Python numbers and lists (for JSON)."""
+    """numpy scalars and arrays to plain Python numbers and lists (for JSON).
+
+    NaN, which the results use for an undefined number (the spread of a single
+    rollout), becomes None, so that strict JSON holds it as ``null``.
+    """
     if isinstance(value, dict):
         return {str(k): to_builtin(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -36,7 +40,7 @@ def to_builtin(value):
     if isinstance(value, (np.integer,)):
         return int(value)
     if isinstance(value, (np.floating, float)):
-        return float(value)
+        return None if np.isnan(value) else float(value)
     return value
 
 
