@@ -275,7 +275,10 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
 
 
 def _cell(value) -> str:
-    return repr(value) if isinstance(value, float) else str(value)
+    """A CSV cell; an undefined number (NaN: the standard error of one rollout) is empty."""
+    if isinstance(value, float):
+        return "" if np.isnan(value) else repr(value)
+    return str(value)
 
 
 def _columns(rows: list[dict]) -> list[str]:
@@ -404,14 +407,29 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
               "depends on the cross-covariances of the agents' errors and weighs the "
               "state's components unequally, so over a whole play it need not be cheaper.",
               ""]
-    se = np.array([row["mc_std_error"] for row in rows])
-    mc = np.array([row["mc_mean_cost"] for row in rows])
-    z = np.abs(mc - cost) / se
-    lines += ["## Monte Carlo sanity check", "",
-              f"{parameters['rollouts']} rollouts per design (seed {parameters['seed']}): "
-              f"the largest |Monte Carlo mean − exact| is {np.nanmax(z):.2f} standard "
-              f"errors (median {np.nanmedian(z):.2f}).", ""]
+    lines += ["## Monte Carlo sanity check", "", _monte_carlo_check(rows, cost, parameters), ""]
     return "\n".join(lines)
+
+
+def _monte_carlo_check(rows: list[dict], cost: np.ndarray, parameters: dict) -> str:
+    """How far the Monte Carlo means lie from the exact costs, in standard errors,
+    over the designs whose standard error is defined and positive."""
+    se = np.array([row["mc_std_error"] for row in rows], dtype=float)
+    mc = np.array([row["mc_mean_cost"] for row in rows], dtype=float)
+    rollouts = parameters["rollouts"]
+    head = (f"{rollouts} rollout{'s' if rollouts != 1 else ''} per design "
+            f"(seed {parameters['seed']}): ")
+    measured = np.isfinite(se) & (se > 0)
+    if not measured.any():
+        why = ("one rollout has no standard error" if rollouts == 1 else
+               "no design's rollouts vary, so there is no standard error")
+        return head + f"{why}: the check is undefined."
+    z = np.abs(mc[measured] - cost[measured]) / se[measured]
+    skipped = int(np.sum(~measured))
+    return (head + f"the largest |Monte Carlo mean − exact| is {z.max():.2f} standard "
+            f"errors (median {np.median(z):.2f})"
+            + (f"; {skipped} designs whose rollouts do not vary have no standard error."
+               if skipped else "."))
 
 
 def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
