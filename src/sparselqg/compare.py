@@ -40,7 +40,16 @@ from pathlib import Path
 import numpy as np
 
 from .argtypes import integer_at_least
-from .cluster import dask_client, drain
+from .cluster import (
+    CONNECT_TIMEOUT,
+    WORKER_TIMEOUT,
+    add_cluster_options,
+    check_scheduler_address,
+    check_seconds,
+    dask_client,
+    drain,
+    task_error,
+)
 from .errors import ScenarioError, ScenarioWarning
 from .io import atomic_write_text, results_folder
 
@@ -68,8 +77,6 @@ BUDGETS = (0.05, 0.10, 0.25, 1 / 3, 0.50, 0.75, 1.0)
 TIE_RTOL = 1e-9
 #: More tasks than this run on Dask unless ``workers=0``.
 DASK_MIN_TASKS = 20
-#: How many times a task that raises on a Dask worker is resubmitted.
-TASK_RETRIES = 2
 GAIN_OPTIONS = ("paper", "refit")
 
 CSV_NAME = "comparison.csv"
@@ -190,18 +197,33 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
 # ----------------------------------------------------------------------------- engines
 
 
-def _compute(tasks, setting, store, *, scheduler, workers) -> None:
-    """Run the tasks in this process or on Dask, calling ``store(k, rows)`` per task."""
+def _compute(tasks, setting, store, *, scheduler, workers,
+             connect_timeout: float = CONNECT_TIMEOUT,
+             worker_timeout: float = WORKER_TIMEOUT) -> None:
+    """Run the tasks in this process or on Dask, calling ``store(k, rows)`` per task.
+
+    A task that raises is not resubmitted (on the same inputs it raises again);
+    a failure is one error naming the task (:func:`sparselqg.cluster.drain`).
+    """
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
+    connect_timeout = check_seconds("--connect-timeout", connect_timeout)
+    worker_timeout = check_seconds("--worker-timeout", worker_timeout)
     if workers == 0 or (scheduler is None and workers is None
                         and len(tasks) <= DASK_MIN_TASKS):
         for k, task in enumerate(tasks):
-            store(k, run_compare_task(task, setting))
+            try:
+                rows = run_compare_task(task, setting)
+            except Exception as exc:  # noqa: BLE001 - re-raised naming the task
+                raise task_error(exc, task.label) from exc
+            store(k, rows)
         return
-    with dask_client(scheduler, workers) as client:
+    with dask_client(scheduler, workers, connect_timeout=connect_timeout,
+                     worker_timeout=worker_timeout) as client:
         shared = client.scatter(setting, broadcast=True)
-        futures = [client.submit(run_compare_task, task, shared, retries=TASK_RETRIES)
-                   for task in tasks]
-        drain(client, futures, store)
+        futures = [client.submit(run_compare_task, task, shared) for task in tasks]
+        drain(client, futures, store, lambda k: tasks[k].label,
+              "; nothing was written: run the comparison again")
 
 
 def _check_count(name: str, value, minimum: int) -> int:
@@ -214,7 +236,8 @@ def _check_count(name: str, value, minimum: int) -> int:
 def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
                    n_rollouts: int = 200, seed: int = 0, tasks=None,
                    scheduler: str | None = None, workers: int | None = None,
-                   show_progress: bool = False) -> list[dict]:
+                   show_progress: bool = False, connect_timeout: float = CONNECT_TIMEOUT,
+                   worker_timeout: float = WORKER_TIMEOUT) -> list[dict]:
     """Every task's rows, in task order then gain order (see :func:`run_compare_task`).
 
     Parameters
@@ -235,6 +258,9 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
         0 runs every task in this process.
     show_progress : bool
         A progress bar on stderr.
+    connect_timeout, worker_timeout
+        With ``scheduler``: seconds to wait for the scheduler to answer, and for a
+        cluster without workers to get one.
     """
     from tqdm.auto import tqdm
 
@@ -267,7 +293,8 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
             results[k] = rows
             bar.update(1)
 
-        _compute(list(tasks), setting, store, scheduler=scheduler, workers=workers)
+        _compute(list(tasks), setting, store, scheduler=scheduler, workers=workers,
+                 connect_timeout=connect_timeout, worker_timeout=worker_timeout)
     return [row for k in range(len(tasks)) for row in results[k]]
 
 
@@ -471,7 +498,8 @@ def _load(scenario: str | None, horizon: int | None):
 def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *,
             n_rollouts: int = 200, seed: int = 0, horizon: int | None = None,
             scheduler: str | None = None, workers: int | None = None, force: bool = False,
-            show_progress: bool = True) -> Path:
+            show_progress: bool = True, connect_timeout: float = CONNECT_TIMEOUT,
+            worker_timeout: float = WORKER_TIMEOUT) -> Path:
     """``sparselqg compare``: every method at every budget; csv, figure and summary.
 
     Parameters
@@ -488,7 +516,7 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
         The Monte Carlo sanity check; ``seed`` also draws the random schedules.
     horizon : int, optional
         Override T (a built-in scenario or a scenario file of the built-in form).
-    scheduler, workers
+    scheduler, workers, connect_timeout, worker_timeout
         As for :func:`run_comparison`.
     force : bool
         Replace a folder that holds results.
@@ -511,7 +539,8 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
         sc, r_th, solver = _load(scenario, horizon)
         rows = run_comparison(sc, r_th=r_th, solver=solver, n_rollouts=n_rollouts, seed=seed,
                               scheduler=scheduler, workers=workers,
-                              show_progress=show_progress)
+                              show_progress=show_progress, connect_timeout=connect_timeout,
+                              worker_timeout=worker_timeout)
         write_comparison(staging, rows, sc, {"r_th": r_th, "solver": solver,
                                              "rollouts": n_rollouts, "seed": seed})
     return out
@@ -559,6 +588,7 @@ def add_compare_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--scheduler", metavar="ADDR", default=None,
                         help="run on the Dask cluster whose scheduler is at ADDR "
                              "(tcp://HOST:8786)")
+    add_cluster_options(parser)
     parser.add_argument("--force", action="store_true", help="replace a folder that holds "
                         "results")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -569,5 +599,6 @@ def compare_command(args: argparse.Namespace) -> None:
     """``sparselqg compare``: run :func:`compare` with the parsed arguments."""
     out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
                   horizon=args.horizon, scheduler=args.scheduler, workers=args.workers,
-                  force=args.force, show_progress=not args.quiet)
+                  force=args.force, show_progress=not args.quiet,
+                  connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
     print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
