@@ -86,7 +86,7 @@ def check_parameters(*, integers=(), positive=(), non_negative=(), squared=()) -
 def check_robot_horizon(n_robots: int, horizon: int) -> None:
     """The formation costs (:func:`formation_costs`, N x (T+1) x n numbers) must fit
     in memory: checked before they are allocated."""
-    check_fits_in_memory(f"horizon={horizon}: the cost vectors q", horizon + 1,
+    check_fits_in_memory("the formation cost vectors q", horizon + 1,
                          8 * n_robots * ROBOT_STATE * n_robots)
 
 
