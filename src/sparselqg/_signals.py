@@ -15,7 +15,7 @@ import signal
 import threading
 from multiprocessing import resource_tracker
 
-__all__ = ["Interrupted", "stop_on_signals", "interrupts_left_to_this_process"]
+__all__ = ["Interrupted", "exit_status", "stop_on_signals", "interrupts_left_to_this_process"]
 
 #: The signals that stop a command: Ctrl-C, ``kill``, a closed terminal.
 STOPPING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)

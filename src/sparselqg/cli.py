@@ -2,17 +2,21 @@
 
 A user error (bad input, a folder that already holds results) prints one line to
 stderr and exits 2; an unexpected internal error prints one line naming the log
-file that holds the traceback and exits 1. Nobody sees a traceback.
+file that holds the traceback and exits 1. Ctrl-C, SIGTERM and SIGHUP stop a
+command after its cleanup (no staging folder or lock is left), with one line and
+exit status 128 + the signal's number (130, 143, 129). Nobody sees a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import tempfile
 import traceback
 
 from . import __version__
+from ._signals import Interrupted, exit_status, stop_on_signals
 from .argtypes import integer_at_least, unit_interval
 from .errors import SparseLQGError
 
@@ -105,16 +109,29 @@ def _compare(args) -> None:
 COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _compare}
 
 
+def _say(line: str) -> None:
+    """One line on stderr; nothing if stderr is gone (a closed terminal's SIGHUP)."""
+    with contextlib.suppress(OSError):
+        print(line, file=sys.stderr)
+
+
 def main(argv=None) -> int:
+    with stop_on_signals():
+        try:
+            return _main(argv)
+        except KeyboardInterrupt as exc:      # Ctrl-C, SIGTERM or SIGHUP, even in argparse
+            what = f"stopped by {exc}" if isinstance(exc, Interrupted) else "interrupted"
+            _say(f"sparselqg: {what}; earlier results are untouched")
+            return exit_status(exc)
+
+
+def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     try:
         COMMANDS[args.command](args)
     except SparseLQGError as exc:
         print(f"sparselqg: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print("sparselqg: interrupted; earlier results are untouched", file=sys.stderr)
-        return 130
     except Exception as exc:  # noqa: BLE001 - the one place that turns bugs into a log file
         with tempfile.NamedTemporaryFile("w", prefix="sparselqg-error-", suffix=".log",
                                          delete=False) as log:

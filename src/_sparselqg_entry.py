@@ -1,0 +1,28 @@
+"""The ``sparselqg`` console script.
+
+A module of its own, outside the package, so that the first thing the command
+does is to install its signal handlers: importing :mod:`sparselqg` (numpy,
+scipy) takes a while, and a Ctrl-C (or SIGTERM, SIGHUP) meanwhile ends the
+command with one line and 128 + the signal's number, not an import traceback.
+Once the package is loaded, :func:`sparselqg.cli.main` handles signals itself.
+"""
+
+import os
+import signal
+
+
+def _stop_at_once(signum, frame):
+    # the words of sparselqg.cli.main, which cannot be imported yet
+    what = ("interrupted" if signum == signal.SIGINT
+            else f"stopped by {signal.Signals(signum).name}")
+    os.write(2, f"sparselqg: {what}; earlier results are untouched\n".encode())
+    os._exit(128 + signum)
+
+
+def main() -> int:
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        if signal.getsignal(signum) is not signal.SIG_IGN:      # as nohup leaves SIGHUP
+            signal.signal(signum, _stop_at_once)
+    from sparselqg.cli import main as run
+
+    return run()
