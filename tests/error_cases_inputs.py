@@ -231,6 +231,13 @@ CASES = [
                       custom("[game]\n", '[game]\nfile = "g.npz"\n')(tmp)),
          ScenarioError, "'game.file': {tmp}/g.npz is a named pipe (FIFO), not an .npz file: "
          "only regular files are read"),
+    Case("inputs-sweep-scenario-folder", "sweep file", "'scenario' names a folder",
+         lambda tmp: ((tmp / "fold").mkdir(), sweep('scenario = "fold"\n')(tmp)),
+         ScenarioError, "{tmp}/fold is a folder, not a TOML file"),
+    Case("inputs-sweep-scenario-fifo", "sweep file", "'scenario' names a named pipe",
+         lambda tmp: (fifo("s.toml")(tmp), sweep('scenario = "s.toml"\n')(tmp)),
+         ScenarioError,
+         "{tmp}/s.toml is a named pipe (FIFO), not a TOML file: only regular files are read"),
     Case("inputs-device", "scenario file", "the scenario file is /dev/null",
          lambda tmp: load_run_spec("/dev/null"), ScenarioError,
          "/dev/null is a device, not a TOML file: only regular files are read"),

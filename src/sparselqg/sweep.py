@@ -298,7 +298,7 @@ def _scenario_document(name: str, sweep_folder: Path, source: str) -> tuple[dict
     if name in BUILTINS:
         return {"scenario": {"builtin": name}}, sweep_folder, name
     path = (sweep_folder / name).resolve()
-    if not path.is_file():
+    if not path.exists():       # a folder or a named pipe: read_toml says which
         raise ScenarioError(f"{source}: 'scenario' = {name!r} is neither a built-in scenario "
                             f"({', '.join(BUILTINS)}) nor a file (no such file {path})")
     return read_toml(path), path.parent, str(path)
