@@ -28,7 +28,7 @@ import numpy as np
 
 from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
-from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
+from .errors import DimensionError, NotFiniteError, NotPositiveDefiniteError, SparseLQGError
 from .game import LQGame
 from .lasso import KKT_TOL, MAX_ITER, group_lasso_gain, group_norms, kernels, solve_globalised
 from .nash import NashStrategy
@@ -377,7 +377,8 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
             stacked_post[t] = Sigma
         own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]
         trace_post[:, t] = np.einsum("kaa->k", own)
-        norm_post[:, t] = np.linalg.norm(own, axis=(1, 2))
+        with np.errstate(over="ignore"):           # an overflowed norm is redone in _finish
+            norm_post[:, t] = np.linalg.norm(own, axis=(1, 2))
         if S_post is not None:
             for i in range(N):
                 S_post[i][t] = own[i]
@@ -388,12 +389,29 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
                    theorem.bound(), stacked_prior, stacked_post, r_th, method)
 
 
+def _rescaled_norms(norm_post, S_post):
+    """The posterior Frobenius norms, redone with a scale where the plain sum of
+    squares overflowed (entries beyond about 1e154, though the norm is a float)."""
+    overflowed = ~np.isfinite(norm_post)
+    if not overflowed.any():
+        return norm_post
+    if S_post is None:
+        i, t = (int(k[0]) for k in np.nonzero(overflowed))
+        raise NotFiniteError(f"the norm of agent {i}'s posterior covariance at t={t} "
+                             "overflows: store 'Sigma_post' to have it computed with a scale")
+    for i, t in zip(*np.nonzero(overflowed), strict=True):
+        scale = np.abs(S_post[i][t]).max()
+        norm_post[i, t] = scale * np.linalg.norm(S_post[i][t] / scale)
+    return norm_post
+
+
 def _finish(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post, used, lam, bound,
             stacked_prior, stacked_post, r_th, method) -> EstimatorDesign:
     """The design's outputs, read-only, with the theorem's verdict per agent and step."""
     max_lam = np.array([np.max(np.nan_to_num(x, nan=-np.inf), axis=1, initial=0.0)
                         for x in lam])
     guaranteed = max_lam <= bound            # NaN bounds compare False: never guaranteed
+    norm_post = _rescaled_norms(norm_post, S_post)
     for series_list in (K, K_star, S_prior, S_post, used, lam):
         for a in series_list or ():
             a.setflags(write=False)

@@ -572,7 +572,8 @@ def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, d
 
 def _check_constants(c: np.ndarray) -> None:
     """Every player's cost constants must sum (over the steps) to a finite number."""
-    running = np.cumsum(c, axis=1)
+    with np.errstate(over="ignore"):              # an overflow is raised below
+        running = np.cumsum(c, axis=1)
     bad = ~np.isfinite(running)
     if bad.any():
         i, t = np.unravel_index(np.argmax(bad), bad.shape)
