@@ -184,6 +184,7 @@ def _distinct(mats: np.ndarray) -> np.ndarray:
     return mats[:1] if mats.ndim == 3 and mats.strides[0] == 0 else mats
 
 
+@np.errstate(all="ignore")      # entries near 1.8e308 overflow M - M^T to inf: still refused
 def check_symmetric(name: str, mats: np.ndarray) -> None:
     """``mats`` is ``(L, k, k)``; raise naming the first asymmetric step."""
     mats = _distinct(mats)

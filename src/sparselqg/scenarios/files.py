@@ -19,6 +19,7 @@ import os
 import re
 import stat
 import tomllib
+import zipfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -205,6 +206,8 @@ def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
 
 #: The first bytes of an .npy file (numpy.save), which np.load reads as one array.
 NPY_MAGIC = b"\x93NUMPY"
+#: The first bytes of a zip archive, which an .npz file is.
+ZIP_MAGIC = b"PK"
 
 
 def _load_npz(base: Path, where: str, filename: str) -> dict:
@@ -214,10 +217,13 @@ def _load_npz(base: Path, where: str, filename: str) -> dict:
         raise ScenarioError(f"'{where}.file': {path} is an .npy file (one array); "
                             f"'{where}.file' needs an .npz archive of named arrays "
                             "(numpy.savez)")
+    if not data.startswith(ZIP_MAGIC):
+        raise ScenarioError(f"'{where}.file': {path} is not an .npz archive (numpy.savez "
+                            "writes one)")
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as archive:
             return {k: archive[k] for k in archive.files}
-    except (OSError, ValueError, EOFError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ScenarioError(f"'{where}.file': cannot read {path} as .npz ({exc})") from None
 
 
