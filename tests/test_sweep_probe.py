@@ -1,0 +1,318 @@
+"""Sweeps never mix inputs, never hang, and say what failed (issue 12).
+
+A resume is refused when any input changed (the catalogue, error_cases_sweeps.py,
+holds the messages); task ids and stored rows belong to one task only; a scheduler
+that does not answer, or a cluster without workers, is given up after a time-out;
+a failed task is one error naming its grid point and seed. Only one test starts a
+real local cluster (a subprocess of the command line).
+"""
+
+from __future__ import annotations
+
+import csv
+import http.server
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import error_cases  # noqa: F401  (first: it loads the topic modules)
+from error_cases_sweeps import NPZ_SWEEP, SMALL_SWEEP, interrupted, new_matrix, npz_sweep
+from sparselqg import cluster
+from sparselqg.errors import ScenarioError, SolverError, SparseLQGError
+from sparselqg.scenarios.files import regularization_from_table
+from sparselqg.sweep import IN_PROCESS, load_sweep, run_sweep
+
+SILENT = 0.5          # seconds: the time-outs of these tests
+#: The formation game on two steps, two rollouts, one seed.
+TINY_SWEEP = 'scenario = "formation"\nrollouts = 2\n[overrides]\nhorizon = 2\n'
+
+
+def rows(out) -> list[dict]:
+    with open(out / "results.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# ----------------------------------------------------------------------------- resume
+
+
+def test_a_resume_after_a_matrix_file_changed_and_changed_back(tmp_path):
+    interrupted(tmp_path)
+    original = (tmp_path / "g.npz").read_bytes()
+    new_matrix(tmp_path)
+    with pytest.raises(ScenarioError, match="'game.file' .*g.npz changed since the sweep"):
+        run_sweep(tmp_path / "sw.toml", tmp_path / "out", resume=True, scheduler=IN_PROCESS,
+                  show_progress=False)
+    assert not (tmp_path / "out" / "results.csv").exists()
+    # the same bytes again (a new file, a new time stamp): the content is what counts
+    (tmp_path / "g.npz").unlink()
+    (tmp_path / "g.npz").write_bytes(original)
+    resumed = run_sweep(tmp_path / "sw.toml", tmp_path / "out", resume=True,
+                        scheduler=IN_PROCESS, show_progress=False)
+    fresh = run_sweep(tmp_path / "sw.toml", tmp_path / "fresh", scheduler=IN_PROCESS,
+                      show_progress=False)
+    assert (resumed / "results.csv").read_bytes() == (fresh / "results.csv").read_bytes()
+    stored = json.loads((resumed / "sweep.json").read_text())
+    assert stored["matrix_files"]["game.file"]["path"] == str(tmp_path / "g.npz")
+
+
+def test_a_moved_project_keeps_its_task_ids(tmp_path):
+    (tmp_path / "a").mkdir()
+    here = load_sweep(npz_sweep(tmp_path / "a"))
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    there = load_sweep(tmp_path / "b" / "sw.toml")
+    assert [t.task_id for t in here.tasks] == [t.task_id for t in there.tasks]
+
+
+@pytest.mark.parametrize("change", [
+    lambda text: text.replace("rollouts = 2", "rollouts = 3"),
+    lambda text: text.replace("seeds = [0, 1]", "seeds = [0, 1, 2]"),
+])
+def test_task_ids_include_every_fixed_setting(tmp_path, change):
+    first = load_sweep(npz_sweep(tmp_path))
+    (tmp_path / "other.toml").write_text(change(NPZ_SWEEP))
+    second = load_sweep(tmp_path / "other.toml")
+    assert not {t.task_id for t in first.tasks} & {t.task_id for t in second.tasks}
+
+
+def test_task_ids_include_the_matrix_files(tmp_path):
+    before = load_sweep(npz_sweep(tmp_path))
+    new_matrix(tmp_path)
+    after = load_sweep(tmp_path / "sw.toml")
+    assert not {t.task_id for t in before.tasks} & {t.task_id for t in after.tasks}
+
+
+def test_a_stored_row_of_another_task_is_not_adopted(tmp_path, monkeypatch):
+    interrupted(tmp_path)
+    out = tmp_path / "out"
+    sweep = load_sweep(tmp_path / "sw.toml")
+    victim = out / "tasks" / f"{sweep.tasks[0].task_id}.json"
+    record = json.loads(victim.read_text())
+    record["fixed"] = {**record["fixed"], "rollouts": 3}     # another sweep's record
+    record["row"]["mean_cost"] = -1.0
+    victim.write_text(json.dumps(record))
+    ran = []
+    from sparselqg import sweep as sweep_module
+
+    real = sweep_module.run_sweep_task
+    monkeypatch.setattr(sweep_module, "run_sweep_task", lambda task: ran.append(task) or
+                        real(task))
+    run_sweep(tmp_path / "sw.toml", out, resume=True, scheduler=IN_PROCESS,
+              show_progress=False)
+    assert [task.task_id for task in ran] == [sweep.tasks[0].task_id]
+    assert -1.0 not in [float(r["mean_cost"]) for r in rows(out)]
+
+
+# ----------------------------------------------------------------------------- labels
+
+
+@pytest.mark.parametrize("table, label", [
+    ({"L1": 1000.0, "L2": 250.0}, "adaptive L1=1000 L2=250"),          # as before
+    ({"L1": 1000, "L2": 250}, "adaptive L1=1000 L2=250"),
+    ({"L1": 1000.0001, "L2": 250.0}, "adaptive L1=1000.0001 L2=250"),
+    ({"L1": 1000.0004, "L2": 250.0}, "adaptive L1=1000.0004 L2=250"),
+    ({"L1": 1234567, "L2": 1234568}, "adaptive L1=1234567 L2=1234568"),
+    ({"L1": 0.1, "L2": 2.5e-7}, "adaptive L1=0.1 L2=2.5e-07"),
+    ({"L1": 1.0, "L2": 1.0, "zero_tol": 1e-9}, "adaptive L1=1 L2=1"),   # the default
+    ({"L1": 1.0, "L2": 1.0, "zero_tol": 1e-6}, "adaptive L1=1 L2=1 zero_tol=1e-06"),
+    ({"L1": 1.0, "L2": 1.0, "zero_tol": 0}, "adaptive L1=1 L2=1 zero_tol=0"),
+])
+def test_adaptive_labels_tell_distinct_values_apart(table, label):
+    assert regularization_from_table({"kind": "adaptive", **table})[1] == label
+
+
+def test_a_sweep_over_close_values_gives_distinct_rows(tmp_path):
+    path = tmp_path / "sw.toml"
+    path.write_text(TINY_SWEEP + "[grid]\nregularization = ["
+                    '{kind = "adaptive", L1 = 1000.0001, L2 = 250},'
+                    '{kind = "adaptive", L1 = 1000.0004, L2 = 250}]\n')
+    out = run_sweep(path, tmp_path / "out", scheduler=IN_PROCESS, show_progress=False)
+    assert [r["regularization"] for r in rows(out)] == ["adaptive L1=1000.0001 L2=250",
+                                                         "adaptive L1=1000.0004 L2=250"]
+
+
+# ----------------------------------------------------------------------------- addresses
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:8786", "tls://dask.example.org:8786",
+                                     "tcp://[::1]:8786", "ws://node-7:1"])
+def test_a_scheduler_address_of_every_form_is_accepted(address):
+    assert cluster.check_scheduler_address(address) == address
+
+
+@pytest.fixture
+def silent_port():
+    """A listener that accepts connections and never answers."""
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(8)
+        yield listener.getsockname()[1]
+
+
+@pytest.fixture
+def http_port():
+    """A tiny HTTP server (what a dashboard's address is)."""
+    class Quiet(http.server.BaseHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield server.server_address[1]
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def small_sweep(tmp_path):
+    path = tmp_path / "sw.toml"
+    path.write_text(SMALL_SWEEP)
+    return path
+
+
+@pytest.mark.parametrize("port", ["silent_port", "http_port"])
+def test_a_server_that_is_no_scheduler_is_given_up(port, request, tmp_path):
+    address = f"tcp://127.0.0.1:{request.getfixturevalue(port)}"
+    with pytest.raises(SparseLQGError) as info:
+        run_sweep(small_sweep(tmp_path), tmp_path / "out", scheduler=address,
+                  connect_timeout=SILENT, show_progress=False)
+    assert str(info.value) == (
+        f"--scheduler {address}: no Dask scheduler answered there within 0.5 s (nothing "
+        "listening, or a server that is not a Dask scheduler): check the address, or pass "
+        "--connect-timeout SECONDS to wait longer")
+
+
+def test_the_command_line_gives_up_a_silent_scheduler_in_one_line(silent_port, tmp_path):
+    small_sweep(tmp_path)
+    address = f"tcp://127.0.0.1:{silent_port}"
+    proc = subprocess.run([sys.executable, "-m", "sparselqg", "sweep", "sw.toml", "--out",
+                           "out", "--scheduler", address, "--connect-timeout", "0.5",
+                           "--quiet"], capture_output=True, text=True, cwd=tmp_path,
+                          timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith(f"sparselqg: error: --scheduler {address}: no Dask "
+                                  "scheduler answered there within 0.5 s")
+    assert proc.stderr.count("\n") == 1 and proc.stdout == ""
+
+
+def test_a_cluster_without_workers_warns_then_gives_up(tmp_path, capsys):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=0, processes=False, protocol="tcp",
+                      dashboard_address=None) as empty:
+        address = empty.scheduler_address
+        with pytest.raises(SparseLQGError) as info:
+            run_sweep(small_sweep(tmp_path), tmp_path / "out", scheduler=address,
+                      worker_timeout=SILENT, show_progress=False)
+    assert str(info.value) == (
+        f"--scheduler {address}: no worker joined the cluster within 0.5 s: start workers "
+        f"(dask worker {address}), or pass --worker-timeout SECONDS to wait longer")
+    assert capsys.readouterr().err == (
+        f"sparselqg: warning: the Dask cluster at {address} has no workers; waiting up to "
+        "0.5 s for one\n")
+    assert len(list((tmp_path / "out" / "tasks").iterdir())) == 0   # kept for --resume
+
+
+# ----------------------------------------------------------------------------- failures
+
+
+class FakeFuture:
+    def __init__(self, key, outcome):
+        self.key, self.outcome, self.released = key, outcome, False
+
+    def result(self):
+        if isinstance(self.outcome, BaseException):
+            raise self.outcome
+        return self.outcome
+
+    def done(self):
+        return True
+
+    def release(self):
+        self.released = True
+
+
+def fake_client(status="running"):
+    return SimpleNamespace(status=status, cancelled=[],
+                           scheduler=SimpleNamespace(address="tcp://10.0.0.1:8786"),
+                           cancel=lambda futures: None)
+
+
+def drained(monkeypatch, outcomes, client):
+    import distributed
+
+    futures = [FakeFuture(f"k{k}", outcome) for k, outcome in enumerate(outcomes)]
+    monkeypatch.setattr(distributed, "as_completed", iter)
+    stored = []
+    with pytest.raises(Exception) as info:
+        cluster.drain(client, futures, lambda k, r: stored.append((k, r)),
+                      lambda k: f"grid point {{\"r_th\":0.{k}}} seed 0", "; rerun --resume")
+    return info.value, stored
+
+
+def test_a_task_error_keeps_its_class_and_names_the_task(monkeypatch):
+    error, stored = drained(monkeypatch, [1.0, SolverError("no solution at t=2")],
+                            fake_client())
+    assert type(error) is SolverError
+    assert str(error) == 'grid point {"r_th":0.1} seed 0: no solution at t=2'
+    assert stored == [(0, 1.0)]                            # what finished is stored
+
+
+def test_a_bug_in_a_task_is_an_internal_error_naming_the_task(monkeypatch):
+    error, _ = drained(monkeypatch, [KeyError("x")], fake_client())
+    assert type(error) is RuntimeError
+    assert str(error) == "grid point {\"r_th\":0.0} seed 0 failed: KeyError: 'x'"
+
+
+def test_a_task_that_kills_its_workers_is_named(monkeypatch):
+    from distributed import KilledWorker
+
+    error, _ = drained(monkeypatch, [KilledWorker("k0", "tcp://w", 3)], fake_client())
+    assert type(error) is SparseLQGError
+    assert str(error).startswith('grid point {"r_th":0.0} seed 0: every worker that ran it '
+                                 "died (a crash, or not enough memory")
+
+
+def test_a_lost_scheduler_says_to_resume(monkeypatch):
+    from distributed.comm import CommClosedError
+
+    error, _ = drained(monkeypatch, [CommClosedError("connection reset")],
+                       fake_client("connecting"))
+    assert type(error) is SparseLQGError
+    assert str(error) == ('lost the Dask scheduler at tcp://10.0.0.1:8786 while running grid '
+                          'point {"r_th":0.0} seed 0 (CommClosedError: connection reset); '
+                          "rerun --resume")
+
+
+FAILING_TASK = """\
+import sys
+import sparselqg.cli, sparselqg.sweep
+from sparselqg.errors import SolverError
+
+def fail(task):
+    raise SolverError("the Nash system is singular at t=1")
+
+sparselqg.sweep.run_sweep_task = fail      # pickled by value: a function of __main__
+sys.exit(sparselqg.cli.main(sys.argv[1:]))
+"""
+
+
+def test_a_failing_task_on_a_local_cluster_is_one_line(tmp_path):
+    (tmp_path / "sw.toml").write_text(TINY_SWEEP + "[grid]\nr_th = [0.5]\n")
+    proc = subprocess.run([sys.executable, "-c", FAILING_TASK, "sweep", "sw.toml", "--out",
+                           "out", "--workers", "1", "--quiet"], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == ('sparselqg: error: grid point {"r_th":0.5} seed 0: the Nash system '
+                           "is singular at t=1\n")
+    assert proc.stdout == ""
+    assert (tmp_path / "out" / "sweep.json").is_file()    # what is stored stays for --resume
+    np.testing.assert_equal(len(list((tmp_path / "out" / "tasks").iterdir())), 0)
