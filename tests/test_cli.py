@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sparselqg.cli import main
+from sparselqg.io import MARKER
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -42,7 +43,7 @@ def test_reproduce_writes_everything(reproduced):
         check_image(reproduced / f"{stem}.png")
         assert (reproduced / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
     assert {"summary.json", "report.md"} <= names
-    assert not [n for n in names if n.startswith(".")]     # no temporary files left
+    assert [n for n in names if n.startswith(".")] == [MARKER]   # no temporary files left
 
 
 def test_summary_schema(reproduced):
