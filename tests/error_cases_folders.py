@@ -1,0 +1,152 @@
+"""Output folders that issue 12 found mishandled: ``--force`` on a folder of the
+user's own files or on one that holds an input, ``--out`` names that cannot be a
+folder or cannot be written. Every case is refused before any work, with nothing
+deleted or created. The format is that of ``error_cases.py``."""
+
+from __future__ import annotations
+
+import os
+
+from error_cases import Case, CliCase, write
+from sparselqg.errors import ScenarioError
+from sparselqg.io import results_folder
+
+FORMATION_FILE = '[scenario]\nbuiltin = "formation"\nhorizon = 2\n[simulation]\nrollouts = 2\n'
+SWEEP_FILE = 'scenario = "formation"\nrollouts = 2\n[overrides]\nhorizon = 2\n'
+LONG_NAME = "n" * 240
+NOT_RESULTS = ("is not empty and is not a sparselqg results folder (it has no "
+               ".sparselqg-results file): nothing was deleted; choose another --out")
+
+
+def users_folder(folder: str):
+    """A folder of the user's own: a file and a subfolder, no marker."""
+    def setup(tmp):
+        (tmp / folder / "src").mkdir(parents=True)
+        (tmp / folder / "thesis.tex").write_text("x\n")
+        (tmp / folder / "src" / "main.c").write_text("int main;\n")
+    return setup
+
+
+def legacy_results(folder: str):
+    """A folder holding just what an earlier version's run wrote: no marker."""
+    def setup(tmp):
+        (tmp / folder).mkdir()
+        (tmp / folder / "summary.json").write_text("{}\n")
+    return setup
+
+
+def both(*setups):
+    def setup(tmp):
+        for step in setups:
+            step(tmp)
+    return setup
+
+
+def into(folder: str, name: str, text: str):
+    """``write`` into a subfolder (made if needed)."""
+    def setup(tmp):
+        (tmp / folder).mkdir(exist_ok=True)
+        write(f"{folder}/{name}", text)(tmp)
+    return setup
+
+
+def dangling_link(name: str):
+    def setup(tmp):
+        os.symlink("nowhere", tmp / name)
+    return setup
+
+
+def open_folder(out: str, force: bool = False):
+    """The API: ``results_folder`` with an ``out`` relative to the scratch folder."""
+    def call(tmp):
+        with results_folder(tmp / out, force, command="run"):
+            raise AssertionError("the folder was accepted")
+    return call
+
+
+def prepared(setup, call):
+    def run(tmp):
+        setup(tmp)
+        return call(tmp)
+    return run
+
+
+CASES = [
+    Case("folders-force-users-files", "results_folder", "force=True on a folder of the user's "
+         "files (no marker)", prepared(users_folder("p"), open_folder("p", force=True)),
+         ScenarioError, f"--out {{tmp}}/p {NOT_RESULTS}"),
+    Case("folders-dangling-link", "results_folder", "out is a symbolic link to nothing",
+         prepared(dangling_link("link"), open_folder("link")), ScenarioError,
+         "--out {tmp}/link is a symbolic link to nowhere, which does not exist"),
+    Case("folders-parent-file", "results_folder", "a parent of out is a file",
+         prepared(write("f.txt", "x"), open_folder("f.txt/out")), ScenarioError,
+         "--out {tmp}/f.txt/out: {tmp}/f.txt is a file, not a folder"),
+]
+
+CLI_CASES = [
+    CliCase("cli-folders-run-force-users", "run --force into a folder of the user's files",
+            ("run", "s.toml", "--out", "p", "--force", "--quiet"),
+            f"sparselqg: error: --out p {NOT_RESULTS}",
+            both(users_folder("p"), write("s.toml", FORMATION_FILE))),
+    CliCase("cli-folders-run-users", "run (no --force) into a folder of the user's files",
+            ("run", "s.toml", "--out", "p", "--quiet"),
+            f"sparselqg: error: --out p {NOT_RESULTS}",
+            both(users_folder("p"), write("s.toml", FORMATION_FILE))),
+    CliCase("cli-folders-reproduce-force-users", "reproduce --force into a user's folder",
+            ("reproduce", "--out", "p", "--force", "--quiet"),
+            f"sparselqg: error: --out p {NOT_RESULTS}", users_folder("p")),
+    CliCase("cli-folders-compare-force-users", "compare --force into a user's folder",
+            ("compare", "--out", "p", "--force", "--quiet"),
+            f"sparselqg: error: --out p {NOT_RESULTS}", users_folder("p")),
+    CliCase("cli-folders-sweep-force-users", "sweep --force into a user's folder",
+            ("sweep", "sw.toml", "--out", "proj", "--force", "--scheduler", "in-process",
+             "--quiet"),
+            f"sparselqg: error: --out proj {NOT_RESULTS}",
+            both(users_folder("proj"), write("sw.toml", SWEEP_FILE))),
+    CliCase("cli-folders-force-legacy", "run --force into the results of an earlier "
+            "version (no marker)", ("run", "s.toml", "--out", "old", "--force", "--quiet"),
+            f"sparselqg: error: --out old {NOT_RESULTS}",
+            both(legacy_results("old"), write("s.toml", FORMATION_FILE))),
+    CliCase("cli-folders-run-into-scenario-folder", "run --force with --out the folder "
+            "holding the scenario", ("run", "sc/s.toml", "--out", "sc", "--force", "--quiet"),
+            "sparselqg: error: --out sc holds an input of this run (sc/s.toml): nothing was "
+            "deleted; choose another --out", into("sc", "s.toml", FORMATION_FILE)),
+    CliCase("cli-folders-run-into-parent", "run --force with --out a parent of the "
+            "scenario's folder", ("run", "a/sc/s.toml", "--out", "a", "--force", "--quiet"),
+            "sparselqg: error: --out a holds an input of this run (a/sc/s.toml): nothing was "
+            "deleted; choose another --out",
+            lambda tmp: ((tmp / "a").mkdir(), into("a/sc", "s.toml", FORMATION_FILE)(tmp))),
+    CliCase("cli-folders-run-into-cwd", "run --force with --out the current folder",
+            ("run", "s.toml", "--out", ".", "--force", "--quiet"),
+            "sparselqg: error: --out . holds an input of this run (s.toml): nothing was "
+            "deleted; choose another --out", write("s.toml", FORMATION_FILE)),
+    CliCase("cli-folders-compare-into-scenario-folder", "compare --force with --out the "
+            "folder holding the scenario", ("compare", "sc/s.toml", "--out", "sc", "--force",
+                                            "--quiet"),
+            "sparselqg: error: --out sc holds an input of this run (sc/s.toml): nothing was "
+            "deleted; choose another --out", into("sc", "s.toml", FORMATION_FILE)),
+    CliCase("cli-folders-sweep-into-its-folder", "sweep --force with --out the folder "
+            "holding the sweep file", ("sweep", "proj/sw.toml", "--out", "proj", "--force",
+                                       "--scheduler", "in-process", "--quiet"),
+            "sparselqg: error: --out proj holds an input of this run (proj/sw.toml): nothing "
+            "was deleted; choose another --out", into("proj", "sw.toml", SWEEP_FILE)),
+    CliCase("cli-folders-parent-file", "--out under a file",
+            ("reproduce", "--out", "f.txt/out", "--quiet"),
+            "sparselqg: error: --out f.txt/out: {tmp}/f.txt is a file, not a folder",
+            write("f.txt", "x")),
+    CliCase("cli-folders-dangling-link", "--out a dangling symbolic link",
+            ("run", "s.toml", "--out", "link", "--quiet"),
+            "sparselqg: error: --out link is a symbolic link to nowhere, which does not exist",
+            both(dangling_link("link"), write("s.toml", FORMATION_FILE))),
+    CliCase("cli-folders-proc", "--out /proc/x", ("reproduce", "--out", "/proc/x", "--quiet"),
+            "sparselqg: error: --out /proc/x: cannot write in /proc (No such file or "
+            "directory)"),
+    CliCase("cli-folders-long-name", "--out a name of 240 bytes",
+            ("sweep", "sw.toml", "--out", LONG_NAME, "--quiet"),
+            f"sparselqg: error: --out {LONG_NAME}: the folder's name is too long (240 bytes, "
+            "at most 229)", write("sw.toml", SWEEP_FILE)),
+    CliCase("cli-folders-link-to-file", "--out a symbolic link to a file",
+            ("compare", "--out", "link", "--quiet"),
+            "sparselqg: error: --out link exists and is not a folder",
+            lambda tmp: (write("f.txt", "x")(tmp), os.symlink("f.txt", tmp / "link"))),
+]
