@@ -57,6 +57,24 @@ def _is_number(value) -> bool:
         value, (bool, np.bool_))
 
 
+def _is_list(value) -> bool:
+    return isinstance(value, Sequence | np.ndarray) and not isinstance(value, str)
+
+
+def _is_agent_number(value) -> bool:
+    """An integer (Python's or numpy's), not a bool: 1.5 or True is no agent."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _checked_targets(sensor_targets) -> list[list[int]]:
+    """One list of agent numbers per agent, read as given (never rounded)."""
+    if not _is_list(sensor_targets) or not all(
+            _is_list(s) and all(_is_agent_number(j) for j in s) for s in sensor_targets):
+        raise SparseLQGError("sensor_targets must be one list of agent numbers per agent, "
+                             f"got {sensor_targets!r}")
+    return [[int(j) for j in s] for s in sensor_targets]
+
+
 class ConstantRegularization:
     """The same λ at every step: a scalar, or one value per sensor.
 
@@ -122,13 +140,8 @@ class ControlAdaptiveRegularization:
         if not _is_number(zero_tol) or not np.isfinite(zero_tol) or zero_tol < 0:
             raise SparseLQGError(f"zero_tol must be a non-negative number, got {zero_tol!r}")
         self.L1, self.L2, self.zero_tol = float(L1), float(L2), float(zero_tol)
-        if sensor_targets is not None:
-            try:
-                sensor_targets = [[int(j) for j in s] for s in sensor_targets]
-            except (TypeError, ValueError):
-                raise SparseLQGError("sensor_targets must be one list of agent numbers per "
-                                     f"agent, got {sensor_targets!r}") from None
-        self.sensor_targets = sensor_targets
+        self.sensor_targets = (None if sensor_targets is None
+                               else _checked_targets(sensor_targets))
 
     def _targets(self, agent: int, n_agents: int) -> list[int]:
         """The agent each of ``agent``'s sensors measures, checked to exist."""

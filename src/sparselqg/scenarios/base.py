@@ -17,6 +17,7 @@ __all__ = [
     "Scenario",
     "check_parameters",
     "check_robot_horizon",
+    "check_squares",
     "double_integrator",
     "formation_costs",
     "robot_block",
@@ -81,6 +82,14 @@ def check_parameters(*, integers=(), positive=(), non_negative=(), squared=()) -
                 square = np.square(np.float64(value))
             if name in squared and not np.isfinite(square):
                 raise ScenarioError(f"{name} = {value!r} is too large: its square overflows")
+
+
+def check_squares(name: str, vectors: np.ndarray) -> None:
+    """The costs hold squared norms of these vectors (rows): they must be finite."""
+    with np.errstate(over="ignore"):
+        squares = np.sum(np.square(vectors), axis=-1)
+    if not np.isfinite(squares).all():
+        raise ScenarioError(f"{name} is too large: its squared norm overflows")
 
 
 def check_robot_horizon(n_robots: int, horizon: int) -> None:

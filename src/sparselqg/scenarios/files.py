@@ -239,11 +239,10 @@ def _per_agent_arrays(values: dict, key: str, n_agents: int | None):
 
 
 def _block_sizes(value):
-    """``state_dims`` / ``control_dims`` as given: a TOML list, or a 1-d array from an
-    .npz (a nested list is refused by the game, not flattened)."""
-    if isinstance(value, np.ndarray) and value.ndim == 1:
-        return value.tolist()
-    return value
+    """``state_dims`` / ``control_dims`` as given: a TOML list, or an array from an
+    .npz as the same nested lists (a nested list is refused by the game, never
+    flattened)."""
+    return value.tolist() if isinstance(value, np.ndarray) else value
 
 
 def _time_step(dt, horizon: int) -> float:

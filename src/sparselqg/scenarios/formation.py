@@ -15,6 +15,7 @@ from .base import (
     build_robot_game,
     check_parameters,
     check_robot_horizon,
+    check_squares,
     formation_costs,
     interagent_observations,
     robot_block,
@@ -75,6 +76,7 @@ def checked_displacements(displacements, n_robots: int) -> dict:
         if vector.shape != (2,):
             raise ScenarioError(f"{name} has shape {vector.shape}, expected (2,): (dx, dy)")
         check_finite(name, vector)
+        check_squares(name, vector)
         out[(i, j)] = vector
     return out
 
@@ -134,12 +136,14 @@ def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.
     ref = (paper_reference(horizon, dt) if reference is None
            else as_float_array("reference", reference))
     check_finite("reference", ref)
+    check_squares("reference", ref)
     if ref.shape != (horizon + 1, 2):
         raise ScenarioError(f"reference has shape {ref.shape}, expected {(horizon + 1, 2)}")
     problems = tuple(displacement_inconsistencies(displacements))
     if problems:
         warnings.warn("formation displacements are inconsistent (NOTES 4): "
-                      + "; ".join(problems), ScenarioWarning, stacklevel=2)
+                      + "; ".join(problems), ScenarioWarning,
+                      stacklevel=3)   # past the np.errstate wrapper, to the caller
     weights = np.array([leader_control_weight] + [follower_control_weight] * 2, dtype=float)
     Q, q, R, c = formation_costs(n_robots, horizon, 0, ref, displacements, weights)
     game = build_robot_game(n_robots, horizon, dt, Q, q, R, c, process_velocity_std)

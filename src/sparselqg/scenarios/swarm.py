@@ -66,24 +66,23 @@ def swarm_formation(n_robots: int = 20, horizon: int = 150, *, dt: float = 0.05,
         Default: the number of robots a follower is coupled to, as the printed J^i
         puts ‖u^i‖² inside the sum over the others (NOTES 5).
     """
+    optional = [(name, value) for name, value in (
+        ("follower_control_weight", follower_control_weight),
+        ("coupling_radius", coupling_radius), ("sensing_radius", sensing_radius))
+        if value is not None]
     check_parameters(
         integers=[("n_robots", n_robots, 2), ("horizon", horizon, 1)],
         positive=[("dt", dt), ("spacing", spacing),
-                  ("leader_control_weight", leader_control_weight),
-                  *([] if follower_control_weight is None
-                    else [("follower_control_weight", follower_control_weight)]),
+                  ("leader_control_weight", leader_control_weight), *optional,
                   ("position_noise_std", position_noise_std),
                   ("velocity_noise_std", velocity_noise_std)],
         non_negative=[("process_velocity_std", process_velocity_std),
                       ("prior_position_std", prior_position_std),
                       ("prior_velocity_std", prior_velocity_std)],
-        squared=SQUARED_PARAMETERS)
+        # the costs hold squared displacements, multiples of the spacing
+        squared=(*SQUARED_PARAMETERS, "spacing"))
     n_robots, horizon = int(n_robots), int(horizon)
     check_robot_horizon(n_robots, horizon)
-    for name, radius in (("coupling_radius", coupling_radius),
-                         ("sensing_radius", sensing_radius)):
-        if radius is not None and not radius > 0:
-            raise ScenarioError(f"{name} must be positive, got {radius!r}")
     offsets = triangle_offsets(n_robots, spacing)
     distance = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)
     displacements = {}
