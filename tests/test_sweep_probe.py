@@ -19,7 +19,6 @@ import sys
 import threading
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 
 import error_cases  # noqa: F401  (first: it loads the topic modules)
@@ -277,8 +276,9 @@ def test_a_task_that_kills_its_workers_is_named(monkeypatch):
 
     error, _ = drained(monkeypatch, [KilledWorker("k0", "tcp://w", 3)], fake_client())
     assert type(error) is SparseLQGError
-    assert str(error).startswith('grid point {"r_th":0.0} seed 0: every worker that ran it '
-                                 "died (a crash, or not enough memory")
+    assert str(error) == ('grid point {"r_th":0.0} seed 0: the worker running it died 4 times '
+                          "(a crash, or not enough memory), so Dask gave up on it "
+                          "(distributed.scheduler.allowed-failures)")
 
 
 def test_a_lost_scheduler_says_to_resume(monkeypatch):
@@ -315,4 +315,20 @@ def test_a_failing_task_on_a_local_cluster_is_one_line(tmp_path):
                            "is singular at t=1\n")
     assert proc.stdout == ""
     assert (tmp_path / "out" / "sweep.json").is_file()    # what is stored stays for --resume
-    np.testing.assert_equal(len(list((tmp_path / "out" / "tasks").iterdir())), 0)
+    assert not list((tmp_path / "out" / "tasks").iterdir())
+
+
+KILLING_TASK = FAILING_TASK.replace('raise SolverError("the Nash system is singular at t=1")',
+                                    "os._exit(1)").replace("import sys", "import os, sys")
+
+
+@pytest.mark.slow
+def test_a_task_that_kills_every_worker_is_one_line(tmp_path):
+    (tmp_path / "sw.toml").write_text(TINY_SWEEP + "[grid]\nr_th = [0.5]\n")
+    proc = subprocess.run([sys.executable, "-c", KILLING_TASK, "sweep", "sw.toml", "--out",
+                           "out", "--workers", "1", "--quiet"], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == ('sparselqg: error: grid point {"r_th":0.5} seed 0: the worker '
+                           "running it died 4 times (a crash, or not enough memory), so Dask "
+                           "gave up on it (distributed.scheduler.allowed-failures)\n")

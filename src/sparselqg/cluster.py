@@ -86,8 +86,14 @@ def add_cluster_options(parser: argparse.ArgumentParser) -> None:
 
 @contextlib.contextmanager
 def _quiet_dask_logs():
-    """Dask's loggers at CRITICAL, restored on exit (see :data:`DASK_LOGGERS`)."""
-    loggers = [logging.getLogger(name) for name in DASK_LOGGERS]
+    """Dask's loggers at CRITICAL, restored on exit (see :data:`DASK_LOGGERS`).
+
+    Dask's configuration gives some of them (``distributed.client``) a level and
+    a handler of their own, so each one is set, not just the parents.
+    """
+    names = {*DASK_LOGGERS, *(name for name in list(logging.root.manager.loggerDict)
+                              if name.split(".")[0] in DASK_LOGGERS)}
+    loggers = [logging.getLogger(name) for name in sorted(names)]
     levels = [logger.level for logger in loggers]
     for logger in loggers:
         logger.setLevel(logging.CRITICAL)
@@ -201,13 +207,19 @@ def compile_kernels() -> None:
                          ConstantRegularization(50.0), propagation=propagation)
 
 
+def _first_line(exc: BaseException) -> str:
+    """An exception in words, on one line: its type and the first line of its text."""
+    lines = str(exc).splitlines()
+    return f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
+
+
 def task_error(exc: Exception, task: str) -> Exception:
     """A task's error, prefixed with the task in words: a
     :class:`~sparselqg.errors.SparseLQGError` keeps its class (a user error), any
     other becomes a RuntimeError (a bug)."""
     if isinstance(exc, SparseLQGError):
         return type(exc)(f"{task}: {exc}")
-    return RuntimeError(f"{task} failed: {type(exc).__name__}: {exc}")
+    return RuntimeError(f"{task} failed: {_first_line(exc)}")
 
 
 def _task_failure(exc: Exception, task: str, client, lost_hint: str) -> Exception:
@@ -217,11 +229,11 @@ def _task_failure(exc: Exception, task: str, client, lost_hint: str) -> Exceptio
 
     if client.status != "running" or isinstance(exc, CommClosedError):
         return SparseLQGError(f"lost the Dask scheduler at {client.scheduler.address} while "
-                              f"running {task} ({type(exc).__name__}: {exc}){lost_hint}")
+                              f"running {task} ({_first_line(exc)}){lost_hint}")
     if isinstance(exc, KilledWorker):
-        return SparseLQGError(f"{task}: every worker that ran it died (a crash, or not "
-                              "enough memory: a worker is restarted, and Dask gives up after "
-                              "distributed.scheduler.allowed-failures deaths)")
+        return SparseLQGError(f"{task}: the worker running it died {exc.allowed_failures + 1} "
+                              "times (a crash, or not enough memory), so Dask gave up on it "
+                              "(distributed.scheduler.allowed-failures)")
     return task_error(exc, task)
 
 
