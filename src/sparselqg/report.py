@@ -27,7 +27,9 @@ def _mean_change(changes: np.ndarray, what: str) -> str:
     """``changes.size`` agent-steps and their mean, in words when there is none."""
     if changes.size == 0:
         return f"no agent-step {what}"
-    return f"{changes.size} agent-steps {what}, mean change of tr Σ_post {changes.mean():+.3f}"
+    plural = "s" if changes.size != 1 else ""
+    return (f"{changes.size} agent-step{plural} {what}, mean change of tr Σ_post "
+            f"{changes.mean():+.3f}")
 
 
 def _monte_carlo(mean: float, standard_error: float) -> str:

@@ -628,22 +628,28 @@ def _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out):
     from the same streams with every step checked, which names the quantity and
     the step where the overflow first appears.
     """
-    for start in range(0, n_rollouts, chunk_size):
-        stop = min(start + chunk_size, n_rollouts)
-        blocks = range(start // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
-        block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
-        store = {key: out[key][start:stop].swapaxes(0, 1) for key in keep if key != "y"}
-        if "x_hat" in store:                                   # (T+1, N, rows, n)
-            store["x_hat"] = out["x_hat"][start:stop].transpose(1, 2, 0, 3)
-        if "y" in keep:
-            store["y"] = [y[start:stop].swapaxes(0, 1) for y in out["y"]]
-        cost[start:stop] = _simulate_chunk(play, maps, _streams(root, blocks), block_rows,
-                                           store)
-        kept = [store[key] for key in store if key != "y"] + store.get("y", [])
-        if not all(np.isfinite(a).all() for a in (cost[start:stop], *kept)):
-            _simulate_chunk(play, maps, _streams(root, blocks), block_rows, store, watch=start)
-            raise NotFiniteError(f"simulate: the results of rollouts {start} to {stop - 1} "
-                                 "are not finite")
+    with np.errstate(over="ignore", invalid="ignore"):     # overflow is raised below
+        for start in range(0, n_rollouts, chunk_size):
+            _play_chunk(play, maps, root, start, min(start + chunk_size, n_rollouts), keep,
+                        cost, out)
+
+
+def _play_chunk(play, maps, root, start, stop, keep, cost, out):
+    """Rollouts ``start`` to ``stop - 1`` (see :func:`_play_chunks`)."""
+    blocks = range(start // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
+    block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
+    store = {key: out[key][start:stop].swapaxes(0, 1) for key in keep if key != "y"}
+    if "x_hat" in store:                                   # (T+1, N, rows, n)
+        store["x_hat"] = out["x_hat"][start:stop].transpose(1, 2, 0, 3)
+    if "y" in keep:
+        store["y"] = [y[start:stop].swapaxes(0, 1) for y in out["y"]]
+    cost[start:stop] = _simulate_chunk(play, maps, _streams(root, blocks), block_rows,
+                                       store)
+    kept = [store[key] for key in store if key != "y"] + store.get("y", [])
+    if not all(np.isfinite(a).all() for a in (cost[start:stop], *kept)):
+        _simulate_chunk(play, maps, _streams(root, blocks), block_rows, store, watch=start)
+        raise NotFiniteError(f"simulate: the results of rollouts {start} to {stop - 1} "
+                             "are not finite")
 
 
 # ------------------------------------------------------------------------- exact moments

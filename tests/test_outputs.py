@@ -1,0 +1,293 @@
+"""Outputs of any valid game, and no output from an overflow (issue 12).
+
+* ``run``, ``reproduce`` and ``compare`` write their files for one player and for
+  horizons T = 1, 2, 3, saying in words what a short run cannot tell (no NaN);
+  their expected costs match the textbook scalar LQG cost, computed here by hand.
+* A single rollout has no standard error: ``null`` in JSON, an empty CSV cell and
+  a sentence in the reports. Every JSON file is strict JSON.
+* An overflow is an error naming the step where it first appears, which is
+  checked against exact (rational) growth of the recursions.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import sys
+import warnings
+from decimal import Decimal
+from fractions import Fraction
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import sparselqg as sl
+from sparselqg import plots
+from sparselqg.compare import compare
+from sparselqg.errors import DimensionError, NotFiniteError, ScenarioWarning
+from sparselqg.experiment import paper_cases, reproduce, run_cases
+from sparselqg.metrics import to_builtin
+from sparselqg.report import _covariance_claim, paper_report
+from sparselqg.scenarios import formation_game
+from sparselqg.scenarios.files import run_scenario_file
+from sparselqg.theory import bound_from_extremes
+
+sys.path.insert(0, str(Path(__file__).parent))
+from error_cases import game, obs  # noqa: E402
+
+DBL_MAX = Fraction(sys.float_info.max)
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+NAN_WORD = re.compile(r"\bnan\b", re.IGNORECASE)
+
+# The scalar game: x' = a x + b u + w, y = x + v, cost ½(q x² + r u²), ½ q x_T² at the end.
+A, B, W, Q, R, V, MEAN, VAR = 0.9, 1.0, 0.1, 1.0, 1.0, 1.0, 0.5, 1.0
+
+
+def one_player_file(folder: Path, horizon: int, rollouts: int) -> Path:
+    path = folder / f"one_T{horizon}.toml"
+    path.write_text(f"""\
+[game]
+horizon = {horizon}
+state_dims = [1]
+control_dims = [1]
+A = [[{A}]]
+B = [[{B}]]
+W = [[{W}]]
+Q = [[[{Q}]]]
+q = [[0.0]]
+R = [[[{R}]]]
+r = [[0.0]]
+[observations]
+C = [[[1.0]]]
+V = [[[{V}]]]
+groups = [[1]]
+[prior]
+mean = [{MEAN}]
+cov = [[{VAR}]]
+[simulation]
+rollouts = {rollouts}
+""")
+    return path
+
+
+def scalar_lqg_cost(horizon: int) -> float:
+    """The expected cost of the scalar game with the Kalman filter and the LQR gains:
+    ½P_0(μ² + σ²) + ½Σ_t P_{t+1}w + ½Σ_t (r + b²P_{t+1})Γ_t² Σ_{t|t} (completing the
+    square; the measurement of step t comes before its control)."""
+    P = [0.0] * (horizon + 1)
+    gain = [0.0] * horizon
+    P[horizon] = Q
+    for t in range(horizon - 1, -1, -1):
+        gain[t] = B * P[t + 1] * A / (R + B * B * P[t + 1])
+        P[t] = Q + A * A * P[t + 1] - (A * B * P[t + 1]) ** 2 / (R + B * B * P[t + 1])
+    cost, prior = 0.5 * P[0] * (MEAN**2 + VAR), VAR
+    for t in range(horizon):
+        posterior = prior * V / (prior + V)
+        cost += 0.5 * P[t + 1] * W + 0.5 * (R + B * B * P[t + 1]) * gain[t] ** 2 * posterior
+        prior = A * A * posterior + W
+    return cost
+
+
+def strict_json(path: Path):
+    """The file parsed as strict JSON: NaN and Infinity are not JSON."""
+    def refuse(constant):
+        raise AssertionError(f"{path.name} holds {constant}, which is not JSON")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def assert_png(path: Path) -> None:
+    assert path.read_bytes()[:8] == PNG_SIGNATURE
+
+
+# ----------------------------------------------------------------------- any N, any T
+
+
+@pytest.mark.parametrize("horizon", [1, 2, 3])
+def test_run_one_player_at_short_horizons(horizon, tmp_path):
+    rollouts = horizon                      # 1 rollout: no standard error
+    out = run_scenario_file(one_player_file(tmp_path, horizon, rollouts), out=tmp_path / "o",
+                            show_progress=False)
+    case = strict_json(out / "summary.json")["cases"]["case"]
+    assert_png(out / "fig2_sensor_usage.png")
+    assert case["sensor_usage"] == [[1.0]]
+    assert case["expected_cost"] == [pytest.approx(scalar_lqg_cost(horizon), rel=1e-12)]
+    if rollouts == 1:
+        assert case["std_cost"] == [None]
+    else:
+        assert case["std_cost"][0] > 0
+
+
+def test_reproduce_with_one_step_and_one_rollout(tmp_path):
+    summary = reproduce(tmp_path / "r", n_rollouts=1, horizon=1, show_progress=False)
+    assert strict_json(tmp_path / "r" / "summary.json") == summary
+    report = (tmp_path / "r" / "report.md").read_text()
+    assert not NAN_WORD.search(report), report
+    for name in ("fig2_sensor_usage", "fig3_adaptive_lambda", "fig4_trajectories"):
+        assert_png(tmp_path / "r" / f"{name}.png")
+    assert "one control step: no halves to compare" in report
+    assert "**not testable** in this run" in report
+    assert "(one rollout: no standard error)" in report
+    assert all(case["std_cost"] == [None] * 3 for case in summary["cases"].values())
+
+
+@pytest.mark.parametrize("horizon", [2, 3])
+def test_paper_report_at_horizons_two_and_three(horizon):
+    """reproduce's report (without its figures, drawn above) for T = 2 and 3, where
+    few or no steps skip or use every sensor."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)       # NOTES 4, reported
+        scenario = formation_game("paper", horizon=horizon)
+    _, results = run_cases(scenario, paper_cases(scenario.sensor_targets), r_th=0.5,
+                           solver="native", n_rollouts=2, seed=0)
+    summary = {"version": sl.__version__, "parameters": {
+        "horizon": horizon, "r_th": 0.5, "solver": "native", "rollouts": 2, "seed": 0}}
+    report = paper_report(scenario, results, summary)
+    assert not NAN_WORD.search(report), report
+    assert " ± " in report and "not testable" not in report
+    assert "no agent-step with all sensors" in report      # λ = 50 and 1000 sense nothing
+
+
+@pytest.mark.parametrize("horizon", [1, 2, 3])
+def test_compare_one_player_at_short_horizons(horizon, tmp_path):
+    rollouts = horizon
+    out = compare(str(one_player_file(tmp_path, horizon, rollouts)), tmp_path / "c",
+                  n_rollouts=rollouts, workers=0, show_progress=False)
+    with open(out / "comparison.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert "expected_cost_R1" in rows[0] and "expected_cost_R2" not in rows[0]
+    dense = next(row for row in rows if row["method"] == "dense" and row["gains"] == "paper")
+    assert float(dense["expected_cost"]) == pytest.approx(scalar_lqg_cost(horizon), rel=1e-12)
+    errors = {row["mc_std_error"] for row in rows}
+    report = (out / "comparison.md").read_text()
+    assert not NAN_WORD.search(report), report
+    assert_png(out / "comparison.png")
+    if rollouts == 1:
+        assert errors == {""}
+        assert "1 rollout per design (seed 0): one rollout has no standard error" in report
+    else:
+        assert "" not in errors and "standard errors (median" in report
+
+
+def test_claim_iii_in_words_from_hand_numbers():
+    """T = 3: step 1 uses no sensor (trace 1 -> 3), step 2 all (3 -> 2.5); the second
+    half's peak, 3, is more than 1.5 times the first half's, 1."""
+    design = SimpleNamespace(used=[np.array([[1, 1], [0, 0], [1, 1], [1, 1]], dtype=bool)],
+                             trace_post=np.array([[1.0, 3.0, 2.5, 9.0]]), horizon=3)
+    assert _covariance_claim(design) == (
+        "1 agent-step with no sensor, mean change of tr Σ_post +2.000; 1 agent-step with "
+        "all sensors, mean change of tr Σ_post -0.500; peak tr Σ_post 3.000 "
+        "(second half 3.000)", False)
+    one_step = SimpleNamespace(used=[np.array([[0, 0], [1, 1]], dtype=bool)],
+                               trace_post=np.array([[1.0, 0.5]]), horizon=1)
+    assert _covariance_claim(one_step) == (
+        "no agent-step with no sensor; no agent-step with all sensors; peak tr Σ_post 1.000 "
+        "(one control step: no halves to compare)", None)
+
+
+def test_sensor_usage_figure_of_one_agent(tmp_path):
+    design = SimpleNamespace(used=[np.array([[1, 0], [0, 1], [1, 1]], dtype=bool)],
+                             norm_post=np.array([[1.0, 2.0, 1.5]]))
+    paths = plots.plot_sensor_usage({"one": design}, [["a", "b"]], ["R1"], 0.1,
+                                    tmp_path / "fig")
+    assert_png(paths[0])
+    with pytest.raises(DimensionError, match=r"^agents\[0\] is 1, not one of the 1 agents "
+                                             r"\(0 to 0\)$"):
+        plots.plot_sensor_usage({"one": design}, [["a", "b"]], ["R1"], 0.1, tmp_path / "f",
+                                agents=[1])
+
+
+def test_undefined_numbers_become_null():
+    assert to_builtin({"std": np.array([np.nan, 1.5]), "x": float("nan")}) == {
+        "std": [None, 1.5], "x": None}
+
+
+# ---------------------------------------------------------------------------- overflow
+
+
+def first_step_beyond(values_backwards_or_forwards) -> int:
+    """The index of the first value beyond the largest float."""
+    return next(k for k, value in values_backwards_or_forwards if value > DBL_MAX)
+
+
+def test_nash_overflow_step_is_where_the_value_function_leaves_the_floats():
+    """A = 1.5 I, B = 0, Q = I: p_T = 1, p_t = 1 + 2.25 p_{t+1} exactly; P_t is
+    symmetrised as (P + Pᵀ)/2, so it overflows where 2 p_t does."""
+    T = 2000
+
+    def doubled():
+        p = Fraction(1)
+        for t in range(T - 1, -1, -1):
+            p = 1 + Fraction(9, 4) * p
+            yield t, 2 * p
+    expected = first_step_beyond(doubled())
+    g = game(A=1.5 * np.eye(2), B=np.zeros((2, 2)), horizon=T)
+    with pytest.raises(NotFiniteError, match=rf"overflows at t={expected}: the value "
+                                             r"function's quadratic part P of player 0"):
+        sl.solve_feedback_nash(g)
+
+
+def unbounded_state_play(T: int):
+    """No cost at all (Q = 0), no control (B = 0), no noise: x_t = 1.5^t exactly."""
+    zeros = np.zeros((2, 2))
+    g = game(A=1.5 * np.eye(2), B=zeros, Q=[zeros, zeros], W=zeros, horizon=T)
+    strategy = sl.solve_feedback_nash(g)
+    o = obs(horizon=T)
+    d = sl.design_estimator(g, strategy, o, zeros, sl.ConstantRegularization(0.0))
+    return g, strategy, o, d, np.ones(2), zeros
+
+
+@pytest.mark.parametrize("keep", [(), ("x",)])
+def test_state_overflow_step_is_where_one_point_five_to_the_t_leaves_the_floats(keep):
+    T = 1800
+    expected = first_step_beyond((t, Fraction(3, 2) ** t) for t in range(T + 1))
+    play = unbounded_state_play(T)
+    with pytest.raises(NotFiniteError, match=rf"^simulate: the state x overflows at "
+                                             rf"t={expected} \(rollout 0\)"):
+        sl.simulate(*play, n_rollouts=2, seed=0, keep=keep)
+    with pytest.raises(NotFiniteError, match=rf"^expected_cost: the mean of the state "
+                                             rf"overflows at t={expected}:"):
+        sl.expected_cost(*play)
+
+
+@pytest.mark.parametrize("propagation", ["structured", "dense"])
+def test_covariance_overflow_step_is_where_the_unmeasured_error_leaves_the_floats(
+        propagation):
+    """A = 1.5 I, W = 0.1 I, no sensor used: every agent's error is the same vector,
+    e_{t+1} = A e_t + w, so σ_0 = 1 and σ_t = 2.25 σ_{t-1} + 0.1 exactly."""
+    T = 900
+
+    def variances():
+        s = Fraction(1)
+        for t in range(1, T + 1):
+            s = Fraction(9, 4) * s + Fraction(1, 10)
+            yield t, s
+    expected = first_step_beyond(variances())
+    g = game(A=1.5 * np.eye(2), horizon=T)
+    with pytest.raises(NotFiniteError, match=rf"^the prior error covariance of agent 0 "
+                                             rf"overflows at t={expected}:"):
+        sl.design_estimator(g, sl.solve_feedback_nash(g), obs(horizon=T), np.eye(2),
+                            sl.ConstantRegularization(1e300), propagation=propagation)
+
+
+def test_large_finite_results_are_results():
+    """Σ = 1e160 I: the sums of squares overflow, the norms do not."""
+    d = sl.design_estimator(game(), sl.solve_feedback_nash(game()), obs(), 1e160 * np.eye(2),
+                            sl.ConstantRegularization(1.0))
+    reference = [[math.hypot(*d.Sigma_post[i][t].ravel()) for t in range(4)]
+                 for i in range(2)]
+    np.testing.assert_allclose(d.norm_post, reference, rtol=1e-15)
+
+
+def test_reset_bound_beyond_an_overflowing_product():
+    """(s_min + v_min)² overflows but β = ½ · 1e155 · (1e155 + 1)² / (1e160 + 1) is a
+    float; an exact β beyond the floats is +inf. No warning either way."""
+    exact = Decimal(1) / 2 * Decimal(1e155) * (Decimal(1e155) + 1) ** 2 / (Decimal(1e160) + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert bound_from_extremes(1e155, 1e160, 1.0, 1.0, 0.5, 4) == pytest.approx(
+            float(exact), rel=1e-12)
+        assert bound_from_extremes(1e200, 1e200, 1.0, 1.0, 0.5, 4) == np.inf
