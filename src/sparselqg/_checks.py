@@ -107,6 +107,11 @@ def as_float_array(name: str, value) -> np.ndarray:
     """
     if isinstance(value, (list, tuple)):
         _nested_shape(name, name, value)
+        try:    # every element checked: converted as floats at once (numpy would
+            return np.array(value, dtype=float, order="C")   # hold 10**20 as objects)
+        except OverflowError:
+            raise DimensionError(f"{name} holds an integer beyond the float range "
+                                 "(about 1.8e308)") from None
     return np.array(_real_array(name, value), dtype=float, order="C")
 
 
