@@ -105,10 +105,13 @@ def _quiet_dask_logs():
 
 
 async def _identity(address: str, timeout: float) -> dict:
-    """What the server at ``address`` says it is, through Dask's own protocol."""
+    """What the server at ``address`` says it is, through Dask's own protocol (with
+    the TLS settings of Dask's configuration, as a client would)."""
     from distributed.comm import connect
+    from distributed.security import Security
 
-    comm = await connect(address, timeout=timeout)
+    comm = await connect(address, timeout=timeout,
+                         **Security().get_connection_args("client"))
     try:
         await comm.write({"op": "identity", "reply": True})
         return await comm.read()
