@@ -1,0 +1,541 @@
+"""Results folders: only sparselqg's own results are ever replaced, one writer at a
+time, and nothing is left behind by an interrupted or killed run.
+
+The bad inputs with their exact messages are in ``error_cases_folders.py``; here
+are the behaviours: what ``--force`` keeps, the lock, the clean-up of what killed
+runs leave, signals, and symbolic links.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+import sparselqg.io as sio
+import sparselqg.plots as plots
+import sparselqg.sweep as sweep_module
+from sparselqg import __version__, cli
+from sparselqg.errors import ScenarioError
+from sparselqg.scenarios.files import run_scenario_file, scenario_inputs
+from sparselqg.sweep import IN_PROCESS, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = '[scenario]\nbuiltin = "formation"\nhorizon = 3\n[simulation]\nrollouts = 4\n'
+SWEEP = 'scenario = "formation"\nrollouts = 2\nseeds = [0, 1]\n[overrides]\nhorizon = 2\n'
+
+
+@pytest.fixture
+def no_figures(monkeypatch):
+    """Figures are not what these tests are about; skipping them keeps them fast."""
+    for name in ("plot_sensor_usage", "plot_adaptive_lambda", "plot_trajectories",
+                 "plot_tradeoff"):
+        monkeypatch.setattr(plots, name, lambda *a, **k: None)
+
+
+def tree(folder: Path) -> dict:
+    """Every entry under ``folder`` (hidden ones too): path -> bytes, or None for a folder."""
+    return {p.relative_to(folder): None if p.is_dir() else p.read_bytes()
+            for p in sorted(folder.rglob("*"))}
+
+
+def users_folder(folder: Path) -> Path:
+    (folder / "src").mkdir(parents=True)
+    (folder / "thesis.tex").write_text("chapter 1\n")
+    (folder / "src" / "main.c").write_text("int main;\n")
+    return folder
+
+
+def results(folder: Path, command: str = "run") -> Path:
+    folder.mkdir()
+    (folder / "summary.json").write_text('{"old": true}\n')
+    sio.write_marker(folder, command)
+    return folder
+
+
+def write_scenario(folder: Path, name: str = "s.toml") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    path.write_text(SCENARIO)
+    return path
+
+
+def run_python(code: str, cwd: Path, **kwargs) -> subprocess.Popen:
+    """A Python process running ``code`` in ``cwd``, its output piped."""
+    return subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            **kwargs)
+
+
+def wait_for(condition, what: str, timeout: float = 60.0):
+    """Poll until ``condition()`` holds (never a timing assertion: a bound on waiting)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"gave up waiting for {what}")
+        time.sleep(0.01)
+
+
+# ----------------------------------------------------------------------------- the marker
+
+
+def test_every_command_marks_its_folder(no_figures, tmp_path):
+    path = write_scenario(tmp_path)
+    run_scenario_file(path, out=tmp_path / "run", show_progress=False)
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    run_sweep(tmp_path / "sw.toml", tmp_path / "sweep", scheduler=IN_PROCESS,
+              show_progress=False)
+    for command in ("run", "sweep"):
+        marker = json.loads((tmp_path / command / sio.MARKER).read_text())
+        assert marker == {"package": "sparselqg", "version": __version__, "command": command}
+        assert sio.is_results_folder(tmp_path / command)
+
+
+@pytest.mark.parametrize("content", ["", "not json", '["sparselqg"]', '{"package": "other"}'])
+def test_a_marker_that_is_not_sparselqgs_is_no_marker(tmp_path, content):
+    (tmp_path / sio.MARKER).write_text(content)
+    assert not sio.is_results_folder(tmp_path)
+
+
+def test_a_linked_marker_is_no_marker(tmp_path):
+    results(tmp_path / "real")
+    (tmp_path / "fake").mkdir()
+    os.symlink(tmp_path / "real" / sio.MARKER, tmp_path / "fake" / sio.MARKER)
+    assert not sio.is_results_folder(tmp_path / "fake")
+
+
+# ----------------------------------------------------------------------------- --force
+
+
+def test_force_replaces_a_results_folder(no_figures, tmp_path):
+    out = results(tmp_path / "out")
+    (out / "stale.txt").write_text("from an older run\n")
+    run_scenario_file(write_scenario(tmp_path / "in"), out=out, force=True,
+                      show_progress=False)
+    assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "summary.json"]
+    assert json.loads((out / "summary.json").read_text())["package"] == "sparselqg"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out"]
+
+
+@pytest.mark.parametrize("force", [False, True])
+def test_a_folder_of_the_users_files_is_never_touched(no_figures, tmp_path, force):
+    out = users_folder(tmp_path / "p")
+    path = write_scenario(tmp_path / "in")
+    before = tree(tmp_path)
+    with pytest.raises(ScenarioError, match="not a sparselqg results folder.*nothing was "
+                                            "deleted"):
+        run_scenario_file(path, out=out, force=force, show_progress=False)
+    assert tree(tmp_path) == before
+
+
+def test_the_folder_holding_the_scenario_is_never_replaced(no_figures, tmp_path):
+    """Even when it carries the marker (the user saved the scenario in a results folder)."""
+    out = results(tmp_path / "sc")
+    path = write_scenario(out)
+    before = tree(tmp_path)
+    for target in (out, tmp_path):
+        with pytest.raises(ScenarioError, match="holds an input of this run"):
+            run_scenario_file(path, out=target, force=True, show_progress=False)
+    assert tree(tmp_path) == before
+
+
+def test_a_folder_holding_a_matrix_file_is_never_replaced(no_figures, tmp_path):
+    from error_cases import CUSTOM
+
+    data = results(tmp_path / "data")
+    path = tmp_path / "c.toml"
+    path.write_text(CUSTOM.replace("[game]\n", '[game]\nfile = "data/g.npz"\n', 1))
+    assert scenario_inputs(path) == [path, tmp_path / "data" / "g.npz"]
+    with pytest.raises(ScenarioError, match=r"holds an input of this run \(.*g\.npz\)"):
+        with sio.results_folder(data, True, command="run", inputs=scenario_inputs(path)):
+            pytest.fail("the folder was accepted")
+    assert (data / "summary.json").exists()
+
+
+def test_the_current_folder_is_never_replaced(tmp_path, monkeypatch):
+    out = results(tmp_path / "out")
+    (out / "inner").mkdir()
+    for cwd in (out, out / "inner"):
+        monkeypatch.chdir(cwd)
+        with pytest.raises(ScenarioError, match="is the current folder or holds it"):
+            with sio.results_folder(out, True, command="run"):
+                pytest.fail("the folder was accepted")
+    assert (out / "summary.json").exists()
+
+
+def test_sweep_force_on_a_users_folder_refuses_and_hides_nothing(no_figures, tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    out = users_folder(tmp_path / "proj")
+    before = tree(tmp_path)
+    with pytest.raises(ScenarioError, match="not a sparselqg results folder"):
+        run_sweep(tmp_path / "sw.toml", out, force=True, scheduler=IN_PROCESS,
+                  show_progress=False)
+    assert tree(tmp_path) == before                       # no .proj.replaced
+
+
+def test_sweep_force_replaces_a_results_folder(no_figures, tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    out = results(tmp_path / "out", command="reproduce")
+    run_sweep(tmp_path / "sw.toml", out, force=True, scheduler=IN_PROCESS,
+              show_progress=False)
+    assert not (out / "summary.json").exists() and (out / "results.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "sw.toml"]
+
+
+# ----------------------------------------------------------------------------- links
+
+
+def test_a_link_to_a_folder_writes_its_target_and_stays_a_link(no_figures, tmp_path):
+    (tmp_path / "target").mkdir()
+    link = tmp_path / "linkdir"
+    os.symlink("target", link)
+    path = write_scenario(tmp_path / "in")
+    run_scenario_file(path, out=link, show_progress=False)
+    run_scenario_file(path, out=link, force=True, show_progress=False)
+    assert link.is_symlink() and os.readlink(link) == "target"
+    assert sio.is_results_folder(tmp_path / "target")
+    assert (tmp_path / "target" / "summary.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "linkdir", "target"]
+
+
+def test_a_sweep_into_a_link_writes_its_target(no_figures, tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    (tmp_path / "target").mkdir()
+    os.symlink("target", tmp_path / "linkdir")
+    for force in (False, True):
+        run_sweep(tmp_path / "sw.toml", tmp_path / "linkdir", force=force,
+                  scheduler=IN_PROCESS, show_progress=False)
+    assert (tmp_path / "linkdir").is_symlink()
+    assert (tmp_path / "target" / "results.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["linkdir", "sw.toml", "target"]
+
+
+# ----------------------------------------------------------------------------- impossible --out
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_parent_is_a_user_error(tmp_path):
+    parent = tmp_path / "ro"
+    parent.mkdir()
+    parent.chmod(0o555)
+    try:
+        with pytest.raises(ScenarioError, match=r"cannot write in .*ro \(Permission denied\)"):
+            with sio.results_folder(parent / "out", False, command="run"):
+                pytest.fail("the folder was accepted")
+    finally:
+        parent.chmod(0o755)
+
+
+def test_a_folder_that_cannot_be_written_is_a_user_error(monkeypatch, tmp_path):
+    """As a read-only folder is for anyone but root: the lock file cannot be made."""
+    real_open = os.open
+
+    def read_only(path, flags, *args):
+        if flags & os.O_CREAT:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_open(path, flags, *args)
+
+    monkeypatch.setattr(sio.os, "open", read_only)
+    with pytest.raises(ScenarioError) as info:
+        with sio.results_folder(tmp_path / "out", False, command="run"):
+            pytest.fail("the folder was accepted")
+    assert str(info.value) == (f"--out {tmp_path / 'out'}: cannot write in {tmp_path} "
+                               "(Permission denied)")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_json_is_strict():
+    assert sio.json_dumps({"a": 1.5}) == '{\n  "a": 1.5\n}\n'
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(ValueError):
+            sio.json_dumps({"cost": bad})
+
+
+# ----------------------------------------------------------------------------- one writer
+
+
+def test_a_second_writer_is_refused_naming_the_first(tmp_path):
+    out = tmp_path / "out"
+    with sio.results_folder(out, False, command="run") as staging:
+        (staging / "summary.json").write_text("{}\n")
+        with pytest.raises(ScenarioError) as info:
+            with sio.results_folder(out, True, command="run"):
+                pytest.fail("a second writer was let in")
+        assert str(info.value) == (f"--out {out} is being written by another sparselqg "
+                                   f"process (PID {os.getpid()}): wait for it to finish or "
+                                   "choose another --out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]       # lock file removed
+
+
+@pytest.mark.parametrize("ending", ["success", "user error", "ctrl-c"])
+def test_the_lock_is_released_on_every_exit(tmp_path, ending):
+    out = tmp_path / "out"
+    failure = {"user error": ScenarioError("bad"), "ctrl-c": KeyboardInterrupt()}.get(ending)
+    try:
+        with sio.results_folder(out, False, command="run"):
+            if failure is not None:
+                raise failure
+    except (ScenarioError, KeyboardInterrupt):
+        pass
+    assert not (tmp_path / ".out.lock").exists()
+    with sio.results_folder(out, True, command="run"):               # free again
+        pass
+
+
+def test_two_processes_one_folder(tmp_path, capsys):
+    """Another process writing ``out`` (here: holding it open) makes ``reproduce`` refuse
+    before any work; once it is gone, the same command succeeds."""
+    holder = run_python("""
+        import sys
+        from sparselqg.io import results_folder
+        with results_folder("out", False, command="reproduce"):
+            print("holding", flush=True)
+            sys.stdin.readline()
+        """, tmp_path, stdin=subprocess.PIPE)
+    try:
+        assert holder.stdout.readline() == "holding\n"
+        code = cli.main(["reproduce", "--out", str(tmp_path / "out"), "--quiet"])
+        assert (code, capsys.readouterr().err) == (2, (
+            f"sparselqg: error: --out {tmp_path / 'out'} is being written by another "
+            f"sparselqg process (PID {holder.pid}): wait for it to finish or choose another "
+            "--out\n"))
+    finally:
+        holder.communicate("done\n", timeout=60)
+    assert holder.returncode == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_sweep_force_into_a_running_sweeps_folder_is_refused(no_figures, tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    out = tmp_path / "out"
+    run_sweep(tmp_path / "sw.toml", out, scheduler=IN_PROCESS, show_progress=False)
+    before = tree(out)
+    with sio.exclusive_destination(out):                  # the running sweep
+        with pytest.raises(ScenarioError, match=f"being written by .*PID {os.getpid()}"):
+            run_sweep(tmp_path / "sw.toml", out, force=True, scheduler=IN_PROCESS,
+                      show_progress=False)
+    assert tree(out) == before
+
+
+def test_a_killed_writers_lock_blocks_nobody(tmp_path):
+    holder = run_python("""
+        import os
+        from sparselqg.io import results_folder
+        with results_folder("out", False, command="run"):
+            print("holding", flush=True)
+            os.kill(os.getpid(), 9)
+        """, tmp_path)
+    holder.communicate(timeout=60)
+    assert holder.returncode == -signal.SIGKILL
+    assert (tmp_path / ".out.lock").exists()
+    with sio.results_folder(tmp_path / "out", False, command="run") as staging:
+        (staging / "summary.json").write_text("{}\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+# ----------------------------------------------------------------------------- leftovers
+
+
+def test_leftovers_of_killed_runs_are_cleared_by_the_next(tmp_path):
+    out = results(tmp_path / "out")
+    for name in (".out.staging-4242-abcdefgh", ".out.staging-zyxw_123", ".out.old-4242"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text("{}\n")
+    for name in (".out2.staging-4242-abcdefgh", ".out.staging-4242-abcdefgh.txt", "keep"):
+        (tmp_path / name).mkdir()                         # not leftovers of runs into out
+    with sio.results_folder(out, True, command="run"):
+        pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        ".out.staging-4242-abcdefgh.txt", ".out2.staging-4242-abcdefgh", "keep", "out"]
+
+
+def test_results_set_aside_by_an_unfinished_swap_come_back(tmp_path):
+    """Killed between moving the old results aside and moving the new ones in."""
+    old = results(tmp_path / ".out.old-4242")
+    with pytest.raises(ScenarioError, match="already holds results"):
+        with sio.results_folder(tmp_path / "out", False, command="run"):
+            pytest.fail("the folder was accepted")
+    assert not old.exists() and (tmp_path / "out" / "summary.json").exists()
+
+
+def test_a_killed_run_leaves_nothing_after_the_next_run(tmp_path):
+    victim = run_python("""
+        import os
+        from sparselqg.io import results_folder
+        with results_folder("out", False, command="run") as staging:
+            (staging / "summary.json").write_text("{}")
+            print("writing", flush=True)
+            os.kill(os.getpid(), 9)
+        """, tmp_path)
+    victim.communicate(timeout=60)
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left[0] == ".out.lock" and left[1].startswith(f".out.staging-{victim.pid}-")
+    with sio.results_folder(tmp_path / "out", False, command="run"):
+        pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_new_sweeps_folder_appears_whole(monkeypatch, tmp_path):
+    """Killed while the folder is being made, a sweep leaves no folder that
+    ``--resume`` would refuse; made, it holds its description before any task."""
+    (tmp_path / "sw.toml").write_text(SWEEP)
+
+    def killed(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_module, "write_json", killed)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(tmp_path / "sw.toml", tmp_path / "out", scheduler=IN_PROCESS,
+                  show_progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sw.toml"]
+    monkeypatch.undo()
+    monkeypatch.setattr(sweep_module, "run_sweep_task", killed)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(tmp_path / "sw.toml", tmp_path / "out", scheduler=IN_PROCESS,
+                  show_progress=False)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        sio.MARKER, "sweep.json", "sweep.toml", "tasks"]
+    monkeypatch.undo()
+    run_sweep(tmp_path / "sw.toml", tmp_path / "out", resume=True, scheduler=IN_PROCESS,
+              show_progress=False)
+    assert (tmp_path / "out" / "results.csv").exists()
+
+
+# ----------------------------------------------------------------------------- signals
+
+#: A command that writes into its staging folder and then waits to be stopped.
+SLOW_COMMAND = """
+    import sys, time
+    import sparselqg.cli as c
+    from sparselqg.io import results_folder
+
+    def slow(args):
+        with results_folder("out", True, command="run") as staging:
+            (staging / "summary.json").write_text("{}")
+            print("writing", flush=True)
+            time.sleep(120)
+
+    c.COMMANDS["reproduce"] = slow
+    sys.exit(c.main(["reproduce"]))
+    """
+
+
+@pytest.mark.parametrize("signum, status, line", [
+    (signal.SIGINT, 130, "sparselqg: interrupted; earlier results are untouched"),
+    (signal.SIGTERM, 143, "sparselqg: stopped by SIGTERM; earlier results are untouched"),
+    (signal.SIGHUP, 129, "sparselqg: stopped by SIGHUP; earlier results are untouched"),
+], ids=["SIGINT", "SIGTERM", "SIGHUP"])
+def test_a_stopped_command_cleans_up_and_says_so_in_one_line(tmp_path, signum, status, line):
+    results(tmp_path / "out")
+    before = tree(tmp_path)
+    proc = run_python(SLOW_COMMAND, tmp_path)
+    assert proc.stdout.readline() == "writing\n"
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=60)
+    assert (proc.returncode, err) == (status, line + "\n")
+    assert tree(tmp_path) == before                       # no staging folder, no lock
+
+
+def test_an_ignored_hangup_stays_ignored(tmp_path):
+    """Under ``nohup`` (SIGHUP ignored) a closed terminal does not stop the command."""
+    code = ("import signal, sys; signal.signal(signal.SIGHUP, signal.SIG_IGN)\n"
+            "import sparselqg._signals as s\n"
+            "with s.stop_on_signals():\n"
+            "    assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN\n"
+            "    assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL\n"
+            "assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_the_console_script_handles_signals_before_importing_the_package():
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    assert pyproject["project"]["scripts"]["sparselqg"] == "_sparselqg_entry:main"
+    assert "_sparselqg_entry" in pyproject["tool"]["setuptools"]["py-modules"]
+    assert (ROOT / "src" / "_sparselqg_entry.py").is_file()
+
+
+def hangup_is_caught(pid: int) -> bool:
+    """Whether the process has a handler for SIGHUP (Linux: /proc/PID/status, SigCgt):
+    Python has none of its own, the entry module installs it after SIGINT's."""
+    with open(f"/proc/{pid}/status") as fh:
+        caught = next(line for line in fh if line.startswith("SigCgt:")).split()[1]
+    return bool(int(caught, 16) & (1 << (signal.SIGHUP - 1)))
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux's /proc")
+@pytest.mark.parametrize("delay", [0.0, 0.05, 0.1, 0.2, 0.3])
+def test_ctrl_c_while_the_package_loads_is_one_line(tmp_path, delay):
+    """As the console script runs it: Ctrl-C at any moment after the entry module's
+    first line is one line and exit 130 (or, once the command is done, its answer)."""
+    code = "import sys, _sparselqg_entry\nsys.argv[1:] = ['run', 'nofile.toml']\n" \
+           "sys.exit(_sparselqg_entry.main())\n"
+    proc = run_python(code, tmp_path)
+    wait_for(lambda: proc.poll() is not None or hangup_is_caught(proc.pid),
+             "the entry module's handler")
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    assert (proc.returncode, err) in {
+        (130, "sparselqg: interrupted; earlier results are untouched\n"),
+        (2, "sparselqg: error: no such file: nofile.toml\n")}
+
+
+def test_workers_started_in_the_block_leave_ctrl_c_to_this_process():
+    """The mask is inherited by threads and by the processes that multiprocessing
+    starts from them, the resource tracker notwithstanding."""
+    import multiprocessing
+    import threading
+
+    from sparselqg._signals import interrupts_left_to_this_process
+
+    child_code = ("import signal, sys; "
+                  "sys.exit(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))")
+    codes = []
+
+    def start_a_worker():
+        process = multiprocessing.get_context("spawn").Process(
+            target=exec, args=(child_code,))
+        process.start()
+        process.join()
+        codes.append(process.exitcode)
+
+    with interrupts_left_to_this_process():
+        thread = threading.Thread(target=start_a_worker)
+        thread.start()
+    thread.join()
+    assert codes == [1]                                    # SIGINT blocked in the worker
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_local_cluster_sweep_is_one_line(tmp_path):
+    """Ctrl-C at a terminal reaches the whole process group, workers included."""
+    import psutil
+
+    (tmp_path / "sw.toml").write_text(SWEEP.replace("rollouts = 2", "rollouts = 2000")
+                                      .replace("horizon = 2", "horizon = 150")
+                                      .replace("[0, 1]", "[0, 1, 2, 3]"))
+    proc = subprocess.Popen([sys.executable, "-m", "sparselqg", "sweep", "sw.toml", "--out",
+                             "out", "--workers", "2", "--quiet"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    wait_for(lambda: len([c for c in psutil.Process(proc.pid).children(recursive=True)
+                          if "from Nanny" in " ".join(c.cmdline()) or
+                          "spawn_main" in " ".join(c.cmdline())]) >= 2, "two workers")
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert (proc.returncode, err) == (130, "sparselqg: interrupted; earlier results are "
+                                           "untouched\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "sw.toml"]
