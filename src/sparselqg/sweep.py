@@ -9,10 +9,13 @@ here or an existing cluster named by its scheduler's address, or in this process
 
 The output folder holds
 
-* ``sweep.toml`` and ``sweep.json``: the sweep file as given, and the resolved
-  sweep (the file and its scenario) that ``--resume`` compares against;
-* ``tasks/<id>.json``: each task's row, written atomically as the task completes,
-  so an interrupted sweep resumes without recomputing anything;
+* ``sweep.toml`` and ``sweep.json``: the sweep file as given, and the fingerprint
+  of every input the results depend on (the sweep and scenario documents, each
+  matrix file's SHA-256, the package version) that ``--resume`` compares against,
+  so that a resumed sweep never mixes inputs;
+* ``tasks/<id>.json``: each task's row with the task's identity, written
+  atomically as the task completes, so an interrupted sweep resumes without
+  recomputing anything;
 * ``results.csv``: one row per point and seed, in grid order then seed order;
   only numbers that the inputs determine, printed at full precision, so the
   same sweep gives the same bytes on any engine;
@@ -758,8 +761,8 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
                              "without .toml>)")
     parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
                         help="run on the Dask cluster whose scheduler is at ADDRESS "
-                             f"(tcp://HOST:8786), or '{IN_PROCESS}' for no Dask at all "
-                             "(default: a local cluster)")
+                             "(tcp://HOST:PORT, or tls://, ws://, wss://), or "
+                             f"'{IN_PROCESS}' for no Dask at all (default: a local cluster)")
     parser.add_argument("--workers", metavar="K", type=integer_at_least(1), default=None,
                         help="worker processes of the local cluster (default: the number "
                              "of cores)")
