@@ -92,7 +92,8 @@ def paper_report(scenario, results, summary) -> str:
     out = ["# Reproduction of Section IV-B", "",
            f"sparselqg {summary['version']}, formation game ({scenario.name}), "
            f"T = {p['horizon']}, r_th = {p['r_th']}, solver {p['solver']}, "
-           f"{p['rollouts']} rollouts, seed {p['seed']}. Costs are the J^i as printed "
+           f"{p['rollouts']} rollout{'s' if p['rollouts'] != 1 else ''}, seed {p['seed']}. "
+           "Costs are the J^i as printed "
            "(NOTES 17); 'expected' is exact (no sampling), 'MC' the Monte Carlo mean ± its "
            "standard error.", ""]
     if scenario.warnings:
