@@ -32,10 +32,15 @@ _KIND_NAMES = {"b": "true/false values", "c": "complex numbers", "U": "strings",
                "V": "structured records"}
 
 
-def _is_real_scalar(value) -> bool:
+def is_real_number(value) -> bool:
     """An int or float, Python's or numpy's; never a bool (True is not 1.0 here)."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
         value, (bool, np.bool_))
+
+
+def is_integer(value) -> bool:
+    """An int, Python's or numpy's, that is not a bool: no rounding of 1.5, no True."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 def _scalar_kind(value) -> str:
@@ -74,7 +79,7 @@ def _nested_shape(name: str, where: str, value) -> tuple[int, ...]:
                                      f"{_shape_words(shape)} but {where}[0] has "
                                      f"{_shape_words(shapes[0])}")
         return (len(value), *(shapes[0] if shapes else ()))
-    if _is_real_scalar(value):
+    if is_real_number(value):
         return ()
     return _real_array(where, value, element=True).shape
 

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ._checks import as_float_array, offsets
+from ._checks import as_float_array, is_integer, is_real_number, offsets
 from .errors import SparseLQGError
 
 __all__ = [
@@ -51,25 +51,14 @@ def _non_negative(name: str, value, agent: int | None = None) -> np.ndarray:
     return arr
 
 
-def _is_number(value) -> bool:
-    """A real number (not a bool, not a string)."""
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
-        value, (bool, np.bool_))
-
-
 def _is_list(value) -> bool:
     return isinstance(value, Sequence | np.ndarray) and not isinstance(value, str)
-
-
-def _is_agent_number(value) -> bool:
-    """An integer (Python's or numpy's), not a bool: 1.5 or True is no agent."""
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 def _checked_targets(sensor_targets) -> list[list[int]]:
     """One list of agent numbers per agent, read as given (never rounded)."""
     if not _is_list(sensor_targets) or not all(
-            _is_list(s) and all(_is_agent_number(j) for j in s) for s in sensor_targets):
+            _is_list(s) and all(is_integer(j) for j in s) for s in sensor_targets):
         raise SparseLQGError("sensor_targets must be one list of agent numbers per agent, "
                              f"got {sensor_targets!r}")
     return [[int(j) for j in s] for s in sensor_targets]
@@ -135,9 +124,9 @@ class ControlAdaptiveRegularization:
     def __init__(self, L1: float, L2: float, zero_tol: float = 1e-9,
                  sensor_targets: Sequence[Sequence[int]] | None = None):
         for name, v in (("L1", L1), ("L2", L2)):
-            if not _is_number(v) or not np.isfinite(v) or v <= 0:
+            if not is_real_number(v) or not np.isfinite(v) or v <= 0:
                 raise SparseLQGError(f"{name} must be a positive number, got {v!r}")
-        if not _is_number(zero_tol) or not np.isfinite(zero_tol) or zero_tol < 0:
+        if not is_real_number(zero_tol) or not np.isfinite(zero_tol) or zero_tol < 0:
             raise SparseLQGError(f"zero_tol must be a non-negative number, got {zero_tol!r}")
         self.L1, self.L2, self.zero_tol = float(L1), float(L2), float(zero_tol)
         self.sensor_targets = (None if sensor_targets is None

@@ -8,7 +8,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._checks import SYMMETRY_RTOL, check_fits_in_memory, is_positive_integer
+from .._checks import (
+    SYMMETRY_RTOL,
+    check_fits_in_memory,
+    is_positive_integer,
+    is_real_number,
+)
 from ..errors import ScenarioError
 from ..game import LQGame
 from ..observation import Observations
@@ -73,15 +78,18 @@ def check_parameters(*, integers=(), positive=(), non_negative=(), squared=()) -
             raise ScenarioError(f"{name} must be {what}, got {value!r}")
     for pairs, strict in ((positive, True), (non_negative, False)):
         for name, value in pairs:
-            number = isinstance(value, (int, float, np.integer, np.floating)) and not \
-                isinstance(value, (bool, np.bool_))
-            if not number or not np.isfinite(value) or (value <= 0 if strict else value < 0):
+            if not is_real_number(value) or not np.isfinite(value) or (
+                    value <= 0 if strict else value < 0):
                 what = "a positive number" if strict else "a non-negative number"
                 raise ScenarioError(f"{name} must be {what}, got {value!r}")
-            with np.errstate(over="ignore"):
-                square = np.square(np.float64(value))
-            if name in squared and not np.isfinite(square):
+            if name in squared and not np.isfinite(_square(value)):
                 raise ScenarioError(f"{name} = {value!r} is too large: its square overflows")
+
+
+def _square(value) -> float:
+    """value² in floating point: inf where it overflows (Python floats would raise)."""
+    with np.errstate(over="ignore"):
+        return float(np.square(np.float64(value)))
 
 
 def check_squares(name: str, vectors: np.ndarray) -> None:

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .._checks import as_float_array, check_finite
+from .._checks import as_float_array, check_finite, is_integer
 from ..errors import ScenarioError, ScenarioWarning
 from .base import (
     ROBOT_STATE,
@@ -66,8 +66,7 @@ def checked_displacements(displacements, n_robots: int) -> dict:
     for key, d in displacements.items():
         robots = key if isinstance(key, tuple) and len(key) == 2 else ()
         if len(robots) != 2 or robots[0] == robots[1] or not all(
-                isinstance(k, (int, np.integer)) and not isinstance(k, (bool, np.bool_))
-                and 0 <= k < n_robots for k in robots):
+                is_integer(k) and 0 <= k < n_robots for k in robots):
             raise ScenarioError(f"displacements key {key!r} must be two different robots "
                                 f"(i, j), counted from 0 to {n_robots - 1}")
         i, j = int(robots[0]), int(robots[1])
