@@ -176,3 +176,16 @@ def test_a_game_with_entries_near_the_float_limit_is_checked_without_warnings():
                          [np.eye(2)] * 2, [np.zeros(2)] * 2, W=W, state_dims=[1, 1],
                          control_dims=[1, 1], horizon=2)
     assert caught == [] and game.W[0, 0, 0] == 1e308
+
+
+@pytest.mark.parametrize("make", ["fifo", "folder"])
+def test_what_is_not_a_regular_file_is_never_opened(tmp_path, monkeypatch, make):
+    target = tmp_path / "s.toml"
+    os.mkfifo(target) if make == "fifo" else target.mkdir()
+
+    def no_open(*args, **kwargs):
+        raise AssertionError(f"opened {args[0]}")
+
+    monkeypatch.setattr(os, "open", no_open)
+    with pytest.raises(ScenarioError, match="named pipe|folder"):
+        load_run_spec(target)

@@ -378,33 +378,36 @@ def _file_kind(mode: int) -> str:
     return "not a regular file"
 
 
+def _refuse_unless_regular(mode: int, path: Path, what: str, prefix: str) -> None:
+    if stat.S_ISDIR(mode):
+        raise ScenarioError(f"{prefix}{path} is a folder, not {what}")
+    if not stat.S_ISREG(mode):
+        raise ScenarioError(f"{prefix}{path} is {_file_kind(mode)}, not {what}: only "
+                            "regular files are read")
+
+
 def read_regular_file(path: Path, what: str, prefix: str = "") -> bytes:
     """The bytes of ``path``, which must be a regular file; else a
     :class:`ScenarioError` (``prefix`` + the reason) naming the file.
 
-    It is opened without blocking and checked before anything is read: a named
-    pipe or a device would otherwise wait for a writer forever.
+    Anything else is refused before it is opened (a named pipe would wait for a
+    writer forever, opening a device can act on it), and checked again once
+    opened without blocking, in case it was replaced in between.
     """
     try:
+        _refuse_unless_regular(os.stat(path).st_mode, path, what, prefix)
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except (FileNotFoundError, NotADirectoryError):
         raise ScenarioError(f"{prefix}no such file: {path}") from None
-    except IsADirectoryError:       # where a folder cannot be opened at all
-        raise ScenarioError(f"{prefix}{path} is a folder, not {what}") from None
     except PermissionError:
         raise ScenarioError(f"{prefix}cannot read {path}: permission denied") from None
     except OSError as exc:
         raise ScenarioError(f"{prefix}cannot read {path}: {exc.strerror or exc}") from None
     try:
-        mode = os.fstat(fd).st_mode
-        if stat.S_ISDIR(mode):
-            raise ScenarioError(f"{prefix}{path} is a folder, not {what}")
-        if not stat.S_ISREG(mode):
-            raise ScenarioError(f"{prefix}{path} is {_file_kind(mode)}, not {what}: only "
-                                "regular files are read")
+        _refuse_unless_regular(os.fstat(fd).st_mode, path, what, prefix)
         with os.fdopen(fd, "rb", closefd=False) as fh:
             return fh.read()
-    except OSError as exc:          # e.g. EIO, or a folder on a system that opens one
+    except OSError as exc:          # e.g. EIO while reading
         raise ScenarioError(f"{prefix}cannot read {path}: {exc.strerror or exc}") from None
     finally:
         os.close(fd)
