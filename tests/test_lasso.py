@@ -28,6 +28,9 @@ from sparselqg.errors import (
 # held to its KKT residual and to never losing to Clarabel on the objective.
 CLARABEL_GAIN_RTOL = 1e-4
 CLARABEL_ZERO_RTOL = 1e-6
+# The package's own check of every answer (sparselqg.lasso.check_residual): its
+# KKT residual relative to each group's λ.
+CHECK_TOL = 1e-9
 
 
 def random_spd(k, rng, cond=10.0, scale=1.0):
@@ -146,7 +149,7 @@ def test_native_matches_clarabel_on_random_problems():
         ]
         assert native_zero == clarabel_zero
         assert kkt_violation(K_native, Sigma, C, V, groups, lam) <= 1e-10
-        assert lasso.kkt_residual(K_native, Sigma, C, V, groups, lam) <= 1e-10
+        assert lasso.kkt_residual(K_native, Sigma, C, V, groups, lam) <= CHECK_TOL
         compared += 1
     assert compared >= 30
 
@@ -229,7 +232,7 @@ def test_warm_start_reaches_the_same_solution():
         hot = lasso.solve_group_lasso(M, S, [4, 4, 4], lam * 1.05, warm=warm)
         ref = lasso.solve_group_lasso(M, S, [4, 4, 4], lam * 1.05)
         np.testing.assert_allclose(hot.K, ref.K, atol=1e-10 * np.linalg.norm(ref.K))
-        assert hot.kkt_residual <= 1e-10
+        assert hot.kkt_residual <= CHECK_TOL
     assert lasso.solve_group_lasso(M, S, [4, 4, 4], lam, warm=cold).iterations <= 1
     with pytest.raises(DimensionError, match="warm"):
         lasso.solve_group_lasso(M, S, [4, 4, 4], lam, warm=np.ones(2))
@@ -245,7 +248,7 @@ def test_result_fields_describe_the_solution():
     np.testing.assert_allclose(result.eta, norms)
     np.testing.assert_array_equal(result.active, norms > 0)
     assert 0 < result.active.sum() < 3
-    assert result.kkt_residual <= 1e-10
+    assert result.kkt_residual <= CHECK_TOL
 
 
 def test_swarm_sized_problem():
@@ -397,8 +400,8 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
     reference = lasso._solve_robust(M, S, groups, lam, None, lasso.KKT_TOL, lasso.MAX_ITER)
     for warm in (None, reference, reference.eta * rng.uniform(0.5, 2.0, 3), np.ones(3)):
         result = lasso.solve_group_lasso(M, S, groups, lam, warm=warm)
-        assert result.kkt_residual <= 1e-10
-        assert lasso.kkt_residual(result.K, Sigma, C, V, groups, lam) <= 1e-10
+        assert result.kkt_residual <= CHECK_TOL
+        assert lasso.kkt_residual(result.K, Sigma, C, V, groups, lam) <= CHECK_TOL
         np.testing.assert_array_equal(result.active, reference.active)
         np.testing.assert_allclose(
             result.K, reference.K, rtol=0, atol=1e-8 * np.abs(reference.K).max(initial=1.0)

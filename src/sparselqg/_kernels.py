@@ -42,6 +42,12 @@ NOT_PD = 2          # M = CΣCᵀ + V is not positive definite
 
 #: Relative round-off allowed in the test for K = 0 (far below the solver's tolerance).
 ZERO_SLACK = 1e-14
+#: The largest :func:`kkt_residual` of an answer the native solver returns.
+CHECK_TOL = 1e-9
+#: Below this share of ‖2SM‖_F a group's λ no longer sets the scale of its
+#: residual: the gradient's round-off (about ε p ‖2SM‖) does. With CHECK_TOL it
+#: allows a violation of 1e-12 ‖2SM‖_F, a few hundred times that round-off.
+ROUNDOFF_SHARE = 1e-3
 
 _OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -138,6 +144,54 @@ def _column_groups(sizes):
             col_group[c] = r
             c += 1
     return col_group
+
+
+@njit(**_OPTIONS)
+def kkt_terms(K, M, S, col_group, lam):
+    """The optimality conditions of the group lasso at K, from their definition.
+
+    With grad = 2(KM − S)M the gradient of ‖KM − S‖², returns per group
+    ‖K[ρ]‖, ‖grad[ρ] + λ_ρ K[ρ]/‖K[ρ]‖‖ (zero at the minimiser where K[ρ] ≠ 0)
+    and ‖grad[ρ]‖ (at most λ_ρ at the minimiser where K[ρ] = 0).
+    """
+    P = lam.size
+    grad = 2.0 * ((K @ M - S) @ M)
+    norms = np.sqrt(_group_sq_norms(K, col_group, P))
+    unit = np.zeros(P)
+    for r in range(P):
+        if norms[r] > 0.0:
+            unit[r] = lam[r] / norms[r]
+    U = grad.copy()
+    for b in range(K.shape[1]):
+        U[:, b] += K[:, b] * unit[col_group[b]]
+    return (norms, np.sqrt(_group_sq_norms(U, col_group, P)),
+            np.sqrt(_group_sq_norms(grad, col_group, P)))
+
+
+@njit(**_OPTIONS)
+def kkt_residual(K, M, S, col_group, lam):
+    """The check every returned gain passes: the largest violation of the
+    optimality conditions (:func:`kkt_terms`) relative to the problem's scale.
+
+    Group ρ's violation is divided by max(λ_ρ, ROUNDOFF_SHARE·‖2SM‖_F): λ_ρ is the
+    size of the gradient at the minimiser on an active group and of the bound on
+    a zero one, so a residual of τ means K solves the problem with every λ_ρ
+    moved by a fraction τ, whatever the scale of Σ, V or λ and however
+    ill-conditioned M; the floor is where the round-off of computing the
+    gradient (of order ε‖2SM‖) takes over, for λ_ρ small or zero.
+    """
+    norms, active, grad = kkt_terms(K, M, S, col_group, lam)
+    G = S @ M
+    floor = ROUNDOFF_SHARE * 2.0 * np.sqrt(np.sum(G * G))
+    worst = 0.0
+    for r in range(lam.size):
+        violation = active[r] if norms[r] > 0.0 else grad[r] - lam[r]
+        if not violation <= 0.0:                         # positive, or NaN
+            unit = max(lam[r], floor)
+            ratio = violation / unit if unit > 0.0 else np.inf
+            if not ratio <= worst:
+                worst = ratio
+    return worst if worst == worst else np.inf           # NaN (an overflowed gain): fails
 
 
 @njit(**_OPTIONS)
@@ -268,22 +322,14 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
         K[:] = 0.0
         for b in range(cols.size):
             K[:, cols[b]] = KS[:, b]
-        grad = 2.0 * ((K @ M - S) @ M)
+        _, active_norms, grad_norms = kkt_terms(K, M, S, col_group, lam)
         residual = 0.0
         entering = False
-        unit = np.zeros(P)
-        for r in range(groups.size):
-            unit[groups[r]] = lam[groups[r]] / norms[r]
-        U = grad.copy()
-        for b in range(p):
-            U[:, b] += K[:, b] * unit[col_group[b]]
-        active_sq = _group_sq_norms(U, col_group, P)
-        grad_sq = _group_sq_norms(grad, col_group, P)
         for r in range(P):
             if mask[r]:
-                residual = max(residual, np.sqrt(active_sq[r]))
+                residual = max(residual, active_norms[r])
             else:
-                violation = np.sqrt(grad_sq[r]) - lam[r]
+                violation = grad_norms[r] - lam[r]
                 if violation > target:  # enters, from the single-group guess
                     entering = True
                     mask[r] = True
@@ -294,9 +340,12 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
             continue
         if residual > target:                            # round-off: not for us
             return False, K, eta, iterations, residual / scale
+        checked = kkt_residual(K, M, S, col_group, lam)
+        if not checked <= CHECK_TOL:                     # stopped short where λ is small
+            return False, K, eta, iterations, checked
         for r in range(groups.size):
             eta[groups[r]] = norms[r]
-        return True, K, eta, iterations, max(residual, 0.0) / scale
+        return True, K, eta, iterations, checked
     return False, K, eta, iterations, np.inf
 
 

@@ -28,7 +28,13 @@ import numpy as np
 
 from . import estimation
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
-from .errors import DimensionError, NotFiniteError, NotPositiveDefiniteError, SparseLQGError
+from .errors import (
+    DimensionError,
+    NotFiniteError,
+    NotPositiveDefiniteError,
+    SolverError,
+    SparseLQGError,
+)
 from .game import LQGame
 from .lasso import KKT_TOL, MAX_ITER, group_lasso_gain, group_norms, kernels, solve_globalised
 from .nash import NashStrategy
@@ -441,6 +447,15 @@ class _WarmStarts:
         return eta
 
 
+@contextlib.contextmanager
+def _naming(agent, t):
+    """A solver failure names the agent and the step whose group lasso failed."""
+    try:
+        yield
+    except SolverError as exc:
+        raise SolverError(f"agent {agent} at t={t}: {exc}") from None
+
+
 def lasso_chooser(strategy, observations, regularization, r_th, solver):
     """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`.
 
@@ -475,12 +490,13 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         if (status == compiled.NOT_PD).any():
             raise _not_definite()
         for j in np.flatnonzero(status == compiled.PENDING):
-            if solver == "native":
-                lasso_norms[j] = history.solve_pending(j, M[j], S[j], batch.groups, lam[j])
-            else:
-                K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
-                                     solver="clarabel")
-                lasso_norms[j] = group_norms(K[None], batch.starts)[0]
+            with _naming(batch.agents[j], t):
+                if solver == "native":
+                    lasso_norms[j] = history.solve_pending(j, M[j], S[j], batch.groups, lam[j])
+                else:
+                    K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
+                                         solver="clarabel")
+                    lasso_norms[j] = group_norms(K[None], batch.starts)[0]
         # eq. reset_rule, taken literally as in sparselqg.lasso.reset_rule
         used = lasso_norms >= r_th * star_norms
         K_reset = K_star * used[:, batch.col_group][:, None, :]
@@ -538,8 +554,9 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
             if (status == compiled.NOT_PD).any():
                 raise _not_definite()
             for j in np.flatnonzero(status == compiled.PENDING):
-                lasso_norms[j] = history.solve_pending(j, M_buf[j], S_buf[j], batch.groups,
-                                                       lam[t, j])
+                with _naming(batch.agents[j], t):
+                    lasso_norms[j] = history.solve_pending(j, M_buf[j], S_buf[j], batch.groups,
+                                                           lam[t, j])
             given[:] = True           # every row of step t now has its minimiser's norms
 
     def per_agent(x):

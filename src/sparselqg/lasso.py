@@ -108,13 +108,14 @@ __all__ = [
     "solve_group_lasso",
     "solve_globalised",
     "kkt_residual",
+    "check_residual",
     "reset_rule",
     "group_norms",
 ]
 
-#: Stopping tolerance of the native solver: KKT residual relative to
-#: ``max(1, ‖2SM‖_F)``, five times below the 1e-10 promised to callers, so that
-#: the residual recomputed from K (:func:`kkt_residual`) stays below it too.
+#: Stopping tolerance of the native solver's iterations: their KKT residual
+#: relative to ``max(1, ‖2SM‖_F)``. The answer is then checked on its own
+#: (:func:`check_residual`), relative to each group's λ.
 KKT_TOL = 2e-11
 #: Residual (relative to ``max(1, ‖2SM‖_F)``) still accepted when round-off stops
 #: the iteration short of ``KKT_TOL``; beyond it the solver raises.
@@ -128,6 +129,11 @@ MAX_ITER = 200
 #: one and Clarabel the independent check.
 CLARABEL_TOLERANCES = (1e-10, 1e-9, 1e-8)
 CLARABEL_MAX_ITER = 500
+#: The check of a Clarabel answer: blocks below this share of ‖K*‖_F count as
+#: zero, and its KKT residual (:func:`check_residual`) may reach
+#: ``CLARABEL_CHECK_TOL``, the accuracy of an interior-point solution.
+CLARABEL_ZERO = 1e-6
+CLARABEL_CHECK_TOL = 1e-4
 
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 60
@@ -149,7 +155,7 @@ class LassoResult(NamedTuple):
         Newton and support-change steps taken (0 for the closed-form cases).
     kkt_residual : float
         Largest violation of the optimality conditions over the groups, relative
-        to ``max(1, ‖2G‖_F)`` (see :func:`kkt_residual`).
+        to the problem's scale (:func:`check_residual`): at most 1e-9.
     """
 
     K: np.ndarray
@@ -525,16 +531,28 @@ def _add_groups(point: _Point, prob: _Problem, entering, violation, h_trace) -> 
     return None
 
 
-def _kkt(K: np.ndarray, prob: _Problem) -> float:
-    """The KKT residual of K, from its definition, relative to max(1, ‖2G‖_F)."""
-    grad = 2.0 * ((K @ prob.M - prob.S) @ prob.M)
-    norms = prob.block_norms(K)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        unit = np.where(norms > 0, prob.lam / norms, 0.0)
-    active_res = prob.block_norms(grad + K * unit[prob.group_of_col])
-    zero_res = np.maximum(prob.block_norms(grad) - prob.lam, 0.0)
-    residual = np.where(norms > 0, active_res, zero_res).max()
-    return float(residual) / max(1.0, prob.scale)
+def check_residual(K, M, S, groups, lam) -> float:
+    r"""The one check of every gain either solver returns: the compiled
+    :func:`sparselqg._kernels.kkt_residual`, the largest violation of the
+    optimality conditions relative to :math:`\max(\lambda_\rho, 10^{-3}\|2SM\|_F)`;
+    an answer passes at ``CHECK_TOL`` (1e-9) or below."""
+    sizes = np.asarray(groups, dtype=np.int64)
+    return float(kernels().kkt_residual(
+        np.ascontiguousarray(K, dtype=float), np.ascontiguousarray(M, dtype=float),
+        np.ascontiguousarray(S, dtype=float), np.repeat(np.arange(sizes.size), sizes),
+        np.ascontiguousarray(lam, dtype=float)))
+
+
+def _check_tol() -> float:
+    return kernels().CHECK_TOL
+
+
+def _tol_for_check(S, M, lam) -> float:
+    """The globalised solver's ``tol`` (relative to max(1, ‖2SM‖_F), on its own
+    residuals) under which its answer meets the check, with a factor 10 to spare."""
+    scale = 2.0 * float(np.linalg.norm(S @ M))
+    floor = kernels().ROUNDOFF_SHARE * scale
+    return 0.1 * _check_tol() * float(np.maximum(lam, floor).min()) / max(1.0, scale)
 
 
 def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_ITER):
@@ -576,8 +594,8 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     Raises
     ------
     SolverError
-        If the residual cannot be brought below ``ACCEPT_TOL`` (relative to
-        ``max(1, ‖2SM‖_F)``), e.g. for a numerically singular M.
+        If no answer passes :func:`check_residual`, e.g. for an M so ill
+        conditioned that round-off hides the optimality conditions.
     """
     sizes = np.asarray(groups, dtype=np.int64)
     lam = np.asarray(lam, dtype=float)
@@ -599,8 +617,34 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
 def solve_globalised(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_ITER):
     """The globalised native solver alone (projected Newton in η with line searches
     and support changes): what :func:`solve_group_lasso` falls back on, for the
-    problems the compiled iteration hands back. Same arguments and result."""
+    problems the compiled iteration hands back. Same arguments and result.
+
+    Its answer must pass :func:`check_residual`. One that stops short of it (the
+    tolerance ``tol`` is relative to ‖2SM‖_F, which on an ill-conditioned M or
+    with λ far below ‖2SM‖ leaves some group's conditions loose) is refined from
+    where it stopped with the tolerance that the check needs; what still fails
+    raises :class:`SolverError`.
+    """
     lam = np.asarray(lam, dtype=float)
+    result = _globalised(M, S, groups, lam, warm, tol, max_iter)
+    residual = check_residual(result.K, M, S, groups, lam)
+    if residual > _check_tol():
+        try:
+            result = _globalised(M, S, groups, lam, result, _tol_for_check(S, M, lam), max_iter)
+        except SolverError:
+            pass                                  # reported below, with the check's residual
+        residual = check_residual(result.K, M, S, groups, lam)
+    if residual > _check_tol():
+        raise SolverError(
+            f"the group lasso's answer fails the optimality check: KKT residual "
+            f"{residual:.3g} relative to the problem's scale, above {_check_tol():g} "
+            f"(M = C Sigma C^T + V has condition number {np.linalg.cond(M):.3g})"
+        )
+    return result._replace(kkt_residual=residual)
+
+
+def _globalised(M, S, groups, lam, warm, tol, max_iter):
+    """One run of the globalised solver, from ``warm`` and then from scratch."""
     # the robust solver checks its answer's KKT residual, so overflow on the way
     # (extreme λ) cannot pass unnoticed
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -629,7 +673,7 @@ def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
         return finish(np.zeros(S.shape), 0, 0.0)
     K_star = _right_solve(M, S)
     if free.all():
-        return finish(K_star, 0, _kkt(K_star, prob) * max(1.0, prob.scale))
+        return finish(K_star, 0, 0.0)
 
     if warm is not None:
         eta = np.array(getattr(warm, "eta", warm), dtype=float)
@@ -737,6 +781,9 @@ class _ClarabelProblem:
                         warnings.simplefilter("ignore", UserWarning)
                         self.problem.solve(
                             solver=self.solver,
+                            # from scratch every time: a warm start from the previous
+                            # call's problem makes the answer depend on call history
+                            warm_start=False,
                             tol_gap_abs=tol,
                             tol_gap_rel=tol,
                             tol_feas=tol,
@@ -770,7 +817,27 @@ def _clarabel_gain(M, S, K_star, groups, lam) -> np.ndarray:
     mu = float(np.linalg.norm(M, 2))
     kappa = float(np.linalg.norm(K_star)) or 1.0
     K_scaled = problem.solve(M / mu, S / (kappa * mu), lam / (kappa * mu**2))
-    return kappa * K_scaled
+    return _checked_clarabel(kappa * K_scaled, M, S, K_star, groups, lam)
+
+
+def _checked_clarabel(K, M, S, K_star, groups, lam) -> np.ndarray:
+    """Clarabel's gain if it passes the check, else the minimiser refined from it.
+
+    An interior-point method never returns exact zeros, so the check reads the
+    blocks below ``CLARABEL_ZERO`` of ‖K*‖_F as zero, and allows the accuracy an
+    interior-point method has (``CLARABEL_CHECK_TOL``). Where Clarabel misses
+    that (a badly scaled or ill-conditioned M: its objective can then be off by
+    orders of magnitude), the globalised native solver goes on from Clarabel's
+    group norms to an answer that passes the native check, or raises.
+    """
+    sizes = np.asarray(groups, dtype=np.int64)
+    starts, group_of_col = _group_layout(sizes)
+    norms = np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", K, K), starts))
+    zero = norms <= CLARABEL_ZERO * np.linalg.norm(K_star)
+    snapped = np.where(zero[group_of_col], 0.0, K)
+    if check_residual(snapped, M, S, sizes, lam) <= CLARABEL_CHECK_TOL:
+        return K
+    return solve_globalised(M, S, sizes, lam, np.where(zero, 0.0, norms)).K
 
 
 # --------------------------------------------------------------------------- public API
@@ -828,7 +895,9 @@ def kkt_residual(K, Sigma_prior_i, C_i, V_i, groups_i, lam_i) -> float:
     For each group, with :math:`R = 2(KH - G)` the gradient of the smooth part,
     the residual is :math:`\|R[\rho] + \lambda_\rho K[\rho]/\|K[\rho]\|_F\|_F` when
     :math:`K[\rho] \ne 0` and :math:`\max(0, \|R[\rho]\|_F - \lambda_\rho)` when it
-    is zero. Returns the largest, divided by :math:`\max(1, \|2G\|_F)`.
+    is zero. Returns the largest, group ρ's divided by
+    :math:`\max(\lambda_\rho, 10^{-3}\|2G\|_F)` (:func:`check_residual`, the
+    check that every gain the solvers return passes at 1e-9).
 
     Returns
     -------
@@ -841,7 +910,7 @@ def kkt_residual(K, Sigma_prior_i, C_i, V_i, groups_i, lam_i) -> float:
     K = as_float_array("K", K)
     check_shape("K", K, (C.shape[1], C.shape[0]))
     M, S = _innovation(Sigma, C, V)
-    return _kkt(K, _Problem(M, S, sizes, lam))
+    return check_residual(K, M, S, sizes, lam)
 
 
 def reset_rule(K, K_star, groups_i, r_th) -> tuple[np.ndarray, np.ndarray]:
