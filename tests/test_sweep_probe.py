@@ -332,3 +332,14 @@ def test_a_task_that_kills_every_worker_is_one_line(tmp_path):
     assert proc.stderr == ('sparselqg: error: grid point {"r_th":0.5} seed 0: the worker '
                            "running it died 4 times (a crash, or not enough memory), so Dask "
                            "gave up on it (distributed.scheduler.allowed-failures)\n")
+
+
+def test_compare_gives_up_a_silent_scheduler_too(silent_port):
+    from sparselqg.compare import CompareTask, run_comparison
+    from sparselqg.scenarios import formation_game
+
+    address = f"tcp://127.0.0.1:{silent_port}"
+    with pytest.raises(SparseLQGError, match=f"^--scheduler {address}: no Dask scheduler "
+                                             "answered there within 0.5 s"):
+        run_comparison(formation_game(horizon=2), tasks=[CompareTask("dense")],
+                       scheduler=address, connect_timeout=SILENT)
