@@ -341,5 +341,6 @@ def test_compare_gives_up_a_silent_scheduler_too(silent_port):
     address = f"tcp://127.0.0.1:{silent_port}"
     with pytest.raises(SparseLQGError, match=f"^--scheduler {address}: no Dask scheduler "
                                              "answered there within 0.5 s"):
-        run_comparison(formation_game(horizon=2), tasks=[CompareTask("dense")],
+        run_comparison(formation_game(variant="consistent", horizon=2),
+                       tasks=[CompareTask("dense")],
                        scheduler=address, connect_timeout=SILENT)
