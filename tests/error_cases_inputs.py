@@ -221,8 +221,8 @@ CASES = [
          "no figure could show it: write \\$ for a literal dollar sign"),
     Case("inputs-horizon-formation", "scenario file", "scenario.horizon = 2**63 - 1",
          parse(doc(scenario={"horizon": BIG_T})), DimensionError,
-         "scenario: the formation cost vectors q over 9223372036854775808 steps would need "
-         "2.47e+12 GiB, more than this machine's memory: is the horizon right?"),
+         "scenario: the game's cost and noise arrays over 9223372036854775808 steps would "
+         "need 5.09e+13 GiB, more than this machine's memory: is the horizon right?"),
     Case("inputs-horizon-game", "LQGame", "horizon = 2**63 - 1",
          lambda tmp: game(horizon=BIG_T), DimensionError,
          "A over 9223372036854775807 steps would need 2.75e+11 GiB, more than this "
@@ -343,8 +343,8 @@ CLI_CASES = [
             "numbers from 1 to 3, such as \"21\" (d^21)",
             write("s.toml", FORMATION_FILE + "[scenario.displacements]\n123 = [1.0, 2.0]\n")),
     CliCase("cli-inputs-horizon", "run with horizon 2**63 - 1", ("run", "s.toml"),
-            "sparselqg: error: scenario: the formation cost vectors q over "
-            "9223372036854775808 steps would need 2.47e+12 GiB, more than this machine's "
+            "sparselqg: error: scenario: the game's cost and noise arrays over "
+            "9223372036854775808 steps would need 5.09e+13 GiB, more than this machine's "
             "memory: is the horizon right?",
             write("s.toml", '[scenario]\nbuiltin = "formation"\n'
                   f"horizon = {BIG_T}\n")),

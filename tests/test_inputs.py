@@ -189,3 +189,22 @@ def test_what_is_not_a_regular_file_is_never_opened(tmp_path, monkeypatch, make)
     monkeypatch.setattr(os, "open", no_open)
     with pytest.raises(ScenarioError, match="named pipe|folder"):
         load_run_spec(target)
+
+
+def test_a_game_too_big_for_memory_is_refused_before_its_arrays_are_made(monkeypatch):
+    """A (one 4x4 matrix seen T times) fits; the players' stacked costs do not."""
+    import sparselqg._checks as checks
+
+    T, N, n = 1000, 4, 4
+    per_step = 8 * (N * (n * n + n + 1 + n * n + n) + n * n)   # Q, q, c, R, r; W
+    monkeypatch.setattr(checks, "physical_memory", lambda: (T + 1) * per_step - 1)
+    with pytest.raises(SparseLQGError, match="the game's cost and noise arrays over 1001 steps"):
+        sl.LQGame(np.eye(n), np.eye(n), [np.eye(n)] * N, [np.zeros(n)] * N, [np.eye(n)] * N,
+                  [np.zeros(n)] * N, state_dims=[1] * N, control_dims=[1] * N, horizon=T)
+    monkeypatch.setattr(checks, "physical_memory", lambda: (T + 1) * per_step)
+    game = sl.LQGame(np.eye(n), np.eye(n), [np.eye(n)] * N, [np.zeros(n)] * N,
+                     [np.eye(n)] * N, [np.zeros(n)] * N, state_dims=[1] * N,
+                     control_dims=[1] * N, horizon=T)
+    # the estimate is what the game stores (R, r and W have T steps, not T + 1)
+    stored = sum(a.nbytes for a in (game.Q, game.q, game.c, game.R, game.r, game.W))
+    assert T * per_step <= stored <= (T + 1) * per_step

@@ -26,6 +26,7 @@ from ._checks import (
     check_covariance,
     check_definite,
     check_dims,
+    check_fits_in_memory,
     check_horizon,
     check_per_agent,
     check_shape,
@@ -35,7 +36,7 @@ from ._checks import (
 )
 from .errors import DimensionError
 
-__all__ = ["LQGame"]
+__all__ = ["LQGame", "game_bytes_per_step"]
 
 
 def _infer_horizon(A: np.ndarray, B: np.ndarray, horizon):
@@ -54,6 +55,12 @@ def _infer_horizon(A: np.ndarray, B: np.ndarray, horizon):
     if T < 1:
         raise DimensionError("the horizon is empty: A or B has 0 time steps")
     return T
+
+
+def game_bytes_per_step(n_players: int, n: int, m: int) -> int:
+    """The memory one step of a game's stored arrays takes: each player's Q, q,
+    R, r and c, and W (A and B, when constant, are one matrix seen T times)."""
+    return 8 * (n_players * (n * n + n + 1 + m * m + m) + n * n)
 
 
 def _per_step(name, value, length, inner_shape):
@@ -111,6 +118,8 @@ class LQGame:
             raise DimensionError(
                 f"state_dims names {N} players but control_dims names {len(control_dims)}"
             )
+        check_fits_in_memory("the game's cost and noise arrays", T + 1,
+                             game_bytes_per_step(N, n, m))
         Qs = check_per_agent("Q", Q, N, "player")
         qs = check_per_agent("q", q, N, "player")
         Rs = check_per_agent("R", R, N, "player")

@@ -15,7 +15,7 @@ from .._checks import (
     is_real_number,
 )
 from ..errors import ScenarioError
-from ..game import LQGame
+from ..game import LQGame, game_bytes_per_step
 from ..observation import Observations
 
 __all__ = [
@@ -101,10 +101,10 @@ def check_squares(name: str, vectors: np.ndarray) -> None:
 
 
 def check_robot_horizon(n_robots: int, horizon: int) -> None:
-    """The formation costs (:func:`formation_costs`, N x (T+1) x n numbers) must fit
-    in memory: checked before they are allocated."""
-    check_fits_in_memory("the formation cost vectors q", horizon + 1,
-                         8 * n_robots * ROBOT_STATE * n_robots)
+    """The robot game's arrays must fit in memory: checked before the first of them
+    (the costs of :func:`formation_costs`) is allocated."""
+    check_fits_in_memory("the game's cost and noise arrays", horizon + 1, game_bytes_per_step(
+        n_robots, ROBOT_STATE * n_robots, ROBOT_CONTROL * n_robots))
 
 
 def double_integrator(dt: float):
