@@ -310,11 +310,11 @@ def check_per_agent(name: str, value, n_agents: int | None, per: str = "agent") 
 
 
 def check_r_th(r_th) -> float:
-    """The reset threshold of the paper's eq. (reset_rule) lies in (0, 1]."""
-    try:
-        value = float(r_th)
-    except (TypeError, ValueError):
-        raise SparseLQGError(f"r_th must be a number in (0, 1], got {r_th!r}") from None
+    """The reset threshold of the paper's eq. (reset_rule) lies in (0, 1]; a string
+    ("0.5") or a bool (True) is not a number here."""
+    if not is_real_number(r_th):
+        raise SparseLQGError(f"r_th must be a number in (0, 1], got {r_th!r}")
+    value = float(r_th)
     if not (0.0 < value <= 1.0):
         raise SparseLQGError(f"r_th must lie in (0, 1], got {value}")
     return value
