@@ -20,6 +20,7 @@ gains unchanged (certainty equivalence of the full-information game) and adds
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -102,6 +103,12 @@ def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
     return strategy
 
 
+def _finite_sum(*arrays) -> bool:
+    """Whether the arrays' entries add up to a finite number: True when they are all
+    finite, unless their sum alone overflows (then :func:`_check_step` finds nothing)."""
+    return math.isfinite(sum(float(a.sum()) for a in arrays))
+
+
 def _check_step(t: int, *quantities) -> None:
     """Raise :class:`NotFiniteError` naming the first of ``quantities``, ``(name, values,
     per_player)``, that holds NaN or inf at step t (player i's entries on axis 0)."""
@@ -136,8 +143,9 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
             S[ui] = game.R[i, t, ui, :] + Bi_P @ B
             Y[ui, :n] = Bi_P @ A
             Y[ui, n] = B[:, ui].T @ p[i, t + 1] + game.r[i, t, ui]
-        _check_step(t, ("the stacked system's matrix", S, False),
-                    ("the stacked system's right-hand side", Y, False))
+        if not _finite_sum(S, Y):
+            _check_step(t, ("the stacked system's matrix", S, False),
+                        ("the stacked system's right-hand side", Y, False))
         lu, piv, info = sla.lapack.dgetrf(S)
         rcond = sla.lapack.dgecon(lu, np.linalg.norm(S, 1), norm="1")[0] if info == 0 else 0.0
         if info != 0 or rcond < RCOND_MIN:
@@ -160,10 +168,11 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
                            + 0.5 * alpha[t] @ Ri @ alpha[t] - ri @ alpha[t]
                            + 0.5 * beta @ Pn @ beta + pn @ beta
                            + 0.5 * np.tensordot(Pn, W))
-        _check_step(t, ("the gain Γ", Gamma[t], False), ("the offset α", alpha[t], False),
-                    ("the value function's quadratic part P", P[:, t], True),
-                    ("the value function's linear part p", p[:, t], True),
-                    ("the value function's constant κ", kappa[:, t], True))
+        if not _finite_sum(P[:, t], p[:, t], kappa[:, t]):     # Γ and α enter P and κ
+            _check_step(t, ("the gain Γ", Gamma[t], False), ("the offset α", alpha[t], False),
+                        ("the value function's quadratic part P", P[:, t], True),
+                        ("the value function's linear part p", p[:, t], True),
+                        ("the value function's constant κ", kappa[:, t], True))
     return NashStrategy(Gamma, alpha, P, p, kappa, None, game.state_dims, game.control_dims)
 
 
