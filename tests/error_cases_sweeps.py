@@ -17,7 +17,7 @@ from sparselqg.sweep import IN_PROCESS, load_sweep, run_sweep, run_sweep_task
 
 #: A custom scenario whose A comes from ``g.npz``.
 NPZ_SCENARIO = CUSTOM.replace("A = [[1.0, 0.0], [0.0, 1.0]]\n", 'file = "g.npz"\n', 1)
-NPZ_SWEEP = 'scenario = "s.toml"\nrollouts = 2\nseeds = [0, 1]\n[grid]\nr_th = [0.5, 1.0]\n'
+NPZ_SWEEP = 'scenario = "s.toml"\nrollouts = 2\nseeds = [0, 1]\n[grid]\nr_th = [0.5, 0.7]\n'
 SMALL_SWEEP = 'scenario = "formation"\n[overrides]\nhorizon = 2\n'
 
 SCHEDULER_FORMS = "give tcp://HOST:PORT (or tls://, ws://, wss://)"

@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from types import SimpleNamespace
 
 import pytest
@@ -220,6 +221,43 @@ def test_a_cluster_without_workers_warns_then_gives_up(tmp_path, capsys):
     assert len(list((tmp_path / "out" / "tasks").iterdir())) == 0   # kept for --resume
 
 
+STARTED = threading.Event()
+
+
+def slow_task(task):
+    """A task that takes a while (on the in-process worker's thread)."""
+    STARTED.set()
+    time.sleep(2)
+    return {}
+
+
+def test_a_cluster_that_loses_its_workers_mid_sweep_gives_up(tmp_path, capsys, monkeypatch):
+    from distributed import Client, LocalCluster
+
+    from sparselqg import sweep as sweep_module
+
+    monkeypatch.setattr(sweep_module, "run_sweep_task", slow_task)
+    path = tmp_path / "sw.toml"
+    path.write_text(TINY_SWEEP.replace("rollouts = 2", "seeds = [0, 1]"))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                      dashboard_address=None) as local, Client(local) as client:
+        def lose_the_worker():
+            STARTED.wait(30)
+            local.scale(0)
+
+        threading.Thread(target=lose_the_worker, daemon=True).start()
+        with pytest.raises(SparseLQGError) as info:
+            run_sweep(path, tmp_path / "out", client=client, worker_timeout=SILENT,
+                      show_progress=False)
+        address = local.scheduler_address
+    assert str(info.value) == (
+        f"the Dask cluster at {address} has had no workers for 0.5 s, with 2 tasks left "
+        "(start workers, or pass --worker-timeout SECONDS to wait longer); the finished "
+        "tasks are stored: rerun with --resume once the cluster is back")
+    assert capsys.readouterr().err == (f"sparselqg: warning: the Dask cluster at {address} "
+                                       "has no workers left; waiting up to 0.5 s for one\n")
+
+
 # ----------------------------------------------------------------------------- failures
 
 
@@ -246,10 +284,8 @@ def fake_client(status="running"):
 
 
 def drained(monkeypatch, outcomes, client):
-    import distributed
-
     futures = [FakeFuture(f"k{k}", outcome) for k, outcome in enumerate(outcomes)]
-    monkeypatch.setattr(distributed, "as_completed", iter)
+    monkeypatch.setattr(cluster, "_completed", lambda client, futures, *args: iter(futures))
     stored = []
     with pytest.raises(Exception) as info:
         cluster.drain(client, futures, lambda k, r: stored.append((k, r)),

@@ -14,6 +14,7 @@ import math
 import os
 import re
 import sys
+import time
 
 from ._signals import interrupts_left_to_this_process
 from .errors import SparseLQGError
@@ -31,6 +32,11 @@ _ADDRESS = re.compile(r"(?P<scheme>[a-z]+)://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z
 CONNECT_TIMEOUT = 30.0
 #: Seconds to wait for a cluster without workers to get one (``--worker-timeout``).
 WORKER_TIMEOUT = 120.0
+#: How often, while no task completes, :func:`drain` asks whether the cluster
+#: still has workers (seconds; the time-out, when shorter).
+WORKER_CHECK_S = 5.0
+#: How long :func:`drain` sleeps between looks at the tasks completed.
+POLL_S = 0.05
 
 #: Dask's own loggers: silenced while sparselqg drives a cluster, since every
 #: failure they would log (a task's traceback, a lost worker) is reported once,
@@ -240,19 +246,65 @@ def _task_failure(exc: Exception, task: str, client, lost_hint: str) -> Exceptio
     return task_error(exc, task)
 
 
-def drain(client, futures, store, describe, lost_hint: str = "") -> None:
+def _has_workers(client) -> bool:
+    """Whether the client's cluster has a worker (True while the scheduler cannot be
+    asked: a lost scheduler is reported by the futures themselves)."""
+    if client.status != "running":
+        return True
+    try:
+        return bool(client.scheduler_info()["workers"])
+    except OSError:
+        return True
+
+
+def _completed(client, futures, worker_timeout: float, lost_hint: str):
+    """The futures as they complete, as ``distributed.as_completed`` gives them; a
+    cluster that has lost all its workers gets a one-line warning, and after
+    ``worker_timeout`` seconds more without one, an error (tasks never run on a
+    cluster without workers: Dask would wait forever)."""
+    from distributed import as_completed
+
+    pending = as_completed(futures)
+    check_every = min(WORKER_CHECK_S, worker_timeout)
+    last_check, without_workers_since = time.monotonic(), None
+    while not pending.is_empty():
+        batch = pending.next_batch(block=False)
+        if batch:
+            last_check, without_workers_since = time.monotonic(), None
+            yield from batch
+            continue
+        time.sleep(POLL_S)
+        now = time.monotonic()
+        if now - last_check < check_every:
+            continue
+        last_check = now
+        if _has_workers(client):
+            without_workers_since = None
+        elif without_workers_since is None:
+            without_workers_since = now
+            print(f"sparselqg: warning: the Dask cluster at {client.scheduler.address} has "
+                  f"no workers left; waiting up to {worker_timeout:g} s for one",
+                  file=sys.stderr, flush=True)
+        elif now - without_workers_since >= worker_timeout:
+            raise SparseLQGError(f"the Dask cluster at {client.scheduler.address} has had no "
+                                 f"workers for {worker_timeout:g} s, with {pending.count()} "
+                                 "tasks left (start workers, or pass --worker-timeout "
+                                 f"SECONDS to wait longer){lost_hint}")
+
+
+def drain(client, futures, store, describe, lost_hint: str = "",
+          worker_timeout: float = WORKER_TIMEOUT) -> None:
     """Call ``store(k, result)`` for each future as it completes (k its position).
 
     A failure stops the draining, cancels the futures not done yet and raises one
     error naming the task (``describe(k)``): the task's own error (a
     :class:`~sparselqg.errors.SparseLQGError` keeps its class), a worker that
-    died too often, or the scheduler lost (its message ending with ``lost_hint``).
+    died too often, or the scheduler lost; or a cluster left without workers for
+    ``worker_timeout`` seconds. The last two end with ``lost_hint``.
     """
-    from distributed import as_completed
-
     index = {future.key: k for k, future in enumerate(futures)}
     try:
-        for future in as_completed(futures):
+        for future in _completed(client, futures, worker_timeout, lost_hint):
             k = index[future.key]
             try:
                 result = future.result()

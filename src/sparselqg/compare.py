@@ -223,7 +223,7 @@ def _compute(tasks, setting, store, *, scheduler, workers,
         shared = client.scatter(setting, broadcast=True)
         futures = [client.submit(run_compare_task, task, shared) for task in tasks]
         drain(client, futures, store, lambda k: tasks[k].label,
-              "; nothing was written: run the comparison again")
+              "; nothing was written: run the comparison again", worker_timeout)
 
 
 def _check_count(name: str, value, minimum: int) -> int:

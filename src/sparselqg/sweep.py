@@ -84,9 +84,8 @@ SWEEP_SCHEMA = {"scenario": str, "rollouts": int, "seeds": list, "solver": str,
 #: The tables of a custom scenario whose ``file`` names a matrix file (``.npz``).
 MATRIX_TABLES = ("game", "observations", "prior")
 
-#: How the message of a scheduler lost mid-sweep ends.
-RESUME_HINT = ("; the finished tasks are stored: start the cluster again and rerun with "
-               "--resume")
+#: How the message of a scheduler, or all the workers, lost mid-sweep ends.
+RESUME_HINT = "; the finished tasks are stored: rerun with --resume once the cluster is back"
 
 #: The tradeoff figure annotates its points only up to this many grid points.
 MAX_LABELLED_POINTS = 12
@@ -611,7 +610,7 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
 # ----------------------------------------------------------------------------- engines
 
 
-def _run_on_client(client, tasks: list[SweepTask], store) -> None:
+def _run_on_client(client, tasks: list[SweepTask], store, worker_timeout: float) -> None:
     """Submit every task, store each result as it completes.
 
     A task that raises is not resubmitted: on the same inputs it raises again (a
@@ -620,7 +619,7 @@ def _run_on_client(client, tasks: list[SweepTask], store) -> None:
     """
     futures = [client.submit(run_sweep_task, task, key=task.key) for task in tasks]
     drain(client, futures, lambda k, row: store(tasks[k], row),
-          lambda k: tasks[k].description, RESUME_HINT)
+          lambda k: tasks[k].description, RESUME_HINT, worker_timeout)
 
 
 def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client,
@@ -638,11 +637,11 @@ def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client,
         return
     if client is not None:
         wait_for_a_worker(client, worker_timeout)
-        _run_on_client(client, tasks, store)
+        _run_on_client(client, tasks, store, worker_timeout)
         return
     with dask_client(scheduler, workers, connect_timeout=connect_timeout,
                      worker_timeout=worker_timeout) as client:
-        _run_on_client(client, tasks, store)
+        _run_on_client(client, tasks, store, worker_timeout)
 
 
 def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
