@@ -188,6 +188,33 @@ def test_a_server_that_is_no_scheduler_is_given_up(port, request, tmp_path):
         f"--scheduler {address}: no Dask scheduler answered there within 0.5 s (nothing "
         "listening, or a server that is not a Dask scheduler): check the address, or pass "
         "--connect-timeout SECONDS to wait longer")
+    assert not (tmp_path / "out").exists()                  # nothing written
+
+
+@pytest.fixture
+def closed_port():
+    """A port where nothing listens (it was bound, then closed)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_an_address_where_nothing_listens_is_refused_at_once(closed_port, tmp_path):
+    address = f"tcp://127.0.0.1:{closed_port}"
+    with pytest.raises(SparseLQGError) as info:
+        run_sweep(small_sweep(tmp_path), tmp_path / "out", scheduler=address,
+                  show_progress=False)                     # the default 30 s never waited
+    assert str(info.value) == (f"--scheduler {address}: nothing listens there (connection "
+                               "refused): start the scheduler (dask scheduler), or check the "
+                               "address")
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_unknown_host_is_refused_at_once(tmp_path):
+    with pytest.raises(SparseLQGError, match=r"^--scheduler tcp://no-such-host\.invalid:8786: "
+                                             r"unknown host 'no-such-host\.invalid' \("):
+        run_sweep(small_sweep(tmp_path), tmp_path / "out",
+                  scheduler="tcp://no-such-host.invalid:8786", show_progress=False)
 
 
 def test_the_command_line_gives_up_a_silent_scheduler_in_one_line(silent_port, tmp_path):

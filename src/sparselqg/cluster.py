@@ -13,6 +13,7 @@ import logging
 import math
 import os
 import re
+import socket
 import sys
 import time
 
@@ -20,8 +21,8 @@ from ._signals import interrupts_left_to_this_process
 from .errors import SparseLQGError
 
 __all__ = ["SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "check_scheduler_address",
-           "check_seconds", "add_cluster_options", "dask_client", "wait_for_a_worker", "drain",
-           "task_error", "compile_kernels"]
+           "check_seconds", "add_cluster_options", "probe_scheduler", "dask_client",
+           "wait_for_a_worker", "drain", "task_error", "compile_kernels"]
 
 #: The transports of a Dask scheduler's address, ``SCHEME://HOST:PORT``.
 SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
@@ -125,7 +126,27 @@ async def _identity(address: str, timeout: float) -> dict:
         comm.abort()
 
 
-def _probe_scheduler(address: str, timeout: float) -> None:
+def _refuse_closed_port(address: str, timeout: float) -> None:
+    """A TCP address whose host is unknown, or where nothing listens, is refused at
+    once (Dask's client would try it again and again for the whole time-out)."""
+    match = _ADDRESS.fullmatch(address)
+    if match["scheme"] != "tcp":
+        return
+    host, port = match["host"].strip("[]"), int(match["port"])
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except socket.gaierror as exc:
+        raise SparseLQGError(f"--scheduler {address}: unknown host {host!r} ({exc.strerror}): "
+                             "check the address") from None
+    except ConnectionRefusedError:
+        raise SparseLQGError(f"--scheduler {address}: nothing listens there (connection "
+                             "refused): start the scheduler (dask scheduler), or check the "
+                             "address") from None
+    except OSError:
+        return                  # no answer in time: the probe says so
+
+
+def probe_scheduler(address: str, timeout: float) -> None:
     """Refuse, within ``timeout`` seconds, an address where no Dask scheduler answers.
 
     ``distributed.Client`` waits forever for the handshake of a server that
@@ -134,6 +155,7 @@ def _probe_scheduler(address: str, timeout: float) -> None:
     own, so it works where a loop is already running (a notebook).
     """
     advice = "check the address, or pass --connect-timeout SECONDS to wait longer"
+    _refuse_closed_port(address, timeout)
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         answer = pool.submit(asyncio.run, asyncio.wait_for(_identity(address, timeout),
                                                            timeout))
@@ -145,7 +167,7 @@ def _probe_scheduler(address: str, timeout: float) -> None:
                                  f"that is not a Dask scheduler): {advice}") from None
         except Exception as exc:  # noqa: BLE001 - whatever the server sent, it is not Dask
             raise SparseLQGError(f"--scheduler {address}: cannot talk to a Dask scheduler "
-                                 f"there ({type(exc).__name__}: {exc}): {advice}") from None
+                                 f"there ({_first_line(exc)}): {advice}") from None
     kind = identity.get("type") if isinstance(identity, dict) else None
     if kind != "Scheduler":
         raise SparseLQGError(f"--scheduler {address}: the server there is not a Dask "
@@ -191,7 +213,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *,
                     processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL))
             client = stack.enter_context(Client(cluster))
         else:
-            _probe_scheduler(scheduler, connect_timeout)
+            probe_scheduler(scheduler, connect_timeout)
             try:
                 client = stack.enter_context(Client(scheduler, timeout=connect_timeout))
             except OSError as exc:

@@ -49,6 +49,7 @@ from .cluster import (
     check_seconds,
     dask_client,
     drain,
+    probe_scheduler,
     task_error,
     wait_for_a_worker,
 )
@@ -714,6 +715,8 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
                                 or workers < 1):
         raise ScenarioError(f"--workers must be a positive integer, got {workers!r}")
     sweep = load_sweep(path)
+    if scheduler is not None and scheduler != IN_PROCESS:
+        probe_scheduler(scheduler, connect_timeout)     # before anything is written
     out = Path(out) if out is not None else (Path("sparselqg-results")
                                              / f"sweep-{Path(path).stem}")
     with exclusive_destination(out) as real:
