@@ -334,6 +334,13 @@ def test_a_bug_in_a_task_is_an_internal_error_naming_the_task(monkeypatch):
     assert str(error) == "grid point {\"r_th\":0.0} seed 0 failed: KeyError: 'x'"
 
 
+def test_a_task_out_of_memory_is_a_user_error_naming_the_task(monkeypatch):
+    error, _ = drained(monkeypatch, [MemoryError()], fake_client())
+    assert type(error) is SparseLQGError
+    assert str(error) == ('grid point {"r_th":0.0} seed 0: ran out of memory (MemoryError): '
+                          "give the workers more memory, or play fewer rollouts per task")
+
+
 def test_a_task_that_kills_its_workers_is_named(monkeypatch):
     from distributed import KilledWorker
 

@@ -247,9 +247,12 @@ def _first_line(exc: BaseException) -> str:
 def task_error(exc: Exception, task: str) -> Exception:
     """A task's error, prefixed with the task in words: a
     :class:`~sparselqg.errors.SparseLQGError` keeps its class (a user error), any
-    other becomes a RuntimeError (a bug)."""
+    other becomes a RuntimeError (a bug), but for memory exhausted (a user error)."""
     if isinstance(exc, SparseLQGError):
         return type(exc)(f"{task}: {exc}")
+    if isinstance(exc, MemoryError):
+        return SparseLQGError(f"{task}: ran out of memory ({_first_line(exc)}): give the "
+                              "workers more memory, or play fewer rollouts per task")
     return RuntimeError(f"{task} failed: {_first_line(exc)}")
 
 
