@@ -69,6 +69,8 @@ def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
     """Raise :class:`NotFiniteError` when the stacked covariance of step t (its
     ``stage``, ``"prior"`` or ``"posterior"``, blocks of n rows per agent) holds NaN
     or inf, naming the first agent whose rows do."""
+    if np.isfinite(Sigma.sum()):            # the common case in one pass, no copy
+        return
     bad_rows = ~np.isfinite(Sigma).all(axis=1)
     if bad_rows.any():
         agent = int(np.argmax(bad_rows)) // n
