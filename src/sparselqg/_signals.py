@@ -3,9 +3,10 @@
 SIGTERM and SIGHUP stop a command as Ctrl-C does: an exception in the main
 thread, so that every ``with`` block cleans up (staging folders, locks, a Dask
 cluster) and the command exits with one line. A terminal's Ctrl-C reaches the
-whole process group, the worker processes of a local Dask cluster included;
-they are started with SIGINT blocked, so that this process alone handles it and
-closes them, instead of each printing its traceback.
+whole process group, the worker processes of a local Dask cluster included
+(and so does the SIGHUP of a closed terminal); they are started with both
+blocked, so that this process alone handles them and closes the workers,
+instead of each printing its traceback.
 """
 
 from __future__ import annotations
@@ -61,18 +62,22 @@ def stop_on_signals():
 
 @contextlib.contextmanager
 def interrupts_left_to_this_process():
-    """SIGINT blocked in this thread for the block, and so in the threads started
-    meanwhile (a local Dask cluster's event loop) and in the processes they start
-    (its workers), which keep it blocked: Ctrl-C then stops this process alone,
-    which closes them. A Ctrl-C during the block takes effect at its end."""
+    """SIGINT and SIGHUP blocked in this thread for the block, and so in the threads
+    started meanwhile (a local Dask cluster's event loop) and in the processes
+    they start (its workers, multiprocessing's resource tracker), which keep them
+    blocked: Ctrl-C or a closed terminal, which reach the whole process group,
+    then stop this process alone, which closes them. A signal during the block
+    takes effect at its end."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    # multiprocessing unblocks SIGINT in the thread that starts its resource
-    # tracker; started now, it is not started from inside the block
-    resource_tracker.ensure_running()
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
     try:
+        # the resource tracker blocks SIGINT and SIGTERM itself, but starting it
+        # unblocks them in the thread that starts it: started now, it is not
+        # started from inside the block
+        resource_tracker.ensure_running()
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
