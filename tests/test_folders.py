@@ -493,14 +493,14 @@ def test_ctrl_c_while_the_package_loads_is_one_line(tmp_path, delay):
 
 def test_workers_started_in_the_block_leave_ctrl_c_to_this_process():
     """The mask is inherited by threads and by the processes that multiprocessing
-    starts from them, the resource tracker notwithstanding."""
+    starts from them, the resource tracker notwithstanding; this thread's comes back."""
     import multiprocessing
     import threading
 
     from sparselqg._signals import interrupts_left_to_this_process
 
-    child_code = ("import signal, sys; "
-                  "sys.exit(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []))")
+    child_code = ("import signal, sys; blocked = signal.pthread_sigmask(signal.SIG_BLOCK, []); "
+                  "sys.exit((signal.SIGINT in blocked) + 2 * (signal.SIGHUP in blocked))")
     codes = []
 
     def start_a_worker():
@@ -514,8 +514,8 @@ def test_workers_started_in_the_block_leave_ctrl_c_to_this_process():
         thread = threading.Thread(target=start_a_worker)
         thread.start()
     thread.join()
-    assert codes == [1]                                    # SIGINT blocked in the worker
-    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    assert codes == [3]                          # SIGINT and SIGHUP blocked in the worker
+    assert not {signal.SIGINT, signal.SIGHUP} & signal.pthread_sigmask(signal.SIG_BLOCK, [])
 
 
 @pytest.mark.slow
