@@ -39,9 +39,15 @@ from numba import njit
 SOLVED = 0          # lasso_norms holds the exact minimiser's group norms
 PENDING = 1         # the caller must solve it (globalised solver or Clarabel)
 NOT_PD = 2          # M = CΣCᵀ + V is not positive definite
+UNCERTAIN = 3       # a reset decision within round-off (:func:`uncertain_decision`)
 
 #: Relative round-off allowed in the test for K = 0 (far below the solver's tolerance).
 ZERO_SLACK = 1e-14
+#: Machine epsilon of float64.
+EPS = 2.220446049250313e-16
+#: A reset decision needs a margin of this many ε κ(M) ‖K*‖_F (the forward error
+#: of the gains): at κ(M) = 1e12 that is 2e-2 of ‖K*‖_F, at 1e16 everything.
+FORWARD_ERROR_FACTOR = 100.0
 #: The largest :func:`kkt_residual` of an answer the native solver returns.
 CHECK_TOL = 1e-9
 #: Below this share of ‖2SM‖_F a group's λ no longer sets the scale of its
@@ -386,9 +392,10 @@ def record(history_features, history_eta, filled, j, M, S, lam, eta):
 
 
 @njit(**_OPTIONS)
-def prior_batch(Sigma, C, V, S_out, M_out, K_star_out):
+def prior_batch(Sigma, C, V, S_out, M_out, K_star_out, condition_out):
     """S = ΣCᵀ, M = CS + V (symmetrised) and K* = SM⁻¹ (eq. alternating_kalman) for
-    each agent of a batch. Returns per agent whether M is positive definite."""
+    each agent of a batch, and ‖M‖_F‖M⁻¹‖_F, a bound on M's condition number.
+    Returns per agent whether M is positive definite."""
     definite = np.ones(Sigma.shape[0], np.bool_)
     for j in range(Sigma.shape[0]):
         S = Sigma[j] @ C[j].T
@@ -399,23 +406,43 @@ def prior_batch(Sigma, C, V, S_out, M_out, K_star_out):
         definite[j], Minv = _spd_inverse(M)
         if definite[j]:
             K_star_out[j] = S @ Minv
+            condition_out[j] = np.sqrt(np.sum(M * M) * np.sum(Minv * Minv))
     return definite
+
+
+@njit(**_OPTIONS)
+def uncertain_decision(lasso_norms, star_norms, r_th, condition):
+    """The first sensor whose decision of eq. reset_rule, ‖K[ρ]‖ ≥ r_th ‖K*[ρ]‖,
+    lies within the round-off of the gains, or −1 where none does.
+
+    K* = SM⁻¹ and the lasso gain carry a forward error of about ε κ(M) ‖K*‖_F;
+    ``FORWARD_ERROR_FACTOR`` times that is the margin a decision needs. Only an
+    exact tie of exact zeros (K*[ρ] = 0, taken literally as used) needs none.
+    """
+    error = FORWARD_ERROR_FACTOR * EPS * condition * np.sqrt(np.sum(star_norms**2))
+    for r in range(lasso_norms.size):
+        if lasso_norms[r] == 0.0 and star_norms[r] == 0.0:
+            continue
+        if not abs(lasso_norms[r] - r_th * star_norms[r]) > error * (1.0 + r_th):
+            return r
+    return -1
 
 
 @njit(**_OPTIONS)
 def lasso_batch(Sigma, C, V, lam, sizes, solve, tol, max_iter, history_features,
                 history_eta, filled, S_out, M_out, K_star_out, star_norms, lasso_norms,
-                status, given):
+                status, given, condition):
     """One step of the group-lasso design for a batch of agents sharing ``sizes``.
 
-    Fills S, M, K*, the group norms of K* and of the lasso minimiser, and each
-    row's status (SOLVED, PENDING, NOT_PD). With ``solve`` False (Clarabel does
+    Fills S, M, K*, the group norms of K* and of the lasso minimiser, M's
+    condition bound (:func:`prior_batch`) and each row's status (SOLVED,
+    PENDING, NOT_PD). With ``solve`` False (Clarabel does
     the solves) only the closed forms are settled and the rest is PENDING. Rows
     with ``given`` True already hold their minimiser's norms in ``lasso_norms``.
     """
     k, P = lam.shape
     col_group = _column_groups(sizes)
-    definite = prior_batch(Sigma, C, V, S_out, M_out, K_star_out)
+    definite = prior_batch(Sigma, C, V, S_out, M_out, K_star_out, condition)
     for j in range(k):
         if not definite[j]:
             status[j] = NOT_PD
@@ -526,13 +553,13 @@ def lasso_design(t0, Sigma, given, A, B, Gamma, W, control_starts, C, V, lam, si
                  tol, max_iter, identity, history_features, history_eta, filled, S_buf, M_buf,
                  K_star_buf, star_norms, lasso_norms, status, K_out, K_star_out, prior_out,
                  post_out, stacked_prior, stacked_post, trace_prior, trace_post, norm_post,
-                 used_out, sigma_extremes):
+                 used_out, sigma_extremes, condition):
     """Algorithm 1's design loop, compiled, for every agent sharing one layout and a
     small stacked covariance: the steps of :func:`sparselqg.design.run_design` with
     the native lasso chooser, from step ``t0`` whose prior is ``Sigma``.
 
     Runs to the end and returns T + 1, or stops at the first step t where some
-    agent's problem is PENDING or NOT_PD (``status``) and returns t, with
+    agent's problem is PENDING, NOT_PD or UNCERTAIN (``status``) and returns t, with
     ``Sigma`` that step's prior and S_buf, M_buf its problems: the caller solves
     them, puts the norms in ``lasso_norms``, sets ``given`` and calls again from t.
     Outputs with a leading dimension of 0 are not stored.
@@ -551,7 +578,12 @@ def lasso_design(t0, Sigma, given, A, B, Gamma, W, control_starts, C, V, lam, si
             own[j] = Sigma[j * n:(j + 1) * n, j * n:(j + 1) * n]
         lasso_batch(own, C[t], V[t], lam[t], sizes, True, tol, max_iter, history_features,
                     history_eta, filled, S_buf, M_buf, K_star_buf, star_norms, lasso_norms,
-                    status, given if t == t0 else not_given)
+                    status, given if t == t0 else not_given, condition)
+        if np.any(status != SOLVED):
+            return t
+        for j in range(k):
+            if uncertain_decision(lasso_norms[j], star_norms[j], r_th, condition[j]) >= 0:
+                status[j] = UNCERTAIN
         if np.any(status != SOLVED):
             return t
         for j in range(k):

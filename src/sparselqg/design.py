@@ -149,7 +149,7 @@ def prior_solve(Sigma_prior, C, V):
     k, n, p = Sigma_prior.shape[0], Sigma_prior.shape[1], C.shape[1]
     S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
     definite = kernels().prior_batch(*(np.ascontiguousarray(x) for x in (Sigma_prior, C, V)),
-                                     S, M, K_star)
+                                     S, M, K_star, np.empty(k))
     if not definite.all():
         raise _not_definite()
     return S, M, K_star
@@ -447,6 +447,21 @@ class _WarmStarts:
         return eta
 
 
+def _check_decisions(agent, t, lasso_norms, star_norms, r_th, condition):
+    """Refuse a step whose reset decision round-off could flip
+    (:func:`sparselqg._kernels.uncertain_decision`): M = CΣCᵀ + V too ill
+    conditioned for double precision to tell on which side of r_th‖K*[ρ]‖ the
+    lasso gain's block lies."""
+    rho = kernels().uncertain_decision(lasso_norms, star_norms, r_th, condition)
+    if rho >= 0:
+        raise SolverError(
+            f"agent {agent} at t={t}: M = C Sigma C^T + V has a condition number up to "
+            f"{condition:.1e}, so round-off decides whether sensor {rho}'s gain block "
+            f"reaches r_th |K*[rho]| (eq. reset_rule); the design cannot be computed "
+            f"reliably in double precision (a larger V or a smaller prior_cov helps)"
+        )
+
+
 @contextlib.contextmanager
 def _naming(agent, t):
     """A solver failure names the agent and the step whose group lasso failed."""
@@ -483,10 +498,11 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
         history = previous if previous is not None else _WarmStarts(k, n, p, n_groups)
         S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
         star_norms, lasso_norms = np.empty((k, n_groups)), np.empty((k, n_groups))
-        status = np.empty(k, dtype=np.int64)
+        status, condition = np.empty(k, dtype=np.int64), np.empty(k)
         compiled.lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solver == "native", KKT_TOL,
                              MAX_ITER, history.features, history.eta, history.filled,
-                             S, M, K_star, star_norms, lasso_norms, status, np.zeros(k, bool))
+                             S, M, K_star, star_norms, lasso_norms, status, np.zeros(k, bool),
+                             condition)
         if (status == compiled.NOT_PD).any():
             raise _not_definite()
         for j in np.flatnonzero(status == compiled.PENDING):
@@ -497,6 +513,9 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
                     K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
                                          solver="clarabel")
                     lasso_norms[j] = group_norms(K[None], batch.starts)[0]
+        for j in range(k):
+            _check_decisions(batch.agents[j], t, lasso_norms[j], star_norms[j], r_th,
+                             condition[j])
         # eq. reset_rule, taken literally as in sparselqg.lasso.reset_rule
         used = lasso_norms >= r_th * star_norms
         K_reset = K_star * used[:, batch.col_group][:, None, :]
@@ -537,7 +556,7 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
     history = _WarmStarts(N, n, p, n_groups)
     S_buf, M_buf, K_star_buf = np.empty((N, n, p)), np.empty((N, p, p)), np.empty((N, n, p))
     star_norms, lasso_norms = np.empty((N, n_groups)), np.empty((N, n_groups))
-    status = np.empty(N, dtype=np.int64)
+    status, condition = np.empty(N, dtype=np.int64), np.empty(N)
     given = np.zeros(N, dtype=bool)
     Sigma = estimation.initial_stacked_prior(P0, N)
     t = 0
@@ -548,11 +567,14 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
                 MAX_ITER, batch.identity, history.features, history.eta, history.filled,
                 S_buf, M_buf, K_star_buf, star_norms, lasso_norms, status, K, K_star, prior,
                 post, stacked_prior, stacked_post, trace_prior, trace_post, norm_post, used,
-                theorem.Sigma_extremes)
+                theorem.Sigma_extremes, condition)
             if t > T:
                 break
             if (status == compiled.NOT_PD).any():
                 raise _not_definite()
+            for j in np.flatnonzero(status == compiled.UNCERTAIN):
+                _check_decisions(batch.agents[j], t, lasso_norms[j], star_norms[j], r_th,
+                                 condition[j])
             for j in np.flatnonzero(status == compiled.PENDING):
                 with _naming(batch.agents[j], t):
                     lasso_norms[j] = history.solve_pending(j, M_buf[j], S_buf[j], batch.groups,

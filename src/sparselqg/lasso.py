@@ -133,7 +133,7 @@ CLARABEL_MAX_ITER = 500
 #: zero, and its KKT residual (:func:`check_residual`) may reach
 #: ``CLARABEL_CHECK_TOL``, the accuracy of an interior-point solution.
 CLARABEL_ZERO = 1e-6
-CLARABEL_CHECK_TOL = 1e-4
+CLARABEL_CHECK_TOL = 1e-5
 
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 60
