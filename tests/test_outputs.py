@@ -172,6 +172,20 @@ def test_compare_one_player_at_short_horizons(horizon, tmp_path):
         assert "" not in errors and "standard errors (median" in report
 
 
+@pytest.mark.parametrize("change", [("Q = [[[1.0]]]", "Q = [[[0.0]]]"),        # costs 0
+                                    ("r = [[0.0]]", "r = [[0.0]]\nc = [-10.0]")])  # < 0
+def test_compare_of_costs_that_are_not_positive(change, tmp_path):
+    """Relative changes and a log scale need positive costs: the report says
+    differences instead, and the figure is linear."""
+    path = one_player_file(tmp_path, 2, 2)
+    path.write_text(path.read_text().replace(*change))
+    out = compare(str(path), tmp_path / "c", n_rollouts=2, workers=0, show_progress=False)
+    report = (out / "comparison.md").read_text()
+    assert not re.search(r"\b(nan|inf)\b", report, re.IGNORECASE), report
+    assert "(absolute)" in report
+    assert_png(out / "comparison.png")
+
+
 def test_claim_iii_in_words_from_hand_numbers():
     """T = 3: step 1 uses no sensor (trace 1 -> 3), step 2 all (3 -> 2.5); the second
     half's peak, 3, is more than 1.5 times the first half's, 1."""

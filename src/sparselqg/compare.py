@@ -342,8 +342,28 @@ def _tied(a: float, b: float) -> bool:
     return abs(a - b) <= TIE_RTOL * abs(b)
 
 
+def _how_much_more(a: float, best: float) -> str:
+    """How much more ``a`` costs than ``best``: relative when ``best`` is positive, else
+    the difference (a ratio to a cost of zero, or a negative one, says nothing)."""
+    if best > 0:
+        return f"{100 * (a / best - 1):.2f}%"
+    return f"{a - best:,.4g} (absolute)"
+
+
 def _excess(a: float, best: float) -> str:
-    return "tied" if _tied(a, best) else f"+{100 * (a / best - 1):.2f}%"
+    return "tied" if _tied(a, best) else f"+{_how_much_more(a, best)}"
+
+
+def _change_cell(paper: np.ndarray, refit: np.ndarray) -> str:
+    """The refit's min / median / max change against the paper's gains: relative
+    when every paper cost is positive, else the differences."""
+    if np.all(paper > 0):
+        change = 100 * (refit / paper - 1)
+        return " / ".join(f"{x:+.3f}%" for x in (change.min(), np.median(change),
+                                                 change.max()))
+    change = refit - paper
+    return " / ".join(f"{x:+,.4g}" for x in (change.min(), np.median(change), change.max())) \
+        + " (absolute)"
 
 
 def _report(rows: list[dict], scenario, parameters: dict) -> str:
@@ -387,7 +407,7 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
                          + (" (tied)." if lasso != best else "."))
         else:
             lines.append(f"  The best group-lasso design here costs "
-                         f"{100 * (cost[lasso] / cost[best] - 1):.2f}% more than the best "
+                         f"{_how_much_more(cost[lasso], cost[best])} more than the best "
                          "design.")
         lines.append("")
     lines += ["## Lowest cost within a sensing budget", "",
@@ -421,14 +441,11 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
     for method in methods:
         pairs = [(rows[k], rows[k + 1]) for k in range(0, len(rows) - 1, 2)
                  if rows[k]["method"] == method]
-        change = np.array([refit["expected_cost"] / paper["expected_cost"] - 1
-                           for paper, refit in pairs])
-        tied = np.array([_tied(refit["expected_cost"], paper["expected_cost"])
-                         for paper, refit in pairs])
-        lines.append(f"| {method} | {len(pairs)} | {int(np.sum((change < 0) & ~tied))} | "
-                     f"{int(tied.sum())} | "
-                     f"{100 * change.min():+.3f}% / {100 * np.median(change):+.3f}% / "
-                     f"{100 * change.max():+.3f}% |")
+        paper = np.array([pair[0]["expected_cost"] for pair in pairs])
+        refit = np.array([pair[1]["expected_cost"] for pair in pairs])
+        tied = np.array([_tied(b, a) for a, b in zip(paper, refit, strict=True)])
+        lines.append(f"| {method} | {len(pairs)} | {int(np.sum((refit < paper) & ~tied))} | "
+                     f"{int(tied.sum())} | {_change_cell(paper, refit)} |")
     lines += ["", "The refit minimises each agent's own posterior trace at every step "
               "from the same prior (never worse there), but the cost of the game also "
               "depends on the cross-covariances of the agents' errors and weighs the "

@@ -586,6 +586,14 @@ def plot_tradeoff(
         return _save(fig, stem)
 
 
+def _zoom_top(lowest: float, highest: float, zoom: float) -> tuple[float, str]:
+    """The top of :func:`plot_comparison`'s panel (b), and its title."""
+    if lowest > 0:
+        return min(lowest * zoom, highest), f"cost within {zoom:g}× the lowest"
+    return (lowest + (zoom - 1) * (highest - lowest),
+            f"the lowest {100 * (zoom - 1):g}% of the range of costs")
+
+
 #: Marker and line style of each gain option in :func:`plot_comparison`.
 GAIN_STYLES = {"paper": ("o", "-"), "refit": ("^", "--")}
 
@@ -600,8 +608,10 @@ def plot_comparison(
 ) -> list[Path]:
     """Expected cost against sensor usage for many methods, with Pareto fronts.
 
-    Two panels: (a) every design, cost on a log scale; (b) the designs that cost
-    at most ``zoom`` times the cheapest, on a linear scale. Sensor usage is the
+    Two panels: (a) every design, cost on a log scale (linear when some cost is
+    not positive); (b) the designs that cost at most ``zoom`` times the cheapest
+    (for a cheapest cost that is not positive, the lowest ``zoom - 1`` of the
+    range of costs), on a linear scale. Sensor usage is the
     fraction of sensors used over agents and control steps (NOTES 13). Each method and gain
     option is one colour (the method) and one marker and line style (the gain
     option, :data:`GAIN_STYLES`): every design is a marker, and the curve joins
@@ -634,7 +644,8 @@ def plot_comparison(
     color_of = dict(zip(method_names, _colors(len(method_names)), strict=True))
     curves = list(dict.fromkeys(zip(methods, gains, strict=True)))
     front = pareto_front(usage, cost)
-    lowest = float(np.min(cost[np.isfinite(cost)]))
+    finite = cost[np.isfinite(cost)]
+    lowest, highest = float(np.min(finite)), float(np.max(finite))
 
     with matplotlib.rc_context(STYLE):
         fig = Figure(figsize=(PAGE_WIDTH_IN, 3.0), layout="constrained")
@@ -655,12 +666,14 @@ def plot_comparison(
             ax.set_xlim(-0.03, 1.03)
             ax.set_xlabel("sensor usage")
             ax.grid(True)
-        axes[0].set_yscale("log")
+        if lowest > 0:
+            axes[0].set_yscale("log")
         axes[0].set_ylabel("expected cost (all players)")
         axes[0].set_title("(a) all designs", loc="left")
-        top = min(lowest * zoom, float(np.max(cost[np.isfinite(cost)])))
-        axes[1].set_ylim(lowest - 0.05 * (top - lowest), top + 0.05 * (top - lowest))
-        axes[1].set_title(f"(b) cost within {zoom:g}× the lowest", loc="left")
+        top, title = _zoom_top(lowest, highest, zoom)
+        if top > lowest:                    # else all costs are equal: matplotlib's limits
+            axes[1].set_ylim(lowest - 0.05 * (top - lowest), top + 0.05 * (top - lowest))
+        axes[1].set_title(f"(b) {title}", loc="left")
         handles = [Patch(color=color_of[name], label=name) for name in method_names]
         handles += [Line2D([], [], color="0.3", marker=GAIN_STYLES[g][0],
                            linestyle=GAIN_STYLES[g][1], markerfacecolor="none" if g == "refit"
