@@ -1,0 +1,54 @@
+"""Group lassos that double precision cannot decide (issue 12, item 5): a step whose
+innovation covariance M = CΣCᵀ + V is so ill conditioned (two identical sensors,
+V = 1e-7 I, under a prior of 1e8 I: condition number about 2e15) that round-off
+decides which side of the reset threshold a sensor falls; refused with the agent
+and the step, never answered. The format is that of ``error_cases.py``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import sparselqg as sl
+from error_cases import CUSTOM, Case, CliCase, T, design, write
+from sparselqg.errors import SolverError
+
+ROUND_OFF = ("agent 0 at t=0: M = C Sigma C^T + V has a condition number up to 1.9e+15, so "
+             "round-off decides whether sensor 0's gain block reaches r_th |K*[rho]| "
+             "(eq. reset_rule); the design cannot be computed reliably in double precision "
+             "(a larger V or a smaller prior_cov helps)")
+
+
+def twin_sensors() -> sl.Observations:
+    """Agent 0 measures state 0 twice, with V = 1e-7 I; agent 1 both states."""
+    C = np.array([[1.0, 0.0], [1.0, 0.0]])
+    return sl.Observations(C=[C, np.eye(2)], V=[1e-7 * np.eye(2), np.eye(2)],
+                           groups=[[1, 1]] * 2, horizon=T)
+
+
+TWIN_FILE = (CUSTOM
+             .replace("C = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]]",
+                      "C = [[[1.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [0.0, 1.0]]]")
+             .replace("V = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]]",
+                      "V = [[[1e-7, 0.0], [0.0, 1e-7]], [[1.0, 0.0], [0.0, 1.0]]]")
+             .replace("cov = [[1.0, 0.0], [0.0, 1.0]]", "cov = [[1e8, 0.0], [0.0, 1e8]]")
+             + "[simulation]\nrollouts = 2\n")
+
+CASES = [
+    Case("numerics-round-off-decision", "design_estimator",
+         "two identical sensors with V = 1e-7 I under prior_cov = 1e8 I (cond(M) ≈ 2e15)",
+         lambda tmp: design(observations=twin_sensors(), prior_cov=1e8 * np.eye(2)),
+         SolverError, ROUND_OFF),
+    Case("numerics-round-off-decision-clarabel", "design_estimator",
+         "the same with solver='clarabel'",
+         lambda tmp: design(observations=twin_sensors(), prior_cov=1e8 * np.eye(2),
+                            solver="clarabel"),
+         SolverError, ROUND_OFF),
+]
+
+CLI_CASES = [
+    CliCase("cli-numerics-round-off-decision",
+            "run two identical sensors with V = 1e-7 I under a prior of 1e8 I",
+            ("run", "twin.toml", "--out", "out", "--quiet"),
+            "sparselqg: error: " + ROUND_OFF,
+            write("twin.toml", TWIN_FILE)),
+]
