@@ -414,3 +414,59 @@ def test_compare_gives_up_a_silent_scheduler_too(silent_port):
         run_comparison(formation_game(variant="consistent", horizon=2),
                        tasks=[CompareTask("dense")],
                        scheduler=address, connect_timeout=SILENT)
+
+
+SLOW_TASK = """\
+import sys, time
+import sparselqg.cli, sparselqg.sweep
+
+def slow(task):
+    time.sleep(0.5)
+    return {}
+
+sparselqg.sweep.run_sweep_task = slow      # pickled by value: a function of __main__
+sys.exit(sparselqg.cli.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+def test_a_scheduler_killed_mid_sweep_is_one_line_with_the_hint_to_resume(tmp_path):
+    dask = [sys.executable, "-m"]
+    scheduler = subprocess.Popen([*dask, "distributed.cli.dask_scheduler", "--host",
+                                  "127.0.0.1", "--port", "0", "--no-dashboard",
+                                  "--scheduler-file", str(tmp_path / "scheduler.json")],
+                                 stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        for _ in range(300):
+            if (tmp_path / "scheduler.json").is_file():
+                break
+            time.sleep(0.1)
+        address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
+        worker = subprocess.Popen([*dask, "distributed.cli.dask_worker", address, "--nthreads",
+                                   "1", "--no-dashboard"], stderr=subprocess.DEVNULL)
+        (tmp_path / "sw.toml").write_text(TINY_SWEEP.replace(
+            "rollouts = 2", "seeds = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]"))
+        sweep = subprocess.Popen([sys.executable, "-c", SLOW_TASK, "sweep", "sw.toml", "--out",
+                                  "out", "--scheduler", address, "--quiet"], cwd=tmp_path,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        tasks = tmp_path / "out" / "tasks"
+        for _ in range(600):                               # the first task stored ...
+            if tasks.is_dir() and any(tasks.glob("*.json")):
+                break
+            time.sleep(0.1)
+        scheduler.kill()                                   # ... then the scheduler dies
+        out, err = sweep.communicate(timeout=120)
+    finally:
+        for process in (scheduler, worker):
+            if process is not None:
+                process.kill()
+                process.wait()
+    assert sweep.returncode == 2 and out == ""
+    *warning, error = err.splitlines()       # the worker may not have joined at once
+    assert warning in ([], [f"sparselqg: warning: the Dask cluster at {address} has no "
+                            "workers; waiting up to 120 s for one"])
+    assert error.startswith(f"sparselqg: error: lost the Dask scheduler at {address} while "
+                            "running grid point {} seed ")
+    assert error.endswith("; the finished tasks are stored: rerun with --resume once the "
+                          "cluster is back")
