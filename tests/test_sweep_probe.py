@@ -467,6 +467,6 @@ def test_a_scheduler_killed_mid_sweep_is_one_line_with_the_hint_to_resume(tmp_pa
     assert warning in ([], [f"sparselqg: warning: the Dask cluster at {address} has no "
                             "workers; waiting up to 120 s for one"])
     assert error.startswith(f"sparselqg: error: lost the Dask scheduler at {address} while "
-                            "running grid point {} seed ")
+                            "running seed ")
     assert error.endswith("; the finished tasks are stored: rerun with --resume once the "
                           "cluster is back")

@@ -198,8 +198,10 @@ class SweepTask:
 
     @property
     def description(self) -> str:
-        """The task in words, for a message: ``grid point {"r_th":0.5} seed 0``."""
-        return f"grid point {_canonical_json(self.point)} seed {self.seed}"
+        """The task in words, for a message: ``grid point {"r_th":0.5} seed 0`` (or
+        ``seed 0`` in a sweep without a grid)."""
+        where = f"grid point {_canonical_json(self.point)} " if self.point else ""
+        return f"{where}seed {self.seed}"
 
 
 @dataclass(frozen=True, eq=False)
