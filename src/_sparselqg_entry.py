@@ -25,4 +25,6 @@ def main() -> int:
             signal.signal(signum, _stop_at_once)
     from sparselqg.cli import main as run
 
-    return run()
+    status = run()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)    # the answer is given: a late Ctrl-C
+    return status                                   # changes nothing
