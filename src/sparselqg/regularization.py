@@ -23,6 +23,16 @@ __all__ = [
 ]
 
 
+#: The adaptive rule's default threshold below which ||Γ^i_t[j]|| counts as zero.
+DEFAULT_ZERO_TOL = 1e-9
+
+
+def number_label(value: float) -> str:
+    """A number in a label: every digit that tells two floats apart (``repr``), and
+    an integer without its ``.0`` (``1000``, ``1000.0001``, ``1234567``)."""
+    return repr(float(value)).removesuffix(".0")
+
+
 def _non_negative(name: str, value, agent: int | None = None) -> np.ndarray:
     """λ as a float array, scalar or one per sensor, every entry finite and ≥ 0.
 
@@ -94,7 +104,8 @@ class ConstantRegularization:
 
     def label(self) -> str:
         v = self.value
-        return f"constant {float(v):g}" if v.ndim == 0 else f"constant {v.tolist()}"
+        return (f"constant {number_label(v)}" if v.ndim == 0
+                else f"constant [{', '.join(number_label(x) for x in v)}]")
 
 
 class ControlAdaptiveRegularization:
@@ -121,7 +132,7 @@ class ControlAdaptiveRegularization:
         measures. Default: sensor ρ measures agent ρ (every agent sees every agent).
     """
 
-    def __init__(self, L1: float, L2: float, zero_tol: float = 1e-9,
+    def __init__(self, L1: float, L2: float, zero_tol: float = DEFAULT_ZERO_TOL,
                  sensor_targets: Sequence[Sequence[int]] | None = None):
         for name, v in (("L1", L1), ("L2", L2)):
             if not is_real_number(v) or not np.isfinite(v) or v <= 0:
@@ -187,10 +198,14 @@ class ControlAdaptiveRegularization:
         return out
 
     def __repr__(self) -> str:
-        return f"ControlAdaptiveRegularization(L1={self.L1:g}, L2={self.L2:g})"
+        return (f"ControlAdaptiveRegularization(L1={number_label(self.L1)}, "
+                f"L2={number_label(self.L2)})")
 
     def label(self) -> str:
-        return f"adaptive L1={self.L1:g} L2={self.L2:g}"
+        label = f"adaptive L1={number_label(self.L1)} L2={number_label(self.L2)}"
+        if self.zero_tol != DEFAULT_ZERO_TOL:          # shown only when changed
+            label += f" zero_tol={number_label(self.zero_tol)}"
+        return label
 
 
 def describe(regularization) -> str:

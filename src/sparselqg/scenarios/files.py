@@ -29,7 +29,11 @@ from .._checks import as_float_array, check_finite, check_matrix_covariance
 from ..errors import ScenarioError, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
-from ..regularization import ConstantRegularization, ControlAdaptiveRegularization
+from ..regularization import (
+    DEFAULT_ZERO_TOL,
+    ConstantRegularization,
+    ControlAdaptiveRegularization,
+)
 from .base import Scenario
 
 __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
@@ -106,13 +110,6 @@ OBS_SCHEMA = {"file": str, "C": list, "V": list, "groups": list, "names": list}
 PRIOR_SCHEMA = {"file": str, "mean": list, "cov": list}
 
 
-def _number_label(value: float) -> str:
-    """A number in a label: every digit that tells two floats apart (``repr``), and
-    an integer without its ``.0`` (``1000``, ``1000.0001``, ``1234567``)."""
-    text = repr(float(value))
-    return text.removesuffix(".0")
-
-
 def regularization_from_table(table: dict, where: str = "regularization", sensor_targets=None):
     """``{kind = "constant", value = 50}`` or ``{kind = "adaptive", L1, L2}``
     -> (schedule, label)."""
@@ -134,13 +131,11 @@ def regularization_from_table(table: dict, where: str = "regularization", sensor
                 raise ScenarioError(f"'{where}' of kind adaptive needs '{key}'")
         try:
             reg = ControlAdaptiveRegularization(table["L1"], table["L2"],
-                                                table.get("zero_tol", 1e-9),
+                                                table.get("zero_tol", DEFAULT_ZERO_TOL),
                                                 sensor_targets=sensor_targets)
         except SparseLQGError as exc:
             raise ScenarioError(f"'{where}': {exc}") from None
-        label = f"adaptive L1={_number_label(reg.L1)} L2={_number_label(reg.L2)}"
-        if reg.zero_tol != 1e-9:                   # the default, shown only when changed
-            label += f" zero_tol={_number_label(reg.zero_tol)}"
+        label = reg.label()
     else:
         raise ScenarioError(f"'{where}.kind' must be 'constant' or 'adaptive', got {kind!r}")
     extra = set(table) - allowed
