@@ -476,7 +476,8 @@ def test_a_scheduler_killed_mid_sweep_is_one_line_with_the_hint_to_resume(tmp_pa
 @pytest.mark.parametrize(("first", "second"), [
     (sl.ControlAdaptiveRegularization(1000.0001, 250.0),
      sl.ControlAdaptiveRegularization(1000.0004, 250.0)),
-    (sl.ControlAdaptiveRegularization(1234567, 1.0), sl.ControlAdaptiveRegularization(1234568, 1.0)),
+    (sl.ControlAdaptiveRegularization(1234567, 1.0),
+     sl.ControlAdaptiveRegularization(1234568, 1.0)),
     (sl.ControlAdaptiveRegularization(1.0, 1.0), sl.ControlAdaptiveRegularization(1.0, 1.0, 1e-6)),
     (sl.ConstantRegularization(1000.0001), sl.ConstantRegularization(1000.0004)),
 ])
