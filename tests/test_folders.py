@@ -18,11 +18,13 @@ import time
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import sparselqg.io as sio
 import sparselqg.plots as plots
 import sparselqg.sweep as sweep_module
+from error_cases import CUSTOM
 from sparselqg import __version__, cli
 from sparselqg.errors import ScenarioError
 from sparselqg.scenarios.files import run_scenario_file, scenario_inputs
@@ -148,8 +150,6 @@ def test_the_folder_holding_the_scenario_is_never_replaced(no_figures, tmp_path)
 
 
 def test_a_folder_holding_a_matrix_file_is_never_replaced(no_figures, tmp_path):
-    from error_cases import CUSTOM
-
     data = results(tmp_path / "data")
     path = tmp_path / "c.toml"
     path.write_text(CUSTOM.replace("[game]\n", '[game]\nfile = "data/g.npz"\n', 1))
@@ -158,6 +158,19 @@ def test_a_folder_holding_a_matrix_file_is_never_replaced(no_figures, tmp_path):
         with sio.results_folder(data, True, command="run", inputs=scenario_inputs(path)):
             pytest.fail("the folder was accepted")
     assert (data / "summary.json").exists()
+
+
+def test_a_sweep_never_replaces_the_folder_of_its_matrix_file(no_figures, tmp_path):
+    data = results(tmp_path / "data")
+    np.savez(data / "g.npz", W=0.1 * np.eye(2))
+    (tmp_path / "c.toml").write_text(CUSTOM.replace("[game]\n", '[game]\nfile = "data/g.npz"\n'))
+    (tmp_path / "sw.toml").write_text('scenario = "c.toml"\nrollouts = 2\n')
+    before = tree(tmp_path)
+    with pytest.raises(ScenarioError, match=r"--out .*data holds an input of this run "
+                                            r"\(.*data/g\.npz\)"):
+        run_sweep(tmp_path / "sw.toml", data, force=True, scheduler=IN_PROCESS,
+                  show_progress=False)
+    assert tree(tmp_path) == before
 
 
 def test_the_current_folder_is_never_replaced(tmp_path, monkeypatch):

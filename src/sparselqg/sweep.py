@@ -66,7 +66,7 @@ from .io import (
     write_json,
     write_marker,
 )
-from .scenarios.files import BUILTINS, parse_run_spec, read_toml, scenario_inputs
+from .scenarios.files import BUILTINS, parse_run_spec, read_toml
 
 __all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep",
            "add_sweep_parser", "sweep_command"]
@@ -469,8 +469,9 @@ def _replaced_folder(real: Path) -> Path:
 def _inputs(sweep: Sweep) -> list[Path]:
     """The files the sweep reads: the sweep file, its scenario file and the scenario's
     ``.npz`` files (a folder holding one is never replaced)."""
-    scenario = sweep.tasks[0].scenario_source
-    return [sweep.source, *(() if scenario in BUILTINS else scenario_inputs(scenario))]
+    task = sweep.tasks[0]
+    scenario = [] if task.scenario_source in BUILTINS else [Path(task.scenario_source)]
+    return [sweep.source, *scenario, *(Path(f["path"]) for f in task.matrix_files.values())]
 
 
 def _prepare_folder(real: Path, out: Path, sweep: Sweep, resume: bool, force: bool) -> None:
