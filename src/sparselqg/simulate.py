@@ -458,7 +458,7 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
             for i, vs in enumerate(maps.v_slices):
                 store["y"][i][t] = y[:, vs]
             if watch is not None:
-                _check_step(t, watch, ("the measurements y", y, None))
+                _check_step(t, watch, ("the measurement y", y, None))
         if watch is not None:
             _check_step(t, watch, ("the estimate x̂", x_post[..., :n], "agent"))
         if "x" in store:
@@ -535,6 +535,15 @@ def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, d
     Returns
     -------
     Rollouts
+
+    Raises
+    ------
+    NotFiniteError
+        When a cost, the state, an estimate, a control or a kept measurement
+        overflows, naming it and the step (and player or agent) where it first does.
+    SparseLQGError
+        When the costs and the kept trajectories do not fit in memory, saying how
+        much they need.
 
     Notes
     -----
