@@ -164,7 +164,8 @@ def _side_name(real: Path, kind: str) -> str:
 
 def _leftover(real: Path, name: str) -> str | None:
     """``"staging"`` or ``"old"`` when ``name`` is what a run into ``real`` leaves
-    beside it while it runs (``.OUT.staging-PID-XXXXXXXX``, ``.OUT.old-PID``)."""
+    beside it while it runs (``.OUT.staging-PID-XXXXXXXX``, or ``.OUT.staging-XXXXXXXX``
+    as earlier versions named it, and ``.OUT.old-PID``)."""
     match = re.fullmatch(rf"\.{re.escape(real.name)}\.(staging-(\d+-)?[a-z0-9_]{{8}}|old-\d+)",
                          name)
     return None if match is None else match.group(1).split("-")[0]
