@@ -552,3 +552,32 @@ def test_ctrl_c_during_a_local_cluster_sweep_is_one_line(tmp_path):
     assert (proc.returncode, err) == (130, "sparselqg: interrupted; earlier results are "
                                            "untouched\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "sw.toml"]
+
+
+def test_a_full_disk_is_one_line_and_exit_2(monkeypatch, capsys, tmp_path):
+    """ENOSPC while writing results: the machine's failure, said in one line, no log."""
+    import errno
+
+    from sparselqg import cli
+
+    def full_disk(args):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "summary.json"))
+
+    monkeypatch.setitem(cli.COMMANDS, "reproduce", full_disk)
+    assert cli.main(["reproduce", "--quiet"]) == 2
+    assert capsys.readouterr().err == (f"sparselqg: error: No space left on device "
+                                       f"({tmp_path / 'summary.json'}); earlier results are "
+                                       "untouched\n")
+
+
+def test_another_os_error_is_still_an_internal_error(monkeypatch, capsys):
+    from sparselqg import cli
+
+    def bug(args):
+        raise FileNotFoundError(2, "No such file or directory", "/nowhere/internal")
+
+    monkeypatch.setitem(cli.COMMANDS, "reproduce", bug)
+    assert cli.main(["reproduce", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("sparselqg: internal error (FileNotFoundError") and err.count("\n") == 1
+    Path(err.strip().split("full log in ")[1]).unlink()

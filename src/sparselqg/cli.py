@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import sys
 import tempfile
 import traceback
@@ -24,6 +25,11 @@ __all__ = ["main", "build_parser"]
 
 EXIT_USER_ERROR = 2
 EXIT_INTERNAL_ERROR = 1
+
+#: Failures of the machine rather than of sparselqg: a full disk, a quota, a file
+#: system that turned read-only. The results folder is staged, so nothing the user
+#: had is touched; the user can free space and run again.
+ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -132,11 +138,23 @@ def _main(argv) -> int:
     except SparseLQGError as exc:
         print(f"sparselqg: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
-    except Exception as exc:  # noqa: BLE001 - the one place that turns bugs into a log file
-        with tempfile.NamedTemporaryFile("w", prefix="sparselqg-error-", suffix=".log",
-                                         delete=False) as log:
-            traceback.print_exc(file=log)
-        print(f"sparselqg: internal error ({type(exc).__name__}: {exc}); full log in {log.name}",
+    except OSError as exc:
+        if exc.errno not in ENVIRONMENT_ERRNOS:
+            return _internal_error(exc)
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"sparselqg: error: {exc.strerror}{where}; earlier results are untouched",
               file=sys.stderr)
-        return EXIT_INTERNAL_ERROR
+        return EXIT_USER_ERROR
+    except Exception as exc:  # noqa: BLE001 - the one place that turns bugs into a log file
+        return _internal_error(exc)
     return 0
+
+
+def _internal_error(exc: BaseException) -> int:
+    """Write the traceback to a log file and say where, in one line."""
+    with tempfile.NamedTemporaryFile("w", prefix="sparselqg-error-", suffix=".log",
+                                     delete=False) as log:
+        traceback.print_exception(exc, file=log)
+    print(f"sparselqg: internal error ({type(exc).__name__}: {exc}); full log in {log.name}",
+          file=sys.stderr)
+    return EXIT_INTERNAL_ERROR
