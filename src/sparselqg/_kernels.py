@@ -175,11 +175,12 @@ def kkt_terms(K, M, S, col_group, lam):
 
 
 @njit(**_OPTIONS)
-def kkt_residual(K, M, S, col_group, lam):
+def kkt_residual(K, M, S, col_group, lam, floor_share):
     """The check every returned gain passes: the largest violation of the
     optimality conditions (:func:`kkt_terms`) relative to the problem's scale.
 
-    Group ρ's violation is divided by max(λ_ρ, ROUNDOFF_SHARE·‖2SM‖_F): λ_ρ is the
+    Group ρ's violation is divided by max(λ_ρ, floor_share·‖2SM‖_F), with
+    ``floor_share`` = ROUNDOFF_SHARE for the native solver: λ_ρ is the
     size of the gradient at the minimiser on an active group and of the bound on
     a zero one, so a residual of τ means K solves the problem with every λ_ρ
     moved by a fraction τ, whatever the scale of Σ, V or λ and however
@@ -188,7 +189,7 @@ def kkt_residual(K, M, S, col_group, lam):
     """
     norms, active, grad = kkt_terms(K, M, S, col_group, lam)
     G = S @ M
-    floor = ROUNDOFF_SHARE * 2.0 * np.sqrt(np.sum(G * G))
+    floor = floor_share * 2.0 * np.sqrt(np.sum(G * G))
     worst = 0.0
     for r in range(lam.size):
         violation = active[r] if norms[r] > 0.0 else grad[r] - lam[r]
@@ -346,7 +347,7 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
             continue
         if residual > target:                            # round-off: not for us
             return False, K, eta, iterations, residual / scale
-        checked = kkt_residual(K, M, S, col_group, lam)
+        checked = kkt_residual(K, M, S, col_group, lam, ROUNDOFF_SHARE)
         if not checked <= CHECK_TOL:                     # stopped short where λ is small
             return False, K, eta, iterations, checked
         for r in range(groups.size):

@@ -626,6 +626,14 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
     Returns
     -------
     EstimatorDesign
+
+    Raises
+    ------
+    SolverError
+        Naming the agent and the step, where no group-lasso answer passes the
+        optimality check (:func:`sparselqg.lasso.check_residual`), or where
+        :math:`C\\Sigma C^\\top + V` is so ill conditioned that round-off could
+        flip a reset decision (:func:`sparselqg._kernels.uncertain_decision`).
     """
     r_th = check_r_th(r_th)
     _check_consistent(game, observations, strategy)     # before the schedule reads them

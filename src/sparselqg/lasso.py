@@ -74,6 +74,17 @@ Two solvers give that minimiser:
     reference against which the tests check the native solver. cvxpy is
     imported only here.
 
+Every answer of either solver passes one check, :func:`check_residual`: the
+optimality conditions above evaluated at the returned K, each group's violation
+relative to :math:`\max(\lambda_\rho, 10^{-3}\|2G\|_F)`, at most 1e-9 (native)
+or 1e-3 (Clarabel, the accuracy of an interior-point answer, blocks below
+1e-6 ‖K*‖ read as zero). Measured against λ, not
+against ‖2G‖ alone, the check sees the gains that an ill-conditioned M or a
+λ far below ‖2G‖ leaves loose. An answer that fails is refined by the
+globalised solver (from where it stopped, with the tolerance the check needs;
+from Clarabel's group norms for a Clarabel answer); one that still fails
+raises :class:`~sparselqg.errors.SolverError`.
+
 The reset rule (eq. reset_rule) then turns the continuous gain into a binary
 sensor decision: each block becomes :math:`K^\star[\rho]` or zero.
 """
@@ -131,9 +142,10 @@ CLARABEL_TOLERANCES = (1e-10, 1e-9, 1e-8)
 CLARABEL_MAX_ITER = 500
 #: The check of a Clarabel answer: blocks below this share of ‖K*‖_F count as
 #: zero, and its KKT residual (:func:`check_residual`) may reach
-#: ``CLARABEL_CHECK_TOL``, the accuracy of an interior-point solution.
+#: ``CLARABEL_CHECK_TOL`` of λ, the accuracy of an interior-point solution, but
+#: only the native check's 1e-12 ‖2SM‖_F where λ is below the round-off scale.
 CLARABEL_ZERO = 1e-6
-CLARABEL_CHECK_TOL = 1e-5
+CLARABEL_CHECK_TOL = 1e-3
 
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 60
@@ -531,16 +543,18 @@ def _add_groups(point: _Point, prob: _Problem, entering, violation, h_trace) -> 
     return None
 
 
-def check_residual(K, M, S, groups, lam) -> float:
+def check_residual(K, M, S, groups, lam, floor_share=None) -> float:
     r"""The one check of every gain either solver returns: the compiled
     :func:`sparselqg._kernels.kkt_residual`, the largest violation of the
-    optimality conditions relative to :math:`\max(\lambda_\rho, 10^{-3}\|2SM\|_F)`;
-    an answer passes at ``CHECK_TOL`` (1e-9) or below."""
+    optimality conditions relative to :math:`\max(\lambda_\rho, s\|2SM\|_F)`,
+    :math:`s` = ``floor_share``, by default ``ROUNDOFF_SHARE`` (1e-3); a native
+    answer passes at ``CHECK_TOL`` (1e-9) or below."""
     sizes = np.asarray(groups, dtype=np.int64)
+    share = kernels().ROUNDOFF_SHARE if floor_share is None else floor_share
     return float(kernels().kkt_residual(
         np.ascontiguousarray(K, dtype=float), np.ascontiguousarray(M, dtype=float),
         np.ascontiguousarray(S, dtype=float), np.repeat(np.arange(sizes.size), sizes),
-        np.ascontiguousarray(lam, dtype=float)))
+        np.ascontiguousarray(lam, dtype=float), share))
 
 
 def _check_tol() -> float:
@@ -835,7 +849,9 @@ def _checked_clarabel(K, M, S, K_star, groups, lam) -> np.ndarray:
     norms = np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", K, K), starts))
     zero = norms <= CLARABEL_ZERO * np.linalg.norm(K_star)
     snapped = np.where(zero[group_of_col], 0.0, K)
-    if check_residual(snapped, M, S, sizes, lam) <= CLARABEL_CHECK_TOL:
+    # the native check's round-off floor (1e-12 ‖2SM‖), with λ's share loosened
+    floor_share = kernels().ROUNDOFF_SHARE * _check_tol() / CLARABEL_CHECK_TOL
+    if check_residual(snapped, M, S, sizes, lam, floor_share) <= CLARABEL_CHECK_TOL:
         return K
     return solve_globalised(M, S, sizes, lam, np.where(zero, 0.0, norms)).K
 
