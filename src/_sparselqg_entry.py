@@ -19,10 +19,15 @@ def _stop_at_once(signum, frame):
     os._exit(128 + signum)
 
 
-def main() -> int:
+def install_handlers() -> None:
+    """Until :func:`sparselqg.cli.main` takes over, a signal ends the command at once."""
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         if signal.getsignal(signum) is not signal.SIG_IGN:      # as nohup leaves SIGHUP
             signal.signal(signum, _stop_at_once)
+
+
+def main() -> int:
+    install_handlers()
     from sparselqg.cli import main as run
 
     status = run()

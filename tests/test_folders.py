@@ -504,6 +504,34 @@ def test_ctrl_c_while_the_package_loads_is_one_line(tmp_path, delay):
         (2, "sparselqg: error: no such file: nofile.toml\n")}
 
 
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux's /proc")
+@pytest.mark.parametrize("delay", [0.0, 0.1, 0.3])
+def test_ctrl_c_while_python_m_sparselqg_loads_is_one_line(tmp_path, delay):
+    """``python -m sparselqg`` imports the package before its ``__main__``: the
+    handlers are installed first thing in that import."""
+    proc = subprocess.Popen([sys.executable, "-m", "sparselqg", "run", "nofile.toml"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    wait_for(lambda: proc.poll() is not None or hangup_is_caught(proc.pid),
+             "the handler installed by sparselqg._startup")
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    assert (proc.returncode, err) in {
+        (130, "sparselqg: interrupted; earlier results are untouched\n"),
+        (2, "sparselqg: error: no such file: nofile.toml\n")}
+
+
+def test_importing_the_package_leaves_the_signals_alone():
+    code = ("import signal, sparselqg\n"
+            "print(signal.getsignal(signal.SIGINT) is signal.default_int_handler,"
+            " signal.getsignal(signal.SIGHUP) is signal.SIG_DFL)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.split() == ["True", "True"]
+
+
 def test_workers_started_in_the_block_leave_ctrl_c_to_this_process():
     """The mask is inherited by threads and by the processes that multiprocessing
     starts from them, the resource tracker notwithstanding; this thread's comes back."""

@@ -26,6 +26,8 @@ the core needs numpy and scipy alone.
 
 from __future__ import annotations
 
+from . import _startup  # noqa: F401  (first: the command's signal handlers)
+
 __version__ = "0.1.0"
 
 from . import scenarios  # noqa: E402  (after __version__, which submodules read)
