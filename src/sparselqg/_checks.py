@@ -131,6 +131,16 @@ def check_finite(name: str, arr: np.ndarray, time_axis: bool = False) -> None:
     raise NotFiniteError(f"{name} holds NaN or inf")
 
 
+def first_non_finite(values: np.ndarray, axes: int = 1) -> tuple[int, ...] | None:
+    """The index over the leading ``axes`` axes of the first entry holding NaN or
+    inf (C order), or None when every entry is finite: where an overflow appears."""
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return None
+    leading = bad.reshape(*bad.shape[:axes], -1).any(axis=-1)
+    return tuple(int(k) for k in np.unravel_index(np.argmax(leading), leading.shape))
+
+
 def time_series(name: str, value, length: int | None, inner_ndim: int) -> np.ndarray:
     """Return ``value`` as an array with a leading time axis.
 

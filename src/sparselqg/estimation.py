@@ -40,6 +40,7 @@ import functools
 import numpy as np
 from scipy.linalg import block_diag
 
+from ._checks import first_non_finite
 from .errors import NotFiniteError
 from .lasso import kernels
 
@@ -71,9 +72,9 @@ def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
     or inf, naming the first agent whose rows do."""
     if np.isfinite(Sigma.sum()):            # the common case in one pass, no copy
         return
-    bad_rows = ~np.isfinite(Sigma).all(axis=1)
-    if bad_rows.any():
-        agent = int(np.argmax(bad_rows)) // n
+    first = first_non_finite(Sigma)
+    if first is not None:
+        agent = first[0] // n
         raise NotFiniteError(
             f"the {stage} error covariance of agent {agent} overflows at t={t}: the "
             "estimation errors grow beyond the largest float (the game is unbounded over "

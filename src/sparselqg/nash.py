@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.linalg as sla
 
-from ._checks import offsets
+from ._checks import first_non_finite, offsets
 from .errors import NotFiniteError, SolverError
 from .game import LQGame
 
@@ -113,10 +113,9 @@ def _check_step(t: int, *quantities) -> None:
     """Raise :class:`NotFiniteError` naming the first of ``quantities``, ``(name, values,
     per_player)``, that holds NaN or inf at step t (player i's entries on axis 0)."""
     for name, values, per_player in quantities:
-        bad = ~np.isfinite(values)
-        if bad.any():
-            who = (f" of player {int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1)))}"
-                   if per_player else "")
+        first = first_non_finite(values)
+        if first is not None:
+            who = f" of player {first[0]}" if per_player else ""
             raise NotFiniteError(
                 f"the Nash recursion overflows at t={t}: {name}{who} exceeds the largest "
                 "float (the game is unbounded over this horizon, or its numbers are too "

@@ -34,7 +34,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._checks import as_float_array, check_finite, check_matrix_covariance, check_shape
+from ._checks import (
+    as_float_array,
+    check_finite,
+    check_matrix_covariance,
+    check_shape,
+    first_non_finite,
+    physical_memory,
+)
 from .design import SINGLE_THREAD_SIZE, single_blas_thread
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
@@ -394,15 +401,10 @@ def _check_step(t: int, first_rollout: int, *quantities) -> None:
     or inf at step t: ``(name, values, per)`` with ``values`` of shape ``(rows, ...)``,
     or ``(K, rows, ...)`` with one entry per ``per`` (``"agent"``, ``"player"``)."""
     for name, values, per in quantities:
-        bad = ~np.isfinite(values)
-        if not bad.any():
+        first = first_non_finite(values, axes=1 if per is None else 2)
+        if first is None:
             continue
-        if per is None:
-            row, who = int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1))), ""
-        else:
-            k, row = np.unravel_index(np.argmax(bad.reshape(*bad.shape[:2], -1).any(axis=2)),
-                                      bad.shape[:2])
-            row, who = int(row), f" of {per} {int(k)}"
+        row, who = (first[0], "") if per is None else (first[1], f" of {per} {first[0]}")
         raise NotFiniteError(
             f"simulate: {name}{who} overflows at t={t} (rollout {first_rollout + row}): "
             "the play's numbers exceed the largest float; the game is unbounded over "
@@ -583,9 +585,9 @@ def _check_constants(c: np.ndarray) -> None:
     """Every player's cost constants must sum (over the steps) to a finite number."""
     with np.errstate(over="ignore"):              # an overflow is raised below
         running = np.cumsum(c, axis=1)
-    bad = ~np.isfinite(running)
-    if bad.any():
-        i, t = np.unravel_index(np.argmax(bad), bad.shape)
+    first = first_non_finite(running, axes=2)
+    if first is not None:
+        i, t = first
         raise NotFiniteError(f"simulate: the cost constants c of player {i} summed up to "
                              f"t={t} overflow (exceed the largest float)")
 
@@ -610,18 +612,27 @@ def _allocate_results(play: _Play, n_rollouts: int, keep: tuple[str, ...]):
                                               if key in keep]
     needed = 8 * sum(float(np.prod(shape, dtype=float)) for _, group in wanted
                      for shape in group)
-    try:
-        arrays = {key: [np.empty(shape) for shape in group] for key, group in wanted}
-    except (MemoryError, ValueError):       # ValueError: more than an address space holds
+    # more than the machine's memory may still be allocated (lazily), and fail when filled
+    arrays = _allocated(wanted) if needed <= physical_memory() else None
+    if arrays is None:
         kept = ", ".join(key for key, _ in wanted[1:]) or "no trajectories"
         raise SparseLQGError(
             f"simulate needs {_byte_size(needed)} of memory for the costs and the kept "
             f"trajectories ({kept}) of {n_rollouts} rollouts over {T + 1} steps, more "
             "than can be allocated: keep fewer trajectories (keep=()) or play fewer "
-            "rollouts") from None
+            "rollouts")
     cost = arrays.pop("cost")[0]
     out = {key: group if key == "y" else group[0] for key, group in arrays.items()}
     return cost, out
+
+
+def _allocated(wanted: list) -> dict | None:
+    """``{name: [np.empty(shape), ...]}`` for ``wanted``, or None when that cannot be
+    had (a MemoryError, or a ValueError for more than an address space holds)."""
+    try:
+        return {key: [np.empty(shape) for shape in group] for key, group in wanted}
+    except (MemoryError, ValueError):
+        return None
 
 
 def _streams(root, blocks: range) -> list:
@@ -769,18 +780,20 @@ def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observatio
     with np.errstate(over="ignore", invalid="ignore"):
         costs = _expected_step_costs(play)
     total = costs.sum(axis=1)
-    _check_moments("the sum over the steps of the expected cost", play.T, total, "player")
+    _check_moments("the sum over the steps of the expected cost", None, total, "player")
     return costs if per_step else total
 
 
-def _check_moments(name: str, t: int, values: np.ndarray, per: str | None = None) -> None:
-    """Raise :class:`NotFiniteError` if ``values`` (one per ``per`` on axis 0) overflowed."""
-    bad = ~np.isfinite(values)
-    if bad.any():
-        who = f" of {per} {int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1)))}" \
-            if per else ""
+def _check_moments(name: str, t: int | None, values: np.ndarray,
+                   per: str | None = None) -> None:
+    """Raise :class:`NotFiniteError` if ``values`` (one per ``per`` on axis 0) of step
+    t (None: of no one step) overflowed."""
+    first = first_non_finite(values)
+    if first is not None:
+        who = f" of {per} {first[0]}" if per else ""
+        when = "" if t is None else f" at t={t}"
         raise NotFiniteError(
-            f"expected_cost: {name}{who} overflows at t={t}: the play's numbers exceed the "
+            f"expected_cost: {name}{who} overflows{when}: the play's numbers exceed the "
             "largest float; the game is unbounded over this horizon or its scales "
             "(x0_mean, prior_cov, W, V, costs) are too large")
 
