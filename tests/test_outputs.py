@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 import math
 import re
@@ -37,7 +38,7 @@ from sparselqg.scenarios.files import run_scenario_file
 from sparselqg.theory import bound_from_extremes
 
 sys.path.insert(0, str(Path(__file__).parent))
-from error_cases import game, obs  # noqa: E402
+from error_cases import game, obs, simulate  # noqa: E402
 
 DBL_MAX = Fraction(sys.float_info.max)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -217,6 +218,17 @@ def test_sensor_usage_figure_of_one_agent(tmp_path):
 def test_undefined_numbers_become_null():
     assert to_builtin({"std": np.array([np.nan, 1.5]), "x": float("nan")}) == {
         "std": [None, 1.5], "x": None}
+
+
+def test_results_beyond_the_machines_memory_are_refused_before_allocating(monkeypatch):
+    """100 rollouts of the catalogue's game (N = 2, n = 2, T = 3) keeping x need
+    8 bytes × 100 × (2 costs + 4 steps × 2 states) = 8000 bytes."""
+    simulate_module = importlib.import_module("sparselqg.simulate")   # not sl.simulate
+    monkeypatch.setattr(simulate_module, "physical_memory", lambda: 7999)
+    with pytest.raises(sl.SparseLQGError, match=r"^simulate needs 8\.0 kB of memory "):
+        simulate(n_rollouts=100, keep=("x",))
+    monkeypatch.setattr(simulate_module, "physical_memory", lambda: 8000)
+    assert simulate(n_rollouts=100, keep=("x",)).x.shape == (100, 4, 2)
 
 
 # ---------------------------------------------------------------------------- overflow
