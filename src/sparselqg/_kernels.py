@@ -50,10 +50,10 @@ EPS = 2.220446049250313e-16
 FORWARD_ERROR_FACTOR = 100.0
 #: The largest :func:`kkt_residual` of an answer the native solver returns.
 CHECK_TOL = 1e-9
-#: Below this share of ‖2SM‖_F a group's λ no longer sets the scale of its
-#: residual: the gradient's round-off (about ε p ‖2SM‖) does. With CHECK_TOL it
-#: allows a violation of 1e-12 ‖2SM‖_F, a few hundred times that round-off.
-ROUNDOFF_SHARE = 1e-3
+#: Below this share of the gradient's round-off scale ρ_M (:func:`kkt_residual`)
+#: a group's λ no longer sets the scale of its residual: with CHECK_TOL it allows
+#: a violation of 30 ε ρ_M, some ten times the round-off of the gradient.
+ROUNDOFF_SHARE = 30.0 * EPS / CHECK_TOL
 
 _OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 
@@ -179,17 +179,18 @@ def kkt_residual(K, M, S, col_group, lam, floor_share):
     """The check every returned gain passes: the largest violation of the
     optimality conditions (:func:`kkt_terms`) relative to the problem's scale.
 
-    Group ρ's violation is divided by max(λ_ρ, floor_share·‖2SM‖_F), with
-    ``floor_share`` = ROUNDOFF_SHARE for the native solver: λ_ρ is the
-    size of the gradient at the minimiser on an active group and of the bound on
-    a zero one, so a residual of τ means K solves the problem with every λ_ρ
-    moved by a fraction τ, whatever the scale of Σ, V or λ and however
-    ill-conditioned M; the floor is where the round-off of computing the
-    gradient (of order ε‖2SM‖) takes over, for λ_ρ small or zero.
+    Group ρ's violation is divided by max(λ_ρ, floor_share·ρ_M), with
+    ``floor_share`` = ROUNDOFF_SHARE for the native solver and
+    ρ_M = (‖K‖_F‖M‖_F + ‖S‖_F)‖M‖_F the size of the terms whose cancellation
+    gives the gradient 2(KM − S)M. λ_ρ is the size of the gradient at the
+    minimiser on an active group and of the bound on a zero one, so a residual
+    of τ means K solves the problem with every λ_ρ moved by a fraction τ,
+    whatever the scale of Σ, V or λ and however ill-conditioned M; the floor is
+    where the round-off of computing the gradient (a few ε ρ_M) takes over.
     """
     norms, active, grad = kkt_terms(K, M, S, col_group, lam)
-    G = S @ M
-    floor = floor_share * 2.0 * np.sqrt(np.sum(G * G))
+    size_M = np.sqrt(np.sum(M * M))
+    floor = floor_share * (np.sqrt(np.sum(K * K)) * size_M + np.sqrt(np.sum(S * S))) * size_M
     worst = 0.0
     for r in range(lam.size):
         violation = active[r] if norms[r] > 0.0 else grad[r] - lam[r]

@@ -76,7 +76,8 @@ Two solvers give that minimiser:
 
 Every answer of either solver passes one check, :func:`check_residual`: the
 optimality conditions above evaluated at the returned K, each group's violation
-relative to :math:`\max(\lambda_\rho, 10^{-3}\|2G\|_F)`, at most 1e-9 (native)
+relative to :math:`\lambda_\rho` (or to the gradient's round-off where that is
+larger), at most 1e-9 (native)
 or 1e-3 (Clarabel, the accuracy of an interior-point answer, blocks below
 1e-6 ‖K*‖ read as zero). Measured against λ, not
 against ‖2G‖ alone, the check sees the gains that an ill-conditioned M or a
@@ -546,9 +547,10 @@ def _add_groups(point: _Point, prob: _Problem, entering, violation, h_trace) -> 
 def check_residual(K, M, S, groups, lam, floor_share=None) -> float:
     r"""The one check of every gain either solver returns: the compiled
     :func:`sparselqg._kernels.kkt_residual`, the largest violation of the
-    optimality conditions relative to :math:`\max(\lambda_\rho, s\|2SM\|_F)`,
-    :math:`s` = ``floor_share``, by default ``ROUNDOFF_SHARE`` (1e-3); a native
-    answer passes at ``CHECK_TOL`` (1e-9) or below."""
+    optimality conditions relative to :math:`\max(\lambda_\rho, s\rho_M)`, with
+    :math:`\rho_M = (\|K\|_F\|M\|_F + \|S\|_F)\|M\|_F` the gradient's round-off
+    scale and :math:`s` = ``floor_share``, by default ``ROUNDOFF_SHARE``
+    (6.7e-6); a native answer passes at ``CHECK_TOL`` (1e-9) or below."""
     sizes = np.asarray(groups, dtype=np.int64)
     share = kernels().ROUNDOFF_SHARE if floor_share is None else floor_share
     return float(kernels().kkt_residual(
@@ -565,7 +567,7 @@ def _tol_for_check(S, M, lam) -> float:
     """The globalised solver's ``tol`` (relative to max(1, ‖2SM‖_F), on its own
     residuals) under which its answer meets the check, with a factor 10 to spare."""
     scale = 2.0 * float(np.linalg.norm(S @ M))
-    floor = kernels().ROUNDOFF_SHARE * scale
+    floor = kernels().ROUNDOFF_SHARE * float(np.linalg.norm(S) * np.linalg.norm(M))  # ≤ ρ_M
     return 0.1 * _check_tol() * float(np.maximum(lam, floor).min()) / max(1.0, scale)
 
 
@@ -911,9 +913,9 @@ def kkt_residual(K, Sigma_prior_i, C_i, V_i, groups_i, lam_i) -> float:
     For each group, with :math:`R = 2(KH - G)` the gradient of the smooth part,
     the residual is :math:`\|R[\rho] + \lambda_\rho K[\rho]/\|K[\rho]\|_F\|_F` when
     :math:`K[\rho] \ne 0` and :math:`\max(0, \|R[\rho]\|_F - \lambda_\rho)` when it
-    is zero. Returns the largest, group ρ's divided by
-    :math:`\max(\lambda_\rho, 10^{-3}\|2G\|_F)` (:func:`check_residual`, the
-    check that every gain the solvers return passes at 1e-9).
+    is zero. Returns the largest, group ρ's divided by :math:`\lambda_\rho` or by
+    the gradient's round-off scale where that is larger (:func:`check_residual`,
+    the check that every gain the solvers return passes at 1e-9).
 
     Returns
     -------
