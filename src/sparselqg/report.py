@@ -23,6 +23,13 @@ def _verdict(ok: bool | None) -> str:
     return "**supported**" if ok else "**not supported**"
 
 
+def _combined(verdicts: list) -> bool | None:
+    """One verdict from several: refuted by any, else untestable if any part is."""
+    if False in verdicts:
+        return False
+    return None if None in verdicts or not verdicts else True
+
+
 def _mean_change(changes: np.ndarray, what: str) -> str:
     """``changes.size`` agent-steps and their mean, in words when there is none."""
     if changes.size == 0:
@@ -133,8 +140,7 @@ def paper_report(scenario, results, summary) -> str:
         line, ok = _covariance_claim(results[k].design)
         lines.append(f"- {results[k].label}: {line}")
         verdicts.append(ok)
-    ok3 = (False if False in verdicts else None if None in verdicts or not verdicts
-           else True)
+    ok3 = _combined(verdicts)
     out += ["## Claim (iii): the error grows when measurements are skipped, drops sharply "
             "when dense measurements are taken, and stays bounded", "", *lines, "",
             "Criterion: a positive mean change after skipped steps, a negative one after "
