@@ -189,6 +189,12 @@ def kkt_residual(K, M, S, col_group, lam, floor_share):
     where the round-off of computing the gradient (a few ε ρ_M) takes over.
     """
     norms, active, grad = kkt_terms(K, M, S, col_group, lam)
+    return _scaled_violation(K, M, S, lam, floor_share, norms, active, grad)
+
+
+@njit(**_OPTIONS)
+def _scaled_violation(K, M, S, lam, floor_share, norms, active, grad):
+    """:func:`kkt_residual` from the terms of :func:`kkt_terms`."""
     size_M = np.sqrt(np.sum(M * M))
     floor = floor_share * (np.sqrt(np.sum(K * K)) * size_M + np.sqrt(np.sum(S * S))) * size_M
     worst = 0.0
@@ -330,7 +336,7 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
         K[:] = 0.0
         for b in range(cols.size):
             K[:, cols[b]] = KS[:, b]
-        _, active_norms, grad_norms = kkt_terms(K, M, S, col_group, lam)
+        block_norms, active_norms, grad_norms = kkt_terms(K, M, S, col_group, lam)
         residual = 0.0
         entering = False
         for r in range(P):
@@ -348,7 +354,8 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
             continue
         if residual > target:                            # round-off: not for us
             return False, K, eta, iterations, residual / scale
-        checked = kkt_residual(K, M, S, col_group, lam, ROUNDOFF_SHARE)
+        checked = _scaled_violation(K, M, S, lam, ROUNDOFF_SHARE, block_norms, active_norms,
+                                    grad_norms)
         if not checked <= CHECK_TOL:                     # stopped short where λ is small
             return False, K, eta, iterations, checked
         for r in range(groups.size):
