@@ -77,10 +77,9 @@ Two solvers give that minimiser:
 Every answer of either solver passes one check, :func:`check_residual`: the
 optimality conditions above evaluated at the returned K, each group's violation
 relative to :math:`\lambda_\rho` (or to the gradient's round-off where that is
-larger), at most 1e-9 (native)
-or 1e-3 (Clarabel, the accuracy of an interior-point answer, blocks below
-1e-6 ‖K*‖ read as zero). Measured against λ, not
-against ‖2G‖ alone, the check sees the gains that an ill-conditioned M or a
+larger), at most 1e-9 (native) or 1e-3 (Clarabel, the accuracy of an
+interior-point answer, blocks below 1e-6 ‖K*‖ read as zero). Measured against
+λ, not against ‖2G‖, the check sees the gains that an ill-conditioned M or a
 λ far below ‖2G‖ leaves loose. An answer that fails is refined by the
 globalised solver (from where it stopped, with the tolerance the check needs;
 from Clarabel's group norms for a Clarabel answer); one that still fails
@@ -144,7 +143,7 @@ CLARABEL_MAX_ITER = 500
 #: The check of a Clarabel answer: blocks below this share of ‖K*‖_F count as
 #: zero, and its KKT residual (:func:`check_residual`) may reach
 #: ``CLARABEL_CHECK_TOL`` of λ, the accuracy of an interior-point solution, but
-#: only the native check's 1e-12 ‖2SM‖_F where λ is below the round-off scale.
+#: only the native check's round-off allowance (30 ε ρ_M) where that is larger.
 CLARABEL_ZERO = 1e-6
 CLARABEL_CHECK_TOL = 1e-3
 
@@ -851,7 +850,7 @@ def _checked_clarabel(K, M, S, K_star, groups, lam) -> np.ndarray:
     norms = np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", K, K), starts))
     zero = norms <= CLARABEL_ZERO * np.linalg.norm(K_star)
     snapped = np.where(zero[group_of_col], 0.0, K)
-    # the native check's round-off floor (1e-12 ‖2SM‖), with λ's share loosened
+    # the native check's round-off allowance (30 ε ρ_M), with λ's share loosened
     floor_share = kernels().ROUNDOFF_SHARE * _check_tol() / CLARABEL_CHECK_TOL
     if check_residual(snapped, M, S, sizes, lam, floor_share) <= CLARABEL_CHECK_TOL:
         return K
