@@ -442,7 +442,7 @@ CASES = [
     Case("clarabel-status-design", "design_estimator",
          "Clarabel reports infeasible inside the design",
          with_clarabel("infeasible", lambda: design(solver="clarabel")),
-         SolverError, "Clarabel returned status 'infeasible', not 'optimal'"),
+         SolverError, "agent 0 at t=0: Clarabel returned status 'infeasible', not 'optimal'"),
     # ---- lasso and theory
     Case("lasso-V-indefinite", "optimal_gain", "V_i with eigenvalue -0.2",
          lambda tmp: sl.optimal_gain(np.eye(2), np.eye(2), NEG), NotPositiveDefiniteError,
