@@ -25,11 +25,10 @@ R_TH = 0.5
 #: The package's check of every answer: KKT residual relative to each group's λ.
 CHECK_TOL = 1e-9
 SOLVERS = ("native", "clarabel")
-#: How far above the exact minimum an answer's objective may be. Clarabel's are
-#: accepted at an interior-point accuracy (KKT residual up to 1e-3 of λ): on the
-#: ill-conditioned steps that is up to 0.6 % of the objective, where its answers
-#: used to be 15 to 230 times the minimum.
-OBJECTIVE_RTOL = {"native": 1e-5, "clarabel": 1e-2}
+#: How far above the exact minimum an answer's objective may be (measured: at
+#: most 3e-10 for either solver, where the old answers were up to 59 % (native)
+#: and 1700 times (Clarabel) above it).
+OBJECTIVE_RTOL = 1e-8
 
 
 def excess(K, problem, exact):
@@ -99,7 +98,7 @@ def test_answer_matches_the_exact_minimiser(name, solver, exact_answers):
     problem = {**BADLY_SCALED, **ILL_CONDITIONED}[name]
     K = lasso.group_lasso_gain(*problem, solver=solver)
     exact = exact_answers(name, problem, support(K, problem[3]))
-    assert 0 <= excess(K, problem, exact) <= OBJECTIVE_RTOL[solver]
+    assert 0 <= excess(K, problem, exact) <= OBJECTIVE_RTOL
     np.testing.assert_array_equal(decisions(K, problem), exact.used(R_TH))
     assert lasso.kkt_residual(K, *problem) <= (CHECK_TOL if solver == "native"
                                                else lasso.CLARABEL_CHECK_TOL)
