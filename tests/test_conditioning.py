@@ -75,7 +75,7 @@ BADLY_SCALED = {
     "random C": badly_scaled(np.random.default_rng(7).standard_normal((6, 6))),
 }
 # Seeds on which the solvers before issue 12 failed: wrong decisions (1, 5), the
-# native objective 59 % too high (4), Clarabel's 15 to 230 times too high (all).
+# native objective 59 % too high (4), Clarabel's 0.6 % to 150 times too high (all).
 ILL_CONDITIONED = {f"seed {s}, lam {f:g}": ill_conditioned(s, f)
                    for s, f in ((1, 1e-10), (4, 1e-10), (5, 1e-10), (4, 1e-8), (7, 1e-6))}
 
