@@ -198,3 +198,12 @@ def test_design_on_a_well_conditioned_step_still_runs():
     d = sl.design_estimator(game(), strategy(), obs, 1e8 * np.eye(2),
                             sl.ConstantRegularization(1.0))
     assert d.used[0].shape == (T + 1, 2)
+
+
+@pytest.mark.parametrize("r_th", [0.5, 1.0])
+def test_a_decision_round_off_cannot_flip_is_not_refused(r_th):
+    """With λ = 0 every gain block is K*[ρ] itself, used whatever the round-off in
+    K*: the same near-singular step is designed, not refused, even at r_th = 1."""
+    d = sl.design_estimator(game(), strategy(), near_singular_observations(),
+                            1e8 * np.eye(2), sl.ConstantRegularization(0.0), r_th=r_th)
+    assert all(u.all() for u in d.used)

@@ -425,12 +425,13 @@ def uncertain_decision(lasso_norms, star_norms, r_th, condition):
     lies within the round-off of the gains, or −1 where none does.
 
     K* = SM⁻¹ and the lasso gain carry a forward error of about ε κ(M) ‖K*‖_F;
-    ``FORWARD_ERROR_FACTOR`` times that is the margin a decision needs. Only an
-    exact tie of exact zeros (K*[ρ] = 0, taken literally as used) needs none.
+    ``FORWARD_ERROR_FACTOR`` times that is the margin a decision needs. A block
+    that is K*[ρ] itself (λ = 0 or the closed form K = K*; also 0 = 0) needs
+    none: ‖K*[ρ]‖ ≥ r_th ‖K*[ρ]‖ holds whatever the round-off in K*.
     """
     error = FORWARD_ERROR_FACTOR * EPS * condition * np.sqrt(np.sum(star_norms**2))
     for r in range(lasso_norms.size):
-        if lasso_norms[r] == 0.0 and star_norms[r] == 0.0:
+        if lasso_norms[r] == star_norms[r]:
             continue
         if not abs(lasso_norms[r] - r_th * star_norms[r]) > error * (1.0 + r_th):
             return r
