@@ -31,7 +31,7 @@ TWIN_FILE = (CUSTOM
              .replace("V = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]]",
                       "V = [[[1e-7, 0.0], [0.0, 1e-7]], [[1.0, 0.0], [0.0, 1.0]]]")
              .replace("cov = [[1.0, 0.0], [0.0, 1.0]]", "cov = [[1e8, 0.0], [0.0, 1e8]]")
-             + "[simulation]\nrollouts = 2\n")
+             + '[regularization]\nkind = "constant"\nvalue = 1.0\n[simulation]\nrollouts = 2\n')
 
 CASES = [
     Case("numerics-round-off-decision", "design_estimator",

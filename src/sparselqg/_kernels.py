@@ -45,9 +45,11 @@ UNCERTAIN = 3       # a reset decision within round-off (:func:`uncertain_decisi
 ZERO_SLACK = 1e-14
 #: Machine epsilon of float64.
 EPS = 2.220446049250313e-16
-#: A reset decision needs a margin of this many ε κ(M) ‖K*‖_F (the forward error
-#: of the gains): at κ(M) = 1e12 that is 2e-2 of ‖K*‖_F, at 1e16 everything.
-FORWARD_ERROR_FACTOR = 100.0
+#: A reset decision needs a margin of this many ε κ(M) ‖K*‖_F (the first-order
+#: bound on the forward error of the gains, κ by ‖M‖_F‖M⁻¹‖_F): at κ = 1e12 that
+#: is 2e-3 of ‖K*‖_F, at 1e15 twice ‖K*‖_F. On random steps with κ from 1e9 to
+#: 1e17 every decision that round-off flipped had a margin below 1/80 of the bound.
+FORWARD_ERROR_FACTOR = 10.0
 #: The largest :func:`kkt_residual` of an answer the native solver returns.
 CHECK_TOL = 1e-9
 #: Below this share of the gradient's round-off scale ρ_M (:func:`kkt_residual`)
