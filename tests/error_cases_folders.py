@@ -145,6 +145,10 @@ CLI_CASES = [
             ("sweep", "sw.toml", "--out", LONG_NAME, "--quiet"),
             f"sparselqg: error: --out {LONG_NAME}: the folder's name is too long (240 bytes, "
             "at most 229)", write("sw.toml", SWEEP_FILE)),
+    CliCase("cli-folders-name-over-the-limit", "--out a name longer than the system allows",
+            ("run", "s.toml", "--out", "n" * 300, "--quiet"),
+            f"sparselqg: error: --out {'n' * 300}: File name too long",
+            write("s.toml", FORMATION_FILE)),
     CliCase("cli-folders-link-to-file", "--out a symbolic link to a file",
             ("compare", "--out", "link", "--quiet"),
             "sparselqg: error: --out link exists and is not a folder",

@@ -132,6 +132,13 @@ def check_replaceable(real: Path, out, inputs=()) -> None:
 def destination(out) -> Path:
     """The folder that ``--out out`` writes: a symbolic link's target, the path as
     an absolute one otherwise. Refuses what cannot be a folder, before any work."""
+    try:
+        return _destination(out)
+    except OSError as exc:      # a part of the path too long, a loop of links, no access
+        raise ScenarioError(f"--out {out}: {exc.strerror or exc}") from None
+
+
+def _destination(out) -> Path:
     path = Path(out)
     if path.is_symlink() and not path.exists():
         raise ScenarioError(f"--out {out} is a symbolic link to {os.readlink(path)}, which "
