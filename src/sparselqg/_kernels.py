@@ -186,8 +186,9 @@ def kkt_residual(K, M, S, col_group, lam, floor_share):
     ρ_M = (‖K‖_F‖M‖_F + ‖S‖_F)‖M‖_F the size of the terms whose cancellation
     gives the gradient 2(KM − S)M. λ_ρ is the size of the gradient at the
     minimiser on an active group and of the bound on a zero one, so a residual
-    of τ means K solves the problem with every λ_ρ moved by a fraction τ,
-    whatever the scale of Σ, V or λ and however ill-conditioned M; the floor is
+    of τ means that K meets the conditions of the problem with its λ_ρ moved by
+    about a fraction τ, whatever the scale of Σ, V or λ and however
+    ill-conditioned M; the floor is
     where the round-off of computing the gradient (a few ε ρ_M) takes over.
     """
     norms, active, grad = kkt_terms(K, M, S, col_group, lam)
