@@ -40,8 +40,9 @@ def unbounded_game() -> sl.LQGame:
 
 
 def unmeasured_design():
-    """A = 1.5 I, stabilised by the control, but λ = 1e300 leaves every sensor unused:
-    the estimation errors grow as 1.5^t and their covariance overflows."""
+    """A = 1.5 I, stabilised by the control, but λ = 1e300 leaves the sensors unused
+    while their gains are small: the estimation errors grow as 1.5^t until the
+    group lasso's numbers overflow."""
     g = game(A=1.5 * np.eye(2), horizon=900)
     return sl.design_estimator(g, sl.solve_feedback_nash(g), obs(horizon=900), np.eye(2),
                                sl.ConstantRegularization(1e300))
@@ -65,9 +66,11 @@ CASES = [
          "the Nash recursion overflows at t=2: the value function's constant κ of player 0 "
          + NASH_TAIL),
     Case("outputs-design-unbounded", "design_estimator",
-         "A = 1.5 I over T = 900 with no sensor ever used: the error covariance overflows",
+         "A = 1.5 I over T = 900, λ = 1e300: the errors grow until the group lasso's "
+         "numbers overflow",
          lambda tmp: unmeasured_design(), NotFiniteError,
-         "the prior error covariance of agent 0 overflows at t=876: " + COVARIANCE_TAIL),
+         "agent 0 at t=875: the group lasso's optimality conditions overflow: M = C Sigma "
+         "C^T + V overflows; the prior error covariance is too large for double precision"),
     Case("outputs-simulate-mean", "simulate", "x0_mean = 1e200: the costs overflow",
          lambda tmp: simulate(x0_mean=HUGE_MEAN), NotFiniteError,
          "simulate: the realised cost of player 0 overflows at t=0 (rollout 0): " + PLAY_TAIL),

@@ -35,6 +35,8 @@ from sparselqg.metrics import to_builtin
 from sparselqg.report import _covariance_claim, paper_report
 from sparselqg.scenarios import formation_game
 from sparselqg.scenarios.files import run_scenario_file
+from sparselqg.schedules import random as random_schedule
+from sparselqg.schedules import schedule_design
 from sparselqg.theory import bound_from_extremes
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -279,24 +281,44 @@ def test_state_overflow_step_is_where_one_point_five_to_the_t_leaves_the_floats(
         sl.expected_cost(*play)
 
 
-@pytest.mark.parametrize("propagation", ["structured", "dense"])
-def test_covariance_overflow_step_is_where_the_unmeasured_error_leaves_the_floats(
-        propagation):
-    """A = 1.5 I, W = 0.1 I, no sensor used: every agent's error is the same vector,
-    e_{t+1} = A e_t + w, so σ_0 = 1 and σ_t = 2.25 σ_{t-1} + 0.1 exactly."""
-    T = 900
-
+def unmeasured_overflow_step(T: int) -> int:
+    """The first step at which σ_t = 2.25 σ_{t-1} + 0.1, σ_0 = 1 (exactly, in
+    rationals) exceeds the largest float."""
     def variances():
         s = Fraction(1)
         for t in range(1, T + 1):
             s = Fraction(9, 4) * s + Fraction(1, 10)
             yield t, s
-    expected = first_step_beyond(variances())
+    return first_step_beyond(variances())
+
+
+@pytest.mark.parametrize("propagation", ["structured", "dense"])
+def test_covariance_overflow_step_is_where_the_unmeasured_error_leaves_the_floats(
+        propagation):
+    """A = 1.5 I, W = 0.1 I, no sensor used (a schedule that never measures):
+    every agent's error is the same vector, e_{t+1} = A e_t + w, so σ_0 = 1 and
+    σ_t = 2.25 σ_{t-1} + 0.1 exactly."""
+    T = 900
+    expected = unmeasured_overflow_step(T)
     g = game(A=1.5 * np.eye(2), horizon=T)
     with pytest.raises(NotFiniteError, match=rf"^the prior error covariance of agent 0 "
                                              rf"overflows at t={expected}:"):
+        schedule_design(g, sl.solve_feedback_nash(g), obs(horizon=T), np.eye(2),
+                        random_schedule(0.0), propagation=propagation)
+
+
+@pytest.mark.parametrize("propagation", ["structured", "dense"])
+def test_a_group_lasso_beyond_the_floats_is_an_overflow_of_its_step(propagation):
+    """The same unbounded game under the group lasso: before the covariance leaves
+    the floats, the lasso's gradient 2(KM - S)M does; that step is refused as an
+    overflow naming the agent and the step, not as a solver's failure."""
+    T = 900
+    g = game(A=1.5 * np.eye(2), horizon=T)
+    with pytest.raises(NotFiniteError, match=r"^agent 0 at t=(\d+): the group lasso's "
+                                             r"optimality conditions overflow") as info:
         sl.design_estimator(g, sl.solve_feedback_nash(g), obs(horizon=T), np.eye(2),
                             sl.ConstantRegularization(1e300), propagation=propagation)
+    assert int(re.match(r"agent 0 at t=(\d+)", str(info.value))[1]) < unmeasured_overflow_step(T)
 
 
 def test_large_finite_results_are_results():

@@ -418,7 +418,11 @@ def prior_batch(Sigma, C, V, S_out, M_out, K_star_out, condition_out):
         definite[j], Minv = _spd_inverse(M)
         if definite[j]:
             K_star_out[j] = S @ Minv
-            condition_out[j] = np.sqrt(np.sum(M * M) * np.sum(Minv * Minv))
+            # on M / s and s M⁻¹ (s = max|M|): the same product, but the squares of
+            # a large M's entries cannot overflow (M = 1e160 I is perfectly conditioned)
+            scale = np.max(np.abs(M))
+            condition_out[j] = (np.sqrt(np.sum((M / scale) ** 2))
+                                * np.sqrt(np.sum((Minv * scale) ** 2)))
     return definite
 
 

@@ -464,11 +464,12 @@ def _check_decisions(agent, t, lasso_norms, star_norms, r_th, condition):
 
 @contextlib.contextmanager
 def _naming(agent, t):
-    """A solver failure names the agent and the step whose group lasso failed."""
+    """A solver failure (or an overflow in the solver) names the agent and the step
+    whose group lasso failed."""
     try:
         yield
-    except SolverError as exc:
-        raise SolverError(f"agent {agent} at t={t}: {exc}") from None
+    except (SolverError, NotFiniteError) as exc:
+        raise type(exc)(f"agent {agent} at t={t}: {exc}") from None
 
 
 def lasso_chooser(strategy, observations, regularization, r_th, solver):

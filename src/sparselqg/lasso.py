@@ -110,7 +110,13 @@ from ._checks import (
     check_symmetric,
     offsets,
 )
-from .errors import DimensionError, NotPositiveDefiniteError, SolverError, SparseLQGError
+from .errors import (
+    DimensionError,
+    NotFiniteError,
+    NotPositiveDefiniteError,
+    SolverError,
+    SparseLQGError,
+)
 
 __all__ = [
     "LassoResult",
@@ -243,7 +249,7 @@ def _innovation(Sigma: np.ndarray, C: np.ndarray, V: np.ndarray) -> tuple[np.nda
     """M = CΣCᵀ + V (symmetrised) and S = ΣCᵀ."""
     S = Sigma @ C.T
     M = C @ S + V
-    return 0.5 * (M + M.T), S
+    return 0.5 * M + 0.5 * M.T, S           # the bits of (M + Mᵀ)/2, without its overflow
 
 
 def _right_solve(M: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -565,8 +571,9 @@ def _check_tol() -> float:
 def _tol_for_check(S, M, lam) -> float:
     """The globalised solver's ``tol`` (relative to max(1, ‖2SM‖_F), on its own
     residuals) under which its answer meets the check, with a factor 10 to spare."""
-    scale = 2.0 * float(np.linalg.norm(S @ M))
-    floor = kernels().ROUNDOFF_SHARE * float(np.linalg.norm(S) * np.linalg.norm(M))  # ≤ ρ_M
+    with np.errstate(over="ignore", invalid="ignore"):    # a huge M: the check says so
+        scale = 2.0 * float(np.linalg.norm(S @ M))
+        floor = kernels().ROUNDOFF_SHARE * float(np.linalg.norm(S) * np.linalg.norm(M))  # ≤ ρ_M
     return 0.1 * _check_tol() * float(np.maximum(lam, floor).min()) / max(1.0, scale)
 
 
@@ -649,6 +656,14 @@ def solve_globalised(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_
         except SolverError:
             pass                                  # reported below, with the check's residual
         residual = check_residual(result.K, M, S, groups, lam)
+    if residual == np.inf and np.isfinite(result.K).all():
+        # finite data whose gradient 2(KM − S)M leaves the floats: not a solver's
+        # failure but a covariance too large for double precision
+        what = ("M = C Sigma C^T + V overflows" if not np.isfinite(M).all() else
+                f"the gradient 2(KM - S)M exceeds the largest float (M = C Sigma C^T + V "
+                f"has entries up to {np.max(np.abs(M)):.3g})")
+        raise NotFiniteError(f"the group lasso's optimality conditions overflow: {what}; the "
+                             "prior error covariance is too large for double precision")
     if residual > _check_tol():
         raise SolverError(
             f"the group lasso's answer fails the optimality check: KKT residual "
