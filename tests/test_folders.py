@@ -485,35 +485,27 @@ def hangup_is_caught(pid: int) -> bool:
     return bool(int(caught, 16) & (1 << (signal.SIGHUP - 1)))
 
 
+#: The two ways the command starts: the console script (its entry module, as the
+#: script calls it) and ``python -m sparselqg`` (the package's first import).
+STARTS = {
+    "console script": ["-c", "import sys, _sparselqg_entry\n"
+                             "sys.argv[1:] = ['run', 'nofile.toml']\n"
+                             "sys.exit(_sparselqg_entry.main())\n"],
+    "python -m": ["-m", "sparselqg", "run", "nofile.toml"],
+}
+
+
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux's /proc")
 @pytest.mark.parametrize("delay", [0.0, 0.05, 0.1, 0.2, 0.3])
-def test_ctrl_c_while_the_package_loads_is_one_line(tmp_path, delay):
-    """As the console script runs it: Ctrl-C at any moment after the entry module's
-    first line is one line and exit 130 (or, once the command is done, its answer)."""
-    code = "import sys, _sparselqg_entry\nsys.argv[1:] = ['run', 'nofile.toml']\n" \
-           "sys.exit(_sparselqg_entry.main())\n"
-    proc = run_python(code, tmp_path)
+@pytest.mark.parametrize("start", sorted(STARTS))
+def test_ctrl_c_while_the_package_loads_is_one_line(tmp_path, start, delay):
+    """Ctrl-C at any moment after the handlers are in (the entry module's first
+    line, or the first thing ``import sparselqg`` does under ``python -m``) is one
+    line and exit 130 (or, once the command is done, its answer)."""
+    proc = subprocess.Popen([sys.executable, *STARTS[start]], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_for(lambda: proc.poll() is not None or hangup_is_caught(proc.pid),
-             "the entry module's handler")
-    time.sleep(delay)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert "Traceback" not in err and err.count("\n") == 1, err
-    assert (proc.returncode, err) in {
-        (130, "sparselqg: interrupted; earlier results are untouched\n"),
-        (2, "sparselqg: error: no such file: nofile.toml\n")}
-
-
-@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux's /proc")
-@pytest.mark.parametrize("delay", [0.0, 0.1, 0.3])
-def test_ctrl_c_while_python_m_sparselqg_loads_is_one_line(tmp_path, delay):
-    """``python -m sparselqg`` imports the package before its ``__main__``: the
-    handlers are installed first thing in that import."""
-    proc = subprocess.Popen([sys.executable, "-m", "sparselqg", "run", "nofile.toml"],
-                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    wait_for(lambda: proc.poll() is not None or hangup_is_caught(proc.pid),
-             "the handler installed by sparselqg._startup")
+             "the command's signal handlers")
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
