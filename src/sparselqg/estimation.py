@@ -70,8 +70,9 @@ def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
     """Raise :class:`NotFiniteError` when the stacked covariance of step t (its
     ``stage``, ``"prior"`` or ``"posterior"``, blocks of n rows per agent) holds NaN
     or inf, naming the first agent whose rows do."""
-    if np.isfinite(Sigma.sum()):            # the common case in one pass, no copy
-        return
+    with np.errstate(over="ignore", invalid="ignore"):     # a finite sum that overflows
+        if np.isfinite(Sigma.sum()):        # the common case in one pass, no copy
+            return
     first = first_non_finite(Sigma)
     if first is not None:
         agent = first[0] // n
