@@ -21,3 +21,14 @@ def random_game(rng, N=3, T=8):
     Wh = rng.normal(size=(n, n))
     return sl.LQGame(A, B, Q, np.zeros((N, n)), [np.eye(m)] * N, np.zeros((N, m)),
                      W=0.1 * Wh @ Wh.T, state_dims=dims, control_dims=[1] * N, horizon=T)
+
+
+def rank_deficient_step(lam, seed=3):
+    """Σ = 1e8 I (3 states), V = 1e-2 I, five sensors in groups (1, 2, 2) and C of rank
+    3 with singular values 1 to 1e-5: cond(CΣCᵀ + V) = 1e10, M² numerically
+    singular, where a gain can meet the KKT check and miss the minimum."""
+    rng = np.random.default_rng(seed)
+    U, _ = np.linalg.qr(rng.standard_normal((5, 5)))
+    W, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    C = U[:, :3] @ np.diag(np.logspace(0, -5, 3)) @ W.T
+    return 1e8 * np.eye(3), C, 1e-2 * np.eye(5), [1, 2, 2], lam

@@ -18,6 +18,7 @@ import pytest
 import sparselqg as sl
 from error_cases import T, game, strategy
 from exact_lasso import exact_objective, solve_exact
+from helpers import rank_deficient_step
 from sparselqg import lasso
 from sparselqg.errors import SolverError
 
@@ -182,9 +183,11 @@ def near_singular_observations():
 @pytest.mark.parametrize("propagation", ["structured", "dense"])
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_design_refuses_a_step_round_off_decides(solver, propagation):
-    with pytest.raises(SolverError, match=r"^agent 0 at t=0: M = C Sigma C\^T \+ V has a "
+    # Clarabel's answer may already fail the objective test of group_lasso_gain
+    with pytest.raises(SolverError, match=r"^agent 0 at t=0: (M = C Sigma C\^T \+ V has a "
                                           r"condition number up to \S+, so round-off decides "
-                                          r"whether sensor 0's"):
+                                          r"whether sensor 0's|the group-lasso answer is not "
+                                          r"the minimiser)"):
         sl.design_estimator(game(), strategy(), near_singular_observations(),
                             1e8 * np.eye(2), sl.ConstantRegularization(1.0), solver=solver,
                             propagation=propagation)
@@ -207,3 +210,20 @@ def test_a_decision_round_off_cannot_flip_is_not_refused(r_th):
     d = sl.design_estimator(game(), strategy(), near_singular_observations(),
                             1e8 * np.eye(2), sl.ConstantRegularization(0.0), r_th=r_th)
     assert all(u.all() for u in d.used)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_an_answer_meeting_kkt_far_from_the_minimiser_is_refused(solver):
+    """The probe's case: a gain whose KKT residual passes the check (round-off hides
+    errors along M's small eigenvectors) with an objective 1e4 times the exact
+    minimum. It is refused, and the exact answer shows the refusal was due."""
+    problem = rank_deficient_step(1e-5)
+    Sigma, C, V, groups, lam = problem
+    M, S = C @ Sigma @ C.T + V, Sigma @ C.T
+    unchecked = lasso.solve_group_lasso(M, S, groups, np.full(3, lam)).K
+    exact = solve_exact(*problem, hints=[support(unchecked, groups)])
+    assert excess(unchecked, problem, exact) > 1.0
+    with pytest.raises(SolverError, match=r"^the group-lasso answer is not the minimiser "
+                                          r"\(objective \S+, another point reaches \S+\): M = "
+                                          r"C Sigma C\^T \+ V has condition number 1\.0e\+10"):
+        lasso.group_lasso_gain(*problem, solver=solver)

@@ -152,6 +152,15 @@ CLARABEL_MAX_ITER = 500
 #: only the native check's round-off allowance (30 ε ρ_M) where that is larger.
 CLARABEL_ZERO = 1e-6
 CLARABEL_CHECK_TOL = 1e-3
+#: How much lower, relative to an answer's objective (beyond the round-off of
+#: evaluating it), another simple point may reach before the answer is refused
+#: (:func:`group_lasso_gain`): the native answer is exact to round-off,
+#: Clarabel's to its interior-point accuracy.
+OBJECTIVE_RTOL = {"native": 1e-8, "clarabel": 1e-6}
+#: The share of an answer's objective its round-off bound may reach and the
+#: answer still be tested (beyond it, double precision cannot tell f(K) apart).
+OBJECTIVE_KNOWN = 1e-2
+EPS = float(np.finfo(float).eps)
 
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 60
@@ -872,6 +881,62 @@ def _checked_clarabel(K, M, S, K_star, groups, lam) -> np.ndarray:
     return solve_globalised(M, S, sizes, lam, np.where(zero, 0.0, norms)).K
 
 
+def _objective_and_error(K, M, S, prob: _Problem) -> tuple[float, float]:
+    """f(K) = ‖KM − S‖² + Σ λ_ρ‖K[ρ]‖ in float, and a bound on its round-off
+    (the residual's error δ ≤ 10 p ε (‖K‖‖M‖ + ‖S‖), squared into ‖r‖²)."""
+    residual = K @ M - S
+    r = float(np.linalg.norm(residual))
+    penalty = float(prob.lam @ prob.block_norms(K))
+    delta = 10 * M.shape[0] * EPS * (float(np.linalg.norm(K) * np.linalg.norm(M))
+                                     + float(np.linalg.norm(S)))
+    return r * r + penalty, delta * (2 * r + delta) + 10 * EPS * penalty
+
+
+def _majorised_step(K, M, prob: _Problem) -> np.ndarray:
+    """One majorise-minimise step from K: the minimiser of ‖KM − S‖² + Σ λ_ρ
+    ‖K[ρ]‖²/(2‖K_0[ρ]‖) on K_0's support, which bounds f from above and touches
+    it at K_0, so f never increases. Solved as least squares in
+    [M_A, diag(√w)] (condition cond(M)), not by the normal equations (cond(M)²)."""
+    norms = prob.block_norms(K)
+    keep = ((norms > 0) | (prob.lam == 0))[prob.group_of_col]
+    with np.errstate(divide="ignore"):
+        weight = np.where(norms > 0, prob.lam / (2 * norms), 0.0)[prob.group_of_col][keep]
+    X = np.hstack([M[keep], np.diag(np.sqrt(weight))])
+    target = np.hstack([prob.S, np.zeros((prob.S.shape[0], int(keep.sum())))])
+    step = np.zeros_like(K)
+    step[:, keep] = np.linalg.lstsq(X.T, target.T, rcond=None)[0].T
+    return step
+
+
+def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
+    """An independent test of an answer that passed the KKT check: no simple
+    point (0, K*, three majorise-minimise steps from K) may have a clearly
+    smaller objective. Where M is so ill conditioned that M² (the smooth part's
+    Hessian) is numerically singular, a gain can meet the KKT conditions to
+    round-off and still be far from the minimiser; this refuses it."""
+    prob = _Problem(M, S, groups, lam)
+    f_K, err_K = _objective_and_error(K, M, S, prob)
+    candidates = [np.zeros_like(K), K_star]
+    step = K
+    for _ in range(3):
+        step = _majorised_step(step, M, prob)
+        candidates.append(step)
+    for candidate in candidates:
+        f_c, err_c = _objective_and_error(candidate, M, S, prob)
+        if f_c < f_K - rtol * f_K - err_K - err_c:
+            raise SolverError(
+                f"the group-lasso answer is not the minimiser (objective {f_K:.3g}, "
+                f"another point reaches {f_c:.3g}): M = C Sigma C^T + V has condition "
+                f"number {np.linalg.cond(M):.1e}, too ill conditioned for double "
+                f"precision (a larger V or a smaller Sigma_prior helps)")
+    if not err_K <= OBJECTIVE_KNOWN * f_K:
+        raise SolverError(
+            f"the group-lasso answer cannot be verified: round-off in its objective "
+            f"({f_K:.3g}) may reach {err_K:.3g}; M = C Sigma C^T + V has condition number "
+            f"{np.linalg.cond(M):.1e}, too ill conditioned for double precision (a larger V "
+            f"or a smaller Sigma_prior helps)")
+
+
 # --------------------------------------------------------------------------- public API
 
 
@@ -913,12 +978,17 @@ def group_lasso_gain(
     sizes = check_dims("groups_i", groups_i, C.shape[0], "the number of rows of C_i")
     lam = _validate_lam(lam_i, len(sizes))
     M, S = _innovation(Sigma, C, V)
-    if solver == "native" and lam.any():
-        return solve_group_lasso(M, S, sizes, lam, warm=warm_start).K
-    K_star = _right_solve(M, S)
     if not lam.any():
-        return K_star
-    return _clarabel_gain(M, S, K_star, sizes, lam)
+        return _right_solve(M, S)
+    if solver == "native":
+        K = solve_group_lasso(M, S, sizes, lam, warm=warm_start).K
+        K_star = _right_solve(M, S)
+    else:
+        K_star = _right_solve(M, S)
+        K = _clarabel_gain(M, S, K_star, sizes, lam)
+    with np.errstate(over="ignore", invalid="ignore"):     # overflow: the answer is refused
+        _certify_objective(K, M, S, K_star, sizes, lam, OBJECTIVE_RTOL[solver])
+    return K
 
 
 def kkt_residual(K, Sigma_prior_i, C_i, V_i, groups_i, lam_i) -> float:
