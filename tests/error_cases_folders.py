@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import os
 
-from error_cases import Case, CliCase, write
+from error_cases import Case, CliCase, holding_results, write
 from sparselqg.errors import ScenarioError
 from sparselqg.io import results_folder
 
@@ -24,6 +24,19 @@ def users_folder(folder: str):
         (tmp / folder / "src").mkdir(parents=True)
         (tmp / folder / "thesis.tex").write_text("x\n")
         (tmp / folder / "src" / "main.c").write_text("int main;\n")
+    return setup
+
+
+def marker_not_a_file(folder: str, kind: str):
+    """A user's folder whose ``.sparselqg-results`` is a folder or a link to a marker."""
+    def setup(tmp):
+        holding_results("real")(tmp)
+        (tmp / folder).mkdir()
+        (tmp / folder / "thesis.tex").write_text("x\n")
+        if kind == "folder":
+            (tmp / folder / ".sparselqg-results").mkdir()
+        else:
+            os.symlink(tmp / "real" / ".sparselqg-results", tmp / folder / ".sparselqg-results")
     return setup
 
 
@@ -103,6 +116,34 @@ CLI_CASES = [
              "--quiet"),
             f"sparselqg: error: --out proj {NOT_RESULTS}",
             both(users_folder("proj"), write("sw.toml", SWEEP_FILE))),
+    CliCase("cli-folders-force-users-notes", "run --force into results the user added a "
+            "file and a folder to", ("run", "s.toml", "--out", "res", "--force", "--quiet"),
+            "sparselqg: error: --out res holds files that sparselqg did not write there "
+            "(mine, notes.txt): nothing was deleted; move them out or choose another --out",
+            both(holding_results("res"), write("res/notes.txt", "x\n"),
+                 into("res/mine", "a.c", "x\n"), write("s.toml", FORMATION_FILE))),
+    CliCase("cli-folders-force-results-inside-results", "reproduce --force into results "
+            "holding another run's results folder", ("reproduce", "--out", "res", "--force",
+                                                     "--quiet"),
+            "sparselqg: error: --out res holds files that sparselqg did not write there "
+            "(inner): nothing was deleted; move them out or choose another --out",
+            lambda tmp: (holding_results("res")(tmp), holding_results("res/inner")(tmp))),
+    CliCase("cli-folders-sweep-force-users-notes", "sweep --force into results the user "
+            "added a file to", ("sweep", "sw.toml", "--out", "res", "--force", "--scheduler",
+                                "in-process", "--quiet"),
+            "sparselqg: error: --out res holds files that sparselqg did not write there "
+            "(notes.txt): nothing was deleted; move them out or choose another --out",
+            both(holding_results("res"), write("res/notes.txt", "x\n"),
+                 write("sw.toml", SWEEP_FILE))),
+    CliCase("cli-folders-marker-folder", "run --force into a user's folder whose "
+            ".sparselqg-results is a folder", ("run", "s.toml", "--out", "p", "--force",
+                                                "--quiet"),
+            f"sparselqg: error: --out p {NOT_RESULTS}",
+            both(marker_not_a_file("p", "folder"), write("s.toml", FORMATION_FILE))),
+    CliCase("cli-folders-marker-link", "compare --force into a user's folder whose "
+            ".sparselqg-results links to a real marker", ("compare", "--out", "p", "--force",
+                                                          "--quiet"),
+            f"sparselqg: error: --out p {NOT_RESULTS}", marker_not_a_file("p", "link")),
     CliCase("cli-folders-force-legacy", "run --force into the results of an earlier "
             "version (no marker)", ("run", "s.toml", "--out", "old", "--force", "--quiet"),
             f"sparselqg: error: --out old {NOT_RESULTS}",

@@ -57,7 +57,7 @@ def users_folder(folder: Path) -> Path:
 
 
 def results(folder: Path, command: str = "run") -> Path:
-    folder.mkdir()
+    folder.mkdir(exist_ok=True)
     (folder / "summary.json").write_text('{"old": true}\n')
     sio.write_marker(folder, command)
     return folder
@@ -95,10 +95,15 @@ def test_every_command_marks_its_folder(no_figures, tmp_path):
     (tmp_path / "sw.toml").write_text(SWEEP)
     run_sweep(tmp_path / "sw.toml", tmp_path / "sweep", scheduler=IN_PROCESS,
               show_progress=False)
+    written = {"run": ["summary.json"],
+               "sweep": ["results.csv", "sweep.json", "sweep.toml", "tasks", "tradeoff.pdf",
+                         "tradeoff.png"]}
     for command in ("run", "sweep"):
         marker = json.loads((tmp_path / command / sio.MARKER).read_text())
-        assert marker == {"package": "sparselqg", "version": __version__, "command": command}
+        assert marker == {"package": "sparselqg", "version": __version__, "command": command,
+                          "files": written[command]}
         assert sio.is_results_folder(tmp_path / command)
+        assert sio.foreign_entries(tmp_path / command) == []
 
 
 @pytest.mark.parametrize("content", ["", "not json", '["sparselqg"]', '{"package": "other"}'])
@@ -118,12 +123,43 @@ def test_a_linked_marker_is_no_marker(tmp_path):
 
 
 def test_force_replaces_a_results_folder(no_figures, tmp_path):
-    out = results(tmp_path / "out")
-    (out / "stale.txt").write_text("from an older run\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "stale.png").write_text("a figure this run does not draw\n")
+    results(out)
     run_scenario_file(write_scenario(tmp_path / "in"), out=out, force=True,
                       show_progress=False)
     assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "summary.json"]
     assert json.loads((out / "summary.json").read_text())["package"] == "sparselqg"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out"]
+
+
+def test_force_refuses_a_results_folder_holding_files_it_did_not_write(no_figures, tmp_path):
+    """Notes the user saved among the results, or another run's results folder inside,
+    are not the results: --force deletes nothing."""
+    out = results(tmp_path / "out")
+    (out / "notes.txt").write_text("the run with lambda = 50 looked odd\n")
+    run_scenario_file(write_scenario(tmp_path / "in"), out=out / "inner", show_progress=False)
+    before = tree(tmp_path)
+    with pytest.raises(ScenarioError) as info:
+        run_scenario_file(tmp_path / "in" / "s.toml", out=out, force=True, show_progress=False)
+    assert str(info.value) == (f"--out {out} holds files that sparselqg did not write there "
+                               "(inner, notes.txt): nothing was deleted; move them out or "
+                               "choose another --out")
+    assert tree(tmp_path) == before
+
+
+def test_force_checks_again_before_replacing(no_figures, tmp_path):
+    """A run into a folder inside ``out`` that finishes while ``out`` is being replaced
+    keeps its results: the replacement is refused and ``out`` put back."""
+    out = results(tmp_path / "out")
+    path = write_scenario(tmp_path / "in")
+    with pytest.raises(ScenarioError, match=r"did not write there \(inner\)"):
+        with sio.results_folder(out, True, command="run") as staging:
+            (staging / "summary.json").write_text("{}\n")
+            run_scenario_file(path, out=out / "inner", show_progress=False)
+    assert sio.is_results_folder(out / "inner")
+    assert json.loads((out / "summary.json").read_text()) == {"old": True}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out"]
 
 

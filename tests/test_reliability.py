@@ -110,6 +110,7 @@ def test_results_are_refused_before_any_work_without_force(monkeypatch, tmp_path
 def test_force_replaces_the_whole_folder(no_figures, tmp_path):
     out = old_results(tmp_path / "results")
     (out / "stale.txt").write_text("from an older run\n")
+    sio.write_marker(out, "reproduce")                 # written by that run
     summary = reproduce(out, force=True, seed=1, **SMALL)
     assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "report.md", "summary.json"]
     assert json.loads((out / "summary.json").read_text()) == summary

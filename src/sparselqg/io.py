@@ -27,7 +27,8 @@ from .errors import ScenarioError
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "json_dumps",
            "results_folder", "destination", "exclusive_destination", "staging_folder",
-           "check_replaceable", "holds_results", "is_results_folder", "write_marker", "MARKER"]
+           "check_replaceable", "holds_results", "is_results_folder", "foreign_entries",
+           "write_marker", "MARKER"]
 
 #: The file that marks a folder as sparselqg's results (JSON: package, version, command).
 MARKER = ".sparselqg-results"
@@ -83,10 +84,17 @@ def write_json(path, obj) -> Path:
 # ----------------------------------------------------------------------------- the marker
 
 
-def write_marker(folder: Path, command: str) -> Path:
-    """Mark ``folder`` as the results of ``sparselqg <command>``."""
+def write_marker(folder: Path, command: str, names=None) -> Path:
+    """Mark ``folder`` as the results of ``sparselqg <command>``.
+
+    The marker lists the names that sparselqg writes in the folder (``names``, by
+    default what the folder holds now), so that a ``--force`` can tell the
+    results from files a user added to the folder since.
+    """
+    if names is None:
+        names = [entry.name for entry in folder.iterdir() if entry.name != MARKER]
     return write_json(folder / MARKER, {"package": "sparselqg", "version": __version__,
-                                        "command": command})
+                                        "command": command, "files": sorted(names)})
 
 
 def is_results_folder(folder: Path) -> bool:
@@ -98,6 +106,39 @@ def is_results_folder(folder: Path) -> bool:
         return json.loads(marker.read_text(encoding="utf-8")).get("package") == "sparselqg"
     except (OSError, ValueError, AttributeError):
         return False
+
+
+def foreign_entries(folder: Path) -> list[str]:
+    """The names in results folder ``folder`` that its marker does not list (nor are
+    the temporary files of a listed file's interrupted write): files the user added,
+    or another run's results folder inside. A marker of an earlier version, which
+    lists nothing, accepts everything."""
+    try:
+        listed = json.loads((folder / MARKER).read_text(encoding="utf-8")).get("files")
+    except (OSError, ValueError, AttributeError):
+        return []
+    if not isinstance(listed, list):
+        return []
+    ours = {MARKER, *map(str, listed)}
+    return sorted(entry.name for entry in folder.iterdir()
+                  if entry.name not in ours and not _interrupted_write(entry.name, ours))
+
+
+def _interrupted_write(name: str, ours: set) -> bool:
+    """Whether ``name`` is a temporary file of :func:`atomic_write_bytes` for a name
+    in ``ours`` (``.NAME.XXXXXXXX.tmp``)."""
+    return any(re.fullmatch(rf"\.{re.escape(listed)}\.[a-z0-9_]{{8}}\.tmp", name)
+               for listed in ours)
+
+
+def _refuse_foreign(real: Path, out) -> None:
+    foreign = foreign_entries(real)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3
+                                          else "")
+        raise ScenarioError(f"--out {out} holds files that sparselqg did not write there "
+                            f"({shown}): nothing was deleted; move them out or choose "
+                            "another --out")
 
 
 def holds_results(folder: Path) -> bool:
@@ -124,6 +165,8 @@ def check_replaceable(real: Path, out, inputs=()) -> None:
         raise ScenarioError(f"--out {out} is not empty and is not a sparselqg results folder "
                             f"(it has no {MARKER} file): nothing was deleted; choose another "
                             "--out")
+    if holds_results(real):
+        _refuse_foreign(real, out)
 
 
 # ----------------------------------------------------------------------------- the destination
@@ -274,15 +317,17 @@ def staging_folder(real: Path, out):
         raise
 
 
-def _swap(staging: Path, real: Path) -> None:
+def _swap(staging: Path, real: Path, out) -> None:
     """Move ``staging`` to ``real``; previous results are set aside meanwhile and put
-    back if the move fails."""
+    back if the move fails, or if files that sparselqg did not write appeared in
+    them while this run worked (another run's results folder inside, say)."""
     old = None
     try:
         if real.exists():
             old = real.parent / f"{_side_name(real, 'old')}-{os.getpid()}"
             shutil.rmtree(old, ignore_errors=True)
             os.replace(real, old)
+            _refuse_foreign(old, out)
         os.replace(staging, real)
     except BaseException:
         if old is not None and old.exists() and not real.exists():
@@ -324,4 +369,4 @@ def results_folder(out: str | os.PathLike, force: bool, *, command: str, inputs=
         with staging_folder(real, out) as staging:
             yield staging
             write_marker(staging, command)
-            _swap(staging, real)
+            _swap(staging, real, out)

@@ -96,6 +96,9 @@ TRADEOFF_STEM = "tradeoff"
 TASKS_FOLDER = "tasks"
 RESOLVED_SWEEP = "sweep.json"
 SWEEP_COPY = "sweep.toml"
+#: Every name a sweep writes in its folder (its marker lists them).
+SWEEP_FILES = (SWEEP_COPY, RESOLVED_SWEEP, TASKS_FOLDER, RESULTS_CSV,
+               f"{TRADEOFF_STEM}.png", f"{TRADEOFF_STEM}.pdf")
 
 
 def _canonical_json(value) -> str:
@@ -484,7 +487,7 @@ def _prepare_folder(real: Path, out: Path, sweep: Sweep, resume: bool, force: bo
         if resume:
             _check_same_sweep(out, sweep)
             if not is_results_folder(real):        # a sweep folder of an earlier version
-                write_marker(real, "sweep")
+                write_marker(real, "sweep", SWEEP_FILES)
             return
         check_replaceable(real, out, _inputs(sweep))
         if not force:
@@ -498,7 +501,7 @@ def _prepare_folder(real: Path, out: Path, sweep: Sweep, resume: bool, force: bo
         else:
             os.replace(real, replaced)
     with staging_folder(real, out) as staging:
-        write_marker(staging, "sweep")
+        write_marker(staging, "sweep", SWEEP_FILES)
         atomic_write_bytes(staging / SWEEP_COPY, sweep.source.read_bytes())
         write_json(staging / RESOLVED_SWEEP, sweep.resolved)
         (staging / TASKS_FOLDER).mkdir()
