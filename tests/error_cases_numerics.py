@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 import sparselqg as sl
-from error_cases import CUSTOM, Case, CliCase, T, design, write
+from error_cases import CUSTOM, Case, CliCase, T, design, game, obs, write
 from helpers import rank_deficient_step
-from sparselqg.errors import SolverError
+from sparselqg.errors import NotFiniteError, SolverError
 
 ROUND_OFF = ("agent 0 at t=0: M = C Sigma C^T + V has a condition number up to 1.9e+15, so "
              "round-off decides whether sensor 0's gain block reaches r_th |K*[rho]| "
@@ -22,6 +22,10 @@ ROUND_OFF = ("agent 0 at t=0: M = C Sigma C^T + V has a condition number up to 1
 NOT_MINIMISER = ("the group-lasso answer is not the minimiser (objective {}, another point "
                  "reaches {}): M = C Sigma C^T + V has condition number {}, too ill "
                  "conditioned for double precision (a larger V or a smaller Sigma_prior helps)")
+
+
+M_OVERFLOWS = ("the group lasso's optimality conditions overflow: M = C Sigma C^T + V overflows; "
+               "the prior error covariance is too large for double precision")
 
 
 def twin_sensors() -> sl.Observations:
@@ -59,6 +63,23 @@ CASES = [
          "the same with solver='clarabel'",
          lambda tmp: sl.group_lasso_gain(*rank_deficient_step(1e-5), solver="clarabel"),
          SolverError, NOT_MINIMISER.format("6.19e+03", "0.726", "1.0e+10")),
+]
+
+CASES += [
+    Case("numerics-overflow-pending-native", "design_estimator",
+         "A = 1e100 I: the prior covariance reaches 1e200 at t=2 and M overflows inside the "
+         "solver (was an internal LAPACK shape error)",
+         lambda tmp: design(game=game(A=1e100 * np.eye(2)),
+                            strategy=sl.solve_feedback_nash(game(A=1e100 * np.eye(2)))),
+         NotFiniteError, "agent 0 at t=2: " + M_OVERFLOWS),
+    Case("numerics-overflow-innovation-clarabel", "design_estimator",
+         "C = 1e200 I with solver='clarabel' (was a numpy overflow warning)",
+         lambda tmp: design(observations=obs(C=[1e200 * np.eye(2)] * 2), solver="clarabel"),
+         NotFiniteError, "agent 0 at t=0: " + M_OVERFLOWS),
+    Case("numerics-overflow-group-lasso", "group_lasso_gain",
+         "C_i = 1e200 I: M = C Σ Cᵀ + V overflows (was a numpy overflow warning)",
+         lambda tmp: sl.group_lasso_gain(np.eye(2), 1e200 * np.eye(2), np.eye(2), [1, 1], 1.0),
+         NotFiniteError, M_OVERFLOWS),
 ]
 
 CLI_CASES = [

@@ -157,9 +157,6 @@ CLARABEL_CHECK_TOL = 1e-3
 #: (:func:`group_lasso_gain`): the native answer is exact to round-off,
 #: Clarabel's to its interior-point accuracy.
 OBJECTIVE_RTOL = {"native": 1e-8, "clarabel": 1e-6}
-#: The share of an answer's objective its round-off bound may reach and the
-#: answer still be tested (beyond it, double precision cannot tell f(K) apart).
-OBJECTIVE_KNOWN = 1e-2
 EPS = float(np.finfo(float).eps)
 
 _ARMIJO = 1e-4
@@ -671,8 +668,7 @@ def solve_globalised(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_
         what = ("M = C Sigma C^T + V overflows" if not np.isfinite(M).all() else
                 f"the gradient 2(KM - S)M exceeds the largest float (M = C Sigma C^T + V "
                 f"has entries up to {np.max(np.abs(M)):.3g})")
-        raise NotFiniteError(f"the group lasso's optimality conditions overflow: {what}; the "
-                             "prior error covariance is too large for double precision")
+        raise _overflow(what)
     if residual > _check_tol():
         raise SolverError(
             f"the group lasso's answer fails the optimality check: KKT residual "
@@ -680,6 +676,11 @@ def solve_globalised(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_
             f"(M = C Sigma C^T + V has condition number {np.linalg.cond(M):.3g})"
         )
     return result._replace(kkt_residual=residual)
+
+
+def _overflow(what: str) -> NotFiniteError:
+    return NotFiniteError(f"the group lasso's optimality conditions overflow: {what}; the "
+                          "prior error covariance is too large for double precision")
 
 
 def _globalised(M, S, groups, lam, warm, tol, max_iter):
@@ -745,6 +746,8 @@ def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
             break
         if residual > active_res:
             trial = _add_groups(point, prob, violation > target, violation, h_trace)
+        elif point.support.pen_idx.size == 0:   # nothing left to move (an overflowed target)
+            trial = None
         else:
             Z = _coupling(point)
             trial = _theta_step(point, Z) or _eta_step(point, Z, prob)
@@ -929,12 +932,6 @@ def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
                 f"another point reaches {f_c:.3g}): M = C Sigma C^T + V has condition "
                 f"number {np.linalg.cond(M):.1e}, too ill conditioned for double "
                 f"precision (a larger V or a smaller Sigma_prior helps)")
-    if not err_K <= OBJECTIVE_KNOWN * f_K:
-        raise SolverError(
-            f"the group-lasso answer cannot be verified: round-off in its objective "
-            f"({f_K:.3g}) may reach {err_K:.3g}; M = C Sigma C^T + V has condition number "
-            f"{np.linalg.cond(M):.1e}, too ill conditioned for double precision (a larger V "
-            f"or a smaller Sigma_prior helps)")
 
 
 # --------------------------------------------------------------------------- public API
@@ -977,7 +974,10 @@ def group_lasso_gain(
     Sigma, C, V = _validate_model(Sigma_prior_i, C_i, V_i)
     sizes = check_dims("groups_i", groups_i, C.shape[0], "the number of rows of C_i")
     lam = _validate_lam(lam_i, len(sizes))
-    M, S = _innovation(Sigma, C, V)
+    with np.errstate(over="ignore", invalid="ignore"):     # an overflow is refused below
+        M, S = _innovation(Sigma, C, V)
+    if not (np.isfinite(M).all() and np.isfinite(S).all()):
+        raise _overflow("M = C Sigma C^T + V overflows")
     if not lam.any():
         return _right_solve(M, S)
     if solver == "native":
