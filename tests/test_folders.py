@@ -493,6 +493,34 @@ def test_a_stopped_command_cleans_up_and_says_so_in_one_line(tmp_path, signum, s
     assert tree(tmp_path) == before                       # no staging folder, no lock
 
 
+#: A command whose SIGTERM arrives in a ctypes callback (as while numba compiles),
+#: where Python prints the exception and goes on.
+SWALLOWED_SIGNAL_COMMAND = """
+    import ctypes, signal, sys
+    import sparselqg.cli as c
+    from sparselqg.io import results_folder
+
+    def swallowing(args):
+        with results_folder("out", True, command="run") as staging:
+            (staging / "summary.json").write_text("{}")
+            ctypes.CFUNCTYPE(None)(lambda: signal.raise_signal(signal.SIGTERM))()
+            print("went on", flush=True)
+
+    c.COMMANDS["reproduce"] = swallowing
+    sys.exit(c.main(["reproduce"]))
+    """
+
+
+def test_a_signal_raised_where_python_ignores_exceptions_still_stops(tmp_path):
+    results(tmp_path / "out")
+    before = tree(tmp_path)
+    proc = run_python(SWALLOWED_SIGNAL_COMMAND, tmp_path)
+    out, err = proc.communicate(timeout=60)
+    assert (proc.returncode, out, err) == (
+        143, "went on\n", "sparselqg: stopped by SIGTERM; earlier results are untouched\n")
+    assert tree(tmp_path) == before
+
+
 def test_an_ignored_hangup_stays_ignored(tmp_path):
     """Under ``nohup`` (SIGHUP ignored) a closed terminal does not stop the command."""
     code = ("import signal, sys; signal.signal(signal.SIGHUP, signal.SIG_IGN)\n"

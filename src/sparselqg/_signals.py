@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 from multiprocessing import resource_tracker
 
-__all__ = ["Interrupted", "exit_status", "stop_on_signals", "interrupts_left_to_this_process"]
+__all__ = ["Interrupted", "exit_status", "stop_on_signals", "interrupts_left_to_this_process",
+           "raise_a_swallowed_signal"]
 
 #: The signals that stop a command: Ctrl-C, ``kill``, a closed terminal.
 STOPPING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -30,13 +32,37 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
+#: The signals whose exception was raised during this command, latest last.
+_RAISED: list[int] = []
+
+
 def _raise_interrupted(signum, frame):
+    _RAISED.append(signum)
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise Interrupted(signum)
+
+
+def raise_a_swallowed_signal() -> None:
+    """Raise again a stopping signal whose exception did not reach the command:
+    Python prints one raised in a ctypes callback (numba compiling) or a
+    ``__del__`` method and goes on. Called before results replace earlier ones,
+    and when the command ends, so such a signal still stops it."""
+    if _RAISED:
+        signum = _RAISED[-1]
+        raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted(signum)
 
 
 def exit_status(exc: KeyboardInterrupt) -> int:
     """128 + the signal's number, as a shell reports a command the signal ended."""
     return 128 + getattr(exc, "signum", signal.SIGINT)
+
+
+def _quiet_about_signals(unraisable) -> None:
+    """``sys.unraisablehook`` without the traceback of a stopping signal's exception,
+    which :func:`raise_a_swallowed_signal` raises again."""
+    if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+        sys.__unraisablehook__(unraisable)
 
 
 @contextlib.contextmanager
@@ -50,11 +76,14 @@ def stop_on_signals():
     previous = {signum: signal.getsignal(signum) for signum in STOPPING}
     for signum, handler in previous.items():
         if handler is not signal.SIG_IGN:
-            signal.signal(signum, signal.default_int_handler if signum == signal.SIGINT
-                          else _raise_interrupted)
+            signal.signal(signum, _raise_interrupted)
+    _RAISED.clear()
+    unraisable_hook, sys.unraisablehook = sys.unraisablehook, _quiet_about_signals
     try:
         yield
     finally:
+        sys.unraisablehook = unraisable_hook
+        _RAISED.clear()
         for signum, handler in previous.items():
             if handler is not None:
                 signal.signal(signum, handler)

@@ -17,7 +17,7 @@ import tempfile
 import traceback
 
 from . import __version__
-from ._signals import Interrupted, exit_status, stop_on_signals
+from ._signals import Interrupted, exit_status, raise_a_swallowed_signal, stop_on_signals
 from .argtypes import integer_at_least, unit_interval
 from .errors import SparseLQGError
 
@@ -124,7 +124,9 @@ def _say(line: str) -> None:
 def main(argv=None) -> int:
     with stop_on_signals():
         try:
-            return _main(argv)
+            status = _main(argv)
+            raise_a_swallowed_signal()
+            return status
         except KeyboardInterrupt as exc:      # Ctrl-C, SIGTERM or SIGHUP, even in argparse
             what = f"stopped by {exc}" if isinstance(exc, Interrupted) else "interrupted"
             _say(f"sparselqg: {what}; earlier results are untouched")

@@ -23,6 +23,7 @@ import tempfile
 from pathlib import Path
 
 from . import __version__
+from ._signals import raise_a_swallowed_signal
 from .errors import ScenarioError
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "json_dumps",
@@ -369,4 +370,5 @@ def results_folder(out: str | os.PathLike, force: bool, *, command: str, inputs=
         with staging_folder(real, out) as staging:
             yield staging
             write_marker(staging, command)
+            raise_a_swallowed_signal()
             _swap(staging, real, out)
