@@ -23,11 +23,17 @@ from error_cases import (
     obs,
     parse,
     simulate,
+    strategy,
     sweep,
     toml_file,
     write,
 )
-from sparselqg.errors import DimensionError, NotPositiveDefiniteError, ScenarioError
+from sparselqg.errors import (
+    DimensionError,
+    NotPositiveDefiniteError,
+    ScenarioError,
+    SparseLQGError,
+)
 from sparselqg.scenarios import formation_game, swarm_formation
 from sparselqg.scenarios.files import load_run_spec
 from sparselqg.sweep import load_sweep
@@ -311,6 +317,27 @@ CASES = [
 ]
 
 CUSTOM_RAGGED = CUSTOM.replace("A = [[1.0, 0.0], [0.0, 1.0]]", "A = [[1.0, 0.0], [0.0]]", 1)
+
+CASES += [
+    # ---- options of the API that are not what they name
+    Case("inputs-store-none", "design_estimator", "store=None",
+         lambda tmp: design(store=None), SparseLQGError,
+         "store must be a sequence of names from ('K', 'K_star', 'Sigma_prior', "
+         "'Sigma_post') (store=() keeps none), got None"),
+    Case("inputs-store-string", "design_estimator", "store=\"Sigma_prior\" (a string, not a "
+         "sequence of names)",
+         lambda tmp: design(store="Sigma_prior"), SparseLQGError,
+         "store must be a sequence of names from ('K', 'K_star', 'Sigma_prior', "
+         "'Sigma_post') (store=() keeps none), got 'Sigma_prior'"),
+    Case("inputs-warm-start-string", "group_lasso_gain", "warm_start=\"x\"",
+         lambda tmp: sl.group_lasso_gain(np.eye(2), np.eye(2), np.eye(2), [1, 1], 1.0,
+                                         warm_start="x"),
+         DimensionError, "warm must be a numeric array, got a string 'x'"),
+    Case("inputs-per-step-string", "expected_cost", "per_step=\"no\" (truthy)",
+         lambda tmp: sl.expected_cost(game(), strategy(), obs(), design(), np.zeros(2),
+                                      np.eye(2), per_step="no"),
+         SparseLQGError, "per_step must be True or False, got 'no'"),
+]
 
 CLI_CASES = [
     CliCase("cli-inputs-fifo", "run a named pipe", ("run", "s.toml"),

@@ -194,6 +194,9 @@ class _TheoremBound:
 
 
 def _check_store(store):
+    if isinstance(store, str) or not isinstance(store, Sequence | set | frozenset):
+        raise SparseLQGError(f"store must be a sequence of names from {STORABLE} "
+                             f"(store=() keeps none), got {store!r}")
     unknown = set(store) - set(STORABLE)
     if unknown:
         raise SparseLQGError(f"store may name {STORABLE}, got {sorted(unknown)}")

@@ -629,7 +629,7 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     lam = np.asarray(lam, dtype=float)
     start = np.zeros(sizes.size)
     if warm is not None:
-        start = np.array(getattr(warm, "eta", warm), dtype=float)
+        start = as_float_array("warm", getattr(warm, "eta", warm)).copy()
         if start.shape != sizes.shape:
             raise DimensionError(
                 f"warm has {start.size} weights, expected {sizes.size} (one per group)"

@@ -775,6 +775,8 @@ def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observatio
     The covariance has :math:`(N+1)n` rows, so the cost is
     :math:`O(T (N+1)^3 n^3)`: instant for a few players, slow for a large swarm.
     """
+    if not isinstance(per_step, bool | np.bool_):
+        raise SparseLQGError(f"per_step must be True or False, got {per_step!r}")
     play = _validate(game, strategy, observations, design, x0_mean, prior_cov)
     # every step is checked (_check_moments), so an overflow is an error, not a warning
     with np.errstate(over="ignore", invalid="ignore"):
