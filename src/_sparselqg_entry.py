@@ -31,5 +31,6 @@ def main() -> int:
     from sparselqg.cli import main as run
 
     status = run()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)    # the answer is given: a late Ctrl-C
-    return status                                   # changes nothing
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_IGN)   # the answer is given: a late signal changes
+    return status                               # nothing (nor kills the exit unannounced)

@@ -665,3 +665,19 @@ def test_another_os_error_is_still_an_internal_error(monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err.startswith("sparselqg: internal error (FileNotFoundError") and err.count("\n") == 1
     Path(err.strip().split("full log in ")[1]).unlink()
+
+
+def test_once_the_answer_is_given_no_signal_changes_the_exit(monkeypatch):
+    """Python gives signals their default action while it shuts down: a SIGTERM
+    then would end a finished command with 143 and no word; they are ignored."""
+    import _sparselqg_entry
+
+    stopping = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    before = {signum: signal.getsignal(signum) for signum in stopping}
+    monkeypatch.setattr(cli, "main", lambda: 0)
+    try:
+        assert _sparselqg_entry.main() == 0
+        assert [signal.getsignal(signum) for signum in stopping] == [signal.SIG_IGN] * 3
+    finally:
+        for signum, handler in before.items():
+            signal.signal(signum, handler)
