@@ -12,6 +12,7 @@ objective, with wrong decisions.
 
 from __future__ import annotations
 
+import mpmath as mp
 import numpy as np
 import pytest
 
@@ -227,3 +228,18 @@ def test_an_answer_meeting_kkt_far_from_the_minimiser_is_refused(solver):
                                           r"\(objective \S+, another point reaches \S+\): M = "
                                           r"C Sigma C\^T \+ V has condition number 1\.0e\+10"):
         lasso.group_lasso_gain(*problem, solver=solver)
+
+
+def test_residual_with_entries_rounded_once_is_exact():
+    """The objective test's fallback residual against 300-bit arithmetic, on
+    residuals that cancel 1e-12 of KM (float64 keeps no correct digit of them)."""
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        K = rng.standard_normal((3, 4)) * 10 ** rng.uniform(-5, 9)
+        M = rng.standard_normal((4, 4)) * 1e8
+        S = K @ M + rng.standard_normal((3, 4)) * 1e-3
+        with mp.workprec(300):
+            exact = mp.sqrt(mp.fsum(
+                (mp.fsum(mp.mpf(K[a, c]) * mp.mpf(M[c, b]) for c in range(4))
+                 - mp.mpf(S[a, b])) ** 2 for a in range(3) for b in range(4)))
+        assert abs(lasso._exact_residual_norm(K, M, S) / float(exact) - 1) < 1e-15

@@ -92,6 +92,7 @@ sensor decision: each block becomes :math:`K^\star[\rho]` or zero.
 from __future__ import annotations
 
 import functools
+import math
 import threading
 import warnings
 from typing import NamedTuple
@@ -911,14 +912,35 @@ def _majorised_step(K, M, prob: _Problem) -> np.ndarray:
     return step
 
 
+def _exact_residual_norm(K, M, S) -> float:
+    """‖KM − S‖_F with each entry of KM − S rounded once: every product split
+    error-free (Dekker: K_ac M_cb = P + E exactly) and each entry's terms summed
+    by math.fsum. NaN where the splitting overflows (entries beyond 1e300)."""
+    def halves(x):
+        scaled = 134217729.0 * x                         # 2**27 + 1
+        high = scaled - (scaled - x)
+        return high, x - high
+
+    (Kh, Kl), (Mh, Ml) = halves(K[:, :, None]), halves(M[None, :, :])
+    P = K[:, :, None] * M[None, :, :]
+    E = ((Kh * Mh - P) + Kh * Ml + Kl * Mh) + Kl * Ml
+    terms = np.concatenate([P, E, -S[:, None, :]], axis=1)       # (n, 2p + 1, p)
+    rows = np.moveaxis(terms, 1, 2).reshape(-1, terms.shape[1])
+    residual = np.array([math.fsum(row) for row in rows]) if np.isfinite(rows).all() else [np.nan]
+    return float(np.linalg.norm(residual))
+
+
 def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
     """An independent test of an answer that passed the KKT check: no simple
     point (0, K*, three majorise-minimise steps from K) may have a clearly
     smaller objective. Where M is so ill conditioned that M² (the smooth part's
     Hessian) is numerically singular, a gain can meet the KKT conditions to
-    round-off and still be far from the minimiser; this refuses it."""
+    round-off and still be far from the minimiser; this refuses it. Where
+    round-off in f(K) alone hides the difference, f(K) is evaluated again with
+    each residual entry rounded once."""
     prob = _Problem(M, S, groups, lam)
     f_K, err_K = _objective_and_error(K, M, S, prob)
+    exact = False
     candidates = [np.zeros_like(K), K_star]
     step = K
     for _ in range(3):
@@ -926,6 +948,11 @@ def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
         candidates.append(step)
     for candidate in candidates:
         f_c, err_c = _objective_and_error(candidate, M, S, prob)
+        if not exact and f_c + err_c < (1 - rtol) * f_K <= f_c + err_c + err_K:
+            r = _exact_residual_norm(K, M, S)
+            if np.isfinite(r):
+                penalty = float(prob.lam @ prob.block_norms(K))
+                f_K, err_K, exact = r * r + penalty, 4 * EPS * r * r + 10 * EPS * penalty, True
         if f_c < f_K - rtol * f_K - err_K - err_c:
             raise SolverError(
                 f"the group-lasso answer is not the minimiser (objective {f_K:.3g}, "
