@@ -1,13 +1,16 @@
 """Output folders that issue 12 found mishandled: ``--force`` on a folder of the
 user's own files or on one that holds an input, ``--out`` names that cannot be a
-folder or cannot be written. Every case is refused before any work, with nothing
-deleted or created. The format is that of ``error_cases.py``."""
+folder or cannot be written, an .npz array that no table reads. Every case is
+refused before any work, with nothing deleted or created. The format is that of
+``error_cases.py``."""
 
 from __future__ import annotations
 
 import os
 
-from error_cases import Case, CliCase, holding_results, write
+import numpy as np
+
+from error_cases import CUSTOM, Case, CliCase, holding_results, toml_file, write
 from sparselqg.errors import ScenarioError
 from sparselqg.io import results_folder
 
@@ -77,6 +80,17 @@ def open_folder(out: str, force: bool = False):
     return call
 
 
+#: A custom scenario whose prior comes from ``p.npz``.
+NPZ_PRIOR = CUSTOM.replace("mean = [0.0, 0.0]\ncov = [[1.0, 0.0], [0.0, 1.0]]\n",
+                           'file = "p.npz"\n', 1)
+
+
+def prior_archive(**arrays):
+    def setup(tmp):
+        np.savez(tmp / "p.npz", **arrays)
+    return setup
+
+
 def prepared(setup, call):
     def run(tmp):
         setup(tmp)
@@ -94,6 +108,15 @@ CASES = [
     Case("folders-parent-file", "results_folder", "a parent of out is a file",
          prepared(write("f.txt", "x"), open_folder("f.txt/out")), ScenarioError,
          "--out {tmp}/f.txt/out: {tmp}/f.txt is a file, not a folder"),
+]
+
+CASES += [
+    Case("files-npz-misspelt-array", "load_run_spec", "prior.file holds 'mean', 'cov' and a "
+         "misspelt 'covv' (ignored before)",
+         prepared(prior_archive(mean=np.zeros(2), cov=np.eye(2), covv=2 * np.eye(2)),
+                  toml_file(NPZ_PRIOR)), ScenarioError,
+         "'prior.file': {tmp}/p.npz holds arrays no table reads (covv): a misspelt name "
+         "would be ignored; rename or remove them"),
 ]
 
 CLI_CASES = [
@@ -144,6 +167,12 @@ CLI_CASES = [
             ".sparselqg-results links to a real marker", ("compare", "--out", "p", "--force",
                                                           "--quiet"),
             f"sparselqg: error: --out p {NOT_RESULTS}", marker_not_a_file("p", "link")),
+    CliCase("cli-files-npz-misspelt-array", "run: game.file holds an array named 'a'",
+            ("run", "s.toml", "--out", "o", "--quiet"),
+            "sparselqg: error: 'game.file': {tmp}/g.npz holds arrays no table reads (a): a "
+            "misspelt name would be ignored; rename or remove them",
+            both(lambda tmp: np.savez(tmp / "g.npz", A=np.eye(2), a=np.eye(2)),
+                 write("s.toml", CUSTOM.replace("[game]\n", '[game]\nfile = "g.npz"\n', 1)))),
     CliCase("cli-folders-force-legacy", "run --force into the results of an earlier "
             "version (no marker)", ("run", "s.toml", "--out", "old", "--force", "--quiet"),
             f"sparselqg: error: --out old {NOT_RESULTS}",

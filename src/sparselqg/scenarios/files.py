@@ -217,9 +217,25 @@ def _load_npz(base: Path, where: str, filename: str) -> dict:
                             "writes one)")
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as archive:
-            return {k: archive[k] for k in archive.files}
+            arrays = {k: archive[k] for k in archive.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise ScenarioError(f"'{where}.file': cannot read {path} as .npz ({exc})") from None
+    unknown = sorted(name for name in arrays if not _known_array(name))
+    if unknown:
+        raise ScenarioError(f"'{where}.file': {path} holds arrays no table reads "
+                            f"({', '.join(unknown)}): a misspelt name would be ignored; "
+                            "rename or remove them")
+    return arrays
+
+
+#: The names that an .npz file's arrays may have: the keys of the three tables
+#: (one archive may serve all three), and the per-agent C_0, V_0, ...
+NPZ_NAMES = (set(GAME_SCHEMA) | set(OBS_SCHEMA) | set(PRIOR_SCHEMA)) - {"file"}
+
+
+def _known_array(name: str) -> bool:
+    per_agent = re.fullmatch(r"[CV]_(0|[1-9][0-9]*)", name, flags=re.ASCII)
+    return name in NPZ_NAMES or per_agent is not None
 
 
 def _per_agent_arrays(values: dict, key: str, n_agents: int | None):
