@@ -76,6 +76,14 @@ CASES += [
          "C = 1e200 I with solver='clarabel' (was a numpy overflow warning)",
          lambda tmp: design(observations=obs(C=[1e200 * np.eye(2)] * 2), solver="clarabel"),
          NotFiniteError, "agent 0 at t=0: " + M_OVERFLOWS),
+    Case("numerics-overflow-clarabel-scale", "design_estimator",
+         "prior_cov = 1.7e308 I with solver='clarabel' (was a Python OverflowError in "
+         "Clarabel's scaling)",
+         lambda tmp: design(prior_cov=1.7e308 * np.eye(2), solver="clarabel"),
+         NotFiniteError,
+         "agent 0 at t=0: the group lasso's optimality conditions overflow: the gradient "
+         "2(KM - S)M exceeds the largest float (M = C Sigma C^T + V has entries up to "
+         "1.7e+308); the prior error covariance is too large for double precision"),
     Case("numerics-overflow-group-lasso", "group_lasso_gain",
          "C_i = 1e200 I: M = C Σ Cᵀ + V overflows (was a numpy overflow warning)",
          lambda tmp: sl.group_lasso_gain(np.eye(2), 1e200 * np.eye(2), np.eye(2), [1, 1], 1.0),

@@ -859,7 +859,11 @@ def _clarabel_gain(M, S, K_star, groups, lam) -> np.ndarray:
             problem = _CLARABEL_CACHE[key] = _ClarabelProblem(n, p, key[2])
     mu = float(np.linalg.norm(M, 2))
     kappa = float(np.linalg.norm(K_star)) or 1.0
-    K_scaled = problem.solve(M / mu, S / (kappa * mu), lam / (kappa * mu**2))
+    with np.errstate(over="ignore"):
+        lam_scale = kappa * np.float64(mu) ** 2
+    # a scale beyond the floats (M near 1e308) divided out step by step instead
+    lam_scaled = lam / lam_scale if np.isfinite(lam_scale) else lam / kappa / mu / mu
+    K_scaled = problem.solve(M / mu, S / (kappa * mu), lam_scaled)
     return _checked_clarabel(kappa * K_scaled, M, S, K_star, groups, lam)
 
 
