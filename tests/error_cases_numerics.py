@@ -28,6 +28,9 @@ M_OVERFLOWS = ("the group lasso's optimality conditions overflow: M = C Sigma C^
                "the prior error covariance is too large for double precision")
 
 
+TIE = ROUND_OFF.replace("1.9e+15", "2.0e+00")
+
+
 def twin_sensors() -> sl.Observations:
     """Agent 0 measures state 0 twice, with V = 1e-7 I; agent 1 both states."""
     C = np.array([[1.0, 0.0], [1.0, 0.0]])
@@ -84,6 +87,16 @@ CASES += [
          "agent 0 at t=0: the group lasso's optimality conditions overflow: the gradient "
          "2(KM - S)M exceeds the largest float (M = C Sigma C^T + V has entries up to "
          "1.7e+308); the prior error covariance is too large for double precision"),
+    Case("numerics-tie-native", "design_estimator",
+         "V = 1e-77 I, C = I, prior_cov = I, λ = 1: every gain block lies exactly on "
+         "r_th ‖K*[ρ]‖ (‖K[ρ]‖ = 1 − λ/2 = 0.5)",
+         lambda tmp: design(observations=obs(V=[1e-77 * np.eye(2)] * 2)),
+         SolverError, TIE),
+    Case("numerics-tie-clarabel", "design_estimator",
+         "the same with solver='clarabel' (its answer near the threshold settled by the "
+         "native solver; was a decision taken at Clarabel's accuracy)",
+         lambda tmp: design(observations=obs(V=[1e-77 * np.eye(2)] * 2), solver="clarabel"),
+         SolverError, TIE),
     Case("numerics-overflow-group-lasso", "group_lasso_gain",
          "C_i = 1e200 I: M = C Σ Cᵀ + V overflows (was a numpy overflow warning)",
          lambda tmp: sl.group_lasso_gain(np.eye(2), 1e200 * np.eye(2), np.eye(2), [1, 1], 1.0),

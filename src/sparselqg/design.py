@@ -36,7 +36,15 @@ from .errors import (
     SparseLQGError,
 )
 from .game import LQGame
-from .lasso import KKT_TOL, MAX_ITER, group_lasso_gain, group_norms, kernels, solve_globalised
+from .lasso import (
+    CLARABEL_ZERO,
+    KKT_TOL,
+    MAX_ITER,
+    group_lasso_gain,
+    group_norms,
+    kernels,
+    solve_globalised,
+)
 from .nash import NashStrategy
 from .observation import Observations
 from .regularization import describe, schedule
@@ -465,6 +473,17 @@ def _check_decisions(agent, t, lasso_norms, star_norms, r_th, condition):
         )
 
 
+def _settled_by_native(norms, star_norms, r_th, M, S, groups, lam):
+    """Clarabel's group norms, or the native solver's (from them) where one lies
+    within Clarabel's accuracy (``CLARABEL_ZERO`` of ‖K*‖_F) of its reset
+    threshold: there the interior-point answer cannot say on which side it falls,
+    and the exact answer then meets the round-off check like any native one."""
+    margin = CLARABEL_ZERO * float(np.sqrt(np.sum(star_norms**2)))
+    if np.all(np.abs(norms - r_th * star_norms) > margin):
+        return norms
+    return solve_globalised(M, S, groups, lam, norms).eta
+
+
 @contextlib.contextmanager
 def _naming(agent, t):
     """A solver failure (or an overflow in the solver) names the agent and the step
@@ -516,7 +535,9 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
                 else:
                     K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
                                          solver="clarabel")
-                    lasso_norms[j] = group_norms(K[None], batch.starts)[0]
+                    lasso_norms[j] = _settled_by_native(group_norms(K[None], batch.starts)[0],
+                                                        star_norms[j], r_th, M[j], S[j],
+                                                        batch.groups, lam[j])
         for j in range(k):
             _check_decisions(batch.agents[j], t, lasso_norms[j], star_norms[j], r_th,
                              condition[j])
