@@ -28,7 +28,10 @@ M_OVERFLOWS = ("the group lasso's optimality conditions overflow: M = C Sigma C^
                "the prior error covariance is too large for double precision")
 
 
-TIE = ROUND_OFF.replace("1.9e+15", "2.0e+00")
+TIE = ("agent 0 at t=0: sensor 0's gain block lies on its reset threshold r_th |K*[rho]| "
+       "(eq. reset_rule) to within round-off (M = C Sigma C^T + V has a condition number of "
+       "only 2.0e+00), so round-off decides whether the sensor is used; a slightly different "
+       "r_th or lambda decides it")
 
 
 def twin_sensors() -> sl.Observations:

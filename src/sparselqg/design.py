@@ -458,12 +458,23 @@ class _WarmStarts:
         return eta
 
 
+#: Up to this condition number of M, a reset decision round-off can flip is a tie
+#: of the data (the block on its threshold), not the conditioning's doing.
+WELL_CONDITIONED = 1e4
+
+
 def _check_decisions(agent, t, lasso_norms, star_norms, r_th, condition):
     """Refuse a step whose reset decision round-off could flip
     (:func:`sparselqg._kernels.uncertain_decision`): M = CΣCᵀ + V too ill
     conditioned for double precision to tell on which side of r_th‖K*[ρ]‖ the
     lasso gain's block lies."""
     rho = kernels().uncertain_decision(lasso_norms, star_norms, r_th, condition)
+    if rho >= 0 and condition <= WELL_CONDITIONED:
+        raise SolverError(
+            f"agent {agent} at t={t}: sensor {rho}'s gain block lies on its reset threshold "
+            f"r_th |K*[rho]| (eq. reset_rule) to within round-off (M = C Sigma C^T + V has a "
+            f"condition number of only {condition:.1e}), so round-off decides whether the "
+            f"sensor is used; a slightly different r_th or lambda decides it")
     if rho >= 0:
         raise SolverError(
             f"agent {agent} at t={t}: M = C Sigma C^T + V has a condition number up to "
