@@ -173,6 +173,11 @@ CLI_CASES = [
             "misspelt name would be ignored; rename or remove them",
             both(lambda tmp: np.savez(tmp / "g.npz", A=np.eye(2), a=np.eye(2)),
                  write("s.toml", CUSTOM.replace("[game]\n", '[game]\nfile = "g.npz"\n', 1)))),
+    CliCase("cli-folders-line-break-in-name", "--force into a user's folder whose name "
+            "holds a line break (the error stays one line)",
+            ("run", "s.toml", "--out", "a\nb", "--force", "--quiet"),
+            f"sparselqg: error: --out a\\nb {NOT_RESULTS}",
+            both(users_folder("a\nb"), write("s.toml", FORMATION_FILE))),
     CliCase("cli-folders-force-legacy", "run --force into the results of an earlier "
             "version (no marker)", ("run", "s.toml", "--out", "old", "--force", "--quiet"),
             f"sparselqg: error: --out old {NOT_RESULTS}",

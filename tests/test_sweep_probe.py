@@ -26,6 +26,7 @@ import error_cases  # noqa: F401  (first: it loads the topic modules)
 import sparselqg as sl
 from error_cases_sweeps import NPZ_SWEEP, SMALL_SWEEP, interrupted, new_matrix, npz_sweep
 from sparselqg import cluster
+from sparselqg.compare import compare
 from sparselqg.errors import ScenarioError, SolverError, SparseLQGError
 from sparselqg.scenarios.files import regularization_from_table
 from sparselqg.sweep import IN_PROCESS, load_sweep, run_sweep
@@ -483,3 +484,22 @@ def test_a_scheduler_killed_mid_sweep_is_one_line_with_the_hint_to_resume(tmp_pa
 ])
 def test_distinct_schedules_from_the_api_have_distinct_labels(first, second):
     assert first.label() != second.label()
+
+
+@pytest.mark.parametrize("command", ["sweep", "compare"])
+def test_more_local_workers_than_memory_holds_are_refused(monkeypatch, tmp_path, command):
+    """On a machine of 1 GiB, four workers of 256 MiB fit and five do not: refused before
+    any worker starts or anything is written."""
+    pages = {"SC_PHYS_PAGES": 2**18, "SC_PAGE_SIZE": 4096}
+    monkeypatch.setattr(cluster.os, "sysconf", pages.__getitem__)
+    cluster.check_local_workers(4)
+    (tmp_path / "sw.toml").write_text(SMALL_SWEEP)
+    with pytest.raises(SparseLQGError) as info:
+        if command == "sweep":
+            run_sweep(tmp_path / "sw.toml", tmp_path / "out", workers=5, show_progress=False)
+        else:
+            compare(out=tmp_path / "out", horizon=2, workers=5, show_progress=False)
+    assert str(info.value) == ("--workers 5: a local cluster of 5 worker processes needs "
+                               "about 1 GiB, more than this machine's 1 GiB of memory: give "
+                               "at most 4")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sw.toml"]

@@ -41,7 +41,13 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message):
-        self.exit(EXIT_USER_ERROR, f"sparselqg: error: {message}\n")
+        self.exit(EXIT_USER_ERROR, f"sparselqg: error: {one_line(message)}\n")
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line: a line break in it (a file name can hold one) written
+    as ``\\n``, so that an error is always exactly one line."""
+    return text.replace("\r", "\\r").replace("\n", "\\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,14 +144,14 @@ def _main(argv) -> int:
     try:
         COMMANDS[args.command](args)
     except SparseLQGError as exc:
-        print(f"sparselqg: error: {exc}", file=sys.stderr)
+        print(f"sparselqg: error: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_USER_ERROR
     except OSError as exc:
         if exc.errno not in ENVIRONMENT_ERRNOS:
             return _internal_error(exc)
         where = f" ({exc.filename})" if exc.filename else ""
-        print(f"sparselqg: error: {exc.strerror}{where}; earlier results are untouched",
-              file=sys.stderr)
+        print(one_line(f"sparselqg: error: {exc.strerror}{where}; earlier results are "
+                       "untouched"), file=sys.stderr)
         return EXIT_USER_ERROR
     except Exception as exc:  # noqa: BLE001 - the one place that turns bugs into a log file
         return _internal_error(exc)
@@ -157,6 +163,6 @@ def _internal_error(exc: BaseException) -> int:
     with tempfile.NamedTemporaryFile("w", prefix="sparselqg-error-", suffix=".log",
                                      delete=False) as log:
         traceback.print_exception(exc, file=log)
-    print(f"sparselqg: internal error ({type(exc).__name__}: {exc}); full log in {log.name}",
-          file=sys.stderr)
+    print(one_line(f"sparselqg: internal error ({type(exc).__name__}: {exc}); full log in "
+                   f"{log.name}"), file=sys.stderr)
     return EXIT_INTERNAL_ERROR

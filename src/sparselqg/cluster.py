@@ -22,6 +22,7 @@ from .errors import SparseLQGError
 
 __all__ = ["SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "check_scheduler_address",
            "check_seconds", "add_cluster_options", "probe_scheduler", "dask_client",
+           "check_local_workers",
            "wait_for_a_worker", "drain", "task_error", "compile_kernels"]
 
 #: The transports of a Dask scheduler's address, ``SCHEME://HOST:PORT``.
@@ -221,6 +222,29 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *,
                                      f"scheduler there ({exc})") from None
             wait_for_a_worker(client, worker_timeout)
         yield client
+
+
+#: What one local worker process needs at least: Python, numpy, scipy, numba and
+#: distributed loaded (about 150 MiB measured), with room for its tasks.
+WORKER_MEMORY_BYTES = 256 * 2**20
+
+
+def check_local_workers(workers: int | None) -> None:
+    """Refuse a local cluster of more worker processes than this machine's memory
+    holds (``--workers 100000`` would exhaust it while the workers start, and the
+    system would kill the command)."""
+    if not workers:
+        return
+    try:
+        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):      # not known on this system
+        return
+    most = max(1, memory // WORKER_MEMORY_BYTES)
+    if workers > most:
+        raise SparseLQGError(f"--workers {workers}: a local cluster of {workers} worker "
+                             f"processes needs about {workers * WORKER_MEMORY_BYTES / 2**30:.0f}"
+                             f" GiB, more than this machine's {memory / 2**30:.0f} GiB of "
+                             f"memory: give at most {most}")
 
 
 def compile_kernels() -> None:

@@ -44,6 +44,7 @@ from .cluster import (
     CONNECT_TIMEOUT,
     WORKER_TIMEOUT,
     add_cluster_options,
+    check_local_workers,
     check_scheduler_address,
     check_seconds,
     dask_client,
@@ -274,6 +275,7 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
         if scheduler is not None:
             raise ScenarioError("--workers sizes the local cluster: an existing cluster "
                                 "(--scheduler) has the workers it has")
+        check_local_workers(workers)
     if solver not in ("native", "clarabel"):
         raise ScenarioError(f"solver must be 'native' or 'clarabel', got {solver!r}")
     obs = scenario.observations

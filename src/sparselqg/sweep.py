@@ -45,6 +45,7 @@ from .cluster import (
     CONNECT_TIMEOUT,
     WORKER_TIMEOUT,
     add_cluster_options,
+    check_local_workers,
     check_scheduler_address,
     check_seconds,
     dask_client,
@@ -720,6 +721,7 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise ScenarioError(f"--workers must be a positive integer, got {workers!r}")
+    check_local_workers(workers)
     sweep = load_sweep(path)
     if scheduler is not None and scheduler != IN_PROCESS:
         probe_scheduler(scheduler, connect_timeout)     # before anything is written
