@@ -178,6 +178,12 @@ CLI_CASES = [
             ("run", "s.toml", "--out", "a\nb", "--force", "--quiet"),
             f"sparselqg: error: --out a\\nb {NOT_RESULTS}",
             both(users_folder("a\nb"), write("s.toml", FORMATION_FILE))),
+    CliCase("cli-files-sweep-names-itself", "a sweep whose 'scenario' is the sweep file "
+            "itself", ("sweep", "sw.toml", "--out", "o", "--scheduler", "in-process",
+                       "--quiet"),
+            "sparselqg: error: sw.toml: 'scenario' = 'sw.toml' is this sweep file itself: "
+            "give a scenario file (docs/scenarios.md) or a built-in scenario",
+            write("sw.toml", 'scenario = "sw.toml"\n')),
     CliCase("cli-folders-force-legacy", "run --force into the results of an earlier "
             "version (no marker)", ("run", "s.toml", "--out", "old", "--force", "--quiet"),
             f"sparselqg: error: --out old {NOT_RESULTS}",

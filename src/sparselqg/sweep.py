@@ -310,6 +310,9 @@ def _scenario_document(name: str, sweep_folder: Path, source: str) -> tuple[dict
     if not path.exists():       # a folder or a named pipe: read_toml says which
         raise ScenarioError(f"{source}: 'scenario' = {name!r} is neither a built-in scenario "
                             f"({', '.join(BUILTINS)}) nor a file (no such file {path})")
+    if path == Path(source).resolve():
+        raise ScenarioError(f"{source}: 'scenario' = {name!r} is this sweep file itself: give "
+                            "a scenario file (docs/scenarios.md) or a built-in scenario")
     return read_toml(path), path.parent, str(path)
 
 
