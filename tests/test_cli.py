@@ -57,7 +57,7 @@ def test_summary_schema(reproduced):
         for key in ("mean_trace_Sigma_post", "mean_cost", "std_cost", "expected_cost"):
             assert len(case[key]) == 3 and all(np.isfinite(case[key]))
     assert np.all(np.array(s["cases"]["lambda_0"]["sensor_usage"]) == 1.0)
-    # usage of a sensor is a multiple of 1/T (NOTES 13: fractions of the T control steps)
+    # usage of a sensor is a multiple of 1/T (convention 13: fractions of the T control steps)
     steps = np.array(s["cases"]["lambda_50"]["sensor_usage"]) * 30
     np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
 

@@ -1,7 +1,7 @@
 """The offline design against an independent, literal implementation of the paper.
 
 The reference below builds the paper's stacked matrices (Section III-A) as
-printed, with the stacked noise of NOTES 1-3, solves every group lasso with its
+printed, with the stacked noise of conventions 1-3, solves every group lasso with its
 own cvxpy/Clarabel model written here, and applies eq. reset_rule by hand.
 """
 
@@ -38,7 +38,7 @@ def reference_design(game, Gamma, C, V, groups, prior, lam_of, r_th):
         Ej = np.zeros((m, m))
         Ej[cu, cu] = np.eye(cu.stop - cu.start)
         E.append(Ej)
-    Sigma = np.kron(np.ones((N, N)), prior)                      # NOTES 2
+    Sigma = np.kron(np.ones((N, N)), prior)                      # convention 2
     used_all, traces = [], []
     for t in range(T + 1):
         if t > 0:
@@ -82,7 +82,7 @@ def reference_design(game, Gamma, C, V, groups, prior, lam_of, r_th):
 
 
 def adaptive_reference(strategy, L1, L2, N, dims):
-    """Eq. adaptive_lambda with NOTES 10, 14, 15, independently of the package."""
+    """Eq. adaptive_lambda with conventions 10, 14, 15, independently of the package."""
     edges = np.cumsum([0, *dims])
     cedges = np.cumsum([0] + [2] * N)
 

@@ -45,7 +45,7 @@ def blocks(groups):
 
 
 def objective(K, Sigma, C, V, groups, lam):
-    """The paper's objective, no 1/2 (NOTES 18)."""
+    """The paper's objective, no 1/2 (convention 18)."""
     M = C @ Sigma @ C.T + V
     lam = np.broadcast_to(lam, (len(groups),))
     penalty = sum(lam[r] * np.linalg.norm(K[:, s]) for r, s in enumerate(blocks(groups)))

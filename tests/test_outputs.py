@@ -142,7 +142,7 @@ def test_paper_report_at_horizons_two_and_three(horizon):
     """reproduce's report (without its figures, drawn above) for T = 2 and 3, where
     few or no steps skip or use every sensor."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)       # NOTES 4, reported
+        warnings.simplefilter("ignore", ScenarioWarning)       # convention 4, reported
         scenario = formation_game("paper", horizon=horizon)
     _, results = run_cases(scenario, paper_cases(scenario.sensor_targets), r_th=0.5,
                            solver="native", n_rollouts=2, seed=0)

@@ -68,7 +68,7 @@ def test_plot_adaptive_lambda_writes_png_and_pdf(tmp_path):
     rng = np.random.default_rng(3)
     L1, L2 = 1000.0, 250.0
     gain_norms = [rng.random((T + 1, 3)) + 0.1 for _ in range(N)]
-    gain_norms[0][:, 1:] = 0.0  # the leader's gains on the followers vanish (NOTES 15)
+    gain_norms[0][:, 1:] = 0.0  # the leader's gains on the followers vanish (convention 15)
     lam = [np.where(g > 0, L1 / np.maximum(g, 1e-300), L2) for g in gain_norms]
     paths = plots.plot_adaptive_lambda(
         lam, gain_norms, SENSORS, AGENTS, DT, L1, L2, tmp_path / "fig3"

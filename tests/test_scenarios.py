@@ -30,7 +30,7 @@ def game_cost(game, x, u):
 
 
 def printed_costs(x, u, dt, d, follower_weight=1.0):
-    """J^1, J^2, J^3 exactly as printed in Section IV-A (NOTES 5, 7, 17)."""
+    """J^1, J^2, J^3 exactly as printed in Section IV-A (conventions 5, 7, 17)."""
     T = u.shape[0]
     k = np.arange(1, T + 2)
     ref = np.column_stack([30 * np.cos(k * dt), 30 * np.sin(3 * k * dt)])

@@ -2,7 +2,7 @@
 
 The reference values are computed here, independently of the module: the
 stacked error covariance literally from the paper's equations (prior_cov_update
-with (1 1ᵀ)⊗W, NOTES 1, and the common initial prior, NOTES 2), each agent's
+with (1 1ᵀ)⊗W, convention 1, and the common initial prior, convention 2), each agent's
 estimate from its own measurements alone, and the expected cost of perfect
 sensors from the Nash value functions.
 """
@@ -87,14 +87,14 @@ def stacked_covariances(prob, K=None, wrong_noise=False):
     """
     game, obs, n, N, T = prob.game, prob.obs, prob.n, prob.N, prob.T
     ones = np.ones((N, N))
-    S = np.kron(ones, prob.prior_cov)                                  # NOTES 2
+    S = np.kron(ones, prob.prior_cov)                                  # convention 2
     gains = [np.empty((T + 1, n, obs.C[i].shape[1])) for i in range(N)] if K is None else K
     posts = np.empty((T + 1, N * n, N * n))
     for t in range(T + 1):
         if t > 0:
             M = closed_loop_blocks(game, prob.strategy, t - 1)
             noise = (np.kron(np.eye(N), game.W[t - 1]) if wrong_noise
-                     else np.kron(ones, game.W[t - 1]))                # NOTES 1
+                     else np.kron(ones, game.W[t - 1]))                # convention 1
             S = M @ S @ M.T + noise                                     # prior_cov_update
         if K is None:
             for i in range(N):

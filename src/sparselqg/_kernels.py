@@ -500,7 +500,7 @@ def _mirror_upper(out):
 def predict_stacked(Sigma, A, B, Gamma, W, control_starts):
     """Eq. prior_cov_update for a small stacked covariance, with the paper's matrices:
     :math:`(\\mathcal A + \\mathcal B)\\Sigma(\\mathcal A + \\mathcal B)^\\top
-    + (1_N 1_N^\\top) \\otimes W` (NOTES 1), :math:`\\mathcal A + \\mathcal B =
+    + (1_N 1_N^\\top) \\otimes W` (convention 1), :math:`\\mathcal A + \\mathcal B =
     I_N \\otimes F + 1_N \\otimes [G^1 \\dots G^N]`, :math:`F = A - B\\Gamma`,
     :math:`G^j = B E^j \\Gamma`. At these sizes two dense products cost less than the
     many small ones of the block formulas. Exactly symmetric."""

@@ -6,7 +6,7 @@ of :mod:`sparselqg.schedules` over a range of budgets, each with both gain
 options (``"paper"``: :math:`K^\\star[\\rho]` on the used sensors, eq. reset_rule;
 ``"refit"``: the optimal gain for the used sensors), and evaluates every design
 the same way: the exact expected cost of every player
-(:func:`~sparselqg.expected_cost`), the sensor usage (NOTES 13), the mean trace
+(:func:`~sparselqg.expected_cost`), the sensor usage (convention 13), the mean trace
 of the posterior covariances, and a Monte Carlo mean cost with a modest number
 of rollouts as a sanity check of the exact one.
 
@@ -380,8 +380,9 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
              "paper's gains, K*[ρ] on the used sensors, and refitted optimal gains), "
              f"horizon T = {scenario.game.horizon}, group lasso with r_th = "
              f"{parameters['r_th']:g} ({parameters['solver']} solver). Costs are the exact "
-             "expected total cost of all players (sum of J^i, NOTES 17); sensor usage is "
-             "the fraction of sensors used over agents and control steps (NOTES 13). "
+             "expected total cost of all players (sum of J^i, docs/conventions.md, 17); "
+             "sensor usage is the fraction of sensors used over agents and control steps "
+             "(docs/conventions.md, 13). "
              "Lower is better for both.", "",
              "## Best method by sensing budget", ""]
     for low, high in USAGE_BINS:
@@ -504,7 +505,7 @@ def _load(scenario: str | None, horizon: int | None):
 
     overrides = {} if horizon is None else {"horizon": horizon}
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)   # e.g. NOTES 4, known
+        warnings.simplefilter("ignore", ScenarioWarning)   # e.g. convention 4, known
         if scenario is None or scenario in BUILTINS:
             return builtin_scenario(scenario or "formation", overrides), 0.5, "native"
         if not Path(scenario).is_file():

@@ -5,7 +5,7 @@ The gains depend only on covariances, so the whole schedule
 then reuse it (:func:`sparselqg.simulate`). Per step t = 0..T:
 
 1. prediction of the stacked error covariance (skipped at t = 0, where it is the
-   common prior, NOTES 2);
+   common prior, convention 2);
 2. for each agent, its own prior block :math:`\\Sigma^{i-}_t`, the optimal gain
    :math:`K^{i\\star}_t` (eq. alternating_kalman), the regularisation
    :math:`\\lambda^{i\\rho}_t`, the group lasso (eq. lasso_sparse_estimation) and the
@@ -143,7 +143,7 @@ class EstimatorDesign:
         return self.used[0].shape[0] - 1
 
     def sensor_usage(self) -> list[np.ndarray]:
-        """Fraction of the T control steps at which each sensor is used (NOTES 13)."""
+        """Fraction of the T control steps at which each sensor is used (convention 13)."""
         return [u[:-1].mean(axis=0) for u in self.used]
 
 
@@ -170,7 +170,7 @@ def _not_definite():
 class _TheoremBound:
     """The Theorem's bound per agent and step, from the extreme eigenvalues of the
     prior blocks Σ^{i-}_t (collected during the loop) and of V^i_t; NaN where
-    C^i_t ≠ I (NOTES 12) or no reset threshold applies (sensor schedules)."""
+    C^i_t ≠ I (convention 12) or no reset threshold applies (sensor schedules)."""
 
     def __init__(self, batches, T, N, r_th):
         self.identity = np.zeros((T + 1, N), dtype=bool)
@@ -509,7 +509,7 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
     """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`.
 
     The design needs the decisions of eq. reset_rule, which the exact minimiser
-    (NOTES 11: it is unique) determines. One compiled call per batch and step
+    (convention 11: it is unique) determines. One compiled call per batch and step
     (:func:`sparselqg._kernels.lasso_batch`) computes K*, settles the closed
     forms (K = 0 is optimal when every :math:`\\|2(SM)[\\rho]\\|_F \\le
     \\lambda_\\rho`; with every λ = 0 the minimiser is K*) and solves the rest
@@ -646,7 +646,7 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
         The reset threshold of eq. reset_rule.
     solver : {"native", "clarabel"}
         The group-lasso solver (the paper uses Clarabel; both give one minimiser,
-        NOTES 11).
+        convention 11).
     propagation : {"structured", "dense"}
         How the stacked covariance is propagated (same mathematics). With
         ``"structured"`` and the native solver, a game whose agents share one

@@ -10,9 +10,9 @@ Agent i's error :math:`e^i = x - \\hat x^i` obeys (eq. ind_err_prior_update)
 so the stacked error :math:`e = (e^1,\\dots,e^N)` has
 :math:`\\Sigma^-_{t+1} = (\\mathcal A_t + \\mathcal B_t)\\Sigma_t
 (\\mathcal A_t + \\mathcal B_t)^\\top + (1_N 1_N^\\top) \\otimes W_t`
-(eq. prior_cov_update with NOTES 1), and the Joseph-form update
+(eq. prior_cov_update with convention 1), and the Joseph-form update
 :math:`\\Sigma_t = (I - \\mathcal K_t)\\Sigma^-_t(I - \\mathcal K_t)^\\top
-+ \\mathbb K_t V_t \\mathbb K_t^\\top` (eq. post_cov_update, NOTES 3).
++ \\mathbb K_t V_t \\mathbb K_t^\\top` (eq. post_cov_update, convention 3).
 
 Two implementations of the same mathematics:
 
@@ -114,7 +114,7 @@ def symmetrize(S: np.ndarray) -> np.ndarray:
 
 def initial_stacked_prior(prior_cov: np.ndarray, n_agents: int) -> np.ndarray:
     """:math:`(1_N 1_N^\\top) \\otimes \\Sigma^-_{x,1}`: every agent starts from the same
-    common-knowledge prior mean, so all first prior errors are one vector (NOTES 2)."""
+    common-knowledge prior mean, so all first prior errors are one vector (convention 2)."""
     return np.kron(np.ones((n_agents, n_agents)), prior_cov)
 
 
@@ -167,7 +167,7 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
     by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
     out = np.matmul(F, rows).reshape(N * n * N, n) @ F.T               # (I⊗F) Σ (I⊗Fᵀ)
-    # one pass over the big matrix for both corrections (NOTES 1: W in every block)
+    # one pass over the big matrix for both corrections (convention 1: W in every block)
     return kernels().add_block_terms(out.reshape(N * n, N * n), by_row, by_column)
 
 

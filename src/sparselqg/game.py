@@ -10,7 +10,7 @@ Player i minimises
 
 subject to :math:`x_{t+1} = A_t x_t + B_t u_t + w_t`, :math:`w_t \\sim \\mathcal N(0, W_t)`.
 The optional constants :math:`c^i_t` do not change any strategy; they let a
-scenario report costs exactly as a paper prints them (NOTES 6, 17).
+scenario report costs exactly as a paper prints them (conventions 6, 17).
 
 The paper assumes block-diagonal :math:`A_t, B_t` over players; nothing in the
 Nash solver or in the error propagation needs it, so sparselqg accepts coupled

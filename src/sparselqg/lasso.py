@@ -9,7 +9,7 @@ covariance :math:`V`, write
     M = C \Sigma C^\top + V \succ 0, \qquad S = \Sigma C^\top, \qquad
     K^\star = S M^{-1} \quad \text{(eq. alternating_kalman)}.
 
-The paper's group lasso (eq. lasso_sparse_estimation, no factor 1/2: NOTES 18) is
+The paper's group lasso (eq. lasso_sparse_estimation, no factor 1/2: convention 18) is
 
 .. math::
 
@@ -17,7 +17,7 @@ The paper's group lasso (eq. lasso_sparse_estimation, no factor 1/2: NOTES 18) i
 
 where :math:`K[\rho]` are contiguous column blocks, one per sensor. Since
 :math:`\|KM - S\|_F^2 = \|(K - K^\star) M\|_F^2` it is strongly convex and has
-exactly one minimiser (NOTES 11). With :math:`H = M^2` and :math:`G = S M =
+exactly one minimiser (convention 11). With :math:`H = M^2` and :math:`G = S M =
 K^\star H` its gradient is :math:`2(KH - G)`, and :math:`K` is optimal iff for
 every group
 
@@ -1059,7 +1059,7 @@ def reset_rule(K, K_star, groups_i, r_th) -> tuple[np.ndarray, np.ndarray]:
 
     The comparison is taken literally, so a group with :math:`K^\star[\rho] = 0`
     is always "reset" (0 ≥ 0), to the zero block: ``used`` is then True although
-    the gain block is zero. Sensor usage as the paper reports it (NOTES 13)
+    the gain block is zero. Sensor usage as the paper reports it (convention 13)
     counts nonzero blocks; use the returned gain for that.
 
     Parameters

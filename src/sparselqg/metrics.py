@@ -1,4 +1,4 @@
-"""Numbers that describe a design and its rollouts (NOTES 13, 17)."""
+"""Numbers that describe a design and its rollouts (conventions 13, 17)."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def to_builtin(value):
 
 
 def case_summary(design, rollouts, expected_cost, sensor_names, label: str) -> dict:
-    """One case of ``summary.json`` (DESIGN.md, contract)."""
+    """One case of ``summary.json`` (its layout is fixed: later versions only add keys)."""
     return to_builtin({
         "regularization": label,
         "sensor_names": sensor_names,

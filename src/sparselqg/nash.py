@@ -53,7 +53,7 @@ class NashStrategy(NamedTuple):
         Largest relative best-response residual over players and steps, when asked.
     state_dims, control_dims : tuple of int
         The players' slices of the joint state and control, so that blocks such as
-        :math:`\\Gamma^i_t[j]` (NOTES 14) can be read off the strategy alone.
+        :math:`\\Gamma^i_t[j]` (convention 14) can be read off the strategy alone.
     """
 
     Gamma: np.ndarray
@@ -66,7 +66,7 @@ class NashStrategy(NamedTuple):
     control_dims: tuple[int, ...] = ()
 
     def gain_block(self, t: int, player: int, agent: int) -> np.ndarray:
-        r""":math:`\Gamma^i_t[j]`: player i's rows, agent j's state columns (NOTES 14)."""
+        r""":math:`\Gamma^i_t[j]`: player i's rows, agent j's state columns (convention 14)."""
         cu = offsets(self.control_dims)[player]
         xs = offsets(self.state_dims)[agent]
         return self.Gamma[t, cu, xs]

@@ -1,7 +1,7 @@
 """Each agent's individual observation model (paper, eq. ind_obs).
 
 :math:`y^i_t = C^i_t x_t + v^i_t`, :math:`v^i_t \\sim \\mathcal N(0, V^i_t)`,
-independent across agents (NOTES 3). The rows of :math:`y^i` are cut into
+independent across agents (convention 3). The rows of :math:`y^i` are cut into
 :math:`P_i` contiguous sensor groups, one per sensor.
 """
 

@@ -188,7 +188,7 @@ def plot_sensor_usage(
 
     One column per case, two stacked panels per agent: above, one lane per
     sensor with a coloured bar at every step the sensor is used (the tick label
-    gives its usage over the T control steps, NOTES 13); below, the Frobenius
+    gives its usage over the T control steps, convention 13); below, the Frobenius
     norm of the agent's own posterior covariance :math:`\\|\\Sigma^i_t\\|_F`, on a
     y axis shared across the cases.
 
@@ -252,7 +252,7 @@ def plot_sensor_usage(
                 )
                 norm_axis_of_agent.setdefault(i, norm_ax)
 
-                fractions = used[:-1].mean(axis=0)  # over the T control steps (NOTES 13)
+                fractions = used[:-1].mean(axis=0)  # over the T control steps (convention 13)
                 for rho, name in enumerate(sensor_names[i]):
                     lane = n_sensors - 1 - rho  # the first sensor on top
                     runs = [((s - 0.5) * dt, length * dt) for s, length in _used_runs(used[:, rho])]
@@ -312,7 +312,7 @@ def plot_adaptive_lambda(
 
     One row per agent i. Left: :math:`\\lambda^{ij}_t` (log scale), one line per
     j, with a dotted line at :math:`L_2` and markers where
-    :math:`\\lambda^{ij}_t = L_2`, the case :math:`\\Gamma^i_t[j] = 0` (NOTES 15).
+    :math:`\\lambda^{ij}_t = L_2`, the case :math:`\\Gamma^i_t[j] = 0` (convention 15).
     Right: :math:`\\|\\Gamma^i_t[j]\\|_F`, in the same colours, with the same
     markers at those steps (where the lines of several j coincide, the markers
     are staggered so each colour shows). Away from the
@@ -612,7 +612,7 @@ def plot_comparison(
     not positive); (b) the designs that cost at most ``zoom`` times the cheapest
     (for a cheapest cost that is not positive, the lowest ``zoom - 1`` of the
     range of costs), on a linear scale. Sensor usage is the
-    fraction of sensors used over agents and control steps (NOTES 13). Each method and gain
+    fraction of sensors used over agents and control steps (convention 13). Each method and gain
     option is one colour (the method) and one marker and line style (the gain
     option, :data:`GAIN_STYLES`): every design is a marker, and the curve joins
     that method's own Pareto front (:func:`pareto_front`). The Pareto front of

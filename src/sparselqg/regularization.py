@@ -117,9 +117,9 @@ class ControlAdaptiveRegularization:
         \\|\\Gamma^i_t[j]\\|_F \\neq 0 \\\\ L_2 & \\text{otherwise} \\end{cases}
 
     where :math:`\\Gamma^i_t[j]` is player i's gain block on agent j's state
-    (NOTES 14). Code step t uses :math:`\\Gamma_{t-1}` and step 0 uses
-    :math:`\\Gamma_0` (NOTES 10). A block whose norm is at most
-    ``zero_tol · ‖Γ_t‖_F`` counts as zero (NOTES 15).
+    (convention 14). Code step t uses :math:`\\Gamma_{t-1}` and step 0 uses
+    :math:`\\Gamma_0` (convention 10). A block whose norm is at most
+    ``zero_tol · ‖Γ_t‖_F`` counts as zero (convention 15).
 
     Parameters
     ----------
@@ -159,7 +159,7 @@ class ControlAdaptiveRegularization:
 
     def block_norms(self, t: int, agent: int, strategy) -> np.ndarray:
         """:math:`\\|\\Gamma^i_{t'}[j]\\|_F` for each target j of agent i's sensors, with
-        t' = max(t-1, 0) capped at T-1 (NOTES 10)."""
+        t' = max(t-1, 0) capped at T-1 (convention 10)."""
         T = strategy.Gamma.shape[0]
         step = min(max(t - 1, 0), T - 1)
         N = len(strategy.state_dims)
@@ -167,7 +167,7 @@ class ControlAdaptiveRegularization:
         return np.array([np.linalg.norm(strategy.gain_block(step, agent, j)) for j in targets])
 
     def _rule(self, norms: np.ndarray, gamma_norm) -> np.ndarray:
-        """Eq. adaptive_lambda on block norms, with the zero test of NOTES 15."""
+        """Eq. adaptive_lambda on block norms, with the zero test of convention 15."""
         zero = norms <= self.zero_tol * gamma_norm
         return np.where(zero, self.L2, self.L1 / np.where(zero, 1.0, norms))
 
@@ -180,7 +180,7 @@ class ControlAdaptiveRegularization:
     def schedule(self, strategy, n_sensors, horizon) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
         T = strategy.Gamma.shape[0]
-        steps = np.minimum(np.maximum(np.arange(horizon + 1) - 1, 0), T - 1)   # NOTES 10
+        steps = np.minimum(np.maximum(np.arange(horizon + 1) - 1, 0), T - 1)   # convention 10
         Gamma = strategy.Gamma[steps]                                          # (T+1, m, n)
         cu, xs = offsets(strategy.control_dims), offsets(strategy.state_dims)
         N = len(xs)

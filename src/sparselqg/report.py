@@ -100,11 +100,10 @@ def paper_report(scenario, results, summary) -> str:
            f"sparselqg {summary['version']}, formation game ({scenario.name}), "
            f"T = {p['horizon']}, r_th = {p['r_th']}, solver {p['solver']}, "
            f"{p['rollouts']} rollout{'s' if p['rollouts'] != 1 else ''}, seed {p['seed']}. "
-           "Costs are the J^i as printed "
-           "(NOTES 17); 'expected' is exact (no sampling), 'MC' the Monte Carlo mean ± its "
-           "standard error.", ""]
+           "Costs are the J^i as printed (docs/conventions.md, 17); 'expected' is exact "
+           "(no sampling), 'MC' the Monte Carlo mean ± its standard error.", ""]
     if scenario.warnings:
-        out += ["Note: the printed displacements are inconsistent (NOTES 4): "
+        out += ["Note: the printed displacements are inconsistent (docs/conventions.md, 4): "
                 + "; ".join(scenario.warnings) + ". The paper's values are used as printed.",
                 ""]
     out += ["## Sensor usage (fraction of the T control steps)", "",

@@ -1,10 +1,10 @@
 """Batched Monte Carlo play of the LQG game with distributed estimation (Algorithm 1).
 
 Code time runs t = 0..T (the paper's t = 1..T+1). At every step t = 0..T-1
-(NOTES 16) each agent i
+(convention 16) each agent i
 
 1. measures :math:`y^i_t = C^i_t x_t + v^i_t`, :math:`v^i_t \\sim \\mathcal N(0, V^i_t)`,
-   independent across agents (eq. ind_obs, NOTES 3);
+   independent across agents (eq. ind_obs, convention 3);
 2. updates its estimate with its gain (eq. post_x_update),
    :math:`\\hat x^i_t = \\hat x^{i-}_t + K^i_t (y^i_t - C^i_t \\hat x^{i-}_t)`;
 3. estimates the joint control :math:`\\hat u^i_t = -\\Gamma_t \\hat x^i_t - \\alpha_t`
@@ -14,10 +14,10 @@ Code time runs t = 0..T (the paper's t = 1..T+1). At every step t = 0..T-1
    *own* estimate of the joint control (eq. prior_x_update),
 
 while the state moves by :math:`x_{t+1} = A_t x_t + B_t u_t + w_t`, with the same
-:math:`w_t \\sim \\mathcal N(0, W_t)` for everyone (eq. lqgg_dyn, NOTES 1). At t = T
+:math:`w_t \\sim \\mathcal N(0, W_t)` for everyone (eq. lqgg_dyn, convention 1). At t = T
 the agents measure and update once more, with no control. Initially
 :math:`x_0 \\sim \\mathcal N(\\bar x, \\Sigma^-_{x})` and every agent's prior estimate is
-:math:`\\bar x` (NOTES 2). No agent reads another's observations or estimates.
+:math:`\\bar x` (convention 2). No agent reads another's observations or estimates.
 
 :func:`simulate` plays many rollouts at once; :func:`expected_cost` gives the
 exact expected cost of the same play from the propagated first two moments.
@@ -76,7 +76,7 @@ class Rollouts(NamedTuple):
     cost : (R, N) ndarray
         Player i's realised cost in rollout r, in the game's convention (see
         :class:`~sparselqg.game.LQGame`; with a scenario's constants this is the
-        paper's printed :math:`J^i`, NOTES 17).
+        paper's printed :math:`J^i`, convention 17).
     x : (R, T+1, n) ndarray or None
         The true joint state.
     x_hat : (R, T+1, N, n) ndarray or None
@@ -305,7 +305,7 @@ def _step_maps(play: _Play) -> _StepMaps:
         \\hat x^i_t = F^i_t\\big((A - B\\Gamma)_{t-1}\\hat x^i_{t-1} - (B\\alpha)_{t-1}\\big)
         + K^i_t C^i_t x_t + K^i_t v^i_t,
 
-    and at t = 0 the prediction is replaced by the common prior mean (NOTES 2).
+    and at t = 0 the prediction is replaced by the common prior mean (convention 2).
     """
     T, n, m, N = play.T, play.n, play.m, play.N
     eye = np.eye(n)
@@ -436,7 +436,7 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
     x0_noise = _draw(streams, block_rows, np.empty((rows, maps.prior_root.shape[0])))
     np.matmul(x0_noise, maps.prior_root, out=x)
     x += play.x0_mean
-    # Every agent's prior is the common mean (NOTES 2); estimate[0] applies only
+    # Every agent's prior is the common mean (convention 2); estimate[0] applies only
     # its measurement update.
     x_previous = np.empty((N, rows, n + 1))
     x_previous[..., :n] = play.x0_mean
@@ -475,7 +475,7 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
         if "u" in store:
             store["u"][t] = u
         cost += _quadratic_cost(state_control, maps.stage_weight[t], maps.stage_linear[t])
-        # eq. lqgg_dyn: x_{t+1} = A x + B u + w, the same w for every agent (NOTES 1).
+        # eq. lqgg_dyn: x_{t+1} = A x + B u + w, the same w for every agent (convention 1).
         np.matmul(state_control, maps.dynamics[t], out=x_next)
         x_next += xi_w @ maps.process_noise[t]
         if watch is not None:
@@ -691,9 +691,9 @@ def _joint_moments(play: _Play):
         e^i_{t+1} &= (I - K^i_{t+1} C^i_{t+1}) e^{i-}_{t+1} - K^i_{t+1} v^i_{t+1}
         \\quad\\text{(eq. ind_err_post_update)},
 
-    the same :math:`w_t` entering every row (NOTES 1), and initially
+    the same :math:`w_t` entering every row (convention 1), and initially
     :math:`x_0 - \\bar x = e^{i-}_0` for every i, so the prior covariance of
-    :math:`z_0` is :math:`(1 1^\\top) \\otimes \\Sigma^-_x` (NOTES 2).
+    :math:`z_0` is :math:`(1 1^\\top) \\otimes \\Sigma^-_x` (convention 2).
     """
     T, n, N = play.T, play.n, play.N
     blocks = N + 1

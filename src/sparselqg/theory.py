@@ -10,7 +10,7 @@ If :math:`\\max_\\rho \\lambda^{i\\rho}_t` is at most
 
 every group of agent i's gain is reset to :math:`K^{i\\star}_t[\\rho]`. For symmetric
 positive semidefinite matrices the singular values are the eigenvalues. The
-bound needs :math:`\\sigma_{\\min}(\\Sigma^{i-}_t) > 0` (NOTES 12): for a singular
+bound needs :math:`\\sigma_{\\min}(\\Sigma^{i-}_t) > 0` (convention 12): for a singular
 :math:`\\Sigma^{i-}_t` it is 0.
 """
 

@@ -131,7 +131,7 @@ def formation_costs(n_robots: int, horizon: int, leader: int, reference: np.ndar
     With the package's ½-convention, a squared norm :math:`\\|Dx - d\\|^2` is
     :math:`\\tfrac12(x^\\top (2D^\\top D) x + 2(-2D^\\top d)^\\top x) + \\|d\\|^2`, so the
     weights are doubled and the constants kept: the realised cost is the paper's
-    :math:`J^i` exactly (NOTES 6, 17).
+    :math:`J^i` exactly (conventions 6, 17).
 
     Returns ``Q (N, n, n), q (N, T+1, n), R (N, m, m), c (N, T+1)``.
     """

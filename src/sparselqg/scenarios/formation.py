@@ -32,14 +32,14 @@ N_ROBOTS = 3
 #: The parameters the factory squares (dt in B, the noise levels into variances).
 SQUARED_PARAMETERS = ("dt", "position_noise_std", "velocity_noise_std",
                       "process_velocity_std", "prior_position_std", "prior_velocity_std")
-#: NOTES 4: d^{23} = [-4, 0] makes the three displacements agree.
+#: convention 4: d^{23} = [-4, 0] makes the three displacements agree.
 CONSISTENT_DISPLACEMENTS = {(1, 0): (-2.0, -2.0), (2, 0): (2.0, -2.0),
                             (1, 2): (-4.0, 0.0), (2, 1): (4.0, 0.0)}
 
 
 def paper_reference(horizon: int, dt: float, radius_x: float = 30.0, radius_y: float = 30.0,
                     frequency_y: float = 3.0) -> np.ndarray:
-    """R1's reference at code steps t = 0..T, i.e. k = t+1 (NOTES 7), shape (T+1, 2)."""
+    """R1's reference at code steps t = 0..T, i.e. k = t+1 (convention 7), shape (T+1, 2)."""
     k = np.arange(1, horizon + 2)
     return np.column_stack([radius_x * np.cos(k * dt), radius_y * np.sin(frequency_y * k * dt)])
 
@@ -92,20 +92,20 @@ def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.
     Parameters
     ----------
     variant : {"paper", "consistent"}
-        ``"paper"`` uses the displacements as printed (inconsistent, NOTES 4; a
+        ``"paper"`` uses the displacements as printed (inconsistent, convention 4; a
         :class:`~sparselqg.errors.ScenarioWarning` says so); ``"consistent"`` uses
         :math:`d^{23} = [-4, 0]`.
     horizon, dt : int, float
         T = 150 and Δt = 0.05 s.
     leader_control_weight, follower_control_weight : float
         Weights on ‖u^i‖²: 1 for R1; 2 for the followers, since the printed J^i puts
-        ‖u^i‖² inside the sum over the two other robots (NOTES 5).
+        ‖u^i‖² inside the sum over the two other robots (convention 5).
     displacements : dict {(i, j): (dx, dy)}, optional
         d^{ij} with robots counted from 0; overrides the variant's.
     reference : (T+1, 2) array_like, optional
-        R1's reference path at t = 0..T (default: NOTES 7).
+        R1's reference path at t = 0..T (default: convention 7).
     x0_mean : (12,) array_like, optional
-        Default (NOTES 8): R1 at the reference at k = 0, i.e. (30, 0), R2 and R3 at
+        Default (convention 8): R1 at the reference at k = 0, i.e. (30, 0), R2 and R3 at
         R1's position plus d^{21} and d^{31}, all velocities zero.
     position_noise_std, velocity_noise_std : float
         Observation noise, :math:`V^i = I_3\\otimes\\mathrm{blockdiag}(0.25^2I_2, 1.2^2I_2)`.
@@ -140,7 +140,7 @@ def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.
         raise ScenarioError(f"reference has shape {ref.shape}, expected {(horizon + 1, 2)}")
     problems = tuple(displacement_inconsistencies(displacements))
     if problems:
-        warnings.warn("formation displacements are inconsistent (NOTES 4): "
+        warnings.warn("formation displacements are inconsistent (docs/conventions.md, 4): "
                       + "; ".join(problems), ScenarioWarning,
                       stacklevel=3)   # past the np.errstate wrapper, to the caller
     weights = np.array([leader_control_weight] + [follower_control_weight] * 2, dtype=float)

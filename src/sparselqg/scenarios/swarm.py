@@ -64,7 +64,7 @@ def swarm_formation(n_robots: int = 20, horizon: int = 150, *, dt: float = 0.05,
         (itself included); default: every robot observes every robot (C^i = I).
     follower_control_weight : float, optional
         Default: the number of robots a follower is coupled to, as the printed J^i
-        puts ‖u^i‖² inside the sum over the others (NOTES 5).
+        puts ‖u^i‖² inside the sum over the others (convention 5).
     """
     optional = [(name, value) for name, value in (
         ("follower_control_weight", follower_control_weight),
