@@ -1,7 +1,8 @@
-"""``python -m sparselqg``."""
+"""``python -m sparselqg``: the console script's ``main``, so that a signal
+after the answer is given changes nothing here either."""
 
 import sys
 
-from .cli import main
+from _sparselqg_entry import main
 
 sys.exit(main())
