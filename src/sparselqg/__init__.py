@@ -28,9 +28,8 @@ from __future__ import annotations
 
 from . import _startup  # noqa: F401  (first: the command's signal handlers)
 
-__version__ = "0.1.0"
-
-from . import scenarios  # noqa: E402  (after __version__, which submodules read)
+from . import scenarios
+from ._version import __version__
 from .design import EstimatorDesign, design_estimator
 from .errors import (
     DimensionError,

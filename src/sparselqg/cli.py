@@ -16,7 +16,7 @@ import sys
 import tempfile
 import traceback
 
-from . import __version__
+from ._version import __version__
 from ._signals import Interrupted, exit_status, raise_a_swallowed_signal, stop_on_signals
 from .argtypes import integer_at_least, unit_interval
 from .errors import SparseLQGError

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .design import EstimatorDesign, design_estimator
 from .errors import ScenarioWarning
 from .io import atomic_write_text, results_folder, write_json

@@ -22,7 +22,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from . import __version__
+from ._version import __version__
 from ._signals import raise_a_swallowed_signal
 from .errors import ScenarioError
 

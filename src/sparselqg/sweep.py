@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .argtypes import integer_at_least
 from .cluster import (
     CONNECT_TIMEOUT,
