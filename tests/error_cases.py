@@ -33,9 +33,9 @@ from sparselqg.errors import (
     SolverError,
     SparseLQGError,
 )
-from sparselqg.io import write_marker
-from sparselqg.scenarios.files import load_run_spec, parse_run_spec
-from sparselqg.sweep import load_sweep
+from sparselqg.studies.cases import load_run_spec, parse_run_spec
+from sparselqg.studies.outputs import write_marker
+from sparselqg.studies.sweep import load_sweep
 
 
 @dataclass(frozen=True)

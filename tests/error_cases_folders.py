@@ -12,7 +12,7 @@ import numpy as np
 
 from error_cases import CUSTOM, Case, CliCase, holding_results, toml_file, write
 from sparselqg.errors import ScenarioError
-from sparselqg.io import results_folder
+from sparselqg.studies.outputs import results_folder
 
 FORMATION_FILE = '[scenario]\nbuiltin = "formation"\nhorizon = 2\n[simulation]\nrollouts = 2\n'
 SWEEP_FILE = 'scenario = "formation"\nrollouts = 2\n[overrides]\nhorizon = 2\n'

@@ -35,8 +35,8 @@ from sparselqg.errors import (
     SparseLQGError,
 )
 from sparselqg.scenarios import formation_game, swarm_formation
-from sparselqg.scenarios.files import load_run_spec
-from sparselqg.sweep import load_sweep
+from sparselqg.studies.cases import load_run_spec
+from sparselqg.studies.sweep import load_sweep
 
 BIG_T = 2**63 - 1
 DATES = np.array(["2026-01-01", "2026-01-02"], dtype="datetime64[D]")

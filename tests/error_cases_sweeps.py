@@ -11,9 +11,9 @@ import numpy as np
 
 from error_cases import CUSTOM, Case, CliCase, sweep, write
 from sparselqg import __version__
-from sparselqg import sweep as sweep_module
 from sparselqg.errors import ScenarioError, SparseLQGError
-from sparselqg.sweep import IN_PROCESS, load_sweep, run_sweep, run_sweep_task
+from sparselqg.studies import sweep as sweep_module
+from sparselqg.studies.sweep import IN_PROCESS, load_sweep, run_sweep, run_sweep_task
 
 #: A custom scenario whose A comes from ``g.npz``.
 NPZ_SCENARIO = CUSTOM.replace("A = [[1.0, 0.0], [0.0, 1.0]]\n", 'file = "g.npz"\n', 1)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sparselqg.cli import main
-from sparselqg.io import MARKER
+from sparselqg.studies.outputs import MARKER
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

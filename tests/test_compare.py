@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
-from sparselqg import compare as compare_module
 from sparselqg import schedules
-from sparselqg.compare import (
+from sparselqg.errors import ScenarioError, ScenarioWarning, SparseLQGError
+from sparselqg.studies import compare as compare_module
+from sparselqg.studies.compare import (
     CompareTask,
     add_compare_parser,
     compare,
@@ -21,7 +22,6 @@ from sparselqg.compare import (
     comparison_tasks,
     run_comparison,
 )
-from sparselqg.errors import ScenarioError, ScenarioWarning, SparseLQGError
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 HORIZON = 8

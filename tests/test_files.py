@@ -10,7 +10,7 @@ import pytest
 
 import sparselqg as sl
 from sparselqg.errors import ScenarioError, ScenarioWarning, SparseLQGError
-from sparselqg.scenarios.files import load_run_spec, parse_run_spec
+from sparselqg.studies.cases import load_run_spec, parse_run_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import sparselqg.io as sio
-import sparselqg.plots as plots
-import sparselqg.sweep as sweep_module
+import sparselqg.studies.outputs as sio
+import sparselqg.studies.plots as plots
+import sparselqg.studies.sweep as sweep_module
 from error_cases import CUSTOM
 from sparselqg import __version__, cli
 from sparselqg.errors import ScenarioError
-from sparselqg.scenarios.files import run_scenario_file, scenario_inputs
-from sparselqg.sweep import IN_PROCESS, run_sweep
+from sparselqg.studies.cases import run_scenario_file, scenario_inputs
+from sparselqg.studies.sweep import IN_PROCESS, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = '[scenario]\nbuiltin = "formation"\nhorizon = 3\n[simulation]\nrollouts = 4\n'
@@ -344,7 +344,7 @@ def test_two_processes_one_folder(tmp_path, capsys):
     before any work; once it is gone, the same command succeeds."""
     holder = run_python("""
         import sys
-        from sparselqg.io import results_folder
+        from sparselqg.studies.outputs import results_folder
         with results_folder("out", False, command="reproduce"):
             print("holding", flush=True)
             sys.stdin.readline()
@@ -377,7 +377,7 @@ def test_sweep_force_into_a_running_sweeps_folder_is_refused(no_figures, tmp_pat
 def test_a_killed_writers_lock_blocks_nobody(tmp_path):
     holder = run_python("""
         import os
-        from sparselqg.io import results_folder
+        from sparselqg.studies.outputs import results_folder
         with results_folder("out", False, command="run"):
             print("holding", flush=True)
             os.kill(os.getpid(), 9)
@@ -418,7 +418,7 @@ def test_results_set_aside_by_an_unfinished_swap_come_back(tmp_path):
 def test_a_killed_run_leaves_nothing_after_the_next_run(tmp_path):
     victim = run_python("""
         import os
-        from sparselqg.io import results_folder
+        from sparselqg.studies.outputs import results_folder
         with results_folder("out", False, command="run") as staging:
             (staging / "summary.json").write_text("{}")
             print("writing", flush=True)
@@ -464,7 +464,7 @@ def test_a_new_sweeps_folder_appears_whole(monkeypatch, tmp_path):
 SLOW_COMMAND = """
     import sys, time
     import sparselqg.cli as c
-    from sparselqg.io import results_folder
+    from sparselqg.studies.outputs import results_folder
 
     def slow(args):
         with results_folder("out", True, command="run") as staging:
@@ -498,7 +498,7 @@ def test_a_stopped_command_cleans_up_and_says_so_in_one_line(tmp_path, signum, s
 SWALLOWED_SIGNAL_COMMAND = """
     import ctypes, signal, sys
     import sparselqg.cli as c
-    from sparselqg.io import results_folder
+    from sparselqg.studies.outputs import results_folder
 
     def swallowing(args):
         with results_folder("out", True, command="run") as staging:

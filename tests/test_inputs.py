@@ -18,7 +18,7 @@ from error_cases import CUSTOM
 from sparselqg._checks import as_float_array
 from sparselqg.errors import ScenarioError, SparseLQGError
 from sparselqg.scenarios import formation_game
-from sparselqg.scenarios.files import load_run_spec, parse_run_spec
+from sparselqg.studies.cases import load_run_spec, parse_run_spec
 
 
 def digest(*arrays) -> str:

@@ -27,16 +27,16 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
-from sparselqg import plots
-from sparselqg.compare import compare
 from sparselqg.errors import DimensionError, NotFiniteError, ScenarioWarning
-from sparselqg.experiment import paper_cases, reproduce, run_cases
-from sparselqg.metrics import to_builtin
-from sparselqg.report import _covariance_claim, paper_report
 from sparselqg.scenarios import formation_game
-from sparselqg.scenarios.files import run_scenario_file
 from sparselqg.schedules import random as random_schedule
 from sparselqg.schedules import schedule_design
+from sparselqg.studies import plots
+from sparselqg.studies.cases import run_scenario_file
+from sparselqg.studies.compare import compare
+from sparselqg.studies.experiment import paper_cases, reproduce, run_cases
+from sparselqg.studies.metrics import to_builtin
+from sparselqg.studies.report import _covariance_claim, paper_report
 from sparselqg.theory import bound_from_extremes
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -15,8 +15,8 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from sparselqg import plots
 from sparselqg.errors import DimensionError
+from sparselqg.studies import plots
 
 T, N, DT = 12, 3, 0.05
 SENSORS = [["R1", "R2", "R3"]] * N

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import pytest
 
-import sparselqg.io as sio
-import sparselqg.plots as plots
+import sparselqg.studies.outputs as sio
+import sparselqg.studies.plots as plots
 from sparselqg import cli
 from sparselqg.errors import ScenarioError
-from sparselqg.experiment import reproduce
+from sparselqg.studies.experiment import reproduce
 
 SMALL = dict(n_rollouts=6, horizon=4, show_progress=False)
 OLD = '{"old": true}\n'
@@ -100,7 +100,7 @@ def test_ctrl_c_on_the_command_line_exits_130_and_keeps_results(monkeypatch, cap
 
 def test_results_are_refused_before_any_work_without_force(monkeypatch, tmp_path):
     out = old_results(tmp_path / "results")
-    monkeypatch.setattr("sparselqg.experiment.run_cases",
+    monkeypatch.setattr("sparselqg.studies.experiment.run_cases",
                         lambda *a, **k: pytest.fail("work started"))
     with pytest.raises(ScenarioError, match="already holds results: pass --force"):
         reproduce(out, **SMALL)
@@ -153,7 +153,7 @@ def test_an_interrupted_file_write_leaves_the_old_file(monkeypatch, tmp_path, ex
 
 
 def test_the_sweep_refuses_a_folder_of_other_results(tmp_path):
-    from sparselqg.sweep import run_sweep
+    from sparselqg.studies.sweep import run_sweep
 
     sweep = tmp_path / "sweep.toml"
     sweep.write_text('scenario = "formation"\nrollouts = 2\n[overrides]\nhorizon = 2\n')

@@ -19,10 +19,16 @@ import numpy as np
 import pytest
 from distributed import Client, LocalCluster, WorkerPlugin
 
-from sparselqg import sweep as sweep_module
 from sparselqg.errors import ScenarioError
-from sparselqg.io import MARKER
-from sparselqg.sweep import IN_PROCESS, add_sweep_parser, load_sweep, run_sweep, sweep_command
+from sparselqg.studies import sweep as sweep_module
+from sparselqg.studies.outputs import MARKER
+from sparselqg.studies.sweep import (
+    IN_PROCESS,
+    add_sweep_parser,
+    load_sweep,
+    run_sweep,
+    sweep_command,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

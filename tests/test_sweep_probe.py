@@ -25,11 +25,11 @@ import pytest
 import error_cases  # noqa: F401  (first: it loads the topic modules)
 import sparselqg as sl
 from error_cases_sweeps import NPZ_SWEEP, SMALL_SWEEP, interrupted, new_matrix, npz_sweep
-from sparselqg import cluster
-from sparselqg.compare import compare
 from sparselqg.errors import ScenarioError, SolverError, SparseLQGError
-from sparselqg.scenarios.files import regularization_from_table
-from sparselqg.sweep import IN_PROCESS, load_sweep, run_sweep
+from sparselqg.studies import engine
+from sparselqg.studies.cases import regularization_from_table
+from sparselqg.studies.compare import compare
+from sparselqg.studies.sweep import IN_PROCESS, load_sweep, run_sweep
 
 SILENT = 0.5          # seconds: the time-outs of these tests
 #: The formation game on two steps, two rollouts, one seed.
@@ -100,7 +100,7 @@ def test_a_stored_row_of_another_task_is_not_adopted(tmp_path, monkeypatch):
     record["row"]["mean_cost"] = -1.0
     victim.write_text(json.dumps(record))
     ran = []
-    from sparselqg import sweep as sweep_module
+    from sparselqg.studies import sweep as sweep_module
 
     real = sweep_module.run_sweep_task
     monkeypatch.setattr(sweep_module, "run_sweep_task", lambda task: ran.append(task) or
@@ -145,7 +145,7 @@ def test_a_sweep_over_close_values_gives_distinct_rows(tmp_path):
 @pytest.mark.parametrize("address", ["tcp://127.0.0.1:8786", "tls://dask.example.org:8786",
                                      "tcp://[::1]:8786", "ws://node-7:1"])
 def test_a_scheduler_address_of_every_form_is_accepted(address):
-    assert cluster.check_scheduler_address(address) == address
+    assert engine.check_scheduler_address(address) == address
 
 
 @pytest.fixture
@@ -263,7 +263,7 @@ def slow_task(task):
 def test_a_cluster_that_loses_its_workers_mid_sweep_gives_up(tmp_path, capsys, monkeypatch):
     from distributed import Client, LocalCluster
 
-    from sparselqg import sweep as sweep_module
+    from sparselqg.studies import sweep as sweep_module
 
     monkeypatch.setattr(sweep_module, "run_sweep_task", slow_task)
     path = tmp_path / "sw.toml"
@@ -314,10 +314,10 @@ def fake_client(status="running"):
 
 def drained(monkeypatch, outcomes, client):
     futures = [FakeFuture(f"k{k}", outcome) for k, outcome in enumerate(outcomes)]
-    monkeypatch.setattr(cluster, "_completed", lambda client, futures, *args: iter(futures))
+    monkeypatch.setattr(engine, "_completed", lambda client, futures, *args: iter(futures))
     stored = []
     with pytest.raises(Exception) as info:
-        cluster.drain(client, futures, lambda k, r: stored.append((k, r)),
+        engine.drain(client, futures, lambda k, r: stored.append((k, r)),
                       lambda k: f"grid point {{\"r_th\":0.{k}}} seed 0", "; rerun --resume")
     return info.value, stored
 
@@ -366,13 +366,13 @@ def test_a_lost_scheduler_says_to_resume(monkeypatch):
 
 FAILING_TASK = """\
 import sys
-import sparselqg.cli, sparselqg.sweep
+import sparselqg.cli, sparselqg.studies.sweep
 from sparselqg.errors import SolverError
 
 def fail(task):
     raise SolverError("the Nash system is singular at t=1")
 
-sparselqg.sweep.run_sweep_task = fail      # pickled by value: a function of __main__
+sparselqg.studies.sweep.run_sweep_task = fail      # pickled by value: a function of __main__
 sys.exit(sparselqg.cli.main(sys.argv[1:]))
 """
 
@@ -407,8 +407,8 @@ def test_a_task_that_kills_every_worker_is_one_line(tmp_path):
 
 
 def test_compare_gives_up_a_silent_scheduler_too(silent_port):
-    from sparselqg.compare import CompareTask, run_comparison
     from sparselqg.scenarios import formation_game
+    from sparselqg.studies.compare import CompareTask, run_comparison
 
     address = f"tcp://127.0.0.1:{silent_port}"
     with pytest.raises(SparseLQGError, match=f"^--scheduler {address}: no Dask scheduler "
@@ -420,13 +420,13 @@ def test_compare_gives_up_a_silent_scheduler_too(silent_port):
 
 SLOW_TASK = """\
 import sys, time
-import sparselqg.cli, sparselqg.sweep
+import sparselqg.cli, sparselqg.studies.sweep
 
 def slow(task):
     time.sleep(0.5)
     return {}
 
-sparselqg.sweep.run_sweep_task = slow      # pickled by value: a function of __main__
+sparselqg.studies.sweep.run_sweep_task = slow      # pickled by value: a function of __main__
 sys.exit(sparselqg.cli.main(sys.argv[1:]))
 """
 
@@ -491,8 +491,8 @@ def test_more_local_workers_than_memory_holds_are_refused(monkeypatch, tmp_path,
     """On a machine of 1 GiB, four workers of 256 MiB fit and five do not: refused before
     any worker starts or anything is written."""
     pages = {"SC_PHYS_PAGES": 2**18, "SC_PAGE_SIZE": 4096}
-    monkeypatch.setattr(cluster.os, "sysconf", pages.__getitem__)
-    cluster.check_local_workers(4)
+    monkeypatch.setattr(engine.os, "sysconf", pages.__getitem__)
+    engine.check_local_workers(4)
     (tmp_path / "sw.toml").write_text(SMALL_SWEEP)
     with pytest.raises(SparseLQGError) as info:
         if command == "sweep":

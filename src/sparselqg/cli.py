@@ -16,8 +16,8 @@ import sys
 import tempfile
 import traceback
 
-from ._version import __version__
 from ._signals import Interrupted, exit_status, raise_a_swallowed_signal, stop_on_signals
+from ._version import __version__
 from .argtypes import integer_at_least, unit_interval
 from .errors import SparseLQGError
 
@@ -79,18 +79,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true", help="replace a folder that holds results")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    from .sweep import add_sweep_parser
+    from .studies.sweep import add_sweep_parser
 
     add_sweep_parser(sub)
 
-    from .compare import add_compare_parser
+    from .studies.compare import add_compare_parser
 
     add_compare_parser(sub)
     return parser
 
 
 def _reproduce(args) -> None:
-    from .experiment import reproduce
+    from .studies.experiment import reproduce
 
     reproduce(args.out, n_rollouts=args.rollouts, seed=args.seed, solver=args.solver,
               force=args.force, horizon=args.horizon, r_th=args.r_th,
@@ -99,7 +99,7 @@ def _reproduce(args) -> None:
 
 
 def _run(args) -> None:
-    from .scenarios.files import run_scenario_file
+    from .studies.cases import run_scenario_file
 
     out = run_scenario_file(args.scenario, out=args.out, force=args.force,
                             show_progress=not args.quiet)
@@ -107,13 +107,13 @@ def _run(args) -> None:
 
 
 def _sweep(args) -> None:
-    from .sweep import sweep_command
+    from .studies.sweep import sweep_command
 
     sweep_command(args)
 
 
 def _compare(args) -> None:
-    from .compare import compare_command
+    from .studies.compare import compare_command
 
     compare_command(args)
 

@@ -1,4 +1,5 @@
-"""Built-in scenarios (the paper's formation game, robot swarms) and scenario files."""
+"""Built-in scenarios: factories of the paper's formation game and of robot swarms
+(scenario files are read by :mod:`sparselqg.studies.cases`)."""
 
 from .base import Scenario
 from .formation import formation_game

@@ -22,9 +22,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from ._version import __version__
-from ._signals import raise_a_swallowed_signal
-from .errors import ScenarioError
+from .._signals import raise_a_swallowed_signal
+from .._version import __version__
+from ..errors import ScenarioError
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "json_dumps",
            "results_folder", "destination", "exclusive_destination", "staging_folder",

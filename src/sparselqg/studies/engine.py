@@ -17,8 +17,8 @@ import socket
 import sys
 import time
 
-from ._signals import interrupts_left_to_this_process
-from .errors import SparseLQGError
+from .._signals import interrupts_left_to_this_process
+from ..errors import SparseLQGError
 
 __all__ = ["SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "check_scheduler_address",
            "check_seconds", "add_cluster_options", "probe_scheduler", "dask_client",
@@ -250,10 +250,10 @@ def check_local_workers(workers: int | None) -> None:
 def compile_kernels() -> None:
     """Compile (or load from the cache) the numba kernels of the designs: a tiny
     group-lasso design through the compiled loop and through the Python loop."""
-    from .design import design_estimator
-    from .nash import solve_feedback_nash
-    from .regularization import ConstantRegularization
-    from .scenarios import formation_game
+    from ..design import design_estimator
+    from ..nash import solve_feedback_nash
+    from ..regularization import ConstantRegularization
+    from ..scenarios import formation_game
 
     sc = formation_game(variant="consistent", horizon=2)
     strategy = solve_feedback_nash(sc.game)

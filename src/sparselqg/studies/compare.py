@@ -39,8 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .argtypes import integer_at_least
-from .cluster import (
+from ..argtypes import integer_at_least
+from ..errors import ScenarioError, ScenarioWarning
+from .engine import (
     CONNECT_TIMEOUT,
     WORKER_TIMEOUT,
     add_cluster_options,
@@ -51,8 +52,7 @@ from .cluster import (
     drain,
     task_error,
 )
-from .errors import ScenarioError, ScenarioWarning
-from .io import atomic_write_text, results_folder
+from .outputs import atomic_write_text, results_folder
 
 __all__ = ["LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS", "DASK_MIN_TASKS",
            "CompareTask", "CompareSetting", "comparison_tasks", "run_compare_task",
@@ -133,9 +133,9 @@ def comparison_tasks(max_sensors: int, lambdas=LAMBDAS, periods=PERIODS,
 
 def _designs(task: CompareTask, setting: CompareSetting):
     """(gains, design) for both gain options of one task."""
-    from . import schedules
-    from .design import design_estimator
-    from .regularization import ConstantRegularization
+    from .. import schedules
+    from ..design import design_estimator
+    from ..regularization import ConstantRegularization
 
     sc = setting.scenario
     args = (sc.game, setting.strategy, sc.observations, sc.prior_cov)
@@ -169,8 +169,8 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
     """
     from threadpoolctl import threadpool_limits
 
+    from ..simulate import expected_cost, simulate
     from .metrics import mean_trace_post, overall_sensor_usage
-    from .simulate import expected_cost, simulate
 
     sc = setting.scenario
     rows = []
@@ -204,7 +204,7 @@ def _compute(tasks, setting, store, *, scheduler, workers,
     """Run the tasks in this process or on Dask, calling ``store(k, rows)`` per task.
 
     A task that raises is not resubmitted (on the same inputs it raises again);
-    a failure is one error naming the task (:func:`sparselqg.cluster.drain`).
+    a failure is one error naming the task (:func:`sparselqg.studies.engine.drain`).
     """
     if scheduler is not None:
         check_scheduler_address(scheduler)
@@ -265,8 +265,8 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
     """
     from tqdm.auto import tqdm
 
-    from ._checks import check_r_th
-    from .nash import solve_feedback_nash
+    from .._checks import check_r_th
+    from ..nash import solve_feedback_nash
 
     n_rollouts = _check_count("--rollouts", n_rollouts, 1)
     seed = _check_count("--seed", seed, 0)
@@ -501,7 +501,7 @@ def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
 
 def _load(scenario: str | None, horizon: int | None):
     """(scenario, r_th, solver) of the default, a built-in name or a scenario file."""
-    from .scenarios.files import BUILTINS, builtin_scenario, load_run_spec
+    from .cases import BUILTINS, builtin_scenario, load_run_spec
 
     overrides = {} if horizon is None else {"horizon": horizon}
     with warnings.catch_warnings():
@@ -551,7 +551,7 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
         _check_count("--horizon", horizon, 1)
     name = "formation" if scenario is None else Path(scenario).stem
     out = Path(out) if out is not None else Path("sparselqg-results") / f"compare-{name}"
-    from .scenarios.files import BUILTINS, scenario_inputs
+    from .cases import BUILTINS, scenario_inputs
 
     is_file = scenario not in (None, *BUILTINS) and Path(scenario).is_file()
     inputs = scenario_inputs(scenario) if is_file else ()

@@ -29,8 +29,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from .errors import DimensionError
-from .io import atomic_write_bytes
+from ..errors import DimensionError
+from .outputs import atomic_write_bytes
 
 __all__ = [
     "pareto_front",

@@ -34,7 +34,7 @@ from ..regularization import (
     ConstantRegularization,
     ControlAdaptiveRegularization,
 )
-from .base import Scenario
+from ..scenarios.base import Scenario
 
 __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
            "regularization_from_table", "run_scenario_file", "scenario_inputs", "BUILTINS"]
@@ -59,8 +59,8 @@ class RunSpec:
 
 
 def _builtins():
-    from .formation import formation_game
-    from .swarm import swarm_formation
+    from ..scenarios.formation import formation_game
+    from ..scenarios.swarm import swarm_formation
 
     return {"formation": formation_game, "swarm": swarm_formation}
 
@@ -147,7 +147,7 @@ def regularization_from_table(table: dict, where: str = "regularization", sensor
 def _robot_pairs(table) -> dict:
     """``scenario.displacements``: keys ``"ij"`` (d^ij, robots numbered from 1) ->
     the factory's ``(i - 1, j - 1)``; anything else is refused, never half read."""
-    from .formation import N_ROBOTS
+    from ..scenarios.formation import N_ROBOTS
 
     if not isinstance(table, dict):
         raise ScenarioError("'scenario.displacements' must be a table such as "
@@ -466,8 +466,8 @@ def run_scenario_file(path, out=None, force: bool = False, show_progress: bool =
     """``sparselqg run``: design, simulate and write summary.json and the figures."""
     from tqdm.auto import tqdm
 
-    from ..experiment import run_cases, write_case_outputs
-    from ..io import results_folder
+    from .experiment import run_cases, write_case_outputs
+    from .outputs import results_folder
 
     spec = load_run_spec(path)
     out = Path(out) if out is not None else Path("sparselqg-results") / Path(path).stem

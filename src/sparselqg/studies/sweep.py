@@ -39,9 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._version import __version__
-from .argtypes import integer_at_least
-from .cluster import (
+from .._version import __version__
+from ..argtypes import integer_at_least
+from ..errors import ScenarioError, SparseLQGError
+from .cases import BUILTINS, parse_run_spec, read_toml
+from .engine import (
     CONNECT_TIMEOUT,
     WORKER_TIMEOUT,
     add_cluster_options,
@@ -54,8 +56,7 @@ from .cluster import (
     task_error,
     wait_for_a_worker,
 )
-from .errors import ScenarioError, SparseLQGError
-from .io import (
+from .outputs import (
     atomic_write_bytes,
     atomic_write_text,
     check_replaceable,
@@ -67,7 +68,6 @@ from .io import (
     write_json,
     write_marker,
 )
-from .scenarios.files import BUILTINS, parse_run_spec, read_toml
 
 __all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep",
            "add_sweep_parser", "sweep_command"]
@@ -161,7 +161,7 @@ class SweepTask:
         ``regularization`` and the ``[overrides]`` table.
     scenario_doc : dict
         The scenario document given to
-        :func:`~sparselqg.scenarios.files.parse_run_spec`.
+        :func:`~sparselqg.studies.cases.parse_run_spec`.
     scenario_base : str
         The folder that the scenario's relative paths (``.npz`` files) start from.
     scenario_source : str
@@ -191,7 +191,7 @@ class SweepTask:
 
     @property
     def overrides(self) -> dict:
-        """The ``overrides`` of :func:`~sparselqg.scenarios.files.parse_run_spec`."""
+        """The ``overrides`` of :func:`~sparselqg.studies.cases.parse_run_spec`."""
         return {**self.fixed, **self.point, "seed": self.seed}
 
     @property
@@ -441,9 +441,9 @@ def run_sweep_task(task: SweepTask) -> dict:
     """
     from threadpoolctl import threadpool_limits
 
+    from ..nash import solve_feedback_nash
     from .experiment import run_case
     from .metrics import mean_trace_post, overall_sensor_usage
-    from .nash import solve_feedback_nash
 
     _check_matrix_files(task)
     with threadpool_limits(limits=1):

@@ -13,15 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ._version import __version__
-from .design import EstimatorDesign, design_estimator
-from .errors import ScenarioWarning
-from .io import atomic_write_text, results_folder, write_json
+from .._version import __version__
+from ..design import EstimatorDesign, design_estimator
+from ..errors import ScenarioWarning
+from ..nash import NashStrategy, solve_feedback_nash
+from ..regularization import ConstantRegularization, ControlAdaptiveRegularization
+from ..scenarios import Scenario, formation_game
+from ..simulate import Rollouts, expected_cost, simulate
 from .metrics import case_summary, overall_sensor_usage, to_builtin
-from .nash import NashStrategy, solve_feedback_nash
-from .regularization import ConstantRegularization, ControlAdaptiveRegularization
-from .scenarios import Scenario, formation_game
-from .simulate import Rollouts, expected_cost, simulate
+from .outputs import atomic_write_text, results_folder, write_json
 
 __all__ = ["CaseResult", "paper_cases", "run_case", "run_cases", "write_case_outputs",
            "reproduce"]
