@@ -3,7 +3,6 @@ the same numbers on Dask and in this process, and the errors."""
 
 from __future__ import annotations
 
-import argparse
 import csv
 import warnings
 
@@ -12,13 +11,12 @@ import pytest
 
 import sparselqg as sl
 from sparselqg import schedules
+from sparselqg.cli import COMMANDS, build_parser
 from sparselqg.errors import ScenarioError, ScenarioWarning, SparseLQGError
 from sparselqg.studies import compare as compare_module
 from sparselqg.studies.compare import (
     CompareTask,
-    add_compare_parser,
     compare,
-    compare_command,
     comparison_tasks,
     run_comparison,
 )
@@ -27,10 +25,9 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 HORIZON = 8
 
 
-def parse(argv):
-    parser = argparse.ArgumentParser(prog="sparselqg")
-    add_compare_parser(parser.add_subparsers(dest="command"))
-    return parser.parse_args(["compare", *argv])
+def compare_command(argv):
+    """``sparselqg compare ARGV`` through the command line's parser and command."""
+    COMMANDS["compare"](build_parser().parse_args(["compare", *argv]))
 
 
 def read_rows(path):
@@ -41,8 +38,8 @@ def read_rows(path):
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare") / "out"
-    compare_command(parse(["--out", str(out), "--horizon", str(HORIZON), "--rollouts", "30",
-                           "--seed", "3", "--workers", "0", "--quiet"]))
+    compare_command(["--out", str(out), "--horizon", str(HORIZON), "--rollouts", "30",
+                     "--seed", "3", "--workers", "0", "--quiet"])
     return out
 
 
@@ -143,7 +140,7 @@ def test_compare_refuses_bad_arguments(tmp_path, short_run, formation):
         run_comparison(sc, tasks=[CompareTask("periodic", 0)], workers=0)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     with pytest.raises(SystemExit):
-        parse(["--rollouts", "0"])
+        build_parser().parse_args(["compare", "--rollouts", "0"])
 
 
 def test_compare_reads_a_scenario_file(tmp_path):

@@ -7,7 +7,6 @@ LocalClusters of two worker processes with one thread each.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import os
 import sys
@@ -19,15 +18,14 @@ import numpy as np
 import pytest
 from distributed import Client, LocalCluster, WorkerPlugin
 
+from sparselqg.cli import COMMANDS, build_parser
 from sparselqg.errors import ScenarioError
 from sparselqg.studies import sweep as sweep_module
 from sparselqg.studies.outputs import MARKER
 from sparselqg.studies.sweep import (
     IN_PROCESS,
-    add_sweep_parser,
     load_sweep,
     run_sweep,
-    sweep_command,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,11 +86,10 @@ def in_process(tmp_path_factory) -> Path:
 def via_cli(tmp_path_factory) -> Path:
     """The sweep through the ``sweep`` subcommand, on its own LocalCluster of two workers."""
     folder = tmp_path_factory.mktemp("cli")
-    parser = argparse.ArgumentParser()
-    add_sweep_parser(parser.add_subparsers(dest="command"))
     out = folder / "out"
-    sweep_command(parser.parse_args(["sweep", str(write_sweep(folder)), "--out", str(out),
-                                     "--workers", "2", "--quiet"]))
+    args = build_parser().parse_args(["sweep", str(write_sweep(folder)), "--out", str(out),
+                                      "--workers", "2", "--quiet"])
+    COMMANDS["sweep"](args)
     return out
 
 

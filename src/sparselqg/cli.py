@@ -18,8 +18,10 @@ import traceback
 
 from ._signals import Interrupted, exit_status, raise_a_swallowed_signal, stop_on_signals
 from ._version import __version__
-from .argtypes import integer_at_least, unit_interval
+from .argtypes import integer_at_least, positive_seconds, unit_interval
 from .errors import SparseLQGError
+from .studies.compare import DASK_MIN_TASKS
+from .studies.engine import CONNECT_TIMEOUT, IN_PROCESS, WORKER_TIMEOUT
 
 __all__ = ["main", "build_parser"]
 
@@ -79,14 +81,80 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true", help="replace a folder that holds results")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    from .studies.sweep import add_sweep_parser
-
-    add_sweep_parser(sub)
-
-    from .studies.compare import add_compare_parser
-
-    add_compare_parser(sub)
+    _add_sweep_parser(sub)
+    _add_compare_parser(sub)
     return parser
+
+
+def _add_cluster_options(parser: argparse.ArgumentParser) -> None:
+    """``--connect-timeout`` and ``--worker-timeout``: how long to wait for a cluster."""
+    parser.add_argument("--connect-timeout", metavar="SECONDS", type=positive_seconds,
+                        default=CONNECT_TIMEOUT,
+                        help="with --scheduler: how long to wait for the scheduler to "
+                             f"answer (default {CONNECT_TIMEOUT:g})")
+    parser.add_argument("--worker-timeout", metavar="SECONDS", type=positive_seconds,
+                        default=WORKER_TIMEOUT,
+                        help="with --scheduler: how long to wait for a cluster without "
+                             f"workers to get one (default {WORKER_TIMEOUT:g})")
+
+
+def _add_sweep_parser(sub) -> None:
+    parser = sub.add_parser(
+        "sweep", help="a parameter sweep (TOML) on Dask: results.csv and tradeoff.png",
+        description="Run every point of a sweep file's grid, for every seed, on a Dask "
+                    "cluster (docs/sweeps.md).")
+    parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="output folder (default: sparselqg-results/sweep-<file name "
+                             "without .toml>)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                        help="run on the Dask cluster whose scheduler is at ADDRESS "
+                             "(tcp://HOST:PORT, or tls://, ws://, wss://), or "
+                             f"'{IN_PROCESS}' for no Dask at all (default: a local cluster)")
+    parser.add_argument("--workers", metavar="K", type=integer_at_least(1), default=None,
+                        help="worker processes of the local cluster (default: the number "
+                             "of cores)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the interrupted sweep in DIR, running only what is "
+                             "not done")
+    parser.add_argument("--force", action="store_true",
+                        help="replace a folder that holds results (kept until the new sweep "
+                             "completes)")
+    _add_cluster_options(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_compare_parser(sub) -> None:
+    parser = sub.add_parser(
+        "compare", help="group lasso against sensor schedules at equal sensing budgets: "
+                        "comparison.csv, comparison.png, comparison.md",
+        description="Design the group lasso over λ and the sensor schedules (dense, "
+                    "periodic, round robin, random, greedy) over their budgets, with the "
+                    "paper's and refitted gains, and compare their exact expected costs "
+                    "against sensor usage (docs/compare.md).")
+    parser.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
+                        help="a scenario file, or 'formation' (default) or 'swarm'")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="output folder (default: sparselqg-results/compare-<scenario>)")
+    parser.add_argument("--rollouts", metavar="N", type=integer_at_least(1), default=200,
+                        help="Monte Carlo rollouts per design, a sanity check of the exact "
+                             "costs (default 200)")
+    parser.add_argument("--seed", metavar="S", type=integer_at_least(0), default=0,
+                        help="seed of the rollouts and of the random schedules (default 0)")
+    parser.add_argument("--horizon", metavar="T", type=integer_at_least(1), default=None,
+                        help="override the horizon T (default: the scenario's, 150 for "
+                             "the formation game)")
+    parser.add_argument("--workers", metavar="K", type=integer_at_least(0), default=None,
+                        help="worker processes of the local Dask cluster (default: the "
+                             f"number of cores when there are more than {DASK_MIN_TASKS} "
+                             "tasks); 0 runs everything in this process")
+    parser.add_argument("--scheduler", metavar="ADDR", default=None,
+                        help="run on the Dask cluster whose scheduler is at ADDR "
+                             "(tcp://HOST:8786)")
+    _add_cluster_options(parser)
+    parser.add_argument("--force", action="store_true", help="replace a folder that holds "
+                        "results")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _reproduce(args) -> None:
@@ -107,15 +175,22 @@ def _run(args) -> None:
 
 
 def _sweep(args) -> None:
-    from .studies.sweep import sweep_command
+    from .studies.sweep import RESULTS_CSV, TRADEOFF_STEM, run_sweep
 
-    sweep_command(args)
+    out = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
+                    resume=args.resume, force=args.force, show_progress=not args.quiet,
+                    connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
+    print(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")
 
 
 def _compare(args) -> None:
-    from .studies.compare import compare_command
+    from .studies.compare import CSV_NAME, FIGURE_STEM, REPORT_NAME, compare
 
-    compare_command(args)
+    out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
+                  horizon=args.horizon, scheduler=args.scheduler, workers=args.workers,
+                  force=args.force, show_progress=not args.quiet,
+                  connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
+    print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
 
 
 COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _compare}

@@ -28,36 +28,29 @@ on any engine.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import os
-import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..argtypes import integer_at_least
 from ..errors import ScenarioError, ScenarioWarning
 from .engine import (
     CONNECT_TIMEOUT,
     WORKER_TIMEOUT,
-    add_cluster_options,
     check_local_workers,
     check_scheduler_address,
     check_seconds,
-    dask_client,
-    drain,
-    task_error,
+    run_tasks,
 )
 from .outputs import atomic_write_text, results_folder
 
 __all__ = ["LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS", "DASK_MIN_TASKS",
            "CompareTask", "CompareSetting", "comparison_tasks", "run_compare_task",
-           "run_comparison", "write_comparison", "compare", "add_compare_parser",
-           "compare_command"]
+           "run_comparison", "write_comparison", "compare"]
 
 #: λ of the group-lasso designs (constant regularisation).
 LAMBDAS = (0.0, 10.0, 25.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 2000.0, 5000.0)
@@ -195,38 +188,6 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
     return rows
 
 
-# ----------------------------------------------------------------------------- engines
-
-
-def _compute(tasks, setting, store, *, scheduler, workers,
-             connect_timeout: float = CONNECT_TIMEOUT,
-             worker_timeout: float = WORKER_TIMEOUT) -> None:
-    """Run the tasks in this process or on Dask, calling ``store(k, rows)`` per task.
-
-    A task that raises is not resubmitted (on the same inputs it raises again);
-    a failure is one error naming the task (:func:`sparselqg.studies.engine.drain`).
-    """
-    if scheduler is not None:
-        check_scheduler_address(scheduler)
-    connect_timeout = check_seconds("--connect-timeout", connect_timeout)
-    worker_timeout = check_seconds("--worker-timeout", worker_timeout)
-    if workers == 0 or (scheduler is None and workers is None
-                        and len(tasks) <= DASK_MIN_TASKS):
-        for k, task in enumerate(tasks):
-            try:
-                rows = run_compare_task(task, setting)
-            except Exception as exc:  # noqa: BLE001 - re-raised naming the task
-                raise task_error(exc, task.label) from exc
-            store(k, rows)
-        return
-    with dask_client(scheduler, workers, connect_timeout=connect_timeout,
-                     worker_timeout=worker_timeout) as client:
-        shared = client.scatter(setting, broadcast=True)
-        futures = [client.submit(run_compare_task, task, shared) for task in tasks]
-        drain(client, futures, store, lambda k: tasks[k].label,
-              "; nothing was written: run the comparison again", worker_timeout)
-
-
 def _check_count(name: str, value, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         kind = "a positive" if minimum == 1 else "a non-negative"
@@ -263,8 +224,6 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
         With ``scheduler``: seconds to wait for the scheduler to answer, and for a
         cluster without workers to get one.
     """
-    from tqdm.auto import tqdm
-
     from .._checks import check_r_th
     from ..nash import solve_feedback_nash
 
@@ -287,16 +246,17 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
             raise ScenarioError(f"task method must be one of {METHODS}, got {task.method!r}")
     setting = CompareSetting(scenario, solve_feedback_nash(scenario.game), check_r_th(r_th),
                              solver, n_rollouts, seed)
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
     results: dict = {}
-    with tqdm(total=len(tasks), desc="compare", unit="task", file=sys.stderr,
-              disable=not show_progress) as bar:
-
-        def store(k: int, rows: list[dict]) -> None:
-            results[k] = rows
-            bar.update(1)
-
-        _compute(list(tasks), setting, store, scheduler=scheduler, workers=workers,
-                 connect_timeout=connect_timeout, worker_timeout=worker_timeout)
+    run_tasks(run_compare_task, tasks, results.__setitem__, describe=lambda task: task.label,
+              in_process=workers == 0 or (scheduler is None and workers is None
+                                          and len(tasks) <= DASK_MIN_TASKS),
+              scheduler=scheduler, workers=workers, shared=(setting,),
+              lost_hint="; nothing was written: run the comparison again",
+              progress="compare", show_progress=show_progress,
+              connect_timeout=check_seconds("--connect-timeout", connect_timeout),
+              worker_timeout=check_seconds("--worker-timeout", worker_timeout))
     return [row for k in range(len(tasks)) for row in results[k]]
 
 
@@ -564,61 +524,3 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
         write_comparison(staging, rows, sc, {"r_th": r_th, "solver": solver,
                                              "rollouts": n_rollouts, "seed": seed})
     return out
-
-
-# ----------------------------------------------------------------------------- command line
-
-
-def add_compare_parser(subparsers) -> argparse.ArgumentParser:
-    """Add the ``compare`` subcommand to the ``sparselqg`` parser's subparsers.
-
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
-
-    Returns
-    -------
-    argparse.ArgumentParser
-        The ``compare`` parser; :func:`compare_command` runs what it parses.
-    """
-    parser = subparsers.add_parser(
-        "compare", help="group lasso against sensor schedules at equal sensing budgets: "
-                        "comparison.csv, comparison.png, comparison.md",
-        description="Design the group lasso over λ and the sensor schedules (dense, "
-                    "periodic, round robin, random, greedy) over their budgets, with the "
-                    "paper's and refitted gains, and compare their exact expected costs "
-                    "against sensor usage (docs/compare.md).")
-    parser.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
-                        help="a scenario file, or 'formation' (default) or 'swarm'")
-    parser.add_argument("--out", metavar="DIR", default=None,
-                        help="output folder (default: sparselqg-results/compare-<scenario>)")
-    parser.add_argument("--rollouts", metavar="N", type=integer_at_least(1), default=200,
-                        help="Monte Carlo rollouts per design, a sanity check of the exact "
-                             "costs (default 200)")
-    parser.add_argument("--seed", metavar="S", type=integer_at_least(0), default=0,
-                        help="seed of the rollouts and of the random schedules (default 0)")
-    parser.add_argument("--horizon", metavar="T", type=integer_at_least(1), default=None,
-                        help="override the horizon T (default: the scenario's, 150 for "
-                             "the formation game)")
-    parser.add_argument("--workers", metavar="K", type=integer_at_least(0), default=None,
-                        help="worker processes of the local Dask cluster (default: the "
-                             f"number of cores when there are more than {DASK_MIN_TASKS} "
-                             "tasks); 0 runs everything in this process")
-    parser.add_argument("--scheduler", metavar="ADDR", default=None,
-                        help="run on the Dask cluster whose scheduler is at ADDR "
-                             "(tcp://HOST:8786)")
-    add_cluster_options(parser)
-    parser.add_argument("--force", action="store_true", help="replace a folder that holds "
-                        "results")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    return parser
-
-
-def compare_command(args: argparse.Namespace) -> None:
-    """``sparselqg compare``: run :func:`compare` with the parsed arguments."""
-    out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
-                  horizon=args.horizon, scheduler=args.scheduler, workers=args.workers,
-                  force=args.force, show_progress=not args.quiet,
-                  connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
-    print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")

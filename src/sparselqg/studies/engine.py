@@ -1,11 +1,13 @@
-"""Dask for work that outgrows one process: one place that checks a scheduler's
+"""The engine of every study: :func:`run_tasks` runs a study's tasks in this
+process or on Dask, with a progress bar, storing each result as it completes.
+
+For the work that outgrows one process, the one place that checks a scheduler's
 address, opens a client (never waiting forever), and drains futures as they
 complete, turning a task's failure into one message (used by sweeps and
 comparisons)."""
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import concurrent.futures
 import contextlib
@@ -20,10 +22,13 @@ import time
 from .._signals import interrupts_left_to_this_process
 from ..errors import SparseLQGError
 
-__all__ = ["SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "check_scheduler_address",
-           "check_seconds", "add_cluster_options", "probe_scheduler", "dask_client",
-           "check_local_workers",
-           "wait_for_a_worker", "drain", "task_error", "compile_kernels"]
+__all__ = ["IN_PROCESS", "SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "run_tasks",
+           "check_scheduler_address", "check_seconds", "probe_scheduler", "dask_client",
+           "check_local_workers", "wait_for_a_worker", "drain", "task_error",
+           "compile_kernels"]
+
+#: The ``scheduler`` that runs every task in this process, without Dask.
+IN_PROCESS = "in-process"
 
 #: The transports of a Dask scheduler's address, ``SCHEME://HOST:PORT``.
 SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
@@ -67,29 +72,6 @@ def check_seconds(name: str, value) -> float:
             or not math.isfinite(value) or value <= 0):
         raise SparseLQGError(f"{name} must be a positive number of seconds, got {value!r}")
     return float(value)
-
-
-def _seconds(text: str) -> float:
-    """An argparse type: a positive, finite number of seconds."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
-
-
-def add_cluster_options(parser: argparse.ArgumentParser) -> None:
-    """``--connect-timeout`` and ``--worker-timeout``: how long to wait for a cluster."""
-    parser.add_argument("--connect-timeout", metavar="SECONDS", type=_seconds,
-                        default=CONNECT_TIMEOUT,
-                        help="with --scheduler: how long to wait for the scheduler to "
-                             f"answer (default {CONNECT_TIMEOUT:g})")
-    parser.add_argument("--worker-timeout", metavar="SECONDS", type=_seconds,
-                        default=WORKER_TIMEOUT,
-                        help="with --scheduler: how long to wait for a cluster without "
-                             f"workers to get one (default {WORKER_TIMEOUT:g})")
 
 
 @contextlib.contextmanager
@@ -364,3 +346,79 @@ def drain(client, futures, store, describe, lost_hint: str = "",
     finally:
         if client.status == "running":
             client.cancel([future for future in futures if not future.done()])
+
+
+def run_tasks(function, tasks, store, *, describe, in_process: bool,
+              scheduler: str | None = None, workers: int | None = None, client=None,
+              shared: tuple = (), key=None, lost_hint: str = "", progress: str = "",
+              done: int = 0, show_progress: bool = False,
+              connect_timeout: float = CONNECT_TIMEOUT,
+              worker_timeout: float = WORKER_TIMEOUT) -> None:
+    """Run ``function(task, *shared)`` for every task, calling ``store(k, result)`` as
+    each completes (``k`` its position in ``tasks``).
+
+    Parameters
+    ----------
+    function : callable
+        What one task runs (a module-level function, for Dask to pickle).
+    tasks : sequence
+    store : callable
+        ``store(k, result)``; called in this process, in completion order.
+    describe : callable
+        ``describe(task)``: the task in words, for the message of its failure.
+    in_process : bool
+        Run every task here, one after the other, without Dask.
+    scheduler, workers, client
+        On Dask: ``client``'s cluster; else the cluster whose scheduler is at
+        ``scheduler`` (its address already checked); else a new LocalCluster of
+        ``workers`` processes (see :func:`dask_client`).
+    shared : tuple
+        Arguments that every task takes after its own, sent to every worker once.
+    key : callable, optional
+        ``key(task)``: the task's Dask key (default: Dask's hash of the call).
+    lost_hint : str
+        How the message of a scheduler, or all the workers, lost ends (what is
+        left of the study's work).
+    progress, done, show_progress
+        The progress bar on stderr: its title, the tasks done before (of
+        ``done + len(tasks)``), whether it shows.
+    connect_timeout, worker_timeout
+        Seconds, already checked (:func:`check_seconds`).
+
+    A task that raises is not resubmitted: on the same inputs it raises again (a
+    task whose worker dies is rescheduled by Dask, up to
+    ``distributed.scheduler.allowed-failures`` times). Its failure is one error
+    naming it (:func:`task_error`, :func:`drain`). No tasks start no cluster.
+    """
+    from tqdm.auto import tqdm
+
+    with tqdm(total=done + len(tasks), initial=done, desc=progress, unit="task",
+              file=sys.stderr, disable=not show_progress) as bar:
+
+        def completed(k: int, result) -> None:
+            store(k, result)
+            bar.update(1)
+
+        if not tasks:
+            return
+        if in_process:
+            for k, task in enumerate(tasks):
+                try:
+                    result = function(task, *shared)
+                except Exception as exc:  # noqa: BLE001 - re-raised naming the task
+                    raise task_error(exc, describe(task)) from exc
+                completed(k, result)
+            return
+        with contextlib.ExitStack() as stack:
+            if client is None:
+                client = stack.enter_context(dask_client(
+                    scheduler, workers, connect_timeout=connect_timeout,
+                    worker_timeout=worker_timeout))
+            else:
+                wait_for_a_worker(client, worker_timeout)
+            scattered = [client.scatter(value, broadcast=True) for value in shared]
+            futures = [client.submit(function, task, *scattered,
+                                     key=None if key is None else key(task))
+                       for task in tasks]
+            drain(client, futures, completed, lambda k: describe(tasks[k]), lost_hint,
+                  worker_timeout)

@@ -25,7 +25,6 @@ The output folder holds
 
 from __future__ import annotations
 
-import argparse
 import csv
 import hashlib
 import io
@@ -33,28 +32,23 @@ import itertools
 import json
 import os
 import shutil
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .._version import __version__
-from ..argtypes import integer_at_least
 from ..errors import ScenarioError, SparseLQGError
 from .cases import BUILTINS, parse_run_spec, read_toml
 from .engine import (
     CONNECT_TIMEOUT,
+    IN_PROCESS,
     WORKER_TIMEOUT,
-    add_cluster_options,
     check_local_workers,
     check_scheduler_address,
     check_seconds,
-    dask_client,
-    drain,
     probe_scheduler,
-    task_error,
-    wait_for_a_worker,
+    run_tasks,
 )
 from .outputs import (
     atomic_write_bytes,
@@ -69,11 +63,7 @@ from .outputs import (
     write_marker,
 )
 
-__all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep",
-           "add_sweep_parser", "sweep_command"]
-
-#: The ``scheduler`` that runs every task in this process, without Dask.
-IN_PROCESS = "in-process"
+__all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep"]
 
 #: Keys that set how a run is designed and simulated rather than the scenario.
 RUN_KEYS = ("regularization", "r_th", "solver", "rollouts")
@@ -618,43 +608,6 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
     plots.plot_tradeoff(usage, cost, labels, out / TRADEOFF_STEM, pareto=True, groups=groups)
 
 
-# ----------------------------------------------------------------------------- engines
-
-
-def _run_on_client(client, tasks: list[SweepTask], store, worker_timeout: float) -> None:
-    """Submit every task, store each result as it completes.
-
-    A task that raises is not resubmitted: on the same inputs it raises again (a
-    task whose worker dies is rescheduled by Dask, up to
-    ``distributed.scheduler.allowed-failures`` times).
-    """
-    futures = [client.submit(run_sweep_task, task, key=task.key) for task in tasks]
-    drain(client, futures, lambda k, row: store(tasks[k], row),
-          lambda k: tasks[k].description, RESUME_HINT, worker_timeout)
-
-
-def _compute(tasks: list[SweepTask], store, *, scheduler, workers, client,
-             connect_timeout: float, worker_timeout: float) -> None:
-    """Run ``tasks`` on the engine asked for, calling ``store(task, row)`` per task."""
-    if not tasks:
-        return
-    if scheduler == IN_PROCESS:
-        for task in tasks:
-            try:
-                row = run_sweep_task(task)
-            except Exception as exc:  # noqa: BLE001 - re-raised naming the task
-                raise task_error(exc, task.description) from exc
-            store(task, row)
-        return
-    if client is not None:
-        wait_for_a_worker(client, worker_timeout)
-        _run_on_client(client, tasks, store, worker_timeout)
-        return
-    with dask_client(scheduler, workers, connect_timeout=connect_timeout,
-                     worker_timeout=worker_timeout) as client:
-        _run_on_client(client, tasks, store, worker_timeout)
-
-
 def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
               scheduler: str | None = None, workers: int | None = None, resume: bool = False,
               force: bool = False, client=None, show_progress: bool = True,
@@ -706,8 +659,6 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
         cluster without workers, or a task that failed (naming its grid point
         and seed); the finished tasks are stored for ``resume``.
     """
-    from tqdm.auto import tqdm
-
     if resume and force:
         raise ScenarioError("--resume and --force exclude each other: --resume continues "
                             "the sweep in --out, --force replaces it")
@@ -734,65 +685,16 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
         _prepare_folder(real, out, sweep, resume, force)
         rows = _stored_rows(out, sweep)
         pending = [task for task in sweep.tasks if task.task_id not in rows]
-        with tqdm(total=len(sweep.tasks), initial=len(rows), desc=f"sweep {sweep.source.name}",
-                  unit="task", file=sys.stderr, disable=not show_progress) as bar:
 
-            def store(task: SweepTask, row: dict) -> None:
-                rows[task.task_id] = _store_row(out, task, row)
-                bar.update(1)
+        def store(k: int, row: dict) -> None:
+            rows[pending[k].task_id] = _store_row(out, pending[k], row)
 
-            _compute(pending, store, scheduler=scheduler, workers=workers, client=client,
-                     connect_timeout=connect_timeout, worker_timeout=worker_timeout)
+        run_tasks(run_sweep_task, pending, store, describe=lambda task: task.description,
+                  in_process=scheduler == IN_PROCESS, scheduler=scheduler, workers=workers,
+                  client=client, key=lambda task: task.key, lost_hint=RESUME_HINT,
+                  progress=f"sweep {sweep.source.name}", done=len(rows),
+                  show_progress=show_progress, connect_timeout=connect_timeout,
+                  worker_timeout=worker_timeout)
         _write_results(out, sweep, rows)
         shutil.rmtree(_replaced_folder(real), ignore_errors=True)
     return out
-
-
-# ----------------------------------------------------------------------------- command line
-
-
-def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
-    """Add the ``sweep`` subcommand to the ``sparselqg`` parser's subparsers.
-
-    Parameters
-    ----------
-    subparsers : argparse._SubParsersAction
-        What ``ArgumentParser.add_subparsers`` returned.
-
-    Returns
-    -------
-    argparse.ArgumentParser
-        The ``sweep`` parser; :func:`sweep_command` runs what it parses.
-    """
-    parser = subparsers.add_parser(
-        "sweep", help="a parameter sweep (TOML) on Dask: results.csv and tradeoff.png",
-        description="Run every point of a sweep file's grid, for every seed, on a Dask "
-                    "cluster (docs/sweeps.md).")
-    parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
-    parser.add_argument("--out", metavar="DIR", default=None,
-                        help="output folder (default: sparselqg-results/sweep-<file name "
-                             "without .toml>)")
-    parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                        help="run on the Dask cluster whose scheduler is at ADDRESS "
-                             "(tcp://HOST:PORT, or tls://, ws://, wss://), or "
-                             f"'{IN_PROCESS}' for no Dask at all (default: a local cluster)")
-    parser.add_argument("--workers", metavar="K", type=integer_at_least(1), default=None,
-                        help="worker processes of the local cluster (default: the number "
-                             "of cores)")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the interrupted sweep in DIR, running only what is "
-                             "not done")
-    parser.add_argument("--force", action="store_true",
-                        help="replace a folder that holds results (kept until the new sweep "
-                             "completes)")
-    add_cluster_options(parser)
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    return parser
-
-
-def sweep_command(args: argparse.Namespace) -> None:
-    """``sparselqg sweep``: run :func:`run_sweep` with the parsed arguments."""
-    out = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
-                    resume=args.resume, force=args.force, show_progress=not args.quiet,
-                    connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
-    print(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")
