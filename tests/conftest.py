@@ -58,7 +58,7 @@ def random_game(rng, N=3, T=8):
 
 
 def random_game_data(rng, N, T, *, noise=True, constant=False, state_dims=None,
-                     control_dims=None):
+                     control_dims=None, W_rank=None):
     """Random well-posed game data with every term of the cost, time-varying.
 
     Every R^i is positive definite on the *joint* control (so its cross blocks
@@ -66,7 +66,8 @@ def random_game_data(rng, N, T, *, noise=True, constant=False, state_dims=None,
     positive semidefinite and sometimes singular, q, r, c and W are nonzero.
     With ``constant`` the dynamics are the same at every step (the game receives
     them as constant matrices and must broadcast them). The players' state and
-    control sizes are drawn (1-3 and 1-2) unless given. A dict of arrays, which
+    control sizes are drawn (1-3 and 1-2) unless given; each W_t has rank n unless
+    ``W_rank`` says less (singular process noise). A dict of arrays, which
     references can read directly; :func:`game_from_data` makes the game.
     """
     ns = rng.integers(1, 4, size=N) if state_dims is None else np.array(state_dims)
@@ -88,7 +89,7 @@ def random_game_data(rng, N, T, *, noise=True, constant=False, state_dims=None,
         r.append(rng.standard_normal((T, m)))
         c.append(rng.standard_normal(T + 1))
     if noise:
-        G = rng.standard_normal((T, n, n))
+        G = rng.standard_normal((T, n, n if W_rank is None else W_rank))
         W = 0.1 * G @ np.swapaxes(G, 1, 2)
     else:
         W = np.zeros((T, n, n))

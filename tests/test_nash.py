@@ -20,6 +20,7 @@ import scipy.linalg as sla
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import game_from_data, random_game_data
 from sparselqg import LQGame, best_response_residual, solve_feedback_nash
 from sparselqg.errors import SolverError, SparseLQGError
 
@@ -36,55 +37,6 @@ def assert_close(actual, expected, rtol=RTOL):
 def slices(dims):
     edges = np.concatenate([[0], np.cumsum(dims)])
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
-
-
-# ---------------------------------------------------------------------------
-# random games
-# ---------------------------------------------------------------------------
-
-
-def random_game_data(rng, N, T, *, noise=True, constant=False):
-    """Random well-posed game data, time-varying, with cross control costs.
-
-    Every R^i is positive definite on the *joint* control (so its cross blocks
-    R^i_ij are nonzero yet each player's best-response problem is convex), Q^i is
-    positive semidefinite and sometimes singular, q, r, c and W are nonzero.
-    With ``constant`` the dynamics are the same at every step (the game receives
-    them as constant matrices and must broadcast them).
-    """
-    ns = rng.integers(1, 4, size=N)
-    ms = rng.integers(1, 3, size=N)
-    n, m = int(ns.sum()), int(ms.sum())
-    steps = 1 if constant else T
-    A = 0.9 * rng.standard_normal((steps, n, n)) / np.sqrt(n) + 0.3 * np.eye(n)
-    B = rng.standard_normal((steps, n, m)) / np.sqrt(n)
-    if constant:
-        A, B = np.repeat(A, T, axis=0), np.repeat(B, T, axis=0)
-    Q, q, R, r, c = [], [], [], [], []
-    for _ in range(N):
-        k = int(rng.integers(1, n + 1))  # rank of Q^i: often singular
-        G = rng.standard_normal((T + 1, n, k))
-        Q.append(G @ np.swapaxes(G, 1, 2) / k)
-        q.append(rng.standard_normal((T + 1, n)))
-        H = rng.standard_normal((T, m, m))
-        R.append(H @ np.swapaxes(H, 1, 2) / m + 0.5 * np.eye(m))
-        r.append(rng.standard_normal((T, m)))
-        c.append(rng.standard_normal(T + 1))
-    if noise:
-        G = rng.standard_normal((T, n, n))
-        W = 0.1 * G @ np.swapaxes(G, 1, 2)
-    else:
-        W = np.zeros((T, n, n))
-    return dict(A=A, B=B, Q=np.array(Q), q=np.array(q), R=np.array(R), r=np.array(r),
-                W=W, c=np.array(c), state_dims=[int(d) for d in ns],
-                control_dims=[int(d) for d in ms])
-
-
-def make_game(d, constant=False):
-    A, B = (d["A"][0], d["B"][0]) if constant else (d["A"], d["B"])
-    return LQGame(A, B, list(d["Q"]), list(d["q"]), list(d["R"]), list(d["r"]), W=d["W"],
-                  state_dims=d["state_dims"], control_dims=d["control_dims"],
-                  c=list(d["c"]), horizon=d["B"].shape[0] if constant else None)
 
 
 # ---------------------------------------------------------------------------
@@ -193,7 +145,7 @@ def check_nash(d, strategy):
        constant=st.booleans())
 def test_every_player_plays_its_best_response(seed, N, T, constant):
     d = random_game_data(np.random.default_rng(seed), N, T, constant=constant)
-    strategy = solve_feedback_nash(make_game(d, constant=constant))
+    strategy = solve_feedback_nash(game_from_data(d, constant=constant))
     m, n = d["B"].shape[2], d["A"].shape[1]
     assert strategy.Gamma.shape == (T, m, n)
     assert strategy.alpha.shape == (T, m)
@@ -207,14 +159,14 @@ def test_every_player_plays_its_best_response(seed, N, T, constant):
 def test_nash_property_seeded_larger_games(seed):
     rng = np.random.default_rng(1000 + seed)
     d = random_game_data(rng, N=int(rng.integers(2, 5)), T=int(rng.integers(8, 15)))
-    check_nash(d, solve_feedback_nash(make_game(d)))
+    check_nash(d, solve_feedback_nash(game_from_data(d)))
 
 
 def test_cross_costs_matter():
     """The cross blocks R^i_ij really enter the equilibrium (guards against a solver
     that ignored them and a test that could not tell)."""
     d = random_game_data(np.random.default_rng(7), N=3, T=4)
-    s_full = solve_feedback_nash(make_game(d))
+    s_full = solve_feedback_nash(game_from_data(d))
     d2 = dict(d)
     R2 = d["R"].copy()
     cu = slices(d["control_dims"])
@@ -223,7 +175,7 @@ def test_cross_costs_matter():
         R2[i] = 0.0
         R2[i][:, cu[i], cu[i]] = own
     d2["R"] = R2
-    s_own = solve_feedback_nash(make_game(d2))
+    s_own = solve_feedback_nash(game_from_data(d2))
     check_nash(d2, s_own)
     assert np.max(np.abs(s_full.Gamma - s_own.Gamma)) > 1e-3
 
@@ -241,7 +193,7 @@ def test_single_player_is_finite_horizon_lqr(seed):
     d["q"][:] = 0.0
     d["r"][:] = 0.0
     d["c"][:] = 0.0
-    s = solve_feedback_nash(make_game(d))
+    s = solve_feedback_nash(game_from_data(d))
     K, P = lqr(d["A"], d["B"], d["Q"][0], d["R"][0], d["Q"][0, -1])
     assert_close(s.Gamma, K)
     assert_close(s.P[0], P)
@@ -328,7 +280,7 @@ def test_value_equals_deterministic_rollout_cost(seed):
     rng = np.random.default_rng(200 + seed)
     N = int(rng.integers(1, 5))
     d = random_game_data(rng, N, T=int(rng.integers(1, 10)), noise=False)
-    s = solve_feedback_nash(make_game(d))
+    s = solve_feedback_nash(game_from_data(d))
     T, n = d["A"].shape[0], d["A"].shape[1]
     x0 = rng.standard_normal(n)
     total = np.zeros(N)
@@ -346,7 +298,7 @@ def test_value_equals_exact_expected_cost_with_noise(seed):
     rng = np.random.default_rng(300 + seed)
     N = int(rng.integers(1, 5))
     d = random_game_data(rng, N, T=int(rng.integers(1, 10)), noise=True)
-    s = solve_feedback_nash(make_game(d))
+    s = solve_feedback_nash(game_from_data(d))
     T, n = d["A"].shape[0], d["A"].shape[1]
     x0 = rng.standard_normal(n)
     mu, Sig = x0, np.zeros((n, n))
@@ -370,13 +322,13 @@ def test_value_equals_exact_expected_cost_with_noise(seed):
     assert_close(s.value(x0), total)
     # and the noise really contributes (the test would catch a missing ½tr(PW))
     d0 = dict(d, W=np.zeros_like(d["W"]))
-    assert np.all(np.abs(solve_feedback_nash(make_game(d0)).value(x0) - total) > 1e-6)
+    assert np.all(np.abs(solve_feedback_nash(game_from_data(d0)).value(x0) - total) > 1e-6)
 
 
 def test_noise_does_not_change_gains():
     d = random_game_data(np.random.default_rng(11), N=3, T=5, noise=True)
-    s = solve_feedback_nash(make_game(d))
-    s0 = solve_feedback_nash(make_game(dict(d, W=np.zeros_like(d["W"]))))
+    s = solve_feedback_nash(game_from_data(d))
+    s0 = solve_feedback_nash(game_from_data(dict(d, W=np.zeros_like(d["W"]))))
     assert_close(s.Gamma, s0.Gamma)
     assert_close(s.alpha, s0.alpha)
 
@@ -390,7 +342,7 @@ def test_noise_does_not_change_gains():
 def test_residual_vanishes_at_nash_and_not_elsewhere(seed):
     rng = np.random.default_rng(400 + seed)
     d = random_game_data(rng, N=int(rng.integers(2, 5)), T=6)
-    game = make_game(d)
+    game = game_from_data(d)
     s = solve_feedback_nash(game, certify=True)
     assert best_response_residual(game, s) < 1e-9
     assert s.certificate is not None and s.certificate < 1e-9

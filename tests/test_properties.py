@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import sparselqg as sl
+from conftest import game_from_data, random_game_data, random_observations, random_psd
 from sparselqg.errors import (
     DimensionError,
     NotFiniteError,
@@ -26,7 +27,7 @@ from sparselqg.errors import (
     ScenarioError,
     SolverError,
 )
-from sparselqg.scenarios.files import parse_run_spec
+from sparselqg.studies.cases import parse_run_spec
 
 SETTINGS = settings(derandomize=True, deadline=None, max_examples=30, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
@@ -35,15 +36,9 @@ SETTINGS = settings(derandomize=True, deadline=None, max_examples=30, database=N
 # ----------------------------------------------------------------------------- random models
 
 
-def spd(rng, k, floor=0.1):
-    A = rng.normal(size=(k, k))
-    return A @ A.T / k + floor * np.eye(k)
-
-
 def psd(rng, k):
-    rank = int(rng.integers(0, k + 1))
-    A = rng.normal(size=(k, rank))
-    return A @ A.T
+    """A covariance of random rank 0..k (singular unless the rank is k)."""
+    return random_psd(rng, k, rank=int(rng.integers(0, k + 1)), normalised=False)
 
 
 @st.composite
@@ -59,43 +54,17 @@ def layouts(draw):
     return state_dims, control_dims, groups, T, seed
 
 
-def random_game(state_dims, control_dims, T, rng) -> sl.LQGame:
-    n, m, N = sum(state_dims), sum(control_dims), len(state_dims)
-    cu = np.cumsum([0, *control_dims])
-    R = []
-    for i in range(N):
-        Ri = 0.1 * psd(rng, m)
-        Ri[cu[i]:cu[i + 1], cu[i]:cu[i + 1]] += spd(rng, control_dims[i])
-        R.append(Ri)
-    return sl.LQGame(np.eye(n) + 0.3 * rng.normal(size=(T, n, n)), rng.normal(size=(T, n, m)),
-                     [psd(rng, n) + 0.1 * np.eye(n) for _ in range(N)],
-                     [rng.normal(size=n) for _ in range(N)], R,
-                     [rng.normal(size=m) for _ in range(N)], W=psd(rng, n),
-                     state_dims=state_dims, control_dims=control_dims, horizon=T)
-
-
-def random_observations(n, groups, T, rng, varying=True) -> sl.Observations:
-    C, V = [], []
-    for g in groups:
-        p = sum(g)
-        if varying and rng.random() < 0.5:
-            C.append(rng.normal(size=(T + 1, p, n)))
-            V.append(np.stack([spd(rng, p) for _ in range(T + 1)]))
-        else:
-            C.append(np.eye(n) if p == n and rng.random() < 0.5 else rng.normal(size=(p, n)))
-            V.append(spd(rng, p))
-    return sl.Observations(C, V, groups, horizon=T)
-
-
 def problem(layout):
     state_dims, control_dims, groups, T, seed = layout
     rng = np.random.default_rng(seed)
-    game = random_game(state_dims, control_dims, T, rng)
+    W_rank = int(rng.integers(0, sum(state_dims) + 1))          # singular noise too
+    game = game_from_data(random_game_data(rng, len(state_dims), T, state_dims=state_dims,
+                                           control_dims=control_dims, W_rank=W_rank))
     try:
         strategy = sl.solve_feedback_nash(game)
     except SolverError:
         assume(False)
-    obs = random_observations(game.n_states, groups, T, rng)
+    obs = random_observations(rng, game.n_states, groups, T)
     return game, strategy, obs, psd(rng, game.n_states) + 0.01 * np.eye(game.n_states), rng
 
 
@@ -186,7 +155,7 @@ def observation_models(draw):
     for g in groups:      # always time-varying here, so that a perturbation has a step
         p = sum(g)
         C.append(rng.normal(size=(T + 1, p, n)))
-        V.append(np.stack([spd(rng, p, floor=1e-3) for _ in range(T + 1)]))
+        V.append(np.stack([random_psd(rng, p, floor=1e-3) for _ in range(T + 1)]))
     return n, groups, T, C, V, rng
 
 

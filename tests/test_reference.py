@@ -135,7 +135,6 @@ def play():
     return p, design
 
 
-@pytest.mark.slow
 def test_mean_cost_of_reference_rollouts_is_the_expected_cost(play):
     p, design = play
     rng = np.random.default_rng(2024)

@@ -14,6 +14,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from conftest import random_play
 from sparselqg.errors import (
     DimensionError,
     NotFiniteError,
@@ -33,37 +34,6 @@ from sparselqg.simulate import (
 )
 
 # ------------------------------------------------------------------------------ helpers
-
-
-def _random_psd(rng, k, rank=None, scale=1.0):
-    F = rng.standard_normal((k, k if rank is None else rank))
-    return scale * F @ F.T / k
-
-
-def random_problem(seed=0, state_dims=(2, 2, 2), control_dims=(1, 1, 1), p=(3, 4, 2), T=10,
-                   W_rank=None, w_scale=0.3, v_scale=0.2, groups=None):
-    """A random game with noise and partial observations, and its Nash strategy."""
-    rng = np.random.default_rng(seed)
-    n, m, N = sum(state_dims), sum(control_dims), len(state_dims)
-    A = np.eye(n) + 0.15 * rng.standard_normal((T, n, n))
-    B = 0.5 * rng.standard_normal((T, n, m))
-    Q = [_random_psd(rng, n) for _ in range(N)]
-    q = [0.3 * rng.standard_normal(n) for _ in range(N)]
-    R = [_random_psd(rng, m) + np.eye(m) for _ in range(N)]
-    r = [0.1 * rng.standard_normal(m) for _ in range(N)]
-    c = [rng.uniform(0, 1, T + 1) for _ in range(N)]
-    W = _random_psd(rng, n, rank=W_rank, scale=w_scale)
-    game = LQGame(A, B, Q, q, R, r, W=W, state_dims=list(state_dims),
-                  control_dims=list(control_dims), c=c)
-    C = [rng.standard_normal((T + 1, pi, n)) for pi in p]
-    V = [_random_psd(rng, pi) * v_scale + 0.05 * np.eye(pi) for pi in p]
-    groups = [[pi] for pi in p] if groups is None else groups
-    obs = Observations(C=C, V=V, groups=groups, horizon=T)
-    strategy = solve_feedback_nash(game)
-    x0_mean = rng.standard_normal(n)
-    prior_cov = _random_psd(rng, n, scale=0.5)
-    return SimpleNamespace(game=game, strategy=strategy, obs=obs, x0_mean=x0_mean,
-                           prior_cov=prior_cov, n=n, m=m, N=N, T=T)
 
 
 def closed_loop_blocks(game, strategy, t):
@@ -118,7 +88,7 @@ def play_args(prob, design):
 
 @pytest.fixture(scope="module")
 def prob():
-    return random_problem()
+    return random_play()
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +102,7 @@ def design(prob):
 @pytest.mark.parametrize("kwargs", [{}, {"W_rank": 2, "state_dims": (3, 2), "control_dims": (2, 1),
                                         "p": (2, 3)}])
 def test_mean_cost_matches_expected_cost(kwargs):
-    prob = random_problem(seed=1, **kwargs)
+    prob = random_play(seed=1, **kwargs)
     design = stacked_covariances(prob)[1]
     exact = expected_cost(*play_args(prob, design))
     ro = simulate(*play_args(prob, design), n_rollouts=20000, seed=3, keep=())
@@ -181,7 +151,7 @@ def test_expected_cost_with_perfect_sensors_is_exact(eps):
     """C = K = I, V = εI: the errors are e^i_t = -v^i_t, independent of x_t, so the
     certainty-equivalence expansion of the Nash value is exact:
     J^i = V^i_0(x̄) + ½tr(P^i_0 Σ_0) + Σ_t ½ ε tr((R^i_t + BᵀP^i_{t+1}B) Σ_j E^jΓΓᵀE^j)."""
-    prob = random_problem(seed=2)
+    prob = random_play(seed=2)
     n, N, T, game, strategy = prob.n, prob.N, prob.T, prob.game, prob.strategy
     obs = Observations(C=[np.eye(n)] * N, V=[eps * np.eye(n)] * N, groups=[[n]] * N,
                        horizon=T)
@@ -371,7 +341,7 @@ def test_against_design_estimator():
     from sparselqg.design import design_estimator
     from sparselqg.regularization import ConstantRegularization
 
-    prob = random_problem(seed=4, groups=([1, 2], [2, 2], [1, 1]))
+    prob = random_play(seed=4, groups=([1, 2], [2, 2], [1, 1]))
     design = design_estimator(prob.game, prob.strategy, prob.obs, prob.prior_cov,
                               ConstantRegularization(0.5), r_th=0.5, solver="native",
                               store_stacked=True)

@@ -6,21 +6,21 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
+from conftest import random_spd
 from sparselqg.errors import DimensionError, SparseLQGError
 from sparselqg.theory import reset_guaranteed
 
 
-def random_spd(k, rng):
-    Q, _ = np.linalg.qr(rng.standard_normal((k, k)))
-    w = np.exp(rng.uniform(0.0, np.log(10 ** rng.uniform(0, 3)), k))
-    return 10 ** rng.uniform(-2, 2) * (Q * w) @ Q.T
+def spread_spd(rng, k):
+    """A covariance of random scale (1e-2 to 1e2) and condition number (up to 1e3)."""
+    return random_spd(rng, k, cond=10 ** rng.uniform(0, 3), scale=10 ** rng.uniform(-2, 2))
 
 
 def random_case(rng):
     n_groups = int(rng.integers(1, 6))
     groups = [int(g) for g in rng.integers(1, 5, n_groups)]
     n = sum(groups)
-    Sigma, V = random_spd(n, rng), random_spd(n, rng)
+    Sigma, V = spread_spd(rng, n), spread_spd(rng, n)
     r_th = float(rng.uniform(0.0, 1.0))
     bound = sl.reset_guarantee_bound(Sigma, V, r_th, n_groups)
     if rng.uniform() < 0.3:
@@ -79,7 +79,7 @@ def test_bound_by_hand():
 
 def test_bound_grows_with_the_prior_covariance():
     rng = np.random.default_rng(5)
-    Sigma, V = random_spd(4, rng), random_spd(4, rng)
+    Sigma, V = spread_spd(rng, 4), spread_spd(rng, 4)
     bounds = [sl.reset_guarantee_bound(c * Sigma, V, 0.5, 2) for c in (0.1, 1.0, 10.0)]
     assert bounds[0] < bounds[1] < bounds[2]
 
