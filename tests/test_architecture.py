@@ -1,20 +1,7 @@
-"""The package's layers: a module imports only from its own layer or a lower one.
-
-====  ===========  ==============================================================
-rank  layer        modules
-====  ===========  ==============================================================
-0     support      errors, _checks, _version, _signals, _startup (standard library
-                   helpers)
-1     mathematics  every other module of the package's top level, and its
-                   sub-packages but the two below (game, nash, lasso, design, ...)
-2     scenarios    sparselqg.scenarios: factories of games and observations;
-                   the package's ``__init__`` (its public API) stands here
-3     studies      sparselqg.studies: scenario files, studies, results folders
-4     cli          sparselqg.cli, sparselqg.argtypes, ``python -m sparselqg``
-====  ===========  ==============================================================
-
-Every import counts, the lazy ones inside functions included; and ``import
-sparselqg`` loads neither the application nor any heavy library.
+"""The package's layers (:data:`LAYERS`, lowest first): a module imports only from
+its own layer or a lower one, every import counted, the lazy ones inside functions
+included; and ``import sparselqg`` loads neither the application nor any heavy
+library.
 """
 
 from __future__ import annotations
@@ -27,14 +14,14 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sparselqg"
 
-#: Layer -> the top-level modules and sub-packages (by their file or folder name in
+#: Layer -> the top-level modules and sub-packages (their file or folder names in
 #: src/sparselqg) that form it, lowest first; whatever is named nowhere is mathematics.
 LAYERS = {
-    "support": {"errors", "_checks", "_version", "_signals", "_startup"},
-    "mathematics": set(),
-    "scenarios": {"scenarios", "__init__"},     # __init__: the package's public API
-    "studies": {"studies"},
-    "cli": {"cli", "argtypes", "__main__"},
+    "support": {"errors", "_checks", "_version", "_signals", "_startup"},  # stdlib helpers
+    "mathematics": set(),                  # game, nash, lasso, design, simulate, ...
+    "scenarios": {"scenarios", "__init__"},  # factories; __init__: the public API
+    "studies": {"studies"},                # scenario files, studies, results folders
+    "cli": {"cli", "argtypes", "__main__"},  # the sparselqg command
 }
 RANK = {layer: rank for rank, layer in enumerate(LAYERS)}
 
@@ -111,9 +98,8 @@ def test_the_mathematics_never_imports_the_application():
 
 def test_import_sparselqg_loads_neither_the_application_nor_heavy_libraries():
     probe = ("import json, sys\nimport sparselqg\n"
-             f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
-             f"{sorted({m.split('.')[0] for m in NOT_AT_IMPORT})!r} and any("
-             f"m == n or m.startswith(n + '.') for n in {NOT_AT_IMPORT!r}))))")
+             f"print(json.dumps(sorted({{m for m in sys.modules for n in {NOT_AT_IMPORT!r} "
+             "if m == n or m.startswith(n + '.')})))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                          check=True)
     assert json.loads(out.stdout) == []
