@@ -47,13 +47,19 @@ def assert_same_design(ref, fast):
     assert_close(ref.bound[finite], fast.bound[finite])
     np.testing.assert_array_equal(ref.guaranteed, fast.guaranteed)
     assert (ref.r_th, ref.method) == (fast.r_th, fast.method)
+    assert ref.engine == "reference" != fast.engine
 
 
-def both_designs(game, strategy, obs, prior, reg):
+def both_designs(game, strategy, obs, prior, reg, engine):
     ref = reference.design(game, strategy, obs, prior, reg, r_th=R_TH)
-    fast = sl.design_estimator(game, strategy, obs, prior, reg, r_th=R_TH, store=STORE,
-                               store_stacked=True)
+    fast = sl.design_estimator(game, strategy, obs, prior, reg, r_th=R_TH, engine=engine,
+                               store=STORE, store_stacked=True)
     return ref, fast
+
+
+#: The fast paths: numba-compiled steps (the whole loop where the agents share one
+#: layout, as in the formation game) and plain numpy.
+ENGINES = ("compiled", "numpy")
 
 
 def decisions(design):
@@ -72,9 +78,10 @@ def formation():
 @pytest.mark.parametrize("reg", [sl.ConstantRegularization(50.0),
                                  sl.ControlAdaptiveRegularization(1000.0, 250.0)],
                          ids=["constant", "adaptive"])
-def test_formation_design_is_the_literal_algorithm(formation, reg):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_formation_design_is_the_literal_algorithm(formation, reg, engine):
     sc, strategy = formation
-    ref, fast = both_designs(sc.game, strategy, sc.observations, sc.prior_cov, reg)
+    ref, fast = both_designs(sc.game, strategy, sc.observations, sc.prior_cov, reg, engine)
     assert_same_design(ref, fast)
     assert np.isfinite(ref.bound[:, :-1]).all()          # C^i = I: the theorem applies
 
@@ -89,11 +96,22 @@ TARGETS = [[0, 1], [1, 2], [2, 0]]
                                                                   sensor_targets=TARGETS)],
                          ids=["constant 50", "constant 2", "adaptive"])
 @pytest.mark.parametrize("seed", range(4))
-def test_random_design_is_the_literal_algorithm(seed, reg):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_random_design_is_the_literal_algorithm(seed, reg, engine):
     game, strategy, obs, prior = random_problem(seed)
-    ref, fast = both_designs(game, strategy, obs, prior, reg)
+    ref, fast = both_designs(game, strategy, obs, prior, reg, engine)
     assert_same_design(ref, fast)
     assert np.isnan(ref.bound).all() and not ref.guaranteed.any()   # general C
+
+
+def test_the_reference_engine_is_the_reference(formation):
+    sc, strategy = formation
+    args = (sc.game, strategy, sc.observations, sc.prior_cov, sl.ConstantRegularization(50.0))
+    routed = sl.design_estimator(*args, r_th=R_TH, engine="reference", propagation="dense")
+    direct = reference.design(*args, r_th=R_TH)
+    for i in range(direct.n_agents):
+        np.testing.assert_array_equal(routed.K[i], direct.K[i])
+    np.testing.assert_array_equal(routed.Sigma_stacked_post, direct.Sigma_stacked_post)
 
 
 def test_the_random_designs_decide_both_ways():

@@ -147,7 +147,8 @@ def _assembled(priors, posts, steps, lam, r_th, method) -> EstimatorDesign:
         norm_post=np.array([np.linalg.norm(S, axis=(1, 2)) for S in own_post]),
         used=per_agent("used"), lam=[np.array(lam_i, dtype=float) for lam_i in lam],
         bound=bound, guaranteed=max_lam <= bound,        # NaN compares False
-        Sigma_stacked_prior=priors, Sigma_stacked_post=posts, r_th=r_th, method=method)
+        Sigma_stacked_prior=priors, Sigma_stacked_post=posts, r_th=r_th, method=method,
+        engine="reference", propagation="dense")
 
 
 def rollout(game: LQGame, strategy: NashStrategy, observations: Observations, design,
