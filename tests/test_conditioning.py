@@ -20,7 +20,7 @@ import sparselqg as sl
 from error_cases import T, game, strategy
 from exact_lasso import exact_objective, solve_exact
 from helpers import rank_deficient_step
-from sparselqg import lasso
+from sparselqg import gains, lasso
 from sparselqg.errors import SolverError
 
 R_TH = 0.5
@@ -40,13 +40,13 @@ def excess(K, problem, exact):
 
 def decisions(K, problem):
     Sigma, C, V, groups, _ = problem
-    _, used = lasso.reset_rule(K, lasso.optimal_gain(Sigma, C, V), groups, R_TH)
+    _, used = gains.reset_rule(K, gains.optimal_gain(Sigma, C, V), groups, R_TH)
     return used
 
 
 def support(K, groups):
     starts = np.concatenate([[0], np.cumsum(groups)[:-1]])
-    return lasso.group_norms(K[None], starts)[0] > 0
+    return gains.block_norms(K, starts) > 0
 
 
 def badly_scaled(C):
@@ -137,7 +137,7 @@ def test_compiled_answer_failing_the_check_goes_to_the_globalised_solver(monkeyp
     step by a gain 59 % off in the objective; the check refuses it and the
     globalised solver refines it."""
     Sigma, C, V, groups, lam = ILL_CONDITIONED["seed 4, lam 1e-10"]
-    M, S = lasso._innovation(Sigma, C, V)
+    M, S = gains.innovation(Sigma, C, V)
     handed_back = []
     original = lasso.solve_globalised
     monkeypatch.setattr(lasso, "solve_globalised",
@@ -151,7 +151,7 @@ def test_compiled_answer_failing_the_check_goes_to_the_globalised_solver(monkeyp
 def test_loose_tolerance_is_refined_to_the_check():
     problem = ILL_CONDITIONED["seed 1, lam 1e-10"]
     Sigma, C, V, groups, lam = problem
-    M, S = lasso._innovation(Sigma, C, V)
+    M, S = gains.innovation(Sigma, C, V)
     result = lasso.solve_globalised(M, S, groups, np.full(3, lam), tol=1e-3)
     assert result.kkt_residual <= CHECK_TOL
     exact = solve_exact(*problem, hints=[result.active])
@@ -162,8 +162,8 @@ def test_an_answer_that_cannot_pass_the_check_raises(monkeypatch):
     """What the solver cannot bring through the check is an error naming the
     residual, never a result (here: the solver made to return K*)."""
     Sigma, C, V, groups, lam = ILL_CONDITIONED["seed 5, lam 1e-10"]
-    M, S = lasso._innovation(Sigma, C, V)
-    K_star = lasso.optimal_gain(Sigma, C, V)
+    M, S = gains.innovation(Sigma, C, V)
+    K_star = gains.optimal_gain(Sigma, C, V)
     monkeypatch.setattr(lasso, "_globalised", lambda *a: lasso.LassoResult(
         K_star, np.ones(3), np.ones(3, bool), 0, 0.0))
     with pytest.raises(SolverError, match=r"fails the optimality check: KKT residual \S+ "

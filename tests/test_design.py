@@ -17,7 +17,6 @@ from scipy.linalg import block_diag
 import sparselqg as sl
 from helpers import random_game
 from sparselqg import design as design_module
-from sparselqg import estimation
 from sparselqg.errors import DimensionError, ScenarioWarning, SparseLQGError
 
 
@@ -135,25 +134,78 @@ def random_problem(seed, N=3, T=8, general_C=True):
     return game, sl.solve_feedback_nash(game), obs, prior
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
+ENGINES = ["compiled", "numpy"]
+PROPAGATIONS = ["dense", "structured"]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("propagation", PROPAGATIONS)
 @pytest.mark.parametrize("seed", range(4))
-def test_structured_equals_dense(seed, compiled, monkeypatch):
-    """Both structured implementations (the compiled step of small stacks, the numpy
-    block formulas of large ones) against the paper's matrices built literally."""
-    if not compiled:
-        monkeypatch.setattr(estimation, "COMPILED_SIZE", 0)
+def test_every_engine_and_propagation_equals_the_reference(seed, propagation, engine):
+    """Each engine's dense and structured propagation (several agents' layouts, so
+    the Python loop runs) against the literal Algorithm 1 of sparselqg.reference."""
     game, strategy, obs, prior = random_problem(seed)
     reg = sl.ConstantRegularization(0.7)
-    dense = sl.design_estimator(game, strategy, obs, prior, reg, propagation="dense",
-                                store_stacked=True)
-    structured = sl.design_estimator(game, strategy, obs, prior, reg, propagation="structured",
-                                     store_stacked=True)
-    scale = np.abs(dense.Sigma_stacked_post).max()
-    assert np.abs(dense.Sigma_stacked_post - structured.Sigma_stacked_post).max() <= 1e-12 * scale
-    assert np.abs(dense.Sigma_stacked_prior - structured.Sigma_stacked_prior).max() <= \
+    reference = sl.design_estimator(game, strategy, obs, prior, reg, engine="reference")
+    fast = sl.design_estimator(game, strategy, obs, prior, reg, propagation=propagation,
+                               engine=engine, store_stacked=True)
+    assert (fast.engine, fast.propagation) == (engine, propagation)
+    scale = np.abs(reference.Sigma_stacked_post).max()
+    assert np.abs(reference.Sigma_stacked_post - fast.Sigma_stacked_post).max() <= 1e-12 * scale
+    assert np.abs(reference.Sigma_stacked_prior - fast.Sigma_stacked_prior).max() <= \
         1e-12 * scale
     for i in range(game.n_players):
-        np.testing.assert_array_equal(dense.used[i], structured.used[i])
+        np.testing.assert_array_equal(reference.used[i], fast.used[i])
+
+
+@pytest.mark.parametrize("engine, propagation, size, expected", [
+    ("auto", "auto", 12, ("compiled", "dense", True)),
+    ("auto", "auto", 129, ("compiled", "structured", False)),
+    ("numpy", "auto", 12, ("numpy", "dense", False)),
+    ("compiled", "structured", 12, ("compiled", "structured", False)),
+    ("compiled", "dense", 400, ("compiled", "dense", True)),
+])
+def test_resolve_engine_says_what_runs(engine, propagation, size, expected):
+    """The one function that picks the code: auto is compiled, and dense up to nN = 128."""
+    game = random_game(np.random.default_rng(0), N=1, T=2)
+    n = game.n_states
+    obs = sl.Observations([np.eye(n)], [np.eye(n)], [[1] * n], horizon=2)
+    resolved = design_module.resolve_engine(engine, propagation, game, obs)
+    steps = sl.design.covariance.propagation(propagation, resolved.name == "compiled", size)
+    assert (resolved.name, steps.formulas) == expected[:2]
+    if size == game.n_states:
+        assert resolved.whole_loop == expected[2]
+
+
+def test_engine_and_propagation_are_checked(short_formation):
+    sc, strategy = short_formation
+    reg = sl.ConstantRegularization(1.0)
+    with pytest.raises(SparseLQGError, match=r"engine must be one of \['auto', 'compiled', "
+                                             r"'numpy', 'reference'\], got 'fast'"):
+        sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg,
+                            engine="fast")
+    with pytest.raises(SparseLQGError, match="structured"):
+        sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg,
+                            engine="reference", propagation="structured")
+
+
+def test_the_compiled_path_does_not_hand_every_problem_back(short_formation):
+    """On the formation game the compiled solver settles nearly every group lasso
+    itself: were it to hand them all back, the design would still be right (the
+    globalised solver solves them) but slow, and nothing else would notice."""
+    sc, strategy = short_formation
+    reg = sl.ControlAdaptiveRegularization(1000.0, 250.0, sensor_targets=sc.sensor_targets)
+    d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg)
+    assert d.engine == "compiled"
+    lassos = sum(int(((lam > 0).any(axis=1) & ~u.all(axis=1)).sum())
+                 for lam, u in zip(d.lam, d.used, strict=True))
+    assert lassos >= 20                                # real group lassos were solved
+    assert d.handed_back <= 0.05 * lassos
+    numpy_design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg,
+                                       engine="numpy")
+    assert numpy_design.handed_back == 0
+    for i in range(3):
+        np.testing.assert_array_equal(d.used[i], numpy_design.used[i])
 
 
 def shared_layout_problem(seed, N, T=12):
@@ -172,9 +224,9 @@ def shared_layout_problem(seed, N, T=12):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_compiled_design_loop_equals_the_python_loop(seed, monkeypatch):
-    """The compiled loop (one layout, small stack) gives the design of the Python
-    loop with the paper's dense matrices, and the same when every lasso is left to
-    the globalised solver (its hand-back path)."""
+    """The compiled loop (one layout, small stack) gives the design of its Python
+    twin (the numpy engine), and the same when every lasso is handed back to the
+    globalised solver."""
     game, strategy, obs, prior = shared_layout_problem(seed, N=1 + seed % 4)
     rng = np.random.default_rng(seed)
     # λ around the size of ‖2(SM)[ρ]‖ at t = 0 (Σ = I, C = I: 2‖(I + V)[:, ρ]‖)
@@ -183,15 +235,12 @@ def test_compiled_design_loop_equals_the_python_loop(seed, monkeypatch):
     store = ("K", "K_star", "Sigma_prior", "Sigma_post")
     compiled = sl.design_estimator(game, strategy, obs, prior, reg, store=store,
                                    store_stacked=True)
-    reference = sl.design_estimator(game, strategy, obs, prior, reg, propagation="dense",
+    reference = sl.design_estimator(game, strategy, obs, prior, reg, engine="numpy",
                                     store=store, store_stacked=True)
+    assert (compiled.engine, reference.engine) == ("compiled", "numpy")
     monkeypatch.setattr(design_module, "MAX_ITER", 0)     # the compiled solver gives up
-    solves = []
-    original = design_module.solve_globalised
-    monkeypatch.setattr(design_module, "solve_globalised",
-                        lambda *a, **k: solves.append(1) or original(*a, **k))
     handed_back = sl.design_estimator(game, strategy, obs, prior, reg, store=store)
-    assert solves                                         # the hand-back path ran
+    assert handed_back.handed_back > 0                    # the hand-back path ran
     scale = np.abs(reference.Sigma_stacked_post).max()
     assert np.abs(compiled.Sigma_stacked_post - reference.Sigma_stacked_post).max() <= \
         1e-12 * scale

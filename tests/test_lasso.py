@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sparselqg as sl
-from sparselqg import lasso
+from sparselqg import gains, lasso
 from sparselqg.errors import (
     DimensionError,
     NotPositiveDefiniteError,
@@ -395,7 +395,7 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
     rng = np.random.default_rng(100 + seed)
     groups = [4, 4, 4] if seed % 2 else [3, 5, 4]
     Sigma, C, V = random_spd(12, rng, cond=30.0), np.eye(12), random_spd(12, rng, cond=20.0)
-    M, S = lasso._innovation(Sigma, C, V)
+    M, S = gains.innovation(Sigma, C, V)
     lam = 0.5 * zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.3, 1.2, 3)
     reference = lasso._solve_robust(M, S, groups, lam, None, lasso.KKT_TOL, lasso.MAX_ITER)
     for warm in (None, reference, reference.eta * rng.uniform(0.5, 2.0, 3), np.ones(3)):
@@ -406,26 +406,3 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
         np.testing.assert_allclose(
             result.K, reference.K, rtol=0, atol=1e-8 * np.abs(reference.K).max(initial=1.0)
         )
-
-
-def test_compiled_linear_algebra_against_numpy():
-    """The hand-written small-matrix routines of the compiled solver, and the LAPACK
-    branch above their size, against numpy."""
-    from sparselqg import _kernels
-
-    rng = np.random.default_rng(21)
-    for p in (1, 3, 12, _kernels.SMALL + 8):
-        X = rng.normal(size=(p, p))
-        A = X @ X.T + 0.1 * np.eye(p)
-        ok, inverse = _kernels._spd_inverse(A)
-        assert ok
-        np.testing.assert_allclose(inverse @ A, np.eye(p), rtol=0, atol=1e-9)
-        L = np.linalg.cholesky(A)
-        np.testing.assert_allclose(_kernels._lower_inverse(L), np.linalg.inv(L), rtol=1e-10,
-                                   atol=1e-12)
-        Z, rhs = rng.normal(size=(p, p)), rng.normal(size=p)
-        ok, x = _kernels._solve(Z, rhs)
-        assert ok
-        np.testing.assert_allclose(x, np.linalg.solve(Z, rhs), rtol=1e-9, atol=1e-12)
-    assert not _kernels._spd_inverse(-np.eye(3))[0]
-    assert not _kernels._solve(np.zeros((2, 2)), np.ones(2))[0]

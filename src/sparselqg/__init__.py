@@ -26,9 +26,10 @@ the core needs numpy and scipy alone.
 
 from __future__ import annotations
 
-from . import _startup  # noqa: F401  (first: the command's signal handlers)
-
-from . import scenarios
+from . import (
+    _startup,  # noqa: F401  (first: the command's signal handlers)
+    scenarios,
+)
 from ._version import __version__
 from .design import EstimatorDesign, design_estimator
 from .errors import (
@@ -40,8 +41,9 @@ from .errors import (
     SolverError,
     SparseLQGError,
 )
+from .gains import optimal_gain, reset_rule
 from .game import LQGame
-from .lasso import group_lasso_gain, optimal_gain, reset_rule
+from .lasso import group_lasso_gain
 from .nash import NashStrategy, best_response_residual, solve_feedback_nash
 from .observation import Observations
 from .regularization import ConstantRegularization, ControlAdaptiveRegularization

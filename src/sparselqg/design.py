@@ -5,16 +5,33 @@ The gains depend only on covariances, so the whole schedule
 then reuse it (:func:`sparselqg.simulate`). Per step t = 0..T:
 
 1. prediction of the stacked error covariance (skipped at t = 0, where it is the
-   common prior, convention 2);
+   common prior, convention 2; :mod:`sparselqg.covariance`);
 2. for each agent, its own prior block :math:`\\Sigma^{i-}_t`, the optimal gain
    :math:`K^{i\\star}_t` (eq. alternating_kalman), the regularisation
    :math:`\\lambda^{i\\rho}_t`, the group lasso (eq. lasso_sparse_estimation) and the
-   reset rule (eq. reset_rule);
+   reset rule (eq. reset_rule) (:mod:`sparselqg.gains`, :mod:`sparselqg.lasso`);
 3. the stacked Joseph-form update with the chosen gains (eq. post_cov_update).
 
-The loop itself is :func:`run_design`; what picks each agent's gain is a
+:mod:`sparselqg.reference` writes these steps literally, as the paper does.
+Here the loop is :func:`run_design`; what picks each agent's gain is a
 function passed to it, so sensor schedules and refitted gains use exactly the
-same propagation as the group-lasso design.
+same propagation as the group-lasso design. Which code runs is the
+``engine`` (:func:`resolve_engine`):
+
+``"compiled"``
+    the agents' steps compiled (:mod:`sparselqg._compiled`); where every agent
+    shares one sensor layout, the native solver is used and the propagation is
+    dense, the whole loop runs compiled
+    (:func:`sparselqg._compiled.design_loop.lasso_design`);
+``"numpy"``
+    every step in numpy and scipy (no numba): the readable twin;
+``"reference"``
+    :func:`sparselqg.reference.design`, the literal Algorithm 1 (dense
+    matrices, one agent at a time, the public functions);
+``"auto"`` (default)
+    ``"compiled"``.
+
+All give the same decisions and, to round-off, the same numbers.
 """
 
 from __future__ import annotations
@@ -23,10 +40,11 @@ import contextlib
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from . import estimation
+from . import covariance
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
 from .errors import (
     DimensionError,
@@ -35,15 +53,16 @@ from .errors import (
     SolverError,
     SparseLQGError,
 )
+from .gains import block_norms, prior_solve, reset_decisions, restore_blocks, uncertain_decision
 from .game import LQGame
 from .lasso import (
     CLARABEL_ZERO,
     KKT_TOL,
     MAX_ITER,
+    compiled,
     group_lasso_gain,
-    group_norms,
-    kernels,
     solve_globalised,
+    solve_step,
 )
 from .nash import NashStrategy
 from .observation import Observations
@@ -54,11 +73,17 @@ __all__ = [
     "EstimatorDesign",
     "BatchGain",
     "AgentBatch",
+    "Engine",
+    "ENGINES",
     "agent_batches",
+    "resolve_engine",
     "design_estimator",
     "run_design",
-    "prior_solve",
+    "batch_prior",
 ]
+
+#: What ``engine=`` may say (see the module docstring).
+ENGINES = ("auto", "compiled", "numpy", "reference")
 
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
 #: Below this stacked size (nN) the whole design runs on one BLAS thread: OpenBLAS
@@ -88,7 +113,8 @@ class BatchGain:
     used: np.ndarray              # (k, P) bool: eq. reset_rule took the reset branch
     lam: np.ndarray               # (k, P) regularisation (NaN where none applies)
     K_star: np.ndarray            # (k, n, p) the optimal full-sensor gains
-    states: list                  # per agent, solver state carried to its next step
+    states: object                # solver state carried to the batch's next step
+    handed_back: int = 0          # problems the compiled solver left to the Python one
 
 
 @dataclass(frozen=True)
@@ -116,6 +142,14 @@ class EstimatorDesign:
     r_th : float
     method : str
         A readable description (regularisation, solver, gains).
+    engine : str
+        The engine that computed it: ``"compiled"``, ``"numpy"`` or ``"reference"``.
+    propagation : str
+        The covariance formulas it used: ``"dense"`` or ``"structured"``.
+    handed_back : int
+        How many group-lasso problems the compiled solver handed back to the
+        globalised numpy solver (0 for the other engines): a handful at most on
+        the formation game; many would mean the compiled path is not doing its job.
     """
 
     K: list | None
@@ -133,6 +167,9 @@ class EstimatorDesign:
     Sigma_stacked_post: np.ndarray | None = None
     r_th: float = float("nan")
     method: str = ""
+    engine: str = ""
+    propagation: str = ""
+    handed_back: int = 0
 
     @property
     def n_agents(self) -> int:
@@ -147,17 +184,20 @@ class EstimatorDesign:
         return [u[:-1].mean(axis=0) for u in self.used]
 
 
-def prior_solve(Sigma_prior, C, V):
-    """:math:`S = \\Sigma^{i-}C^\\top`, :math:`M = CS + V` and :math:`K^\\star = SM^{-1}`
-    (eq. alternating_kalman), batched over agents: shapes (k, n, n), (k, p, n), (k, p, p).
+def batch_prior(Sigma_prior, C, V, compiled_engine: bool):
+    """S, M and K* (eq. alternating_kalman) of a batch of agents,
+    (k, n, n), (k, p, n), (k, p, p) -> (k, n, p), (k, p, p), (k, n, p), by
+    :func:`sparselqg.gains.prior_solve` or its compiled twin.
 
     Raises :class:`~sparselqg.errors.NotPositiveDefiniteError` if some M is not
     positive definite (only possible with a V that is not).
     """
+    if not compiled_engine:
+        return prior_solve(Sigma_prior, C, V)[:3]
     k, n, p = Sigma_prior.shape[0], Sigma_prior.shape[1], C.shape[1]
     S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
-    definite = kernels().prior_batch(*(np.ascontiguousarray(x) for x in (Sigma_prior, C, V)),
-                                     S, M, K_star, np.empty(k))
+    definite = compiled().prior_batch(*(np.ascontiguousarray(x) for x in (Sigma_prior, C, V)),
+                                      S, M, K_star, np.empty(k))
     if not definite.all():
         raise _not_definite()
     return S, M, K_star
@@ -309,9 +349,41 @@ def agent_batches(observations: Observations) -> list[AgentBatch]:
     return batches
 
 
+class Engine(NamedTuple):
+    """What a design runs (:func:`resolve_engine`)."""
+
+    name: str                          # "compiled", "numpy" or "reference"
+    propagation: covariance.Propagation
+    whole_loop: bool                   # the compiled design loop runs every step
+
+
+def resolve_engine(engine: str, propagation: str, game: LQGame, observations: Observations,
+                   solver: str = "native") -> Engine:
+    """The one place that decides which code a design runs, from what the user
+    asked (``engine``, ``propagation``) and the problem: ``"auto"`` is
+    ``"compiled"``; ``propagation="auto"`` is ``"dense"`` up to a stacked size
+    nN of ``covariance.DENSE_SIZE`` (128) and ``"structured"`` above; the whole
+    loop runs compiled where the engine is compiled, the solver native, the
+    propagation dense and every agent shares one sensor layout."""
+    if engine not in ENGINES:
+        raise SparseLQGError(f"engine must be one of {list(ENGINES)}, got {engine!r}")
+    if propagation not in covariance.FORMULAS:
+        raise SparseLQGError(
+            f"propagation must be one of {sorted(covariance.FORMULAS)}, got {propagation!r}")
+    name = "compiled" if engine == "auto" else engine
+    if name == "reference" and propagation == "structured":
+        raise SparseLQGError("engine='reference' is the literal Algorithm 1, with the "
+                             "paper's dense matrices: propagation='structured' is not it")
+    steps = covariance.propagation(propagation, name == "compiled",
+                                   game.n_states * game.n_players)
+    whole_loop = (name == "compiled" and solver == "native" and steps.formulas == "dense"
+                  and len(set(observations.groups)) == 1)
+    return Engine(name, steps, whole_loop)
+
+
 def run_design(game: LQGame, strategy: NashStrategy, observations: Observations, prior_cov,
                choose: Callable[..., BatchGain], *, r_th: float = float("nan"),
-               propagation: str = "structured",
+               propagation: str = "auto", engine: str = "auto",
                store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                store_stacked: bool = False, method: str = "") -> EstimatorDesign:
     """Propagate the stacked covariance with gains picked by ``choose``.
@@ -321,27 +393,30 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     (k, n, n), observation matrices (k, p, n) and noise covariances (k, p, p) at
     step t, and what it returned as ``states`` for the same agents at the
     previous step (``None`` at t = 0), which lets a solver warm-start. It
-    returns a :class:`BatchGain`.
+    returns a :class:`BatchGain`. ``propagation`` and ``engine`` choose the
+    covariance steps (:func:`resolve_engine`; ``"reference"`` is refused here:
+    the literal Algorithm 1 is :mod:`sparselqg.reference`).
     """
     _check_consistent(game, observations, strategy)
-    if propagation not in estimation.PROPAGATIONS:
-        raise SparseLQGError(
-            f"propagation must be one of {sorted(estimation.PROPAGATIONS)}, got {propagation!r}"
-        )
+    resolved = resolve_engine(engine, propagation, game, observations)
+    if resolved.name == "reference":
+        raise SparseLQGError("engine='reference' is the literal Algorithm 1 of the "
+                             "group-lasso design (design_estimator); this design runs "
+                             "'compiled' or 'numpy'")
     _check_store(store)
-    predict, update = estimation.PROPAGATIONS[propagation]
     n, N = game.n_states, game.n_players
     P0 = _check_prior(prior_cov, n)
     batches = agent_batches(observations)
     whole_single = n * N <= SINGLE_THREAD_SIZE
     with single_blas_thread() if whole_single else contextlib.nullcontext():
-        return _design_loop(game, strategy, observations, P0, choose, predict, update, batches,
+        return _design_loop(game, strategy, observations, P0, choose, resolved, batches,
                             store, store_stacked, r_th, method, whole_single)
 
 
-def _design_loop(game, strategy, observations, P0, choose, predict, update, batches, store,
+def _design_loop(game, strategy, observations, P0, choose, engine, batches, store,
                  store_stacked, r_th, method, whole_single):
     """The loop of :func:`run_design` over t = 0..T (inputs already checked)."""
+    predict, update = engine.propagation.predict, engine.propagation.update
     T, n, N = game.horizon, game.n_states, game.n_players
     P = [observations.n_sensors(i) for i in range(N)]
     p = [observations.C[i].shape[1] for i in range(N)]
@@ -359,15 +434,16 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
     stacked_prior = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
     stacked_post = np.zeros((T + 1, n * N, n * N)) if store_stacked else None
     diagonal = np.arange(N)
-    Sigma = estimation.initial_stacked_prior(P0, N)
+    Sigma = covariance.initial_stacked_prior(P0, N)
     states = [None] * len(batches)
+    handed_back = 0
     blocks_prior = np.empty((T + 1, N, n, n)) if S_prior is not None else None
     trace_prior, trace_post, norm_post = (np.zeros((N, T + 1)) for _ in range(3))
     for t in range(T + 1):
         if t > 0:
             Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
                             game.W[t - 1], game.control_slices)
-            estimation.check_overflow(Sigma, t, "prior", n)
+            covariance.check_overflow(Sigma, t, "prior", n)
         if stacked_prior is not None:
             stacked_prior[t] = Sigma
         own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]          # (N, n, n)
@@ -381,6 +457,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
             with contextlib.nullcontext() if whole_single else single_blas_thread():
                 g = choose(t, batch, own[batch.agents], C_t, V_t, states[b])
             states[b] = g.states
+            handed_back += g.handed_back
             for k, i in enumerate(batch.agents):
                 gains[i], Cs[i], Vs[i] = g.K[k], C_t[k], V_t[k]
                 used[i][t], lam[i][t] = g.used[k], g.lam[k]
@@ -389,7 +466,7 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
                 if K_star is not None:
                     K_star[i][t] = g.K_star[k]
         Sigma = update(Sigma, gains, Cs, Vs)
-        estimation.check_overflow(Sigma, t, "posterior", n)
+        covariance.check_overflow(Sigma, t, "posterior", n)
         if stacked_post is not None:
             stacked_post[t] = Sigma
         own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]
@@ -403,7 +480,8 @@ def _design_loop(game, strategy, observations, P0, choose, predict, update, batc
         for i in range(N):
             S_prior[i][:] = blocks_prior[:, i]
     return _finish(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post, used, lam,
-                   theorem.bound(), stacked_prior, stacked_post, r_th, method)
+                   theorem.bound(), stacked_prior, stacked_post, r_th, method,
+                   (engine.name, engine.propagation.formulas, handed_back))
 
 
 def _rescaled_norms(norm_post, S_post):
@@ -423,8 +501,9 @@ def _rescaled_norms(norm_post, S_post):
 
 
 def _finish(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post, used, lam, bound,
-            stacked_prior, stacked_post, r_th, method) -> EstimatorDesign:
-    """The design's outputs, read-only, with the theorem's verdict per agent and step."""
+            stacked_prior, stacked_post, r_th, method, provenance) -> EstimatorDesign:
+    """The design's outputs, read-only, with the theorem's verdict per agent and step;
+    ``provenance`` is (engine, propagation formulas, problems handed back)."""
     max_lam = np.array([np.max(np.nan_to_num(x, nan=-np.inf), axis=1, initial=0.0)
                         for x in lam])
     guaranteed = max_lam <= bound            # NaN bounds compare False: never guaranteed
@@ -434,28 +513,31 @@ def _finish(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post, used
             a.setflags(write=False)
     return EstimatorDesign(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post,
                            used, lam, bound, guaranteed, stacked_prior, stacked_post,
-                           r_th, method)
+                           r_th, method, *provenance)
 
 
-class _WarmStarts:
-    """Warm starts for the lasso design: per agent of a batch, its last
+def _warm_history(k: int, n: int, p: int, n_groups: int):
+    """Warm starts for the compiled lasso design (a
+    :class:`~sparselqg._compiled.WarmHistory`): per agent of a batch, its last
     ``WARM_HISTORY`` problems (M, S and λ, each scaled to unit norm) and the group
     norms of their minimisers, in rings that the compiled step reads and fills.
     The solver starts from the most similar problem: observation models that
     cycle (the formation game's resets repeat every few steps) make the previous
     step a poor guess. A warm start changes the cost of a solve, never its result."""
+    from ._compiled import WarmHistory
 
-    def __init__(self, k: int, n: int, p: int, n_groups: int):
-        self.features = np.zeros((WARM_HISTORY, k, p * p + n * p + n_groups))
-        self.eta = np.zeros((WARM_HISTORY, k, n_groups))
-        self.filled = np.zeros(k, dtype=np.int64)
+    return WarmHistory(np.zeros((WARM_HISTORY, k, p * p + n * p + n_groups)),
+                       np.zeros((WARM_HISTORY, k, n_groups)), np.zeros(k, dtype=np.int64))
 
-    def solve_pending(self, j, M, S, groups, lam):
-        """Agent j's problem that the compiled step handed back, solved by the
-        globalised solver and remembered; its minimiser's group norms."""
-        eta = solve_globalised(M, S, groups, lam).eta
-        kernels().record(self.features, self.eta, self.filled, j, M, S, lam, eta)
-        return eta
+
+def _solve_handed_back(history, j, M, S, groups, lam):
+    """Agent j's problem that the compiled step handed back, solved by the
+    globalised solver and remembered in ``history`` (if any); its minimiser's
+    group norms."""
+    eta = solve_globalised(M, S, groups, lam).eta
+    if history is not None:
+        compiled().record(history.features, history.eta, history.filled, j, M, S, lam, eta)
+    return eta
 
 
 #: Up to this condition number of M, a reset decision round-off can flip is a tie
@@ -465,10 +547,10 @@ WELL_CONDITIONED = 1e4
 
 def _check_decisions(agent, t, lasso_norms, star_norms, r_th, condition):
     """Refuse a step whose reset decision round-off could flip
-    (:func:`sparselqg._kernels.uncertain_decision`): M = CΣCᵀ + V too ill
+    (:func:`sparselqg.gains.uncertain_decision`): M = CΣCᵀ + V too ill
     conditioned for double precision to tell on which side of r_th‖K*[ρ]‖ the
     lasso gain's block lies."""
-    rho = kernels().uncertain_decision(lasso_norms, star_norms, r_th, condition)
+    rho = uncertain_decision(lasso_norms, star_norms, r_th, condition)
     if rho >= 0 and condition <= WELL_CONDITIONED:
         raise SolverError(
             f"agent {agent} at t={t}: sensor {rho}'s gain block lies on its reset threshold "
@@ -505,23 +587,46 @@ def _naming(agent, t):
         raise type(exc)(f"agent {agent} at t={t}: {exc}") from None
 
 
-def lasso_chooser(strategy, observations, regularization, r_th, solver):
+def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, history):
+    """K*, the closed forms and (``solve_native``) the group lasso of a batch at one
+    step, by the engine's code: :func:`sparselqg.lasso.solve_step` or its compiled
+    twin. Returns the step's arrays and the rows left to the caller."""
+    if engine_name == "numpy":
+        step = solve_step(Sigma_prior, C, V, lam, batch.groups, solve_lasso=False)
+        return step.S, step.M, step.K_star, step.star_norms, step.lasso_norms.copy(), \
+            step.condition, np.flatnonzero(step.pending)
+    from ._compiled import NOT_PD, PENDING, StepBuffers
+
+    (k, n_groups), n, p = lam.shape, Sigma_prior.shape[1], C.shape[1]
+    buffers = StepBuffers(np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p)),
+                          np.empty((k, n_groups)), np.empty((k, n_groups)),
+                          np.empty(k, dtype=np.int64), np.empty(k))
+    compiled().lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solve_native, KKT_TOL, MAX_ITER,
+                           history, buffers, np.zeros(k, bool))
+    if (buffers.status == NOT_PD).any():
+        raise _not_definite()
+    return (buffers.S, buffers.M, buffers.K_star, buffers.star_norms, buffers.lasso_norms,
+            buffers.condition, np.flatnonzero(buffers.status == PENDING))
+
+
+def lasso_chooser(strategy, observations, regularization, r_th, solver, engine="compiled"):
     """The group-lasso gain with the reset rule, as a chooser for :func:`run_design`.
 
     The design needs the decisions of eq. reset_rule, which the exact minimiser
-    (convention 11: it is unique) determines. One compiled call per batch and step
-    (:func:`sparselqg._kernels.lasso_batch`) computes K*, settles the closed
-    forms (K = 0 is optimal when every :math:`\\|2(SM)[\\rho]\\|_F \\le
-    \\lambda_\\rho`; with every λ = 0 the minimiser is K*) and solves the rest
+    (convention 11: it is unique) determines. Per batch and step,
+    :func:`_lasso_step` computes K*, settles the closed forms (K = 0 is optimal
+    when every :math:`\\|2(SM)[\\rho]\\|_F \\le \\lambda_\\rho`; with every λ = 0 the
+    minimiser is K*) and, compiled with the native solver, solves the rest
     exactly, warm-started from the agent's most similar recent problem. What it
-    leaves pending is solved here by the globalised native solver, or, with
-    ``solver="clarabel"``, every non-closed-form case by Clarabel.
+    leaves (handed back, or every other problem with the numpy engine) is
+    solved here by the globalised native solver, or, with ``solver="clarabel"``,
+    by Clarabel. Then the decision guard and the reset rule (:mod:`sparselqg.gains`).
     """
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
     lam_all = _lambda_schedule(regularization, strategy, observations)
-    compiled = kernels()
     lam_of_batch = {}
+    compiled_native = engine == "compiled" and solver == "native"
 
     def choose(t, batch, Sigma_prior, C, V, previous):
         key = batch.agents.tobytes()
@@ -529,33 +634,29 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
             lam_of_batch[key] = np.stack([lam_all[i] for i in batch.agents], axis=1)
         lam = lam_of_batch[key][t]
         (k, n_groups), n, p = lam.shape, Sigma_prior.shape[1], C.shape[1]
-        history = previous if previous is not None else _WarmStarts(k, n, p, n_groups)
-        S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
-        star_norms, lasso_norms = np.empty((k, n_groups)), np.empty((k, n_groups))
-        status, condition = np.empty(k, dtype=np.int64), np.empty(k)
-        compiled.lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solver == "native", KKT_TOL,
-                             MAX_ITER, history.features, history.eta, history.filled,
-                             S, M, K_star, star_norms, lasso_norms, status, np.zeros(k, bool),
-                             condition)
-        if (status == compiled.NOT_PD).any():
-            raise _not_definite()
-        for j in np.flatnonzero(status == compiled.PENDING):
+        history = previous
+        if history is None and engine == "compiled":
+            history = _warm_history(k, n, p, n_groups)
+        S, M, K_star, star_norms, lasso_norms, condition, left = _lasso_step(
+            engine, compiled_native, Sigma_prior, C, V, lam, batch, history)
+        for j in left:
             with _naming(batch.agents[j], t):
                 if solver == "native":
-                    lasso_norms[j] = history.solve_pending(j, M[j], S[j], batch.groups, lam[j])
+                    lasso_norms[j] = _solve_handed_back(history, j, M[j], S[j], batch.groups,
+                                                        lam[j])
                 else:
                     K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
                                          solver="clarabel")
-                    lasso_norms[j] = _settled_by_native(group_norms(K[None], batch.starts)[0],
+                    lasso_norms[j] = _settled_by_native(block_norms(K, batch.starts),
                                                         star_norms[j], r_th, M[j], S[j],
                                                         batch.groups, lam[j])
         for j in range(k):
             _check_decisions(batch.agents[j], t, lasso_norms[j], star_norms[j], r_th,
                              condition[j])
-        # eq. reset_rule, taken literally as in sparselqg.lasso.reset_rule
-        used = lasso_norms >= r_th * star_norms
-        K_reset = K_star * used[:, batch.col_group][:, None, :]
-        return BatchGain(K_reset, used, lam, K_star, history)
+        used = reset_decisions(lasso_norms, star_norms, r_th)
+        K_reset = restore_blocks(K_star, used[:, batch.col_group])
+        return BatchGain(K_reset, used, lam, K_star, history,
+                         len(left) if compiled_native else 0)
 
     return choose
 
@@ -563,72 +664,82 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver):
 def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, store,
                      store_stacked, method) -> EstimatorDesign:
     """:func:`design_estimator` with the native solver through the compiled loop
-    (:func:`sparselqg._kernels.lasso_design`): the same steps as :func:`run_design`
-    with :func:`lasso_chooser`, for agents sharing one layout and a small stack.
-    The problems the compiled solver leaves pending are solved here."""
-    compiled = kernels()
+    (:func:`sparselqg._compiled.design_loop.lasso_design`): the same steps as
+    :func:`run_design` with :func:`lasso_chooser`, for agents sharing one layout.
+    The problems the compiled solver hands back are solved here."""
+    from ._compiled import (
+        NOT_PD,
+        PENDING,
+        UNCERTAIN,
+        DesignOutputs,
+        Dynamics,
+        Sensors,
+        Settings,
+        StepBuffers,
+    )
+    from ._compiled.design_loop import lasso_design
+
     T, n, N = game.horizon, game.n_states, game.n_players
     p, n_groups = batch.C[0].shape[1], len(batch.groups)
 
     def contiguous(x):
         return np.ascontiguousarray(x, dtype=float)
 
-    A, B, Gamma, W = (contiguous(x) for x in (game.A, game.B, strategy.Gamma, game.W))
-    C = contiguous(np.stack(batch.C, axis=1))                     # (T+1, N, p, n)
-    V = contiguous(np.stack(batch.V, axis=1))
+    dynamics = Dynamics(*(contiguous(x) for x in (game.A, game.B, strategy.Gamma, game.W)),
+                        covariance.control_starts(game.control_slices))
     lam = np.stack(lam_all, axis=1)                               # (T+1, N, P)
-    starts = estimation.control_starts(game.control_slices)
+    sensors = Sensors(contiguous(np.stack(batch.C, axis=1)),      # (T+1, N, p, n)
+                      contiguous(np.stack(batch.V, axis=1)), lam, batch.sizes,
+                      batch.identity)
+    settings = Settings(float(r_th), KKT_TOL, MAX_ITER)
 
     def output(name, *shape):
         return np.zeros((T + 1, *shape)) if name in store else np.zeros((0, *shape))
 
-    K, K_star = output("K", N, n, p), output("K_star", N, n, p)
-    prior, post = output("Sigma_prior", N, n, n), output("Sigma_post", N, n, n)
-    stacked_prior, stacked_post = (np.zeros((T + 1 if store_stacked else 0, n * N, n * N))
-                                   for _ in range(2))
-    trace_prior, trace_post, norm_post = (np.zeros((N, T + 1)) for _ in range(3))
-    used = np.zeros((T + 1, N, n_groups), dtype=bool)
     theorem = _TheoremBound([batch], T, N, r_th)
-    history = _WarmStarts(N, n, p, n_groups)
-    S_buf, M_buf, K_star_buf = np.empty((N, n, p)), np.empty((N, p, p)), np.empty((N, n, p))
-    star_norms, lasso_norms = np.empty((N, n_groups)), np.empty((N, n_groups))
-    status, condition = np.empty(N, dtype=np.int64), np.empty(N)
+    out = DesignOutputs(
+        output("K", N, n, p), output("K_star", N, n, p), output("Sigma_prior", N, n, n),
+        output("Sigma_post", N, n, n),
+        *(np.zeros((T + 1 if store_stacked else 0, n * N, n * N)) for _ in range(2)),
+        *(np.zeros((N, T + 1)) for _ in range(3)),
+        np.zeros((T + 1, N, n_groups), dtype=bool), theorem.Sigma_extremes)
+    history = _warm_history(N, n, p, n_groups)
+    step = StepBuffers(np.empty((N, n, p)), np.empty((N, p, p)), np.empty((N, n, p)),
+                       np.empty((N, n_groups)), np.empty((N, n_groups)),
+                       np.empty(N, dtype=np.int64), np.empty(N))
     given = np.zeros(N, dtype=bool)
-    Sigma = estimation.initial_stacked_prior(P0, N)
-    t = 0
+    Sigma = covariance.initial_stacked_prior(P0, N)
+    t, handed_back = 0, 0
     with single_blas_thread():
         while True:
-            t = compiled.lasso_design(
-                t, Sigma, given, A, B, Gamma, W, starts, C, V, lam, batch.sizes, r_th, KKT_TOL,
-                MAX_ITER, batch.identity, history.features, history.eta, history.filled,
-                S_buf, M_buf, K_star_buf, star_norms, lasso_norms, status, K, K_star, prior,
-                post, stacked_prior, stacked_post, trace_prior, trace_post, norm_post, used,
-                theorem.Sigma_extremes, condition)
+            t = lasso_design(t, Sigma, given, dynamics, sensors, settings, history, step, out)
             if t > T:
                 break
-            if (status == compiled.NOT_PD).any():
+            if (step.status == NOT_PD).any():
                 raise _not_definite()
-            for j in np.flatnonzero(status == compiled.UNCERTAIN):
-                _check_decisions(batch.agents[j], t, lasso_norms[j], star_norms[j], r_th,
-                                 condition[j])
-            for j in np.flatnonzero(status == compiled.PENDING):
+            for j in np.flatnonzero(step.status == UNCERTAIN):
+                _check_decisions(batch.agents[j], t, step.lasso_norms[j], step.star_norms[j],
+                                 r_th, step.condition[j])
+            for j in np.flatnonzero(step.status == PENDING):
+                handed_back += 1
                 with _naming(batch.agents[j], t):
-                    lasso_norms[j] = history.solve_pending(j, M_buf[j], S_buf[j], batch.groups,
-                                                           lam[t, j])
+                    step.lasso_norms[j] = _solve_handed_back(history, j, step.M[j], step.S[j],
+                                                             batch.groups, lam[t, j])
             given[:] = True           # every row of step t now has its minimiser's norms
 
     def per_agent(x):
         return [np.ascontiguousarray(x[:, i]) for i in range(N)] if x.shape[0] else None
 
-    stacked = (stacked_prior, stacked_post) if store_stacked else (None, None)
-    return _finish(per_agent(K), per_agent(K_star), per_agent(prior), per_agent(post),
-                   trace_prior, trace_post, norm_post, per_agent(used), per_agent(lam),
-                   theorem.bound(), *stacked, r_th, method)
+    stacked = (out.stacked_prior, out.stacked_post) if store_stacked else (None, None)
+    return _finish(per_agent(out.K), per_agent(out.K_star), per_agent(out.prior),
+                   per_agent(out.post), out.trace_prior, out.trace_post, out.norm_post,
+                   per_agent(out.used), per_agent(lam), theorem.bound(), *stacked, r_th, method,
+                   ("compiled", "dense", handed_back))
 
 
 def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observations,
                      prior_cov, regularization, r_th: float = 0.5, solver: str = "native",
-                     propagation: str = "structured", *,
+                     propagation: str = "auto", *, engine: str = "auto",
                      store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                      store_stacked: bool = False) -> EstimatorDesign:
     """Algorithm 1's estimation part: the sparse gains of every agent, offline.
@@ -647,12 +758,18 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
     solver : {"native", "clarabel"}
         The group-lasso solver (the paper uses Clarabel; both give one minimiser,
         convention 11).
-    propagation : {"structured", "dense"}
-        How the stacked covariance is propagated (same mathematics). With
-        ``"structured"`` and the native solver, a game whose agents share one
-        sensor layout and whose stack nN is at most 128 runs the whole loop
-        compiled (:mod:`sparselqg._kernels`); ``"dense"`` is the literal
-        reference of the paper's matrices.
+    propagation : {"auto", "dense", "structured"}
+        The stacked covariance's formulas (same mathematics): ``"dense"`` the
+        paper's stacked matrices, :math:`O((nN)^3)` per step; ``"structured"`` the
+        block formulas, :math:`O(n^3N^2)`; ``"auto"`` dense up to nN = 128, where
+        two dense products cost less, structured above.
+    engine : {"auto", "compiled", "numpy", "reference"}
+        Which code runs (see :mod:`sparselqg.design`): ``"compiled"`` (numba; the
+        whole loop compiled where the agents share one sensor layout, the solver
+        is native and the propagation dense), ``"numpy"`` (no numba),
+        ``"reference"`` (the literal Algorithm 1 of :mod:`sparselqg.reference`,
+        dense, slow); ``"auto"`` is ``"compiled"``. The result records it
+        (``engine``, ``propagation``, ``handed_back``).
     store : sequence of str
         Which per-step arrays to keep (``"K"``, ``"K_star"``, ``"Sigma_prior"``,
         ``"Sigma_post"``); traces, norms, decisions and bounds are always kept.
@@ -669,23 +786,29 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
         Naming the agent and the step, where no group-lasso answer passes the
         optimality check (:func:`sparselqg.lasso.check_residual`), or where
         :math:`C\\Sigma C^\\top + V` is so ill conditioned that round-off could
-        flip a reset decision (:func:`sparselqg._kernels.uncertain_decision`).
+        flip a reset decision (:func:`sparselqg.gains.uncertain_decision`).
     """
     r_th = check_r_th(r_th)
     _check_consistent(game, observations, strategy)     # before the schedule reads them
+    resolved = resolve_engine(engine, propagation, game, observations, solver)
+    if resolved.name == "reference":
+        from . import reference
+
+        _check_store(store)
+        return reference.design(game, strategy, observations, prior_cov, regularization,
+                                r_th, solver)
     method = f"group lasso, {describe(regularization)}, solver {solver}"
-    batches = agent_batches(observations)
-    if (solver == "native" and propagation == "structured" and len(batches) == 1
-            and game.n_states * game.n_players <= estimation.COMPILED_SIZE):
+    if resolved.whole_loop:
         _check_store(store)
         lam_all = _lambda_schedule(regularization, strategy, observations)
         try:
             return _compiled_design(game, strategy, observations,
-                                    _check_prior(prior_cov, game.n_states), batches[0],
-                                    lam_all, r_th, store, store_stacked, method)
+                                    _check_prior(prior_cov, game.n_states),
+                                    agent_batches(observations)[0], lam_all, r_th, store,
+                                    store_stacked, method)
         except np.linalg.LinAlgError:
             pass    # a covariance overflowed: the loop below names the step where it did
-    choose = lasso_chooser(strategy, observations, regularization, r_th, solver)
+    choose = lasso_chooser(strategy, observations, regularization, r_th, solver, resolved.name)
     return run_design(game, strategy, observations, prior_cov, choose, r_th=r_th,
-                      propagation=propagation, store=store, store_stacked=store_stacked,
-                      method=method)
+                      propagation=propagation, engine=resolved.name, store=store,
+                      store_stacked=store_stacked, method=method)

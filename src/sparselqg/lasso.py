@@ -1,4 +1,4 @@
-r"""Sparse estimation gains: the group lasso of the paper and its reset rule.
+r"""The group lasso of the paper (eq. lasso_sparse_estimation) and its solvers.
 
 For one agent at one time step, with prior covariance :math:`\Sigma` (the
 paper's :math:`\Sigma^{i-}_t`), observation matrix :math:`C` and noise
@@ -59,7 +59,7 @@ Two solvers give that minimiser:
     A compiled active-set Newton iteration on the secular equations
     :math:`1/\|K[\rho](\theta)\| = 2\theta_\rho/\lambda_\rho` (exactly linear for
     one group with :math:`H = hI`, so it converges in a few steps) solves almost
-    every problem (:mod:`sparselqg._kernels`); what it does not, the globalised
+    every problem (:mod:`sparselqg._compiled.lasso`); what it does not, the globalised
     solver here does. Each of its iterations first tries the secular Newton
     step, and falls back to a projected Newton step on :math:`g` in η with
     Armijo backtracking,
@@ -85,13 +85,12 @@ globalised solver (from where it stopped, with the tolerance the check needs;
 from Clarabel's group norms for a Clarabel answer); one that still fails
 raises :class:`~sparselqg.errors.SolverError`.
 
-The reset rule (eq. reset_rule) then turns the continuous gain into a binary
-sensor decision: each block becomes :math:`K^\star[\rho]` or zero.
+K*, the closed forms and the reset rule (eq. reset_rule), which turns the
+continuous gain into a binary sensor decision, are in :mod:`sparselqg.gains`.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import threading
 import warnings
@@ -100,35 +99,30 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg.lapack import dgeqrf, dgesv, dpotrf, dpotrs, dtrtri
 
-from ._checks import (
-    SYMMETRY_RTOL,
-    as_float_array,
-    check_definite,
-    check_dims,
-    check_finite,
-    check_r_th,
-    check_shape,
-    check_symmetric,
-    offsets,
-)
-from .errors import (
-    DimensionError,
-    NotFiniteError,
-    NotPositiveDefiniteError,
-    SolverError,
-    SparseLQGError,
+from ._checks import as_float_array, check_dims, check_shape, offsets
+from .errors import DimensionError, NotFiniteError, SolverError, SparseLQGError
+from .gains import (  # noqa: F401  TEMPORARY for reference.py (helper)
+    EPS,
+    block_norms,
+    group_layout,
+    innovation,
+    kalman_gain,
+    optimal_gain,
+    prior_solve,
+    reset_rule,
+    validate_model,
+    zero_is_optimal,
 )
 
 __all__ = [
     "LassoResult",
-    "optimal_gain",
+    "StepResult",
     "group_lasso_gain",
     "solve_group_lasso",
     "solve_globalised",
+    "solve_step",
     "kkt_residual",
     "check_residual",
-    "reset_rule",
-    "group_norms",
 ]
 
 #: Stopping tolerance of the native solver's iterations: their KKT residual
@@ -158,7 +152,13 @@ CLARABEL_CHECK_TOL = 1e-3
 #: (:func:`group_lasso_gain`): the native answer is exact to round-off,
 #: Clarabel's to its interior-point accuracy.
 OBJECTIVE_RTOL = {"native": 1e-8, "clarabel": 1e-6}
-EPS = float(np.finfo(float).eps)
+#: The largest KKT residual (:func:`check_residual`) of an answer the native
+#: solver returns.
+CHECK_TOL = 1e-9
+#: Below this share of the gradient's round-off scale ρ_M (:func:`check_residual`)
+#: a group's λ no longer sets the scale of its residual: with CHECK_TOL it allows
+#: a violation of 30 ε ρ_M, some ten times the round-off of the gradient.
+ROUNDOFF_SHARE = 30.0 * EPS / CHECK_TOL
 
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 60
@@ -193,48 +193,6 @@ class LassoResult(NamedTuple):
 # --------------------------------------------------------------------------- validation
 
 
-def _check_matrix_covariance(name: str, mat: np.ndarray, strict: bool) -> None:
-    """The shared covariance check, for one matrix (no time step to name).
-
-    A Cholesky factorisation of the matrix shifted by the shared tolerance
-    settles the common, valid case in microseconds; only a matrix that fails it
-    goes through the eigenvalue check, which words the error.
-    """
-    tol = SYMMETRY_RTOL * max(float(np.abs(mat).max(initial=0.0)), 1.0)
-    shifted = mat - tol * np.eye(mat.shape[0]) if strict else mat + tol * np.eye(mat.shape[0])
-    try:
-        check_symmetric(name, mat[None])
-        if mat.shape[0] == 0 or dpotrf(shifted, lower=0, clean=0)[1] == 0:
-            return
-        check_definite(name, mat[None], strict=strict)
-    except SparseLQGError as exc:
-        raise type(exc)(str(exc).replace(" at t=0", "", 1)) from None
-
-
-def _square(name: str, value, size: int | None = None) -> np.ndarray:
-    arr = as_float_array(name, value)
-    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
-        raise DimensionError(f"{name} must be a square matrix, got shape {arr.shape}")
-    if size is not None:
-        check_shape(name, arr, (size, size))
-    check_finite(name, arr)
-    return arr
-
-
-def _validate_model(Sigma_prior_i, C_i, V_i) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Σ (n, n) symmetric PSD, C (p, n), V (p, p) symmetric PD."""
-    Sigma = _square("Sigma_prior_i", Sigma_prior_i)
-    n = Sigma.shape[0]
-    C = as_float_array("C_i", C_i)
-    if C.ndim != 2 or C.shape[1] != n:
-        raise DimensionError(f"C_i has shape {C.shape}, expected (p, {n})")
-    check_finite("C_i", C)
-    V = _square("V_i", V_i, C.shape[0])
-    _check_matrix_covariance("Sigma_prior_i", Sigma, strict=False)
-    _check_matrix_covariance("V_i", V, strict=True)
-    return Sigma, C, V
-
-
 def _validate_lam(lam_i, n_groups: int) -> np.ndarray:
     """λ: a scalar for every sensor or one per sensor, each finite and ≥ 0."""
     lam = as_float_array("lam_i", lam_i)
@@ -252,59 +210,7 @@ def _validate_lam(lam_i, n_groups: int) -> np.ndarray:
     return lam
 
 
-def _innovation(Sigma: np.ndarray, C: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """M = CΣCᵀ + V (symmetrised) and S = ΣCᵀ."""
-    S = Sigma @ C.T
-    M = C @ S + V
-    return 0.5 * M + 0.5 * M.T, S           # the bits of (M + Mᵀ)/2, without its overflow
-
-
-def _right_solve(M: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """B M⁻¹ for symmetric positive definite M, by Cholesky (raw LAPACK: the
-    scipy.linalg wrappers cost more than the factorisation at these sizes)."""
-    factor, info = dpotrf(M, lower=0, clean=0)
-    if info != 0:
-        raise NotPositiveDefiniteError("M = C_i Sigma_prior_i C_i^T + V_i is not positive definite")
-    return dpotrs(factor, B.T, lower=0)[0].T
-
-
-# --------------------------------------------------------------------------- K*
-
-
-def optimal_gain(Sigma_prior_i, C_i, V_i) -> np.ndarray:
-    r"""The optimal individual gain :math:`K^\star` of eq. alternating_kalman.
-
-    .. math::
-
-        K^\star = \Sigma C^\top (C \Sigma C^\top + V)^{-1},
-
-    solved by Cholesky of the symmetrised innovation covariance, never inverted.
-
-    Parameters
-    ----------
-    Sigma_prior_i : array_like, (n, n)
-        Agent i's prior error covariance :math:`\Sigma^{i-}_t`, symmetric PSD.
-    C_i : array_like, (p, n)
-    V_i : array_like, (p, p)
-        Symmetric positive definite.
-
-    Returns
-    -------
-    K_star : ndarray, (n, p)
-    """
-    Sigma, C, V = _validate_model(Sigma_prior_i, C_i, V_i)
-    M, S = _innovation(Sigma, C, V)
-    return _right_solve(M, S)
-
-
 # --------------------------------------------------------------------------- native solver
-
-
-def _group_layout(sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start column of each group and the group of each column."""
-    starts = np.zeros(sizes.size, dtype=np.intp)
-    np.cumsum(sizes[:-1], out=starts[1:])
-    return starts, np.repeat(np.arange(sizes.size), sizes)
 
 
 class _Problem:
@@ -317,7 +223,7 @@ class _Problem:
         self.S = S
         self.G = S @ M
         self.sizes = np.asarray(groups, dtype=np.intp)
-        self.starts, self.group_of_col = _group_layout(self.sizes)
+        self.starts, self.group_of_col = group_layout(self.sizes)
         self.lam = np.asarray(lam, dtype=float)
         self.scale = 2.0 * float(np.linalg.norm(self.G))
 
@@ -343,7 +249,7 @@ class _Support:
         cols = np.flatnonzero(mask[prob.group_of_col])
         k = self.size = cols.size
         p = prob.M.shape[0]
-        self.starts, self.col_local = _group_layout(prob.sizes[self.groups])
+        self.starts, self.col_local = group_layout(prob.sizes[self.groups])
         self.lam = prob.lam[self.groups]
         self.pen = self.lam > 0
         self.pen_idx = np.flatnonzero(self.pen)
@@ -529,7 +435,7 @@ def _zero_group_violation(point: _Point, prob: _Problem) -> np.ndarray:
     out_cols = np.flatnonzero(~mask[prob.group_of_col])
     residual = point.Kt.T @ point.support.M_rows - prob.S
     grad_out = 2.0 * (residual @ prob.M[:, out_cols])
-    local_starts, _ = _group_layout(prob.sizes[outside])
+    local_starts, _ = group_layout(prob.sizes[outside])
     violation = np.full(prob.lam.size, -np.inf)
     norms = np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", grad_out, grad_out), local_starts))
     violation[outside] = norms - prob.lam[outside]
@@ -556,23 +462,50 @@ def _add_groups(point: _Point, prob: _Problem, entering, violation, h_trace) -> 
     return None
 
 
+def kkt_terms(K, M, S, starts, group_of_col, lam):
+    """The optimality conditions of the group lasso at K, from their definition.
+
+    With grad = 2(KM − S)M the gradient of ‖KM − S‖², returns per group
+    ‖K[ρ]‖, ‖grad[ρ] + λ_ρ K[ρ]/‖K[ρ]‖‖ (zero at the minimiser where K[ρ] ≠ 0)
+    and ‖grad[ρ]‖ (at most λ_ρ at the minimiser where K[ρ] = 0).
+    """
+    grad = 2.0 * ((K @ M - S) @ M)
+    norms = block_norms(K, starts)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.where(norms > 0.0, lam / norms, 0.0)
+    return norms, block_norms(grad + K * unit[group_of_col], starts), block_norms(grad, starts)
+
+
 def check_residual(K, M, S, groups, lam, floor_share=None) -> float:
-    r"""The one check of every gain either solver returns: the compiled
-    :func:`sparselqg._kernels.kkt_residual`, the largest violation of the
-    optimality conditions relative to :math:`\max(\lambda_\rho, s\rho_M)`, with
-    :math:`\rho_M = (\|K\|_F\|M\|_F + \|S\|_F)\|M\|_F` the gradient's round-off
-    scale and :math:`s` = ``floor_share``, by default ``ROUNDOFF_SHARE``
-    (6.7e-6); a native answer passes at ``CHECK_TOL`` (1e-9) or below."""
-    sizes = np.asarray(groups, dtype=np.int64)
-    share = kernels().ROUNDOFF_SHARE if floor_share is None else floor_share
-    return float(kernels().kkt_residual(
-        np.ascontiguousarray(K, dtype=float), np.ascontiguousarray(M, dtype=float),
-        np.ascontiguousarray(S, dtype=float), np.repeat(np.arange(sizes.size), sizes),
-        np.ascontiguousarray(lam, dtype=float), share))
+    r"""The one check of every gain either solver returns: the largest violation
+    of the optimality conditions (:func:`kkt_terms`) relative to the problem's
+    scale. (Compiled twin: :func:`sparselqg._compiled.lasso.kkt_residual`.)
 
-
-def _check_tol() -> float:
-    return kernels().CHECK_TOL
+    Group ρ's violation is divided by :math:`\max(\lambda_\rho, s\rho_M)`, with
+    :math:`\rho_M = (\|K\|_F\|M\|_F + \|S\|_F)\|M\|_F` the size of the terms whose
+    cancellation gives the gradient 2(KM − S)M and :math:`s` = ``floor_share``,
+    by default ``ROUNDOFF_SHARE`` (6.7e-6). λ_ρ is the size of the gradient at the
+    minimiser on an active group and of the bound on a zero one, so a residual
+    of τ means that K meets the conditions of the problem with its λ_ρ moved by
+    about a fraction τ, whatever the scale of Σ, V or λ and however
+    ill-conditioned M; the floor is where the round-off of computing the
+    gradient (a few ε ρ_M) takes over. A native answer passes at ``CHECK_TOL``
+    (1e-9) or below; a NaN anywhere (an overflowed gain) gives inf.
+    """
+    K, M, S = (np.asarray(x, dtype=float) for x in (K, M, S))
+    lam = np.asarray(lam, dtype=float)
+    starts, group_of_col = group_layout(groups)
+    share = ROUNDOFF_SHARE if floor_share is None else floor_share
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        norms, active, grad = kkt_terms(K, M, S, starts, group_of_col, lam)
+        size_M = np.linalg.norm(M)
+        floor = share * (np.linalg.norm(K) * size_M + np.linalg.norm(S)) * size_M
+        violation = np.where(norms > 0.0, active, grad - lam)
+        unit = np.maximum(lam, floor)
+        ratio = np.where(unit > 0.0, violation / np.where(unit > 0.0, unit, 1.0), np.inf)
+    if np.isnan(violation).any() or np.isnan(ratio[violation > 0.0]).any():
+        return np.inf
+    return float(ratio[violation > 0.0].max(initial=0.0))
 
 
 def _tol_for_check(S, M, lam) -> float:
@@ -580,18 +513,20 @@ def _tol_for_check(S, M, lam) -> float:
     residuals) under which its answer meets the check, with a factor 10 to spare."""
     with np.errstate(over="ignore", invalid="ignore"):    # a huge M: the check says so
         scale = 2.0 * float(np.linalg.norm(S @ M))
-        floor = kernels().ROUNDOFF_SHARE * float(np.linalg.norm(S) * np.linalg.norm(M))  # ≤ ρ_M
-    return 0.1 * _check_tol() * float(np.maximum(lam, floor).min()) / max(1.0, scale)
+        floor = ROUNDOFF_SHARE * float(np.linalg.norm(S) * np.linalg.norm(M))  # ≤ ρ_M
+    return 0.1 * CHECK_TOL * float(np.maximum(lam, floor).min()) / max(1.0, scale)
 
 
-def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_ITER):
+def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_ITER,
+                      engine="compiled"):
     r"""Exact native solver of eq. lasso_sparse_estimation.
 
     Minimises :math:`\|K M - S\|_F^2 + \sum_\rho \lambda_\rho \|K[\rho]\|_F` by
     Newton's method on the per-group ridge weights (see the module docstring):
     O(p³) per iteration, typically 2 to 5 iterations, compiled
-    (:func:`sparselqg._kernels.group_lasso`); the globalised solver takes over
-    where that iteration does not reach a verified minimiser.
+    (:func:`sparselqg._compiled.lasso.group_lasso`); the globalised solver
+    (:func:`solve_globalised`) takes over where that iteration does not reach a
+    verified minimiser, and is the whole solver with ``engine="numpy"``.
 
     The inputs are **not validated**: this is the inner routine that
     :func:`group_lasso_gain` calls after its checks, and that a design loop may
@@ -615,6 +550,8 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
     tol : float
         Stop when the KKT residual is at most ``tol · max(1, ‖2SM‖_F)``.
     max_iter : int
+    engine : {"compiled", "numpy"}
+        The compiled secular Newton iteration first, or the globalised solver alone.
 
     Returns
     -------
@@ -626,6 +563,8 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
         If no answer passes :func:`check_residual`, e.g. for an M so ill
         conditioned that round-off hides the optimality conditions.
     """
+    if engine == "numpy":
+        return solve_globalised(M, S, groups, lam, warm, tol=tol, max_iter=max_iter)
     sizes = np.asarray(groups, dtype=np.int64)
     lam = np.asarray(lam, dtype=float)
     start = np.zeros(sizes.size)
@@ -635,7 +574,7 @@ def solve_group_lasso(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX
             raise DimensionError(
                 f"warm has {start.size} weights, expected {sizes.size} (one per group)"
             )
-    ok, K, eta, iterations, residual = kernels().group_lasso(
+    ok, K, eta, iterations, residual = compiled().group_lasso(
         np.ascontiguousarray(M, dtype=float), np.ascontiguousarray(S, dtype=float), sizes, lam,
         start, tol, max_iter)
     if ok:
@@ -657,7 +596,7 @@ def solve_globalised(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_
     lam = np.asarray(lam, dtype=float)
     result = _globalised(M, S, groups, lam, warm, tol, max_iter)
     residual = check_residual(result.K, M, S, groups, lam)
-    if residual > _check_tol():
+    if residual > CHECK_TOL:
         try:
             result = _globalised(M, S, groups, lam, result, _tol_for_check(S, M, lam), max_iter)
         except SolverError:
@@ -670,10 +609,10 @@ def solve_globalised(M, S, groups, lam, warm=None, *, tol=KKT_TOL, max_iter=MAX_
                 f"the gradient 2(KM - S)M exceeds the largest float (M = C Sigma C^T + V "
                 f"has entries up to {np.max(np.abs(M)):.3g})")
         raise _overflow(what)
-    if residual > _check_tol():
+    if residual > CHECK_TOL:
         raise SolverError(
             f"the group lasso's answer fails the optimality check: KKT residual "
-            f"{residual:.3g} relative to the problem's scale, above {_check_tol():g} "
+            f"{residual:.3g} relative to the problem's scale, above {CHECK_TOL:g} "
             f"(M = C Sigma C^T + V has condition number {np.linalg.cond(M):.3g})"
         )
     return result._replace(kkt_residual=residual)
@@ -708,11 +647,10 @@ def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
         eta = prob.block_norms(K)
         return LassoResult(K, eta, eta > 0, iterations, residual / max(1.0, prob.scale))
 
-    # Closed forms: K = 0 is optimal iff ‖2G[ρ]‖ ≤ λ_ρ for every group; with no
-    # penalty at all the minimiser is K* = S M⁻¹.
-    if np.all(zero_threshold <= prob.lam):
+    # the closed forms (sparselqg.gains): K = 0, and K* = S M⁻¹ with no penalty at all
+    if zero_is_optimal(prob.G, prob.starts, prob.lam):
         return finish(np.zeros(S.shape), 0, 0.0)
-    K_star = _right_solve(M, S)
+    K_star = kalman_gain(M, S)
     if free.all():
         return finish(K_star, 0, 0.0)
 
@@ -766,19 +704,12 @@ def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
 # --------------------------------------------------------------------------- compiled path
 
 
-@functools.cache
-def kernels():
-    """The compiled inner loops (:mod:`sparselqg._kernels`), imported on first use
-    so that ``import sparselqg`` does not load numba."""
-    from . import _kernels
+def compiled():
+    """The compiled twins of this module (:mod:`sparselqg._compiled.lasso`),
+    imported on first use so that ``import sparselqg`` does not load numba."""
+    from ._compiled import lasso
 
-    return _kernels
-
-
-def group_norms(X, starts):
-    """Frobenius norm of every column block of every matrix in X (k, n, p) -> (k, P);
-    ``starts`` are the blocks' first columns."""
-    return np.sqrt(np.add.reduceat(np.einsum("kab,kab->kb", X, X), starts, axis=1))
+    return lasso
 
 
 # --------------------------------------------------------------------------- Clarabel
@@ -878,12 +809,12 @@ def _checked_clarabel(K, M, S, K_star, groups, lam) -> np.ndarray:
     group norms to an answer that passes the native check, or raises.
     """
     sizes = np.asarray(groups, dtype=np.int64)
-    starts, group_of_col = _group_layout(sizes)
+    starts, group_of_col = group_layout(sizes)
     norms = np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", K, K), starts))
     zero = norms <= CLARABEL_ZERO * np.linalg.norm(K_star)
     snapped = np.where(zero[group_of_col], 0.0, K)
     # the native check's round-off allowance (30 ε ρ_M), with λ's share loosened
-    floor_share = kernels().ROUNDOFF_SHARE * _check_tol() / CLARABEL_CHECK_TOL
+    floor_share = ROUNDOFF_SHARE * CHECK_TOL / CLARABEL_CHECK_TOL
     if check_residual(snapped, M, S, sizes, lam, floor_share) <= CLARABEL_CHECK_TOL:
         return K
     return solve_globalised(M, S, sizes, lam, np.where(zero, 0.0, norms)).K
@@ -969,7 +900,8 @@ def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
 
 
 def group_lasso_gain(
-    Sigma_prior_i, C_i, V_i, groups_i, lam_i, solver: str = "native", *, warm_start=None
+    Sigma_prior_i, C_i, V_i, groups_i, lam_i, solver: str = "native", *, warm_start=None,
+    engine: str = "auto",
 ) -> np.ndarray:
     r"""The sparse gain of eq. lasso_sparse_estimation (before the reset rule).
 
@@ -994,28 +926,38 @@ def group_lasso_gain(
         compiled once per shape and cached.
     warm_start : LassoResult or ndarray (P,), optional
         Previous weights for the native solver (ignored by Clarabel).
+    engine : {"auto", "compiled", "numpy"}
+        For the native solver: the compiled iteration first (``"auto"``,
+        ``"compiled"``), or the globalised numpy solver alone (``"numpy"``); the
+        same minimiser either way (:func:`solve_group_lasso`).
 
     Returns
     -------
     K : ndarray, (n, p)
-        With λ = 0 everywhere this is exactly :func:`optimal_gain`.
+        With λ = 0 everywhere this is exactly :func:`sparselqg.optimal_gain`. Every
+        answer has passed :func:`check_residual` and an objective test against
+        simple points (an ill-conditioned M can meet the KKT conditions to
+        round-off far from the minimiser).
     """
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
-    Sigma, C, V = _validate_model(Sigma_prior_i, C_i, V_i)
+    if engine not in ("auto", "compiled", "numpy"):
+        raise SparseLQGError(f"engine must be 'auto', 'compiled' or 'numpy', got {engine!r}")
+    Sigma, C, V = validate_model(Sigma_prior_i, C_i, V_i)
     sizes = check_dims("groups_i", groups_i, C.shape[0], "the number of rows of C_i")
     lam = _validate_lam(lam_i, len(sizes))
     with np.errstate(over="ignore", invalid="ignore"):     # an overflow is refused below
-        M, S = _innovation(Sigma, C, V)
+        M, S = innovation(Sigma, C, V)
     if not (np.isfinite(M).all() and np.isfinite(S).all()):
         raise _overflow("M = C Sigma C^T + V overflows")
     if not lam.any():
-        return _right_solve(M, S)
+        return kalman_gain(M, S)
     if solver == "native":
-        K = solve_group_lasso(M, S, sizes, lam, warm=warm_start).K
-        K_star = _right_solve(M, S)
+        K = solve_group_lasso(M, S, sizes, lam, warm=warm_start,
+                              engine="numpy" if engine == "numpy" else "compiled").K
+        K_star = kalman_gain(M, S)
     else:
-        K_star = _right_solve(M, S)
+        K_star = kalman_gain(M, S)
         K = _clarabel_gain(M, S, K_star, sizes, lam)
     with np.errstate(over="ignore", invalid="ignore"):     # overflow: the answer is refused
         _certify_objective(K, M, S, K_star, sizes, lam, OBJECTIVE_RTOL[solver])
@@ -1037,61 +979,54 @@ def kkt_residual(K, Sigma_prior_i, C_i, V_i, groups_i, lam_i) -> float:
     float
         Zero exactly at the minimiser (up to round-off).
     """
-    Sigma, C, V = _validate_model(Sigma_prior_i, C_i, V_i)
+    Sigma, C, V = validate_model(Sigma_prior_i, C_i, V_i)
     sizes = check_dims("groups_i", groups_i, C.shape[0], "the number of rows of C_i")
     lam = _validate_lam(lam_i, len(sizes))
     K = as_float_array("K", K)
     check_shape("K", K, (C.shape[1], C.shape[0]))
-    M, S = _innovation(Sigma, C, V)
+    M, S = innovation(Sigma, C, V)
     return check_residual(K, M, S, sizes, lam)
 
 
-def reset_rule(K, K_star, groups_i, r_th) -> tuple[np.ndarray, np.ndarray]:
-    r"""The reset/zero-out rule of eq. reset_rule.
+# --------------------------------------------------------------------------- one design step
 
-    .. math::
 
-        K[\rho] \leftarrow
-        \begin{cases}
-        K^\star[\rho], & \|K[\rho]\|_F \ge r_{th} \|K^\star[\rho]\|_F \quad\text{(reset)}\\
-        0, & \text{otherwise (zero-out)}.
-        \end{cases}
+class StepResult(NamedTuple):
+    """One step of the lasso design for a batch of k agents sharing a layout
+    (:func:`solve_step`; the compiled twin fills a
+    :class:`~sparselqg._compiled.StepBuffers`)."""
 
-    The comparison is taken literally, so a group with :math:`K^\star[\rho] = 0`
-    is always "reset" (0 ≥ 0), to the zero block: ``used`` is then True although
-    the gain block is zero. Sensor usage as the paper reports it (convention 13)
-    counts nonzero blocks; use the returned gain for that.
+    S: np.ndarray                 # (k, n, p)
+    M: np.ndarray                 # (k, p, p)
+    K_star: np.ndarray            # (k, n, p)
+    star_norms: np.ndarray        # (k, P)
+    lasso_norms: np.ndarray       # (k, P); NaN where pending
+    pending: np.ndarray           # (k,) bool: not a closed form, left to the caller
+    condition: np.ndarray         # (k,)
 
-    Parameters
-    ----------
-    K : array_like, (n, p)
-        The group-lasso gain.
-    K_star : array_like, (n, p)
-        The optimal gain of eq. alternating_kalman.
-    groups_i : sequence of int
-        Sensor group sizes, adding up to p.
-    r_th : float
-        Ratio threshold in (0, 1].
 
-    Returns
-    -------
-    K_reset : ndarray, (n, p)
-    used : ndarray of bool, (P,)
-        True where the reset branch was taken.
+def solve_step(Sigma_prior, C, V, lam, groups, solve_lasso: bool = True) -> StepResult:
+    """K*, the closed forms and (with ``solve_lasso``) the group lasso of every
+    agent of a batch at one step: the numpy twin of
+    :func:`sparselqg._compiled.lasso.lasso_batch`.
+
+    Per agent: S, M and K* (:func:`sparselqg.gains.prior_solve`); K = 0 where it
+    is optimal and K* where no sensor is penalised (the closed forms of
+    :mod:`sparselqg.gains`); else the globalised solver, or, without
+    ``solve_lasso``, the problem is left ``pending``.
     """
-    r_th = check_r_th(r_th)
-    K = as_float_array("K", K)
-    K_star = as_float_array("K_star", K_star)
-    if K.ndim != 2:
-        raise DimensionError(f"K must be a matrix (n, p), got shape {K.shape}")
-    check_shape("K_star", K_star, K.shape)
-    check_finite("K", K)
-    check_finite("K_star", K_star)
-    sizes = check_dims("groups_i", groups_i, K.shape[1], "the number of columns of K")
-    K_reset = np.zeros_like(K_star)
-    used = np.zeros(len(sizes), dtype=bool)
-    for rho, cols in enumerate(offsets(sizes)):
-        if np.linalg.norm(K[:, cols]) >= r_th * np.linalg.norm(K_star[:, cols]):
-            K_reset[:, cols] = K_star[:, cols]
-            used[rho] = True
-    return K_reset, used
+    S, M, K_star, condition = prior_solve(Sigma_prior, C, V)
+    starts, _ = group_layout(groups)
+    star_norms = block_norms(K_star, starts)
+    lasso_norms = np.full(star_norms.shape, np.nan)
+    pending = np.zeros(len(lam), dtype=bool)
+    for j in range(len(lam)):
+        if zero_is_optimal(S[j] @ M[j], starts, lam[j]):
+            lasso_norms[j] = 0.0
+        elif not lam[j].any():
+            lasso_norms[j] = star_norms[j]
+        elif solve_lasso:
+            lasso_norms[j] = solve_globalised(M[j], S[j], groups, lam[j]).eta
+        else:
+            pending[j] = True
+    return StepResult(S, M, K_star, star_norms, lasso_norms, pending, condition)

@@ -29,6 +29,7 @@ import scipy.linalg as sla
 from ._checks import first_non_finite, offsets
 from .errors import NotFiniteError, SolverError
 from .game import LQGame
+from .numerics import symmetric_part
 
 __all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual"]
 
@@ -160,7 +161,7 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
         for i in range(N):
             Ri, ri, Pn, pn = game.R[i, t], game.r[i, t], P[i, t + 1], p[i, t + 1]
             Pt = game.Q[i, t] + Gamma[t].T @ Ri @ Gamma[t] + F.T @ Pn @ F
-            P[i, t] = 0.5 * (Pt + Pt.T)
+            P[i, t] = symmetric_part(Pt)
             p[i, t] = (game.q[i, t] + Gamma[t].T @ (Ri @ alpha[t] - ri)
                        + F.T @ (pn + Pn @ beta))
             kappa[i, t] = (kappa[i, t + 1] + game.c[i, t]

@@ -20,9 +20,11 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from .design import EstimatorDesign
+from .gains import optimal_gain, reset_rule
 from .game import LQGame
-from .lasso import group_lasso_gain, optimal_gain, reset_rule
+from .lasso import group_lasso_gain
 from .nash import NashStrategy
+from .numerics import symmetric_part
 from .observation import Observations
 from .regularization import describe, schedule
 from .theory import reset_guarantee_bound
@@ -63,7 +65,7 @@ def stacked_prior(Sigma_post: np.ndarray, game: LQGame, strategy: NashStrategy,
     (convention 1): :math:`(\\mathcal A+\\mathcal B)\\Sigma_t(\\mathcal A+\\mathcal B)^\\top
     + (1_N 1_N^\\top)\\otimes W_t`."""
     AB, N = stacked_dynamics(game, strategy, t), game.n_players
-    return symmetric(AB @ Sigma_post @ AB.T + np.kron(np.ones((N, N)), game.W[t]))
+    return symmetric_part(AB @ Sigma_post @ AB.T + np.kron(np.ones((N, N)), game.W[t]))
 
 
 def joseph_update(Sigma_prior: np.ndarray, K: list, C: list, V: list) -> np.ndarray:
@@ -74,12 +76,7 @@ def joseph_update(Sigma_prior: np.ndarray, K: list, C: list, V: list) -> np.ndar
     calK = block_diag(*[Ki @ Ci for Ki, Ci in zip(K, C, strict=True)])
     bbK = block_diag(*K)
     L = np.eye(Sigma_prior.shape[0]) - calK
-    return symmetric(L @ Sigma_prior @ L.T + bbK @ block_diag(*V) @ bbK.T)
-
-
-def symmetric(S: np.ndarray) -> np.ndarray:
-    """S with the round-off of its two triangles averaged away."""
-    return 0.5 * (S + S.T)
+    return symmetric_part(L @ Sigma_prior @ L.T + bbK @ block_diag(*V) @ bbK.T)
 
 
 def own_block(Sigma: np.ndarray, i: int, n: int) -> np.ndarray:

@@ -52,12 +52,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
-from .design import BatchGain, EstimatorDesign, prior_solve, run_design
+from .design import BatchGain, EstimatorDesign, batch_prior, resolve_engine, run_design
 from .errors import DimensionError, SparseLQGError
+from .gains import restore_blocks
 from .game import LQGame
 from .nash import NashStrategy
+from .numerics import right_solve_spd
 from .observation import Observations
 
 __all__ = [
@@ -101,7 +102,7 @@ def paper_gain(S, M, K_star, columns):
     -------
     (n, p) ndarray
     """
-    return K_star * columns
+    return restore_blocks(K_star, columns)
 
 
 def refit_gain(S, M, K_star, columns):
@@ -127,8 +128,7 @@ def refit_gain(S, M, K_star, columns):
     K = np.zeros_like(K_star)
     cols = np.flatnonzero(columns)
     if cols.size:
-        factor = scipy.linalg.cho_factor(M[np.ix_(cols, cols)])
-        K[:, cols] = scipy.linalg.cho_solve(factor, S[:, cols].T).T
+        K[:, cols] = right_solve_spd(M[np.ix_(cols, cols)], S[:, cols], "M_SS")
     return K
 
 
@@ -389,13 +389,14 @@ def from_design(design: EstimatorDesign) -> Schedule:
     return _FromDesign(design)
 
 
-def schedule_chooser(schedule: Schedule, gains: str = "paper"):
+def schedule_chooser(schedule: Schedule, gains: str = "paper", engine: str = "compiled"):
     """A gain chooser for :func:`~sparselqg.design.run_design` from a schedule.
 
     At each step the agents' :math:`S, M, K^\\star` come from
-    :func:`~sparselqg.design.prior_solve`; the schedule picks the used sensors
-    and the gain option (:data:`GAINS`) the gain on them. No λ applies (NaN),
-    and the theorem's bound is NaN.
+    :func:`~sparselqg.design.batch_prior` (compiled, or numpy with
+    ``engine="numpy"``); the schedule picks the used sensors and the gain option
+    (:data:`GAINS`) the gain on them. No λ applies (NaN), and the theorem's
+    bound is NaN.
     """
     _check_gains(gains)
     if not isinstance(schedule, Schedule):
@@ -404,7 +405,7 @@ def schedule_chooser(schedule: Schedule, gains: str = "paper"):
     gain = GAINS[gains]
 
     def choose(t, batch, Sigma_prior, C, V, states):
-        S, M, K_star = prior_solve(Sigma_prior, C, V)
+        S, M, K_star = batch_prior(Sigma_prior, C, V, engine == "compiled")
         used = schedule.select(t, batch, S, M, K_star, gain)
         columns = np.repeat(used, batch.groups, axis=1)
         K = np.stack([gain(S[j], M[j], K_star[j], columns[j]) for j in range(len(used))])
@@ -415,7 +416,7 @@ def schedule_chooser(schedule: Schedule, gains: str = "paper"):
 
 def schedule_design(game: LQGame, strategy: NashStrategy, observations: Observations,
                     prior_cov, schedule: Schedule, gains: str = "paper",
-                    propagation: str = "structured", *,
+                    propagation: str = "auto", *, engine: str = "auto",
                     store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                     store_stacked: bool = False) -> EstimatorDesign:
     """The estimator design of a sensor schedule, through the design loop of Algorithm 1.
@@ -434,21 +435,26 @@ def schedule_design(game: LQGame, strategy: NashStrategy, observations: Observat
         module docstring for why they differ).
     propagation, store, store_stacked
         As for :func:`~sparselqg.design_estimator`.
+    engine : {"auto", "compiled", "numpy"}
+        As for :func:`~sparselqg.design_estimator` (the literal ``"reference"``
+        is the group-lasso design's only).
 
     Returns
     -------
     EstimatorDesign
         ``used`` is the schedule; ``lam`` and ``bound`` are NaN.
     """
-    choose = schedule_chooser(schedule, gains)
+    resolved = resolve_engine(engine, propagation, game, observations)
+    choose = schedule_chooser(schedule, gains, resolved.name)
     schedule.check(observations)
     return run_design(game, strategy, observations, prior_cov, choose,
-                      propagation=propagation, store=store, store_stacked=store_stacked,
+                      propagation=propagation, engine=engine, store=store,
+                      store_stacked=store_stacked,
                       method=f"schedule {schedule.label}, gains {gains}")
 
 
 def refit_design(game: LQGame, strategy: NashStrategy, observations: Observations, prior_cov,
-                 design: EstimatorDesign, propagation: str = "structured", *,
+                 design: EstimatorDesign, propagation: str = "auto", *, engine: str = "auto",
                  store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                  store_stacked: bool = False) -> EstimatorDesign:
     """A design's support (e.g. the group lasso's) with the optimal gains on it.
@@ -460,5 +466,5 @@ def refit_design(game: LQGame, strategy: NashStrategy, observations: Observation
     ``design``'s.
     """
     return schedule_design(game, strategy, observations, prior_cov, from_design(design),
-                           gains="refit", propagation=propagation, store=store,
-                           store_stacked=store_stacked)
+                           gains="refit", propagation=propagation, engine=engine,
+                           store=store, store_stacked=store_stacked)

@@ -46,6 +46,7 @@ from .design import SINGLE_THREAD_SIZE, single_blas_thread
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy
+from .numerics import symmetric_part
 from .observation import Observations
 
 __all__ = ["Rollouts", "simulate", "expected_cost", "STREAM_BLOCK", "DEFAULT_CHUNK_SIZE"]
@@ -253,7 +254,7 @@ def _psd_root(mats: np.ndarray) -> np.ndarray:
     the largest numerical rank over t, so no normals are drawn for directions
     that carry no noise at any step.
     """
-    eigval, eigvec = np.linalg.eigh(0.5 * (mats + np.swapaxes(mats, -1, -2)))
+    eigval, eigvec = np.linalg.eigh(symmetric_part(mats))
     eigval, eigvec = eigval[:, ::-1], eigvec[:, :, ::-1]      # descending
     scale = np.maximum(eigval[:, :1], 0.0)
     rank = int(np.max(np.sum(eigval > RANK_RTOL * scale, axis=1), initial=0))
@@ -709,7 +710,7 @@ def _joint_moments(play: _Play):
         noise_cov[:, zi, zi] = play.K[i] @ play.V[i] @ np.swapaxes(play.K[i], -1, -2)
     for t in range(T + 1):
         cov = update[t] @ cov @ update[t].T + noise_cov[t]    # Joseph form, blockwise
-        cov = 0.5 * (cov + cov.T)
+        cov = symmetric_part(cov)
         yield mean, cov
         if t == T:
             return

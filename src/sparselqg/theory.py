@@ -20,6 +20,7 @@ import numpy as np
 
 from ._checks import as_float_array, check_finite, check_r_th, is_positive_integer
 from .errors import DimensionError, SparseLQGError
+from .numerics import symmetric_part
 
 __all__ = ["reset_guarantee_bound", "reset_guaranteed", "bound_from_extremes",
            "SINGULAR_RTOL"]
@@ -51,7 +52,7 @@ def _symmetric_eigvals(name: str, value) -> np.ndarray:
     if mat.ndim != 2 or mat.shape[0] != mat.shape[1]:
         raise DimensionError(f"{name} must be a square matrix, got shape {mat.shape}")
     check_finite(name, mat)
-    return np.linalg.eigvalsh(0.5 * (mat + mat.T))
+    return np.linalg.eigvalsh(symmetric_part(mat))
 
 
 def reset_guarantee_bound(Sigma_prior_i, V_i, r_th, n_groups) -> float:

@@ -25,24 +25,22 @@ Two implementations of the same mathematics:
   and the update acts block by block, :math:`O(n^3 N^2)` per step.
 
 Both store the stacked covariance as an ``(nN, nN)`` array whose ``(i, k)`` block
-is :math:`\\mathrm{Cov}(e^i, e^k)`.
-
-Up to ``COMPILED_SIZE`` (nN ≤ 128) the structured step runs compiled
-(:func:`sparselqg._kernels.predict_stacked`, :func:`~sparselqg._kernels.joseph_update`):
-there a numpy step is call overhead, and two dense products of the paper's
-matrices cost less than the many small ones of the block formulas.
+is :math:`\\mathrm{Cov}(e^i, e^k)`. :func:`propagation` picks the pair of
+functions a design uses (the formulas, numpy or compiled); the compiled twins
+are in :mod:`sparselqg._compiled.covariance`.
 """
 
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import block_diag
 
 from ._checks import first_non_finite
 from .errors import NotFiniteError
-from .lasso import kernels
+from .numerics import mirror_upper
 
 __all__ = [
     "initial_stacked_prior",
@@ -52,18 +50,18 @@ __all__ = [
     "predict_structured",
     "update_dense",
     "update_structured",
-    "symmetrize",
+    "add_block_terms",
     "check_overflow",
-    "PROPAGATIONS",
+    "Propagation",
+    "propagation",
+    "FORMULAS",
+    "DENSE_SIZE",
 ]
 
-
-#: Up to this stacked size (nN) the structured propagation runs compiled
-#: (:mod:`sparselqg._kernels`): below it a numpy step is all call overhead.
-COMPILED_SIZE = 128
-#: Tile size of the blocked symmetrisation (a whole-matrix ``S + S.T`` walks memory
-#: with a stride of one row per element and is several times slower).
-SYMMETRIZE_TILE = 128
+#: Up to this stacked size (nN) ``propagation="auto"`` takes the dense formulas:
+#: there two dense products of the paper's matrices cost less than the many
+#: small ones of the block formulas.
+DENSE_SIZE = 128
 
 
 def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
@@ -87,29 +85,10 @@ def _overflow_checked(propagate):
     """No overflow warnings from ``propagate``: its caller checks the result
     (:func:`check_overflow`) and raises, naming the step."""
     @functools.wraps(propagate)
-    def checked(*args):
+    def checked(*args, **kwargs):
         with np.errstate(over="ignore", invalid="ignore"):
-            return propagate(*args)
+            return propagate(*args, **kwargs)
     return checked
-
-
-def symmetrize(S: np.ndarray) -> np.ndarray:
-    """Make ``S`` exactly symmetric in place by copying its upper triangle onto the
-    lower one, tile by tile, and return it.
-
-    Where both triangles are computed they differ by round-off only; callers that
-    compute only the upper triangle (:func:`update_structured`) rely on this.
-    """
-    size = S.shape[0]
-    tile = SYMMETRIZE_TILE
-    for a in range(0, size, tile):
-        rows = slice(a, a + tile)
-        diag = S[rows, rows]
-        lower = np.tril_indices(diag.shape[0], -1)
-        diag[lower] = diag.T[lower]
-        for b in range(a + tile, size, tile):
-            S[b:b + tile, rows] = S[rows, b:b + tile].T
-    return S
 
 
 def initial_stacked_prior(prior_cov: np.ndarray, n_agents: int) -> np.ndarray:
@@ -137,11 +116,11 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
     N = len(control_slices)
     F, G = closed_loop_terms(A, B, Gamma, control_slices)
     AB = np.kron(np.eye(N), F) + np.kron(np.ones((N, 1)), G)
-    return symmetrize(AB @ Sigma @ AB.T + np.kron(np.ones((N, N)), W))
+    return mirror_upper(AB @ Sigma @ AB.T + np.kron(np.ones((N, N)), W))
 
 
 @_overflow_checked
-def predict_structured(Sigma, A, B, Gamma, W, control_slices):
+def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
     With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
@@ -152,12 +131,10 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     :math:`F\\Sigma_{ik}F^\\top + H_kF^\\top + (FH_i^\\top + HG^\\top + W)`. The
     products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
     The result is symmetric to round-off; the update that follows symmetrises.
+    ``add_terms`` is :func:`add_block_terms` or its compiled twin.
     """
     N = len(control_slices)
     n = A.shape[0]
-    if N * n <= COMPILED_SIZE:
-        arrays = (np.ascontiguousarray(x) for x in (Sigma, A, B, Gamma, W))
-        return kernels().predict_stacked(*arrays, control_starts(control_slices))
     F = A - B @ Gamma
     rows = Sigma.reshape(N, n, N * n)
     # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones.
@@ -168,7 +145,20 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices):
     by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
     out = np.matmul(F, rows).reshape(N * n * N, n) @ F.T               # (I⊗F) Σ (I⊗Fᵀ)
     # one pass over the big matrix for both corrections (convention 1: W in every block)
-    return kernels().add_block_terms(out.reshape(N * n, N * n), by_row, by_column)
+    return (add_terms or add_block_terms)(out.reshape(N * n, N * n), by_row, by_column)
+
+
+def add_block_terms(out, by_row, by_column):
+    """out[i-th block row, k-th block column] += by_row[i] + by_column[k], in place,
+    one block row at a time (a temporary of one block row, not of the matrix);
+    ``out`` may be a band of block rows, ``by_row`` its rows' terms. The compiled
+    twin does it in one pass over memory."""
+    n = by_row.shape[1]
+    blocks = out.reshape(by_row.shape[0], n, by_column.shape[0], n)
+    by_column_rows = by_column.transpose(1, 0, 2)                 # (a, k, b)
+    for i in range(by_row.shape[0]):
+        blocks[i] += by_row[i][:, None, :] + by_column_rows
+    return out
 
 
 @_overflow_checked
@@ -177,7 +167,7 @@ def update_dense(Sigma_prior, K, C, V):
     KC = block_diag(*[Ki @ Ci for Ki, Ci in zip(K, C, strict=True)])
     Kbb = block_diag(*K)
     L = np.eye(Sigma_prior.shape[0]) - KC
-    return symmetrize(L @ Sigma_prior @ L.T + Kbb @ block_diag(*V) @ Kbb.T)
+    return mirror_upper(L @ Sigma_prior @ L.T + Kbb @ block_diag(*V) @ Kbb.T)
 
 
 def _used_columns(K):
@@ -221,8 +211,6 @@ def update_structured(Sigma_prior, K, C, V):
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
-    if N * n <= COMPILED_SIZE:
-        return kernels().joseph_update(np.ascontiguousarray(Sigma_prior), *_padded(K, C, V))
     Y = Sigma_prior.copy()
     factors = []
     for i in range(N):
@@ -240,7 +228,7 @@ def update_structured(Sigma_prior, K, C, V):
             Y[rows] -= Ku @ (Cu @ Y[rows])
         factors.append((i, rows, Ku, Cu, read, Ku @ V[i][np.ix_(u, u)] @ Ku.T))
     # L_kᵀ on block column k, on the rows above its diagonal block only: the
-    # result is symmetric, and symmetrize() copies the upper triangle down.
+    # result is symmetric, and mirror_upper() copies the upper triangle down.
     for i, cols, Ku, Cu, read, noise in factors:
         upper = slice(0, (i + 1) * n)
         if read is not None:
@@ -248,10 +236,60 @@ def update_structured(Sigma_prior, K, C, V):
         else:
             Y[upper, cols] -= (Y[upper, cols] @ Cu.T) @ Ku.T
         Y[cols, cols] += noise
-    return symmetrize(Y)
+    return mirror_upper(Y)
 
 
-PROPAGATIONS = {
-    "dense": (predict_dense, update_dense),
-    "structured": (predict_structured, update_structured),
-}
+# --------------------------------------------------------------------------- the choice
+
+
+class Propagation(NamedTuple):
+    """The two steps of the stacked covariance a design runs, and what they are."""
+
+    predict: object               # (Sigma, A, B, Gamma, W, control_slices) -> Sigma⁻
+    update: object                # (Sigma⁻, K, C, V) -> Sigma (lists of per-agent K, C, V)
+    formulas: str                 # "dense" or "structured"
+    compiled: bool
+
+
+#: What ``propagation=`` may say.
+FORMULAS = ("auto", "dense", "structured")
+
+
+@_overflow_checked
+def _compiled_predict_dense(Sigma, A, B, Gamma, W, control_slices):
+    from ._compiled import covariance
+
+    arrays = (np.ascontiguousarray(x) for x in (Sigma, A, B, Gamma, W))
+    return covariance.predict_dense(*arrays, control_starts(control_slices))
+
+
+@_overflow_checked
+def _compiled_update_dense(Sigma_prior, K, C, V):
+    from ._compiled import covariance
+
+    return covariance.update_dense(np.ascontiguousarray(Sigma_prior), *_padded(K, C, V))
+
+
+def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices):
+    from ._compiled import covariance
+
+    return predict_structured(Sigma, A, B, Gamma, W, control_slices,
+                              add_terms=covariance.add_block_terms)
+
+
+def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation:
+    """The propagation a design runs: ``formulas`` ``"dense"`` (the paper's matrices,
+    :math:`O((nN)^3)` per step), ``"structured"`` (the block formulas,
+    :math:`O(n^3N^2)`) or ``"auto"`` (dense up to ``DENSE_SIZE``, structured
+    above), with the compiled twins or in numpy. The compiled dense step is
+    :mod:`sparselqg._compiled.covariance`; the compiled structured step is the
+    numpy one with its pass over memory (:func:`add_block_terms`) compiled."""
+    if formulas == "auto":
+        formulas = "dense" if stacked_size <= DENSE_SIZE else "structured"
+    if formulas == "dense":
+        steps = ((_compiled_predict_dense, _compiled_update_dense) if compiled
+                 else (predict_dense, update_dense))
+    else:
+        steps = ((_compiled_predict_structured if compiled else predict_structured),
+                 update_structured)
+    return Propagation(*steps, formulas, compiled)

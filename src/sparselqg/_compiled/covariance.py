@@ -1,0 +1,90 @@
+r"""Compiled twins of the stacked covariance propagation of
+:mod:`sparselqg.covariance`: :func:`predict_dense` and :func:`update_dense`
+(the paper's matrices, eqs. prior_cov_update and post_cov_update) and
+:func:`add_block_terms` (the one pass over memory of the structured
+prediction).
+
+At the formation game's sizes (nN ≤ 128) two dense products of the paper's
+matrices cost less than the many small ones of the block formulas, and a numpy
+step is all call overhead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from . import OPTIONS as _OPTIONS
+from .linalg import mirror_upper
+
+
+@njit(**_OPTIONS)
+def predict_dense(Sigma, A, B, Gamma, W, control_starts):
+    """Eq. prior_cov_update with the paper's matrices (twin of
+    :func:`sparselqg.covariance.predict_dense`):
+    :math:`(\\mathcal A + \\mathcal B)\\Sigma(\\mathcal A + \\mathcal B)^\\top
+    + (1_N 1_N^\\top) \\otimes W` (convention 1), :math:`\\mathcal A + \\mathcal B =
+    I_N \\otimes F + 1_N \\otimes [G^1 \\dots G^N]`, :math:`F = A - B\\Gamma`,
+    :math:`G^j = B E^j \\Gamma`. At these sizes two dense products cost less than the
+    many small ones of the block formulas. Exactly symmetric."""
+    N = control_starts.size - 1
+    n = A.shape[0]
+    F = A - B @ Gamma
+    AB = np.zeros((N * n, N * n))
+    for j in range(N):                                    # the common block row [G^j]
+        for a in range(n):
+            for b in range(n):
+                acc = 0.0
+                for u in range(control_starts[j], control_starts[j + 1]):
+                    acc += B[a, u] * Gamma[u, b]
+                for i in range(N):
+                    AB[i * n + a, j * n + b] = acc
+    for i in range(N):
+        AB[i * n:(i + 1) * n, i * n:(i + 1) * n] += F
+    out = (AB @ Sigma) @ np.ascontiguousarray(AB.T)
+    for i in range(N):
+        for k in range(N):
+            out[i * n:(i + 1) * n, k * n:(k + 1) * n] += W
+    return mirror_upper(out)
+
+
+@njit(**_OPTIONS)
+def add_block_terms(out, by_row, by_column):
+    """out[i-th block row, k-th block column] += by_row[i] + by_column[k], in place, in
+    one pass (the large structured prediction is bound by passes over memory);
+    ``out`` may be a band of block rows, ``by_row`` its rows' terms."""
+    n = by_row.shape[1]
+    for i in range(by_row.shape[0]):
+        for a in range(n):
+            row = out[i * n + a]
+            for k in range(by_column.shape[0]):
+                for b in range(n):
+                    row[k * n + b] += by_row[i, a, b] + by_column[k, a, b]
+    return out
+
+
+@njit(**_OPTIONS)
+def update_dense(Sigma_prior, K, C, V):
+    """Eq. post_cov_update in Joseph form (twin of :func:`sparselqg.covariance.update_dense`),
+    K, C, V stacked over agents (padded with zero sensors where their p differ):
+    :math:`\\mathcal L \\Sigma^- \\mathcal L^\\top + \\mathrm{blockdiag}(Q)` with
+    :math:`\\mathcal L = \\mathrm{blockdiag}(L_i)`, :math:`L_i = I - K_iC_i`,
+    :math:`Q_i = K_iV_iK_i^\\top`, the block-diagonal 𝓛 applied block row by block row;
+    exactly symmetric (upper triangle copied down)."""
+    N, n = K.shape[0], K.shape[1]
+    L = np.empty((N, n, n))
+    Q = np.empty((N, n, n))
+    for i in range(N):
+        L[i] = np.eye(n) - K[i] @ C[i]
+        Q[i] = K[i] @ V[i] @ K[i].T
+    Y = np.empty_like(Sigma_prior)
+    for i in range(N):                                    # 𝓛 Σ⁻, block rows
+        rows = slice(i * n, (i + 1) * n)
+        Y[rows] = L[i] @ Sigma_prior[rows]
+    Yt = np.ascontiguousarray(Y.T)                        # Σ⁻ 𝓛ᵀ, as rows
+    out = np.empty_like(Sigma_prior)
+    for i in range(N):                                    # 𝓛 (Σ⁻ 𝓛ᵀ)
+        rows = slice(i * n, (i + 1) * n)
+        out[rows] = L[i] @ Yt[rows]
+        out[rows, rows] += Q[i]
+    return mirror_upper(out)

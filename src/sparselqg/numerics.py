@@ -1,0 +1,72 @@
+"""The package's numerics in one place: symmetrisation and solves with a
+symmetric positive definite matrix, with LAPACK's status checked where it is
+called (as dynamax's ``psd_solve`` and scipy's ``_solve_check`` do).
+
+Every symmetric matrix the package computes (innovation covariances, the
+stacked error covariance, Riccati matrices, expected-cost moments) is made
+exactly symmetric by one of the two functions below, and every ``B M⁻¹`` with
+an SPD ``M`` is :func:`right_solve_spd`. The compiled kernels
+(:mod:`sparselqg._compiled`) have their twins of these, tested against them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg.lapack import dpotrf, dpotrs
+
+from .errors import NotPositiveDefiniteError
+
+__all__ = ["symmetric_part", "mirror_upper", "cholesky_upper", "right_solve_spd"]
+
+#: Tile size of :func:`mirror_upper` (a whole-matrix ``S + S.T`` walks memory with
+#: a stride of one row per element and is several times slower).
+MIRROR_TILE = 128
+
+
+def symmetric_part(mats: np.ndarray) -> np.ndarray:
+    """:math:`(M + M^\\top)/2` of a matrix or a stack of them (last two axes).
+
+    Halved first: the same bits as ``0.5 * (M + M.T)`` for normal numbers, but no
+    overflow for entries near the largest float.
+    """
+    return 0.5 * mats + 0.5 * np.swapaxes(mats, -1, -2)
+
+
+def mirror_upper(S: np.ndarray) -> np.ndarray:
+    """Make ``S`` exactly symmetric in place by copying its upper triangle onto the
+    lower one, tile by tile, and return it.
+
+    Where both triangles are computed they differ by round-off only; a caller
+    that computes only the upper triangle relies on this.
+    """
+    size = S.shape[0]
+    tile = MIRROR_TILE
+    for a in range(0, size, tile):
+        rows = slice(a, a + tile)
+        diag = S[rows, rows]
+        lower = np.tril_indices(diag.shape[0], -1)
+        diag[lower] = diag.T[lower]
+        for b in range(a + tile, size, tile):
+            S[b:b + tile, rows] = S[rows, b:b + tile].T
+    return S
+
+
+def cholesky_upper(M: np.ndarray) -> np.ndarray | None:
+    """The upper Cholesky factor R (RᵀR = M) of a symmetric matrix, or None where
+    LAPACK reports it is not numerically positive definite.
+
+    Raw LAPACK: at the package's sizes (p ≤ 12) the scipy.linalg wrappers cost
+    more than the factorisation. Only the upper triangle of the result is R.
+    """
+    factor, info = dpotrf(M, lower=0, clean=0)
+    return factor if info == 0 else None
+
+
+def right_solve_spd(M: np.ndarray, B: np.ndarray, what: str) -> np.ndarray:
+    """:math:`B M^{-1}` for a symmetric positive definite M, by Cholesky, never
+    by an inverse; ``what`` names M in the error raised where it is not
+    positive definite."""
+    factor = cholesky_upper(M)
+    if factor is None:
+        raise NotPositiveDefiniteError(f"{what} is not positive definite")
+    return dpotrs(factor, B.T, lower=0)[0].T

@@ -1,0 +1,233 @@
+"""Every compiled twin (sparselqg._compiled) against its Python twin, on seeded
+random problems: the numpy code is the readable statement of each rule, the
+compiled code must compute the same thing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sparselqg import covariance, gains, lasso, numerics
+from sparselqg._compiled import NOT_PD, PENDING, SOLVED, StepBuffers, WarmHistory
+from sparselqg._compiled import covariance as compiled_covariance
+from sparselqg._compiled import lasso as compiled_lasso
+from sparselqg._compiled import linalg as compiled_linalg
+
+
+def spd(rng, k, cond=20.0):
+    """A random k × k SPD matrix with eigenvalues from 1 to ``cond``."""
+    Q, _ = np.linalg.qr(rng.normal(size=(k, k)))
+    return (Q * np.logspace(0, np.log10(cond), k)) @ Q.T
+
+
+def agent_problems(seed, k=3, n=4, groups=(1, 2, 2)):
+    """k agents' prior blocks, general C (p = sum(groups)) and V."""
+    rng = np.random.default_rng(seed)
+    p = sum(groups)
+    Sigma = np.stack([spd(rng, n) for _ in range(k)])
+    C = rng.normal(size=(k, p, n))
+    V = np.stack([spd(rng, p, cond=5.0) for _ in range(k)])
+    return Sigma, C, V, np.array(groups, dtype=np.int64)
+
+
+def test_small_linear_algebra_against_numpy():
+    """The hand-written small-matrix routines, and the LAPACK branch above their size."""
+    rng = np.random.default_rng(21)
+    for p in (1, 3, 12, compiled_linalg.SMALL + 8):
+        A = spd(rng, p) + 0.1 * np.eye(p)
+        ok, inverse = compiled_linalg.spd_inverse(A)
+        assert ok
+        np.testing.assert_allclose(inverse @ A, np.eye(p), rtol=0, atol=1e-9)
+        L = np.linalg.cholesky(A)
+        np.testing.assert_allclose(compiled_linalg.lower_inverse(L), np.linalg.inv(L),
+                                   rtol=1e-10, atol=1e-12)
+        Z, rhs = rng.normal(size=(p, p)), rng.normal(size=p)
+        ok, x = compiled_linalg.solve(Z, rhs)
+        assert ok
+        np.testing.assert_allclose(x, np.linalg.solve(Z, rhs), rtol=1e-9, atol=1e-12)
+    assert not compiled_linalg.spd_inverse(-np.eye(3))[0]
+    assert not compiled_linalg.solve(np.zeros((2, 2)), np.ones(2))[0]
+
+
+@pytest.mark.parametrize("size", [1, 7, 128, 300])
+def test_mirror_upper_twins(size):
+    rng = np.random.default_rng(size)
+    X = rng.normal(size=(size, size))
+    expected = np.triu(X) + np.triu(X, 1).T
+    np.testing.assert_array_equal(numerics.mirror_upper(X.copy()), expected)
+    np.testing.assert_array_equal(compiled_linalg.mirror_upper(X.copy()), expected)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_prior_batch_twins_prior_solve(seed):
+    """S, M, K* and the condition bound: compiled (an inverse through Cholesky)
+    against numpy (Cholesky solves), and both against the textbook formula."""
+    Sigma, C, V, _ = agent_problems(seed)
+    k, n, p = Sigma.shape[0], Sigma.shape[1], C.shape[1]
+    S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
+    condition = np.empty(k)
+    assert compiled_lasso.prior_batch(Sigma, C, V, S, M, K_star, condition).all()
+    S_py, M_py, K_py, condition_py = gains.prior_solve(Sigma, C, V)
+    np.testing.assert_array_equal(S, S_py)
+    np.testing.assert_array_equal(M, M_py)
+    np.testing.assert_allclose(K_star, K_py, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(condition, condition_py, rtol=1e-10)
+    for j in range(k):
+        textbook = Sigma[j] @ C[j].T @ np.linalg.inv(C[j] @ Sigma[j] @ C[j].T + V[j])
+        np.testing.assert_allclose(K_py[j], textbook, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(condition_py[j],
+                                   np.linalg.norm(M_py[j]) * np.linalg.norm(np.linalg.inv(M_py[j])),
+                                   rtol=1e-10)
+
+
+def test_prior_batch_reports_an_indefinite_M():
+    Sigma, C, V, _ = agent_problems(0, k=2)
+    V[1] = -np.eye(V.shape[1])
+    C[1] = 0.0
+    k, n, p = Sigma.shape[0], Sigma.shape[1], C.shape[1]
+    definite = compiled_lasso.prior_batch(Sigma, C, V, np.empty((k, n, p)), np.empty((k, p, p)),
+                                          np.empty((k, n, p)), np.empty(k))
+    assert definite.tolist() == [True, False]
+    with pytest.raises(Exception, match="not positive definite"):
+        gains.prior_solve(Sigma, C, V)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_kkt_residual_and_zero_test_twins(seed):
+    """The KKT check and the closed form K = 0, compiled and numpy, at the
+    minimiser, at K = 0, at K* and at a random point."""
+    Sigma, C, V, sizes = agent_problems(seed, k=1)
+    M, S = gains.innovation(Sigma[0], C[0], V[0])
+    starts, group_of_col = gains.group_layout(sizes)
+    rng = np.random.default_rng(seed)
+    lam = rng.uniform(0.1, 2.0, size=sizes.size) * np.linalg.norm(S @ M)
+    K_min = lasso.solve_globalised(M, S, sizes, lam).K
+    K_star = gains.kalman_gain(M, S)
+    for K in (K_min, np.zeros_like(S), K_star, rng.normal(size=S.shape)):
+        numpy_value = lasso.check_residual(K, M, S, sizes, lam)
+        compiled_value = compiled_lasso.kkt_residual(K, M, S, group_of_col, lam,
+                                                     lasso.ROUNDOFF_SHARE)
+        assert numpy_value == pytest.approx(compiled_value, rel=1e-9, abs=1e-14)
+    assert lasso.check_residual(K_min, M, S, sizes, lam) <= lasso.CHECK_TOL
+    for scale in (0.5, 1.0 - 1e-15, 1.0, 2.0):     # λ around the threshold ‖2G[ρ]‖
+        lam_zero = scale * gains.block_norms(2.0 * S @ M, starts)
+        assert gains.zero_is_optimal(S @ M, starts, lam_zero) == \
+            compiled_lasso.zero_is_optimal(S @ M, group_of_col, lam_zero)
+    lam_at = gains.block_norms(2.0 * S @ M, starts)
+    assert gains.zero_is_optimal(S @ M, starts, lam_at)            # at the threshold: K = 0
+
+
+def test_the_kkt_check_fails_an_overflowed_gain_in_both_twins():
+    """A NaN in one group's terms must fail the check whatever the other groups say."""
+    Sigma, C, V, sizes = agent_problems(3, k=1)
+    M, S = gains.innovation(Sigma[0], C[0], V[0])
+    _, group_of_col = gains.group_layout(sizes)
+    K = gains.kalman_gain(M, S)
+    K[:, 0] = np.nan
+    lam = np.ones(sizes.size)
+    assert lasso.check_residual(K, M, S, sizes, lam) == np.inf
+    assert compiled_lasso.kkt_residual(K, M, S, group_of_col, lam, lasso.ROUNDOFF_SHARE) == np.inf
+
+
+def test_group_lasso_twins_the_globalised_solver():
+    """The compiled secular Newton iteration and the globalised numpy solver (two
+    algorithms for the one minimiser) agree on the support and the gain wherever
+    the compiled one answers; it may hand a problem back (``ok`` False), but not
+    most of them."""
+    answered = 0
+    for seed in range(20):
+        Sigma, C, V, sizes = agent_problems(seed, k=1, groups=(2, 3, 1, 2))
+        M, S = gains.innovation(Sigma[0], C[0], V[0])
+        rng = np.random.default_rng(seed)
+        lam = rng.uniform(0.2, 1.5, size=sizes.size) * np.linalg.norm(S @ M) / 2
+        ok, K, eta, _, residual = compiled_lasso.group_lasso(
+            M, S, sizes, lam, np.zeros(sizes.size), lasso.KKT_TOL, lasso.MAX_ITER)
+        reference = lasso.solve_globalised(M, S, sizes, lam)
+        if not ok:
+            continue
+        answered += 1
+        assert residual <= lasso.CHECK_TOL
+        np.testing.assert_array_equal(eta > 0, reference.active)
+        np.testing.assert_allclose(K, reference.K, rtol=0,
+                                   atol=1e-8 * np.abs(reference.K).max())
+    assert answered >= 10
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_lasso_batch_twins_solve_step(seed):
+    """One design step for a batch: the compiled step (closed forms, exact solves,
+    hand-backs) against its numpy twin, row by row."""
+    Sigma, C, V, sizes = agent_problems(seed, k=4)
+    k, n, p, P = Sigma.shape[0], Sigma.shape[1], C.shape[1], sizes.size
+    rng = np.random.default_rng(seed)
+    lam = rng.uniform(0.0, 3.0, size=(k, P))
+    lam[0] = 0.0                                    # closed form K*
+    lam[1] = 1e9                                    # closed form K = 0
+    history = WarmHistory(np.zeros((4, k, p * p + n * p + P)), np.zeros((4, k, P)),
+                          np.zeros(k, dtype=np.int64))
+    step = StepBuffers(np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p)),
+                       np.empty((k, P)), np.empty((k, P)), np.empty(k, dtype=np.int64),
+                       np.empty(k))
+    compiled_lasso.lasso_batch(Sigma, C, V, lam, sizes, True, lasso.KKT_TOL, lasso.MAX_ITER,
+                               history, step, np.zeros(k, bool))
+    python = lasso.solve_step(Sigma, C, V, lam, sizes)
+    assert set(step.status) <= {SOLVED, PENDING} and NOT_PD not in step.status
+    solved = step.status == SOLVED
+    assert solved[:2].all()
+    np.testing.assert_allclose(step.star_norms, python.star_norms, rtol=1e-12)
+    np.testing.assert_allclose(step.lasso_norms[solved], python.lasso_norms[solved], rtol=1e-7,
+                               atol=1e-9 * python.star_norms.max())
+    np.testing.assert_array_equal(step.lasso_norms[1], 0.0)
+    np.testing.assert_array_equal(step.lasso_norms[0], step.star_norms[0])
+    assert not python.pending.any()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_uncertain_decision_twins(seed):
+    rng = np.random.default_rng(seed)
+    star = rng.uniform(0.5, 2.0, size=5)
+    r_th = 0.5
+    for condition in (1.0, 1e8, 1e14):
+        for offset in (0.0, 1e-12, 1e-6, 0.3):
+            lasso_norms = r_th * star + offset
+            lasso_norms[-1] = star[-1]                      # a block that is K* itself
+            assert gains.uncertain_decision(lasso_norms, star, r_th, condition) == \
+                compiled_lasso.uncertain_decision(lasso_norms, star, r_th, condition)
+
+
+def random_closed_loop(seed, N=3, n=2, m=1):
+    rng = np.random.default_rng(seed)
+    A = np.eye(N * n) + 0.1 * rng.normal(size=(N * n, N * n))
+    B = rng.normal(size=(N * n, N * m))
+    Gamma = 0.3 * rng.normal(size=(N * m, N * n))
+    X = rng.normal(size=(N * n, N * n))
+    W = X @ X.T / (N * n)
+    size = N * n * N
+    Y = rng.normal(size=(size, size))
+    Sigma = Y @ Y.T / size
+    slices = [slice(j * m, (j + 1) * m) for j in range(N)]
+    return Sigma, A, B, Gamma, W, slices
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_covariance_twins(seed):
+    """The compiled dense prediction and Joseph update, and the compiled pass of the
+    structured prediction, against their numpy twins."""
+    Sigma, A, B, Gamma, W, slices = random_closed_loop(seed)
+    starts = covariance.control_starts(slices)
+    expected = covariance.predict_dense(Sigma, A, B, Gamma, W, slices)
+    compiled = compiled_covariance.predict_dense(Sigma, A, B, Gamma, W, starts)
+    np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    structured = covariance.predict_structured(Sigma, A, B, Gamma, W, slices,
+                                               add_terms=compiled_covariance.add_block_terms)
+    np.testing.assert_array_equal(structured, covariance.predict_structured(Sigma, A, B, Gamma,
+                                                                            W, slices))
+    rng = np.random.default_rng(seed)
+    N, n = len(slices), A.shape[0]
+    K = [rng.normal(size=(n, 3)) * (rng.random(3) < 0.6) for _ in range(N)]
+    C = [rng.normal(size=(3, n)) for _ in range(N)]
+    V = [spd(rng, 3) for _ in range(N)]
+    expected = covariance.update_dense(Sigma, K, C, V)
+    compiled = compiled_covariance.update_dense(Sigma, np.stack(K), np.stack(C), np.stack(V))
+    np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    np.testing.assert_array_equal(compiled, compiled.T)
