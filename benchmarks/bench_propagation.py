@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 import sparselqg as sl
-from sparselqg import estimation
+from sparselqg import covariance
 
 
 def step_inputs(n_robots: int, usage: float, seed: int = 0):
@@ -38,7 +38,10 @@ def step_inputs(n_robots: int, usage: float, seed: int = 0):
 
 
 def time_step(method: str, args, K, C, V, repeat: int):
-    predict, update = estimation.PROPAGATIONS[method]
+    # the paper's matrices in numpy against the block formulas as designs run them
+    # (their pass over memory compiled)
+    steps = covariance.propagation(method, method == "structured", args[0].shape[0])
+    predict, update = steps.predict, steps.update
     times, out = [], None
     for _ in range(repeat):
         start = time.perf_counter()

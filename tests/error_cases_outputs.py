@@ -58,7 +58,7 @@ CASES = [
     Case("outputs-nash-unbounded", "solve_feedback_nash",
          "A = 1.5 I, B = 0, T = 2000: the value functions overflow",
          lambda tmp: sl.solve_feedback_nash(unbounded_game()), NotFiniteError,
-         "the Nash recursion overflows at t=1126: the value function's quadratic part P of "
+         "the Nash recursion overflows at t=1125: the value function's quadratic part P of "
          "player 0 " + NASH_TAIL),
     Case("outputs-nash-constants", "solve_feedback_nash",
          "cost constants c = 1e308 of every step: their sum overflows",
@@ -69,7 +69,7 @@ CASES = [
          "A = 1.5 I over T = 900, λ = 1e300: the errors grow until the group lasso's "
          "numbers overflow",
          lambda tmp: unmeasured_design(), NotFiniteError,
-         "agent 0 at t=875: the group lasso's optimality conditions overflow: M = C Sigma "
+         "agent 0 at t=876: the group lasso's optimality conditions overflow: M = C Sigma "
          "C^T + V overflows; the prior error covariance is too large for double precision"),
     Case("outputs-simulate-mean", "simulate", "x0_mean = 1e200: the costs overflow",
          lambda tmp: simulate(x0_mean=HUGE_MEAN), NotFiniteError,
@@ -108,7 +108,7 @@ CASES = [
 CLI_CASES = [
     CliCase("cli-outputs-unbounded", "run A = 1.5 I, B = 0, T = 2000",
             ("run", "u.toml", "--out", "out", "--quiet"),
-            "sparselqg: error: the Nash recursion overflows at t=1126: the value function's "
+            "sparselqg: error: the Nash recursion overflows at t=1125: the value function's "
             "quadratic part P of player 0 " + NASH_TAIL,
             write("u.toml", UNBOUNDED_FILE)),
     CliCase("cli-outputs-constants", "run with cost constants c = 1e308",

@@ -19,6 +19,7 @@ from .errors import (
     NotSymmetricError,
     SparseLQGError,
 )
+from .numerics import symmetric_part
 
 #: Relative tolerance for symmetry and semidefiniteness checks.
 SYMMETRY_RTOL = 1e-9
@@ -223,9 +224,7 @@ def check_definite(name: str, mats: np.ndarray, strict: bool) -> None:
     if mats.shape[-1] == 0:
         return
     mats = _distinct(mats)
-    # halves first: the same bits as 0.5 * (M + M^T), but no overflow near 1.8e308
-    sym = 0.5 * mats + 0.5 * np.swapaxes(mats, -1, -2)
-    smallest = np.linalg.eigvalsh(sym)[:, 0]
+    smallest = np.linalg.eigvalsh(symmetric_part(mats))[:, 0]
     scale = _scale(mats)
     tol = SYMMETRY_RTOL * scale
     bad = smallest <= tol if strict else smallest < -tol

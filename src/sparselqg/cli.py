@@ -214,8 +214,22 @@ def main(argv=None) -> int:
             return exit_status(exc)
 
 
+def _announce_compilation(args) -> None:
+    """At a terminal, say once that the first run on a machine compiles the native
+    solver (a minute on two cores; numba caches it for every later run), so that
+    a first look does not seem to hang. Not in logs or pipes, nor with --quiet."""
+    if getattr(args, "quiet", True) or not sys.stderr.isatty():
+        return
+    from ._compiled import is_cached
+
+    if not all(is_cached(module) for module in ("lasso", "covariance", "design_loop")):
+        _say("sparselqg: compiling the native solver for this machine (once, about a "
+             "minute; later runs load it in a second)")
+
+
 def _main(argv) -> int:
     args = build_parser().parse_args(argv)
+    _announce_compilation(args)
     try:
         COMMANDS[args.command](args)
     except SparseLQGError as exc:

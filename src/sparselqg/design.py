@@ -37,7 +37,6 @@ All give the same decisions and, to round-off, the same numbers.
 from __future__ import annotations
 
 import contextlib
-import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -65,6 +64,7 @@ from .lasso import (
     solve_step,
 )
 from .nash import NashStrategy
+from .numerics import SINGLE_THREAD_SIZE, single_blas_thread
 from .observation import Observations
 from .regularization import describe, schedule
 from .theory import bound_from_extremes
@@ -86,23 +86,8 @@ __all__ = [
 ENGINES = ("auto", "compiled", "numpy", "reference")
 
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
-#: Below this stacked size (nN) the whole design runs on one BLAS thread: OpenBLAS
-#: threads on tiny matrices cost far more than they give on a few cores.
-SINGLE_THREAD_SIZE = 512
 #: How many solved problems per agent the lasso design remembers for warm starts.
 WARM_HISTORY = 8
-
-
-@functools.cache
-def _blas_controller():
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
-
-
-def single_blas_thread():
-    """A context in which BLAS and LAPACK use one thread (per-agent solves are tiny)."""
-    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)

@@ -200,8 +200,11 @@ def block_norms(X: np.ndarray, starts: np.ndarray) -> np.ndarray:
 def zero_is_optimal(G: np.ndarray, starts: np.ndarray, lam: np.ndarray) -> bool:
     """Whether K = 0 minimises the group lasso: ‖2G[ρ]‖_F ≤ λ_ρ for every group
     (G = SM), up to the round-off of computing G (a λ at the threshold itself
-    must give K = 0)."""
-    zero_sq = np.add.reduceat(np.einsum("ab,ab->b", G, G), starts)
+    must give K = 0). Never where G overflows: the solver then says so."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        zero_sq = np.add.reduceat(np.einsum("ab,ab->b", G, G), starts)
+    if not np.isfinite(zero_sq).all():
+        return False
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
     return bool(np.all(2.0 * np.sqrt(zero_sq) <= lam + slack))
 

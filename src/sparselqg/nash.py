@@ -20,6 +20,7 @@ gains unchanged (certainty equivalence of the full-information game) and adds
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import NamedTuple
 
@@ -29,7 +30,7 @@ import scipy.linalg as sla
 from ._checks import first_non_finite, offsets
 from .errors import NotFiniteError, SolverError
 from .game import LQGame
-from .numerics import symmetric_part
+from .numerics import SINGLE_THREAD_SIZE, single_blas_thread, symmetric_part
 
 __all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual"]
 
@@ -96,8 +97,11 @@ def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
         When the recursion overflows (an unbounded game over a long horizon, or
         numbers too large), naming the quantity, the player and the step.
     """
-    # overflow is checked step by step (_check_step) and raised, not warned about
-    with np.errstate(over="ignore", invalid="ignore"):
+    # overflow is checked step by step (_check_step) and raised, not warned about;
+    # a small game's solves on one BLAS thread, as the design's
+    small = game.n_states <= SINGLE_THREAD_SIZE
+    with (single_blas_thread() if small else contextlib.nullcontext(),
+          np.errstate(over="ignore", invalid="ignore")):
         strategy = _nash_recursion(game)
     if certify:
         strategy = strategy._replace(certificate=best_response_residual(game, strategy))

@@ -11,12 +11,21 @@ an SPD ``M`` is :func:`right_solve_spd`. The compiled kernels
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 from .errors import NotPositiveDefiniteError
 
-__all__ = ["symmetric_part", "mirror_upper", "cholesky_upper", "right_solve_spd"]
+__all__ = ["symmetric_part", "mirror_upper", "cholesky_upper", "right_solve_spd",
+           "single_blas_thread", "SINGLE_THREAD_SIZE"]
+
+#: Below this size (a design's stacked nN, a game's n) the work runs on one BLAS
+#: thread: OpenBLAS threads on tiny matrices cost far more than they give on a
+#: few cores (on two busy cores the Nash recursion's 2×2 to 6×6 solves took about
+#: 2 ms each with two threads).
+SINGLE_THREAD_SIZE = 512
 
 #: Tile size of :func:`mirror_upper` (a whole-matrix ``S + S.T`` walks memory with
 #: a stride of one row per element and is several times slower).
@@ -70,3 +79,15 @@ def right_solve_spd(M: np.ndarray, B: np.ndarray, what: str) -> np.ndarray:
     if factor is None:
         raise NotPositiveDefiniteError(f"{what} is not positive definite")
     return dpotrs(factor, B.T, lower=0)[0].T
+
+
+@functools.cache
+def _blas_controller():
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def single_blas_thread():
+    """A context in which BLAS and LAPACK use one thread (for small matrices)."""
+    return _blas_controller().limit(limits=1, user_api="blas")

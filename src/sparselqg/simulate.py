@@ -42,11 +42,10 @@ from ._checks import (
     first_non_finite,
     physical_memory,
 )
-from .design import SINGLE_THREAD_SIZE, single_blas_thread
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy
-from .numerics import symmetric_part
+from .numerics import SINGLE_THREAD_SIZE, single_blas_thread, symmetric_part
 from .observation import Observations
 
 __all__ = ["Rollouts", "simulate", "expected_cost", "STREAM_BLOCK", "DEFAULT_CHUNK_SIZE"]

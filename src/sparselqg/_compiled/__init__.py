@@ -30,6 +30,7 @@ processes load it in well under a second (:func:`is_cached`).
 from __future__ import annotations
 
 import importlib.util
+import os
 from pathlib import Path
 
 #: A row's status after :func:`sparselqg._compiled.lasso.lasso_batch`: the one
@@ -48,10 +49,15 @@ def is_cached(module: str = "design_loop") -> bool:
     """Whether numba's on-disk cache already holds compiled code of ``module``
     (one of this package's modules) on this machine, so that using it costs no
     compilation. numba writes an index file ``<module>.<function>-<line>.pyXY.nbi``
-    per compiled function in ``__pycache__`` beside the source."""
-    spec = importlib.util.find_spec(f"{__name__}.{module}")
-    source = Path(spec.origin)
-    return any((source.parent / "__pycache__").glob(f"{source.stem}.*.nbi"))
+    per compiled function in ``__pycache__`` beside the source (or under
+    ``NUMBA_CACHE_DIR`` where that is set)."""
+    source = Path(importlib.util.find_spec(f"{__name__}.{module}").origin)
+    pattern = f"{source.stem}.*.nbi"
+    if any((source.parent / "__pycache__").glob(pattern)):
+        return True
+    elsewhere = os.environ.get("NUMBA_CACHE_DIR")            # numba's own override
+    return bool(elsewhere) and any(p.parent.name == source.parent.name
+                                   for p in Path(elsewhere).rglob(pattern))
 
 
 # --------------------------------------------------------------------------- the kernels' arguments

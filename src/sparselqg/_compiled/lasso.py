@@ -50,6 +50,8 @@ def zero_is_optimal(G, col_group, lam):
     """Whether K = 0 minimises: ‖2G[ρ]‖_F ≤ λ_ρ for every group, up to the round-off
     of computing G (a λ at the threshold itself must give K = 0)."""
     zero_sq = group_sq_norms(G, col_group, lam.size)
+    if not np.all(np.isfinite(zero_sq)):                # G overflows: the solver says so
+        return False
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
     return np.all(2.0 * np.sqrt(zero_sq) <= lam + slack)
 
