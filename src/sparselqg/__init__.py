@@ -20,8 +20,19 @@ code                   paper
 ``prior_cov``          :math:`\\Sigma^-_{x,1}`; ``x0_mean``: :math:`\\bar x_1`
 =====================  ===========================================================
 
-Heavy libraries (cvxpy, matplotlib, dask) load only when a function needs them;
-the core needs numpy and scipy alone.
+Where to look: :mod:`sparselqg.reference` is the paper's Algorithm 1 written
+literally; :func:`design_estimator` computes the same design fast (``engine=``
+``"compiled"``, ``"numpy"`` or ``"reference"``); ``docs/architecture.md`` maps
+the modules in the order of the data flow.
+
+Errors: every error the package raises is a :class:`SparseLQGError` (a
+``ValueError``) or one of its kinds, ``DimensionError``, ``NotFiniteError``,
+``NotSymmetricError``, ``NotPositiveDefiniteError``, ``ScenarioError`` and
+``SolverError``, all importable from here and documented in
+:mod:`sparselqg.errors`; the message names the field, the agent and the step.
+
+Heavy libraries (numba, cvxpy, matplotlib, dask) load only when a function
+needs them: ``import sparselqg`` needs numpy and scipy alone.
 """
 
 from __future__ import annotations
@@ -32,7 +43,7 @@ from . import (
 )
 from ._version import __version__
 from .design import EstimatorDesign, design_estimator
-from .errors import (
+from .errors import (  # noqa: F401  (re-exported, outside __all__: see below it)
     DimensionError,
     NotFiniteError,
     NotPositiveDefiniteError,
@@ -67,13 +78,9 @@ __all__ = [
     "Rollouts",
     "simulate",
     "expected_cost",
-    "SparseLQGError",
-    "DimensionError",
-    "NotFiniteError",
-    "NotSymmetricError",
-    "NotPositiveDefiniteError",
-    "ScenarioError",
-    "SolverError",
     "scenarios",
     "__version__",
 ]
+# The exceptions (imported above) are left out of __all__ on purpose: help(sparselqg)
+# then lists the family once, in the docstring, not seven times with ValueError's
+# inherited methods; they stay importable as sparselqg.SolverError and so on.
