@@ -231,7 +231,8 @@ def check_local_workers(workers: int | None) -> None:
 
 def compile_kernels() -> None:
     """Compile (or load from the cache) the numba kernels of the designs: a tiny
-    group-lasso design through the compiled loop and through the Python loop."""
+    group-lasso design through the Python loop with the compiled agents' steps
+    (``"structured"``) and through the compiled loop (``"dense"``)."""
     from ..design import design_estimator
     from ..nash import solve_feedback_nash
     from ..regularization import ConstantRegularization
