@@ -530,12 +530,13 @@ def _solve_handed_back(history, j, M, S, groups, lam):
 WELL_CONDITIONED = 1e4
 
 
-def _check_decisions(agent, t, lasso_norms, star_norms, r_th, condition):
+def _check_decisions(agent, t, lasso_norms, star_norms, r_th, condition,
+                     find=uncertain_decision):
     """Refuse a step whose reset decision round-off could flip
     (:func:`sparselqg.gains.uncertain_decision`): M = CΣCᵀ + V too ill
     conditioned for double precision to tell on which side of r_th‖K*[ρ]‖ the
     lasso gain's block lies."""
-    rho = uncertain_decision(lasso_norms, star_norms, r_th, condition)
+    rho = find(lasso_norms, star_norms, r_th, condition)
     if rho >= 0 and condition <= WELL_CONDITIONED:
         raise SolverError(
             f"agent {agent} at t={t}: sensor {rho}'s gain block lies on its reset threshold "
@@ -580,7 +581,7 @@ def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, histor
         step = solve_step(Sigma_prior, C, V, lam, batch.groups, solve_lasso=False)
         return step.S, step.M, step.K_star, step.star_norms, step.lasso_norms.copy(), \
             step.condition, np.flatnonzero(step.pending)
-    from ._compiled import NOT_PD, PENDING, StepBuffers
+    from ._compiled import StepBuffers
 
     (k, n_groups), n, p = lam.shape, Sigma_prior.shape[1], C.shape[1]
     buffers = StepBuffers(np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p)),
@@ -588,10 +589,21 @@ def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, histor
                           np.empty(k, dtype=np.int64), np.empty(k))
     compiled().lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solve_native, KKT_TOL, MAX_ITER,
                            history, buffers, np.zeros(k, bool))
-    if (buffers.status == NOT_PD).any():
-        raise _not_definite()
+    _, pending = _rows_to_settle(buffers.status)
     return (buffers.S, buffers.M, buffers.K_star, buffers.star_norms, buffers.lasso_norms,
-            buffers.condition, np.flatnonzero(buffers.status == PENDING))
+            buffers.condition, pending)
+
+
+def _rows_to_settle(status):
+    """The one place where the compiled code's statuses become Python's: NOT_PD
+    raises, and the rows UNCERTAIN (a decision round-off could flip:
+    :func:`_check_decisions` raises) and PENDING (handed back: solved here) are
+    returned, in that order."""
+    from ._compiled import NOT_PD, PENDING, UNCERTAIN
+
+    if (status == NOT_PD).any():
+        raise _not_definite()
+    return np.flatnonzero(status == UNCERTAIN), np.flatnonzero(status == PENDING)
 
 
 def lasso_chooser(strategy, observations, regularization, r_th, solver, engine="compiled"):
@@ -652,16 +664,7 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
     (:func:`sparselqg._compiled.design_loop.lasso_design`): the same steps as
     :func:`run_design` with :func:`lasso_chooser`, for agents sharing one layout.
     The problems the compiled solver hands back are solved here."""
-    from ._compiled import (
-        NOT_PD,
-        PENDING,
-        UNCERTAIN,
-        DesignOutputs,
-        Dynamics,
-        Sensors,
-        Settings,
-        StepBuffers,
-    )
+    from ._compiled import DesignOutputs, Dynamics, Sensors, Settings, StepBuffers
     from ._compiled.design_loop import lasso_design
 
     T, n, N = game.horizon, game.n_states, game.n_players
@@ -700,12 +703,11 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
             t = lasso_design(t, Sigma, given, dynamics, sensors, settings, history, step, out)
             if t > T:
                 break
-            if (step.status == NOT_PD).any():
-                raise _not_definite()
-            for j in np.flatnonzero(step.status == UNCERTAIN):
+            uncertain, pending = _rows_to_settle(step.status)
+            for j in uncertain:           # raises: with the compiled test that flagged it
                 _check_decisions(batch.agents[j], t, step.lasso_norms[j], step.star_norms[j],
-                                 r_th, step.condition[j])
-            for j in np.flatnonzero(step.status == PENDING):
+                                 r_th, step.condition[j], compiled().uncertain_decision)
+            for j in pending:
                 handed_back += 1
                 with _naming(batch.agents[j], t):
                     step.lasso_norms[j] = _solve_handed_back(history, j, step.M[j], step.S[j],
