@@ -28,8 +28,6 @@ on any engine.
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 import warnings
 from dataclasses import dataclass
@@ -46,7 +44,7 @@ from .engine import (
     check_seconds,
     run_tasks,
 )
-from .outputs import atomic_write_text, results_folder
+from .outputs import atomic_write_csv, atomic_write_text, results_folder
 
 __all__ = ["LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS", "DASK_MIN_TASKS",
            "CompareTask", "CompareSetting", "comparison_tasks", "run_compare_task",
@@ -445,13 +443,7 @@ def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
     from . import plots
 
     folder = Path(folder)
-    columns = _columns(rows)
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(columns)
-    for row in rows:
-        writer.writerow([_cell(row.get(column, "")) for column in columns])
-    atomic_write_text(folder / CSV_NAME, buffer.getvalue())
+    atomic_write_csv(folder / CSV_NAME, _columns(rows), rows, _cell)
     plots.plot_comparison([row["sensor_usage"] for row in rows],
                           [row["expected_cost"] for row in rows],
                           [row["method"] for row in rows], [row["gains"] for row in rows],

@@ -14,7 +14,9 @@ cleared by the next run into it.
 from __future__ import annotations
 
 import contextlib
+import csv
 import fcntl
+import io
 import json
 import os
 import re
@@ -66,6 +68,17 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_csv(path: str | os.PathLike, columns: list[str], rows, cell) -> Path:
+    """A CSV table (a header of ``columns``, then one line per row, a dict; a
+    missing key an empty cell), each value written by ``cell``, atomically."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([cell(row.get(column, "")) for column in columns])
+    return atomic_write_text(path, buffer.getvalue())
 
 
 def json_dumps(obj) -> str:

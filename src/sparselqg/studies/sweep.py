@@ -25,9 +25,7 @@ The output folder holds
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import itertools
 import json
 import os
@@ -52,6 +50,7 @@ from .engine import (
 )
 from .outputs import (
     atomic_write_bytes,
+    atomic_write_csv,
     atomic_write_text,
     check_replaceable,
     exclusive_destination,
@@ -585,13 +584,7 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
     from . import plots
 
     ordered = [rows[task.task_id] for task in sweep.tasks]
-    columns = sweep.columns
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(columns)
-    for row in ordered:
-        writer.writerow([_csv_cell(row.get(column, "")) for column in columns])
-    atomic_write_text(out / RESULTS_CSV, buffer.getvalue())
+    atomic_write_csv(out / RESULTS_CSV, sweep.columns, ordered, _csv_cell)
 
     per_point = [ordered[k:k + len(sweep.seeds)]
                  for k in range(0, len(ordered), len(sweep.seeds))]
