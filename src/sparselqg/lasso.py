@@ -97,7 +97,7 @@ import warnings
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dgeqrf, dgesv, dpotrf, dpotrs, dtrtri
+from scipy.linalg.lapack import dgeqrf, dgesv, dpotrs, dtrtri
 
 from ._checks import as_float_array, check_dims, check_shape, offsets
 from .errors import DimensionError, NotFiniteError, SolverError, SparseLQGError
@@ -113,6 +113,7 @@ from .gains import (  # noqa: F401  TEMPORARY for reference.py (helper)
     validate_model,
     zero_is_optimal,
 )
+from .numerics import cholesky_upper
 
 __all__ = [
     "LassoResult",
@@ -387,8 +388,8 @@ def _eta_step(point: _Point, Z: np.ndarray, prob: _Problem) -> _Point | None:
     w = lam / eta**2
     hess = -0.5 * np.outer(w, w) * Z
     hess.flat[:: lam.size + 1] += lam * sq / eta**3
-    chol, info = dpotrf(hess, lower=0, clean=1)
-    if info == 0:
+    chol = cholesky_upper(hess)
+    if chol is not None:
         newton = dpotrs(chol, -grad, lower=0)[0]
     else:
         # Round-off can make a nearly singular Hessian indefinite: use |spectrum|.
