@@ -172,6 +172,17 @@ def random_play(seed=0, state_dims=(2, 2, 2), control_dims=(1, 1, 1), p=(3, 4, 2
                            prior_cov=prior_cov, n=n, m=m, N=N, T=T)
 
 
+def rank_deficient_step(lam, seed=3):
+    """Σ = 1e8 I (3 states), V = 1e-2 I, five sensors in groups (1, 2, 2) and C of rank
+    3 with singular values 1 to 1e-5: cond(CΣCᵀ + V) = 1e10, M² numerically
+    singular, where a gain can meet the KKT check and miss the minimum."""
+    rng = np.random.default_rng(seed)
+    U, _ = np.linalg.qr(rng.standard_normal((5, 5)))
+    W, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    C = U[:, :3] @ np.diag(np.logspace(0, -5, 3)) @ W.T
+    return 1e8 * np.eye(3), C, 1e-2 * np.eye(5), [1, 2, 2], lam
+
+
 # ----------------------------------------------------------------------------- formation
 
 

@@ -4,15 +4,15 @@ the same numbers on Dask and in this process, and the errors."""
 from __future__ import annotations
 
 import csv
-import warnings
 
 import numpy as np
 import pytest
 
 import sparselqg as sl
+from conftest import formation_problem
 from sparselqg import schedules
 from sparselqg.cli import COMMANDS, build_parser
-from sparselqg.errors import ScenarioError, ScenarioWarning, SparseLQGError
+from sparselqg.errors import ScenarioError, SparseLQGError
 from sparselqg.studies import compare as compare_module
 from sparselqg.studies.compare import (
     CompareTask,
@@ -45,10 +45,7 @@ def short_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def formation():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)
-        sc = sl.scenarios.formation_game(horizon=HORIZON)
-    return sc, sl.solve_feedback_nash(sc.game)
+    return formation_problem(HORIZON)
 
 
 def test_compare_writes_csv_figure_and_summary(short_run):

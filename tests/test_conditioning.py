@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
+from conftest import rank_deficient_step
 from error_cases import T, game, strategy
 from exact_lasso import exact_objective, solve_exact
-from helpers import rank_deficient_step
 from sparselqg import gains, lasso
 from sparselqg.errors import SolverError
 

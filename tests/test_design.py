@@ -7,25 +7,15 @@ own cvxpy/Clarabel model written here, and applies eq. reset_rule by hand.
 
 from __future__ import annotations
 
-import warnings
-
 import cvxpy as cp
 import numpy as np
 import pytest
 from scipy.linalg import block_diag
 
 import sparselqg as sl
-from helpers import random_game
+from conftest import random_game, random_problem
 from sparselqg import design as design_module
-from sparselqg.errors import DimensionError, ScenarioWarning, SparseLQGError
-
-
-@pytest.fixture(scope="module")
-def short_formation():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)
-        sc = sl.scenarios.formation_game(horizon=20)
-    return sc, sl.solve_feedback_nash(sc.game)
+from sparselqg.errors import DimensionError, SparseLQGError
 
 
 def reference_design(game, Gamma, C, V, groups, prior, lam_of, r_th):
@@ -115,23 +105,6 @@ def test_formation_design_matches_literal_paper(short_formation, case):
         np.testing.assert_allclose(design.trace_post[i], traces_ref[:, i], rtol=0, atol=1e-6)
         np.testing.assert_allclose(design.lam[i], np.array([lam_of(t, i) for t in range(21)]),
                                    rtol=1e-12)
-
-
-def random_problem(seed, N=3, T=8, general_C=True):
-    rng = np.random.default_rng(seed)
-    game = random_game(rng, N, T)
-    n = game.n_states
-    C, V, groups = [], [], []
-    for _ in range(N):
-        p = int(rng.integers(2, 5))
-        C.append(rng.normal(size=(p, n)) if general_C else np.eye(n)[:p])
-        Vh = rng.normal(size=(p, p))
-        V.append(Vh @ Vh.T + 0.5 * np.eye(p))
-        cut = int(rng.integers(1, p))
-        groups.append([cut, p - cut])
-    obs = sl.Observations(C, V, groups, horizon=T)
-    prior = np.eye(n)
-    return game, sl.solve_feedback_nash(game), obs, prior
 
 
 ENGINES = ["compiled", "numpy"]

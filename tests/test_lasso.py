@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sparselqg as sl
+from conftest import random_spd
 from sparselqg import gains, lasso
 from sparselqg.errors import (
     DimensionError,
@@ -31,12 +32,6 @@ CLARABEL_ZERO_RTOL = 1e-6
 # The package's own check of every answer (sparselqg.lasso.check_residual): its
 # KKT residual relative to each group's λ.
 CHECK_TOL = 1e-9
-
-
-def random_spd(k, rng, cond=10.0, scale=1.0):
-    Q, _ = np.linalg.qr(rng.standard_normal((k, k)))
-    w = np.exp(rng.uniform(0.0, np.log(cond), k))
-    return scale * (Q * w) @ Q.T
 
 
 def blocks(groups):
@@ -76,15 +71,15 @@ def kkt_violation(K, Sigma, C, V, groups, lam):
 
 def random_problem(rng, n, groups, cond=20.0):
     p = sum(groups)
-    Sigma = random_spd(n, rng, cond, scale=10 ** rng.uniform(-1, 1))
+    Sigma = random_spd(rng, n, cond, scale=10 ** rng.uniform(-1, 1))
     C = rng.standard_normal((p, n))
-    V = random_spd(p, rng, cond, scale=10 ** rng.uniform(-1, 1))
+    V = random_spd(rng, p, cond, scale=10 ** rng.uniform(-1, 1))
     return Sigma, C, V
 
 
 def paper_problem(rng):
     V = np.kron(np.eye(3), np.diag([0.25**2, 0.25**2, 1.2**2, 1.2**2]))
-    return random_spd(12, rng, 30.0), np.eye(12), V, [4, 4, 4]
+    return random_spd(rng, 12, 30.0), np.eye(12), V, [4, 4, 4]
 
 
 def is_degenerate(K, Sigma, C, V, groups, lam, K_star):
@@ -223,7 +218,7 @@ def test_scalar_lambda_broadcasts():
 
 def test_warm_start_reaches_the_same_solution():
     rng = np.random.default_rng(7)
-    Sigma, V = random_spd(12, rng, 30.0), random_spd(12, rng, 30.0)
+    Sigma, V = random_spd(rng, 12, 30.0), random_spd(rng, 12, 30.0)
     M = Sigma + V
     S = Sigma.copy()
     lam = zero_thresholds(Sigma, np.eye(12), V, [4, 4, 4]) * np.array([0.3, 0.9, 1.1])
@@ -254,7 +249,7 @@ def test_result_fields_describe_the_solution():
 def test_swarm_sized_problem():
     """n = p = 200 with 50 sensors of 4 (a 50-robot swarm): exact, no np × np Hessian."""
     rng = np.random.default_rng(9)
-    Sigma = random_spd(200, rng, 50.0)
+    Sigma = random_spd(rng, 200, 50.0)
     V = np.kron(np.eye(50), np.diag([0.0625, 0.0625, 1.44, 1.44]))
     groups = [4] * 50
     C = np.eye(200)
@@ -394,7 +389,7 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
     """Warm starts from a nearby problem (right or wrong support) give the same minimiser."""
     rng = np.random.default_rng(100 + seed)
     groups = [4, 4, 4] if seed % 2 else [3, 5, 4]
-    Sigma, C, V = random_spd(12, rng, cond=30.0), np.eye(12), random_spd(12, rng, cond=20.0)
+    Sigma, C, V = random_spd(rng, 12, cond=30.0), np.eye(12), random_spd(rng, 12, cond=20.0)
     M, S = gains.innovation(Sigma, C, V)
     lam = 0.5 * zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.3, 1.2, 3)
     reference = lasso._solve_robust(M, S, groups, lam, None, lasso.KKT_TOL, lasso.MAX_ITER)

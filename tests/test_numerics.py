@@ -3,19 +3,12 @@ noise, extreme regularisation, singular covariances."""
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
 import sparselqg as sl
+from conftest import formation
 from sparselqg.lasso import kkt_residual
-
-
-def formation(horizon, **kw):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", sl.errors.ScenarioWarning)
-        return sl.scenarios.formation_game(horizon=horizon, **kw)
 
 
 def assert_symmetric_psd(name, mats, rtol=1e-9, exact=True):
@@ -128,12 +121,6 @@ def test_an_ill_conditioned_V_works():
 
 
 # ----------------------------------------------------------------------------- extreme λ
-
-
-@pytest.fixture(scope="module")
-def short_formation():
-    sc = formation(20)
-    return sc, sl.solve_feedback_nash(sc.game)
 
 
 @pytest.mark.parametrize("lam", [0.0, 1e-12, 1e12])

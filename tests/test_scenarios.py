@@ -8,13 +8,8 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
+from conftest import formation
 from sparselqg.errors import ScenarioError, ScenarioWarning
-
-
-def formation(**kw):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)
-        return sl.scenarios.formation_game(**kw)
 
 
 def game_cost(game, x, u):
@@ -49,7 +44,7 @@ def printed_costs(x, u, dt, d, follower_weight=1.0):
 
 
 def test_paper_numbers():
-    sc = formation()
+    sc = formation(150)
     g = sc.game
     assert (g.horizon, g.n_states, g.n_controls, g.n_players) == (150, 12, 6, 3)
     dt = 0.05

@@ -8,23 +8,20 @@ with those formulas.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
 import sparselqg as sl
-from helpers import random_game
+from conftest import formation, random_game
 from sparselqg import schedules
-from sparselqg.errors import DimensionError, ScenarioWarning, SparseLQGError
+from sparselqg.errors import DimensionError, SparseLQGError
 
 
 @pytest.fixture(scope="module")
-def formation():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)
-        sc = sl.scenarios.formation_game(horizon=20)
-    return sc.game, sl.solve_feedback_nash(sc.game), sc.observations, sc.prior_cov
+def formation_args(short_formation):
+    """The formation game at T = 20 as a design's first four arguments."""
+    sc, strategy = short_formation
+    return sc.game, strategy, sc.observations, sc.prior_cov
 
 
 def random_problem(seed, N=3, T=8):
@@ -108,8 +105,8 @@ def assert_same_covariances(a, b, tol=1e-12):
 
 @pytest.mark.parametrize("gains", ["paper", "refit"])
 @pytest.mark.parametrize("problem", ["formation", 0, 1])
-def test_all_sensors_equal_the_lambda_zero_design(formation, problem, gains):
-    args = formation if problem == "formation" else random_problem(problem)
+def test_all_sensors_equal_the_lambda_zero_design(formation_args, problem, gains):
+    args = formation_args if problem == "formation" else random_problem(problem)
     reference = sl.design_estimator(*args, sl.ConstantRegularization(0.0))
     for schedule in (schedules.dense(), schedules.periodic(1), schedules.greedy(4),
                      schedules.greedy(100)):
@@ -121,11 +118,11 @@ def test_all_sensors_equal_the_lambda_zero_design(formation, problem, gains):
         assert np.isnan(design.lam[0]).all() and np.isnan(design.bound).all()
 
 
-def test_from_design_with_paper_gains_reproduces_the_lasso_design(formation):
-    lasso = sl.design_estimator(*formation, sl.ConstantRegularization(50.0))
-    again = schedules.schedule_design(*formation, schedules.from_design(lasso), "paper")
+def test_from_design_with_paper_gains_reproduces_the_lasso_design(formation_args):
+    lasso = sl.design_estimator(*formation_args, sl.ConstantRegularization(50.0))
+    again = schedules.schedule_design(*formation_args, schedules.from_design(lasso), "paper")
     assert_same_covariances(again, lasso)
-    refit = schedules.refit_design(*formation, lasso)
+    refit = schedules.refit_design(*formation_args, lasso)
     for i in range(3):
         np.testing.assert_array_equal(refit.used[i], lasso.used[i])
 
@@ -252,28 +249,26 @@ def test_greedy_matches_an_independent_greedy(seed, gains):
 # ----------------------------------------------------------------------------- schedules
 
 
-def test_round_robin_uses_one_sensor_per_agent_per_step(formation):
-    design = schedules.schedule_design(*formation, schedules.round_robin())
+def test_round_robin_uses_one_sensor_per_agent_per_step(formation_args):
+    design = schedules.schedule_design(*formation_args, schedules.round_robin())
     for i in range(3):
         assert (design.used[i].sum(axis=1) == 1).all()
         np.testing.assert_array_equal(np.argmax(design.used[i], axis=1), np.arange(21) % 3)
 
 
-def test_periodic_uses_every_kth_step(formation):
-    design = schedules.schedule_design(*formation, schedules.periodic(4), "refit")
+def test_periodic_uses_every_kth_step(formation_args):
+    design = schedules.schedule_design(*formation_args, schedules.periodic(4), "refit")
     for i in range(3):
         np.testing.assert_array_equal(design.used[i].all(axis=1), np.arange(21) % 4 == 0)
         np.testing.assert_array_equal(design.used[i].any(axis=1), np.arange(21) % 4 == 0)
 
 
-def test_random_schedules_are_reproducible_by_seed(formation):
-    game, strategy, obs, prior = formation
-    first = schedules.schedule_design(*formation, schedules.random(0.3, 7))
-    again = schedules.schedule_design(*formation, schedules.random(0.3, 7), "refit")
-    other = schedules.schedule_design(*formation, schedules.random(0.3, 8))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)
-        sc = sl.scenarios.formation_game(horizon=10)
+def test_random_schedules_are_reproducible_by_seed(formation_args):
+    game, strategy, obs, prior = formation_args
+    first = schedules.schedule_design(*formation_args, schedules.random(0.3, 7))
+    again = schedules.schedule_design(*formation_args, schedules.random(0.3, 7), "refit")
+    other = schedules.schedule_design(*formation_args, schedules.random(0.3, 8))
+    sc = formation(10)
     shorter = schedules.schedule_design(sc.game, sl.solve_feedback_nash(sc.game),
                                         sc.observations, sc.prior_cov,
                                         schedules.random(0.3, 7))
@@ -284,8 +279,8 @@ def test_random_schedules_are_reproducible_by_seed(formation):
     # the fraction used is p: 189 Bernoulli(0.3) draws, 5 standard deviations
     fraction = np.mean([u.mean() for u in first.used])
     assert abs(fraction - 0.3) <= 5 * np.sqrt(0.3 * 0.7 / 189)
-    none = schedules.schedule_design(*formation, schedules.random(0.0, 1))
-    every = schedules.schedule_design(*formation, schedules.random(1.0, 1))
+    none = schedules.schedule_design(*formation_args, schedules.random(0.0, 1))
+    every = schedules.schedule_design(*formation_args, schedules.random(1.0, 1))
     assert not any(u.any() for u in none.used) and all(u.all() for u in every.used)
     from_generator = [schedules.random(0.3, np.random.default_rng(3)) for _ in range(2)]
     assert from_generator[0] == from_generator[1]
@@ -308,14 +303,14 @@ def test_bad_schedule_arguments(make, match):
         make()
 
 
-def test_bad_design_arguments(formation):
+def test_bad_design_arguments(formation_args):
     with pytest.raises(SparseLQGError, match="gains must be one of"):
-        schedules.schedule_design(*formation, schedules.dense(), gains="optimal")
+        schedules.schedule_design(*formation_args, schedules.dense(), gains="optimal")
     with pytest.raises(SparseLQGError, match="schedule must be"):
-        schedules.schedule_design(*formation, "dense")
+        schedules.schedule_design(*formation_args, "dense")
     with pytest.raises(SparseLQGError, match="propagation"):
-        schedules.schedule_design(*formation, schedules.dense(), propagation="fast")
+        schedules.schedule_design(*formation_args, schedules.dense(), propagation="fast")
     other = random_problem(0)
     with pytest.raises(DimensionError, match=r"design.used\[0\] has shape"):
-        schedules.refit_design(*formation, sl.design_estimator(
+        schedules.refit_design(*formation_args, sl.design_estimator(
             *other, sl.ConstantRegularization(1.0)))
