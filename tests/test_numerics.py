@@ -1,191 +1,103 @@
-"""Numerics where the paper's experiment does not go: long horizons, ill-conditioned
-noise, extreme regularisation, singular covariances."""
+"""Symmetrisation, Cholesky and SPD solves, and the one-BLAS-thread context, against
+numpy, scipy and threadpoolctl directly.
+
+Tests sparselqg.numerics.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
+from threadpoolctl import threadpool_info
 
-import sparselqg as sl
-from conftest import formation
-from sparselqg.lasso import kkt_residual
+from conftest import random_spd
+from sparselqg import numerics
+from sparselqg.errors import NotPositiveDefiniteError
 
-
-def assert_symmetric_psd(name, mats, rtol=1e-9, exact=True):
-    """Symmetric (exactly, or to round-off), smallest eigenvalue ≥ -rtol·‖Σ‖ at every step.
-
-    The posterior is symmetrised after every update, so it is exactly symmetric;
-    the prediction is not, so the prior is symmetric to round-off only.
-    """
-    mats = np.asarray(mats)
-    assert np.all(np.isfinite(mats)), name
-    asym = np.abs(mats - np.swapaxes(mats, -1, -2)).max(axis=(-2, -1))
-    if exact:
-        assert not asym.any(), f"{name} is not exactly symmetric (up to {asym.max():.3g})"
-    else:
-        assert np.all(asym <= 1e-13 * np.abs(mats).max(axis=(-2, -1))), name
-    smallest = np.linalg.eigvalsh(mats)[..., 0]
-    scale = np.linalg.norm(mats, 2, axis=(-2, -1))
-    worst = int(np.argmin(smallest + rtol * scale))
-    assert np.all(smallest >= -rtol * scale), (
-        f"{name} at t={worst}: smallest eigenvalue {smallest[worst]:.3g}, "
-        f"norm {scale[worst]:.3g}")
+#: Sizes below, at and above mirror_upper's tile (128), the last with a partial tile.
+SIZES = (1, 5, 128, 300)
 
 
-def assert_design_sound(design, stacked=False):
-    for i in range(design.n_agents):
-        assert_symmetric_psd(f"Sigma_prior[{i}]", design.Sigma_prior[i], exact=False)
-        assert_symmetric_psd(f"Sigma_post[{i}]", design.Sigma_post[i])
-        np.testing.assert_allclose(np.trace(design.Sigma_post[i], axis1=1, axis2=2),
-                                   design.trace_post[i], rtol=1e-12)
-    if stacked:
-        assert_symmetric_psd("Sigma_stacked_prior", design.Sigma_stacked_prior, exact=False)
-        assert_symmetric_psd("Sigma_stacked_post", design.Sigma_stacked_post)
+def indefinite(rng, k):
+    """A symmetric matrix with one negative eigenvalue."""
+    Q, _ = np.linalg.qr(rng.standard_normal((k, k)))
+    w = np.linspace(1.0, 2.0, k)
+    w[-1] = -0.5
+    return (Q * w) @ Q.T
 
 
-@pytest.fixture(scope="module")
-def long_formation():
-    sc = formation(2000)
-    return sc, sl.solve_feedback_nash(sc.game)
+def blas_threads():
+    return {lib["filepath"]: lib["num_threads"] for lib in threadpool_info()
+            if lib["user_api"] == "blas"}
 
 
-def test_covariances_stay_symmetric_psd_over_2000_steps(long_formation):
-    """The formation game with λ = 50 over T = 2000 (13 periods of the reference path)."""
-    sc, strategy = long_formation
-    assert sc.game.horizon == 2000
-    d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
-                            sl.ConstantRegularization(50.0), store_stacked=True)
-    assert_design_sound(d, stacked=True)
-    # bounded: the error covariance reaches a periodic regime, it does not drift
-    late, early = d.trace_post[:, 1000:].max(), d.trace_post[:, 100:1000].max()
-    assert late <= 1.5 * early
-    assert 0.0 < np.mean(d.sensor_usage()) < 1.0
-    # the strategy itself stays finite and the value functions symmetric
-    assert np.all(np.isfinite(strategy.Gamma)) and np.all(np.isfinite(strategy.alpha))
-    np.testing.assert_array_equal(strategy.P, np.swapaxes(strategy.P, -1, -2))
-
-
-@pytest.mark.slow
-def test_adaptive_design_over_4000_steps():
-    sc = formation(4000)
-    strategy = sl.solve_feedback_nash(sc.game)
-    d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
-                            sl.ControlAdaptiveRegularization(1000.0, 250.0,
-                                                             sensor_targets=sc.sensor_targets))
-    assert_design_sound(d)
-
-
-# ----------------------------------------------------------------------------- ill-conditioned V
-
-
-def rotation(n, rng):
-    q, _ = np.linalg.qr(rng.normal(size=(n, n)))
-    return q
-
-
-def ill_conditioned_observations(sc, cond, rng):
-    """Every agent measures the whole state (C = I) with a V of condition number ``cond``."""
-    n, T = sc.game.n_states, sc.game.horizon
-    Vs = []
-    for _ in range(sc.game.n_players):
-        U = rotation(n, rng)
-        V = U @ np.diag(np.geomspace(1.0, 1.0 / cond, n)) @ U.T
-        Vs.append(0.5 * (V + V.T))
-    return sl.Observations([np.eye(n)] * len(Vs), Vs, sc.observations.groups, horizon=T)
-
-
-def test_an_ill_conditioned_V_works():
+def test_symmetric_part_is_the_average_with_the_transpose():
     rng = np.random.default_rng(0)
-    sc = formation(30)
-    strategy = sl.solve_feedback_nash(sc.game)
-    obs = ill_conditioned_observations(sc, 1e8, rng)
-    assert np.linalg.cond(obs.V[0][0]) == pytest.approx(1e8, rel=1e-3)
-    d = sl.design_estimator(sc.game, strategy, obs, sc.prior_cov,
-                            sl.ConstantRegularization(0.05), store=("K", "K_star",
-                                                                   "Sigma_prior", "Sigma_post"))
-    assert_design_sound(d)
-    used = np.concatenate([u.ravel() for u in d.used])
-    assert used.any() and not used.all()              # the lasso does choose
-    # the native solver's answer satisfies the optimality conditions at chosen steps
-    for i in range(3):
-        for t in (0, 1, 10, 30):
-            Sigma, V = d.Sigma_prior[i][t], obs.V[i][t]
-            K = sl.group_lasso_gain(Sigma, np.eye(12), V, obs.groups[i], d.lam[i][t])
-            assert kkt_residual(K, Sigma, np.eye(12), V, obs.groups[i], d.lam[i][t]) <= 1e-8
-            assert np.all(np.isfinite(K))
-    # and the posterior never exceeds the prior where the optimal gain is used everywhere
-    d0 = sl.design_estimator(sc.game, strategy, obs, sc.prior_cov, sl.ConstantRegularization(0))
-    for i in range(3):
-        gap = d0.Sigma_prior[i] - d0.Sigma_post[i]
-        assert np.linalg.eigvalsh(gap)[:, 0].min() >= -1e-9 * np.abs(d0.Sigma_prior[i]).max()
+    stack = rng.standard_normal((4, 6, 6))
+    sym = numerics.symmetric_part(stack)
+    for M, S in zip(stack, sym, strict=True):
+        np.testing.assert_array_equal(S, 0.5 * (M + M.T))     # the same bits
+        np.testing.assert_array_equal(S, S.T)
+    np.testing.assert_array_equal(numerics.symmetric_part(stack[0]), sym[0])
 
 
-# ----------------------------------------------------------------------------- extreme λ
+def test_symmetric_part_does_not_overflow_near_the_largest_float():
+    big = np.finfo(float).max
+    M = np.array([[big, big], [0.5 * big, big]])
+    with np.errstate(over="raise"):
+        S = numerics.symmetric_part(M)
+    np.testing.assert_array_equal(S, [[big, 0.75 * big], [0.75 * big, big]])
 
 
-@pytest.mark.parametrize("lam", [0.0, 1e-12, 1e12])
-def test_extreme_regularisation(short_formation, lam):
-    sc, strategy = short_formation
-    d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
-                            sl.ConstantRegularization(lam), store=("K", "K_star",
-                                                                   "Sigma_prior", "Sigma_post"))
-    assert_design_sound(d)
-    for i in range(3):
-        if lam <= 1e-12:      # every sensor used, the gain is the optimal one
-            assert d.used[i].all()
-            np.testing.assert_array_equal(d.K[i], d.K_star[i])
-        else:                 # nothing is worth λ = 1e12: no sensor, no update
-            assert not d.used[i].any()
-            assert not d.K[i].any()
-            np.testing.assert_allclose(d.Sigma_post[i], d.Sigma_prior[i], rtol=1e-12,
-                                       atol=1e-14 * np.abs(d.Sigma_prior[i]).max())
-    assert np.all(np.isfinite(d.bound)) and np.all(d.bound >= 0)
-    if lam == 1e-12:
-        assert d.guaranteed[:, :-1].all()              # the theorem covers a tiny λ
+@pytest.mark.parametrize("size", SIZES)
+def test_mirror_upper_copies_the_upper_triangle_in_place(size):
+    S = np.random.default_rng(size).standard_normal((size, size))
+    expected = np.triu(S) + np.triu(S, 1).T
+    out = numerics.mirror_upper(S)
+    assert out is S
+    np.testing.assert_array_equal(S, expected)
 
 
-@pytest.mark.parametrize("lam", [0.0, 1e-12, 1e12, [0.0, 1e12, 1e-12]])
-@pytest.mark.parametrize("solver", ["native", "clarabel"])
-def test_extreme_regularisation_in_one_solve(lam, solver):
-    rng = np.random.default_rng(1)
-    A = rng.normal(size=(3, 3))
-    Sigma = A @ A.T + np.eye(3)
-    V = np.diag([0.5, 1.0, 2.0])
-    K_star = sl.optimal_gain(Sigma, np.eye(3), V)
-    K = sl.group_lasso_gain(Sigma, np.eye(3), V, [1, 1, 1], lam, solver=solver)
-    lam_v = np.broadcast_to(np.asarray(lam, dtype=float), (3,))
-    for rho in range(3):
-        if lam_v[rho] >= 1e12:
-            assert np.allclose(K[:, rho], 0.0, atol=1e-8)
-    if np.all(lam_v <= 1e-12):
-        tol = 1e-9 if solver == "native" else 1e-4        # an interior-point method
-        np.testing.assert_allclose(K, K_star, rtol=tol, atol=tol)
+@pytest.mark.parametrize("size", SIZES)
+def test_cholesky_upper_is_scipys_factor(size):
+    M = random_spd(np.random.default_rng(size), size, cond=1e3)
+    given = M.copy()
+    R = np.triu(numerics.cholesky_upper(M))
+    np.testing.assert_array_equal(M, given)                   # M is not overwritten
+    np.testing.assert_allclose(R, scipy.linalg.cholesky(M, lower=False), rtol=1e-12,
+                               atol=1e-12 * np.abs(R).max())
+    np.testing.assert_allclose(R.T @ R, M, rtol=1e-12, atol=1e-12 * np.abs(M).max())
 
 
-# ----------------------------------------------------------------------------- singular Σ⁻
+@pytest.mark.parametrize("M", [indefinite(np.random.default_rng(1), 4),
+                               np.array([[1.0, 1.0], [1.0, 1.0]]),     # singular PSD
+                               -np.eye(3)])
+def test_cholesky_upper_is_none_where_lapack_finds_no_factor(M):
+    assert numerics.cholesky_upper(M) is None
 
 
-@pytest.mark.parametrize("Sigma", [np.diag([1.0, 0.0]), np.zeros((2, 2)),
-                                   np.array([[1.0, 1.0], [1.0, 1.0]]),
-                                   np.diag([1.0, -1e-18])])
-def test_a_singular_prior_gives_a_bound_of_zero(Sigma):
-    assert sl.reset_guarantee_bound(Sigma, np.eye(2), 0.5, 2) == 0.0
+@pytest.mark.parametrize("size", (1, 3, 12))
+def test_right_solve_spd_is_b_times_the_inverse(size):
+    rng = np.random.default_rng(size)
+    M = random_spd(rng, size, cond=1e4)
+    B = rng.standard_normal((7, size))
+    X = numerics.right_solve_spd(M, B, "M")
+    expected = scipy.linalg.solve(M, B.T, assume_a="pos").T
+    np.testing.assert_allclose(X, expected, rtol=1e-10, atol=1e-10 * np.abs(expected).max())
+    np.testing.assert_allclose(X @ M, B, rtol=0, atol=1e-10 * np.abs(B).max())
 
 
-def test_a_singular_prior_through_the_design(short_formation):
-    """A prior that knows robot 0 exactly (a zero block): the bound is 0 at t = 0,
-    the design runs, and every covariance stays PSD."""
-    sc, strategy = short_formation
-    for prior in (sc.prior_cov.copy(), np.zeros((12, 12))):
-        prior[:4, :4] = 0.0
-        prior[:4, 4:] = prior[4:, :4] = 0.0
-        d = sl.design_estimator(sc.game, strategy, sc.observations, prior,
-                                sl.ConstantRegularization(50.0))
-        assert_design_sound(d)
-        np.testing.assert_array_equal(d.bound[:, 0], 0.0)
-        assert not d.guaranteed[:, 0].any()
-        assert np.all(np.isfinite(d.bound)) and np.all(d.bound[:, -1] > 0)
-        rollouts = sl.simulate(sc.game, strategy, sc.observations, d, sc.x0_mean, prior,
-                               n_rollouts=4, seed=0, keep=("x",))
-        np.testing.assert_array_equal(rollouts.x[:, 0, :4], np.broadcast_to(
-            sc.x0_mean[:4], (4, 4)))                    # robot 0 starts exactly at the mean
+def test_right_solve_spd_refuses_an_indefinite_matrix_by_name():
+    M = indefinite(np.random.default_rng(2), 3)
+    with pytest.raises(NotPositiveDefiniteError, match=r"^the test matrix is not positive "
+                                                       r"definite$"):
+        numerics.right_solve_spd(M, np.ones((2, 3)), "the test matrix")
+
+
+def test_single_blas_thread_limits_every_blas_library_to_one_thread():
+    before = blas_threads()
+    assert before                                   # numpy's BLAS, seen by threadpoolctl
+    with numerics.single_blas_thread():
+        assert set(blas_threads().values()) == {1}
+    assert blas_threads() == before
