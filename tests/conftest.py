@@ -1,5 +1,6 @@
-"""The builders the test files share: random covariances, games and observation
-models, and the formation game at a short horizon.
+"""The builders the test files share: random covariances, one agent's step (with
+the λ at which K = 0 becomes optimal), games and observation models, and the
+formation game at a short horizon.
 
 Plain functions, importable from any test file (``from conftest import
 random_game``: pytest puts tests/ on sys.path), and fixtures where a value is
@@ -36,6 +37,33 @@ def random_psd(rng, k, rank=None, *, scale=1.0, floor=0.0, normalised=True):
     F = rng.standard_normal((k, k if rank is None else rank))
     S = scale * F @ F.T
     return (S / k if normalised else S) + floor * np.eye(k)
+
+
+# ----------------------------------------------------------------------------- one agent's step
+
+
+def random_step(rng, n, groups, cond=20.0):
+    """One agent's step: a prior Σ (n × n) and a V (p × p, p the sum of ``groups``),
+    :func:`random_spd` of condition at most ``cond`` and scale 0.1 to 10, and a
+    standard normal C (p × n)."""
+    p = sum(groups)
+    Sigma = random_spd(rng, n, cond, scale=10 ** rng.uniform(-1, 1))
+    C = rng.standard_normal((p, n))
+    V = random_spd(rng, p, cond, scale=10 ** rng.uniform(-1, 1))
+    return Sigma, C, V
+
+
+def blocks(groups):
+    """The column slice of every sensor group."""
+    edges = np.concatenate([[0], np.cumsum(groups)])
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def zero_thresholds(Sigma, C, V, groups):
+    """‖2 Σ Cᵀ M [ρ]‖_F: K = 0 is optimal iff every λ_ρ is at least this."""
+    M = C @ Sigma @ C.T + V
+    G = Sigma @ C.T @ M
+    return np.array([2 * np.linalg.norm(G[:, s]) for s in blocks(groups)])
 
 
 # ----------------------------------------------------------------------------- games

@@ -1,7 +1,10 @@
-"""The group lasso of eq. lasso_sparse_estimation, its two solvers, and eq. reset_rule.
+"""The group lasso of eq. lasso_sparse_estimation and its two solvers (K*, the closed
+forms and the reset rule are in test_gains.py).
 
 The objective and the optimality conditions are written out here again, from
 the paper, independently of the solver code.
+
+Tests sparselqg.lasso.
 """
 
 from __future__ import annotations
@@ -15,12 +18,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sparselqg as sl
-from conftest import random_spd
+from conftest import blocks, random_spd, random_step, zero_thresholds
 from sparselqg import gains, lasso
 from sparselqg.errors import (
     DimensionError,
     NotPositiveDefiniteError,
-    NotSymmetricError,
     SparseLQGError,
 )
 
@@ -34,24 +36,12 @@ CLARABEL_ZERO_RTOL = 1e-6
 CHECK_TOL = 1e-9
 
 
-def blocks(groups):
-    edges = np.concatenate([[0], np.cumsum(groups)])
-    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
-
-
 def objective(K, Sigma, C, V, groups, lam):
     """The paper's objective, no 1/2 (convention 18)."""
     M = C @ Sigma @ C.T + V
     lam = np.broadcast_to(lam, (len(groups),))
     penalty = sum(lam[r] * np.linalg.norm(K[:, s]) for r, s in enumerate(blocks(groups)))
     return np.linalg.norm(K @ M - Sigma @ C.T) ** 2 + penalty
-
-
-def zero_thresholds(Sigma, C, V, groups):
-    """‖2 Σ Cᵀ M [ρ]‖_F: K = 0 is optimal iff every λ_ρ is at least this."""
-    M = C @ Sigma @ C.T + V
-    G = Sigma @ C.T @ M
-    return np.array([2 * np.linalg.norm(G[:, s]) for s in blocks(groups)])
 
 
 def kkt_violation(K, Sigma, C, V, groups, lam):
@@ -67,14 +57,6 @@ def kkt_violation(K, Sigma, C, V, groups, lam):
         else:
             worst = max(worst, np.linalg.norm(grad[:, s]) - lam[r])
     return worst / max(1.0, 2 * np.linalg.norm(Sigma @ C.T @ M))
-
-
-def random_problem(rng, n, groups, cond=20.0):
-    p = sum(groups)
-    Sigma = random_spd(rng, n, cond, scale=10 ** rng.uniform(-1, 1))
-    C = rng.standard_normal((p, n))
-    V = random_spd(rng, p, cond, scale=10 ** rng.uniform(-1, 1))
-    return Sigma, C, V
 
 
 def paper_problem(rng):
@@ -111,7 +93,7 @@ LAMBDA_FRACTIONS = [0.0, 0.02, 0.2, 0.5, 0.8, 1.0, 1.5]
 def comparison_cases():
     rng = np.random.default_rng(20240611)
     for n, groups in SHAPES:
-        Sigma, C, V = random_problem(rng, n, groups)
+        Sigma, C, V = random_step(rng, n, groups)
         thresholds = zero_thresholds(Sigma, C, V, groups)
         for fraction in LAMBDA_FRACTIONS:
             # Per-group λ around the given fraction of each group's threshold.
@@ -149,29 +131,9 @@ def test_native_matches_clarabel_on_random_problems():
     assert compared >= 30
 
 
-def test_zero_lambda_gives_the_optimal_gain_exactly():
-    rng = np.random.default_rng(1)
-    Sigma, C, V = random_problem(rng, 4, (2, 3))
-    K_star = sl.optimal_gain(Sigma, C, V)
-    # eq. alternating_kalman: K* (CΣCᵀ + V) = ΣCᵀ.
-    np.testing.assert_allclose(K_star @ (C @ Sigma @ C.T + V), Sigma @ C.T, atol=1e-12)
-    for solver in ("native", "clarabel"):
-        K = sl.group_lasso_gain(Sigma, C, V, [2, 3], 0.0, solver=solver)
-        np.testing.assert_array_equal(K, K_star)
-
-
-def test_lambda_at_the_threshold_zeroes_every_group():
-    rng = np.random.default_rng(2)
-    Sigma, C, V = random_problem(rng, 5, (2, 2, 3))
-    thresholds = zero_thresholds(Sigma, C, V, [2, 2, 3])
-    for lam in (thresholds.max(), thresholds, 10 * thresholds):
-        K = sl.group_lasso_gain(Sigma, C, V, [2, 2, 3], lam)
-        assert not K.any()
-
-
 def test_single_group_just_below_its_threshold_stays_active():
     rng = np.random.default_rng(3)
-    Sigma, C, V = random_problem(rng, 3, (4,))
+    Sigma, C, V = random_step(rng, 3, (4,))
     (threshold,) = zero_thresholds(Sigma, C, V, [4])
     K = sl.group_lasso_gain(Sigma, C, V, [4], 0.999 * threshold)
     assert np.linalg.norm(K) > 0
@@ -181,7 +143,7 @@ def test_single_group_just_below_its_threshold_stays_active():
 
 def test_unpenalised_group_is_kept_and_exact():
     rng = np.random.default_rng(4)
-    Sigma, C, V = random_problem(rng, 4, (2, 2, 2))
+    Sigma, C, V = random_step(rng, 4, (2, 2, 2))
     lam = zero_thresholds(Sigma, C, V, [2, 2, 2]) * np.array([0.0, 2.0, 0.5])
     K = sl.group_lasso_gain(Sigma, C, V, [2, 2, 2], lam)
     assert np.linalg.norm(K[:, 0:2]) > 0
@@ -192,7 +154,7 @@ def test_unpenalised_group_is_kept_and_exact():
 def test_no_perturbation_lowers_the_objective():
     rng = np.random.default_rng(5)
     for n, groups in SHAPES[:4]:
-        Sigma, C, V = random_problem(rng, n, groups)
+        Sigma, C, V = random_step(rng, n, groups)
         lam = zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.1, 1.2, len(groups))
         K = sl.group_lasso_gain(Sigma, C, V, groups, lam)
         f_opt = objective(K, Sigma, C, V, groups, lam)
@@ -209,7 +171,7 @@ def test_no_perturbation_lowers_the_objective():
 
 def test_scalar_lambda_broadcasts():
     rng = np.random.default_rng(6)
-    Sigma, C, V = random_problem(rng, 4, (2, 3))
+    Sigma, C, V = random_step(rng, 4, (2, 3))
     np.testing.assert_array_equal(
         sl.group_lasso_gain(Sigma, C, V, [2, 3], 1.5),
         sl.group_lasso_gain(Sigma, C, V, [2, 3], [1.5, 1.5]),
@@ -261,7 +223,7 @@ def test_swarm_sized_problem():
 
 def test_clarabel_problem_is_compiled_once_per_shape():
     rng = np.random.default_rng(10)
-    Sigma, C, V = random_problem(rng, 3, (1, 2))
+    Sigma, C, V = random_step(rng, 3, (1, 2))
     key = (3, 3, (1, 2))
     sl.group_lasso_gain(Sigma, C, V, [1, 2], 0.1, solver="clarabel")
     compiled = lasso._CLARABEL_CACHE[key]
@@ -280,7 +242,7 @@ def test_import_does_not_load_cvxpy():
 @pytest.fixture
 def good():
     rng = np.random.default_rng(11)
-    Sigma, C, V = random_problem(rng, 3, (2, 2))
+    Sigma, C, V = random_step(rng, 3, (2, 2))
     return Sigma, C, V
 
 
@@ -307,12 +269,6 @@ def test_bad_groups_shapes_and_covariances(good):
     not_pd = V - 2 * np.linalg.eigvalsh(V).max() * np.eye(4)
     with pytest.raises(NotPositiveDefiniteError, match=r"^V_i is not positive definite"):
         sl.group_lasso_gain(Sigma, C, not_pd, [2, 2], 1.0)
-    asymmetric = V.copy()
-    asymmetric[0, 1] += 1.0
-    with pytest.raises(NotSymmetricError, match="V_i"):
-        sl.optimal_gain(Sigma, C, asymmetric)
-    with pytest.raises(NotPositiveDefiniteError, match="Sigma_prior_i"):
-        sl.optimal_gain(-Sigma, C, V)
     with pytest.raises(SparseLQGError, match="solver"):
         sl.group_lasso_gain(Sigma, C, V, [2, 2], 1.0, solver="scs")
 
@@ -321,46 +277,6 @@ def test_singular_prior_is_allowed(good):
     _, C, V = good
     K = sl.group_lasso_gain(np.zeros((3, 3)), C, V, [2, 2], 1.0)
     assert not K.any()
-
-
-# --------------------------------------------------------------------------- reset rule
-
-
-def test_reset_rule_hand_built():
-    K_star = np.array([[2.0, 0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 3.0, 0.0]])
-    # Blocks of sizes 2, 2, 1: ‖K*[0]‖ = 2, ‖K*[1]‖ = √10, ‖K*[2]‖ = 0.
-    K = np.array([[1.0, 0.0, 0.1, 0.0, 0.0], [0.0, 0.0, 0.0, 0.2, 0.0]])
-    K_reset, used = sl.reset_rule(K, K_star, [2, 2, 1], 0.5)
-    # ‖K[0]‖ = 1 = 0.5·2 exactly: reset (≥). ‖K[1]‖ = √0.05 < 0.5√10: zero-out.
-    # K*[2] = 0 and K[2] = 0: 0 ≥ 0, the reset branch, to the zero block.
-    expected = np.array([[2.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]])
-    np.testing.assert_array_equal(K_reset, expected)
-    assert used.tolist() == [True, False, True]
-
-
-def test_reset_rule_threshold_boundaries():
-    K_star = np.array([[4.0, 0.0]])
-    for scale, r_th, expect in [
-        (0.25, 0.25, True),
-        (np.nextafter(0.25, 0.0), 0.25, False),
-        (1.0, 1.0, True),
-        (0.999, 1.0, False),
-        (2.0, 1.0, True),
-    ]:
-        K_reset, used = sl.reset_rule(scale * K_star, K_star, [1, 1], r_th)
-        assert used.tolist() == [expect, True]
-        np.testing.assert_array_equal(K_reset, K_star if expect else 0 * K_star)
-
-
-def test_reset_rule_bad_input():
-    K = np.ones((2, 3))
-    for r_th in (0.0, 1.5, -0.1, "a"):
-        with pytest.raises(SparseLQGError, match="r_th"):
-            sl.reset_rule(K, K, [1, 2], r_th)
-    with pytest.raises(DimensionError, match="K_star"):
-        sl.reset_rule(K, np.ones((3, 3)), [1, 2], 0.5)
-    with pytest.raises(DimensionError, match="groups_i"):
-        sl.reset_rule(K, K, [1, 1], 0.5)
 
 
 # --------------------------------------------------------------------------- property
@@ -375,7 +291,7 @@ def test_reset_rule_bad_input():
 )
 def test_native_never_loses_to_clarabel(seed, n, groups, fraction):
     rng = np.random.default_rng(seed)
-    Sigma, C, V = random_problem(rng, n, groups)
+    Sigma, C, V = random_step(rng, n, groups)
     lam = fraction * zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.5, 1.5, len(groups))
     K_native = sl.group_lasso_gain(Sigma, C, V, groups, lam)
     K_clarabel = sl.group_lasso_gain(Sigma, C, V, groups, lam, solver="clarabel")
