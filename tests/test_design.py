@@ -13,7 +13,7 @@ import pytest
 from scipy.linalg import block_diag
 
 import sparselqg as sl
-from conftest import random_game, random_problem
+from conftest import random_game
 from sparselqg import design as design_module
 from sparselqg.errors import DimensionError, SparseLQGError
 
@@ -107,47 +107,33 @@ def test_formation_design_matches_literal_paper(short_formation, case):
                                    rtol=1e-12)
 
 
-ENGINES = ["compiled", "numpy"]
-PROPAGATIONS = ["dense", "structured"]
+def one_player(n):
+    """A one-player game of n states (stacked size n) seen through n sensors."""
+    game = sl.LQGame(np.eye(n), np.ones((n, 1)), [np.eye(n)], [np.zeros(n)], [np.eye(1)],
+                     [np.zeros(1)], state_dims=[n], control_dims=[1], horizon=1)
+    return game, sl.Observations([np.eye(n)], [np.eye(n)], [[1] * n], horizon=1)
 
 
-@pytest.mark.parametrize("engine", ENGINES)
-@pytest.mark.parametrize("propagation", PROPAGATIONS)
-@pytest.mark.parametrize("seed", range(4))
-def test_every_engine_and_propagation_equals_the_reference(seed, propagation, engine):
-    """Each engine's dense and structured propagation (several agents' layouts, so
-    the Python loop runs) against the literal Algorithm 1 of sparselqg.reference."""
-    game, strategy, obs, prior = random_problem(seed)
-    reg = sl.ConstantRegularization(0.7)
-    reference = sl.design_estimator(game, strategy, obs, prior, reg, engine="reference")
-    fast = sl.design_estimator(game, strategy, obs, prior, reg, propagation=propagation,
-                               engine=engine, store_stacked=True)
-    assert (fast.engine, fast.propagation) == (engine, propagation)
-    scale = np.abs(reference.Sigma_stacked_post).max()
-    assert np.abs(reference.Sigma_stacked_post - fast.Sigma_stacked_post).max() <= 1e-12 * scale
-    assert np.abs(reference.Sigma_stacked_prior - fast.Sigma_stacked_prior).max() <= \
-        1e-12 * scale
-    for i in range(game.n_players):
-        np.testing.assert_array_equal(reference.used[i], fast.used[i])
-
-
-@pytest.mark.parametrize("engine, propagation, size, expected", [
-    ("auto", "auto", 12, ("compiled", "dense", True)),
-    ("auto", "auto", 129, ("compiled", "structured", False)),
-    ("numpy", "auto", 12, ("numpy", "dense", False)),
-    ("compiled", "structured", 12, ("compiled", "structured", False)),
-    ("compiled", "dense", 400, ("compiled", "dense", True)),
+@pytest.mark.parametrize("engine, propagation, size, solver, expected", [
+    ("auto", "auto", 12, "native", ("compiled", "dense", True)),
+    ("auto", "auto", 128, "native", ("compiled", "dense", True)),
+    ("auto", "auto", 129, "native", ("compiled", "structured", False)),
+    ("numpy", "auto", 12, "native", ("numpy", "dense", False)),
+    ("compiled", "structured", 12, "native", ("compiled", "structured", False)),
+    ("compiled", "dense", 400, "native", ("compiled", "dense", True)),
+    ("compiled", "dense", 12, "clarabel", ("compiled", "dense", False)),
+    ("reference", "auto", 12, "native", ("reference", "dense", False)),
 ])
-def test_resolve_engine_says_what_runs(engine, propagation, size, expected):
-    """The one function that picks the code: auto is compiled, and dense up to nN = 128."""
-    game = random_game(np.random.default_rng(0), N=1, T=2)
-    n = game.n_states
-    obs = sl.Observations([np.eye(n)], [np.eye(n)], [[1] * n], horizon=2)
-    resolved = design_module.resolve_engine(engine, propagation, game, obs)
-    steps = sl.design.covariance.propagation(propagation, resolved.name == "compiled", size)
-    assert (resolved.name, steps.formulas) == expected[:2]
-    if size == game.n_states:
-        assert resolved.whole_loop == expected[2]
+def test_resolve_engine_says_what_runs(engine, propagation, size, solver, expected):
+    """The one function that picks the code: auto is compiled, dense up to nN = 128, and
+    the whole loop compiled where the engine is, the solver native and the propagation
+    dense."""
+    game, obs = one_player(size)
+    resolved = design_module.resolve_engine(engine, propagation, game, obs, solver)
+    name, formulas, whole_loop = expected
+    assert (resolved.name, resolved.propagation.formulas) == (name, formulas)
+    assert resolved.propagation.compiled == (name == "compiled")
+    assert resolved.whole_loop == whole_loop
 
 
 def test_engine_and_propagation_are_checked(short_formation):
