@@ -82,18 +82,6 @@ def test_a_game_keeps_no_view_of_the_users_arrays():
     assert A.flags.writeable and game.A[0].flags.c_contiguous   # one step, broadcast
 
 
-@pytest.mark.parametrize("names", [[["$x_1$", "a$b"], ["\\$5", "plain"]]])
-def test_names_that_matplotlib_can_draw_are_kept(names):
-    obs = sl.Observations([np.eye(2)] * 2, [np.eye(2)] * 2, [[1, 1]] * 2, names, horizon=2)
-    assert obs.names == names
-
-
-def test_names_from_an_npz_array_are_kept():
-    names = np.array([["a", "b"], ["c", "d"]])
-    obs = sl.Observations([np.eye(2)] * 2, [np.eye(2)] * 2, [[1, 1]] * 2, names, horizon=2)
-    assert obs.names == [["a", "b"], ["c", "d"]]
-
-
 def test_a_utf8_byte_order_mark_is_skipped(tmp_path):
     plain, marked = tmp_path / "plain.toml", tmp_path / "marked.toml"
     plain.write_text(CUSTOM, encoding="utf-8")

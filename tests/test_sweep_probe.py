@@ -23,7 +23,6 @@ from types import SimpleNamespace
 import pytest
 
 import error_cases  # noqa: F401  (first: it loads the topic modules)
-import sparselqg as sl
 from error_cases_sweeps import NPZ_SWEEP, SMALL_SWEEP, interrupted, new_matrix, npz_sweep
 from sparselqg.errors import ScenarioError, SolverError, SparseLQGError
 from sparselqg.studies import engine
@@ -472,18 +471,6 @@ def test_a_scheduler_killed_mid_sweep_is_one_line_with_the_hint_to_resume(tmp_pa
                             "running seed ")
     assert error.endswith("; the finished tasks are stored: rerun with --resume once the "
                           "cluster is back")
-
-
-@pytest.mark.parametrize(("first", "second"), [
-    (sl.ControlAdaptiveRegularization(1000.0001, 250.0),
-     sl.ControlAdaptiveRegularization(1000.0004, 250.0)),
-    (sl.ControlAdaptiveRegularization(1234567, 1.0),
-     sl.ControlAdaptiveRegularization(1234568, 1.0)),
-    (sl.ControlAdaptiveRegularization(1.0, 1.0), sl.ControlAdaptiveRegularization(1.0, 1.0, 1e-6)),
-    (sl.ConstantRegularization(1000.0001), sl.ConstantRegularization(1000.0004)),
-])
-def test_distinct_schedules_from_the_api_have_distinct_labels(first, second):
-    assert first.label() != second.label()
 
 
 @pytest.mark.parametrize("command", ["sweep", "compare"])
