@@ -243,14 +243,15 @@ def first_step_beyond(values_backwards_or_forwards) -> int:
 
 def test_nash_overflow_step_is_where_the_value_function_leaves_the_floats():
     """A = 1.5 I, B = 0, Q = I: p_T = 1, p_t = 1 + 2.25 p_{t+1} exactly; P_t is
-    symmetrised as (P + Pᵀ)/2, so it overflows where 2 p_t does."""
+    symmetrised as P/2 + Pᵀ/2 (halves first, decision 42), so it overflows where
+    p_t itself does, not where 2 p_t would."""
     T = 2000
 
     def doubled():
         p = Fraction(1)
         for t in range(T - 1, -1, -1):
             p = 1 + Fraction(9, 4) * p
-            yield t, 2 * p
+            yield t, p
     expected = first_step_beyond(doubled())
     g = game(A=1.5 * np.eye(2), B=np.zeros((2, 2)), horizon=T)
     with pytest.raises(NotFiniteError, match=rf"overflows at t={expected}: the value "
