@@ -39,15 +39,6 @@ def unbounded_game() -> sl.LQGame:
     return game(A=1.5 * np.eye(2), B=np.zeros((2, 2)), horizon=LONG)
 
 
-def unmeasured_design():
-    """A = 1.5 I, stabilised by the control, but λ = 1e300 leaves the sensors unused
-    while their gains are small: the estimation errors grow as 1.5^t until the
-    group lasso's numbers overflow."""
-    g = game(A=1.5 * np.eye(2), horizon=900)
-    return sl.design_estimator(g, sl.solve_feedback_nash(g), obs(horizon=900), np.eye(2),
-                               sl.ConstantRegularization(1e300))
-
-
 UNBOUNDED_FILE = (CUSTOM.replace("horizon = 3", f"horizon = {LONG}")
                   .replace("A = [[1.0, 0.0], [0.0, 1.0]]", "A = [[1.5, 0.0], [0.0, 1.5]]")
                   .replace("B = [[1.0, 0.0], [0.0, 1.0]]", "B = [[0.0, 0.0], [0.0, 0.0]]"))
@@ -65,12 +56,6 @@ CASES = [
          lambda tmp: sl.solve_feedback_nash(game(c=[1e308, 1e308])), NotFiniteError,
          "the Nash recursion overflows at t=2: the value function's constant κ of player 0 "
          + NASH_TAIL),
-    Case("outputs-design-unbounded", "design_estimator",
-         "A = 1.5 I over T = 900, λ = 1e300: the errors grow until the group lasso's "
-         "numbers overflow",
-         lambda tmp: unmeasured_design(), NotFiniteError,
-         "agent 0 at t=876: the group lasso's optimality conditions overflow: M = C Sigma "
-         "C^T + V overflows; the prior error covariance is too large for double precision"),
     Case("outputs-simulate-mean", "simulate", "x0_mean = 1e200: the costs overflow",
          lambda tmp: simulate(x0_mean=HUGE_MEAN), NotFiniteError,
          "simulate: the realised cost of player 0 overflows at t=0 (rollout 0): " + PLAY_TAIL),

@@ -308,18 +308,36 @@ def test_covariance_overflow_step_is_where_the_unmeasured_error_leaves_the_float
                         random_schedule(0.0), propagation=propagation)
 
 
+@pytest.mark.parametrize("engine", ["compiled", "numpy"])
 @pytest.mark.parametrize("propagation", ["structured", "dense"])
-def test_a_group_lasso_beyond_the_floats_is_an_overflow_of_its_step(propagation):
-    """The same unbounded game under the group lasso: before the covariance leaves
-    the floats, the lasso's gradient 2(KM - S)M does; that step is refused as an
-    overflow naming the agent and the step, not as a solver's failure."""
+def test_a_group_lasso_of_huge_numbers_is_solved_in_its_own_units(propagation, engine):
+    """The same unbounded game under the group lasso with λ = 1e300 (C = V = I, one
+    sensor per state): no sensor is used while the common error grows as
+    σ_t = 2.25 σ_{t-1} + 0.1, until the lasso's shrinkage ‖K[ρ]‖/‖K*[ρ]‖ =
+    1 - λ/(2σ(σ+1)) reaches r_th = ½, i.e. σ(σ+1) ≥ λ: near σ = 1e150, where SM's
+    squares leave the floats. The lasso is solved in units of a power of two, so
+    that step is found exactly (in rationals here), the measurement cuts the
+    error by orders of magnitude, and the errors stay finite, where the sensors were
+    once left unused until the covariance overflowed."""
     T = 900
-    g = game(A=1.5 * np.eye(2), horizon=T)
-    with pytest.raises(NotFiniteError, match=r"^agent 0 at t=(\d+): the group lasso's "
-                                             r"optimality conditions overflow") as info:
-        sl.design_estimator(g, sl.solve_feedback_nash(g), obs(horizon=T), np.eye(2),
-                            sl.ConstantRegularization(1e300), propagation=propagation)
-    assert int(re.match(r"agent 0 at t=(\d+)", str(info.value))[1]) < unmeasured_overflow_step(T)
+    lam = Fraction(10) ** 300
+    sigma, first_used = Fraction(1), None
+    for t in range(T + 1):
+        if t > 0:
+            sigma = Fraction(9, 4) * sigma + Fraction(1, 10)
+        if sigma * (sigma + 1) >= lam:
+            first_used = t
+            break
+    assert 400 < first_used < unmeasured_overflow_step(T)
+    horizon = first_used + 1       # beyond it, the agents' errors differ by 1e150 in scale
+    g = game(A=1.5 * np.eye(2), horizon=horizon)
+    d = sl.design_estimator(g, sl.solve_feedback_nash(g), obs(horizon=horizon), np.eye(2),
+                            sl.ConstantRegularization(1e300), propagation=propagation,
+                            engine=engine)
+    used = np.flatnonzero(d.used[0].any(axis=1))
+    assert used[0] == first_used and d.used[1][first_used].all()
+    assert np.isfinite(d.trace_post).all()
+    assert (d.trace_post[:, first_used] < 1e-20 * d.trace_prior[:, first_used]).all()
 
 
 def test_large_finite_results_are_results():

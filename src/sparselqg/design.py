@@ -52,7 +52,14 @@ from .errors import (
     SolverError,
     SparseLQGError,
 )
-from .gains import block_norms, prior_solve, reset_decisions, restore_blocks, uncertain_decision
+from .gains import (
+    block_norms,
+    in_solver_units,
+    prior_solve,
+    reset_decisions,
+    restore_blocks,
+    uncertain_decision,
+)
 from .game import LQGame
 from .lasso import (
     CLARABEL_ZERO,
@@ -519,7 +526,8 @@ def _solve_handed_back(history, j, M, S, groups, lam):
     """Agent j's problem that the compiled step handed back, solved by the
     globalised solver and remembered in ``history`` (if any); its minimiser's
     group norms."""
-    eta = solve_globalised(M, S, groups, lam).eta
+    M_units, S_units, lam_units = in_solver_units(M, S, lam)
+    eta = solve_globalised(M_units, S_units, groups, lam_units).eta
     if history is not None:
         compiled().record(history.features, history.eta, history.filled, j, M, S, lam, eta)
     return eta
@@ -560,7 +568,8 @@ def _settled_by_native(norms, star_norms, r_th, M, S, groups, lam):
     margin = CLARABEL_ZERO * float(np.sqrt(np.sum(star_norms**2)))
     if np.all(np.abs(norms - r_th * star_norms) > margin):
         return norms
-    return solve_globalised(M, S, groups, lam, norms).eta
+    M_units, S_units, lam_units = in_solver_units(M, S, lam)
+    return solve_globalised(M_units, S_units, groups, lam_units, norms).eta
 
 
 @contextlib.contextmanager

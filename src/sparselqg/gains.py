@@ -43,6 +43,7 @@ __all__ = [
     "group_layout",
     "block_norms",
     "zero_is_optimal",
+    "in_solver_units",
     "reset_decisions",
     "restore_blocks",
     "reset_rule",
@@ -59,6 +60,10 @@ ZERO_SLACK = 1e-14
 #: is 2e-3 of ‖K*‖_F, at 1e15 twice ‖K*‖_F. On random steps with κ from 1e9 to
 #: 1e17 every decision that round-off flipped had a margin below 1/80 of the bound.
 FORWARD_ERROR_FACTOR = 10.0
+
+#: Beyond this range of max|M| a lasso is solved in units of a power of two: its
+#: products (SM, and the gradient's (KM − S)M, squared in norms) grow as max|M|⁴.
+UNIT_RANGE = (2.0**-200, 2.0**200)
 
 #: What M is called in the error where it is not positive definite.
 M_NAME = "M = C_i Sigma_prior_i C_i^T + V_i"
@@ -200,13 +205,31 @@ def block_norms(X: np.ndarray, starts: np.ndarray) -> np.ndarray:
 def zero_is_optimal(G: np.ndarray, starts: np.ndarray, lam: np.ndarray) -> bool:
     """Whether K = 0 minimises the group lasso: ‖2G[ρ]‖_F ≤ λ_ρ for every group
     (G = SM), up to the round-off of computing G (a λ at the threshold itself
-    must give K = 0). Never where G overflows: the solver then says so."""
+    must give K = 0). Never where G itself overflows: the solver then says so;
+    where only the squares of a finite G overflow, the norms are taken with a scale."""
     with np.errstate(over="ignore", invalid="ignore"):
         zero_sq = np.add.reduceat(np.einsum("ab,ab->b", G, G), starts)
     if not np.isfinite(zero_sq).all():
-        return False
+        if not np.isfinite(G).all():
+            return False
+        scale = np.abs(G).max()                   # the same test, in units of max|G|
+        scaled_sq = np.add.reduceat(np.einsum("ab,ab->b", G / scale, G / scale), starts)
+        slack = ZERO_SLACK * 2.0 * np.sqrt(scaled_sq.sum())
+        return bool(np.all(2.0 * np.sqrt(scaled_sq) <= lam / scale + slack))
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
     return bool(np.all(2.0 * np.sqrt(zero_sq) <= lam + slack))
+
+
+def in_solver_units(M: np.ndarray, S: np.ndarray, lam: np.ndarray):
+    """The group lasso of (M, S, λ) in units where its products stay floats:
+    (M/μ, S/μ, λ/μ²) with μ a power of two, so the change of units is exact and
+    the minimiser K (so every group norm and decision) is the same; μ = 1 where
+    max|M| lies in ``UNIT_RANGE`` (every problem of ordinary scale, unchanged)."""
+    size = float(np.max(np.abs(M), initial=0.0))
+    if not np.isfinite(size) or size == 0.0 or UNIT_RANGE[0] <= size <= UNIT_RANGE[1]:
+        return M, S, lam
+    mu = 2.0 ** np.round(np.log2(size))
+    return M / mu, S / mu, lam / (mu * mu)
 
 
 # --------------------------------------------------------------------------- reset rule

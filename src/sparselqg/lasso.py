@@ -105,6 +105,7 @@ from .gains import (  # noqa: F401  TEMPORARY for reference.py (helper)
     EPS,
     block_norms,
     group_layout,
+    in_solver_units,
     innovation,
     kalman_gain,
     optimal_gain,
@@ -953,6 +954,7 @@ def group_lasso_gain(
         raise _overflow("M = C Sigma C^T + V overflows")
     if not lam.any():
         return kalman_gain(M, S)
+    M, S, lam = in_solver_units(M, S, lam)          # the same minimiser
     if solver == "native":
         K = solve_group_lasso(M, S, sizes, lam, warm=warm_start,
                               engine="numpy" if engine == "numpy" else "compiled").K
@@ -1022,12 +1024,13 @@ def solve_step(Sigma_prior, C, V, lam, groups, solve_lasso: bool = True) -> Step
     lasso_norms = np.full(star_norms.shape, np.nan)
     pending = np.zeros(len(lam), dtype=bool)
     for j in range(len(lam)):
-        if zero_is_optimal(S[j] @ M[j], starts, lam[j]):
+        M_j, S_j, lam_j = in_solver_units(M[j], S[j], lam[j])
+        if zero_is_optimal(S_j @ M_j, starts, lam_j):
             lasso_norms[j] = 0.0
         elif not lam[j].any():
             lasso_norms[j] = star_norms[j]
         elif solve_lasso:
-            lasso_norms[j] = solve_globalised(M[j], S[j], groups, lam[j]).eta
+            lasso_norms[j] = solve_globalised(M_j, S_j, groups, lam_j).eta
         else:
             pending[j] = True
     return StepResult(S, M, K_star, star_norms, lasso_norms, pending, condition)

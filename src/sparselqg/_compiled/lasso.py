@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..gains import EPS, FORWARD_ERROR_FACTOR, ZERO_SLACK
+from ..gains import EPS, FORWARD_ERROR_FACTOR, UNIT_RANGE, ZERO_SLACK
 from ..lasso import CHECK_TOL, ROUNDOFF_SHARE
 from . import NOT_PD, PENDING, SOLVED
 from . import OPTIONS as _OPTIONS
@@ -50,8 +50,13 @@ def zero_is_optimal(G, col_group, lam):
     """Whether K = 0 minimises: ‖2G[ρ]‖_F ≤ λ_ρ for every group, up to the round-off
     of computing G (a λ at the threshold itself must give K = 0)."""
     zero_sq = group_sq_norms(G, col_group, lam.size)
-    if not np.all(np.isfinite(zero_sq)):                # G overflows: the solver says so
-        return False
+    if not np.all(np.isfinite(zero_sq)):                # G overflows: the solver says so;
+        if not np.all(np.isfinite(G)):                   # only its squares: with a scale
+            return False
+        scale = np.max(np.abs(G))                        # the same test, in units of max|G|
+        scaled_sq = group_sq_norms(G / scale, col_group, lam.size)
+        slack = ZERO_SLACK * 2.0 * np.sqrt(scaled_sq.sum())
+        return np.all(2.0 * np.sqrt(scaled_sq) <= lam / scale + slack)
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
     return np.all(2.0 * np.sqrt(zero_sq) <= lam + slack)
 
@@ -349,6 +354,17 @@ def uncertain_decision(lasso_norms, star_norms, r_th, condition):
 
 
 @njit(**_OPTIONS)
+def in_solver_units(M, S, lam):
+    """The twin of :func:`sparselqg.gains.in_solver_units`: (M/μ, S/μ, λ/μ²) with μ
+    a power of two where max|M| lies outside ``UNIT_RANGE``, else the inputs."""
+    size = np.max(np.abs(M))
+    if not np.isfinite(size) or size == 0.0 or (UNIT_RANGE[0] <= size <= UNIT_RANGE[1]):
+        return M, S, lam
+    mu = 2.0 ** np.round(np.log2(size))
+    return M / mu, S / mu, lam / (mu * mu)
+
+
+@njit(**_OPTIONS)
 def lasso_batch(Sigma, C, V, lam, sizes, solve_lasso, tol, max_iter, history, step, given):
     """One step of the group-lasso design for a batch of agents sharing ``sizes``.
 
@@ -367,23 +383,23 @@ def lasso_batch(Sigma, C, V, lam, sizes, solve_lasso, tol, max_iter, history, st
         if not definite[j]:
             step.status[j] = NOT_PD
             continue
-        M, S = step.M[j], step.S[j]
+        M, S, lam_j = in_solver_units(step.M[j], step.S[j], lam[j])    # the same minimiser
         step.star_norms[j] = np.sqrt(group_sq_norms(step.K_star[j], col_group, P))
         step.status[j] = SOLVED
         if given[j]:
             continue
-        if zero_is_optimal(S @ M, col_group, lam[j]):
+        if zero_is_optimal(S @ M, col_group, lam_j):
             step.lasso_norms[j] = 0.0
         elif np.all(lam[j] == 0.0):                       # no penalty: K*
             step.lasso_norms[j] = step.star_norms[j]
         elif not solve_lasso:
             step.status[j] = PENDING
         else:
-            warm = _nearest(_features(M, S, lam[j]), history.features, history.eta,
+            warm = _nearest(_features(M, S, lam_j), history.features, history.eta,
                             history.filled, j)
-            ok, _, eta, _, _ = group_lasso(M, S, sizes, lam[j], warm, tol, max_iter)
+            ok, _, eta, _, _ = group_lasso(M, S, sizes, lam_j, warm, tol, max_iter)
             if ok:
                 step.lasso_norms[j] = eta
-                record(history.features, history.eta, history.filled, j, M, S, lam[j], eta)
+                record(history.features, history.eta, history.filled, j, M, S, lam_j, eta)
             else:
                 step.status[j] = PENDING
