@@ -72,24 +72,10 @@ CASES = [
 ]
 
 CASES += [
-    Case("numerics-overflow-pending-native", "design_estimator",
-         "A = 1e100 I: the prior covariance reaches 1e200 at t=2 and M overflows inside the "
-         "solver (was an internal LAPACK shape error)",
-         lambda tmp: design(game=game(A=1e100 * np.eye(2)),
-                            strategy=sl.solve_feedback_nash(game(A=1e100 * np.eye(2)))),
-         NotFiniteError, "agent 0 at t=2: " + M_OVERFLOWS),
     Case("numerics-overflow-innovation-clarabel", "design_estimator",
          "C = 1e200 I with solver='clarabel' (was a numpy overflow warning)",
          lambda tmp: design(observations=obs(C=[1e200 * np.eye(2)] * 2), solver="clarabel"),
          NotFiniteError, "agent 0 at t=0: " + M_OVERFLOWS),
-    Case("numerics-overflow-clarabel-scale", "design_estimator",
-         "prior_cov = 1.7e308 I with solver='clarabel' (was a Python OverflowError in "
-         "Clarabel's scaling)",
-         lambda tmp: design(prior_cov=1.7e308 * np.eye(2), solver="clarabel"),
-         NotFiniteError,
-         "agent 0 at t=0: the group lasso's optimality conditions overflow: the gradient "
-         "2(KM - S)M exceeds the largest float (M = C Sigma C^T + V has entries up to "
-         "1.7e+308); the prior error covariance is too large for double precision"),
     Case("numerics-tie-native", "design_estimator",
          "V = 1e-77 I, C = I, prior_cov = I, λ = 1: every gain block lies exactly on "
          "r_th ‖K*[ρ]‖ (‖K[ρ]‖ = 1 − λ/2 = 0.5)",

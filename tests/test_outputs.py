@@ -340,6 +340,31 @@ def test_a_group_lasso_of_huge_numbers_is_solved_in_its_own_units(propagation, e
     assert (d.trace_post[:, first_used] < 1e-20 * d.trace_prior[:, first_used]).all()
 
 
+@pytest.mark.parametrize("engine", ["compiled", "numpy"])
+def test_a_design_does_not_depend_on_the_units_of_its_covariances(engine):
+    """Σ⁻, W and V all c = 2^400 times larger (covariances near 1e120 to 1e240) and
+    λ c² larger: the same group lasso in other units, so the same gains and decisions
+    and covariances c times larger, where the products SM and (KM - S)M leave the
+    floats (solved in the lasso's own units). Once refused as an overflow."""
+    c = 2.0 ** 400
+    g = game(A=1.2 * np.eye(2), horizon=6)
+    big = game(A=1.2 * np.eye(2), W=c * 0.1 * np.eye(2), horizon=6)
+    strategy = sl.solve_feedback_nash(g)
+    V = [np.array([[1.0, 0.3], [0.3, 2.0]])] * 2
+    store = ("K", "Sigma_post")
+    small_d = sl.design_estimator(g, strategy, obs(V=V, horizon=6), np.eye(2),
+                                  sl.ConstantRegularization(0.8), engine=engine, store=store)
+    big_d = sl.design_estimator(big, strategy, obs(V=[c * v for v in V], horizon=6),
+                                c * np.eye(2), sl.ConstantRegularization(0.8 * c * c),
+                                engine=engine, store=store)
+    decisions = np.concatenate([u.ravel() for u in small_d.used])
+    assert decisions.any() and not decisions.all()
+    for i in range(2):
+        np.testing.assert_array_equal(small_d.used[i], big_d.used[i])
+        np.testing.assert_allclose(big_d.K[i], small_d.K[i], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(big_d.Sigma_post[i] / c, small_d.Sigma_post[i], rtol=1e-12)
+
+
 def test_large_finite_results_are_results():
     """Σ = 1e160 I: the sums of squares overflow, the norms do not."""
     d = sl.design_estimator(game(), sl.solve_feedback_nash(game()), obs(), 1e160 * np.eye(2),
