@@ -10,7 +10,7 @@ import numpy as np
 
 import sparselqg as sl
 from conftest import rank_deficient_step
-from error_cases import CUSTOM, Case, CliCase, T, design, game, obs, write
+from error_cases import CUSTOM, Case, CliCase, T, design, obs, write
 from sparselqg.errors import NotFiniteError, SolverError
 
 ROUND_OFF = ("agent 0 at t=0: M = C Sigma C^T + V has a condition number up to 1.9e+15, so "
