@@ -244,8 +244,7 @@ def _check_store(store):
 
 def _lambda_schedule(regularization, strategy, observations):
     """Every agent's λ^{iρ}_t, (T+1, P_i) each."""
-    n_sensors = [observations.n_sensors(i) for i in range(observations.n_agents)]
-    return schedule(regularization, strategy, n_sensors, observations.horizon)
+    return schedule(regularization, strategy, observations)
 
 
 def _check_prior(prior_cov, n):

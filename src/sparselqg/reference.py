@@ -107,7 +107,7 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations, pri
     stacked covariances and the optimal gains included)."""
     T, n, N = game.horizon, game.n_states, game.n_players
     groups = observations.groups
-    lam = schedule(regularization, strategy, [len(g) for g in groups], T)
+    lam = schedule(regularization, strategy, observations)
     Sigma_prior = np.kron(np.ones((N, N)), prior_cov)                   # convention 2
     priors, posts, steps = [], [], []
     for t in range(T + 1):

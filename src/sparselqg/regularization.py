@@ -89,8 +89,9 @@ class ConstantRegularization:
     def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
         return self.value
 
-    def schedule(self, strategy, n_sensors, horizon) -> list[np.ndarray]:
+    def schedule(self, strategy, observations) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
+        n_sensors, horizon = _sensor_counts(observations), observations.horizon
         for i, P in enumerate(n_sensors):
             if self.value.ndim == 1 and self.value.shape[0] != P:
                 raise SparseLQGError(
@@ -177,8 +178,9 @@ class ControlAdaptiveRegularization:
         return self._rule(self.block_norms(t, agent, strategy),
                           np.linalg.norm(strategy.Gamma[step]))
 
-    def schedule(self, strategy, n_sensors, horizon) -> list[np.ndarray]:
+    def schedule(self, strategy, observations) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
+        n_sensors, horizon = _sensor_counts(observations), observations.horizon
         T = strategy.Gamma.shape[0]
         steps = np.minimum(np.maximum(np.arange(horizon + 1) - 1, 0), T - 1)   # convention 10
         Gamma = strategy.Gamma[steps]                                          # (T+1, m, n)
@@ -214,15 +216,20 @@ def describe(regularization) -> str:
     return label() if callable(label) else repr(regularization)
 
 
-def schedule(regularization, strategy, n_sensors, horizon) -> list[np.ndarray]:
+def _sensor_counts(observations) -> list[int]:
+    return [observations.n_sensors(i) for i in range(observations.n_agents)]
+
+
+def schedule(regularization, strategy, observations) -> list[np.ndarray]:
     """λ for every step t = 0..T and agent: a list of checked (T+1, P_i) arrays.
 
-    Uses the schedule's own vectorised ``schedule`` method where it has one,
-    and otherwise calls it once per step and agent.
+    Uses the schedule's own vectorised ``schedule(strategy, observations)``
+    method where it has one, and otherwise calls it once per step and agent.
     """
+    n_sensors, horizon = _sensor_counts(observations), observations.horizon
     fast = getattr(regularization, "schedule", None)
     if callable(fast):
-        lam = fast(strategy, n_sensors, horizon)
+        lam = fast(strategy, observations)
         for i, values in enumerate(lam):
             bad = ~np.isfinite(values) | (values < 0)
             if bad.any():
