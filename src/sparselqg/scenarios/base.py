@@ -17,6 +17,7 @@ from .._checks import (
 from ..errors import ScenarioError
 from ..game import LQGame, game_bytes_per_step
 from ..observation import Observations
+from ..problem import Problem
 
 __all__ = [
     "Scenario",
@@ -35,8 +36,9 @@ ROBOT_STATE, ROBOT_CONTROL = 4, 2
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """A complete problem: the game, every agent's observations and the prior.
+class Scenario(Problem):
+    """A complete problem (a :class:`~sparselqg.problem.Problem`: the game, every
+    agent's observations and the prior) with its name and what built it.
 
     Attributes
     ----------
@@ -56,10 +58,6 @@ class Scenario:
     warnings : tuple of str
     """
 
-    game: LQGame
-    observations: Observations
-    prior_cov: np.ndarray
-    x0_mean: np.ndarray
     name: str = "custom"
     params: dict = field(default_factory=dict)
     reference: np.ndarray | None = None

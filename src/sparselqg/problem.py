@@ -1,0 +1,66 @@
+"""A problem in one object: the game, every agent's observations and the prior.
+
+The functions that need these (``design_estimator``, the schedule designs,
+``simulate``, ``expected_cost``) take a :class:`Problem` (every built-in or
+file scenario is one, :class:`sparselqg.scenarios.Scenario`) in place of the
+game, or the loose arguments as before; :func:`unpack` is the one place that
+reads either form and says what is missing or given twice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SparseLQGError
+from .game import LQGame
+from .observation import Observations
+
+__all__ = ["Problem", "unpack"]
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The game, every agent's observation model and the common prior.
+
+    Attributes
+    ----------
+    game : LQGame
+    observations : Observations
+    prior_cov : (n, n) ndarray
+        :math:`\\Sigma^-_{x,1}`, the covariance of the initial state.
+    x0_mean : (n,) ndarray
+        :math:`\\bar x_1`, the common-knowledge prior mean.
+    """
+
+    game: LQGame
+    observations: Observations
+    prior_cov: np.ndarray
+    x0_mean: np.ndarray
+
+
+_MISSING = {"observations": "the agents' observation models",
+            "prior_cov": "the covariance of the initial state",
+            "x0_mean": "the mean of the initial state"}
+
+
+def unpack(game, observations=None, prior_cov=None, x0_mean=None, *, who: str,
+           needs_mean: bool = False):
+    """``(game, observations, prior_cov, x0_mean)`` from ``game`` being a
+    :class:`Problem` (then the others must not be given) or from the loose
+    arguments (then none may be missing); ``who`` names the caller in errors."""
+    given = {"observations": observations, "prior_cov": prior_cov, "x0_mean": x0_mean}
+    if isinstance(game, Problem):
+        twice = [name for name, value in given.items() if value is not None]
+        if twice:
+            raise SparseLQGError(f"{who}: {', '.join(twice)} given twice, by the "
+                                 f"{type(game).__name__} in place of the game and by name; "
+                                 "give one")
+        return game.game, game.observations, game.prior_cov, game.x0_mean
+    needed = ["observations", "prior_cov"] + (["x0_mean"] if needs_mean else [])
+    for name in needed:
+        if given[name] is None:
+            raise SparseLQGError(f"{who}: {name} ({_MISSING[name]}) is missing: pass it, "
+                                 "or a Scenario (a Problem) in place of the game")
+    return game, observations, prior_cov, x0_mean
