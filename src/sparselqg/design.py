@@ -37,6 +37,8 @@ All give the same decisions and, to round-off, the same numbers.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -59,6 +61,8 @@ from .gains import (
     reset_decisions,
     restore_blocks,
     uncertain_decision,
+    whiten,
+    whitening_inverse,
 )
 from .game import LQGame
 from .lasso import (
@@ -73,6 +77,7 @@ from .lasso import (
 from .nash import NashStrategy
 from .numerics import SINGLE_THREAD_SIZE, single_blas_thread
 from .observation import Observations
+from .problem import Problem, unpack
 from .regularization import describe, schedule
 from .theory import bound_from_extremes
 
@@ -82,6 +87,7 @@ __all__ = [
     "AgentBatch",
     "Engine",
     "ENGINES",
+    "PENALTIES",
     "agent_batches",
     "resolve_engine",
     "design_estimator",
@@ -91,6 +97,8 @@ __all__ = [
 
 #: What ``engine=`` may say (see the module docstring).
 ENGINES = ("auto", "compiled", "numpy", "reference")
+#: What the group lasso's ``penalty=`` may say (:func:`design_estimator`, docs/penalty.md).
+PENALTIES = ("paper", "whitened")
 
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
 #: How many solved problems per agent the lasso design remembers for warm starts.
@@ -142,6 +150,9 @@ class EstimatorDesign:
         How many group-lasso problems the compiled solver handed back to the
         globalised numpy solver (0 for the other engines): a handful at most on
         the formation game; many would mean the compiled path is not doing its job.
+    penalty : str
+        The group lasso's penalty, ``"paper"`` or ``"whitened"``
+        (:func:`design_estimator`); empty for sensor schedules, which have none.
     """
 
     K: list | None
@@ -162,6 +173,7 @@ class EstimatorDesign:
     engine: str = ""
     propagation: str = ""
     handed_back: int = 0
+    penalty: str = ""
 
     @property
     def n_agents(self) -> int:
@@ -732,17 +744,145 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
                    ("compiled", "dense", handed_back))
 
 
-def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observations,
-                     prior_cov, regularization, r_th: float = 0.5, solver: str = "native",
+def problem_arguments(game, observations, prior_cov, *, who: str, then: str):
+    """``(game, observations, prior_cov)`` of a design called with a
+    :class:`~sparselqg.problem.Problem` in place of the game or with the loose
+    arguments (:func:`sparselqg.problem.unpack`). Positional arguments never
+    shift (decision 46): with a Problem, what follows the strategy is still
+    ``observations, prior_cov``, so ``then`` (the next argument, e.g. the
+    regularization) given third is refused, and so is a ``then`` given where
+    ``prior_cov`` belongs (the loose form with ``prior_cov`` forgotten)."""
+    if isinstance(game, Problem) and observations is not None \
+            and not isinstance(observations, Observations):
+        raise SparseLQGError(
+            f"{who}: the {type(game).__name__} in place of the game brings the observations "
+            f"and prior_cov, so the third argument is not the {then}: got "
+            f"{_short(observations)}; pass {then}= by name")
+    if prior_cov is not None and not _array_like(prior_cov):
+        raise SparseLQGError(
+            f"{who}: prior_cov (the covariance of the initial state, (n, n)) got "
+            f"{_short(prior_cov)}: is prior_cov missing? The arguments are (game, strategy, "
+            f"observations, prior_cov, {then}, ...), or a Scenario (a Problem) in place of "
+            "the game")
+    game, observations, prior_cov, _ = unpack(game, observations, prior_cov, who=who)
+    return game, observations, prior_cov
+
+
+def _array_like(value) -> bool:
+    """Whether ``value`` could be a matrix (what ``prior_cov`` must be)."""
+    return isinstance(value, np.ndarray | list | tuple | numbers.Real) or hasattr(value,
+                                                                               "__array__")
+
+
+def _short(value) -> str:
+    """A value as an error shows it: its repr, cut at 80 characters."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _checked_sensor_costs(sensor_costs, observations: Observations) -> list[np.ndarray]:
+    """Per agent, a positive finite weight per sensor, (P_i,) each."""
+    N = observations.n_agents
+    if isinstance(sensor_costs, str) or not isinstance(sensor_costs, Sequence | np.ndarray) \
+            or len(sensor_costs) != N:
+        raise DimensionError(f"sensor_costs must hold one list of sensor costs per agent "
+                             f"({N} agents), got {_short(sensor_costs)}")
+    costs = []
+    for i, agent_costs in enumerate(sensor_costs):
+        P = observations.n_sensors(i)
+        values = as_float_array(f"sensor_costs[{i}]", agent_costs)
+        if values.shape != (P,):
+            raise DimensionError(f"sensor_costs[{i}] has shape {values.shape}, expected "
+                                 f"({P},): one cost per sensor of agent {i}")
+        for rho, value in enumerate(values):
+            if not np.isfinite(value) or value <= 0:
+                raise SparseLQGError(f"sensor_costs[{i}][{rho}] (agent {i}, sensor {rho}) "
+                                     f"must be a positive finite number, got {float(value)!r}")
+        costs.append(values)
+    return costs
+
+
+class _GivenSchedule:
+    """λ computed before the design (on the user's observations, sensor costs
+    applied): the regularization that the engines then read."""
+
+    def __init__(self, lam, label):
+        self.lam, self._label = lam, label
+
+    def __call__(self, t, agent, strategy):
+        return self.lam[agent][t]
+
+    def schedule(self, strategy, observations):
+        return self.lam
+
+    def label(self):
+        return self._label
+
+
+def _costed(regularization, strategy, observations, sensor_costs):
+    """The regularization with every λ^{iρ}_t multiplied by sensor ρ's cost
+    (the same schedule where no costs are given)."""
+    if sensor_costs is None:
+        return regularization
+    costs = _checked_sensor_costs(sensor_costs, observations)
+    lam = _lambda_schedule(regularization, strategy, observations)
+    shown = "; ".join(", ".join(f"{c:g}" for c in agent) for agent in costs)
+    return _GivenSchedule([lam_i * c for lam_i, c in zip(lam, costs, strict=True)],
+                          f"{describe(regularization)}, sensor costs [{shown}]")
+
+
+def _whitened(observations: Observations):
+    """The observations in units of each sensor's own noise
+    (:func:`sparselqg.gains.whiten`) and each agent's :math:`L^{-1}`, (T+1, p, p) or
+    (p, p) where V is constant (then a constant C stays constant too)."""
+    C, V, inverses = [], [], []
+    constant = all(c.strides[0] == 0 and v.strides[0] == 0
+                   for c, v in zip(observations.C, observations.V, strict=True))
+    for c, v, groups in zip(observations.C, observations.V, observations.groups, strict=True):
+        if constant:
+            c, v = c[0], v[0]
+        L_inverse = whitening_inverse(np.asarray(v), groups)
+        c_white, v_white = whiten(c, v, L_inverse)
+        C.append(c_white)
+        V.append(v_white)
+        inverses.append(L_inverse)
+    whitened = Observations(C, V, observations.groups, observations.names,
+                            horizon=observations.horizon if constant else None)
+    return whitened, inverses
+
+
+def _in_original_units(design: EstimatorDesign, inverses, method) -> EstimatorDesign:
+    """A design on whitened observations with its gains :math:`K = \tilde K L^{-1}`
+    (the covariances and decisions are the same in either coordinates)."""
+    def mapped(gains):
+        if gains is None:
+            return None
+        out = [K @ L_inverse for K, L_inverse in zip(gains, inverses, strict=True)]
+        for K in out:
+            K.setflags(write=False)
+        return out
+
+    return dataclasses.replace(design, K=mapped(design.K), K_star=mapped(design.K_star),
+                               method=method, penalty="whitened")
+
+
+def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
+                     observations: Observations | None = None, prior_cov=None,
+                     regularization=None, r_th: float = 0.5, solver: str = "native",
                      propagation: str = "auto", *, engine: str = "auto",
                      store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
-                     store_stacked: bool = False) -> EstimatorDesign:
+                     store_stacked: bool = False, penalty: str = "paper",
+                     sensor_costs=None) -> EstimatorDesign:
     """Algorithm 1's estimation part: the sparse gains of every agent, offline.
 
     Parameters
     ----------
     game, strategy, observations
         The game, its feedback Nash strategy and every agent's observation model.
+        ``game`` may be a :class:`~sparselqg.problem.Problem` (every Scenario is
+        one), which brings the observations and ``prior_cov``: then pass the
+        regularization by name, ``design_estimator(scenario, strategy,
+        regularization=reg)`` (decision 46).
     prior_cov : (n, n) array_like
         :math:`\\Sigma^-_{x,1}`, the covariance of the initial state.
     regularization : callable ``(t, agent, strategy) -> λ``
@@ -770,6 +910,20 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
         ``"Sigma_post"``); traces, norms, decisions and bounds are always kept.
     store_stacked : bool
         Also keep the full stacked covariances (memory ``2(T+1)(nN)^2``).
+    penalty : {"paper", "whitened"}
+        What the group lasso penalises (docs/penalty.md): ``"paper"`` the gain
+        blocks :math:`\\|K[\\rho]\\|_F` (eq. lasso_sparse_estimation), which depend on
+        the sensors' units; ``"whitened"`` the gain on the measurements in units of
+        their own noise, :math:`\\|K[\\rho]L_\\rho\\|_F` with :math:`L_\\rho` the Cholesky
+        factor of :math:`V_{\\rho\\rho}`: the design of the whitened model
+        (:func:`sparselqg.gains.whiten`), so rescaling a sensor's output changes no
+        decision and no covariance. The reset rule then compares the whitened
+        blocks, and the Theorem's bound is NaN unless the whitened
+        :math:`L^{-1}C` is I (convention 12). ``K`` and ``K_star`` are returned in
+        the original units.
+    sensor_costs : sequence of N sequences of float, optional
+        Per agent, a weight per sensor (> 0) that multiplies its λ (a radar may
+        cost more than odometry), in either penalty.
 
     Returns
     -------
@@ -783,27 +937,55 @@ def design_estimator(game: LQGame, strategy: NashStrategy, observations: Observa
         :math:`C\\Sigma C^\\top + V` is so ill conditioned that round-off could
         flip a reset decision (:func:`sparselqg.gains.uncertain_decision`).
     """
+    game, observations, prior_cov = problem_arguments(
+        game, observations, prior_cov, who="design_estimator", then="regularization")
+    if regularization is None:
+        raise SparseLQGError("design_estimator: regularization is missing: pass one, e.g. "
+                             "regularization=ConstantRegularization(50.0)")
+    if penalty not in PENALTIES:
+        raise SparseLQGError(f"penalty must be one of {list(PENALTIES)}, got {penalty!r}")
     r_th = check_r_th(r_th)
     _check_consistent(game, observations, strategy)     # before the schedule reads them
+    regularization = _costed(regularization, strategy, observations, sensor_costs)
+    if penalty == "paper":
+        return _lasso_design(game, strategy, observations, prior_cov, regularization, r_th,
+                             solver, propagation, engine, store, store_stacked,
+                             f"group lasso, {describe(regularization)}, solver {solver}")
+    # the λ of the user's observations (the adaptive rule reads them), then the
+    # same design of the whitened model
+    given = _GivenSchedule(_lambda_schedule(regularization, strategy, observations),
+                           describe(regularization))
+    whitened, inverses = _whitened(observations)
+    method = f"group lasso (whitened), {describe(regularization)}, solver {solver}"
+    design = _lasso_design(game, strategy, whitened, prior_cov, given, r_th, solver,
+                           propagation, engine, store, store_stacked, method)
+    return _in_original_units(design, inverses, method)
+
+
+def _lasso_design(game, strategy, observations, prior_cov, regularization, r_th, solver,
+                  propagation, engine, store, store_stacked, method) -> EstimatorDesign:
+    """The group-lasso design of these observations by the engine asked for."""
     resolved = resolve_engine(engine, propagation, game, observations, solver)
     if resolved.name == "reference":
         from . import reference
 
         _check_store(store)
-        return reference.design(game, strategy, observations, prior_cov, regularization,
-                                r_th, solver)
-    method = f"group lasso, {describe(regularization)}, solver {solver}"
+        design = reference.design(game, strategy, observations, prior_cov, regularization,
+                                  r_th, solver)
+        return dataclasses.replace(design, method=method, penalty="paper")
     if resolved.whole_loop:
         _check_store(store)
         lam_all = _lambda_schedule(regularization, strategy, observations)
         try:
-            return _compiled_design(game, strategy, observations,
-                                    _check_prior(prior_cov, game.n_states),
-                                    agent_batches(observations)[0], lam_all, r_th, store,
-                                    store_stacked, method)
+            design = _compiled_design(game, strategy, observations,
+                                      _check_prior(prior_cov, game.n_states),
+                                      agent_batches(observations)[0], lam_all, r_th, store,
+                                      store_stacked, method)
+            return dataclasses.replace(design, penalty="paper")
         except np.linalg.LinAlgError:
             pass    # a covariance overflowed: the loop below names the step where it did
     choose = lasso_chooser(strategy, observations, regularization, r_th, solver, resolved.name)
-    return run_design(game, strategy, observations, prior_cov, choose, r_th=r_th,
-                      propagation=propagation, engine=resolved.name, store=store,
-                      store_stacked=store_stacked, method=method)
+    design = run_design(game, strategy, observations, prior_cov, choose, r_th=r_th,
+                        propagation=propagation, engine=resolved.name, store=store,
+                        store_stacked=store_stacked, method=method)
+    return dataclasses.replace(design, penalty="paper")

@@ -49,6 +49,8 @@ __all__ = [
     "reset_rule",
     "condition_bound",
     "uncertain_decision",
+    "whitening_inverse",
+    "whiten",
 ]
 
 #: Machine epsilon of float64.
@@ -311,3 +313,35 @@ def uncertain_decision(lasso_norms, star_norms, r_th: float, condition: float) -
     close = ~(np.abs(lasso_norms - r_th * star_norms) > error * (1.0 + r_th))
     close &= lasso_norms != star_norms
     return int(np.argmax(close)) if close.any() else -1
+
+
+# --------------------------------------------------------------------------- whitening
+
+
+def whitening_inverse(V: np.ndarray, groups) -> np.ndarray:
+    r""":math:`L^{-1}` with :math:`L = \mathrm{blockdiag}(L_\rho)`, :math:`L_\rho` the lower
+    Cholesky factor of sensor ρ's own noise block :math:`V_{\rho\rho}`, for V (..., p, p)
+    positive definite and ``groups`` the sensor group sizes.
+
+    :math:`\tilde y = L^{-1} y` is the measurement in units of its own noise: each
+    sensor's noise block becomes the identity (the cross-sensor correlations
+    stay). A sensor rescaled by an invertible :math:`D_\rho` changes
+    :math:`L_\rho` to :math:`D_\rho L_\rho Q_\rho` with :math:`Q_\rho` orthogonal, so
+    the whitened model only turns within each group (``penalty="whitened"`` of
+    :func:`sparselqg.design_estimator`, docs/penalty.md)."""
+    inverse = np.zeros_like(V)
+    starts, _ = group_layout(groups)
+    for start, size in zip(starts, groups, strict=True):
+        block = slice(start, start + size)
+        factor = np.linalg.cholesky(V[..., block, block])
+        inverse[..., block, block] = np.linalg.solve(factor, np.broadcast_to(
+            np.eye(size), factor.shape))
+    return inverse
+
+
+def whiten(C: np.ndarray, V: np.ndarray, L_inverse: np.ndarray):
+    r"""The whitened observation model :math:`\tilde C = L^{-1}C`,
+    :math:`\tilde V = L^{-1} V L^{-\top}` (made exactly symmetric); a gain
+    :math:`\tilde K` on it is :math:`K = \tilde K L^{-1}` on the original measurements
+    (:math:`KC = \tilde K\tilde C`, :math:`KVK^\top = \tilde K\tilde V\tilde K^\top`)."""
+    return L_inverse @ C, symmetric_part(L_inverse @ V @ np.swapaxes(L_inverse, -1, -2))

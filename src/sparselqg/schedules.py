@@ -53,13 +53,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .design import BatchGain, EstimatorDesign, batch_prior, resolve_engine, run_design
+from .design import (
+    BatchGain,
+    EstimatorDesign,
+    batch_prior,
+    problem_arguments,
+    resolve_engine,
+    run_design,
+)
 from .errors import DimensionError, SparseLQGError
 from .gains import restore_blocks
 from .game import LQGame
 from .nash import NashStrategy
 from .numerics import right_solve_spd
 from .observation import Observations
+from .problem import Problem
 
 __all__ = [
     "GAINS",
@@ -414,8 +422,9 @@ def schedule_chooser(schedule: Schedule, gains: str = "paper", engine: str = "co
     return choose
 
 
-def schedule_design(game: LQGame, strategy: NashStrategy, observations: Observations,
-                    prior_cov, schedule: Schedule, gains: str = "paper",
+def schedule_design(game: LQGame | Problem, strategy: NashStrategy,
+                    observations: Observations | None = None, prior_cov=None,
+                    schedule: Schedule | None = None, gains: str = "paper",
                     propagation: str = "auto", *, engine: str = "auto",
                     store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                     store_stacked: bool = False) -> EstimatorDesign:
@@ -424,7 +433,10 @@ def schedule_design(game: LQGame, strategy: NashStrategy, observations: Observat
     Parameters
     ----------
     game, strategy, observations, prior_cov
-        As for :func:`~sparselqg.design_estimator`.
+        As for :func:`~sparselqg.design_estimator`: a Problem (a Scenario) in
+        place of the game brings the observations and ``prior_cov``, and then the
+        schedule is passed by name, ``schedule_design(scenario, strategy,
+        schedule=periodic(2))`` (decision 46).
     schedule : Schedule
         :func:`dense`, :func:`periodic`, :func:`round_robin`, :func:`random`,
         :func:`greedy` or :func:`from_design`.
@@ -443,7 +455,19 @@ def schedule_design(game: LQGame, strategy: NashStrategy, observations: Observat
     -------
     EstimatorDesign
         ``used`` is the schedule; ``lam`` and ``bound`` are NaN.
+
+    Notes
+    -----
+    A schedule has no penalty, so neither ``penalty=`` nor ``sensor_costs=`` of
+    :func:`~sparselqg.design_estimator` applies: every schedule here is
+    already unit-free (a rescaled sensor gives the same covariances), and
+    :func:`greedy` counts sensors, not their costs (decision 47).
     """
+    game, observations, prior_cov = problem_arguments(
+        game, observations, prior_cov, who="schedule_design", then="schedule")
+    if schedule is None:
+        raise SparseLQGError("schedule_design: schedule is missing: pass one, e.g. "
+                             "schedule=sparselqg.schedules.periodic(2)")
     resolved = resolve_engine(engine, propagation, game, observations)
     choose = schedule_chooser(schedule, gains, resolved.name)
     schedule.check(observations)
@@ -453,8 +477,10 @@ def schedule_design(game: LQGame, strategy: NashStrategy, observations: Observat
                       method=f"schedule {schedule.label}, gains {gains}")
 
 
-def refit_design(game: LQGame, strategy: NashStrategy, observations: Observations, prior_cov,
-                 design: EstimatorDesign, propagation: str = "auto", *, engine: str = "auto",
+def refit_design(game: LQGame | Problem, strategy: NashStrategy,
+                 observations: Observations | None = None, prior_cov=None,
+                 design: EstimatorDesign | None = None, propagation: str = "auto", *,
+                 engine: str = "auto",
                  store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                  store_stacked: bool = False) -> EstimatorDesign:
     """A design's support (e.g. the group lasso's) with the optimal gains on it.
@@ -463,8 +489,13 @@ def refit_design(game: LQGame, strategy: NashStrategy, observations: Observation
     each agent uses exactly the sensors that ``design`` used, with the gain
     :math:`\\Sigma^- C_S^\\top(C_S\\Sigma^- C_S^\\top + V_S)^{-1}` computed from its
     own (refitted) prior covariance. The sensor usage is the same as
-    ``design``'s.
+    ``design``'s. A Problem in place of the game works as for :func:`schedule_design`.
     """
+    game, observations, prior_cov = problem_arguments(
+        game, observations, prior_cov, who="refit_design", then="design")
+    if design is None:
+        raise SparseLQGError("refit_design: design (the EstimatorDesign whose support is "
+                             "refitted) is missing: pass design=")
     return schedule_design(game, strategy, observations, prior_cov, from_design(design),
                            gains="refit", propagation=propagation, engine=engine,
                            store=store, store_stacked=store_stacked)
