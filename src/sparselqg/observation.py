@@ -7,6 +7,7 @@ independent across agents (convention 3). The rows of :math:`y^i` are cut into
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import numpy as np
@@ -15,6 +16,7 @@ from ._checks import (
     as_float_array,
     check_covariance,
     check_dims,
+    check_fits_in_memory,
     check_horizon,
     check_per_agent,
     check_shape,
@@ -24,6 +26,11 @@ from ._checks import (
 from .errors import DimensionError
 
 __all__ = ["Observations"]
+
+
+def _steps_message(name: str, steps: int, expected: int) -> str:
+    return (f"{name} has {steps} time steps, expected {expected} (T+1 for the horizon "
+            f"T={expected - 1})")
 
 
 def _sensor_names(agent: int, names, n_sensors: int) -> list[str]:
@@ -73,12 +80,15 @@ class Observations:
     names : sequence of N sequences of str, optional
         Sensor names (default ``"s0", "s1", ...``).
     horizon : int, optional
-        T. Needed when every C and V is constant; otherwise inferred.
+        T. Optional: where every C and V is constant and no horizon is given, they
+        are constant over any horizon (``horizon`` is None) and the design, the
+        simulation and the expected cost broadcast them to the game's (:meth:`over`).
+        A time-varying array must have T+1 steps.
 
     Attributes
     ----------
-    C : list of (T+1, p_i, n) arrays
-    V : list of (T+1, p_i, p_i) arrays
+    C : list of (T+1, p_i, n) arrays (one step, (1, p_i, n), while constant)
+    V : list of (T+1, p_i, p_i) arrays (likewise)
     groups : list of tuple of int
     group_slices : list of list of slice
     names : list of list of str
@@ -91,18 +101,19 @@ class Observations:
         Vs = check_per_agent("V", V, N)
         gs = check_per_agent("groups", groups, N)
         length = None if horizon is None else check_horizon("horizon", horizon) + 1
-        for name, items, inner in (("C", Cs, 2), ("V", Vs, 2)):
+        self._series = None         # (name, steps) of the first time-varying array
+        for name, items in (("C", Cs), ("V", Vs)):
             for i, item in enumerate(items):
                 arr = as_float_array(f"{name}[{i}]", item)
-                if arr.ndim == inner + 1:
+                if arr.ndim == 3:
                     if length is not None and arr.shape[0] != length:
-                        raise DimensionError(
-                            f"{name}[{i}] has {arr.shape[0]} time steps, expected {length} (T+1)"
-                        )
+                        raise DimensionError(_steps_message(f"{name}[{i}]", arr.shape[0],
+                                                            length))
                     length = arr.shape[0]
-        if length is None:
-            raise DimensionError("C and V are constant: pass horizon= (T) to Observations")
-        self.C = [time_series(f"C[{i}]", Cs[i], length, 2) for i in range(N)]
+                    self._series = self._series or (f"{name}[{i}]", length)
+        # constant C and V: one step, broadcast to the game's horizon by over(T)
+        steps = 1 if length is None else length
+        self.C = [time_series(f"C[{i}]", Cs[i], steps, 2) for i in range(N)]
         n = self.C[0].shape[2]
         self.V = []
         for i in range(N):
@@ -110,11 +121,12 @@ class Observations:
             if p_i == 0:
                 raise DimensionError(f"C[{i}] has no rows: agent {i} has no sensor (every "
                                      "agent needs at least one)")
-            check_shape(f"C[{i}]", self.C[i], (length, p_i, n))
-            Vi = time_series(f"V[{i}]", Vs[i], length, 2)
-            check_shape(f"V[{i}]", Vi, (length, p_i, p_i))
+            check_shape(f"C[{i}]", self.C[i], (steps, p_i, n))
+            Vi = time_series(f"V[{i}]", Vs[i], steps, 2)
+            check_shape(f"V[{i}]", Vi, (steps, p_i, p_i))
             check_covariance(f"V[{i}]", Vi, strict=True)
             self.V.append(Vi)
+        self._constant = length is None
         self.groups = [check_dims(f"groups[{i}]", gs[i], self.C[i].shape[1],
                                   f"the number of rows p_{i} of C[{i}]") for i in range(N)]
         self.group_slices = [offsets(g) for g in self.groups]
@@ -126,6 +138,25 @@ class Observations:
         for arr in (*self.C, *self.V):
             arr.setflags(write=False)
 
+    def over(self, horizon: int) -> Observations:
+        """These observations over T = ``horizon`` steps: constant ones broadcast to
+        T+1 steps (a read-only view, no copy); time-varying ones as they are, which
+        must have T+1 steps (an array of another length is refused, naming it, never
+        read as another horizon)."""
+        T = check_horizon("horizon", horizon)
+        if not self._constant:
+            if self.horizon != T:
+                name, steps = self._series
+                raise DimensionError(_steps_message(name, steps, T + 1))
+            return self
+        check_fits_in_memory("C and V", T + 1, sum(a.nbytes for a in (*self.C, *self.V)))
+        out = copy.copy(self)
+        out.C = [np.broadcast_to(C[0], (T + 1, *C.shape[1:])) for C in self.C]
+        out.V = [np.broadcast_to(V[0], (T + 1, *V.shape[1:])) for V in self.V]
+        out._constant = False
+        out._series = ("C[0]", T + 1)
+        return out
+
     @property
     def n_agents(self) -> int:
         return len(self.C)
@@ -135,12 +166,14 @@ class Observations:
         return self.C[0].shape[2]
 
     @property
-    def horizon(self) -> int:
-        """T (the arrays hold T+1 steps)."""
-        return self.C[0].shape[0] - 1
+    def horizon(self) -> int | None:
+        """T (the arrays hold T+1 steps); None for constant C and V given without a
+        horizon, which :meth:`over` broadcasts to the game's."""
+        return None if self._constant else self.C[0].shape[0] - 1
 
     def n_sensors(self, agent: int) -> int:
         return len(self.groups[agent])
 
     def __repr__(self) -> str:
-        return f"Observations(N={self.n_agents}, T={self.horizon}, groups={self.groups})"
+        steps = "constant" if self._constant else f"T={self.horizon}"
+        return f"Observations(N={self.n_agents}, {steps}, groups={self.groups})"

@@ -84,7 +84,7 @@ class ConstantRegularization:
     """
 
     def __init__(self, value):
-        self.value = _non_negative("lam", value)
+        self.value = _non_negative("value", value)
 
     def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
         return self.value
@@ -95,7 +95,7 @@ class ConstantRegularization:
         for i, P in enumerate(n_sensors):
             if self.value.ndim == 1 and self.value.shape[0] != P:
                 raise SparseLQGError(
-                    f"lam has {self.value.shape[0]} values (one per sensor), but agent {i} "
+                    f"value has {self.value.shape[0]} entries (one per sensor), but agent {i} "
                     f"has {P} sensors")
         return [np.broadcast_to(self.value, (horizon + 1, P)).astype(float) for P in n_sensors]
 
@@ -129,8 +129,11 @@ class ControlAdaptiveRegularization:
     zero_tol : float
         Relative tolerance for "zero" blocks.
     sensor_targets : sequence of sequences of int, optional
-        ``sensor_targets[i][ρ]`` is the agent whose state agent i's sensor ρ
-        measures. Default: sensor ρ measures agent ρ (every agent sees every agent).
+        ``sensor_targets[i][ρ]`` is the player whose state agent i's sensor ρ
+        observes. Default: read from C and the players' ``state_dims`` (a sensor
+        whose rows read one player's states only observes that player; any other
+        sensor needs ``sensor_targets``). A given target that C contradicts (the
+        sensor reads only another player's states) is refused.
     """
 
     def __init__(self, L1: float, L2: float, zero_tol: float = DEFAULT_ZERO_TOL,
@@ -144,58 +147,73 @@ class ControlAdaptiveRegularization:
         self.sensor_targets = (None if sensor_targets is None
                                else _checked_targets(sensor_targets))
 
-    def _targets(self, agent: int, n_agents: int) -> list[int]:
-        """The agent each of ``agent``'s sensors measures, checked to exist."""
+    def targets(self, observations, state_dims) -> list[list[int]]:
+        """The player each sensor of each agent observes: ``sensor_targets`` checked
+        against C, or, where it is not given, inferred from C (:func:`observed_players`)."""
+        read = observed_players(observations, state_dims)
         if self.sensor_targets is None:
-            return list(range(n_agents))
-        if agent >= len(self.sensor_targets):
+            return [[_inferred_target(i, rho, players) for rho, players in enumerate(agent)]
+                    for i, agent in enumerate(read)]
+        if len(self.sensor_targets) != len(read):
             raise SparseLQGError(f"sensor_targets has {len(self.sensor_targets)} entries, but "
-                                 f"there are {n_agents} agents (one list per agent)")
+                                 f"there are {len(read)} agents (one list per agent)")
+        return [self._given_targets(i, agent, len(state_dims)) for i, agent in enumerate(read)]
+
+    def _given_targets(self, agent: int, read: list[tuple[int, ...]], n_agents: int):
+        """``sensor_targets[agent]``: one existing player per sensor, none that C contradicts."""
         targets = self.sensor_targets[agent]
-        for rho, j in enumerate(targets):
+        if len(targets) != len(read):
+            raise SparseLQGError(f"sensor_targets[{agent}] has {len(targets)} entries, but "
+                                 f"agent {agent} has {len(read)} sensors (one target per sensor)")
+        for rho, (j, players) in enumerate(zip(targets, read, strict=True)):
+            where = f"sensor_targets[{agent}][{rho}] (agent {agent}, sensor {rho})"
             if not 0 <= j < n_agents:
-                raise SparseLQGError(f"sensor_targets[{agent}][{rho}] (agent {agent}, sensor "
-                                     f"{rho}) is {j}, but the agents are 0..{n_agents - 1}")
+                raise SparseLQGError(f"{where} is {j}, but the agents are 0..{n_agents - 1}")
+            if len(players) == 1 and players[0] != j:
+                raise SparseLQGError(f"{where} is {j}, but the sensor's rows of C[{agent}] read "
+                                     f"only player {players[0]}'s states")
         return targets
 
-    def block_norms(self, t: int, agent: int, strategy) -> np.ndarray:
+    def block_norms(self, t: int, agent: int, strategy, observations=None) -> np.ndarray:
         """:math:`\\|\\Gamma^i_{t'}[j]\\|_F` for each target j of agent i's sensors, with
-        t' = max(t-1, 0) capped at T-1 (convention 10)."""
+        t' = max(t-1, 0) capped at T-1 (convention 10). ``observations`` is needed
+        where ``sensor_targets`` is not given (the targets are read from C)."""
         T = strategy.Gamma.shape[0]
         step = min(max(t - 1, 0), T - 1)
-        N = len(strategy.state_dims)
-        targets = self._targets(agent, N)
+        targets = self._targets_without_schedule(strategy, observations)[agent]
         return np.array([np.linalg.norm(strategy.gain_block(step, agent, j)) for j in targets])
+
+    def _targets_without_schedule(self, strategy, observations) -> list[list[int]]:
+        if observations is not None:
+            return self.targets(observations, strategy.state_dims)
+        if self.sensor_targets is None:
+            raise SparseLQGError("the adaptive rule reads its sensors' targets from C: pass "
+                                 "observations, or give sensor_targets")
+        return self.sensor_targets
 
     def _rule(self, norms: np.ndarray, gamma_norm) -> np.ndarray:
         """Eq. adaptive_lambda on block norms, with the zero test of convention 15."""
         zero = norms <= self.zero_tol * gamma_norm
         return np.where(zero, self.L2, self.L1 / np.where(zero, 1.0, norms))
 
-    def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
+    def __call__(self, t: int, agent: int, strategy, observations=None) -> np.ndarray:
         T = strategy.Gamma.shape[0]
         step = min(max(t - 1, 0), T - 1)
-        return self._rule(self.block_norms(t, agent, strategy),
+        return self._rule(self.block_norms(t, agent, strategy, observations),
                           np.linalg.norm(strategy.Gamma[step]))
 
     def schedule(self, strategy, observations) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
-        n_sensors, horizon = _sensor_counts(observations), observations.horizon
+        horizon = observations.horizon
         T = strategy.Gamma.shape[0]
         steps = np.minimum(np.maximum(np.arange(horizon + 1) - 1, 0), T - 1)   # convention 10
         Gamma = strategy.Gamma[steps]                                          # (T+1, m, n)
         cu, xs = offsets(strategy.control_dims), offsets(strategy.state_dims)
-        N = len(xs)
         gamma_norm = np.linalg.norm(Gamma, axis=(1, 2))
         out = []
-        for i in range(N):
+        for i, targets in enumerate(self.targets(observations, strategy.state_dims)):
             rows = Gamma[:, cu[i], :]
             norms = np.stack([np.linalg.norm(rows[:, :, x], axis=(1, 2)) for x in xs], axis=1)
-            targets = self._targets(i, N)
-            if len(targets) != n_sensors[i]:
-                raise SparseLQGError(
-                    f"agent {i} has {n_sensors[i]} sensors but the adaptive rule knows "
-                    f"{len(targets)} targets: pass sensor_targets")
             out.append(self._rule(norms[:, targets], gamma_norm[:, None]))
         return out
 
@@ -208,6 +226,30 @@ class ControlAdaptiveRegularization:
         if self.zero_tol != DEFAULT_ZERO_TOL:          # shown only when changed
             label += f" zero_tol={number_label(self.zero_tol)}"
         return label
+
+
+def observed_players(observations, state_dims) -> list[list[tuple[int, ...]]]:
+    """For each agent and sensor, the players whose states the sensor's rows of C read
+    (a nonzero entry at any step), in increasing order."""
+    xs = offsets(state_dims)
+    out = []
+    for C, rows_of in zip(observations.C, observations.group_slices, strict=True):
+        reads = np.any(C != 0, axis=0)                                   # (p_i, n)
+        out.append([tuple(j for j, x in enumerate(xs) if reads[rows, x].any())
+                    for rows in rows_of])
+    return out
+
+
+def _inferred_target(agent: int, rho: int, players: tuple[int, ...]) -> int:
+    """The one player a sensor reads; else an error asking for ``sensor_targets``."""
+    if len(players) == 1:
+        return players[0]
+    reads = ("no state (its rows of C are zero)" if not players else
+             "the states of players " + ", ".join(map(str, players)))
+    raise SparseLQGError(f"the adaptive rule cannot tell which player agent {agent}'s sensor "
+                         f"{rho} observes: its rows of C[{agent}] read {reads}; give "
+                         "sensor_targets (sensor_targets[i][ρ] is the player that agent i's "
+                         "sensor ρ observes)")
 
 
 def describe(regularization) -> str:
@@ -225,7 +267,9 @@ def schedule(regularization, strategy, observations) -> list[np.ndarray]:
 
     Uses the schedule's own vectorised ``schedule(strategy, observations)``
     method where it has one, and otherwise calls it once per step and agent.
+    Constant observations are taken over the strategy's horizon.
     """
+    observations = observations.over(strategy.Gamma.shape[0])
     n_sensors, horizon = _sensor_counts(observations), observations.horizon
     fast = getattr(regularization, "schedule", None)
     if callable(fast):
