@@ -17,7 +17,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sparselqg"
 #: Layer -> the top-level modules and sub-packages (their file or folder names in
 #: src/sparselqg) that form it, lowest first; whatever is named nowhere is mathematics.
 LAYERS = {
-    "support": {"errors", "_checks", "_version", "_signals", "_startup",  # helpers
+    "support": {"errors", "_checks", "_version", "_signals", "_startup", "_files",
                 "numerics"},                                         # one place for numerics
     "mathematics": set(),                  # game, nash, lasso, design, simulate, ...
     "scenarios": {"scenarios", "__init__"},  # factories; __init__: the public API

@@ -1,0 +1,254 @@
+"""Designs and strategies saved to files a robot can load: ``.npz`` with a JSON
+header, no pickle.
+
+A file holds one :class:`~sparselqg.design.EstimatorDesign`, one
+:class:`~sparselqg.nash.NashStrategy`, or both. Its header (a JSON document
+stored as bytes in the archive) gives the format and its version, the sparselqg
+version, what the file holds and every field's kind, the fingerprints of the
+game and the observations when they were given, and a SHA-256 checksum over the
+header and every array (name, dtype, shape, bytes). Arrays are stored as numpy
+writes them, so a round trip is exact, bit for bit. Loading refuses a file of
+another format or version, a truncated or altered one, and one whose shapes or
+fingerprints do not match the game or observations it is loaded for. Files are
+written atomically (a reader sees the old file or the new one). Only numpy is
+needed to read them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ._files import atomic_write_bytes
+from ._version import __version__
+from .errors import DimensionError, SparseLQGError
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "save", "load", "load_design", "load_strategy",
+           "fingerprint"]
+
+#: What the header's ``format`` says.
+FORMAT = "sparselqg"
+#: Bumped whenever a change of the layout would make old readers misread a file.
+FORMAT_VERSION = 1
+_HEADER = "header"
+
+
+def fingerprint(obj) -> str:
+    """A SHA-256 of an object's arrays and sizes (an LQGame's or an Observations'
+    attributes): equal for two objects holding the same numbers."""
+    digest = hashlib.sha256(type(obj).__name__.encode())
+    for name, value in sorted(vars(obj).items()):
+        values = value if isinstance(value, list | tuple) else [value]
+        arrays = [np.asarray(v) for v in values if _is_numeric(v)]
+        if not arrays:
+            continue
+        digest.update(name.encode())
+        for array in arrays:
+            digest.update(f"{array.dtype.str}{array.shape}".encode())
+            digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()
+
+
+def _is_numeric(value) -> bool:
+    return isinstance(value, np.ndarray | int | float | np.integer | np.floating) and \
+        not isinstance(value, bool)
+
+
+def _fields(obj) -> list[str]:
+    if dataclasses.is_dataclass(obj):
+        return [f.name for f in dataclasses.fields(obj)]
+    return list(obj._fields)                                    # a NamedTuple
+
+
+def _flatten(prefix: str, obj, arrays: dict) -> dict:
+    """Every field of ``obj`` into ``arrays`` (named ``prefix.field[.i]``) or into
+    the returned description (kind and, for small values, the value)."""
+    fields = {}
+    for name in _fields(obj):
+        value, key = getattr(obj, name), f"{prefix}.{name}"
+        if value is None:
+            fields[name] = {"kind": "none"}
+        elif isinstance(value, np.ndarray):
+            arrays[key] = value
+            fields[name] = {"kind": "array"}
+        elif isinstance(value, list) and all(isinstance(v, np.ndarray) for v in value):
+            for i, item in enumerate(value):
+                arrays[f"{key}.{i}"] = item
+            fields[name] = {"kind": "list", "length": len(value)}
+        elif isinstance(value, float | np.floating):
+            arrays[key] = np.array(value, dtype=float)             # exact, NaN included
+            fields[name] = {"kind": "float"}
+        elif isinstance(value, tuple):
+            fields[name] = {"kind": "tuple", "value": [int(v) for v in value]}
+        elif isinstance(value, bool | int | str | np.integer):
+            fields[name] = {"kind": "json", "value": value if isinstance(value, bool | str)
+                            else int(value)}
+        else:
+            raise SparseLQGError(f"{type(obj).__name__}.{name} ({type(value).__name__}) "
+                                 "cannot be saved")
+    return fields
+
+
+def _checksum(header: dict, arrays: dict) -> str:
+    digest = hashlib.sha256(json.dumps(header, sort_keys=True).encode())
+    for name in sorted(arrays):
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}{array.dtype.str}{array.shape}".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def save(path: str | os.PathLike, *, design=None, strategy=None, game=None,
+         observations=None) -> Path:
+    """Write a design and/or a strategy to ``path`` (``.npz``), atomically.
+
+    Parameters
+    ----------
+    path : str or path-like
+    design : EstimatorDesign, optional
+    strategy : NashStrategy, optional
+    game, observations : optional
+        Recorded by their :func:`fingerprint` and sizes, so that :func:`load`
+        can refuse the file for another game or other sensors.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    if design is None and strategy is None:
+        raise SparseLQGError("save: give a design, a strategy or both")
+    arrays, contents = {}, {}
+    for kind, obj in (("design", design), ("strategy", strategy)):
+        if obj is not None:
+            contents[kind] = {"class": type(obj).__name__, "fields": _flatten(kind, obj, arrays)}
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "sparselqg": __version__,
+              "contents": contents,
+              "game": _identity(game, ("n_states", "n_players", "horizon")),
+              "observations": _identity(observations, ("n_agents", "horizon"))}
+    header["checksum"] = _checksum(header, arrays)
+    buffer = io.BytesIO()
+    np.savez(buffer, **{_HEADER: np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)},
+             **arrays)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def _identity(obj, sizes) -> dict | None:
+    if obj is None:
+        return None
+    return {"fingerprint": fingerprint(obj), **{s: int(getattr(obj, s)) for s in sizes}}
+
+
+def _read(path) -> tuple[dict, dict]:
+    """The header and the arrays of a file, or an error saying what is wrong."""
+    where = os.fspath(path)
+    try:
+        with np.load(where, allow_pickle=False) as archive:
+            if _HEADER not in archive.files:
+                raise SparseLQGError(f"{where} is not a sparselqg file (no header)")
+            header = json.loads(archive[_HEADER].tobytes().decode())
+            arrays = {name: archive[name] for name in archive.files if name != _HEADER}
+    except FileNotFoundError:
+        raise SparseLQGError(f"no such file: {where}") from None
+    except (zipfile.BadZipFile, EOFError, ValueError, KeyError, OSError,
+            UnicodeDecodeError) as exc:
+        raise SparseLQGError(f"{where} is truncated or not a sparselqg file "
+                             f"({type(exc).__name__}: {exc})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise SparseLQGError(f"{where} is not a sparselqg file (format "
+                             f"{header.get('format') if isinstance(header, dict) else None!r})")
+    if header.get("format_version") != FORMAT_VERSION:
+        raise SparseLQGError(f"{where} has format version {header.get('format_version')!r}; "
+                             f"this sparselqg ({__version__}) reads version {FORMAT_VERSION}")
+    stored = header.pop("checksum", None)
+    if stored != _checksum(header, arrays):
+        raise SparseLQGError(f"{where} was altered or damaged: its checksum does not match")
+    return header, arrays
+
+
+def _check_identity(where, header, key, obj, sizes) -> None:
+    recorded = header.get(key)
+    if obj is None or recorded is None:
+        return
+    for size in sizes:
+        if int(getattr(obj, size)) != recorded[size]:
+            raise DimensionError(f"{where} was saved for a {key} with {size} = "
+                                 f"{recorded[size]}, this one has {getattr(obj, size)}")
+    if fingerprint(obj) != recorded["fingerprint"]:
+        raise SparseLQGError(f"{where} was saved for another {key} (same sizes, other "
+                             "numbers): load it with the one it was designed for")
+
+
+def _restore(cls, description, kind, arrays):
+    values = {}
+    for name, field in description["fields"].items():
+        key = f"{kind}.{name}"
+        if field["kind"] == "none":
+            values[name] = None
+        elif field["kind"] == "array":
+            values[name] = _read_only(arrays[key])
+        elif field["kind"] == "list":
+            values[name] = [_read_only(arrays[f"{key}.{i}"]) for i in range(field["length"])]
+        elif field["kind"] == "float":
+            values[name] = float(arrays[key])
+        elif field["kind"] == "tuple":
+            values[name] = tuple(field["value"])
+        else:
+            values[name] = field["value"]
+    try:
+        return cls(**values)
+    except TypeError as exc:
+        raise SparseLQGError(f"the file's {kind} does not fit this sparselqg's "
+                             f"{cls.__name__} ({exc})") from None
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def load(path: str | os.PathLike, *, game=None, observations=None) -> dict:
+    """Read a file written by :func:`save`: a dict with ``"design"`` and/or
+    ``"strategy"``. With ``game`` or ``observations`` given, refuse a file saved
+    for others (sizes, then fingerprints)."""
+    from .design import EstimatorDesign
+    from .nash import NashStrategy
+
+    where = os.fspath(path)
+    header, arrays = _read(path)
+    _check_identity(where, header, "game", game, ("n_states", "n_players", "horizon"))
+    _check_identity(where, header, "observations", observations, ("n_agents", "horizon"))
+    classes = {"design": EstimatorDesign, "strategy": NashStrategy}
+    out = {kind: _restore(classes[kind], description, kind, arrays)
+           for kind, description in header["contents"].items()}
+    design = out.get("design")
+    if design is not None and game is not None:
+        T, n = game.horizon, game.n_states
+        if design.used[0].shape[0] != T + 1 or (design.K is not None
+                                                and design.K[0].shape[1] != n):
+            raise DimensionError(f"{where}: the design covers T = {design.horizon}, "
+                                 f"the game T = {T}, n = {n}")
+    return out
+
+
+def load_design(path: str | os.PathLike, *, game=None, observations=None):
+    """The :class:`~sparselqg.design.EstimatorDesign` of a saved file (see :func:`load`)."""
+    return _one(path, "design", load(path, game=game, observations=observations))
+
+
+def load_strategy(path: str | os.PathLike, *, game=None):
+    """The :class:`~sparselqg.nash.NashStrategy` of a saved file (see :func:`load`)."""
+    return _one(path, "strategy", load(path, game=game))
+
+
+def _one(path, kind, contents):
+    if kind not in contents:
+        raise SparseLQGError(f"{os.fspath(path)} holds no {kind} (it holds "
+                             f"{', '.join(contents) or 'nothing'})")
+    return contents[kind]
