@@ -57,7 +57,9 @@ from .game import LQGame
 from .lasso import group_lasso_gain
 from .nash import NashStrategy, best_response_residual, solve_feedback_nash
 from .observation import Observations
+from .online import AgentEstimator
 from .regularization import ConstantRegularization, ControlAdaptiveRegularization
+from .saved import load_design, load_strategy
 from .simulate import Rollouts, expected_cost, simulate
 from .theory import reset_guarantee_bound
 
@@ -78,6 +80,9 @@ __all__ = [
     "Rollouts",
     "simulate",
     "expected_cost",
+    "AgentEstimator",
+    "load_design",
+    "load_strategy",
     "scenarios",
     "__version__",
 ]
