@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
-from conftest import formation_problem
+from conftest import formation_problem, zero_thresholds
 from sparselqg import schedules
 from sparselqg.cli import COMMANDS, build_parser
 from sparselqg.errors import ScenarioError, SparseLQGError
@@ -18,7 +18,10 @@ from sparselqg.studies.compare import (
     CompareTask,
     compare,
     comparison_tasks,
+    lambda_grid,
     run_comparison,
+    write_comparison,
+    zero_lambda,
 )
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -48,9 +51,9 @@ def formation():
     return formation_problem(HORIZON)
 
 
-def test_compare_writes_csv_figure_and_summary(short_run):
+def test_compare_writes_csv_figure_and_summary(short_run, formation):
     rows = read_rows(short_run / "comparison.csv")
-    tasks = comparison_tasks(3)
+    tasks = comparison_tasks(3, lambda_grid(formation[0]))
     assert len(rows) == 2 * len(tasks)
     assert list(rows[0]) == ["method", "parameter", "gains", "sensor_usage",
                              "expected_cost_R1", "expected_cost_R2", "expected_cost_R3",
@@ -87,9 +90,11 @@ def test_rows_match_direct_designs(short_run, formation):
         return sl.expected_cost(sc.game, strategy, sc.observations, design, sc.x0_mean,
                                 sc.prior_cov)
 
-    lasso = sl.design_estimator(*args, sl.ConstantRegularization(50.0))
-    cases = {("group_lasso", "50.0", "paper"): lasso,
-             ("group_lasso", "50.0", "refit"): schedules.refit_design(*args, lasso),
+    lam = next(key[1] for key in rows if key[0] == "group_lasso"
+               and 0.2 < float(rows[key]["sensor_usage"]) < 0.9)     # a sparse design
+    lasso = sl.design_estimator(*args, sl.ConstantRegularization(float(lam)))
+    cases = {("group_lasso", lam, "paper"): lasso,
+             ("group_lasso", lam, "refit"): schedules.refit_design(*args, lasso),
              ("greedy", "1", "refit"): schedules.schedule_design(*args, schedules.greedy(1),
                                                                  "refit"),
              ("random", "0.25", "paper"): schedules.schedule_design(
@@ -146,3 +151,81 @@ def test_compare_reads_a_scenario_file(tmp_path):
     out = compare(str(path), tmp_path / "out", n_rollouts=5, workers=0, show_progress=False)
     report = (out / "comparison.md").read_text()
     assert "horizon T = 4" in report and "r_th = 0.7" in report
+
+
+# ----------------------------------------------------------------------------- the λ grid
+
+
+def _largest_threshold(design, observations):
+    """max over agents, steps and sensors of ‖2ΣCᵀ(CΣCᵀ+V)[ρ]‖_F on the design's priors."""
+    return max(zero_thresholds(design.Sigma_prior[i][t], observations.C[i][t],
+                               observations.V[i][t], observations.groups[i]).max()
+               for i in range(observations.n_agents)
+               for t in range(len(design.Sigma_prior[i])))
+
+
+def test_the_grid_top_is_the_smallest_lambda_that_uses_no_sensor(formation):
+    sc, strategy = formation
+    top = zero_lambda(sc, strategy)
+    grid = lambda_grid(sc, strategy)
+    assert grid[0] == 0.0 and grid[-1] == pytest.approx(top, rel=1e-12)
+    assert all(a < b for a, b in zip(grid, grid[1:], strict=False))
+    args = (sc.game, strategy, sc.observations, sc.prior_cov)
+    at_top = sl.design_estimator(*args, sl.ConstantRegularization(top))
+    # K = 0 at every step, and every group's zero condition holds on the design's own
+    # priors, with equality at some agent and step
+    assert all(not np.any(K) for K in at_top.K)
+    assert _largest_threshold(at_top, sc.observations) == pytest.approx(top, rel=1e-12)
+    below = 0.999 * top
+    just_below = sl.design_estimator(*args, sl.ConstantRegularization(below))
+    assert _largest_threshold(just_below, sc.observations) > below   # some group not zero
+
+
+def test_a_custom_scenario_spans_usage_from_all_to_none(tmp_path):
+    out = compare("scenarios/two_player_partial.toml", tmp_path / "out", n_rollouts=5,
+                  workers=0, show_progress=False)
+    lasso = [r for r in read_rows(out / "comparison.csv")
+             if r["method"] == "group_lasso" and r["gains"] == "paper"]
+    usage = [float(r["sensor_usage"]) for r in lasso]
+    assert usage[0] == 1.0 and usage[-1] == 0.0
+    assert sum(0.0 < u < 1.0 for u in usage) >= 5
+    assert "No group-lasso design falls" not in (out / "comparison.md").read_text()
+
+
+def test_lambdas_and_horizon_of_a_custom_file(tmp_path):
+    compare_command(["scenarios/two_player_partial.toml", "--out", str(tmp_path / "out"),
+                     "--lambdas", "0,0.01,1e3", "--horizon", "6", "--rollouts", "5",
+                     "--workers", "0", "--quiet"])
+    rows = read_rows(tmp_path / "out" / "comparison.csv")
+    assert [r["parameter"] for r in rows if r["method"] == "group_lasso"] == \
+        ["0.0", "0.0", "0.01", "0.01", "1000.0", "1000.0"]
+    assert "horizon T = 6" in (tmp_path / "out" / "comparison.md").read_text()
+    for bad in ("1,-2", "1,x", "1,1", "nan"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["compare", "--lambdas", bad])
+    varying = tmp_path / "varying.toml"
+    varying.write_text(open("scenarios/two_player_partial.toml").read()
+                       .replace("horizon = 40\n", ""))
+    with pytest.raises(ScenarioError, match="--horizon: .* has no 'game.horizon' key"):
+        compare(str(varying), tmp_path / "v", horizon=5, show_progress=False)
+
+
+def test_the_python_api_names_what_is_missing(tmp_path, formation):
+    sc, _ = formation
+    rows = run_comparison(sc, n_rollouts=5, workers=0, tasks=[CompareTask("dense")])
+    parameters = {"r_th": 0.5, "solver": "native", "rollouts": 5, "seed": 0}
+    with pytest.raises(ScenarioError, match="parameters lacks 'rollouts', 'seed'"):
+        write_comparison(tmp_path, rows, sc, {"r_th": 0.5, "solver": "native"})
+    with pytest.raises(ScenarioError, match=r"rows\[1\] lacks 'mc_mean_cost'"):
+        write_comparison(tmp_path, [rows[0], {k: v for k, v in rows[1].items()
+                                              if k != "mc_mean_cost"}], sc, parameters)
+    with pytest.raises(ScenarioError, match="scenario must be the Scenario"):
+        write_comparison(tmp_path, rows, None, parameters)
+    with pytest.raises(ScenarioError, match="scenario must be a Scenario"):
+        run_comparison(object(), tasks=[])
+    with pytest.raises(ScenarioError, match="lambdas must hold finite numbers"):
+        comparison_tasks(2, lambdas=[0, -1])
+    with pytest.raises(ScenarioError, match="give tasks or lambdas"):
+        run_comparison(sc, tasks=[], lambdas=[0])
+    write_comparison(tmp_path, rows, sc, parameters)
+    assert (tmp_path / "comparison.md").is_file()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import math
 import sys
 import tempfile
 import traceback
@@ -86,6 +87,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def lambda_list(text: str) -> tuple[float, ...]:
+    """An argparse type: comma-separated distinct numbers λ >= 0 (``0,10,1e3``)."""
+    values = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected numbers λ >= 0 separated by commas, "
+                                             f"got {item.strip()!r}") from None
+        if not (math.isfinite(value) and value >= 0):
+            raise argparse.ArgumentTypeError(f"expected numbers λ >= 0 separated by commas, "
+                                             f"got {item.strip()!r}")
+        values.append(value)
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"a λ is listed twice in {text!r}")
+    return tuple(values)
+
+
 def _add_cluster_options(parser: argparse.ArgumentParser) -> None:
     """``--connect-timeout`` and ``--worker-timeout``: how long to wait for a cluster."""
     parser.add_argument("--connect-timeout", metavar="SECONDS", type=positive_seconds,
@@ -143,7 +162,12 @@ def _add_compare_parser(sub) -> None:
                         help="seed of the rollouts and of the random schedules (default 0)")
     parser.add_argument("--horizon", metavar="T", type=integer_at_least(1), default=None,
                         help="override the horizon T (default: the scenario's, 150 for "
-                             "the formation game)")
+                             "the formation game): a built-in's horizon, or a file's "
+                             "[scenario] horizon or [game] horizon")
+    parser.add_argument("--lambdas", metavar="L1,L2,...", type=lambda_list, default=None,
+                        help="the group lasso's λ, comma-separated (default: 0 and 20 "
+                             "values log-spaced up to the smallest λ that uses no sensor, "
+                             "computed from the problem)")
     parser.add_argument("--workers", metavar="K", type=integer_at_least(0), default=None,
                         help="worker processes of the local Dask cluster (default: the "
                              f"number of cores when there are more than {DASK_MIN_TASKS} "
@@ -187,7 +211,8 @@ def _compare(args) -> None:
     from .studies.compare import CSV_NAME, FIGURE_STEM, REPORT_NAME, compare
 
     out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
-                  horizon=args.horizon, scheduler=args.scheduler, workers=args.workers,
+                  horizon=args.horizon, lambdas=args.lambdas, scheduler=args.scheduler,
+                  workers=args.workers,
                   force=args.force, show_progress=not args.quiet,
                   connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
     print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")

@@ -1,7 +1,8 @@
 """Is the group lasso worth it? Every method at every sensing budget, side by side.
 
 ``sparselqg compare`` designs, on one scenario (the paper's formation game by
-default), the group-lasso estimator over a range of λ and the sensor schedules
+default), the group-lasso estimator over a range of λ sized to the problem
+(:func:`lambda_grid`) and the sensor schedules
 of :mod:`sparselqg.schedules` over a range of budgets, each with both gain
 options (``"paper"``: :math:`K^\\star[\\rho]` on the used sensors, eq. reset_rule;
 ``"refit"``: the optimal gain for the used sensors), and evaluates every design
@@ -46,12 +47,19 @@ from .engine import (
 )
 from .outputs import atomic_write_csv, atomic_write_text, results_folder
 
-__all__ = ["LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS", "DASK_MIN_TASKS",
-           "CompareTask", "CompareSetting", "comparison_tasks", "run_compare_task",
-           "run_comparison", "write_comparison", "compare"]
+__all__ = ["PAPER_LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS",
+           "DASK_MIN_TASKS", "N_LAMBDAS", "CompareTask", "CompareSetting", "zero_lambda",
+           "lambda_grid", "comparison_tasks", "run_compare_task", "run_comparison",
+           "write_comparison", "compare"]
 
-#: λ of the group-lasso designs (constant regularisation).
-LAMBDAS = (0.0, 10.0, 25.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 2000.0, 5000.0)
+#: The λ grid sized for the paper's formation game (earlier versions' default; pass it
+#: as ``lambdas`` to compare with them).
+PAPER_LAMBDAS = (0.0, 10.0, 25.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 2000.0, 5000.0)
+#: Positive λ of the default grid, log-spaced (decision 46), besides λ = 0.
+N_LAMBDAS = 20
+#: The grid's lowest positive λ is the dense design's zero threshold over this: there
+#: the penalty is far below every group's gradient and the design uses every sensor.
+BELOW_DENSE = 1000.0
 #: Periods k of the periodic schedules.
 PERIODS = tuple(range(1, 11))
 #: Probabilities p of the random schedules (all drawn from the run's seed).
@@ -102,7 +110,114 @@ class CompareSetting:
     seed: int
 
 
-def comparison_tasks(max_sensors: int, lambdas=LAMBDAS, periods=PERIODS,
+def _largest_zero_threshold(design, observations) -> float:
+    """The largest ‖2(SM)[ρ]‖_F over agents, steps and sensors, from the design's own
+    prior covariances (S = Σ⁻Cᵀ, M = CΣ⁻Cᵀ + V; gains module docstring)."""
+    from ..gains import block_norms, group_layout, innovation
+
+    largest = 0.0
+    for i in range(observations.n_agents):
+        starts, _ = group_layout(observations.groups[i])
+        for t, Sigma in enumerate(design.Sigma_prior[i]):
+            M, S = innovation(Sigma, observations.C[i][t], observations.V[i][t])
+            largest = max(largest, float(np.max(2.0 * block_norms(S @ M, starts))))
+    return largest
+
+
+def zero_lambda(scenario, strategy=None) -> float:
+    """The smallest constant λ at which the group lasso uses no sensor at all.
+
+    K = 0 is the lasso's minimiser iff ‖2(SM)[ρ]‖_F ≤ λ for every sensor ρ
+    (:func:`sparselqg.gains.zero_is_optimal`). A design that uses no sensor has,
+    at every step, the priors of the schedule that uses none (from the same
+    initial prior, step by step), so the largest threshold over agents and steps
+    of that schedule's priors is exactly the smallest λ that zeroes every block of
+    every step (decision 46).
+
+    Parameters
+    ----------
+    scenario : sparselqg.scenarios.Scenario
+        A problem bundle with ``game``, ``observations`` and ``prior_cov``.
+    strategy : sparselqg.NashStrategy, optional
+        The game's feedback Nash strategy (solved when not given).
+
+    Returns
+    -------
+    float
+        0.0 where no sensor informs any agent (every threshold is zero).
+
+    Examples
+    --------
+    >>> from sparselqg.studies.cases import builtin_scenario
+    >>> sc = builtin_scenario("formation", {"horizon": 10})
+    >>> lam = zero_lambda(sc)
+    >>> d = sl.design_estimator(sc.game, sl.solve_feedback_nash(sc.game),
+    ...                         sc.observations, sc.prior_cov,
+    ...                         sl.ConstantRegularization(lam))    # doctest: +SKIP
+    >>> all(not u.any() for u in d.used)                           # doctest: +SKIP
+    True
+    """
+    _, unused = _problem(scenario, strategy)
+    return _largest_zero_threshold(unused, scenario.observations)
+
+
+def _problem(scenario, strategy):
+    """(strategy, the design that uses no sensor, keeping its priors)."""
+    from .. import schedules
+    from ..nash import solve_feedback_nash
+
+    sc = scenario
+    strategy = solve_feedback_nash(sc.game) if strategy is None else strategy
+    unused = schedules.schedule_design(sc.game, strategy, sc.observations, sc.prior_cov,
+                                       schedules.greedy(0), store=("Sigma_prior",))
+    return strategy, unused
+
+
+def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS) -> tuple[float, ...]:
+    """The default λ grid of ``compare``: 0 and ``n`` values log-spaced up to
+    :func:`zero_lambda`, so that sensor usage spans 100 % to 0 % on any problem.
+
+    The lowest positive λ is the dense design's (λ = 0) largest zero threshold
+    divided by :data:`BELOW_DENSE`: far below the gradient of every group, where
+    the design still uses every sensor; the highest is :func:`zero_lambda`, where
+    it uses none (decision 46).
+
+    Parameters
+    ----------
+    scenario : sparselqg.scenarios.Scenario
+    strategy : sparselqg.NashStrategy, optional
+        The game's feedback Nash strategy (solved when not given).
+    n : int
+        How many positive λ.
+
+    Returns
+    -------
+    tuple of float
+        Increasing, starting with 0.0; just ``(0.0,)`` where no sensor informs
+        any agent.
+
+    Examples
+    --------
+    >>> from sparselqg.studies.cases import builtin_scenario
+    >>> grid = lambda_grid(builtin_scenario("formation", {"horizon": 10}))
+    >>> grid[0], len(grid)
+    (0.0, 21)
+    """
+    from .. import schedules
+
+    n = _check_count("n", n, 1)
+    strategy, unused = _problem(scenario, strategy)
+    sc = scenario
+    top = _largest_zero_threshold(unused, sc.observations)
+    if top == 0.0:
+        return (0.0,)
+    dense = schedules.schedule_design(sc.game, strategy, sc.observations, sc.prior_cov,
+                                      schedules.dense(), store=("Sigma_prior",))
+    low = min(_largest_zero_threshold(dense, sc.observations), top) / BELOW_DENSE
+    return (0.0, *(float(lam) for lam in np.geomspace(low, top, n)))
+
+
+def comparison_tasks(max_sensors: int, lambdas=PAPER_LAMBDAS, periods=PERIODS,
                      probabilities=PROBABILITIES) -> tuple[CompareTask, ...]:
     """Every method over its range of budgets, in :data:`METHODS` order.
 
@@ -111,9 +226,27 @@ def comparison_tasks(max_sensors: int, lambdas=LAMBDAS, periods=PERIODS,
     max_sensors : int
         The largest number of sensors :math:`P_i` of an agent: the greedy budgets
         are 0..max_sensors.
-    lambdas, periods, probabilities : sequences
-        The group lasso's λ, the periodic schedules' k, the random schedules' p.
+    lambdas : sequence of float
+        The group lasso's λ (default the paper's grid, :data:`PAPER_LAMBDAS`;
+        :func:`lambda_grid` sizes one to a problem, as :func:`run_comparison` does).
+    periods, probabilities : sequences
+        The periodic schedules' k, the random schedules' p.
+
+    Returns
+    -------
+    tuple of CompareTask
+        The group lasso at each λ, dense, periodic at each k, round robin, random
+        at each p, greedy at each budget 0..max_sensors.
+
+    Examples
+    --------
+    >>> [task.label for task in comparison_tasks(1, lambdas=[0, 50], periods=[2],
+    ...                                          probabilities=[0.5])]
+    ['group_lasso λ=0', 'group_lasso λ=50', 'dense', 'periodic k=2', 'round_robin', \
+'random p=0.5', 'greedy budget=0', 'greedy budget=1']
     """
+    _check_count("max_sensors", max_sensors, 0)
+    lambdas = check_lambdas("lambdas", lambdas)
     return (*(CompareTask("group_lasso", float(lam)) for lam in lambdas),
             CompareTask("dense"),
             *(CompareTask("periodic", int(k)) for k in periods),
@@ -193,8 +326,25 @@ def _check_count(name: str, value, minimum: int) -> int:
     return value
 
 
+def check_lambdas(name: str, lambdas) -> tuple[float, ...]:
+    """A λ grid: a non-empty sequence of distinct finite numbers ≥ 0 (as floats)."""
+    if isinstance(lambdas, (str, bytes)) or not hasattr(lambdas, "__iter__"):
+        raise ScenarioError(f"{name} must be a sequence of numbers λ >= 0, got {lambdas!r}")
+    values = []
+    for value in lambdas:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+                or not np.isfinite(value) or value < 0:
+            raise ScenarioError(f"{name} must hold finite numbers λ >= 0, got {value!r}")
+        values.append(float(value))
+    if not values:
+        raise ScenarioError(f"{name} must hold at least one λ")
+    if len(set(values)) != len(values):
+        raise ScenarioError(f"{name} lists a λ twice: {values}")
+    return tuple(values)
+
+
 def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
-                   n_rollouts: int = 200, seed: int = 0, tasks=None,
+                   n_rollouts: int = 200, seed: int = 0, tasks=None, lambdas=None,
                    scheduler: str | None = None, workers: int | None = None,
                    show_progress: bool = False, connect_timeout: float = CONNECT_TIMEOUT,
                    worker_timeout: float = WORKER_TIMEOUT) -> list[dict]:
@@ -209,7 +359,10 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
         The Monte Carlo sanity check (every design plays the same random
         numbers); ``seed`` also draws the random schedules.
     tasks : sequence of CompareTask, optional
-        Default :func:`comparison_tasks` for the scenario.
+        Default :func:`comparison_tasks` for the scenario, with ``lambdas``.
+    lambdas : sequence of float, optional
+        The group lasso's λ when ``tasks`` is not given; default
+        :func:`lambda_grid` of the scenario (usage from 100 % to 0 %).
     scheduler : str, optional
         A Dask scheduler's address; None for a LocalCluster when there are more
         than :data:`DASK_MIN_TASKS` tasks (in this process otherwise).
@@ -221,6 +374,28 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
     connect_timeout, worker_timeout
         With ``scheduler``: seconds to wait for the scheduler to answer, and for a
         cluster without workers to get one.
+
+    Returns
+    -------
+    list of dict
+        Two rows per task (paper's gains, then refitted), as
+        :func:`run_compare_task` gives them; :func:`write_comparison` writes them.
+
+    Raises
+    ------
+    sparselqg.errors.ScenarioError
+        For a bad argument (naming it), before any design.
+    sparselqg.errors.SparseLQGError
+        For a task that failed, naming it (``group_lasso λ=250: ...``).
+
+    Examples
+    --------
+    >>> from sparselqg.studies.cases import builtin_scenario
+    >>> sc = builtin_scenario("formation", {"horizon": 10})
+    >>> rows = run_comparison(sc, n_rollouts=20, workers=0,
+    ...                       tasks=[CompareTask("group_lasso", 50.0), CompareTask("dense")])
+    >>> [(row["method"], row["gains"]) for row in rows]
+    [('group_lasso', 'paper'), ('group_lasso', 'refit'), ('dense', 'paper'), ('dense', 'refit')]
     """
     from .._checks import check_r_th
     from ..nash import solve_feedback_nash
@@ -235,15 +410,25 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
         check_local_workers(workers)
     if solver not in ("native", "clarabel"):
         raise ScenarioError(f"solver must be 'native' or 'clarabel', got {solver!r}")
+    for key in ("game", "observations", "prior_cov", "x0_mean"):
+        if not hasattr(scenario, key):
+            raise ScenarioError(f"scenario must be a Scenario (game, observations, prior_cov, "
+                                f"x0_mean), got {type(scenario).__name__} without '{key}'")
+    if tasks is not None and lambdas is not None:
+        raise ScenarioError("give tasks or lambdas, not both: tasks already fix the λ")
+    r_th = check_r_th(r_th)
+    strategy = solve_feedback_nash(scenario.game)
     obs = scenario.observations
     if tasks is None:
-        tasks = comparison_tasks(max(obs.n_sensors(i) for i in range(obs.n_agents)))
+        lambdas = lambda_grid(scenario, strategy) if lambdas is None else lambdas
+        tasks = comparison_tasks(max(obs.n_sensors(i) for i in range(obs.n_agents)),
+                                 check_lambdas("--lambdas", lambdas))
     tasks = tuple(tasks)
     for task in tasks:
-        if task.method not in METHODS:
-            raise ScenarioError(f"task method must be one of {METHODS}, got {task.method!r}")
-    setting = CompareSetting(scenario, solve_feedback_nash(scenario.game), check_r_th(r_th),
-                             solver, n_rollouts, seed)
+        if not isinstance(task, CompareTask) or task.method not in METHODS:
+            raise ScenarioError(f"task method must be one of {METHODS}, got "
+                                f"{getattr(task, 'method', task)!r}")
+    setting = CompareSetting(scenario, strategy, r_th, solver, n_rollouts, seed)
     if scheduler is not None:
         check_scheduler_address(scheduler)
     results: dict = {}
@@ -341,8 +526,13 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
              "expected total cost of all players (sum of J^i, docs/conventions.md, 17); "
              "sensor usage is the fraction of sensors used over agents and control steps "
              "(docs/conventions.md, 13). "
-             "Lower is better for both.", "",
-             "## Best method by sensing budget", ""]
+             "Lower is better for both.", ""]
+    lambdas = [row["parameter"] for row in rows[::2] if row["method"] == "group_lasso"]
+    if lambdas:
+        lines += ["Group lasso at λ = " + ", ".join(f"{lam:.4g}" for lam in lambdas)
+                  + " (docs/compare.md: by default 0 and log-spaced up to the smallest λ "
+                  "that uses no sensor, computed from the problem).", ""]
+    lines += ["## Best method by sensing budget", ""]
     for low, high in USAGE_BINS:
         members = [k for k in range(len(rows)) if _in_bin(usage[k], low, high)]
         band = f"{_pct(low)}–{_pct(high)}" if low > 0 else f"≤ {_pct(high)}"
@@ -437,11 +627,67 @@ def _monte_carlo_check(rows: list[dict], cost: np.ndarray, parameters: dict) -> 
                if skipped else "."))
 
 
+#: The keys of ``write_comparison``'s ``parameters``, as its report names them.
+PARAMETER_KEYS = ("r_th", "solver", "rollouts", "seed")
+#: The keys every row needs besides ``expected_cost_R<i>``.
+ROW_KEYS = ("method", "parameter", "gains", "sensor_usage", "expected_cost", "mc_mean_cost",
+            "mc_std_error", "mean_trace_Sigma_post")
+
+
+def _check_outputs(rows, scenario, parameters) -> None:
+    """What :func:`write_comparison` reads, each missing piece named."""
+    if not isinstance(parameters, dict):
+        raise ScenarioError(f"parameters must be a dict with keys {PARAMETER_KEYS}, got "
+                            f"{type(parameters).__name__}")
+    missing = [key for key in PARAMETER_KEYS if key not in parameters]
+    if missing:
+        raise ScenarioError(f"parameters lacks {', '.join(map(repr, missing))} (it needs "
+                            f"{', '.join(PARAMETER_KEYS)}: the group lasso's r_th and solver, "
+                            "the Monte Carlo rollouts and seed)")
+    for key in ("name", "game"):
+        if not hasattr(scenario, key):
+            raise ScenarioError(f"scenario must be the Scenario that the rows were computed "
+                                f"on, got {type(scenario).__name__} without '{key}'")
+    if not rows or len(rows) % 2:
+        raise ScenarioError(f"rows must be run_comparison's rows, two per task (paper, "
+                            f"refit gains), got {len(rows)}")
+    for k, row in enumerate(rows):
+        missing = [key for key in ROW_KEYS if key not in row]
+        if missing:
+            raise ScenarioError(f"rows[{k}] lacks {', '.join(map(repr, missing))}: pass the "
+                                "rows of run_comparison")
+
+
 def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
                      parameters: dict) -> None:
-    """``comparison.csv``, ``comparison.png``/``.pdf`` and ``comparison.md`` in ``folder``."""
+    """``comparison.csv``, ``comparison.png``/``.pdf`` and ``comparison.md`` in ``folder``.
+
+    Parameters
+    ----------
+    folder : str or path-like
+        An existing folder; the three outputs replace any of the same name
+        (each written atomically).
+    rows : list of dict
+        :func:`run_comparison`'s rows.
+    scenario : sparselqg.scenarios.Scenario
+        The scenario they were computed on (its name and horizon head the report).
+    parameters : dict
+        ``r_th``, ``solver`` (the group lasso's), ``rollouts`` and ``seed`` (the
+        Monte Carlo check's), as given to :func:`run_comparison`.
+
+    Raises
+    ------
+    sparselqg.errors.ScenarioError
+        Naming a missing key of ``parameters`` or of a row.
+
+    Examples
+    --------
+    >>> write_comparison(folder, rows, sc, {"r_th": 0.5, "solver": "native",
+    ...                                     "rollouts": 20, "seed": 0})   # doctest: +SKIP
+    """
     from . import plots
 
+    _check_outputs(rows, scenario, parameters)
     folder = Path(folder)
     atomic_write_csv(folder / CSV_NAME, _columns(rows), rows, _cell)
     plots.plot_comparison([row["sensor_usage"] for row in rows],
@@ -451,26 +697,44 @@ def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
     atomic_write_text(folder / REPORT_NAME, _report(rows, scenario, parameters))
 
 
+def _with_horizon(doc: dict, horizon: int, path: str) -> dict:
+    """A scenario file's document with ``--horizon`` in place of its horizon key:
+    ``[scenario] horizon`` (a built-in) or ``[game] horizon`` (a custom game)."""
+    if "scenario" in doc:
+        return {**doc, "scenario": {**doc["scenario"], "horizon": horizon}}
+    game = doc.get("game")
+    if not isinstance(game, dict) or "horizon" not in game:
+        raise ScenarioError(f"--horizon: {path} has no 'game.horizon' key (its horizon is "
+                            "the length of its time-varying arrays): change the arrays "
+                            "instead")
+    return {**doc, "game": {**game, "horizon": horizon}}
+
+
 def _load(scenario: str | None, horizon: int | None):
     """(scenario, r_th, solver) of the default, a built-in name or a scenario file."""
-    from .cases import BUILTINS, builtin_scenario, load_run_spec
+    from .cases import BUILTINS, builtin_scenario, parse_run_spec, read_toml
 
-    overrides = {} if horizon is None else {"horizon": horizon}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScenarioWarning)   # e.g. convention 4, known
         if scenario is None or scenario in BUILTINS:
+            overrides = {} if horizon is None else {"horizon": horizon}
             return builtin_scenario(scenario or "formation", overrides), 0.5, "native"
-        if not Path(scenario).is_file():
+        path = Path(scenario)
+        if not path.is_file():
             raise ScenarioError(f"SCENARIO {scenario!r} is neither a built-in scenario "
                                 f"({', '.join(BUILTINS)}) nor a file")
-        spec = load_run_spec(scenario, overrides)
+        doc = read_toml(path)
+        if horizon is not None:
+            doc = _with_horizon(doc, horizon, scenario)
+        spec = parse_run_spec(doc, path.parent, str(path))
     return spec.scenario, spec.r_th, spec.solver
 
 
 def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *,
             n_rollouts: int = 200, seed: int = 0, horizon: int | None = None,
-            scheduler: str | None = None, workers: int | None = None, force: bool = False,
-            show_progress: bool = True, connect_timeout: float = CONNECT_TIMEOUT,
+            lambdas=None, scheduler: str | None = None, workers: int | None = None,
+            force: bool = False, show_progress: bool = True,
+            connect_timeout: float = CONNECT_TIMEOUT,
             worker_timeout: float = WORKER_TIMEOUT) -> Path:
     """``sparselqg compare``: every method at every budget; csv, figure and summary.
 
@@ -487,7 +751,11 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
     n_rollouts, seed
         The Monte Carlo sanity check; ``seed`` also draws the random schedules.
     horizon : int, optional
-        Override T (a built-in scenario or a scenario file of the built-in form).
+        Override T: a built-in scenario's ``horizon``, or a scenario file's
+        ``[scenario] horizon`` or ``[game] horizon`` (a custom game's arrays must
+        then be constant, or have the new length).
+    lambdas : sequence of float, optional
+        The group lasso's λ; default :func:`lambda_grid` of the scenario.
     scheduler, workers, connect_timeout, worker_timeout
         As for :func:`run_comparison`.
     force : bool
@@ -501,6 +769,8 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
     """
     if horizon is not None:
         _check_count("--horizon", horizon, 1)
+    if lambdas is not None:
+        lambdas = check_lambdas("--lambdas", lambdas)
     name = "formation" if scenario is None else Path(scenario).stem
     out = Path(out) if out is not None else Path("sparselqg-results") / f"compare-{name}"
     from .cases import BUILTINS, scenario_inputs
@@ -510,7 +780,7 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
     with results_folder(out, force, command="compare", inputs=inputs) as staging:
         sc, r_th, solver = _load(scenario, horizon)
         rows = run_comparison(sc, r_th=r_th, solver=solver, n_rollouts=n_rollouts, seed=seed,
-                              scheduler=scheduler, workers=workers,
+                              lambdas=lambdas, scheduler=scheduler, workers=workers,
                               show_progress=show_progress, connect_timeout=connect_timeout,
                               worker_timeout=worker_timeout)
         write_comparison(staging, rows, sc, {"r_th": r_th, "solver": solver,
