@@ -104,3 +104,27 @@ def test_a_design_without_gains_is_refused(agent_zero):
                                  sl.ConstantRegularization(50.0), store=())
     with pytest.raises(SparseLQGError, match="holds no gains"):
         AgentEstimator(design, strategy, sc.game, sc.observations, 0, sc.x0_mean)
+
+
+def test_agents_from_saved_files_replay_a_rollout(tmp_path):
+    """Each agent built from the saved file alone (design, strategy, the game's
+    prediction model, its sensors), as on a robot."""
+    from sparselqg import saved
+
+    sc, strategy = formation_problem(25)
+    design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                                 sl.ConstantRegularization(50.0))
+    path = saved.save(tmp_path / "robots.npz", design=design, strategy=strategy,
+                      game=sc.game, observations=sc.observations)
+    rollouts = sl.simulate(sc.game, strategy, sc.observations, design, sc.x0_mean,
+                           sc.prior_cov, n_rollouts=1, seed=9, keep=("x_hat", "u", "y"))
+    agents = [AgentEstimator.from_file(path, i, sc.x0_mean) for i in range(3)]
+    for t in range(26):
+        for i, agent in enumerate(agents):
+            rows = np.repeat(agent.used[t], sc.observations.groups[i])
+            step = agent.step(t, rollouts.y[i][0, t][rows])
+            np.testing.assert_allclose(step.x_hat, rollouts.x_hat[0, t, i], rtol=1e-12,
+                                       atol=1e-12)
+    with pytest.raises(SparseLQGError, match="cannot run an agent on its own"):
+        AgentEstimator.from_file(saved.save(tmp_path / "d.npz", design=design), 0,
+                                 sc.x0_mean)

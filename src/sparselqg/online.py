@@ -97,6 +97,15 @@ class AgentEstimator:
         self._prior = mean
         self._next_step = 0
 
+    @classmethod
+    def from_file(cls, path, agent: int, x0_mean) -> AgentEstimator:
+        """Agent ``agent``'s estimator from a file saved with the design, the strategy,
+        the game and the observations (:func:`sparselqg.saved.save`): all a robot needs."""
+        from .saved import load_robot
+
+        design, strategy, game, observations = load_robot(path)
+        return cls(design, strategy, game, observations, agent, x0_mean)
+
     def sensors(self, t: int) -> np.ndarray:
         """The sensors (indices into the agent's groups) scheduled at step t."""
         return np.flatnonzero(self.used[t])
@@ -139,8 +148,8 @@ class AgentEstimator:
         self._next_step = t + 1
         if t == self.horizon:
             return AgentStep(x_hat, None)
-        u_hat = -self.Gamma[t] @ x_hat - self.alpha[t]                        # eq. estimated_control
-        self._prior = self.A[t] @ x_hat + self.B[t] @ u_hat                  # eq. prior_x_update
+        u_hat = -self.Gamma[t] @ x_hat - self.alpha[t]                  # eq. estimated_control
+        self._prior = self.A[t] @ x_hat + self.B[t] @ u_hat             # eq. prior_x_update
         if self.drift is not None:
             self._prior = self._prior + self.drift[t]
-        return AgentStep(x_hat, u_hat[self.controls])                         # eq. actual_control
+        return AgentStep(x_hat, u_hat[self.controls])                   # eq. actual_control

@@ -31,7 +31,7 @@ from ._version import __version__
 from .errors import DimensionError, SparseLQGError
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "save", "load", "load_design", "load_strategy",
-           "fingerprint"]
+           "load_robot", "fingerprint"]
 
 #: What the header's ``format`` says.
 FORMAT = "sparselqg"
@@ -128,8 +128,9 @@ def save(path: str | os.PathLike, *, design=None, strategy=None, game=None,
     for kind, obj in (("design", design), ("strategy", strategy)):
         if obj is not None:
             contents[kind] = {"class": type(obj).__name__, "fields": _flatten(kind, obj, arrays)}
+    model = _robot_model(game, observations, arrays)
     header = {"format": FORMAT, "format_version": FORMAT_VERSION, "sparselqg": __version__,
-              "contents": contents,
+              "contents": contents, "model": model,
               "game": _identity(game, ("n_states", "n_players", "horizon")),
               "observations": _identity(observations, ("n_agents", "horizon"))}
     header["checksum"] = _checksum(header, arrays)
@@ -137,6 +138,49 @@ def save(path: str | os.PathLike, *, design=None, strategy=None, game=None,
     np.savez(buffer, **{_HEADER: np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)},
              **arrays)
     return atomic_write_bytes(path, buffer.getvalue())
+
+
+def _robot_model(game, observations, arrays: dict) -> dict:
+    """What an agent's online estimator needs beyond the design and the strategy
+    (:class:`~sparselqg.online.AgentEstimator`): the game's A, B and drift, each
+    agent's C and sensor groups, stored when the game and observations are given,
+    so that a robot runs from the file alone."""
+    model = {}
+    if game is not None:
+        arrays["model.A"], arrays["model.B"] = game.A, game.B
+        drift = getattr(game, "drift", None)
+        if drift is not None:
+            arrays["model.drift"] = np.asarray(drift)
+        model.update(horizon=int(game.horizon), n_states=int(game.n_states),
+                     control_dims=[int(m) for m in game.control_dims],
+                     drift=drift is not None)
+    if observations is not None:
+        for i, C in enumerate(observations.C):
+            arrays[f"model.C.{i}"] = np.asarray(C)
+        model.update(groups=[[int(g) for g in groups] for groups in observations.groups])
+    return model
+
+
+def load_robot(path: str | os.PathLike):
+    """``(design, strategy, game, observations)`` of a file saved with all four,
+    the last two as the parts an online estimator reads (A, B, drift, horizon,
+    control_dims; C, groups): what :meth:`~sparselqg.AgentEstimator.from_file` uses."""
+    from types import SimpleNamespace
+
+    where = os.fspath(path)
+    header, arrays, contents = _load(path, None, None)
+    model = header.get("model") or {}
+    if "design" not in contents or "strategy" not in contents or "groups" not in model \
+            or "control_dims" not in model:
+        raise SparseLQGError(f"{where} cannot run an agent on its own: save it with the "
+                             "design, the strategy, the game and the observations")
+    game = SimpleNamespace(A=arrays["model.A"], B=arrays["model.B"],
+                           drift=arrays.get("model.drift"), horizon=model["horizon"],
+                           n_states=model["n_states"], control_dims=tuple(model["control_dims"]))
+    observations = SimpleNamespace(C=[arrays[f"model.C.{i}"] for i in range(len(model["groups"]))],
+                                   groups=[tuple(g) for g in model["groups"]],
+                                   n_agents=len(model["groups"]))
+    return contents["design"], contents["strategy"], game, observations
 
 
 def _identity(obj, sizes) -> dict | None:
@@ -217,6 +261,11 @@ def load(path: str | os.PathLike, *, game=None, observations=None) -> dict:
     """Read a file written by :func:`save`: a dict with ``"design"`` and/or
     ``"strategy"``. With ``game`` or ``observations`` given, refuse a file saved
     for others (sizes, then fingerprints)."""
+    return _load(path, game, observations)[2]
+
+
+def _load(path, game, observations) -> tuple[dict, dict, dict]:
+    """The header, the arrays and what :func:`load` returns."""
     from .design import EstimatorDesign
     from .nash import NashStrategy
 
@@ -234,7 +283,7 @@ def load(path: str | os.PathLike, *, game=None, observations=None) -> dict:
                                                 and design.K[0].shape[1] != n):
             raise DimensionError(f"{where}: the design covers T = {design.horizon}, "
                                  f"the game T = {T}, n = {n}")
-    return out
+    return header, arrays, out
 
 
 def load_design(path: str | os.PathLike, *, game=None, observations=None):
