@@ -128,3 +128,51 @@ def test_agents_from_saved_files_replay_a_rollout(tmp_path):
     with pytest.raises(SparseLQGError, match="cannot run an agent on its own"):
         AgentEstimator.from_file(saved.save(tmp_path / "d.npz", design=design), 0,
                                  sc.x0_mean)
+
+
+def test_a_robot_needs_numpy_and_scipy_only(tmp_path):
+    """Loading a saved design and running an agent's estimator with cvxpy, Clarabel,
+    Dask, matplotlib, numba, tqdm and threadpoolctl impossible to import."""
+    import subprocess
+    import sys
+
+    from sparselqg import saved
+
+    sc, strategy = formation_problem(8)
+    design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                                 sl.ConstantRegularization(50.0))
+    path = saved.save(tmp_path / "robot.npz", design=design, strategy=strategy, game=sc.game,
+                      observations=sc.observations)
+    code = f"""
+import importlib.abc, sys
+BLOCKED = {{"cvxpy", "clarabel", "dask", "distributed", "matplotlib", "numba", "tqdm",
+           "threadpoolctl"}}
+class Blocked(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError(name + " is not installed on this robot")
+sys.meta_path.insert(0, Blocked())
+import numpy as np
+import sparselqg as sl
+agent = sl.AgentEstimator.from_file({str(path)!r}, 1, {sc.x0_mean.tolist()!r})
+for t in range(9):
+    x_hat, u = agent.step(t, np.zeros(agent.measurement_size(t)))
+print("ran", sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ran []"
+
+
+def test_the_deployment_example_runs():
+    """examples/robots.py: three agents from one saved file, in a loop."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "robots.py"
+    out = subprocess.run([sys.executable, str(example)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "sensor reads of 549 possible" in out.stdout
