@@ -308,18 +308,91 @@ def test_asymmetric_W():
     raises(NotSymmetricError, r"\bW\b", r"t=0", W=W)
 
 
-def test_indefinite_Q_names_player_and_t():
+def test_indefinite_Q_accepted_and_stored():
+    # an indefinite (even negative definite) Q is a valid game: the second-order
+    # conditions are the Nash recursion's (test_nash)
     Q1 = tv(np.eye(n), T + 1)
     Q1[2] = np.diag([1.0, -0.2, 1.0])
-    msg = raises(NotPositiveDefiniteError, r"Q\[1\]", r"t=2", r"semidefinite",
-                 Q=[np.eye(n), Q1])
-    assert "-0.2" in msg
+    Q0 = tv(-np.eye(n), T + 1)
+    g = build(Q=[Q0, Q1])
+    assert np.array_equal(g.Q[1, 2], np.diag([1.0, -0.2, 1.0]))
+    assert np.array_equal(g.Q[0, T], -np.eye(n))
 
 
-def test_terminal_Q_indefinite():
+def test_asymmetric_terminal_Q_still_refused():
     Q0 = tv(np.eye(n), T + 1)
-    Q0[T] = [[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]   # eigenvalue -1
-    raises(NotPositiveDefiniteError, r"Q\[0\]", rf"t={T}", Q=[Q0, np.eye(n)])
+    Q0[T] = [[1.0, 2.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    raises(NotSymmetricError, r"Q\[0\]", rf"t={T}", Q=[Q0, np.eye(n)])
+
+
+# ---------------------------------------------------------------------------
+# cross weights S and drift d
+# ---------------------------------------------------------------------------
+
+
+def test_S_and_drift_default_to_zero():
+    g = build()
+    assert g.S.shape == (2, T, n, m) and not g.S.any()
+    assert g.d.shape == (T, n) and not g.d.any()
+
+
+def test_S_and_drift_constant_or_time_varying():
+    S0 = np.arange(n * m, dtype=float).reshape(n, m)
+    S1 = np.ones((T, n, m))
+    d = np.arange(T * n, dtype=float).reshape(T, n)
+    g = build(S=[S0, S1], drift=d)
+    assert np.array_equal(g.S[0, 3], S0) and np.array_equal(g.S[1], S1)
+    assert np.array_equal(g.d, d)
+    assert not g.S.flags.writeable and not g.d.flags.writeable
+    g = build(drift=np.ones(n))
+    assert np.array_equal(g.d, np.ones((T, n)))
+
+
+def test_S_wrong_shape_count_and_nan():
+    raises(DimensionError, r"S\[1\]", r"shape", S=[np.zeros((n, m)), np.zeros((n, m + 1))])
+    raises(DimensionError, r"\bS\b", r"expected 2", S=[np.zeros((n, m))])
+    S1 = np.zeros((T, n, m))
+    S1[2, 0, 0] = np.nan
+    raises(NotFiniteError, r"S\[1\]", r"t=2", S=[np.zeros((n, m)), S1])
+    raises(DimensionError, r"S\[0\]", rf"{T + 1} time steps", rf"expected {T}",
+           S=[np.zeros((T + 1, n, m)), np.zeros((n, m))])
+
+
+def test_drift_wrong_shape_and_nan():
+    raises(DimensionError, r"drift", r"shape", drift=np.zeros(n + 1))
+    raises(DimensionError, r"drift", rf"{T - 1} time steps", rf"expected {T}",
+           drift=np.zeros((T - 1, n)))
+    d = np.zeros((T, n))
+    d[1, 2] = np.inf
+    raises(NotFiniteError, r"drift", r"t=1", drift=d)
+
+
+def test_fingerprint_follows_the_strategy_deciding_arrays():
+    g = build()
+    assert g.fingerprint == build().fingerprint
+    # an omitted S is the same game as S given as zeros
+    assert g.fingerprint == build(S=[np.zeros((n, m))] * 2, drift=np.zeros(n)).fingerprint
+    # W and c change only the constants of the value functions
+    assert g.fingerprint == build(W=0.2 * np.eye(n), c=[1.0, 2.0]).fingerprint
+    for over in ({"drift": np.ones(n)}, {"S": [np.ones((n, m)), np.zeros((n, m))]},
+                 {"q": [np.ones(n), np.ones((T + 1, n))]}):
+        assert build(**over).fingerprint != g.fingerprint
+
+
+# ---------------------------------------------------------------------------
+# a time series of the wrong length is never read as another horizon
+# ---------------------------------------------------------------------------
+
+
+def test_series_one_step_long_with_inferred_horizon_names_the_source():
+    # A with T+1 steps and no horizon= would make a game of horizon T+1; a Q of
+    # T+1 steps (right for T) then says where the horizon came from
+    A = tv(np.eye(n), T + 1)
+    msg = raises(DimensionError, r"Q\[0\]", rf"{T + 1} time steps", rf"expected {T + 2}",
+                 rf"T={T + 1}", r"A's number of steps", r"horizon=",
+                 A=A, Q=[tv(np.eye(n), T + 1), np.eye(n)])
+    assert "T+1" in msg
+    raises(DimensionError, r"disagree", r"'A': 5", r"'horizon': 4", A=A, horizon=T)
 
 
 def test_R_own_block_not_pd_names_player_and_t():

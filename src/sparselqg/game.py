@@ -4,13 +4,18 @@ Player i minimises
 
 .. math::
 
-    \\sum_{t=0}^{T-1} \\tfrac12\\,\\mathbb E\\big[x_t^\\top Q^i_t x_t + 2 q^{i\\top}_t x_t
-    + u_t^\\top R^i_t u_t + 2 r^{i\\top}_t u_t\\big] + c^i_t
+    \\sum_{t=0}^{T-1} \\tfrac12\\,\\mathbb E\\big[x_t^\\top Q^i_t x_t + 2 x_t^\\top S^i_t u_t
+    + u_t^\\top R^i_t u_t + 2 q^{i\\top}_t x_t + 2 r^{i\\top}_t u_t\\big] + c^i_t
     + \\tfrac12\\,\\mathbb E\\big[x_T^\\top Q^i_T x_T + 2 q^{i\\top}_T x_T\\big] + c^i_T
 
-subject to :math:`x_{t+1} = A_t x_t + B_t u_t + w_t`, :math:`w_t \\sim \\mathcal N(0, W_t)`.
+subject to :math:`x_{t+1} = A_t x_t + B_t u_t + d_t + w_t`, :math:`w_t \\sim \\mathcal N(0, W_t)`.
 The optional constants :math:`c^i_t` do not change any strategy; they let a
-scenario report costs exactly as a paper prints them (conventions 6, 17).
+scenario report costs exactly as a paper prints them (conventions 6, 17). The
+cross weights :math:`S^i_t` and the drift :math:`d_t` are zero unless given.
+
+:math:`Q^i` may be indefinite (zero-sum and pursuit-evasion games): what a
+player's problem needs is its second-order condition at every step, checked by
+the Nash recursion (docs/games.md, decision 46).
 
 The paper assumes block-diagonal :math:`A_t, B_t` over players; nothing in the
 Nash solver or in the error propagation needs it, so sparselqg accepts coupled
@@ -18,6 +23,8 @@ dynamics too (docs/decisions.md).
 """
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 
@@ -40,6 +47,8 @@ __all__ = ["LQGame", "game_bytes_per_step"]
 
 
 def _infer_horizon(A: np.ndarray, B: np.ndarray, horizon):
+    """T and what set it: ``None`` for ``horizon=``, else the name of A or B (whose
+    number of steps it is, for the messages of :func:`_per_step`)."""
     candidates = {}
     for name, arr in (("A", A), ("B", B)):
         if arr.ndim == 3:
@@ -54,7 +63,8 @@ def _infer_horizon(A: np.ndarray, B: np.ndarray, horizon):
     T = values.pop()
     if T < 1:
         raise DimensionError("the horizon is empty: A or B has 0 time steps")
-    return T
+    source = None if horizon is not None else next(iter(candidates))
+    return T, source
 
 
 def game_bytes_per_step(n_players: int, n: int, m: int) -> int:
@@ -63,11 +73,39 @@ def game_bytes_per_step(n_players: int, n: int, m: int) -> int:
     return 8 * (n_players * (n * n + n + 1 + m * m + m) + n * n)
 
 
-def _per_step(name, value, length, inner_shape):
-    """``time_series`` followed by the exact shape check."""
-    arr = time_series(name, value, length, len(inner_shape))
+def _per_step(name, value, length, inner_shape, source=None, T=None):
+    """``time_series`` followed by the exact shape check; a time series of the wrong
+    length is refused, never read as another horizon, and where the horizon came
+    from A's or B's length (``source``) the message says so."""
+    arr = as_float_array(name, value)
+    if source is not None and arr.ndim == len(inner_shape) + 1 and arr.shape[0] != length:
+        rule = "T" if length == T else "T+1"
+        raise DimensionError(
+            f"{name} has {arr.shape[0]} time steps, expected {length}: the horizon T={T} "
+            f"is {source}'s number of steps, so {name} needs {rule} (pass horizon= if "
+            f"{source} is the one of the wrong length)")
+    arr = time_series(name, arr, length, len(inner_shape))
     check_shape(name, arr, (length, *inner_shape))
     return arr
+
+
+def _cross_weights(S, N, T, n, m, steps) -> np.ndarray:
+    """The players' (N, T, n, m) cross weights; zero (a view, no memory) if omitted."""
+    if S is None:
+        return np.broadcast_to(np.zeros(()), (N, T, n, m))
+    Ss = check_per_agent("S", S, N, "player")
+    return np.stack([_per_step(f"S[{i}]", Ss[i], T, (n, m), **steps) for i in range(N)])
+
+
+def _hash_array(digest, arr: np.ndarray) -> None:
+    """Feed ``arr``'s shape and values to ``digest`` one matrix at a time, so that a
+    constant broadcast over time is never copied whole; a zero array (an omitted S
+    or drift) hashes as its shape alone, like one given as zeros."""
+    digest.update(repr(arr.shape).encode())
+    if not arr.any():
+        return
+    for index in np.ndindex(arr.shape[:max(arr.ndim - 2, 0)]):
+        digest.update(np.ascontiguousarray(arr[index]).tobytes())
 
 
 class LQGame:
@@ -78,7 +116,9 @@ class LQGame:
     A : (n, n) or (T, n, n) array_like
     B : (n, m) or (T, n, m) array_like
     Q : sequence of N arrays, each (n, n) or (T+1, n, n)
-        Player i's state weight, the last step being the terminal weight.
+        Player i's state weight, the last step being the terminal weight;
+        symmetric, possibly indefinite (the Nash recursion checks each player's
+        second-order condition).
     q : sequence of N arrays, each (n,) or (T+1, n)
     R : sequence of N arrays, each (m, m) or (T, m, m)
         Player i's weight on the *joint* control; cross blocks allowed, the own
@@ -92,18 +132,25 @@ class LQGame:
         Constant cost per step (does not affect strategies).
     horizon : int, optional
         Needed only when A and B are both constant.
+    S : sequence of N arrays, each (n, m) or (T, n, m), optional
+        Player i's state-control cross weight, :math:`x_t^\\top S^i_t u_t` in the
+        stage cost (with the ½ of every quadratic term: ½·2xᵀSu); zero if omitted.
+    drift : (n,) or (T, n) array_like, optional
+        The affine drift :math:`d_t` of the dynamics (zero if omitted).
 
     Attributes
     ----------
-    A (T, n, n), B (T, n, m), W (T, n, n), Q (N, T+1, n, n), q (N, T+1, n),
-    R (N, T, m, m), r (N, T, m), c (N, T+1), state_slices, control_slices.
+    A (T, n, n), B (T, n, m), W (T, n, n), d (T, n), Q (N, T+1, n, n), q (N, T+1, n),
+    R (N, T, m, m), S (N, T, n, m), r (N, T, m), c (N, T+1), state_slices,
+    control_slices. Every time series has exactly its number of steps: one of
+    another length is refused with its name and both lengths.
     """
 
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
     def __init__(self, A, B, Q, q, R, r, W=None, *, state_dims, control_dims, c=None,
-                 horizon=None):
+                 horizon=None, S=None, drift=None):
         A, B = as_float_array("A", A), as_float_array("B", B)
-        T = _infer_horizon(A, B, horizon)
+        T, source = _infer_horizon(A, B, horizon)
         A = time_series("A", A, T, 2)
         B = time_series("B", B, T, 2)
         n = A.shape[1]
@@ -127,13 +174,18 @@ class LQGame:
         # each player's shape is checked before stacking, so that a wrong size is
         # reported by name, not as numpy's "all input arrays must have the same shape"
         # (checked before stacking, while a constant is still one matrix seen T+1 times)
-        Q = [_per_step(f"Q[{i}]", Qs[i], T + 1, (n, n)) for i in range(N)]
-        q = np.stack([_per_step(f"q[{i}]", qs[i], T + 1, (n,)) for i in range(N)])
-        R = [_per_step(f"R[{i}]", Rs[i], T, (m, m)) for i in range(N)]
-        r = np.stack([_per_step(f"r[{i}]", rs[i], T, (m,)) for i in range(N)])
+        steps = {"source": source, "T": T}
+        Q = [_per_step(f"Q[{i}]", Qs[i], T + 1, (n, n), **steps) for i in range(N)]
+        q = np.stack([_per_step(f"q[{i}]", qs[i], T + 1, (n,), **steps) for i in range(N)])
+        R = [_per_step(f"R[{i}]", Rs[i], T, (m, m), **steps) for i in range(N)]
+        r = np.stack([_per_step(f"r[{i}]", rs[i], T, (m,), **steps) for i in range(N)])
+        S = _cross_weights(S, N, T, n, m, steps)
+        d = (np.broadcast_to(np.zeros(()), (T, n)) if drift is None
+             else _per_step("drift", drift, T, (n,), **steps))
         cu = offsets(control_dims)
         for i in range(N):
-            check_covariance(f"Q[{i}]", Q[i], strict=False)
+            # Q may be indefinite: the second-order conditions are the Nash recursion's
+            check_symmetric(f"Q[{i}]", Q[i])
             check_symmetric(f"R[{i}]", R[i])
             own = R[i][:, cu[i], cu[i]]
             check_definite(f"R[{i}] own block (player {i}'s control cost)", own, strict=True)
@@ -141,21 +193,34 @@ class LQGame:
         if W is None:
             W = np.zeros((T, n, n))
         else:
-            W = time_series("W", W, T, 2)
-            check_shape("W", W, (T, n, n))
+            W = _per_step("W", W, T, (n, n), **steps)
             check_covariance("W", W, strict=False)
         if c is None:
             c = np.zeros((N, T + 1))
         else:
             cs = check_per_agent("c", c, N, "player")
-            c = np.stack([time_series(f"c[{i}]", cs[i], T + 1, 0) for i in range(N)])
-        self.A, self.B, self.W = A, B, W
-        self.Q, self.q, self.R, self.r, self.c = Q, q, R, r, c
+            c = np.stack([_per_step(f"c[{i}]", cs[i], T + 1, (), **steps) for i in range(N)])
+        self.A, self.B, self.W, self.d = A, B, W, d
+        self.Q, self.q, self.R, self.r, self.c, self.S = Q, q, R, r, c, S
         self.state_dims, self.control_dims = state_dims, control_dims
         self.state_slices = offsets(state_dims)
         self.control_slices = cu
-        for arr in (A, B, W, Q, q, R, r, c):
+        for arr in (A, B, W, d, Q, q, R, r, c, S):
             arr.setflags(write=False)
+        self._fingerprint = None
+
+    @property
+    def fingerprint(self) -> str:
+        """A hash of everything that decides the Nash strategy (A, B, d, Q, q, R, S, r
+        and the players' slices; not W or c, which change only its constants), so
+        that a strategy can be checked against the game it is used with."""
+        if self._fingerprint is None:
+            digest = hashlib.blake2b(digest_size=16)
+            digest.update(repr((self.state_dims, self.control_dims)).encode())
+            for arr in (self.A, self.B, self.d, self.Q, self.q, self.R, self.S, self.r):
+                _hash_array(digest, arr)
+            self._fingerprint = digest.hexdigest()
+        return self._fingerprint
 
     @property
     def horizon(self) -> int:

@@ -6,12 +6,18 @@ player's first-order condition for :math:`u_t = -\\Gamma_t x - \\alpha_t` is
 
 .. math::
 
-    (R^i_{t,i:} + B_{t,i}^\\top P^i_{t+1} B_t)\\,\\Gamma_t = B_{t,i}^\\top P^i_{t+1} A_t,
+    (R^i_{t,i:} + B_{t,i}^\\top P^i_{t+1} B_t)\\,\\Gamma_t
+    = B_{t,i}^\\top P^i_{t+1} A_t + S^{i\\top}_{t,:i},
     \\qquad
-    (R^i_{t,i:} + B_{t,i}^\\top P^i_{t+1} B_t)\\,\\alpha_t = B_{t,i}^\\top p^i_{t+1} + r^i_{t,i},
+    (R^i_{t,i:} + B_{t,i}^\\top P^i_{t+1} B_t)\\,\\alpha_t
+    = B_{t,i}^\\top (p^i_{t+1} + P^i_{t+1} d_t) + r^i_{t,i},
 
-where :math:`R^i_{t,i:}` are player i's rows of its joint-control weight and
-:math:`B_{t,i}` its columns of B. Stacking the N row blocks gives one square
+where :math:`R^i_{t,i:}` are player i's rows of its joint-control weight,
+:math:`S^i_{t,:i}` its columns of its cross weight, :math:`B_{t,i}` its columns
+of B and :math:`d_t` the drift. The condition gives player i's minimum only where
+its second-order condition holds, :math:`R^i_{t,ii} + B_{t,i}^\\top P^i_{t+1}
+B_{t,i} \\succ 0`; it is checked at every step, since Q may be indefinite
+(zero-sum and pursuit-evasion games). Stacking the N row blocks gives one square
 system :math:`S_t [\\Gamma_t\\;\\alpha_t] = Y_t` per step (Başar & Olsder, Cor. 6.1,
 with linear terms), solved by one LU factorisation. Process noise leaves the
 gains unchanged (certainty equivalence of the full-information game) and adds
@@ -28,11 +34,11 @@ import numpy as np
 import scipy.linalg as sla
 
 from ._checks import first_non_finite, offsets
-from .errors import NotFiniteError, SolverError
+from .errors import NotFiniteError, NotPositiveDefiniteError, SolverError, SparseLQGError
 from .game import LQGame
 from .numerics import SINGLE_THREAD_SIZE, single_blas_thread, symmetric_part
 
-__all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual"]
+__all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual", "check_strategy"]
 
 #: Reciprocal condition number below which a step's system counts as singular.
 RCOND_MIN = 1e-13
@@ -56,6 +62,9 @@ class NashStrategy(NamedTuple):
     state_dims, control_dims : tuple of int
         The players' slices of the joint state and control, so that blocks such as
         :math:`\\Gamma^i_t[j]` (convention 14) can be read off the strategy alone.
+    game_fingerprint : str or None
+        :attr:`LQGame.fingerprint` of the game it was solved for, which
+        :func:`check_strategy` compares (None: a strategy made by hand, accepted).
     """
 
     Gamma: np.ndarray
@@ -66,6 +75,7 @@ class NashStrategy(NamedTuple):
     certificate: float | None = None
     state_dims: tuple[int, ...] = ()
     control_dims: tuple[int, ...] = ()
+    game_fingerprint: str | None = None
 
     def gain_block(self, t: int, player: int, agent: int) -> np.ndarray:
         r""":math:`\Gamma^i_t[j]`: player i's rows, agent j's state columns (convention 14)."""
@@ -91,6 +101,9 @@ def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
 
     Raises
     ------
+    NotPositiveDefiniteError
+        When a player's second-order condition fails at some step (its problem is
+        unbounded below there), naming the player and the step.
     SolverError
         When the stacked system of some step is singular or badly conditioned.
     NotFiniteError
@@ -127,6 +140,20 @@ def _check_step(t: int, *quantities) -> None:
                 "large)")
 
 
+def _check_second_order(t: int, player: int, H: np.ndarray) -> None:
+    """Player i's second-order condition at step t: its own block of the stacked
+    matrix, :math:`H = R^i_{ii} + B_i^\\top P^i_{t+1} B_i`, is positive definite."""
+    try:
+        np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        smallest = np.linalg.eigvalsh(symmetric_part(H))[0] if np.isfinite(H).all() else np.nan
+        raise NotPositiveDefiniteError(
+            f"player {player}'s problem is unbounded below at t={t}: R_ii + B_i^T P_{{t+1}} "
+            f"B_i is not positive definite (smallest eigenvalue {smallest:.3g}); lower the "
+            "gain it draws from an indefinite Q, or raise its own control weight R_ii"
+        ) from None
+
+
 def _nash_recursion(game: LQGame) -> NashStrategy:
     """The backward recursion of :func:`solve_feedback_nash`, checked at every step."""
     T, n, m, N = game.horizon, game.n_states, game.n_controls, game.n_players
@@ -139,19 +166,22 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
     p[:, T] = game.q[:, T]
     kappa[:, T] = game.c[:, T]
     for t in range(T - 1, -1, -1):
-        A, B, W = game.A[t], game.B[t], game.W[t]
-        S = np.empty((m, m))
+        A, B, W, d = game.A[t], game.B[t], game.W[t], game.d[t]
+        H = np.empty((m, m))
         Y = np.empty((m, n + 1))
         for i, ui in enumerate(game.control_slices):
             Bi_P = B[:, ui].T @ P[i, t + 1]
-            S[ui] = game.R[i, t, ui, :] + Bi_P @ B
-            Y[ui, :n] = Bi_P @ A
-            Y[ui, n] = B[:, ui].T @ p[i, t + 1] + game.r[i, t, ui]
-        if not _finite_sum(S, Y):
-            _check_step(t, ("the stacked system's matrix", S, False),
+            H[ui] = game.R[i, t, ui, :] + Bi_P @ B
+            # + 0 where S or d are omitted: the same bits as without them
+            Y[ui, :n] = Bi_P @ A + game.S[i, t][:, ui].T
+            Y[ui, n] = B[:, ui].T @ (p[i, t + 1] + P[i, t + 1] @ d) + game.r[i, t, ui]
+        if not _finite_sum(H, Y):
+            _check_step(t, ("the stacked system's matrix", H, False),
                         ("the stacked system's right-hand side", Y, False))
-        lu, piv, info = sla.lapack.dgetrf(S)
-        rcond = sla.lapack.dgecon(lu, np.linalg.norm(S, 1), norm="1")[0] if info == 0 else 0.0
+        for i, ui in enumerate(game.control_slices):
+            _check_second_order(t, i, H[ui, ui])
+        lu, piv, info = sla.lapack.dgetrf(H)
+        rcond = sla.lapack.dgecon(lu, np.linalg.norm(H, 1), norm="1")[0] if info == 0 else 0.0
         if info != 0 or rcond < RCOND_MIN:
             raise SolverError(
                 f"the stacked Nash system at t={t} is singular or badly conditioned "
@@ -161,13 +191,14 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
         sol = sla.lu_solve((lu, piv), Y)
         Gamma[t], alpha[t] = sol[:, :n], sol[:, n]
         F = A - B @ Gamma[t]          # closed loop
-        beta = -B @ alpha[t]          # closed-loop offset
+        beta = -B @ alpha[t] + d      # closed-loop offset
         for i in range(N):
             Ri, ri, Pn, pn = game.R[i, t], game.r[i, t], P[i, t + 1], p[i, t + 1]
-            Pt = game.Q[i, t] + Gamma[t].T @ Ri @ Gamma[t] + F.T @ Pn @ F
+            SG = game.S[i, t] @ Gamma[t]          # u = -Γx - α in x^T S u
+            Pt = game.Q[i, t] - SG - SG.T + Gamma[t].T @ Ri @ Gamma[t] + F.T @ Pn @ F
             P[i, t] = symmetric_part(Pt)
-            p[i, t] = (game.q[i, t] + Gamma[t].T @ (Ri @ alpha[t] - ri)
-                       + F.T @ (pn + Pn @ beta))
+            p[i, t] = (game.q[i, t] - game.S[i, t] @ alpha[t]
+                       + Gamma[t].T @ (Ri @ alpha[t] - ri) + F.T @ (pn + Pn @ beta))
             kappa[i, t] = (kappa[i, t + 1] + game.c[i, t]
                            + 0.5 * alpha[t] @ Ri @ alpha[t] - ri @ alpha[t]
                            + 0.5 * beta @ Pn @ beta + pn @ beta
@@ -177,7 +208,19 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
                         ("the value function's quadratic part P", P[:, t], True),
                         ("the value function's linear part p", p[:, t], True),
                         ("the value function's constant κ", kappa[:, t], True))
-    return NashStrategy(Gamma, alpha, P, p, kappa, None, game.state_dims, game.control_dims)
+    return NashStrategy(Gamma, alpha, P, p, kappa, None, game.state_dims, game.control_dims,
+                        game.fingerprint)
+
+
+def check_strategy(game: LQGame, strategy: NashStrategy) -> None:
+    """Refuse a strategy that :func:`solve_feedback_nash` solved for another game
+    (one whose dynamics or costs differ, even with the same shapes); a strategy
+    without a fingerprint (made by hand) is accepted."""
+    solved_for = getattr(strategy, "game_fingerprint", None)
+    if solved_for is not None and solved_for != game.fingerprint:
+        raise SparseLQGError(
+            "the strategy was solved for another game (its dynamics or costs differ from "
+            "this game's): solve this game's with solve_feedback_nash(game)")
 
 
 def best_response_residual(game: LQGame, strategy: NashStrategy) -> float:
@@ -189,15 +232,17 @@ def best_response_residual(game: LQGame, strategy: NashStrategy) -> float:
     .. math::
 
         \\Gamma^{i,\\mathrm{BR}}_t = (R^i_{ii} + B_i^\\top P' B_i)^{-1}
-        \\big(B_i^\\top P' A - (R^i_{i,-i} + B_i^\\top P' B_{-i})\\Gamma_{-i}\\big),
+        \\big(B_i^\\top P' A + S^{i\\top}_{:i} - (R^i_{i,-i} + B_i^\\top P' B_{-i})
+        \\Gamma_{-i}\\big),
 
-    and similarly for :math:`\\alpha`. Returns the largest
+    and similarly for :math:`\\alpha` (with :math:`B_i^\\top(p' + P'd) + r^i_i`).
+    Returns the largest
     ``|[Γ_i α_i] - [Γ_i α_i]_BR|_F / max(|[Γ_i α_i]|_F, 1e-300)``.
     """
     worst = 0.0
     m = game.n_controls
     for t in range(game.horizon):
-        A, B = game.A[t], game.B[t]
+        A, B, d = game.A[t], game.B[t], game.d[t]
         G = np.column_stack([strategy.Gamma[t], strategy.alpha[t]])
         for i, ui in enumerate(game.control_slices):
             others = np.setdiff1d(np.arange(m), np.arange(m)[ui])
@@ -205,8 +250,9 @@ def best_response_residual(game: LQGame, strategy: NashStrategy) -> float:
             Bi = B[:, ui]
             H = game.R[i, t][ui, ui] + Bi.T @ Pn @ Bi
             cross = game.R[i, t][ui][:, others] + Bi.T @ Pn @ B[:, others]
-            rhs_gain = Bi.T @ Pn @ A - cross @ strategy.Gamma[t][others]
-            rhs_off = Bi.T @ pn + game.r[i, t, ui] - cross @ strategy.alpha[t][others]
+            rhs_gain = Bi.T @ Pn @ A + game.S[i, t][:, ui].T - cross @ strategy.Gamma[t][others]
+            rhs_off = (Bi.T @ (pn + Pn @ d) + game.r[i, t, ui]
+                       - cross @ strategy.alpha[t][others])
             br = np.linalg.solve(H, np.column_stack([rhs_gain, rhs_off]))
             worst = max(worst, float(np.linalg.norm(G[ui] - br)
                                      / max(np.linalg.norm(G[ui]), 1e-300)))

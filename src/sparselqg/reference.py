@@ -63,7 +63,8 @@ def stacked_prior(Sigma_post: np.ndarray, game: LQGame, strategy: NashStrategy,
                   t: int) -> np.ndarray:
     """Eq. prior_cov_update from step t to t+1, the same w_t in every agent's error
     (convention 1): :math:`(\\mathcal A+\\mathcal B)\\Sigma_t(\\mathcal A+\\mathcal B)^\\top
-    + (1_N 1_N^\\top)\\otimes W_t`."""
+    + (1_N 1_N^\\top)\\otimes W_t`. The game's drift d_t is deterministic and in every
+    agent's prediction, so it enters no error and no covariance."""
     AB, N = stacked_dynamics(game, strategy, t), game.n_players
     return symmetric_part(AB @ Sigma_post @ AB.T + np.kron(np.ones((N, N)), game.W[t]))
 
@@ -192,17 +193,19 @@ def rollout(game: LQGame, strategy: NashStrategy, observations: Observations, de
         for j, cu in enumerate(game.control_slices):
             u[t, cu] = u_hat[j][cu]                                      # eq. actual_control
         cost += stage_cost(game, t, x[t], u[t])
-        x[t + 1] = game.A[t] @ x[t] + game.B[t] @ u[t] + w[t]            # eq. lqgg_dyn
-        prior = [game.A[t] @ x_hat[t, i] + game.B[t] @ u_hat[i]
+        # eq. lqgg_dyn, with the game's drift d_t (zero unless given)
+        x[t + 1] = game.A[t] @ x[t] + game.B[t] @ u[t] + game.d[t] + w[t]
+        prior = [game.A[t] @ x_hat[t, i] + game.B[t] @ u_hat[i] + game.d[t]
                  for i in range(N)]                                      # eq. prior_x_update
     return x, x_hat, u, cost + stage_cost(game, T, x[T], None)
 
 
 def stage_cost(game: LQGame, t: int, x, u) -> np.ndarray:
-    """Every player's cost of step t, :math:`\\tfrac12(x^\\top Q x + u^\\top R u)
-    + q^\\top x + r^\\top u + c`; the terminal cost (no control) at t = T."""
+    """Every player's cost of step t, :math:`\\tfrac12(x^\\top Q x + 2 x^\\top S u
+    + u^\\top R u) + q^\\top x + r^\\top u + c`; the terminal cost (no control) at t = T."""
     cost = np.array([0.5 * x @ game.Q[i, t] @ x + game.q[i, t] @ x + game.c[i, t]
                      for i in range(game.n_players)])
     if u is not None:
-        cost += [0.5 * u @ game.R[i, t] @ u + game.r[i, t] @ u for i in range(game.n_players)]
+        cost += [0.5 * u @ game.R[i, t] @ u + x @ game.S[i, t] @ u + game.r[i, t] @ u
+                 for i in range(game.n_players)]
     return cost

@@ -10,10 +10,11 @@ Code time runs t = 0..T (the paper's t = 1..T+1). At every step t = 0..T-1
 3. estimates the joint control :math:`\\hat u^i_t = -\\Gamma_t \\hat x^i_t - \\alpha_t`
    (eq. estimated_control) and applies its own block,
    :math:`u_t = \\sum_j E^j \\hat u^j_t` (eq. actual_control);
-4. predicts :math:`\\hat x^{i-}_{t+1} = A_t \\hat x^i_t + B_t \\hat u^i_t` with its
-   *own* estimate of the joint control (eq. prior_x_update),
+4. predicts :math:`\\hat x^{i-}_{t+1} = A_t \\hat x^i_t + B_t \\hat u^i_t + d_t` with its
+   *own* estimate of the joint control (eq. prior_x_update, with the game's drift
+   :math:`d_t`, zero unless given),
 
-while the state moves by :math:`x_{t+1} = A_t x_t + B_t u_t + w_t`, with the same
+while the state moves by :math:`x_{t+1} = A_t x_t + B_t u_t + d_t + w_t`, with the same
 :math:`w_t \\sim \\mathcal N(0, W_t)` for everyone (eq. lqgg_dyn, convention 1). At t = T
 the agents measure and update once more, with no control. Initially
 :math:`x_0 \\sim \\mathcal N(\\bar x, \\Sigma^-_{x})` and every agent's prior estimate is
@@ -44,9 +45,10 @@ from ._checks import (
 )
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
-from .nash import NashStrategy
+from .nash import NashStrategy, check_strategy
 from .numerics import SINGLE_THREAD_SIZE, single_blas_thread, symmetric_part
 from .observation import Observations
+from .problem import Problem, unpack
 
 __all__ = ["Rollouts", "simulate", "expected_cost", "STREAM_BLOCK", "DEFAULT_CHUNK_SIZE"]
 
@@ -127,10 +129,12 @@ class _Play:
 
     A: np.ndarray            # (T, n, n)
     B: np.ndarray            # (T, n, m)
+    d: np.ndarray            # (T, n)
     W: np.ndarray            # (T, n, n)
     Q: np.ndarray            # (N, T+1, n, n)
     q: np.ndarray            # (N, T+1, n)
     R: np.ndarray            # (N, T, m, m)
+    S: np.ndarray            # (N, T, n, m)
     r: np.ndarray            # (N, T, m)
     c: np.ndarray            # (N, T+1)
     Gamma: np.ndarray        # (T, m, n)
@@ -160,7 +164,11 @@ class _Play:
 
 
 def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, design,
-              x0_mean, prior_cov) -> _Play:
+              x0_mean, prior_cov, *, who: str = "simulate") -> _Play:
+    """The play's inputs, from a Problem in place of the game or the loose arguments
+    (:func:`sparselqg.problem.unpack`), checked."""
+    game, observations, prior_cov, x0_mean = unpack(game, observations, prior_cov, x0_mean,
+                                                    who=who, needs_mean=True)
     for name, value, kind in (("game", game, LQGame), ("observations", observations,
                                                       Observations)):
         if not isinstance(value, kind):
@@ -188,11 +196,8 @@ def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, 
     check_shape("strategy.alpha", alpha, (T, m))
     check_finite("strategy.Gamma", Gamma, time_axis=True)
     check_finite("strategy.alpha", alpha, time_axis=True)
-    gains = getattr(design, "K", None)
-    if gains is None:
-        raise SparseLQGError(
-            "design must have an attribute K: a list of N gain arrays (T+1, n, p_i)"
-        )
+    check_strategy(game, strategy)
+    gains = _design_gains(design, who)
     if isinstance(gains, np.ndarray) or not isinstance(gains, Sequence) or len(gains) != N:
         raise DimensionError(f"design.K must be a list of {N} arrays, one per agent")
     K = []
@@ -207,9 +212,25 @@ def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, 
     prior_cov = as_float_array("prior_cov", prior_cov)
     check_shape("prior_cov", prior_cov, (n, n))
     check_matrix_covariance("prior_cov", prior_cov, strict=False)
-    return _Play(game.A, game.B, game.W, game.Q, game.q, game.R, game.r, game.c,
+    return _Play(game.A, game.B, game.d, game.W, game.Q, game.q, game.R, game.S, game.r, game.c,
                  Gamma, alpha, list(observations.C), list(observations.V), K,
                  x0_mean, prior_cov, list(game.control_slices))
+
+
+def _design_gains(design, who: str):
+    """The design's gains K, or an error that says how to have them."""
+    if design is None:
+        raise SparseLQGError(f"{who}: design is missing: pass design=, the estimator design "
+                             "(from design_estimator or a schedule design)")
+    gains = getattr(design, "K", None)
+    if gains is not None:
+        return gains
+    if hasattr(design, "K"):
+        raise SparseLQGError(f"{who}: the design was made without its gains K (a store "
+                             "without 'K'): design it again with store=('K',), or with the "
+                             "default store")
+    raise SparseLQGError(
+        "design must have an attribute K: a list of N gain arrays (T+1, n, p_i)")
 
 
 def _check_count(name: str, value) -> int:
@@ -281,9 +302,10 @@ class _StepMaps:
     measure_noise: np.ndarray    # (T+1, p, p)  blockdiag(L_V^{iT}): y = x C^T + xi L_V^T
     control: np.ndarray          # (T, n+1, m)  [-Gamma^T; -alpha^T]
     dynamics: np.ndarray         # (T, n+m, n)  [A^T; B^T]
+    drift: np.ndarray            # (T, n)  d_t
     process_noise: np.ndarray    # (T, r_w, n)  L_W^T, w = L_W xi
     prior_root: np.ndarray       # (r_0, n)  L_0^T, x_0 = xbar + L_0 xi
-    stage_weight: np.ndarray     # (T, n+m, N(n+m))  blockdiag(Q^i_t, R^i_t), players side by side
+    stage_weight: np.ndarray     # (T, n+m, N(n+m))  [[Q, S], [S^T, R]]^i_t, players side by side
     stage_linear: np.ndarray     # (T, n+m, N)  [q^i_t; r^i_t]
     terminal_weight: np.ndarray  # (n, N n)  Q^i_T side by side
     terminal_linear: np.ndarray  # (n, N)
@@ -297,13 +319,14 @@ def _step_maps(play: _Play) -> _StepMaps:
     """Fold eqs. prior_x_update and post_x_update into one affine map per agent.
 
     With :math:`F^i_t = I - K^i_t C^i_t` and the prediction
-    :math:`\\hat x^{i-}_t = (A_{t-1} - B_{t-1}\\Gamma_{t-1})\\hat x^i_{t-1} - B_{t-1}\\alpha_{t-1}`
-    (eq. prior_x_update with :math:`\\hat u^i = -\\Gamma\\hat x^i - \\alpha`),
+    :math:`\\hat x^{i-}_t = (A_{t-1} - B_{t-1}\\Gamma_{t-1})\\hat x^i_{t-1} - B_{t-1}\\alpha_{t-1}
+    + d_{t-1}` (eq. prior_x_update with :math:`\\hat u^i = -\\Gamma\\hat x^i - \\alpha`, and
+    the drift every agent knows),
 
     .. math::
 
-        \\hat x^i_t = F^i_t\\big((A - B\\Gamma)_{t-1}\\hat x^i_{t-1} - (B\\alpha)_{t-1}\\big)
-        + K^i_t C^i_t x_t + K^i_t v^i_t,
+        \\hat x^i_t = F^i_t\\big((A - B\\Gamma)_{t-1}\\hat x^i_{t-1} - (B\\alpha)_{t-1}
+        + d_{t-1}\\big) + K^i_t C^i_t x_t + K^i_t v^i_t,
 
     and at t = 0 the prediction is replaced by the common prior mean (convention 2).
     """
@@ -312,7 +335,7 @@ def _step_maps(play: _Play) -> _StepMaps:
     KC = np.stack([play.K[i] @ play.C[i] for i in range(N)], axis=1)        # (T+1, N, n, n)
     F_T = np.swapaxes(eye - KC, -1, -2)                                     # (T+1, N, n, n)
     closed_loop_T = np.swapaxes(play.A - play.B @ play.Gamma, -1, -2)       # (T, n, n)
-    offset = -np.einsum("tab,tb->ta", play.B, play.alpha)                   # (T, n)
+    offset = -np.einsum("tab,tb->ta", play.B, play.alpha) + play.d          # (T, n)
     estimate = np.zeros((T + 1, N, n + 1, n + 1))
     estimate[:, :, n, n] = 1.0
     estimate[0, :, :n, :n] = F_T[0]
@@ -331,6 +354,8 @@ def _step_maps(play: _Play) -> _StepMaps:
     stage = np.zeros((T, k, N, k))
     stage[:, :n, :, :n] = np.moveaxis(play.Q[:, :T], 0, 2)
     stage[:, n:, :, n:] = np.moveaxis(play.R, 0, 2)
+    stage[:, :n, :, n:] = np.moveaxis(play.S, 0, 2)          # ½·2 x^T S u, split over
+    stage[:, n:, :, :n] = np.moveaxis(np.swapaxes(play.S, -1, -2), 0, 2)   # both corners
     p_edges = np.cumsum([0] + [C.shape[1] for C in play.C])
     measure_noise = np.zeros((T + 1, p_edges[-1], p_edges[-1]))
     for i, L in enumerate(V_root):
@@ -346,6 +371,7 @@ def _step_maps(play: _Play) -> _StepMaps:
         control=control,
         dynamics=np.concatenate([np.swapaxes(play.A, -1, -2), np.swapaxes(play.B, -1, -2)],
                                 axis=1),
+        drift=play.d,
         process_noise=np.swapaxes(W_root, -1, -2).copy(),
         prior_root=_psd_root(play.prior_cov[None])[0].T.copy(),
         stage_weight=stage.reshape(T, k, N * k),
@@ -475,9 +501,11 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
         if "u" in store:
             store["u"][t] = u
         cost += _quadratic_cost(state_control, maps.stage_weight[t], maps.stage_linear[t])
-        # eq. lqgg_dyn: x_{t+1} = A x + B u + w, the same w for every agent (convention 1).
+        # eq. lqgg_dyn: x_{t+1} = A x + B u + d + w, the same w for every agent
+        # (convention 1).
         np.matmul(state_control, maps.dynamics[t], out=x_next)
         x_next += xi_w @ maps.process_noise[t]
+        x_next += maps.drift[t]
         if watch is not None:
             _check_step(t, watch, ("the control u", u, None),
                         ("the realised cost", cost.T, "player"))
@@ -490,9 +518,10 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
     return cost
 
 
-def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, design,
-             x0_mean, prior_cov, n_rollouts: int, seed, *, chunk_size: int | None = None,
-             keep: Sequence[str] = KEEPABLE) -> Rollouts:
+def simulate(game: LQGame | Problem, strategy: NashStrategy,
+             observations: Observations | None = None, design=None, x0_mean=None,
+             prior_cov=None, n_rollouts: int | None = None, seed=None, *,
+             chunk_size: int | None = None, keep: Sequence[str] = KEEPABLE) -> Rollouts:
     """Play the game ``n_rollouts`` times with distributed estimation (Algorithm 1).
 
     Every rollout follows the recursion of the module docstring: for t = 0..T-1
@@ -502,17 +531,22 @@ def simulate(game: LQGame, strategy: NashStrategy, observations: Observations, d
         \\hat x^i_t &= \\hat x^{i-}_t + K^i_t (y^i_t - C^i_t \\hat x^{i-}_t),
         \\qquad y^i_t = C^i_t x_t + v^i_t,\\\\
         u_t &= \\textstyle\\sum_j E^j(-\\Gamma_t \\hat x^j_t - \\alpha_t),\\qquad
-        x_{t+1} = A_t x_t + B_t u_t + w_t,\\\\
-        \\hat x^{i-}_{t+1} &= A_t \\hat x^i_t + B_t(-\\Gamma_t \\hat x^i_t - \\alpha_t),
+        x_{t+1} = A_t x_t + B_t u_t + d_t + w_t,\\\\
+        \\hat x^{i-}_{t+1} &= A_t \\hat x^i_t + B_t(-\\Gamma_t \\hat x^i_t - \\alpha_t) + d_t,
 
     (eqs. ind_obs, post_x_update, estimated_control, actual_control, lqgg_dyn,
     prior_x_update), with a last measurement update at t = T.
 
     Parameters
     ----------
-    game : LQGame
+    game : LQGame or Problem
+        The game; or a :class:`~sparselqg.problem.Problem` (a ``Scenario``), which
+        gives ``observations``, ``x0_mean`` and ``prior_cov`` too: then pass the
+        rest by name, ``simulate(scenario, strategy, design=..., n_rollouts=...,
+        seed=...)`` (decision 47).
     strategy : NashStrategy
-        ``Gamma (T, m, n)``, ``alpha (T, m)``.
+        ``Gamma (T, m, n)``, ``alpha (T, m)``, solved for this game
+        (:func:`~sparselqg.nash.check_strategy`).
     observations : Observations
         ``C[i] (T+1, p_i, n)``, ``V[i] (T+1, p_i, p_i)``.
     design : object with attribute ``K``
@@ -684,7 +718,7 @@ def _joint_moments(play: _Play):
 
     .. math::
 
-        x_{t+1} &= F_t x_t + \\textstyle\\sum_j G^j_t e^j_t - B_t\\alpha_t + w_t
+        x_{t+1} &= F_t x_t + \\textstyle\\sum_j G^j_t e^j_t - B_t\\alpha_t + d_t + w_t
         \\quad\\text{(eq. x_update)},\\\\
         e^{i-}_{t+1} &= F_t e^i_t + \\textstyle\\sum_j G^j_t e^j_t + w_t
         \\quad\\text{(eq. ind_err_prior_update)},\\\\
@@ -721,7 +755,9 @@ def _joint_moments(play: _Play):
         for b in range(blocks):
             transition[b * n:(b + 1) * n, b * n:(b + 1) * n] += F
         cov = transition @ cov @ transition.T + np.kron(ones, play.W[t])
-        mean = F @ mean - play.B[t] @ play.alpha[t]
+        # the drift is deterministic and known to every agent: it moves the mean
+        # only, and the estimation errors not at all
+        mean = F @ mean - play.B[t] @ play.alpha[t] + play.d[t]
 
 
 def _control_map(play: _Play, t: int) -> np.ndarray:
@@ -735,8 +771,9 @@ def _control_map(play: _Play, t: int) -> np.ndarray:
     return L
 
 
-def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observations, design,
-                  x0_mean, prior_cov, *, per_step: bool = False) -> np.ndarray:
+def expected_cost(game: LQGame | Problem, strategy: NashStrategy,
+                  observations: Observations | None = None, design=None, x0_mean=None,
+                  prior_cov=None, *, per_step: bool = False) -> np.ndarray:
     """Each player's exact expected cost of the play that :func:`simulate` samples.
 
     From the mean :math:`\\mu_t` of :math:`x_t` and the covariance of
@@ -750,13 +787,17 @@ def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observatio
         \\qquad
         \\mathbb E[u^\\top R u] = \\operatorname{tr}(R\\, L \\Sigma_z L^\\top)
         + \\bar u^\\top R \\bar u,
+        \\qquad
+        \\mathbb E[x^\\top S u] = \\operatorname{tr}(S^\\top \\Sigma_{xz} L^\\top)
+        + \\mu^\\top S \\bar u,
 
     summed over t in the game's cost convention. No sampling: exact up to round-off.
 
     Parameters
     ----------
     game, strategy, observations, design, x0_mean, prior_cov
-        As for :func:`simulate`.
+        As for :func:`simulate` (a Problem in place of the game gives
+        ``observations``, ``x0_mean`` and ``prior_cov``).
     per_step : bool
         Return the ``(N, T+1)`` expected cost of every step (stage costs with
         their constants, the terminal cost last) instead of the ``(N,)`` total.
@@ -777,7 +818,8 @@ def expected_cost(game: LQGame, strategy: NashStrategy, observations: Observatio
     """
     if not isinstance(per_step, bool | np.bool_):
         raise SparseLQGError(f"per_step must be True or False, got {per_step!r}")
-    play = _validate(game, strategy, observations, design, x0_mean, prior_cov)
+    play = _validate(game, strategy, observations, design, x0_mean, prior_cov,
+                     who="expected_cost")
     # every step is checked (_check_moments), so an overflow is an error, not a warning
     with np.errstate(over="ignore", invalid="ignore"):
         costs = _expected_step_costs(play)
@@ -816,9 +858,12 @@ def _expected_step_costs(play: _Play) -> np.ndarray:
         L = _control_map(play, t)
         cov_u = L @ cov @ L.T
         mean_u = -play.Gamma[t] @ mean - play.alpha[t]
+        cov_xu = cov[:n] @ L.T
         costs[:, t] += (0.5 * (np.einsum("iab,ba->i", play.R[:, t], cov_u)
                                + np.einsum("a,iab,b->i", mean_u, play.R[:, t], mean_u))
-                        + play.r[:, t] @ mean_u)
+                        + play.r[:, t] @ mean_u
+                        + np.einsum("iab,ab->i", play.S[:, t], cov_xu)         # E[x^T S u]
+                        + np.einsum("a,iab,b->i", mean, play.S[:, t], mean_u))
         _check_moments("the expected cost", t, costs[:, t], "player")
     _check_moments("the expected cost (with the terminal cost)", T, costs[:, T], "player")
     return costs

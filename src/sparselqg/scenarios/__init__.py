@@ -1,5 +1,6 @@
 """Built-in scenarios: factories of the paper's formation game, of robot swarms, of a
-highway merge and of a pursuit-evasion game (scenario files are read by :mod:`sparselqg.studies.cases`)."""
+highway merge and of a pursuit-evasion game (scenario files are read by
+:mod:`sparselqg.studies.cases`)."""
 
 from .base import Scenario
 from .formation import formation_game
