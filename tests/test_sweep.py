@@ -47,7 +47,8 @@ r_th = [0.5, 0.7]
 """
 N_TASKS = 12
 COLUMNS = ["regularization", "r_th", "seed", "sensor_usage", "mean_cost_R1", "mean_cost_R2",
-           "mean_cost_R3", "mean_cost", "mean_trace_Sigma_post"]
+           "mean_cost_R3", "mean_cost", "expected_cost_R1", "expected_cost_R2",
+           "expected_cost_R3", "expected_cost", "mean_trace_Sigma_post"]
 
 
 def write_sweep(folder: Path, text: str = SWEEP, name: str = "sweep.toml") -> Path:
@@ -112,9 +113,10 @@ def test_sweep_end_to_end(via_cli):
         players = [float(r[f"mean_cost_R{i}"]) for i in (1, 2, 3)]
         assert float(r["mean_cost"]) == pytest.approx(sum(players), rel=1e-12)
         assert float(r["mean_trace_Sigma_post"]) > 0
-    # the design does not depend on the seed, the rollouts do
+    # the design does not depend on the seed, the rollouts do; the exact cost does not
     assert rows[0]["sensor_usage"] == rows[1]["sensor_usage"]
     assert rows[0]["mean_cost"] != rows[1]["mean_cost"]
+    assert rows[0]["expected_cost"] == rows[1]["expected_cost"]
     png = via_cli / "tradeoff.png"
     assert png.read_bytes().startswith(PNG_SIGNATURE)
     image = matplotlib.image.imread(png)
@@ -293,3 +295,32 @@ def test_bad_options_are_refused_before_any_work(tmp_path):
     with pytest.raises(ScenarioError, match="--workers"):
         run_sweep(path, tmp_path / "out", scheduler="tcp://127.0.0.1:1", workers=2)
     assert not (tmp_path / "out").exists()
+
+
+def test_the_exact_cost_columns_are_expected_cost_called_directly(via_cli):
+    """Each row's expected_cost_R<i> against sl.expected_cost of the design built here."""
+    import warnings
+
+    import sparselqg as sl
+    from sparselqg.studies.cases import builtin_scenario
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = builtin_scenario("formation", {"horizon": 10})
+    strategy = sl.solve_feedback_nash(sc.game)
+    regularizations = {"constant 50.0": sl.ConstantRegularization(50.0),
+                       "adaptive L1=1000 L2=250": sl.ControlAdaptiveRegularization(
+                           1000.0, 250.0, sensor_targets=sc.sensor_targets)}
+    for row in read_rows(via_cli):
+        if row["regularization"] not in regularizations:
+            continue
+        design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                                     regularizations[row["regularization"]],
+                                     r_th=float(row["r_th"]))
+        exact = sl.expected_cost(sc.game, strategy, sc.observations, design, sc.x0_mean,
+                                 sc.prior_cov)
+        for i in range(3):
+            assert float(row[f"expected_cost_R{i + 1}"]) == pytest.approx(exact[i], rel=1e-12)
+        assert float(row["expected_cost"]) == pytest.approx(exact.sum(), rel=1e-12)
+        # and the Monte Carlo mean of 20 rollouts lies near it (a few per cent)
+        assert float(row["mean_cost"]) == pytest.approx(exact.sum(), rel=0.1)

@@ -511,8 +511,10 @@ def plot_tradeoff(
     stem: str | os.PathLike,
     pareto: bool = True,
     groups: Sequence[str] | None = None,
+    title: str | None = None,
+    cost_label: str = "mean cost",
 ) -> list[Path]:
-    """Sensor usage against mean cost, with the Pareto front (minimising both).
+    """Sensor usage against cost, with the Pareto front (minimising both).
 
     Parameters
     ----------
@@ -530,6 +532,10 @@ def plot_tradeoff(
     groups : sequence of str, optional
         Method name of each point; points are coloured by group with one
         legend entry per group.
+    title : str, optional
+        The figure's title (e.g. the sweep's name).
+    cost_label : str
+        What the cost axis shows.
 
     Returns
     -------
@@ -542,7 +548,7 @@ def plot_tradeoff(
     color_of = dict(zip(group_names, _colors(len(group_names)), strict=True))
 
     with matplotlib.rc_context(STYLE):
-        fig = Figure(figsize=(PAGE_WIDTH_IN / 2, 2.8), layout="constrained")
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 3.4), layout="constrained")
         ax = fig.add_subplot()
         for name in group_names:
             members = [k for k, g in enumerate(group_of_point) if g == name]
@@ -579,10 +585,12 @@ def plot_tradeoff(
                     fontsize=7,
                 )
         ax.set_xlim(-0.03, 1.03)
-        ax.set_xlabel("sensor usage (fraction of control steps)")
-        ax.set_ylabel("mean cost")
+        ax.set_xlabel("sensor usage (fraction of sensors × control steps used)")
+        ax.set_ylabel(cost_label)
+        if title is not None:
+            ax.set_title(title)
         ax.grid(True)
-        ax.legend(loc="best")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
         return _save(fig, stem)
 
 

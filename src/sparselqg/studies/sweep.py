@@ -19,8 +19,8 @@ The output folder holds
 * ``results.csv``: one row per point and seed, in grid order then seed order;
   only numbers that the inputs determine, printed at full precision, so the
   same sweep gives the same bytes on any engine;
-* ``tradeoff.png`` (and ``.pdf``): sensor usage against mean cost, one point per
-  grid point (averaged over the seeds), with the Pareto front.
+* ``tradeoff.png`` (and ``.pdf``): sensor usage against the exact expected total
+  cost, one point per grid point (averaged over the seeds), with the Pareto front.
 """
 
 from __future__ import annotations
@@ -232,8 +232,9 @@ class Sweep:
     def columns(self) -> list[str]:
         """The header of ``results.csv``."""
         costs = [f"mean_cost_R{i + 1}" for i in range(self.n_players)]
-        return [*self.grid, "seed", "sensor_usage", *costs, "mean_cost",
-                "mean_trace_Sigma_post"]
+        exact = [f"expected_cost_R{i + 1}" for i in range(self.n_players)]
+        return [*self.grid, "seed", "sensor_usage", *costs, "mean_cost", *exact,
+                "expected_cost", "mean_trace_Sigma_post"]
 
 
 def _check_sweep_doc(doc: dict, source: str) -> None:
@@ -424,9 +425,11 @@ def run_sweep_task(task: SweepTask) -> dict:
         The row of ``results.csv``: each grid parameter (a regularisation by its
         label, e.g. ``"adaptive L1=1000 L2=250"``), ``seed``, ``sensor_usage``
         (the fraction over agents, sensors and control steps), ``mean_cost_R<i>``
-        (player i's mean cost over the rollouts), ``mean_cost`` (their sum) and
-        ``mean_trace_Sigma_post`` (the agents' mean of the trace of Σ_post over
-        the control steps).
+        (player i's mean cost over the rollouts), ``mean_cost`` (their sum),
+        ``expected_cost_R<i>`` (player i's exact expected cost,
+        :func:`~sparselqg.expected_cost`: no sampling, the same for every seed),
+        ``expected_cost`` (their sum) and ``mean_trace_Sigma_post`` (the agents'
+        mean of the trace of Σ_post over the control steps).
     """
     from threadpoolctl import threadpool_limits
 
@@ -450,6 +453,9 @@ def run_sweep_task(task: SweepTask) -> dict:
     for i, cost in enumerate(mean_cost):
         row[f"mean_cost_R{i + 1}"] = float(cost)
     row["mean_cost"] = float(np.sum(mean_cost))
+    for i, cost in enumerate(result.expected_cost):
+        row[f"expected_cost_R{i + 1}"] = float(cost)
+    row["expected_cost"] = float(np.sum(result.expected_cost))
     row["mean_trace_Sigma_post"] = float(np.mean(mean_trace_post(result.design)))
     return row
 
@@ -548,8 +554,10 @@ def _stored_rows(out: Path, sweep: Sweep) -> dict:
             record = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue            # not run yet (an unreadable record is run again)
+        # a row of an earlier version, without the exact costs, is run again
         identity = task.identity
-        if isinstance(record, dict) and "row" in record and _canonical_json(
+        if isinstance(record, dict) and isinstance(record.get("row"), dict) and \
+                "expected_cost" in record["row"] and _canonical_json(
                 {key: record.get(key) for key in identity}) == _canonical_json(identity):
             rows[task.task_id] = record["row"]
     return rows
@@ -589,7 +597,7 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
     per_point = [ordered[k:k + len(sweep.seeds)]
                  for k in range(0, len(ordered), len(sweep.seeds))]
     usage = [np.mean([row["sensor_usage"] for row in point]) for point in per_point]
-    cost = [np.mean([row["mean_cost"] for row in point]) for point in per_point]
+    cost = [np.mean([row["expected_cost"] for row in point]) for point in per_point]
     labels = None
     if sweep.grid and len(per_point) <= MAX_LABELLED_POINTS:
         labels = _coincident_labels(usage, cost, [
@@ -598,7 +606,10 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
     groups = None
     if "regularization" in sweep.grid:
         groups = [point[0]["regularization"].split()[0] for point in per_point]
-    plots.plot_tradeoff(usage, cost, labels, out / TRADEOFF_STEM, pareto=True, groups=groups)
+    plots.plot_tradeoff(usage, cost, labels, out / TRADEOFF_STEM, pareto=True, groups=groups,
+                        title=f"{sweep.source.name}: {len(per_point)} grid point"
+                              f"{'s' if len(per_point) != 1 else ''}",
+                        cost_label="exact expected total cost, Σᵢ Jⁱ")
 
 
 def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
