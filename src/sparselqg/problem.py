@@ -20,7 +20,7 @@ from .observation import Observations
 __all__ = ["Problem", "unpack"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Problem:
     """The game, every agent's observation model and the common prior.
 
@@ -38,6 +38,15 @@ class Problem:
     observations: Observations
     prior_cov: np.ndarray
     x0_mean: np.ndarray
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self._sizes()})"
+
+    def _sizes(self) -> str:
+        """N, T, n and each agent's number of sensors, in a few words."""
+        g, o = self.game, self.observations
+        sensors = [o.n_sensors(i) for i in range(o.n_agents)]
+        return f"N={g.n_players}, T={g.horizon}, n={g.n_states}, sensors={sensors}"
 
 
 _MISSING = {"observations": "the agents' observation models",

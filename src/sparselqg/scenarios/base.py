@@ -35,7 +35,7 @@ __all__ = [
 ROBOT_STATE, ROBOT_CONTROL = 4, 2
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Scenario(Problem):
     """A complete problem (a :class:`~sparselqg.problem.Problem`: the game, every
     agent's observations and the prior) with its name and what built it.
@@ -63,6 +63,9 @@ class Scenario(Problem):
     reference: np.ndarray | None = None
     sensor_targets: list | None = None
     warnings: tuple = ()
+
+    def __repr__(self) -> str:
+        return f"Scenario({self.name!r}: {self._sizes()})"
 
 
 def check_parameters(*, integers=(), positive=(), non_negative=(), squared=()) -> None:
