@@ -74,7 +74,7 @@ from .lasso import (
     solve_globalised,
     solve_step,
 )
-from .nash import NashStrategy
+from .nash import NashStrategy, check_strategy
 from .numerics import SINGLE_THREAD_SIZE, single_blas_thread
 from .observation import Observations
 from .problem import Problem, unpack
@@ -293,6 +293,7 @@ def _check_consistent(game: LQGame, observations: Observations, strategy: NashSt
             f"strategy.Gamma has shape {strategy.Gamma.shape}, expected "
             f"{(game.horizon, game.n_controls, game.n_states)}: was it solved for this game?"
         )
+    check_strategy(game, strategy)          # the same shapes, but another game's strategy
 
 
 @dataclass(frozen=True)
