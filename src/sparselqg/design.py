@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import html
 import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -117,7 +118,7 @@ class BatchGain:
     handed_back: int = 0          # problems the compiled solver left to the Python one
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class EstimatorDesign:
     """The offline estimator design: gains, covariances and decisions over time.
 
@@ -186,6 +187,37 @@ class EstimatorDesign:
     def sensor_usage(self) -> list[np.ndarray]:
         """Fraction of the T control steps at which each sensor is used (convention 13)."""
         return [u[:-1].mean(axis=0) for u in self.used]
+
+    def overall_usage(self) -> float:
+        """The fraction of (agent, sensor, control step) slots used."""
+        return float(np.concatenate([u[:-1].ravel() for u in self.used]).mean())
+
+    def __repr__(self) -> str:
+        engine = f", engine {self.engine}" if self.engine else ""
+        return (f"EstimatorDesign({self.method or 'design'}: N={self.n_agents}, "
+                f"T={self.horizon}, sensor usage {self.overall_usage():.3f}{engine})")
+
+    def _repr_html_(self) -> str:
+        """A notebook's table: each agent's usage of each sensor over the control steps."""
+        rows = "".join(
+            f"<tr><td>{i}</td>" + "".join(f"<td>{u:.2f}</td>" for u in usage) + "</tr>"
+            for i, usage in enumerate(self.sensor_usage()))
+        return (f"<p><b>EstimatorDesign</b>: {html.escape(self.method)}; N = {self.n_agents}, "
+                f"T = {self.horizon}, engine {html.escape(self.engine or '?')}, sensor usage "
+                f"{self.overall_usage():.3f}</p><table><tr><th>agent</th><th colspan="
+                f"{max(len(u) for u in self.sensor_usage())}>usage of sensor 0, 1, ...</th>"
+                f"</tr>{rows}</table>")
+
+    def save(self, path, *, strategy=None, game=None, observations=None):
+        """Write this design (and optionally its strategy) to an ``.npz`` file, with
+        the game's and observations' fingerprints and what an online estimator
+        needs of them when given (:func:`sparselqg.saved.save`; read it back with
+        :func:`sparselqg.load_design`, or run an agent from it with
+        :meth:`sparselqg.AgentEstimator.from_file`)."""
+        from .saved import save
+
+        return save(path, design=self, strategy=strategy, game=game,
+                    observations=observations)
 
 
 def batch_prior(Sigma_prior, C, V, compiled_engine: bool):
