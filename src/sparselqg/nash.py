@@ -149,8 +149,9 @@ def _check_second_order(t: int, player: int, H: np.ndarray) -> None:
         smallest = np.linalg.eigvalsh(symmetric_part(H))[0] if np.isfinite(H).all() else np.nan
         raise NotPositiveDefiniteError(
             f"player {player}'s problem is unbounded below at t={t}: R_ii + B_i^T P_{{t+1}} "
-            f"B_i is not positive definite (smallest eigenvalue {smallest:.3g}); lower the "
-            "gain it draws from an indefinite Q, or raise its own control weight R_ii"
+            f"B_i is not positive definite (smallest eigenvalue {smallest:.3g}): its control "
+            "is too cheap beside what its state weight rewards; raise its own control "
+            "weight R_ii, weaken the negative part of its Q or shorten the horizon"
         ) from None
 
 
