@@ -145,3 +145,20 @@ def test_run_builtin_and_custom_scenarios(tmp_path):
     case = s["cases"]["case"]
     assert np.array(case["sensor_usage"]).shape == (2, 2)
     check_image(out / "fig2_sensor_usage.png")
+
+
+def test_run_prints_a_results_summary_unless_quiet(tmp_path, capsys):
+    scenario = str(ROOT / "scenarios" / "two_player_partial.toml")
+    assert main(["run", scenario, "--out", str(tmp_path / "a")]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    case = json.loads((tmp_path / "a" / "summary.json").read_text())["cases"]["case"]
+    assert printed[0].startswith(f"{case['regularization']}: sensor usage "
+                                 f"{case['overall_sensor_usage']:.3f} (R1 ")
+    assert printed[1] == ("  expected cost " + ", ".join(
+        f"R{i + 1} {c:,.2f}" for i, c in enumerate(case["expected_cost"]))
+        + f"; total {sum(case['expected_cost']):,.2f}")
+    assert printed[2].startswith("  Monte Carlo mean cost (")
+    assert printed[3] == f"results written to {tmp_path / 'a'}/ (summary.json, figures)"
+    assert main(["run", scenario, "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        f"results written to {tmp_path / 'b'}/ (summary.json, figures)"]

@@ -383,3 +383,44 @@ def test_reset_bound_beyond_an_overflowing_product():
         assert bound_from_extremes(1e155, 1e160, 1.0, 1.0, 0.5, 4) == pytest.approx(
             float(exact), rel=1e-12)
         assert bound_from_extremes(1e200, 1e200, 1.0, 1.0, 0.5, 4) == np.inf
+
+
+def test_tracking_errors_of_a_path_at_half_the_amplitude_in_x_and_none_in_y():
+    from sparselqg.studies.report import tracking_errors
+
+    t = np.arange(11.0)
+    reference = np.column_stack([np.cos(t), np.sin(3 * t)])
+    path = np.column_stack([0.5 * np.cos(t), np.zeros_like(t)])
+    rng = np.random.default_rng(4)
+    noise = rng.normal(size=(3, 11, 2))
+    x = path + noise - noise.mean(axis=0)            # rollouts whose mean is the path
+    e = tracking_errors(x, reference)
+    ref_rms = np.sqrt(np.mean(reference**2, axis=0))
+    np.testing.assert_allclose(e["reference"], ref_rms, rtol=1e-14)
+    np.testing.assert_allclose(e["mean_path"], [0.5 * ref_rms[0], ref_rms[1]], rtol=1e-12)
+    np.testing.assert_allclose(e["amplitude"], [0.5, 0.0], atol=1e-12)
+    rollouts = [np.sqrt(np.mean([(x[r, k, a] - reference[k, a]) ** 2 for r in range(3)
+                                 for k in range(11)])) for a in range(2)]
+    np.testing.assert_allclose(e["rollouts"], rollouts, rtol=1e-12)
+
+
+def test_the_report_gives_a_tracking_verdict():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        scenario = formation_game("paper", horizon=30)
+    _, results = run_cases(scenario, paper_cases(scenario.sensor_targets), r_th=0.5,
+                           solver="native", n_rollouts=5, seed=0)
+    summary = {"version": sl.__version__, "parameters": {
+        "horizon": 30, "r_th": 0.5, "solver": "native", "rollouts": 5, "seed": 0}}
+    report = paper_report(scenario, results, summary)
+    section = report[report.index("## Tracking"):]
+    assert section.count("| λ = ") == 3 and "| adaptive" in section
+    assert "in y does not follow the reference at all" in section
+    assert "**not supported**" in section
+
+
+def test_reset_guaranteed_fraction_is_null_where_the_bound_is_undefined(tmp_path):
+    scenario = Path(__file__).resolve().parents[1] / "scenarios" / "two_player_partial.toml"
+    out = run_scenario_file(scenario, tmp_path / "o", show_progress=False)   # C ≠ I always
+    case = strict_json(out / "summary.json")["cases"]["case"]
+    assert case["reset_guaranteed_fraction"] == [None, None]

@@ -80,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output folder (default: the file's name "
                      "without .toml, under sparselqg-results/)")
     run.add_argument("--force", action="store_true", help="replace a folder that holds results")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--quiet", action="store_true", help="no progress bar and no results "
+                     "summary (only where the results went)")
 
     _add_sweep_parser(sub)
     _add_compare_parser(sub)
@@ -191,11 +192,17 @@ def _reproduce(args) -> None:
 
 
 def _run(args) -> None:
+    import json
+
     from .studies.cases import run_scenario_file
+    from .studies.experiment import results_summary
 
     out = run_scenario_file(args.scenario, out=args.out, force=args.force,
                             show_progress=not args.quiet)
-    print(f"results written to {out}/")
+    if not args.quiet:
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+        print("\n".join(results_summary(summary)))
+    print(f"results written to {out}/ (summary.json, figures)")
 
 
 def _sweep(args) -> None:

@@ -24,7 +24,7 @@ from .metrics import case_summary, overall_sensor_usage, to_builtin
 from .outputs import atomic_write_text, results_folder, write_json
 
 __all__ = ["CaseResult", "paper_cases", "run_case", "run_cases", "write_case_outputs",
-           "reproduce"]
+           "results_summary", "reproduce"]
 
 
 @dataclass(frozen=True)
@@ -124,6 +124,27 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
         plots.plot_trajectories({r.label: {"x": r.rollouts.x} for r in results.values()},
                                 scenario.reference, folder / "fig4_trajectories")
     return summary
+
+
+def results_summary(summary: dict) -> list[str]:
+    """A few lines on each case of a ``summary.json``: sensor usage, each player's exact
+    expected cost and Monte Carlo mean cost (what ``sparselqg run`` prints)."""
+    lines = []
+    rollouts = summary["parameters"]["rollouts"]
+    for case in summary["cases"].values():
+        players = [f"R{i + 1}" for i in range(len(case["expected_cost"]))]
+        usage = ", ".join(f"{name} {np.mean(u):.3f}"
+                          for name, u in zip(players, case["sensor_usage"], strict=True))
+        lines += [f"{case['regularization']}: sensor usage {case['overall_sensor_usage']:.3f} "
+                  f"({usage})",
+                  "  expected cost " + ", ".join(
+                      f"{name} {cost:,.2f}" for name, cost in
+                      zip(players, case["expected_cost"], strict=True))
+                  + f"; total {sum(case['expected_cost']):,.2f}",
+                  f"  Monte Carlo mean cost ({rollouts} rollouts) " + ", ".join(
+                      f"{name} {cost:,.2f}" for name, cost in
+                      zip(players, case["mean_cost"], strict=True))]
+    return lines
 
 
 def reproduce(out="sparselqg-results", n_rollouts: int = 1000, seed: int = 0,

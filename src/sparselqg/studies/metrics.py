@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["sensor_usage", "overall_sensor_usage", "mean_trace_post", "case_summary",
-           "to_builtin"]
+           "reset_guaranteed_fraction", "to_builtin"]
 
 
 def sensor_usage(design) -> list[np.ndarray]:
@@ -55,5 +55,16 @@ def case_summary(design, rollouts, expected_cost, sensor_names, label: str) -> d
         "mean_cost": rollouts.mean_cost,
         "std_cost": rollouts.std_cost,
         "expected_cost": expected_cost,
-        "reset_guaranteed_fraction": design.guaranteed[:, :-1].mean(axis=1),
+        "reset_guaranteed_fraction": reset_guaranteed_fraction(design),
     })
+
+
+def reset_guaranteed_fraction(design) -> np.ndarray:
+    """Each agent's fraction of the control steps at which the theorem guarantees the
+    reset rule, over the steps where its bound is defined (:math:`C^i_t = I`); NaN
+    (``null`` in ``summary.json``) for an agent whose bound is never defined."""
+    defined = np.isfinite(design.bound[:, :-1])
+    guaranteed = design.guaranteed[:, :-1] & defined
+    with np.errstate(invalid="ignore"):
+        return np.where(defined.any(axis=1),
+                        guaranteed.sum(axis=1) / defined.sum(axis=1), np.nan)

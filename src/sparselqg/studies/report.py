@@ -10,10 +10,88 @@ import numpy as np
 
 from .metrics import overall_sensor_usage
 
-__all__ = ["paper_report"]
+__all__ = ["paper_report", "tracking_errors"]
 
 #: "Frequently measure": a sensor used in at least this fraction of the control steps.
 FREQUENT = 0.25
+#: "Track the reference well": the mean path's root-mean-square error in each axis at
+#: most this fraction of the reference's own root-mean-square (its distance from 0).
+TRACKS_WELL = 0.1
+AXES = ("x", "y")
+
+
+def tracking_errors(x: np.ndarray, reference: np.ndarray) -> dict:
+    """How closely the leader's positions follow its reference, per axis.
+
+    Parameters
+    ----------
+    x : (R, T+1, 2) ndarray
+        The leader's position in each rollout.
+    reference : (T+1, 2) ndarray
+
+    Returns
+    -------
+    dict of (2,) ndarray
+        ``"mean_path"``: the root-mean-square over t of the mean path's error;
+        ``"rollouts"``: over t and the rollouts of each rollout's error;
+        ``"amplitude"``: the least-squares factor a with mean path ≈ a · reference
+        (1 follows the reference, 0 ignores it); ``"reference"``: the reference's
+        own root-mean-square.
+    """
+    mean_path = x.mean(axis=0)
+    return {"mean_path": np.sqrt(np.mean((mean_path - reference) ** 2, axis=0)),
+            "rollouts": np.sqrt(np.mean((x - reference) ** 2, axis=(0, 1))),
+            "amplitude": np.sum(mean_path * reference, axis=0) / np.sum(reference**2, axis=0),
+            "reference": np.sqrt(np.mean(reference**2, axis=0))}
+
+
+def _tracking_claim(scenario, results) -> list[str]:
+    """The paper's "allows R1 to track the reference path well", in numbers (R1 is the
+    leader, robot 0, positions x[..., 0:2]); nothing where no rollout kept its path."""
+    if scenario.reference is None or any(r.rollouts.x is None for r in results.values()):
+        return []
+    errors = {k: tracking_errors(r.rollouts.x[..., 0:2], scenario.reference)
+              for k, r in results.items()}
+    lines = ["## Tracking: \"allows R1 to track the reference path well\"", "",
+             "R1's (the leader's) position against its reference path over t = 0..T: the "
+             "root-mean-square error of the mean path (over the rollouts) and of the "
+             "rollouts themselves, and the amplitude a of the least-squares fit mean path "
+             "≈ a · reference (1: follows it, 0: ignores it), per axis. The reference's own "
+             "root-mean-square is " + " and ".join(
+                 f"{ref:.2f} in {axis}" for axis, ref in
+                 zip(AXES, next(iter(errors.values()))["reference"], strict=True)) + ".", "",
+             "| case | RMS error x (mean path) | RMS error x (rollouts) | amplitude x "
+             "| RMS error y (mean path) | RMS error y (rollouts) | amplitude y |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for k, e in errors.items():
+        lines.append(f"| {results[k].label} | " + " | ".join(
+            f"{e['mean_path'][a]:.2f} | {e['rollouts'][a]:.2f} | {e['amplitude'][a]:.2f}"
+            for a in range(2)) + " |")
+    case = "adaptive" if "adaptive" in errors else next(iter(errors))
+    e = errors[case]
+    relative = e["mean_path"] / e["reference"]
+    ok = bool(np.all(relative <= TRACKS_WELL))
+    words = [f"in {axis} {_follows(e['amplitude'][a], relative[a])} (RMS error "
+             f"{e['mean_path'][a]:.2f}, {relative[a]:.0%} of the reference's)"
+             for a, axis in enumerate(AXES)]
+    spread = max(abs(errors[k]["mean_path"] - e["mean_path"]).max() for k in errors)
+    lines += ["", f"With the {results[case].label} case, R1's mean path "
+              + "; ".join(words) + f". Criterion: the mean path's RMS error at most "
+              f"{TRACKS_WELL:.0%} of the reference's in both axes. {_verdict(ok)}.", "",
+              f"The cases' mean-path errors differ by at most {spread:.2f}: the game's "
+              "weights (R1's control weight against its tracking weight), not the "
+              "estimator, set how closely R1 follows; the design that uses every sensor "
+              "(λ = 0) tracks no better.", ""]
+    return lines
+
+
+def _follows(amplitude: float, relative: float) -> str:
+    """The mean path against the reference along one axis, in words."""
+    if relative <= TRACKS_WELL:
+        return "follows the reference"
+    if abs(amplitude) < 0.1:
+        return "does not follow the reference at all"
+    return f"follows the reference at about {amplitude:.0%} of its amplitude"
 
 
 def _verdict(ok: bool | None) -> str:
@@ -179,4 +257,5 @@ def paper_report(scenario, results, summary) -> str:
                    f"No constant case has both less sensing and a lower cost. {_verdict(True)} "
                    "(criterion: adaptive lies on the Pareto front of the four cases)."),
                 "", why, ""]
+    out += _tracking_claim(scenario, results)
     return "\n".join(out)
