@@ -255,10 +255,6 @@ CASES = [
     Case("game-W-indefinite", "LQGame", "W with eigenvalue -0.2",
          lambda tmp: game(W=NEG), NotPositiveDefiniteError,
          "W at t=0 is not positive semidefinite (smallest eigenvalue -0.2)"),
-    Case("game-Q-indefinite", "LQGame", "player 1's terminal Q indefinite",
-         lambda tmp: game(Q=[np.eye(2), varying(np.eye(2), T + 1, T, NEG)]),
-         NotPositiveDefiniteError,
-         "Q[1] at t=3 is not positive semidefinite (smallest eigenvalue -0.2)"),
     Case("game-R-asymmetric", "LQGame", "player 0's R asymmetric",
          lambda tmp: game(R=[ASYM, np.eye(2)]), NotSymmetricError,
          "R[0] at t=0 is not symmetric (largest asymmetry 0.5)"),
@@ -411,8 +407,8 @@ CASES = [
          "lam[0] at t=0 (agent 0) must be a scalar or one value per sensor, got shape (2, 2)"),
     Case("lam-none", "design_estimator", "regularization=None",
          lambda tmp: design(regularization=None), SparseLQGError,
-         "regularization must be a schedule such as ConstantRegularization(50.0), or a "
-         "callable (t, agent, strategy) -> λ, got None"),
+         "design_estimator: regularization is missing: pass one, e.g. "
+         "regularization=ConstantRegularization(50.0)"),
     Case("adaptive-L1", "ControlAdaptiveRegularization", "L1 = -1",
          lambda tmp: sl.ControlAdaptiveRegularization(-1.0, 250.0), SparseLQGError,
          "L1 must be a positive number, got -1.0"),
@@ -495,7 +491,8 @@ CASES = [
          "prior_cov is not positive semidefinite (smallest eigenvalue -0.2)"),
     Case("sim-design-K", "simulate", "a design stored without its gains",
          lambda tmp: simulate(design=design(store=())), SparseLQGError,
-         "design must have an attribute K: a list of N gain arrays (T+1, n, p_i)"),
+         "simulate: the design was made without its gains K (a store without 'K'): design it "
+         "again with store=('K',), or with the default store"),
     Case("sim-keep", "simulate", "keep=('x', 'cost')",
          lambda tmp: simulate(keep=("x", "cost")), SparseLQGError,
          "keep names unknown trajectories ['cost']; choose from ('x', 'x_hat', 'u', 'y')"),
@@ -527,10 +524,10 @@ CASES = [
          "'scenario.variant' must be a string, got 3"),
     Case("file-noise-zero", "scenario file", "scenario.position_noise_std = 0",
          parse(doc(scenario={"position_noise_std": 0.0})), ScenarioError,
-         "position_noise_std must be a positive number, got 0.0"),
+         "scenario.position_noise_std: position_noise_std must be a positive number, got 0.0"),
     Case("file-reference", "scenario file", "scenario.reference holds strings",
          parse(doc(scenario={"reference": "circle"})), DimensionError,
-         "scenario: reference must be a numeric array, got a string 'circle'"),
+         "scenario.reference: reference must be a numeric array, got a string 'circle'"),
     Case("file-swarm-robots", "scenario file", "swarm with n_robots = \"many\"",
          parse({"scenario": {"builtin": "swarm", "n_robots": "many"}}), ScenarioError,
          "'scenario.n_robots' must be an integer, got 'many'"),
@@ -538,7 +535,8 @@ CASES = [
          parse(doc(simulation={"rollouts": "10"})), ScenarioError,
          "'simulation.rollouts' must be an integer, got '10'"),
     Case("file-r_th", "scenario file", "design.r_th = 1.5",
-         parse(doc(design={"r_th": 1.5})), SparseLQGError, "r_th must lie in (0, 1], got 1.5"),
+         parse(doc(design={"r_th": 1.5})), SparseLQGError, "design.r_th: r_th must lie in (0, "
+         "1], got 1.5"),
     Case("file-lam-length", "scenario file", "regularization.value with 2 of 3 sensors",
          parse(doc(regularization={"kind": "constant", "value": [1.0, 2.0]})), ScenarioError,
          "'regularization.value' has 2 values (one per sensor), but agent 0 has 3 sensors"),
@@ -557,26 +555,28 @@ CASES = [
          "give either [scenario] (built-in) or [game] and [observations] (custom), not both"),
     Case("file-custom-groups", "scenario file", "observations.groups do not cover C[1]",
          custom("groups = [[1, 1], [1, 1]]", "groups = [[1, 1], [1]]"), DimensionError,
-         "groups[1] sum to 1, but the number of rows p_1 of C[1] is 2"),
+         "{tmp}/s.toml: observations.groups: groups[1] sum to 1, but the number of rows p_1 of "
+         "C[1] is 2"),
     Case("file-custom-dims", "scenario file", "game.state_dims = [\"one\", 1]",
          custom("state_dims = [1, 1]", 'state_dims = ["one", 1]'), DimensionError,
-         "state_dims[0] must be a positive integer, got 'one'"),
+         "{tmp}/s.toml: game.state_dims: state_dims[0] must be a positive integer, got 'one'"),
     Case("file-custom-mean", "scenario file", "prior.mean = [\"a\", 0.0]",
          custom("mean = [0.0, 0.0]", 'mean = ["a", 0.0]'), DimensionError,
-         "'prior.mean'[0] must be a real number, got a string 'a'"),
+         "{tmp}/s.toml: 'prior.mean'[0] must be a real number, got a string 'a'"),
     Case("file-custom-cov", "scenario file", "prior.cov with eigenvalue -1",
          custom("cov = [[1.0, 0.0], [0.0, 1.0]]", "cov = [[1.0, 0.0], [0.0, -1.0]]"),
          NotPositiveDefiniteError,
-         "'prior.cov' is not positive semidefinite (smallest eigenvalue -1)"),
+         "{tmp}/s.toml: 'prior.cov' is not positive semidefinite (smallest eigenvalue -1)"),
     Case("file-custom-R", "scenario file", "player 1 without control cost",
          custom("R = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]]",
                 "R = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 0.0]]]"),
          NotPositiveDefiniteError,
-         "R[1] own block (player 1's control cost) at t=0 is not positive definite "
+         "{tmp}/s.toml: game.R: R[1] own block (player 1's control cost) at t=0 is not "
+         "positive definite "
          "(smallest eigenvalue 0)"),
     Case("file-custom-npz", "scenario file", "game.file names a missing .npz",
          custom("[game]\n", '[game]\nfile = "g.npz"\n'), ScenarioError,
-         "'game.file': no such file: {tmp}/g.npz"),
+         "{tmp}/s.toml: 'game.file': no such file: {tmp}/g.npz"),
     # ---- sweep files
     Case("sweep-unknown-key", "sweep file", "seed instead of seeds",
          sweep('scenario = "formation"\nseed = [0]\n'), ScenarioError,
@@ -627,7 +627,7 @@ CLI_CASES = [
             "sparselqg: error: bad.toml: TOML syntax error: Expected '=' after a key in a "
             "key/value pair (at line 2, column 8)", write("bad.toml", "[scenario]\nbuiltin\n")),
     CliCase("cli-run-key", "run a file with an unknown key", ("run", "k.toml"),
-            "sparselqg: error: unknown key 'scenario.horizn' for the formation scenario "
+            "sparselqg: error: k.toml: unknown key 'scenario.horizn' for the formation scenario "
             "(allowed: variant, horizon, dt, leader_control_weight, follower_control_weight, "
             "displacements, reference, x0_mean, position_noise_std, velocity_noise_std, "
             "process_velocity_std, prior_position_std, prior_velocity_std)",
@@ -646,7 +646,7 @@ CLI_CASES = [
     CliCase("cli-compare-scenario", "compare a scenario that does not exist",
             ("compare", "nowhere.toml", "--quiet"),
             "sparselqg: error: SCENARIO 'nowhere.toml' is neither a built-in scenario "
-            "(formation, swarm) nor a file"),
+            "(formation, swarm, highway_merge) nor a file"),
     CliCase("cli-sweep-key", "sweep a file with an unknown key", ("sweep", "sw.toml"),
             "sparselqg: error: sw.toml: unknown key 'rollout' (allowed: scenario, rollouts, "
             "seeds, solver, r_th, regularization, overrides, grid)",

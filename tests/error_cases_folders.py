@@ -115,7 +115,8 @@ CASES += [
          "misspelt 'covv' (ignored before)",
          prepared(prior_archive(mean=np.zeros(2), cov=np.eye(2), covv=2 * np.eye(2)),
                   toml_file(NPZ_PRIOR)), ScenarioError,
-         "'prior.file': {tmp}/p.npz holds arrays no table reads (covv): a misspelt name "
+         "{tmp}/s.toml: 'prior.file': {tmp}/p.npz holds arrays no table reads (covv): a "
+         "misspelt name "
          "would be ignored; rename or remove them"),
 ]
 
@@ -169,7 +170,7 @@ CLI_CASES = [
             f"sparselqg: error: --out p {NOT_RESULTS}", marker_not_a_file("p", "link")),
     CliCase("cli-files-npz-misspelt-array", "run: game.file holds an array named 'a'",
             ("run", "s.toml", "--out", "o", "--quiet"),
-            "sparselqg: error: 'game.file': {tmp}/g.npz holds arrays no table reads (a): a "
+            "sparselqg: error: s.toml: 'game.file': {tmp}/g.npz holds arrays no table reads (a): a "
             "misspelt name would be ignored; rename or remove them",
             both(lambda tmp: np.savez(tmp / "g.npz", A=np.eye(2), a=np.eye(2)),
                  write("s.toml", CUSTOM.replace("[game]\n", '[game]\nfile = "g.npz"\n', 1)))),

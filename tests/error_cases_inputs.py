@@ -97,13 +97,14 @@ CASES = [
          "A[0][0] must be a real number, got a string '1.0'"),
     Case("inputs-arabic-digit", "scenario file", "prior.mean holds the string \"٣\"",
          custom("mean = [0.0, 0.0]", 'mean = [0.0, "٣"]'), DimensionError,
-         "'prior.mean'[1] must be a real number, got a string '٣'"),
+         "{tmp}/s.toml: 'prior.mean'[1] must be a real number, got a string '٣'"),
     Case("inputs-bool-number", "LQGame", "B holds true among numbers",
          lambda tmp: game(B=[[True, 0.0], [0.0, 1.0]]), DimensionError,
          "B[0][0] must be a real number, got true/false (True)"),
     Case("inputs-bool-toml", "scenario file", "game.A holds true among numbers",
          custom("A = [[1.0, 0.0], [0.0, 1.0]]", "A = [[true, 0.0], [0.0, 1.0]]"),
-         DimensionError, "A[0][0] must be a real number, got true/false (True)"),
+         DimensionError, "{tmp}/s.toml: game.A: A[0][0] must be a real number, got true/false "
+         "(True)"),
     Case("inputs-bool-array", "LQGame", "A is a boolean array",
          lambda tmp: game(A=np.eye(2, dtype=bool)), DimensionError,
          "A must hold real numbers, got an array of true/false values (dtype bool)"),
@@ -148,7 +149,7 @@ CASES = [
          "names[1][1] (agent 1, sensor 1) must be a string, got 1"),
     Case("inputs-state-dims-nested", "scenario file", "game.state_dims = [[1], [1]]",
          custom("state_dims = [1, 1]", "state_dims = [[1], [1]]"), DimensionError,
-         "state_dims[0] must be a positive integer, got [1]"),
+         "{tmp}/s.toml: game.state_dims: state_dims[0] must be a positive integer, got [1]"),
     Case("inputs-disp-123", "scenario file", "displacement key \"123\"",
          parse(doc(scenario={"displacements": {"123": [1.0, 2.0]}})), ScenarioError,
          "'scenario.displacements' key '123' must be two different robot numbers from 1 "
@@ -167,7 +168,7 @@ CASES = [
          "to 3, such as \"21\" (d^21)"),
     Case("inputs-disp-value", "scenario file", "displacement d^21 of three numbers",
          parse(doc(scenario={"displacements": {"21": [1.0, 2.0, 3.0]}})), ScenarioError,
-         "displacement d^21 has shape (3,), expected (2,): (dx, dy)"),
+         "scenario: displacement d^21 has shape (3,), expected (2,): (dx, dy)"),
     Case("inputs-disp-list", "scenario file", "displacements = [1, 2]",
          parse(doc(scenario={"displacements": [1, 2]})), ScenarioError,
          "'scenario.displacements' must be a table such as {21 = [-2.0, -2.0]} (d^21), "
@@ -196,37 +197,38 @@ CASES = [
          "Q[0] is ragged: Q[0][1] has 1 entry but Q[0][0] has 2 entries"),
     Case("inputs-ragged-toml", "scenario file", "game.A with rows of 2 and 1 numbers",
          custom("A = [[1.0, 0.0], [0.0, 1.0]]", "A = [[1.0, 0.0], [0.0]]"), DimensionError,
-         "A is ragged: A[1] has 1 entry but A[0] has 2 entries"),
+         "{tmp}/s.toml: game.A: A is ragged: A[1] has 1 entry but A[0] has 2 entries"),
     Case("inputs-ragged-obs", "Observations", "agent 1's C, rows of 2 and 3 numbers",
          lambda tmp: obs(C=[np.eye(2), [[1.0, 0.0], [0.0, 1.0, 0.0]]]), DimensionError,
          "C[1] is ragged: C[1][1] has 3 entries but C[1][0] has 2 entries"),
     Case("inputs-npy", "scenario file", "game.file names an .npy file",
          custom_with_npy, ScenarioError,
-         "'game.file': {tmp}/g.npy is an .npy file (one array); 'game.file' needs an .npz "
+         "{tmp}/s.toml: 'game.file': {tmp}/g.npy is an .npy file (one array); 'game.file' "
+         "needs an .npz "
          "archive of named arrays (numpy.savez)"),
     Case("inputs-npz-text", "scenario file", "game.file names a text file",
          lambda tmp: ((tmp / "g.npz").write_text("A = 1\n"),
                       custom("[game]\n", '[game]\nfile = "g.npz"\n')(tmp)), ScenarioError,
-         "'game.file': {tmp}/g.npz is not an .npz archive (numpy.savez writes one)"),
+         "{tmp}/s.toml: 'game.file': {tmp}/g.npz is not an .npz archive (numpy.savez writes one)"),
     Case("inputs-npz-truncated", "scenario file", "game.file names a truncated .npz",
          lambda tmp: ((tmp / "g.npz").write_bytes(b"PK\x03\x04 cut short"),
                       custom("[game]\n", '[game]\nfile = "g.npz"\n')(tmp)), ScenarioError,
-         "'game.file': cannot read {tmp}/g.npz as .npz (File is not a zip file)"),
+         "{tmp}/s.toml: 'game.file': cannot read {tmp}/g.npz as .npz (File is not a zip file)"),
     Case("inputs-dt-nan", "scenario file", "scenario.dt = nan",
          parse(doc(scenario={"dt": float("nan")})), ScenarioError,
-         "dt must be a positive number, got nan"),
+         "scenario.dt: dt must be a positive number, got nan"),
     Case("inputs-dt-inf", "scenario file", "scenario.dt = inf",
          parse(doc(scenario={"dt": float("inf")})), ScenarioError,
-         "dt must be a positive number, got inf"),
+         "scenario.dt: dt must be a positive number, got inf"),
     Case("inputs-dt-1e308", "scenario file", "scenario.dt = 1e308",
          parse(doc(scenario={"dt": 1e308})), ScenarioError,
-         "dt = 1e+308 is too large: its square overflows"),
+         "scenario.dt: dt = 1e+308 is too large: its square overflows"),
     Case("inputs-custom-dt-nan", "scenario file", "game.dt = nan in a custom game",
          custom("horizon = 3\n", "horizon = 3\ndt = nan\n"), ScenarioError,
-         "'game.dt' must be a positive finite number, got nan"),
+         "{tmp}/s.toml: 'game.dt' must be a positive finite number, got nan"),
     Case("inputs-custom-dt-1e308", "scenario file", "game.dt = 1e308 in a custom game",
          custom("horizon = 3\n", "horizon = 3\ndt = 1e308\n"), ScenarioError,
-         "'game.dt' = 1e+308 is too large: the time axis T*dt = 3*1e+308 overflows"),
+         "{tmp}/s.toml: 'game.dt' = 1e+308 is too large: the time axis T*dt = 3*1e+308 overflows"),
     Case("inputs-names-mathtext", "Observations", "a sensor named $a_^b$",
          lambda tmp: obs(names=[["x", "$a_^b$"], ["y", "z"]]), DimensionError,
          "names[0][1] (agent 0, sensor 1) = '$a_^b$' is not valid matplotlib mathtext, so "
@@ -249,7 +251,8 @@ CASES = [
          "C[1] has no rows: agent 1 has no sensor (every agent needs at least one)"),
     Case("inputs-noise-overflow", "scenario file", "scenario.velocity_noise_std = 1e200",
          parse(doc(scenario={"velocity_noise_std": 1e200})), ScenarioError,
-         "velocity_noise_std = 1e+200 is too large: its square overflows"),
+         "scenario.velocity_noise_std: velocity_noise_std = 1e+200 is too large: its square "
+         "overflows"),
     Case("inputs-disp-overflow", "formation_game", "d^21 = (1e200, 0)",
          formation(displacements={(1, 0): (1e200, 0.0)}), ScenarioError,
          "displacement d^21 is too large: its squared norm overflows"),
@@ -273,7 +276,8 @@ CASES = [
     Case("inputs-fifo-npz", "scenario file", "game.file names a named pipe",
          lambda tmp: (fifo("g.npz")(tmp),
                       custom("[game]\n", '[game]\nfile = "g.npz"\n')(tmp)),
-         ScenarioError, "'game.file': {tmp}/g.npz is a named pipe (FIFO), not an .npz file: "
+         ScenarioError, "{tmp}/s.toml: 'game.file': {tmp}/g.npz is a named pipe (FIFO), not an "
+         ".npz file: "
          "only regular files are read"),
     Case("inputs-sweep-scenario-folder", "sweep file", "'scenario' names a folder",
          lambda tmp: ((tmp / "fold").mkdir(), sweep('scenario = "fold"\n')(tmp)),
@@ -296,7 +300,8 @@ CASES = [
     # ---- messages that said what had not happened (item 11)
     Case("inputs-noise-range", "scenario file", "scenario.velocity_noise_std = 1e150",
          parse(doc(scenario={"velocity_noise_std": 1e150})), ScenarioError,
-         "position_noise_std = 0.25 and velocity_noise_std = 1e+150 are too far apart: the "
+         "scenario.position_noise_std: position_noise_std = 0.25 and velocity_noise_std = "
+         "1e+150 are too far apart: the "
          "observation noise covariance V would hold the variances 0.0625 and 1e+300, and "
          "the larger must be less than 1e+09 times the smaller to stay positive definite "
          "in double precision"),
@@ -313,7 +318,7 @@ CASES = [
          "{tmp}/sweep.toml: 'solver' must be 'native' or 'clarabel', got 'gurobi'"),
     Case("inputs-file-solver", "scenario file", "design.solver = \"gurobi\"",
          toml_file(FORMATION_FILE + '[design]\nsolver = "gurobi"\n'), ScenarioError,
-         "'design.solver' must be 'native' or 'clarabel', got 'gurobi'"),
+         "{tmp}/s.toml: 'design.solver' must be 'native' or 'clarabel', got 'gurobi'"),
 ]
 
 CUSTOM_RAGGED = CUSTOM.replace("A = [[1.0, 0.0], [0.0, 1.0]]", "A = [[1.0, 0.0], [0.0]]", 1)
@@ -339,6 +344,53 @@ CASES += [
          SparseLQGError, "per_step must be True or False, got 'no'"),
 ]
 
+EYE = "[[1.0, 0.0], [0.0, 1.0]]"
+#: A scenario file for the sweep below, whose design.r_th is out of range.
+BAD_R_TH_FILE = '[scenario]\nbuiltin = "formation"\nhorizon = 3\n[design]\nr_th = 50.0\n'
+
+CASES += [
+    # ---- scenario files: every error names the file and the key (issue 14, item 6)
+    Case("inputs-file-r_th-50", "scenario file", "design.r_th = 50",
+         toml_file('[scenario]\nbuiltin = "formation"\nhorizon = 3\n[design]\nr_th = 50.0\n'),
+         SparseLQGError, "{tmp}/s.toml: design.r_th: r_th must lie in (0, 1], got 50.0"),
+    Case("inputs-file-groups-count", "scenario file", "3 sensor group lists for 2 agents",
+         custom("groups = [[1, 1], [1, 1]]", "groups = [[1, 1], [1, 1], [1, 1]]"),
+         DimensionError,
+         "{tmp}/s.toml: observations.groups: groups has 3 entries, expected 2 (one per agent)"),
+    Case("inputs-file-no-horizon", "scenario file", "constant A and B, no game.horizon",
+         custom("horizon = 3\n", ""), ScenarioError,
+         "{tmp}/s.toml: 'game.horizon' is needed: A and B are constant, so the number of "
+         "steps T is not known"),
+    Case("inputs-file-V-short", "scenario file", "a time-varying V with T steps, T+1 expected",
+         custom("V = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]]",
+                f"V = [[{', '.join([EYE] * 3)}], {EYE}]"),
+         DimensionError, "{tmp}/s.toml: observations.V: V[0] has 3 time steps, expected 4 "
+         "(T+1 for the horizon T=3)"),
+    Case("inputs-file-targets-contradict", "scenario file",
+         "observations.sensor_targets says agent 0's sensor 1 observes player 0; C says 1",
+         custom("groups = [[1, 1], [1, 1]]",
+                "groups = [[1, 1], [1, 1]]\nsensor_targets = [[0, 0], [0, 1]]"),
+         SparseLQGError, "{tmp}/s.toml: observations.sensor_targets: sensor_targets[0][1] "
+         "(agent 0, sensor 1) is 0, but the sensor's rows of C[0] read only player 1's states"),
+    Case("inputs-file-targets-type", "scenario file", "observations.sensor_targets = [[0.5]]",
+         custom("groups = [[1, 1], [1, 1]]",
+                "groups = [[1, 1], [1, 1]]\nsensor_targets = [[0.5, 1], [0, 1]]"),
+         SparseLQGError, "{tmp}/s.toml: observations.sensor_targets: sensor_targets must be one "
+         "list of agent numbers per agent, got [[0.5, 1], [0, 1]]"),
+    Case("inputs-file-penalty", "scenario file", "design.penalty = \"units\"",
+         parse(doc(design={"penalty": "units"})), ScenarioError,
+         "'design.penalty' must be 'paper' or 'whitened', got 'units'"),
+    Case("inputs-file-sensor-costs", "scenario file", "design.sensor_costs with a cost of 0",
+         parse(doc(design={"sensor_costs": [[1.0, 0.0, 1.0]] + [[1.0, 1.0, 1.0]] * 2})),
+         SparseLQGError, "design.sensor_costs: sensor_costs[0][1] (agent 0, sensor 1) must be "
+         "a positive finite number, got 0.0"),
+    Case("inputs-sweep-scenario-key", "sweep file",
+         "the sweep's scenario file has design.r_th = 50 (the bad key is in the scenario file)",
+         lambda tmp: (write("bad.toml", BAD_R_TH_FILE)(tmp),
+                      sweep('scenario = "bad.toml"\nrollouts = 2\n')(tmp))[1], ScenarioError,
+         "{tmp}/sweep.toml: {tmp}/bad.toml: design.r_th: r_th must lie in (0, 1], got 50.0"),
+]
+
 CLI_CASES = [
     CliCase("cli-inputs-fifo", "run a named pipe", ("run", "s.toml"),
             "sparselqg: error: s.toml is a named pipe (FIFO), not a TOML file: only regular "
@@ -348,7 +400,8 @@ CLI_CASES = [
             "files are read", fifo("sw.toml")),
     CliCase("cli-inputs-fifo-npz", "run a scenario whose game.file is a named pipe",
             ("run", "c.toml"),
-            "sparselqg: error: 'game.file': {tmp}/g.npz is a named pipe (FIFO), not an .npz "
+            "sparselqg: error: c.toml: 'game.file': {tmp}/g.npz is a named pipe (FIFO), not an "
+            ".npz "
             "file: only regular files are read",
             lambda tmp: (fifo("g.npz")(tmp),
                          write("c.toml", CUSTOM.replace("[game]\n",
@@ -365,18 +418,20 @@ CLI_CASES = [
             lambda tmp: (tmp / "s.toml").write_bytes(
                 '[scenario]\nbuiltin = "formation"\nname = "café"\n'.encode("latin-1"))),
     CliCase("cli-inputs-ragged", "run a custom game whose A is ragged", ("run", "c.toml"),
-            "sparselqg: error: A is ragged: A[1] has 1 entry but A[0] has 2 entries",
+            "sparselqg: error: c.toml: game.A: A is ragged: A[1] has 1 entry but A[0] has 2 "
+            "entries",
             write("c.toml", CUSTOM_RAGGED)),
     CliCase("cli-inputs-dt", "run with dt = 1e308 (no numpy warning either)",
             ("run", "s.toml"),
-            "sparselqg: error: dt = 1e+308 is too large: its square overflows",
+            "sparselqg: error: s.toml: scenario.dt: dt = 1e+308 is too large: its square overflows",
             write("s.toml", FORMATION_FILE + "dt = 1e308\n")),
     CliCase("cli-inputs-displacement", "run with displacement key \"123\"", ("run", "s.toml"),
-            "sparselqg: error: 'scenario.displacements' key '123' must be two different robot "
+            "sparselqg: error: s.toml: 'scenario.displacements' key '123' must be two "
+            "different robot "
             "numbers from 1 to 3, such as \"21\" (d^21)",
             write("s.toml", FORMATION_FILE + "[scenario.displacements]\n123 = [1.0, 2.0]\n")),
     CliCase("cli-inputs-horizon", "run with horizon 2**63 - 1", ("run", "s.toml"),
-            "sparselqg: error: scenario: the game's cost and noise arrays over "
+            "sparselqg: error: s.toml: scenario: the game's cost and noise arrays over "
             "9223372036854775808 steps would need 5.09e+13 GiB, more than this machine's "
             "memory: is the horizon right?",
             write("s.toml", '[scenario]\nbuiltin = "formation"\n'

@@ -20,6 +20,7 @@ __all__ = [
     "describe",
     "evaluate",
     "schedule",
+    "sensor_targets",
 ]
 
 
@@ -148,31 +149,8 @@ class ControlAdaptiveRegularization:
                                else _checked_targets(sensor_targets))
 
     def targets(self, observations, state_dims) -> list[list[int]]:
-        """The player each sensor of each agent observes: ``sensor_targets`` checked
-        against C, or, where it is not given, inferred from C (:func:`observed_players`)."""
-        read = observed_players(observations, state_dims)
-        if self.sensor_targets is None:
-            return [[_inferred_target(i, rho, players) for rho, players in enumerate(agent)]
-                    for i, agent in enumerate(read)]
-        if len(self.sensor_targets) != len(read):
-            raise SparseLQGError(f"sensor_targets has {len(self.sensor_targets)} entries, but "
-                                 f"there are {len(read)} agents (one list per agent)")
-        return [self._given_targets(i, agent, len(state_dims)) for i, agent in enumerate(read)]
-
-    def _given_targets(self, agent: int, read: list[tuple[int, ...]], n_agents: int):
-        """``sensor_targets[agent]``: one existing player per sensor, none that C contradicts."""
-        targets = self.sensor_targets[agent]
-        if len(targets) != len(read):
-            raise SparseLQGError(f"sensor_targets[{agent}] has {len(targets)} entries, but "
-                                 f"agent {agent} has {len(read)} sensors (one target per sensor)")
-        for rho, (j, players) in enumerate(zip(targets, read, strict=True)):
-            where = f"sensor_targets[{agent}][{rho}] (agent {agent}, sensor {rho})"
-            if not 0 <= j < n_agents:
-                raise SparseLQGError(f"{where} is {j}, but the agents are 0..{n_agents - 1}")
-            if len(players) == 1 and players[0] != j:
-                raise SparseLQGError(f"{where} is {j}, but the sensor's rows of C[{agent}] read "
-                                     f"only player {players[0]}'s states")
-        return targets
+        """The player each sensor of each agent observes (:func:`sensor_targets`)."""
+        return sensor_targets(observations, state_dims, self.sensor_targets)
 
     def block_norms(self, t: int, agent: int, strategy, observations=None) -> np.ndarray:
         """:math:`\\|\\Gamma^i_{t'}[j]\\|_F` for each target j of agent i's sensors, with
@@ -226,6 +204,39 @@ class ControlAdaptiveRegularization:
         if self.zero_tol != DEFAULT_ZERO_TOL:          # shown only when changed
             label += f" zero_tol={number_label(self.zero_tol)}"
         return label
+
+
+def sensor_targets(observations, state_dims, given=None) -> list[list[int]]:
+    """The player each sensor of each agent observes: ``given`` (one list per agent)
+    checked against C, or, where it is None, read from C (:func:`observed_players`): a
+    sensor whose rows read one player's states only observes that player."""
+    read = observed_players(observations, state_dims)
+    if given is None:
+        return [[_inferred_target(i, rho, players) for rho, players in enumerate(agent)]
+                for i, agent in enumerate(read)]
+    given = _checked_targets(given)
+    if len(given) != len(read):
+        raise SparseLQGError(f"sensor_targets has {len(given)} entries, but there are "
+                             f"{len(read)} agents (one list per agent)")
+    return [_given_targets(i, targets, agent, len(state_dims))
+            for i, (targets, agent) in enumerate(zip(given, read, strict=True))]
+
+
+def _given_targets(agent: int, targets: list[int], read: list[tuple[int, ...]],
+                   n_agents: int) -> list[int]:
+    """Agent ``agent``'s given targets: one existing player per sensor, none that C
+    contradicts."""
+    if len(targets) != len(read):
+        raise SparseLQGError(f"sensor_targets[{agent}] has {len(targets)} entries, but "
+                             f"agent {agent} has {len(read)} sensors (one target per sensor)")
+    for rho, (j, players) in enumerate(zip(targets, read, strict=True)):
+        where = f"sensor_targets[{agent}][{rho}] (agent {agent}, sensor {rho})"
+        if not 0 <= j < n_agents:
+            raise SparseLQGError(f"{where} is {j}, but the agents are 0..{n_agents - 1}")
+        if len(players) == 1 and players[0] != j:
+            raise SparseLQGError(f"{where} is {j}, but the sensor's rows of C[{agent}] read "
+                                 f"only player {players[0]}'s states")
+    return targets
 
 
 def observed_players(observations, state_dims) -> list[list[tuple[int, ...]]]:

@@ -14,6 +14,7 @@ Unknown keys and wrong types are errors naming the key; syntax errors name the l
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import re
@@ -33,6 +34,7 @@ from ..regularization import (
     DEFAULT_ZERO_TOL,
     ConstantRegularization,
     ControlAdaptiveRegularization,
+    sensor_targets,
 )
 from ..scenarios.base import Scenario
 
@@ -56,16 +58,50 @@ class RunSpec:
     rollouts: int = 1000
     seed: int = 0
     source: str = ""
+    penalty: str = "paper"
+    sensor_costs: list | None = None
 
 
 def _builtins():
     from ..scenarios.formation import formation_game
+    from ..scenarios.merge import highway_merge
     from ..scenarios.swarm import swarm_formation
 
-    return {"formation": formation_game, "swarm": swarm_formation}
+    return {"formation": formation_game, "swarm": swarm_formation,
+            "highway_merge": highway_merge}
 
 
-BUILTINS = ("formation", "swarm")
+BUILTINS = ("formation", "swarm", "highway_merge")
+
+
+@contextlib.contextmanager
+def prefixed(prefix: str):
+    """Errors raised inside start with ``prefix`` (a file, a key), same class."""
+    try:
+        yield
+    except SparseLQGError as exc:
+        if not prefix:
+            raise
+        raise type(exc)(f"{prefix}{exc}") from None
+
+
+def _leading_name(message: str) -> str:
+    """The array or parameter a message starts with: ``Q`` of ``"Q[1] at t=0 ..."``."""
+    match = re.match(r"[A-Za-z_][A-Za-z_0-9]*", message)
+    return match.group(0) if match else ""
+
+
+@contextlib.contextmanager
+def keyed(table: str, keys):
+    """Errors of a constructor fed from ``[table]`` start with the key they concern:
+    ``game.Q: Q[1] at t=0 ...`` where the message names one of ``keys``, else
+    ``game: ...``."""
+    try:
+        yield
+    except SparseLQGError as exc:
+        name = _leading_name(str(exc))
+        key = f"{table}.{name}" if name in keys else table
+        raise type(exc)(f"{key}: {exc}") from None
 
 
 def _type_name(types) -> str:
@@ -99,14 +135,15 @@ def _check_table(where: str, table: dict, schema: dict, required=()) -> None:
 
 REGULARIZATION_SCHEMA = {"kind": str, "value": (*NUMBER, list), "L1": NUMBER, "L2": NUMBER,
                          "zero_tol": NUMBER}
-DESIGN_SCHEMA = {"r_th": NUMBER, "solver": str}
+DESIGN_SCHEMA = {"r_th": NUMBER, "solver": str, "penalty": str, "sensor_costs": list}
 SIMULATION_SCHEMA = {"rollouts": int, "seed": int}
 TOP_SCHEMA = {"name": str, "scenario": dict, "game": dict, "observations": dict,
               "prior": dict, "regularization": dict, "design": dict, "simulation": dict}
 GAME_SCHEMA = {"file": str, "horizon": int, "state_dims": list, "control_dims": list,
                "A": list, "B": list, "Q": list, "q": list, "R": list, "r": list, "W": list,
-               "c": list, "dt": NUMBER}
-OBS_SCHEMA = {"file": str, "C": list, "V": list, "groups": list, "names": list}
+               "c": list, "S": list, "drift": list, "dt": NUMBER}
+OBS_SCHEMA = {"file": str, "C": list, "V": list, "groups": list, "names": list,
+              "sensor_targets": list}
 PRIOR_SCHEMA = {"file": str, "mean": list, "cov": list}
 
 
@@ -191,10 +228,10 @@ def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
         warnings.simplefilter("ignore", ScenarioWarning)   # kept in scenario.warnings
         try:
             return factory(**overrides)
-        except ScenarioError:
-            raise
         except SparseLQGError as exc:
-            raise type(exc)(f"scenario: {exc}") from None
+            name = _leading_name(str(exc))
+            key = f"scenario.{name}" if name in params else "scenario"
+            raise type(exc)(f"{key}: {exc}") from None
         except (TypeError, ValueError) as exc:     # e.g. a reference that is not numbers
             raise ScenarioError(f"scenario: {exc}") from None
 
@@ -256,6 +293,14 @@ def _block_sizes(value):
     return value.tolist() if isinstance(value, np.ndarray) else value
 
 
+def _nesting(value) -> int:
+    """How deeply a TOML array (or an .npz array) nests: 2 for a matrix."""
+    if isinstance(value, np.ndarray):
+        return value.ndim
+    return 1 + _nesting(value[0]) if isinstance(value, list) and value else int(
+        isinstance(value, list))
+
+
 def _time_step(dt, horizon: int) -> float:
     """``game.dt``: the time axis of the figures, t·dt for t = 0..T, must be finite."""
     if isinstance(dt, np.ndarray) and dt.ndim == 0:     # from an .npz
@@ -286,17 +331,27 @@ def _custom_scenario(doc: dict, base: Path) -> Scenario:
         if key not in pv:
             raise ScenarioError(f"'prior.{key}' is missing (inline or in prior.file)")
     horizon = gv.get("horizon")
-    game = LQGame(gv["A"], gv["B"], gv["Q"], gv["q"], gv["R"], gv["r"], W=gv.get("W"),
-                  state_dims=_block_sizes(gv["state_dims"]),
-                  control_dims=_block_sizes(gv["control_dims"]), c=gv.get("c"),
-                  horizon=None if horizon is None else int(horizon))
+    if horizon is None and all(_nesting(gv[key]) == 2 for key in ("A", "B")):
+        raise ScenarioError("'game.horizon' is needed: A and B are constant, so the number "
+                            "of steps T is not known")
+    with keyed("game", GAME_SCHEMA):
+        game = LQGame(gv["A"], gv["B"], gv["Q"], gv["q"], gv["R"], gv["r"], W=gv.get("W"),
+                      state_dims=_block_sizes(gv["state_dims"]),
+                      control_dims=_block_sizes(gv["control_dims"]), c=gv.get("c"),
+                      horizon=None if horizon is None else int(horizon), S=gv.get("S"),
+                      drift=gv.get("drift"))
     dt = _time_step(gv.get("dt", 1.0), game.horizon)
     C = _per_agent_arrays(ov, "C", game.n_players)
     V = _per_agent_arrays(ov, "V", game.n_players)
     if C is None or V is None:
         raise ScenarioError("'observations.C' and 'observations.V' are needed "
                             "(inline, or C_0, C_1, ... and V_0, ... in observations.file)")
-    obs = Observations(C, V, ov["groups"], ov.get("names"), horizon=game.horizon)
+    with keyed("observations", OBS_SCHEMA):
+        obs = Observations(C, V, ov["groups"], ov.get("names"), horizon=game.horizon)
+    targets = ov.get("sensor_targets")
+    if targets is not None:
+        with prefixed("observations.sensor_targets: "):
+            targets = sensor_targets(obs, game.state_dims, _block_sizes(targets))
     mean = as_float_array("'prior.mean'", pv["mean"])
     cov = as_float_array("'prior.cov'", pv["cov"])
     if mean.shape != (game.n_states,):
@@ -307,7 +362,8 @@ def _custom_scenario(doc: dict, base: Path) -> Scenario:
     check_finite("'prior.mean'", mean)
     check_matrix_covariance("'prior.cov'", cov, strict=False)
     params = {"horizon": game.horizon, "dt": dt}
-    return Scenario(game, obs, cov, mean, name=doc.get("name", "custom"), params=params)
+    return Scenario(game, obs, cov, mean, name=doc.get("name", "custom"), params=params,
+                    sensor_targets=targets)
 
 
 def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
@@ -316,63 +372,109 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
 
     ``overrides`` (from a sweep) may set scenario parameters (for a built-in
     scenario), ``regularization`` (a table), ``r_th``, ``solver``, ``rollouts`` and
-    ``seed``.
+    ``seed``. Every error names its key; one that comes from the document (not
+    from an override) starts with ``source``, the file it was read from.
     """
-    _check_table("(top level)", doc, TOP_SCHEMA)
+    in_file = f"{source}: " if source else ""
     overrides = dict(overrides or {})
     run_keys = {k: overrides.pop(k) for k in ("regularization", "r_th", "solver", "rollouts",
                                               "seed") if k in overrides}
-    if "scenario" in doc:
-        if "game" in doc or "observations" in doc:
-            raise ScenarioError("give either [scenario] (built-in) or [game] and "
-                                "[observations] (custom), not both")
-        table = dict(doc["scenario"])
-        if "builtin" not in table:
-            raise ScenarioError("'scenario.builtin' is needed (e.g. \"formation\")")
-        name = table.pop("builtin")
-        if not isinstance(name, str):
-            raise ScenarioError(f"'scenario.builtin' must be a string, got {name!r}")
-        scenario = builtin_scenario(name, {**table, **overrides})
+    with prefixed("" if overrides else in_file):
+        scenario = _scenario(doc, base, overrides)
+
+    def setting(key: str, table_name: str, default):
+        """(value, its key, the prefix of its errors): an override keeps its own name."""
+        if key in run_keys:
+            return run_keys[key], key, ""
+        return doc.get(table_name, {}).get(key, default), f"{table_name}.{key}", in_file
+
+    if "regularization" in run_keys:
+        reg_table, reg_file = run_keys["regularization"], ""
     else:
+        reg_table, reg_file = doc.get("regularization", {"kind": "constant", "value": 0.0}), \
+            in_file
+    with prefixed(reg_file):
+        reg, label = _regularization(reg_table, scenario)
+    with prefixed(in_file):
+        for table, schema in (("design", DESIGN_SCHEMA), ("simulation", SIMULATION_SCHEMA)):
+            _check_table(table, doc.get(table, {}), schema)
+    from .._checks import check_r_th
+
+    r_th, r_th_key, r_th_file = setting("r_th", "design", 0.5)
+    with prefixed(r_th_file + ("" if r_th_key == "r_th" else f"{r_th_key}: ")):
+        r_th = check_r_th(r_th)
+    solver, solver_key, solver_file = setting("solver", "design", "native")
+    if solver not in ("native", "clarabel"):
+        raise ScenarioError(f"{solver_file}'{solver_key}' must be 'native' or 'clarabel', "
+                            f"got {solver!r}")
+    rollouts, rollouts_key, rollouts_file = setting("rollouts", "simulation", 1000)
+    seed, seed_key, seed_file = setting("seed", "simulation", 0)
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise ScenarioError(f"{rollouts_file}'{rollouts_key}' must be a positive integer, "
+                            f"got {rollouts!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"{seed_file}'{seed_key}' must be a non-negative integer, "
+                            f"got {seed!r}")
+    with prefixed(in_file):
+        penalty, sensor_costs = _penalty(doc.get("design", {}), scenario)
+    if "name" in doc:
+        scenario = replace(scenario, name=doc["name"])
+    return RunSpec(scenario, reg, label, r_th, solver, rollouts, seed, source, penalty,
+                   sensor_costs)
+
+
+def _scenario(doc: dict, base: Path, overrides: dict) -> Scenario:
+    """The document's scenario: a built-in one with overrides, or a custom game."""
+    _check_table("(top level)", doc, TOP_SCHEMA)
+    if "scenario" not in doc:
         if overrides:
             raise ScenarioError(f"a custom scenario has no parameters {sorted(overrides)} "
                                 "to override")
-        scenario = _custom_scenario(doc, base)
-    reg_table = run_keys.get("regularization", doc.get("regularization",
-                                                        {"kind": "constant", "value": 0.0}))
-    reg, label = regularization_from_table(reg_table, sensor_targets=scenario.sensor_targets)
+        return _custom_scenario(doc, base)
+    if "game" in doc or "observations" in doc:
+        raise ScenarioError("give either [scenario] (built-in) or [game] and "
+                            "[observations] (custom), not both")
+    table = dict(doc["scenario"])
+    if "builtin" not in table:
+        raise ScenarioError("'scenario.builtin' is needed (e.g. \"formation\")")
+    name = table.pop("builtin")
+    if not isinstance(name, str):
+        raise ScenarioError(f"'scenario.builtin' must be a string, got {name!r}")
+    return builtin_scenario(name, {**table, **overrides})
+
+
+def _regularization(table: dict, scenario: Scenario):
+    """(schedule, label) of a ``[regularization]`` table for this scenario: a
+    per-sensor value one per sensor; the adaptive rule given its sensors' targets
+    (the scenario's, or read from C: decision 46)."""
+    targets = None
+    if isinstance(table, dict) and table.get("kind") == "adaptive":
+        with prefixed("observations.sensor_targets: "):
+            targets = sensor_targets(scenario.observations, scenario.game.state_dims,
+                                     scenario.sensor_targets)
+    reg, label = regularization_from_table(table, sensor_targets=targets)
     if isinstance(reg, ConstantRegularization) and reg.value.ndim == 1:
         for i in range(scenario.observations.n_agents):
             P = scenario.observations.n_sensors(i)
             if reg.value.shape[0] != P:
                 raise ScenarioError(f"'regularization.value' has {reg.value.shape[0]} values "
                                     f"(one per sensor), but agent {i} has {P} sensors")
-    design = doc.get("design", {})
-    _check_table("design", design, DESIGN_SCHEMA)
-    sim = doc.get("simulation", {})
-    _check_table("simulation", sim, SIMULATION_SCHEMA)
-    from .._checks import check_r_th
+    return reg, label
 
-    r_th = check_r_th(run_keys.get("r_th", design.get("r_th", 0.5)))
 
-    def setting(key: str, table: dict, table_name: str, default):
-        """(value, its name where given): an override keeps its own name."""
-        if key in run_keys:
-            return run_keys[key], key
-        return table.get(key, default), f"{table_name}.{key}"
+def _penalty(design: dict, scenario: Scenario) -> tuple[str, list | None]:
+    """``design.penalty`` and ``design.sensor_costs``, checked as
+    :func:`~sparselqg.design_estimator` checks them."""
+    from ..design import PENALTIES, _checked_sensor_costs
 
-    solver, solver_key = setting("solver", design, "design", "native")
-    if solver not in ("native", "clarabel"):
-        raise ScenarioError(f"'{solver_key}' must be 'native' or 'clarabel', got {solver!r}")
-    rollouts, rollouts_key = setting("rollouts", sim, "simulation", 1000)
-    seed, seed_key = setting("seed", sim, "simulation", 0)
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
-        raise ScenarioError(f"'{rollouts_key}' must be a positive integer, got {rollouts!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"'{seed_key}' must be a non-negative integer, got {seed!r}")
-    if "name" in doc:
-        scenario = replace(scenario, name=doc["name"])
-    return RunSpec(scenario, reg, label, r_th, solver, rollouts, seed, source)
+    penalty = design.get("penalty", "paper")
+    if penalty not in PENALTIES:
+        raise ScenarioError(f"'design.penalty' must be 'paper' or 'whitened', got {penalty!r}")
+    costs = design.get("sensor_costs")
+    if costs is None:
+        return penalty, None
+    with prefixed("design.sensor_costs: "):
+        return penalty, _checked_sensor_costs(costs, scenario.observations)
 
 
 #: The UTF-8 byte order mark that some editors put at the start of a text file.
