@@ -388,3 +388,68 @@ def test_nearly_singular_stacked_system_raises():
                   state_dims=[1, 1], control_dims=[1, 1], horizon=T)
     with pytest.raises(SolverError, match=r"t=1"):
         solve_feedback_nash(game)
+
+
+# ------------------------------------------------ indefinite Q: second-order conditions
+
+
+def scalar_game(Q0, QT, R, T=4, A=1.0, B=1.0):
+    """One player, one state: x' = A x + B u, cost ½Σ(Q0 x² + R u²) + ½ QT x_T²."""
+    Q = np.array([Q0] * T + [QT], dtype=float).reshape(T + 1, 1, 1)
+    return LQGame([[A]], [[B]], [Q], [np.zeros(1)], [[[R]]], [np.zeros(1)],
+                  state_dims=[1], control_dims=[1], horizon=T)
+
+
+def test_negative_Q_with_a_bounded_problem_is_the_scalar_riccati():
+    """Q < 0 is fine while R + B² P' > 0 at every step: the textbook scalar Riccati
+    recursion P = Q + A²P' − (ABP')²/(R + B²P')."""
+    A, B, R, Q0, QT, T = 0.8, 0.7, 2.0, -0.2, -0.5, 6
+    strategy = solve_feedback_nash(scalar_game(Q0, QT, R, T, A, B))
+    P = QT
+    for t in range(T - 1, -1, -1):
+        assert R + B * B * P > 0
+        gain = A * B * P / (R + B * B * P)
+        assert_close(strategy.Gamma[t, 0, 0], gain)
+        P = Q0 + A * A * P - A * B * P * gain
+        assert_close(strategy.P[0, t, 0, 0], P)
+
+
+def test_second_order_condition_failure_names_player_and_t():
+    """R + B²P' = 1 − 2 < 0 at the last step: player 0's problem is unbounded below."""
+    with pytest.raises(SparseLQGError) as info:
+        solve_feedback_nash(scalar_game(0.0, -2.0, 1.0, T=4))
+    assert str(info.value).startswith(
+        "player 0's problem is unbounded below at t=3: R_ii + B_i^T P_{t+1} B_i is not "
+        "positive definite (smallest eigenvalue -1)")
+
+
+def test_second_order_condition_of_the_second_player_at_an_earlier_step():
+    """Player 1's P grows negative backwards: P_T = −0.4, R = 1, x' = 2x + u
+    (player 0 controls nothing that matters); R + P' first fails where the
+    scalar recursion P = Q + 4P' − (2P')²/(1 + P') says."""
+    T = 6
+    game = LQGame(np.diag([0.5, 2.0]), np.eye(2), [np.eye(2), np.diag([0.0, -0.4])],
+                  [np.zeros(2)] * 2, [np.eye(2)] * 2, [np.zeros(2)] * 2,
+                  state_dims=[1, 1], control_dims=[1, 1], horizon=T)
+    P, bad = -0.4, None
+    for t in range(T - 1, -1, -1):
+        if 1 + P <= 0:
+            bad = t
+            break
+        P = -0.4 + 4 * P - (2 * P) ** 2 / (1 + P)
+    assert bad is not None and bad < T - 1
+    with pytest.raises(SparseLQGError, match=rf"^player 1's problem is unbounded below at "
+                                             rf"t={bad}:"):
+        solve_feedback_nash(game)
+
+
+def test_strategy_carries_its_games_fingerprint():
+    from sparselqg.nash import check_strategy
+
+    game = scalar_game(1.0, 1.0, 1.0)
+    strategy = solve_feedback_nash(game, certify=True)
+    assert strategy.game_fingerprint == game.fingerprint
+    check_strategy(game, strategy)
+    other = scalar_game(1.0, 2.0, 1.0)
+    with pytest.raises(SparseLQGError, match="solved for another game"):
+        check_strategy(other, strategy)

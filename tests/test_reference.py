@@ -204,3 +204,29 @@ def test_rollout_without_noise_is_what_simulate_plays(play):
     for got, want in ((x, ro.x[0]), (x_hat, ro.x_hat[0]), (u, ro.u[0]), (cost, ro.cost[0])):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(cost, strategy.value(p.x0_mean), rtol=1e-10)
+
+
+def test_rollout_with_cross_weights_and_drift_is_what_simulate_plays(play):
+    """The same game with S^i and a drift d_t: both rollouts move the state by
+    A x + B u + d, every agent predicts A x̂ + B û + d, and the realised cost has
+    the cross term x^T S u; with no noise and K = 0 it is the Nash value."""
+    p, _ = play
+    game, rng = p.game, np.random.default_rng(8)
+    general = sl.LQGame(game.A, game.B, list(game.Q), list(game.q), list(game.R),
+                        list(game.r), state_dims=list(game.state_dims),
+                        control_dims=list(game.control_dims), c=list(game.c),
+                        S=[0.2 * rng.standard_normal((p.T, p.n, p.m)) for _ in range(p.N)],
+                        drift=rng.standard_normal((p.T, p.n)))
+    strategy = sl.solve_feedback_nash(general)
+    blind = SimpleNamespace(K=[np.zeros((p.T + 1, p.n, C.shape[1])) for C in p.obs.C])
+    ro = sl.simulate(general, strategy, p.obs, blind, p.x0_mean, np.zeros((p.n, p.n)),
+                     n_rollouts=1, seed=0)
+    v = [rng.standard_normal((p.T + 1, C.shape[1])) for C in p.obs.C]
+    x, x_hat, u, cost = reference.rollout(general, strategy, p.obs, blind, p.x0_mean,
+                                          np.zeros((p.T, p.n)), v, x0_mean=p.x0_mean)
+    for got, want in ((x, ro.x[0]), (x_hat, ro.x_hat[0]), (u, ro.u[0]), (cost, ro.cost[0])):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(x[1:], np.einsum("tab,tb->ta", general.A, x[:-1])
+                               + np.einsum("tab,tb->ta", general.B, u) + general.d,
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cost, strategy.value(p.x0_mean), rtol=1e-10)

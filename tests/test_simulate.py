@@ -298,6 +298,12 @@ def _bad_inputs(prob, design):
         ({"design": SimpleNamespace(K=K_nan)}, NotFiniteError, r"design\.K\[2\].*t=4"),
         ({"design": SimpleNamespace(K=K[:2])}, DimensionError, r"design\.K"),
         ({"design": object()}, SparseLQGError, r"attribute K"),
+        ({"design": SimpleNamespace(K=None)}, SparseLQGError,
+         r"made without its gains K.*store=\('K',\)"),
+        ({"design": None}, SparseLQGError, r"design is missing"),
+        ({"observations": None}, SparseLQGError, r"observations .* is missing"),
+        ({"strategy": solve_feedback_nash(random_play(seed=9).game)}, SparseLQGError,
+         r"solved for another game"),
         ({"x0_mean": np.zeros(n + 1)}, DimensionError, r"x0_mean"),
         ({"prior_cov": np.eye(n - 1)}, DimensionError, r"prior_cov"),
         ({"prior_cov": indefinite}, NotPositiveDefiniteError, r"prior_cov"),
@@ -323,6 +329,27 @@ def test_validation_errors(prob, design):
             with pytest.raises(error, match=message):
                 expected_cost(**{k: v for k, v in {**base, **change}.items()
                                  if k not in ("n_rollouts", "seed")})
+
+
+def test_a_problem_in_place_of_the_game(prob, design):
+    """simulate(problem, strategy, design=..., n_rollouts=..., seed=...) is the loose
+    form, to the bit; the loose form's arguments by position keep working."""
+    from sparselqg.problem import Problem
+
+    problem = Problem(prob.game, prob.obs, prob.prior_cov, prob.x0_mean)
+    loose = simulate(*play_args(prob, design), 40, 2)
+    whole = simulate(problem, prob.strategy, design=design, n_rollouts=40, seed=2)
+    for got, want in zip(whole, loose, strict=True):
+        if isinstance(want, list):
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_array_equal(g, w)
+        else:
+            np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(expected_cost(problem, prob.strategy, design=design),
+                                  expected_cost(*play_args(prob, design)))
+    with pytest.raises(SparseLQGError, match=r"^simulate: prior_cov, x0_mean given twice"):
+        simulate(problem, prob.strategy, design=design, x0_mean=prob.x0_mean,
+                 prior_cov=prob.prior_cov, n_rollouts=4, seed=0)
 
 
 # ----------------------------------------------------------------- the package's design
