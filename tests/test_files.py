@@ -107,3 +107,75 @@ def test_custom_game_errors_name_field_and_agent(tmp_path):
         '[prior]\nmean = [0.0]\ncov = [[1.0]]\n')
     with pytest.raises(SparseLQGError, match=r"V\[0\] at t=0 is not positive definite"):
         load_run_spec(path)
+
+
+#: Two players with one state each, each agent sensing player 1 first, then player 0.
+SWAPPED = '''\
+[game]
+horizon = 4
+state_dims = [1, 1]
+control_dims = [1, 1]
+A = [[1.0, 0.1], [0.0, 1.0]]
+B = [[1.0, 0.0], [0.0, 1.0]]
+Q = [[[1.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [0.0, 1.0]]]
+q = [[0.0, 0.0], [0.0, 0.0]]
+R = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]]
+r = [[0.0, 0.0], [0.0, 0.0]]
+{extra_game}
+[observations]
+C = [[[0.0, 1.0], [1.0, 0.0]], [[0.0, 1.0], [1.0, 0.0]]]
+V = [[[1.0, 0.0], [0.0, 1.0]], [[1.0, 0.0], [0.0, 1.0]]]
+groups = [[1, 1], [1, 1]]
+{extra_obs}
+[prior]
+mean = [0.0, 0.0]
+cov = [[1.0, 0.0], [0.0, 1.0]]
+[regularization]
+kind = "adaptive"
+L1 = 1.0
+L2 = 2.0
+{extra}
+'''
+
+
+def _swapped_file(tmp_path, extra_game="", extra_obs="", extra=""):
+    path = tmp_path / "swapped.toml"
+    path.write_text(SWAPPED.format(extra_game=extra_game, extra_obs=extra_obs, extra=extra))
+    return load_run_spec(path)
+
+
+def test_a_custom_adaptive_file_reads_its_sensors_targets_from_c(tmp_path):
+    spec = _swapped_file(tmp_path)
+    assert spec.regularization.sensor_targets == [[1, 0], [1, 0]]
+    given = _swapped_file(tmp_path, extra_obs="sensor_targets = [[1, 0], [1, 0]]")
+    assert given.scenario.sensor_targets == [[1, 0], [1, 0]]
+    assert given.regularization.sensor_targets == [[1, 0], [1, 0]]
+
+
+def test_a_file_whose_sensor_targets_contradict_c_is_refused_naming_file_and_key(tmp_path):
+    with pytest.raises(SparseLQGError, match=r"swapped.toml: observations.sensor_targets: "
+                       r"sensor_targets\[0\]\[0\] \(agent 0, sensor 0\) is 0, but"):
+        _swapped_file(tmp_path, extra_obs="sensor_targets = [[0, 1], [1, 0]]")
+
+
+def test_cross_weights_drift_penalty_and_sensor_costs_from_a_file(tmp_path):
+    spec = _swapped_file(
+        tmp_path, extra_game="S = [[[0.1, 0.0], [0.0, 0.0]], [[0.0, 0.0], [0.0, 0.2]]]\n"
+                             "drift = [0.5, -0.5]",
+        extra="[design]\npenalty = \"whitened\"\nsensor_costs = [[1.0, 2.0], [3.0, 4.0]]")
+    game = spec.scenario.game
+    reference = sl.LQGame(game.A[0], game.B[0], [q[0] for q in game.Q], [np.zeros(2)] * 2,
+                          [r[0] for r in game.R], [np.zeros(2)] * 2, state_dims=[1, 1],
+                          control_dims=[1, 1], horizon=4,
+                          S=[np.diag([0.1, 0.0]), np.diag([0.0, 0.2])], drift=[0.5, -0.5])
+    for name in ("S", "d"):             # d: the drift
+        np.testing.assert_array_equal(getattr(game, name), getattr(reference, name))
+    assert spec.penalty == "whitened"
+    np.testing.assert_array_equal(spec.sensor_costs, [[1.0, 2.0], [3.0, 4.0]])
+
+
+def test_the_highway_merge_is_a_built_in_scenario():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        spec = parse_run_spec({"scenario": {"builtin": "highway_merge"}})
+    assert spec.scenario.game.n_players == 2
