@@ -646,7 +646,7 @@ CLI_CASES = [
     CliCase("cli-compare-scenario", "compare a scenario that does not exist",
             ("compare", "nowhere.toml", "--quiet"),
             "sparselqg: error: SCENARIO 'nowhere.toml' is neither a built-in scenario "
-            "(formation, swarm, highway_merge) nor a file"),
+            "(formation, swarm, highway_merge, pursuit_evasion) nor a file"),
     CliCase("cli-sweep-key", "sweep a file with an unknown key", ("sweep", "sw.toml"),
             "sparselqg: error: sw.toml: unknown key 'rollout' (allowed: scenario, rollouts, "
             "seeds, solver, r_th, regularization, overrides, grid)",

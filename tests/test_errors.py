@@ -113,6 +113,6 @@ def test_a_user_error_inside_a_run_is_exit_2(monkeypatch, capsys, tmp_path):
                     '[regularization]\nkind = "constant"\nvalue = [1.0, 2.0]\n')
     assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert err == ("sparselqg: error: 'regularization.value' has 2 values (one per sensor), "
-                   "but agent 0 has 3 sensors\n")
+    assert err == (f"sparselqg: error: {path}: 'regularization.value' has 2 values (one per "
+                   "sensor), but agent 0 has 3 sensors\n")
     assert not (tmp_path / "out").exists()

@@ -179,3 +179,10 @@ def test_the_highway_merge_is_a_built_in_scenario():
         warnings.simplefilter("ignore", ScenarioWarning)
         spec = parse_run_spec({"scenario": {"builtin": "highway_merge"}})
     assert spec.scenario.game.n_players == 2
+
+
+def test_the_pursuit_evasion_is_a_built_in_scenario():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        spec = parse_run_spec({"scenario": {"builtin": "pursuit_evasion"}})
+    assert spec.scenario.game.n_players == 2

@@ -65,13 +65,14 @@ class RunSpec:
 def _builtins():
     from ..scenarios.formation import formation_game
     from ..scenarios.merge import highway_merge
+    from ..scenarios.pursuit import pursuit_evasion
     from ..scenarios.swarm import swarm_formation
 
     return {"formation": formation_game, "swarm": swarm_formation,
-            "highway_merge": highway_merge}
+            "highway_merge": highway_merge, "pursuit_evasion": pursuit_evasion}
 
 
-BUILTINS = ("formation", "swarm", "highway_merge")
+BUILTINS = ("formation", "swarm", "highway_merge", "pursuit_evasion")
 
 
 @contextlib.contextmanager
