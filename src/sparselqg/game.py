@@ -15,7 +15,7 @@ cross weights :math:`S^i_t` and the drift :math:`d_t` are zero unless given.
 
 :math:`Q^i` may be indefinite (zero-sum and pursuit-evasion games): what a
 player's problem needs is its second-order condition at every step, checked by
-the Nash recursion (docs/games.md, decision 46).
+the Nash recursion (docs/games.md, decision 52).
 
 The paper assumes block-diagonal :math:`A_t, B_t` over players; nothing in the
 Nash solver or in the error propagation needs it, so sparselqg accepts coupled

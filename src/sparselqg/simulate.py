@@ -543,7 +543,7 @@ def simulate(game: LQGame | Problem, strategy: NashStrategy,
         The game; or a :class:`~sparselqg.problem.Problem` (a ``Scenario``), which
         gives ``observations``, ``x0_mean`` and ``prior_cov`` too: then pass the
         rest by name, ``simulate(scenario, strategy, design=..., n_rollouts=...,
-        seed=...)`` (decision 47).
+        seed=...)`` (decision 55).
     strategy : NashStrategy
         ``Gamma (T, m, n)``, ``alpha (T, m)``, solved for this game
         (:func:`~sparselqg.nash.check_strategy`).
