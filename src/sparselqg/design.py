@@ -89,6 +89,7 @@ __all__ = [
     "Engine",
     "ENGINES",
     "PENALTIES",
+    "check_sensor_costs",
     "agent_batches",
     "resolve_engine",
     "design_estimator",
@@ -813,7 +814,7 @@ def _short(value) -> str:
     return text if len(text) <= 80 else text[:77] + "..."
 
 
-def _checked_sensor_costs(sensor_costs, observations: Observations) -> list[np.ndarray]:
+def check_sensor_costs(sensor_costs, observations: Observations) -> list[np.ndarray]:
     """Per agent, a positive finite weight per sensor, (P_i,) each."""
     N = observations.n_agents
     if isinstance(sensor_costs, str) or not isinstance(sensor_costs, Sequence | np.ndarray) \
@@ -857,7 +858,7 @@ def _costed(regularization, strategy, observations, sensor_costs):
     (the same schedule where no costs are given)."""
     if sensor_costs is None:
         return regularization
-    costs = _checked_sensor_costs(sensor_costs, observations)
+    costs = check_sensor_costs(sensor_costs, observations)
     lam = _lambda_schedule(regularization, strategy, observations)
     shown = "; ".join(", ".join(f"{c:g}" for c in agent) for agent in costs)
     return _GivenSchedule([lam_i * c for lam_i, c in zip(lam, costs, strict=True)],

@@ -66,10 +66,21 @@ def unpack(game, observations=None, prior_cov=None, x0_mean=None, *, who: str,
             raise SparseLQGError(f"{who}: {', '.join(twice)} given twice, by the "
                                  f"{type(game).__name__} in place of the game and by name; "
                                  "give one")
-        return game.game, game.observations, game.prior_cov, game.x0_mean
+        return (game.game, _over_the_game(game.observations, game.game), game.prior_cov,
+                game.x0_mean)
     needed = ["observations", "prior_cov"] + (["x0_mean"] if needs_mean else [])
     for name in needed:
         if given[name] is None:
             raise SparseLQGError(f"{who}: {name} ({_MISSING[name]}) is missing: pass it, "
                                  "or a Scenario (a Problem) in place of the game")
-    return game, observations, prior_cov, x0_mean
+    return game, _over_the_game(observations, game), prior_cov, x0_mean
+
+
+def _over_the_game(observations, game):
+    """Constant observations (no horizon of their own) over the game's horizon; any
+    others as they are (their horizon is checked against the game's by the caller)."""
+    horizon = getattr(game, "horizon", None)
+    if isinstance(observations, Observations) and observations.horizon is None \
+            and horizon is not None:
+        return observations.over(horizon)
+    return observations

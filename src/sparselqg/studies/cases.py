@@ -466,7 +466,7 @@ def _regularization(table: dict, scenario: Scenario):
 def _penalty(design: dict, scenario: Scenario) -> tuple[str, list | None]:
     """``design.penalty`` and ``design.sensor_costs``, checked as
     :func:`~sparselqg.design_estimator` checks them."""
-    from ..design import PENALTIES, _checked_sensor_costs
+    from ..design import PENALTIES, check_sensor_costs
 
     penalty = design.get("penalty", "paper")
     if penalty not in PENALTIES:
@@ -475,7 +475,7 @@ def _penalty(design: dict, scenario: Scenario) -> tuple[str, list | None]:
     if costs is None:
         return penalty, None
     with prefixed("design.sensor_costs: "):
-        return penalty, _checked_sensor_costs(costs, scenario.observations)
+        return penalty, check_sensor_costs(costs, scenario.observations)
 
 
 #: The UTF-8 byte order mark that some editors put at the start of a text file.
