@@ -162,3 +162,17 @@ def test_run_prints_a_results_summary_unless_quiet(tmp_path, capsys):
     assert main(["run", scenario, "--out", str(tmp_path / "b"), "--quiet"]) == 0
     assert capsys.readouterr().out.splitlines() == [
         f"results written to {tmp_path / 'b'}/ (summary.json, figures)"]
+
+
+def test_the_progress_bar_says_the_kernels_compile_on_a_cold_cache(monkeypatch, capsys):
+    from sparselqg.studies import engine
+
+    monkeypatch.setattr(engine, "kernels_cached", lambda: False)
+    done = {}
+    engine.run_tasks(lambda task: task, [1, 2], done.__setitem__, describe=str,
+                     in_process=True, progress="demo", show_progress=True)
+    assert engine.COMPILING in capsys.readouterr().err and done == {0: 1, 1: 2}
+    monkeypatch.setattr(engine, "kernels_cached", lambda: True)
+    engine.run_tasks(lambda task: task, [1], done.__setitem__, describe=str,
+                     in_process=True, progress="demo", show_progress=True)
+    assert engine.COMPILING not in capsys.readouterr().err

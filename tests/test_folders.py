@@ -681,3 +681,19 @@ def test_once_the_answer_is_given_no_signal_changes_the_exit(monkeypatch):
     finally:
         for signum, handler in before.items():
             signal.signal(signum, handler)
+
+
+@pytest.mark.slow
+def test_ctrl_c_of_a_dask_compare_is_sparselqg_s_line_only(tmp_path):
+    """A terminal's Ctrl-C signals the whole process group, the Dask workers too: the
+    command still says only its own line (no warning of distributed's)."""
+    proc = subprocess.Popen([sys.executable, "-m", "sparselqg", "compare", "--out", "out",
+                             "--workers", "2", "--horizon", "150", "--quiet"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    time.sleep(5.0)                                        # the cluster is running tasks
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert (proc.returncode, err) == (
+        130, "sparselqg: interrupted; earlier results are untouched\n")
+    assert not (tmp_path / "out").exists()

@@ -252,9 +252,9 @@ def _announce_compilation(args) -> None:
     a first look does not seem to hang. Not in logs or pipes, nor with --quiet."""
     if getattr(args, "quiet", True) or not sys.stderr.isatty():
         return
-    from ._compiled import is_cached
+    from .studies.engine import kernels_cached
 
-    if not all(is_cached(module) for module in ("lasso", "covariance", "design_loop")):
+    if not kernels_cached():
         _say("sparselqg: compiling the native solver for this machine (once, about a "
              "minute; later runs load it in a second)")
 

@@ -55,7 +55,7 @@ __all__ = ["PAPER_LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS",
 #: The λ grid sized for the paper's formation game (earlier versions' default; pass it
 #: as ``lambdas`` to compare with them).
 PAPER_LAMBDAS = (0.0, 10.0, 25.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 2000.0, 5000.0)
-#: Positive λ of the default grid, log-spaced (decision 46), besides λ = 0.
+#: Positive λ of the default grid, log-spaced (decision 56), besides λ = 0.
 N_LAMBDAS = 20
 #: The grid's lowest positive λ is the dense design's zero threshold over this: there
 #: the penalty is far below every group's gradient and the design uses every sensor.
@@ -132,7 +132,7 @@ def zero_lambda(scenario, strategy=None) -> float:
     at every step, the priors of the schedule that uses none (from the same
     initial prior, step by step), so the largest threshold over agents and steps
     of that schedule's priors is exactly the smallest λ that zeroes every block of
-    every step (decision 46).
+    every step (decision 56).
 
     Parameters
     ----------
@@ -180,7 +180,7 @@ def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS) -> tuple[float, ...
     The lowest positive λ is the dense design's (λ = 0) largest zero threshold
     divided by :data:`BELOW_DENSE`: far below the gradient of every group, where
     the design still uses every sensor; the highest is :func:`zero_lambda`, where
-    it uses none (decision 46).
+    it uses none (decision 56).
 
     Parameters
     ----------

@@ -229,6 +229,18 @@ def check_local_workers(workers: int | None) -> None:
                              f"memory: give at most {most}")
 
 
+#: What the progress bar says until its first task completes, where the numerical
+#: kernels are not in numba's cache yet (a cold sweep otherwise sits at 0/N).
+COMPILING = "compiling numerical kernels, once, about a minute"
+
+
+def kernels_cached() -> bool:
+    """Whether every numba kernel of the designs is in the on-disk cache."""
+    from .._compiled import is_cached
+
+    return all(is_cached(module) for module in ("lasso", "covariance", "design_loop"))
+
+
 def compile_kernels() -> None:
     """Compile (or load from the cache) the numba kernels of the designs: a tiny
     group-lasso design through the Python loop with the compiled agents' steps
@@ -395,9 +407,13 @@ def run_tasks(function, tasks, store, *, describe, in_process: bool,
 
     with tqdm(total=done + len(tasks), initial=done, desc=progress, unit="task",
               file=sys.stderr, disable=not show_progress) as bar:
+        if show_progress and tasks and not kernels_cached():
+            bar.set_postfix_str(COMPILING, refresh=True)       # decision 57
 
         def completed(k: int, result) -> None:
             store(k, result)
+            if bar.postfix:
+                bar.set_postfix_str("", refresh=False)
             bar.update(1)
 
         if not tasks:
