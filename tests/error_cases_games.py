@@ -1,7 +1,8 @@
 """General LQ games (issue 14, items 1, 5 and 6): cross weights S, a drift, the
 second-order condition of a player whose Q is indefinite, a time series of the
-wrong length, a strategy of another game, a design without its gains, a Problem
-in place of the game. The format is that of ``error_cases.py``."""
+wrong length, a strategy of another game, a Problem in place of the game (a
+design without its gains is error_cases.py's sim-design-K). The format is that of
+``error_cases.py``."""
 
 from __future__ import annotations
 
@@ -58,10 +59,6 @@ CASES = [
          SparseLQGError,
          "the strategy was solved for another game (its dynamics or costs differ from this "
          "game's): solve this game's with solve_feedback_nash(game)"),
-    Case("sim-design-without-K", "simulate", "a design made with store=()",
-         lambda tmp: simulate(design=design(store=())), SparseLQGError,
-         "simulate: the design was made without its gains K (a store without 'K'): design "
-         "it again with store=('K',), or with the default store"),
     Case("sim-problem-no-design", "simulate", "a Problem in place of the game, no design",
          lambda tmp: sl.simulate(problem(), strategy(), n_rollouts=5, seed=0),
          SparseLQGError,
