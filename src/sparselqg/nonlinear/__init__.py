@@ -1,0 +1,16 @@
+"""Nonlinear games by iterative LQ games, certified (docs/nonlinear.md).
+
+Importing this package does not import JAX; the first :class:`NonlinearGame` does
+(an optional dependency: ``pip install "sparselqg[nonlinear]"``).
+"""
+
+from __future__ import annotations
+
+from .certificate import Certificate, certify
+from .game import NonlinearGame, discretize
+from .ilq import ILQResult, Iteration, linearized_game, solve_ilq_game
+from .receding import RecedingHorizonResult, receding_horizon
+
+__all__ = ["NonlinearGame", "discretize", "solve_ilq_game", "ILQResult", "Iteration",
+           "linearized_game", "certify", "Certificate", "receding_horizon",
+           "RecedingHorizonResult"]

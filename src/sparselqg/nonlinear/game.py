@@ -1,0 +1,201 @@
+"""A nonlinear N-player game: discrete dynamics and each player's costs, as JAX functions.
+
+Player i minimises :math:`\\sum_{t=0}^{T-1} \\ell^i(x_t, u_t, t) + \\phi^i(x_T, T)` subject
+to :math:`x_{t+1} = f(x_t, u_t, t)`, where :math:`u_t` is the joint control (player
+i's slice ``control_slices[i]``). The functions are JAX-traceable; their
+derivatives (Jacobians of f, gradients and Hessians of the costs, cross terms
+included) are taken by JAX and compiled once per game, on first use
+(:attr:`NonlinearGame.kernels`). ``t`` is the step index (an integer array under
+tracing): a time-varying cost reads it, a receding-horizon solve shifts it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from functools import cached_property
+
+import numpy as np
+
+from .._checks import as_float_array, check_dims, check_horizon, offsets
+from ..errors import DimensionError, NotFiniteError, SparseLQGError
+from ._jax import require_jax
+
+__all__ = ["NonlinearGame", "discretize", "Kernels"]
+
+
+def discretize(dxdt: Callable, dt: float, method: str = "rk4") -> Callable:
+    """Discrete dynamics ``f(x, u, t)`` from continuous ``dxdt(x, u, time)`` at step dt.
+
+    ``method`` is ``"rk4"`` (the classical Runge-Kutta step, the control held over
+    the step) or ``"euler"`` (x + dt·dxdt). ``time`` is ``t·dt``.
+    """
+    if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+        raise SparseLQGError(f"discretize: dt must be a positive number, got {dt!r}")
+    if method == "euler":
+        def euler(x, u, t):
+            return x + dt * dxdt(x, u, t * dt)
+        return euler
+    if method != "rk4":
+        raise SparseLQGError(f"discretize: method must be 'rk4' or 'euler', got {method!r}")
+
+    def rk4(x, u, t):
+        s = t * dt
+        k1 = dxdt(x, u, s)
+        k2 = dxdt(x + 0.5 * dt * k1, u, s + 0.5 * dt)
+        k3 = dxdt(x + 0.5 * dt * k2, u, s + 0.5 * dt)
+        k4 = dxdt(x + dt * k3, u, s + dt)
+        return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return rk4
+
+
+def _callables(name: str, functions, N: int) -> tuple:
+    """One callable per player."""
+    if callable(functions) or not isinstance(functions, Sequence):
+        raise DimensionError(f"{name} must be a list of {N} functions (one per player), "
+                             f"got {functions!r}")
+    if len(functions) != N:
+        raise DimensionError(f"{name} has {len(functions)} functions, expected {N} "
+                             "(one per player)")
+    for i, fn in enumerate(functions):
+        if not callable(fn):
+            raise SparseLQGError(f"{name}[{i}] must be a function, got {fn!r}")
+    return tuple(functions)
+
+
+class NonlinearGame:
+    """An N-player nonlinear game over a finite horizon.
+
+    Parameters
+    ----------
+    dynamics : callable ``f(x, u, t) -> x_next``
+        The joint discrete dynamics (see :func:`discretize` for a continuous one).
+    stage_costs : sequence of N callables ``l_i(x, u, t) -> scalar``
+    terminal_costs : sequence of N callables ``phi_i(x, t) -> scalar``
+        t is the final step index (``start + T`` in a receding-horizon solve).
+    state_dims, control_dims : sequence of int
+        Each player's slice of the joint state and control (players sharing one
+        state split it as they like: only the strategy's blocks are named by it).
+    horizon : int
+        T, the number of control steps.
+    W : (n, n) array_like, optional
+        Process-noise covariance carried into the linearised LQ game (zero if omitted).
+    """
+
+    def __init__(self, dynamics, stage_costs, terminal_costs, *, state_dims, control_dims,
+                 horizon, W=None):
+        require_jax()
+        self.state_dims = check_dims("state_dims", state_dims, None, "")
+        self.control_dims = check_dims("control_dims", control_dims, None, "")
+        N = len(self.state_dims)
+        if len(self.control_dims) != N:
+            raise DimensionError(f"state_dims names {N} players but control_dims names "
+                                 f"{len(self.control_dims)}")
+        if not callable(dynamics):
+            raise SparseLQGError(f"dynamics must be a function f(x, u, t), got {dynamics!r}")
+        self.dynamics = dynamics
+        self.stage_costs = _callables("stage_costs", stage_costs, N)
+        self.terminal_costs = _callables("terminal_costs", terminal_costs, N)
+        self.horizon = check_horizon("horizon", horizon)
+        self.n_states, self.n_controls = sum(self.state_dims), sum(self.control_dims)
+        self.state_slices, self.control_slices = offsets(self.state_dims), offsets(
+            self.control_dims)
+        self.W = None if W is None else as_float_array("W", W)
+        if self.W is not None and self.W.shape != (self.n_states, self.n_states):
+            raise DimensionError(f"W has shape {self.W.shape}, expected "
+                                 f"{(self.n_states, self.n_states)}")
+
+    @property
+    def n_players(self) -> int:
+        return len(self.state_dims)
+
+    def __repr__(self) -> str:
+        return (f"NonlinearGame(N={self.n_players}, T={self.horizon}, n={self.n_states}, "
+                f"m={self.n_controls})")
+
+    def check_point(self, x0, u=None) -> np.ndarray:
+        """x0 as a float array, after evaluating f and every cost once at (x0, u, 0)
+        (u zero if omitted): a wrong shape or a non-finite value is refused with the
+        function's name."""
+        n, m = self.n_states, self.n_controls
+        x0 = as_float_array("x0", x0)
+        if x0.shape != (n,):
+            raise DimensionError(f"x0 has shape {x0.shape}, expected ({n},)")
+        if not np.isfinite(x0).all():
+            raise NotFiniteError("x0 holds NaN or infinity")
+        u = np.zeros(m) if u is None else np.asarray(u, dtype=float)
+        _, jnp = require_jax()
+        x, uj, t = jnp.asarray(x0), jnp.asarray(u), jnp.asarray(0)
+        calls = [("dynamics f(x0, u, 0)", lambda: self.dynamics(x, uj, t), (n,))]
+        calls += [(f"stage_costs[{i}](x0, u, 0)", lambda fn=fn: fn(x, uj, t), ())
+                  for i, fn in enumerate(self.stage_costs)]
+        calls += [(f"terminal_costs[{i}](x0, T)", lambda fn=fn: fn(x, jnp.asarray(self.horizon)),
+                   ())
+                  for i, fn in enumerate(self.terminal_costs)]
+        for name, call, shape in calls:
+            try:
+                value = np.asarray(call(), dtype=float)
+            except (TypeError, ValueError, IndexError) as exc:
+                raise SparseLQGError(f"{name} fails: {exc}") from None
+            if value.shape != shape:
+                raise DimensionError(f"{name} returned shape {value.shape}, expected {shape}")
+            if not np.isfinite(value).all():
+                raise NotFiniteError(f"{name} is not finite ({value})")
+        return x0
+
+    @cached_property
+    def kernels(self) -> Kernels:
+        """The game's compiled functions (built on first use, compiled on first call)."""
+        return Kernels(self)
+
+
+class Kernels:
+    """The compiled functions of one game, each over a whole trajectory.
+
+    ``times`` is the (T+1,) array of step indices ``start + arange(T+1)``; a
+    trajectory is ``xs`` (T+1, n), ``us`` (T, m).
+    """
+
+    def __init__(self, game: NonlinearGame):
+        jax, jnp = require_jax()
+        f, stage, terminal = game.dynamics, game.stage_costs, game.terminal_costs
+        n = game.n_states
+
+        def rollout(x0, xbar, ubar, gamma, alpha, step, times):
+            """Play u_t = ū_t - Γ_t(x_t - x̄_t) - step·α_t from x0."""
+            def one(x, inputs):
+                xb, ub, G, a, t = inputs
+                u = ub - G @ (x - xb) - step * a
+                return f(x, u, t), (x, u)
+            last, (xs, us) = jax.lax.scan(one, x0, (xbar[:-1], ubar, gamma, alpha, times[:-1]))
+            return jnp.vstack([xs, last[None]]), us
+
+        def costs(xs, us, times):
+            """Each player's total cost of the trajectory, (N,)."""
+            return jnp.stack([
+                jnp.sum(jax.vmap(lc)(xs[:-1], us, times[:-1])) + tc(xs[-1], times[-1])
+                for lc, tc in zip(stage, terminal, strict=True)])
+
+        def approximate(xs, us, times):
+            """Linearised dynamics and quadraticised costs about (xs, us)."""
+            ts = times[:-1]
+            A = jax.vmap(jax.jacfwd(f, argnums=0))(xs[:-1], us, ts)
+            B = jax.vmap(jax.jacfwd(f, argnums=1))(xs[:-1], us, ts)
+            drift = jax.vmap(f)(xs[:-1], us, ts) - xs[1:]
+            zs = jnp.hstack([xs[:-1], us])
+            H, g, c = [], [], []
+            for lc in stage:
+                def of_z(z, t, lc=lc):
+                    return lc(z[:n], z[n:], t)
+                H.append(jax.vmap(jax.hessian(of_z))(zs, ts))
+                g.append(jax.vmap(jax.grad(of_z))(zs, ts))
+                c.append(jax.vmap(of_z)(zs, ts))
+            xT, tT = xs[-1], times[-1]
+            HT = jnp.stack([jax.hessian(tc)(xT, tT) for tc in terminal])
+            gT = jnp.stack([jax.grad(tc)(xT, tT) for tc in terminal])
+            cT = jnp.stack([tc(xT, tT) for tc in terminal])
+            return A, B, drift, jnp.stack(H), jnp.stack(g), jnp.stack(c), HT, gT, cT
+
+        self.rollout = jax.jit(rollout)
+        self.costs = jax.jit(costs)
+        self.approximate = jax.jit(approximate)
+        self.step = jax.jit(f)

@@ -1,0 +1,270 @@
+"""Iterative LQ games (Fridovich-Keil et al., ICRA 2020) on the package's own Nash solver.
+
+Each iteration linearises the dynamics and quadraticises every player's cost
+about the current nominal trajectory (x̄, ū), which gives an LQ game in the
+deviations δx = x - x̄, δu = u - ū with cross weights S and a drift (zero on a
+rolled-out nominal); :func:`sparselqg.solve_feedback_nash` solves it (the one
+Nash recursion of the package), giving δu_t = -Γ_t δx_t - α_t. The new nominal
+plays u_t = ū_t - Γ_t(x_t - x̄_t) - ε α_t from x0, with the step ε halved until
+the trajectory is finite and stays within the trust region. The iteration stops
+when the largest feedforward |α| is at most the tolerance: then (x̄, ū) is a
+fixed point, where every player's first-order condition holds with the others
+on their feedback strategies (docs/nonlinear.md).
+
+Where a player's quadraticised problem is not convex enough for the Nash
+recursion (its second-order condition fails, or its own control Hessian is not
+positive definite), that iteration's stage Hessians are projected onto the
+positive semidefinite cone and ``regularization``·I is added to each player's
+own control block: then every P is positive semidefinite and every
+:math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records whether it
+was regularised; the result says whether the last one was.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import NotPositiveDefiniteError, SparseLQGError
+from ..game import LQGame
+from ..nash import NashStrategy, solve_feedback_nash
+from .game import NonlinearGame
+
+__all__ = ["ILQResult", "Iteration", "solve_ilq_game", "linearized_game"]
+
+
+@dataclass(frozen=True)
+class Iteration:
+    """One iteration: the nominal's costs, the LQ step's largest feedforward, the
+    step size taken (0 on the last, converged, iteration), whether the LQ game
+    was regularised, and the seconds it took."""
+
+    costs: np.ndarray
+    feedforward: float
+    step: float
+    regularized: bool
+    seconds: float
+
+
+@dataclass(frozen=True)
+class ILQResult:
+    """The answer of :func:`solve_ilq_game`.
+
+    Attributes
+    ----------
+    x : (T+1, n) ndarray
+        The nominal state trajectory x̄.
+    u : (T, m) ndarray
+        The nominal controls ū.
+    Gamma, alpha : (T, m, n), (T, m) ndarray
+        The affine feedback strategy about the nominal,
+        ``u_t = ū_t - Γ_t (x_t - x̄_t) - α_t`` (:meth:`control`); at convergence
+        |α| is at most the tolerance.
+    lq_game : LQGame
+        The linearised LQ game (deviation coordinates) about the final nominal.
+    lq_strategy : NashStrategy
+        Its feedback Nash strategy (the Γ, α above).
+    costs : (N,) ndarray
+        Each player's cost of the nominal trajectory.
+    history : tuple of Iteration
+    converged : bool
+    reason : str
+        Why it stopped (``"converged"`` or what went wrong).
+    regularized : bool
+        Whether the final LQ game was regularised (its Hessians changed).
+    tolerance : float
+    start : int
+        The step index of x0 (the costs and dynamics saw ``start + t``).
+    certificate : Certificate or None
+        :func:`sparselqg.nonlinear.certificate.certify`'s answer, when asked.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    Gamma: np.ndarray
+    alpha: np.ndarray
+    lq_game: LQGame
+    lq_strategy: NashStrategy
+    costs: np.ndarray
+    history: tuple
+    converged: bool
+    reason: str
+    regularized: bool
+    tolerance: float
+    start: int = 0
+    certificate: object = field(default=None, compare=False)
+
+    @property
+    def iterations(self) -> int:
+        """The number of LQ games solved."""
+        return len(self.history)
+
+    def control(self, t: int, x) -> np.ndarray:
+        """The strategy's joint control at step t and state x."""
+        return self.u[t] - self.Gamma[t] @ (np.asarray(x, dtype=float) - self.x[t]) - self.alpha[t]
+
+    def absolute_strategy(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(Γ, α)`` of the same strategy written ``u_t = -Γ_t x_t - α_t``, as
+        :class:`~sparselqg.NashStrategy` writes one."""
+        offset = self.alpha - self.u - np.einsum("tmn,tn->tm", self.Gamma, self.x[:-1])
+        return self.Gamma, offset
+
+
+def _psd_part(H: np.ndarray) -> np.ndarray:
+    """The nearest positive semidefinite matrices (eigenvalues clipped at 0)."""
+    w, V = np.linalg.eigh(0.5 * (H + np.swapaxes(H, -1, -2)))
+    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
+
+
+def linearized_game(game: NonlinearGame, approximation, *, convexify: bool = False,
+                    regularization: float = 0.0) -> LQGame:
+    """The LQ game in deviation coordinates from :attr:`Kernels.approximate`'s output.
+
+    Stage cost :math:`\\ell^i(\\bar x + δx, \\bar u + δu) ≈ \\bar\\ell^i + g_x^\\top δx +
+    g_u^\\top δu + \\tfrac12 [δx; δu]^\\top H [δx; δu]` gives Q = H_xx, S = H_xu,
+    R = H_uu, q = g_x, r = g_u and c = ℓ̄ in LQGame's convention; the drift is
+    f(x̄_t, ū_t) - x̄_{t+1}. ``convexify`` projects each H onto the positive
+    semidefinite cone and adds ``regularization``·I to each player's own control block.
+    """
+    A, B, drift, H, g, c, HT, gT, cT = (np.asarray(a, dtype=float) for a in approximation)
+    n = game.n_states
+    H = _psd_part(H) if convexify else 0.5 * (H + np.swapaxes(H, -1, -2))
+    HT = _psd_part(HT) if convexify else 0.5 * (HT + np.swapaxes(HT, -1, -2))
+    R = H[:, :, n:, n:].copy()
+    if convexify:
+        for i, ui in enumerate(game.control_slices):
+            R[i][:, ui, ui] += regularization * np.eye(ui.stop - ui.start)
+    Q = np.concatenate([H[:, :, :n, :n], HT[:, None]], axis=1)
+    q = np.concatenate([g[:, :, :n], gT[:, None]], axis=1)
+    return LQGame(A, B, Q, q, R, g[:, :, n:], game.W, state_dims=game.state_dims,
+                  control_dims=game.control_dims, c=np.concatenate([c, cT[:, None]], axis=1),
+                  S=H[:, :, :n, n:], drift=drift)
+
+
+def _solve_subproblem(game, approximation, regularization):
+    """The LQ game and its Nash strategy, regularised only where the plain one fails."""
+    try:
+        lq = linearized_game(game, approximation)
+        return lq, solve_feedback_nash(lq), False
+    except NotPositiveDefiniteError:
+        lq = linearized_game(game, approximation, convexify=True, regularization=regularization)
+        return lq, solve_feedback_nash(lq), True
+
+
+def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
+    T, m = game.horizon, game.n_controls
+    if initial_controls is None:
+        return np.zeros((T, m))
+    us = np.asarray(initial_controls, dtype=float)
+    if us.shape != (T, m):
+        raise SparseLQGError(f"initial_controls has shape {us.shape}, expected {(T, m)}")
+    if not np.isfinite(us).all():
+        raise SparseLQGError("initial_controls holds NaN or infinity")
+    return us
+
+
+def _check_option(name, value, positive=True):
+    if not (isinstance(value, int | float) and np.isfinite(value)
+            and (value > 0 if positive else value >= 0)):
+        what = "a positive" if positive else "a non-negative"
+        raise SparseLQGError(f"solve_ilq_game: {name} must be {what} number, got {value!r}")
+
+
+def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterations: int = 100,
+                   tolerance: float = 1e-6, trust_region: float = 5.0, max_halvings: int = 20,
+                   regularization: float = 1e-6, start: int = 0,
+                   certify: bool = False) -> ILQResult:
+    """A local feedback Nash equilibrium of ``game`` from ``x0`` by iterative LQ games.
+
+    Parameters
+    ----------
+    game : NonlinearGame
+    x0 : (n,) array_like
+    initial_controls : (T, m) array_like, optional
+        The first nominal controls (zero if omitted; a receding-horizon solve passes
+        the previous solution shifted).
+    max_iterations : int
+        The most LQ games solved.
+    tolerance : float
+        Converged when the LQ step's largest feedforward, max_t |α_t|_∞, is at most this.
+    trust_region : float
+        The most any state component of a new nominal may differ from the current
+        one (the step ε is halved until it does, at most ``max_halvings`` times).
+    regularization : float
+        Added to each player's own control Hessian where the iteration regularises.
+    start : int
+        The step index of x0 seen by the dynamics and costs.
+    certify : bool
+        Also compute :func:`~sparselqg.nonlinear.certificate.certify` (``.certificate``).
+
+    Never raises for non-convergence: ``converged`` is False and ``reason`` says why.
+    """
+    if not isinstance(game, NonlinearGame):
+        raise SparseLQGError(f"solve_ilq_game needs a NonlinearGame, got {type(game).__name__}")
+    for name, value in (("tolerance", tolerance), ("trust_region", trust_region)):
+        _check_option(name, value)
+    _check_option("regularization", regularization, positive=False)
+    for name, value in (("max_iterations", max_iterations), ("max_halvings", max_halvings),
+                        ("start", start + 1)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise SparseLQGError(f"solve_ilq_game: {name} must be a positive integer "
+                                 f"(start: non-negative), got {value!r}")
+    us = _initial_controls(game, initial_controls)
+    x0 = game.check_point(x0, us[0])
+    kernels = game.kernels
+    T, m, n = game.horizon, game.n_controls, game.n_states
+    times = np.arange(start, start + T + 1)
+    zeros_gain, zeros_offset = np.zeros((T, m, n)), np.zeros((T, m))
+    xs, us = (np.asarray(a) for a in kernels.rollout(x0, np.zeros((T + 1, n)), us, zeros_gain,
+                                                     zeros_offset, 0.0, times))
+    if not np.isfinite(xs).all():
+        raise SparseLQGError("solve_ilq_game: the initial controls drive the state to NaN or "
+                             "infinity")
+    history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
+    solved = None       # the last (xs, us, lq, strategy, regularized) whose LQ game was solved
+    for iteration in range(max_iterations + 1):
+        began = time.perf_counter()
+        approximation = kernels.approximate(xs, us, times)
+        try:
+            lq, strategy, regularized = _solve_subproblem(game, approximation, regularization)
+        except SparseLQGError as exc:
+            if solved is None:
+                raise SparseLQGError(f"solve_ilq_game: the LQ game about the initial nominal "
+                                     f"cannot be solved: {exc}") from None
+            reason = f"the LQ game about the nominal of iteration {iteration} failed: {exc}"
+            break
+        solved = (xs, us, lq, strategy, regularized)
+        if iteration == max_iterations:      # the strategy about the last nominal, no step
+            break
+        costs = np.asarray(approximation[5]).sum(axis=1) + np.asarray(approximation[8])
+        feedforward = float(np.max(np.abs(strategy.alpha)))
+        if feedforward <= tolerance:
+            history.append(Iteration(costs, feedforward, 0.0, regularized,
+                                     time.perf_counter() - began))
+            converged, reason = True, "converged"
+            break
+        step, accepted = 1.0, False
+        for _ in range(max_halvings + 1):
+            new_x, new_u = (np.asarray(a) for a in kernels.rollout(
+                x0, xs, us, strategy.Gamma, strategy.alpha, step, times))
+            if np.isfinite(new_x).all() and np.max(np.abs(new_x - xs)) <= trust_region:
+                accepted = True
+                break
+            step *= 0.5
+        history.append(Iteration(costs, feedforward, step if accepted else 0.0, regularized,
+                                 time.perf_counter() - began))
+        if not accepted:
+            reason = (f"line search failed: no step down to {2.0 ** -max_halvings:.3g} keeps "
+                      f"the trajectory finite and within the trust region {trust_region}")
+            break
+        xs, us = new_x, new_u
+    xs, us, lq, strategy, regularized = solved
+    result = ILQResult(xs, us, strategy.Gamma, strategy.alpha, lq, strategy,
+                       np.asarray(kernels.costs(xs, us, times)), tuple(history), converged,
+                       reason, regularized, tolerance, start)
+    if certify:
+        from .certificate import certify as certify_result
+        result = replace(result, certificate=certify_result(game, x0, result))
+    return result

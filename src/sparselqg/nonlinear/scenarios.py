@@ -1,0 +1,252 @@
+"""Nonlinear scenarios: the intersection of ilqgames, iLQGames.jl's unicycle, and the
+paper's formation with 4-D unicycle robots.
+
+Costs follow the ½-convention of ilqgames (½·w·residual²) except where a scenario
+says otherwise; each factory returns a :class:`NonlinearScenario` (the game, x0,
+the parameters, and what a figure draws). Parameters are documented in
+docs/nonlinear.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ._jax import require_jax
+from .game import NonlinearGame, discretize
+
+__all__ = ["NonlinearScenario", "intersection", "unicycle_example", "unicycle_formation",
+           "car_5d", "unicycle_4d", "polyline_signed_distance"]
+
+
+@dataclass(frozen=True)
+class NonlinearScenario:
+    """A nonlinear game with its initial state.
+
+    Attributes
+    ----------
+    game : NonlinearGame
+    x0 : (n,) ndarray
+    name : str
+    params : dict
+        The parameters that built it (written to summaries).
+    positions : tuple of (int, int)
+        The state indices of each agent's (x, y), for figures.
+    paths : dict
+        Named (k, 2) polylines a figure draws (lanes, a reference).
+    """
+
+    game: NonlinearGame
+    x0: np.ndarray
+    name: str
+    params: dict = field(default_factory=dict)
+    positions: tuple = ()
+    paths: dict = field(default_factory=dict)
+
+
+def car_5d(inter_axle: float):
+    """Bicycle car [px, py, θ, φ, v] with controls [ω (steering rate), a]."""
+    _, jnp = require_jax()
+
+    def dxdt(x, u, time):
+        return jnp.stack([x[4] * jnp.cos(x[2]), x[4] * jnp.sin(x[2]),
+                          x[4] * jnp.tan(x[3]) / inter_axle, u[0], u[1]])
+    return dxdt
+
+
+def unicycle_4d(x, u, time):
+    """Unicycle [px, py, θ, v] with controls [ω, a]."""
+    _, jnp = require_jax()
+    return jnp.stack([x[3] * jnp.cos(x[2]), x[3] * jnp.sin(x[2]), u[0], u[1]])
+
+
+def _product(systems, state_dims, control_dims):
+    """The joint continuous dynamics of independent subsystems."""
+    _, jnp = require_jax()
+    xs = np.concatenate([[0], np.cumsum(state_dims)])
+    us = np.concatenate([[0], np.cumsum(control_dims)])
+
+    def dxdt(x, u, time):
+        return jnp.concatenate([sys(x[xs[k]:xs[k + 1]], u[us[k]:us[k + 1]], time)
+                                for k, sys in enumerate(systems)])
+    return dxdt
+
+
+def polyline_signed_distance(points: np.ndarray):
+    """``d(p)``: the distance from p to the polyline through ``points``, positive to
+    the left of its direction (the closest segment decides)."""
+    _, jnp = require_jax()
+    a, b = np.asarray(points[:-1], float), np.asarray(points[1:], float)
+    direction = jnp.asarray(b - a)
+    length2 = jnp.sum(direction**2, axis=1)
+    a = jnp.asarray(a)
+
+    def distance(p):
+        s = jnp.clip(jnp.sum((p - a) * direction, axis=1) / length2, 0.0, 1.0)
+        offset = p - (a + s[:, None] * direction)
+        dist2 = jnp.sum(offset**2, axis=1)
+        k = jnp.argmin(dist2)
+        side = jnp.sign(direction[k, 0] * offset[k, 1] - direction[k, 1] * offset[k, 0])
+        return side * jnp.sqrt(dist2[k] + 1e-12)
+    return distance
+
+
+def _positive(name, value):
+    if not (isinstance(value, int | float) and not isinstance(value, bool)
+            and np.isfinite(value) and value > 0):
+        raise ScenarioError(f"{name} must be a positive number, got {value!r}")
+
+
+def _steps(name, value):
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ScenarioError(f"{name} must be a positive integer, got {value!r}")
+
+
+#: The intersection's numbers (ilqgames' three-player intersection example).
+INTERSECTION = dict(
+    inter_axle=4.0, lane_weight=25.0, lane_boundary_weight=100.0, lane_half_width=2.5,
+    proximity_weight=100.0, min_proximity=6.0, speed_limit_weight=100.0,
+    nominal_speed_weight=10.0, max_speeds=(12.0, 12.0, 2.0), min_speed=1.0,
+    nominal_speeds=(8.0, 6.0, 1.5), control_weight=0.1,
+    x0=(-2.0, -30.0, np.pi / 2, 0.0, 4.0, -10.0, 45.0, -np.pi / 2, 0.0, 3.0,
+        -11.0, 16.0, 0.0, 1.25))
+
+
+def _intersection_lanes(x0):
+    """Car 1 drives north, car 2 south then turns east, the pedestrian walks east."""
+    x1, x2, y3 = x0[0], x0[5], x0[11]
+    return {"lane 1": np.array([[x1, -1000.0], [x1, 1000.0]]),
+            "lane 2": np.array([[x2, 1000.0], [x2, 18.0], [x2 + 0.5, 15.0], [x2 + 1.0, 14.0],
+                                [x2 + 3.0, 12.5], [x2 + 6.0, 12.0], [1000.0, 12.0]]),
+            "lane 3": np.array([[-1000.0, y3], [1000.0, y3]])}
+
+
+def intersection(horizon: int = 25, dt: float = 0.1, x0=None) -> NonlinearScenario:
+    """Two cars (5-D bicycles) and a pedestrian (4-D unicycle), 14 states, 6 controls.
+
+    Each player pays ½·w·d² for its distance d to its lane's centre, ½·w·(|d| -
+    half width)² beyond the lane, ½·w·(v - v_nom)² and ½·w·(v beyond [v_min,
+    v_max])² on its speed, ½·0.1·|u_i|² on its own controls, and ½·w·(‖p_i - p_j‖ -
+    6 m)² when another agent is nearer than 6 m (non-convex). The terminal cost is
+    the state part at T. RK4 at dt; numbers of ilqgames' example (docs/nonlinear.md).
+    """
+    _steps("horizon", horizon)
+    _positive("dt", dt)
+    _, jnp = require_jax()
+    c = INTERSECTION
+    x0 = np.array(c["x0"] if x0 is None else x0, dtype=float)
+    if x0.shape != (14,):
+        raise ScenarioError(f"x0 has shape {x0.shape}, expected (14,)")
+    state_dims, control_dims = (5, 5, 4), (2, 2, 2)
+    dynamics = discretize(_product([car_5d(c["inter_axle"]), car_5d(c["inter_axle"]),
+                                    unicycle_4d], state_dims, control_dims), dt)
+    lanes = _intersection_lanes(x0)
+    lane_distance = [polyline_signed_distance(p) for p in lanes.values()]
+    pos = ((0, 1), (5, 6), (10, 11))
+    speed = (4, 9, 13)
+
+    def hinge(z):
+        return jnp.maximum(z, 0.0)
+
+    def state_cost(i, x):
+        p = jnp.stack([x[pos[i][0]], x[pos[i][1]]])
+        d = lane_distance[i](p)
+        v = x[speed[i]]
+        cost = 0.5 * c["lane_weight"] * d**2
+        cost += 0.5 * c["lane_boundary_weight"] * (hinge(d - c["lane_half_width"])**2
+                                                   + hinge(-d - c["lane_half_width"])**2)
+        cost += 0.5 * c["nominal_speed_weight"] * (v - c["nominal_speeds"][i])**2
+        cost += 0.5 * c["speed_limit_weight"] * (hinge(v - c["max_speeds"][i])**2
+                                                 + hinge(c["min_speed"] - v)**2)
+        for j in range(3):
+            if j != i:
+                q = jnp.stack([x[pos[j][0]], x[pos[j][1]]])
+                gap = jnp.sqrt(jnp.sum((p - q)**2) + 1e-12)
+                cost += 0.5 * c["proximity_weight"] * hinge(c["min_proximity"] - gap)**2
+        return cost
+
+    def stage(i):
+        own = slice(2 * i, 2 * i + 2)
+        return lambda x, u, t: state_cost(i, x) + 0.5 * c["control_weight"] * jnp.sum(u[own]**2)
+
+    game = NonlinearGame(dynamics, [stage(i) for i in range(3)],
+                         [lambda x, t, i=i: state_cost(i, x) for i in range(3)],
+                         state_dims=state_dims, control_dims=control_dims, horizon=horizon)
+    return NonlinearScenario(game, x0, "intersection", dict(horizon=horizon, dt=dt), pos,
+                             {name: np.clip(p, -60, 60) for name, p in lanes.items()})
+
+
+def unicycle_example(horizon: int = 200, dt: float = 0.1, x0=(1.0, 1.0, 0.0, 0.5)
+                     ) -> NonlinearScenario:
+    """iLQGames.jl's README game: two players share one unicycle [px, py, θ, v];
+    player 1 steers (ω) and pays px² + py² + ω², player 2 accelerates (a) and pays
+    (v - 1)² + a² (no ½, as written there). Euler at dt, as iLQGames.jl
+    discretises; the terminal cost is the state part at T. The players split the
+    state (px, py) / (θ, v) only to name their strategy blocks."""
+    _steps("horizon", horizon)
+    _positive("dt", dt)
+    x0 = np.array(x0, dtype=float)
+    if x0.shape != (4,):
+        raise ScenarioError(f"x0 has shape {x0.shape}, expected (4,)")
+    dynamics = discretize(unicycle_4d, dt, method="euler")
+    stage = [lambda x, u, t: x[0]**2 + x[1]**2 + u[0]**2,
+             lambda x, u, t: (x[3] - 1.0)**2 + u[1]**2]
+    terminal = [lambda x, t: x[0]**2 + x[1]**2, lambda x, t: (x[3] - 1.0)**2]
+    game = NonlinearGame(dynamics, stage, terminal, state_dims=(2, 2), control_dims=(1, 1),
+                         horizon=horizon)
+    return NonlinearScenario(game, x0, "unicycle", dict(horizon=horizon, dt=dt), ((0, 1),))
+
+
+def unicycle_formation(reference, displacements, *, horizon: int = 150, dt: float = 0.05,
+                       leader_control_weight: float = 1.0, follower_control_weight: float = 2.0,
+                       x0=None) -> NonlinearScenario:
+    """The paper's three-robot formation with 4-D unicycle robots [px, py, θ, v] (RK4).
+
+    Costs as the paper prints them (convention 17, no ½): the leader pays
+    ‖p¹_t - p_ref,t‖² + w₁‖u¹_t‖², follower i pays Σ_j ‖pⁱ_t - pʲ_t - dⁱʲ‖² + wᵢ‖uⁱ_t‖²,
+    with the terminal terms at T. ``reference`` is the leader's path at step
+    indices 0, 1, ... (at least T+1 rows; a receding-horizon run needs as many
+    as it reaches: the last row is held beyond), ``displacements`` maps (i, j),
+    robots counted from 0, to dⁱʲ. ``x0`` defaults to convention 8 with every
+    robot heading along the reference's first direction at speed 0.
+    """
+    _steps("horizon", horizon)
+    _positive("dt", dt)
+    _, jnp = require_jax()
+    ref = np.asarray(reference, dtype=float)
+    if ref.ndim != 2 or ref.shape[1] != 2 or ref.shape[0] < horizon + 1:
+        raise ScenarioError(f"reference has shape {ref.shape}, expected (K, 2) with K >= "
+                            f"T+1 = {horizon + 1}")
+    disp = {key: np.asarray(d, dtype=float) for key, d in displacements.items()}
+    if x0 is None:
+        heading = float(np.arctan2(*(ref[1] - ref[0])[::-1]))
+        starts = [ref[0], ref[0] + disp.get((1, 0), 0.0), ref[0] + disp.get((2, 0), 0.0)]
+        x0 = np.concatenate([[*p, heading, 0.0] for p in starts])
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (12,):
+        raise ScenarioError(f"x0 has shape {x0.shape}, expected (12,)")
+    dims = (4, 4, 4)
+    dynamics = discretize(_product([unicycle_4d] * 3, dims, (2, 2, 2)), dt)
+    ref_j = jnp.asarray(ref)
+    weights = (leader_control_weight, follower_control_weight, follower_control_weight)
+
+    def position(x, i):
+        return x[4 * i:4 * i + 2]
+
+    def state_cost(i, x, t):
+        if i == 0:
+            return jnp.sum((position(x, 0) - ref_j[jnp.minimum(t, len(ref) - 1)])**2)
+        return sum(jnp.sum((position(x, i) - position(x, j) - d)**2)
+                   for (a, j), d in disp.items() if a == i)
+
+    stage = [lambda x, u, t, i=i: state_cost(i, x, t) + weights[i] * jnp.sum(
+        u[2 * i:2 * i + 2]**2) for i in range(3)]
+    terminal = [lambda x, t, i=i: state_cost(i, x, t) for i in range(3)]
+    game = NonlinearGame(dynamics, stage, terminal, state_dims=dims, control_dims=(2, 2, 2),
+                         horizon=horizon)
+    params = dict(horizon=horizon, dt=dt, leader_control_weight=leader_control_weight,
+                  follower_control_weight=follower_control_weight)
+    return NonlinearScenario(game, x0, "unicycle-formation", params, ((0, 1), (4, 5), (8, 9)),
+                             {"reference": ref})
