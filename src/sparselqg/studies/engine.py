@@ -407,13 +407,16 @@ def run_tasks(function, tasks, store, *, describe, in_process: bool,
 
     with tqdm(total=done + len(tasks), initial=done, desc=progress, unit="task",
               file=sys.stderr, disable=not show_progress) as bar:
-        if show_progress and tasks and not kernels_cached():
+        compiling = show_progress and bool(tasks) and not kernels_cached()
+        if compiling:
             bar.set_postfix_str(COMPILING, refresh=True)       # decision 57
 
         def completed(k: int, result) -> None:
+            nonlocal compiling
             store(k, result)
-            if bar.postfix:
+            if compiling:
                 bar.set_postfix_str("", refresh=False)
+                compiling = False
             bar.update(1)
 
         if not tasks:
