@@ -42,6 +42,7 @@ from ._checks import (
     time_series,
 )
 from .errors import DimensionError
+from .numerics import hash_array
 
 __all__ = ["LQGame", "game_bytes_per_step"]
 
@@ -95,17 +96,6 @@ def _cross_weights(S, N, T, n, m, steps) -> np.ndarray:
         return np.broadcast_to(np.zeros(()), (N, T, n, m))
     Ss = check_per_agent("S", S, N, "player")
     return np.stack([_per_step(f"S[{i}]", Ss[i], T, (n, m), **steps) for i in range(N)])
-
-
-def _hash_array(digest, arr: np.ndarray) -> None:
-    """Feed ``arr``'s shape and values to ``digest`` one matrix at a time, so that a
-    constant broadcast over time is never copied whole; a zero array (an omitted S
-    or drift) hashes as its shape alone, like one given as zeros."""
-    digest.update(repr(arr.shape).encode())
-    if not arr.any():
-        return
-    for index in np.ndindex(arr.shape[:max(arr.ndim - 2, 0)]):
-        digest.update(np.ascontiguousarray(arr[index]).tobytes())
 
 
 class LQGame:
@@ -218,7 +208,7 @@ class LQGame:
             digest = hashlib.blake2b(digest_size=16)
             digest.update(repr((self.state_dims, self.control_dims)).encode())
             for arr in (self.A, self.B, self.d, self.Q, self.q, self.R, self.S, self.r):
-                _hash_array(digest, arr)
+                hash_array(digest, arr)
             self._fingerprint = digest.hexdigest()
         return self._fingerprint
 

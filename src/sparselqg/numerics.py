@@ -19,7 +19,7 @@ from scipy.linalg.lapack import dpotrf, dpotrs
 from .errors import NotPositiveDefiniteError
 
 __all__ = ["symmetric_part", "mirror_upper", "cholesky_upper", "right_solve_spd",
-           "single_blas_thread", "SINGLE_THREAD_SIZE"]
+           "single_blas_thread", "SINGLE_THREAD_SIZE", "hash_array"]
 
 #: Below this size (a design's stacked nN, a game's n) the work runs on one BLAS
 #: thread: OpenBLAS threads on tiny matrices cost far more than they give on a
@@ -91,3 +91,15 @@ def _blas_controller():
 def single_blas_thread():
     """A context in which BLAS and LAPACK use one thread (for small matrices)."""
     return _blas_controller().limit(limits=1, user_api="blas")
+
+
+def hash_array(digest, arr: np.ndarray) -> None:
+    """Feed ``arr``'s shape and values to ``digest`` (a hashlib object) one matrix at
+    a time, so that a constant broadcast over time is never copied whole; a zero
+    array (an omitted S or drift) hashes as its shape alone, like one given as zeros.
+    The fingerprints of games and observations are made of these."""
+    digest.update(repr(arr.shape).encode())
+    if not arr.any():
+        return
+    for index in np.ndindex(arr.shape[:max(arr.ndim - 2, 0)]):
+        digest.update(np.ascontiguousarray(arr[index]).tobytes())

@@ -8,6 +8,7 @@ independent across agents (convention 3). The rows of :math:`y^i` are cut into
 from __future__ import annotations
 
 import copy
+import hashlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -24,6 +25,7 @@ from ._checks import (
     time_series,
 )
 from .errors import DimensionError
+from .numerics import hash_array
 
 __all__ = ["Observations"]
 
@@ -173,6 +175,16 @@ class Observations:
 
     def n_sensors(self, agent: int) -> int:
         return len(self.groups[agent])
+
+    @property
+    def fingerprint(self) -> str:
+        """A hash of every agent's C, V and sensor groups, so that a saved design can
+        be checked against the observations it is used with."""
+        digest = hashlib.blake2b(digest_size=16)
+        digest.update(repr(self.groups).encode())
+        for arr in (*self.C, *self.V):
+            hash_array(digest, arr)
+        return digest.hexdigest()
 
     def __repr__(self) -> str:
         steps = "constant" if self._constant else f"T={self.horizon}"

@@ -31,34 +31,13 @@ from ._version import __version__
 from .errors import DimensionError, SparseLQGError
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "save", "load", "load_design", "load_strategy",
-           "load_robot", "fingerprint"]
+           "load_robot"]
 
 #: What the header's ``format`` says.
 FORMAT = "sparselqg"
 #: Bumped whenever a change of the layout would make old readers misread a file.
 FORMAT_VERSION = 1
 _HEADER = "header"
-
-
-def fingerprint(obj) -> str:
-    """A SHA-256 of an object's arrays and sizes (an LQGame's or an Observations'
-    attributes): equal for two objects holding the same numbers."""
-    digest = hashlib.sha256(type(obj).__name__.encode())
-    for name, value in sorted(vars(obj).items()):
-        values = value if isinstance(value, list | tuple) else [value]
-        arrays = [np.asarray(v) for v in values if _is_numeric(v)]
-        if not arrays:
-            continue
-        digest.update(name.encode())
-        for array in arrays:
-            digest.update(f"{array.dtype.str}{array.shape}".encode())
-            digest.update(np.ascontiguousarray(array).tobytes())
-    return digest.hexdigest()
-
-
-def _is_numeric(value) -> bool:
-    return isinstance(value, np.ndarray | int | float | np.integer | np.floating) and \
-        not isinstance(value, bool)
 
 
 def _fields(obj) -> list[str]:
@@ -186,7 +165,7 @@ def load_robot(path: str | os.PathLike):
 def _identity(obj, sizes) -> dict | None:
     if obj is None:
         return None
-    return {"fingerprint": fingerprint(obj), **{s: int(getattr(obj, s)) for s in sizes}}
+    return {"fingerprint": obj.fingerprint, **{s: int(getattr(obj, s)) for s in sizes}}
 
 
 def _read(path) -> tuple[dict, dict]:
@@ -224,7 +203,7 @@ def _check_identity(where, header, key, obj, sizes) -> None:
         if int(getattr(obj, size)) != recorded[size]:
             raise DimensionError(f"{where} was saved for a {key} with {size} = "
                                  f"{recorded[size]}, this one has {getattr(obj, size)}")
-    if fingerprint(obj) != recorded["fingerprint"]:
+    if obj.fingerprint != recorded["fingerprint"]:
         raise SparseLQGError(f"{where} was saved for another {key} (same sizes, other "
                              "numbers): load it with the one it was designed for")
 
