@@ -186,3 +186,31 @@ def test_the_pursuit_evasion_is_a_built_in_scenario():
         warnings.simplefilter("ignore", ScenarioWarning)
         spec = parse_run_spec({"scenario": {"builtin": "pursuit_evasion"}})
     assert spec.scenario.game.n_players == 2
+
+
+def test_a_file_run_designs_with_its_penalty_and_sensor_costs(tmp_path):
+    """``design.penalty`` and ``design.sensor_costs`` of a file reach the design that
+    ``sparselqg run`` makes: its summary records them, and its decisions are those of
+    design_estimator called with them."""
+    import json
+
+    from sparselqg.studies.cases import run_scenario_file
+
+    text = (Path(__file__).resolve().parents[1] / "scenarios" / "two_player_partial.toml"
+            ).read_text()
+    text = text.replace('solver = "native"', 'solver = "native"\npenalty = "whitened"\n'
+                        "sensor_costs = [[1.0, 2.0], [3.0, 1.0]]")
+    spec = parse_run_spec(__import__("tomllib").loads(text), base=tmp_path)
+    costs = [np.asarray(c) for c in spec.sensor_costs]
+    assert spec.penalty == "whitened"
+    path = tmp_path / "w.toml"
+    path.write_text(text)
+    out = run_scenario_file(path, out=tmp_path / "out", show_progress=False)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["parameters"]["penalty"] == "whitened"
+    strategy = sl.solve_feedback_nash(spec.scenario.game)
+    expected = sl.design_estimator(spec.scenario, strategy, regularization=spec.regularization,
+                                   r_th=spec.r_th, penalty="whitened", sensor_costs=costs)
+    usage = summary["cases"]["case"]["sensor_usage"]
+    np.testing.assert_allclose(np.concatenate(usage),
+                               np.concatenate(expected.sensor_usage()), rtol=0, atol=0)

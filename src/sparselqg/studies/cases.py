@@ -580,9 +580,14 @@ def run_scenario_file(path, out=None, force: bool = False, show_progress: bool =
                   disable=not show_progress) as bar:
             strategy, results = run_cases(spec.scenario, cases, r_th=spec.r_th,
                                           solver=spec.solver, n_rollouts=spec.rollouts,
-                                          seed=spec.seed, progress=bar)
+                                          seed=spec.seed, progress=bar, penalty=spec.penalty,
+                                          sensor_costs=spec.sensor_costs)
         parameters = {"source": spec.source, "regularization": spec.regularization_label,
                       "r_th": spec.r_th, "solver": spec.solver, "rollouts": spec.rollouts,
                       "seed": spec.seed}
+        if spec.penalty != "paper" or spec.sensor_costs is not None:
+            parameters["penalty"] = spec.penalty
+            parameters["sensor_costs"] = (None if spec.sensor_costs is None else
+                                          [list(map(float, c)) for c in spec.sensor_costs])
         write_case_outputs(staging, spec.scenario, strategy, results, parameters)
     return out

@@ -53,14 +53,15 @@ def paper_cases(sensor_targets=None) -> dict:
 
 def run_case(scenario: Scenario, strategy: NashStrategy, name: str, label: str,
              regularization, *, r_th: float, solver: str, n_rollouts: int, seed,
-             keep=("x",)) -> CaseResult:
+             keep=("x",), penalty: str = "paper", sensor_costs=None) -> CaseResult:
     """Design, simulate and evaluate one regularisation on one scenario.
 
     Every case of a run uses the same seed (common random numbers), so that the
     differences between cases are not noise (docs/decisions.md).
     """
     design = design_estimator(scenario.game, strategy, scenario.observations,
-                              scenario.prior_cov, regularization, r_th=r_th, solver=solver)
+                              scenario.prior_cov, regularization, r_th=r_th, solver=solver,
+                              penalty=penalty, sensor_costs=sensor_costs)
     rollouts = simulate(scenario.game, strategy, scenario.observations, design,
                         scenario.x0_mean, scenario.prior_cov, n_rollouts, seed, keep=keep)
     exact = expected_cost(scenario.game, strategy, scenario.observations, design,
@@ -69,7 +70,7 @@ def run_case(scenario: Scenario, strategy: NashStrategy, name: str, label: str,
 
 
 def run_cases(scenario: Scenario, cases: dict, *, r_th: float, solver: str, n_rollouts: int,
-              seed, progress=None, keep=("x",)):
+              seed, progress=None, keep=("x",), penalty: str = "paper", sensor_costs=None):
     """Run every case; ``progress`` (a tqdm bar or None) advances once per case."""
     strategy = solve_feedback_nash(scenario.game)
     results = {}
@@ -77,7 +78,8 @@ def run_cases(scenario: Scenario, cases: dict, *, r_th: float, solver: str, n_ro
         if progress is not None:
             progress.set_postfix_str(label)
         results[name] = run_case(scenario, strategy, name, label, regularization, r_th=r_th,
-                                 solver=solver, n_rollouts=n_rollouts, seed=seed, keep=keep)
+                                 solver=solver, n_rollouts=n_rollouts, seed=seed, keep=keep,
+                                 penalty=penalty, sensor_costs=sensor_costs)
         if progress is not None:
             progress.update(1)
     return strategy, results
@@ -114,7 +116,8 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
         if isinstance(r.regularization, ControlAdaptiveRegularization):
             reg = r.regularization
             T = scenario.game.horizon
-            norms = [np.array([reg.block_norms(t, i, strategy) for t in range(T + 1)])
+            norms = [np.array([reg.block_norms(t, i, strategy, scenario.observations)
+                               for t in range(T + 1)])
                      for i in range(scenario.game.n_players)]
             plots.plot_adaptive_lambda(list(r.design.lam), norms, names, _agent_names(scenario),
                                        dt, reg.L1, reg.L2, folder / "fig3_adaptive_lambda")
