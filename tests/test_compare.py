@@ -229,3 +229,41 @@ def test_the_python_api_names_what_is_missing(tmp_path, formation):
         run_comparison(sc, tasks=[], lambdas=[0])
     write_comparison(tmp_path, rows, sc, parameters)
     assert (tmp_path / "comparison.md").is_file()
+
+
+def test_both_penalty_forms_on_their_own_grids():
+    """--penalty both: the whitened group lasso's rows beside the paper's, each on
+    the λ grid sized by its own zero condition (the whitened one on the whitened
+    measurement model), each spanning 100 % to 0 % sensor usage."""
+    from sparselqg.studies import compare as cmp
+
+    sc = sl.scenarios.highway_merge(horizon=20, merge_step=10, tunnel=(5, 12))
+    rows = cmp.run_comparison(sc, n_rollouts=5, workers=0, penalty="both",
+                              tasks=None)
+    for method in ("group_lasso", "whitened_lasso"):
+        usage = [row["sensor_usage"] for row in rows if row["method"] == method]
+        assert max(usage) == 1.0 and min(usage) == 0.0 and len(set(usage)) > 4
+    whitened_top = cmp.zero_lambda(sc, penalty="whitened")
+    design = sl.design_estimator(sc, sl.solve_feedback_nash(sc.game),
+                                 regularization=sl.ConstantRegularization(whitened_top),
+                                 penalty="whitened")
+    assert not any(u.any() for u in design.used)
+    # the top is the largest 2‖(S̃M̃)[ρ]‖ of the whitened model over the priors of
+    # the design that uses no sensor: computed here with plain numpy
+    from sparselqg.design import whitened_observations
+
+    strategy = sl.solve_feedback_nash(sc.game)
+    unused = schedules.schedule_design(sc, strategy, schedule=schedules.greedy(0),
+                                       store=("Sigma_prior",))
+    white = whitened_observations(sc.observations)[0]
+    largest = 0.0
+    for i in range(white.n_agents):
+        edges = np.cumsum([0, *white.groups[i]])
+        for t, Sigma in enumerate(unused.Sigma_prior[i]):
+            C, V = white.C[i][t], white.V[i][t]
+            G = Sigma @ C.T @ (C @ Sigma @ C.T + V)
+            largest = max(largest, max(2 * np.linalg.norm(G[:, a:b])
+                                       for a, b in zip(edges[:-1], edges[1:], strict=True)))
+    assert whitened_top == pytest.approx(largest, rel=1e-12)
+    with pytest.raises(ScenarioError, match="--penalty must be one of"):
+        cmp.run_comparison(sc, penalty="units")

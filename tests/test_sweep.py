@@ -324,3 +324,25 @@ def test_the_exact_cost_columns_are_expected_cost_called_directly(via_cli):
         assert float(row["expected_cost"]) == pytest.approx(exact.sum(), rel=1e-12)
         # and the Monte Carlo mean of 20 rollouts lies near it (a few per cent)
         assert float(row["mean_cost"]) == pytest.approx(exact.sum(), rel=0.1)
+
+
+def test_a_sweep_over_the_penalty_form(tmp_path):
+    """``grid.penalty = ["paper", "whitened"]``: each row is the design of its form."""
+    import sparselqg as sl
+    from sparselqg.studies.cases import builtin_scenario
+
+    text = ('scenario = "highway_merge"\nrollouts = 5\nseeds = [0]\n\n[overrides]\n'
+            'horizon = 20\nmerge_step = 10\ntunnel = [5, 12]\n\n[grid]\n'
+            'regularization = [{kind = "constant", value = 2.0}]\n'
+            'penalty = ["paper", "whitened"]\n')
+    out = run_sweep(write_sweep(tmp_path, text), tmp_path / "out", scheduler=IN_PROCESS,
+                    show_progress=False)
+    rows = {row["penalty"]: row for row in read_rows(out)}
+    sc = builtin_scenario("highway_merge", {"horizon": 20, "merge_step": 10,
+                                            "tunnel": [5, 12]})
+    strategy = sl.solve_feedback_nash(sc.game)
+    for form in ("paper", "whitened"):
+        design = sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularization(2.0),
+                                     penalty=form)
+        assert float(rows[form]["sensor_usage"]) == design.overall_usage()
+    assert rows["paper"]["sensor_usage"] != rows["whitened"]["sensor_usage"]

@@ -169,6 +169,10 @@ def _add_compare_parser(sub) -> None:
                         help="the group lasso's λ, comma-separated (default: 0 and 20 "
                              "values log-spaced up to the smallest λ that uses no sensor, "
                              "computed from the problem)")
+    parser.add_argument("--penalty", choices=("paper", "whitened", "both"), default="paper",
+                        help="the group lasso's penalty: the paper's (default), the whitened "
+                             "one that does not depend on the sensors' units "
+                             "(docs/penalty.md), or both, each on its own λ grid")
     parser.add_argument("--workers", metavar="K", type=integer_at_least(0), default=None,
                         help="worker processes of the local Dask cluster (default: the "
                              f"number of cores when there are more than {DASK_MIN_TASKS} "
@@ -218,8 +222,8 @@ def _compare(args) -> None:
     from .studies.compare import CSV_NAME, FIGURE_STEM, REPORT_NAME, compare
 
     out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
-                  horizon=args.horizon, lambdas=args.lambdas, scheduler=args.scheduler,
-                  workers=args.workers,
+                  horizon=args.horizon, lambdas=args.lambdas, penalty=args.penalty,
+                  scheduler=args.scheduler, workers=args.workers,
                   force=args.force, show_progress=not args.quiet,
                   connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
     print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")

@@ -90,6 +90,7 @@ __all__ = [
     "ENGINES",
     "PENALTIES",
     "check_sensor_costs",
+    "whitened_observations",
     "agent_batches",
     "resolve_engine",
     "design_estimator",
@@ -865,7 +866,7 @@ def _costed(regularization, strategy, observations, sensor_costs):
                           f"{describe(regularization)}, sensor costs [{shown}]")
 
 
-def _whitened(observations: Observations):
+def whitened_observations(observations: Observations):
     """The observations in units of each sensor's own noise
     (:func:`sparselqg.gains.whiten`) and each agent's :math:`L^{-1}`, (T+1, p, p) or
     (p, p) where V is constant (then a constant C stays constant too)."""
@@ -989,7 +990,7 @@ def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
     # same design of the whitened model
     given = _GivenSchedule(_lambda_schedule(regularization, strategy, observations),
                            describe(regularization))
-    whitened, inverses = _whitened(observations)
+    whitened, inverses = whitened_observations(observations)
     method = f"group lasso (whitened), {describe(regularization)}, solver {solver}"
     design = _lasso_design(game, strategy, whitened, prior_cov, given, r_th, solver,
                            propagation, engine, store, store_stacked, method)

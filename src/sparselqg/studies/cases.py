@@ -372,14 +372,14 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
     """A :class:`RunSpec` from a parsed TOML document.
 
     ``overrides`` (from a sweep) may set scenario parameters (for a built-in
-    scenario), ``regularization`` (a table), ``r_th``, ``solver``, ``rollouts`` and
-    ``seed``. Every error names its key; one that comes from the document (not
+    scenario), ``regularization`` (a table), ``r_th``, ``solver``, ``penalty``,
+    ``rollouts`` and ``seed``. Every error names its key; one that comes from the document (not
     from an override) starts with ``source``, the file it was read from.
     """
     in_file = f"{source}: " if source else ""
     overrides = dict(overrides or {})
     run_keys = {k: overrides.pop(k) for k in ("regularization", "r_th", "solver", "rollouts",
-                                              "seed") if k in overrides}
+                                              "seed", "penalty") if k in overrides}
     with prefixed("" if overrides else in_file):
         scenario = _scenario(doc, base, overrides)
 
@@ -416,8 +416,12 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"{seed_file}'{seed_key}' must be a non-negative integer, "
                             f"got {seed!r}")
-    with prefixed(in_file):
-        penalty, sensor_costs = _penalty(doc.get("design", {}), scenario)
+    design_table = dict(doc.get("design", {}))
+    penalty_file = in_file
+    if "penalty" in run_keys:                      # a sweep's penalty keeps its own name
+        design_table["penalty"], penalty_file = run_keys["penalty"], ""
+    with prefixed(penalty_file):
+        penalty, sensor_costs = _penalty(design_table, scenario)
     if "name" in doc:
         scenario = replace(scenario, name=doc["name"])
     return RunSpec(scenario, reg, label, r_th, solver, rollouts, seed, source, penalty,

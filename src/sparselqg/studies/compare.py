@@ -66,9 +66,16 @@ PERIODS = tuple(range(1, 11))
 PROBABILITIES = (0.05, 0.1, 0.25, 0.5, 0.75)
 #: The methods, in the order of the rows; greedy budgets run from 0 to the
 #: largest number of sensors of an agent.
-METHODS = ("group_lasso", "dense", "periodic", "round_robin", "random", "greedy")
+METHODS = ("group_lasso", "whitened_lasso", "dense", "periodic", "round_robin", "random",
+           "greedy")
 #: What each method's ``parameter`` column holds.
-PARAMETER_NAMES = {"group_lasso": "λ", "periodic": "k", "random": "p", "greedy": "budget"}
+PARAMETER_NAMES = {"group_lasso": "λ", "whitened_lasso": "λ", "periodic": "k", "random": "p",
+                   "greedy": "budget"}
+#: The group lasso's penalty form of each lasso method (decision 60).
+LASSO_PENALTIES = {"group_lasso": "paper", "whitened_lasso": "whitened"}
+#: What ``penalties`` / ``--penalty`` may say.
+PENALTY_CHOICES = {"paper": ("paper",), "whitened": ("whitened",),
+                   "both": ("paper", "whitened")}
 #: Bands of overall sensor usage for the summary: (low, high], the first [0, 0.1].
 USAGE_BINS = ((0.0, 0.10), (0.10, 0.25), (0.25, 0.50), (0.50, 1.0))
 #: Sensing budgets of the summary's table (usage at most this fraction).
@@ -124,7 +131,17 @@ def _largest_zero_threshold(design, observations) -> float:
     return largest
 
 
-def zero_lambda(scenario, strategy=None) -> float:
+def _observations_for(scenario, penalty: str):
+    """The observations whose lasso the penalty form solves: the scenario's, or
+    their whitened model (:func:`sparselqg.design.whitened_observations`)."""
+    if penalty == "whitened":
+        from ..design import whitened_observations
+
+        return whitened_observations(scenario.observations)[0]
+    return scenario.observations
+
+
+def zero_lambda(scenario, strategy=None, penalty: str = "paper") -> float:
     """The smallest constant λ at which the group lasso uses no sensor at all.
 
     K = 0 is the lasso's minimiser iff ‖2(SM)[ρ]‖_F ≤ λ for every sensor ρ
@@ -140,6 +157,9 @@ def zero_lambda(scenario, strategy=None) -> float:
         A problem bundle with ``game``, ``observations`` and ``prior_cov``.
     strategy : sparselqg.NashStrategy, optional
         The game's feedback Nash strategy (solved when not given).
+    penalty : {"paper", "whitened"}
+        The lasso's form: the whitened one reads the thresholds of the whitened
+        measurement model (the priors are the same in either coordinates).
 
     Returns
     -------
@@ -158,7 +178,7 @@ def zero_lambda(scenario, strategy=None) -> float:
     True
     """
     _, unused = _problem(scenario, strategy)
-    return _largest_zero_threshold(unused, scenario.observations)
+    return _largest_zero_threshold(unused, _observations_for(scenario, penalty))
 
 
 def _problem(scenario, strategy):
@@ -173,7 +193,8 @@ def _problem(scenario, strategy):
     return strategy, unused
 
 
-def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS) -> tuple[float, ...]:
+def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS,
+                penalty: str = "paper") -> tuple[float, ...]:
     """The default λ grid of ``compare``: 0 and ``n`` values log-spaced up to
     :func:`zero_lambda`, so that sensor usage spans 100 % to 0 % on any problem.
 
@@ -189,6 +210,8 @@ def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS) -> tuple[float, ...
         The game's feedback Nash strategy (solved when not given).
     n : int
         How many positive λ.
+    penalty : {"paper", "whitened"}
+        The lasso's form (see :func:`zero_lambda`).
 
     Returns
     -------
@@ -208,17 +231,19 @@ def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS) -> tuple[float, ...
     n = _check_count("n", n, 1)
     strategy, unused = _problem(scenario, strategy)
     sc = scenario
-    top = _largest_zero_threshold(unused, sc.observations)
+    observations = _observations_for(sc, penalty)
+    top = _largest_zero_threshold(unused, observations)
     if top == 0.0:
         return (0.0,)
     dense = schedules.schedule_design(sc.game, strategy, sc.observations, sc.prior_cov,
                                       schedules.dense(), store=("Sigma_prior",))
-    low = min(_largest_zero_threshold(dense, sc.observations), top) / BELOW_DENSE
+    low = min(_largest_zero_threshold(dense, observations), top) / BELOW_DENSE
     return (0.0, *(float(lam) for lam in np.geomspace(low, top, n)))
 
 
 def comparison_tasks(max_sensors: int, lambdas=PAPER_LAMBDAS, periods=PERIODS,
-                     probabilities=PROBABILITIES) -> tuple[CompareTask, ...]:
+                     probabilities=PROBABILITIES, *,
+                     whitened_lambdas=()) -> tuple[CompareTask, ...]:
     """Every method over its range of budgets, in :data:`METHODS` order.
 
     Parameters
@@ -231,6 +256,9 @@ def comparison_tasks(max_sensors: int, lambdas=PAPER_LAMBDAS, periods=PERIODS,
         :func:`lambda_grid` sizes one to a problem, as :func:`run_comparison` does).
     periods, probabilities : sequences
         The periodic schedules' k, the random schedules' p.
+    whitened_lambdas : sequence of float
+        The λ of the whitened group lasso (``penalty="whitened"``, docs/penalty.md),
+        none by default.
 
     Returns
     -------
@@ -246,8 +274,11 @@ def comparison_tasks(max_sensors: int, lambdas=PAPER_LAMBDAS, periods=PERIODS,
 'random p=0.5', 'greedy budget=0', 'greedy budget=1']
     """
     _check_count("max_sensors", max_sensors, 0)
-    lambdas = check_lambdas("lambdas", lambdas)
+    lambdas, whitened_lambdas = (check_lambdas(name, grid) if len(grid) else ()
+                                 for name, grid in (("lambdas", lambdas),
+                                                    ("whitened_lambdas", whitened_lambdas)))
     return (*(CompareTask("group_lasso", float(lam)) for lam in lambdas),
+            *(CompareTask("whitened_lasso", float(lam)) for lam in whitened_lambdas),
             CompareTask("dense"),
             *(CompareTask("periodic", int(k)) for k in periods),
             CompareTask("round_robin"),
@@ -263,9 +294,10 @@ def _designs(task: CompareTask, setting: CompareSetting):
 
     sc = setting.scenario
     args = (sc.game, setting.strategy, sc.observations, sc.prior_cov)
-    if task.method == "group_lasso":
+    if task.method in LASSO_PENALTIES:
         paper = design_estimator(*args, ConstantRegularization(task.parameter),
-                                 r_th=setting.r_th, solver=setting.solver)
+                                 r_th=setting.r_th, solver=setting.solver,
+                                 penalty=LASSO_PENALTIES[task.method])
         return [("paper", paper), ("refit", schedules.refit_design(*args, paper))]
     schedule = {
         "dense": schedules.dense,
@@ -345,6 +377,7 @@ def check_lambdas(name: str, lambdas) -> tuple[float, ...]:
 
 def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
                    n_rollouts: int = 200, seed: int = 0, tasks=None, lambdas=None,
+                   penalty: str = "paper",
                    scheduler: str | None = None, workers: int | None = None,
                    show_progress: bool = False, connect_timeout: float = CONNECT_TIMEOUT,
                    worker_timeout: float = WORKER_TIMEOUT) -> list[dict]:
@@ -363,6 +396,10 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
     lambdas : sequence of float, optional
         The group lasso's λ when ``tasks`` is not given; default
         :func:`lambda_grid` of the scenario (usage from 100 % to 0 %).
+    penalty : {"paper", "whitened", "both"}
+        Which group lasso(s) the default tasks hold: the paper's penalty
+        (``group_lasso``), the whitened one (``whitened_lasso``, with its own
+        default grid), or both.
     scheduler : str, optional
         A Dask scheduler's address; None for a LocalCluster when there are more
         than :data:`DASK_MIN_TASKS` tasks (in this process otherwise).
@@ -419,10 +456,16 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
     r_th = check_r_th(r_th)
     strategy = solve_feedback_nash(scenario.game)
     obs = scenario.observations
+    if penalty not in PENALTY_CHOICES:
+        raise ScenarioError(f"--penalty must be one of {sorted(PENALTY_CHOICES)}, got "
+                            f"{penalty!r}")
     if tasks is None:
-        lambdas = lambda_grid(scenario, strategy) if lambdas is None else lambdas
+        grids = {form: (lambda_grid(scenario, strategy, penalty=form) if lambdas is None
+                        else check_lambdas("--lambdas", lambdas))
+                 for form in PENALTY_CHOICES[penalty]}
         tasks = comparison_tasks(max(obs.n_sensors(i) for i in range(obs.n_agents)),
-                                 check_lambdas("--lambdas", lambdas))
+                                 grids.get("paper", ()),
+                                 whitened_lambdas=grids.get("whitened", ()))
     tasks = tuple(tasks)
     for task in tasks:
         if not isinstance(task, CompareTask) or task.method not in METHODS:
@@ -527,11 +570,13 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
              "sensor usage is the fraction of sensors used over agents and control steps "
              "(docs/conventions.md, 13). "
              "Lower is better for both.", ""]
-    lambdas = [row["parameter"] for row in rows[::2] if row["method"] == "group_lasso"]
-    if lambdas:
-        lines += ["Group lasso at λ = " + ", ".join(f"{lam:.4g}" for lam in lambdas)
-                  + " (docs/compare.md: by default 0 and log-spaced up to the smallest λ "
-                  "that uses no sensor, computed from the problem).", ""]
+    for method, what in (("group_lasso", "Group lasso"),
+                         ("whitened_lasso", "Whitened group lasso (docs/penalty.md)")):
+        lambdas = [row["parameter"] for row in rows[::2] if row["method"] == method]
+        if lambdas:
+            lines += [f"{what} at λ = " + ", ".join(f"{lam:.4g}" for lam in lambdas)
+                      + " (docs/compare.md: by default 0 and log-spaced up to the smallest "
+                      "λ that uses no sensor, computed from the problem).", ""]
     lines += ["## Best method by sensing budget", ""]
     for low, high in USAGE_BINS:
         members = [k for k in range(len(rows)) if _in_bin(usage[k], low, high)]
@@ -732,8 +777,8 @@ def _load(scenario: str | None, horizon: int | None):
 
 def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *,
             n_rollouts: int = 200, seed: int = 0, horizon: int | None = None,
-            lambdas=None, scheduler: str | None = None, workers: int | None = None,
-            force: bool = False, show_progress: bool = True,
+            lambdas=None, penalty: str = "paper", scheduler: str | None = None,
+            workers: int | None = None, force: bool = False, show_progress: bool = True,
             connect_timeout: float = CONNECT_TIMEOUT,
             worker_timeout: float = WORKER_TIMEOUT) -> Path:
     """``sparselqg compare``: every method at every budget; csv, figure and summary.
@@ -756,6 +801,8 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
         then be constant, or have the new length).
     lambdas : sequence of float, optional
         The group lasso's λ; default :func:`lambda_grid` of the scenario.
+    penalty : {"paper", "whitened", "both"}
+        As for :func:`run_comparison`.
     scheduler, workers, connect_timeout, worker_timeout
         As for :func:`run_comparison`.
     force : bool
@@ -780,7 +827,8 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
     with results_folder(out, force, command="compare", inputs=inputs) as staging:
         sc, r_th, solver = _load(scenario, horizon)
         rows = run_comparison(sc, r_th=r_th, solver=solver, n_rollouts=n_rollouts, seed=seed,
-                              lambdas=lambdas, scheduler=scheduler, workers=workers,
+                              lambdas=lambdas, penalty=penalty, scheduler=scheduler,
+                              workers=workers,
                               show_progress=show_progress, connect_timeout=connect_timeout,
                               worker_timeout=worker_timeout)
         write_comparison(staging, rows, sc, {"r_th": r_th, "solver": solver,

@@ -15,7 +15,7 @@ def sensor_usage(design) -> list[np.ndarray]:
 
 def overall_sensor_usage(design) -> float:
     """The fraction over agents, sensors and control steps."""
-    return float(np.concatenate([u[:-1].ravel() for u in design.used]).mean())
+    return design.overall_usage()
 
 
 def mean_trace_post(design) -> np.ndarray:

@@ -65,11 +65,12 @@ from .outputs import (
 __all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep"]
 
 #: Keys that set how a run is designed and simulated rather than the scenario.
-RUN_KEYS = ("regularization", "r_th", "solver", "rollouts")
+RUN_KEYS = ("regularization", "r_th", "solver", "penalty", "rollouts")
 
 #: The top-level keys of a sweep file and their TOML types.
 SWEEP_SCHEMA = {"scenario": str, "rollouts": int, "seeds": list, "solver": str,
-                "r_th": (int, float), "regularization": dict, "overrides": dict,
+                "penalty": str, "r_th": (int, float), "regularization": dict,
+                "overrides": dict,
                 "grid": dict}
 
 #: The tables of a custom scenario whose ``file`` names a matrix file (``.npz``).
@@ -444,7 +445,8 @@ def run_sweep_task(task: SweepTask) -> dict:
         strategy = solve_feedback_nash(spec.scenario.game)
         result = run_case(spec.scenario, strategy, task.task_id, spec.regularization_label,
                           spec.regularization, r_th=spec.r_th, solver=spec.solver,
-                          n_rollouts=spec.rollouts, seed=spec.seed, keep=())
+                          n_rollouts=spec.rollouts, seed=spec.seed, keep=(),
+                          penalty=spec.penalty, sensor_costs=spec.sensor_costs)
     row = {key: spec.regularization_label if key == "regularization" else _value_label(value)
            for key, value in task.point.items()}
     row["seed"] = task.seed
