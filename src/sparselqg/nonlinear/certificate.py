@@ -105,17 +105,21 @@ def _kernels(game: NonlinearGame):
         return jnp.sum(stage_costs) + final(last, times[-1], weights)
 
     def derivatives(xs, vs, times, policy, mask, weights):
-        ts = times[:-1]
-        fx = jax.vmap(jax.jacfwd(step, 0), (0, 0, 0, 0, None))(xs[:-1], vs, ts, policy, mask)
-        fv = jax.vmap(jax.jacfwd(step, 1), (0, 0, 0, 0, None))(xs[:-1], vs, ts, policy, mask)
-        axes = (0, 0, 0, 0, None, None)
-        lx = jax.vmap(jax.grad(running, 0), axes)(xs[:-1], vs, ts, policy, mask, weights)
-        lv = jax.vmap(jax.grad(running, 1), axes)(xs[:-1], vs, ts, policy, mask, weights)
-        lxx = jax.vmap(jax.hessian(running, 0), axes)(xs[:-1], vs, ts, policy, mask, weights)
-        lvv = jax.vmap(jax.hessian(running, 1), axes)(xs[:-1], vs, ts, policy, mask, weights)
-        lvx = jax.vmap(jax.jacfwd(jax.grad(running, 1), 0), axes)(
-            xs[:-1], vs, ts, policy, mask, weights)
-        return (fx, fv, lx, lv, lxx, lvv, lvx, jax.grad(final)(xs[-1], times[-1], weights),
+        """The closed loop's Jacobian and the running cost's gradient and Hessian in
+        z = (x, v), one derivative each, split after."""
+        n = xs.shape[1]
+
+        def step_z(z, t, pol):
+            return step(z[:n], z[n:], t, pol, mask)
+
+        def running_z(z, t, pol):
+            return running(z[:n], z[n:], t, pol, mask, weights)
+        zs, ts = jnp.hstack([xs[:-1], vs]), times[:-1]
+        F = jax.vmap(jax.jacfwd(step_z))(zs, ts, policy)
+        g = jax.vmap(jax.grad(running_z))(zs, ts, policy)
+        H = jax.vmap(jax.hessian(running_z))(zs, ts, policy)
+        return (F[:, :, :n], F[:, :, n:], g[:, :n], g[:, n:], H[:, :n, :n], H[:, n:, n:],
+                H[:, n:, :n], jax.grad(final)(xs[-1], times[-1], weights),
                 jax.hessian(final)(xs[-1], times[-1], weights))
 
     kernels = {"rollout": jax.jit(rollout), "total": jax.jit(total),

@@ -178,10 +178,9 @@ class Kernels:
         def approximate(xs, us, times):
             """Linearised dynamics and quadraticised costs about (xs, us)."""
             ts = times[:-1]
-            A = jax.vmap(jax.jacfwd(f, argnums=0))(xs[:-1], us, ts)
-            B = jax.vmap(jax.jacfwd(f, argnums=1))(xs[:-1], us, ts)
-            drift = jax.vmap(f)(xs[:-1], us, ts) - xs[1:]
             zs = jnp.hstack([xs[:-1], us])
+            AB = jax.vmap(jax.jacfwd(lambda z, t: f(z[:n], z[n:], t)))(zs, ts)
+            drift = jax.vmap(f)(xs[:-1], us, ts) - xs[1:]
             H, g, c = [], [], []
             for lc in stage:
                 def of_z(z, t, lc=lc):
@@ -193,7 +192,8 @@ class Kernels:
             HT = jnp.stack([jax.hessian(tc)(xT, tT) for tc in terminal])
             gT = jnp.stack([jax.grad(tc)(xT, tT) for tc in terminal])
             cT = jnp.stack([tc(xT, tT) for tc in terminal])
-            return A, B, drift, jnp.stack(H), jnp.stack(g), jnp.stack(c), HT, gT, cT
+            return (AB[:, :, :n], AB[:, :, n:], drift, jnp.stack(H), jnp.stack(g), jnp.stack(c),
+                    HT, gT, cT)
 
         self.rollout = jax.jit(rollout)
         self.costs = jax.jit(costs)

@@ -210,7 +210,8 @@ def unicycle_formation(reference, displacements, *, horizon: int = 150, dt: floa
     indices 0, 1, ... (at least T+1 rows; a receding-horizon run needs as many
     as it reaches: the last row is held beyond), ``displacements`` maps (i, j),
     robots counted from 0, to dⁱʲ. ``x0`` defaults to convention 8 with every
-    robot heading along the reference's first direction at speed 0.
+    robot moving along the reference's first step, at its speed (a unicycle at rest
+    cannot turn its path: its linearisation loses the heading).
     """
     _steps("horizon", horizon)
     _positive("dt", dt)
@@ -221,9 +222,10 @@ def unicycle_formation(reference, displacements, *, horizon: int = 150, dt: floa
                             f"T+1 = {horizon + 1}")
     disp = {key: np.asarray(d, dtype=float) for key, d in displacements.items()}
     if x0 is None:
-        heading = float(np.arctan2(*(ref[1] - ref[0])[::-1]))
+        step = ref[1] - ref[0]
+        heading, speed = float(np.arctan2(step[1], step[0])), float(np.hypot(*step)) / dt
         starts = [ref[0], ref[0] + disp.get((1, 0), 0.0), ref[0] + disp.get((2, 0), 0.0)]
-        x0 = np.concatenate([[*p, heading, 0.0] for p in starts])
+        x0 = np.concatenate([[*p, heading, speed] for p in starts])
     x0 = np.asarray(x0, dtype=float)
     if x0.shape != (12,):
         raise ScenarioError(f"x0 has shape {x0.shape}, expected (12,)")

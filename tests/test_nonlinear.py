@@ -1,0 +1,242 @@
+"""Nonlinear games: iterative LQ games against independent mathematics.
+
+An LQ game in nonlinear form against solve_feedback_nash, one player against
+scipy's optimiser over the control sequence, JAX derivatives against finite
+differences, the best-response certificate at convergence and on a perturbed
+strategy, non-convergence reported, bad input named.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.optimize
+
+pytest.importorskip("jax")
+
+import sparselqg as sl  # noqa: E402
+from sparselqg.errors import DimensionError, NotFiniteError, SparseLQGError  # noqa: E402
+from sparselqg.nonlinear import (  # noqa: E402
+    NonlinearGame,
+    certify,
+    discretize,
+    receding_horizon,
+    solve_ilq_game,
+)
+from sparselqg.nonlinear import scenarios as ns  # noqa: E402
+from sparselqg.scenarios.formation import (  # noqa: E402
+    CONSISTENT_DISPLACEMENTS,
+    paper_reference,
+)
+
+
+def random_lq(seed=1, n=4, m=2, T=10):
+    rng = np.random.default_rng(seed)
+    A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    B = rng.standard_normal((n, m))
+    d = 0.1 * rng.standard_normal(n)
+    Q, q, R, r, S = [], [], [], [], []
+    for _ in range(2):
+        M = rng.standard_normal((n, n))
+        Q.append(M @ M.T)
+        q.append(rng.standard_normal(n))
+        Rm = rng.standard_normal((m, m))
+        R.append(Rm @ Rm.T + np.eye(m))
+        r.append(rng.standard_normal(m))
+        S.append(0.1 * rng.standard_normal((n, m)))
+    lq = sl.LQGame(A, B, Q, q, R, r, state_dims=[2, 2], control_dims=[1, 1], horizon=T, S=S,
+                   drift=d)
+
+    def stage(i):
+        return lambda x, u, t: (0.5 * (x @ Q[i] @ x + 2 * x @ S[i] @ u + u @ R[i] @ u)
+                                + q[i] @ x + r[i] @ u)
+    game = NonlinearGame(lambda x, u, t: A @ x + B @ u + d, [stage(0), stage(1)],
+                         [lambda x, t, i=i: 0.5 * x @ Q[i] @ x + q[i] @ x for i in range(2)],
+                         state_dims=[2, 2], control_dims=[1, 1], horizon=T)
+    return lq, game, rng.standard_normal(n)
+
+
+@pytest.fixture(scope="module")
+def lq_case():
+    lq, game, x0 = random_lq()
+    return lq, game, x0, solve_ilq_game(game, x0, trust_region=1e9)
+
+
+def test_an_lq_game_converges_in_one_step_to_the_nash_strategy(lq_case):
+    lq, _, _, result = lq_case
+    exact = sl.solve_feedback_nash(lq)
+    Gamma, alpha = result.absolute_strategy()
+    assert result.converged and result.iterations == 2      # one step, one check
+    assert result.history[0].step == 1.0
+    np.testing.assert_allclose(Gamma, exact.Gamma, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(alpha, exact.alpha, rtol=0, atol=1e-10)
+    assert not result.regularized
+
+
+def test_the_certificate_of_the_lq_solution_is_zero_and_a_perturbed_one_is_not(lq_case):
+    _, game, x0, result = lq_case
+    good = certify(game, x0, result)
+    assert good.worst < 1e-10 and good.stationarity.max() < 1e-9
+    bad = certify(game, x0, replace(result, u=result.u + 0.3))
+    assert bad.worst > 1e-2 and bad.stationarity.max() > 1.0
+
+
+def unicycle_dxdt(x, u, time):
+    import jax.numpy as jnp
+    return jnp.stack([x[3] * jnp.cos(x[2]), x[3] * jnp.sin(x[2]), u[0], u[1]])
+
+
+def test_one_player_nominal_is_the_open_loop_optimum_of_scipy():
+    import jax
+    import jax.numpy as jnp
+    T, dt = 15, 0.1
+    f = discretize(unicycle_dxdt, dt)
+    goal = jnp.array([1.0, 2.0, 0.0, 0.0])
+
+    def stage(x, u, t):
+        return 0.5 * jnp.sum((x[:2] - goal[:2])**2) + 0.5 * jnp.sum(u**2)
+
+    def terminal(x, t):
+        return 5.0 * jnp.sum((x - goal)**2)
+    game = NonlinearGame(f, [stage], [terminal], state_dims=[4], control_dims=[2], horizon=T)
+    x0 = np.array([0.0, 0.0, 0.3, 1.0])
+    result = solve_ilq_game(game, x0, tolerance=1e-10)
+    assert result.converged
+
+    def total(flat):
+        def one(x, inputs):
+            u, t = inputs
+            return f(x, u, t), stage(x, u, t)
+        last, costs = jax.lax.scan(one, jnp.asarray(x0), (flat.reshape(T, 2), jnp.arange(T)))
+        return jnp.sum(costs) + terminal(last, T)
+    value = jax.jit(total)
+    grad = jax.jit(jax.grad(total))
+    best = scipy.optimize.minimize(lambda v: float(value(v)), np.zeros(2 * T),
+                                   jac=lambda v: np.asarray(grad(v)), method="BFGS",
+                                   options={"gtol": 1e-11, "maxiter": 2000})
+    np.testing.assert_allclose(result.u.ravel(), best.x, rtol=0, atol=1e-6)
+
+
+def finite_difference_check(game, x, u, t=1):
+    """JAX's linearisation and quadraticisation against central differences."""
+    kern = game.kernels
+    n, m, T = game.n_states, game.n_controls, game.horizon
+    xs = np.tile(x, (T + 1, 1))
+    us = np.tile(u, (T, 1))
+    times = np.arange(T + 1)
+    A, B, _, H, g, _, HT, gT, _ = (np.asarray(a) for a in kern.approximate(xs, us, times))
+    import jax
+    z = np.concatenate([x, u])
+    h = 1e-5
+    dynamics = jax.jit(game.dynamics)
+
+    def f(z):
+        return np.asarray(dynamics(z[:n], z[n:], t))
+    J = np.column_stack([(f(z + h * e) - f(z - h * e)) / (2 * h) for e in np.eye(n + m)])
+    np.testing.assert_allclose(np.hstack([A[t], B[t]]), J, rtol=1e-6, atol=1e-6)
+    for i, lc in enumerate(game.stage_costs):
+        lc = jax.jit(lc)
+
+        def cost(z, lc=lc):
+            return float(lc(z[:n], z[n:], t))
+
+        def grad(z, cost=cost):
+            return np.array([(cost(z + h * e) - cost(z - h * e)) / (2 * h) for e in np.eye(n + m)])
+        np.testing.assert_allclose(g[i, t], grad(z), rtol=1e-5, atol=1e-5)
+        Hfd = np.column_stack([(grad(z + 1e-4 * e) - grad(z - 1e-4 * e)) / 2e-4
+                               for e in np.eye(n + m)])
+        # second differences of a cost whose gradient is ~100: accurate to ~1e-2
+        np.testing.assert_allclose(H[i, t], Hfd, rtol=1e-3, atol=1e-2)
+    for i, tc in enumerate(game.terminal_costs):
+        def cost(x, tc=tc):
+            return float(tc(x, T))
+        fd = np.array([(cost(x + h * e) - cost(x - h * e)) / (2 * h) for e in np.eye(n)])
+        np.testing.assert_allclose(gT[i], fd, rtol=1e-5, atol=1e-5)
+        assert np.all(np.isfinite(HT[i]))
+
+
+def formation(horizon=30):
+    return ns.unicycle_formation(paper_reference(horizon + 20, 0.05), CONSISTENT_DISPLACEMENTS,
+                                 horizon=horizon)
+
+
+@pytest.mark.parametrize("name", ["unicycle", "formation", "intersection"])
+def test_jax_derivatives_match_finite_differences(name):
+    rng = np.random.default_rng(3)
+    scenario = {"unicycle": lambda: ns.unicycle_example(horizon=3),
+                "formation": lambda: formation(3),
+                "intersection": lambda: ns.intersection(horizon=3)}[name]()
+    x = scenario.x0 + 0.1 * rng.standard_normal(scenario.x0.shape)
+    if name == "intersection":        # the cars near each other: proximity costs active
+        x[5:7] = x[0:2] + np.array([1.0, 3.0])
+    finite_difference_check(scenario.game, x, 0.3 * rng.standard_normal(scenario.game.n_controls))
+
+
+@pytest.mark.parametrize("name", ["unicycle", "formation"])
+def test_the_certificate_is_near_zero_at_convergence_and_not_when_perturbed(name):
+    scenario = ns.unicycle_example(horizon=50) if name == "unicycle" else formation(30)
+    result = solve_ilq_game(scenario.game, scenario.x0, max_iterations=300, certify=True)
+    assert result.converged, result.reason
+    assert result.certificate.worst < 1e-6
+    assert result.certificate.stationarity.max() < 1e-4
+    perturbed = replace(result, u=result.u + 0.2)
+    assert certify(scenario.game, scenario.x0, perturbed).worst > 1e-3
+
+
+@pytest.mark.slow
+def test_the_intersection_converges_and_is_certified():
+    scenario = ns.intersection()
+    result = solve_ilq_game(scenario.game, scenario.x0, certify=True)
+    assert result.converged, result.reason
+    assert result.certificate.worst < 1e-6
+    perturbed = replace(result, u=result.u + 0.5)
+    assert certify(scenario.game, scenario.x0, perturbed).worst > 1e-3
+
+
+def test_non_convergence_is_reported_not_hidden():
+    scenario = ns.unicycle_example(horizon=50)
+    result = solve_ilq_game(scenario.game, scenario.x0, max_iterations=2)
+    assert not result.converged
+    assert result.reason == "max_iterations = 2 reached"
+    assert result.iterations == 2
+    # the strategy returned is the one about the nominal returned
+    assert result.x.shape == (51, 4) and np.isfinite(result.alpha).all()
+
+
+def test_receding_horizon_warm_starts_converge():
+    scenario = ns.unicycle_example(horizon=50)
+    run = receding_horizon(scenario.game, scenario.x0, 3, max_iterations=300)
+    assert run.converged
+    assert run.x.shape == (4, 4) and run.u.shape == (3, 2)
+    assert max(run.iterations[1:]) < run.iterations[0]
+    np.testing.assert_allclose(run.x[1], np.asarray(scenario.game.kernels.step(
+        scenario.x0, run.solves[0].control(0, scenario.x0), 0)))
+
+
+def test_bad_functions_are_named():
+    f = discretize(unicycle_dxdt, 0.1)
+    good = [lambda x, u, t: x @ x + u @ u]
+    term = [lambda x, t: x @ x]
+    short = NonlinearGame(lambda x, u, t: x[:3], good, term, state_dims=[4], control_dims=[2],
+                          horizon=3)
+    with pytest.raises(DimensionError, match=r"dynamics f\(x0, u, 0\) returned shape \(3,\)"):
+        solve_ilq_game(short, np.ones(4))
+    nan = NonlinearGame(f, [lambda x, u, t: x[0] * np.nan], term, state_dims=[4],
+                        control_dims=[2], horizon=3)
+    with pytest.raises(NotFiniteError, match=r"stage_costs\[0\]\(x0, u, 0\) is not finite"):
+        solve_ilq_game(nan, np.ones(4))
+    with pytest.raises(DimensionError, match="stage_costs has 2 functions, expected 1"):
+        NonlinearGame(f, good * 2, term, state_dims=[4], control_dims=[2], horizon=3)
+    with pytest.raises(DimensionError, match=r"x0 has shape \(3,\), expected \(4,\)"):
+        solve_ilq_game(NonlinearGame(f, good, term, state_dims=[4], control_dims=[2],
+                                     horizon=3), np.ones(3))
+
+
+def test_without_jax_the_error_says_how_to_install(monkeypatch):
+    from sparselqg.nonlinear import _jax
+    monkeypatch.setitem(sys.modules, "jax", None)
+    with pytest.raises(SparseLQGError, match=r'pip install "sparselqg\[nonlinear\]"'):
+        _jax.require_jax()
