@@ -17,7 +17,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sparselqg"
 #: Layer -> the top-level modules and sub-packages (their file or folder names in
 #: src/sparselqg) that form it, lowest first; whatever is named nowhere is mathematics.
 LAYERS = {
-    "support": {"errors", "_checks", "_version", "_signals", "_startup", "_files",
+    "support": {"errors", "_checks", "_version", "_signals", "_startup", "_files", "_optional",
                 "numerics"},                                         # one place for numerics
     "mathematics": set(),                  # game, nash, lasso, design, simulate, ...
     "scenarios": {"scenarios", "__init__"},  # factories; __init__: the public API
@@ -28,7 +28,7 @@ RANK = {layer: rank for rank, layer in enumerate(LAYERS)}
 
 #: What ``import sparselqg`` must not load.
 NOT_AT_IMPORT = ("sparselqg.studies", "sparselqg.cli", "matplotlib", "dask", "distributed",
-                 "cvxpy", "numba")
+                 "cvxpy", "numba", "jax")
 
 
 def module_name(path: Path) -> str:
