@@ -17,6 +17,7 @@ import sys
 import tempfile
 import traceback
 
+from ._optional import require
 from ._signals import Interrupted, exit_status, raise_a_swallowed_signal, stop_on_signals
 from ._version import __version__
 from .argtypes import integer_at_least, positive_seconds, unit_interval
@@ -267,6 +268,8 @@ def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     _announce_compilation(args)
     try:
+        # every command writes figures: a missing matplotlib is said before any work
+        require("matplotlib", f"sparselqg {args.command} (its figures)")
         COMMANDS[args.command](args)
     except SparseLQGError as exc:
         print(f"sparselqg: error: {one_line(str(exc))}", file=sys.stderr)

@@ -51,3 +51,8 @@ class SolverError(SparseLQGError):
 
 class ScenarioWarning(UserWarning):
     """A scenario is valid but suspicious (e.g. inconsistent formation displacements)."""
+
+
+class MissingDependencyError(SparseLQGError, ImportError):
+    """An optional dependency that a feature needs is not installed; the message
+    gives the command that installs it."""

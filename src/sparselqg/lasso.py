@@ -100,6 +100,7 @@ import numpy as np
 from scipy.linalg.lapack import dgeqrf, dgesv, dpotrs, dtrtri
 
 from ._checks import as_float_array, check_dims, check_shape, offsets
+from ._optional import require
 from .errors import DimensionError, NotFiniteError, SolverError, SparseLQGError
 from .gains import (  # noqa: F401  TEMPORARY for reference.py (helper)
     EPS,
@@ -729,7 +730,7 @@ class _ClarabelProblem:
     """
 
     def __init__(self, n: int, p: int, groups: tuple[int, ...]):
-        import cvxpy as cp
+        cp = require("cvxpy", "solver='clarabel'")
 
         self.K = cp.Variable((n, p))
         self.M = cp.Parameter((p, p))

@@ -57,8 +57,11 @@ def _drawable(name: str) -> bool:
     mathtext (matplotlib's own rule), which must parse."""
     if "$" not in name:
         return True
-    from matplotlib import cbook
-    from matplotlib.mathtext import MathTextParser
+    try:
+        from matplotlib import cbook
+        from matplotlib.mathtext import MathTextParser
+    except ImportError:                  # no figures without matplotlib: nothing to check
+        return True
 
     if not cbook.is_math_text(name):
         return True

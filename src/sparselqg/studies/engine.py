@@ -19,6 +19,7 @@ import socket
 import sys
 import time
 
+from .._optional import require
 from .._signals import interrupts_left_to_this_process
 from ..errors import SparseLQGError
 
@@ -97,6 +98,7 @@ def _quiet_dask_logs():
 async def _identity(address: str, timeout: float) -> dict:
     """What the server at ``address`` says it is, through Dask's own protocol (with
     the TLS settings of Dask's configuration, as a client would)."""
+    require("distributed", "a Dask cluster (--scheduler)")
     from distributed.comm import connect
     from distributed.security import Security
 
@@ -182,6 +184,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *,
     ``LocalCluster`` of ``workers`` processes with one thread each (default: one
     per core), closed on exit. An existing cluster must answer within
     ``connect_timeout`` seconds and have a worker within ``worker_timeout``."""
+    require("distributed", "a Dask cluster (--scheduler, --workers; --workers 0 runs the "
+                           "tasks in this process)")
     from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:

@@ -23,14 +23,17 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
 
-from ..errors import DimensionError
-from .outputs import atomic_write_bytes
+from .._optional import require
+
+matplotlib = require("matplotlib", "figures")
+from matplotlib.figure import Figure  # noqa: E402  (after the check that matplotlib is there)
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from ..errors import DimensionError  # noqa: E402
+from .outputs import atomic_write_bytes  # noqa: E402
 
 __all__ = [
     "pareto_front",
