@@ -60,7 +60,8 @@ def test_compare_writes_csv_figure_and_summary(short_run, formation):
                              "expected_cost", "mc_mean_cost", "mc_std_error",
                              "mean_trace_Sigma_post"]
     assert [r["gains"] for r in rows] == ["paper", "refit"] * len(tasks)
-    assert {r["method"] for r in rows} == set(compare_module.METHODS)
+    # every method but the whitened lasso, which --penalty whitened|both adds
+    assert {r["method"] for r in rows} == set(compare_module.METHODS) - {"whitened_lasso"}
     for suffix in ("png", "pdf"):
         assert (short_run / f"comparison.{suffix}").stat().st_size > 1000
     assert (short_run / "comparison.png").read_bytes()[:8] == PNG_SIGNATURE
