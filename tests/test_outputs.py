@@ -208,9 +208,8 @@ def test_claim_iii_in_words_from_hand_numbers():
 def test_sensor_usage_figure_of_one_agent(tmp_path):
     design = SimpleNamespace(used=[np.array([[1, 0], [0, 1], [1, 1]], dtype=bool)],
                              norm_post=np.array([[1.0, 2.0, 1.5]]))
-    paths = plots.plot_sensor_usage({"one": design}, [["a", "b"]], ["R1"], 0.1,
-                                    tmp_path / "fig")
-    assert_png(paths[0])
+    plots.plot_sensor_usage({"one": design}, [["a", "b"]], ["R1"], 0.1, tmp_path / "fig")
+    assert_png(tmp_path / "fig.png")
     with pytest.raises(DimensionError, match=r"^agents\[0\] is 1, not one of the 1 agents "
                                              r"\(0 to 0\)$"):
         plots.plot_sensor_usage({"one": design}, [["a", "b"]], ["R1"], 0.1, tmp_path / "f",

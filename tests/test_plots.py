@@ -1,4 +1,5 @@
-"""Figures: every plot writes a readable PNG and a PDF, atomically; the Pareto front.
+"""Figures: every plot returns its Figure, writes nothing without a stem and a
+readable PNG and PDF, atomically, with one; the Pareto front.
 
 The designs here are stand-ins with only the attributes the plots read
 (``used``, ``norm_post``), filled with seeded random data, N = 3, small T.
@@ -32,11 +33,12 @@ def fake_design(rng, p_used, horizon=T):
     )
 
 
-def check_outputs(paths, folder, stem_name):
-    """Exactly ``<stem>.png`` and ``<stem>.pdf`` exist, valid, and nothing else."""
-    assert [p.name for p in paths] == [f"{stem_name}.png", f"{stem_name}.pdf"]
-    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in paths)
-    png, pdf = paths
+def check_outputs(figure, folder, stem_name):
+    """The figure is returned, and exactly ``<stem>.png`` and ``<stem>.pdf`` exist,
+    valid, and nothing else."""
+    assert isinstance(figure, matplotlib.figure.Figure)
+    png, pdf = folder / f"{stem_name}.png", folder / f"{stem_name}.pdf"
+    assert sorted(p.name for p in folder.iterdir()) == sorted([png.name, pdf.name])
     assert png.read_bytes()[:8] == PNG_SIGNATURE
     image = matplotlib.image.imread(png)
     assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
@@ -46,15 +48,15 @@ def check_outputs(paths, folder, stem_name):
 def test_plot_sensor_usage_writes_png_and_pdf(tmp_path):
     rng = np.random.default_rng(0)
     cases = {"λ = 50": fake_design(rng, 0.7), "adaptive": fake_design(rng, 0.3)}
-    paths = plots.plot_sensor_usage(cases, SENSORS, AGENTS, DT, tmp_path / "fig2")
-    check_outputs(paths, tmp_path, "fig2")
+    figure = plots.plot_sensor_usage(cases, SENSORS, AGENTS, DT, tmp_path / "fig2")
+    check_outputs(figure, tmp_path, "fig2")
 
 
 def test_plot_sensor_usage_all_agents_and_dotted_stem(tmp_path):
     rng = np.random.default_rng(1)
     cases = {"λ = 0.5": fake_design(rng, 0.5)}
-    paths = plots.plot_sensor_usage(cases, SENSORS, AGENTS, DT, tmp_path / "lam_0.5", agents=None)
-    check_outputs(paths, tmp_path, "lam_0.5")
+    figure = plots.plot_sensor_usage(cases, SENSORS, AGENTS, DT, tmp_path / "lam_0.5", agents=None)
+    check_outputs(figure, tmp_path, "lam_0.5")
 
 
 def test_plot_sensor_usage_refuses_different_horizons(tmp_path):
@@ -70,10 +72,10 @@ def test_plot_adaptive_lambda_writes_png_and_pdf(tmp_path):
     gain_norms = [rng.random((T + 1, 3)) + 0.1 for _ in range(N)]
     gain_norms[0][:, 1:] = 0.0  # the leader's gains on the followers vanish (convention 15)
     lam = [np.where(g > 0, L1 / np.maximum(g, 1e-300), L2) for g in gain_norms]
-    paths = plots.plot_adaptive_lambda(
+    figure = plots.plot_adaptive_lambda(
         lam, gain_norms, SENSORS, AGENTS, DT, L1, L2, tmp_path / "fig3"
     )
-    check_outputs(paths, tmp_path, "fig3")
+    check_outputs(figure, tmp_path, "fig3")
 
 
 def test_plot_trajectories_writes_png_and_pdf(tmp_path):
@@ -85,8 +87,8 @@ def test_plot_trajectories_writes_png_and_pdf(tmp_path):
         x = rng.normal(size=(25, T + 1, 4 * N)).cumsum(axis=1)
         cases[name] = {"x": x}
     cases["adaptive"]["x_mean"] = cases["adaptive"]["x"].mean(axis=0)
-    paths = plots.plot_trajectories(cases, reference, tmp_path / "fig4")
-    check_outputs(paths, tmp_path, "fig4")
+    figure = plots.plot_trajectories(cases, reference, tmp_path / "fig4")
+    check_outputs(figure, tmp_path, "fig4")
 
 
 def test_plot_trajectories_refuses_bad_state_size(tmp_path):
@@ -104,13 +106,14 @@ def test_plot_tradeoff_writes_png_and_pdf_reproducibly(tmp_path):
     groups = ["constant"] * 4 + ["adaptive"] * 4
     first = plots.plot_tradeoff(usage, cost, labels, tmp_path / "a" / "tradeoff", groups=groups)
     check_outputs(first, tmp_path / "a", "tradeoff")
-    second = plots.plot_tradeoff(usage, cost, labels, tmp_path / "b" / "tradeoff", groups=groups)
-    assert first[1].read_bytes() == second[1].read_bytes()  # no timestamp in the PDF
+    plots.plot_tradeoff(usage, cost, labels, tmp_path / "b" / "tradeoff", groups=groups)
+    pdfs = [(tmp_path / folder / "tradeoff.pdf").read_bytes() for folder in "ab"]
+    assert pdfs[0] == pdfs[1]  # no timestamp in the PDF
 
 
 def test_plot_tradeoff_without_labels_or_front(tmp_path):
-    paths = plots.plot_tradeoff([0.2, 0.8], [3.0, 1.0], None, tmp_path / "t", pareto=False)
-    check_outputs(paths, tmp_path, "t")
+    figure = plots.plot_tradeoff([0.2, 0.8], [3.0, 1.0], None, tmp_path / "t", pareto=False)
+    check_outputs(figure, tmp_path, "t")
 
 
 def test_plot_tradeoff_refuses_mismatched_lengths(tmp_path):
@@ -127,6 +130,42 @@ def test_failed_save_leaves_no_temporary_file(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         plots.plot_tradeoff([0.2, 0.8], [3.0, 1.0], None, tmp_path / "t")
     assert list(tmp_path.iterdir()) == []
+
+
+def plot_data(rng) -> dict:
+    """Arguments (all but the stem) of every plotting function, by name."""
+    k = np.arange(T + 1)
+    gain_norms = [rng.random((T + 1, 3)) + 0.1 for _ in range(N)]
+    return {
+        "plot_sensor_usage": ({"a": fake_design(rng, 0.5)}, SENSORS, AGENTS, DT),
+        "plot_adaptive_lambda": ([1000.0 / g for g in gain_norms], gain_norms, SENSORS, AGENTS,
+                                 DT, 1000.0, 250.0),
+        "plot_trajectories": ({"a": {"x": rng.normal(size=(3, T + 1, 4 * N))}},
+                              np.stack([np.cos(k * DT), np.sin(k * DT)], axis=1)),
+        "plot_tradeoff": (rng.random(4), rng.random(4) + 1.0),
+        "plot_comparison": (rng.random(4), rng.random(4) + 1.0, ["a", "a", "b", "b"],
+                            ["paper", "refit", "paper", "refit"]),
+    }
+
+
+def test_every_plotting_function_is_covered():
+    plotting = sorted(name for name in plots.__all__ if name.startswith("plot_"))
+    assert plotting == sorted(plot_data(np.random.default_rng(0)))
+
+
+@pytest.mark.parametrize("name", sorted(plot_data(np.random.default_rng(0))))
+def test_a_figure_without_a_stem_writes_nothing(name, tmp_path, monkeypatch):
+    """What a notebook does: the figure comes back, and no file is written, neither
+    where a stem would have gone nor in the working folder."""
+    monkeypatch.chdir(tmp_path)
+    args = plot_data(np.random.default_rng(7))[name]
+    figure = getattr(plots, name)(*args)
+    assert isinstance(figure, matplotlib.figure.Figure)
+    assert figure.axes and list(tmp_path.iterdir()) == []
+    assert getattr(plots, name)(*args, stem=None).axes
+    assert list(tmp_path.iterdir()) == []
+    written = getattr(plots, name)(*args, stem=tmp_path / "out" / name)
+    check_outputs(written, tmp_path / "out", name)
 
 
 @pytest.mark.parametrize(

@@ -5,11 +5,12 @@ load it. Figures are built on :class:`matplotlib.figure.Figure` directly (no
 pyplot, no global figure state) and rendered by the Agg and PDF backends, so no
 display is needed.
 
-Every ``plot_*`` function takes plain data and an output *stem*, a path
-without suffix: it writes ``<stem>.png`` (200 dpi) and ``<stem>.pdf``, each
-atomically (a temporary file in the same directory, then :func:`os.replace`),
-creates missing parent directories, and returns the two paths written. PDFs
-carry no creation date, so the same data give the same file.
+Every ``plot_*`` function takes plain data and returns the
+:class:`~matplotlib.figure.Figure`, which a notebook shows. Given an output
+*stem*, a path without suffix, it also writes ``<stem>.png`` (200 dpi) and
+``<stem>.pdf``, each atomically (a temporary file in the same directory, then
+:func:`os.replace`), creating missing parent directories; without one it writes
+nothing. PDFs carry no creation date, so the same data give the same file.
 
 Time axes show seconds: code step t = 0..T is drawn at ``t * dt`` (steps
 0..T-1 are the T control steps, step T the terminal measurement).
@@ -73,33 +74,29 @@ def _colors(count: int) -> list:
     return [cmap(k % cmap.N) for k in range(count)]
 
 
-def _save(fig: Figure, stem: str | os.PathLike) -> list[Path]:
+def _finish(fig: Figure, stem: str | os.PathLike | None) -> Figure:
+    """``fig``, written to ``<stem>.png`` and ``<stem>.pdf`` first when ``stem`` is
+    given (called inside the style's context: the PDF reads its font type there)."""
+    if stem is not None:
+        _save(fig, stem)
+    return fig
+
+
+def _save(fig: Figure, stem: str | os.PathLike) -> None:
     """Write ``fig`` to ``<stem>.png`` and ``<stem>.pdf`` atomically.
 
-    Parameters
-    ----------
-    fig : matplotlib.figure.Figure
-    stem : str or path-like
-        Output path without suffix; the suffixes are appended (so a stem such
-        as ``"lambda_0.5"`` keeps its dot).
-
-    Returns
-    -------
-    list of pathlib.Path
-        The PNG and the PDF written.
+    ``stem`` is the output path without suffix; the suffixes are appended (so a
+    stem such as ``"lambda_0.5"`` keeps its dot).
     """
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    written = []
     for fmt, options in (
         ("png", {"dpi": PNG_DPI}),
         ("pdf", {"metadata": {"CreationDate": None}}),
     ):
         buffer = io.BytesIO()
         fig.savefig(buffer, format=fmt, **options)
-        written.append(atomic_write_bytes(stem.parent / f"{stem.name}.{fmt}",
-                                          buffer.getvalue()))
-    return written
+        atomic_write_bytes(stem.parent / f"{stem.name}.{fmt}", buffer.getvalue())
 
 
 def _points(usage, cost, **per_point):
@@ -184,9 +181,9 @@ def plot_sensor_usage(
     sensor_names: Sequence[Sequence[str]],
     agent_names: Sequence[str],
     dt: float,
-    stem: str | os.PathLike,
+    stem: str | os.PathLike | None = None,
     agents: Sequence[int] | None = PAPER_AGENTS,
-) -> list[Path]:
+) -> Figure:
     """The paper's Fig. 2: which sensors each agent uses, and its covariance norm.
 
     One column per case, two stacked panels per agent: above, one lane per
@@ -206,8 +203,9 @@ def plot_sensor_usage(
     agent_names : sequence of str
     dt : float
         Time step in seconds.
-    stem : str or path-like
-        Output path without suffix.
+    stem : str or path-like, optional
+        Output path without suffix: write ``<stem>.png`` and ``<stem>.pdf``
+        (default: write nothing).
     agents : sequence of int or None, optional
         Agents to show, as rows; by default the first two, as the paper shows
         R1 and R2 (the only agent of a one-player game). ``None`` shows all
@@ -215,8 +213,7 @@ def plot_sensor_usage(
 
     Returns
     -------
-    list of pathlib.Path
-        The PNG and PDF written.
+    matplotlib.figure.Figure
     """
     agents = _shown_agents(agents, len(agent_names))
     designs = list(cases.values())
@@ -298,7 +295,7 @@ def plot_sensor_usage(
         )
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
         fig.align_ylabels()
-        return _save(fig, stem)
+        return _finish(fig, stem)
 
 
 def plot_adaptive_lambda(
@@ -309,8 +306,8 @@ def plot_adaptive_lambda(
     dt: float,
     L1: float,
     L2: float,
-    stem: str | os.PathLike,
-) -> list[Path]:
+    stem: str | os.PathLike | None = None,
+) -> Figure:
     """The paper's Fig. 3: control-adaptive regularisation and the Nash gains behind it.
 
     One row per agent i. Left: :math:`\\lambda^{ij}_t` (log scale), one line per
@@ -335,13 +332,13 @@ def plot_adaptive_lambda(
         Time step in seconds.
     L1, L2 : float
         The parameters of the control-adaptive rule.
-    stem : str or path-like
-        Output path without suffix.
+    stem : str or path-like, optional
+        Output path without suffix: write ``<stem>.png`` and ``<stem>.pdf``
+        (default: write nothing).
 
     Returns
     -------
-    list of pathlib.Path
-        The PNG and PDF written.
+    matplotlib.figure.Figure
     """
     if len(lam) != len(gain_norms) or len(lam) != len(agent_names):
         raise DimensionError(
@@ -410,15 +407,15 @@ def plot_adaptive_lambda(
             )
         )
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
-        return _save(fig, stem)
+        return _finish(fig, stem)
 
 
 def plot_trajectories(
     cases: Mapping[str, Mapping[str, np.ndarray]],
     reference: np.ndarray,
-    stem: str | os.PathLike,
+    stem: str | os.PathLike | None = None,
     robot_names: Sequence[str] | None = None,
-) -> list[Path]:
+) -> Figure:
     """The paper's Fig. 4: the robots' paths under each regularisation.
 
     One panel per case, in equal aspect: every robot's path in rollout 0 (solid),
@@ -435,15 +432,15 @@ def plot_trajectories(
         ``4 * n_robots``.
     reference : (T+1, 2) ndarray
         The leader's reference positions.
-    stem : str or path-like
-        Output path without suffix.
+    stem : str or path-like, optional
+        Output path without suffix: write ``<stem>.png`` and ``<stem>.pdf``
+        (default: write nothing).
     robot_names : sequence of str, optional
         Defaults to ``R1, R2, ...``.
 
     Returns
     -------
-    list of pathlib.Path
-        The PNG and PDF written.
+    matplotlib.figure.Figure
     """
     reference = np.asarray(reference, dtype=float)
     if reference.ndim != 2 or reference.shape[1] != 2:
@@ -504,19 +501,19 @@ def plot_trajectories(
             Line2D([], [], color="black", lw=0.9, linestyle="--", label="reference (leader)"),
         ]
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
-        return _save(fig, stem)
+        return _finish(fig, stem)
 
 
 def plot_tradeoff(
     usage: Sequence[float],
     cost: Sequence[float],
-    labels: Sequence[str] | None,
-    stem: str | os.PathLike,
+    labels: Sequence[str] | None = None,
+    stem: str | os.PathLike | None = None,
     pareto: bool = True,
     groups: Sequence[str] | None = None,
     title: str | None = None,
     cost_label: str = "mean cost",
-) -> list[Path]:
+) -> Figure:
     """Sensor usage against cost, with the Pareto front (minimising both).
 
     Parameters
@@ -525,10 +522,11 @@ def plot_tradeoff(
         Sensor usage of each design, a fraction in [0, 1].
     cost : (K,) array_like
         Mean cost of each design.
-    labels : sequence of str or None
-        A short annotation per point (e.g. ``"λ = 50"``), or None for none.
-    stem : str or path-like
-        Output path without suffix.
+    labels : sequence of str, optional
+        A short annotation per point (e.g. ``"λ = 50"``); default none.
+    stem : str or path-like, optional
+        Output path without suffix: write ``<stem>.png`` and ``<stem>.pdf``
+        (default: write nothing).
     pareto : bool, optional
         Draw the Pareto front (:func:`pareto_front`) as a step line and ring its
         points.
@@ -542,8 +540,7 @@ def plot_tradeoff(
 
     Returns
     -------
-    list of pathlib.Path
-        The PNG and PDF written.
+    matplotlib.figure.Figure
     """
     usage, cost = _points(usage, cost, labels=labels, groups=groups)
     group_of_point = list(groups) if groups is not None else ["designs"] * usage.size
@@ -594,7 +591,7 @@ def plot_tradeoff(
             ax.set_title(title)
         ax.grid(True)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-        return _save(fig, stem)
+        return _finish(fig, stem)
 
 
 def _zoom_top(lowest: float, highest: float, zoom: float) -> tuple[float, str]:
@@ -614,9 +611,9 @@ def plot_comparison(
     cost: Sequence[float],
     methods: Sequence[str],
     gains: Sequence[str],
-    stem: str | os.PathLike,
+    stem: str | os.PathLike | None = None,
     zoom: float = 1.25,
-) -> list[Path]:
+) -> Figure:
     """Expected cost against sensor usage for many methods, with Pareto fronts.
 
     Two panels: (a) every design, cost on a log scale (linear when some cost is
@@ -640,15 +637,15 @@ def plot_comparison(
     gains : sequence of K str
         Each design's gain option (``"paper"`` or ``"refit"``; another name is
         drawn with squares and dotted lines).
-    stem : str or path-like
-        Output path without suffix.
+    stem : str or path-like, optional
+        Output path without suffix: write ``<stem>.png`` and ``<stem>.pdf``
+        (default: write nothing).
     zoom : float, optional
         The cost range of panel (b), as a multiple of the lowest cost.
 
     Returns
     -------
-    list of pathlib.Path
-        The PNG and PDF written.
+    matplotlib.figure.Figure
     """
     usage, cost = _points(usage, cost, methods=methods, gains=gains)
     method_names = list(dict.fromkeys(methods))
@@ -693,4 +690,4 @@ def plot_comparison(
         handles.append(Line2D([], [], color="black", lw=0.7, drawstyle="steps-post",
                               label="Pareto front (all)"))
         fig.legend(handles=handles, loc="outside right center", frameon=False)
-        return _save(fig, stem)
+        return _finish(fig, stem)
