@@ -18,7 +18,11 @@ import scipy.optimize
 pytest.importorskip("jax")
 
 import sparselqg as sl  # noqa: E402
-from sparselqg.errors import DimensionError, NotFiniteError, SparseLQGError  # noqa: E402
+from sparselqg.errors import (  # noqa: E402
+    DimensionError,
+    MissingDependencyError,
+    NotFiniteError,
+)
 from sparselqg.nonlinear import (  # noqa: E402
     NonlinearGame,
     certify,
@@ -238,5 +242,5 @@ def test_bad_functions_are_named():
 def test_without_jax_the_error_says_how_to_install(monkeypatch):
     from sparselqg.nonlinear import _jax
     monkeypatch.setitem(sys.modules, "jax", None)
-    with pytest.raises(SparseLQGError, match=r'pip install "sparselqg\[nonlinear\]"'):
+    with pytest.raises(MissingDependencyError, match=r'pip install "sparselqg\[nonlinear\]"'):
         _jax.require_jax()

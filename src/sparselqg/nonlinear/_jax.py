@@ -8,7 +8,7 @@ derivatives in float32 would not meet the solver's tolerances.
 
 from __future__ import annotations
 
-from ..errors import SparseLQGError
+from ..errors import MissingDependencyError
 
 __all__ = ["require_jax", "INSTALL_HINT"]
 
@@ -23,7 +23,7 @@ def require_jax():
         import jax
         import jax.numpy as jnp
     except ImportError:
-        raise SparseLQGError(
+        raise MissingDependencyError(
             "nonlinear games need JAX, an optional dependency of sparselqg: install it "
             f"with {INSTALL_HINT}") from None
     if not jax.config.jax_enable_x64:
