@@ -453,3 +453,18 @@ def test_strategy_carries_its_games_fingerprint():
     other = scalar_game(1.0, 2.0, 1.0)
     with pytest.raises(SparseLQGError, match="solved for another game"):
         check_strategy(other, strategy)
+
+
+def test_a_short_repr_and_a_table_of_the_sizes():
+    """One line of sizes (and the certificate), not the arrays' tens of thousands
+    of characters."""
+    game = game_from_data(random_game_data(np.random.default_rng(3), N=3, T=40))
+    strategy = solve_feedback_nash(game)
+    sizes = f"N=3, T=40, n={game.n_states}, m={game.n_controls}"
+    assert repr(strategy) == f"NashStrategy({sizes})"
+    certified = solve_feedback_nash(game, certify=True)
+    assert repr(certified) == f"NashStrategy({sizes}, certificate {certified.certificate:.3g})"
+    html = certified._repr_html_()
+    for row in ("<tr><td>players N</td><td>3</td></tr>", "<tr><td>horizon T</td><td>40</td>",
+                f"<tr><td>states n</td><td>{game.n_states}</td>", "<td>certificate</td>"):
+        assert row in html

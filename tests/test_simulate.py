@@ -25,6 +25,7 @@ from sparselqg.game import LQGame
 from sparselqg.nash import solve_feedback_nash
 from sparselqg.observation import Observations
 from sparselqg.simulate import (
+    KEEPABLE,
     STREAM_BLOCK,
     Rollouts,
     _joint_moments,
@@ -178,7 +179,7 @@ def test_expected_cost_with_perfect_sensors_is_exact(eps):
 def test_estimates_depend_on_own_measurements_only(prob, design):
     """Agent i's estimate, rebuilt from y^i alone by eqs. post_x_update and
     prior_x_update, equals what the simulator returns."""
-    ro = simulate(*play_args(prob, design), n_rollouts=50, seed=11)
+    ro = simulate(*play_args(prob, design), n_rollouts=50, seed=11, keep=KEEPABLE)
     game, st = prob.game, prob.strategy
     for i in range(prob.N):
         C, K, y = prob.obs.C[i], design.K[i], ro.y[i]
@@ -196,7 +197,7 @@ def test_trajectories_follow_the_game(prob, design):
     residual x_{t+1} - A x - B u is the common w with covariance W; y^i - C^i x has
     covariance V^i."""
     R = 20000
-    ro = simulate(*play_args(prob, design), n_rollouts=R, seed=5)
+    ro = simulate(*play_args(prob, design), n_rollouts=R, seed=5, keep=KEEPABLE)
     game, st = prob.game, prob.strategy
     for t in range(prob.T):
         for j, cj in enumerate(game.control_slices):
@@ -216,24 +217,25 @@ def test_trajectories_follow_the_game(prob, design):
 
 
 def test_same_seed_same_numbers_different_seed_different(prob, design):
-    a = simulate(*play_args(prob, design), n_rollouts=30, seed=4)
-    b = simulate(*play_args(prob, design), n_rollouts=30, seed=4)
+    a = simulate(*play_args(prob, design), n_rollouts=30, seed=4, keep=KEEPABLE)
+    b = simulate(*play_args(prob, design), n_rollouts=30, seed=4, keep=KEEPABLE)
     c = simulate(*play_args(prob, design), n_rollouts=30, seed=5)
     for field in ("x", "x_hat", "u", "cost"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     assert not np.allclose(a.cost, c.cost)
-    g1 = simulate(*play_args(prob, design), n_rollouts=30, seed=np.random.default_rng(9))
-    g2 = simulate(*play_args(prob, design), n_rollouts=30, seed=np.random.default_rng(9))
+    g1 = simulate(*play_args(prob, design), n_rollouts=30, seed=np.random.default_rng(9),
+                  keep=("x",))
+    g2 = simulate(*play_args(prob, design), n_rollouts=30, seed=np.random.default_rng(9),
+                  keep=("x",))
     np.testing.assert_array_equal(g1.x, g2.x)
 
 
 def test_chunking_and_keep_do_not_change_the_numbers(prob, design):
     n_rollouts = 2 * STREAM_BLOCK + 100
-    whole = simulate(*play_args(prob, design), n_rollouts=n_rollouts, seed=8)
+    whole = simulate(*play_args(prob, design), n_rollouts=n_rollouts, seed=8, keep=KEEPABLE)
     chunked = simulate(*play_args(prob, design), n_rollouts=n_rollouts, seed=8,
-                       chunk_size=STREAM_BLOCK)
-    lean = simulate(*play_args(prob, design), n_rollouts=n_rollouts, seed=8, keep=(),
-                    chunk_size=1)
+                       chunk_size=STREAM_BLOCK, keep=KEEPABLE)
+    lean = simulate(*play_args(prob, design), n_rollouts=n_rollouts, seed=8, chunk_size=1)
     for field in ("x", "x_hat", "u"):
         np.testing.assert_allclose(getattr(chunked, field), getattr(whole, field),
                                    rtol=1e-13, atol=1e-13)
@@ -242,6 +244,7 @@ def test_chunking_and_keep_do_not_change_the_numbers(prob, design):
     np.testing.assert_allclose(chunked.cost, whole.cost, rtol=1e-13)
     np.testing.assert_allclose(lean.cost, whole.cost, rtol=1e-13)
     assert lean.x is None and lean.x_hat is None and lean.u is None and lean.y is None
+    assert lean.kept() == () and whole.kept() == KEEPABLE       # the default keeps costs only
     # A full stream block does not depend on how many rollouts follow it.
     first = simulate(*play_args(prob, design), n_rollouts=STREAM_BLOCK, seed=8, keep=("x",))
     np.testing.assert_array_equal(first.x, whole.x[:STREAM_BLOCK])
@@ -337,8 +340,9 @@ def test_a_problem_in_place_of_the_game(prob, design):
     from sparselqg.problem import Problem
 
     problem = Problem(prob.game, prob.obs, prob.prior_cov, prob.x0_mean)
-    loose = simulate(*play_args(prob, design), 40, 2)
-    whole = simulate(problem, prob.strategy, design=design, n_rollouts=40, seed=2)
+    loose = simulate(*play_args(prob, design), 40, 2, keep=KEEPABLE)
+    whole = simulate(problem, prob.strategy, design=design, n_rollouts=40, seed=2,
+                     keep=KEEPABLE)
     for got, want in zip(whole, loose, strict=True):
         if isinstance(want, list):
             for g, w in zip(got, want, strict=True):
@@ -386,3 +390,31 @@ def test_against_design_estimator():
     for i in range(prob.N):
         e = ro.x[:, -1] - ro.x_hat[:, -1, i]
         assert not _violations(e.T @ e / R, design.Sigma_post[i][-1], R).any()
+
+
+# ----------------------------------------------------------------------------- display
+
+
+def test_a_short_repr_and_a_table_of_the_costs(prob, design):
+    """R, N, what is kept and each player's mean cost ± its standard error, in one
+    line however many rollouts; the notebook's table has mean, std and sem."""
+    ro = simulate(*play_args(prob, design), n_rollouts=3000, seed=2, keep=("x", "u"))
+    text = repr(ro)
+    assert "\n" not in text and len(text) < 200
+    assert text.startswith(f"Rollouts(R=3000, N={prob.N}, kept: x, u; mean cost ± sem [")
+    for mean, sem in zip(ro.mean_cost, ro.sem_cost, strict=True):
+        assert f"{mean:.6g} ± {sem:.3g}" in text
+    html = ro._repr_html_()
+    assert "<th>mean cost</th><th>std</th><th>sem</th>" in html
+    for i in range(prob.N):
+        assert (f"<tr><td>{i}</td><td>{ro.mean_cost[i]:.6g}</td><td>{ro.std_cost[i]:.4g}"
+                f"</td><td>{ro.sem_cost[i]:.4g}</td></tr>") in html
+    lean = simulate(*play_args(prob, design), n_rollouts=1, seed=2)
+    assert "kept: costs only" in repr(lean) and "±" not in repr(lean)
+
+
+def test_the_repr_of_many_players_stays_short():
+    cost = np.arange(40.0).reshape(2, 20)
+    text = repr(Rollouts(cost=cost))
+    assert len(text) < 200 and text.endswith("… (14 more)])")
+    assert "10 ± 10" in text and "15 ± 10" in text and "16 ±" not in text

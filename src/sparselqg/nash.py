@@ -89,6 +89,27 @@ class NashStrategy(NamedTuple):
         return (0.5 * np.einsum("a,iab,b->i", x0, self.P[:, 0], x0)
                 + self.p[:, 0] @ x0 + self.kappa[:, 0])
 
+    def _sizes(self) -> dict:
+        """Players N, horizon T, states n, controls m (read off the arrays)."""
+        T, m, n = self.Gamma.shape
+        return {"N": self.P.shape[0], "T": T, "n": n, "m": m}
+
+    def __repr__(self) -> str:
+        # the arrays' repr would run to tens of thousands of characters
+        sizes = ", ".join(f"{k}={v}" for k, v in self._sizes().items())
+        certificate = ("" if self.certificate is None
+                       else f", certificate {self.certificate:.3g}")
+        return f"NashStrategy({sizes}{certificate})"
+
+    def _repr_html_(self) -> str:
+        """A notebook's table of the sizes (and the certificate, when computed)."""
+        names = {"N": "players N", "T": "horizon T", "n": "states n", "m": "controls m"}
+        rows = [(names[k], v) for k, v in self._sizes().items()]
+        if self.certificate is not None:
+            rows.append(("certificate", f"{self.certificate:.3g}"))
+        cells = "".join(f"<tr><td>{name}</td><td>{value}</td></tr>" for name, value in rows)
+        return f"<p><b>NashStrategy</b></p><table>{cells}</table>"
+
 
 def solve_feedback_nash(game: LQGame, certify: bool = False) -> NashStrategy:
     """Solve the coupled Riccati recursion of the feedback Nash equilibrium.

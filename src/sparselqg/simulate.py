@@ -65,6 +65,9 @@ DEFAULT_CHUNK_SIZE = STREAM_BLOCK
 #: The trajectories :func:`simulate` can keep.
 KEEPABLE = ("x", "x_hat", "u", "y")
 
+#: Players whose mean cost ``repr(Rollouts)`` shows (the rest are counted).
+REPR_PLAYERS = 6
+
 #: Eigenvalues of a PSD matrix below this fraction of the largest count as zero
 #: when taking its square root (a singular W draws fewer normals).
 RANK_RTOL = 1e-12
@@ -118,6 +121,34 @@ class Rollouts(NamedTuple):
     def sem_cost(self) -> np.ndarray:
         """(N,) standard error of ``mean_cost``, ``std_cost / sqrt(R)`` (NaN for one rollout)."""
         return self.std_cost / np.sqrt(self.n_rollouts)
+
+    def kept(self) -> tuple[str, ...]:
+        """The trajectories kept (``simulate``'s ``keep``), in :data:`KEEPABLE`'s order."""
+        return tuple(key for key in KEEPABLE if getattr(self, key) is not None)
+
+    def __repr__(self) -> str:
+        # the trajectories' repr would run to millions of characters
+        N = self.cost.shape[1]
+        shown = [f"{mean:.6g}" + (f" ± {sem:.3g}" if self.n_rollouts > 1 else "")
+                 for mean, sem in zip(self.mean_cost[:REPR_PLAYERS],
+                                      self.sem_cost[:REPR_PLAYERS], strict=True)]
+        more = f", … ({N - REPR_PLAYERS} more)" if N > REPR_PLAYERS else ""
+        kept = ", ".join(self.kept()) or "costs only"
+        error = " ± sem" if self.n_rollouts > 1 else ""
+        return (f"Rollouts(R={self.n_rollouts}, N={N}, kept: {kept}; mean cost{error} "
+                f"[{', '.join(shown)}{more}])")
+
+    def _repr_html_(self) -> str:
+        """A notebook's table: each player's mean cost, its standard deviation and
+        the standard error of the mean."""
+        rows = "".join(f"<tr><td>{i}</td><td>{mean:.6g}</td><td>{std:.4g}</td>"
+                       f"<td>{sem:.4g}</td></tr>"
+                       for i, (mean, std, sem) in enumerate(zip(
+                           self.mean_cost, self.std_cost, self.sem_cost, strict=True)))
+        return (f"<p><b>Rollouts</b>: R = {self.n_rollouts}, N = {self.cost.shape[1]}, "
+                f"kept: {', '.join(self.kept()) or 'costs only'}</p><table><tr>"
+                f"<th>player</th><th>mean cost</th><th>std</th><th>sem</th></tr>{rows}"
+                "</table>")
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -521,7 +552,7 @@ def _simulate_chunk(play: _Play, maps: _StepMaps, streams: list, block_rows: lis
 def simulate(game: LQGame | Problem, strategy: NashStrategy,
              observations: Observations | None = None, design=None, x0_mean=None,
              prior_cov=None, n_rollouts: int | None = None, seed=None, *,
-             chunk_size: int | None = None, keep: Sequence[str] = KEEPABLE) -> Rollouts:
+             chunk_size: int | None = None, keep: Sequence[str] = ()) -> Rollouts:
     """Play the game ``n_rollouts`` times with distributed estimation (Algorithm 1).
 
     Every rollout follows the recursion of the module docstring: for t = 0..T-1
@@ -564,9 +595,15 @@ def simulate(game: LQGame | Problem, strategy: NashStrategy,
     chunk_size : int, optional
         Rollouts played at once (default ``DEFAULT_CHUNK_SIZE``), rounded up to a
         multiple of ``STREAM_BLOCK``. It bounds the working memory.
-    keep : sequence of {"x", "x_hat", "u", "y"}
-        The trajectories to return. With ``keep=()`` only the costs are stored,
-        so memory stays bounded for any ``n_rollouts``.
+    keep : sequence of {"x", "x_hat", "u", "y"}, optional
+        The trajectories to return, on request. By default (``keep=()``) only the
+        costs are stored, ``8 N`` bytes per rollout, which is all that
+        :attr:`Rollouts.mean_cost` and its spread need. Each kept trajectory
+        costs, per rollout: ``x`` :math:`8(T+1)n` bytes, ``x_hat``
+        :math:`8(T+1)Nn`, ``u`` :math:`8Tm`, ``y`` :math:`8(T+1)\\sum_i p_i`
+        (the formation game with T = 150, n = 12, N = 3, m = 6, p = 36 keeps all
+        four in about 109 kB a rollout, 109 MB for 1000). Results beyond the
+        machine's memory are refused before any rollout is played.
 
     Returns
     -------
