@@ -31,8 +31,10 @@ Errors: every error the package raises is a :class:`SparseLQGError` (a
 ``SolverError``, all importable from here and documented in
 :mod:`sparselqg.errors`; the message names the field, the agent and the step.
 
-Heavy libraries (numba, cvxpy, matplotlib, dask) load only when a function
-needs them: ``import sparselqg`` needs numpy and scipy alone.
+Nonlinear games (:class:`NonlinearGame`, :func:`solve_ilq_game`, docs/nonlinear.md)
+need JAX, an optional extra. Heavy libraries (numba, cvxpy, matplotlib, dask,
+jax) load only when a function needs them: ``import sparselqg`` needs numpy and
+scipy alone.
 """
 
 from __future__ import annotations
@@ -56,6 +58,16 @@ from .gains import optimal_gain, reset_rule
 from .game import LQGame
 from .lasso import group_lasso_gain
 from .nash import NashStrategy, best_response_residual, solve_feedback_nash
+from .nonlinear import (
+    Certificate,
+    ILQResult,
+    NonlinearGame,
+    RecedingHorizonResult,
+    certify,
+    discretize,
+    receding_horizon,
+    solve_ilq_game,
+)
 from .observation import Observations
 from .online import AgentEstimator
 from .regularization import ConstantRegularization, ControlAdaptiveRegularization
@@ -81,6 +93,14 @@ __all__ = [
     "simulate",
     "expected_cost",
     "AgentEstimator",
+    "NonlinearGame",
+    "discretize",
+    "solve_ilq_game",
+    "ILQResult",
+    "certify",
+    "Certificate",
+    "receding_horizon",
+    "RecedingHorizonResult",
     "load_design",
     "load_strategy",
     "scenarios",

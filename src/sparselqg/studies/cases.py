@@ -576,8 +576,16 @@ def run_scenario_file(path, out=None, force: bool = False, show_progress: bool =
     from .experiment import run_cases, write_case_outputs
     from .outputs import results_folder
 
-    spec = load_run_spec(path)
     out = Path(out) if out is not None else Path("sparselqg-results") / Path(path).stem
+    document = read_toml(Path(path))
+    if "nonlinear" in document:             # an iterative LQ game (docs/nonlinear.md)
+        from .nonlinear import run_nonlinear
+
+        with results_folder(out, force, command="run", inputs=[Path(path)]) as staging:
+            with prefixed(f"{path}: "):
+                run_nonlinear(document, staging)
+        return out
+    spec = load_run_spec(path)
     with results_folder(out, force, command="run", inputs=scenario_inputs(path)) as staging:
         cases = {"case": (spec.regularization_label, spec.regularization)}
         with tqdm(total=1, desc=f"run {Path(path).name}", unit="case",
