@@ -669,7 +669,7 @@ CLI_CASES = [
 # Each probe topic keeps its cases in its own module (tests/error_cases_<topic>.py),
 # listed here in catalogue order; each module defines CASES and CLI_CASES.
 PROBE_TOPICS = ("folders", "sweeps", "numerics", "outputs", "inputs", "targets", "games",
-                "penalty", "tools")
+                "penalty", "tools", "deploy")
 
 
 def _probe_cases():

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import error_cases  # noqa: F401  (first: it loads the topic modules)
+from error_cases_deploy import altered_copy
 from sparselqg.cli import main
 from sparselqg.studies.outputs import MARKER
 
@@ -42,8 +44,61 @@ def test_reproduce_writes_everything(reproduced):
         assert f"{stem}.png" in names and f"{stem}.pdf" in names
         check_image(reproduced / f"{stem}.png")
         assert (reproduced / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
-    assert {"summary.json", "report.md"} <= names
+    assert {"summary.json", "report.md", "designs"} <= names
     assert [n for n in names if n.startswith(".")] == [MARKER]   # no temporary files left
+    assert sorted(p.name for p in (reproduced / "designs").iterdir()) == [
+        "adaptive.npz", "lambda_0.npz", "lambda_1000.npz", "lambda_50.npz"]
+    assert "designs" in json.loads((reproduced / MARKER).read_text())["files"]
+
+
+def test_a_saved_design_runs_an_agent_and_matches_the_summary(reproduced):
+    """Each designs/<case>.npz holds the design, the strategy, the game and the
+    observations: an agent runs from it alone, and its usage is the summary's."""
+    import sparselqg as sl
+
+    summary = json.loads((reproduced / "summary.json").read_text())
+    for case, numbers in summary["cases"].items():
+        design = sl.load_design(reproduced / "designs" / f"{case}.npz")
+        np.testing.assert_array_equal(np.array(design.sensor_usage()),
+                                      np.array(numbers["sensor_usage"]))
+        agent = sl.AgentEstimator.from_file(reproduced / "designs" / f"{case}.npz", agent=2,
+                                            x0_mean=np.zeros(12))
+        x_hat, u = agent.step(0, np.zeros(agent.measurement_size(0)))
+        assert x_hat.shape == (12,) and u.shape == (2,)
+
+
+def test_show_prints_a_short_summary_of_a_saved_design(reproduced, capsys):
+    import sparselqg as sl
+
+    path = reproduced / "designs" / "lambda_50.npz"
+    design = sl.load_design(path)
+    assert main(["show", str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"{path}: design and strategy"
+    assert lines[1] == f"method: {design.method}"
+    assert lines[2] == f"engine: {design.engine}, penalty: paper, r_th: 0.5"
+    assert lines[3] == (f"agents: 3, horizon T = 30, sensor usage "
+                        f"{design.overall_usage():.3f} overall")
+    usage = design.sensor_usage()
+    for i in range(3):
+        assert lines[5 + i] == f"  agent {i}: " + ", ".join(
+            f"sensor {rho} {u:.3f}" for rho, u in enumerate(usage[i]))
+    assert lines[-1] == "strategy: NashStrategy(N=3, T=30, n=12, m=6)"
+    assert len(lines) == 9
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda path, out: out.write_bytes(path.read_bytes()[: path.stat().st_size // 2]),
+     "is truncated or not a sparselqg file"),
+    (altered_copy, "was altered or damaged: its checksum does not match"),
+], ids=["truncated", "altered"])
+def test_show_refuses_a_damaged_design_of_a_run_in_one_line(reproduced, tmp_path, damage,
+                                                            message):
+    damage(reproduced / "designs" / "lambda_50.npz", tmp_path / "d.npz")
+    proc = subprocess.run([sys.executable, "-m", "sparselqg", "show", "d.npz"],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr
 
 
 def test_summary_schema(reproduced):
@@ -110,6 +165,8 @@ def test_force_replaces_results(tmp_path):
     (["reproduce", "--r-th", "1.5"], "r-th"),
     (["reproduce", "--solver", "gurobi"], "solver"),
     (["run", "does-not-exist.toml"], "does-not-exist.toml"),
+    (["show", "does-not-exist.npz"], "does-not-exist.npz"),
+    (["show"], "FILE.npz"),
     (["frobnicate"], "frobnicate"),
 ])
 def test_user_errors_are_one_line_and_exit_2(argv, word, tmp_path):
@@ -158,10 +215,10 @@ def test_run_prints_a_results_summary_unless_quiet(tmp_path, capsys):
         f"R{i + 1} {c:,.2f}" for i, c in enumerate(case["expected_cost"]))
         + f"; total {sum(case['expected_cost']):,.2f}")
     assert printed[2].startswith("  Monte Carlo mean cost (")
-    assert printed[3] == f"results written to {tmp_path / 'a'}/ (summary.json, figures)"
+    assert printed[3] == f"results written to {tmp_path / 'a'}/ (summary.json, figures, designs/)"
     assert main(["run", scenario, "--out", str(tmp_path / "b"), "--quiet"]) == 0
     assert capsys.readouterr().out.splitlines() == [
-        f"results written to {tmp_path / 'b'}/ (summary.json, figures)"]
+        f"results written to {tmp_path / 'b'}/ (summary.json, figures, designs/)"]
 
 
 def test_the_progress_bar_says_the_kernels_compile_on_a_cold_cache(monkeypatch, capsys):

@@ -86,6 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_sweep_parser(sub)
     _add_compare_parser(sub)
+
+    show = sub.add_parser("show", help="a short summary of a saved design (FILE.npz)",
+                          description="Print what a saved file holds: the design's agents, "
+                                      "horizon, sensor usage per agent and sensor, method, "
+                                      "engine and penalty, and the strategy's sizes "
+                                      "(docs/deploy.md).")
+    show.add_argument("file", metavar="FILE.npz", help="a file saved by sparselqg "
+                      "(designs/<case>.npz of a results folder, or EstimatorDesign.save)")
     return parser
 
 
@@ -193,7 +201,7 @@ def _reproduce(args) -> None:
     reproduce(args.out, n_rollouts=args.rollouts, seed=args.seed, solver=args.solver,
               force=args.force, horizon=args.horizon, r_th=args.r_th,
               show_progress=not args.quiet)
-    print(f"results written to {args.out}/ (summary.json, report.md, figures)")
+    print(f"results written to {args.out}/ (summary.json, report.md, figures, designs/)")
 
 
 def _run(args) -> None:
@@ -207,7 +215,7 @@ def _run(args) -> None:
     if not args.quiet:
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
         print("\n".join(results_summary(summary)))
-    print(f"results written to {out}/ (summary.json, figures)")
+    print(f"results written to {out}/ (summary.json, figures, designs/)")
 
 
 def _sweep(args) -> None:
@@ -230,7 +238,16 @@ def _compare(args) -> None:
     print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
 
 
-COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _compare}
+def _show(args) -> None:
+    from .studies.show import saved_summary
+
+    print("\n".join(saved_summary(args.file)))
+
+
+COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _compare,
+            "show": _show}
+#: The commands that write figures (and so need matplotlib).
+FIGURE_COMMANDS = ("reproduce", "run", "sweep", "compare")
 
 
 def _say(line: str) -> None:
@@ -268,8 +285,9 @@ def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     _announce_compilation(args)
     try:
-        # every command writes figures: a missing matplotlib is said before any work
-        require("matplotlib", f"sparselqg {args.command} (its figures)")
+        # a missing matplotlib is said before any work
+        if args.command in FIGURE_COMMANDS:
+            require("matplotlib", f"sparselqg {args.command} (its figures)")
         COMMANDS[args.command](args)
     except SparseLQGError as exc:
         print(f"sparselqg: error: {one_line(str(exc))}", file=sys.stderr)

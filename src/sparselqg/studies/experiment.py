@@ -24,7 +24,11 @@ from .metrics import case_summary, overall_sensor_usage, to_builtin
 from .outputs import atomic_write_text, results_folder, write_json
 
 __all__ = ["CaseResult", "paper_cases", "run_case", "run_cases", "write_case_outputs",
-           "results_summary", "reproduce"]
+           "write_designs", "results_summary", "reproduce", "DESIGNS_FOLDER"]
+
+#: The folder of a results folder that holds each case's saved design
+#: (``designs/<case>.npz``, docs/deploy.md).
+DESIGNS_FOLDER = "designs"
 
 
 @dataclass(frozen=True)
@@ -91,7 +95,8 @@ def _agent_names(scenario):
 
 def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict,
                        parameters: dict) -> dict:
-    """``summary.json`` and the figures for a set of cases; returns the summary."""
+    """``summary.json``, each case's saved design and the figures for a set of cases;
+    returns the summary."""
     from . import plots
 
     summary = {
@@ -106,6 +111,7 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
                   for name, r in results.items()},
     }
     write_json(folder / "summary.json", summary)
+    write_designs(folder / DESIGNS_FOLDER, scenario, strategy, results)
     dt = float(scenario.params.get("dt", 1.0))
     names = scenario.observations.names
     sparse_cases = {r.label: r.design for r in results.values()
@@ -127,6 +133,15 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
         plots.plot_trajectories({r.label: {"x": r.rollouts.x} for r in results.values()},
                                 scenario.reference, folder / "fig4_trajectories")
     return summary
+
+
+def write_designs(folder: Path, scenario: Scenario, strategy, results: dict) -> list[Path]:
+    """``<case>.npz`` for every case: its design with the strategy, the game and the
+    observations, all that :meth:`sparselqg.AgentEstimator.from_file` needs to run an
+    agent (:func:`sparselqg.saved.save`)."""
+    return [r.design.save(folder / f"{name}.npz", strategy=strategy, game=scenario.game,
+                          observations=scenario.observations)
+            for name, r in results.items()]
 
 
 def results_summary(summary: dict) -> list[str]:
@@ -153,7 +168,8 @@ def results_summary(summary: dict) -> list[str]:
 def reproduce(out="sparselqg-results", n_rollouts: int = 1000, seed: int = 0,
               solver: str = "native", force: bool = False, horizon: int = 150,
               r_th: float = 0.5, show_progress: bool = True) -> dict:
-    """The paper's experiment (Section IV): four cases, figures, summary, report."""
+    """The paper's experiment (Section IV): four cases, figures, summary, saved designs,
+    report."""
     from tqdm.auto import tqdm
 
     from .report import paper_report
