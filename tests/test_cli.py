@@ -233,3 +233,14 @@ def test_the_progress_bar_says_the_kernels_compile_on_a_cold_cache(monkeypatch, 
     engine.run_tasks(lambda task: task, [1], done.__setitem__, describe=str,
                      in_process=True, progress="demo", show_progress=True)
     assert engine.COMPILING not in capsys.readouterr().err
+
+
+def test_show_needs_no_matplotlib(reproduced):
+    """A robot's machine shows a design without the [plots] extra."""
+    code = ("import sys; sys.modules['matplotlib'] = None\n"
+            "from sparselqg.cli import main\n"
+            f"sys.exit(main(['show', {str(reproduced / 'designs' / 'adaptive.npz')!r}]))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "strategy: NashStrategy(N=3, T=30, n=12, m=6)" in proc.stdout

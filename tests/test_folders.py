@@ -95,7 +95,7 @@ def test_every_command_marks_its_folder(no_figures, tmp_path):
     (tmp_path / "sw.toml").write_text(SWEEP)
     run_sweep(tmp_path / "sw.toml", tmp_path / "sweep", scheduler=IN_PROCESS,
               show_progress=False)
-    written = {"run": ["summary.json"],
+    written = {"run": ["designs", "summary.json"],
                "sweep": ["results.csv", "sweep.json", "sweep.toml", "tasks", "tradeoff.pdf",
                          "tradeoff.png"]}
     for command in ("run", "sweep"):
@@ -129,7 +129,8 @@ def test_force_replaces_a_results_folder(no_figures, tmp_path):
     results(out)
     run_scenario_file(write_scenario(tmp_path / "in"), out=out, force=True,
                       show_progress=False)
-    assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "designs", "summary.json"]
+    assert [p.name for p in (out / "designs").iterdir()] == ["case.npz"]
     assert json.loads((out / "summary.json").read_text())["package"] == "sparselqg"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out"]
 

@@ -112,7 +112,8 @@ def test_force_replaces_the_whole_folder(no_figures, tmp_path):
     (out / "stale.txt").write_text("from an older run\n")
     sio.write_marker(out, "reproduce")                 # written by that run
     summary = reproduce(out, force=True, seed=1, **SMALL)
-    assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "report.md", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [sio.MARKER, "designs", "report.md",
+                                                      "summary.json"]
     assert json.loads((out / "summary.json").read_text()) == summary
     assert leftovers(tmp_path, {"results"}) == []
 
