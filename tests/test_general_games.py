@@ -426,7 +426,7 @@ def test_noise_free_play_is_the_closed_loop_and_the_value():
                                       x0_mean=x0)
     np.testing.assert_allclose(x, states, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(cost, want, rtol=1e-12)
-    ro = sl.simulate(game, strategy, obs, blind, x0, np.zeros((n, n)), 1, 0)
+    ro = sl.simulate(game, strategy, obs, blind, x0, np.zeros((n, n)), 1, 0, keep=("x",))
     np.testing.assert_allclose(ro.x[0], states, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(ro.cost[0], want, rtol=1e-12)
     exact = sl.expected_cost(game, strategy, obs, blind, x0, np.zeros((n, n)))
@@ -439,8 +439,11 @@ def test_noise_free_play_is_the_closed_loop_and_the_value():
 def test_a_problem_in_place_of_the_game_is_the_loose_form(play):
     p, design = play
     problem = sl.problem.Problem(p.game, p.obs, p.prior_cov, p.x0_mean)
-    loose = sl.simulate(p.game, p.strategy, p.obs, design, p.x0_mean, p.prior_cov, 50, 1)
-    whole = sl.simulate(problem, p.strategy, design=design, n_rollouts=50, seed=1)
+    loose = sl.simulate(p.game, p.strategy, p.obs, design, p.x0_mean, p.prior_cov, 50, 1,
+                        keep=("x_hat",))
+    whole = sl.simulate(problem, p.strategy, design=design, n_rollouts=50, seed=1,
+                        keep=("x_hat",))
+    assert whole.x_hat is not None
     np.testing.assert_array_equal(whole.cost, loose.cost)
     np.testing.assert_array_equal(whole.x_hat, loose.x_hat)
     np.testing.assert_array_equal(

@@ -197,7 +197,7 @@ def test_rollout_without_noise_is_what_simulate_plays(play):
     strategy = sl.solve_feedback_nash(quiet)
     blind = SimpleNamespace(K=[np.zeros((p.T + 1, p.n, C.shape[1])) for C in p.obs.C])
     ro = sl.simulate(quiet, strategy, p.obs, blind, p.x0_mean, np.zeros((p.n, p.n)),
-                     n_rollouts=1, seed=0)
+                     n_rollouts=1, seed=0, keep=("x", "x_hat", "u"))
     v = [np.random.default_rng(1).standard_normal((p.T + 1, C.shape[1])) for C in p.obs.C]
     x, x_hat, u, cost = reference.rollout(quiet, strategy, p.obs, blind, p.x0_mean,
                                           np.zeros((p.T, p.n)), v, x0_mean=p.x0_mean)
@@ -220,7 +220,7 @@ def test_rollout_with_cross_weights_and_drift_is_what_simulate_plays(play):
     strategy = sl.solve_feedback_nash(general)
     blind = SimpleNamespace(K=[np.zeros((p.T + 1, p.n, C.shape[1])) for C in p.obs.C])
     ro = sl.simulate(general, strategy, p.obs, blind, p.x0_mean, np.zeros((p.n, p.n)),
-                     n_rollouts=1, seed=0)
+                     n_rollouts=1, seed=0, keep=("x", "x_hat", "u"))
     v = [rng.standard_normal((p.T + 1, C.shape[1])) for C in p.obs.C]
     x, x_hat, u, cost = reference.rollout(general, strategy, p.obs, blind, p.x0_mean,
                                           np.zeros((p.T, p.n)), v, x0_mean=p.x0_mean)
