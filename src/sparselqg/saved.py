@@ -114,8 +114,9 @@ def save(path: str | os.PathLike, *, design=None, strategy=None, game=None,
               "observations": _identity(observations, ("n_agents", "horizon"))}
     header["checksum"] = _checksum(header, arrays)
     buffer = io.BytesIO()
-    np.savez(buffer, **{_HEADER: np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)},
-             **arrays)
+    header_bytes = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    np.savez_compressed(buffer, **{_HEADER: header_bytes}, **arrays)   # 3 MB -> 0.3 MB
+
     return atomic_write_bytes(path, buffer.getvalue())
 
 
