@@ -7,10 +7,11 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes"]
+__all__ = ["atomic_write_bytes", "current_umask"]
 
 
-def _umask() -> int:
+def current_umask() -> int:
+    """The process's file mode creation mask (read by setting and restoring it)."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
@@ -23,7 +24,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        os.chmod(tmp, 0o666 & ~_umask())          # mkstemp's 0600 is for secrets, not results
+        os.chmod(tmp, 0o666 & ~current_umask())    # mkstemp's 0600 is for secrets, not results
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

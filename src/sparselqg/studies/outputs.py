@@ -24,6 +24,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from .._files import atomic_write_bytes, current_umask
 from .._signals import raise_a_swallowed_signal
 from .._version import __version__
 from ..errors import ScenarioError
@@ -39,31 +40,6 @@ MARKER = ".sparselqg-results"
 #: The most bytes that the names kept beside a destination add to its name
 #: (``.OUT.staging-PID-XXXXXXXX``, a PID of at most 7 digits).
 _SIDE_NAME_EXTRA = len("..staging-1234567-") + 8
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())          # mkstemp's 0600 is for secrets, not results
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
@@ -262,7 +238,7 @@ def _lock(real: Path, out):
     path = real.parent / _side_name(real, "lock")
     while True:
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~current_umask())
         except OSError as exc:
             raise _user_error(out, real.parent, exc) from None
         try:
@@ -324,7 +300,7 @@ def staging_folder(real: Path, out):
     except OSError as exc:
         raise _user_error(out, real.parent, exc) from None
     try:
-        os.chmod(staging, 0o777 & ~_umask())      # mkdtemp's 0700, as for a plain folder
+        os.chmod(staging, 0o777 & ~current_umask())      # mkdtemp's 0700, as for a plain folder
         yield staging
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
