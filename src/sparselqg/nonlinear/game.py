@@ -195,7 +195,19 @@ class Kernels:
             return (AB[:, :, :n], AB[:, :, n:], drift, jnp.stack(H), jnp.stack(g), jnp.stack(c),
                     HT, gT, cT)
 
+        def curvature(xs, us, times, costates):
+            """Each player's :math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k(\\bar x_t, \\bar u_t)`, the
+            dynamics' second-order term of its cost-to-go (DDP), (N, T, n+m, n+m), from
+            ``costates`` (N, T, n), each player's λ_{t+1}."""
+            zs = jnp.hstack([xs[:-1], us])
+
+            def weighted(z, t, lam):
+                return lam @ f(z[:n], z[n:], t)
+            per_step = jax.vmap(jax.hessian(weighted), in_axes=(0, 0, 0))
+            return jax.vmap(per_step, in_axes=(None, None, 0))(zs, times[:-1], costates)
+
         self.rollout = jax.jit(rollout)
+        self.curvature = jax.jit(curvature)
         self.costs = jax.jit(costs)
         self.approximate = jax.jit(approximate)
         self.step = jax.jit(f)

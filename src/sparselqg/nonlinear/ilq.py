@@ -11,13 +11,21 @@ when the largest feedforward |α| is at most the tolerance: then (x̄, ū) is a
 fixed point, where every player's first-order condition holds with the others
 on their feedback strategies (docs/nonlinear.md).
 
+Each player's Hessians carry the dynamics' second-order term
+:math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k` (as differential dynamic programming does), with
+λ^i the player's costate along the nominal under the feedback that rolled it out
+(:func:`closed_loop_costates`): without it the iteration is a Gauss-Newton one and
+converges only linearly where the costates are large (iLQGames.jl's example:
+max|α| falls ~2 % per iteration); with it the last iterations converge quadratically.
+
 Where a player's quadraticised problem is not convex enough for the Nash
 recursion (its second-order condition fails, or its own control Hessian is not
-positive definite), that iteration's stage Hessians are projected onto the
-positive semidefinite cone and ``regularization``·I is added to each player's
-own control block: then every P is positive semidefinite and every
-:math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records whether it
-was regularised; the result says whether the last one was.
+positive definite), the smallest damping μ of :data:`DAMPINGS` that makes it
+solvable is added to each player's own control block (Levenberg-Marquardt); if
+none does, the stage Hessians are projected onto the positive semidefinite cone
+and ``regularization``·I is added instead: then every P is positive semidefinite
+and every :math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records
+whether it was regularised; the result says whether the last one was.
 """
 
 from __future__ import annotations
@@ -33,6 +41,9 @@ from ..nash import NashStrategy, solve_feedback_nash
 from .game import NonlinearGame
 
 __all__ = ["ILQResult", "Iteration", "solve_ilq_game", "linearized_game"]
+
+#: The damping tried on each player's own control Hessian, in order, before projecting.
+DAMPINGS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 
 
 @dataclass(frozen=True)
@@ -118,24 +129,44 @@ def _psd_part(H: np.ndarray) -> np.ndarray:
     return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
-def linearized_game(game: NonlinearGame, approximation, *, convexify: bool = False,
-                    regularization: float = 0.0) -> LQGame:
+def closed_loop_costates(approximation, gains: np.ndarray) -> np.ndarray:
+    """Each player's costate λ_{t+1}, t < T, (N, T, n): the gradient of its cost-to-go
+    along the nominal when every player plays u = ū - Γ(x - x̄), ``gains`` Γ (T, m, n).
+
+    :math:`λ_T = ∇φ^i`, :math:`λ_t = g_x - Γ_t^\\top g_u + (A_t - B_tΓ_t)^\\top λ_{t+1}`.
+    """
+    A, B, _, _, g, _, _, gT, _ = (np.asarray(a, dtype=float) for a in approximation)
+    T, n = A.shape[0], A.shape[1]
+    closed = A - B @ gains
+    lam = np.empty((gT.shape[0], T, n))
+    lam[:, T - 1] = gT
+    for t in range(T - 1, 0, -1):
+        lam[:, t - 1] = (g[:, t, :n] - g[:, t, n:] @ gains[t]
+                         + lam[:, t] @ closed[t])
+    return lam
+
+
+def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
+                    convexify: bool = False, regularization: float = 0.0) -> LQGame:
     """The LQ game in deviation coordinates from :attr:`Kernels.approximate`'s output.
 
     Stage cost :math:`\\ell^i(\\bar x + δx, \\bar u + δu) ≈ \\bar\\ell^i + g_x^\\top δx +
     g_u^\\top δu + \\tfrac12 [δx; δu]^\\top H [δx; δu]` gives Q = H_xx, S = H_xu,
     R = H_uu, q = g_x, r = g_u and c = ℓ̄ in LQGame's convention; the drift is
-    f(x̄_t, ū_t) - x̄_{t+1}. ``convexify`` projects each H onto the positive
-    semidefinite cone and adds ``regularization``·I to each player's own control block.
+    f(x̄_t, ū_t) - x̄_{t+1}. ``curvature`` (N, T, n+m, n+m), the dynamics' second-order
+    term of :meth:`Kernels.curvature`, is added to each H; ``convexify`` projects each H
+    onto the positive semidefinite cone; ``regularization``·I is added to each player's
+    own control block.
     """
     A, B, drift, H, g, c, HT, gT, cT = (np.asarray(a, dtype=float) for a in approximation)
     n = game.n_states
+    if curvature is not None:
+        H = H + np.asarray(curvature, dtype=float)
     H = _psd_part(H) if convexify else 0.5 * (H + np.swapaxes(H, -1, -2))
     HT = _psd_part(HT) if convexify else 0.5 * (HT + np.swapaxes(HT, -1, -2))
     R = H[:, :, n:, n:].copy()
-    if convexify:
-        for i, ui in enumerate(game.control_slices):
-            R[i][:, ui, ui] += regularization * np.eye(ui.stop - ui.start)
+    for i, ui in enumerate(game.control_slices):
+        R[i][:, ui, ui] += regularization * np.eye(ui.stop - ui.start)
     Q = np.concatenate([H[:, :, :n, :n], HT[:, None]], axis=1)
     q = np.concatenate([g[:, :, :n], gT[:, None]], axis=1)
     return LQGame(A, B, Q, q, R, g[:, :, n:], game.W, state_dims=game.state_dims,
@@ -143,14 +174,18 @@ def linearized_game(game: NonlinearGame, approximation, *, convexify: bool = Fal
                   S=H[:, :, :n, n:], drift=drift)
 
 
-def _solve_subproblem(game, approximation, regularization):
+def _solve_subproblem(game, approximation, curvature, regularization):
     """The LQ game and its Nash strategy, regularised only where the plain one fails."""
-    try:
-        lq = linearized_game(game, approximation)
-        return lq, solve_feedback_nash(lq), False
-    except NotPositiveDefiniteError:
-        lq = linearized_game(game, approximation, convexify=True, regularization=regularization)
-        return lq, solve_feedback_nash(lq), True
+    for damping in DAMPINGS:
+        try:
+            lq = linearized_game(game, approximation, curvature=curvature,
+                                 regularization=damping)
+            return lq, solve_feedback_nash(lq), damping > 0
+        except NotPositiveDefiniteError:
+            pass
+    lq = linearized_game(game, approximation, curvature=curvature, convexify=True,
+                         regularization=regularization)
+    return lq, solve_feedback_nash(lq), True
 
 
 def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
@@ -223,12 +258,15 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         raise SparseLQGError("solve_ilq_game: the initial controls drive the state to NaN or "
                              "infinity")
     history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
+    gains = zeros_gain  # the feedback that rolled out the nominal, about it
     solved = None       # the last (xs, us, lq, strategy, regularized) whose LQ game was solved
     for iteration in range(max_iterations + 1):
         began = time.perf_counter()
         approximation = kernels.approximate(xs, us, times)
+        curvature = kernels.curvature(xs, us, times, closed_loop_costates(approximation, gains))
         try:
-            lq, strategy, regularized = _solve_subproblem(game, approximation, regularization)
+            lq, strategy, regularized = _solve_subproblem(game, approximation, curvature,
+                                                          regularization)
         except SparseLQGError as exc:
             if solved is None:
                 raise SparseLQGError(f"solve_ilq_game: the LQ game about the initial nominal "
@@ -259,7 +297,7 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
             reason = (f"line search failed: no step down to {2.0 ** -max_halvings:.3g} keeps "
                       f"the trajectory finite and within the trust region {trust_region}")
             break
-        xs, us = new_x, new_u
+        xs, us, gains = new_x, new_u, strategy.Gamma
     xs, us, lq, strategy, regularized = solved
     result = ILQResult(xs, us, strategy.Gamma, strategy.alpha, lq, strategy,
                        np.asarray(kernels.costs(xs, us, times)), tuple(history), converged,
