@@ -21,7 +21,7 @@ max|α| falls ~2 % per iteration); with it the last iterations converge quadrati
 Where a player's quadraticised problem is not convex enough for the Nash
 recursion (its second-order condition fails, or its own control Hessian is not
 positive definite), the smallest damping μ of :data:`DAMPINGS` that makes it
-solvable is added to each player's own control block (Levenberg-Marquardt); if
+solvable, searched from one level below the last iteration's, is added to each player's own control block (Levenberg-Marquardt); if
 none does, the stage Hessians are projected onto the positive semidefinite cone
 and ``regularization``·I is added instead: then every P is positive semidefinite
 and every :math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records
@@ -174,18 +174,20 @@ def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
                   S=H[:, :, :n, n:], drift=drift)
 
 
-def _solve_subproblem(game, approximation, curvature, regularization):
-    """The LQ game and its Nash strategy, regularised only where the plain one fails."""
-    for damping in DAMPINGS:
+def _solve_subproblem(game, approximation, curvature, regularization, first):
+    """The LQ game, its Nash strategy and the index in :data:`DAMPINGS` of the damping
+    that made it solvable (``len(DAMPINGS)``: projected), trying from index ``first``:
+    regularised only where the plain one fails."""
+    for level in range(first, len(DAMPINGS)):
         try:
             lq = linearized_game(game, approximation, curvature=curvature,
-                                 regularization=damping)
-            return lq, solve_feedback_nash(lq), damping > 0
+                                 regularization=DAMPINGS[level])
+            return lq, solve_feedback_nash(lq), level
         except NotPositiveDefiniteError:
             pass
     lq = linearized_game(game, approximation, curvature=curvature, convexify=True,
                          regularization=regularization)
-    return lq, solve_feedback_nash(lq), True
+    return lq, solve_feedback_nash(lq), len(DAMPINGS)
 
 
 def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
@@ -259,20 +261,22 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
                              "infinity")
     history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
     gains = zeros_gain  # the feedback that rolled out the nominal, about it
+    level = 0           # the last damping's index: the next search starts one below it
     solved = None       # the last (xs, us, lq, strategy, regularized) whose LQ game was solved
     for iteration in range(max_iterations + 1):
         began = time.perf_counter()
         approximation = kernels.approximate(xs, us, times)
         curvature = kernels.curvature(xs, us, times, closed_loop_costates(approximation, gains))
         try:
-            lq, strategy, regularized = _solve_subproblem(game, approximation, curvature,
-                                                          regularization)
+            lq, strategy, level = _solve_subproblem(game, approximation, curvature,
+                                                    regularization, max(level - 1, 0))
         except SparseLQGError as exc:
             if solved is None:
                 raise SparseLQGError(f"solve_ilq_game: the LQ game about the initial nominal "
                                      f"cannot be solved: {exc}") from None
             reason = f"the LQ game about the nominal of iteration {iteration} failed: {exc}"
             break
+        regularized = level > 0
         solved = (xs, us, lq, strategy, regularized)
         if iteration == max_iterations:      # the strategy about the last nominal, no step
             break
