@@ -14,18 +14,20 @@ on their feedback strategies (docs/nonlinear.md).
 Each player's Hessians carry the dynamics' second-order term
 :math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k` (as differential dynamic programming does), with
 λ^i the player's costate along the nominal under the feedback that rolled it out
-(:func:`closed_loop_costates`): without it the iteration is a Gauss-Newton one and
-converges only linearly where the costates are large (iLQGames.jl's example:
-max|α| falls ~2 % per iteration); with it the last iterations converge quadratically.
+(:func:`closed_loop_costates`; the first iteration, with no feedback yet, goes
+without): without it the iteration is a Gauss-Newton one and converges only
+linearly where the costates are large (iLQGames.jl's example: max|α| falls ~2 %
+per iteration); with it the last iterations converge quadratically.
 
 Where a player's quadraticised problem is not convex enough for the Nash
 recursion (its second-order condition fails, or its own control Hessian is not
 positive definite), the smallest damping μ of :data:`DAMPINGS` that makes it
-solvable, searched from one level below the last iteration's, is added to each player's own control block (Levenberg-Marquardt); if
-none does, the stage Hessians are projected onto the positive semidefinite cone
-and ``regularization``·I is added instead: then every P is positive semidefinite
-and every :math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records
-whether it was regularised; the result says whether the last one was.
+solvable, searched from one level below the last iteration's, is added to each
+player's own control block (Levenberg-Marquardt); if none does, the stage
+Hessians are projected onto the positive semidefinite cone and
+``regularization``·I is added instead: then every P is positive semidefinite and
+every :math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records whether
+it was regularised; the result says whether the last one was.
 """
 
 from __future__ import annotations
@@ -260,13 +262,15 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         raise SparseLQGError("solve_ilq_game: the initial controls drive the state to NaN or "
                              "infinity")
     history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
-    gains = zeros_gain  # the feedback that rolled out the nominal, about it
+    gains = None        # the feedback that rolled out the nominal, about it
     level = 0           # the last damping's index: the next search starts one below it
     solved = None       # the last (xs, us, lq, strategy, regularized) whose LQ game was solved
     for iteration in range(max_iterations + 1):
         began = time.perf_counter()
         approximation = kernels.approximate(xs, us, times)
-        curvature = kernels.curvature(xs, us, times, closed_loop_costates(approximation, gains))
+        # no feedback yet: open-loop costates of unstable dynamics are too large to trust
+        curvature = None if gains is None else kernels.curvature(
+            xs, us, times, closed_loop_costates(approximation, gains))
         try:
             lq, strategy, level = _solve_subproblem(game, approximation, curvature,
                                                     regularization, max(level - 1, 0))
