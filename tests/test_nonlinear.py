@@ -191,6 +191,18 @@ def test_the_certificate_is_near_zero_at_convergence_and_not_when_perturbed(name
 
 
 @pytest.mark.slow
+def test_the_unicycle_example_converges_at_its_full_horizon():
+    """iLQGames.jl's README example at T = 200: the second-order dynamics terms make
+    the last iterations quadratic (the Gauss-Newton iteration needed > 300)."""
+    scenario = ns.unicycle_example(horizon=200)
+    result = solve_ilq_game(scenario.game, scenario.x0, certify=True)
+    assert result.converged, result.reason
+    assert result.iterations <= 50
+    assert result.certificate.worst < 1e-6
+    assert (result.certificate.stationarity / np.abs(result.certificate.costs)).max() < 1e-6
+
+
+@pytest.mark.slow
 def test_the_intersection_converges_and_is_certified():
     scenario = ns.intersection()
     result = solve_ilq_game(scenario.game, scenario.x0, certify=True)
