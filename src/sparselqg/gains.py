@@ -209,17 +209,16 @@ def zero_is_optimal(G: np.ndarray, starts: np.ndarray, lam: np.ndarray) -> bool:
     (G = SM), up to the round-off of computing G (a λ at the threshold itself
     must give K = 0). Never where G itself overflows: the solver then says so;
     where only the squares of a finite G overflow, the norms are taken with a scale."""
+    scale = 1.0                                   # the test in units of scale (exact)
     with np.errstate(over="ignore", invalid="ignore"):
         zero_sq = np.add.reduceat(np.einsum("ab,ab->b", G, G), starts)
     if not np.isfinite(zero_sq).all():
         if not np.isfinite(G).all():
             return False
-        scale = np.abs(G).max()                   # the same test, in units of max|G|
-        scaled_sq = np.add.reduceat(np.einsum("ab,ab->b", G / scale, G / scale), starts)
-        slack = ZERO_SLACK * 2.0 * np.sqrt(scaled_sq.sum())
-        return bool(np.all(2.0 * np.sqrt(scaled_sq) <= lam / scale + slack))
+        scale = np.abs(G).max()
+        zero_sq = np.add.reduceat(np.einsum("ab,ab->b", G / scale, G / scale), starts)
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
-    return bool(np.all(2.0 * np.sqrt(zero_sq) <= lam + slack))
+    return bool(np.all(2.0 * np.sqrt(zero_sq) <= lam / scale + slack))
 
 
 def in_solver_units(M: np.ndarray, S: np.ndarray, lam: np.ndarray):

@@ -36,7 +36,7 @@ import scipy.linalg as sla
 from ._checks import first_non_finite, offsets
 from .errors import NotFiniteError, NotPositiveDefiniteError, SolverError, SparseLQGError
 from .game import LQGame
-from .numerics import SINGLE_THREAD_SIZE, single_blas_thread, symmetric_part
+from .numerics import SINGLE_THREAD_SIZE, cholesky_upper, single_blas_thread, symmetric_part
 
 __all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual", "check_strategy"]
 
@@ -164,9 +164,7 @@ def _check_step(t: int, *quantities) -> None:
 def _check_second_order(t: int, player: int, H: np.ndarray) -> None:
     """Player i's second-order condition at step t: its own block of the stacked
     matrix, :math:`H = R^i_{ii} + B_i^\\top P^i_{t+1} B_i`, is positive definite."""
-    try:
-        np.linalg.cholesky(H)
-    except np.linalg.LinAlgError:
+    if cholesky_upper(H) is None:
         smallest = np.linalg.eigvalsh(symmetric_part(H))[0] if np.isfinite(H).all() else np.nan
         raise NotPositiveDefiniteError(
             f"player {player}'s problem is unbounded below at t={t}: R_ii + B_i^T P_{{t+1}} "

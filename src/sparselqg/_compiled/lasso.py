@@ -49,16 +49,15 @@ from .linalg import column_groups, group_sq_norms, solve, spd_inverse
 def zero_is_optimal(G, col_group, lam):
     """Whether K = 0 minimises: ‖2G[ρ]‖_F ≤ λ_ρ for every group, up to the round-off
     of computing G (a λ at the threshold itself must give K = 0)."""
+    scale = 1.0                                          # the test in units of scale
     zero_sq = group_sq_norms(G, col_group, lam.size)
     if not np.all(np.isfinite(zero_sq)):                # G overflows: the solver says so;
         if not np.all(np.isfinite(G)):                   # only its squares: with a scale
             return False
-        scale = np.max(np.abs(G))                        # the same test, in units of max|G|
-        scaled_sq = group_sq_norms(G / scale, col_group, lam.size)
-        slack = ZERO_SLACK * 2.0 * np.sqrt(scaled_sq.sum())
-        return np.all(2.0 * np.sqrt(scaled_sq) <= lam / scale + slack)
+        scale = np.max(np.abs(G))
+        zero_sq = group_sq_norms(G / scale, col_group, lam.size)
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
-    return np.all(2.0 * np.sqrt(zero_sq) <= lam + slack)
+    return np.all(2.0 * np.sqrt(zero_sq) <= lam / scale + slack)
 
 
 @njit(**_OPTIONS)

@@ -553,7 +553,8 @@ def read_toml(path: str | Path) -> dict:
 
 
 def load_run_spec(path: str | Path, overrides: dict | None = None) -> RunSpec:
-    """Read a scenario file into a :class:`RunSpec`."""
+    """Read a scenario file into a :class:`RunSpec` (:func:`parse_run_spec` of its
+    document)."""
     path = Path(path)
     return parse_run_spec(read_toml(path), path.parent, str(path), overrides)
 
@@ -585,7 +586,7 @@ def run_scenario_file(path, out=None, force: bool = False, show_progress: bool =
             with prefixed(f"{path}: "):
                 run_nonlinear(document, staging)
         return out
-    spec = load_run_spec(path)
+    spec = parse_run_spec(document, Path(path).parent, str(path))   # load_run_spec, read once
     with results_folder(out, force, command="run", inputs=scenario_inputs(path)) as staging:
         cases = {"case": (spec.regularization_label, spec.regularization)}
         with tqdm(total=1, desc=f"run {Path(path).name}", unit="case",
