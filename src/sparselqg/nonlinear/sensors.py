@@ -1,0 +1,378 @@
+"""Nonlinear sensors: each agent's measurements :math:`y^i_t = h^i(x_t, t) + v^i_t`.
+
+A :class:`Sensor` is one group of the group lasso (one sensor the design decides
+to read or skip, as a group of rows of :class:`sparselqg.Observations` is): a
+JAX-traceable ``h(x, t) -> (p,)``, its noise covariance and which of its rows are
+angles. :class:`NonlinearObservations` holds every agent's sensors, stacks them
+(agent i's rows in the order of its sensors) and compiles, once per object, the
+batched measurement, innovation and Jacobian; :meth:`NonlinearObservations.linearize`
+gives the time-varying :class:`~sparselqg.Observations` about a nominal trajectory,
+:math:`C^i_t = \\partial h^i/\\partial x(\\bar x_t, t)`, on which the linear design runs
+(:mod:`sparselqg.nonlinear.estimation`).
+
+Angles: an angle row's innovation :math:`y - h(\\hat x^-)` is wrapped to
+:math:`(-\\pi, \\pi]` (:func:`wrap_angle`), so a bearing measured just across the
+cut at :math:`\\pm\\pi` from its prediction gives a small innovation, not one of
+about 2π. Built-in bearings are themselves wrapped to :math:`(-\\pi, \\pi]`.
+
+Built-ins: :func:`gps` (a position), :func:`odometry` (speed or velocity
+components), :func:`range_bearing` (range and bearing, relative to the observer's
+heading, to another robot's position) and :func:`linear` (``h = C x``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.linalg
+
+from .._checks import as_float_array, check_matrix_covariance, is_integer, offsets
+from ..errors import DimensionError, NotFiniteError, SparseLQGError
+from ..observation import Observations
+from ._jax import require_jax
+
+__all__ = ["Sensor", "gps", "odometry", "range_bearing", "linear", "wrap_angle",
+           "NonlinearObservations"]
+
+
+def wrap_angle(angle):
+    """``angle`` wrapped to (-π, π] (numpy or JAX arrays alike): π itself stays π,
+    -π becomes π."""
+    return np.pi - (np.pi - angle) % (2.0 * np.pi)
+
+
+@dataclass(frozen=True, eq=False)
+class Sensor:
+    """One sensor: ``h(x, t) -> (p,)`` (JAX-traceable), its noise and its angle rows.
+
+    Attributes
+    ----------
+    name : str
+        How messages and figures name it (unique among one agent's sensors).
+    h : callable ``(x, t) -> (p,)``
+        The noise-free measurement of the joint state x at step t.
+    noise : (p, p) ndarray
+        The covariance of its measurement noise, positive definite.
+    angles : tuple of int
+        The rows of h that are angles (wrapped to (-π, π] in an innovation).
+    """
+
+    name: str
+    h: Callable
+    noise: np.ndarray
+    angles: tuple = field(default=())
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise SparseLQGError(f"a sensor's name must be a non-empty string, got {self.name!r}")
+        where = f"sensor {self.name!r}"
+        if not callable(self.h):
+            raise SparseLQGError(f"{where}: h must be a function h(x, t), got {self.h!r}")
+        noise = as_float_array(f"{where}: noise", self.noise)
+        if noise.ndim != 2 or noise.shape[0] != noise.shape[1] or noise.shape[0] == 0:
+            raise DimensionError(f"{where}: noise has shape {noise.shape}, expected a "
+                                 "non-empty square (p, p) covariance")
+        check_matrix_covariance(f"{where}: noise", noise, strict=True)
+        noise.setflags(write=False)
+        object.__setattr__(self, "noise", noise)
+        if isinstance(self.angles, str) or not isinstance(self.angles, Sequence):
+            raise SparseLQGError(f"{where}: angles must be a sequence of row indices, "
+                                 f"got {self.angles!r}")
+        for row in self.angles:
+            if not is_integer(row) or not 0 <= row < noise.shape[0]:
+                raise DimensionError(f"{where}: angle row {row!r} is not a row of its "
+                                     f"{noise.shape[0]} measurements")
+        object.__setattr__(self, "angles", tuple(sorted({int(r) for r in self.angles})))
+
+    @property
+    def size(self) -> int:
+        """p, the number of rows of h."""
+        return self.noise.shape[0]
+
+    def __repr__(self) -> str:
+        return f"Sensor({self.name!r}, p={self.size}, angles={self.angles})"
+
+
+def _indices(what: str, name: str, value, count: int | None = None) -> tuple[int, ...]:
+    """State indices as a tuple of non-negative ints (``count`` of them, if given)."""
+    items = (value,) if is_integer(value) else value
+    if isinstance(items, str) or not isinstance(items, Sequence) or not items or any(
+            not is_integer(k) or k < 0 for k in items):
+        raise SparseLQGError(f"sensor {name!r}: {what} must be non-negative state indices, "
+                             f"got {value!r}")
+    if count is not None and len(items) != count:
+        raise DimensionError(f"sensor {name!r}: {what} must name {count} state indices, "
+                             f"got {value!r}")
+    return tuple(int(k) for k in items)
+
+
+def _sigmas(what: str, name: str, value, size: int) -> np.ndarray:
+    """Standard deviations, one number for every row or one per row, each > 0."""
+    arr = np.atleast_1d(as_float_array(f"sensor {name!r}: {what}", value))
+    if arr.ndim != 1 or arr.size not in (1, size):
+        raise DimensionError(f"sensor {name!r}: {what} must be one number or {size}, got "
+                             f"{value!r}")
+    if not (np.isfinite(arr) & (arr > 0)).all():
+        raise SparseLQGError(f"sensor {name!r}: {what} must be positive numbers, got {value!r}")
+    return np.broadcast_to(arr, (size,))
+
+
+def _components(indices: tuple[int, ...]):
+    """``h(x, t) = x[indices]``."""
+    _, jnp = require_jax()
+    index = np.array(indices)
+
+    def h(x, t):
+        return jnp.asarray(x)[index]
+    return h
+
+
+def gps(position=(0, 1), sigma: float = 1.0, name: str = "gps") -> Sensor:
+    """A position fix: the state components ``position`` (x, y), each with standard
+    deviation ``sigma`` (one number or one per component)."""
+    idx = _indices("position", name, position, 2)
+    return Sensor(name, _components(idx), np.diag(_sigmas("sigma", name, sigma, 2) ** 2))
+
+
+def odometry(speed=3, sigma: float = 1.0, name: str = "odometry") -> Sensor:
+    """The speed (one state index) or velocity components (several) of a robot, each
+    with standard deviation ``sigma`` (one number or one per component)."""
+    idx = _indices("speed", name, speed)
+    return Sensor(name, _components(idx),
+                  np.diag(_sigmas("sigma", name, sigma, len(idx)) ** 2))
+
+
+def range_bearing(own=(0, 1, 2), target=(4, 5), sigma_range: float = 1.0,
+                  sigma_bearing: float = 0.05, name: str | None = None) -> Sensor:
+    """Range and bearing from a robot at ``own`` = (x, y, heading) indices to the
+    point at ``target`` = (x, y) indices (another robot):
+    :math:`[\\|p_t - p_o\\|, \\mathrm{wrap}(\\mathrm{atan2}(\\Delta y, \\Delta x) - \\theta_o)]`,
+    the bearing relative to the observer's heading, in (-π, π] (row 1 an angle).
+    Undefined where the two positions coincide (the Jacobian is then refused)."""
+    if name is None:
+        name = f"range-bearing to x[{target[0]}], x[{target[1]}]" if isinstance(
+            target, Sequence) and len(target) == 2 else "range-bearing"
+    ox, oy, heading = _indices("own", name, own, 3)
+    tx, ty = _indices("target", name, target, 2)
+    sr = _sigmas("sigma_range", name, sigma_range, 1)[0]
+    sb = _sigmas("sigma_bearing", name, sigma_bearing, 1)[0]
+    _, jnp = require_jax()
+
+    def h(x, t):
+        dx, dy = x[tx] - x[ox], x[ty] - x[oy]
+        return jnp.stack([jnp.sqrt(dx**2 + dy**2),
+                          wrap_angle(jnp.arctan2(dy, dx) - x[heading])])
+    return Sensor(name, h, np.diag([sr**2, sb**2]), angles=(1,))
+
+
+def linear(C, noise, name: str = "linear") -> Sensor:
+    """``h(x, t) = C x``: a linear sensor, (p, n) C, (p, p) noise."""
+    _, jnp = require_jax()
+    C = as_float_array(f"sensor {name!r}: C", C)
+    if C.ndim != 2:
+        raise DimensionError(f"sensor {name!r}: C has shape {C.shape}, expected (p, n)")
+    Cj = jnp.asarray(C)
+
+    def h(x, t):
+        return Cj @ x
+    sensor = Sensor(name, h, noise)
+    if sensor.size != C.shape[0]:
+        raise DimensionError(f"sensor {name!r}: C has {C.shape[0]} rows but its noise is "
+                             f"{sensor.size} × {sensor.size}")
+    return sensor
+
+
+class _Kernels:
+    """Every agent's stacked h and its compiled batched functions (inputs with a
+    leading batch axis, one step index per row)."""
+
+    def __init__(self, sensing: NonlinearObservations):
+        jax, _ = require_jax()
+        self.h, self.residual = [], []
+        self.measure, self.jacobian, self.innovation = [], [], []
+        for i, sensors in enumerate(sensing.sensors):
+            h = _stacked([s.h for s in sensors])
+            mask = np.zeros(sum(s.size for s in sensors), dtype=bool)
+            mask[list(sensing.angle_rows(i))] = True
+            residual = _residual(h, mask)
+            self.h.append(h)
+            self.residual.append(residual)
+            self.measure.append(jax.jit(jax.vmap(h)))
+            self.jacobian.append(jax.jit(jax.vmap(jax.jacfwd(h))))
+            self.innovation.append(jax.jit(jax.vmap(residual)))
+
+
+def _stacked(functions):
+    """One agent's sensors as one function ``(x, t) -> (p_i,)``."""
+    _, jnp = require_jax()
+
+    def h(x, t):
+        return jnp.concatenate([fn(x, t) for fn in functions])
+    return h
+
+
+def _residual(h, mask: np.ndarray):
+    """``(y, x, t) -> y - h(x, t)``, the rows in ``mask`` wrapped to (-π, π]."""
+    _, jnp = require_jax()
+
+    def residual(y, x, t):
+        d = y - h(x, t)
+        return jnp.where(mask, wrap_angle(d), d) if mask.any() else d
+    return residual
+
+
+class NonlinearObservations:
+    """Every agent's nonlinear sensors.
+
+    Parameters
+    ----------
+    sensors : sequence of N sequences of :class:`Sensor`
+        ``sensors[i]`` are agent i's sensors; each is one group of the group
+        lasso, its rows of :math:`y^i` in this order.
+
+    Attributes
+    ----------
+    sensors : tuple of tuple of Sensor
+    groups : list of tuple of int
+        Each agent's sensor sizes (as :class:`~sparselqg.Observations` has them).
+    names : list of list of str
+
+    The compiled functions are built on first use (:attr:`kernels`) and compiled
+    on their first call; every method takes one state ``(n,)`` or a batch
+    ``(b, n)`` with the step ``t`` (one index, or one per row).
+    """
+
+    def __init__(self, sensors):
+        require_jax()
+        if isinstance(sensors, Sensor) or isinstance(sensors, str) or not isinstance(
+                sensors, Sequence) or not sensors:
+            raise DimensionError("sensors must be a list with one list of Sensors per agent, "
+                                 f"got {sensors!r}")
+        agents = []
+        for i, own in enumerate(sensors):
+            if isinstance(own, Sensor) or isinstance(own, str) or not isinstance(own, Sequence):
+                raise DimensionError(f"sensors[{i}] must be agent {i}'s list of Sensors, got "
+                                     f"{own!r}")
+            if not own:
+                raise DimensionError(f"sensors[{i}] is empty: agent {i} has no sensor (every "
+                                     "agent needs at least one)")
+            for k, s in enumerate(own):
+                if not isinstance(s, Sensor):
+                    raise SparseLQGError(f"sensors[{i}][{k}] (agent {i}) must be a Sensor "
+                                         f"(gps, odometry, range_bearing, linear or "
+                                         f"Sensor(...)), got {s!r}")
+            seen = [s.name for s in own]
+            for k, name in enumerate(seen):
+                if name in seen[:k]:
+                    raise SparseLQGError(f"agent {i} has two sensors named {name!r} "
+                                         f"(sensors {seen.index(name)} and {k})")
+            agents.append(tuple(own))
+        self.sensors = tuple(agents)
+        self.groups = [tuple(s.size for s in own) for own in self.sensors]
+        self.names = [[s.name for s in own] for own in self.sensors]
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.sensors)
+
+    def __repr__(self) -> str:
+        return f"NonlinearObservations(N={self.n_agents}, sensors={self.names})"
+
+    def angle_rows(self, i: int) -> tuple[int, ...]:
+        """The rows of agent i's stacked measurement that are angles."""
+        starts = offsets(self.groups[i])
+        return tuple(starts[k].start + r for k, s in enumerate(self.sensors[i])
+                     for r in s.angles)
+
+    def noise(self, i: int) -> np.ndarray:
+        """V^i, (p_i, p_i): the sensors' noise covariances on the diagonal blocks."""
+        return scipy.linalg.block_diag(*(s.noise for s in self.sensors[i]))
+
+    @cached_property
+    def kernels(self) -> _Kernels:
+        """The compiled functions (``h``, ``residual``: agent i's traceable stacked
+        measurement and innovation; ``measure``, ``jacobian``, ``innovation``: their
+        jit-compiled batched forms)."""
+        return _Kernels(self)
+
+    def check_point(self, x, t: int = 0) -> None:
+        """Evaluate every sensor once at (x, t): a failure, a wrong shape or a
+        non-finite value is refused naming the agent and the sensor."""
+        _, jnp = require_jax()
+        x = jnp.asarray(as_float_array("x", x))
+        for i, own in enumerate(self.sensors):
+            for s in own:
+                where = f"agent {i}'s sensor {s.name!r}"
+                try:
+                    value = np.asarray(s.h(x, jnp.asarray(t)), dtype=float)
+                except (TypeError, ValueError, IndexError) as exc:
+                    raise SparseLQGError(f"{where}: h(x, t) fails at t={t}: {exc}") from None
+                if value.shape != (s.size,):
+                    raise DimensionError(f"{where}: h(x, t) returned shape {value.shape}, "
+                                         f"expected ({s.size},) (its noise is {s.size} × "
+                                         f"{s.size})")
+                if not np.isfinite(value).all():
+                    raise NotFiniteError(f"{where}: h(x, t) at t={t} is not finite ({value})")
+
+    def _batch(self, x, t):
+        """(b, n) states and (b,) step indices, and whether x was one state."""
+        x = np.asarray(x, dtype=float)
+        single = x.ndim == 1
+        xs = x[None] if single else x
+        ts = np.broadcast_to(np.asarray(t, dtype=np.int64), xs.shape[:1])
+        return xs, ts, single
+
+    def measure(self, i: int, x, t) -> np.ndarray:
+        """h^i(x, t): agent i's sensors stacked, no noise; (p_i,) or (b, p_i)."""
+        xs, ts, single = self._batch(x, t)
+        out = np.asarray(self.kernels.measure[i](xs, ts))
+        return out[0] if single else out
+
+    def jacobian(self, i: int, x, t) -> np.ndarray:
+        """∂h^i/∂x at (x, t): (p_i, n) or (b, p_i, n)."""
+        xs, ts, single = self._batch(x, t)
+        out = np.asarray(self.kernels.jacobian[i](xs, ts))
+        return out[0] if single else out
+
+    def innovation(self, i: int, y, prior, t) -> np.ndarray:
+        """y - h^i(prior, t), the angle rows wrapped to (-π, π]; y (p_i,) or (b, p_i)
+        with prior (n,) or (b, n)."""
+        xs, ts, single = self._batch(prior, t)
+        ys = np.asarray(y, dtype=float)
+        ys = ys[None] if ys.ndim == 1 else ys
+        out = np.asarray(self.kernels.innovation[i](ys, xs, ts))
+        return out[0] if single else out
+
+    def linearize(self, xs, start: int = 0) -> Observations:
+        """The time-varying :class:`~sparselqg.Observations` about the nominal xs
+        (T+1, n): :math:`C^i_t = \\partial h^i/\\partial x(\\bar x_t, start + t)`,
+        V^i, the groups and names. A non-finite measurement or Jacobian along the
+        nominal is refused naming the agent, the sensor and the step."""
+        xs = as_float_array("xs", xs)
+        if xs.ndim != 2 or xs.shape[0] < 2:
+            raise DimensionError(f"xs has shape {xs.shape}, expected (T+1, n) with T >= 1")
+        if not np.isfinite(xs).all():
+            raise NotFiniteError("xs (the nominal trajectory) holds NaN or infinity")
+        self.check_point(xs[0], start)
+        times = start + np.arange(xs.shape[0])
+        C = []
+        for i in range(self.n_agents):
+            Ci = np.asarray(self.kernels.jacobian[i](xs, times))
+            values = np.asarray(self.kernels.measure[i](xs, times))
+            self._check_finite(i, values, "h", start)
+            self._check_finite(i, Ci, "the Jacobian of h", start)
+            C.append(Ci)
+        return Observations(C, [self.noise(i) for i in range(self.n_agents)], self.groups,
+                            self.names, horizon=xs.shape[0] - 1)
+
+    def _check_finite(self, i, values, what, start):
+        """Refuse (T+1, p_i, ...) values with NaN or inf, naming the sensor and step."""
+        bad = ~np.isfinite(values.reshape(values.shape[0], values.shape[1], -1)).all(axis=2)
+        if bad.any():
+            t, row = (int(k) for k in np.argwhere(bad)[0])
+            k = next(k for k, sl in enumerate(offsets(self.groups[i])) if sl.start <= row < sl.stop)
+            raise NotFiniteError(f"agent {i}'s sensor {self.sensors[i][k].name!r}: {what} at the "
+                                 f"nominal's step t={start + t} holds NaN or inf")
