@@ -120,13 +120,19 @@ def _sigmas(what: str, name: str, value, size: int) -> np.ndarray:
     return np.broadcast_to(arr, (size,))
 
 
+def _read(x, indices: tuple[int, ...]):
+    """``x[indices]``, refusing an index beyond the state (JAX would clamp it silently;
+    the state's size is known while tracing)."""
+    if max(indices) >= x.shape[-1]:
+        raise IndexError(f"state index {max(indices)} is beyond the joint state's "
+                         f"{x.shape[-1]} components")
+    return x[np.array(indices)]
+
+
 def _components(indices: tuple[int, ...]):
     """``h(x, t) = x[indices]``."""
-    _, jnp = require_jax()
-    index = np.array(indices)
-
     def h(x, t):
-        return jnp.asarray(x)[index]
+        return _read(x, indices)
     return h
 
 
@@ -162,9 +168,10 @@ def range_bearing(own=(0, 1, 2), target=(4, 5), sigma_range: float = 1.0,
     _, jnp = require_jax()
 
     def h(x, t):
-        dx, dy = x[tx] - x[ox], x[ty] - x[oy]
+        observer, other = _read(x, (ox, oy, heading)), _read(x, (tx, ty))
+        dx, dy = other[0] - observer[0], other[1] - observer[1]
         return jnp.stack([jnp.sqrt(dx**2 + dy**2),
-                          wrap_angle(jnp.arctan2(dy, dx) - x[heading])])
+                          wrap_angle(jnp.arctan2(dy, dx) - observer[2])])
     return Sensor(name, h, np.diag([sr**2, sb**2]), angles=(1,))
 
 

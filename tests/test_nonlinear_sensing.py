@@ -1,0 +1,289 @@
+"""Nonlinear sensing and the design about the nominal, against independent mathematics.
+
+JAX Jacobians of every built-in sensor against central differences; the bearing's
+wrap-around at ±π; a linear game with linear sensors written in nonlinear form
+against the linear design on the LQGame and Observations themselves (decisions,
+gains, covariances to 1e-10, with every regularisation, both penalties and two
+engines); bad sensors refused naming the agent, the sensor and the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+pytest.importorskip("jax")
+
+import sparselqg as sl  # noqa: E402
+from sparselqg.errors import (  # noqa: E402
+    DimensionError,
+    NotFiniteError,
+    NotPositiveDefiniteError,
+    ScenarioWarning,
+    SparseLQGError,
+)
+from sparselqg.nonlinear import (  # noqa: E402
+    NonlinearDesign,
+    NonlinearGame,
+    NonlinearObservations,
+    Sensor,
+    design_about_nominal,
+    gps,
+    linear,
+    odometry,
+    range_bearing,
+    solve_ilq_game,
+    wrap_angle,
+)
+
+
+def central_difference(fn, x, step=1e-6):
+    """(p, n) Jacobian of fn at x by central differences."""
+    columns = []
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e[k] = step
+        columns.append((fn(x + e) - fn(x - e)) / (2 * step))
+    return np.stack(columns, axis=1)
+
+
+@pytest.fixture(scope="module")
+def robots():
+    """Two unicycles [px, py, θ, v] each; robot 0 senses itself and robot 1."""
+    sensing = NonlinearObservations([
+        [gps((0, 1), 0.5), odometry(3, 0.1), odometry((2, 3), (0.2, 0.1), name="heading+speed"),
+         range_bearing((0, 1, 2), (4, 5), 1.0, 0.05, name="R1")],
+        [gps((4, 5), (0.5, 0.7)), linear(np.arange(8.0)[None] / 8, [[0.3]])]])
+    return sensing
+
+
+def test_every_built_in_jacobian_matches_central_differences(robots):
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x = rng.uniform(-3, 3, size=8)
+        for i in range(robots.n_agents):
+            exact = robots.jacobian(i, x, 0)
+            numeric = central_difference(lambda z, i=i: robots.measure(i, z, 0), x)
+            np.testing.assert_allclose(exact, numeric, rtol=0, atol=1e-7)
+
+
+def test_the_stacked_measurement_is_each_sensor_in_order(robots):
+    x = np.random.default_rng(1).uniform(-3, 3, size=8)
+    y = robots.measure(0, x, 0)
+    dx, dy = x[4] - x[0], x[5] - x[1]
+    bearing = wrap_angle(np.arctan2(dy, dx) - x[2])
+    np.testing.assert_allclose(y, [x[0], x[1], x[3], x[2], x[3], np.hypot(dx, dy), bearing],
+                               rtol=0, atol=1e-14)
+    assert robots.groups == [(2, 1, 2, 2), (2, 1)]
+    assert robots.angle_rows(0) == (6,) and robots.angle_rows(1) == ()
+    np.testing.assert_array_equal(robots.noise(0), scipy.linalg.block_diag(
+        np.diag([0.5, 0.5]) ** 2, [[0.1**2]], np.diag([0.2, 0.1]) ** 2, np.diag([1.0, 0.05]) ** 2))
+
+
+def test_batched_calls_are_the_single_ones(robots):
+    rng = np.random.default_rng(2)
+    xs, ys = rng.uniform(-3, 3, size=(6, 8)), rng.uniform(-3, 3, size=(6, 7))
+    ts = np.arange(6)
+    np.testing.assert_array_equal(robots.measure(0, xs, ts), np.stack(
+        [robots.measure(0, x, t) for x, t in zip(xs, ts, strict=True)]))
+    np.testing.assert_array_equal(robots.jacobian(0, xs, 3),
+                                  np.stack([robots.jacobian(0, x, 3) for x in xs]))
+    np.testing.assert_array_equal(robots.innovation(0, ys, xs, 0), np.stack(
+        [robots.innovation(0, y, x, 0) for x, y in zip(xs, ys, strict=True)]))
+
+
+def test_wrap_angle_maps_into_minus_pi_pi():
+    a = np.array([np.pi, -np.pi, 3 * np.pi, -3 * np.pi + 1e-3, 0.1, 7.0])
+    w = wrap_angle(a)
+    assert (w > -np.pi).all() and (w <= np.pi).all()
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(w[:2], [np.pi, np.pi], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_bearing_across_the_cut_gives_a_small_innovation(robots, side):
+    """Robot 1 just behind robot 0 (bearing ≈ ±π): measured a hair on one side of the
+    cut, predicted a hair on the other, the innovation is the small true difference."""
+    x = np.array([0.0, 0.0, 0.0, 1.0, -10.0, side * 0.01, 0.0, 1.0])
+    prior = x.copy()
+    prior[5] = -side * 0.01                      # the other side of the cut
+    y = robots.measure(0, x, 0)
+    assert abs(abs(y[6]) - np.pi) < 2e-3                          # near the cut
+    assert np.sign(y[6]) != np.sign(robots.measure(0, prior, 0)[6])
+    innovation = robots.innovation(0, y, prior, 0)
+    expected = wrap_angle(np.arctan2(x[5], x[4]) - np.arctan2(prior[5], prior[4]))
+    assert abs(innovation[6]) < 3e-3
+    np.testing.assert_allclose(innovation[6], expected, rtol=0, atol=1e-14)
+    # the heading itself wraps too: a heading of 2π + 0.1 is a heading of 0.1
+    turned = x.copy()
+    turned[2] += 2 * np.pi
+    assert abs(robots.innovation(0, y, turned, 0)[6]) < 1e-12
+    # rows that are not angles are never wrapped: y - h(prior) as it is
+    far = prior.copy()
+    far[0] += 10.0
+    np.testing.assert_allclose(robots.innovation(0, y, far, 0)[:6],
+                               y[:6] - robots.measure(0, far, 0)[:6], rtol=0, atol=0)
+
+
+def test_linearize_follows_the_nominal_and_its_step_indices():
+    t_sensor = Sensor("clock", lambda x, t: x[:1] * t, [[0.1]])
+    sensing = NonlinearObservations([[t_sensor], [range_bearing((0, 1, 2), (3, 4), name="rb")]])
+    xs = np.random.default_rng(3).uniform(1, 2, size=(5, 5))
+    obs = sensing.linearize(xs, start=10)
+    assert obs.horizon == 4 and obs.groups == [(1,), (2,)] and obs.names == [["clock"], ["rb"]]
+    np.testing.assert_array_equal(obs.C[0][:, 0, 0], 10 + np.arange(5))
+    for t in range(5):
+        np.testing.assert_array_equal(obs.C[1][t], sensing.jacobian(1, xs[t], 10 + t))
+    np.testing.assert_array_equal(obs.V[1][2], np.diag([1.0, 0.05]) ** 2)
+
+
+# ---- a linear game in nonlinear form gives the linear design ----
+
+def linear_case(seed=4, n=4, T=20):
+    rng = np.random.default_rng(seed)
+    m = 2
+    A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    B = rng.standard_normal((n, m))
+    Q, R = [], []
+    for _ in range(2):
+        M, Rm = rng.standard_normal((n, n)), rng.standard_normal((m, m))
+        Q.append(M @ M.T + np.eye(n))
+        R.append(Rm @ Rm.T + np.eye(m))
+    W = 0.05 * np.eye(n)
+    dims = dict(state_dims=[2, 2], control_dims=[1, 1])
+    lq = sl.LQGame(A, B, Q, [np.zeros(n)] * 2, R, [np.zeros(m)] * 2, W=W, horizon=T, **dims)
+    game = NonlinearGame(lambda x, u, t: A @ x + B @ u,
+                         [lambda x, u, t, i=i: 0.5 * (x @ Q[i] @ x + u @ R[i] @ u)
+                          for i in range(2)],
+                         [lambda x, t, i=i: 0.5 * x @ Q[i] @ x for i in range(2)],
+                         horizon=T, W=W, **dims)
+    C = [[rng.standard_normal((2, n)), rng.standard_normal((1, n))],
+         [rng.standard_normal((2, n)), np.eye(n)[:2]]]
+    V = [[np.diag([0.3, 0.2]), [[0.1]]], [np.diag([0.5, 0.4]), 0.2 * np.eye(2)]]
+    sensing = NonlinearObservations([[linear(c, v, f"s{k}") for k, (c, v) in
+                                      enumerate(zip(C[i], V[i], strict=True))] for i in range(2)])
+    obs = sl.Observations([np.vstack(c) for c in C], [scipy.linalg.block_diag(*v) for v in V],
+                          [(2, 1), (2, 2)], [["s0", "s1"], ["s0", "s1"]])
+    result = solve_ilq_game(game, rng.standard_normal(n), trust_region=1e9)
+    return lq, result, sensing, obs
+
+
+@pytest.fixture(scope="module")
+def linear_game():
+    return linear_case()
+
+
+def regularisation(name, scale):
+    """Each kind of λ, ``scale`` times a level at which some sensors are skipped."""
+    if name == "constant":
+        return sl.ConstantRegularization(0.5 * scale)
+    if name == "adaptive":
+        return sl.ControlAdaptiveRegularization(L1=0.3 * scale, L2=2.0 * scale,
+                                                sensor_targets=[[0, 1], [1, 0]])
+    return lambda t, agent, strategy: scale * (0.2 + 0.05 * (t % 3) + 0.1 * agent)
+
+
+@pytest.mark.parametrize("options", [dict(), dict(penalty="whitened"), dict(engine="numpy"),
+                                     dict(r_th=0.3, store=("K", "K_star", "Sigma_prior",
+                                                           "Sigma_post"))])
+@pytest.mark.parametrize("name", ["constant", "adaptive", "user"])
+def test_a_linear_game_in_nonlinear_form_gives_the_linear_design(linear_game, name, options):
+    lq, result, sensing, obs = linear_game
+    assert result.converged and not result.regularized
+    # the whitened penalty weighs these sensors more: the same skipping needs more λ
+    reg = regularisation(name, 10.0 if options.get("penalty") == "whitened" else 1.0)
+    P0 = 0.5 * np.eye(4)
+    nl = design_about_nominal(result, sensing, P0, regularization=reg, **options)
+    linear_design = sl.design_estimator(lq, sl.solve_feedback_nash(lq), obs, P0,
+                                        regularization=reg, **options)
+    assert isinstance(nl, NonlinearDesign) and nl.game is result.lq_game
+    ours, theirs = nl.design, linear_design
+    assert 0.1 < ours.overall_usage() < 0.95                 # some skipped, some read
+    for i in range(2):
+        np.testing.assert_array_equal(ours.used[i], theirs.used[i])
+        np.testing.assert_array_equal(nl.observations.C[i], np.broadcast_to(
+            obs.C[i][0], nl.observations.C[i].shape))
+        for field in ("K", "K_star", "Sigma_prior", "Sigma_post"):
+            a, b = getattr(ours, field), getattr(theirs, field)
+            if a is None:
+                assert b is None
+                continue
+            np.testing.assert_allclose(a[i], b[i], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(ours.lam[i], theirs.lam[i], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(ours.trace_post, theirs.trace_post, rtol=0, atol=1e-10)
+    assert (ours.engine, ours.penalty) == (theirs.engine, theirs.penalty)
+    np.testing.assert_array_equal(nl.x0_mean, result.x[0])
+
+
+def test_the_design_reads_the_lq_game_of_the_nominal(linear_game):
+    """What the design reads of the game, A_t, B_t and W, are the linearised
+    dynamics about the nominal: zero process noise in the game is zero there."""
+    lq, result, sensing, _ = linear_game
+    np.testing.assert_allclose(result.lq_game.A, lq.A, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(result.lq_game.B, lq.B, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(result.lq_game.W, lq.W)
+
+
+# ---- errors ----
+
+def test_bad_sensors_are_refused_naming_the_sensor():
+    with pytest.raises(NotPositiveDefiniteError, match="sensor 'gps': noise is not positive"):
+        Sensor("gps", lambda x, t: x[:2], np.diag([1.0, -1.0]))
+    with pytest.raises(DimensionError, match="sensor 'b': angle row 2 is not a row of its 2"):
+        Sensor("b", lambda x, t: x[:2], np.eye(2), angles=(2,))
+    with pytest.raises(SparseLQGError, match="sensor 'gps': sigma must be positive"):
+        gps((0, 1), sigma=0.0)
+    with pytest.raises(DimensionError, match="sensor 'rb': target must name 2 state"):
+        range_bearing((0, 1, 2), (3,), name="rb")
+    with pytest.raises(SparseLQGError, match="sensor 'odometry': speed must be non-negative"):
+        odometry(-1)
+    with pytest.raises(DimensionError, match=r"sensors\[1\] is empty: agent 1 has no sensor"):
+        NonlinearObservations([[gps()], []])
+    with pytest.raises(SparseLQGError, match=r"sensors\[0\]\[1\] \(agent 0\) must be a Sensor"):
+        NonlinearObservations([[gps(), "gps"]])
+    with pytest.raises(SparseLQGError, match="agent 0 has two sensors named 'gps'"):
+        NonlinearObservations([[gps(), gps((2, 3))]])
+
+
+def test_a_sensor_that_fails_at_a_point_is_named_with_its_agent():
+    x = np.zeros(4)
+    wrong = NonlinearObservations([[gps()], [Sensor("sonar", lambda x, t: x[:3], np.eye(2))]])
+    with pytest.raises(DimensionError, match="agent 1's sensor 'sonar': h.x, t. returned shape "
+                                             r"\(3,\), expected \(2,\)"):
+        wrong.check_point(x)
+    outside = NonlinearObservations([[gps((4, 5))]])
+    with pytest.raises(SparseLQGError, match="agent 0's sensor 'gps': h.x, t. fails at t=0"):
+        outside.check_point(x)
+    infinite = NonlinearObservations([[Sensor("log", lambda x, t: 1 / x[:1], [[1.0]])]])
+    with pytest.raises(NotFiniteError, match="agent 0's sensor 'log': h.x, t. at t=0 is not"):
+        infinite.check_point(x)
+
+
+def test_a_sensor_undefined_along_the_nominal_names_the_step():
+    sensing = NonlinearObservations([[gps()], [range_bearing((0, 1, 2), (3, 4), name="R0")]])
+    xs = np.ones((6, 5))
+    xs[:, 3] = 2.0
+    xs[4, 3] = 1.0                # at t = 4 the target sits on the observer
+    with pytest.raises(NotFiniteError, match="agent 1's sensor 'R0': the Jacobian of h at the "
+                                             "nominal's step t=7 holds NaN"):
+        sensing.linearize(xs, start=3)
+
+
+def test_design_about_nominal_refuses_what_does_not_fit(linear_game):
+    _, result, sensing, _ = linear_game
+    reg = sl.ConstantRegularization(0.5)
+    one = NonlinearObservations([[gps((0, 1))]])
+    with pytest.raises(DimensionError, match="the game has 2 players but the sensing "
+                                             "describes 1 agents"):
+        design_about_nominal(result, one, np.eye(4), regularization=reg)
+    with pytest.raises(SparseLQGError, match="needs an ILQResult"):
+        design_about_nominal(result.lq_strategy, sensing, np.eye(4), regularization=reg)
+    with pytest.raises(SparseLQGError, match="regularization is missing"):
+        design_about_nominal(result, sensing, np.eye(4))
+    with pytest.raises(DimensionError, match="prior_cov has shape"):
+        design_about_nominal(result, sensing, np.eye(3), regularization=reg)
+    from dataclasses import replace
+    with pytest.warns(ScenarioWarning, match="the nominal did not converge"):
+        design_about_nominal(replace(result, converged=False, reason="max_iterations"),
+                             sensing, np.eye(4), regularization=reg)
