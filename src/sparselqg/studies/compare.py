@@ -168,13 +168,14 @@ def zero_lambda(scenario, strategy=None, penalty: str = "paper") -> float:
 
     Examples
     --------
+    >>> import sparselqg as sl
     >>> from sparselqg.studies.cases import builtin_scenario
     >>> sc = builtin_scenario("formation", {"horizon": 10})
     >>> lam = zero_lambda(sc)
     >>> d = sl.design_estimator(sc.game, sl.solve_feedback_nash(sc.game),
     ...                         sc.observations, sc.prior_cov,
-    ...                         sl.ConstantRegularization(lam))    # doctest: +SKIP
-    >>> all(not u.any() for u in d.used)                           # doctest: +SKIP
+    ...                         sl.ConstantRegularization(lam))
+    >>> all(not u.any() for u in d.used)
     True
     """
     _, unused = _problem(scenario, strategy)
@@ -727,8 +728,16 @@ def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
 
     Examples
     --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from sparselqg.studies.cases import builtin_scenario
+    >>> sc = builtin_scenario("formation", {"horizon": 10})
+    >>> rows = run_comparison(sc, n_rollouts=20, workers=0, tasks=[CompareTask("dense")])
+    >>> folder = Path(tempfile.mkdtemp())
     >>> write_comparison(folder, rows, sc, {"r_th": 0.5, "solver": "native",
-    ...                                     "rollouts": 20, "seed": 0})   # doctest: +SKIP
+    ...                                     "rollouts": 20, "seed": 0})
+    >>> sorted(path.name for path in folder.iterdir())
+    ['comparison.csv', 'comparison.md', 'comparison.pdf', 'comparison.png']
     """
     from . import plots
 

@@ -1,0 +1,107 @@
+"""Sphinx configuration of sparselqg's documentation site.
+
+Build it from the repository root (warnings are errors)::
+
+    python -m sphinx -W --keep-going -b html docs docs/_build/html
+
+The Markdown pages are read by MyST, the API reference is generated from the
+numpydoc docstrings (autosummary stubs in ``api/generated``), and the scripts of
+``examples/gallery`` are run by sphinx-gallery into ``gallery/``; both generated
+folders are ignored by git.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import sparselqg
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("MPLBACKEND", "Agg")       # the gallery draws without a display
+
+project = "sparselqg"
+author = "the sparselqg authors"
+copyright = "2026, the sparselqg authors"
+release = sparselqg.__version__
+version = release
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.mathjax",
+    "numpydoc",
+    "myst_parser",
+    "sphinx_gallery.gen_gallery",
+]
+
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+root_doc = "index"
+templates_path = ["api/_templates"]
+exclude_patterns = ["_build", "api/_templates", "gallery/*.ipynb", "gallery/*.py",
+                    "gallery/*.zip"]
+
+# Two kinds of warning are left out, both about the Markdown pages as they are:
+# compare.md goes from its title (H1) to H3, and scenarios.md shows a TOML
+# template with [[...]] placeholders, which Pygments cannot lex (shown plain).
+suppress_warnings = ["myst.header", "misc.highlighting_failure"]
+
+# --------------------------------------------------------------------- API reference
+autosummary_generate = True
+autosummary_imported_members = False
+autodoc_member_order = "bysource"
+numpydoc_show_class_members = False        # the class template lists members once
+numpydoc_class_members_toctree = False
+numpydoc_xref_param_type = False
+
+# --------------------------------------------------------------------- Markdown pages
+myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence"]
+myst_heading_anchors = 3
+
+# --------------------------------------------------------------------- the gallery
+sphinx_gallery_conf = {
+    "examples_dirs": str(ROOT / "examples" / "gallery"),
+    "gallery_dirs": "gallery",
+    "filename_pattern": r".*\.py$",          # every example runs (none is only shown)
+    "within_subsection_order": "FileNameSortKey",
+    "download_all_examples": False,
+    "reference_url": {"sparselqg": None},    # the examples' code links to the API pages
+    "doc_module": ("sparselqg",),
+    "backreferences_dir": "api/generated/backreferences",
+    "matplotlib_animations": False,
+    "remove_config_comments": True,
+}
+
+# --------------------------------------------------------------------- the site
+html_theme = "pydata_sphinx_theme"
+html_title = f"sparselqg {release}"
+html_theme_options = {
+    "navigation_with_keys": False,
+    "show_toc_level": 2,
+    "secondary_sidebar_items": ["page-toc"],
+}
+html_static_path: list[str] = []
+
+
+def _resolve_by_suffix(app, env, node, contnode):
+    """Resolve a Python cross-reference that names an object without its module
+    (``:class:`LQGame``` in any docstring) to the documented object of that name,
+    the shallowest first (``sparselqg.LQGame`` before ``sparselqg.game.LQGame``)."""
+    from sphinx.util.nodes import make_refnode
+
+    if node.get("refdomain") != "py":
+        return None
+    target = node["reftarget"].lstrip(".~")
+    domain = env.get_domain("py")
+    names = [name for name in domain.objects
+             if name == target or name.endswith("." + target)]
+    if not names:
+        return None
+    best = min(names, key=lambda name: (name.count("."), name))
+    entry = domain.objects[best]
+    return make_refnode(app.builder, node["refdoc"], entry.docname, entry.node_id,
+                        contnode, best)
+
+
+def setup(app):
+    app.connect("missing-reference", _resolve_by_suffix)
