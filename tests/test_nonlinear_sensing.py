@@ -91,6 +91,12 @@ def test_batched_calls_are_the_single_ones(robots):
                                   np.stack([robots.jacobian(0, x, 3) for x in xs]))
     np.testing.assert_array_equal(robots.innovation(0, ys, xs, 0), np.stack(
         [robots.innovation(0, y, x, 0) for x, y in zip(xs, ys, strict=True)]))
+    # any leading shape: (2, 3, n) states
+    np.testing.assert_array_equal(robots.measure(0, xs.reshape(2, 3, 8), 1),
+                                  robots.measure(0, xs, 1).reshape(2, 3, 7))
+    np.testing.assert_array_equal(robots.innovation(0, ys.reshape(2, 3, 7), xs.reshape(2, 3, 8),
+                                                    ts.reshape(2, 3)),
+                                  robots.innovation(0, ys, xs, ts).reshape(2, 3, 7))
 
 
 def test_wrap_angle_maps_into_minus_pi_pi():
@@ -140,6 +146,17 @@ def test_linearize_follows_the_nominal_and_its_step_indices():
 
 # ---- a linear game in nonlinear form gives the linear design ----
 
+def linear_nonlinear_game(lq):
+    """The LQ game (no linear terms) written as a NonlinearGame."""
+    A, B, Q, R = lq.A[0], lq.B[0], [q[0] for q in lq.Q], [r[0] for r in lq.R]
+    return NonlinearGame(lambda x, u, t: A @ x + B @ u,
+                         [lambda x, u, t, i=i: 0.5 * (x @ Q[i] @ x + u @ R[i] @ u)
+                          for i in range(2)],
+                         [lambda x, t, i=i: 0.5 * x @ Q[i] @ x for i in range(2)],
+                         horizon=lq.horizon, W=lq.W[0], state_dims=lq.state_dims,
+                         control_dims=lq.control_dims)
+
+
 def linear_case(seed=4, n=4, T=20):
     rng = np.random.default_rng(seed)
     m = 2
@@ -153,11 +170,7 @@ def linear_case(seed=4, n=4, T=20):
     W = 0.05 * np.eye(n)
     dims = dict(state_dims=[2, 2], control_dims=[1, 1])
     lq = sl.LQGame(A, B, Q, [np.zeros(n)] * 2, R, [np.zeros(m)] * 2, W=W, horizon=T, **dims)
-    game = NonlinearGame(lambda x, u, t: A @ x + B @ u,
-                         [lambda x, u, t, i=i: 0.5 * (x @ Q[i] @ x + u @ R[i] @ u)
-                          for i in range(2)],
-                         [lambda x, t, i=i: 0.5 * x @ Q[i] @ x for i in range(2)],
-                         horizon=T, W=W, **dims)
+    game = linear_nonlinear_game(lq)
     C = [[rng.standard_normal((2, n)), rng.standard_normal((1, n))],
          [rng.standard_normal((2, n)), np.eye(n)[:2]]]
     V = [[np.diag([0.3, 0.2]), [[0.1]]], [np.diag([0.5, 0.4]), 0.2 * np.eye(2)]]
@@ -214,6 +227,24 @@ def test_a_linear_game_in_nonlinear_form_gives_the_linear_design(linear_game, na
     np.testing.assert_allclose(ours.trace_post, theirs.trace_post, rtol=0, atol=1e-10)
     assert (ours.engine, ours.penalty) == (theirs.engine, theirs.penalty)
     np.testing.assert_array_equal(nl.x0_mean, result.x[0])
+
+
+def test_the_nonlinear_game_is_kept_for_the_closed_loop():
+    lq, result, sensing, _ = linear_case(T=5)
+    reg = sl.ConstantRegularization(0.5)
+    game = linear_nonlinear_game(lq)
+    nl = design_about_nominal(result, sensing, np.eye(4), regularization=reg, game=game)
+    assert nl.nonlinear_game is game and nl.horizon == 5 and nl.n_agents == 2
+    assert design_about_nominal(result, sensing, np.eye(4), regularization=reg).nonlinear_game \
+        is None
+    other = NonlinearGame(game.dynamics, game.stage_costs, game.terminal_costs, horizon=6,
+                          state_dims=[2, 2], control_dims=[1, 1], W=game.W)
+    with pytest.raises(DimensionError, match="game has horizon, state_dims, control_dims"):
+        design_about_nominal(result, sensing, np.eye(4), regularization=reg, game=other)
+    noisier = NonlinearGame(game.dynamics, game.stage_costs, game.terminal_costs, horizon=5,
+                            state_dims=[2, 2], control_dims=[1, 1], W=2 * game.W)
+    with pytest.raises(SparseLQGError, match="game's W is not the W"):
+        design_about_nominal(result, sensing, np.eye(4), regularization=reg, game=noisier)
 
 
 def test_the_design_reads_the_lq_game_of_the_nominal(linear_game):

@@ -34,6 +34,7 @@ from ..design import EstimatorDesign, design_estimator
 from ..errors import DimensionError, ScenarioWarning, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
+from .game import NonlinearGame
 from .ilq import ILQResult
 from .sensors import NonlinearObservations
 
@@ -59,6 +60,9 @@ class NonlinearDesign:
         The covariance of x_0 about ``x0_mean``.
     x0_mean : (n,) ndarray
         Every agent's common prior mean (convention 2): the nominal's x̄_0.
+    nonlinear_game : NonlinearGame or None
+        The game whose nominal this is, when given to :func:`design_about_nominal`
+        (the closed loop plays its dynamics and costs).
     """
 
     design: EstimatorDesign
@@ -68,6 +72,7 @@ class NonlinearDesign:
     game: LQGame
     prior_cov: np.ndarray
     x0_mean: np.ndarray
+    nonlinear_game: NonlinearGame | None = None
 
     @property
     def horizon(self) -> int:
@@ -83,7 +88,8 @@ class NonlinearDesign:
 
 
 def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prior_cov, *,
-                         regularization=None, **design_estimator_kwargs) -> NonlinearDesign:
+                         regularization=None, game: NonlinearGame | None = None,
+                         **design_estimator_kwargs) -> NonlinearDesign:
     """Design every agent's sparse estimator about ``result``'s nominal.
 
     Parameters
@@ -95,6 +101,9 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prio
         One list of sensors per player.
     prior_cov : (n, n) array_like
         The covariance of x_0 about the nominal's x̄_0.
+    game : NonlinearGame, optional
+        The game ``result`` solved, kept as ``nonlinear_game`` for the closed loop
+        (its sizes and W must be those of ``result.lq_game``).
     regularization, **design_estimator_kwargs
         Passed to :func:`sparselqg.design_estimator` (``r_th``, ``solver``,
         ``engine``, ``penalty``, ``propagation``, ``store``, ``sensor_costs``, ...).
@@ -105,16 +114,33 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prio
     if not isinstance(sensing, NonlinearObservations):
         raise SparseLQGError("design_about_nominal needs a NonlinearObservations, got "
                              f"{type(sensing).__name__}")
-    game = result.lq_game
-    if sensing.n_agents != game.n_players:
-        raise DimensionError(f"the game has {game.n_players} players but the sensing describes "
-                             f"{sensing.n_agents} agents")
+    if sensing.n_agents != result.lq_game.n_players:
+        raise DimensionError(f"the game has {result.lq_game.n_players} players but the sensing "
+                             f"describes {sensing.n_agents} agents")
+    if game is not None:
+        _check_same_game(game, result)
     if not result.converged:
         warnings.warn(f"design_about_nominal: the nominal did not converge ({result.reason}); "
                       "the design is about a trajectory that is no equilibrium",
                       ScenarioWarning, stacklevel=2)
     observations = sensing.linearize(result.x, start=result.start)
-    design = design_estimator(game, result.lq_strategy, observations, prior_cov,
+    design = design_estimator(result.lq_game, result.lq_strategy, observations, prior_cov,
                               regularization=regularization, **design_estimator_kwargs)
-    return NonlinearDesign(design, result, sensing, observations, game,
-                           np.array(prior_cov, dtype=float), np.array(result.x[0]))
+    return NonlinearDesign(design, result, sensing, observations, result.lq_game,
+                           np.array(prior_cov, dtype=float), np.array(result.x[0]), game)
+
+
+def _check_same_game(game, result: ILQResult) -> None:
+    """Refuse a game that cannot be the one ``result`` solved."""
+    if not isinstance(game, NonlinearGame):
+        raise SparseLQGError(f"game must be the NonlinearGame that result solved, got "
+                             f"{type(game).__name__}")
+    lq = result.lq_game
+    sizes = (game.horizon, game.state_dims, game.control_dims)
+    solved = (lq.horizon, lq.state_dims, lq.control_dims)
+    if sizes != solved:
+        raise DimensionError(f"game has horizon, state_dims, control_dims {sizes}, but the "
+                             f"result was solved for {solved}")
+    W = np.zeros((game.n_states,) * 2) if game.W is None else game.W
+    if not np.array_equal(np.broadcast_to(W, lq.W.shape), lq.W):
+        raise SparseLQGError("game's W is not the W of the game the result was solved for")

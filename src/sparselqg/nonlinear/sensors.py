@@ -249,7 +249,7 @@ class NonlinearObservations:
 
     The compiled functions are built on first use (:attr:`kernels`) and compiled
     on their first call; every method takes one state ``(n,)`` or a batch
-    ``(b, n)`` with the step ``t`` (one index, or one per row).
+    ``(..., n)`` with the step ``t`` (one index, or one per state).
     """
 
     def __init__(self, sensors):
@@ -325,33 +325,37 @@ class NonlinearObservations:
                     raise NotFiniteError(f"{where}: h(x, t) at t={t} is not finite ({value})")
 
     def _batch(self, x, t):
-        """(b, n) states and (b,) step indices, and whether x was one state."""
+        """(b, n) states and (b,) step indices from x (..., n) and t (one index, or
+        one per state), and the leading shape to give the answer back."""
         x = np.asarray(x, dtype=float)
-        single = x.ndim == 1
-        xs = x[None] if single else x
-        ts = np.broadcast_to(np.asarray(t, dtype=np.int64), xs.shape[:1])
-        return xs, ts, single
+        if x.ndim == 0:
+            raise DimensionError("x must be a state (n,) or a batch of states (..., n)")
+        lead = x.shape[:-1]
+        ts = np.broadcast_to(np.asarray(t, dtype=np.int64), lead).reshape(-1)
+        return x.reshape(-1, x.shape[-1]), ts, lead
 
     def measure(self, i: int, x, t) -> np.ndarray:
-        """h^i(x, t): agent i's sensors stacked, no noise; (p_i,) or (b, p_i)."""
-        xs, ts, single = self._batch(x, t)
+        """h^i(x, t): agent i's sensors stacked, no noise; x (..., n) -> (..., p_i)."""
+        xs, ts, lead = self._batch(x, t)
         out = np.asarray(self.kernels.measure[i](xs, ts))
-        return out[0] if single else out
+        return out.reshape(*lead, out.shape[-1])
 
     def jacobian(self, i: int, x, t) -> np.ndarray:
-        """∂h^i/∂x at (x, t): (p_i, n) or (b, p_i, n)."""
-        xs, ts, single = self._batch(x, t)
+        """∂h^i/∂x at (x, t): x (..., n) -> (..., p_i, n)."""
+        xs, ts, lead = self._batch(x, t)
         out = np.asarray(self.kernels.jacobian[i](xs, ts))
-        return out[0] if single else out
+        return out.reshape(*lead, *out.shape[-2:])
 
     def innovation(self, i: int, y, prior, t) -> np.ndarray:
-        """y - h^i(prior, t), the angle rows wrapped to (-π, π]; y (p_i,) or (b, p_i)
-        with prior (n,) or (b, n)."""
-        xs, ts, single = self._batch(prior, t)
+        """y - h^i(prior, t), the angle rows wrapped to (-π, π]: y (..., p_i) and prior
+        (..., n) with the same leading shape -> (..., p_i)."""
+        xs, ts, lead = self._batch(prior, t)
         ys = np.asarray(y, dtype=float)
-        ys = ys[None] if ys.ndim == 1 else ys
-        out = np.asarray(self.kernels.innovation[i](ys, xs, ts))
-        return out[0] if single else out
+        if ys.shape[:-1] != lead:
+            raise DimensionError(f"y has shape {ys.shape} but prior {np.shape(prior)}: one "
+                                 "measurement per state")
+        out = np.asarray(self.kernels.innovation[i](ys.reshape(-1, ys.shape[-1]), xs, ts))
+        return out.reshape(*lead, out.shape[-1])
 
     def linearize(self, xs, start: int = 0) -> Observations:
         """The time-varying :class:`~sparselqg.Observations` about the nominal xs
