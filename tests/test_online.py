@@ -1,5 +1,6 @@
 """Tests sparselqg.online: N separately built agent estimators, fed one step's
-scheduled measurements at a time, replay a simulate rollout."""
+scheduled measurements at a time, replay a simulate rollout; one agent re-linearising
+online is the offline design (the nonlinear cases: tests/test_nonlinear_closed_loop.py)."""
 
 from __future__ import annotations
 
@@ -128,6 +129,50 @@ def test_agents_from_saved_files_replay_a_rollout(tmp_path):
     with pytest.raises(SparseLQGError, match="cannot run an agent on its own"):
         AgentEstimator.from_file(saved.save(tmp_path / "d.npz", design=design), 0,
                                  sc.x0_mean)
+
+
+def test_one_linear_agent_relinearizing_online_is_the_offline_design():
+    """With one agent the stacked covariance is its own, so the online group lasso
+    (its own covariance, solve_step, the reset rule) must make the design's decisions,
+    gains and covariances, at a λ that skips sensors and with the adaptive rule."""
+    rng = np.random.default_rng(8)
+    n, T = 3, 25
+    A = np.eye(n) + 0.2 * rng.standard_normal((n, n))
+    B = rng.standard_normal((n, 1))
+    W = 0.1 * np.eye(n)
+    game = sl.LQGame(A, B, [np.eye(n)], [np.zeros(n)], [np.eye(1)], [np.zeros(1)], W=W,
+                     horizon=T, state_dims=[n], control_dims=[1])
+    obs = sl.Observations([rng.standard_normal((4, n))], [np.diag([0.2, 0.3, 0.1, 0.5])],
+                          [(1, 2, 1)])
+    strategy = sl.solve_feedback_nash(game)
+    P0 = np.eye(n)
+    for reg in (sl.ConstantRegularization(0.6),
+                sl.ControlAdaptiveRegularization(L1=0.4, L2=1.0, sensor_targets=[[0, 0, 0]])):
+        design = sl.design_estimator(game, strategy, obs, P0, regularization=reg)
+        assert 0.1 < design.overall_usage() < 0.9
+        agent = AgentEstimator(design, strategy, game, obs, 0, np.zeros(n), relinearize=True,
+                               prior_cov=P0, regularization=reg)
+        for t in range(T + 1):
+            agent.step(t, rng.standard_normal(agent.measurement_size(t)))
+        np.testing.assert_array_equal(agent.used, design.used[0])
+        np.testing.assert_allclose(agent.K, design.K[0], atol=1e-12)
+        np.testing.assert_allclose(agent.Sigma_post, design.Sigma_post[0], atol=1e-12)
+        np.testing.assert_allclose(agent.Sigma_prior, design.Sigma_prior[0], atol=1e-12)
+
+def test_relinearize_refuses_a_robot_file_and_a_missing_prior(agent_zero, tmp_path):
+    """A saved robot file holds neither W nor V; the online covariance starts from prior_cov."""
+    from sparselqg import saved
+
+    sc, strategy, design = agent_zero
+    with pytest.raises(SparseLQGError, match="relinearize=True needs prior_cov"):
+        AgentEstimator(design, strategy, sc.game, sc.observations, 0, sc.x0_mean,
+                       relinearize=True)
+    path = saved.save(tmp_path / "r.npz", design=design, strategy=strategy, game=sc.game,
+                      observations=sc.observations)
+    design, strategy, game, observations = saved.load_robot(path)
+    with pytest.raises(SparseLQGError, match="needs the game's W and the sensors' V"):
+        AgentEstimator(design, strategy, game, observations, 0, sc.x0_mean, relinearize=True,
+                       prior_cov=sc.prior_cov)
 
 
 def test_a_robot_needs_numpy_and_scipy_only(tmp_path):

@@ -1,24 +1,48 @@
-"""One agent's estimator, online: what runs on a robot.
+"""One agent's estimator, online: what runs on a robot, for linear and nonlinear games.
 
-The offline design (:func:`sparselqg.design_estimator`) gives each agent a
-schedule of which sensors to read at each step and the gains to apply. An
-:class:`AgentEstimator` plays that schedule one measurement at a time, in the
-manner of filterpy's ``KalmanFilter``, with the recursion of Algorithm 1 for
-agent i (:func:`sparselqg.reference.rollout` writes it for all agents at once):
+The offline design (:func:`sparselqg.design_estimator`, or
+:func:`sparselqg.nonlinear.estimation.design_about_nominal` about a nominal
+trajectory) gives each agent a schedule of which sensors to read at each step and
+the gains to apply. An :class:`AgentEstimator` plays that schedule one measurement
+at a time, in the manner of filterpy's ``KalmanFilter``, with the recursion of
+Algorithm 1 for agent i (:func:`sparselqg.reference.rollout` writes it for all
+agents at once), one step rule (:func:`filter_step`) for both kinds of game:
 
 * at step t it takes the measurements of the sensors scheduled at t only
   (:meth:`AgentEstimator.sensors`), and updates its prior estimate
-  (eq. post_x_update): :math:`\\hat x^i_t = \\hat x^{i-}_t + K^i_t (y^i_t -
-  C^i_t \\hat x^{i-}_t)`, the gain restricted to those sensors' columns (the
-  others are zero after the reset rule);
+  (eq. post_x_update): :math:`\\hat x^i_t = \\hat x^{i-}_t + K^i_t\\,\\nu^i_t`, the
+  gain restricted to those sensors' columns (the others are zero after the reset
+  rule), with the innovation :math:`\\nu^i_t = y^i_t - C^i_t \\hat x^{i-}_t` of a
+  linear game, or :math:`y^i_t - h^i(\\hat x^{i-}_t, t)` of nonlinear sensors
+  (bearings wrapped to (-π, π]);
 * it estimates every player's control from its own estimate, :math:`\\hat u^i_t =
-  -\\Gamma_t \\hat x^i_t - \\alpha_t` (eq. estimated_control), and applies its own
-  player's part of it (eq. actual_control);
+  -\\Gamma_t \\hat x^i_t - \\alpha_t` (eq. estimated_control; for a nonlinear game the
+  feedback about the nominal, :meth:`~sparselqg.nonlinear.ILQResult.control`, in its
+  absolute form), and applies its own player's part of it (eq. actual_control);
 * it predicts :math:`\\hat x^{i-}_{t+1} = A_t \\hat x^i_t + B_t \\hat u^i_t + d_t`
-  (eq. prior_x_update; :math:`d_t` the game's drift, zero by default).
+  (eq. prior_x_update; :math:`d_t` the game's drift, zero by default), or
+  :math:`f(\\hat x^i_t, \\hat u^i_t, t)` with the nonlinear dynamics.
 
 At t = 0 the prior estimate is the common-knowledge mean :math:`\\bar x`
-(convention 2). Only numpy is needed.
+(convention 2). Only numpy is needed for a linear game (and scipy with
+``relinearize=True``); a nonlinear game needs JAX.
+
+**Re-linearisation online** (``relinearize=True``). The agent then carries its own
+n × n error covariance along its own estimate instead of playing the offline
+gains: at step t it linearises its sensors at its prior,
+:math:`C_t = \\partial h^i/\\partial x(\\hat x^{i-}_t)`, solves its group lasso at
+that step's λ (:func:`sparselqg.lasso.solve_step`, the native solver; the reset
+rule of :mod:`sparselqg.gains`), updates its covariance in Joseph form
+(:func:`sparselqg.covariance.update_dense`) and predicts it with
+:math:`\\Sigma^-_{t+1} = F_t \\Sigma_t F_t^\\top + W_t`,
+:math:`F_t = \\partial f/\\partial x(\\hat x^i_t, \\hat u^i_t)`. With one agent and
+λ = 0 this is the extended Kalman filter. With N > 1 agents the covariance is the
+agent's *own model* of its error: the error it would have if every player applied
+the control it estimates for them. The true error also moves with the other
+agents' disagreement, :math:`B_t\\sum_j E^j\\Gamma_t(e^j_t - e^i_t)`, which only the
+stacked covariance of the offline design holds and no single agent can know
+online; so for N > 1 the online covariance is optimistic (smaller than the
+design's own block) and its sensor decisions read more rarely than the design's.
 """
 
 from __future__ import annotations
@@ -30,7 +54,7 @@ import numpy as np
 from ._checks import as_float_array, check_finite, offsets
 from .errors import DimensionError, SparseLQGError
 
-__all__ = ["AgentEstimator", "AgentStep"]
+__all__ = ["AgentEstimator", "AgentStep", "LinearModel", "filter_step"]
 
 
 class AgentStep(NamedTuple):
@@ -40,6 +64,75 @@ class AgentStep(NamedTuple):
     u: np.ndarray | None     # (m_i,) its own player's control; None at t = T (no control)
 
 
+class FeedbackModel:
+    """The control every agent estimates from its estimate, :math:`\\hat u = -\\Gamma_t
+    \\hat x - \\alpha_t` (eq. estimated_control), on a batch ``x (..., n)``."""
+
+    def __init__(self, Gamma, alpha):
+        self.Gamma, self.alpha = Gamma, alpha
+
+    def control(self, t: int, x: np.ndarray) -> np.ndarray:
+        return -x @ self.Gamma[t].T - self.alpha[t]
+
+
+class LinearModel(FeedbackModel):
+    """Agent i's model of a linear game: A, B, the drift, the strategy, its sensors C
+    (and V, W where the game and the observations hold them: for ``relinearize``).
+    Every method takes a batch (leading axes)."""
+
+    def __init__(self, game, strategy, observations, agent: int):
+        super().__init__(strategy.Gamma, strategy.alpha)
+        self.A, self.B = game.A, game.B
+        self.drift = getattr(game, "drift", None)
+        if hasattr(observations, "over"):           # constant C and V, broadcast to T+1 steps
+            observations = observations.over(game.horizon)
+        self.C = observations.C[agent]
+        V = getattr(observations, "V", None)
+        self.V = None if V is None else V[agent]
+        self.W = getattr(game, "W", None)
+
+    def predict(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Eq. prior_x_update."""
+        prior = x @ self.A[t].T + u @ self.B[t].T
+        return prior if self.drift is None else prior + self.drift[t]
+
+    def innovation(self, t: int, y: np.ndarray, prior: np.ndarray) -> np.ndarray:
+        return y - prior @ self.C[t].T
+
+    def dynamics_jacobian(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self.A[t]
+
+    def sensor_jacobian(self, t: int, x: np.ndarray) -> np.ndarray:
+        return self.C[t]
+
+    def sensor_noise(self, t: int) -> np.ndarray:
+        return self.V[t]
+
+    def process_noise(self, t: int) -> np.ndarray:
+        return self.W[t]
+
+
+def filter_step(model, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarray,
+                columns: np.ndarray, horizon: int):
+    """One step of an agent's filter on a batch of priors ``(..., n)``: the update with
+    the scheduled sensors' rows ``columns`` of the innovation of ``y`` (all of the
+    agent's rows, ``(..., p_i)``; the others are not read) and their gain columns
+    (eq. post_x_update), the estimated joint control and the next prior
+    (eqs. estimated_control, prior_x_update). Returns ``(x_hat, u_hat, next_prior)``,
+    the last two None at ``t == horizon``. :class:`AgentEstimator` and the nonlinear
+    Monte Carlo (:func:`sparselqg.nonlinear.closed_loop.monte_carlo`) both step with it."""
+    innovation = model.innovation(t, y, prior)[..., columns]
+    x_hat = prior + innovation @ gain[:, columns].T
+    if t == horizon:
+        return x_hat, None, None
+    u_hat = model.control(t, x_hat)
+    return x_hat, u_hat, model.predict(t, x_hat, u_hat)
+
+
+def _is_nonlinear(game) -> bool:
+    return hasattr(game, "dynamics") and not hasattr(game, "A")
+
+
 class AgentEstimator:
     """Agent i's estimator, fed one step's measurements at a time.
 
@@ -47,15 +140,31 @@ class AgentEstimator:
     ----------
     design : EstimatorDesign
         The offline design (or a loaded one, :func:`sparselqg.load_design`); its
-        gains ``K`` must be stored.
-    strategy : NashStrategy
-    game : LQGame
-        For the prediction (A, B and the drift); only its matrices are read.
-    observations : Observations
-        Agent i's sensors (C, their groups).
+        gains ``K`` must be stored (unless ``relinearize``).
+    strategy : NashStrategy or ILQResult
+        The feedback strategy: a linear game's Nash strategy, or a nonlinear game's
+        iterative LQ solution (its feedback about the nominal).
+    game : LQGame or NonlinearGame
+        For the prediction (A, B and the drift; or the dynamics f); only these are read.
+    observations : Observations or NonlinearObservations
+        Agent i's sensors (C, their groups; or h and its noise).
     agent : int
     x0_mean : (n,) array_like
         The common-knowledge mean of the initial state.
+    relinearize : bool
+        Carry the agent's own covariance and solve its group lasso online (module
+        docstring) instead of playing the design's gains. Needs ``prior_cov``, the
+        game's W and the sensors' V.
+    prior_cov : (n, n) array_like, optional
+        The covariance of the initial state (``relinearize`` only).
+    regularization : schedule, optional
+        The online group lasso's λ (``relinearize`` only), e.g.
+        :class:`~sparselqg.ConstantRegularization` or the adaptive rule; by default
+        the design's λ at each step (``design.lam``).
+
+    After each step, ``K[t]`` and ``used[t]`` hold the gain and the sensors of step
+    t (with ``relinearize``, decided online), and ``Sigma_prior[t]``,
+    ``Sigma_post[t]`` the agent's covariances (``relinearize`` only).
 
     Examples
     --------
@@ -66,24 +175,32 @@ class AgentEstimator:
     ...     x_hat, u = est.step(t, y)
     """
 
-    def __init__(self, design, strategy, game, observations, agent: int, x0_mean):
+    def __init__(self, design, strategy, game, observations, agent: int, x0_mean, *,
+                 relinearize: bool = False, prior_cov=None, regularization=None):
         N = observations.n_agents
         if not isinstance(agent, (int, np.integer)) or not 0 <= agent < N:
             raise SparseLQGError(f"agent must be one of 0..{N - 1}, got {agent!r}")
-        if getattr(design, "K", None) is None:
+        if not isinstance(relinearize, bool):
+            raise SparseLQGError(f"relinearize must be True or False, got {relinearize!r}")
+        if getattr(design, "K", None) is None and not relinearize:
             raise SparseLQGError("the design holds no gains: design it with store=('K',) "
                                  "(the default) or load a saved design")
         self.agent = int(agent)
-        self.K = np.asarray(design.K[agent])
-        self.used = np.asarray(design.used[agent])
-        self.C = observations.C[agent]
+        self.relinearize = relinearize
+        self.used = np.array(design.used[agent])
         self.groups = tuple(observations.groups[agent])
-        self.A, self.B = game.A, game.B
-        self.drift = getattr(game, "drift", None)
-        self.Gamma, self.alpha = strategy.Gamma, strategy.alpha
         self.controls = offsets(game.control_dims)[agent]
         self.horizon = game.horizon
         n = game.n_states
+        if _is_nonlinear(game):
+            from .nonlinear.closed_loop import NonlinearModel
+
+            self.model = NonlinearModel(strategy, game, observations, self.agent)
+        else:
+            self.model = LinearModel(game, strategy, observations, self.agent)
+        p = int(sum(self.groups))
+        self.K = (np.zeros((self.horizon + 1, n, p)) if relinearize
+                  else np.asarray(design.K[agent]))
         if self.K.shape[:2] != (self.horizon + 1, n) or self.used.shape[0] != self.horizon + 1:
             raise DimensionError(
                 f"the design's gains of agent {agent} have shape {self.K.shape}, but the game "
@@ -96,6 +213,9 @@ class AgentEstimator:
                          for t in range(self.horizon + 1)]
         self._prior = mean
         self._next_step = 0
+        if relinearize:
+            self._online = _OnlineLasso(self, design, strategy, observations, prior_cov,
+                                        regularization)
 
     @classmethod
     def from_file(cls, path, agent: int, x0_mean) -> AgentEstimator:
@@ -106,12 +226,42 @@ class AgentEstimator:
         design, strategy, game, observations = load_robot(path)
         return cls(design, strategy, game, observations, agent, x0_mean)
 
+    @classmethod
+    def from_design(cls, nl_design, agent: int, *, game=None, **options) -> AgentEstimator:
+        """Agent ``agent``'s extended filter for a design about a nonlinear game's nominal
+        (:func:`sparselqg.nonlinear.estimation.design_about_nominal`), from its mean
+        x0 and (for ``relinearize``) its prior covariance; ``game`` (default
+        ``nl_design.nonlinear_game``) the game whose dynamics it predicts with;
+        ``options`` as for the class."""
+        options.setdefault("prior_cov", nl_design.prior_cov)
+        game = nl_design.nonlinear_game if game is None else game
+        if game is None:
+            raise SparseLQGError("AgentEstimator.from_design needs the NonlinearGame: design "
+                                 "with design_about_nominal(..., game=game) or pass game=")
+        return cls(nl_design.design, nl_design.result, game, nl_design.sensing, agent,
+                   nl_design.x0_mean, **options)
+
+    @property
+    def Sigma_prior(self) -> np.ndarray:
+        """(T+1, n, n) the online prior covariances so far (``relinearize`` only)."""
+        return self._online.Sigma_prior
+
+    @property
+    def Sigma_post(self) -> np.ndarray:
+        """(T+1, n, n) the online posterior covariances so far (``relinearize`` only)."""
+        return self._online.Sigma_post
+
     def sensors(self, t: int) -> np.ndarray:
-        """The sensors (indices into the agent's groups) scheduled at step t."""
+        """The sensors (indices into the agent's groups) scheduled at step t (with
+        ``relinearize``, decided when the agent reaches t)."""
+        if self.relinearize:
+            self._online.decide(t, self._prior)
         return np.flatnonzero(self.used[t])
 
     def measurement_size(self, t: int) -> int:
         """How many numbers :meth:`step` takes at t: the rows of the scheduled sensors."""
+        if self.relinearize:
+            self._online.decide(t, self._prior)
         return int(self._columns[t].size)
 
     def step(self, t: int, y, sensors=None) -> AgentStep:
@@ -126,8 +276,8 @@ class AgentEstimator:
                         self.horizon else f"t={self._next_step}")
             raise SparseLQGError(f"agent {self.agent}: step t={t} out of order, expected "
                                  f"{expected}")
+        scheduled = self.sensors(t).tolist()
         if sensors is not None:
-            scheduled = self.sensors(t).tolist()
             given = [int(s) for s in np.atleast_1d(sensors)]
             extra = [s for s in given if s not in scheduled]
             if extra or sorted(given) != scheduled:
@@ -140,16 +290,92 @@ class AgentEstimator:
         if y.shape != (cols.size,):
             raise DimensionError(
                 f"agent {self.agent} at t={t}: y has {y.size} values, but the scheduled "
-                f"sensors {self.sensors(t).tolist()} give {cols.size} (only scheduled "
-                "sensors are read)")
+                f"sensors {scheduled} give {cols.size} (only scheduled sensors are read)")
         check_finite(f"y (agent {self.agent}, t={t})", y)
-        prior = self._prior
-        x_hat = prior + self.K[t][:, cols] @ (y - self.C[t][cols] @ prior)   # eq. post_x_update
+        rows = np.zeros(self.K.shape[2])          # the unscheduled rows are not read
+        rows[cols] = y
+        x_hat, u_hat, prior = filter_step(self.model, t, self._prior, rows, self.K[t], cols,
+                                          self.horizon)
+        if self.relinearize:
+            self._online.propagate(t, x_hat, u_hat)
         self._next_step = t + 1
         if t == self.horizon:
             return AgentStep(x_hat, None)
-        u_hat = -self.Gamma[t] @ x_hat - self.alpha[t]                  # eq. estimated_control
-        self._prior = self.A[t] @ x_hat + self.B[t] @ u_hat             # eq. prior_x_update
-        if self.drift is not None:
-            self._prior = self._prior + self.drift[t]
+        self._prior = prior
         return AgentStep(x_hat, u_hat[self.controls])                   # eq. actual_control
+
+
+class _OnlineLasso:
+    """An agent's own covariance and group lasso, step by step (``relinearize=True``):
+    the design's step (:func:`sparselqg.lasso.solve_step`, the reset rule of
+    :mod:`sparselqg.gains`, :func:`sparselqg.covariance.update_dense`) on the agent's
+    own n × n covariance, its sensors linearised at its prior."""
+
+    def __init__(self, estimator: AgentEstimator, design, strategy, observations, prior_cov,
+                 regularization):
+        from .regularization import schedule
+
+        self.estimator = estimator
+        model = estimator.model
+        if prior_cov is None:
+            raise SparseLQGError("relinearize=True needs prior_cov, the covariance of the "
+                                 "initial state")
+        if isinstance(model, LinearModel) and (model.W is None or model.V is None):
+            raise SparseLQGError("relinearize=True needs the game's W and the sensors' V: "
+                                 "build the estimator from the game and observations "
+                                 "(a saved robot file holds neither)")
+        n, T = estimator.K.shape[1], estimator.horizon
+        prior = as_float_array("prior_cov", prior_cov)
+        if prior.shape != (n, n):
+            raise DimensionError(f"prior_cov has shape {prior.shape}, expected ({n}, {n})")
+        check_finite("prior_cov", prior)
+        self.Sigma_prior = np.full((T + 1, n, n), np.nan)
+        self.Sigma_post = np.full((T + 1, n, n), np.nan)
+        self.Sigma_prior[0] = prior
+        if regularization is None:
+            self.lam = np.asarray(design.lam[estimator.agent], dtype=float)
+        else:
+            lq_strategy = getattr(strategy, "lq_strategy", strategy)
+            linear = (observations.linearize(strategy.x, start=strategy.start)
+                      if hasattr(observations, "linearize") else observations)
+            self.lam = schedule(regularization, lq_strategy, linear)[estimator.agent]
+        self.r_th = float(design.r_th)
+        self.C = self.decided = None
+
+    def decide(self, t: int, prior: np.ndarray) -> None:
+        """Step t's gain and sensors from the prior covariance and the prior estimate
+        (once; only at the agent's current step, whose prior it knows)."""
+        from .gains import group_layout, reset_decisions, restore_blocks
+        from .lasso import solve_step
+
+        est = self.estimator
+        if self.decided == t:
+            return
+        if t != est._next_step:
+            raise SparseLQGError(f"agent {est.agent}: with relinearize=True the sensors of "
+                                 f"t={t} are decided at t={t}; the agent is at "
+                                 f"t={est._next_step}")
+        model, groups = est.model, est.groups
+        self.C = np.asarray(model.sensor_jacobian(t, prior), dtype=float)
+        V = np.asarray(model.sensor_noise(t), dtype=float)
+        step = solve_step(self.Sigma_prior[t][None], self.C[None], V[None], self.lam[t][None],
+                          groups)
+        used = reset_decisions(step.lasso_norms, step.star_norms, self.r_th)[0]
+        est.used[t] = used
+        est.K[t] = restore_blocks(step.K_star[0], used[group_layout(groups)[1]])
+        est._columns[t] = np.flatnonzero(np.repeat(used, groups))
+        self.V, self.decided = V, t
+
+    def propagate(self, t: int, x_hat: np.ndarray, u_hat: np.ndarray | None) -> None:
+        """The Joseph update of step t and, before the horizon, the prediction to t + 1
+        along the agent's estimate and its estimated controls."""
+        from .covariance import update_dense
+        from .numerics import symmetric_part
+
+        est = self.estimator
+        self.Sigma_post[t] = update_dense(self.Sigma_prior[t], [est.K[t]], [self.C], [self.V])
+        if u_hat is None:
+            return
+        F = np.asarray(est.model.dynamics_jacobian(t, x_hat, u_hat), dtype=float)
+        self.Sigma_prior[t + 1] = symmetric_part(F @ self.Sigma_post[t] @ F.T
+                                                 + est.model.process_noise(t))

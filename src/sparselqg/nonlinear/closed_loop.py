@@ -1,0 +1,421 @@
+"""The nonlinear closed loop: every agent's extended filter with the designed gains,
+played many times (Monte Carlo), and the honest check of the design's linearisation.
+
+Each agent i, at every step t (convention 16; :func:`sparselqg.online.filter_step`,
+the one step rule of the online estimator, here on a batch of rollouts):
+
+* reads the sensors scheduled at t only and updates its prior,
+  :math:`\\hat x^i_t = \\hat x^{i-}_t + K^i_t[:, \\mathrm{cols}]\\,
+  \\nu^i_t[\\mathrm{cols}]`, :math:`\\nu^i_t = y^i_t - h^i(\\hat x^{i-}_t, t)` (angle rows
+  wrapped), with :math:`y^i_t = h^i(x_t, t) + v^i_t`, :math:`v^i_t \\sim \\mathcal N(0, V^i)`;
+* estimates the joint control :math:`\\hat u^i_t`, the feedback about the nominal at
+  its estimate (:meth:`ILQResult.control`), and applies its own player's slice;
+* predicts :math:`\\hat x^{i-}_{t+1} = f(\\hat x^i_t, \\hat u^i_t, t)`,
+
+while the true state moves by :math:`x_{t+1} = f(x_t, u_t, t) + w_t`,
+:math:`w_t \\sim \\mathcal N(0, W)`, from :math:`x_0 \\sim \\mathcal N(\\bar x_0, \\Sigma_0)`.
+
+:func:`monte_carlo` plays rollouts in chunks (vectorised numpy, with the game's
+dynamics, costs and sensors compiled and batched by JAX), drawing its random
+numbers exactly as :func:`sparselqg.simulate` does (the same streams, calls and
+order), so a linear game written in nonlinear form gives simulate's numbers.
+:func:`consistency` compares each agent's Monte Carlo error with the covariance the
+design predicts (NEES against its χ² band); :func:`consistency_sweep` says where, as
+a noise grows, the linearisation stops being trustworthy.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SparseLQGError
+from ..online import FeedbackModel, filter_step
+from ..simulate import (
+    STREAM_BLOCK,
+    _check_count,
+    _noise_steps,
+    _psd_root,
+    _root_entropy,
+    _streams,
+)
+from ..simulate import _draw as _draw_normals
+from ._jax import require_jax
+
+__all__ = ["NonlinearModel", "NonlinearMonteCarlo", "Consistency", "monte_carlo",
+           "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE"]
+
+#: Rollouts played at once unless ``chunk`` says otherwise (a multiple of
+#: :data:`sparselqg.simulate.STREAM_BLOCK`, whose blocks of rollouts share a stream).
+DEFAULT_CHUNK = STREAM_BLOCK
+
+#: The trajectories :func:`monte_carlo` can keep.
+KEEPABLE = ("x", "x_hat", "u")
+
+
+class _Compiled:
+    """A nonlinear game's functions batched over rollouts and compiled (once per game):
+    the dynamics and its state Jacobian, every player's stage and terminal cost."""
+
+    def __init__(self, game):
+        jax, jnp = require_jax()
+        f = game.dynamics
+
+        def stage(x, u, t):
+            return jnp.stack([cost(x, u, t) for cost in game.stage_costs])
+
+        def terminal(x, t):
+            return jnp.stack([cost(x, t) for cost in game.terminal_costs])
+        self.step = jax.jit(jax.vmap(f, in_axes=(0, 0, None)))
+        self.state_jacobian = jax.jit(jax.jacfwd(f, argnums=0))
+        self.stage = jax.jit(jax.vmap(stage, in_axes=(0, 0, None)))
+        self.terminal = jax.jit(jax.vmap(terminal, in_axes=(0, None)))
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(game) -> _Compiled:
+    return _Compiled(game)
+
+
+class NonlinearModel(FeedbackModel):
+    """Agent i's model of a nonlinear game: the feedback about the nominal (written
+    ``u = -Γ_t x - α_t``, :meth:`ILQResult.absolute_strategy`), the dynamics f, its
+    sensors h and their noise, and the game's W. Every method takes a batch
+    ``(b, n)`` or one state ``(n,)``; the step index seen by f and h is
+    ``result.start + t``."""
+
+    def __init__(self, result, game, sensing, agent: int):
+        super().__init__(*result.absolute_strategy())
+        self.start, self.sensing, self.agent = result.start, sensing, agent
+        self.compiled = _compiled(game)
+        n = game.n_states
+        self.W = np.zeros((n, n)) if game.W is None else np.asarray(game.W, dtype=float)
+
+    def predict(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        batch = np.atleast_2d(x)
+        out = np.asarray(self.compiled.step(batch, np.atleast_2d(u), self.start + t))
+        return out if x.ndim == 2 else out[0]
+
+    def innovation(self, t: int, y: np.ndarray, prior: np.ndarray) -> np.ndarray:
+        return self.sensing.innovation(self.agent, y, prior, self.start + t)
+
+    def dynamics_jacobian(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return np.asarray(self.compiled.state_jacobian(x, u, self.start + t))
+
+    def sensor_jacobian(self, t: int, x: np.ndarray) -> np.ndarray:
+        return self.sensing.jacobian(self.agent, x, self.start + t)
+
+    def sensor_noise(self, t: int) -> np.ndarray:
+        return self.sensing.noise(self.agent)
+
+    def process_noise(self, t: int) -> np.ndarray:
+        return self.W
+
+
+# ----------------------------------------------------------------------------- Monte Carlo
+
+
+@dataclass(frozen=True, eq=False)
+class NonlinearMonteCarlo:
+    """What :func:`monte_carlo` returns.
+
+    Attributes
+    ----------
+    cost : (R, N) ndarray
+        Each player's realised cost (the game's cost functions on the true trajectory).
+    error_mean : (N, T+1, n) ndarray
+        Each agent's mean posterior error :math:`x_t - \\hat x^i_t` over the rollouts.
+    error_cov : (N, T+1, n, n) ndarray
+        Its sample covariance (ddof = 1).
+    usage : list of (P_i,) ndarray
+        Each sensor's usage, the fraction of the T control steps it is read (the
+        design's schedule, convention 13).
+    seed : int or list of int
+        The entropy the rollouts were drawn from.
+    x, x_hat, u : ndarray or None
+        The kept trajectories (``keep``): ``x (R, T+1, n)``, ``x_hat (R, T+1, N, n)``,
+        ``u (R, T, m)``.
+    """
+
+    cost: np.ndarray
+    error_mean: np.ndarray
+    error_cov: np.ndarray
+    usage: list
+    seed: object
+    x: np.ndarray | None = None
+    x_hat: np.ndarray | None = None
+    u: np.ndarray | None = None
+
+    @property
+    def n_rollouts(self) -> int:
+        return self.cost.shape[0]
+
+    @property
+    def mean_cost(self) -> np.ndarray:
+        """(N,) each player's mean cost."""
+        return self.cost.mean(axis=0)
+
+    @property
+    def sem_cost(self) -> np.ndarray:
+        """(N,) the standard error of ``mean_cost`` (NaN for one rollout)."""
+        if self.n_rollouts < 2:
+            return np.full(self.cost.shape[1], np.nan)
+        return self.cost.std(axis=0, ddof=1) / np.sqrt(self.n_rollouts)
+
+    def error_second_moment(self) -> np.ndarray:
+        """(N, T+1, n, n) :math:`\\mathbb E[e e^\\top]` about zero (the mean included)."""
+        R = self.n_rollouts
+        mean = self.error_mean
+        return (R - 1) / R * self.error_cov + mean[..., :, None] * mean[..., None, :]
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{m:.6g} ± {s:.3g}" for m, s in zip(self.mean_cost, self.sem_cost,
+                                                                strict=True))
+        return f"NonlinearMonteCarlo(R={self.n_rollouts}, mean cost ± sem [{shown}])"
+
+
+@dataclass(frozen=True)
+class _Play:
+    """What every chunk reads: the agents' models and gains, the noise factors."""
+
+    models: list
+    gains: list              # N x (T+1, n, p_i)
+    columns: list            # N x (T+1) scheduled rows
+    sensing: object
+    compiled: _Compiled
+    start: int
+    T: int
+    x0_mean: np.ndarray
+    prior_root: np.ndarray   # (r_0, n)
+    V_root: list             # N x (T+1, p_i, p_i) transposed Cholesky factors
+    v_slices: list
+    W_root: np.ndarray       # (T, r_w, n)
+    control_slices: list
+
+
+def _play(nl_design, game) -> _Play:
+    design, result, sensing = nl_design.design, nl_design.result, nl_design.sensing
+    if design.K is None:
+        raise SparseLQGError("monte_carlo: the design holds no gains: design it with "
+                             "store=('K',) (the default)")
+    N, T = sensing.n_agents, nl_design.game.horizon
+    groups = [tuple(g) for g in sensing.groups]
+    V = [np.asarray(v, dtype=float) for v in nl_design.observations.V]
+    edges = np.cumsum([0] + [sum(g) for g in groups])
+    return _Play(
+        models=[NonlinearModel(result, game, sensing, i) for i in range(N)],
+        gains=[np.asarray(k) for k in design.K],
+        columns=[[np.flatnonzero(np.repeat(design.used[i][t], groups[i])) for t in range(T + 1)]
+                 for i in range(N)],
+        sensing=sensing, compiled=_compiled(game), start=result.start, T=T,
+        x0_mean=np.asarray(nl_design.x0_mean, dtype=float),
+        prior_root=_psd_root(np.asarray(nl_design.prior_cov, dtype=float)[None])[0].T.copy(),
+        V_root=[np.swapaxes(np.linalg.cholesky(v), -1, -2) for v in V],
+        v_slices=[slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)],
+        W_root=np.swapaxes(_psd_root(np.asarray(nl_design.game.W, dtype=float)), -1, -2),
+        control_slices=list(nl_design.game.control_slices))
+
+
+def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
+                keep: Sequence[str] = (), game=None) -> NonlinearMonteCarlo:
+    """Play the nonlinear closed loop ``rollouts`` times (module docstring).
+
+    Parameters
+    ----------
+    nl_design : NonlinearDesign
+        :func:`~sparselqg.nonlinear.estimation.design_about_nominal`'s design: the
+        gains and the schedule, the nominal and its strategy, the sensors, the
+        linearised game's W and the sensors' V (for the noise), the prior.
+    rollouts : int
+    seed : int or numpy.random.Generator
+        As :func:`sparselqg.simulate`'s: rollouts ``[b·STREAM_BLOCK, (b+1)·STREAM_BLOCK)``
+        draw from the b-th child of ``SeedSequence(seed)``, in simulate's order
+        (x_0's normals, then each step's measurement and process normals), so the
+        numbers depend on the seed and ``rollouts`` only, not on ``chunk`` (beyond
+        the round-off of batches of another size).
+    chunk : int, optional
+        Rollouts played at once (default :data:`DEFAULT_CHUNK`, rounded up to a
+        multiple of ``STREAM_BLOCK``): it bounds the working memory, about
+        ``8·chunk·(N+2)·n`` bytes besides the kept trajectories.
+    keep : sequence of {"x", "x_hat", "u"}
+        Trajectories to return (memory per rollout ``8(T+1)n``, ``8(T+1)Nn``, ``8Tm``).
+    game : NonlinearGame, optional
+        The game whose dynamics and costs are played (default ``nl_design.nonlinear_game``).
+
+    Returns
+    -------
+    NonlinearMonteCarlo
+    """
+    rollouts = _check_count("rollouts", rollouts)
+    chunk = _check_count("chunk", DEFAULT_CHUNK if chunk is None else chunk)
+    chunk = -(-chunk // STREAM_BLOCK) * STREAM_BLOCK
+    keep = (keep,) if isinstance(keep, str) else tuple(keep)
+    unknown = [k for k in keep if k not in KEEPABLE]
+    if unknown:
+        raise SparseLQGError(f"keep names unknown trajectories {unknown}; choose from {KEEPABLE}")
+    game = nl_design.nonlinear_game if game is None else game
+    if game is None:
+        raise SparseLQGError("monte_carlo needs the NonlinearGame: design with "
+                             "design_about_nominal(..., game=game) or pass game=")
+    play = _play(nl_design, game)
+    root = _root_entropy(seed)
+    N, T, n, m = len(play.models), play.T, game.n_states, game.n_controls
+    cost = np.empty((rollouts, N))
+    sums = np.zeros((N, T + 1, n))
+    squares = np.zeros((N, T + 1, n, n))
+    shapes = {"x": (rollouts, T + 1, n), "x_hat": (rollouts, T + 1, N, n), "u": (rollouts, T, m)}
+    kept = {key: np.empty(shapes[key]) for key in keep}
+    for begin in range(0, rollouts, chunk):
+        stop = min(begin + chunk, rollouts)
+        cost[begin:stop] = _play_chunk(play, root, begin, stop, sums, squares,
+                                       {key: value[begin:stop] for key, value in kept.items()})
+    mean = sums / rollouts
+    with np.errstate(invalid="ignore", divide="ignore"):      # one rollout: NaN, undefined
+        cov = (squares - rollouts * mean[..., :, None] * mean[..., None, :]) / (rollouts - 1)
+    return NonlinearMonteCarlo(cost, mean, 0.5 * (cov + np.swapaxes(cov, -1, -2)),
+                               nl_design.design.sensor_usage(), root, **kept)
+
+
+def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, kept) -> np.ndarray:
+    """Rollouts ``begin`` to ``stop - 1``: their (rows, N) costs; adds their errors to
+    ``sums`` and ``squares`` and writes the kept trajectories."""
+    blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
+    block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
+    streams = _streams(root, blocks)
+    rows, T, N = stop - begin, play.T, len(play.models)
+    x = _draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
+    x = x @ play.prior_root + play.x0_mean
+    priors = [np.broadcast_to(play.x0_mean, x.shape).copy() for _ in range(N)]
+    cost = np.zeros((rows, N))
+    n_v = play.v_slices[-1].stop
+    u = np.empty((rows, sum(s.stop - s.start for s in play.control_slices)))
+    for t, noise in enumerate(_noise_steps(streams, block_rows, (rows, n_v + play.W_root.shape[1]),
+                                           T + 1)):
+        xi_v, xi_w = noise[:, :n_v], noise[:, n_v:]
+        time = play.start + t
+        if "x" in kept:
+            kept["x"][:, t] = x
+        for i, model in enumerate(play.models):
+            y = play.sensing.measure(i, x, time) + xi_v[:, play.v_slices[i]] @ play.V_root[i][t]
+            x_hat, u_hat, priors[i] = filter_step(model, t, priors[i], y, play.gains[i][t],
+                                                  play.columns[i][t], T)
+            error = x - x_hat
+            sums[i, t] += error.sum(axis=0)
+            squares[i, t] += error.T @ error
+            if "x_hat" in kept:
+                kept["x_hat"][:, t, i] = x_hat
+            if u_hat is not None:                                   # eq. actual_control
+                u[:, play.control_slices[i]] = u_hat[:, play.control_slices[i]]
+        if t == T:
+            break
+        if "u" in kept:
+            kept["u"][:, t] = u
+        cost += np.asarray(play.compiled.stage(x, u, time))
+        x = np.asarray(play.compiled.step(x, u, time)) + xi_w @ play.W_root[t]
+    return cost + np.asarray(play.compiled.terminal(x, play.start + T))
+
+
+# ----------------------------------------------------------------------------- consistency
+
+
+@dataclass(frozen=True, eq=False)
+class Consistency:
+    """The design's predicted error covariance against the Monte Carlo's, per agent
+    and step (:func:`consistency`).
+
+    Attributes
+    ----------
+    nees : (N, T+1) ndarray
+        The average normalised estimation error squared,
+        :math:`\\frac1R\\sum_r e_r^\\top \\Sigma^{-1} e_r` with Σ the design's
+        posterior covariance of the agent (its block of the stacked covariance).
+    band : (2,) ndarray
+        The two-sided χ² band of the average NEES for a consistent estimator:
+        :math:`\\chi^2_{Rn}` quantiles divided by R.
+    inside : (N, T+1) bool ndarray
+    fraction : (N,) ndarray
+        The fraction of steps whose NEES lies inside the band.
+    trace_ratio : (N, T+1) ndarray
+        :math:`\\operatorname{tr}\\hat\\Sigma_{MC} / \\operatorname{tr}\\Sigma`, the
+        Monte Carlo error covariance's trace over the predicted one's.
+    level : float
+    dof : int
+        n, the degrees of freedom of one rollout's NEES.
+    n_rollouts : int
+    """
+
+    nees: np.ndarray
+    band: np.ndarray
+    inside: np.ndarray
+    fraction: np.ndarray
+    trace_ratio: np.ndarray
+    level: float
+    dof: int
+    n_rollouts: int
+
+    @property
+    def overall(self) -> float:
+        """The fraction of (agent, step) pairs inside the band."""
+        return float(self.inside.mean())
+
+    def summary(self) -> dict:
+        """Plain numbers for a summary file."""
+        return {"level": self.level, "dof": self.dof, "rollouts": self.n_rollouts,
+                "band": self.band.tolist(), "fraction_inside": self.fraction.tolist(),
+                "overall_inside": self.overall,
+                "mean_nees": self.nees.mean(axis=1).tolist(),
+                "median_trace_ratio": np.median(self.trace_ratio, axis=1).tolist()}
+
+
+def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> Consistency:
+    """Is the design's linearisation honest? Per agent and step, the average NEES of
+    the Monte Carlo errors under the design's predicted posterior covariance
+    (``design.Sigma_post``) against the two-sided χ² band of probability ``level``.
+
+    For a consistent estimator (zero-mean Gaussian errors with the predicted
+    covariance) R times the average NEES is :math:`\\chi^2_{Rn}`; a NEES above the
+    band says the errors are larger than predicted (the linearisation is
+    overconfident), below it that they are smaller.
+    """
+    from scipy.stats import chi2
+
+    if not (isinstance(level, float) and 0.0 < level < 1.0):
+        raise SparseLQGError(f"consistency: level must be a number in (0, 1), got {level!r}")
+    Sigma = nl_design.design.Sigma_post
+    if Sigma is None:
+        raise SparseLQGError("consistency: the design holds no posterior covariances: design "
+                             "it with store=(..., 'Sigma_post') (the default)")
+    R, n = mc.n_rollouts, mc.error_mean.shape[-1]
+    predicted = np.stack([np.asarray(s) for s in Sigma])              # (N, T+1, n, n)
+    moment = mc.error_second_moment()
+    nees = np.trace(np.linalg.solve(predicted, moment), axis1=-2, axis2=-1)
+    band = np.array([chi2.ppf(0.5 * (1 - level), R * n), chi2.ppf(0.5 * (1 + level), R * n)]) / R
+    inside = (nees >= band[0]) & (nees <= band[1])
+    ratio = (np.trace(mc.error_cov, axis1=-2, axis2=-1)
+             / np.trace(predicted, axis1=-2, axis2=-1))
+    return Consistency(nees, band, inside, inside.mean(axis=1), ratio, level, n, R)
+
+
+def consistency_sweep(design_at: Callable, scales: Sequence[float], rollouts: int, seed=0, *,
+                      level: float = 0.95, trusted: float = 0.8) -> dict:
+    """Where the linearisation stops being trustworthy as a noise grows.
+
+    ``design_at(scale) -> NonlinearDesign`` builds the design at each noise scale
+    (the caller decides which noise: W, V, the prior or all of them); each is
+    played ``rollouts`` times from ``seed`` and checked (:func:`consistency`).
+    Returns ``{"scales", "fraction_inside" (per scale, over agents and steps),
+    "mean_nees", "first_untrusted"}``: the smallest scale whose fraction inside the
+    band falls below ``trusted`` (None if none does).
+    """
+    fractions, nees = [], []
+    for scale in scales:
+        nl_design = design_at(scale)
+        check = consistency(nl_design, monte_carlo(nl_design, rollouts, seed), level=level)
+        fractions.append(check.overall)
+        nees.append(float(check.nees.mean()))
+    below = [s for s, f in zip(scales, fractions, strict=True) if f < trusted]
+    return {"scales": list(scales), "fraction_inside": fractions, "mean_nees": nees,
+            "first_untrusted": below[0] if below else None}

@@ -1,0 +1,281 @@
+"""Tests sparselqg.nonlinear.closed_loop and the nonlinear online estimator against
+independent references: a linear game with linear sensors written in nonlinear form
+against sparselqg.simulate (same seed, to 1e-10); one agent at λ = 0 re-linearising
+online against filterpy's ExtendedKalmanFilter (to 1e-10); one linear agent
+re-linearising online against the offline design (its group lasso and covariances);
+the consistency check inside its χ² band at low noise and outside at high noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+pytest.importorskip("jax")
+
+import jax.numpy as jnp  # noqa: E402
+
+import sparselqg as sl  # noqa: E402
+from sparselqg._checks import offsets  # noqa: E402
+from sparselqg.errors import SparseLQGError  # noqa: E402
+from sparselqg.nonlinear import (  # noqa: E402
+    NonlinearGame,
+    NonlinearObservations,
+    Sensor,
+    design_about_nominal,
+    discretize,
+    gps,
+    linear,
+    odometry,
+    range_bearing,
+    solve_ilq_game,
+    wrap_angle,
+)
+from sparselqg.nonlinear.closed_loop import consistency, monte_carlo  # noqa: E402
+from sparselqg.online import AgentEstimator  # noqa: E402
+
+# ----------------------------------------------------------------------------- a linear game
+
+
+def linear_problem(seed=3, T=15):
+    """A 2-player linear game with linear terms, constants and a drift, as an LQGame with
+    Observations and as a NonlinearGame with linear Sensors."""
+    rng = np.random.default_rng(seed)
+    n, m = 4, 2
+    A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    B = rng.standard_normal((n, m))
+    d = 0.05 * rng.standard_normal(n)
+    Q, R, q, r, c = [], [], [], [], []
+    for _ in range(2):
+        M, Rm = rng.standard_normal((n, n)), rng.standard_normal((m, m))
+        Q.append(M @ M.T + np.eye(n))
+        R.append(Rm @ Rm.T + np.eye(m))
+        q.append(rng.standard_normal(n))
+        r.append(0.3 * rng.standard_normal(m))
+        c.append(rng.uniform(1, 2))
+    W = 0.05 * np.eye(n) + 0.01
+    dims = dict(state_dims=[2, 2], control_dims=[1, 1])
+    lq = sl.LQGame(A, B, Q, q, R, r, W=W, horizon=T, c=[np.full(T + 1, ci) for ci in c],
+                   drift=d, **dims)
+    game = NonlinearGame(
+        lambda x, u, t: A @ x + B @ u + d,
+        [lambda x, u, t, i=i: 0.5 * (x @ Q[i] @ x + u @ R[i] @ u) + q[i] @ x + r[i] @ u + c[i]
+         for i in range(2)],
+        [lambda x, t, i=i: 0.5 * x @ Q[i] @ x + q[i] @ x + c[i] for i in range(2)],
+        horizon=T, W=W, **dims)
+    C = [[rng.standard_normal((2, n)), rng.standard_normal((1, n))],
+         [rng.standard_normal((2, n)), np.eye(n)[:2]]]
+    V = [[np.diag([0.3, 0.2]), [[0.1]]], [np.diag([0.5, 0.4]), 0.2 * np.eye(2)]]
+    sensing = NonlinearObservations([[linear(ck, vk, f"s{k}") for k, (ck, vk) in
+                                      enumerate(zip(C[i], V[i], strict=True))] for i in range(2)])
+    obs = sl.Observations([np.vstack(ci) for ci in C], [scipy.linalg.block_diag(*v) for v in V],
+                          [(2, 1), (2, 2)])
+    x0 = rng.standard_normal(n)
+    return lq, game, obs, sensing, x0
+
+
+@pytest.fixture(scope="module")
+def linear_pair():
+    lq, game, obs, sensing, x0 = linear_problem()
+    P0 = 0.4 * np.eye(4) + 0.05
+    reg = sl.ConstantRegularization(0.5)
+    result = solve_ilq_game(game, x0, trust_region=1e9)
+    assert result.converged
+    nl = design_about_nominal(result, sensing, P0, regularization=reg, game=game)
+    strategy = sl.solve_feedback_nash(lq)
+    design = sl.design_estimator(lq, strategy, obs, P0, regularization=reg)
+    assert 0.2 < design.overall_usage() < 0.9                   # some sensors skipped
+    return lq, game, obs, strategy, design, nl, x0, P0
+
+
+def test_a_linear_game_in_nonlinear_form_gives_simulate_numbers(linear_pair):
+    """Same seed, same draws: costs, states, every agent's estimates and the controls."""
+    lq, game, obs, strategy, design, nl, x0, P0 = linear_pair
+    for i in range(2):
+        np.testing.assert_array_equal(nl.design.used[i], design.used[i])
+    rollouts = 1100                      # two random streams (STREAM_BLOCK = 1024)
+    ours = monte_carlo(nl, rollouts, seed=11, keep=("x", "x_hat", "u"))
+    theirs = sl.simulate(lq, strategy, obs, design, x0, P0, n_rollouts=rollouts, seed=11,
+                         keep=("x", "x_hat", "u"))
+    np.testing.assert_allclose(ours.cost, theirs.cost, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(ours.mean_cost, theirs.mean_cost, rtol=1e-10)
+    np.testing.assert_allclose(ours.sem_cost, theirs.sem_cost, rtol=1e-9)
+    for key in ("x", "x_hat", "u"):
+        np.testing.assert_allclose(getattr(ours, key), getattr(theirs, key), rtol=0, atol=1e-10)
+    errors = theirs.x[:, :, None, :] - theirs.x_hat                     # (R, T+1, N, n)
+    np.testing.assert_allclose(ours.error_mean, errors.mean(axis=0).swapaxes(0, 1), atol=1e-10)
+    np.testing.assert_allclose(
+        ours.error_cov[1, 7], np.cov(errors[:, 7, 1], rowvar=False), atol=1e-10)
+    usage = [u[:-1].mean(axis=0) for u in design.used]
+    for a, b in zip(ours.usage, usage, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_monte_carlo_does_not_depend_on_its_chunks(linear_pair):
+    *_, nl, _, _ = linear_pair
+    one = monte_carlo(nl, 1100, seed=5, chunk=4096)
+    two = monte_carlo(nl, 1100, seed=5, chunk=1)                     # rounded up to 1024
+    again = monte_carlo(nl, 1100, seed=5, game=nl.nonlinear_game)
+    np.testing.assert_allclose(one.cost, two.cost, rtol=1e-13)    # batched round-off only
+    np.testing.assert_array_equal(two.cost, again.cost)
+    np.testing.assert_allclose(one.error_cov, two.error_cov, rtol=1e-12, atol=1e-14)
+    assert not np.array_equal(monte_carlo(nl, 50, seed=6).cost, one.cost[:50])
+
+
+def test_nonlinear_online_agents_replay_a_linear_rollout(linear_pair):
+    """The nonlinear form's online estimators (the extended filter with the designed
+    gains), fed a simulate rollout's scheduled measurements, give its estimates."""
+    lq, game, obs, strategy, design, nl, x0, P0 = linear_pair
+    rollouts = sl.simulate(lq, strategy, obs, design, x0, P0, n_rollouts=1, seed=2,
+                           keep=("x_hat", "u", "y"))
+    agents = [AgentEstimator(nl.design, nl.result, game, nl.sensing, i, x0) for i in range(2)]
+    controls = offsets(lq.control_dims)
+    for t in range(lq.horizon + 1):
+        for i, agent in enumerate(agents):
+            rows = np.repeat(agent.used[t], obs.groups[i])
+            step = agent.step(t, rollouts.y[i][0, t][rows], sensors=agent.sensors(t))
+            np.testing.assert_allclose(step.x_hat, rollouts.x_hat[0, t, i], atol=1e-10)
+            if t < lq.horizon:
+                np.testing.assert_allclose(step.u, rollouts.u[0, t, controls[i]], atol=1e-10)
+
+
+# ----------------------------------------------------------------------------- unicycles
+
+
+def unicycle(x, u, time):
+    return jnp.stack([x[3] * jnp.cos(x[2]), x[3] * jnp.sin(x[2]), u[0], u[1]])
+
+
+def two_unicycles(x, u, time):
+    return jnp.concatenate([unicycle(x[:4], u[:2], time), unicycle(x[4:], u[2:], time)])
+
+
+LANDMARK = np.array([4.0, 6.0])
+
+
+def landmark(sigma_range, sigma_bearing):
+    """Range and bearing from the unicycle to a fixed landmark."""
+    def h(x, t):
+        dx, dy = LANDMARK[0] - x[0], LANDMARK[1] - x[1]
+        return jnp.stack([jnp.sqrt(dx**2 + dy**2), wrap_angle(jnp.arctan2(dy, dx) - x[2])])
+    return Sensor("landmark", h, np.diag([sigma_range**2, sigma_bearing**2]), angles=(1,))
+
+
+@pytest.fixture(scope="module")
+def one_unicycle():
+    """One player drives a unicycle to (5, 2) at speed 1; GPS and the landmark."""
+    T = 40
+    goal = jnp.array([5.0, 2.0])
+
+    def stage(x, u, t):
+        return 0.5 * (jnp.sum((x[:2] - goal) ** 2) + (x[3] - 1.0) ** 2 + jnp.sum(u**2))
+    game = NonlinearGame(discretize(unicycle, 0.1), [stage], [lambda x, t: stage(x, 0 * x[:2], t)],
+                         state_dims=[4], control_dims=[2], horizon=T,
+                         W=np.diag([1e-3, 1e-3, 4e-4, 1e-3]))
+    result = solve_ilq_game(game, np.array([0.0, 0.0, 0.3, 0.5]))
+    assert result.converged
+    sensing = NonlinearObservations([[gps((0, 1), 0.3), landmark(0.2, 0.05),
+                                      odometry(3, 0.1)]])
+    P0 = np.diag([0.1, 0.1, 0.05, 0.05])
+    nl = design_about_nominal(result, sensing, P0, regularization=sl.ConstantRegularization(0.0),
+                              game=game)
+    return game, nl
+
+
+def test_relinearizing_online_at_zero_lambda_is_filterpys_extended_kalman_filter(one_unicycle):
+    """Estimates and covariances of one agent at λ = 0 against filterpy's EKF fed the
+    same measurements, along a closed loop driven by the agent's own controls."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    game, nl = one_unicycle
+    sensing, f = nl.sensing, game.dynamics
+    agent = AgentEstimator.from_design(nl, 0, relinearize=True)
+    V, W = sensing.noise(0), game.W
+    angles = list(sensing.angle_rows(0))
+
+    class Filter(ExtendedKalmanFilter):
+        def predict_x(self, u=0):
+            self.x = np.asarray(f(jnp.asarray(self.x), jnp.asarray(u), self.t))
+
+    def residual(a, b):
+        d = a - b
+        d[angles] = wrap_angle(d[angles])
+        return d
+
+    ekf = Filter(dim_x=4, dim_z=V.shape[0])
+    ekf.x, ekf.P, ekf.Q = nl.x0_mean.copy(), nl.prior_cov.copy(), W
+    rng = np.random.default_rng(0)
+    x = nl.x0_mean + rng.multivariate_normal(np.zeros(4), nl.prior_cov)
+    for t in range(game.horizon + 1):
+        y = sensing.measure(0, x, t) + rng.multivariate_normal(np.zeros(V.shape[0]), V)
+        assert agent.sensors(t).tolist() == [0, 1, 2]
+        x_hat, u = agent.step(t, y)
+        ekf.update(y, lambda z, t=t: sensing.jacobian(0, z, t),
+                   lambda z, t=t: sensing.measure(0, z, t), R=V, residual=residual)
+        np.testing.assert_allclose(x_hat, ekf.x, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(agent.Sigma_post[t], ekf.P, rtol=0, atol=1e-10)
+        if t == game.horizon:
+            break
+        np.testing.assert_allclose(u, nl.result.control(t, ekf.x), atol=1e-10)
+        ekf.F = np.asarray(agent.model.dynamics_jacobian(t, ekf.x, u))
+        ekf.t = t
+        ekf.predict(u)
+        np.testing.assert_allclose(agent.Sigma_prior[t + 1], ekf.P, rtol=0, atol=1e-10)
+        x = np.asarray(f(x, u, t)) + rng.multivariate_normal(np.zeros(4), W)
+    assert np.abs(ekf.x - x).max() < 1.0                     # it tracks the true state
+
+
+def test_relinearize_needs_a_prior_and_decides_only_the_current_step(one_unicycle):
+    game, nl = one_unicycle
+    with pytest.raises(SparseLQGError, match="relinearize=True needs prior_cov"):
+        AgentEstimator(nl.design, nl.result, game, nl.sensing, 0, nl.x0_mean, relinearize=True)
+    agent = AgentEstimator.from_design(nl, 0, relinearize=True)
+    with pytest.raises(SparseLQGError, match="the sensors of t=3 are decided at t=3"):
+        agent.sensors(3)
+
+
+# ----------------------------------------------------------------------------- consistency
+
+
+def robots(noise: float, T: int = 30):
+    """Two unicycles driving to their goals, each with GPS, odometry and range-bearing to
+    the other; every noise (W, V, the prior) scaled by ``noise``²."""
+    goals = (jnp.array([4.0, 3.0]), jnp.array([0.0, 4.0]))
+
+    def stage(i):
+        def cost(x, u, t):
+            p, v, ui = x[4 * i:4 * i + 2], x[4 * i + 3], u[2 * i:2 * i + 2]
+            return 0.5 * (jnp.sum((p - goals[i]) ** 2) + (v - 1.0) ** 2 + jnp.sum(ui**2))
+        return cost
+    W = noise**2 * np.diag([1e-3, 1e-3, 1e-3, 1e-3] * 2)
+    game = NonlinearGame(discretize(two_unicycles, 0.1), [stage(0), stage(1)],
+                         [lambda x, t, i=i: stage(i)(x, jnp.zeros(4), t) for i in range(2)],
+                         state_dims=[4, 4], control_dims=[2, 2], horizon=T, W=W)
+    result = solve_ilq_game(game, np.array([0.0, 0.0, 0.0, 0.8, 3.0, 0.0, 1.6, 0.8]))
+    assert result.converged
+    sensing = NonlinearObservations([
+        [gps((0, 1), 0.2 * noise), odometry((2, 3), 0.05 * noise, name="heading+speed"),
+         range_bearing((0, 1, 2), (4, 5), 0.1 * noise, 0.02 * noise)],
+        [gps((4, 5), 0.2 * noise), odometry((6, 7), 0.05 * noise, name="heading+speed"),
+         range_bearing((4, 5, 6), (0, 1), 0.1 * noise, 0.02 * noise)]])
+    P0 = noise**2 * np.diag([0.05, 0.05, 0.01, 0.01] * 2)
+    nl = design_about_nominal(result, sensing, P0, regularization=sl.ConstantRegularization(
+        1e-3 * noise**4), game=game)
+    return game, nl
+
+
+@pytest.mark.slow
+def test_the_linearisation_is_consistent_at_low_noise():
+    game, nl = robots(0.2)
+    assert 0.1 < nl.design.overall_usage() < 0.95
+    check = consistency(nl, monte_carlo(nl, 400, seed=1))
+    assert check.fraction.min() >= 0.85, check.fraction
+    assert np.all(np.abs(np.median(check.trace_ratio, axis=1) - 1) < 0.1)
+
+
+@pytest.mark.slow
+def test_the_linearisation_is_inconsistent_at_high_noise():
+    game, nl = robots(8.0)
+    check = consistency(nl, monte_carlo(nl, 400, seed=1))
+    assert check.overall < 0.5, check.fraction
+    assert check.nees.mean() > check.band[1]            # the errors exceed the prediction
