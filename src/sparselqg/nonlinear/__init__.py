@@ -7,6 +7,13 @@ Importing this package does not import JAX; the first :class:`NonlinearGame` doe
 from __future__ import annotations
 
 from .certificate import Certificate, certify
+from .closed_loop import (
+           Consistency,
+           NonlinearMonteCarlo,
+           consistency,
+           consistency_sweep,
+           monte_carlo,
+)
 from .estimation import NonlinearDesign, design_about_nominal
 from .game import NonlinearGame, discretize
 from .ilq import ILQResult, Iteration, linearized_game, solve_ilq_game
@@ -18,3 +25,5 @@ __all__ = ["NonlinearGame", "discretize", "solve_ilq_game", "ILQResult", "Iterat
            "RecedingHorizonResult"]
 __all__ += ["Sensor", "gps", "odometry", "range_bearing", "linear", "wrap_angle",
             "NonlinearObservations", "NonlinearDesign", "design_about_nominal"]
+__all__ += ["monte_carlo", "NonlinearMonteCarlo", "consistency", "Consistency",
+            "consistency_sweep"]
