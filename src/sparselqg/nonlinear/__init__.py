@@ -8,11 +8,11 @@ from __future__ import annotations
 
 from .certificate import Certificate, certify
 from .closed_loop import (
-           Consistency,
-           NonlinearMonteCarlo,
-           consistency,
-           consistency_sweep,
-           monte_carlo,
+    Consistency,
+    NonlinearMonteCarlo,
+    consistency,
+    consistency_sweep,
+    monte_carlo,
 )
 from .estimation import NonlinearDesign, design_about_nominal
 from .game import NonlinearGame, discretize
