@@ -99,6 +99,17 @@ def test_batched_calls_are_the_single_ones(robots):
                                   robots.innovation(0, ys, xs, ts).reshape(2, 3, 7))
 
 
+def test_a_noise_sweep_shares_the_compiled_functions(robots):
+    x = np.random.default_rng(5).uniform(-3, 3, size=8)
+    robots.measure(0, x, 0)
+    louder = robots.with_noise_scaled(3.0)
+    assert louder.kernels is robots.kernels
+    np.testing.assert_allclose(louder.noise(0), 9.0 * robots.noise(0), rtol=1e-15)
+    assert louder.names == robots.names and louder.angle_rows(0) == robots.angle_rows(0)
+    with pytest.raises(SparseLQGError, match="scale must be a positive number"):
+        robots.with_noise_scaled(0.0)
+
+
 def test_wrap_angle_maps_into_minus_pi_pi():
     a = np.array([np.pi, -np.pi, 3 * np.pi, -3 * np.pi + 1e-3, 0.1, 7.0])
     w = wrap_angle(a)

@@ -298,6 +298,19 @@ class NonlinearObservations:
         """V^i, (p_i, p_i): the sensors' noise covariances on the diagonal blocks."""
         return scipy.linalg.block_diag(*(s.noise for s in self.sensors[i]))
 
+    def with_noise_scaled(self, scale: float) -> NonlinearObservations:
+        """The same sensors with every noise covariance times ``scale``² (standard
+        deviations times ``scale``), sharing the compiled functions (which do not
+        read the noise): a noise sweep compiles once."""
+        if not (isinstance(scale, int | float) and np.isfinite(scale) and scale > 0):
+            raise SparseLQGError(f"with_noise_scaled: scale must be a positive number, got "
+                                 f"{scale!r}")
+        out = NonlinearObservations([[Sensor(s.name, s.h, s.noise * scale**2, s.angles)
+                                      for s in own] for own in self.sensors])
+        if "kernels" in self.__dict__:
+            out.__dict__["kernels"] = self.kernels
+        return out
+
     @cached_property
     def kernels(self) -> _Kernels:
         """The compiled functions (``h``, ``residual``: agent i's traceable stacked
