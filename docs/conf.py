@@ -15,7 +15,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from numpydoc.xref import DEFAULT_LINKS
+
 import sparselqg
+import sparselqg.errors
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MPLBACKEND", "Agg")       # the gallery draws without a display
@@ -52,7 +55,22 @@ autosummary_imported_members = False
 autodoc_member_order = "bysource"
 numpydoc_show_class_members = False        # the class template lists members once
 numpydoc_class_members_toctree = False
-numpydoc_xref_param_type = False
+# Types in Parameters, Returns and Raises link to their pages: the package's own
+# classes and errors by name; every other word of a type stays plain text.
+numpydoc_xref_param_type = True
+numpydoc_xref_ignore = "all"
+numpydoc_xref_aliases = {
+    # numpydoc's own aliases of Python's and numpy's terms point into their sites
+    # (intersphinx, which needs the network): here they stay plain words
+    **{word: word for word, target in DEFAULT_LINKS.items()
+       if target.startswith((":term:", ":ref:"))},
+    **{name: f"sparselqg.{name}" for name in sparselqg.__all__
+       if isinstance(getattr(sparselqg, name), type)},
+    **{name: f"sparselqg.errors.{name}" for name in sparselqg.errors.__all__},
+    "NonlinearScenario": "sparselqg.nonlinear.scenarios.NonlinearScenario",
+    "Scenario": "sparselqg.scenarios.Scenario",
+    "Problem": "sparselqg.problem.Problem",
+}
 
 # --------------------------------------------------------------------- Markdown pages
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence"]
