@@ -41,8 +41,11 @@ agent's *own model* of its error: the error it would have if every player applie
 the control it estimates for them. The true error also moves with the other
 agents' disagreement, :math:`B_t\\sum_j E^j\\Gamma_t(e^j_t - e^i_t)`, which only the
 stacked covariance of the offline design holds and no single agent can know
-online; so for N > 1 the online covariance is optimistic (smaller than the
-design's own block) and its sensor decisions read more rarely than the design's.
+online (it needs the other agents' gains and their errors' correlation with its
+own). The online covariance thus differs from the design's own block by that
+term's variance and its covariance with the agent's own error, in either
+direction (on the linear formation game at λ = 50 it is 1.6 % larger at the
+median step, with the same decisions).
 """
 
 from __future__ import annotations
