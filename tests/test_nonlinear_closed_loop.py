@@ -106,6 +106,9 @@ def test_a_linear_game_in_nonlinear_form_gives_simulate_numbers(linear_pair):
     np.testing.assert_allclose(ours.error_mean, errors.mean(axis=0).swapaxes(0, 1), atol=1e-10)
     np.testing.assert_allclose(
         ours.error_cov[1, 7], np.cov(errors[:, 7, 1], rowvar=False), atol=1e-10)
+    information = np.linalg.inv(np.stack(design.Sigma_post))              # (N, T+1, n, n)
+    nees = np.einsum("rtia,itab,rtib->rit", errors, information, errors)
+    np.testing.assert_allclose(ours.nees, nees, rtol=1e-9)
     usage = [u[:-1].mean(axis=0) for u in design.used]
     for a, b in zip(ours.usage, usage, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -270,7 +273,9 @@ def test_the_linearisation_is_consistent_at_low_noise():
     assert 0.1 < nl.design.overall_usage() < 0.95
     check = consistency(nl, monte_carlo(nl, 400, seed=1))
     assert check.fraction.min() >= 0.85, check.fraction
+    assert check.median_fraction.min() >= 0.85, check.median_fraction
     assert np.all(np.abs(np.median(check.trace_ratio, axis=1) - 1) < 0.1)
+    assert check.outlying.max() <= 0.01
 
 
 @pytest.mark.slow
@@ -279,3 +284,4 @@ def test_the_linearisation_is_inconsistent_at_high_noise():
     check = consistency(nl, monte_carlo(nl, 400, seed=1))
     assert check.overall < 0.5, check.fraction
     assert check.nees.mean() > check.band[1]            # the errors exceed the prediction
+    assert check.median_fraction.max() < 0.5            # in most rollouts, not a few

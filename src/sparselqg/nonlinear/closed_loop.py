@@ -46,7 +46,8 @@ from ..simulate import _draw as _draw_normals
 from ._jax import require_jax
 
 __all__ = ["NonlinearModel", "NonlinearMonteCarlo", "Consistency", "monte_carlo",
-           "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE"]
+           "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE",
+           "OUTLYING_PROBABILITY"]
 
 #: Rollouts played at once unless ``chunk`` says otherwise (a multiple of
 #: :data:`sparselqg.simulate.STREAM_BLOCK`, whose blocks of rollouts share a stream).
@@ -54,6 +55,10 @@ DEFAULT_CHUNK = STREAM_BLOCK
 
 #: The trajectories :func:`monte_carlo` can keep.
 KEEPABLE = ("x", "x_hat", "u")
+
+#: A rollout is outlying when its NEES at some step exceeds the χ²_n quantile of this
+#: probability (a consistent Gaussian estimator: about 1e-6 (T+1) of the rollouts).
+OUTLYING_PROBABILITY = 1.0 - 1e-6
 
 
 class _Compiled:
@@ -130,6 +135,10 @@ class NonlinearMonteCarlo:
         Each agent's mean posterior error :math:`x_t - \\hat x^i_t` over the rollouts.
     error_cov : (N, T+1, n, n) ndarray
         Its sample covariance (ddof = 1).
+    nees : (R, N, T+1) ndarray or None
+        Each rollout's normalised estimation error squared
+        :math:`e^\\top \\Sigma^{-1} e` under the design's posterior covariance of
+        the agent (``design.Sigma_post``; None where the design holds none).
     usage : list of (P_i,) ndarray
         Each sensor's usage, the fraction of the T control steps it is read (the
         design's schedule, convention 13).
@@ -143,6 +152,7 @@ class NonlinearMonteCarlo:
     cost: np.ndarray
     error_mean: np.ndarray
     error_cov: np.ndarray
+    nees: np.ndarray | None
     usage: list
     seed: object
     x: np.ndarray | None = None
@@ -184,6 +194,7 @@ class _Play:
     models: list
     gains: list              # N x (T+1, n, p_i)
     columns: list            # N x (T+1) scheduled rows
+    information: np.ndarray | None   # (N, T+1, n, n) the inverses of design.Sigma_post
     sensing: object
     compiled: _Compiled
     start: int
@@ -206,6 +217,7 @@ def _play(nl_design, game) -> _Play:
     V = [np.asarray(v, dtype=float) for v in nl_design.observations.V]
     edges = np.cumsum([0] + [sum(g) for g in groups])
     return _Play(
+        information=_information(design.Sigma_post),
         models=[NonlinearModel(result, game, sensing, i) for i in range(N)],
         gains=[np.asarray(k) for k in design.K],
         columns=[[np.flatnonzero(np.repeat(design.used[i][t], groups[i])) for t in range(T + 1)]
@@ -217,6 +229,17 @@ def _play(nl_design, game) -> _Play:
         v_slices=[slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)],
         W_root=np.swapaxes(_psd_root(np.asarray(nl_design.game.W, dtype=float)), -1, -2),
         control_slices=list(nl_design.game.control_slices))
+
+
+def _information(Sigma_post) -> np.ndarray | None:
+    """(N, T+1, n, n) the inverses of the predicted posterior covariances, or None
+    where there are none or one is singular (then no NEES)."""
+    if Sigma_post is None:
+        return None
+    try:
+        return np.linalg.inv(np.stack([np.asarray(s) for s in Sigma_post]))
+    except np.linalg.LinAlgError:
+        return None
 
 
 def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
@@ -264,6 +287,7 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
     root = _root_entropy(seed)
     N, T, n, m = len(play.models), play.T, game.n_states, game.n_controls
     cost = np.empty((rollouts, N))
+    nees = None if play.information is None else np.empty((rollouts, N, T + 1))
     sums = np.zeros((N, T + 1, n))
     squares = np.zeros((N, T + 1, n, n))
     shapes = {"x": (rollouts, T + 1, n), "x_hat": (rollouts, T + 1, N, n), "u": (rollouts, T, m)}
@@ -271,17 +295,19 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
     for begin in range(0, rollouts, chunk):
         stop = min(begin + chunk, rollouts)
         cost[begin:stop] = _play_chunk(play, root, begin, stop, sums, squares,
+                                       None if nees is None else nees[begin:stop],
                                        {key: value[begin:stop] for key, value in kept.items()})
     mean = sums / rollouts
     with np.errstate(invalid="ignore", divide="ignore"):      # one rollout: NaN, undefined
         cov = (squares - rollouts * mean[..., :, None] * mean[..., None, :]) / (rollouts - 1)
-    return NonlinearMonteCarlo(cost, mean, 0.5 * (cov + np.swapaxes(cov, -1, -2)),
+    return NonlinearMonteCarlo(cost, mean, 0.5 * (cov + np.swapaxes(cov, -1, -2)), nees,
                                nl_design.design.sensor_usage(), root, **kept)
 
 
-def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, kept) -> np.ndarray:
+def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, nees,
+                kept) -> np.ndarray:
     """Rollouts ``begin`` to ``stop - 1``: their (rows, N) costs; adds their errors to
-    ``sums`` and ``squares`` and writes the kept trajectories."""
+    ``sums`` and ``squares`` and writes their NEES and the kept trajectories."""
     blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
     block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
     streams = _streams(root, blocks)
@@ -305,6 +331,8 @@ def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, kept) -
             error = x - x_hat
             sums[i, t] += error.sum(axis=0)
             squares[i, t] += error.T @ error
+            if nees is not None:
+                nees[:, i, t] = np.einsum("ra,ra->r", error @ play.information[i, t], error)
             if "x_hat" in kept:
                 kept["x_hat"][:, t, i] = x_hat
             if u_hat is not None:                                   # eq. actual_control
@@ -341,6 +369,18 @@ class Consistency:
     trace_ratio : (N, T+1) ndarray
         :math:`\\operatorname{tr}\\hat\\Sigma_{MC} / \\operatorname{tr}\\Sigma`, the
         Monte Carlo error covariance's trace over the predicted one's.
+    median_nees : (N, T+1) ndarray
+        The median over the rollouts of each rollout's NEES: what a few diverging
+        rollouts, which dominate the mean and the sample covariance, leave alone.
+    median_band : (2,) ndarray
+        Its two-sided band of probability ``level`` for a consistent estimator
+        (order statistics of :math:`\\chi^2_n`).
+    median_fraction : (N,) ndarray
+        The fraction of steps whose median NEES lies inside ``median_band``.
+    outlying : (N,) ndarray
+        The fraction of rollouts whose NEES exceeds the :math:`\\chi^2_n` quantile
+        :data:`OUTLYING_PROBABILITY` at some step (divergences; about 1e-6 (T+1)
+        for a consistent estimator).
     level : float
     dof : int
         n, the degrees of freedom of one rollout's NEES.
@@ -352,6 +392,10 @@ class Consistency:
     inside: np.ndarray
     fraction: np.ndarray
     trace_ratio: np.ndarray
+    median_nees: np.ndarray
+    median_band: np.ndarray
+    median_fraction: np.ndarray
+    outlying: np.ndarray
     level: float
     dof: int
     n_rollouts: int
@@ -367,7 +411,10 @@ class Consistency:
                 "band": self.band.tolist(), "fraction_inside": self.fraction.tolist(),
                 "overall_inside": self.overall,
                 "mean_nees": self.nees.mean(axis=1).tolist(),
-                "median_trace_ratio": np.median(self.trace_ratio, axis=1).tolist()}
+                "median_trace_ratio": np.median(self.trace_ratio, axis=1).tolist(),
+                "median_band": self.median_band.tolist(),
+                "median_fraction_inside": self.median_fraction.tolist(),
+                "outlying_fraction": self.outlying.tolist()}
 
 
 def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> Consistency:
@@ -378,16 +425,20 @@ def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> C
     For a consistent estimator (zero-mean Gaussian errors with the predicted
     covariance) R times the average NEES is :math:`\\chi^2_{Rn}`; a NEES above the
     band says the errors are larger than predicted (the linearisation is
-    overconfident), below it that they are smaller.
+    overconfident), below it that they are smaller. The median NEES over rollouts
+    and the fraction of outlying rollouts (``mc.nees``) tell a few divergent
+    rollouts, which alone can push the mean out of its band, from an
+    overconfident prediction, which moves the median too.
     """
-    from scipy.stats import chi2
+    from scipy.stats import beta, chi2
 
     if not (isinstance(level, float) and 0.0 < level < 1.0):
         raise SparseLQGError(f"consistency: level must be a number in (0, 1), got {level!r}")
     Sigma = nl_design.design.Sigma_post
-    if Sigma is None:
-        raise SparseLQGError("consistency: the design holds no posterior covariances: design "
-                             "it with store=(..., 'Sigma_post') (the default)")
+    if Sigma is None or mc.nees is None:
+        raise SparseLQGError("consistency: the design holds no posterior covariances (design "
+                             "it with store=(..., 'Sigma_post'), the default) or one of them "
+                             "is singular")
     R, n = mc.n_rollouts, mc.error_mean.shape[-1]
     predicted = np.stack([np.asarray(s) for s in Sigma])              # (N, T+1, n, n)
     moment = mc.error_second_moment()
@@ -396,7 +447,14 @@ def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> C
     inside = (nees >= band[0]) & (nees <= band[1])
     ratio = (np.trace(mc.error_cov, axis1=-2, axis2=-1)
              / np.trace(predicted, axis1=-2, axis2=-1))
-    return Consistency(nees, band, inside, inside.mean(axis=1), ratio, level, n, R)
+    median = np.median(mc.nees, axis=0)
+    middle = (R + 1) // 2                      # the median's order statistic of R
+    median_band = chi2.ppf(beta.ppf([0.5 * (1 - level), 0.5 * (1 + level)], middle,
+                                    R + 1 - middle), n)
+    median_inside = (median >= median_band[0]) & (median <= median_band[1])
+    outlying = (mc.nees > chi2.ppf(OUTLYING_PROBABILITY, n)).any(axis=2).mean(axis=0)
+    return Consistency(nees, band, inside, inside.mean(axis=1), ratio, median, median_band,
+                       median_inside.mean(axis=1), outlying, level, n, R)
 
 
 def consistency_sweep(design_at: Callable, scales: Sequence[float], rollouts: int, seed=0, *,
