@@ -203,13 +203,27 @@ def test_the_unicycle_example_converges_at_its_full_horizon():
 
 
 @pytest.mark.slow
-def test_the_intersection_converges_and_is_certified():
-    scenario = ns.intersection()
+def test_the_intersection_at_a_short_horizon_converges_and_is_certified():
+    scenario = ns.intersection(horizon=25)
     result = solve_ilq_game(scenario.game, scenario.x0, certify=True)
     assert result.converged, result.reason
     assert result.certificate.worst < 1e-6
     perturbed = replace(result, u=result.u + 0.5)
     assert certify(scenario.game, scenario.x0, perturbed).worst > 1e-3
+
+
+@pytest.mark.slow
+def test_the_intersection_converges_at_ilqgames_horizon_and_is_certified():
+    """ilqgames' example at its 10 s horizon (T = 100), from zero controls: with the
+    proximal damping of ilqgames' state regularisation (1.0) the iterates keep the
+    steering angles sane (|φ| < 1.2 rad) and reach max|α| ≤ 1e-6 (~145 iterations)."""
+    scenario = ns.intersection(horizon=100)
+    result = solve_ilq_game(scenario.game, scenario.x0, damping=1.0, max_iterations=300,
+                            certify=True)
+    assert result.converged, result.reason
+    assert np.abs(result.x[:, [3, 8]]).max() < 1.2
+    assert result.certificate.worst < 1e-6
+    assert (result.certificate.stationarity / np.abs(result.certificate.costs)).max() < 1e-8
 
 
 def test_non_convergence_is_reported_not_hidden():

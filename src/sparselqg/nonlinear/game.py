@@ -23,29 +23,38 @@ from ._jax import require_jax
 __all__ = ["NonlinearGame", "discretize", "Kernels"]
 
 
-def discretize(dxdt: Callable, dt: float, method: str = "rk4") -> Callable:
+def discretize(dxdt: Callable, dt: float, method: str = "rk4", substeps: int = 1) -> Callable:
     """Discrete dynamics ``f(x, u, t)`` from continuous ``dxdt(x, u, time)`` at step dt.
 
     ``method`` is ``"rk4"`` (the classical Runge-Kutta step, the control held over
-    the step) or ``"euler"`` (x + dt·dxdt). ``time`` is ``t·dt``.
+    the step) or ``"euler"`` (x + dt·dxdt), taken ``substeps`` times at dt/substeps
+    (ilqgames integrates each step with two RK4 steps). ``time`` is ``t·dt``.
     """
     if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
         raise SparseLQGError(f"discretize: dt must be a positive number, got {dt!r}")
-    if method == "euler":
-        def euler(x, u, t):
-            return x + dt * dxdt(x, u, t * dt)
-        return euler
-    if method != "rk4":
+    if method not in ("rk4", "euler"):
         raise SparseLQGError(f"discretize: method must be 'rk4' or 'euler', got {method!r}")
+    if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
+        raise SparseLQGError(f"discretize: substeps must be a positive integer, got "
+                             f"{substeps!r}")
+    h = dt / substeps
 
-    def rk4(x, u, t):
-        s = t * dt
+    def euler(x, u, s):
+        return x + h * dxdt(x, u, s)
+
+    def rk4(x, u, s):
         k1 = dxdt(x, u, s)
-        k2 = dxdt(x + 0.5 * dt * k1, u, s + 0.5 * dt)
-        k3 = dxdt(x + 0.5 * dt * k2, u, s + 0.5 * dt)
-        k4 = dxdt(x + dt * k3, u, s + dt)
-        return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return rk4
+        k2 = dxdt(x + 0.5 * h * k1, u, s + 0.5 * h)
+        k3 = dxdt(x + 0.5 * h * k2, u, s + 0.5 * h)
+        k4 = dxdt(x + h * k3, u, s + h)
+        return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    one_step = rk4 if method == "rk4" else euler
+
+    def discrete(x, u, t):
+        for k in range(substeps):
+            x = one_step(x, u, t * dt + k * h)
+        return x
+    return discrete
 
 
 def _callables(name: str, functions, N: int) -> tuple:

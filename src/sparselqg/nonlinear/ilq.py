@@ -149,7 +149,8 @@ def closed_loop_costates(approximation, gains: np.ndarray) -> np.ndarray:
 
 
 def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
-                    convexify: bool = False, regularization: float = 0.0) -> LQGame:
+                    convexify: bool = False, regularization: float = 0.0,
+                    damping: float = 0.0) -> LQGame:
     """The LQ game in deviation coordinates from :attr:`Kernels.approximate`'s output.
 
     Stage cost :math:`\\ell^i(\\bar x + δx, \\bar u + δu) ≈ \\bar\\ell^i + g_x^\\top δx +
@@ -158,7 +159,9 @@ def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
     f(x̄_t, ū_t) - x̄_{t+1}. ``curvature`` (N, T, n+m, n+m), the dynamics' second-order
     term of :meth:`Kernels.curvature`, is added to each H; ``convexify`` projects each H
     onto the positive semidefinite cone; ``regularization``·I is added to each player's
-    own control block.
+    own control block; ``damping``·I to each player's state Hessians (every step, the
+    terminal one too) and own control block (ilqgames' state and control
+    regularisation).
     """
     A, B, drift, H, g, c, HT, gT, cT = (np.asarray(a, dtype=float) for a in approximation)
     n = game.n_states
@@ -168,27 +171,29 @@ def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
     HT = _psd_part(HT) if convexify else 0.5 * (HT + np.swapaxes(HT, -1, -2))
     R = H[:, :, n:, n:].copy()
     for i, ui in enumerate(game.control_slices):
-        R[i][:, ui, ui] += regularization * np.eye(ui.stop - ui.start)
+        R[i][:, ui, ui] += (regularization + damping) * np.eye(ui.stop - ui.start)
     Q = np.concatenate([H[:, :, :n, :n], HT[:, None]], axis=1)
+    if damping:
+        Q = Q + damping * np.eye(n)
     q = np.concatenate([g[:, :, :n], gT[:, None]], axis=1)
     return LQGame(A, B, Q, q, R, g[:, :, n:], game.W, state_dims=game.state_dims,
                   control_dims=game.control_dims, c=np.concatenate([c, cT[:, None]], axis=1),
                   S=H[:, :, :n, n:], drift=drift)
 
 
-def _solve_subproblem(game, approximation, curvature, regularization, first):
+def _solve_subproblem(game, approximation, curvature, regularization, damping, first):
     """The LQ game, its Nash strategy and the index in :data:`DAMPINGS` of the damping
     that made it solvable (``len(DAMPINGS)``: projected), trying from index ``first``:
     regularised only where the plain one fails."""
     for level in range(first, len(DAMPINGS)):
         try:
             lq = linearized_game(game, approximation, curvature=curvature,
-                                 regularization=DAMPINGS[level])
+                                 regularization=DAMPINGS[level], damping=damping)
             return lq, solve_feedback_nash(lq), level
         except NotPositiveDefiniteError:
             pass
     lq = linearized_game(game, approximation, curvature=curvature, convexify=True,
-                         regularization=regularization)
+                         regularization=regularization, damping=damping)
     return lq, solve_feedback_nash(lq), len(DAMPINGS)
 
 
@@ -213,7 +218,7 @@ def _check_option(name, value, positive=True):
 
 def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterations: int = 100,
                    tolerance: float = 1e-6, trust_region: float = 5.0, max_halvings: int = 20,
-                   regularization: float = 1e-6, start: int = 0,
+                   regularization: float = 1e-6, damping: float = 0.0, start: int = 0,
                    certify: bool = False) -> ILQResult:
     """A local feedback Nash equilibrium of ``game`` from ``x0`` by iterative LQ games.
 
@@ -233,6 +238,12 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         one (the step ε is halved until it does, at most ``max_halvings`` times).
     regularization : float
         Added to each player's own control Hessian where the iteration regularises.
+    damping : float
+        Added, in every iteration, to each player's state Hessians and own control
+        Hessian (a proximal term, as ilqgames' state and control regularisation): it
+        shortens and steadies the steps where the plain iteration wanders (the
+        intersection at T = 100), and leaves the fixed point's first-order conditions
+        (α = 0) as they are; the convergence becomes linear.
     start : int
         The step index of x0 seen by the dynamics and costs.
     certify : bool
@@ -245,6 +256,7 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     for name, value in (("tolerance", tolerance), ("trust_region", trust_region)):
         _check_option(name, value)
     _check_option("regularization", regularization, positive=False)
+    _check_option("damping", damping, positive=False)
     for name, value in (("max_iterations", max_iterations), ("max_halvings", max_halvings),
                         ("start", start + 1)):
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -273,7 +285,8 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
             xs, us, times, closed_loop_costates(approximation, gains))
         try:
             lq, strategy, level = _solve_subproblem(game, approximation, curvature,
-                                                    regularization, max(level - 1, 0))
+                                                    regularization, damping,
+                                                    max(level - 1, 0))
         except SparseLQGError as exc:
             if solved is None:
                 raise SparseLQGError(f"solve_ilq_game: the LQ game about the initial nominal "

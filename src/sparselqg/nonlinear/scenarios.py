@@ -104,13 +104,17 @@ def _steps(name, value):
         raise ScenarioError(f"{name} must be a positive integer, got {value!r}")
 
 
-#: The intersection's numbers (ilqgames' three-player intersection example).
+#: The intersection's numbers: ilqgames' three-player intersection example as its
+#: authors tuned it for the published timings (the 14-state version with 5-D cars,
+#: src/three_player_intersection_example.cpp at commit f079a38, 2019-11-24).
 INTERSECTION = dict(
     inter_axle=4.0, lane_weight=25.0, lane_boundary_weight=100.0, lane_half_width=2.5,
-    proximity_weight=100.0, min_proximity=6.0, speed_limit_weight=100.0,
+    proximity_weights=(50.0, 50.0, 10.0), min_proximity=6.0, speed_limit_weight=10.0,
     nominal_speed_weight=10.0, max_speeds=(12.0, 12.0, 2.0), min_speed=1.0,
-    nominal_speeds=(8.0, 6.0, 1.5), control_weight=0.1,
-    x0=(-2.0, -30.0, np.pi / 2, 0.0, 4.0, -10.0, 45.0, -np.pi / 2, 0.0, 3.0,
+    nominal_speeds=(8.0, 5.0, 1.5), control_weight=0.1, goal_weight=0.1,
+    goals=((-6.0, 600.0), (500.0, 12.0), (100.0, 16.0)), goal_window=0.5,
+    integration_substeps=2,
+    x0=(-2.0, -30.0, np.pi / 2, 0.0, 5.0, -10.0, 45.0, -np.pi / 2, 0.0, 5.0,
         -11.0, 16.0, 0.0, 1.25))
 
 
@@ -123,14 +127,18 @@ def _intersection_lanes(x0):
             "lane 3": np.array([[-1000.0, y3], [1000.0, y3]])}
 
 
-def intersection(horizon: int = 25, dt: float = 0.1, x0=None) -> NonlinearScenario:
+def intersection(horizon: int = 100, dt: float = 0.1, x0=None) -> NonlinearScenario:
     """Two cars (5-D bicycles) and a pedestrian (4-D unicycle), 14 states, 6 controls.
 
     Each player pays ½·w·d² for its distance d to its lane's centre, ½·w·(|d| -
     half width)² beyond the lane, ½·w·(v - v_nom)² and ½·w·(v beyond [v_min,
-    v_max])² on its speed, ½·0.1·|u_i|² on its own controls, and ½·w·(‖p_i - p_j‖ -
-    6 m)² when another agent is nearer than 6 m (non-convex). The terminal cost is
-    the state part at T. RK4 at dt; numbers of ilqgames' example (docs/nonlinear.md).
+    v_max])² on its speed, ½·0.1·|u_i|² on its own controls, ½·w_i·(6 m -
+    ‖p_i - p_j‖)² when another agent is nearer than 6 m (non-convex), and, in the
+    horizon's last 0.5 s (steps t ≥ T - 0.5 s/dt, absolute step indices as
+    ilqgames' absolute times), ½·0.1·‖p_i - goal_i‖². The terminal cost is the
+    state part at T. Two RK4 steps per dt, as ilqgames integrates; the numbers of
+    ilqgames' example (:data:`INTERSECTION`, docs/nonlinear.md); T = 100 is its
+    10 s horizon.
     """
     _steps("horizon", horizon)
     _positive("dt", dt)
@@ -141,16 +149,20 @@ def intersection(horizon: int = 25, dt: float = 0.1, x0=None) -> NonlinearScenar
         raise ScenarioError(f"x0 has shape {x0.shape}, expected (14,)")
     state_dims, control_dims = (5, 5, 4), (2, 2, 2)
     dynamics = discretize(_product([car_5d(c["inter_axle"]), car_5d(c["inter_axle"]),
-                                    unicycle_4d], state_dims, control_dims), dt)
+                                    unicycle_4d], state_dims, control_dims), dt,
+                          substeps=c["integration_substeps"])
     lanes = _intersection_lanes(x0)
     lane_distance = [polyline_signed_distance(p) for p in lanes.values()]
     pos = ((0, 1), (5, 6), (10, 11))
     speed = (4, 9, 13)
+    # ilqgames' FinalTimeCost: active from the time T·dt - window on
+    goal_from = horizon - round(c["goal_window"] / dt)
+    goals = jnp.asarray(c["goals"])
 
     def hinge(z):
         return jnp.maximum(z, 0.0)
 
-    def state_cost(i, x):
+    def state_cost(i, x, t):
         p = jnp.stack([x[pos[i][0]], x[pos[i][1]]])
         d = lane_distance[i](p)
         v = x[speed[i]]
@@ -160,19 +172,22 @@ def intersection(horizon: int = 25, dt: float = 0.1, x0=None) -> NonlinearScenar
         cost += 0.5 * c["nominal_speed_weight"] * (v - c["nominal_speeds"][i])**2
         cost += 0.5 * c["speed_limit_weight"] * (hinge(v - c["max_speeds"][i])**2
                                                  + hinge(c["min_speed"] - v)**2)
+        cost += jnp.where(t >= goal_from,
+                          0.5 * c["goal_weight"] * jnp.sum((p - goals[i])**2), 0.0)
         for j in range(3):
             if j != i:
                 q = jnp.stack([x[pos[j][0]], x[pos[j][1]]])
                 gap = jnp.sqrt(jnp.sum((p - q)**2) + 1e-12)
-                cost += 0.5 * c["proximity_weight"] * hinge(c["min_proximity"] - gap)**2
+                cost += 0.5 * c["proximity_weights"][i] * hinge(c["min_proximity"] - gap)**2
         return cost
 
     def stage(i):
         own = slice(2 * i, 2 * i + 2)
-        return lambda x, u, t: state_cost(i, x) + 0.5 * c["control_weight"] * jnp.sum(u[own]**2)
+        return lambda x, u, t: (state_cost(i, x, t)
+                                + 0.5 * c["control_weight"] * jnp.sum(u[own]**2))
 
     game = NonlinearGame(dynamics, [stage(i) for i in range(3)],
-                         [lambda x, t, i=i: state_cost(i, x) for i in range(3)],
+                         [lambda x, t, i=i: state_cost(i, x, t) for i in range(3)],
                          state_dims=state_dims, control_dims=control_dims, horizon=horizon)
     return NonlinearScenario(game, x0, "intersection", dict(horizon=horizon, dt=dt), pos,
                              {name: np.clip(p, -60, 60) for name, p in lanes.items()})
