@@ -12,6 +12,7 @@ folders are ignored by git.
 
 from __future__ import annotations
 
+import importlib
 import os
 from pathlib import Path
 
@@ -101,18 +102,42 @@ html_theme_options = {
 html_static_path: list[str] = []
 
 
-def _resolve_by_suffix(app, env, node, contnode):
-    """Resolve a Python cross-reference that names an object without its module
-    (``:class:`LQGame``` in any docstring) to the documented object of that name,
-    the shallowest first (``sparselqg.LQGame`` before ``sparselqg.game.LQGame``)."""
+def _imported(dotted: str):
+    """The object a dotted name stands for (the longest importable module, then
+    attributes), or None."""
+    parts = dotted.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ImportError:
+            continue
+        try:
+            for attribute in parts[cut:]:
+                obj = getattr(obj, attribute)
+        except AttributeError:
+            return None
+        return obj
+    return None
+
+
+def _resolve_documented(app, env, node, contnode):
+    """Resolve a Python cross-reference that Sphinx could not: one that names an
+    object without its module (``:class:`LQGame``` in any docstring), or by the
+    module that defines it (``sparselqg.nonlinear.ilq.ILQResult``), to the page
+    where the object is documented, the shallowest name first
+    (``sparselqg.LQGame`` before ``sparselqg.game.LQGame``)."""
     from sphinx.util.nodes import make_refnode
 
     if node.get("refdomain") != "py":
         return None
     target = node["reftarget"].lstrip(".~")
     domain = env.get_domain("py")
-    names = [name for name in domain.objects
-             if name == target or name.endswith("." + target)]
+    last = target.rpartition(".")[2]
+    same_name = [name for name in domain.objects if name.rpartition(".")[2] == last]
+    names = [name for name in same_name if name == target or name.endswith("." + target)]
+    if not names and "." in target:
+        obj = _imported(target)
+        names = [name for name in same_name if obj is not None and _imported(name) is obj]
     if not names:
         return None
     best = min(names, key=lambda name: (name.count("."), name))
@@ -122,4 +147,4 @@ def _resolve_by_suffix(app, env, node, contnode):
 
 
 def setup(app):
-    app.connect("missing-reference", _resolve_by_suffix)
+    app.connect("missing-reference", _resolve_documented)
