@@ -134,6 +134,25 @@ class LQGame:
     R (N, T, m, m), S (N, T, n, m), r (N, T, m), c (N, T+1), state_slices,
     control_slices. Every time series has exactly its number of steps: one of
     another length is refused with its name and both lengths.
+
+    Examples
+    --------
+    Two carts on a line, ``x = [p1, v1, p2, v2]``, both paying ½(p1 - p2)² and each
+    its own force; constant matrices are broadcast over the horizon:
+
+    >>> import numpy as np
+    >>> import sparselqg as sl
+    >>> dt = 0.1
+    >>> A = np.kron(np.eye(2), [[1.0, dt], [0.0, 1.0]])
+    >>> B = np.kron(np.eye(2), [[dt**2 / 2], [dt]])
+    >>> D = np.array([[1.0, 0.0, -1.0, 0.0]])
+    >>> game = sl.LQGame(A, B, Q=[D.T @ D, D.T @ D], q=[np.zeros(4)] * 2,
+    ...                  R=[np.diag([1.0, 0.0]), np.diag([0.0, 1.0])], r=[np.zeros(2)] * 2,
+    ...                  state_dims=[2, 2], control_dims=[1, 1], horizon=20)
+    >>> game
+    LQGame(N=2, T=20, n=4, m=2)
+    >>> game.A.shape, game.Q.shape, game.R.shape
+    ((20, 4, 4), (2, 21, 4, 4), (2, 20, 2, 2))
     """
 
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning

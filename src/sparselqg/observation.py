@@ -97,6 +97,20 @@ class Observations:
     groups : list of tuple of int
     group_slices : list of list of slice
     names : list of list of str
+
+    Examples
+    --------
+    Two agents, each measuring both carts' positions (two sensors of one row each):
+
+    >>> import numpy as np
+    >>> import sparselqg as sl
+    >>> C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    >>> obs = sl.Observations(C=[C, C], V=[0.01 * np.eye(2), 0.04 * np.eye(2)],
+    ...                       groups=[[1, 1], [1, 1]], names=[["cart 1", "cart 2"]] * 2)
+    >>> obs
+    Observations(N=2, constant, groups=[(1, 1), (1, 1)])
+    >>> obs.names[0], obs.horizon
+    (['cart 1', 'cart 2'], None)
     """
 
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning

@@ -105,7 +105,24 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations, pri
            regularization, r_th: float = 0.5, solver: str = "native") -> EstimatorDesign:
     """Algorithm 1's estimation part, step by step: the design that
     :func:`sparselqg.design_estimator` computes, with every field filled (the
-    stacked covariances and the optimal gains included)."""
+    stacked covariances and the optimal gains included).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import sparselqg as sl
+    >>> from sparselqg import reference
+    >>> sc = sl.scenarios.formation_game(variant="consistent", horizon=30)
+    >>> strategy = sl.solve_feedback_nash(sc.game)
+    >>> literal = reference.design(sc.game, strategy, sc.observations, sc.prior_cov,
+    ...                            sl.ConstantRegularization(50.0))
+    >>> fast = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+    ...                            sl.ConstantRegularization(50.0))
+    >>> all(np.array_equal(a, b) for a, b in zip(literal.used, fast.used))
+    True
+    >>> literal.Sigma_stacked_prior.shape          # (T+1, nN, nN): dense, as printed
+    (31, 36, 36)
+    """
     T, n, N = game.horizon, game.n_states, game.n_players
     groups = observations.groups
     lam = schedule(regularization, strategy, observations)

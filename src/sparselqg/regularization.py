@@ -82,6 +82,14 @@ class ConstantRegularization:
     ----------
     value : float or (P,) array_like
         λ ≥ 0. A per-sensor array applies to every agent (all must have P sensors).
+
+    Examples
+    --------
+    >>> import sparselqg as sl
+    >>> sl.ConstantRegularization(50.0)
+    ConstantRegularization(50.0)
+    >>> sl.ConstantRegularization([10.0, 1000.0])(t=0, agent=1, strategy=None)
+    array([  10., 1000.])
     """
 
     def __init__(self, value):
@@ -135,6 +143,21 @@ class ControlAdaptiveRegularization:
         whose rows read one player's states only observes that player; any other
         sensor needs ``sensor_targets``). A given target that C contradicts (the
         sensor reads only another player's states) is refused.
+
+    Examples
+    --------
+    On the formation game, the leader R1's λ on its measurements of R1, R2 and R3
+    at step 1: its control depends on its own state (L1/‖Γ‖) and not on the
+    followers' (L2):
+
+    >>> import numpy as np
+    >>> import sparselqg as sl
+    >>> sc = sl.scenarios.formation_game(variant="consistent", horizon=30)
+    >>> strategy = sl.solve_feedback_nash(sc.game)
+    >>> lam = sl.ControlAdaptiveRegularization(L1=1000, L2=250).schedule(strategy,
+    ...                                                                 sc.observations)
+    >>> lam[0].shape, np.round(lam[0][1])
+    ((31, 3), array([614., 250., 250.]))
     """
 
     def __init__(self, L1: float, L2: float, zero_tol: float = DEFAULT_ZERO_TOL,

@@ -267,7 +267,26 @@ def _load(path, game, observations) -> tuple[dict, dict, dict]:
 
 
 def load_design(path: str | os.PathLike, *, game=None, observations=None):
-    """The :class:`~sparselqg.design.EstimatorDesign` of a saved file (see :func:`load`)."""
+    """The :class:`~sparselqg.design.EstimatorDesign` of a saved file (see :func:`load`).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import numpy as np
+    >>> import sparselqg as sl
+    >>> sc = sl.scenarios.formation_game(variant="consistent", horizon=20)
+    >>> strategy = sl.solve_feedback_nash(sc.game)
+    >>> design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+    ...                              sl.ConstantRegularization(50.0))
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> path = design.save(Path(folder.name) / "formation.npz", strategy=strategy,
+    ...                    game=sc.game, observations=sc.observations)
+    >>> loaded = sl.load_design(path)
+    >>> all(np.array_equal(a, b) for a, b in zip(loaded.K, design.K))      # bit for bit
+    True
+    >>> folder.cleanup()
+    """
     return _one(path, "design", load(path, game=game, observations=observations))
 
 

@@ -113,6 +113,15 @@ def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.
         :math:`W^i = \\mathrm{blockdiag}(0_{2}, 1.2^2 I_2)`.
     prior_position_std, prior_velocity_std : float
         :math:`\\Sigma^-_{x,1} = I_3\\otimes\\mathrm{blockdiag}(0.25^2I_2, 1.2^2I_2)`.
+
+    Examples
+    --------
+    >>> import sparselqg as sl
+    >>> sc = sl.scenarios.formation_game(variant="consistent", horizon=150)
+    >>> sc
+    Scenario('formation-consistent': N=3, T=150, n=12, sensors=[3, 3, 3])
+    >>> sc.game, sc.observations.names[0], sc.params["dt"]
+    (LQGame(N=3, T=150, n=12, m=6), ['R1', 'R2', 'R3'], 0.05)
     """
     if variant not in ("paper", "consistent"):
         raise ScenarioError(f"variant must be 'paper' or 'consistent', got {variant!r}")

@@ -733,11 +733,12 @@ def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
     >>> from sparselqg.studies.cases import builtin_scenario
     >>> sc = builtin_scenario("formation", {"horizon": 10})
     >>> rows = run_comparison(sc, n_rollouts=20, workers=0, tasks=[CompareTask("dense")])
-    >>> folder = Path(tempfile.mkdtemp())
-    >>> write_comparison(folder, rows, sc, {"r_th": 0.5, "solver": "native",
-    ...                                     "rollouts": 20, "seed": 0})
-    >>> sorted(path.name for path in folder.iterdir())
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> write_comparison(folder.name, rows, sc, {"r_th": 0.5, "solver": "native",
+    ...                                          "rollouts": 20, "seed": 0})
+    >>> sorted(path.name for path in Path(folder.name).iterdir())
     ['comparison.csv', 'comparison.md', 'comparison.pdf', 'comparison.png']
+    >>> folder.cleanup()
     """
     from . import plots
 
