@@ -4,10 +4,11 @@ online re-linearisation per agent-step, and where the linearisation stops being 
 Run: ``python benchmarks/bench_nonlinear_estimation.py [--horizon 60] [--rollouts 2048]
 [--sweep]``. The game is the paper's formation with 4-D unicycles
 (sparselqg.nonlinear.scenarios.unicycle_formation, consistent displacements); each
-robot has GPS, heading-and-speed odometry and range-bearing to the two others, and
-process noise W on every state. Compilation (first calls) is timed apart; the
-other numbers are medians of warm runs. ``--sweep`` scales every noise (W, V, the
-prior) and reports the consistency check's fraction of steps inside the χ² band.
+robot has GPS, odometry and range-bearing to the two others, and process noise W
+on every state, as scenarios/unicycle_formation_sensing.toml has them (λ = 0.1).
+Compilation (first calls) is timed apart; the other numbers are medians of warm
+runs. ``--sweep`` scales every noise (W, V, the prior) and reports the consistency
+check's fraction of steps inside the χ² band.
 """
 
 from __future__ import annotations
@@ -35,24 +36,24 @@ from timing import median_time
 
 
 def formation(horizon: int, noise: float = 1.0):
-    """The game with W, the sensing, the prior and λ at every noise scaled by ``noise``
-    (λ by noise⁴, so that the decisions stay the same: the group lasso's scale)."""
+    """The game with W, the sensing, the prior and λ of
+    scenarios/unicycle_formation_sensing.toml (λ = 0.1), every standard deviation
+    scaled by ``noise`` (λ by noise⁴, which keeps the decisions: the group lasso's scale)."""
     base = ns.unicycle_formation(paper_reference(2 * horizon, 0.05), CONSISTENT_DISPLACEMENTS,
                                  horizon=horizon).game
-    W = noise**2 * np.diag([1e-4, 1e-4, 1e-4, 4e-4] * 3)
+    W = np.diag((noise * np.array([0.02, 0.02, 0.005, 0.02] * 3)) ** 2)
     game = NonlinearGame(base.dynamics, base.stage_costs, base.terminal_costs,
                          state_dims=base.state_dims, control_dims=base.control_dims,
                          horizon=horizon, W=W)
     sensors = []
     for i in range(3):
         own = (4 * i, 4 * i + 1, 4 * i + 2)
-        sensors.append([gps(own[:2], 0.3 * noise, name="gps"),
-                        odometry((4 * i + 2, 4 * i + 3), (0.02 * noise, 0.05 * noise),
-                                 name="heading+speed")]
-                       + [range_bearing(own, (4 * j, 4 * j + 1), 0.1 * noise, 0.01 * noise,
+        sensors.append([gps(own[:2], 0.5 * noise, name="GPS"),
+                        odometry(4 * i + 3, 0.1 * noise, name="odometry")]
+                       + [range_bearing(own, (4 * j, 4 * j + 1), 0.2 * noise, 0.02 * noise,
                                         name=f"R{j + 1}") for j in range(3) if j != i])
-    prior = noise**2 * np.diag([0.05, 0.05, 0.002, 0.01] * 3)
-    return game, NonlinearObservations(sensors), prior, 2e-3 * noise**4
+    prior = np.diag((noise * np.array([0.5, 0.5, 0.05, 0.1] * 3)) ** 2)
+    return game, NonlinearObservations(sensors), prior, 0.1 * noise**4
 
 
 def main() -> None:
@@ -98,6 +99,9 @@ def main() -> None:
     print(f"  consistency: steps inside the 95 % band per agent {np.round(check.fraction, 2)}, "
           f"mean NEES {np.round(check.nees.mean(axis=1), 2)} (n = {check.dof}, band "
           f"{np.round(check.band, 2)})")
+    print(f"  median NEES inside its band per agent {np.round(check.median_fraction, 2)}, "
+          f"outlying rollouts {np.round(check.outlying, 3)}, median trace ratio "
+          f"{np.round(np.median(check.trace_ratio, axis=1), 2)}")
 
     def online():
         agent = sl.AgentEstimator.from_design(nl, 0, relinearize=True)
@@ -111,13 +115,14 @@ def main() -> None:
     if args.sweep:
         print("noise sweep (every noise scaled, λ by its 4th power; 1 = the case above): "
               "fraction of (agent, step) inside the 95 % band, mean NEES")
-        for noise in (0.03, 0.1, 0.3, 1.0, 3.0):
+        for noise in (0.1, 0.3, 1.0, 3.0, 10.0):
             g, s, p, lam_s = formation(args.horizon, noise)
             d = design_about_nominal(solve_ilq_game(g, x0, max_iterations=300), s, p,
                                      regularization=sl.ConstantRegularization(lam_s), game=g)
             c = consistency(d, monte_carlo(d, args.rollouts, seed=1))
             print(f"  noise × {noise:>4}: inside {c.overall:.2f}, mean NEES "
-                  f"{c.nees.mean():.1f}, usage {d.design.overall_usage():.3f}")
+                  f"{c.nees.mean():.1f}, median inside {c.median_fraction.mean():.2f}, "
+                  f"outlying {c.outlying.mean():.3f}, usage {d.design.overall_usage():.3f}")
 
 
 if __name__ == "__main__":

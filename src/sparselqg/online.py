@@ -354,10 +354,10 @@ class _OnlineLasso:
         est = self.estimator
         if self.decided == t:
             return
-        if t != est._next_step:
+        if t != est._next_step or t > est.horizon:
             raise SparseLQGError(f"agent {est.agent}: with relinearize=True the sensors of "
                                  f"t={t} are decided at t={t}; the agent is at "
-                                 f"t={est._next_step}")
+                                 f"t={est._next_step} (horizon T = {est.horizon})")
         model, groups = est.model, est.groups
         self.C = np.asarray(model.sensor_jacobian(t, prior), dtype=float)
         V = np.asarray(model.sensor_noise(t), dtype=float)
