@@ -4,6 +4,7 @@ compiled code must compute the same thing."""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 
@@ -47,6 +48,29 @@ def test_small_linear_algebra_against_numpy():
         np.testing.assert_allclose(x, np.linalg.solve(Z, rhs), rtol=1e-9, atol=1e-12)
     assert not compiled_linalg.spd_inverse(-np.eye(3))[0]
     assert not compiled_linalg.solve(np.zeros((2, 2)), np.ones(2))[0]
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])
+def test_extreme_eigenvalues_are_eigvalsh_s(scale):
+    """LAPACK's tridiagonal steps called directly give eigvalsh's extremes bit for bit
+    (the design's bound must not move), and eigvalsh itself is used where dsyevd
+    would scale or reduce by blocks."""
+    rng = np.random.default_rng(4)
+
+    @numba.njit
+    def eigvalsh_extremes(A):
+        ev = np.linalg.eigvalsh(A)
+        return ev[0], ev[-1]
+
+    for n in (1, 2, 12, compiled_linalg.SMALL, compiled_linalg.SMALL + 3):
+        work = compiled_linalg.eigen_work(n)
+        for _ in range(5):
+            X = rng.normal(size=(n, n))
+            A = scale * (X @ X.T)
+            assert compiled_linalg.extreme_eigenvalues(A, work) == eigvalsh_extremes(A)
+    with pytest.raises(np.linalg.LinAlgError):
+        compiled_linalg.extreme_eigenvalues(np.full((3, 3), np.nan),
+                                            compiled_linalg.eigen_work(3))
 
 
 @pytest.mark.parametrize("size", [1, 7, 128, 300])

@@ -19,7 +19,7 @@ from . import OPTIONS as _OPTIONS
 from . import SOLVED, UNCERTAIN
 from .covariance import predict_dense, update_dense
 from .lasso import lasso_batch, uncertain_decision
-from .linalg import column_groups
+from .linalg import column_groups, eigen_work, extreme_eigenvalues
 
 
 @njit(**_OPTIONS)
@@ -41,6 +41,7 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
     not_given = np.zeros(k, np.bool_)
     own = np.empty((k, n, n))
     K = np.empty(step.K_star.shape)
+    eigen = eigen_work(n)
     for t in range(t0, T + 1):
         if t > t0:                                        # eq. prior_cov_update
             Sigma[:] = predict_dense(Sigma, dynamics.A[t - 1], dynamics.B[t - 1],
@@ -62,8 +63,8 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
         for j in range(k):
             out.trace_prior[j, t] = np.trace(own[j])
             if sensors.identity[t, j]:
-                ev = np.linalg.eigvalsh(own[j])
-                out.sigma_extremes[t, j, 0], out.sigma_extremes[t, j, 1] = ev[0], ev[-1]
+                out.sigma_extremes[t, j, 0], out.sigma_extremes[t, j, 1] = \
+                    extreme_eigenvalues(own[j], eigen)
             for r in range(sizes.size):                   # eq. reset_rule, literally
                 out.used[t, j, r] = step.lasso_norms[j, r] >= r_th * step.star_norms[j, r]
             for a in range(n):

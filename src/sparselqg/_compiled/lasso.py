@@ -42,7 +42,7 @@ from ..gains import EPS, FORWARD_ERROR_FACTOR, UNIT_RANGE, ZERO_SLACK
 from ..lasso import CHECK_TOL, ROUNDOFF_SHARE
 from . import NOT_PD, PENDING, SOLVED
 from . import OPTIONS as _OPTIONS
-from .linalg import column_groups, group_sq_norms, solve, spd_inverse
+from .linalg import column_groups, frobenius, group_sq_norms, solve, spd_inverse
 
 
 @njit(**_OPTIONS)
@@ -57,7 +57,10 @@ def zero_is_optimal(G, col_group, lam):
         scale = np.max(np.abs(G))
         zero_sq = group_sq_norms(G / scale, col_group, lam.size)
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
-    return np.all(2.0 * np.sqrt(zero_sq) <= lam / scale + slack)
+    for r in range(lam.size):
+        if not 2.0 * np.sqrt(zero_sq[r]) <= lam[r] / scale + slack:
+            return False
+    return True
 
 
 @njit(**_OPTIONS)
@@ -75,11 +78,12 @@ def kkt_terms(K, M, S, col_group, lam):
     for r in range(P):
         if norms[r] > 0.0:
             unit[r] = lam[r] / norms[r]
-    U = grad.copy()
-    for b in range(K.shape[1]):
-        U[:, b] += K[:, b] * unit[col_group[b]]
-    return (norms, np.sqrt(group_sq_norms(U, col_group, P)),
-            np.sqrt(group_sq_norms(grad, col_group, P)))
+    active_sq = np.zeros(P)
+    for a in range(K.shape[0]):
+        for b in range(K.shape[1]):
+            u = grad[a, b] + K[a, b] * unit[col_group[b]]
+            active_sq[col_group[b]] += u * u
+    return norms, np.sqrt(active_sq), np.sqrt(group_sq_norms(grad, col_group, P))
 
 
 @njit(**_OPTIONS)
@@ -104,8 +108,8 @@ def kkt_residual(K, M, S, col_group, lam, floor_share):
 @njit(**_OPTIONS)
 def scaled_violation(K, M, S, lam, floor_share, norms, active, grad):
     """:func:`kkt_residual` from the terms of :func:`kkt_terms`."""
-    size_M = np.sqrt(np.sum(M * M))
-    floor = floor_share * (np.sqrt(np.sum(K * K)) * size_M + np.sqrt(np.sum(S * S))) * size_M
+    size_M = frobenius(M)
+    floor = floor_share * (frobenius(K) * size_M + frobenius(S)) * size_M
     worst = 0.0
     for r in range(lam.size):
         violation = active[r] if norms[r] > 0.0 else grad[r] - lam[r]
@@ -131,6 +135,8 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
     for a in range(G.shape[0]):
         for b in range(k):
             Gs[a, b] = G[a, cols[b]]
+    Z = np.empty((q, q))
+    rhs = np.empty(q)
     iterations = 0
     while True:
         for a in range(k):
@@ -153,11 +159,10 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
         iterations += 1
         # Z_ρσ = Σ_{a∈ρ, b∈σ} (K_SᵀK_S)_ab (A⁻¹)_ab, the coupling of the groups' norms
         KtK = KS.T @ KS
-        Z = np.zeros((q, q))
+        Z[:] = 0.0
         for a in range(k):
             for b in range(k):
                 Z[local_group[a], local_group[b]] += KtK[a, b] * Ainv[a, b]
-        rhs = np.empty(q)
         for r in range(q):
             g = groups[r]
             cube = sq[r] * np.sqrt(sq[r])
@@ -179,6 +184,24 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
             return 1, KS, np.sqrt(sq), iterations
         for r in range(q):
             theta[groups[r]] -= step[r]
+
+
+@njit(**_OPTIONS)
+def _support_columns(groups, col_group, sizes):
+    """The columns of the groups in a support, in the groups' order, and the
+    position of each one's group in the support."""
+    count = 0
+    for r in range(groups.size):
+        count += sizes[groups[r]]
+    cols = np.empty(count, np.int64)
+    local = np.empty(count, np.int64)
+    c = 0
+    for r in range(groups.size):
+        for b in range(col_group.size):
+            if col_group[b] == groups[r]:
+                cols[c], local[c] = b, r
+                c += 1
+    return cols, local
 
 
 @njit(**_OPTIONS)
@@ -222,12 +245,7 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
     iterations = 0
     for _ in range(2 * P + 4):                           # support changes
         groups = np.flatnonzero(mask)
-        local = np.empty(0, np.int64)
-        cols = np.empty(0, np.int64)
-        for r in range(groups.size):
-            g = groups[r]
-            cols = np.concatenate((cols, np.flatnonzero(col_group == g)))
-            local = np.concatenate((local, np.full(sizes[g], r, np.int64)))
+        cols, local = _support_columns(groups, col_group, sizes)
         if groups.size:
             status, KS, norms, used = _support_newton(H, G, cols, local, groups, lam, theta,
                                                       target, max_iter - iterations)
@@ -244,8 +262,9 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
             iterations += 1
             continue
         K[:] = 0.0
-        for b in range(cols.size):
-            K[:, cols[b]] = KS[:, b]
+        for a in range(n):
+            for b in range(cols.size):
+                K[a, cols[b]] = KS[a, b]
         block_norms, active_norms, grad_norms = kkt_terms(K, M, S, col_group, lam)
         residual = 0.0
         entering = False
@@ -275,16 +294,27 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
 
 
 @njit(**_OPTIONS)
+def _scaled_into(out, start, X):
+    """out[start:start + X.size] = X / max(‖X‖_F, 1e-300), X in C order; the end."""
+    norm = max(frobenius(X), 1e-300)
+    for a in range(X.shape[0]):
+        for b in range(X.shape[1]):
+            out[start] = X[a, b] / norm
+            start += 1
+    return start
+
+
+@njit(**_OPTIONS)
 def _features(M, S, lam):
     """M, S and λ each scaled to unit norm, concatenated: what makes problems alike."""
     out = np.empty(M.size + S.size + lam.size)
-    start = 0
-    for part in (M.ravel(), S.ravel()):
-        norm = max(np.sqrt(np.sum(part * part)), 1e-300)
-        out[start:start + part.size] = part / norm
-        start += part.size
-    norm = max(np.sqrt(np.sum(lam * lam)), 1e-300)
-    out[start:] = lam / norm
+    start = _scaled_into(out, _scaled_into(out, 0, M), S)
+    norm = 0.0
+    for r in range(lam.size):
+        norm += lam[r] * lam[r]
+    norm = max(np.sqrt(norm), 1e-300)
+    for r in range(lam.size):
+        out[start + r] = lam[r] / norm
     return out
 
 
@@ -293,7 +323,10 @@ def _nearest(features, history_features, history_eta, filled, j):
     """Group norms of agent j's stored problem nearest to ``features`` (zeros if none)."""
     best, best_d = -1, np.inf
     for slot in range(min(filled[j], history_features.shape[0])):
-        d = np.sum((history_features[slot, j] - features) ** 2)
+        d = 0.0
+        for c in range(features.size):
+            diff = history_features[slot, j, c] - features[c]
+            d += diff * diff
         if d < best_d:
             best, best_d = slot, d
     if best < 0:
@@ -302,12 +335,17 @@ def _nearest(features, history_features, history_eta, filled, j):
 
 
 @njit(**_OPTIONS)
-def record(history_features, history_eta, filled, j, M, S, lam, eta):
-    """Store agent j's problem (M, S, λ) and its minimiser's group norms in its ring."""
+def _store(history_features, history_eta, filled, j, features, eta):
     slot = filled[j] % history_features.shape[0]
-    history_features[slot, j] = _features(M, S, lam)
+    history_features[slot, j] = features
     history_eta[slot, j] = eta
     filled[j] += 1
+
+
+@njit(**_OPTIONS)
+def record(history_features, history_eta, filled, j, M, S, lam, eta):
+    """Store agent j's problem (M, S, λ) and its minimiser's group norms in its ring."""
+    _store(history_features, history_eta, filled, j, _features(M, S, lam), eta)
 
 
 @njit(**_OPTIONS)
@@ -389,16 +427,16 @@ def lasso_batch(Sigma, C, V, lam, sizes, solve_lasso, tol, max_iter, history, st
             continue
         if zero_is_optimal(S @ M, col_group, lam_j):
             step.lasso_norms[j] = 0.0
-        elif np.all(lam[j] == 0.0):                       # no penalty: K*
+        elif not np.any(lam[j]):                          # no penalty: K*
             step.lasso_norms[j] = step.star_norms[j]
         elif not solve_lasso:
             step.status[j] = PENDING
         else:
-            warm = _nearest(_features(M, S, lam_j), history.features, history.eta,
-                            history.filled, j)
+            features = _features(M, S, lam_j)
+            warm = _nearest(features, history.features, history.eta, history.filled, j)
             ok, _, eta, _, _ = group_lasso(M, S, sizes, lam_j, warm, tol, max_iter)
             if ok:
                 step.lasso_norms[j] = eta
-                record(history.features, history.eta, history.filled, j, M, S, lam_j, eta)
+                _store(history.features, history.eta, history.filled, j, features, eta)
             else:
                 step.status[j] = PENDING

@@ -8,13 +8,101 @@ loops below up to ``SMALL`` and hand over to LAPACK above it.
 
 from __future__ import annotations
 
+import llvmlite.binding as llvm
 import numpy as np
+from llvmlite import ir
 from numba import njit
+from numba.core import cgutils, types
+from numba.extending import get_cython_function_address, intrinsic
 
 from . import OPTIONS as _OPTIONS
 
 #: Above this size the helpers below hand over to LAPACK.
 SMALL = 32
+
+# LAPACK's routines called by name, not through numba's wrappers (workspace
+# queries, copies, checks: most of a 12 × 12 eigen-solve's time). The compiled
+# code refers to the symbols, not to addresses, so numba's disk cache holds; every
+# process binds them here to SciPy's LAPACK, the one numba's own np.linalg calls.
+_LAPACK = ("dsytd2", "dsterf")
+for _name in _LAPACK:
+    llvm.add_symbol(f"sparselqg_{_name}",
+                    get_cython_function_address("scipy.linalg.cython_lapack", _name))
+
+
+def _lapack_codegen(name: str):
+    """Code that calls LAPACK's ``name`` with the data pointers of the call's array
+    arguments (Fortran's arguments are all pointers)."""
+
+    def codegen(context, builder, sig, args):
+        pointer = ir.IntType(8).as_pointer()
+        callee = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [pointer] * len(args)),
+            f"sparselqg_{name}")
+        data = [builder.bitcast(context.make_array(ty)(context, builder, value).data, pointer)
+                for ty, value in zip(sig.args, args, strict=True)]
+        builder.call(callee, data)
+        return context.get_dummy_value()
+
+    return codegen
+
+
+@intrinsic
+def _dsytd2(typingctx, uplo, n, a, lda, d, e, tau, info):
+    """LAPACK's dsytd2: a symmetric matrix to tridiagonal form (unblocked)."""
+    return types.void(uplo, n, a, lda, d, e, tau, info), _lapack_codegen("dsytd2")
+
+
+@intrinsic
+def _dsterf(typingctx, n, d, e, info):
+    """LAPACK's dsterf: the eigenvalues of a symmetric tridiagonal matrix, ascending."""
+    return types.void(n, d, e, info), _lapack_codegen("dsterf")
+
+
+#: Where LAPACK's dsyevd scales the matrix first (its RMIN, RMAX, rounded inwards):
+#: inside, its eigenvalues are those of dsytd2 and dsterf alone.
+UNSCALED = (1e-140, 1e140)
+
+
+
+@njit(**_OPTIONS)
+def eigen_work(n):
+    """The buffers of :func:`extreme_eigenvalues` for n × n matrices (allocated once
+    per design, not per solve)."""
+    return (np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n),
+            np.array([n, n, 0], np.int32), np.array([ord("L")], np.uint8))
+
+
+@njit(**_OPTIONS)
+def extreme_eigenvalues(A, work):
+    """(smallest, largest) eigenvalue of the symmetric A (its lower triangle), the
+    numbers of ``np.linalg.eigvalsh(A)`` bit for bit: that is LAPACK's dsyevd, which
+    for eigenvalues alone is dsytd2 (tridiagonal form) and dsterf (its eigenvalues)
+    after a scaling that does not apply inside ``UNSCALED``, and up to ``SMALL``
+    (LAPACK's block size: above it dsytrd reduces by blocks); those two are called
+    here with ``work`` (:func:`eigen_work`), without the wrapper's workspace query,
+    copies and allocations (a third of a 12 × 12 solve's time). Elsewhere, and for
+    a matrix that is not finite (eigvalsh raises), eigvalsh itself."""
+    n = A.shape[0]
+    a, d, e, tau, ints, uplo = work
+    largest, finite = 0.0, True
+    for i in range(n):
+        for j in range(n):
+            finite = finite and np.isfinite(A[i, j])
+            if j <= i:
+                largest = max(largest, abs(A[i, j]))
+    if not (finite and UNSCALED[0] <= largest <= UNSCALED[1] and n <= SMALL):
+        ev = np.linalg.eigvalsh(A)
+        return ev[0], ev[-1]
+    for i in range(n):
+        for j in range(n):
+            a[j, i] = A[i, j]                        # Fortran order
+    _dsytd2(uplo, ints[0:1], a, ints[1:2], d, e, tau, ints[2:3])
+    _dsterf(ints[0:1], d, e, ints[2:3])
+    if ints[2] != 0:                                 # no convergence: eigvalsh raises
+        ev = np.linalg.eigvalsh(A)
+        return ev[0], ev[-1]
+    return d[0], d[n - 1]
 
 
 @njit(**_OPTIONS)
@@ -83,6 +171,17 @@ def solve(Z, rhs):
             acc -= A[c, b] * x[b]
         x[c] = acc / A[c, c]
     return True, x
+
+
+@njit(**_OPTIONS)
+def frobenius(X):
+    """‖X‖_F of a matrix, the sum of squares in C order (``np.sqrt(np.sum(X * X))``'s
+    numbers, without its temporary)."""
+    total = 0.0
+    for a in range(X.shape[0]):
+        for b in range(X.shape[1]):
+            total += X[a, b] * X[a, b]
+    return np.sqrt(total)
 
 
 @njit(**_OPTIONS)
