@@ -10,7 +10,8 @@ time-varying LQG game
 *nonlinear* closed loop, every agent on its own estimate
 (:func:`~sparselqg.nonlinear.monte_carlo`), and check whether the
 design's predicted covariances are honest there
-(:func:`~sparselqg.nonlinear.consistency`).
+(:func:`~sparselqg.nonlinear.consistency`). The whole method is in
+:doc:`/nonlinear_estimation`.
 
 The game: iLQGames.jl's unicycle (:ref:`sphx_glr_gallery_plot_08_nonlinear_game.py`)
 with process noise; each player's agent has a GPS (σ = 0.1 m) and an
