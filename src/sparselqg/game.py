@@ -101,6 +101,9 @@ def _cross_weights(S, N, T, n, m, steps) -> np.ndarray:
 class LQGame:
     """An N-player LQ game; validated and broadcast over time once, at construction.
 
+    Every time series has exactly its number of steps: one of another length is
+    refused with its name and both lengths.
+
     Parameters
     ----------
     A : (n, n) or (T, n, n) array_like
@@ -130,10 +133,19 @@ class LQGame:
 
     Attributes
     ----------
-    A (T, n, n), B (T, n, m), W (T, n, n), d (T, n), Q (N, T+1, n, n), q (N, T+1, n),
-    R (N, T, m, m), S (N, T, n, m), r (N, T, m), c (N, T+1), state_slices,
-    control_slices. Every time series has exactly its number of steps: one of
-    another length is refused with its name and both lengths.
+    A : (T, n, n) ndarray
+    B : (T, n, m) ndarray
+    W : (T, n, n) ndarray
+    d : (T, n) ndarray
+        The drift (zeros if none was given).
+    Q : (N, T+1, n, n) ndarray
+    q : (N, T+1, n) ndarray
+    R : (N, T, m, m) ndarray
+    S : (N, T, n, m) ndarray
+    r : (N, T, m) ndarray
+    c : (N, T+1) ndarray
+    state_slices, control_slices : list of slice
+        Each player's slice of the joint state and of the joint control.
 
     Examples
     --------
