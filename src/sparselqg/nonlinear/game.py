@@ -124,7 +124,10 @@ class NonlinearGame:
     def check_point(self, x0, u=None) -> np.ndarray:
         """x0 as a float array, after evaluating f and every cost once at (x0, u, 0)
         (u zero if omitted): a wrong shape or a non-finite value is refused with the
-        function's name."""
+        function's name. Each function is evaluated compiled (:attr:`Kernels.step`,
+        :attr:`Kernels.stage_costs`, :attr:`Kernels.terminal_costs`: compiled on the
+        first check, a few microseconds after), so that a receding-horizon re-solve
+        re-checks its new x0 at no cost."""
         n, m = self.n_states, self.n_controls
         x0 = as_float_array("x0", x0)
         if x0.shape != (n,):
@@ -132,14 +135,13 @@ class NonlinearGame:
         if not np.isfinite(x0).all():
             raise NotFiniteError("x0 holds NaN or infinity")
         u = np.zeros(m) if u is None else np.asarray(u, dtype=float)
-        _, jnp = require_jax()
-        x, uj, t = jnp.asarray(x0), jnp.asarray(u), jnp.asarray(0)
-        calls = [("dynamics f(x0, u, 0)", lambda: self.dynamics(x, uj, t), (n,))]
-        calls += [(f"stage_costs[{i}](x0, u, 0)", lambda fn=fn: fn(x, uj, t), ())
-                  for i, fn in enumerate(self.stage_costs)]
-        calls += [(f"terminal_costs[{i}](x0, T)", lambda fn=fn: fn(x, jnp.asarray(self.horizon)),
-                   ())
-                  for i, fn in enumerate(self.terminal_costs)]
+        kernels = self.kernels
+        t, T = np.int64(0), np.int64(self.horizon)
+        calls = [("dynamics f(x0, u, 0)", lambda: kernels.step(x0, u, t), (n,))]
+        calls += [(f"stage_costs[{i}](x0, u, 0)", lambda fn=fn: fn(x0, u, t), ())
+                  for i, fn in enumerate(kernels.stage_costs)]
+        calls += [(f"terminal_costs[{i}](x0, T)", lambda fn=fn: fn(x0, T), ())
+                  for i, fn in enumerate(kernels.terminal_costs)]
         for name, call, shape in calls:
             try:
                 value = np.asarray(call(), dtype=float)
@@ -220,3 +222,5 @@ class Kernels:
         self.costs = jax.jit(costs)
         self.approximate = jax.jit(approximate)
         self.step = jax.jit(f)
+        self.stage_costs = tuple(jax.jit(lc) for lc in stage)
+        self.terminal_costs = tuple(jax.jit(tc) for tc in terminal)

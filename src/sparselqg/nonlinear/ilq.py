@@ -189,12 +189,12 @@ def _solve_subproblem(game, approximation, curvature, regularization, damping, f
         try:
             lq = linearized_game(game, approximation, curvature=curvature,
                                  regularization=DAMPINGS[level], damping=damping)
-            return lq, solve_feedback_nash(lq), level
+            return lq, solve_feedback_nash(lq, compiled=True), level
         except NotPositiveDefiniteError:
             pass
     lq = linearized_game(game, approximation, curvature=curvature, convexify=True,
                          regularization=regularization, damping=damping)
-    return lq, solve_feedback_nash(lq), len(DAMPINGS)
+    return lq, solve_feedback_nash(lq, compiled=True), len(DAMPINGS)
 
 
 def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
