@@ -4,7 +4,19 @@ Every error a user can cause is a :class:`SparseLQGError`, itself a
 :class:`ValueError`, so ``except ValueError`` keeps working for callers who do
 not care about the finer kinds. Messages name the field, the player or agent
 and the time step, e.g. ``"V[1] at t=0 is not positive definite (smallest
-eigenvalue -0.2)"``.
+eigenvalue -0.2)"``. Every message is listed in ``docs/errors.md``.
+
+Examples
+--------
+>>> import numpy as np
+>>> import sparselqg as sl
+>>> try:
+...     sl.Observations(C=[np.eye(2)], V=[np.diag([1.0, -0.2])], groups=[[1, 1]])
+... except sl.SparseLQGError as error:
+...     print(f"{type(error).__name__}: {error}")
+NotPositiveDefiniteError: V[0] at t=0 is not positive definite (smallest eigenvalue -0.2)
+>>> issubclass(sl.NotPositiveDefiniteError, ValueError)
+True
 """
 
 from __future__ import annotations
