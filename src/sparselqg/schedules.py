@@ -462,6 +462,21 @@ def schedule_design(game: LQGame | Problem, strategy: NashStrategy,
     :func:`~sparselqg.design_estimator` applies: every schedule here is
     already unit-free (a rescaled sensor gives the same covariances), and
     :func:`greedy` counts sensors, not their costs (decision 47).
+
+    Examples
+    --------
+    Every sensor at every third step, on the formation game (a Scenario brings its
+    observations and prior):
+
+    >>> import sparselqg as sl
+    >>> from sparselqg import schedules
+    >>> sc = sl.scenarios.formation_game(variant="consistent", horizon=30)
+    >>> strategy = sl.solve_feedback_nash(sc.game)
+    >>> design = schedules.schedule_design(sc, strategy, schedule=schedules.periodic(3))
+    >>> design.used[0][:4].astype(int).tolist()          # robot 0, steps 0-3
+    [[1, 1, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1]]
+    >>> round(design.overall_usage(), 3)
+    0.333
     """
     game, observations, prior_cov = problem_arguments(
         game, observations, prior_cov, who="schedule_design", then="schedule")
