@@ -17,7 +17,7 @@ import jax.numpy as jnp  # noqa: E402
 
 import sparselqg as sl  # noqa: E402
 from sparselqg._checks import offsets  # noqa: E402
-from sparselqg.errors import SparseLQGError  # noqa: E402
+from sparselqg.errors import NotFiniteError, SparseLQGError  # noqa: E402
 from sparselqg.nonlinear import (  # noqa: E402
     NonlinearGame,
     NonlinearObservations,
@@ -226,6 +226,15 @@ def test_relinearizing_online_at_zero_lambda_is_filterpys_extended_kalman_filter
         np.testing.assert_allclose(agent.Sigma_prior[t + 1], ekf.P, rtol=0, atol=1e-10)
         x = np.asarray(f(x, u, t)) + rng.multivariate_normal(np.zeros(4), W)
     assert np.abs(ekf.x - x).max() < 1.0                     # it tracks the true state
+
+
+def test_a_diverging_closed_loop_is_refused_in_one_line(one_unicycle):
+    game, nl = one_unicycle
+    from dataclasses import replace
+
+    wild = replace(nl, x0_mean=np.full(4, 1e300))
+    with pytest.raises(NotFiniteError, match="rollouts .* overflow"):
+        monte_carlo(wild, 4, seed=0)
 
 
 def test_relinearize_needs_a_prior_and_decides_only_the_current_step(one_unicycle):

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import SparseLQGError
+from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
 from ..simulate import (
     STREAM_BLOCK,
@@ -292,11 +292,17 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
     squares = np.zeros((N, T + 1, n, n))
     shapes = {"x": (rollouts, T + 1, n), "x_hat": (rollouts, T + 1, N, n), "u": (rollouts, T, m)}
     kept = {key: np.empty(shapes[key]) for key in keep}
-    for begin in range(0, rollouts, chunk):
-        stop = min(begin + chunk, rollouts)
-        cost[begin:stop] = _play_chunk(play, root, begin, stop, sums, squares,
-                                       None if nees is None else nees[begin:stop],
-                                       {key: value[begin:stop] for key, value in kept.items()})
+    with np.errstate(over="ignore", invalid="ignore"):     # a divergence is raised below
+        for begin in range(0, rollouts, chunk):
+            stop = min(begin + chunk, rollouts)
+            cost[begin:stop] = _play_chunk(
+                play, root, begin, stop, sums, squares, None if nees is None else nees[begin:stop],
+                {key: value[begin:stop] for key, value in kept.items()})
+    diverged = np.flatnonzero(~np.isfinite(cost).all(axis=1))
+    if diverged.size:
+        raise NotFiniteError(f"monte_carlo: {diverged.size} of {rollouts} rollouts (the first "
+                             f"{diverged[0]}) overflow: the state or an estimate leaves the "
+                             "floats; the closed loop is unstable at this noise")
     mean = sums / rollouts
     with np.errstate(invalid="ignore", divide="ignore"):      # one rollout: NaN, undefined
         cov = (squares - rollouts * mean[..., :, None] * mean[..., None, :]) / (rollouts - 1)
