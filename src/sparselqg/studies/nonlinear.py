@@ -1,25 +1,43 @@
 """Running a nonlinear scenario file: ``[nonlinear]`` names the scenario, ``[solver]``
-the options of solve_ilq_game, ``[receding]`` (optional) the number of steps.
+the options of solve_ilq_game, ``[receding]`` (optional) the number of steps, and
+``[sensing]`` (optional) the sparse estimation experiment about the nominal.
 
 ``run_nonlinear(document, out)`` takes the parsed TOML document and a staging
 folder (the caller owns the results folder: studies.outputs.results_folder) and
-writes summary.json and trajectory.png.
+writes summary.json and trajectory.png; with ``[sensing]`` also report.md and the
+figures sensor_usage, sensing_events and consistency (:func:`run_sensing`,
+docs/nonlinear_estimation.md).
+
+The experiment: every agent is a vehicle whose state starts [px, py, heading] and
+ends with its speed (the unicycle robots, the cars, the pedestrian); each reads its
+own GPS and odometry and the range and bearing to every other agent. The nominal is
+solved once (with the process noise W of ``[sensing]`` in its linearised game), the
+sparse design made about it at each λ and with the adaptive rule
+(:func:`sparselqg.nonlinear.design_about_nominal`), the nonlinear closed loop
+played (:func:`sparselqg.nonlinear.closed_loop.monte_carlo`) and its errors checked
+against the design's covariances (:func:`~sparselqg.nonlinear.closed_loop.consistency`).
 """
 
 from __future__ import annotations
 
+import itertools
+import math
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError
-from .outputs import write_json
+from ..errors import ScenarioError, SparseLQGError
+from ..regularization import ConstantRegularization, ControlAdaptiveRegularization, number_label
+from .cases import NUMBER, _check_table
+from .outputs import atomic_write_text, write_json
 
-__all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS"]
+__all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS", "SensingSetup",
+           "sensing_setup", "run_sensing", "sensing_claims", "summary_lines"]
 
 NONLINEAR_SCENARIOS = ("intersection", "unicycle", "unicycle_formation")
 SOLVER_KEYS = ("max_iterations", "tolerance", "trust_region", "max_halvings", "regularization")
-
 
 def build_nonlinear_scenario(section: dict):
     """The scenario named by a ``[nonlinear]`` section (its other keys: parameters)."""
@@ -51,7 +69,8 @@ def build_nonlinear_scenario(section: dict):
 
 
 def run_nonlinear(document: dict, out) -> dict:
-    """Solve (or run receding horizon), certify, write summary.json and trajectory.png."""
+    """Solve (or run receding horizon), certify, write summary.json and trajectory.png;
+    with a ``[sensing]`` table, the sparse estimation experiment too (:func:`run_sensing`)."""
     from ..nonlinear import receding_horizon, solve_ilq_game
     section = document.get("nonlinear")
     if not isinstance(section, dict):
@@ -61,7 +80,14 @@ def run_nonlinear(document: dict, out) -> dict:
     if unknown:
         raise ScenarioError(f"[solver] has unknown keys {unknown}; allowed: {list(SOLVER_KEYS)}")
     scenario = build_nonlinear_scenario(section)
-    result = solve_ilq_game(scenario.game, scenario.x0, certify=True, **solver)
+    setup = None
+    if "sensing" in document:
+        if "receding" in document:
+            raise ScenarioError("[sensing] and [receding] cannot be combined: the sparse design "
+                                "is made about one nominal trajectory")
+        setup = sensing_setup(document["sensing"], scenario)
+    game = scenario.game if setup is None else setup.game
+    result = solve_ilq_game(game, scenario.x0, certify=True, **solver)
     summary = {"scenario": scenario.name, "params": scenario.params,
                "converged": result.converged, "reason": result.reason,
                "iterations": result.iterations, "costs": result.costs.tolist(),
@@ -77,9 +103,541 @@ def run_nonlinear(document: dict, out) -> dict:
                                "iterations": run.iterations.tolist(),
                                "seconds": run.seconds.tolist()}
     out = Path(out)
+    if setup is not None:
+        summary["sensing"] = run_sensing(setup, result, out)
     write_json(out / "summary.json", summary)
     _trajectory_figure(scenario, states, out / "trajectory.png")
     return summary
+
+
+# ----------------------------------------------------------------------------- [sensing]
+
+#: The ``[sensing]`` table's keys and their types (docs/nonlinear_estimation.md).
+SENSING_SCHEMA = {"gps_sigma": NUMBER, "odometry_sigma": NUMBER, "range_sigma": NUMBER,
+                  "bearing_sigma": NUMBER, "process_std": dict, "prior_std": dict,
+                  "lambdas": list, "adaptive": dict, "rollouts": int, "seed": int,
+                  "r_th": NUMBER, "penalty": str, "noise_scales": list, "sweep_rollouts": int,
+                  "agent_names": list}
+#: Standard deviations per kind of vehicle state component.
+STD_SCHEMA = {"position": NUMBER, "heading": NUMBER, "speed": NUMBER, "other": NUMBER}
+SENSING_DEFAULTS = dict(
+    gps_sigma=0.5, odometry_sigma=0.1, range_sigma=0.2, bearing_sigma=0.02,
+    process_std=dict(position=0.02, heading=0.005, speed=0.02, other=0.005),
+    prior_std=dict(position=0.5, heading=0.05, speed=0.1, other=0.02),
+    lambdas=[0.0, 0.01, 0.1, 1.0], adaptive=None, rollouts=500, seed=0, r_th=0.5,
+    penalty="paper", noise_scales=[], sweep_rollouts=200, agent_names=None)
+#: The agents' names in figures and sensor names, per scenario.
+AGENT_NAMES = {"unicycle-formation": ("R1", "R2", "R3"),
+               "intersection": ("car 1", "car 2", "pedestrian")}
+#: The fraction of the horizon at its end where the adaptive rule's λ grows without
+#: bound (the Nash gains vanish), reported separately.
+END_FRACTION = 0.1
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """One agent's state indices: position (x, y), heading, speed, the others."""
+
+    position: tuple
+    heading: int
+    speed: int
+    other: tuple
+
+
+@dataclass(frozen=True)
+class SensingSetup:
+    """Everything :func:`run_sensing` needs, checked: the game with its process noise,
+    the sensors, the prior, the cases and the Monte Carlo settings."""
+
+    scenario: object
+    game: object
+    sensing: object
+    targets: list
+    prior_cov: np.ndarray
+    cases: dict
+    agent_names: tuple
+    settings: dict
+
+
+def vehicles(game) -> list[Vehicle]:
+    """Every agent's :class:`Vehicle` from its state slice [px, py, θ, ..., v]."""
+    out = []
+    for i, s in enumerate(game.state_slices):
+        if s.stop - s.start < 4:
+            raise ScenarioError(f"[sensing] needs every agent to be a vehicle [px, py, heading, "
+                                f"..., speed]; agent {i} has {s.stop - s.start} states")
+        out.append(Vehicle((s.start, s.start + 1), s.start + 2, s.stop - 1,
+                           tuple(range(s.start + 3, s.stop - 1))))
+    return out
+
+
+def vehicle_noise(fleet: list[Vehicle], std: dict, n: int) -> np.ndarray:
+    """The (n, n) diagonal covariance with each kind of component's standard deviation."""
+    variance = np.zeros(n)
+    for v in fleet:
+        variance[list(v.position)] = std["position"] ** 2
+        variance[v.heading] = std["heading"] ** 2
+        variance[v.speed] = std["speed"] ** 2
+        variance[list(v.other)] = std["other"] ** 2
+    return np.diag(variance)
+
+
+def vehicle_sensing(fleet: list[Vehicle], names, settings: dict):
+    """Each agent's GPS, odometry and range–bearing to every other agent (named by the
+    other agent), and the player each sensor observes (the adaptive rule's targets)."""
+    from ..nonlinear import NonlinearObservations, gps, odometry, range_bearing
+    sensors, targets = [], []
+    for i, v in enumerate(fleet):
+        own = [gps(v.position, settings["gps_sigma"], "GPS"),
+               odometry(v.speed, settings["odometry_sigma"], "odometry")]
+        own += [range_bearing((*v.position, v.heading), w.position, settings["range_sigma"],
+                              settings["bearing_sigma"], name=names[j])
+                for j, w in enumerate(fleet) if j != i]
+        sensors.append(own)
+        targets.append([i, i, *(j for j in range(len(fleet)) if j != i)])
+    return NonlinearObservations(sensors), targets
+
+
+def _checked_settings(table) -> dict:
+    """``[sensing]`` over the defaults, every key known and every number in range."""
+    _check_table("sensing", table, SENSING_SCHEMA)
+    settings = {**SENSING_DEFAULTS, **table}
+    for key in ("gps_sigma", "odometry_sigma", "range_sigma", "bearing_sigma", "r_th"):
+        if not np.isfinite(settings[key]) or settings[key] <= 0:
+            raise ScenarioError(f"'sensing.{key}' must be a positive number, got "
+                                f"{settings[key]!r}")
+    for key in ("process_std", "prior_std"):
+        _check_table(f"sensing.{key}", table.get(key, {}), STD_SCHEMA)
+        settings[key] = {**SENSING_DEFAULTS[key], **table.get(key, {})}
+        for kind, value in settings[key].items():
+            if not np.isfinite(value) or value < 0:
+                raise ScenarioError(f"'sensing.{key}.{kind}' must be a non-negative number, "
+                                    f"got {value!r}")
+    for key in ("lambdas", "noise_scales"):
+        values = settings[key]
+        if any(isinstance(v, bool) or not isinstance(v, NUMBER) or not np.isfinite(v) or v < 0
+               for v in values):
+            raise ScenarioError(f"'sensing.{key}' must be non-negative numbers, got {values!r}")
+    if any(v == 0 for v in settings["noise_scales"]):
+        raise ScenarioError("'sensing.noise_scales' must be positive numbers, got "
+                            f"{settings['noise_scales']!r}")
+    if not settings["lambdas"] and settings["adaptive"] is None:
+        raise ScenarioError("'sensing' needs 'lambdas' or 'adaptive' (no case to design)")
+    for key in ("rollouts", "sweep_rollouts"):
+        if settings[key] < 2:
+            raise ScenarioError(f"'sensing.{key}' must be at least 2, got {settings[key]!r}")
+    if settings["seed"] < 0:
+        raise ScenarioError(f"'sensing.seed' must be a non-negative integer, got "
+                            f"{settings['seed']!r}")
+    if settings["penalty"] not in ("paper", "whitened"):
+        raise ScenarioError(f"'sensing.penalty' must be 'paper' or 'whitened', got "
+                            f"{settings['penalty']!r}")
+    return settings
+
+
+def _cases(settings: dict, targets) -> dict:
+    """Case label -> regularisation: each constant λ, then the adaptive rule."""
+    cases = {f"λ = {number_label(v)}": ConstantRegularization(float(v))
+             for v in settings["lambdas"]}
+    if settings["adaptive"] is not None:
+        table = settings["adaptive"]
+        _check_table("sensing.adaptive", table, {"L1": NUMBER, "L2": NUMBER},
+                     required=("L1", "L2"))
+        try:
+            cases["adaptive"] = ControlAdaptiveRegularization(table["L1"], table["L2"],
+                                                              sensor_targets=targets)
+        except SparseLQGError as exc:
+            raise ScenarioError(f"'sensing.adaptive': {exc}") from None
+    return cases
+
+
+def sensing_setup(table, scenario) -> SensingSetup:
+    """The checked experiment of a ``[sensing]`` table on ``scenario``: its game again
+    with the process noise W (the nominal does not depend on it; the design does)."""
+    from ..nonlinear import NonlinearGame
+    settings = _checked_settings(table)
+    g = scenario.game
+    fleet = vehicles(g)
+    names = settings["agent_names"] or AGENT_NAMES.get(
+        scenario.name, tuple(f"agent {i + 1}" for i in range(g.n_players)))
+    if len(names) != g.n_players or not all(isinstance(x, str) and x for x in names):
+        raise ScenarioError(f"'sensing.agent_names' must be {g.n_players} names, got {names!r}")
+    W = vehicle_noise(fleet, settings["process_std"], g.n_states)
+    game = NonlinearGame(g.dynamics, g.stage_costs, g.terminal_costs, state_dims=g.state_dims,
+                         control_dims=g.control_dims, horizon=g.horizon, W=W)
+    prior_cov = vehicle_noise(fleet, settings["prior_std"], g.n_states)
+    sensing, targets = vehicle_sensing(fleet, names, settings)
+    return SensingSetup(scenario, game, sensing, targets, prior_cov, _cases(settings, targets),
+                        tuple(names), settings)
+
+
+@dataclass(frozen=True)
+class SensingCase:
+    """One case of the experiment: the design, its Monte Carlo and its check."""
+
+    design: object          # NonlinearDesign
+    monte_carlo: object     # NonlinearMonteCarlo (its true trajectories x kept)
+    consistency: object     # Consistency
+    seconds: dict
+
+
+def _design(setup: SensingSetup, result, regularization, sensing=None, scale=1.0):
+    from ..nonlinear import design_about_nominal
+    return design_about_nominal(result, sensing or setup.sensing, setup.prior_cov * scale**2,
+                                regularization=regularization, game=setup.game,
+                                r_th=setup.settings["r_th"], penalty=setup.settings["penalty"])
+
+
+def play_case(setup: SensingSetup, result, regularization) -> SensingCase:
+    """Design about the nominal, play the closed loop, check the linearisation."""
+    from ..nonlinear.closed_loop import consistency, monte_carlo
+    began = time.perf_counter()
+    nl = _design(setup, result, regularization)
+    designed = time.perf_counter()
+    mc = monte_carlo(nl, setup.settings["rollouts"], setup.settings["seed"], keep=("x",))
+    played = time.perf_counter()
+    return SensingCase(nl, mc, consistency(nl, mc),
+                       {"design": designed - began, "monte_carlo": played - designed})
+
+
+def _case_summary(setup: SensingSetup, case: SensingCase, regularization) -> dict:
+    d, mc = case.design.design, case.monte_carlo
+    from ..regularization import describe
+    return {"regularization": describe(regularization), "usage": d.overall_usage(),
+            "usage_per_sensor": [u.tolist() for u in d.sensor_usage()],
+            "cost_mean": mc.mean_cost.tolist(), "cost_sem": mc.sem_cost.tolist(),
+            "cost_median": np.median(mc.cost, axis=0).tolist(),
+            "consistency": case.consistency.summary(), "seconds": case.seconds,
+            "engine": d.engine}
+
+
+def run_sensing(setup: SensingSetup, result, out: Path) -> dict:
+    """Every case designed, played and checked; a noise sweep where asked; the figures
+    and report.md written to ``out``. Returns the summary's ``sensing`` entry."""
+    from ..nonlinear.closed_loop import consistency_sweep
+    cases = {label: play_case(setup, result, reg) for label, reg in setup.cases.items()}
+    summary = {"settings": {k: v for k, v in setup.settings.items()},
+               "sensors": setup.sensing.names, "targets": setup.targets,
+               "nominal_costs": result.costs.tolist(),
+               "cases": {label: _case_summary(setup, case, setup.cases[label])
+                         for label, case in cases.items()}}
+    if setup.settings["noise_scales"]:
+        label = "adaptive" if "adaptive" in cases else next(iter(cases))
+        regularization = setup.cases[label]
+        sweep = consistency_sweep(
+            lambda scale: _design(setup, result, regularization,
+                                  setup.sensing.with_noise_scaled(scale), scale),
+            setup.settings["noise_scales"], setup.settings["sweep_rollouts"],
+            setup.settings["seed"])
+        summary["noise_sweep"] = {"case": label, **sweep}
+    summary["claims"] = sensing_claims(setup, cases)
+    _sensing_figures(setup, result, cases, out)
+    atomic_write_text(out / "report.md", sensing_report(setup, result, summary))
+    return summary
+
+
+# ----------------------------------------------------------------------------- claims
+
+def _constant_levels(setup: SensingSetup) -> dict:
+    """Label -> λ of the constant cases, in increasing λ."""
+    levels = {label: reg.value for label, reg in setup.cases.items()
+              if isinstance(reg, ConstantRegularization)}
+    return dict(sorted(levels.items(), key=lambda item: float(np.max(item[1]))))
+
+
+def _verdict(fraction: float, holds: float = 0.9, partly: float = 0.5) -> str:
+    return "holds" if fraction >= holds else "partly" if fraction >= partly else "does not hold"
+
+
+def skipping_pattern(used, norm) -> tuple[float, float]:
+    """Over agents and steps t = 1..T: the fraction of steps where an agent reads no
+    sensor at which its covariance norm grows, and of those where it reads one at which
+    the norm drops (against step t-1). ``used`` N × (T+1, P_i), ``norm`` (N, T+1)."""
+    grows, drops = [], []
+    for i, u in enumerate(used):
+        measured = np.asarray(u)[1:].any(axis=1)
+        change = np.diff(np.asarray(norm)[i])
+        grows += list(change[~measured] > 0)
+        drops += list(change[measured] < 0)
+    return (float(np.mean(grows)) if grows else float("nan"),
+            float(np.mean(drops)) if drops else float("nan"))
+
+
+def adaptive_pattern(case: SensingCase, L2: float) -> dict:
+    """The adaptive rule's reads over the control steps: where the player's control does
+    not depend on the observed agent (λ = L2, convention 15) and where it does, split there
+    at the median λ; and in the last :data:`END_FRACTION` of the horizon."""
+    d = case.design.design
+    T = d.horizon
+    lam = np.concatenate([np.asarray(x)[:T].ravel() for x in d.lam])
+    used = np.concatenate([np.asarray(u)[:T].ravel() for u in d.used])
+    step = np.concatenate([np.repeat(np.arange(T), np.asarray(u).shape[1]) for u in d.used])
+    independent = lam == L2
+    depends = ~independent
+    low = depends & (lam <= np.median(lam[depends])) if depends.any() else depends
+    end = step >= T - max(1, int(round(END_FRACTION * T)))
+
+    def rate(mask):
+        return float(used[mask].mean()) if mask.any() else float("nan")
+    return {"independent": rate(independent), "depends": rate(depends),
+            "depends_low_lambda": rate(low), "depends_high_lambda": rate(depends & ~low),
+            "end_of_horizon": rate(end), "before_end": rate(~end)}
+
+
+def paired_cost_difference(case: SensingCase, dense: SensingCase) -> dict:
+    """Each player's cost minus the dense case's over the same rollouts (the same seed
+    draws the same x_0 and noise): the mean difference with its standard error, and the
+    relative difference of the medians (robust to a few diverging rollouts)."""
+    diff = case.monte_carlo.cost - dense.monte_carlo.cost
+    dense_median = np.median(dense.monte_carlo.cost, axis=0)
+    return {"mean": diff.mean(axis=0).tolist(),
+            "sem": (diff.std(axis=0, ddof=1) / np.sqrt(len(diff))).tolist(),
+            "median_relative": ((np.median(case.monte_carlo.cost, axis=0) - dense_median)
+                                / np.abs(dense_median)).tolist()}
+
+
+#: "Costs little": every player's median cost at most this much above the dense case's.
+COSTS_LITTLE = 0.05
+
+
+def sensing_claims(setup: SensingSetup, cases: dict) -> list[dict]:
+    """The paper's qualitative claims (README's reading of Fig. 2), each with a stated
+    criterion, our numbers and a verdict."""
+    claims = []
+    levels = _constant_levels(setup)
+    usage = [cases[label].design.design.overall_usage() for label in levels]
+    if len(usage) >= 2:
+        monotone = all(b <= a for a, b in itertools.pairwise(usage))
+        claims.append({"claim": "Larger λ skips more measurements",
+                       "criterion": "overall usage non-increasing in λ and lower at the largest "
+                                    "λ than at the smallest",
+                       "numbers": ", ".join(f"{label}: {u:.3f}" for label, u in
+                                            zip(levels, usage, strict=True)),
+                       "verdict": "holds" if monotone and usage[-1] < usage[0]
+                       else "does not hold"})
+    sparse = [label for label, case in cases.items() if case.design.design.overall_usage() < 1]
+    if sparse:
+        predicted = [skipping_pattern(cases[k].design.design.used, cases[k].design.design.norm_post)
+                     for k in sparse]
+        realised = [skipping_pattern(cases[k].design.design.used, np.linalg.norm(
+            cases[k].monte_carlo.error_second_moment(), axis=(2, 3))) for k in sparse]
+        grow, drop = np.nanmean(predicted, axis=0)
+        mc_grow, mc_drop = np.nanmean(realised, axis=0)
+        claims.append({"claim": "The covariance grows while measurements are skipped and drops "
+                                "when they are taken",
+                       "criterion": "over the cases that skip, agents and steps: the fraction "
+                                    "of skipped steps where ‖Σ^i_t‖_F grows and of measured steps "
+                                    "where it drops, for the design's Σ and for the Monte Carlo "
+                                    "E[e eᵀ]; holds at 0.9",
+                       "numbers": f"design: grows {grow:.2f}, drops {drop:.2f}; Monte Carlo: "
+                                  f"grows {mc_grow:.2f}, drops {mc_drop:.2f}",
+                       "verdict": _verdict(min(grow, drop)) + " (design), " + _verdict(
+                           min(mc_grow, mc_drop)) + " (Monte Carlo)"})
+    if "adaptive" in cases:
+        pattern = adaptive_pattern(cases["adaptive"], setup.cases["adaptive"].L2)
+        ordered = (pattern["depends_low_lambda"] >= pattern["depends_high_lambda"])
+        claims.append({"claim": "The adaptive rule measures where the control depends on the "
+                                "measured agent",
+                       "criterion": "usage of the sensors whose agent the player's gain reads "
+                                    "(low λ = L1/‖Γ^i[j]‖ first) against those it does not "
+                                    "(λ = L2)",
+                       "numbers": (f"depends: {pattern['depends']:.3f} (low-λ half "
+                                   f"{pattern['depends_low_lambda']:.3f}, high-λ half "
+                                   f"{pattern['depends_high_lambda']:.3f}); does not depend "
+                                   f"(λ = L2): {pattern['independent']:.3f}"),
+                       "verdict": "holds" if ordered else "does not hold"})
+        claims.append({"claim": "Near the end of the horizon the gains vanish and nobody "
+                                "measures",
+                       "criterion": f"adaptive usage in the last {END_FRACTION:.0%} of the "
+                                    "control steps against before; holds below 0.02",
+                       "numbers": f"end {pattern['end_of_horizon']:.3f}, before "
+                                  f"{pattern['before_end']:.3f}",
+                       "verdict": "holds" if pattern["end_of_horizon"] < 0.02 else
+                       "partly" if pattern["end_of_horizon"] < pattern["before_end"]
+                       else "does not hold"})
+    dense = next((label for label, reg in levels.items() if np.all(np.asarray(reg) == 0)), None)
+    if dense is not None:
+        rows, worst = [], -np.inf
+        for label, case in cases.items():
+            if label != dense:
+                d = paired_cost_difference(case, cases[dense])
+                worst = max(worst, *d["median_relative"])
+                rows.append(f"{label}: mean " + ", ".join(
+                    f"{m:+.4g} ± {e:.2g}" for m, e in zip(d["mean"], d["sem"], strict=True))
+                    + "; median " + ", ".join(f"{r:+.1%}" for r in d["median_relative"]))
+        claims.append({"claim": "Sparse sensing costs little against reading every sensor",
+                       "criterion": f"each player's cost minus that of {dense} over the same "
+                                    "rollouts (paired): the mean difference ± its standard "
+                                    "error, and the medians' relative difference; holds when "
+                                    f"no median is more than {COSTS_LITTLE:.0%} above",
+                       "numbers": "; ".join(rows),
+                       "verdict": "holds" if worst <= COSTS_LITTLE else "does not hold"})
+    checks = {label: c.consistency for label, c in cases.items()}
+    claims.append({"claim": "The design's covariance is the error covariance (the "
+                            "linearisation is honest)",
+                   "criterion": "the fraction of (agent, step) whose average NEES over the "
+                                "rollouts lies in its 95 % χ² band, and whose median NEES lies "
+                                "in its band (holds at 0.9), and the largest fraction of "
+                                "outlying rollouts (NEES beyond the χ²_n quantile 1 - 1e-6 at "
+                                "some step)",
+                   "numbers": "; ".join(f"{label}: average {c.overall:.2f}, median "
+                                        f"{c.median_fraction.mean():.2f}, outlying "
+                                        f"{c.outlying.max():.3f}" for label, c in checks.items()),
+                   "verdict": ", ".join(f"{label} {_verdict(c.overall)}"
+                                        for label, c in checks.items())})
+    return claims
+
+
+def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
+    """report.md: the settings, one row per case, each claim with its verdict."""
+    s = setup.settings
+    lines = [f"# Sparse estimation about the nominal: {setup.scenario.name}", "",
+             f"Nominal: {'converged' if result.converged else 'NOT converged'} in "
+             f"{result.iterations} iterations ({result.reason}); T = {result.lq_game.horizon}, "
+             f"noise-free costs {', '.join(f'{c:.4g}' for c in result.costs)}.", "",
+             f"Sensors of every agent: GPS (σ = {s['gps_sigma']}), odometry (σ = "
+             f"{s['odometry_sigma']}), range–bearing to each other agent (σ = "
+             f"{s['range_sigma']}, {s['bearing_sigma']} rad). Process noise std per step "
+             f"{s['process_std']}, prior std {s['prior_std']}. {s['rollouts']} rollouts, "
+             f"seed {s['seed']}, r_th = {s['r_th']}, penalty {s['penalty']}.", "",
+             "| case | usage | " + " | ".join(f"cost {n} (mean ± sem)" for n in setup.agent_names)
+             + " | average NEES in band | median NEES in band | outlying rollouts |",
+             "|---" * (5 + len(setup.agent_names)) + "|"]
+    for label, case in summary["cases"].items():
+        costs = " | ".join(f"{m:.5g} ± {e:.2g}" for m, e in zip(case["cost_mean"],
+                                                                 case["cost_sem"], strict=True))
+        check = case["consistency"]
+        lines.append(f"| {label} | {case['usage']:.3f} | {costs} | "
+                     f"{check['overall_inside']:.2f} | "
+                     f"{np.mean(check['median_fraction_inside']):.2f} | "
+                     f"{max(check['outlying_fraction']):.3f} |")
+    lines += ["", "Usage per agent and sensor (fraction of the T control steps, convention 13):",
+              ""]
+    for label, case in summary["cases"].items():
+        per = "; ".join(f"{agent}: " + ", ".join(f"{name} {u:.2f}" for name, u in zip(
+            names, usage, strict=True)) for agent, names, usage in zip(
+            setup.agent_names, setup.sensing.names, case["usage_per_sensor"], strict=True))
+        lines.append(f"- {label}: {per}")
+    lines += ["", "## The paper's claims", ""]
+    for claim in summary["claims"]:
+        lines += [f"### {claim['claim']}: {claim['verdict']}", "",
+                  f"Criterion: {claim['criterion']}.", "", f"Ours: {claim['numbers']}.", ""]
+    if "noise_sweep" in summary:
+        sweep = summary["noise_sweep"]
+        lines += ["## Where the linearisation stops being trustworthy", "",
+                  f"The {sweep['case']} case with every sensor's noise and the prior's standard "
+                  "deviations times a scale (W kept):", "",
+                  "| scale | NEES in band | mean NEES |", "|---|---|---|"]
+        lines += [f"| {sc} | {f:.2f} | {m:.3g} |" for sc, f, m in zip(
+            sweep["scales"], sweep["fraction_inside"], sweep["mean_nees"], strict=True)]
+        untrusted = [sc for sc, f in zip(sweep["scales"], sweep["fraction_inside"], strict=True)
+                     if f < 0.8]
+        lines += ["", "Scales whose fraction inside the band falls below 0.8: "
+                  + (", ".join(map(str, untrusted)) if untrusted else "none of these") + ".", ""]
+    return "\n".join(lines) + "\n"
+
+
+def summary_lines(summary: dict) -> list[str]:
+    """A few lines on a nonlinear run's ``summary.json`` (what ``sparselqg run`` prints):
+    the nominal, and each sensing case's usage, mean costs and consistency."""
+    lines = [f"{summary['scenario']}: {'converged' if summary['converged'] else 'NOT converged'} "
+             f"in {summary['iterations']} iterations; nominal costs "
+             + ", ".join(f"{c:,.2f}" for c in summary["costs"])]
+    for label, case in summary.get("sensing", {}).get("cases", {}).items():
+        lines.append(f"{label}: sensor usage {case['usage']:.3f}; mean cost "
+                     + ", ".join(f"{m:,.2f} ± {e:.2g}" for m, e in zip(
+                         case["cost_mean"], case["cost_sem"], strict=True))
+                     + f"; NEES in band {case['consistency']['overall_inside']:.2f}")
+    return lines
+
+
+# ----------------------------------------------------------------------------- figures
+
+def _sensing_figures(setup: SensingSetup, result, cases: dict, out: Path) -> None:
+    from .plots import plot_sensor_usage
+    dt = setup.scenario.params.get("dt", 1.0)
+    plot_sensor_usage({label: c.design.design for label, c in cases.items()},
+                      setup.sensing.names, setup.agent_names, dt, stem=out / "sensor_usage",
+                      agents=None)
+    sensing_events_figure(setup, result, cases, out / "sensing_events")
+    consistency_figure(setup, cases, dt, out / "consistency")
+
+
+def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
+    """One panel per case: the nominal paths (dashed), rollout 0's true paths, a dot
+    where an agent reads its own GPS or odometry and a line to the agent whose range and
+    bearing it reads, at each step it does."""
+    import matplotlib
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    from .plots import PAGE_WIDTH_IN, PANEL_LETTERS, STYLE, _colors, _finish
+    fleet = vehicles(setup.game)
+    colors = _colors(len(fleet))
+    ncols = min(len(cases), 3)
+    nrows = math.ceil(len(cases) / ncols)
+    with matplotlib.rc_context(STYLE):
+        width = PAGE_WIDTH_IN / ncols
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 0.6 + nrows * width), layout="constrained")
+        axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False).ravel()
+        for ax in axes[len(cases):]:
+            ax.set_visible(False)
+        for k, (label, case) in enumerate(cases.items()):
+            ax, x = axes[k], case.monte_carlo.x[0]
+            for path in setup.scenario.paths.values():
+                ax.plot(path[:, 0], path[:, 1], ":", color="0.6", lw=0.7)
+            for i, v in enumerate(fleet):
+                px, py = v.position
+                ax.plot(result.x[:, px], result.x[:, py], "--", color=colors[i], lw=0.7)
+                ax.plot(x[:, px], x[:, py], color=colors[i], lw=1.0)
+                used = np.asarray(case.design.design.used[i])
+                own = used[:, :2].any(axis=1)
+                ax.plot(x[own, px], x[own, py], "o", color=colors[i], ms=2.2)
+                others = [j for j in range(len(fleet)) if j != i]
+                for col, j in enumerate(others, start=2):
+                    qx, qy = fleet[j].position
+                    for t in np.flatnonzero(used[:, col]):
+                        ax.plot([x[t, px], x[t, qx]], [x[t, py], x[t, qy]], color=colors[i],
+                                lw=0.4, alpha=0.5)
+            ax.set_title(f"({PANEL_LETTERS[k]}) {label}: usage "
+                         f"{case.design.design.overall_usage():.2f}")
+            ax.set_aspect("equal", adjustable="box")
+            ax.grid(True)
+        handles = [Line2D([], [], color=colors[i], label=name)
+                   for i, name in enumerate(setup.agent_names)]
+        handles += [Line2D([], [], color="0.3", ls="--", lw=0.7, label="nominal"),
+                    Line2D([], [], color="0.3", marker="o", ms=2.2, ls="none",
+                           label="own GPS/odometry read"),
+                    Line2D([], [], color="0.3", lw=0.4, label="range–bearing read")]
+        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
+                   frameon=False)
+        return _finish(fig, stem)
+
+
+def consistency_figure(setup: SensingSetup, cases: dict, dt: float, stem):
+    """One panel per case: each agent's average NEES over n at each step against the
+    95 % band of a consistent estimator (shaded), log scale."""
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    from .plots import PAGE_WIDTH_IN, PANEL_LETTERS, STYLE, _colors, _finish
+    colors = _colors(len(setup.agent_names))
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 1.9), layout="constrained")
+        axes = fig.subplots(1, len(cases), sharey=True, squeeze=False)[0]
+        for k, (label, case) in enumerate(cases.items()):
+            check, ax = case.consistency, axes[k]
+            time_axis = np.arange(check.nees.shape[1]) * dt
+            ax.axhspan(*(check.band / check.dof), color="0.85", label="95 % band")
+            for i, name in enumerate(setup.agent_names):
+                ax.plot(time_axis, check.nees[i] / check.dof, color=colors[i], label=name)
+            ax.set_yscale("log")
+            ax.set_title(f"({PANEL_LETTERS[k]}) {label}")
+            ax.set_xlabel("time [s]")
+            ax.grid(True)
+        axes[0].set_ylabel("average NEES / n")
+        axes[0].legend(fontsize=6)
+        return _finish(fig, stem)
 
 
 def _trajectory_figure(scenario, states: np.ndarray, path: Path) -> None:
