@@ -114,6 +114,22 @@ def test_mean_cost_matches_expected_cost(kwargs):
     np.testing.assert_allclose(per_step.sum(axis=1), exact, rtol=1e-12)
 
 
+@pytest.mark.parametrize("kwargs", [{}, {"W_rank": 2, "state_dims": (3, 2), "control_dims": (2, 1),
+                                        "p": (2, 3)}])
+def test_structured_expected_cost_is_the_dense_one(kwargs):
+    """The block formulas of a swarm's exact cost against the dense moments, per step
+    and player, and "auto" dense at these sizes (the paper's numbers unchanged)."""
+    prob = random_play(seed=2, **kwargs)
+    design = stacked_covariances(prob)[1]
+    dense = expected_cost(*play_args(prob, design), per_step=True, propagation="dense")
+    structured = expected_cost(*play_args(prob, design), per_step=True,
+                               propagation="structured")
+    np.testing.assert_allclose(structured, dense, rtol=1e-10, atol=1e-10 * np.abs(dense).max())
+    np.testing.assert_array_equal(expected_cost(*play_args(prob, design), per_step=True), dense)
+    with pytest.raises(SparseLQGError, match="propagation must be one of"):
+        expected_cost(*play_args(prob, design), propagation="sparse")
+
+
 def _violations(emp, ref, n_rollouts):
     """Entries where |Ŝ - S| exceeds 5 standard deviations of a zero-mean sample
     covariance of Gaussians, sqrt((S_aa S_bb + S_ab²) / R)."""

@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import covariance
 from ._checks import (
     as_float_array,
     check_finite,
@@ -797,6 +798,48 @@ def _joint_moments(play: _Play):
         mean = F @ mean - play.B[t] @ play.alpha[t] + play.d[t]
 
 
+def _joint_moments_structured(play: _Play):
+    """:func:`_joint_moments` through the block formulas of
+    :mod:`sparselqg.covariance`, :math:`O(T n^3 (N+1)^2)` instead of
+    :math:`O(T n^3 (N+1)^3)`: z's transition is :math:`I_{N+1}\\otimes F_t +
+    1_{N+1}\\otimes[0, G^1_t, \\dots, G^N_t]`, the stacked prediction's form with a
+    first block (the state) that no player's control reads, and its update is
+    the Joseph update of N + 1 agents of which the first measures nothing. The
+    same moments as the dense recursion, to round-off."""
+    T, n = play.T, play.n
+    # block 0 is x: no control columns of its own (G^0 = 0) and no sensors (K = 0)
+    slices = [slice(0, 0)] + list(play.control_slices)
+    nothing = (np.zeros((n, 1)), np.zeros((1, n)), np.eye(1))
+    mean = play.x0_mean.copy()
+    cov = covariance.initial_stacked_prior(play.prior_cov, len(slices))
+    for t in range(T + 1):
+        cov = covariance.update_structured(
+            cov, [nothing[0]] + [K[t] for K in play.K], [nothing[1]] + [C[t] for C in play.C],
+            [nothing[2]] + [V[t] for V in play.V])
+        yield mean, cov
+        if t == T:
+            return
+        cov = covariance.predict_structured(cov, play.A[t], play.B[t], play.Gamma[t],
+                                            play.W[t], slices)
+        mean = (play.A[t] - play.B[t] @ play.Gamma[t]) @ mean - play.B[t] @ play.alpha[t] \
+            + play.d[t]
+
+
+def _control_moments_structured(play: _Play, t: int, cov: np.ndarray):
+    """(Cov(u_t), Cov(x_t, u_t)) from z's covariance, with the control map of
+    :func:`_control_map` applied block by block (each player's rows read its own
+    error block only): :math:`O(m n^2 (N+1)^2)` instead of the dense map's products
+    over all of z."""
+    n, Gamma = play.n, play.Gamma[t]
+    z_u = -cov[:, :n] @ Gamma.T                            # Cov(z, u) = Σ_z Lᵀ
+    for j, cj in enumerate(play.control_slices):
+        z_u[:, cj] += cov[:, (j + 1) * n:(j + 2) * n] @ Gamma[cj].T
+    cov_u = -Gamma @ z_u[:n]
+    for j, cj in enumerate(play.control_slices):
+        cov_u[cj] += Gamma[cj] @ z_u[(j + 1) * n:(j + 2) * n]
+    return cov_u, z_u[:n]
+
+
 def _control_map(play: _Play, t: int) -> np.ndarray:
     """:math:`L` with :math:`u_t = L z_t - \\alpha_t`, i.e.
     :math:`[-\\Gamma_t, E^1\\Gamma_t, \\dots, E^N\\Gamma_t]` (eq. actual_control)."""
@@ -810,7 +853,8 @@ def _control_map(play: _Play, t: int) -> np.ndarray:
 
 def expected_cost(game: LQGame | Problem, strategy: NashStrategy,
                   observations: Observations | None = None, design=None, x0_mean=None,
-                  prior_cov=None, *, per_step: bool = False) -> np.ndarray:
+                  prior_cov=None, *, per_step: bool = False,
+                  propagation: str = "auto") -> np.ndarray:
     """Each player's exact expected cost of the play that :func:`simulate` samples.
 
     From the mean :math:`\\mu_t` of :math:`x_t` and the covariance of
@@ -838,6 +882,12 @@ def expected_cost(game: LQGame | Problem, strategy: NashStrategy,
     per_step : bool
         Return the ``(N, T+1)`` expected cost of every step (stage costs with
         their constants, the terminal cost last) instead of the ``(N,)`` total.
+    propagation : {"auto", "dense", "structured"}
+        The formulas of the moments' covariance, as for
+        :func:`~sparselqg.design.design_estimator`: ``"dense"`` the stacked
+        matrices, ``"structured"`` the block formulas, ``"auto"`` dense up to
+        (N+1)n = 128 (``covariance.DENSE_SIZE``), structured above. The same
+        numbers to round-off.
 
     Returns
     -------
@@ -850,16 +900,23 @@ def expected_cost(game: LQGame | Problem, strategy: NashStrategy,
 
     Notes
     -----
-    The covariance has :math:`(N+1)n` rows, so the cost is
-    :math:`O(T (N+1)^3 n^3)`: instant for a few players, slow for a large swarm.
+    The covariance has :math:`(N+1)n` rows: the dense formulas cost
+    :math:`O(T (N+1)^3 n^3)`, instant for a few players; the structured ones
+    :math:`O(T (N+1)^2 n^3)`, the cost of the swarm's design.
     """
     if not isinstance(per_step, bool | np.bool_):
         raise SparseLQGError(f"per_step must be True or False, got {per_step!r}")
+    if propagation not in covariance.FORMULAS:
+        raise SparseLQGError(
+            f"propagation must be one of {sorted(covariance.FORMULAS)}, got {propagation!r}")
     play = _validate(game, strategy, observations, design, x0_mean, prior_cov,
                      who="expected_cost")
+    if propagation == "auto":
+        propagation = ("dense" if (play.N + 1) * play.n <= covariance.DENSE_SIZE
+                       else "structured")
     # every step is checked (_check_moments), so an overflow is an error, not a warning
     with np.errstate(over="ignore", invalid="ignore"):
-        costs = _expected_step_costs(play)
+        costs = _expected_step_costs(play, propagation == "structured")
     total = costs.sum(axis=1)
     _check_moments("the sum over the steps of the expected cost", None, total, "player")
     return costs if per_step else total
@@ -879,11 +936,12 @@ def _check_moments(name: str, t: int | None, values: np.ndarray,
             "(x0_mean, prior_cov, W, V, costs) are too large")
 
 
-def _expected_step_costs(play: _Play) -> np.ndarray:
+def _expected_step_costs(play: _Play, structured: bool) -> np.ndarray:
     """The (N, T+1) expected cost of every step (see :func:`expected_cost`), checked."""
     T, n, N = play.T, play.n, play.N
     costs = np.empty((N, T + 1))
-    for t, (mean, cov) in enumerate(_joint_moments(play)):
+    moments = _joint_moments_structured(play) if structured else _joint_moments(play)
+    for t, (mean, cov) in enumerate(moments):
         _check_moments("the mean of the state", t, mean)
         _check_moments("the covariance of the state and the estimation errors", t, cov)
         cov_x = cov[:n, :n]
@@ -892,10 +950,13 @@ def _expected_step_costs(play: _Play) -> np.ndarray:
                        + play.q[:, t] @ mean + play.c[:, t])
         if t == T:
             break
-        L = _control_map(play, t)
-        cov_u = L @ cov @ L.T
+        if structured:
+            cov_u, cov_xu = _control_moments_structured(play, t, cov)
+        else:
+            L = _control_map(play, t)
+            cov_u = L @ cov @ L.T
+            cov_xu = cov[:n] @ L.T
         mean_u = -play.Gamma[t] @ mean - play.alpha[t]
-        cov_xu = cov[:n] @ L.T
         costs[:, t] += (0.5 * (np.einsum("iab,ba->i", play.R[:, t], cov_u)
                                + np.einsum("a,iab,b->i", mean_u, play.R[:, t], mean_u))
                         + play.r[:, t] @ mean_u
