@@ -294,3 +294,19 @@ def test_the_linearisation_is_inconsistent_at_high_noise():
     assert check.overall < 0.5, check.fraction
     assert check.nees.mean() > check.band[1]            # the errors exceed the prediction
     assert check.median_fraction.max() < 0.5            # in most rollouts, not a few
+
+
+@pytest.mark.slow
+def test_a_linear_game_is_consistent_at_every_noise(linear_pair):
+    """No linearisation error: the sweep finds the check inside its band at every scale."""
+    from sparselqg.nonlinear.closed_loop import consistency_sweep
+
+    lq, game, obs, strategy, design, nl, x0, P0 = linear_pair
+
+    def design_at(scale):
+        return design_about_nominal(nl.result, nl.sensing.with_noise_scaled(scale),
+                                    scale**2 * P0, regularization=sl.ConstantRegularization(
+                                        0.5 * scale**4), game=game)
+    sweep = consistency_sweep(design_at, [0.3, 3.0, 30.0], 400, seed=2)
+    assert sweep["first_untrusted"] is None, sweep
+    assert min(sweep["fraction_inside"]) >= 0.85
