@@ -7,7 +7,13 @@ run on the same random 3-player game (n = 12, m = 6, T = 150, every agent
 measuring the full state) and must agree on the mean costs within a few standard
 errors; then their throughputs (rollouts per second) and the ratio are printed.
 
-Run ``python benchmarks/bench_simulate.py [--large R] [--small R] [--repeat K]``.
+The same comparison runs on the paper's formation game (its λ = 50 design), costs
+only, and the time numpy's generator takes to draw the rollouts' standard
+normals alone (the same count, the same PCG64 streams) is printed beside it:
+the limit of any simulator that draws them.
+
+Run ``python benchmarks/bench_simulate.py [--large R] [--small R] [--formation R]
+[--repeat K]``.
 """
 
 from __future__ import annotations
@@ -17,10 +23,11 @@ import time
 
 import numpy as np
 
+import sparselqg as sl
 from sparselqg.game import LQGame
 from sparselqg.nash import solve_feedback_nash
 from sparselqg.observation import Observations
-from sparselqg.simulate import expected_cost, simulate
+from sparselqg.simulate import STREAM_BLOCK, _step_maps, _validate, expected_cost, simulate
 
 
 def benchmark_problem(seed=0, T=150, dt=0.1):
@@ -126,6 +133,24 @@ def reference_simulate(game, strategy, obs, K, x0_mean, prior_cov, n_rollouts, s
     return cost
 
 
+def normals_alone(args, n_rollouts, seed):
+    """Draw the standard normals ``simulate`` draws for these rollouts, nothing else,
+    chunk by chunk as it does: per rollout the prior's and, per step, every agent's
+    v and the common w (their counts from simulate's own maps). Returns the count
+    a rollout draws."""
+    play = _validate(*args)
+    maps = _step_maps(play)
+    rng = np.random.default_rng(seed)
+    steps = np.empty((STREAM_BLOCK, maps.n_v + maps.n_w))
+    prior = np.empty((STREAM_BLOCK, maps.prior_root.shape[0]))
+    for start in range(0, n_rollouts, STREAM_BLOCK):
+        rows = min(STREAM_BLOCK, n_rollouts - start)
+        rng.standard_normal(out=prior[:rows])
+        for _ in range(play.T + 1):
+            rng.standard_normal(out=steps[:rows])
+    return steps.shape[1] * (play.T + 1) + prior.shape[1]
+
+
 def _best_time(fn, repeat):
     best = np.inf
     for _ in range(repeat):
@@ -139,6 +164,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--small", type=int, default=1000, help="rollouts, all trajectories kept")
     parser.add_argument("--large", type=int, default=100_000, help="rollouts, costs only")
+    parser.add_argument("--formation", type=int, default=5_000,
+                        help="rollouts of the formation game, costs only")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many (small case)")
     args = parser.parse_args()
 
@@ -165,6 +192,32 @@ def main():
         print(f"  simulate  : {t_new:8.3f} s  {R / t_new:12,.0f} rollouts/s")
         print(f"  ratio     : {t_ref / t_new:8.2f}x")
         print(f"  mean costs agree: max |z| = {z:.2f} (vs each other), {z_exact:.2f} (vs exact)")
+    formation(args.formation, args.repeat)
+
+
+def formation(R, repeat):
+    """The paper's formation game (λ = 50 design), costs only, against the reference
+    and against drawing its normals alone."""
+    sc = sl.scenarios.formation_game()
+    strategy = sl.solve_feedback_nash(sc.game)
+    design = sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularization(50))
+    args = (sc.game, strategy, sc.observations, design, sc.x0_mean, sc.prior_cov)
+    exact = expected_cost(*args)
+    t_ref, ref_cost = _best_time(lambda: reference_simulate(
+        sc.game, strategy, sc.observations, design.K, sc.x0_mean, sc.prior_cov, R, seed=1,
+        keep=False), 1)
+    t_new, ro = _best_time(lambda: simulate(*args, n_rollouts=R, seed=1), repeat)
+    t_draw, count = _best_time(lambda: normals_alone(args, R, 1), repeat)
+    sem = np.hypot(ro.sem_cost, ref_cost.std(axis=0, ddof=1) / np.sqrt(R))
+    z = np.max(np.abs(ro.mean_cost - ref_cost.mean(axis=0)) / sem)
+    z_exact = np.max(np.abs(ro.mean_cost - exact) / ro.sem_cost)
+    print(f"\n[formation game, keep=()] R={R}, {count} normals a rollout")
+    print(f"  reference : {t_ref:8.3f} s  {R / t_ref:12,.0f} rollouts/s")
+    print(f"  simulate  : {t_new:8.3f} s  {R / t_new:12,.0f} rollouts/s")
+    print(f"  ratio     : {t_ref / t_new:8.2f}x")
+    print(f"  normals alone (standard_normal, same count): {t_draw:8.3f} s "
+          f"({t_draw / (R * count) * 1e9:.1f} ns a number) = {t_draw / t_new:.0%} of simulate")
+    print(f"  mean costs agree: max |z| = {z:.2f} (vs each other), {z_exact:.2f} (vs exact)")
 
 
 if __name__ == "__main__":
