@@ -603,6 +603,8 @@ def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
                          f"{case.design.design.overall_usage():.2f}")
             ax.set_aspect("equal", adjustable="box")
             ax.grid(True)
+        axes[0].set_xlim(*_extent(result.x, cases, [v.position[0] for v in fleet]))
+        axes[0].set_ylim(*_extent(result.x, cases, [v.position[1] for v in fleet]))
         handles = [Line2D([], [], color=colors[i], label=name)
                    for i, name in enumerate(setup.agent_names)]
         handles += [Line2D([], [], color="0.3", ls="--", lw=0.7, label="nominal"),
@@ -612,6 +614,16 @@ def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
                    frameon=False)
         return _finish(fig, stem)
+
+
+def _extent(nominal: np.ndarray, cases: dict, columns: list) -> tuple[float, float]:
+    """The range of the agents' coordinates ``columns`` over the nominal and every case's
+    rollout 0, with a margin (the lanes of a scenario reach far beyond)."""
+    values = np.concatenate([nominal[:, columns].ravel(),
+                             *(c.monte_carlo.x[0][:, columns].ravel() for c in cases.values())])
+    low, high = float(values.min()), float(values.max())
+    margin = 0.1 * (high - low) + 2.0
+    return low - margin, high + margin
 
 
 def consistency_figure(setup: SensingSetup, cases: dict, dt: float, stem):
