@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import importlib
 import os
+import sys
+import weakref
 from pathlib import Path
 
 from numpydoc.xref import DEFAULT_LINKS
@@ -22,6 +24,7 @@ import sparselqg
 import sparselqg.errors
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("MPLBACKEND", "Agg")       # the gallery draws without a display
 
 project = "sparselqg"
@@ -78,7 +81,33 @@ myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence"]
 myst_heading_anchors = 3
 
 # --------------------------------------------------------------------- the gallery
+_SHOWN_FIGURES: weakref.WeakSet = weakref.WeakSet()
+
+
+def returned_figures(block, block_vars, gallery_conf):
+    """The figures of :mod:`sparselqg.studies.plots`, which are made outside pyplot
+    (a notebook shows the returned Figure, and no window opens): every such Figure
+    that an example's variables hold after a block is shown once, after it. Runs
+    before sphinx-gallery's pyplot scraper, whose figures it marks as shown."""
+    from matplotlib._pylab_helpers import Gcf
+    from matplotlib.figure import Figure
+    from sphinx_gallery.scrapers import figure_rst
+
+    _SHOWN_FIGURES.update(manager.canvas.figure for manager in Gcf.get_all_fig_managers())
+    shown = []
+    for value in list(block_vars["example_globals"].values()):
+        if isinstance(value, Figure) and value not in _SHOWN_FIGURES:
+            path = next(block_vars["image_path_iterator"])
+            value.savefig(path)
+            _SHOWN_FIGURES.add(value)
+            shown.append(figure_rst([path], gallery_conf["src_dir"]))
+    return "".join(shown)
+
+
 sphinx_gallery_conf = {
+    # by name, so that Sphinx can cache the configuration (this file is importable
+    # as ``conf``: its folder is on sys.path)
+    "image_scrapers": ("conf.returned_figures", "matplotlib"),
     "examples_dirs": str(ROOT / "examples" / "gallery"),
     "gallery_dirs": "gallery",
     "filename_pattern": r".*\.py$",          # every example runs (none is only shown)

@@ -78,7 +78,10 @@ fig.tight_layout()
 # --------------------------------
 # Per agent and step, the Monte Carlo error covariance's trace over the design's
 # predicted one (1: the prediction is right), and the average normalised error
-# squared against the χ² band of a consistent estimator.
+# squared against the χ² band of a consistent estimator. Here the prediction holds
+# for the first seconds and turns optimistic (the true error larger than
+# predicted) towards the end of the horizon: a design about the nominal is only as
+# good as the linearisation along the trajectories actually played.
 design = designed(1e-3)
 check = nl.consistency(design, nl.monte_carlo(design, 200, seed=1))
 print(f"steps inside the band: {check.fraction.round(2)} (per agent)")
