@@ -457,21 +457,21 @@ def sensing_claims(setup: SensingSetup, cases: dict) -> list[dict]:
                        else "does not hold"})
     dense = next((label for label, reg in levels.items() if np.all(np.asarray(reg) == 0)), None)
     if dense is not None:
-        rows, worst = [], -np.inf
+        rows, verdicts = [], []
         for label, case in cases.items():
             if label != dense:
                 d = paired_cost_difference(case, cases[dense])
-                worst = max(worst, *d["median_relative"])
+                holds = max(d["median_relative"]) <= COSTS_LITTLE
+                verdicts.append(f"{label} {'holds' if holds else 'does not hold'}")
                 rows.append(f"{label}: mean " + ", ".join(
                     f"{m:+.4g} ± {e:.2g}" for m, e in zip(d["mean"], d["sem"], strict=True))
                     + "; median " + ", ".join(f"{r:+.1%}" for r in d["median_relative"]))
         claims.append({"claim": "Sparse sensing costs little against reading every sensor",
                        "criterion": f"each player's cost minus that of {dense} over the same "
                                     "rollouts (paired): the mean difference ± its standard "
-                                    "error, and the medians' relative difference; holds when "
-                                    f"no median is more than {COSTS_LITTLE:.0%} above",
-                       "numbers": "; ".join(rows),
-                       "verdict": "holds" if worst <= COSTS_LITTLE else "does not hold"})
+                                    "error, and the medians' relative difference; holds for a "
+                                    f"case when no median is more than {COSTS_LITTLE:.0%} above",
+                       "numbers": "; ".join(rows), "verdict": ", ".join(verdicts)})
     checks = {label: c.consistency for label, c in cases.items()}
     claims.append({"claim": "The design's covariance is the error covariance (the "
                             "linearisation is honest)",
