@@ -64,10 +64,9 @@ numpydoc_class_members_toctree = False
 numpydoc_xref_param_type = True
 numpydoc_xref_ignore = "all"
 numpydoc_xref_aliases = {
-    # numpydoc's own aliases of Python's and numpy's terms point into their sites
+    # numpydoc's own aliases of Python's and numpy's names point into their sites
     # (intersphinx, which needs the network): here they stay plain words
-    **{word: word for word, target in DEFAULT_LINKS.items()
-       if target.startswith((":term:", ":ref:"))},
+    **{word: word for word in DEFAULT_LINKS},
     **{name: f"sparselqg.{name}" for name in sparselqg.__all__
        if isinstance(getattr(sparselqg, name), type)},
     **{name: f"sparselqg.errors.{name}" for name in sparselqg.errors.__all__},
