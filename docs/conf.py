@@ -174,5 +174,14 @@ def _resolve_documented(app, env, node, contnode):
                         contnode, best)
 
 
+def _skip_tuple_fields(app, what, name, obj, skip, options):
+    """A NamedTuple's fields are documented in its Attributes section already; their
+    own docstrings only say "Alias for field number k"."""
+    if (getattr(obj, "__doc__", None) or "").startswith("Alias for field number"):
+        return True
+    return None
+
+
 def setup(app):
     app.connect("missing-reference", _resolve_documented)
+    app.connect("autodoc-skip-member", _skip_tuple_fields)
