@@ -115,6 +115,13 @@ def highway_merge(*, horizon: int = 40, dt: float = 0.1, merge_step: int = 30,
         The common prior :math:`\\Sigma^-_{x,1}`, diagonal.
     x0_mean : (4,) array_like
         :math:`\\bar x_1 = [s_0, v_0, s_1, v_1]`.
+
+    Examples
+    --------
+    >>> import sparselqg as sl
+    >>> sc = sl.scenarios.highway_merge()
+    >>> sc, sc.observations.names[0]
+    (Scenario('highway-merge': N=2, T=40, n=4, sensors=[3, 3]), ['GPS', 'odometry', 'radar'])
     """
     check_parameters(
         integers=[("horizon", horizon, 1)],

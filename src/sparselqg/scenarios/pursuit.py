@@ -96,6 +96,12 @@ def pursuit_evasion(*, horizon: int = 60, dt: float = 0.1, capture_weight: float
         The initial state's covariance, per robot.
     x0_mean : (8,) array_like, optional
         ``[p^0, v^0, p^1, v^1]``; default :data:`DEFAULT_X0_MEAN`.
+
+    Examples
+    --------
+    >>> import sparselqg as sl
+    >>> sl.scenarios.pursuit_evasion()
+    Scenario('pursuit-evasion': N=2, T=60, n=8, sensors=[2, 2])
     """
     check_parameters(
         integers=[("horizon", horizon, 1)],

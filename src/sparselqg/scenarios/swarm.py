@@ -65,6 +65,12 @@ def swarm_formation(n_robots: int = 20, horizon: int = 150, *, dt: float = 0.05,
     follower_control_weight : float, optional
         Default: the number of robots a follower is coupled to, as the printed J^i
         puts ‖u^i‖² inside the sum over the others (convention 5).
+
+    Examples
+    --------
+    >>> import sparselqg as sl
+    >>> sl.scenarios.swarm_formation(n_robots=5, horizon=20)
+    Scenario('swarm-5': N=5, T=20, n=20, sensors=[5, 5, 5, 5, 5])
     """
     optional = [(name, value) for name, value in (
         ("follower_control_weight", follower_control_weight),
