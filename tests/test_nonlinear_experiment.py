@@ -67,6 +67,12 @@ def test_the_formation_experiment_runs_and_reports_every_claim(tmp_path):
     assert lines[0].startswith("unicycle-formation: converged") and len(lines) == 5
 
 
+def test_summary_lines_of_a_run_without_sensing():
+    summary = {"scenario": "unicycle", "converged": False, "iterations": 7, "costs": [1.0, 2.5]}
+    assert summary_lines(summary) == ["unicycle: NOT converged in 7 iterations; nominal costs "
+                                      "1.00, 2.50"]
+
+
 def test_the_intersection_agents_are_vehicles():
     scenario = build_nonlinear_scenario({"scenario": "intersection", "horizon": 5})
     fleet = vehicles(scenario.game)

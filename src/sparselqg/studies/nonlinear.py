@@ -488,6 +488,10 @@ def sensing_claims(setup: SensingSetup, cases: dict) -> list[dict]:
     return claims
 
 
+def _stds(std: dict) -> str:
+    return ", ".join(f"{kind} {value:g}" for kind, value in std.items())
+
+
 def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
     """report.md: the settings, one row per case, each claim with its verdict."""
     s = setup.settings
@@ -497,8 +501,9 @@ def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
              f"noise-free costs {', '.join(f'{c:.4g}' for c in result.costs)}.", "",
              f"Sensors of every agent: GPS (σ = {s['gps_sigma']}), odometry (σ = "
              f"{s['odometry_sigma']}), range–bearing to each other agent (σ = "
-             f"{s['range_sigma']}, {s['bearing_sigma']} rad). Process noise std per step "
-             f"{s['process_std']}, prior std {s['prior_std']}. {s['rollouts']} rollouts, "
+             f"{s['range_sigma']}, {s['bearing_sigma']} rad). Process noise std per step: "
+             f"{_stds(s['process_std'])}; prior std: {_stds(s['prior_std'])}. {s['rollouts']} "
+             "rollouts, "
              f"seed {s['seed']}, r_th = {s['r_th']}, penalty {s['penalty']}.", "",
              "| case | usage | " + " | ".join(f"cost {n} (mean ± sem)" for n in setup.agent_names)
              + " | average NEES in band | median NEES in band | outlying rollouts |",
