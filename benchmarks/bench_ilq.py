@@ -1,9 +1,11 @@
 """The intersection of ilqgames: compilation, the first solve and receding-horizon re-solves.
 
-Run: ``python benchmarks/bench_ilq.py [--horizon 25] [--steps 20]``. Compilation
-(the first call of every compiled function) is timed apart; the first solve then
-starts cold from zero controls; each re-solve starts from the state one step on,
-warm-started from the previous solution shifted (sparselqg.nonlinear.receding).
+Run: ``python benchmarks/bench_ilq.py [--horizon 25] [--steps 20] [--damping 0]``
+(ilqgames' example: ``--horizon 100 --damping 1``). Compilation (the first call of
+every compiled function: JAX's kernels and the Nash recursion's numba twin, cached
+on disk after the first process) is timed apart; the first solve then starts cold
+from zero controls; each re-solve starts from the state one step on, warm-started
+from the previous solution shifted (sparselqg.nonlinear.receding).
 """
 
 from __future__ import annotations
@@ -22,28 +24,34 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=25)
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--damping", type=float, default=0.0)
+    parser.add_argument("--max-iterations", type=int, default=300)
     args = parser.parse_args()
+    options = dict(damping=args.damping, max_iterations=args.max_iterations)
     scenario = intersection(horizon=args.horizon)
     game, x0 = scenario.game, scenario.x0
     began = time.perf_counter()
-    solve_ilq_game(game, x0, max_iterations=1)
+    solve_ilq_game(game, x0, max_iterations=2)
     compile_s = time.perf_counter() - began
     firsts = []
     for _ in range(args.repeats):
         began = time.perf_counter()
-        first = solve_ilq_game(game, x0)
+        first = solve_ilq_game(game, x0, **options)
         firsts.append(time.perf_counter() - began)
-    run = receding_horizon(game, x0, args.steps)
+    run = receding_horizon(game, x0, args.steps, **options)
     resolves, iterations = run.seconds[1:], run.iterations[1:]
     print(f"intersection: T = {args.horizon} steps of 0.1 s, n = {game.n_states}, "
-          f"m = {game.n_controls}")
+          f"m = {game.n_controls}, damping {args.damping}")
     print(f"compilation: {compile_s:.2f} s")
-    print(f"first solve: {np.median(firsts) * 1e3:.1f} ms (median of {args.repeats}), "
-          f"{first.iterations} iterations, {np.median(firsts) / first.iterations * 1e3:.1f} ms "
-          f"per iteration, converged {first.converged}")
+    print(f"first solve: median {np.median(firsts) * 1e3:.1f} ms, min {min(firsts) * 1e3:.1f} ms "
+          f"({args.repeats} runs), {first.iterations} iterations, "
+          f"{np.median(firsts) / first.iterations * 1e3:.1f} ms per iteration, "
+          f"converged {first.converged}")
     print(f"re-solves ({len(resolves)}): median {np.median(resolves) * 1e3:.1f} ms, max "
-          f"{resolves.max() * 1e3:.1f} ms, iterations median {np.median(iterations):.0f} max "
-          f"{iterations.max()}, all converged {run.converged}")
+          f"{resolves.max() * 1e3:.1f} ms, {np.sum(resolves < 0.05)} under 50 ms; iterations "
+          f"median {np.median(iterations):.0f} max {iterations.max()}; "
+          f"{sum(not s.converged for s in run.solves[1:])} not converged")
+    print("re-solve ms:", " ".join(f"{s * 1e3:.0f}" for s in resolves))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from sparselqg.errors import (  # noqa: E402
     DimensionError,
     MissingDependencyError,
     NotFiniteError,
+    NotPositiveDefiniteError,
 )
 from sparselqg.nonlinear import (  # noqa: E402
     NonlinearGame,
@@ -86,6 +87,29 @@ def test_the_certificate_of_the_lq_solution_is_zero_and_a_perturbed_one_is_not(l
     assert good.worst < 1e-10 and good.stationarity.max() < 1e-9
     bad = certify(game, x0, replace(result, u=result.u + 0.3))
     assert bad.worst > 1e-2 and bad.stationarity.max() > 1.0
+
+
+def test_the_compiled_nash_recursion_is_the_python_one(lq_case):
+    """The compiled twin that the iterative LQ games use: the same strategy and value
+    functions to round-off (noise, cross terms and drift included), and where it
+    cannot settle a game (a failed second-order condition) the Python recursion's
+    error."""
+    from conftest import random_game
+    lq = lq_case[0]
+    noisy = random_game(np.random.default_rng(4))
+    for game in (lq, noisy):
+        python, compiled = sl.solve_feedback_nash(game), sl.solve_feedback_nash(game,
+                                                                                 compiled=True)
+        for a, b in zip(python[:5], compiled[:5], strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.abs(a).max())
+        assert compiled.game_fingerprint == python.game_fingerprint
+    unbounded = sl.LQGame(np.eye(2), np.eye(2), [-np.eye(2)] * 2, np.zeros((2, 2)),
+                          [0.1 * np.eye(2)] * 2, np.zeros((2, 2)), state_dims=[1, 1],
+                          control_dims=[1, 1], horizon=5)
+    with pytest.raises(NotPositiveDefiniteError) as python_error:
+        sl.solve_feedback_nash(unbounded)
+    with pytest.raises(NotPositiveDefiniteError, match=str(python_error.value)[:40]):
+        sl.solve_feedback_nash(unbounded, compiled=True)
 
 
 def unicycle_dxdt(x, u, time):

@@ -27,7 +27,12 @@ player's own control block (Levenberg-Marquardt); if none does, the stage
 Hessians are projected onto the positive semidefinite cone and
 ``regularization``·I is added instead: then every P is positive semidefinite and
 every :math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records whether
-it was regularised; the result says whether the last one was.
+it was regularised; the result says whether the last one was. ``damping`` μ adds
+μ·I to every player's state and own control Hessians in every iteration (a
+proximal term, as ilqgames' state and control regularisation): steadier, shorter
+steps, linear convergence (the intersection at T = 100 needs it; docs/nonlinear.md).
+The LQ games are solved by the Nash recursion's compiled twin
+(``solve_feedback_nash(..., compiled=True)``).
 """
 
 from __future__ import annotations
