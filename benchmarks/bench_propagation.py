@@ -5,7 +5,11 @@ stacked size nN = 4N²) with gains that use a realistic fraction of the sensors,
 both implementations from the same Σ in the same run: the time per step, the
 ratio, the largest relative disagreement, and the fitted exponent of each in N.
 
-Run ``python benchmarks/bench_propagation.py [--robots 4 8 12 16 20] [--usage 0.3]``.
+Then the whole design of ``swarm_formation(12)`` (λ = 50, T = 150) with each,
+median of ``--design-runs``, its decisions compared.
+
+Run ``python benchmarks/bench_propagation.py [--robots 4 8 12 16 20] [--usage 0.3]
+[--design 12] [--design-runs 3]``.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 
 import sparselqg as sl
 from sparselqg import covariance
+from timing import median_time
 
 
 def step_inputs(n_robots: int, usage: float, seed: int = 0):
@@ -56,6 +61,8 @@ def main() -> None:
     parser.add_argument("--usage", type=float, default=0.3,
                         help="fraction of sensors each agent uses")
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--design", type=int, default=12, help="robots of the whole design")
+    parser.add_argument("--design-runs", type=int, default=3)
     args = parser.parse_args()
     print(f"stacked covariance, one predict+update step, sensor usage {args.usage:.0%}")
     print(f"{'N':>4} {'nN':>6} {'dense [s]':>10} {'structured [s]':>15} {'ratio':>7} "
@@ -75,6 +82,25 @@ def main() -> None:
     fit = lambda t: np.polyfit(np.log(Ns[big]), np.log(t[big]), 1)[0]  # noqa: E731
     print(f"fitted exponent in N (N >= 8): dense {fit(dense_t):.2f} (theory 6), "
           f"structured {fit(struct_t):.2f} (theory 5 = n³N² with n = 4N)")
+    whole_design(args.design, args.design_runs)
+
+
+def whole_design(n_robots: int, runs: int) -> None:
+    """The whole design of the swarm with dense and with structured propagation."""
+    sc = sl.scenarios.swarm_formation(n_robots)
+    strategy = sl.solve_feedback_nash(sc.game)
+
+    def design(propagation):
+        return sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularization(50),
+                                   propagation=propagation, store=())
+
+    dense, structured = design("dense"), design("structured")       # warm-up, decisions
+    same = all(np.array_equal(a, b) for a, b in zip(dense.used, structured.used, strict=True))
+    t_dense = median_time(lambda: design("dense"), runs, warm_up=False)
+    t_struct = median_time(lambda: design("structured"), runs, warm_up=False)
+    print(f"whole design, N = {n_robots} (nN = {sc.game.n_states * n_robots}), T = "
+          f"{sc.game.horizon}: dense {t_dense:.2f} s, structured {t_struct:.2f} s, ratio "
+          f"{t_dense / t_struct:.1f}x, same decisions {same}")
 
 
 if __name__ == "__main__":

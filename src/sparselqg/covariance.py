@@ -32,6 +32,7 @@ are in :mod:`sparselqg._compiled.covariance`.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from typing import NamedTuple
 
@@ -40,7 +41,7 @@ from scipy.linalg import block_diag
 
 from ._checks import first_non_finite
 from .errors import NotFiniteError
-from .numerics import mirror_upper
+from .numerics import mirror_upper, single_blas_thread
 
 __all__ = [
     "initial_stacked_prior",
@@ -62,6 +63,16 @@ __all__ = [
 #: there two dense products of the paper's matrices cost less than the many
 #: small ones of the block formulas.
 DENSE_SIZE = 128
+
+#: From this block size n on the block formulas' products (n × n by n × nN) share
+#: BLAS's threads; below it they run on one: on two busy cores the threads' hand-offs
+#: cost more than such products (a step at N = 12 took 50 times longer).
+THREADED_BLOCK = 128
+
+
+def _block_threads(n: int):
+    """The BLAS threads of the block formulas for blocks of n states."""
+    return contextlib.nullcontext() if n >= THREADED_BLOCK else single_blas_thread()
 
 
 def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
@@ -132,6 +143,12 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None):
     products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
     The result is symmetric to round-off; the update that follows symmetrises.
     ``add_terms`` is :func:`add_block_terms` or its compiled twin.
+
+    The products with F and the corrections are done one block row at a time
+    (:math:`F\\Sigma_{i\\cdot}` then its blocks times :math:`F^\\top`, then the terms),
+    while that band of n rows is in cache: at a swarm's sizes the step is bound
+    by passes over the (nN)² matrix, and this makes one where the products over
+    the whole matrix, each into a temporary of its size, made three.
     """
     N = len(control_slices)
     n = A.shape[0]
@@ -143,9 +160,16 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None):
     HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
     by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
     by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
-    out = np.matmul(F, rows).reshape(N * n * N, n) @ F.T               # (I⊗F) Σ (I⊗Fᵀ)
-    # one pass over the big matrix for both corrections (convention 1: W in every block)
-    return (add_terms or add_block_terms)(out.reshape(N * n, N * n), by_row, by_column)
+    add_terms = add_terms or add_block_terms
+    out = np.empty_like(Sigma)
+    F_row = np.empty((n, N * n))
+    with _block_threads(n):
+        for i in range(N):                       # (I⊗F) Σ (I⊗Fᵀ), block row i, then
+            band = out[i * n:(i + 1) * n]        # its corrections (W in every block,
+            np.matmul(F, rows[i], out=F_row)     # convention 1) while it is in cache
+            np.matmul(F_row.reshape(N * n, n), F.T, out=band.reshape(N * n, n))
+            add_terms(band, by_row[i:i + 1], by_column)
+    return out
 
 
 def add_block_terms(out, by_row, by_column):
@@ -200,50 +224,56 @@ def _padded(K, C, V):
 
 
 @_overflow_checked
-def update_structured(Sigma_prior, K, C, V):
+def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, mirror=None):
     """Eq. post_cov_update block by block, exploiting the zeroed sensors.
 
     :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top + \\delta_{ik}K_iV_iK_i^\\top` with
     :math:`L_i = I - K_iC_i`. Only the used columns of :math:`K_i` matter, so
     :math:`K_iC_i = K_{i,u}C_{i,u}` has rank r_i (the rows its used sensors give):
     an agent that uses no sensor leaves its block row and column untouched, and
-    one that uses few costs O(r_i n · nN) instead of O(n² · nN).
+    one that uses few costs O(r_i n · nN) instead of O(n² · nN). With
+    ``overwrite`` the result is written over ``Sigma_prior`` (a design no longer
+    needs the prior: a swarm's copy is a pass over gigabytes). ``mirror`` is
+    :func:`~sparselqg.numerics.mirror_upper` (the default) or its compiled twin.
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
-    Y = Sigma_prior.copy()
-    factors = []
-    for i in range(N):
-        u = _used_columns(K[i])
-        if u.size == 0:
-            continue
-        Ku, Cu = K[i][:, u], C[i][u]
-        rows = slice(i * n, (i + 1) * n)
-        read = _selected_components(Cu)
-        if 2 * u.size >= n:                                    # nearly full: L_i itself
-            Y[rows] = (np.eye(n) - Ku @ Cu) @ Y[rows]
-        elif read is not None:                                 # low rank, a gather
-            Y[rows] -= Ku @ Y[i * n + read]
-        else:                                                  # low rank: I - Ku Cu
-            Y[rows] -= Ku @ (Cu @ Y[rows])
-        factors.append((i, rows, Ku, Cu, read, Ku @ V[i][np.ix_(u, u)] @ Ku.T))
-    # L_kᵀ on block column k, on the rows above its diagonal block only: the
-    # result is symmetric, and mirror_upper() copies the upper triangle down.
-    for i, cols, Ku, Cu, read, noise in factors:
-        upper = slice(0, (i + 1) * n)
-        if read is not None:
-            Y[upper, cols] -= Y[upper, i * n + read] @ Ku.T
-        else:
-            Y[upper, cols] -= (Y[upper, cols] @ Cu.T) @ Ku.T
-        Y[cols, cols] += noise
-    return mirror_upper(Y)
+    with _block_threads(n):
+        Y = Sigma_prior if overwrite else Sigma_prior.copy()
+        factors = []
+        for i in range(N):
+            u = _used_columns(K[i])
+            if u.size == 0:
+                continue
+            Ku, Cu = K[i][:, u], C[i][u]
+            rows = slice(i * n, (i + 1) * n)
+            read = _selected_components(Cu)
+            if 2 * u.size >= n:                                    # nearly full: L_i itself
+                Y[rows] = (np.eye(n) - Ku @ Cu) @ Y[rows]
+            elif read is not None:                                 # low rank, a gather
+                Y[rows] -= Ku @ Y[i * n + read]
+            else:                                                  # low rank: I - Ku Cu
+                Y[rows] -= Ku @ (Cu @ Y[rows])
+            factors.append((i, rows, Ku, Cu, read, Ku @ V[i][np.ix_(u, u)] @ Ku.T))
+        # L_kᵀ on block column k, on the rows above its diagonal block only: the
+        # result is symmetric, and mirror_upper() copies the upper triangle down.
+        for i, cols, Ku, Cu, read, noise in factors:
+            upper = slice(0, (i + 1) * n)
+            if read is not None:
+                Y[upper, cols] -= Y[upper, i * n + read] @ Ku.T
+            else:
+                Y[upper, cols] -= (Y[upper, cols] @ Cu.T) @ Ku.T
+            Y[cols, cols] += noise
+        return (mirror or mirror_upper)(Y)
 
 
 # --------------------------------------------------------------------------- the choice
 
 
 class Propagation(NamedTuple):
-    """The two steps of the stacked covariance a design runs, and what they are."""
+    """The two steps of the stacked covariance a design runs, and what they are.
+    ``update`` may write its result over the prior it is given (the structured
+    one does): a caller keeps a copy of what it needs of the prior."""
 
     predict: object               # (Sigma, A, B, Gamma, W, control_slices) -> Sigma⁻
     update: object                # (Sigma⁻, K, C, V) -> Sigma (lists of per-agent K, C, V)
@@ -277,19 +307,28 @@ def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices):
                               add_terms=covariance.add_block_terms)
 
 
+def _compiled_update_structured(Sigma_prior, K, C, V):
+    from ._compiled import linalg
+
+    return update_structured(Sigma_prior, K, C, V, overwrite=True,
+                             mirror=linalg.mirror_upper)
+
+
 def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation:
     """The propagation a design runs: ``formulas`` ``"dense"`` (the paper's matrices,
     :math:`O((nN)^3)` per step), ``"structured"`` (the block formulas,
     :math:`O(n^3N^2)`) or ``"auto"`` (dense up to ``DENSE_SIZE``, structured
     above), with the compiled twins or in numpy. The compiled dense step is
     :mod:`sparselqg._compiled.covariance`; the compiled structured step is the
-    numpy one with its pass over memory (:func:`add_block_terms`) compiled."""
+    numpy one with its passes over memory (:func:`add_block_terms`, the
+    symmetrisation) compiled."""
     if formulas == "auto":
         formulas = "dense" if stacked_size <= DENSE_SIZE else "structured"
     if formulas == "dense":
         steps = ((_compiled_predict_dense, _compiled_update_dense) if compiled
                  else (predict_dense, update_dense))
+    elif compiled:
+        steps = (_compiled_predict_structured, _compiled_update_structured)
     else:
-        steps = ((_compiled_predict_structured if compiled else predict_structured),
-                 update_structured)
+        steps = (predict_structured, functools.partial(update_structured, overwrite=True))
     return Propagation(*steps, formulas, compiled)

@@ -205,12 +205,20 @@ def column_groups(sizes):
     return col_group
 
 
+#: :func:`mirror_upper` copies tiles of this many rows and columns (8 of them fill
+#: a cache line each, and a tile and its mirror fit in the first-level cache).
+MIRROR_TILE = 64
+
+
 @njit(**_OPTIONS)
 def mirror_upper(out):
     """Copy the upper triangle onto the lower one: exactly symmetric, in place
-    (the twin of :func:`sparselqg.numerics.mirror_upper`)."""
+    (the twin of :func:`sparselqg.numerics.mirror_upper`), tile by tile, so that the
+    transposed reads of a large matrix stay in cache."""
     size = out.shape[0]
-    for a in range(size):
-        for b in range(a + 1, size):
-            out[b, a] = out[a, b]
+    for a0 in range(0, size, MIRROR_TILE):
+        for b0 in range(a0, size, MIRROR_TILE):
+            for a in range(a0, min(a0 + MIRROR_TILE, size)):
+                for b in range(max(b0, a + 1), min(b0 + MIRROR_TILE, size)):
+                    out[b, a] = out[a, b]
     return out
