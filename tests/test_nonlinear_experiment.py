@@ -24,6 +24,7 @@ from sparselqg.studies.nonlinear import (  # noqa: E402
     skipping_pattern,
     summary_lines,
     vehicles,
+    with_noise_scaled,
 )
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -65,6 +66,25 @@ def test_the_formation_experiment_runs_and_reports_every_claim(tmp_path):
     assert written["sensing"]["cases"]["λ = 1"]["usage"] == usage[2]
     lines = summary_lines(written)
     assert lines[0].startswith("unicycle-formation: converged") and len(lines) == 5
+
+
+def test_a_noise_sweep_scales_every_noise_about_the_same_nominal():
+    from sparselqg.nonlinear import solve_ilq_game
+    document = small("unicycle_formation_sensing.toml")
+    document["nonlinear"]["horizon"] = 6
+    scenario = build_nonlinear_scenario(document["nonlinear"])
+    setup = sensing_setup(document["sensing"], scenario)
+    result = solve_ilq_game(setup.game, scenario.x0, max_iterations=300)
+    scaled, again = with_noise_scaled(setup, result, 3.0)
+    np.testing.assert_array_equal(again.x, result.x)
+    np.testing.assert_allclose(again.lq_strategy.Gamma, result.lq_strategy.Gamma, rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(again.lq_strategy.alpha, result.lq_strategy.alpha, rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(again.lq_game.W, 9.0 * result.lq_game.W, rtol=1e-15)
+    np.testing.assert_allclose(scaled.game.W, 9.0 * setup.game.W, rtol=1e-15)
+    np.testing.assert_allclose(scaled.prior_cov, 9.0 * setup.prior_cov, rtol=1e-15)
+    np.testing.assert_allclose(scaled.sensing.noise(1), 9.0 * setup.sensing.noise(1), rtol=1e-15)
 
 
 def test_summary_lines_of_a_run_without_sensing():

@@ -281,11 +281,34 @@ class SensingCase:
     seconds: dict
 
 
-def _design(setup: SensingSetup, result, regularization, sensing=None, scale=1.0):
+def _design(setup: SensingSetup, result, regularization):
     from ..nonlinear import design_about_nominal
-    return design_about_nominal(result, sensing or setup.sensing, setup.prior_cov * scale**2,
+    return design_about_nominal(result, setup.sensing, setup.prior_cov,
                                 regularization=regularization, game=setup.game,
                                 r_th=setup.settings["r_th"], penalty=setup.settings["penalty"])
+
+
+def with_noise_scaled(setup: SensingSetup, result, scale: float):
+    """The experiment and its nominal with every noise's standard deviation times
+    ``scale``: the sensors', the prior's and the process noise W. The nominal and the
+    feedback strategy do not depend on W (an LQ game's Nash gains and feedforward do not,
+    and the nominal is noise-free), so the result is the same but for its linearised
+    game's W, whose Nash strategy is solved again (the same Γ, α) to carry its
+    fingerprint."""
+    from dataclasses import replace
+
+    from ..game import LQGame
+    from ..nash import solve_feedback_nash
+    from ..nonlinear import NonlinearGame
+    g, lq = setup.game, result.lq_game
+    game = NonlinearGame(g.dynamics, g.stage_costs, g.terminal_costs, state_dims=g.state_dims,
+                         control_dims=g.control_dims, horizon=g.horizon, W=g.W * scale**2)
+    noisier = LQGame(lq.A, lq.B, list(lq.Q), list(lq.q), list(lq.R), list(lq.r),
+                     lq.W * scale**2, state_dims=lq.state_dims, control_dims=lq.control_dims,
+                     c=list(lq.c), S=list(lq.S), drift=lq.d)
+    scaled = replace(setup, game=game, sensing=setup.sensing.with_noise_scaled(scale),
+                     prior_cov=setup.prior_cov * scale**2)
+    return scaled, replace(result, lq_game=noisier, lq_strategy=solve_feedback_nash(noisier))
 
 
 def play_case(setup: SensingSetup, result, regularization) -> SensingCase:
@@ -325,8 +348,7 @@ def run_sensing(setup: SensingSetup, result, out: Path) -> dict:
         label = "adaptive" if "adaptive" in cases else next(iter(cases))
         regularization = setup.cases[label]
         sweep = consistency_sweep(
-            lambda scale: _design(setup, result, regularization,
-                                  setup.sensing.with_noise_scaled(scale), scale),
+            lambda scale: _design(*with_noise_scaled(setup, result, scale), regularization),
             setup.settings["noise_scales"], setup.settings["sweep_rollouts"],
             setup.settings["seed"])
         summary["noise_sweep"] = {"case": label, **sweep}
@@ -530,8 +552,8 @@ def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
     if "noise_sweep" in summary:
         sweep = summary["noise_sweep"]
         lines += ["## Where the linearisation stops being trustworthy", "",
-                  f"The {sweep['case']} case with every sensor's noise and the prior's standard "
-                  "deviations times a scale (W kept):", "",
+                  f"The {sweep['case']} case with every noise's standard deviation (the "
+                  "sensors', the prior's, the process noise's) times a scale:", "",
                   "| scale | NEES in band | mean NEES |", "|---|---|---|"]
         lines += [f"| {sc} | {f:.2f} | {m:.3g} |" for sc, f, m in zip(
             sweep["scales"], sweep["fraction_inside"], sweep["mean_nees"], strict=True)]
