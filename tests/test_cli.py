@@ -215,10 +215,23 @@ def test_run_prints_a_results_summary_unless_quiet(tmp_path, capsys):
         f"R{i + 1} {c:,.2f}" for i, c in enumerate(case["expected_cost"]))
         + f"; total {sum(case['expected_cost']):,.2f}")
     assert printed[2].startswith("  Monte Carlo mean cost (")
-    assert printed[3] == f"results written to {tmp_path / 'a'}/ (summary.json, figures, designs/)"
+    written = "(designs/, fig2_sensor_usage.pdf, fig2_sensor_usage.png, summary.json)"
+    assert printed[3] == f"results written to {tmp_path / 'a'}/ {written}"
     assert main(["run", scenario, "--out", str(tmp_path / "b"), "--quiet"]) == 0
     assert capsys.readouterr().out.splitlines() == [
-        f"results written to {tmp_path / 'b'}/ (summary.json, figures, designs/)"]
+        f"results written to {tmp_path / 'b'}/ {written}"]
+
+
+def test_run_prints_a_nonlinear_summary_unless_quiet(tmp_path, capsys):
+    pytest.importorskip("jax")
+    scenario = tmp_path / "unicycle.toml"
+    scenario.write_text('[nonlinear]\nscenario = "unicycle"\nhorizon = 20\n', encoding="utf-8")
+    assert main(["run", str(scenario), "--out", str(tmp_path / "a")]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert printed[0].startswith(f"unicycle: converged in {summary['iterations']} iterations")
+    assert printed[-1] == (f"results written to {tmp_path / 'a'}/ "
+                           "(summary.json, trajectory.png)")
 
 
 def test_the_progress_bar_says_the_kernels_compile_on_a_cold_cache(monkeypatch, capsys):

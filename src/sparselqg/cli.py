@@ -209,13 +209,18 @@ def _run(args) -> None:
 
     from .studies.cases import run_scenario_file
     from .studies.experiment import results_summary
+    from .studies.nonlinear import summary_lines
 
     out = run_scenario_file(args.scenario, out=args.out, force=args.force,
                             show_progress=not args.quiet)
     if not args.quiet:
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-        print("\n".join(results_summary(summary)))
-    print(f"results written to {out}/ (summary.json, figures, designs/)")
+        # a nonlinear run (an iterative LQ game) carries its Nash certificate
+        lines = summary_lines(summary) if "certificate" in summary else results_summary(summary)
+        print("\n".join(lines))
+    written = sorted(p.name + "/" * p.is_dir() for p in out.iterdir()
+                     if not p.name.startswith("."))
+    print(f"results written to {out}/ ({', '.join(written)})")
 
 
 def _sweep(args) -> None:
