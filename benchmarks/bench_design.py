@@ -7,7 +7,9 @@ For the adaptive regularisation of the paper (ControlAdaptiveRegularization(1000
 ``solver="clarabel"`` (median of one or two), with BLAS limited to one thread and
 with the default threads, checks that the sensor decisions ``design.used`` are
 identical, and prints the ratio and the number of agent-steps that the compiled step
-left to the globalised native solver.
+left to the globalised native solver. Each time is measured twice, as wall time and
+as the CPU time of the process (all its threads): on a shared machine other work
+inflates the first, not the second; the ratio is printed for both.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from threadpoolctl import threadpool_limits
 
 import sparselqg as sl
 from sparselqg import lasso
-from timing import median_time
+from timing import median_times
 
 
 def count_solves(run):
@@ -58,9 +60,9 @@ def main():
     ]
     print(
         f"{'case':<20} {'threads':>7} {'global':>6} {'native s':>9} {'clarabel s':>10} "
-        f"{'ratio':>7} {'same used':>9}"
+        f"{'ratio':>7} {'cpu: native':>11} {'clarabel':>8} {'ratio':>7} {'same used':>9}"
     )
-    worst = np.inf
+    worst, worst_cpu = np.inf, np.inf
     for label, reg in cases:
 
         def run(solver, reg=reg):
@@ -73,20 +75,23 @@ def main():
             with threadpool_limits(threads):
                 native = run("native")  # warm-up (layouts, caches)
                 clarabel = run("clarabel")  # warm-up (compiles the SOCP)
-                t_native = median_time(lambda: run("native"), args.native_runs, warm_up=False)
-                t_clarabel = median_time(lambda: run("clarabel"), args.clarabel_runs, warm_up=False)
+                t_native, c_native = median_times(lambda: run("native"), args.native_runs,
+                                                  warm_up=False)
+                t_clarabel, c_clarabel = median_times(lambda: run("clarabel"),
+                                                      args.clarabel_runs, warm_up=False)
             same = all(
                 np.array_equal(a, b) for a, b in zip(native.used, clarabel.used, strict=True)
             )
-            ratio = t_clarabel / t_native
-            worst = min(worst, ratio)
+            ratio, ratio_cpu = t_clarabel / t_native, c_clarabel / c_native
+            worst, worst_cpu = min(worst, ratio), min(worst_cpu, ratio_cpu)
             name = "1" if threads == 1 else "default"
             print(
                 f"{label:<20} {name:>7} {solves:>6} {t_native:9.4f} {t_clarabel:10.3f} "
-                f"{ratio:6.1f}x {str(same):>9}"
+                f"{ratio:6.1f}x {c_native:11.4f} {c_clarabel:8.3f} {ratio_cpu:6.1f}x "
+                f"{str(same):>9}"
             )
             assert same, f"{label}: native and Clarabel sensor decisions differ"
-    print(f"smallest ratio: {worst:.1f}x")
+    print(f"smallest ratio: {worst:.1f}x (wall time), {worst_cpu:.1f}x (CPU time)")
 
 
 if __name__ == "__main__":
