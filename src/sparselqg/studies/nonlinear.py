@@ -37,7 +37,9 @@ __all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS", "
            "sensing_setup", "run_sensing", "sensing_claims", "summary_lines"]
 
 NONLINEAR_SCENARIOS = ("intersection", "unicycle", "unicycle_formation")
-SOLVER_KEYS = ("max_iterations", "tolerance", "trust_region", "max_halvings", "regularization")
+SOLVER_KEYS = ("max_iterations", "tolerance", "trust_region", "max_halvings", "regularization",
+               "damping")
+
 
 def build_nonlinear_scenario(section: dict):
     """The scenario named by a ``[nonlinear]`` section (its other keys: parameters)."""
