@@ -736,13 +736,13 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
                       batch.identity)
     settings = Settings(float(r_th), KKT_TOL, MAX_ITER)
 
-    def output(name, *shape):
-        return np.zeros((T + 1, *shape)) if name in store else np.zeros((0, *shape))
+    def output(name, *shape):           # agent first: each agent's series is one block
+        return np.zeros((N, T + 1, *shape)) if name in store else np.zeros((0, 0, *shape))
 
     theorem = _TheoremBound([batch], T, N, r_th)
     out = DesignOutputs(
-        output("K", N, n, p), output("K_star", N, n, p), output("Sigma_prior", N, n, n),
-        output("Sigma_post", N, n, n),
+        output("K", n, p), output("K_star", n, p), output("Sigma_prior", n, n),
+        output("Sigma_post", n, n),
         *(np.zeros((T + 1 if store_stacked else 0, n * N, n * N)) for _ in range(2)),
         *(np.zeros((N, T + 1)) for _ in range(3)),
         np.zeros((T + 1, N, n_groups), dtype=bool), theorem.Sigma_extremes)
@@ -769,14 +769,17 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
                                                              batch.groups, lam[t, j])
             given[:] = True           # every row of step t now has its minimiser's norms
 
-    def per_agent(x):
-        return [np.ascontiguousarray(x[:, i]) for i in range(N)] if x.shape[0] else None
+    def per_agent(x):                   # (N, T+1, ...): each agent's series, no copy
+        return list(x) if x.shape[0] else None
+
+    def agent_columns(x):               # (T+1, N, ...) -> each agent's (T+1, ...)
+        return [np.ascontiguousarray(x[:, i]) for i in range(N)]
 
     stacked = (out.stacked_prior, out.stacked_post) if store_stacked else (None, None)
     return _finish(per_agent(out.K), per_agent(out.K_star), per_agent(out.prior),
                    per_agent(out.post), out.trace_prior, out.trace_post, out.norm_post,
-                   per_agent(out.used), per_agent(lam), theorem.bound(), *stacked, r_th, method,
-                   ("compiled", "dense", handed_back))
+                   agent_columns(out.used), agent_columns(lam), theorem.bound(), *stacked,
+                   r_th, method, ("compiled", "dense", handed_back))
 
 
 def problem_arguments(game, observations, prior_cov, *, who: str, then: str):

@@ -120,10 +120,10 @@ class Settings(NamedTuple):
 class DesignOutputs(NamedTuple):
     """The series the compiled design fills; a leading dimension of 0: not stored."""
 
-    K: np.ndarray                 # (T+1, N, n, p)
-    K_star: np.ndarray            # (T+1, N, n, p)
-    prior: np.ndarray             # (T+1, N, n, n)
-    post: np.ndarray              # (T+1, N, n, n)
+    K: np.ndarray                 # (N, T+1, n, p): agent first (each agent's series a block)
+    K_star: np.ndarray            # (N, T+1, n, p)
+    prior: np.ndarray             # (N, T+1, n, n)
+    post: np.ndarray              # (N, T+1, n, n)
     stacked_prior: np.ndarray     # (T+1, nN, nN)
     stacked_post: np.ndarray      # (T+1, nN, nN)
     trace_prior: np.ndarray       # (N, T+1)

@@ -71,13 +71,13 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
                 for b in range(K.shape[2]):
                     K[j, a, b] = step.K_star[j, a, b] if out.used[t, j, col_group[b]] else 0.0
         if out.prior.shape[0]:
-            out.prior[t] = own
+            out.prior[:, t] = own
         if out.stacked_prior.shape[0]:
             out.stacked_prior[t] = Sigma
         if out.K.shape[0]:
-            out.K[t] = K
+            out.K[:, t] = K
         if out.K_star.shape[0]:
-            out.K_star[t] = step.K_star
+            out.K_star[:, t] = step.K_star
         Sigma[:] = update_dense(Sigma, K, C[t], V[t])     # eq. post_cov_update
         if out.stacked_post.shape[0]:
             out.stacked_post[t] = Sigma
@@ -86,5 +86,5 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
             out.trace_post[j, t] = np.trace(block)
             out.norm_post[j, t] = np.sqrt(np.sum(block * block))
             if out.post.shape[0]:
-                out.post[t, j] = block
+                out.post[j, t] = block
     return T + 1
