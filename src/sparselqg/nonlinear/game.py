@@ -206,10 +206,27 @@ class Kernels:
             return (AB[:, :, :n], AB[:, :, n:], drift, jnp.stack(H), jnp.stack(g), jnp.stack(c),
                     HT, gT, cT)
 
+        def closed_loop_costates(A, B, g, gT, gains):
+            """Each player's costate λ_{t+1}, t < T, (N, T, n): the gradient of its
+            cost-to-go along the nominal when every player plays u = ū - Γ(x - x̄),
+            ``gains`` Γ (T, m, n): :math:`λ_T = ∇φ^i`, :math:`λ_t = g_x - Γ_t^\\top g_u
+            + (A_t - B_tΓ_t)^\\top λ_{t+1}`."""
+            closed = A - B @ gains
+            pulled = g[:, 1:, :n] - jnp.einsum("itm,tmn->itn", g[:, 1:, n:], gains[1:])
+
+            def back(lam, inputs):
+                gt, Ct = inputs
+                lam = gt + lam @ Ct
+                return lam, lam
+            _, earlier = jax.lax.scan(back, gT, (jnp.swapaxes(pulled, 0, 1), closed[1:]),
+                                      reverse=True)
+            return jnp.concatenate([jnp.swapaxes(earlier, 0, 1), gT[:, None]], axis=1)
+
         def curvature(xs, us, times, costates):
             """Each player's :math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k(\\bar x_t, \\bar u_t)`, the
             dynamics' second-order term of its cost-to-go (DDP), (N, T, n+m, n+m), from
-            ``costates`` (N, T, n), each player's λ_{t+1}."""
+            ``costates`` (N, T, n), each player's λ_{t+1}: one Hessian of the scalar λᵀf
+            a player and step, never f's third-order tensor."""
             zs = jnp.hstack([xs[:-1], us])
 
             def weighted(z, t, lam):
@@ -217,8 +234,16 @@ class Kernels:
             per_step = jax.vmap(jax.hessian(weighted), in_axes=(0, 0, 0))
             return jax.vmap(per_step, in_axes=(None, None, 0))(zs, times[:-1], costates)
 
+        def second_order(xs, us, times, gains):
+            """:func:`approximate`'s output and the curvature term under the feedback
+            ``gains`` that rolled out (xs, us): one compiled call an iteration."""
+            approximation = approximate(xs, us, times)
+            A, B, _, _, g, _, _, gT, _ = approximation
+            costates = closed_loop_costates(A, B, g, gT, gains)
+            return approximation, curvature(xs, us, times, costates)
+
         self.rollout = jax.jit(rollout)
-        self.curvature = jax.jit(curvature)
+        self.second_order = jax.jit(second_order)
         self.costs = jax.jit(costs)
         self.approximate = jax.jit(approximate)
         self.step = jax.jit(f)

@@ -14,10 +14,11 @@ on their feedback strategies (docs/nonlinear.md).
 Each player's Hessians carry the dynamics' second-order term
 :math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k` (as differential dynamic programming does), with
 λ^i the player's costate along the nominal under the feedback that rolled it out
-(:func:`closed_loop_costates`; the first iteration, with no feedback yet, goes
-without): without it the iteration is a Gauss-Newton one and converges only
-linearly where the costates are large (iLQGames.jl's example: max|α| falls ~2 %
-per iteration); with it the last iterations converge quadratically.
+(:attr:`Kernels.second_order`, one compiled call with the quadraticisation; the
+first iteration, with no feedback yet, goes without): without it the iteration is a
+Gauss-Newton one and converges only linearly where the costates are large
+(iLQGames.jl's example: max|α| falls ~2 % per iteration); with it the last
+iterations converge quadratically.
 
 Where a player's quadraticised problem is not convex enough for the Nash
 recursion (its second-order condition fails, or its own control Hessian is not
@@ -136,23 +137,6 @@ def _psd_part(H: np.ndarray) -> np.ndarray:
     return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
-def closed_loop_costates(approximation, gains: np.ndarray) -> np.ndarray:
-    """Each player's costate λ_{t+1}, t < T, (N, T, n): the gradient of its cost-to-go
-    along the nominal when every player plays u = ū - Γ(x - x̄), ``gains`` Γ (T, m, n).
-
-    :math:`λ_T = ∇φ^i`, :math:`λ_t = g_x - Γ_t^\\top g_u + (A_t - B_tΓ_t)^\\top λ_{t+1}`.
-    """
-    A, B, _, _, g, _, _, gT, _ = (np.asarray(a, dtype=float) for a in approximation)
-    T, n = A.shape[0], A.shape[1]
-    closed = A - B @ gains
-    lam = np.empty((gT.shape[0], T, n))
-    lam[:, T - 1] = gT
-    for t in range(T - 1, 0, -1):
-        lam[:, t - 1] = (g[:, t, :n] - g[:, t, n:] @ gains[t]
-                         + lam[:, t] @ closed[t])
-    return lam
-
-
 def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
                     convexify: bool = False, regularization: float = 0.0,
                     damping: float = 0.0) -> LQGame:
@@ -162,7 +146,7 @@ def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
     g_u^\\top δu + \\tfrac12 [δx; δu]^\\top H [δx; δu]` gives Q = H_xx, S = H_xu,
     R = H_uu, q = g_x, r = g_u and c = ℓ̄ in LQGame's convention; the drift is
     f(x̄_t, ū_t) - x̄_{t+1}. ``curvature`` (N, T, n+m, n+m), the dynamics' second-order
-    term of :meth:`Kernels.curvature`, is added to each H; ``convexify`` projects each H
+    term of :attr:`Kernels.second_order`, is added to each H; ``convexify`` projects each H
     onto the positive semidefinite cone; ``regularization``·I is added to each player's
     own control block; ``damping``·I to each player's state Hessians (every step, the
     terminal one too) and own control block (ilqgames' state and control
@@ -284,10 +268,9 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     solved = None       # the last (xs, us, lq, strategy, regularized) whose LQ game was solved
     for iteration in range(max_iterations + 1):
         began = time.perf_counter()
-        approximation = kernels.approximate(xs, us, times)
         # no feedback yet: open-loop costates of unstable dynamics are too large to trust
-        curvature = None if gains is None else kernels.curvature(
-            xs, us, times, closed_loop_costates(approximation, gains))
+        approximation, curvature = ((kernels.approximate(xs, us, times), None) if gains is None
+                                    else kernels.second_order(xs, us, times, gains))
         try:
             lq, strategy, level = _solve_subproblem(game, approximation, curvature,
                                                     regularization, damping,
