@@ -42,9 +42,12 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
     for i in range(N):
         AB[i * n:(i + 1) * n, i * n:(i + 1) * n] += F
     out = (AB @ Sigma) @ np.ascontiguousarray(AB.T)
-    for i in range(N):
-        for k in range(N):
-            out[i * n:(i + 1) * n, k * n:(k + 1) * n] += W
+    for i in range(N):                                    # W in every block (convention 1)
+        for a in range(n):
+            row = i * n + a
+            for k in range(N):
+                for b in range(n):
+                    out[row, k * n + b] += W[a, b]
     return mirror_upper(out)
 
 
@@ -73,18 +76,19 @@ def update_dense(Sigma_prior, K, C, V):
     exactly symmetric (upper triangle copied down)."""
     N, n = K.shape[0], K.shape[1]
     L = np.empty((N, n, n))
-    Q = np.empty((N, n, n))
-    for i in range(N):
-        L[i] = np.eye(n) - K[i] @ C[i]
-        Q[i] = K[i] @ V[i] @ K[i].T
-    Y = np.empty_like(Sigma_prior)
+    Yt = np.empty_like(Sigma_prior)                       # (𝓛 Σ⁻)ᵀ = Σ⁻ 𝓛ᵀ, as rows
     for i in range(N):                                    # 𝓛 Σ⁻, block rows
-        rows = slice(i * n, (i + 1) * n)
-        Y[rows] = L[i] @ Sigma_prior[rows]
-    Yt = np.ascontiguousarray(Y.T)                        # Σ⁻ 𝓛ᵀ, as rows
+        L[i] = np.eye(n) - K[i] @ C[i]
+        Y = L[i] @ Sigma_prior[i * n:(i + 1) * n]
+        for a in range(n):
+            for c in range(Y.shape[1]):
+                Yt[c, i * n + a] = Y[a, c]
     out = np.empty_like(Sigma_prior)
-    for i in range(N):                                    # 𝓛 (Σ⁻ 𝓛ᵀ)
+    for i in range(N):                                    # 𝓛 (Σ⁻ 𝓛ᵀ) + blockdiag(Q)
         rows = slice(i * n, (i + 1) * n)
         out[rows] = L[i] @ Yt[rows]
-        out[rows, rows] += Q[i]
+        Q = K[i] @ V[i] @ K[i].T
+        for a in range(n):
+            for b in range(n):
+                out[i * n + a, i * n + b] += Q[a, b]
     return mirror_upper(out)
