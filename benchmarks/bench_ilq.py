@@ -1,6 +1,6 @@
 """The intersection of ilqgames: compilation, the first solve and receding-horizon re-solves.
 
-Run: ``python benchmarks/bench_ilq.py [--horizon 25] [--steps 20] [--damping 0]``
+Run: ``python benchmarks/bench_ilq.py [--horizon 25] [--steps 20] [--runs 3] [--damping 0]``
 (ilqgames' example: ``--horizon 100 --damping 1``). Compilation (the first call of
 every compiled function: JAX's kernels and the Nash recursion's numba twin, cached
 on disk after the first process) is timed apart; the first solve then starts cold
@@ -24,6 +24,7 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=25)
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--runs", type=int, default=3, help="receding-horizon runs")
     parser.add_argument("--damping", type=float, default=0.0)
     parser.add_argument("--max-iterations", type=int, default=300)
     args = parser.parse_args()
@@ -38,21 +39,27 @@ def main() -> None:
         began = time.perf_counter()
         first = solve_ilq_game(game, x0, **options)
         firsts.append(time.perf_counter() - began)
-    run = receding_horizon(game, x0, args.steps, **options)
-    resolves, iterations = run.seconds[1:], run.iterations[1:]
+    runs = [receding_horizon(game, x0, args.steps, **options) for _ in range(args.runs)]
+    # the machine is shared: each re-solve's median and max over the runs (same games)
+    resolves = np.array([run.seconds[1:] for run in runs])
+    iterations = runs[0].iterations[1:]
+    per_step = np.median(resolves, axis=0)
     print(f"intersection: T = {args.horizon} steps of 0.1 s, n = {game.n_states}, "
           f"m = {game.n_controls}, damping {args.damping}")
     print(f"compilation: {compile_s:.2f} s")
-    print(f"first solve: median {np.median(firsts) * 1e3:.1f} ms, min {min(firsts) * 1e3:.1f} ms "
+    print(f"first solve: median {np.median(firsts) * 1e3:.1f} ms, max {max(firsts) * 1e3:.1f} ms "
           f"({args.repeats} runs), {first.iterations} iterations, "
           f"{np.median(firsts) / first.iterations * 1e3:.1f} ms per iteration, "
           f"converged {first.converged}")
-    print(f"re-solves ({len(resolves)}): median {np.median(resolves) * 1e3:.1f} ms, max "
-          f"{resolves.max() * 1e3:.1f} ms, {np.sum(resolves < 0.05)} under 50 ms; iterations "
-          f"median {np.median(iterations):.0f} max {iterations.max()}; "
-          f"{sum(not s.converged for s in run.solves[1:])} not converged")
-    print("re-solve ms:", " ".join(f"{s * 1e3:.0f}" for s in resolves))
-
+    print(f"re-solves ({resolves.shape[1]}, {args.runs} runs): median "
+          f"{np.median(resolves) * 1e3:.1f}"
+          f" ms, max {resolves.max() * 1e3:.1f} ms, {np.sum(per_step < 0.05)} with a median "
+          f"under 50 ms; iterations median {np.median(iterations):.0f} max {iterations.max()}; "
+          f"{sum(not s.converged for s in runs[0].solves[1:])} not converged")
+    print("re-solve ms (median over the runs):", " ".join(f"{s * 1e3:.0f}" for s in per_step))
+    print("re-solve ms (max over the runs):   ",
+          " ".join(f"{s * 1e3:.0f}" for s in resolves.max(axis=0)))
+    print("re-solve iterations:               ", " ".join(str(i) for i in iterations))
 
 if __name__ == "__main__":
     main()
