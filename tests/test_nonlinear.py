@@ -217,11 +217,13 @@ def test_the_certificate_is_near_zero_at_convergence_and_not_when_perturbed(name
 @pytest.mark.slow
 def test_the_unicycle_example_converges_at_its_full_horizon():
     """iLQGames.jl's README example at T = 200: the second-order dynamics terms make
-    the last iterations quadratic (the Gauss-Newton iteration needed > 300)."""
+    the last iterations quadratic (the Gauss-Newton iteration needed > 300; with the
+    line search's shorter first steps after a rise of max|α|, ~62)."""
     scenario = ns.unicycle_example(horizon=200)
     result = solve_ilq_game(scenario.game, scenario.x0, certify=True)
     assert result.converged, result.reason
-    assert result.iterations <= 50
+    assert result.iterations <= 80
+    assert np.all(np.diff([h.feedforward for h in result.history[-4:]]) < 0)
     assert result.certificate.worst < 1e-6
     assert (result.certificate.stationarity / np.abs(result.certificate.costs)).max() < 1e-6
 

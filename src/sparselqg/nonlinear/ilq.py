@@ -6,7 +6,8 @@ deviations δx = x - x̄, δu = u - ū with cross weights S and a drift (zero on
 rolled-out nominal); :func:`sparselqg.solve_feedback_nash` solves it (the one
 Nash recursion of the package), giving δu_t = -Γ_t δx_t - α_t. The new nominal
 plays u_t = ū_t - Γ_t(x_t - x̄_t) - ε α_t from x0, with the step ε halved until
-the trajectory is finite and stays within the trust region. The iteration stops
+the trajectory is finite and stays within the trust region (ε starts at 1, or
+lower after a cycle of steps: :func:`_first_step`). The iteration stops
 when the largest feedforward |α| is at most the tolerance: then (x̄, ū) is a
 fixed point, where every player's first-order condition holds with the others
 on their feedback strategies (docs/nonlinear.md).
@@ -186,6 +187,18 @@ def _solve_subproblem(game, approximation, curvature, regularization, damping, f
     return lq, solve_feedback_nash(lq, compiled=True), len(DAMPINGS)
 
 
+def _first_step(scale: float, feedforwards: list) -> float:
+    """The line search's first step: halved where max|α| rises right after a fall (the
+    start of a period-two cycle of full steps, where a non-convex cost flips the
+    nominal between two sides: the intersection's car passing the pedestrian), grown
+    by a quarter, up to 1, after each fall."""
+    if len(feedforwards) >= 3 and feedforwards[-3] > feedforwards[-2] < feedforwards[-1]:
+        return 0.5 * scale
+    if len(feedforwards) >= 2 and feedforwards[-1] < feedforwards[-2]:
+        return min(1.0, 1.25 * scale)
+    return scale
+
+
 def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
     T, m = game.horizon, game.n_controls
     if initial_controls is None:
@@ -266,6 +279,7 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     gains = None        # the feedback that rolled out the nominal, about it
     level = 0           # the last damping's index: the next search starts one below it
     solved = None       # the last (xs, us, lq, strategy, regularized) whose LQ game was solved
+    scale, feedforwards = 1.0, []   # the line search's first step; each iteration's max|α|
     for iteration in range(max_iterations + 1):
         began = time.perf_counter()
         # no feedback yet: open-loop costates of unstable dynamics are too large to trust
@@ -292,7 +306,9 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
                                      time.perf_counter() - began))
             converged, reason = True, "converged"
             break
-        step, accepted = 1.0, False
+        feedforwards.append(feedforward)
+        scale = _first_step(scale, feedforwards)
+        step, accepted = scale, False
         for _ in range(max_halvings + 1):
             new_x, new_u = (np.asarray(a) for a in kernels.rollout(
                 x0, xs, us, strategy.Gamma, strategy.alpha, step, times))
