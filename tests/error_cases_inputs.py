@@ -342,6 +342,11 @@ CASES += [
          lambda tmp: sl.expected_cost(game(), strategy(), obs(), design(), np.zeros(2),
                                       np.eye(2), per_step="no"),
          SparseLQGError, "per_step must be True or False, got 'no'"),
+    Case("inputs-expected-cost-propagation", "expected_cost", "propagation=\"sparse\"",
+         lambda tmp: sl.expected_cost(game(), strategy(), obs(), design(), np.zeros(2),
+                                      np.eye(2), propagation="sparse"),
+         SparseLQGError, "propagation must be one of ['auto', 'dense', 'structured'], "
+         "got 'sparse'"),
 ]
 
 EYE = "[[1.0, 0.0], [0.0, 1.0]]"
