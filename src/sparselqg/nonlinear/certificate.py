@@ -43,7 +43,7 @@ class Certificate:
     costs, best_response_costs : (N,) ndarray
         J_i under the strategy, and under player i's best response.
     stationarity : (N,) ndarray
-        max |∂J_i/∂u^i_t| over steps and components, the others on their feedback.
+        ``max |∂J_i/∂u^i_t|`` over steps and components, the others on their feedback.
     iterations : (N,) ndarray of int
         The best responses' iLQR iterations.
     """
