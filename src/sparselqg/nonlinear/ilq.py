@@ -8,7 +8,7 @@ Nash recursion of the package), giving δu_t = -Γ_t δx_t - α_t. The new nomin
 plays u_t = ū_t - Γ_t(x_t - x̄_t) - ε α_t from x0, with the step ε halved until
 the trajectory is finite and stays within the trust region (ε starts at 1, or
 lower after a cycle of steps: :func:`_first_step`). The iteration stops
-when the largest feedforward |α| is at most the tolerance: then (x̄, ū) is a
+when the largest feedforward ``|α|`` is at most the tolerance: then (x̄, ū) is a
 fixed point, where every player's first-order condition holds with the others
 on their feedback strategies (docs/nonlinear.md).
 
@@ -18,7 +18,7 @@ Each player's Hessians carry the dynamics' second-order term
 (:attr:`Kernels.second_order`, one compiled call with the quadraticisation; the
 first iteration, with no feedback yet, goes without): without it the iteration is a
 Gauss-Newton one and converges only linearly where the costates are large
-(iLQGames.jl's example: max|α| falls ~2 % per iteration); with it the last
+(iLQGames.jl's example: ``max|α|`` falls ~2 % per iteration); with it the last
 iterations converge quadratically.
 
 Where a player's quadraticised problem is not convex enough for the Nash
@@ -81,7 +81,7 @@ class ILQResult:
     Gamma, alpha : (T, m, n), (T, m) ndarray
         The affine feedback strategy about the nominal,
         ``u_t = ū_t - Γ_t (x_t - x̄_t) - α_t`` (:meth:`control`); at convergence
-        |α| is at most the tolerance.
+        ``|α|`` is at most the tolerance.
     lq_game : LQGame
         The linearised LQ game (deviation coordinates) about the final nominal.
     lq_strategy : NashStrategy
@@ -234,7 +234,7 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     max_iterations : int
         The most LQ games solved.
     tolerance : float
-        Converged when the LQ step's largest feedforward, max_t |α_t|_∞, is at most this.
+        Converged when the LQ step's largest feedforward, ``max_t |α_t|_∞``, is at most this.
     trust_region : float
         The most any state component of a new nominal may differ from the current
         one (the step ε is halved until it does, at most ``max_halvings`` times).
