@@ -130,9 +130,9 @@ def _intersection_lanes(x0):
 def intersection(horizon: int = 100, dt: float = 0.1, x0=None) -> NonlinearScenario:
     """Two cars (5-D bicycles) and a pedestrian (4-D unicycle), 14 states, 6 controls.
 
-    Each player pays ½·w·d² for its distance d to its lane's centre, ½·w·(|d| -
+    Each player pays ½·w·d² for its distance d to its lane's centre, ½·w·(``|d|`` -
     half width)² beyond the lane, ½·w·(v - v_nom)² and ½·w·(v beyond [v_min,
-    v_max])² on its speed, ½·0.1·|u_i|² on its own controls, ½·w_i·(6 m -
+    v_max])² on its speed, ½·0.1·‖u_i‖² on its own controls, ½·w_i·(6 m -
     ‖p_i - p_j‖)² when another agent is nearer than 6 m (non-convex), and, in the
     horizon's last 0.5 s (steps t ≥ T - 0.5 s/dt, absolute step indices as
     ilqgames' absolute times), ½·0.1·‖p_i - goal_i‖². The terminal cost is the
