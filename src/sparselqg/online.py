@@ -171,11 +171,32 @@ class AgentEstimator:
 
     Examples
     --------
-    >>> est = sl.AgentEstimator(design, strategy, game, observations, agent=0,
-    ...                         x0_mean=sc.x0_mean)                  # doctest: +SKIP
-    >>> for t in range(game.horizon + 1):                            # doctest: +SKIP
-    ...     y = read(est.sensors(t))          # only the scheduled sensors
-    ...     x_hat, u = est.step(t, y)
+    The three robots of the formation game, each running its own estimator and
+    reading only its scheduled sensors from a simulated world:
+
+    >>> import numpy as np
+    >>> import sparselqg as sl
+    >>> sc = sl.scenarios.formation_game(variant="consistent", horizon=20)
+    >>> game, obs = sc.game, sc.observations
+    >>> strategy = sl.solve_feedback_nash(game)
+    >>> design = sl.design_estimator(game, strategy, obs, sc.prior_cov,
+    ...                              sl.ConstantRegularization(50.0))
+    >>> robots = [sl.AgentEstimator(design, strategy, game, obs, agent=i,
+    ...                             x0_mean=sc.x0_mean) for i in range(obs.n_agents)]
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.multivariate_normal(sc.x0_mean, sc.prior_cov)
+    >>> for t in range(game.horizon + 1):
+    ...     u = np.zeros(game.n_controls)
+    ...     for i, robot in enumerate(robots):
+    ...         rows = np.repeat(robot.used[t], obs.groups[i])    # the scheduled sensors
+    ...         noise = rng.multivariate_normal(np.zeros(rows.size), obs.V[i][t])
+    ...         x_hat, u_i = robot.step(t, (obs.C[i][t] @ x + noise)[rows])
+    ...         if u_i is not None:                                # no control at t = T
+    ...             u[game.control_slices[i]] = u_i
+    ...     if t < game.horizon:
+    ...         x = game.A[t] @ x + game.B[t] @ u
+    >>> x_hat.shape, u_i is None
+    ((12,), True)
     """
 
     def __init__(self, design, strategy, game, observations, agent: int, x0_mean, *,
