@@ -131,6 +131,30 @@ def test_agents_from_saved_files_replay_a_rollout(tmp_path):
                                  sc.x0_mean)
 
 
+def test_a_design_with_constant_observations_saves_loads_and_runs(tmp_path):
+    """Observations with no horizon (constant C and V) are saved with the game's
+    horizon broadcast for the robot, and load back against the same constant ones."""
+    from sparselqg import saved
+
+    sc, strategy = formation_problem(6)
+    constant = sl.Observations([C[0] for C in sc.observations.C],
+                               [V[0] for V in sc.observations.V], sc.observations.groups)
+    assert constant.horizon is None
+    design = sl.design_estimator(sc.game, strategy, constant, sc.prior_cov,
+                                 sl.ConstantRegularization(50.0))
+    path = saved.save(tmp_path / "robots.npz", design=design, strategy=strategy,
+                      game=sc.game, observations=constant)
+    loaded = saved.load(path, game=sc.game, observations=constant)
+    np.testing.assert_array_equal(loaded["design"].used[1], design.used[1])
+    rollouts = sl.simulate(sc.game, strategy, constant, design, sc.x0_mean, sc.prior_cov,
+                           n_rollouts=1, seed=3, keep=("x_hat", "y"))
+    agent = AgentEstimator.from_file(path, 1, sc.x0_mean)
+    for t in range(7):
+        rows = np.repeat(agent.used[t], constant.groups[1])
+        step = agent.step(t, rollouts.y[1][0, t][rows])
+        np.testing.assert_allclose(step.x_hat, rollouts.x_hat[0, t, 1], rtol=1e-12,
+                                   atol=1e-12)
+
 def test_one_linear_agent_relinearizing_online_is_the_offline_design():
     """With one agent the stacked covariance is its own, so the online group lasso
     (its own covariance, solve_step, the reset rule) must make the design's decisions,

@@ -135,6 +135,8 @@ def _robot_model(game, observations, arrays: dict) -> dict:
                      control_dims=[int(m) for m in game.control_dims],
                      drift=drift is not None)
     if observations is not None:
+        if game is not None and observations.horizon is None:     # constant: one step
+            observations = observations.over(game.horizon)
         for i, C in enumerate(observations.C):
             arrays[f"model.C.{i}"] = np.asarray(C)
         model.update(groups=[[int(g) for g in groups] for groups in observations.groups])
@@ -166,7 +168,12 @@ def load_robot(path: str | os.PathLike):
 def _identity(obj, sizes) -> dict | None:
     if obj is None:
         return None
-    return {"fingerprint": obj.fingerprint, **{s: int(getattr(obj, s)) for s in sizes}}
+    return {"fingerprint": obj.fingerprint, **{s: _size(getattr(obj, s)) for s in sizes}}
+
+
+def _size(value) -> int | None:
+    """A recorded size; None where there is none (constant observations have no horizon)."""
+    return None if value is None else int(value)
 
 
 def _read(path) -> tuple[dict, dict]:
@@ -201,7 +208,7 @@ def _check_identity(where, header, key, obj, sizes) -> None:
     if obj is None or recorded is None:
         return
     for size in sizes:
-        if int(getattr(obj, size)) != recorded[size]:
+        if _size(getattr(obj, size)) != recorded[size]:
             raise DimensionError(f"{where} was saved for a {key} with {size} = "
                                  f"{recorded[size]}, this one has {getattr(obj, size)}")
     if obj.fingerprint != recorded["fingerprint"]:
