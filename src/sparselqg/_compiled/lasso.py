@@ -398,7 +398,7 @@ def in_solver_units(M, S, lam):
     if not np.isfinite(size) or size == 0.0 or (UNIT_RANGE[0] <= size <= UNIT_RANGE[1]):
         return M, S, lam
     mu = 2.0 ** np.round(np.log2(size))
-    return M / mu, S / mu, lam / (mu * mu)
+    return M / mu, S / mu, lam / mu / mu      # mu * mu alone may overflow
 
 
 @njit(**_OPTIONS)
