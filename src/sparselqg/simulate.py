@@ -74,6 +74,14 @@ REPR_PLAYERS = 6
 RANK_RTOL = 1e-12
 
 
+def cost_std(cost: np.ndarray) -> np.ndarray:
+    """(N,) the sample standard deviation (ddof=1) of each player's cost over the
+    rollouts, ``cost`` (R, N); NaN, undefined, for a single rollout."""
+    if cost.shape[0] < 2:
+        return np.full(cost.shape[1], np.nan)
+    return cost.std(axis=0, ddof=1)
+
+
 class Rollouts(NamedTuple):
     """Monte Carlo rollouts of the game (batch first).
 
@@ -114,9 +122,7 @@ class Rollouts(NamedTuple):
     @property
     def std_cost(self) -> np.ndarray:
         """(N,) sample standard deviation (ddof=1); NaN, undefined, for a single rollout."""
-        if self.n_rollouts < 2:
-            return np.full(self.cost.shape[1], np.nan)
-        return self.cost.std(axis=0, ddof=1)
+        return cost_std(self.cost)
 
     @property
     def sem_cost(self) -> np.ndarray:

@@ -41,6 +41,7 @@ from ..simulate import (
     _psd_root,
     _root_entropy,
     _streams,
+    cost_std,
 )
 from ..simulate import _draw as _draw_normals
 from ._jax import require_jax
@@ -171,9 +172,7 @@ class NonlinearMonteCarlo:
     @property
     def sem_cost(self) -> np.ndarray:
         """(N,) the standard error of ``mean_cost`` (NaN for one rollout)."""
-        if self.n_rollouts < 2:
-            return np.full(self.cost.shape[1], np.nan)
-        return self.cost.std(axis=0, ddof=1) / np.sqrt(self.n_rollouts)
+        return cost_std(self.cost) / np.sqrt(self.n_rollouts)
 
     def error_second_moment(self) -> np.ndarray:
         """(N, T+1, n, n) :math:`\\mathbb E[e e^\\top]` about zero (the mean included)."""
