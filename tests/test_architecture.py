@@ -18,7 +18,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "src" / "sparselqg"
 #: src/sparselqg) that form it, lowest first; whatever is named nowhere is mathematics.
 LAYERS = {
     "support": {"errors", "_checks", "_version", "_signals", "_startup", "_files", "_optional",
-                "numerics"},                                         # one place for numerics
+                "numerics", "_parallel"},            # one place for numerics and threads
     "mathematics": set(),                  # game, nash, lasso, design, simulate, ...
     "scenarios": {"scenarios", "__init__"},  # factories; __init__: the public API
     "studies": {"studies"},                # scenario files, studies, results folders

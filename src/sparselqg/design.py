@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import html
 import numbers
 from collections.abc import Callable, Sequence
@@ -48,6 +49,7 @@ import numpy as np
 
 from . import covariance
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
+from ._parallel import chunks, run_all, start, threads
 from .errors import (
     DimensionError,
     NotFiniteError,
@@ -477,6 +479,7 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
     handed_back = 0
     blocks_prior = np.empty((T + 1, N, n, n)) if S_prior is not None else None
     trace_prior, trace_post, norm_post = (np.zeros((N, T + 1)) for _ in range(3))
+    observing = start(lambda: None)
     for t in range(T + 1):
         if t > 0:
             Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
@@ -488,7 +491,9 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
         trace_prior[:, t] = np.einsum("kaa->k", own)
         if blocks_prior is not None:
             blocks_prior[t] = own
-        theorem.observe(t, own)
+        observing.result()              # the previous step's, before this one starts
+        # the eigen-solves of the bound need only these blocks (a copy): beside the step
+        observing = start(functools.partial(theorem.observe, t, own))
         gains, Cs, Vs = [None] * N, [None] * N, [None] * N
         for b, batch in enumerate(batches):
             C_t, V_t = batch.at(t)
@@ -514,6 +519,7 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
         if S_post is not None:
             for i in range(N):
                 S_post[i][t] = own[i]
+    observing.result()
     if S_prior is not None:
         for i in range(N):
             S_prior[i][:] = blocks_prior[:, i]
@@ -628,10 +634,11 @@ def _naming(agent, t):
         raise type(exc)(f"agent {agent} at t={t}: {exc}") from None
 
 
-def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, history):
+def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, rings):
     """K*, the closed forms and (``solve_native``) the group lasso of a batch at one
     step, by the engine's code: :func:`sparselqg.lasso.solve_step` or its compiled
-    twin. Returns the step's arrays and the rows left to the caller."""
+    twin, on the agents of each of ``rings`` (:class:`_AgentRings`) in a thread of
+    its own. Returns the step's arrays and the rows left to the caller."""
     if engine_name == "numpy":
         step = solve_step(Sigma_prior, C, V, lam, batch.groups, solve_lasso=False)
         return step.S, step.M, step.K_star, step.star_norms, step.lasso_norms.copy(), \
@@ -642,11 +649,46 @@ def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, histor
     buffers = StepBuffers(np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p)),
                           np.empty((k, n_groups)), np.empty((k, n_groups)),
                           np.empty(k, dtype=np.int64), np.empty(k))
-    compiled().lasso_batch(Sigma_prior, C, V, lam, batch.sizes, solve_native, KKT_TOL, MAX_ITER,
-                           history, buffers, np.zeros(k, bool))
+    lasso_batch = compiled().lasso_batch
+
+    def agents(lo, hi, ring):           # first-axis slices: C-contiguous views, no copies
+        return lambda: lasso_batch(Sigma_prior[lo:hi], C[lo:hi], V[lo:hi], lam[lo:hi],
+                                   batch.sizes, solve_native, KKT_TOL, MAX_ITER, ring,
+                                   StepBuffers(*(b[lo:hi] for b in buffers)),
+                                   np.zeros(hi - lo, bool))
+
+    run_all([agents(lo, hi, ring) for (lo, hi), ring in zip(rings.ranges, rings.rings,
+                                                              strict=True)])
     _, pending = _rows_to_settle(buffers.status)
     return (buffers.S, buffers.M, buffers.K_star, buffers.star_norms, buffers.lasso_norms,
             buffers.condition, pending)
+
+
+#: From this size of one agent's problem (n·p entries of its gain) a batch's
+#: agents are split over threads (:mod:`sparselqg._parallel`); below it a
+#: thread's start costs more than the agents' steps.
+THREADED_AGENT_SIZE = 1024
+
+
+class _AgentRings(NamedTuple):
+    """A batch's agents in contiguous ranges, each run in a thread of its own, and
+    each range's warm-start rings (:func:`_warm_history`)."""
+
+    ranges: list                  # (start, stop) per range
+    rings: list                   # a WarmHistory per range
+
+    @classmethod
+    def new(cls, k: int, n: int, p: int, n_groups: int):
+        parts = threads() if n * p >= THREADED_AGENT_SIZE else 1
+        ranges = chunks(k, parts)
+        return cls(ranges, [_warm_history(hi - lo, n, p, n_groups) for lo, hi in ranges])
+
+    def of(self, j: int):
+        """(the rings of agent j's range, j's row in them)."""
+        for (lo, hi), ring in zip(self.ranges, self.rings, strict=True):
+            if lo <= j < hi:
+                return ring, j - lo
+        raise IndexError(j)
 
 
 def _rows_to_settle(status):
@@ -686,15 +728,16 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver, engine="
             lam_of_batch[key] = np.stack([lam_all[i] for i in batch.agents], axis=1)
         lam = lam_of_batch[key][t]
         (k, n_groups), n, p = lam.shape, Sigma_prior.shape[1], C.shape[1]
-        history = previous
-        if history is None and engine == "compiled":
-            history = _warm_history(k, n, p, n_groups)
+        rings = previous
+        if rings is None and engine == "compiled":
+            rings = _AgentRings.new(k, n, p, n_groups)
         S, M, K_star, star_norms, lasso_norms, condition, left = _lasso_step(
-            engine, compiled_native, Sigma_prior, C, V, lam, batch, history)
+            engine, compiled_native, Sigma_prior, C, V, lam, batch, rings)
         for j in left:
             with _naming(batch.agents[j], t):
                 if solver == "native":
-                    lasso_norms[j] = _solve_handed_back(history, j, M[j], S[j], batch.groups,
+                    ring, row = rings.of(j) if rings is not None else (None, 0)
+                    lasso_norms[j] = _solve_handed_back(ring, row, M[j], S[j], batch.groups,
                                                         lam[j])
                 else:
                     K = group_lasso_gain(Sigma_prior[j], C[j], V[j], batch.groups, lam[j],
@@ -707,7 +750,7 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver, engine="
                              condition[j])
         used = reset_decisions(lasso_norms, star_norms, r_th)
         K_reset = restore_blocks(K_star, used[:, batch.col_group])
-        return BatchGain(K_reset, used, lam, K_star, history,
+        return BatchGain(K_reset, used, lam, K_star, rings,
                          len(left) if compiled_native else 0)
 
     return choose

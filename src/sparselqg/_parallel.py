@@ -1,0 +1,75 @@
+"""Threads for independent work, one place: how many, and running calls on them.
+
+The agents' steps of a large design are independent of each other (each agent's
+K*, closed forms and group lasso read only its own prior block and write only its
+own rows), and the compiled kernels release the GIL, so they run in threads
+with the same numbers as in one. How many: the cores this process may use
+(its CPU affinity, as ``os.sched_getaffinity`` says), or ``SPARSELQG_NUM_THREADS``
+where it is set (e.g. 1 where Dask or MPI already runs one design per core).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from .errors import SparseLQGError
+
+#: The environment variable that sets the number of threads (a positive integer).
+THREADS_VARIABLE = "SPARSELQG_NUM_THREADS"
+
+
+def threads() -> int:
+    """The number of threads for independent work (at least 1)."""
+    value = os.environ.get(THREADS_VARIABLE)
+    if value is not None:
+        if not value.strip().isdigit() or int(value) < 1:
+            raise SparseLQGError(f"{THREADS_VARIABLE} must be a positive integer, got {value!r}")
+        return int(value)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:                       # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@functools.cache
+def _pool(size: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=size, thread_name_prefix="sparselqg")
+
+
+def run_all(calls: Sequence[Callable[[], object]]) -> list:
+    """The results of the zero-argument ``calls``, in order: the first in this
+    thread, the others in the pool's threads at the same time. An exception in
+    any call is raised here (the first in order), after every call has ended."""
+    if len(calls) <= 1:
+        return [call() for call in calls]
+    futures = [_pool(threads()).submit(call) for call in calls[1:]]
+    try:
+        first = calls[0]()
+    finally:
+        for future in futures:                   # every call ends before anything is raised
+            future.exception()
+    return [first, *(future.result() for future in futures)]
+
+
+def start(call: Callable[[], object]) -> Future:
+    """Run ``call`` in one of the pool's threads; its future (``.result()`` waits for
+    it and raises what it raised). With one thread, run it here, now."""
+    if threads() == 1:
+        future = Future()
+        try:
+            future.set_result(call())
+        except Exception as exc:  # noqa: BLE001 - handed to whoever waits, as a pool would
+            future.set_exception(exc)
+        return future
+    return _pool(threads()).submit(call)
+
+
+def chunks(count: int, parts: int) -> list[tuple[int, int]]:
+    """``count`` items in at most ``parts`` contiguous (start, stop) ranges of
+    nearly equal size, none empty."""
+    parts = max(1, min(parts, count))
+    bounds = [count * i // parts for i in range(parts + 1)]
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
