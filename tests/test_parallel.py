@@ -113,3 +113,17 @@ def test_a_design_has_the_same_numbers_in_any_number_of_threads(swarm, monkeypat
             assert np.array_equal(a, b), name
     for name in ("trace_prior", "trace_post", "norm_post", "bound"):
         assert np.array_equal(getattr(one, name), getattr(three, name), equal_nan=True), name
+
+
+def test_one_core_limits_blas_and_these_threads(monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    monkeypatch.setenv(_parallel.THREADS_VARIABLE, "4")
+    with _parallel.one_core():
+        assert _parallel.threads() == 1
+        assert {lib["num_threads"] for lib in threadpool_info()
+                if lib["user_api"] == "blas"} == {1}
+        with _parallel.one_core():
+            assert _parallel.threads() == 1
+        assert _parallel.threads() == 1
+    assert _parallel.threads() == 4

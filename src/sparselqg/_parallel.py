@@ -5,11 +5,14 @@ K*, closed forms and group lasso read only its own prior block and write only it
 own rows), and the compiled kernels release the GIL, so they run in threads
 with the same numbers as in one. How many: the cores this process may use
 (its CPU affinity, as ``os.sched_getaffinity`` says), or ``SPARSELQG_NUM_THREADS``
-where it is set (e.g. 1 where Dask or MPI already runs one design per core).
+where it is set (e.g. 1 where Dask or MPI already runs one design per core);
+inside :func:`one_core` (a sweep's or a comparison's task, one process per core),
+one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 from collections.abc import Callable, Sequence
@@ -20,9 +23,13 @@ from .errors import SparseLQGError
 #: The environment variable that sets the number of threads (a positive integer).
 THREADS_VARIABLE = "SPARSELQG_NUM_THREADS"
 
+_one_core = [0]                  # how many one_core() contexts are open (any thread)
+
 
 def threads() -> int:
     """The number of threads for independent work (at least 1)."""
+    if _one_core[0]:
+        return 1
     value = os.environ.get(THREADS_VARIABLE)
     if value is not None:
         if not value.strip().isdigit() or int(value) < 1:
@@ -32,6 +39,21 @@ def threads() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:                       # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def one_core():
+    """A context in which BLAS and this module run on one thread: for tasks that
+    a scheduler runs one per core (sweeps, comparisons), whose numbers are then
+    the same bits in any process."""
+    from threadpoolctl import threadpool_limits
+
+    _one_core[0] += 1
+    try:
+        with threadpool_limits(limits=1):
+            yield
+    finally:
+        _one_core[0] -= 1
 
 
 @functools.cache

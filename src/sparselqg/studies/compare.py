@@ -311,7 +311,8 @@ def _designs(task: CompareTask, setting: CompareSetting):
 
 
 def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
-    """Design and evaluate one task with both gain options (BLAS on one thread).
+    """Design and evaluate one task with both gain options (on one thread:
+    ``_parallel.one_core``).
 
     Returns
     -------
@@ -324,14 +325,13 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
         ``mean_trace_Sigma_post`` (the agents' mean trace of Σ_post over the
         control steps).
     """
-    from threadpoolctl import threadpool_limits
-
+    from .._parallel import one_core
     from ..simulate import expected_cost, simulate
     from .metrics import mean_trace_post, overall_sensor_usage
 
     sc = setting.scenario
     rows = []
-    with threadpool_limits(limits=1):
+    with one_core():
         for gains, design in _designs(task, setting):
             exact = expected_cost(sc.game, setting.strategy, sc.observations, design,
                                   sc.x0_mean, sc.prior_cov)

@@ -413,8 +413,9 @@ def _check_matrix_files(task: SweepTask) -> None:
 def run_sweep_task(task: SweepTask) -> dict:
     """Run one task: design, simulate (no trajectories kept), summarise.
 
-    BLAS runs on one thread, so that a task gives the same bits in this process
-    and on any worker.
+    BLAS and the design's threads run on one (``_parallel.one_core``: the
+    scheduler runs a task per core), and a task gives the same bits in this
+    process and on any worker.
 
     Parameters
     ----------
@@ -432,14 +433,13 @@ def run_sweep_task(task: SweepTask) -> dict:
         ``expected_cost`` (their sum) and ``mean_trace_Sigma_post`` (the agents'
         mean of the trace of Σ_post over the control steps).
     """
-    from threadpoolctl import threadpool_limits
-
+    from .._parallel import one_core
     from ..nash import solve_feedback_nash
     from .experiment import run_case
     from .metrics import mean_trace_post, overall_sensor_usage
 
     _check_matrix_files(task)
-    with threadpool_limits(limits=1):
+    with one_core():
         spec = parse_run_spec(task.scenario_doc, Path(task.scenario_base),
                               task.scenario_source, task.overrides)
         strategy = solve_feedback_nash(spec.scenario.game)
