@@ -771,11 +771,16 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
     def contiguous(x):
         return np.ascontiguousarray(x, dtype=float)
 
+    def agent_axis(series):             # N × (T+1, ...) -> (T+1, N, ...), contiguous
+        out = np.empty((series[0].shape[0], len(series), *series[0].shape[1:]))
+        for j, x in enumerate(series):  # (np.stack copies a series constant in time,
+            out[:, j] = x               # stride 0, twice as slowly)
+        return out
+
     dynamics = Dynamics(*(contiguous(x) for x in (game.A, game.B, strategy.Gamma, game.W)),
                         covariance.control_starts(game.control_slices))
     lam = np.stack(lam_all, axis=1)                               # (T+1, N, P)
-    sensors = Sensors(contiguous(np.stack(batch.C, axis=1)),      # (T+1, N, p, n)
-                      contiguous(np.stack(batch.V, axis=1)), lam, batch.sizes,
+    sensors = Sensors(agent_axis(batch.C), agent_axis(batch.V), lam, batch.sizes,
                       batch.identity)
     settings = Settings(float(r_th), KKT_TOL, MAX_ITER)
 
