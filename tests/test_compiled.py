@@ -50,6 +50,59 @@ def test_small_linear_algebra_against_numpy():
     assert not compiled_linalg.solve(np.zeros((2, 2)), np.ones(2))[0]
 
 
+@numba.njit
+def numba_cholesky(A):
+    return np.linalg.cholesky(A)
+
+
+@numba.njit
+def factor_by_name(A):
+    L = A.copy()
+    return compiled_linalg._dpotrf_upper(L), L
+
+
+def test_cholesky_by_name_is_numbas_cholesky():
+    """LAPACK's dpotrf called by name gives numba's np.linalg.cholesky bit for bit
+    (K* = SM⁻¹ is an output of the design), and reports what it cannot factorise
+    where numba's raises. A NaN on the diagonal passes LAPACK's test (ajj ≤ 0) in
+    both: a NaN factor."""
+    rng = np.random.default_rng(8)
+    for p in range(1, 41):
+        for cond in (2.0, 1e8):
+            A = spd(rng, p, cond)
+            info, L = factor_by_name(A)
+            assert info == 0
+            np.testing.assert_array_equal(np.tril(L), numba_cholesky(A))
+            assert compiled_linalg.spd_inverse(A)[0]
+    for A in (-np.eye(4), np.diag([1.0, 2.0, -1e-300, 3.0]), np.ones((5, 5))):
+        info, _ = factor_by_name(A)
+        assert info > 0
+        assert not compiled_linalg.spd_inverse(A)[0]
+        with pytest.raises(np.linalg.LinAlgError):
+            numba_cholesky(A)
+    nan = np.full((3, 3), np.nan)
+    info, L = factor_by_name(nan)
+    assert info == 0
+    np.testing.assert_array_equal(np.tril(L), numba_cholesky(nan))
+
+
+def test_lower_inverse_is_the_column_by_column_substitution():
+    """Row by row, each entry's sum in the order of the textbook column-by-column
+    forward substitution: the same bits."""
+    rng = np.random.default_rng(9)
+    for p in (1, 2, 5, 12):
+        L = np.linalg.cholesky(spd(rng, p, 1e4))
+        expected = np.zeros((p, p))
+        for j in range(p):
+            expected[j, j] = 1.0 / L[j, j]
+            for i in range(j + 1, p):
+                acc = 0.0
+                for k in range(j, i):
+                    acc += L[i, k] * expected[k, j]
+                expected[i, j] = -acc / L[i, i]
+        np.testing.assert_array_equal(compiled_linalg.lower_inverse(L), expected)
+
+
 @pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])
 def test_extreme_eigenvalues_are_eigvalsh_s(scale):
     """LAPACK's tridiagonal steps called directly give eigvalsh's extremes bit for bit
@@ -204,6 +257,27 @@ def test_lasso_batch_twins_solve_step(seed):
     np.testing.assert_array_equal(step.lasso_norms[1], 0.0)
     np.testing.assert_array_equal(step.lasso_norms[0], step.star_norms[0])
     assert not python.pending.any()
+
+
+def test_nearest_warm_start_is_the_first_nearest_slot():
+    """The warm start's distances, summed four slots at a time, choose what one
+    slot after another would: the nearest slot, the first of equals, each
+    distance summed in the features' order; zeros where nothing is stored."""
+    rng = np.random.default_rng(10)
+    slots, k, size, P = 8, 2, 29, 3
+    for filled in range(0, 12):
+        features = rng.normal(size=(slots, k, size))
+        eta = rng.normal(size=(slots, k, P))
+        if filled >= 3:
+            features[2, 1] = features[1, 1]                 # a tie: the first wins
+        query = features[min(filled, slots) // 2, 1] + 1e-3 * rng.normal(size=size)
+        count = min(filled, slots)
+        distances = [sum((features[s, 1, c] - query[c]) ** 2 for c in range(size))
+                     for s in range(count)]
+        expected = eta[int(np.argmin(distances)), 1] if count else np.zeros(P)
+        nearest = compiled_lasso._nearest(query, features, eta,
+                                          np.array([0, filled], dtype=np.int64), 1)
+        np.testing.assert_array_equal(nearest, expected)
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -320,15 +320,30 @@ def _features(M, S, lam):
 
 @njit(**_OPTIONS)
 def _nearest(features, history_features, history_eta, filled, j):
-    """Group norms of agent j's stored problem nearest to ``features`` (zeros if none)."""
+    """Group norms of agent j's stored problem nearest to ``features`` (zeros if none).
+
+    The squared distances of four slots are summed side by side: each slot's sum
+    keeps its order (its bits, so the choice), but four chains of dependent
+    additions overlap instead of running one after another (most of the time of
+    a slot's 291 terms). Where fewer than four slots are left the last one is
+    summed again, and a repeat cannot win (``<``): the first nearest slot wins."""
+    slots = min(filled[j], history_features.shape[0])
     best, best_d = -1, np.inf
-    for slot in range(min(filled[j], history_features.shape[0])):
-        d = 0.0
+    for first in range(0, slots, 4):
+        s0, s1 = first, min(first + 1, slots - 1)
+        s2, s3 = min(first + 2, slots - 1), min(first + 3, slots - 1)
+        d0 = d1 = d2 = d3 = 0.0
         for c in range(features.size):
-            diff = history_features[slot, j, c] - features[c]
-            d += diff * diff
-        if d < best_d:
-            best, best_d = slot, d
+            x = features[c]
+            e0, e1 = history_features[s0, j, c] - x, history_features[s1, j, c] - x
+            e2, e3 = history_features[s2, j, c] - x, history_features[s3, j, c] - x
+            d0 += e0 * e0
+            d1 += e1 * e1
+            d2 += e2 * e2
+            d3 += e3 * e3
+        for slot, d in ((s0, d0), (s1, d1), (s2, d2), (s3, d3)):
+            if d < best_d:
+                best, best_d = slot, d
     if best < 0:
         return np.zeros(history_eta.shape[2])
     return history_eta[best, j].copy()
@@ -354,21 +369,35 @@ def prior_batch(Sigma, C, V, S_out, M_out, K_star_out, condition_out):
     each agent of a batch, and ‖M‖_F‖M⁻¹‖_F, a bound on M's condition number.
     Returns per agent whether M is positive definite."""
     definite = np.ones(Sigma.shape[0], np.bool_)
+    p = C.shape[1]
+    CS = np.empty((p, p))
     for j in range(Sigma.shape[0]):
-        S = Sigma[j] @ C[j].T
-        M = C[j] @ S + V[j]
-        M = 0.5 * M + 0.5 * M.T                           # sparselqg.numerics.symmetric_part
-        S_out[j] = S
-        M_out[j] = M
+        S, M = S_out[j], M_out[j]
+        np.dot(Sigma[j], C[j].T, S)                      # the products of numpy's twin
+        np.dot(C[j], S, CS)
+        for a in range(p):                                # sparselqg.numerics.symmetric_part
+            for b in range(p):
+                M[a, b] = 0.5 * (CS[a, b] + V[j, a, b]) + 0.5 * (CS[b, a] + V[j, b, a])
         definite[j], Minv = spd_inverse(M)
         if definite[j]:
-            K_star_out[j] = S @ Minv
-            # on M / s and s M⁻¹ (s = max|M|): the same product, but the squares of
-            # a large M's entries cannot overflow (M = 1e160 I is perfectly conditioned)
-            scale = np.max(np.abs(M))
-            condition_out[j] = (np.sqrt(np.sum((M / scale) ** 2))
-                                * np.sqrt(np.sum((Minv * scale) ** 2)))
+            np.dot(S, Minv, K_star_out[j])
+            condition_out[j] = _condition_bound(M, Minv)
     return definite
+
+
+@njit(**_OPTIONS)
+def _condition_bound(M, Minv):
+    """‖M‖_F‖M⁻¹‖_F on M / s and s M⁻¹ (s = max|M|): the same product, but the
+    squares of a large M's entries cannot overflow (M = 1e160 I is perfectly
+    conditioned); each sum of squares in C order, ``np.sum``'s."""
+    scale = np.max(np.abs(M))
+    size, inverse_size = 0.0, 0.0
+    for a in range(M.shape[0]):
+        for b in range(M.shape[1]):
+            x, y = M[a, b] / scale, Minv[a, b] * scale
+            size += x * x
+            inverse_size += y * y
+    return np.sqrt(size) * np.sqrt(inverse_size)
 
 
 @njit(**_OPTIONS)

@@ -21,27 +21,33 @@ from . import OPTIONS as _OPTIONS
 SMALL = 32
 
 # LAPACK's routines called by name, not through numba's wrappers (workspace
-# queries, copies, checks: most of a 12 × 12 eigen-solve's time). The compiled
-# code refers to the symbols, not to addresses, so numba's disk cache holds; every
-# process binds them here to SciPy's LAPACK, the one numba's own np.linalg calls.
-_LAPACK = ("dsytd2", "dsterf")
+# queries, copies, checks: most of a 12 × 12 eigen-solve's time, a third of a
+# Cholesky factorisation's). The compiled code refers to the symbols, not to
+# addresses, so numba's disk cache holds; every process binds them here to SciPy's
+# LAPACK, the one numba's own np.linalg calls.
+_LAPACK = ("dsytd2", "dsterf", "dpotrf")
 for _name in _LAPACK:
     llvm.add_symbol(f"sparselqg_{_name}",
                     get_cython_function_address("scipy.linalg.cython_lapack", _name))
 
 
+def _call_lapack(builder, name: str, pointers):
+    """Call LAPACK's ``name`` with ``pointers`` (Fortran's arguments are all pointers)."""
+    pointer = ir.IntType(8).as_pointer()
+    callee = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(ir.VoidType(), [pointer] * len(pointers)),
+        f"sparselqg_{name}")
+    builder.call(callee, [builder.bitcast(x, pointer) for x in pointers])
+
+
 def _lapack_codegen(name: str):
     """Code that calls LAPACK's ``name`` with the data pointers of the call's array
-    arguments (Fortran's arguments are all pointers)."""
+    arguments."""
 
     def codegen(context, builder, sig, args):
-        pointer = ir.IntType(8).as_pointer()
-        callee = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(ir.VoidType(), [pointer] * len(args)),
-            f"sparselqg_{name}")
-        data = [builder.bitcast(context.make_array(ty)(context, builder, value).data, pointer)
-                for ty, value in zip(sig.args, args, strict=True)]
-        builder.call(callee, data)
+        _call_lapack(builder, name,
+                     [context.make_array(ty)(context, builder, value).data
+                      for ty, value in zip(sig.args, args, strict=True)])
         return context.get_dummy_value()
 
     return codegen
@@ -57,6 +63,30 @@ def _dsytd2(typingctx, uplo, n, a, lda, d, e, tau, info):
 def _dsterf(typingctx, n, d, e, info):
     """LAPACK's dsterf: the eigenvalues of a symmetric tridiagonal matrix, ascending."""
     return types.void(n, d, e, info), _lapack_codegen("dsterf")
+
+
+@intrinsic
+def _dpotrf_upper(typingctx, a):
+    """LAPACK's dpotrf("U") in place on the square C-order float64 ``a``: the call of
+    numba's ``np.linalg.cholesky`` (Fortran's upper triangle is C's lower one), whose
+    factor it leaves in ``a``'s lower triangle, without the copy and the zeroing of
+    the other triangle. Returns LAPACK's info (0: factorised; > 0: not positive
+    definite), its scalar arguments on the stack."""
+    if not (isinstance(a, types.Array) and a.ndim == 2 and a.layout == "C"
+            and a.dtype == types.float64):
+        return None
+
+    def codegen(context, builder, sig, args):
+        array = context.make_array(sig.args[0])(context, builder, args[0])
+        int32 = ir.IntType(32)
+        n = builder.trunc(builder.extract_value(array.shape, 0), int32)
+        uplo = cgutils.alloca_once_value(builder, ir.Constant(ir.IntType(8), ord("U")))
+        size = cgutils.alloca_once_value(builder, n)
+        info = cgutils.alloca_once_value(builder, ir.Constant(int32, 0))
+        _call_lapack(builder, "dpotrf", [uplo, size, array.data, size, info])
+        return builder.load(info)
+
+    return types.int32(a), codegen
 
 
 #: Where LAPACK's dsyevd scales the matrix first (its RMIN, RMAX, rounded inwards):
@@ -107,16 +137,19 @@ def extreme_eigenvalues(A, work):
 
 @njit(**_OPTIONS)
 def lower_inverse(L):
-    """L⁻¹ of a lower triangular L, by forward substitution."""
+    """L⁻¹ of a lower triangular L (only its lower triangle is read), by forward
+    substitution, row by row: a row's entries do not depend on one another, so
+    their sums (each in the order of the column-by-column substitution, the same
+    bits) overlap."""
     p = L.shape[0]
     out = np.zeros((p, p))
-    for j in range(p):
-        out[j, j] = 1.0 / L[j, j]
-        for i in range(j + 1, p):
+    for i in range(p):
+        for j in range(i):
             acc = 0.0
             for k in range(j, i):
                 acc += L[i, k] * out[k, j]
             out[i, j] = -acc / L[i, i]
+        out[i, i] = 1.0 / L[i, i]
     return out
 
 
@@ -132,10 +165,11 @@ def spd_inverse(A):
     the Cholesky factor has a forward error of order ε κ(M), like a solve; the
     reset decisions built on it carry a margin of ``FORWARD_ERROR_FACTOR`` ε κ(M)
     (``uncertain_decision``), and every lasso answer is verified by its KKT
-    residual computed from its definition."""
-    try:
-        L = np.linalg.cholesky(A)
-    except Exception:  # noqa: BLE001 - numba raises a generic error
+    residual computed from its definition. The factor is numba's
+    ``np.linalg.cholesky(A)``'s, bit for bit (the same LAPACK call,
+    :func:`_dpotrf_upper`), so K* is the same with either."""
+    L = A.copy()
+    if _dpotrf_upper(L) != 0:
         return False, A
     if A.shape[0] > SMALL:
         return True, np.ascontiguousarray(np.linalg.inv(A))
