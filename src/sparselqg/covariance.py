@@ -32,14 +32,15 @@ are in :mod:`sparselqg._compiled.covariance`.
 
 from __future__ import annotations
 
-import contextlib
 import functools
+import threading
 from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import block_diag
 
 from ._checks import first_non_finite
+from ._parallel import run_all, threads
 from .errors import NotFiniteError
 from .numerics import mirror_upper, single_blas_thread
 
@@ -64,15 +65,35 @@ __all__ = [
 #: small ones of the block formulas.
 DENSE_SIZE = 128
 
-#: From this block size n on the block formulas' products (n × n by n × nN) share
-#: BLAS's threads; below it they run on one: on two busy cores the threads' hand-offs
-#: cost more than such products (a step at N = 12 took 50 times longer).
+#: From this block size n on the block formulas' bands of block rows are spread over
+#: threads (:func:`sparselqg._parallel.threads`); below it they run in one. Every
+#: product runs on one BLAS thread: on two busy cores the threads' hand-offs cost
+#: more than small products (a step at N = 12 took 50 times longer), and BLAS's
+#: even split of a large one waits for the busier core, where bands handed out
+#: one at a time do not.
 THREADED_BLOCK = 128
 
 
-def _block_threads(n: int):
-    """The BLAS threads of the block formulas for blocks of n states."""
-    return contextlib.nullcontext() if n >= THREADED_BLOCK else single_blas_thread()
+def _over_bands(count: int, n: int, new_worker) -> None:
+    """Run a worker on every band 0..count-1 of block rows (blocks of n states): each
+    thread makes one with ``new_worker()`` (its own buffers) and takes the next band
+    until none is left, so a busy core takes fewer. The bands' writes must not
+    overlap what other bands read."""
+    bands, lock = iter(range(count)), threading.Lock()
+
+    def next_band():
+        with lock:
+            return next(bands, None)
+
+    def run():
+        work = new_worker()
+        # numpy's error state is per thread: the caller checks the result for overflow
+        with np.errstate(over="ignore", invalid="ignore"):
+            while (band := next_band()) is not None:
+                work(band)
+
+    with single_blas_thread():
+        run_all([run] * (threads() if n >= THREADED_BLOCK else 1))
 
 
 def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
@@ -131,7 +152,8 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 
 
 @_overflow_checked
-def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None):
+def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
+                       overwrite: bool = False, mirror=None):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
     With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
@@ -141,14 +163,17 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None):
     + 1_N\\otimes(HG^\\top)` costs only n × n products; block (i, k) is
     :math:`F\\Sigma_{ik}F^\\top + H_kF^\\top + (FH_i^\\top + HG^\\top + W)`. The
     products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
-    The result is symmetric to round-off; the update that follows symmetrises.
-    ``add_terms`` is :func:`add_block_terms` or its compiled twin.
 
-    The products with F and the corrections are done one block row at a time
-    (:math:`F\\Sigma_{i\\cdot}` then its blocks times :math:`F^\\top`, then the terms),
-    while that band of n rows is in cache: at a swarm's sizes the step is bound
-    by passes over the (nN)² matrix, and this makes one where the products over
-    the whole matrix, each into a temporary of its size, made three.
+    Only the blocks on and above the diagonal are computed (half the products),
+    one block row at a time while that band of n rows is in cache: the products
+    with F, then the terms (``add_terms``, :func:`add_block_terms` or its compiled
+    twin, writes product plus terms into the band); then every band's blocks left
+    of the diagonal are copied from the transposed blocks above it (``mirror``,
+    :func:`mirror_band` or its compiled twin): the result is exactly symmetric.
+    Band i of the result needs only band i of Σ (and H, computed first), so the
+    bands are independent (:func:`_over_bands` spreads them over threads) and with
+    ``overwrite`` the result is written over ``Sigma`` (at a swarm's sizes a new
+    matrix a step is a gigabyte of fresh pages).
     """
     N = len(control_slices)
     n = A.shape[0]
@@ -160,28 +185,46 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None):
     HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
     by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
     by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
-    add_terms = add_terms or add_block_terms
-    out = np.empty_like(Sigma)
-    F_row = np.empty((n, N * n))
-    with _block_threads(n):
-        for i in range(N):                       # (I⊗F) Σ (I⊗Fᵀ), block row i, then
-            band = out[i * n:(i + 1) * n]        # its corrections (W in every block,
-            np.matmul(F, rows[i], out=F_row)     # convention 1) while it is in cache
-            np.matmul(F_row.reshape(N * n, n), F.T, out=band.reshape(N * n, n))
-            add_terms(band, by_row[i:i + 1], by_column)
+    add_terms, mirror = add_terms or add_block_terms, mirror or mirror_band
+    out = Sigma if overwrite else np.empty_like(Sigma)
+
+    def new_worker():
+        F_rows, products = np.empty(n * N * n), np.empty(n * N * n)   # one band each
+
+        def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k >= i (W in
+            upper = slice(i * n, N * n)          # every block, convention 1)
+            width = (N - i) * n
+            F_row = F_rows[:n * width].reshape(n, width)
+            product = products[:n * width].reshape(n, width)
+            np.matmul(F, rows[i][:, upper], out=F_row)
+            np.matmul(F_row.reshape(width, n), F.T, out=product.reshape(width, n))
+            add_terms(out[i * n:(i + 1) * n, upper], product, by_row[i], by_column[i:])
+        return upper_blocks
+
+    _over_bands(N, n, new_worker)
+    _over_bands(N, n, lambda: lambda i: mirror(out, i * n, (i + 1) * n))
     return out
 
 
-def add_block_terms(out, by_row, by_column):
-    """out[i-th block row, k-th block column] += by_row[i] + by_column[k], in place,
-    one block row at a time (a temporary of one block row, not of the matrix);
-    ``out`` may be a band of block rows, ``by_row`` its rows' terms. The compiled
-    twin does it in one pass over memory."""
-    n = by_row.shape[1]
-    blocks = out.reshape(by_row.shape[0], n, by_column.shape[0], n)
-    by_column_rows = by_column.transpose(1, 0, 2)                 # (a, k, b)
-    for i in range(by_row.shape[0]):
-        blocks[i] += by_row[i][:, None, :] + by_column_rows
+def add_block_terms(out, product, by_row, by_column):
+    """out[:, k-th block column] = product[:, k-th block column] + (by_row + by_column[k]),
+    for a band of n rows (``out`` may be a view with gaps between its rows, ``product``
+    its shape); a temporary of the band's size. The compiled twin does it in one pass."""
+    n = by_row.shape[0]
+    K = by_column.shape[0]
+    terms = by_row[:, None, :] + by_column.transpose(1, 0, 2)           # (a, k, b)
+    np.add(product.reshape(n, K, n), terms, out=out.reshape(n, K, n))
+    return out
+
+
+def mirror_band(out, start, stop):
+    """Rows start:stop of ``out`` left of the diagonal from the transposed columns
+    start:stop above it: the band's part of :func:`~sparselqg.numerics.mirror_upper`,
+    exactly symmetric where the bands above are. The compiled twin copies tile by tile."""
+    out[start:stop, :start] = out[:start, start:stop].T
+    diag = out[start:stop, start:stop]
+    lower = np.tril_indices(stop - start, -1)
+    diag[lower] = diag.T[lower]
     return out
 
 
@@ -231,40 +274,77 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, mirror=None
     :math:`L_i = I - K_iC_i`. Only the used columns of :math:`K_i` matter, so
     :math:`K_iC_i = K_{i,u}C_{i,u}` has rank r_i (the rows its used sensors give):
     an agent that uses no sensor leaves its block row and column untouched, and
-    one that uses few costs O(r_i n · nN) instead of O(n² · nN). With
+    one that uses few costs O(r_i n · nN) instead of O(n² · nN).
+
+    One block row at a time, while that band of n rows is in cache: :math:`L_i` on
+    its blocks on and above the diagonal, then :math:`L_k^\\top` on each of them,
+    the noise on the diagonal block (the bands are independent:
+    :func:`_over_bands`); then every band's blocks left of the diagonal are copied
+    from the transposed ones above (``mirror``, :func:`mirror_band` or its
+    compiled twin): the result is exactly symmetric. With
     ``overwrite`` the result is written over ``Sigma_prior`` (a design no longer
-    needs the prior: a swarm's copy is a pass over gigabytes). ``mirror`` is
-    :func:`~sparselqg.numerics.mirror_upper` (the default) or its compiled twin.
+    needs the prior: a swarm's copy is a pass over gigabytes).
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
-    with _block_threads(n):
-        Y = Sigma_prior if overwrite else Sigma_prior.copy()
-        factors = []
-        for i in range(N):
-            u = _used_columns(K[i])
-            if u.size == 0:
-                continue
-            Ku, Cu = K[i][:, u], C[i][u]
-            rows = slice(i * n, (i + 1) * n)
-            read = _selected_components(Cu)
-            if 2 * u.size >= n:                                    # nearly full: L_i itself
-                Y[rows] = (np.eye(n) - Ku @ Cu) @ Y[rows]
-            elif read is not None:                                 # low rank, a gather
-                Y[rows] -= Ku @ Y[i * n + read]
-            else:                                                  # low rank: I - Ku Cu
-                Y[rows] -= Ku @ (Cu @ Y[rows])
-            factors.append((i, rows, Ku, Cu, read, Ku @ V[i][np.ix_(u, u)] @ Ku.T))
-        # L_kᵀ on block column k, on the rows above its diagonal block only: the
-        # result is symmetric, and mirror_upper() copies the upper triangle down.
-        for i, cols, Ku, Cu, read, noise in factors:
-            upper = slice(0, (i + 1) * n)
-            if read is not None:
-                Y[upper, cols] -= Y[upper, i * n + read] @ Ku.T
-            else:
-                Y[upper, cols] -= (Y[upper, cols] @ Cu.T) @ Ku.T
-            Y[cols, cols] += noise
-        return (mirror or mirror_upper)(Y)
+    mirror = mirror or mirror_band
+    Y = Sigma_prior if overwrite else Sigma_prior.copy()
+    factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
+
+    def new_worker():
+        def upper_blocks(i):                        # block row i, blocks k >= i
+            upper = Y[i * n:(i + 1) * n, i * n:]
+            if factors[i] is not None:
+                _apply_rows(upper, factors[i])
+            for k in range(i, N):
+                if factors[k] is not None:
+                    _apply_columns(upper[:, (k - i) * n:(k - i + 1) * n], factors[k])
+            if factors[i] is not None:
+                upper[:, :n] += factors[i].noise
+        return upper_blocks
+
+    _over_bands(N, n, new_worker)
+    _over_bands(N, n, lambda: lambda i: mirror(Y, i * n, (i + 1) * n))
+    return Y
+
+
+class _UpdateFactor(NamedTuple):
+    """Agent i's part of the update: :math:`K_iC_i = K_u C_u` over its used sensors."""
+
+    Ku: np.ndarray
+    Cu: np.ndarray
+    read: np.ndarray | None     # the components Cu selects, if it is a selection
+    full: bool                  # nearly full rank: apply L_i itself
+    noise: np.ndarray           # K_u V_uu K_uᵀ
+
+
+def _update_factor(K, C, V):
+    """Agent i's :class:`_UpdateFactor`, None where it uses no sensor."""
+    u = _used_columns(K)
+    if u.size == 0:
+        return None
+    Ku, Cu = K[:, u], C[u]
+    return _UpdateFactor(Ku, Cu, _selected_components(Cu), 2 * u.size >= K.shape[0],
+                         Ku @ V[np.ix_(u, u)] @ Ku.T)
+
+
+def _apply_rows(rows, factor):
+    """rows ← L_i rows, the n rows of agent i (any columns), in place."""
+    if factor.full:
+        n = rows.shape[0]
+        rows[:] = (np.eye(n) - factor.Ku @ factor.Cu) @ rows
+    elif factor.read is not None:                            # low rank, a gather
+        rows -= factor.Ku @ rows[factor.read]
+    else:                                                    # low rank: I - Ku Cu
+        rows -= factor.Ku @ (factor.Cu @ rows)
+
+
+def _apply_columns(block, factor):
+    """block ← block L_kᵀ, the n columns of agent k, in place."""
+    if factor.read is not None:
+        block -= block[:, factor.read] @ factor.Ku.T
+    else:
+        block -= (block @ factor.Cu.T) @ factor.Ku.T
 
 
 # --------------------------------------------------------------------------- the choice
@@ -304,14 +384,14 @@ def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices):
     from ._compiled import covariance
 
     return predict_structured(Sigma, A, B, Gamma, W, control_slices,
-                              add_terms=covariance.add_block_terms)
+                              add_terms=covariance.add_block_terms, overwrite=True,
+                              mirror=covariance.mirror_band)
 
 
 def _compiled_update_structured(Sigma_prior, K, C, V):
-    from ._compiled import linalg
+    from ._compiled import covariance
 
-    return update_structured(Sigma_prior, K, C, V, overwrite=True,
-                             mirror=linalg.mirror_upper)
+    return update_structured(Sigma_prior, K, C, V, overwrite=True, mirror=covariance.mirror_band)
 
 
 def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation:
@@ -330,5 +410,6 @@ def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation
     elif compiled:
         steps = (_compiled_predict_structured, _compiled_update_structured)
     else:
-        steps = (predict_structured, functools.partial(update_structured, overwrite=True))
+        steps = (functools.partial(predict_structured, overwrite=True),
+                 functools.partial(update_structured, overwrite=True))
     return Propagation(*steps, formulas, compiled)

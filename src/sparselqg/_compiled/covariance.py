@@ -1,8 +1,8 @@
 r"""Compiled twins of the stacked covariance propagation of
 :mod:`sparselqg.covariance`: :func:`predict_dense` and :func:`update_dense`
 (the paper's matrices, eqs. prior_cov_update and post_cov_update) and
-:func:`add_block_terms` (the one pass over memory of the structured
-prediction).
+:func:`add_block_terms` and :func:`mirror_band` (the passes over memory of the
+structured prediction and update).
 
 At the formation game's sizes (nN ≤ 128) two dense products of the paper's
 matrices cost less than the many small ones of the block formulas, and a numpy
@@ -52,17 +52,34 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
 
 
 @njit(**_OPTIONS)
-def add_block_terms(out, by_row, by_column):
-    """out[i-th block row, k-th block column] += by_row[i] + by_column[k], in place, in
-    one pass (the large structured prediction is bound by passes over memory);
-    ``out`` may be a band of block rows, ``by_row`` its rows' terms."""
-    n = by_row.shape[1]
-    for i in range(by_row.shape[0]):
-        for a in range(n):
-            row = out[i * n + a]
-            for k in range(by_column.shape[0]):
-                for b in range(n):
-                    row[k * n + b] += by_row[i, a, b] + by_column[k, a, b]
+def add_block_terms(out, product, by_row, by_column):
+    """out[:, k-th block column] = product[:, k-th block column] + (by_row + by_column[k])
+    for a band of n rows, in one pass (twin of
+    :func:`sparselqg.covariance.add_block_terms`; the large structured prediction is
+    bound by passes over memory)."""
+    n = by_row.shape[0]
+    for a in range(n):
+        row, source = out[a], product[a]
+        for k in range(by_column.shape[0]):
+            for b in range(n):
+                row[k * n + b] = source[k * n + b] + (by_row[a, b] + by_column[k, a, b])
+    return out
+
+
+#: :func:`mirror_band` copies tiles of this many rows and columns (a tile and its
+#: mirror fit in the first-level cache).
+MIRROR_TILE = 64
+
+
+@njit(**_OPTIONS)
+def mirror_band(out, start, stop):
+    """Rows start:stop of ``out`` left of the diagonal from the transposed columns
+    above it, tile by tile (twin of :func:`sparselqg.covariance.mirror_band`)."""
+    for c0 in range(0, stop, MIRROR_TILE):
+        for r0 in range(max(start, c0), stop, MIRROR_TILE):
+            for c in range(c0, min(c0 + MIRROR_TILE, stop)):
+                for r in range(max(r0, c + 1), min(r0 + MIRROR_TILE, stop)):
+                    out[r, c] = out[c, r]
     return out
 
 
