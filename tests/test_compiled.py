@@ -135,18 +135,20 @@ def test_mirror_upper_twins(size):
     np.testing.assert_array_equal(compiled_linalg.mirror_upper(X.copy()), expected)
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_prior_batch_twins_prior_solve(seed):
+@pytest.mark.parametrize("seed,identity", [(seed, False) for seed in range(5)] + [(0, True)])
+def test_prior_batch_twins_prior_solve(seed, identity):
     """S, M, K* and the condition bound: compiled (an inverse through Cholesky)
-    against numpy (Cholesky solves), and both against the textbook formula."""
-    Sigma, C, V, _ = agent_problems(seed)
+    against numpy (Cholesky solves), and both against the textbook formula; also
+    where C = I (no products)."""
+    Sigma, C, V, _ = agent_problems(seed, groups=(2, 2) if identity else (1, 2, 2))
+    if identity:
+        C[:] = np.eye(C.shape[1])
     k, n, p = Sigma.shape[0], Sigma.shape[1], C.shape[1]
     S, M, K_star = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p))
     condition = np.empty(k)
     assert compiled_lasso.prior_batch(Sigma, C, V, S, M, K_star, condition).all()
     S_py, M_py, K_py, condition_py = gains.prior_solve(Sigma, C, V)
-    np.testing.assert_array_equal(S, S_py)
-    np.testing.assert_array_equal(M, M_py)
+    assert S.tobytes() == S_py.tobytes() and M.tobytes() == M_py.tobytes()
     np.testing.assert_allclose(K_star, K_py, rtol=1e-12, atol=0)
     np.testing.assert_allclose(condition, condition_py, rtol=1e-10)
     for j in range(k):
@@ -155,6 +157,31 @@ def test_prior_batch_twins_prior_solve(seed):
         np.testing.assert_allclose(condition_py[j],
                                    np.linalg.norm(M_py[j]) * np.linalg.norm(np.linalg.inv(M_py[j])),
                                    rtol=1e-10)
+
+
+@numba.njit
+def blas_products(Sigma, C):
+    S = Sigma @ C.T
+    return S, C @ S
+
+
+def test_identity_observations_skip_the_products_with_their_bits():
+    """C = I: S = ΣCᵀ and CS are Σ + 0, as BLAS's products give them bit for bit
+    (zeros' signs included); an inf in Σ (inf·0 = NaN in the products) or a C that
+    is not I keeps the products."""
+    rng = np.random.default_rng(11)
+    for n in (1, 4, 12, 48):
+        Sigma = rng.normal(size=(n, n))
+        Sigma[rng.random((n, n)) < 0.3] = -0.0
+        S = np.full((n, n), np.nan)
+        assert compiled_lasso._identity_products(np.eye(n), Sigma, S)
+        S_blas, CS_blas = blas_products(Sigma, np.eye(n))
+        assert S.tobytes() == S_blas.tobytes() == CS_blas.tobytes()
+    untouched = np.full((3, 3), 7.0)
+    for C, Sigma in ((np.eye(3), np.diag([1.0, np.inf, 1.0])), (2.0 * np.eye(3), np.eye(3)),
+                     (np.eye(3)[:2], np.eye(3))):
+        assert not compiled_lasso._identity_products(C, Sigma, untouched)
+    np.testing.assert_array_equal(untouched, 7.0)
 
 
 def test_prior_batch_reports_an_indefinite_M():

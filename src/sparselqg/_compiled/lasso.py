@@ -212,18 +212,25 @@ def group_lasso(M, S, sizes, lam, warm, tol, max_iter):
     Returns (ok, K, eta, iterations, residual), the residual relative to
     max(1, ‖2SM‖_F); ok is False where the caller must use the globalised solver.
     """
+    G = S @ M
+    if zero_is_optimal(G, column_groups(sizes), lam):
+        return True, np.zeros(S.shape), np.zeros(sizes.size), 0, 0.0
+    return _active_set(M, S, G, sizes, lam, warm, tol, max_iter)
+
+
+@njit(**_OPTIONS)
+def _active_set(M, S, G, sizes, lam, warm, tol, max_iter):
+    """:func:`group_lasso` where K = 0 is not the minimiser, with G = SM (computed
+    once per problem: :func:`lasso_batch` has it from its own zero test)."""
     n, p = S.shape
     P = sizes.size
     col_group = column_groups(sizes)
-    G = S @ M
     H = M @ M
     scale = max(1.0, 2.0 * np.sqrt(np.sum(G * G)))
     target = tol * scale
     zero_sq = group_sq_norms(G, col_group, P)
     K = np.zeros((n, p))
     eta = np.zeros(P)
-    if zero_is_optimal(G, col_group, lam):
-        return True, K, eta, 0, 0.0
     if not np.all(lam > 0):                             # unpenalised groups: not here
         return False, K, eta, 0, np.inf
     theta = np.zeros(P)
@@ -370,11 +377,15 @@ def prior_batch(Sigma, C, V, S_out, M_out, K_star_out, condition_out):
     Returns per agent whether M is positive definite."""
     definite = np.ones(Sigma.shape[0], np.bool_)
     p = C.shape[1]
-    CS = np.empty((p, p))
+    product = np.empty((p, p))
     for j in range(Sigma.shape[0]):
         S, M = S_out[j], M_out[j]
-        np.dot(Sigma[j], C[j].T, S)                      # the products of numpy's twin
-        np.dot(C[j], S, CS)
+        if _identity_products(C[j], Sigma[j], S):       # C = I: S and CS are Σ + 0
+            CS = S
+        else:                                             # the products of numpy's twin
+            np.dot(Sigma[j], C[j].T, S)
+            np.dot(C[j], S, product)
+            CS = product
         for a in range(p):                                # sparselqg.numerics.symmetric_part
             for b in range(p):
                 M[a, b] = 0.5 * (CS[a, b] + V[j, a, b]) + 0.5 * (CS[b, a] + V[j, b, a])
@@ -383,6 +394,26 @@ def prior_batch(Sigma, C, V, S_out, M_out, K_star_out, condition_out):
             np.dot(S, Minv, K_star_out[j])
             condition_out[j] = _condition_bound(M, Minv)
     return definite
+
+
+@njit(**_OPTIONS)
+def _identity_products(C, Sigma, S):
+    """Where C = I exactly and Σ is finite, S = Σ + 0 (in place) and True: BLAS's
+    ΣCᵀ and C(ΣCᵀ) bit for bit without the products (the observation models of
+    both formation games), each entry one term x·1 among exact zeros, which a sum
+    from +0 leaves as x + 0 (a −0 becomes +0). Elsewhere False, S untouched: an
+    inf in Σ makes NaNs of inf·0 in the products."""
+    p, n = C.shape
+    if p != n:
+        return False
+    for a in range(p):
+        for b in range(n):
+            if C[a, b] != (1.0 if a == b else 0.0) or not np.isfinite(Sigma[a, b]):
+                return False
+    for a in range(p):
+        for b in range(n):
+            S[a, b] = Sigma[a, b] + 0.0
+    return True
 
 
 @njit(**_OPTIONS)
@@ -454,7 +485,8 @@ def lasso_batch(Sigma, C, V, lam, sizes, solve_lasso, tol, max_iter, history, st
         step.status[j] = SOLVED
         if given[j]:
             continue
-        if zero_is_optimal(S @ M, col_group, lam_j):
+        G = S @ M
+        if zero_is_optimal(G, col_group, lam_j):
             step.lasso_norms[j] = 0.0
         elif not np.any(lam[j]):                          # no penalty: K*
             step.lasso_norms[j] = step.star_norms[j]
@@ -463,7 +495,7 @@ def lasso_batch(Sigma, C, V, lam, sizes, solve_lasso, tol, max_iter, history, st
         else:
             features = _features(M, S, lam_j)
             warm = _nearest(features, history.features, history.eta, history.filled, j)
-            ok, _, eta, _, _ = group_lasso(M, S, sizes, lam_j, warm, tol, max_iter)
+            ok, _, eta, _, _ = _active_set(M, S, G, sizes, lam_j, warm, tol, max_iter)
             if ok:
                 step.lasso_norms[j] = eta
                 _store(history.features, history.eta, history.filled, j, features, eta)
