@@ -126,7 +126,7 @@ def _overflow_checked(propagate):
 def initial_stacked_prior(prior_cov: np.ndarray, n_agents: int) -> np.ndarray:
     """:math:`(1_N 1_N^\\top) \\otimes \\Sigma^-_{x,1}`: every agent starts from the same
     common-knowledge prior mean, so all first prior errors are one vector (convention 2)."""
-    return np.kron(np.ones((n_agents, n_agents)), prior_cov)
+    return np.tile(prior_cov, (n_agents, n_agents))      # np.kron's numbers, a pass faster
 
 
 def control_starts(control_slices):
@@ -165,13 +165,12 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
 
     Only the blocks on and above the diagonal are computed (half the products),
-    one block row at a time while that band of n rows is in cache: the products
-    with F, then the terms (``add_terms``, :func:`add_block_terms` or its compiled
-    twin, writes product plus terms into the band); then every band's blocks left
-    of the diagonal are copied from the transposed blocks above it (``mirror``,
-    :func:`mirror_band` or its compiled twin): the result is exactly symmetric.
-    Band i of the result needs only band i of Σ (and H, computed first), so the
-    bands are independent (:func:`_over_bands` spreads them over threads) and with
+    block by block while a block is in cache: the two products with F, the terms
+    (``add_terms``, :func:`add_block_terms` or its compiled twin), and the block's
+    mirror image below the diagonal (``mirror``, :func:`mirror_block` or its compiled
+    twin): one pass over the matrix, the result exactly symmetric. Block (i, k) of
+    the result needs only block (i, k) of Σ (and H, computed first), so the block
+    rows are independent (:func:`_over_bands` spreads them over threads) and with
     ``overwrite`` the result is written over ``Sigma`` (at a swarm's sizes a new
     matrix a step is a gigabyte of fresh pages).
     """
@@ -185,46 +184,41 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
     by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
     by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
-    add_terms, mirror = add_terms or add_block_terms, mirror or mirror_band
+    add_terms, mirror = add_terms or add_block_terms, mirror or mirror_block
     out = Sigma if overwrite else np.empty_like(Sigma)
 
     def new_worker():
-        F_rows, products = np.empty(n * N * n), np.empty(n * N * n)   # one band each
+        F_block = np.empty((n, n))
 
         def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k >= i (W in
-            upper = slice(i * n, N * n)          # every block, convention 1)
-            width = (N - i) * n
-            F_row = F_rows[:n * width].reshape(n, width)
-            product = products[:n * width].reshape(n, width)
-            np.matmul(F, rows[i][:, upper], out=F_row)
-            np.matmul(F_row.reshape(width, n), F.T, out=product.reshape(width, n))
-            add_terms(out[i * n:(i + 1) * n, upper], product, by_row[i], by_column[i:])
+            for k in range(i, N):                # every block, convention 1)
+                columns = slice(k * n, (k + 1) * n)
+                np.matmul(F, rows[i][:, columns], out=F_block)
+                block = out[i * n:(i + 1) * n, columns]
+                np.matmul(F_block, F.T, out=block)
+                add_terms(block, by_row[i], by_column[k])
+                mirror(out, i, k, n)
         return upper_blocks
 
     _over_bands(N, n, new_worker)
-    _over_bands(N, n, lambda: lambda i: mirror(out, i * n, (i + 1) * n))
     return out
 
 
-def add_block_terms(out, product, by_row, by_column):
-    """out[:, k-th block column] = product[:, k-th block column] + (by_row + by_column[k]),
-    for a band of n rows (``out`` may be a view with gaps between its rows, ``product``
-    its shape); a temporary of the band's size. The compiled twin does it in one pass."""
-    n = by_row.shape[0]
-    K = by_column.shape[0]
-    terms = by_row[:, None, :] + by_column.transpose(1, 0, 2)           # (a, k, b)
-    np.add(product.reshape(n, K, n), terms, out=out.reshape(n, K, n))
-    return out
+def add_block_terms(block, by_row, by_column):
+    """block += by_row + by_column, in place (n × n each; ``block`` may be a view of a
+    larger matrix). The compiled twin does it without a temporary."""
+    block += by_row + by_column
+    return block
 
 
-def mirror_band(out, start, stop):
-    """Rows start:stop of ``out`` left of the diagonal from the transposed columns
-    start:stop above it: the band's part of :func:`~sparselqg.numerics.mirror_upper`,
-    exactly symmetric where the bands above are. The compiled twin copies tile by tile."""
-    out[start:stop, :start] = out[:start, start:stop].T
-    diag = out[start:stop, start:stop]
-    lower = np.tril_indices(stop - start, -1)
-    diag[lower] = diag.T[lower]
+def mirror_block(out, i, k, n):
+    """Block (k, i) of ``out`` (blocks of n) from the transposed block (i, k), i < k,
+    or for i = k the block's lower triangle from its upper one: exactly symmetric.
+    The compiled twin copies tile by tile."""
+    if i == k:
+        mirror_upper(out[i * n:(i + 1) * n, i * n:(i + 1) * n])
+    else:
+        out[k * n:(k + 1) * n, i * n:(i + 1) * n] = out[i * n:(i + 1) * n, k * n:(k + 1) * n].T
     return out
 
 
@@ -276,35 +270,32 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, mirror=None
     an agent that uses no sensor leaves its block row and column untouched, and
     one that uses few costs O(r_i n · nN) instead of O(n² · nN).
 
-    One block row at a time, while that band of n rows is in cache: :math:`L_i` on
-    its blocks on and above the diagonal, then :math:`L_k^\\top` on each of them,
-    the noise on the diagonal block (the bands are independent:
-    :func:`_over_bands`); then every band's blocks left of the diagonal are copied
-    from the transposed ones above (``mirror``, :func:`mirror_band` or its
-    compiled twin): the result is exactly symmetric. With
-    ``overwrite`` the result is written over ``Sigma_prior`` (a design no longer
-    needs the prior: a swarm's copy is a pass over gigabytes).
+    Block by block, while a block is in cache: :math:`L_i` on the left,
+    :math:`L_k^\\top` on the right, the noise on a diagonal block, and the block's
+    mirror image below the diagonal (``mirror``, :func:`mirror_block` or its
+    compiled twin): one pass over the matrix, the result exactly symmetric, the
+    block rows independent (:func:`_over_bands`). With ``overwrite`` the result is
+    written over ``Sigma_prior`` (a design no longer needs the prior: a swarm's
+    copy is a pass over gigabytes).
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
-    mirror = mirror or mirror_band
+    mirror = mirror or mirror_block
     Y = Sigma_prior if overwrite else Sigma_prior.copy()
     factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
 
-    def new_worker():
-        def upper_blocks(i):                        # block row i, blocks k >= i
-            upper = Y[i * n:(i + 1) * n, i * n:]
+    def upper_blocks(i):                            # block row i, blocks k >= i
+        for k in range(i, N):
+            block = Y[i * n:(i + 1) * n, k * n:(k + 1) * n]
             if factors[i] is not None:
-                _apply_rows(upper, factors[i])
-            for k in range(i, N):
-                if factors[k] is not None:
-                    _apply_columns(upper[:, (k - i) * n:(k - i + 1) * n], factors[k])
-            if factors[i] is not None:
-                upper[:, :n] += factors[i].noise
-        return upper_blocks
+                _apply_rows(block, factors[i])
+            if factors[k] is not None:
+                _apply_columns(block, factors[k])
+            if k == i and factors[i] is not None:
+                block += factors[i].noise
+            mirror(Y, i, k, n)
 
-    _over_bands(N, n, new_worker)
-    _over_bands(N, n, lambda: lambda i: mirror(Y, i * n, (i + 1) * n))
+    _over_bands(N, n, lambda: upper_blocks)
     return Y
 
 
@@ -314,7 +305,7 @@ class _UpdateFactor(NamedTuple):
     Ku: np.ndarray
     Cu: np.ndarray
     read: np.ndarray | None     # the components Cu selects, if it is a selection
-    full: bool                  # nearly full rank: apply L_i itself
+    L: np.ndarray | None        # I - K_u C_u itself where it is nearly of full rank
     noise: np.ndarray           # K_u V_uu K_uᵀ
 
 
@@ -324,15 +315,14 @@ def _update_factor(K, C, V):
     if u.size == 0:
         return None
     Ku, Cu = K[:, u], C[u]
-    return _UpdateFactor(Ku, Cu, _selected_components(Cu), 2 * u.size >= K.shape[0],
-                         Ku @ V[np.ix_(u, u)] @ Ku.T)
+    L = np.eye(K.shape[0]) - Ku @ Cu if 2 * u.size >= K.shape[0] else None
+    return _UpdateFactor(Ku, Cu, _selected_components(Cu), L, Ku @ V[np.ix_(u, u)] @ Ku.T)
 
 
 def _apply_rows(rows, factor):
     """rows ← L_i rows, the n rows of agent i (any columns), in place."""
-    if factor.full:
-        n = rows.shape[0]
-        rows[:] = (np.eye(n) - factor.Ku @ factor.Cu) @ rows
+    if factor.L is not None:
+        rows[:] = factor.L @ rows
     elif factor.read is not None:                            # low rank, a gather
         rows -= factor.Ku @ rows[factor.read]
     else:                                                    # low rank: I - Ku Cu
@@ -385,13 +375,14 @@ def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices):
 
     return predict_structured(Sigma, A, B, Gamma, W, control_slices,
                               add_terms=covariance.add_block_terms, overwrite=True,
-                              mirror=covariance.mirror_band)
+                              mirror=covariance.mirror_block)
 
 
 def _compiled_update_structured(Sigma_prior, K, C, V):
     from ._compiled import covariance
 
-    return update_structured(Sigma_prior, K, C, V, overwrite=True, mirror=covariance.mirror_band)
+    return update_structured(Sigma_prior, K, C, V, overwrite=True,
+                             mirror=covariance.mirror_block)
 
 
 def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation:

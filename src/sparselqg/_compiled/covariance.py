@@ -1,8 +1,8 @@
 r"""Compiled twins of the stacked covariance propagation of
 :mod:`sparselqg.covariance`: :func:`predict_dense` and :func:`update_dense`
 (the paper's matrices, eqs. prior_cov_update and post_cov_update) and
-:func:`add_block_terms` and :func:`mirror_band` (the passes over memory of the
-structured prediction and update).
+:func:`add_block_terms` and :func:`mirror_block` (the structured prediction's
+and update's work on a block, while it is in cache).
 
 At the formation game's sizes (nN ≤ 128) two dense products of the paper's
 matrices cost less than the many small ones of the block formulas, and a numpy
@@ -52,34 +52,31 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
 
 
 @njit(**_OPTIONS)
-def add_block_terms(out, product, by_row, by_column):
-    """out[:, k-th block column] = product[:, k-th block column] + (by_row + by_column[k])
-    for a band of n rows, in one pass (twin of
-    :func:`sparselqg.covariance.add_block_terms`; the large structured prediction is
-    bound by passes over memory)."""
-    n = by_row.shape[0]
-    for a in range(n):
-        row, source = out[a], product[a]
-        for k in range(by_column.shape[0]):
-            for b in range(n):
-                row[k * n + b] = source[k * n + b] + (by_row[a, b] + by_column[k, a, b])
-    return out
+def add_block_terms(block, by_row, by_column):
+    """block += by_row + by_column, in place, without a temporary (twin of
+    :func:`sparselqg.covariance.add_block_terms`)."""
+    for a in range(block.shape[0]):
+        for b in range(block.shape[1]):
+            block[a, b] += by_row[a, b] + by_column[a, b]
+    return block
 
 
-#: :func:`mirror_band` copies tiles of this many rows and columns (a tile and its
+#: :func:`mirror_block` copies tiles of this many rows and columns (a tile and its
 #: mirror fit in the first-level cache).
-MIRROR_TILE = 64
+MIRROR_TILE = 32
 
 
 @njit(**_OPTIONS)
-def mirror_band(out, start, stop):
-    """Rows start:stop of ``out`` left of the diagonal from the transposed columns
-    above it, tile by tile (twin of :func:`sparselqg.covariance.mirror_band`)."""
-    for c0 in range(0, stop, MIRROR_TILE):
-        for r0 in range(max(start, c0), stop, MIRROR_TILE):
-            for c in range(c0, min(c0 + MIRROR_TILE, stop)):
-                for r in range(max(r0, c + 1), min(r0 + MIRROR_TILE, stop)):
-                    out[r, c] = out[c, r]
+def mirror_block(out, i, k, n):
+    """Block (k, i) of ``out`` from the transposed block (i, k), or for i = k the
+    block's lower triangle from its upper one, tile by tile (twin of
+    :func:`sparselqg.covariance.mirror_block`)."""
+    r0, c0 = i * n, k * n
+    for a0 in range(0, n, MIRROR_TILE):
+        for b0 in range(a0 if i == k else 0, n, MIRROR_TILE):
+            for b in range(b0, min(b0 + MIRROR_TILE, n)):
+                for a in range(a0, min(a0 + MIRROR_TILE, b if i == k else n)):
+                    out[c0 + b, r0 + a] = out[r0 + a, c0 + b]
     return out
 
 
