@@ -44,13 +44,15 @@ def step_inputs(n_robots: int, usage: float, seed: int = 0):
 
 def time_step(method: str, args, K, C, V, repeat: int):
     # the paper's matrices in numpy against the block formulas as designs run them
-    # (their pass over memory compiled)
+    # (their work on a block compiled); the structured steps write over their input
     steps = covariance.propagation(method, method == "structured", args[0].shape[0])
     predict, update = steps.predict, steps.update
+    Sigma, rest = args[0], args[1:]
     times, out = [], None
     for _ in range(repeat):
+        given = Sigma.copy()
         start = time.perf_counter()
-        out = update(predict(*args), K, C, V)
+        out = update(predict(given, *rest), K, C, V)
         times.append(time.perf_counter() - start)
     return float(np.median(times)), out
 

@@ -5,8 +5,10 @@ N = 50 the joint state has n = 200 components and the stacked error covariance
 is 10,000 × 10,000. The design runs with ``store=()`` (decisions, traces, norms
 and bounds are kept; per-step gains and covariance blocks would be gigabytes).
 The flop rate counts the propagation's matrix products (the dominant work, from
-the sensors each agent actually used) and is compared with numpy's
-matrix-multiply rate measured in the same run.
+the sensors each agent actually used), over the whole design time, and is
+compared with numpy's matrix-multiply rate measured in the same run, twice: as
+the block formulas over every block count them (the measure of the earlier
+runs) and as performed (the blocks on and above the diagonal, about half).
 
 Run ``python benchmarks/bench_swarm.py [--robots 50] [--horizon 150] [--lam 50]``.
 """
@@ -37,22 +39,42 @@ def _timed(fn) -> float:
     return time.perf_counter() - start
 
 
-def propagation_flops(design, n: int, N: int, control_dims) -> float:
-    """Flops of the structured predict and update over the design's steps.
+def _rows_used(design, i):
+    """Agent i's rows of C used at each step (4 per robot observed)."""
+    return 4 * design.used[i].sum(axis=1)
 
-    Predict: the block-row and block-column products with F, 2·2n³N², plus the
-    low-rank products with G. Update: per agent using r rows, 8 r n · nN when
-    2r < n (low rank) and 2n²·nN + 4 r n · nN otherwise (``update_structured``).
-    """
+
+def full_block_flops(design, n: int, N: int, control_dims) -> float:
+    """Flops of the block formulas over every block (both triangles; the count of
+    the issue's 105 GFLOP a step): the products with F, 2·2n³N², the low-rank
+    products with G, and per agent using r rows, 8 r n · nN when 2r < n (low rank)
+    and 2n²·nN + 4 r n · nN otherwise."""
     nN = n * N
     m = sum(control_dims)
     predict = 4.0 * n**3 * N**2 + 2.0 * m * n * nN + 2.0 * n * m * nN + 2 * nN * n * m
     total = predict * design.horizon
     for i in range(N):
-        rows = 4 * design.used[i].sum(axis=1)           # 4 rows per robot sensor
+        rows = _rows_used(design, i)
         low = 2 * rows < n
         total += np.sum(np.where(low, 8.0 * rows * n * nN,
                                  2.0 * n * n * nN + 4.0 * rows * n * nN))
+    return float(total)
+
+
+def performed_flops(design, n: int, N: int, control_dims) -> float:
+    """Flops the structured steps perform: the blocks on and above the diagonal
+    only, N(N+1)/2 of them (``covariance.predict_structured``,
+    ``update_structured``). Predict: 4n³ a block, the low-rank H = GΣ, 4n³N for the
+    terms; update: agent i's rows on its N - i blocks (2n²r a block, 2n³ where
+    2r >= n), its columns on its i + 1 blocks (2n²r: C = I, a gather)."""
+    nN = n * N
+    m = sum(control_dims)
+    predict = 2.0 * n**3 * N * (N + 1) + 4.0 * m * n * nN + 4.0 * n**3 * N
+    total = predict * design.horizon
+    for i in range(N):
+        rows = _rows_used(design, i)
+        on_rows = np.where(2 * rows < n, 2.0 * n * n * rows, 2.0 * n**3)
+        total += np.sum((N - i) * on_rows + (i + 1) * 2.0 * n * n * rows)
     return float(total)
 
 
@@ -73,16 +95,19 @@ def main() -> None:
     done = time.perf_counter()
     peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     n, N = sc.game.n_states, sc.game.n_players
-    flops = propagation_flops(design, n, N, sc.game.control_dims)
+    full = full_block_flops(design, n, N, sc.game.control_dims)
+    performed = performed_flops(design, n, N, sc.game.control_dims)
+    seconds = done - solved
     usage = np.mean([u[:-1].mean() for u in design.used])
     print(f"swarm N = {N}, n = {n}, stacked covariance {n * N} x {n * N}, T = {args.horizon}, "
           f"λ = {args.lam:g}: sensor usage {usage:.3f}")
     print(f"build {built - start:.1f} s, Nash {solved - built:.1f} s, "
           f"design {done - solved:.1f} s ({(done - solved) / (args.horizon + 1):.2f} s/step)")
     print(f"peak memory (max RSS) {peak_gib:.2f} GiB")
-    print(f"numpy matmul rate {rate / 1e9:.1f} GFLOP/s; propagation {flops / 1e12:.2f} TFLOP "
-          f"in the design, {flops / (done - solved) / 1e9:.1f} GFLOP/s = "
-          f"{flops / (done - solved) / rate:.0%} of the matmul rate (whole design time)")
+    print(f"numpy matmul rate {rate / 1e9:.1f} GFLOP/s; propagation (whole design time):")
+    for name, flops in (("every block", full), ("performed", performed)):
+        print(f"  {name:11s} {flops / 1e12:.2f} TFLOP, {flops / seconds / 1e9:.1f} GFLOP/s = "
+              f"{flops / seconds / rate:.0%} of the matmul rate")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
-from conftest import random_problem
+from conftest import random_problem, random_psd
 from sparselqg import covariance
 
 ENGINES = ["compiled", "numpy"]
@@ -51,3 +51,128 @@ def test_propagation_says_which_formulas_run(formulas, compiled, size, expected)
     """auto is dense up to a stacked size nN of 128 (DENSE_SIZE), structured above."""
     steps = covariance.propagation(formulas, compiled, size)
     assert (steps.formulas, steps.compiled) == (expected, compiled)
+
+
+# ------------------------------------------------------------------ the structured kernels
+
+def kernels(engine):
+    """The structured steps' block kernels: numpy's (the defaults) or the compiled twins."""
+    if engine == "numpy":
+        return {}, {}
+    from sparselqg._compiled import covariance as compiled
+
+    return ({"add_terms": compiled.add_block_terms, "mirror": compiled.mirror_block},
+            {"mirror": compiled.mirror_block})
+
+
+def closed_loop(seed, N=4, n=5, m=2):
+    """A random closed loop of N players (m controls each, blocks of n), a stacked Σ."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, n)) / np.sqrt(n)
+    B = rng.normal(size=(n, N * m))
+    Gamma = 0.3 * rng.normal(size=(N * m, n))
+    W = random_psd(rng, n, floor=0.1)
+    Sigma = random_psd(rng, N * n)
+    return Sigma, A, B, Gamma, W, [slice(j * m, (j + 1) * m) for j in range(N)]
+
+
+def gains(seed, N=4, n=5):
+    """Per-agent K, C, V of every kind the update tells apart: no sensor used, a
+    selection of few components (a gather), general low rank, nearly full rank,
+    and agents with different numbers of sensors."""
+    rng = np.random.default_rng(seed + 100)
+    K, C, V = [], [], []
+    for i in range(N):
+        kind = i % 4
+        p = 2 + i % 3
+        if kind == 0:                                             # selection, one used
+            Ci = np.eye(n)[rng.choice(n, p, replace=False)]
+            Ki = rng.normal(size=(n, p)) * (np.arange(p) == 0)
+        elif kind == 1:                                           # general, some used
+            Ci = rng.normal(size=(p, n))
+            Ki = rng.normal(size=(n, p)) * (np.arange(p) < 2)
+        elif kind == 2:                                           # nearly full rank
+            Ci = rng.normal(size=(n, n))
+            Ki = 0.2 * rng.normal(size=(n, n))
+        else:                                                     # no sensor used
+            Ci = rng.normal(size=(p, n))
+            Ki = np.zeros((n, p))
+        K.append(Ki)
+        C.append(Ci)
+        V.append(random_psd(rng, Ci.shape[0], floor=0.5))
+    return K, C, V
+
+
+def relative_error(a, b):
+    return np.abs(a - b).max() / np.abs(b).max()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("seed", range(3))
+def test_structured_steps_are_the_dense_formulas(seed, engine):
+    """The structured prediction and update (blocks above the diagonal, mirrored) agree
+    with the paper's matrices to 1e-12, are exactly symmetric, leave their input
+    alone unless told to overwrite it, and write the same bits over it when told."""
+    predict_kernels, update_kernels = kernels(engine)
+    Sigma, *loop = closed_loop(seed)
+    given = Sigma.copy()
+    prior = covariance.predict_structured(Sigma, *loop, **predict_kernels)
+    np.testing.assert_array_equal(Sigma, given)
+    assert relative_error(prior, covariance.predict_dense(Sigma, *loop)) <= 1e-12
+    np.testing.assert_array_equal(prior, prior.T)
+    written = covariance.predict_structured(given, *loop, overwrite=True, **predict_kernels)
+    assert written is given
+    np.testing.assert_array_equal(written, prior)
+
+    K, C, V = gains(seed)
+    kept = prior.copy()
+    post = covariance.update_structured(prior, K, C, V, **update_kernels)
+    np.testing.assert_array_equal(prior, kept)
+    assert relative_error(post, covariance.update_dense(prior, K, C, V)) <= 1e-12
+    np.testing.assert_array_equal(post, post.T)
+    written = covariance.update_structured(kept, K, C, V, overwrite=True, **update_kernels)
+    assert written is kept
+    np.testing.assert_array_equal(written, post)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_block_kernels_are_their_numpy_twins(seed):
+    """add_block_terms and mirror_block, compiled and numpy, on blocks that are views
+    of a larger matrix (off the diagonal and on it, blocks larger than a tile)."""
+    from sparselqg._compiled import covariance as compiled
+
+    rng = np.random.default_rng(seed)
+    n, N = 37, 3
+    out = rng.normal(size=(N * n, N * n))
+    by_row, by_column = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+    for i, k in [(0, 0), (0, 2), (1, 2), (2, 2)]:
+        block = (slice(i * n, (i + 1) * n), slice(k * n, (k + 1) * n))
+        twins = out.copy(), out.copy()
+        covariance.add_block_terms(twins[0][block], by_row, by_column)
+        compiled.add_block_terms(twins[1][block], by_row, by_column)
+        np.testing.assert_array_equal(twins[0], twins[1])
+        covariance.mirror_block(twins[0], i, k, n)
+        compiled.mirror_block(twins[1], i, k, n)
+        np.testing.assert_array_equal(twins[0], twins[1])
+        mirrored = twins[0][k * n:(k + 1) * n, i * n:(i + 1) * n]
+        if i == k:
+            np.testing.assert_array_equal(mirrored, mirrored.T)
+        else:
+            np.testing.assert_array_equal(mirrored, twins[0][block].T)
+
+
+def test_structured_steps_have_the_same_bits_in_threads(monkeypatch):
+    """The block rows spread over threads (here for blocks of any size) give the
+    same bits as one thread: a block's numbers never depend on which thread made it."""
+    Sigma, *loop = closed_loop(7, N=6)
+    K, C, V = gains(7, N=6)
+
+    def step(n_threads):
+        monkeypatch.setenv("SPARSELQG_NUM_THREADS", str(n_threads))
+        return covariance.update_structured(
+            covariance.predict_structured(Sigma, *loop), K, C, V)
+
+    one = step(1)
+    monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)
+    np.testing.assert_array_equal(step(2), one)
+    np.testing.assert_array_equal(step(3), one)
