@@ -56,13 +56,12 @@ def test_propagation_says_which_formulas_run(formulas, compiled, size, expected)
 # ------------------------------------------------------------------ the structured kernels
 
 def kernels(engine):
-    """The structured steps' block kernels: numpy's (the defaults) or the compiled twins."""
+    """The structured prediction's block kernel: numpy's (the default) or the compiled twin."""
     if engine == "numpy":
-        return {}, {}
+        return {}
     from sparselqg._compiled import covariance as compiled
 
-    return ({"add_terms": compiled.add_block_terms, "mirror": compiled.mirror_block},
-            {"mirror": compiled.mirror_block})
+    return {"add_terms": compiled.add_block_terms}
 
 
 def closed_loop(seed, N=4, n=5, m=2):
@@ -113,7 +112,7 @@ def test_structured_steps_are_the_dense_formulas(seed, engine):
     """The structured prediction and update (blocks above the diagonal, mirrored) agree
     with the paper's matrices to 1e-12, are exactly symmetric, leave their input
     alone unless told to overwrite it, and write the same bits over it when told."""
-    predict_kernels, update_kernels = kernels(engine)
+    predict_kernels = kernels(engine)
     Sigma, *loop = closed_loop(seed)
     given = Sigma.copy()
     prior = covariance.predict_structured(Sigma, *loop, **predict_kernels)
@@ -126,39 +125,48 @@ def test_structured_steps_are_the_dense_formulas(seed, engine):
 
     K, C, V = gains(seed)
     kept = prior.copy()
-    post = covariance.update_structured(prior, K, C, V, **update_kernels)
+    post = covariance.update_structured(prior, K, C, V)
     np.testing.assert_array_equal(prior, kept)
     assert relative_error(post, covariance.update_dense(prior, K, C, V)) <= 1e-12
     np.testing.assert_array_equal(post, post.T)
-    written = covariance.update_structured(kept, K, C, V, overwrite=True, **update_kernels)
+    written = covariance.update_structured(kept, K, C, V, overwrite=True)
     assert written is kept
     np.testing.assert_array_equal(written, post)
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_compiled_block_kernels_are_their_numpy_twins(seed):
-    """add_block_terms and mirror_block, compiled and numpy, on blocks that are views
-    of a larger matrix (off the diagonal and on it, blocks larger than a tile)."""
+def test_compiled_block_terms_are_their_numpy_twin(seed):
+    """add_block_terms, compiled and numpy, on blocks that are views of a larger matrix."""
     from sparselqg._compiled import covariance as compiled
 
     rng = np.random.default_rng(seed)
     n, N = 37, 3
     out = rng.normal(size=(N * n, N * n))
     by_row, by_column = rng.normal(size=(n, n)), rng.normal(size=(n, n))
-    for i, k in [(0, 0), (0, 2), (1, 2), (2, 2)]:
+    for i, k in [(0, 0), (0, 2), (1, 2)]:
         block = (slice(i * n, (i + 1) * n), slice(k * n, (k + 1) * n))
         twins = out.copy(), out.copy()
         covariance.add_block_terms(twins[0][block], by_row, by_column)
         compiled.add_block_terms(twins[1][block], by_row, by_column)
         np.testing.assert_array_equal(twins[0], twins[1])
-        covariance.mirror_block(twins[0], i, k, n)
-        compiled.mirror_block(twins[1], i, k, n)
-        np.testing.assert_array_equal(twins[0], twins[1])
-        mirrored = twins[0][k * n:(k + 1) * n, i * n:(i + 1) * n]
-        if i == k:
-            np.testing.assert_array_equal(mirrored, mirrored.T)
-        else:
-            np.testing.assert_array_equal(mirrored, twins[0][block].T)
+        np.testing.assert_array_equal(twins[0][block], out[block] + (by_row + by_column))
+
+
+@pytest.mark.parametrize("i, k", [(0, 0), (0, 2), (1, 2), (2, 2)])
+def test_mirror_block_copies_the_transposed_block(i, k):
+    """Block (k, i) becomes the transpose of block (i, k); a diagonal block its upper
+    triangle mirrored; nothing else moves."""
+    rng = np.random.default_rng(i + 3 * k)
+    n, N = 37, 3
+    out = rng.normal(size=(N * n, N * n))
+    expected = out.copy()
+    if i == k:
+        diagonal = expected[i * n:(i + 1) * n, i * n:(i + 1) * n]
+        diagonal[:] = np.triu(diagonal) + np.triu(diagonal, 1).T
+    else:
+        expected[k * n:(k + 1) * n, i * n:(i + 1) * n] = \
+            expected[i * n:(i + 1) * n, k * n:(k + 1) * n].T
+    np.testing.assert_array_equal(covariance.mirror_block(out, i, k, n), expected)
 
 
 def test_structured_steps_have_the_same_bits_in_threads(monkeypatch):

@@ -153,7 +153,7 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 
 @_overflow_checked
 def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
-                       overwrite: bool = False, mirror=None):
+                       overwrite: bool = False):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
     With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
@@ -167,8 +167,8 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     Only the blocks on and above the diagonal are computed (half the products),
     block by block while a block is in cache: the two products with F, the terms
     (``add_terms``, :func:`add_block_terms` or its compiled twin), and the block's
-    mirror image below the diagonal (``mirror``, :func:`mirror_block` or its compiled
-    twin): one pass over the matrix, the result exactly symmetric. Block (i, k) of
+    mirror image below the diagonal (:func:`mirror_block`): one pass over the
+    matrix, the result exactly symmetric. Block (i, k) of
     the result needs only block (i, k) of Σ (and H, computed first), so the block
     rows are independent (:func:`_over_bands` spreads them over threads) and with
     ``overwrite`` the result is written over ``Sigma`` (at a swarm's sizes a new
@@ -184,7 +184,7 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
     by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
     by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
-    add_terms, mirror = add_terms or add_block_terms, mirror or mirror_block
+    add_terms = add_terms or add_block_terms
     out = Sigma if overwrite else np.empty_like(Sigma)
 
     def new_worker():
@@ -197,7 +197,7 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
                 block = out[i * n:(i + 1) * n, columns]
                 np.matmul(F_block, F.T, out=block)
                 add_terms(block, by_row[i], by_column[k])
-                mirror(out, i, k, n)
+                mirror_block(out, i, k, n)
         return upper_blocks
 
     _over_bands(N, n, new_worker)
@@ -214,7 +214,7 @@ def add_block_terms(block, by_row, by_column):
 def mirror_block(out, i, k, n):
     """Block (k, i) of ``out`` (blocks of n) from the transposed block (i, k), i < k,
     or for i = k the block's lower triangle from its upper one: exactly symmetric.
-    The compiled twin copies tile by tile."""
+    (numpy's transposed copy of a block in cache is faster than a compiled loop's.)"""
     if i == k:
         mirror_upper(out[i * n:(i + 1) * n, i * n:(i + 1) * n])
     else:
@@ -261,7 +261,7 @@ def _padded(K, C, V):
 
 
 @_overflow_checked
-def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, mirror=None):
+def update_structured(Sigma_prior, K, C, V, overwrite: bool = False):
     """Eq. post_cov_update block by block, exploiting the zeroed sensors.
 
     :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top + \\delta_{ik}K_iV_iK_i^\\top` with
@@ -272,15 +272,14 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, mirror=None
 
     Block by block, while a block is in cache: :math:`L_i` on the left,
     :math:`L_k^\\top` on the right, the noise on a diagonal block, and the block's
-    mirror image below the diagonal (``mirror``, :func:`mirror_block` or its
-    compiled twin): one pass over the matrix, the result exactly symmetric, the
+    mirror image below the diagonal (:func:`mirror_block`): one pass over the
+    matrix, the result exactly symmetric, the
     block rows independent (:func:`_over_bands`). With ``overwrite`` the result is
     written over ``Sigma_prior`` (a design no longer needs the prior: a swarm's
     copy is a pass over gigabytes).
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
-    mirror = mirror or mirror_block
     Y = Sigma_prior if overwrite else Sigma_prior.copy()
     factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
 
@@ -293,7 +292,7 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, mirror=None
                 _apply_columns(block, factors[k])
             if k == i and factors[i] is not None:
                 block += factors[i].noise
-            mirror(Y, i, k, n)
+            mirror_block(Y, i, k, n)
 
     _over_bands(N, n, lambda: upper_blocks)
     return Y
@@ -374,15 +373,7 @@ def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices):
     from ._compiled import covariance
 
     return predict_structured(Sigma, A, B, Gamma, W, control_slices,
-                              add_terms=covariance.add_block_terms, overwrite=True,
-                              mirror=covariance.mirror_block)
-
-
-def _compiled_update_structured(Sigma_prior, K, C, V):
-    from ._compiled import covariance
-
-    return update_structured(Sigma_prior, K, C, V, overwrite=True,
-                             mirror=covariance.mirror_block)
+                              add_terms=covariance.add_block_terms, overwrite=True)
 
 
 def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation:
@@ -390,16 +381,17 @@ def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation
     :math:`O((nN)^3)` per step), ``"structured"`` (the block formulas,
     :math:`O(n^3N^2)`) or ``"auto"`` (dense up to ``DENSE_SIZE``, structured
     above), with the compiled twins or in numpy. The compiled dense step is
-    :mod:`sparselqg._compiled.covariance`; the compiled structured step is the
-    numpy one with its passes over memory (:func:`add_block_terms`, the
-    symmetrisation) compiled."""
+    :mod:`sparselqg._compiled.covariance`; the compiled structured prediction is
+    the numpy one with its terms on a block (:func:`add_block_terms`) compiled, the
+    structured update the numpy one. Both structured steps write over their input."""
     if formulas == "auto":
         formulas = "dense" if stacked_size <= DENSE_SIZE else "structured"
     if formulas == "dense":
         steps = ((_compiled_predict_dense, _compiled_update_dense) if compiled
                  else (predict_dense, update_dense))
     elif compiled:
-        steps = (_compiled_predict_structured, _compiled_update_structured)
+        steps = (_compiled_predict_structured, functools.partial(update_structured,
+                                                                  overwrite=True))
     else:
         steps = (functools.partial(predict_structured, overwrite=True),
                  functools.partial(update_structured, overwrite=True))

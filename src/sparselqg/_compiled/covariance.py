@@ -1,8 +1,8 @@
 r"""Compiled twins of the stacked covariance propagation of
 :mod:`sparselqg.covariance`: :func:`predict_dense` and :func:`update_dense`
 (the paper's matrices, eqs. prior_cov_update and post_cov_update) and
-:func:`add_block_terms` and :func:`mirror_block` (the structured prediction's
-and update's work on a block, while it is in cache).
+:func:`add_block_terms` (the structured prediction's terms on a block, while it
+is in cache).
 
 At the formation game's sizes (nN ≤ 128) two dense products of the paper's
 matrices cost less than the many small ones of the block formulas, and a numpy
@@ -59,25 +59,6 @@ def add_block_terms(block, by_row, by_column):
         for b in range(block.shape[1]):
             block[a, b] += by_row[a, b] + by_column[a, b]
     return block
-
-
-#: :func:`mirror_block` copies tiles of this many rows and columns (a tile and its
-#: mirror fit in the first-level cache).
-MIRROR_TILE = 32
-
-
-@njit(**_OPTIONS)
-def mirror_block(out, i, k, n):
-    """Block (k, i) of ``out`` from the transposed block (i, k), or for i = k the
-    block's lower triangle from its upper one, tile by tile (twin of
-    :func:`sparselqg.covariance.mirror_block`)."""
-    r0, c0 = i * n, k * n
-    for a0 in range(0, n, MIRROR_TILE):
-        for b0 in range(a0 if i == k else 0, n, MIRROR_TILE):
-            for b in range(b0, min(b0 + MIRROR_TILE, n)):
-                for a in range(a0, min(a0 + MIRROR_TILE, b if i == k else n)):
-                    out[c0 + b, r0 + a] = out[r0 + a, c0 + b]
-    return out
 
 
 @njit(**_OPTIONS)
