@@ -184,3 +184,20 @@ def test_structured_steps_have_the_same_bits_in_threads(monkeypatch):
     monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)
     np.testing.assert_array_equal(step(2), one)
     np.testing.assert_array_equal(step(3), one)
+
+
+@pytest.mark.parametrize("threaded_block", [1, covariance.THREADED_BLOCK])
+def test_check_overflow_names_the_first_agent_in_threads_and_in_one(threaded_block,
+                                                                    monkeypatch):
+    """The check (its bands summed in threads, or one sum) passes a finite matrix,
+    also one whose sum overflows, and names the first agent whose rows hold inf/NaN."""
+    from sparselqg.errors import NotFiniteError
+
+    monkeypatch.setattr(covariance, "THREADED_BLOCK", threaded_block)
+    monkeypatch.setenv("SPARSELQG_NUM_THREADS", "2")
+    n, N = 3, 4
+    Sigma = np.full((n * N, n * N), 1e308)
+    covariance.check_overflow(Sigma, 5, "prior", n)
+    Sigma[7, 10] = Sigma[10, 7] = np.nan
+    with pytest.raises(NotFiniteError, match="prior error covariance of agent 2 overflows at t=5"):
+        covariance.check_overflow(Sigma, 5, "prior", n)

@@ -96,13 +96,25 @@ def _over_bands(count: int, n: int, new_worker) -> None:
         run_all([run] * (threads() if n >= THREADED_BLOCK else 1))
 
 
+def _sum_is_finite(Sigma: np.ndarray, n: int) -> bool:
+    """Whether the sum of Sigma's entries is finite (so every entry is), its bands of
+    n rows summed in threads from THREADED_BLOCK on (a swarm's check is a pass over
+    gigabytes)."""
+    N = Sigma.shape[0] // n
+    with np.errstate(over="ignore", invalid="ignore"):     # a finite sum that overflows
+        if n < THREADED_BLOCK or N < 2:
+            return bool(np.isfinite(Sigma.sum()))
+        sums = np.empty(N)
+        _over_bands(N, n, lambda: lambda i: sums.__setitem__(i, Sigma[i * n:(i + 1) * n].sum()))
+        return bool(np.isfinite(sums.sum()))
+
+
 def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
     """Raise :class:`NotFiniteError` when the stacked covariance of step t (its
     ``stage``, ``"prior"`` or ``"posterior"``, blocks of n rows per agent) holds NaN
     or inf, naming the first agent whose rows do."""
-    with np.errstate(over="ignore", invalid="ignore"):     # a finite sum that overflows
-        if np.isfinite(Sigma.sum()):        # the common case in one pass, no copy
-            return
+    if _sum_is_finite(Sigma, n):           # the common case in one pass, no copy
+        return
     first = first_non_finite(Sigma)
     if first is not None:
         agent = first[0] // n
