@@ -40,8 +40,8 @@ def test_small_linear_algebra_against_numpy():
         assert ok
         np.testing.assert_allclose(inverse @ A, np.eye(p), rtol=0, atol=1e-9)
         L = np.linalg.cholesky(A)
-        np.testing.assert_allclose(compiled_linalg.lower_inverse(L), np.linalg.inv(L),
-                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(compiled_linalg.lower_inverse(L, np.full((p, p), np.nan)),
+                                   np.linalg.inv(L), rtol=1e-10, atol=1e-12)
         Z, rhs = rng.normal(size=(p, p)), rng.normal(size=p)
         ok, x = compiled_linalg.solve(Z, rhs)
         assert ok
@@ -100,7 +100,8 @@ def test_lower_inverse_is_the_column_by_column_substitution():
                 for k in range(j, i):
                     acc += L[i, k] * expected[k, j]
                 expected[i, j] = -acc / L[i, i]
-        np.testing.assert_array_equal(compiled_linalg.lower_inverse(L), expected)
+        np.testing.assert_array_equal(compiled_linalg.lower_inverse(L, np.full((p, p), np.nan)),
+                                      expected)
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])

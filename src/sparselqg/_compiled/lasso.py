@@ -42,7 +42,7 @@ from ..gains import EPS, FORWARD_ERROR_FACTOR, UNIT_RANGE, ZERO_SLACK
 from ..lasso import CHECK_TOL, ROUNDOFF_SHARE
 from . import NOT_PD, PENDING, SOLVED
 from . import OPTIONS as _OPTIONS
-from .linalg import column_groups, frobenius, group_sq_norms, solve, spd_inverse
+from .linalg import column_groups, frobenius, group_sq_norms, solve, spd_inverse, spd_inverse_into
 
 
 @njit(**_OPTIONS)
@@ -137,16 +137,17 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
             Gs[a, b] = G[a, cols[b]]
     Z = np.empty((q, q))
     rhs = np.empty(q)
+    Ainv, factor, factor_inverse = np.empty((k, k)), np.empty((k, k)), np.empty((k, k))
+    KS, KtK = np.empty((G.shape[0], k)), np.empty((k, k))
     iterations = 0
     while True:
         for a in range(k):
             for b in range(k):
                 A[a, b] = H[cols[a], cols[b]]
             A[a, a] += theta[groups[local_group[a]]]
-        ok, Ainv = spd_inverse(A)
-        if not ok:
+        if not spd_inverse_into(A, Ainv, factor, factor_inverse):
             return 2, Gs, np.zeros(q), iterations
-        KS = Gs @ Ainv
+        np.dot(Gs, Ainv, KS)
         sq = group_sq_norms(KS, local_group, q)
         residual = 0.0
         for r in range(q):
@@ -158,7 +159,7 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
             return 2, KS, np.sqrt(sq), iterations
         iterations += 1
         # Z_ρσ = Σ_{a∈ρ, b∈σ} (K_SᵀK_S)_ab (A⁻¹)_ab, the coupling of the groups' norms
-        KtK = KS.T @ KS
+        np.dot(KS.T, KS, KtK)
         Z[:] = 0.0
         for a in range(k):
             for b in range(k):

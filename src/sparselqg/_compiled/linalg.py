@@ -136,13 +136,12 @@ def extreme_eigenvalues(A, work):
 
 
 @njit(**_OPTIONS)
-def lower_inverse(L):
-    """L⁻¹ of a lower triangular L (only its lower triangle is read), by forward
-    substitution, row by row: a row's entries do not depend on one another, so
-    their sums (each in the order of the column-by-column substitution, the same
+def lower_inverse(L, out):
+    """L⁻¹ of a lower triangular L (only its lower triangle is read) into ``out``, by
+    forward substitution, row by row: a row's entries do not depend on one another,
+    so their sums (each in the order of the column-by-column substitution, the same
     bits) overlap."""
     p = L.shape[0]
-    out = np.zeros((p, p))
     for i in range(p):
         for j in range(i):
             acc = 0.0
@@ -150,13 +149,16 @@ def lower_inverse(L):
                 acc += L[i, k] * out[k, j]
             out[i, j] = -acc / L[i, i]
         out[i, i] = 1.0 / L[i, i]
+        for j in range(i + 1, p):
+            out[i, j] = 0.0
     return out
 
 
 @njit(**_OPTIONS)
 def spd_inverse(A):
     """(ok, A⁻¹) for a symmetric positive definite A, through its Cholesky factor;
-    ok is False when A is not numerically positive definite.
+    ok is False (and the second value meaningless) when A is not numerically
+    positive definite.
 
     An explicit inverse where :func:`sparselqg.numerics.right_solve_spd` solves:
     the kernels need M⁻¹ itself (K* = SM⁻¹ and the condition bound
@@ -165,16 +167,27 @@ def spd_inverse(A):
     the Cholesky factor has a forward error of order ε κ(M), like a solve; the
     reset decisions built on it carry a margin of ``FORWARD_ERROR_FACTOR`` ε κ(M)
     (``uncertain_decision``), and every lasso answer is verified by its KKT
-    residual computed from its definition. The factor is numba's
-    ``np.linalg.cholesky(A)``'s, bit for bit (the same LAPACK call,
-    :func:`_dpotrf_upper`), so K* is the same with either."""
-    L = A.copy()
-    if _dpotrf_upper(L) != 0:
-        return False, A
+    residual computed from its definition."""
+    p = A.shape[0]
+    out = np.empty((p, p))
+    return spd_inverse_into(A, out, np.empty((p, p)), np.empty((p, p))), out
+
+
+@njit(**_OPTIONS)
+def spd_inverse_into(A, out, factor, factor_inverse):
+    """:func:`spd_inverse` into ``out``, with ``factor`` and ``factor_inverse`` (p × p,
+    C order) its workspace, for the loops that invert one matrix after another;
+    returns ok. The factor is numba's ``np.linalg.cholesky(A)``'s, bit for bit (the
+    same LAPACK call, :func:`_dpotrf_upper`), so K* is the same with either."""
+    factor[:] = A
+    if _dpotrf_upper(factor) != 0:
+        return False
     if A.shape[0] > SMALL:
-        return True, np.ascontiguousarray(np.linalg.inv(A))
-    Linv = lower_inverse(L)
-    return True, Linv.T @ Linv
+        out[:] = np.linalg.inv(A)
+        return True
+    lower_inverse(factor, factor_inverse)
+    np.dot(factor_inverse.T, factor_inverse, out)
+    return True
 
 
 @njit(**_OPTIONS)
