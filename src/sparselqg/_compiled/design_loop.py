@@ -19,7 +19,7 @@ from . import OPTIONS as _OPTIONS
 from . import SOLVED, UNCERTAIN
 from .covariance import predict_dense, update_dense
 from .lasso import lasso_batch, uncertain_decision
-from .linalg import column_groups, eigen_work, extreme_eigenvalues
+from .linalg import column_groups, eigen_work, extreme_eigenvalues, frobenius
 
 
 @njit(**_OPTIONS)
@@ -84,7 +84,7 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
         for j in range(k):
             block = Sigma[j * n:(j + 1) * n, j * n:(j + 1) * n]
             out.trace_post[j, t] = np.trace(block)
-            out.norm_post[j, t] = np.sqrt(np.sum(block * block))
+            out.norm_post[j, t] = frobenius(block)           # np.sum(block * block)'s bits
             if out.post.shape[0]:
                 out.post[j, t] = block
     return T + 1

@@ -72,7 +72,10 @@ def kkt_terms(K, M, S, col_group, lam):
     and ‖grad[ρ]‖ (at most λ_ρ at the minimiser where K[ρ] = 0).
     """
     P = lam.size
-    grad = 2.0 * ((K @ M - S) @ M)
+    misfit = K @ M
+    misfit -= S
+    grad = misfit @ M
+    grad *= 2.0                                          # 2((KM − S)M), without temporaries
     norms = np.sqrt(group_sq_norms(K, col_group, P))
     unit = np.zeros(P)
     for r in range(P):
