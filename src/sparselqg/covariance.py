@@ -353,8 +353,9 @@ def _apply_columns(block, factor):
 
 class Propagation(NamedTuple):
     """The two steps of the stacked covariance a design runs, and what they are.
-    ``update`` may write its result over the prior it is given (the structured
-    one does): a caller keeps a copy of what it needs of the prior."""
+    Each may write its result over the matrix it is given (the structured ones
+    do: at a swarm's sizes a new matrix a step is a gigabyte of fresh pages): a
+    caller keeps a copy of what it needs of the posterior and of the prior."""
 
     predict: object               # (Sigma, A, B, Gamma, W, control_slices) -> Sigma⁻
     update: object                # (Sigma⁻, K, C, V) -> Sigma (lists of per-agent K, C, V)
