@@ -190,8 +190,12 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     n = A.shape[0]
     F = A - B @ Gamma
     rows = Sigma.reshape(N, n, N * n)
-    # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones.
-    H = B @ np.concatenate([Gamma[cu] @ rows[j] for j, cu in enumerate(control_slices)])
+    # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones, a pass over
+    # Σ (its block rows in threads)
+    GammaSigma = np.empty((Gamma.shape[0], N * n))
+    _over_bands(N, n, lambda: lambda j: np.matmul(Gamma[control_slices[j]], rows[j],
+                                                  out=GammaSigma[control_slices[j]]))
+    H = B @ GammaSigma
     H_blocks = H.reshape(n, N, n).transpose(1, 0, 2)                   # H_j, (N, n, n)
     HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
     by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
