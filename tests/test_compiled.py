@@ -86,6 +86,27 @@ def test_cholesky_by_name_is_numbas_cholesky():
     np.testing.assert_array_equal(np.tril(L), numba_cholesky(nan))
 
 
+@numba.njit
+def numba_inverse(A):
+    return np.linalg.inv(A)
+
+
+def test_large_inverse_from_the_factor():
+    """Above SMALL the Newton iteration's inverse comes from the Cholesky factor
+    (dpotri): A⁻¹ to round-off, exactly symmetric; what is not positive definite
+    fails. Without the flag it is numba's np.linalg.inv (the structured designs' K*)."""
+    rng = np.random.default_rng(12)
+    for p in (compiled_linalg.SMALL + 1, 48):
+        A = spd(rng, p, 1e3)
+        work = [np.empty((p, p)) for _ in range(3)]
+        assert compiled_linalg.spd_inverse_into(A, *work, True)
+        np.testing.assert_allclose(work[0] @ A, np.eye(p), rtol=0, atol=1e-10)
+        np.testing.assert_array_equal(work[0], work[0].T)
+        assert compiled_linalg.spd_inverse_into(A, *work)
+        np.testing.assert_array_equal(work[0], numba_inverse(A))
+        assert not compiled_linalg.spd_inverse_into(-A, *work, True)
+
+
 def test_lower_inverse_is_the_column_by_column_substitution():
     """Row by row, each entry's sum in the order of the textbook column-by-column
     forward substitution: the same bits."""

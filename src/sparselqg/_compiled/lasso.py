@@ -148,7 +148,7 @@ def _support_newton(H, G, cols, local_group, groups, lam, theta, target, budget)
             for b in range(k):
                 A[a, b] = H[cols[a], cols[b]]
             A[a, a] += theta[groups[local_group[a]]]
-        if not spd_inverse_into(A, Ainv, factor, factor_inverse):
+        if not spd_inverse_into(A, Ainv, factor, factor_inverse, True):
             return 2, Gs, np.zeros(q), iterations
         np.dot(Gs, Ainv, KS)
         sq = group_sq_norms(KS, local_group, q)

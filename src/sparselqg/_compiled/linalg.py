@@ -25,7 +25,7 @@ SMALL = 32
 # Cholesky factorisation's). The compiled code refers to the symbols, not to
 # addresses, so numba's disk cache holds; every process binds them here to SciPy's
 # LAPACK, the one numba's own np.linalg calls.
-_LAPACK = ("dsytd2", "dsterf", "dpotrf")
+_LAPACK = ("dsytd2", "dsterf", "dpotrf", "dpotri")
 for _name in _LAPACK:
     llvm.add_symbol(f"sparselqg_{_name}",
                     get_cython_function_address("scipy.linalg.cython_lapack", _name))
@@ -65,16 +65,10 @@ def _dsterf(typingctx, n, d, e, info):
     return types.void(n, d, e, info), _lapack_codegen("dsterf")
 
 
-@intrinsic
-def _dpotrf_upper(typingctx, a):
-    """LAPACK's dpotrf("U") in place on the square C-order float64 ``a``: the call of
-    numba's ``np.linalg.cholesky`` (Fortran's upper triangle is C's lower one), whose
-    factor it leaves in ``a``'s lower triangle, without the copy and the zeroing of
-    the other triangle. Returns LAPACK's info (0: factorised; > 0: not positive
-    definite), its scalar arguments on the stack."""
-    if not (isinstance(a, types.Array) and a.ndim == 2 and a.layout == "C"
-            and a.dtype == types.float64):
-        return None
+def _upper_square_codegen(name: str):
+    """Code that calls LAPACK's ``name`` (uplo, n, a, lda, info) with uplo "U" on the
+    square C-order array argument (Fortran's upper triangle is C's lower one), its
+    scalar arguments on the stack; the call returns LAPACK's info."""
 
     def codegen(context, builder, sig, args):
         array = context.make_array(sig.args[0])(context, builder, args[0])
@@ -83,10 +77,35 @@ def _dpotrf_upper(typingctx, a):
         uplo = cgutils.alloca_once_value(builder, ir.Constant(ir.IntType(8), ord("U")))
         size = cgutils.alloca_once_value(builder, n)
         info = cgutils.alloca_once_value(builder, ir.Constant(int32, 0))
-        _call_lapack(builder, "dpotrf", [uplo, size, array.data, size, info])
+        _call_lapack(builder, name, [uplo, size, array.data, size, info])
         return builder.load(info)
 
-    return types.int32(a), codegen
+    return codegen
+
+
+def _square_c_float(a) -> bool:
+    return (isinstance(a, types.Array) and a.ndim == 2 and a.layout == "C"
+            and a.dtype == types.float64)
+
+
+@intrinsic
+def _dpotrf_upper(typingctx, a):
+    """LAPACK's dpotrf("U") in place on the square C-order float64 ``a``: the call of
+    numba's ``np.linalg.cholesky``, whose factor it leaves in ``a``'s lower triangle,
+    without the copy and the zeroing of the other triangle. Returns LAPACK's info
+    (0: factorised; > 0: not positive definite)."""
+    if not _square_c_float(a):
+        return None
+    return types.int32(a), _upper_square_codegen("dpotrf")
+
+
+@intrinsic
+def _dpotri_upper(typingctx, a):
+    """LAPACK's dpotri("U") in place on the factor that :func:`_dpotrf_upper` left in
+    ``a``: the lower triangle of the matrix's inverse. Returns LAPACK's info."""
+    if not _square_c_float(a):
+        return None
+    return types.int32(a), _upper_square_codegen("dpotri")
 
 
 #: Where LAPACK's dsyevd scales the matrix first (its RMIN, RMAX, rounded inwards):
@@ -174,16 +193,30 @@ def spd_inverse(A):
 
 
 @njit(**_OPTIONS)
-def spd_inverse_into(A, out, factor, factor_inverse):
+def spd_inverse_into(A, out, factor, factor_inverse, large_from_factor=False):
     """:func:`spd_inverse` into ``out``, with ``factor`` and ``factor_inverse`` (p × p,
     C order) its workspace, for the loops that invert one matrix after another;
     returns ok. The factor is numba's ``np.linalg.cholesky(A)``'s, bit for bit (the
-    same LAPACK call, :func:`_dpotrf_upper`), so K* is the same with either."""
+    same LAPACK call, :func:`_dpotrf_upper`), so K* is the same with either.
+
+    Above ``SMALL``, np.linalg.inv(A) (its LU factorisation: the bits of the
+    structured designs' K*), or with ``large_from_factor`` the inverse from the
+    Cholesky factor already computed (LAPACK's dpotri, exactly symmetric; a
+    quarter of the time at p = 48) for the secular Newton iteration, whose
+    iterates are not outputs: every answer is checked by its KKT residual, and
+    the decisions built on its norms carry the margin of ``uncertain_decision``."""
     factor[:] = A
     if _dpotrf_upper(factor) != 0:
         return False
     if A.shape[0] > SMALL:
-        out[:] = np.linalg.inv(A)
+        if not large_from_factor:
+            out[:] = np.linalg.inv(A)
+            return True
+        if _dpotri_upper(factor) != 0:
+            return False
+        for a in range(A.shape[0]):
+            for b in range(A.shape[0]):
+                out[a, b] = factor[max(a, b), min(a, b)]
         return True
     lower_inverse(factor, factor_inverse)
     np.dot(factor_inverse.T, factor_inverse, out)
