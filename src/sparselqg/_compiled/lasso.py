@@ -336,7 +336,7 @@ def _nearest(features, history_features, history_eta, filled, j):
     The squared distances of four slots are summed side by side: each slot's sum
     keeps its order (its bits, so the choice), but four chains of dependent
     additions overlap instead of running one after another (most of the time of
-    a slot's 291 terms). Where fewer than four slots are left the last one is
+    a slot's terms: 291 in the formation game). Where fewer than four slots are left the last one is
     summed again, and a repeat cannot win (``<``): the first nearest slot wins."""
     slots = min(filled[j], history_features.shape[0])
     best, best_d = -1, np.inf

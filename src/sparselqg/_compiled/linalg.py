@@ -84,6 +84,8 @@ def _upper_square_codegen(name: str):
 
 
 def _square_c_float(a) -> bool:
+    """Whether the numba type ``a`` is what the LAPACK calls below take: a 2-d C-order
+    float64 array (squareness is the caller's)."""
     return (isinstance(a, types.Array) and a.ndim == 2 and a.layout == "C"
             and a.dtype == types.float64)
 
