@@ -227,12 +227,21 @@ def add_block_terms(block, by_row, by_column):
     return block
 
 
+@functools.cache
+def _strictly_lower(n: int):
+    """The indices of an n × n block's strictly lower triangle (made once per n: a
+    swarm's design mirrors a diagonal block N times a step)."""
+    return np.tril_indices(n, -1)
+
+
 def mirror_block(out, i, k, n):
     """Block (k, i) of ``out`` (blocks of n) from the transposed block (i, k), i < k,
     or for i = k the block's lower triangle from its upper one: exactly symmetric.
     (numpy's transposed copy of a block in cache is faster than a compiled loop's.)"""
     if i == k:
-        mirror_upper(out[i * n:(i + 1) * n, i * n:(i + 1) * n])
+        block = out[i * n:(i + 1) * n, i * n:(i + 1) * n]
+        lower = _strictly_lower(n)
+        block[lower] = block.T[lower]
     else:
         out[k * n:(k + 1) * n, i * n:(i + 1) * n] = out[i * n:(i + 1) * n, k * n:(k + 1) * n].T
     return out
