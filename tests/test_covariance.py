@@ -140,33 +140,59 @@ def test_compiled_block_terms_are_their_numpy_twin(seed):
     from sparselqg._compiled import covariance as compiled
 
     rng = np.random.default_rng(seed)
-    n, N = 37, 3
+    n, N = 37, 4
     out = rng.normal(size=(N * n, N * n))
-    by_row, by_column = rng.normal(size=(n, n)), rng.normal(size=(n, n))
-    for i, k in [(0, 0), (0, 2), (1, 2)]:
-        block = (slice(i * n, (i + 1) * n), slice(k * n, (k + 1) * n))
+    by_row, by_column = rng.normal(size=(n, n)), rng.normal(size=(N, n, n))
+    for i, k0, k1 in [(0, 0, 1), (0, 1, 4), (1, 2, 3), (3, 3, 4)]:
         twins = out.copy(), out.copy()
-        covariance.add_block_terms(twins[0][block], by_row, by_column)
-        compiled.add_block_terms(twins[1][block], by_row, by_column)
+        covariance.add_block_terms(covariance._blocks(twins[0], i, k0, k1, n), by_row,
+                                   by_column[k0:k1])
+        compiled.add_block_terms(covariance._blocks(twins[1], i, k0, k1, n), by_row,
+                                 by_column[k0:k1])
         np.testing.assert_array_equal(twins[0], twins[1])
-        np.testing.assert_array_equal(twins[0][block], out[block] + (by_row + by_column))
+        for k in range(k0, k1):
+            block = (slice(i * n, (i + 1) * n), slice(k * n, (k + 1) * n))
+            np.testing.assert_array_equal(twins[0][block], out[block] + (by_row + by_column[k]))
 
 
-@pytest.mark.parametrize("i, k", [(0, 0), (0, 2), (1, 2), (2, 2)])
-def test_mirror_block_copies_the_transposed_block(i, k):
-    """Block (k, i) becomes the transpose of block (i, k); a diagonal block its upper
+@pytest.mark.parametrize("i, k0, k1", [(0, 0, 1), (0, 0, 3), (0, 2, 3), (1, 1, 3), (2, 2, 3)])
+def test_mirror_blocks_copies_the_transposed_blocks(i, k0, k1):
+    """Blocks (k, i) become the transposes of blocks (i, k); a diagonal block its upper
     triangle mirrored; nothing else moves."""
-    rng = np.random.default_rng(i + 3 * k)
+    rng = np.random.default_rng(i + 3 * k0 + 9 * k1)
     n, N = 37, 3
     out = rng.normal(size=(N * n, N * n))
     expected = out.copy()
-    if i == k:
-        diagonal = expected[i * n:(i + 1) * n, i * n:(i + 1) * n]
-        diagonal[:] = np.triu(diagonal) + np.triu(diagonal, 1).T
-    else:
-        expected[k * n:(k + 1) * n, i * n:(i + 1) * n] = \
-            expected[i * n:(i + 1) * n, k * n:(k + 1) * n].T
-    np.testing.assert_array_equal(covariance.mirror_block(out, i, k, n), expected)
+    for k in range(k0, k1):
+        if k == i:
+            diagonal = expected[i * n:(i + 1) * n, i * n:(i + 1) * n]
+            diagonal[:] = np.triu(diagonal) + np.triu(diagonal, 1).T
+        else:
+            expected[k * n:(k + 1) * n, i * n:(i + 1) * n] = \
+                expected[i * n:(i + 1) * n, k * n:(k + 1) * n].T
+    np.testing.assert_array_equal(covariance.mirror_blocks(out, i, k0, k1, n), expected)
+
+
+@pytest.mark.parametrize("n, chunk", [(200, 1), (128, 4), (48, 28), (4, 4096)])
+def test_blocks_are_taken_as_many_as_fit_in_cache(n, chunk):
+    """Large blocks one at a time, small ones many at a time; every block once."""
+    ranges = covariance._chunks_of_blocks(2, 60, n)
+    assert ranges[0] == (2, min(2 + chunk, 60))
+    assert [k for k0, k1 in ranges for k in range(k0, k1)] == list(range(2, 60))
+
+
+def test_structured_steps_are_the_same_in_any_chunks(monkeypatch):
+    """The blocks of a block row one at a time or all in one stacked product: the same
+    bits (the same products on every block)."""
+    Sigma, *loop = closed_loop(11, N=5)
+    K, C, V = gains(11, N=5)
+
+    def step():
+        return covariance.update_structured(covariance.predict_structured(Sigma, *loop), K, C, V)
+
+    many = step()
+    monkeypatch.setattr(covariance, "CACHED_BLOCKS_BYTES", 1)
+    np.testing.assert_array_equal(step(), many)
 
 
 def test_structured_steps_have_the_same_bits_in_threads(monkeypatch):

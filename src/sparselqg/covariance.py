@@ -73,6 +73,24 @@ DENSE_SIZE = 128
 #: one at a time do not.
 THREADED_BLOCK = 128
 
+#: The structured steps work on the blocks of a block row a few at a time: as many
+#: as fit in this many bytes (about a core's share of the second-level cache), so
+#: that large blocks are done one at a time while in cache and small ones in a few
+#: stacked products (at N = 12 a step is bound by the calls, not the arithmetic).
+CACHED_BLOCKS_BYTES = 2**19
+
+
+def _chunks_of_blocks(first: int, count: int, n: int):
+    """Ranges (k0, k1) of the blocks first..count-1 of a block row, blocks of n, each
+    range as many blocks as fit in CACHED_BLOCKS_BYTES (at least one)."""
+    step = max(1, CACHED_BLOCKS_BYTES // (8 * n * n))
+    return [(k0, min(k0 + step, count)) for k0 in range(first, count, step)]
+
+
+def _blocks(M, i, k0, k1, n):
+    """Blocks (i, k0..k1-1) of M (blocks of n) as a (k1 - k0, n, n) view."""
+    return M[i * n:(i + 1) * n, k0 * n:k1 * n].reshape(n, k1 - k0, n).transpose(1, 0, 2)
+
 
 def _over_bands(count: int, n: int, new_worker) -> None:
     """Run a worker on every band 0..count-1 of block rows (blocks of n states): each
@@ -179,7 +197,7 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     Only the blocks on and above the diagonal are computed (half the products),
     block by block while a block is in cache: the two products with F, the terms
     (``add_terms``, :func:`add_block_terms` or its compiled twin), and the block's
-    mirror image below the diagonal (:func:`mirror_block`): one pass over the
+    mirror image below the diagonal (:func:`mirror_blocks`): one pass over the
     matrix, the result exactly symmetric. Block (i, k) of
     the result needs only block (i, k) of Σ (and H, computed first), so the block
     rows are independent (:func:`_over_bands` spreads them over threads) and with
@@ -203,28 +221,30 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     add_terms = add_terms or add_block_terms
     out = Sigma if overwrite else np.empty_like(Sigma)
 
+    chunk = _chunks_of_blocks(0, N, n)[0]
+
     def new_worker():
-        F_block = np.empty((n, n))
+        F_blocks = np.empty((chunk[1] - chunk[0], n, n))
 
         def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k >= i (W in
-            for k in range(i, N):                # every block, convention 1)
-                columns = slice(k * n, (k + 1) * n)
-                np.matmul(F, rows[i][:, columns], out=F_block)
-                block = out[i * n:(i + 1) * n, columns]
-                np.matmul(F_block, F.T, out=block)
-                add_terms(block, by_row[i], by_column[k])
-                mirror_block(out, i, k, n)
+            for k0, k1 in _chunks_of_blocks(i, N, n):        # every block, convention 1)
+                F_Sigma = np.matmul(F, _blocks(Sigma, i, k0, k1, n), out=F_blocks[:k1 - k0])
+                blocks = _blocks(out, i, k0, k1, n)
+                np.matmul(F_Sigma, F.T, out=blocks)
+                add_terms(blocks, by_row[i], by_column[k0:k1])
+                mirror_blocks(out, i, k0, k1, n)
         return upper_blocks
 
     _over_bands(N, n, new_worker)
     return out
 
 
-def add_block_terms(block, by_row, by_column):
-    """block += by_row + by_column, in place (n × n each; ``block`` may be a view of a
-    larger matrix). The compiled twin does it without a temporary."""
-    block += by_row + by_column
-    return block
+def add_block_terms(blocks, by_row, by_column):
+    """blocks[k] += by_row + by_column[k], in place (blocks and by_column (K, n, n),
+    by_row (n, n); ``blocks`` may be a view of a larger matrix). The compiled twin
+    does it without a temporary."""
+    blocks += by_row + by_column
+    return blocks
 
 
 @functools.cache
@@ -234,16 +254,19 @@ def _strictly_lower(n: int):
     return np.tril_indices(n, -1)
 
 
-def mirror_block(out, i, k, n):
-    """Block (k, i) of ``out`` (blocks of n) from the transposed block (i, k), i < k,
-    or for i = k the block's lower triangle from its upper one: exactly symmetric.
-    (numpy's transposed copy of a block in cache is faster than a compiled loop's.)"""
-    if i == k:
+def mirror_blocks(out, i, k0, k1, n):
+    """Blocks (k, i) of ``out`` (blocks of n) from the transposed blocks (i, k), for
+    k0 <= k < k1, k >= i; for k = i the block's lower triangle from its upper one:
+    exactly symmetric. (numpy's transposed copy of blocks in cache is faster than a
+    compiled loop's.)"""
+    if k0 == i:
         block = out[i * n:(i + 1) * n, i * n:(i + 1) * n]
         lower = _strictly_lower(n)
         block[lower] = block.T[lower]
-    else:
-        out[k * n:(k + 1) * n, i * n:(i + 1) * n] = out[i * n:(i + 1) * n, k * n:(k + 1) * n].T
+        k0 += 1
+    if k1 > k0:
+        out[k0 * n:k1 * n, i * n:(i + 1) * n].reshape(k1 - k0, n, n)[:] = \
+            _blocks(out, i, k0, k1, n).transpose(0, 2, 1)
     return out
 
 
@@ -297,7 +320,7 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False):
 
     Block by block, while a block is in cache: :math:`L_i` on the left,
     :math:`L_k^\\top` on the right, the noise on a diagonal block, and the block's
-    mirror image below the diagonal (:func:`mirror_block`): one pass over the
+    mirror image below the diagonal (:func:`mirror_blocks`): one pass over the
     matrix, the result exactly symmetric, the
     block rows independent (:func:`_over_bands`). With ``overwrite`` the result is
     written over ``Sigma_prior`` (a design no longer needs the prior: a swarm's
@@ -309,15 +332,16 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False):
     factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
 
     def upper_blocks(i):                            # block row i, blocks k >= i
-        for k in range(i, N):
-            block = Y[i * n:(i + 1) * n, k * n:(k + 1) * n]
+        for k0, k1 in _chunks_of_blocks(i, N, n):
             if factors[i] is not None:
-                _apply_rows(block, factors[i])
-            if factors[k] is not None:
-                _apply_columns(block, factors[k])
-            if k == i and factors[i] is not None:
-                block += factors[i].noise
-            mirror_block(Y, i, k, n)
+                _apply_rows(Y[i * n:(i + 1) * n, k0 * n:k1 * n], factors[i])
+            blocks = _blocks(Y, i, k0, k1, n)
+            for k in range(k0, k1):
+                if factors[k] is not None:
+                    _apply_columns(blocks[k - k0], factors[k])
+            if k0 == i and factors[i] is not None:
+                blocks[0] += factors[i].noise
+            mirror_blocks(Y, i, k0, k1, n)
 
     _over_bands(N, n, lambda: upper_blocks)
     return Y

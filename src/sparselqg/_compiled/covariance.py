@@ -1,8 +1,8 @@
 r"""Compiled twins of the stacked covariance propagation of
 :mod:`sparselqg.covariance`: :func:`predict_dense` and :func:`update_dense`
 (the paper's matrices, eqs. prior_cov_update and post_cov_update) and
-:func:`add_block_terms` (the structured prediction's terms on a block, while it
-is in cache).
+:func:`add_block_terms` (the structured prediction's terms on blocks, while they
+are in cache).
 
 At the formation game's sizes (nN ≤ 128) two dense products of the paper's
 matrices cost less than the many small ones of the block formulas, and a numpy
@@ -52,13 +52,14 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
 
 
 @njit(**_OPTIONS)
-def add_block_terms(block, by_row, by_column):
-    """block += by_row + by_column, in place, without a temporary (twin of
+def add_block_terms(blocks, by_row, by_column):
+    """blocks[k] += by_row + by_column[k], in place, without a temporary (twin of
     :func:`sparselqg.covariance.add_block_terms`)."""
-    for a in range(block.shape[0]):
-        for b in range(block.shape[1]):
-            block[a, b] += by_row[a, b] + by_column[a, b]
-    return block
+    for k in range(blocks.shape[0]):
+        for a in range(blocks.shape[1]):
+            for b in range(blocks.shape[2]):
+                blocks[k, a, b] += by_row[a, b] + by_column[k, a, b]
+    return blocks
 
 
 @njit(**_OPTIONS)
