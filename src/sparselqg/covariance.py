@@ -194,15 +194,15 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     :math:`F\\Sigma_{ik}F^\\top + H_kF^\\top + (FH_i^\\top + HG^\\top + W)`. The
     products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
 
-    Only the blocks on and above the diagonal are computed (half the products),
-    block by block while a block is in cache: the two products with F, the terms
-    (``add_terms``, :func:`add_block_terms` or its compiled twin), and the block's
-    mirror image below the diagonal (:func:`mirror_blocks`): one pass over the
-    matrix, the result exactly symmetric. Block (i, k) of
-    the result needs only block (i, k) of Σ (and H, computed first), so the block
-    rows are independent (:func:`_over_bands` spreads them over threads) and with
-    ``overwrite`` the result is written over ``Sigma`` (at a swarm's sizes a new
-    matrix a step is a gigabyte of fresh pages).
+    Only the blocks on and above the diagonal are computed (half the products), a
+    few blocks of a block row at a time while they are in cache
+    (``CACHED_BLOCKS_BYTES``): the two products with F, the terms (``add_terms``,
+    :func:`add_block_terms` or its compiled twin), and the blocks' mirror images
+    below the diagonal (:func:`mirror_blocks`): one pass over the matrix, the result
+    exactly symmetric. Block (i, k) of the result needs only block (i, k) of Σ (and
+    H, computed first), so the block rows are independent (:func:`_over_bands`
+    spreads them over threads) and with ``overwrite`` the result is written over
+    ``Sigma`` (at a swarm's sizes a new matrix a step is a gigabyte of fresh pages).
     """
     N = len(control_slices)
     n = A.shape[0]
@@ -318,11 +318,11 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False):
     an agent that uses no sensor leaves its block row and column untouched, and
     one that uses few costs O(r_i n · nN) instead of O(n² · nN).
 
-    Block by block, while a block is in cache: :math:`L_i` on the left,
-    :math:`L_k^\\top` on the right, the noise on a diagonal block, and the block's
-    mirror image below the diagonal (:func:`mirror_blocks`): one pass over the
-    matrix, the result exactly symmetric, the
-    block rows independent (:func:`_over_bands`). With ``overwrite`` the result is
+    A few blocks of a block row at a time, while they are in cache
+    (``CACHED_BLOCKS_BYTES``): :math:`L_i` on the left, :math:`L_k^\\top` on the
+    right, the noise on a diagonal block, and the blocks' mirror images below the
+    diagonal (:func:`mirror_blocks`): one pass over the matrix, the result exactly
+    symmetric, the block rows independent (:func:`_over_bands`). With ``overwrite`` the result is
     written over ``Sigma_prior`` (a design no longer needs the prior: a swarm's
     copy is a pass over gigabytes).
     """
