@@ -107,6 +107,16 @@ def test_large_inverse_from_the_factor():
         assert not compiled_linalg.spd_inverse_into(-A, *work, True)
 
 
+def test_max_abs_is_numpys():
+    rng = np.random.default_rng(13)
+    cases = [rng.normal(size=(4, 7)), np.zeros((2, 2)), np.full((3, 3), -0.0),
+             np.array([[1.0, -np.inf], [2.0, 3.0]]), np.array([[1.0, np.nan], [np.inf, 3.0]])]
+    for X in cases:
+        expected = np.max(np.abs(X))
+        assert np.array_equal(compiled_linalg.max_abs(X), expected, equal_nan=True)
+        assert np.signbit(compiled_linalg.max_abs(X)) == np.signbit(expected)
+
+
 def test_lower_inverse_is_the_column_by_column_substitution():
     """Row by row, each entry's sum in the order of the textbook column-by-column
     forward substitution: the same bits."""

@@ -42,7 +42,15 @@ from ..gains import EPS, FORWARD_ERROR_FACTOR, UNIT_RANGE, ZERO_SLACK
 from ..lasso import CHECK_TOL, ROUNDOFF_SHARE
 from . import NOT_PD, PENDING, SOLVED
 from . import OPTIONS as _OPTIONS
-from .linalg import column_groups, frobenius, group_sq_norms, solve, spd_inverse, spd_inverse_into
+from .linalg import (
+    column_groups,
+    frobenius,
+    group_sq_norms,
+    max_abs,
+    solve,
+    spd_inverse,
+    spd_inverse_into,
+)
 
 
 @njit(**_OPTIONS)
@@ -425,7 +433,7 @@ def _condition_bound(M, Minv):
     """‖M‖_F‖M⁻¹‖_F on M / s and s M⁻¹ (s = max|M|): the same product, but the
     squares of a large M's entries cannot overflow (M = 1e160 I is perfectly
     conditioned); each sum of squares in C order, ``np.sum``'s."""
-    scale = np.max(np.abs(M))
+    scale = max_abs(M)
     size, inverse_size = 0.0, 0.0
     for a in range(M.shape[0]):
         for b in range(M.shape[1]):
@@ -458,7 +466,7 @@ def uncertain_decision(lasso_norms, star_norms, r_th, condition):
 def in_solver_units(M, S, lam):
     """The twin of :func:`sparselqg.gains.in_solver_units`: (M/μ, S/μ, λ/μ²) with μ
     a power of two where max|M| lies outside ``UNIT_RANGE``, else the inputs."""
-    size = np.max(np.abs(M))
+    size = max_abs(M)
     if not np.isfinite(size) or size == 0.0 or (UNIT_RANGE[0] <= size <= UNIT_RANGE[1]):
         return M, S, lam
     mu = 2.0 ** np.round(np.log2(size))

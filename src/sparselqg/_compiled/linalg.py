@@ -256,6 +256,20 @@ def solve(Z, rhs):
 
 
 @njit(**_OPTIONS)
+def max_abs(X):
+    """max |X[a, b]| of a non-empty matrix, NaN where X holds one: the number of
+    ``np.max(np.abs(X))`` without its temporary and numba's generic reduction."""
+    largest = 0.0
+    for a in range(X.shape[0]):
+        for b in range(X.shape[1]):
+            x = abs(X[a, b])
+            if x != x:
+                return np.nan
+            largest = max(largest, x)
+    return largest
+
+
+@njit(**_OPTIONS)
 def frobenius(X):
     """‖X‖_F of a matrix, the sum of squares in C order (``np.sqrt(np.sum(X * X))``'s
     numbers, without its temporary)."""
