@@ -216,6 +216,51 @@ def test_identity_observations_skip_the_products_with_their_bits():
     np.testing.assert_array_equal(untouched, 7.0)
 
 
+@numba.njit
+def blas_identity_times(X):
+    return np.eye(X.shape[0]) @ X
+
+
+def test_an_agent_without_gain_skips_the_update_products_with_their_bits():
+    """K_i = 0: L_i = I, and I @ X is X + 0 as BLAS's product gives it bit for bit
+    (zeros' signs included) at the update's shapes; an inf refuses (inf·0 = NaN)."""
+    rng = np.random.default_rng(12)
+    for n, columns in ((1, 3), (4, 12), (12, 36), (48, 576)):
+        X = rng.normal(size=(n, columns))
+        X[rng.random(X.shape) < 0.3] = -0.0
+        out = np.full(X.shape, np.nan)
+        assert compiled_covariance.identity_times(X, out)
+        assert out.tobytes() == blas_identity_times(X).tobytes()
+        transposed = np.full((columns, n), np.nan)          # written through a view
+        assert compiled_covariance.identity_times(X, transposed.T)
+        assert transposed.T.tobytes() == out.tobytes()
+    X = np.ones((2, 3))
+    X[1, 2] = np.inf
+    untouched = np.full((2, 3), 7.0)
+    assert not compiled_covariance.identity_times(X, untouched)
+    np.testing.assert_array_equal(untouched, 7.0)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_dense_update_of_agents_without_gain(seed):
+    """Agents with K_i = 0 among others: the compiled Joseph update against its numpy
+    twin, exactly symmetric; every agent without gain: the prior, exactly."""
+    Sigma, A, B, Gamma, W, slices = random_closed_loop(seed)
+    rng = np.random.default_rng(seed)
+    N, n = len(slices), A.shape[0]
+    K = [rng.normal(size=(n, 3)) if i == 1 else np.zeros((n, 3)) for i in range(N)]
+    C = [rng.normal(size=(3, n)) for _ in range(N)]
+    V = [spd(rng, 3) for _ in range(N)]
+    expected = covariance.update_dense(Sigma, K, C, V)
+    compiled = compiled_covariance.update_dense(Sigma, np.stack(K), np.stack(C), np.stack(V))
+    np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    np.testing.assert_array_equal(compiled, compiled.T)
+    Sigma = numerics.mirror_upper(Sigma.copy())
+    unchanged = compiled_covariance.update_dense(Sigma, np.zeros((N, n, 3)), np.stack(C),
+                                                 np.stack(V))
+    np.testing.assert_array_equal(unchanged, Sigma)
+
+
 def test_prior_batch_reports_an_indefinite_M():
     Sigma, C, V, _ = agent_problems(0, k=2)
     V[1] = -np.eye(V.shape[1])

@@ -63,28 +63,51 @@ def add_block_terms(blocks, by_row, by_column):
 
 
 @njit(**_OPTIONS)
+def identity_times(X, out):
+    """Where X is finite, out = X + 0 and True: BLAS's I @ X bit for bit without the
+    product (each entry one term x·1 among exact zeros, which a sum from +0 leaves
+    as x + 0: a −0 becomes +0); elsewhere False, out untouched (inf·0 makes NaNs
+    in the product)."""
+    for a in range(X.shape[0]):
+        for b in range(X.shape[1]):
+            if not np.isfinite(X[a, b]):
+                return False
+    for a in range(X.shape[0]):
+        for b in range(X.shape[1]):
+            out[a, b] = X[a, b] + 0.0
+    return True
+
+
+@njit(**_OPTIONS)
 def update_dense(Sigma_prior, K, C, V):
     """Eq. post_cov_update in Joseph form (twin of :func:`sparselqg.covariance.update_dense`),
     K, C, V stacked over agents (padded with zero sensors where their p differ):
     :math:`\\mathcal L \\Sigma^- \\mathcal L^\\top + \\mathrm{blockdiag}(Q)` with
     :math:`\\mathcal L = \\mathrm{blockdiag}(L_i)`, :math:`L_i = I - K_iC_i`,
     :math:`Q_i = K_iV_iK_i^\\top`, the block-diagonal 𝓛 applied block row by block row;
-    exactly symmetric (upper triangle copied down)."""
+    exactly symmetric (upper triangle copied down). An agent that reads no sensor
+    (K_i = 0, most of the formation's agent-steps at a large λ) has L_i = I and
+    Q_i = 0: its two products are those of :func:`identity_times`."""
     N, n = K.shape[0], K.shape[1]
     L = np.empty((N, n, n))
     Yt = np.empty_like(Sigma_prior)                       # (𝓛 Σ⁻)ᵀ = Σ⁻ 𝓛ᵀ, as rows
+    no_gain = np.empty(N, np.bool_)
     for i in range(N):                                    # 𝓛 Σ⁻, block rows
+        rows = Sigma_prior[i * n:(i + 1) * n]
         L[i] = np.eye(n) - K[i] @ C[i]
-        Y = L[i] @ Sigma_prior[i * n:(i + 1) * n]
-        for a in range(n):
-            for c in range(Y.shape[1]):
-                Yt[c, i * n + a] = Y[a, c]
+        no_gain[i] = not np.any(K[i])                     # L_i = I, Q_i = 0
+        if not (no_gain[i] and identity_times(rows, Yt[:, i * n:(i + 1) * n].T)):
+            Y = L[i] @ rows
+            for a in range(n):
+                for c in range(Y.shape[1]):
+                    Yt[c, i * n + a] = Y[a, c]
     out = np.empty_like(Sigma_prior)
     for i in range(N):                                    # 𝓛 (Σ⁻ 𝓛ᵀ) + blockdiag(Q)
         rows = slice(i * n, (i + 1) * n)
-        out[rows] = L[i] @ Yt[rows]
-        Q = K[i] @ V[i] @ K[i].T
-        for a in range(n):
-            for b in range(n):
-                out[i * n + a, i * n + b] += Q[a, b]
+        if not (no_gain[i] and identity_times(Yt[rows], out[rows])):
+            out[rows] = L[i] @ Yt[rows]
+            Q = K[i] @ V[i] @ K[i].T
+            for a in range(n):
+                for b in range(n):
+                    out[i * n + a, i * n + b] += Q[a, b]
     return mirror_upper(out)
