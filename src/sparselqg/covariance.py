@@ -53,6 +53,7 @@ __all__ = [
     "update_dense",
     "update_structured",
     "add_block_terms",
+    "mirror_blocks",
     "check_overflow",
     "Propagation",
     "propagation",

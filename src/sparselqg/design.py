@@ -345,8 +345,12 @@ class AgentBatch:
     V: list
     identity: np.ndarray          # (T+1, k) bool: C^i_t = I
     V_extremes: np.ndarray        # (T+1, k, 2): smallest and largest eigenvalue of V^i_t
+    steady: tuple | None = None   # (C, V) stacked once where constant in time (read them only)
 
     def at(self, t):
+        """The agents' C and V of step t, stacked: (k, p, n), (k, p, p)."""
+        if self.steady is not None:
+            return self.steady
         return (np.stack([c[t] for c in self.C]), np.stack([v[t] for v in self.V]))
 
 
@@ -383,9 +387,12 @@ def agent_batches(observations: Observations) -> list[AgentBatch]:
         extremes = np.stack([_eig_extremes(v) for v in V], axis=1)
         starts = np.concatenate([[0], np.cumsum(groups)[:-1]]).astype(int)
         sizes = np.array(groups, dtype=np.int64)
+        steady = None
+        if all(x.strides[0] == 0 for x in (*C, *V)):     # one matrix each, broadcast in time
+            steady = (np.stack([c[0] for c in C]), np.stack([v[0] for v in V]))
         batches.append(AgentBatch(np.array(agents), groups, sizes,
                                   np.repeat(np.arange(sizes.size), sizes), starts, C, V, identity,
-                                  extremes))
+                                  extremes, steady))
     return batches
 
 
