@@ -241,6 +241,14 @@ def test_an_agent_without_gain_skips_the_update_products_with_their_bits():
     np.testing.assert_array_equal(untouched, 7.0)
 
 
+def assert_dense_update_twins(Sigma, K, C, V):
+    """The compiled Joseph update against its numpy twin, exactly symmetric."""
+    expected = covariance.update_dense(Sigma, K, C, V)
+    compiled = compiled_covariance.update_dense(Sigma, np.stack(K), np.stack(C), np.stack(V))
+    np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    np.testing.assert_array_equal(compiled, compiled.T)
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_the_dense_update_of_agents_without_gain(seed):
     """Agents with K_i = 0 among others: the compiled Joseph update against its numpy
@@ -251,10 +259,7 @@ def test_the_dense_update_of_agents_without_gain(seed):
     K = [rng.normal(size=(n, 3)) if i == 1 else np.zeros((n, 3)) for i in range(N)]
     C = [rng.normal(size=(3, n)) for _ in range(N)]
     V = [spd(rng, 3) for _ in range(N)]
-    expected = covariance.update_dense(Sigma, K, C, V)
-    compiled = compiled_covariance.update_dense(Sigma, np.stack(K), np.stack(C), np.stack(V))
-    np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
-    np.testing.assert_array_equal(compiled, compiled.T)
+    assert_dense_update_twins(Sigma, K, C, V)
     Sigma = numerics.mirror_upper(Sigma.copy())
     unchanged = compiled_covariance.update_dense(Sigma, np.zeros((N, n, 3)), np.stack(C),
                                                  np.stack(V))
@@ -429,7 +434,4 @@ def test_compiled_covariance_twins(seed):
     K = [rng.normal(size=(n, 3)) * (rng.random(3) < 0.6) for _ in range(N)]
     C = [rng.normal(size=(3, n)) for _ in range(N)]
     V = [spd(rng, 3) for _ in range(N)]
-    expected = covariance.update_dense(Sigma, K, C, V)
-    compiled = compiled_covariance.update_dense(Sigma, np.stack(K), np.stack(C), np.stack(V))
-    np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
-    np.testing.assert_array_equal(compiled, compiled.T)
+    assert_dense_update_twins(Sigma, K, C, V)
