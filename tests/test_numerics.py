@@ -101,3 +101,19 @@ def test_single_blas_thread_limits_every_blas_library_to_one_thread():
     with numerics.single_blas_thread():
         assert set(blas_threads().values()) == {1}
     assert blas_threads() == before
+
+
+def test_single_blas_thread_nests_and_restores():
+    """The inner context is free (no second limit) and leaves BLAS on one thread
+    until the outer one ends, which restores what was there."""
+    from threadpoolctl import threadpool_info
+
+    def blas_threads():
+        return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+
+    before = blas_threads()
+    with numerics.single_blas_thread():
+        with numerics.single_blas_thread():
+            assert blas_threads() == {1}
+        assert blas_threads() == {1}
+    assert blas_threads() == before

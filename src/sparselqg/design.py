@@ -454,7 +454,9 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     n, N = game.n_states, game.n_players
     P0 = _check_prior(prior_cov, n)
     batches = agent_batches(observations)
-    whole_single = n * N <= SINGLE_THREAD_SIZE
+    # the structured steps run every product on one BLAS thread (their threads are
+    # the blocks'), so only large dense products want BLAS's threads
+    whole_single = n * N <= SINGLE_THREAD_SIZE or resolved.propagation.formulas == "structured"
     with single_blas_thread() if whole_single else contextlib.nullcontext():
         return _design_loop(game, strategy, observations, P0, choose, resolved, batches,
                             store, store_stacked, r_th, method, whole_single)

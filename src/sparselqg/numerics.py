@@ -11,6 +11,7 @@ an SPD ``M`` is :func:`right_solve_spd`. The compiled kernels
 
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import numpy as np
@@ -88,9 +89,23 @@ def _blas_controller():
     return ThreadpoolController()
 
 
+_single_blas_depth = [0]          # open single_blas_thread() contexts (process-wide, as BLAS's)
+
+
+@contextlib.contextmanager
 def single_blas_thread():
-    """A context in which BLAS and LAPACK use one thread (for small matrices)."""
-    return _blas_controller().limit(limits=1, user_api="blas")
+    """A context in which BLAS and LAPACK use one thread (for small matrices). Inside
+    another it costs nothing (threadpoolctl's limit queries every library, about
+    70 µs: a swarm's design steps enter this several times a step)."""
+    if _single_blas_depth[0]:
+        yield
+        return
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        _single_blas_depth[0] += 1
+        try:
+            yield
+        finally:
+            _single_blas_depth[0] -= 1
 
 
 def hash_array(digest, arr: np.ndarray) -> None:
