@@ -62,7 +62,7 @@ def zero_is_optimal(G, col_group, lam):
     if not np.all(np.isfinite(zero_sq)):                # G overflows: the solver says so;
         if not np.all(np.isfinite(G)):                   # only its squares: with a scale
             return False
-        scale = np.max(np.abs(G))
+        scale = max_abs(G)
         zero_sq = group_sq_norms(G / scale, col_group, lam.size)
     slack = ZERO_SLACK * 2.0 * np.sqrt(zero_sq.sum())
     for r in range(lam.size):
@@ -238,7 +238,7 @@ def _active_set(M, S, G, sizes, lam, warm, tol, max_iter):
     P = sizes.size
     col_group = column_groups(sizes)
     H = M @ M
-    scale = max(1.0, 2.0 * np.sqrt(np.sum(G * G)))
+    scale = max(1.0, 2.0 * frobenius(G))
     target = tol * scale
     zero_sq = group_sq_norms(G, col_group, P)
     K = np.zeros((n, p))
