@@ -4,6 +4,8 @@ compiled code must compute the same thing."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numba
 import numpy as np
 import pytest
@@ -426,7 +428,7 @@ def test_compiled_covariance_twins(seed):
     compiled = compiled_covariance.predict_dense(Sigma, A, B, Gamma, W, starts)
     np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
     structured = covariance.predict_structured(Sigma, A, B, Gamma, W, slices,
-                                               add_terms=compiled_covariance.add_block_terms)
+                                               kernel=compiled_covariance.predict_block_row)
     np.testing.assert_array_equal(structured, covariance.predict_structured(Sigma, A, B, Gamma,
                                                                             W, slices))
     rng = np.random.default_rng(seed)
@@ -435,3 +437,32 @@ def test_compiled_covariance_twins(seed):
     C = [rng.normal(size=(3, n)) for _ in range(N)]
     V = [spd(rng, 3) for _ in range(N)]
     assert_dense_update_twins(Sigma, K, C, V)
+
+
+@pytest.mark.parametrize("m, k, n", [(48, 48, 48), (48, 12, 48), (5, 1, 7), (200, 37, 200),
+                                     (3, 2, 2)])
+def test_compiled_matmul_is_numpys_product(m, k, n):
+    """blas.matmul on views (rows of any stride) and on a transposed right factor: numpy's
+    own cblas_dgemm with matmul's arguments, or, for an inner dimension of one,
+    numpy's loop: the same bits as ``a @ b``, on one BLAS thread and on several."""
+    from sparselqg._compiled import blas
+
+    if not blas.AVAILABLE:
+        pytest.skip("numpy's BLAS has no 64-bit CBLAS here: the structured steps run in numpy")
+    rng = np.random.default_rng(m + k + n)
+    a = rng.normal(size=(m, 2 * k + 3))[:, 1:k + 1]
+    b = rng.normal(size=(k, n + 4))[:, 2:n + 2]
+    b_rows = rng.normal(size=(n, k))
+    out = np.zeros((m, 2 * n))[:, n:]
+    for limit in (1, None):
+        with numerics.single_blas_thread() if limit else contextlib.nullcontext():
+            assert blas.matmul(a, b, out).tobytes() == (a @ b).tobytes()
+            assert blas.matmul(a, b_rows, out, True).tobytes() == (a @ b_rows.T).tobytes()
+
+
+def test_compiled_matmul_refuses_what_numpy_gives_to_gemv():
+    """A product with a row or a column of one (numpy calls gemv or dot there) is refused."""
+    from sparselqg._compiled import blas
+
+    with pytest.raises(ValueError, match="does not give to cblas_dgemm"):
+        blas.matmul(np.ones((1, 3)), np.ones((3, 4)), np.empty((1, 4)))

@@ -56,12 +56,13 @@ def test_propagation_says_which_formulas_run(formulas, compiled, size, expected)
 # ------------------------------------------------------------------ the structured kernels
 
 def kernels(engine):
-    """The structured prediction's block kernel: numpy's (the default) or the compiled twin."""
+    """The structured steps' work on a block row: numpy's (the default) or the
+    compiled twins, as arguments of (predict_structured, update_structured)."""
     if engine == "numpy":
-        return {}
+        return {}, {}
     from sparselqg._compiled import covariance as compiled
 
-    return {"add_terms": compiled.add_block_terms}
+    return {"kernel": compiled.predict_block_row}, {"compiled": True}
 
 
 def closed_loop(seed, N=4, n=5, m=2):
@@ -112,7 +113,7 @@ def test_structured_steps_are_the_dense_formulas(seed, engine):
     """The structured prediction and update (blocks above the diagonal, mirrored) agree
     with the paper's matrices to 1e-12, are exactly symmetric, leave their input
     alone unless told to overwrite it, and write the same bits over it when told."""
-    predict_kernels = kernels(engine)
+    predict_kernels, update_kernels = kernels(engine)
     Sigma, *loop = closed_loop(seed)
     given = Sigma.copy()
     prior = covariance.predict_structured(Sigma, *loop, **predict_kernels)
@@ -125,34 +126,77 @@ def test_structured_steps_are_the_dense_formulas(seed, engine):
 
     K, C, V = gains(seed)
     kept = prior.copy()
-    post = covariance.update_structured(prior, K, C, V)
+    post = covariance.update_structured(prior, K, C, V, **update_kernels)
     np.testing.assert_array_equal(prior, kept)
     assert relative_error(post, covariance.update_dense(prior, K, C, V)) <= 1e-12
     np.testing.assert_array_equal(post, post.T)
-    written = covariance.update_structured(kept, K, C, V, overwrite=True)
+    written = covariance.update_structured(kept, K, C, V, overwrite=True, **update_kernels)
     assert written is kept
     np.testing.assert_array_equal(written, post)
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_compiled_block_terms_are_their_numpy_twin(seed):
-    """add_block_terms, compiled and numpy, on blocks that are views of a larger matrix."""
+def swarm_gains(seed, N, n):
+    """Gains as a swarm's design makes them: C = I read by groups of 4 components,
+    a few groups used per agent (a gather of 4r rows), some agents none, one nearly
+    all (L itself)."""
+    rng = np.random.default_rng(seed)
+    K = []
+    for i in range(N):
+        used = np.repeat(rng.random(n // 4) < (0.9 if i == 1 else 0.3 * (i % 3 != 0)), 4)
+        K.append(0.1 * rng.normal(size=(n, n)) * used)
+    return K, [np.eye(n)] * N, [np.diag(1.0 + rng.random(n))] * N
+
+
+@pytest.mark.parametrize("case", ["every kind", "swarm", "one general row", "one state"])
+def test_compiled_structured_steps_are_numpys_bits(case):
+    """The compiled work on a block row (predict_block_row, update_block_row: numpy's
+    own products, sparselqg._compiled.blas) gives numpy's structured steps bit for
+    bit: every kind of update factor (a gather of one row among them: numpy's
+    column-times-row loop), a swarm's blocks (48 states, several chunks), and where
+    numpy multiplies by a vector (a general factor of one row, blocks of one state)
+    the numpy steps themselves."""
     from sparselqg._compiled import covariance as compiled
 
+    if case == "every kind":
+        Sigma, *loop = closed_loop(5, N=6)
+        K, C, V = gains(5, N=6)
+    elif case == "swarm":
+        Sigma, *loop = closed_loop(6, N=5, n=48)
+        K, C, V = swarm_gains(6, N=5, n=48)
+    elif case == "one general row":
+        Sigma, *loop = closed_loop(7, N=3)
+        K, C, V = gains(7, N=3)
+        K[1] = K[1] * (np.arange(K[1].shape[1]) == 0)
+    else:
+        Sigma, *loop = closed_loop(8, N=5, n=1)
+        K, C, V = [0.3 * np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5
+    numpy_prior = covariance.predict_structured(Sigma, *loop)
+    prior = covariance._compiled_predict_structured(Sigma.copy(), *loop)
+    assert prior.tobytes() == numpy_prior.tobytes()
+    numpy_post = covariance.update_structured(prior, K, C, V)
+    assert covariance.update_structured(prior, K, C, V, compiled=True).tobytes() == \
+        numpy_post.tobytes()
+    packed = covariance._compiled_factors(
+        [covariance._update_factor(*x) for x in zip(K, C, V, strict=True)], loop[0].shape[0])
+    assert (packed is None) == (case in ("one general row", "one state"))
+    if packed is not None:
+        assert set(packed.kind) <= {compiled.NO_SENSOR, compiled.GATHER, compiled.LOW_RANK}
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_block_terms_are_added_to_views(seed):
+    """add_block_terms on blocks that are views of a larger matrix."""
     rng = np.random.default_rng(seed)
     n, N = 37, 4
     out = rng.normal(size=(N * n, N * n))
     by_row, by_column = rng.normal(size=(n, n)), rng.normal(size=(N, n, n))
     for i, k0, k1 in [(0, 0, 1), (0, 1, 4), (1, 2, 3), (3, 3, 4)]:
-        twins = out.copy(), out.copy()
-        covariance.add_block_terms(covariance._blocks(twins[0], i, k0, k1, n), by_row,
+        result = out.copy()
+        covariance.add_block_terms(covariance._blocks(result, i, k0, k1, n), by_row,
                                    by_column[k0:k1])
-        compiled.add_block_terms(covariance._blocks(twins[1], i, k0, k1, n), by_row,
-                                 by_column[k0:k1])
-        np.testing.assert_array_equal(twins[0], twins[1])
         for k in range(k0, k1):
             block = (slice(i * n, (i + 1) * n), slice(k * n, (k + 1) * n))
-            np.testing.assert_array_equal(twins[0][block], out[block] + (by_row + by_column[k]))
+            np.testing.assert_array_equal(result[block], out[block] + (by_row + by_column[k]))
 
 
 @pytest.mark.parametrize("i, k0, k1", [(0, 0, 1), (0, 0, 3), (0, 2, 3), (1, 1, 3), (2, 2, 3)])
@@ -181,30 +225,37 @@ def test_blocks_are_taken_as_many_as_fit_in_cache(n, chunk):
     assert [k for k0, k1 in ranges for k in range(k0, k1)] == list(range(2, 60))
 
 
-def test_structured_steps_are_the_same_in_any_chunks(monkeypatch):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_structured_steps_are_the_same_in_any_chunks(monkeypatch, engine):
     """The blocks of a block row one at a time or all in one stacked product: the same
     bits (the same products on every block)."""
     Sigma, *loop = closed_loop(11, N=5)
     K, C, V = gains(11, N=5)
+    predict_kernels, update_kernels = kernels(engine)
 
     def step():
-        return covariance.update_structured(covariance.predict_structured(Sigma, *loop), K, C, V)
+        return covariance.update_structured(
+            covariance.predict_structured(Sigma, *loop, **predict_kernels), K, C, V,
+            **update_kernels)
 
     many = step()
     monkeypatch.setattr(covariance, "CACHED_BLOCKS_BYTES", 1)
     np.testing.assert_array_equal(step(), many)
 
 
-def test_structured_steps_have_the_same_bits_in_threads(monkeypatch):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_structured_steps_have_the_same_bits_in_threads(monkeypatch, engine):
     """The block rows spread over threads (here for blocks of any size) give the
     same bits as one thread: a block's numbers never depend on which thread made it."""
     Sigma, *loop = closed_loop(7, N=6)
     K, C, V = gains(7, N=6)
+    predict_kernels, update_kernels = kernels(engine)
 
     def step(n_threads):
         monkeypatch.setenv("SPARSELQG_NUM_THREADS", str(n_threads))
         return covariance.update_structured(
-            covariance.predict_structured(Sigma, *loop), K, C, V)
+            covariance.predict_structured(Sigma, *loop, **predict_kernels), K, C, V,
+            **update_kernels)
 
     one = step(1)
     monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)

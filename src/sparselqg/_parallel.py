@@ -57,8 +57,11 @@ def one_core():
 
 
 @functools.cache
-def _pool(size: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=size, thread_name_prefix="sparselqg")
+def _pool(size: int, purpose: str = "run_all") -> ThreadPoolExecutor:
+    """The threads of :func:`run_all` or of :func:`start` (pools of their own: a call
+    started beside the caller may itself :func:`run_all`, and its parts must not
+    wait for a thread that it holds)."""
+    return ThreadPoolExecutor(max_workers=size, thread_name_prefix=f"sparselqg-{purpose}")
 
 
 def run_all(calls: Sequence[Callable[[], object]]) -> list:
@@ -77,8 +80,9 @@ def run_all(calls: Sequence[Callable[[], object]]) -> list:
 
 
 def start(call: Callable[[], object]) -> Future:
-    """Run ``call`` in one of the pool's threads; its future (``.result()`` waits for
-    it and raises what it raised). With one thread, run it here, now."""
+    """Run ``call`` in a thread beside the caller's (a pool apart from
+    :func:`run_all`'s); its future (``.result()`` waits for it and raises what it
+    raised). With one thread, run it here, now."""
     if threads() == 1:
         future = Future()
         try:
@@ -86,7 +90,7 @@ def start(call: Callable[[], object]) -> Future:
         except Exception as exc:  # noqa: BLE001 - handed to whoever waits, as a pool would
             future.set_exception(exc)
         return future
-    return _pool(threads()).submit(call)
+    return _pool(threads(), "start").submit(call)
 
 
 def chunks(count: int, parts: int) -> list[tuple[int, int]]:

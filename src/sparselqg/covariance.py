@@ -173,6 +173,19 @@ def closed_loop_terms(A, B, Gamma, control_slices):
     return F, G
 
 
+def _diagonal_known(predict_whole):
+    """A prediction of the whole matrix at once, with the ``on_diagonal`` of the
+    block formulas' (:func:`predict_structured`): called with the result."""
+    @functools.wraps(predict_whole)
+    def predict(*args, on_diagonal=None):
+        result = predict_whole(*args)
+        if on_diagonal is not None:
+            on_diagonal(result)
+        return result
+    return predict
+
+
+@_diagonal_known
 @_overflow_checked
 def predict_dense(Sigma, A, B, Gamma, W, control_slices):
     """Eq. prior_cov_update with the paper's matrices built literally."""
@@ -183,8 +196,8 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 
 
 @_overflow_checked
-def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
-                       overwrite: bool = False):
+def predict_structured(Sigma, A, B, Gamma, W, control_slices, kernel=None,
+                       overwrite: bool = False, on_diagonal=None):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
     With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
@@ -197,13 +210,19 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
 
     Only the blocks on and above the diagonal are computed (half the products), a
     few blocks of a block row at a time while they are in cache
-    (``CACHED_BLOCKS_BYTES``): the two products with F, the terms (``add_terms``,
-    :func:`add_block_terms` or its compiled twin), and the blocks' mirror images
-    below the diagonal (:func:`mirror_blocks`): one pass over the matrix, the result
-    exactly symmetric. Block (i, k) of the result needs only block (i, k) of Σ (and
+    (``CACHED_BLOCKS_BYTES``): the two products with F, the terms
+    (:func:`add_block_terms`), and the blocks' mirror images below the diagonal
+    (:func:`mirror_blocks`): one pass over the matrix, the result exactly
+    symmetric. ``kernel``, the compiled twin of a block row's work
+    (:func:`sparselqg._compiled.covariance.predict_block_row`), does it block by
+    block with the same numbers. Block (i, k) of the result needs only block (i, k) of Σ (and
     H, computed first), so the block rows are independent (:func:`_over_bands`
     spreads them over threads) and with ``overwrite`` the result is written over
     ``Sigma`` (at a swarm's sizes a new matrix a step is a gigabyte of fresh pages).
+
+    The diagonal blocks come first: ``on_diagonal`` (if given) is called with the
+    result once they are final, before the blocks off the diagonal are computed (a
+    design chooses the agents' gains, which need only their own blocks, meanwhile).
     """
     N = len(control_slices)
     n = A.shape[0]
@@ -219,31 +238,36 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, add_terms=None,
     HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
     by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
     by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
-    add_terms = add_terms or add_block_terms
     out = Sigma if overwrite else np.empty_like(Sigma)
 
     chunk = _chunks_of_blocks(0, N, n)[0]
 
-    def new_worker():
+    def new_worker(off_diagonal):
+        if kernel is not None:
+            return lambda i: kernel(Sigma, out, i, i + 1 if off_diagonal else i,
+                                    N if off_diagonal else i + 1, F, by_row[i], by_column)
         F_blocks = np.empty((chunk[1] - chunk[0], n, n))
 
-        def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k >= i (W in
-            for k0, k1 in _chunks_of_blocks(i, N, n):        # every block, convention 1)
+        def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k > i or k = i
+            chunks = _chunks_of_blocks(i + 1, N, n) if off_diagonal else [(i, i + 1)]
+            for k0, k1 in chunks:                            # (W in every block, convention 1)
                 F_Sigma = np.matmul(F, _blocks(Sigma, i, k0, k1, n), out=F_blocks[:k1 - k0])
                 blocks = _blocks(out, i, k0, k1, n)
                 np.matmul(F_Sigma, F.T, out=blocks)
-                add_terms(blocks, by_row[i], by_column[k0:k1])
+                add_block_terms(blocks, by_row[i], by_column[k0:k1])
                 mirror_blocks(out, i, k0, k1, n)
         return upper_blocks
 
-    _over_bands(N, n, new_worker)
+    _over_bands(N, n, lambda: new_worker(False))
+    if on_diagonal is not None:
+        on_diagonal(out)
+    _over_bands(N, n, lambda: new_worker(True))
     return out
 
 
 def add_block_terms(blocks, by_row, by_column):
     """blocks[k] += by_row + by_column[k], in place (blocks and by_column (K, n, n),
-    by_row (n, n); ``blocks`` may be a view of a larger matrix). The compiled twin
-    does it without a temporary."""
+    by_row (n, n); ``blocks`` may be a view of a larger matrix)."""
     blocks += by_row + by_column
     return blocks
 
@@ -310,7 +334,7 @@ def _padded(K, C, V):
 
 
 @_overflow_checked
-def update_structured(Sigma_prior, K, C, V, overwrite: bool = False):
+def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, compiled: bool = False):
     """Eq. post_cov_update block by block, exploiting the zeroed sensors.
 
     :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top + \\delta_{ik}K_iV_iK_i^\\top` with
@@ -325,12 +349,20 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False):
     diagonal (:func:`mirror_blocks`): one pass over the matrix, the result exactly
     symmetric, the block rows independent (:func:`_over_bands`). With ``overwrite`` the result is
     written over ``Sigma_prior`` (a design no longer needs the prior: a swarm's
-    copy is a pass over gigabytes).
+    copy is a pass over gigabytes). ``compiled``: a block row's work by its compiled
+    twin (:func:`sparselqg._compiled.covariance.update_block_row`), the same numbers.
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
     Y = Sigma_prior if overwrite else Sigma_prior.copy()
     factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
+    packed = _compiled_factors(factors, n) if compiled else None
+    if packed is not None:
+        from ._compiled.covariance import update_block_row
+
+        chunk = _chunks_of_blocks(0, N, n)[0][1]
+        _over_bands(N, n, lambda: lambda i: update_block_row(Y, i, chunk, packed))
+        return Y
 
     def upper_blocks(i):                            # block row i, blocks k >= i
         for k0, k1 in _chunks_of_blocks(i, N, n):
@@ -366,6 +398,37 @@ def _update_factor(K, C, V):
     Ku, Cu = K[:, u], C[u]
     L = np.eye(K.shape[0]) - Ku @ Cu if 2 * u.size >= K.shape[0] else None
     return _UpdateFactor(Ku, Cu, _selected_components(Cu), L, Ku @ V[np.ix_(u, u)] @ Ku.T)
+
+
+def _compiled_factors(factors, n):
+    """The agents' factors packed for the compiled update
+    (:class:`sparselqg._compiled.covariance.UpdateFactors`), or None where its
+    products cannot be numpy's: numpy's own BLAS not reachable, blocks of one state,
+    or a general factor of one row (numpy multiplies by a vector there)."""
+    from ._compiled import blas
+    from ._compiled.covariance import GATHER, LOW_RANK, NO_SENSOR, UpdateFactors
+
+    if not blas.AVAILABLE or n < 2 or any(f is not None and f.read is None
+                                          and f.Ku.shape[1] == 1 for f in factors):
+        return None
+    N = len(factors)
+    r = max((f.Ku.shape[1] for f in factors if f is not None), default=1)
+    packed = UpdateFactors(np.full(N, NO_SENSOR), np.zeros(N, dtype=np.int64),
+                           np.zeros(N, dtype=bool), np.zeros((N, n, r)), np.zeros((N, r, n)),
+                           np.zeros((N, r), dtype=np.int64), np.zeros((N, n, n)),
+                           np.zeros((N, n, n)))
+    for j, f in enumerate(factors):
+        if f is None:
+            continue
+        u = f.Ku.shape[1]
+        packed.kind[j] = GATHER if f.read is not None else LOW_RANK
+        packed.rank[j], packed.full[j] = u, f.L is not None
+        packed.Ku[j, :, :u], packed.Cu[j, :u], packed.noise[j] = f.Ku, f.Cu, f.noise
+        if f.read is not None:
+            packed.read[j, :u] = f.read
+        if f.L is not None:
+            packed.L[j] = f.L
+    return packed
 
 
 def _apply_rows(rows, factor):
@@ -405,6 +468,7 @@ class Propagation(NamedTuple):
 FORMULAS = ("auto", "dense", "structured")
 
 
+@_diagonal_known
 @_overflow_checked
 def _compiled_predict_dense(Sigma, A, B, Gamma, W, control_slices):
     from ._compiled import covariance
@@ -420,11 +484,13 @@ def _compiled_update_dense(Sigma_prior, K, C, V):
     return covariance.update_dense(np.ascontiguousarray(Sigma_prior), *_padded(K, C, V))
 
 
-def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices):
-    from ._compiled import covariance
+def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices, on_diagonal=None):
+    from ._compiled import blas, covariance
 
+    usable = blas.AVAILABLE and A.shape[0] >= 2      # else numpy's products differ
     return predict_structured(Sigma, A, B, Gamma, W, control_slices,
-                              add_terms=covariance.add_block_terms, overwrite=True)
+                              kernel=covariance.predict_block_row if usable else None,
+                              overwrite=True, on_diagonal=on_diagonal)
 
 
 def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation:
@@ -433,8 +499,8 @@ def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation
     :math:`O(n^3N^2)`) or ``"auto"`` (dense up to ``DENSE_SIZE``, structured
     above), with the compiled twins or in numpy. The compiled dense step is
     :mod:`sparselqg._compiled.covariance`; the compiled structured prediction is
-    the numpy one with its terms on a block (:func:`add_block_terms`) compiled, the
-    structured update the numpy one. Both structured steps write over their input."""
+    the numpy one with a block row's work compiled, and so is the structured update
+    (their numbers numpy's). Both structured steps write over their input."""
     if formulas == "auto":
         formulas = "dense" if stacked_size <= DENSE_SIZE else "structured"
     if formulas == "dense":
@@ -442,7 +508,7 @@ def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation
                  else (predict_dense, update_dense))
     elif compiled:
         steps = (_compiled_predict_structured, functools.partial(update_structured,
-                                                                  overwrite=True))
+                                                                  overwrite=True, compiled=True))
     else:
         steps = (functools.partial(predict_structured, overwrite=True),
                  functools.partial(update_structured, overwrite=True))

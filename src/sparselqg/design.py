@@ -485,31 +485,20 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
     diagonal = np.arange(N)
     Sigma = covariance.initial_stacked_prior(P0, N)
     states = [None] * len(batches)
-    handed_back = 0
     blocks_prior = np.empty((T + 1, N, n, n)) if S_prior is not None else None
     trace_prior, trace_post, norm_post = (np.zeros((N, T + 1)) for _ in range(3))
-    observing = start(lambda: None)
-    for t in range(T + 1):
-        if t > 0:
-            Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
-                            game.W[t - 1], game.control_slices)
-            covariance.check_overflow(Sigma, t, "prior", n)
-        if stacked_prior is not None:
-            stacked_prior[t] = Sigma
-        own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]          # (N, n, n)
-        trace_prior[:, t] = np.einsum("kaa->k", own)
-        if blocks_prior is not None:
-            blocks_prior[t] = own
-        observing.result()              # the previous step's, before this one starts
-        # the eigen-solves of the bound need only these blocks (a copy): beside the step
-        observing = start(functools.partial(theorem.observe, t, own))
+    handed_back = [0]
+
+    def choose_step(t, own):
+        """The gains of step t from the agents' prior blocks ``own`` (N, n, n), with
+        their K, C and V; the step's rows of the stored series written."""
         gains, Cs, Vs = [None] * N, [None] * N, [None] * N
         for b, batch in enumerate(batches):
             C_t, V_t = batch.at(t)
             with contextlib.nullcontext() if whole_single else single_blas_thread():
                 g = choose(t, batch, own[batch.agents], C_t, V_t, states[b])
             states[b] = g.states
-            handed_back += g.handed_back
+            handed_back[0] += g.handed_back
             for k, i in enumerate(batch.agents):
                 gains[i], Cs[i], Vs[i] = g.K[k], C_t[k], V_t[k]
                 used[i][t], lam[i][t] = g.used[k], g.lam[k]
@@ -517,6 +506,39 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
                     K[i][t] = g.K[k]
                 if K_star is not None:
                     K_star[i][t] = g.K_star[k]
+        return gains, Cs, Vs
+
+    observing = start(lambda: None)
+    for t in range(T + 1):
+        step = []                       # the agents' prior blocks and their gains' future
+
+        def begin_choice(prior, t=t, step=step):
+            # once the prior's diagonal blocks are final, the agents' gains need only
+            # them (a copy): they are chosen beside the rest of the prediction
+            own = prior.reshape(N, n, N, n)[diagonal, :, diagonal, :]      # (N, n, n)
+            step.extend((own, start(functools.partial(choose_step, t, own))))
+
+        if t > 0:
+            Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
+                            game.W[t - 1], game.control_slices, on_diagonal=begin_choice)
+            try:
+                covariance.check_overflow(Sigma, t, "prior", n)
+            except NotFiniteError:
+                step[1].exception()     # the gains end before the error is raised
+                raise
+        else:
+            begin_choice(Sigma)
+        own, choice = step
+        if stacked_prior is not None:
+            stacked_prior[t] = Sigma
+        trace_prior[:, t] = np.einsum("kaa->k", own)
+        if blocks_prior is not None:
+            blocks_prior[t] = own
+        gains, Cs, Vs = choice.result()
+        observing.result()              # the previous step's, before this one starts
+        # the eigen-solves of the bound need only the prior blocks: beside the update
+        # and the next prediction (the gains kept both cores busy)
+        observing = start(functools.partial(theorem.observe, t, own))
         Sigma = update(Sigma, gains, Cs, Vs)
         covariance.check_overflow(Sigma, t, "posterior", n)
         if stacked_post is not None:
@@ -534,7 +556,7 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
             S_prior[i][:] = blocks_prior[:, i]
     return _finish(K, K_star, S_prior, S_post, trace_prior, trace_post, norm_post, used, lam,
                    theorem.bound(), stacked_prior, stacked_post, r_th, method,
-                   (engine.name, engine.propagation.formulas, handed_back))
+                   (engine.name, engine.propagation.formulas, handed_back[0]))
 
 
 def _rescaled_norms(norm_post, S_post):

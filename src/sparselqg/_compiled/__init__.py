@@ -9,7 +9,8 @@ module             compiled twin                                its Python twin
                    ``kkt_residual``, ``group_lasso``,            :mod:`sparselqg.lasso`
                    ``uncertain_decision``, ``lasso_batch``
 ``covariance``     ``predict_dense``, ``update_dense``,          :mod:`sparselqg.covariance`
-                   ``add_block_terms``
+                   ``predict_block_row``, ``update_block_row``
+``blas``           ``matmul``: numpy's own BLAS product         ``a @ b``
 ``design_loop``    ``lasso_design``: the whole design loop       :func:`sparselqg.design.run_design`
                                                                  with the lasso chooser
 =================  ===========================================  ==========================

@@ -1,8 +1,9 @@
 r"""Compiled twins of the stacked covariance propagation of
 :mod:`sparselqg.covariance`: :func:`predict_dense` and :func:`update_dense`
-(the paper's matrices, eqs. prior_cov_update and post_cov_update) and
-:func:`add_block_terms` (the structured prediction's terms on blocks, while they
-are in cache).
+(the paper's matrices, eqs. prior_cov_update and post_cov_update), and
+:func:`predict_block_row` and :func:`update_block_row`, the block formulas' work
+on a block row, bit for bit numpy's (their products are numpy's own,
+:mod:`sparselqg._compiled.blas`).
 
 At the formation game's sizes (nN ≤ 128) two dense products of the paper's
 matrices cost less than the many small ones of the block formulas, and a numpy
@@ -11,10 +12,13 @@ step is all call overhead.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
 from . import OPTIONS as _OPTIONS
+from .blas import matmul
 from .linalg import mirror_upper
 
 
@@ -52,14 +56,106 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
 
 
 @njit(**_OPTIONS)
-def add_block_terms(blocks, by_row, by_column):
-    """blocks[k] += by_row + by_column[k], in place, without a temporary (twin of
-    :func:`sparselqg.covariance.add_block_terms`)."""
-    for k in range(blocks.shape[0]):
-        for a in range(blocks.shape[1]):
-            for b in range(blocks.shape[2]):
-                blocks[k, a, b] += by_row[a, b] + by_column[k, a, b]
-    return blocks
+def _mirror_block(out, i, k, n):
+    """Block (k, i) of ``out`` from the transposed block (i, k); for k = i the block's
+    lower triangle from its upper one (:func:`sparselqg.covariance.mirror_blocks`)."""
+    for a in range(n):
+        for b in range(a + 1 if k == i else 0, n):
+            out[k * n + b, i * n + a] = out[i * n + a, k * n + b]
+
+
+@njit(**_OPTIONS)
+def predict_block_row(Sigma, out, i, first, stop, F, by_row, by_column):
+    r"""Blocks (i, k), first <= k < stop, of the structured prediction (the work on a
+    block row of :func:`sparselqg.covariance.predict_structured`, its twin bit for
+    bit): :math:`F\Sigma_{ik}F^\top` + ``by_row`` + ``by_column[k]`` and the block's
+    mirror image, one block at a time while it is in cache, the products numpy's
+    (:func:`~sparselqg._compiled.blas.matmul`). ``out`` may be ``Sigma``: block (i, k)
+    of the result needs only block (i, k) of Σ."""
+    n = F.shape[0]
+    F_block = np.empty((n, n))
+    for k in range(first, stop):
+        block = out[i * n:(i + 1) * n, k * n:(k + 1) * n]
+        matmul(F, Sigma[i * n:(i + 1) * n, k * n:(k + 1) * n], F_block)
+        matmul(F_block, F, block, True)
+        for a in range(n):
+            for b in range(n):
+                block[a, b] += by_row[a, b] + by_column[k, a, b]
+        _mirror_block(out, i, k, n)
+    return out
+
+
+#: How an agent's update factor acts (:class:`UpdateFactors`).
+NO_SENSOR, GATHER, LOW_RANK = 0, 1, 2
+
+
+class UpdateFactors(NamedTuple):
+    """Every agent's factor of the structured update (the compiled form of
+    :class:`sparselqg.covariance._UpdateFactor`), padded to the most used sensors r."""
+
+    kind: np.ndarray       # (N,) NO_SENSOR, GATHER (C_u a selection) or LOW_RANK
+    rank: np.ndarray       # (N,) r_i, the used sensors' rows
+    full: np.ndarray       # (N,) whether the rows are multiplied by L_i itself
+    Ku: np.ndarray         # (N, n, r)
+    Cu: np.ndarray         # (N, r, n)
+    read: np.ndarray       # (N, r) the components a selection reads
+    L: np.ndarray          # (N, n, n) I - K_u C_u where ``full``
+    noise: np.ndarray      # (N, n, n) K_u V_uu K_uᵀ
+
+
+@njit(**_OPTIONS)
+def _apply_rows(rows, j, f):
+    """rows ← L_j rows in place, as :func:`sparselqg.covariance._apply_rows` computes it."""
+    r, width = f.rank[j], rows.shape[1]
+    if f.full[j]:
+        product = np.empty((rows.shape[0], width))
+        matmul(f.L[j], rows, product)
+        rows[:] = product
+        return
+    if f.kind[j] == GATHER:
+        read = np.empty((r, width))
+        for c in range(r):
+            read[c] = rows[f.read[j, c]]
+    else:
+        read = matmul(f.Cu[j, :r], rows, np.empty((r, width)))
+    rows -= matmul(f.Ku[j, :, :r], read, np.empty((rows.shape[0], width)))
+
+
+@njit(**_OPTIONS)
+def _apply_columns(block, j, f):
+    """block ← block L_jᵀ in place, as :func:`sparselqg.covariance._apply_columns`
+    computes it."""
+    r, n = f.rank[j], block.shape[0]
+    if f.kind[j] == GATHER:
+        read = np.empty((n, r))
+        for c in range(r):
+            read[:, c] = block[:, f.read[j, c]]
+    else:
+        read = matmul(block, f.Cu[j, :r], np.empty((n, r)), True)
+    block -= matmul(read, f.Ku[j, :, :r], np.empty((n, n)), True)
+
+
+@njit(**_OPTIONS)
+def update_block_row(Y, i, chunk, factors):
+    r"""Block row i of the structured update in place (the work on a block row of
+    :func:`sparselqg.covariance.update_structured`, its twin bit for bit): blocks
+    (i, k), k >= i, ``chunk`` blocks at a time, :math:`L_i` on the left, each
+    :math:`L_k^\top` on the right, the noise on the diagonal block and the blocks'
+    mirror images, the products numpy's. ``factors``: :class:`UpdateFactors`."""
+    N = factors.kind.size
+    n = Y.shape[0] // N
+    for k0 in range(i, N, chunk):
+        k1 = min(k0 + chunk, N)
+        if factors.kind[i] != NO_SENSOR:
+            _apply_rows(Y[i * n:(i + 1) * n, k0 * n:k1 * n], i, factors)
+        for k in range(k0, k1):
+            if factors.kind[k] != NO_SENSOR:
+                _apply_columns(Y[i * n:(i + 1) * n, k * n:(k + 1) * n], k, factors)
+        if k0 == i and factors.kind[i] != NO_SENSOR:
+            Y[i * n:(i + 1) * n, i * n:(i + 1) * n] += factors.noise[i]
+        for k in range(k0, k1):
+            _mirror_block(Y, i, k, n)
+    return Y
 
 
 @njit(**_OPTIONS)
