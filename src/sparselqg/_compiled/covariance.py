@@ -55,13 +55,21 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
     return mirror_upper(out)
 
 
+#: The mirror images are copied in tiles of this many rows and columns: both the
+#: block read and the block written stay in cache (a block's rows are a whole
+#: stacked row apart: at a swarm's sizes every row is another page).
+MIRROR_TILE = 16
+
+
 @njit(**_OPTIONS)
 def _mirror_block(out, i, k, n):
     """Block (k, i) of ``out`` from the transposed block (i, k); for k = i the block's
     lower triangle from its upper one (:func:`sparselqg.covariance.mirror_blocks`)."""
-    for a in range(n):
-        for b in range(a + 1 if k == i else 0, n):
-            out[k * n + b, i * n + a] = out[i * n + a, k * n + b]
+    for a0 in range(0, n, MIRROR_TILE):
+        for b0 in range(a0 if k == i else 0, n, MIRROR_TILE):
+            for b in range(b0, min(b0 + MIRROR_TILE, n)):
+                for a in range(a0, min(a0 + MIRROR_TILE, n if k != i else b)):
+                    out[k * n + b, i * n + a] = out[i * n + a, k * n + b]
 
 
 @njit(**_OPTIONS)
@@ -104,35 +112,34 @@ class UpdateFactors(NamedTuple):
 
 
 @njit(**_OPTIONS)
-def _apply_rows(rows, j, f):
-    """rows ← L_j rows in place, as :func:`sparselqg.covariance._apply_rows` computes it."""
+def _apply_rows(rows, j, f, read, product):
+    """rows ← L_j rows in place, as :func:`sparselqg.covariance._apply_rows` computes it
+    (``read`` and ``product``: buffers of at least r × width and n × width)."""
     r, width = f.rank[j], rows.shape[1]
+    product = product[:, :width]
     if f.full[j]:
-        product = np.empty((rows.shape[0], width))
-        matmul(f.L[j], rows, product)
-        rows[:] = product
+        rows[:] = matmul(f.L[j], rows, product)
         return
+    read = read[:r, :width]
     if f.kind[j] == GATHER:
-        read = np.empty((r, width))
         for c in range(r):
             read[c] = rows[f.read[j, c]]
     else:
-        read = matmul(f.Cu[j, :r], rows, np.empty((r, width)))
-    rows -= matmul(f.Ku[j, :, :r], read, np.empty((rows.shape[0], width)))
+        matmul(f.Cu[j, :r], rows, read)
+    rows -= matmul(f.Ku[j, :, :r], read, product)
 
 
 @njit(**_OPTIONS)
-def _apply_columns(block, j, f):
+def _apply_columns(block, j, f, read, product):
     """block ← block L_jᵀ in place, as :func:`sparselqg.covariance._apply_columns`
-    computes it."""
-    r, n = f.rank[j], block.shape[0]
+    computes it (``read`` and ``product``: buffers of n × r and n × n)."""
+    read = read[:, :f.rank[j]]
     if f.kind[j] == GATHER:
-        read = np.empty((n, r))
-        for c in range(r):
+        for c in range(f.rank[j]):
             read[:, c] = block[:, f.read[j, c]]
     else:
-        read = matmul(block, f.Cu[j, :r], np.empty((n, r)), True)
-    block -= matmul(read, f.Ku[j, :, :r], np.empty((n, n)), True)
+        matmul(block, f.Cu[j, :f.rank[j]], read, True)
+    block -= matmul(read, f.Ku[j, :, :f.rank[j]], product, True)
 
 
 @njit(**_OPTIONS)
@@ -142,15 +149,19 @@ def update_block_row(Y, i, chunk, factors):
     (i, k), k >= i, ``chunk`` blocks at a time, :math:`L_i` on the left, each
     :math:`L_k^\top` on the right, the noise on the diagonal block and the blocks'
     mirror images, the products numpy's. ``factors``: :class:`UpdateFactors`."""
-    N = factors.kind.size
+    N, r = factors.kind.size, factors.Ku.shape[2]
     n = Y.shape[0] // N
+    width = min(chunk, N - i) * n
+    row_read, row_product = np.empty((r, width)), np.empty((n, width))
+    column_read, column_product = np.empty((n, r)), np.empty((n, n))
     for k0 in range(i, N, chunk):
         k1 = min(k0 + chunk, N)
         if factors.kind[i] != NO_SENSOR:
-            _apply_rows(Y[i * n:(i + 1) * n, k0 * n:k1 * n], i, factors)
+            _apply_rows(Y[i * n:(i + 1) * n, k0 * n:k1 * n], i, factors, row_read, row_product)
         for k in range(k0, k1):
             if factors.kind[k] != NO_SENSOR:
-                _apply_columns(Y[i * n:(i + 1) * n, k * n:(k + 1) * n], k, factors)
+                _apply_columns(Y[i * n:(i + 1) * n, k * n:(k + 1) * n], k, factors,
+                               column_read, column_product)
         if k0 == i and factors.kind[i] != NO_SENSOR:
             Y[i * n:(i + 1) * n, i * n:(i + 1) * n] += factors.noise[i]
         for k in range(k0, k1):
