@@ -2,8 +2,10 @@
 
 One predict + update step on the swarm game (``swarm_formation(N)``, n = 4N,
 stacked size nN = 4N²) with gains that use a realistic fraction of the sensors,
-both implementations from the same Σ in the same run: the time per step, the
-ratio, the largest relative disagreement, and the fitted exponent of each in N.
+both implementations from the same Σ in the same run, each on the BLAS threads a
+design runs it on (the structured steps on one, the dense ones from nN > 512 on
+all): the time per step, the ratio, the largest relative disagreement, and the
+fitted exponent of each in N.
 
 Then the whole design of ``swarm_formation(12)`` (λ = 50, T = 150) with each,
 median of ``--design-runs``, its decisions compared.
@@ -15,12 +17,14 @@ Run ``python benchmarks/bench_propagation.py [--robots 4 8 12 16 20] [--usage 0.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import numpy as np
 
 import sparselqg as sl
 from sparselqg import covariance
+from sparselqg.numerics import single_blas_thread
 from timing import median_time
 
 
@@ -44,16 +48,19 @@ def step_inputs(n_robots: int, usage: float, seed: int = 0):
 
 def time_step(method: str, args, K, C, V, repeat: int):
     # the paper's matrices in numpy against the block formulas as designs run them
-    # (their work on a block compiled); the structured steps write over their input
+    # (their work on a block row compiled, on the BLAS threads a design gives them);
+    # the structured steps write over their input
     steps = covariance.propagation(method, method == "structured", args[0].shape[0])
     predict, update = steps.predict, steps.update
     Sigma, rest = args[0], args[1:]
     times, out = [], None
-    for _ in range(repeat):
-        given = Sigma.copy()
-        start = time.perf_counter()
-        out = update(predict(given, *rest), K, C, V)
-        times.append(time.perf_counter() - start)
+    one_thread = steps.one_blas_thread(Sigma.shape[0])
+    with single_blas_thread() if one_thread else contextlib.nullcontext():
+        for _ in range(repeat):
+            given = Sigma.copy()
+            start = time.perf_counter()
+            out = update(predict(given, *rest), K, C, V)
+            times.append(time.perf_counter() - start)
     return float(np.median(times)), out
 
 

@@ -427,8 +427,7 @@ def test_compiled_covariance_twins(seed):
     expected = covariance.predict_dense(Sigma, A, B, Gamma, W, slices)
     compiled = compiled_covariance.predict_dense(Sigma, A, B, Gamma, W, starts)
     np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
-    structured = covariance.predict_structured(Sigma, A, B, Gamma, W, slices,
-                                               kernel=compiled_covariance.predict_block_row)
+    structured = covariance.predict_structured(Sigma, A, B, Gamma, W, slices, compiled=True)
     np.testing.assert_array_equal(structured, covariance.predict_structured(Sigma, A, B, Gamma,
                                                                             W, slices))
     rng = np.random.default_rng(seed)

@@ -55,16 +55,6 @@ def test_propagation_says_which_formulas_run(formulas, compiled, size, expected)
 
 # ------------------------------------------------------------------ the structured kernels
 
-def kernels(engine):
-    """The structured steps' work on a block row: numpy's (the default) or the
-    compiled twins, as arguments of (predict_structured, update_structured)."""
-    if engine == "numpy":
-        return {}, {}
-    from sparselqg._compiled import covariance as compiled
-
-    return {"kernel": compiled.predict_block_row}, {"compiled": True}
-
-
 def closed_loop(seed, N=4, n=5, m=2):
     """A random closed loop of N players (m controls each, blocks of n), a stacked Σ."""
     rng = np.random.default_rng(seed)
@@ -113,24 +103,24 @@ def test_structured_steps_are_the_dense_formulas(seed, engine):
     """The structured prediction and update (blocks above the diagonal, mirrored) agree
     with the paper's matrices to 1e-12, are exactly symmetric, leave their input
     alone unless told to overwrite it, and write the same bits over it when told."""
-    predict_kernels, update_kernels = kernels(engine)
+    flags = {"compiled": engine == "compiled"}
     Sigma, *loop = closed_loop(seed)
     given = Sigma.copy()
-    prior = covariance.predict_structured(Sigma, *loop, **predict_kernels)
+    prior = covariance.predict_structured(Sigma, *loop, **flags)
     np.testing.assert_array_equal(Sigma, given)
     assert relative_error(prior, covariance.predict_dense(Sigma, *loop)) <= 1e-12
     np.testing.assert_array_equal(prior, prior.T)
-    written = covariance.predict_structured(given, *loop, overwrite=True, **predict_kernels)
+    written = covariance.predict_structured(given, *loop, overwrite=True, **flags)
     assert written is given
     np.testing.assert_array_equal(written, prior)
 
     K, C, V = gains(seed)
     kept = prior.copy()
-    post = covariance.update_structured(prior, K, C, V, **update_kernels)
+    post = covariance.update_structured(prior, K, C, V, **flags)
     np.testing.assert_array_equal(prior, kept)
     assert relative_error(post, covariance.update_dense(prior, K, C, V)) <= 1e-12
     np.testing.assert_array_equal(post, post.T)
-    written = covariance.update_structured(kept, K, C, V, overwrite=True, **update_kernels)
+    written = covariance.update_structured(kept, K, C, V, overwrite=True, **flags)
     assert written is kept
     np.testing.assert_array_equal(written, post)
 
@@ -147,14 +137,15 @@ def swarm_gains(seed, N, n):
     return K, [np.eye(n)] * N, [np.diag(1.0 + rng.random(n))] * N
 
 
-@pytest.mark.parametrize("case", ["every kind", "swarm", "one general row", "one state"])
+@pytest.mark.parametrize("case", ["every kind", "swarm", "one general row", "one state",
+                                  "one control"])
 def test_compiled_structured_steps_are_numpys_bits(case):
     """The compiled work on a block row (predict_block_row, update_block_row: numpy's
     own products, sparselqg._compiled.blas) gives numpy's structured steps bit for
     bit: every kind of update factor (a gather of one row among them: numpy's
-    column-times-row loop), a swarm's blocks (48 states, several chunks), and where
-    numpy multiplies by a vector (a general factor of one row, blocks of one state)
-    the numpy steps themselves."""
+    column-times-row loop), a swarm's blocks (48 states, C = I read by groups), and where
+    numpy multiplies by a vector (a general factor of one row, blocks of one state,
+    the terms of players of one control) the numpy code itself."""
     from sparselqg._compiled import covariance as compiled
 
     if case == "every kind":
@@ -167,11 +158,14 @@ def test_compiled_structured_steps_are_numpys_bits(case):
         Sigma, *loop = closed_loop(7, N=3)
         K, C, V = gains(7, N=3)
         K[1] = K[1] * (np.arange(K[1].shape[1]) == 0)
+    elif case == "one control":
+        Sigma, *loop = closed_loop(9, N=4, m=1)
+        K, C, V = gains(9, N=4)
     else:
         Sigma, *loop = closed_loop(8, N=5, n=1)
         K, C, V = [0.3 * np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5
     numpy_prior = covariance.predict_structured(Sigma, *loop)
-    prior = covariance._compiled_predict_structured(Sigma.copy(), *loop)
+    prior = covariance.predict_structured(Sigma, *loop, compiled=True)
     assert prior.tobytes() == numpy_prior.tobytes()
     numpy_post = covariance.update_structured(prior, K, C, V)
     assert covariance.update_structured(prior, K, C, V, compiled=True).tobytes() == \
@@ -179,6 +173,9 @@ def test_compiled_structured_steps_are_numpys_bits(case):
     packed = covariance._compiled_factors(
         [covariance._update_factor(*x) for x in zip(K, C, V, strict=True)], loop[0].shape[0])
     assert (packed is None) == (case in ("one general row", "one state"))
+    kernels, terms_compiled = covariance._compiled_prediction(loop[0].shape[0], loop[-1])
+    assert (kernels is None) == (case == "one state")
+    assert terms_compiled == (case not in ("one state", "one control"))
     if packed is not None:
         assert set(packed.kind) <= {compiled.NO_SENSOR, compiled.GATHER, compiled.LOW_RANK}
 
@@ -231,12 +228,12 @@ def test_structured_steps_are_the_same_in_any_chunks(monkeypatch, engine):
     bits (the same products on every block)."""
     Sigma, *loop = closed_loop(11, N=5)
     K, C, V = gains(11, N=5)
-    predict_kernels, update_kernels = kernels(engine)
+    flags = {"compiled": engine == "compiled"}
 
     def step():
         return covariance.update_structured(
-            covariance.predict_structured(Sigma, *loop, **predict_kernels), K, C, V,
-            **update_kernels)
+            covariance.predict_structured(Sigma, *loop, **flags), K, C, V,
+            **flags)
 
     many = step()
     monkeypatch.setattr(covariance, "CACHED_BLOCKS_BYTES", 1)
@@ -249,13 +246,13 @@ def test_structured_steps_have_the_same_bits_in_threads(monkeypatch, engine):
     same bits as one thread: a block's numbers never depend on which thread made it."""
     Sigma, *loop = closed_loop(7, N=6)
     K, C, V = gains(7, N=6)
-    predict_kernels, update_kernels = kernels(engine)
+    flags = {"compiled": engine == "compiled"}
 
     def step(n_threads):
         monkeypatch.setenv("SPARSELQG_NUM_THREADS", str(n_threads))
         return covariance.update_structured(
-            covariance.predict_structured(Sigma, *loop, **predict_kernels), K, C, V,
-            **update_kernels)
+            covariance.predict_structured(Sigma, *loop, **flags), K, C, V,
+            **flags)
 
     one = step(1)
     monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)

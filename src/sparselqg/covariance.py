@@ -42,7 +42,7 @@ from scipy.linalg import block_diag
 from ._checks import first_non_finite
 from ._parallel import run_all, threads
 from .errors import NotFiniteError
-from .numerics import mirror_upper, single_blas_thread
+from .numerics import SINGLE_THREAD_SIZE, mirror_upper, single_blas_thread
 
 __all__ = [
     "initial_stacked_prior",
@@ -196,8 +196,8 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 
 
 @_overflow_checked
-def predict_structured(Sigma, A, B, Gamma, W, control_slices, kernel=None,
-                       overwrite: bool = False, on_diagonal=None):
+def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = False,
+                       on_diagonal=None, compiled: bool = False):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
     With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
@@ -213,9 +213,10 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, kernel=None,
     (``CACHED_BLOCKS_BYTES``): the two products with F, the terms
     (:func:`add_block_terms`), and the blocks' mirror images below the diagonal
     (:func:`mirror_blocks`): one pass over the matrix, the result exactly
-    symmetric. ``kernel``, the compiled twin of a block row's work
-    (:func:`sparselqg._compiled.covariance.predict_block_row`), does it block by
-    block with the same numbers. Block (i, k) of the result needs only block (i, k) of Σ (and
+    symmetric. With ``compiled`` the terms and a block row's work are done by their
+    compiled twins (:func:`sparselqg._compiled.covariance.predict_terms`,
+    :func:`~sparselqg._compiled.covariance.predict_block_row`, block by block),
+    the same numbers. Block (i, k) of the result needs only block (i, k) of Σ (and
     H, computed first), so the block rows are independent (:func:`_over_bands`
     spreads them over threads) and with ``overwrite`` the result is written over
     ``Sigma`` (at a swarm's sizes a new matrix a step is a gigabyte of fresh pages).
@@ -234,18 +235,26 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, kernel=None,
     _over_bands(N, n, lambda: lambda j: np.matmul(Gamma[control_slices[j]], rows[j],
                                                   out=GammaSigma[control_slices[j]]))
     H = B @ GammaSigma
-    H_blocks = H.reshape(n, N, n).transpose(1, 0, 2)                   # H_j, (N, n, n)
-    HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
-    by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)     # F H_iᵀ + H Gᵀ + W
-    by_column = np.matmul(H_blocks, F.T)                               # H_k Fᵀ
+    kernels, terms_compiled = _compiled_prediction(n, control_slices) if compiled else (None,
+                                                                                        False)
+    if terms_compiled:
+        by_row, by_column = kernels.predict_terms(
+            F, H, Gamma, B, W, control_starts(control_slices), np.empty((N, n, n)),
+            np.empty((N, n, n)))
+    else:
+        H_blocks = H.reshape(n, N, n).transpose(1, 0, 2)               # H_j, (N, n, n)
+        HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
+        by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)  # F H_iᵀ + H Gᵀ + W
+        by_column = np.matmul(H_blocks, F.T)                            # H_k Fᵀ
     out = Sigma if overwrite else np.empty_like(Sigma)
 
     chunk = _chunks_of_blocks(0, N, n)[0]
 
     def new_worker(off_diagonal):
-        if kernel is not None:
-            return lambda i: kernel(Sigma, out, i, i + 1 if off_diagonal else i,
-                                    N if off_diagonal else i + 1, F, by_row[i], by_column)
+        if kernels is not None:
+            return lambda i: kernels.predict_block_row(
+                Sigma, out, i, i + 1 if off_diagonal else i, N if off_diagonal else i + 1, F,
+                by_row[i], by_column)
         F_blocks = np.empty((chunk[1] - chunk[0], n, n))
 
         def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k > i or k = i
@@ -263,6 +272,18 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, kernel=None,
         on_diagonal(out)
     _over_bands(N, n, lambda: new_worker(True))
     return out
+
+
+def _compiled_prediction(n, control_slices):
+    """The compiled prediction's kernels (:mod:`sparselqg._compiled.covariance`), or
+    None where their products cannot be numpy's (numpy's own BLAS not reachable,
+    blocks of one state), and whether its terms can be (not where a player has one
+    control: numpy multiplies by a vector there)."""
+    from ._compiled import blas, covariance
+
+    if not blas.AVAILABLE or n < 2:
+        return None, False
+    return covariance, all(cu.stop - cu.start >= 2 for cu in control_slices)
 
 
 def add_block_terms(blocks, by_row, by_column):
@@ -463,6 +484,12 @@ class Propagation(NamedTuple):
     formulas: str                 # "dense" or "structured"
     compiled: bool
 
+    def one_blas_thread(self, stacked_size: int) -> bool:
+        """Whether a design runs these steps on one BLAS thread: the structured ones
+        always (their threads are the block rows'), the dense ones up to
+        ``SINGLE_THREAD_SIZE`` (nN)."""
+        return self.formulas == "structured" or stacked_size <= SINGLE_THREAD_SIZE
+
 
 #: What ``propagation=`` may say.
 FORMULAS = ("auto", "dense", "structured")
@@ -484,15 +511,6 @@ def _compiled_update_dense(Sigma_prior, K, C, V):
     return covariance.update_dense(np.ascontiguousarray(Sigma_prior), *_padded(K, C, V))
 
 
-def _compiled_predict_structured(Sigma, A, B, Gamma, W, control_slices, on_diagonal=None):
-    from ._compiled import blas, covariance
-
-    usable = blas.AVAILABLE and A.shape[0] >= 2      # else numpy's products differ
-    return predict_structured(Sigma, A, B, Gamma, W, control_slices,
-                              kernel=covariance.predict_block_row if usable else None,
-                              overwrite=True, on_diagonal=on_diagonal)
-
-
 def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation:
     """The propagation a design runs: ``formulas`` ``"dense"`` (the paper's matrices,
     :math:`O((nN)^3)` per step), ``"structured"`` (the block formulas,
@@ -507,8 +525,8 @@ def propagation(formulas: str, compiled: bool, stacked_size: int) -> Propagation
         steps = ((_compiled_predict_dense, _compiled_update_dense) if compiled
                  else (predict_dense, update_dense))
     elif compiled:
-        steps = (_compiled_predict_structured, functools.partial(update_structured,
-                                                                  overwrite=True, compiled=True))
+        steps = (functools.partial(predict_structured, overwrite=True, compiled=True),
+                 functools.partial(update_structured, overwrite=True, compiled=True))
     else:
         steps = (functools.partial(predict_structured, overwrite=True),
                  functools.partial(update_structured, overwrite=True))

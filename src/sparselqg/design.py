@@ -78,7 +78,7 @@ from .lasso import (
     solve_step,
 )
 from .nash import NashStrategy, check_strategy
-from .numerics import SINGLE_THREAD_SIZE, single_blas_thread
+from .numerics import single_blas_thread
 from .observation import Observations
 from .problem import Problem, unpack
 from .regularization import describe, schedule
@@ -454,9 +454,7 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     n, N = game.n_states, game.n_players
     P0 = _check_prior(prior_cov, n)
     batches = agent_batches(observations)
-    # the structured steps run every product on one BLAS thread (their threads are
-    # the blocks'), so only large dense products want BLAS's threads
-    whole_single = n * N <= SINGLE_THREAD_SIZE or resolved.propagation.formulas == "structured"
+    whole_single = resolved.propagation.one_blas_thread(n * N)
     with single_blas_thread() if whole_single else contextlib.nullcontext():
         return _design_loop(game, strategy, observations, P0, choose, resolved, batches,
                             store, store_stacked, r_th, method, whole_single)
@@ -776,9 +774,10 @@ def lasso_chooser(strategy, observations, regularization, r_th, solver, engine="
                     lasso_norms[j] = _settled_by_native(block_norms(K, batch.starts),
                                                         star_norms[j], r_th, M[j], S[j],
                                                         batch.groups, lam[j])
+        find = compiled().uncertain_decision if engine == "compiled" else uncertain_decision
         for j in range(k):
             _check_decisions(batch.agents[j], t, lasso_norms[j], star_norms[j], r_th,
-                             condition[j])
+                             condition[j], find)
         used = reset_decisions(lasso_norms, star_norms, r_th)
         K_reset = restore_blocks(K_star, used[:, batch.col_group])
         return BatchGain(K_reset, used, lam, K_star, rings,

@@ -55,6 +55,32 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
     return mirror_upper(out)
 
 
+@njit(**_OPTIONS)
+def predict_terms(F, H, Gamma, B, W, control_starts, by_row, by_column):
+    r"""The structured prediction's terms of a block row and of a block column
+    (twin of :func:`sparselqg.covariance.predict_structured`'s, bit for bit):
+    ``by_row[i]`` = :math:`FH_i^\top + (HG^\top + W)` with
+    :math:`HG^\top = \sum_j (H_j\Gamma_j^\top)B_j^\top` summed in order from 0, and
+    ``by_column[k]`` = :math:`H_kF^\top`; H is (n, Nn), the products numpy's."""
+    N, n = control_starts.size - 1, F.shape[0]
+    HGt, product = np.empty((n, n)), np.empty((n, n))
+    for j in range(N):
+        first, stop = control_starts[j], control_starts[j + 1]
+        H_Gamma = matmul(H[:, j * n:(j + 1) * n], Gamma[first:stop], np.empty((n, stop - first)),
+                         True)
+        matmul(H_Gamma, B[:, first:stop], product, True)
+        if j == 0:
+            HGt[:] = product + 0.0                   # Python's sum starts from 0
+        else:
+            HGt += product
+    HGt += W
+    for i in range(N):
+        matmul(F, H[:, i * n:(i + 1) * n], by_row[i], True)
+        by_row[i] += HGt
+        matmul(H[:, i * n:(i + 1) * n], F, by_column[i], True)
+    return by_row, by_column
+
+
 #: The mirror images are copied in tiles of this many rows and columns: both the
 #: block read and the block written stay in cache (a block's rows are a whole
 #: stacked row apart: at a swarm's sizes every row is another page).
