@@ -66,6 +66,43 @@ def test_run_all_raises_the_first_error_in_order_after_every_call_ended(monkeypa
     assert sorted(ended) == ["first", "slow", "third"]
 
 
+def test_a_waiting_thread_helps_with_the_shared_calls(monkeypatch):
+    """run_shared in a started task; the caller's help_until takes some of its calls:
+    every call runs once, the results come in order, both threads worked."""
+    monkeypatch.setenv(_parallel.THREADS_VARIABLE, "2")
+    shared_open = threading.Event()
+    ran_in = {}
+
+    def call(i):
+        def run():
+            shared_open.set()
+            threading.Event().wait(0.2)
+            ran_in[i] = threading.get_ident()
+            return i * i
+        return run
+
+    future = _parallel.start(lambda: _parallel.run_shared([call(i) for i in range(6)]))
+    assert shared_open.wait(20)
+    assert _parallel.help_until(future) == [i * i for i in range(6)]
+    assert sorted(ran_in) == list(range(6))
+    assert threading.get_ident() in ran_in.values() and len(set(ran_in.values())) == 2
+
+
+def test_run_shared_raises_the_first_error_in_order_after_every_call_ended():
+    ended = []
+
+    def fails(name):
+        def call():
+            ended.append(name)
+            raise ValueError(name)
+        return call
+
+    with pytest.raises(ValueError, match="first"):
+        _parallel.run_shared([lambda: ended.append("ok"), fails("first"), fails("third")])
+    assert ended == ["ok", "first", "third"]
+    assert _parallel.run_shared([]) == []
+
+
 def test_start_with_one_thread_runs_now_and_keeps_the_error(monkeypatch):
     monkeypatch.setenv(_parallel.THREADS_VARIABLE, "1")
     assert _parallel.start(lambda: 5).result() == 5

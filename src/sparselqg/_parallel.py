@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -77,6 +78,75 @@ def run_all(calls: Sequence[Callable[[], object]]) -> list:
         for future in futures:                   # every call ends before anything is raised
             future.exception()
     return [first, *(future.result() for future in futures)]
+
+
+class _SharedCalls:
+    """Calls that the thread which runs them (:func:`run_shared`) and any thread
+    waiting beside it (:func:`help_until`) take one at a time, in order."""
+
+    def __init__(self, calls):
+        self.calls = list(calls)
+        self.results, self.errors = [None] * len(self.calls), [None] * len(self.calls)
+        self.taken, self.unfinished = 0, len(self.calls)
+        self.lock, self.finished = threading.Lock(), threading.Event()
+        if not self.calls:
+            self.finished.set()
+
+    def _take(self):
+        with self.lock:
+            if self.taken == len(self.calls):
+                return None
+            self.taken += 1
+            return self.taken - 1
+
+    def work(self) -> None:
+        """Run calls until none is left to take."""
+        while (i := self._take()) is not None:
+            try:
+                self.results[i] = self.calls[i]()
+            except BaseException as exc:  # noqa: BLE001 - raised by the owner, in order
+                self.errors[i] = exc
+            with self.lock:
+                self.unfinished -= 1
+                if not self.unfinished:
+                    self.finished.set()
+
+
+_open_calls: list[_SharedCalls] = []      # what a waiting thread may help with
+_open_lock = threading.Lock()
+
+
+def run_shared(calls: Sequence[Callable[[], object]]) -> list:
+    """The results of the zero-argument ``calls``, in order, run in this thread and
+    by any thread that waits for this one with :func:`help_until`: a task started
+    beside the caller (:func:`start`) shares its parts with the caller once the
+    caller has nothing else to do, so that two threads work, not three. An
+    exception in any call is raised here (the first in order), after every call
+    has ended."""
+    shared = _SharedCalls(calls)
+    with _open_lock:
+        _open_calls.append(shared)
+    try:
+        shared.work()
+    finally:
+        with _open_lock:
+            _open_calls.remove(shared)
+    shared.finished.wait()
+    for error in shared.errors:
+        if error is not None:
+            raise error
+    return shared.results
+
+
+def help_until(future: Future):
+    """``future.result()``, this thread first taking its share of the calls that
+    :func:`run_shared` runs at the time (the work the future waits for)."""
+    if not future.done():
+        with _open_lock:
+            open_now = list(_open_calls)
+        for shared in open_now:
+            shared.work()
+    return future.result()
 
 
 def start(call: Callable[[], object]) -> Future:

@@ -49,7 +49,7 @@ import numpy as np
 
 from . import covariance
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
-from ._parallel import chunks, run_all, start, threads
+from ._parallel import chunks, help_until, run_shared, start, threads
 from .errors import (
     DimensionError,
     NotFiniteError,
@@ -532,7 +532,7 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
         trace_prior[:, t] = np.einsum("kaa->k", own)
         if blocks_prior is not None:
             blocks_prior[t] = own
-        gains, Cs, Vs = choice.result()
+        gains, Cs, Vs = help_until(choice)        # this thread takes agents too
         observing.result()              # the previous step's, before this one starts
         # the eigen-solves of the bound need only the prior blocks: beside the update
         # and the next prediction (the gains kept both cores busy)
@@ -686,8 +686,8 @@ def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, rings)
                                    StepBuffers(*(b[lo:hi] for b in buffers)),
                                    np.zeros(hi - lo, bool))
 
-    run_all([agents(lo, hi, ring) for (lo, hi), ring in zip(rings.ranges, rings.rings,
-                                                              strict=True)])
+    run_shared([agents(lo, hi, ring) for (lo, hi), ring in zip(rings.ranges, rings.rings,
+                                                                 strict=True)])
     _, pending = _rows_to_settle(buffers.status)
     return (buffers.S, buffers.M, buffers.K_star, buffers.star_norms, buffers.lasso_norms,
             buffers.condition, pending)
@@ -699,6 +699,12 @@ def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, rings)
 THREADED_AGENT_SIZE = 1024
 
 
+#: A batch's agents are split in this many ranges per thread: the threads take
+#: them one at a time (:func:`sparselqg._parallel.run_shared`), so one that starts
+#: late, or whose agents solve faster, takes more.
+RANGES_PER_THREAD = 2
+
+
 class _AgentRings(NamedTuple):
     """A batch's agents in contiguous ranges, each run in a thread of its own, and
     each range's warm-start rings (:func:`_warm_history`)."""
@@ -708,7 +714,7 @@ class _AgentRings(NamedTuple):
 
     @classmethod
     def new(cls, k: int, n: int, p: int, n_groups: int):
-        parts = threads() if n * p >= THREADED_AGENT_SIZE else 1
+        parts = RANGES_PER_THREAD * threads() if n * p >= THREADED_AGENT_SIZE else 1
         ranges = chunks(k, parts)
         return cls(ranges, [_warm_history(hi - lo, n, p, n_groups) for lo, hi in ranges])
 
