@@ -260,6 +260,38 @@ def test_structured_steps_have_the_same_bits_in_threads(monkeypatch, engine):
     np.testing.assert_array_equal(step(3), one)
 
 
+@pytest.mark.parametrize("engine", ENGINES)
+def test_structured_steps_sum_each_block_row_for_the_overflow_check(engine):
+    """row_sums: each block row's blocks on and above the diagonal, summed while they
+    are in cache (to rounding: a finiteness test, not a number); the steps' numbers
+    are the same with and without them; a NaN reaches the sums, and check_overflow
+    then names the agent without a pass over Σ."""
+    from sparselqg.errors import NotFiniteError
+
+    Sigma, *loop = closed_loop(12, N=5)
+    K, C, V = gains(12, N=5)
+    flags = {"compiled": engine == "compiled"}
+    n, N = loop[0].shape[0], 5
+
+    def upper_sums(M):
+        return np.array([M[i * n:(i + 1) * n, i * n:].sum() for i in range(N)])
+
+    sums = np.full(N, 7.0)                       # written over, not added to
+    prior = covariance.predict_structured(Sigma, *loop, row_sums=sums, **flags)
+    np.testing.assert_array_equal(prior, covariance.predict_structured(Sigma, *loop, **flags))
+    np.testing.assert_allclose(sums, upper_sums(prior), atol=1e-12 * np.abs(prior).sum())
+    post = covariance.update_structured(prior, K, C, V, row_sums=sums, **flags)
+    np.testing.assert_array_equal(post, covariance.update_structured(prior, K, C, V, **flags))
+    np.testing.assert_allclose(sums, upper_sums(post), atol=1e-12 * np.abs(post).sum())
+    covariance.check_overflow(post, 3, "posterior", n, row_sums=sums)
+    broken = prior.copy()
+    broken[2 * n + 1, 4 * n] = broken[4 * n, 2 * n + 1] = np.nan
+    covariance.update_structured(broken, K, C, V, row_sums=sums, **flags)
+    assert not np.isfinite(sums[2]) and np.isfinite(sums[[0, 1, 3, 4]]).all()
+    with pytest.raises(NotFiniteError, match="posterior error covariance of agent 2 overflows"):
+        covariance.check_overflow(broken, 3, "posterior", n, row_sums=sums)
+
+
 @pytest.mark.parametrize("threaded_block", [1, covariance.THREADED_BLOCK])
 def test_check_overflow_names_the_first_agent_in_threads_and_in_one(threaded_block,
                                                                     monkeypatch):

@@ -128,11 +128,17 @@ def _sum_is_finite(Sigma: np.ndarray, n: int) -> bool:
         return bool(np.isfinite(sums.sum()))
 
 
-def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int) -> None:
+def check_overflow(Sigma: np.ndarray, t: int, stage: str, n: int, row_sums=None) -> None:
     """Raise :class:`NotFiniteError` when the stacked covariance of step t (its
     ``stage``, ``"prior"`` or ``"posterior"``, blocks of n rows per agent) holds NaN
-    or inf, naming the first agent whose rows do."""
-    if _sum_is_finite(Sigma, n):           # the common case in one pass, no copy
+    or inf, naming the first agent whose rows do. ``row_sums``: the sums of each
+    block row's blocks on and above the diagonal, as the structured steps give
+    them (the blocks below are their mirror images), instead of a pass over Σ."""
+    if row_sums is not None:
+        with np.errstate(over="ignore", invalid="ignore"):   # a finite sum may overflow
+            if np.isfinite(row_sums.sum()):
+                return
+    elif _sum_is_finite(Sigma, n):         # the common case in one pass, no copy
         return
     first = first_non_finite(Sigma)
     if first is not None:
@@ -197,7 +203,7 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 
 @_overflow_checked
 def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = False,
-                       on_diagonal=None, compiled: bool = False):
+                       on_diagonal=None, compiled: bool = False, row_sums=None):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
     With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
@@ -224,6 +230,8 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     The diagonal blocks come first: ``on_diagonal`` (if given) is called with the
     result once they are final, before the blocks off the diagonal are computed (a
     design chooses the agents' gains, which need only their own blocks, meanwhile).
+    ``row_sums`` (N,), if given, receives the sum of each block row's blocks on and
+    above the diagonal, summed while they are in cache (:func:`check_overflow`).
     """
     N = len(control_slices)
     n = A.shape[0]
@@ -247,24 +255,29 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
         by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)  # F H_iᵀ + H Gᵀ + W
         by_column = np.matmul(H_blocks, F.T)                            # H_k Fᵀ
     out = Sigma if overwrite else np.empty_like(Sigma)
+    sums = np.zeros(N) if row_sums is None else row_sums
+    sums[:] = 0.0
 
     chunk = _chunks_of_blocks(0, N, n)[0]
 
     def new_worker(off_diagonal):
-        if kernels is not None:
-            return lambda i: kernels.predict_block_row(
-                Sigma, out, i, i + 1 if off_diagonal else i, N if off_diagonal else i + 1, F,
-                by_row[i], by_column)
-        F_blocks = np.empty((chunk[1] - chunk[0], n, n))
+        F_blocks = None if kernels is not None else np.empty((chunk[1] - chunk[0], n, n))
 
         def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k > i or k = i
+            if kernels is not None:              # (W in every block, convention 1)
+                first, stop = (i + 1, N) if off_diagonal else (i, i + 1)
+                sums[i] += kernels.predict_block_row(Sigma, out, i, first, stop, F, by_row[i],
+                                                     by_column)
+                return
             chunks = _chunks_of_blocks(i + 1, N, n) if off_diagonal else [(i, i + 1)]
-            for k0, k1 in chunks:                            # (W in every block, convention 1)
+            for k0, k1 in chunks:
                 F_Sigma = np.matmul(F, _blocks(Sigma, i, k0, k1, n), out=F_blocks[:k1 - k0])
                 blocks = _blocks(out, i, k0, k1, n)
                 np.matmul(F_Sigma, F.T, out=blocks)
                 add_block_terms(blocks, by_row[i], by_column[k0:k1])
                 mirror_blocks(out, i, k0, k1, n)
+                if row_sums is not None:
+                    sums[i] += blocks.sum()
         return upper_blocks
 
     _over_bands(N, n, lambda: new_worker(False))
@@ -355,7 +368,8 @@ def _padded(K, C, V):
 
 
 @_overflow_checked
-def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, compiled: bool = False):
+def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, compiled: bool = False,
+                      row_sums=None):
     """Eq. post_cov_update block by block, exploiting the zeroed sensors.
 
     :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top + \\delta_{ik}K_iV_iK_i^\\top` with
@@ -372,17 +386,22 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, compiled: b
     written over ``Sigma_prior`` (a design no longer needs the prior: a swarm's
     copy is a pass over gigabytes). ``compiled``: a block row's work by its compiled
     twin (:func:`sparselqg._compiled.covariance.update_block_row`), the same numbers.
+    ``row_sums`` (N,), if given, receives the sum of each block row's blocks on and
+    above the diagonal, summed while they are in cache (:func:`check_overflow`).
     """
     N = len(K)
     n = Sigma_prior.shape[0] // N
     Y = Sigma_prior if overwrite else Sigma_prior.copy()
     factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
     packed = _compiled_factors(factors, n) if compiled else None
+    sums = np.zeros(N) if row_sums is None else row_sums
+    sums[:] = 0.0
     if packed is not None:
         from ._compiled.covariance import update_block_row
 
         chunk = _chunks_of_blocks(0, N, n)[0][1]
-        _over_bands(N, n, lambda: lambda i: update_block_row(Y, i, chunk, packed))
+        _over_bands(N, n, lambda: lambda i: sums.__setitem__(
+            i, update_block_row(Y, i, chunk, packed)))
         return Y
 
     def upper_blocks(i):                            # block row i, blocks k >= i
@@ -396,6 +415,8 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, compiled: b
             if k0 == i and factors[i] is not None:
                 blocks[0] += factors[i].noise
             mirror_blocks(Y, i, k0, k1, n)
+            if row_sums is not None:
+                sums[i] += blocks.sum()
 
     _over_bands(N, n, lambda: upper_blocks)
     return Y

@@ -506,6 +506,10 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
                     K_star[i][t] = g.K_star[k]
         return gains, Cs, Vs
 
+    # the block formulas sum each block row while it is in cache: the overflow checks
+    # then need no pass over the matrix
+    structured = engine.propagation.formulas == "structured"
+    row_sums = {"row_sums": np.zeros(N)} if structured else {}
     observing = start(lambda: None)
     for t in range(T + 1):
         step = []                       # the agents' prior blocks and their gains' future
@@ -518,9 +522,10 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
 
         if t > 0:
             Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
-                            game.W[t - 1], game.control_slices, on_diagonal=begin_choice)
+                            game.W[t - 1], game.control_slices, on_diagonal=begin_choice,
+                            **row_sums)
             try:
-                covariance.check_overflow(Sigma, t, "prior", n)
+                covariance.check_overflow(Sigma, t, "prior", n, **row_sums)
             except NotFiniteError:
                 step[1].exception()     # the gains end before the error is raised
                 raise
@@ -537,8 +542,8 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
         # the eigen-solves of the bound need only the prior blocks: beside the update
         # and the next prediction (the gains kept both cores busy)
         observing = start(functools.partial(theorem.observe, t, own))
-        Sigma = update(Sigma, gains, Cs, Vs)
-        covariance.check_overflow(Sigma, t, "posterior", n)
+        Sigma = update(Sigma, gains, Cs, Vs, **row_sums)
+        covariance.check_overflow(Sigma, t, "posterior", n, **row_sums)
         if stacked_post is not None:
             stacked_post[t] = Sigma
         own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]

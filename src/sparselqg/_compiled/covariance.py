@@ -105,9 +105,11 @@ def predict_block_row(Sigma, out, i, first, stop, F, by_row, by_column):
     bit): :math:`F\Sigma_{ik}F^\top` + ``by_row`` + ``by_column[k]`` and the block's
     mirror image, one block at a time while it is in cache, the products numpy's
     (:func:`~sparselqg._compiled.blas.matmul`). ``out`` may be ``Sigma``: block (i, k)
-    of the result needs only block (i, k) of Σ."""
+    of the result needs only block (i, k) of Σ. Returns the sum of the blocks'
+    entries (the overflow check's, without a pass over the matrix)."""
     n = F.shape[0]
     F_block = np.empty((n, n))
+    column_sums = np.zeros(n)          # by column: the sums vectorise (only finiteness counts)
     for k in range(first, stop):
         block = out[i * n:(i + 1) * n, k * n:(k + 1) * n]
         matmul(F, Sigma[i * n:(i + 1) * n, k * n:(k + 1) * n], F_block)
@@ -115,8 +117,9 @@ def predict_block_row(Sigma, out, i, first, stop, F, by_row, by_column):
         for a in range(n):
             for b in range(n):
                 block[a, b] += by_row[a, b] + by_column[k, a, b]
+                column_sums[b] += block[a, b]
         _mirror_block(out, i, k, n)
-    return out
+    return column_sums.sum()
 
 
 #: How an agent's update factor acts (:class:`UpdateFactors`).
@@ -174,12 +177,15 @@ def update_block_row(Y, i, chunk, factors):
     :func:`sparselqg.covariance.update_structured`, its twin bit for bit): blocks
     (i, k), k >= i, ``chunk`` blocks at a time, :math:`L_i` on the left, each
     :math:`L_k^\top` on the right, the noise on the diagonal block and the blocks'
-    mirror images, the products numpy's. ``factors``: :class:`UpdateFactors`."""
+    mirror images, the products numpy's. ``factors``: :class:`UpdateFactors`. Returns
+    the sum of the blocks' entries (the overflow check's, without a pass over the
+    matrix)."""
     N, r = factors.kind.size, factors.Ku.shape[2]
     n = Y.shape[0] // N
     width = min(chunk, N - i) * n
     row_read, row_product = np.empty((r, width)), np.empty((n, width))
     column_read, column_product = np.empty((n, r)), np.empty((n, n))
+    column_sums = np.zeros(width)      # by column: the sums vectorise (only finiteness counts)
     for k0 in range(i, N, chunk):
         k1 = min(k0 + chunk, N)
         if factors.kind[i] != NO_SENSOR:
@@ -192,7 +198,10 @@ def update_block_row(Y, i, chunk, factors):
             Y[i * n:(i + 1) * n, i * n:(i + 1) * n] += factors.noise[i]
         for k in range(k0, k1):
             _mirror_block(Y, i, k, n)
-    return Y
+        for a in range(i * n, (i + 1) * n):
+            for b in range(k0 * n, k1 * n):
+                column_sums[b - k0 * n] += Y[a, b]
+    return column_sums.sum()
 
 
 @njit(**_OPTIONS)
