@@ -79,7 +79,10 @@ def main() -> None:
     rows = []
     for N in args.robots:
         inputs, K, C, V = step_inputs(N, args.usage)
-        repeat = args.repeat if N <= 16 else max(2, args.repeat // 2)
+        # steps of a few milliseconds need more runs for a median that a moment's
+        # load on a shared machine does not move
+        repeat = 5 * args.repeat if N <= 12 else args.repeat if N <= 16 else \
+            max(2, args.repeat // 2)
         t_dense, dense = time_step("dense", inputs, K, C, V, repeat)
         t_struct, struct = time_step("structured", inputs, K, C, V, repeat)
         diff = float(np.abs(dense - struct).max() / np.abs(dense).max())
