@@ -47,7 +47,8 @@ def test_run_all_runs_the_calls_at_the_same_time(monkeypatch):
     assert _parallel.run_all([call("a"), call("b")]) == ["a", "b"]
 
 
-def test_run_all_raises_the_first_error_in_order_after_every_call_ended(monkeypatch):
+@pytest.mark.parametrize("run", [_parallel.run_all, _parallel.run_shared])
+def test_the_first_error_in_order_is_raised_after_every_call_ended(run, monkeypatch):
     monkeypatch.setenv(_parallel.THREADS_VARIABLE, "3")
     ended = []
 
@@ -62,8 +63,9 @@ def test_run_all_raises_the_first_error_in_order_after_every_call_ended(monkeypa
         ended.append("slow")
 
     with pytest.raises(ValueError, match="first"):
-        _parallel.run_all([fails("first"), slow, fails("third")])
+        run([fails("first"), slow, fails("third")])
     assert sorted(ended) == ["first", "slow", "third"]
+    assert run([]) == []
 
 
 def test_a_waiting_thread_helps_with_the_shared_calls(monkeypatch):
@@ -86,21 +88,6 @@ def test_a_waiting_thread_helps_with_the_shared_calls(monkeypatch):
     assert _parallel.help_until(future) == [i * i for i in range(6)]
     assert sorted(ran_in) == list(range(6))
     assert threading.get_ident() in ran_in.values() and len(set(ran_in.values())) == 2
-
-
-def test_run_shared_raises_the_first_error_in_order_after_every_call_ended():
-    ended = []
-
-    def fails(name):
-        def call():
-            ended.append(name)
-            raise ValueError(name)
-        return call
-
-    with pytest.raises(ValueError, match="first"):
-        _parallel.run_shared([lambda: ended.append("ok"), fails("first"), fails("third")])
-    assert ended == ["ok", "first", "third"]
-    assert _parallel.run_shared([]) == []
 
 
 def test_start_with_one_thread_runs_now_and_keeps_the_error(monkeypatch):
