@@ -170,11 +170,12 @@ def test_compiled_structured_steps_are_numpys_bits(case):
     numpy_post = covariance.update_structured(prior, K, C, V)
     assert covariance.update_structured(prior, K, C, V, compiled=True).tobytes() == \
         numpy_post.tobytes()
+    kernels = covariance._compiled_kernels(loop[0].shape[0])
     packed = covariance._compiled_factors(
         [covariance._update_factor(*x) for x in zip(K, C, V, strict=True)], loop[0].shape[0])
-    assert (packed is None) == (case in ("one general row", "one state"))
-    kernels, terms_compiled = covariance._compiled_prediction(loop[0].shape[0], loop[-1])
+    assert (kernels is None or packed is None) == (case in ("one general row", "one state"))
     assert (kernels is None) == (case == "one state")
+    terms_compiled = kernels is not None and not covariance._a_player_of_one_control(loop[-1])
     assert terms_compiled == (case not in ("one state", "one control"))
     if packed is not None:
         assert set(packed.kind) <= {compiled.NO_SENSOR, compiled.GATHER, compiled.LOW_RANK}

@@ -81,10 +81,15 @@ THREADED_BLOCK = 128
 CACHED_BLOCKS_BYTES = 2**19
 
 
+def _blocks_per_chunk(n: int) -> int:
+    """How many n × n blocks fit in CACHED_BLOCKS_BYTES (at least one)."""
+    return max(1, CACHED_BLOCKS_BYTES // (8 * n * n))
+
+
 def _chunks_of_blocks(first: int, count: int, n: int):
     """Ranges (k0, k1) of the blocks first..count-1 of a block row, blocks of n, each
-    range as many blocks as fit in CACHED_BLOCKS_BYTES (at least one)."""
-    step = max(1, CACHED_BLOCKS_BYTES // (8 * n * n))
+    range :func:`_blocks_per_chunk` blocks (the last fewer)."""
+    step = _blocks_per_chunk(n)
     return [(k0, min(k0 + step, count)) for k0 in range(first, count, step)]
 
 
@@ -243,9 +248,8 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     _over_bands(N, n, lambda: lambda j: np.matmul(Gamma[control_slices[j]], rows[j],
                                                   out=GammaSigma[control_slices[j]]))
     H = B @ GammaSigma
-    kernels, terms_compiled = _compiled_prediction(n, control_slices) if compiled else (None,
-                                                                                        False)
-    if terms_compiled:
+    kernels = _compiled_kernels(n) if compiled else None
+    if kernels is not None and not _a_player_of_one_control(control_slices):
         by_row, by_column = kernels.predict_terms(
             F, H, Gamma, B, W, control_starts(control_slices), np.empty((N, n, n)),
             np.empty((N, n, n)))
@@ -258,10 +262,9 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     sums = np.zeros(N) if row_sums is None else row_sums
     sums[:] = 0.0
 
-    chunk = _chunks_of_blocks(0, N, n)[0]
-
     def new_worker(off_diagonal):
-        F_blocks = None if kernels is not None else np.empty((chunk[1] - chunk[0], n, n))
+        F_blocks = None if kernels is not None else np.empty((min(_blocks_per_chunk(n), N),
+                                                              n, n))
 
         def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k > i or k = i
             if kernels is not None:              # (W in every block, convention 1)
@@ -287,16 +290,19 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     return out
 
 
-def _compiled_prediction(n, control_slices):
-    """The compiled prediction's kernels (:mod:`sparselqg._compiled.covariance`), or
-    None where their products cannot be numpy's (numpy's own BLAS not reachable,
-    blocks of one state), and whether its terms can be (not where a player has one
-    control: numpy multiplies by a vector there)."""
+def _compiled_kernels(n):
+    """The compiled structured steps' kernels (:mod:`sparselqg._compiled.covariance`),
+    or None where their products cannot be numpy's: numpy's own BLAS not reachable,
+    or blocks of one state (numpy multiplies by a vector there)."""
     from ._compiled import blas, covariance
 
-    if not blas.AVAILABLE or n < 2:
-        return None, False
-    return covariance, all(cu.stop - cu.start >= 2 for cu in control_slices)
+    return covariance if blas.AVAILABLE and n >= 2 else None
+
+
+def _a_player_of_one_control(control_slices) -> bool:
+    """Whether a player has one control: numpy multiplies by a vector in the
+    prediction's terms there, so they are computed in numpy."""
+    return any(cu.stop - cu.start < 2 for cu in control_slices)
 
 
 def add_block_terms(blocks, by_row, by_column):
@@ -393,15 +399,15 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, compiled: b
     n = Sigma_prior.shape[0] // N
     Y = Sigma_prior if overwrite else Sigma_prior.copy()
     factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
-    packed = _compiled_factors(factors, n) if compiled else None
+    kernels = _compiled_kernels(n) if compiled else None
+    packed = _compiled_factors(factors, n) if kernels is not None else None
     sums = np.zeros(N) if row_sums is None else row_sums
     sums[:] = 0.0
     if packed is not None:
-        from ._compiled.covariance import update_block_row
+        def compiled_row(i):
+            sums[i] = kernels.update_block_row(Y, i, _blocks_per_chunk(n), packed)
 
-        chunk = _chunks_of_blocks(0, N, n)[0][1]
-        _over_bands(N, n, lambda: lambda i: sums.__setitem__(
-            i, update_block_row(Y, i, chunk, packed)))
+        _over_bands(N, n, lambda: compiled_row)
         return Y
 
     def upper_blocks(i):                            # block row i, blocks k >= i
@@ -445,13 +451,11 @@ def _update_factor(K, C, V):
 def _compiled_factors(factors, n):
     """The agents' factors packed for the compiled update
     (:class:`sparselqg._compiled.covariance.UpdateFactors`), or None where its
-    products cannot be numpy's: numpy's own BLAS not reachable, blocks of one state,
-    or a general factor of one row (numpy multiplies by a vector there)."""
-    from ._compiled import blas
+    products cannot be numpy's: a general factor of one row (numpy multiplies by a
+    vector there)."""
     from ._compiled.covariance import GATHER, LOW_RANK, NO_SENSOR, UpdateFactors
 
-    if not blas.AVAILABLE or n < 2 or any(f is not None and f.read is None
-                                          and f.Ku.shape[1] == 1 for f in factors):
+    if any(f is not None and f.read is None and f.Ku.shape[1] == 1 for f in factors):
         return None
     N = len(factors)
     r = max((f.Ku.shape[1] for f in factors if f is not None), default=1)

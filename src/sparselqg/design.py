@@ -711,8 +711,8 @@ RANGES_PER_THREAD = 2
 
 
 class _AgentRings(NamedTuple):
-    """A batch's agents in contiguous ranges, each run in a thread of its own, and
-    each range's warm-start rings (:func:`_warm_history`)."""
+    """A batch's agents in contiguous ranges, which the threads take one at a time,
+    and each range's warm-start rings (:func:`_warm_history`)."""
 
     ranges: list                  # (start, stop) per range
     rings: list                   # a WarmHistory per range

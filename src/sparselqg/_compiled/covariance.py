@@ -162,13 +162,14 @@ def _apply_rows(rows, j, f, read, product):
 def _apply_columns(block, j, f, read, product):
     """block ← block L_jᵀ in place, as :func:`sparselqg.covariance._apply_columns`
     computes it (``read`` and ``product``: buffers of n × r and n × n)."""
-    read = read[:, :f.rank[j]]
+    r = f.rank[j]
+    read = read[:, :r]
     if f.kind[j] == GATHER:
-        for c in range(f.rank[j]):
+        for c in range(r):
             read[:, c] = block[:, f.read[j, c]]
     else:
-        matmul(block, f.Cu[j, :f.rank[j]], read, True)
-    block -= matmul(read, f.Ku[j, :, :f.rank[j]], product, True)
+        matmul(block, f.Cu[j, :r], read, True)
+    block -= matmul(read, f.Ku[j, :, :r], product, True)
 
 
 @njit(**_OPTIONS)
