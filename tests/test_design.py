@@ -13,7 +13,7 @@ import pytest
 from scipy.linalg import block_diag
 
 import sparselqg as sl
-from conftest import random_game
+from conftest import formation_problem, random_game
 from sparselqg import design as design_module
 from sparselqg.errors import DimensionError, SparseLQGError
 
@@ -215,6 +215,34 @@ def test_compiled_design_loop_equals_the_python_loop(seed, monkeypatch):
             np.testing.assert_allclose(d.trace_post[i], reference.trace_post[i], rtol=1e-12)
             np.testing.assert_allclose(d.bound[i], reference.bound[i], rtol=1e-10)
             np.testing.assert_array_equal(d.guaranteed[i], reference.guaranteed[i])
+
+
+@pytest.mark.parametrize("horizon", [1, 3, 20])
+@pytest.mark.parametrize(("numpy_lapack", "threads"), [(True, "2"), (True, "1"), (False, "2")])
+def test_compiled_design_bound_is_eigvalsh_s_of_its_priors(horizon, numpy_lapack, threads,
+                                                           monkeypatch):
+    """The compiled design's eigen-solves (in parts, beside the loop) give the
+    Theorem's bound of eigvalsh on its own prior blocks, bit for bit, on every step,
+    with numpy's LAPACK or without it, on one thread or two."""
+    from sparselqg._compiled import blas
+    from sparselqg.theory import bound_from_extremes
+
+    sc, strategy = formation_problem(horizon)
+    monkeypatch.setenv("SPARSELQG_NUM_THREADS", threads)
+    monkeypatch.setattr(blas, "LAPACK_AVAILABLE", numpy_lapack)
+    r_th, reg = 0.5, sl.ConstantRegularization(50)
+    d = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg, r_th=r_th,
+                            store=("Sigma_prior",))
+    lean = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov, reg,
+                               r_th=r_th, store=())
+    assert d.engine == "compiled" and lean.Sigma_prior is None
+    V = sc.observations.V
+    for i in range(3):
+        s = np.linalg.eigvalsh(d.Sigma_prior[i])
+        v = np.linalg.eigvalsh(np.broadcast_to(V[i], (horizon + 1, *V[i].shape[-2:])))
+        expected = bound_from_extremes(s[:, 0], s[:, -1], v[:, 0], v[:, -1], r_th, 3)
+        assert d.bound[i].tobytes() == expected.tobytes()
+        assert lean.bound[i].tobytes() == expected.tobytes()
 
 
 def test_lambda_zero_is_the_optimal_gain_everywhere(short_formation):

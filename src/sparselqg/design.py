@@ -40,6 +40,7 @@ import contextlib
 import dataclasses
 import functools
 import html
+import itertools
 import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -49,7 +50,7 @@ import numpy as np
 
 from . import covariance
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
-from ._parallel import chunks, help_until, run_shared, start, threads
+from ._parallel import chunks, help_until, run_all, run_shared, start, threads
 from .errors import (
     DimensionError,
     NotFiniteError,
@@ -108,6 +109,12 @@ PENALTIES = ("paper", "whitened")
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
 #: How many solved problems per agent the lasso design remembers for warm starts.
 WARM_HISTORY = 8
+
+#: Where a compiled design's steps are cut (shares of the horizon): the Theorem's
+#: eigen-solves of each part run in a thread beside the next part, the last
+#: part's after the loop. They take a fifth of a step's time alone, more beside
+#: the loop; so the parts shrink, and the last one, which nothing hides, is short.
+EIGEN_PARTS = (0.45, 0.75, 0.92)
 
 
 @dataclass(frozen=True)
@@ -804,7 +811,8 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
     :func:`run_design` with :func:`lasso_chooser`, for agents sharing one layout.
     The problems the compiled solver hands back are solved here."""
     from ._compiled import DesignOutputs, Dynamics, Sensors, Settings, StepBuffers
-    from ._compiled.design_loop import lasso_design
+    from ._compiled.blas import LAPACK_AVAILABLE
+    from ._compiled.design_loop import lasso_design, prior_extremes
 
     T, n, N = game.horizon, game.n_states, game.n_players
     p, n_groups = batch.C[0].shape[1], len(batch.groups)
@@ -825,28 +833,31 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
                       batch.identity)
     settings = Settings(float(r_th), KKT_TOL, MAX_ITER)
 
-    def output(name, *shape):           # agent first: each agent's series is one block
-        return np.zeros((N, T + 1, *shape)) if name in store else np.zeros((0, 0, *shape))
-
     theorem = _TheoremBound([batch], T, N, r_th)
-    out = DesignOutputs(
-        output("K", n, p), output("K_star", n, p), output("Sigma_prior", n, n),
-        output("Sigma_post", n, n),
+
+    def output(name, *shape, needed=False):   # agent first: each agent's series one block
+        kept = name in store or needed
+        return np.zeros((N, T + 1, *shape)) if kept else np.zeros((0, 0, *shape))
+
+    out = DesignOutputs(      # the Theorem's eigen-solves read the prior blocks
+        output("K", n, p), output("K_star", n, p),
+        output("Sigma_prior", n, n, needed=theorem.active), output("Sigma_post", n, n),
         *(np.zeros((T + 1 if store_stacked else 0, n * N, n * N)) for _ in range(2)),
         *(np.zeros((N, T + 1)) for _ in range(3)),
-        np.zeros((T + 1, N, n_groups), dtype=bool), theorem.Sigma_extremes)
+        np.zeros((T + 1, N, n_groups), dtype=bool))
     history = _warm_history(N, n, p, n_groups)
     step = StepBuffers(np.empty((N, n, p)), np.empty((N, p, p)), np.empty((N, n, p)),
                        np.empty((N, n_groups)), np.empty((N, n_groups)),
                        np.empty(N, dtype=np.int64), np.empty(N))
     given = np.zeros(N, dtype=bool)
     Sigma = covariance.initial_stacked_prior(P0, N)
-    t, handed_back = 0, 0
-    with single_blas_thread():
-        while True:
-            t = lasso_design(t, Sigma, given, dynamics, sensors, settings, history, step, out)
-            if t > T:
-                break
+    handed_back = 0
+
+    def run_until(t, t_stop):           # steps t..t_stop-1, settling what is handed back
+        nonlocal handed_back
+        given[:] = False
+        while (t := lasso_design(t, t_stop, Sigma, given, dynamics, sensors, settings,
+                                 history, step, out)) < t_stop:
             uncertain, pending = _rows_to_settle(step.status)
             for j in uncertain:           # raises: with the compiled test that flagged it
                 _check_decisions(batch.agents[j], t, step.lasso_norms[j], step.star_norms[j],
@@ -858,6 +869,31 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
                                                              batch.groups, lam[t, j])
             given[:] = True           # every row of step t now has its minimiser's norms
 
+    def extremes(t_lo, t_hi):           # the Theorem's eigen-solves of steps t_lo..t_hi-1
+        if LAPACK_AVAILABLE:            # numpy's LAPACK: beside SciPy's at full speed
+            return lambda: prior_extremes(out.prior, theorem.identity, t_lo, t_hi,
+                                          theorem.Sigma_extremes)
+        return lambda: [theorem.observe(t, out.prior[:, t]) for t in range(t_lo, t_hi)]
+
+    # Nothing in the loop reads the eigen-solves: those of each part of the steps
+    # run in a thread beside the next part, the last part's after the loop.
+    bounds = sorted({0, T + 1, *(min(T, max(1, round((T + 1) * x))) for x in EIGEN_PARTS)})
+    parts = list(itertools.pairwise(bounds))
+    beside = []
+    with single_blas_thread():
+        try:
+            for index, (lo, hi) in enumerate(parts):
+                run_until(lo, hi)
+                if theorem.active and index + 1 < len(parts):
+                    beside.append(start(extremes(lo, hi)))
+                elif theorem.active:
+                    extremes(lo, hi)()
+        finally:
+            for future in beside:           # they end before anything is raised or read
+                future.exception()
+        for future in beside:
+            future.result()
+
     def per_agent(x):                   # (N, T+1, ...): each agent's series, no copy
         return list(x) if x.shape[0] else None
 
@@ -865,7 +901,8 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
         return [np.ascontiguousarray(x[:, i]) for i in range(N)]
 
     stacked = (out.stacked_prior, out.stacked_post) if store_stacked else (None, None)
-    return _finish(per_agent(out.K), per_agent(out.K_star), per_agent(out.prior),
+    return _finish(per_agent(out.K), per_agent(out.K_star),
+                   per_agent(out.prior) if "Sigma_prior" in store else None,
                    per_agent(out.post), out.trace_prior, out.trace_post, out.norm_post,
                    agent_columns(out.used), agent_columns(lam), theorem.bound(), *stacked,
                    r_th, method, ("compiled", "dense", handed_back))

@@ -10,9 +10,10 @@ module             compiled twin                                its Python twin
                    ``uncertain_decision``, ``lasso_batch``
 ``covariance``     ``predict_dense``, ``update_dense``,          :mod:`sparselqg.covariance`
                    ``predict_block_row``, ``update_block_row``
-``blas``           ``matmul``: numpy's own BLAS product         ``a @ b``
-``design_loop``    ``lasso_design``: the whole design loop       :func:`sparselqg.design.run_design`
-                                                                 with the lasso chooser
+``blas``           ``matmul``: numpy's own BLAS product;        ``a @ b``;
+                   the symbols of numpy's eigen-solve routines  ``np.linalg.eigvalsh``
+``design_loop``    ``lasso_design``: the whole design loop,      :func:`sparselqg.design.run_design`
+                   ``prior_extremes``: its eigen-solves          with the lasso chooser
 =================  ===========================================  ==========================
 
 Each compiled function is tested against its Python twin
@@ -131,4 +132,3 @@ class DesignOutputs(NamedTuple):
     trace_post: np.ndarray        # (N, T+1)
     norm_post: np.ndarray         # (N, T+1)
     used: np.ndarray              # (T+1, N, P) bool
-    sigma_extremes: np.ndarray    # (T+1, N, 2) extreme eigenvalues of Σ^{i-}_t where C = I

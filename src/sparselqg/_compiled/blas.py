@@ -1,4 +1,4 @@
-"""numpy's own matrix product, called from compiled code.
+"""numpy's own matrix product and eigenvalue routines, called from compiled code.
 
 The compiled structured covariance steps (:mod:`sparselqg._compiled.covariance`)
 do the products of their numpy twins without numpy's per-call cost (at N = 12
@@ -13,6 +13,14 @@ the PyPI wheels ship (``scipy_cblas_dgemm64_``, or ``cblas_dgemm64_``); where it
 does not (a numpy built on another BLAS) the structured steps run in numpy.
 The compiled code refers to a symbol, not an address, so numba's disk cache
 holds; each process binds the symbol here.
+
+:data:`LAPACK_AVAILABLE` says the same of the two LAPACK routines with which
+numpy's ``eigvalsh`` finds a small matrix's eigenvalues (``scipy_dsytd2_64_``,
+``scipy_dsterf_64_``): :func:`sparselqg._compiled.linalg.extreme_eigenvalues`
+calls them. Being another library than SciPy's, which the rest of the compiled
+design calls, they run in a thread beside it at full speed (each OpenBLAS
+serialises its own small LAPACK calls across threads: two threads of 12 × 12
+eigen-solves in one library took 1.8 times as long as one).
 """
 
 from __future__ import annotations
@@ -31,14 +39,14 @@ _SYMBOL = "sparselqg_numpy_dgemm"
 _NAMES = ("scipy_cblas_dgemm64_", "cblas_dgemm64_")       # CBLAS with 64-bit integers
 
 
-def _numpy_dgemm_address():
-    """The address of the cblas_dgemm that numpy's matmul calls, or None."""
+def _numpy_address(names):
+    """The address of the first of ``names`` in numpy's BLAS, or None."""
     try:
         from numpy._core import _multiarray_umath
     except ImportError:                                  # numpy < 2
         from numpy.core import _multiarray_umath
     library = ctypes.CDLL(_multiarray_umath.__file__)    # its BLAS among its dependencies
-    for name in _NAMES:
+    for name in names:
         try:
             return ctypes.cast(getattr(library, name), ctypes.c_void_p).value
         except AttributeError:
@@ -46,11 +54,23 @@ def _numpy_dgemm_address():
     return None
 
 
-_address = _numpy_dgemm_address()
+_address = _numpy_address(_NAMES)
 #: Whether the compiled products are numpy's (else the structured steps run in numpy).
 AVAILABLE = _address is not None
 if AVAILABLE:
     llvm.add_symbol(_SYMBOL, _address)
+
+#: numpy's LAPACK routines of a small eigen-solve (64-bit integers), bound to
+#: these symbols where numpy's BLAS has them.
+LAPACK_SYMBOLS = {name: f"sparselqg_numpy_{name}" for name in ("dsytd2", "dsterf")}
+_lapack = {name: _numpy_address((f"scipy_{name}_64_", f"{name}_64_"))
+           for name in LAPACK_SYMBOLS}
+#: Whether :func:`sparselqg._compiled.linalg.extreme_eigenvalues` can run (else
+#: the design's eigen-solves are numpy's ``eigvalsh`` itself).
+LAPACK_AVAILABLE = all(address is not None for address in _lapack.values())
+if LAPACK_AVAILABLE:
+    for _name, _lapack_address in _lapack.items():
+        llvm.add_symbol(LAPACK_SYMBOLS[_name], _lapack_address)
 
 _ROW_MAJOR, _NO_TRANS, _TRANS = 101, 111, 112           # CBLAS's enumerations
 

@@ -7,7 +7,9 @@ One call runs Algorithm 1's steps t = t0..T: the dense prediction
 rule and the Joseph update
 (:func:`~sparselqg._compiled.covariance.update_dense`). It stops at the first
 step where some agent's problem is handed back, so that the Python code solves
-it (or raises) and calls again from that step.
+it (or raises) and calls again from that step, and at a step the caller names:
+the Theorem's eigen-solves (:func:`prior_extremes`), which nothing in the loop
+reads, then run in a thread beside the steps still to do.
 """
 
 from __future__ import annotations
@@ -23,15 +25,17 @@ from .linalg import column_groups, eigen_work, extreme_eigenvalues, frobenius
 
 
 @njit(**_OPTIONS)
-def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, out):
+def lasso_design(t0, t_stop, Sigma, given, dynamics, sensors, settings, history, step,
+                 out):
     """Run the design from step ``t0``, whose prior is ``Sigma``, filling ``out``.
 
     ``dynamics``, ``sensors``, ``settings``, ``history``, ``step`` and ``out`` are
-    the named tuples of :mod:`sparselqg._compiled`. Returns T + 1 when done, or
-    the first step t where some agent's ``step.status`` is not SOLVED, with
-    ``Sigma`` that step's prior and ``step`` its problems: the caller solves
-    them, puts the norms in ``step.lasso_norms``, sets ``given`` and calls again
-    from t.
+    the named tuples of :mod:`sparselqg._compiled`. Returns T + 1 when done;
+    ``t_stop`` (> t0) when it gets there, with ``Sigma`` that step's prior and the
+    step not begun; or the first step t where some agent's ``step.status`` is not
+    SOLVED, with ``Sigma`` that step's prior and ``step`` its problems: the
+    caller solves them, puts the norms in ``step.lasso_norms``, sets ``given``
+    (which applies to step t0 alone) and calls again from t.
     """
     C, V, lam, sizes = sensors.C, sensors.V, sensors.lam, sensors.sizes
     T = C.shape[0] - 1
@@ -41,12 +45,13 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
     not_given = np.zeros(k, np.bool_)
     own = np.empty((k, n, n))
     K = np.empty(step.K_star.shape)
-    eigen = eigen_work(n)
     for t in range(t0, T + 1):
         if t > t0:                                        # eq. prior_cov_update
             Sigma[:] = predict_dense(Sigma, dynamics.A[t - 1], dynamics.B[t - 1],
                                      dynamics.Gamma[t - 1], dynamics.W[t - 1],
                                      dynamics.control_starts)
+            if t == t_stop:
+                return t
         for j in range(k):
             own[j] = Sigma[j * n:(j + 1) * n, j * n:(j + 1) * n]
         # K*, the closed forms and the group lasso of every agent
@@ -62,9 +67,6 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
             return t
         for j in range(k):
             out.trace_prior[j, t] = np.trace(own[j])
-            if sensors.identity[t, j]:
-                out.sigma_extremes[t, j, 0], out.sigma_extremes[t, j, 1] = \
-                    extreme_eigenvalues(own[j], eigen)
             for r in range(sizes.size):                   # eq. reset_rule, literally
                 out.used[t, j, r] = step.lasso_norms[j, r] >= r_th * step.star_norms[j, r]
             for a in range(n):
@@ -88,3 +90,16 @@ def lasso_design(t0, Sigma, given, dynamics, sensors, settings, history, step, o
             if out.post.shape[0]:
                 out.post[j, t] = block
     return T + 1
+
+
+@njit(**_OPTIONS)
+def prior_extremes(prior, identity, t_lo, t_hi, extremes):
+    """``extremes[t, j]`` = (smallest, largest) eigenvalue of ``prior[j, t]`` for
+    t_lo <= t < t_hi where ``identity[t, j]`` (C^j_t = I): the Theorem's
+    eigen-solves of :func:`lasso_design`'s steps (numpy's LAPACK:
+    :func:`~sparselqg._compiled.linalg.extreme_eigenvalues`)."""
+    eigen = eigen_work(prior.shape[2])
+    for t in range(t_lo, t_hi):
+        for j in range(prior.shape[0]):
+            if identity[t, j]:
+                extremes[t, j, 0], extremes[t, j, 1] = extreme_eigenvalues(prior[j, t], eigen)

@@ -16,6 +16,7 @@ from numba.core import cgutils, types
 from numba.extending import get_cython_function_address, intrinsic
 
 from . import OPTIONS as _OPTIONS
+from .blas import LAPACK_SYMBOLS
 
 #: Above this size the helpers below hand over to LAPACK.
 SMALL = 32
@@ -24,30 +25,34 @@ SMALL = 32
 # queries, copies, checks: most of a 12 × 12 eigen-solve's time, a third of a
 # Cholesky factorisation's). The compiled code refers to the symbols, not to
 # addresses, so numba's disk cache holds; every process binds them here to SciPy's
-# LAPACK, the one numba's own np.linalg calls.
-_LAPACK = ("dsytd2", "dsterf", "dpotrf", "dpotri")
+# LAPACK, the one numba's own np.linalg calls (the eigen-solve's two are numpy's:
+# :mod:`sparselqg._compiled.blas`).
+_LAPACK = ("dpotrf", "dpotri")
 for _name in _LAPACK:
     llvm.add_symbol(f"sparselqg_{_name}",
                     get_cython_function_address("scipy.linalg.cython_lapack", _name))
 
 
-def _call_lapack(builder, name: str, pointers):
-    """Call LAPACK's ``name`` with ``pointers`` (Fortran's arguments are all pointers)."""
+def _call_lapack(builder, name: str, pointers, symbol=None):
+    """Call LAPACK's ``name`` (SciPy's, or the function bound to ``symbol``) with
+    ``pointers`` (Fortran's arguments are all pointers)."""
     pointer = ir.IntType(8).as_pointer()
     callee = cgutils.get_or_insert_function(
         builder.module, ir.FunctionType(ir.VoidType(), [pointer] * len(pointers)),
-        f"sparselqg_{name}")
+        symbol or f"sparselqg_{name}")
     builder.call(callee, [builder.bitcast(x, pointer) for x in pointers])
 
 
-def _lapack_codegen(name: str):
-    """Code that calls LAPACK's ``name`` with the data pointers of the call's array
-    arguments."""
+def _numpy_lapack_codegen(name: str):
+    """Code that calls numpy's LAPACK ``name`` (:data:`~sparselqg._compiled.blas.
+    LAPACK_SYMBOLS`: its integers are 64-bit) with the data pointers of the call's
+    array arguments."""
 
     def codegen(context, builder, sig, args):
         _call_lapack(builder, name,
                      [context.make_array(ty)(context, builder, value).data
-                      for ty, value in zip(sig.args, args, strict=True)])
+                      for ty, value in zip(sig.args, args, strict=True)],
+                     LAPACK_SYMBOLS[name])
         return context.get_dummy_value()
 
     return codegen
@@ -55,14 +60,15 @@ def _lapack_codegen(name: str):
 
 @intrinsic
 def _dsytd2(typingctx, uplo, n, a, lda, d, e, tau, info):
-    """LAPACK's dsytd2: a symmetric matrix to tridiagonal form (unblocked)."""
-    return types.void(uplo, n, a, lda, d, e, tau, info), _lapack_codegen("dsytd2")
+    """numpy's LAPACK dsytd2: a symmetric matrix to tridiagonal form (unblocked)."""
+    return types.void(uplo, n, a, lda, d, e, tau, info), _numpy_lapack_codegen("dsytd2")
 
 
 @intrinsic
 def _dsterf(typingctx, n, d, e, info):
-    """LAPACK's dsterf: the eigenvalues of a symmetric tridiagonal matrix, ascending."""
-    return types.void(n, d, e, info), _lapack_codegen("dsterf")
+    """numpy's LAPACK dsterf: the eigenvalues of a symmetric tridiagonal matrix,
+    ascending."""
+    return types.void(n, d, e, info), _numpy_lapack_codegen("dsterf")
 
 
 def _upper_square_codegen(name: str):
@@ -121,7 +127,7 @@ def eigen_work(n):
     """The buffers of :func:`extreme_eigenvalues` for n × n matrices (allocated once
     per design, not per solve)."""
     return (np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n),
-            np.array([n, n, 0], np.int32), np.array([ord("L")], np.uint8))
+            np.array([n, n, 0], np.int64), np.array([ord("L")], np.uint8))
 
 
 @njit(**_OPTIONS)
@@ -130,10 +136,12 @@ def extreme_eigenvalues(A, work):
     numbers of ``np.linalg.eigvalsh(A)`` bit for bit: that is LAPACK's dsyevd, which
     for eigenvalues alone is dsytd2 (tridiagonal form) and dsterf (its eigenvalues)
     after a scaling that does not apply inside ``UNSCALED``, and up to ``SMALL``
-    (LAPACK's block size: above it dsytrd reduces by blocks); those two are called
-    here with ``work`` (:func:`eigen_work`), without the wrapper's workspace query,
-    copies and allocations (a third of a 12 × 12 solve's time). Elsewhere, and for
-    a matrix that is not finite (eigvalsh raises), eigvalsh itself."""
+    (LAPACK's block size: above it dsytrd reduces by blocks); those two, numpy's
+    own (:data:`sparselqg._compiled.blas.LAPACK_AVAILABLE`: only call this where
+    it holds), are called here with ``work`` (:func:`eigen_work`), without the
+    wrapper's workspace query, copies and allocations (a third of a 12 × 12
+    solve's time). Elsewhere, and for a matrix that is not finite (eigvalsh
+    raises), numba's eigvalsh."""
     n = A.shape[0]
     a, d, e, tau, ints, uplo = work
     largest, finite = 0.0, True
