@@ -137,20 +137,27 @@ def swarm_gains(seed, N, n):
     return K, [np.eye(n)] * N, [np.diag(1.0 + rng.random(n))] * N
 
 
-@pytest.mark.parametrize("case", ["every kind", "swarm", "one general row", "one state",
-                                  "one control"])
+@pytest.mark.parametrize("case", ["every kind", "every kind, rows >= 2", "swarm",
+                                  "one general row", "one state", "one control"])
 def test_compiled_structured_steps_are_numpys_bits(case):
     """The compiled work on a block row (predict_block_row, update_block_row: numpy's
-    own products, sparselqg._compiled.blas) gives numpy's structured steps bit for
-    bit: every kind of update factor (a gather of one row among them: numpy's
-    column-times-row loop), a swarm's blocks (48 states, C = I read by groups), and where
-    numpy multiplies by a vector (a general factor of one row, blocks of one state,
-    the terms of players of one control) the numpy code itself."""
+    own products, sparselqg._compiled.blas) and the compiled update factors give
+    numpy's structured steps bit for bit: every kind of update factor (a gather of
+    one row among them: numpy's column-times-row loop), a swarm's blocks (48 states,
+    C = I read by groups), and where numpy multiplies by a vector (a general factor
+    of one row, blocks of one state, the terms of players of one control) the numpy
+    code itself; the compiled factors hand an agent of one sensor row to numpy's."""
     from sparselqg._compiled import covariance as compiled
 
     if case == "every kind":
         Sigma, *loop = closed_loop(5, N=6)
         K, C, V = gains(5, N=6)
+    elif case == "every kind, rows >= 2":
+        Sigma, *loop = closed_loop(5, N=6)
+        K, C, V = gains(5, N=6)
+        rng = np.random.default_rng(10)                  # the gathers read two rows
+        K = [rng.normal(size=k.shape) * (np.arange(k.shape[1]) < 2) if i % 4 == 0 else k
+             for i, k in enumerate(K)]
     elif case == "swarm":
         Sigma, *loop = closed_loop(6, N=5, n=48)
         K, C, V = swarm_gains(6, N=5, n=48)
@@ -179,6 +186,18 @@ def test_compiled_structured_steps_are_numpys_bits(case):
     assert terms_compiled == (case not in ("one state", "one control"))
     if packed is not None:
         assert set(packed.kind) <= {compiled.NO_SENSOR, compiled.GATHER, compiled.LOW_RANK}
+    if kernels is not None:
+        found, fast = compiled.update_factors(*covariance._padded(K, C, V))
+        one_row = any(np.count_nonzero(np.any(k != 0, axis=0)) == 1 for k in K)
+        assert found == (not one_row)
+        assert found == (case in ("every kind, rows >= 2", "swarm"))
+        if found:
+            assert set(fast.kind) == ({compiled.NO_SENSOR, compiled.GATHER, compiled.LOW_RANK}
+                                      if case != "swarm" else
+                                      {compiled.NO_SENSOR, compiled.GATHER})
+            assert fast.full.any() and not fast.full.all()
+            for field in compiled.UpdateFactors._fields:
+                assert getattr(fast, field).tobytes() == getattr(packed, field).tobytes(), field
 
 
 @pytest.mark.parametrize("seed", range(2))

@@ -398,9 +398,15 @@ def update_structured(Sigma_prior, K, C, V, overwrite: bool = False, compiled: b
     N = len(K)
     n = Sigma_prior.shape[0] // N
     Y = Sigma_prior if overwrite else Sigma_prior.copy()
-    factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
     kernels = _compiled_kernels(n) if compiled else None
-    packed = _compiled_factors(factors, n) if kernels is not None else None
+    packed = None
+    if kernels is not None:
+        found, packed = kernels.update_factors(*_padded(K, C, V))
+        if not found:                   # an agent reads one sensor row: numpy's factors
+            packed = None
+    if packed is None:
+        factors = [_update_factor(Ki, Ci, Vi) for Ki, Ci, Vi in zip(K, C, V, strict=True)]
+        packed = _compiled_factors(factors, n) if kernels is not None else None
     sums = np.zeros(N) if row_sums is None else row_sums
     sums[:] = 0.0
     if packed is not None:

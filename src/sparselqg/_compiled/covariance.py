@@ -2,8 +2,8 @@ r"""Compiled twins of the stacked covariance propagation of
 :mod:`sparselqg.covariance`: :func:`predict_dense` and :func:`update_dense`
 (the paper's matrices, eqs. prior_cov_update and post_cov_update), and
 :func:`predict_block_row` and :func:`update_block_row`, the block formulas' work
-on a block row, bit for bit numpy's (their products are numpy's own,
-:mod:`sparselqg._compiled.blas`).
+on a block row, and the update's factors (:func:`update_factors`), bit for bit
+numpy's (their products are numpy's own, :mod:`sparselqg._compiled.blas`).
 
 At the formation game's sizes (nN ≤ 128) two dense products of the paper's
 matrices cost less than the many small ones of the block formulas, and a numpy
@@ -138,6 +138,65 @@ class UpdateFactors(NamedTuple):
     read: np.ndarray       # (N, r) the components a selection reads
     L: np.ndarray          # (N, n, n) I - K_u C_u where ``full``
     noise: np.ndarray      # (N, n, n) K_u V_uu K_uᵀ
+
+
+@njit(**_OPTIONS)
+def update_factors(K, C, V):
+    """(ok, :class:`UpdateFactors`) of the agents' stacked K, C, V, (N, n, p),
+    (N, p, n), (N, p, p): the twin of :func:`sparselqg.covariance._update_factor`
+    and :func:`~sparselqg.covariance._compiled_factors`, their products numpy's,
+    found here instead of agent by agent in Python. ok is False (the factors then
+    meaningless) where an agent uses a single sensor row: numpy multiplies by a
+    vector there, and the Python twin finds the factors."""
+    N, n, p = K.shape
+    used = np.zeros((N, p), np.bool_)
+    rank = np.zeros(N, np.int64)
+    for j in range(N):
+        for b in range(p):
+            for a in range(n):
+                if K[j, a, b] != 0:                      # an unused sensor's block is zero
+                    used[j, b] = True
+                    break
+            rank[j] += used[j, b]
+    r = max(1, rank.max())
+    f = UpdateFactors(np.full(N, NO_SENSOR), rank, np.zeros(N, np.bool_), np.zeros((N, n, r)),
+                      np.zeros((N, r, n)), np.zeros((N, r), np.int64), np.zeros((N, n, n)),
+                      np.zeros((N, n, n)))
+    for j in range(N):
+        u = rank[j]
+        if u == 1:
+            return False, f
+        if u == 0:
+            continue
+        columns = np.flatnonzero(used[j])
+        Ku, Cu, Vuu = np.empty((n, u)), np.empty((u, n)), np.empty((u, u))
+        for c in range(u):                               # K[:, u], C[u], V[np.ix_(u, u)]
+            Ku[:, c] = K[j, :, columns[c]]
+            Cu[c] = C[j, columns[c]]
+            for d in range(u):
+                Vuu[c, d] = V[j, columns[c], columns[d]]
+        selection = True                                 # one 1 per row: a gather
+        for c in range(u):
+            ones = 0
+            for b in range(n):
+                if Cu[c, b] != 0:
+                    selection = selection and Cu[c, b] == 1 and ones == 0
+                    ones += 1
+                    f.read[j, c] = b
+            selection = selection and ones == 1
+        f.kind[j] = GATHER if selection else LOW_RANK
+        if not selection:
+            f.read[j] = 0
+        if 2 * u >= n:                                   # I - K_u C_u itself
+            f.full[j] = True
+            product = matmul(Ku, Cu, np.empty((n, n)))
+            for a in range(n):
+                for b in range(n):
+                    f.L[j, a, b] = (1.0 if a == b else 0.0) - product[a, b]
+        matmul(matmul(Ku, Vuu, np.empty((n, u))), Ku, f.noise[j], True)   # K_u V_uu K_uᵀ
+        f.Ku[j, :, :u] = Ku
+        f.Cu[j, :u] = Cu
+    return True, f
 
 
 @njit(**_OPTIONS)
