@@ -50,7 +50,7 @@ import numpy as np
 
 from . import covariance
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
-from ._parallel import chunks, help_until, run_all, run_shared, start, threads
+from ._parallel import chunks, help_until, run_shared, start, threads
 from .errors import (
     DimensionError,
     NotFiniteError,
