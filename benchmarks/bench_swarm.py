@@ -8,7 +8,11 @@ The flop rate counts the propagation's matrix products (the dominant work, from
 the sensors each agent actually used), over the whole design time, and is
 compared with numpy's matrix-multiply rate measured in the same run, twice: as
 the block formulas over every block count them (the measure of the earlier
-runs) and as performed (the blocks on and above the diagonal, about half).
+runs) and as performed (the blocks on and above the diagonal, about half). The
+flops performed are also divided by the propagation's own time (the wall time of
+its prediction and update calls; the agents' gains, which run beside the
+prediction's blocks off the diagonal, and the Theorem's eigen-solves, beside the
+update, excluded as far as they are not on the critical path).
 
 Run ``python benchmarks/bench_swarm.py [--robots 50] [--horizon 150] [--lam 50]``.
 """
@@ -22,6 +26,7 @@ import time
 import numpy as np
 
 import sparselqg as sl
+from sparselqg import covariance
 
 
 def matmul_rate(size: int = 3000, repeat: int = 3) -> float:
@@ -78,6 +83,26 @@ def performed_flops(design, n: int, N: int, control_dims) -> float:
     return float(total)
 
 
+def timed_propagation(seconds: list):
+    """``covariance.propagation`` whose steps add their wall time to ``seconds[0]``."""
+    original = covariance.propagation
+
+    def timing(step):
+        def run(*args, **kwargs):
+            begin = time.perf_counter()
+            try:
+                return step(*args, **kwargs)
+            finally:
+                seconds[0] += time.perf_counter() - begin
+        return run
+
+    def propagation(*args):
+        steps = original(*args)
+        return steps._replace(predict=timing(steps.predict), update=timing(steps.update))
+
+    return propagation
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=50)
@@ -90,8 +115,13 @@ def main() -> None:
     built = time.perf_counter()
     strategy = sl.solve_feedback_nash(sc.game)
     solved = time.perf_counter()
-    design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
-                                 sl.ConstantRegularization(args.lam), store=())
+    in_propagation = [0.0]
+    original, covariance.propagation = covariance.propagation, timed_propagation(in_propagation)
+    try:
+        design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                                     sl.ConstantRegularization(args.lam), store=())
+    finally:
+        covariance.propagation = original
     done = time.perf_counter()
     peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     n, N = sc.game.n_states, sc.game.n_players
@@ -108,6 +138,9 @@ def main() -> None:
     for name, flops in (("every block", full), ("performed", performed)):
         print(f"  {name:11s} {flops / 1e12:.2f} TFLOP, {flops / seconds / 1e9:.1f} GFLOP/s = "
               f"{flops / seconds / rate:.0%} of the matmul rate")
+    own = in_propagation[0]
+    print(f"propagation's own time {own:.1f} s ({own / seconds:.0%} of the design): performed "
+          f"{performed / own / 1e9:.1f} GFLOP/s = {performed / own / rate:.0%} of the matmul rate")
 
 
 if __name__ == "__main__":
