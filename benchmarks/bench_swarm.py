@@ -20,6 +20,7 @@ Run ``python benchmarks/bench_swarm.py [--robots 50] [--horizon 150] [--lam 50]`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import resource
 import time
 
@@ -83,9 +84,11 @@ def performed_flops(design, n: int, N: int, control_dims) -> float:
     return float(total)
 
 
-def timed_propagation(seconds: list):
-    """``covariance.propagation`` whose steps add their wall time to ``seconds[0]``."""
-    original = covariance.propagation
+@contextlib.contextmanager
+def propagation_timed():
+    """A context in which the designs' propagation steps add their wall time to the
+    one-element list it yields."""
+    seconds, original = [0.0], covariance.propagation
 
     def timing(step):
         def run(*args, **kwargs):
@@ -100,7 +103,11 @@ def timed_propagation(seconds: list):
         steps = original(*args)
         return steps._replace(predict=timing(steps.predict), update=timing(steps.update))
 
-    return propagation
+    covariance.propagation = propagation
+    try:
+        yield seconds
+    finally:
+        covariance.propagation = original
 
 
 def main() -> None:
@@ -115,13 +122,9 @@ def main() -> None:
     built = time.perf_counter()
     strategy = sl.solve_feedback_nash(sc.game)
     solved = time.perf_counter()
-    in_propagation = [0.0]
-    original, covariance.propagation = covariance.propagation, timed_propagation(in_propagation)
-    try:
+    with propagation_timed() as in_propagation:
         design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
                                      sl.ConstantRegularization(args.lam), store=())
-    finally:
-        covariance.propagation = original
     done = time.perf_counter()
     peak_gib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     n, N = sc.game.n_states, sc.game.n_players

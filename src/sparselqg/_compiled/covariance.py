@@ -175,18 +175,18 @@ def update_factors(K, C, V):
             Cu[c] = C[j, columns[c]]
             for d in range(u):
                 Vuu[c, d] = V[j, columns[c], columns[d]]
-        selection = True                                 # one 1 per row: a gather
+        selection, read = True, np.empty(u, np.int64)    # one 1 per row: a gather
         for c in range(u):
             ones = 0
             for b in range(n):
                 if Cu[c, b] != 0:
                     selection = selection and Cu[c, b] == 1 and ones == 0
                     ones += 1
-                    f.read[j, c] = b
+                    read[c] = b
             selection = selection and ones == 1
         f.kind[j] = GATHER if selection else LOW_RANK
-        if not selection:
-            f.read[j] = 0
+        if selection:
+            f.read[j, :u] = read
         if 2 * u >= n:                                   # I - K_u C_u itself
             f.full[j] = True
             product = matmul(Ku, Cu, np.empty((n, n)))

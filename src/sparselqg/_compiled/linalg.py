@@ -33,13 +33,12 @@ for _name in _LAPACK:
                     get_cython_function_address("scipy.linalg.cython_lapack", _name))
 
 
-def _call_lapack(builder, name: str, pointers, symbol=None):
-    """Call LAPACK's ``name`` (SciPy's, or the function bound to ``symbol``) with
-    ``pointers`` (Fortran's arguments are all pointers)."""
+def _call_lapack(builder, symbol: str, pointers):
+    """Call the LAPACK routine bound to ``symbol`` with ``pointers`` (Fortran's
+    arguments are all pointers)."""
     pointer = ir.IntType(8).as_pointer()
     callee = cgutils.get_or_insert_function(
-        builder.module, ir.FunctionType(ir.VoidType(), [pointer] * len(pointers)),
-        symbol or f"sparselqg_{name}")
+        builder.module, ir.FunctionType(ir.VoidType(), [pointer] * len(pointers)), symbol)
     builder.call(callee, [builder.bitcast(x, pointer) for x in pointers])
 
 
@@ -49,10 +48,9 @@ def _numpy_lapack_codegen(name: str):
     array arguments."""
 
     def codegen(context, builder, sig, args):
-        _call_lapack(builder, name,
+        _call_lapack(builder, LAPACK_SYMBOLS[name],
                      [context.make_array(ty)(context, builder, value).data
-                      for ty, value in zip(sig.args, args, strict=True)],
-                     LAPACK_SYMBOLS[name])
+                      for ty, value in zip(sig.args, args, strict=True)])
         return context.get_dummy_value()
 
     return codegen
@@ -83,7 +81,7 @@ def _upper_square_codegen(name: str):
         uplo = cgutils.alloca_once_value(builder, ir.Constant(ir.IntType(8), ord("U")))
         size = cgutils.alloca_once_value(builder, n)
         info = cgutils.alloca_once_value(builder, ir.Constant(int32, 0))
-        _call_lapack(builder, name, [uplo, size, array.data, size, info])
+        _call_lapack(builder, f"sparselqg_{name}", [uplo, size, array.data, size, info])
         return builder.load(info)
 
     return codegen
