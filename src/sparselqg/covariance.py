@@ -52,6 +52,9 @@ __all__ = [
     "predict_structured",
     "update_dense",
     "update_structured",
+    "PosteriorFactors",
+    "posterior_factors",
+    "posterior_blocks",
     "add_block_terms",
     "mirror_blocks",
     "check_overflow",
@@ -208,7 +211,8 @@ def predict_dense(Sigma, A, B, Gamma, W, control_slices):
 
 @_overflow_checked
 def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = False,
-                       on_diagonal=None, compiled: bool = False, row_sums=None):
+                       on_diagonal=None, compiled: bool = False, row_sums=None,
+                       posterior=None):
     """Eq. prior_cov_update through the block structure, :math:`O(n^3N^2)`.
 
     With :math:`\\mathcal A + \\mathcal B = I_N\\otimes F + 1_N\\otimes G` and
@@ -219,9 +223,18 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     :math:`F\\Sigma_{ik}F^\\top + H_kF^\\top + (FH_i^\\top + HG^\\top + W)`. The
     products with G use its low rank, :math:`G^j = B_{:,j}\\Gamma_{j,:}` (m_j columns).
 
+    ``posterior`` (:class:`PosteriorFactors` of a step's gains, from
+    :func:`posterior_factors`) folds that step's update (eq. post_cov_update) into
+    the prediction: ``Sigma`` is then the step's prior Σ⁻ and the result the next
+    step's prior, the posterior :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top
+    + \\delta_{ik}Q_i` never formed. Its term :math:`F\\Sigma_{ik}F^\\top` is
+    :math:`(FL_i)\\Sigma^-_{ik}(FL_k)^\\top + \\delta_{ik}FQ_iF^\\top` (two products a
+    block instead of the update's two and the prediction's two) and
+    :math:`\\Gamma_j\\Sigma_{jk} = (\\Gamma_jL_j)\\Sigma^-_{jk}L_k^\\top + \\delta_{jk}\\Gamma_jQ_j`.
+
     Only the blocks on and above the diagonal are computed (half the products), a
     few blocks of a block row at a time while they are in cache
-    (``CACHED_BLOCKS_BYTES``): the two products with F, the terms
+    (``CACHED_BLOCKS_BYTES``): the two products, the terms
     (:func:`add_block_terms`), and the blocks' mirror images below the diagonal
     (:func:`mirror_blocks`): one pass over the matrix, the result exactly
     symmetric. With ``compiled`` the terms and a block row's work are done by their
@@ -242,11 +255,26 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     n = A.shape[0]
     F = A - B @ Gamma
     rows = Sigma.reshape(N, n, N * n)
+    # the left factor of block row i and the right one of block column k: F, or FL_i
+    transitions = np.repeat(F[None], N, axis=0)
+    Gamma_rows = [Gamma[cu] for cu in control_slices]
+    reads = np.zeros(N, dtype=bool) if posterior is None else posterior.reads
+    if reads.any():
+        transitions[reads] = np.matmul(F, posterior.L[reads])
+        Gamma_rows = [Gamma_rows[j] @ posterior.L[j] if reads[j] else Gamma_rows[j]
+                      for j in range(N)]
     # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones, a pass over
     # Σ (its block rows in threads)
     GammaSigma = np.empty((Gamma.shape[0], N * n))
-    _over_bands(N, n, lambda: lambda j: np.matmul(Gamma[control_slices[j]], rows[j],
+    _over_bands(N, n, lambda: lambda j: np.matmul(Gamma_rows[j], rows[j],
                                                   out=GammaSigma[control_slices[j]]))
+    if reads.any():                     # Γ_j Σ_jk = (Γ_j L_j) Σ⁻_jk L_kᵀ + δ_jk Γ_j Q_j
+        by_column_block = GammaSigma.reshape(-1, N, n).transpose(1, 0, 2)     # (N, m, n)
+        by_column_block[reads] = np.matmul(by_column_block[reads],
+                                           posterior.L[reads].transpose(0, 2, 1))
+        for j in np.flatnonzero(reads):
+            cu = control_slices[j]
+            GammaSigma[cu, j * n:(j + 1) * n] += Gamma[cu] @ posterior.noise[j]
     H = B @ GammaSigma
     kernels = _compiled_kernels(n) if compiled else None
     if kernels is not None and not _a_player_of_one_control(control_slices):
@@ -258,26 +286,32 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
         HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
         by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)  # F H_iᵀ + H Gᵀ + W
         by_column = np.matmul(H_blocks, F.T)                            # H_k Fᵀ
+    on_block_diagonal = by_row
+    if reads.any():                     # F Q_i Fᵀ: the update's noise, predicted
+        on_block_diagonal = by_row.copy()
+        on_block_diagonal[reads] += np.matmul(np.matmul(F, posterior.noise[reads]), F.T)
     out = Sigma if overwrite else np.empty_like(Sigma)
     sums = np.zeros(N) if row_sums is None else row_sums
     sums[:] = 0.0
 
     def new_worker(off_diagonal):
+        row_terms = by_row if off_diagonal else on_block_diagonal
         F_blocks = None if kernels is not None else np.empty((min(_blocks_per_chunk(n), N),
                                                               n, n))
 
-        def upper_blocks(i):                     # F Σ_ik Fᵀ + terms for k > i or k = i
+        def upper_blocks(i):                     # T_i Σ_ik T_kᵀ + terms for k > i or k = i
             if kernels is not None:              # (W in every block, convention 1)
                 first, stop = (i + 1, N) if off_diagonal else (i, i + 1)
-                sums[i] += kernels.predict_block_row(Sigma, out, i, first, stop, F, by_row[i],
-                                                     by_column)
+                sums[i] += kernels.predict_block_row(Sigma, out, i, first, stop, transitions,
+                                                     row_terms[i], by_column)
                 return
             chunks = _chunks_of_blocks(i + 1, N, n) if off_diagonal else [(i, i + 1)]
             for k0, k1 in chunks:
-                F_Sigma = np.matmul(F, _blocks(Sigma, i, k0, k1, n), out=F_blocks[:k1 - k0])
+                F_Sigma = np.matmul(transitions[i], _blocks(Sigma, i, k0, k1, n),
+                                    out=F_blocks[:k1 - k0])
                 blocks = _blocks(out, i, k0, k1, n)
-                np.matmul(F_Sigma, F.T, out=blocks)
-                add_block_terms(blocks, by_row[i], by_column[k0:k1])
+                np.matmul(F_Sigma, transitions[k0:k1].transpose(0, 2, 1), out=blocks)
+                add_block_terms(blocks, row_terms[i], by_column[k0:k1])
                 mirror_blocks(out, i, k0, k1, n)
                 if row_sums is not None:
                     sums[i] += blocks.sum()
@@ -467,7 +501,7 @@ def _compiled_factors(factors, n):
     r = max((f.Ku.shape[1] for f in factors if f is not None), default=1)
     packed = UpdateFactors(np.full(N, NO_SENSOR), np.zeros(N, dtype=np.int64),
                            np.zeros(N, dtype=bool), np.zeros((N, n, r)), np.zeros((N, r, n)),
-                           np.zeros((N, r), dtype=np.int64), np.zeros((N, n, n)),
+                           np.zeros((N, r), dtype=np.int64), np.tile(np.eye(n), (N, 1, 1)),
                            np.zeros((N, n, n)))
     for j, f in enumerate(factors):
         if f is None:
@@ -478,9 +512,55 @@ def _compiled_factors(factors, n):
         packed.Ku[j, :, :u], packed.Cu[j, :u], packed.noise[j] = f.Ku, f.Cu, f.noise
         if f.read is not None:
             packed.read[j, :u] = f.read
-        if f.L is not None:
-            packed.L[j] = f.L
+        packed.L[j] = _full_factor(f)
     return packed
+
+
+def _full_factor(factor: _UpdateFactor):
+    """:math:`L_i = I - K_uC_u` itself (the factor's, where it has it)."""
+    return factor.L if factor.L is not None else np.eye(factor.Ku.shape[0]) - \
+        factor.Ku @ factor.Cu
+
+
+class PosteriorFactors(NamedTuple):
+    """What a step's update does to each agent's error (eq. post_cov_update):
+    :math:`e_i = L_ie^-_i - K_iv_i`, so :math:`\\Sigma_{ik} = L_i\\Sigma^-_{ik}L_k^\\top
+    + \\delta_{ik}Q_i` (:func:`predict_structured` folds it into the prediction,
+    :func:`posterior_blocks` gives the agents' own blocks)."""
+
+    L: np.ndarray           # (N, n, n) I - K_i C_i; I where agent i reads no sensor
+    noise: np.ndarray       # (N, n, n) Q_i = K_i V_i K_iᵀ; 0 where agent i reads none
+    reads: np.ndarray       # (N,) whether agent i reads a sensor
+
+
+def posterior_factors(K, C, V, compiled: bool = False) -> PosteriorFactors:
+    """The :class:`PosteriorFactors` of the agents' K, C, V (lists), from their used
+    sensors only (:func:`_update_factor`; compiled, its twin)."""
+    N, n = len(K), K[0].shape[0]
+    kernels = _compiled_kernels(n) if compiled else None
+    if kernels is not None:
+        found, packed = kernels.update_factors(*_padded(K, C, V))
+        if found:
+            return PosteriorFactors(packed.L, packed.noise, packed.kind != kernels.NO_SENSOR)
+    L, noise, reads = np.tile(np.eye(n), (N, 1, 1)), np.zeros((N, n, n)), np.zeros(N, bool)
+    for i, f in enumerate(map(_update_factor, K, C, V)):
+        if f is not None:
+            L[i], noise[i], reads[i] = _full_factor(f), f.noise, True
+    return PosteriorFactors(L, noise, reads)
+
+
+def posterior_blocks(prior_blocks, factors: PosteriorFactors):
+    """Eq. post_cov_update on the agents' own blocks, (N, n, n):
+    :math:`L_i\\Sigma^-_{ii}L_i^\\top + Q_i`, exactly symmetric (upper triangle
+    mirrored); an agent that reads no sensor keeps its prior block."""
+    out = prior_blocks.copy()
+    reads = factors.reads
+    L = factors.L[reads]
+    out[reads] = np.matmul(np.matmul(L, prior_blocks[reads]), L.transpose(0, 2, 1)) + \
+        factors.noise[reads]
+    lower = _strictly_lower(out.shape[1])
+    out[:, lower[0], lower[1]] = out.transpose(0, 2, 1)[:, lower[0], lower[1]]
+    return out
 
 
 def _apply_rows(rows, factor):
@@ -508,12 +588,20 @@ class Propagation(NamedTuple):
     """The two steps of the stacked covariance a design runs, and what they are.
     Each may write its result over the matrix it is given (the structured ones
     do: at a swarm's sizes a new matrix a step is a gigabyte of fresh pages): a
-    caller keeps a copy of what it needs of the posterior and of the prior."""
+    caller keeps a copy of what it needs of the posterior and of the prior. The
+    structured prediction also takes ``posterior=`` (:func:`predict_structured`):
+    a design folds each update into the next prediction there (``folds_update``)
+    and has the agents' posterior blocks from :func:`posterior_blocks`."""
 
     predict: object               # (Sigma, A, B, Gamma, W, control_slices) -> Sigma⁻
     update: object                # (Sigma⁻, K, C, V) -> Sigma (lists of per-agent K, C, V)
     formulas: str                 # "dense" or "structured"
     compiled: bool
+
+    @property
+    def folds_update(self) -> bool:
+        """Whether a design folds each update into the next prediction."""
+        return self.formulas == "structured"
 
     def one_blas_thread(self, stacked_size: int) -> bool:
         """Whether a design runs these steps on one BLAS thread: the structured ones

@@ -515,29 +515,19 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
 
     # the block formulas sum each block row while it is in cache: the overflow checks
     # then need no pass over the matrix
-    structured = engine.propagation.formulas == "structured"
-    row_sums = {"row_sums": np.zeros(N)} if structured else {}
+    folds_update = engine.propagation.folds_update
+    row_sums = {"row_sums": np.zeros(N)} if folds_update else {}
     observing = start(lambda: None)
+    step = []                           # the agents' prior blocks and their gains' future
+
+    def begin_choice(prior, t, step):
+        # once the prior's diagonal blocks are final, the agents' gains need only
+        # them (a copy): they are chosen beside the rest of the prediction
+        own = prior.reshape(N, n, N, n)[diagonal, :, diagonal, :]          # (N, n, n)
+        step.extend((own, start(functools.partial(choose_step, t, own))))
+
+    begin_choice(Sigma, 0, step)
     for t in range(T + 1):
-        step = []                       # the agents' prior blocks and their gains' future
-
-        def begin_choice(prior, t=t, step=step):
-            # once the prior's diagonal blocks are final, the agents' gains need only
-            # them (a copy): they are chosen beside the rest of the prediction
-            own = prior.reshape(N, n, N, n)[diagonal, :, diagonal, :]      # (N, n, n)
-            step.extend((own, start(functools.partial(choose_step, t, own))))
-
-        if t > 0:
-            Sigma = predict(Sigma, game.A[t - 1], game.B[t - 1], strategy.Gamma[t - 1],
-                            game.W[t - 1], game.control_slices, on_diagonal=begin_choice,
-                            **row_sums)
-            try:
-                covariance.check_overflow(Sigma, t, "prior", n, **row_sums)
-            except NotFiniteError:
-                step[1].exception()     # the gains end before the error is raised
-                raise
-        else:
-            begin_choice(Sigma)
         own, choice = step
         if stacked_prior is not None:
             stacked_prior[t] = Sigma
@@ -549,11 +539,39 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
         # the eigen-solves of the bound need only the prior blocks: beside the update
         # and the next prediction (the gains kept both cores busy)
         observing = start(functools.partial(theorem.observe, t, own))
-        Sigma = update(Sigma, gains, Cs, Vs, **row_sums)
-        covariance.check_overflow(Sigma, t, "posterior", n, **row_sums)
-        if stacked_post is not None:
-            stacked_post[t] = Sigma
-        own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]
+        step = []
+        on_diagonal = functools.partial(begin_choice, t=t + 1, step=step)
+        model = (game.A[t], game.B[t], strategy.Gamma[t], game.W[t], game.control_slices) \
+            if t < T else None
+        if folds_update:
+            # the update folded into the next prediction (two products a block, not
+            # four); the stacked posterior only if stored, and the agents' own blocks
+            # after the prediction (the next gains need only its diagonal blocks)
+            factors = covariance.posterior_factors(gains, Cs, Vs, engine.propagation.compiled)
+            if stacked_post is not None:
+                stacked_post[t] = update(Sigma.copy(), gains, Cs, Vs)
+            prior_blocks = own
+            if model is not None:
+                Sigma = predict(Sigma, *model, posterior=factors, on_diagonal=on_diagonal,
+                                **row_sums)
+            own = covariance.posterior_blocks(prior_blocks, factors)
+        else:
+            Sigma = update(Sigma, gains, Cs, Vs)
+            covariance.check_overflow(Sigma, t, "posterior", n)
+            if stacked_post is not None:
+                stacked_post[t] = Sigma
+            own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]
+            if model is not None:
+                Sigma = predict(Sigma, *model, on_diagonal=on_diagonal)
+        try:
+            if folds_update and not np.isfinite(own).all():
+                covariance.check_overflow(own.reshape(N * n, n), t, "posterior", n)
+            if model is not None:
+                covariance.check_overflow(Sigma, t + 1, "prior", n, **row_sums)
+        except NotFiniteError:
+            if step:
+                step[1].exception()     # the gains end before the error is raised
+            raise
         trace_post[:, t] = np.einsum("kaa->k", own)
         with np.errstate(over="ignore"):           # an overflowed norm is redone in _finish
             norm_post[:, t] = np.linalg.norm(own, axis=(1, 2))

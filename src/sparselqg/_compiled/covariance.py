@@ -99,21 +99,24 @@ def _mirror_block(out, i, k, n):
 
 
 @njit(**_OPTIONS)
-def predict_block_row(Sigma, out, i, first, stop, F, by_row, by_column):
+def predict_block_row(Sigma, out, i, first, stop, transitions, by_row, by_column):
     r"""Blocks (i, k), first <= k < stop, of the structured prediction (the work on a
     block row of :func:`sparselqg.covariance.predict_structured`, its twin bit for
-    bit): :math:`F\Sigma_{ik}F^\top` + ``by_row`` + ``by_column[k]`` and the block's
-    mirror image, one block at a time while it is in cache, the products numpy's
-    (:func:`~sparselqg._compiled.blas.matmul`). ``out`` may be ``Sigma``: block (i, k)
-    of the result needs only block (i, k) of Σ. Returns the sum of the blocks'
-    entries (the overflow check's, without a pass over the matrix)."""
-    n = F.shape[0]
-    F_block = np.empty((n, n))
+    bit): :math:`T_i\Sigma_{ik}T_k^\top` + ``by_row`` + ``by_column[k]`` and the
+    block's mirror image, with ``transitions`` (N, n, n) the T's (F, or :math:`FL_i`
+    where the update is folded in), one block at a time while it is in cache, the
+    products numpy's (:func:`~sparselqg._compiled.blas.matmul`). ``out`` may be
+    ``Sigma``: block (i, k) of the result needs only block (i, k) of Σ. Returns the
+    sum of the blocks' entries (the overflow check's, without a pass over the
+    matrix)."""
+    n = transitions.shape[1]
+    left = transitions[i]
+    left_block = np.empty((n, n))
     column_sums = np.zeros(n)          # by column: the sums vectorise (only finiteness counts)
     for k in range(first, stop):
         block = out[i * n:(i + 1) * n, k * n:(k + 1) * n]
-        matmul(F, Sigma[i * n:(i + 1) * n, k * n:(k + 1) * n], F_block)
-        matmul(F_block, F, block, True)
+        matmul(left, Sigma[i * n:(i + 1) * n, k * n:(k + 1) * n], left_block)
+        matmul(left_block, transitions[k], block, True)
         for a in range(n):
             for b in range(n):
                 block[a, b] += by_row[a, b] + by_column[k, a, b]
@@ -136,7 +139,7 @@ class UpdateFactors(NamedTuple):
     Ku: np.ndarray         # (N, n, r)
     Cu: np.ndarray         # (N, r, n)
     read: np.ndarray       # (N, r) the components a selection reads
-    L: np.ndarray          # (N, n, n) I - K_u C_u where ``full``
+    L: np.ndarray          # (N, n, n) I - K_u C_u (I where no sensor is used)
     noise: np.ndarray      # (N, n, n) K_u V_uu K_uᵀ
 
 
@@ -159,8 +162,12 @@ def update_factors(K, C, V):
                     break
             rank[j] += used[j, b]
     r = max(1, rank.max())
+    identities = np.zeros((N, n, n))
+    for j in range(N):
+        for a in range(n):
+            identities[j, a, a] = 1.0
     f = UpdateFactors(np.full(N, NO_SENSOR), rank, np.zeros(N, np.bool_), np.zeros((N, n, r)),
-                      np.zeros((N, r, n)), np.zeros((N, r), np.int64), np.zeros((N, n, n)),
+                      np.zeros((N, r, n)), np.zeros((N, r), np.int64), identities,
                       np.zeros((N, n, n)))
     for j in range(N):
         u = rank[j]
@@ -187,12 +194,11 @@ def update_factors(K, C, V):
         f.kind[j] = GATHER if selection else LOW_RANK
         if selection:
             f.read[j, :u] = read
-        if 2 * u >= n:                                   # I - K_u C_u itself
-            f.full[j] = True
-            product = matmul(Ku, Cu, np.empty((n, n)))
-            for a in range(n):
-                for b in range(n):
-                    f.L[j, a, b] = (1.0 if a == b else 0.0) - product[a, b]
+        f.full[j] = 2 * u >= n                           # rows times I - K_u C_u itself
+        product = matmul(Ku, Cu, np.empty((n, n)))
+        for a in range(n):
+            for b in range(n):
+                f.L[j, a, b] = (1.0 if a == b else 0.0) - product[a, b]
         matmul(matmul(Ku, Vuu, np.empty((n, u))), Ku, f.noise[j], True)   # K_u V_uu K_uᵀ
         f.Ku[j, :, :u] = Ku
         f.Cu[j, :u] = Cu
