@@ -35,6 +35,38 @@ def test_every_engine_and_propagation_equals_the_reference(seed, propagation, en
         1e-12 * scale
     for i in range(game.n_players):
         np.testing.assert_array_equal(reference.used[i], fast.used[i])
+        # the agents' own blocks (folded into the prediction, the structured design
+        # has its posterior's apart from the stacked one it stores)
+        for name in ("Sigma_prior", "Sigma_post"):
+            ours, theirs = getattr(fast, name)[i], getattr(reference, name)[i]
+            assert np.abs(ours - theirs).max() <= 1e-12 * scale, name
+        np.testing.assert_allclose(fast.trace_post[i], reference.trace_post[i], rtol=1e-12)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_folded_design_names_a_posterior_that_overflows(engine, monkeypatch):
+    """With the update folded into the prediction, a non-finite posterior block is
+    still named as the posterior's, with its agent and step (not as the next
+    prior's), and the design stops there."""
+    from sparselqg.errors import NotFiniteError
+
+    game, strategy, obs, prior = random_problem(1)
+    blocks = covariance.posterior_blocks
+    seen = []
+
+    def broken(prior_blocks, factors):
+        out = blocks(prior_blocks, factors)
+        seen.append(len(seen))
+        if len(seen) == 3:                       # t = 2
+            out[1, 0, 1] = np.inf
+        return out
+
+    monkeypatch.setattr(covariance, "posterior_blocks", broken)
+    with pytest.raises(NotFiniteError,
+                       match="posterior error covariance of agent 1 overflows at t=2"):
+        sl.design_estimator(game, strategy, obs, prior, sl.ConstantRegularization(0.7),
+                            propagation="structured", engine=engine)
+    assert len(seen) == 3
 
 
 @pytest.mark.parametrize("formulas, compiled, size, expected", [
@@ -123,6 +155,54 @@ def test_structured_steps_are_the_dense_formulas(seed, engine):
     written = covariance.update_structured(kept, K, C, V, overwrite=True, **flags)
     assert written is kept
     np.testing.assert_array_equal(written, post)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("case", ["every kind", "swarm", "no sensor read", "one state"])
+def test_the_folded_update_is_the_update_then_the_prediction(case, engine):
+    """predict_structured with ``posterior=`` (the update folded in) is the paper's
+    update followed by its prediction (update_dense, predict_dense: the matrices
+    built literally) to 1e-12, exactly symmetric, leaves its input alone unless told
+    to overwrite it; posterior_blocks are the update's diagonal blocks; the compiled
+    and numpy steps give the same bits."""
+    if case == "every kind":
+        Sigma, *loop = closed_loop(3, N=6)
+        K, C, V = gains(3, N=6)
+    elif case == "swarm":
+        Sigma, *loop = closed_loop(4, N=5, n=48)
+        K, C, V = swarm_gains(4, N=5, n=48)
+    elif case == "no sensor read":
+        Sigma, *loop = closed_loop(5, N=3)
+        K, C, V = gains(5, N=3)
+        K = [np.zeros_like(k) for k in K]
+    else:
+        Sigma, *loop = closed_loop(8, N=5, n=1)
+        K, C, V = [0.3 * np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5
+    n, N = loop[0].shape[0], len(K)
+    compiled = engine == "compiled"
+    factors = covariance.posterior_factors(K, C, V, compiled)
+    np.testing.assert_array_equal(factors.reads, [np.any(k != 0) for k in K])
+    posterior = covariance.update_dense(Sigma, K, C, V)
+    expected = covariance.predict_dense(posterior, *loop)
+    given = Sigma.copy()
+    folded = covariance.predict_structured(Sigma, *loop, posterior=factors, compiled=compiled)
+    np.testing.assert_array_equal(Sigma, given)
+    assert relative_error(folded, expected) <= 1e-12
+    np.testing.assert_array_equal(folded, folded.T)
+    written = covariance.predict_structured(given, *loop, posterior=factors, overwrite=True,
+                                            compiled=compiled)
+    assert written is given
+    np.testing.assert_array_equal(written, folded)
+    diagonal = np.arange(N)
+    own = Sigma.reshape(N, n, N, n)[diagonal, :, diagonal, :]
+    blocks = covariance.posterior_blocks(own, factors)
+    assert relative_error(blocks, posterior.reshape(N, n, N, n)[diagonal, :, diagonal, :]) \
+        <= 1e-12
+    np.testing.assert_array_equal(blocks, blocks.transpose(0, 2, 1))
+    other = covariance.predict_structured(
+        Sigma, *loop, posterior=covariance.posterior_factors(K, C, V, not compiled),
+        compiled=not compiled)
+    assert other.tobytes() == folded.tobytes()
 
 
 def swarm_gains(seed, N, n):
