@@ -205,6 +205,25 @@ def test_the_folded_update_is_the_update_then_the_prediction(case, engine):
     assert other.tobytes() == folded.tobytes()
 
 
+@pytest.mark.parametrize("engine", ENGINES)
+def test_the_folded_update_is_the_same_in_threads(engine, monkeypatch):
+    """The folded step's per-agent factors and block rows in two threads (as from
+    THREADED_BLOCK states on) or in one: the same bits."""
+    Sigma, *loop = closed_loop(13, N=5)
+    K, C, V = gains(13, N=5)
+    compiled = engine == "compiled"
+
+    def folded():
+        factors = covariance.posterior_factors(K, C, V, compiled)
+        return covariance.predict_structured(Sigma, *loop, posterior=factors,
+                                             compiled=compiled)
+
+    one = folded()
+    monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)
+    monkeypatch.setenv("SPARSELQG_NUM_THREADS", "2")
+    assert folded().tobytes() == one.tobytes()
+
+
 def swarm_gains(seed, N, n):
     """Gains as a swarm's design makes them: C = I read by groups of 4 components,
     a few groups used per agent (a gather of 4r rows), some agents none, one nearly

@@ -40,7 +40,7 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from ._checks import first_non_finite
-from ._parallel import run_all, threads
+from ._parallel import chunks, run_all, threads
 from .errors import NotFiniteError
 from .numerics import SINGLE_THREAD_SIZE, mirror_upper, single_blas_thread
 
@@ -121,6 +121,21 @@ def _over_bands(count: int, n: int, new_worker) -> None:
 
     with single_blas_thread():
         run_all([run] * (threads() if n >= THREADED_BLOCK else 1))
+
+
+def _over_agents(selected, n: int, work) -> None:
+    """``work(agents)`` on the indices of the ``selected`` (N,) agents: all at once
+    (stacked products), or from THREADED_BLOCK states on a contiguous share of them
+    in each thread; the products on one BLAS thread."""
+    def run(agents):
+        # numpy's error state is per thread: the caller checks the result for overflow
+        with np.errstate(over="ignore", invalid="ignore"):
+            work(agents)
+
+    shares = chunks(selected.size, threads() if n >= THREADED_BLOCK else 1)
+    with single_blas_thread():
+        run_all([functools.partial(run, lo + np.flatnonzero(selected[lo:hi]))
+                 for lo, hi in shares if selected[lo:hi].any()])
 
 
 def _sum_is_finite(Sigma: np.ndarray, n: int) -> bool:
@@ -260,7 +275,13 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     Gamma_rows = [Gamma[cu] for cu in control_slices]
     reads = np.zeros(N, dtype=bool) if posterior is None else posterior.reads
     if reads.any():
-        transitions[reads] = np.matmul(F, posterior.L[reads])
+        predicted_noise = np.empty((N, n, n))
+
+        def fold(agents):                          # F L_j and F Q_j Fᵀ
+            transitions[agents] = np.matmul(F, posterior.L[agents])
+            predicted_noise[agents] = np.matmul(np.matmul(F, posterior.noise[agents]), F.T)
+
+        _over_agents(reads, n, fold)
         Gamma_rows = [Gamma_rows[j] @ posterior.L[j] if reads[j] else Gamma_rows[j]
                       for j in range(N)]
     # G Σ = Σ_j B_j (Γ_j Σ_{j·}): m_j-row products instead of n × n ones, a pass over
@@ -270,8 +291,12 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
                                                   out=GammaSigma[control_slices[j]]))
     if reads.any():                     # Γ_j Σ_jk = (Γ_j L_j) Σ⁻_jk L_kᵀ + δ_jk Γ_j Q_j
         by_column_block = GammaSigma.reshape(-1, N, n).transpose(1, 0, 2)     # (N, m, n)
-        by_column_block[reads] = np.matmul(by_column_block[reads],
-                                           posterior.L[reads].transpose(0, 2, 1))
+
+        def right_factors(agents):
+            by_column_block[agents] = np.matmul(by_column_block[agents],
+                                                posterior.L[agents].transpose(0, 2, 1))
+
+        _over_agents(reads, n, right_factors)
         for j in np.flatnonzero(reads):
             cu = control_slices[j]
             GammaSigma[cu, j * n:(j + 1) * n] += Gamma[cu] @ posterior.noise[j]
@@ -289,7 +314,7 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     on_block_diagonal = by_row
     if reads.any():                     # F Q_i Fᵀ: the update's noise, predicted
         on_block_diagonal = by_row.copy()
-        on_block_diagonal[reads] += np.matmul(np.matmul(F, posterior.noise[reads]), F.T)
+        on_block_diagonal[reads] += predicted_noise[reads]
     out = Sigma if overwrite else np.empty_like(Sigma)
     sums = np.zeros(N) if row_sums is None else row_sums
     sums[:] = 0.0
