@@ -421,7 +421,10 @@ def _selected_components(Cu):
 
 def _padded(K, C, V):
     """Every agent's K, C, V stacked, (N, n, p), (N, p, n), (N, p, p), padding with
-    zero sensors where the agents' p differ (a zero column of K reads nothing)."""
+    zero sensors where the agents' p differ (a zero column of K reads nothing); as
+    they are where given stacked."""
+    if isinstance(K, np.ndarray):
+        return tuple(np.ascontiguousarray(x) for x in (K, C, V))
     if len({Ki.shape for Ki in K}) == 1:
         return np.stack(K), np.stack(C), np.stack(V)
     N, n, p = len(K), K[0].shape[0], max(Ki.shape[1] for Ki in K)
@@ -619,7 +622,7 @@ class Propagation(NamedTuple):
     and has the agents' posterior blocks from :func:`posterior_blocks`."""
 
     predict: object               # (Sigma, A, B, Gamma, W, control_slices) -> Sigma⁻
-    update: object                # (Sigma⁻, K, C, V) -> Sigma (lists of per-agent K, C, V)
+    update: object                # (Sigma⁻, K, C, V) -> Sigma (per agent, listed or stacked)
     formulas: str                 # "dense" or "structured"
     compiled: bool
 

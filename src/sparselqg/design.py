@@ -494,9 +494,12 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
     trace_prior, trace_post, norm_post = (np.zeros((N, T + 1)) for _ in range(3))
     handed_back = [0]
 
+    one_batch = len(batches) == 1 and np.array_equal(batches[0].agents, np.arange(N))
+
     def choose_step(t, own):
         """The gains of step t from the agents' prior blocks ``own`` (N, n, n), with
-        their K, C and V; the step's rows of the stored series written."""
+        their K, C and V (per agent, or stacked where one batch holds every agent in
+        order); the step's rows of the stored series written."""
         gains, Cs, Vs = [None] * N, [None] * N, [None] * N
         for b, batch in enumerate(batches):
             C_t, V_t = batch.at(t)
@@ -511,7 +514,7 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
                     K[i][t] = g.K[k]
                 if K_star is not None:
                     K_star[i][t] = g.K_star[k]
-        return gains, Cs, Vs
+        return (g.K, C_t, V_t) if one_batch else (gains, Cs, Vs)
 
     # the block formulas sum each block row while it is in cache: the overflow checks
     # then need no pass over the matrix
