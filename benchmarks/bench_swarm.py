@@ -7,12 +7,13 @@ and bounds are kept; per-step gains and covariance blocks would be gigabytes).
 The flop rate counts the propagation's matrix products (the dominant work, from
 the sensors each agent actually used), over the whole design time, and is
 compared with numpy's matrix-multiply rate measured in the same run, twice: as
-the block formulas over every block count them (the measure of the earlier
-runs) and as performed (the blocks on and above the diagonal, about half). The
-flops performed are also divided by the propagation's own time (the wall time of
-its prediction and update calls; the agents' gains, which run beside the
-prediction's blocks off the diagonal, and the Theorem's eigen-solves, beside the
-update, excluded as far as they are not on the critical path).
+the earlier runs counted them (the prediction and the update apart, over every
+block) and as performed (each update folded into the next prediction, the
+blocks on and above the diagonal). The flops performed are also divided by the
+propagation's own time (the wall time of its prediction calls, the update's
+factors and the posterior's own blocks; the agents' gains, which run beside the
+prediction's blocks off the diagonal, and the Theorem's eigen-solves excluded
+as far as they are not on the critical path).
 
 Run ``python benchmarks/bench_swarm.py [--robots 50] [--horizon 150] [--lam 50]``.
 """
@@ -51,10 +52,12 @@ def _rows_used(design, i):
 
 
 def full_block_flops(design, n: int, N: int, control_dims) -> float:
-    """Flops of the block formulas over every block (both triangles; the count of
-    the issue's 105 GFLOP a step): the products with F, 2·2n³N², the low-rank
-    products with G, and per agent using r rows, 8 r n · nN when 2r < n (low rank)
-    and 2n²·nN + 4 r n · nN otherwise."""
+    """Flops of the block formulas as the earlier runs counted them (the issue's
+    105 GFLOP a step): the prediction and the update apart, over every block (both
+    triangles): the products with F, 2·2n³N², the low-rank products with G, and per
+    agent using r rows, 8 r n · nN when 2r < n (low rank) and 2n²·nN + 4 r n · nN
+    otherwise. The folded design performs fewer (:func:`performed_flops`): this
+    count over its time is the rate the earlier formulas would need to match it."""
     nN = n * N
     m = sum(control_dims)
     predict = 4.0 * n**3 * N**2 + 2.0 * m * n * nN + 2.0 * n * m * nN + 2 * nN * n * m
@@ -68,19 +71,23 @@ def full_block_flops(design, n: int, N: int, control_dims) -> float:
 
 
 def performed_flops(design, n: int, N: int, control_dims) -> float:
-    """Flops the structured steps perform: the blocks on and above the diagonal
-    only, N(N+1)/2 of them (``covariance.predict_structured``,
-    ``update_structured``). Predict: 4n³ a block, the low-rank H = GΣ, 4n³N for the
-    terms; update: agent i's rows on its N - i blocks (2n²r a block, 2n³ where
-    2r >= n), its columns on its i + 1 blocks (2n²r: C = I, a gather)."""
+    """Flops the structured design performs, the update folded into the next
+    prediction (``covariance.predict_structured`` with ``posterior=``): the blocks
+    on and above the diagonal only, N(N+1)/2 of them at 4n³ (T_i Σ⁻_ik T_kᵀ), the
+    low-rank H = GΣ, 4n³N for the terms; per agent reading r > 0 rows, its factors
+    (K_u C_u and K_u V_uu K_uᵀ: 4n²r + 2nr²) and its posterior block (4n³), and
+    where a prediction follows F L_i, F Q_i Fᵀ (6n³) and L_i on its columns of ΓΣ
+    (2mn², m controls in all)."""
     nN = n * N
     m = sum(control_dims)
-    predict = 2.0 * n**3 * N * (N + 1) + 4.0 * m * n * nN + 4.0 * n**3 * N
-    total = predict * design.horizon
+    blocks = 2.0 * n**3 * N * (N + 1) + 4.0 * m * n * nN + 4.0 * n**3 * N
+    total = blocks * design.horizon                      # the predictions, t < T
     for i in range(N):
-        rows = _rows_used(design, i)
-        on_rows = np.where(2 * rows < n, 2.0 * n * n * rows, 2.0 * n**3)
-        total += np.sum((N - i) * on_rows + (i + 1) * 2.0 * n * n * rows)
+        rows = _rows_used(design, i).astype(float)
+        predicted = np.arange(rows.size) < design.horizon      # steps with a prediction
+        total += np.sum(np.where(rows > 0, 4.0 * n * n * rows + 2.0 * n * rows**2
+                                 + 4.0 * n**3 + predicted * (6.0 * n**3 + 2.0 * m * n * n),
+                                 0.0))
     return float(total)
 
 
@@ -88,7 +95,7 @@ def performed_flops(design, n: int, N: int, control_dims) -> float:
 def propagation_timed():
     """A context in which the designs' propagation steps add their wall time to the
     one-element list it yields."""
-    seconds, original = [0.0], covariance.propagation
+    seconds = [0.0]
 
     def timing(step):
         def run(*args, **kwargs):
@@ -100,14 +107,21 @@ def propagation_timed():
         return run
 
     def propagation(*args):
-        steps = original(*args)
+        steps = originals["propagation"](*args)
         return steps._replace(predict=timing(steps.predict), update=timing(steps.update))
 
+    # the update's factors and the posterior's own blocks (apart from the folded
+    # prediction) are the propagation's too
+    originals = {name: getattr(covariance, name)
+                 for name in ("propagation", "posterior_factors", "posterior_blocks")}
     covariance.propagation = propagation
+    covariance.posterior_factors = timing(originals["posterior_factors"])
+    covariance.posterior_blocks = timing(originals["posterior_blocks"])
     try:
         yield seconds
     finally:
-        covariance.propagation = original
+        for name, function in originals.items():
+            setattr(covariance, name, function)
 
 
 def main() -> None:
@@ -138,7 +152,7 @@ def main() -> None:
           f"design {done - solved:.1f} s ({(done - solved) / (args.horizon + 1):.2f} s/step)")
     print(f"peak memory (max RSS) {peak_gib:.2f} GiB")
     print(f"numpy matmul rate {rate / 1e9:.1f} GFLOP/s; propagation (whole design time):")
-    for name, flops in (("every block", full), ("performed", performed)):
+    for name, flops in (("as counted", full), ("performed", performed)):
         print(f"  {name:11s} {flops / 1e12:.2f} TFLOP, {flops / seconds / 1e9:.1f} GFLOP/s = "
               f"{flops / seconds / rate:.0%} of the matmul rate")
     own = in_propagation[0]
