@@ -207,21 +207,26 @@ def test_the_folded_update_is_the_update_then_the_prediction(case, engine):
 
 @pytest.mark.parametrize("engine", ENGINES)
 def test_the_folded_update_is_the_same_in_threads(engine, monkeypatch):
-    """The folded step's per-agent factors and block rows in two threads (as from
-    THREADED_BLOCK states on) or in one: the same bits."""
+    """The folded step's per-agent factors and block rows, and the posterior's own
+    blocks, in two threads (as from THREADED_BLOCK states on) or in one: the same
+    bits."""
     Sigma, *loop = closed_loop(13, N=5)
     K, C, V = gains(13, N=5)
     compiled = engine == "compiled"
 
+    n, N = loop[0].shape[0], len(K)
+    own = Sigma.reshape(N, n, N, n)[np.arange(N), :, np.arange(N), :]
+
     def folded():
         factors = covariance.posterior_factors(K, C, V, compiled)
-        return covariance.predict_structured(Sigma, *loop, posterior=factors,
-                                             compiled=compiled)
+        return (covariance.predict_structured(Sigma, *loop, posterior=factors,
+                                              compiled=compiled).tobytes(),
+                covariance.posterior_blocks(own, factors).tobytes())
 
     one = folded()
     monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)
     monkeypatch.setenv("SPARSELQG_NUM_THREADS", "2")
-    assert folded().tobytes() == one.tobytes()
+    assert folded() == one
 
 
 def swarm_gains(seed, N, n):
