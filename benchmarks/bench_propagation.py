@@ -1,11 +1,13 @@
 """Structured against dense propagation of the stacked error covariance.
 
-One predict + update step on the swarm game (``swarm_formation(N)``, n = 4N,
-stacked size nN = 4N²) with gains that use a realistic fraction of the sensors,
-both implementations from the same Σ in the same run, each on the BLAS threads a
-design runs it on (the structured steps on one, the dense ones from nN > 512 on
-all): the time per step, the ratio, the largest relative disagreement, and the
-fitted exponent of each in N.
+One update + predict step, from a prior to the next, on the swarm game
+(``swarm_formation(N)``, n = 4N, stacked size nN = 4N²) with gains that use a
+realistic fraction of the sensors, both implementations from the same Σ in the
+same run, each as a design runs it (the dense update then the dense prediction;
+the structured update folded into the prediction, the posterior's own blocks
+apart) and on the BLAS threads a design gives it (the structured steps on one,
+the dense ones from nN > 512 on all): the time per step, the ratio, the largest
+relative disagreement of the next priors, and the fitted exponent of each in N.
 
 Then the whole design of ``swarm_formation(12)`` (λ = 50, T = 150) with each,
 median of ``--design-runs``, its decisions compared.
@@ -47,19 +49,33 @@ def step_inputs(n_robots: int, usage: float, seed: int = 0):
 
 
 def time_step(method: str, args, K, C, V, repeat: int):
-    # the paper's matrices in numpy against the block formulas as designs run them
-    # (their work on a block row compiled, on the BLAS threads a design gives them);
-    # the structured steps write over their input
+    # the paper's matrices in numpy against the block formulas as designs run them:
+    # the update folded into the prediction, the posterior's own blocks apart (their
+    # work on a block row compiled, on the BLAS threads a design gives them); the
+    # structured steps write over their input
     steps = covariance.propagation(method, method == "structured", args[0].shape[0])
     predict, update = steps.predict, steps.update
     Sigma, rest = args[0], args[1:]
+    N, n = len(K), Sigma.shape[0] // len(K)
+    diagonal = np.arange(N)
+
+    def folded(given):
+        factors = covariance.posterior_factors(K, C, V, steps.compiled)
+        own = given.reshape(N, n, N, n)[diagonal, :, diagonal, :]
+        prior = predict(given, *rest, posterior=factors)
+        covariance.posterior_blocks(own, factors)
+        return prior
+
+    def step(given):
+        return folded(given) if steps.folds_update else predict(update(given, K, C, V), *rest)
+
     times, out = [], None
     one_thread = steps.one_blas_thread(Sigma.shape[0])
     with single_blas_thread() if one_thread else contextlib.nullcontext():
         for _ in range(repeat):
             given = Sigma.copy()
             start = time.perf_counter()
-            out = update(predict(given, *rest), K, C, V)
+            out = step(given)
             times.append(time.perf_counter() - start)
     return float(np.median(times)), out
 
@@ -73,7 +89,7 @@ def main() -> None:
     parser.add_argument("--design", type=int, default=12, help="robots of the whole design")
     parser.add_argument("--design-runs", type=int, default=3)
     args = parser.parse_args()
-    print(f"stacked covariance, one predict+update step, sensor usage {args.usage:.0%}")
+    print(f"stacked covariance, one update+predict step, sensor usage {args.usage:.0%}")
     print(f"{'N':>4} {'nN':>6} {'dense [s]':>10} {'structured [s]':>15} {'ratio':>7} "
           f"{'max rel diff':>13}")
     rows = []
