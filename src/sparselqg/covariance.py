@@ -245,7 +245,8 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     + \\delta_{ik}Q_i` never formed. Its term :math:`F\\Sigma_{ik}F^\\top` is
     :math:`(FL_i)\\Sigma^-_{ik}(FL_k)^\\top + \\delta_{ik}FQ_iF^\\top` (two products a
     block instead of the update's two and the prediction's two) and
-    :math:`\\Gamma_j\\Sigma_{jk} = (\\Gamma_jL_j)\\Sigma^-_{jk}L_k^\\top + \\delta_{jk}\\Gamma_jQ_j`.
+    :math:`\\Gamma_j\\Sigma_{jk} = (\\Gamma_jL_j)\\Sigma^-_{jk}L_k^\\top
+    + \\delta_{jk}\\Gamma_jQ_j`.
 
     Only the blocks on and above the diagonal are computed (half the products), a
     few blocks of a block row at a time while they are in cache
