@@ -206,12 +206,17 @@ def test_the_folded_update_is_the_update_then_the_prediction(case, engine):
 
 
 @pytest.mark.parametrize("engine", ENGINES)
-def test_the_folded_update_is_the_same_in_threads(engine, monkeypatch):
-    """The folded step's per-agent factors and block rows, and the posterior's own
-    blocks, in two threads (as from THREADED_BLOCK states on) or in one: the same
-    bits."""
-    Sigma, *loop = closed_loop(13, N=5)
-    K, C, V = gains(13, N=5)
+@pytest.mark.parametrize("case", ["every kind", "swarm"])
+def test_the_folded_update_is_the_same_in_threads(case, engine, monkeypatch):
+    """The folded step's per-agent factors (compiled where no agent reads a single
+    row: the swarm), terms and block rows, and the posterior's own blocks, in two
+    threads (as from THREADED_BLOCK states on) or in one: the same bits."""
+    if case == "every kind":
+        Sigma, *loop = closed_loop(13, N=5)
+        K, C, V = gains(13, N=5)
+    else:
+        Sigma, *loop = closed_loop(14, N=5, n=48)
+        K, C, V = swarm_gains(14, N=5, n=48)
     compiled = engine == "compiled"
 
     n, N = loop[0].shape[0], len(K)

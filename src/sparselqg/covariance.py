@@ -254,7 +254,8 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
     (:func:`add_block_terms`), and the blocks' mirror images below the diagonal
     (:func:`mirror_blocks`): one pass over the matrix, the result exactly
     symmetric. With ``compiled`` the terms and a block row's work are done by their
-    compiled twins (:func:`sparselqg._compiled.covariance.predict_terms`,
+    compiled twins (:func:`sparselqg._compiled.covariance.common_term`,
+    :func:`~sparselqg._compiled.covariance.predict_terms`,
     :func:`~sparselqg._compiled.covariance.predict_block_row`, block by block),
     the same numbers. Block (i, k) of the result needs only block (i, k) of Σ (and
     H, computed first), so the block rows are independent (:func:`_over_bands`
@@ -303,15 +304,24 @@ def predict_structured(Sigma, A, B, Gamma, W, control_slices, overwrite: bool = 
             GammaSigma[cu, j * n:(j + 1) * n] += Gamma[cu] @ posterior.noise[j]
     H = B @ GammaSigma
     kernels = _compiled_kernels(n) if compiled else None
-    if kernels is not None and not _a_player_of_one_control(control_slices):
-        by_row, by_column = kernels.predict_terms(
-            F, H, Gamma, B, W, control_starts(control_slices), np.empty((N, n, n)),
-            np.empty((N, n, n)))
-    else:
-        H_blocks = H.reshape(n, N, n).transpose(1, 0, 2)               # H_j, (N, n, n)
-        HGt = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T for j, cu in enumerate(control_slices))
-        by_row = np.matmul(F, H_blocks.transpose(0, 2, 1)) + (HGt + W)  # F H_iᵀ + H Gᵀ + W
-        by_column = np.matmul(H_blocks, F.T)                            # H_k Fᵀ
+    terms_compiled = kernels is not None and not _a_player_of_one_control(control_slices)
+    H_blocks = H.reshape(n, N, n).transpose(1, 0, 2)                   # H_j, (N, n, n)
+    if terms_compiled:
+        common = kernels.common_term(H, Gamma, B, W, control_starts(control_slices))
+    else:                                                              # H Gᵀ + W
+        common = sum(H_blocks[j] @ Gamma[cu].T @ B[:, cu].T
+                     for j, cu in enumerate(control_slices)) + W
+    by_row, by_column = np.empty((N, n, n)), np.empty((N, n, n))
+
+    def terms(agents):                  # F H_iᵀ + H Gᵀ + W and H_k Fᵀ, a range of agents
+        lo, hi = agents[0], agents[-1] + 1
+        if terms_compiled:
+            kernels.predict_terms(F, H, common, lo, hi, by_row, by_column)
+        else:
+            by_row[lo:hi] = np.matmul(F, H_blocks[lo:hi].transpose(0, 2, 1)) + common
+            by_column[lo:hi] = np.matmul(H_blocks[lo:hi], F.T)
+
+    _over_agents(np.ones(N, dtype=bool), n, terms)
     on_block_diagonal = by_row
     if reads.any():                     # F Q_i Fᵀ: the update's noise, predicted
         on_block_diagonal = by_row.copy()
@@ -563,14 +573,23 @@ class PosteriorFactors(NamedTuple):
 
 
 def posterior_factors(K, C, V, compiled: bool = False) -> PosteriorFactors:
-    """The :class:`PosteriorFactors` of the agents' K, C, V (lists), from their used
-    sensors only (:func:`_update_factor`; compiled, its twin)."""
+    """The :class:`PosteriorFactors` of the agents' K, C, V (listed or stacked), from
+    their used sensors only (:func:`_update_factor`; compiled, its twin, from
+    THREADED_BLOCK states on a share of the agents in each thread)."""
     N, n = len(K), K[0].shape[0]
     kernels = _compiled_kernels(n) if compiled else None
     if kernels is not None:
-        found, packed = kernels.update_factors(*_padded(K, C, V))
-        if found:
-            return PosteriorFactors(packed.L, packed.noise, packed.kind != kernels.NO_SENSOR)
+        stacked = _padded(K, C, V)
+        shares = chunks(N, threads() if n >= THREADED_BLOCK else 1)
+        with single_blas_thread():
+            found = run_all([functools.partial(kernels.update_factors,
+                                               *(x[lo:hi] for x in stacked))
+                             for lo, hi in shares])
+        if all(ok for ok, _ in found):
+            parts = [packed for _, packed in found]
+            joined = (lambda x: x[0]) if len(parts) == 1 else np.concatenate
+            return PosteriorFactors(joined([f.L for f in parts]), joined([f.noise for f in parts]),
+                                    joined([f.kind != kernels.NO_SENSOR for f in parts]))
     L, noise, reads = np.tile(np.eye(n), (N, 1, 1)), np.zeros((N, n, n)), np.zeros(N, bool)
     for i, f in enumerate(map(_update_factor, K, C, V)):
         if f is not None:

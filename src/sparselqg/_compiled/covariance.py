@@ -56,13 +56,12 @@ def predict_dense(Sigma, A, B, Gamma, W, control_starts):
 
 
 @njit(**_OPTIONS)
-def predict_terms(F, H, Gamma, B, W, control_starts, by_row, by_column):
-    r"""The structured prediction's terms of a block row and of a block column
-    (twin of :func:`sparselqg.covariance.predict_structured`'s, bit for bit):
-    ``by_row[i]`` = :math:`FH_i^\top + (HG^\top + W)` with
-    :math:`HG^\top = \sum_j (H_j\Gamma_j^\top)B_j^\top` summed in order from 0, and
-    ``by_column[k]`` = :math:`H_kF^\top`; H is (n, Nn), the products numpy's."""
-    N, n = control_starts.size - 1, F.shape[0]
+def common_term(H, Gamma, B, W, control_starts):
+    r"""The structured prediction's term of every block (twin of
+    :func:`sparselqg.covariance.predict_structured`'s, bit for bit):
+    :math:`HG^\top + W` with :math:`HG^\top = \sum_j (H_j\Gamma_j^\top)B_j^\top` summed
+    in order from 0; H is (n, Nn), the products numpy's."""
+    N, n = control_starts.size - 1, H.shape[0]
     HGt, product = np.empty((n, n)), np.empty((n, n))
     for j in range(N):
         first, stop = control_starts[j], control_starts[j + 1]
@@ -74,9 +73,20 @@ def predict_terms(F, H, Gamma, B, W, control_starts, by_row, by_column):
         else:
             HGt += product
     HGt += W
-    for i in range(N):
+    return HGt
+
+
+@njit(**_OPTIONS)
+def predict_terms(F, H, common, first, stop, by_row, by_column):
+    r"""The structured prediction's terms of block rows and block columns
+    first..stop-1 (twin of :func:`sparselqg.covariance.predict_structured`'s, bit
+    for bit): ``by_row[i]`` = :math:`FH_i^\top` + ``common``
+    (:func:`common_term`) and ``by_column[k]`` = :math:`H_kF^\top`; H is (n, Nn), the
+    products numpy's."""
+    n = F.shape[0]
+    for i in range(first, stop):
         matmul(F, H[:, i * n:(i + 1) * n], by_row[i], True)
-        by_row[i] += HGt
+        by_row[i] += common
         matmul(H[:, i * n:(i + 1) * n], F, by_column[i], True)
     return by_row, by_column
 
