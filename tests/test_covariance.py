@@ -129,6 +129,44 @@ def relative_error(a, b):
     return np.abs(a - b).max() / np.abs(b).max()
 
 
+def swarm_gains(seed, N, n):
+    """Gains as a swarm's design makes them: C = I read by groups of 4 components,
+    a few groups used per agent (a gather of 4r rows), some agents none, one nearly
+    all (L itself)."""
+    rng = np.random.default_rng(seed)
+    K = []
+    for i in range(N):
+        used = np.repeat(rng.random(n // 4) < (0.9 if i == 1 else 0.3 * (i % 3 != 0)), 4)
+        K.append(0.1 * rng.normal(size=(n, n)) * used)
+    return K, [np.eye(n)] * N, [np.diag(1.0 + rng.random(n))] * N
+
+
+def step_case(case: str, seed: int):
+    """(Σ, the closed loop, K, C, V) of the kind of step ``case`` names: every kind
+    of update factor (6 agents), the same with gathers of two rows, a swarm's
+    blocks (48 states, C = I read by groups), an agent of one general sensor row,
+    players of one control, no sensor read, blocks of one state."""
+    if case == "swarm":
+        (Sigma, *loop), (K, C, V) = closed_loop(seed, N=5, n=48), swarm_gains(seed, N=5, n=48)
+    elif case == "one state":
+        ones = [np.ones((1, 1))] * 5
+        (Sigma, *loop), (K, C, V) = closed_loop(seed, N=5, n=1), ([0.3 * ones[0]] * 5, ones, ones)
+    elif case == "one control":
+        (Sigma, *loop), (K, C, V) = closed_loop(seed, N=4, m=1), gains(seed, N=4)
+    else:
+        N = 3 if case in ("one general row", "no sensor read") else 6
+        (Sigma, *loop), (K, C, V) = closed_loop(seed, N=N), gains(seed, N=N)
+    if case == "every kind, rows >= 2":
+        rng = np.random.default_rng(10)                  # the gathers read two rows
+        K = [rng.normal(size=k.shape) * (np.arange(k.shape[1]) < 2) if i % 4 == 0 else k
+             for i, k in enumerate(K)]
+    elif case == "one general row":
+        K[1] = K[1] * (np.arange(K[1].shape[1]) == 0)
+    elif case == "no sensor read":
+        K = [np.zeros_like(k) for k in K]
+    return Sigma, loop, K, C, V
+
+
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("seed", range(3))
 def test_structured_steps_are_the_dense_formulas(seed, engine):
@@ -165,19 +203,8 @@ def test_the_folded_update_is_the_update_then_the_prediction(case, engine):
     built literally) to 1e-12, exactly symmetric, leaves its input alone unless told
     to overwrite it; posterior_blocks are the update's diagonal blocks; the compiled
     and numpy steps give the same bits."""
-    if case == "every kind":
-        Sigma, *loop = closed_loop(3, N=6)
-        K, C, V = gains(3, N=6)
-    elif case == "swarm":
-        Sigma, *loop = closed_loop(4, N=5, n=48)
-        K, C, V = swarm_gains(4, N=5, n=48)
-    elif case == "no sensor read":
-        Sigma, *loop = closed_loop(5, N=3)
-        K, C, V = gains(5, N=3)
-        K = [np.zeros_like(k) for k in K]
-    else:
-        Sigma, *loop = closed_loop(8, N=5, n=1)
-        K, C, V = [0.3 * np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5
+    Sigma, loop, K, C, V = step_case(case, {"every kind": 3, "swarm": 4, "no sensor read": 5,
+                                            "one state": 8}[case])
     n, N = loop[0].shape[0], len(K)
     compiled = engine == "compiled"
     factors = covariance.posterior_factors(K, C, V, compiled)
@@ -211,12 +238,7 @@ def test_the_folded_update_is_the_same_in_threads(case, engine, monkeypatch):
     """The folded step's per-agent factors (compiled where no agent reads a single
     row: the swarm), terms and block rows, and the posterior's own blocks, in two
     threads (as from THREADED_BLOCK states on) or in one: the same bits."""
-    if case == "every kind":
-        Sigma, *loop = closed_loop(13, N=5)
-        K, C, V = gains(13, N=5)
-    else:
-        Sigma, *loop = closed_loop(14, N=5, n=48)
-        K, C, V = swarm_gains(14, N=5, n=48)
+    Sigma, loop, K, C, V = step_case(case, 13)
     compiled = engine == "compiled"
 
     n, N = loop[0].shape[0], len(K)
@@ -234,18 +256,6 @@ def test_the_folded_update_is_the_same_in_threads(case, engine, monkeypatch):
     assert folded() == one
 
 
-def swarm_gains(seed, N, n):
-    """Gains as a swarm's design makes them: C = I read by groups of 4 components,
-    a few groups used per agent (a gather of 4r rows), some agents none, one nearly
-    all (L itself)."""
-    rng = np.random.default_rng(seed)
-    K = []
-    for i in range(N):
-        used = np.repeat(rng.random(n // 4) < (0.9 if i == 1 else 0.3 * (i % 3 != 0)), 4)
-        K.append(0.1 * rng.normal(size=(n, n)) * used)
-    return K, [np.eye(n)] * N, [np.diag(1.0 + rng.random(n))] * N
-
-
 @pytest.mark.parametrize("case", ["every kind", "every kind, rows >= 2", "swarm",
                                   "one general row", "one state", "one control"])
 def test_compiled_structured_steps_are_numpys_bits(case):
@@ -258,28 +268,9 @@ def test_compiled_structured_steps_are_numpys_bits(case):
     code itself; the compiled factors hand an agent of one sensor row to numpy's."""
     from sparselqg._compiled import covariance as compiled
 
-    if case == "every kind":
-        Sigma, *loop = closed_loop(5, N=6)
-        K, C, V = gains(5, N=6)
-    elif case == "every kind, rows >= 2":
-        Sigma, *loop = closed_loop(5, N=6)
-        K, C, V = gains(5, N=6)
-        rng = np.random.default_rng(10)                  # the gathers read two rows
-        K = [rng.normal(size=k.shape) * (np.arange(k.shape[1]) < 2) if i % 4 == 0 else k
-             for i, k in enumerate(K)]
-    elif case == "swarm":
-        Sigma, *loop = closed_loop(6, N=5, n=48)
-        K, C, V = swarm_gains(6, N=5, n=48)
-    elif case == "one general row":
-        Sigma, *loop = closed_loop(7, N=3)
-        K, C, V = gains(7, N=3)
-        K[1] = K[1] * (np.arange(K[1].shape[1]) == 0)
-    elif case == "one control":
-        Sigma, *loop = closed_loop(9, N=4, m=1)
-        K, C, V = gains(9, N=4)
-    else:
-        Sigma, *loop = closed_loop(8, N=5, n=1)
-        K, C, V = [0.3 * np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5, [np.ones((1, 1))] * 5
+    seed = {"every kind": 5, "every kind, rows >= 2": 5, "swarm": 6, "one general row": 7,
+            "one state": 8, "one control": 9}[case]
+    Sigma, loop, K, C, V = step_case(case, seed)
     numpy_prior = covariance.predict_structured(Sigma, *loop)
     prior = covariance.predict_structured(Sigma, *loop, compiled=True)
     assert prior.tobytes() == numpy_prior.tobytes()
