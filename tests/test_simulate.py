@@ -9,6 +9,8 @@ sensors from the Nash value functions.
 
 from __future__ import annotations
 
+import importlib
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -270,6 +272,43 @@ def test_chunking_and_keep_do_not_change_the_numbers(prob, design):
     assert whole.u.shape == (n_rollouts, prob.T, prob.m)
     assert [y.shape for y in whole.y] == [(n_rollouts, prob.T + 1, C.shape[1])
                                           for C in prob.obs.C]
+
+
+def test_chunks_in_threads_are_the_numbers_of_one_thread(prob, design, monkeypatch):
+    """The chunks played in two threads give the bits of playing them one after
+    another, every kept trajectory included."""
+    n_rollouts = 3 * STREAM_BLOCK + 5
+    results = []
+    for count in ("1", "2"):
+        monkeypatch.setenv("SPARSELQG_NUM_THREADS", count)
+        results.append(simulate(*play_args(prob, design), n_rollouts=n_rollouts, seed=3,
+                                chunk_size=STREAM_BLOCK, keep=KEEPABLE))
+    one, two = results
+    for field in ("cost", "x", "x_hat", "u"):
+        assert getattr(one, field).tobytes() == getattr(two, field).tobytes(), field
+    for i in range(prob.N):
+        assert one.y[i].tobytes() == two.y[i].tobytes()
+
+
+def test_chunks_in_threads_raise_the_first_failing_chunks_error(prob, design, monkeypatch):
+    """Where several chunks fail, the error is that of the first, as when they are
+    played in order, even where a later one fails first; no chunk after a failed
+    one is begun."""
+    simulate_module = importlib.import_module("sparselqg.simulate")   # not the function
+    monkeypatch.setenv("SPARSELQG_NUM_THREADS", "2")
+    played = []
+
+    def failing(play_, maps, root, start, stop, *rest):
+        played.append(start)
+        if start == 0:
+            time.sleep(0.3)                       # the second chunk fails first
+        raise NotFiniteError(f"chunk from {start}")
+
+    monkeypatch.setattr(simulate_module, "_play_chunk", failing)
+    with pytest.raises(NotFiniteError, match="^chunk from 0$"):
+        simulate(*play_args(prob, design), n_rollouts=5 * STREAM_BLOCK, seed=3,
+                 chunk_size=STREAM_BLOCK)
+    assert sorted(played) == [0, STREAM_BLOCK]
 
 
 def test_summary_statistics(prob, design):

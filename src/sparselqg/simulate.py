@@ -29,6 +29,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import numbers
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -44,6 +45,7 @@ from ._checks import (
     first_non_finite,
     physical_memory,
 )
+from ._parallel import run_all, threads
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy, check_strategy
@@ -650,7 +652,8 @@ def simulate(game: LQGame | Problem, strategy: NashStrategy,
     small = n * N <= SINGLE_THREAD_SIZE
     with single_blas_thread() if small else contextlib.nullcontext():
         try:
-            _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out)
+            # one BLAS thread each: the chunks in the process's threads
+            _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out, small)
         except MemoryError:
             rows = min(chunk_size, n_rollouts)
             raise SparseLQGError(
@@ -719,17 +722,39 @@ def _streams(root, blocks: range) -> list:
             for b in blocks]
 
 
-def _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out):
-    """Every chunk of rollouts, each from its own streams, into ``cost`` and ``out``.
+def _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out, in_threads):
+    """Every chunk of rollouts, each from its own streams, into ``cost`` and ``out``;
+    with ``in_threads``, a chunk in each of the process's threads
+    (:func:`sparselqg._parallel.threads`), each taking the next chunk left. The
+    numbers are those of playing them in order (each chunk's draws are its own
+    streams'), and so is the error: that of the first failing chunk.
 
     A chunk whose costs or kept trajectories are not all finite is played again
     from the same streams with every step checked, which names the quantity and
     the step where the overflow first appears.
     """
-    with np.errstate(over="ignore", invalid="ignore"):     # overflow is raised below
-        for start in range(0, n_rollouts, chunk_size):
-            _play_chunk(play, maps, root, start, min(start + chunk_size, n_rollouts), keep,
-                        cost, out)
+    starts = range(0, n_rollouts, chunk_size)
+    taken, lock = iter(starts), threading.Lock()
+    errors = {}
+
+    def worker():
+        while True:
+            with lock:
+                start = next(taken, None)
+            if start is None or (errors and min(errors) < start):
+                return
+            # numpy's error state is per thread: the overflow is raised below
+            with np.errstate(over="ignore", invalid="ignore"):
+                try:
+                    _play_chunk(play, maps, root, start, min(start + chunk_size, n_rollouts),
+                                keep, cost, out)
+                except (NotFiniteError, MemoryError) as exc:
+                    errors[start] = exc
+
+    workers = min(threads(), len(starts)) if in_threads else 1
+    run_all([worker] * workers)
+    if errors:
+        raise errors[min(errors)]
 
 
 def _play_chunk(play, maps, root, start, stop, keep, cost, out):
