@@ -426,21 +426,45 @@ def _step_maps(play: _Play) -> _StepMaps:
     )
 
 
-def _noise_steps(streams: list, block_rows: list[int], shape: tuple[int, int], steps: int):
-    """Each step's standard normals, drawn one step ahead by a background thread.
+#: Steps whose standard normals are drawn at once, one group ahead of the step
+#: being played: fewer, longer draws overlap the products better (each draw
+#: releases the GIL; the products, small, do not).
+STEPS_PER_DRAW = 8
 
-    The draws release the GIL, so they overlap the previous step's products; one
-    thread draws them all, in order, so the numbers are those of drawing inline.
-    Two buffers alternate: step t+1 is drawn while step t's buffer is in use.
+
+def _noise_steps(streams: list, block_rows: list[int], shape: tuple[int, int], steps: int):
+    """Each step's standard normals, drawn ``STEPS_PER_DRAW`` steps at a time, one
+    group ahead, by a background thread.
+
+    Each stream's numbers for consecutive steps are consecutive in it, so a group's
+    draw is the numbers of drawing step by step; one thread draws them all, in
+    order, so they are also those of drawing inline. Two buffers alternate: the
+    next group is drawn while this one's steps are played.
     """
-    buffers = (np.empty(shape), np.empty(shape))
+    rows, width = shape
+    buffers = (np.empty((STEPS_PER_DRAW, rows, width)), np.empty((STEPS_PER_DRAW, rows, width)))
+    groups = [(t, min(t + STEPS_PER_DRAW, steps)) for t in range(0, steps, STEPS_PER_DRAW)]
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        pending = pool.submit(_draw, streams, block_rows, buffers[0])
-        for t in range(steps):
+        pending = pool.submit(_draw_steps, streams, block_rows, buffers[0], groups[0])
+        for g, (first, stop) in enumerate(groups):
             current = pending.result()
-            if t + 1 < steps:
-                pending = pool.submit(_draw, streams, block_rows, buffers[(t + 1) % 2])
-            yield current
+            if g + 1 < len(groups):
+                pending = pool.submit(_draw_steps, streams, block_rows, buffers[(g + 1) % 2],
+                                      groups[g + 1])
+            yield from current[:stop - first]
+
+
+def _draw_steps(streams: list, block_rows: list[int], out: np.ndarray, group) -> np.ndarray:
+    """Fill ``out[:stop - first]`` (steps, rows, k) with the group's standard normals:
+    each stream's row block, step after step (one draw per stream where it is the
+    chunk's only one)."""
+    first, stop = group
+    if len(streams) == 1:
+        streams[0].standard_normal(out=out[:stop - first])
+        return out
+    for s in range(stop - first):
+        _draw(streams, block_rows, out[s])
+    return out
 
 
 def _draw(streams: list, block_rows: list[int], out: np.ndarray) -> np.ndarray:
