@@ -290,6 +290,25 @@ def test_chunks_in_threads_are_the_numbers_of_one_thread(prob, design, monkeypat
         assert one.y[i].tobytes() == two.y[i].tobytes()
 
 
+@pytest.mark.parametrize("steps, size", [(1, 2**22), (3, 2**22), (8, 1)])
+def test_draws_in_groups_of_steps_are_the_numbers_of_one_step_at_a_time(
+        prob, design, monkeypatch, steps, size):
+    """The normals drawn a group of steps at a time (the last group short, or one
+    step where a group would be too large) are those drawn step by step: the
+    same bits, over chunks of one stream and of two."""
+    simulate_module = importlib.import_module("sparselqg.simulate")   # not the function
+    results = []
+    for group in ((1, 2**22), (steps, size)):
+        monkeypatch.setattr(simulate_module, "STEPS_PER_DRAW", group[0])
+        monkeypatch.setattr(simulate_module, "DRAW_BYTES", group[1])
+        results.append([simulate(*play_args(prob, design), n_rollouts=STREAM_BLOCK + 7,
+                                 seed=5, chunk_size=chunk, keep=("x",))
+                        for chunk in (STREAM_BLOCK, 2 * STREAM_BLOCK)])
+    for one, grouped in zip(*results, strict=True):
+        assert grouped.x.tobytes() == one.x.tobytes()
+        assert grouped.cost.tobytes() == one.cost.tobytes()
+
+
 def test_chunks_in_threads_raise_the_first_failing_chunks_error(prob, design, monkeypatch):
     """Where several chunks fail, the error is that of the first, as when they are
     played in order, even where a later one fails first; no chunk after a failed

@@ -539,8 +539,8 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
             blocks_prior[t] = own
         gains, Cs, Vs = help_until(choice)        # this thread takes agents too
         observing.result()              # the previous step's, before this one starts
-        # the eigen-solves of the bound need only the prior blocks: beside the update
-        # and the next prediction (the gains kept both cores busy)
+        # the eigen-solves of the bound need only the prior blocks: beside the next
+        # prediction's diagonal blocks (the gains kept both cores busy)
         observing = start(functools.partial(theorem.observe, t, own))
         step = []
         on_diagonal = functools.partial(begin_choice, t=t + 1, step=step)

@@ -427,14 +427,15 @@ def _step_maps(play: _Play) -> _StepMaps:
 
 
 #: Steps whose standard normals are drawn at once, one group ahead of the step
-#: being played: fewer, longer draws overlap the products better (each draw
-#: releases the GIL; the products, small, do not).
-STEPS_PER_DRAW = 8
+#: being played, and the most bytes a group may take: fewer, longer draws overlap
+#: the products better (each draw releases the GIL; the products, small, do not).
+STEPS_PER_DRAW, DRAW_BYTES = 8, 2**22
 
 
 def _noise_steps(streams: list, block_rows: list[int], shape: tuple[int, int], steps: int):
-    """Each step's standard normals, drawn ``STEPS_PER_DRAW`` steps at a time, one
-    group ahead, by a background thread.
+    """Each step's standard normals, drawn ``STEPS_PER_DRAW`` steps at a time (fewer
+    where they would take more than ``DRAW_BYTES``), one group ahead, by a
+    background thread.
 
     Each stream's numbers for consecutive steps are consecutive in it, so a group's
     draw is the numbers of drawing step by step; one thread draws them all, in
@@ -442,8 +443,9 @@ def _noise_steps(streams: list, block_rows: list[int], shape: tuple[int, int], s
     next group is drawn while this one's steps are played.
     """
     rows, width = shape
-    buffers = (np.empty((STEPS_PER_DRAW, rows, width)), np.empty((STEPS_PER_DRAW, rows, width)))
-    groups = [(t, min(t + STEPS_PER_DRAW, steps)) for t in range(0, steps, STEPS_PER_DRAW)]
+    per_group = max(1, min(STEPS_PER_DRAW, DRAW_BYTES // (8 * rows * max(width, 1))))
+    buffers = (np.empty((per_group, rows, width)), np.empty((per_group, rows, width)))
+    groups = [(t, min(t + per_group, steps)) for t in range(0, steps, per_group)]
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         pending = pool.submit(_draw_steps, streams, block_rows, buffers[0], groups[0])
         for g, (first, stop) in enumerate(groups):
@@ -627,7 +629,9 @@ def simulate(game: LQGame | Problem, strategy: NashStrategy,
         ``n_rollouts`` only, not on ``chunk_size``.
     chunk_size : int, optional
         Rollouts played at once (default ``DEFAULT_CHUNK_SIZE``), rounded up to a
-        multiple of ``STREAM_BLOCK``. It bounds the working memory.
+        multiple of ``STREAM_BLOCK``; small games play a chunk in each of the
+        process's threads (``SPARSELQG_NUM_THREADS``). It bounds the working
+        memory, a chunk's per thread.
     keep : sequence of {"x", "x_hat", "u", "y"}, optional
         The trajectories to return, on request. By default (``keep=()``) only the
         costs are stored, ``8 N`` bytes per rollout, which is all that
