@@ -68,6 +68,38 @@ def test_the_first_error_in_order_is_raised_after_every_call_ended(run, monkeypa
     assert run([]) == []
 
 
+def test_calls_in_turn_come_in_order_and_stop_at_the_first_error(monkeypatch):
+    """run_in_turn: the results in order, each call run once, by both threads; where
+    calls fail, the first error in order is raised (even if a later call failed
+    first), after the calls begun ended, and no call after a failure is begun."""
+    monkeypatch.setenv(_parallel.THREADS_VARIABLE, "2")
+    ran_in = {}
+
+    def square(i):
+        def run():
+            threading.Event().wait(0.05)
+            ran_in[i] = threading.get_ident()
+            return i * i
+        return run
+
+    assert _parallel.run_in_turn([square(i) for i in range(6)], 2) == [i * i for i in range(6)]
+    assert sorted(ran_in) == list(range(6)) and len(set(ran_in.values())) == 2
+    assert _parallel.run_in_turn([], 2) == []
+    begun = []
+
+    def fails(name, wait):
+        def run():
+            begun.append(name)
+            threading.Event().wait(wait)
+            raise ValueError(name)
+        return run
+
+    with pytest.raises(ValueError, match="^first$"):
+        _parallel.run_in_turn([fails("first", 0.3), fails("second", 0.0),
+                               square(7), square(8)], 2)
+    assert sorted(begun) == ["first", "second"] and 7 not in ran_in
+
+
 def test_a_waiting_thread_helps_with_the_shared_calls(monkeypatch):
     """run_shared in a started task; the caller's help_until takes some of its calls:
     every call runs once, the results come in order, both threads worked."""

@@ -82,18 +82,26 @@ def run_all(calls: Sequence[Callable[[], object]]) -> list:
 
 class _SharedCalls:
     """Calls that the thread which runs them (:func:`run_shared`) and any thread
-    waiting beside it (:func:`help_until`) take one at a time, in order."""
+    waiting beside it (:func:`help_until`), or several threads
+    (:func:`run_in_turn`), take one at a time, in order. With ``stop_at_error``
+    no call is begun once one has failed (those left are all later ones)."""
 
-    def __init__(self, calls):
+    def __init__(self, calls, stop_at_error: bool = False):
         self.calls = list(calls)
         self.results, self.errors = [None] * len(self.calls), [None] * len(self.calls)
         self.taken, self.unfinished = 0, len(self.calls)
         self.lock, self.finished = threading.Lock(), threading.Event()
+        self.stop_at_error, self.failed = stop_at_error, False
         if not self.calls:
             self.finished.set()
 
     def _take(self):
         with self.lock:
+            if self.stop_at_error and self.failed:          # the rest are never begun
+                self.unfinished -= len(self.calls) - self.taken
+                self.taken = len(self.calls)
+                if not self.unfinished:
+                    self.finished.set()
             if self.taken == len(self.calls):
                 return None
             self.taken += 1
@@ -106,10 +114,20 @@ class _SharedCalls:
                 self.results[i] = self.calls[i]()
             except BaseException as exc:  # noqa: BLE001 - raised by the owner, in order
                 self.errors[i] = exc
+                self.failed = True
             with self.lock:
                 self.unfinished -= 1
                 if not self.unfinished:
                     self.finished.set()
+
+    def outcome(self) -> list:
+        """The results in order, once every call begun has ended; the first error in
+        order raised instead, if any."""
+        self.finished.wait()
+        for error in self.errors:
+            if error is not None:
+                raise error
+        return self.results
 
 
 _open_calls: list[_SharedCalls] = []      # what a waiting thread may help with
@@ -131,11 +149,18 @@ def run_shared(calls: Sequence[Callable[[], object]]) -> list:
     finally:
         with _open_lock:
             _open_calls.remove(shared)
-    shared.finished.wait()
-    for error in shared.errors:
-        if error is not None:
-            raise error
-    return shared.results
+    return shared.outcome()
+
+
+def run_in_turn(calls: Sequence[Callable[[], object]], workers: int) -> list:
+    """The results of the zero-argument ``calls``, in order, taken one at a time by
+    up to ``workers`` threads (this one and :func:`run_all`'s pool), so that a busy
+    thread takes fewer. No call after a failed one is begun, and the first error in
+    order is raised after every call begun has ended: the outcome of running them
+    one after another, where it is an error too."""
+    shared = _SharedCalls(calls, stop_at_error=True)
+    run_all([shared.work] * max(1, min(workers, len(shared.calls))))
+    return shared.outcome()
 
 
 def help_until(future: Future):

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import functools
 import numbers
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -45,7 +45,7 @@ from ._checks import (
     first_non_finite,
     physical_memory,
 )
-from ._parallel import run_all, threads
+from ._parallel import run_in_turn, threads
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy, check_strategy
@@ -753,36 +753,23 @@ def _streams(root, blocks: range) -> list:
 def _play_chunks(play, maps, root, n_rollouts, chunk_size, keep, cost, out, in_threads):
     """Every chunk of rollouts, each from its own streams, into ``cost`` and ``out``;
     with ``in_threads``, a chunk in each of the process's threads
-    (:func:`sparselqg._parallel.threads`), each taking the next chunk left. The
-    numbers are those of playing them in order (each chunk's draws are its own
-    streams'), and so is the error: that of the first failing chunk.
+    (:func:`sparselqg._parallel.run_in_turn`), each taking the next chunk left.
+    The numbers are those of playing them in order (each chunk's draws are its own
+    streams'), and so is the error: that of the first failing chunk, no chunk after
+    it begun.
 
     A chunk whose costs or kept trajectories are not all finite is played again
     from the same streams with every step checked, which names the quantity and
     the step where the overflow first appears.
     """
-    starts = range(0, n_rollouts, chunk_size)
-    taken, lock = iter(starts), threading.Lock()
-    errors = {}
+    def chunk(start):
+        # numpy's error state is per thread: the overflow is raised below
+        with np.errstate(over="ignore", invalid="ignore"):
+            _play_chunk(play, maps, root, start, min(start + chunk_size, n_rollouts), keep,
+                        cost, out)
 
-    def worker():
-        while True:
-            with lock:
-                start = next(taken, None)
-            if start is None or (errors and min(errors) < start):
-                return
-            # numpy's error state is per thread: the overflow is raised below
-            with np.errstate(over="ignore", invalid="ignore"):
-                try:
-                    _play_chunk(play, maps, root, start, min(start + chunk_size, n_rollouts),
-                                keep, cost, out)
-                except (NotFiniteError, MemoryError) as exc:
-                    errors[start] = exc
-
-    workers = min(threads(), len(starts)) if in_threads else 1
-    run_all([worker] * workers)
-    if errors:
-        raise errors[min(errors)]
+    run_in_turn([functools.partial(chunk, start) for start in range(0, n_rollouts, chunk_size)],
+                threads() if in_threads else 1)
 
 
 def _play_chunk(play, maps, root, start, stop, keep, cost, out):
