@@ -33,9 +33,12 @@ def random_spd(rng, k, cond=10.0, scale=1.0):
 def random_psd(rng, k, rank=None, *, scale=1.0, floor=0.0, normalised=True):
     """:math:`\\mathrm{scale}\\cdot FF^\\top / k + \\mathrm{floor}\\cdot I` with F a (k, rank)
     standard normal (rank k by default; without the 1/k when not ``normalised``).
-    Singular for rank < k and floor = 0; positive definite for floor > 0."""
+    Singular for rank < k and floor = 0; positive definite for floor > 0. Exactly
+    symmetric (the product's two triangles may differ in their last bits, by BLAS
+    kernel, as a covariance a design forms never does)."""
     F = rng.standard_normal((k, k if rank is None else rank))
     S = scale * F @ F.T
+    S = (S + S.T) / 2
     return (S / k if normalised else S) + floor * np.eye(k)
 
 

@@ -13,6 +13,7 @@ on stderr.
 from __future__ import annotations
 
 import contextlib
+import re
 import threading
 import types
 import warnings
@@ -37,6 +38,41 @@ from sparselqg.studies.cases import load_run_spec, parse_run_spec
 from sparselqg.studies.outputs import write_marker
 from sparselqg.studies.sweep import load_sweep
 
+# A number that round-off decides (an objective or a condition number of an
+# ill-conditioned problem, which differ between BLAS kernels) is written
+# ``{≈6.2e+03}`` in a message: docs/errors.md shows it as illustrative, and the
+# tests match it to within a factor of ILLUSTRATIVE_FACTOR (its order of
+# magnitude); every other character of a message is matched exactly.
+ILLUSTRATIVE = re.compile(r"\{≈([^{}]+)\}")
+ILLUSTRATIVE_FACTOR = 10.0
+_NUMBER = r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
+
+
+def illustrative(value: str) -> str:
+    """``{≈x}`` marks a round-off-dependent number x in a message."""
+    return "{≈" + value + "}"
+
+
+def shown(message: str) -> str:
+    """The message as docs/errors.md shows it: an illustrative number as ≈x."""
+    return ILLUSTRATIVE.sub(lambda m: "≈" + m.group(1), message)
+
+
+def matches(message: str, actual: str) -> bool:
+    """Whether ``actual`` is ``message``: exactly, but for each illustrative number,
+    which must be a number within ILLUSTRATIVE_FACTOR of the one written."""
+    parts = ILLUSTRATIVE.split(message)
+    pattern = "".join(re.escape(part) if k % 2 == 0 else _NUMBER for k, part in enumerate(parts))
+    found = re.fullmatch(pattern, actual)
+    if found is None:
+        return False
+    for written, got in zip(parts[1::2], found.groups(), strict=True):
+        written, got = float(written), float(got)
+        low, high = abs(written) / ILLUSTRATIVE_FACTOR, abs(written) * ILLUSTRATIVE_FACTOR
+        if (written > 0) != (got > 0) or not low <= abs(got) <= high:
+            return False
+    return True
+
 
 @dataclass(frozen=True)
 class Case:
@@ -46,6 +82,14 @@ class Case:
     call: Callable[[Path], object]
     error: type
     message: str
+    # where round-off decides which of two checks refuses the input first (a
+    # problem too ill conditioned for double precision), the other check's
+    # message, which another BLAS kernel gives
+    or_message: str | None = None
+
+    @property
+    def messages(self) -> tuple[str, ...]:
+        return (self.message,) if self.or_message is None else (self.message, self.or_message)
 
 
 @dataclass(frozen=True)
@@ -669,7 +713,8 @@ CLI_CASES = [
 # Each probe topic keeps its cases in its own module (tests/error_cases_<topic>.py),
 # listed here in catalogue order; each module defines CASES and CLI_CASES.
 PROBE_TOPICS = ("folders", "sweeps", "numerics", "outputs", "inputs", "targets", "games",
-                "penalty", "tools", "deploy")
+                "penalty", "tools", "deploy", "round3_files", "round3_saved", "round3_numerics",
+                "round3_nonlinear", "round3_figures")
 
 
 def _probe_cases():

@@ -13,7 +13,7 @@ from conftest import rank_deficient_step
 from error_cases import CUSTOM, Case, CliCase, T, design, obs, write
 from sparselqg.errors import NotFiniteError, SolverError
 
-ROUND_OFF = ("agent 0 at t=0: M = C Sigma C^T + V has a condition number up to 1.9e+15, so "
+ROUND_OFF = ("agent 0 at t=0: M = C Sigma C^T + V has a condition number up to {≈1.9e+15}, so "
              "round-off decides whether sensor 0's gain block reaches r_th |K*[rho]| "
              "(eq. reset_rule); the design cannot be computed reliably in double precision "
              "(a larger V or a smaller prior_cov helps)")
@@ -58,17 +58,18 @@ CASES = [
          "the same with solver='clarabel'",
          lambda tmp: design(observations=twin_sensors(), prior_cov=1e8 * np.eye(2),
                             solver="clarabel"),
-         SolverError, "agent 0 at t=0: " + NOT_MINIMISER.format("3.79", "1", "1.9e+15")),
+         SolverError, "agent 0 at t=0: " + NOT_MINIMISER.format("{≈3.79}", "{≈1}", "{≈1.9e+15}"),
+         ROUND_OFF),
     Case("numerics-kkt-not-minimiser", "group_lasso_gain",
          "Σ = 1e8 I, V = 1e-2 I, C of rank 3 with singular values 1 to 1e-5 "
          "(cond(M) = 1e10), λ = 1e-5: the native answer meets the KKT check 1e4 times "
          "above the minimum",
          lambda tmp: sl.group_lasso_gain(*rank_deficient_step(1e-5)),
-         SolverError, NOT_MINIMISER.format("6.25e+03", "0.726", "1.0e+10")),
+         SolverError, NOT_MINIMISER.format("{≈6.25e+03}", "{≈0.726}", "1.0e+10")),
     Case("numerics-kkt-not-minimiser-clarabel", "group_lasso_gain",
          "the same with solver='clarabel'",
          lambda tmp: sl.group_lasso_gain(*rank_deficient_step(1e-5), solver="clarabel"),
-         SolverError, NOT_MINIMISER.format("6.19e+03", "0.726", "1.0e+10")),
+         SolverError, NOT_MINIMISER.format("{≈6.19e+03}", "{≈0.726}", "1.0e+10")),
 ]
 
 CASES += [

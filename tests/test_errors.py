@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 import sparselqg.errors as errors
-from error_cases import CASES, CLI_CASES
+from error_cases import CASES, CLI_CASES, matches
 from make_errors_table import TARGET, render
 from sparselqg import cli
 from sparselqg.errors import SolverError, SparseLQGError
@@ -35,7 +35,8 @@ def test_bad_input_gets_its_message(case, tmp_path):
     with pytest.raises(SparseLQGError) as info:
         case.call(tmp_path)
     assert type(info.value) is case.error
-    assert str(info.value) == case.message.replace("{tmp}", str(tmp_path))
+    assert any(matches(message.replace("{tmp}", str(tmp_path)), str(info.value))
+               for message in case.messages), str(info.value)
 
 
 def test_the_table_is_generated_from_the_cases():
@@ -58,7 +59,8 @@ def test_command_line_user_error_is_one_line_and_exit_2(case, tmp_path):
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     proc = run_cli([a.replace("{tmp}", str(tmp_path)) for a in case.argv], tmp_path)
     assert proc.returncode == 2, proc.stderr
-    assert proc.stderr == case.message.replace("{tmp}", str(tmp_path)) + "\n"
+    assert proc.stderr.endswith("\n") and proc.stderr.count("\n") == 1, proc.stderr
+    assert matches(case.message.replace("{tmp}", str(tmp_path)), proc.stderr[:-1]), proc.stderr
     assert proc.stdout == ""
     # a refused command leaves the folder as it was: no staging folder, no partial file
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
@@ -116,3 +118,16 @@ def test_a_user_error_inside_a_run_is_exit_2(monkeypatch, capsys, tmp_path):
     assert err == (f"sparselqg: error: {path}: 'regularization.value' has 2 values (one per "
                    "sensor), but agent 0 has 3 sensors\n")
     assert not (tmp_path / "out").exists()
+
+
+def test_an_illustrative_number_is_matched_to_its_order_of_magnitude_only():
+    """A round-off-dependent number ({≈x}) matches within a factor of 10, of the same
+    sign; every other character of the message must be exact."""
+    written = "agent 0 at t=0: objective {≈6.25e+03}, condition number 1.0e+10"
+    assert matches(written, "agent 0 at t=0: objective 7.75e+03, condition number 1.0e+10")
+    assert matches(written, "agent 0 at t=0: objective 625, condition number 1.0e+10")
+    assert not matches(written, "agent 0 at t=0: objective 62, condition number 1.0e+10")
+    assert not matches(written, "agent 0 at t=0: objective -6.25e+03, condition number 1.0e+10")
+    assert not matches(written, "agent 1 at t=0: objective 6.25e+03, condition number 1.0e+10")
+    assert not matches(written, "agent 0 at t=0: objective 6.25e+03, condition number 1.1e+10")
+    assert not matches(written, "agent 0 at t=0: objective x, condition number 1.0e+10")

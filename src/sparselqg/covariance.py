@@ -599,20 +599,21 @@ def posterior_factors(K, C, V, compiled: bool = False) -> PosteriorFactors:
 
 def posterior_blocks(prior_blocks, factors: PosteriorFactors):
     """Eq. post_cov_update on the agents' own blocks, (N, n, n):
-    :math:`L_i\\Sigma^-_{ii}L_i^\\top + Q_i`, exactly symmetric (upper triangle
-    mirrored); an agent that reads no sensor keeps its prior block. From
-    THREADED_BLOCK states on, a share of the agents in each thread."""
+    :math:`L_i\\Sigma^-_{ii}L_i^\\top + Q_i`; an agent that reads no sensor keeps its
+    prior block. Exactly symmetric, whatever the last bits of the prior's lower
+    triangles: every block's upper triangle is mirrored (the products' two triangles
+    differ by round-off that depends on the BLAS kernel). From THREADED_BLOCK states
+    on, a share of the agents in each thread."""
     out = prior_blocks.copy()
     lower = _strictly_lower(out.shape[1])
 
     def update(agents):
         L = factors.L[agents]
-        blocks = np.matmul(np.matmul(L, prior_blocks[agents]), L.transpose(0, 2, 1)) + \
+        out[agents] = np.matmul(np.matmul(L, prior_blocks[agents]), L.transpose(0, 2, 1)) + \
             factors.noise[agents]
-        blocks[:, lower[0], lower[1]] = blocks.transpose(0, 2, 1)[:, lower[0], lower[1]]
-        out[agents] = blocks
 
     _over_agents(factors.reads, out.shape[1], update)
+    out[:, lower[0], lower[1]] = out.transpose(0, 2, 1)[:, lower[0], lower[1]]
     return out
 
 
