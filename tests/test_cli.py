@@ -77,12 +77,13 @@ def test_show_prints_a_short_summary_of_a_saved_design(reproduced, capsys):
     assert lines[0] == f"{path}: design and strategy"
     assert lines[1] == f"method: {design.method}"
     assert lines[2] == f"engine: {design.engine}, penalty: paper, r_th: 0.5"
-    assert lines[3] == (f"agents: 3, horizon T = 30, sensor usage "
+    assert lines[3] == (f"agents: 3 (R1..R3), horizon T = 30, sensor usage "
                         f"{design.overall_usage():.3f} overall")
     usage = design.sensor_usage()
+    names = sl.scenarios.formation_game(horizon=30).observations.names
     for i in range(3):
-        assert lines[5 + i] == f"  agent {i}: " + ", ".join(
-            f"sensor {rho} {u:.3f}" for rho, u in enumerate(usage[i]))
+        assert lines[5 + i] == f"  R{i + 1}: " + ", ".join(
+            f"{name} {u:.3f}" for name, u in zip(names[i], usage[i], strict=True))
     assert lines[-1] == "strategy: NashStrategy(N=3, T=30, n=12, m=6)"
     assert len(lines) == 9
 

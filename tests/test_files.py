@@ -214,3 +214,31 @@ def test_a_file_run_designs_with_its_penalty_and_sensor_costs(tmp_path):
     usage = summary["cases"]["case"]["sensor_usage"]
     np.testing.assert_allclose(np.concatenate(usage),
                                np.concatenate(expected.sensor_usage()), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("reader", [
+    "import sparselqg as sl; sl.load_design('d.npz')",
+    "import sparselqg as sl; sl.AgentEstimator.from_file('d.npz', 0, [0.0])",
+    "from sparselqg.studies.cases import load_run_spec; load_run_spec('d.npz')",
+], ids=["load_design", "from_file", "scenario"])
+def test_a_named_pipe_as_any_input_file_is_refused_at_once(tmp_path, reader):
+    """A FIFO blocks its reader until a writer comes (``show f.npz`` and
+    ``sl.load_design`` waited forever): every input file is opened by
+    ``_files.open_regular``, which refuses it, naming it. In a subprocess with a
+    timeout, so that a hang fails the test instead of stalling the suite."""
+    import os
+    import subprocess
+    import sys
+
+    os.mkfifo(tmp_path / "d.npz")
+    proc = subprocess.run([sys.executable, "-c", reader], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines()[-1].endswith(
+        "d.npz is a named pipe (FIFO), not a saved sparselqg file (.npz): only regular files "
+        "are read") or "d.npz is a named pipe (FIFO), not a TOML file" in proc.stderr
+
+
+def test_a_device_given_as_a_design_is_refused(tmp_path):
+    with pytest.raises(SparseLQGError, match="/dev/null is a device, not a saved sparselqg"):
+        sl.load_design("/dev/null")

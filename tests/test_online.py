@@ -245,3 +245,76 @@ def test_the_deployment_example_runs():
                          timeout=300)
     assert out.returncode == 0, out.stderr
     assert "sensor reads of 549 possible" in out.stdout
+
+
+def test_a_game_with_drift_is_predicted_with_it_in_memory_and_from_a_file(tmp_path):
+    """The drift d_t of eq. prior_x_update (LQGame.d): the agents replay simulate's
+    estimates with it, built from the objects and from a saved robot file (which
+    ignored it before: the prediction was A x + B u alone)."""
+    from sparselqg import saved
+
+    rng = np.random.default_rng(5)
+    sc, _ = formation_problem(12)
+    g = sc.game
+    game = sl.LQGame(g.A, g.B, g.Q, g.q, g.R, g.r, W=g.W, state_dims=g.state_dims,
+                     control_dims=g.control_dims, drift=rng.normal(size=(12, g.n_states)))
+    strategy = sl.solve_feedback_nash(game)
+    design = sl.design_estimator(game, strategy, sc.observations, sc.prior_cov,
+                                 sl.ConstantRegularization(50.0))
+    rollouts = sl.simulate(game, strategy, sc.observations, design, sc.x0_mean, sc.prior_cov,
+                           n_rollouts=2, seed=1, keep=("x_hat", "u", "y"))
+    assert replay(game, strategy, sc.observations, design, sc.x0_mean, rollouts, 1) <= 1e-12
+    path = saved.save(tmp_path / "drift.npz", design=design, strategy=strategy, game=game,
+                      observations=sc.observations)
+    agent = AgentEstimator.from_file(path, 2, sc.x0_mean)
+    for t in range(13):
+        rows = np.repeat(agent.used[t], sc.observations.groups[2])
+        step = agent.step(t, rollouts.y[2][0, t][rows])
+        np.testing.assert_allclose(step.x_hat, rollouts.x_hat[0, t, 2], rtol=1e-12, atol=1e-12)
+
+
+def test_steps_and_sensors_may_be_numpy_integers(agent_zero):
+    """What sensors() returns (numpy integers) is what step(sensors=) takes; a step
+    counter held as a numpy integer is a step."""
+    agent = fresh(agent_zero)
+    for t in np.arange(3):
+        agent.step(t, np.zeros(agent.measurement_size(t)), sensors=agent.sensors(t))
+
+
+@pytest.mark.parametrize("call, words", [
+    (lambda a: a.step(0.0, np.zeros(a.measurement_size(0))), "t must be an integer"),
+    (lambda a: a.step(False, np.zeros(a.measurement_size(0))), "got False"),
+    (lambda a: a.sensors(99), "step t=99 is not one of the steps 0..10"),
+    (lambda a: a.sensors(-1), "step t=-1 is not one of"),
+    (lambda a: a.measurement_size(-1), "step t=-1 is not one of"),
+    (lambda a: a.step(0, np.zeros(a.measurement_size(0)), sensors=["a"]),
+     "sensors must be integers"),
+    (lambda a: a.step(0, np.zeros(a.measurement_size(0)), sensors=[0, 0]),
+     "sensor 0 is given twice"),
+], ids=["float-t", "bool-t", "t-beyond", "t-negative", "size-negative", "string-sensor",
+        "twice"])
+def test_bad_steps_and_sensors_are_refused_naming_the_agent(agent_zero, call, words):
+    """Each was an IndexError, a matmul error, or step T's schedule read silently."""
+    sc, strategy, design = agent_zero
+    agent = AgentEstimator(design, strategy, sc.game, sc.observations, 2, sc.x0_mean)
+    with pytest.raises(SparseLQGError, match=rf"^agent 2\b.*{words}"):
+        call(agent)
+
+
+def test_agent_true_is_not_agent_one(agent_zero):
+    sc, strategy, design = agent_zero
+    with pytest.raises(SparseLQGError, match="agent must be an integer, one of 0..2, got True"):
+        AgentEstimator(design, strategy, sc.game, sc.observations, True, sc.x0_mean)
+
+
+def test_an_agent_refuses_a_strategy_or_game_its_design_was_not_made_for(agent_zero):
+    """A design for T = 10 with the strategy of T = 12 (its first ten steps would do),
+    or with a game of other noise: refused, naming which object differs."""
+    sc, strategy, design = agent_zero
+    _, longer_strategy = formation_problem(12)
+    with pytest.raises(SparseLQGError, match="made for other strategy"):
+        AgentEstimator(design, longer_strategy, sc.game, sc.observations, 0, sc.x0_mean)
+    other = sl.Observations([2.0 * C for C in sc.observations.C], sc.observations.V,
+                            sc.observations.groups)
+    with pytest.raises(SparseLQGError, match="made for other observations"):
+        AgentEstimator(design, strategy, sc.game, other, 0, sc.x0_mean)

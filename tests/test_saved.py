@@ -150,3 +150,97 @@ def test_a_save_is_atomic(problem, tmp_path, monkeypatch):
         saved.save(path, design=design)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz"]
+
+
+# ------------------------------------------------ files trusted no further than checked
+
+
+def test_a_bomb_is_refused_in_one_line_under_a_memory_limit(tmp_path):
+    """A 6 MB archive with a streamed 6 GiB member of zeros (as design.K.0, or as an
+    array no field declares), and a member declaring shape (4000000000,): ``show``
+    under a 1 GiB address-space limit refuses each in one line, exit 2, where it
+    ran out of memory before (exit 1), and shows a sound file under the same limit."""
+    import os
+    import resource
+    import subprocess
+    import sys
+
+    import error_cases  # noqa: F401  (registers the catalogue the module extends)
+    import error_cases_round3_saved as crafted
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
+
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    for make in (None, crafted.bomb_gain, crafted.bomb_extra, crafted.huge_shape):
+        folder = tmp_path / (make.__name__ if make else "sound")
+        folder.mkdir()
+        (make or crafted.saved_design)(folder)
+        proc = subprocess.run([sys.executable, "-m", "sparselqg", "show", crafted.SAVED],
+                              cwd=folder, capture_output=True, text=True, env=env,
+                              preexec_fn=limited, timeout=300)
+        if make is None:
+            assert proc.returncode == 0, proc.stderr
+            continue
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("sparselqg: error: ")
+
+
+def test_loading_allocates_about_what_the_arrays_take(problem, tmp_path):
+    """The arrays are read once, into arrays of their checked shapes: the peak of
+    traced memory while loading stays within three times their bytes."""
+    import tracemalloc
+
+    sc, strategy, design = problem
+    path = saved.save(tmp_path / "d.npz", design=design, strategy=strategy, game=sc.game,
+                      observations=sc.observations)
+    with np.load(path) as archive:
+        total = sum(archive[name].nbytes for name in archive.files)
+    tracemalloc.start()
+    try:
+        saved.load(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= 3 * total, (peak, total)
+
+
+def test_the_sensor_names_are_saved_and_read_back(problem, tmp_path):
+    sc, strategy, design = problem
+    path = saved.save(tmp_path / "d.npz", design=design, game=sc.game,
+                      observations=sc.observations)
+    contents, names = saved.inspect(path)
+    assert names == sc.observations.names and set(contents) == {"design"}
+    assert saved.inspect(saved.save(tmp_path / "bare.npz", design=design))[1] is None
+
+
+def test_a_loaded_design_is_tied_to_what_it_was_made_from(problem, tmp_path):
+    """The fingerprints travel with the file: the loaded design simulates with its own
+    game, strategy, observations and prior, and is refused with another prior."""
+    sc, strategy, design = problem
+    assert set(design.made_for) == {"game", "process_noise", "strategy", "observations",
+                                    "prior"}
+    back = saved.load_design(saved.save(tmp_path / "d.npz", design=design))
+    assert back.made_for == design.made_for
+    sl.expected_cost(sc.game, strategy, sc.observations, back, sc.x0_mean, sc.prior_cov)
+    with pytest.raises(SparseLQGError, match="made for other prior covariance"):
+        sl.expected_cost(sc.game, strategy, sc.observations, back, sc.x0_mean,
+                         2.0 * sc.prior_cov)
+
+
+def test_a_whitened_design_is_tied_to_the_users_observations(problem):
+    sc, strategy, _ = problem
+    design = sl.design_estimator(sc.game, strategy, sc.observations, sc.prior_cov,
+                                 sl.ConstantRegularization(5.0), penalty="whitened")
+    assert design.made_for["observations"] == sc.observations.fingerprint
+    sl.expected_cost(sc.game, strategy, sc.observations, design, sc.x0_mean, sc.prior_cov)
+
+
+def test_a_design_saved_with_objects_it_was_not_made_for_is_refused(problem, tmp_path):
+    sc, strategy, design = problem
+    other, other_strategy = formation_problem(12, dt=0.04)
+    with pytest.raises(SparseLQGError, match="made for other game dynamics or costs"):
+        saved.save(tmp_path / "d.npz", design=design, game=other.game)
+    with pytest.raises(SparseLQGError, match="made for other strategy"):
+        saved.save(tmp_path / "d.npz", design=design, strategy=other_strategy)
+    assert not (tmp_path / "d.npz").exists()

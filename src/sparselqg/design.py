@@ -39,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import hashlib
 import html
 import itertools
 import numbers
@@ -78,8 +79,8 @@ from .lasso import (
     solve_globalised,
     solve_step,
 )
-from .nash import NashStrategy, check_strategy
-from .numerics import single_blas_thread
+from .nash import NashStrategy, check_strategy, strategy_fingerprint
+from .numerics import hash_array, single_blas_thread
 from .observation import Observations
 from .problem import Problem, unpack
 from .regularization import describe, schedule
@@ -87,6 +88,8 @@ from .theory import bound_from_extremes
 
 __all__ = [
     "EstimatorDesign",
+    "made_for",
+    "check_made_for",
     "BatchGain",
     "AgentBatch",
     "Engine",
@@ -165,6 +168,11 @@ class EstimatorDesign:
     penalty : str
         The group lasso's penalty, ``"paper"`` or ``"whitened"``
         (:func:`design_estimator`); empty for sensor schedules, which have none.
+    made_for : dict or None
+        The fingerprints of what the design was made from (:func:`made_for`): the
+        game, its process noise, the strategy, the observations and the prior, which
+        :func:`check_made_for` compares with the objects a design is used with
+        (None: a design made by hand, accepted with any).
     """
 
     K: list | None
@@ -186,6 +194,7 @@ class EstimatorDesign:
     propagation: str = ""
     handed_back: int = 0
     penalty: str = ""
+    made_for: dict | None = None
 
     @property
     def n_agents(self) -> int:
@@ -229,6 +238,66 @@ class EstimatorDesign:
 
         return save(path, design=self, strategy=strategy, game=game,
                     observations=observations)
+
+
+#: What :func:`made_for` records, each with the words that name it in a refusal.
+MADE_FOR = {"game": "game dynamics or costs", "process_noise": "process noise W of the game",
+            "strategy": "strategy (Γ or α)", "observations": "observations (C, V or sensor groups)",
+            "prior": "prior covariance"}
+
+
+def _prior_fingerprint(prior_cov) -> str:
+    digest = hashlib.blake2b(digest_size=16)
+    hash_array(digest, np.asarray(prior_cov, dtype=float))
+    return digest.hexdigest()
+
+
+def made_for(game: LQGame, strategy: NashStrategy, observations: Observations,
+             prior_cov) -> dict:
+    """The fingerprints of the objects a design is made from (:data:`MADE_FOR`):
+    those of the game, the observations and the strategy are computed once per
+    object (:attr:`LQGame.fingerprint`, :attr:`Observations.fingerprint`,
+    :func:`~sparselqg.nash.strategy_fingerprint`); the prior's is an (n, n) hash."""
+    return {"game": game.fingerprint, "process_noise": game.noise_fingerprint,
+            "strategy": strategy_fingerprint(strategy),
+            "observations": observations.fingerprint, "prior": _prior_fingerprint(prior_cov)}
+
+
+def check_made_for(design, who: str, *, game=None, strategy=None, observations=None,
+                   prior_cov=None) -> None:
+    """Refuse a design used with a game, strategy, observations or prior other than
+    those it was made from (its gains would be another problem's), naming which
+    differs. A design without fingerprints (made by hand, or saved before they
+    were recorded) is accepted, as is an object not given (None)."""
+    recorded = getattr(design, "made_for", None)
+    if not recorded:
+        return
+    if game is not None and observations is not None and observations.horizon is None:
+        observations = observations.over(game.horizon)   # as the design read them
+    given = {"game": game, "process_noise": game, "strategy": strategy,
+             "observations": observations, "prior": prior_cov}
+    for key, words in MADE_FOR.items():
+        obj = given[key]
+        if obj is None or recorded.get(key) is None:
+            continue
+        if _fingerprint_of(key, obj) != recorded[key]:
+            raise SparseLQGError(
+                f"{who}: the design was made for other {words} than those given: design it "
+                "again for these, or use it with the ones it was made from")
+
+
+def _fingerprint_of(key: str, obj) -> str:
+    if key == "strategy":
+        return strategy_fingerprint(obj)
+    if key == "prior":
+        return _prior_fingerprint(obj)
+    return obj.noise_fingerprint if key == "process_noise" else obj.fingerprint
+
+
+def _stamped(design: EstimatorDesign, game, strategy, observations, prior_cov):
+    """``design`` with the fingerprints of what it was made from."""
+    return dataclasses.replace(design, made_for=made_for(game, strategy, observations,
+                                                         prior_cov))
 
 
 def batch_prior(Sigma_prior, C, V, compiled_engine: bool):
@@ -463,8 +532,9 @@ def run_design(game: LQGame, strategy: NashStrategy, observations: Observations,
     batches = agent_batches(observations)
     whole_single = resolved.propagation.one_blas_thread(n * N)
     with single_blas_thread() if whole_single else contextlib.nullcontext():
-        return _design_loop(game, strategy, observations, P0, choose, resolved, batches,
-                            store, store_stacked, r_th, method, whole_single)
+        design = _design_loop(game, strategy, observations, P0, choose, resolved, batches,
+                              store, store_stacked, r_th, method, whole_single)
+    return _stamped(design, game, strategy, observations, P0)
 
 
 def _design_loop(game, strategy, observations, P0, choose, engine, batches, store,
@@ -1133,9 +1203,10 @@ def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
     _check_consistent(game, observations, strategy)     # before the schedule reads them
     regularization = _costed(regularization, strategy, observations, sensor_costs)
     if penalty == "paper":
-        return _lasso_design(game, strategy, observations, prior_cov, regularization, r_th,
-                             solver, propagation, engine, store, store_stacked,
-                             f"group lasso, {describe(regularization)}, solver {solver}")
+        design = _lasso_design(game, strategy, observations, prior_cov, regularization, r_th,
+                               solver, propagation, engine, store, store_stacked,
+                               f"group lasso, {describe(regularization)}, solver {solver}")
+        return _stamped(design, game, strategy, observations, prior_cov)
     # the λ of the user's observations (the adaptive rule reads them), then the
     # same design of the whitened model
     given = _GivenSchedule(_lambda_schedule(regularization, strategy, observations),
@@ -1144,7 +1215,9 @@ def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
     method = f"group lasso (whitened), {describe(regularization)}, solver {solver}"
     design = _lasso_design(game, strategy, whitened, prior_cov, given, r_th, solver,
                            propagation, engine, store, store_stacked, method)
-    return _in_original_units(design, inverses, method)
+    # the whitened model's design, tied to the user's observations
+    return _stamped(_in_original_units(design, inverses, method), game, strategy,
+                    observations, prior_cov)
 
 
 def _lasso_design(game, strategy, observations, prior_cov, regularization, r_th, solver,

@@ -228,7 +228,7 @@ class LQGame:
         self.control_slices = cu
         for arr in (A, B, W, d, Q, q, R, r, c, S):
             arr.setflags(write=False)
-        self._fingerprint = None
+        self._fingerprint = self._noise_fingerprint = None
 
     @property
     def fingerprint(self) -> str:
@@ -242,6 +242,16 @@ class LQGame:
                 hash_array(digest, arr)
             self._fingerprint = digest.hexdigest()
         return self._fingerprint
+
+    @property
+    def noise_fingerprint(self) -> str:
+        """A hash of the process noise W, which :attr:`fingerprint` leaves out but an
+        estimator design depends on (computed once: the game is immutable)."""
+        if self._noise_fingerprint is None:
+            digest = hashlib.blake2b(digest_size=16)
+            hash_array(digest, self.W)
+            self._noise_fingerprint = digest.hexdigest()
+        return self._noise_fingerprint
 
     @property
     def horizon(self) -> int:

@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import math
+import weakref
 from typing import NamedTuple
 
 import numpy as np
@@ -37,7 +39,13 @@ import scipy.linalg as sla
 from ._checks import first_non_finite, offsets
 from .errors import NotFiniteError, NotPositiveDefiniteError, SolverError, SparseLQGError
 from .game import LQGame
-from .numerics import SINGLE_THREAD_SIZE, cholesky_upper, single_blas_thread, symmetric_part
+from .numerics import (
+    SINGLE_THREAD_SIZE,
+    cholesky_upper,
+    hash_array,
+    single_blas_thread,
+    symmetric_part,
+)
 
 __all__ = ["NashStrategy", "solve_feedback_nash", "best_response_residual", "check_strategy"]
 
@@ -337,6 +345,30 @@ def check_strategy(game: LQGame, strategy: NashStrategy) -> None:
         raise SparseLQGError(
             "the strategy was solved for another game (its dynamics or costs differ from "
             "this game's): solve this game's with solve_feedback_nash(game)")
+
+
+#: id(Gamma) -> (a weak reference to Gamma, one to alpha, their fingerprint): a
+#: strategy is a tuple, which holds no cache of its own.
+_FINGERPRINTS: dict = {}
+
+
+def strategy_fingerprint(strategy) -> str:
+    """A hash of a strategy's Γ and α, what a design and a rollout read of it, so
+    that a design can be checked against the strategy it is used with. Computed
+    once for read-only arrays (those of :func:`solve_feedback_nash` and of a loaded
+    file), at each call for writable ones (they may change)."""
+    Gamma, alpha = np.asarray(strategy.Gamma), np.asarray(strategy.alpha)
+    known = _FINGERPRINTS.get(id(Gamma))
+    if known is not None and known[0]() is Gamma and known[1]() is alpha:
+        return known[2]
+    digest = hashlib.blake2b(digest_size=16)
+    hash_array(digest, Gamma)
+    hash_array(digest, alpha)
+    fingerprint = digest.hexdigest()
+    if not (Gamma.flags.writeable or alpha.flags.writeable):
+        _FINGERPRINTS[id(Gamma)] = (weakref.ref(Gamma), weakref.ref(alpha), fingerprint)
+        weakref.finalize(Gamma, _FINGERPRINTS.pop, id(Gamma), None)
+    return fingerprint
 
 
 def best_response_residual(game: LQGame, strategy: NashStrategy) -> float:

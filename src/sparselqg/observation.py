@@ -174,6 +174,7 @@ class Observations:
         out.V = [np.broadcast_to(V[0], (T + 1, *V.shape[1:])) for V in self.V]
         out._constant = False
         out._series = ("C[0]", T + 1)
+        out._fingerprint = None          # other arrays: their own hash
         return out
 
     @property
@@ -196,12 +197,15 @@ class Observations:
     @property
     def fingerprint(self) -> str:
         """A hash of every agent's C, V and sensor groups, so that a saved design can
-        be checked against the observations it is used with."""
-        digest = hashlib.blake2b(digest_size=16)
-        digest.update(repr(self.groups).encode())
-        for arr in (*self.C, *self.V):
-            hash_array(digest, arr)
-        return digest.hexdigest()
+        be checked against the observations it is used with (computed once: the
+        arrays are read-only)."""
+        if getattr(self, "_fingerprint", None) is None:
+            digest = hashlib.blake2b(digest_size=16)
+            digest.update(repr(self.groups).encode())
+            for arr in (*self.C, *self.V):
+                hash_array(digest, arr)
+            self._fingerprint = digest.hexdigest()
+        return self._fingerprint
 
     def __repr__(self) -> str:
         steps = "constant" if self._constant else f"T={self.horizon}"

@@ -50,6 +50,7 @@ median step, with the same decisions).
 
 from __future__ import annotations
 
+import numbers
 from typing import NamedTuple
 
 import numpy as np
@@ -86,7 +87,7 @@ class LinearModel(FeedbackModel):
     def __init__(self, game, strategy, observations, agent: int):
         super().__init__(strategy.Gamma, strategy.alpha)
         self.A, self.B = game.A, game.B
-        self.drift = getattr(game, "drift", None)
+        self.drift = getattr(game, "d", getattr(game, "drift", None))   # LQGame's is d
         if hasattr(observations, "over"):           # constant C and V, broadcast to T+1 steps
             observations = observations.over(game.horizon)
         self.C = observations.C[agent]
@@ -134,6 +135,28 @@ def filter_step(model, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarra
 
 def _is_nonlinear(game) -> bool:
     return hasattr(game, "dynamics") and not hasattr(game, "A")
+
+
+def _is_integer(value) -> bool:
+    """An int or numpy integer, not a bool (True is not agent 1) nor a float."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
+
+
+def _check_made_for(design, strategy, game, observations) -> None:
+    """A linear game's design used with the game, strategy and observations it was
+    made from (:func:`sparselqg.design.check_made_for`). A robot file's model
+    (neither an LQGame nor Observations) was checked when it was saved; a nonlinear
+    game's design is about its nominal, whose LQ game and strategy it records."""
+    if _is_nonlinear(game):
+        return
+    from .design import check_made_for
+    from .game import LQGame
+    from .observation import Observations
+
+    check_made_for(design, "AgentEstimator", strategy=strategy,
+                   game=game if isinstance(game, LQGame) else None,
+                   observations=observations if isinstance(observations, Observations)
+                   else None)
 
 
 class AgentEstimator:
@@ -202,10 +225,11 @@ class AgentEstimator:
     def __init__(self, design, strategy, game, observations, agent: int, x0_mean, *,
                  relinearize: bool = False, prior_cov=None, regularization=None):
         N = observations.n_agents
-        if not isinstance(agent, (int, np.integer)) or not 0 <= agent < N:
-            raise SparseLQGError(f"agent must be one of 0..{N - 1}, got {agent!r}")
+        if not _is_integer(agent) or not 0 <= agent < N:
+            raise SparseLQGError(f"agent must be an integer, one of 0..{N - 1}, got {agent!r}")
         if not isinstance(relinearize, bool):
             raise SparseLQGError(f"relinearize must be True or False, got {relinearize!r}")
+        _check_made_for(design, strategy, game, observations)
         if getattr(design, "K", None) is None and not relinearize:
             raise SparseLQGError("the design holds no gains: design it with store=('K',) "
                                  "(the default) or load a saved design")
@@ -275,15 +299,51 @@ class AgentEstimator:
         """(T+1, n, n) the online posterior covariances so far (``relinearize`` only)."""
         return self._online.Sigma_post
 
+    def _check_step(self, t) -> int:
+        """``t`` as a step 0..T, or an error naming the agent (t=-1 is no step: an
+        index from the end would read step T's schedule)."""
+        if not _is_integer(t):
+            raise SparseLQGError(f"agent {self.agent}: the step t must be an integer, one of "
+                                 f"0..{self.horizon}, got {t!r}")
+        if not 0 <= t <= self.horizon:
+            raise SparseLQGError(f"agent {self.agent}: step t={t} is not one of the steps "
+                                 f"0..{self.horizon} (horizon T = {self.horizon})")
+        return int(t)
+
+    def _check_sensors(self, t: int, sensors, scheduled: list[int]) -> None:
+        """The sensors a step's rows come from: integers, each once, exactly the
+        scheduled ones."""
+        where = f"agent {self.agent} at t={t}"
+        given = list(np.atleast_1d(np.asarray(sensors, dtype=object)).ravel())
+        for s in given:
+            if not _is_integer(s):
+                raise SparseLQGError(f"{where}: sensors must be integers (indices into the "
+                                     f"agent's {len(self.groups)} sensors), got {s!r}")
+            if not 0 <= s < len(self.groups):
+                raise SparseLQGError(f"{where}: sensor {s} is not one of the agent's sensors "
+                                     f"0..{len(self.groups) - 1}")
+        given = [int(s) for s in given]
+        twice = next((s for k, s in enumerate(given) if s in given[:k]), None)
+        if twice is not None:
+            raise SparseLQGError(f"{where}: sensor {twice} is given twice (scheduled: "
+                                 f"{scheduled})")
+        extra = [s for s in given if s not in scheduled]
+        if extra or sorted(given) != scheduled:
+            what = (f"sensor {extra[0]} is not scheduled" if extra
+                    else f"sensors {sorted(set(scheduled) - set(given))} are missing")
+            raise SparseLQGError(f"{where}: {what} (scheduled: {scheduled})")
+
     def sensors(self, t: int) -> np.ndarray:
         """The sensors (indices into the agent's groups) scheduled at step t (with
         ``relinearize``, decided when the agent reaches t)."""
+        t = self._check_step(t)
         if self.relinearize:
             self._online.decide(t, self._prior)
         return np.flatnonzero(self.used[t])
 
     def measurement_size(self, t: int) -> int:
         """How many numbers :meth:`step` takes at t: the rows of the scheduled sensors."""
+        t = self._check_step(t)
         if self.relinearize:
             self._online.decide(t, self._prior)
         return int(self._columns[t].size)
@@ -295,6 +355,8 @@ class AgentEstimator:
 
         ``sensors``, if given, names the sensors the rows of ``y`` come from; a
         sensor that is not scheduled at t is refused (a robot reads no other)."""
+        if self._next_step <= self.horizon:
+            t = self._check_step(t)
         if t != self._next_step or t > self.horizon:
             expected = ("no further step (the horizon is over)" if self._next_step >
                         self.horizon else f"t={self._next_step}")
@@ -302,13 +364,7 @@ class AgentEstimator:
                                  f"{expected}")
         scheduled = self.sensors(t).tolist()
         if sensors is not None:
-            given = [int(s) for s in np.atleast_1d(sensors)]
-            extra = [s for s in given if s not in scheduled]
-            if extra or sorted(given) != scheduled:
-                what = (f"sensor {extra[0]} is not scheduled" if extra
-                        else f"sensors {sorted(set(scheduled) - set(given))} are missing")
-                raise SparseLQGError(f"agent {self.agent} at t={t}: {what} (scheduled: "
-                                     f"{scheduled})")
+            self._check_sensors(t, sensors, scheduled)
         cols = self._columns[t]
         y = as_float_array(f"y (agent {self.agent}, t={t})", y).reshape(-1)
         if y.shape != (cols.size,):

@@ -46,6 +46,7 @@ from ._checks import (
     physical_memory,
 )
 from ._parallel import run_in_turn, threads
+from .design import check_made_for
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 from .game import LQGame
 from .nash import NashStrategy, check_strategy
@@ -238,6 +239,8 @@ def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, 
     check_finite("strategy.alpha", alpha, time_axis=True)
     check_strategy(game, strategy)
     gains = _design_gains(design, who)
+    check_made_for(design, who, game=game, strategy=strategy, observations=observations,
+                   prior_cov=prior_cov)
     if isinstance(gains, np.ndarray) or not isinstance(gains, Sequence) or len(gains) != N:
         raise DimensionError(f"design.K must be a list of {N} arrays, one per agent")
     K = []

@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import re
-import stat
 import tomllib
 import zipfile
 from dataclasses import dataclass, replace
@@ -26,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _files
 from .._checks import as_float_array, check_finite, check_matrix_covariance
 from ..errors import ScenarioError, SparseLQGError
 from ..game import LQGame
@@ -486,49 +485,11 @@ def _penalty(design: dict, scenario: Scenario) -> tuple[str, list | None]:
 UTF8_BOM = b"\xef\xbb\xbf"
 
 
-def _file_kind(mode: int) -> str:
-    if stat.S_ISFIFO(mode):
-        return "a named pipe (FIFO)"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "a device"
-    if stat.S_ISSOCK(mode):
-        return "a socket"
-    return "not a regular file"
-
-
-def _refuse_unless_regular(mode: int, path: Path, what: str, prefix: str) -> None:
-    if stat.S_ISDIR(mode):
-        raise ScenarioError(f"{prefix}{path} is a folder, not {what}")
-    if not stat.S_ISREG(mode):
-        raise ScenarioError(f"{prefix}{path} is {_file_kind(mode)}, not {what}: only "
-                            "regular files are read")
-
-
 def read_regular_file(path: Path, what: str, prefix: str = "") -> bytes:
-    """The bytes of ``path``, which must be a regular file; else a
-    :class:`ScenarioError` (``prefix`` + the reason) naming the file.
-
-    Anything else is refused before it is opened (a named pipe would wait for a
-    writer forever, opening a device can act on it), and checked again once
-    opened without blocking, in case it was replaced in between.
-    """
-    try:
-        _refuse_unless_regular(os.stat(path).st_mode, path, what, prefix)
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-    except (FileNotFoundError, NotADirectoryError):
-        raise ScenarioError(f"{prefix}no such file: {path}") from None
-    except PermissionError:
-        raise ScenarioError(f"{prefix}cannot read {path}: permission denied") from None
-    except OSError as exc:
-        raise ScenarioError(f"{prefix}cannot read {path}: {exc.strerror or exc}") from None
-    try:
-        _refuse_unless_regular(os.fstat(fd).st_mode, path, what, prefix)
-        with os.fdopen(fd, "rb", closefd=False) as fh:
-            return fh.read()
-    except OSError as exc:          # e.g. EIO while reading
-        raise ScenarioError(f"{prefix}cannot read {path}: {exc.strerror or exc}") from None
-    finally:
-        os.close(fd)
+    """The bytes of ``path``, which must be a regular file (a named pipe would wait
+    for a writer forever); else a :class:`ScenarioError` (``prefix`` + the reason)
+    naming the file (:func:`sparselqg._files.read_regular_file`)."""
+    return _files.read_regular_file(path, what, prefix, ScenarioError)
 
 
 def read_toml(path: str | Path) -> dict:

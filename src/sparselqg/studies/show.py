@@ -1,40 +1,44 @@
 """``sparselqg show FILE.npz``: a short human summary of a saved design.
 
 What a file holds (:mod:`sparselqg.saved`): for a design, its agents, horizon,
-each agent's usage of each sensor over the control steps (convention 13), the
-method, engine and penalty; for a strategy, its sizes. The file is read with
-:func:`sparselqg.saved.load`, so a damaged one is refused with its error.
+each agent's usage of each sensor over the control steps (convention 13), by
+the sensors' names where the file holds them (saved with the observations), the
+method, engine and penalty; for a strategy, its sizes. Agents are numbered R1,
+R2, ... as in the rest of the command line's outputs. The file is read with
+:func:`sparselqg.saved.inspect`, so a damaged one is refused with its error.
 """
 
 from __future__ import annotations
 
 import os
 
-from ..saved import load
+from ..saved import inspect
 
 __all__ = ["saved_summary"]
 
 
 def saved_summary(path: str | os.PathLike) -> list[str]:
     """The lines ``sparselqg show`` prints for the file at ``path``."""
-    contents = load(path)
+    contents, names = inspect(path)
     lines = [f"{os.fspath(path)}: " + " and ".join(contents)]
     design, strategy = contents.get("design"), contents.get("strategy")
     if design is not None:
-        lines += _design_lines(design)
+        lines += _design_lines(design, names)
     if strategy is not None:
         lines.append(f"strategy: {strategy!r}")
     return lines
 
 
-def _design_lines(design) -> list[str]:
+def _design_lines(design, names) -> list[str]:
     lines = [f"method: {design.method or '?'}",
              f"engine: {design.engine or '?'}, penalty: {design.penalty or 'none'}, "
              f"r_th: {design.r_th:g}",
-             f"agents: {design.n_agents}, horizon T = {design.horizon}, sensor usage "
-             f"{design.overall_usage():.3f} overall",
+             f"agents: {design.n_agents} (R1..R{design.n_agents}), horizon T = "
+             f"{design.horizon}, sensor usage {design.overall_usage():.3f} overall",
              "sensor usage (fraction of the T control steps):"]
     for i, usage in enumerate(design.sensor_usage()):
-        lines.append(f"  agent {i}: " + ", ".join(f"sensor {rho} {u:.3f}"
-                                                  for rho, u in enumerate(usage)))
+        labels = names[i] if names is not None else [f"sensor {rho}"
+                                                     for rho in range(len(usage))]
+        lines.append(f"  R{i + 1}: " + ", ".join(f"{label} {u:.3f}"
+                                                for label, u in zip(labels, usage, strict=True)))
     return lines
