@@ -305,10 +305,16 @@ CASES = [
          "observation noise covariance V would hold the variances 0.0625 and 1e+300, and "
          "the larger must be less than 1e+09 times the smaller to stay positive definite "
          "in double precision"),
-    Case("inputs-V-precision", "Observations", "agent 0's V = diag(1, 1e-10)",
-         lambda tmp: obs(V=[np.diag([1.0, 1e-10]), np.eye(2)]), NotPositiveDefiniteError,
-         "V[0] at t=0 is not positive definite in double precision: its smallest "
-         "eigenvalue 1e-10 is below 1e-09 times its largest entry 1"),
+    Case("inputs-V-precision", "Observations",
+         "agent 0's two sensors correlated to 1 - 1e-12 (V = [[1, 1 - 1e-12], [1 - 1e-12, 1]])",
+         lambda tmp: obs(V=[np.array([[1.0, 1.0 - 1e-12], [1.0 - 1e-12, 1.0]]), np.eye(2)]),
+         NotPositiveDefiniteError,
+         "V[0] at t=0 is not positive definite in double precision: the smallest eigenvalue "
+         "{≈1e-12} of its correlation matrix (scaled to a unit diagonal) is below 1e-09"),
+    Case("inputs-V-units", "Observations",
+         "agent 0's V = diag(1, -1e-10) (a negative variance, however small)",
+         lambda tmp: obs(V=[np.diag([1.0, -1e-10]), np.eye(2)]), NotPositiveDefiniteError,
+         "V[0] at t=0 is not positive definite (smallest eigenvalue -1e-10)"),
     Case("inputs-lam-none", "design_estimator", "a custom schedule returns None at t=1",
          lambda tmp: design(regularization=constant_lam_none_callable), sl.SparseLQGError,
          "lam[0] at t=1 (agent 0): the schedule returned None; it must return a number or "

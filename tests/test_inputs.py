@@ -15,8 +15,8 @@ import pytest
 
 import sparselqg as sl
 from error_cases import CUSTOM
-from sparselqg._checks import as_float_array
-from sparselqg.errors import ScenarioError, SparseLQGError
+from sparselqg._checks import as_float_array, check_matrix_covariance
+from sparselqg.errors import NotPositiveDefiniteError, ScenarioError, SparseLQGError
 from sparselqg.scenarios import formation_game
 from sparselqg.studies.cases import load_run_spec, parse_run_spec
 
@@ -196,3 +196,85 @@ def test_a_game_too_big_for_memory_is_refused_before_its_arrays_are_made(monkeyp
     # the estimate is what the game stores (R, r and W have T steps, not T + 1)
     stored = sum(a.nbytes for a in (game.Q, game.q, game.c, game.R, game.r, game.W))
     assert T * per_step <= stored <= (T + 1) * per_step
+
+
+# ---------------------------------------------------------------- units (issue 28, item 11)
+
+
+def _accepts(check, matrix) -> bool:
+    try:
+        check(matrix)
+    except NotPositiveDefiniteError:
+        return False
+    return True
+
+
+def _two_by_two_game(R=None, W=None):
+    """One player (two states, two controls): R and W as given."""
+    return sl.LQGame(np.eye(2), np.eye(2), [np.eye(2)], [np.zeros(2)],
+                     [np.eye(2) if R is None else R], [np.zeros(2)],
+                     W=W, state_dims=[2], control_dims=[2], horizon=2)
+
+
+#: Every input whose definiteness is checked, by how it is given: V (definite),
+#: W, the prior (semidefinite), R's own block (definite), V_i of the lasso.
+DEFINITENESS_CHECKS = {
+    "V": lambda M: sl.Observations(C=[np.eye(2)], V=[M], groups=[[1, 1]], horizon=2),
+    "W": lambda M: _two_by_two_game(W=M),
+    "R": lambda M: _two_by_two_game(R=M),
+    "prior_cov": lambda M: check_matrix_covariance("prior_cov", M, strict=False),
+    "V_i": lambda M: sl.optimal_gain(np.eye(2), np.eye(2), M),
+}
+
+
+def _test_matrices(rng):
+    """A definite, a singular semidefinite, an indefinite and a numerically singular
+    2 x 2 matrix (its correlation matrix's smallest eigenvalue 1e-12), each rotated
+    at random: acceptance is far from any tolerance for each."""
+    Q, _ = np.linalg.qr(rng.standard_normal((2, 2)))
+    near = np.array([[1.0, 1.0 - 1e-12], [1.0 - 1e-12, 1.0]])
+    return [symmetric((Q * w) @ Q.T) for w in ([1.0, 30.0], [0.0, 3.0], [-0.2, 1.0])] + [near]
+
+
+def symmetric(M):
+    return (M + M.T) / 2
+
+
+@pytest.mark.parametrize("field", sorted(DEFINITENESS_CHECKS))
+def test_a_change_of_units_never_changes_acceptance(field):
+    """D M D with D diagonal (a change of every sensor's or state's unit by 1e-4
+    to 1e4) is accepted exactly when M is (a congruence keeps definiteness)."""
+    check = DEFINITENESS_CHECKS[field]
+    rng = np.random.default_rng(28)
+    for _ in range(25):
+        for M in _test_matrices(rng):
+            D = np.diag(10.0 ** rng.uniform(-4.0, 4.0, 2))
+            assert _accepts(check, symmetric(D @ M @ D)) == _accepts(check, M), (field, M, D)
+
+
+def test_sensors_whose_units_differ_by_1e4_are_accepted_and_designed():
+    """V with variances 6e-6 and 1.4e4 (a position in km beside one in cm) is
+    perfectly conditioned once each sensor's unit is divided out: accepted, and the
+    design's decisions are those of the same sensors in common units."""
+    units = np.diag([1e-4, 1e4])
+    game = _two_by_two_game(W=0.1 * np.eye(2))
+    strategy = sl.solve_feedback_nash(game)
+    V = np.diag([0.6, 1.4])
+    designs = []
+    for scale in (np.eye(2), units):
+        obs = sl.Observations(C=[scale @ np.eye(2)], V=[scale @ V @ scale], groups=[[1, 1]],
+                              horizon=2)
+        # the paper's penalty scales with the units: whitened decisions do not
+        designs.append(sl.design_estimator(game, strategy, obs, prior_cov=np.eye(2),
+                                           regularization=sl.ConstantRegularization(0.5),
+                                           penalty="whitened"))
+    np.testing.assert_array_equal(designs[0].used[0], designs[1].used[0])
+    assert np.diag(units @ V @ units).tolist() == pytest.approx([6e-9, 1.4e8])
+
+
+@pytest.mark.parametrize("M", [np.array([[0.0, 1e-12], [1e-12, 1.0]]), np.diag([1.0, -1e-30])])
+def test_a_zero_or_negative_variance_beside_anything_else_is_refused_in_any_units(M):
+    """A zero variance with a non-zero covariance in its row, or a negative variance,
+    has a negative eigenvalue however small: no unit makes it semidefinite."""
+    with pytest.raises(NotPositiveDefiniteError, match="not positive semidefinite"):
+        _two_by_two_game(W=M)

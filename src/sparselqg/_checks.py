@@ -19,7 +19,7 @@ from .errors import (
     NotSymmetricError,
     SparseLQGError,
 )
-from .numerics import symmetric_part
+from .numerics import cholesky_upper, symmetric_part
 
 #: Relative tolerance for symmetry and semidefiniteness checks.
 SYMMETRY_RTOL = 1e-9
@@ -218,29 +218,82 @@ def check_symmetric(name: str, mats: np.ndarray) -> None:
         )
 
 
+def unit_diagonal(mats: np.ndarray) -> np.ndarray:
+    """``mats`` (L, k, k) symmetric scaled to a unit diagonal, :math:`D^{-1/2} M D^{-1/2}`
+    with D its diagonal (the correlation matrix of a covariance). A congruence: it
+    is positive (semi)definite exactly when ``mats`` is, and it is the same matrix
+    in any units (``mats`` replaced by :math:`EME`, E diagonal). A row whose
+    diagonal entry is not positive is left unscaled (the callers refuse it)."""
+    diag = np.diagonal(mats, axis1=-2, axis2=-1)
+    root = np.sqrt(np.where(diag > 0, diag, 1.0))
+    with np.errstate(over="ignore", invalid="ignore"):   # not finite: refused by the callers
+        return mats / root[..., :, None] / root[..., None, :]
+
+
+def _not_definite_rows(mats: np.ndarray, strict: bool) -> np.ndarray:
+    """(L,) which steps fail on their diagonal alone, in any units: a diagonal entry
+    that is not positive (definite), or negative, or zero beside a non-zero entry
+    of its row (semidefinite: such a row has a negative eigenvalue however small
+    the entry)."""
+    diag = np.diagonal(mats, axis1=-2, axis2=-1)
+    if strict:
+        return (diag <= 0).any(axis=-1)
+    row_nonzero = (mats != 0).any(axis=-1)
+    return ((diag < 0) | ((diag == 0) & row_nonzero)).any(axis=-1)
+
+
+def definite_in_any_units(mat: np.ndarray, strict: bool) -> bool:
+    """A fast sufficient test of one symmetric matrix (k, k), for the common valid
+    case: a Cholesky factorisation of its unit-diagonal form shifted by the shared
+    tolerance (:func:`unit_diagonal`, :data:`SYMMETRY_RTOL`). False only says
+    that :func:`check_definite` must decide."""
+    if mat.shape[-1] == 0:
+        return True
+    if _not_definite_rows(mat[None], strict)[0]:
+        return False
+    scaled = unit_diagonal(mat)
+    shift = -SYMMETRY_RTOL if strict else SYMMETRY_RTOL
+    if not np.isfinite(scaled).all():
+        return False
+    return cholesky_upper(scaled + shift * np.eye(mat.shape[0])) is not None
+
+
 def check_definite(name: str, mats: np.ndarray, strict: bool) -> None:
     """``mats`` is ``(L, k, k)`` symmetric; raise naming the first step that is not
-    positive definite (``strict``) or semidefinite."""
+    positive definite (``strict``) or semidefinite.
+
+    The test does not depend on units: a step fails when its unit-diagonal form
+    (:func:`unit_diagonal`, the correlation matrix) has its smallest eigenvalue at
+    most :data:`SYMMETRY_RTOL` (definite) or below minus that (semidefinite), or
+    when its diagonal alone rules it out (:func:`_not_definite_rows`). Variances
+    of 6e-6 and 1.4e4 side by side are a change of units, not a loss of precision.
+    """
     if mats.shape[-1] == 0:
         return
-    mats = _distinct(mats)
-    smallest = np.linalg.eigvalsh(symmetric_part(mats))[:, 0]
-    scale = _scale(mats)
-    tol = SYMMETRY_RTOL * scale
-    bad = smallest <= tol if strict else smallest < -tol
-    if bad.any():
-        t = int(np.argmax(bad))
-        kind = "positive definite" if strict else "positive semidefinite"
-        if smallest[t] > 0:
-            # positive, but too small beside the largest entry for double precision:
-            # "not positive definite (smallest eigenvalue 0.0625)" alone would puzzle
-            raise NotPositiveDefiniteError(
-                f"{name} at t={t} is not {kind} in double precision: its smallest "
-                f"eigenvalue {smallest[t]:.3g} is below {SYMMETRY_RTOL:g} times its largest "
-                f"entry {scale[t]:.3g}")
+    mats = symmetric_part(_distinct(mats))
+    scaled = unit_diagonal(mats)
+    finite = np.isfinite(scaled).reshape(scaled.shape[0], -1).all(axis=1)
+    smallest = np.full(mats.shape[0], -np.inf)
+    smallest[finite] = np.linalg.eigvalsh(scaled[finite])[:, 0]
+    bad = smallest <= SYMMETRY_RTOL if strict else smallest < -SYMMETRY_RTOL
+    bad |= _not_definite_rows(mats, strict)
+    if not bad.any():
+        return
+    t = int(np.argmax(bad))
+    kind = "positive definite" if strict else "positive semidefinite"
+    # the matrix's own eigenvalue (at most its smallest diagonal entry: that bound
+    # corrects round-off where a zero diagonal makes the eigenvalue zero exactly)
+    own = min(float(np.linalg.eigvalsh(mats[t])[0]), float(np.diagonal(mats[t]).min()))
+    if own > 0:
+        # positive, but its correlation matrix is singular to double precision:
+        # "not positive definite (smallest eigenvalue 0.0625)" alone would puzzle
         raise NotPositiveDefiniteError(
-            f"{name} at t={t} is not {kind} (smallest eigenvalue {smallest[t]:.3g})"
-        )
+            f"{name} at t={t} is not {kind} in double precision: the smallest eigenvalue "
+            f"{smallest[t]:.3g} of its correlation matrix (scaled to a unit diagonal) is "
+            f"below {SYMMETRY_RTOL:g}")
+    raise NotPositiveDefiniteError(
+        f"{name} at t={t} is not {kind} (smallest eigenvalue {own:.3g})"
+    )
 
 
 def check_covariance(name: str, mats: np.ndarray, strict: bool) -> None:
@@ -252,11 +305,15 @@ def check_covariance(name: str, mats: np.ndarray, strict: bool) -> None:
 def check_matrix_covariance(name: str, mat: np.ndarray, strict: bool) -> None:
     """One constant matrix (no time axis): finite, symmetric, positive (semi)definite.
 
-    The messages are those of :func:`check_covariance` without a time step.
+    The messages are those of :func:`check_covariance` without a time step; the
+    common valid case is settled by a Cholesky factorisation
+    (:func:`definite_in_any_units`) in microseconds.
     """
     check_finite(name, mat)
     try:
-        check_covariance(name, mat[None], strict)
+        check_symmetric(name, mat[None])
+        if not definite_in_any_units(symmetric_part(mat), strict):
+            check_definite(name, mat[None], strict)
     except SparseLQGError as exc:
         raise type(exc)(str(exc).replace(" at t=0", "", 1)) from None
 

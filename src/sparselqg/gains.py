@@ -23,16 +23,14 @@ from __future__ import annotations
 import numpy as np
 
 from ._checks import (
-    SYMMETRY_RTOL,
     as_float_array,
-    check_definite,
     check_dims,
     check_finite,
+    check_matrix_covariance,
     check_r_th,
     check_shape,
-    check_symmetric,
 )
-from .errors import DimensionError, NotPositiveDefiniteError, SparseLQGError
+from .errors import DimensionError, NotPositiveDefiniteError
 from .numerics import cholesky_upper, right_solve_spd, symmetric_part
 
 __all__ = [
@@ -40,6 +38,7 @@ __all__ = [
     "kalman_gain",
     "optimal_gain",
     "prior_solve",
+    "not_definite",
     "group_layout",
     "block_norms",
     "zero_is_optimal",
@@ -72,24 +71,6 @@ M_NAME = "M = C_i Sigma_prior_i C_i^T + V_i"
 
 
 # --------------------------------------------------------------------------- validation
-
-
-def check_matrix_covariance(name: str, mat: np.ndarray, strict: bool) -> None:
-    """The shared covariance check, for one matrix (no time step to name).
-
-    A Cholesky factorisation of the matrix shifted by the shared tolerance
-    settles the common, valid case in microseconds; only a matrix that fails it
-    goes through the eigenvalue check, which words the error.
-    """
-    tol = SYMMETRY_RTOL * max(float(np.abs(mat).max(initial=0.0)), 1.0)
-    shifted = mat - tol * np.eye(mat.shape[0]) if strict else mat + tol * np.eye(mat.shape[0])
-    try:
-        check_symmetric(name, mat[None])
-        if mat.shape[0] == 0 or cholesky_upper(shifted) is not None:
-            return
-        check_definite(name, mat[None], strict=strict)
-    except SparseLQGError as exc:
-        raise type(exc)(str(exc).replace(" at t=0", "", 1)) from None
 
 
 def _square(name: str, value, size: int | None = None) -> np.ndarray:
@@ -127,7 +108,14 @@ def innovation(Sigma: np.ndarray, C: np.ndarray, V: np.ndarray) -> tuple[np.ndar
 
 def kalman_gain(M: np.ndarray, S: np.ndarray) -> np.ndarray:
     """K* = SM⁻¹ (eq. alternating_kalman), by Cholesky of M, never inverted."""
-    return right_solve_spd(M, S, M_NAME)
+    try:
+        return right_solve_spd(M, S, M_NAME)
+    except NotPositiveDefiniteError:
+        # V_i is checked positive definite: M fails only numerically
+        raise NotPositiveDefiniteError(
+            f"{M_NAME} is not positive definite in double precision (its Cholesky "
+            "factorisation fails: V_i is too small beside C_i Sigma_prior_i C_i^T); a larger "
+            "V_i or a smaller Sigma_prior_i helps") from None
 
 
 def optimal_gain(Sigma_prior_i, C_i, V_i) -> np.ndarray:
@@ -164,13 +152,25 @@ def condition_bound(M: np.ndarray, M_inverse: np.ndarray) -> float:
     return float(np.sqrt(np.sum((M / scale) ** 2)) * np.sqrt(np.sum((M_inverse * scale) ** 2)))
 
 
+def not_definite(row: int) -> NotPositiveDefiniteError:
+    """The error where row ``row`` of a batch of agents has an M = CΣCᵀ + V that is
+    not positive definite in double precision; ``row`` is kept on it (``.row``)
+    for the design loop, which knows the agent and the step, to name them."""
+    error = NotPositiveDefiniteError(
+        "M = C Sigma C^T + V is not positive definite in double precision (its Cholesky "
+        "factorisation fails: V is too small beside C Sigma C^T); a larger V or a smaller "
+        "prior_cov helps")
+    error.row = row
+    return error
+
+
 def prior_solve(Sigma_prior, C, V):
     """S, M, K* (eq. alternating_kalman) and M's :func:`condition_bound` for a batch
     of agents: shapes (k, n, n), (k, p, n), (k, p, p) in; (k, n, p), (k, p, p),
     (k, n, p), (k,) out.
 
-    Raises :class:`~sparselqg.errors.NotPositiveDefiniteError` if some M is not
-    positive definite (only possible with a V that is not).
+    Raises :func:`not_definite` of the first row whose M is not positive definite
+    in double precision (a V positive definite but tiny beside CΣCᵀ).
     """
     k, n, p = Sigma_prior.shape[0], Sigma_prior.shape[1], C.shape[1]
     S, M, K_star, condition = np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p)), \
@@ -178,7 +178,7 @@ def prior_solve(Sigma_prior, C, V):
     for j in range(k):
         M[j], S[j] = innovation(Sigma_prior[j], C[j], V[j])
         if cholesky_upper(M[j]) is None:
-            raise NotPositiveDefiniteError("C Σ Cᵀ + V is not positive definite")
+            raise not_definite(j)
         K_star[j] = kalman_gain(M[j], S[j])
         condition[j] = condition_bound(M[j], kalman_gain(M[j], np.eye(p)))
     return S, M, K_star, condition
