@@ -190,3 +190,83 @@ def test_a_singular_prior_through_the_design(short_formation):
                                n_rollouts=4, seed=0, keep=("x",))
         np.testing.assert_array_equal(rollouts.x[:, 0, :4], np.broadcast_to(
             sc.x0_mean[:4], (4, 4)))                    # robot 0 starts exactly at the mean
+
+
+# ------------------------------------------------------------ overflow (issue 28, item 5)
+
+
+def _one_player_game(c_per_step, horizon=1):
+    """One player, one state, one control: a constant cost ``c_per_step`` a step
+    beside a unit quadratic one."""
+    return sl.LQGame(np.eye(1), np.eye(1), [np.eye(1)], [np.zeros(1)], [np.eye(1)],
+                     [np.zeros(1)], W=0.01 * np.eye(1), state_dims=[1], control_dims=[1],
+                     c=[np.full(horizon + 1, c_per_step)], horizon=horizon)
+
+
+def _simulated(game, x0_mean, prior_cov, n_rollouts=1000):
+    strategy = sl.solve_feedback_nash(game)
+    obs = sl.Observations(C=[np.eye(1)], V=[np.eye(1)], groups=[[1]], horizon=game.horizon)
+    design = sl.design_estimator(game, strategy, obs, prior_cov=prior_cov,
+                                 regularization=sl.ConstantRegularization(0.0))
+    rollouts = sl.simulate(game, strategy, obs, design, x0_mean, prior_cov=prior_cov,
+                           n_rollouts=n_rollouts, seed=0)
+    expected = sl.expected_cost(game, strategy, obs, design, x0_mean, prior_cov=prior_cov)
+    return rollouts, expected
+
+
+def test_the_moments_of_costs_of_4_8e307_each_are_finite():
+    """Every rollout costs 4.8e307 (two steps of 2.4e307): their sum overflows,
+    their mean is 4.8e307 and their spread 0, as the exact expected cost says."""
+    rollouts, expected = _simulated(_one_player_game(2.4e307), [0.0], 0.1 * np.eye(1))
+    assert np.isfinite(rollouts.cost).all()
+    np.testing.assert_array_equal(rollouts.mean_cost, rollouts.cost[0])
+    assert rollouts.mean_cost[0] == pytest.approx(expected[0], rel=1e-12)
+    np.testing.assert_array_equal(rollouts.std_cost, [0.0])
+    np.testing.assert_array_equal(rollouts.sem_cost, [0.0])
+
+
+def test_the_spread_of_costs_near_1e307_is_that_of_the_costs_in_smaller_units():
+    """Costs of order 1e307 that vary (a state of 1e153 with a spread of 1e152): their
+    squares overflow; the moments are those of the same costs divided by 2**1000,
+    multiplied back, and the mean lies within 5 standard errors of the exact cost."""
+    game = _one_player_game(0.0, horizon=2)
+    rollouts, expected = _simulated(game, [1e153], 1e304 * np.eye(1))
+    small = rollouts.cost * 2.0**-1000
+    np.testing.assert_array_equal(rollouts.mean_cost, small.mean(axis=0) * 2.0**1000)
+    np.testing.assert_array_equal(rollouts.std_cost, small.std(axis=0, ddof=1) * 2.0**1000)
+    assert np.isfinite(rollouts.sem_cost).all()
+    assert abs(rollouts.mean_cost[0] - expected[0]) <= 5 * rollouts.sem_cost[0]
+
+
+def test_ordinary_moments_are_numpys_bits():
+    """Where nothing overflows the moments are numpy's mean and std, bit for bit
+    (summary.json of the paper's experiment is unchanged)."""
+    from sparselqg.simulate import Rollouts
+
+    cost = np.random.default_rng(5).lognormal(3.0, 2.0, (1000, 3))
+    rollouts = Rollouts(cost=cost)
+    np.testing.assert_array_equal(rollouts.mean_cost, cost.mean(axis=0))
+    np.testing.assert_array_equal(rollouts.std_cost, cost.std(axis=0, ddof=1))
+    np.testing.assert_array_equal(rollouts.sem_cost, cost.std(axis=0, ddof=1) / np.sqrt(1000))
+
+
+def test_a_run_whose_costs_square_beyond_the_floats_writes_finite_results(tmp_path):
+    """The two carts with a prior mean of 1e90: costs of order 1e181, whose squares
+    (in the spread) overflow. The run completes and its summary is strict JSON
+    holding a finite spread (it exited 1 on "Out of range float values")."""
+    import json
+    from pathlib import Path
+
+    from sparselqg.cli import main
+
+    source = Path(__file__).resolve().parent.parent / "scenarios" / "two_player_partial.toml"
+    text = source.read_text().replace("mean = [0.0, 0.0, 2.0, 0.0]", "mean = [1e90, 0, 2, 0]")
+    assert "1e90" in text
+    (tmp_path / "s.toml").write_text(text)
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out"),
+                 "--quiet"]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text(),
+                         parse_constant=lambda name: pytest.fail(f"summary.json holds {name}"))
+    for case in summary["cases"].values():
+        assert all(0 < s < 1e308 for s in case["std_cost"])
+        assert all(m > 1e180 for m in case["mean_cost"])

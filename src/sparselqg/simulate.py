@@ -77,12 +77,46 @@ REPR_PLAYERS = 6
 RANK_RTOL = 1e-12
 
 
+def cost_mean(cost: np.ndarray) -> np.ndarray:
+    """(N,) the sample mean of each player's cost over the rollouts, ``cost`` (R, N),
+    finite wherever the costs are (:func:`_without_overflow`)."""
+    return _without_overflow("mean_cost", cost, lambda c: c.mean(axis=0))
+
+
 def cost_std(cost: np.ndarray) -> np.ndarray:
     """(N,) the sample standard deviation (ddof=1) of each player's cost over the
-    rollouts, ``cost`` (R, N); NaN, undefined, for a single rollout."""
+    rollouts, ``cost`` (R, N); NaN, undefined, for a single rollout. Finite wherever
+    the costs are and it is a float (:func:`_without_overflow`)."""
     if cost.shape[0] < 2:
         return np.full(cost.shape[1], np.nan)
-    return cost.std(axis=0, ddof=1)
+    return _without_overflow("std_cost", cost, lambda c: c.std(axis=0, ddof=1))
+
+
+def _without_overflow(name: str, cost: np.ndarray, statistic) -> np.ndarray:
+    """``statistic(cost)`` (a mean or a spread over axis 0, of the units of ``cost``),
+    computed as numpy does (the same bits) where that is finite; where its sums or
+    squares overflow (costs of 4.8e307 each: their sum, or squares of 1e160), on
+    each player's costs divided by a power of two near their largest, which is
+    exact, then multiplied back.
+
+    Raises :class:`NotFiniteError`, naming ``name`` and the player, where a
+    player's costs are not finite or the statistic itself exceeds the floats.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        values = statistic(cost)
+        redo = ~np.isfinite(values)
+        if redo.any():
+            _, exponent = np.frexp(np.max(np.abs(cost), axis=0))
+            rescaled = np.ldexp(statistic(np.ldexp(cost, -exponent)), exponent)
+            values = np.where(redo, rescaled, values)
+    bad = first_non_finite(values)
+    if bad is not None:
+        i = bad[0]
+        if not np.isfinite(cost[:, i]).all():
+            raise NotFiniteError(f"{name}: player {i}'s realised costs hold NaN or inf")
+        raise NotFiniteError(f"{name} of player {i} exceeds the largest float (about "
+                             "1.8e308): its realised costs spread too far for double precision")
+    return values
 
 
 class Rollouts(NamedTuple):
@@ -119,8 +153,9 @@ class Rollouts(NamedTuple):
 
     @property
     def mean_cost(self) -> np.ndarray:
-        """(N,) sample mean of each player's realised cost."""
-        return self.cost.mean(axis=0)
+        """(N,) sample mean of each player's realised cost (never an overflow of
+        finite costs: :func:`cost_mean`)."""
+        return cost_mean(self.cost)
 
     @property
     def std_cost(self) -> np.ndarray:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import NotFiniteError
+
 __all__ = ["sensor_usage", "overall_sensor_usage", "mean_trace_post", "case_summary",
            "reset_guaranteed_fraction", "to_builtin"]
 
@@ -23,23 +25,30 @@ def mean_trace_post(design) -> np.ndarray:
     return design.trace_post[:, :-1].mean(axis=1)
 
 
-def to_builtin(value):
+def to_builtin(value, where: str = ""):
     """numpy scalars and arrays to plain Python numbers and lists (for JSON).
 
     NaN, which the results use for an undefined number (the spread of a single
-    rollout), becomes None, so that strict JSON holds it as ``null``.
+    rollout), becomes None, so that strict JSON holds it as ``null``. An infinity
+    has no place in strict JSON and is no result: it raises
+    :class:`~sparselqg.errors.NotFiniteError` naming its key (``where`` and the
+    path to it, ``mean_cost[1]``).
     """
     if isinstance(value, dict):
-        return {str(k): to_builtin(v) for k, v in value.items()}
+        return {str(k): to_builtin(v, f"{where}.{k}" if where else str(k))
+                for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [to_builtin(v) for v in value]
+        return [to_builtin(v, f"{where}[{k}]") for k, v in enumerate(value)]
     if isinstance(value, np.ndarray):
-        return to_builtin(value.tolist())
+        return to_builtin(value.tolist(), where)
     if isinstance(value, (np.bool_, bool)):
         return bool(value)
     if isinstance(value, (np.integer,)):
         return int(value)
     if isinstance(value, (np.floating, float)):
+        if np.isinf(value):
+            raise NotFiniteError(f"{where or 'a result'} is {float(value)}: it overflows double "
+                                 "precision (the inputs' scale is too large)")
         return None if np.isnan(value) else float(value)
     return value
 
@@ -56,7 +65,7 @@ def case_summary(design, rollouts, expected_cost, sensor_names, label: str) -> d
         "std_cost": rollouts.std_cost,
         "expected_cost": expected_cost,
         "reset_guaranteed_fraction": reset_guaranteed_fraction(design),
-    })
+    }, f"case {label!r}")
 
 
 def reset_guaranteed_fraction(design) -> np.ndarray:
