@@ -483,11 +483,15 @@ CASES = [
     Case("clarabel-status", "group_lasso_gain", "Clarabel stops at optimal_inaccurate",
          with_clarabel("optimal_inaccurate", lambda: sl.group_lasso_gain(
              np.eye(2), np.eye(2), np.eye(2), [1, 1], 0.1, solver="clarabel")),
-         SolverError, "Clarabel returned status 'optimal_inaccurate', not 'optimal'"),
+         SolverError, "Clarabel returned status 'optimal_inaccurate', not 'optimal', at each "
+         "of its tolerances 1e-10, 1e-09, 1e-08; solver='native' solves the same problem "
+         "exactly"),
     Case("clarabel-status-design", "design_estimator",
          "Clarabel reports infeasible inside the design",
          with_clarabel("infeasible", lambda: design(solver="clarabel")),
-         SolverError, "agent 0 at t=0: Clarabel returned status 'infeasible', not 'optimal'"),
+         SolverError, "agent 0 at t=0: Clarabel returned status 'infeasible', not 'optimal', "
+         "at each of its tolerances 1e-10, 1e-09, 1e-08; solver='native' solves the same "
+         "problem exactly"),
     # ---- lasso and theory
     Case("lasso-V-indefinite", "optimal_gain", "V_i with eigenvalue -0.2",
          lambda tmp: sl.optimal_gain(np.eye(2), np.eye(2), NEG), NotPositiveDefiniteError,

@@ -317,3 +317,23 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
         np.testing.assert_allclose(
             result.K, reference.K, rtol=0, atol=1e-8 * np.abs(reference.K).max(initial=1.0)
         )
+
+
+@pytest.mark.parametrize("solver, blamed", [
+    ("clarabel", "Clarabel's interior-point answer is inaccurate here although M = C Sigma "
+                 "C^T + V is well conditioned (condition number 2.6e+03); solver='native' "
+                 "solves the same problem exactly"),
+    ("native", " although M = C Sigma C^T + V is well conditioned (condition number 2.6e+03): "
+               "a failure of the native solver, please report it"),
+])
+def test_an_answer_beaten_where_m_is_well_conditioned_is_not_blamed_on_round_off(solver, blamed):
+    """At cond(M) = 2.6e3 a gain that a simple point beats is the solver's error:
+    the message says so, and not "too ill conditioned for double precision"."""
+    M = np.diag([1.0, 2.6e3])
+    S = np.array([[1.0, 50.0], [0.5, 20.0]])
+    lam = np.array([0.1, 0.1])
+    K = lasso.solve_group_lasso(M, S, [1, 1], lam).K
+    with pytest.raises(sl.SolverError) as caught:
+        lasso._certify_objective(0.5 * K, M, S, S @ np.linalg.inv(M), [1, 1], lam, solver)
+    assert blamed in str(caught.value)
+    assert "ill conditioned" not in str(caught.value)

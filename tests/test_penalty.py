@@ -196,3 +196,101 @@ def test_the_bound_is_nan_in_whitened_coordinates_unless_they_are_the_identity()
     assert np.isfinite(sl.design_estimator(game, strategy, obs, prior, lam).bound).all()
     assert np.isnan(sl.design_estimator(game, strategy, obs, prior, lam,
                                         penalty="whitened").bound).all()
+
+
+# ------------------------------------------------------- mixed sensors and units (issue 28, 13)
+
+
+def test_the_paper_penalty_on_sensors_100_times_apart_warns_once_pointing_to_whitened():
+    """The merge's GPS (2 m) and odometry (0.1 m/s) are 400x apart in variance: the
+    paper's penalty says so once; the whitened one, and the formation's sensors
+    (all alike), do not."""
+    import warnings
+
+    from sparselqg.errors import ScenarioWarning
+
+    sc = highway_merge()
+    strategy = sl.solve_feedback_nash(sc.game)
+    args = (sc.game, strategy, sc.observations, sc.prior_cov, sl.ConstantRegularization(1.0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sl.design_estimator(*args)
+    said = [w for w in caught if issubclass(w.category, ScenarioWarning)]
+    assert len(said) == 1
+    assert "agent 0's sensors 'GPS' and 'odometry' have noise variances 400 times apart " \
+           "(at t=0)" in str(said[0].message)
+    assert "penalty='whitened'" in str(said[0].message)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ScenarioWarning)
+        sl.design_estimator(*args, penalty="whitened")
+        formation = sl.scenarios.formation_game("consistent", horizon=5)
+        sl.design_estimator(formation.game, sl.solve_feedback_nash(formation.game),
+                            formation.observations, formation.prior_cov,
+                            sl.ConstantRegularization(50.0))
+
+
+def test_the_command_line_says_it_in_one_line(tmp_path, capsys):
+    from pathlib import Path
+
+    from sparselqg.cli import main
+
+    source = Path(__file__).resolve().parent.parent / "scenarios" / "two_player_partial.toml"
+    text = source.read_text().replace("[[0.01, 0.0], [0.0, 0.09]]", "[[0.01, 0.0], [0.0, 4.0]]")
+    assert "4.0]]" in text
+    (tmp_path / "s.toml").write_text(text)
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out"),
+                 "--quiet"]) == 0
+    warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warned == [
+        "sparselqg: warning: penalty='paper': agent 0's sensors 'cart2' and 'cart1' have noise "
+        "variances 400 times apart (at t=0); the paper's penalty on the gain blocks tends to "
+        "keep the noisy sensor and drop the precise one: penalty='whitened' weighs each "
+        "sensor in units of its own noise (docs/penalty.md)"]
+
+
+def carts_in_units(u: float, horizon: int = 20):
+    """Two carts (state [p1, v1, p2, v2]) with every length, positions and speeds
+    alike, in units u times smaller (u = 100: metres to centimetres): x -> u x,
+    so B -> u B, Q -> Q/u², W -> u² W, prior -> u² prior and, the sensors reading
+    lengths too, C unchanged and V -> u² V. The controls (forces) keep their units."""
+    dt = 0.1
+    A1, B1 = np.array([[1.0, dt], [0.0, 1.0]]), np.array([[dt * dt / 2], [dt]])
+    A, B = block_diag(A1, A1), u * block_diag(B1, B1)
+    D = np.array([[1.0, 0.0, -1.0, 0.0]])
+    Q = [(2.0 * D.T @ D + 0.1 * np.diag([1.0, 0.5, 0.0, 0.0] if i == 0 else
+                                        [0.0, 0.0, 1.0, 0.5])) / u**2 for i in range(2)]
+    R = [np.diag([0.2, 0.0]), np.diag([0.0, 0.2])]
+    game = sl.LQGame(A, B, Q, [np.zeros(4)] * 2, R, [np.zeros(2)] * 2,
+                     W=u**2 * np.diag([0.0, 0.04, 0.0, 0.04]), state_dims=[2, 2],
+                     control_dims=[1, 1], horizon=horizon)
+    # each agent: its own position (0.2 m), the other's (2 m), its own speed (0.05 m/s)
+    C = [np.eye(4)[[0, 2, 1]], np.eye(4)[[2, 0, 3]]]
+    V = [u**2 * np.diag([0.04, 4.0, 0.0025])] * 2
+    obs = sl.Observations(C=C, V=V, groups=[[1, 1, 1]] * 2, horizon=horizon)
+    return game, obs, u**2 * np.diag([1.0, 0.1, 1.0, 0.1])
+
+
+@pytest.mark.parametrize("penalty, power", [("paper", 4), ("whitened", 1)])
+def test_lambda_scales_with_the_length_unit_as_docs_penalty_md_says(penalty, power):
+    """In units u = 10 times smaller, λ·u⁴ (paper) or λ·u (whitened) gives the
+    decisions of λ in the original units, at every λ of a range that moves them;
+    λ itself does not."""
+    import warnings
+
+    def used(u, lam):
+        game, obs, prior = carts_in_units(u)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")           # the paper's penalty on mixed sensors
+            design = sl.design_estimator(game, sl.solve_feedback_nash(game), obs, prior,
+                                         sl.ConstantRegularization(lam), penalty=penalty)
+        return np.concatenate(design.used)
+
+    u = 10.0
+    lams = [0.01, 0.1, 1.0, 10.0] if penalty == "paper" else [0.1, 1.0, 3.0, 10.0]
+    moved = False
+    for lam in lams:
+        original = used(1.0, lam)
+        np.testing.assert_array_equal(used(u, lam * u**power), original)
+        moved |= not np.array_equal(used(u, lam), original)
+    assert moved
+    assert len({used(1.0, lam).sum() for lam in lams}) > 1      # the range moves decisions

@@ -43,6 +43,7 @@ import hashlib
 import html
 import itertools
 import numbers
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -56,12 +57,14 @@ from .errors import (
     DimensionError,
     NotFiniteError,
     NotPositiveDefiniteError,
+    ScenarioWarning,
     SolverError,
     SparseLQGError,
 )
 from .gains import (
     block_norms,
     in_solver_units,
+    not_definite,
     prior_solve,
     reset_decisions,
     restore_blocks,
@@ -108,6 +111,10 @@ __all__ = [
 ENGINES = ("auto", "compiled", "numpy", "reference")
 #: What the group lasso's ``penalty=`` may say (:func:`design_estimator`, docs/penalty.md).
 PENALTIES = ("paper", "whitened")
+
+#: From this ratio of two sensors' noise variances within one agent on, the
+#: paper's penalty (which favours the small gains of noisy sensors) is warned of.
+MIXED_NOISE_RATIO = 100.0
 
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
 #: How many solved problems per agent the lasso design remembers for warm starts.
@@ -240,10 +247,12 @@ class EstimatorDesign:
                     observations=observations)
 
 
-#: What :func:`made_for` records, each with the words that name it in a refusal.
-MADE_FOR = {"game": "game dynamics or costs", "process_noise": "process noise W of the game",
-            "strategy": "strategy (Γ or α)", "observations": "observations (C, V or sensor groups)",
-            "prior": "prior covariance"}
+#: What :func:`made_for` records: the object each fingerprint is of, and its part.
+MADE_FOR = {"game": ("game", "its dynamics or costs"),
+            "process_noise": ("game", "its process noise W"),
+            "strategy": ("strategy", "its Γ or α"),
+            "observations": ("observations", "their C, V or sensor groups"),
+            "prior": ("prior covariance", "its numbers")}
 
 
 def _prior_fingerprint(prior_cov) -> str:
@@ -276,14 +285,15 @@ def check_made_for(design, who: str, *, game=None, strategy=None, observations=N
         observations = observations.over(game.horizon)   # as the design read them
     given = {"game": game, "process_noise": game, "strategy": strategy,
              "observations": observations, "prior": prior_cov}
-    for key, words in MADE_FOR.items():
+    for key, (noun, part) in MADE_FOR.items():
         obj = given[key]
         if obj is None or recorded.get(key) is None:
             continue
         if _fingerprint_of(key, obj) != recorded[key]:
+            differ, one = ("differ", "those") if noun == "observations" else ("differs", "the one")
             raise SparseLQGError(
-                f"{who}: the design was made for other {words} than those given: design it "
-                "again for these, or use it with the ones it was made from")
+                f"{who}: the {noun} given {differ} from {one} the design was made for ({part}): "
+                f"design again with these, or use the design with its own {noun}")
 
 
 def _fingerprint_of(key: str, obj) -> str:
@@ -305,8 +315,8 @@ def batch_prior(Sigma_prior, C, V, compiled_engine: bool):
     (k, n, n), (k, p, n), (k, p, p) -> (k, n, p), (k, p, p), (k, n, p), by
     :func:`sparselqg.gains.prior_solve` or its compiled twin.
 
-    Raises :class:`~sparselqg.errors.NotPositiveDefiniteError` if some M is not
-    positive definite (only possible with a V that is not).
+    Raises :func:`sparselqg.gains.not_definite` of the first row whose M is not
+    positive definite in double precision.
     """
     if not compiled_engine:
         return prior_solve(Sigma_prior, C, V)[:3]
@@ -315,12 +325,8 @@ def batch_prior(Sigma_prior, C, V, compiled_engine: bool):
     definite = compiled().prior_batch(*(np.ascontiguousarray(x) for x in (Sigma_prior, C, V)),
                                       S, M, K_star, np.empty(k))
     if not definite.all():
-        raise _not_definite()
+        raise not_definite(int(np.argmin(definite)))
     return S, M, K_star
-
-
-def _not_definite():
-    return NotPositiveDefiniteError("C Σ Cᵀ + V is not positive definite")
 
 
 class _TheoremBound:
@@ -573,7 +579,8 @@ def _design_loop(game, strategy, observations, P0, choose, engine, batches, stor
         gains, Cs, Vs = [None] * N, [None] * N, [None] * N
         for b, batch in enumerate(batches):
             C_t, V_t = batch.at(t)
-            with contextlib.nullcontext() if whole_single else single_blas_thread():
+            with contextlib.nullcontext() if whole_single else single_blas_thread(), \
+                    _naming_row(batch.agents, t):
                 g = choose(t, batch, own[batch.agents], C_t, V_t, states[b])
             states[b] = g.states
             handed_back[0] += g.handed_back
@@ -758,12 +765,25 @@ def _settled_by_native(norms, star_norms, r_th, M, S, groups, lam):
 
 @contextlib.contextmanager
 def _naming(agent, t):
-    """A solver failure (or an overflow in the solver) names the agent and the step
-    whose group lasso failed."""
+    """A solver failure (or an overflow in the solver, or an M that is not positive
+    definite) names the agent and the step whose gain failed; the design loop's
+    and the reference engine's (:mod:`sparselqg.reference`) one wording."""
     try:
         yield
-    except (SolverError, NotFiniteError) as exc:
+    except (SolverError, NotFiniteError, NotPositiveDefiniteError) as exc:
         raise type(exc)(f"agent {agent} at t={t}: {exc}") from None
+
+
+@contextlib.contextmanager
+def _naming_row(agents, t):
+    """An M = CΣCᵀ + V not positive definite in a batch's row
+    (:func:`sparselqg.gains.not_definite`) names that row's agent and the step."""
+    try:
+        yield
+    except NotPositiveDefiniteError as exc:
+        if getattr(exc, "row", None) is None:
+            raise
+        raise NotPositiveDefiniteError(f"agent {agents[exc.row]} at t={t}: {exc}") from None
 
 
 def _lasso_step(engine_name, solve_native, Sigma_prior, C, V, lam, batch, rings):
@@ -837,7 +857,7 @@ def _rows_to_settle(status):
     from ._compiled import NOT_PD, PENDING, UNCERTAIN
 
     if (status == NOT_PD).any():
-        raise _not_definite()
+        raise not_definite(int(np.argmax(status == NOT_PD)))
     return np.flatnonzero(status == UNCERTAIN), np.flatnonzero(status == PENDING)
 
 
@@ -949,7 +969,8 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
         given[:] = False
         while (t := lasso_design(t, t_stop, Sigma, given, dynamics, sensors, settings,
                                  history, step, out)) < t_stop:
-            uncertain, pending = _rows_to_settle(step.status)
+            with _naming_row(batch.agents, t):
+                uncertain, pending = _rows_to_settle(step.status)
             for j in uncertain:           # raises: with the compiled test that flagged it
                 _check_decisions(batch.agents[j], t, step.lasso_norms[j], step.star_norms[j],
                                  r_th, step.condition[j], compiled().uncertain_decision)
@@ -1203,6 +1224,7 @@ def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
     _check_consistent(game, observations, strategy)     # before the schedule reads them
     regularization = _costed(regularization, strategy, observations, sensor_costs)
     if penalty == "paper":
+        _warn_of_mixed_noise(observations)
         design = _lasso_design(game, strategy, observations, prior_cov, regularization, r_th,
                                solver, propagation, engine, store, store_stacked,
                                f"group lasso, {describe(regularization)}, solver {solver}")
@@ -1218,6 +1240,42 @@ def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
     # the whitened model's design, tied to the user's observations
     return _stamped(_in_original_units(design, inverses, method), game, strategy,
                     observations, prior_cov)
+
+
+def mixed_noise(observations) -> tuple[int, int, int, int, float] | None:
+    """The first agent, step and pair of its sensors (the noisiest, the most precise)
+    whose noise variances (each sensor's mean variance, the trace of its block of V
+    over its rows) differ by :data:`MIXED_NOISE_RATIO` or more, with their ratio; None
+    where no agent's do."""
+    for i, (V, slices) in enumerate(zip(observations.V, observations.group_slices,
+                                        strict=True)):
+        V = V[:1] if V.strides[0] == 0 else V          # a constant: one step is all
+        level = np.stack([np.trace(V[:, sl, sl], axis1=1, axis2=2) / (sl.stop - sl.start)
+                          for sl in slices], axis=1)                       # (steps, P_i)
+        ratio = level.max(axis=1) / level.min(axis=1)
+        mixed = ratio >= MIXED_NOISE_RATIO
+        if mixed.any():
+            t = int(np.argmax(mixed))
+            return i, t, int(np.argmax(level[t])), int(np.argmin(level[t])), float(ratio[t])
+    return None
+
+
+def _warn_of_mixed_noise(observations) -> None:
+    """Warn once (:class:`~sparselqg.errors.ScenarioWarning`) where the paper's
+    penalty meets sensors of one agent whose noise differs by 100x or more: it
+    penalises the gain blocks ‖K[ρ]‖, small for a noisy sensor and large for a
+    precise one, and so tends to keep the noisy sensors (docs/penalty.md)."""
+    found = mixed_noise(observations)
+    if found is None:
+        return
+    i, t, noisy, precise, ratio = found
+    names = observations.names[i]
+    warnings.warn(
+        f"penalty='paper': agent {i}'s sensors {names[noisy]!r} and {names[precise]!r} have "
+        f"noise variances {ratio:.3g} times apart (at t={t}); the paper's penalty on the "
+        "gain blocks tends to keep the noisy sensor and drop the precise one: "
+        "penalty='whitened' weighs each sensor in units of its own noise (docs/penalty.md)",
+        ScenarioWarning, stacklevel=3)
 
 
 def _lasso_design(game, strategy, observations, prior_cov, regularization, r_th, solver,

@@ -767,11 +767,24 @@ class _ClarabelProblem:
                             max_iter=CLARABEL_MAX_ITER,
                         )
                 except Exception as exc:  # cvxpy wraps solver failures in its own error type
-                    raise SolverError(f"Clarabel failed: {exc}") from None
+                    raise SolverError(f"Clarabel failed ({_own_words(exc)}); {NATIVE_INSTEAD}") \
+                        from None
                 status = self.problem.status
                 if status == "optimal":
                     return np.array(self.K.value)
-            raise SolverError(f"Clarabel returned status {status!r}, not 'optimal'")
+            raise SolverError(
+                f"Clarabel returned status {status!r}, not 'optimal', at each of its tolerances "
+                f"{', '.join(f'{tol:g}' for tol in CLARABEL_TOLERANCES)}; {NATIVE_INSTEAD}")
+
+
+#: What a user whose Clarabel solve failed can do instead.
+NATIVE_INSTEAD = "solver='native' solves the same problem exactly"
+
+
+def _own_words(exc: Exception) -> str:
+    """cvxpy's error without its advice ("Try another solver, or solve with
+    verbose=True"), which names neither the problem nor what this package offers."""
+    return str(exc).split(" Try another solver")[0].rstrip(". ") or type(exc).__name__
 
 
 _CLARABEL_CACHE: dict[tuple[int, int, tuple[int, ...]], _ClarabelProblem] = {}
@@ -868,7 +881,7 @@ def _exact_residual_norm(K, M, S) -> float:
     return float(np.linalg.norm(residual))
 
 
-def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
+def _certify_objective(K, M, S, K_star, groups, lam, solver) -> None:
     """An independent test of an answer that passed the KKT check: no simple
     point (0, K*, three majorise-minimise steps from K) may have a clearly
     smaller objective. Where M is so ill conditioned that M² (the smooth part's
@@ -877,6 +890,7 @@ def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
     round-off in f(K) alone hides the difference, f(K) is evaluated again with
     each residual entry rounded once."""
     prob = _Problem(M, S, groups, lam)
+    rtol = OBJECTIVE_RTOL[solver]
     f_K, err_K = _objective_and_error(K, M, S, prob)
     exact = False
     candidates = [np.zeros_like(K), K_star]
@@ -892,11 +906,34 @@ def _certify_objective(K, M, S, K_star, groups, lam, rtol) -> None:
                 penalty = float(prob.lam @ prob.block_norms(K))
                 f_K, err_K, exact = r * r + penalty, 4 * EPS * r * r + 10 * EPS * penalty, True
         if f_c < f_K - rtol * f_K - err_K - err_c:
-            raise SolverError(
-                f"the group-lasso answer is not the minimiser (objective {f_K:.3g}, "
-                f"another point reaches {f_c:.3g}): M = C Sigma C^T + V has condition "
-                f"number {np.linalg.cond(M):.1e}, too ill conditioned for double "
-                f"precision (a larger V or a smaller Sigma_prior helps)")
+            raise _not_the_minimiser(solver, f_K, f_c, np.linalg.cond(M))
+
+
+#: From this condition number of M on, M² (the smooth part's Hessian) is
+#: numerically singular (κ² ε ≥ 1): a gain can meet the KKT conditions to
+#: round-off far from the minimiser. Below it, a failed objective test is the
+#: solver's inaccuracy, not the problem's.
+ILL_CONDITIONED = 1.0 / np.sqrt(EPS)
+
+
+def _not_the_minimiser(solver: str, f_K: float, f_c: float, condition: float) -> SolverError:
+    """The error of an answer that a simple point beats (:func:`_certify_objective`),
+    blaming the conditioning only where it is to blame."""
+    found = (f"the group-lasso answer is not the minimiser (objective {f_K:.3g}, another "
+             f"point reaches {f_c:.3g})")
+    if condition >= ILL_CONDITIONED:
+        return SolverError(
+            f"{found}: M = C Sigma C^T + V has condition number {condition:.1e}, too ill "
+            f"conditioned for double precision (a larger V or a smaller Sigma_prior helps)")
+    if solver == "clarabel":
+        return SolverError(
+            f"{found}: Clarabel's interior-point answer is inaccurate here although M = C "
+            f"Sigma C^T + V is well conditioned (condition number {condition:.1e}); "
+            f"{NATIVE_INSTEAD}")
+    return SolverError(
+        f"{found} although M = C Sigma C^T + V is well conditioned (condition number "
+        f"{condition:.1e}): a failure of the native solver, please report it; "
+        "solver='clarabel' solves the same problem independently")
 
 
 # --------------------------------------------------------------------------- public API
@@ -964,7 +1001,7 @@ def group_lasso_gain(
         K_star = kalman_gain(M, S)
         K = _clarabel_gain(M, S, K_star, sizes, lam)
     with np.errstate(over="ignore", invalid="ignore"):     # overflow: the answer is refused
-        _certify_objective(K, M, S, K_star, sizes, lam, OBJECTIVE_RTOL[solver])
+        _certify_objective(K, M, S, K_star, sizes, lam, solver)
     return K
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from .design import EstimatorDesign
+from .design import _naming as naming  # the design loop's wording of an agent's error
 from .gains import optimal_gain, reset_rule
 from .game import LQGame
 from .lasso import group_lasso_gain
@@ -133,8 +134,11 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations, pri
             Sigma_prior = stacked_prior(posts[-1], game, strategy, t - 1)  # eq. prior_cov_update
         C = [observations.C[i][t] for i in range(N)]
         V = [observations.V[i][t] for i in range(N)]
-        step = [agent_step(own_block(Sigma_prior, i, n), C[i], V[i], groups[i], lam[i][t],
-                           r_th, solver) for i in range(N)]
+        step = []
+        for i in range(N):
+            with naming(i, t):                  # the agent and the step in any error
+                step.append(agent_step(own_block(Sigma_prior, i, n), C[i], V[i], groups[i],
+                                       lam[i][t], r_th, solver))
         Sigma_post = joseph_update(Sigma_prior, [s.K for s in step], C, V)  # eq. post_cov_update
         priors.append(Sigma_prior)
         posts.append(Sigma_post)
