@@ -284,30 +284,33 @@ CASES = [
     Case("save-other-observations", "EstimatorDesign.save",
          "observations with other noise than the design's",
          lambda tmp: design().save(tmp / "s.npz", observations=obs(**NOISIER)), SparseLQGError,
-         "save: the design was made for other observations (C, V or sensor groups) than "
-         "those given: design it again for these, or use it with the ones it was made from"),
+         "save: the observations given differ from those the design was made for (their C, "
+         "V or sensor groups): design again with these, or use the design with its own "
+         "observations"),
     Case("agent-other-horizon", "sl.AgentEstimator",
          "the design for T = 3 with the strategy of the same game over T = 4",
          lambda tmp: _agent(strategy=sl.solve_feedback_nash(game(horizon=OTHER_HORIZON))),
          SparseLQGError,
-         "AgentEstimator: the design was made for other strategy (Γ or α) than those given: "
-         "design it again for these, or use it with the ones it was made from"),
+         "AgentEstimator: the strategy given differs from the one the design was made for "
+         "(its Γ or α): design again with these, or use the design with its own strategy"),
     Case("simulate-other-noise", "sl.simulate", "observations with other noise than the design's",
          lambda tmp: sl.simulate(game(), strategy(), obs(**NOISIER), design(), np.zeros(2),
                                  np.eye(2), n_rollouts=2, seed=0), SparseLQGError,
-         "simulate: the design was made for other observations (C, V or sensor groups) than "
-         "those given: design it again for these, or use it with the ones it was made from"),
+         "simulate: the observations given differ from those the design was made for (their "
+         "C, V or sensor groups): design again with these, or use the design with its own "
+         "observations"),
     Case("expected-cost-other-W", "sl.expected_cost",
          "a game with other process noise W than the design's",
          lambda tmp: sl.expected_cost(game(W=0.2 * np.eye(2)), strategy(), obs(), design(),
                                       np.zeros(2), np.eye(2)), SparseLQGError,
-         "expected_cost: the design was made for other process noise W of the game than those "
-         "given: design it again for these, or use it with the ones it was made from"),
+         "expected_cost: the game given differs from the one the design was made for (its "
+         "process noise W): design again with these, or use the design with its own game"),
     Case("simulate-other-prior", "sl.simulate", "another prior covariance than the design's",
          lambda tmp: sl.simulate(game(), strategy(), obs(), design(), np.zeros(2),
                                  2.0 * np.eye(2), n_rollouts=2, seed=0), SparseLQGError,
-         "simulate: the design was made for other prior covariance than those given: design "
-         "it again for these, or use it with the ones it was made from"),
+         "simulate: the prior covariance given differs from the one the design was made for "
+         "(its numbers): design again with these, or use the design with its own prior "
+         "covariance"),
     Case("agent-bool", "sl.AgentEstimator", "agent=True",
          lambda tmp: _agent(agent=True), SparseLQGError,
          "agent must be an integer, one of 0..1, got True"),

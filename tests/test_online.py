@@ -312,9 +312,9 @@ def test_an_agent_refuses_a_strategy_or_game_its_design_was_not_made_for(agent_z
     or with a game of other noise: refused, naming which object differs."""
     sc, strategy, design = agent_zero
     _, longer_strategy = formation_problem(12)
-    with pytest.raises(SparseLQGError, match="made for other strategy"):
+    with pytest.raises(SparseLQGError, match="^AgentEstimator: the strategy given differs"):
         AgentEstimator(design, longer_strategy, sc.game, sc.observations, 0, sc.x0_mean)
     other = sl.Observations([2.0 * C for C in sc.observations.C], sc.observations.V,
                             sc.observations.groups)
-    with pytest.raises(SparseLQGError, match="made for other observations"):
+    with pytest.raises(SparseLQGError, match="observations given differ from those"):
         AgentEstimator(design, strategy, sc.game, other, 0, sc.x0_mean)

@@ -223,7 +223,7 @@ def test_a_loaded_design_is_tied_to_what_it_was_made_from(problem, tmp_path):
     back = saved.load_design(saved.save(tmp_path / "d.npz", design=design))
     assert back.made_for == design.made_for
     sl.expected_cost(sc.game, strategy, sc.observations, back, sc.x0_mean, sc.prior_cov)
-    with pytest.raises(SparseLQGError, match="made for other prior covariance"):
+    with pytest.raises(SparseLQGError, match="prior covariance given differs"):
         sl.expected_cost(sc.game, strategy, sc.observations, back, sc.x0_mean,
                          2.0 * sc.prior_cov)
 
@@ -239,8 +239,8 @@ def test_a_whitened_design_is_tied_to_the_users_observations(problem):
 def test_a_design_saved_with_objects_it_was_not_made_for_is_refused(problem, tmp_path):
     sc, strategy, design = problem
     other, other_strategy = formation_problem(12, dt=0.04)
-    with pytest.raises(SparseLQGError, match="made for other game dynamics or costs"):
+    with pytest.raises(SparseLQGError, match=r"game given differs .* \(its dynamics or costs\)"):
         saved.save(tmp_path / "d.npz", design=design, game=other.game)
-    with pytest.raises(SparseLQGError, match="made for other strategy"):
+    with pytest.raises(SparseLQGError, match="strategy given differs"):
         saved.save(tmp_path / "d.npz", design=design, strategy=other_strategy)
     assert not (tmp_path / "d.npz").exists()
