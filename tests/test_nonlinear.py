@@ -296,3 +296,105 @@ def test_without_jax_the_error_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "jax", None)
     with pytest.raises(MissingDependencyError, match=r'pip install "sparselqg\[nonlinear\]"'):
         _jax.require_jax()
+
+
+# ---- every user function's failure named at the check point (issue 28, item 9) ----
+
+def tiny_game(dynamics=None, stage=None, terminal=None):
+    """One player, two states, one control, T = 2: the smallest game to check inputs on."""
+    import jax.numpy as jnp
+    return NonlinearGame(dynamics or (lambda x, u, t: x + jnp.concatenate([u, u])),
+                         [stage or (lambda x, u, t: x @ x + u @ u)],
+                         [terminal or (lambda x, t: x @ x)],
+                         state_dims=[2], control_dims=[1], horizon=2)
+
+
+def _branching(x, u, t):
+    return x if x[0] > 0 else -x
+
+
+@pytest.mark.parametrize("game, message", [
+    (lambda jnp: tiny_game(dynamics=lambda x, u, t: jnp.array([1, 2])),
+     "dynamics f(x0, u, 0) returned int64 values, expected real float64 ones (JAX cannot "
+     "differentiate integers: write 0.0, not 0)"),
+    (lambda jnp: tiny_game(dynamics=lambda x, u, t: [x[0], x[1]]),
+     "dynamics f(x0, u, 0) returned a list, expected an array of shape (2,) (make one with "
+     "jnp.stack or jnp.array)"),
+    (lambda jnp: tiny_game(dynamics=lambda x, u, t: x + 1j),
+     "dynamics f(x0, u, 0) returned complex128 values, expected real float64 ones (the state, "
+     "the costs and the measurements are real)"),
+    (lambda jnp: tiny_game(dynamics=_branching),
+     "dynamics f(x0, u, 0) fails: TracerBoolConversionError: Attempted boolean conversion of "
+     "traced array with shape bool[]; the function is traced by JAX: branch with jnp.where or "
+     "jax.lax.cond, not if, and use jax.numpy, not numpy, on the state"),
+    (lambda jnp: tiny_game(stage=lambda x, u, t: jnp.int32(3)),
+     "player 0's stage cost stage_costs[0](x0, u, 0) returned int32 values, expected real "
+     "float64 ones (JAX cannot differentiate integers: write 0.0, not 0)"),
+    (lambda jnp: tiny_game(stage=lambda x, u, t: 1 / 0),
+     "player 0's stage cost stage_costs[0](x0, u, 0) fails: ZeroDivisionError: division by zero"),
+    (lambda jnp: tiny_game(terminal=lambda x, t: 0),
+     "player 0's terminal cost terminal_costs[0](x0, T) returned int64 values, expected real "
+     "float64 ones (JAX cannot differentiate integers: write 0.0, not 0)"),
+], ids=["int-dynamics", "list-dynamics", "complex-dynamics", "branching-dynamics",
+        "int32-cost", "raising-cost", "int-terminal-cost"])
+def test_a_user_function_that_cannot_serve_is_named_in_one_error(game, message):
+    import jax.numpy as jnp
+    with pytest.raises(sl.SparseLQGError) as info:
+        solve_ilq_game(game(jnp), np.ones(2))
+    assert str(info.value) == message
+
+
+@pytest.mark.parametrize("option, message", [
+    ({"damping": True}, "solve_ilq_game: damping must be a non-negative number, got True"),
+    ({"tolerance": True}, "solve_ilq_game: tolerance must be a positive number, got True"),
+    ({"certify": "yes"}, "solve_ilq_game: certify must be True or False, got 'yes'"),
+    ({"certify": 1}, "solve_ilq_game: certify must be True or False, got 1"),
+    ({"start": 10**30}, "solve_ilq_game: start must be a non-negative integer of at most "
+                        "9223372036854775805 (2**63 - 1 - 2: the step indices are int64), got "
+                        f"{10**30}"),
+    ({"start": True}, "solve_ilq_game: start must be a non-negative integer of at most "
+                      "9223372036854775805 (2**63 - 1 - 2: the step indices are int64), got True"),
+    ({"max_iterations": 2.0}, "solve_ilq_game: max_iterations must be a positive integer, "
+                              "got 2.0"),
+    ({"initial_controls": np.ones((2, 1)) * 1j},
+     "solve_ilq_game: initial_controls must hold real numbers, got an array of complex "
+     "numbers"),
+])
+def test_options_of_the_wrong_kind_are_refused(option, message):
+    with pytest.raises(sl.SparseLQGError) as info:
+        solve_ilq_game(tiny_game(), np.ones(2), **option)
+    assert str(info.value).startswith(message)
+
+
+def test_receding_horizon_checks_its_start_and_its_game():
+    with pytest.raises(sl.SparseLQGError, match="receding_horizon: start must be a non-negative "
+                                                "integer of at most 9223372036854775802 "):
+        receding_horizon(tiny_game(), np.ones(2), 3, start=2**63 - 4)
+    with pytest.raises(sl.SparseLQGError, match="receding_horizon needs a NonlinearGame"):
+        receding_horizon("game", np.ones(2), 3)
+
+
+def test_certify_checks_its_arguments_and_refuses_a_non_finite_certificate():
+    game = tiny_game()
+    result = solve_ilq_game(game, np.ones(2))
+    with pytest.raises(sl.SparseLQGError, match="certify needs a NonlinearGame, got str"):
+        certify("game", np.ones(2), result)
+    with pytest.raises(DimensionError, match=r"x0 has shape \(3,\), expected \(2,\)"):
+        certify(game, np.ones(3), result)
+    with pytest.raises(sl.SparseLQGError, match="certify: max_iterations must be a positive "
+                                                "integer, got True"):
+        certify(game, np.ones(2), result, max_iterations=True)
+    with pytest.raises(DimensionError, match=r"certify: result.Gamma has shape \(2, 1, 3\), "
+                                             r"expected \(2, 1, 2\)"):
+        certify(game, np.ones(2), replace(result, Gamma=np.zeros((2, 1, 3))))
+    with pytest.raises(NotFiniteError, match="certify: result.alpha at t=1 holds NaN"):
+        certify(game, np.ones(2), replace(result, alpha=np.array([[0.0], [np.nan]])))
+    with pytest.raises(sl.SparseLQGError, match="certify: result must be an ILQResult .* got "
+                                                "NashStrategy without x, u, start"):
+        certify(game, np.ones(2), result.lq_strategy)
+    # finite numbers whose cost overflows after the first step: nothing to certify
+    huge = result.u.copy()
+    huge[1] = 1e200
+    with pytest.raises(NotFiniteError, match="certify: player 0's cost under the strategy is "
+                                             "not finite \\(inf\\)"):
+        certify(game, np.ones(2), replace(result, u=huge))

@@ -291,14 +291,16 @@ def test_bad_sensors_are_refused_naming_the_sensor():
 def test_a_sensor_that_fails_at_a_point_is_named_with_its_agent():
     x = np.zeros(4)
     wrong = NonlinearObservations([[gps()], [Sensor("sonar", lambda x, t: x[:3], np.eye(2))]])
-    with pytest.raises(DimensionError, match="agent 1's sensor 'sonar': h.x, t. returned shape "
-                                             r"\(3,\), expected \(2,\)"):
+    with pytest.raises(DimensionError, match="agent 1's sensor 'sonar': h.x, t. at t=0 returned "
+                                             r"shape \(3,\), expected \(2,\)"):
         wrong.check_point(x)
     outside = NonlinearObservations([[gps((4, 5))]])
-    with pytest.raises(SparseLQGError, match="agent 0's sensor 'gps': h.x, t. fails at t=0"):
+    with pytest.raises(SparseLQGError, match="agent 0's sensor 'gps': h.x, t. at t=0 fails: "
+                                                "IndexError: state index 5 is beyond"):
         outside.check_point(x)
     infinite = NonlinearObservations([[Sensor("log", lambda x, t: 1 / x[:1], [[1.0]])]])
-    with pytest.raises(NotFiniteError, match="agent 0's sensor 'log': h.x, t. at t=0 is not"):
+    with pytest.raises(NotFiniteError,
+                       match="agent 0's sensor 'log': h.x, t. at t=0 is not finite"):
         infinite.check_point(x)
 
 
@@ -329,3 +331,35 @@ def test_design_about_nominal_refuses_what_does_not_fit(linear_game):
     with pytest.warns(ScenarioWarning, match="the nominal did not converge"):
         design_about_nominal(replace(result, converged=False, reason="max_iterations"),
                              sensing, np.eye(4), regularization=reg)
+
+
+def _branching_h(x, t):
+    return x[:1] if x[0] > 0 else -x[:1]
+
+
+@pytest.mark.parametrize("h, message", [
+    (lambda x, t: 1 / 0, "fails: ZeroDivisionError: division by zero"),
+    (_branching_h, "fails: TracerBoolConversionError: Attempted boolean conversion of traced "
+                   "array with shape bool[]; the function is traced by JAX: branch with "
+                   "jnp.where or jax.lax.cond, not if, and use jax.numpy, not numpy, on the state"),
+    (lambda x, t: [x[0]], "returned a list, expected an array of shape (1,) (make one with "
+                          "jnp.stack or jnp.array)"),
+    (lambda x, t: x[:1].astype(int), "returned int64 values, expected real float64 ones (JAX "
+                                     "cannot differentiate integers: write 0.0, not 0)"),
+    (lambda x, t: x[:1] + 1j, "returned complex128 values, expected real float64 ones (the "
+                              "state, the costs and the measurements are real)"),
+], ids=["raises", "branches", "list", "int", "complex"])
+def test_a_sensor_that_cannot_serve_is_named_with_its_agent_at_the_check(h, message):
+    """Traced as the design traces it (a branch on the state passes an eager call)."""
+    sensing = NonlinearObservations([[gps()], [Sensor("sonar", h, np.eye(1))]])
+    with pytest.raises(SparseLQGError) as info:
+        sensing.check_point(np.ones(4))
+    assert str(info.value) == f"agent 1's sensor 'sonar': h(x, t) at t=0 {message}"
+
+
+def test_a_step_index_beyond_int64_is_refused_naming_it():
+    sensing = NonlinearObservations([[gps()]])
+    with pytest.raises(SparseLQGError, match="check_point: t must be a non-negative integer"):
+        sensing.check_point(np.ones(4), t=10**30)
+    with pytest.raises(SparseLQGError, match="linearize: start must be a non-negative integer"):
+        sensing.linearize(np.ones((3, 4)), start=-1)

@@ -42,3 +42,64 @@ def test_sparselqg_run_runs_a_nonlinear_file(tmp_path):
     path.write_text(text.replace("[solver]", "[solver]\nmax_iteratons = 3"))
     with pytest.raises(ScenarioError, match=r"u\.toml: \[solver\] has unknown keys"):
         run_scenario_file(path, out=tmp_path / "bad", show_progress=False)
+
+
+def test_a_warning_on_the_command_line_is_one_line_once_without_a_source_path(
+        tmp_path, monkeypatch, capsys):
+    """The library's warnings, raised from two places (as every design about a nominal
+    that did not converge raises its own), reach a user of ``sparselqg run`` once, in
+    the command's words: no file of the package, no source line."""
+    import warnings
+
+    import sparselqg.studies.nonlinear as studies
+    from sparselqg import cli
+    from sparselqg.errors import ScenarioWarning
+
+    text = "design_about_nominal: the nominal did not converge (max_iterations = 1 reached)"
+
+    def run(document, out):
+        warnings.warn(text, ScenarioWarning, stacklevel=1)
+        warnings.warn(text, ScenarioWarning, stacklevel=1)       # another line, another time
+        (Path(out) / "summary.json").write_text("{}")
+        return {}
+    monkeypatch.setattr(studies, "run_nonlinear", run)
+    path = tmp_path / "u.toml"
+    path.write_text((SCENARIOS / "unicycle.toml").read_text())
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err == f"sparselqg: warning: {text}\n"
+
+
+def small_sensing(max_iterations: int) -> str:
+    """The formation's sensing file at T = 6, four rollouts, two λ, nothing else."""
+    import re
+    text = (SCENARIOS / "unicycle_formation_sensing.toml").read_text()
+    for key, value in (("horizon", "6"), ("max_iterations", str(max_iterations)),
+                       ("lambdas", "[0.0, 1.0]"), ("rollouts", "4"), ("noise_scales", "[]")):
+        text = re.sub(rf"^{key} = .*$", f"{key} = {value}", text, count=1, flags=re.M)
+    return re.sub(r"^adaptive = .*\n", "", text, flags=re.M)
+
+
+@pytest.mark.slow
+def test_a_nominal_that_did_not_converge_gets_no_verdict_and_one_warning(tmp_path, capsys):
+    """``sparselqg run`` of a sensing scenario whose nominal stops after one iteration:
+    one warning line, and report.md and summary.json assess none of the claims."""
+    from sparselqg import cli
+    from sparselqg.studies.nonlinear import NOT_ASSESSED
+
+    path = tmp_path / "s.toml"
+    path.write_text(small_sensing(max_iterations=1))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["sparselqg: warning: unicycle-formation: the nominal did not converge "
+                     "(max_iterations = 1 reached): it is no equilibrium; the sensing designs "
+                     "are made about it, and report.md assesses none of the paper's claims"]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    claims = summary["sensing"]["claims"]
+    assert claims and all(claim["verdict"] == NOT_ASSESSED for claim in claims)
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "**The nominal did not converge: it is no equilibrium, and the claims below are " \
+           "not assessed**" in report
+    verdicts = [line for line in report.splitlines() if line.startswith("### ")]
+    assert len(verdicts) == len(claims)
+    assert all(line.endswith(f": {NOT_ASSESSED}") for line in verdicts)

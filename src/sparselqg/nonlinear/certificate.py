@@ -20,6 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._checks import as_float_array, check_finite
+from ..errors import DimensionError, NotFiniteError, SparseLQGError
+from ._arguments import check_count, check_start
 from ._jax import require_jax
 from .game import NonlinearGame
 
@@ -193,29 +196,76 @@ def _best_response(kern, x0, xs, vs, times, policy, mask, weights, own, max_iter
     return J, iterations
 
 
+#: The arrays of a strategy that :func:`certify` reads, and their shapes in (T, m, n).
+STRATEGY_SHAPES = {"x": lambda T, m, n: (T + 1, n), "u": lambda T, m, n: (T, m),
+                   "Gamma": lambda T, m, n: (T, m, n), "alpha": lambda T, m, n: (T, m)}
+
+
+def _strategy(game: NonlinearGame, result) -> tuple[dict, int]:
+    """``result``'s arrays (real, finite, of the game's shapes) and its start, checked."""
+    missing = [key for key in (*STRATEGY_SHAPES, "start") if not hasattr(result, key)]
+    if missing:
+        raise SparseLQGError(f"certify: result must be an ILQResult (or have x, u, Gamma, "
+                             f"alpha and start), got {type(result).__name__} without "
+                             f"{', '.join(missing)}")
+    T, m, n = game.horizon, game.n_controls, game.n_states
+    arrays = {}
+    for key, shape_of in STRATEGY_SHAPES.items():
+        value = as_float_array(f"certify: result.{key}", getattr(result, key))
+        if value.shape != shape_of(T, m, n):
+            raise DimensionError(f"certify: result.{key} has shape {value.shape}, expected "
+                                 f"{shape_of(T, m, n)} (the game's T = {T}, m = {m}, n = {n})")
+        check_finite(f"certify: result.{key}", value, time_axis=True)
+        arrays[key] = value
+    return arrays, check_start("certify", result.start, T)
+
+
+def _check_certificate(certificate: Certificate) -> Certificate:
+    """Refuse a certificate that is not finite, naming the player and the number."""
+    for label, values in (("cost under the strategy", certificate.costs),
+                          ("best response's cost", certificate.best_response_costs),
+                          ("stationarity", certificate.stationarity)):
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise NotFiniteError(f"certify: player {bad[0]}'s {label} is not finite "
+                                 f"({values[bad[0]]}): the strategy or its derivatives leave "
+                                 "the floats from x0, so nothing can be certified")
+    return certificate
+
+
 def certify(game: NonlinearGame, x0, result, *, max_iterations: int = 200) -> Certificate:
     """The certificate of ``result``'s strategy (an :class:`ILQResult`, or anything
-    with ``x, u, Gamma, alpha`` and ``start``) from ``x0``; see the module docstring."""
+    with ``x, u, Gamma, alpha`` and ``start``) from ``x0``; see the module docstring.
+
+    The arguments are checked as :func:`~sparselqg.nonlinear.solve_ilq_game` checks
+    its own (the game's functions evaluated at x0 included); a certificate that is not
+    finite (a strategy whose cost overflows from x0) is refused
+    (:class:`~sparselqg.errors.NotFiniteError`), never returned."""
+    if not isinstance(game, NonlinearGame):
+        raise SparseLQGError(f"certify needs a NonlinearGame, got {type(game).__name__}")
+    max_iterations = check_count("certify", "max_iterations", max_iterations)
+    arrays, start = _strategy(game, result)
+    x0 = game.check_point(x0, arrays["u"][0])
     kern = _kernels(game)
-    x0 = np.asarray(x0, dtype=float)
     T, m, N = game.horizon, game.n_controls, game.n_players
-    times = np.arange(result.start, result.start + T + 1)
-    policy = (np.asarray(result.x[:-1]), np.asarray(result.u), np.asarray(result.Gamma),
-              np.asarray(result.alpha))
+    times = np.arange(start, start + T + 1)
+    policy = (arrays["x"][:-1], arrays["u"], arrays["Gamma"], arrays["alpha"])
     nobody, no_step = np.zeros(m), np.zeros((T, m))
     # the strategy played by everyone: its trajectory and controls
-    xs, vs = (np.asarray(a) for a in kern["rollout"](
-        x0, np.asarray(result.x), no_step, no_step, np.zeros((T, m, game.n_states)), 0.0,
-        times, policy, nobody))
-    costs, best, stationarity, iterations = (np.zeros(N) for _ in range(4))
-    for i, own in enumerate(game.control_slices):
-        mask, weights = np.zeros(m), np.eye(N)[i]
-        mask[own] = 1.0
-        costs[i] = float(kern["total"](x0, vs, times, policy, mask, weights))
-        gradient = np.asarray(kern["gradient"](x0, vs, times, policy, mask, weights))
-        stationarity[i] = float(np.max(np.abs(gradient[:, own])))
-        best[i], iterations[i] = _best_response(kern, x0, xs, vs, times, policy, mask,
-                                                weights, own, max_iterations)
-    absolute = costs - best
-    return Certificate(absolute / np.maximum(np.abs(costs), 1e-12), absolute, costs, best,
-                       stationarity, iterations.astype(int))
+    with np.errstate(over="ignore", invalid="ignore"):   # a non-finite answer is refused
+        xs, vs = (np.asarray(a) for a in kern["rollout"](
+            x0, arrays["x"], no_step, no_step, np.zeros((T, m, game.n_states)), 0.0,
+            times, policy, nobody))
+        costs, best, stationarity, iterations = (np.zeros(N) for _ in range(4))
+        for i, own in enumerate(game.control_slices):
+            mask, weights = np.zeros(m), np.eye(N)[i]
+            mask[own] = 1.0
+            costs[i] = float(kern["total"](x0, vs, times, policy, mask, weights))
+            gradient = np.asarray(kern["gradient"](x0, vs, times, policy, mask, weights))
+            stationarity[i] = float(np.max(np.abs(gradient[:, own])))
+            best[i], iterations[i] = _best_response(kern, x0, xs, vs, times, policy, mask,
+                                                    weights, own, max_iterations)
+        absolute = costs - best
+        improvement = absolute / np.maximum(np.abs(costs), 1e-12)
+    return _check_certificate(Certificate(improvement, absolute, costs, best, stationarity,
+                                          iterations.astype(int)))

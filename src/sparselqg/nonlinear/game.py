@@ -18,6 +18,7 @@ import numpy as np
 
 from .._checks import as_float_array, check_dims, check_horizon, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
+from ._arguments import check_number, checked_call
 from ._jax import require_jax
 
 __all__ = ["NonlinearGame", "discretize", "Kernels"]
@@ -30,8 +31,7 @@ def discretize(dxdt: Callable, dt: float, method: str = "rk4", substeps: int = 1
     the step) or ``"euler"`` (x + dt·dxdt), taken ``substeps`` times at dt/substeps
     (ilqgames integrates each step with two RK4 steps). ``time`` is ``t·dt``.
     """
-    if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
-        raise SparseLQGError(f"discretize: dt must be a positive number, got {dt!r}")
+    check_number("discretize", "dt", dt)
     if method not in ("rk4", "euler"):
         raise SparseLQGError(f"discretize: method must be 'rk4' or 'euler', got {method!r}")
     if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
@@ -123,34 +123,30 @@ class NonlinearGame:
 
     def check_point(self, x0, u=None) -> np.ndarray:
         """x0 as a float array, after evaluating f and every cost once at (x0, u, 0)
-        (u zero if omitted): a wrong shape or a non-finite value is refused with the
-        function's name. Each function is evaluated compiled (:attr:`Kernels.step`,
-        :attr:`Kernels.stage_costs`, :attr:`Kernels.terminal_costs`: compiled on the
-        first check, a few microseconds after), so that a receding-horizon re-solve
-        re-checks its new x0 at no cost."""
+        (u zero if omitted): a failure (tracing included), a value that is not a real
+        float64 array, a wrong shape or a non-finite value is refused naming the
+        function (:func:`~sparselqg.nonlinear._arguments.checked_call`). Each function
+        is evaluated compiled (:attr:`Kernels.step`, :attr:`Kernels.stage_costs`,
+        :attr:`Kernels.terminal_costs`: compiled on the first check, a few microseconds
+        after), so that a receding-horizon re-solve re-checks its new x0 at no cost."""
         n, m = self.n_states, self.n_controls
         x0 = as_float_array("x0", x0)
         if x0.shape != (n,):
             raise DimensionError(f"x0 has shape {x0.shape}, expected ({n},)")
         if not np.isfinite(x0).all():
             raise NotFiniteError("x0 holds NaN or infinity")
-        u = np.zeros(m) if u is None else np.asarray(u, dtype=float)
+        u = np.zeros(m) if u is None else as_float_array("u", u)
+        if u.shape != (m,):
+            raise DimensionError(f"u has shape {u.shape}, expected ({m},)")
         kernels = self.kernels
         t, T = np.int64(0), np.int64(self.horizon)
         calls = [("dynamics f(x0, u, 0)", lambda: kernels.step(x0, u, t), (n,))]
-        calls += [(f"stage_costs[{i}](x0, u, 0)", lambda fn=fn: fn(x0, u, t), ())
-                  for i, fn in enumerate(kernels.stage_costs)]
-        calls += [(f"terminal_costs[{i}](x0, T)", lambda fn=fn: fn(x0, T), ())
-                  for i, fn in enumerate(kernels.terminal_costs)]
-        for name, call, shape in calls:
-            try:
-                value = np.asarray(call(), dtype=float)
-            except (TypeError, ValueError, IndexError) as exc:
-                raise SparseLQGError(f"{name} fails: {exc}") from None
-            if value.shape != shape:
-                raise DimensionError(f"{name} returned shape {value.shape}, expected {shape}")
-            if not np.isfinite(value).all():
-                raise NotFiniteError(f"{name} is not finite ({value})")
+        calls += [(f"player {i}'s stage cost stage_costs[{i}](x0, u, 0)",
+                   lambda fn=fn: fn(x0, u, t), ()) for i, fn in enumerate(kernels.stage_costs)]
+        calls += [(f"player {i}'s terminal cost terminal_costs[{i}](x0, T)",
+                   lambda fn=fn: fn(x0, T), ()) for i, fn in enumerate(kernels.terminal_costs)]
+        for role, call, shape in calls:
+            checked_call(role, call, shape)
         return x0
 
     @cached_property

@@ -44,9 +44,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .._checks import as_float_array
 from ..errors import NotPositiveDefiniteError, SparseLQGError
 from ..game import LQGame
 from ..nash import NashStrategy, solve_feedback_nash
+from ._arguments import check_count, check_flag, check_number, check_start
 from .game import NonlinearGame
 
 __all__ = ["ILQResult", "Iteration", "solve_ilq_game", "linearized_game"]
@@ -203,19 +205,12 @@ def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
     T, m = game.horizon, game.n_controls
     if initial_controls is None:
         return np.zeros((T, m))
-    us = np.asarray(initial_controls, dtype=float)
+    us = as_float_array("solve_ilq_game: initial_controls", initial_controls)
     if us.shape != (T, m):
         raise SparseLQGError(f"initial_controls has shape {us.shape}, expected {(T, m)}")
     if not np.isfinite(us).all():
         raise SparseLQGError("initial_controls holds NaN or infinity")
     return us
-
-
-def _check_option(name, value, positive=True):
-    if not (isinstance(value, int | float) and np.isfinite(value)
-            and (value > 0 if positive else value >= 0)):
-        what = "a positive" if positive else "a non-negative"
-        raise SparseLQGError(f"solve_ilq_game: {name} must be {what} number, got {value!r}")
 
 
 def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterations: int = 100,
@@ -255,15 +250,15 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     """
     if not isinstance(game, NonlinearGame):
         raise SparseLQGError(f"solve_ilq_game needs a NonlinearGame, got {type(game).__name__}")
+    where = "solve_ilq_game"
     for name, value in (("tolerance", tolerance), ("trust_region", trust_region)):
-        _check_option(name, value)
-    _check_option("regularization", regularization, positive=False)
-    _check_option("damping", damping, positive=False)
-    for name, value in (("max_iterations", max_iterations), ("max_halvings", max_halvings),
-                        ("start", start + 1)):
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise SparseLQGError(f"solve_ilq_game: {name} must be a positive integer "
-                                 f"(start: non-negative), got {value!r}")
+        check_number(where, name, value)
+    check_number(where, "regularization", regularization, positive=False)
+    check_number(where, "damping", damping, positive=False)
+    check_count(where, "max_iterations", max_iterations)
+    check_count(where, "max_halvings", max_halvings)
+    start = check_start(where, start, game.horizon)
+    certify = check_flag(where, "certify", certify)
     us = _initial_controls(game, initial_controls)
     x0 = game.check_point(x0, us[0])
     kernels = game.kernels

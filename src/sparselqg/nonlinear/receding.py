@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import SparseLQGError
+from ._arguments import check_count, check_start
 from .game import NonlinearGame
 from .ilq import ILQResult, solve_ilq_game
 
@@ -58,8 +59,10 @@ def receding_horizon(game: NonlinearGame, x0, steps: int, *, start: int = 0,
     solution shifted by one step, apply the first control, advance by the game's
     own dynamics. ``solve_options`` go to :func:`solve_ilq_game` (not
     ``initial_controls`` after the first solve, nor ``start``)."""
-    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
-        raise SparseLQGError(f"receding_horizon: steps must be a positive integer, got {steps!r}")
+    if not isinstance(game, NonlinearGame):
+        raise SparseLQGError(f"receding_horizon needs a NonlinearGame, got {type(game).__name__}")
+    steps = check_count("receding_horizon", "steps", steps)
+    start = check_start("receding_horizon", start, steps + game.horizon)
     first_controls = solve_options.pop("initial_controls", None)
     x = game.check_point(x0)
     states, controls, solves, seconds = [x], [], [], []

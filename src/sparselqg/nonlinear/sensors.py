@@ -32,6 +32,7 @@ import scipy.linalg
 from .._checks import as_float_array, check_matrix_covariance, is_integer, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
 from ..observation import Observations
+from ._arguments import check_start, checked_call
 from ._jax import require_jax
 
 __all__ = ["Sensor", "gps", "odometry", "range_bearing", "linear", "wrap_angle",
@@ -194,10 +195,12 @@ def linear(C, noise, name: str = "linear") -> Sensor:
 
 class _Kernels:
     """Every agent's stacked h and its compiled batched functions (inputs with a
-    leading batch axis, one step index per row)."""
+    leading batch axis, one step index per row); ``sensors``, each sensor's h
+    compiled alone (:meth:`NonlinearObservations.check_point`'s)."""
 
     def __init__(self, sensing: NonlinearObservations):
         jax, _ = require_jax()
+        self.sensors = [tuple(jax.jit(s.h) for s in own) for own in sensing.sensors]
         self.h, self.residual = [], []
         self.measure, self.jacobian, self.innovation = [], [], []
         for i, sensors in enumerate(sensing.sensors):
@@ -319,23 +322,18 @@ class NonlinearObservations:
         return _Kernels(self)
 
     def check_point(self, x, t: int = 0) -> None:
-        """Evaluate every sensor once at (x, t): a failure, a wrong shape or a
-        non-finite value is refused naming the agent and the sensor."""
-        _, jnp = require_jax()
-        x = jnp.asarray(as_float_array("x", x))
+        """Evaluate every sensor once at (x, t), compiled (as the design and the closed
+        loop trace it): a failure (tracing included), a value that is not a real float64
+        array, a wrong shape or a non-finite value is refused naming the agent and the
+        sensor (:func:`~sparselqg.nonlinear._arguments.checked_call`)."""
+        x = as_float_array("x", x)
+        if x.ndim != 1:
+            raise DimensionError(f"x has shape {x.shape}, expected one state (n,)")
+        t = np.int64(check_start("check_point", t, 0, name="t"))
         for i, own in enumerate(self.sensors):
-            for s in own:
-                where = f"agent {i}'s sensor {s.name!r}"
-                try:
-                    value = np.asarray(s.h(x, jnp.asarray(t)), dtype=float)
-                except (TypeError, ValueError, IndexError) as exc:
-                    raise SparseLQGError(f"{where}: h(x, t) fails at t={t}: {exc}") from None
-                if value.shape != (s.size,):
-                    raise DimensionError(f"{where}: h(x, t) returned shape {value.shape}, "
-                                         f"expected ({s.size},) (its noise is {s.size} × "
-                                         f"{s.size})")
-                if not np.isfinite(value).all():
-                    raise NotFiniteError(f"{where}: h(x, t) at t={t} is not finite ({value})")
+            for s, h in zip(own, self.kernels.sensors[i], strict=True):
+                checked_call(f"agent {i}'s sensor {s.name!r}: h(x, t) at t={t}",
+                             lambda h=h: h(x, t), (s.size,))
 
     def _batch(self, x, t):
         """(b, n) states and (b,) step indices from x (..., n) and t (one index, or
@@ -380,6 +378,7 @@ class NonlinearObservations:
             raise DimensionError(f"xs has shape {xs.shape}, expected (T+1, n) with T >= 1")
         if not np.isfinite(xs).all():
             raise NotFiniteError("xs (the nominal trajectory) holds NaN or infinity")
+        start = check_start("linearize", start, xs.shape[0] - 1)
         self.check_point(xs[0], start)
         times = start + np.arange(xs.shape[0])
         C = []

@@ -23,12 +23,13 @@ from __future__ import annotations
 import itertools
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScenarioError, SparseLQGError
+from ..errors import ScenarioError, ScenarioWarning, SparseLQGError
 from ..regularization import ConstantRegularization, ControlAdaptiveRegularization, number_label
 from .cases import NUMBER, _check_table
 from .outputs import atomic_write_text, write_json
@@ -70,6 +71,14 @@ def build_nonlinear_scenario(section: dict):
         raise ScenarioError(f"[nonlinear] {name}: {exc}") from None
 
 
+def not_converged_warning(name: str, reason: str, sensing: bool) -> str:
+    """The one warning of a run whose nominal did not converge (the library's own,
+    design_about_nominal's once per design, is not repeated)."""
+    text = f"{name}: the nominal did not converge ({reason}): it is no equilibrium"
+    return text + ("; the sensing designs are made about it, and report.md assesses none "
+                   "of the paper's claims" if sensing else "")
+
+
 def run_nonlinear(document: dict, out) -> dict:
     """Solve (or run receding horizon), certify, write summary.json and trajectory.png;
     with a ``[sensing]`` table, the sparse estimation experiment too (:func:`run_sensing`)."""
@@ -90,6 +99,9 @@ def run_nonlinear(document: dict, out) -> dict:
         setup = sensing_setup(document["sensing"], scenario)
     game = scenario.game if setup is None else setup.game
     result = solve_ilq_game(game, scenario.x0, certify=True, **solver)
+    if not result.converged:
+        warnings.warn(not_converged_warning(scenario.name, result.reason, setup is not None),
+                      ScenarioWarning, stacklevel=2)
     summary = {"scenario": scenario.name, "params": scenario.params,
                "converged": result.converged, "reason": result.reason,
                "iterations": result.iterations, "costs": result.costs.tolist(),
@@ -273,6 +285,12 @@ def sensing_setup(table, scenario) -> SensingSetup:
                         tuple(names), settings)
 
 
+#: The start of design_about_nominal's warning on a nominal that did not converge.
+NOT_CONVERGED = "design_about_nominal: the nominal did not converge"
+#: The verdict of every claim about a nominal that did not converge.
+NOT_ASSESSED = "not assessed (the nominal did not converge)"
+
+
 @dataclass(frozen=True)
 class SensingCase:
     """One case of the experiment: the design, its Monte Carlo and its check."""
@@ -285,9 +303,13 @@ class SensingCase:
 
 def _design(setup: SensingSetup, result, regularization):
     from ..nonlinear import design_about_nominal
-    return design_about_nominal(result, setup.sensing, setup.prior_cov,
-                                regularization=regularization, game=setup.game,
-                                r_th=setup.settings["r_th"], penalty=setup.settings["penalty"])
+    with warnings.catch_warnings():
+        # said once by run_nonlinear, not once per design
+        warnings.filterwarnings("ignore", NOT_CONVERGED, ScenarioWarning)
+        return design_about_nominal(result, setup.sensing, setup.prior_cov,
+                                    regularization=regularization, game=setup.game,
+                                    r_th=setup.settings["r_th"],
+                                    penalty=setup.settings["penalty"])
 
 
 def with_noise_scaled(setup: SensingSetup, result, scale: float):
@@ -354,7 +376,10 @@ def run_sensing(setup: SensingSetup, result, out: Path) -> dict:
             setup.settings["noise_scales"], setup.settings["sweep_rollouts"],
             setup.settings["seed"])
         summary["noise_sweep"] = {"case": label, **sweep}
-    summary["claims"] = sensing_claims(setup, cases)
+    claims = sensing_claims(setup, cases)
+    # a design about a trajectory that is no equilibrium says nothing of the paper's claims
+    summary["claims"] = claims if result.converged else [
+        {**claim, "verdict": NOT_ASSESSED} for claim in claims]
     _sensing_figures(setup, result, cases, out)
     atomic_write_text(out / "report.md", sensing_report(setup, result, summary))
     return summary
@@ -523,6 +548,11 @@ def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
              f"Nominal: {'converged' if result.converged else 'NOT converged'} in "
              f"{result.iterations} iterations ({result.reason}); T = {result.lq_game.horizon}, "
              f"noise-free costs {', '.join(f'{c:.4g}' for c in result.costs)}.", "",
+             *([] if result.converged else [
+                 "**The nominal did not converge: it is no equilibrium, and the claims below "
+                 "are not assessed** (their numbers are shown for what they are worth; solve "
+                 "to convergence, e.g. with more [solver] max_iterations or some damping, "
+                 "for a verdict).", ""]),
              f"Sensors of every agent: GPS (σ = {s['gps_sigma']}), odometry (σ = "
              f"{s['odometry_sigma']}), range–bearing to each other agent (σ = "
              f"{s['range_sigma']}, {s['bearing_sigma']} rad). Process noise std per step: "
