@@ -16,12 +16,13 @@ import math
 import sys
 import tempfile
 import traceback
+import warnings
 
 from ._optional import require
 from ._signals import Interrupted, exit_status, raise_a_swallowed_signal, stop_on_signals
 from ._version import __version__
 from .argtypes import integer_at_least, positive_seconds, unit_interval
-from .errors import SparseLQGError
+from .errors import ScenarioWarning, SparseLQGError
 from .studies.compare import DASK_MIN_TASKS
 from .studies.engine import CONNECT_TIMEOUT, IN_PROCESS, WORKER_TIMEOUT
 
@@ -273,6 +274,27 @@ def main(argv=None) -> int:
             return exit_status(exc)
 
 
+@contextlib.contextmanager
+def _warnings_in_one_line():
+    """The package's warnings (ScenarioWarning) as one line each on stderr,
+    ``sparselqg: warning: ...``, each text once: Python's own format names a source
+    file and line of the package, and repeats a warning raised from two places."""
+    said, python_format = set(), warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, ScenarioWarning):
+            return python_format(message, category, filename, lineno, file, line)
+        text = one_line(str(message))
+        if text not in said:
+            said.add(text)
+            _say(f"sparselqg: warning: {text}")
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", ScenarioWarning)     # each text once, by show
+        warnings.showwarning = show
+        yield
+
+
 def _announce_compilation(args) -> None:
     """At a terminal, say once that the first run on a machine compiles the native
     solver (a minute on two cores; numba caches it for every later run), so that
@@ -293,7 +315,8 @@ def _main(argv) -> int:
         # a missing matplotlib is said before any work
         if args.command in FIGURE_COMMANDS:
             require("matplotlib", f"sparselqg {args.command} (its figures)")
-        COMMANDS[args.command](args)
+        with _warnings_in_one_line():
+            COMMANDS[args.command](args)
     except SparseLQGError as exc:
         print(f"sparselqg: error: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_USER_ERROR
