@@ -294,3 +294,21 @@ def test_lambda_scales_with_the_length_unit_as_docs_penalty_md_says(penalty, pow
         moved |= not np.array_equal(used(u, lam), original)
     assert moved
     assert len({used(1.0, lam).sum() for lam in lams}) > 1      # the range moves decisions
+
+
+def test_a_sweep_says_it_once_and_its_workers_say_nothing(tmp_path, capfd):
+    """Two tasks on two worker processes: one line, in the project's words (the
+    workers printed it with their source lines, once each)."""
+    from pathlib import Path
+
+    from sparselqg.cli import main
+
+    source = Path(__file__).resolve().parent.parent / "scenarios" / "two_player_partial.toml"
+    text = source.read_text().replace("[[0.01, 0.0], [0.0, 0.09]]", "[[0.01, 0.0], [0.0, 4.0]]")
+    (tmp_path / "s.toml").write_text(text)
+    (tmp_path / "sweep.toml").write_text(
+        'scenario = "s.toml"\nrollouts = 5\nseeds = [0]\n\n[grid]\nr_th = [0.5, 0.7]\n')
+    assert main(["sweep", str(tmp_path / "sweep.toml"), "--out", str(tmp_path / "out"),
+                 "--quiet"]) == 0
+    err = capfd.readouterr().err
+    assert err.count("ScenarioWarning") == 0 and err.count("noise variances") == 1, err

@@ -1224,7 +1224,7 @@ def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
     _check_consistent(game, observations, strategy)     # before the schedule reads them
     regularization = _costed(regularization, strategy, observations, sensor_costs)
     if penalty == "paper":
-        _warn_of_mixed_noise(observations)
+        warn_of_mixed_noise(observations)
         design = _lasso_design(game, strategy, observations, prior_cov, regularization, r_th,
                                solver, propagation, engine, store, store_stacked,
                                f"group lasso, {describe(regularization)}, solver {solver}")
@@ -1260,7 +1260,7 @@ def mixed_noise(observations) -> tuple[int, int, int, int, float] | None:
     return None
 
 
-def _warn_of_mixed_noise(observations) -> None:
+def warn_of_mixed_noise(observations) -> None:
     """Warn once (:class:`~sparselqg.errors.ScenarioWarning`) where the paper's
     penalty meets sensors of one agent whose noise differs by 100x or more: it
     penalises the gain blocks ‖K[ρ]‖, small for a noisy sensor and large for a

@@ -394,6 +394,10 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         spec = _parse(f"{source}: grid point {_canonical_json(point)}", scenario_doc, base,
                       scenario_source, {**fixed, **point})
         n_players = max(n_players, spec.scenario.game.n_players)
+        if spec.penalty == "paper":       # said here, once, not by every worker
+            from ..design import warn_of_mixed_noise
+
+            warn_of_mixed_noise(spec.scenario.observations)
         tasks.extend(SweepTask(_task_id(point, seed, fixed, inputs), point, seed, fixed,
                                scenario_doc, str(base), scenario_source, inputs,
                                resolved["matrix_files"]) for seed in seeds)
@@ -433,13 +437,19 @@ def run_sweep_task(task: SweepTask) -> dict:
         ``expected_cost`` (their sum) and ``mean_trace_Sigma_post`` (the agents'
         mean of the trace of Σ_post over the control steps).
     """
+    import warnings
+
     from .._parallel import one_core
+    from ..errors import ScenarioWarning
     from ..nash import solve_feedback_nash
     from .experiment import run_case
     from .metrics import mean_trace_post, overall_sensor_usage
 
     _check_matrix_files(task)
-    with one_core():
+    with one_core(), warnings.catch_warnings():
+        # a worker's warnings would print with their source lines, once per process:
+        # what a scenario warns of is said once, where the sweep is expanded
+        warnings.simplefilter("ignore", ScenarioWarning)
         spec = parse_run_spec(task.scenario_doc, Path(task.scenario_base),
                               task.scenario_source, task.overrides)
         strategy = solve_feedback_nash(spec.scenario.game)
