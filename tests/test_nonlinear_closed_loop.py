@@ -125,6 +125,23 @@ def test_the_monte_carlo_does_not_depend_on_its_chunks(linear_pair):
     assert not np.array_equal(monte_carlo(nl, 50, seed=6).cost, one.cost[:50])
 
 
+def test_a_game_given_to_the_monte_carlo_is_checked_as_the_solver_checks_it(linear_pair):
+    """Another game than the design's: of the result's sizes, and its functions called
+    at the nominal's x̄_0, their failure named (issue 28, item 9)."""
+    from sparselqg.nonlinear import NonlinearGame
+    _, game, *_ = linear_pair
+    nl = linear_pair[5]
+    with pytest.raises(SparseLQGError, match="game must be the NonlinearGame that result "
+                                             "solved, got str"):
+        monte_carlo(nl, 4, game="game")
+    failing = NonlinearGame(game.dynamics, [lambda x, u, t: x[0] / 0, game.stage_costs[1]],
+                            game.terminal_costs, state_dims=game.state_dims,
+                            control_dims=game.control_dims, horizon=game.horizon, W=game.W)
+    with pytest.raises(NotFiniteError, match=r"player 0's stage cost stage_costs\[0\]\(x0, u, "
+                                             r"0\) is not finite"):
+        monte_carlo(nl, 4, game=failing)
+
+
 def test_nonlinear_online_agents_replay_a_linear_rollout(linear_pair):
     """The nonlinear form's online estimators (the extended filter with the designed
     gains), fed a simulate rollout's scheduled measurements, give its estimates."""

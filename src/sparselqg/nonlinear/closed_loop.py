@@ -45,6 +45,7 @@ from ..simulate import (
 )
 from ..simulate import _draw as _draw_normals
 from ._jax import require_jax
+from .estimation import _check_same_game
 
 __all__ = ["NonlinearModel", "NonlinearMonteCarlo", "Consistency", "monte_carlo",
            "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE",
@@ -282,6 +283,9 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
     if game is None:
         raise SparseLQGError("monte_carlo needs the NonlinearGame: design with "
                              "design_about_nominal(..., game=game) or pass game=")
+    if game is not nl_design.nonlinear_game:     # checked by design_about_nominal otherwise
+        _check_same_game(game, nl_design.result)
+        game.check_point(nl_design.x0_mean, nl_design.result.u[0])
     play = _play(nl_design, game)
     root = _root_entropy(seed)
     N, T, n, m = len(play.models), play.T, game.n_states, game.n_controls
