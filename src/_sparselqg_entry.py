@@ -30,7 +30,11 @@ def main() -> int:
     install_handlers()
     from sparselqg.cli import main as run
 
-    status = run()
+    # once the answer is given, a late signal changes nothing (nor kills the exit
+    # unannounced): cli.main leaves the signals ignored from that moment on, and
+    # whatever it returns, so does Python's shutdown, which would give them back
+    # their default action
+    status = run(command=True)
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, signal.SIG_IGN)   # the answer is given: a late signal changes
-    return status                               # nothing (nor kills the exit unannounced)
+        signal.signal(signum, signal.SIG_IGN)
+    return status

@@ -675,7 +675,7 @@ def test_once_the_answer_is_given_no_signal_changes_the_exit(monkeypatch):
 
     stopping = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     before = {signum: signal.getsignal(signum) for signum in stopping}
-    monkeypatch.setattr(cli, "main", lambda: 0)
+    monkeypatch.setattr(cli, "main", lambda command=False: 0)
     try:
         assert _sparselqg_entry.main() == 0
         assert [signal.getsignal(signum) for signum in stopping] == [signal.SIG_IGN] * 3

@@ -17,8 +17,8 @@ import sys
 import threading
 from multiprocessing import resource_tracker
 
-__all__ = ["Interrupted", "exit_status", "stop_on_signals", "interrupts_left_to_this_process",
-           "raise_a_swallowed_signal"]
+__all__ = ["Interrupted", "answer_given", "exit_status", "stop_on_signals",
+           "interrupts_left_to_this_process", "raise_a_swallowed_signal"]
 
 #: The signals that stop a command: Ctrl-C, ``kill``, a closed terminal.
 STOPPING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -34,6 +34,10 @@ class Interrupted(KeyboardInterrupt):
 
 #: The signals whose exception was raised during this command, latest last.
 _RAISED: list[int] = []
+
+#: Whether the command's answer (its last line) is given: set by answer_given, for
+#: the block of stop_on_signals.
+_ANSWERED: list[bool] = []
 
 
 def _raise_interrupted(signum, frame):
@@ -66,10 +70,15 @@ def _quiet_about_signals(unraisable) -> None:
 
 
 @contextlib.contextmanager
-def stop_on_signals():
+def stop_on_signals(*, answered_then=None):
     """For the block, Ctrl-C raises KeyboardInterrupt and SIGTERM and SIGHUP raise
     :class:`Interrupted`; a signal that was ignored when the command started (as
-    ``nohup`` ignores SIGHUP) stays ignored. Outside the main thread, nothing changes."""
+    ``nohup`` ignores SIGHUP) stays ignored. Once :func:`answer_given`, they are
+    ignored. After the block the earlier handlers come back, or, where the answer
+    was given, ``answered_then`` if given (``signal.SIG_IGN`` for the command
+    itself, whose process ends with its answer: a late signal must not add a
+    second line or change the exit status). Outside the main thread, nothing
+    changes."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -78,15 +87,35 @@ def stop_on_signals():
         if handler is not signal.SIG_IGN:
             signal.signal(signum, _raise_interrupted)
     _RAISED.clear()
+    _ANSWERED.clear()
     unraisable_hook, sys.unraisablehook = sys.unraisablehook, _quiet_about_signals
     try:
         yield
     finally:
         sys.unraisablehook = unraisable_hook
         _RAISED.clear()
+        after = answered_then if _ANSWERED and answered_then is not None else None
+        _ANSWERED.clear()
         for signum, handler in previous.items():
-            if handler is not None:
+            if after is not None and handler is not signal.SIG_IGN:
+                signal.signal(signum, after)
+            elif handler is not None:
                 signal.signal(signum, handler)
+
+
+def answer_given() -> None:
+    """The command's answer (its last line: the results written, an error, the
+    interruption) is decided and about to be said: from now on, in the block of
+    :func:`stop_on_signals`, a stopping signal changes nothing, and one whose
+    exception was swallowed earlier is not raised again. Outside the main thread,
+    or outside such a block, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for signum in STOPPING:
+        if signal.getsignal(signum) is _raise_interrupted:
+            signal.signal(signum, signal.SIG_IGN)
+            _ANSWERED[:] = [True]
+    _RAISED.clear()
 
 
 @contextlib.contextmanager

@@ -13,13 +13,20 @@ import argparse
 import contextlib
 import errno
 import math
+import signal
 import sys
 import tempfile
 import traceback
 import warnings
 
 from ._optional import require
-from ._signals import Interrupted, exit_status, raise_a_swallowed_signal, stop_on_signals
+from ._signals import (
+    Interrupted,
+    answer_given,
+    exit_status,
+    raise_a_swallowed_signal,
+    stop_on_signals,
+)
 from ._version import __version__
 from .argtypes import integer_at_least, positive_seconds, unit_interval
 from .errors import ScenarioWarning, SparseLQGError
@@ -202,7 +209,7 @@ def _reproduce(args) -> None:
     reproduce(args.out, n_rollouts=args.rollouts, seed=args.seed, solver=args.solver,
               force=args.force, horizon=args.horizon, r_th=args.r_th,
               show_progress=not args.quiet)
-    print(f"results written to {args.out}/ (summary.json, report.md, figures, designs/)")
+    _answer(f"results written to {args.out}/ (summary.json, report.md, figures, designs/)")
 
 
 def _run(args) -> None:
@@ -218,10 +225,10 @@ def _run(args) -> None:
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
         # a nonlinear run (an iterative LQ game) carries its Nash certificate
         lines = summary_lines(summary) if "certificate" in summary else results_summary(summary)
-        print("\n".join(lines))
+        _answer("\n".join(lines))
     written = sorted(p.name + "/" * p.is_dir() for p in out.iterdir()
                      if not p.name.startswith("."))
-    print(f"results written to {out}/ ({', '.join(written)})")
+    _answer(f"results written to {out}/ ({', '.join(written)})")
 
 
 def _sweep(args) -> None:
@@ -230,7 +237,7 @@ def _sweep(args) -> None:
     out = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
                     resume=args.resume, force=args.force, show_progress=not args.quiet,
                     connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
-    print(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")
+    _answer(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")
 
 
 def _compare(args) -> None:
@@ -241,13 +248,13 @@ def _compare(args) -> None:
                   scheduler=args.scheduler, workers=args.workers,
                   force=args.force, show_progress=not args.quiet,
                   connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
-    print(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
+    _answer(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
 
 
 def _show(args) -> None:
     from .studies.show import saved_summary
 
-    print("\n".join(saved_summary(args.file)))
+    _answer("\n".join(saved_summary(args.file)))
 
 
 COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _compare,
@@ -256,20 +263,33 @@ COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _c
 FIGURE_COMMANDS = ("reproduce", "run", "sweep", "compare")
 
 
+def _answer(text: str, file=None) -> None:
+    """The command's answer, printed once no signal can change it
+    (:func:`~sparselqg._signals.answer_given`): a Ctrl-C a moment later adds no
+    second line and changes no exit status."""
+    answer_given()
+    print(text, file=sys.stdout if file is None else file)
+
+
 def _say(line: str) -> None:
     """One line on stderr; nothing if stderr is gone (a closed terminal's SIGHUP)."""
     with contextlib.suppress(OSError):
         print(line, file=sys.stderr)
 
 
-def main(argv=None) -> int:
-    with stop_on_signals():
+def main(argv=None, *, command: bool = False) -> int:
+    """The command line. ``command``: this process is the command itself (the
+    console script, ``python -m sparselqg``), which ends with its answer, so a
+    stopping signal after it stays ignored; in-process, the caller's handlers
+    come back."""
+    with stop_on_signals(answered_then=signal.SIG_IGN if command else None):
         try:
             status = _main(argv)
             raise_a_swallowed_signal()
             return status
         except KeyboardInterrupt as exc:      # Ctrl-C, SIGTERM or SIGHUP, even in argparse
             what = f"stopped by {exc}" if isinstance(exc, Interrupted) else "interrupted"
+            answer_given()
             _say(f"sparselqg: {what}; earlier results are untouched")
             return exit_status(exc)
 
@@ -318,14 +338,14 @@ def _main(argv) -> int:
         with _warnings_in_one_line():
             COMMANDS[args.command](args)
     except SparseLQGError as exc:
-        print(f"sparselqg: error: {one_line(str(exc))}", file=sys.stderr)
+        _answer(f"sparselqg: error: {one_line(str(exc))}", file=sys.stderr)
         return EXIT_USER_ERROR
     except OSError as exc:
         if exc.errno not in ENVIRONMENT_ERRNOS:
             return _internal_error(exc)
         where = f" ({exc.filename})" if exc.filename else ""
-        print(one_line(f"sparselqg: error: {exc.strerror}{where}; earlier results are "
-                       "untouched"), file=sys.stderr)
+        _answer(one_line(f"sparselqg: error: {exc.strerror}{where}; earlier results are "
+                         "untouched"), file=sys.stderr)
         return EXIT_USER_ERROR
     except Exception as exc:  # noqa: BLE001 - the one place that turns bugs into a log file
         return _internal_error(exc)
@@ -337,6 +357,6 @@ def _internal_error(exc: BaseException) -> int:
     with tempfile.NamedTemporaryFile("w", prefix="sparselqg-error-", suffix=".log",
                                      delete=False) as log:
         traceback.print_exception(exc, file=log)
-    print(one_line(f"sparselqg: internal error ({type(exc).__name__}: {exc}); full log in "
-                   f"{log.name}"), file=sys.stderr)
+    _answer(one_line(f"sparselqg: internal error ({type(exc).__name__}: {exc}); full log in "
+                     f"{log.name}"), file=sys.stderr)
     return EXIT_INTERNAL_ERROR
