@@ -38,7 +38,6 @@ __all__ = [
     "kalman_gain",
     "optimal_gain",
     "prior_solve",
-    "not_definite",
     "group_layout",
     "block_norms",
     "zero_is_optimal",
