@@ -13,8 +13,9 @@ it fails on another.
 Each kernel the processor supports (its instruction sets read from
 /proc/cpuinfo) runs the exposed test files in a fresh process, checked to have
 loaded that kernel (threadpoolctl); the kernel the suite itself just ran with is
-skipped unless ``--all`` is given. Elsewhere (no /proc/cpuinfo, not OpenBLAS)
-the script says so and checks nothing more. ``tests/test_blas_kernels.py``
+skipped unless ``--all`` is given; other arguments go to pytest (``-x``, ``-k
+...``). Elsewhere (no /proc/cpuinfo, not OpenBLAS) the script says so and checks
+nothing more. ``tests/test_blas_kernels.py``
 checks the agreement across kernels that the results guarantee.
 """
 
@@ -78,8 +79,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.partition("\n")[0])
     parser.add_argument("--all", action="store_true",
                         help="also the kernel this environment picks (the suite's own)")
-    parser.add_argument("pytest_args", nargs="*", help="passed on to pytest")
-    args = parser.parse_args(argv)
+    args, pytest_args = parser.parse_known_args(argv)        # the rest goes to pytest
     kernels = supported_kernels(cpu_flags())
     current = loaded_kernel(os.environ.get("OPENBLAS_CORETYPE"))
     if current is None or not kernels:
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
             continue
         print(f"blas_kernels: {kernel}: {' '.join(EXPOSED)}", flush=True)
         rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                              *EXPOSED, *args.pytest_args], cwd=ROOT, env=_environment(kernel))
+                              *EXPOSED, *pytest_args], cwd=ROOT, env=_environment(kernel))
         if rc != 0:
             failed.append(kernel)
     if failed:
