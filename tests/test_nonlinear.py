@@ -398,3 +398,14 @@ def test_certify_checks_its_arguments_and_refuses_a_non_finite_certificate():
     with pytest.raises(NotFiniteError, match="certify: player 0's cost under the strategy is "
                                              "not finite \\(inf\\)"):
         certify(game, np.ones(2), replace(result, u=huge))
+
+
+def test_the_check_point_is_at_the_solve_s_own_step_index():
+    """A function that fails only from step 5 on is named at start = 5, with that step."""
+    import jax.numpy as jnp
+    late = tiny_game(dynamics=lambda x, u, t: x * jnp.sqrt(4.0 - t) + jnp.concatenate([u, u]))
+    assert solve_ilq_game(late, np.ones(2), max_iterations=1).start == 0
+    with pytest.raises(NotFiniteError, match=r"^dynamics f\(x0, u, 5\) is not finite"):
+        solve_ilq_game(late, np.ones(2), start=5)
+    with pytest.raises(NotFiniteError, match=r"^dynamics f\(x0, u, 5\) is not finite"):
+        receding_horizon(late, np.ones(2), 1, start=5)

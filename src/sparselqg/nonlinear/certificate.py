@@ -245,7 +245,7 @@ def certify(game: NonlinearGame, x0, result, *, max_iterations: int = 200) -> Ce
         raise SparseLQGError(f"certify needs a NonlinearGame, got {type(game).__name__}")
     max_iterations = check_count("certify", "max_iterations", max_iterations)
     arrays, start = _strategy(game, result)
-    x0 = game.check_point(x0, arrays["u"][0])
+    x0 = game.check_point(x0, arrays["u"][0], start)
     kern = _kernels(game)
     T, m, N = game.horizon, game.n_controls, game.n_players
     times = np.arange(start, start + T + 1)

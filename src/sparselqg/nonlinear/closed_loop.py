@@ -285,7 +285,7 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
                              "design_about_nominal(..., game=game) or pass game=")
     if game is not nl_design.nonlinear_game:     # checked by design_about_nominal otherwise
         _check_same_game(game, nl_design.result)
-        game.check_point(nl_design.x0_mean, nl_design.result.u[0])
+        game.check_point(nl_design.x0_mean, nl_design.result.u[0], nl_design.result.start)
     play = _play(nl_design, game)
     root = _root_entropy(seed)
     N, T, n, m = len(play.models), play.T, game.n_states, game.n_controls

@@ -18,7 +18,7 @@ import numpy as np
 
 from .._checks import as_float_array, check_dims, check_horizon, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
-from ._arguments import check_number, checked_call
+from ._arguments import check_number, check_start, checked_call
 from ._jax import require_jax
 
 __all__ = ["NonlinearGame", "discretize", "Kernels"]
@@ -121,11 +121,12 @@ class NonlinearGame:
         return (f"NonlinearGame(N={self.n_players}, T={self.horizon}, n={self.n_states}, "
                 f"m={self.n_controls})")
 
-    def check_point(self, x0, u=None) -> np.ndarray:
-        """x0 as a float array, after evaluating f and every cost once at (x0, u, 0)
-        (u zero if omitted): a failure (tracing included), a value that is not a real
-        float64 array, a wrong shape or a non-finite value is refused naming the
-        function (:func:`~sparselqg.nonlinear._arguments.checked_call`). Each function
+    def check_point(self, x0, u=None, start: int = 0) -> np.ndarray:
+        """x0 as a float array, after evaluating f and every cost once at (x0, u, start)
+        (u zero if omitted; the terminal costs at start + T): a failure (tracing
+        included), a value that is not a real float64 array, a wrong shape or a
+        non-finite value is refused naming the function
+        (:func:`~sparselqg.nonlinear._arguments.checked_call`). Each function
         is evaluated compiled (:attr:`Kernels.step`, :attr:`Kernels.stage_costs`,
         :attr:`Kernels.terminal_costs`: compiled on the first check, a few microseconds
         after), so that a receding-horizon re-solve re-checks its new x0 at no cost."""
@@ -139,9 +140,10 @@ class NonlinearGame:
         if u.shape != (m,):
             raise DimensionError(f"u has shape {u.shape}, expected ({m},)")
         kernels = self.kernels
-        t, T = np.int64(0), np.int64(self.horizon)
-        calls = [("dynamics f(x0, u, 0)", lambda: kernels.step(x0, u, t), (n,))]
-        calls += [(f"player {i}'s stage cost stage_costs[{i}](x0, u, 0)",
+        t = np.int64(check_start("check_point", start, self.horizon))
+        T = t + np.int64(self.horizon)
+        calls = [(f"dynamics f(x0, u, {t})", lambda: kernels.step(x0, u, t), (n,))]
+        calls += [(f"player {i}'s stage cost stage_costs[{i}](x0, u, {t})",
                    lambda fn=fn: fn(x0, u, t), ()) for i, fn in enumerate(kernels.stage_costs)]
         calls += [(f"player {i}'s terminal cost terminal_costs[{i}](x0, T)",
                    lambda fn=fn: fn(x0, T), ()) for i, fn in enumerate(kernels.terminal_costs)]

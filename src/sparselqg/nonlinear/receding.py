@@ -64,7 +64,7 @@ def receding_horizon(game: NonlinearGame, x0, steps: int, *, start: int = 0,
     steps = check_count("receding_horizon", "steps", steps)
     start = check_start("receding_horizon", start, steps + game.horizon)
     first_controls = solve_options.pop("initial_controls", None)
-    x = game.check_point(x0)
+    x = game.check_point(x0, start=start)
     states, controls, solves, seconds = [x], [], [], []
     warm = first_controls
     for k in range(steps):
