@@ -292,7 +292,8 @@ def test_a_sensor_that_fails_at_a_point_is_named_with_its_agent():
     x = np.zeros(4)
     wrong = NonlinearObservations([[gps()], [Sensor("sonar", lambda x, t: x[:3], np.eye(2))]])
     with pytest.raises(DimensionError, match="agent 1's sensor 'sonar': h.x, t. at t=0 returned "
-                                             r"shape \(3,\), expected \(2,\)"):
+                                             r"shape \(3,\), expected \(2,\) \(its noise is "
+                                             "2 × 2\\)"):
         wrong.check_point(x)
     outside = NonlinearObservations([[gps((4, 5))]])
     with pytest.raises(SparseLQGError, match="agent 0's sensor 'gps': h.x, t. at t=0 fails: "
@@ -359,7 +360,8 @@ def test_a_sensor_that_cannot_serve_is_named_with_its_agent_at_the_check(h, mess
 
 def test_a_step_index_beyond_int64_is_refused_naming_it():
     sensing = NonlinearObservations([[gps()]])
-    with pytest.raises(SparseLQGError, match="check_point: t must be a non-negative integer"):
+    with pytest.raises(SparseLQGError, match=r"check_point: t must be a non-negative integer "
+                                             r"of at most 9223372036854775807 \(2\*\*63 - 1: "):
         sensing.check_point(np.ones(4), t=10**30)
     with pytest.raises(SparseLQGError, match="linearize: start must be a non-negative integer"):
         sensing.linearize(np.ones((3, 4)), start=-1)

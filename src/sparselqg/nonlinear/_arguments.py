@@ -50,9 +50,10 @@ def check_flag(where: str, name: str, value) -> bool:
 def check_start(where: str, start, steps: int, name: str = "start") -> int:
     """A non-negative int step index whose ``steps`` later steps are int64 too."""
     if not is_integer(start) or start < 0 or start > LARGEST_STEP - steps:
+        limit = "2**63 - 1" + (f" - {steps}" if steps else "")
         raise SparseLQGError(f"{where}: {name} must be a non-negative integer of at most "
-                             f"{LARGEST_STEP - steps} (2**63 - 1 - {steps}: the step indices "
-                             f"are int64), got {start!r}")
+                             f"{LARGEST_STEP - steps} ({limit}: the step indices are int64), "
+                             f"got {start!r}")
     return int(start)
 
 
@@ -70,13 +71,14 @@ def _first_line(exc: BaseException) -> str:
     return f"{name}: {text.splitlines()[0].rstrip('.')}" if text else name
 
 
-def checked_call(role: str, call, shape: tuple) -> np.ndarray:
+def checked_call(role: str, call, shape: tuple, shape_note: str = "") -> np.ndarray:
     """``call()``, one compiled evaluation of a user function, as a float64 array of
     ``shape``; ``role`` names the function (``"player 1's stage cost
     stage_costs[1](x0, u, 0)"``). A failure (any exception: the function is the
     user's, and tracing it raises JAX's own), a value that is not an array (a list),
     not real float64 (an int, complex or float32), of another shape or not finite is
-    refused in one line naming ``role``, with the original error's first line."""
+    refused in one line naming ``role``, with the original error's first line
+    (``shape_note`` said after a wrong shape: where the expected one comes from)."""
     jax, _ = require_jax()
     try:
         value = call()
@@ -91,7 +93,8 @@ def checked_call(role: str, call, shape: tuple) -> np.ndarray:
                              f"ones{DTYPE_HINTS.get(value.dtype.kind, '')}")
     value = np.asarray(value)
     if value.shape != shape:
-        raise DimensionError(f"{role} returned shape {value.shape}, expected {shape}")
+        raise DimensionError(f"{role} returned shape {value.shape}, expected {shape}"
+                             f"{shape_note}")
     if not np.isfinite(value).all():
         raise NotFiniteError(f"{role} is not finite ({value})")
     return value

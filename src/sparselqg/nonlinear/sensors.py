@@ -333,7 +333,8 @@ class NonlinearObservations:
         for i, own in enumerate(self.sensors):
             for s, h in zip(own, self.kernels.sensors[i], strict=True):
                 checked_call(f"agent {i}'s sensor {s.name!r}: h(x, t) at t={t}",
-                             lambda h=h: h(x, t), (s.size,))
+                             lambda h=h: h(x, t), (s.size,),
+                             f" (its noise is {s.size} × {s.size})")
 
     def _batch(self, x, t):
         """(b, n) states and (b,) step indices from x (..., n) and t (one index, or
