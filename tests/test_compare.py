@@ -14,6 +14,7 @@ from sparselqg import schedules
 from sparselqg.cli import COMMANDS, build_parser
 from sparselqg.errors import ScenarioError, SparseLQGError
 from sparselqg.studies import compare as compare_module
+from sparselqg.studies.cases import builtin_scenario
 from sparselqg.studies.compare import (
     CompareTask,
     compare,
@@ -53,7 +54,10 @@ def formation():
 
 def test_compare_writes_csv_figure_and_summary(short_run, formation):
     rows = read_rows(short_run / "comparison.csv")
-    tasks = comparison_tasks(3, lambda_grid(formation[0]))
+    grid = lambda_grid(formation[0])
+    lambdas = [float(r["parameter"]) for r in rows[::2] if r["method"] == "group_lasso"]
+    assert set(grid) <= set(lambdas)                 # the log-spaced grid, and its bisections
+    tasks = comparison_tasks(3, lambdas)
     assert len(rows) == 2 * len(tasks)
     assert list(rows[0]) == ["method", "parameter", "gains", "sensor_usage",
                              "expected_cost_R1", "expected_cost_R2", "expected_cost_R3",
@@ -190,7 +194,7 @@ def test_a_custom_scenario_spans_usage_from_all_to_none(tmp_path):
     usage = [float(r["sensor_usage"]) for r in lasso]
     assert usage[0] == 1.0 and usage[-1] == 0.0
     assert sum(0.0 < u < 1.0 for u in usage) >= 5
-    assert "No group-lasso design falls" not in (out / "comparison.md").read_text()
+    assert "No group lasso design falls" not in (out / "comparison.md").read_text()
 
 
 def test_lambdas_and_horizon_of_a_custom_file(tmp_path):
@@ -268,3 +272,160 @@ def test_both_penalty_forms_on_their_own_grids():
     assert whitened_top == pytest.approx(largest, rel=1e-12)
     with pytest.raises(ScenarioError, match="--penalty must be one of"):
         cmp.run_comparison(sc, penalty="units")
+
+
+# ------------------------------------------- the scenario's penalty; the whole usage curve
+
+
+def mixed_noise_platoon(n_vehicles=3, horizon=8, dt=0.5):
+    """A platoon on a line, vehicle j's state (position, speed): each agent reads the
+    GPS position of every vehicle (σ = 3 m), a radar gap to the vehicle ahead
+    (σ = 0.1 m; the leader's to its follower) and its own wheel speed (σ = 0.05 m/s):
+    noise levels 60× apart within one agent. Player i keeps its speed low and its gap
+    (the leader: its position) near zero."""
+    from sparselqg.scenarios.base import Scenario
+
+    N, n = n_vehicles, 2 * n_vehicles
+    A, B = np.eye(n), np.zeros((n, N))
+    for j in range(N):
+        A[2 * j, 2 * j + 1] = dt
+        B[2 * j:2 * j + 2, j] = 0.5 * dt**2, dt
+
+    def row(*entries):
+        r = np.zeros(n)
+        for k, value in entries:
+            r[k] = value
+        return r
+
+    ahead = [1 if i == 0 else i - 1 for i in range(N)]
+    Q = np.zeros((N, horizon + 1, n, n))
+    R = np.zeros((N, horizon, N, N))
+    C, V = [], []
+    for i in range(N):
+        kept = row((0, 1.0)) if i == 0 else row((2 * ahead[i], 1.0), (2 * i, -1.0))
+        Q[i] = np.outer(kept, kept) + np.outer(row((2 * i + 1, 1.0)), row((2 * i + 1, 1.0)))
+        R[i, :, i, i] = 1.0
+        C.append(np.array([*(row((2 * j, 1.0)) for j in range(N)),
+                           row((2 * ahead[i], 1.0), (2 * i, -1.0)), row((2 * i + 1, 1.0))]))
+        V.append(np.diag([3.0**2] * N + [0.1**2, 0.05**2]))
+    W = np.diag(np.tile([1e-3, 1e-2], N))
+    game = sl.LQGame(A, B, Q, np.zeros((N, horizon + 1, n)), R, np.zeros((N, horizon, N)), W,
+                     state_dims=[2] * N, control_dims=[1] * N, horizon=horizon)
+    names = [[f"gps{j + 1}" for j in range(N)] + ["gap", "speed"]] * N
+    obs = sl.Observations(C, V, [[1] * (N + 2)] * N, names)
+    x0 = np.zeros(n)
+    x0[0::2] = -10.0 * np.arange(N)
+    return Scenario(game, obs, np.diag(np.tile([25.0, 1.0], N)), x0, name="platoon",
+                    params={"horizon": horizon, "dt": dt})
+
+
+@pytest.fixture(scope="module")
+def platoon_rows():
+    return run_comparison(mixed_noise_platoon(), n_rollouts=5, workers=0, penalty="both")
+
+
+def lasso_curve(rows, method):
+    """(λ, usage) of a lasso method's rows with the paper's gains, λ increasing."""
+    points = sorted((float(r["parameter"]), float(r["sensor_usage"])) for r in rows
+                    if r["method"] == method and r["gains"] == "paper")
+    return [lam for lam, _ in points], [u for _, u in points]
+
+
+@pytest.mark.parametrize("method", ["group_lasso", "whitened_lasso"])
+def test_the_default_grid_leaves_no_gap_in_usage_over_ten_points(platoon_rows, method):
+    """On mixed sensor noise the log-spaced grid jumps in usage (the whitened lasso
+    from 100 % at λ = 0 to 7 % at its first positive λ); bisection in log λ closes
+    every gap to 10 points, or says why a gap is left (a jump, the cap)."""
+    lambdas, usage = lasso_curve(platoon_rows, method)
+    assert usage[0] == 1.0 and usage[-1] == 0.0
+    assert lambdas == sorted(set(lambdas)) and len(lambdas) <= compare_module.MAX_LAMBDAS
+    gaps = np.abs(np.diff(usage))
+    left = compare_module.usage_gaps(lambdas, usage)
+    assert [(g.low, g.high) for g in left] == \
+        [(lambdas[k], lambdas[k + 1]) for k in np.flatnonzero(gaps > 0.1 + 1e-9)]
+    assert all(g.reason in ("jump", "cap") for g in left)
+    assert gaps.max() <= 0.1 + 1e-9 or left
+    # the csv's rows are the lasso's λ in increasing order, both gains each
+    methods = [r["method"] for r in platoon_rows]
+    first = methods.index(method)
+    block = platoon_rows[first:first + 2 * len(lambdas)]
+    assert [r["parameter"] for r in block[::2]] == lambdas
+    assert [r["gains"] for r in block] == ["paper", "refit"] * len(lambdas)
+
+
+def test_gaps_that_bisection_cannot_close_are_named():
+    gaps = compare_module.usage_gaps([0.0, 1.0, 2.0, 2.001, 5.0], [1.0, 0.95, 0.5, 0.2, 0.0])
+    assert [(g.low, g.high, g.reason) for g in gaps] == \
+        [(1.0, 2.0, "open"), (2.0, 2.001, "jump"), (2.001, 5.0, "open")]
+    lambdas = list(np.geomspace(1.0, 2.0, compare_module.MAX_LAMBDAS))
+    capped = compare_module.usage_gaps(lambdas, [1.0] * (len(lambdas) - 1) + [0.0])
+    assert [g.reason for g in capped] == ["cap"]
+
+
+def test_the_report_says_how_far_the_grid_was_refined(tmp_path, platoon_rows):
+    sc = mixed_noise_platoon()
+    write_comparison(tmp_path, platoon_rows, sc, {"r_th": 0.5, "solver": "native",
+                                                  "rollouts": 5, "seed": 0})
+    report = (tmp_path / "comparison.md").read_text()
+    for method in ("group_lasso", "whitened_lasso"):
+        widest = np.max(np.abs(np.diff(lasso_curve(platoon_rows, method)[1])))
+        assert f"({method}, docs/penalty.md) at " in report
+        assert f"The largest gap in usage between neighbouring λ is {100 * widest:.1f} " \
+               "points" in report
+
+
+def test_the_refined_grid_is_the_same_on_dask():
+    sc = mixed_noise_platoon(horizon=6)
+    here = run_comparison(sc, n_rollouts=3, workers=0, penalty="whitened")
+    on_dask = run_comparison(sc, n_rollouts=3, workers=2, penalty="whitened")
+    assert here == on_dask
+    assert len(lasso_curve(here, "whitened_lasso")[0]) > compare_module.N_LAMBDAS + 1
+
+
+def test_a_whitened_scenario_file_runs_and_names_the_whitened_lasso(tmp_path):
+    """[design] penalty = "whitened" is the penalty compare runs, labelled as such;
+    --penalty overrides it."""
+    path = tmp_path / "white.toml"
+    path.write_text('[scenario]\nbuiltin = "formation"\nhorizon = 4\n\n'
+                    '[design]\npenalty = "whitened"\n')
+    out = compare(str(path), tmp_path / "out", n_rollouts=3, workers=0, show_progress=False)
+    rows = read_rows(out / "comparison.csv")
+    lasso = {r["method"] for r in rows} & {"group_lasso", "whitened_lasso"}
+    assert lasso == {"whitened_lasso"}
+    sc = builtin_scenario("formation", {"horizon": 4})
+    top = max(float(r["parameter"]) for r in rows if r["method"] == "whitened_lasso")
+    assert top == pytest.approx(zero_lambda(sc, penalty="whitened"), rel=1e-12)
+    report = (out / "comparison.md").read_text()
+    # every band says where the whitened lasso stands, and nothing of a lasso not run
+    assert report.count("whitened group lasso") >= 4 and "No group lasso" not in report
+    assert "group-lasso" not in report
+    compare_command([str(path), "--out", str(tmp_path / "paper"), "--penalty", "paper",
+                     "--rollouts", "3", "--workers", "0", "--quiet"])
+    paper = {r["method"] for r in read_rows(tmp_path / "paper" / "comparison.csv")}
+    assert "group_lasso" in paper and "whitened_lasso" not in paper
+
+
+def test_a_scenario_files_sensor_costs_weigh_the_lasso(tmp_path):
+    """design.sensor_costs multiply each sensor's λ in compare as in run; the grid's
+    top is the smallest λ that uses no sensor with them."""
+    path = tmp_path / "costly.toml"
+    path.write_text('[scenario]\nbuiltin = "formation"\nhorizon = 4\n\n'
+                    '[design]\nsensor_costs = [[2, 3, 4], [2, 3, 4], [2, 3, 4]]\n')
+    out = compare(str(path), tmp_path / "out", n_rollouts=3, workers=0, show_progress=False)
+    rows = [r for r in read_rows(out / "comparison.csv") if r["method"] == "group_lasso"]
+    sc = builtin_scenario("formation", {"horizon": 4})
+    costs = [[2, 3, 4]] * 3
+    top = zero_lambda(sc, sensor_costs=costs)
+    assert max(float(r["parameter"]) for r in rows) == pytest.approx(top, rel=1e-12)
+    assert top < zero_lambda(sc)
+    strategy = sl.solve_feedback_nash(sc.game)
+    design = sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularization(top),
+                                 sensor_costs=costs)
+    assert not any(u.any() for u in design.used)
+    row = next(r for r in rows if r["gains"] == "paper" and 0 < float(r["sensor_usage"]) < 1)
+    lam = float(row["parameter"])
+    direct = sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularization(lam),
+                                 sensor_costs=costs)
+    assert float(row["expected_cost"]) == pytest.approx(
+        sl.expected_cost(sc.game, strategy, sc.observations, direct, sc.x0_mean,
+                         sc.prior_cov).sum(), rel=1e-10)

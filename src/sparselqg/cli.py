@@ -185,11 +185,13 @@ def _add_compare_parser(sub) -> None:
     parser.add_argument("--lambdas", metavar="L1,L2,...", type=lambda_list, default=None,
                         help="the group lasso's λ, comma-separated (default: 0 and 20 "
                              "values log-spaced up to the smallest λ that uses no sensor, "
-                             "computed from the problem)")
-    parser.add_argument("--penalty", choices=("paper", "whitened", "both"), default="paper",
-                        help="the group lasso's penalty: the paper's (default), the whitened "
-                             "one that does not depend on the sensors' units "
-                             "(docs/penalty.md), or both, each on its own λ grid")
+                             "computed from the problem, then bisected until no two "
+                             "neighbouring λ differ by more than 10 points of usage)")
+    parser.add_argument("--penalty", choices=("paper", "whitened", "both"), default=None,
+                        help="the group lasso's penalty: the paper's, the whitened one that "
+                             "does not depend on the sensors' units (docs/penalty.md), or "
+                             "both, each on its own λ grid (default: the scenario file's "
+                             "design.penalty; the paper's for a built-in scenario)")
     parser.add_argument("--workers", metavar="K", type=integer_at_least(0), default=None,
                         help="worker processes of the local Dask cluster (default: the "
                              f"number of cores when there are more than {DASK_MIN_TASKS} "

@@ -29,6 +29,7 @@ on any engine.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 from dataclasses import dataclass
@@ -43,14 +44,16 @@ from .engine import (
     check_local_workers,
     check_scheduler_address,
     check_seconds,
+    dask_client,
     run_tasks,
 )
 from .outputs import atomic_write_csv, atomic_write_text, results_folder
 
 __all__ = ["PAPER_LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS",
-           "DASK_MIN_TASKS", "N_LAMBDAS", "CompareTask", "CompareSetting", "zero_lambda",
-           "lambda_grid", "comparison_tasks", "run_compare_task", "run_comparison",
-           "write_comparison", "compare"]
+           "DASK_MIN_TASKS", "N_LAMBDAS", "MAX_USAGE_GAP", "MAX_LAMBDAS", "CompareTask",
+           "CompareSetting", "UsageGap", "zero_lambda", "lambda_grid", "usage_gaps",
+           "comparison_tasks", "run_compare_task", "run_comparison", "write_comparison",
+           "compare"]
 
 #: The λ grid sized for the paper's formation game (earlier versions' default; pass it
 #: as ``lambdas`` to compare with them).
@@ -82,6 +85,16 @@ USAGE_BINS = ((0.0, 0.10), (0.10, 0.25), (0.25, 0.50), (0.50, 1.0))
 BUDGETS = (0.05, 0.10, 0.25, 1 / 3, 0.50, 0.75, 1.0)
 #: Costs this close (relative) count as tied in the summary.
 TIE_RTOL = 1e-9
+#: The default grid is refined until neighbouring λ differ by at most this in usage.
+MAX_USAGE_GAP = 0.10
+#: Usages closer than this count as equal (they are ratios of counts).
+USAGE_ATOL = 1e-9
+#: At most this many λ per penalty form after refinement (a gap left is said so).
+MAX_LAMBDAS = 80
+#: A gap between λ this close (relative) is a jump of usage that bisection leaves.
+JUMP_RTOL = 1e-3
+#: A gap from λ = 0 whose upper λ is below the grid's top times this is a jump at 0.
+ZERO_FLOOR = 1e-18
 #: More tasks than this run on Dask unless ``workers=0``.
 DASK_MIN_TASKS = 20
 GAIN_OPTIONS = ("paper", "refit")
@@ -115,33 +128,38 @@ class CompareSetting:
     solver: str
     n_rollouts: int
     seed: int
+    sensor_costs: list | None = None
 
 
-def _largest_zero_threshold(design, observations) -> float:
-    """The largest ‖2(SM)[ρ]‖_F over agents, steps and sensors, from the design's own
-    prior covariances (S = Σ⁻Cᵀ, M = CΣ⁻Cᵀ + V; gains module docstring)."""
+def _largest_zero_threshold(design, observations, sensor_costs=None) -> float:
+    """The largest ‖2(SM)[ρ]‖_F / c_ρ over agents, steps and sensors, from the design's
+    own prior covariances (S = Σ⁻Cᵀ, M = CΣ⁻Cᵀ + V; gains module docstring; c_ρ the
+    sensor's cost, which multiplies its λ, 1 where none is given)."""
     from ..gains import block_norms, group_layout, innovation
 
     largest = 0.0
     for i in range(observations.n_agents):
         starts, _ = group_layout(observations.groups[i])
+        costs = 1.0 if sensor_costs is None else np.asarray(sensor_costs[i], dtype=float)
         for t, Sigma in enumerate(design.Sigma_prior[i]):
             M, S = innovation(Sigma, observations.C[i][t], observations.V[i][t])
-            largest = max(largest, float(np.max(2.0 * block_norms(S @ M, starts))))
+            largest = max(largest, float(np.max(2.0 * block_norms(S @ M, starts) / costs)))
     return largest
 
 
 def _observations_for(scenario, penalty: str):
     """The observations whose lasso the penalty form solves: the scenario's, or
     their whitened model (:func:`sparselqg.design.whitened_observations`)."""
+    # over the game's horizon: constant observations hold one step (Observations.over)
+    observations = scenario.observations.over(scenario.game.horizon)
     if penalty == "whitened":
         from ..design import whitened_observations
 
-        return whitened_observations(scenario.observations)[0]
-    return scenario.observations
+        return whitened_observations(observations)[0]
+    return observations
 
 
-def zero_lambda(scenario, strategy=None, penalty: str = "paper") -> float:
+def zero_lambda(scenario, strategy=None, penalty: str = "paper", sensor_costs=None) -> float:
     """The smallest constant λ at which the group lasso uses no sensor at all.
 
     K = 0 is the lasso's minimiser iff ‖2(SM)[ρ]‖_F ≤ λ for every sensor ρ
@@ -160,6 +178,9 @@ def zero_lambda(scenario, strategy=None, penalty: str = "paper") -> float:
     penalty : {"paper", "whitened"}
         The lasso's form: the whitened one reads the thresholds of the whitened
         measurement model (the priors are the same in either coordinates).
+    sensor_costs : sequence of N sequences of float, optional
+        Each sensor's cost, which multiplies its λ (as in
+        :func:`~sparselqg.design_estimator`): its threshold is divided by it.
 
     Returns
     -------
@@ -179,7 +200,16 @@ def zero_lambda(scenario, strategy=None, penalty: str = "paper") -> float:
     True
     """
     _, unused = _problem(scenario, strategy)
-    return _largest_zero_threshold(unused, _observations_for(scenario, penalty))
+    return _largest_zero_threshold(unused, _observations_for(scenario, penalty),
+                                   _checked_costs(scenario, sensor_costs))
+
+
+def _checked_costs(scenario, sensor_costs):
+    """The sensor costs as :func:`~sparselqg.design_estimator` checks them (None: none)."""
+    from ..design import check_sensor_costs
+
+    return None if sensor_costs is None else check_sensor_costs(sensor_costs,
+                                                                scenario.observations)
 
 
 def _problem(scenario, strategy):
@@ -195,7 +225,7 @@ def _problem(scenario, strategy):
 
 
 def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS,
-                penalty: str = "paper") -> tuple[float, ...]:
+                penalty: str = "paper", sensor_costs=None) -> tuple[float, ...]:
     """The default λ grid of ``compare``: 0 and ``n`` values log-spaced up to
     :func:`zero_lambda`, so that sensor usage spans 100 % to 0 % on any problem.
 
@@ -213,6 +243,8 @@ def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS,
         How many positive λ.
     penalty : {"paper", "whitened"}
         The lasso's form (see :func:`zero_lambda`).
+    sensor_costs : sequence of N sequences of float, optional
+        As for :func:`zero_lambda`.
 
     Returns
     -------
@@ -230,16 +262,92 @@ def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS,
     from .. import schedules
 
     n = _check_count("n", n, 1)
+    sensor_costs = _checked_costs(scenario, sensor_costs)
     strategy, unused = _problem(scenario, strategy)
     sc = scenario
     observations = _observations_for(sc, penalty)
-    top = _largest_zero_threshold(unused, observations)
+    top = _largest_zero_threshold(unused, observations, sensor_costs)
     if top == 0.0:
         return (0.0,)
     dense = schedules.schedule_design(sc.game, strategy, sc.observations, sc.prior_cov,
                                       schedules.dense(), store=("Sigma_prior",))
-    low = min(_largest_zero_threshold(dense, observations), top) / BELOW_DENSE
+    low = min(_largest_zero_threshold(dense, observations, sensor_costs), top) / BELOW_DENSE
     return (0.0, *(float(lam) for lam in np.geomspace(low, top, n)))
+
+
+@dataclass(frozen=True)
+class UsageGap:
+    """Two neighbouring λ of a grid whose sensor usages differ by more than
+    :data:`MAX_USAGE_GAP`, and why bisection leaves the gap (:data:`GAP_REASONS`)."""
+
+    low: float
+    high: float
+    usage_low: float
+    usage_high: float
+    reason: str
+
+    @property
+    def size(self) -> float:
+        return abs(self.usage_high - self.usage_low)
+
+
+def usage_gaps(lambdas, usage) -> list[UsageGap]:
+    """The gaps in sensor usage of more than :data:`MAX_USAGE_GAP` between neighbouring λ.
+
+    A gap is ``"open"`` while bisection can still close it; ``"jump"`` where its
+    two λ are within :data:`JUMP_RTOL` of each other (or the lower is 0 and the
+    upper :data:`ZERO_FLOOR` times the grid's top): usage is a step function of λ
+    (a sensor at a step is used or not, and the reset rule drops a sensor whole),
+    so a gap that narrowing λ no longer shrinks is a discontinuity; ``"cap"`` where
+    the grid already holds :data:`MAX_LAMBDAS` values.
+
+    Parameters
+    ----------
+    lambdas : sequence of float
+        Increasing.
+    usage : sequence of float
+        The sensor usage of the design at each λ.
+
+    Examples
+    --------
+    >>> [(g.low, g.high, g.reason) for g in usage_gaps([0.0, 1.0, 2.0, 2.001],
+    ...                                                [1.0, 0.95, 0.5, 0.2])]
+    [(1.0, 2.0, 'open'), (2.0, 2.001, 'jump')]
+    """
+    if len(lambdas) < 2:
+        return []
+    top = lambdas[-1]
+    gaps = []
+    for low, high, u_low, u_high in zip(lambdas[:-1], lambdas[1:], usage[:-1], usage[1:],
+                                        strict=True):
+        if abs(u_high - u_low) <= MAX_USAGE_GAP + USAGE_ATOL:
+            continue
+        narrow = high <= top * ZERO_FLOOR if low == 0 else high <= low * (1 + JUMP_RTOL)
+        reason = "jump" if narrow else "cap" if len(lambdas) >= MAX_LAMBDAS else "open"
+        gaps.append(UsageGap(low, high, u_low, u_high, reason))
+    return gaps
+
+
+def _between(low: float, high: float) -> float:
+    """The λ that bisects (low, high) in log λ; from 0, :data:`BELOW_DENSE` below high."""
+    return high / BELOW_DENSE if low == 0 else float(np.sqrt(low) * np.sqrt(high))
+
+
+def _curve(found: dict, method: str) -> tuple[list[float], list[float]]:
+    """(λ increasing, usage of each) of one lasso method's tasks run so far."""
+    points = sorted((task.parameter, rows[0]["sensor_usage"]) for task, rows in found.items()
+                    if task.method == method)
+    return [lam for lam, _ in points], [u for _, u in points]
+
+
+def _bisections(found: dict, method: str) -> list[CompareTask]:
+    """The tasks that bisect a lasso method's open gaps, the widest first, within
+    :data:`MAX_LAMBDAS`: a function of the usages alone, so the same on any engine."""
+    lambdas, usage = _curve(found, method)
+    gaps = sorted((gap for gap in usage_gaps(lambdas, usage) if gap.reason == "open"),
+                  key=lambda gap: (-gap.size, gap.low))
+    return [CompareTask(method, _between(gap.low, gap.high))
+            for gap in gaps[:MAX_LAMBDAS - len(lambdas)]]
 
 
 def comparison_tasks(max_sensors: int, lambdas=PAPER_LAMBDAS, periods=PERIODS,
@@ -298,7 +406,8 @@ def _designs(task: CompareTask, setting: CompareSetting):
     if task.method in LASSO_PENALTIES:
         paper = design_estimator(*args, ConstantRegularization(task.parameter),
                                  r_th=setting.r_th, solver=setting.solver,
-                                 penalty=LASSO_PENALTIES[task.method])
+                                 penalty=LASSO_PENALTIES[task.method],
+                                 sensor_costs=setting.sensor_costs)
         return [("paper", paper), ("refit", schedules.refit_design(*args, paper))]
     schedule = {
         "dense": schedules.dense,
@@ -378,7 +487,7 @@ def check_lambdas(name: str, lambdas) -> tuple[float, ...]:
 
 def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
                    n_rollouts: int = 200, seed: int = 0, tasks=None, lambdas=None,
-                   penalty: str = "paper",
+                   penalty: str = "paper", sensor_costs=None,
                    scheduler: str | None = None, workers: int | None = None,
                    show_progress: bool = False, connect_timeout: float = CONNECT_TIMEOUT,
                    worker_timeout: float = WORKER_TIMEOUT) -> list[dict]:
@@ -396,11 +505,17 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
         Default :func:`comparison_tasks` for the scenario, with ``lambdas``.
     lambdas : sequence of float, optional
         The group lasso's λ when ``tasks`` is not given; default
-        :func:`lambda_grid` of the scenario (usage from 100 % to 0 %).
+        :func:`lambda_grid` of the scenario (usage from 100 % to 0 %), refined by
+        bisection in log λ until no two neighbouring λ differ by more than
+        :data:`MAX_USAGE_GAP` in sensor usage (at most :data:`MAX_LAMBDAS` λ;
+        :func:`usage_gaps` says why a gap is left). Given λ are run as given.
     penalty : {"paper", "whitened", "both"}
         Which group lasso(s) the default tasks hold: the paper's penalty
         (``group_lasso``), the whitened one (``whitened_lasso``, with its own
         default grid), or both.
+    sensor_costs : sequence of N sequences of float, optional
+        Each sensor's cost, multiplying its λ in every group-lasso design (as in
+        :func:`~sparselqg.design_estimator`; the default grid allows for them).
     scheduler : str, optional
         A Dask scheduler's address; None for a LocalCluster when there are more
         than :data:`DASK_MIN_TASKS` tasks (in this process otherwise).
@@ -460,31 +575,70 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
     if penalty not in PENALTY_CHOICES:
         raise ScenarioError(f"--penalty must be one of {sorted(PENALTY_CHOICES)}, got "
                             f"{penalty!r}")
+    sensor_costs = _checked_costs(scenario, sensor_costs)
+    refine = ()
     if tasks is None:
-        grids = {form: (lambda_grid(scenario, strategy, penalty=form) if lambdas is None
-                        else check_lambdas("--lambdas", lambdas))
+        grids = {form: (lambda_grid(scenario, strategy, penalty=form, sensor_costs=sensor_costs)
+                        if lambdas is None else check_lambdas("--lambdas", lambdas))
                  for form in PENALTY_CHOICES[penalty]}
         tasks = comparison_tasks(max(obs.n_sensors(i) for i in range(obs.n_agents)),
                                  grids.get("paper", ()),
                                  whitened_lambdas=grids.get("whitened", ()))
+        if lambdas is None:
+            refine = tuple(method for method, form in LASSO_PENALTIES.items() if form in grids)
     tasks = tuple(tasks)
     for task in tasks:
         if not isinstance(task, CompareTask) or task.method not in METHODS:
             raise ScenarioError(f"task method must be one of {METHODS}, got "
                                 f"{getattr(task, 'method', task)!r}")
-    setting = CompareSetting(scenario, strategy, r_th, solver, n_rollouts, seed)
+    setting = CompareSetting(scenario, strategy, r_th, solver, n_rollouts, seed, sensor_costs)
     if scheduler is not None:
         check_scheduler_address(scheduler)
-    results: dict = {}
-    run_tasks(run_compare_task, tasks, results.__setitem__, describe=lambda task: task.label,
-              in_process=workers == 0 or (scheduler is None and workers is None
-                                          and len(tasks) <= DASK_MIN_TASKS),
-              scheduler=scheduler, workers=workers, shared=(setting,),
-              lost_hint="; nothing was written: run the comparison again",
-              progress="compare", show_progress=show_progress,
-              connect_timeout=check_seconds("--connect-timeout", connect_timeout),
-              worker_timeout=check_seconds("--worker-timeout", worker_timeout))
-    return [row for k in range(len(tasks)) for row in results[k]]
+    connect_timeout = check_seconds("--connect-timeout", connect_timeout)
+    worker_timeout = check_seconds("--worker-timeout", worker_timeout)
+    in_process = workers == 0 or (scheduler is None and workers is None
+                                  and len(tasks) <= DASK_MIN_TASKS)
+    with contextlib.ExitStack() as stack:
+        client = None
+        if tasks and not in_process:        # one cluster for every round of bisection
+            client = stack.enter_context(dask_client(scheduler, workers,
+                                                     connect_timeout=connect_timeout,
+                                                     worker_timeout=worker_timeout))
+        found = _run_rounds(tasks, setting, refine, client=client, show_progress=show_progress,
+                            worker_timeout=worker_timeout)
+    return [row for task in _in_order(tasks, found, refine) for row in found[task]]
+
+
+def _run_rounds(tasks, setting, refine, *, client, show_progress: bool,
+                worker_timeout: float) -> dict:
+    """Every task's rows, then those of the bisections of the gaps in usage of the
+    lasso methods ``refine`` (:func:`_bisections`), round after round until no gap
+    is open: {task: rows}. In this process where ``client`` is None."""
+    found: dict = {}
+    pending = list(tasks)
+    while pending:
+        results: dict = {}
+        run_tasks(run_compare_task, pending, results.__setitem__,
+                  describe=lambda task: task.label, in_process=client is None, client=client,
+                  shared=(setting,), lost_hint="; nothing was written: run the comparison again",
+                  progress="compare" if not found else "compare: bisecting λ",
+                  done=len(found), show_progress=show_progress, worker_timeout=worker_timeout)
+        found.update((pending[k], rows) for k, rows in results.items())
+        pending = [task for method in refine for task in _bisections(found, method)]
+    return found
+
+
+def _in_order(tasks, found: dict, refine) -> list[CompareTask]:
+    """The tasks as given, a refined lasso method's λ (its bisections too) in
+    increasing order where its first task stands."""
+    ordered, placed = [], set()
+    for task in tasks:
+        if task.method not in refine:
+            ordered.append(task)
+        elif task.method not in placed:
+            placed.add(task.method)
+            ordered += [CompareTask(task.method, lam) for lam in _curve(found, task.method)[0]]
+    return ordered
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -571,13 +725,9 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
              "sensor usage is the fraction of sensors used over agents and control steps "
              "(docs/conventions.md, 13). "
              "Lower is better for both.", ""]
-    for method, what in (("group_lasso", "Group lasso"),
-                         ("whitened_lasso", "Whitened group lasso (docs/penalty.md)")):
-        lambdas = [row["parameter"] for row in rows[::2] if row["method"] == method]
-        if lambdas:
-            lines += [f"{what} at λ = " + ", ".join(f"{lam:.4g}" for lam in lambdas)
-                      + " (docs/compare.md: by default 0 and log-spaced up to the smallest "
-                      "λ that uses no sensor, computed from the problem).", ""]
+    lassos = [method for method in LASSO_PENALTIES if method in methods]
+    for method in lassos:
+        lines += [_grid_note(method, rows), ""]
     lines += ["## Best method by sensing budget", ""]
     for low, high in USAGE_BINS:
         members = [k for k in range(len(rows)) if _in_bin(usage[k], low, high)]
@@ -596,16 +746,8 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
             lines.append("  Best of each other method in this band: " + "; ".join(
                 f"{_name(rows[k])} {cost[k]:,.1f} at {_pct(usage[k])} "
                 f"({_excess(cost[k], cost[best])})" for k in others) + ".")
-        lasso = per_method.get("group_lasso")
-        if lasso is None:
-            lines.append("  No group-lasso design falls in this band.")
-        elif _tied(cost[lasso], cost[best]):
-            lines.append("  The group lasso is the best method in this band"
-                         + (" (tied)." if lasso != best else "."))
-        else:
-            lines.append(f"  The best group-lasso design here costs "
-                         f"{_how_much_more(cost[lasso], cost[best])} more than the best "
-                         "design.")
+        lines += [_lasso_standing(method, per_method.get(method), best, cost)
+                  for method in lassos]
         lines.append("")
     lines += ["## Lowest cost within a sensing budget", "",
               "Each method's lowest expected cost among its designs whose usage is at most "
@@ -650,6 +792,51 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
               ""]
     lines += ["## Monte Carlo sanity check", "", _monte_carlo_check(rows, cost, parameters), ""]
     return "\n".join(lines)
+
+
+#: Each lasso method in the report's prose.
+LASSO_NAMES = {"group_lasso": "group lasso", "whitened_lasso": "whitened group lasso"}
+
+
+def _lasso_standing(method: str, lasso: int | None, best: int, cost: np.ndarray) -> str:
+    """Where a lasso method's best design of a band stands against the band's best."""
+    what = LASSO_NAMES[method]
+    if lasso is None:
+        return f"  No {what} design falls in this band."
+    if _tied(cost[lasso], cost[best]):
+        return f"  The {what} is the best method in this band" + (
+            " (tied)." if lasso != best else ".")
+    return (f"  The best {what} design here costs {_how_much_more(cost[lasso], cost[best])} "
+            "more than the best design.")
+
+
+#: Why a gap of :func:`usage_gaps` is left, in the report's words.
+GAP_WHY = {"jump": "usage jumps there: the λ are within 0.1 % of each other (or the lower "
+                   "is 0), a discontinuity of the design in λ that bisection cannot close",
+           "cap": f"the grid holds {MAX_LAMBDAS} λ, the most it is refined to",
+           "open": "these λ were given, not refined"}
+
+
+def _grid_note(method: str, rows: list[dict]) -> str:
+    """A lasso method's λ and the largest gap in usage between neighbouring λ, with
+    each gap of more than :data:`MAX_USAGE_GAP` and why it is left."""
+    found = {CompareTask(method, row["parameter"]): [row] for row in rows[::2]
+             if row["method"] == method}
+    lambdas, usage = _curve(found, method)
+    widest = max((abs(b - a) for a, b in zip(usage[:-1], usage[1:], strict=True)), default=0.0)
+    what = LASSO_NAMES[method]
+    note = (f"The {what} ({method}, docs/penalty.md) at {len(lambdas)} λ = "
+            + ", ".join(f"{lam:.4g}" for lam in lambdas)
+            + " (docs/compare.md: by default 0 and log-spaced up to the smallest λ that uses "
+            f"no sensor, computed from the problem, then bisected in log λ until neighbouring "
+            f"λ differ by at most {_pct(MAX_USAGE_GAP)} in usage). The largest gap in usage "
+            f"between neighbouring λ is {100 * widest:.1f} points")
+    gaps = usage_gaps(lambdas, usage)
+    if not gaps:
+        return note + "."
+    return note + "; gaps of more than " + _pct(MAX_USAGE_GAP) + ": " + "; ".join(
+        f"λ = {gap.low:.6g} to {gap.high:.6g}, usage {_pct(gap.usage_low)} to "
+        f"{_pct(gap.usage_high)} ({GAP_WHY[gap.reason]})" for gap in gaps) + "."
 
 
 def _monte_carlo_check(rows: list[dict], cost: np.ndarray, parameters: dict) -> str:
@@ -766,14 +953,16 @@ def _with_horizon(doc: dict, horizon: int, path: str) -> dict:
 
 
 def _load(scenario: str | None, horizon: int | None):
-    """(scenario, r_th, solver) of the default, a built-in name or a scenario file."""
+    """(scenario, r_th, solver, penalty, sensor_costs) of the default, a built-in name or
+    a scenario file."""
     from .cases import BUILTINS, builtin_scenario, parse_run_spec, read_toml
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScenarioWarning)   # e.g. convention 4, known
         if scenario is None or scenario in BUILTINS:
             overrides = {} if horizon is None else {"horizon": horizon}
-            return builtin_scenario(scenario or "formation", overrides), 0.5, "native"
+            return builtin_scenario(scenario or "formation", overrides), 0.5, "native", \
+                "paper", None
         path = Path(scenario)
         if not path.is_file():
             raise ScenarioError(f"SCENARIO {scenario!r} is neither a built-in scenario "
@@ -782,12 +971,12 @@ def _load(scenario: str | None, horizon: int | None):
         if horizon is not None:
             doc = _with_horizon(doc, horizon, scenario)
         spec = parse_run_spec(doc, path.parent, str(path))
-    return spec.scenario, spec.r_th, spec.solver
+    return spec.scenario, spec.r_th, spec.solver, spec.penalty, spec.sensor_costs
 
 
 def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *,
             n_rollouts: int = 200, seed: int = 0, horizon: int | None = None,
-            lambdas=None, penalty: str = "paper", scheduler: str | None = None,
+            lambdas=None, penalty: str | None = None, scheduler: str | None = None,
             workers: int | None = None, force: bool = False, show_progress: bool = True,
             connect_timeout: float = CONNECT_TIMEOUT,
             worker_timeout: float = WORKER_TIMEOUT) -> Path:
@@ -797,9 +986,9 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
     ----------
     scenario : str, optional
         A built-in scenario (``"formation"``, the default, or ``"swarm"``) or a
-        scenario file (docs/scenarios.md), whose ``r_th`` and ``solver`` the
-        group lasso uses (its rollouts and seed are not used: see
-        ``n_rollouts`` and ``seed``).
+        scenario file (docs/scenarios.md), whose ``[design]`` table (``r_th``,
+        ``solver``, ``penalty``, ``sensor_costs``) the group lasso uses (its
+        rollouts and seed are not used: see ``n_rollouts`` and ``seed``).
     out : str or path-like, optional
         The output folder; default ``sparselqg-results/compare-<scenario>``.
         Written as a whole when everything is done.
@@ -811,8 +1000,9 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
         then be constant, or have the new length).
     lambdas : sequence of float, optional
         The group lasso's λ; default :func:`lambda_grid` of the scenario.
-    penalty : {"paper", "whitened", "both"}
-        As for :func:`run_comparison`.
+    penalty : {"paper", "whitened", "both"}, optional
+        As for :func:`run_comparison`; default the scenario file's
+        ``design.penalty`` (the paper's for a built-in scenario).
     scheduler, workers, connect_timeout, worker_timeout
         As for :func:`run_comparison`.
     force : bool
@@ -835,9 +1025,10 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
     is_file = scenario not in (None, *BUILTINS) and Path(scenario).is_file()
     inputs = scenario_inputs(scenario) if is_file else ()
     with results_folder(out, force, command="compare", inputs=inputs) as staging:
-        sc, r_th, solver = _load(scenario, horizon)
+        sc, r_th, solver, own_penalty, sensor_costs = _load(scenario, horizon)
         rows = run_comparison(sc, r_th=r_th, solver=solver, n_rollouts=n_rollouts, seed=seed,
-                              lambdas=lambdas, penalty=penalty, scheduler=scheduler,
+                              lambdas=lambdas, penalty=penalty or own_penalty,
+                              sensor_costs=sensor_costs, scheduler=scheduler,
                               workers=workers,
                               show_progress=show_progress, connect_timeout=connect_timeout,
                               worker_timeout=worker_timeout)
