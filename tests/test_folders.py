@@ -8,6 +8,7 @@ runs leave, signals, and symbolic links.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -63,6 +64,10 @@ def results(folder: Path, command: str = "run") -> Path:
     return folder
 
 
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def write_scenario(folder: Path, name: str = "s.toml") -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / name
@@ -95,15 +100,22 @@ def test_every_command_marks_its_folder(no_figures, tmp_path):
     (tmp_path / "sw.toml").write_text(SWEEP)
     run_sweep(tmp_path / "sw.toml", tmp_path / "sweep", scheduler=IN_PROCESS,
               show_progress=False)
-    written = {"run": ["designs", "summary.json"],
-               "sweep": ["results.csv", "sweep.json", "sweep.toml", "tasks", "tradeoff.pdf",
-                         "tradeoff.png"]}
-    for command in ("run", "sweep"):
-        marker = json.loads((tmp_path / command / sio.MARKER).read_text())
-        assert marker == {"package": "sparselqg", "version": __version__, "command": command,
-                          "files": written[command]}
-        assert sio.is_results_folder(tmp_path / command)
-        assert sio.foreign_entries(tmp_path / command) == []
+    written = {"run": (["designs/case.npz", "summary.json"], ["designs"], []),
+               "sweep": (["sweep.json", "sweep.toml"], ["tasks"], ["tasks"])}
+    for command, (files, folders, records) in written.items():
+        folder = tmp_path / command
+        marker = json.loads((folder / sio.MARKER).read_text())
+        top = {*files, *folders, *(["results.csv"] if command == "sweep" else [])}
+        assert marker["files"] == sorted({name.split("/")[0] for name in top})
+        assert {key: marker[key] for key in ("package", "version", "command")} == {
+            "package": "sparselqg", "version": __version__, "command": command}
+        manifest = marker["manifest"]
+        assert (manifest["folders"], manifest["records"]) == (folders, records)
+        for name in files:
+            assert manifest["files"][name] == {"size": (folder / name).stat().st_size,
+                                               "sha256": sha256(folder / name)}
+        assert sio.is_results_folder(folder)
+        assert sio.foreign_entries(folder) == []
 
 
 @pytest.mark.parametrize("content", ["", "not json", '["sparselqg"]', '{"package": "other"}'])
@@ -145,7 +157,7 @@ def test_force_refuses_a_results_folder_holding_files_it_did_not_write(no_figure
     with pytest.raises(ScenarioError) as info:
         run_scenario_file(tmp_path / "in" / "s.toml", out=out, force=True, show_progress=False)
     assert str(info.value) == (f"--out {out} holds files that sparselqg did not write there "
-                               "(inner, notes.txt): nothing was deleted; move them out or "
+                               "(inner and 1 more): nothing was deleted; move them out or "
                                "choose another --out")
     assert tree(tmp_path) == before
 
@@ -396,9 +408,11 @@ def test_a_killed_writers_lock_blocks_nobody(tmp_path):
 
 def test_leftovers_of_killed_runs_are_cleared_by_the_next(tmp_path):
     out = results(tmp_path / "out")
-    for name in (".out.staging-4242-abcdefgh", ".out.staging-zyxw_123", ".out.old-4242"):
-        (tmp_path / name).mkdir()
-        (tmp_path / name / "summary.json").write_text("{}\n")
+    staging = sio.side_folder(out, "staging", out)            # as a killed run leaves them
+    (staging / sio.SIDE_CONTENT).mkdir()
+    (staging / sio.SIDE_CONTENT / "summary.json").write_text("{}\n")
+    old = sio.side_folder(out, "old", out)                    # a swap that completed
+    os.replace(results(tmp_path / "previous"), old / sio.SIDE_CONTENT)
     for name in (".out2.staging-4242-abcdefgh", ".out.staging-4242-abcdefgh.txt", "keep"):
         (tmp_path / name).mkdir()                         # not leftovers of runs into out
     with sio.results_folder(out, True, command="run"):
@@ -409,11 +423,134 @@ def test_leftovers_of_killed_runs_are_cleared_by_the_next(tmp_path):
 
 def test_results_set_aside_by_an_unfinished_swap_come_back(tmp_path):
     """Killed between moving the old results aside and moving the new ones in."""
-    old = results(tmp_path / ".out.old-4242")
+    old = sio.set_aside(results(tmp_path / "out"), "old", tmp_path / "out")
     with pytest.raises(ScenarioError, match="already holds results"):
         with sio.results_folder(tmp_path / "out", False, command="run"):
             pytest.fail("the folder was accepted")
     assert not old.exists() and (tmp_path / "out" / "summary.json").exists()
+
+
+def users_look_alikes(parent: Path, name: str = "out") -> None:
+    """A user's folders and files named as those sparselqg keeps beside ``--out``
+    (staging folders, results set aside, a sweep's replaced results), without
+    sparselqg's token."""
+    for kind in ("staging-4242-abcdefgh", "staging-zyxw_123", "old-4242", "replaced",
+                 "replaced-4242-abcdefgh", "old-4242-abcdefgh"):
+        folder = parent / f".{name}.{kind}"
+        (folder / "folder").mkdir(parents=True)
+        (folder / "thesis.tex").write_text("chapter 1\n")
+        (folder / "folder" / "summary.json").write_text("{}\n")
+    (parent / f".{name}.staging-4243-abcdefgh").write_text("a file\n")
+    fake = parent / f".{name}.old-4244-abcdefgh"            # a token that is not sparselqg's
+    fake.mkdir()
+    (fake / sio.SIDE_TOKEN).write_text('{"package": "mine", "kind": "old", "out": "out"}')
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_look_alikes_beside_out_are_never_touched(no_figures, tmp_path, command):
+    """Issue 28: a user's ``.out.replaced/`` or ``.out.staging-...`` was deleted."""
+    users_look_alikes(tmp_path)
+    path = write_scenario(tmp_path / "in")
+    (tmp_path / "in" / "sw.toml").write_text(SWEEP)
+    before = tree(tmp_path)
+    for force in (False, True):                # into a new folder, then replacing it
+        if command == "run":
+            run_scenario_file(path, out=tmp_path / "out", force=force, show_progress=False)
+        else:
+            run_sweep(tmp_path / "in" / "sw.toml", tmp_path / "out", force=force,
+                      scheduler=IN_PROCESS, show_progress=False)
+        after = tree(tmp_path)
+        assert {key: after.get(key) for key in before} == before
+        assert sorted({p.parts[0] for p in after} - {p.parts[0] for p in before}) == ["out"]
+
+
+@pytest.mark.parametrize("kind", ["file", "folder", "link", "empty file"])
+def test_a_look_alike_lock_is_refused_and_never_touched(tmp_path, kind):
+    """Issue 28: a user's ``.out.lock`` was overwritten and deleted (a folder of that
+    name gave "Is a directory")."""
+    lock = tmp_path / ".out.lock"
+    if kind == "folder":
+        lock.mkdir()
+        (lock / "notes.txt").write_text("mine\n")
+    elif kind == "link":
+        (tmp_path / "target").write_text("mine\n")
+        os.symlink("target", lock)
+    else:
+        lock.write_text("" if kind == "empty file" else "my lock notes\n")
+    before = tree(tmp_path)
+    what = {"file": "a file", "empty file": "a file", "folder": "a folder", "link": "a link"}
+    with pytest.raises(ScenarioError) as info:
+        with sio.results_folder(tmp_path / "out", False, command="run"):
+            pytest.fail("the folder was accepted")
+    assert str(info.value) == (f"--out {tmp_path / 'out'}: {lock} is {what[kind]} that "
+                               "sparselqg did not make (it is not sparselqg's lock file): "
+                               "nothing was touched; move it away or choose another --out")
+    assert tree(tmp_path) == before
+
+
+def test_a_lock_file_carries_sparselqgs_token(tmp_path):
+    out = tmp_path / "out"
+    with sio.results_folder(out, False, command="run"):
+        first, holder = (tmp_path / ".out.lock").read_text().splitlines()
+        pid, token = holder.split()
+        assert (first, pid, len(token)) == ("sparselqg lock", str(os.getpid()), 32)
+
+
+@pytest.mark.parametrize("where", ["designs/notes.txt", "designs/mine/a.c", "summary.json"])
+def test_force_refuses_a_users_file_anywhere_in_the_tree(no_figures, tmp_path, where):
+    """Issue 28: a user's file one level down (``designs/``) was deleted by --force,
+    and so was a result the user edited."""
+    path = write_scenario(tmp_path / "in")
+    out = run_scenario_file(path, out=tmp_path / "out", show_progress=False)
+    target = out / where
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text("the user's own words\n")
+    before = tree(tmp_path)
+    shown = {"designs/notes.txt": "designs/notes.txt", "designs/mine/a.c": "designs/mine",
+             "summary.json": "summary.json (changed since sparselqg wrote it)"}[where]
+    with pytest.raises(ScenarioError) as info:
+        run_scenario_file(path, out=out, force=True, show_progress=False)
+    assert str(info.value) == (f"--out {out} holds files that sparselqg did not write there "
+                               f"({shown}): nothing was deleted; move them out or choose "
+                               "another --out")
+    assert tree(tmp_path) == before
+
+
+def test_sweep_force_refuses_a_users_file_in_tasks(no_figures, tmp_path):
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    out = run_sweep(tmp_path / "sw.toml", tmp_path / "out", scheduler=IN_PROCESS,
+                    show_progress=False)
+    assert sio.foreign_entries(out) == []
+    (out / "tasks" / "notes.json").write_text('{"mine": true}\n')
+    before = tree(tmp_path)
+    with pytest.raises(ScenarioError, match=r"did not write there \(tasks/notes\.json\)"):
+        run_sweep(tmp_path / "sw.toml", out, force=True, scheduler=IN_PROCESS,
+                  show_progress=False)
+    assert tree(tmp_path) == before
+    (out / "tasks" / "notes.json").unlink()
+    run_sweep(tmp_path / "sw.toml", out, force=True, scheduler=IN_PROCESS, show_progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "sw.toml"]
+
+
+def test_an_earlier_versions_results_are_refused_under_force(no_figures, tmp_path):
+    """A marker without a manifest (this project before issue 28) cannot tell the
+    results from the user's files: --force refuses, as for a folder without marker."""
+    out = results(tmp_path / "out")
+    (out / sio.MARKER).write_text(json.dumps({"package": "sparselqg", "version": "0.1.0",
+                                              "command": "run", "files": ["summary.json"]}))
+    (out / "designs").mkdir()
+    (out / "designs" / "notes.txt").write_text("mine\n")
+    before = tree(tmp_path)
+    with pytest.raises(ScenarioError) as info:
+        run_scenario_file(write_scenario(tmp_path / "in"), out=out, force=True,
+                          show_progress=False)
+    assert str(info.value) == (
+        f"--out {out} was written by an earlier sparselqg (0.1.0 or before), whose "
+        ".sparselqg-results lists no manifest of the files it wrote, so --force cannot tell "
+        "them from yours: nothing was deleted; delete the folder yourself or choose another "
+        "--out")
+    assert {key: value for key, value in tree(tmp_path).items() if key.parts[0] == "out"} == {
+        key: value for key, value in before.items() if key.parts[0] == "out"}
 
 
 def test_a_killed_run_leaves_nothing_after_the_next_run(tmp_path):
@@ -637,6 +774,60 @@ def test_ctrl_c_during_a_local_cluster_sweep_is_one_line(tmp_path):
     assert (proc.returncode, err) == (130, "sparselqg: interrupted; earlier results are "
                                            "untouched\n")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "sw.toml"]
+
+
+#: The console script, with a SIGTERM sent to itself ``argv[1]`` seconds after the
+#: kernels are compiled, as the local cluster starts.
+TERM_AT_CLUSTER_START = """
+    import os, signal, sys, threading
+    if __name__ == "__main__":           # not again in the spawned workers
+        import _sparselqg_entry
+        from sparselqg.studies import engine
+
+        delay, compile_kernels = float(sys.argv.pop(1)), engine.compile_kernels
+
+        def compile_then_arm():
+            compile_kernels()
+            threading.Timer(delay, os.kill, (os.getpid(), signal.SIGTERM)).start()
+
+        engine.compile_kernels = compile_then_arm
+        sys.exit(_sparselqg_entry.main())
+"""
+
+#: Moments of the SIGTERM after the cluster's start begins (seconds): at once, then
+#: drawn (seeded) over the start, which takes about a second or two.
+START_MOMENTS = [0.0, *np.round(np.sort(np.random.default_rng(28).uniform(0.05, 2.0, 5)), 2)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", START_MOMENTS)
+def test_sigterm_while_a_local_cluster_starts_is_one_line(tmp_path, delay):
+    """Issue 28: a SIGTERM as the cluster started printed tracebacks of Dask's exit
+    handler and of half-started workers (close_clusters ... AssertionError:
+    Status.init, Nanny failed to start) after the line."""
+    (tmp_path / "sw.toml").write_text(SWEEP)
+    script = tmp_path / "term.py"
+    script.write_text(textwrap.dedent(TERM_AT_CLUSTER_START))
+    proc = subprocess.run([sys.executable, str(script), str(delay), "sweep", "sw.toml",
+                           "--out", "out", "--workers", "2", "--quiet"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert (proc.returncode, proc.stderr) == (
+        143, "sparselqg: stopped by SIGTERM; earlier results are untouched\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "sw.toml", "term.py"]
+
+
+def test_a_signal_during_a_deferred_block_takes_effect_at_its_end():
+    """The mechanism of the test above, in-process: the block runs to its end."""
+    from sparselqg._signals import Interrupted, signals_deferred, stop_on_signals
+
+    steps = []
+    with stop_on_signals(), pytest.raises(Interrupted) as info:
+        with signals_deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGHUP)
+            steps.append("the block went on")
+        steps.append("not reached")
+    assert steps == ["the block went on"] and info.value.signum == signal.SIGTERM
 
 
 def test_a_full_disk_is_one_line_and_exit_2(monkeypatch, capsys, tmp_path):

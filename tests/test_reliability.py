@@ -126,7 +126,7 @@ def test_a_failed_swap_puts_the_old_results_back(monkeypatch, tmp_path):
     real_replace = os.replace
 
     def replace(src, dst):
-        if ".staging-" in str(src):
+        if ".staging-" in str(src) and Path(src).name == sio.SIDE_CONTENT:   # the move in
             raise OSError(28, "No space left on device")
         return real_replace(src, dst)
 

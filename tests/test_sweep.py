@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from distributed import Client, LocalCluster, WorkerPlugin
 
+import sparselqg.studies.outputs as sio
 from sparselqg.cli import COMMANDS, build_parser
 from sparselqg.errors import ScenarioError
 from sparselqg.studies import sweep as sweep_module
@@ -235,8 +236,8 @@ def test_force_keeps_the_old_results_until_the_new_sweep_completes(monkeypatch, 
     with pytest.raises(Interrupt):
         run_sweep(second, out, force=True, scheduler=IN_PROCESS, show_progress=False)
     monkeypatch.undo()
-    replaced = tmp_path / ".out.replaced"
-    assert (replaced / "results.csv").read_bytes() == old_csv
+    [replaced] = sio.side_folders(out, "replaced")
+    assert (replaced / sio.SIDE_CONTENT / "results.csv").read_bytes() == old_csv
     calls = counting(monkeypatch)
     run_sweep(second, out, resume=True, scheduler=IN_PROCESS, show_progress=False)
     assert len(calls) == 2                                 # 3 tasks, 1 stored before

@@ -110,6 +110,134 @@ def test_a_stored_row_of_another_task_is_not_adopted(tmp_path, monkeypatch):
     assert -1.0 not in [float(r["mean_cost"]) for r in rows(out)]
 
 
+def resume_counting(tmp_path, monkeypatch) -> list:
+    """Resume the sweep in ``tmp_path/out``, in this process; the tasks it ran."""
+    from sparselqg.studies import sweep as sweep_module
+
+    ran = []
+    real = sweep_module.run_sweep_task
+    monkeypatch.setattr(sweep_module, "run_sweep_task", lambda task: ran.append(task) or
+                        real(task))
+    run_sweep(tmp_path / "sw.toml", tmp_path / "out", resume=True, scheduler=IN_PROCESS,
+              show_progress=False)
+    return ran
+
+
+def edit(path, change, checksum: bool = False) -> None:
+    """Apply ``change(record)`` to a stored task file; with ``checksum``, write the
+    checksum that matches the edit (anyone can: it is not keyed)."""
+    import hashlib
+
+    record = json.loads(path.read_text())
+    change(record)
+    if checksum:
+        body = {key: value for key, value in record.items() if key != "checksum"}
+        record["checksum"] = hashlib.sha256(json.dumps(
+            body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    path.write_text(json.dumps(record))
+
+
+def set_row(key, value):
+    def change(record):
+        record["row"][key] = value
+    return change
+
+
+EDITS = {
+    "nan": (lambda text: text.replace('"mean_cost": ', '"mean_cost": NaN, "x": ', 1),
+            "NaN is not JSON"),
+    "infinity": (lambda text: text.replace('"sensor_usage": ', '"sensor_usage": Infinity, '
+                                           '"x": ', 1), "Infinity is not JSON"),
+    "key twice": (lambda text: text.replace('"seed": ', '"seed": 0, "seed": ', 1),
+                  "the key 'seed' appears twice"),
+    "truncated": (lambda text: text[:len(text) // 2], "column"),
+    "no checksum": (lambda text: json.dumps({k: v for k, v in json.loads(text).items()
+                                             if k != "checksum"}),
+                    "no checksum (written by an earlier version)"),
+    "edited": (lambda text: text.replace('"sensor_usage": ', '"sensor_usage": 0.5, "x": ', 1),
+               "its checksum does not match its contents (edited since written)"),
+}
+
+
+@pytest.mark.parametrize("kind", EDITS)
+def test_resume_reruns_a_task_file_that_is_not_strict_checked_json(tmp_path, monkeypatch,
+                                                                   capsys, kind):
+    """Issue 28: a task file edited to hold NaN went straight into results.csv."""
+    interrupted(tmp_path)
+    sweep = load_sweep(tmp_path / "sw.toml")
+    victim = tmp_path / "out" / "tasks" / f"{sweep.tasks[0].task_id}.json"
+    good = victim.read_text()
+    mangle, why = EDITS[kind]
+    victim.write_text(mangle(good))
+    capsys.readouterr()
+    ran = resume_counting(tmp_path, monkeypatch)
+    assert [task.task_id for task in ran] == [sweep.tasks[0].task_id]
+    err = capsys.readouterr().err
+    assert err.startswith("sparselqg: warning: --resume: a stored task file fails its check "
+                          f"and is run again: {victim}: ") and why in err
+    assert err.count("\n") == 1
+    assert victim.read_text() == good                    # the same task, the same bits
+
+
+@pytest.mark.parametrize("key, value, why", [
+    ("sensor_usage", 99.0, "'row.sensor_usage' = 99.0 lies outside [0, 1]"),
+    ("sensor_usage", -0.1, "'row.sensor_usage' = -0.1 lies outside [0, 1]"),
+    ("mean_cost", "12.5", "'row.mean_cost' = '12.5' is not a finite number"),
+    ("mean_cost", True, "'row.mean_cost' = True is not a finite number"),
+    ("expected_cost", 1e400, "Infinity is not JSON"),
+    ("mean_trace_Sigma_post", -1.0, "'row.mean_trace_Sigma_post' = -1.0 is negative"),
+    ("seed", 7, "'row.seed' = 7 is not the task's seed"),
+    ("mean_cost_R9", 1.0, "'row' holds the costs of 3 players, not 1 to 2"),
+    ("bonus", 1.0, "'row' holds an unknown column 'bonus'"),
+    ("expected_cost_R2", None, "'row' lacks column 'expected_cost_R2'"),
+])
+def test_resume_validates_every_field_even_under_a_rewritten_checksum(
+        tmp_path, monkeypatch, capsys, key, value, why):
+    """The checksum is not keyed, so a row with a matching checksum is checked too."""
+    interrupted(tmp_path)
+    sweep = load_sweep(tmp_path / "sw.toml")
+    tasks = tmp_path / "out" / "tasks"
+    change = set_row(key, value) if value is not None else (
+        lambda record: record["row"].pop(key))
+    for task in sweep.tasks[:2]:
+        edit(tasks / f"{task.task_id}.json", change, checksum=True)
+    capsys.readouterr()
+    ran = resume_counting(tmp_path, monkeypatch)
+    assert [task.task_id for task in ran] == [task.task_id for task in sweep.tasks[:2]]
+    err = capsys.readouterr().err
+    assert err.startswith("sparselqg: warning: --resume: 2 stored task files fail their check "
+                          f"and are run again: {tasks / sweep.tasks[0].task_id}.json: {why}")
+    assert err.endswith(" (and 1 more)\n") and err.count("\n") == 1
+    usage = [float(row["sensor_usage"]) for row in rows(tmp_path / "out")]
+    assert all(0.0 <= u <= 1.0 for u in usage)
+
+
+def test_resume_refuses_a_row_moved_to_another_tasks_file(tmp_path, monkeypatch, capsys):
+    """A valid record under another task's name (its checksum holds) is that task's."""
+    interrupted(tmp_path)
+    sweep = load_sweep(tmp_path / "sw.toml")
+    tasks = tmp_path / "out" / "tasks"
+    first, second = (tasks / f"{task.task_id}.json" for task in sweep.tasks[:2])
+    second.write_bytes(first.read_bytes())
+    ran = resume_counting(tmp_path, monkeypatch)
+    assert [task.task_id for task in ran] == [sweep.tasks[1].task_id]
+    assert "it is the record of another task (its identity differs)" in capsys.readouterr().err
+
+
+def test_resume_reads_no_named_pipe(tmp_path, monkeypatch, capsys):
+    """A FIFO in place of a task file is refused at once (reading it would block)."""
+    import os
+
+    interrupted(tmp_path)
+    sweep = load_sweep(tmp_path / "sw.toml")
+    victim = tmp_path / "out" / "tasks" / f"{sweep.tasks[0].task_id}.json"
+    victim.unlink()
+    os.mkfifo(victim)
+    ran = resume_counting(tmp_path, monkeypatch)
+    assert [task.task_id for task in ran] == [sweep.tasks[0].task_id]
+    assert "not a regular file" in capsys.readouterr().err
+
+
 # ----------------------------------------------------------------------------- labels
 
 

@@ -18,7 +18,7 @@ import threading
 from multiprocessing import resource_tracker
 
 __all__ = ["Interrupted", "answer_given", "exit_status", "stop_on_signals",
-           "interrupts_left_to_this_process", "raise_a_swallowed_signal"]
+           "interrupts_left_to_this_process", "raise_a_swallowed_signal", "signals_deferred"]
 
 #: The signals that stop a command: Ctrl-C, ``kill``, a closed terminal.
 STOPPING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -40,11 +40,39 @@ _RAISED: list[int] = []
 _ANSWERED: list[bool] = []
 
 
+#: The signals held back by the open :func:`signals_deferred` blocks (first
+#: first), and how many such blocks are open.
+_DEFERRED: list[int] = []
+_DEFERRING = [0]
+
+
 def _raise_interrupted(signum, frame):
+    if _DEFERRING[0]:
+        _DEFERRED.append(signum)
+        return
     _RAISED.append(signum)
     if signum == signal.SIGINT:
         raise KeyboardInterrupt
     raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """A stopping signal during the block takes effect at its end (the first such
+    signal, raised as its exception): the block is never cut short. For what
+    must not be left half done, a local Dask cluster's start or close: Dask
+    would report a half-started cluster at exit, in tracebacks. Where
+    :func:`stop_on_signals` is not in force (a library call), nothing changes."""
+    _DEFERRING[0] += 1
+    try:
+        yield
+    finally:
+        _DEFERRING[0] -= 1
+        if not _DEFERRING[0] and _DEFERRED:
+            signum = _DEFERRED[0]
+            _DEFERRED.clear()
+            if signal.getsignal(signum) is _raise_interrupted:     # not answered since
+                _raise_interrupted(signum, None)
 
 
 def raise_a_swallowed_signal() -> None:

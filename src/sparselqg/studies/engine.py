@@ -20,7 +20,7 @@ import sys
 import time
 
 from .._optional import require
-from .._signals import interrupts_left_to_this_process
+from .._signals import interrupts_left_to_this_process, signals_deferred
 from ..errors import SparseLQGError
 
 __all__ = ["IN_PROCESS", "SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "run_tasks",
@@ -176,6 +176,17 @@ def wait_for_a_worker(client, timeout: float = WORKER_TIMEOUT) -> None:
 
 
 @contextlib.contextmanager
+def _closed_in_full(resource):
+    """Yield ``resource`` (a local cluster or its client); close it on exit, with no
+    signal cutting the close short (it takes effect once closed)."""
+    try:
+        yield resource
+    finally:
+        with signals_deferred():
+            resource.close()
+
+
+@contextlib.contextmanager
 def dask_client(scheduler: str | None = None, workers: int | None = None, *,
                 connect_timeout: float = CONNECT_TIMEOUT,
                 worker_timeout: float = WORKER_TIMEOUT):
@@ -194,11 +205,16 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *,
             # compiled here once, the kernels are loaded from the on-disk cache by
             # every worker instead of being compiled by each of them at once
             compile_kernels()
-            with interrupts_left_to_this_process():         # Ctrl-C is for this process
-                cluster = stack.enter_context(LocalCluster(
-                    n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                    processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL))
-            client = stack.enter_context(Client(cluster))
+            # a signal while the cluster starts takes effect once it is up, and
+            # closes it: cut short, the start leaves a half-made cluster that Dask
+            # closes at exit, printing tracebacks (issue 28)
+            with signals_deferred():
+                with interrupts_left_to_this_process():     # Ctrl-C is for this process
+                    cluster = stack.enter_context(_closed_in_full(LocalCluster(
+                        n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                        processes=True, dashboard_address=":0",
+                        silence_logs=logging.CRITICAL)))
+                client = stack.enter_context(_closed_in_full(Client(cluster)))
         else:
             probe_scheduler(scheduler, connect_timeout)
             try:

@@ -13,9 +13,11 @@ The output folder holds
   of every input the results depend on (the sweep and scenario documents, each
   matrix file's SHA-256, the package version) that ``--resume`` compares against,
   so that a resumed sweep never mixes inputs;
-* ``tasks/<id>.json``: each task's row with the task's identity, written
-  atomically as the task completes, so an interrupted sweep resumes without
-  recomputing anything;
+* ``tasks/<id>.json``: each task's row with the task's identity and a checksum
+  of both, written atomically as the task completes, so an interrupted sweep
+  resumes without recomputing anything; ``--resume`` reads them as strict JSON
+  and adopts a row only when its checksum, its task's identity and every value's
+  type and range hold (a file that fails is run again, and a warning says so);
 * ``results.csv``: one row per point and seed, in grid order then seed order;
   only numbers that the inputs determine, printed at full precision, so the
   same sweep gives the same bytes on any engine;
@@ -28,8 +30,11 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import os
+import re
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,15 +54,20 @@ from .engine import (
     run_tasks,
 )
 from .outputs import (
+    MARKER,
+    add_to_marker,
     atomic_write_bytes,
     atomic_write_csv,
-    atomic_write_text,
     check_replaceable,
     exclusive_destination,
     holds_results,
     is_results_folder,
-    json_dumps,
+    read_checked_json,
+    read_json,
+    set_aside,
+    side_folders,
     staging_folder,
+    write_checked_json,
     write_json,
     write_marker,
 )
@@ -87,9 +97,9 @@ TRADEOFF_STEM = "tradeoff"
 TASKS_FOLDER = "tasks"
 RESOLVED_SWEEP = "sweep.json"
 SWEEP_COPY = "sweep.toml"
-#: Every name a sweep writes in its folder (its marker lists them).
-SWEEP_FILES = (SWEEP_COPY, RESOLVED_SWEEP, TASKS_FOLDER, RESULTS_CSV,
-               f"{TRADEOFF_STEM}.png", f"{TRADEOFF_STEM}.pdf")
+#: The files a sweep writes in its folder when it completes (its marker's
+#: manifest gets them then; ``tasks/`` holds records that check themselves).
+RESULT_FILES = (RESULTS_CSV, f"{TRADEOFF_STEM}.png", f"{TRADEOFF_STEM}.pdf")
 
 
 def _canonical_json(value) -> str:
@@ -475,11 +485,6 @@ def run_sweep_task(task: SweepTask) -> dict:
 # ----------------------------------------------------------------------------- the folder
 
 
-def _replaced_folder(real: Path) -> Path:
-    """Where ``--force`` keeps the previous results until the new sweep completes."""
-    return real.parent / f".{real.name}.replaced"
-
-
 def _inputs(sweep: Sweep) -> list[Path]:
     """The files the sweep reads: the sweep file, its scenario file and the scenario's
     ``.npz`` files (a folder holding one is never replaced)."""
@@ -493,30 +498,51 @@ def _prepare_folder(real: Path, out: Path, sweep: Sweep, resume: bool, force: bo
 
     A new sweep's folder appears whole, with its marker, ``sweep.toml`` and
     ``sweep.json`` already in it, so an interrupted sweep can always be resumed.
+    ``--force`` sets the previous results aside (``.OUT.replaced-PID-XXXXXXXX``)
+    until the new sweep completes.
     """
     if holds_results(real):
         if resume:
             _check_same_sweep(out, sweep)
-            if not is_results_folder(real):        # a sweep folder of an earlier version
-                write_marker(real, "sweep", SWEEP_FILES)
+            if not is_results_folder(real) or _legacy_marker(real):
+                _mark_legacy_sweep(real)
             return
         check_replaceable(real, out, _inputs(sweep))
         if not force:
             raise ScenarioError(f"--out {out} already holds results: pass --resume to continue "
                                 "that sweep or --force to replace it")
-        replaced = _replaced_folder(real)
-        if replaced.exists():
-            # out holds the unfinished sweep of an earlier --force; the results
-            # it was replacing are still set aside and stay so.
+        if side_folders(real, "replaced"):
+            # out holds the unfinished sweep of an earlier --force (checked above to
+            # hold only what sparselqg wrote); the results it was replacing are
+            # still set aside and stay so.
             shutil.rmtree(real)
         else:
-            os.replace(real, replaced)
+            set_aside(real, "replaced", out)
     with staging_folder(real, out) as staging:
-        write_marker(staging, "sweep", SWEEP_FILES)
         atomic_write_bytes(staging / SWEEP_COPY, sweep.source.read_bytes())
         write_json(staging / RESOLVED_SWEEP, sweep.resolved)
         (staging / TASKS_FOLDER).mkdir()
+        write_marker(staging, "sweep", records=(TASKS_FOLDER,))
         os.replace(staging, real)                  # real is gone or an empty folder
+
+
+def _legacy_marker(real: Path) -> bool:
+    """Whether ``real``'s marker is an earlier version's, without a manifest."""
+    try:
+        return not isinstance(read_json(real / MARKER).get("manifest"), dict)
+    except (OSError, ValueError, AttributeError):
+        return True
+
+
+def _mark_legacy_sweep(real: Path) -> None:
+    """Give the folder of a sweep of an earlier version (no marker, or one without
+    a manifest) that is resumed a marker whose manifest lists the sweep's own
+    files by name (its ``tasks/`` records are checked one by one): anything else
+    in it stays foreign to a later ``--force``."""
+    names = [name for name in (SWEEP_COPY, RESOLVED_SWEEP, *RESULT_FILES)
+             if (real / name).is_file() and not (real / name).is_symlink()]
+    (real / TASKS_FOLDER).mkdir(exist_ok=True)
+    write_marker(real, "sweep", records=(TASKS_FOLDER,), names=names)
 
 
 def _check_same_sweep(out: Path, sweep: Sweep) -> None:
@@ -558,29 +584,77 @@ def _changed_inputs(previous: dict, sweep: Sweep, out: Path) -> list[str]:
 
 
 def _stored_rows(out: Path, sweep: Sweep) -> dict:
-    """Task id -> row for every task of ``sweep`` already stored in ``out``."""
-    rows = {}
+    """Task id -> row for every task of ``sweep`` stored in ``out`` whose record holds
+    (:func:`_record_problem`); a record that does not is run again, and one line
+    on stderr says so (the first such file and why, and how many)."""
+    rows, failed = {}, []
     for task in sweep.tasks:
         path = out / TASKS_FOLDER / f"{task.task_id}.json"
+        if not os.path.lexists(path):
+            continue                                # not run yet
         try:
-            record = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            continue            # not run yet (an unreadable record is run again)
-        # a row of an earlier version, without the exact costs, is run again
-        identity = task.identity
-        if isinstance(record, dict) and isinstance(record.get("row"), dict) and \
-                "expected_cost" in record["row"] and _canonical_json(
-                {key: record.get(key) for key in identity}) == _canonical_json(identity):
+            record = read_checked_json(path)
+        except (OSError, ValueError, UnicodeDecodeError) as exc:
+            failed.append((path, getattr(exc, "strerror", None) or str(exc)))
+            continue
+        problem = _record_problem(record, task, sweep)
+        if problem is None:
             rows[task.task_id] = record["row"]
+        else:
+            failed.append((path, problem))
+    if failed:
+        path, why = failed[0]
+        more = f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""
+        count = (f"{len(failed)} stored task files fail their check and are" if len(failed) > 1
+                 else "a stored task file fails its check and is")
+        print(f"sparselqg: warning: --resume: {count} run again: {path}: {why}{more}",
+              file=sys.stderr, flush=True)
     return rows
 
 
+def _record_problem(record: dict, task: SweepTask, sweep: Sweep) -> str | None:
+    """Why a task file's record is not ``task``'s result, None when it is: the
+    task's identity, then every column of the row, its type and its range."""
+    identity = task.identity
+    if _canonical_json({key: record.get(key) for key in identity}) != _canonical_json(identity):
+        return "it is the record of another task (its identity differs)"
+    row = record.get("row")
+    if not isinstance(row, dict):
+        return "'row' is not a table"
+    players = sum(1 for key in row if re.fullmatch(r"mean_cost_R\d+", key))
+    if not 1 <= players <= sweep.n_players:
+        return f"'row' holds the costs of {players} players, not 1 to {sweep.n_players}"
+    costs = [f"{kind}_R{i + 1}" for kind in ("mean_cost", "expected_cost")
+             for i in range(players)]
+    numbers = ["sensor_usage", *costs, "mean_cost", "expected_cost", "mean_trace_Sigma_post"]
+    columns = [*task.point, "seed", *numbers]
+    for key in [*columns, *row]:
+        if key not in row or key not in columns:
+            return f"'row' {'lacks' if key not in row else 'holds an unknown'} column '{key}'"
+    for key, value in task.point.items():
+        if not isinstance(row[key], str) or (key != "regularization"
+                                             and row[key] != _value_label(value)):
+            return f"'row.{key}' = {row[key]!r} is not the task's grid value"
+    if isinstance(row["seed"], bool) or row["seed"] != task.seed:
+        return f"'row.seed' = {row['seed']!r} is not the task's seed {task.seed}"
+    for key in numbers:
+        value = row[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            return f"'row.{key}' = {value!r} is not a finite number"
+    if not 0.0 <= row["sensor_usage"] <= 1.0:
+        return f"'row.sensor_usage' = {row['sensor_usage']!r} lies outside [0, 1]"
+    if row["mean_trace_Sigma_post"] < 0:
+        return (f"'row.mean_trace_Sigma_post' = {row['mean_trace_Sigma_post']!r} is negative "
+                "(a covariance's trace)")
+    return None
+
+
 def _store_row(out: Path, task: SweepTask, row: dict) -> dict:
-    """Write a task's row atomically; return it as it reads back."""
-    record = {**task.identity, "row": row}
-    text = json_dumps(record)
-    atomic_write_text(out / TASKS_FOLDER / f"{task.task_id}.json", text)
-    return json.loads(text)["row"]
+    """Write a task's row with its identity and their checksum, atomically; return
+    the row as it reads back."""
+    return write_checked_json(out / TASKS_FOLDER / f"{task.task_id}.json",
+                              {**task.identity, "row": row})["row"]
 
 
 def _csv_cell(value) -> str:
@@ -615,9 +689,11 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
         labels = _coincident_labels(usage, cost, [
             ", ".join(point[0][key] if key == "regularization" else f"{key}={point[0][key]}"
                       for key in sweep.grid) for point in per_point])
-    groups = None
-    if "regularization" in sweep.grid:
-        groups = [point[0]["regularization"].split()[0] for point in per_point]
+    # a colour per kind of regularisation and per penalty, where the grid varies them
+    coloured = [key for key in ("regularization", "penalty") if key in sweep.grid]
+    groups = [", ".join(point[0][key].split()[0] if key == "regularization"
+                        else f"{point[0][key]} penalty" for key in coloured)
+              for point in per_point] if coloured else None
     plots.plot_tradeoff(usage, cost, labels, out / TRADEOFF_STEM, pareto=True, groups=groups,
                         title=f"{sweep.source.name}: {len(per_point)} grid point"
                               f"{'s' if len(per_point) != 1 else ''}",
@@ -648,8 +724,9 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
         Continue the sweep whose results ``out`` holds, running only the tasks
         not stored yet; refused when the sweep file (or its scenario) changed.
     force : bool
-        Replace the results in ``out``; they are set aside, and deleted only when
-        the new sweep completes.
+        Replace the results in ``out`` (only when everything in it is what
+        sparselqg wrote: its marker's manifest); they are set aside, and deleted
+        only when the new sweep completes.
     client : distributed.Client, optional
         Run on this client's cluster (instead of ``scheduler``).
     show_progress : bool
@@ -712,5 +789,7 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
                   show_progress=show_progress, connect_timeout=connect_timeout,
                   worker_timeout=worker_timeout)
         _write_results(out, sweep, rows)
-        shutil.rmtree(_replaced_folder(real), ignore_errors=True)
+        add_to_marker(out, [name for name in RESULT_FILES if (out / name).is_file()])
+        for replaced in side_folders(real, "replaced"):
+            shutil.rmtree(replaced, ignore_errors=True)
     return out
