@@ -18,6 +18,7 @@ import pytest
 
 from sparselqg.errors import DimensionError
 from sparselqg.studies import plots
+from sparselqg.studies.engine import IN_PROCESS
 
 T, N, DT = 12, 3, 0.05
 SENSORS = [["R1", "R2", "R3"]] * N
@@ -221,3 +222,131 @@ def test_importing_the_package_does_not_import_matplotlib():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
     assert result.stdout.strip() == "False"
+
+
+# ------------------------------------------------------- figures for N > 3 and for humans
+
+
+def agents_design(rng, n_agents, n_sensors, horizon=T):
+    return SimpleNamespace(used=[rng.random((horizon + 1, n_sensors)) < 0.5
+                                 for _ in range(n_agents)],
+                           norm_post=rng.random((n_agents, horizon + 1)) + 0.5)
+
+
+def inside(box, outer, slack=0.5):
+    """``box`` lies within ``outer`` (display units, half a pixel of rounding)."""
+    return (outer.x0 - slack <= box.x0 and box.x1 <= outer.x1 + slack
+            and outer.y0 - slack <= box.y0 and box.y1 <= outer.y1 + slack)
+
+
+def rendered(figure):
+    """The figure drawn as it is saved, and its renderer."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(figure)
+    canvas.draw()
+    return canvas.get_renderer()
+
+
+def test_fig2_of_a_four_agent_game_shows_every_agent_and_its_whole_legend():
+    """A platoon's four agents with six sensors each: one row of lanes per agent, and
+    the legend's seven entries inside the figure (wrapped onto rows as needed)."""
+    rng = np.random.default_rng(10)
+    sensors = [["gps1", "gps2", "gps3", "gps4", "radar gap", "wheel speed"]] * 4
+    agents = ["R1", "R2", "R3", "R4"]
+    cases = {"λ = 50": agents_design(rng, 4, 6), "adaptive": agents_design(rng, 4, 6)}
+    figure = plots.plot_sensor_usage(cases, sensors, agents, DT)
+    renderer = rendered(figure)
+    rows = [ax.get_ylabel() for ax in figure.axes if ax.get_ylabel().endswith("sensors")]
+    assert rows == [f"{name}\nsensors" for name in agents]
+    (legend,) = figure.legends
+    assert len(legend.get_texts()) == 7
+    assert inside(legend.get_window_extent(renderer), figure.bbox)
+    assert not figure.get_suptitle()
+
+
+def test_fig2_of_some_agents_says_which_in_its_title():
+    rng = np.random.default_rng(11)
+    cases = {"a": agents_design(rng, 4, 2)}
+    figure = plots.plot_sensor_usage(cases, [["x", "y"]] * 4, ["R1", "R2", "R3", "R4"], DT,
+                                     agents=plots.PAPER_AGENTS)
+    assert [ax.get_ylabel() for ax in figure.axes if ax.get_ylabel().endswith("sensors")] == \
+        ["R1\nsensors", "R2\nsensors"]
+    assert figure.get_suptitle() == "agents shown: R1, R2 (of 4)"
+
+
+def test_every_legend_below_the_axes_fits_the_figure():
+    rng = np.random.default_rng(12)
+    names = [[f"a long sensor name {k}" for k in range(6)]] * 2
+    gains = [rng.random((T + 1, 6)) + 0.1 for _ in range(2)]
+    figure = plots.plot_adaptive_lambda([1000.0 / g for g in gains], gains, names,
+                                        ["R1", "R2"], DT, 1000.0, 250.0)
+    renderer = rendered(figure)
+    assert inside(figure.legends[0].get_window_extent(renderer), figure.bbox)
+    k = np.arange(T + 1)
+    x = rng.normal(size=(2, T + 1, 4 * 8))
+    figure = plots.plot_trajectories({"a": {"x": x}},
+                                     np.stack([np.cos(k * DT), np.sin(k * DT)], axis=1))
+    renderer = rendered(figure)
+    assert inside(figure.legends[0].get_window_extent(renderer), figure.bbox)
+
+
+def test_tradeoff_labels_do_not_overlap():
+    """Twenty designs, some at nearly one point (a sweep over r_th that changes little):
+    no two labels' boxes overlap, each stays in the figure, and a label that has no
+    room is left out and counted."""
+    rng = np.random.default_rng(13)
+    usage = np.concatenate([0.3 + 0.002 * rng.random(10), rng.random(10)])
+    cost = np.concatenate([100 + 0.1 * rng.random(10), 100 + 50 * rng.random(10)])
+    labels = [f"constant λ={k}, r_th=0.{k}" for k in range(20)]
+    figure = plots.plot_tradeoff(usage, cost, labels, groups=["a"] * 10 + ["b"] * 10)
+    renderer = rendered(figure)
+    ax = figure.axes[0]
+    notes = [t for t in ax.texts if t.get_text() in labels]
+    boxes = [t.get_window_extent(renderer) for t in notes]
+    assert all(not a.overlaps(b) for k, a in enumerate(boxes) for b in boxes[k + 1:])
+    assert all(inside(box, figure.bbox) for box in boxes)
+    left = len(labels) - len(notes)
+    counted = [t.get_text() for t in ax.texts if "left out" in t.get_text()]
+    assert counted == ([f"{left} label{'s' if left != 1 else ''} left out: no room beside "
+                        "the point"] if left else [])
+    assert len(notes) >= 10
+
+
+def test_a_name_that_is_not_mathtext_is_drawn_as_typed(tmp_path):
+    """Sensor names are kept as given (the observation model does not check them);
+    a figure draws one whose $...$ does not parse literally, and still saves."""
+    rng = np.random.default_rng(14)
+    sensors = [["$a_^b$", "$x_1$"]] * 2
+    figure = plots.plot_sensor_usage({"a": agents_design(rng, 2, 2)}, sensors, ["R1", "R2"],
+                                     DT, tmp_path / "fig2")
+    ticks = [t.get_text() for ax in figure.axes for t in ax.get_yticklabels()]
+    assert "\\$a_^b\\$ " in " ".join(ticks) and "$x_1$ " in " ".join(ticks)
+    assert plots.drawn("cost \\$5 or $5") == "cost \\$5 or $5"      # one $: literal already
+    assert plots.drawn("$a$ and \\$ and $_^$") == "\\$a\\$ and \\$ and \\$_^\\$"
+    check_outputs(figure, tmp_path, "fig2")
+
+
+def test_a_sweep_over_penalties_colours_its_points_by_penalty(tmp_path, monkeypatch):
+    """grid.penalty: one colour per penalty (and kind of regularisation), one legend
+    entry each."""
+    from sparselqg.studies import sweep
+
+    figures = []
+    original = plots.plot_tradeoff
+    monkeypatch.setattr(plots, "plot_tradeoff",
+                        lambda *args, **kw: figures.append(original(*args, **kw)))
+    path = tmp_path / "sweep.toml"
+    path.write_text('scenario = "formation"\nrollouts = 2\nseeds = [0]\n\n[overrides]\n'
+                    'horizon = 3\n\n[grid]\npenalty = ["paper", "whitened"]\n'
+                    'regularization = [{kind = "constant", value = 0.0}, '
+                    '{kind = "constant", value = 50.0}]\n')
+    sweep.run_sweep(path, tmp_path / "out", scheduler=IN_PROCESS, show_progress=False)
+    (figure,) = figures
+    ax = figure.axes[0]
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend == ["constant, paper penalty", "constant, whitened penalty", "Pareto front"]
+    points = [c for c in ax.collections if c.get_label() in legend]
+    assert [len(c.get_offsets()) for c in points] == [2, 2]
+    colours = [tuple(c.get_facecolor()[0]) for c in points]
+    assert colours[0] != colours[1]

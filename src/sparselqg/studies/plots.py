@@ -19,6 +19,7 @@ Time axes show seconds: code step t = 0..T is drawn at ``t * dt`` (steps
 from __future__ import annotations
 
 import io
+import itertools
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -29,8 +30,11 @@ import numpy as np
 from .._optional import require
 
 matplotlib = require("matplotlib", "figures")
-from matplotlib.figure import Figure  # noqa: E402  (after the check that matplotlib is there)
+from matplotlib import cbook  # noqa: E402  (after the check that matplotlib is there)
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.mathtext import MathTextParser  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from ..errors import DimensionError  # noqa: E402
@@ -49,8 +53,11 @@ PNG_DPI = 200
 PAGE_WIDTH_IN = 7.0  # a two-column paper's full text width
 PANEL_LETTERS = "abcdefghijklmnopqrstuvwxyz"
 MAX_OVERLAID_ROLLOUTS = 20
-#: The agents of the paper's Fig. 2, R1 and R2: :func:`plot_sensor_usage`'s default.
+#: The agents of the paper's Fig. 2, R1 and R2 (``agents=PAPER_AGENTS`` shows only them).
 PAPER_AGENTS = (0, 1)
+#: Where :func:`plot_tradeoff` tries a point's label, in points from it: nearest first.
+LABEL_RADII = (4.0, 10.0, 18.0, 30.0)
+LABEL_DIRECTIONS = ((1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1))
 
 # Sizes for figures printed at page or column width: nothing below 7 pt.
 STYLE = {
@@ -72,6 +79,31 @@ def _colors(count: int) -> list:
     """``count`` distinct colours, from matplotlib's tab10 (tab20 beyond ten)."""
     cmap = matplotlib.colormaps["tab10" if count <= 10 else "tab20"]
     return [cmap(k % cmap.N) for k in range(count)]
+
+
+def drawn(text: str) -> str:
+    """``text`` as a label draws it: as given where its ``$...$`` is mathtext that
+    parses (matplotlib's own rule), else with every ``$`` escaped, drawn literally
+    (a sensor named ``"$a_^b$"`` is kept as named and shown as typed)."""
+    if "$" not in text or not cbook.is_math_text(text):
+        return text
+    try:
+        MathTextParser("path").parse(text)
+    except ValueError:
+        return text.replace("\\$", "$").replace("$", "\\$")
+    return text
+
+
+def _legend_below(fig: Figure, handles: list) -> None:
+    """The legend under the axes, in as many columns as fit the figure's width
+    (one row where they all fit): never wider than the figure, so never clipped."""
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    for ncols in range(len(handles), 0, -1):
+        legend = fig.legend(handles=handles, loc="outside lower center", ncols=ncols,
+                            frameon=False)
+        if ncols == 1 or legend.get_window_extent(renderer).width <= fig.bbox.width:
+            return
+        legend.remove()
 
 
 def _finish(fig: Figure, stem: str | os.PathLike | None) -> Figure:
@@ -182,7 +214,7 @@ def plot_sensor_usage(
     agent_names: Sequence[str],
     dt: float,
     stem: str | os.PathLike | None = None,
-    agents: Sequence[int] | None = PAPER_AGENTS,
+    agents: Sequence[int] | None = None,
 ) -> Figure:
     """The paper's Fig. 2: which sensors each agent uses, and its covariance norm.
 
@@ -207,9 +239,9 @@ def plot_sensor_usage(
         Output path without suffix: write ``<stem>.png`` and ``<stem>.pdf``
         (default: write nothing).
     agents : sequence of int or None, optional
-        Agents to show, as rows; by default the first two, as the paper shows
-        R1 and R2 (the only agent of a one-player game). ``None`` shows all
-        agents.
+        Agents to show, as rows; by default (``None``) every agent.
+        :data:`PAPER_AGENTS` shows R1 and R2 as the paper's Fig. 2 does; a figure
+        of some agents only says which in its title.
 
     Returns
     -------
@@ -260,7 +292,7 @@ def plot_sensor_usage(
                 lane_ax.set_yticks(
                     range(n_sensors),
                     [
-                        f"{name} {100 * fraction:.0f}%"
+                        f"{drawn(name)} {100 * fraction:.0f}%"
                         for name, fraction in zip(
                             sensor_names[i][::-1], fractions[::-1], strict=True
                         )
@@ -288,12 +320,16 @@ def plot_sensor_usage(
                 else:
                     norm_ax.tick_params(axis="x", labelbottom=False)
         handles = [
-            Patch(color=color_of[name], label=f"sensor {name} used") for name in unique_names
+            Patch(color=color_of[name], label=f"sensor {drawn(name)} used")
+            for name in unique_names
         ]
         handles.append(
             Line2D([], [], color="black", label=r"$\|\Sigma^i_t\|_F$ (own posterior covariance)")
         )
-        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+        _legend_below(fig, handles)
+        if len(agents) < len(agent_names):
+            shown = ", ".join(agent_names[i] for i in agents)
+            fig.suptitle(f"agents shown: {shown} (of {len(agent_names)})")
         fig.align_ylabels()
         return _finish(fig, stem)
 
@@ -392,7 +428,8 @@ def plot_adaptive_lambda(
         for ax in axes[-1]:
             ax.set_xlabel("time [s]")
         handles = [
-            Line2D([], [], color=color_of[name], label=f"j = {name}") for name in unique_names
+            Line2D([], [], color=color_of[name], label=f"j = {drawn(name)}")
+            for name in unique_names
         ]
         handles.append(
             Line2D(
@@ -406,7 +443,7 @@ def plot_adaptive_lambda(
                 label=r"$\lambda^{ij}_t = L_2$ ($\Gamma^i_t[j] = 0$)",
             )
         )
-        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+        _legend_below(fig, handles)
         return _finish(fig, stem)
 
 
@@ -500,7 +537,7 @@ def plot_trajectories(
             Line2D([], [], color="0.3", marker="o", markersize=3, linestyle="none", label="start"),
             Line2D([], [], color="black", lw=0.9, linestyle="--", label="reference (leader)"),
         ]
-        fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
+        _legend_below(fig, handles)
         return _finish(fig, stem)
 
 
@@ -575,15 +612,6 @@ def plot_tradeoff(
                 linewidths=0.8,
                 zorder=4,
             )
-        if labels is not None:
-            for k, text in enumerate(labels):
-                ax.annotate(
-                    text,
-                    (usage[k], cost[k]),
-                    xytext=(4, 3),
-                    textcoords="offset points",
-                    fontsize=7,
-                )
         ax.set_xlim(-0.03, 1.03)
         ax.set_xlabel("sensor usage (fraction of sensors × control steps used)")
         ax.set_ylabel(cost_label)
@@ -591,7 +619,48 @@ def plot_tradeoff(
             ax.set_title(title)
         ax.grid(True)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+        if labels is not None:
+            _place_labels(fig, ax, usage, cost, labels)
         return _finish(fig, stem)
+
+
+def _place_labels(fig: Figure, ax, usage: np.ndarray, cost: np.ndarray, labels) -> None:
+    """Each point's label at the nearest of :data:`LABEL_RADII` × :data:`LABEL_DIRECTIONS`
+    where it overlaps no label placed before and stays inside the figure (a line to
+    its point from afar); a label with no such place is left out, and the axes say
+    how many. Placed once the layout is final (drawn first; the labels take no part
+    in the layout, so it does not move them)."""
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    placed, left_out = [], 0
+    for k in np.argsort(cost, kind="stable"):       # the cheapest designs' labels first
+        if not labels[k] or not (np.isfinite(usage[k]) and np.isfinite(cost[k])):
+            continue
+        for radius, (dx, dy) in itertools.product(LABEL_RADII, LABEL_DIRECTIONS):
+            note = ax.annotate(
+                labels[k], (usage[k], cost[k]), xytext=(dx * radius, dy * radius),
+                textcoords="offset points", fontsize=7,
+                ha={1: "left", 0: "center", -1: "right"}[dx],
+                va={1: "bottom", 0: "center", -1: "top"}[dy],
+                arrowprops=(None if radius == LABEL_RADII[0] else
+                            {"arrowstyle": "-", "color": "0.5", "lw": 0.5}),
+                annotation_clip=False,
+            )
+            note.set_in_layout(False)
+            box = note.get_window_extent(renderer)
+            inside = fig.bbox.x0 <= box.x0 and box.x1 <= fig.bbox.x1 \
+                and fig.bbox.y0 <= box.y0 and box.y1 <= fig.bbox.y1
+            if inside and not any(box.overlaps(other) for other in placed):
+                placed.append(box)
+                break
+            note.remove()
+        else:
+            left_out += 1
+    if left_out:
+        ax.text(0.99, 0.99, f"{left_out} label{'s' if left_out != 1 else ''} left out: no "
+                "room beside the point", transform=ax.transAxes, ha="right", va="top",
+                fontsize=6, color="0.4")
 
 
 def _zoom_top(lowest: float, highest: float, zoom: float) -> tuple[float, str]:
