@@ -229,10 +229,6 @@ CASES = [
     Case("inputs-custom-dt-1e308", "scenario file", "game.dt = 1e308 in a custom game",
          custom("horizon = 3\n", "horizon = 3\ndt = 1e308\n"), ScenarioError,
          "{tmp}/s.toml: 'game.dt' = 1e+308 is too large: the time axis T*dt = 3*1e+308 overflows"),
-    Case("inputs-names-mathtext", "Observations", "a sensor named $a_^b$",
-         lambda tmp: obs(names=[["x", "$a_^b$"], ["y", "z"]]), DimensionError,
-         "names[0][1] (agent 0, sensor 1) = '$a_^b$' is not valid matplotlib mathtext, so "
-         "no figure could show it: write \\$ for a literal dollar sign"),
     Case("inputs-horizon-formation", "scenario file", "scenario.horizon = 2**63 - 1",
          parse(doc(scenario={"horizon": BIG_T})), DimensionError,
          "scenario: the game's cost and noise arrays over 9223372036854775808 steps would "

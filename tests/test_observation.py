@@ -48,3 +48,32 @@ def test_a_series_of_another_length_is_refused_never_read_as_another_horizon(ste
     with pytest.raises(sl.DimensionError, match=rf"^V\[1\] has {steps} time steps, expected 5 "
                        r"\(T\+1 for the horizon T=4\)$"):
         obs.over(4)
+
+
+def test_a_name_that_is_not_mathtext_is_kept_as_given():
+    """The figures draw it as typed (studies.plots.drawn); the model does not judge it."""
+    obs = sl.Observations([np.eye(2)] * 2, [np.eye(2)] * 2, [[1, 1]] * 2,
+                          [["x", "$a_^b$"], ["y", "z"]], horizon=2)
+    assert obs.names[0] == ["x", "$a_^b$"]
+
+
+def test_building_observations_does_not_import_matplotlib():
+    """The mathematics layer imports no plotting code, even for a name with $...$."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np, sparselqg as sl\n"
+            "sl.Observations([np.eye(2)] * 2, [np.eye(2)] * 2, [[1, 1]] * 2,\n"
+            "                [['$x_1$', '$a_^b$'], ['a', 'b']], horizon=2)\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True)
+    assert result.stdout.strip() == "[]"
+
+
+def test_sensor_targets_given_here_say_where_they_go():
+    with pytest.raises(sl.SparseLQGError, match=r"^Observations takes no sensor_targets .*"
+                       r"ControlAdaptiveRegularization\(L1, L2, sensor_targets=\.\.\.\) or to "
+                       r"sparselqg\.scenarios\.Scenario"):
+        sl.Observations([np.eye(2)] * 2, [np.eye(2)] * 2, [[1, 1]] * 2,
+                        sensor_targets=[[0, 1], [1, 0]])

@@ -24,10 +24,18 @@ from ._checks import (
     offsets,
     time_series,
 )
-from .errors import DimensionError
+from .errors import DimensionError, SparseLQGError
 from .numerics import hash_array
 
 __all__ = ["Observations"]
+
+
+#: Where ``sensor_targets`` goes, for one given to :class:`Observations`.
+SENSOR_TARGETS_HERE = (
+    "Observations takes no sensor_targets (a scenario file's [observations] table "
+    "holds them, but in Python they belong to what reads them): give them to "
+    "ControlAdaptiveRegularization(L1, L2, sensor_targets=...) or to "
+    "sparselqg.scenarios.Scenario(..., sensor_targets=...)")
 
 
 def _steps_message(name: str, steps: int, expected: int) -> str:
@@ -36,7 +44,8 @@ def _steps_message(name: str, steps: int, expected: int) -> str:
 
 
 def _sensor_names(agent: int, names, n_sensors: int) -> list[str]:
-    """Agent ``agent``'s sensor names: ``n_sensors`` strings that the figures can draw."""
+    """Agent ``agent``'s sensor names: ``n_sensors`` strings, kept as given (a figure
+    draws a name whose ``$...$`` is not mathtext as typed: ``studies.plots.drawn``)."""
     if isinstance(names, str) or not isinstance(names, Sequence | np.ndarray):
         raise DimensionError(f"names[{agent}] must be a list of sensor names (one string per "
                              f"sensor), got {names!r}")
@@ -46,30 +55,7 @@ def _sensor_names(agent: int, names, n_sensors: int) -> list[str]:
         where = f"names[{agent}][{rho}] (agent {agent}, sensor {rho})"
         if not isinstance(name, str):
             raise DimensionError(f"{where} must be a string, got {name!r}")
-        if not _drawable(name):
-            raise DimensionError(f"{where} = {name!r} is not valid matplotlib mathtext, so no "
-                                 "figure could show it: write \\$ for a literal dollar sign")
     return [str(name) for name in names]
-
-
-def _drawable(name: str) -> bool:
-    """Whether matplotlib can draw ``name`` as a label: text between two ``$`` is
-    mathtext (matplotlib's own rule), which must parse."""
-    if "$" not in name:
-        return True
-    try:
-        from matplotlib import cbook
-        from matplotlib.mathtext import MathTextParser
-    except ImportError:                  # no figures without matplotlib: nothing to check
-        return True
-
-    if not cbook.is_math_text(name):
-        return True
-    try:
-        MathTextParser("path").parse(name)
-    except ValueError:
-        return False
-    return True
 
 
 class Observations:
@@ -89,6 +75,12 @@ class Observations:
         are constant over any horizon (``horizon`` is None) and the design, the
         simulation and the expected cost broadcast them to the game's (:meth:`over`).
         A time-varying array must have T+1 steps.
+    sensor_targets : None
+        Not taken here (a scenario file has it under ``[observations]``): the player
+        each sensor measures belongs to the regularisation that reads it,
+        ``ControlAdaptiveRegularization(L1, L2, sensor_targets=...)``, or to
+        ``sparselqg.scenarios.Scenario(..., sensor_targets=...)``. Given, it is
+        refused saying so.
 
     Attributes
     ----------
@@ -114,7 +106,9 @@ class Observations:
     """
 
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
-    def __init__(self, C, V, groups, names=None, *, horizon=None):
+    def __init__(self, C, V, groups, names=None, *, horizon=None, sensor_targets=None):
+        if sensor_targets is not None:
+            raise SparseLQGError(SENSOR_TARGETS_HERE)
         Cs = check_per_agent("C", C, None)
         N = len(Cs)
         Vs = check_per_agent("V", V, N)
