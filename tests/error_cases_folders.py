@@ -143,7 +143,7 @@ CLI_CASES = [
     CliCase("cli-folders-force-users-notes", "run --force into results the user added a "
             "file and a folder to", ("run", "s.toml", "--out", "res", "--force", "--quiet"),
             "sparselqg: error: --out res holds files that sparselqg did not write there "
-            "(mine, notes.txt): nothing was deleted; move them out or choose another --out",
+            "(mine and 1 more): nothing was deleted; move them out or choose another --out",
             both(holding_results("res"), write("res/notes.txt", "x\n"),
                  into("res/mine", "a.c", "x\n"), write("s.toml", FORMATION_FILE))),
     CliCase("cli-folders-force-results-inside-results", "reproduce --force into results "
@@ -226,7 +226,7 @@ CLI_CASES = [
     CliCase("cli-folders-long-name", "--out a name of 240 bytes",
             ("sweep", "sw.toml", "--out", LONG_NAME, "--quiet"),
             f"sparselqg: error: --out {LONG_NAME}: the folder's name is too long (240 bytes, "
-            "at most 229)", write("sw.toml", SWEEP_FILE)),
+            "at most 228)", write("sw.toml", SWEEP_FILE)),
     CliCase("cli-folders-name-over-the-limit", "--out a name longer than the system allows",
             ("run", "s.toml", "--out", "n" * 300, "--quiet"),
             f"sparselqg: error: --out {'n' * 300}: File name too long",
