@@ -64,7 +64,7 @@ def test_building_observations_does_not_import_matplotlib():
 
     code = ("import sys, numpy as np, sparselqg as sl\n"
             "sl.Observations([np.eye(2)] * 2, [np.eye(2)] * 2, [[1, 1]] * 2,\n"
-            "                [['$x_1$', '$a_^b$'], ['a', 'b']], horizon=2)\n"
+            "                [['$x_1$', '$y$'], ['a', 'b']], horizon=2)\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)
