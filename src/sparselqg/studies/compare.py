@@ -2,7 +2,8 @@
 
 ``sparselqg compare`` designs, on one scenario (the paper's formation game by
 default), the group-lasso estimator over a range of λ sized to the problem
-(:func:`lambda_grid`) and the sensor schedules
+(:func:`lambda_grid`, then bisected until the designs' sensor usage has no gap of
+more than :data:`MAX_USAGE_GAP` between neighbouring λ) and the sensor schedules
 of :mod:`sparselqg.schedules` over a range of budgets, each with both gain
 options (``"paper"``: :math:`K^\\star[\\rho]` on the used sensors, eq. reset_rule;
 ``"refit"``: the optimal gain for the used sensors), and evaluates every design
