@@ -605,6 +605,10 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
             client = stack.enter_context(dask_client(scheduler, workers,
                                                      connect_timeout=connect_timeout,
                                                      worker_timeout=worker_timeout))
+            # each round scatters the setting again, under the key Dask hashes from it:
+            # this future holds it on the workers while a past round's is released
+            held = client.scatter(setting, broadcast=True)
+            stack.callback(held.release)
         found = _run_rounds(tasks, setting, refine, client=client, show_progress=show_progress,
                             worker_timeout=worker_timeout)
     return [row for task in _in_order(tasks, found, refine) for row in found[task]]
