@@ -496,6 +496,23 @@ def test_a_lock_file_carries_sparselqgs_token(tmp_path):
         assert (first, pid, len(token)) == ("sparselqg lock", str(os.getpid()), 32)
 
 
+def test_a_lock_where_the_file_system_has_no_hard_links(monkeypatch, tmp_path):
+    import errno
+
+    def no_links(src, dst):
+        raise OSError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(sio.os, "link", no_links)
+    out = tmp_path / "out"
+    with sio.results_folder(out, False, command="run") as staging:
+        (staging / "summary.json").write_text("{}\n")
+        assert (tmp_path / ".out.lock").read_text().startswith("sparselqg lock\n")
+        with pytest.raises(ScenarioError, match="is being written by another sparselqg"):
+            with sio.results_folder(out, True, command="run"):
+                pytest.fail("a second writer was let in")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
 @pytest.mark.parametrize("where", ["designs/notes.txt", "designs/mine/a.c", "summary.json"])
 def test_force_refuses_a_users_file_anywhere_in_the_tree(no_figures, tmp_path, where):
     """Issue 28: a user's file one level down (``designs/``) was deleted by --force,

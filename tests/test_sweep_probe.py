@@ -238,6 +238,27 @@ def test_resume_reads_no_named_pipe(tmp_path, monkeypatch, capsys):
     assert "not a regular file" in capsys.readouterr().err
 
 
+def test_resuming_an_earlier_versions_sweep_gives_its_folder_a_manifest(tmp_path):
+    """A sweep folder whose marker lists names only (before issue 28) is resumed; its
+    marker then holds a manifest of the sweep's own files, and a file the user put
+    in tasks/ stays foreign to a later --force."""
+    import sparselqg.studies.outputs as sio
+
+    interrupted(tmp_path)
+    out = tmp_path / "out"
+    (out / sio.MARKER).write_text(json.dumps({
+        "package": "sparselqg", "version": "0.1.0", "command": "sweep",
+        "files": ["results.csv", "sweep.json", "sweep.toml", "tasks"]}))
+    (out / "tasks" / "notes.txt").write_text("mine\n")
+    run_sweep(tmp_path / "sw.toml", out, resume=True, scheduler=IN_PROCESS,
+              show_progress=False)
+    manifest = json.loads((out / sio.MARKER).read_text())["manifest"]
+    assert sorted(manifest["files"]) == ["results.csv", "sweep.json", "sweep.toml",
+                                         "tradeoff.pdf", "tradeoff.png"]
+    assert manifest["records"] == ["tasks"]
+    assert sio.foreign_entries(out) == ["tasks/notes.txt"]
+
+
 # ----------------------------------------------------------------------------- labels
 
 

@@ -182,13 +182,13 @@ def write_marker(folder: Path, command: str, records=(), names=None) -> Path:
 def add_to_marker(folder: Path, names) -> Path:
     """Add the files ``names`` (relative paths), written since the marker was, to
     ``folder``'s manifest (the rest stays as it was recorded)."""
-    marker = read_json(folder / MARKER)
-    manifest = marker["manifest"]
-    files = dict(manifest["files"])
+    marker = _marker(folder) or {}
+    manifest = _manifest(marker) or {"files": {}, "folders": [], "records": []}
+    files = dict(manifest["files"])        # a marker lost meanwhile keeps only these names
     for name in names:
         files[name] = _file_entry(folder / name)
-    return _write_marker(folder, marker["command"], files, manifest["folders"],
-                         manifest["records"])
+    return _write_marker(folder, str(marker.get("command", "sweep")), files,
+                         manifest["folders"], manifest["records"])
 
 
 def _write_marker(folder: Path, command: str, files: dict, folders, records) -> Path:
@@ -480,7 +480,8 @@ def _not_a_lock(out, path: Path) -> ScenarioError:
 def _new_lock(path: Path) -> int | None:
     """Make ``path`` whole, holding this process's lock text, and lock it; None when
     it exists already. (Written beside and linked into place, the file never shows
-    without its text.)"""
+    without its text; where the file system has no hard links, it is made in
+    place, locked at once.)"""
     fd, tmp = tempfile.mkstemp(prefix=f"{path.name}-", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o666 & ~current_umask())
@@ -490,11 +491,27 @@ def _new_lock(path: Path) -> int | None:
     except FileExistsError:
         os.close(fd)
         return None
+    except OSError as exc:
+        os.close(fd)
+        if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP):
+            raise
+        return _new_lock_in_place(path)
     except BaseException:
         os.close(fd)
         raise
     finally:
         os.unlink(tmp)
+    return fd
+
+
+def _new_lock_in_place(path: Path) -> int | None:
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
+                     0o666 & ~current_umask())
+    except FileExistsError:
+        return None
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    os.write(fd, _lock_text())
     return fd
 
 
@@ -639,9 +656,11 @@ def results_folder(out: str | os.PathLike, force: bool, *, command: str, inputs=
     ------
     sparselqg.errors.ScenarioError
         Before any work, when ``out`` cannot be a folder or cannot be written,
-        when another process writes it, when it holds files but not sparselqg's
-        results (even with ``force``), holds an input, or holds results and
-        ``force`` is false.
+        when another process writes it (or a ``.OUT.lock`` beside it is not
+        sparselqg's), when it holds files but not sparselqg's results (even with
+        ``force``: no marker, a marker without a manifest, an earlier version's,
+        or anything in its tree that the manifest does not list or that changed
+        since), holds an input, or holds results and ``force`` is false.
     """
     with exclusive_destination(out) as real:
         if real.exists():
