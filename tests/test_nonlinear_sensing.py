@@ -240,6 +240,67 @@ def test_a_linear_game_in_nonlinear_form_gives_the_linear_design(linear_game, na
     np.testing.assert_array_equal(nl.x0_mean, result.x[0])
 
 
+def spreads_of(n, T, seed=0, scale=0.3):
+    """Two agents' (Σ⁻, D): random positive definite (T+1, n, n) covariances."""
+    rng = np.random.default_rng(seed)
+
+    def cov():
+        M = scale * rng.standard_normal((T + 1, n, n))
+        return M @ np.swapaxes(M, -1, -2) + 1e-3 * np.eye(n)
+    return [(cov(), cov()) for _ in range(2)]
+
+
+def test_the_statistical_linearisation_of_a_linear_sensor_is_its_first_order_one(linear_game):
+    """Exactly (a linear game in nonlinear form gives the linear design bit for bit)."""
+    _, result, sensing, _ = linear_game
+    first = sensing.linearize(result.x)
+    statistical = sensing.linearize_statistically(result.x, spreads_of(4, result.x.shape[0] - 1))
+    for i in range(2):
+        np.testing.assert_array_equal(statistical.C[i], first.C[i])
+        np.testing.assert_array_equal(statistical.V[i], np.broadcast_to(
+            sensing.noise(i), statistical.V[i].shape))
+
+
+def test_the_statistical_linearisation_is_the_regression_over_the_spread(robots):
+    """Robot 0's range-bearing: over a vanishing spread, its Jacobian and no added noise;
+    over a wide one, the least-squares regression of the innovation h(x̂ + e) - h(x̂) on e
+    and its residual's second moment, against an independent sampling (200,000 draws)."""
+    xs = np.array([[0.0, 0.0, 0.3, 1.0, 3.0, 1.0, 0.0, 1.0]] * 2)
+    rows = slice(5, 7)                                  # R1 after gps, odometry and (θ, v)
+    tiny = [(np.broadcast_to(1e-10 * np.eye(8), (2, 8, 8)),) * 2] * 2
+    jac = robots.jacobian(0, xs[0], 0)[rows]
+    near = robots.linearize_statistically(xs, tiny)
+    np.testing.assert_allclose(near.C[0][0, rows], jac, rtol=0, atol=1e-6)
+    assert np.abs(near.V[0][0, rows, rows] - robots.noise(0)[rows, rows]).max() < 1e-12
+    spread = spreads_of(8, 1, seed=3, scale=0.1)
+    wide = robots.linearize_statistically(xs, spread)
+    rng = np.random.default_rng(7)
+    prior, deviation = spread[0][0][0], spread[0][1][0]
+    e = rng.multivariate_normal(np.zeros(8), prior, 200_000)
+    estimate = xs[0] + rng.multivariate_normal(np.zeros(8), deviation, 200_000)
+    g = robots.innovation(0, robots.measure(0, estimate + e, 0), estimate, 0)[:, rows]
+    C = np.linalg.lstsq(e, g, rcond=None)[0].T
+    r = g - e @ C.T
+    np.testing.assert_allclose(wide.C[0][0, rows], C, rtol=0, atol=0.03 * np.abs(C).max())
+    added = wide.V[0][0, rows, rows] - robots.noise(0)[rows, rows]
+    np.testing.assert_allclose(np.diag(added), np.mean(r**2, axis=0), rtol=0.1)
+    assert added[1, 1] > 0.2 * robots.noise(0)[6, 6]     # the bearing's curvature: not small
+
+
+def test_the_first_order_design_is_kept_under_its_name(linear_game):
+    _, result, sensing, _ = linear_game
+    reg = sl.ConstantRegularization(0.5)
+    first = design_about_nominal(result, sensing, np.eye(4), regularization=reg,
+                                 linearization="first_order")
+    assert first.linearization == "first_order"
+    np.testing.assert_array_equal(first.observations.C[0], sensing.linearize(result.x).C[0])
+    assert design_about_nominal(result, sensing, np.eye(4),
+                                regularization=reg).linearization == "statistical"
+    with pytest.raises(SparseLQGError, match="linearization must be one of"):
+        design_about_nominal(result, sensing, np.eye(4), regularization=reg,
+                             linearization="second_order")
+
+
 def test_the_nonlinear_game_is_kept_for_the_closed_loop():
     lq, result, sensing, _ = linear_case(T=5)
     reg = sl.ConstantRegularization(0.5)

@@ -10,9 +10,26 @@ gives a time-varying LQG game, and :func:`sparselqg.design_estimator` designs it
 the one design of the package, with its engines, penalties and regularisations.
 
 An estimator of δx and one of x differ by the known :math:`\\bar x_t` alone, so they
-have the same error, covariances and gains: the design is that of the nonlinear
-closed loop to first order about the nominal (its honest check is the closed loop's
-consistency test, :mod:`sparselqg.nonlinear.closed_loop`).
+have the same error, covariances and gains.
+
+Two linearisations of the sensors (``linearization=``):
+
+* ``"first_order"``: :math:`C^i_t = \\partial h^i/\\partial x(\\bar x_t)` and the sensors'
+  V: the design of the closed loop to first order about the nominal. Its predicted
+  covariances are over-confident where a sensor's curvature over the agent's spread
+  is not small against the noise (docs/nonlinear_estimation.md).
+* ``"statistical"`` (the default): every sensor linearised statistically over each
+  agent's spread (:meth:`NonlinearObservations.linearize_statistically`: the error's
+  prior covariance :math:`\\Sigma^{i-}_t` and the covariance of its estimate about the
+  nominal, from the exact moments of the linearised closed loop), which gives the
+  regression matrix :math:`C^i_t` and an added noise :math:`\\Omega^i_t`, the covariance
+  of the linearisation's residual. The spreads are the design's own, so the design is
+  a fixed point: made first to first order, then :data:`STATISTICAL_PASSES` times
+  about the spreads of the design before. The group lasso and the stacked covariance
+  see each sensor as it behaves, and the closed loop (the gains on the innovation at
+  the agent's prior, unchanged) meets the predicted covariances
+  (:mod:`sparselqg.nonlinear.closed_loop`'s consistency check). A linear sensor
+  keeps its first-order C and V exactly.
 
 Which LQ game the design gets: ``result.lq_game`` itself. The design reads a
 game's :math:`A_t, B_t, W_t` (the error covariance's prediction) and the strategy's
@@ -34,11 +51,19 @@ from ..design import EstimatorDesign, design_estimator
 from ..errors import DimensionError, ScenarioWarning, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
+from ..simulate import _joint_moments, _validate
 from .game import NonlinearGame
 from .ilq import ILQResult
 from .sensors import NonlinearObservations
 
-__all__ = ["NonlinearDesign", "design_about_nominal"]
+__all__ = ["NonlinearDesign", "design_about_nominal", "LINEARIZATIONS", "STATISTICAL_PASSES"]
+
+#: The linearisations of the sensors :func:`design_about_nominal` offers.
+LINEARIZATIONS = ("statistical", "first_order")
+
+#: The statistical design's passes after the first-order one, each about the spreads
+#: of the design before (the decisions settle within two on the formation).
+STATISTICAL_PASSES = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,6 +85,8 @@ class NonlinearDesign:
         The covariance of x_0 about ``x0_mean``.
     x0_mean : (n,) ndarray
         Every agent's common prior mean (convention 2): the nominal's x̄_0.
+    linearization : str
+        ``"statistical"`` or ``"first_order"`` (:data:`LINEARIZATIONS`).
     nonlinear_game : NonlinearGame or None
         The game whose nominal this is, when given to :func:`design_about_nominal`
         (the closed loop plays its dynamics and costs).
@@ -73,6 +100,7 @@ class NonlinearDesign:
     prior_cov: np.ndarray
     x0_mean: np.ndarray
     nonlinear_game: NonlinearGame | None = None
+    linearization: str = "statistical"
 
     @property
     def horizon(self) -> int:
@@ -84,11 +112,12 @@ class NonlinearDesign:
 
     def __repr__(self) -> str:
         return (f"NonlinearDesign(N={self.n_agents}, T={self.horizon}, sensor usage "
-                f"{self.design.overall_usage():.3f}, {self.design.method})")
+                f"{self.design.overall_usage():.3f}, {self.design.method}, {self.linearization})")
 
 
 def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prior_cov, *,
                          regularization=None, game: NonlinearGame | None = None,
+                         linearization: str = "statistical",
                          **design_estimator_kwargs) -> NonlinearDesign:
     """Design every agent's sparse estimator about ``result``'s nominal.
 
@@ -104,6 +133,10 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prio
     game : NonlinearGame, optional
         The game ``result`` solved, kept as ``nonlinear_game`` for the closed loop
         (its sizes and W must be those of ``result.lq_game``).
+    linearization : {"statistical", "first_order"}
+        How the sensors are linearised (module docstring): statistically over the
+        agents' spreads (the default, whose covariances the closed loop meets), or
+        their Jacobians at the nominal.
     regularization, **design_estimator_kwargs
         Passed to :func:`sparselqg.design_estimator` (``r_th``, ``solver``,
         ``engine``, ``penalty``, ``propagation``, ``store``, ``sensor_costs``, ...).
@@ -123,11 +156,39 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prio
         warnings.warn(f"design_about_nominal: the nominal did not converge ({result.reason}); "
                       "the design is about a trajectory that is no equilibrium",
                       ScenarioWarning, stacklevel=2)
+    if linearization not in LINEARIZATIONS:
+        raise SparseLQGError(f"linearization must be one of {list(LINEARIZATIONS)}, got "
+                             f"{linearization!r}")
+
+    def design(observations, **options):
+        return design_estimator(result.lq_game, result.lq_strategy, observations, prior_cov,
+                                regularization=regularization,
+                                **{**design_estimator_kwargs, **options})
     observations = sensing.linearize(result.x, start=result.start)
-    design = design_estimator(result.lq_game, result.lq_strategy, observations, prior_cov,
-                              regularization=regularization, **design_estimator_kwargs)
-    return NonlinearDesign(design, result, sensing, observations, result.lq_game,
-                           np.array(prior_cov, dtype=float), np.array(result.x[0]), game)
+    passes = STATISTICAL_PASSES if linearization == "statistical" else 0
+    # the passes before the last keep what the next one's spreads need
+    spread_store = {"store": ("K", "Sigma_prior")}
+    made = design(observations, **(spread_store if passes else {}))
+    for k in range(passes):
+        observations = sensing.linearize_statistically(
+            result.x, _spreads(result, observations, made, prior_cov), start=result.start)
+        made = design(observations, **(spread_store if k < passes - 1 else {}))
+    return NonlinearDesign(made, result, sensing, observations, result.lq_game,
+                           np.array(prior_cov, dtype=float), np.array(result.x[0]), game,
+                           linearization)
+
+
+def _spreads(result: ILQResult, observations: Observations, design: EstimatorDesign,
+             prior_cov) -> list:
+    """Each agent's (Σ^{i-}_t, D^i_t): its prior error covariance and that of its prior
+    estimate about the nominal, :math:`D = \\operatorname{Cov}(\\delta x) - \\Sigma^{i-}`
+    (an estimate uncorrelated with its error), the state's deviation δx = x - x̄ from the
+    exact moments of the linearised closed loop (:func:`sparselqg.expected_cost`'s)."""
+    n = result.lq_game.n_states
+    play = _validate(result.lq_game, result.lq_strategy, observations, design, np.zeros(n),
+                     prior_cov, who="design_about_nominal")
+    state = np.stack([cov[:n, :n] for _, cov in _joint_moments(play)])   # (T+1, n, n)
+    return [(np.asarray(S), state - np.asarray(S)) for S in design.Sigma_prior]
 
 
 def _check_same_game(game, result: ILQResult) -> None:

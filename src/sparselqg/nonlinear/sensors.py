@@ -8,7 +8,9 @@ angles. :class:`NonlinearObservations` holds every agent's sensors, stacks them
 batched measurement, innovation and Jacobian; :meth:`NonlinearObservations.linearize`
 gives the time-varying :class:`~sparselqg.Observations` about a nominal trajectory,
 :math:`C^i_t = \\partial h^i/\\partial x(\\bar x_t, t)`, on which the linear design runs
-(:mod:`sparselqg.nonlinear.estimation`).
+(:mod:`sparselqg.nonlinear.estimation`); :meth:`NonlinearObservations.linearize_statistically`
+the statistical linearisation over the agents' spreads about it (each sensor as it
+behaves over them: the regression matrix and the added noise of its residual).
 
 Angles: an angle row's innovation :math:`y - h(\\hat x^-)` is wrapped to
 :math:`(-\\pi, \\pi]` (:func:`wrap_angle`), so a bearing measured just across the
@@ -24,7 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import scipy.linalg
@@ -36,7 +38,16 @@ from ._arguments import check_start, checked_call
 from ._jax import require_jax
 
 __all__ = ["Sensor", "gps", "odometry", "range_bearing", "linear", "wrap_angle",
-           "NonlinearObservations"]
+           "NonlinearObservations", "REGRESSION_POINTS", "LINEAR_RTOL"]
+
+#: Half the number of sample points of the statistical linearisation (each point is
+#: used with its mirror image, so odd moments of the spread vanish exactly).
+REGRESSION_POINTS = 2048
+
+#: A sensor whose regression residual is below this fraction of its values at every
+#: point is linear over the spread: its first-order Jacobian and no added noise are
+#: kept exactly (a linear sensor in nonlinear form gives the linear design bit for bit).
+LINEAR_RTOL = 1e-9
 
 
 def wrap_angle(angle):
@@ -392,6 +403,63 @@ class NonlinearObservations:
         return Observations(C, [self.noise(i) for i in range(self.n_agents)], self.groups,
                             self.names, horizon=xs.shape[0] - 1)
 
+    def linearize_statistically(self, xs, spreads, start: int = 0) -> Observations:
+        """The statistical linearisation of every sensor about the nominal xs (T+1, n)
+        over each agent's spread: a time-varying :class:`~sparselqg.Observations` with
+        :math:`C^i_t` the regression matrix and :math:`V^i + \\Omega^i_t` the noise.
+
+        ``spreads[i] = (Sigma_prior, deviation)``, each (T+1, n, n): agent i's prior
+        error covariance :math:`\\Sigma^{i-}_t` and the covariance :math:`D^i_t` of its
+        prior estimate about the nominal. With :math:`\\hat x = \\bar x_t + d`,
+        :math:`x = \\hat x + e`, d ~ N(0, D), e ~ N(0, Σ⁻) independent, the innovation
+        the filter forms is :math:`g = h(x) - h(\\hat x)` (angle rows wrapped) plus the
+        noise; its least-squares regression on the error over deterministic sample points
+        (a scrambled Sobol sequence mapped to normals, each with its mirror image),
+
+        .. math::
+
+            C = \\textstyle\\sum_k g_k e_k^\\top (\\sum_k e_k e_k^\\top)^{-1},\\qquad
+            \\Omega = \\frac1S\\sum_k r_k r_k^\\top,\\quad r_k = g_k - C e_k,
+
+        gives the gain's sensor as it behaves over the spread and the covariance of what
+        the regression leaves (the residual's second moment about zero, so its mean, the
+        curvature's bias, counts as noise too). A sensor whose residual is round-off
+        (:data:`LINEAR_RTOL`) keeps its Jacobian at the nominal and no added noise.
+        """
+        xs = as_float_array("xs", xs)
+        first_order = self.linearize(xs, start)          # checks xs and start
+        times = start + np.arange(xs.shape[0])
+        if len(spreads) != self.n_agents:
+            raise DimensionError(f"spreads has {len(spreads)} entries, expected one per agent "
+                                 f"({self.n_agents})")
+        C, V = [], []
+        for i, (prior, deviation) in enumerate(spreads):
+            Ci, Omega = self._regression(i, xs, times, prior, deviation,
+                                         first_order.C[i])
+            C.append(Ci)
+            V.append(self.noise(i) + Omega)
+        return Observations(C, V, self.groups, self.names, horizon=xs.shape[0] - 1)
+
+    def _regression(self, i, xs, times, prior, deviation, jacobian):
+        """Agent i's (T+1, p_i, n) regression matrices and (T+1, p_i, p_i) residual
+        covariances (:meth:`linearize_statistically`)."""
+        steps, n = xs.shape
+        z = _regression_normals(2 * n)                                   # (S, 2n)
+        e = z[:, :n] @ np.swapaxes(_root(prior), -1, -2)                 # (T+1, S, n)
+        estimate = xs[:, None] + z[:, n:] @ np.swapaxes(_root(deviation), -1, -2)
+        where = np.repeat(times, z.shape[0])
+        g = self.innovation(i, self.measure(i, (estimate + e).reshape(-1, n), where),
+                            estimate.reshape(-1, n), where).reshape(steps, z.shape[0], -1)
+        et = np.swapaxes(e, -1, -2)
+        # the normal equations, a pseudo-inverse where the spread is singular
+        C = np.swapaxes(np.linalg.pinv(et @ e, hermitian=True) @ (et @ g), -1, -2)
+        r = g - e @ np.swapaxes(C, -1, -2)
+        Omega = np.swapaxes(r, -1, -2) @ r / z.shape[0]
+        for rows in offsets(self.groups[i]):
+            if (np.abs(r[..., rows]).max() <= LINEAR_RTOL * np.abs(g[..., rows]).max()):
+                C[:, rows], Omega[:, rows, :], Omega[:, :, rows] = jacobian[:, rows], 0.0, 0.0
+        return C, 0.5 * (Omega + np.swapaxes(Omega, -1, -2))
+
     def _check_finite(self, i, values, what, start):
         """Refuse (T+1, p_i, ...) values with NaN or inf, naming the sensor and step."""
         bad = ~np.isfinite(values.reshape(values.shape[0], values.shape[1], -1)).all(axis=2)
@@ -400,3 +468,24 @@ class NonlinearObservations:
             k = next(k for k, sl in enumerate(offsets(self.groups[i])) if sl.start <= row < sl.stop)
             raise NotFiniteError(f"agent {i}'s sensor {self.sensors[i][k].name!r}: {what} at the "
                                  f"nominal's step t={start + t} holds NaN or inf")
+
+
+@lru_cache(maxsize=8)
+def _regression_normals(dim: int) -> np.ndarray:
+    """(2·REGRESSION_POINTS, dim) standard normal points, each with its mirror image:
+    a scrambled Sobol sequence (fixed seed: the design is deterministic) mapped by the
+    normal's quantile function."""
+    from scipy.stats import norm, qmc
+    u = qmc.Sobol(dim, scramble=True, seed=0).random(REGRESSION_POINTS)
+    z = norm.ppf(u)
+    out = np.concatenate([z, -z])
+    out.setflags(write=False)
+    return out
+
+
+def _root(covs: np.ndarray) -> np.ndarray:
+    """(T+1, n, n) square roots L L^T = S of symmetric matrices, their negative
+    eigenvalues (round-off, or a difference of covariances) clipped to zero."""
+    covs = np.asarray(covs, dtype=float)
+    eigval, eigvec = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, -1, -2)))
+    return eigvec * np.sqrt(np.clip(eigval, 0.0, None))[..., None, :]
