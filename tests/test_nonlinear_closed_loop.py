@@ -266,7 +266,7 @@ def test_relinearize_needs_a_prior_and_decides_only_the_current_step(one_unicycl
 # ----------------------------------------------------------------------------- consistency
 
 
-def robots(noise: float, T: int = 30):
+def robots(noise: float, T: int = 30, linearization: str = "statistical"):
     """Two unicycles driving to their goals, each with GPS, odometry and range-bearing to
     the other; every noise (W, V, the prior) scaled by ``noise``²."""
     goals = (jnp.array([4.0, 3.0]), jnp.array([0.0, 4.0]))
@@ -289,7 +289,7 @@ def robots(noise: float, T: int = 30):
          range_bearing((4, 5, 6), (0, 1), 0.1 * noise, 0.02 * noise)]])
     P0 = noise**2 * np.diag([0.05, 0.05, 0.01, 0.01] * 2)
     nl = design_about_nominal(result, sensing, P0, regularization=sl.ConstantRegularization(
-        1e-3 * noise**4), game=game)
+        1e-3 * noise**4), game=game, linearization=linearization)
     return game, nl
 
 
@@ -305,12 +305,28 @@ def test_the_linearisation_is_consistent_at_low_noise():
 
 
 @pytest.mark.slow
-def test_the_linearisation_is_inconsistent_at_high_noise():
-    game, nl = robots(8.0)
+def test_the_first_order_linearisation_is_inconsistent_at_high_noise():
+    game, nl = robots(8.0, linearization="first_order")
     check = consistency(nl, monte_carlo(nl, 400, seed=1))
     assert check.overall < 0.5, check.fraction
     assert check.nees.mean() > check.band[1]            # the errors exceed the prediction
     assert check.median_fraction.max() < 0.5            # in most rollouts, not a few
+
+
+@pytest.mark.slow
+def test_the_statistical_design_holds_where_the_first_order_one_is_overconfident():
+    """At the noise where the first-order design's bearings mislead it (a quarter of the
+    rollouts outlying), the statistical one's average NEES is within [0.8 n, 1.25 n] at
+    nine steps in ten: with 400 rollouts its standard deviation is √(2n/400) = 0.2, so the
+    tolerance is eight of them; 3 % outlying against the first-order's 27-31 %."""
+    _, first = robots(1.0, linearization="first_order")
+    game, nl = robots(1.0)
+    before = consistency(first, monte_carlo(first, 400, seed=1))
+    check = consistency(nl, monte_carlo(nl, 400, seed=1))
+    assert before.outlying.min() > 0.15 and before.within.mean() < 0.8, before.summary()
+    assert check.within.min() >= 0.9, check.within
+    assert check.median_fraction.min() >= 0.85, check.median_fraction
+    assert check.outlying.max() <= 0.03, check.outlying
 
 
 @pytest.mark.slow

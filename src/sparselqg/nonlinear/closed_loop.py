@@ -49,7 +49,7 @@ from .estimation import _check_same_game
 
 __all__ = ["NonlinearModel", "NonlinearMonteCarlo", "Consistency", "monte_carlo",
            "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE",
-           "OUTLYING_PROBABILITY"]
+           "OUTLYING_PROBABILITY", "NEES_TOLERANCE"]
 
 #: Rollouts played at once unless ``chunk`` says otherwise (a multiple of
 #: :data:`sparselqg.simulate.STREAM_BLOCK`, whose blocks of rollouts share a stream).
@@ -61,6 +61,11 @@ KEEPABLE = ("x", "x_hat", "u")
 #: A rollout is outlying when its NEES at some step exceeds the χ²_n quantile of this
 #: probability (a consistent Gaussian estimator: about 1e-6 (T+1) of the rollouts).
 OUTLYING_PROBABILITY = 1.0 - 1e-6
+
+#: The average NEES over n that a consistent design's steps should lie within: a
+#: measure that, unlike the χ² band (±1.8 % at 2,048 rollouts and n = 12), does not
+#: tighten with the number of rollouts.
+NEES_TOLERANCE = (0.8, 1.25)
 
 
 class _Compiled:
@@ -390,6 +395,9 @@ class Consistency:
         The fraction of rollouts whose NEES exceeds the :math:`\\chi^2_n` quantile
         :data:`OUTLYING_PROBABILITY` at some step (divergences; about 1e-6 (T+1)
         for a consistent estimator).
+    within : (N,) ndarray
+        The fraction of steps whose average NEES lies within :data:`NEES_TOLERANCE`
+        times n.
     level : float
     dof : int
         n, the degrees of freedom of one rollout's NEES.
@@ -405,6 +413,7 @@ class Consistency:
     median_band: np.ndarray
     median_fraction: np.ndarray
     outlying: np.ndarray
+    within: np.ndarray
     level: float
     dof: int
     n_rollouts: int
@@ -423,7 +432,9 @@ class Consistency:
                 "median_trace_ratio": np.median(self.trace_ratio, axis=1).tolist(),
                 "median_band": self.median_band.tolist(),
                 "median_fraction_inside": self.median_fraction.tolist(),
-                "outlying_fraction": self.outlying.tolist()}
+                "outlying_fraction": self.outlying.tolist(),
+                "within_tolerance": self.within.tolist(),
+                "overall_within_tolerance": float(self.within.mean())}
 
 
 def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> Consistency:
@@ -462,8 +473,10 @@ def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> C
                                     R + 1 - middle), n)
     median_inside = (median >= median_band[0]) & (median <= median_band[1])
     outlying = (mc.nees > chi2.ppf(OUTLYING_PROBABILITY, n)).any(axis=2).mean(axis=0)
+    low, high = NEES_TOLERANCE
+    within = ((nees >= low * n) & (nees <= high * n)).mean(axis=1)
     return Consistency(nees, band, inside, inside.mean(axis=1), ratio, median, median_band,
-                       median_inside.mean(axis=1), outlying, level, n, R)
+                       median_inside.mean(axis=1), outlying, within, level, n, R)
 
 
 def consistency_sweep(design_at: Callable, scales: Sequence[float], rollouts: int, seed=0, *,
