@@ -244,3 +244,70 @@ def test_a_design_saved_with_objects_it_was_not_made_for_is_refused(problem, tmp
     with pytest.raises(SparseLQGError, match="strategy given differs"):
         saved.save(tmp_path / "d.npz", design=design, strategy=other_strategy)
     assert not (tmp_path / "d.npz").exists()
+
+
+def _paths(obj, prefix=()):
+    """Every key path into a JSON document."""
+    if prefix:
+        yield prefix
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) \
+        else ()
+    for key, value in items:
+        yield from _paths(value, (*prefix, key))
+
+
+def test_random_rewrites_with_a_valid_checksum_are_refused_or_run(tmp_path):
+    """200 files, each the catalogue's with one header value replaced or removed, or
+    one array of another dtype or shape, removed or added, its checksum recomputed:
+    each is refused with a SparseLQGError, or loads into a design whose agent runs
+    and that ``show`` prints (a KeyError, TypeError or IndexError was the rule)."""
+    import copy
+    import random
+
+    import error_cases  # noqa: F401  (registers the catalogue the module extends)
+    import error_cases_round3_saved as crafted
+    from sparselqg.studies.show import saved_summary
+
+    header, arrays = crafted.header_and_arrays(crafted.saved_design(tmp_path))
+    keys = list(_paths(header))
+    values = [None, True, 0, -1, 2**70, 1.5, float("nan"), "x", [], [1], [[1]], {}, [[-1, 2]],
+              {"kind": "array"}, "none"]
+    dtypes = [np.float32, np.int64, np.complex128, bool]
+    rng = random.Random(0)
+    for trial in range(200):
+        h, a = copy.deepcopy(header), dict(arrays)
+        if trial % 2:
+            *parents, last = rng.choice(keys)
+            node = h
+            for key in parents:
+                node = node[key]
+            if isinstance(node, dict) and rng.random() < 0.3:
+                del node[last]
+            else:
+                node[last] = rng.choice(values)
+        else:
+            name = rng.choice(sorted(a))
+            change = rng.randrange(4)
+            if change == 0:
+                a[name] = a[name].astype(rng.choice(dtypes))
+            elif change == 1:
+                a[name] = a[name].reshape(-1)[:-1] if a[name].size > 1 else a[name][None]
+            elif change == 2:
+                del a[name]
+            else:
+                a["extra"] = np.zeros(3)
+        try:
+            h["checksum"] = saved._checksum(h, a)
+        except (TypeError, ValueError):              # not JSON: no file to write
+            continue
+        path = tmp_path / f"f{trial}.npz"
+        np.savez_compressed(path, header=np.frombuffer(json.dumps(h).encode(), dtype=np.uint8),
+                            **a)
+        try:
+            saved.load(path)
+        except SparseLQGError:
+            continue
+        saved_summary(path)
+        agent = sl.AgentEstimator.from_file(path, 0, [0.0, 0.0])
+        for t in range(agent.horizon + 1):
+            agent.step(t, np.zeros(agent.measurement_size(t)))

@@ -76,11 +76,10 @@ class Field(NamedTuple):
     dtype: np.dtype | None = None
     shape: tuple[str, ...] = ()
     value_type: type | tuple[type, ...] | None = None
-    required: bool = False
 
 
 def _arrays(kind: str, shape: tuple[str, ...], dtype=_F8, optional=False) -> Field:
-    return Field((kind, "none") if optional else (kind,), dtype, shape, required=not optional)
+    return Field((kind, "none") if optional else (kind,), dtype, shape)
 
 
 def _value(kinds: tuple[str, ...], value_type=None) -> Field:
@@ -325,7 +324,7 @@ def _read(path) -> tuple[dict, dict]:
             with zipfile.ZipFile(fh) as archive:
                 members = _members(where, archive, os.fstat(fh.fileno()).st_size)
                 header = _read_header(where, archive, members)
-                expected = _check_header(where, header)
+                expected = _check_header(where, header, len(members))
                 sizes = _Sizes(where)
                 _bind_header(sizes, header)
                 layouts = _check_members(where, archive, members, expected, sizes)
@@ -440,9 +439,11 @@ def _mapping(where: str, key: str, value, required=(), allowed=None) -> dict:
     return value
 
 
-def _check_header(where: str, header: dict) -> dict:
+def _check_header(where: str, header: dict, n_members: int) -> dict:
     """The header against the schema (:data:`FIELDS`); returns the arrays it
-    declares, by name, with their :class:`Field` and agent (None: not per agent)."""
+    declares, by name, with their :class:`Field` and agent (None: not per agent).
+    A list is no longer than the archive has members (a length of 2**70 would
+    otherwise be a dict of that many names)."""
     _mapping(where, "", header, ("contents", "checksum"), _TOP)
     if not isinstance(header["checksum"], str):
         raise _bad(where, "checksum", "must be a string")
@@ -460,11 +461,10 @@ def _check_header(where: str, header: dict) -> dict:
             raise _bad(where, f"{key}.class", f"must be {_CLASSES[kind]!r}, got "
                        f"{description['class']!r}")
         spec = FIELDS[kind]
-        fields = _mapping(where, f"{key}.fields", description["fields"],
-                          [name for name, f in spec.items() if f.required], spec)
+        fields = _mapping(where, f"{key}.fields", description["fields"], _required(kind), spec)
         for name, field in fields.items():
             expected.update(_check_field(where, f"{key}.fields.{name}", f"{kind}.{name}",
-                                         field, spec[name]))
+                                         field, spec[name], n_members))
     for kind in ("game", "observations"):
         if header.get(kind) is not None:
             identity = _mapping(where, kind, header[kind], _IDENTITY[kind], _IDENTITY[kind])
@@ -472,6 +472,17 @@ def _check_header(where: str, header: dict) -> dict:
                 _check_value(where, f"{kind}.{name}", identity[name], value_type)
     expected.update(_check_model(where, header.get("model") or {}))
     return expected
+
+
+def _required(kind: str) -> list[str]:
+    """The fields of the class that have no default (a file must give them)."""
+    from .design import EstimatorDesign
+    from .nash import NashStrategy
+
+    if kind == "design":
+        return [f.name for f in dataclasses.fields(EstimatorDesign)
+                if f.default is dataclasses.MISSING]
+    return [name for name in NashStrategy._fields if name not in NashStrategy._field_defaults]
 
 
 def _check_value(where: str, key: str, value, value_type) -> None:
@@ -483,7 +494,8 @@ def _check_value(where: str, key: str, value, value_type) -> None:
         raise _bad(where, key, f"must not be negative, got {value}")
 
 
-def _check_field(where: str, key: str, array_name: str, description, field: Field) -> dict:
+def _check_field(where: str, key: str, array_name: str, description, field: Field,
+                 n_members: int) -> dict:
     description = _mapping(where, key, description, ("kind",))
     kind = description["kind"]
     if kind not in field.kinds:
@@ -494,6 +506,9 @@ def _check_field(where: str, key: str, array_name: str, description, field: Fiel
     if kind == "list":
         length = description.get("length")
         _check_value(where, f"{key}.length", length, int)
+        if not 1 <= length < n_members:
+            raise _bad(where, f"{key}.length", f"must be 1 to the {n_members - 1} arrays of "
+                       f"the archive, got {length}")
         return {f"{array_name}.{i}": (field, i) for i in range(length)}
     if kind == "tuple":
         value = description.get("value")
