@@ -19,9 +19,14 @@ def _stop_at_once(signum, frame):
     os._exit(128 + signum)
 
 
+#: The signals that stop the command, those the platform has (Windows: no SIGHUP).
+STOPPING = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP")
+                 if hasattr(signal, name))
+
+
 def install_handlers() -> None:
     """Until :func:`sparselqg.cli.main` takes over, a signal ends the command at once."""
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    for signum in STOPPING:
         if signal.getsignal(signum) is not signal.SIG_IGN:      # as nohup leaves SIGHUP
             signal.signal(signum, _stop_at_once)
 
@@ -35,6 +40,6 @@ def main() -> int:
     # whatever it returns, so does Python's shutdown, which would give them back
     # their default action
     status = run(command=True)
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    for signum in STOPPING:
         signal.signal(signum, signal.SIG_IGN)
     return status

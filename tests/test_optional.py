@@ -57,3 +57,65 @@ def test_the_command_line_says_it_in_one_line(tmp_path):
     assert out.returncode == 2, out.stderr
     assert out.stderr.count("\n") == 1 and "pip install 'sparselqg[plots]'" in out.stderr
     assert not (tmp_path / "r").exists()
+
+
+#: Every optional dependency (the extras' and the compiled engine's): the core alone.
+NOT_CORE = {"numba", "llvmlite", "jax", "jaxlib", "matplotlib", "dask", "distributed", "cvxpy",
+            "clarabel"}
+
+#: The README's library snippet (shortened horizon and rollouts), engine="auto", then a
+#: design saved, read back and run online by one agent (docs/deploy.md).
+CORE_SNIPPET = """
+import warnings, sys
+import numpy as np, sparselqg as sl
+sc = sl.scenarios.formation_game(variant="paper", horizon=20)
+strategy = sl.solve_feedback_nash(sc.game)
+with warnings.catch_warnings(record=True) as said:
+    warnings.simplefilter("always")
+    design = sl.design_estimator(sc.game, strategy, sc.observations, prior_cov=sc.prior_cov,
+                                 regularization=sl.ControlAdaptiveRegularization(L1=1000, L2=250),
+                                 r_th=0.5, solver="native", engine="auto")
+    sl.design_estimator(sc.game, strategy, sc.observations, prior_cov=sc.prior_cov,
+                        regularization=sl.ConstantRegularization(50.0))
+engine = [w for w in said if w.category.__name__ == "EngineWarning"]
+print("WARNINGS", len(engine), engine[0].category.__name__, engine[0].message)
+rollouts = sl.simulate(sc.game, strategy, sc.observations, design, sc.x0_mean,
+                       prior_cov=sc.prior_cov, n_rollouts=20, seed=0)
+assert np.all(np.isfinite(rollouts.mean_cost))
+design.save(sys.argv[1], strategy=strategy, game=sc.game, observations=sc.observations)
+loaded = sl.load_design(sys.argv[1])
+assert loaded.horizon == design.horizon
+estimator = sl.AgentEstimator.from_file(sys.argv[1], agent=0, x0_mean=sc.x0_mean)
+for t in range(3):
+    sensors = estimator.sensors(t)
+    rows = sum(sc.observations.groups[0][s] for s in sensors)
+    x_hat, u = estimator.step(t, np.zeros(rows), sensors=sensors)
+    assert np.all(np.isfinite(x_hat))
+for name in ("numba", "jax", "matplotlib", "dask", "distributed", "cvxpy"):
+    assert name not in sys.modules, name
+print("ENGINE", design.engine)
+"""
+
+
+def test_the_core_alone_designs_saves_and_runs_the_online_estimator(tmp_path):
+    """numpy and scipy alone (numba, JAX, matplotlib, Dask, cvxpy absent): the README's
+    snippet runs with engine="auto" on the numpy engine, saying once how to get the
+    compiled one, and a saved design is read back and run online (issue 32, item 1)."""
+    saved = repr(str(tmp_path / "d.npz"))
+    out = run_without(NOT_CORE, CORE_SNIPPET.replace("sys.argv[1]", saved))
+    assert out.returncode == 0, out.stderr
+    assert "WARNINGS 1 EngineWarning" in out.stdout and "sparselqg[fast]" in out.stdout
+    assert "ENGINE numpy" in out.stdout
+
+
+def test_the_compiled_engine_without_numba_names_its_extra():
+    out = run_without({"numba", "llvmlite"}, """
+        import sparselqg as sl
+        sc = sl.scenarios.formation_game(variant="paper", horizon=3)
+        sl.design_estimator(sc.game, sl.solve_feedback_nash(sc.game), sc.observations,
+                            prior_cov=sc.prior_cov, regularization=sl.ConstantRegularization(1.0),
+                            engine="compiled")
+        """)
+    last = out.stderr.strip().splitlines()[-1]
+    assert ("MissingDependencyError: engine='compiled' needs numba, which is not installed: "
+            "pip install 'sparselqg[fast]'") in last, out.stderr

@@ -20,8 +20,10 @@ from multiprocessing import resource_tracker
 __all__ = ["Interrupted", "answer_given", "exit_status", "stop_on_signals",
            "interrupts_left_to_this_process", "raise_a_swallowed_signal", "signals_deferred"]
 
-#: The signals that stop a command: Ctrl-C, ``kill``, a closed terminal.
-STOPPING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+#: The signals that stop a command: Ctrl-C, ``kill``, a closed terminal; those of
+#: them that the platform has (Windows has no SIGHUP).
+STOPPING = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP")
+                 if hasattr(signal, name))
 
 
 class Interrupted(KeyboardInterrupt):
@@ -154,7 +156,8 @@ def interrupts_left_to_this_process():
     blocked: Ctrl-C or a closed terminal, which reach the whole process group,
     then stop this process alone, which closes them. A signal during the block
     takes effect at its end."""
-    if threading.current_thread() is not threading.main_thread():
+    if (threading.current_thread() is not threading.main_thread()
+            or not hasattr(signal, "pthread_sigmask")):      # no signal masks (Windows)
         yield
         return
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})

@@ -52,6 +52,7 @@ import numpy as np
 
 from . import covariance
 from ._checks import as_float_array, check_matrix_covariance, check_r_th, check_shape
+from ._optional import use_compiled
 from ._parallel import chunks, help_until, run_shared, start, threads
 from .errors import (
     DimensionError,
@@ -218,6 +219,47 @@ class EstimatorDesign:
     def overall_usage(self) -> float:
         """The fraction of (agent, sensor, control step) slots used."""
         return float(np.concatenate([u[:-1].ravel() for u in self.used]).mean())
+
+    def to_dict(self) -> dict:
+        """Every stored field by name (per-agent fields as lists of arrays; a field
+        not stored, None, left out): the arrays themselves, not copies."""
+        return {field.name: getattr(self, field.name) for field in dataclasses.fields(self)
+                if getattr(self, field.name) is not None}
+
+    def to_pandas(self, what: str = "sensors"):
+        """A pandas DataFrame (pandas is needed, not a dependency of sparselqg).
+
+        Parameters
+        ----------
+        what : {"sensors", "agents"}
+            ``"sensors"``: one row per agent, step and sensor (index
+            ``(agent, t, sensor)``, t = 0..T), columns ``used`` and ``lam``.
+            ``"agents"``: one row per agent and step (index ``(agent, t)``),
+            columns ``trace_prior``, ``trace_post``, ``norm_post``, ``bound`` and
+            ``guaranteed``.
+
+        Raises
+        ------
+        MissingDependencyError
+            pandas is not installed.
+        SparseLQGError
+            ``what`` is neither.
+        """
+        from ._frames import require_pandas, table
+
+        if what == "agents":
+            names = ("trace_prior", "trace_post", "norm_post", "bound", "guaranteed")
+            return table("EstimatorDesign.to_pandas",
+                         {"agent": self.n_agents, "t": self.horizon + 1},
+                         {name: getattr(self, name).ravel() for name in names})
+        if what != "sensors":
+            raise SparseLQGError(f"what must be 'sensors' or 'agents', got {what!r}")
+        pandas = require_pandas("EstimatorDesign.to_pandas")
+        return pandas.concat(   # agents may have different numbers of sensors
+            [table("EstimatorDesign.to_pandas", {"t": used.shape[0], "sensor": used.shape[1]},
+                   {"used": used.ravel(), "lam": lam.ravel()})
+             for used, lam in zip(self.used, self.lam, strict=True)],
+            keys=range(self.n_agents), names=["agent"])
 
     def __repr__(self) -> str:
         engine = f", engine {self.engine}" if self.engine else ""
@@ -490,7 +532,9 @@ def resolve_engine(engine: str, propagation: str, game: LQGame, observations: Ob
                    solver: str = "native") -> Engine:
     """The one place that decides which code a design runs, from what the user
     asked (``engine``, ``propagation``) and the problem: ``"auto"`` is
-    ``"compiled"``; ``propagation="auto"`` is ``"dense"`` up to a stacked size
+    ``"compiled"`` where numba is installed (the ``[fast]`` extra) and ``"numpy"``
+    otherwise, said once (:func:`sparselqg._optional.use_compiled`);
+    ``propagation="auto"`` is ``"dense"`` up to a stacked size
     nN of ``covariance.DENSE_SIZE`` (128) and ``"structured"`` above; the whole
     loop runs compiled where the engine is compiled, the solver native, the
     propagation dense and every agent shares one sensor layout."""
@@ -499,7 +543,9 @@ def resolve_engine(engine: str, propagation: str, game: LQGame, observations: Ob
     if propagation not in covariance.FORMULAS:
         raise SparseLQGError(
             f"propagation must be one of {sorted(covariance.FORMULAS)}, got {propagation!r}")
-    name = "compiled" if engine == "auto" else engine
+    name = engine
+    if engine in ("auto", "compiled"):
+        name = "compiled" if use_compiled(engine) else "numpy"
     if name == "reference" and propagation == "structured":
         raise SparseLQGError("engine='reference' is the literal Algorithm 1, with the "
                              "paper's dense matrices: propagation='structured' is not it")

@@ -30,6 +30,7 @@ __all__ = [
     "ScenarioError",
     "SolverError",
     "ScenarioWarning",
+    "EngineWarning",
 ]
 
 
@@ -63,6 +64,11 @@ class SolverError(SparseLQGError):
 
 class ScenarioWarning(UserWarning):
     """A scenario is valid but suspicious (e.g. inconsistent formation displacements)."""
+
+
+class EngineWarning(UserWarning):
+    """The results are the same, but slower code computes them than could: the
+    compiled engine's extra (``[fast]``, numba) is not installed."""
 
 
 class MissingDependencyError(SparseLQGError, ImportError):

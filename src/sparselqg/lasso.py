@@ -709,7 +709,9 @@ def _solve_robust(M, S, groups, lam, warm, tol, max_iter):
 
 def compiled():
     """The compiled twins of this module (:mod:`sparselqg._compiled.lasso`),
-    imported on first use so that ``import sparselqg`` does not load numba."""
+    imported on first use so that ``import sparselqg`` does not load numba; without
+    numba (the ``[fast]`` extra), an error that names the extra."""
+    require("numba", "the compiled lasso solver (engine='compiled')")
     from ._compiled import lasso
 
     return lasso

@@ -37,6 +37,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ._checks import first_non_finite, offsets
+from ._optional import available
 from .errors import NotFiniteError, NotPositiveDefiniteError, SolverError, SparseLQGError
 from .game import LQGame
 from .numerics import (
@@ -152,7 +153,9 @@ def solve_feedback_nash(game: LQGame, certify: bool = False, compiled: bool = Fa
     small = game.n_states <= SINGLE_THREAD_SIZE
     with (single_blas_thread() if small else contextlib.nullcontext(),
           np.errstate(over="ignore", invalid="ignore")):
-        strategy = (compiled and _compiled_recursion(game)) or _nash_recursion(game)
+        # without numba (the [fast] extra) the Python recursion: the same equations
+        strategy = ((compiled and available("numba") and _compiled_recursion(game))
+                    or _nash_recursion(game))
     if certify:
         strategy = strategy._replace(certificate=best_response_residual(game, strategy))
     return strategy

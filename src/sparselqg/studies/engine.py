@@ -19,7 +19,7 @@ import socket
 import sys
 import time
 
-from .._optional import require
+from .._optional import available, require
 from .._signals import interrupts_left_to_this_process, signals_deferred
 from ..errors import SparseLQGError
 
@@ -255,16 +255,21 @@ COMPILING = "compiling numerical kernels, once, about a minute"
 
 
 def kernels_cached() -> bool:
-    """Whether every numba kernel of the designs is in the on-disk cache."""
+    """Whether every numba kernel of the designs is in the on-disk cache, or there is
+    nothing to compile (no numba: the designs run on the numpy engine)."""
     from .._compiled import is_cached
 
-    return all(is_cached(module) for module in ("lasso", "covariance", "design_loop"))
+    return not available("numba") or all(is_cached(module) for module in
+                                         ("lasso", "covariance", "design_loop"))
 
 
 def compile_kernels() -> None:
     """Compile (or load from the cache) the numba kernels of the designs: a tiny
     group-lasso design through the Python loop with the compiled agents' steps
-    (``"structured"``) and through the compiled loop (``"dense"``)."""
+    (``"structured"``) and through the compiled loop (``"dense"``); nothing
+    without numba."""
+    if not available("numba"):
+        return
     from ..design import design_estimator
     from ..nash import solve_feedback_nash
     from ..regularization import ConstantRegularization

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import errno
-import fcntl
 import hashlib
 import io
 import json
@@ -38,6 +37,18 @@ from .._files import atomic_write_bytes, current_umask
 from .._signals import raise_a_swallowed_signal
 from .._version import __version__
 from ..errors import ScenarioError
+
+# POSIX: flock, released by the kernel with the process; Windows: msvcrt's
+# byte-range lock instead (_lock_at_once)
+try:
+    import fcntl
+except ImportError:
+    fcntl = None
+
+#: Flags that not every platform has (Windows: neither), 0 where it lacks them: a
+#: link or a named pipe there is refused by the checks after opening.
+O_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+O_NONBLOCK = getattr(os, "O_NONBLOCK", 0)
 
 __all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "json_dumps",
            "results_folder", "destination", "exclusive_destination", "staging_folder",
@@ -119,7 +130,7 @@ def read_json(path: Path, limit: int = JSON_READ_LIMIT):
     """The strict JSON of the regular file ``path`` (no NaN, no infinity, no key
     twice, at most ``limit`` bytes). A link, a folder, a named pipe or a device
     is refused without blocking (OSError or ValueError, with the reason)."""
-    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    fd = os.open(path, os.O_RDONLY | O_NOFOLLOW | O_NONBLOCK)
     with os.fdopen(fd, "rb") as fh:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             raise ValueError("not a regular file")
@@ -462,9 +473,48 @@ def _lock_text() -> bytes:
     return f"{LOCK_TOKEN}\n{os.getpid()} {secrets.token_hex(16)}\n".encode()
 
 
+#: Where msvcrt locks its byte: past any lock text, which another process must still
+#: read (to name the holder), and a range that msvcrt locks cannot be read by others.
+MSVCRT_LOCK_OFFSET = 2**20
+
+
+def _lock_at_once(fd: int) -> None:
+    """Lock the open file ``fd`` exclusively, or raise BlockingIOError at once where
+    another process holds it. The system releases it when ``fd`` is closed or its
+    process dies (so a killed run's lock file blocks nobody)."""
+    if fcntl is not None:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return
+    import msvcrt
+
+    os.lseek(fd, MSVCRT_LOCK_OFFSET, os.SEEK_SET)
+    try:
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+    except OSError as exc:
+        raise BlockingIOError(errno.EAGAIN, "locked by another process") from exc
+
+
+def _read_start(fd: int, size: int = 256) -> bytes:
+    """The first ``size`` bytes of ``fd`` (os.pread where the platform has it)."""
+    if hasattr(os, "pread"):
+        return os.pread(fd, size, 0)
+    os.lseek(fd, 0, os.SEEK_SET)
+    return os.read(fd, size)
+
+
+def _write_start(fd: int, data: bytes) -> None:
+    """``data`` as the whole content of ``fd``."""
+    os.ftruncate(fd, 0)
+    if hasattr(os, "pwrite"):
+        os.pwrite(fd, data, 0)
+        return
+    os.lseek(fd, 0, os.SEEK_SET)
+    os.write(fd, data)
+
+
 def _lock_holder(fd: int) -> str:
     with contextlib.suppress(OSError, ValueError, IndexError):
-        pid = int(os.pread(fd, 256, 0).decode().split("\n")[1].split()[0])
+        pid = int(_read_start(fd).decode().split("\n")[1].split()[0])
         return f"another sparselqg process (PID {pid})"
     return "another sparselqg process"
 
@@ -484,9 +534,10 @@ def _new_lock(path: Path) -> int | None:
     place, locked at once.)"""
     fd, tmp = tempfile.mkstemp(prefix=f"{path.name}-", suffix=".tmp", dir=path.parent)
     try:
-        os.fchmod(fd, 0o666 & ~current_umask())
-        os.write(fd, _lock_text())
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        if hasattr(os, "fchmod"):            # mkstemp's 0o600, as a file the user made
+            os.fchmod(fd, 0o666 & ~current_umask())
+        _write_start(fd, _lock_text())
+        _lock_at_once(fd)
         os.link(tmp, path)
     except FileExistsError:
         os.close(fd)
@@ -506,12 +557,12 @@ def _new_lock(path: Path) -> int | None:
 
 def _new_lock_in_place(path: Path) -> int | None:
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL | O_NOFOLLOW,
                      0o666 & ~current_umask())
     except FileExistsError:
         return None
-    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    os.write(fd, _lock_text())
+    _lock_at_once(fd)
+    _write_start(fd, _lock_text())
     return fd
 
 
@@ -521,7 +572,7 @@ def _existing_lock(path: Path, out) -> int | None:
     process holds it, or when ``path`` is not sparselqg's lock (untouched). None
     when it is gone."""
     try:
-        fd = os.open(path, os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK)
+        fd = os.open(path, os.O_RDWR | O_NOFOLLOW | O_NONBLOCK)
     except FileNotFoundError:
         return None
     except OSError as exc:
@@ -532,14 +583,13 @@ def _existing_lock(path: Path, out) -> int | None:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             raise _not_a_lock(out, path)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _lock_at_once(fd)
         except BlockingIOError:
             raise ScenarioError(f"--out {out} is being written by {_lock_holder(fd)}: wait "
                                 "for it to finish or choose another --out") from None
-        if not os.pread(fd, 256, 0).startswith(f"{LOCK_TOKEN}\n".encode()):
+        if not _read_start(fd).startswith(f"{LOCK_TOKEN}\n".encode()):
             raise _not_a_lock(out, path)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, _lock_text(), 0)
+        _write_start(fd, _lock_text())
     except BaseException:
         os.close(fd)
         raise
@@ -548,9 +598,9 @@ def _existing_lock(path: Path, out) -> int | None:
 
 @contextlib.contextmanager
 def _lock(real: Path, out):
-    """Hold ``.OUT.lock`` beside ``real`` (an exclusive ``flock``; inside, the line
-    :data:`LOCK_TOKEN`, the holder's PID and token) for the block; refuse when
-    another process holds it. The kernel releases the lock of a killed process,
+    """Hold ``.OUT.lock`` beside ``real`` (an exclusive lock, :func:`_lock_at_once`;
+    inside, the line :data:`LOCK_TOKEN`, the holder's PID and token) for the block;
+    refuse when another process holds it. The system releases the lock of a killed process,
     so a stale lock file blocks nobody; a file or folder of that name that is not
     sparselqg's lock is refused and never touched."""
     path = real.parent / _side_name(real, "lock")
