@@ -238,6 +238,7 @@ def test_run_prints_a_nonlinear_summary_unless_quiet(tmp_path, capsys):
 def test_the_progress_bar_says_the_kernels_compile_on_a_cold_cache(monkeypatch, capsys):
     from sparselqg.studies import engine
 
+    monkeypatch.setattr(engine, "at_a_terminal", lambda stream: True)
     monkeypatch.setattr(engine, "kernels_cached", lambda: False)
     done = {}
     engine.run_tasks(lambda task: task, [1, 2], done.__setitem__, describe=str,
@@ -258,3 +259,15 @@ def test_show_needs_no_matplotlib(reproduced):
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "strategy: NashStrategy(N=3, T=30, n=12, m=6)" in proc.stdout
+
+
+def test_progress_bars_only_at_a_terminal(monkeypatch, capsys):
+    """A log file or a pipe gets no progress bar's carriage-return frames (issue 32)."""
+    from sparselqg.studies import engine
+
+    for terminal in (False, True):
+        monkeypatch.setattr(engine, "at_a_terminal", lambda stream, t=terminal: t,
+                            raising=False)
+        engine.run_tasks(lambda task: task, [1, 2], lambda k, r: None, describe=str,
+                         in_process=True, progress="demo", show_progress=True)
+        assert ("demo:" in capsys.readouterr().err) == terminal

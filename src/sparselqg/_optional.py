@@ -1,7 +1,7 @@
 """The optional dependencies: which extra brings each, and one error that says
 how to install it (support layer).
 
-The core (numpy, scipy, threadpoolctl, tqdm, filelock) designs, simulates, saves
+The core (numpy, scipy, threadpoolctl, tqdm) designs, simulates, saves
 and runs the online estimator; a robot needs numpy and scipy alone. The extras
 bring what only some features need (decision 61); the compiled engine (numba,
 ``[fast]``) is one of them: without it ``engine="auto"`` runs numpy, with the

@@ -533,8 +533,7 @@ def scenario_inputs(path: str | Path) -> list[Path]:
 
 def run_scenario_file(path, out=None, force: bool = False, show_progress: bool = True) -> Path:
     """``sparselqg run``: design, simulate and write summary.json and the figures."""
-    from tqdm.auto import tqdm
-
+    from .engine import progress_bar
     from .experiment import run_cases, write_case_outputs
     from .outputs import results_folder
 
@@ -550,8 +549,8 @@ def run_scenario_file(path, out=None, force: bool = False, show_progress: bool =
     spec = parse_run_spec(document, Path(path).parent, str(path))   # load_run_spec, read once
     with results_folder(out, force, command="run", inputs=scenario_inputs(path)) as staging:
         cases = {"case": (spec.regularization_label, spec.regularization)}
-        with tqdm(total=1, desc=f"run {Path(path).name}", unit="case",
-                  disable=not show_progress) as bar:
+        with progress_bar(show_progress, total=1, desc=f"run {Path(path).name}",
+                          unit="case") as bar:
             strategy, results = run_cases(spec.scenario, cases, r_th=spec.r_th,
                                           solver=spec.solver, n_rollouts=spec.rollouts,
                                           seed=spec.seed, progress=bar, penalty=spec.penalty,

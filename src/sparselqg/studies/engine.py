@@ -282,6 +282,25 @@ def compile_kernels() -> None:
                          ConstantRegularization(50.0), propagation=propagation)
 
 
+def at_a_terminal(stream) -> bool:
+    """Whether ``stream`` is a terminal (a closed or detached one is not)."""
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def progress_bar(show: bool, **options):
+    """A tqdm progress bar on stderr (``options`` as for tqdm), where ``show`` and
+    where someone watches it: at a terminal, or in a notebook (tqdm's widget). A
+    log file or a pipe gets none of its carriage-return frames."""
+    from tqdm.auto import tqdm
+    from tqdm.notebook import tqdm as notebook
+
+    watched = issubclass(tqdm, notebook) or at_a_terminal(sys.stderr)
+    return tqdm(file=sys.stderr, disable=not (show and watched), **options)
+
+
 def _first_line(exc: BaseException) -> str:
     """An exception in words, on one line: its type and the first line of its text."""
     lines = str(exc).splitlines()
@@ -428,11 +447,9 @@ def run_tasks(function, tasks, store, *, describe, in_process: bool,
     ``distributed.scheduler.allowed-failures`` times). Its failure is one error
     naming it (:func:`task_error`, :func:`drain`). No tasks start no cluster.
     """
-    from tqdm.auto import tqdm
-
-    with tqdm(total=done + len(tasks), initial=done, desc=progress, unit="task",
-              file=sys.stderr, disable=not show_progress) as bar:
-        compiling = show_progress and bool(tasks) and not kernels_cached()
+    with progress_bar(show_progress, total=done + len(tasks), initial=done, desc=progress,
+                      unit="task") as bar:
+        compiling = not bar.disable and bool(tasks) and not kernels_cached()
         if compiling:
             bar.set_postfix_str(COMPILING, refresh=True)       # decision 57
 

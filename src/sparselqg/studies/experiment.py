@@ -170,8 +170,7 @@ def reproduce(out="sparselqg-results", n_rollouts: int = 1000, seed: int = 0,
               r_th: float = 0.5, show_progress: bool = True) -> dict:
     """The paper's experiment (Section IV): four cases, figures, summary, saved designs,
     report."""
-    from tqdm.auto import tqdm
-
+    from .engine import progress_bar
     from .report import paper_report
 
     with results_folder(out, force, command="reproduce") as staging:
@@ -179,8 +178,8 @@ def reproduce(out="sparselqg-results", n_rollouts: int = 1000, seed: int = 0,
             warnings.simplefilter("ignore", ScenarioWarning)   # reported in report.md
             scenario = formation_game("paper", horizon=horizon)
         cases = paper_cases(scenario.sensor_targets)
-        with tqdm(total=len(cases), desc="reproduce", unit="case",
-                  disable=not show_progress) as bar:
+        with progress_bar(show_progress, total=len(cases), desc="reproduce",
+                          unit="case") as bar:
             strategy, results = run_cases(scenario, cases, r_th=r_th, solver=solver,
                                           n_rollouts=n_rollouts, seed=seed, progress=bar)
         parameters = {"r_th": r_th, "solver": solver, "rollouts": n_rollouts, "seed": seed,
