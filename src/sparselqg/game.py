@@ -98,6 +98,29 @@ def _cross_weights(S, N, T, n, m, steps) -> np.ndarray:
     return np.stack([_per_step(f"S[{i}]", Ss[i], T, (n, m), **steps) for i in range(N)])
 
 
+def _is_state_space(value) -> bool:
+    """Whether ``value`` looks like a state-space model (python-control's
+    ``StateSpace``, scipy.signal's ``dlti``): matrices ``A`` and ``B`` and a time
+    base ``dt``, read by duck typing so that neither library is imported."""
+    return all(hasattr(value, name) for name in ("A", "B", "dt"))
+
+
+def _discrete_dynamics(model) -> tuple[np.ndarray, np.ndarray]:
+    """The (A, B) of a discrete-time state-space ``model``; one line naming what is
+    wrong otherwise (not a model, continuous time, an unspecified time base)."""
+    kind = type(model).__name__
+    if not _is_state_space(model):
+        raise DimensionError(f"model must be a state-space model with attributes A, B and dt "
+                             f"(python-control's StateSpace, scipy.signal's dlti), got {kind}")
+    dt = model.dt
+    if dt is None or (dt is not True and not dt):
+        raise DimensionError(
+            f"model ({kind}) is not discrete-time (dt={dt!r}): the game steps "
+            "x_{t+1} = A x_t + B u_t, so sample it first (python-control: "
+            "control.sample_system(model, Ts); scipy: model.to_discrete(Ts))")
+    return as_float_array("model.A", model.A), as_float_array("model.B", model.B)
+
+
 class LQGame:
     """An N-player LQ game; validated and broadcast over time once, at construction.
 
@@ -170,6 +193,9 @@ class LQGame:
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
     def __init__(self, A, B, Q, q, R, r, W=None, *, state_dims, control_dims, c=None,
                  horizon=None, S=None, drift=None):
+        if _is_state_space(A):
+            raise DimensionError(f"A is a state-space model ({type(A).__name__}), not an "
+                                 "array: build the game with LQGame.from_statespace(model, ...)")
         A, B = as_float_array("A", A), as_float_array("B", B)
         T, source = _infer_horizon(A, B, horizon)
         A = time_series("A", A, T, 2)
@@ -229,6 +255,56 @@ class LQGame:
         for arr in (A, B, W, d, Q, q, R, r, c, S):
             arr.setflags(write=False)
         self._fingerprint = self._noise_fingerprint = None
+
+    @classmethod
+    def from_statespace(cls, model, Q, q, R, r, W=None, *, state_dims, control_dims,
+                        horizon, **options) -> LQGame:
+        """The game whose dynamics are a discrete-time state-space model's,
+        :math:`x_{t+1} = A x_t + B u_t`, constant over ``horizon`` steps.
+
+        Parameters
+        ----------
+        model : state-space model
+            Anything with matrices ``A`` (n, n), ``B`` (n, m) and a discrete time
+            base ``dt`` (python-control's ``StateSpace``, scipy.signal's ``dlti``;
+            read by duck typing, neither library is needed). Its output matrices C
+            and D are not used: each agent's sensors are its
+            :class:`~sparselqg.Observations`.
+        Q, q, R, r, W, state_dims, control_dims
+            As for :class:`LQGame`.
+        horizon : int
+            T, the number of control steps.
+        **options
+            ``c``, ``S``, ``drift``: as for :class:`LQGame`.
+
+        Returns
+        -------
+        LQGame
+
+        Raises
+        ------
+        DimensionError
+            ``model`` is not a state-space model, or not discrete-time (sample a
+            continuous model first, e.g. with ``control.sample_system``).
+
+        Examples
+        --------
+        A cart sampled at 10 Hz, as scipy.signal writes it (python-control's
+        ``control.ss(A, B, C, D, dt=0.1)`` is taken the same way):
+
+        >>> import numpy as np
+        >>> import scipy.signal
+        >>> import sparselqg as sl
+        >>> cart = scipy.signal.StateSpace([[1, 0.1], [0, 1]], [[0.005], [0.1]],
+        ...                                [[1, 0]], [[0]], dt=0.1)
+        >>> sl.LQGame.from_statespace(cart, Q=[np.eye(2)], q=[np.zeros(2)], R=[np.eye(1)],
+        ...                           r=[np.zeros(1)], state_dims=[2], control_dims=[1],
+        ...                           horizon=50)
+        LQGame(N=1, T=50, n=2, m=1)
+        """
+        A, B = _discrete_dynamics(model)
+        return cls(A, B, Q, q, R, r, W, state_dims=state_dims, control_dims=control_dims,
+                   horizon=horizon, **options)
 
     @property
     def fingerprint(self) -> str:

@@ -6,7 +6,9 @@ A file holds one :class:`~sparselqg.design.EstimatorDesign`, one
 stored as bytes in the archive) gives the format and its version, the sparselqg
 version, what the file holds and every field's kind, the fingerprints of the
 game and the observations when they were given, and a SHA-256 checksum over the
-header and every array (name, dtype, shape, bytes). Arrays are stored as numpy
+header and every array (name, dtype, shape, bytes): docs/file_format.md specifies
+every key, the header's JSON schema and the checksum in terms any language can
+follow (:func:`_checksum`). Arrays are stored as numpy
 writes them, so a round trip is exact, bit for bit. Only numpy is needed to
 read them. Files are written atomically (a reader sees the old file or the new
 one).
@@ -172,6 +174,10 @@ def _flatten(prefix: str, obj, arrays: dict) -> dict:
 
 
 def _checksum(header: dict, arrays: dict) -> str:
+    """The file's SHA-256 as docs/file_format.md defines it: the header (without
+    its checksum) in canonical JSON, which is what ``json.dumps(sort_keys=True)``
+    writes of a header holding no float (ASCII, ``", "`` and ``": "``), then each
+    array's name, dtype string, shape written as Python writes a tuple, and bytes."""
     digest = hashlib.sha256(json.dumps(header, sort_keys=True).encode())
     for name in sorted(arrays):
         array = np.ascontiguousarray(arrays[name])

@@ -171,6 +171,59 @@ class Rollouts(NamedTuple):
         """The trajectories kept (``simulate``'s ``keep``), in :data:`KEEPABLE`'s order."""
         return tuple(key for key in KEEPABLE if getattr(self, key) is not None)
 
+    def to_dict(self) -> dict:
+        """``{"cost": (R, N), and each kept trajectory by name}``: the arrays
+        themselves (``y`` a list of N arrays), for ``numpy.savez`` or another
+        language's reader."""
+        return {"cost": self.cost, **{key: getattr(self, key) for key in self.kept()}}
+
+    def to_pandas(self, what: str = "cost"):
+        """A pandas DataFrame (pandas is needed, not a dependency of sparselqg).
+
+        Parameters
+        ----------
+        what : {"cost", "trajectories"}
+            ``"cost"``: one row per rollout (index ``rollout``), one column per
+            player. ``"trajectories"``: one row per rollout and step (index
+            ``(rollout, t)``, t = 0..T), the kept trajectories' entries as columns
+            ``x[k]``, ``u[k]`` (NaN at t = T, where no control is applied),
+            ``y[i][k]`` (agent i's measurement k) and ``x_hat[i][k]`` (agent i's
+            estimate of entry k), as python-control's ``TimeResponseData.to_pandas``
+            names its signals.
+
+        Raises
+        ------
+        MissingDependencyError
+            pandas is not installed.
+        SparseLQGError
+            ``what`` is neither, or no trajectory was kept.
+        """
+        from ._frames import signal_columns, table
+
+        if what == "cost":
+            frame = table("Rollouts.to_pandas", {"rollout": self.n_rollouts},
+                          {i: self.cost[:, i] for i in range(self.cost.shape[1])})
+            frame.columns.name = "player"
+            return frame
+        if what != "trajectories":
+            raise SparseLQGError(f"what must be 'cost' or 'trajectories', got {what!r}")
+        if not self.kept():
+            raise SparseLQGError("these rollouts kept no trajectory: simulate with keep=('x', "
+                                 "'x_hat', 'u', 'y') or some of them to tabulate them")
+        u = self.u
+        if u is not None:
+            u = np.concatenate([u, np.full((self.n_rollouts, 1, u.shape[2]), np.nan)], axis=1)
+        columns = {}
+        for name, values in (("x", self.x), ("u", u)):
+            if values is not None:
+                columns.update(signal_columns(name, values))
+        for i, y in enumerate(self.y or []):
+            columns.update(signal_columns(f"y[{i}]", y))
+        for i in range(0 if self.x_hat is None else self.x_hat.shape[2]):
+            columns.update(signal_columns(f"x_hat[{i}]", self.x_hat[:, :, i]))
+        steps = len(next(iter(columns.values()))) // self.n_rollouts
+        return table("Rollouts.to_pandas", {"rollout": self.n_rollouts, "t": steps}, columns)
+
     def __repr__(self) -> str:
         # the trajectories' repr would run to millions of characters
         N = self.cost.shape[1]

@@ -3,10 +3,14 @@
 ``import sparselqg`` never imports JAX (tests/test_architecture.py); the first
 nonlinear game does, and switches JAX to double precision then (docs/nonlinear.md):
 the LQ subproblems are solved in float64 by the package's own Nash solver, and
-derivatives in float32 would not meet the solver's tolerances.
+derivatives in float32 would not meet the solver's tolerances. The switch is
+JAX's, for the whole process, so the package says so once, when it makes it: a
+user's other JAX code would otherwise change precision unannounced.
 """
 
 from __future__ import annotations
+
+import warnings
 
 from ..errors import MissingDependencyError
 
@@ -14,6 +18,14 @@ __all__ = ["require_jax", "INSTALL_HINT"]
 
 #: What the error says to run when JAX is missing.
 INSTALL_HINT = 'pip install "sparselqg[nonlinear]"'
+
+#: What the package says when it turns JAX's float64 on for the process.
+X64_NOTICE = (
+    "sparselqg turned on JAX's float64 (jax_enable_x64) for this whole process: "
+    "nonlinear games need double precision, and your other JAX code now computes in "
+    "float64 too; to choose this yourself and silence this notice, run "
+    'jax.config.update("jax_enable_x64", True) or set JAX_ENABLE_X64=1 before '
+    "using sparselqg.nonlinear")
 
 
 def require_jax():
@@ -28,4 +40,5 @@ def require_jax():
             f"with {INSTALL_HINT}") from None
     if not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
+        warnings.warn(X64_NOTICE, UserWarning, stacklevel=3)
     return jax, jnp
