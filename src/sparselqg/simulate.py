@@ -326,6 +326,14 @@ def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, 
     check_finite("strategy.Gamma", Gamma, time_axis=True)
     check_finite("strategy.alpha", alpha, time_axis=True)
     check_strategy(game, strategy)
+    # each input valid on its own first: a bad prior is named as such, not as
+    # another prior than the design's
+    x0_mean = as_float_array("x0_mean", x0_mean)
+    check_shape("x0_mean", x0_mean, (n,))
+    check_finite("x0_mean", x0_mean)
+    prior_cov = as_float_array("prior_cov", prior_cov)
+    check_shape("prior_cov", prior_cov, (n, n))
+    check_matrix_covariance("prior_cov", prior_cov, strict=False)
     gains = _design_gains(design, who)
     check_made_for(design, who, game=game, strategy=strategy, observations=observations,
                    prior_cov=prior_cov)
@@ -337,12 +345,6 @@ def _validate(game: LQGame, strategy: NashStrategy, observations: Observations, 
         check_shape(f"design.K[{i}] (agent {i})", Ki, (T + 1, n, observations.C[i].shape[1]))
         check_finite(f"design.K[{i}] (agent {i})", Ki, time_axis=True)
         K.append(Ki)
-    x0_mean = as_float_array("x0_mean", x0_mean)
-    check_shape("x0_mean", x0_mean, (n,))
-    check_finite("x0_mean", x0_mean)
-    prior_cov = as_float_array("prior_cov", prior_cov)
-    check_shape("prior_cov", prior_cov, (n, n))
-    check_matrix_covariance("prior_cov", prior_cov, strict=False)
     return _Play(game.A, game.B, game.d, game.W, game.Q, game.q, game.R, game.S, game.r, game.c,
                  Gamma, alpha, list(observations.C), list(observations.V), K,
                  x0_mean, prior_cov, list(game.control_slices))
