@@ -718,7 +718,8 @@ CLI_CASES = [
 # listed here in catalogue order; each module defines CASES and CLI_CASES.
 PROBE_TOPICS = ("folders", "sweeps", "numerics", "outputs", "inputs", "targets", "games",
                 "penalty", "tools", "deploy", "round3_files", "round3_saved", "round3_numerics",
-                "round3_nonlinear", "round3_figures")
+                "round3_nonlinear", "round3_figures", "ecosystem",
+                "round3_nonlinear_design")
 
 
 def _probe_cases():

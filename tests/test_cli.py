@@ -271,3 +271,82 @@ def test_progress_bars_only_at_a_terminal(monkeypatch, capsys):
         engine.run_tasks(lambda task: task, [1, 2], lambda k, r: None, describe=str,
                          in_process=True, progress="demo", show_progress=True)
         assert ("demo:" in capsys.readouterr().err) == terminal
+
+
+# ----------------------------------------------------------------------------- issue 32
+
+
+def test_scenarios_lists_every_shipped_file(capsys):
+    """``sparselqg scenarios`` lists the files shipped in the package, each with its
+    command and one line, and where they are; the list and the folder agree."""
+    from sparselqg.studies.cases import SHIPPED, shipped_file
+
+    folder = shipped_file("formation").parent
+    assert sorted(p.stem for p in folder.glob("*.toml")) == sorted(SHIPPED)
+    assert main(["scenarios"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[:2] for line in lines[:-1]] == [
+        [name, reader] for name, (reader, _) in SHIPPED.items()]
+    assert str(folder) in lines[-1]
+
+
+def test_run_and_sweep_take_a_shipped_name(tmp_path, monkeypatch):
+    """``sparselqg run two_player_partial`` runs the shipped file, from any folder, into
+    sparselqg-results/two_player_partial; a sweep's name is the sweep command's."""
+    from sparselqg.studies.cases import scenario_path, shipped_file
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "two_player_partial", "--quiet"]) == 0
+    summary = json.loads((tmp_path / "sparselqg-results" / "two_player_partial"
+                          / "summary.json").read_text())
+    assert summary["cases"]["case"]["sensor_usage"]
+    assert scenario_path("sweep_example", "sweep") == shipped_file("sweep_example")
+    assert scenario_path("./formation") == Path("./formation")      # a path stays a path
+    assert scenario_path("mine.toml") == Path("mine.toml")
+
+
+def test_show_json(reproduced, capsys):
+    import sparselqg as sl
+
+    path = reproduced / "designs" / "lambda_50.npz"
+    design = sl.load_design(path)
+    assert main(["show", "--json", str(path)]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["contents"] == ["design", "strategy"]
+    assert shown["strategy"] == {"N": 3, "T": 30, "n": 12, "m": 6}
+    assert (shown["design"]["agents"], shown["design"]["horizon"]) == (3, 30)
+    assert shown["design"]["overall_usage"] == design.overall_usage()
+    assert list(shown["design"]["sensor_usage"]["R1"].values()) == list(
+        design.sensor_usage()[0])
+
+
+def test_every_command_is_described_in_one_vocabulary():
+    """Every subcommand has a description; the options that several commands share are
+    written with the same metavar (issue 32, item 3)."""
+    from sparselqg.cli import build_parser
+
+    metavars = {"--out": "DIR", "--rollouts": "N", "--seed": "S", "--horizon": "T",
+                "--scheduler": "ADDRESS", "--workers": "K"}
+    commands = build_parser()._subparsers._group_actions[0].choices
+    assert set(commands) >= {"reproduce", "run", "sweep", "compare", "show", "scenarios"}
+    for name, parser in commands.items():
+        assert parser.description, name
+        for action in parser._actions:
+            for option in set(action.option_strings) & set(metavars):
+                assert action.metavar == metavars[option], (name, option)
+
+
+def test_compare_in_this_process_is_scheduler_in_process(monkeypatch, capsys):
+    """``--scheduler in-process`` as in ``sweep``; ``--workers 0`` still works and says it
+    is deprecated."""
+    import sparselqg.studies.compare as compare_module
+
+    asked = []
+    monkeypatch.setattr(compare_module, "compare", lambda *a, **kw: asked.append(kw)
+                        or Path("out"))
+    assert main(["compare", "--scheduler", "in-process"]) == 0
+    assert "deprecated" not in capsys.readouterr().err
+    assert main(["compare", "--workers", "0"]) == 0
+    assert capsys.readouterr().err == ("sparselqg: warning: --workers 0 is deprecated: use "
+                                       "--scheduler in-process\n")
+    assert [(kw["scheduler"], kw["workers"]) for kw in asked] == [(None, 0), (None, 0)]

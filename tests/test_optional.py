@@ -46,11 +46,12 @@ def test_a_missing_extra_names_its_install_command(blocked, code, extra):
 
 
 def test_the_command_line_says_it_in_one_line(tmp_path):
-    """``sparselqg reproduce`` without matplotlib: one line, exit 2, nothing written."""
+    """``sparselqg sweep`` (its figure is a result) without matplotlib: one line, exit 2,
+    nothing written."""
     out = run_without({"matplotlib"}, f"""
         import sys
-        sys.argv = ["sparselqg", "reproduce", "--out", {str(tmp_path / "r")!r}, "--quiet",
-                    "--rollouts", "2", "--horizon", "5"]
+        sys.argv = ["sparselqg", "sweep", "sweep_example", "--out", {str(tmp_path / "r")!r},
+                    "--quiet"]
         from sparselqg.cli import main
         sys.exit(main())
         """)
@@ -58,6 +59,23 @@ def test_the_command_line_says_it_in_one_line(tmp_path):
     assert out.stderr.count("\n") == 1 and "pip install 'sparselqg[plots]'" in out.stderr
     assert not (tmp_path / "r").exists()
 
+
+def test_reproduce_without_matplotlib_writes_the_numbers(tmp_path):
+    """Figures are optional for ``reproduce`` and ``run``: the numbers are written, one
+    line says the figures were skipped and how to get them (issue 32, item 3)."""
+    out = run_without({"matplotlib"}, f"""
+        import sys
+        sys.argv = ["sparselqg", "reproduce", "--out", {str(tmp_path / "r")!r}, "--quiet",
+                    "--rollouts", "2", "--horizon", "5"]
+        from sparselqg.cli import main
+        sys.exit(main())
+        """)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr == ("sparselqg: warning: figures skipped: matplotlib is not installed "
+                          "(the numbers are written); pip install 'sparselqg[plots]' draws "
+                          "them\n")
+    assert out.stdout == (f"results written to {tmp_path / 'r'}/ (designs/, report.md, "
+                          "summary.json)\n")
 
 #: Every optional dependency (the extras' and the compiled engine's): the core alone.
 NOT_CORE = {"numba", "llvmlite", "jax", "jaxlib", "matplotlib", "dask", "distributed", "cvxpy",
@@ -77,7 +95,7 @@ with warnings.catch_warnings(record=True) as said:
                                  r_th=0.5, solver="native", engine="auto")
     sl.design_estimator(sc.game, strategy, sc.observations, prior_cov=sc.prior_cov,
                         regularization=sl.ConstantRegularization(50.0))
-engine = [w for w in said if w.category.__name__ == "EngineWarning"]
+engine = [w for w in said if w.category.__name__ == "MissingExtraWarning"]
 print("WARNINGS", len(engine), engine[0].category.__name__, engine[0].message)
 rollouts = sl.simulate(sc.game, strategy, sc.observations, design, sc.x0_mean,
                        prior_cov=sc.prior_cov, n_rollouts=20, seed=0)
@@ -104,7 +122,7 @@ def test_the_core_alone_designs_saves_and_runs_the_online_estimator(tmp_path):
     saved = repr(str(tmp_path / "d.npz"))
     out = run_without(NOT_CORE, CORE_SNIPPET.replace("sys.argv[1]", saved))
     assert out.returncode == 0, out.stderr
-    assert "WARNINGS 1 EngineWarning" in out.stdout and "sparselqg[fast]" in out.stdout
+    assert "WARNINGS 1 MissingExtraWarning" in out.stdout and "sparselqg[fast]" in out.stdout
     assert "ENGINE numpy" in out.stdout
 
 

@@ -14,13 +14,17 @@ import functools
 import importlib
 import warnings
 
-from .errors import EngineWarning, MissingDependencyError
+from .errors import MissingDependencyError, MissingExtraWarning
 
 __all__ = ["EXTRAS", "require", "use_compiled"]
 
 #: The import name of each optional dependency -> the extra of sparselqg that installs it.
 EXTRAS = {"cvxpy": "clarabel", "clarabel": "clarabel", "matplotlib": "plots",
           "dask": "cluster", "distributed": "cluster", "jax": "nonlinear", "numba": "fast"}
+
+#: What ``sparselqg run`` and ``reproduce`` say where matplotlib is not installed.
+FIGURES_SKIPPED = ("figures skipped: matplotlib is not installed (the numbers are written); "
+                   "pip install 'sparselqg[plots]' draws them")
 
 #: What ``engine="auto"`` says, once per process, where numba is not installed.
 NO_COMPILED_ENGINE = ("numba is not installed: designs run on the numpy engine (the same "
@@ -53,12 +57,12 @@ def available(module: str) -> bool:
 def use_compiled(asked: str) -> bool:
     """Whether the compiled engine (numba) runs where ``asked`` (``"auto"`` or
     ``"compiled"``) was asked: ``"auto"`` without numba says once per process that
-    the numpy engine runs and how to get the compiled one (an EngineWarning);
+    the numpy engine runs and how to get the compiled one (an MissingExtraWarning);
     ``"compiled"`` without it raises :class:`~sparselqg.errors.MissingDependencyError`."""
     if asked == "compiled":
         require("numba", "engine='compiled'")
         return True
     if available("numba"):
         return True
-    warnings.warn(NO_COMPILED_ENGINE, EngineWarning, stacklevel=2)
+    warnings.warn(NO_COMPILED_ENGINE, MissingExtraWarning, stacklevel=2)
     return False

@@ -29,13 +29,15 @@ from ._signals import (
 )
 from ._version import __version__
 from .argtypes import integer_at_least, positive_seconds, unit_interval
-from .errors import ScenarioWarning, SparseLQGError
+from .errors import MissingExtraWarning, ScenarioWarning, SparseLQGError
 from .studies.compare import DASK_MIN_TASKS
 from .studies.engine import CONNECT_TIMEOUT, IN_PROCESS, WORKER_TIMEOUT
 
 __all__ = ["main", "build_parser"]
 
 EXIT_USER_ERROR = 2
+#: The warnings that a user reads as one line ``sparselqg: warning: ...``.
+ONE_LINE_WARNINGS = (ScenarioWarning, MissingExtraWarning)
 EXIT_INTERNAL_ERROR = 1
 
 #: Failures of the machine rather than of sparselqg: a full disk, a quota, a file
@@ -68,29 +70,34 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"sparselqg {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    rep = sub.add_parser("reproduce", help="the paper's experiment: four cases, figures, "
-                         "summary.json, report.md")
-    rep.add_argument("--out", default="sparselqg-results", help="output folder "
-                     "(default: sparselqg-results)")
-    rep.add_argument("--rollouts", type=integer_at_least(1), default=1000,
-                     help="Monte Carlo rollouts per case (default 1000)")
-    rep.add_argument("--seed", type=integer_at_least(0), default=0, help="random seed (default 0)")
+    rep = sub.add_parser(
+        "reproduce", help="the paper's experiment: four cases, figures, summary.json, "
+                          "report.md",
+        description="Run the paper's experiment (Section IV): the three-robot formation "
+                    "game under four regularisations, Monte Carlo rollouts of each; write "
+                    "summary.json, report.md (each claim of the paper with our numbers), the "
+                    "figures (with the [plots] extra) and each case's design in designs/.")
+    _add_out(rep, "sparselqg-results", "sparselqg-results")
+    _add_rollouts_seed(rep, 1000, "Monte Carlo rollouts per case", "random seed")
     rep.add_argument("--solver", choices=("native", "clarabel"), default="native",
                      help="group-lasso solver (default native)")
-    rep.add_argument("--horizon", type=integer_at_least(1), default=150,
-                     help="T (default 150, the paper's)")
-    rep.add_argument("--r-th", type=unit_interval, default=0.5, dest="r_th",
+    rep.add_argument("--horizon", metavar="T", type=integer_at_least(1), default=150,
+                     help="the horizon T (default 150, the paper's)")
+    rep.add_argument("--r-th", metavar="R", type=unit_interval, default=0.5, dest="r_th",
                      help="reset threshold r_th in (0, 1] (default 0.5)")
-    rep.add_argument("--force", action="store_true", help="replace a folder that holds results")
-    rep.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_force_quiet(rep, "no progress bar")
 
-    run = sub.add_parser("run", help="one scenario file (TOML)")
-    run.add_argument("scenario", help="the scenario file")
-    run.add_argument("--out", default=None, help="output folder (default: the file's name "
-                     "without .toml, under sparselqg-results/)")
-    run.add_argument("--force", action="store_true", help="replace a folder that holds results")
-    run.add_argument("--quiet", action="store_true", help="no progress bar and no results "
-                     "summary (only where the results went)")
+    run = sub.add_parser(
+        "run", help="one scenario: a file (TOML) or a shipped one's name",
+        description="Design, simulate and write summary.json, the figures (with the [plots] "
+                    "extra) and the design in designs/ for one scenario: a scenario file, or "
+                    "the name of one shipped with sparselqg ('sparselqg scenarios' lists "
+                    "them; docs/scenarios.md).")
+    run.add_argument("scenario", metavar="SCENARIO",
+                     help="a scenario file, or a shipped scenario's name (formation, ...)")
+    _add_out(run, None, "sparselqg-results/<the scenario's name>")
+    _add_force_quiet(run, "no progress bar and no results summary (only where the results "
+                          "went)")
 
     _add_sweep_parser(sub)
     _add_compare_parser(sub)
@@ -102,7 +109,32 @@ def build_parser() -> argparse.ArgumentParser:
                                       "(docs/deploy.md).")
     show.add_argument("file", metavar="FILE.npz", help="a file saved by sparselqg "
                       "(designs/<case>.npz of a results folder, or EstimatorDesign.save)")
+    show.add_argument("--json", action="store_true",
+                      help="the same as one JSON object on stdout, for programs")
+
+    sub.add_parser("scenarios", help="the scenario and sweep files shipped with sparselqg",
+                   description="List the scenario and sweep files shipped with sparselqg, "
+                               "each with the command that runs it and one line on what it "
+                               "is, and the folder that holds them (copy one to edit it).")
     return parser
+
+
+def _add_out(parser, default, said: str) -> None:
+    parser.add_argument("--out", metavar="DIR", default=default,
+                        help=f"output folder (default: {said})")
+
+
+def _add_rollouts_seed(parser, rollouts: int, rollouts_help: str, seed_help: str) -> None:
+    parser.add_argument("--rollouts", metavar="N", type=integer_at_least(1), default=rollouts,
+                        help=f"{rollouts_help} (default {rollouts})")
+    parser.add_argument("--seed", metavar="S", type=integer_at_least(0), default=0,
+                        help=f"{seed_help} (default 0)")
+
+
+def _add_force_quiet(parser, quiet_help: str) -> None:
+    parser.add_argument("--force", action="store_true",
+                        help="replace a folder that holds results")
+    parser.add_argument("--quiet", action="store_true", help=quiet_help)
 
 
 def lambda_list(text: str) -> tuple[float, ...]:
@@ -123,6 +155,12 @@ def lambda_list(text: str) -> tuple[float, ...]:
     return tuple(values)
 
 
+#: What ``--scheduler`` says in every command that takes it.
+SCHEDULER_HELP = ("run on the Dask cluster whose scheduler is at ADDRESS (tcp://HOST:PORT, "
+                  f"or tls://, ws://, wss://), or '{IN_PROCESS}' to run every task in this "
+                  "process, without Dask")
+
+
 def _add_cluster_options(parser: argparse.ArgumentParser) -> None:
     """``--connect-timeout`` and ``--worker-timeout``: how long to wait for a cluster."""
     parser.add_argument("--connect-timeout", metavar="SECONDS", type=positive_seconds,
@@ -140,24 +178,21 @@ def _add_sweep_parser(sub) -> None:
         "sweep", help="a parameter sweep (TOML) on Dask: results.csv and tradeoff.png",
         description="Run every point of a sweep file's grid, for every seed, on a Dask "
                     "cluster (docs/sweeps.md).")
-    parser.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
-    parser.add_argument("--out", metavar="DIR", default=None,
-                        help="output folder (default: sparselqg-results/sweep-<file name "
-                             "without .toml>)")
+    parser.add_argument("sweep", metavar="SWEEP",
+                        help="a sweep file, or a shipped sweep's name (sweep_example)")
+    _add_out(parser, None, "sparselqg-results/sweep-<the sweep's name>")
     parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                        help="run on the Dask cluster whose scheduler is at ADDRESS "
-                             "(tcp://HOST:PORT, or tls://, ws://, wss://), or "
-                             f"'{IN_PROCESS}' for no Dask at all (default: a local cluster)")
+                        help=SCHEDULER_HELP + " (default: a local cluster)")
     parser.add_argument("--workers", metavar="K", type=integer_at_least(1), default=None,
                         help="worker processes of the local cluster (default: the number "
                              "of cores)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the interrupted sweep in DIR, running only what is "
                              "not done")
+    _add_cluster_options(parser)
     parser.add_argument("--force", action="store_true",
                         help="replace a folder that holds results (kept until the new sweep "
                              "completes)")
-    _add_cluster_options(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -171,13 +206,10 @@ def _add_compare_parser(sub) -> None:
                     "against sensor usage (docs/compare.md).")
     parser.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
                         help="a scenario file, or 'formation' (default) or 'swarm'")
-    parser.add_argument("--out", metavar="DIR", default=None,
-                        help="output folder (default: sparselqg-results/compare-<scenario>)")
-    parser.add_argument("--rollouts", metavar="N", type=integer_at_least(1), default=200,
-                        help="Monte Carlo rollouts per design, a sanity check of the exact "
-                             "costs (default 200)")
-    parser.add_argument("--seed", metavar="S", type=integer_at_least(0), default=0,
-                        help="seed of the rollouts and of the random schedules (default 0)")
+    _add_out(parser, None, "sparselqg-results/compare-<scenario>")
+    _add_rollouts_seed(parser, 200, "Monte Carlo rollouts per design, a sanity check of the "
+                                    "exact costs", "seed of the rollouts and of the random "
+                                                   "schedules")
     parser.add_argument("--horizon", metavar="T", type=integer_at_least(1), default=None,
                         help="override the horizon T (default: the scenario's, 150 for "
                              "the formation game): a built-in's horizon, or a file's "
@@ -192,51 +224,57 @@ def _add_compare_parser(sub) -> None:
                              "does not depend on the sensors' units (docs/penalty.md), or "
                              "both, each on its own λ grid (default: the scenario file's "
                              "design.penalty; the paper's for a built-in scenario)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                        help=SCHEDULER_HELP + " (default: a local cluster where there are "
+                             f"more than {DASK_MIN_TASKS} tasks, else this process)")
     parser.add_argument("--workers", metavar="K", type=integer_at_least(0), default=None,
-                        help="worker processes of the local Dask cluster (default: the "
-                             f"number of cores when there are more than {DASK_MIN_TASKS} "
-                             "tasks); 0 runs everything in this process")
-    parser.add_argument("--scheduler", metavar="ADDR", default=None,
-                        help="run on the Dask cluster whose scheduler is at ADDR "
-                             "(tcp://HOST:8786)")
+                        help="worker processes of the local cluster (default: the number "
+                             f"of cores); 0, deprecated, is --scheduler {IN_PROCESS}")
     _add_cluster_options(parser)
-    parser.add_argument("--force", action="store_true", help="replace a folder that holds "
-                        "results")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_force_quiet(parser, "no progress bar")
 
 
 def _reproduce(args) -> None:
+    from pathlib import Path
+
     from .studies.experiment import reproduce
 
     reproduce(args.out, n_rollouts=args.rollouts, seed=args.seed, solver=args.solver,
               force=args.force, horizon=args.horizon, r_th=args.r_th,
               show_progress=not args.quiet)
-    _answer(f"results written to {args.out}/ (summary.json, report.md, figures, designs/)")
+    _answer(_written(Path(args.out)))
+
+
+def _written(out) -> str:
+    """The answer of a command that wrote the results folder ``out``: what it holds."""
+    written = sorted(p.name + "/" * p.is_dir() for p in out.iterdir()
+                     if not p.name.startswith("."))
+    return f"results written to {out}/ ({', '.join(written)})"
 
 
 def _run(args) -> None:
     import json
 
-    from .studies.cases import run_scenario_file
+    from .studies.cases import run_scenario_file, scenario_path
     from .studies.experiment import results_summary
     from .studies.nonlinear import summary_lines
 
-    out = run_scenario_file(args.scenario, out=args.out, force=args.force,
-                            show_progress=not args.quiet)
+    out = run_scenario_file(scenario_path(args.scenario, "run"), out=args.out,
+                            force=args.force, show_progress=not args.quiet)
     if not args.quiet:
         summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
         # a nonlinear run (an iterative LQ game) carries its Nash certificate
         lines = summary_lines(summary) if "certificate" in summary else results_summary(summary)
         _answer("\n".join(lines))
-    written = sorted(p.name + "/" * p.is_dir() for p in out.iterdir()
-                     if not p.name.startswith("."))
-    _answer(f"results written to {out}/ ({', '.join(written)})")
+    _answer(_written(out))
 
 
 def _sweep(args) -> None:
+    from .studies.cases import scenario_path
     from .studies.sweep import RESULTS_CSV, TRADEOFF_STEM, run_sweep
 
-    out = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
+    out = run_sweep(scenario_path(args.sweep, "sweep"), args.out, scheduler=args.scheduler,
+                    workers=args.workers,
                     resume=args.resume, force=args.force, show_progress=not args.quiet,
                     connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
     _answer(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")
@@ -245,24 +283,51 @@ def _sweep(args) -> None:
 def _compare(args) -> None:
     from .studies.compare import CSV_NAME, FIGURE_STEM, REPORT_NAME, compare
 
+    scheduler, workers = args.scheduler, args.workers
+    if workers == 0:
+        _say(f"sparselqg: warning: --workers 0 is deprecated: use --scheduler {IN_PROCESS}")
+    if scheduler == IN_PROCESS:           # compare's own spelling of it
+        if workers:
+            raise SparseLQGError(f"--workers sizes the local cluster: --scheduler "
+                                 f"{IN_PROCESS} runs every task in this process")
+        scheduler, workers = None, 0
     out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
                   horizon=args.horizon, lambdas=args.lambdas, penalty=args.penalty,
-                  scheduler=args.scheduler, workers=args.workers,
+                  scheduler=scheduler, workers=workers,
                   force=args.force, show_progress=not args.quiet,
                   connect_timeout=args.connect_timeout, worker_timeout=args.worker_timeout)
     _answer(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
 
 
 def _show(args) -> None:
+    if args.json:
+        import json
+
+        from .studies.show import saved_json
+
+        _answer(json.dumps(saved_json(args.file), indent=2, allow_nan=False))
+        return
     from .studies.show import saved_summary
 
     _answer("\n".join(saved_summary(args.file)))
 
 
+def _scenarios(args) -> None:
+    from .studies.cases import SHIPPED, shipped_file
+
+    width = max(map(len, SHIPPED))
+    lines = [f"{name:<{width}}  {reader:<5}  {about}"
+             for name, (reader, about) in SHIPPED.items()]
+    lines.append(f"'sparselqg run NAME' runs one ('sparselqg sweep NAME' a sweep); the files "
+                 f"are in {shipped_file('formation').parent} (copy one to edit it)")
+    _answer("\n".join(lines))
+
+
 COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _compare,
-            "show": _show}
-#: The commands that write figures (and so need matplotlib).
-FIGURE_COMMANDS = ("reproduce", "run", "sweep", "compare")
+            "show": _show, "scenarios": _scenarios}
+#: The commands whose figures are their results (and so need matplotlib); run and
+#: reproduce write their numbers without it and say that the figures were skipped.
+FIGURE_COMMANDS = ("sweep", "compare")
 
 
 def _answer(text: str, file=None) -> None:
@@ -298,13 +363,14 @@ def main(argv=None, *, command: bool = False) -> int:
 
 @contextlib.contextmanager
 def _warnings_in_one_line():
-    """The package's warnings (ScenarioWarning) as one line each on stderr,
+    """The package's warnings (ScenarioWarning, MissingExtraWarning) as one line each
+    on stderr,
     ``sparselqg: warning: ...``, each text once: Python's own format names a source
     file and line of the package, and repeats a warning raised from two places."""
     said, python_format = set(), warnings.showwarning
 
     def show(message, category, filename, lineno, file=None, line=None):
-        if not issubclass(category, ScenarioWarning):
+        if not issubclass(category, ONE_LINE_WARNINGS):
             return python_format(message, category, filename, lineno, file, line)
         text = one_line(str(message))
         if text not in said:
@@ -312,7 +378,8 @@ def _warnings_in_one_line():
             _say(f"sparselqg: warning: {text}")
 
     with warnings.catch_warnings():
-        warnings.simplefilter("always", ScenarioWarning)     # each text once, by show
+        for category in ONE_LINE_WARNINGS:
+            warnings.simplefilter("always", category)        # each text once, by show
         warnings.showwarning = show
         yield
 

@@ -30,7 +30,7 @@ __all__ = [
     "ScenarioError",
     "SolverError",
     "ScenarioWarning",
-    "EngineWarning",
+    "MissingExtraWarning",
 ]
 
 
@@ -66,9 +66,10 @@ class ScenarioWarning(UserWarning):
     """A scenario is valid but suspicious (e.g. inconsistent formation displacements)."""
 
 
-class EngineWarning(UserWarning):
-    """The results are the same, but slower code computes them than could: the
-    compiled engine's extra (``[fast]``, numba) is not installed."""
+class MissingExtraWarning(UserWarning):
+    """An optional extra is missing, and what it adds is left out: the results are
+    the same, computed by slower code (``[fast]``: numba) or written without their
+    figures (``[plots]``: matplotlib)."""
 
 
 class MissingDependencyError(SparseLQGError, ImportError):

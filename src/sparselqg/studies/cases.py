@@ -26,6 +26,7 @@ import numpy as np
 
 from .. import _files
 from .._checks import as_float_array, check_finite, check_matrix_covariance
+from .._optional import require
 from ..errors import ScenarioError, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
@@ -38,7 +39,8 @@ from ..regularization import (
 from ..scenarios.base import Scenario
 
 __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
-           "regularization_from_table", "run_scenario_file", "scenario_inputs", "BUILTINS"]
+           "regularization_from_table", "run_scenario_file", "scenario_inputs", "BUILTINS",
+           "SHIPPED", "shipped_file", "scenario_path"]
 
 NUMBER = (int, float)
 #: A factory parameter's annotation -> the TOML types it accepts.
@@ -72,6 +74,55 @@ def _builtins():
 
 
 BUILTINS = ("formation", "swarm", "highway_merge", "pursuit_evasion")
+
+#: The scenario and sweep files shipped in the package (``sparselqg scenarios``), by
+#: name (the file's name without .toml): the command that reads it and one line on it.
+SHIPPED = {
+    "formation": ("run", "the paper's formation game, control-adaptive regularisation "
+                         "(reproduce's adaptive case)"),
+    "two_player_partial": ("run", "two carts given by their matrices, each sensing "
+                                  "positions only"),
+    "sweep_example": ("sweep", "the formation game: three regularisations x two reset "
+                               "thresholds x two seeds (12 tasks)"),
+    "unicycle": ("run", "nonlinear: two players share one unicycle (iLQGames.jl's example; "
+                        "[nonlinear])"),
+    "unicycle_formation": ("run", "nonlinear: the paper's formation with unicycle robots "
+                                  "([nonlinear])"),
+    "unicycle_formation_sensing": ("run", "nonlinear: the unicycle formation, each robot "
+                                          "choosing among GPS, odometry, range and bearing "
+                                          "([nonlinear])"),
+    "intersection": ("run", "nonlinear: ilqgames' intersection, two cars and a pedestrian "
+                            "([nonlinear])"),
+    "intersection_sensing": ("run", "nonlinear: the intersection with noisy sensing, "
+                                    "every agent estimating all 14 states ([nonlinear])"),
+}
+
+
+def shipped_file(name: str) -> Path:
+    """The path of the shipped file ``name`` (one of :data:`SHIPPED`)."""
+    from importlib.resources import files
+
+    return Path(str(files("sparselqg.scenarios") / "files" / f"{name}.toml"))
+
+
+def scenario_path(argument: str, command: str = "run") -> Path:
+    """The file that ``sparselqg COMMAND ARGUMENT`` reads: a path (with a folder or
+    ending in .toml), a shipped file's name (``formation``, :data:`SHIPPED`), or
+    else a file of that name here. A shipped file of the other command is refused
+    saying which command reads it."""
+    path = Path(argument)
+    if path.name != argument or path.suffix == ".toml":       # a folder, or .toml: a path
+        return path
+    if argument not in SHIPPED:
+        if path.exists():
+            return path
+        raise ScenarioError(f"{argument!r} is neither a file nor a shipped scenario "
+                            f"({', '.join(SHIPPED)}; 'sparselqg scenarios' lists them)")
+    reader, _ = SHIPPED[argument]
+    if reader != command:
+        raise ScenarioError(f"{argument!r} is a shipped {reader} file: "
+                            f"sparselqg {reader} {argument}")
+    return shipped_file(argument)
 
 
 @contextlib.contextmanager
@@ -540,6 +591,8 @@ def run_scenario_file(path, out=None, force: bool = False, show_progress: bool =
     out = Path(out) if out is not None else Path("sparselqg-results") / Path(path).stem
     document = read_toml(Path(path))
     if "nonlinear" in document:             # an iterative LQ game (docs/nonlinear.md)
+        # its figures are drawn as it goes: asked for before any work
+        require("matplotlib", f"sparselqg run {path} (a nonlinear game's figures)")
         from .nonlinear import run_nonlinear
 
         with results_folder(out, force, command="run", inputs=[Path(path)]) as staging:

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._optional import FIGURES_SKIPPED, available
 from .._version import __version__
 from ..design import EstimatorDesign, design_estimator
-from ..errors import ScenarioWarning
+from ..errors import MissingExtraWarning, ScenarioWarning
 from ..nash import NashStrategy, solve_feedback_nash
 from ..regularization import ConstantRegularization, ControlAdaptiveRegularization
 from ..scenarios import Scenario, formation_game
@@ -95,10 +96,9 @@ def _agent_names(scenario):
 
 def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict,
                        parameters: dict) -> dict:
-    """``summary.json``, each case's saved design and the figures for a set of cases;
-    returns the summary."""
-    from . import plots
-
+    """``summary.json``, each case's saved design and the figures for a set of cases
+    (where matplotlib is installed; else a :class:`~sparselqg.errors.MissingExtraWarning`
+    says they were skipped); returns the summary."""
     summary = {
         "package": "sparselqg",
         "version": __version__,
@@ -112,6 +112,18 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
     }
     write_json(folder / "summary.json", summary)
     write_designs(folder / DESIGNS_FOLDER, scenario, strategy, results)
+    if available("matplotlib"):
+        _write_figures(folder, scenario, strategy, results)
+    else:
+        warnings.warn(FIGURES_SKIPPED, MissingExtraWarning, stacklevel=2)
+    return summary
+
+
+def _write_figures(folder: Path, scenario: Scenario, strategy, results: dict) -> None:
+    """Figs. 2, 3 (a control-adaptive case) and 4 (a scenario with a reference) of the
+    cases."""
+    from . import plots
+
     dt = float(scenario.params.get("dt", 1.0))
     names = scenario.observations.names
     sparse_cases = {r.label: r.design for r in results.values()
@@ -132,7 +144,6 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
                                               for r in results.values()):
         plots.plot_trajectories({r.label: {"x": r.rollouts.x} for r in results.values()},
                                 scenario.reference, folder / "fig4_trajectories")
-    return summary
 
 
 def write_designs(folder: Path, scenario: Scenario, strategy, results: dict) -> list[Path]:
