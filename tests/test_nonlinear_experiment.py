@@ -17,6 +17,7 @@ pytest.importorskip("matplotlib")
 
 from sparselqg.errors import ScenarioError  # noqa: E402
 from sparselqg.studies.nonlinear import (  # noqa: E402
+    FILTER_PEERS,
     adaptive_pattern,
     build_nonlinear_scenario,
     run_nonlinear,
@@ -34,7 +35,7 @@ def small(name: str, **sensing) -> dict:
     """A scenario file of scenarios/, shortened to run in seconds."""
     document = tomllib.loads((SCENARIOS / name).read_text())
     document["nonlinear"]["horizon"] = 12
-    document["sensing"].update(rollouts=40, sweep_rollouts=20, **sensing)
+    document["sensing"].update(rollouts=40, sweep_rollouts=20, peer_rollouts=3, **sensing)
     return document
 
 
@@ -66,6 +67,15 @@ def test_the_formation_experiment_runs_and_reports_every_claim(tmp_path):
     assert written["sensing"]["cases"]["λ = 1"]["usage"] == usage[2]
     lines = summary_lines(written)
     assert lines[0].startswith("unicycle-formation: converged") and len(lines) == 5
+    peers = sensing["peers"]
+    assert list(peers) == [f"{k} ({how})" for how in ("statistical", "first-order")
+                           for k in sensing["cases"]] + list(FILTER_PEERS.values())
+    for label, row in peers.items():
+        assert f"| {label} | {row['rollouts']} | {row['usage']:.3f} |" in report
+        assert all(np.isfinite(row["cost_mean"])) and 0 <= row["overall_within_tolerance"] <= 1
+    assert peers["λ = 0.1 (statistical)"]["cost_mean"] == sensing["cases"]["λ = 0.1"]["cost_mean"]
+    for label in FILTER_PEERS.values():
+        assert peers[label]["usage"] == 1.0 and peers[label]["rollouts"] == 3
 
 
 def test_a_noise_sweep_scales_every_noise_about_the_same_nominal():

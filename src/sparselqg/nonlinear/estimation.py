@@ -160,19 +160,26 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prio
         raise SparseLQGError(f"linearization must be one of {list(LINEARIZATIONS)}, got "
                              f"{linearization!r}")
 
-    def design(observations, **options):
-        return design_estimator(result.lq_game, result.lq_strategy, observations, prior_cov,
-                                regularization=regularization,
-                                **{**design_estimator_kwargs, **options})
+    def design(observations, last):
+        if last:
+            return design_estimator(result.lq_game, result.lq_strategy, observations,
+                                    prior_cov, regularization=regularization,
+                                    **design_estimator_kwargs)
+        # a pass before the last keeps what the next one's spreads need and warns not:
+        # the last pass says what there is to say about the design it returns
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)
+            return design_estimator(result.lq_game, result.lq_strategy, observations,
+                                    prior_cov, regularization=regularization,
+                                    **{**design_estimator_kwargs,
+                                       "store": ("K", "Sigma_prior")})
     observations = sensing.linearize(result.x, start=result.start)
     passes = STATISTICAL_PASSES if linearization == "statistical" else 0
-    # the passes before the last keep what the next one's spreads need
-    spread_store = {"store": ("K", "Sigma_prior")}
-    made = design(observations, **(spread_store if passes else {}))
+    made = design(observations, last=not passes)
     for k in range(passes):
         observations = sensing.linearize_statistically(
             result.x, _spreads(result, observations, made, prior_cov), start=result.start)
-        made = design(observations, **(spread_store if k < passes - 1 else {}))
+        made = design(observations, last=k == passes - 1)
     return NonlinearDesign(made, result, sensing, observations, result.lq_game,
                            np.array(prior_cov, dtype=float), np.array(result.x[0]), game,
                            linearization)

@@ -35,7 +35,8 @@ from .cases import NUMBER, _check_table
 from .outputs import atomic_write_text, write_json
 
 __all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS", "SensingSetup",
-           "sensing_setup", "run_sensing", "sensing_claims", "summary_lines"]
+           "sensing_setup", "run_sensing", "sensing_claims", "summary_lines", "peers",
+           "filter_peer", "nees_summary", "FILTER_PEERS"]
 
 NONLINEAR_SCENARIOS = ("intersection", "unicycle", "unicycle_formation")
 SOLVER_KEYS = ("max_iterations", "tolerance", "trust_region", "max_halvings", "regularization",
@@ -131,7 +132,7 @@ SENSING_SCHEMA = {"gps_sigma": NUMBER, "odometry_sigma": NUMBER, "range_sigma": 
                   "bearing_sigma": NUMBER, "process_std": dict, "prior_std": dict,
                   "lambdas": list, "adaptive": dict, "rollouts": int, "seed": int,
                   "r_th": NUMBER, "penalty": str, "noise_scales": list, "sweep_rollouts": int,
-                  "agent_names": list}
+                  "agent_names": list, "peer_rollouts": int}
 #: Standard deviations per kind of vehicle state component.
 STD_SCHEMA = {"position": NUMBER, "heading": NUMBER, "speed": NUMBER, "other": NUMBER}
 SENSING_DEFAULTS = dict(
@@ -139,7 +140,7 @@ SENSING_DEFAULTS = dict(
     process_std=dict(position=0.02, heading=0.005, speed=0.02, other=0.005),
     prior_std=dict(position=0.5, heading=0.05, speed=0.1, other=0.02),
     lambdas=[0.0, 0.01, 0.1, 1.0], adaptive=None, rollouts=500, seed=0, r_th=0.5,
-    penalty="paper", noise_scales=[], sweep_rollouts=200, agent_names=None)
+    penalty="paper", noise_scales=[], sweep_rollouts=200, agent_names=None, peer_rollouts=100)
 #: The agents' names in figures and sensor names, per scenario.
 AGENT_NAMES = {"unicycle-formation": ("R1", "R2", "R3"),
                "intersection": ("car 1", "car 2", "pedestrian")}
@@ -240,6 +241,9 @@ def _checked_settings(table) -> dict:
     for key in ("rollouts", "sweep_rollouts"):
         if settings[key] < 2:
             raise ScenarioError(f"'sensing.{key}' must be at least 2, got {settings[key]!r}")
+    if settings["peer_rollouts"] == 1 or settings["peer_rollouts"] < 0:
+        raise ScenarioError("'sensing.peer_rollouts' must be 0 (no peers) or at least 2, got "
+                            f"{settings['peer_rollouts']!r}")
     if settings["seed"] < 0:
         raise ScenarioError(f"'sensing.seed' must be a non-negative integer, got "
                             f"{settings['seed']!r}")
@@ -301,7 +305,7 @@ class SensingCase:
     seconds: dict
 
 
-def _design(setup: SensingSetup, result, regularization):
+def _design(setup: SensingSetup, result, regularization, linearization="statistical"):
     from ..nonlinear import design_about_nominal
     with warnings.catch_warnings():
         # said once by run_nonlinear, not once per design
@@ -309,7 +313,8 @@ def _design(setup: SensingSetup, result, regularization):
         return design_about_nominal(result, setup.sensing, setup.prior_cov,
                                     regularization=regularization, game=setup.game,
                                     r_th=setup.settings["r_th"],
-                                    penalty=setup.settings["penalty"])
+                                    penalty=setup.settings["penalty"],
+                                    linearization=linearization)
 
 
 def with_noise_scaled(setup: SensingSetup, result, scale: float):
@@ -335,11 +340,12 @@ def with_noise_scaled(setup: SensingSetup, result, scale: float):
     return scaled, replace(result, lq_game=noisier, lq_strategy=solve_feedback_nash(noisier))
 
 
-def play_case(setup: SensingSetup, result, regularization) -> SensingCase:
+def play_case(setup: SensingSetup, result, regularization,
+              linearization: str = "statistical") -> SensingCase:
     """Design about the nominal, play the closed loop, check the linearisation."""
     from ..nonlinear.closed_loop import consistency, monte_carlo
     began = time.perf_counter()
-    nl = _design(setup, result, regularization)
+    nl = _design(setup, result, regularization, linearization)
     designed = time.perf_counter()
     mc = monte_carlo(nl, setup.settings["rollouts"], setup.settings["seed"], keep=("x",))
     played = time.perf_counter()
@@ -358,6 +364,161 @@ def _case_summary(setup: SensingSetup, case: SensingCase, regularization) -> dic
             "engine": d.engine}
 
 
+# ----------------------------------------------------------------------------- peers
+
+#: The peers' labels: filterpy's filters reading every sensor at every step.
+FILTER_PEERS = {"ekf": "filterpy EKF, every sensor", "ukf": "filterpy UKF, every sensor"}
+
+
+def nees_summary(nees: np.ndarray, dof: int, level: float = 0.95) -> dict:
+    """Plain numbers of per-rollout NEES (R, N, T+1), each under its own predicted
+    covariance: the fraction of (agent, step) whose average over the rollouts lies within
+    :data:`~sparselqg.nonlinear.closed_loop.NEES_TOLERANCE` times n and in the χ² band,
+    the mean NEES, and the fraction of rollouts outlying at some step (the measures of
+    :func:`~sparselqg.nonlinear.closed_loop.consistency`)."""
+    from scipy.stats import chi2
+
+    from ..nonlinear.closed_loop import NEES_TOLERANCE, OUTLYING_PROBABILITY
+    R = nees.shape[0]
+    mean = nees.mean(axis=0)
+    band = np.array([chi2.ppf(0.5 * (1 - level), R * dof),
+                     chi2.ppf(0.5 * (1 + level), R * dof)]) / R
+    low, high = NEES_TOLERANCE
+    return {"rollouts": R, "dof": dof, "mean_nees": float(mean.mean()),
+            "overall_within_tolerance": float(((mean >= low * dof) & (mean <= high * dof)).mean()),
+            "overall_inside": float(((mean >= band[0]) & (mean <= band[1])).mean()),
+            "outlying_fraction": (nees > chi2.ppf(OUTLYING_PROBABILITY, dof)).any(
+                axis=2).mean(axis=0).tolist()}
+
+
+def _peer_filter(kind: str, model, start: int, prior_mean, prior_cov):
+    """Agent ``model.agent``'s filterpy filter (``kind`` "ekf" or "ukf") on every one of
+    its sensors, with ``update(t, y)`` and ``predict(t, u)`` in the closed loop's terms
+    (innovation angle rows wrapped; the UKF's mean of angles circular)."""
+    from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    from ..nonlinear import wrap_angle
+    sensing, agent, n = model.sensing, model.agent, prior_mean.size
+    V = sensing.noise(agent)
+    angles = np.zeros(V.shape[0], dtype=bool)
+    angles[list(sensing.angle_rows(agent))] = True
+
+    def residual(a, b):
+        d = np.asarray(a, dtype=float) - b
+        return np.where(angles, wrap_angle(d), d)
+
+    def angle_mean(sigmas, weights):
+        plain = weights @ sigmas
+        circular = np.arctan2(weights @ np.sin(sigmas), weights @ np.cos(sigmas))
+        return np.where(angles, circular, plain)
+
+    def measure(x, t):
+        return sensing.measure(agent, x, start + t)
+    if kind == "ukf":
+        flt = UnscentedKalmanFilter(n, V.shape[0], 1.0, hx=measure,
+                                    fx=lambda x, dt, t, u: model.predict(t, x, u),
+                                    points=MerweScaledSigmaPoints(n, 1.0, 2.0, 0.0),
+                                    residual_z=residual, z_mean_fn=angle_mean)
+
+        def update(t, y):
+            flt.update(y, t=t)
+
+        def predict(t, u):
+            flt.predict(t=t, u=u)
+    else:
+        flt = ExtendedKalmanFilter(n, V.shape[0])
+
+        def update(t, y):
+            flt.update(y, lambda x: model.sensor_jacobian(t, x), lambda x: measure(x, t),
+                       residual=residual)
+
+        def predict(t, u):
+            F = model.dynamics_jacobian(t, flt.x, u)
+            flt.x = model.predict(t, flt.x, u)
+            flt.P = F @ flt.P @ F.T + flt.Q
+    flt.x, flt.P, flt.R, flt.Q = prior_mean.copy(), prior_cov.copy(), V, model.W
+    return flt, update, predict
+
+
+def filter_peer(setup: SensingSetup, result, kind: str, rollouts: int, seed: int) -> dict:
+    """The closed loop with every agent running filterpy's EKF or UKF (``kind``) on all its
+    sensors at every step (no sparsity): the consistency and cost reference of the sparse
+    designs. As in :func:`sparselqg.nonlinear.closed_loop.monte_carlo` each agent
+    updates, estimates the joint control about the nominal at its estimate, applies its
+    own player's part and predicts with it; its NEES is under its own filter's covariance.
+    Its random numbers come from ``numpy.random.default_rng(seed)``, not the Monte
+    Carlo's streams (another sample of the same noise). Returns ``usage`` (1), each
+    player's ``cost_mean`` and ``cost_sem`` and :func:`nees_summary`'s numbers."""
+    from ..nonlinear.closed_loop import NonlinearModel, _compiled
+    game, sensing = setup.game, setup.sensing
+    N, T, n, start = sensing.n_agents, game.horizon, game.n_states, result.start
+    models = [NonlinearModel(result, game, sensing, i) for i in range(N)]
+    compiled = _compiled(game)
+    roots = [np.linalg.cholesky(sensing.noise(i)) for i in range(N)]
+    w_root, p_root = _sqrt_psd(models[0].W), _sqrt_psd(setup.prior_cov)
+    mean0 = np.asarray(result.x[0], dtype=float)
+    rng = np.random.default_rng(seed)
+    cost, nees = np.zeros((rollouts, N)), np.empty((rollouts, N, T + 1))
+    for r in range(rollouts):
+        x = mean0 + p_root @ rng.standard_normal(n)
+        filters = [_peer_filter(kind, m, start, mean0, setup.prior_cov) for m in models]
+        for t in range(T + 1):
+            u, estimated = np.zeros(game.n_controls), []
+            for i, (flt, update, _) in enumerate(filters):
+                update(t, sensing.measure(i, x, start + t)
+                       + roots[i] @ rng.standard_normal(roots[i].shape[0]))
+                e = x - flt.x
+                nees[r, i, t] = e @ np.linalg.solve(flt.P, e)
+                if t < T:
+                    estimated.append(result.control(t, flt.x))
+                    u[game.control_slices[i]] = estimated[i][game.control_slices[i]]
+            if t == T:
+                break
+            cost[r] += np.asarray(compiled.stage(x[None], u[None], start + t))[0]
+            for (_, _, predict), u_hat in zip(filters, estimated, strict=True):
+                predict(t, u_hat)
+            x = np.asarray(compiled.step(x[None], u[None], start + t))[0] \
+                + w_root @ rng.standard_normal(n)
+        cost[r] += np.asarray(compiled.terminal(x[None], start + T))[0]
+    return {"usage": 1.0, "cost_mean": cost.mean(axis=0).tolist(),
+            "cost_sem": (cost.std(axis=0, ddof=1) / np.sqrt(rollouts)).tolist(),
+            **nees_summary(nees, n)}
+
+
+def _sqrt_psd(S: np.ndarray) -> np.ndarray:
+    """L with L Lᵀ = S for a positive semidefinite S."""
+    w, Q = np.linalg.eigh(0.5 * (S + S.T))
+    return Q * np.sqrt(np.clip(w, 0.0, None))
+
+
+def _design_row(case: SensingCase) -> dict:
+    """A design's row of the peers' table (its Monte Carlo's numbers)."""
+    mc, check = case.monte_carlo, case.consistency
+    return {"usage": case.design.design.overall_usage(), "cost_mean": mc.mean_cost.tolist(),
+            "cost_sem": mc.sem_cost.tolist(), "rollouts": mc.n_rollouts, "dof": check.dof,
+            "mean_nees": float(check.nees.mean()),
+            "overall_within_tolerance": float(check.within.mean()),
+            "overall_inside": check.overall, "outlying_fraction": check.outlying.tolist()}
+
+
+def peers(setup: SensingSetup, result, cases: dict) -> dict:
+    """The peers' table: every case's statistical design (``cases``) beside its first-order
+    design (today's), and filterpy's EKF and UKF on every sensor where filterpy is
+    installed and ``peer_rollouts`` > 0 (label -> row)."""
+    rows = {f"{label} (statistical)": _design_row(case) for label, case in cases.items()}
+    rows.update({f"{label} (first-order)": _design_row(play_case(
+        setup, result, setup.cases[label], "first_order")) for label in cases})
+    count = setup.settings["peer_rollouts"]
+    try:
+        import filterpy  # noqa: F401
+    except ImportError:
+        return rows
+    for kind, label in FILTER_PEERS.items():
+        if count:
+            rows[label] = filter_peer(setup, result, kind, count, setup.settings["seed"])
+    return rows
+
+
 def run_sensing(setup: SensingSetup, result, out: Path) -> dict:
     """Every case designed, played and checked; a noise sweep where asked; the figures
     and report.md written to ``out``. Returns the summary's ``sensing`` entry."""
@@ -367,7 +528,8 @@ def run_sensing(setup: SensingSetup, result, out: Path) -> dict:
                "sensors": setup.sensing.names, "targets": setup.targets,
                "nominal_costs": result.costs.tolist(),
                "cases": {label: _case_summary(setup, case, setup.cases[label])
-                         for label, case in cases.items()}}
+                         for label, case in cases.items()},
+               "peers": peers(setup, result, cases)}
     if setup.settings["noise_scales"]:
         label = "adaptive" if "adaptive" in cases else next(iter(cases))
         regularization = setup.cases[label]
@@ -577,6 +739,7 @@ def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
             names, usage, strict=True)) for agent, names, usage in zip(
             setup.agent_names, setup.sensing.names, case["usage_per_sensor"], strict=True))
         lines.append(f"- {label}: {per}")
+    lines += _peers_lines(setup, summary["peers"])
     lines += ["", "## The paper's claims", ""]
     for claim in summary["claims"]:
         lines += [f"### {claim['claim']}: {claim['verdict']}", "",
@@ -594,6 +757,30 @@ def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
         lines += ["", "Scales whose fraction inside the band falls below 0.8: "
                   + (", ".join(map(str, untrusted)) if untrusted else "none of these") + ".", ""]
     return "\n".join(lines) + "\n"
+
+
+def _peers_lines(setup: SensingSetup, rows: dict) -> list[str]:
+    """report.md's table of the designs and their references (:func:`peers`)."""
+    lines = ["", "## Beside the peers", "",
+             "Each case's statistical design (the default) and its first-order design "
+             "(Jacobians at the nominal), and filterpy's EKF and UKF reading every sensor at "
+             "every step (their NEES under each rollout's own covariance; their own random "
+             "draws). NEES within: the fraction of (agent, step) whose average NEES over "
+             "the rollouts lies in [0.8 n, 1.25 n]; in band: in its 95 % χ² band (which "
+             "tightens with the rollouts); outlying: the largest fraction of an agent's "
+             "rollouts beyond the χ²_n quantile 1 − 1e-6 at some step.", "",
+             "| design | rollouts | usage | " + " | ".join(
+                 f"cost {n} (mean ± sem)" for n in setup.agent_names)
+             + " | NEES within | NEES in band | mean NEES / n | outlying |",
+             "|---" * (8 + len(setup.agent_names)) + "|"]
+    for label, row in rows.items():
+        costs = " | ".join(f"{m:.5g} ± {e:.2g}" for m, e in zip(row["cost_mean"],
+                                                                 row["cost_sem"], strict=True))
+        lines.append(f"| {label} | {row['rollouts']} | {row['usage']:.3f} | {costs} | "
+                     f"{row['overall_within_tolerance']:.2f} | {row['overall_inside']:.2f} | "
+                     f"{row['mean_nees'] / row['dof']:.2f} | "
+                     f"{max(row['outlying_fraction']):.3f} |")
+    return lines
 
 
 def summary_lines(summary: dict) -> list[str]:
