@@ -7,13 +7,18 @@ Build it from the repository root (warnings are errors)::
 The Markdown pages are read by MyST, the API reference is generated from the
 numpydoc docstrings (autosummary stubs in ``api/generated``), and the scripts of
 ``examples/gallery`` are run by sphinx-gallery into ``gallery/``; both generated
-folders are ignored by git.
+folders are ignored by git. The site needs no network: MathJax is served from the
+build (the ``sphinx-mathjax-offline`` package copies it into ``_static/mathjax``),
+and the command-line reference is generated from ``sparselqg.cli.build_parser``
+(sphinx-argparse). ``docs/check_site.py`` looks at the built site in a headless
+browser.
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import re
 import sys
 import weakref
 from pathlib import Path
@@ -37,6 +42,8 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
+    "sphinx-mathjax-offline",           # MathJax 3 from the build, not from a CDN
+    "sphinxarg.ext",                    # cli.md: the parsers' own help
     "numpydoc",
     "myst_parser",
     "sphinx_gallery.gen_gallery",
@@ -117,6 +124,9 @@ sphinx_gallery_conf = {
     "backreferences_dir": "api/generated/backreferences",
     "matplotlib_animations": False,
     "remove_config_comments": True,
+    # the execution-times pages load jQuery and DataTables from CDNs: the site
+    # must work offline (check_site.py)
+    "write_computation_times": False,
 }
 
 # --------------------------------------------------------------------- the site
@@ -126,7 +136,11 @@ html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
     "secondary_sidebar_items": ["page-toc"],
+    "header_links_before_dropdown": 5,
 }
+# The left sidebar lists the whole site (the theme's section navigation was empty
+# on every page without sub-pages): docs/api/_templates/site-nav.html.
+html_sidebars = {"**": ["site-nav"]}
 html_static_path: list[str] = []
 
 
@@ -182,6 +196,49 @@ def _skip_tuple_fields(app, what, name, obj, skip, options):
     return None
 
 
+# --------------------------------------------------------------------- links in the API text
+#: A docstring's mention of a page (``docs/penalty.md``) or a decision
+#: (``decision 46``), outside inline literals: the docstrings stay plain text for
+#: ``help()``, the site links them.
+_PAGE = re.compile(r"\bdocs/(?!decisions\.md)([a-z_]+)\.md\b")
+_DECISION = re.compile(r"\b([Dd]ecision) (\d+)\b")
+_LITERAL = re.compile(r"(``.+?``|`[^`]+`_?)")
+_DECISIONS_DOC = "decisions"
+
+
+def _link_mentions(app, what, name, obj, options, lines):
+    """Turn the mentions of :data:`_PAGE` and :data:`_DECISION` in a docstring into
+    a ``:doc:`` and a ``:ref:`` (to the anchor :func:`_number_decisions` adds)."""
+    pages = {Path(doc).name for doc in app.env.found_docs}
+    for k, line in enumerate(lines):
+        parts = _LITERAL.split(line)
+        for j in range(0, len(parts), 2):           # the even parts are outside literals
+            parts[j] = _PAGE.sub(lambda m: f":doc:`{m.group(0)} </{m.group(1)}>`"
+                                 if m.group(1) in pages else m.group(0), parts[j])
+            parts[j] = _DECISION.sub(r":ref:`\1 \2 <decision-\2>`", parts[j])
+            parts[j] = parts[j].replace("docs/decisions.md", ":doc:`docs/decisions.md "
+                                        f"</{_DECISIONS_DOC}>`")
+        lines[k] = "".join(parts)
+
+
+def _number_decisions(app, doctree):
+    """Give each numbered decision of decisions.md the anchor ``decision-N`` (a
+    label, so that ``:ref:`decision-46``` resolves), the page itself unchanged."""
+    from docutils import nodes
+
+    if app.env.docname != _DECISIONS_DOC:
+        return
+    std = app.env.get_domain("std")
+    for listing in doctree.findall(nodes.enumerated_list):
+        for number, item in enumerate(listing.children, start=listing.get("start", 1)):
+            label = f"decision-{number}"
+            item["ids"].append(label)
+            std.anonlabels[label] = (_DECISIONS_DOC, label)
+            std.labels[label] = (_DECISIONS_DOC, label, f"decision {number}")
+
+
 def setup(app):
     app.connect("missing-reference", _resolve_documented)
     app.connect("autodoc-skip-member", _skip_tuple_fields)
+    app.connect("autodoc-process-docstring", _link_mentions, priority=600)
+    app.connect("doctree-read", _number_decisions)

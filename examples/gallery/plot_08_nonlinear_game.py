@@ -13,11 +13,16 @@ takes the derivatives (``pip install "sparselqg[nonlinear]"``).
 """
 
 # %%
+# The iterations compute in float64: say so to JAX first (otherwise the first
+# nonlinear game switches it on for the whole process, with a warning).
+import jax
 import matplotlib.pyplot as plt
 import numpy as np
 
 import sparselqg as sl
 from sparselqg.nonlinear.scenarios import unicycle_example
+
+jax.config.update("jax_enable_x64", True)
 
 sc = unicycle_example(horizon=200, dt=0.1)
 result = sl.solve_ilq_game(sc.game, sc.x0, tolerance=1e-6, certify=True)
@@ -30,16 +35,11 @@ print(result.converged, result.reason, len(result.history), "iterations")
 print(result.certificate)
 
 # %%
-# Convergence: the largest feedforward term max|α| of each iteration; the
-# iteration stops when it is at most the tolerance.
+# Left, the unicycle's path from (1, 1) to the origin; right, the convergence:
+# the largest feedforward term max|α| of each iteration (the iteration stops when
+# it is at most the tolerance).
 alpha = [step.feedforward for step in result.history]
 fig, (ax_path, ax_conv) = plt.subplots(1, 2, figsize=(9, 3.8))
-ax_conv.semilogy(np.arange(1, len(alpha) + 1), alpha, "o-", markersize=3)
-ax_conv.set_xlabel("iteration")
-ax_conv.set_ylabel("max |α|")
-
-# %%
-# The unicycle's path from (1, 1) to the origin.
 ax_path.plot(result.x[:, 0], result.x[:, 1])
 ax_path.plot(*sc.x0[:2], "o", label="start")
 ax_path.plot(0.0, 0.0, "k+", markersize=12, label="player 1's goal")
@@ -47,4 +47,7 @@ ax_path.set_aspect("equal")
 ax_path.set_xlabel("px")
 ax_path.set_ylabel("py")
 ax_path.legend()
+ax_conv.semilogy(np.arange(1, len(alpha) + 1), alpha, "o-", markersize=3)
+ax_conv.set_xlabel("iteration")
+ax_conv.set_ylabel("max |α|")
 fig.tight_layout()

@@ -19,12 +19,15 @@ odometer (σ = 0.05 m/s).
 """
 
 # %%
+import jax
 import matplotlib.pyplot as plt
 import numpy as np
 
 import sparselqg as sl
 from sparselqg import nonlinear as nl
 from sparselqg.nonlinear.scenarios import unicycle_4d
+
+jax.config.update("jax_enable_x64", True)      # the games compute in float64
 
 dt, T = 0.1, 100
 game = nl.NonlinearGame(

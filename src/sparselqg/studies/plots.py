@@ -22,6 +22,7 @@ import io
 import itertools
 import math
 import os
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -144,6 +145,19 @@ def _points(usage, cost, **per_point):
         if values is not None and len(values) != usage.size:
             raise DimensionError(f"{field} must have {usage.size} entries, got {len(values)}")
     return usage, cost
+
+
+def _fit_title(title: str, n_columns: int) -> str:
+    """``title`` on as many lines as a panel of ``n_columns`` across the page needs
+    (a long case name, "adaptive (L1 = 1000, L2 = 250)", would run past the
+    figure's edge): broken before its parenthesis first, then between words. A
+    character of the style's font is about half its size wide."""
+    chars = max(12, int(0.8 * 72 * PAGE_WIDTH_IN / n_columns / (0.55 * STYLE["axes.titlesize"])))
+    if len(title) <= chars:
+        return title
+    head, paren, rest = title.partition(" (")
+    lines = [head, paren.strip() + rest] if paren else [title]
+    return "\n".join(textwrap.fill(line, chars) for line in lines)
 
 
 def _used_runs(used: np.ndarray) -> list[tuple[int, int]]:
@@ -304,7 +318,8 @@ def plot_sensor_usage(
                 for side in ("top", "right"):
                     lane_ax.spines[side].set_visible(False)
                 if row == 0:
-                    lane_ax.set_title(f"({PANEL_LETTERS[col]}) {case}")
+                    lane_ax.set_title(_fit_title(f"({PANEL_LETTERS[col]}) {case}",
+                                                 len(designs)))
                 if col == 0:
                     lane_ax.set_ylabel(f"{agent_names[i]}\nsensors")
 
