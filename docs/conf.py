@@ -209,7 +209,7 @@ _DECISIONS_DOC = "decisions"
 def _link_mentions(app, what, name, obj, options, lines):
     """Turn the mentions of :data:`_PAGE` and :data:`_DECISION` in a docstring into
     a ``:doc:`` and a ``:ref:`` (to the anchor :func:`_number_decisions` adds)."""
-    pages = {Path(doc).name for doc in app.env.found_docs}
+    pages = app.env.found_docs                  # docs/X.md is the page X at the root
     for k, line in enumerate(lines):
         parts = _LITERAL.split(line)
         for j in range(0, len(parts), 2):           # the even parts are outside literals
