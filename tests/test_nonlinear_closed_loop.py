@@ -329,6 +329,41 @@ def test_the_statistical_design_holds_where_the_first_order_one_is_overconfident
     assert check.outlying.max() <= 0.03, check.outlying
 
 
+def range_to(own, name, point=None, other=None, sigma=0.1):
+    """The distance from the robot at state indices ``own`` to a fixed point or to the
+    robot at ``other``."""
+    def h(x, t):
+        target = jnp.asarray(point) if point is not None else x[np.array(other)]
+        return jnp.sqrt(jnp.sum((target - x[np.array(own)]) ** 2))[None]
+    return Sensor(name, h, np.array([[sigma**2]]))
+
+
+@pytest.mark.slow
+def test_range_only_robots_every_sensor_read_the_statistical_design_is_not_overconfident():
+    """Ranges to two landmarks and to the other robot, and odometry, read at every step
+    (λ = 0) at twice the tests' noise: the first-order design is over-confident (one
+    robot's average NEES ~100 n at some steps), the statistical one's mean NEES stays
+    below 1.6 n at every step (its standard deviation with 400 rollouts √(2/(400 n)) n
+    = 0.025 n), with at most 5 % of the rollouts outlying."""
+    game, nl = robots(2.0)
+    own = [(0, 1), (4, 5)]
+    sensing = NonlinearObservations([
+        [range_to(own[i], f"landmark {k}", point=p, sigma=0.2)
+         for k, p in enumerate(([2.0, 5.0], [5.0, -1.0]))]
+        + [range_to(own[i], "other", other=own[1 - i], sigma=0.2),
+           odometry((4 * i + 2, 4 * i + 3), 0.1, name="heading+speed")] for i in range(2)])
+    checks = {}
+    for linearization in ("first_order", "statistical"):
+        design = design_about_nominal(nl.result, sensing, nl.prior_cov, game=game,
+                                      regularization=sl.ConstantRegularization(0.0),
+                                      linearization=linearization)
+        assert design.design.overall_usage() == 1.0
+        checks[linearization] = consistency(design, monte_carlo(design, 400, seed=1))
+    assert checks["first_order"].nees.max() > 10 * 8
+    assert checks["statistical"].nees.max() < 1.6 * 8, checks["statistical"].nees.max(axis=1)
+    assert checks["statistical"].outlying.max() <= 0.05
+
+
 @pytest.mark.slow
 def test_a_linear_game_is_consistent_at_every_noise(linear_pair):
     """No linearisation error: the sweep finds the check inside its band at every scale."""
