@@ -112,6 +112,33 @@ def test_the_compiled_nash_recursion_is_the_python_one(lq_case):
         sl.solve_feedback_nash(unbounded, compiled=True)
 
 
+def jax_nash(game):
+    from sparselqg.nonlinear.nash_jax import nash_recursion
+    bounds = tuple(int(b) for b in np.concatenate([[0], np.cumsum(game.control_dims)]))
+    return nash_recursion(game.A, game.B, game.Q, game.q, game.R, game.r, game.S, game.d,
+                          game.W, game.c, bounds)
+
+
+def test_the_jax_nash_recursion_is_the_python_one(lq_case):
+    """The JAX twin that the iterative LQ games' compiled iteration runs: the Python
+    recursion's strategy and value functions to ~1e-12 (cross weights and drift; noise,
+    constants and cross control blocks), and, where a second-order condition fails,
+    not settled (the Python recursion then names the failure)."""
+    from conftest import game_from_data, random_game_data
+    full = game_from_data(random_game_data(np.random.default_rng(5), 3, 6))
+    for game in (lq_case[0], full):
+        python = sl.solve_feedback_nash(game)
+        *twin, settled = jax_nash(game)
+        assert bool(settled)
+        for a, b in zip(python[:5], twin, strict=True):
+            np.testing.assert_allclose(np.asarray(b), a, rtol=1e-12,
+                                       atol=1e-12 * np.abs(a).max())
+    unbounded = sl.LQGame(np.eye(2), np.eye(2), [-np.eye(2)] * 2, np.zeros((2, 2)),
+                          [0.1 * np.eye(2)] * 2, np.zeros((2, 2)), state_dims=[1, 1],
+                          control_dims=[1, 1], horizon=5)
+    assert not bool(jax_nash(unbounded)[-1])
+
+
 def unicycle_dxdt(x, u, time):
     import jax.numpy as jnp
     return jnp.stack([x[3] * jnp.cos(x[2]), x[3] * jnp.sin(x[2]), u[0], u[1]])
@@ -239,17 +266,62 @@ def test_the_intersection_at_a_short_horizon_converges_and_is_certified():
 
 
 @pytest.mark.slow
-def test_the_intersection_converges_at_ilqgames_horizon_and_is_certified():
-    """ilqgames' example at its 10 s horizon (T = 100), from zero controls: with the
-    proximal damping of ilqgames' state regularisation (1.0) the iterates keep the
-    steering angles sane (|φ| < 1.2 rad) and reach max|α| ≤ 1e-6 (~145 iterations)."""
+def test_the_intersection_converges_undamped_at_ilqgames_horizon_and_is_certified():
+    """ilqgames' example at its 10 s horizon (T = 100), from zero controls, with no
+    damping given: the automatic schedule damps the early iterations and ends at an
+    undamped fixed point (Γ, α the undamped LQ game's), certified against those
+    gains, its steering angles within the scenario's limit (1 rad, penalised beyond).
+    With ilqgames' damping held (1.0) the answer is another point: its undamped
+    residual says so."""
     scenario = ns.intersection(horizon=100)
-    result = solve_ilq_game(scenario.game, scenario.x0, damping=1.0, max_iterations=300,
-                            certify=True)
+    result = solve_ilq_game(scenario.game, scenario.x0, max_iterations=300, certify=True)
     assert result.converged, result.reason
-    assert np.abs(result.x[:, [3, 8]]).max() < 1.2
+    assert result.damping == 0.0 and result.history[-1].damping == 0.0
+    assert result.undamped_residual <= result.tolerance
+    assert max(h.damping for h in result.history) > 0       # the schedule did damp
+    assert np.abs(result.x[:, [3, 8]]).max() < 1.0
     assert result.certificate.worst < 1e-6
     assert (result.certificate.stationarity / np.abs(result.certificate.costs)).max() < 1e-8
+    damped = solve_ilq_game(scenario.game, scenario.x0, damping=1.0, max_iterations=300)
+    assert damped.converged and damped.damping == 1.0
+    assert damped.undamped_residual > 1e-3
+
+
+def test_a_held_damping_moves_a_feedback_equilibrium_and_the_result_says_so(lq_case):
+    """Damping changes Γ, and the players' feedback first-order conditions read the
+    others' Γ: held in every iteration, it converges to a fixed point of the damped LQ
+    games, not of the undamped one (the LQ game's exact Nash strategy)."""
+    lq, game, x0, exact = lq_case
+    assert exact.damping == 0.0 and exact.undamped_residual <= 1e-10
+    damped = solve_ilq_game(game, x0, damping=1.0, trust_region=1e9, max_iterations=300)
+    assert damped.converged and damped.damping == 1.0
+    assert damped.undamped_residual > 1e-3
+    assert np.abs(damped.u - exact.u).max() > 1e-3
+
+
+def test_the_automatic_damping_schedule_rises_on_failure_and_switches_off_near_the_answer():
+    from sparselqg.nonlinear import ilq
+    first, up = ilq.DAMPING_FIRST, ilq.DAMPING_UP
+    assert ilq._next_damping(0.0, False, 5.0) == first
+    assert ilq._next_damping(first, False, 5.0) == up * first
+    assert ilq._next_damping(ilq.DAMPING_LARGEST, False, 5.0) == ilq.DAMPING_LARGEST
+    assert ilq._next_damping(first, True, 5.0) == ilq.DAMPING_DOWN * first
+    assert ilq._next_damping(first, True, ilq.DAMPING_OFF) == 0.0       # near the answer
+    assert ilq._next_damping(0.9 * ilq.DAMPING_FLOOR / ilq.DAMPING_DOWN, True, 5.0) == 0.0
+    assert ilq._next_damping(0.0, True, 5.0) == 0.0
+
+
+def test_the_intersection_penalises_steering_beyond_its_limit():
+    """½·100·(|φ| - limit)² beyond the limit, on each car; None: ilqgames' costs."""
+    bounded, free = ns.intersection(horizon=3), ns.intersection(horizon=3, steering_limit=None)
+    x, u = bounded.x0.copy(), np.zeros(6)
+    x[3], x[8] = 1.5, -1.25
+    for i, extra in enumerate((0.5 * 100 * 0.5**2, 0.5 * 100 * 0.25**2, 0.0)):
+        difference = (bounded.game.stage_costs[i](x, u, 0) - free.game.stage_costs[i](x, u, 0))
+        assert float(difference) == pytest.approx(extra, rel=1e-12)
+    x[3], x[8] = 0.9, -0.9
+    assert float(bounded.game.stage_costs[0](x, u, 0)) == float(free.game.stage_costs[0](x, u, 0))
+    assert bounded.params["steering_limit"] == 1.0 and free.params["steering_limit"] is None
 
 
 def test_non_convergence_is_reported_not_hidden():

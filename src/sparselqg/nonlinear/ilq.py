@@ -29,10 +29,16 @@ player's own control block (Levenberg-Marquardt); if none does, the stage
 Hessians are projected onto the positive semidefinite cone and
 ``regularization``·I is added instead: then every P is positive semidefinite and
 every :math:`R^i_{ii} + B_i^\\top P^i B_i \\succ 0`. Each iteration records whether
-it was regularised; the result says whether the last one was. ``damping`` μ adds
-μ·I to every player's state and own control Hessians in every iteration (a
-proximal term, as ilqgames' state and control regularisation): steadier, shorter
-steps, linear convergence (the intersection at T = 100 needs it; docs/nonlinear.md).
+it was regularised; the result says whether the last one was. The proximal damping
+μ adds μ·I to every player's state and own control Hessians (as ilqgames' state and
+control regularisation). By default it is chosen per iteration from the step's
+success (:func:`_next_damping`, Levenberg-Marquardt style: raised after a failed
+step, lowered after a successful one, off near the answer) and the solve converges
+only undamped, so that the result's Γ and α are the undamped LQ game's (the
+intersection at T = 100 from zero controls needs it). A ``damping`` the user gives
+is held in every iteration: its fixed point is the damped LQ games', which moves
+a feedback equilibrium (``ILQResult.undamped_residual`` says how far;
+docs/nonlinear.md).
 The LQ games are solved by the Nash recursion's compiled twin
 (``solve_feedback_nash(..., compiled=True)``).
 """
@@ -56,18 +62,29 @@ __all__ = ["ILQResult", "Iteration", "solve_ilq_game", "linearized_game"]
 #: The damping tried on each player's own control Hessian, in order, before projecting.
 DAMPINGS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 
+#: The automatic proximal damping (:func:`_next_damping`): its level after a first failed
+#: step (ilqgames' state regularisation), its factors up and down, its largest level, the
+#: max|α| at a level up to the first below which it is switched off, the growth of max|α|
+#: at one level that fails a step (a smaller one is the line search's to answer: at a
+#: large μ, max|α| is small and drifts), and the level below which it is switched off.
+DAMPING_FIRST, DAMPING_UP, DAMPING_DOWN, DAMPING_LARGEST, DAMPING_OFF, DAMPING_RISE = (
+    1.0, 2.0, 0.5, 1e4, 1e-2, 1.5)
+DAMPING_FLOOR = 0.1
+
 
 @dataclass(frozen=True)
 class Iteration:
     """One iteration: the nominal's costs, the LQ step's largest feedforward, the
-    step size taken (0 on the last, converged, iteration), whether the LQ game
-    was regularised, and the seconds it took."""
+    step size taken (0 on the last, converged, iteration, and where a damped fixed
+    point hands over to the undamped polish), whether the LQ game was regularised,
+    the seconds it took and the proximal damping μ of its LQ game."""
 
     costs: np.ndarray
     feedforward: float
     step: float
     regularized: bool
     seconds: float
+    damping: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -101,6 +118,13 @@ class ILQResult:
         The step index of x0 (the costs and dynamics saw ``start + t``).
     certificate : Certificate or None
         :func:`sparselqg.nonlinear.certificate.certify`'s answer, when asked.
+    damping : float
+        The proximal damping μ of the final LQ game (0 when the automatic schedule
+        converged: Γ and α are then the undamped LQ game's).
+    undamped_residual : float
+        max|α| of the undamped LQ game about the final nominal: at most the tolerance
+        where the nominal is an undamped fixed point; larger where a damping the user
+        set moved the equilibrium (docs/nonlinear.md).
     """
 
     x: np.ndarray
@@ -117,6 +141,8 @@ class ILQResult:
     tolerance: float
     start: int = 0
     certificate: object = field(default=None, compare=False)
+    damping: float = 0.0
+    undamped_residual: float = float("nan")
 
     @property
     def iterations(self) -> int:
@@ -213,9 +239,26 @@ def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
     return us
 
 
+def _next_damping(damping: float, success: bool, feedforward: float) -> float:
+    """The automatic schedule's next proximal damping μ (Levenberg-Marquardt): after a
+    failed step (its LQ game could be solved only projected onto the PSD cone, or,
+    damped, max|α| grew by more than :data:`DAMPING_RISE` times at the same μ) raised
+    to at least :data:`DAMPING_FIRST`, × :data:`DAMPING_UP`; after a successful one
+    lowered × :data:`DAMPING_DOWN`, switched off below :data:`DAMPING_FLOOR`, or from
+    :data:`DAMPING_FIRST` down once max|α| is at most :data:`DAMPING_OFF` (the undamped
+    polish, whose last iterations converge quadratically, where μ = 1 converges
+    linearly). A shortened line search is no failure: the trust region answers it."""
+    if not success:
+        return min(max(DAMPING_FIRST, DAMPING_UP * damping), DAMPING_LARGEST)
+    if damping <= DAMPING_FIRST and feedforward <= DAMPING_OFF:
+        return 0.0
+    lowered = DAMPING_DOWN * damping
+    return lowered if lowered >= DAMPING_FLOOR else 0.0
+
+
 def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterations: int = 100,
                    tolerance: float = 1e-6, trust_region: float = 5.0, max_halvings: int = 20,
-                   regularization: float = 1e-6, damping: float = 0.0, start: int = 0,
+                   regularization: float = 1e-6, damping: float | None = None, start: int = 0,
                    certify: bool = False) -> ILQResult:
     """A local feedback Nash equilibrium of ``game`` from ``x0`` by iterative LQ games.
 
@@ -229,18 +272,21 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     max_iterations : int
         The most LQ games solved.
     tolerance : float
-        Converged when the LQ step's largest feedforward, ``max_t |α_t|_∞``, is at most this.
+        Converged when the undamped LQ step's largest feedforward, ``max_t |α_t|_∞``,
+        is at most this.
     trust_region : float
         The most any state component of a new nominal may differ from the current
         one (the step ε is halved until it does, at most ``max_halvings`` times).
     regularization : float
         Added to each player's own control Hessian where the iteration regularises.
-    damping : float
-        Added, in every iteration, to each player's state Hessians and own control
-        Hessian (a proximal term, as ilqgames' state and control regularisation): it
-        shortens and steadies the steps where the plain iteration wanders (the
-        intersection at T = 100), and leaves the fixed point's first-order conditions
-        (α = 0) as they are; the convergence becomes linear.
+    damping : float, optional
+        The proximal damping μ added to each player's state Hessians and own control
+        Hessian (as ilqgames' state and control regularisation). Omitted: chosen per
+        iteration (:func:`_next_damping`: raised after a failed step, lowered after a
+        successful one, off near the answer) and the solve ends at an undamped fixed
+        point. Given: held in every iteration; the fixed point is then the damped LQ
+        games' (``undamped_residual`` says how far it is from an undamped one:
+        damping changes Γ, and through Γ the feedback equilibrium, docs/nonlinear.md).
     start : int
         The step index of x0 seen by the dynamics and costs.
     certify : bool
@@ -254,7 +300,9 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     for name, value in (("tolerance", tolerance), ("trust_region", trust_region)):
         check_number(where, name, value)
     check_number(where, "regularization", regularization, positive=False)
-    check_number(where, "damping", damping, positive=False)
+    automatic = damping is None
+    if not automatic:
+        check_number(where, "damping", damping, positive=False)
     check_count(where, "max_iterations", max_iterations)
     check_count(where, "max_halvings", max_halvings)
     start = check_start(where, start, game.horizon)
@@ -273,7 +321,8 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
     gains = None        # the feedback that rolled out the nominal, about it
     level = 0           # the last damping's index: the next search starts one below it
-    solved = None       # the last (xs, us, lq, strategy, regularized) whose LQ game was solved
+    solved = None       # the last (xs, us, lq, strategy, regularized, μ, approximations)
+    mu = 0.0 if automatic else float(damping)
     scale, feedforwards = 1.0, []   # the line search's first step; each iteration's max|α|
     for iteration in range(max_iterations + 1):
         began = time.perf_counter()
@@ -282,8 +331,7 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
                                     else kernels.second_order(xs, us, times, gains))
         try:
             lq, strategy, level = _solve_subproblem(game, approximation, curvature,
-                                                    regularization, damping,
-                                                    max(level - 1, 0))
+                                                    regularization, mu, max(level - 1, 0))
         except SparseLQGError as exc:
             if solved is None:
                 raise SparseLQGError(f"solve_ilq_game: the LQ game about the initial nominal "
@@ -291,16 +339,21 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
             reason = f"the LQ game about the nominal of iteration {iteration} failed: {exc}"
             break
         regularized = level > 0
-        solved = (xs, us, lq, strategy, regularized)
+        solved = (xs, us, lq, strategy, regularized, mu, approximation, curvature)
         if iteration == max_iterations:      # the strategy about the last nominal, no step
             break
         costs = np.asarray(approximation[5]).sum(axis=1) + np.asarray(approximation[8])
         feedforward = float(np.max(np.abs(strategy.alpha)))
         if feedforward <= tolerance:
             history.append(Iteration(costs, feedforward, 0.0, regularized,
-                                     time.perf_counter() - began))
-            converged, reason = True, "converged"
-            break
+                                     time.perf_counter() - began, mu))
+            if not (automatic and mu > 0):
+                converged, reason = True, "converged"
+                break
+            mu = 0.0        # a damped fixed point: polish it undamped, from the same nominal
+            continue
+        if history and history[-1].damping != mu:
+            feedforwards = []       # max|α| of another μ: no rise or fall to compare with
         feedforwards.append(feedforward)
         scale = _first_step(scale, feedforwards)
         step, accepted = scale, False
@@ -311,17 +364,30 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
                 accepted = True
                 break
             step *= 0.5
+        rose = len(feedforwards) >= 2 and feedforwards[-1] > DAMPING_RISE * feedforwards[-2]
         history.append(Iteration(costs, feedforward, step if accepted else 0.0, regularized,
-                                 time.perf_counter() - began))
+                                 time.perf_counter() - began, mu))
         if not accepted:
             reason = (f"line search failed: no step down to {2.0 ** -max_halvings:.3g} keeps "
                       f"the trajectory finite and within the trust region {trust_region}")
             break
+        if automatic:
+            # undamped, a rise is the line search's to answer (_first_step): the first
+            # undamped steps from a damped fixed point may raise max|α| before it falls;
+            # control-block damping (DAMPINGS) alone is no failure (the formation needs
+            # it in most iterations and converges undamped)
+            failed = level == len(DAMPINGS) or (mu > 0 and rose)
+            mu = _next_damping(mu, not failed, feedforward)
         xs, us, gains = new_x, new_u, strategy.Gamma
-    xs, us, lq, strategy, regularized = solved
+    xs, us, lq, strategy, regularized, mu, approximation, curvature = solved
+    residual = float(np.max(np.abs(strategy.alpha)))
+    if mu > 0:      # how far the damped answer is from an undamped fixed point
+        residual = float(np.max(np.abs(_solve_subproblem(
+            game, approximation, curvature, regularization, 0.0, 0)[1].alpha)))
     result = ILQResult(xs, us, strategy.Gamma, strategy.alpha, lq, strategy,
                        np.asarray(kernels.costs(xs, us, times)), tuple(history), converged,
-                       reason, regularized, tolerance, start)
+                       reason, regularized, tolerance, start, damping=mu,
+                       undamped_residual=residual)
     if certify:
         from .certificate import certify as certify_result
         result = replace(result, certificate=certify_result(game, x0, result))

@@ -127,7 +127,13 @@ def _intersection_lanes(x0):
             "lane 3": np.array([[-1000.0, y3], [1000.0, y3]])}
 
 
-def intersection(horizon: int = 100, dt: float = 0.1, x0=None) -> NonlinearScenario:
+#: The weight of the cars' steering-angle penalty beyond ``steering_limit`` (as the lane
+#: boundary's: ½·100·(|φ| - limit)²).
+STEERING_LIMIT_WEIGHT = 100.0
+
+
+def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
+                 steering_limit: float | None = 1.0) -> NonlinearScenario:
     """Two cars (5-D bicycles) and a pedestrian (4-D unicycle), 14 states, 6 controls.
 
     Each player pays ½·w·d² for its distance d to its lane's centre, ½·w·(``|d|`` -
@@ -138,10 +144,14 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None) -> NonlinearScena
     ilqgames' absolute times), ½·0.1·‖p_i - goal_i‖². The terminal cost is the
     state part at T. Two RK4 steps per dt, as ilqgames integrates; the numbers of
     ilqgames' example (:data:`INTERSECTION`, docs/nonlinear.md); T = 100 is its
-    10 s horizon.
+    10 s horizon. Each car also pays ½·100·(|φ| - ``steering_limit``)² beyond its
+    steering limit (rad; not in ilqgames, where nothing bounds φ and equilibria with
+    |φ| of radians exist, artifacts of tan φ; None: ilqgames' costs exactly).
     """
     _steps("horizon", horizon)
     _positive("dt", dt)
+    if steering_limit is not None:
+        _positive("steering_limit", steering_limit)
     _, jnp = require_jax()
     c = INTERSECTION
     x0 = np.array(c["x0"] if x0 is None else x0, dtype=float)
@@ -155,6 +165,7 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None) -> NonlinearScena
     lane_distance = [polyline_signed_distance(p) for p in lanes.values()]
     pos = ((0, 1), (5, 6), (10, 11))
     speed = (4, 9, 13)
+    steering = (3, 8)
     # ilqgames' FinalTimeCost: active from the time T·dt - window on
     goal_from = horizon - round(c["goal_window"] / dt)
     goals = jnp.asarray(c["goals"])
@@ -172,6 +183,10 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None) -> NonlinearScena
         cost += 0.5 * c["nominal_speed_weight"] * (v - c["nominal_speeds"][i])**2
         cost += 0.5 * c["speed_limit_weight"] * (hinge(v - c["max_speeds"][i])**2
                                                  + hinge(c["min_speed"] - v)**2)
+        if steering_limit is not None and i < len(steering):
+            phi = x[steering[i]]
+            cost += 0.5 * STEERING_LIMIT_WEIGHT * (hinge(phi - steering_limit)**2
+                                                   + hinge(-phi - steering_limit)**2)
         cost += jnp.where(t >= goal_from,
                           0.5 * c["goal_weight"] * jnp.sum((p - goals[i])**2), 0.0)
         for j in range(3):
@@ -189,7 +204,8 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None) -> NonlinearScena
     game = NonlinearGame(dynamics, [stage(i) for i in range(3)],
                          [lambda x, t, i=i: state_cost(i, x, t) for i in range(3)],
                          state_dims=state_dims, control_dims=control_dims, horizon=horizon)
-    return NonlinearScenario(game, x0, "intersection", dict(horizon=horizon, dt=dt), pos,
+    params = dict(horizon=horizon, dt=dt, steering_limit=steering_limit)
+    return NonlinearScenario(game, x0, "intersection", params, pos,
                              {name: np.clip(p, -60, 60) for name, p in lanes.items()})
 
 
