@@ -284,3 +284,14 @@ def test_switching_jax_to_float64_is_said_once():
 def test_a_user_who_chose_float64_hears_nothing():
     enabled, count, *_ = x64_probe('jax.config.update("jax_enable_x64", True)')
     assert (enabled, count) == ("True", "0")
+
+
+def test_the_command_switches_without_a_word(tmp_path):
+    """The sparselqg command's process runs no one else's JAX code: its stderr
+    stays the one line per refusal or warning that the command promises."""
+    pytest.importorskip("jax")
+    out = subprocess.run([sys.executable, "-m", "sparselqg", "run", "unicycle", "--out",
+                          str(tmp_path / "out")], capture_output=True, text=True,
+                         env={**__import__("os").environ, "JAX_ENABLE_X64": "0"})
+    assert out.returncode == 0, out.stderr
+    assert "jax_enable_x64" not in out.stderr

@@ -5,11 +5,14 @@ nonlinear game does, and switches JAX to double precision then (docs/nonlinear.m
 the LQ subproblems are solved in float64 by the package's own Nash solver, and
 derivatives in float32 would not meet the solver's tolerances. The switch is
 JAX's, for the whole process, so the package says so once, when it makes it: a
-user's other JAX code would otherwise change precision unannounced.
+user's other JAX code would otherwise change precision unannounced. The
+``sparselqg`` command switches without a word: its process runs no one else's
+JAX code.
 """
 
 from __future__ import annotations
 
+import sys
 import warnings
 
 from ..errors import MissingDependencyError
@@ -40,5 +43,15 @@ def require_jax():
             f"with {INSTALL_HINT}") from None
     if not jax.config.jax_enable_x64:
         jax.config.update("jax_enable_x64", True)
-        warnings.warn(X64_NOTICE, UserWarning, stacklevel=3)
+        if not _command_line():
+            warnings.warn(X64_NOTICE, UserWarning, stacklevel=3)
     return jax, jnp
+
+
+def _command_line() -> bool:
+    """Whether this process is the ``sparselqg`` command: ``python -m sparselqg``
+    (its main module) or the installed script (which imports ``_sparselqg_entry``),
+    and the worker processes it spawns, which import the same main."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    return getattr(spec, "name", None) == "sparselqg.__main__" or \
+        "_sparselqg_entry" in sys.modules
