@@ -985,7 +985,9 @@ def _compiled_design(game, strategy, observations, P0, batch, lam_all, r_th, sto
 
     dynamics = Dynamics(*(contiguous(x) for x in (game.A, game.B, strategy.Gamma, game.W)),
                         covariance.control_starts(game.control_slices))
-    lam = np.stack(lam_all, axis=1)                               # (T+1, N, P)
+    # C order always: numba compiles the loop again for each layout it is given (a
+    # constant λ's stride-0 series stacks in another one)
+    lam = contiguous(np.stack(lam_all, axis=1))                   # (T+1, N, P)
     sensors = Sensors(agent_axis(batch.C), agent_axis(batch.V), lam, batch.sizes,
                       batch.identity)
     settings = Settings(float(r_th), KKT_TOL, MAX_ITER)
