@@ -74,6 +74,8 @@ CASES = [
          SparseLQGError, "keep names unknown trajectories ['y']; choose from ('x', 'x_hat', 'u')"),
     Case("nonlinear-monte-carlo-chunk", "monte_carlo", "chunk=0", play(chunk=0),
          SparseLQGError, "chunk must be a positive integer, got 0"),
+    Case("nonlinear-monte-carlo-engine", "monte_carlo", 'engine="jax"', play(engine="jax"),
+         SparseLQGError, "monte_carlo: engine must be one of ['fused', 'numpy'], got 'jax'"),
     Case("nonlinear-consistency-level", "consistency", "level=95 (a percentage)", check(95),
          SparseLQGError, "consistency: level must be a number in (0, 1), got 95"),
 ]

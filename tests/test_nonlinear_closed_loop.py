@@ -125,6 +125,22 @@ def test_the_monte_carlo_does_not_depend_on_its_chunks(linear_pair):
     assert not np.array_equal(monte_carlo(nl, 50, seed=6).cost, one.cost[:50])
 
 
+@pytest.mark.parametrize("case", ["linear", "unicycle"])
+def test_the_fused_monte_carlo_is_the_step_by_step_one(linear_pair, one_unicycle, case):
+    """One compiled program per chunk against filter_step in numpy, over two chunks (the
+    streams of two blocks, several groups of steps drawn ahead): the same draws, the
+    same numbers to round-off, every kept trajectory."""
+    nl = linear_pair[5] if case == "linear" else one_unicycle[1]
+    keep = ("x", "x_hat", "u")
+    fused = monte_carlo(nl, 1100, seed=4, keep=keep)
+    numpy = monte_carlo(nl, 1100, seed=4, keep=keep, engine="numpy")
+    for field in ("cost", "x", "x_hat", "u", "nees", "error_mean", "error_cov"):
+        a, b = getattr(fused, field), getattr(numpy, field)
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max(), err_msg=field)
+    with pytest.raises(SparseLQGError, match="engine must be one of"):
+        monte_carlo(nl, 4, engine="jax")
+
+
 def test_a_game_given_to_the_monte_carlo_is_checked_as_the_solver_checks_it(linear_pair):
     """Another game than the design's: of the result's sizes, and its functions called
     at the nominal's x̄_0, their failure named (issue 28, item 9)."""

@@ -15,10 +15,12 @@ the one step rule of the online estimator, here on a batch of rollouts):
 while the true state moves by :math:`x_{t+1} = f(x_t, u_t, t) + w_t`,
 :math:`w_t \\sim \\mathcal N(0, W)`, from :math:`x_0 \\sim \\mathcal N(\\bar x_0, \\Sigma_0)`.
 
-:func:`monte_carlo` plays rollouts in chunks (vectorised numpy, with the game's
-dynamics, costs and sensors compiled and batched by JAX), drawing its random
-numbers exactly as :func:`sparselqg.simulate` does (the same streams, calls and
-order), so a linear game written in nonlinear form gives simulate's numbers.
+:func:`monte_carlo` plays rollouts in chunks, each one compiled program (every
+agent's filter, the controls, the dynamics, sensors and costs in one ``lax.scan``
+over the steps, vectorised over the rollouts; ``engine="numpy"`` the same step by
+step), drawing its random numbers exactly as :func:`sparselqg.simulate` does (the
+same streams, calls and order), so a linear game written in nonlinear form gives
+simulate's numbers.
 :func:`consistency` compares each agent's Monte Carlo error with the covariance the
 design predicts (NEES against its χ² band); :func:`consistency_sweep` says where, as
 a noise grows, the linearisation stops being trustworthy.
@@ -49,11 +51,14 @@ from .estimation import _check_same_game
 
 __all__ = ["NonlinearModel", "NonlinearMonteCarlo", "Consistency", "monte_carlo",
            "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE",
-           "OUTLYING_PROBABILITY", "NEES_TOLERANCE"]
+           "OUTLYING_PROBABILITY", "NEES_TOLERANCE", "ENGINES"]
 
 #: Rollouts played at once unless ``chunk`` says otherwise (a multiple of
 #: :data:`sparselqg.simulate.STREAM_BLOCK`, whose blocks of rollouts share a stream).
 DEFAULT_CHUNK = STREAM_BLOCK
+
+#: The ways :func:`monte_carlo` plays a chunk of rollouts.
+ENGINES = ("fused", "numpy")
 
 #: The trajectories :func:`monte_carlo` can keep.
 KEEPABLE = ("x", "x_hat", "u")
@@ -81,6 +86,9 @@ class _Compiled:
 
         def terminal(x, t):
             return jnp.stack([cost(x, t) for cost in game.terminal_costs])
+        self.f = jax.vmap(f, in_axes=(0, 0, None))
+        self.stage_fn = jax.vmap(stage, in_axes=(0, 0, None))
+        self.terminal_fn = jax.vmap(terminal, in_axes=(0, None))
         self.step = jax.jit(jax.vmap(f, in_axes=(0, 0, None)))
         self.state_jacobian = jax.jit(jax.jacfwd(f, argnums=0))
         self.stage = jax.jit(jax.vmap(stage, in_axes=(0, 0, None)))
@@ -248,7 +256,8 @@ def _information(Sigma_post) -> np.ndarray | None:
 
 
 def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
-                keep: Sequence[str] = (), game=None) -> NonlinearMonteCarlo:
+                keep: Sequence[str] = (), game=None, engine: str = "fused"
+                ) -> NonlinearMonteCarlo:
     """Play the nonlinear closed loop ``rollouts`` times (module docstring).
 
     Parameters
@@ -272,11 +281,20 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
         Trajectories to return (memory per rollout ``8(T+1)n``, ``8(T+1)Nn``, ``8Tm``).
     game : NonlinearGame, optional
         The game whose dynamics and costs are played (default ``nl_design.nonlinear_game``).
+    engine : {"fused", "numpy"}
+        ``"fused"``: each chunk one compiled program (every agent's filter, the controls,
+        the dynamics, sensors and costs in one ``lax.scan`` over the steps, vectorised over
+        the rollouts; the chunk's normals drawn first, from the same streams in the same
+        order); ``"numpy"``: step by step, each agent's :func:`sparselqg.online.filter_step`.
+        The same numbers to round-off (:data:`ENGINES`).
 
     Returns
     -------
     NonlinearMonteCarlo
     """
+    if engine not in ENGINES:
+        raise SparseLQGError(f"monte_carlo: engine must be one of {list(ENGINES)}, got "
+                             f"{engine!r}")
     rollouts = _check_count("rollouts", rollouts)
     chunk = _check_count("chunk", DEFAULT_CHUNK if chunk is None else chunk)
     chunk = -(-chunk // STREAM_BLOCK) * STREAM_BLOCK
@@ -303,7 +321,9 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
     with np.errstate(over="ignore", invalid="ignore"):     # a divergence is raised below
         for begin in range(0, rollouts, chunk):
             stop = min(begin + chunk, rollouts)
-            cost[begin:stop] = _play_chunk(
+            chunk_play = (functools.partial(_play_chunk_fused, _fused(nl_design, game))
+                          if engine == "fused" else _play_chunk)
+            cost[begin:stop] = chunk_play(
                 play, root, begin, stop, sums, squares, None if nees is None else nees[begin:stop],
                 {key: value[begin:stop] for key, value in kept.items()})
     diverged = np.flatnonzero(~np.isfinite(cost).all(axis=1))
@@ -358,6 +378,103 @@ def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, nees,
         cost += np.asarray(play.compiled.stage(x, u, time))
         x = np.asarray(play.compiled.step(x, u, time)) + xi_w @ play.W_root[t]
     return cost + np.asarray(play.compiled.terminal(x, play.start + T))
+
+
+def _play_chunk_fused(program, play: _Play, root, begin: int, stop: int, sums, squares, nees,
+                      kept) -> np.ndarray:
+    """:func:`_play_chunk`'s rollouts as one compiled program: the chunk's normals are
+    drawn first (the same streams, calls and order), then ``program``
+    (:func:`_fused`'s) plays them."""
+    blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
+    block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
+    streams = _streams(root, blocks)
+    rows, T = stop - begin, play.T
+    x0 = _draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
+    width = play.v_slices[-1].stop + play.W_root.shape[1]
+    # each step's normals are a view of a buffer drawn into again two groups later: copy
+    noise = np.stack([step.copy() for step in _noise_steps(streams, block_rows,
+                                                           (rows, width), T + 1)])
+    out = program(x0 @ play.prior_root + play.x0_mean, noise)
+    cost, error_sum, error_square, chunk_nees, x, x_hat, u = (np.asarray(a) for a in out)
+    sums += error_sum
+    squares += error_square
+    if nees is not None:
+        nees[:] = np.moveaxis(chunk_nees, 0, -1)             # (T+1, rows, N) -> (rows, N, T+1)
+    for key, value in (("x", x), ("x_hat", x_hat), ("u", u)):
+        if key in kept:
+            kept[key][:] = np.moveaxis(value, 0, 1)
+    return cost
+
+
+@functools.lru_cache(maxsize=8)
+def _fused(nl_design, game):
+    """The compiled program of :func:`_play_chunk_fused`: ``(x_0 (R, n), normals (T+1, R,
+    k)) -> (costs (R, N), error sums (N, T+1, n), their squares (N, T+1, n, n), NEES
+    (T+1, R, N), x (T+1, R, n), x̂ (T+1, R, N, n), u (T, R, m))``. Step t is
+    :func:`_play_chunk`'s: every agent's update with its scheduled rows (the gain's
+    other columns masked), estimated control and prediction, the true control, the stage
+    cost and the true state's step."""
+    jax, jnp = require_jax()
+    play = _play(nl_design, game)
+    T, N = play.T, len(play.models)
+    masks = [jnp.asarray(np.stack([np.isin(np.arange(g.shape[2]), play.columns[i][t])
+                                   for t in range(T + 1)])) for i, g in enumerate(play.gains)]
+    gains = [jnp.asarray(g) for g in play.gains]
+    Gamma, offset = jnp.asarray(play.models[0].Gamma), jnp.asarray(play.models[0].alpha)
+    information = None if play.information is None else jnp.asarray(play.information)
+    V_root = [jnp.asarray(v) for v in play.V_root]
+    W_root = jnp.asarray(play.W_root)
+    measure = [jax.vmap(h, in_axes=(0, None)) for h in play.sensing.kernels.h]
+    residual = [jax.vmap(r, in_axes=(0, 0, None)) for r in play.sensing.kernels.residual]
+    f, stage, terminal = play.compiled.f, play.compiled.stage_fn, play.compiled.terminal_fn
+    n_v, controls = play.v_slices[-1].stop, play.control_slices
+
+    def step(carry, t):
+        x, priors, cost, noise = carry[0], carry[1], carry[2], carry[3][t]
+        time = play.start + t
+        estimates, u = [], jnp.zeros((x.shape[0], Gamma.shape[1]))
+        for i in range(N):
+            y = measure[i](x, time) + noise[:, play.v_slices[i]] @ V_root[i][t]
+            read = jnp.where(masks[i][t], residual[i](y, priors[i], time), 0.0)
+            estimates.append(priors[i] + read @ gains[i][t].T)
+        controls_hat = [-e @ Gamma[jnp.minimum(t, T - 1)].T - offset[jnp.minimum(t, T - 1)]
+                        for e in estimates]
+        for i, sl in enumerate(controls):
+            u = u.at[:, sl].set(controls_hat[i][:, sl])
+        errors = jnp.stack([x - e for e in estimates])                    # (N, R, n)
+        nees = (jnp.zeros(errors.shape[:2]) if information is None else
+                jnp.einsum("ira,iab,irb->ir", errors, information[:, t], errors))
+        moved = f(x, u, time) + noise[:, n_v:] @ W_root[jnp.minimum(t, T - 1)]
+        priors = [f(e, c, time) for e, c in zip(estimates, controls_hat, strict=True)]
+        out = (errors.sum(axis=1), jnp.einsum("ira,irb->iab", errors, errors), nees.T, x,
+               jnp.stack(estimates, axis=1), u)
+        return (moved, priors, cost + stage(x, u, time), carry[3]), out
+
+    def final(x, priors, noise, time):
+        """Step T: the updates alone (no control, no step of the state)."""
+        estimates = []
+        for i in range(N):
+            y = measure[i](x, time) + noise[:, play.v_slices[i]] @ V_root[i][T]
+            read = jnp.where(masks[i][T], residual[i](y, priors[i], time), 0.0)
+            estimates.append(priors[i] + read @ gains[i][T].T)
+        errors = jnp.stack([x - e for e in estimates])
+        nees = (jnp.zeros(errors.shape[:2]) if information is None else
+                jnp.einsum("ira,iab,irb->ir", errors, information[:, T], errors))
+        return errors, nees, jnp.stack(estimates, axis=1)
+
+    @jax.jit
+    def run(x0, noise):
+        priors = [jnp.broadcast_to(jnp.asarray(play.x0_mean), x0.shape) for _ in range(N)]
+        carry = (x0, priors, jnp.zeros((x0.shape[0], N)), noise)
+        (x, priors, cost, _), (sums, squares, nees, xs, x_hats, us) = jax.lax.scan(
+            step, carry, jnp.arange(T))
+        errors, last_nees, last_hat = final(x, priors, noise[T], play.start + T)
+        sums = jnp.concatenate([sums, errors.sum(axis=1)[None]])           # (T+1, N, n)
+        squares = jnp.concatenate([squares, jnp.einsum("ira,irb->iab", errors, errors)[None]])
+        return (cost + terminal(x, play.start + T), jnp.moveaxis(sums, 0, 1),
+                jnp.moveaxis(squares, 0, 1), jnp.concatenate([nees, last_nees.T[None]]),
+                jnp.concatenate([xs, x[None]]), jnp.concatenate([x_hats, last_hat[None]]), us)
+    return run
 
 
 # ----------------------------------------------------------------------------- consistency
