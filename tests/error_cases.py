@@ -670,7 +670,7 @@ CLI_CASES = [
             ("reproduce", "--out", "f.txt", "--quiet"),
             "sparselqg: error: --out f.txt exists and is not a folder", write("f.txt", "x")),
     CliCase("cli-run-missing", "run without a file", ("run",),
-            "sparselqg: error: the following arguments are required: scenario"),
+            "sparselqg: error: the following arguments are required: SCENARIO"),
     CliCase("cli-run-syntax", "run a file with a TOML syntax error", ("run", "bad.toml"),
             "sparselqg: error: bad.toml: TOML syntax error: Expected '=' after a key in a "
             "key/value pair (at line 2, column 8)", write("bad.toml", "[scenario]\nbuiltin\n")),

@@ -109,7 +109,7 @@ CLI_CASES = [
             "(rollout 0): " + PLAY_TAIL,
             write("m.toml", HUGE_MEAN_FILE + SIMULATION)),
     CliCase("cli-outputs-compare-mean", "compare with a prior mean of 1e200",
-            ("compare", "m.toml", "--out", "out", "--workers", "0", "--rollouts", "2",
+            ("compare", "m.toml", "--out", "out", "--scheduler", "in-process", "--rollouts", "2",
              "--quiet"),
             "sparselqg: error: group_lasso λ=0: expected_cost: the expected cost of player 0 "
             "overflows at t=0: " + PLAY_TAIL,

@@ -340,13 +340,16 @@ def test_compare_in_this_process_is_scheduler_in_process(monkeypatch, capsys):
     """``--scheduler in-process`` as in ``sweep``; ``--workers 0`` still works and says it
     is deprecated."""
     import sparselqg.studies.compare as compare_module
+    from sparselqg.studies.cases import shipped_file
 
     asked = []
-    monkeypatch.setattr(compare_module, "compare", lambda *a, **kw: asked.append(kw)
+    monkeypatch.setattr(compare_module, "compare", lambda *a, **kw: asked.append((a, kw))
                         or Path("out"))
     assert main(["compare", "--scheduler", "in-process"]) == 0
     assert "deprecated" not in capsys.readouterr().err
     assert main(["compare", "--workers", "0"]) == 0
     assert capsys.readouterr().err == ("sparselqg: warning: --workers 0 is deprecated: use "
                                        "--scheduler in-process\n")
-    assert [(kw["scheduler"], kw["workers"]) for kw in asked] == [(None, 0), (None, 0)]
+    assert [(kw["scheduler"], kw["workers"]) for _, kw in asked] == [(None, 0), (None, 0)]
+    assert main(["compare", "two_player_partial"]) == 0      # a shipped scenario's name
+    assert asked[-1][0][0] == str(shipped_file("two_player_partial"))

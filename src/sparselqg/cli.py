@@ -205,7 +205,9 @@ def _add_compare_parser(sub) -> None:
                     "paper's and refitted gains, and compare their exact expected costs "
                     "against sensor usage (docs/compare.md).")
     parser.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
-                        help="a scenario file, or 'formation' (default) or 'swarm'")
+                        help="a built-in game (formation, the default; swarm, "
+                             "highway_merge, pursuit_evasion), a shipped scenario's name "
+                             "(two_player_partial, ...) or a scenario file")
     _add_out(parser, None, "sparselqg-results/compare-<scenario>")
     _add_rollouts_seed(parser, 200, "Monte Carlo rollouts per design, a sanity check of the "
                                     "exact costs", "seed of the rollouts and of the random "
@@ -281,9 +283,12 @@ def _sweep(args) -> None:
 
 
 def _compare(args) -> None:
+    from .studies.cases import BUILTINS, scenario_path
     from .studies.compare import CSV_NAME, FIGURE_STEM, REPORT_NAME, compare
 
-    scheduler, workers = args.scheduler, args.workers
+    scenario, scheduler, workers = args.scenario, args.scheduler, args.workers
+    if scenario is not None and scenario not in BUILTINS:      # a built-in game first
+        scenario = str(scenario_path(scenario, "run"))
     if workers == 0:
         _say(f"sparselqg: warning: --workers 0 is deprecated: use --scheduler {IN_PROCESS}")
     if scheduler == IN_PROCESS:           # compare's own spelling of it
@@ -291,7 +296,7 @@ def _compare(args) -> None:
             raise SparseLQGError(f"--workers sizes the local cluster: --scheduler "
                                  f"{IN_PROCESS} runs every task in this process")
         scheduler, workers = None, 0
-    out = compare(args.scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
+    out = compare(scenario, args.out, n_rollouts=args.rollouts, seed=args.seed,
                   horizon=args.horizon, lambdas=args.lambdas, penalty=args.penalty,
                   scheduler=scheduler, workers=workers,
                   force=args.force, show_progress=not args.quiet,

@@ -195,8 +195,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, *,
     ``LocalCluster`` of ``workers`` processes with one thread each (default: one
     per core), closed on exit. An existing cluster must answer within
     ``connect_timeout`` seconds and have a worker within ``worker_timeout``."""
-    require("distributed", "a Dask cluster (--scheduler, --workers; --workers 0 runs the "
-                           "tasks in this process)")
+    require("distributed", f"a Dask cluster (--scheduler, --workers; --scheduler {IN_PROCESS} "
+                           "runs the tasks in this process)")
     from distributed import Client, LocalCluster
 
     with contextlib.ExitStack() as stack:
