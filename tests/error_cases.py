@@ -719,7 +719,7 @@ CLI_CASES = [
 PROBE_TOPICS = ("folders", "sweeps", "numerics", "outputs", "inputs", "targets", "games",
                 "penalty", "tools", "deploy", "round3_files", "round3_saved", "round3_numerics",
                 "round3_nonlinear", "round3_figures", "ecosystem",
-                "round3_nonlinear_design")
+                "round3_nonlinear_design", "interop")
 
 
 def _probe_cases():

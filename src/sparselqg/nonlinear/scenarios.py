@@ -128,7 +128,7 @@ def _intersection_lanes(x0):
 
 
 #: The weight of the cars' steering-angle penalty beyond ``steering_limit`` (as the lane
-#: boundary's: ½·100·(|φ| - limit)²).
+#: boundary's: ½·100·(``|φ|`` - limit)²).
 STEERING_LIMIT_WEIGHT = 100.0
 
 
@@ -144,9 +144,9 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
     ilqgames' absolute times), ½·0.1·‖p_i - goal_i‖². The terminal cost is the
     state part at T. Two RK4 steps per dt, as ilqgames integrates; the numbers of
     ilqgames' example (:data:`INTERSECTION`, docs/nonlinear.md); T = 100 is its
-    10 s horizon. Each car also pays ½·100·(|φ| - ``steering_limit``)² beyond its
+    10 s horizon. Each car also pays ½·100·(``|φ|`` - ``steering_limit``)² beyond its
     steering limit (rad; not in ilqgames, where nothing bounds φ and equilibria with
-    |φ| of radians exist, artifacts of tan φ; None: ilqgames' costs exactly).
+    ``|φ|`` of radians exist, artifacts of tan φ; None: ilqgames' costs exactly).
     """
     _steps("horizon", horizon)
     _positive("dt", dt)
