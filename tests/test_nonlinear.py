@@ -139,6 +139,40 @@ def test_the_jax_nash_recursion_is_the_python_one(lq_case):
     assert not bool(jax_nash(unbounded)[-1])
 
 
+@pytest.mark.parametrize("damping, level", [(0.0, 0), (0.5, 2), (0.0, 7)])
+def test_one_compiled_iteration_is_the_lq_game_of_linearized_game_and_its_rollouts(
+        damping, level):
+    """Kernels.iterate, the solver's one compiled call an iteration: the strategy of
+    ilq.linearized_game's LQ game (second-order term, held damping, the control-block
+    damping of DAMPINGS[level], the last level projected onto the PSD cone) by the
+    Python recursion, and the rollouts of every step size at once."""
+    from sparselqg.nonlinear import ilq
+    scenario = ns.unicycle_example(horizon=12)
+    game, x0 = scenario.game, scenario.x0
+    times = np.arange(game.horizon + 1)
+    rng = np.random.default_rng(7)
+    us = 0.3 * rng.standard_normal((game.horizon, game.n_controls))
+    xs = np.asarray(game.kernels.rollout(x0, np.zeros((13, 4)), us, np.zeros((12, 2, 4)),
+                                         np.zeros((12, 2)), 0.0, times)[0])
+    gains = 0.1 * rng.standard_normal((12, 2, 4))
+    levels = np.array([*ilq.DAMPINGS, 1e-6])
+    steps = np.array([1.0, 0.5, 0.25])
+    Gamma, alpha, solved_level, settled, costs, new_xs, _, within = game.kernels.iterate(
+        x0, xs, us, times, gains, True, damping, levels, level, steps, 1e9)
+    approximation, curvature = game.kernels.second_order(xs, us, times, gains)
+    convexify = level == len(ilq.DAMPINGS)
+    lq = ilq.linearized_game(game, approximation, curvature=curvature, convexify=convexify,
+                             regularization=levels[level], damping=damping)
+    exact = sl.solve_feedback_nash(lq)
+    assert bool(settled) and int(solved_level) == level and bool(np.all(within))
+    np.testing.assert_allclose(np.asarray(Gamma), exact.Gamma, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(alpha), exact.alpha, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(costs), lq.c.sum(axis=1), rtol=1e-12)
+    for step, new_x in zip(steps, new_xs, strict=True):
+        one = game.kernels.rollout(x0, xs, us, exact.Gamma, exact.alpha, step, times)[0]
+        np.testing.assert_allclose(np.asarray(new_x), np.asarray(one), rtol=1e-9, atol=1e-9)
+
+
 def unicycle_dxdt(x, u, time):
     import jax.numpy as jnp
     return jnp.stack([x[3] * jnp.cos(x[2]), x[3] * jnp.sin(x[2]), u[0], u[1]])
@@ -481,3 +515,29 @@ def test_the_check_point_is_at_the_solve_s_own_step_index():
         solve_ilq_game(late, np.ones(2), start=5)
     with pytest.raises(NotFiniteError, match=r"^dynamics f\(x0, u, 5\) is not finite"):
         receding_horizon(late, np.ones(2), 1, start=5)
+
+
+CACHED_SOLVE = """
+import jax.numpy as jnp, numpy as np
+from sparselqg.nonlinear import NonlinearGame, solve_ilq_game
+game = NonlinearGame(lambda x, u, t: x + jnp.concatenate([u, u]), [lambda x, u, t: x @ x + u @ u],
+                     [lambda x, t: x @ x], state_dims=[2], control_dims=[1], horizon=2)
+print(solve_ilq_game(game, np.ones(2)).converged)
+"""
+
+
+@pytest.mark.slow
+def test_compiled_programs_are_cached_in_the_user_cache_folder_unless_opted_out(tmp_path):
+    """A second process finds the first one's programs (JAX's persistent cache, in
+    $XDG_CACHE_HOME/sparselqg/jax by default); SPARSELQG_JAX_CACHE=0 leaves it off."""
+    import os
+    import subprocess
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache")
+    for opt_out in ("0", "1"):
+        run = subprocess.run([sys.executable, "-c", CACHED_SOLVE], capture_output=True,
+                             text=True, env={**env, "SPARSELQG_JAX_CACHE": opt_out}, check=False)
+        assert run.stdout.strip() == "True", run.stderr
+        cached = tmp_path / "cache" / "sparselqg" / "jax"
+        assert cached.is_dir() == (opt_out == "1")
+    assert len(list(cached.iterdir())) >= 5     # the kernels, each its own program

@@ -19,6 +19,7 @@ import numpy as np
 from .._checks import as_float_array, check_dims, check_horizon, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
 from ._arguments import check_number, check_start, checked_call
+from ._compile_cache import enable_compilation_cache
 from ._jax import require_jax
 
 __all__ = ["NonlinearGame", "discretize", "Kernels"]
@@ -93,6 +94,7 @@ class NonlinearGame:
     def __init__(self, dynamics, stage_costs, terminal_costs, *, state_dims, control_dims,
                  horizon, W=None):
         require_jax()
+        enable_compilation_cache()
         self.state_dims = check_dims("state_dims", state_dims, None, "")
         self.control_dims = check_dims("control_dims", control_dims, None, "")
         N = len(self.state_dims)
@@ -240,6 +242,59 @@ class Kernels:
             costates = closed_loop_costates(A, B, g, gT, gains)
             return approximation, curvature(xs, us, times, costates)
 
+        from .nash_jax import nash_recursion
+        T, m = game.horizon, game.n_controls
+        bounds = tuple(int(b) for b in np.concatenate([[0], np.cumsum(game.control_dims)]))
+        own = np.zeros((len(bounds) - 1, 1, m, m))     # each player's own control block
+        for i, ui in enumerate(game.control_slices):
+            own[i, 0, ui, ui] = np.eye(ui.stop - ui.start)
+        no_noise = np.zeros((T, n, n))  # the noise enters κ only, never Γ or α
+
+        def psd_part(M):
+            w, V = jnp.linalg.eigh(0.5 * (M + jnp.swapaxes(M, -1, -2)))
+            return (V * jnp.maximum(w, 0.0)[..., None, :]) @ jnp.swapaxes(V, -1, -2)
+
+        def iterate(x0, xs, us, times, gains, second, damping, levels, first, steps,
+                    trust_region):
+            """One iteration of the iterative LQ games on raw arrays (ilq.solve_ilq_game):
+            the approximation about (xs, us), with the dynamics' second-order term under
+            ``gains`` where ``second``; the LQ game of ilq.linearized_game (damping·I on
+            the state and own control Hessians) with the first control-block
+            regularisation of ``levels`` from index ``first`` whose feedback Nash
+            strategy (nash_jax) is settled, the last level projected onto the PSD cone;
+            the rollouts of the line search at every step size of ``steps`` at once,
+            with whether each stays finite and within the trust region."""
+            approximation = approximate(xs, us, times)
+            A, B, drift, H, g, c, HT, gT, cT = approximation
+            H = H + jax.lax.cond(second, lambda: curvature(
+                xs, us, times, closed_loop_costates(A, B, g, gT, gains)),
+                lambda: jnp.zeros_like(H))
+            last = levels.shape[0] - 1
+            q = jnp.concatenate([g[:, :, :n], gT[:, None]], axis=1)
+            cost = jnp.concatenate([c, cT[:, None]], axis=1)
+
+            def attempt(level):
+                H_, HT_ = jax.lax.cond(level == last, lambda: (psd_part(H), psd_part(HT)),
+                                       lambda: (0.5 * (H + jnp.swapaxes(H, -1, -2)),
+                                                0.5 * (HT + jnp.swapaxes(HT, -1, -2))))
+                R = H_[:, :, n:, n:] + (levels[level] + damping) * own
+                Q = (jnp.concatenate([H_[:, :, :n, :n], HT_[:, None]], axis=1)
+                     + damping * jnp.eye(n))
+                Gamma, alpha, _, _, _, settled = nash_recursion(
+                    A, B, Q, q, R, g[:, :, n:], H_[:, :, :n, n:], drift, no_noise, cost,
+                    bounds)
+                return level, Gamma, alpha, settled
+
+            level, Gamma, alpha, settled = jax.lax.while_loop(
+                lambda state: ~state[3] & (state[0] < last),
+                lambda state: attempt(state[0] + 1), attempt(first))
+            new_xs, new_us = jax.vmap(lambda step: rollout(x0, xs, us, Gamma, alpha, step,
+                                                           times))(steps)
+            within = (jnp.all(jnp.isfinite(new_xs), axis=(1, 2))
+                      & (jnp.max(jnp.abs(new_xs - xs), axis=(1, 2)) <= trust_region))
+            return (Gamma, alpha, level, settled, c.sum(axis=1) + cT, new_xs, new_us, within)
+
+        self.iterate = jax.jit(iterate)
         self.rollout = jax.jit(rollout)
         self.second_order = jax.jit(second_order)
         self.costs = jax.jit(costs)

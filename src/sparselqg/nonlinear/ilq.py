@@ -3,8 +3,9 @@
 Each iteration linearises the dynamics and quadraticises every player's cost
 about the current nominal trajectory (x̄, ū), which gives an LQ game in the
 deviations δx = x - x̄, δu = u - ū with cross weights S and a drift (zero on a
-rolled-out nominal); :func:`sparselqg.solve_feedback_nash` solves it (the one
-Nash recursion of the package), giving δu_t = -Γ_t δx_t - α_t. The new nominal
+rolled-out nominal); the package's one Nash recursion (that of
+:func:`sparselqg.solve_feedback_nash`, by its JAX twin inside the loop) solves it,
+giving δu_t = -Γ_t δx_t - α_t. The new nominal
 plays u_t = ū_t - Γ_t(x_t - x̄_t) - ε α_t from x0, with the step ε halved until
 the trajectory is finite and stays within the trust region (ε starts at 1, or
 lower after a cycle of steps: :func:`_first_step`). The iteration stops
@@ -39,8 +40,11 @@ intersection at T = 100 from zero controls needs it). A ``damping`` the user giv
 is held in every iteration: its fixed point is the damped LQ games', which moves
 a feedback equilibrium (``ILQResult.undamped_residual`` says how far;
 docs/nonlinear.md).
-The LQ games are solved by the Nash recursion's compiled twin
-(``solve_feedback_nash(..., compiled=True)``).
+Each iteration is one compiled call on raw arrays (:attr:`Kernels.iterate`: the
+approximation, the LQ game's strategy by the Nash recursion's JAX twin
+:mod:`~sparselqg.nonlinear.nash_jax`, the line search's rollouts at once); the
+validated LQ game of the result and its strategy are built once, about the final
+nominal (:func:`linearized_game`, ``solve_feedback_nash(..., compiled=True)``).
 """
 
 from __future__ import annotations
@@ -70,6 +74,15 @@ DAMPINGS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 DAMPING_FIRST, DAMPING_UP, DAMPING_DOWN, DAMPING_LARGEST, DAMPING_OFF, DAMPING_RISE = (
     1.0, 2.0, 0.5, 1e4, 1e-2, 1.5)
 DAMPING_FLOOR = 0.1
+
+#: The line search's step sizes rolled out at once, in each of two ladders of halvings
+#: (:func:`_line_search`; more halvings, rarely needed, one rollout each).
+PARALLEL_STEPS = 8
+
+#: The dynamics' second-order (DDP) term is added once the last max|α| is at most this:
+#: it costs most of the approximation's time and pays only near the answer, where it
+#: makes the convergence quadratic.
+SECOND_ORDER_BELOW = float("inf")
 
 
 @dataclass(frozen=True)
@@ -215,6 +228,55 @@ def _solve_subproblem(game, approximation, curvature, regularization, damping, f
     return lq, solve_feedback_nash(lq, compiled=True), len(DAMPINGS)
 
 
+def _solve_iteration(kernels, trajectory, gains, second, damping, regularization, first,
+                     steps, trust_region):
+    """One compiled iteration (:attr:`Kernels.iterate`) whose LQ game is solvable: with
+    the smallest control-block damping of :data:`DAMPINGS` from index ``first`` that
+    settles the Nash recursion, else projected onto the PSD cone with
+    ``regularization`` (as :func:`_solve_subproblem`). ``((Γ, α, costs, xs, us,
+    within), level)``; None where even the projected game is not settled."""
+    x0, xs, us, times = trajectory
+    T, m, n = us.shape[0], us.shape[1], xs.shape[1]
+    feedback = np.zeros((T, m, n)) if gains is None else gains
+    levels = np.array([*DAMPINGS, regularization])
+    Gamma, alpha, level, settled, costs, new_xs, new_us, within = kernels.iterate(
+        x0, xs, us, times, feedback, np.bool_(second), np.float64(damping), levels,
+        np.int64(first), steps, np.float64(trust_region))
+    if not settled:
+        return None, len(DAMPINGS)
+    return (np.asarray(Gamma), np.asarray(alpha), np.asarray(costs), new_xs, new_us,
+            np.asarray(within)), int(level)
+
+
+def _approximation(kernels, xs, us, times, gains, second):
+    """The approximation and the second-order term (None without) about (xs, us)."""
+    if second:
+        return kernels.second_order(xs, us, times, gains)
+    return kernels.approximate(xs, us, times), None
+
+
+def _line_search(kernels, trajectory, Gamma, alpha, parallel, first, max_halvings,
+                 trust_region):
+    """``(step, xs, us)``: the longest step of the halvings from ``steps[first]`` whose
+    rollout stays finite and within the trust region, read off the parallel rollouts,
+    then, past them, one rollout a halving (at most ``max_halvings``); step 0 where
+    none does."""
+    steps, new_xs, new_us, within = parallel
+    x0, xs, us, times = trajectory
+    ladder_end = PARALLEL_STEPS * (1 + first // PARALLEL_STEPS)
+    for k in range(first, min(ladder_end, first + max_halvings + 1)):
+        if within[k]:
+            return float(steps[k]), np.asarray(new_xs[k]), np.asarray(new_us[k])
+    step = float(steps[ladder_end - 1])
+    for _ in range(max_halvings + 1 - (ladder_end - first)):
+        step *= 0.5
+        new_x, new_u = (np.asarray(a) for a in kernels.rollout(x0, xs, us, Gamma, alpha,
+                                                               step, times))
+        if np.isfinite(new_x).all() and np.max(np.abs(new_x - xs)) <= trust_region:
+            return step, new_x, new_u
+    return 0.0, xs, us
+
+
 def _first_step(scale: float, feedforwards: list) -> float:
     """The line search's first step: halved where max|α| rises right after a fall (the
     start of a period-two cycle of full steps, where a non-convex cost flips the
@@ -321,29 +383,39 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
     history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
     gains = None        # the feedback that rolled out the nominal, about it
     level = 0           # the last damping's index: the next search starts one below it
-    solved = None       # the last (xs, us, lq, strategy, regularized, μ, approximations)
+    solved = None       # the last (xs, us, gains, second, μ, level) whose LQ game was solved
     mu = 0.0 if automatic else float(damping)
     scale, feedforwards = 1.0, []   # the line search's first step; each iteration's max|α|
     for iteration in range(max_iterations + 1):
         began = time.perf_counter()
+        # the line search's first step: _first_step's answer once this max|α| is known,
+        # one of two ladders of halvings (a quarter longer, or as the last, or half of it)
+        longer = min(1.0, 1.25 * scale)
+        ladders = np.concatenate([longer * 0.5 ** np.arange(PARALLEL_STEPS),
+                                  scale * 0.5 ** np.arange(PARALLEL_STEPS)])
         # no feedback yet: open-loop costates of unstable dynamics are too large to trust
-        approximation, curvature = ((kernels.approximate(xs, us, times), None) if gains is None
-                                    else kernels.second_order(xs, us, times, gains))
+        second = gains is not None and (not feedforwards
+                                        or feedforwards[-1] <= SECOND_ORDER_BELOW)
         try:
-            lq, strategy, level = _solve_subproblem(game, approximation, curvature,
-                                                    regularization, mu, max(level - 1, 0))
+            outcome, level = _solve_iteration(kernels, (x0, xs, us, times), gains, second,
+                                              mu, regularization, max(level - 1, 0),
+                                              ladders, trust_region)
+            if outcome is None:     # the package's Nash recursion names the failure
+                _solve_subproblem(game, *_approximation(kernels, xs, us, times, gains, second),
+                                  regularization, mu, len(DAMPINGS))
+                raise SparseLQGError("its projected LQ game is too badly conditioned")
         except SparseLQGError as exc:
             if solved is None:
                 raise SparseLQGError(f"solve_ilq_game: the LQ game about the initial nominal "
                                      f"cannot be solved: {exc}") from None
             reason = f"the LQ game about the nominal of iteration {iteration} failed: {exc}"
             break
+        Gamma, alpha, costs, new_xs, new_us, within = outcome
         regularized = level > 0
-        solved = (xs, us, lq, strategy, regularized, mu, approximation, curvature)
+        solved = (xs, us, gains, second, mu, level)
         if iteration == max_iterations:      # the strategy about the last nominal, no step
             break
-        costs = np.asarray(approximation[5]).sum(axis=1) + np.asarray(approximation[8])
-        feedforward = float(np.max(np.abs(strategy.alpha)))
+        feedforward = float(np.max(np.abs(alpha)))
         if feedforward <= tolerance:
             history.append(Iteration(costs, feedforward, 0.0, regularized,
                                      time.perf_counter() - began, mu))
@@ -356,18 +428,15 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
             feedforwards = []       # max|α| of another μ: no rise or fall to compare with
         feedforwards.append(feedforward)
         scale = _first_step(scale, feedforwards)
-        step, accepted = scale, False
-        for _ in range(max_halvings + 1):
-            new_x, new_u = (np.asarray(a) for a in kernels.rollout(
-                x0, xs, us, strategy.Gamma, strategy.alpha, step, times))
-            if np.isfinite(new_x).all() and np.max(np.abs(new_x - xs)) <= trust_region:
-                accepted = True
-                break
-            step *= 0.5
+        ladder = 0 if scale == longer else PARALLEL_STEPS
+        first = ladder + (scale != ladders[ladder])       # half the last: one rung down
+        step, new_x, new_u = _line_search(kernels, (x0, xs, us, times), Gamma, alpha,
+                                          (ladders, new_xs, new_us, within), first,
+                                          max_halvings, trust_region)
         rose = len(feedforwards) >= 2 and feedforwards[-1] > DAMPING_RISE * feedforwards[-2]
-        history.append(Iteration(costs, feedforward, step if accepted else 0.0, regularized,
+        history.append(Iteration(costs, feedforward, step, regularized,
                                  time.perf_counter() - began, mu))
-        if not accepted:
+        if step == 0.0:
             reason = (f"line search failed: no step down to {2.0 ** -max_halvings:.3g} keeps "
                       f"the trajectory finite and within the trust region {trust_region}")
             break
@@ -378,8 +447,13 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
             # it in most iterations and converges undamped)
             failed = level == len(DAMPINGS) or (mu > 0 and rose)
             mu = _next_damping(mu, not failed, feedforward)
-        xs, us, gains = new_x, new_u, strategy.Gamma
-    xs, us, lq, strategy, regularized, mu, approximation, curvature = solved
+        xs, us, gains = new_x, new_u, Gamma
+    # the validated LQ game and its strategy, once, by the package's Nash recursion
+    xs, us, gains, second, mu, level = solved
+    approximation, curvature = _approximation(kernels, xs, us, times, gains, second)
+    lq, strategy, level = _solve_subproblem(game, approximation, curvature, regularization,
+                                            mu, level)
+    regularized = level > 0
     residual = float(np.max(np.abs(strategy.alpha)))
     if mu > 0:      # how far the damped answer is from an undamped fixed point
         residual = float(np.max(np.abs(_solve_subproblem(

@@ -16,6 +16,8 @@ against the Python recursion.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..nash import RCOND_MIN
 from ._jax import require_jax
 
@@ -28,8 +30,11 @@ def nash_recursion(A, B, Q, q, R, r, S, d, W, c, bounds: tuple):
     S (N, T, n, m), d (T, n), W (T, n, n), c (N, T+1)); ``bounds`` the players'
     control offsets ``(0, m_1, m_1 + m_2, ..., m)``, a static tuple. Traceable."""
     jax, jnp = require_jax()
-    n = A.shape[1]
+    n, m = A.shape[1], B.shape[2]
     slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    own = np.zeros((m, m))      # each player's own control block
+    for ui in slices:
+        own[ui, ui] = 1.0
 
     def swap(M):
         return jnp.swapaxes(M, -1, -2)
@@ -43,12 +48,13 @@ def nash_recursion(A, B, Q, q, R, r, S, d, W, c, bounds: tuple):
             jnp.concatenate([Bt[:, ui].T @ Pn[i] @ At + St[i][:, ui].T,
                              (Bt[:, ui].T @ (pn[i] + Pn[i] @ dt) + rt[i, ui])[:, None]], axis=1)
             for i, ui in enumerate(slices)])
-        for i, ui in enumerate(slices):     # Cholesky: NaN where not positive definite
-            settled &= jnp.all(jnp.isfinite(jnp.linalg.cholesky(H[ui, ui])))
-        inverse = jnp.linalg.inv(H)
+        # the second-order conditions at once: a block-diagonal matrix is positive
+        # definite where each block is (Cholesky: NaN where not)
+        settled &= jnp.all(jnp.isfinite(jnp.linalg.cholesky(H * own)))
+        both = jnp.linalg.solve(H, jnp.concatenate([Y, jnp.eye(m)], axis=1))   # one LU
+        sol, inverse = both[:, :n + 1], both[:, n + 1:]
         norm_1 = jnp.abs(H).sum(axis=0).max() * jnp.abs(inverse).sum(axis=0).max()
         settled &= 1.0 / norm_1 >= 10.0 * RCOND_MIN
-        sol = jnp.linalg.solve(H, Y)
         G, al = sol[:, :n], sol[:, n]
         F = At - Bt @ G                     # closed loop
         beta = -(Bt @ al) + dt              # closed-loop offset
