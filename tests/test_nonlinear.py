@@ -368,6 +368,21 @@ def test_non_convergence_is_reported_not_hidden():
     assert result.x.shape == (51, 4) and np.isfinite(result.alpha).all()
 
 
+def test_a_time_budget_stops_the_solve_with_its_best_iterate():
+    """An anytime solve (a receding horizon's re-solve): past its time budget no
+    iteration starts, the result is not converged and says so, and whatever stops a
+    solve short, it returns the iterate of the smallest max|α| seen."""
+    scenario = ns.unicycle_example(horizon=50)
+    result = solve_ilq_game(scenario.game, scenario.x0, time_budget=1e-9)
+    assert not result.converged and result.reason == "time_budget = 1e-09 s reached"
+    assert result.iterations == 0
+    short = solve_ilq_game(scenario.game, scenario.x0, max_iterations=4)
+    assert not short.converged
+    assert np.abs(short.alpha).max() <= min(h.feedforward for h in short.history) + 1e-9
+    run = receding_horizon(scenario.game, scenario.x0, 2, time_budget=1e-9)
+    assert not run.converged and len(run.solves) == 2
+
+
 def test_receding_horizon_warm_starts_converge():
     scenario = ns.unicycle_example(horizon=50)
     run = receding_horizon(scenario.game, scenario.x0, 3, max_iterations=300)
@@ -453,6 +468,7 @@ def test_a_user_function_that_cannot_serve_is_named_in_one_error(game, message):
 @pytest.mark.parametrize("option, message", [
     ({"damping": True}, "solve_ilq_game: damping must be a non-negative number, got True"),
     ({"tolerance": True}, "solve_ilq_game: tolerance must be a positive number, got True"),
+    ({"time_budget": 0}, "solve_ilq_game: time_budget must be a positive number, got 0"),
     ({"certify": "yes"}, "solve_ilq_game: certify must be True or False, got 'yes'"),
     ({"certify": 1}, "solve_ilq_game: certify must be True or False, got 1"),
     ({"start": 10**30}, "solve_ilq_game: start must be a non-negative integer of at most "

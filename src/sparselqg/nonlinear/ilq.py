@@ -321,7 +321,7 @@ def _next_damping(damping: float, success: bool, feedforward: float) -> float:
 def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterations: int = 100,
                    tolerance: float = 1e-6, trust_region: float = 5.0, max_halvings: int = 20,
                    regularization: float = 1e-6, damping: float | None = None, start: int = 0,
-                   certify: bool = False) -> ILQResult:
+                   certify: bool = False, time_budget: float | None = None) -> ILQResult:
     """A local feedback Nash equilibrium of ``game`` from ``x0`` by iterative LQ games.
 
     Parameters
@@ -353,8 +353,12 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         The step index of x0 seen by the dynamics and costs.
     certify : bool
         Also compute :func:`~sparselqg.nonlinear.certificate.certify` (``.certificate``).
+    time_budget : float, optional
+        Seconds after which no further iteration starts (an anytime solve, as
+        ilqgames' receding horizon: the result is then not converged).
 
-    Never raises for non-convergence: ``converged`` is False and ``reason`` says why.
+    Never raises for non-convergence: ``converged`` is False, ``reason`` says why, and
+    the nominal and strategy returned are the best iterate's (the smallest max|α|).
     """
     if not isinstance(game, NonlinearGame):
         raise SparseLQGError(f"solve_ilq_game needs a NonlinearGame, got {type(game).__name__}")
@@ -367,6 +371,8 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         check_number(where, "damping", damping, positive=False)
     check_count(where, "max_iterations", max_iterations)
     check_count(where, "max_halvings", max_halvings)
+    if time_budget is not None:
+        check_number(where, "time_budget", time_budget)
     start = check_start(where, start, game.horizon)
     certify = check_flag(where, "certify", certify)
     us = _initial_controls(game, initial_controls)
@@ -381,6 +387,8 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         raise SparseLQGError("solve_ilq_game: the initial controls drive the state to NaN or "
                              "infinity")
     history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
+    began_solve = time.perf_counter()
+    best = (np.inf, None)   # the smallest max|α| so far and its iterate
     gains = None        # the feedback that rolled out the nominal, about it
     level = 0           # the last damping's index: the next search starts one below it
     solved = None       # the last (xs, us, gains, second, μ, level) whose LQ game was solved
@@ -413,9 +421,14 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         Gamma, alpha, costs, new_xs, new_us, within = outcome
         regularized = level > 0
         solved = (xs, us, gains, second, mu, level)
+        feedforward = float(np.max(np.abs(alpha)))
+        if feedforward < best[0]:
+            best = (feedforward, solved)
         if iteration == max_iterations:      # the strategy about the last nominal, no step
             break
-        feedforward = float(np.max(np.abs(alpha)))
+        if time_budget is not None and time.perf_counter() - began_solve > time_budget:
+            reason = f"time_budget = {time_budget:g} s reached"
+            break
         if feedforward <= tolerance:
             history.append(Iteration(costs, feedforward, 0.0, regularized,
                                      time.perf_counter() - began, mu))
@@ -449,6 +462,8 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
             mu = _next_damping(mu, not failed, feedforward)
         xs, us, gains = new_x, new_u, Gamma
     # the validated LQ game and its strategy, once, by the package's Nash recursion
+    if not converged and best[1] is not None:
+        solved = best[1]
     xs, us, gains, second, mu, level = solved
     approximation, curvature = _approximation(kernels, xs, us, times, gains, second)
     lq, strategy, level = _solve_subproblem(game, approximation, curvature, regularization,
