@@ -251,7 +251,7 @@ def check_local_workers(workers: int | None) -> None:
 
 #: What the progress bar says until its first task completes, where the numerical
 #: kernels are not in numba's cache yet (a cold sweep otherwise sits at 0/N).
-COMPILING = "compiling numerical kernels, once, about a minute"
+COMPILING = "compiling numerical kernels, once, a minute or two"
 
 
 def kernels_cached() -> bool:
@@ -354,11 +354,11 @@ def _completed(client, futures, worker_timeout: float, lost_hint: str):
 
     pending = as_completed(futures)
     check_every = min(WORKER_CHECK_S, worker_timeout)
-    last_check, without_workers_since = time.monotonic(), None
+    last_check, without_workers_since, warned = time.monotonic(), None, False
     while not pending.is_empty():
         batch = pending.next_batch(block=False)
         if batch:
-            last_check, without_workers_since = time.monotonic(), None
+            last_check, without_workers_since, warned = time.monotonic(), None, False
             yield from batch
             continue
         time.sleep(POLL_S)
@@ -367,13 +367,18 @@ def _completed(client, futures, worker_timeout: float, lost_hint: str):
             continue
         last_check = now
         if _has_workers(client):
-            without_workers_since = None
+            without_workers_since, warned = None, False
         elif without_workers_since is None:
+            # a worker that a local cluster's nanny restarts (a task that crashed it)
+            # is back by the next check on a machine not overloaded: warn only then
             without_workers_since = now
+            continue
+        if without_workers_since is not None and not warned:
+            warned = True
             print(f"sparselqg: warning: the Dask cluster at {client.scheduler.address} has "
                   f"no workers left; waiting up to {worker_timeout:g} s for one",
                   file=sys.stderr, flush=True)
-        elif now - without_workers_since >= worker_timeout:
+        if without_workers_since is not None and now - without_workers_since >= worker_timeout:
             raise SparseLQGError(f"the Dask cluster at {client.scheduler.address} has had no "
                                  f"workers for {worker_timeout:g} s, with {pending.count()} "
                                  "tasks left (start workers, or pass --worker-timeout "
