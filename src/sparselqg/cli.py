@@ -391,15 +391,16 @@ def _warnings_in_one_line():
 
 def _announce_compilation(args) -> None:
     """At a terminal, say once that the first run on a machine compiles the native
-    solver (a minute on two cores; numba caches it for every later run), so that
+    solver (one to two minutes on a busy two-core machine, measured; numba caches it
+    for every later run), so that
     a first look does not seem to hang. Not in logs or pipes, nor with --quiet."""
     if getattr(args, "quiet", True) or not sys.stderr.isatty():
         return
     from .studies.engine import kernels_cached
 
     if not kernels_cached():
-        _say("sparselqg: compiling the native solver for this machine (once, about a "
-             "minute; later runs load it in a second)")
+        _say("sparselqg: compiling the native solver for this machine (once, a minute "
+             "or two; later runs load it in a second)")
 
 
 def _main(argv) -> int:
