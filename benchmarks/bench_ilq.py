@@ -1,7 +1,8 @@
 """The intersection of ilqgames: compilation, the first solve and receding-horizon re-solves.
 
-Run: ``python benchmarks/bench_ilq.py [--horizon 25] [--steps 20] [--runs 3] [--damping 0]``
-(ilqgames' example: ``--horizon 100 --damping 1``). Compilation (the first call of
+Run: ``python benchmarks/bench_ilq.py [--horizon 25] [--steps 20] [--runs 3] [--damping MU]``
+(ilqgames' example: ``--horizon 100``; without ``--damping`` the solver's automatic
+schedule, ``--damping 1`` holds ilqgames' state regularisation). Compilation (the first call of
 every compiled function: JAX's kernels and the Nash recursion's numba twin, cached
 on disk after the first process) is timed apart; the first solve then starts cold
 from zero controls; each re-solve starts from the state one step on, warm-started
@@ -25,7 +26,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--runs", type=int, default=3, help="receding-horizon runs")
-    parser.add_argument("--damping", type=float, default=0.0)
+    parser.add_argument("--damping", type=float, default=None,
+                        help="held proximal damping (default: the automatic schedule)")
     parser.add_argument("--max-iterations", type=int, default=300)
     args = parser.parse_args()
     options = dict(damping=args.damping, max_iterations=args.max_iterations)
@@ -45,7 +47,7 @@ def main() -> None:
     iterations = runs[0].iterations[1:]
     per_step = np.median(resolves, axis=0)
     print(f"intersection: T = {args.horizon} steps of 0.1 s, n = {game.n_states}, "
-          f"m = {game.n_controls}, damping {args.damping}")
+          f"m = {game.n_controls}, damping {args.damping or 'automatic'}")
     print(f"compilation: {compile_s:.2f} s")
     print(f"first solve: median {np.median(firsts) * 1e3:.1f} ms, max {max(firsts) * 1e3:.1f} ms "
           f"({args.repeats} runs), {first.iterations} iterations, "
