@@ -47,7 +47,7 @@ def main() -> None:
     iterations = runs[0].iterations[1:]
     per_step = np.median(resolves, axis=0)
     print(f"intersection: T = {args.horizon} steps of 0.1 s, n = {game.n_states}, "
-          f"m = {game.n_controls}, damping {args.damping or 'automatic'}")
+          f"m = {game.n_controls}, damping {'automatic' if args.damping is None else args.damping}")
     print(f"compilation: {compile_s:.2f} s")
     print(f"first solve: median {np.median(firsts) * 1e3:.1f} ms, max {max(firsts) * 1e3:.1f} ms "
           f"({args.repeats} runs), {first.iterations} iterations, "
