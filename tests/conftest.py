@@ -11,6 +11,7 @@ draws in a fixed order, so a seeded test always sees the same numbers.
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -234,3 +235,15 @@ def formation_problem(horizon=20, **kw):
 def short_formation():
     """:func:`formation_problem` at T = 20, built once."""
     return formation_problem(20)
+
+
+def run_edited_scenario(tmp_path, name: str, old: str, new: str) -> int:
+    """``sparselqg run`` (in this process, ``--quiet``) of the shipped scenario file
+    ``name`` with ``old`` replaced by ``new``, into ``tmp_path/out``; its exit status."""
+    from sparselqg.cli import main
+
+    source = Path(__file__).resolve().parent.parent / "scenarios" / name
+    text = source.read_text()
+    assert old in text, f"{name} no longer holds {old!r}"
+    (tmp_path / "s.toml").write_text(text.replace(old, new))
+    return main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out"), "--quiet"])

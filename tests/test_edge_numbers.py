@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
-from conftest import formation
+from conftest import formation, run_edited_scenario
 from sparselqg.lasso import kkt_residual
 
 
@@ -255,16 +255,9 @@ def test_a_run_whose_costs_square_beyond_the_floats_writes_finite_results(tmp_pa
     (in the spread) overflow. The run completes and its summary is strict JSON
     holding a finite spread (it exited 1 on "Out of range float values")."""
     import json
-    from pathlib import Path
 
-    from sparselqg.cli import main
-
-    source = Path(__file__).resolve().parent.parent / "scenarios" / "two_player_partial.toml"
-    text = source.read_text().replace("mean = [0.0, 0.0, 2.0, 0.0]", "mean = [1e90, 0, 2, 0]")
-    assert "1e90" in text
-    (tmp_path / "s.toml").write_text(text)
-    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out"),
-                 "--quiet"]) == 0
+    assert run_edited_scenario(tmp_path, "two_player_partial.toml", "mean = [0.0, 0.0, 2.0, 0.0]",
+                               "mean = [1e90, 0, 2, 0]") == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text(),
                          parse_constant=lambda name: pytest.fail(f"summary.json holds {name}"))
     for case in summary["cases"].values():

@@ -9,7 +9,7 @@ import pytest
 from scipy.linalg import block_diag
 
 import sparselqg as sl
-from conftest import random_problem
+from conftest import random_problem, run_edited_scenario
 from sparselqg import schedules
 from sparselqg.problem import Problem
 from sparselqg.scenarios import highway_merge
@@ -230,16 +230,8 @@ def test_the_paper_penalty_on_sensors_100_times_apart_warns_once_pointing_to_whi
 
 
 def test_the_command_line_says_it_in_one_line(tmp_path, capsys):
-    from pathlib import Path
-
-    from sparselqg.cli import main
-
-    source = Path(__file__).resolve().parent.parent / "scenarios" / "two_player_partial.toml"
-    text = source.read_text().replace("[[0.01, 0.0], [0.0, 0.09]]", "[[0.01, 0.0], [0.0, 4.0]]")
-    assert "4.0]]" in text
-    (tmp_path / "s.toml").write_text(text)
-    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "out"),
-                 "--quiet"]) == 0
+    assert run_edited_scenario(tmp_path, "two_player_partial.toml", "[[0.01, 0.0], [0.0, 0.09]]",
+                               "[[0.01, 0.0], [0.0, 4.0]]") == 0
     warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
     assert warned == [
         "sparselqg: warning: penalty='paper': agent 0's sensors 'cart2' and 'cart1' have noise "
