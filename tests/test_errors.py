@@ -81,7 +81,9 @@ def test_every_subcommand_reports_an_internal_error_with_a_log(command, monkeypa
         raise KeyError("an internal bug")
 
     monkeypatch.setitem(cli.COMMANDS, command, boom)
-    argv = [command] if command == "reproduce" else [command, str(tmp_path / "x.toml")]
+    # reproduce and scenarios take no file
+    argv = [command] if command in ("reproduce", "scenarios") else [command,
+                                                                    str(tmp_path / "x.toml")]
     assert cli.main(argv) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1
