@@ -16,13 +16,16 @@ import contextlib
 import functools
 import os
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Generic, TypeVar, cast
 
 from .errors import SparseLQGError
 
 #: The environment variable that sets the number of threads (a positive integer).
 THREADS_VARIABLE = "SPARSELQG_NUM_THREADS"
+
+T = TypeVar("T")
 
 _one_core = [0]                  # how many one_core() contexts are open (any thread)
 
@@ -43,7 +46,7 @@ def threads() -> int:
 
 
 @contextlib.contextmanager
-def one_core():
+def one_core() -> Iterator[None]:
     """A context in which BLAS and this module run on one thread: for tasks that
     a scheduler runs one per core (sweeps, comparisons), whose numbers are then
     the same bits in any process."""
@@ -65,7 +68,7 @@ def _pool(size: int, purpose: str = "run_all") -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=size, thread_name_prefix=f"sparselqg-{purpose}")
 
 
-def run_all(calls: Sequence[Callable[[], object]]) -> list:
+def run_all(calls: Sequence[Callable[[], T]]) -> list[T]:
     """The results of the zero-argument ``calls``, in order: the first in this
     thread, the others in the pool's threads at the same time. An exception in
     any call is raised here (the first in order), after every call has ended."""
@@ -80,22 +83,23 @@ def run_all(calls: Sequence[Callable[[], object]]) -> list:
     return [first, *(future.result() for future in futures)]
 
 
-class _SharedCalls:
+class _SharedCalls(Generic[T]):
     """Calls that the thread which runs them (:func:`run_shared`) and any thread
     waiting beside it (:func:`help_until`), or several threads
     (:func:`run_in_turn`), take one at a time, in order. With ``stop_at_error``
     no call is begun once one has failed (those left are all later ones)."""
 
-    def __init__(self, calls, stop_at_error: bool = False):
+    def __init__(self, calls: Sequence[Callable[[], T]], stop_at_error: bool = False):
         self.calls = list(calls)
-        self.results, self.errors = [None] * len(self.calls), [None] * len(self.calls)
+        self.results: list[T | None] = [None] * len(self.calls)
+        self.errors: list[BaseException | None] = [None] * len(self.calls)
         self.taken, self.unfinished = 0, len(self.calls)
         self.lock, self.finished = threading.Lock(), threading.Event()
         self.stop_at_error, self.failed = stop_at_error, False
         if not self.calls:
             self.finished.set()
 
-    def _take(self):
+    def _take(self) -> int | None:
         with self.lock:
             if self.stop_at_error and self.failed:          # the rest are never begun
                 self.unfinished -= len(self.calls) - self.taken
@@ -120,21 +124,21 @@ class _SharedCalls:
                 if not self.unfinished:
                     self.finished.set()
 
-    def outcome(self) -> list:
+    def outcome(self) -> list[T]:
         """The results in order, once every call begun has ended; the first error in
         order raised instead, if any."""
         self.finished.wait()
         for error in self.errors:
             if error is not None:
                 raise error
-        return self.results
+        return cast(list[T], self.results)    # every call has ended without an error
 
 
 _open_calls: list[_SharedCalls] = []      # what a waiting thread may help with
 _open_lock = threading.Lock()
 
 
-def run_shared(calls: Sequence[Callable[[], object]]) -> list:
+def run_shared(calls: Sequence[Callable[[], T]]) -> list[T]:
     """The results of the zero-argument ``calls``, in order, run in this thread and
     by any thread that waits for this one with :func:`help_until`: a task started
     beside the caller (:func:`start`) shares its parts with the caller once the
@@ -152,7 +156,7 @@ def run_shared(calls: Sequence[Callable[[], object]]) -> list:
     return shared.outcome()
 
 
-def run_in_turn(calls: Sequence[Callable[[], object]], workers: int) -> list:
+def run_in_turn(calls: Sequence[Callable[[], T]], workers: int) -> list[T]:
     """The results of the zero-argument ``calls``, in order, taken one at a time by
     up to ``workers`` threads (this one and :func:`run_all`'s pool), so that a busy
     thread takes fewer. No call after a failed one is begun, and the first error in
@@ -163,7 +167,7 @@ def run_in_turn(calls: Sequence[Callable[[], object]], workers: int) -> list:
     return shared.outcome()
 
 
-def help_until(future: Future):
+def help_until(future: Future[T]) -> T:
     """``future.result()``, this thread first taking its share of the calls that
     :func:`run_shared` runs at the time (the work the future waits for)."""
     if not future.done():
@@ -174,12 +178,12 @@ def help_until(future: Future):
     return future.result()
 
 
-def start(call: Callable[[], object]) -> Future:
+def start(call: Callable[[], T]) -> Future[T]:
     """Run ``call`` in a thread beside the caller's (a pool apart from
     :func:`run_all`'s); its future (``.result()`` waits for it and raises what it
     raised). With one thread, run it here, now."""
     if threads() == 1:
-        future = Future()
+        future: Future[T] = Future()
         try:
             future.set_result(call())
         except Exception as exc:  # noqa: BLE001 - handed to whoever waits, as a pool would

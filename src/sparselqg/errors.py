@@ -53,6 +53,10 @@ class NotSymmetricError(SparseLQGError):
 class NotPositiveDefiniteError(SparseLQGError):
     """A matrix that must be positive (semi)definite is not."""
 
+    #: The row of a batch of agents that failed, where a batched solve raised it
+    #: (:func:`sparselqg.gains.not_definite`), for the caller to name the agent.
+    row: int | None = None
+
 
 class ScenarioError(SparseLQGError):
     """A scenario or sweep file, or a command-line option, is invalid."""

@@ -20,7 +20,10 @@ block :math:`K^\star[\rho]` (``used``) or zero.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ._checks import (
     as_float_array,
@@ -82,7 +85,8 @@ def _square(name: str, value, size: int | None = None) -> np.ndarray:
     return arr
 
 
-def validate_model(Sigma_prior_i, C_i, V_i) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def validate_model(Sigma_prior_i: ArrayLike, C_i: ArrayLike,
+                   V_i: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Σ (n, n) symmetric PSD, C (p, n), V (p, p) symmetric PD."""
     Sigma = _square("Sigma_prior_i", Sigma_prior_i)
     n = Sigma.shape[0]
@@ -117,7 +121,7 @@ def kalman_gain(M: np.ndarray, S: np.ndarray) -> np.ndarray:
             "V_i or a smaller Sigma_prior_i helps") from None
 
 
-def optimal_gain(Sigma_prior_i, C_i, V_i) -> np.ndarray:
+def optimal_gain(Sigma_prior_i: ArrayLike, C_i: ArrayLike, V_i: ArrayLike) -> NDArray[np.float64]:
     r"""The optimal individual gain :math:`K^\star` of eq. alternating_kalman.
 
     .. math::
@@ -163,7 +167,8 @@ def not_definite(row: int) -> NotPositiveDefiniteError:
     return error
 
 
-def prior_solve(Sigma_prior, C, V):
+def prior_solve(Sigma_prior: np.ndarray, C: np.ndarray, V: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """S, M, K* (eq. alternating_kalman) and M's :func:`condition_bound` for a batch
     of agents: shapes (k, n, n), (k, p, n), (k, p, p) in; (k, n, p), (k, p, p),
     (k, n, p), (k,) out.
@@ -186,7 +191,7 @@ def prior_solve(Sigma_prior, C, V):
 # --------------------------------------------------------------------------- groups
 
 
-def group_layout(sizes) -> tuple[np.ndarray, np.ndarray]:
+def group_layout(sizes: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start column of each sensor group and the group of each column."""
     sizes = np.asarray(sizes, dtype=np.intp)
     starts = np.zeros(sizes.size, dtype=np.intp)
@@ -220,7 +225,8 @@ def zero_is_optimal(G: np.ndarray, starts: np.ndarray, lam: np.ndarray) -> bool:
     return bool(np.all(2.0 * np.sqrt(zero_sq) <= lam / scale + slack))
 
 
-def in_solver_units(M: np.ndarray, S: np.ndarray, lam: np.ndarray):
+def in_solver_units(M: np.ndarray, S: np.ndarray,
+                    lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The group lasso of (M, S, λ) in units where its products stay floats:
     (M/μ, S/μ, λ/μ²) with μ a power of two, so the change of units is exact and
     the minimiser K (so every group norm and decision) is the same; μ = 1 where
@@ -235,7 +241,8 @@ def in_solver_units(M: np.ndarray, S: np.ndarray, lam: np.ndarray):
 # --------------------------------------------------------------------------- reset rule
 
 
-def reset_decisions(lasso_norms, star_norms, r_th: float) -> np.ndarray:
+def reset_decisions(lasso_norms: np.ndarray, star_norms: np.ndarray,
+                    r_th: float) -> np.ndarray:
     r"""Eq. reset_rule's test, taken literally: sensor ρ is used iff
     :math:`\|K[\rho]\|_F \ge r_{th} \|K^\star[\rho]\|_F` (so a sensor with
     :math:`K^\star[\rho] = 0` is always "used", to the zero block; convention 13
@@ -249,7 +256,8 @@ def restore_blocks(K_star: np.ndarray, columns: np.ndarray) -> np.ndarray:
     return np.where(columns[..., None, :], K_star, 0.0)
 
 
-def reset_rule(K, K_star, groups_i, r_th) -> tuple[np.ndarray, np.ndarray]:
+def reset_rule(K: ArrayLike, K_star: ArrayLike, groups_i: Sequence[int],
+               r_th: float) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     r"""The reset/zero-out rule of eq. reset_rule.
 
     .. math::
@@ -297,7 +305,8 @@ def reset_rule(K, K_star, groups_i, r_th) -> tuple[np.ndarray, np.ndarray]:
     return restore_blocks(K_star, used[group_of_col]), used
 
 
-def uncertain_decision(lasso_norms, star_norms, r_th: float, condition: float) -> int:
+def uncertain_decision(lasso_norms: np.ndarray, star_norms: np.ndarray, r_th: float,
+                       condition: float) -> int:
     """The first sensor whose decision of eq. reset_rule, ‖K[ρ]‖ ≥ r_th ‖K*[ρ]‖,
     lies within the round-off of the gains, or −1 where none does.
 
@@ -316,7 +325,7 @@ def uncertain_decision(lasso_norms, star_norms, r_th: float, condition: float) -
 # --------------------------------------------------------------------------- whitening
 
 
-def whitening_inverse(V: np.ndarray, groups) -> np.ndarray:
+def whitening_inverse(V: np.ndarray, groups: Sequence[int]) -> np.ndarray:
     r""":math:`L^{-1}` with :math:`L = \mathrm{blockdiag}(L_\rho)`, :math:`L_\rho` the lower
     Cholesky factor of sensor ρ's own noise block :math:`V_{\rho\rho}`, for V (..., p, p)
     positive definite and ``groups`` the sensor group sizes.
@@ -337,7 +346,8 @@ def whitening_inverse(V: np.ndarray, groups) -> np.ndarray:
     return inverse
 
 
-def whiten(C: np.ndarray, V: np.ndarray, L_inverse: np.ndarray):
+def whiten(C: np.ndarray, V: np.ndarray,
+           L_inverse: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     r"""The whitened observation model :math:`\tilde C = L^{-1}C`,
     :math:`\tilde V = L^{-1} V L^{-\top}` (made exactly symmetric); a gain
     :math:`\tilde K` on it is :math:`K = \tilde K L^{-1}` on the original measurements

@@ -25,8 +25,10 @@ dynamics too (docs/decisions.md).
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ._checks import (
     as_float_array,
@@ -190,9 +192,27 @@ class LQGame:
     ((20, 4, 4), (2, 21, 4, 4), (2, 20, 2, 2))
     """
 
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    W: NDArray[np.float64]
+    d: NDArray[np.float64]
+    Q: NDArray[np.float64]
+    q: NDArray[np.float64]
+    R: NDArray[np.float64]
+    S: NDArray[np.float64]
+    r: NDArray[np.float64]
+    c: NDArray[np.float64]
+    state_dims: tuple[int, ...]
+    control_dims: tuple[int, ...]
+    state_slices: list[slice]
+    control_slices: list[slice]
+
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
-    def __init__(self, A, B, Q, q, R, r, W=None, *, state_dims, control_dims, c=None,
-                 horizon=None, S=None, drift=None):
+    def __init__(self, A: ArrayLike, B: ArrayLike, Q: ArrayLike, q: ArrayLike, R: ArrayLike,
+                 r: ArrayLike, W: ArrayLike | None = None, *, state_dims: Sequence[int],
+                 control_dims: Sequence[int], c: ArrayLike | None = None,
+                 horizon: int | None = None, S: ArrayLike | None = None,
+                 drift: ArrayLike | None = None) -> None:
         if _is_state_space(A):
             raise DimensionError(f"A is a state-space model ({type(A).__name__}), not an "
                                  "array: build the game with LQGame.from_statespace(model, ...)")
@@ -257,8 +277,10 @@ class LQGame:
         self._fingerprint = self._noise_fingerprint = None
 
     @classmethod
-    def from_statespace(cls, model, Q, q, R, r, W=None, *, state_dims, control_dims,
-                        horizon, **options) -> LQGame:
+    def from_statespace(cls, model: object, Q: ArrayLike, q: ArrayLike, R: ArrayLike,
+                        r: ArrayLike, W: ArrayLike | None = None, *, state_dims: Sequence[int],
+                        control_dims: Sequence[int], horizon: int,
+                        **options: ArrayLike | None) -> LQGame:
         """The game whose dynamics are a discrete-time state-space model's,
         :math:`x_{t+1} = A x_t + B u_t`, constant over ``horizon`` steps.
 

@@ -12,6 +12,7 @@ import hashlib
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ._checks import (
     as_float_array,
@@ -105,8 +106,17 @@ class Observations:
     (['cart 1', 'cart 2'], None)
     """
 
+    C: list[NDArray[np.float64]]
+    V: list[NDArray[np.float64]]
+    groups: list[tuple[int, ...]]
+    group_slices: list[list[slice]]
+    names: list[list[str]]
+    _fingerprint: str | None = None      # computed on first use (the arrays are read-only)
+
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
-    def __init__(self, C, V, groups, names=None, *, horizon=None, sensor_targets=None):
+    def __init__(self, C: Sequence[ArrayLike], V: Sequence[ArrayLike],
+                 groups: Sequence[Sequence[int]], names: Sequence[Sequence[str]] | None = None,
+                 *, horizon: int | None = None, sensor_targets: None = None) -> None:
         if sensor_targets is not None:
             raise SparseLQGError(SENSOR_TARGETS_HERE)
         Cs = check_per_agent("C", C, None)
@@ -114,7 +124,8 @@ class Observations:
         Vs = check_per_agent("V", V, N)
         gs = check_per_agent("groups", groups, N)
         length = None if horizon is None else check_horizon("horizon", horizon) + 1
-        self._series = None         # (name, steps) of the first time-varying array
+        # (name, steps) of the first time-varying array
+        self._series: tuple[str, int] | None = None
         for name, items in (("C", Cs), ("V", Vs)):
             for i, item in enumerate(items):
                 arr = as_float_array(f"{name}[{i}]", item)
@@ -159,6 +170,9 @@ class Observations:
         T = check_horizon("horizon", horizon)
         if not self._constant:
             if self.horizon != T:
+                if self._series is None:        # constant arrays given a horizon=
+                    raise DimensionError(f"the observations were given horizon="
+                                         f"{self.horizon}, but the game's horizon is T={T}")
                 name, steps = self._series
                 raise DimensionError(_steps_message(name, steps, T + 1))
             return self
@@ -193,7 +207,7 @@ class Observations:
         """A hash of every agent's C, V and sensor groups, so that a saved design can
         be checked against the observations it is used with (computed once: the
         arrays are read-only)."""
-        if getattr(self, "_fingerprint", None) is None:
+        if self._fingerprint is None:
             digest = hashlib.blake2b(digest_size=16)
             digest.update(repr(self.groups).encode())
             for arr in (*self.C, *self.V):

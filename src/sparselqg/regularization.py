@@ -7,16 +7,23 @@ level, and the paper's control-adaptive rule (eq. adaptive_lambda).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._checks import as_float_array, is_integer, is_real_number, offsets
 from .errors import SparseLQGError
 
+if TYPE_CHECKING:                    # for the annotations only: neither imports this module
+    from .nash import NashStrategy
+    from .observation import Observations
+
 __all__ = [
     "ConstantRegularization",
     "ControlAdaptiveRegularization",
+    "Regularization",
     "describe",
     "evaluate",
     "schedule",
@@ -92,13 +99,13 @@ class ConstantRegularization:
     array([  10., 1000.])
     """
 
-    def __init__(self, value):
+    def __init__(self, value: ArrayLike) -> None:
         self.value = _non_negative("value", value)
 
-    def __call__(self, t: int, agent: int, strategy) -> np.ndarray:
+    def __call__(self, t: int, agent: int, strategy: NashStrategy | None) -> np.ndarray:
         return self.value
 
-    def schedule(self, strategy, observations) -> list[np.ndarray]:
+    def schedule(self, strategy: NashStrategy, observations: Observations) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
         n_sensors, horizon = _sensor_counts(observations), observations.horizon
         for i, P in enumerate(n_sensors):
@@ -161,7 +168,7 @@ class ControlAdaptiveRegularization:
     """
 
     def __init__(self, L1: float, L2: float, zero_tol: float = DEFAULT_ZERO_TOL,
-                 sensor_targets: Sequence[Sequence[int]] | None = None):
+                 sensor_targets: Sequence[Sequence[int]] | None = None) -> None:
         for name, v in (("L1", L1), ("L2", L2)):
             if not is_real_number(v) or not np.isfinite(v) or v <= 0:
                 raise SparseLQGError(f"{name} must be a positive number, got {v!r}")
@@ -171,11 +178,13 @@ class ControlAdaptiveRegularization:
         self.sensor_targets = (None if sensor_targets is None
                                else _checked_targets(sensor_targets))
 
-    def targets(self, observations, state_dims) -> list[list[int]]:
+    def targets(self, observations: Observations,
+                state_dims: Sequence[int]) -> list[list[int]]:
         """The player each sensor of each agent observes (:func:`sensor_targets`)."""
         return sensor_targets(observations, state_dims, self.sensor_targets)
 
-    def block_norms(self, t: int, agent: int, strategy, observations=None) -> np.ndarray:
+    def block_norms(self, t: int, agent: int, strategy: NashStrategy,
+                    observations: Observations | None = None) -> np.ndarray:
         """:math:`\\|\\Gamma^i_{t'}[j]\\|_F` for each target j of agent i's sensors, with
         t' = max(t-1, 0) capped at T-1 (convention 10). ``observations`` is needed
         where ``sensor_targets`` is not given (the targets are read from C)."""
@@ -184,7 +193,8 @@ class ControlAdaptiveRegularization:
         targets = self._targets_without_schedule(strategy, observations)[agent]
         return np.array([np.linalg.norm(strategy.gain_block(step, agent, j)) for j in targets])
 
-    def _targets_without_schedule(self, strategy, observations) -> list[list[int]]:
+    def _targets_without_schedule(self, strategy: NashStrategy,
+                                  observations: Observations | None) -> list[list[int]]:
         if observations is not None:
             return self.targets(observations, strategy.state_dims)
         if self.sensor_targets is None:
@@ -197,13 +207,14 @@ class ControlAdaptiveRegularization:
         zero = norms <= self.zero_tol * gamma_norm
         return np.where(zero, self.L2, self.L1 / np.where(zero, 1.0, norms))
 
-    def __call__(self, t: int, agent: int, strategy, observations=None) -> np.ndarray:
+    def __call__(self, t: int, agent: int, strategy: NashStrategy,
+                 observations: Observations | None = None) -> np.ndarray:
         T = strategy.Gamma.shape[0]
         step = min(max(t - 1, 0), T - 1)
         return self._rule(self.block_norms(t, agent, strategy, observations),
                           np.linalg.norm(strategy.Gamma[step]))
 
-    def schedule(self, strategy, observations) -> list[np.ndarray]:
+    def schedule(self, strategy: NashStrategy, observations: Observations) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
         horizon = observations.horizon
         T = strategy.Gamma.shape[0]
@@ -229,7 +240,14 @@ class ControlAdaptiveRegularization:
         return label
 
 
-def sensor_targets(observations, state_dims, given=None) -> list[list[int]]:
+#: What ``regularization=`` takes: one of the two schedules, or any callable
+#: ``(t, agent, strategy) -> λ`` (a number, or one per sensor of that agent).
+Regularization: TypeAlias = (ConstantRegularization | ControlAdaptiveRegularization
+                             | Callable[[int, int, "NashStrategy"], ArrayLike])
+
+
+def sensor_targets(observations: Observations, state_dims: Sequence[int],
+                   given: Sequence[Sequence[int]] | None = None) -> list[list[int]]:
     """The player each sensor of each agent observes: ``given`` (one list per agent)
     checked against C, or, where it is None, read from C (:func:`observed_players`): a
     sensor whose rows read one player's states only observes that player."""
@@ -262,7 +280,8 @@ def _given_targets(agent: int, targets: list[int], read: list[tuple[int, ...]],
     return targets
 
 
-def observed_players(observations, state_dims) -> list[list[tuple[int, ...]]]:
+def observed_players(observations: Observations,
+                     state_dims: Sequence[int]) -> list[list[tuple[int, ...]]]:
     """For each agent and sensor, the players whose states the sensor's rows of C read
     (a nonzero entry at any step), in increasing order."""
     xs = offsets(state_dims)
@@ -286,17 +305,18 @@ def _inferred_target(agent: int, rho: int, players: tuple[int, ...]) -> int:
                          "sensor ρ observes)")
 
 
-def describe(regularization) -> str:
+def describe(regularization: Regularization) -> str:
     """A short readable label for a schedule (used in tables and sweeps)."""
     label = getattr(regularization, "label", None)
     return label() if callable(label) else repr(regularization)
 
 
-def _sensor_counts(observations) -> list[int]:
+def _sensor_counts(observations: Observations) -> list[int]:
     return [observations.n_sensors(i) for i in range(observations.n_agents)]
 
 
-def schedule(regularization, strategy, observations) -> list[np.ndarray]:
+def schedule(regularization: Regularization, strategy: NashStrategy,
+             observations: Observations) -> list[np.ndarray]:
     """λ for every step t = 0..T and agent: a list of checked (T+1, P_i) arrays.
 
     Uses the schedule's own vectorised ``schedule(strategy, observations)``
@@ -324,7 +344,8 @@ def schedule(regularization, strategy, observations) -> list[np.ndarray]:
             .reshape(horizon + 1, P) for i, P in enumerate(n_sensors)]
 
 
-def evaluate(regularization, t: int, agent: int, strategy, n_sensors: int) -> np.ndarray:
+def evaluate(regularization: Regularization, t: int, agent: int, strategy: NashStrategy,
+             n_sensors: int) -> np.ndarray:
     """Call a schedule and check its answer: ``n_sensors`` non-negative values."""
     value = regularization(t, agent, strategy)
     if value is None:       # a schedule that forgot to return: not NaN, say so

@@ -43,7 +43,7 @@ from ..errors import ScenarioError
 try:
     import fcntl
 except ImportError:
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]  # Windows: _lock_at_once asks `is None`
 
 #: Flags that not every platform has (Windows: neither), 0 where it lacks them: a
 #: link or a named pipe there is refused by the checks after opening.
