@@ -237,8 +237,8 @@ def _not_definite_rows(mats: np.ndarray, strict: bool) -> np.ndarray:
     the entry)."""
     diag = np.diagonal(mats, axis1=-2, axis2=-1)
     if strict:
-        return (diag <= 0).any(axis=-1)
-    row_nonzero = np.any(mats != 0, axis=-1)
+        return np.any(diag <= 0, axis=-1)
+    row_nonzero = (mats != 0).any(axis=-1)
     return ((diag < 0) | ((diag == 0) & row_nonzero)).any(axis=-1)
 
 

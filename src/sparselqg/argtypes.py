@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 
 __all__ = ["integer_at_least", "unit_interval", "positive_seconds"]
 
 
-def integer_at_least(minimum: int):
+def integer_at_least(minimum: int) -> Callable[[str], int]:
     """An argparse type: an integer of at least ``minimum``."""
 
     expected = {0: "a non-negative integer", 1: "a positive integer"}.get(

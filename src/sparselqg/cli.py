@@ -18,6 +18,7 @@ import sys
 import tempfile
 import traceback
 import warnings
+from collections.abc import Sequence
 
 from ._optional import require
 from ._signals import (
@@ -349,7 +350,7 @@ def _say(line: str) -> None:
         print(line, file=sys.stderr)
 
 
-def main(argv=None, *, command: bool = False) -> int:
+def main(argv: Sequence[str] | None = None, *, command: bool = False) -> int:
     """The command line. ``command``: this process is the command itself (the
     console script, ``python -m sparselqg``), which ends with its answer, so a
     stopping signal after it stays ignored; in-process, the caller's handlers

@@ -76,7 +76,8 @@ def game_bytes_per_step(n_players: int, n: int, m: int) -> int:
     return 8 * (n_players * (n * n + n + 1 + m * m + m) + n * n)
 
 
-def _per_step(name, value, length, inner_shape, source=None, T=None):
+def _per_step(name: str, value: ArrayLike, length: int, inner_shape: tuple[int, ...],
+              source: str | None = None, T: int | None = None) -> np.ndarray:
     """``time_series`` followed by the exact shape check; a time series of the wrong
     length is refused, never read as another horizon, and where the horizon came
     from A's or B's length (``source``) the message says so."""
@@ -206,6 +207,8 @@ class LQGame:
     control_dims: tuple[int, ...]
     state_slices: list[slice]
     control_slices: list[slice]
+    _fingerprint: str | None             # computed on first use (the arrays are read-only)
+    _noise_fingerprint: str | None
 
     @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
     def __init__(self, A: ArrayLike, B: ArrayLike, Q: ArrayLike, q: ArrayLike, R: ArrayLike,

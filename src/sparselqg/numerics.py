@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
+from collections.abc import Iterator
+from typing import Protocol
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
@@ -93,7 +95,7 @@ _single_blas_depth = [0]          # open single_blas_thread() contexts (process-
 
 
 @contextlib.contextmanager
-def single_blas_thread():
+def single_blas_thread() -> Iterator[None]:
     """A context in which BLAS and LAPACK use one thread (for small matrices). Inside
     another it costs nothing (threadpoolctl's limit queries every library, about
     70 µs: a swarm's design steps enter this several times a step)."""
@@ -108,7 +110,13 @@ def single_blas_thread():
             _single_blas_depth[0] -= 1
 
 
-def hash_array(digest, arr: np.ndarray) -> None:
+class Digest(Protocol):
+    """What :func:`hash_array` feeds: a hashlib object (``hashlib.blake2b()``, ...)."""
+
+    def update(self, data: bytes, /) -> None: ...
+
+
+def hash_array(digest: Digest, arr: np.ndarray) -> None:
     """Feed ``arr``'s shape and values to ``digest`` (a hashlib object) one matrix at
     a time, so that a constant broadcast over time is never copied whole; a zero
     array (an omitted S or drift) hashes as its shape alone, like one given as zeros.

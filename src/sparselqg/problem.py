@@ -10,8 +10,10 @@ reads either form and says what is missing or given twice.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import SparseLQGError
 from .game import LQGame
@@ -54,8 +56,10 @@ _MISSING = {"observations": "the agents' observation models",
             "x0_mean": "the mean of the initial state"}
 
 
-def unpack(game, observations=None, prior_cov=None, x0_mean=None, *, who: str,
-           needs_mean: bool = False):
+def unpack(game: LQGame | Problem, observations: Observations | None = None,
+           prior_cov: ArrayLike | None = None, x0_mean: ArrayLike | None = None, *, who: str,
+           needs_mean: bool = False
+           ) -> tuple[LQGame, Observations, ArrayLike, ArrayLike | None]:
     """``(game, observations, prior_cov, x0_mean)`` from ``game`` being a
     :class:`Problem` (then the others must not be given) or from the loose
     arguments (then none may be missing); ``who`` names the caller in errors."""
@@ -73,10 +77,12 @@ def unpack(game, observations=None, prior_cov=None, x0_mean=None, *, who: str,
         if given[name] is None:
             raise SparseLQGError(f"{who}: {name} ({_MISSING[name]}) is missing: pass it, "
                                  "or a Scenario (a Problem) in place of the game")
-    return game, _over_the_game(observations, game), prior_cov, x0_mean
+    # both given: checked just above
+    return (game, _over_the_game(cast(Observations, observations), game),
+            cast(ArrayLike, prior_cov), x0_mean)
 
 
-def _over_the_game(observations, game):
+def _over_the_game(observations: Observations, game: LQGame) -> Observations:
     """Constant observations (no horizon of their own) over the game's horizon; any
     others as they are (their horizon is checked against the game's by the caller)."""
     horizon = getattr(game, "horizon", None)

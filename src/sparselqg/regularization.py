@@ -107,7 +107,8 @@ class ConstantRegularization:
 
     def schedule(self, strategy: NashStrategy, observations: Observations) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
-        n_sensors, horizon = _sensor_counts(observations), observations.horizon
+        horizon, observations = _over_the_strategy(observations, strategy)
+        n_sensors = _sensor_counts(observations)
         for i, P in enumerate(n_sensors):
             if self.value.ndim == 1 and self.value.shape[0] != P:
                 raise SparseLQGError(
@@ -121,7 +122,7 @@ class ConstantRegularization:
 
     def label(self) -> str:
         v = self.value
-        return (f"constant {number_label(v)}" if v.ndim == 0
+        return (f"constant {number_label(float(v))}" if v.ndim == 0
                 else f"constant [{', '.join(number_label(x) for x in v)}]")
 
 
@@ -216,7 +217,7 @@ class ControlAdaptiveRegularization:
 
     def schedule(self, strategy: NashStrategy, observations: Observations) -> list[np.ndarray]:
         """λ for every step and agent at once: a list of (T+1, P_i) arrays."""
-        horizon = observations.horizon
+        horizon, observations = _over_the_strategy(observations, strategy)
         T = strategy.Gamma.shape[0]
         steps = np.minimum(np.maximum(np.arange(horizon + 1) - 1, 0), T - 1)   # convention 10
         Gamma = strategy.Gamma[steps]                                          # (T+1, m, n)
@@ -311,6 +312,14 @@ def describe(regularization: Regularization) -> str:
     return label() if callable(label) else repr(regularization)
 
 
+def _over_the_strategy(observations: Observations,
+                       strategy: NashStrategy) -> tuple[int, Observations]:
+    """T, the strategy's horizon, and the observations over it (constant ones
+    broadcast, others checked: :meth:`Observations.over`)."""
+    horizon = strategy.Gamma.shape[0]
+    return horizon, observations.over(horizon)
+
+
 def _sensor_counts(observations: Observations) -> list[int]:
     return [observations.n_sensors(i) for i in range(observations.n_agents)]
 
@@ -323,8 +332,8 @@ def schedule(regularization: Regularization, strategy: NashStrategy,
     method where it has one, and otherwise calls it once per step and agent.
     Constant observations are taken over the strategy's horizon.
     """
-    observations = observations.over(strategy.Gamma.shape[0])
-    n_sensors, horizon = _sensor_counts(observations), observations.horizon
+    horizon, observations = _over_the_strategy(observations, strategy)
+    n_sensors = _sensor_counts(observations)
     fast = getattr(regularization, "schedule", None)
     if callable(fast):
         lam = fast(strategy, observations)

@@ -17,6 +17,7 @@ bound needs :math:`\\sigma_{\\min}(\\Sigma^{i-}_t) > 0` (convention 12): for a s
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ._checks import as_float_array, check_finite, check_r_th, is_positive_integer
 from .errors import DimensionError, SparseLQGError
@@ -29,7 +30,8 @@ __all__ = ["reset_guarantee_bound", "reset_guaranteed", "bound_from_extremes",
 SINGULAR_RTOL = 1e-12
 
 
-def bound_from_extremes(s_min, s_max, v_min, v_max, r_th: float, n_groups: int):
+def bound_from_extremes(s_min: ArrayLike, s_max: ArrayLike, v_min: ArrayLike, v_max: ArrayLike,
+                        r_th: float, n_groups: int) -> NDArray[np.float64]:
     """The Theorem's bound from the extreme eigenvalues of Σ^{i-} and V^i (vectorised)."""
     s_min, s_max = np.asarray(s_min, dtype=float), np.asarray(s_max, dtype=float)
     coefficient = 2.0 * (1.0 - r_th) / np.sqrt(n_groups)
@@ -55,7 +57,8 @@ def _symmetric_eigvals(name: str, value) -> np.ndarray:
     return np.linalg.eigvalsh(symmetric_part(mat))
 
 
-def reset_guarantee_bound(Sigma_prior_i, V_i, r_th, n_groups) -> float:
+def reset_guarantee_bound(Sigma_prior_i: ArrayLike, V_i: ArrayLike, r_th: float,
+                          n_groups: int) -> float:
     """The Theorem's bound β for one agent and step (0 when Σ is singular).
 
     Parameters
@@ -82,6 +85,6 @@ def reset_guarantee_bound(Sigma_prior_i, V_i, r_th, n_groups) -> float:
     return float(bound_from_extremes(max(s[0], 0.0), s[-1], v[0], v[-1], r_th, int(n_groups)))
 
 
-def reset_guaranteed(lam_i, bound: float) -> bool:
+def reset_guaranteed(lam_i: ArrayLike, bound: float) -> bool:
     """Whether the Theorem guarantees a reset: max λ ≤ β."""
     return bool(np.max(np.asarray(lam_i, dtype=float)) <= bound)
