@@ -165,16 +165,16 @@ def singular_nash_game() -> sl.LQGame:
 @contextlib.contextmanager
 def clarabel_reports(status: str):
     """Make every Clarabel solve of a 2x2 problem with two groups report ``status``."""
-    from sparselqg import lasso
+    from sparselqg.lasso import clarabel
 
     fake = types.SimpleNamespace(status=status, solve=lambda **kw: None)
-    problem = lasso._ClarabelProblem.__new__(lasso._ClarabelProblem)
+    problem = clarabel._ClarabelProblem.__new__(clarabel._ClarabelProblem)
     problem.problem = fake
     problem.lock = threading.Lock()
     problem.solver = "CLARABEL"
     problem.K = types.SimpleNamespace(value=None)
     problem.M, problem.S, problem.lam = (types.SimpleNamespace(value=None) for _ in range(3))
-    with mock.patch.dict(lasso._CLARABEL_CACHE, {(2, 2, (1, 1)): problem}):
+    with mock.patch.dict(clarabel._CLARABEL_CACHE, {(2, 2, (1, 1)): problem}):
         yield
 
 
@@ -719,7 +719,8 @@ CLI_CASES = [
 PROBE_TOPICS = ("folders", "sweeps", "numerics", "outputs", "inputs", "targets", "games",
                 "penalty", "tools", "deploy", "round3_files", "round3_saved", "round3_numerics",
                 "round3_nonlinear", "round3_figures", "ecosystem",
-                "round3_nonlinear_design", "interop")
+                "round3_nonlinear_design", "interop", "engine",
+                "nonlinear_sweep", "nonlinear_api")
 
 
 def _probe_cases():

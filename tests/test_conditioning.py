@@ -22,6 +22,7 @@ from error_cases import T, game, strategy
 from exact_lasso import exact_objective, solve_exact
 from sparselqg import gains, lasso
 from sparselqg.errors import SolverError
+from sparselqg.lasso.certify import exact_residual_norm
 
 R_TH = 0.5
 #: The package's check of every answer: KKT residual relative to each group's λ.
@@ -121,7 +122,7 @@ def test_two_calls_give_identical_answers(solver, monkeypatch):
     """The same input gives the same bits: the first call (which compiles
     Clarabel's problem for the shape) and later ones, also after another problem
     of the same shape went through it in between."""
-    monkeypatch.setattr(lasso, "_CLARABEL_CACHE", {})
+    monkeypatch.setattr(lasso.clarabel, "_CLARABEL_CACHE", {})
     for name, other in (("random C", "identity C"), ("seed 4, lam 1e-08", "seed 7, lam 1e-06")):
         problem = {**BADLY_SCALED, **ILL_CONDITIONED}[name]
         first = lasso.group_lasso_gain(*problem, solver=solver)
@@ -140,7 +141,7 @@ def test_compiled_answer_failing_the_check_goes_to_the_globalised_solver(monkeyp
     M, S = gains.innovation(Sigma, C, V)
     handed_back = []
     original = lasso.solve_globalised
-    monkeypatch.setattr(lasso, "solve_globalised",
+    monkeypatch.setattr(lasso.native, "solve_globalised",
                         lambda *a, **k: handed_back.append(1) or original(*a, **k))
     result = lasso.solve_group_lasso(M, S, groups, np.full(3, lam))
     assert handed_back
@@ -164,7 +165,7 @@ def test_an_answer_that_cannot_pass_the_check_raises(monkeypatch):
     Sigma, C, V, groups, lam = ILL_CONDITIONED["seed 5, lam 1e-10"]
     M, S = gains.innovation(Sigma, C, V)
     K_star = gains.optimal_gain(Sigma, C, V)
-    monkeypatch.setattr(lasso, "_globalised", lambda *a: lasso.LassoResult(
+    monkeypatch.setattr(lasso.native, "_descend", lambda *a: lasso.LassoResult(
         K_star, np.ones(3), np.ones(3, bool), 0, 0.0))
     with pytest.raises(SolverError, match=r"fails the optimality check: KKT residual \S+ "
                                           r"relative to the problem's scale, above 1e-09"):
@@ -242,4 +243,4 @@ def test_residual_with_entries_rounded_once_is_exact():
             exact = mp.sqrt(mp.fsum(
                 (mp.fsum(mp.mpf(K[a, c]) * mp.mpf(M[c, b]) for c in range(4))
                  - mp.mpf(S[a, b])) ** 2 for a in range(3) for b in range(4)))
-        assert abs(lasso._exact_residual_norm(K, M, S) / float(exact) - 1) < 1e-15
+        assert abs(exact_residual_norm(K, M, S) / float(exact) - 1) < 1e-15

@@ -25,6 +25,7 @@ from sparselqg.errors import (
     NotPositiveDefiniteError,
     SparseLQGError,
 )
+from sparselqg.lasso.certify import certify_objective
 
 # Clarabel (an interior-point method) gives K only to about the square root of
 # its duality gap: 1e-6 to 1e-5 of ‖K*‖ on these problems. The native solver is
@@ -226,9 +227,9 @@ def test_clarabel_problem_is_compiled_once_per_shape():
     Sigma, C, V = random_step(rng, 3, (1, 2))
     key = (3, 3, (1, 2))
     sl.group_lasso_gain(Sigma, C, V, [1, 2], 0.1, solver="clarabel")
-    compiled = lasso._CLARABEL_CACHE[key]
+    compiled = lasso.clarabel._CLARABEL_CACHE[key]
     sl.group_lasso_gain(2 * Sigma, C, V, [1, 2], 0.3, solver="clarabel")
-    assert lasso._CLARABEL_CACHE[key] is compiled
+    assert lasso.clarabel._CLARABEL_CACHE[key] is compiled
 
 
 def test_import_does_not_load_cvxpy():
@@ -308,7 +309,7 @@ def test_fast_path_agrees_with_the_globalised_solver(seed):
     Sigma, C, V = random_spd(rng, 12, cond=30.0), np.eye(12), random_spd(rng, 12, cond=20.0)
     M, S = gains.innovation(Sigma, C, V)
     lam = 0.5 * zero_thresholds(Sigma, C, V, groups) * rng.uniform(0.3, 1.2, 3)
-    reference = lasso._solve_robust(M, S, groups, lam, None, lasso.KKT_TOL, lasso.MAX_ITER)
+    reference = lasso.solve_globalised(M, S, groups, lam)
     for warm in (None, reference, reference.eta * rng.uniform(0.5, 2.0, 3), np.ones(3)):
         result = lasso.solve_group_lasso(M, S, groups, lam, warm=warm)
         assert result.kkt_residual <= CHECK_TOL
@@ -334,6 +335,6 @@ def test_an_answer_beaten_where_m_is_well_conditioned_is_not_blamed_on_round_off
     lam = np.array([0.1, 0.1])
     K = lasso.solve_group_lasso(M, S, [1, 1], lam).K
     with pytest.raises(sl.SolverError) as caught:
-        lasso._certify_objective(0.5 * K, M, S, S @ np.linalg.inv(M), [1, 1], lam, solver)
+        certify_objective(0.5 * K, M, S, S @ np.linalg.inv(M), [1, 1], lam, solver)
     assert blamed in str(caught.value)
     assert "ill conditioned" not in str(caught.value)

@@ -6,7 +6,7 @@ module             compiled twin                                its Python twin
 ``linalg``         small Cholesky inverses, pivoted solves,     :mod:`sparselqg.numerics`
                    ``mirror_upper``
 ``lasso``          ``prior_batch``, ``zero_is_optimal``,         :mod:`sparselqg.gains`,
-                   ``kkt_residual``, ``group_lasso``,            :mod:`sparselqg.lasso`
+                   ``check_residual``, ``group_lasso``,          :mod:`sparselqg.lasso`
                    ``uncertain_decision``, ``lasso_batch``
 ``covariance``     ``predict_dense``, ``update_dense``,          :mod:`sparselqg.covariance`
                    ``predict_block_row``, ``update_block_row``
@@ -14,6 +14,7 @@ module             compiled twin                                its Python twin
                    the symbols of numpy's eigen-solve routines  ``np.linalg.eigvalsh``
 ``design_loop``    ``lasso_design``: the whole design loop,      :func:`sparselqg.design.run_design`
                    ``prior_extremes``: its eigen-solves          with the lasso chooser
+``nash``           ``recursion``: the feedback Nash recursion   :func:`sparselqg.solve_feedback_nash`
 =================  ===========================================  ==========================
 
 Each compiled function is tested against its Python twin

@@ -13,7 +13,8 @@ to the globalised solver of :mod:`sparselqg.lasso`.
 Python twins: :func:`prior_batch` of :func:`sparselqg.gains.prior_solve`,
 :func:`zero_is_optimal` of :func:`sparselqg.gains.zero_is_optimal`,
 :func:`uncertain_decision` of :func:`sparselqg.gains.uncertain_decision`,
-:func:`kkt_residual` of :func:`sparselqg.lasso.kkt_residual_of` and
+:func:`kkt_terms` and :func:`check_residual` of the same names in
+:mod:`sparselqg.lasso.checks` (whose tolerances this module uses),
 :func:`group_lasso` of :func:`sparselqg.lasso.solve_globalised` (another
 algorithm for the same unique minimiser), :func:`lasso_batch` of
 :func:`sparselqg.lasso.solve_step`.
@@ -39,7 +40,7 @@ import numpy as np
 from numba import njit
 
 from ..gains import EPS, FORWARD_ERROR_FACTOR, UNIT_RANGE, ZERO_SLACK
-from ..lasso import CHECK_TOL, ROUNDOFF_SHARE
+from ..lasso.checks import CHECK_TOL, ROUNDOFF_SHARE
 from . import NOT_PD, PENDING, SOLVED
 from . import OPTIONS as _OPTIONS
 from .linalg import (
@@ -98,8 +99,9 @@ def kkt_terms(K, M, S, col_group, lam):
 
 
 @njit(**_OPTIONS)
-def kkt_residual(K, M, S, col_group, lam, floor_share):
-    """The check every returned gain passes: the largest violation of the
+def check_residual(K, M, S, col_group, lam, floor_share):
+    """The check every returned gain passes (the twin of
+    :func:`sparselqg.lasso.checks.check_residual`): the largest violation of the
     optimality conditions (:func:`kkt_terms`) relative to the problem's scale.
 
     Group ρ's violation is divided by max(λ_ρ, floor_share·ρ_M), with
@@ -118,7 +120,7 @@ def kkt_residual(K, M, S, col_group, lam, floor_share):
 
 @njit(**_OPTIONS)
 def scaled_violation(K, M, S, lam, floor_share, norms, active, grad):
-    """:func:`kkt_residual` from the terms of :func:`kkt_terms`."""
+    """:func:`check_residual` from the terms of :func:`kkt_terms`."""
     size_M = frobenius(M)
     floor = floor_share * (frobenius(K) * size_M + frobenius(S)) * size_M
     worst = 0.0
