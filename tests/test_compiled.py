@@ -293,8 +293,8 @@ def test_kkt_residual_and_zero_test_twins(seed):
     K_star = gains.kalman_gain(M, S)
     for K in (K_min, np.zeros_like(S), K_star, rng.normal(size=S.shape)):
         numpy_value = lasso.check_residual(K, M, S, sizes, lam)
-        compiled_value = compiled_lasso.kkt_residual(K, M, S, group_of_col, lam,
-                                                     lasso.ROUNDOFF_SHARE)
+        compiled_value = compiled_lasso.check_residual(K, M, S, group_of_col, lam,
+                                                       lasso.ROUNDOFF_SHARE)
         assert numpy_value == pytest.approx(compiled_value, rel=1e-9, abs=1e-14)
     assert lasso.check_residual(K_min, M, S, sizes, lam) <= lasso.CHECK_TOL
     for scale in (0.5, 1.0 - 1e-15, 1.0, 2.0):     # λ around the threshold ‖2G[ρ]‖
@@ -314,7 +314,8 @@ def test_the_kkt_check_fails_an_overflowed_gain_in_both_twins():
     K[:, 0] = np.nan
     lam = np.ones(sizes.size)
     assert lasso.check_residual(K, M, S, sizes, lam) == np.inf
-    assert compiled_lasso.kkt_residual(K, M, S, group_of_col, lam, lasso.ROUNDOFF_SHARE) == np.inf
+    assert compiled_lasso.check_residual(K, M, S, group_of_col, lam,
+                                         lasso.ROUNDOFF_SHARE) == np.inf
 
 
 def test_group_lasso_twins_the_globalised_solver():
