@@ -34,13 +34,13 @@ def count_solves(run):
         calls[0] += 1
         return original(*args, **kwargs)
 
-    import sparselqg.design as design
+    from sparselqg.design import lasso_step
 
-    design.solve_globalised = counting
+    lasso_step.solve_globalised = counting
     try:
         run("native")
     finally:
-        design.solve_globalised = original
+        lasso_step.solve_globalised = original
     return calls[0]
 
 

@@ -53,14 +53,15 @@ def time_step(method: str, args, K, C, V, repeat: int):
     # the update folded into the prediction, the posterior's own blocks apart (their
     # work on a block row compiled, on the BLAS threads a design gives them); the
     # structured steps write over their input
-    steps = covariance.propagation(method, method == "structured", args[0].shape[0])
+    steps = covariance.propagation(method, "compiled" if method == "structured" else "numpy",
+                                   args[0].shape[0])
     predict, update = steps.predict, steps.update
     Sigma, rest = args[0], args[1:]
     N, n = len(K), Sigma.shape[0] // len(K)
     diagonal = np.arange(N)
 
     def folded(given):
-        factors = covariance.posterior_factors(K, C, V, steps.compiled)
+        factors = covariance.posterior_factors(K, C, V, steps.engine)
         own = given.reshape(N, n, N, n)[diagonal, :, diagonal, :]
         prior = predict(given, *rest, posterior=factors)
         covariance.posterior_blocks(own, factors)

@@ -428,7 +428,8 @@ def test_compiled_covariance_twins(seed):
     expected = covariance.predict_dense(Sigma, A, B, Gamma, W, slices)
     compiled = compiled_covariance.predict_dense(Sigma, A, B, Gamma, W, starts)
     np.testing.assert_allclose(compiled, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
-    structured = covariance.predict_structured(Sigma, A, B, Gamma, W, slices, compiled=True)
+    structured = covariance.predict_structured(Sigma, A, B, Gamma, W, slices,
+                                               engine="compiled")
     np.testing.assert_array_equal(structured, covariance.predict_structured(Sigma, A, B, Gamma,
                                                                             W, slices))
     rng = np.random.default_rng(seed)

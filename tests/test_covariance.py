@@ -69,20 +69,23 @@ def test_a_folded_design_names_a_posterior_that_overflows(engine, monkeypatch):
     assert len(seen) == 3
 
 
-@pytest.mark.parametrize("formulas, compiled, size, expected", [
-    ("auto", True, 12, "dense"),
-    ("auto", True, 128, "dense"),
-    ("auto", True, 129, "structured"),
-    ("auto", False, 12, "dense"),
-    ("auto", False, 129, "structured"),
-    ("structured", True, 12, "structured"),
-    ("dense", True, 400, "dense"),
-    ("dense", False, 400, "dense"),
+@pytest.mark.parametrize("formulas, engine, size, expected", [
+    ("auto", "compiled", 12, "dense"),
+    ("auto", "compiled", 128, "dense"),
+    ("auto", "compiled", 129, "structured"),
+    ("auto", "numpy", 12, "dense"),
+    ("auto", "numpy", 129, "structured"),
+    ("structured", "compiled", 12, "structured"),
+    ("dense", "compiled", 400, "dense"),
+    ("dense", "numpy", 400, "dense"),
+    ("dense", "auto", 12, "dense"),
 ])
-def test_propagation_says_which_formulas_run(formulas, compiled, size, expected):
-    """auto is dense up to a stacked size nN of 128 (DENSE_SIZE), structured above."""
-    steps = covariance.propagation(formulas, compiled, size)
-    assert (steps.formulas, steps.compiled) == (expected, compiled)
+def test_propagation_says_which_formulas_run(formulas, engine, size, expected):
+    """auto is dense up to a stacked size nN of 128 (DENSE_SIZE), structured above;
+    the engine is the one resolver's reading (auto: compiled, numba being installed)."""
+    steps = covariance.propagation(formulas, engine, size)
+    assert (steps.formulas, steps.engine) == (expected, "numpy" if engine == "numpy"
+                                              else "compiled")
 
 
 # ------------------------------------------------------------------ the structured kernels
@@ -173,7 +176,7 @@ def test_structured_steps_are_the_dense_formulas(seed, engine):
     """The structured prediction and update (blocks above the diagonal, mirrored) agree
     with the paper's matrices to 1e-12, are exactly symmetric, leave their input
     alone unless told to overwrite it, and write the same bits over it when told."""
-    flags = {"compiled": engine == "compiled"}
+    flags = {"engine": engine}
     Sigma, *loop = closed_loop(seed)
     given = Sigma.copy()
     prior = covariance.predict_structured(Sigma, *loop, **flags)
@@ -206,18 +209,18 @@ def test_the_folded_update_is_the_update_then_the_prediction(case, engine):
     Sigma, loop, K, C, V = step_case(case, {"every kind": 3, "swarm": 4, "no sensor read": 5,
                                             "one state": 8}[case])
     n, N = loop[0].shape[0], len(K)
-    compiled = engine == "compiled"
-    factors = covariance.posterior_factors(K, C, V, compiled)
+    other_engine = "numpy" if engine == "compiled" else "compiled"
+    factors = covariance.posterior_factors(K, C, V, engine)
     np.testing.assert_array_equal(factors.reads, [np.any(k != 0) for k in K])
     posterior = covariance.update_dense(Sigma, K, C, V)
     expected = covariance.predict_dense(posterior, *loop)
     given = Sigma.copy()
-    folded = covariance.predict_structured(Sigma, *loop, posterior=factors, compiled=compiled)
+    folded = covariance.predict_structured(Sigma, *loop, posterior=factors, engine=engine)
     np.testing.assert_array_equal(Sigma, given)
     assert relative_error(folded, expected) <= 1e-12
     np.testing.assert_array_equal(folded, folded.T)
     written = covariance.predict_structured(given, *loop, posterior=factors, overwrite=True,
-                                            compiled=compiled)
+                                            engine=engine)
     assert written is given
     np.testing.assert_array_equal(written, folded)
     diagonal = np.arange(N)
@@ -227,9 +230,30 @@ def test_the_folded_update_is_the_update_then_the_prediction(case, engine):
         <= 1e-12
     np.testing.assert_array_equal(blocks, blocks.transpose(0, 2, 1))
     other = covariance.predict_structured(
-        Sigma, *loop, posterior=covariance.posterior_factors(K, C, V, not compiled),
-        compiled=not compiled)
+        Sigma, *loop, posterior=covariance.posterior_factors(K, C, V, other_engine),
+        engine=other_engine)
     assert other.tobytes() == folded.tobytes()
+
+
+@pytest.mark.parametrize("case", ["every kind", "swarm"])
+def test_the_structured_steps_take_the_one_engine_vocabulary(case):
+    """``engine=`` (not ``compiled=``) on every structured step, read by the one
+    resolver (issue 31, item 3): "auto" is the compiled twins (numba is installed
+    here), numpy's bits; an unknown name gets the resolver's message."""
+    Sigma, loop, K, C, V = step_case(case, 21)
+    for engine in ("auto", "compiled"):
+        factors = covariance.posterior_factors(K, C, V, engine=engine)
+        numpy_factors = covariance.posterior_factors(K, C, V, engine="numpy")
+        for a, b in zip(factors, numpy_factors, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert covariance.predict_structured(Sigma, *loop, engine=engine).tobytes() == \
+            covariance.predict_structured(Sigma, *loop, engine="numpy").tobytes()
+        assert covariance.update_structured(Sigma, K, C, V, engine=engine).tobytes() == \
+            covariance.update_structured(Sigma, K, C, V, engine="numpy").tobytes()
+    with pytest.raises(sl.errors.SparseLQGError,
+                       match=r"engine must be one of \['auto', 'compiled', 'numpy'\], "
+                             r"got 'jit'"):
+        covariance.update_structured(Sigma, K, C, V, engine="jit")
 
 
 @pytest.mark.parametrize("engine", ENGINES)
@@ -239,19 +263,18 @@ def test_the_folded_update_is_the_same_in_threads(case, engine, monkeypatch):
     row: the swarm), terms and block rows, and the posterior's own blocks, in two
     threads (as from THREADED_BLOCK states on) or in one: the same bits."""
     Sigma, loop, K, C, V = step_case(case, 13)
-    compiled = engine == "compiled"
 
     n, N = loop[0].shape[0], len(K)
     own = Sigma.reshape(N, n, N, n)[np.arange(N), :, np.arange(N), :]
 
     def folded():
-        factors = covariance.posterior_factors(K, C, V, compiled)
+        factors = covariance.posterior_factors(K, C, V, engine)
         return (covariance.predict_structured(Sigma, *loop, posterior=factors,
-                                              compiled=compiled).tobytes(),
+                                              engine=engine).tobytes(),
                 covariance.posterior_blocks(own, factors).tobytes())
 
     one = folded()
-    monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)
+    monkeypatch.setattr(covariance.blocks, "THREADED_BLOCK", 1)
     monkeypatch.setenv("SPARSELQG_NUM_THREADS", "2")
     assert folded() == one
 
@@ -272,22 +295,23 @@ def test_compiled_structured_steps_are_numpys_bits(case):
             "one state": 8, "one control": 9}[case]
     Sigma, loop, K, C, V = step_case(case, seed)
     numpy_prior = covariance.predict_structured(Sigma, *loop)
-    prior = covariance.predict_structured(Sigma, *loop, compiled=True)
+    prior = covariance.predict_structured(Sigma, *loop, engine="compiled")
     assert prior.tobytes() == numpy_prior.tobytes()
     numpy_post = covariance.update_structured(prior, K, C, V)
-    assert covariance.update_structured(prior, K, C, V, compiled=True).tobytes() == \
+    assert covariance.update_structured(prior, K, C, V, engine="compiled").tobytes() == \
         numpy_post.tobytes()
-    kernels = covariance._compiled_kernels(loop[0].shape[0])
-    packed = covariance._compiled_factors(
-        [covariance._update_factor(*x) for x in zip(K, C, V, strict=True)], loop[0].shape[0])
+    kernels = covariance.blocks.compiled_kernels(loop[0].shape[0], "compiled")
+    packed = covariance.update._compiled_factors(
+        [covariance.update._update_factor(*x) for x in zip(K, C, V, strict=True)], loop[0].shape[0])
     assert (kernels is None or packed is None) == (case in ("one general row", "one state"))
     assert (kernels is None) == (case == "one state")
-    terms_compiled = kernels is not None and not covariance._a_player_of_one_control(loop[-1])
+    one_control = covariance.structured._a_player_of_one_control(loop[-1])
+    terms_compiled = kernels is not None and not one_control
     assert terms_compiled == (case not in ("one state", "one control"))
     if packed is not None:
         assert set(packed.kind) <= {compiled.NO_SENSOR, compiled.GATHER, compiled.LOW_RANK}
     if kernels is not None:
-        found, fast = compiled.update_factors(*covariance._padded(K, C, V))
+        found, fast = compiled.update_factors(*covariance.update.padded(K, C, V))
         one_row = any(np.count_nonzero(np.any(k != 0, axis=0)) == 1 for k in K)
         assert found == (not one_row)
         assert found == (case in ("every kind, rows >= 2", "swarm"))
@@ -309,7 +333,7 @@ def test_block_terms_are_added_to_views(seed):
     by_row, by_column = rng.normal(size=(n, n)), rng.normal(size=(N, n, n))
     for i, k0, k1 in [(0, 0, 1), (0, 1, 4), (1, 2, 3), (3, 3, 4)]:
         result = out.copy()
-        covariance.add_block_terms(covariance._blocks(result, i, k0, k1, n), by_row,
+        covariance.add_block_terms(covariance.blocks.blocks_of(result, i, k0, k1, n), by_row,
                                    by_column[k0:k1])
         for k in range(k0, k1):
             block = (slice(i * n, (i + 1) * n), slice(k * n, (k + 1) * n))
@@ -337,7 +361,7 @@ def test_mirror_blocks_copies_the_transposed_blocks(i, k0, k1):
 @pytest.mark.parametrize("n, chunk", [(200, 1), (128, 4), (48, 28), (4, 4096)])
 def test_blocks_are_taken_as_many_as_fit_in_cache(n, chunk):
     """Large blocks one at a time, small ones many at a time; every block once."""
-    ranges = covariance._chunks_of_blocks(2, 60, n)
+    ranges = covariance.blocks.chunks_of_blocks(2, 60, n)
     assert ranges[0] == (2, min(2 + chunk, 60))
     assert [k for k0, k1 in ranges for k in range(k0, k1)] == list(range(2, 60))
 
@@ -348,7 +372,7 @@ def test_structured_steps_are_the_same_in_any_chunks(monkeypatch, engine):
     bits (the same products on every block)."""
     Sigma, *loop = closed_loop(11, N=5)
     K, C, V = gains(11, N=5)
-    flags = {"compiled": engine == "compiled"}
+    flags = {"engine": engine}
 
     def step():
         return covariance.update_structured(
@@ -356,7 +380,7 @@ def test_structured_steps_are_the_same_in_any_chunks(monkeypatch, engine):
             **flags)
 
     many = step()
-    monkeypatch.setattr(covariance, "CACHED_BLOCKS_BYTES", 1)
+    monkeypatch.setattr(covariance.blocks, "CACHED_BLOCKS_BYTES", 1)
     np.testing.assert_array_equal(step(), many)
 
 
@@ -366,7 +390,7 @@ def test_structured_steps_have_the_same_bits_in_threads(monkeypatch, engine):
     same bits as one thread: a block's numbers never depend on which thread made it."""
     Sigma, *loop = closed_loop(7, N=6)
     K, C, V = gains(7, N=6)
-    flags = {"compiled": engine == "compiled"}
+    flags = {"engine": engine}
 
     def step(n_threads):
         monkeypatch.setenv("SPARSELQG_NUM_THREADS", str(n_threads))
@@ -375,7 +399,7 @@ def test_structured_steps_have_the_same_bits_in_threads(monkeypatch, engine):
             **flags)
 
     one = step(1)
-    monkeypatch.setattr(covariance, "THREADED_BLOCK", 1)
+    monkeypatch.setattr(covariance.blocks, "THREADED_BLOCK", 1)
     np.testing.assert_array_equal(step(2), one)
     np.testing.assert_array_equal(step(3), one)
 
@@ -390,7 +414,7 @@ def test_structured_steps_sum_each_block_row_for_the_overflow_check(engine):
 
     Sigma, *loop = closed_loop(12, N=5)
     K, C, V = gains(12, N=5)
-    flags = {"compiled": engine == "compiled"}
+    flags = {"engine": engine}
     n, N = loop[0].shape[0], 5
 
     def upper_sums(M):
@@ -412,14 +436,14 @@ def test_structured_steps_sum_each_block_row_for_the_overflow_check(engine):
         covariance.check_overflow(broken, 3, "posterior", n, row_sums=sums)
 
 
-@pytest.mark.parametrize("threaded_block", [1, covariance.THREADED_BLOCK])
+@pytest.mark.parametrize("threaded_block", [1, covariance.blocks.THREADED_BLOCK])
 def test_check_overflow_names_the_first_agent_in_threads_and_in_one(threaded_block,
                                                                     monkeypatch):
     """The check (its bands summed in threads, or one sum) passes a finite matrix,
     also one whose sum overflows, and names the first agent whose rows hold inf/NaN."""
     from sparselqg.errors import NotFiniteError
 
-    monkeypatch.setattr(covariance, "THREADED_BLOCK", threaded_block)
+    monkeypatch.setattr(covariance.blocks, "THREADED_BLOCK", threaded_block)
     monkeypatch.setenv("SPARSELQG_NUM_THREADS", "2")
     n, N = 3, 4
     Sigma = np.full((n * N, n * N), 1e308)

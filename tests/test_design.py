@@ -15,6 +15,7 @@ from scipy.linalg import block_diag
 import sparselqg as sl
 from conftest import formation_problem, random_game
 from sparselqg import design as design_module
+from sparselqg.design import compiled_loop
 from sparselqg.errors import DimensionError, SparseLQGError
 
 
@@ -132,7 +133,7 @@ def test_resolve_engine_says_what_runs(engine, propagation, size, solver, expect
     resolved = design_module.resolve_engine(engine, propagation, game, obs, solver)
     name, formulas, whole_loop = expected
     assert (resolved.name, resolved.propagation.formulas) == (name, formulas)
-    assert resolved.propagation.compiled == (name == "compiled")
+    assert resolved.propagation.engine == ("compiled" if name == "compiled" else "numpy")
     assert resolved.whole_loop == whole_loop
 
 
@@ -197,7 +198,7 @@ def test_compiled_design_loop_equals_the_python_loop(seed, monkeypatch):
     reference = sl.design_estimator(game, strategy, obs, prior, reg, engine="numpy",
                                     store=store, store_stacked=True)
     assert (compiled.engine, reference.engine) == ("compiled", "numpy")
-    monkeypatch.setattr(design_module, "MAX_ITER", 0)     # the compiled solver gives up
+    monkeypatch.setattr(compiled_loop, "MAX_ITER", 0)     # the compiled solver gives up
     handed_back = sl.design_estimator(game, strategy, obs, prior, reg, store=store)
     assert handed_back.handed_back > 0                    # the hand-back path ran
     scale = np.abs(reference.Sigma_stacked_post).max()
@@ -300,3 +301,103 @@ def test_design_validation(short_formation):
                           sc.observations.groups[:2])
     with pytest.raises(DimensionError, match="3 players .* 2 agents"):
         sl.design_estimator(sc.game, strategy, two, sc.prior_cov, reg)
+
+
+# ------------------------------------------------------------------ the package's structure
+# (issue 31: the design package split by job, λ once, the engine resolved once)
+
+def imported_modules(module: str) -> set[str]:
+    """The package's modules that the source of ``module`` imports, lazy imports
+    included (read by tests/test_architecture.py's one reader of the import graph)."""
+    from test_architecture import MODULES, imports
+
+    return {found.target for found in imports(module) if found.target in MODULES}
+
+
+def closure(module: str) -> set[str]:
+    """Every module of the package that ``module`` imports, directly or not."""
+    seen, todo = set(), [module]
+    while todo:
+        for target in imported_modules(todo.pop()) - seen:
+            seen.add(target)
+            todo.append(target)
+    return seen
+
+
+THE_LOOP = {"sparselqg.design", "sparselqg.design.loop", "sparselqg.design.estimator",
+            "sparselqg.design.lasso_step", "sparselqg.design.compiled_loop",
+            "sparselqg.design.engine", "sparselqg.reference", "sparselqg.saved"}
+
+
+def test_the_result_types_import_no_design_loop():
+    """EstimatorDesign and BatchGain live in a module that imports nothing of the
+    design loop, the engines, the reference or the saved files (its save method
+    included), so that all of them import it without a circle."""
+    assert not closure("sparselqg.design.result") & THE_LOOP
+
+
+@pytest.mark.parametrize("module", ["sparselqg.reference", "sparselqg.saved",
+                                    "sparselqg.simulate.play", "sparselqg.online"])
+def test_who_needs_the_result_types_imports_them_alone(module):
+    """The literal reference, the saved files and the simulations take the result
+    types (and the wording of an agent's error) from their own modules, never the
+    design package with its loop: no circle design - reference - saved."""
+    taken = imported_modules(module)
+    assert "sparselqg.design.result" in taken
+    assert not taken & (THE_LOOP - {"sparselqg.reference", "sparselqg.saved"})
+    assert module not in closure("sparselqg.design.result")
+
+
+def test_a_design_resolves_its_engine_and_checks_its_inputs_once(short_formation,
+                                                                 monkeypatch):
+    """design_estimator checks the game, observations and strategy once, reads
+    engine= once and hands the Engine itself to the loop, which reads neither again."""
+    from sparselqg.design import estimator, loop
+
+    calls = {"resolve": 0, "consistent": 0}
+
+    def counted(name, function):
+        def count(*args, **kwargs):
+            calls[name] += 1
+            return function(*args, **kwargs)
+        return count
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the loop resolved the engine or checked the inputs again")
+
+    monkeypatch.setattr(estimator, "resolve_engine", counted("resolve", estimator.resolve_engine))
+    monkeypatch.setattr(estimator, "check_consistent",
+                        counted("consistent", estimator.check_consistent))
+    monkeypatch.setattr(loop, "resolve_engine", forbidden)
+    monkeypatch.setattr(loop, "check_consistent", forbidden)
+    sc, strategy = short_formation
+    for engine in ("numpy", "compiled"):
+        for propagation in ("dense", "structured"):
+            calls.update(resolve=0, consistent=0)
+            sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularization(50.0),
+                                engine=engine, propagation=propagation,
+                                sensor_costs=[[1.0, 2.0, 1.0]] * 3, penalty="whitened")
+            assert calls == {"resolve": 1, "consistent": 1}
+
+
+def test_the_reference_takes_lambda_as_arrays(short_formation):
+    """λ computed once (sensor costs applied) is what every engine is handed, the
+    literal Algorithm 1 included: a list of (T+1, P_i) arrays designs as the
+    schedule it came from."""
+    from sparselqg import reference
+    from sparselqg.regularization import schedule
+
+    sc, strategy = short_formation
+    reg = sl.ControlAdaptiveRegularization(1000.0, 250.0)
+    lam = schedule(reg, strategy, sc.observations)
+    given = reference.design(sc.game, strategy, sc.observations, sc.prior_cov, lam)
+    literal = reference.design(sc.game, strategy, sc.observations, sc.prior_cov, reg)
+    for a, b in zip(given.used + given.lam + given.K, literal.used + literal.lam + literal.K,
+                    strict=True):
+        assert a.tobytes() == b.tobytes()
+    costs = [[2.0, 1.0, 1.0]] * 3
+    costed = sl.design_estimator(sc, strategy, regularization=reg, engine="reference",
+                                 sensor_costs=costs)
+    for i in range(3):
+        np.testing.assert_array_equal(costed.lam[i], lam[i] * np.array(costs[i]))
+    assert "sensor costs [2, 1, 1; 2, 1, 1; 2, 1, 1]" in costed.method

@@ -162,6 +162,32 @@ def test_nash_property_seeded_larger_games(seed):
     check_nash(d, solve_feedback_nash(game_from_data(d)))
 
 
+@pytest.mark.parametrize("engine", ["numpy", "auto", "compiled"])
+def test_the_nash_solver_takes_an_engine(engine):
+    """``engine=`` as everywhere a compiled twin can be chosen (issue 31, item 3):
+    "numpy" is the default's recursion bit for bit, "auto" and "compiled" its
+    compiled twin (numba is installed here), the same equilibrium to round-off
+    and still a Nash equilibrium."""
+    rng = np.random.default_rng(31)
+    d = random_game_data(rng, N=3, T=6)
+    game = game_from_data(d)
+    default = solve_feedback_nash(game)
+    strategy = solve_feedback_nash(game, engine=engine)
+    for a, b in zip(default[:5], strategy[:5], strict=True):
+        if engine == "numpy":
+            assert a.tobytes() == b.tobytes()
+        else:
+            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.abs(a).max())
+    check_nash(d, strategy)
+
+
+def test_the_nash_solver_refuses_an_unknown_engine():
+    game = game_from_data(random_game_data(np.random.default_rng(32), N=2, T=3))
+    with pytest.raises(SparseLQGError, match=r"engine must be one of \['auto', 'compiled', "
+                                             r"'numpy'\], got 'jit'"):
+        solve_feedback_nash(game, engine="jit")
+
+
 def test_cross_costs_matter():
     """The cross blocks R^i_ij really enter the equilibrium (guards against a solver
     that ignored them and a test that could not tell)."""

@@ -98,8 +98,8 @@ def test_the_compiled_nash_recursion_is_the_python_one(lq_case):
     lq = lq_case[0]
     noisy = random_game(np.random.default_rng(4))
     for game in (lq, noisy):
-        python, compiled = sl.solve_feedback_nash(game), sl.solve_feedback_nash(game,
-                                                                                 compiled=True)
+        python = sl.solve_feedback_nash(game)
+        compiled = sl.solve_feedback_nash(game, engine="compiled")
         for a, b in zip(python[:5], compiled[:5], strict=True):
             np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.abs(a).max())
         assert compiled.game_fingerprint == python.game_fingerprint
@@ -109,7 +109,7 @@ def test_the_compiled_nash_recursion_is_the_python_one(lq_case):
     with pytest.raises(NotPositiveDefiniteError) as python_error:
         sl.solve_feedback_nash(unbounded)
     with pytest.raises(NotPositiveDefiniteError, match=str(python_error.value)[:40]):
-        sl.solve_feedback_nash(unbounded, compiled=True)
+        sl.solve_feedback_nash(unbounded, engine="compiled")
 
 
 def jax_nash(game):

@@ -11,6 +11,7 @@ import pytest
 
 import sparselqg as sl
 from sparselqg import _parallel, design
+from sparselqg.design import lasso_step
 from sparselqg.errors import SparseLQGError
 
 
@@ -135,7 +136,7 @@ def test_start_with_one_thread_runs_now_and_keeps_the_error(monkeypatch):
 
 
 def test_agent_rings_find_each_agents_row():
-    rings = design._AgentRings(_parallel.chunks(5, 2), [object(), object()])
+    rings = lasso_step.AgentRings(_parallel.chunks(5, 2), [object(), object()])
     assert [(rings.rings.index(rings.of(j)[0]), rings.of(j)[1]) for j in range(5)] == \
         [(0, 0), (0, 1), (1, 0), (1, 1), (1, 2)]
     with pytest.raises(IndexError):

@@ -13,10 +13,18 @@ from __future__ import annotations
 import functools
 import importlib
 import warnings
+from collections.abc import Sequence
+from typing import Literal
 
-from .errors import MissingDependencyError, MissingExtraWarning
+from .errors import MissingDependencyError, MissingExtraWarning, SparseLQGError
 
-__all__ = ["EXTRAS", "require", "use_compiled"]
+__all__ = ["EXTRAS", "TWIN_ENGINES", "EngineName", "require", "use_compiled",
+           "resolve_engine_name"]
+
+#: What ``engine=`` may say wherever a compiled twin can be chosen (the design adds
+#: ``"reference"``, :data:`sparselqg.design.ENGINES`).
+TWIN_ENGINES = ("auto", "compiled", "numpy")
+EngineName = Literal["auto", "compiled", "numpy"]
 
 #: The import name of each optional dependency -> the extra of sparselqg that installs it.
 EXTRAS = {"cvxpy": "clarabel", "clarabel": "clarabel", "matplotlib": "plots",
@@ -66,3 +74,24 @@ def use_compiled(asked: str) -> bool:
         return True
     warnings.warn(NO_COMPILED_ENGINE, MissingExtraWarning, stacklevel=2)
     return False
+
+
+def resolve_engine_name(engine: str, accepted: Sequence[str] = TWIN_ENGINES) -> str:
+    """The one reading of ``engine=`` (python-control's ``method=`` resolved in one
+    place): the code that runs, ``"compiled"`` or ``"numpy"``, for ``"auto"`` and
+    ``"compiled"`` (:func:`use_compiled`), and any other ``accepted`` name as it is
+    (``"numpy"``; the design's ``"reference"``). Resolving a resolved name gives it
+    back, so a function may resolve what its caller resolved already.
+
+    Raises
+    ------
+    SparseLQGError
+        ``engine`` is not one of ``accepted``.
+    MissingDependencyError
+        ``"compiled"`` without numba.
+    """
+    if not isinstance(engine, str) or engine not in accepted:
+        raise SparseLQGError(f"engine must be one of {list(accepted)}, got {engine!r}")
+    if engine in ("auto", "compiled"):
+        return "compiled" if use_compiled(engine) else "numpy"
+    return engine

@@ -27,7 +27,6 @@ gains unchanged (certainty equivalence of the full-information game) and adds
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import math
 import weakref
@@ -37,7 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ._checks import first_non_finite, offsets
-from ._optional import available
+from ._optional import EngineName, resolve_engine_name
 from .errors import NotFiniteError, NotPositiveDefiniteError, SolverError, SparseLQGError
 from .game import LQGame
 from .numerics import (
@@ -121,8 +120,8 @@ class NashStrategy(NamedTuple):
         return f"<p><b>NashStrategy</b></p><table>{cells}</table>"
 
 
-def solve_feedback_nash(game: LQGame, certify: bool = False, compiled: bool = False
-                        ) -> NashStrategy:
+def solve_feedback_nash(game: LQGame, certify: bool = False, *,
+                        engine: EngineName = "numpy") -> NashStrategy:
     """Solve the coupled Riccati recursion of the feedback Nash equilibrium.
 
     Parameters
@@ -130,12 +129,15 @@ def solve_feedback_nash(game: LQGame, certify: bool = False, compiled: bool = Fa
     game : LQGame
     certify : bool
         Also compute :func:`best_response_residual` (stored in ``.certificate``).
-    compiled : bool
-        Run the recursion's compiled twin (numba, :func:`_compiled_recursion`: the same
-        equations to round-off, ~20 times faster on small games; the iterative LQ games
-        use it). Whatever it cannot settle (a failed second-order condition, a badly
+    engine : {"numpy", "auto", "compiled"}
+        ``"numpy"`` (default) the Python recursion, which the paper's results use;
+        ``"compiled"`` its compiled twin (numba,
+        :func:`sparselqg._compiled.nash.recursion`: the same equations to round-off,
+        ~20 times faster on small games; the iterative LQ games use it), ``"auto"``
+        the twin where numba is installed (:func:`sparselqg._optional.resolve_engine_name`).
+        Whatever the twin cannot settle (a failed second-order condition, a badly
         conditioned step, an overflow) it hands back to the Python recursion, which
-        raises the error below; the paper's results use the Python one.
+        raises the error below.
 
     Raises
     ------
@@ -148,14 +150,13 @@ def solve_feedback_nash(game: LQGame, certify: bool = False, compiled: bool = Fa
         When the recursion overflows (an unbounded game over a long horizon, or
         numbers too large), naming the quantity, the player and the step.
     """
+    compiled = resolve_engine_name(engine) == "compiled"
     # overflow is checked step by step (_check_step) and raised, not warned about;
     # a small game's solves on one BLAS thread, as the design's
     small = game.n_states <= SINGLE_THREAD_SIZE
     with (single_blas_thread() if small else contextlib.nullcontext(),
           np.errstate(over="ignore", invalid="ignore")):
-        # without numba (the [fast] extra) the Python recursion: the same equations
-        strategy = ((compiled and available("numba") and _compiled_recursion(game))
-                    or _nash_recursion(game))
+        strategy = (compiled and _compiled_recursion(game)) or _nash_recursion(game)
     if certify:
         strategy = strategy._replace(certificate=best_response_residual(game, strategy))
     return strategy
@@ -257,86 +258,23 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
 
 def _compiled_recursion(game: LQGame) -> NashStrategy | None:
     """The recursion of :func:`_nash_recursion` by its compiled twin
-    (:func:`_recursion_kernel`), or None where the twin hands the game back: a
-    second-order condition fails, a step's exact reciprocal 1-norm condition number
+    (:func:`sparselqg._compiled.nash.recursion`), or None where the twin hands the
+    game back: a second-order condition fails, a step's exact reciprocal 1-norm condition number
     is below 10·:data:`RCOND_MIN` (LAPACK's estimate, which the Python recursion
     tests, is never below the exact one), or a quantity is not finite."""
+    from ._compiled.nash import recursion  # numba loads on first use
+
     bounds = np.array([0, *np.cumsum(game.control_dims)], dtype=np.int64)
     arrays = [np.ascontiguousarray(a, dtype=float) for a in (
         game.A, game.B, game.Q, game.q, game.R, game.r, game.S, game.d, game.W, game.c)]
     try:
-        Gamma, alpha, P, p, kappa, settled = _compiled_kernel()(*arrays, bounds,
-                                                                10.0 * RCOND_MIN)
+        Gamma, alpha, P, p, kappa, settled = recursion(*arrays, bounds, 10.0 * RCOND_MIN)
     except np.linalg.LinAlgError:       # a singular step: the Python recursion says so
         return None
     if not settled:
         return None
     return NashStrategy(Gamma, alpha, P, p, kappa, None, game.state_dims, game.control_dims,
                         game.fingerprint)
-
-
-@functools.cache
-def _compiled_kernel():
-    """:func:`_recursion_kernel` compiled by numba (on first use; cached on disk)."""
-    import numba
-
-    from ._compiled import OPTIONS
-    return numba.njit(**OPTIONS)(_recursion_kernel)
-
-
-def _recursion_kernel(A, B, Q, q, R, r, S, d, W, c, bounds, rcond_min):
-    """The compiled twin's source (numba; the equations of :func:`_nash_recursion`,
-    term by term): ``(Γ, α, P, p, κ, settled)``, ``settled`` False where it stopped
-    (see :func:`_compiled_recursion`)."""
-    T, n, m = B.shape[0], B.shape[1], B.shape[2]
-    N = Q.shape[0]
-    Gamma, alpha = np.zeros((T, m, n)), np.zeros((T, m))
-    P, p, kappa = np.zeros((N, T + 1, n, n)), np.zeros((N, T + 1, n)), np.zeros((N, T + 1))
-    P[:, T], p[:, T], kappa[:, T] = Q[:, T], q[:, T], c[:, T]
-    for t in range(T - 1, -1, -1):
-        At, Bt, dt = A[t], B[t], d[t]
-        H, Y = np.empty((m, m)), np.empty((m, n + 1))
-        for i in range(N):
-            a, b = bounds[i], bounds[i + 1]
-            Bi_T = np.ascontiguousarray(Bt[:, a:b].T)
-            Bi_P = Bi_T @ P[i, t + 1]
-            H[a:b] = R[i, t, a:b, :] + Bi_P @ Bt
-            Y[a:b, :n] = Bi_P @ At + np.ascontiguousarray(S[i, t][:, a:b].T)
-            Y[a:b, n] = Bi_T @ (p[i, t + 1] + P[i, t + 1] @ dt) + r[i, t, a:b]
-        if not (np.isfinite(H).all() and np.isfinite(Y).all()):
-            return Gamma, alpha, P, p, kappa, False
-        for i in range(N):       # the second-order conditions: Cholesky of the upper
-            a, k = bounds[i], bounds[i + 1] - bounds[i]   # triangle, as LAPACK's dpotrf
-            U = np.zeros((k, k))
-            for j in range(k):
-                pivot = H[a + j, a + j] - np.sum(U[:j, j] ** 2)
-                if not pivot > 0.0:
-                    return Gamma, alpha, P, p, kappa, False
-                U[j, j] = np.sqrt(pivot)
-                for col in range(j + 1, k):
-                    U[j, col] = (H[a + j, a + col] - np.sum(U[:j, j] * U[:j, col])) / U[j, j]
-        norm_1 = np.abs(H).sum(axis=0).max()
-        inverse_norm_1 = np.abs(np.linalg.inv(H)).sum(axis=0).max()
-        if not 1.0 / (norm_1 * inverse_norm_1) >= rcond_min:
-            return Gamma, alpha, P, p, kappa, False
-        sol = np.linalg.solve(H, Y)
-        G, al = np.ascontiguousarray(sol[:, :n]), np.ascontiguousarray(sol[:, n])
-        Gamma[t], alpha[t] = G, al
-        F = At - Bt @ G                  # closed loop
-        beta = -(Bt @ al) + dt           # closed-loop offset
-        for i in range(N):
-            Ri, ri, Pn, pn = R[i, t], r[i, t], P[i, t + 1], p[i, t + 1]
-            SG = S[i, t] @ G             # u = -Γx - α in x^T S u
-            Pt = Q[i, t] - SG - SG.T + G.T @ Ri @ G + F.T @ Pn @ F
-            P[i, t] = 0.5 * Pt + 0.5 * Pt.T
-            p[i, t] = (q[i, t] - S[i, t] @ al + G.T @ (Ri @ al - ri)
-                       + F.T @ (pn + Pn @ beta))
-            kappa[i, t] = (kappa[i, t + 1] + c[i, t] + 0.5 * (al @ (Ri @ al)) - ri @ al
-                           + 0.5 * (beta @ (Pn @ beta)) + pn @ beta + 0.5 * np.sum(Pn * W[t]))
-            if not (np.isfinite(P[i, t]).all() and np.isfinite(p[i, t]).all()
-                    and np.isfinite(kappa[i, t])):
-                return Gamma, alpha, P, p, kappa, False
-    return Gamma, alpha, P, p, kappa, True
 
 
 def check_strategy(game: LQGame, strategy: NashStrategy) -> None:

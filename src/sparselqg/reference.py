@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import block_diag
 
-from .design import EstimatorDesign
-from .design import _naming as naming  # the design loop's wording of an agent's error
+from .design.inputs import naming  # the design loop's wording of an agent's error
+from .design.result import EstimatorDesign
 from .gains import optimal_gain, reset_rule
 from .game import LQGame
 from .lasso import group_lasso_gain
@@ -106,7 +106,9 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations, pri
            regularization, r_th: float = 0.5, solver: str = "native") -> EstimatorDesign:
     """Algorithm 1's estimation part, step by step: the design that
     :func:`sparselqg.design_estimator` computes, with every field filled (the
-    stacked covariances and the optimal gains included).
+    stacked covariances and the optimal gains included). ``regularization`` is a
+    schedule (:mod:`sparselqg.regularization`) or λ itself, a list of one
+    (T+1, P_i) array per agent.
 
     Examples
     --------
@@ -126,7 +128,10 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations, pri
     """
     T, n, N = game.horizon, game.n_states, game.n_players
     groups = observations.groups
-    lam = schedule(regularization, strategy, observations)
+    # a schedule, or its λ already evaluated, one (T+1, P_i) array per agent (what
+    # design_estimator hands every engine: the sensor costs applied)
+    given = isinstance(regularization, list)
+    lam = regularization if given else schedule(regularization, strategy, observations)
     Sigma_prior = np.kron(np.ones((N, N)), prior_cov)                   # convention 2
     priors, posts, steps = [], [], []
     for t in range(T + 1):
@@ -144,7 +149,8 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations, pri
         posts.append(Sigma_post)
         steps.append(step)
     return _assembled(np.array(priors), np.array(posts), steps, lam, r_th,
-                      f"group lasso, {describe(regularization)}, solver {solver}")
+                      f"group lasso, {'λ given' if given else describe(regularization)}, "
+                      f"solver {solver}")
 
 
 def _assembled(priors, posts, steps, lam, r_th, method) -> EstimatorDesign:

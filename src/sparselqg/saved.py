@@ -51,6 +51,7 @@ import numpy as np
 from ._checks import physical_memory
 from ._files import atomic_write_bytes, open_regular
 from ._version import __version__
+from .design.result import register_writer
 from .errors import DimensionError, NotFiniteError, SparseLQGError
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "FIELDS", "MAX_HEADER_BYTES", "save", "load",
@@ -211,7 +212,7 @@ def save(path: str | os.PathLike, *, design=None, strategy=None, game=None,
         given as the design or the strategy, a design made for another game,
         strategy or observations than those given, an empty path or a folder.
     """
-    from .design import EstimatorDesign, check_made_for
+    from .design.result import EstimatorDesign, check_made_for
     from .nash import NashStrategy, check_strategy
 
     if design is None and strategy is None:
@@ -482,7 +483,7 @@ def _check_header(where: str, header: dict, n_members: int) -> dict:
 
 def _required(kind: str) -> list[str]:
     """The fields of the class that have no default (a file must give them)."""
-    from .design import EstimatorDesign
+    from .design.result import EstimatorDesign
     from .nash import NashStrategy
 
     if kind == "design":
@@ -525,7 +526,7 @@ def _check_field(where: str, key: str, array_name: str, description, field: Fiel
         value = description.get("value")
         _check_value(where, f"{key}.value", value, field.value_type)
         if isinstance(value, dict):
-            from .design import MADE_FOR
+            from .design.result import MADE_FOR
 
             _mapping(where, f"{key}.value", value, (), MADE_FOR)
             for name, fingerprint in value.items():
@@ -762,7 +763,7 @@ def load(path: str | os.PathLike, *, game=None, observations=None) -> dict:
 
 def _load(path, game, observations) -> tuple[dict, dict, dict]:
     """The header, the arrays and what :func:`load` returns."""
-    from .design import EstimatorDesign
+    from .design.result import EstimatorDesign
     from .nash import NashStrategy
 
     where = os.fspath(path)
@@ -816,3 +817,7 @@ def _one(path, kind, contents):
         raise SparseLQGError(f"{os.fspath(path)} holds no {kind} (it holds "
                              f"{', '.join(contents) or 'nothing'})")
     return contents[kind]
+
+
+# EstimatorDesign.save writes with it (the result types import no file format)
+register_writer(save)

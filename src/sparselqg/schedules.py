@@ -413,7 +413,7 @@ def schedule_chooser(schedule: Schedule, gains: str = "paper", engine: str = "co
     gain = GAINS[gains]
 
     def choose(t, batch, Sigma_prior, C, V, states):
-        S, M, K_star = batch_prior(Sigma_prior, C, V, engine == "compiled")
+        S, M, K_star = batch_prior(Sigma_prior, C, V, engine=engine)
         used = schedule.select(t, batch, S, M, K_star, gain)
         columns = np.repeat(used, batch.groups, axis=1)
         K = np.stack([gain(S[j], M[j], K_star[j], columns[j]) for j in range(len(used))])

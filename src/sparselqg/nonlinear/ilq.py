@@ -44,7 +44,7 @@ Each iteration is one compiled call on raw arrays (:attr:`Kernels.iterate`: the
 approximation, the LQ game's strategy by the Nash recursion's JAX twin
 :mod:`~sparselqg.nonlinear.nash_jax`, the line search's rollouts at once); the
 validated LQ game of the result and its strategy are built once, about the final
-nominal (:func:`linearized_game`, ``solve_feedback_nash(..., compiled=True)``).
+nominal (:func:`linearized_game`, ``solve_feedback_nash(..., engine="auto")``).
 """
 
 from __future__ import annotations
@@ -220,12 +220,12 @@ def _solve_subproblem(game, approximation, curvature, regularization, damping, f
         try:
             lq = linearized_game(game, approximation, curvature=curvature,
                                  regularization=DAMPINGS[level], damping=damping)
-            return lq, solve_feedback_nash(lq, compiled=True), level
+            return lq, solve_feedback_nash(lq, engine="auto"), level
         except NotPositiveDefiniteError:
             pass
     lq = linearized_game(game, approximation, curvature=curvature, convexify=True,
                          regularization=regularization, damping=damping)
-    return lq, solve_feedback_nash(lq, compiled=True), len(DAMPINGS)
+    return lq, solve_feedback_nash(lq, engine="auto"), len(DAMPINGS)
 
 
 def _solve_iteration(kernels, trajectory, gains, second, damping, regularization, first,
