@@ -6,6 +6,8 @@ through them:
 
 * :mod:`~sparselqg.studies.cases`: a scenario file (TOML, ``.npz`` matrices) or a
   built-in scenario's name, read into a run;
+* :mod:`~sparselqg.studies.tables`: a file's TOML tables checked against their
+  schemas, errors prefixed with the key they concern;
 * :mod:`~sparselqg.studies.experiment`: the paper's four cases and a scenario
   file's run: design, simulate, summarise;
 * :mod:`~sparselqg.studies.sweep`: a sweep file's grid of runs, for every seed,

@@ -14,7 +14,6 @@ Unknown keys and wrong types are errors naming the key; syntax errors name the l
 
 from __future__ import annotations
 
-import contextlib
 import io
 import re
 import tomllib
@@ -37,12 +36,12 @@ from ..regularization import (
     sensor_targets,
 )
 from ..scenarios.base import Scenario
+from .tables import NUMBER, check_table, keyed, prefixed, type_name
 
 __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
            "regularization_from_table", "run_scenario_file", "scenario_inputs", "BUILTINS",
            "SHIPPED", "shipped_file", "scenario_path"]
 
-NUMBER = (int, float)
 #: A factory parameter's annotation -> the TOML types it accepts.
 _ANNOTATION_TYPES = {"int": int, "float": NUMBER, "str": str, "bool": bool}
 
@@ -125,65 +124,6 @@ def scenario_path(argument: str, command: str = "run") -> Path:
     return shipped_file(argument)
 
 
-@contextlib.contextmanager
-def prefixed(prefix: str):
-    """Errors raised inside start with ``prefix`` (a file, a key), same class."""
-    try:
-        yield
-    except SparseLQGError as exc:
-        if not prefix:
-            raise
-        raise type(exc)(f"{prefix}{exc}") from None
-
-
-def _leading_name(message: str) -> str:
-    """The array or parameter a message starts with: ``Q`` of ``"Q[1] at t=0 ..."``."""
-    match = re.match(r"[A-Za-z_][A-Za-z_0-9]*", message)
-    return match.group(0) if match else ""
-
-
-@contextlib.contextmanager
-def keyed(table: str, keys):
-    """Errors of a constructor fed from ``[table]`` start with the key they concern:
-    ``game.Q: Q[1] at t=0 ...`` where the message names one of ``keys``, else
-    ``game: ...``."""
-    try:
-        yield
-    except SparseLQGError as exc:
-        name = _leading_name(str(exc))
-        key = f"{table}.{name}" if name in keys else table
-        raise type(exc)(f"{key}: {exc}") from None
-
-
-def _type_name(types) -> str:
-    names = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
-             list: "an array", dict: "a table"}
-    types = types if isinstance(types, tuple) else (types,)
-    if int in types and float in types:
-        types = tuple(t for t in types if t is not int)     # "a number", not "an integer or ..."
-    return " or ".join(dict.fromkeys(names.get(t, t.__name__) for t in types))
-
-
-def _check_table(where: str, table: dict, schema: dict, required=()) -> None:
-    """Every key known, every value of its type (bool is not a number)."""
-    if not isinstance(table, dict):
-        raise ScenarioError(f"{where} must be a table")
-    for key, value in table.items():
-        if key not in schema:
-            raise ScenarioError(f"unknown key '{where}.{key}' (allowed: {', '.join(schema)})")
-        types = schema[key]
-        if types is None:
-            continue
-        types_t = types if isinstance(types, tuple) else (types,)
-        if isinstance(value, bool) and bool not in types_t:
-            raise ScenarioError(f"'{where}.{key}' must be {_type_name(types)}, got {value!r}")
-        if not isinstance(value, types_t):
-            raise ScenarioError(f"'{where}.{key}' must be {_type_name(types)}, got {value!r}")
-    for key in required:
-        if key not in table:
-            raise ScenarioError(f"'{where}' needs the key '{key}'")
-
-
 REGULARIZATION_SCHEMA = {"kind": str, "value": (*NUMBER, list), "L1": NUMBER, "L2": NUMBER,
                          "zero_tol": NUMBER}
 DESIGN_SCHEMA = {"r_th": NUMBER, "solver": str, "penalty": str, "sensor_costs": list}
@@ -201,7 +141,7 @@ PRIOR_SCHEMA = {"file": str, "mean": list, "cov": list}
 def regularization_from_table(table: dict, where: str = "regularization", sensor_targets=None):
     """``{kind = "constant", value = 50}`` or ``{kind = "adaptive", L1, L2}``
     -> (schedule, label)."""
-    _check_table(where, table, REGULARIZATION_SCHEMA, required=("kind",))
+    check_table(where, table, REGULARIZATION_SCHEMA, required=("kind",))
     kind = table["kind"]
     if kind == "constant":
         allowed = {"kind", "value"}
@@ -273,16 +213,15 @@ def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
         # the factories' scalar parameters, by their annotations: 'scenario.dt' must be a number
         expected = _ANNOTATION_TYPES.get(str(params[key].annotation).replace(" | None", ""))
         if expected is not None and (isinstance(value, bool) or not isinstance(value, expected)):
-            raise ScenarioError(f"'scenario.{key}' must be {_type_name(expected)}, "
+            raise ScenarioError(f"'scenario.{key}' must be {type_name(expected)}, "
                                 f"got {value!r}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ScenarioWarning)   # kept in scenario.warnings
         try:
-            return factory(**overrides)
-        except SparseLQGError as exc:
-            name = _leading_name(str(exc))
-            key = f"scenario.{name}" if name in params else "scenario"
-            raise type(exc)(f"{key}: {exc}") from None
+            with keyed("scenario", params):    # 'scenario.horizon: ...'
+                return factory(**overrides)
+        except SparseLQGError:
+            raise
         except (TypeError, ValueError) as exc:     # e.g. a reference that is not numbers
             raise ScenarioError(f"scenario: {exc}") from None
 
@@ -369,9 +308,9 @@ def _custom_scenario(doc: dict, base: Path) -> Scenario:
         if table not in doc:
             raise ScenarioError(f"a custom scenario needs a [{table}] table")
     g, o, p = doc["game"], doc["observations"], doc["prior"]
-    _check_table("game", g, GAME_SCHEMA, required=("state_dims", "control_dims"))
-    _check_table("observations", o, OBS_SCHEMA, required=("groups",))
-    _check_table("prior", p, PRIOR_SCHEMA)
+    check_table("game", g, GAME_SCHEMA, required=("state_dims", "control_dims"))
+    check_table("observations", o, OBS_SCHEMA, required=("groups",))
+    check_table("prior", p, PRIOR_SCHEMA)
     gv = {**(_load_npz(base, "game", g["file"]) if "file" in g else {}), **g}
     ov = {**(_load_npz(base, "observations", o["file"]) if "file" in o else {}), **o}
     pv = {**(_load_npz(base, "prior", p["file"]) if "file" in p else {}), **p}
@@ -448,7 +387,7 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
         reg, label = _regularization(reg_table, scenario)
     with prefixed(in_file):
         for table, schema in (("design", DESIGN_SCHEMA), ("simulation", SIMULATION_SCHEMA)):
-            _check_table(table, doc.get(table, {}), schema)
+            check_table(table, doc.get(table, {}), schema)
     from .._checks import check_r_th
 
     r_th, r_th_key, r_th_file = setting("r_th", "design", 0.5)
@@ -480,7 +419,7 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
 
 def _scenario(doc: dict, base: Path, overrides: dict) -> Scenario:
     """The document's scenario: a built-in one with overrides, or a custom game."""
-    _check_table("(top level)", doc, TOP_SCHEMA)
+    check_table("(top level)", doc, TOP_SCHEMA)
     if "scenario" not in doc:
         if overrides:
             raise ScenarioError(f"a custom scenario has no parameters {sorted(overrides)} "

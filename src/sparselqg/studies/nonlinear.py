@@ -31,8 +31,8 @@ import numpy as np
 
 from ..errors import ScenarioError, ScenarioWarning, SparseLQGError
 from ..regularization import ConstantRegularization, ControlAdaptiveRegularization, number_label
-from .cases import NUMBER, _check_table
 from .outputs import atomic_write_text, write_json
+from .tables import NUMBER, check_table
 
 __all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS", "SensingSetup",
            "sensing_setup", "run_sensing", "sensing_claims", "summary_lines", "peers",
@@ -215,14 +215,14 @@ def vehicle_sensing(fleet: list[Vehicle], names, settings: dict):
 
 def _checked_settings(table) -> dict:
     """``[sensing]`` over the defaults, every key known and every number in range."""
-    _check_table("sensing", table, SENSING_SCHEMA)
+    check_table("sensing", table, SENSING_SCHEMA)
     settings = {**SENSING_DEFAULTS, **table}
     for key in ("gps_sigma", "odometry_sigma", "range_sigma", "bearing_sigma", "r_th"):
         if not np.isfinite(settings[key]) or settings[key] <= 0:
             raise ScenarioError(f"'sensing.{key}' must be a positive number, got "
                                 f"{settings[key]!r}")
     for key in ("process_std", "prior_std"):
-        _check_table(f"sensing.{key}", table.get(key, {}), STD_SCHEMA)
+        check_table(f"sensing.{key}", table.get(key, {}), STD_SCHEMA)
         settings[key] = {**SENSING_DEFAULTS[key], **table.get(key, {})}
         for kind, value in settings[key].items():
             if not np.isfinite(value) or value < 0:
@@ -259,7 +259,7 @@ def _cases(settings: dict, targets) -> dict:
              for v in settings["lambdas"]}
     if settings["adaptive"] is not None:
         table = settings["adaptive"]
-        _check_table("sensing.adaptive", table, {"L1": NUMBER, "L2": NUMBER},
+        check_table("sensing.adaptive", table, {"L1": NUMBER, "L2": NUMBER},
                      required=("L1", "L2"))
         try:
             cases["adaptive"] = ControlAdaptiveRegularization(table["L1"], table["L2"],
@@ -817,9 +817,9 @@ def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 
-    from .plots import PAGE_WIDTH_IN, PANEL_LETTERS, STYLE, _colors, _finish
+    from .plots import PAGE_WIDTH_IN, PANEL_LETTERS, STYLE, finish_figure, series_colors
     fleet = vehicles(setup.game)
-    colors = _colors(len(fleet))
+    colors = series_colors(len(fleet))
     ncols = min(len(cases), 3)
     nrows = math.ceil(len(cases) / ncols)
     with matplotlib.rc_context(STYLE):
@@ -859,7 +859,7 @@ def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
                     Line2D([], [], color="0.3", lw=0.4, label="range–bearing read")]
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
                    frameon=False)
-        return _finish(fig, stem)
+        return finish_figure(fig, stem)
 
 
 def _extent(nominal: np.ndarray, cases: dict, columns: list) -> tuple[float, float]:
@@ -878,8 +878,8 @@ def consistency_figure(setup: SensingSetup, cases: dict, dt: float, stem):
     import matplotlib
     from matplotlib.figure import Figure
 
-    from .plots import PAGE_WIDTH_IN, PANEL_LETTERS, STYLE, _colors, _finish
-    colors = _colors(len(setup.agent_names))
+    from .plots import PAGE_WIDTH_IN, PANEL_LETTERS, STYLE, finish_figure, series_colors
+    colors = series_colors(len(setup.agent_names))
     with matplotlib.rc_context(STYLE):
         fig = Figure(figsize=(PAGE_WIDTH_IN, 1.9), layout="constrained")
         axes = fig.subplots(1, len(cases), sharey=True, squeeze=False)[0]
@@ -895,7 +895,7 @@ def consistency_figure(setup: SensingSetup, cases: dict, dt: float, stem):
             ax.grid(True)
         axes[0].set_ylabel("average NEES / n")
         axes[0].legend(fontsize=6)
-        return _finish(fig, stem)
+        return finish_figure(fig, stem)
 
 
 def _trajectory_figure(scenario, states: np.ndarray, path: Path) -> None:

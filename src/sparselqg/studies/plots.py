@@ -76,7 +76,7 @@ STYLE = {
 }
 
 
-def _colors(count: int) -> list:
+def series_colors(count: int) -> list:
     """``count`` distinct colours, from matplotlib's tab10 (tab20 beyond ten)."""
     cmap = matplotlib.colormaps["tab10" if count <= 10 else "tab20"]
     return [cmap(k % cmap.N) for k in range(count)]
@@ -107,7 +107,7 @@ def _legend_below(fig: Figure, handles: list) -> None:
         legend.remove()
 
 
-def _finish(fig: Figure, stem: str | os.PathLike | None) -> Figure:
+def finish_figure(fig: Figure, stem: str | os.PathLike | None) -> Figure:
     """``fig``, written to ``<stem>.png`` and ``<stem>.pdf`` first when ``stem`` is
     given (called inside the style's context: the PDF reads its font type there)."""
     if stem is not None:
@@ -275,7 +275,7 @@ def plot_sensor_usage(
     n_steps = steps.pop()
     time = np.arange(n_steps) * dt
     unique_names = list(dict.fromkeys(name for i in agents for name in sensor_names[i]))
-    color_of = dict(zip(unique_names, _colors(len(unique_names)), strict=True))
+    color_of = dict(zip(unique_names, series_colors(len(unique_names)), strict=True))
 
     with matplotlib.rc_context(STYLE):
         height_ratios = []
@@ -346,7 +346,7 @@ def plot_sensor_usage(
             shown = ", ".join(agent_names[i] for i in agents)
             fig.suptitle(f"agents shown: {shown} (of {len(agent_names)})")
         fig.align_ylabels()
-        return _finish(fig, stem)
+        return finish_figure(fig, stem)
 
 
 def plot_adaptive_lambda(
@@ -397,7 +397,7 @@ def plot_adaptive_lambda(
             f"{len(lam)}, {len(gain_norms)} and {len(agent_names)}"
         )
     unique_names = list(dict.fromkeys(name for names in sensor_names for name in names))
-    color_of = dict(zip(unique_names, _colors(len(unique_names)), strict=True))
+    color_of = dict(zip(unique_names, series_colors(len(unique_names)), strict=True))
 
     with matplotlib.rc_context(STYLE):
         fig = Figure(figsize=(PAGE_WIDTH_IN, 0.6 + 1.5 * len(lam)), layout="constrained")
@@ -459,7 +459,7 @@ def plot_adaptive_lambda(
             )
         )
         _legend_below(fig, handles)
-        return _finish(fig, stem)
+        return finish_figure(fig, stem)
 
 
 def plot_trajectories(
@@ -516,7 +516,7 @@ def plot_trajectories(
             x_mean = np.asarray(data["x_mean"]) if "x_mean" in data else x.mean(axis=0)
             n_robots = x.shape[2] // 4
             names = robot_names or [f"R{j + 1}" for j in range(n_robots)]
-            colors = _colors(n_robots)
+            colors = series_colors(n_robots)
             ax = axes[k]
             ax.plot(
                 reference[:, 0], reference[:, 1], color="black", linestyle="--", lw=0.9, zorder=3
@@ -553,7 +553,7 @@ def plot_trajectories(
             Line2D([], [], color="black", lw=0.9, linestyle="--", label="reference (leader)"),
         ]
         _legend_below(fig, handles)
-        return _finish(fig, stem)
+        return finish_figure(fig, stem)
 
 
 def plot_tradeoff(
@@ -597,7 +597,7 @@ def plot_tradeoff(
     usage, cost = _points(usage, cost, labels=labels, groups=groups)
     group_of_point = list(groups) if groups is not None else ["designs"] * usage.size
     group_names = list(dict.fromkeys(group_of_point))
-    color_of = dict(zip(group_names, _colors(len(group_names)), strict=True))
+    color_of = dict(zip(group_names, series_colors(len(group_names)), strict=True))
 
     with matplotlib.rc_context(STYLE):
         fig = Figure(figsize=(PAGE_WIDTH_IN, 3.4), layout="constrained")
@@ -636,7 +636,7 @@ def plot_tradeoff(
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
         if labels is not None:
             _place_labels(fig, ax, usage, cost, labels)
-        return _finish(fig, stem)
+        return finish_figure(fig, stem)
 
 
 def _place_labels(fig: Figure, ax, usage: np.ndarray, cost: np.ndarray, labels) -> None:
@@ -733,7 +733,7 @@ def plot_comparison(
     """
     usage, cost = _points(usage, cost, methods=methods, gains=gains)
     method_names = list(dict.fromkeys(methods))
-    color_of = dict(zip(method_names, _colors(len(method_names)), strict=True))
+    color_of = dict(zip(method_names, series_colors(len(method_names)), strict=True))
     curves = list(dict.fromkeys(zip(methods, gains, strict=True)))
     front = pareto_front(usage, cost)
     finite = cost[np.isfinite(cost)]
@@ -774,4 +774,4 @@ def plot_comparison(
         handles.append(Line2D([], [], color="black", lw=0.7, drawstyle="steps-post",
                               label="Pareto front (all)"))
         fig.legend(handles=handles, loc="outside right center", frameon=False)
-        return _finish(fig, stem)
+        return finish_figure(fig, stem)
