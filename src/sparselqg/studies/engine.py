@@ -483,7 +483,9 @@ def run_tasks(function, tasks, store, *, describe, in_process: bool,
                     worker_timeout=worker_timeout))
             else:
                 wait_for_a_worker(client, worker_timeout)
-            scattered = [client.scatter(value, broadcast=True) for value in shared]
+            # each value in a list of its own: scatter splits a dict or a list it is
+            # given into one piece per item, and the task would get futures
+            scattered = [client.scatter([value], broadcast=True)[0] for value in shared]
             futures = [client.submit(function, task, *scattered,
                                      key=None if key is None else key(task))
                        for task in tasks]

@@ -42,7 +42,8 @@ import numpy as np
 
 from .._version import __version__
 from ..errors import ScenarioError, SparseLQGError
-from .cases import BUILTINS, parse_run_spec, read_toml
+from . import nonlinear_sweep
+from .cases import BUILTINS, SHIPPED, parse_run_spec, read_toml, shipped_file
 from .engine import (
     CONNECT_TIMEOUT,
     IN_PROCESS,
@@ -77,10 +78,13 @@ __all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "
 #: Keys that set how a run is designed and simulated rather than the scenario.
 RUN_KEYS = ("regularization", "r_th", "solver", "penalty", "rollouts")
 
+#: The keys that only a sweep of a ``[nonlinear]`` scenario has (docs/sweeps.md).
+NONLINEAR_ONLY_KEYS = ("linearization", "noise_scale")
+
 #: The top-level keys of a sweep file and their TOML types.
 SWEEP_SCHEMA = {"scenario": str, "rollouts": int, "seeds": list, "solver": str,
                 "penalty": str, "r_th": (int, float), "regularization": dict,
-                "overrides": dict,
+                "linearization": str, "noise_scale": (int, float), "overrides": dict,
                 "grid": dict}
 
 #: The tables of a custom scenario whose ``file`` names a matrix file (``.npz``).
@@ -230,6 +234,9 @@ class Sweep:
         (``"matrix_files"``) and the package version (``"sparselqg"``).
     tasks : tuple of SweepTask
         Grid order (the first key varies slowest), then seed order.
+    nonlinear : bool
+        Whether the scenario is a ``[nonlinear]`` file's (its tasks design about the
+        nominal of an iterative LQ game, :mod:`sparselqg.studies.nonlinear_sweep`).
     """
 
     source: Path
@@ -238,14 +245,22 @@ class Sweep:
     n_players: int
     resolved: dict
     tasks: tuple
+    nonlinear: bool = False
 
     @property
     def columns(self) -> list[str]:
         """The header of ``results.csv``."""
-        costs = [f"mean_cost_R{i + 1}" for i in range(self.n_players)]
-        exact = [f"expected_cost_R{i + 1}" for i in range(self.n_players)]
-        return [*self.grid, "seed", "sensor_usage", *costs, "mean_cost", *exact,
-                "expected_cost", "mean_trace_Sigma_post"]
+        return [*self.grid, "seed", *_number_columns(self.nonlinear, self.n_players)]
+
+
+def _number_columns(nonlinear: bool, n_players: int) -> list[str]:
+    """The numbers of a row of ``n_players`` players, in ``results.csv``'s order."""
+    if nonlinear:
+        return nonlinear_sweep.number_columns(n_players)
+    costs = [f"mean_cost_R{i + 1}" for i in range(n_players)]
+    exact = [f"expected_cost_R{i + 1}" for i in range(n_players)]
+    return ["sensor_usage", *costs, "mean_cost", *exact, "expected_cost",
+            "mean_trace_Sigma_post"]
 
 
 def _check_sweep_doc(doc: dict, source: str) -> None:
@@ -277,7 +292,7 @@ def _check_sweep_doc(doc: dict, source: str) -> None:
             raise ScenarioError(f"{source}: 'seeds' lists a seed twice: {seeds}")
     overrides = doc.get("overrides", {})
     for key in overrides:
-        if key in RUN_KEYS or key == "seed":
+        if key in RUN_KEYS or key in NONLINEAR_ONLY_KEYS or key == "seed":
             raise ScenarioError(f"{source}: 'overrides.{key}' is not a scenario parameter: "
                                 f"give '{key}' at the top level (or 'seeds')")
     for key, values in doc.get("grid", {}).items():
@@ -308,6 +323,8 @@ def _scenario_document(name: str, sweep_folder: Path, source: str) -> tuple[dict
     if name in BUILTINS:
         return {"scenario": {"builtin": name}}, sweep_folder, name
     path = (sweep_folder / name).resolve()
+    if not path.exists() and SHIPPED.get(name, ("",))[0] == "run":
+        path = shipped_file(name)       # a shipped scenario's name: unicycle_formation_sensing
     if not path.exists():       # a folder or a named pipe: read_toml says which
         raise ScenarioError(f"{source}: 'scenario' = {name!r} is neither a built-in scenario "
                             f"({', '.join(BUILTINS)}) nor a file (no such file {path})")
@@ -383,35 +400,95 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     _check_sweep_doc(doc, source)
     scenario_doc, base, scenario_source = _scenario_document(doc["scenario"],
                                                              path.parent.resolve(), source)
-    fixed = {**doc.get("overrides", {}), **{k: doc[k] for k in RUN_KEYS if k in doc}}
+    nonlinear = "nonlinear" in scenario_doc
+    _check_kind(doc, source, scenario_doc, scenario_source, nonlinear)
+    run_keys = nonlinear_sweep.RUN_KEYS if nonlinear else RUN_KEYS
+    fixed = {**doc.get("overrides", {}), **{k: doc[k] for k in run_keys if k in doc}}
     grid = doc.get("grid", {})
-    base_spec = _parse(source, scenario_doc, base, scenario_source, fixed)
+    if nonlinear:
+        def check(where: str, overrides: dict, whole: bool) -> _Checked:
+            return _nonlinear_point(where, scenario_doc, overrides)
+    else:
+        def check(where: str, overrides: dict, whole: bool) -> _Checked:
+            return _linear_point(where, scenario_doc, base, scenario_source, overrides, whole)
+    base_check = check(source, fixed, False)
     for key, values in grid.items():
-        specs = [_parse(f"{source}: 'grid.{key}' = {value!r}", scenario_doc, base,
-                        scenario_source, {**fixed, key: value}) for value in values]
+        checks = [check(f"{source}: 'grid.{key}' = {value!r}", {**fixed, key: value}, False)
+                  for value in values]
         if key == "regularization":
             _check_regularization_labels(source, values,
-                                         [spec.regularization_label for spec in specs])
+                                         [checked.regularization_label for checked in checks])
     resolved = {"sweep": doc, "scenario": scenario_doc,
                 "scenario_file": None if scenario_source in BUILTINS else scenario_source,
                 "matrix_files": _matrix_files(scenario_doc, base), "sparselqg": __version__}
     inputs = _inputs_digest(resolved)
-    seeds = tuple(doc.get("seeds", [base_spec.seed]))
+    seeds = tuple(doc.get("seeds", [base_check.seed]))
     n_players = 0
     tasks = []
     for values in itertools.product(*grid.values()):
         point = dict(zip(grid, values, strict=True))
-        spec = _parse(f"{source}: grid point {_canonical_json(point)}", scenario_doc, base,
-                      scenario_source, {**fixed, **point})
-        n_players = max(n_players, spec.scenario.game.n_players)
-        if spec.penalty == "paper":       # said here, once, not by every worker
-            from ..design import warn_of_mixed_noise
-
-            warn_of_mixed_noise(spec.scenario.observations)
+        checked = check(f"{source}: grid point {_canonical_json(point)}", {**fixed, **point},
+                        True)
+        n_players = max(n_players, checked.n_players)
         tasks.extend(SweepTask(_task_id(point, seed, fixed, inputs), point, seed, fixed,
                                scenario_doc, str(base), scenario_source, inputs,
                                resolved["matrix_files"]) for seed in seeds)
-    return Sweep(path, grid, seeds, n_players, resolved, tuple(tasks))
+    return Sweep(path, grid, seeds, n_players, resolved, tuple(tasks), nonlinear)
+
+
+@dataclass(frozen=True)
+class _Checked:
+    """What :func:`load_sweep` keeps of a checked point: its game's players, its
+    regularisation's label and its seed."""
+
+    n_players: int
+    regularization_label: str
+    seed: int
+
+
+def _linear_point(where: str, scenario_doc: dict, base: Path, scenario_source: str,
+                  overrides: dict, whole: bool) -> _Checked:
+    """A point of a linear sweep parsed (:func:`parse_run_spec`); a whole grid point
+    with the paper's penalty warns of mixed noise here, once, not on every worker."""
+    spec = _parse(where, scenario_doc, base, scenario_source, overrides)
+    if whole and spec.penalty == "paper":
+        from ..design import warn_of_mixed_noise
+
+        warn_of_mixed_noise(spec.scenario.observations)
+    return _Checked(spec.scenario.game.n_players, spec.regularization_label, spec.seed)
+
+
+def _nonlinear_point(where: str, scenario_doc: dict, overrides: dict) -> _Checked:
+    """A point of a nonlinear sweep checked, its game and sensing built (once per
+    process, :func:`~sparselqg.studies.nonlinear_sweep.sensing_setup_of`)."""
+    try:
+        point = nonlinear_sweep.parse_point(scenario_doc, overrides)
+        setup = nonlinear_sweep.sensing_setup_of(point)
+        _, label = nonlinear_sweep.regularization_of(point, setup)
+    except SparseLQGError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    return _Checked(setup.game.n_players, label, point.seed)
+
+
+def _check_kind(doc: dict, source: str, scenario_doc: dict, scenario_source: str,
+                nonlinear: bool) -> None:
+    """The keys a sweep's kind of scenario has: a nonlinear sweep's scenario file has
+    its [sensing] and every key of the sweep is one it varies; a linear sweep has no
+    ``linearization`` or ``noise_scale``."""
+    tables = [(key, f"{table}.{key}") for table in ("grid", "overrides")
+              for key in doc.get(table, {})]
+    if not nonlinear:
+        for key, where in [(key, key) for key in doc] + tables:
+            if key in NONLINEAR_ONLY_KEYS:
+                raise ScenarioError(f"{source}: '{where}' is for a sweep of a [nonlinear] "
+                                    f"scenario; {scenario_source} is a linear one")
+        return
+    for key, where in tables:
+        try:
+            nonlinear_sweep.check_key(key, where)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{source}: {exc}") from None
+    nonlinear_sweep.check_document(scenario_doc, scenario_source)
 
 
 def _check_matrix_files(task: SweepTask) -> None:
@@ -467,9 +544,7 @@ def run_sweep_task(task: SweepTask) -> dict:
                           spec.regularization, r_th=spec.r_th, solver=spec.solver,
                           n_rollouts=spec.rollouts, seed=spec.seed, keep=(),
                           penalty=spec.penalty, sensor_costs=spec.sensor_costs)
-    row = {key: spec.regularization_label if key == "regularization" else _value_label(value)
-           for key, value in task.point.items()}
-    row["seed"] = task.seed
+    row = _grid_labels(task, spec.regularization_label)
     row["sensor_usage"] = overall_sensor_usage(result.design)
     mean_cost = result.rollouts.mean_cost
     for i, cost in enumerate(mean_cost):
@@ -480,6 +555,61 @@ def run_sweep_task(task: SweepTask) -> dict:
     row["expected_cost"] = float(np.sum(result.expected_cost))
     row["mean_trace_Sigma_post"] = float(np.mean(mean_trace_post(result.design)))
     return row
+
+
+def _grid_labels(task: SweepTask, regularization_label: str) -> dict:
+    """The start of a task's row: each grid value as ``results.csv`` prints it (a
+    regularisation by its label), then the seed."""
+    row: dict = {key: regularization_label if key == "regularization" else _value_label(value)
+                 for key, value in task.point.items()}
+    row["seed"] = task.seed
+    return row
+
+
+def run_nonlinear_sweep_task(task: SweepTask, nominals: dict) -> dict:
+    """Run one task of a nonlinear sweep: design about the nominal, play the closed
+    loop, check the design's covariances
+    (:func:`~sparselqg.studies.nonlinear_sweep.point_numbers`).
+
+    Parameters
+    ----------
+    task : SweepTask
+    nominals : dict
+        :func:`~sparselqg.studies.nonlinear_sweep.nominal_key` -> the
+        :class:`~sparselqg.nonlinear.ILQResult` of every nominal the tasks need,
+        solved once (:func:`solve_nominals`).
+
+    Returns
+    -------
+    dict
+        The row of ``results.csv``: the grid values, ``seed``, and the numbers of
+        :func:`~sparselqg.studies.nonlinear_sweep.point_numbers`.
+    """
+    from .._parallel import one_core
+
+    point = nonlinear_sweep.parse_point(task.scenario_doc, task.overrides)
+    with one_core():
+        label, numbers = nonlinear_sweep.point_numbers(
+            point, nominals[nonlinear_sweep.nominal_key(point)])
+    return {**_grid_labels(task, label), **numbers}
+
+
+def solve_nominals(tasks: list[SweepTask], show_progress: bool = False) -> dict:
+    """Every nominal that ``tasks`` need, each solved once, here (a progress bar on
+    stderr where ``show_progress``): the same nominal for every task wherever it
+    runs. Key -> :class:`~sparselqg.nonlinear.ILQResult`."""
+    from .engine import progress_bar
+
+    points: dict = {}
+    for task in tasks:
+        point = nonlinear_sweep.parse_point(task.scenario_doc, task.overrides)
+        points.setdefault(nonlinear_sweep.nominal_key(point), point)
+    nominals = {}
+    with progress_bar(show_progress, total=len(points), desc="nominal", unit="game") as bar:
+        for key, point in points.items():
+            nominals[key] = nonlinear_sweep.solve_nominal(point)
+            bar.update(1)
+    return nominals
 
 
 # ----------------------------------------------------------------------------- the folder
@@ -624,9 +754,7 @@ def _record_problem(record: dict, task: SweepTask, sweep: Sweep) -> str | None:
     players = sum(1 for key in row if re.fullmatch(r"mean_cost_R\d+", key))
     if not 1 <= players <= sweep.n_players:
         return f"'row' holds the costs of {players} players, not 1 to {sweep.n_players}"
-    costs = [f"{kind}_R{i + 1}" for kind in ("mean_cost", "expected_cost")
-             for i in range(players)]
-    numbers = ["sensor_usage", *costs, "mean_cost", "expected_cost", "mean_trace_Sigma_post"]
+    numbers = _number_columns(sweep.nonlinear, players)
     columns = [*task.point, "seed", *numbers]
     for key in [*columns, *row]:
         if key not in row or key not in columns:
@@ -642,12 +770,19 @@ def _record_problem(record: dict, task: SweepTask, sweep: Sweep) -> str | None:
         if isinstance(value, bool) or not isinstance(value, (int, float)) \
                 or not math.isfinite(value):
             return f"'row.{key}' = {value!r} is not a finite number"
-    if not 0.0 <= row["sensor_usage"] <= 1.0:
-        return f"'row.sensor_usage' = {row['sensor_usage']!r} lies outside [0, 1]"
-    if row["mean_trace_Sigma_post"] < 0:
-        return (f"'row.mean_trace_Sigma_post' = {row['mean_trace_Sigma_post']!r} is negative "
-                "(a covariance's trace)")
+    fractions = nonlinear_sweep.FRACTIONS if sweep.nonlinear else ("sensor_usage",)
+    for key in fractions:
+        if not 0.0 <= row[key] <= 1.0:
+            return f"'row.{key}' = {row[key]!r} lies outside [0, 1]"
+    for key, what in NON_NEGATIVE.items():
+        if key in row and row[key] < 0:
+            return f"'row.{key}' = {row[key]!r} is negative ({what})"
     return None
+
+
+#: The columns of a row that cannot be negative, and what they are.
+NON_NEGATIVE = {"mean_trace_Sigma_post": "a covariance's trace",
+                "mean_nees_over_n": "an average NEES"}
 
 
 def _store_row(out: Path, task: SweepTask, row: dict) -> dict:
@@ -683,21 +818,29 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
     per_point = [ordered[k:k + len(sweep.seeds)]
                  for k in range(0, len(ordered), len(sweep.seeds))]
     usage = [np.mean([row["sensor_usage"] for row in point]) for point in per_point]
-    cost = [np.mean([row["expected_cost"] for row in point]) for point in per_point]
+    # a nonlinear game has no exact expected cost: the Monte Carlo's mean stands for it
+    cost_column = "mean_cost" if sweep.nonlinear else "expected_cost"
+    cost = [np.mean([row[cost_column] for row in point]) for point in per_point]
     labels = None
-    if sweep.grid and len(per_point) <= MAX_LABELLED_POINTS:
+    if (sweep.grid or sweep.nonlinear) and len(per_point) <= MAX_LABELLED_POINTS:
         labels = _coincident_labels(usage, cost, [
-            ", ".join(point[0][key] if key == "regularization" else f"{key}={point[0][key]}"
-                      for key in sweep.grid) for point in per_point])
-    # a colour per kind of regularisation and per penalty, where the grid varies them
-    coloured = [key for key in ("regularization", "penalty") if key in sweep.grid]
+            ", ".join([*(point[0][key] if key == "regularization" else f"{key}={point[0][key]}"
+                         for key in sweep.grid),
+                       *([f"NEES within {np.mean([r['nees_within'] for r in point]):.2f}"]
+                         if sweep.nonlinear else [])]) for point in per_point])
+    # a colour per kind of regularisation, per penalty and per linearisation, where the
+    # grid varies them
+    coloured = [key for key in ("regularization", "penalty", "linearization")
+                if key in sweep.grid]
     groups = [", ".join(point[0][key].split()[0] if key == "regularization"
-                        else f"{point[0][key]} penalty" for key in coloured)
+                        else f"{point[0][key]} {key}" for key in coloured)
               for point in per_point] if coloured else None
     plots.plot_tradeoff(usage, cost, labels, out / TRADEOFF_STEM, pareto=True, groups=groups,
                         title=f"{sweep.source.name}: {len(per_point)} grid point"
                               f"{'s' if len(per_point) != 1 else ''}",
-                        cost_label="exact expected total cost, Σᵢ Jⁱ")
+                        cost_label=("mean total cost over the rollouts, Σᵢ Jⁱ"
+                                    if sweep.nonlinear else
+                                    "exact expected total cost, Σᵢ Jⁱ"))
 
 
 def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
@@ -782,9 +925,15 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
         def store(k: int, row: dict) -> None:
             rows[pending[k].task_id] = _store_row(out, pending[k], row)
 
-        run_tasks(run_sweep_task, pending, store, describe=lambda task: task.description,
+        function, shared = run_sweep_task, ()
+        if sweep.nonlinear and pending:
+            # each nominal solved once, here, and sent to every worker once
+            function = run_nonlinear_sweep_task
+            shared = (solve_nominals(pending, show_progress),)
+        run_tasks(function, pending, store, describe=lambda task: task.description,
                   in_process=scheduler == IN_PROCESS, scheduler=scheduler, workers=workers,
-                  client=client, key=lambda task: task.key, lost_hint=RESUME_HINT,
+                  client=client, shared=shared, key=lambda task: task.key,
+                  lost_hint=RESUME_HINT,
                   progress=f"sweep {sweep.source.name}", done=len(rows),
                   show_progress=show_progress, connect_timeout=connect_timeout,
                   worker_timeout=worker_timeout)
