@@ -3,10 +3,12 @@ double-integrator robots and formation costs."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .._checks import (
     SYMMETRY_RTOL,
@@ -59,16 +61,19 @@ class Scenario(Problem):
     """
 
     name: str = "custom"
-    params: dict = field(default_factory=dict)
-    reference: np.ndarray | None = None
-    sensor_targets: list | None = None
-    warnings: tuple = ()
+    params: dict[str, Any] = field(default_factory=dict)
+    reference: NDArray[np.float64] | None = None
+    sensor_targets: list[list[int]] | None = None
+    warnings: tuple[str, ...] = ()
 
     def __repr__(self) -> str:
         return f"Scenario({self.name!r}: {self._sizes()})"
 
 
-def check_parameters(*, integers=(), positive=(), non_negative=(), squared=()) -> None:
+def check_parameters(*, integers: Sequence[tuple[str, Any, int]] = (),
+                     positive: Sequence[tuple[str, Any]] = (),
+                     non_negative: Sequence[tuple[str, Any]] = (),
+                     squared: Sequence[str] = ()) -> None:
     """A scenario factory's scalar parameters, given as ``(name, value)`` pairs:
     positive integers, positive numbers and non-negative numbers (never bools or
     strings). ``squared`` names the numbers the factory squares (a time step in
@@ -87,7 +92,7 @@ def check_parameters(*, integers=(), positive=(), non_negative=(), squared=()) -
                 raise ScenarioError(f"{name} = {value!r} is too large: its square overflows")
 
 
-def _square(value) -> float:
+def _square(value: float) -> float:
     """value² in floating point: inf where it overflows (Python floats would raise)."""
     with np.errstate(over="ignore"):
         return float(np.square(np.float64(value)))
@@ -108,7 +113,7 @@ def check_robot_horizon(n_robots: int, horizon: int) -> None:
         n_robots, ROBOT_STATE * n_robots, ROBOT_CONTROL * n_robots))
 
 
-def double_integrator(dt: float):
+def double_integrator(dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """One robot's discretised double integrator (paper, Section IV-A)."""
     I2 = np.eye(2)
     A = np.block([[I2, dt * I2], [np.zeros((2, 2)), I2]])
@@ -124,7 +129,9 @@ def _position_selector(robot: int, n_robots: int) -> np.ndarray:
 
 def formation_costs(n_robots: int, horizon: int, leader: int, reference: np.ndarray,
                     displacements: Mapping[tuple[int, int], np.ndarray],
-                    control_weights: np.ndarray):
+                    control_weights: np.ndarray
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                               NDArray[np.float64]]:
     """Costs of a leader-follower formation game, in the package's convention.
 
     The leader pays :math:`\\|p^\\ell_t - p_{\\mathrm{ref},t}\\|^2 + w_\\ell\\|u^\\ell_t\\|^2`; a
@@ -164,7 +171,8 @@ def robot_block(position_var: float, velocity_var: float) -> np.ndarray:
     return np.diag([position_var, position_var, velocity_var, velocity_var])
 
 
-def build_robot_game(n_robots, horizon, dt, Q, q, R, c, process_velocity_std) -> LQGame:
+def build_robot_game(n_robots: int, horizon: int, dt: float, Q: ArrayLike, q: ArrayLike,
+                     R: ArrayLike, c: ArrayLike, process_velocity_std: float) -> LQGame:
     """The joint double-integrator game with velocity process noise."""
     A1, B1 = double_integrator(dt)
     I = np.eye(n_robots)
@@ -174,7 +182,8 @@ def build_robot_game(n_robots, horizon, dt, Q, q, R, c, process_velocity_std) ->
                   control_dims=[ROBOT_CONTROL] * n_robots, c=c, horizon=horizon)
 
 
-def interagent_observations(n_robots, horizon, targets, position_std, velocity_std):
+def interagent_observations(n_robots: int, horizon: int, targets: Sequence[Sequence[int]],
+                            position_std: float, velocity_std: float) -> Observations:
     """Robot i measures the full state of each robot in ``targets[i]``, one sensor each."""
     low, high = sorted((position_std**2, velocity_std**2))
     if low <= SYMMETRY_RTOL * high:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping
+from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._checks import as_float_array, check_finite, is_integer
 from ..errors import ScenarioError, ScenarioWarning
@@ -44,7 +46,8 @@ def paper_reference(horizon: int, dt: float, radius_x: float = 30.0, radius_y: f
     return np.column_stack([radius_x * np.cos(k * dt), radius_y * np.sin(frequency_y * k * dt)])
 
 
-def displacement_inconsistencies(displacements) -> list[str]:
+def displacement_inconsistencies(displacements: Mapping[tuple[int, int], ArrayLike]
+                                 ) -> list[str]:
     """Every pair or triple of displacements that cannot hold at once."""
     problems = []
     d = {key: np.asarray(v, dtype=float) for key, v in displacements.items()}
@@ -57,7 +60,8 @@ def displacement_inconsistencies(displacements) -> list[str]:
     return problems
 
 
-def checked_displacements(displacements, n_robots: int) -> dict:
+def checked_displacements(displacements: Mapping[tuple[int, int], ArrayLike],
+                          n_robots: int) -> dict[tuple[int, int], np.ndarray]:
     """``{(i, j): d^{ij}}`` with i != j robots counted from 0 and each d two finite numbers."""
     if not isinstance(displacements, Mapping):
         raise ScenarioError("displacements must map robot pairs (i, j) to d^ij = (dx, dy), "
@@ -81,9 +85,11 @@ def checked_displacements(displacements, n_robots: int) -> dict:
 
 
 @np.errstate(all="ignore")      # a refused input gives its one message, no numpy warning
-def formation_game(variant: str = "paper", *, horizon: int = 150, dt: float = 0.05,
-                   leader_control_weight: float = 1.0, follower_control_weight: float = 2.0,
-                   displacements=None, reference=None, x0_mean=None,
+def formation_game(variant: Literal["paper", "consistent"] = "paper", *, horizon: int = 150,
+                   dt: float = 0.05, leader_control_weight: float = 1.0,
+                   follower_control_weight: float = 2.0,
+                   displacements: Mapping[tuple[int, int], ArrayLike] | None = None,
+                   reference: ArrayLike | None = None, x0_mean: ArrayLike | None = None,
                    position_noise_std: float = 0.25, velocity_noise_std: float = 1.2,
                    process_velocity_std: float = 1.2, prior_position_std: float = 0.25,
                    prior_velocity_std: float = 1.2) -> Scenario:

@@ -4,6 +4,7 @@ where one vehicle's GPS degrades (docs/penalty.md)."""
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._checks import is_integer
 from ..errors import ScenarioError
@@ -79,11 +80,12 @@ def highway_merge(*, horizon: int = 40, dt: float = 0.1, merge_step: int = 30,
                   gap: float = 15.0, gap_weight: float = 1.0, speed_weight: float = 1.0,
                   control_weight: float = 0.5, gps_noise_std: float = 2.0,
                   odometry_noise_std: float = 0.1, radar_position_noise_std: float = 0.5,
-                  radar_velocity_noise_std: float = 0.3, tunnel=(10, 25),
+                  radar_velocity_noise_std: float = 0.3,
+                  tunnel: tuple[int, int] | None = (10, 25),
                   tunnel_vehicle: int = 0, tunnel_noise_factor: float = 30.0,
                   process_velocity_std: float = 0.5, prior_position_std: float = 2.0,
-                  prior_velocity_std: float = 1.0, x0_mean=(-60.0, 20.0, -50.0, 18.0)
-                  ) -> Scenario:
+                  prior_velocity_std: float = 1.0,
+                  x0_mean: ArrayLike = (-60.0, 20.0, -50.0, 18.0)) -> Scenario:
     """Two vehicles merging: vehicle 0 on the main road, vehicle 1 on the ramp.
 
     Each vehicle is a 1-D double integrator along the road, state [s, v] (m,

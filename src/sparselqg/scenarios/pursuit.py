@@ -10,6 +10,7 @@ solvable wherever each player's second-order condition holds (docs/games.md).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._checks import as_float_array, check_finite
 from ..errors import ScenarioError
@@ -73,7 +74,7 @@ def pursuit_evasion(*, horizon: int = 60, dt: float = 0.1, capture_weight: float
                     evader_control_weight: float = 2.0, gps_std: float = 1.0,
                     relative_std: float = 0.3, process_velocity_std: float = 0.2,
                     prior_position_std: float = 1.0, prior_velocity_std: float = 0.5,
-                    x0_mean=None) -> Scenario:
+                    x0_mean: ArrayLike | None = None) -> Scenario:
     """Robot 0 pursues robot 1, which evades; both are double integrators.
 
     Parameters

@@ -2,30 +2,38 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import NotFiniteError
+
+if TYPE_CHECKING:
+    from ..design import EstimatorDesign
+    from ..simulate import Rollouts
 
 __all__ = ["sensor_usage", "overall_sensor_usage", "mean_trace_post", "case_summary",
            "reset_guaranteed_fraction", "to_builtin"]
 
 
-def sensor_usage(design) -> list[np.ndarray]:
+def sensor_usage(design: EstimatorDesign) -> list[np.ndarray]:
     """Fraction of the T control steps (t = 0..T-1) at which each sensor is used."""
     return design.sensor_usage()
 
 
-def overall_sensor_usage(design) -> float:
+def overall_sensor_usage(design: EstimatorDesign) -> float:
     """The fraction over agents, sensors and control steps."""
     return design.overall_usage()
 
 
-def mean_trace_post(design) -> np.ndarray:
+def mean_trace_post(design: EstimatorDesign) -> np.ndarray:
     """Each agent's trace of Σ_post averaged over the T control steps, shape (N,)."""
     return design.trace_post[:, :-1].mean(axis=1)
 
 
-def to_builtin(value, where: str = ""):
+def to_builtin(value: Any, where: str = "") -> Any:
     """numpy scalars and arrays to plain Python numbers and lists (for JSON).
 
     NaN, which the results use for an undefined number (the spread of a single
@@ -53,7 +61,8 @@ def to_builtin(value, where: str = ""):
     return value
 
 
-def case_summary(design, rollouts, expected_cost, sensor_names, label: str) -> dict:
+def case_summary(design: EstimatorDesign, rollouts: Rollouts, expected_cost: ArrayLike,
+                 sensor_names: Sequence[Sequence[str]], label: str) -> dict[str, Any]:
     """One case of ``summary.json`` (its layout is fixed: later versions only add keys)."""
     return to_builtin({
         "regularization": label,
@@ -68,7 +77,7 @@ def case_summary(design, rollouts, expected_cost, sensor_names, label: str) -> d
     }, f"case {label!r}")
 
 
-def reset_guaranteed_fraction(design) -> np.ndarray:
+def reset_guaranteed_fraction(design: EstimatorDesign) -> np.ndarray:
     """Each agent's fraction of the control steps at which the theorem guarantees the
     reset rule, over the steps where its bound is defined (:math:`C^i_t = I`); NaN
     (``null`` in ``summary.json``) for an agent whose bound is never defined."""

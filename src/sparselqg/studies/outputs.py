@@ -31,7 +31,9 @@ import secrets
 import shutil
 import stat
 import tempfile
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import Any, NoReturn
 
 from .._files import atomic_write_bytes, current_umask
 from .._signals import raise_a_swallowed_signal
@@ -84,12 +86,16 @@ _SIDE_NAME_EXTRA = len("..replaced-1234567-") + 8
 #: record, a marker): anything larger is not one.
 JSON_READ_LIMIT = 16 * 2**20
 
+#: A file or folder named by the user (``--out``) or by the code.
+PathArg = str | os.PathLike[str]
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+
+def atomic_write_text(path: PathArg, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_csv(path: str | os.PathLike, columns: list[str], rows, cell) -> Path:
+def atomic_write_csv(path: PathArg, columns: list[str], rows: Iterable[Mapping[str, Any]],
+                     cell: Callable[[Any], object]) -> Path:
     """A CSV table (a header of ``columns``, then one line per row, a dict; a
     missing key an empty cell), each value written by ``cell``, atomically."""
     buffer = io.StringIO()
@@ -100,7 +106,7 @@ def atomic_write_csv(path: str | os.PathLike, columns: list[str], rows, cell) ->
     return atomic_write_text(path, buffer.getvalue())
 
 
-def json_dumps(obj) -> str:
+def json_dumps(obj: object) -> str:
     """Strict, deterministic JSON: key order as given, two-space indent, newline.
 
     NaN and infinity are refused (``ValueError``): they are not JSON, and the
@@ -110,15 +116,15 @@ def json_dumps(obj) -> str:
     return json.dumps(obj, indent=2, allow_nan=False) + "\n"
 
 
-def write_json(path, obj) -> Path:
+def write_json(path: PathArg, obj: object) -> Path:
     return atomic_write_text(path, json_dumps(obj))
 
 
-def _refuse_constant(name: str):
+def _refuse_constant(name: str) -> NoReturn:
     raise ValueError(f"{name} is not JSON")
 
 
-def _unique_keys(pairs: list) -> dict:
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     keys = [key for key, _ in pairs]
     for k, key in enumerate(keys):
         if key in keys[:k]:
@@ -126,7 +132,7 @@ def _unique_keys(pairs: list) -> dict:
     return dict(pairs)
 
 
-def read_json(path: Path, limit: int = JSON_READ_LIMIT):
+def read_json(path: Path, limit: int = JSON_READ_LIMIT) -> Any:
     """The strict JSON of the regular file ``path`` (no NaN, no infinity, no key
     twice, at most ``limit`` bytes). A link, a folder, a named pipe or a device
     is refused without blocking (OSError or ValueError, with the reason)."""
@@ -148,7 +154,7 @@ def _checksum(record: dict) -> str:
                                      allow_nan=False).encode()).hexdigest()
 
 
-def write_checked_json(path, record: dict) -> dict:
+def write_checked_json(path: PathArg, record: dict[str, Any]) -> dict[str, Any]:
     """Write ``record`` with its ``checksum`` (:func:`read_checked_json` checks it)
     atomically; return it as it reads back."""
     text = json_dumps({**record, "checksum": _checksum(record)})
@@ -172,7 +178,8 @@ def read_checked_json(path: Path) -> dict:
 # ----------------------------------------------------------------------------- the marker
 
 
-def write_marker(folder: Path, command: str, records=(), names=None) -> Path:
+def write_marker(folder: Path, command: str, records: Iterable[str] = (),
+                 names: Iterable[str] | None = None) -> Path:
     """Mark ``folder`` as the results of ``sparselqg <command>``, with the manifest
     of everything it holds now (every file's size and SHA-256 and every folder),
     or of the files ``names`` only (relative paths); ``records`` names the
@@ -190,7 +197,7 @@ def write_marker(folder: Path, command: str, records=(), names=None) -> Path:
     return _write_marker(folder, command, files, sorted({*folders, *records}), records)
 
 
-def add_to_marker(folder: Path, names) -> Path:
+def add_to_marker(folder: Path, names: Iterable[str]) -> Path:
     """Add the files ``names`` (relative paths), written since the marker was, to
     ``folder``'s manifest (the rest stays as it was recorded)."""
     marker = _marker(folder) or {}
@@ -345,7 +352,7 @@ def _inside(path: Path, folder: Path) -> bool:
     return path == folder or folder in path.parents
 
 
-def check_replaceable(real: Path, out, inputs=()) -> None:
+def check_replaceable(real: Path, out: PathArg, inputs: Iterable[PathArg] = ()) -> None:
     """Refuse to replace ``real`` (the folder ``--out out`` names) unless it is a
     sparselqg results folder that holds no input of the run and not the current
     folder. Nothing is deleted when this refuses."""
@@ -367,7 +374,7 @@ def check_replaceable(real: Path, out, inputs=()) -> None:
 # ----------------------------------------------------------------------------- the destination
 
 
-def destination(out) -> Path:
+def destination(out: PathArg) -> Path:
     """The folder that ``--out out`` writes: a symbolic link's target, the path as
     an absolute one otherwise. Refuses what cannot be a folder, before any work."""
     try:
@@ -407,7 +414,7 @@ def _side_name(real: Path, kind: str) -> str:
     return f".{real.name}.{kind}"
 
 
-def side_folder(real: Path, kind: str, out) -> Path:
+def side_folder(real: Path, kind: str, out: PathArg) -> Path:
     """A new folder beside ``real``, ``.OUT.KIND-PID-XXXXXXXX`` (a kind of
     :data:`SIDE_KINDS`), holding its :data:`SIDE_TOKEN`; what it carries goes in
     its :data:`SIDE_CONTENT`."""
@@ -444,7 +451,7 @@ def side_folders(real: Path, kind: str) -> list[Path]:
     return [entry for entry in sorted(real.parent.iterdir()) if _side_kind(real, entry) == kind]
 
 
-def set_aside(real: Path, kind: str, out) -> Path:
+def set_aside(real: Path, kind: str, out: PathArg) -> Path:
     """Move folder ``real`` into a new side folder of ``kind``; return that folder."""
     side = side_folder(real, kind, out)
     try:
@@ -627,7 +634,7 @@ def _lock(real: Path, out):
 
 
 @contextlib.contextmanager
-def exclusive_destination(out):
+def exclusive_destination(out: PathArg) -> Iterator[Path]:
     """Yield the folder that ``--out out`` writes (see :func:`destination`) with its
     parents made, its lock held and earlier runs' leftovers cleared. When the block
     fails, the parents made here are removed again (those left empty)."""
@@ -655,7 +662,7 @@ def exclusive_destination(out):
 
 
 @contextlib.contextmanager
-def staging_folder(real: Path, out):
+def staging_folder(real: Path, out: PathArg) -> Iterator[Path]:
     """A new folder to fill, inside a side folder beside ``real``
     (``.OUT.staging-PID-XXXXXXXX``), which is removed when the block ends: the
     block moves the folder into place, or fails and leaves nothing."""
@@ -688,7 +695,8 @@ def _swap(staging: Path, real: Path, out) -> None:
 
 
 @contextlib.contextmanager
-def results_folder(out: str | os.PathLike, force: bool, *, command: str, inputs=()):
+def results_folder(out: PathArg, force: bool, *, command: str,
+                   inputs: Iterable[PathArg] = ()) -> Iterator[Path]:
     """Yield a staging folder; on success it replaces ``out`` as a whole.
 
     Parameters
