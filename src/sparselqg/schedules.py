@@ -48,12 +48,16 @@ block diagonal across the used and the zeroed sensors.
 from __future__ import annotations
 
 import numbers
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal, TypeAlias, cast
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
+from ._optional import EngineName
 from .design import (
+    AgentBatch,
     BatchGain,
     EstimatorDesign,
     batch_prior,
@@ -92,7 +96,8 @@ __all__ = [
 TIE_RTOL = 1e-12
 
 
-def paper_gain(S, M, K_star, columns):
+def paper_gain(S: np.ndarray, M: np.ndarray, K_star: np.ndarray,
+               columns: NDArray[np.bool_]) -> NDArray[np.float64]:
     """Eq. reset_rule: :math:`K^\\star` on the used columns, zero elsewhere.
 
     Parameters
@@ -113,7 +118,8 @@ def paper_gain(S, M, K_star, columns):
     return restore_blocks(K_star, columns)
 
 
-def refit_gain(S, M, K_star, columns):
+def refit_gain(S: np.ndarray, M: np.ndarray, K_star: np.ndarray,
+               columns: NDArray[np.bool_]) -> NDArray[np.float64]:
     """The optimal gain supported on the used columns S, zero elsewhere.
 
     .. math::
@@ -140,16 +146,29 @@ def refit_gain(S, M, K_star, columns):
     return K
 
 
-#: The gain options: name -> ``gain(S, M, K_star, columns) -> K``.
-GAINS = {"paper": paper_gain, "refit": refit_gain}
+#: A gain option: ``gain(S, M, K_star, columns) -> K`` (:func:`paper_gain`, :func:`refit_gain`).
+Gain: TypeAlias = Callable[[np.ndarray, np.ndarray, np.ndarray, NDArray[np.bool_]],
+                           NDArray[np.float64]]
+
+#: The gain options by name.
+GAINS: dict[str, Gain] = {"paper": paper_gain, "refit": refit_gain}
+
+#: What a schedule's design loop takes from :func:`schedule_chooser`:
+#: ``choose(t, batch, Sigma_prior, C, V, states) -> BatchGain``.
+Chooser: TypeAlias = Callable[[int, AgentBatch, np.ndarray, np.ndarray, np.ndarray, list],
+                              BatchGain]
 
 
-def _check_gains(gains) -> None:
+def _check_gains(gains: str) -> None:
     if gains not in GAINS:
         raise SparseLQGError(f"gains must be one of {sorted(GAINS)}, got {gains!r}")
 
 
-def _trace_change(K, S, M) -> float:
+#: ``propagation=``: the covariance formulas (:func:`~sparselqg.design_estimator`).
+Propagation: TypeAlias = Literal["auto", "dense", "structured"]
+
+
+def _trace_change(K: np.ndarray, S: np.ndarray, M: np.ndarray) -> float:
     """:math:`\\operatorname{tr}\\Sigma^+ - \\operatorname{tr}\\Sigma^-` for gain K (Joseph form):
     :math:`-2\\operatorname{tr}(KS^\\top) + \\operatorname{tr}(KMK^\\top)` (eq. post_cov_update)."""
     return float(-2.0 * np.einsum("ab,ab->", K, S) + np.einsum("ab,bc,ac->", K, M, K))
@@ -180,7 +199,8 @@ class Schedule:
     def check(self, observations: Observations) -> None:
         """Refuse observations that the schedule cannot serve (default: any is fine)."""
 
-    def select(self, t: int, batch, S, M, K_star, gain) -> np.ndarray:
+    def select(self, t: int, batch: AgentBatch, S: np.ndarray, M: np.ndarray,
+               K_star: np.ndarray, gain: Gain) -> NDArray[np.bool_]:
         """The used sensors of a batch of agents at step t.
 
         Parameters
@@ -343,7 +363,7 @@ def round_robin() -> Schedule:
     return _RoundRobin()
 
 
-def random(p: float, seed=0) -> Schedule:
+def random(p: float, seed: int | np.random.Generator = 0) -> Schedule:
     """Each sensor of each agent independently with probability p at each step.
 
     Parameters
@@ -397,7 +417,8 @@ def from_design(design: EstimatorDesign) -> Schedule:
     return _FromDesign(design)
 
 
-def schedule_chooser(schedule: Schedule, gains: str = "paper", engine: str = "compiled"):
+def schedule_chooser(schedule: Schedule, gains: Literal["paper", "refit"] = "paper",
+                     engine: EngineName = "compiled") -> Chooser:
     """A gain chooser for :func:`~sparselqg.design.run_design` from a schedule.
 
     At each step the agents' :math:`S, M, K^\\star` come from
@@ -412,7 +433,8 @@ def schedule_chooser(schedule: Schedule, gains: str = "paper", engine: str = "co
                              f"{type(schedule).__name__}")
     gain = GAINS[gains]
 
-    def choose(t, batch, Sigma_prior, C, V, states):
+    def choose(t: int, batch: AgentBatch, Sigma_prior: np.ndarray, C: np.ndarray,
+               V: np.ndarray, states: list) -> BatchGain:
         S, M, K_star = batch_prior(Sigma_prior, C, V, engine=engine)
         used = schedule.select(t, batch, S, M, K_star, gain)
         columns = np.repeat(used, batch.groups, axis=1)
@@ -423,9 +445,9 @@ def schedule_chooser(schedule: Schedule, gains: str = "paper", engine: str = "co
 
 
 def schedule_design(game: LQGame | Problem, strategy: NashStrategy,
-                    observations: Observations | None = None, prior_cov=None,
-                    schedule: Schedule | None = None, gains: str = "paper",
-                    propagation: str = "auto", *, engine: str = "auto",
+                    observations: Observations | None = None, prior_cov: ArrayLike | None = None,
+                    schedule: Schedule | None = None, gains: Literal["paper", "refit"] = "paper",
+                    propagation: Propagation = "auto", *, engine: EngineName = "auto",
                     store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                     store_stacked: bool = False) -> EstimatorDesign:
     """The estimator design of a sensor schedule, through the design loop of Algorithm 1.
@@ -484,7 +506,8 @@ def schedule_design(game: LQGame | Problem, strategy: NashStrategy,
         raise SparseLQGError("schedule_design: schedule is missing: pass one, e.g. "
                              "schedule=sparselqg.schedules.periodic(2)")
     resolved = resolve_engine(engine, propagation, game, observations)
-    choose = schedule_chooser(schedule, gains, resolved.name)
+    # a schedule's engine resolves to "compiled" or "numpy" ("reference" is refused)
+    choose = schedule_chooser(schedule, gains, cast(EngineName, resolved.name))
     schedule.check(observations)
     return run_design(game, strategy, observations, prior_cov, choose,
                       propagation=propagation, engine=engine, store=store,
@@ -493,9 +516,9 @@ def schedule_design(game: LQGame | Problem, strategy: NashStrategy,
 
 
 def refit_design(game: LQGame | Problem, strategy: NashStrategy,
-                 observations: Observations | None = None, prior_cov=None,
-                 design: EstimatorDesign | None = None, propagation: str = "auto", *,
-                 engine: str = "auto",
+                 observations: Observations | None = None, prior_cov: ArrayLike | None = None,
+                 design: EstimatorDesign | None = None, propagation: Propagation = "auto", *,
+                 engine: EngineName = "auto",
                  store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                  store_stacked: bool = False) -> EstimatorDesign:
     """A design's support (e.g. the group lasso's) with the optimal gains on it.
