@@ -28,7 +28,8 @@ EngineName = Literal["auto", "compiled", "numpy"]
 
 #: The import name of each optional dependency -> the extra of sparselqg that installs it.
 EXTRAS = {"cvxpy": "clarabel", "clarabel": "clarabel", "matplotlib": "plots",
-          "dask": "cluster", "distributed": "cluster", "jax": "nonlinear", "numba": "fast"}
+          "dask": "cluster", "distributed": "cluster", "jax": "nonlinear", "numba": "fast",
+          "xarray": "xarray"}
 
 #: What ``sparselqg run`` and ``reproduce`` say where matplotlib is not installed.
 FIGURES_SKIPPED = ("figures skipped: matplotlib is not installed (the numbers are written); "
