@@ -32,7 +32,9 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from ..design.penalty import PENALTIES
 from ..errors import ScenarioError, ScenarioWarning, SparseLQGError
+from ..nonlinear.estimation import LINEARIZATIONS
 from .cases import regularization_from_table
 from .nonlinear import SENSING_SCHEMA, SOLVER_KEYS, build_nonlinear_scenario, sensing_setup
 
@@ -40,20 +42,17 @@ if TYPE_CHECKING:
     from ..nonlinear import ILQResult
     from .nonlinear import SensingSetup
 
-__all__ = ["RUN_KEYS", "SENSOR_KEYS", "NonlinearPoint", "check_document", "check_key",
-           "parse_point", "nominal_key", "solve_nominal", "sensing_setup_of", "point_numbers",
-           "number_columns", "FRACTIONS"]
+__all__ = ["RUN_KEYS", "SENSOR_KEYS", "FRACTIONS", "NonlinearPoint", "check_document",
+           "check_key", "parse_point", "sensing_setup_of", "regularization_of", "nominal_key",
+           "solve_nominal", "number_columns", "point_numbers"]
 
 #: The keys that set how a point is designed and played (top level or grid).
 RUN_KEYS = ("regularization", "r_th", "solver", "penalty", "rollouts", "linearization",
             "noise_scale")
 #: The ``[sensing]`` keys a sweep may set (``[overrides]`` or grid): the sensors' noise.
 SENSOR_KEYS = ("gps_sigma", "odometry_sigma", "range_sigma", "bearing_sigma")
-#: The group lasso's solvers and penalties (as a linear sweep's).
+#: The group lasso's solvers (as a linear sweep's).
 SOLVERS = ("native", "clarabel")
-PENALTIES = ("paper", "whitened")
-#: The linearisations of :func:`sparselqg.nonlinear.design_about_nominal`.
-LINEARIZATIONS = ("statistical", "first_order")
 #: The columns of a row that are fractions, in [0, 1].
 FRACTIONS = ("sensor_usage", "nees_within", "nees_in_band", "outlying_rollouts")
 

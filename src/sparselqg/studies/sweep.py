@@ -73,7 +73,8 @@ from .outputs import (
     write_marker,
 )
 
-__all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task", "run_sweep"]
+__all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task",
+           "run_nonlinear_sweep_task", "solve_nominals", "run_sweep"]
 
 #: Keys that set how a run is designed and simulated rather than the scenario.
 RUN_KEYS = ("regularization", "r_th", "solver", "penalty", "rollouts")
