@@ -10,6 +10,7 @@ docs/nonlinear.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -17,8 +18,8 @@ from ..errors import ScenarioError
 from ._jax import require_jax
 from .game import NonlinearGame, discretize
 
-__all__ = ["NonlinearScenario", "intersection", "unicycle_example", "unicycle_formation",
-           "car_5d", "unicycle_4d", "polyline_signed_distance"]
+__all__ = ["NonlinearScenario", "intersection", "intersection_steps", "unicycle_example",
+           "unicycle_formation", "car_5d", "unicycle_4d", "polyline_signed_distance"]
 
 
 @dataclass(frozen=True)
@@ -132,8 +133,34 @@ def _intersection_lanes(x0):
 STEERING_LIMIT_WEIGHT = 100.0
 
 
+#: The two ways of counting the intersection's horizon (:func:`intersection`).
+CONVENTIONS = ("sparselqg", "ilqgames")
+
+
+def intersection_steps(horizon: int, dt: float, convention: str = "sparselqg"
+                       ) -> tuple[int, int]:
+    """``(T, goal_from)``: the game's number of control steps and the first step of the
+    goal window for ``horizon`` in ``convention``. Ours: ``horizon`` control steps
+    (T + 1 states, the terminal cost at T), the goal from T - 0.5 s/dt on, T included.
+    ilqgames': ``horizon`` states (its ``time::kNumTimeSteps``), so T = horizon - 1
+    control steps, and the goal window on its last 0.5 s/dt stages (ilqgames' last stage,
+    t = horizon - 1, is our terminal one: its control there moves nothing)."""
+    if convention not in CONVENTIONS:
+        raise ScenarioError(f"convention must be one of {list(CONVENTIONS)}, got "
+                            f"{convention!r}")
+    window = round(INTERSECTION["goal_window"] / dt)
+    if convention == "sparselqg":
+        return horizon, horizon - window
+    if horizon < 2:
+        raise ScenarioError(f"horizon must be at least 2 states in ilqgames' convention, got "
+                            f"{horizon!r}")
+    return horizon - 1, horizon - window
+
+
 def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
-                 steering_limit: float | None = 1.0) -> NonlinearScenario:
+                 steering_limit: float | None = 1.0,
+                 convention: Literal["sparselqg", "ilqgames"] = "sparselqg"
+                 ) -> NonlinearScenario:
     """Two cars (5-D bicycles) and a pedestrian (4-D unicycle), 14 states, 6 controls.
 
     Each player pays ½·w·d² for its distance d to its lane's centre, ½·w·(``|d|`` -
@@ -147,6 +174,10 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
     10 s horizon. Each car also pays ½·100·(``|φ|`` - ``steering_limit``)² beyond its
     steering limit (rad; not in ilqgames, where nothing bounds φ and equilibria with
     ``|φ|`` of radians exist, artifacts of tan φ; None: ilqgames' costs exactly).
+    ``convention="ilqgames"`` counts ``horizon`` as ilqgames does, in states: T =
+    horizon - 1 control steps and the goal on the last 0.5 s/dt stages
+    (:func:`intersection_steps`), so that costs and trajectories compare with its
+    output (docs/nonlinear.md).
     """
     _steps("horizon", horizon)
     _positive("dt", dt)
@@ -167,7 +198,7 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
     speed = (4, 9, 13)
     steering = (3, 8)
     # ilqgames' FinalTimeCost: active from the time T·dt - window on
-    goal_from = horizon - round(c["goal_window"] / dt)
+    steps, goal_from = intersection_steps(horizon, dt, convention)
     goals = jnp.asarray(c["goals"])
 
     def hinge(z):
@@ -203,8 +234,8 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
 
     game = NonlinearGame(dynamics, [stage(i) for i in range(3)],
                          [lambda x, t, i=i: state_cost(i, x, t) for i in range(3)],
-                         state_dims=state_dims, control_dims=control_dims, horizon=horizon)
-    params = dict(horizon=horizon, dt=dt, steering_limit=steering_limit)
+                         state_dims=state_dims, control_dims=control_dims, horizon=steps)
+    params = dict(horizon=horizon, dt=dt, steering_limit=steering_limit, convention=convention)
     return NonlinearScenario(game, x0, "intersection", params, pos,
                              {name: np.clip(p, -60, 60) for name, p in lanes.items()})
 
