@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from ._checks import first_non_finite, offsets
 from ._optional import EngineName, resolve_engine_name
@@ -92,7 +93,7 @@ class NashStrategy(NamedTuple):
         xs = offsets(self.state_dims)[agent]
         return self.Gamma[t, cu, xs]
 
-    def value(self, x0) -> np.ndarray:
+    def value(self, x0: ArrayLike) -> np.ndarray:
         """Each player's noise-free-policy expected cost from a known x_0, shape (N,)."""
         x0 = np.asarray(x0, dtype=float)
         return (0.5 * np.einsum("a,iab,b->i", x0, self.P[:, 0], x0)

@@ -14,9 +14,10 @@ the checked public functions for data from outside.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.linalg import block_diag
 
 from .design.inputs import naming  # the design loop's wording of an agent's error
@@ -102,8 +103,9 @@ def agent_step(Sigma_i, C_i, V_i, groups_i, lam_i, r_th, solver) -> AgentStep:
     return AgentStep(K, K_star, used, theorem_bound(Sigma_i, C_i, V_i, r_th, len(groups_i)))
 
 
-def design(game: LQGame, strategy: NashStrategy, observations: Observations, prior_cov,
-           regularization, r_th: float = 0.5, solver: str = "native") -> EstimatorDesign:
+def design(game: LQGame, strategy: NashStrategy, observations: Observations,
+           prior_cov: ArrayLike, regularization: Any, r_th: float = 0.5,
+           solver: str = "native") -> EstimatorDesign:
     """Algorithm 1's estimation part, step by step: the design that
     :func:`sparselqg.design_estimator` computes, with every field filled (the
     stacked covariances and the optimal gains included). ``regularization`` is a

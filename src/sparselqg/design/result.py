@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..errors import NotFiniteError, SparseLQGError
 from ..nash import NashStrategy, strategy_fingerprint
@@ -91,15 +92,15 @@ class EstimatorDesign:
         (None: a design made by hand, accepted with any).
     """
 
-    K: list | None
-    K_star: list | None
-    Sigma_prior: list | None
-    Sigma_post: list | None
-    trace_prior: np.ndarray
-    trace_post: np.ndarray
-    norm_post: np.ndarray
-    used: list
-    lam: list
+    K: list[NDArray[np.float64]] | None
+    K_star: list[NDArray[np.float64]] | None
+    Sigma_prior: list[NDArray[np.float64]] | None
+    Sigma_post: list[NDArray[np.float64]] | None
+    trace_prior: NDArray[np.float64]
+    trace_post: NDArray[np.float64]
+    norm_post: NDArray[np.float64]
+    used: list[NDArray[np.bool_]]
+    lam: list[NDArray[np.float64]]
     bound: np.ndarray
     guaranteed: np.ndarray
     Sigma_stacked_prior: np.ndarray | None = None

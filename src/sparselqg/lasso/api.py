@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_float_array, check_dims, check_shape
+from .._optional import resolve_engine_name
 from ..errors import DimensionError, SparseLQGError
 from ..gains import (
     block_norms,
@@ -79,9 +80,11 @@ def group_lasso_gain(
     warm_start : LassoResult or ndarray (P,), optional
         Previous weights for the native solver (ignored by Clarabel).
     engine : {"auto", "compiled", "numpy"}
-        For the native solver: the compiled iteration first (``"auto"``,
-        ``"compiled"``), or the globalised numpy solver alone (``"numpy"``); the
-        same minimiser either way (:func:`solve_group_lasso`).
+        For the native solver: the compiled iteration first (``"compiled"``, and
+        ``"auto"`` where numba is installed:
+        :func:`sparselqg._optional.resolve_engine_name`), or the globalised numpy
+        solver alone (``"numpy"``); the same minimiser either way
+        (:func:`solve_group_lasso`).
 
     Returns
     -------
@@ -93,8 +96,7 @@ def group_lasso_gain(
     """
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
-    if engine not in ("auto", "compiled", "numpy"):
-        raise SparseLQGError(f"engine must be 'auto', 'compiled' or 'numpy', got {engine!r}")
+    engine = resolve_engine_name(engine)        # the one reading of engine=
     Sigma, C, V = validate_model(Sigma_prior_i, C_i, V_i)
     sizes = check_dims("groups_i", groups_i, C.shape[0], "the number of rows of C_i")
     lam = _validate_lam(lam_i, len(sizes))
@@ -106,8 +108,7 @@ def group_lasso_gain(
         return kalman_gain(M, S)
     M, S, lam = in_solver_units(M, S, lam)          # the same minimiser
     if solver == "native":
-        K = solve_group_lasso(M, S, sizes, lam, warm=warm_start,
-                              engine="numpy" if engine == "numpy" else "compiled").K
+        K = solve_group_lasso(M, S, sizes, lam, warm=warm_start, engine=engine).K
         K_star = kalman_gain(M, S)
     else:
         K_star = kalman_gain(M, S)
