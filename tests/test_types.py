@@ -141,7 +141,7 @@ design = sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularizat
                              r_th=0.5, solver="native", engine="numpy")
 assert_type(design.used, list[NDArray[np.bool_]])
 assert_type(design.lam, list[NDArray[np.float64]])
-rollouts = sl.simulate(sc, strategy, design, n_rollouts=4, seed=0)
+rollouts = sl.simulate(sc, strategy, design=design, n_rollouts=4, seed=0)
 assert_type(rollouts.mean_cost, NDArray[np.float64])
 K, used = sl.reset_rule(np.eye(2), np.eye(2), [1, 1], 0.5)
 assert_type(used, NDArray[np.bool_])
