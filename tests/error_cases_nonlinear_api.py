@@ -86,6 +86,12 @@ def monte_carlo_rollouts(tmp):
     return monte_carlo(design(game=game()())(tmp), 0)
 
 
+def consistency_sweep_rollouts(tmp):
+    from sparselqg.nonlinear import consistency_sweep
+    made = design(game=game()())(tmp)
+    return consistency_sweep(lambda scale: made, [1.0], 0)
+
+
 CASES = [
     Case("nonlinear-api-game-dims", "NonlinearGame", "state_dims for one player, control_dims "
          "for two", game(control_dims=[1, 1]), DimensionError,
@@ -187,6 +193,9 @@ CASES = [
          "game's W is not the W of the game the result was solved for"),
     Case("nonlinear-api-monte-carlo-rollouts", "monte_carlo", "rollouts = 0",
          monte_carlo_rollouts, SparseLQGError, "rollouts must be a positive integer, got 0"),
+    Case("nonlinear-api-consistency-sweep-rollouts", "consistency_sweep", "rollouts = 0",
+         consistency_sweep_rollouts, SparseLQGError,
+         "rollouts must be a positive integer, got 0"),
 ]
 
 CLI_CASES: list = []
