@@ -35,6 +35,7 @@ import os
 import re
 import shutil
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,10 +84,10 @@ RUN_KEYS = ("regularization", "r_th", "solver", "penalty", "rollouts")
 NONLINEAR_ONLY_KEYS = ("linearization", "noise_scale")
 
 #: The top-level keys of a sweep file and their TOML types.
-SWEEP_SCHEMA = {"scenario": str, "rollouts": int, "seeds": list, "solver": str,
-                "penalty": str, "r_th": (int, float), "regularization": dict,
-                "linearization": str, "noise_scale": (int, float), "overrides": dict,
-                "grid": dict}
+SWEEP_SCHEMA: dict[str, type | tuple[type, ...]] = {
+    "scenario": str, "rollouts": int, "seeds": list, "solver": str, "penalty": str,
+    "r_th": (int, float), "regularization": dict, "linearization": str,
+    "noise_scale": (int, float), "overrides": dict, "grid": dict}
 
 #: The tables of a custom scenario whose ``file`` names a matrix file (``.npz``).
 MATRIX_TABLES = ("game", "observations", "prior")
@@ -272,8 +273,9 @@ def _check_sweep_doc(doc: dict, source: str) -> None:
                                 f"{', '.join(SWEEP_SCHEMA)})")
         types = SWEEP_SCHEMA[key]
         if isinstance(value, bool) or not isinstance(value, types):
-            kind = {str: "a string", int: "an integer", list: "an array",
-                    dict: "a table"}.get(types, "a number")
+            kinds: dict = {str: "a string", int: "an integer", list: "an array",
+                           dict: "a table"}
+            kind = kinds.get(types, "a number")
             raise ScenarioError(f"{source}: '{key}' must be {kind}, got {value!r}")
     if "scenario" not in doc:
         raise ScenarioError(f"{source}: the key 'scenario' is needed (a built-in scenario, "
@@ -419,13 +421,14 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         if key == "regularization":
             _check_regularization_labels(source, values,
                                          [checked.regularization_label for checked in checks])
+    matrix_files = _matrix_files(scenario_doc, base)
     resolved = {"sweep": doc, "scenario": scenario_doc,
                 "scenario_file": None if scenario_source in BUILTINS else scenario_source,
-                "matrix_files": _matrix_files(scenario_doc, base), "sparselqg": __version__}
+                "matrix_files": matrix_files, "sparselqg": __version__}
     inputs = _inputs_digest(resolved)
     seeds = tuple(doc.get("seeds", [base_check.seed]))
     n_players = 0
-    tasks = []
+    tasks: list[SweepTask] = []
     for values in itertools.product(*grid.values()):
         point = dict(zip(grid, values, strict=True))
         checked = check(f"{source}: grid point {_canonical_json(point)}", {**fixed, **point},
@@ -433,7 +436,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         n_players = max(n_players, checked.n_players)
         tasks.extend(SweepTask(_task_id(point, seed, fixed, inputs), point, seed, fixed,
                                scenario_doc, str(base), scenario_source, inputs,
-                               resolved["matrix_files"]) for seed in seeds)
+                               matrix_files) for seed in seeds)
     return Sweep(path, grid, seeds, n_players, resolved, tuple(tasks), nonlinear)
 
 
@@ -926,7 +929,8 @@ def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
         def store(k: int, row: dict) -> None:
             rows[pending[k].task_id] = _store_row(out, pending[k], row)
 
-        function, shared = run_sweep_task, ()
+        function: Callable[..., dict] = run_sweep_task
+        shared: tuple = ()
         if sweep.nonlinear and pending:
             # each nominal solved once, here, and sent to every worker once
             function = run_nonlinear_sweep_task
