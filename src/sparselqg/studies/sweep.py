@@ -7,6 +7,12 @@ Dask's distributed scheduler, either a :class:`distributed.LocalCluster` started
 here or an existing cluster named by its scheduler's address, or in this process
 (for comparison).
 
+A sweep of a ``[nonlinear]`` scenario file with ``[sensing]`` designs about the
+nominal of an iterative LQ game instead (:mod:`sparselqg.studies.nonlinear_sweep`):
+each distinct nominal is solved once, here, and sent to every worker with the
+tasks; its rows hold the design's consistency (the NEES columns) beside usage and
+the mean costs.
+
 The output folder holds
 
 * ``sweep.toml`` and ``sweep.json``: the sweep file as given, and the fingerprint
@@ -22,7 +28,8 @@ The output folder holds
   only numbers that the inputs determine, printed at full precision, so the
   same sweep gives the same bytes on any engine;
 * ``tradeoff.png`` (and ``.pdf``): sensor usage against the exact expected total
-  cost, one point per grid point (averaged over the seeds), with the Pareto front.
+  cost (a nonlinear sweep's: the mean cost over the rollouts), one point per grid
+  point (averaged over the seeds), with the Pareto front.
 """
 
 from __future__ import annotations
