@@ -27,7 +27,7 @@ from ..gains import (
     zero_is_optimal,
 )
 from .certify import certify_objective
-from .checks import check_residual, overflow_error
+from .checks import Groups, check_residual, overflow_error
 from .clarabel import clarabel_gain
 from .native import Warm, solve_globalised, solve_group_lasso
 
@@ -96,7 +96,8 @@ def group_lasso_gain(
     """
     if solver not in ("native", "clarabel"):
         raise SparseLQGError(f"solver must be 'native' or 'clarabel', got {solver!r}")
-    engine = resolve_engine_name(engine)        # the one reading of engine=
+    native: Literal["compiled", "numpy"] = (                # the one reading of engine=
+        "numpy" if resolve_engine_name(engine) == "numpy" else "compiled")
     Sigma, C, V = validate_model(Sigma_prior_i, C_i, V_i)
     sizes = check_dims("groups_i", groups_i, C.shape[0], "the number of rows of C_i")
     lam = _validate_lam(lam_i, len(sizes))
@@ -108,7 +109,7 @@ def group_lasso_gain(
         return kalman_gain(M, S)
     M, S, lam = in_solver_units(M, S, lam)          # the same minimiser
     if solver == "native":
-        K = solve_group_lasso(M, S, sizes, lam, warm=warm_start, engine=engine).K
+        K = solve_group_lasso(M, S, sizes, lam, warm=warm_start, engine=native).K
         K_star = kalman_gain(M, S)
     else:
         K_star = kalman_gain(M, S)
@@ -161,7 +162,7 @@ class StepResult(NamedTuple):
 
 
 def solve_step(Sigma_prior: NDArray[np.float64], C: NDArray[np.float64],
-               V: NDArray[np.float64], lam: NDArray[np.float64], groups: NDArray[np.intp],
+               V: NDArray[np.float64], lam: NDArray[np.float64], groups: Groups,
                solve_lasso: bool = True) -> StepResult:
     """K*, the closed forms and (with ``solve_lasso``) the group lasso of every
     agent of a batch at one step: the numpy twin of

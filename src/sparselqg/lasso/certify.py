@@ -11,11 +11,11 @@ import math
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from ..errors import SolverError
 from ..gains import EPS
-from .checks import NATIVE_INSTEAD, OBJECTIVE_RTOL, LassoProblem
+from .checks import NATIVE_INSTEAD, OBJECTIVE_RTOL, Groups, LassoProblem
 
 __all__ = ["certify_objective", "exact_residual_norm", "ILL_CONDITIONED"]
 
@@ -75,7 +75,7 @@ def exact_residual_norm(K: NDArray[np.float64], M: NDArray[np.float64],
 
 
 def certify_objective(K: NDArray[np.float64], M: NDArray[np.float64], S: NDArray[np.float64],
-                      K_star: NDArray[np.float64], groups: ArrayLike, lam: NDArray[np.float64],
+                      K_star: NDArray[np.float64], groups: Groups, lam: NDArray[np.float64],
                       solver: Literal["native", "clarabel"]) -> None:
     """Raise :class:`~sparselqg.errors.SolverError` where a simple point (0, K*,
     three majorise-minimise steps from K) has a clearly smaller objective than K.

@@ -9,6 +9,9 @@ compiled twin (:mod:`sparselqg._compiled.lasso`) takes its tolerances from here
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TypeAlias
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -25,6 +28,7 @@ __all__ = [
     "CLARABEL_CHECK_TOL",
     "OBJECTIVE_RTOL",
     "NATIVE_INSTEAD",
+    "Groups",
     "LassoProblem",
     "kkt_terms",
     "check_residual",
@@ -63,13 +67,16 @@ ROUNDOFF_SHARE = 30.0 * EPS / CHECK_TOL
 #: What a user whose Clarabel solve failed can do instead.
 NATIVE_INSTEAD = "solver='native' solves the same problem exactly"
 
+#: The sizes of the sensor groups (contiguous column blocks of K), adding up to p.
+Groups: TypeAlias = "Sequence[int] | np.ndarray"
+
 
 class LassoProblem:
     """The data of one solve: M, S, G = SM, the group layout and λ."""
 
     __slots__ = ("M", "S", "G", "sizes", "starts", "group_of_col", "lam", "scale")
 
-    def __init__(self, M: NDArray[np.float64], S: NDArray[np.float64], groups: ArrayLike,
+    def __init__(self, M: NDArray[np.float64], S: NDArray[np.float64], groups: Groups,
                  lam: ArrayLike) -> None:
         self.M = M
         self.S = S
@@ -80,6 +87,7 @@ class LassoProblem:
         self.scale = 2.0 * float(np.linalg.norm(self.G))
 
     def block_norms(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """‖X[ρ]‖_F for every group ρ (column block) of X (n, p)."""
         return np.sqrt(np.add.reduceat(np.einsum("ij,ij->j", X, X), self.starts))
 
 
@@ -100,7 +108,7 @@ def kkt_terms(
     return norms, block_norms(grad + K * unit[group_of_col], starts), block_norms(grad, starts)
 
 
-def check_residual(K: ArrayLike, M: ArrayLike, S: ArrayLike, groups: ArrayLike, lam: ArrayLike,
+def check_residual(K: ArrayLike, M: ArrayLike, S: ArrayLike, groups: Groups, lam: ArrayLike,
                    floor_share: float | None = None) -> float:
     r"""The one check of every gain either solver returns: the largest violation
     of the optimality conditions (:func:`kkt_terms`) relative to the problem's

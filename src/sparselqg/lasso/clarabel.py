@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import threading
 import warnings
-from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +26,7 @@ from .checks import (
     CLARABEL_ZERO,
     NATIVE_INSTEAD,
     ROUNDOFF_SHARE,
+    Groups,
     check_residual,
 )
 from .native import solve_globalised
@@ -113,7 +113,7 @@ _CACHE_LOCK = threading.Lock()
 
 
 def clarabel_gain(M: NDArray[np.float64], S: NDArray[np.float64], K_star: NDArray[np.float64],
-                  groups: Sequence[int], lam: NDArray[np.float64]) -> NDArray[np.float64]:
+                  groups: Groups, lam: NDArray[np.float64]) -> NDArray[np.float64]:
     """Solve by Clarabel after scaling the problem to order one.
 
     With K = κ K̃, M̃ = M/μ, S̃ = S/(κμ) and λ̃ = λ/(κμ²), the objective is
@@ -137,7 +137,7 @@ def clarabel_gain(M: NDArray[np.float64], S: NDArray[np.float64], K_star: NDArra
 
 
 def _checked_clarabel(K: NDArray[np.float64], M: NDArray[np.float64], S: NDArray[np.float64],
-                      K_star: NDArray[np.float64], groups: Sequence[int],
+                      K_star: NDArray[np.float64], groups: Groups,
                       lam: NDArray[np.float64]) -> NDArray[np.float64]:
     """Clarabel's gain if it passes the check, else the minimiser refined from it.
 

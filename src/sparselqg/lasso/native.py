@@ -63,6 +63,7 @@ from .checks import (
     CHECK_TOL,
     KKT_TOL,
     MAX_ITER,
+    Groups,
     LassoProblem,
     check_residual,
     overflow_error,
@@ -346,7 +347,7 @@ def _add_groups(point: _Point, prob: LassoProblem, entering: np.ndarray, violati
 
 
 def solve_group_lasso(
-    M: NDArray[np.float64], S: NDArray[np.float64], groups: ArrayLike, lam: ArrayLike,
+    M: NDArray[np.float64], S: NDArray[np.float64], groups: Groups, lam: ArrayLike,
     warm: Warm = None, *, tol: float = KKT_TOL, max_iter: int = MAX_ITER,
     engine: Literal["compiled", "numpy"] = "compiled",
 ) -> LassoResult:
@@ -414,7 +415,7 @@ def solve_group_lasso(
 
 
 def solve_globalised(
-    M: NDArray[np.float64], S: NDArray[np.float64], groups: ArrayLike, lam: ArrayLike,
+    M: NDArray[np.float64], S: NDArray[np.float64], groups: Groups, lam: ArrayLike,
     warm: Warm = None, *, tol: float = KKT_TOL, max_iter: int = MAX_ITER,
 ) -> LassoResult:
     """The globalised native solver alone (projected Newton in η with line searches
@@ -452,7 +453,7 @@ def solve_globalised(
     return result._replace(kkt_residual=residual)
 
 
-def _descend(M: NDArray[np.float64], S: NDArray[np.float64], groups: ArrayLike,
+def _descend(M: NDArray[np.float64], S: NDArray[np.float64], groups: Groups,
              lam: NDArray[np.float64], warm: Warm, tol: float, max_iter: int) -> LassoResult:
     """One run of the globalised solver: the closed forms of :mod:`sparselqg.gains`
     where they hold, else the iteration from ``warm``'s weights, and from scratch
