@@ -27,7 +27,9 @@ import sparselqg as sl
 from sparselqg.game import LQGame
 from sparselqg.nash import solve_feedback_nash
 from sparselqg.observation import Observations
-from sparselqg.simulate import STREAM_BLOCK, _step_maps, _validate, expected_cost, simulate
+from sparselqg.simulate import STREAM_BLOCK, expected_cost, simulate
+from sparselqg.simulate.play import validate_play
+from sparselqg.simulate.step_maps import step_maps
 
 
 def benchmark_problem(seed=0, T=150, dt=0.1):
@@ -138,8 +140,8 @@ def normals_alone(args, n_rollouts, seed):
     chunk by chunk as it does: per rollout the prior's and, per step, every agent's
     v and the common w (their counts from simulate's own maps). Returns the count
     a rollout draws."""
-    play = _validate(*args)
-    maps = _step_maps(play)
+    play = validate_play(*args)
+    maps = step_maps(play)
     rng = np.random.default_rng(seed)
     steps = np.empty((STREAM_BLOCK, maps.n_v + maps.n_w))
     prior = np.empty((STREAM_BLOCK, maps.prior_root.shape[0]))

@@ -4,14 +4,18 @@ online is the offline design (the nonlinear cases: tests/test_nonlinear_closed_l
 
 from __future__ import annotations
 
+import ast
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import sparselqg as sl
 from conftest import formation_problem, random_problem
+from sparselqg import online
 from sparselqg._checks import offsets
 from sparselqg.errors import DimensionError, SparseLQGError
-from sparselqg.online import AgentEstimator
+from sparselqg.online import AgentEstimator, LinearModel, register_model
 
 
 def replay(game, strategy, observations, design, x0_mean, rollouts, k):
@@ -318,3 +322,43 @@ def test_an_agent_refuses_a_strategy_or_game_its_design_was_not_made_for(agent_z
                             sc.observations.groups)
     with pytest.raises(SparseLQGError, match="observations given differ from those"):
         AgentEstimator(design, strategy, sc.game, other, 0, sc.x0_mean)
+
+
+# --------------------------------------------------------- the kinds of game, registered
+
+
+def test_online_imports_nothing_of_the_nonlinear_package():
+    """The nonlinear closed loop imports online (filter_step), so online imports
+    no module of sparselqg.nonlinear, not even lazily inside a function: the
+    nonlinear package registers its agents' model instead."""
+    source = Path(online.__file__).read_text(encoding="utf-8")
+    imported = [node.module or "" for node in ast.walk(ast.parse(source))
+                if isinstance(node, ast.ImportFrom)]
+    imported += [alias.name for node in ast.walk(ast.parse(source))
+                 if isinstance(node, ast.Import) for alias in node.names]
+    assert not [name for name in imported if "nonlinear" in name], imported
+
+
+def test_the_nonlinear_game_is_registered_with_its_agents_model():
+    from sparselqg.nonlinear.closed_loop import NonlinearModel
+    from sparselqg.nonlinear.game import NonlinearGame
+
+    assert online._MODELS[NonlinearGame] is NonlinearModel
+
+
+def test_a_registered_kind_of_game_brings_its_agents_model(agent_zero, monkeypatch):
+    """An estimator for a game of a registered class (or a subclass) is stepped with
+    the model its maker returns, called as make(strategy, game, observations, agent)."""
+    sc, strategy, design = agent_zero
+    monkeypatch.setattr(online, "_MODELS", {})
+    made = []
+
+    def make(strategy_, game, observations, agent):
+        made.append((strategy_, game, observations, agent))
+        return LinearModel(game, strategy_, observations, agent)
+
+    register_model(sl.LQGame, make)
+    agent = AgentEstimator(design, strategy, sc.game, sc.observations, 1, sc.x0_mean)
+    assert made == [(strategy, sc.game, sc.observations, 1)]
+    assert isinstance(agent.model, LinearModel)
+    assert agent.step(0, np.zeros(agent.measurement_size(0))).x_hat.shape == (sc.game.n_states,)

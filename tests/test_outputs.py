@@ -224,7 +224,7 @@ def test_undefined_numbers_become_null():
 def test_results_beyond_the_machines_memory_are_refused_before_allocating(monkeypatch):
     """100 rollouts of the catalogue's game (N = 2, n = 2, T = 3) keeping x need
     8 bytes × 100 × (2 costs + 4 steps × 2 states) = 8000 bytes."""
-    simulate_module = importlib.import_module("sparselqg.simulate")   # not sl.simulate
+    simulate_module = importlib.import_module("sparselqg.simulate.montecarlo")
     monkeypatch.setattr(simulate_module, "physical_memory", lambda: 7999)
     with pytest.raises(sl.SparseLQGError, match=r"^simulate needs 8\.0 kB of memory "):
         simulate(n_rollouts=100, keep=("x",))

@@ -18,6 +18,7 @@ import pytest
 import sparselqg as sl
 from conftest import formation_problem, random_play, random_problem
 from sparselqg import reference
+from sparselqg.online import filter_step
 
 R_TH = 0.5
 #: The two designs differ by round-off only (measured: 1e-15 relative for gains
@@ -230,3 +231,23 @@ def test_rollout_with_cross_weights_and_drift_is_what_simulate_plays(play):
                                + np.einsum("tab,tb->ta", general.B, u) + general.d,
                                rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(cost, strategy.value(p.x0_mean), rtol=1e-10)
+
+
+def test_every_agents_step_of_the_rollout_is_the_online_filter_step(play, monkeypatch):
+    """The literal rollout steps every agent with online.filter_step, the one rule of
+    eqs. post_x_update, estimated_control and prior_x_update: at every step, once
+    per agent, with that agent's gain of the step."""
+    p, design = play
+    gains = []
+
+    def recorded(model, t, prior, y, gain, columns, horizon):
+        gains.append((t, gain))
+        return filter_step(model, t, prior, y, gain, columns, horizon)
+
+    monkeypatch.setattr(reference, "filter_step", recorded)
+    w = np.zeros((p.T, p.n))
+    v = [np.zeros((p.T + 1, C.shape[1])) for C in p.obs.C]
+    reference.rollout(*play_args(p, design), p.x0_mean, w, v, x0_mean=p.x0_mean)
+    assert [t for t, _ in gains] == [t for t in range(p.T + 1) for _ in range(p.N)]
+    for k, (t, gain) in enumerate(gains):
+        np.testing.assert_array_equal(gain, design.K[k % p.N][t])

@@ -26,15 +26,11 @@ from sparselqg.errors import (
 from sparselqg.game import LQGame
 from sparselqg.nash import solve_feedback_nash
 from sparselqg.observation import Observations
-from sparselqg.simulate import (
-    KEEPABLE,
-    STREAM_BLOCK,
-    Rollouts,
-    _joint_moments,
-    _validate,
-    expected_cost,
-    simulate,
-)
+from sparselqg.online import LinearModel, filter_step
+from sparselqg.simulate import KEEPABLE, STREAM_BLOCK, Rollouts, expected_cost, simulate, streams
+from sparselqg.simulate.moments import joint_moments
+from sparselqg.simulate.play import validate_play
+from sparselqg.simulate.step_maps import step_maps
 
 # ------------------------------------------------------------------------------ helpers
 
@@ -159,9 +155,9 @@ def test_error_covariance_matches_paper_recursion(prob, design):
 
 def test_joint_moments_error_block_is_paper_recursion(prob, design):
     right, _ = stacked_covariances(prob, K=design.K)
-    play = _validate(*play_args(prob, design))
+    play = validate_play(*play_args(prob, design))
     n = prob.n
-    for t, (_, cov) in enumerate(_joint_moments(play)):
+    for t, (_, cov) in enumerate(joint_moments(play)):
         np.testing.assert_allclose(cov[n:, n:], right[t], rtol=1e-10, atol=1e-12)
 
 
@@ -296,11 +292,11 @@ def test_draws_in_groups_of_steps_are_the_numbers_of_one_step_at_a_time(
     """The normals drawn a group of steps at a time (the last group short, or one
     step where a group would be too large) are those drawn step by step: the
     same bits, over chunks of one stream and of two."""
-    simulate_module = importlib.import_module("sparselqg.simulate")   # not the function
+    streams_module = importlib.import_module("sparselqg.simulate.streams")
     results = []
     for group in ((1, 2**22), (steps, size)):
-        monkeypatch.setattr(simulate_module, "STEPS_PER_DRAW", group[0])
-        monkeypatch.setattr(simulate_module, "DRAW_BYTES", group[1])
+        monkeypatch.setattr(streams_module, "STEPS_PER_DRAW", group[0])
+        monkeypatch.setattr(streams_module, "DRAW_BYTES", group[1])
         results.append([simulate(*play_args(prob, design), n_rollouts=STREAM_BLOCK + 7,
                                  seed=5, chunk_size=chunk, keep=("x",))
                         for chunk in (STREAM_BLOCK, 2 * STREAM_BLOCK)])
@@ -313,7 +309,7 @@ def test_chunks_in_threads_raise_the_first_failing_chunks_error(prob, design, mo
     """Where several chunks fail, the error is that of the first, as when they are
     played in order, even where a later one fails first; no chunk after a failed
     one is begun."""
-    simulate_module = importlib.import_module("sparselqg.simulate")   # not the function
+    montecarlo = importlib.import_module("sparselqg.simulate.montecarlo")
     monkeypatch.setenv("SPARSELQG_NUM_THREADS", "2")
     played = []
 
@@ -323,7 +319,7 @@ def test_chunks_in_threads_raise_the_first_failing_chunks_error(prob, design, mo
             time.sleep(0.3)                       # the second chunk fails first
         raise NotFiniteError(f"chunk from {start}")
 
-    monkeypatch.setattr(simulate_module, "_play_chunk", failing)
+    monkeypatch.setattr(montecarlo, "_play_chunk", failing)
     with pytest.raises(NotFiniteError, match="^chunk from 0$"):
         simulate(*play_args(prob, design), n_rollouts=5 * STREAM_BLOCK, seed=3,
                  chunk_size=STREAM_BLOCK)
@@ -428,6 +424,84 @@ def test_a_problem_in_place_of_the_game(prob, design):
     with pytest.raises(SparseLQGError, match=r"^simulate: prior_cov, x0_mean given twice"):
         simulate(problem, prob.strategy, design=design, x0_mean=prob.x0_mean,
                  prior_cov=prob.prior_cov, n_rollouts=4, seed=0)
+
+
+# --------------------------------------------- the agents' filter step and the streams
+
+
+def drifting_play(prob):
+    """``prob``'s game with cross weights S^i and a drift d_t, its strategy, and gains."""
+    game, rng = prob.game, np.random.default_rng(31)
+    general = LQGame(game.A, game.B, list(game.Q), list(game.q), list(game.R), list(game.r),
+                     W=game.W, state_dims=list(game.state_dims),
+                     control_dims=list(game.control_dims), c=list(game.c),
+                     S=[0.2 * rng.standard_normal((prob.T, prob.n, prob.m))
+                        for _ in range(prob.N)],
+                     drift=rng.standard_normal((prob.T, prob.n)))
+    strategy = solve_feedback_nash(general)
+    gains = SimpleNamespace(K=[0.3 * rng.standard_normal((prob.T + 1, prob.n, C.shape[1]))
+                               for C in prob.obs.C])
+    return general, strategy, gains
+
+
+def test_step_maps_are_the_twin_of_the_agents_filter_step(prob):
+    """simulate's folded matrices of a step (step_maps) are the online estimator's
+    one rule (online.filter_step, eqs. post_x_update, estimated_control and
+    prior_x_update) for a batch: from the same previous posteriors, state and
+    measurement noise, every agent's posterior and control agree to 1e-12
+    relative, at t = 0 (the common prior mean, convention 2) and after, with a drift."""
+    game, strategy, gains = drifting_play(prob)
+    play = validate_play(game, strategy, prob.obs, gains, prob.x0_mean, prob.prior_cov)
+    maps = step_maps(play)
+    agents = [LinearModel(game, strategy, prob.obs, i) for i in range(play.N)]
+    rng, rows, n = np.random.default_rng(12), 6, play.n
+    for t in range(play.T + 1):
+        previous = rng.standard_normal((play.N, rows, n))
+        if t == 0:
+            previous[:] = play.x0_mean
+        x, xi_v = rng.standard_normal((rows, n)), rng.standard_normal((rows, maps.n_v))
+        folded = np.concatenate([previous, np.ones((play.N, rows, 1))], axis=2)
+        folded = folded @ maps.estimate[t] + x @ maps.measure_gain[t]
+        for i, (agent, vs) in enumerate(zip(agents, maps.v_slices, strict=True)):
+            folded[i] += xi_v[:, vs] @ maps.noise_gain[i][t]
+            prior = (previous[i] if t == 0 else
+                     agent.predict(t - 1, previous[i], agent.control(t - 1, previous[i])))
+            y = x @ prob.obs.C[i][t].T + xi_v[:, vs] @ np.linalg.cholesky(prob.obs.V[i][t]).T
+            x_hat, u_hat, _ = filter_step(agent, t, prior, y, gains.K[i][t],
+                                          np.arange(y.shape[1]), play.T)
+            scale = np.abs(x_hat).max()
+            np.testing.assert_allclose(folded[i, :, :n], x_hat, rtol=1e-12, atol=1e-12 * scale)
+            if t < play.T:
+                np.testing.assert_allclose(folded[i] @ maps.control[t], u_hat, rtol=1e-12,
+                                           atol=1e-12 * np.abs(u_hat).max())
+
+
+def test_the_nonlinear_closed_loop_draws_from_the_public_streams():
+    """The nonlinear Monte Carlo draws simulate's numbers through the streams
+    module's public names (the same objects), and takes no private name from
+    the simulate package."""
+    import ast
+    from pathlib import Path
+
+    closed_loop = importlib.import_module("sparselqg.nonlinear.closed_loop")
+    for name in ("STREAM_BLOCK", "block_streams", "draw_normals", "noise_steps",
+                 "psd_root", "root_entropy"):
+        assert getattr(closed_loop, name) is getattr(streams, name)
+    tree = ast.parse(Path(closed_loop.__file__).read_text(encoding="utf-8"))
+    taken = [(node.module, alias.name) for node in ast.walk(tree)
+             if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("simulate")
+             for alias in node.names]
+    assert taken and not [name for _, name in taken if name.startswith("_")], taken
+
+
+def test_a_stream_block_draws_what_its_seed_sequence_child_draws():
+    """Rollouts of block b draw from the b-th child of SeedSequence(seed): a draw
+    split over two streams' row blocks is each child's own numbers."""
+    generators = streams.block_streams(7, range(2, 4))
+    out = streams.draw_normals(generators, [3, 2], np.empty((5, 4)))
+    for b, rows in ((2, slice(0, 3)), (3, slice(3, 5))):
+        child = np.random.Generator(np.random.PCG64(np.random.SeedSequence(7, spawn_key=(b,))))
+        assert out[rows].tobytes() == child.standard_normal((rows.stop - rows.start, 4)).tobytes()
 
 
 # ----------------------------------------------------------------- the package's design

@@ -27,6 +27,13 @@ At t = 0 the prior estimate is the common-knowledge mean :math:`\\bar x`
 (convention 2). Only numpy is needed for a linear game (and scipy with
 ``relinearize=True``); a nonlinear game needs JAX.
 
+A game of another kind than :class:`~sparselqg.game.LQGame` brings its agents' model
+itself, registered with :func:`register_model` by the package that defines the game
+(:mod:`sparselqg.nonlinear` registers
+:class:`~sparselqg.nonlinear.closed_loop.NonlinearModel` for its
+:class:`~sparselqg.nonlinear.NonlinearGame`), so that this module, which the
+nonlinear closed loop imports for :func:`filter_step`, imports nothing of it.
+
 **Re-linearisation online** (``relinearize=True``). The agent then carries its own
 n × n error covariance along its own estimate instead of playing the offline
 gains: at step t it linearises its sensors at its prior,
@@ -51,14 +58,15 @@ median step, with the same decisions).
 from __future__ import annotations
 
 import numbers
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ._checks import as_float_array, check_finite, offsets
 from .errors import DimensionError, SparseLQGError
 
-__all__ = ["AgentEstimator", "AgentStep", "LinearModel", "filter_step"]
+__all__ = ["AgentEstimator", "AgentStep", "LinearModel", "filter_step", "register_model"]
 
 
 class AgentStep(NamedTuple):
@@ -133,8 +141,26 @@ def filter_step(model, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarra
     return x_hat, u_hat, model.predict(t, x_hat, u_hat)
 
 
-def _is_nonlinear(game) -> bool:
-    return hasattr(game, "dynamics") and not hasattr(game, "A")
+#: A model of an agent: ``make(strategy, game, observations, agent)``.
+ModelMaker = Callable[[Any, Any, Any, int], FeedbackModel]
+
+#: The agents' models of the kinds of game registered (:func:`register_model`), by
+#: the game's class.
+_MODELS: dict[type, ModelMaker] = {}
+
+
+def register_model(game_type: type, make: ModelMaker) -> None:
+    """Have :class:`AgentEstimator` model an agent of a ``game_type`` game (a
+    subclass's too) with ``make(strategy, game, observations, agent)``: a
+    :class:`FeedbackModel` with the methods of :class:`LinearModel`. Such a game's
+    design is not checked against it (it is about the game's nominal, whose LQ game
+    and strategy it records)."""
+    _MODELS[game_type] = make
+
+
+def _registered_model(game: Any) -> ModelMaker | None:
+    """The model registered for ``game``'s class or the nearest of its bases, if any."""
+    return next((_MODELS[kind] for kind in type(game).__mro__ if kind in _MODELS), None)
 
 
 def _is_integer(value) -> bool:
@@ -142,14 +168,14 @@ def _is_integer(value) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
 
 
-def _check_made_for(design, strategy, game, observations) -> None:
+def _check_made_for(design: Any, strategy: Any, game: Any, observations: Any) -> None:
     """A linear game's design used with the game, strategy and observations it was
     made from (:func:`sparselqg.design.check_made_for`). A robot file's model
-    (neither an LQGame nor Observations) was checked when it was saved; a nonlinear
-    game's design is about its nominal, whose LQ game and strategy it records."""
-    if _is_nonlinear(game):
+    (neither an LQGame nor Observations) was checked when it was saved; the design
+    of a registered kind of game (:func:`register_model`) is about its nominal."""
+    if _registered_model(game) is not None:
         return
-    from .design import check_made_for
+    from .design.result import check_made_for
     from .game import LQGame
     from .observation import Observations
 
@@ -240,12 +266,9 @@ class AgentEstimator:
         self.controls = offsets(game.control_dims)[agent]
         self.horizon = game.horizon
         n = game.n_states
-        if _is_nonlinear(game):
-            from .nonlinear.closed_loop import NonlinearModel
-
-            self.model = NonlinearModel(strategy, game, observations, self.agent)
-        else:
-            self.model = LinearModel(game, strategy, observations, self.agent)
+        make = _registered_model(game)
+        self.model = (LinearModel(game, strategy, observations, self.agent) if make is None
+                      else make(strategy, game, observations, self.agent))
         p = int(sum(self.groups))
         self.K = (np.zeros((self.horizon + 1, n, p)) if relinearize
                   else np.asarray(design.K[agent]))

@@ -6,7 +6,9 @@ a dense (nN, nN) matrix, propagated by eq. prior_cov_update and updated by the
 Joseph form of eq. post_cov_update, and every agent picks its gain by its own
 calls of the public group-lasso functions. :func:`design` is what
 :func:`sparselqg.design_estimator` computes, :func:`rollout` one game that
-:func:`sparselqg.simulate` plays, both at the cost of clarity only.
+:func:`sparselqg.simulate` plays, both at the cost of clarity only; every agent's
+step of the rollout is the online estimator's rule,
+:func:`sparselqg.online.filter_step`.
 
 Time steps run t = 0..T (the paper's t = 1..T+1). The inputs are trusted: use
 the checked public functions for data from outside.
@@ -14,6 +16,7 @@ the checked public functions for data from outside.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -28,6 +31,7 @@ from .lasso import group_lasso_gain
 from .nash import NashStrategy
 from .numerics import symmetric_part
 from .observation import Observations
+from .online import LinearModel, filter_step
 from .regularization import describe, schedule
 from .theory import reset_guarantee_bound
 
@@ -178,8 +182,9 @@ def _assembled(priors, posts, steps, lam, r_th, method) -> EstimatorDesign:
         engine="reference", propagation="dense")
 
 
-def rollout(game: LQGame, strategy: NashStrategy, observations: Observations, design,
-            x0, w, v, *, x0_mean):
+def rollout(game: LQGame, strategy: NashStrategy, observations: Observations, design: Any,
+            x0: ArrayLike, w: np.ndarray, v: Sequence[np.ndarray], *, x0_mean: ArrayLike
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One game of Algorithm 1 with the noise given: what :func:`sparselqg.simulate`
     plays for each of its rollouts.
 
@@ -209,23 +214,23 @@ def rollout(game: LQGame, strategy: NashStrategy, observations: Observations, de
     u = np.zeros((T, game.n_controls))
     cost = np.zeros(N)
     x[0] = x0
+    agents = [LinearModel(game, strategy, observations, i) for i in range(N)]
+    every_row = [np.arange(C.shape[1]) for C in observations.C]  # K^i_t says which count
     prior = [np.asarray(x0_mean, dtype=float) for _ in range(N)]          # convention 2
+    u_hat: list[Any] = [None] * N                # each agent's estimate of u_t
     for t in range(T + 1):                         # measure, then update (convention 16)
         for i in range(N):
-            C, K = observations.C[i][t], design.K[i][t]
-            y = C @ x[t] + v[i][t]                                       # eq. ind_obs
-            x_hat[t, i] = prior[i] + K @ (y - C @ prior[i])              # eq. post_x_update
+            y = observations.C[i][t] @ x[t] + v[i][t]                    # eq. ind_obs
+            # eqs. post_x_update, estimated_control and prior_x_update
+            x_hat[t, i], u_hat[i], prior[i] = filter_step(agents[i], t, prior[i], y,
+                                                          design.K[i][t], every_row[i], T)
         if t == T:
             break
-        u_hat = [-strategy.Gamma[t] @ x_hat[t, i] - strategy.alpha[t]
-                 for i in range(N)]                                      # eq. estimated_control
         for j, cu in enumerate(game.control_slices):
             u[t, cu] = u_hat[j][cu]                                      # eq. actual_control
         cost += stage_cost(game, t, x[t], u[t])
         # eq. lqgg_dyn, with the game's drift d_t (zero unless given)
         x[t + 1] = game.A[t] @ x[t] + game.B[t] @ u[t] + game.d[t] + w[t]
-        prior = [game.A[t] @ x_hat[t, i] + game.B[t] @ u_hat[i] + game.d[t]
-                 for i in range(N)]                                      # eq. prior_x_update
     return x, x_hat, u, cost + stage_cost(game, T, x[T], None)
 
 

@@ -6,6 +6,7 @@ Importing this package does not import JAX; the first :class:`NonlinearGame` doe
 
 from __future__ import annotations
 
+from . import agents  # noqa: F401  registers the agents' model with sparselqg.online
 from .certificate import Certificate, certify
 from .closed_loop import (
     Consistency,

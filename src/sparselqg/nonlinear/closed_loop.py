@@ -36,16 +36,16 @@ import numpy as np
 
 from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
-from ..simulate import (
+from ..simulate.play import check_count
+from ..simulate.rollouts import cost_std
+from ..simulate.streams import (
     STREAM_BLOCK,
-    _check_count,
-    _noise_steps,
-    _psd_root,
-    _root_entropy,
-    _streams,
-    cost_std,
+    block_streams,
+    draw_normals,
+    noise_steps,
+    psd_root,
+    root_entropy,
 )
-from ..simulate import _draw as _draw_normals
 from ._jax import require_jax
 from .estimation import _check_same_game
 
@@ -237,10 +237,10 @@ def _play(nl_design, game) -> _Play:
                  for i in range(N)],
         sensing=sensing, compiled=_compiled(game), start=result.start, T=T,
         x0_mean=np.asarray(nl_design.x0_mean, dtype=float),
-        prior_root=_psd_root(np.asarray(nl_design.prior_cov, dtype=float)[None])[0].T.copy(),
+        prior_root=psd_root(np.asarray(nl_design.prior_cov, dtype=float)[None])[0].T.copy(),
         V_root=[np.swapaxes(np.linalg.cholesky(v), -1, -2) for v in V],
         v_slices=[slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)],
-        W_root=np.swapaxes(_psd_root(np.asarray(nl_design.game.W, dtype=float)), -1, -2),
+        W_root=np.swapaxes(psd_root(np.asarray(nl_design.game.W, dtype=float)), -1, -2),
         control_slices=list(nl_design.game.control_slices))
 
 
@@ -295,8 +295,8 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
     if engine not in ENGINES:
         raise SparseLQGError(f"monte_carlo: engine must be one of {list(ENGINES)}, got "
                              f"{engine!r}")
-    rollouts = _check_count("rollouts", rollouts)
-    chunk = _check_count("chunk", DEFAULT_CHUNK if chunk is None else chunk)
+    rollouts = check_count("rollouts", rollouts)
+    chunk = check_count("chunk", DEFAULT_CHUNK if chunk is None else chunk)
     chunk = -(-chunk // STREAM_BLOCK) * STREAM_BLOCK
     keep = (keep,) if isinstance(keep, str) else tuple(keep)
     unknown = [k for k in keep if k not in KEEPABLE]
@@ -310,7 +310,7 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
         _check_same_game(game, nl_design.result)
         game.check_point(nl_design.x0_mean, nl_design.result.u[0], nl_design.result.start)
     play = _play(nl_design, game)
-    root = _root_entropy(seed)
+    root = root_entropy(seed)
     N, T, n, m = len(play.models), play.T, game.n_states, game.n_controls
     cost = np.empty((rollouts, N))
     nees = None if play.information is None else np.empty((rollouts, N, T + 1))
@@ -344,15 +344,15 @@ def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, nees,
     ``sums`` and ``squares`` and writes their NEES and the kept trajectories."""
     blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
     block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
-    streams = _streams(root, blocks)
+    streams = block_streams(root, blocks)
     rows, T, N = stop - begin, play.T, len(play.models)
-    x = _draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
+    x = draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
     x = x @ play.prior_root + play.x0_mean
     priors = [np.broadcast_to(play.x0_mean, x.shape).copy() for _ in range(N)]
     cost = np.zeros((rows, N))
     n_v = play.v_slices[-1].stop
     u = np.empty((rows, sum(s.stop - s.start for s in play.control_slices)))
-    for t, noise in enumerate(_noise_steps(streams, block_rows, (rows, n_v + play.W_root.shape[1]),
+    for t, noise in enumerate(noise_steps(streams, block_rows, (rows, n_v + play.W_root.shape[1]),
                                            T + 1)):
         xi_v, xi_w = noise[:, :n_v], noise[:, n_v:]
         time = play.start + t
@@ -387,12 +387,12 @@ def _play_chunk_fused(program, play: _Play, root, begin: int, stop: int, sums, s
     (:func:`_fused`'s) plays them."""
     blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
     block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
-    streams = _streams(root, blocks)
+    streams = block_streams(root, blocks)
     rows, T = stop - begin, play.T
-    x0 = _draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
+    x0 = draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
     width = play.v_slices[-1].stop + play.W_root.shape[1]
     # each step's normals are a view of a buffer drawn into again two groups later: copy
-    noise = np.stack([step.copy() for step in _noise_steps(streams, block_rows,
+    noise = np.stack([step.copy() for step in noise_steps(streams, block_rows,
                                                            (rows, width), T + 1)])
     out = program(x0 @ play.prior_root + play.x0_mean, noise)
     cost, error_sum, error_square, chunk_nees, x, x_hat, u = (np.asarray(a) for a in out)

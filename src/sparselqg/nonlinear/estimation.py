@@ -51,7 +51,8 @@ from ..design import EstimatorDesign, design_estimator
 from ..errors import DimensionError, ScenarioWarning, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
-from ..simulate import _joint_moments, _validate
+from ..simulate.moments import joint_moments
+from ..simulate.play import validate_play
 from .game import NonlinearGame
 from .ilq import ILQResult
 from .sensors import NonlinearObservations
@@ -192,9 +193,9 @@ def _spreads(result: ILQResult, observations: Observations, design: EstimatorDes
     (an estimate uncorrelated with its error), the state's deviation δx = x - x̄ from the
     exact moments of the linearised closed loop (:func:`sparselqg.expected_cost`'s)."""
     n = result.lq_game.n_states
-    play = _validate(result.lq_game, result.lq_strategy, observations, design, np.zeros(n),
+    play = validate_play(result.lq_game, result.lq_strategy, observations, design, np.zeros(n),
                      prior_cov, who="design_about_nominal")
-    state = np.stack([cov[:n, :n] for _, cov in _joint_moments(play)])   # (T+1, n, n)
+    state = np.stack([cov[:n, :n] for _, cov in joint_moments(play)])   # (T+1, n, n)
     return [(np.asarray(S), state - np.asarray(S)) for S in design.Sigma_prior]
 
 
