@@ -70,7 +70,7 @@ from .checks import (
     tol_for_check,
 )
 
-__all__ = ["LassoResult", "solve_group_lasso", "solve_globalised", "compiled"]
+__all__ = ["LassoResult", "Warm", "solve_group_lasso", "solve_globalised", "compiled"]
 
 _ARMIJO = 1e-4
 _MAX_HALVINGS = 60
