@@ -141,7 +141,7 @@ NO_SENSOR, GATHER, LOW_RANK = 0, 1, 2
 
 class UpdateFactors(NamedTuple):
     """Every agent's factor of the structured update (the compiled form of
-    :class:`sparselqg.covariance._UpdateFactor`), padded to the most used sensors r."""
+    :class:`sparselqg.covariance.update._UpdateFactor`), padded to the most used sensors r."""
 
     kind: np.ndarray       # (N,) NO_SENSOR, GATHER (C_u a selection) or LOW_RANK
     rank: np.ndarray       # (N,) r_i, the used sensors' rows
@@ -156,8 +156,8 @@ class UpdateFactors(NamedTuple):
 @njit(**_OPTIONS)
 def update_factors(K, C, V):
     """(ok, :class:`UpdateFactors`) of the agents' stacked K, C, V, (N, n, p),
-    (N, p, n), (N, p, p): the twin of :func:`sparselqg.covariance._update_factor`
-    and :func:`~sparselqg.covariance._compiled_factors`, their products numpy's,
+    (N, p, n), (N, p, p): the twin of :func:`sparselqg.covariance.update._update_factor`
+    and :func:`~sparselqg.covariance.update._compiled_factors`, their products numpy's,
     found here instead of agent by agent in Python. ok is False (the factors then
     meaningless) where an agent uses a single sensor row: numpy multiplies by a
     vector there, and the Python twin finds the factors."""
@@ -217,7 +217,7 @@ def update_factors(K, C, V):
 
 @njit(**_OPTIONS)
 def _apply_rows(rows, j, f, read, product):
-    """rows ← L_j rows in place, as :func:`sparselqg.covariance._apply_rows` computes it
+    """rows ← L_j rows in place, as :func:`sparselqg.covariance.update._apply_rows` computes it
     (``read`` and ``product``: buffers of at least r × width and n × width)."""
     r, width = f.rank[j], rows.shape[1]
     product = product[:, :width]
@@ -235,7 +235,7 @@ def _apply_rows(rows, j, f, read, product):
 
 @njit(**_OPTIONS)
 def _apply_columns(block, j, f, read, product):
-    """block ← block L_jᵀ in place, as :func:`sparselqg.covariance._apply_columns`
+    """block ← block L_jᵀ in place, as :func:`sparselqg.covariance.update._apply_columns`
     computes it (``read`` and ``product``: buffers of n × r and n × n)."""
     r = f.rank[j]
     read = read[:, :r]
