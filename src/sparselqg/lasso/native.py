@@ -458,10 +458,10 @@ def _descend(M: NDArray[np.float64], S: NDArray[np.float64], groups: Groups,
     """One run of the globalised solver: the closed forms of :mod:`sparselqg.gains`
     where they hold, else the iteration from ``warm``'s weights, and from scratch
     where that fails."""
-    prob = LassoProblem(M, S, groups, lam)
     # the run's answer is checked (its KKT residual here, then check_residual), so
     # overflow on the way (extreme λ) cannot pass unnoticed
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        prob = LassoProblem(M, S, groups, lam)
         if zero_is_optimal(prob.G, prob.starts, prob.lam):
             return _result(prob, np.zeros(S.shape), 0, 0.0)
         K_star = kalman_gain(M, S)
