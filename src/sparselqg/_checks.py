@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -33,18 +34,18 @@ _KIND_NAMES = {"b": "true/false values", "c": "complex numbers", "U": "strings",
                "V": "structured records"}
 
 
-def is_real_number(value) -> bool:
+def is_real_number(value: object) -> bool:
     """An int or float, Python's or numpy's; never a bool (True is not 1.0 here)."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
         value, (bool, np.bool_))
 
 
-def is_integer(value) -> bool:
+def is_integer(value: object) -> bool:
     """An int, Python's or numpy's, that is not a bool: no rounding of 1.5, no True."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
-def _scalar_kind(value) -> str:
+def _scalar_kind(value: object) -> str:
     """What a refused array element is, in words: ``a string '1.0'``."""
     if value is None:
         return "None"
@@ -65,7 +66,7 @@ def _shape_words(shape: tuple[int, ...]) -> str:
     return f"shape {shape}"
 
 
-def _nested_shape(name: str, where: str, value) -> tuple[int, ...]:
+def _nested_shape(name: str, where: str, value: object) -> tuple[int, ...]:
     """The shape of nested lists of numbers, refusing what numpy would misread.
 
     numpy turns ``[True, 2.0]`` into ``[1.0, 2.0]`` and ``["1.0"]`` into 1.0, and
@@ -85,7 +86,7 @@ def _nested_shape(name: str, where: str, value) -> tuple[int, ...]:
     return _real_array(where, value, element=True).shape
 
 
-def _real_array(where: str, value, element: bool = False) -> np.ndarray:
+def _real_array(where: str, value: object, element: bool = False) -> np.ndarray:
     """``value`` as an array of real numbers (any integer or float dtype), or an error."""
     if isinstance(value, np.ma.MaskedArray):
         raise DimensionError(f"{where} is a masked array: fill or drop its masked entries "
@@ -102,7 +103,7 @@ def _real_array(where: str, value, element: bool = False) -> np.ndarray:
     return arr
 
 
-def as_float_array(name: str, value) -> np.ndarray:
+def as_float_array(name: str, value: object) -> np.ndarray:
     """``value`` as a new C-ordered float64 array, refusing what is not real numbers.
 
     Refused, naming ``name`` (and the element): booleans, strings (even ``"1.0"``),
@@ -142,7 +143,7 @@ def first_non_finite(values: np.ndarray, axes: int = 1) -> tuple[int, ...] | Non
     return tuple(int(k) for k in np.unravel_index(np.argmax(leading), leading.shape))
 
 
-def time_series(name: str, value, length: int | None, inner_ndim: int) -> np.ndarray:
+def time_series(name: str, value: object, length: int | None, inner_ndim: int) -> np.ndarray:
     """Return ``value`` as an array with a leading time axis.
 
     A value with ``inner_ndim`` dimensions is constant and is broadcast over
@@ -318,7 +319,7 @@ def check_matrix_covariance(name: str, mat: np.ndarray, strict: bool) -> None:
         raise type(exc)(str(exc).replace(" at t=0", "", 1)) from None
 
 
-def check_dims(name: str, dims, total: int | None, total_name: str) -> tuple[int, ...]:
+def check_dims(name: str, dims: object, total: int | None, total_name: str) -> tuple[int, ...]:
     """Positive integer block sizes that add up to ``total`` (if known)."""
     if isinstance(dims, (str, bytes)) or not isinstance(dims, Sequence | np.ndarray):
         raise DimensionError(f"{name} must be a list of positive integers, got {dims!r}")
@@ -335,7 +336,7 @@ def check_dims(name: str, dims, total: int | None, total_name: str) -> tuple[int
     return tuple(out)
 
 
-def is_positive_integer(value) -> bool:
+def is_positive_integer(value: Any) -> bool:
     """An int (or an integral float / numpy number) of at least 1; never a bool or a string."""
     if isinstance(value, (bool, np.bool_, str, bytes)):
         return False
@@ -346,7 +347,7 @@ def is_positive_integer(value) -> bool:
     return np.isfinite(number) and number.is_integer() and number >= 1
 
 
-def check_horizon(name: str, value) -> int:
+def check_horizon(name: str, value: Any) -> int:
     """A horizon T: a positive integer."""
     if not is_positive_integer(value):
         raise DimensionError(f"{name} must be a positive integer, got {value!r}")
@@ -359,7 +360,8 @@ def offsets(dims: Sequence[int]) -> list[slice]:
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
-def check_per_agent(name: str, value, n_agents: int | None, per: str = "agent") -> list:
+def check_per_agent(name: str, value: object, n_agents: int | None,
+                    per: str = "agent") -> list[Any]:
     """A list with one entry per agent (``per="player"`` for a game's costs)."""
     if isinstance(value, np.ndarray) and value.ndim >= 1:
         items = list(value)
@@ -375,7 +377,7 @@ def check_per_agent(name: str, value, n_agents: int | None, per: str = "agent") 
     return items
 
 
-def check_r_th(r_th) -> float:
+def check_r_th(r_th: Any) -> float:
     """The reset threshold of the paper's eq. (reset_rule) lies in (0, 1]; a string
     ("0.5") or a bool (True) is not a number here."""
     if not is_real_number(r_th):

@@ -7,7 +7,9 @@ import contextlib
 import os
 import stat
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 from .errors import SparseLQGError
 
@@ -51,7 +53,8 @@ def _file_kind(mode: int) -> str:
     return "not a regular file"
 
 
-def _refuse_unless_regular(mode: int, path, what: str, prefix: str, error: type) -> None:
+def _refuse_unless_regular(mode: int, path: str | os.PathLike[str], what: str, prefix: str,
+                           error: type[Exception]) -> None:
     if stat.S_ISDIR(mode):
         raise error(f"{prefix}{path} is a folder, not {what}")
     if not stat.S_ISREG(mode):
@@ -60,8 +63,8 @@ def _refuse_unless_regular(mode: int, path, what: str, prefix: str, error: type)
 
 
 @contextlib.contextmanager
-def open_regular(path: str | os.PathLike, what: str, prefix: str = "",
-                 error: type = SparseLQGError):
+def open_regular(path: str | os.PathLike[str], what: str, prefix: str = "",
+                 error: type[Exception] = SparseLQGError) -> Iterator[BinaryIO]:
     """``path`` opened for reading in binary, as a file object, if it is a regular
     file; else ``error`` (``prefix`` + the reason) naming it.
 

@@ -25,13 +25,14 @@ from ._optional import require
 from .errors import MissingDependencyError
 
 if TYPE_CHECKING:
+    from pandas import DataFrame
     from xarray import Dataset
 
 __all__ = ["require_pandas", "table", "signal_columns", "require_xarray", "padded", "dataset",
            "design_dataset", "rollouts_dataset", "control_through_T"]
 
 
-def require_pandas(what: str):
+def require_pandas(what: str) -> ModuleType:
     """The pandas module, or a :class:`~sparselqg.errors.MissingDependencyError`
     naming ``what`` needed it and the install command."""
     try:
@@ -48,7 +49,7 @@ def signal_columns(name: str, values: np.ndarray) -> dict[str, np.ndarray]:
     return {f"{name}[{k}]": values[..., k].ravel() for k in range(values.shape[-1])}
 
 
-def table(what: str, levels: dict[str, int], columns: dict[str, np.ndarray]):
+def table(what: str, levels: dict[str, int], columns: dict[Any, np.ndarray]) -> DataFrame:
     """A DataFrame whose index is every combination of ``levels`` (name -> count,
     the first varying slowest, as C order flattens) and whose columns are ``columns``."""
     pandas = require_pandas(what)

@@ -14,6 +14,7 @@ import functools
 import importlib
 import warnings
 from collections.abc import Sequence
+from types import ModuleType
 from typing import Literal
 
 from .errors import MissingDependencyError, MissingExtraWarning, SparseLQGError
@@ -40,7 +41,7 @@ NO_COMPILED_ENGINE = ("numba is not installed: designs run on the numpy engine (
                       "decisions, slower); pip install 'sparselqg[fast]' for the compiled one")
 
 
-def require(module: str, feature: str):
+def require(module: str, feature: str) -> ModuleType:
     """Import ``module`` for ``feature`` (in words, e.g. ``"solver='clarabel'"``), or
     raise :class:`~sparselqg.errors.MissingDependencyError` with the install command."""
     try:

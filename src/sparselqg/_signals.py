@@ -15,7 +15,10 @@ import contextlib
 import signal
 import sys
 import threading
+from collections.abc import Callable, Iterator
 from multiprocessing import resource_tracker
+from types import FrameType
+from typing import Any, TypeAlias
 
 __all__ = ["Interrupted", "answer_given", "exit_status", "stop_on_signals",
            "interrupts_left_to_this_process", "raise_a_swallowed_signal", "signals_deferred"]
@@ -37,6 +40,9 @@ class Interrupted(KeyboardInterrupt):
 #: The signals whose exception was raised during this command, latest last.
 _RAISED: list[int] = []
 
+#: A signal's handler, as ``signal.signal`` takes it.
+Handler: TypeAlias = Callable[[int, FrameType | None], Any] | int | signal.Handlers | None
+
 #: Whether the command's answer (its last line) is given: set by answer_given, for
 #: the block of stop_on_signals.
 _ANSWERED: list[bool] = []
@@ -48,7 +54,7 @@ _DEFERRED: list[int] = []
 _DEFERRING = [0]
 
 
-def _raise_interrupted(signum, frame):
+def _raise_interrupted(signum: int, frame: FrameType | None) -> None:
     if _DEFERRING[0]:
         _DEFERRED.append(signum)
         return
@@ -59,7 +65,7 @@ def _raise_interrupted(signum, frame):
 
 
 @contextlib.contextmanager
-def signals_deferred():
+def signals_deferred() -> Iterator[None]:
     """A stopping signal during the block takes effect at its end (the first such
     signal, raised as its exception): the block is never cut short. For what
     must not be left half done, a local Dask cluster's start or close: Dask
@@ -92,7 +98,7 @@ def exit_status(exc: KeyboardInterrupt) -> int:
     return 128 + getattr(exc, "signum", signal.SIGINT)
 
 
-def _quiet_about_signals(unraisable) -> None:
+def _quiet_about_signals(unraisable: sys.UnraisableHookArgs) -> None:
     """``sys.unraisablehook`` without the traceback of a stopping signal's exception,
     which :func:`raise_a_swallowed_signal` raises again."""
     if not isinstance(unraisable.exc_value, KeyboardInterrupt):
@@ -100,7 +106,7 @@ def _quiet_about_signals(unraisable) -> None:
 
 
 @contextlib.contextmanager
-def stop_on_signals(*, answered_then=None):
+def stop_on_signals(*, answered_then: Handler = None) -> Iterator[None]:
     """For the block, Ctrl-C raises KeyboardInterrupt and SIGTERM and SIGHUP raise
     :class:`Interrupted`; a signal that was ignored when the command started (as
     ``nohup`` ignores SIGHUP) stays ignored. Once :func:`answer_given`, they are
@@ -149,7 +155,7 @@ def answer_given() -> None:
 
 
 @contextlib.contextmanager
-def interrupts_left_to_this_process():
+def interrupts_left_to_this_process() -> Iterator[None]:
     """SIGINT and SIGHUP blocked in this thread for the block, and so in the threads
     started meanwhile (a local Dask cluster's event loop) and in the processes
     they start (its workers, multiprocessing's resource tracker), which keep them

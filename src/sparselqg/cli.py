@@ -18,7 +18,8 @@ import sys
 import tempfile
 import traceback
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING, Any, NoReturn, TextIO
 
 from ._optional import require
 from ._signals import (
@@ -33,6 +34,12 @@ from .argtypes import integer_at_least, positive_seconds, unit_interval
 from .errors import MissingExtraWarning, ScenarioWarning, SparseLQGError
 from .studies.compare import DASK_MIN_TASKS
 from .studies.engine import CONNECT_TIMEOUT, IN_PROCESS, WORKER_TIMEOUT
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    #: What ``parser.add_subparsers()`` gives (argparse names its type privately).
+    Subparsers = argparse._SubParsersAction
 
 __all__ = ["main", "build_parser"]
 
@@ -51,11 +58,11 @@ class _Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line and exit code 2, and an option must be
     spelt out (``--rollout`` is not taken for ``--rollouts``)."""
 
-    def __init__(self, *args, **kwargs):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         self.exit(EXIT_USER_ERROR, f"sparselqg: error: {one_line(message)}\n")
 
 
@@ -120,19 +127,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_out(parser, default, said: str) -> None:
+def _add_out(parser: argparse.ArgumentParser, default: str | None, said: str) -> None:
     parser.add_argument("--out", metavar="DIR", default=default,
                         help=f"output folder (default: {said})")
 
 
-def _add_rollouts_seed(parser, rollouts: int, rollouts_help: str, seed_help: str) -> None:
+def _add_rollouts_seed(parser: argparse.ArgumentParser, rollouts: int, rollouts_help: str,
+                       seed_help: str) -> None:
     parser.add_argument("--rollouts", metavar="N", type=integer_at_least(1), default=rollouts,
                         help=f"{rollouts_help} (default {rollouts})")
     parser.add_argument("--seed", metavar="S", type=integer_at_least(0), default=0,
                         help=f"{seed_help} (default 0)")
 
 
-def _add_force_quiet(parser, quiet_help: str) -> None:
+def _add_force_quiet(parser: argparse.ArgumentParser, quiet_help: str) -> None:
     parser.add_argument("--force", action="store_true",
                         help="replace a folder that holds results")
     parser.add_argument("--quiet", action="store_true", help=quiet_help)
@@ -174,7 +182,7 @@ def _add_cluster_options(parser: argparse.ArgumentParser) -> None:
                              f"workers to get one (default {WORKER_TIMEOUT:g})")
 
 
-def _add_sweep_parser(sub) -> None:
+def _add_sweep_parser(sub: Subparsers) -> None:
     parser = sub.add_parser(
         "sweep", help="a parameter sweep (TOML) on Dask: results.csv and tradeoff.png",
         description="Run every point of a sweep file's grid, for every seed, on a Dask "
@@ -197,7 +205,7 @@ def _add_sweep_parser(sub) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _add_compare_parser(sub) -> None:
+def _add_compare_parser(sub: Subparsers) -> None:
     parser = sub.add_parser(
         "compare", help="group lasso against sensor schedules at equal sensing budgets: "
                         "comparison.csv, comparison.png, comparison.md",
@@ -237,7 +245,7 @@ def _add_compare_parser(sub) -> None:
     _add_force_quiet(parser, "no progress bar")
 
 
-def _reproduce(args) -> None:
+def _reproduce(args: argparse.Namespace) -> None:
     from pathlib import Path
 
     from .studies.experiment import reproduce
@@ -248,14 +256,14 @@ def _reproduce(args) -> None:
     _answer(_written(Path(args.out)))
 
 
-def _written(out) -> str:
+def _written(out: Path) -> str:
     """The answer of a command that wrote the results folder ``out``: what it holds."""
     written = sorted(p.name + "/" * p.is_dir() for p in out.iterdir()
                      if not p.name.startswith("."))
     return f"results written to {out}/ ({', '.join(written)})"
 
 
-def _run(args) -> None:
+def _run(args: argparse.Namespace) -> None:
     import json
 
     from .studies.cases import run_scenario_file, scenario_path
@@ -272,7 +280,7 @@ def _run(args) -> None:
     _answer(_written(out))
 
 
-def _sweep(args) -> None:
+def _sweep(args: argparse.Namespace) -> None:
     from .studies.cases import scenario_path
     from .studies.sweep import RESULTS_CSV, TRADEOFF_STEM, run_sweep
 
@@ -283,7 +291,7 @@ def _sweep(args) -> None:
     _answer(f"results written to {out}/ ({RESULTS_CSV}, {TRADEOFF_STEM}.png)")
 
 
-def _compare(args) -> None:
+def _compare(args: argparse.Namespace) -> None:
     from .studies.cases import BUILTINS, scenario_path
     from .studies.compare import CSV_NAME, FIGURE_STEM, REPORT_NAME, compare
 
@@ -305,7 +313,7 @@ def _compare(args) -> None:
     _answer(f"results written to {out}/ ({CSV_NAME}, {FIGURE_STEM}.png, {REPORT_NAME})")
 
 
-def _show(args) -> None:
+def _show(args: argparse.Namespace) -> None:
     if args.json:
         import json
 
@@ -318,7 +326,7 @@ def _show(args) -> None:
     _answer("\n".join(saved_summary(args.file)))
 
 
-def _scenarios(args) -> None:
+def _scenarios(args: argparse.Namespace) -> None:
     from .studies.cases import SHIPPED, shipped_file
 
     width = max(map(len, SHIPPED))
@@ -336,7 +344,7 @@ COMMANDS = {"reproduce": _reproduce, "run": _run, "sweep": _sweep, "compare": _c
 FIGURE_COMMANDS = ("sweep", "compare")
 
 
-def _answer(text: str, file=None) -> None:
+def _answer(text: str, file: TextIO | None = None) -> None:
     """The command's answer, printed once no signal can change it
     (:func:`~sparselqg._signals.answer_given`): a Ctrl-C a moment later adds no
     second line and changes no exit status."""
@@ -368,14 +376,15 @@ def main(argv: Sequence[str] | None = None, *, command: bool = False) -> int:
 
 
 @contextlib.contextmanager
-def _warnings_in_one_line():
+def _warnings_in_one_line() -> Iterator[None]:
     """The package's warnings (ScenarioWarning, MissingExtraWarning) as one line each
     on stderr,
     ``sparselqg: warning: ...``, each text once: Python's own format names a source
     file and line of the package, and repeats a warning raised from two places."""
     said, python_format = set(), warnings.showwarning
 
-    def show(message, category, filename, lineno, file=None, line=None):
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+             file: TextIO | None = None, line: str | None = None) -> None:
         if not issubclass(category, ONE_LINE_WARNINGS):
             return python_format(message, category, filename, lineno, file, line)
         text = one_line(str(message))
@@ -390,7 +399,7 @@ def _warnings_in_one_line():
         yield
 
 
-def _announce_compilation(args) -> None:
+def _announce_compilation(args: argparse.Namespace) -> None:
     """At a terminal, say once that the first run on a machine compiles the native
     solver (one to two minutes on a busy two-core machine, measured; numba caches it
     for every later run), so that
@@ -404,7 +413,7 @@ def _announce_compilation(args) -> None:
              "or two; later runs load it in a second)")
 
 
-def _main(argv) -> int:
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     _announce_compilation(args)
     try:

@@ -75,7 +75,7 @@ M_NAME = "M = C_i Sigma_prior_i C_i^T + V_i"
 # --------------------------------------------------------------------------- validation
 
 
-def _square(name: str, value, size: int | None = None) -> np.ndarray:
+def _square(name: str, value: ArrayLike, size: int | None = None) -> np.ndarray:
     arr = as_float_array(name, value)
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
         raise DimensionError(f"{name} must be a square matrix, got shape {arr.shape}")

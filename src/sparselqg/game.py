@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -49,7 +50,8 @@ from .numerics import hash_array
 __all__ = ["LQGame", "game_bytes_per_step"]
 
 
-def _infer_horizon(A: np.ndarray, B: np.ndarray, horizon):
+def _infer_horizon(A: np.ndarray, B: np.ndarray,
+                   horizon: int | None) -> tuple[int, str | None]:
     """T and what set it: ``None`` for ``horizon=``, else the name of A or B (whose
     number of steps it is, for the messages of :func:`_per_step`)."""
     candidates = {}
@@ -93,7 +95,8 @@ def _per_step(name: str, value: ArrayLike, length: int, inner_shape: tuple[int, 
     return arr
 
 
-def _cross_weights(S, N, T, n, m, steps) -> np.ndarray:
+def _cross_weights(S: ArrayLike | None, N: int, T: int, n: int, m: int,
+                   steps: dict[str, Any]) -> np.ndarray:
     """The players' (N, T, n, m) cross weights; zero (a view, no memory) if omitted."""
     if S is None:
         return np.broadcast_to(np.zeros(()), (N, T, n, m))
@@ -101,14 +104,14 @@ def _cross_weights(S, N, T, n, m, steps) -> np.ndarray:
     return np.stack([_per_step(f"S[{i}]", Ss[i], T, (n, m), **steps) for i in range(N)])
 
 
-def _is_state_space(value) -> bool:
+def _is_state_space(value: object) -> bool:
     """Whether ``value`` looks like a state-space model (python-control's
     ``StateSpace``, scipy.signal's ``dlti``): matrices ``A`` and ``B`` and a time
     base ``dt``, read by duck typing so that neither library is imported."""
     return all(hasattr(value, name) for name in ("A", "B", "dt"))
 
 
-def _discrete_dynamics(model) -> tuple[np.ndarray, np.ndarray]:
+def _discrete_dynamics(model: Any) -> tuple[np.ndarray, np.ndarray]:
     """The (A, B) of a discrete-time state-space ``model``; one line naming what is
     wrong otherwise (not a model, continuous time, an unspecified time base)."""
     kind = type(model).__name__
@@ -244,7 +247,7 @@ class LQGame:
         # each player's shape is checked before stacking, so that a wrong size is
         # reported by name, not as numpy's "all input arrays must have the same shape"
         # (checked before stacking, while a constant is still one matrix seen T+1 times)
-        steps = {"source": source, "T": T}
+        steps: dict[str, Any] = {"source": source, "T": T}
         Q = [_per_step(f"Q[{i}]", Qs[i], T + 1, (n, n), **steps) for i in range(N)]
         q = np.stack([_per_step(f"q[{i}]", qs[i], T + 1, (n,), **steps) for i in range(N)])
         R = [_per_step(f"R[{i}]", Rs[i], T, (m, m), **steps) for i in range(N)]

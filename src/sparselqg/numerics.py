@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import functools
 from collections.abc import Iterator
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
@@ -85,7 +85,7 @@ def right_solve_spd(M: np.ndarray, B: np.ndarray, what: str) -> np.ndarray:
 
 
 @functools.cache
-def _blas_controller():
+def _blas_controller() -> Any:      # a ThreadpoolController (threadpoolctl has no types)
     from threadpoolctl import ThreadpoolController
 
     return ThreadpoolController()

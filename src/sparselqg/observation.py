@@ -44,7 +44,7 @@ def _steps_message(name: str, steps: int, expected: int) -> str:
             f"T={expected - 1})")
 
 
-def _sensor_names(agent: int, names, n_sensors: int) -> list[str]:
+def _sensor_names(agent: int, names: object, n_sensors: int) -> list[str]:
     """Agent ``agent``'s sensor names: ``n_sensors`` strings, kept as given (a figure
     draws a name whose ``$...$`` is not mathtext as typed: ``studies.plots.drawn``)."""
     if isinstance(names, str) or not isinstance(names, Sequence | np.ndarray):

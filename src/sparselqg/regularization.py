@@ -8,7 +8,7 @@ level, and the paper's control-adaptive rule (eq. adaptive_lambda).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, TypeAlias
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -41,7 +41,7 @@ def number_label(value: float) -> str:
     return repr(float(value)).removesuffix(".0")
 
 
-def _non_negative(name: str, value, agent: int | None = None) -> np.ndarray:
+def _non_negative(name: str, value: object, agent: int | None = None) -> np.ndarray:
     """λ as a float array, scalar or one per sensor, every entry finite and ≥ 0.
 
     With ``agent`` given, a message names it and the offending sensor:
@@ -69,11 +69,11 @@ def _non_negative(name: str, value, agent: int | None = None) -> np.ndarray:
     return arr
 
 
-def _is_list(value) -> bool:
+def _is_list(value: object) -> bool:
     return isinstance(value, Sequence | np.ndarray) and not isinstance(value, str)
 
 
-def _checked_targets(sensor_targets) -> list[list[int]]:
+def _checked_targets(sensor_targets: Any) -> list[list[int]]:
     """One list of agent numbers per agent, read as given (never rounded)."""
     if not _is_list(sensor_targets) or not all(
             _is_list(s) and all(is_integer(j) for j in s) for s in sensor_targets):
@@ -203,7 +203,7 @@ class ControlAdaptiveRegularization:
                                  "observations, or give sensor_targets")
         return self.sensor_targets
 
-    def _rule(self, norms: np.ndarray, gamma_norm) -> np.ndarray:
+    def _rule(self, norms: np.ndarray, gamma_norm: np.floating | np.ndarray) -> np.ndarray:
         """Eq. adaptive_lambda on block norms, with the zero test of convention 15."""
         zero = norms <= self.zero_tol * gamma_norm
         return np.where(zero, self.L2, self.L1 / np.where(zero, 1.0, norms))

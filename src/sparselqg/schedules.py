@@ -50,7 +50,7 @@ from __future__ import annotations
 import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal, TypeAlias, cast
+from typing import Any, Literal, TypeAlias, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -189,7 +189,11 @@ class Schedule:
     """
 
     name = ""
-    parameter = None
+
+    @property
+    def parameter(self) -> int | float | None:
+        """Its parameter (k, p, the budget), None if it has none."""
+        return None
 
     @property
     def label(self) -> str:
@@ -225,7 +229,8 @@ class Schedule:
 class _Dense(Schedule):
     name = "dense"
 
-    def select(self, t, batch, S, M, K_star, gain):
+    def select(self, t: int, batch: AgentBatch, S: np.ndarray, M: np.ndarray,
+               K_star: np.ndarray, gain: Gain) -> NDArray[np.bool_]:
         return np.ones((len(batch.agents), len(batch.groups)), dtype=bool)
 
 
@@ -235,14 +240,15 @@ class _Periodic(Schedule):
     name = "periodic"
 
     @property
-    def parameter(self):
+    def parameter(self) -> int | float:
         return self.k
 
     @property
-    def label(self):
+    def label(self) -> str:
         return f"periodic k={self.k}"
 
-    def select(self, t, batch, S, M, K_star, gain):
+    def select(self, t: int, batch: AgentBatch, S: np.ndarray, M: np.ndarray,
+               K_star: np.ndarray, gain: Gain) -> NDArray[np.bool_]:
         return np.full((len(batch.agents), len(batch.groups)), t % self.k == 0)
 
 
@@ -250,7 +256,8 @@ class _Periodic(Schedule):
 class _RoundRobin(Schedule):
     name = "round_robin"
 
-    def select(self, t, batch, S, M, K_star, gain):
+    def select(self, t: int, batch: AgentBatch, S: np.ndarray, M: np.ndarray,
+               K_star: np.ndarray, gain: Gain) -> NDArray[np.bool_]:
         used = np.zeros((len(batch.agents), len(batch.groups)), dtype=bool)
         used[:, t % len(batch.groups)] = True
         return used
@@ -259,18 +266,19 @@ class _RoundRobin(Schedule):
 @dataclass(frozen=True)
 class _Random(Schedule):
     p: float
-    entropy: object
+    entropy: int | tuple[int, ...]
     name = "random"
 
     @property
-    def parameter(self):
+    def parameter(self) -> int | float:
         return self.p
 
     @property
-    def label(self):
+    def label(self) -> str:
         return f"random p={self.p:g}"
 
-    def select(self, t, batch, S, M, K_star, gain):
+    def select(self, t: int, batch: AgentBatch, S: np.ndarray, M: np.ndarray,
+               K_star: np.ndarray, gain: Gain) -> NDArray[np.bool_]:
         # Agent i's draw at step t comes from its own stream (seed, i, t): it does
         # not depend on the horizon, the other agents or the order of evaluation.
         return np.stack([
@@ -285,14 +293,15 @@ class _Greedy(Schedule):
     name = "greedy"
 
     @property
-    def parameter(self):
+    def parameter(self) -> int | float:
         return self.budget
 
     @property
-    def label(self):
+    def label(self) -> str:
         return f"greedy budget={self.budget}"
 
-    def select(self, t, batch, S, M, K_star, gain):
+    def select(self, t: int, batch: AgentBatch, S: np.ndarray, M: np.ndarray,
+               K_star: np.ndarray, gain: Gain) -> NDArray[np.bool_]:
         groups = np.asarray(batch.groups)
         P = groups.size
         used = np.zeros((len(batch.agents), P), dtype=bool)
@@ -306,7 +315,7 @@ class _Greedy(Schedule):
                     value = _trace_change(gain(S[j], M[j], K_star[j], np.repeat(trial, groups)),
                                           S[j], M[j])
                     if value < best_value - scale:
-                        best, best_value = rho, value
+                        best, best_value = int(rho), value
                 used[j, best] = True
         return used
 
@@ -317,21 +326,25 @@ class _FromDesign(Schedule):
     name = "from_design"
 
     @property
-    def label(self):
+    def label(self) -> str:
         return f"support of ({self.design.method})" if self.design.method else self.name
 
-    def check(self, observations):
+    def check(self, observations: Observations) -> None:
         used = self.design.used
         if len(used) != observations.n_agents:
             raise DimensionError(f"design.used has {len(used)} agents, the observations "
                                  f"{observations.n_agents}")
+        horizon = observations.horizon
         for i, u in enumerate(used):
-            expected = (observations.horizon + 1, observations.n_sensors(i))
+            # constant observations (no horizon of their own) fit any number of steps
+            steps = u.shape[0] if horizon is None else horizon + 1
+            expected = (steps, observations.n_sensors(i))
             if u.shape != expected:
                 raise DimensionError(f"design.used[{i}] has shape {u.shape}, expected "
                                      f"{expected} (T+1, P_{i})")
 
-    def select(self, t, batch, S, M, K_star, gain):
+    def select(self, t: int, batch: AgentBatch, S: np.ndarray, M: np.ndarray,
+               K_star: np.ndarray, gain: Gain) -> NDArray[np.bool_]:
         return np.stack([self.design.used[i][t] for i in batch.agents])
 
 
@@ -340,7 +353,7 @@ def dense() -> Schedule:
     return _Dense()
 
 
-def _check_integer(name: str, value, minimum: int) -> int:
+def _check_integer(name: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         kind = "a positive" if minimum == 1 else "a non-negative"
         raise SparseLQGError(f"{name} must be {kind} integer, got {value!r}")

@@ -49,7 +49,7 @@ def bound_from_extremes(s_min: ArrayLike, s_max: ArrayLike, v_min: ArrayLike, v_
     return np.where(s_min <= SINGULAR_RTOL * s_max, 0.0, value)
 
 
-def _symmetric_eigvals(name: str, value) -> np.ndarray:
+def _symmetric_eigvals(name: str, value: ArrayLike) -> np.ndarray:
     mat = as_float_array(name, value)
     if mat.ndim != 2 or mat.shape[0] != mat.shape[1]:
         raise DimensionError(f"{name} must be a square matrix, got shape {mat.shape}")

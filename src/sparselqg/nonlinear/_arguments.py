@@ -6,6 +6,9 @@ any JAX transformation (scan, grad, vmap) says it in its own words.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 from .._checks import is_integer
@@ -23,7 +26,7 @@ TRACING_HINT = ("; the function is traced by JAX: branch with jnp.where or jax.l
                 "if, and use jax.numpy, not numpy, on the state")
 
 
-def check_number(where: str, name: str, value, *, positive: bool = True) -> None:
+def check_number(where: str, name: str, value: object, *, positive: bool = True) -> None:
     """A real, finite number (> 0, or >= 0 with ``positive=False``); a bool is refused
     (``damping=True`` is a slip, not the number 1)."""
     if isinstance(value, bool | np.bool_) or not (
@@ -33,21 +36,21 @@ def check_number(where: str, name: str, value, *, positive: bool = True) -> None
         raise SparseLQGError(f"{where}: {name} must be {what} number, got {value!r}")
 
 
-def check_count(where: str, name: str, value) -> int:
+def check_count(where: str, name: str, value: Any) -> int:
     """A positive int (not a bool)."""
     if not is_integer(value) or value < 1:
         raise SparseLQGError(f"{where}: {name} must be a positive integer, got {value!r}")
     return int(value)
 
 
-def check_flag(where: str, name: str, value) -> bool:
+def check_flag(where: str, name: str, value: object) -> bool:
     """True or False (``"yes"`` and 1 are refused: both would read as true)."""
     if not isinstance(value, bool | np.bool_):
         raise SparseLQGError(f"{where}: {name} must be True or False, got {value!r}")
     return bool(value)
 
 
-def check_start(where: str, start, steps: int, name: str = "start") -> int:
+def check_start(where: str, start: Any, steps: int, name: str = "start") -> int:
     """A non-negative int step index whose ``steps`` later steps are int64 too."""
     if not is_integer(start) or start < 0 or start > LARGEST_STEP - steps:
         limit = "2**63 - 1" + (f" - {steps}" if steps else "")
@@ -71,7 +74,8 @@ def _first_line(exc: BaseException) -> str:
     return f"{name}: {text.splitlines()[0].rstrip('.')}" if text else name
 
 
-def checked_call(role: str, call, shape: tuple, shape_note: str = "") -> np.ndarray:
+def checked_call(role: str, call: Callable[[], object], shape: tuple[int, ...],
+                 shape_note: str = "") -> np.ndarray:
     """``call()``, one compiled evaluation of a user function, as a float64 array of
     ``shape``; ``role`` names the function (``"player 1's stage cost
     stage_costs[1](x0, u, 0)"``). A failure (any exception: the function is the

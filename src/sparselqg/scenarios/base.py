@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,6 +23,7 @@ from ..problem import Problem
 
 __all__ = [
     "Scenario",
+    "Costs",
     "check_parameters",
     "check_robot_horizon",
     "check_squares",
@@ -32,6 +33,10 @@ __all__ = [
     "build_robot_game",
     "interagent_observations",
 ]
+
+#: A game's costs as the factories build them: ``(Q, q, R, c)``.
+Costs: TypeAlias = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                         NDArray[np.float64]]
 
 #: Components of a robot's state [p_x, p_y, v_x, v_y].
 ROBOT_STATE, ROBOT_CONTROL = 4, 2
@@ -129,9 +134,7 @@ def _position_selector(robot: int, n_robots: int) -> np.ndarray:
 
 def formation_costs(n_robots: int, horizon: int, leader: int, reference: np.ndarray,
                     displacements: Mapping[tuple[int, int], np.ndarray],
-                    control_weights: np.ndarray
-                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                               NDArray[np.float64]]:
+                    control_weights: np.ndarray) -> Costs:
     """Costs of a leader-follower formation game, in the package's convention.
 
     The leader pays :math:`\\|p^\\ell_t - p_{\\mathrm{ref},t}\\|^2 + w_\\ell\\|u^\\ell_t\\|^2`; a

@@ -4,13 +4,13 @@ where one vehicle's GPS degrades (docs/penalty.md)."""
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .._checks import is_integer
 from ..errors import ScenarioError
 from ..game import LQGame
 from ..observation import Observations
-from .base import Scenario, check_parameters
+from .base import Costs, Scenario, check_parameters
 
 __all__ = ["highway_merge", "VEHICLE_STATE", "SENSOR_NAMES"]
 
@@ -25,7 +25,7 @@ SQUARED_PARAMETERS = ("dt", "gps_noise_std", "odometry_noise_std", "radar_positi
                       "prior_velocity_std", "tunnel_noise_factor")
 
 
-def _checked_tunnel(tunnel, horizon: int) -> tuple[int, int] | None:
+def _checked_tunnel(tunnel: object, horizon: int) -> tuple[int, int] | None:
     """``(start, stop)``: the steps start <= t < stop inside the tunnel, or None."""
     if tunnel is None:
         return None
@@ -39,7 +39,9 @@ def _checked_tunnel(tunnel, horizon: int) -> tuple[int, int] | None:
     return start, stop
 
 
-def _merge_costs(horizon, merge_step, gap, gap_weight, speed_weight, control_weight):
+def _merge_costs(horizon: int, merge_step: int, gap: float, gap_weight: float,
+                 speed_weight: float, control_weight: float
+                 ) -> Costs:
     """Both players pay gap_weight (s₁ − s₀ − gap)² + speed_weight (v₁ − v₀)² from
     the merge step on, and control_weight u_i² always, in the package's
     ½-convention (weights doubled, the constant kept: conventions 6, 17)."""
@@ -58,8 +60,10 @@ def _merge_costs(horizon, merge_step, gap, gap_weight, speed_weight, control_wei
     return Q, q, R, c
 
 
-def _vehicle_sensors(vehicle, horizon, tunnel, tunnel_vehicle, tunnel_noise_factor, gps_std,
-                     odometry_std, radar_position_std, radar_velocity_std):
+def _vehicle_sensors(vehicle: int, horizon: int, tunnel: tuple[int, int] | None,
+                     tunnel_vehicle: int, tunnel_noise_factor: float, gps_std: float,
+                     odometry_std: float, radar_position_std: float, radar_velocity_std: float
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Vehicle ``vehicle``'s C (4, 4) and V (T+1, 4, 4): GPS, odometry, radar."""
     own, other = VEHICLE_STATE * vehicle, VEHICLE_STATE * (1 - vehicle)
     C = np.zeros((4, 2 * VEHICLE_STATE))

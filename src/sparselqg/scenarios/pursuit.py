@@ -18,6 +18,7 @@ from ..observation import Observations
 from .base import (
     ROBOT_CONTROL,
     ROBOT_STATE,
+    Costs,
     Scenario,
     build_robot_game,
     check_parameters,
@@ -41,7 +42,8 @@ def _position(robot: int) -> np.ndarray:
 
 
 def pursuit_costs(horizon: int, capture_weight: float, evasion_weight: float,
-                  pursuer_control_weight: float, evader_control_weight: float):
+                  pursuer_control_weight: float, evader_control_weight: float
+                  ) -> Costs:
     """``Q (2, n, n), q (2, T+1, n), R (2, m, m), c (2, T+1)`` in the package's ½
     convention: the pursuer pays :math:`w_c\\|p^0 - p^1\\|^2 + r_0\\|u^0\\|^2`, the
     evader :math:`-w_e\\|p^0 - p^1\\|^2 + r_1\\|u^1\\|^2`, at every step (the

@@ -31,7 +31,7 @@ import secrets
 import shutil
 import stat
 import tempfile
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Container, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -209,7 +209,8 @@ def add_to_marker(folder: Path, names: Iterable[str]) -> Path:
                          manifest["folders"], manifest["records"])
 
 
-def _write_marker(folder: Path, command: str, files: dict, folders, records) -> Path:
+def _write_marker(folder: Path, command: str, files: dict[str, Any], folders: Iterable[str],
+                  records: Iterable[str]) -> Path:
     top = {name.split("/")[0] for name in [*files, *folders]}
     return write_json(folder / MARKER, {
         "package": "sparselqg", "version": __version__, "command": command,
@@ -319,7 +320,7 @@ def _is_record(path: Path) -> bool:
     return path.suffix == ".json"
 
 
-def _interrupted_write(name: str, listed=None) -> bool:
+def _interrupted_write(name: str, listed: Container[str] | None = None) -> bool:
     """Whether ``name`` is a temporary file of :func:`atomic_write_bytes` for a name
     in ``listed`` (``.NAME.XXXXXXXX.tmp``; for any ``NAME.json`` without ``listed``)."""
     match = re.fullmatch(r"\.(.+)\.[a-z0-9_]{8}\.tmp", name)
@@ -327,7 +328,7 @@ def _interrupted_write(name: str, listed=None) -> bool:
                                   else match[1].endswith(".json"))
 
 
-def _refuse_foreign(real: Path, out) -> None:
+def _refuse_foreign(real: Path, out: PathArg) -> None:
     marker = _marker(real)
     if marker is not None and _manifest(marker) is None:
         raise ScenarioError(f"--out {out} was written by an earlier sparselqg "
@@ -383,7 +384,7 @@ def destination(out: PathArg) -> Path:
         raise ScenarioError(f"--out {out}: {exc.strerror or exc}") from None
 
 
-def _destination(out) -> Path:
+def _destination(out: PathArg) -> Path:
     path = Path(out)
     if path.is_symlink() and not path.exists():
         raise ScenarioError(f"--out {out} is a symbolic link to {os.readlink(path)}, which "
@@ -405,7 +406,7 @@ def _destination(out) -> Path:
     return real
 
 
-def _user_error(out, folder: Path, exc: OSError) -> ScenarioError:
+def _user_error(out: PathArg, folder: Path, exc: OSError) -> ScenarioError:
     return ScenarioError(f"--out {out}: cannot write in {folder} ({exc.strerror or exc})")
 
 
@@ -526,7 +527,7 @@ def _lock_holder(fd: int) -> str:
     return "another sparselqg process"
 
 
-def _not_a_lock(out, path: Path) -> ScenarioError:
+def _not_a_lock(out: PathArg, path: Path) -> ScenarioError:
     what = ("a link" if path.is_symlink() else "a folder" if path.is_dir()
             else "a file" if path.is_file() else "a special file")
     return ScenarioError(f"--out {out}: {path} is {what} that sparselqg did not make (it is "
@@ -573,7 +574,7 @@ def _new_lock_in_place(path: Path) -> int | None:
     return fd
 
 
-def _existing_lock(path: Path, out) -> int | None:
+def _existing_lock(path: Path, out: PathArg) -> int | None:
     """Lock the lock file ``path`` that a run left (the kernel released a killed
     holder's lock) and write this process's text in it; refuse when a live
     process holds it, or when ``path`` is not sparselqg's lock (untouched). None
@@ -604,7 +605,7 @@ def _existing_lock(path: Path, out) -> int | None:
 
 
 @contextlib.contextmanager
-def _lock(real: Path, out):
+def _lock(real: Path, out: PathArg) -> Iterator[None]:
     """Hold ``.OUT.lock`` beside ``real`` (an exclusive lock, :func:`_lock_at_once`;
     inside, the line :data:`LOCK_TOKEN`, the holder's PID and token) for the block;
     refuse when another process holds it. The system releases the lock of a killed process,
@@ -675,7 +676,7 @@ def staging_folder(real: Path, out: PathArg) -> Iterator[Path]:
         shutil.rmtree(side, ignore_errors=True)
 
 
-def _swap(staging: Path, real: Path, out) -> None:
+def _swap(staging: Path, real: Path, out: PathArg) -> None:
     """Move ``staging`` to ``real``; previous results are set aside meanwhile and put
     back if the move fails, or if files that sparselqg did not write appeared in
     them while this run worked (another run's results folder inside, say)."""

@@ -12,8 +12,15 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from ..saved import inspect
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..design import EstimatorDesign
 
 __all__ = ["saved_summary", "saved_json"]
 
@@ -30,7 +37,7 @@ def saved_summary(path: str | os.PathLike) -> list[str]:
     return lines
 
 
-def _design_lines(design, names) -> list[str]:
+def _design_lines(design: EstimatorDesign, names: Sequence[Sequence[str]] | None) -> list[str]:
     lines = [f"method: {design.method or '?'}",
              f"engine: {design.engine or '?'}, penalty: {design.penalty or 'none'}, "
              f"r_th: {design.r_th:g}",
@@ -43,7 +50,8 @@ def _design_lines(design, names) -> list[str]:
     return lines
 
 
-def _labels(names, agent: int, usage) -> list[str]:
+def _labels(names: Sequence[Sequence[str]] | None, agent: int,
+            usage: np.ndarray) -> Sequence[str]:
     """Agent ``agent``'s sensor names, ``sensor 0``, ... where the file holds none."""
     return names[agent] if names is not None else [f"sensor {rho}" for rho in range(len(usage))]
 
