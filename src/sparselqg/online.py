@@ -126,13 +126,27 @@ class LinearModel(FeedbackModel):
 
 def filter_step(model, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarray,
                 columns: np.ndarray, horizon: int):
-    """One step of an agent's filter on a batch of priors ``(..., n)``: the update with
-    the scheduled sensors' rows ``columns`` of the innovation of ``y`` (all of the
-    agent's rows, ``(..., p_i)``; the others are not read) and their gain columns
-    (eq. post_x_update), the estimated joint control and the next prior
-    (eqs. estimated_control, prior_x_update). Returns ``(x_hat, u_hat, next_prior)``,
-    the last two None at ``t == horizon``. :class:`AgentEstimator` and the nonlinear
-    Monte Carlo (:func:`sparselqg.nonlinear.closed_loop.monte_carlo`) both step with it."""
+    """One step of agent i's filter (Algorithm 1) on a batch of priors ``(..., n)``:
+
+    .. math::
+
+        \\hat x^i_t &= \\hat x^{i-}_t + K^i_t[:, S]\\,\\nu^i_t[S]
+        \\quad\\text{(eq. post_x_update)},\\\\
+        \\hat u^i_t &= -\\Gamma_t \\hat x^i_t - \\alpha_t
+        \\quad\\text{(eq. estimated_control)},\\\\
+        \\hat x^{i-}_{t+1} &= A_t \\hat x^i_t + B_t \\hat u^i_t + d_t
+        \\quad\\text{(eq. prior_x_update)},
+
+    with S the scheduled sensors' rows ``columns`` (``y`` holds all of the agent's
+    rows, ``(..., p_i)``; the others are not read), and the model's innovation
+    :math:`\\nu^i_t = y^i_t - C^i_t \\hat x^{i-}_t` (or :math:`y^i_t - h^i(\\hat x^{i-}_t)`),
+    control and prediction (or :math:`f(\\hat x^i_t, \\hat u^i_t)`). Returns
+    ``(x_hat, u_hat, next_prior)``, the last two None at ``t == horizon``.
+
+    The one rule of an agent's step: :class:`AgentEstimator`, the literal rollout
+    (:func:`sparselqg.reference.rollout`) and the nonlinear Monte Carlo
+    (:func:`sparselqg.nonlinear.closed_loop.monte_carlo`) step with it; simulate's
+    folded maps (:mod:`sparselqg.simulate.step_maps`) are its tested twin."""
     innovation = model.innovation(t, y, prior)[..., columns]
     x_hat = prior + innovation @ gain[:, columns].T
     if t == horizon:
