@@ -9,14 +9,19 @@ docs/nonlinear.md.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import ScenarioError
 from ._jax import require_jax
 from .game import NonlinearGame, discretize
+
+#: Continuous dynamics ``dxdt(x, u, time)`` on JAX arrays (what :func:`discretize` takes).
+ContinuousDynamics: TypeAlias = Callable[[Any, Any, Any], Any]
 
 __all__ = ["NonlinearScenario", "intersection", "intersection_steps", "unicycle_example",
            "unicycle_formation", "car_5d", "unicycle_4d", "polyline_signed_distance"]
@@ -42,40 +47,41 @@ class NonlinearScenario:
     game: NonlinearGame
     x0: np.ndarray
     name: str
-    params: dict = field(default_factory=dict)
-    positions: tuple = ()
-    paths: dict = field(default_factory=dict)
+    params: dict[str, Any] = field(default_factory=dict)
+    positions: tuple[tuple[int, int], ...] = ()
+    paths: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def car_5d(inter_axle: float):
+def car_5d(inter_axle: float) -> ContinuousDynamics:
     """Bicycle car [px, py, θ, φ, v] with controls [ω (steering rate), a]."""
     _, jnp = require_jax()
 
-    def dxdt(x, u, time):
+    def dxdt(x: Any, u: Any, time: Any) -> Any:
         return jnp.stack([x[4] * jnp.cos(x[2]), x[4] * jnp.sin(x[2]),
                           x[4] * jnp.tan(x[3]) / inter_axle, u[0], u[1]])
     return dxdt
 
 
-def unicycle_4d(x, u, time):
+def unicycle_4d(x: Any, u: Any, time: Any) -> Any:
     """Unicycle [px, py, θ, v] with controls [ω, a]."""
     _, jnp = require_jax()
     return jnp.stack([x[3] * jnp.cos(x[2]), x[3] * jnp.sin(x[2]), u[0], u[1]])
 
 
-def _product(systems, state_dims, control_dims):
+def _product(systems: Sequence[ContinuousDynamics], state_dims: Sequence[int],
+             control_dims: Sequence[int]) -> ContinuousDynamics:
     """The joint continuous dynamics of independent subsystems."""
     _, jnp = require_jax()
     xs = np.concatenate([[0], np.cumsum(state_dims)])
     us = np.concatenate([[0], np.cumsum(control_dims)])
 
-    def dxdt(x, u, time):
+    def dxdt(x: Any, u: Any, time: Any) -> Any:
         return jnp.concatenate([sys(x[xs[k]:xs[k + 1]], u[us[k]:us[k + 1]], time)
                                 for k, sys in enumerate(systems)])
     return dxdt
 
 
-def polyline_signed_distance(points: np.ndarray):
+def polyline_signed_distance(points: np.ndarray) -> Callable[[Any], Any]:
     """``d(p)``: the distance from p to the polyline through ``points``, positive to
     the left of its direction (the closest segment decides)."""
     _, jnp = require_jax()
@@ -84,7 +90,7 @@ def polyline_signed_distance(points: np.ndarray):
     length2 = jnp.sum(direction**2, axis=1)
     a = jnp.asarray(a)
 
-    def distance(p):
+    def distance(p: Any) -> Any:
         s = jnp.clip(jnp.sum((p - a) * direction, axis=1) / length2, 0.0, 1.0)
         offset = p - (a + s[:, None] * direction)
         dist2 = jnp.sum(offset**2, axis=1)
@@ -94,13 +100,13 @@ def polyline_signed_distance(points: np.ndarray):
     return distance
 
 
-def _positive(name, value):
+def _positive(name: str, value: object) -> None:
     if not (isinstance(value, int | float) and not isinstance(value, bool)
             and np.isfinite(value) and value > 0):
         raise ScenarioError(f"{name} must be a positive number, got {value!r}")
 
 
-def _steps(name, value):
+def _steps(name: str, value: object) -> None:
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise ScenarioError(f"{name} must be a positive integer, got {value!r}")
 
@@ -108,7 +114,7 @@ def _steps(name, value):
 #: The intersection's numbers: ilqgames' three-player intersection example as its
 #: authors tuned it for the published timings (the 14-state version with 5-D cars,
 #: src/three_player_intersection_example.cpp at commit f079a38, 2019-11-24).
-INTERSECTION = dict(
+INTERSECTION: dict[str, Any] = dict(
     inter_axle=4.0, lane_weight=25.0, lane_boundary_weight=100.0, lane_half_width=2.5,
     proximity_weights=(50.0, 50.0, 10.0), min_proximity=6.0, speed_limit_weight=10.0,
     nominal_speed_weight=10.0, max_speeds=(12.0, 12.0, 2.0), min_speed=1.0,
@@ -119,7 +125,7 @@ INTERSECTION = dict(
         -11.0, 16.0, 0.0, 1.25))
 
 
-def _intersection_lanes(x0):
+def _intersection_lanes(x0: np.ndarray) -> dict[str, np.ndarray]:
     """Car 1 drives north, car 2 south then turns east, the pedestrian walks east."""
     x1, x2, y3 = x0[0], x0[5], x0[11]
     return {"lane 1": np.array([[x1, -1000.0], [x1, 1000.0]]),
@@ -157,7 +163,7 @@ def intersection_steps(horizon: int, dt: float, convention: str = "sparselqg"
     return horizon - 1, horizon - window
 
 
-def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
+def intersection(horizon: int = 100, dt: float = 0.1, x0: ArrayLike | None = None, *,
                  steering_limit: float | None = 1.0,
                  convention: Literal["sparselqg", "ilqgames"] = "sparselqg"
                  ) -> NonlinearScenario:
@@ -201,10 +207,10 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
     steps, goal_from = intersection_steps(horizon, dt, convention)
     goals = jnp.asarray(c["goals"])
 
-    def hinge(z):
+    def hinge(z: Any) -> Any:
         return jnp.maximum(z, 0.0)
 
-    def state_cost(i, x, t):
+    def state_cost(i: int, x: Any, t: Any) -> Any:
         p = jnp.stack([x[pos[i][0]], x[pos[i][1]]])
         d = lane_distance[i](p)
         v = x[speed[i]]
@@ -227,7 +233,7 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
                 cost += 0.5 * c["proximity_weights"][i] * hinge(c["min_proximity"] - gap)**2
         return cost
 
-    def stage(i):
+    def stage(i: int) -> Callable[[Any, Any, Any], Any]:
         own = slice(2 * i, 2 * i + 2)
         return lambda x, u, t: (state_cost(i, x, t)
                                 + 0.5 * c["control_weight"] * jnp.sum(u[own]**2))
@@ -240,8 +246,8 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0=None, *,
                              {name: np.clip(p, -60, 60) for name, p in lanes.items()})
 
 
-def unicycle_example(horizon: int = 200, dt: float = 0.1, x0=(1.0, 1.0, 0.0, 0.5)
-                     ) -> NonlinearScenario:
+def unicycle_example(horizon: int = 200, dt: float = 0.1,
+                     x0: ArrayLike = (1.0, 1.0, 0.0, 0.5)) -> NonlinearScenario:
     """iLQGames.jl's README game: two players share one unicycle [px, py, θ, v];
     player 1 steers (ω) and pays px² + py² + ω², player 2 accelerates (a) and pays
     (v - 1)² + a² (no ½, as written there). Euler at dt, as iLQGames.jl
@@ -261,9 +267,10 @@ def unicycle_example(horizon: int = 200, dt: float = 0.1, x0=(1.0, 1.0, 0.0, 0.5
     return NonlinearScenario(game, x0, "unicycle", dict(horizon=horizon, dt=dt), ((0, 1),))
 
 
-def unicycle_formation(reference, displacements, *, horizon: int = 150, dt: float = 0.05,
+def unicycle_formation(reference: ArrayLike, displacements: Mapping[tuple[int, int], ArrayLike],
+                       *, horizon: int = 150, dt: float = 0.05,
                        leader_control_weight: float = 1.0, follower_control_weight: float = 2.0,
-                       x0=None) -> NonlinearScenario:
+                       x0: ArrayLike | None = None) -> NonlinearScenario:
     """The paper's three-robot formation with 4-D unicycle robots [px, py, θ, v] (RK4).
 
     Costs as the paper prints them (convention 17, no ½): the leader pays
@@ -296,10 +303,10 @@ def unicycle_formation(reference, displacements, *, horizon: int = 150, dt: floa
     ref_j = jnp.asarray(ref)
     weights = (leader_control_weight, follower_control_weight, follower_control_weight)
 
-    def position(x, i):
+    def position(x: Any, i: int) -> Any:
         return x[4 * i:4 * i + 2]
 
-    def state_cost(i, x, t):
+    def state_cost(i: int, x: Any, t: Any) -> Any:
         if i == 0:
             return jnp.sum((position(x, 0) - ref_j[jnp.minimum(t, len(ref) - 1)])**2)
         return sum(jnp.sum((position(x, i) - position(x, j) - d)**2)
