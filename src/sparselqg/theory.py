@@ -31,7 +31,8 @@ SINGULAR_RTOL = 1e-12
 
 
 def bound_from_extremes(s_min: ArrayLike, s_max: ArrayLike, v_min: ArrayLike, v_max: ArrayLike,
-                        r_th: float, n_groups: int) -> NDArray[np.float64]:
+                        r_th: float | np.ndarray,
+                        n_groups: int | np.ndarray) -> NDArray[np.float64]:
     """The Theorem's bound from the extreme eigenvalues of Σ^{i-} and V^i (vectorised)."""
     s_min, s_max = np.asarray(s_min, dtype=float), np.asarray(s_max, dtype=float)
     coefficient = 2.0 * (1.0 - r_th) / np.sqrt(n_groups)
