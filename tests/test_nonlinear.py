@@ -23,8 +23,10 @@ from sparselqg.errors import (  # noqa: E402
     MissingDependencyError,
     NotFiniteError,
     NotPositiveDefiniteError,
+    ScenarioError,
 )
 from sparselqg.nonlinear import (  # noqa: E402
+    ILQOptions,
     NonlinearGame,
     certify,
     discretize,
@@ -289,6 +291,24 @@ def test_the_unicycle_example_converges_at_its_full_horizon():
     assert (result.certificate.stationarity / np.abs(result.certificate.costs)).max() < 1e-6
 
 
+def test_ilqgames_stopping_rule_stops_once_a_step_moves_the_nominal_little():
+    """stop_state_change: ilqgames' rule (no state of successive nominals moving more
+    than 0.1), looser than max|α| ≤ tolerance: fewer iterations, converged, the reason
+    naming the rule; the options as an ILQOptions are the keywords (issue 29)."""
+    scenario = ns.unicycle_example(horizon=60)
+    game, x0 = scenario.game, scenario.x0
+    tight = solve_ilq_game(game, x0)
+    loose = solve_ilq_game(game, x0, options=ILQOptions(stop_state_change=0.1))
+    assert tight.converged and loose.converged, (tight.reason, loose.reason)
+    assert loose.reason.startswith("converged: the step moved the nominal by ")
+    assert float(loose.reason.rsplit(" by ", 1)[1].split()[0]) <= 0.1
+    assert loose.iterations < tight.iterations
+    assert loose.history[-1].feedforward > loose.tolerance
+    keywords = solve_ilq_game(game, x0, stop_state_change=0.1)
+    np.testing.assert_array_equal(keywords.x, loose.x)
+    assert keywords.iterations == loose.iterations
+
+
 @pytest.mark.slow
 def test_the_intersection_at_a_short_horizon_converges_and_is_certified():
     scenario = ns.intersection(horizon=25)
@@ -343,6 +363,33 @@ def test_the_automatic_damping_schedule_rises_on_failure_and_switches_off_near_t
     assert ilq._next_damping(first, True, ilq.DAMPING_OFF) == 0.0       # near the answer
     assert ilq._next_damping(0.9 * ilq.DAMPING_FLOOR / ilq.DAMPING_DOWN, True, 5.0) == 0.0
     assert ilq._next_damping(0.0, True, 5.0) == 0.0
+
+
+def goal_stages(scenario):
+    """The stages t = 0..T (T the terminal one) whose cost carries the goal term: where
+    the same state and control cost more than at t = 0 (the goal is the costs' only
+    time-varying term)."""
+    game, x, u = scenario.game, scenario.x0, np.zeros(6)
+    base = float(game.stage_costs[0](x, u, 0))
+    costs = [float(game.stage_costs[0](x, u, t)) for t in range(game.horizon)]
+    costs.append(float(game.terminal_costs[0](x, game.horizon)))
+    return [t for t, cost in enumerate(costs) if cost > base + 1.0]
+
+
+def test_the_intersection_in_ilqgames_convention_counts_states_and_its_goal_window():
+    """ilqgames' horizon counts states: 25 states are T = 24 control steps, the goal in
+    its last 0.5 s, the 5 stages 20-24 (the last our terminal one); ours counts control
+    steps, T = 25, the goal on the 6 stages 20-25 (issue 29, item 1)."""
+    ours = ns.intersection(horizon=25)
+    theirs = ns.intersection(horizon=25, convention="ilqgames")
+    assert ours.game.horizon == 25 and theirs.game.horizon == 24
+    assert goal_stages(ours) == list(range(20, 26))
+    assert goal_stages(theirs) == list(range(20, 25))
+    assert theirs.params["convention"] == "ilqgames" and ours.params["convention"] == "sparselqg"
+    with pytest.raises(ScenarioError, match="convention must be one of"):
+        ns.intersection(horizon=25, convention="C++")
+    with pytest.raises(ScenarioError, match="at least 2 states"):
+        ns.intersection(horizon=1, convention="ilqgames")
 
 
 def test_the_intersection_penalises_steering_beyond_its_limit():
@@ -481,6 +528,15 @@ def test_a_user_function_that_cannot_serve_is_named_in_one_error(game, message):
     ({"initial_controls": np.ones((2, 1)) * 1j},
      "solve_ilq_game: initial_controls must hold real numbers, got an array of complex "
      "numbers"),
+    ({"stop_state_change": -0.1},
+     "solve_ilq_game: stop_state_change must be a positive number, got -0.1"),
+    ({"second_order": "no"}, "solve_ilq_game: second_order must be True or False, got 'no'"),
+    ({"max_iteration": 3}, "solve_ilq_game: unknown option 'max_iteration' (the options: "
+                           "max_iterations, tolerance, trust_region, max_halvings, "
+                           "regularization, damping, time_budget, stop_state_change, "
+                           "second_order)"),
+    ({"options": {"tolerance": 1e-3}},
+     "solve_ilq_game: options must be an ILQOptions, got dict"),
 ])
 def test_options_of_the_wrong_kind_are_refused(option, message):
     with pytest.raises(sl.SparseLQGError) as info:

@@ -17,12 +17,12 @@ from .closed_loop import (
 )
 from .estimation import NonlinearDesign, design_about_nominal
 from .game import NonlinearGame, discretize
-from .ilq import ILQResult, Iteration, linearized_game, solve_ilq_game
+from .ilq import ILQOptions, ILQResult, Iteration, linearized_game, solve_ilq_game
 from .receding import RecedingHorizonResult, receding_horizon
 from .sensors import NonlinearObservations, Sensor, gps, linear, odometry, range_bearing, wrap_angle
 
-__all__ = ["NonlinearGame", "discretize", "solve_ilq_game", "ILQResult", "Iteration",
-           "linearized_game", "certify", "Certificate", "receding_horizon",
+__all__ = ["NonlinearGame", "discretize", "solve_ilq_game", "ILQOptions", "ILQResult",
+           "Iteration", "linearized_game", "certify", "Certificate", "receding_horizon",
            "RecedingHorizonResult"]
 __all__ += ["Sensor", "gps", "odometry", "range_bearing", "linear", "wrap_angle",
             "NonlinearObservations", "NonlinearDesign", "design_about_nominal"]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from functools import cached_property
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -22,7 +23,8 @@ from ._arguments import check_number, check_start, checked_call
 from ._compile_cache import enable_compilation_cache
 from ._jax import require_jax
 
-__all__ = ["NonlinearGame", "discretize", "Kernels"]
+__all__ = ["NonlinearGame", "discretize", "Kernels", "Approximation", "IterationOutcome",
+           "closed_loop_costates"]
 
 
 def discretize(dxdt: Callable, dt: float, method: str = "rk4", substeps: int = 1) -> Callable:
@@ -159,6 +161,203 @@ class NonlinearGame:
         return Kernels(self)
 
 
+class Approximation(NamedTuple):
+    """The iterative LQ game's approximation about a nominal (x̄, ū)
+    (:attr:`Kernels.approximate`): the dynamics linearised, every player's costs
+    quadraticised in z = (x, u), ``δx_{t+1} ≈ A_t δx_t + B_t δu_t + drift_t`` and
+    :math:`\\ell^i ≈ c^i_t + g^{i\\top}_t δz + \\tfrac12 δz^\\top H^i_t δz`.
+
+    Attributes
+    ----------
+    A, B : (T, n, n), (T, n, m)
+    drift : (T, n)
+        f(x̄_t, ū_t) - x̄_{t+1} (zero on a rolled-out nominal).
+    H, g, c : (N, T, n+m, n+m), (N, T, n+m), (N, T)
+        Each player's stage Hessian, gradient and value.
+    HT, gT, cT : (N, n, n), (N, n), (N,)
+        Each player's terminal Hessian, gradient and value.
+    """
+
+    A: Any
+    B: Any
+    drift: Any
+    H: Any
+    g: Any
+    c: Any
+    HT: Any
+    gT: Any
+    cT: Any
+
+
+class IterationOutcome(NamedTuple):
+    """One compiled iteration's answer (:attr:`Kernels.iterate`).
+
+    Attributes
+    ----------
+    Gamma, alpha : (T, m, n), (T, m)
+        The LQ game's feedback Nash strategy, ``δu_t = -Γ_t δx_t - α_t``.
+    level : int
+        The index of the control-block regularisation used (the last: projected).
+    settled : bool
+        Whether the Nash recursion was settled at that level.
+    costs : (N,)
+        Each player's cost of the nominal.
+    xs, us : (S, T+1, n), (S, T, m)
+        The rollouts at each of the S step sizes.
+    within : (S,) bool
+        Whether each rollout stays finite and within the trust region.
+    """
+
+    Gamma: Any
+    alpha: Any
+    level: Any
+    settled: Any
+    costs: Any
+    xs: Any
+    us: Any
+    within: Any
+
+
+def _rollout_kernel(f: Callable) -> Callable:
+    jax, jnp = require_jax()
+
+    def rollout(x0, xbar, ubar, gamma, alpha, step, times):
+        """Play u_t = ū_t - Γ_t(x_t - x̄_t) - step·α_t from x0."""
+        def one(x, inputs):
+            xb, ub, G, a, t = inputs
+            u = ub - G @ (x - xb) - step * a
+            return f(x, u, t), (x, u)
+        last, (xs, us) = jax.lax.scan(one, x0, (xbar[:-1], ubar, gamma, alpha, times[:-1]))
+        return jnp.vstack([xs, last[None]]), us
+    return rollout
+
+
+def _costs_kernel(stage: tuple, terminal: tuple) -> Callable:
+    jax, jnp = require_jax()
+
+    def costs(xs, us, times):
+        """Each player's total cost of the trajectory, (N,)."""
+        return jnp.stack([
+            jnp.sum(jax.vmap(lc)(xs[:-1], us, times[:-1])) + tc(xs[-1], times[-1])
+            for lc, tc in zip(stage, terminal, strict=True)])
+    return costs
+
+
+def _approximate_kernel(f: Callable, stage: tuple, terminal: tuple, n: int) -> Callable:
+    jax, jnp = require_jax()
+
+    def approximate(xs, us, times) -> Approximation:
+        """Linearised dynamics and quadraticised costs about (xs, us)."""
+        ts = times[:-1]
+        zs = jnp.hstack([xs[:-1], us])
+        AB = jax.vmap(jax.jacfwd(lambda z, t: f(z[:n], z[n:], t)))(zs, ts)
+        drift = jax.vmap(f)(xs[:-1], us, ts) - xs[1:]
+        H, g, c = [], [], []
+        for lc in stage:
+            def of_z(z, t, lc=lc):
+                return lc(z[:n], z[n:], t)
+            H.append(jax.vmap(jax.hessian(of_z))(zs, ts))
+            g.append(jax.vmap(jax.grad(of_z))(zs, ts))
+            c.append(jax.vmap(of_z)(zs, ts))
+        xT, tT = xs[-1], times[-1]
+        return Approximation(
+            AB[:, :, :n], AB[:, :, n:], drift, jnp.stack(H), jnp.stack(g), jnp.stack(c),
+            jnp.stack([jax.hessian(tc)(xT, tT) for tc in terminal]),
+            jnp.stack([jax.grad(tc)(xT, tT) for tc in terminal]),
+            jnp.stack([tc(xT, tT) for tc in terminal]))
+    return approximate
+
+
+def closed_loop_costates(approximation: Approximation, gains):
+    """Each player's costate λ_{t+1}, t < T, (N, T, n): the gradient of its
+    cost-to-go along the nominal when every player plays u = ū - Γ(x - x̄),
+    ``gains`` Γ (T, m, n): :math:`λ_T = ∇φ^i`, :math:`λ_t = g_x - Γ_t^\\top g_u
+    + (A_t - B_tΓ_t)^\\top λ_{t+1}`. Traceable."""
+    jax, jnp = require_jax()
+    A, B, g, gT = approximation.A, approximation.B, approximation.g, approximation.gT
+    n = A.shape[1]
+    closed = A - B @ gains
+    pulled = g[:, 1:, :n] - jnp.einsum("itm,tmn->itn", g[:, 1:, n:], gains[1:])
+
+    def back(lam, inputs):
+        gt, Ct = inputs
+        lam = gt + lam @ Ct
+        return lam, lam
+    _, earlier = jax.lax.scan(back, gT, (jnp.swapaxes(pulled, 0, 1), closed[1:]),
+                              reverse=True)
+    return jnp.concatenate([jnp.swapaxes(earlier, 0, 1), gT[:, None]], axis=1)
+
+
+def _curvature_kernel(f: Callable, n: int) -> Callable:
+    jax, jnp = require_jax()
+
+    def curvature(xs, us, times, costates):
+        """Each player's :math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k(\\bar x_t, \\bar u_t)`, the
+        dynamics' second-order term of its cost-to-go (DDP), (N, T, n+m, n+m), from
+        ``costates`` (N, T, n), each player's λ_{t+1}: one Hessian of the scalar λᵀf
+        a player and step, never f's third-order tensor."""
+        zs = jnp.hstack([xs[:-1], us])
+
+        def weighted(z, t, lam):
+            return lam @ f(z[:n], z[n:], t)
+        per_step = jax.vmap(jax.hessian(weighted), in_axes=(0, 0, 0))
+        return jax.vmap(per_step, in_axes=(None, None, 0))(zs, times[:-1], costates)
+    return curvature
+
+
+def _psd_part(M):
+    """The nearest positive semidefinite matrices (eigenvalues clipped at 0). Traceable."""
+    _, jnp = require_jax()
+    w, V = jnp.linalg.eigh(0.5 * (M + jnp.swapaxes(M, -1, -2)))
+    return (V * jnp.maximum(w, 0.0)[..., None, :]) @ jnp.swapaxes(V, -1, -2)
+
+
+def _own_blocks(game: NonlinearGame) -> np.ndarray:
+    """(N, 1, m, m): the identity on each player's own control block, zero elsewhere."""
+    m = game.n_controls
+    own = np.zeros((game.n_players, 1, m, m))
+    for i, ui in enumerate(game.control_slices):
+        own[i, 0, ui, ui] = np.eye(ui.stop - ui.start)
+    return own
+
+
+def _nash_kernel(game: NonlinearGame) -> Callable:
+    """``strategy(approximation, damping, levels, first)``: the LQ game of
+    ilq.linearized_game (damping·I on the state and own control Hessians) with the
+    first control-block regularisation of ``levels`` from index ``first`` whose
+    feedback Nash strategy (nash_jax) is settled, the last level projected onto the PSD
+    cone: ``(level, Γ, α, settled)``."""
+    jax, jnp = require_jax()
+    from .nash_jax import nash_recursion
+    n, T = game.n_states, game.horizon
+    bounds = tuple(int(b) for b in np.concatenate([[0], np.cumsum(game.control_dims)]))
+    own = _own_blocks(game)
+    no_noise = np.zeros((T, n, n))  # the noise enters κ only, never Γ or α
+
+    def symmetric(M):
+        return 0.5 * (M + jnp.swapaxes(M, -1, -2))
+
+    def strategy(approximation: Approximation, damping, levels, first):
+        A, B, H, g = approximation.A, approximation.B, approximation.H, approximation.g
+        HT, last = approximation.HT, levels.shape[0] - 1
+        q = jnp.concatenate([g[:, :, :n], approximation.gT[:, None]], axis=1)
+        cost = jnp.concatenate([approximation.c, approximation.cT[:, None]], axis=1)
+
+        def attempt(level):
+            H_, HT_ = jax.lax.cond(level == last, lambda: (_psd_part(H), _psd_part(HT)),
+                                   lambda: (symmetric(H), symmetric(HT)))
+            R = H_[:, :, n:, n:] + (levels[level] + damping) * own
+            Q = jnp.concatenate([H_[:, :, :n, :n], HT_[:, None]], axis=1) + damping * jnp.eye(n)
+            Gamma, alpha, _, _, _, settled = nash_recursion(
+                A, B, Q, q, R, g[:, :, n:], H_[:, :, :n, n:], approximation.drift, no_noise,
+                cost, bounds)
+            return level, Gamma, alpha, settled
+
+        return jax.lax.while_loop(lambda state: ~state[3] & (state[0] < last),
+                                  lambda state: attempt(state[0] + 1), attempt(first))
+    return strategy
+
+
 class Kernels:
     """The compiled functions of one game, each over a whole trajectory.
 
@@ -170,134 +369,43 @@ class Kernels:
         jax, jnp = require_jax()
         f, stage, terminal = game.dynamics, game.stage_costs, game.terminal_costs
         n = game.n_states
-
-        def rollout(x0, xbar, ubar, gamma, alpha, step, times):
-            """Play u_t = ū_t - Γ_t(x_t - x̄_t) - step·α_t from x0."""
-            def one(x, inputs):
-                xb, ub, G, a, t = inputs
-                u = ub - G @ (x - xb) - step * a
-                return f(x, u, t), (x, u)
-            last, (xs, us) = jax.lax.scan(one, x0, (xbar[:-1], ubar, gamma, alpha, times[:-1]))
-            return jnp.vstack([xs, last[None]]), us
-
-        def costs(xs, us, times):
-            """Each player's total cost of the trajectory, (N,)."""
-            return jnp.stack([
-                jnp.sum(jax.vmap(lc)(xs[:-1], us, times[:-1])) + tc(xs[-1], times[-1])
-                for lc, tc in zip(stage, terminal, strict=True)])
-
-        def approximate(xs, us, times):
-            """Linearised dynamics and quadraticised costs about (xs, us)."""
-            ts = times[:-1]
-            zs = jnp.hstack([xs[:-1], us])
-            AB = jax.vmap(jax.jacfwd(lambda z, t: f(z[:n], z[n:], t)))(zs, ts)
-            drift = jax.vmap(f)(xs[:-1], us, ts) - xs[1:]
-            H, g, c = [], [], []
-            for lc in stage:
-                def of_z(z, t, lc=lc):
-                    return lc(z[:n], z[n:], t)
-                H.append(jax.vmap(jax.hessian(of_z))(zs, ts))
-                g.append(jax.vmap(jax.grad(of_z))(zs, ts))
-                c.append(jax.vmap(of_z)(zs, ts))
-            xT, tT = xs[-1], times[-1]
-            HT = jnp.stack([jax.hessian(tc)(xT, tT) for tc in terminal])
-            gT = jnp.stack([jax.grad(tc)(xT, tT) for tc in terminal])
-            cT = jnp.stack([tc(xT, tT) for tc in terminal])
-            return (AB[:, :, :n], AB[:, :, n:], drift, jnp.stack(H), jnp.stack(g), jnp.stack(c),
-                    HT, gT, cT)
-
-        def closed_loop_costates(A, B, g, gT, gains):
-            """Each player's costate λ_{t+1}, t < T, (N, T, n): the gradient of its
-            cost-to-go along the nominal when every player plays u = ū - Γ(x - x̄),
-            ``gains`` Γ (T, m, n): :math:`λ_T = ∇φ^i`, :math:`λ_t = g_x - Γ_t^\\top g_u
-            + (A_t - B_tΓ_t)^\\top λ_{t+1}`."""
-            closed = A - B @ gains
-            pulled = g[:, 1:, :n] - jnp.einsum("itm,tmn->itn", g[:, 1:, n:], gains[1:])
-
-            def back(lam, inputs):
-                gt, Ct = inputs
-                lam = gt + lam @ Ct
-                return lam, lam
-            _, earlier = jax.lax.scan(back, gT, (jnp.swapaxes(pulled, 0, 1), closed[1:]),
-                                      reverse=True)
-            return jnp.concatenate([jnp.swapaxes(earlier, 0, 1), gT[:, None]], axis=1)
-
-        def curvature(xs, us, times, costates):
-            """Each player's :math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k(\\bar x_t, \\bar u_t)`, the
-            dynamics' second-order term of its cost-to-go (DDP), (N, T, n+m, n+m), from
-            ``costates`` (N, T, n), each player's λ_{t+1}: one Hessian of the scalar λᵀf
-            a player and step, never f's third-order tensor."""
-            zs = jnp.hstack([xs[:-1], us])
-
-            def weighted(z, t, lam):
-                return lam @ f(z[:n], z[n:], t)
-            per_step = jax.vmap(jax.hessian(weighted), in_axes=(0, 0, 0))
-            return jax.vmap(per_step, in_axes=(None, None, 0))(zs, times[:-1], costates)
+        rollout = _rollout_kernel(f)
+        approximate = _approximate_kernel(f, stage, terminal, n)
+        curvature = _curvature_kernel(f, n)
+        strategy = _nash_kernel(game)
 
         def second_order(xs, us, times, gains):
             """:func:`approximate`'s output and the curvature term under the feedback
             ``gains`` that rolled out (xs, us): one compiled call an iteration."""
             approximation = approximate(xs, us, times)
-            A, B, _, _, g, _, _, gT, _ = approximation
-            costates = closed_loop_costates(A, B, g, gT, gains)
-            return approximation, curvature(xs, us, times, costates)
-
-        from .nash_jax import nash_recursion
-        T, m = game.horizon, game.n_controls
-        bounds = tuple(int(b) for b in np.concatenate([[0], np.cumsum(game.control_dims)]))
-        own = np.zeros((len(bounds) - 1, 1, m, m))     # each player's own control block
-        for i, ui in enumerate(game.control_slices):
-            own[i, 0, ui, ui] = np.eye(ui.stop - ui.start)
-        no_noise = np.zeros((T, n, n))  # the noise enters κ only, never Γ or α
-
-        def psd_part(M):
-            w, V = jnp.linalg.eigh(0.5 * (M + jnp.swapaxes(M, -1, -2)))
-            return (V * jnp.maximum(w, 0.0)[..., None, :]) @ jnp.swapaxes(V, -1, -2)
+            return approximation, curvature(xs, us, times,
+                                            closed_loop_costates(approximation, gains))
 
         def iterate(x0, xs, us, times, gains, second, damping, levels, first, steps,
-                    trust_region):
+                    trust_region) -> IterationOutcome:
             """One iteration of the iterative LQ games on raw arrays (ilq.solve_ilq_game):
             the approximation about (xs, us), with the dynamics' second-order term under
-            ``gains`` where ``second``; the LQ game of ilq.linearized_game (damping·I on
-            the state and own control Hessians) with the first control-block
-            regularisation of ``levels`` from index ``first`` whose feedback Nash
-            strategy (nash_jax) is settled, the last level projected onto the PSD cone;
-            the rollouts of the line search at every step size of ``steps`` at once,
-            with whether each stays finite and within the trust region."""
+            ``gains`` where ``second``; the LQ game's strategy (:func:`_nash_kernel`); the
+            rollouts of the line search at every step size of ``steps`` at once, with
+            whether each stays finite and within the trust region."""
             approximation = approximate(xs, us, times)
-            A, B, drift, H, g, c, HT, gT, cT = approximation
-            H = H + jax.lax.cond(second, lambda: curvature(
-                xs, us, times, closed_loop_costates(A, B, g, gT, gains)),
-                lambda: jnp.zeros_like(H))
-            last = levels.shape[0] - 1
-            q = jnp.concatenate([g[:, :, :n], gT[:, None]], axis=1)
-            cost = jnp.concatenate([c, cT[:, None]], axis=1)
-
-            def attempt(level):
-                H_, HT_ = jax.lax.cond(level == last, lambda: (psd_part(H), psd_part(HT)),
-                                       lambda: (0.5 * (H + jnp.swapaxes(H, -1, -2)),
-                                                0.5 * (HT + jnp.swapaxes(HT, -1, -2))))
-                R = H_[:, :, n:, n:] + (levels[level] + damping) * own
-                Q = (jnp.concatenate([H_[:, :, :n, :n], HT_[:, None]], axis=1)
-                     + damping * jnp.eye(n))
-                Gamma, alpha, _, _, _, settled = nash_recursion(
-                    A, B, Q, q, R, g[:, :, n:], H_[:, :, :n, n:], drift, no_noise, cost,
-                    bounds)
-                return level, Gamma, alpha, settled
-
-            level, Gamma, alpha, settled = jax.lax.while_loop(
-                lambda state: ~state[3] & (state[0] < last),
-                lambda state: attempt(state[0] + 1), attempt(first))
+            H = approximation.H + jax.lax.cond(second, lambda: curvature(
+                xs, us, times, closed_loop_costates(approximation, gains)),
+                lambda: jnp.zeros_like(approximation.H))
+            approximation = approximation._replace(H=H)
+            level, Gamma, alpha, settled = strategy(approximation, damping, levels, first)
             new_xs, new_us = jax.vmap(lambda step: rollout(x0, xs, us, Gamma, alpha, step,
                                                            times))(steps)
             within = (jnp.all(jnp.isfinite(new_xs), axis=(1, 2))
                       & (jnp.max(jnp.abs(new_xs - xs), axis=(1, 2)) <= trust_region))
-            return (Gamma, alpha, level, settled, c.sum(axis=1) + cT, new_xs, new_us, within)
+            costs = approximation.c.sum(axis=1) + approximation.cT
+            return IterationOutcome(Gamma, alpha, level, settled, costs, new_xs, new_us,
+                                    within)
 
         self.iterate = jax.jit(iterate)
         self.rollout = jax.jit(rollout)
         self.second_order = jax.jit(second_order)
-        self.costs = jax.jit(costs)
+        self.costs = jax.jit(_costs_kernel(stage, terminal))
         self.approximate = jax.jit(approximate)
         self.step = jax.jit(f)
         self.stage_costs = tuple(jax.jit(lc) for lc in stage)

@@ -53,15 +53,17 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_float_array
 from ..errors import NotPositiveDefiniteError, SparseLQGError
 from ..game import LQGame
 from ..nash import NashStrategy, solve_feedback_nash
-from ._arguments import check_count, check_flag, check_number, check_start
-from .game import NonlinearGame
+from ._arguments import check_flag, check_start
+from .game import Approximation, NonlinearGame
+from .ilq_options import ILQOptions, checked_options
 
-__all__ = ["ILQResult", "Iteration", "solve_ilq_game", "linearized_game"]
+__all__ = ["ILQResult", "ILQOptions", "Iteration", "solve_ilq_game", "linearized_game"]
 
 #: The damping tried on each player's own control Hessian, in order, before projecting.
 DAMPINGS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
@@ -79,10 +81,6 @@ DAMPING_FLOOR = 0.1
 #: (:func:`_line_search`; more halvings, rarely needed, one rollout each).
 PARALLEL_STEPS = 8
 
-#: The dynamics' second-order (DDP) term is added once the last max|α| is at most this:
-#: it costs most of the approximation's time and pays only near the answer, where it
-#: makes the convergence quadratic.
-SECOND_ORDER_BELOW = float("inf")
 
 
 @dataclass(frozen=True)
@@ -179,9 +177,9 @@ def _psd_part(H: np.ndarray) -> np.ndarray:
     return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
-def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
-                    convexify: bool = False, regularization: float = 0.0,
-                    damping: float = 0.0) -> LQGame:
+def linearized_game(game: NonlinearGame, approximation: Approximation, *,
+                    curvature: ArrayLike | None = None, convexify: bool = False,
+                    regularization: float = 0.0, damping: float = 0.0) -> LQGame:
     """The LQ game in deviation coordinates from :attr:`Kernels.approximate`'s output.
 
     Stage cost :math:`\\ell^i(\\bar x + δx, \\bar u + δu) ≈ \\bar\\ell^i + g_x^\\top δx +
@@ -194,8 +192,8 @@ def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
     terminal one too) and own control block (ilqgames' state and control
     regularisation).
     """
-    A, B, drift, H, g, c, HT, gT, cT = (np.asarray(a, dtype=float) for a in approximation)
-    n = game.n_states
+    a = Approximation(*(np.asarray(array, dtype=float) for array in approximation))
+    H, g, HT, n = a.H, a.g, a.HT, game.n_states
     if curvature is not None:
         H = H + np.asarray(curvature, dtype=float)
     H = _psd_part(H) if convexify else 0.5 * (H + np.swapaxes(H, -1, -2))
@@ -206,10 +204,10 @@ def linearized_game(game: NonlinearGame, approximation, *, curvature=None,
     Q = np.concatenate([H[:, :, :n, :n], HT[:, None]], axis=1)
     if damping:
         Q = Q + damping * np.eye(n)
-    q = np.concatenate([g[:, :, :n], gT[:, None]], axis=1)
-    return LQGame(A, B, Q, q, R, g[:, :, n:], game.W, state_dims=game.state_dims,
-                  control_dims=game.control_dims, c=np.concatenate([c, cT[:, None]], axis=1),
-                  S=H[:, :, :n, n:], drift=drift)
+    q = np.concatenate([g[:, :, :n], a.gT[:, None]], axis=1)
+    return LQGame(a.A, a.B, Q, q, R, g[:, :, n:], game.W, state_dims=game.state_dims,
+                  control_dims=game.control_dims, c=np.concatenate([a.c, a.cT[:, None]], axis=1),
+                  S=H[:, :, :n, n:], drift=a.drift)
 
 
 def _solve_subproblem(game, approximation, curvature, regularization, damping, first):
@@ -239,13 +237,13 @@ def _solve_iteration(kernels, trajectory, gains, second, damping, regularization
     T, m, n = us.shape[0], us.shape[1], xs.shape[1]
     feedback = np.zeros((T, m, n)) if gains is None else gains
     levels = np.array([*DAMPINGS, regularization])
-    Gamma, alpha, level, settled, costs, new_xs, new_us, within = kernels.iterate(
-        x0, xs, us, times, feedback, np.bool_(second), np.float64(damping), levels,
-        np.int64(first), steps, np.float64(trust_region))
-    if not settled:
+    outcome = kernels.iterate(x0, xs, us, times, feedback, np.bool_(second),
+                              np.float64(damping), levels, np.int64(first), steps,
+                              np.float64(trust_region))
+    if not outcome.settled:
         return None, len(DAMPINGS)
-    return (np.asarray(Gamma), np.asarray(alpha), np.asarray(costs), new_xs, new_us,
-            np.asarray(within)), int(level)
+    return (np.asarray(outcome.Gamma), np.asarray(outcome.alpha), np.asarray(outcome.costs),
+            outcome.xs, outcome.us, np.asarray(outcome.within)), int(outcome.level)
 
 
 def _approximation(kernels, xs, us, times, gains, second):
@@ -318,118 +316,79 @@ def _next_damping(damping: float, success: bool, feedforward: float) -> float:
     return lowered if lowered >= DAMPING_FLOOR else 0.0
 
 
-def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterations: int = 100,
-                   tolerance: float = 1e-6, trust_region: float = 5.0, max_halvings: int = 20,
-                   regularization: float = 1e-6, damping: float | None = None, start: int = 0,
-                   certify: bool = False, time_budget: float | None = None) -> ILQResult:
-    """A local feedback Nash equilibrium of ``game`` from ``x0`` by iterative LQ games.
+@dataclass(frozen=True)
+class _Solved:
+    """A nominal whose LQ game was solved: what rebuilds its LQ game for the result."""
 
-    Parameters
-    ----------
-    game : NonlinearGame
-    x0 : (n,) array_like
-    initial_controls : (T, m) array_like, optional
-        The first nominal controls (zero if omitted; a receding-horizon solve passes
-        the previous solution shifted).
-    max_iterations : int
-        The most LQ games solved.
-    tolerance : float
-        Converged when the undamped LQ step's largest feedforward, ``max_t |α_t|_∞``,
-        is at most this.
-    trust_region : float
-        The most any state component of a new nominal may differ from the current
-        one (the step ε is halved until it does, at most ``max_halvings`` times).
-    regularization : float
-        Added to each player's own control Hessian where the iteration regularises.
-    damping : float, optional
-        The proximal damping μ added to each player's state Hessians and own control
-        Hessian (as ilqgames' state and control regularisation). Omitted: chosen per
-        iteration (:func:`_next_damping`: raised after a failed step, lowered after a
-        successful one, off near the answer) and the solve ends at an undamped fixed
-        point. Given: held in every iteration; the fixed point is then the damped LQ
-        games' (``undamped_residual`` says how far it is from an undamped one:
-        damping changes Γ, and through Γ the feedback equilibrium, docs/nonlinear.md).
-    start : int
-        The step index of x0 seen by the dynamics and costs.
-    certify : bool
-        Also compute :func:`~sparselqg.nonlinear.certificate.certify` (``.certificate``).
-    time_budget : float, optional
-        Seconds after which no further iteration starts (an anytime solve, as
-        ilqgames' receding horizon: the result is then not converged).
+    xs: NDArray[np.float64]
+    us: NDArray[np.float64]
+    gains: NDArray[np.float64] | None
+    second: bool
+    damping: float
+    level: int
 
-    Never raises for non-convergence: ``converged`` is False, ``reason`` says why, and
-    the nominal and strategy returned are the best iterate's (the smallest max|α|).
-    """
-    if not isinstance(game, NonlinearGame):
-        raise SparseLQGError(f"solve_ilq_game needs a NonlinearGame, got {type(game).__name__}")
-    where = "solve_ilq_game"
-    for name, value in (("tolerance", tolerance), ("trust_region", trust_region)):
-        check_number(where, name, value)
-    check_number(where, "regularization", regularization, positive=False)
-    automatic = damping is None
-    if not automatic:
-        check_number(where, "damping", damping, positive=False)
-    check_count(where, "max_iterations", max_iterations)
-    check_count(where, "max_halvings", max_halvings)
-    if time_budget is not None:
-        check_number(where, "time_budget", time_budget)
-    start = check_start(where, start, game.horizon)
-    certify = check_flag(where, "certify", certify)
-    us = _initial_controls(game, initial_controls)
-    x0 = game.check_point(x0, us[0], start)
-    kernels = game.kernels
-    T, m, n = game.horizon, game.n_controls, game.n_states
-    times = np.arange(start, start + T + 1)
-    zeros_gain, zeros_offset = np.zeros((T, m, n)), np.zeros((T, m))
-    xs, us = (np.asarray(a) for a in kernels.rollout(x0, np.zeros((T + 1, n)), us, zeros_gain,
-                                                     zeros_offset, 0.0, times))
-    if not np.isfinite(xs).all():
-        raise SparseLQGError("solve_ilq_game: the initial controls drive the state to NaN or "
-                             "infinity")
-    history, reason, converged = [], f"max_iterations = {max_iterations} reached", False
+
+def _ladders(scale: float) -> NDArray[np.float64]:
+    """The line search's step sizes rolled out at once: :func:`_first_step`'s answer
+    once this max|α| is known is on one of two ladders of halvings (a quarter longer
+    than the last first step, or as the last, or half of it)."""
+    longer = min(1.0, 1.25 * scale)
+    return np.concatenate([longer * 0.5 ** np.arange(PARALLEL_STEPS),
+                           scale * 0.5 ** np.arange(PARALLEL_STEPS)])
+
+
+def _step(kernels, trajectory, outcome, scale: float, feedforwards: list,
+          options: ILQOptions) -> tuple[float, float, NDArray, NDArray]:
+    """``(scale, step, xs, us)``: the next first step and the line search's step and
+    nominal, from the parallel rollouts of ``outcome``."""
+    Gamma, alpha, _, new_xs, new_us, within = outcome
+    ladders = _ladders(scale)
+    longer = ladders[0]
+    scale = _first_step(scale, feedforwards)
+    ladder = 0 if scale == longer else PARALLEL_STEPS
+    first = ladder + (scale != ladders[ladder])       # half the last: one rung down
+    step, new_x, new_u = _line_search(kernels, trajectory, Gamma, alpha,
+                                      (ladders, new_xs, new_us, within), first,
+                                      options.max_halvings, options.trust_region)
+    return scale, step, new_x, new_u
+
+
+def _search(game: NonlinearGame, trajectory: tuple, options: ILQOptions) -> tuple:
+    """The iterations of :func:`solve_ilq_game` from the nominal in ``trajectory``:
+    ``(history, reason, converged, solved)``, ``solved`` the nominal to return (the
+    last, or, stopped short, the best: the smallest max|α|)."""
+    kernels, (x0, xs, us, times) = game.kernels, trajectory
+    automatic = options.damping is None
+    history, reason, converged = [], f"max_iterations = {options.max_iterations} reached", False
     began_solve = time.perf_counter()
     best = (np.inf, None)   # the smallest max|α| so far and its iterate
-    gains = None        # the feedback that rolled out the nominal, about it
-    level = 0           # the last damping's index: the next search starts one below it
-    solved = None       # the last (xs, us, gains, second, μ, level) whose LQ game was solved
-    mu = 0.0 if automatic else float(damping)
+    gains, level, solved = None, 0, None    # the feedback that rolled out the nominal
+    mu = 0.0 if automatic else float(options.damping)
     scale, feedforwards = 1.0, []   # the line search's first step; each iteration's max|α|
-    for iteration in range(max_iterations + 1):
+    for iteration in range(options.max_iterations + 1):
         began = time.perf_counter()
-        # the line search's first step: _first_step's answer once this max|α| is known,
-        # one of two ladders of halvings (a quarter longer, or as the last, or half of it)
-        longer = min(1.0, 1.25 * scale)
-        ladders = np.concatenate([longer * 0.5 ** np.arange(PARALLEL_STEPS),
-                                  scale * 0.5 ** np.arange(PARALLEL_STEPS)])
         # no feedback yet: open-loop costates of unstable dynamics are too large to trust
-        second = gains is not None and (not feedforwards
-                                        or feedforwards[-1] <= SECOND_ORDER_BELOW)
-        try:
-            outcome, level = _solve_iteration(kernels, (x0, xs, us, times), gains, second,
-                                              mu, regularization, max(level - 1, 0),
-                                              ladders, trust_region)
-            if outcome is None:     # the package's Nash recursion names the failure
-                _solve_subproblem(game, *_approximation(kernels, xs, us, times, gains, second),
-                                  regularization, mu, len(DAMPINGS))
-                raise SparseLQGError("its projected LQ game is too badly conditioned")
-        except SparseLQGError as exc:
+        second = options.second_order and gains is not None
+        outcome, level = _solved_iteration(game, (x0, xs, us, times), gains, second, mu,
+                                           options, max(level - 1, 0), _ladders(scale))
+        if isinstance(outcome, str):
             if solved is None:
                 raise SparseLQGError(f"solve_ilq_game: the LQ game about the initial nominal "
-                                     f"cannot be solved: {exc}") from None
-            reason = f"the LQ game about the nominal of iteration {iteration} failed: {exc}"
+                                     f"cannot be solved: {outcome}")
+            reason = f"the LQ game about the nominal of iteration {iteration} failed: {outcome}"
             break
-        Gamma, alpha, costs, new_xs, new_us, within = outcome
-        regularized = level > 0
-        solved = (xs, us, gains, second, mu, level)
+        costs, alpha, regularized = outcome[2], outcome[1], level > 0
+        solved = _Solved(xs, us, gains, second, mu, level)
         feedforward = float(np.max(np.abs(alpha)))
         if feedforward < best[0]:
             best = (feedforward, solved)
-        if iteration == max_iterations:      # the strategy about the last nominal, no step
+        if iteration == options.max_iterations:     # the strategy about the last nominal
             break
-        if time_budget is not None and time.perf_counter() - began_solve > time_budget:
-            reason = f"time_budget = {time_budget:g} s reached"
+        if (options.time_budget is not None
+                and time.perf_counter() - began_solve > options.time_budget):
+            reason = f"time_budget = {options.time_budget:g} s reached"
             break
-        if feedforward <= tolerance:
+        if feedforward <= options.tolerance:
             history.append(Iteration(costs, feedforward, 0.0, regularized,
                                      time.perf_counter() - began, mu))
             if not (automatic and mu > 0):
@@ -440,44 +399,129 @@ def solve_ilq_game(game: NonlinearGame, x0, *, initial_controls=None, max_iterat
         if history and history[-1].damping != mu:
             feedforwards = []       # max|α| of another μ: no rise or fall to compare with
         feedforwards.append(feedforward)
-        scale = _first_step(scale, feedforwards)
-        ladder = 0 if scale == longer else PARALLEL_STEPS
-        first = ladder + (scale != ladders[ladder])       # half the last: one rung down
-        step, new_x, new_u = _line_search(kernels, (x0, xs, us, times), Gamma, alpha,
-                                          (ladders, new_xs, new_us, within), first,
-                                          max_halvings, trust_region)
-        rose = len(feedforwards) >= 2 and feedforwards[-1] > DAMPING_RISE * feedforwards[-2]
+        scale, step, new_x, new_u = _step(kernels, (x0, xs, us, times), outcome, scale,
+                                          feedforwards, options)
         history.append(Iteration(costs, feedforward, step, regularized,
                                  time.perf_counter() - began, mu))
         if step == 0.0:
-            reason = (f"line search failed: no step down to {2.0 ** -max_halvings:.3g} keeps "
-                      f"the trajectory finite and within the trust region {trust_region}")
+            reason = (f"line search failed: no step down to {2.0 ** -options.max_halvings:.3g}"
+                      f" keeps the trajectory finite and within the trust region "
+                      f"{options.trust_region}")
             break
         if automatic:
-            # undamped, a rise is the line search's to answer (_first_step): the first
-            # undamped steps from a damped fixed point may raise max|α| before it falls;
-            # control-block damping (DAMPINGS) alone is no failure (the formation needs
-            # it in most iterations and converges undamped)
-            failed = level == len(DAMPINGS) or (mu > 0 and rose)
-            mu = _next_damping(mu, not failed, feedforward)
-        xs, us, gains = new_x, new_u, Gamma
-    # the validated LQ game and its strategy, once, by the package's Nash recursion
-    if not converged and best[1] is not None:
-        solved = best[1]
-    xs, us, gains, second, mu, level = solved
-    approximation, curvature = _approximation(kernels, xs, us, times, gains, second)
-    lq, strategy, level = _solve_subproblem(game, approximation, curvature, regularization,
-                                            mu, level)
-    regularized = level > 0
-    residual = float(np.max(np.abs(strategy.alpha)))
-    if mu > 0:      # how far the damped answer is from an undamped fixed point
-        residual = float(np.max(np.abs(_solve_subproblem(
-            game, approximation, curvature, regularization, 0.0, 0)[1].alpha)))
-    result = ILQResult(xs, us, strategy.Gamma, strategy.alpha, lq, strategy,
-                       np.asarray(kernels.costs(xs, us, times)), tuple(history), converged,
-                       reason, regularized, tolerance, start, damping=mu,
-                       undamped_residual=residual)
+            mu = _next_damping(mu, _step_succeeded(level, mu, feedforwards), feedforward)
+        moved = float(np.max(np.abs(new_x - xs)))
+        xs, us, gains = new_x, new_u, outcome[0]
+        if options.stop_state_change is not None and moved <= options.stop_state_change:
+            converged = True
+            reason = f"converged: the step moved the nominal by {moved:.3g} at most"
+            solved = _Solved(xs, us, gains, True, mu, level)
+            break
+    return history, reason, converged, (solved if converged or best[1] is None else best[1])
+
+
+def _step_succeeded(level: int, mu: float, feedforwards: list) -> bool:
+    """Whether the automatic schedule counts the step a success: undamped, a rise is the
+    line search's to answer (:func:`_first_step`: the first undamped steps from a damped
+    fixed point may raise max|α| before it falls); control-block damping
+    (:data:`DAMPINGS`) alone is no failure (the formation needs it in most iterations and
+    converges undamped)."""
+    rose = len(feedforwards) >= 2 and feedforwards[-1] > DAMPING_RISE * feedforwards[-2]
+    return not (level == len(DAMPINGS) or (mu > 0 and rose))
+
+
+def _solved_iteration(game: NonlinearGame, trajectory: tuple, gains: NDArray | None,
+                      second: bool, mu: float, options: ILQOptions, first: int,
+                      ladders: NDArray) -> tuple:
+    """:func:`_solve_iteration`'s ``(outcome, level)``; where no level settles the LQ game,
+    ``(message, level)``: what the package's Nash recursion says of the projected one."""
+    kernels, (_, xs, us, times) = game.kernels, trajectory
+    try:
+        outcome, level = _solve_iteration(kernels, trajectory, gains, second, mu,
+                                          options.regularization, first, ladders,
+                                          options.trust_region)
+        if outcome is None:     # the package's Nash recursion names the failure
+            _solve_subproblem(game, *_approximation(kernels, xs, us, times, gains,
+                                                            second),
+                              options.regularization, mu, len(DAMPINGS))
+            raise SparseLQGError("its projected LQ game is too badly conditioned")
+    except SparseLQGError as exc:
+        return str(exc), len(DAMPINGS)
+    return outcome, level
+
+
+def _initial_trajectory(game: NonlinearGame, x0: ArrayLike, initial_controls, start: int
+                        ) -> tuple:
+    """``(x0, xs, us, times)``: the checked x0 and the nominal the initial controls roll
+    out from it."""
+    us = _initial_controls(game, initial_controls)
+    x0 = game.check_point(x0, us[0], start)
+    T, m, n = game.horizon, game.n_controls, game.n_states
+    times = np.arange(start, start + T + 1)
+    xs, us = (np.asarray(a) for a in game.kernels.rollout(
+        x0, np.zeros((T + 1, n)), us, np.zeros((T, m, n)), np.zeros((T, m)), 0.0, times))
+    if not np.isfinite(xs).all():
+        raise SparseLQGError("solve_ilq_game: the initial controls drive the state to NaN or "
+                             "infinity")
+    return x0, xs, us, times
+
+
+def solve_ilq_game(game: NonlinearGame, x0: ArrayLike, *, initial_controls: ArrayLike | None = None,
+                   start: int = 0, certify: bool = False, options: ILQOptions | None = None,
+                   **keywords) -> ILQResult:
+    """A local feedback Nash equilibrium of ``game`` from ``x0`` by iterative LQ games.
+
+    Parameters
+    ----------
+    game : NonlinearGame
+    x0 : (n,) array_like
+    initial_controls : (T, m) array_like, optional
+        The first nominal controls (zero if omitted; a receding-horizon solve passes
+        the previous solution shifted).
+    start : int
+        The step index of x0 seen by the dynamics and costs.
+    certify : bool
+        Also compute :func:`~sparselqg.nonlinear.certificate.certify` (``.certificate``).
+    options : ILQOptions, optional
+        The solver's options (:class:`ILQOptions`: iterations, tolerance, trust region,
+        damping, budgets, stopping rules).
+    **keywords
+        Any field of :class:`ILQOptions`, over ``options`` (``max_iterations=300``).
+
+    Never raises for non-convergence: ``converged`` is False, ``reason`` says why, and
+    the nominal and strategy returned are the best iterate's (the smallest max|α|).
+    """
+    if not isinstance(game, NonlinearGame):
+        raise SparseLQGError(f"solve_ilq_game needs a NonlinearGame, got {type(game).__name__}")
+    options = checked_options(options, keywords)
+    start = check_start("solve_ilq_game", start, game.horizon)
+    certify = check_flag("solve_ilq_game", "certify", certify)
+    trajectory = _initial_trajectory(game, x0, initial_controls, start)
+    history, reason, converged, solved = _search(game, trajectory, options)
+    result = _result(game, trajectory, solved, options,
+                     dict(history=tuple(history), converged=converged, reason=reason,
+                          start=start))
     if certify:
         from .certificate import certify as certify_result
-        result = replace(result, certificate=certify_result(game, x0, result))
+        result = replace(result, certificate=certify_result(game, trajectory[0], result))
     return result
+
+
+def _result(game: NonlinearGame, trajectory: tuple, solved: _Solved, options: ILQOptions,
+            fields: dict) -> ILQResult:
+    """The result about ``solved``: its validated LQ game and strategy, once, by the
+    package's Nash recursion, and how far a damped answer is from an undamped one."""
+    kernels, times = game.kernels, trajectory[3]
+    approximation, curvature = _approximation(kernels, solved.xs, solved.us, times,
+                                              solved.gains, solved.second)
+    lq, strategy, level = _solve_subproblem(game, approximation, curvature,
+                                            options.regularization, solved.damping,
+                                            solved.level)
+    residual = float(np.max(np.abs(strategy.alpha)))
+    if solved.damping > 0:      # how far the damped answer is from an undamped fixed point
+        residual = float(np.max(np.abs(_solve_subproblem(
+            game, approximation, curvature, options.regularization, 0.0, 0)[1].alpha)))
+    return ILQResult(solved.xs, solved.us, strategy.Gamma, strategy.alpha, lq, strategy,
+                     np.asarray(kernels.costs(solved.xs, solved.us, times)),
+                     regularized=level > 0, tolerance=options.tolerance,
+                     damping=solved.damping, undamped_residual=residual, **fields)
