@@ -15,11 +15,11 @@ import importlib
 import warnings
 from collections.abc import Sequence
 from types import ModuleType
-from typing import Literal
+from typing import Literal, overload
 
 from .errors import MissingDependencyError, MissingExtraWarning, SparseLQGError
 
-__all__ = ["EXTRAS", "TWIN_ENGINES", "EngineName", "require", "use_compiled",
+__all__ = ["EXTRAS", "TWIN_ENGINES", "EngineName", "ResolvedEngine", "require", "use_compiled",
            "resolve_engine_name"]
 
 #: What ``engine=`` may say wherever a compiled twin can be chosen (the design adds
@@ -76,6 +76,16 @@ def use_compiled(asked: str) -> bool:
         return True
     warnings.warn(NO_COMPILED_ENGINE, MissingExtraWarning, stacklevel=2)
     return False
+
+
+#: What ``engine=`` resolves to where only the twins are accepted.
+ResolvedEngine = Literal["compiled", "numpy"]
+
+
+@overload
+def resolve_engine_name(engine: str) -> ResolvedEngine: ...
+@overload
+def resolve_engine_name(engine: str, accepted: Sequence[str]) -> str: ...
 
 
 def resolve_engine_name(engine: str, accepted: Sequence[str] = TWIN_ENGINES) -> str:
