@@ -333,19 +333,25 @@ def test_the_result_types_import_no_design_loop():
     """EstimatorDesign and BatchGain live in a module that imports nothing of the
     design loop, the engines, the reference or the saved files (its save method
     included), so that all of them import it without a circle."""
-    assert not closure("sparselqg.design.result") & THE_LOOP
+    reached = closure("sparselqg.design.result")
+    assert not {name for name in reached
+                if name in THE_LOOP or name.startswith("sparselqg.saved.")}, reached
 
 
 @pytest.mark.parametrize("module", ["sparselqg.reference", "sparselqg.saved",
-                                    "sparselqg.simulate.play", "sparselqg.online"])
+                                    "sparselqg.simulate", "sparselqg.online"])
 def test_who_needs_the_result_types_imports_them_alone(module):
-    """The literal reference, the saved files and the simulations take the result
-    types (and the wording of an agent's error) from their own modules, never the
-    design package with its loop: no circle design - reference - saved."""
-    taken = imported_modules(module)
+    """The literal reference, the saved files and the simulations (each a module or
+    a package of modules) take the result types (and the wording of an agent's
+    error) from their own modules, never the design package with its loop: no
+    circle design - reference - saved."""
+    from test_architecture import MODULES
+
+    parts = {name for name in MODULES if name == module or name.startswith(module + ".")}
+    taken = set().union(*(imported_modules(part) for part in parts)) - parts
     assert "sparselqg.design.result" in taken
     assert not taken & (THE_LOOP - {"sparselqg.reference", "sparselqg.saved"})
-    assert module not in closure("sparselqg.design.result")
+    assert not parts & closure("sparselqg.design.result")
 
 
 def test_a_design_resolves_its_engine_and_checks_its_inputs_once(short_formation,
