@@ -31,7 +31,10 @@ same propagation as the group-lasso design. Which code runs is the
 ``"auto"`` (default)
     ``"compiled"``.
 
-All give the same decisions and, to round-off, the same numbers.
+All give the same decisions and, to round-off, the same numbers. The same
+words (``"auto"``, ``"compiled"``, ``"numpy"``) choose the compiled twin wherever
+there is one (the Nash recursion, the covariance steps, the group lasso), read by
+one function, :func:`sparselqg._optional.resolve_engine_name`.
 
 The package, one job a module (the names below are re-exported here):
 
