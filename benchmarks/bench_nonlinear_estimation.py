@@ -31,8 +31,9 @@ from sparselqg.nonlinear import (
     solve_ilq_game,
 )
 from sparselqg.nonlinear import scenarios as ns
+from sparselqg.nonlinear.closed_loop import ENGINES
 from sparselqg.scenarios.formation import CONSISTENT_DISPLACEMENTS, paper_reference
-from timing import median_time
+from timing import median_time, median_times
 
 
 def formation(horizon: int, noise: float = 1.0):
@@ -94,6 +95,13 @@ def main() -> None:
     print(f"Monte Carlo: compilation about {compile_s:.2f} s; {args.rollouts} rollouts in "
           f"{mc_s:.2f} s = {args.rollouts / mc_s:.0f} rollouts/s "
           f"({args.rollouts * (args.horizon + 1) * 3 / mc_s / 1e6:.2f} M agent-steps/s)")
+    engines = {engine: median_times(lambda engine=engine: monte_carlo(
+        nl, args.rollouts, seed=1, engine=engine), args.repeats) for engine in ENGINES}
+    (fused_wall, fused_cpu), (step_wall, step_cpu) = engines["fused"], engines["numpy"]
+    print(f"  fused against step by step (engine='numpy'), the same run: wall "
+          f"{fused_wall:.2f} s against {step_wall:.2f} s ({step_wall / fused_wall:.1f}x), "
+          f"CPU {fused_cpu:.2f} s against {step_cpu:.2f} s ({step_cpu / fused_cpu:.1f}x); "
+          f"load average {open('/proc/loadavg').read().split()[0]}")
     print(f"  mean cost ± sem: {np.round(mc.mean_cost, 2).tolist()} ± "
           f"{np.round(mc.sem_cost, 2).tolist()}")
     print(f"  consistency: steps inside the 95 % band per agent {np.round(check.fraction, 2)}, "

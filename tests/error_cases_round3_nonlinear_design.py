@@ -76,6 +76,9 @@ CASES = [
          SparseLQGError, "chunk must be a positive integer, got 0"),
     Case("nonlinear-monte-carlo-engine", "monte_carlo", 'engine="jax"', play(engine="jax"),
          SparseLQGError, "monte_carlo: engine must be one of ['fused', 'numpy'], got 'jax'"),
+    Case("nonlinear-monte-carlo-gate", "monte_carlo", "gate=1.0 (a gate that lets nothing by)",
+         play(gate=1.0), SparseLQGError,
+         "monte_carlo: gate must be a probability in (0, 1) or None, got 1.0"),
     Case("nonlinear-consistency-level", "consistency", "level=95 (a percentage)", check(95),
          SparseLQGError, "consistency: level must be a number in (0, 1), got 95"),
 ]

@@ -31,7 +31,7 @@ from sparselqg.nonlinear import (  # noqa: E402
     solve_ilq_game,
     wrap_angle,
 )
-from sparselqg.nonlinear.closed_loop import consistency, monte_carlo  # noqa: E402
+from sparselqg.nonlinear.closed_loop import ENGINES, consistency, monte_carlo  # noqa: E402
 from sparselqg.online import AgentEstimator  # noqa: E402
 
 # ----------------------------------------------------------------------------- a linear game
@@ -139,6 +139,68 @@ def test_the_fused_monte_carlo_is_the_step_by_step_one(linear_pair, one_unicycle
         np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max(), err_msg=field)
     with pytest.raises(SparseLQGError, match="engine must be one of"):
         monte_carlo(nl, 4, engine="jax")
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_the_closed_loop_draws_the_sensors_own_noise(one_unicycle, engine):
+    """The rollouts' measurement noise is the sensors' V^i, not the statistical design's
+    V^i + Ω^i_t (Ω models the residual of the linearisation, which the true h makes by
+    itself): ungated (the gate alone reads the design's sensor model), the first-order
+    observations in its place give the same rollouts."""
+    from dataclasses import replace
+
+    _, nl = one_unicycle
+    first_order = nl.sensing.linearize(nl.result.x, start=nl.result.start)
+    assert np.abs(nl.observations.V[0] - first_order.V[0]).max() > 1e-4      # Ω^0_t > 0
+    ours = monte_carlo(nl, 40, seed=3, engine=engine, gate=None)
+    same = monte_carlo(replace(nl, observations=first_order), 40, seed=3, engine=engine,
+                       gate=None)
+    np.testing.assert_array_equal(ours.cost, same.cost)
+    np.testing.assert_array_equal(ours.nees, same.nees)
+
+
+def test_the_gate_shrinks_a_nonlinear_read_onto_its_boundary(one_unicycle, linear_pair):
+    """The landmark's range-bearing (nonlinear: its statistical design adds a noise) is
+    gated, GPS and odometry (linear) are not; a read far beyond the gate moves the
+    estimate as a read on the gate's boundary would (its normalised innovation is the
+    χ² quantile), a read inside it is untouched; a linear game has no gate at all."""
+    from scipy.stats import chi2
+
+    from sparselqg.nonlinear.closed_loop import GATE_PROBABILITY, NonlinearModel, design_gates
+
+    _, nl = one_unicycle
+    gate = design_gates(nl)[0]
+    limit = chi2.ppf(GATE_PROBABILITY, 2)
+    np.testing.assert_allclose(gate.limit, [np.inf, limit, np.inf])
+    t, prior = 5, nl.result.x[5]
+    model = NonlinearModel(nl.result, nl.nonlinear_game, nl.sensing, 0, gate)
+    y = nl.sensing.measure(0, prior, nl.result.start + t)
+    near, far = y.copy(), y.copy()
+    near[2:4] += 1e-3
+    far[:2] += 50.0                                             # GPS: linear, not gated
+    far[2:4] += [30.0, 2.0]                                     # far beyond the gate
+    np.testing.assert_array_equal(model.innovation(t, near, prior),
+                                  nl.sensing.innovation(0, near, prior, nl.result.start + t))
+    gated = model.innovation(t, far, prior)
+    raw = nl.sensing.innovation(0, far, prior, nl.result.start + t)
+    np.testing.assert_array_equal(gated[[0, 1, 4]], raw[[0, 1, 4]])
+    block = gate.inverse[t, 2:4, 2:4]
+    assert gated[2:4] @ block @ gated[2:4] == pytest.approx(limit, rel=1e-12)
+    np.testing.assert_allclose(gated[2:4] / np.linalg.norm(gated[2:4]),
+                               raw[2:4] / np.linalg.norm(raw[2:4]), rtol=1e-12)
+    assert design_gates(linear_pair[5]) == [None, None]
+
+
+def test_the_monte_carlo_gates_unless_told_not_to(one_unicycle):
+    """The default gate changes some reads of the landmark (its rollouts differ from the
+    ungated ones), and both engines gate alike (the twin test above plays the default)."""
+    _, nl = one_unicycle
+    gated, plain = monte_carlo(nl, 300, seed=2), monte_carlo(nl, 300, seed=2, gate=None)
+    assert not np.array_equal(gated.cost, plain.cost)
+    np.testing.assert_allclose(gated.cost, monte_carlo(nl, 300, seed=2, engine="numpy").cost,
+                               rtol=1e-11)
+    with pytest.raises(SparseLQGError, match="gate must be a probability in"):
+        monte_carlo(nl, 4, gate=1.0)
 
 
 def test_a_game_given_to_the_monte_carlo_is_checked_as_the_solver_checks_it(linear_pair):

@@ -31,9 +31,12 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
+from .._checks import offsets
 from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
 from ..simulate.play import check_count
@@ -46,12 +49,19 @@ from ..simulate.streams import (
     psd_root,
     root_entropy,
 )
-from ._jax import require_jax
-from .estimation import _check_same_game
+from .estimation import check_same_game
+from .fused import ChunkPlay, Gate, batched_game, draw_chunk, fused_program
+
+if TYPE_CHECKING:
+    from .estimation import NonlinearDesign
+    from .game import NonlinearGame
+    from .ilq import ILQResult
+    from .sensors import NonlinearObservations
 
 __all__ = ["NonlinearModel", "NonlinearMonteCarlo", "Consistency", "monte_carlo",
            "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE",
-           "OUTLYING_PROBABILITY", "NEES_TOLERANCE", "ENGINES"]
+           "OUTLYING_PROBABILITY", "NEES_TOLERANCE", "ENGINES", "GATE_PROBABILITY",
+           "design_gates"]
 
 #: Rollouts played at once unless ``chunk`` says otherwise (a multiple of
 #: :data:`sparselqg.simulate.STREAM_BLOCK`, whose blocks of rollouts share a stream).
@@ -72,32 +82,13 @@ OUTLYING_PROBABILITY = 1.0 - 1e-6
 #: tighten with the number of rollouts.
 NEES_TOLERANCE = (0.8, 1.25)
 
-
-class _Compiled:
-    """A nonlinear game's functions batched over rollouts and compiled (once per game):
-    the dynamics and its state Jacobian, every player's stage and terminal cost."""
-
-    def __init__(self, game):
-        jax, jnp = require_jax()
-        f = game.dynamics
-
-        def stage(x, u, t):
-            return jnp.stack([cost(x, u, t) for cost in game.stage_costs])
-
-        def terminal(x, t):
-            return jnp.stack([cost(x, t) for cost in game.terminal_costs])
-        self.f = jax.vmap(f, in_axes=(0, 0, None))
-        self.stage_fn = jax.vmap(stage, in_axes=(0, 0, None))
-        self.terminal_fn = jax.vmap(terminal, in_axes=(0, None))
-        self.step = jax.jit(jax.vmap(f, in_axes=(0, 0, None)))
-        self.state_jacobian = jax.jit(jax.jacfwd(f, argnums=0))
-        self.stage = jax.jit(jax.vmap(stage, in_axes=(0, 0, None)))
-        self.terminal = jax.jit(jax.vmap(terminal, in_axes=(0, None)))
-
-
-@functools.lru_cache(maxsize=16)
-def _compiled(game) -> _Compiled:
-    return _Compiled(game)
+#: The gate on a nonlinear sensor's innovation (:func:`design_gates`): the χ²_p quantile
+#: of this probability, p the sensor's rows. A read beyond it (on the formation: where
+#: the estimate has left the spread the gain was designed over) moves the estimate as
+#: one on its boundary would, never further; one Gaussian read in a hundred is shrunk,
+#: by little. Chosen on the formation (BENCHMARKS.md, issue 30): 0.99 against 1 - 1e-4
+#: and 1 - 1e-6, and against dropping the read instead.
+GATE_PROBABILITY = 0.99
 
 
 class NonlinearModel(FeedbackModel):
@@ -105,12 +96,14 @@ class NonlinearModel(FeedbackModel):
     ``u = -Γ_t x - α_t``, :meth:`ILQResult.absolute_strategy`), the dynamics f, its
     sensors h and their noise, and the game's W. Every method takes a batch
     ``(b, n)`` or one state ``(n,)``; the step index seen by f and h is
-    ``result.start + t``."""
+    ``result.start + t``. With a ``gate`` (:func:`design_gates`) its innovations are
+    gated."""
 
-    def __init__(self, result, game, sensing, agent: int):
+    def __init__(self, result: ILQResult, game: NonlinearGame, sensing: NonlinearObservations,
+                 agent: int, gate: Gate | None = None) -> None:
         super().__init__(*result.absolute_strategy())
-        self.start, self.sensing, self.agent = result.start, sensing, agent
-        self.compiled = _compiled(game)
+        self.start, self.sensing, self.agent, self.gate = result.start, sensing, agent, gate
+        self.compiled = batched_game(game)
         n = game.n_states
         self.W = np.zeros((n, n)) if game.W is None else np.asarray(game.W, dtype=float)
 
@@ -120,7 +113,8 @@ class NonlinearModel(FeedbackModel):
         return out if x.ndim == 2 else out[0]
 
     def innovation(self, t: int, y: np.ndarray, prior: np.ndarray) -> np.ndarray:
-        return self.sensing.innovation(self.agent, y, prior, self.start + t)
+        innovation = self.sensing.innovation(self.agent, y, prior, self.start + t)
+        return innovation if self.gate is None else self.gate.apply(t, innovation)
 
     def dynamics_jacobian(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return np.asarray(self.compiled.state_jacobian(x, u, self.start + t))
@@ -200,48 +194,59 @@ class NonlinearMonteCarlo:
         return f"NonlinearMonteCarlo(R={self.n_rollouts}, mean cost ± sem [{shown}])"
 
 
-@dataclass(frozen=True)
-class _Play:
-    """What every chunk reads: the agents' models and gains, the noise factors."""
-
-    models: list
-    gains: list              # N x (T+1, n, p_i)
-    columns: list            # N x (T+1) scheduled rows
-    information: np.ndarray | None   # (N, T+1, n, n) the inverses of design.Sigma_post
-    sensing: object
-    compiled: _Compiled
-    start: int
-    T: int
-    x0_mean: np.ndarray
-    prior_root: np.ndarray   # (r_0, n)
-    V_root: list             # N x (T+1, p_i, p_i) transposed Cholesky factors
-    v_slices: list
-    W_root: np.ndarray       # (T, r_w, n)
-    control_slices: list
-
-
-def _play(nl_design, game) -> _Play:
+def _play(nl_design: NonlinearDesign, game: NonlinearGame, gate: float | None) -> ChunkPlay:
     design, result, sensing = nl_design.design, nl_design.result, nl_design.sensing
     if design.K is None:
         raise SparseLQGError("monte_carlo: the design holds no gains: design it with "
                              "store=('K',) (the default)")
     N, T = sensing.n_agents, nl_design.game.horizon
     groups = [tuple(g) for g in sensing.groups]
-    V = [np.asarray(v, dtype=float) for v in nl_design.observations.V]
     edges = np.cumsum([0] + [sum(g) for g in groups])
-    return _Play(
+    gates = [None] * N if gate is None else design_gates(nl_design, gate)
+    return ChunkPlay(
         information=_information(design.Sigma_post),
-        models=[NonlinearModel(result, game, sensing, i) for i in range(N)],
+        models=[NonlinearModel(result, game, sensing, i, gates[i]) for i in range(N)],
         gains=[np.asarray(k) for k in design.K],
         columns=[[np.flatnonzero(np.repeat(design.used[i][t], groups[i])) for t in range(T + 1)]
                  for i in range(N)],
-        sensing=sensing, compiled=_compiled(game), start=result.start, T=T,
+        sensing=sensing, compiled=batched_game(game), start=result.start, T=T,
         x0_mean=np.asarray(nl_design.x0_mean, dtype=float),
         prior_root=psd_root(np.asarray(nl_design.prior_cov, dtype=float)[None])[0].T.copy(),
-        V_root=[np.swapaxes(np.linalg.cholesky(v), -1, -2) for v in V],
+        # the sensors' own noise: a statistical design's V + Ω models its linearisation's
+        # residual, which the true h adds by itself
+        V_root=[np.linalg.cholesky(sensing.noise(i)).T for i in range(N)],
         v_slices=[slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)],
         W_root=np.swapaxes(psd_root(np.asarray(nl_design.game.W, dtype=float)), -1, -2),
-        control_slices=list(nl_design.game.control_slices))
+        control_slices=list(nl_design.game.control_slices), gates=gates)
+
+
+def design_gates(nl_design: NonlinearDesign, probability: float = GATE_PROBABILITY
+                 ) -> list[Gate | None]:
+    """Each agent's :class:`~sparselqg.nonlinear.fused.Gate` on the sensors that the
+    design found nonlinear over its spread (those with an added noise Ω, a statistical
+    design's), or None where it has none: sensor ρ's limit is the χ²_{p_ρ} quantile of
+    ``probability``, its innovation covariance the design's own,
+    :math:`S_t = C_t \\Sigma^{i-}_t C_t^\\top + V_t + \\Omega_t` (its block ρ). A linear
+    sensor is never gated, so a linear game's closed loop is simulate's."""
+    from scipy.stats import chi2
+
+    design, observations, sensing = nl_design.design, nl_design.observations, nl_design.sensing
+    if design.Sigma_prior is None:
+        return [None] * sensing.n_agents
+    gates: list[Gate | None] = []
+    for i, groups in enumerate(sensing.groups):
+        C, V = np.asarray(observations.C[i]), np.asarray(observations.V[i])
+        S = C @ np.asarray(design.Sigma_prior[i]) @ np.swapaxes(C, -1, -2) + V
+        noise = sensing.noise(i)
+        inverse, member = np.zeros_like(S), np.zeros((S.shape[-1], len(groups)))
+        limit = np.full(len(groups), np.inf)
+        for k, rows in enumerate(offsets(groups)):
+            inverse[:, rows, rows] = np.linalg.inv(S[:, rows, rows])
+            member[rows, k] = 1.0
+            if np.any(V[:, rows, rows] != noise[rows, rows]):
+                limit[k] = chi2.ppf(probability, rows.stop - rows.start)
+        gates.append(Gate(inverse, member, limit) if np.isfinite(limit).any() else None)
+    return gates
 
 
 def _information(Sigma_post) -> np.ndarray | None:
@@ -256,8 +261,8 @@ def _information(Sigma_post) -> np.ndarray | None:
 
 
 def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
-                keep: Sequence[str] = (), game=None, engine: str = "fused"
-                ) -> NonlinearMonteCarlo:
+                keep: Sequence[str] = (), game=None, engine: str = "fused",
+                gate: float | None = GATE_PROBABILITY) -> NonlinearMonteCarlo:
     """Play the nonlinear closed loop ``rollouts`` times (module docstring).
 
     Parameters
@@ -287,6 +292,9 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
         the rollouts; the chunk's normals drawn first, from the same streams in the same
         order); ``"numpy"``: step by step, each agent's :func:`sparselqg.online.filter_step`.
         The same numbers to round-off (:data:`ENGINES`).
+    gate : float or None
+        The probability of every agent's gate on its nonlinear sensors
+        (:func:`design_gates`; default :data:`GATE_PROBABILITY`), None for none.
 
     Returns
     -------
@@ -307,9 +315,12 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
         raise SparseLQGError("monte_carlo needs the NonlinearGame: design with "
                              "design_about_nominal(..., game=game) or pass game=")
     if game is not nl_design.nonlinear_game:     # checked by design_about_nominal otherwise
-        _check_same_game(game, nl_design.result)
+        check_same_game(game, nl_design.result)
         game.check_point(nl_design.x0_mean, nl_design.result.u[0], nl_design.result.start)
-    play = _play(nl_design, game)
+    if gate is not None and not (isinstance(gate, float) and 0.0 < gate < 1.0):
+        raise SparseLQGError(f"monte_carlo: gate must be a probability in (0, 1) or None, got "
+                             f"{gate!r}")
+    play = _play(nl_design, game, gate)
     root = root_entropy(seed)
     N, T, n, m = len(play.models), play.T, game.n_states, game.n_controls
     cost = np.empty((rollouts, N))
@@ -318,11 +329,11 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
     squares = np.zeros((N, T + 1, n, n))
     shapes = {"x": (rollouts, T + 1, n), "x_hat": (rollouts, T + 1, N, n), "u": (rollouts, T, m)}
     kept = {key: np.empty(shapes[key]) for key in keep}
+    chunk_play = _play_chunk if engine == "numpy" else functools.partial(
+        _play_chunk_fused, _fused(nl_design, game, keep, gate), min(chunk, rollouts))
     with np.errstate(over="ignore", invalid="ignore"):     # a divergence is raised below
         for begin in range(0, rollouts, chunk):
             stop = min(begin + chunk, rollouts)
-            chunk_play = (functools.partial(_play_chunk_fused, _fused(nl_design, game))
-                          if engine == "fused" else _play_chunk)
             cost[begin:stop] = chunk_play(
                 play, root, begin, stop, sums, squares, None if nees is None else nees[begin:stop],
                 {key: value[begin:stop] for key, value in kept.items()})
@@ -338,7 +349,7 @@ def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
                                nl_design.design.sensor_usage(), root, **kept)
 
 
-def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, nees,
+def _play_chunk(play: ChunkPlay, root, begin: int, stop: int, sums, squares, nees,
                 kept) -> np.ndarray:
     """Rollouts ``begin`` to ``stop - 1``: their (rows, N) costs; adds their errors to
     ``sums`` and ``squares`` and writes their NEES and the kept trajectories."""
@@ -359,13 +370,13 @@ def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, nees,
         if "x" in kept:
             kept["x"][:, t] = x
         for i, model in enumerate(play.models):
-            y = play.sensing.measure(i, x, time) + xi_v[:, play.v_slices[i]] @ play.V_root[i][t]
+            y = play.sensing.measure(i, x, time) + xi_v[:, play.v_slices[i]] @ play.V_root[i]
             x_hat, u_hat, priors[i] = filter_step(model, t, priors[i], y, play.gains[i][t],
                                                   play.columns[i][t], T)
             error = x - x_hat
             sums[i, t] += error.sum(axis=0)
             squares[i, t] += error.T @ error
-            if nees is not None:
+            if nees is not None and play.information is not None:
                 nees[:, i, t] = np.einsum("ra,ra->r", error @ play.information[i, t], error)
             if "x_hat" in kept:
                 kept["x_hat"][:, t, i] = x_hat
@@ -380,101 +391,38 @@ def _play_chunk(play: _Play, root, begin: int, stop: int, sums, squares, nees,
     return cost + np.asarray(play.compiled.terminal(x, play.start + T))
 
 
-def _play_chunk_fused(program, play: _Play, root, begin: int, stop: int, sums, squares, nees,
-                      kept) -> np.ndarray:
-    """:func:`_play_chunk`'s rollouts as one compiled program: the chunk's normals are
-    drawn first (the same streams, calls and order), then ``program``
-    (:func:`_fused`'s) plays them."""
+def _play_chunk_fused(program: Callable, size: int, play: ChunkPlay, root: int | list[int],
+                      begin: int, stop: int, sums: NDArray, squares: NDArray,
+                      nees: NDArray | None, kept: dict[str, NDArray]) -> NDArray:
+    """:func:`_play_chunk`'s rollouts as ``program`` (:func:`_fused`'s) plays them, on
+    their normals (:func:`~sparselqg.nonlinear.fused.draw_chunk`) padded with zeros to
+    ``size`` rows: every chunk one compiled shape."""
     blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
     block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
-    streams = block_streams(root, blocks)
-    rows, T = stop - begin, play.T
-    x0 = draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
-    width = play.v_slices[-1].stop + play.W_root.shape[1]
-    # each step's normals are a view of a buffer drawn into again two groups later: copy
-    noise = np.stack([step.copy() for step in noise_steps(streams, block_rows,
-                                                           (rows, width), T + 1)])
-    out = program(x0 @ play.prior_root + play.x0_mean, noise)
-    cost, error_sum, error_square, chunk_nees, x, x_hat, u = (np.asarray(a) for a in out)
-    sums += error_sum
-    squares += error_square
+    x0, noise = draw_chunk(block_streams(root, blocks), block_rows, play)
+    rows = stop - begin
+    if rows < size:
+        x0 = np.concatenate([x0, np.zeros((size - rows, x0.shape[1]))])
+        noise = np.concatenate([noise, np.zeros((noise.shape[0], size - rows, noise.shape[2]))],
+                               axis=1)
+    valid = np.arange(size) < rows
+    cost, error_sum, error_square, chunk_nees, out = program(
+        x0 @ play.prior_root + play.x0_mean, noise, valid)
+    sums += np.asarray(error_sum)
+    squares += np.asarray(error_square)
     if nees is not None:
-        nees[:] = np.moveaxis(chunk_nees, 0, -1)             # (T+1, rows, N) -> (rows, N, T+1)
-    for key, value in (("x", x), ("x_hat", x_hat), ("u", u)):
-        if key in kept:
-            kept[key][:] = np.moveaxis(value, 0, 1)
-    return cost
+        nees[:] = np.moveaxis(np.asarray(chunk_nees)[:, :rows], 0, -1)   # (rows, N, T+1)
+    for key, value in out.items():
+        kept[key][:] = np.moveaxis(np.asarray(value)[:, :rows], 0, 1)
+    return np.asarray(cost)[:rows]
 
 
 @functools.lru_cache(maxsize=8)
-def _fused(nl_design, game):
-    """The compiled program of :func:`_play_chunk_fused`: ``(x_0 (R, n), normals (T+1, R,
-    k)) -> (costs (R, N), error sums (N, T+1, n), their squares (N, T+1, n, n), NEES
-    (T+1, R, N), x (T+1, R, n), x̂ (T+1, R, N, n), u (T, R, m))``. Step t is
-    :func:`_play_chunk`'s: every agent's update with its scheduled rows (the gain's
-    other columns masked), estimated control and prediction, the true control, the stage
-    cost and the true state's step."""
-    jax, jnp = require_jax()
-    play = _play(nl_design, game)
-    T, N = play.T, len(play.models)
-    masks = [jnp.asarray(np.stack([np.isin(np.arange(g.shape[2]), play.columns[i][t])
-                                   for t in range(T + 1)])) for i, g in enumerate(play.gains)]
-    gains = [jnp.asarray(g) for g in play.gains]
-    Gamma, offset = jnp.asarray(play.models[0].Gamma), jnp.asarray(play.models[0].alpha)
-    information = None if play.information is None else jnp.asarray(play.information)
-    V_root = [jnp.asarray(v) for v in play.V_root]
-    W_root = jnp.asarray(play.W_root)
-    measure = [jax.vmap(h, in_axes=(0, None)) for h in play.sensing.kernels.h]
-    residual = [jax.vmap(r, in_axes=(0, 0, None)) for r in play.sensing.kernels.residual]
-    f, stage, terminal = play.compiled.f, play.compiled.stage_fn, play.compiled.terminal_fn
-    n_v, controls = play.v_slices[-1].stop, play.control_slices
-
-    def step(carry, t):
-        x, priors, cost, noise = carry[0], carry[1], carry[2], carry[3][t]
-        time = play.start + t
-        estimates, u = [], jnp.zeros((x.shape[0], Gamma.shape[1]))
-        for i in range(N):
-            y = measure[i](x, time) + noise[:, play.v_slices[i]] @ V_root[i][t]
-            read = jnp.where(masks[i][t], residual[i](y, priors[i], time), 0.0)
-            estimates.append(priors[i] + read @ gains[i][t].T)
-        controls_hat = [-e @ Gamma[jnp.minimum(t, T - 1)].T - offset[jnp.minimum(t, T - 1)]
-                        for e in estimates]
-        for i, sl in enumerate(controls):
-            u = u.at[:, sl].set(controls_hat[i][:, sl])
-        errors = jnp.stack([x - e for e in estimates])                    # (N, R, n)
-        nees = (jnp.zeros(errors.shape[:2]) if information is None else
-                jnp.einsum("ira,iab,irb->ir", errors, information[:, t], errors))
-        moved = f(x, u, time) + noise[:, n_v:] @ W_root[jnp.minimum(t, T - 1)]
-        priors = [f(e, c, time) for e, c in zip(estimates, controls_hat, strict=True)]
-        out = (errors.sum(axis=1), jnp.einsum("ira,irb->iab", errors, errors), nees.T, x,
-               jnp.stack(estimates, axis=1), u)
-        return (moved, priors, cost + stage(x, u, time), carry[3]), out
-
-    def final(x, priors, noise, time):
-        """Step T: the updates alone (no control, no step of the state)."""
-        estimates = []
-        for i in range(N):
-            y = measure[i](x, time) + noise[:, play.v_slices[i]] @ V_root[i][T]
-            read = jnp.where(masks[i][T], residual[i](y, priors[i], time), 0.0)
-            estimates.append(priors[i] + read @ gains[i][T].T)
-        errors = jnp.stack([x - e for e in estimates])
-        nees = (jnp.zeros(errors.shape[:2]) if information is None else
-                jnp.einsum("ira,iab,irb->ir", errors, information[:, T], errors))
-        return errors, nees, jnp.stack(estimates, axis=1)
-
-    @jax.jit
-    def run(x0, noise):
-        priors = [jnp.broadcast_to(jnp.asarray(play.x0_mean), x0.shape) for _ in range(N)]
-        carry = (x0, priors, jnp.zeros((x0.shape[0], N)), noise)
-        (x, priors, cost, _), (sums, squares, nees, xs, x_hats, us) = jax.lax.scan(
-            step, carry, jnp.arange(T))
-        errors, last_nees, last_hat = final(x, priors, noise[T], play.start + T)
-        sums = jnp.concatenate([sums, errors.sum(axis=1)[None]])           # (T+1, N, n)
-        squares = jnp.concatenate([squares, jnp.einsum("ira,irb->iab", errors, errors)[None]])
-        return (cost + terminal(x, play.start + T), jnp.moveaxis(sums, 0, 1),
-                jnp.moveaxis(squares, 0, 1), jnp.concatenate([nees, last_nees.T[None]]),
-                jnp.concatenate([xs, x[None]]), jnp.concatenate([x_hats, last_hat[None]]), us)
-    return run
+def _fused(nl_design: NonlinearDesign, game: NonlinearGame, keep: tuple[str, ...],
+           gate: float | None) -> Callable:
+    """The fused program of a design, its game, the trajectories kept and the gate
+    (compiled once for each batch size)."""
+    return fused_program(_play(nl_design, game, gate), keep)
 
 
 # ----------------------------------------------------------------------------- consistency
@@ -586,8 +534,8 @@ def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> C
              / np.trace(predicted, axis1=-2, axis2=-1))
     median = np.median(mc.nees, axis=0)
     middle = (R + 1) // 2                      # the median's order statistic of R
-    median_band = chi2.ppf(beta.ppf([0.5 * (1 - level), 0.5 * (1 + level)], middle,
-                                    R + 1 - middle), n)
+    median_band = np.asarray(chi2.ppf(beta.ppf([0.5 * (1 - level), 0.5 * (1 + level)], middle,
+                                               R + 1 - middle), n))
     median_inside = (median >= median_band[0]) & (median <= median_band[1])
     outlying = (mc.nees > chi2.ppf(OUTLYING_PROBABILITY, n)).any(axis=2).mean(axis=0)
     low, high = NEES_TOLERANCE

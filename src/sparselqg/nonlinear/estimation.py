@@ -152,7 +152,7 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prio
         raise DimensionError(f"the game has {result.lq_game.n_players} players but the sensing "
                              f"describes {sensing.n_agents} agents")
     if game is not None:
-        _check_same_game(game, result)
+        check_same_game(game, result)
     if not result.converged:
         warnings.warn(f"design_about_nominal: the nominal did not converge ({result.reason}); "
                       "the design is about a trajectory that is no equilibrium",
@@ -194,12 +194,12 @@ def _spreads(result: ILQResult, observations: Observations, design: EstimatorDes
     exact moments of the linearised closed loop (:func:`sparselqg.expected_cost`'s)."""
     n = result.lq_game.n_states
     play = validate_play(result.lq_game, result.lq_strategy, observations, design, np.zeros(n),
-                     prior_cov, who="design_about_nominal")
+                         prior_cov, who="design_about_nominal")
     state = np.stack([cov[:n, :n] for _, cov in joint_moments(play)])   # (T+1, n, n)
     return [(np.asarray(S), state - np.asarray(S)) for S in design.Sigma_prior]
 
 
-def _check_same_game(game, result: ILQResult) -> None:
+def check_same_game(game, result: ILQResult) -> None:
     """Refuse a game that cannot be the one ``result`` solved."""
     if not isinstance(game, NonlinearGame):
         raise SparseLQGError(f"game must be the NonlinearGame that result solved, got "

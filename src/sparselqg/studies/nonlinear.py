@@ -449,11 +449,12 @@ def filter_peer(setup: SensingSetup, result, kind: str, rollouts: int, seed: int
     Its random numbers come from ``numpy.random.default_rng(seed)``, not the Monte
     Carlo's streams (another sample of the same noise). Returns ``usage`` (1), each
     player's ``cost_mean`` and ``cost_sem`` and :func:`nees_summary`'s numbers."""
-    from ..nonlinear.closed_loop import NonlinearModel, _compiled
+    from ..nonlinear.closed_loop import NonlinearModel
+    from ..nonlinear.fused import batched_game
     game, sensing = setup.game, setup.sensing
     N, T, n, start = sensing.n_agents, game.horizon, game.n_states, result.start
     models = [NonlinearModel(result, game, sensing, i) for i in range(N)]
-    compiled = _compiled(game)
+    compiled = batched_game(game)
     roots = [np.linalg.cholesky(sensing.noise(i)) for i in range(N)]
     w_root, p_root = _sqrt_psd(models[0].W), _sqrt_psd(setup.prior_cov)
     mean0 = np.asarray(result.x[0], dtype=float)
