@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScenarioError, ScenarioWarning
+from ..scenarios.base import Scenario
 from .engine import (
     CONNECT_TIMEOUT,
     WORKER_TIMEOUT,
@@ -714,13 +715,24 @@ def _change_cell(paper: np.ndarray, refit: np.ndarray) -> str:
         + " (absolute)"
 
 
-def _report(rows: list[dict], scenario, parameters: dict) -> str:
+def _report(rows: list[dict], scenario: Scenario, parameters: dict) -> str:
     """``comparison.md``: the best method per band of sensor usage, refit against paper."""
-    from .plots import pareto_front
-
     usage = np.array([row["sensor_usage"] for row in rows])
     cost = np.array([row["expected_cost"] for row in rows])
     methods = list(dict.fromkeys(row["method"] for row in rows))
+    lassos = [method for method in LASSO_PENALTIES if method in methods]
+    lines = _report_heading(rows, scenario, parameters, lassos)
+    lines += _best_by_band(rows, usage, cost, lassos)
+    lines += _budget_table(rows, usage, cost, methods)
+    lines += _pareto_table(rows, usage, cost)
+    lines += _refit_table(rows, methods)
+    lines += ["## Monte Carlo sanity check", "", _monte_carlo_check(rows, cost, parameters), ""]
+    return "\n".join(lines)
+
+
+def _report_heading(rows: list[dict], scenario: Scenario, parameters: dict,
+                    lassos: list[str]) -> list[str]:
+    """The report's title, what was compared, and each lasso method's grid."""
     lines = [f"# Comparison of sensing methods: {scenario.name}", "",
              f"{len(rows)} designs ({len(rows) // 2} methods × parameters, each with the "
              "paper's gains, K*[ρ] on the used sensors, and refitted optimal gains), "
@@ -730,10 +742,16 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
              "sensor usage is the fraction of sensors used over agents and control steps "
              "(docs/conventions.md, 13). "
              "Lower is better for both.", ""]
-    lassos = [method for method in LASSO_PENALTIES if method in methods]
     for method in lassos:
         lines += [_grid_note(method, rows), ""]
-    lines += ["## Best method by sensing budget", ""]
+    return lines
+
+
+def _best_by_band(rows: list[dict], usage: np.ndarray, cost: np.ndarray, lassos: list[str]
+                  ) -> list[str]:
+    """Per band of sensor usage: the cheapest design, each other method's best, and
+    where each lasso method stands."""
+    lines = ["## Best method by sensing budget", ""]
     for low, high in USAGE_BINS:
         members = [k for k in range(len(rows)) if _in_bin(usage[k], low, high)]
         band = f"{_pct(low)}–{_pct(high)}" if low > 0 else f"≤ {_pct(high)}"
@@ -754,11 +772,17 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
         lines += [_lasso_standing(method, per_method.get(method), best, cost)
                   for method in lassos]
         lines.append("")
-    lines += ["## Lowest cost within a sensing budget", "",
-              "Each method's lowest expected cost among its designs whose usage is at most "
-              "the budget (its parameter in brackets; – where none is that sparse).", "",
-              "| budget | " + " | ".join(methods) + " |",
-              "|---:|" + "---:|" * len(methods)]
+    return lines
+
+
+def _budget_table(rows: list[dict], usage: np.ndarray, cost: np.ndarray, methods: list[str]
+                  ) -> list[str]:
+    """Each method's lowest expected cost within each sensing budget."""
+    lines = ["## Lowest cost within a sensing budget", "",
+             "Each method's lowest expected cost among its designs whose usage is at most "
+             "the budget (its parameter in brackets; – where none is that sparse).", "",
+             "| budget | " + " | ".join(methods) + " |",
+             "|---:|" + "---:|" * len(methods)]
     for budget in BUDGETS:
         cells = []
         for method in methods:
@@ -768,20 +792,31 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
             cells.append("–" if k is None else
                          f"{cost[k]:,.0f} ({_short(rows[k])})")
         lines.append(f"| ≤ {_pct(budget)} | " + " | ".join(cells) + " |")
-    front = pareto_front(usage, cost)
-    lines += ["", "## Pareto front (no design uses fewer sensors and costs less)", "",
-              "| usage | expected cost | designs |", "|---:|---:|---|"]
+    return lines
+
+
+def _pareto_table(rows: list[dict], usage: np.ndarray, cost: np.ndarray) -> list[str]:
+    """The designs on the Pareto front of usage and cost, ties on one row."""
+    from .plots import pareto_front
+
+    lines = ["", "## Pareto front (no design uses fewer sensors and costs less)", "",
+             "| usage | expected cost | designs |", "|---:|---:|---|"]
     same: dict = {}
-    for k in front:
+    for k in pareto_front(usage, cost):
         same.setdefault((usage[k], cost[k]), []).append(_name(rows[k]))
-    lines += [f"| {_pct(u)} | {c:,.1f} | {'; '.join(names)} |"
-              for (u, c), names in same.items()]
-    lines += ["", "## Refitted gains against the paper's gains", "",
-              "Same method and parameter; for the group lasso the refit keeps the paper "
-              "design's support, for greedy the selection itself uses the gain option. "
-              "Negative means the refit costs less.", "",
-              "| method | designs | refit cheaper | identical | change in expected cost "
-              "(min / median / max) |", "|---|---:|---:|---:|---|"]
+    return lines + [f"| {_pct(u)} | {c:,.1f} | {'; '.join(names)} |"
+                    for (u, c), names in same.items()]
+
+
+def _refit_table(rows: list[dict], methods: list[str]) -> list[str]:
+    """Per method: how the refitted gains' costs compare with the paper's gains'
+    (rows come in pairs, paper then refit, of one method and parameter)."""
+    lines = ["", "## Refitted gains against the paper's gains", "",
+             "Same method and parameter; for the group lasso the refit keeps the paper "
+             "design's support, for greedy the selection itself uses the gain option. "
+             "Negative means the refit costs less.", "",
+             "| method | designs | refit cheaper | identical | change in expected cost "
+             "(min / median / max) |", "|---|---:|---:|---:|---|"]
     for method in methods:
         pairs = [(rows[k], rows[k + 1]) for k in range(0, len(rows) - 1, 2)
                  if rows[k]["method"] == method]
@@ -790,13 +825,11 @@ def _report(rows: list[dict], scenario, parameters: dict) -> str:
         tied = np.array([_tied(b, a) for a, b in zip(paper, refit, strict=True)])
         lines.append(f"| {method} | {len(pairs)} | {int(np.sum((refit < paper) & ~tied))} | "
                      f"{int(tied.sum())} | {_change_cell(paper, refit)} |")
-    lines += ["", "The refit minimises each agent's own posterior trace at every step "
-              "from the same prior (never worse there), but the cost of the game also "
-              "depends on the cross-covariances of the agents' errors and weighs the "
-              "state's components unequally, so over a whole play it need not be cheaper.",
-              ""]
-    lines += ["## Monte Carlo sanity check", "", _monte_carlo_check(rows, cost, parameters), ""]
-    return "\n".join(lines)
+    return lines + ["", "The refit minimises each agent's own posterior trace at every step "
+                    "from the same prior (never worse there), but the cost of the game also "
+                    "depends on the cross-covariances of the agents' errors and weighs the "
+                    "state's components unequally, so over a whole play it need not be "
+                    "cheaper.", ""]
 
 
 #: Each lasso method in the report's prose.

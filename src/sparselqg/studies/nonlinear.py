@@ -615,89 +615,117 @@ COSTS_LITTLE = 0.05
 def sensing_claims(setup: SensingSetup, cases: dict) -> list[dict]:
     """The paper's qualitative claims (README's reading of Fig. 2), each with a stated
     criterion, our numbers and a verdict."""
-    claims = []
     levels = _constant_levels(setup)
+    return [*_skipping_claim(levels, cases), *_covariance_claim(cases),
+            *_adaptive_claims(setup, cases), *_sparse_cost_claim(levels, cases),
+            _honesty_claim(cases)]
+
+
+def _skipping_claim(levels: dict, cases: dict) -> list[dict]:
+    """Larger λ skips more (where there are two constant levels to compare)."""
     usage = [cases[label].design.design.overall_usage() for label in levels]
-    if len(usage) >= 2:
-        monotone = all(b <= a for a, b in itertools.pairwise(usage))
-        claims.append({"claim": "Larger λ skips more measurements",
-                       "criterion": "overall usage non-increasing in λ and lower at the largest "
-                                    "λ than at the smallest",
-                       "numbers": ", ".join(f"{label}: {u:.3f}" for label, u in
-                                            zip(levels, usage, strict=True)),
-                       "verdict": "holds" if monotone and usage[-1] < usage[0]
-                       else "does not hold"})
+    if len(usage) < 2:
+        return []
+    monotone = all(b <= a for a, b in itertools.pairwise(usage))
+    return [{"claim": "Larger λ skips more measurements",
+             "criterion": "overall usage non-increasing in λ and lower at the largest "
+                          "λ than at the smallest",
+             "numbers": ", ".join(f"{label}: {u:.3f}" for label, u in
+                                  zip(levels, usage, strict=True)),
+             "verdict": "holds" if monotone and usage[-1] < usage[0]
+             else "does not hold"}]
+
+
+def _covariance_claim(cases: dict) -> list[dict]:
+    """The covariance grows while skipping and drops when measuring, in the design and
+    in the Monte Carlo (over the cases that skip, if any)."""
     sparse = [label for label, case in cases.items() if case.design.design.overall_usage() < 1]
-    if sparse:
-        predicted = [skipping_pattern(cases[k].design.design.used, cases[k].design.design.norm_post)
-                     for k in sparse]
-        realised = [skipping_pattern(cases[k].design.design.used, np.linalg.norm(
-            cases[k].monte_carlo.error_second_moment(), axis=(2, 3))) for k in sparse]
-        grow, drop = np.nanmean(predicted, axis=0)
-        mc_grow, mc_drop = np.nanmean(realised, axis=0)
-        claims.append({"claim": "The covariance grows while measurements are skipped and drops "
-                                "when they are taken",
-                       "criterion": "over the cases that skip, agents and steps: the fraction "
-                                    "of skipped steps where ‖Σ^i_t‖_F grows and of measured steps "
-                                    "where it drops, for the design's Σ and for the Monte Carlo "
-                                    "E[e eᵀ]; holds at 0.9",
-                       "numbers": f"design: grows {grow:.2f}, drops {drop:.2f}; Monte Carlo: "
-                                  f"grows {mc_grow:.2f}, drops {mc_drop:.2f}",
-                       "verdict": _verdict(min(grow, drop)) + " (design), " + _verdict(
-                           min(mc_grow, mc_drop)) + " (Monte Carlo)"})
-    if "adaptive" in cases:
-        pattern = adaptive_pattern(cases["adaptive"], setup.cases["adaptive"].L2)
-        ordered = (pattern["depends_low_lambda"] >= pattern["depends_high_lambda"])
-        claims.append({"claim": "The adaptive rule measures where the control depends on the "
-                                "measured agent",
-                       "criterion": "usage of the sensors whose agent the player's gain reads "
-                                    "(low λ = L1/‖Γ^i[j]‖ first) against those it does not "
-                                    "(λ = L2)",
-                       "numbers": (f"depends: {pattern['depends']:.3f} (low-λ half "
-                                   f"{pattern['depends_low_lambda']:.3f}, high-λ half "
-                                   f"{pattern['depends_high_lambda']:.3f}); does not depend "
-                                   f"(λ = L2): {pattern['independent']:.3f}"),
-                       "verdict": "holds" if ordered else "does not hold"})
-        claims.append({"claim": "Near the end of the horizon the gains vanish and nobody "
-                                "measures",
-                       "criterion": f"adaptive usage in the last {END_FRACTION:.0%} of the "
-                                    "control steps against before; holds below 0.02",
-                       "numbers": f"end {pattern['end_of_horizon']:.3f}, before "
-                                  f"{pattern['before_end']:.3f}",
-                       "verdict": "holds" if pattern["end_of_horizon"] < 0.02 else
-                       "partly" if pattern["end_of_horizon"] < pattern["before_end"]
-                       else "does not hold"})
+    if not sparse:
+        return []
+    predicted = [skipping_pattern(cases[k].design.design.used, cases[k].design.design.norm_post)
+                 for k in sparse]
+    realised = [skipping_pattern(cases[k].design.design.used, np.linalg.norm(
+        cases[k].monte_carlo.error_second_moment(), axis=(2, 3))) for k in sparse]
+    grow, drop = np.nanmean(predicted, axis=0)
+    mc_grow, mc_drop = np.nanmean(realised, axis=0)
+    return [{"claim": "The covariance grows while measurements are skipped and drops "
+                      "when they are taken",
+             "criterion": "over the cases that skip, agents and steps: the fraction "
+                          "of skipped steps where ‖Σ^i_t‖_F grows and of measured steps "
+                          "where it drops, for the design's Σ and for the Monte Carlo "
+                          "E[e eᵀ]; holds at 0.9",
+             "numbers": f"design: grows {grow:.2f}, drops {drop:.2f}; Monte Carlo: "
+                        f"grows {mc_grow:.2f}, drops {mc_drop:.2f}",
+             "verdict": _verdict(min(grow, drop)) + " (design), " + _verdict(
+                 min(mc_grow, mc_drop)) + " (Monte Carlo)"}]
+
+
+def _adaptive_claims(setup: SensingSetup, cases: dict) -> list[dict]:
+    """The adaptive rule's two claims: it measures where the control depends on the
+    measured agent, and nobody measures at the end (where there is an adaptive case)."""
+    if "adaptive" not in cases:
+        return []
+    pattern = adaptive_pattern(cases["adaptive"], setup.cases["adaptive"].L2)
+    ordered = (pattern["depends_low_lambda"] >= pattern["depends_high_lambda"])
+    return [{"claim": "The adaptive rule measures where the control depends on the "
+                      "measured agent",
+             "criterion": "usage of the sensors whose agent the player's gain reads "
+                          "(low λ = L1/‖Γ^i[j]‖ first) against those it does not "
+                          "(λ = L2)",
+             "numbers": (f"depends: {pattern['depends']:.3f} (low-λ half "
+                         f"{pattern['depends_low_lambda']:.3f}, high-λ half "
+                         f"{pattern['depends_high_lambda']:.3f}); does not depend "
+                         f"(λ = L2): {pattern['independent']:.3f}"),
+             "verdict": "holds" if ordered else "does not hold"},
+            {"claim": "Near the end of the horizon the gains vanish and nobody "
+                      "measures",
+             "criterion": f"adaptive usage in the last {END_FRACTION:.0%} of the "
+                          "control steps against before; holds below 0.02",
+             "numbers": f"end {pattern['end_of_horizon']:.3f}, before "
+                        f"{pattern['before_end']:.3f}",
+             "verdict": "holds" if pattern["end_of_horizon"] < 0.02 else
+             "partly" if pattern["end_of_horizon"] < pattern["before_end"]
+             else "does not hold"}]
+
+
+def _sparse_cost_claim(levels: dict, cases: dict) -> list[dict]:
+    """Sparse sensing costs little against the case that reads every sensor (λ = 0),
+    paired over the same rollouts (where there is such a case)."""
     dense = next((label for label, reg in levels.items() if np.all(np.asarray(reg) == 0)), None)
-    if dense is not None:
-        rows, verdicts = [], []
-        for label, case in cases.items():
-            if label != dense:
-                d = paired_cost_difference(case, cases[dense])
-                holds = max(d["median_relative"]) <= COSTS_LITTLE
-                verdicts.append(f"{label} {'holds' if holds else 'does not hold'}")
-                rows.append(f"{label}: mean " + ", ".join(
-                    f"{m:+.4g} ± {e:.2g}" for m, e in zip(d["mean"], d["sem"], strict=True))
-                    + "; median " + ", ".join(f"{r:+.1%}" for r in d["median_relative"]))
-        claims.append({"claim": "Sparse sensing costs little against reading every sensor",
-                       "criterion": f"each player's cost minus that of {dense} over the same "
-                                    "rollouts (paired): the mean difference ± its standard "
-                                    "error, and the medians' relative difference; holds for a "
-                                    f"case when no median is more than {COSTS_LITTLE:.0%} above",
-                       "numbers": "; ".join(rows), "verdict": ", ".join(verdicts)})
+    if dense is None:
+        return []
+    rows, verdicts = [], []
+    for label, case in cases.items():
+        if label != dense:
+            d = paired_cost_difference(case, cases[dense])
+            holds = max(d["median_relative"]) <= COSTS_LITTLE
+            verdicts.append(f"{label} {'holds' if holds else 'does not hold'}")
+            rows.append(f"{label}: mean " + ", ".join(
+                f"{m:+.4g} ± {e:.2g}" for m, e in zip(d["mean"], d["sem"], strict=True))
+                + "; median " + ", ".join(f"{r:+.1%}" for r in d["median_relative"]))
+    return [{"claim": "Sparse sensing costs little against reading every sensor",
+             "criterion": f"each player's cost minus that of {dense} over the same "
+                          "rollouts (paired): the mean difference ± its standard "
+                          "error, and the medians' relative difference; holds for a "
+                          f"case when no median is more than {COSTS_LITTLE:.0%} above",
+             "numbers": "; ".join(rows), "verdict": ", ".join(verdicts)}]
+
+
+def _honesty_claim(cases: dict) -> dict:
+    """The design's covariance is the error covariance: its NEES consistency."""
     checks = {label: c.consistency for label, c in cases.items()}
-    claims.append({"claim": "The design's covariance is the error covariance (the "
-                            "linearisation is honest)",
-                   "criterion": "the fraction of (agent, step) whose average NEES over the "
-                                "rollouts lies in its 95 % χ² band, and whose median NEES lies "
-                                "in its band (holds at 0.9), and the largest fraction of "
-                                "outlying rollouts (NEES beyond the χ²_n quantile 1 - 1e-6 at "
-                                "some step)",
-                   "numbers": "; ".join(f"{label}: average {c.overall:.2f}, median "
-                                        f"{c.median_fraction.mean():.2f}, outlying "
-                                        f"{c.outlying.max():.3f}" for label, c in checks.items()),
-                   "verdict": ", ".join(f"{label} {_verdict(c.overall)}"
-                                        for label, c in checks.items())})
-    return claims
+    return {"claim": "The design's covariance is the error covariance (the "
+                     "linearisation is honest)",
+            "criterion": "the fraction of (agent, step) whose average NEES over the "
+                         "rollouts lies in its 95 % χ² band, and whose median NEES lies "
+                         "in its band (holds at 0.9), and the largest fraction of "
+                         "outlying rollouts (NEES beyond the χ²_n quantile 1 - 1e-6 at "
+                         "some step)",
+            "numbers": "; ".join(f"{label}: average {c.overall:.2f}, median "
+                                 f"{c.median_fraction.mean():.2f}, outlying "
+                                 f"{c.outlying.max():.3f}" for label, c in checks.items()),
+            "verdict": ", ".join(f"{label} {_verdict(c.overall)}"
+                                 for label, c in checks.items())}
 
 
 def _stds(std: dict) -> str:

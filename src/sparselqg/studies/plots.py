@@ -32,6 +32,7 @@ from .._optional import require
 
 matplotlib = require("matplotlib", "figures")
 from matplotlib import cbook  # noqa: E402  (after the check that matplotlib is there)
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
@@ -263,17 +264,7 @@ def plot_sensor_usage(
     """
     agents = _shown_agents(agents, len(agent_names))
     designs = list(cases.values())
-    for case, design in cases.items():
-        if len(design.used) != len(agent_names) or len(sensor_names) != len(agent_names):
-            raise DimensionError(
-                f"case {case!r} has {len(design.used)} agents, sensor_names "
-                f"{len(sensor_names)} and agent_names {len(agent_names)}: one entry per agent"
-            )
-    steps = {np.asarray(d.norm_post).shape[1] for d in designs}
-    if len(steps) != 1:
-        raise DimensionError(f"all designs must have the same horizon, got T+1 in {sorted(steps)}")
-    n_steps = steps.pop()
-    time = np.arange(n_steps) * dt
+    time = np.arange(_common_steps(cases, sensor_names, agent_names)) * dt
     unique_names = list(dict.fromkeys(name for i in agents for name in sensor_names[i]))
     color_of = dict(zip(unique_names, series_colors(len(unique_names)), strict=True))
 
@@ -287,8 +278,6 @@ def plot_sensor_usage(
         time_axis = None  # every panel shares the first one's time axis
         for col, (case, design) in enumerate(cases.items()):
             for row, i in enumerate(agents):
-                used = np.asarray(design.used[i], dtype=bool)
-                n_sensors = used.shape[1]
                 lane_ax = fig.add_subplot(grid[2 * row, col], sharex=time_axis)
                 time_axis = time_axis if time_axis is not None else lane_ax
                 norm_ax = fig.add_subplot(
@@ -297,43 +286,15 @@ def plot_sensor_usage(
                     sharey=norm_axis_of_agent.get(i),
                 )
                 norm_axis_of_agent.setdefault(i, norm_ax)
-
-                fractions = used[:-1].mean(axis=0)  # over the T control steps (convention 13)
-                for rho, name in enumerate(sensor_names[i]):
-                    lane = n_sensors - 1 - rho  # the first sensor on top
-                    runs = [((s - 0.5) * dt, length * dt) for s, length in _used_runs(used[:, rho])]
-                    lane_ax.broken_barh(runs, (lane - 0.38, 0.76), facecolors=color_of[name])
-                lane_ax.set_yticks(
-                    range(n_sensors),
-                    [
-                        f"{drawn(name)} {100 * fraction:.0f}%"
-                        for name, fraction in zip(
-                            sensor_names[i][::-1], fractions[::-1], strict=True
-                        )
-                    ],
-                )
-                lane_ax.set_ylim(-0.6, n_sensors - 0.4)
-                lane_ax.tick_params(axis="x", labelbottom=False, length=0)
-                lane_ax.tick_params(axis="y", length=0)
-                for side in ("top", "right"):
-                    lane_ax.spines[side].set_visible(False)
+                _sensor_lanes(lane_ax, np.asarray(design.used[i], dtype=bool),
+                              sensor_names[i], color_of, dt)
                 if row == 0:
                     lane_ax.set_title(_fit_title(f"({PANEL_LETTERS[col]}) {case}",
                                                  len(designs)))
                 if col == 0:
                     lane_ax.set_ylabel(f"{agent_names[i]}\nsensors")
-
-                norm_ax.plot(time, np.asarray(design.norm_post)[i], color="black")
-                norm_ax.grid(True)
-                norm_ax.set_xlim(-0.5 * dt, time[-1] + 0.5 * dt)
-                if col == 0:
-                    norm_ax.set_ylabel(rf"{agent_names[i]}: $\|\Sigma^i_t\|_F$")
-                else:
-                    norm_ax.tick_params(axis="y", labelleft=False)
-                if row == len(agents) - 1:
-                    norm_ax.set_xlabel("time [s]")
-                else:
-                    norm_ax.tick_params(axis="x", labelbottom=False)
+                _norm_panel(norm_ax, time, np.asarray(design.norm_post)[i], dt,
+                            agent_names[i] if col == 0 else None, row == len(agents) - 1)
         handles = [
             Patch(color=color_of[name], label=f"sensor {drawn(name)} used")
             for name in unique_names
@@ -347,6 +308,61 @@ def plot_sensor_usage(
             fig.suptitle(f"agents shown: {shown} (of {len(agent_names)})")
         fig.align_ylabels()
         return finish_figure(fig, stem)
+
+
+def _common_steps(cases: Mapping[str, object], sensor_names: Sequence[Sequence[str]],
+                  agent_names: Sequence[str]) -> int:
+    """T+1, the same for every design, after checking one entry per agent everywhere."""
+    for case, design in cases.items():
+        if len(design.used) != len(agent_names) or len(sensor_names) != len(agent_names):
+            raise DimensionError(
+                f"case {case!r} has {len(design.used)} agents, sensor_names "
+                f"{len(sensor_names)} and agent_names {len(agent_names)}: one entry per agent"
+            )
+    steps = {np.asarray(d.norm_post).shape[1] for d in cases.values()}
+    if len(steps) != 1:
+        raise DimensionError(f"all designs must have the same horizon, got T+1 in {sorted(steps)}")
+    return steps.pop()
+
+
+def _sensor_lanes(ax: Axes, used: np.ndarray, names: Sequence[str], color_of: dict,
+                  dt: float) -> None:
+    """One agent's lanes: a bar at every step a sensor is used, its usage on the tick."""
+    n_sensors = used.shape[1]
+    fractions = used[:-1].mean(axis=0)  # over the T control steps (convention 13)
+    for rho, name in enumerate(names):
+        lane = n_sensors - 1 - rho  # the first sensor on top
+        runs = [((s - 0.5) * dt, length * dt) for s, length in _used_runs(used[:, rho])]
+        ax.broken_barh(runs, (lane - 0.38, 0.76), facecolors=color_of[name])
+    ax.set_yticks(
+        range(n_sensors),
+        [
+            f"{drawn(name)} {100 * fraction:.0f}%"
+            for name, fraction in zip(names[::-1], fractions[::-1], strict=True)
+        ],
+    )
+    ax.set_ylim(-0.6, n_sensors - 0.4)
+    ax.tick_params(axis="x", labelbottom=False, length=0)
+    ax.tick_params(axis="y", length=0)
+    for side in ("top", "right"):
+        ax.spines[side].set_visible(False)
+
+
+def _norm_panel(ax: Axes, time: np.ndarray, norm_post: np.ndarray, dt: float,
+                agent_label: str | None, bottom: bool) -> None:
+    """One agent's ‖Σ^i_t‖_F below its lanes: its y label in the first column only
+    (``agent_label``), the time axis labelled on the bottom row only."""
+    ax.plot(time, norm_post, color="black")
+    ax.grid(True)
+    ax.set_xlim(-0.5 * dt, time[-1] + 0.5 * dt)
+    if agent_label is not None:
+        ax.set_ylabel(rf"{agent_label}: $\|\Sigma^i_t\|_F$")
+    else:
+        ax.tick_params(axis="y", labelleft=False)
+    if bottom:
+        ax.set_xlabel("time [s]")
+    else:
+        ax.tick_params(axis="x", labelbottom=False)
 
 
 def plot_adaptive_lambda(

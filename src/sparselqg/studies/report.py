@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..scenarios.base import Scenario
 from .metrics import overall_sensor_usage
 
 __all__ = ["paper_report", "tracking_errors"]
@@ -167,12 +168,24 @@ def _covariance_claim(design) -> tuple[str, bool | None]:
     return line + f" (second half {late:.3f})", rise_ok and drop_ok and bounded
 
 
-def paper_report(scenario, results, summary) -> str:
+def paper_report(scenario: Scenario, results: dict, summary: dict) -> str:
     """The markdown report of ``sparselqg reproduce``."""
-    names = scenario.observations.names
     const = [k for k in ("lambda_0", "lambda_50", "lambda_1000") if k in results]
     usage = {k: overall_sensor_usage(results[k].design) for k in results}
     total_exp = {k: float(np.sum(results[k].expected_cost)) for k in results}
+    out = _report_heading(scenario, summary)
+    out += _usage_and_costs(scenario, results, total_exp)
+    out += _usage_claim(results, const, usage)
+    out += _cost_claim(results, const, total_exp)
+    out += _covariance_section(results, const)
+    if "adaptive" in results:
+        out += _adaptive_section(results, const, usage, total_exp)
+    out += _tracking_claim(scenario, results)
+    return "\n".join(out)
+
+
+def _report_heading(scenario: Scenario, summary: dict) -> list[str]:
+    """The title, the run's parameters, and a note on the printed displacements."""
     p = summary["parameters"]
     out = ["# Reproduction of Section IV-B", "",
            f"sparselqg {summary['version']}, formation game ({scenario.name}), "
@@ -184,10 +197,16 @@ def paper_report(scenario, results, summary) -> str:
         out += ["Note: the printed displacements are inconsistent (docs/conventions.md, 4): "
                 + "; ".join(scenario.warnings) + ". The paper's values are used as printed.",
                 ""]
-    out += ["## Sensor usage (fraction of the T control steps)", "",
-            *_usage_table(results, names), "",
-            "## Costs", "",
-            "| case | player | expected | MC mean ± s.e. |", "|---|---|---|---|"]
+    return out
+
+
+def _usage_and_costs(scenario: Scenario, results: dict,
+                     total_exp: dict[str, float]) -> list[str]:
+    """The sensor-usage table and every player's expected and Monte Carlo cost."""
+    out = ["## Sensor usage (fraction of the T control steps)", "",
+           *_usage_table(results, scenario.observations.names), "",
+           "## Costs", "",
+           "| case | player | expected | MC mean ± s.e. |", "|---|---|---|---|"]
     for k, r in results.items():
         se = r.rollouts.sem_cost
         for i in range(len(r.expected_cost)):
@@ -195,67 +214,80 @@ def paper_report(scenario, results, summary) -> str:
                        f"{_monte_carlo(r.rollouts.mean_cost[i], se[i])} |")
         out.append(f"| {r.label} | total | {total_exp[k]:.2f} | |")
     out.append("")
+    return out
 
-    # (i) usage decreases as λ increases
+
+def _usage_claim(results: dict, const: list[str], usage: dict[str, float]
+                 ) -> list[str]:
+    """Claim (i): sensor usage decreases as λ increases."""
     u = [usage[k] for k in const]
     ok1 = all(a >= b for a, b in zip(u, u[1:], strict=False)) and u[0] > u[-1]
-    out += ["## Claim (i): sensor usage decreases as the regularisation level increases", "",
+    return ["## Claim (i): sensor usage decreases as the regularisation level increases", "",
             "Overall usage: " + ", ".join(f"{results[k].label}: {usage[k]:.3f}" for k in const)
             + f". Criterion: non-increasing in λ and lower at the largest λ. {_verdict(ok1)}.",
             ""]
-    # (ii) stronger regularisation degrades control performance
+
+
+def _cost_claim(results: dict, const: list[str], total_exp: dict[str, float]
+                ) -> list[str]:
+    """Claim (ii): stronger regularisation degrades control performance."""
     e = [total_exp[k] for k in const]
     ok2 = all(a <= b for a, b in zip(e, e[1:], strict=False)) and e[0] < e[-1]
-    out += ["## Claim (ii): stronger regularisation reduces sensing but degrades control "
+    return ["## Claim (ii): stronger regularisation reduces sensing but degrades control "
             "performance", "",
             "Total expected cost (sum over robots): "
             + ", ".join(f"{results[k].label}: {total_exp[k]:.2f}" for k in const)
             + f". Criterion: non-decreasing in λ, higher at the largest λ. {_verdict(ok2)}.", ""]
-    # (iii) covariance rises when skipped, drops when dense, stays bounded
+
+
+def _covariance_section(results: dict, const: list[str]) -> list[str]:
+    """Claim (iii): the covariance rises when skipped, drops when dense, stays bounded
+    (each regularised constant case: :func:`_covariance_claim`)."""
     lines, verdicts = [], []
     for k in const[1:]:
         line, ok = _covariance_claim(results[k].design)
         lines.append(f"- {results[k].label}: {line}")
         verdicts.append(ok)
     ok3 = _combined(verdicts)
-    out += ["## Claim (iii): the error grows when measurements are skipped, drops sharply "
+    return ["## Claim (iii): the error grows when measurements are skipped, drops sharply "
             "when dense measurements are taken, and stays bounded", "", *lines, "",
             "Criterion: a positive mean change after skipped steps, a negative one after "
             "dense steps, and no growth of the peak from the first to the second half of the "
             f"horizon (within 50 %; it takes T ≥ 2). {_verdict(ok3)}.", ""]
-    # adaptive paragraph
-    if "adaptive" in results:
-        a = results["adaptive"].design.sensor_usage()
-        r1_self = a[0][0] >= max(a[0][1:])
-        followers_all = all(a[i].min() >= FREQUENT for i in (1, 2))
-        leader_first = all(a[i][0] > a[i][3 - i] for i in (1, 2))
-        dominated_by = [results[k].label for k in const
-                        if usage[k] <= usage["adaptive"] and total_exp[k] <= total_exp["adaptive"]
-                        and (usage[k], total_exp[k]) != (usage["adaptive"], total_exp["adaptive"])]
-        lam0 = [results["adaptive"].design.lam[i][1] for i in range(3)]
-        why = (f"Why: at the start of the horizon R1's λ on R2 and R3 is {lam0[0][1]:.0f} "
-               f"(L2: its Nash gain on them is zero), below its λ on itself, "
-               f"{lam0[0][0]:.0f} (L1/‖Γ¹[1]‖); R2's λ on R1, R2, R3 is "
-               f"{', '.join(f'{x:.0f}' for x in lam0[1])}, so the followers are pushed to "
-               "measure themselves. Near the end the Nash gains vanish and every λ grows "
-               "without bound.")
-        out += ["## Control-adaptive regularisation", "",
-                f"- R1 prioritises self-measurement: R1 uses R1 {a[0][0]:.3f}, R2 {a[0][1]:.3f},"
-                f" R3 {a[0][2]:.3f}. {_verdict(r1_self)}.",
-                f"- R2 and R3 still frequently measure all robots: R2 "
-                f"{np.round(a[1], 3).tolist()}, R3 {np.round(a[2], 3).tolist()}. "
-                f"{_verdict(followers_all)} (criterion: every sensor of R2 and R3 used in at "
-                f"least {FREQUENT:.0%} of the steps).",
-                f"- R2 and R3 measure R1 more often than each other: R2 uses R1 {a[1][0]:.3f} vs "
-                f"R3 {a[1][2]:.3f}; R3 uses R1 {a[2][0]:.3f} vs R2 {a[2][1]:.3f}. "
-                f"{_verdict(leader_first)}.",
-                f"- A better balance than static regularisation: adaptive uses "
-                f"{usage['adaptive']:.3f} of the sensing at a total expected cost of "
-                f"{total_exp['adaptive']:.2f}. "
-                + (f"It is dominated (less or equal sensing and cost) by: {', '.join(dominated_by)}"
-                   f". {_verdict(False)}." if dominated_by else
-                   f"No constant case has both less sensing and a lower cost. {_verdict(True)} "
-                   "(criterion: adaptive lies on the Pareto front of the four cases)."),
-                "", why, ""]
-    out += _tracking_claim(scenario, results)
-    return "\n".join(out)
+
+
+def _adaptive_section(results: dict, const: list[str],
+                      usage: dict[str, float], total_exp: dict[str, float]) -> list[str]:
+    """The control-adaptive case's four claims, and why its λ makes them hold."""
+    a = results["adaptive"].design.sensor_usage()
+    r1_self = a[0][0] >= max(a[0][1:])
+    followers_all = all(a[i].min() >= FREQUENT for i in (1, 2))
+    leader_first = all(a[i][0] > a[i][3 - i] for i in (1, 2))
+    dominated_by = [results[k].label for k in const
+                    if usage[k] <= usage["adaptive"] and total_exp[k] <= total_exp["adaptive"]
+                    and (usage[k], total_exp[k]) != (usage["adaptive"], total_exp["adaptive"])]
+    lam0 = [results["adaptive"].design.lam[i][1] for i in range(3)]
+    why = (f"Why: at the start of the horizon R1's λ on R2 and R3 is {lam0[0][1]:.0f} "
+           f"(L2: its Nash gain on them is zero), below its λ on itself, "
+           f"{lam0[0][0]:.0f} (L1/‖Γ¹[1]‖); R2's λ on R1, R2, R3 is "
+           f"{', '.join(f'{x:.0f}' for x in lam0[1])}, so the followers are pushed to "
+           "measure themselves. Near the end the Nash gains vanish and every λ grows "
+           "without bound.")
+    return ["## Control-adaptive regularisation", "",
+            f"- R1 prioritises self-measurement: R1 uses R1 {a[0][0]:.3f}, R2 {a[0][1]:.3f},"
+            f" R3 {a[0][2]:.3f}. {_verdict(r1_self)}.",
+            f"- R2 and R3 still frequently measure all robots: R2 "
+            f"{np.round(a[1], 3).tolist()}, R3 {np.round(a[2], 3).tolist()}. "
+            f"{_verdict(followers_all)} (criterion: every sensor of R2 and R3 used in at "
+            f"least {FREQUENT:.0%} of the steps).",
+            f"- R2 and R3 measure R1 more often than each other: R2 uses R1 {a[1][0]:.3f} vs "
+            f"R3 {a[1][2]:.3f}; R3 uses R1 {a[2][0]:.3f} vs R2 {a[2][1]:.3f}. "
+            f"{_verdict(leader_first)}.",
+            f"- A better balance than static regularisation: adaptive uses "
+            f"{usage['adaptive']:.3f} of the sensing at a total expected cost of "
+            f"{total_exp['adaptive']:.2f}. "
+            + (f"It is dominated (less or equal sensing and cost) by: {', '.join(dominated_by)}"
+               f". {_verdict(False)}." if dominated_by else
+               f"No constant case has both less sensing and a lower cost. {_verdict(True)} "
+               "(criterion: adaptive lies on the Pareto front of the four cases)."),
+            "", why, ""]
