@@ -52,7 +52,7 @@ def rewritten(change):
         path = saved_design(folder)
         header, arrays = header_and_arrays(path)
         change(header, arrays)
-        header["checksum"] = saved._checksum(header, arrays)
+        header["checksum"] = saved.schema.checksum(header, arrays)
         np.savez_compressed(path, header=np.frombuffer(json.dumps(header).encode(),
                                                        dtype=np.uint8), **arrays)
     return setup

@@ -297,7 +297,7 @@ def test_random_rewrites_with_a_valid_checksum_are_refused_or_run(tmp_path):
             else:
                 a["extra"] = np.zeros(3)
         try:
-            h["checksum"] = saved._checksum(h, a)
+            h["checksum"] = saved.schema.checksum(h, a)
         except (TypeError, ValueError):              # not JSON: no file to write
             continue
         path = tmp_path / f"f{trial}.npz"
