@@ -42,6 +42,15 @@ def joint_moments(play: Play) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     the same :math:`w_t` entering every row (convention 1), and initially
     :math:`x_0 - \\bar x = e^{i-}_0` for every i, so the prior covariance of
     :math:`z_0` is :math:`(1 1^\\top) \\otimes \\Sigma^-_x` (convention 2).
+
+    The stacked prediction and Joseph update of :mod:`sparselqg.covariance`
+    (``predict_dense``, ``update_dense``) on z would give these moments to round-off
+    only: they mirror the upper triangle after each step where this recursion
+    averages the two after the update, and form :math:`K V K^\\top` as one
+    block-diagonal product; on the formation games the moments differ by up to
+    4.4e-16 relative and the expected costs by one unit in the last place, so the
+    published numbers keep this recursion (its transition from
+    :func:`~sparselqg.covariance.closed_loop_terms`, the same bits).
     """
     T, n, N = play.T, play.n, play.N
     blocks = N + 1
