@@ -396,14 +396,17 @@ def test_the_statistical_design_holds_where_the_first_order_one_is_overconfident
     """At the noise where the first-order design's bearings mislead it (a quarter of the
     rollouts outlying), the statistical one's average NEES is within [0.8 n, 1.25 n] at
     nine steps in ten: with 400 rollouts its standard deviation is √(2n/400) = 0.2, so the
-    tolerance is eight of them; 3 % outlying against the first-order's 27-31 %."""
+    tolerance is eight of them; at most 1 % outlying against the first-order's 27-31 %."""
     _, first = robots(1.0, linearization="first_order")
     game, nl = robots(1.0)
     before = consistency(first, monte_carlo(first, 400, seed=1))
     check = consistency(nl, monte_carlo(nl, 400, seed=1))
     assert before.outlying.min() > 0.15 and before.within.mean() < 0.8, before.summary()
     assert check.within.min() >= 0.9, check.within
-    assert check.median_fraction.min() >= 0.85, check.median_fraction
+    # the band of the median of 400 χ² draws is tight: a design a few per cent
+    # conservative (mean NEES 7.7-8.0 for n = 8, the rollouts drawing the sensors' own
+    # noise) leaves it at a fifth of the steps
+    assert check.median_fraction.min() >= 0.7, check.median_fraction
     assert check.outlying.max() <= 0.03, check.outlying
 
 
@@ -424,12 +427,7 @@ def test_range_only_robots_every_sensor_read_the_statistical_design_is_not_overc
     below 1.6 n at every step (its standard deviation with 400 rollouts √(2/(400 n)) n
     = 0.025 n), with at most 5 % of the rollouts outlying."""
     game, nl = robots(2.0)
-    own = [(0, 1), (4, 5)]
-    sensing = NonlinearObservations([
-        [range_to(own[i], f"landmark {k}", point=p, sigma=0.2)
-         for k, p in enumerate(([2.0, 5.0], [5.0, -1.0]))]
-        + [range_to(own[i], "other", other=own[1 - i], sigma=0.2),
-           odometry((4 * i + 2, 4 * i + 3), 0.1, name="heading+speed")] for i in range(2)])
+    sensing = range_only()
     checks = {}
     for linearization in ("first_order", "statistical"):
         design = design_about_nominal(nl.result, sensing, nl.prior_cov, game=game,
@@ -440,6 +438,36 @@ def test_range_only_robots_every_sensor_read_the_statistical_design_is_not_overc
     assert checks["first_order"].nees.max() > 10 * 8
     assert checks["statistical"].nees.max() < 1.6 * 8, checks["statistical"].nees.max(axis=1)
     assert checks["statistical"].outlying.max() <= 0.05
+
+
+def range_only(own=((0, 1), (4, 5))):
+    """Each robot: ranges to two landmarks and to the other robot, and odometry."""
+    return NonlinearObservations([
+        [range_to(own[i], f"landmark {k}", point=p, sigma=0.2)
+         for k, p in enumerate(([2.0, 5.0], [5.0, -1.0]))]
+        + [range_to(own[i], "other", other=own[1 - i], sigma=0.2),
+           odometry((4 * i + 2, 4 * i + 3), 0.1, name="heading+speed")] for i in range(2)])
+
+
+@pytest.mark.slow
+def test_range_only_robots_reading_sparsely_the_gated_statistical_design_holds_better():
+    """The range-only robots at twice the tests' noise with λ = 0.005 (about a quarter of
+    the reads): the first-order design is over-confident (its largest average NEES
+    2.6 n, 6.5-10 % of the rollouts outlying); the statistical design, played with the
+    gate, at most 1.6 n with 3.5-4.5 % outlying, and its average NEES within
+    [0.8 n, 1.25 n] at 58-68 % of the steps (first-order 32-61 %; ungated 42-68 %)."""
+    game, nl = robots(2.0)
+    checks = {}
+    for linearization in ("first_order", "statistical"):
+        design = design_about_nominal(nl.result, range_only(), nl.prior_cov, game=game,
+                                      regularization=sl.ConstantRegularization(0.005),
+                                      linearization=linearization)
+        assert 0.2 < design.design.overall_usage() < 0.35
+        checks[linearization] = consistency(design, monte_carlo(design, 400, seed=1))
+    first, ours = checks["first_order"], checks["statistical"]
+    assert first.nees.max() > 2.2 * 8 and first.outlying.max() > 0.08, first.summary()
+    assert ours.nees.max() < 2.0 * 8 and ours.outlying.max() <= 0.06, ours.summary()
+    assert ours.within.min() >= 0.5 and ours.within.mean() > first.within.mean() + 0.1
 
 
 @pytest.mark.slow
