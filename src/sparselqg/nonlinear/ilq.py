@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -60,7 +61,7 @@ from ..errors import NotPositiveDefiniteError, SparseLQGError
 from ..game import LQGame
 from ..nash import NashStrategy, solve_feedback_nash
 from ._arguments import check_flag, check_start
-from .game import Approximation, NonlinearGame
+from .game import Approximation, Kernels, NonlinearGame
 from .ilq_options import ILQOptions, checked_options
 
 __all__ = ["ILQResult", "ILQOptions", "Iteration", "solve_ilq_game", "linearized_game"]
@@ -246,7 +247,8 @@ def _solve_iteration(kernels, trajectory, gains, second, damping, regularization
             outcome.xs, outcome.us, np.asarray(outcome.within)), int(outcome.level)
 
 
-def _approximation(kernels, xs, us, times, gains, second):
+def _approximation(kernels: Kernels, xs: NDArray, us: NDArray, times: NDArray,
+                   gains: NDArray | None, second: bool) -> tuple[Approximation, Any]:
     """The approximation and the second-order term (None without) about (xs, us)."""
     if second:
         return kernels.second_order(xs, us, times, gains)
@@ -361,10 +363,11 @@ def _search(game: NonlinearGame, trajectory: tuple, options: ILQOptions) -> tupl
     automatic = options.damping is None
     history, reason, converged = [], f"max_iterations = {options.max_iterations} reached", False
     began_solve = time.perf_counter()
-    best = (np.inf, None)   # the smallest max|α| so far and its iterate
+    best: tuple[float, _Solved | None] = (np.inf, None)    # the smallest max|α|, its iterate
     gains, level, solved = None, 0, None    # the feedback that rolled out the nominal
-    mu = 0.0 if automatic else float(options.damping)
-    scale, feedforwards = 1.0, []   # the line search's first step; each iteration's max|α|
+    mu = float(options.damping or 0.0)
+    scale = 1.0                     # the line search's first step
+    feedforwards: list[float] = []  # each iteration's max|α|
     for iteration in range(options.max_iterations + 1):
         began = time.perf_counter()
         # no feedback yet: open-loop costates of unstable dynamics are too large to trust
