@@ -166,7 +166,8 @@ def test_the_gate_shrinks_a_nonlinear_read_onto_its_boundary(one_unicycle, linea
     χ² quantile), a read inside it is untouched; a linear game has no gate at all."""
     from scipy.stats import chi2
 
-    from sparselqg.nonlinear.closed_loop import GATE_PROBABILITY, NonlinearModel, design_gates
+    from sparselqg.nonlinear.closed_loop import NonlinearModel
+    from sparselqg.nonlinear.estimation import GATE_PROBABILITY, design_gates
 
     _, nl = one_unicycle
     gate = design_gates(nl)[0]
@@ -189,6 +190,36 @@ def test_the_gate_shrinks_a_nonlinear_read_onto_its_boundary(one_unicycle, linea
     np.testing.assert_allclose(gated[2:4] / np.linalg.norm(gated[2:4]),
                                raw[2:4] / np.linalg.norm(raw[2:4]), rtol=1e-12)
     assert design_gates(linear_pair[5]) == [None, None]
+
+
+def test_the_deployed_estimator_gates_as_the_monte_carlo_does(one_unicycle, linear_pair):
+    """AgentEstimator.from_design plays the design's gate (the closed loop the Monte Carlo
+    checked): a read far beyond it moves the estimate as the gated model's innovation
+    says, and differently from an estimator told gate=None; a linear game's agent has no
+    gate to take."""
+    from sparselqg.nonlinear.closed_loop import NonlinearModel
+    from sparselqg.nonlinear.estimation import design_gates
+
+    _, nl = one_unicycle
+    x0 = np.asarray(nl.x0_mean)
+    deployed = AgentEstimator.from_design(nl, 0)
+    plain = AgentEstimator.from_design(nl, 0, gate=None)
+    gate = design_gates(nl)[0]
+    assert deployed.model.gate is not None and plain.model.gate is None
+    np.testing.assert_array_equal(deployed.model.gate.limit, gate.limit)
+    model = NonlinearModel(nl.result, nl.nonlinear_game, nl.sensing, 0, gate)
+    y = np.array(nl.sensing.measure(0, x0, nl.result.start))
+    y[2:4] += [30.0, 2.0]                                       # far beyond the gate
+    rows = np.repeat(deployed.used[0], nl.sensing.groups[0])
+    gated = deployed.step(0, y[rows], sensors=deployed.sensors(0))
+    ungated = plain.step(0, y[rows], sensors=plain.sensors(0))
+    K = np.asarray(nl.design.K[0][0])[:, rows]
+    np.testing.assert_allclose(gated.x_hat, x0 + K @ model.innovation(0, y, x0)[rows],
+                               rtol=1e-12, atol=1e-12)
+    assert not np.allclose(gated.x_hat, ungated.x_hat)
+    lq, _, obs, strategy, design, _, x0_lin, _ = linear_pair
+    with pytest.raises(SparseLQGError, match="only an agent of a nonlinear game's design"):
+        AgentEstimator(design, strategy, lq, obs, 0, x0_lin, gate=gate)
 
 
 def test_the_monte_carlo_gates_unless_told_not_to(one_unicycle):

@@ -155,8 +155,8 @@ def filter_step(model, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarra
     return x_hat, u_hat, model.predict(t, x_hat, u_hat)
 
 
-#: A model of an agent: ``make(strategy, game, observations, agent)``.
-ModelMaker = Callable[[Any, Any, Any, int], FeedbackModel]
+#: A model of an agent: ``make(strategy, game, observations, agent[, gate])``.
+ModelMaker = Callable[..., FeedbackModel]
 
 #: The agents' models of the kinds of game registered (:func:`register_model`), by
 #: the game's class.
@@ -227,6 +227,11 @@ class AgentEstimator:
         The online group lasso's λ (``relinearize`` only), e.g.
         :class:`~sparselqg.ConstantRegularization` or the adaptive rule; by default
         the design's λ at each step (``design.lam``).
+    gate : optional
+        A nonlinear game's agent only: the gate on its nonlinear sensors' innovations
+        (``nl_design.gates()[agent]``, :func:`sparselqg.nonlinear.estimation.design_gates`),
+        the one the Monte Carlo plays with by default; :meth:`from_design` passes it
+        unless told ``gate=None`` (or ``relinearize``, whose covariance is its own).
 
     After each step, ``K[t]`` and ``used[t]`` hold the gain and the sensors of step
     t (with ``relinearize``, decided online), and ``Sigma_prior[t]``,
@@ -263,7 +268,8 @@ class AgentEstimator:
     """
 
     def __init__(self, design, strategy, game, observations, agent: int, x0_mean, *,
-                 relinearize: bool = False, prior_cov=None, regularization=None):
+                 relinearize: bool = False, prior_cov=None, regularization=None,
+                 gate=None):
         N = observations.n_agents
         if not _is_integer(agent) or not 0 <= agent < N:
             raise SparseLQGError(f"agent must be an integer, one of 0..{N - 1}, got {agent!r}")
@@ -281,8 +287,12 @@ class AgentEstimator:
         self.horizon = game.horizon
         n = game.n_states
         make = _registered_model(game)
+        if make is None and gate is not None:
+            raise SparseLQGError("gate: only an agent of a nonlinear game's design has a gate "
+                                 "(a linear game's innovations are never gated)")
+        gated = () if gate is None else (gate,)
         self.model = (LinearModel(game, strategy, observations, self.agent) if make is None
-                      else make(strategy, game, observations, self.agent))
+                      else make(strategy, game, observations, self.agent, *gated))
         p = int(sum(self.groups))
         self.K = (np.zeros((self.horizon + 1, n, p)) if relinearize
                   else np.asarray(design.K[agent]))
@@ -317,8 +327,12 @@ class AgentEstimator:
         (:func:`sparselqg.nonlinear.estimation.design_about_nominal`), from its mean
         x0 and (for ``relinearize``) its prior covariance; ``game`` (default
         ``nl_design.nonlinear_game``) the game whose dynamics it predicts with;
-        ``options`` as for the class."""
+        ``options`` as for the class (``gate`` by default the design's, as
+        :func:`~sparselqg.nonlinear.closed_loop.monte_carlo` plays it)."""
         options.setdefault("prior_cov", nl_design.prior_cov)
+        if "gate" not in options and not options.get("relinearize", False):
+            # the closed loop the Monte Carlo checked gates its nonlinear reads
+            options["gate"] = nl_design.gates()[agent]
         game = nl_design.nonlinear_game if game is None else game
         if game is None:
             raise SparseLQGError("AgentEstimator.from_design needs the NonlinearGame: design "

@@ -14,7 +14,7 @@ module             compiled twin                                its Python twin
                    the symbols of numpy's eigen-solve routines  ``np.linalg.eigvalsh``
 ``design_loop``    ``lasso_design``: the whole design loop,      :func:`sparselqg.design.run_design`
                    ``prior_extremes``: its eigen-solves          with the lasso chooser
-``nash``           ``recursion``: the feedback Nash recursion   :func:`sparselqg.solve_feedback_nash`
+``nash``           ``recursion``: the feedback Nash recursion   :mod:`sparselqg.nash`
 =================  ===========================================  ==========================
 
 Each compiled function is tested against its Python twin

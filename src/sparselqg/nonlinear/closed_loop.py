@@ -36,7 +36,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from .._checks import offsets
 from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
 from ..simulate.play import check_count
@@ -49,7 +48,7 @@ from ..simulate.streams import (
     psd_root,
     root_entropy,
 )
-from .estimation import check_same_game
+from .estimation import GATE_PROBABILITY, check_same_game, design_gates
 from .fused import ChunkPlay, Gate, batched_game, draw_chunk, fused_program
 
 if TYPE_CHECKING:
@@ -60,8 +59,7 @@ if TYPE_CHECKING:
 
 __all__ = ["NonlinearModel", "NonlinearMonteCarlo", "Consistency", "monte_carlo",
            "consistency", "consistency_sweep", "DEFAULT_CHUNK", "KEEPABLE",
-           "OUTLYING_PROBABILITY", "NEES_TOLERANCE", "ENGINES", "GATE_PROBABILITY",
-           "design_gates"]
+           "OUTLYING_PROBABILITY", "NEES_TOLERANCE", "ENGINES"]
 
 #: Rollouts played at once unless ``chunk`` says otherwise (a multiple of
 #: :data:`sparselqg.simulate.STREAM_BLOCK`, whose blocks of rollouts share a stream).
@@ -82,13 +80,6 @@ OUTLYING_PROBABILITY = 1.0 - 1e-6
 #: tighten with the number of rollouts.
 NEES_TOLERANCE = (0.8, 1.25)
 
-#: The gate on a nonlinear sensor's innovation (:func:`design_gates`): the χ²_p quantile
-#: of this probability, p the sensor's rows. A read beyond it (on the formation: where
-#: the estimate has left the spread the gain was designed over) moves the estimate as
-#: one on its boundary would, never further; one Gaussian read in a hundred is shrunk,
-#: by little. Chosen on the formation (BENCHMARKS.md, issue 30): 0.99 against 1 - 1e-4
-#: and 1 - 1e-6, and against dropping the read instead.
-GATE_PROBABILITY = 0.99
 
 
 class NonlinearModel(FeedbackModel):
@@ -220,33 +211,6 @@ def _play(nl_design: NonlinearDesign, game: NonlinearGame, gate: float | None) -
         control_slices=list(nl_design.game.control_slices), gates=gates)
 
 
-def design_gates(nl_design: NonlinearDesign, probability: float = GATE_PROBABILITY
-                 ) -> list[Gate | None]:
-    """Each agent's :class:`~sparselqg.nonlinear.fused.Gate` on the sensors that the
-    design found nonlinear over its spread (those with an added noise Ω, a statistical
-    design's), or None where it has none: sensor ρ's limit is the χ²_{p_ρ} quantile of
-    ``probability``, its innovation covariance the design's own,
-    :math:`S_t = C_t \\Sigma^{i-}_t C_t^\\top + V_t + \\Omega_t` (its block ρ). A linear
-    sensor is never gated, so a linear game's closed loop is simulate's."""
-    from scipy.stats import chi2
-
-    design, observations, sensing = nl_design.design, nl_design.observations, nl_design.sensing
-    if design.Sigma_prior is None:
-        return [None] * sensing.n_agents
-    gates: list[Gate | None] = []
-    for i, groups in enumerate(sensing.groups):
-        C, V = np.asarray(observations.C[i]), np.asarray(observations.V[i])
-        S = C @ np.asarray(design.Sigma_prior[i]) @ np.swapaxes(C, -1, -2) + V
-        noise = sensing.noise(i)
-        inverse, member = np.zeros_like(S), np.zeros((S.shape[-1], len(groups)))
-        limit = np.full(len(groups), np.inf)
-        for k, rows in enumerate(offsets(groups)):
-            inverse[:, rows, rows] = np.linalg.inv(S[:, rows, rows])
-            member[rows, k] = 1.0
-            if np.any(V[:, rows, rows] != noise[rows, rows]):
-                limit[k] = chi2.ppf(probability, rows.stop - rows.start)
-        gates.append(Gate(inverse, member, limit) if np.isfinite(limit).any() else None)
-    return gates
 
 
 def _information(Sigma_post) -> np.ndarray | None:

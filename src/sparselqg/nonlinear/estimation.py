@@ -47,17 +47,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._checks import offsets
 from ..design import EstimatorDesign, design_estimator
 from ..errors import DimensionError, ScenarioWarning, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
 from ..simulate.moments import joint_moments
 from ..simulate.play import validate_play
+from .fused import Gate
 from .game import NonlinearGame
 from .ilq import ILQResult
 from .sensors import NonlinearObservations
 
-__all__ = ["NonlinearDesign", "design_about_nominal", "LINEARIZATIONS", "STATISTICAL_PASSES"]
+__all__ = ["NonlinearDesign", "design_about_nominal", "design_gates", "LINEARIZATIONS",
+           "STATISTICAL_PASSES", "GATE_PROBABILITY"]
 
 #: The linearisations of the sensors :func:`design_about_nominal` offers.
 LINEARIZATIONS = ("statistical", "first_order")
@@ -65,6 +68,14 @@ LINEARIZATIONS = ("statistical", "first_order")
 #: The statistical design's passes after the first-order one, each about the spreads
 #: of the design before (the decisions settle within two on the formation).
 STATISTICAL_PASSES = 3
+
+#: The gate on a nonlinear sensor's innovation (:func:`design_gates`): the χ²_p quantile
+#: of this probability, p the sensor's rows. A read beyond it (on the formation: where
+#: the estimate has left the spread the gain was designed over) moves the estimate as
+#: one on its boundary would, never further; one Gaussian read in a hundred is shrunk,
+#: by little. Chosen on the formation (BENCHMARKS.md, issue 30): 0.99 against 1 - 1e-4
+#: and 1 - 1e-6, and against dropping the read instead.
+GATE_PROBABILITY = 0.99
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,6 +121,12 @@ class NonlinearDesign:
     @property
     def n_agents(self) -> int:
         return self.sensing.n_agents
+
+    def gates(self, probability: float = GATE_PROBABILITY) -> list[Gate | None]:
+        """Each agent's gate on its nonlinear sensors (:func:`design_gates`): the one
+        :func:`~sparselqg.nonlinear.closed_loop.monte_carlo` plays with by default, and
+        :meth:`sparselqg.AgentEstimator.from_design` deploys."""
+        return design_gates(self, probability)
 
     def __repr__(self) -> str:
         return (f"NonlinearDesign(N={self.n_agents}, T={self.horizon}, sensor usage "
@@ -213,3 +230,32 @@ def check_same_game(game, result: ILQResult) -> None:
     W = np.zeros((game.n_states,) * 2) if game.W is None else game.W
     if not np.array_equal(np.broadcast_to(W, lq.W.shape), lq.W):
         raise SparseLQGError("game's W is not the W of the game the result was solved for")
+
+
+def design_gates(nl_design: NonlinearDesign, probability: float = GATE_PROBABILITY
+                 ) -> list[Gate | None]:
+    """Each agent's :class:`~sparselqg.nonlinear.fused.Gate` on the sensors that the
+    design found nonlinear over its spread (those with an added noise Ω, a statistical
+    design's), or None where it has none: sensor ρ's limit is the χ²_{p_ρ} quantile of
+    ``probability``, its innovation covariance the design's own,
+    :math:`S_t = C_t \\Sigma^{i-}_t C_t^\\top + V_t + \\Omega_t` (its block ρ). A linear
+    sensor is never gated, so a linear game's closed loop is simulate's."""
+    from scipy.stats import chi2
+
+    design, observations, sensing = nl_design.design, nl_design.observations, nl_design.sensing
+    if design.Sigma_prior is None:
+        return [None] * sensing.n_agents
+    gates: list[Gate | None] = []
+    for i, groups in enumerate(sensing.groups):
+        C, V = np.asarray(observations.C[i]), np.asarray(observations.V[i])
+        S = C @ np.asarray(design.Sigma_prior[i]) @ np.swapaxes(C, -1, -2) + V
+        noise = sensing.noise(i)
+        inverse, member = np.zeros_like(S), np.zeros((S.shape[-1], len(groups)))
+        limit = np.full(len(groups), np.inf)
+        for k, rows in enumerate(offsets(groups)):
+            inverse[:, rows, rows] = np.linalg.inv(S[:, rows, rows])
+            member[rows, k] = 1.0
+            if np.any(V[:, rows, rows] != noise[rows, rows]):
+                limit[k] = chi2.ppf(probability, rows.stop - rows.start)
+        gates.append(Gate(inverse, member, limit) if np.isfinite(limit).any() else None)
+    return gates

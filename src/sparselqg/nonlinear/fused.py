@@ -65,7 +65,7 @@ def batched_game(game: NonlinearGame) -> BatchedGame:
 @dataclass(frozen=True)
 class Gate:
     """An agent's gate on its nonlinear sensors' innovations
-    (:func:`sparselqg.nonlinear.closed_loop.design_gates`): sensor ρ's normalised
+    (:func:`sparselqg.nonlinear.estimation.design_gates`): sensor ρ's normalised
     innovation at step t, :math:`d_\\rho = \\nu_\\rho^\\top S_{\\rho,t}^{-1} \\nu_\\rho`,
     beyond its limit γ_ρ shrinks its innovation onto the gate's boundary,
     :math:`\\nu_\\rho \\leftarrow \\nu_\\rho \\min(1, \\sqrt{\\gamma_\\rho / d_\\rho})`."""
