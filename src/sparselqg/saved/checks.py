@@ -12,7 +12,7 @@ import math
 import os
 import zipfile
 from collections.abc import Container, Iterable
-from typing import NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -159,7 +159,7 @@ def _is_type(value: object, value_type: ValueType) -> bool:
                for t in types)
 
 
-def _mapping(where: str, key: str, value: object, required: Iterable[str] = (),
+def _mapping(where: str, key: str, value: Any, required: Iterable[str] = (),
              allowed: Container[str] | None = None) -> dict:
     """``value``, a mapping holding every ``required`` key and only ``allowed`` ones."""
     if not isinstance(value, dict):
@@ -189,7 +189,7 @@ def _check_header(where: str, header: dict, n_members: int) -> dict:
     if not contents:
         raise _bad(where, "contents", "is empty: the file holds neither a design nor a "
                    "strategy")
-    expected = {}
+    expected: dict[str, tuple[Field, int | None]] = {}
     for kind, description in contents.items():
         key = f"contents.{kind}"
         _mapping(where, key, description, ("class", "fields"), ("class", "fields"))
@@ -228,7 +228,7 @@ def _check_value(where: str, key: str, value: object, value_type: ValueType) -> 
         raise _bad(where, key, f"must not be negative, got {value}")
 
 
-def _check_field(where: str, key: str, array_name: str, description: object, field: Field,
+def _check_field(where: str, key: str, array_name: str, description: Any, field: Field,
                  n_members: int) -> dict:
     """One field's description against its :class:`~sparselqg.saved.schema.Field`;
     returns the arrays it declares (see :func:`_check_header`)."""
@@ -261,11 +261,11 @@ def _check_field(where: str, key: str, array_name: str, description: object, fie
     return {}
 
 
-def _check_model(where: str, model: object) -> dict:
+def _check_model(where: str, model: Any) -> dict:
     """The robot's model (what :func:`~sparselqg.saved.save` records of the game and
     the observations): its values and the arrays it declares."""
     model = _mapping(where, "model", model, (), (*GAME_MODEL, "groups", "names"))
-    expected = {}
+    expected: dict[str, tuple[Field, int | None]] = {}
     game_part = [k for k in GAME_MODEL if k in model]
     if game_part:
         missing = [k for k in GAME_MODEL if k not in model]
@@ -314,7 +314,9 @@ class _Sizes:
     with the field that first declared it, so that a disagreement names both."""
 
     def __init__(self, where: str) -> None:
-        self.where, self.values, self.sources = where, {}, {}
+        self.where = where
+        self.values: dict[str, int] = {}
+        self.sources: dict[str, str] = {}
 
     def bind(self, name: str, value: int, source: str) -> None:
         if name not in self.values:
@@ -352,7 +354,7 @@ def _bind_header(sizes: _Sizes, header: dict) -> None:
             sizes.bind(f"p[{i}]", sum(groups), f"model.groups[{i}]")
     for kind, names in (("game", ("n_states", "n_players", "horizon")),
                         ("observations", ("n_agents", "horizon"))):
-        identity = header.get(kind)
+        identity = header.get(kind) or {}
         for name in names if identity else ():
             if identity[name] is not None:
                 sizes.bind({"n_states": "n", "horizon": "T"}.get(name, "N"), identity[name],
@@ -418,7 +420,7 @@ def _read_arrays(where: str, archive: zipfile.ZipFile, members: dict[str, zipfil
             with archive.open(members[name]) as member:
                 member.seek(layout.offset)
                 data = member.read(math.prod(layout.shape) * layout.dtype.itemsize)
-            order = "F" if layout.fortran_order else "C"       # read-only, on data's bytes
+            order: Literal["C", "F"] = "F" if layout.fortran_order else "C"  # read-only
             arrays[name] = np.frombuffer(data, dtype=layout.dtype).reshape(layout.shape,
                                                                           order=order)
     except MemoryError:

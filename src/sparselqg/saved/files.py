@@ -44,7 +44,7 @@ def _fields(obj: Saved) -> list[str]:
 def _flatten(prefix: str, obj: Saved, arrays: dict[str, np.ndarray]) -> dict:
     """Every field of ``obj`` into ``arrays`` (named ``prefix.field[.i]``) or into
     the returned description (kind and, for small values, the value)."""
-    fields = {}
+    fields: dict[str, dict[str, Any]] = {}
     for name in _fields(obj):
         value, key = getattr(obj, name), f"{prefix}.{name}"
         if value is None:
@@ -111,7 +111,8 @@ def save(path: str | os.PathLike, *, design: EstimatorDesign | None = None,
     if strategy is not None and game is not None:
         check_strategy(game, strategy)
     where = _target(path)
-    arrays, contents = {}, {}
+    arrays: dict[str, np.ndarray] = {}
+    contents: dict[str, dict] = {}
     for kind, obj in (("design", design), ("strategy", strategy)):
         if obj is not None:
             contents[kind] = {"class": type(obj).__name__, "fields": _flatten(kind, obj, arrays)}
@@ -123,7 +124,8 @@ def save(path: str | os.PathLike, *, design: EstimatorDesign | None = None,
     header["checksum"] = checksum(header, arrays)
     buffer = io.BytesIO()
     header_bytes = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
-    np.savez_compressed(buffer, **{HEADER_MEMBER: header_bytes}, **arrays)   # 3 MB -> 0.3 MB
+    # 3 MB -> 0.3 MB; numpy's stub reads the arrays' ** as its allow_pickle: bool
+    np.savez_compressed(buffer, **{HEADER_MEMBER: header_bytes}, **arrays)  # type: ignore[arg-type]
     return atomic_write_bytes(where, buffer.getvalue())
 
 
@@ -143,7 +145,7 @@ def _robot_model(game: LQGame | None, observations: Observations | None,
     (:class:`~sparselqg.online.AgentEstimator`): the game's A, B and drift, each
     agent's C, sensor groups and names, stored when the game and observations are
     given, so that a robot runs from the file alone."""
-    model = {}
+    model: dict[str, Any] = {}
     if game is not None:
         arrays["model.A"], arrays["model.B"] = game.A, game.B
         drift = getattr(game, "d", None)
@@ -221,7 +223,7 @@ def _check_identity(where: str, header: dict, key: str, obj: LQGame | Observatio
 def _restore(cls: type[Saved], description: dict, kind: Kind,
              arrays: dict[str, np.ndarray]) -> Saved:
     """A design or a strategy from its header description and the checked arrays."""
-    values = {}
+    values: dict[str, Any] = {}
     for name, field in description["fields"].items():
         key = f"{kind}.{name}"
         if field["kind"] == "none":
@@ -260,7 +262,7 @@ def _load(path: str | os.PathLike, game: LQGame | None, observations: Observatio
     _check_identity(where, header, "game", game, ("n_states", "n_players", "horizon"))
     _check_identity(where, header, "observations", observations, ("n_agents", "horizon"))
     classes = {"design": EstimatorDesign, "strategy": NashStrategy}
-    out = {kind: _restore(classes[kind], description, kind, arrays)
+    out: dict[str, Any] = {kind: _restore(classes[kind], description, kind, arrays)
            for kind, description in header["contents"].items()}
     design = out.get("design")
     if design is not None and game is not None:

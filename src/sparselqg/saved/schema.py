@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -99,8 +99,9 @@ TOP_KEYS = {"format", "format_version", "sparselqg", "contents", "model", "game"
 #: The robot model's keys that come from the game.
 GAME_MODEL = ("horizon", "n_states", "control_dims", "drift")
 #: The recorded identity of the game and the observations: key -> type.
-IDENTITY = {"game": {"fingerprint": str, "n_states": int, "n_players": int, "horizon": int},
-             "observations": {"fingerprint": str, "n_agents": int, "horizon": (int, None)}}
+IDENTITY: dict[str, dict[str, Any]] = {
+    "game": {"fingerprint": str, "n_states": int, "n_players": int, "horizon": int},
+    "observations": {"fingerprint": str, "n_agents": int, "horizon": (int, None)}}
 
 
 def checksum(header: dict, arrays: dict) -> str:
@@ -112,5 +113,5 @@ def checksum(header: dict, arrays: dict) -> str:
     for name in sorted(arrays):
         array = np.ascontiguousarray(arrays[name])
         digest.update(f"{name}{array.dtype.str}{array.shape}".encode())
-        digest.update(array.reshape(-1).view(np.uint8))            # no copy
+        digest.update(array.reshape(-1).view(np.uint8).data)       # no copy
     return digest.hexdigest()

@@ -761,7 +761,7 @@ def _best_by_band(rows: list[dict], usage: np.ndarray, cost: np.ndarray, lassos:
         best = min(members, key=lambda k: (cost[k], usage[k], k))
         lines.append(f"- **usage {band}**: lowest expected cost {cost[best]:,.1f} by "
                      f"{_name(rows[best])} at usage {_pct(usage[best])}.")
-        per_method = {}
+        per_method: dict[str, int] = {}
         for k in sorted(members, key=lambda k: (cost[k], usage[k], k)):
             per_method.setdefault(rows[k]["method"], k)
         others = [k for method, k in per_method.items() if method != rows[best]["method"]]
