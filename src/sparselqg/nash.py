@@ -344,6 +344,6 @@ def best_response_residual(game: LQGame, strategy: NashStrategy) -> float:
             rhs_off = (Bi.T @ (pn + Pn @ d) + game.r[i, t, ui]
                        - cross @ strategy.alpha[t][others])
             br = np.linalg.solve(H, np.column_stack([rhs_gain, rhs_off]))
-            worst = max(worst, float(np.linalg.norm(G[ui] - br)
-                                     / max(np.linalg.norm(G[ui]), 1e-300)))
+            worst = max(worst, float(np.linalg.norm(G[ui] - br))
+                        / max(float(np.linalg.norm(G[ui])), 1e-300))
     return worst

@@ -58,10 +58,12 @@ median step, with the same decisions).
 from __future__ import annotations
 
 import numbers
+import os
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._checks import as_float_array, check_finite, offsets
 from .errors import DimensionError, SparseLQGError
@@ -80,7 +82,7 @@ class FeedbackModel:
     """The control every agent estimates from its estimate, :math:`\\hat u = -\\Gamma_t
     \\hat x - \\alpha_t` (eq. estimated_control), on a batch ``x (..., n)``."""
 
-    def __init__(self, Gamma, alpha):
+    def __init__(self, Gamma: np.ndarray, alpha: np.ndarray) -> None:
         self.Gamma, self.alpha = Gamma, alpha
 
     def control(self, t: int, x: np.ndarray) -> np.ndarray:
@@ -92,7 +94,7 @@ class LinearModel(FeedbackModel):
     (and V, W where the game and the observations hold them: for ``relinearize``).
     Every method takes a batch (leading axes)."""
 
-    def __init__(self, game, strategy, observations, agent: int):
+    def __init__(self, game: Any, strategy: Any, observations: Any, agent: int) -> None:
         super().__init__(strategy.Gamma, strategy.alpha)
         self.A, self.B = game.A, game.B
         self.drift = getattr(game, "d", getattr(game, "drift", None))   # LQGame's is d
@@ -124,8 +126,8 @@ class LinearModel(FeedbackModel):
         return self.W[t]
 
 
-def filter_step(model, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarray,
-                columns: np.ndarray, horizon: int):
+def filter_step(model: Any, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarray,
+                columns: np.ndarray, horizon: int) -> tuple[np.ndarray, Any, Any]:
     """One step of agent i's filter (Algorithm 1) on a batch of priors ``(..., n)``:
 
     .. math::
@@ -267,9 +269,10 @@ class AgentEstimator:
     ((12,), True)
     """
 
-    def __init__(self, design, strategy, game, observations, agent: int, x0_mean, *,
-                 relinearize: bool = False, prior_cov=None, regularization=None,
-                 gate=None):
+    def __init__(self, design: Any, strategy: Any, game: Any, observations: Any, agent: int,
+                 x0_mean: ArrayLike, *, relinearize: bool = False,
+                 prior_cov: ArrayLike | None = None, regularization: Any = None,
+                 gate: Any = None) -> None:
         N = observations.n_agents
         if not _is_integer(agent) or not 0 <= agent < N:
             raise SparseLQGError(f"agent must be an integer, one of 0..{N - 1}, got {agent!r}")
@@ -313,7 +316,8 @@ class AgentEstimator:
                                         regularization)
 
     @classmethod
-    def from_file(cls, path, agent: int, x0_mean) -> AgentEstimator:
+    def from_file(cls, path: str | os.PathLike[str], agent: int,
+                  x0_mean: ArrayLike) -> AgentEstimator:
         """Agent ``agent``'s estimator from a file saved with the design, the strategy,
         the game and the observations (:func:`sparselqg.saved.save`): all a robot needs."""
         from .saved import load_robot
@@ -322,7 +326,8 @@ class AgentEstimator:
         return cls(design, strategy, game, observations, agent, x0_mean)
 
     @classmethod
-    def from_design(cls, nl_design, agent: int, *, game=None, **options) -> AgentEstimator:
+    def from_design(cls, nl_design: Any, agent: int, *, game: Any = None,
+                    **options: Any) -> AgentEstimator:
         """Agent ``agent``'s extended filter for a design about a nonlinear game's nominal
         (:func:`sparselqg.nonlinear.estimation.design_about_nominal`), from its mean
         x0 and (for ``relinearize``) its prior covariance; ``game`` (default
@@ -399,7 +404,7 @@ class AgentEstimator:
             self._online.decide(t, self._prior)
         return int(self._columns[t].size)
 
-    def step(self, t: int, y, sensors=None) -> AgentStep:
+    def step(self, t: int, y: ArrayLike, sensors: ArrayLike | None = None) -> AgentStep:
         """Update with step t's measurements of the scheduled sensors (their rows
         stacked in sensor order; an empty array when none is scheduled), return the
         posterior estimate and the agent's control, and predict to t + 1.

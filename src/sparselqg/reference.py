@@ -98,7 +98,8 @@ def theorem_bound(Sigma_i, C_i, V_i, r_th, n_groups) -> float:
     return reset_guarantee_bound(Sigma_i, V_i, r_th, n_groups)
 
 
-def agent_step(Sigma_i, C_i, V_i, groups_i, lam_i, r_th, solver) -> AgentStep:
+def agent_step(Sigma_i: np.ndarray, C_i: np.ndarray, V_i: np.ndarray, groups_i: Sequence[int],
+               lam_i: np.ndarray, r_th: float, solver: Any) -> AgentStep:
     """One agent's gain from its own prior block :math:`\\Sigma^{i-}_t`."""
     K_star = optimal_gain(Sigma_i, C_i, V_i)                     # eq. alternating_kalman
     # eq. lasso_sparse_estimation
@@ -138,8 +139,10 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations,
     # design_estimator hands every engine: the sensor costs applied)
     given = isinstance(regularization, list)
     lam = regularization if given else schedule(regularization, strategy, observations)
-    Sigma_prior = np.kron(np.ones((N, N)), prior_cov)                   # convention 2
-    priors, posts, steps = [], [], []
+    Sigma_prior = np.kron(np.ones((N, N)), np.asarray(prior_cov, dtype=float))   # convention 2
+    priors: list[np.ndarray] = []
+    posts: list[np.ndarray] = []
+    steps: list[Any] = []
     for t in range(T + 1):
         if t > 0:
             Sigma_prior = stacked_prior(posts[-1], game, strategy, t - 1)  # eq. prior_cov_update

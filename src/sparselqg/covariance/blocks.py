@@ -74,7 +74,7 @@ def blocks_of(M: np.ndarray, i: int, k0: int, k1: int, n: int) -> np.ndarray:
     return M[i * n:(i + 1) * n, k0 * n:k1 * n].reshape(n, k1 - k0, n).transpose(1, 0, 2)
 
 
-def over_bands(count: int, n: int, new_worker: Callable[[], Callable[[int], None]]) -> None:
+def over_bands(count: int, n: int, new_worker: Callable[[], Callable[[int], object]]) -> None:
     """Run a worker on every band 0..count-1 of block rows (blocks of n states): each
     thread makes one with ``new_worker()`` (its own buffers) and takes the next band
     until none is left, so a busy core takes fewer. The bands' writes must not

@@ -4,9 +4,12 @@ structured formulas, numpy or compiled."""
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
-from .._optional import EngineName, resolve_engine_name
+import numpy as np
+
+from .._optional import EngineName, ResolvedEngine, resolve_engine_name
 from ..numerics import SINGLE_THREAD_SIZE
 from .dense import compiled_predict_dense, compiled_update_dense, predict_dense, update_dense
 from .structured import predict_structured
@@ -30,10 +33,10 @@ class Propagation(NamedTuple):
     into the next prediction there (``folds_update``) and has the agents' posterior
     blocks from :func:`~sparselqg.covariance.posterior_blocks`."""
 
-    predict: object               # (Sigma, A, B, Gamma, W, control_slices) -> Sigma⁻
-    update: object                # (Sigma⁻, K, C, V) -> Sigma (per agent, listed or stacked)
+    predict: Callable[..., np.ndarray]  # (Sigma, A, B, Gamma, W, control_slices) -> Sigma⁻
+    update: Callable[..., np.ndarray]   # (Sigma⁻, K, C, V) -> Sigma (per agent, listed or stacked)
     formulas: str                 # "dense" or "structured"
-    engine: str                   # "compiled" or "numpy"
+    engine: ResolvedEngine        # "compiled" or "numpy"
 
     @property
     def folds_update(self) -> bool:

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -103,10 +103,11 @@ def predict_structured(Sigma: np.ndarray, A: np.ndarray, B: np.ndarray, Gamma: n
                 sums[i] += kernels.predict_block_row(Sigma, out, i, first, stop, transitions,
                                                      row_terms[i], by_column)
                 return
+            buffer = cast(np.ndarray, F_blocks)       # allocated where kernels is None
             chunks = chunks_of_blocks(i + 1, N, n) if off_diagonal else [(i, i + 1)]
             for k0, k1 in chunks:
                 F_Sigma = np.matmul(transitions[i], blocks_of(Sigma, i, k0, k1, n),
-                                    out=F_blocks[:k1 - k0])
+                                    out=buffer[:k1 - k0])
                 blocks = blocks_of(out, i, k0, k1, n)
                 np.matmul(F_Sigma, transitions[k0:k1].transpose(0, 2, 1), out=blocks)
                 add_block_terms(blocks, row_terms[i], by_column[k0:k1])

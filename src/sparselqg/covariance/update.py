@@ -51,7 +51,7 @@ def padded(K: Any, C: Any, V: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     zero sensors where the agents' p differ (a zero column of K reads nothing); as
     they are where given stacked."""
     if isinstance(K, np.ndarray):
-        return tuple(np.ascontiguousarray(x) for x in (K, C, V))
+        return np.ascontiguousarray(K), np.ascontiguousarray(C), np.ascontiguousarray(V)
     if len({Ki.shape for Ki in K}) == 1:
         return np.stack(K), np.stack(C), np.stack(V)
     N, n, p = len(K), K[0].shape[0], max(Ki.shape[1] for Ki in K)
@@ -108,15 +108,17 @@ def update_structured(Sigma_prior: np.ndarray, K: Any, C: Any, V: Any, overwrite
         return Y
 
     def upper_blocks(i: int) -> None:                            # block row i, blocks k >= i
+        own = factors[i]
         for k0, k1 in chunks_of_blocks(i, N, n):
-            if factors[i] is not None:
-                _apply_rows(Y[i * n:(i + 1) * n, k0 * n:k1 * n], factors[i])
+            if own is not None:
+                _apply_rows(Y[i * n:(i + 1) * n, k0 * n:k1 * n], own)
             blocks = blocks_of(Y, i, k0, k1, n)
             for k in range(k0, k1):
-                if factors[k] is not None:
-                    _apply_columns(blocks[k - k0], factors[k])
-            if k0 == i and factors[i] is not None:
-                blocks[0] += factors[i].noise
+                other = factors[k]
+                if other is not None:
+                    _apply_columns(blocks[k - k0], other)
+            if k0 == i and own is not None:
+                blocks[0] += own.noise
             mirror_blocks(Y, i, k0, k1, n)
             if row_sums is not None:
                 sums[i] += blocks.sum()

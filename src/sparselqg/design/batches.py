@@ -63,7 +63,7 @@ def _is_identity(mats: np.ndarray) -> np.ndarray:
 
 def agent_batches(observations: Observations) -> list[AgentBatch]:
     """Group the agents by observation layout, so that a step is a few batched calls."""
-    layout = {}
+    layout: dict[tuple[int, ...], list[int]] = {}
     for i in range(observations.n_agents):
         layout.setdefault(observations.groups[i], []).append(i)
     batches = []

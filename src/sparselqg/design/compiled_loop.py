@@ -51,7 +51,8 @@ def compiled_design(game: LQGame, strategy: NashStrategy, P0: np.ndarray, batch:
     T, N = game.horizon, game.n_players
     dynamics, sensors = _kernel_inputs(game, strategy, batch, lam)
     theorem = TheoremBound([batch], T, N, r_th)
-    out, history, step = _kernel_outputs(game, batch, theorem.active, store, store_stacked)
+    out, history, step = _kernel_outputs(game, batch, bool(theorem.active), store,
+                                         store_stacked)
     settings = Settings(float(r_th), KKT_TOL, MAX_ITER)
     given = np.zeros(N, dtype=bool)
     Sigma = covariance.initial_stacked_prior(P0, N)
@@ -74,12 +75,14 @@ def compiled_design(game: LQGame, strategy: NashStrategy, P0: np.ndarray, batch:
     def agent_columns(x: np.ndarray) -> list:
         return [np.ascontiguousarray(x[:, i]) for i in range(N)]
 
-    stacked = (out.stacked_prior, out.stacked_post) if store_stacked else (None, None)
+    stacked_prior, stacked_post = ((out.stacked_prior, out.stacked_post) if store_stacked
+                                   else (None, None))
     return finish(per_agent(out.K), per_agent(out.K_star),
                   per_agent(out.prior) if "Sigma_prior" in store else None,
                   per_agent(out.post), out.trace_prior, out.trace_post, out.norm_post,
                   agent_columns(out.used), agent_columns(sensors.lam), theorem.bound(),
-                  *stacked, r_th, method, ("compiled", "dense", handed_back[0]))
+                  stacked_prior, stacked_post, r_th, method,
+                  ("compiled", "dense", handed_back[0]))
 
 
 def _kernel_inputs(game: LQGame, strategy: NashStrategy, batch: AgentBatch,
@@ -98,8 +101,8 @@ def _kernel_inputs(game: LQGame, strategy: NashStrategy, batch: AgentBatch,
             out[:, j] = x               # stride 0, twice as slowly)
         return out
 
-    dynamics = Dynamics(*(contiguous(x) for x in (game.A, game.B, strategy.Gamma, game.W)),
-                        covariance.control_starts(game.control_slices))
+    dynamics = Dynamics(contiguous(game.A), contiguous(game.B), contiguous(strategy.Gamma),
+                        contiguous(game.W), covariance.control_starts(game.control_slices))
     # C order always: numba compiles the loop again for each layout it is given (a
     # constant λ's stride-0 series stacks in another one)
     stacked_lam = contiguous(np.stack(lam, axis=1))                   # (T+1, N, P)
@@ -125,8 +128,9 @@ def _kernel_outputs(game: LQGame, batch: AgentBatch, bounded: bool, store: Seque
     out = DesignOutputs(
         output("K", n, p), output("K_star", n, p),
         output("Sigma_prior", n, n, needed=bounded), output("Sigma_post", n, n),
-        *(np.zeros((T + 1 if store_stacked else 0, n * N, n * N)) for _ in range(2)),
-        *(np.zeros((N, T + 1)) for _ in range(3)),
+        np.zeros((T + 1 if store_stacked else 0, n * N, n * N)),
+        np.zeros((T + 1 if store_stacked else 0, n * N, n * N)),
+        np.zeros((N, T + 1)), np.zeros((N, T + 1)), np.zeros((N, T + 1)),
         np.zeros((T + 1, N, n_groups), dtype=bool))
     step = StepBuffers(np.empty((N, n, p)), np.empty((N, p, p)), np.empty((N, n, p)),
                        np.empty((N, n_groups)), np.empty((N, n_groups)),
@@ -164,7 +168,11 @@ def _run_in_parts(T: int, run_until: Callable[[int, int], None], theorem: Theore
         if LAPACK_AVAILABLE:            # numpy's LAPACK: beside SciPy's at full speed
             return lambda: prior_extremes(prior, theorem.identity, t_lo, t_hi,
                                           theorem.Sigma_extremes)
-        return lambda: [theorem.observe(t, prior[:, t]) for t in range(t_lo, t_hi)]
+
+        def observe() -> None:
+            for t in range(t_lo, t_hi):
+                theorem.observe(t, prior[:, t])
+        return observe
 
     bounds = sorted({0, T + 1, *(min(T, max(1, round((T + 1) * x))) for x in EIGEN_PARTS)})
     parts = list(itertools.pairwise(bounds))

@@ -45,7 +45,8 @@ __all__ = ["design_estimator"]
 
 
 def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
-                     observations: Observations | None = None, prior_cov: ArrayLike = None,
+                     observations: Observations | None = None,
+                     prior_cov: ArrayLike | None = None,
                      regularization: Any = None, r_th: float = 0.5,
                      solver: Literal["native", "clarabel"] = "native",
                      propagation: Literal["auto", "dense", "structured"] = "auto", *,

@@ -138,7 +138,8 @@ class _Series:
                    series("Sigma_post", lambda i: (n, n)),
                    [np.zeros((T + 1, P[i]), dtype=bool) for i in range(N)],
                    [np.zeros((T + 1, P[i])) for i in range(N)],
-                   *(np.zeros((N, T + 1)) for _ in range(3)), stacked(), stacked(),
+                   np.zeros((N, T + 1)), np.zeros((N, T + 1)), np.zeros((N, T + 1)),
+                   stacked(), stacked(),
                    np.empty((T + 1, N, n, n)) if "Sigma_prior" in store else None)
 
     def record_gains(self, t: int, agents: np.ndarray, g: BatchGain) -> None:
@@ -171,9 +172,10 @@ class _Series:
     def finished(self, bound: np.ndarray, r_th: float, method: str,
                  engine: Engine) -> EstimatorDesign:
         """The design of the series filled (:func:`~sparselqg.design.result.finish`)."""
-        if self.S_prior is not None:
+        blocks = self.blocks_prior          # kept where Sigma_prior is stored
+        if self.S_prior is not None and blocks is not None:
             for i in range(len(self.S_prior)):
-                self.S_prior[i][:] = self.blocks_prior[:, i]
+                self.S_prior[i][:] = blocks[:, i]
         return finish(self.K, self.K_star, self.S_prior, self.S_post, self.trace_prior,
                       self.trace_post, self.norm_post, self.used, self.lam, bound,
                       self.stacked_prior, self.stacked_post, r_th, method,
@@ -185,11 +187,12 @@ def _step_chooser(choose: Callable[..., BatchGain], batches: list[AgentBatch],
     """``choose_step(t, own)``: the gains of step t from the agents' prior blocks
     ``own`` (N, n, n), with their K, C and V (per agent, or stacked where one batch
     holds every agent in order); the step's rows of the stored series written."""
-    states = [None] * len(batches)
+    states: list[object] = [None] * len(batches)
     one_batch = len(batches) == 1 and np.array_equal(batches[0].agents, np.arange(N))
 
     def choose_step(t: int, own: np.ndarray) -> tuple:
         gains, Cs, Vs = [None] * N, [None] * N, [None] * N
+        last: tuple = ()                # the one batch's stacked K, C and V
         for b, batch in enumerate(batches):
             C_t, V_t = batch.at(t)
             with contextlib.nullcontext() if whole_single else single_blas_thread(), \
@@ -199,7 +202,8 @@ def _step_chooser(choose: Callable[..., BatchGain], batches: list[AgentBatch],
             series.record_gains(t, batch.agents, g)
             for k, i in enumerate(batch.agents):
                 gains[i], Cs[i], Vs[i] = g.K[k], C_t[k], V_t[k]
-        return (g.K, C_t, V_t) if one_batch else (gains, Cs, Vs)
+            last = (g.K, C_t, V_t)
+        return last if one_batch else (gains, Cs, Vs)
 
     return choose_step
 
@@ -222,7 +226,7 @@ def _loop(game: LQGame, strategy: NashStrategy, observations: Observations, P0: 
     # then need no pass over the matrix
     row_sums = {"row_sums": np.zeros(N)} if engine.propagation.folds_update else {}
     observing = start(lambda: None)
-    step = []                           # the agents' prior blocks and their gains' future
+    step: list[Any] = []                # the agents' prior blocks and their gains' future
 
     def begin_choice(prior: np.ndarray, t: int, step: list) -> None:
         # once the prior's diagonal blocks are final, the agents' gains need only

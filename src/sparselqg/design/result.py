@@ -27,6 +27,8 @@ from ..nash import NashStrategy, strategy_fingerprint
 from ..numerics import hash_array
 
 if TYPE_CHECKING:
+    import xarray
+
     from ..game import LQGame
     from ..observation import Observations
 
@@ -169,6 +171,28 @@ class EstimatorDesign:
                    {"used": used.ravel(), "lam": lam.ravel()})
              for used, lam in zip(self.used, self.lam, strict=True)],
             keys=range(self.n_agents), names=["agent"])
+
+    def to_xarray(self) -> xarray.Dataset:
+        """An ``xarray.Dataset`` of the stored arrays (xarray is needed, not a
+        dependency of sparselqg): ``used`` and ``lam`` on ``(agent, t, sensor)``;
+        ``trace_prior``, ``trace_post``, ``norm_post``, ``bound`` and ``guaranteed`` on
+        ``(agent, t)``; ``K`` and ``K_star`` on ``(agent, t, state, measurement)``;
+        ``Sigma_prior`` and ``Sigma_post`` on ``(agent, t, state, state_column)``; the
+        stacked covariances on ``(t, stacked_state, stacked_state_column)``. An agent
+        with fewer sensors or measurements than another is padded (NaN; False in
+        ``used``), its counts in ``n_sensors`` and ``n_measurements``. ``r_th``,
+        ``method``, ``engine``, ``propagation``, ``handed_back``, ``penalty`` and the
+        fingerprints (``made_for_game``, ...) are the attributes; every variable has
+        a ``long_name`` (and the paper's ``symbol``).
+
+        Raises
+        ------
+        MissingDependencyError
+            xarray is not installed.
+        """
+        from .._frames import design_dataset
+
+        return design_dataset(self.to_dict())
 
     def __repr__(self) -> str:
         engine = f", engine {self.engine}" if self.engine else ""

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._checks import as_float_array, check_finite
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
@@ -64,7 +66,7 @@ class Certificate:
         return float(np.max(self.improvement))
 
 
-_KERNELS = weakref.WeakKeyDictionary()
+_KERNELS: weakref.WeakKeyDictionary[NonlinearGame, Any] = weakref.WeakKeyDictionary()
 
 
 def _kernels(game: NonlinearGame):
@@ -233,7 +235,8 @@ def _check_certificate(certificate: Certificate) -> Certificate:
     return certificate
 
 
-def certify(game: NonlinearGame, x0, result, *, max_iterations: int = 200) -> Certificate:
+def certify(game: NonlinearGame, x0: ArrayLike, result: Any, *,
+            max_iterations: int = 200) -> Certificate:
     """The certificate of ``result``'s strategy (an :class:`ILQResult`, or anything
     with ``x, u, Gamma, alpha`` and ``start``) from ``x0``; see the module docstring.
 

@@ -224,8 +224,10 @@ def _information(Sigma_post) -> np.ndarray | None:
         return None
 
 
-def monte_carlo(nl_design, rollouts: int, seed=0, *, chunk: int | None = None,
-                keep: Sequence[str] = (), game=None, engine: str = "fused",
+def monte_carlo(nl_design: NonlinearDesign, rollouts: int,
+                seed: int | np.random.Generator = 0, *, chunk: int | None = None,
+                keep: Sequence[str] = (), game: NonlinearGame | None = None,
+                engine: str = "fused",
                 gate: float | None = GATE_PROBABILITY) -> NonlinearMonteCarlo:
     """Play the nonlinear closed loop ``rollouts`` times (module docstring).
 
@@ -466,7 +468,8 @@ class Consistency:
                 "overall_within_tolerance": float(self.within.mean())}
 
 
-def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> Consistency:
+def consistency(nl_design: NonlinearDesign, mc: NonlinearMonteCarlo, *,
+                level: float = 0.95) -> Consistency:
     """Is the design's linearisation honest? Per agent and step, the average NEES of
     the Monte Carlo errors under the design's predicted posterior covariance
     (``design.Sigma_post``) against the two-sided χ² band of probability ``level``.
@@ -508,7 +511,8 @@ def consistency(nl_design, mc: NonlinearMonteCarlo, *, level: float = 0.95) -> C
                        median_inside.mean(axis=1), outlying, within, level, n, R)
 
 
-def consistency_sweep(design_at: Callable, scales: Sequence[float], rollouts: int, seed=0, *,
+def consistency_sweep(design_at: Callable, scales: Sequence[float], rollouts: int,
+                      seed: int | np.random.Generator = 0, *,
                       level: float = 0.95, trusted: float = 0.8) -> dict:
     """Where the linearisation stops being trustworthy as a noise grows.
 

@@ -44,8 +44,10 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._checks import offsets
 from ..design import EstimatorDesign, design_estimator
@@ -133,10 +135,11 @@ class NonlinearDesign:
                 f"{self.design.overall_usage():.3f}, {self.design.method}, {self.linearization})")
 
 
-def design_about_nominal(result: ILQResult, sensing: NonlinearObservations, prior_cov, *,
-                         regularization=None, game: NonlinearGame | None = None,
+def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
+                         prior_cov: ArrayLike, *, regularization: Any = None,
+                         game: NonlinearGame | None = None,
                          linearization: str = "statistical",
-                         **design_estimator_kwargs) -> NonlinearDesign:
+                         **design_estimator_kwargs: Any) -> NonlinearDesign:
     """Design every agent's sparse estimator about ``result``'s nominal.
 
     Parameters

@@ -12,10 +12,11 @@ tracing): a time-varying cost reads it, a receding-horizon solve shifts it.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from functools import cached_property
+from functools import cached_property, partial
 from typing import Any, NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._checks import as_float_array, check_dims, check_horizon, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
@@ -93,8 +94,9 @@ class NonlinearGame:
         Process-noise covariance carried into the linearised LQ game (zero if omitted).
     """
 
-    def __init__(self, dynamics, stage_costs, terminal_costs, *, state_dims, control_dims,
-                 horizon, W=None):
+    def __init__(self, dynamics: Callable[..., Any], stage_costs: Sequence[Callable[..., Any]],
+                 terminal_costs: Sequence[Callable[..., Any]], *, state_dims: Sequence[int],
+                 control_dims: Sequence[int], horizon: int, W: ArrayLike | None = None) -> None:
         require_jax()
         enable_compilation_cache()
         self.state_dims = check_dims("state_dims", state_dims, None, "")
@@ -125,7 +127,8 @@ class NonlinearGame:
         return (f"NonlinearGame(N={self.n_players}, T={self.horizon}, n={self.n_states}, "
                 f"m={self.n_controls})")
 
-    def check_point(self, x0, u=None, start: int = 0) -> np.ndarray:
+    def check_point(self, x0: ArrayLike, u: ArrayLike | None = None,
+                    start: int = 0) -> np.ndarray:
         """x0 as a float array, after evaluating f and every cost once at (x0, u, start)
         (u zero if omitted; the terminal costs at start + T): a failure (tracing
         included), a value that is not a real float64 array, a wrong shape or a
@@ -146,11 +149,12 @@ class NonlinearGame:
         kernels = self.kernels
         t = np.int64(check_start("check_point", start, self.horizon))
         T = t + np.int64(self.horizon)
-        calls = [(f"dynamics f(x0, u, {t})", lambda: kernels.step(x0, u, t), (n,))]
+        calls: list[tuple[str, Callable[[], object], tuple[int, ...]]] = [
+            (f"dynamics f(x0, u, {t})", partial(kernels.step, x0, u, t), (n,))]
         calls += [(f"player {i}'s stage cost stage_costs[{i}](x0, u, {t})",
-                   lambda fn=fn: fn(x0, u, t), ()) for i, fn in enumerate(kernels.stage_costs)]
+                   partial(fn, x0, u, t), ()) for i, fn in enumerate(kernels.stage_costs)]
         calls += [(f"player {i}'s terminal cost terminal_costs[{i}](x0, T)",
-                   lambda fn=fn: fn(x0, T), ()) for i, fn in enumerate(kernels.terminal_costs)]
+                   partial(fn, x0, T), ()) for i, fn in enumerate(kernels.terminal_costs)]
         for role, call, shape in calls:
             checked_call(role, call, shape)
         return x0
@@ -268,7 +272,7 @@ def _approximate_kernel(f: Callable, stage: tuple, terminal: tuple, n: int) -> C
     return approximate
 
 
-def closed_loop_costates(approximation: Approximation, gains):
+def closed_loop_costates(approximation: Approximation, gains: Any) -> Any:
     """Each player's costate λ_{t+1}, t < T, (N, T, n): the gradient of its
     cost-to-go along the nominal when every player plays u = ū - Γ(x - x̄),
     ``gains`` Γ (T, m, n): :math:`λ_T = ∇φ^i`, :math:`λ_t = g_x - Γ_t^\\top g_u
@@ -365,7 +369,7 @@ class Kernels:
     trajectory is ``xs`` (T+1, n), ``us`` (T, m).
     """
 
-    def __init__(self, game: NonlinearGame):
+    def __init__(self, game: NonlinearGame) -> None:
         jax, jnp = require_jax()
         f, stage, terminal = game.dynamics, game.stage_costs, game.terminal_costs
         n = game.n_states

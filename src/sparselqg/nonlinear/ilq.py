@@ -73,10 +73,12 @@ DAMPINGS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 #: step (ilqgames' state regularisation), its factors up and down, its largest level, the
 #: max|α| at a level up to the first below which it is switched off, the growth of max|α|
 #: at one level that fails a step (a smaller one is the line search's to answer: at a
-#: large μ, max|α| is small and drifts), and the level below which it is switched off.
+#: large μ, max|α| is small and drifts), the level below which it is switched off, and
+#: the max|α| above which that level is held instead.
 DAMPING_FIRST, DAMPING_UP, DAMPING_DOWN, DAMPING_LARGEST, DAMPING_OFF, DAMPING_RISE = (
     1.0, 2.0, 0.5, 1e4, 1e-2, 1.5)
 DAMPING_FLOOR = 0.1
+DAMPING_HELD = 1.0
 
 #: The line search's step sizes rolled out at once, in each of two ladders of halvings
 #: (:func:`_line_search`; more halvings, rarely needed, one rollout each).
@@ -161,7 +163,7 @@ class ILQResult:
         """The number of LQ games solved."""
         return len(self.history)
 
-    def control(self, t: int, x) -> np.ndarray:
+    def control(self, t: int, x: ArrayLike) -> np.ndarray:
         """The strategy's joint control at step t and state x."""
         return self.u[t] - self.Gamma[t] @ (np.asarray(x, dtype=float) - self.x[t]) - self.alpha[t]
 
@@ -306,7 +308,8 @@ def _next_damping(damping: float, success: bool, feedforward: float) -> float:
     failed step (its LQ game could be solved only projected onto the PSD cone, or,
     damped, max|α| grew by more than :data:`DAMPING_RISE` times at the same μ) raised
     to at least :data:`DAMPING_FIRST`, × :data:`DAMPING_UP`; after a successful one
-    lowered × :data:`DAMPING_DOWN`, switched off below :data:`DAMPING_FLOOR`, or from
+    lowered × :data:`DAMPING_DOWN`, switched off below :data:`DAMPING_FLOOR` (held there
+    while max|α| exceeds :data:`DAMPING_HELD`), or from
     :data:`DAMPING_FIRST` down once max|α| is at most :data:`DAMPING_OFF` (the undamped
     polish, whose last iterations converge quadratically, where μ = 1 converges
     linearly). A shortened line search is no failure: the trust region answers it."""
@@ -315,7 +318,12 @@ def _next_damping(damping: float, success: bool, feedforward: float) -> float:
     if damping <= DAMPING_FIRST and feedforward <= DAMPING_OFF:
         return 0.0
     lowered = DAMPING_DOWN * damping
-    return lowered if lowered >= DAMPING_FLOOR else 0.0
+    if lowered >= DAMPING_FLOOR:
+        return lowered
+    # far from the answer an undamped iteration can cycle (the intersection counted as
+    # ilqgames counts it, 100 states: max|α| 3 → 1.3 → 13 every few iterations), so the
+    # floor is held until max|α| is at most DAMPING_HELD
+    return DAMPING_FLOOR if damping > 0.0 and feedforward > DAMPING_HELD else 0.0
 
 
 @dataclass(frozen=True)
@@ -471,7 +479,7 @@ def _initial_trajectory(game: NonlinearGame, x0: ArrayLike, initial_controls, st
 
 def solve_ilq_game(game: NonlinearGame, x0: ArrayLike, *, initial_controls: ArrayLike | None = None,
                    start: int = 0, certify: bool = False, options: ILQOptions | None = None,
-                   **keywords) -> ILQResult:
+                   **keywords: Any) -> ILQResult:
     """A local feedback Nash equilibrium of ``game`` from ``x0`` by iterative LQ games.
 
     Parameters

@@ -16,6 +16,8 @@ against the Python recursion.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..nash import RCOND_MIN
@@ -24,7 +26,8 @@ from ._jax import require_jax
 __all__ = ["nash_recursion"]
 
 
-def nash_recursion(A, B, Q, q, R, r, S, d, W, c, bounds: tuple):
+def nash_recursion(A: Any, B: Any, Q: Any, q: Any, R: Any, r: Any, S: Any, d: Any, W: Any,
+                   c: Any, bounds: tuple) -> tuple:
     """``(Γ, α, P, p, κ, settled)`` of the LQ game in LQGame's arrays (A (T, n, n),
     B (T, n, m), Q (N, T+1, n, n), q (N, T+1, n), R (N, T, m, m), r (N, T, m),
     S (N, T, n, m), d (T, n), W (T, n, n), c (N, T+1)); ``bounds`` the players'

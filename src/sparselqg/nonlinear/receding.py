@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import SparseLQGError
 from ._arguments import check_count, check_start
@@ -52,8 +54,8 @@ def shifted_controls(result: ILQResult) -> np.ndarray:
     return np.vstack([result.u[1:], result.u[-1:]])
 
 
-def receding_horizon(game: NonlinearGame, x0, steps: int, *, start: int = 0,
-                     **solve_options) -> RecedingHorizonResult:
+def receding_horizon(game: NonlinearGame, x0: ArrayLike, steps: int, *, start: int = 0,
+                     **solve_options: Any) -> RecedingHorizonResult:
     """Play ``steps`` steps: at step k, solve from the current state (the dynamics
     and costs at step indices ``start + k ...``), warm-started from the previous
     solution shifted by one step, apply the first control, advance by the game's

@@ -26,10 +26,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
+from functools import cached_property, lru_cache, partial
+from typing import Any
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from .._checks import as_float_array, check_matrix_covariance, is_integer, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
@@ -50,7 +52,7 @@ REGRESSION_POINTS = 2048
 LINEAR_RTOL = 1e-9
 
 
-def wrap_angle(angle):
+def wrap_angle(angle: Any) -> Any:
     """``angle`` wrapped to (-π, π] (numpy or JAX arrays alike): π itself stays π,
     -π becomes π."""
     return np.pi - (np.pi - angle) % (2.0 * np.pi)
@@ -148,14 +150,15 @@ def _components(indices: tuple[int, ...]):
     return h
 
 
-def gps(position=(0, 1), sigma: float = 1.0, name: str = "gps") -> Sensor:
+def gps(position: Sequence[int] = (0, 1), sigma: float = 1.0, name: str = "gps") -> Sensor:
     """A position fix: the state components ``position`` (x, y), each with standard
     deviation ``sigma`` (one number or one per component)."""
     idx = _indices("position", name, position, 2)
     return Sensor(name, _components(idx), np.diag(_sigmas("sigma", name, sigma, 2) ** 2))
 
 
-def odometry(speed=3, sigma: float = 1.0, name: str = "odometry") -> Sensor:
+def odometry(speed: int | Sequence[int] = 3, sigma: float = 1.0,
+             name: str = "odometry") -> Sensor:
     """The speed (one state index) or velocity components (several) of a robot, each
     with standard deviation ``sigma`` (one number or one per component)."""
     idx = _indices("speed", name, speed)
@@ -163,7 +166,8 @@ def odometry(speed=3, sigma: float = 1.0, name: str = "odometry") -> Sensor:
                   np.diag(_sigmas("sigma", name, sigma, len(idx)) ** 2))
 
 
-def range_bearing(own=(0, 1, 2), target=(4, 5), sigma_range: float = 1.0,
+def range_bearing(own: Sequence[int] = (0, 1, 2), target: Sequence[int] = (4, 5),
+                  sigma_range: float = 1.0,
                   sigma_bearing: float = 0.05, name: str | None = None) -> Sensor:
     """Range and bearing from a robot at ``own`` = (x, y, heading) indices to the
     point at ``target`` = (x, y) indices (another robot):
@@ -187,7 +191,7 @@ def range_bearing(own=(0, 1, 2), target=(4, 5), sigma_range: float = 1.0,
     return Sensor(name, h, np.diag([sr**2, sb**2]), angles=(1,))
 
 
-def linear(C, noise, name: str = "linear") -> Sensor:
+def linear(C: ArrayLike, noise: Any, name: str = "linear") -> Sensor:
     """``h(x, t) = C x``: a linear sensor, (p, n) C, (p, p) noise."""
     _, jnp = require_jax()
     C = as_float_array(f"sensor {name!r}: C", C)
@@ -266,7 +270,7 @@ class NonlinearObservations:
     ``(..., n)`` with the step ``t`` (one index, or one per state).
     """
 
-    def __init__(self, sensors):
+    def __init__(self, sensors: Sequence[Sequence[Sensor]]) -> None:
         require_jax()
         if isinstance(sensors, Sensor) or isinstance(sensors, str) or not isinstance(
                 sensors, Sequence) or not sensors:
@@ -332,7 +336,7 @@ class NonlinearObservations:
         jit-compiled batched forms)."""
         return _Kernels(self)
 
-    def check_point(self, x, t: int = 0) -> None:
+    def check_point(self, x: ArrayLike, t: int = 0) -> None:
         """Evaluate every sensor once at (x, t), compiled (as the design and the closed
         loop trace it): a failure (tracing included), a value that is not a real float64
         array, a wrong shape or a non-finite value is refused naming the agent and the
@@ -340,11 +344,11 @@ class NonlinearObservations:
         x = as_float_array("x", x)
         if x.ndim != 1:
             raise DimensionError(f"x has shape {x.shape}, expected one state (n,)")
-        t = np.int64(check_start("check_point", t, 0, name="t"))
+        step = np.int64(check_start("check_point", t, 0, name="t"))
         for i, own in enumerate(self.sensors):
             for s, h in zip(own, self.kernels.sensors[i], strict=True):
-                checked_call(f"agent {i}'s sensor {s.name!r}: h(x, t) at t={t}",
-                             lambda h=h: h(x, t), (s.size,),
+                checked_call(f"agent {i}'s sensor {s.name!r}: h(x, t) at t={step}",
+                             partial(h, x, step), (s.size,),
                              f" (its noise is {s.size} × {s.size})")
 
     def _batch(self, x, t):
@@ -357,19 +361,19 @@ class NonlinearObservations:
         ts = np.broadcast_to(np.asarray(t, dtype=np.int64), lead).reshape(-1)
         return x.reshape(-1, x.shape[-1]), ts, lead
 
-    def measure(self, i: int, x, t) -> np.ndarray:
+    def measure(self, i: int, x: ArrayLike, t: ArrayLike) -> np.ndarray:
         """h^i(x, t): agent i's sensors stacked, no noise; x (..., n) -> (..., p_i)."""
         xs, ts, lead = self._batch(x, t)
         out = np.asarray(self.kernels.measure[i](xs, ts))
         return out.reshape(*lead, out.shape[-1])
 
-    def jacobian(self, i: int, x, t) -> np.ndarray:
+    def jacobian(self, i: int, x: ArrayLike, t: ArrayLike) -> np.ndarray:
         """∂h^i/∂x at (x, t): x (..., n) -> (..., p_i, n)."""
         xs, ts, lead = self._batch(x, t)
         out = np.asarray(self.kernels.jacobian[i](xs, ts))
         return out.reshape(*lead, *out.shape[-2:])
 
-    def innovation(self, i: int, y, prior, t) -> np.ndarray:
+    def innovation(self, i: int, y: ArrayLike, prior: ArrayLike, t: ArrayLike) -> np.ndarray:
         """y - h^i(prior, t), the angle rows wrapped to (-π, π]: y (..., p_i) and prior
         (..., n) with the same leading shape -> (..., p_i)."""
         xs, ts, lead = self._batch(prior, t)
@@ -380,7 +384,7 @@ class NonlinearObservations:
         out = np.asarray(self.kernels.innovation[i](ys.reshape(-1, ys.shape[-1]), xs, ts))
         return out.reshape(*lead, out.shape[-1])
 
-    def linearize(self, xs, start: int = 0) -> Observations:
+    def linearize(self, xs: ArrayLike, start: int = 0) -> Observations:
         """The time-varying :class:`~sparselqg.Observations` about the nominal xs
         (T+1, n): :math:`C^i_t = \\partial h^i/\\partial x(\\bar x_t, start + t)`,
         V^i, the groups and names. A non-finite measurement or Jacobian along the
@@ -403,7 +407,8 @@ class NonlinearObservations:
         return Observations(C, [self.noise(i) for i in range(self.n_agents)], self.groups,
                             self.names, horizon=xs.shape[0] - 1)
 
-    def linearize_statistically(self, xs, spreads, start: int = 0) -> Observations:
+    def linearize_statistically(self, xs: ArrayLike, spreads: Sequence[Any],
+                                start: int = 0) -> Observations:
         """The statistical linearisation of every sensor about the nominal xs (T+1, n)
         over each agent's spread: a time-varying :class:`~sparselqg.Observations` with
         :math:`C^i_t` the regression matrix and :math:`V^i + \\Omega^i_t` the noise.

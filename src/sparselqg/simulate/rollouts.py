@@ -6,12 +6,16 @@ finite costs).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .._checks import first_non_finite
 from ..errors import NotFiniteError, SparseLQGError
+
+if TYPE_CHECKING:
+    import xarray
 
 __all__ = ["Rollouts", "KEEPABLE", "cost_mean", "cost_std"]
 
@@ -87,29 +91,29 @@ class Rollouts(NamedTuple):
     A trajectory not named in ``keep`` is ``None``.
     """
 
-    cost: np.ndarray
-    x: np.ndarray | None = None
-    x_hat: np.ndarray | None = None
-    u: np.ndarray | None = None
-    y: list[np.ndarray] | None = None
+    cost: NDArray[np.float64]
+    x: NDArray[np.float64] | None = None
+    x_hat: NDArray[np.float64] | None = None
+    u: NDArray[np.float64] | None = None
+    y: list[NDArray[np.float64]] | None = None
 
     @property
     def n_rollouts(self) -> int:
         return self.cost.shape[0]
 
     @property
-    def mean_cost(self) -> np.ndarray:
+    def mean_cost(self) -> NDArray[np.float64]:
         """(N,) sample mean of each player's realised cost (never an overflow of
         finite costs: :func:`cost_mean`)."""
         return cost_mean(self.cost)
 
     @property
-    def std_cost(self) -> np.ndarray:
+    def std_cost(self) -> NDArray[np.float64]:
         """(N,) sample standard deviation (ddof=1); NaN, undefined, for a single rollout."""
         return cost_std(self.cost)
 
     @property
-    def sem_cost(self) -> np.ndarray:
+    def sem_cost(self) -> NDArray[np.float64]:
         """(N,) standard error of ``mean_cost``, ``std_cost / sqrt(R)`` (NaN for one rollout)."""
         return self.std_cost / np.sqrt(self.n_rollouts)
 
@@ -144,7 +148,7 @@ class Rollouts(NamedTuple):
         SparseLQGError
             ``what`` is neither, or no trajectory was kept.
         """
-        from .._frames import signal_columns, table
+        from .._frames import control_through_T, signal_columns, table
 
         if what == "cost":
             players: dict[Any, np.ndarray] = {i: self.cost[:, i]
@@ -157,9 +161,7 @@ class Rollouts(NamedTuple):
         if not self.kept():
             raise SparseLQGError("these rollouts kept no trajectory: simulate with keep=('x', "
                                  "'x_hat', 'u', 'y') or some of them to tabulate them")
-        u = self.u
-        if u is not None:
-            u = np.concatenate([u, np.full((self.n_rollouts, 1, u.shape[2]), np.nan)], axis=1)
+        u = None if self.u is None else control_through_T(self.u)
         columns = {}
         for name, values in (("x", self.x), ("u", u)):
             if values is not None:
@@ -171,6 +173,24 @@ class Rollouts(NamedTuple):
                 columns.update(signal_columns(f"x_hat[{i}]", self.x_hat[:, :, i]))
         steps = len(next(iter(columns.values()))) // self.n_rollouts
         return table("Rollouts.to_pandas", {"rollout": self.n_rollouts, "t": steps}, columns)
+
+    def to_xarray(self) -> xarray.Dataset:
+        """An ``xarray.Dataset`` (xarray is needed, not a dependency of sparselqg):
+        ``cost`` on ``(rollout, player)`` and each kept trajectory, ``x`` on
+        ``(rollout, t, state)``, ``x_hat`` on ``(rollout, t, agent, state)``, ``u`` on
+        ``(rollout, t, control)`` (NaN at t = T, where no control is applied, as in
+        :meth:`to_pandas`) and ``y`` on ``(rollout, t, agent, measurement)`` (NaN past
+        an agent's p_i measurements, the counts in ``n_measurements``); every
+        variable has a ``long_name`` (and the paper's ``symbol``).
+
+        Raises
+        ------
+        MissingDependencyError
+            xarray is not installed.
+        """
+        from .._frames import rollouts_dataset
+
+        return rollouts_dataset(self.to_dict())
 
     def __repr__(self) -> str:
         # the trajectories' repr would run to millions of characters
