@@ -211,7 +211,9 @@ def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
         overrides["displacements"] = _robot_pairs(overrides["displacements"])
     for key, value in overrides.items():
         # the factories' scalar parameters, by their annotations: 'scenario.dt' must be a number
-        expected = _ANNOTATION_TYPES.get(str(params[key].annotation).replace(" | None", ""))
+        annotation = str(params[key].annotation).replace(" | None", "")
+        # a Literal of names (formation_game's variant) is a string
+        expected = str if annotation.startswith("Literal[") else _ANNOTATION_TYPES.get(annotation)
         if expected is not None and (isinstance(value, bool) or not isinstance(value, expected)):
             raise ScenarioError(f"'scenario.{key}' must be {type_name(expected)}, "
                                 f"got {value!r}")

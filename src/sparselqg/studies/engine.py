@@ -115,7 +115,7 @@ def _refuse_closed_port(address: str, timeout: float) -> None:
     """A TCP address whose host is unknown, or where nothing listens, is refused at
     once (Dask's client would try it again and again for the whole time-out)."""
     match = _ADDRESS.fullmatch(address)
-    if match["scheme"] != "tcp":
+    if match is None or match["scheme"] != "tcp":      # None: refused by its check
         return
     host, port = match["host"].strip("[]"), int(match["port"])
     try:
