@@ -320,6 +320,20 @@ def test_the_intersection_at_a_short_horizon_converges_and_is_certified():
 
 
 @pytest.mark.slow
+def test_the_intersection_in_ilqgames_counting_converges_undamped_and_is_certified():
+    """The anchor's own problem (100 states, 99 control steps, the goal window), from
+    zero controls with no damping given, converges to an undamped fixed point certified
+    against its gains (an undamped iteration cycles there if the schedule's floor is
+    dropped while max|α| is still large)."""
+    scenario = ns.intersection(horizon=100, convention="ilqgames")
+    result = solve_ilq_game(scenario.game, scenario.x0, max_iterations=300, certify=True)
+    assert result.converged, result.reason
+    assert result.damping == 0.0 and result.undamped_residual <= result.tolerance
+    assert np.abs(result.x[:, [3, 8]]).max() < 1.0
+    assert result.certificate.worst < 1e-6
+
+
+@pytest.mark.slow
 def test_the_intersection_converges_undamped_at_ilqgames_horizon_and_is_certified():
     """ilqgames' example at its 10 s horizon (T = 100), from zero controls, with no
     damping given: the automatic schedule damps the early iterations and ends at an
@@ -361,7 +375,9 @@ def test_the_automatic_damping_schedule_rises_on_failure_and_switches_off_near_t
     assert ilq._next_damping(ilq.DAMPING_LARGEST, False, 5.0) == ilq.DAMPING_LARGEST
     assert ilq._next_damping(first, True, 5.0) == ilq.DAMPING_DOWN * first
     assert ilq._next_damping(first, True, ilq.DAMPING_OFF) == 0.0       # near the answer
-    assert ilq._next_damping(0.9 * ilq.DAMPING_FLOOR / ilq.DAMPING_DOWN, True, 5.0) == 0.0
+    below_floor = 0.9 * ilq.DAMPING_FLOOR / ilq.DAMPING_DOWN
+    assert ilq._next_damping(below_floor, True, 5.0) == ilq.DAMPING_FLOOR   # held, far off
+    assert ilq._next_damping(below_floor, True, ilq.DAMPING_HELD) == 0.0
     assert ilq._next_damping(0.0, True, 5.0) == 0.0
 
 
