@@ -33,17 +33,19 @@ from ..regularization import (
     DEFAULT_ZERO_TOL,
     ConstantRegularization,
     ControlAdaptiveRegularization,
+    Regularization,
     sensor_targets,
 )
 from ..scenarios.base import Scenario
-from .tables import NUMBER, check_table, keyed, prefixed, type_name
+from .tables import NUMBER, Schema, check_table, keyed, prefixed, type_name
 
 __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
            "regularization_from_table", "run_scenario_file", "scenario_inputs", "BUILTINS",
            "SHIPPED", "shipped_file", "scenario_path"]
 
 #: A factory parameter's annotation -> the TOML types it accepts.
-_ANNOTATION_TYPES = {"int": int, "float": NUMBER, "str": str, "bool": bool}
+_ANNOTATION_TYPES: dict[str, type | tuple[type, ...]] = {"int": int, "float": NUMBER,
+                                                           "str": str, "bool": bool}
 
 
 @dataclass(frozen=True)
@@ -124,18 +126,18 @@ def scenario_path(argument: str, command: str = "run") -> Path:
     return shipped_file(argument)
 
 
-REGULARIZATION_SCHEMA = {"kind": str, "value": (*NUMBER, list), "L1": NUMBER, "L2": NUMBER,
+REGULARIZATION_SCHEMA: Schema = {"kind": str, "value": (*NUMBER, list), "L1": NUMBER, "L2": NUMBER,
                          "zero_tol": NUMBER}
-DESIGN_SCHEMA = {"r_th": NUMBER, "solver": str, "penalty": str, "sensor_costs": list}
-SIMULATION_SCHEMA = {"rollouts": int, "seed": int}
-TOP_SCHEMA = {"name": str, "scenario": dict, "game": dict, "observations": dict,
+DESIGN_SCHEMA: Schema = {"r_th": NUMBER, "solver": str, "penalty": str, "sensor_costs": list}
+SIMULATION_SCHEMA: Schema = {"rollouts": int, "seed": int}
+TOP_SCHEMA: Schema = {"name": str, "scenario": dict, "game": dict, "observations": dict,
               "prior": dict, "regularization": dict, "design": dict, "simulation": dict}
-GAME_SCHEMA = {"file": str, "horizon": int, "state_dims": list, "control_dims": list,
+GAME_SCHEMA: Schema = {"file": str, "horizon": int, "state_dims": list, "control_dims": list,
                "A": list, "B": list, "Q": list, "q": list, "R": list, "r": list, "W": list,
                "c": list, "S": list, "drift": list, "dt": NUMBER}
-OBS_SCHEMA = {"file": str, "C": list, "V": list, "groups": list, "names": list,
+OBS_SCHEMA: Schema = {"file": str, "C": list, "V": list, "groups": list, "names": list,
               "sensor_targets": list}
-PRIOR_SCHEMA = {"file": str, "mean": list, "cov": list}
+PRIOR_SCHEMA: Schema = {"file": str, "mean": list, "cov": list}
 
 
 def regularization_from_table(table: dict, where: str = "regularization", sensor_targets=None):
@@ -147,6 +149,7 @@ def regularization_from_table(table: dict, where: str = "regularization", sensor
         allowed = {"kind", "value"}
         if "value" not in table:
             raise ScenarioError(f"'{where}' of kind constant needs 'value'")
+        reg: Regularization
         try:
             reg = ConstantRegularization(table["value"])
         except SparseLQGError as exc:

@@ -14,7 +14,7 @@ from collections.abc import Collection, Iterable, Iterator, Mapping
 
 from ..errors import ScenarioError, SparseLQGError
 
-__all__ = ["NUMBER", "check_table", "keyed", "prefixed", "type_name"]
+__all__ = ["NUMBER", "Schema", "check_table", "keyed", "prefixed", "type_name"]
 
 #: The TOML types of a number (a bool is refused apart, though Python counts it an int).
 NUMBER = (int, float)
@@ -60,7 +60,11 @@ def type_name(types: type | tuple[type, ...]) -> str:
     return " or ".join(dict.fromkeys(names.get(t, t.__name__) for t in types))
 
 
-def check_table(where: str, table: object, schema: Mapping[str, type | tuple[type, ...] | None],
+#: A table's keys and the type (or types; None: any) of each one's value.
+Schema = Mapping[str, type | tuple[type, ...] | None]
+
+
+def check_table(where: str, table: object, schema: Schema,
                 required: Iterable[str] = ()) -> None:
     """Every key known, every value of its type (bool is not a number)."""
     if not isinstance(table, dict):
