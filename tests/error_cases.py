@@ -629,7 +629,7 @@ CASES = [
     Case("sweep-unknown-key", "sweep file", "seed instead of seeds",
          sweep('scenario = "formation"\nseed = [0]\n'), ScenarioError,
          "{tmp}/sweep.toml: unknown key 'seed' (allowed: scenario, rollouts, seeds, solver, "
-         "penalty, r_th, regularization, overrides, grid)"),
+         "penalty, r_th, regularization, linearization, noise_scale, overrides, grid)"),
     Case("sweep-r_th-type", "sweep file", "r_th = \"high\"",
          sweep('scenario = "formation"\nr_th = "high"\n'), ScenarioError,
          "{tmp}/sweep.toml: 'r_th' must be a number, got 'high'"),
@@ -697,7 +697,8 @@ CLI_CASES = [
             "(formation, swarm, highway_merge, pursuit_evasion) nor a file"),
     CliCase("cli-sweep-key", "sweep a file with an unknown key", ("sweep", "sw.toml"),
             "sparselqg: error: sw.toml: unknown key 'rollout' (allowed: scenario, rollouts, "
-            "seeds, solver, penalty, r_th, regularization, overrides, grid)",
+            "seeds, solver, penalty, r_th, regularization, linearization, noise_scale, "
+            "overrides, grid)",
             write("sw.toml", 'scenario = "formation"\nrollout = 5\n')),
     CliCase("cli-sweep-workers", "sweep --workers 0", ("sweep", "sw.toml", "--workers", "0"),
             "sparselqg: error: argument --workers: expected a positive integer, got 0"),
