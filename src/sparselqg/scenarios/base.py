@@ -23,7 +23,6 @@ from ..problem import Problem
 
 __all__ = [
     "Scenario",
-    "Costs",
     "check_parameters",
     "check_robot_horizon",
     "check_squares",
