@@ -145,6 +145,15 @@ def test_a_schedule_takes_constant_observations_over_the_strategy():
             assert got.shape == (9, 3)
 
 
+def test_a_trajectory_figure_of_no_case_says_so():
+    pytest.importorskip("matplotlib")
+    from sparselqg.studies.plots import plot_trajectories
+
+    with pytest.raises(DimensionError) as info:       # was a ZeroDivisionError
+        plot_trajectories({}, np.zeros((3, 2)))
+    assert str(info.value) == "cases is empty: give at least one case's rollouts to draw"
+
+
 # ---------------------------------------------------------------- a user's checker
 
 USER_SCRIPT = '''

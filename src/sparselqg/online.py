@@ -60,10 +60,10 @@ from __future__ import annotations
 import numbers
 import os
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from ._checks import as_float_array, check_finite, offsets
 from .errors import DimensionError, SparseLQGError
@@ -102,8 +102,8 @@ class LinearModel(FeedbackModel):
             observations = observations.over(game.horizon)
         self.C = observations.C[agent]
         V = getattr(observations, "V", None)
-        self.V = None if V is None else V[agent]
-        self.W = getattr(game, "W", None)
+        self.V: NDArray[np.float64] | None = None if V is None else V[agent]
+        self.W: NDArray[np.float64] | None = getattr(game, "W", None)
 
     def predict(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Eq. prior_x_update."""
@@ -120,13 +120,35 @@ class LinearModel(FeedbackModel):
         return self.C[t]
 
     def sensor_noise(self, t: int) -> np.ndarray:
+        assert self.V is not None, "relinearize=True refuses a model without V first"
         return self.V[t]
 
     def process_noise(self, t: int) -> np.ndarray:
+        assert self.W is not None, "relinearize=True refuses a model without W first"
         return self.W[t]
 
 
-def filter_step(model: Any, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarray,
+class AgentModel(Protocol):
+    """What an agent's model does (:class:`LinearModel`, or a registered kind's,
+    :func:`register_model`): the feedback, the prediction, the innovation and, for
+    ``relinearize``, the Jacobians and noises."""
+
+    def control(self, t: int, x: np.ndarray) -> np.ndarray: ...
+
+    def predict(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray: ...
+
+    def innovation(self, t: int, y: np.ndarray, prior: np.ndarray) -> np.ndarray: ...
+
+    def dynamics_jacobian(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray: ...
+
+    def sensor_jacobian(self, t: int, x: np.ndarray) -> np.ndarray: ...
+
+    def sensor_noise(self, t: int) -> np.ndarray: ...
+
+    def process_noise(self, t: int) -> np.ndarray: ...
+
+
+def filter_step(model: AgentModel, t: int, prior: np.ndarray, y: np.ndarray, gain: np.ndarray,
                 columns: np.ndarray, horizon: int) -> tuple[np.ndarray, Any, Any]:
     """One step of agent i's filter (Algorithm 1) on a batch of priors ``(..., n)``:
 
@@ -158,7 +180,7 @@ def filter_step(model: Any, t: int, prior: np.ndarray, y: np.ndarray, gain: np.n
 
 
 #: A model of an agent: ``make(strategy, game, observations, agent[, gate])``.
-ModelMaker = Callable[..., FeedbackModel]
+ModelMaker = Callable[..., AgentModel]
 
 #: The agents' models of the kinds of game registered (:func:`register_model`), by
 #: the game's class.
@@ -179,7 +201,7 @@ def _registered_model(game: Any) -> ModelMaker | None:
     return next((_MODELS[kind] for kind in type(game).__mro__ if kind in _MODELS), None)
 
 
-def _is_integer(value) -> bool:
+def _is_integer(value: object) -> bool:
     """An int or numpy integer, not a bool (True is not agent 1) nor a float."""
     return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
 
@@ -294,8 +316,9 @@ class AgentEstimator:
             raise SparseLQGError("gate: only an agent of a nonlinear game's design has a gate "
                                  "(a linear game's innovations are never gated)")
         gated = () if gate is None else (gate,)
-        self.model = (LinearModel(game, strategy, observations, self.agent) if make is None
-                      else make(strategy, game, observations, self.agent, *gated))
+        self.model: AgentModel = (
+            LinearModel(game, strategy, observations, self.agent) if make is None
+            else make(strategy, game, observations, self.agent, *gated))
         p = int(sum(self.groups))
         self.K = (np.zeros((self.horizon + 1, n, p)) if relinearize
                   else np.asarray(design.K[agent]))
@@ -355,7 +378,7 @@ class AgentEstimator:
         """(T+1, n, n) the online posterior covariances so far (``relinearize`` only)."""
         return self._online.Sigma_post
 
-    def _check_step(self, t) -> int:
+    def _check_step(self, t: int) -> int:
         """``t`` as a step 0..T, or an error naming the agent (t=-1 is no step: an
         index from the end would read step T's schedule)."""
         if not _is_integer(t):
@@ -366,7 +389,7 @@ class AgentEstimator:
                                  f"0..{self.horizon} (horizon T = {self.horizon})")
         return int(t)
 
-    def _check_sensors(self, t: int, sensors, scheduled: list[int]) -> None:
+    def _check_sensors(self, t: int, sensors: ArrayLike, scheduled: list[int]) -> None:
         """The sensors a step's rows come from: integers, each once, exactly the
         scheduled ones."""
         where = f"agent {self.agent} at t={t}"
@@ -447,8 +470,8 @@ class _OnlineLasso:
     :mod:`sparselqg.gains`, :func:`sparselqg.covariance.update_dense`) on the agent's
     own n × n covariance, its sensors linearised at its prior."""
 
-    def __init__(self, estimator: AgentEstimator, design, strategy, observations, prior_cov,
-                 regularization):
+    def __init__(self, estimator: AgentEstimator, design: Any, strategy: Any,
+                 observations: Any, prior_cov: ArrayLike | None, regularization: Any) -> None:
         from .regularization import schedule
 
         self.estimator = estimator
@@ -476,7 +499,9 @@ class _OnlineLasso:
                       if hasattr(observations, "linearize") else observations)
             self.lam = schedule(regularization, lq_strategy, linear)[estimator.agent]
         self.r_th = float(design.r_th)
-        self.C = self.decided = None
+        self.C: NDArray[np.float64] | None = None       # step t's linearised sensors
+        self.V: NDArray[np.float64] | None = None
+        self.decided: int | None = None
 
     def decide(self, t: int, prior: np.ndarray) -> None:
         """Step t's gain and sensors from the prior covariance and the prior estimate

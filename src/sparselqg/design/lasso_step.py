@@ -130,13 +130,15 @@ def _lasso_step(engine: Engine, solve_native: bool, Sigma_prior: np.ndarray, C: 
             step.condition, np.flatnonzero(step.pending)
     from .._compiled import StepBuffers
 
+    assert rings is not None, "the compiled step has its rings (lasso_chooser makes them)"
     (k, n_groups), n, p = lam.shape, Sigma_prior.shape[1], C.shape[1]
     buffers = StepBuffers(np.empty((k, n, p)), np.empty((k, p, p)), np.empty((k, n, p)),
                           np.empty((k, n_groups)), np.empty((k, n_groups)),
                           np.empty(k, dtype=np.int64), np.empty(k))
     lasso_batch = compiled().lasso_batch
 
-    def agents(lo, hi, ring):           # first-axis slices: C-contiguous views, no copies
+    def agents(lo: int, hi: int, ring: Any) -> Callable[[], Any]:
+        # first-axis slices: C-contiguous views, no copies
         return lambda: lasso_batch(Sigma_prior[lo:hi], C[lo:hi], V[lo:hi], lam[lo:hi],
                                    batch.sizes, solve_native, KKT_TOL, MAX_ITER, ring,
                                    StepBuffers(*(b[lo:hi] for b in buffers)),

@@ -25,8 +25,10 @@ import os
 import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .._optional import require
 
@@ -41,6 +43,10 @@ from matplotlib.patches import Patch  # noqa: E402
 
 from ..errors import DimensionError  # noqa: E402
 from .outputs import atomic_write_bytes  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.artist import Artist
+    from matplotlib.typing import ColorType, LineStyleType, RcKeyType
 
 __all__ = [
     "pareto_front",
@@ -62,7 +68,7 @@ LABEL_RADII = (4.0, 10.0, 18.0, 30.0)
 LABEL_DIRECTIONS = ((1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1))
 
 # Sizes for figures printed at page or column width: nothing below 7 pt.
-STYLE = {
+STYLE: dict[RcKeyType, Any] = {
     "font.size": 8,
     "axes.titlesize": 8,
     "axes.labelsize": 8,
@@ -77,7 +83,7 @@ STYLE = {
 }
 
 
-def series_colors(count: int) -> list:
+def series_colors(count: int) -> list[ColorType]:
     """``count`` distinct colours, from matplotlib's tab10 (tab20 beyond ten)."""
     cmap = matplotlib.colormaps["tab10" if count <= 10 else "tab20"]
     return [cmap(k % cmap.N) for k in range(count)]
@@ -96,7 +102,7 @@ def drawn(text: str) -> str:
     return text
 
 
-def _legend_below(fig: Figure, handles: list) -> None:
+def _legend_below(fig: Figure, handles: Sequence[Artist]) -> None:
     """The legend under the axes, in as many columns as fit the figure's width
     (one row where they all fit): never wider than the figure, so never clipped."""
     renderer = FigureCanvasAgg(fig).get_renderer()
@@ -108,7 +114,7 @@ def _legend_below(fig: Figure, handles: list) -> None:
         legend.remove()
 
 
-def finish_figure(fig: Figure, stem: str | os.PathLike | None) -> Figure:
+def finish_figure(fig: Figure, stem: str | os.PathLike[str] | None) -> Figure:
     """``fig``, written to ``<stem>.png`` and ``<stem>.pdf`` first when ``stem`` is
     given (called inside the style's context: the PDF reads its font type there)."""
     if stem is not None:
@@ -116,7 +122,7 @@ def finish_figure(fig: Figure, stem: str | os.PathLike | None) -> Figure:
     return fig
 
 
-def _save(fig: Figure, stem: str | os.PathLike) -> None:
+def _save(fig: Figure, stem: str | os.PathLike[str]) -> None:
     """Write ``fig`` to ``<stem>.png`` and ``<stem>.pdf`` atomically.
 
     ``stem`` is the output path without suffix; the suffixes are appended (so a
@@ -133,7 +139,8 @@ def _save(fig: Figure, stem: str | os.PathLike) -> None:
         atomic_write_bytes(stem.parent / f"{stem.name}.{fmt}", buffer.getvalue())
 
 
-def _points(usage, cost, **per_point):
+def _points(usage: ArrayLike, cost: ArrayLike, **per_point: Sequence[object] | None,
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Checked 1-D arrays of sensor usage and cost, with one entry of every given
     ``per_point`` sequence (None: not given) per point."""
     usage = np.asarray(usage, dtype=float)
@@ -169,7 +176,7 @@ def _used_runs(used: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), (stops - starts).tolist(), strict=True))
 
 
-def _shown_agents(agents, n_agents: int) -> list[int]:
+def _shown_agents(agents: Sequence[int] | None, n_agents: int) -> list[int]:
     """The agents of :func:`plot_sensor_usage`'s rows, each one of the ``n_agents``."""
     if agents is None:
         return list(range(n_agents))
@@ -186,7 +193,7 @@ def _shown_agents(agents, n_agents: int) -> list[int]:
     return agents
 
 
-def pareto_front(usage: Sequence[float], cost: Sequence[float]) -> np.ndarray:
+def pareto_front(usage: ArrayLike, cost: ArrayLike) -> NDArray[np.int_]:
     """Indices of the points that no other point dominates, minimising both.
 
     Point a dominates point b when ``usage[a] <= usage[b]`` and
@@ -223,12 +230,23 @@ def pareto_front(usage: Sequence[float], cost: Sequence[float]) -> np.ndarray:
     return np.array(front, dtype=int)
 
 
+class UsageDesign(Protocol):
+    """What :func:`plot_sensor_usage` reads of a design (an
+    :class:`~sparselqg.EstimatorDesign`): its sensors used and covariance norms."""
+
+    @property
+    def used(self) -> Sequence[ArrayLike]: ...         # N × (T+1, P_i) bool
+
+    @property
+    def norm_post(self) -> ArrayLike: ...              # (N, T+1)
+
+
 def plot_sensor_usage(
-    cases: Mapping[str, object],
+    cases: Mapping[str, UsageDesign],
     sensor_names: Sequence[Sequence[str]],
     agent_names: Sequence[str],
     dt: float,
-    stem: str | os.PathLike | None = None,
+    stem: str | os.PathLike[str] | None = None,
     agents: Sequence[int] | None = None,
 ) -> Figure:
     """The paper's Fig. 2: which sensors each agent uses, and its covariance norm.
@@ -274,8 +292,8 @@ def plot_sensor_usage(
             height_ratios += [0.35 + 0.2 * len(sensor_names[i]), 1.4]
         fig = Figure(figsize=(PAGE_WIDTH_IN, 0.45 + sum(height_ratios)), layout="constrained")
         grid = fig.add_gridspec(len(height_ratios), len(designs), height_ratios=height_ratios)
-        norm_axis_of_agent: dict = {}  # the first column's, shared along the row
-        time_axis = None  # every panel shares the first one's time axis
+        norm_axis_of_agent: dict[int, Axes] = {}  # the first column's, shared along the row
+        time_axis: Axes | None = None  # every panel shares the first one's time axis
         for col, (case, design) in enumerate(cases.items()):
             for row, i in enumerate(agents):
                 lane_ax = fig.add_subplot(grid[2 * row, col], sharex=time_axis)
@@ -295,7 +313,7 @@ def plot_sensor_usage(
                     lane_ax.set_ylabel(f"{agent_names[i]}\nsensors")
                 _norm_panel(norm_ax, time, np.asarray(design.norm_post)[i], dt,
                             agent_names[i] if col == 0 else None, row == len(agents) - 1)
-        handles = [
+        handles: list[Artist] = [
             Patch(color=color_of[name], label=f"sensor {drawn(name)} used")
             for name in unique_names
         ]
@@ -310,7 +328,7 @@ def plot_sensor_usage(
         return finish_figure(fig, stem)
 
 
-def _common_steps(cases: Mapping[str, object], sensor_names: Sequence[Sequence[str]],
+def _common_steps(cases: Mapping[str, UsageDesign], sensor_names: Sequence[Sequence[str]],
                   agent_names: Sequence[str]) -> int:
     """T+1, the same for every design, after checking one entry per agent everywhere."""
     for case, design in cases.items():
@@ -325,7 +343,8 @@ def _common_steps(cases: Mapping[str, object], sensor_names: Sequence[Sequence[s
     return steps.pop()
 
 
-def _sensor_lanes(ax: Axes, used: np.ndarray, names: Sequence[str], color_of: dict,
+def _sensor_lanes(ax: Axes, used: NDArray[np.bool_], names: Sequence[str],
+                  color_of: dict[str, ColorType],
                   dt: float) -> None:
     """One agent's lanes: a bar at every step a sensor is used, its usage on the tick."""
     n_sensors = used.shape[1]
@@ -373,7 +392,7 @@ def plot_adaptive_lambda(
     dt: float,
     L1: float,
     L2: float,
-    stem: str | os.PathLike | None = None,
+    stem: str | os.PathLike[str] | None = None,
 ) -> Figure:
     """The paper's Fig. 3: control-adaptive regularisation and the Nash gains behind it.
 
@@ -480,8 +499,8 @@ def plot_adaptive_lambda(
 
 def plot_trajectories(
     cases: Mapping[str, Mapping[str, np.ndarray]],
-    reference: np.ndarray,
-    stem: str | os.PathLike | None = None,
+    reference: ArrayLike,
+    stem: str | os.PathLike[str] | None = None,
     robot_names: Sequence[str] | None = None,
 ) -> Figure:
     """The paper's Fig. 4: the robots' paths under each regularisation.
@@ -514,6 +533,8 @@ def plot_trajectories(
     if reference.ndim != 2 or reference.shape[1] != 2:
         raise DimensionError(f"reference must be (T+1, 2), got {reference.shape}")
     n_cases = len(cases)
+    if not n_cases:
+        raise DimensionError("cases is empty: give at least one case's rollouts to draw")
     ncols = math.ceil(math.sqrt(n_cases))
     nrows = math.ceil(n_cases / ncols)
 
@@ -553,7 +574,9 @@ def plot_trajectories(
                 ax.set_xlabel("x [m]")
             if ax.get_subplotspec().is_first_col():
                 ax.set_ylabel("y [m]")
-        handles = [Line2D([], [], color=colors[j], label=names[j]) for j in range(n_robots)]
+        # the last case's robots (set in the loop over the cases, of which there is one)
+        handles = [Line2D([], [], color=colors[j], label=names[j])  # type: ignore[possibly-undefined]
+                   for j in range(n_robots)]  # type: ignore[possibly-undefined]
         handles += [
             Line2D([], [], color="0.3", lw=1.1, label="rollout 0"),
             Line2D(
@@ -573,10 +596,10 @@ def plot_trajectories(
 
 
 def plot_tradeoff(
-    usage: Sequence[float],
-    cost: Sequence[float],
+    usage: ArrayLike,
+    cost: ArrayLike,
     labels: Sequence[str] | None = None,
-    stem: str | os.PathLike | None = None,
+    stem: str | os.PathLike[str] | None = None,
     pareto: bool = True,
     groups: Sequence[str] | None = None,
     title: str | None = None,
@@ -655,7 +678,8 @@ def plot_tradeoff(
         return finish_figure(fig, stem)
 
 
-def _place_labels(fig: Figure, ax, usage: np.ndarray, cost: np.ndarray, labels) -> None:
+def _place_labels(fig: Figure, ax: Axes, usage: NDArray[np.float64], cost: NDArray[np.float64],
+                  labels: Sequence[str]) -> None:
     """Each point's label at the nearest of :data:`LABEL_RADII` × :data:`LABEL_DIRECTIONS`
     where it overlaps no label placed before and stays inside the figure (a line to
     its point from afar); a label with no such place is left out, and the axes say
@@ -664,7 +688,8 @@ def _place_labels(fig: Figure, ax, usage: np.ndarray, cost: np.ndarray, labels) 
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
     renderer = canvas.get_renderer()
-    placed, left_out = [], 0
+    placed: list[Any] = []         # the placed labels' boxes (matplotlib Bbox)
+    left_out = 0
     for k in np.argsort(cost, kind="stable"):       # the cheapest designs' labels first
         if not labels[k] or not (np.isfinite(usage[k]) and np.isfinite(cost[k])):
             continue
@@ -703,15 +728,15 @@ def _zoom_top(lowest: float, highest: float, zoom: float) -> tuple[float, str]:
 
 
 #: Marker and line style of each gain option in :func:`plot_comparison`.
-GAIN_STYLES = {"paper": ("o", "-"), "refit": ("^", "--")}
+GAIN_STYLES: dict[str, tuple[str, LineStyleType]] = {"paper": ("o", "-"), "refit": ("^", "--")}
 
 
 def plot_comparison(
-    usage: Sequence[float],
-    cost: Sequence[float],
+    usage: ArrayLike,
+    cost: ArrayLike,
     methods: Sequence[str],
     gains: Sequence[str],
-    stem: str | os.PathLike | None = None,
+    stem: str | os.PathLike[str] | None = None,
     zoom: float = 1.25,
 ) -> Figure:
     """Expected cost against sensor usage for many methods, with Pareto fronts.
@@ -782,7 +807,8 @@ def plot_comparison(
         if top > lowest:                    # else all costs are equal: matplotlib's limits
             axes[1].set_ylim(lowest - 0.05 * (top - lowest), top + 0.05 * (top - lowest))
         axes[1].set_title(f"(b) {title}", loc="left")
-        handles = [Patch(color=color_of[name], label=name) for name in method_names]
+        handles: list[Artist] = [Patch(color=color_of[name], label=name)
+                                 for name in method_names]
         handles += [Line2D([], [], color="0.3", marker=GAIN_STYLES[g][0],
                            linestyle=GAIN_STYLES[g][1], markerfacecolor="none" if g == "refit"
                            else "0.3", label=f"{g} gains") for g in GAIN_STYLES
