@@ -22,17 +22,38 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ScenarioError, ScenarioWarning, SparseLQGError
 from ..regularization import ConstantRegularization, ControlAdaptiveRegularization, number_label
 from .outputs import atomic_write_text, write_json
-from .tables import NUMBER, check_table
+from .tables import NUMBER, Schema, check_table
+
+if TYPE_CHECKING:      # for the annotations only: the nonlinear package needs JAX
+    from matplotlib.figure import Figure
+
+    from ..nonlinear import (
+        Consistency,
+        ILQResult,
+        NonlinearDesign,
+        NonlinearGame,
+        NonlinearMonteCarlo,
+        NonlinearObservations,
+    )
+    from ..nonlinear.closed_loop import NonlinearModel
+    from ..nonlinear.scenarios import NonlinearScenario
+
+#: The regularisations of the cases of a ``[sensing]`` table.
+CaseRegularization = ConstantRegularization | ControlAdaptiveRegularization
 
 __all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS", "SensingSetup",
            "sensing_setup", "run_sensing", "sensing_claims", "summary_lines", "peers",
@@ -43,7 +64,7 @@ SOLVER_KEYS = ("max_iterations", "tolerance", "trust_region", "max_halvings", "r
                "damping")
 
 
-def build_nonlinear_scenario(section: dict):
+def build_nonlinear_scenario(section: dict[str, Any]) -> NonlinearScenario:
     """The scenario named by a ``[nonlinear]`` section (its other keys: parameters)."""
     from ..nonlinear import scenarios as ns
     params = dict(section)
@@ -80,10 +101,10 @@ def not_converged_warning(name: str, reason: str, sensing: bool) -> str:
                    "of the paper's claims" if sensing else "")
 
 
-def run_nonlinear(document: dict, out) -> dict:
+def run_nonlinear(document: dict[str, Any], out: str | os.PathLike[str]) -> dict[str, Any]:
     """Solve (or run receding horizon), certify, write summary.json and trajectory.png;
     with a ``[sensing]`` table, the sparse estimation experiment too (:func:`run_sensing`)."""
-    from ..nonlinear import receding_horizon, solve_ilq_game
+    from ..nonlinear import Certificate, receding_horizon, solve_ilq_game
     section = document.get("nonlinear")
     if not isinstance(section, dict):
         raise ScenarioError("a nonlinear scenario file needs a [nonlinear] table")
@@ -103,7 +124,8 @@ def run_nonlinear(document: dict, out) -> dict:
     if not result.converged:
         warnings.warn(not_converged_warning(scenario.name, result.reason, setup is not None),
                       ScenarioWarning, stacklevel=2)
-    summary = {"scenario": scenario.name, "params": scenario.params,
+    assert isinstance(result.certificate, Certificate), "asked for with certify=True"
+    summary: dict[str, Any] = {"scenario": scenario.name, "params": scenario.params,
                "converged": result.converged, "reason": result.reason,
                "iterations": result.iterations, "costs": result.costs.tolist(),
                "regularized": result.regularized,
@@ -128,14 +150,14 @@ def run_nonlinear(document: dict, out) -> dict:
 # ----------------------------------------------------------------------------- [sensing]
 
 #: The ``[sensing]`` table's keys and their types (docs/nonlinear_estimation.md).
-SENSING_SCHEMA = {"gps_sigma": NUMBER, "odometry_sigma": NUMBER, "range_sigma": NUMBER,
+SENSING_SCHEMA: Schema = {"gps_sigma": NUMBER, "odometry_sigma": NUMBER, "range_sigma": NUMBER,
                   "bearing_sigma": NUMBER, "process_std": dict, "prior_std": dict,
                   "lambdas": list, "adaptive": dict, "rollouts": int, "seed": int,
                   "r_th": NUMBER, "penalty": str, "noise_scales": list, "sweep_rollouts": int,
                   "agent_names": list, "peer_rollouts": int}
 #: Standard deviations per kind of vehicle state component.
-STD_SCHEMA = {"position": NUMBER, "heading": NUMBER, "speed": NUMBER, "other": NUMBER}
-SENSING_DEFAULTS = dict(
+STD_SCHEMA: Schema = {"position": NUMBER, "heading": NUMBER, "speed": NUMBER, "other": NUMBER}
+SENSING_DEFAULTS: dict[str, Any] = dict(
     gps_sigma=0.5, odometry_sigma=0.1, range_sigma=0.2, bearing_sigma=0.02,
     process_std=dict(position=0.02, heading=0.005, speed=0.02, other=0.005),
     prior_std=dict(position=0.5, heading=0.05, speed=0.1, other=0.02),
@@ -153,10 +175,10 @@ END_FRACTION = 0.1
 class Vehicle:
     """One agent's state indices: position (x, y), heading, speed, the others."""
 
-    position: tuple
+    position: tuple[int, int]
     heading: int
     speed: int
-    other: tuple
+    other: tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -164,17 +186,17 @@ class SensingSetup:
     """Everything :func:`run_sensing` needs, checked: the game with its process noise,
     the sensors, the prior, the cases and the Monte Carlo settings."""
 
-    scenario: object
-    game: object
-    sensing: object
-    targets: list
-    prior_cov: np.ndarray
-    cases: dict
-    agent_names: tuple
-    settings: dict
+    scenario: NonlinearScenario
+    game: NonlinearGame
+    sensing: NonlinearObservations
+    targets: list[list[int]]
+    prior_cov: NDArray[np.float64]
+    cases: dict[str, CaseRegularization]
+    agent_names: tuple[str, ...]
+    settings: dict[str, Any]
 
 
-def vehicles(game) -> list[Vehicle]:
+def vehicles(game: NonlinearGame) -> list[Vehicle]:
     """Every agent's :class:`Vehicle` from its state slice [px, py, θ, ..., v]."""
     out = []
     for i, s in enumerate(game.state_slices):
@@ -186,7 +208,7 @@ def vehicles(game) -> list[Vehicle]:
     return out
 
 
-def vehicle_noise(fleet: list[Vehicle], std: dict, n: int) -> np.ndarray:
+def vehicle_noise(fleet: list[Vehicle], std: dict[str, float], n: int) -> NDArray[np.float64]:
     """The (n, n) diagonal covariance with each kind of component's standard deviation."""
     variance = np.zeros(n)
     for v in fleet:
@@ -197,7 +219,8 @@ def vehicle_noise(fleet: list[Vehicle], std: dict, n: int) -> np.ndarray:
     return np.diag(variance)
 
 
-def vehicle_sensing(fleet: list[Vehicle], names, settings: dict):
+def vehicle_sensing(fleet: list[Vehicle], names: Sequence[str], settings: dict[str, Any],
+                    ) -> tuple[NonlinearObservations, list[list[int]]]:
     """Each agent's GPS, odometry and range–bearing to every other agent (named by the
     other agent), and the player each sensor observes (the adaptive rule's targets)."""
     from ..nonlinear import NonlinearObservations, gps, odometry, range_bearing
@@ -213,7 +236,7 @@ def vehicle_sensing(fleet: list[Vehicle], names, settings: dict):
     return NonlinearObservations(sensors), targets
 
 
-def _checked_settings(table) -> dict:
+def _checked_settings(table: dict[str, Any]) -> dict[str, Any]:
     """``[sensing]`` over the defaults, every key known and every number in range."""
     check_table("sensing", table, SENSING_SCHEMA)
     settings = {**SENSING_DEFAULTS, **table}
@@ -253,10 +276,11 @@ def _checked_settings(table) -> dict:
     return settings
 
 
-def _cases(settings: dict, targets) -> dict:
+def _cases(settings: dict[str, Any], targets: list[list[int]],
+           ) -> dict[str, CaseRegularization]:
     """Case label -> regularisation: each constant λ, then the adaptive rule."""
-    cases = {f"λ = {number_label(v)}": ConstantRegularization(float(v))
-             for v in settings["lambdas"]}
+    cases: dict[str, CaseRegularization] = {
+        f"λ = {number_label(v)}": ConstantRegularization(float(v)) for v in settings["lambdas"]}
     if settings["adaptive"] is not None:
         table = settings["adaptive"]
         check_table("sensing.adaptive", table, {"L1": NUMBER, "L2": NUMBER},
@@ -269,7 +293,7 @@ def _cases(settings: dict, targets) -> dict:
     return cases
 
 
-def sensing_setup(table, scenario) -> SensingSetup:
+def sensing_setup(table: dict[str, Any], scenario: NonlinearScenario) -> SensingSetup:
     """The checked experiment of a ``[sensing]`` table on ``scenario``: its game again
     with the process noise W (the nominal does not depend on it; the design does)."""
     from ..nonlinear import NonlinearGame
@@ -299,13 +323,14 @@ NOT_ASSESSED = "not assessed (the nominal did not converge)"
 class SensingCase:
     """One case of the experiment: the design, its Monte Carlo and its check."""
 
-    design: object          # NonlinearDesign
-    monte_carlo: object     # NonlinearMonteCarlo (its true trajectories x kept)
-    consistency: object     # Consistency
-    seconds: dict
+    design: NonlinearDesign
+    monte_carlo: NonlinearMonteCarlo     # its true trajectories x kept
+    consistency: Consistency
+    seconds: dict[str, float]
 
 
-def _design(setup: SensingSetup, result, regularization, linearization="statistical"):
+def _design(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
+            linearization: str = "statistical") -> NonlinearDesign:
     from ..nonlinear import design_about_nominal
     with warnings.catch_warnings():
         # said once by run_nonlinear, not once per design
@@ -317,7 +342,8 @@ def _design(setup: SensingSetup, result, regularization, linearization="statisti
                                     linearization=linearization)
 
 
-def with_noise_scaled(setup: SensingSetup, result, scale: float):
+def with_noise_scaled(setup: SensingSetup, result: ILQResult,
+                      scale: float) -> tuple[SensingSetup, ILQResult]:
     """The experiment and its nominal with every noise's standard deviation times
     ``scale``: the sensors', the prior's and the process noise W. The nominal and the
     feedback strategy do not depend on W (an LQ game's Nash gains and feedforward do not,
@@ -330,6 +356,7 @@ def with_noise_scaled(setup: SensingSetup, result, scale: float):
     from ..nash import solve_feedback_nash
     from ..nonlinear import NonlinearGame
     g, lq = setup.game, result.lq_game
+    assert g.W is not None, "sensing_setup gives the game its process noise"
     game = NonlinearGame(g.dynamics, g.stage_costs, g.terminal_costs, state_dims=g.state_dims,
                          control_dims=g.control_dims, horizon=g.horizon, W=g.W * scale**2)
     noisier = LQGame(lq.A, lq.B, list(lq.Q), list(lq.q), list(lq.R), list(lq.r),
@@ -340,7 +367,7 @@ def with_noise_scaled(setup: SensingSetup, result, scale: float):
     return scaled, replace(result, lq_game=noisier, lq_strategy=solve_feedback_nash(noisier))
 
 
-def play_case(setup: SensingSetup, result, regularization,
+def play_case(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
               linearization: str = "statistical") -> SensingCase:
     """Design about the nominal, play the closed loop, check the linearisation."""
     from ..nonlinear.closed_loop import consistency, monte_carlo
@@ -353,7 +380,8 @@ def play_case(setup: SensingSetup, result, regularization,
                        {"design": designed - began, "monte_carlo": played - designed})
 
 
-def _case_summary(setup: SensingSetup, case: SensingCase, regularization) -> dict:
+def _case_summary(setup: SensingSetup, case: SensingCase,
+                  regularization: CaseRegularization) -> dict[str, Any]:
     d, mc = case.design.design, case.monte_carlo
     from ..regularization import describe
     return {"regularization": describe(regularization), "usage": d.overall_usage(),
@@ -370,7 +398,7 @@ def _case_summary(setup: SensingSetup, case: SensingCase, regularization) -> dic
 FILTER_PEERS = {"ekf": "filterpy EKF, every sensor", "ukf": "filterpy UKF, every sensor"}
 
 
-def nees_summary(nees: np.ndarray, dof: int, level: float = 0.95) -> dict:
+def nees_summary(nees: NDArray[np.float64], dof: int, level: float = 0.95) -> dict[str, Any]:
     """Plain numbers of per-rollout NEES (R, N, T+1), each under its own predicted
     covariance: the fraction of (agent, step) whose average over the rollouts lies within
     :data:`~sparselqg.nonlinear.closed_loop.NEES_TOLERANCE` times n and in the χ² band,
@@ -391,7 +419,10 @@ def nees_summary(nees: np.ndarray, dof: int, level: float = 0.95) -> dict:
                 axis=2).mean(axis=0).tolist()}
 
 
-def _peer_filter(kind: str, model, start: int, prior_mean, prior_cov):
+def _peer_filter(kind: str, model: NonlinearModel, start: int, prior_mean: NDArray[np.float64],
+                 prior_cov: NDArray[np.float64],
+                 ) -> tuple[Any, Callable[[int, NDArray[np.float64]], None],
+                            Callable[[int, NDArray[np.float64]], None]]:
     """Agent ``model.agent``'s filterpy filter (``kind`` "ekf" or "ukf") on every one of
     its sensors, with ``update(t, y)`` and ``predict(t, u)`` in the closed loop's terms
     (innovation angle rows wrapped; the UKF's mean of angles circular)."""
@@ -403,16 +434,17 @@ def _peer_filter(kind: str, model, start: int, prior_mean, prior_cov):
     angles = np.zeros(V.shape[0], dtype=bool)
     angles[list(sensing.angle_rows(agent))] = True
 
-    def residual(a, b):
+    def residual(a: ArrayLike, b: NDArray[np.float64]) -> NDArray[np.float64]:
         d = np.asarray(a, dtype=float) - b
         return np.where(angles, wrap_angle(d), d)
 
-    def angle_mean(sigmas, weights):
+    def angle_mean(sigmas: NDArray[np.float64], weights: NDArray[np.float64],
+                   ) -> NDArray[np.float64]:
         plain = weights @ sigmas
         circular = np.arctan2(weights @ np.sin(sigmas), weights @ np.cos(sigmas))
         return np.where(angles, circular, plain)
 
-    def measure(x, t):
+    def measure(x: NDArray[np.float64], t: int) -> NDArray[np.float64]:
         return sensing.measure(agent, x, start + t)
     if kind == "ukf":
         flt = UnscentedKalmanFilter(n, V.shape[0], 1.0, hx=measure,
@@ -420,19 +452,19 @@ def _peer_filter(kind: str, model, start: int, prior_mean, prior_cov):
                                     points=MerweScaledSigmaPoints(n, 1.0, 2.0, 0.0),
                                     residual_z=residual, z_mean_fn=angle_mean)
 
-        def update(t, y):
+        def update(t: int, y: NDArray[np.float64]) -> None:
             flt.update(y, t=t)
 
-        def predict(t, u):
+        def predict(t: int, u: NDArray[np.float64]) -> None:
             flt.predict(t=t, u=u)
     else:
         flt = ExtendedKalmanFilter(n, V.shape[0])
 
-        def update(t, y):
+        def update(t: int, y: NDArray[np.float64]) -> None:
             flt.update(y, lambda x: model.sensor_jacobian(t, x), lambda x: measure(x, t),
                        residual=residual)
 
-        def predict(t, u):
+        def predict(t: int, u: NDArray[np.float64]) -> None:
             F = model.dynamics_jacobian(t, flt.x, u)
             flt.x = model.predict(t, flt.x, u)
             flt.P = F @ flt.P @ F.T + flt.Q
@@ -440,7 +472,8 @@ def _peer_filter(kind: str, model, start: int, prior_mean, prior_cov):
     return flt, update, predict
 
 
-def filter_peer(setup: SensingSetup, result, kind: str, rollouts: int, seed: int) -> dict:
+def filter_peer(setup: SensingSetup, result: ILQResult, kind: str, rollouts: int,
+                seed: int) -> dict[str, Any]:
     """The closed loop with every agent running filterpy's EKF or UKF (``kind``) on all its
     sensors at every step (no sparsity): the consistency and cost reference of the sparse
     designs. As in :func:`sparselqg.nonlinear.closed_loop.monte_carlo` each agent
@@ -492,7 +525,7 @@ def _sqrt_psd(S: np.ndarray) -> np.ndarray:
     return Q * np.sqrt(np.clip(w, 0.0, None))
 
 
-def _design_row(case: SensingCase) -> dict:
+def _design_row(case: SensingCase) -> dict[str, Any]:
     """A design's row of the peers' table (its Monte Carlo's numbers)."""
     mc, check = case.monte_carlo, case.consistency
     return {"usage": case.design.design.overall_usage(), "cost_mean": mc.mean_cost.tolist(),
@@ -502,7 +535,8 @@ def _design_row(case: SensingCase) -> dict:
             "overall_inside": check.overall, "outlying_fraction": check.outlying.tolist()}
 
 
-def peers(setup: SensingSetup, result, cases: dict) -> dict:
+def peers(setup: SensingSetup, result: ILQResult,
+          cases: dict[str, SensingCase]) -> dict[str, dict[str, Any]]:
     """The peers' table: every case's statistical design (``cases``) beside its first-order
     design (today's), and filterpy's EKF and UKF on every sensor where filterpy is
     installed and ``peer_rollouts`` > 0 (label -> row)."""
@@ -520,7 +554,7 @@ def peers(setup: SensingSetup, result, cases: dict) -> dict:
     return rows
 
 
-def run_sensing(setup: SensingSetup, result, out: Path) -> dict:
+def run_sensing(setup: SensingSetup, result: ILQResult, out: Path) -> dict[str, Any]:
     """Every case designed, played and checked; a noise sweep where asked; the figures
     and report.md written to ``out``. Returns the summary's ``sensing`` entry."""
     from ..nonlinear.closed_loop import consistency_sweep
@@ -550,7 +584,7 @@ def run_sensing(setup: SensingSetup, result, out: Path) -> dict:
 
 # ----------------------------------------------------------------------------- claims
 
-def _constant_levels(setup: SensingSetup) -> dict:
+def _constant_levels(setup: SensingSetup) -> dict[str, ArrayLike]:
     """Label -> λ of the constant cases, in increasing λ."""
     levels = {label: reg.value for label, reg in setup.cases.items()
               if isinstance(reg, ConstantRegularization)}
@@ -561,7 +595,7 @@ def _verdict(fraction: float, holds: float = 0.9, partly: float = 0.5) -> str:
     return "holds" if fraction >= holds else "partly" if fraction >= partly else "does not hold"
 
 
-def skipping_pattern(used, norm) -> tuple[float, float]:
+def skipping_pattern(used: Sequence[ArrayLike], norm: ArrayLike) -> tuple[float, float]:
     """Over agents and steps t = 1..T: the fraction of steps where an agent reads no
     sensor at which its covariance norm grows, and of those where it reads one at which
     the norm drops (against step t-1). ``used`` N × (T+1, P_i), ``norm`` (N, T+1)."""
@@ -575,7 +609,7 @@ def skipping_pattern(used, norm) -> tuple[float, float]:
             float(np.mean(drops)) if drops else float("nan"))
 
 
-def adaptive_pattern(case: SensingCase, L2: float) -> dict:
+def adaptive_pattern(case: SensingCase, L2: float) -> dict[str, float]:
     """The adaptive rule's reads over the control steps: where the player's control does
     not depend on the observed agent (λ = L2, convention 15) and where it does, split there
     at the median λ; and in the last :data:`END_FRACTION` of the horizon."""
@@ -589,14 +623,14 @@ def adaptive_pattern(case: SensingCase, L2: float) -> dict:
     low = depends & (lam <= np.median(lam[depends])) if depends.any() else depends
     end = step >= T - max(1, int(round(END_FRACTION * T)))
 
-    def rate(mask):
+    def rate(mask: NDArray[np.bool_]) -> float:
         return float(used[mask].mean()) if mask.any() else float("nan")
     return {"independent": rate(independent), "depends": rate(depends),
             "depends_low_lambda": rate(low), "depends_high_lambda": rate(depends & ~low),
             "end_of_horizon": rate(end), "before_end": rate(~end)}
 
 
-def paired_cost_difference(case: SensingCase, dense: SensingCase) -> dict:
+def paired_cost_difference(case: SensingCase, dense: SensingCase) -> dict[str, list[float]]:
     """Each player's cost minus the dense case's over the same rollouts (the same seed
     draws the same x_0 and noise): the mean difference with its standard error, and the
     relative difference of the medians (robust to a few diverging rollouts)."""
@@ -612,7 +646,7 @@ def paired_cost_difference(case: SensingCase, dense: SensingCase) -> dict:
 COSTS_LITTLE = 0.05
 
 
-def sensing_claims(setup: SensingSetup, cases: dict) -> list[dict]:
+def sensing_claims(setup: SensingSetup, cases: dict[str, SensingCase]) -> list[dict[str, str]]:
     """The paper's qualitative claims (README's reading of Fig. 2), each with a stated
     criterion, our numbers and a verdict."""
     levels = _constant_levels(setup)
@@ -621,7 +655,8 @@ def sensing_claims(setup: SensingSetup, cases: dict) -> list[dict]:
             _honesty_claim(cases)]
 
 
-def _skipping_claim(levels: dict, cases: dict) -> list[dict]:
+def _skipping_claim(levels: dict[str, ArrayLike],
+                    cases: dict[str, SensingCase]) -> list[dict[str, str]]:
     """Larger λ skips more (where there are two constant levels to compare)."""
     usage = [cases[label].design.design.overall_usage() for label in levels]
     if len(usage) < 2:
@@ -636,7 +671,7 @@ def _skipping_claim(levels: dict, cases: dict) -> list[dict]:
              else "does not hold"}]
 
 
-def _covariance_claim(cases: dict) -> list[dict]:
+def _covariance_claim(cases: dict[str, SensingCase]) -> list[dict[str, str]]:
     """The covariance grows while skipping and drops when measuring, in the design and
     in the Monte Carlo (over the cases that skip, if any)."""
     sparse = [label for label, case in cases.items() if case.design.design.overall_usage() < 1]
@@ -660,12 +695,15 @@ def _covariance_claim(cases: dict) -> list[dict]:
                  min(mc_grow, mc_drop)) + " (Monte Carlo)"}]
 
 
-def _adaptive_claims(setup: SensingSetup, cases: dict) -> list[dict]:
+def _adaptive_claims(setup: SensingSetup,
+                     cases: dict[str, SensingCase]) -> list[dict[str, str]]:
     """The adaptive rule's two claims: it measures where the control depends on the
     measured agent, and nobody measures at the end (where there is an adaptive case)."""
     if "adaptive" not in cases:
         return []
-    pattern = adaptive_pattern(cases["adaptive"], setup.cases["adaptive"].L2)
+    adaptive = setup.cases["adaptive"]
+    assert isinstance(adaptive, ControlAdaptiveRegularization), "_cases makes it so"
+    pattern = adaptive_pattern(cases["adaptive"], adaptive.L2)
     ordered = (pattern["depends_low_lambda"] >= pattern["depends_high_lambda"])
     return [{"claim": "The adaptive rule measures where the control depends on the "
                       "measured agent",
@@ -688,7 +726,8 @@ def _adaptive_claims(setup: SensingSetup, cases: dict) -> list[dict]:
              else "does not hold"}]
 
 
-def _sparse_cost_claim(levels: dict, cases: dict) -> list[dict]:
+def _sparse_cost_claim(levels: dict[str, ArrayLike],
+                       cases: dict[str, SensingCase]) -> list[dict[str, str]]:
     """Sparse sensing costs little against the case that reads every sensor (λ = 0),
     paired over the same rollouts (where there is such a case)."""
     dense = next((label for label, reg in levels.items() if np.all(np.asarray(reg) == 0)), None)
@@ -711,7 +750,7 @@ def _sparse_cost_claim(levels: dict, cases: dict) -> list[dict]:
              "numbers": "; ".join(rows), "verdict": ", ".join(verdicts)}]
 
 
-def _honesty_claim(cases: dict) -> dict:
+def _honesty_claim(cases: dict[str, SensingCase]) -> dict[str, str]:
     """The design's covariance is the error covariance: its NEES consistency."""
     checks = {label: c.consistency for label, c in cases.items()}
     return {"claim": "The design's covariance is the error covariance (the "
@@ -728,11 +767,11 @@ def _honesty_claim(cases: dict) -> dict:
                                  for label, c in checks.items())}
 
 
-def _stds(std: dict) -> str:
+def _stds(std: dict[str, float]) -> str:
     return ", ".join(f"{kind} {value:g}" for kind, value in std.items())
 
 
-def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
+def sensing_report(setup: SensingSetup, result: ILQResult, summary: dict[str, Any]) -> str:
     """report.md: the settings, one row per case, each claim with its verdict."""
     s = setup.settings
     lines = [f"# Sparse estimation about the nominal: {setup.scenario.name}", "",
@@ -788,7 +827,7 @@ def sensing_report(setup: SensingSetup, result, summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _peers_lines(setup: SensingSetup, rows: dict) -> list[str]:
+def _peers_lines(setup: SensingSetup, rows: dict[str, dict[str, Any]]) -> list[str]:
     """report.md's table of the designs and their references (:func:`peers`)."""
     lines = ["", "## Beside the peers", "",
              "Each case's statistical design (the default) and its first-order design "
@@ -812,7 +851,7 @@ def _peers_lines(setup: SensingSetup, rows: dict) -> list[str]:
     return lines
 
 
-def summary_lines(summary: dict) -> list[str]:
+def summary_lines(summary: dict[str, Any]) -> list[str]:
     """A few lines on a nonlinear run's ``summary.json`` (what ``sparselqg run`` prints):
     the nominal, and each sensing case's usage, mean costs and consistency."""
     lines = [f"{summary['scenario']}: {'converged' if summary['converged'] else 'NOT converged'} "
@@ -828,7 +867,8 @@ def summary_lines(summary: dict) -> list[str]:
 
 # ----------------------------------------------------------------------------- figures
 
-def _sensing_figures(setup: SensingSetup, result, cases: dict, out: Path) -> None:
+def _sensing_figures(setup: SensingSetup, result: ILQResult, cases: dict[str, SensingCase],
+                     out: Path) -> None:
     from .plots import plot_sensor_usage
     dt = setup.scenario.params.get("dt", 1.0)
     plot_sensor_usage({label: c.design.design for label, c in cases.items()},
@@ -838,7 +878,9 @@ def _sensing_figures(setup: SensingSetup, result, cases: dict, out: Path) -> Non
     consistency_figure(setup, cases, dt, out / "consistency")
 
 
-def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
+def sensing_events_figure(setup: SensingSetup, result: ILQResult,
+                          cases: dict[str, SensingCase],
+                          stem: str | os.PathLike[str] | None) -> Figure:
     """One panel per case: the nominal paths (dashed), rollout 0's true paths, a dot
     where an agent reads its own GPS or odometry and a line to the agent whose range and
     bearing it reads, at each step it does."""
@@ -858,7 +900,7 @@ def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
         for ax in axes[len(cases):]:
             ax.set_visible(False)
         for k, (label, case) in enumerate(cases.items()):
-            ax, x = axes[k], case.monte_carlo.x[0]
+            ax, x = axes[k], _first_rollout(case)
             for path in setup.scenario.paths.values():
                 ax.plot(path[:, 0], path[:, 1], ":", color="0.6", lw=0.7)
             for i, v in enumerate(fleet):
@@ -891,17 +933,26 @@ def sensing_events_figure(setup: SensingSetup, result, cases: dict, stem):
         return finish_figure(fig, stem)
 
 
-def _extent(nominal: np.ndarray, cases: dict, columns: list) -> tuple[float, float]:
+def _first_rollout(case: SensingCase) -> NDArray[np.float64]:
+    """(T+1, n) the true states of the case's rollout 0."""
+    x = case.monte_carlo.x
+    assert x is not None, "play_case keeps the true trajectories"
+    return x[0]
+
+
+def _extent(nominal: NDArray[np.float64], cases: dict[str, SensingCase],
+            columns: list[int]) -> tuple[float, float]:
     """The range of the agents' coordinates ``columns`` over the nominal and every case's
     rollout 0, with a margin (the lanes of a scenario reach far beyond)."""
     values = np.concatenate([nominal[:, columns].ravel(),
-                             *(c.monte_carlo.x[0][:, columns].ravel() for c in cases.values())])
+                             *(_first_rollout(c)[:, columns].ravel() for c in cases.values())])
     low, high = float(values.min()), float(values.max())
     margin = 0.1 * (high - low) + 2.0
     return low - margin, high + margin
 
 
-def consistency_figure(setup: SensingSetup, cases: dict, dt: float, stem):
+def consistency_figure(setup: SensingSetup, cases: dict[str, SensingCase], dt: float,
+                       stem: str | os.PathLike[str] | None) -> Figure:
     """One panel per case: each agent's average NEES over n at each step against the
     95 % band of a consistent estimator (shaded), log scale."""
     import matplotlib
@@ -927,7 +978,8 @@ def consistency_figure(setup: SensingSetup, cases: dict, dt: float, stem):
         return finish_figure(fig, stem)
 
 
-def _trajectory_figure(scenario, states: np.ndarray, path: Path) -> None:
+def _trajectory_figure(scenario: NonlinearScenario, states: NDArray[np.float64],
+                       path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
