@@ -76,31 +76,11 @@ def unannotated(function: Callable) -> list[str]:
     return missing
 
 
-#: Modules whose public functions are not annotated yet: the studies rewritten this
-#: session (issue 31) after the deadline for this part. Annotate one, then remove it
-#: here (:func:`test_the_pending_modules_are_still_pending` says when).
-PENDING = ("sparselqg.studies.cases", "sparselqg.studies.compare", "sparselqg.studies.engine",
-           "sparselqg.studies.experiment", "sparselqg.studies.nonlinear",
-           "sparselqg.studies.sweep")
-
-
-def gaps_by_callable() -> dict[str, list[str]]:
-    return {name: gaps for name, function in public_callables()
-            if (gaps := unannotated(function))}
-
-
 def test_every_public_callable_is_annotated():
-    missing = {name: gaps for name, gaps in gaps_by_callable().items()
-               if not name.startswith(tuple(f"{module}." for module in PENDING))}
+    missing = {name: gaps for name, function in public_callables()
+               if (gaps := unannotated(function))}
     assert not missing, "\n".join(f"{name}: {', '.join(gaps)}"
                                   for name, gaps in sorted(missing.items()))
-
-
-def test_the_pending_modules_are_still_pending():
-    missing = gaps_by_callable()
-    done = [module for module in PENDING
-            if not any(name.startswith(f"{module}.") for name in missing)]
-    assert not done, f"annotated now: remove {done} from PENDING"
 
 
 def test_the_inspection_sees_the_public_api():

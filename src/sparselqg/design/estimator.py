@@ -54,7 +54,7 @@ def design_estimator(game: LQGame | Problem, strategy: NashStrategy,
                      store: Sequence[str] = ("K", "Sigma_prior", "Sigma_post"),
                      store_stacked: bool = False,
                      penalty: Literal["paper", "whitened"] = "paper",
-                     sensor_costs: Sequence[Sequence[float]] | None = None) -> EstimatorDesign:
+                     sensor_costs: Sequence[ArrayLike] | None = None) -> EstimatorDesign:
     """Algorithm 1's estimation part: the sparse gains of every agent, offline.
 
     Parameters

@@ -15,13 +15,16 @@ Unknown keys and wrong types are errors naming the key; syntax errors name the l
 from __future__ import annotations
 
 import io
+import os
 import re
 import tomllib
 import zipfile
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .. import _files
 from .._checks import as_float_array, check_finite, check_matrix_covariance
@@ -37,7 +40,7 @@ from ..regularization import (
     sensor_targets,
 )
 from ..scenarios.base import Scenario
-from .tables import NUMBER, Schema, check_table, keyed, prefixed, type_name
+from .tables import NUMBER, Penalty, Schema, Solver, check_table, keyed, prefixed, type_name
 
 __all__ = ["RunSpec", "load_run_spec", "parse_run_spec", "builtin_scenario",
            "regularization_from_table", "run_scenario_file", "scenario_inputs", "BUILTINS",
@@ -53,18 +56,18 @@ class RunSpec:
     """Everything one run needs: the scenario and how to design and simulate."""
 
     scenario: Scenario
-    regularization: object
+    regularization: Regularization
     regularization_label: str
     r_th: float = 0.5
-    solver: str = "native"
+    solver: Solver = "native"
     rollouts: int = 1000
     seed: int = 0
     source: str = ""
-    penalty: str = "paper"
-    sensor_costs: list | None = None
+    penalty: Penalty = "paper"
+    sensor_costs: list[NDArray[np.float64]] | None = None     # checked: (P_i,) per agent
 
 
-def _builtins():
+def _builtins() -> dict[str, Any]:
     from ..scenarios.formation import formation_game
     from ..scenarios.merge import highway_merge
     from ..scenarios.pursuit import pursuit_evasion
@@ -140,7 +143,9 @@ OBS_SCHEMA: Schema = {"file": str, "C": list, "V": list, "groups": list, "names"
 PRIOR_SCHEMA: Schema = {"file": str, "mean": list, "cov": list}
 
 
-def regularization_from_table(table: dict, where: str = "regularization", sensor_targets=None):
+def regularization_from_table(table: dict[str, Any], where: str = "regularization",
+                              sensor_targets: list[list[int]] | None = None,
+                              ) -> tuple[Regularization, str]:
     """``{kind = "constant", value = 50}`` or ``{kind = "adaptive", L1, L2}``
     -> (schedule, label)."""
     check_table(where, table, REGULARIZATION_SCHEMA, required=("kind",))
@@ -175,7 +180,7 @@ def regularization_from_table(table: dict, where: str = "regularization", sensor
     return reg, label
 
 
-def _robot_pairs(table) -> dict:
+def _robot_pairs(table: object) -> dict[tuple[int, int], Any]:
     """``scenario.displacements``: keys ``"ij"`` (d^ij, robots numbered from 1) ->
     the factory's ``(i - 1, j - 1)``; anything else is refused, never half read."""
     from ..scenarios.formation import N_ROBOTS
@@ -183,7 +188,7 @@ def _robot_pairs(table) -> dict:
     if not isinstance(table, dict):
         raise ScenarioError("'scenario.displacements' must be a table such as "
                             f"{{21 = [-2.0, -2.0]}} (d^21), got {table!r}")
-    pairs = {}
+    pairs: dict[tuple[int, int], Any] = {}
     for key, value in table.items():
         if (not re.fullmatch(f"[1-{N_ROBOTS}]{{2}}", key, flags=re.ASCII)
                 or key[0] == key[1]):
@@ -193,7 +198,7 @@ def _robot_pairs(table) -> dict:
     return pairs
 
 
-def builtin_scenario(name: str, overrides: dict | None = None) -> Scenario:
+def builtin_scenario(name: str, overrides: dict[str, Any] | None = None) -> Scenario:
     """A built-in scenario by name, with keyword overrides (errors name the key)."""
     import inspect
     import warnings
@@ -237,7 +242,7 @@ NPY_MAGIC = b"\x93NUMPY"
 ZIP_MAGIC = b"PK"
 
 
-def _load_npz(base: Path, where: str, filename: str) -> dict:
+def _load_npz(base: Path, where: str, filename: str) -> dict[str, NDArray[Any]]:
     path = (base / filename).resolve()
     data = read_regular_file(path, "an .npz file", f"'{where}.file': ")
     if data.startswith(NPY_MAGIC):
@@ -270,7 +275,7 @@ def _known_array(name: str) -> bool:
     return name in NPZ_NAMES or per_agent is not None
 
 
-def _per_agent_arrays(values: dict, key: str, n_agents: int | None):
+def _per_agent_arrays(values: dict[str, Any], key: str, n_agents: int | None) -> Any:
     """``key`` as one stacked array or as ``key_0, key_1, ...`` from an .npz."""
     if key in values:
         return values[key]
@@ -281,14 +286,14 @@ def _per_agent_arrays(values: dict, key: str, n_agents: int | None):
     return items or None
 
 
-def _block_sizes(value):
+def _block_sizes(value: Any) -> Any:
     """``state_dims`` / ``control_dims`` as given: a TOML list, or an array from an
     .npz as the same nested lists (a nested list is refused by the game, never
     flattened)."""
     return value.tolist() if isinstance(value, np.ndarray) else value
 
 
-def _nesting(value) -> int:
+def _nesting(value: object) -> int:
     """How deeply a TOML array (or an .npz array) nests: 2 for a matrix."""
     if isinstance(value, np.ndarray):
         return value.ndim
@@ -296,7 +301,7 @@ def _nesting(value) -> int:
         isinstance(value, list))
 
 
-def _time_step(dt, horizon: int) -> float:
+def _time_step(dt: object, horizon: int) -> float:
     """``game.dt``: the time axis of the figures, t·dt for t = 0..T, must be finite."""
     if isinstance(dt, np.ndarray) and dt.ndim == 0:     # from an .npz
         dt = dt.item()
@@ -308,7 +313,7 @@ def _time_step(dt, horizon: int) -> float:
     return float(dt)
 
 
-def _custom_scenario(doc: dict, base: Path) -> Scenario:
+def _custom_scenario(doc: dict[str, Any], base: Path) -> Scenario:
     for table in ("game", "observations", "prior"):
         if table not in doc:
             raise ScenarioError(f"a custom scenario needs a [{table}] table")
@@ -361,8 +366,8 @@ def _custom_scenario(doc: dict, base: Path) -> Scenario:
                     sensor_targets=targets)
 
 
-def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
-                   overrides: dict | None = None) -> RunSpec:
+def parse_run_spec(doc: dict[str, Any], base: Path = Path("."), source: str = "",
+                   overrides: dict[str, Any] | None = None) -> RunSpec:
     """A :class:`RunSpec` from a parsed TOML document.
 
     ``overrides`` (from a sweep) may set scenario parameters (for a built-in
@@ -377,7 +382,7 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
     with prefixed("" if overrides else in_file):
         scenario = _scenario(doc, base, overrides)
 
-    def setting(key: str, table_name: str, default):
+    def setting(key: str, table_name: str, default: object) -> tuple[Any, str, str]:
         """(value, its key, the prefix of its errors): an override keeps its own name."""
         if key in run_keys:
             return run_keys[key], key, ""
@@ -422,7 +427,7 @@ def parse_run_spec(doc: dict, base: Path = Path("."), source: str = "",
                    sensor_costs)
 
 
-def _scenario(doc: dict, base: Path, overrides: dict) -> Scenario:
+def _scenario(doc: dict[str, Any], base: Path, overrides: dict[str, Any]) -> Scenario:
     """The document's scenario: a built-in one with overrides, or a custom game."""
     check_table("(top level)", doc, TOP_SCHEMA)
     if "scenario" not in doc:
@@ -442,7 +447,7 @@ def _scenario(doc: dict, base: Path, overrides: dict) -> Scenario:
     return builtin_scenario(name, {**table, **overrides})
 
 
-def _regularization(table: dict, scenario: Scenario):
+def _regularization(table: dict[str, Any], scenario: Scenario) -> tuple[Regularization, str]:
     """(schedule, label) of a ``[regularization]`` table for this scenario: a
     per-sensor value one per sensor; the adaptive rule given its sensors' targets
     (the scenario's, or read from C: decision 46)."""
@@ -461,7 +466,8 @@ def _regularization(table: dict, scenario: Scenario):
     return reg, label
 
 
-def _penalty(design: dict, scenario: Scenario) -> tuple[str, list | None]:
+def _penalty(design: dict[str, Any], scenario: Scenario,
+             ) -> tuple[Penalty, list[NDArray[np.float64]] | None]:
     """``design.penalty`` and ``design.sensor_costs``, checked as
     :func:`~sparselqg.design_estimator` checks them."""
     from ..design import PENALTIES, check_sensor_costs
@@ -487,7 +493,7 @@ def read_regular_file(path: Path, what: str, prefix: str = "") -> bytes:
     return _files.read_regular_file(path, what, prefix, ScenarioError)
 
 
-def read_toml(path: str | Path) -> dict:
+def read_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file; a syntax error names the file and the line.
 
     The file must be UTF-8 (TOML's rule); a UTF-8 byte order mark at its start,
@@ -508,14 +514,14 @@ def read_toml(path: str | Path) -> dict:
         raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
 
 
-def load_run_spec(path: str | Path, overrides: dict | None = None) -> RunSpec:
+def load_run_spec(path: str | Path, overrides: dict[str, Any] | None = None) -> RunSpec:
     """Read a scenario file into a :class:`RunSpec` (:func:`parse_run_spec` of its
     document)."""
     path = Path(path)
     return parse_run_spec(read_toml(path), path.parent, str(path), overrides)
 
 
-def scenario_inputs(path: str | Path) -> list[Path]:
+def scenario_inputs(path: str | os.PathLike[str]) -> list[Path]:
     """The files a run of the scenario file reads: the file and the ``.npz`` files
     that its tables name (a results folder holding one is never replaced)."""
     path = Path(path)
@@ -526,7 +532,8 @@ def scenario_inputs(path: str | Path) -> list[Path]:
     return [path, *(path.parent / name for name in named if isinstance(name, str))]
 
 
-def run_scenario_file(path, out=None, force: bool = False, show_progress: bool = True) -> Path:
+def run_scenario_file(path: str | os.PathLike[str], out: str | os.PathLike[str] | None = None,
+                      force: bool = False, show_progress: bool = True) -> Path:
     """``sparselqg run``: design, simulate and write summary.json and the figures."""
     from .engine import progress_bar
     from .experiment import run_cases, write_case_outputs

@@ -33,10 +33,13 @@ from __future__ import annotations
 import contextlib
 import os
 import warnings
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import ScenarioError, ScenarioWarning
 from ..scenarios.base import Scenario
@@ -50,6 +53,15 @@ from .engine import (
     run_tasks,
 )
 from .outputs import atomic_write_csv, atomic_write_text, results_folder
+from .tables import Penalty, Solver
+
+if TYPE_CHECKING:
+    from ..design import EstimatorDesign
+    from ..nash import NashStrategy
+    from ..observation import Observations
+
+#: A row of ``comparison.csv`` (:func:`run_compare_task`): column -> value.
+Row = dict[str, Any]
 
 __all__ = ["PAPER_LAMBDAS", "PERIODS", "PROBABILITIES", "METHODS", "USAGE_BINS",
            "DASK_MIN_TASKS", "N_LAMBDAS", "MAX_USAGE_GAP", "MAX_LAMBDAS", "CompareTask",
@@ -77,9 +89,9 @@ METHODS = ("group_lasso", "whitened_lasso", "dense", "periodic", "round_robin", 
 PARAMETER_NAMES = {"group_lasso": "λ", "whitened_lasso": "λ", "periodic": "k", "random": "p",
                    "greedy": "budget"}
 #: The group lasso's penalty form of each lasso method (decision 60).
-LASSO_PENALTIES = {"group_lasso": "paper", "whitened_lasso": "whitened"}
+LASSO_PENALTIES: dict[str, Penalty] = {"group_lasso": "paper", "whitened_lasso": "whitened"}
 #: What ``penalties`` / ``--penalty`` may say.
-PENALTY_CHOICES = {"paper": ("paper",), "whitened": ("whitened",),
+PENALTY_CHOICES: dict[str, tuple[Penalty, ...]] = {"paper": ("paper",), "whitened": ("whitened",),
                    "both": ("paper", "whitened")}
 #: Bands of overall sensor usage for the summary: (low, high], the first [0, 0.1].
 USAGE_BINS = ((0.0, 0.10), (0.10, 0.25), (0.25, 0.50), (0.50, 1.0))
@@ -99,7 +111,7 @@ JUMP_RTOL = 1e-3
 ZERO_FLOOR = 1e-18
 #: More tasks than this run on Dask unless ``workers=0``.
 DASK_MIN_TASKS = 20
-GAIN_OPTIONS = ("paper", "refit")
+GAIN_OPTIONS: tuple[Literal["paper", "refit"], ...] = ("paper", "refit")
 
 CSV_NAME = "comparison.csv"
 FIGURE_STEM = "comparison"
@@ -124,21 +136,23 @@ class CompareTask:
 class CompareSetting:
     """What every task shares: the scenario, its Nash strategy and how to evaluate."""
 
-    scenario: object
-    strategy: object
+    scenario: Scenario
+    strategy: NashStrategy
     r_th: float
-    solver: str
+    solver: Solver
     n_rollouts: int
     seed: int
-    sensor_costs: list | None = None
+    sensor_costs: Sequence[ArrayLike] | None = None
 
 
-def _largest_zero_threshold(design, observations, sensor_costs=None) -> float:
+def _largest_zero_threshold(design: EstimatorDesign, observations: Observations,
+                            sensor_costs: Sequence[ArrayLike] | None = None) -> float:
     """The largest ‖2(SM)[ρ]‖_F / c_ρ over agents, steps and sensors, from the design's
     own prior covariances (S = Σ⁻Cᵀ, M = CΣ⁻Cᵀ + V; gains module docstring; c_ρ the
     sensor's cost, which multiplies its λ, 1 where none is given)."""
     from ..gains import block_norms, group_layout, innovation
 
+    assert design.Sigma_prior is not None, "the designs of _problem and lambda_grid store it"
     largest = 0.0
     for i in range(observations.n_agents):
         starts, _ = group_layout(observations.groups[i])
@@ -149,7 +163,7 @@ def _largest_zero_threshold(design, observations, sensor_costs=None) -> float:
     return largest
 
 
-def _observations_for(scenario, penalty: str):
+def _observations_for(scenario: Scenario, penalty: Penalty) -> Observations:
     """The observations whose lasso the penalty form solves: the scenario's, or
     their whitened model (:func:`sparselqg.design.whitened_observations`)."""
     # over the game's horizon: constant observations hold one step (Observations.over)
@@ -161,7 +175,9 @@ def _observations_for(scenario, penalty: str):
     return observations
 
 
-def zero_lambda(scenario, strategy=None, penalty: str = "paper", sensor_costs=None) -> float:
+def zero_lambda(scenario: Scenario, strategy: NashStrategy | None = None,
+                penalty: Penalty = "paper",
+                sensor_costs: Sequence[ArrayLike] | None = None) -> float:
     """The smallest constant λ at which the group lasso uses no sensor at all.
 
     K = 0 is the lasso's minimiser iff ‖2(SM)[ρ]‖_F ≤ λ for every sensor ρ
@@ -206,7 +222,8 @@ def zero_lambda(scenario, strategy=None, penalty: str = "paper", sensor_costs=No
                                    _checked_costs(scenario, sensor_costs))
 
 
-def _checked_costs(scenario, sensor_costs):
+def _checked_costs(scenario: Scenario, sensor_costs: Sequence[ArrayLike] | None,
+                   ) -> list[np.ndarray] | None:
     """The sensor costs as :func:`~sparselqg.design_estimator` checks them (None: none)."""
     from ..design import check_sensor_costs
 
@@ -214,7 +231,8 @@ def _checked_costs(scenario, sensor_costs):
                                                                 scenario.observations)
 
 
-def _problem(scenario, strategy):
+def _problem(scenario: Scenario, strategy: NashStrategy | None,
+             ) -> tuple[NashStrategy, EstimatorDesign]:
     """(strategy, the design that uses no sensor, keeping its priors)."""
     from .. import schedules
     from ..nash import solve_feedback_nash
@@ -226,8 +244,9 @@ def _problem(scenario, strategy):
     return strategy, unused
 
 
-def lambda_grid(scenario, strategy=None, n: int = N_LAMBDAS,
-                penalty: str = "paper", sensor_costs=None) -> tuple[float, ...]:
+def lambda_grid(scenario: Scenario, strategy: NashStrategy | None = None, n: int = N_LAMBDAS,
+                penalty: Penalty = "paper",
+                sensor_costs: Sequence[ArrayLike] | None = None) -> tuple[float, ...]:
     """The default λ grid of ``compare``: 0 and ``n`` values log-spaced up to
     :func:`zero_lambda`, so that sensor usage spans 100 % to 0 % on any problem.
 
@@ -293,7 +312,7 @@ class UsageGap:
         return abs(self.usage_high - self.usage_low)
 
 
-def usage_gaps(lambdas, usage) -> list[UsageGap]:
+def usage_gaps(lambdas: Sequence[float], usage: Sequence[float]) -> list[UsageGap]:
     """The gaps in sensor usage of more than :data:`MAX_USAGE_GAP` between neighbouring λ.
 
     A gap is ``"open"`` while bisection can still close it; ``"jump"`` where its
@@ -335,14 +354,14 @@ def _between(low: float, high: float) -> float:
     return high / BELOW_DENSE if low == 0 else float(np.sqrt(low) * np.sqrt(high))
 
 
-def _curve(found: dict, method: str) -> tuple[list[float], list[float]]:
+def _curve(found: dict[CompareTask, list[Row]], method: str) -> tuple[list[float], list[float]]:
     """(λ increasing, usage of each) of one lasso method's tasks run so far."""
     points = sorted((task.parameter, rows[0]["sensor_usage"]) for task, rows in found.items()
                     if task.method == method)
-    return [lam for lam, _ in points], [u for _, u in points]
+    return [cast(float, lam) for lam, _ in points], [u for _, u in points]   # λ of a lasso
 
 
-def _bisections(found: dict, method: str) -> list[CompareTask]:
+def _bisections(found: dict[CompareTask, list[Row]], method: str) -> list[CompareTask]:
     """The tasks that bisect a lasso method's open gaps, the widest first, within
     :data:`MAX_LAMBDAS`: a function of the usages alone, so the same on any engine."""
     lambdas, usage = _curve(found, method)
@@ -352,9 +371,10 @@ def _bisections(found: dict, method: str) -> list[CompareTask]:
             for gap in gaps[:MAX_LAMBDAS - len(lambdas)]]
 
 
-def comparison_tasks(max_sensors: int, lambdas=PAPER_LAMBDAS, periods=PERIODS,
-                     probabilities=PROBABILITIES, *,
-                     whitened_lambdas=()) -> tuple[CompareTask, ...]:
+def comparison_tasks(max_sensors: int, lambdas: Sequence[float] = PAPER_LAMBDAS,
+                     periods: Iterable[int] = PERIODS,
+                     probabilities: Iterable[float] = PROBABILITIES, *,
+                     whitened_lambdas: Sequence[float] = ()) -> tuple[CompareTask, ...]:
     """Every method over its range of budgets, in :data:`METHODS` order.
 
     Parameters
@@ -397,7 +417,7 @@ def comparison_tasks(max_sensors: int, lambdas=PAPER_LAMBDAS, periods=PERIODS,
             *(CompareTask("greedy", b) for b in range(max_sensors + 1)))
 
 
-def _designs(task: CompareTask, setting: CompareSetting):
+def _designs(task: CompareTask, setting: CompareSetting) -> list[tuple[str, EstimatorDesign]]:
     """(gains, design) for both gain options of one task."""
     from .. import schedules
     from ..design import design_estimator
@@ -405,23 +425,26 @@ def _designs(task: CompareTask, setting: CompareSetting):
 
     sc = setting.scenario
     args = (sc.game, setting.strategy, sc.observations, sc.prior_cov)
+    # every method but dense and round_robin has its parameter (comparison_tasks):
+    # k and the budget integers, λ and p numbers
+    parameter = cast(float, task.parameter)
     if task.method in LASSO_PENALTIES:
-        paper = design_estimator(*args, ConstantRegularization(task.parameter),
+        paper = design_estimator(*args, ConstantRegularization(parameter),
                                  r_th=setting.r_th, solver=setting.solver,
                                  penalty=LASSO_PENALTIES[task.method],
                                  sensor_costs=setting.sensor_costs)
         return [("paper", paper), ("refit", schedules.refit_design(*args, paper))]
     schedule = {
         "dense": schedules.dense,
-        "periodic": lambda: schedules.periodic(task.parameter),
+        "periodic": lambda: schedules.periodic(cast(int, parameter)),
         "round_robin": schedules.round_robin,
-        "random": lambda: schedules.random(task.parameter, setting.seed),
-        "greedy": lambda: schedules.greedy(task.parameter),
+        "random": lambda: schedules.random(parameter, setting.seed),
+        "greedy": lambda: schedules.greedy(cast(int, parameter)),
     }[task.method]()
     return [(gains, schedules.schedule_design(*args, schedule, gains)) for gains in GAIN_OPTIONS]
 
 
-def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
+def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[Row]:
     """Design and evaluate one task with both gain options (on one thread:
     ``_parallel.one_core``).
 
@@ -441,7 +464,7 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
     from .metrics import mean_trace_post, overall_sensor_usage
 
     sc = setting.scenario
-    rows = []
+    rows: list[Row] = []
     with one_core():
         for gains, design in _designs(task, setting):
             exact = expected_cost(sc.game, setting.strategy, sc.observations, design,
@@ -449,7 +472,7 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
             total = simulate(sc.game, setting.strategy, sc.observations, design, sc.x0_mean,
                              sc.prior_cov, setting.n_rollouts, setting.seed,
                              keep=()).cost.sum(axis=1)
-            row = {"method": task.method,
+            row: Row = {"method": task.method,
                    "parameter": "" if task.parameter is None else task.parameter,
                    "gains": gains, "sensor_usage": overall_sensor_usage(design)}
             for i, cost in enumerate(exact):
@@ -463,14 +486,14 @@ def run_compare_task(task: CompareTask, setting: CompareSetting) -> list[dict]:
     return rows
 
 
-def _check_count(name: str, value, minimum: int) -> int:
+def _check_count(name: str, value: int, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         kind = "a positive" if minimum == 1 else "a non-negative"
         raise ScenarioError(f"{name} must be {kind} integer, got {value!r}")
     return value
 
 
-def check_lambdas(name: str, lambdas) -> tuple[float, ...]:
+def check_lambdas(name: str, lambdas: Iterable[float]) -> tuple[float, ...]:
     """A λ grid: a non-empty sequence of distinct finite numbers ≥ 0 (as floats)."""
     if isinstance(lambdas, (str, bytes)) or not hasattr(lambdas, "__iter__"):
         raise ScenarioError(f"{name} must be a sequence of numbers λ >= 0, got {lambdas!r}")
@@ -487,12 +510,15 @@ def check_lambdas(name: str, lambdas) -> tuple[float, ...]:
     return tuple(values)
 
 
-def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
-                   n_rollouts: int = 200, seed: int = 0, tasks=None, lambdas=None,
-                   penalty: str = "paper", sensor_costs=None,
+def run_comparison(scenario: Scenario, *, r_th: float = 0.5, solver: Solver = "native",
+                   n_rollouts: int = 200, seed: int = 0,
+                   tasks: Iterable[CompareTask] | None = None,
+                   lambdas: Iterable[float] | None = None,
+                   penalty: Penalty | Literal["both"] = "paper",
+                   sensor_costs: Sequence[ArrayLike] | None = None,
                    scheduler: str | None = None, workers: int | None = None,
                    show_progress: bool = False, connect_timeout: float = CONNECT_TIMEOUT,
-                   worker_timeout: float = WORKER_TIMEOUT) -> list[dict]:
+                   worker_timeout: float = WORKER_TIMEOUT) -> list[Row]:
     """Every task's rows, in task order then gain order (see :func:`run_compare_task`).
 
     Parameters
@@ -578,7 +604,7 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
         raise ScenarioError(f"--penalty must be one of {sorted(PENALTY_CHOICES)}, got "
                             f"{penalty!r}")
     sensor_costs = _checked_costs(scenario, sensor_costs)
-    refine = ()
+    refine: tuple[str, ...] = ()
     if tasks is None:
         grids = {form: (lambda_grid(scenario, strategy, penalty=form, sensor_costs=sensor_costs)
                         if lambdas is None else check_lambdas("--lambdas", lambdas))
@@ -615,15 +641,16 @@ def run_comparison(scenario, *, r_th: float = 0.5, solver: str = "native",
     return [row for task in _in_order(tasks, found, refine) for row in found[task]]
 
 
-def _run_rounds(tasks, setting, refine, *, client, show_progress: bool,
-                worker_timeout: float) -> dict:
+def _run_rounds(tasks: Sequence[CompareTask], setting: CompareSetting, refine: Sequence[str], *,
+                client: Any, show_progress: bool,
+                worker_timeout: float) -> dict[CompareTask, list[Row]]:
     """Every task's rows, then those of the bisections of the gaps in usage of the
     lasso methods ``refine`` (:func:`_bisections`), round after round until no gap
     is open: {task: rows}. In this process where ``client`` is None."""
-    found: dict = {}
+    found: dict[CompareTask, list[Row]] = {}
     pending = list(tasks)
     while pending:
-        results: dict = {}
+        results: dict[int, list[Row]] = {}
         run_tasks(run_compare_task, pending, results.__setitem__,
                   describe=lambda task: task.label, in_process=client is None, client=client,
                   shared=(setting,), lost_hint="; nothing was written: run the comparison again",
@@ -634,7 +661,8 @@ def _run_rounds(tasks, setting, refine, *, client, show_progress: bool,
     return found
 
 
-def _in_order(tasks, found: dict, refine) -> list[CompareTask]:
+def _in_order(tasks: Sequence[CompareTask], found: dict[CompareTask, list[Row]],
+              refine: Sequence[str]) -> list[CompareTask]:
     """The tasks as given, a refined lasso method's λ (its bisections too) in
     increasing order where its first task stands."""
     ordered, placed = [], set()
@@ -650,7 +678,7 @@ def _in_order(tasks, found: dict, refine) -> list[CompareTask]:
 # ----------------------------------------------------------------------------- outputs
 
 
-def _cell(value) -> str:
+def _cell(value: object) -> str:
     """A CSV cell; an undefined number (NaN: the standard error of one rollout) is empty."""
     if isinstance(value, float):
         return "" if np.isnan(value) else repr(value)
@@ -905,7 +933,7 @@ ROW_KEYS = ("method", "parameter", "gains", "sensor_usage", "expected_cost", "mc
             "mc_std_error", "mean_trace_Sigma_post")
 
 
-def _check_outputs(rows, scenario, parameters) -> None:
+def _check_outputs(rows: list[Row], scenario: Scenario, parameters: dict[str, Any]) -> None:
     """What :func:`write_comparison` reads, each missing piece named."""
     if not isinstance(parameters, dict):
         raise ScenarioError(f"parameters must be a dict with keys {PARAMETER_KEYS}, got "
@@ -929,8 +957,8 @@ def _check_outputs(rows, scenario, parameters) -> None:
                                 "rows of run_comparison")
 
 
-def write_comparison(folder: str | os.PathLike, rows: list[dict], scenario,
-                     parameters: dict) -> None:
+def write_comparison(folder: str | os.PathLike[str], rows: list[Row], scenario: Scenario,
+                     parameters: dict[str, Any]) -> None:
     """``comparison.csv``, ``comparison.png``/``.pdf`` and ``comparison.md`` in ``folder``.
 
     Parameters
@@ -990,7 +1018,8 @@ def _with_horizon(doc: dict, horizon: int, path: str) -> dict:
     return {**doc, "game": {**game, "horizon": horizon}}
 
 
-def _load(scenario: str | None, horizon: int | None):
+def _load(scenario: str | None, horizon: int | None,
+          ) -> tuple[Scenario, float, Solver, Penalty, Sequence[ArrayLike] | None]:
     """(scenario, r_th, solver, penalty, sensor_costs) of the default, a built-in name or
     a scenario file."""
     from .cases import BUILTINS, builtin_scenario, parse_run_spec, read_toml
@@ -1012,9 +1041,10 @@ def _load(scenario: str | None, horizon: int | None):
     return spec.scenario, spec.r_th, spec.solver, spec.penalty, spec.sensor_costs
 
 
-def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *,
+def compare(scenario: str | None = None, out: str | os.PathLike[str] | None = None, *,
             n_rollouts: int = 200, seed: int = 0, horizon: int | None = None,
-            lambdas=None, penalty: str | None = None, scheduler: str | None = None,
+            lambdas: Iterable[float] | None = None,
+            penalty: Penalty | Literal["both"] | None = None, scheduler: str | None = None,
             workers: int | None = None, force: bool = False, show_progress: bool = True,
             connect_timeout: float = CONNECT_TIMEOUT,
             worker_timeout: float = WORKER_TIMEOUT) -> Path:
@@ -1060,8 +1090,8 @@ def compare(scenario: str | None = None, out: str | os.PathLike | None = None, *
     out = Path(out) if out is not None else Path("sparselqg-results") / f"compare-{name}"
     from .cases import BUILTINS, scenario_inputs
 
-    is_file = scenario not in (None, *BUILTINS) and Path(scenario).is_file()
-    inputs = scenario_inputs(scenario) if is_file else ()
+    is_file = scenario is not None and scenario not in BUILTINS and Path(scenario).is_file()
+    inputs = scenario_inputs(scenario) if scenario is not None and is_file else ()
     with results_folder(out, force, command="compare", inputs=inputs) as staging:
         sc, r_th, solver, own_penalty, sensor_costs = _load(scenario, horizon)
         rows = run_comparison(sc, r_th=r_th, solver=solver, n_rollouts=n_rollouts, seed=seed,

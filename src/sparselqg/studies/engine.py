@@ -18,10 +18,19 @@ import re
 import socket
 import sys
 import time
+from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, TextIO, TypeVar
 
 from .._optional import available, require
 from .._signals import interrupts_left_to_this_process, signals_deferred
 from ..errors import SparseLQGError
+
+if TYPE_CHECKING:      # Dask is optional (the [cluster] extra): for the annotations only
+    from distributed import Client, Future
+
+#: A task of :func:`run_tasks`, and what it returns.
+Task = TypeVar("Task")
+Result = TypeVar("Result")
 
 __all__ = ["IN_PROCESS", "SCHEDULER_SCHEMES", "CONNECT_TIMEOUT", "WORKER_TIMEOUT", "run_tasks",
            "check_scheduler_address", "check_seconds", "probe_scheduler", "dask_client",
@@ -52,7 +61,7 @@ POLL_S = 0.05
 DASK_LOGGERS = ("distributed", "tornado")
 
 
-def check_scheduler_address(address, alternative: str = "") -> str:
+def check_scheduler_address(address: str, alternative: str = "") -> str:
     """``address`` if it has the form ``SCHEME://HOST:PORT`` of a Dask scheduler.
 
     ``alternative`` ends the message of a refused address, e.g. ``", or
@@ -67,7 +76,7 @@ def check_scheduler_address(address, alternative: str = "") -> str:
     return address
 
 
-def check_seconds(name: str, value) -> float:
+def check_seconds(name: str, value: float) -> float:
     """A positive, finite number of seconds (an int or a float, not a bool)."""
     if (isinstance(value, bool) or not isinstance(value, (int, float))
             or not math.isfinite(value) or value <= 0):
@@ -76,7 +85,7 @@ def check_seconds(name: str, value) -> float:
 
 
 @contextlib.contextmanager
-def _quiet_dask_logs():
+def _quiet_dask_logs() -> Iterator[None]:
     """Dask's loggers at CRITICAL, restored on exit (see :data:`DASK_LOGGERS`).
 
     Dask's configuration gives some of them (``distributed.client``) a level and
@@ -95,7 +104,7 @@ def _quiet_dask_logs():
             logger.setLevel(level)
 
 
-async def _identity(address: str, timeout: float) -> dict:
+async def _identity(address: str, timeout: float) -> Any:
     """What the server at ``address`` says it is, through Dask's own protocol (with
     the TLS settings of Dask's configuration, as a client would)."""
     require("distributed", "a Dask cluster (--scheduler)")
@@ -159,7 +168,7 @@ def probe_scheduler(address: str, timeout: float) -> None:
                              f"scheduler (it says it is {kind!r}): {advice}")
 
 
-def wait_for_a_worker(client, timeout: float = WORKER_TIMEOUT) -> None:
+def wait_for_a_worker(client: Client, timeout: float = WORKER_TIMEOUT) -> None:
     """Return when the client's cluster has a worker; warn (one line on stderr) if it
     has none yet, and refuse after ``timeout`` seconds without one."""
     if client.scheduler_info()["workers"]:
@@ -176,7 +185,7 @@ def wait_for_a_worker(client, timeout: float = WORKER_TIMEOUT) -> None:
 
 
 @contextlib.contextmanager
-def _closed_in_full(resource):
+def _closed_in_full(resource: Any) -> Iterator[Any]:
     """Yield ``resource`` (a local cluster or its client); close it on exit, with no
     signal cutting the close short (it takes effect once closed)."""
     try:
@@ -189,7 +198,7 @@ def _closed_in_full(resource):
 @contextlib.contextmanager
 def dask_client(scheduler: str | None = None, workers: int | None = None, *,
                 connect_timeout: float = CONNECT_TIMEOUT,
-                worker_timeout: float = WORKER_TIMEOUT):
+                worker_timeout: float = WORKER_TIMEOUT) -> Iterator[Client]:
     """A ``distributed.Client``: on the cluster whose scheduler is at ``scheduler``
     (``tcp://HOST:8786``, checked by :func:`check_scheduler_address`), or on a new
     ``LocalCluster`` of ``workers`` processes with one thread each (default: one
@@ -282,7 +291,7 @@ def compile_kernels() -> None:
                          ConstantRegularization(50.0), propagation=propagation)
 
 
-def at_a_terminal(stream) -> bool:
+def at_a_terminal(stream: TextIO) -> bool:
     """Whether ``stream`` is a terminal (a closed or detached one is not)."""
     try:
         return stream.isatty()
@@ -290,7 +299,7 @@ def at_a_terminal(stream) -> bool:
         return False
 
 
-def progress_bar(show: bool, **options):
+def progress_bar(show: bool, **options: Any) -> Any:
     """A tqdm progress bar on stderr (``options`` as for tqdm), where ``show`` and
     where someone watches it: at a terminal, or in a notebook (tqdm's widget). A
     log file or a pipe gets none of its carriage-return frames."""
@@ -319,7 +328,7 @@ def task_error(exc: Exception, task: str) -> Exception:
     return RuntimeError(f"{task} failed: {_first_line(exc)}")
 
 
-def _task_failure(exc: Exception, task: str, client, lost_hint: str) -> Exception:
+def _task_failure(exc: Exception, task: str, client: Client, lost_hint: str) -> Exception:
     """The one error that says which task failed on a cluster, and why."""
     from distributed import KilledWorker
     from distributed.comm import CommClosedError
@@ -334,7 +343,7 @@ def _task_failure(exc: Exception, task: str, client, lost_hint: str) -> Exceptio
     return task_error(exc, task)
 
 
-def _has_workers(client) -> bool:
+def _has_workers(client: Client) -> bool:
     """Whether the client's cluster has a worker (True while the scheduler cannot be
     asked: a lost scheduler is reported by the futures themselves)."""
     if client.status != "running":
@@ -345,7 +354,8 @@ def _has_workers(client) -> bool:
         return True
 
 
-def _completed(client, futures, worker_timeout: float, lost_hint: str):
+def _completed(client: Client, futures: Sequence[Future], worker_timeout: float,
+               lost_hint: str) -> Iterator[Future]:
     """The futures as they complete, as ``distributed.as_completed`` gives them; a
     cluster that has lost all its workers gets a one-line warning, and after
     ``worker_timeout`` seconds more without one, an error (tasks never run on a
@@ -385,7 +395,8 @@ def _completed(client, futures, worker_timeout: float, lost_hint: str):
                                  f"SECONDS to wait longer){lost_hint}")
 
 
-def drain(client, futures, store, describe, lost_hint: str = "",
+def drain(client: Client, futures: Sequence[Future], store: Callable[[int, Any], None],
+          describe: Callable[[int], str], lost_hint: str = "",
           worker_timeout: float = WORKER_TIMEOUT) -> None:
     """Call ``store(k, result)`` for each future as it completes (k its position).
 
@@ -410,9 +421,12 @@ def drain(client, futures, store, describe, lost_hint: str = "",
             client.cancel([future for future in futures if not future.done()])
 
 
-def run_tasks(function, tasks, store, *, describe, in_process: bool,
-              scheduler: str | None = None, workers: int | None = None, client=None,
-              shared: tuple = (), key=None, lost_hint: str = "", progress: str = "",
+def run_tasks(function: Callable[..., Result], tasks: Sequence[Task],
+              store: Callable[[int, Result], None], *, describe: Callable[[Task], str],
+              in_process: bool, scheduler: str | None = None, workers: int | None = None,
+              client: Client | None = None, shared: tuple[Any, ...] = (),
+              key: Callable[[Task], str] | None = None, lost_hint: str = "",
+              progress: str = "",
               done: int = 0, show_progress: bool = False,
               connect_timeout: float = CONNECT_TIMEOUT,
               worker_timeout: float = WORKER_TIMEOUT) -> None:
@@ -458,7 +472,7 @@ def run_tasks(function, tasks, store, *, describe, in_process: bool,
         if compiling:
             bar.set_postfix_str(COMPILING, refresh=True)       # decision 57
 
-        def completed(k: int, result) -> None:
+        def completed(k: int, result: Result) -> None:
             nonlocal compiling
             store(k, result)
             if compiling:

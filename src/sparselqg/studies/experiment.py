@@ -7,22 +7,32 @@ scenario file.
 
 from __future__ import annotations
 
+import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .._optional import FIGURES_SKIPPED, available
 from .._version import __version__
 from ..design import EstimatorDesign, design_estimator
 from ..errors import MissingExtraWarning, ScenarioWarning
 from ..nash import NashStrategy, solve_feedback_nash
-from ..regularization import ConstantRegularization, ControlAdaptiveRegularization
+from ..regularization import ConstantRegularization, ControlAdaptiveRegularization, Regularization
 from ..scenarios import Scenario, formation_game
 from ..simulate import Rollouts, expected_cost, simulate
 from .metrics import case_summary, overall_sensor_usage, to_builtin
 from .outputs import atomic_write_text, results_folder, write_json
+from .tables import Penalty, Solver
+
+#: The cases of a run: name -> (label, regularisation).
+Cases = dict[str, tuple[str, Regularization]]
+#: What ``seed=`` takes (:func:`sparselqg.simulate`).
+Seed = int | np.random.Generator
 
 __all__ = ["CaseResult", "paper_cases", "run_case", "run_cases", "write_case_outputs",
            "write_designs", "results_summary", "reproduce", "DESIGNS_FOLDER"]
@@ -38,13 +48,13 @@ class CaseResult:
 
     name: str
     label: str
-    regularization: object
+    regularization: Regularization
     design: EstimatorDesign
     rollouts: Rollouts
-    expected_cost: np.ndarray
+    expected_cost: NDArray[np.float64]
 
 
-def paper_cases(sensor_targets=None) -> dict:
+def paper_cases(sensor_targets: list[list[int]] | None = None) -> Cases:
     """The four cases of Section IV: λ = 0, 50, 1000 and control-adaptive (1000, 250)."""
     return {
         "lambda_0": ("λ = 0", ConstantRegularization(0.0)),
@@ -57,8 +67,9 @@ def paper_cases(sensor_targets=None) -> dict:
 
 
 def run_case(scenario: Scenario, strategy: NashStrategy, name: str, label: str,
-             regularization, *, r_th: float, solver: str, n_rollouts: int, seed,
-             keep=("x",), penalty: str = "paper", sensor_costs=None) -> CaseResult:
+             regularization: Regularization, *, r_th: float, solver: Solver, n_rollouts: int,
+             seed: Seed, keep: Sequence[str] = ("x",), penalty: Penalty = "paper",
+             sensor_costs: Sequence[ArrayLike] | None = None) -> CaseResult:
     """Design, simulate and evaluate one regularisation on one scenario.
 
     Every case of a run uses the same seed (common random numbers), so that the
@@ -74,11 +85,13 @@ def run_case(scenario: Scenario, strategy: NashStrategy, name: str, label: str,
     return CaseResult(name, label, regularization, design, rollouts, exact)
 
 
-def run_cases(scenario: Scenario, cases: dict, *, r_th: float, solver: str, n_rollouts: int,
-              seed, progress=None, keep=("x",), penalty: str = "paper", sensor_costs=None):
+def run_cases(scenario: Scenario, cases: Cases, *, r_th: float, solver: Solver,
+              n_rollouts: int, seed: Seed, progress: Any = None, keep: Sequence[str] = ("x",),
+              penalty: Penalty = "paper", sensor_costs: Sequence[ArrayLike] | None = None,
+              ) -> tuple[NashStrategy, dict[str, CaseResult]]:
     """Run every case; ``progress`` (a tqdm bar or None) advances once per case."""
     strategy = solve_feedback_nash(scenario.game)
-    results = {}
+    results: dict[str, CaseResult] = {}
     for name, (label, regularization) in cases.items():
         if progress is not None:
             progress.set_postfix_str(label)
@@ -90,12 +103,13 @@ def run_cases(scenario: Scenario, cases: dict, *, r_th: float, solver: str, n_ro
     return strategy, results
 
 
-def _agent_names(scenario):
+def _agent_names(scenario: Scenario) -> list[str]:
     return [f"R{i + 1}" for i in range(scenario.game.n_players)]
 
 
-def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict,
-                       parameters: dict) -> dict:
+def write_case_outputs(folder: Path, scenario: Scenario, strategy: NashStrategy,
+                       results: dict[str, CaseResult],
+                       parameters: dict[str, Any]) -> dict[str, Any]:
     """``summary.json``, each case's saved design and the figures for a set of cases
     (where matplotlib is installed; else a :class:`~sparselqg.errors.MissingExtraWarning`
     says they were skipped); returns the summary."""
@@ -119,7 +133,8 @@ def write_case_outputs(folder: Path, scenario: Scenario, strategy, results: dict
     return summary
 
 
-def _write_figures(folder: Path, scenario: Scenario, strategy, results: dict) -> None:
+def _write_figures(folder: Path, scenario: Scenario, strategy: NashStrategy,
+                   results: dict[str, CaseResult]) -> None:
     """Figs. 2, 3 (a control-adaptive case) and 4 (a scenario with a reference) of the
     cases."""
     from . import plots
@@ -142,11 +157,13 @@ def _write_figures(folder: Path, scenario: Scenario, strategy, results: dict) ->
             break
     if scenario.reference is not None and all(r.rollouts.x is not None
                                               for r in results.values()):
-        plots.plot_trajectories({r.label: {"x": r.rollouts.x} for r in results.values()},
+        plots.plot_trajectories({r.label: {"x": x} for r in results.values()
+                                 if (x := r.rollouts.x) is not None},
                                 scenario.reference, folder / "fig4_trajectories")
 
 
-def write_designs(folder: Path, scenario: Scenario, strategy, results: dict) -> list[Path]:
+def write_designs(folder: Path, scenario: Scenario, strategy: NashStrategy,
+                  results: dict[str, CaseResult]) -> list[Path]:
     """``<case>.npz`` for every case: its design with the strategy, the game and the
     observations, all that :meth:`sparselqg.AgentEstimator.from_file` needs to run an
     agent (:func:`sparselqg.saved.save`)."""
@@ -155,7 +172,7 @@ def write_designs(folder: Path, scenario: Scenario, strategy, results: dict) -> 
             for name, r in results.items()]
 
 
-def results_summary(summary: dict) -> list[str]:
+def results_summary(summary: dict[str, Any]) -> list[str]:
     """A few lines on each case of a ``summary.json``: sensor usage, each player's exact
     expected cost and Monte Carlo mean cost (what ``sparselqg run`` prints)."""
     lines = []
@@ -176,9 +193,10 @@ def results_summary(summary: dict) -> list[str]:
     return lines
 
 
-def reproduce(out="sparselqg-results", n_rollouts: int = 1000, seed: int = 0,
-              solver: str = "native", force: bool = False, horizon: int = 150,
-              r_th: float = 0.5, show_progress: bool = True) -> dict:
+def reproduce(out: str | os.PathLike[str] = "sparselqg-results", n_rollouts: int = 1000,
+              seed: int = 0, solver: Solver = "native", force: bool = False,
+              horizon: int = 150, r_th: float = 0.5,
+              show_progress: bool = True) -> dict[str, Any]:
     """The paper's experiment (Section IV): four cases, figures, summary, saved designs,
     report."""
     from .engine import progress_bar

@@ -6,10 +6,39 @@ not, with the numbers; a faithful negative is worth more than a tuned positive.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Protocol
+
 import numpy as np
+from numpy.typing import NDArray
 
 from ..scenarios.base import Scenario
 from .metrics import overall_sensor_usage
+
+if TYPE_CHECKING:
+    from ..design import EstimatorDesign
+    from ..regularization import Regularization
+    from ..simulate import Rollouts
+
+
+class Case(Protocol):
+    """What the report reads of a case (:class:`~sparselqg.studies.experiment.CaseResult`,
+    not imported: that module imports this one)."""
+
+    @property
+    def label(self) -> str: ...
+
+    @property
+    def regularization(self) -> Regularization: ...
+
+    @property
+    def design(self) -> EstimatorDesign: ...
+
+    @property
+    def rollouts(self) -> Rollouts: ...
+
+    @property
+    def expected_cost(self) -> NDArray[np.float64]: ...
 
 __all__ = ["paper_report", "tracking_errors"]
 
@@ -46,13 +75,13 @@ def tracking_errors(x: np.ndarray, reference: np.ndarray) -> dict:
             "reference": np.sqrt(np.mean(reference**2, axis=0))}
 
 
-def _tracking_claim(scenario, results) -> list[str]:
+def _tracking_claim(scenario: Scenario, results: Mapping[str, Case]) -> list[str]:
     """The paper's "allows R1 to track the reference path well", in numbers (R1 is the
     leader, robot 0, positions x[..., 0:2]); nothing where no rollout kept its path."""
     if scenario.reference is None or any(r.rollouts.x is None for r in results.values()):
         return []
-    errors = {k: tracking_errors(r.rollouts.x[..., 0:2], scenario.reference)
-              for k, r in results.items()}
+    errors = {k: tracking_errors(x[..., 0:2], scenario.reference)
+              for k, r in results.items() if (x := r.rollouts.x) is not None}
     lines = ["## Tracking: \"allows R1 to track the reference path well\"", "",
              "R1's (the leader's) position against its reference path over t = 0..T: the "
              "root-mean-square error of the mean path (over the rollouts) and of the "
@@ -125,7 +154,7 @@ def _monte_carlo(mean: float, standard_error: float) -> str:
     return f"{mean:.2f} ± {standard_error:.2f}"
 
 
-def _usage_table(results, names) -> list[str]:
+def _usage_table(results: Mapping[str, Case], names: Sequence[Sequence[str]]) -> list[str]:
     lines = ["| case | agent | " + " | ".join(f"uses {s}" for s in names[0]) + " | overall |",
              "|---|---|" + "---|" * len(names[0]) + "---|"]
     for r in results.values():
@@ -135,7 +164,7 @@ def _usage_table(results, names) -> list[str]:
     return lines
 
 
-def _skip_and_drop(design):
+def _skip_and_drop(design: EstimatorDesign) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Mean change of agents' trace Σ_post after a step with no sensor and with all."""
     rises, drops = [], []
     for i, used in enumerate(design.used):
@@ -149,7 +178,7 @@ def _skip_and_drop(design):
     return (np.array(rises), np.array(drops))
 
 
-def _covariance_claim(design) -> tuple[str, bool | None]:
+def _covariance_claim(design: EstimatorDesign) -> tuple[str, bool | None]:
     """Claim (iii) for one design: its numbers in words, and whether they support it
     (None when the horizon has no first half to compare the second with, T = 1)."""
     rises, drops = _skip_and_drop(design)
@@ -168,7 +197,7 @@ def _covariance_claim(design) -> tuple[str, bool | None]:
     return line + f" (second half {late:.3f})", rise_ok and drop_ok and bounded
 
 
-def paper_report(scenario: Scenario, results: dict, summary: dict) -> str:
+def paper_report(scenario: Scenario, results: Mapping[str, Case], summary: dict) -> str:
     """The markdown report of ``sparselqg reproduce``."""
     const = [k for k in ("lambda_0", "lambda_50", "lambda_1000") if k in results]
     usage = {k: overall_sensor_usage(results[k].design) for k in results}
@@ -200,7 +229,7 @@ def _report_heading(scenario: Scenario, summary: dict) -> list[str]:
     return out
 
 
-def _usage_and_costs(scenario: Scenario, results: dict,
+def _usage_and_costs(scenario: Scenario, results: Mapping[str, Case],
                      total_exp: dict[str, float]) -> list[str]:
     """The sensor-usage table and every player's expected and Monte Carlo cost."""
     out = ["## Sensor usage (fraction of the T control steps)", "",
@@ -217,7 +246,7 @@ def _usage_and_costs(scenario: Scenario, results: dict,
     return out
 
 
-def _usage_claim(results: dict, const: list[str], usage: dict[str, float]
+def _usage_claim(results: Mapping[str, Case], const: list[str], usage: dict[str, float]
                  ) -> list[str]:
     """Claim (i): sensor usage decreases as λ increases."""
     u = [usage[k] for k in const]
@@ -228,7 +257,7 @@ def _usage_claim(results: dict, const: list[str], usage: dict[str, float]
             ""]
 
 
-def _cost_claim(results: dict, const: list[str], total_exp: dict[str, float]
+def _cost_claim(results: Mapping[str, Case], const: list[str], total_exp: dict[str, float]
                 ) -> list[str]:
     """Claim (ii): stronger regularisation degrades control performance."""
     e = [total_exp[k] for k in const]
@@ -240,7 +269,7 @@ def _cost_claim(results: dict, const: list[str], total_exp: dict[str, float]
             + f". Criterion: non-decreasing in λ, higher at the largest λ. {_verdict(ok2)}.", ""]
 
 
-def _covariance_section(results: dict, const: list[str]) -> list[str]:
+def _covariance_section(results: Mapping[str, Case], const: list[str]) -> list[str]:
     """Claim (iii): the covariance rises when skipped, drops when dense, stays bounded
     (each regularised constant case: :func:`_covariance_claim`)."""
     lines, verdicts = [], []
@@ -256,7 +285,7 @@ def _covariance_section(results: dict, const: list[str]) -> list[str]:
             f"horizon (within 50 %; it takes T ≥ 2). {_verdict(ok3)}.", ""]
 
 
-def _adaptive_section(results: dict, const: list[str],
+def _adaptive_section(results: Mapping[str, Case], const: list[str],
                       usage: dict[str, float], total_exp: dict[str, float]) -> list[str]:
     """The control-adaptive case's four claims, and why its λ makes them hold."""
     a = results["adaptive"].design.sensor_usage()

@@ -42,16 +42,17 @@ import os
 import re
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._version import __version__
 from ..errors import ScenarioError, SparseLQGError
 from . import nonlinear_sweep
-from .cases import BUILTINS, SHIPPED, parse_run_spec, read_toml, shipped_file
+from .cases import BUILTINS, SHIPPED, RunSpec, parse_run_spec, read_toml, shipped_file
 from .engine import (
     CONNECT_TIMEOUT,
     IN_PROCESS,
@@ -80,6 +81,9 @@ from .outputs import (
     write_json,
     write_marker,
 )
+
+if TYPE_CHECKING:      # Dask is optional (the [cluster] extra): for the annotations only
+    from distributed import Client
 
 __all__ = ["IN_PROCESS", "SweepTask", "Sweep", "load_sweep", "run_sweep_task",
            "run_nonlinear_sweep_task", "solve_nominals", "run_sweep"]
@@ -115,17 +119,17 @@ SWEEP_COPY = "sweep.toml"
 RESULT_FILES = (RESULTS_CSV, f"{TRADEOFF_STEM}.png", f"{TRADEOFF_STEM}.pdf")
 
 
-def _canonical_json(value) -> str:
+def _canonical_json(value: object) -> str:
     """One spelling per value: sorted keys, no spaces, floats as ``repr``."""
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 
-def _digest(value) -> str:
+def _digest(value: object) -> str:
     """A short hash of a value's canonical JSON."""
     return hashlib.sha256(_canonical_json(value).encode()).hexdigest()[:20]
 
 
-def _as_numbers(value):
+def _as_numbers(value: Any) -> Any:
     """``value`` with every integer as a float (not a bool): ``1`` and ``1.0`` are one
     grid value."""
     if isinstance(value, dict):
@@ -145,7 +149,7 @@ def _file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _value_label(value) -> str:
+def _value_label(value: object) -> str:
     """A grid value as it appears in ``results.csv``."""
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -344,7 +348,8 @@ def _scenario_document(name: str, sweep_folder: Path, source: str) -> tuple[dict
     return read_toml(path), path.parent, str(path)
 
 
-def _parse(where: str, doc: dict, base: Path, source: str, overrides: dict):
+def _parse(where: str, doc: dict[str, Any], base: Path, source: str,
+           overrides: dict[str, Any]) -> RunSpec:
     """:func:`parse_run_spec`, its error prefixed with where the values came from."""
     try:
         return parse_run_spec(doc, base, source, overrides)
@@ -803,13 +808,14 @@ def _store_row(out: Path, task: SweepTask, row: dict) -> dict:
                               {**task.identity, "row": row})["row"]
 
 
-def _csv_cell(value) -> str:
+def _csv_cell(value: object) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
-def _coincident_labels(usage, cost, labels: list[str]) -> list[str]:
+def _coincident_labels(usage: Sequence[float], cost: Sequence[float],
+                       labels: list[str]) -> list[str]:
     """One annotation per distinct point: the first label, and how many more share it."""
-    first_at: dict = {}
+    first_at: dict[tuple[float, float], list[int]] = {}
     for k, xy in enumerate(zip(usage, cost, strict=True)):
         first_at.setdefault(xy, []).append(k)
     merged = [""] * len(labels)
@@ -856,7 +862,7 @@ def _write_results(out: Path, sweep: Sweep, rows: dict) -> None:
 
 def run_sweep(path: str | os.PathLike, out: str | os.PathLike | None = None, *,
               scheduler: str | None = None, workers: int | None = None, resume: bool = False,
-              force: bool = False, client=None, show_progress: bool = True,
+              force: bool = False, client: Client | None = None, show_progress: bool = True,
               connect_timeout: float = CONNECT_TIMEOUT,
               worker_timeout: float = WORKER_TIMEOUT) -> Path:
     """Run a sweep file and write ``results.csv`` and ``tradeoff.png`` into ``out``.

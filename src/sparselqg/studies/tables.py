@@ -11,10 +11,17 @@ from __future__ import annotations
 import contextlib
 import re
 from collections.abc import Collection, Iterable, Iterator, Mapping
+from typing import Literal, TypeAlias
 
 from ..errors import ScenarioError, SparseLQGError
 
-__all__ = ["NUMBER", "Schema", "check_table", "keyed", "prefixed", "type_name"]
+__all__ = ["NUMBER", "Schema", "Solver", "Penalty", "check_table", "keyed", "prefixed",
+           "type_name"]
+
+#: What a ``[design]`` table's ``solver`` names (``design_estimator(solver=...)``).
+Solver: TypeAlias = Literal["native", "clarabel"]
+#: What a ``[design]`` table's ``penalty`` names (``design_estimator(penalty=...)``).
+Penalty: TypeAlias = Literal["paper", "whitened"]
 
 #: The TOML types of a number (a bool is refused apart, though Python counts it an int).
 NUMBER = (int, float)
