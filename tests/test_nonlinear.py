@@ -159,9 +159,14 @@ def test_one_compiled_iteration_is_the_lq_game_of_linearized_game_and_its_rollou
     gains = 0.1 * rng.standard_normal((12, 2, 4))
     levels = np.array([*ilq.DAMPINGS, 1e-6])
     steps = np.array([1.0, 0.5, 0.25])
-    Gamma, alpha, solved_level, settled, costs, new_xs, _, within = game.kernels.iterate(
-        x0, xs, us, times, gains, True, damping, levels, level, steps, 1e9)
+    (Gamma, alpha, solved_level, settled, costs, new_xs, _, within,
+     itself) = game.kernels.iterate(x0, xs, us, times, gains, True, damping, levels, level,
+                                    steps, 1e9)
     approximation, curvature = game.kernels.second_order(xs, us, times, gains)
+    # the approximation it returns, for the result's LQ game, carries the curvature in H
+    np.testing.assert_allclose(np.asarray(itself.H),
+                               np.asarray(approximation.H) + np.asarray(curvature),
+                               rtol=1e-12, atol=1e-12)
     convexify = level == len(ilq.DAMPINGS)
     lq = ilq.linearized_game(game, approximation, curvature=curvature, convexify=convexify,
                              regularization=levels[level], damping=damping)

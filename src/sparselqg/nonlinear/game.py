@@ -210,6 +210,11 @@ class IterationOutcome(NamedTuple):
         The rollouts at each of the S step sizes.
     within : (S,) bool
         Whether each rollout stays finite and within the trust region.
+    approximation : Approximation
+        The approximation about the nominal, the dynamics' second-order term included
+        in ``H`` where it was asked for: what the result's validated LQ game is built
+        from (:func:`sparselqg.nonlinear.ilq.linearized_game`), so that no second
+        program approximates the final nominal again.
     """
 
     Gamma: Any
@@ -220,6 +225,7 @@ class IterationOutcome(NamedTuple):
     xs: Any
     us: Any
     within: Any
+    approximation: Approximation
 
 
 def _rollout_kernel(f: Callable) -> Callable:
@@ -247,28 +253,45 @@ def _costs_kernel(stage: tuple, terminal: tuple) -> Callable:
     return costs
 
 
+def _with_derivatives(fn: Callable) -> Callable:
+    """``fn(z, t)``'s Hessian, value and gradient in z, ``(H, (value, g))``, from one
+    trace of fn (forward over reverse, as :func:`jax.hessian`): tracing, not running,
+    is most of a game's first call in a process whose compilation cache is warm."""
+    jax, _ = require_jax()
+
+    def gradient(z, t):
+        value, g = jax.value_and_grad(fn)(z, t)
+        return g, (value, g)
+    return jax.jacfwd(gradient, has_aux=True)
+
+
 def _approximate_kernel(f: Callable, stage: tuple, terminal: tuple, n: int) -> Callable:
     jax, jnp = require_jax()
+
+    def jacobian_and_value(z, t):
+        value = f(z[:n], z[n:], t)
+        return value, value
+    dynamics = jax.vmap(jax.jacfwd(jacobian_and_value, has_aux=True))
 
     def approximate(xs, us, times) -> Approximation:
         """Linearised dynamics and quadraticised costs about (xs, us)."""
         ts = times[:-1]
         zs = jnp.hstack([xs[:-1], us])
-        AB = jax.vmap(jax.jacfwd(lambda z, t: f(z[:n], z[n:], t)))(zs, ts)
-        drift = jax.vmap(f)(xs[:-1], us, ts) - xs[1:]
+        AB, next_xs = dynamics(zs, ts)
         H, g, c = [], [], []
         for lc in stage:
             def of_z(z, t, lc=lc):
                 return lc(z[:n], z[n:], t)
-            H.append(jax.vmap(jax.hessian(of_z))(zs, ts))
-            g.append(jax.vmap(jax.grad(of_z))(zs, ts))
-            c.append(jax.vmap(of_z)(zs, ts))
+            H_, (c_, g_) = jax.vmap(_with_derivatives(of_z))(zs, ts)
+            H.append(H_)
+            g.append(g_)
+            c.append(c_)
         xT, tT = xs[-1], times[-1]
-        return Approximation(
-            AB[:, :, :n], AB[:, :, n:], drift, jnp.stack(H), jnp.stack(g), jnp.stack(c),
-            jnp.stack([jax.hessian(tc)(xT, tT) for tc in terminal]),
-            jnp.stack([jax.grad(tc)(xT, tT) for tc in terminal]),
-            jnp.stack([tc(xT, tT) for tc in terminal]))
+        ends = [_with_derivatives(tc)(xT, tT) for tc in terminal]
+        return Approximation(AB[:, :, :n], AB[:, :, n:], next_xs - xs[1:], jnp.stack(H),
+                             jnp.stack(g), jnp.stack(c), jnp.stack([HT for HT, _ in ends]),
+                             jnp.stack([gT for _, (_, gT) in ends]),
+                             jnp.stack([cT for _, (cT, _) in ends]))
     return approximate
 
 
@@ -404,7 +427,7 @@ class Kernels:
                       & (jnp.max(jnp.abs(new_xs - xs), axis=(1, 2)) <= trust_region))
             costs = approximation.c.sum(axis=1) + approximation.cT
             return IterationOutcome(Gamma, alpha, level, settled, costs, new_xs, new_us,
-                                    within)
+                                    within, approximation)
 
         self.iterate = jax.jit(iterate)
         self.rollout = jax.jit(rollout)

@@ -235,7 +235,8 @@ def _solve_iteration(kernels, trajectory, gains, second, damping, regularization
     the smallest control-block damping of :data:`DAMPINGS` from index ``first`` that
     settles the Nash recursion, else projected onto the PSD cone with
     ``regularization`` (as :func:`_solve_subproblem`). ``((Γ, α, costs, xs, us,
-    within), level)``; None where even the projected game is not settled."""
+    within, approximation), level)``, the arrays the host reads as NumPy arrays; None
+    where even the projected game is not settled."""
     x0, xs, us, times = trajectory
     T, m, n = us.shape[0], us.shape[1], xs.shape[1]
     feedback = np.zeros((T, m, n)) if gains is None else gains
@@ -245,8 +246,9 @@ def _solve_iteration(kernels, trajectory, gains, second, damping, regularization
                               np.float64(trust_region))
     if not outcome.settled:
         return None, len(DAMPINGS)
-    return (np.asarray(outcome.Gamma), np.asarray(outcome.alpha), np.asarray(outcome.costs),
-            outcome.xs, outcome.us, np.asarray(outcome.within)), int(outcome.level)
+    host = (np.asarray(array) for array in (outcome.Gamma, outcome.alpha, outcome.costs,
+                                            outcome.xs, outcome.us, outcome.within))
+    return (*host, outcome.approximation), int(outcome.level)
 
 
 def _approximation(kernels: Kernels, xs: NDArray, us: NDArray, times: NDArray,
@@ -268,7 +270,7 @@ def _line_search(kernels, trajectory, Gamma, alpha, parallel, first, max_halving
     ladder_end = PARALLEL_STEPS * (1 + first // PARALLEL_STEPS)
     for k in range(first, min(ladder_end, first + max_halvings + 1)):
         if within[k]:
-            return float(steps[k]), np.asarray(new_xs[k]), np.asarray(new_us[k])
+            return float(steps[k]), new_xs[k], new_us[k]
     step = float(steps[ladder_end - 1])
     for _ in range(max_halvings + 1 - (ladder_end - first)):
         step *= 0.5
@@ -328,12 +330,14 @@ def _next_damping(damping: float, success: bool, feedforward: float) -> float:
 
 @dataclass(frozen=True)
 class _Solved:
-    """A nominal whose LQ game was solved: what rebuilds its LQ game for the result."""
+    """A nominal whose LQ game was solved: its costs and what builds its validated LQ
+    game for the result (the compiled iteration's approximation, the dynamics'
+    second-order term included where it was used)."""
 
     xs: NDArray[np.float64]
     us: NDArray[np.float64]
-    gains: NDArray[np.float64] | None
-    second: bool
+    costs: NDArray[np.float64]
+    approximation: Approximation
     damping: float
     level: int
 
@@ -351,7 +355,7 @@ def _step(kernels, trajectory, outcome, scale: float, feedforwards: list,
           options: ILQOptions) -> tuple[float, float, NDArray, NDArray]:
     """``(scale, step, xs, us)``: the next first step and the line search's step and
     nominal, from the parallel rollouts of ``outcome``."""
-    Gamma, alpha, _, new_xs, new_us, within = outcome
+    Gamma, alpha, _, new_xs, new_us, within, _ = outcome
     ladders = _ladders(scale)
     longer = ladders[0]
     scale = _first_step(scale, feedforwards)
@@ -376,6 +380,7 @@ def _search(game: NonlinearGame, trajectory: tuple, options: ILQOptions) -> tupl
     mu = float(options.damping or 0.0)
     scale = 1.0                     # the line search's first step
     feedforwards: list[float] = []  # each iteration's max|α|
+    moved = np.inf                  # how far the last step moved the nominal
     for iteration in range(options.max_iterations + 1):
         began = time.perf_counter()
         # no feedback yet: open-loop costates of unstable dynamics are too large to trust
@@ -389,7 +394,13 @@ def _search(game: NonlinearGame, trajectory: tuple, options: ILQOptions) -> tupl
             reason = f"the LQ game about the nominal of iteration {iteration} failed: {outcome}"
             break
         costs, alpha, regularized = outcome[2], outcome[1], level > 0
-        solved = _Solved(xs, us, gains, second, mu, level)
+        solved = _Solved(xs, us, costs, outcome[6], mu, level)
+        if options.stop_state_change is not None and moved <= options.stop_state_change:
+            # ilqgames' rule: the last step moved the nominal little (this iteration
+            # only approximated the new nominal for the result's LQ game)
+            converged = True
+            reason = f"converged: the step moved the nominal by {moved:.3g} at most"
+            break
         feedforward = float(np.max(np.abs(alpha)))
         if feedforward < best[0]:
             best = (feedforward, solved)
@@ -423,11 +434,6 @@ def _search(game: NonlinearGame, trajectory: tuple, options: ILQOptions) -> tupl
             mu = _next_damping(mu, _step_succeeded(level, mu, feedforwards), feedforward)
         moved = float(np.max(np.abs(new_x - xs)))
         xs, us, gains = new_x, new_u, outcome[0]
-        if options.stop_state_change is not None and moved <= options.stop_state_change:
-            converged = True
-            reason = f"converged: the step moved the nominal by {moved:.3g} at most"
-            solved = _Solved(xs, us, gains, True, mu, level)
-            break
     return history, reason, converged, (solved if converged or best[1] is None else best[1])
 
 
@@ -521,18 +527,16 @@ def solve_ilq_game(game: NonlinearGame, x0: ArrayLike, *, initial_controls: Arra
 def _result(game: NonlinearGame, trajectory: tuple, solved: _Solved, options: ILQOptions,
             fields: dict) -> ILQResult:
     """The result about ``solved``: its validated LQ game and strategy, once, by the
-    package's Nash recursion, and how far a damped answer is from an undamped one."""
-    kernels, times = game.kernels, trajectory[3]
-    approximation, curvature = _approximation(kernels, solved.xs, solved.us, times,
-                                              solved.gains, solved.second)
-    lq, strategy, level = _solve_subproblem(game, approximation, curvature,
+    package's Nash recursion, from the last compiled iteration's approximation, and how
+    far a damped answer is from an undamped one."""
+    approximation = solved.approximation
+    lq, strategy, level = _solve_subproblem(game, approximation, None,
                                             options.regularization, solved.damping,
                                             solved.level)
     residual = float(np.max(np.abs(strategy.alpha)))
     if solved.damping > 0:      # how far the damped answer is from an undamped fixed point
         residual = float(np.max(np.abs(_solve_subproblem(
-            game, approximation, curvature, options.regularization, 0.0, 0)[1].alpha)))
+            game, approximation, None, options.regularization, 0.0, 0)[1].alpha)))
     return ILQResult(solved.xs, solved.us, strategy.Gamma, strategy.alpha, lq, strategy,
-                     np.asarray(kernels.costs(solved.xs, solved.us, times)),
-                     regularized=level > 0, tolerance=options.tolerance,
+                     solved.costs, regularized=level > 0, tolerance=options.tolerance,
                      damping=solved.damping, undamped_residual=residual, **fields)
