@@ -216,6 +216,7 @@ def _spreads(result: ILQResult, observations: Observations, design: EstimatorDes
     play = validate_play(result.lq_game, result.lq_strategy, observations, design, np.zeros(n),
                          prior_cov, who="design_about_nominal")
     state = np.stack([cov[:n, :n] for _, cov in joint_moments(play)])   # (T+1, n, n)
+    assert design.Sigma_prior is not None, "a pass before the last stores it"
     return [(np.asarray(S), state - np.asarray(S)) for S in design.Sigma_prior]
 
 
