@@ -163,13 +163,13 @@ def solve_feedback_nash(game: LQGame, certify: bool = False, *,
     return strategy
 
 
-def _finite_sum(*arrays) -> bool:
+def _finite_sum(*arrays: np.ndarray) -> bool:
     """Whether the arrays' entries add up to a finite number: True when they are all
     finite, unless their sum alone overflows (then :func:`_check_step` finds nothing)."""
     return math.isfinite(sum(float(a.sum()) for a in arrays))
 
 
-def _check_step(t: int, *quantities) -> None:
+def _check_step(t: int, *quantities: tuple[str, np.ndarray, bool]) -> None:
     """Raise :class:`NotFiniteError` naming the first of ``quantities``, ``(name, values,
     per_player)``, that holds NaN or inf at step t (player i's entries on axis 0)."""
     for name, values, per_player in quantities:
@@ -294,7 +294,7 @@ def check_strategy(game: LQGame, strategy: NashStrategy) -> None:
 _FINGERPRINTS: dict = {}
 
 
-def strategy_fingerprint(strategy) -> str:
+def strategy_fingerprint(strategy: NashStrategy) -> str:
     """A hash of a strategy's Γ and α, what a design and a rollout read of it, so
     that a design can be checked against the strategy it is used with. Computed
     once for read-only arrays (those of :func:`solve_feedback_nash` and of a loaded

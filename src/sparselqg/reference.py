@@ -91,7 +91,8 @@ def own_block(Sigma: np.ndarray, i: int, n: int) -> np.ndarray:
     return Sigma[i * n:(i + 1) * n, i * n:(i + 1) * n]
 
 
-def theorem_bound(Sigma_i, C_i, V_i, r_th, n_groups) -> float:
+def theorem_bound(Sigma_i: np.ndarray, C_i: np.ndarray, V_i: np.ndarray, r_th: float,
+                  n_groups: int) -> float:
     """The theorem's bound where :math:`C^i_t = I`, else NaN (convention 12)."""
     if C_i.shape[0] != C_i.shape[1] or not np.array_equal(C_i, np.eye(C_i.shape[0])):
         return float("nan")
@@ -162,11 +163,12 @@ def design(game: LQGame, strategy: NashStrategy, observations: Observations,
                       f"solver {solver}")
 
 
-def _assembled(priors, posts, steps, lam, r_th, method) -> EstimatorDesign:
+def _assembled(priors: np.ndarray, posts: np.ndarray, steps: list[list[Any]],
+               lam: list[np.ndarray], r_th: float, method: str) -> EstimatorDesign:
     """The per-step results as the fields of an :class:`EstimatorDesign`."""
     N, n = len(steps[0]), priors.shape[1] // len(steps[0])
 
-    def per_agent(field):
+    def per_agent(field: str) -> list[np.ndarray]:
         return [np.array([getattr(step[i], field) for step in steps]) for i in range(N)]
 
     own_prior = [np.array([own_block(S, i, n) for S in priors]) for i in range(N)]
@@ -237,7 +239,7 @@ def rollout(game: LQGame, strategy: NashStrategy, observations: Observations, de
     return x, x_hat, u, cost + stage_cost(game, T, x[T], None)
 
 
-def stage_cost(game: LQGame, t: int, x, u) -> np.ndarray:
+def stage_cost(game: LQGame, t: int, x: np.ndarray, u: np.ndarray | None) -> np.ndarray:
     """Every player's cost of step t, :math:`\\tfrac12(x^\\top Q x + 2 x^\\top S u
     + u^\\top R u) + q^\\top x + r^\\top u + c`; the terminal cost (no control) at t = T."""
     cost = np.array([0.5 * x @ game.Q[i, t] @ x + game.q[i, t] @ x + game.c[i, t]

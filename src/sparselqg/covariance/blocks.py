@@ -81,11 +81,11 @@ def over_bands(count: int, n: int, new_worker: Callable[[], Callable[[int], obje
     overlap what other bands read."""
     bands, lock = iter(range(count)), threading.Lock()
 
-    def next_band():
+    def next_band() -> int | None:
         with lock:
             return next(bands, None)
 
-    def run():
+    def run() -> None:
         work = new_worker()
         # numpy's error state is per thread: the caller checks the result for overflow
         with np.errstate(over="ignore", invalid="ignore"):
@@ -100,7 +100,7 @@ def over_agents(selected: np.ndarray, n: int, work: Callable[[np.ndarray], None]
     """``work(agents)`` on the indices of the ``selected`` (N,) agents: all at once
     (stacked products), or from THREADED_BLOCK states on a contiguous share of them
     in each thread; the products on one BLAS thread."""
-    def run(agents):
+    def run(agents: np.ndarray) -> None:
         # numpy's error state is per thread: the caller checks the result for overflow
         with np.errstate(over="ignore", invalid="ignore"):
             work(agents)

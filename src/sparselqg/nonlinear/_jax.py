@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import sys
 import warnings
+from typing import Any
 
 from ..errors import MissingDependencyError
 
@@ -31,7 +32,7 @@ X64_NOTICE = (
     "using sparselqg.nonlinear")
 
 
-def require_jax():
+def require_jax() -> tuple[Any, Any]:
     """``(jax, jax.numpy)`` with float64 enabled; a clear error naming the install
     command when JAX is not installed."""
     try:
@@ -41,7 +42,8 @@ def require_jax():
         raise MissingDependencyError(
             "nonlinear games need JAX, an optional dependency of sparselqg: install it "
             f"with {INSTALL_HINT}") from None
-    if not jax.config.jax_enable_x64:
+    # JAX's Config makes its options attributes at run time: its stubs do not list them
+    if not jax.config.jax_enable_x64:  # type: ignore[attr-defined]
         jax.config.update("jax_enable_x64", True)
         if not _command_line():
             warnings.warn(X64_NOTICE, UserWarning, stacklevel=3)

@@ -69,7 +69,7 @@ class Certificate:
 _KERNELS: weakref.WeakKeyDictionary[NonlinearGame, Any] = weakref.WeakKeyDictionary()
 
 
-def _kernels(game: NonlinearGame):
+def _kernels(game: NonlinearGame) -> dict[str, Any]:
     """The closed-loop functions of ``game``, compiled once. ``mask`` (m,) is 1 on the
     responding player's controls, ``weights`` (N,) its one-hot row: one compilation
     serves every player."""
@@ -78,46 +78,50 @@ def _kernels(game: NonlinearGame):
     jax, jnp = require_jax()
     f, stage, terminal = game.dynamics, game.stage_costs, game.terminal_costs
 
-    def joint(x, v, t, xb, ub, G, a, mask):
+    # traced by JAX: every argument and value is a JAX array (or a tuple of them)
+    def joint(x: Any, v: Any, t: Any, policy: Any, mask: Any) -> Any:
+        xb, ub, G, a = policy
         return mask * v + (1.0 - mask) * (ub - G @ (x - xb) - a)
 
-    def step(x, v, t, policy, mask):
-        return f(x, joint(x, v, t, *policy, mask), t)
+    def step(x: Any, v: Any, t: Any, policy: Any, mask: Any) -> Any:
+        return f(x, joint(x, v, t, policy, mask), t)
 
-    def running(x, v, t, policy, mask, weights):
-        u = joint(x, v, t, *policy, mask)
+    def running(x: Any, v: Any, t: Any, policy: Any, mask: Any, weights: Any) -> Any:
+        u = joint(x, v, t, policy, mask)
         return sum(w * lc(x, u, t) for w, lc in zip(weights, stage, strict=True))
 
-    def final(x, t, weights):
+    def final(x: Any, t: Any, weights: Any) -> Any:
         return sum(w * tc(x, t) for w, tc in zip(weights, terminal, strict=True))
 
-    def rollout(x0, xs, vs, k, K, eps, times, policy, mask):
+    def rollout(x0: Any, xs: Any, vs: Any, k: Any, K: Any, eps: Any, times: Any, policy: Any,
+                mask: Any) -> tuple[Any, Any]:
         """Play v_t = vs_t + eps·k_t + K_t(x_t - xs_t) against the others' feedback;
         returns the states and the joint controls."""
-        def one(x, inputs):
+        def one(x: Any, inputs: Any) -> tuple[Any, tuple[Any, Any]]:
             xr, vr, kt, Kt, t, *pol = inputs
             v = vr + eps * kt + Kt @ (x - xr)
             # the joint control: v on the responding player's entries, the others' feedback
-            return step(x, v, t, pol, mask), (x, joint(x, v, t, *pol, mask))
+            return step(x, v, t, pol, mask), (x, joint(x, v, t, pol, mask))
         last, (x_all, v_all) = jax.lax.scan(one, x0, (xs[:-1], vs, k, K, times[:-1], *policy))
         return jnp.vstack([x_all, last[None]]), v_all
 
-    def total(x0, vs, times, policy, mask, weights):
-        def one(x, inputs):
+    def total(x0: Any, vs: Any, times: Any, policy: Any, mask: Any, weights: Any) -> Any:
+        def one(x: Any, inputs: Any) -> tuple[Any, Any]:
             v, t, *pol = inputs
             return step(x, v, t, pol, mask), running(x, v, t, pol, mask, weights)
         last, stage_costs = jax.lax.scan(one, x0, (vs, times[:-1], *policy))
         return jnp.sum(stage_costs) + final(last, times[-1], weights)
 
-    def derivatives(xs, vs, times, policy, mask, weights):
+    def derivatives(xs: Any, vs: Any, times: Any, policy: Any, mask: Any,
+                    weights: Any) -> tuple[Any, ...]:
         """The closed loop's Jacobian and the running cost's gradient and Hessian in
         z = (x, v), one derivative each, split after."""
         n = xs.shape[1]
 
-        def step_z(z, t, pol):
+        def step_z(z: Any, t: Any, pol: Any) -> Any:
             return step(z[:n], z[n:], t, pol, mask)
 
-        def running_z(z, t, pol):
+        def running_z(z: Any, t: Any, pol: Any) -> Any:
             return running(z[:n], z[n:], t, pol, mask, weights)
         zs, ts = jnp.hstack([xs[:-1], vs]), times[:-1]
         F = jax.vmap(jax.jacfwd(step_z))(zs, ts, policy)
@@ -133,7 +137,8 @@ def _kernels(game: NonlinearGame):
     return kernels
 
 
-def _backward(derivs, own: slice, damping: float):
+def _backward(derivs: tuple[Any, ...], own: slice, damping: float,
+              ) -> tuple[np.ndarray, np.ndarray, float] | None:
     """The single-player Riccati pass on player ``own``'s controls: feedforward k and
     gain K (zero outside ``own``) and the predicted decrease; None when a damped
     Hessian of the controls is not positive definite."""
@@ -164,7 +169,9 @@ def _backward(derivs, own: slice, damping: float):
     return k, K, predicted
 
 
-def _best_response(kern, x0, xs, vs, times, policy, mask, weights, own, max_iterations):
+def _best_response(kern: dict[str, Any], x0: np.ndarray, xs: np.ndarray, vs: np.ndarray,
+                   times: np.ndarray, policy: tuple[np.ndarray, ...], mask: np.ndarray,
+                   weights: np.ndarray, own: slice, max_iterations: int) -> tuple[float, int]:
     """Player ``own``'s iLQR from (xs, vs): its cost at the end and the iterations."""
     J = float(kern["total"](x0, vs, times, policy, mask, weights))
     damping, iterations = 0.0, 0
@@ -191,7 +198,8 @@ def _best_response(kern, x0, xs, vs, times, policy, mask, weights, own, max_iter
                 break
             damping = max(1e-6, 10.0 * damping)     # a shorter, more cautious step
             continue
-        decrease, J, xs, vs = J - new_J, new_J, new_x, new_v
+        # the line search above runs at least once: its last try is defined
+        decrease, J, xs, vs = J - new_J, new_J, new_x, new_v  # type: ignore[possibly-undefined]
         damping *= 0.1 if damping > 1e-6 else 0.0
         if decrease <= RELATIVE_TOLERANCE * max(abs(J), 1e-12):
             break
@@ -203,7 +211,7 @@ STRATEGY_SHAPES = {"x": lambda T, m, n: (T + 1, n), "u": lambda T, m, n: (T, m),
                    "Gamma": lambda T, m, n: (T, m, n), "alpha": lambda T, m, n: (T, m)}
 
 
-def _strategy(game: NonlinearGame, result) -> tuple[dict, int]:
+def _strategy(game: NonlinearGame, result: Any) -> tuple[dict[str, np.ndarray], int]:
     """``result``'s arrays (real, finite, of the game's shapes) and its start, checked."""
     missing = [key for key in (*STRATEGY_SHAPES, "start") if not hasattr(result, key)]
     if missing:

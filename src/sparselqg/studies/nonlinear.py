@@ -28,7 +28,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -54,6 +54,8 @@ if TYPE_CHECKING:      # for the annotations only: the nonlinear package needs J
 
 #: The regularisations of the cases of a ``[sensing]`` table.
 CaseRegularization = ConstantRegularization | ControlAdaptiveRegularization
+#: design_about_nominal's ``linearization`` (its LINEARIZATIONS).
+Linearization = Literal["iterated", "statistical", "first_order"]
 
 __all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS", "SensingSetup",
            "sensing_setup", "run_sensing", "sensing_claims", "summary_lines", "peers",
@@ -330,7 +332,7 @@ class SensingCase:
 
 
 def _design(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
-            linearization: str = "statistical") -> NonlinearDesign:
+            linearization: Linearization = "statistical") -> NonlinearDesign:
     from ..nonlinear import design_about_nominal
     with warnings.catch_warnings():
         # said once by run_nonlinear, not once per design
@@ -368,7 +370,7 @@ def with_noise_scaled(setup: SensingSetup, result: ILQResult,
 
 
 def play_case(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
-              linearization: str = "statistical") -> SensingCase:
+              linearization: Linearization = "statistical") -> SensingCase:
     """Design about the nominal, play the closed loop, check the linearisation."""
     from ..nonlinear.closed_loop import consistency, monte_carlo
     began = time.perf_counter()
