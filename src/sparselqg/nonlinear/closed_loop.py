@@ -34,7 +34,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
@@ -49,7 +48,15 @@ from ..simulate.streams import (
     root_entropy,
 )
 from .estimation import GATE_PROBABILITY, check_same_game, design_gates
-from .fused import ChunkPlay, Gate, batched_game, draw_chunk, fused_program
+from .fused import (
+    ChunkPlay,
+    Gate,
+    Tallies,
+    batched_game,
+    chunk_blocks,
+    fused_program,
+    play_fused,
+)
 
 if TYPE_CHECKING:
     from .estimation import NonlinearDesign
@@ -295,14 +302,12 @@ def monte_carlo(nl_design: NonlinearDesign, rollouts: int,
     squares = np.zeros((N, T + 1, n, n))
     shapes = {"x": (rollouts, T + 1, n), "x_hat": (rollouts, T + 1, N, n), "u": (rollouts, T, m)}
     kept = {key: np.empty(shapes[key]) for key in keep}
-    chunk_play = _play_chunk if engine == "numpy" else functools.partial(
-        _play_chunk_fused, _fused(nl_design, game, keep, gate), min(chunk, rollouts))
+    tallies = Tallies(cost, nees, kept, sums, squares)
     with np.errstate(over="ignore", invalid="ignore"):     # a divergence is raised below
-        for begin in range(0, rollouts, chunk):
-            stop = min(begin + chunk, rollouts)
-            cost[begin:stop] = chunk_play(
-                play, root, begin, stop, sums, squares, None if nees is None else nees[begin:stop],
-                {key: value[begin:stop] for key, value in kept.items()})
+        if engine == "fused":
+            play_fused(_fused(nl_design, game, keep, gate), play, root, chunk, tallies)
+        else:
+            _play_step_by_step(play, root, chunk, tallies)
     diverged = np.flatnonzero(~np.isfinite(cost).all(axis=1))
     if diverged.size:
         raise NotFiniteError(f"monte_carlo: {diverged.size} of {rollouts} rollouts (the first "
@@ -315,12 +320,23 @@ def monte_carlo(nl_design: NonlinearDesign, rollouts: int,
                                nl_design.design.sensor_usage(), root, **kept)
 
 
+def _play_step_by_step(play: ChunkPlay, root: int | list[int], chunk: int,
+                       tallies: Tallies) -> None:
+    """Every chunk of ``chunk`` rollouts by :func:`_play_chunk`, into ``tallies``."""
+    rollouts = tallies.cost.shape[0]
+    for begin in range(0, rollouts, chunk):
+        stop = min(begin + chunk, rollouts)
+        tallies.cost[begin:stop] = _play_chunk(
+            play, root, begin, stop, tallies.sums, tallies.squares,
+            None if tallies.nees is None else tallies.nees[begin:stop],
+            {key: value[begin:stop] for key, value in tallies.kept.items()})
+
+
 def _play_chunk(play: ChunkPlay, root, begin: int, stop: int, sums, squares, nees,
                 kept) -> np.ndarray:
     """Rollouts ``begin`` to ``stop - 1``: their (rows, N) costs; adds their errors to
     ``sums`` and ``squares`` and writes their NEES and the kept trajectories."""
-    blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
-    block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
+    blocks, block_rows = chunk_blocks(begin, stop)
     streams = block_streams(root, blocks)
     rows, T, N = stop - begin, play.T, len(play.models)
     x = draw_normals(streams, block_rows, np.empty((rows, play.prior_root.shape[0])))
@@ -355,32 +371,6 @@ def _play_chunk(play: ChunkPlay, root, begin: int, stop: int, sums, squares, nee
         cost += np.asarray(play.compiled.stage(x, u, time))
         x = np.asarray(play.compiled.step(x, u, time)) + xi_w @ play.W_root[t]
     return cost + np.asarray(play.compiled.terminal(x, play.start + T))
-
-
-def _play_chunk_fused(program: Callable, size: int, play: ChunkPlay, root: int | list[int],
-                      begin: int, stop: int, sums: NDArray, squares: NDArray,
-                      nees: NDArray | None, kept: dict[str, NDArray]) -> NDArray:
-    """:func:`_play_chunk`'s rollouts as ``program`` (:func:`_fused`'s) plays them, on
-    their normals (:func:`~sparselqg.nonlinear.fused.draw_chunk`) padded with zeros to
-    ``size`` rows: every chunk one compiled shape."""
-    blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
-    block_rows = [min(stop, (b + 1) * STREAM_BLOCK) - b * STREAM_BLOCK for b in blocks]
-    x0, noise = draw_chunk(block_streams(root, blocks), block_rows, play)
-    rows = stop - begin
-    if rows < size:
-        x0 = np.concatenate([x0, np.zeros((size - rows, x0.shape[1]))])
-        noise = np.concatenate([noise, np.zeros((noise.shape[0], size - rows, noise.shape[2]))],
-                               axis=1)
-    valid = np.arange(size) < rows
-    cost, error_sum, error_square, chunk_nees, out = program(
-        x0 @ play.prior_root + play.x0_mean, noise, valid)
-    sums += np.asarray(error_sum)
-    squares += np.asarray(error_square)
-    if nees is not None:
-        nees[:] = np.moveaxis(np.asarray(chunk_nees)[:, :rows], 0, -1)   # (rows, N, T+1)
-    for key, value in out.items():
-        kept[key][:] = np.moveaxis(np.asarray(value)[:, :rows], 0, 1)
-    return np.asarray(cost)[:rows]
 
 
 @functools.lru_cache(maxsize=8)

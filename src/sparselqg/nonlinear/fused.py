@@ -23,13 +23,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from ..simulate.streams import STREAM_BLOCK, block_streams
 from ._jax import require_jax
 
 if TYPE_CHECKING:
     from .game import NonlinearGame
     from .sensors import NonlinearObservations
 
-__all__ = ["BatchedGame", "batched_game", "Gate", "ChunkPlay", "fused_program", "draw_chunk"]
+__all__ = ["BatchedGame", "batched_game", "Gate", "ChunkPlay", "Tallies", "fused_program",
+           "draw_chunk", "chunk_blocks", "play_fused"]
 
 
 class BatchedGame:
@@ -131,6 +133,69 @@ def draw_chunk(streams: list[np.random.Generator], block_rows: list[int], play: 
                 (play.T + 1, count, play.noise_width))
         begin += count
     return x0, noise
+
+
+def chunk_blocks(begin: int, stop: int) -> tuple[range, list[int]]:
+    """The stream blocks (:data:`~sparselqg.simulate.streams.STREAM_BLOCK`) that
+    rollouts ``begin`` to ``stop - 1`` draw from, and each block's rows among them."""
+    blocks = range(begin // STREAM_BLOCK, -(-stop // STREAM_BLOCK))
+    return blocks, [min(stop, (b + 1) * STREAM_BLOCK) - max(begin, b * STREAM_BLOCK)
+                    for b in blocks]
+
+
+@dataclass(frozen=True)
+class Tallies:
+    """Where a Monte Carlo's chunks write: each rollout's ``cost`` (R, N) and ``nees``
+    (R, N, T+1) or None, the kept trajectories (``kept``, rollouts first), and the error
+    ``sums`` (N, T+1, n) and ``squares`` (N, T+1, n, n) that every chunk adds to."""
+
+    cost: NDArray
+    nees: NDArray | None
+    kept: dict[str, NDArray]
+    sums: NDArray
+    squares: NDArray
+
+
+def play_fused(program: Callable, play: ChunkPlay, root: int | list[int], chunk: int,
+               tallies: Tallies) -> None:
+    """Every chunk of ``chunk`` rollouts through ``program`` (:func:`fused_program`'s), into
+    ``tallies``. JAX returns from a call before the program has run, so the next chunk's
+    normals are drawn while this one plays (their draw releases the GIL): on two cores the
+    normals cost no wall time beyond the first chunk's. A short last chunk is padded with
+    zeros to ``chunk`` rows (one compiled shape; the padding is out of the moments)."""
+    rollouts = tallies.cost.shape[0]
+    size = min(chunk, rollouts)
+    pending = None
+    for begin in range(0, rollouts, chunk):
+        stop = min(begin + chunk, rollouts)
+        blocks, block_rows = chunk_blocks(begin, stop)
+        x0, noise = draw_chunk(block_streams(root, blocks), block_rows, play)
+        rows = stop - begin
+        if rows < size:
+            x0 = np.concatenate([x0, np.zeros((size - rows, x0.shape[1]))])
+            noise = np.concatenate([noise, np.zeros((noise.shape[0], size - rows,
+                                                     noise.shape[2]))], axis=1)
+        launched = (begin, stop, program(x0 @ play.prior_root + play.x0_mean, noise,
+                                         np.arange(size) < rows))
+        if pending is not None:
+            _collect(*pending, tallies)
+        pending = launched
+    if pending is not None:
+        _collect(*pending, tallies)
+
+
+def _collect(begin: int, stop: int, answer: tuple, tallies: Tallies) -> None:
+    """Write one chunk's answer (:func:`fused_program`'s, its first ``stop - begin`` rows
+    real) into ``tallies``, waiting for it."""
+    cost, error_sum, error_square, chunk_nees, out = answer
+    rows = stop - begin
+    tallies.sums[:] += np.asarray(error_sum)
+    tallies.squares[:] += np.asarray(error_square)
+    if tallies.nees is not None:
+        tallies.nees[begin:stop] = np.moveaxis(np.asarray(chunk_nees)[:, :rows], 0, -1)
+    for key, value in out.items():
+        tallies.kept[key][begin:stop] = np.moveaxis(np.asarray(value)[:, :rows], 0, 1)
+    tallies.cost[begin:stop] = np.asarray(cost)[:rows]
 
 
 def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable:
