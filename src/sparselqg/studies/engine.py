@@ -108,7 +108,7 @@ async def _identity(address: str, timeout: float) -> Any:
     """What the server at ``address`` says it is, through Dask's own protocol (with
     the TLS settings of Dask's configuration, as a client would)."""
     require("distributed", "a Dask cluster (--scheduler)")
-    from distributed.comm import connect
+    from distributed.comm.core import connect
     from distributed.security import Security
 
     comm = await connect(address, timeout=timeout,
@@ -331,7 +331,7 @@ def task_error(exc: Exception, task: str) -> Exception:
 def _task_failure(exc: Exception, task: str, client: Client, lost_hint: str) -> Exception:
     """The one error that says which task failed on a cluster, and why."""
     from distributed import KilledWorker
-    from distributed.comm import CommClosedError
+    from distributed.comm.core import CommClosedError
 
     if client.status != "running" or isinstance(exc, CommClosedError):
         return SparseLQGError(f"lost the Dask scheduler at {client.scheduler.address} while "

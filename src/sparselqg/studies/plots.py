@@ -130,10 +130,11 @@ def _save(fig: Figure, stem: str | os.PathLike[str]) -> None:
     """
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    for fmt, options in (
+    formats: tuple[tuple[str, dict[str, Any]], ...] = (
         ("png", {"dpi": PNG_DPI}),
         ("pdf", {"metadata": {"CreationDate": None}}),
-    ):
+    )
+    for fmt, options in formats:
         buffer = io.BytesIO()
         fig.savefig(buffer, format=fmt, **options)
         atomic_write_bytes(stem.parent / f"{stem.name}.{fmt}", buffer.getvalue())

@@ -812,10 +812,10 @@ def _csv_cell(value: object) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
-def _coincident_labels(usage: Sequence[float], cost: Sequence[float],
-                       labels: list[str]) -> list[str]:
+def _coincident_labels(usage: Sequence[float | np.floating[Any]],
+                       cost: Sequence[float | np.floating[Any]], labels: list[str]) -> list[str]:
     """One annotation per distinct point: the first label, and how many more share it."""
-    first_at: dict[tuple[float, float], list[int]] = {}
+    first_at: dict[tuple[float | np.floating[Any], float | np.floating[Any]], list[int]] = {}
     for k, xy in enumerate(zip(usage, cost, strict=True)):
         first_at.setdefault(xy, []).append(k)
     merged = [""] * len(labels)
