@@ -83,6 +83,16 @@ def test_every_public_callable_is_annotated():
                                   for name, gaps in sorted(missing.items()))
 
 
+def test_mypy_checks_every_module_but_the_numba_kernels():
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]
+    skipped = [module for override in config["mypy"].get("overrides", [])
+               if override.get("ignore_errors") for module in override["module"]]
+    assert skipped == ["sparselqg._compiled", "sparselqg._compiled.*"]
+    assert config["mypy"]["disallow_untyped_defs"] is True
+
+
 def test_the_inspection_sees_the_public_api():
     names = {name for name, _ in public_callables()}
     assert {"sparselqg.game.LQGame.__init__", "sparselqg.game.LQGame.from_statespace",
