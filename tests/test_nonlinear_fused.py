@@ -104,3 +104,52 @@ def test_the_next_chunks_normals_are_drawn_while_a_chunk_plays(formation, monkey
     monkeypatch.undo()
     whole = monte_carlo(formation, 2 * 1024 + 1, seed=7, chunk=4096)
     np.testing.assert_allclose(piped.cost, whole.cost, rtol=1e-13)
+
+
+DEVICES_SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+import numpy as np
+import jax
+import sparselqg as sl
+from sparselqg.nonlinear import closed_loop, design_about_nominal, monte_carlo, solve_ilq_game
+from test_nonlinear_closed_loop import linear_problem
+
+assert len(jax.local_devices()) == 2
+_, game, _, sensing, x0 = linear_problem()
+nl = design_about_nominal(solve_ilq_game(game, x0, trust_region=1e9), sensing,
+                          0.4 * np.eye(4) + 0.05, regularization=sl.ConstantRegularization(0.5),
+                          game=game)
+played, make = [], closed_loop.fused_program
+
+def recording(play, keep):
+    program = make(play, keep)
+    def on_device(x0, noise, valid):
+        played.append(next(iter(x0.devices())).id)
+        return program(x0, noise, valid)
+    return on_device
+
+closed_loop.fused_program = recording
+spread = monte_carlo(nl, 3 * 1024, seed=2, keep=("x",))
+closed_loop.fused_program = make
+assert played == [0, 1, 0], played
+np.testing.assert_allclose(spread.x, monte_carlo(nl, 3 * 1024, seed=2, keep=("x",),
+                                                 engine="numpy").x, rtol=0, atol={atol})
+print("ok")
+"""
+
+
+def test_the_chunks_go_round_jaxs_devices():
+    """With two CPU devices (JAX_NUM_CPU_DEVICES=2, set before JAX starts: another
+    process) the chunks play on one and the other in turn, one in flight on each, and
+    the numbers are those of the step-by-step engine."""
+    import os
+    import subprocess
+    import sys
+
+    tests = str(Path(__file__).resolve().parent)
+    script = DEVICES_SCRIPT.format(tests=tests, atol=1e-10)
+    env = dict(os.environ, JAX_NUM_CPU_DEVICES="2", JAX_ENABLE_X64="1")
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr[-3000:]

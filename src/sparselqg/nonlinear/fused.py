@@ -14,6 +14,7 @@ returned only when kept; the chunk's normals are drawn in one call per stream.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache, partial
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
     from .sensors import NonlinearObservations
 
 __all__ = ["BatchedGame", "batched_game", "Gate", "ChunkPlay", "Tallies", "fused_program",
-           "draw_chunk", "chunk_blocks", "play_fused"]
+           "draw_chunk", "chunk_blocks", "chunk_inputs", "play_fused"]
 
 
 class BatchedGame:
@@ -160,28 +161,41 @@ def play_fused(program: Callable, play: ChunkPlay, root: int | list[int], chunk:
                tallies: Tallies) -> None:
     """Every chunk of ``chunk`` rollouts through ``program`` (:func:`fused_program`'s), into
     ``tallies``. JAX returns from a call before the program has run, so the next chunk's
-    normals are drawn while this one plays (their draw releases the GIL): on two cores the
-    normals cost no wall time beyond the first chunk's. A short last chunk is padded with
-    zeros to ``chunk`` rows (one compiled shape; the padding is out of the moments)."""
+    normals are drawn while chunks play (their draw releases the GIL), and the chunks go
+    round JAX's devices (:func:`jax.local_devices`), one in flight on each: a device plays
+    its programs one after the other, so with ``JAX_NUM_CPU_DEVICES=k`` (or
+    ``jax.config.update("jax_num_cpu_devices", k)`` before JAX first runs) a Monte Carlo
+    plays on k cores. The numbers do not depend on the device (the same compiled
+    program)."""
+    jax, _ = require_jax()
+    devices = jax.local_devices()
     rollouts = tallies.cost.shape[0]
     size = min(chunk, rollouts)
-    pending = None
-    for begin in range(0, rollouts, chunk):
+    pending: deque[tuple[int, int, tuple]] = deque()
+    for index, begin in enumerate(range(0, rollouts, chunk)):
         stop = min(begin + chunk, rollouts)
-        blocks, block_rows = chunk_blocks(begin, stop)
-        x0, noise = draw_chunk(block_streams(root, blocks), block_rows, play)
-        rows = stop - begin
-        if rows < size:
-            x0 = np.concatenate([x0, np.zeros((size - rows, x0.shape[1]))])
-            noise = np.concatenate([noise, np.zeros((noise.shape[0], size - rows,
-                                                     noise.shape[2]))], axis=1)
-        launched = (begin, stop, program(x0 @ play.prior_root + play.x0_mean, noise,
-                                         np.arange(size) < rows))
-        if pending is not None:
-            _collect(*pending, tallies)
-        pending = launched
-    if pending is not None:
-        _collect(*pending, tallies)
+        device = devices[index % len(devices)]
+        inputs = (jax.device_put(a, device) for a in chunk_inputs(play, root, begin, stop, size))
+        pending.append((begin, stop, program(*inputs)))
+        if len(pending) > len(devices):
+            _collect(*pending.popleft(), tallies)
+    while pending:
+        _collect(*pending.popleft(), tallies)
+
+
+def chunk_inputs(play: ChunkPlay, root: int | list[int], begin: int, stop: int, size: int
+                 ) -> tuple[NDArray, NDArray, NDArray]:
+    """The program's inputs for rollouts ``begin`` to ``stop - 1``: x_0 (size, n), the
+    normals (T+1, size, k) and which rows are rollouts (size,), a short chunk padded with
+    zeros to ``size`` rows (one compiled shape; the padding is out of the moments)."""
+    blocks, block_rows = chunk_blocks(begin, stop)
+    x0, noise = draw_chunk(block_streams(root, blocks), block_rows, play)
+    rows = stop - begin
+    if rows < size:
+        x0 = np.concatenate([x0, np.zeros((size - rows, x0.shape[1]))])
+        noise = np.concatenate([noise, np.zeros((noise.shape[0], size - rows,
+                                                 noise.shape[2]))], axis=1)
+    return x0 @ play.prior_root + play.x0_mean, noise, np.arange(size) < rows
 
 
 def _collect(begin: int, stop: int, answer: tuple, tallies: Tallies) -> None:
