@@ -15,8 +15,7 @@ from typing import Literal, TypeAlias
 
 from ..errors import ScenarioError, SparseLQGError
 
-__all__ = ["NUMBER", "Schema", "Solver", "Penalty", "check_table", "keyed", "prefixed",
-           "type_name"]
+__all__ = ["NUMBER", "Schema", "check_table", "keyed", "prefixed", "type_name"]
 
 #: What a ``[design]`` table's ``solver`` names (``design_estimator(solver=...)``).
 Solver: TypeAlias = Literal["native", "clarabel"]
