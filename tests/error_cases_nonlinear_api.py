@@ -40,6 +40,14 @@ def game(**changes):
     return call
 
 
+def solve_with(**changes):
+    """solve_ilq_game on :func:`game` with ``changes``, from x0 = (1, 1)."""
+    def call(tmp=None):
+        from sparselqg.nonlinear import solve_ilq_game
+        return solve_ilq_game(game(**changes)(), np.ones(2))
+    return call
+
+
 def nominal():
     from sparselqg.nonlinear import solve_ilq_game
     return solve_ilq_game(game()(), np.ones(2))
@@ -97,7 +105,17 @@ CASES = [
          "for two", game(control_dims=[1, 1]), DimensionError,
          "state_dims names 1 players but control_dims names 2"),
     Case("nonlinear-api-game-dynamics", "NonlinearGame", "dynamics is a string",
-         game(dynamics="f"), SparseLQGError, "dynamics must be a function f(x, u, t), got 'f'"),
+         game(dynamics="f"), SparseLQGError, "dynamics must be a function f(x, u, t) or a list "
+         "of 1 (one per player's subsystem), got 'f'"),
+    Case("nonlinear-api-game-subsystem-count", "NonlinearGame", "two subsystems for one player",
+         game(dynamics=[dynamics, dynamics]), DimensionError,
+         "dynamics has 2 functions, expected 1 (one per player)"),
+    Case("nonlinear-api-game-subsystem-callable", "NonlinearGame", "a subsystem that is a "
+         "string", game(dynamics=["f"]), SparseLQGError, "dynamics[0] must be a function, got 'f'"),
+    Case("nonlinear-api-game-subsystem-shape", "solve_ilq_game", "a subsystem that returns one "
+         "state of its two", solve_with(dynamics=[lambda x, u, t: x[:1]]), DimensionError,
+         "player 0's subsystem dynamics[0](x0[0:2], u[0:1], 0) returned shape (1,), "
+         "expected (2,)"),
     Case("nonlinear-api-game-stage-count", "NonlinearGame", "two stage costs for one player",
          game(stage_costs=[stage, stage]), DimensionError,
          "stage_costs has 2 functions, expected 1 (one per player)"),

@@ -271,6 +271,36 @@ def test_jax_derivatives_match_finite_differences(name):
     finite_difference_check(scenario.game, x, 0.3 * rng.standard_normal(scenario.game.n_controls))
 
 
+def test_a_game_of_subsystems_is_the_joint_game_differentiated_block_by_block():
+    """dynamics as one function per player's subsystem (the intersection's cars and
+    pedestrian) gives the Jacobians and the DDP term of the same joint dynamics
+    differentiated whole (zero off the blocks), and the same solve."""
+    scenario = ns.intersection(horizon=6)
+    blocks = scenario.game
+    assert blocks.subsystems is not None and len(blocks.subsystems) == 3
+    joint = NonlinearGame(blocks.dynamics, blocks.stage_costs, blocks.terminal_costs,
+                          state_dims=blocks.state_dims, control_dims=blocks.control_dims,
+                          horizon=blocks.horizon)
+    rng = np.random.default_rng(11)
+    times = np.arange(7)
+    us = 0.3 * rng.standard_normal((6, 6))
+    xs = np.asarray(joint.kernels.rollout(scenario.x0, np.zeros((7, 14)), us,
+                                          np.zeros((6, 6, 14)), np.zeros((6, 6)), 0.0,
+                                          times)[0])
+    gains = 0.1 * rng.standard_normal((6, 6, 14))
+    (approx_b, curv_b), (approx_j, curv_j) = (
+        game.kernels.second_order(xs, us, times, gains) for game in (blocks, joint))
+    assert np.abs(np.asarray(curv_j)).max() > 1e-3      # the term is there to compare
+    for name in ("A", "B", "drift", "H", "g", "c"):
+        np.testing.assert_allclose(np.asarray(getattr(approx_b, name)),
+                                   np.asarray(getattr(approx_j, name)), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(curv_b), np.asarray(curv_j), rtol=1e-12, atol=1e-12)
+    solved_b, solved_j = (solve_ilq_game(game, scenario.x0) for game in (blocks, joint))
+    assert solved_b.converged and solved_b.iterations == solved_j.iterations
+    np.testing.assert_allclose(solved_b.x, solved_j.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(solved_b.Gamma, solved_j.Gamma, rtol=1e-8, atol=1e-9)
+
+
 @pytest.mark.parametrize("name", ["unicycle", "formation"])
 def test_the_certificate_is_near_zero_at_convergence_and_not_when_perturbed(name):
     scenario = ns.unicycle_example(horizon=50) if name == "unicycle" else formation(30)

@@ -75,13 +75,30 @@ def _callables(name: str, functions, N: int) -> tuple:
     return tuple(functions)
 
 
+def _concatenated(subsystems: tuple, state_slices: list[slice],
+                  control_slices: list[slice]) -> Callable:
+    """The joint dynamics of independent subsystems, each on its player's slices."""
+    _, jnp = require_jax()
+
+    def dynamics(x, u, t):
+        return jnp.concatenate([f_i(x[sx], u[su], t) for f_i, sx, su
+                                in zip(subsystems, state_slices, control_slices, strict=True)])
+    return dynamics
+
+
 class NonlinearGame:
     """An N-player nonlinear game over a finite horizon.
 
     Parameters
     ----------
-    dynamics : callable ``f(x, u, t) -> x_next``
-        The joint discrete dynamics (see :func:`discretize` for a continuous one).
+    dynamics : callable ``f(x, u, t) -> x_next``, or a sequence of N of them
+        The joint discrete dynamics (see :func:`discretize` for a continuous one); or,
+        where each player moves its own subsystem (cars, robots, a pedestrian: the
+        ilqgames ``ConcatenatedDynamicalSystem``), one ``f_i(x_i, u_i, t) -> x_i_next``
+        per player on its own slices of the state and control
+        (:attr:`subsystems`): the joint f is their concatenation, and the solver
+        differentiates each subsystem alone (its Jacobians and the dynamics'
+        second-order term are block diagonal), several times cheaper an iteration.
     stage_costs : sequence of N callables ``l_i(x, u, t) -> scalar``
     terminal_costs : sequence of N callables ``phi_i(x, t) -> scalar``
         t is the final step index (``start + T`` in a receding-horizon solve).
@@ -105,9 +122,16 @@ class NonlinearGame:
         if len(self.control_dims) != N:
             raise DimensionError(f"state_dims names {N} players but control_dims names "
                                  f"{len(self.control_dims)}")
-        if not callable(dynamics):
-            raise SparseLQGError(f"dynamics must be a function f(x, u, t), got {dynamics!r}")
-        self.dynamics = dynamics
+        if callable(dynamics):
+            self.subsystems: tuple[Callable[..., Any], ...] | None = None
+            self.dynamics = dynamics
+        elif isinstance(dynamics, Sequence) and not isinstance(dynamics, str):
+            self.subsystems = _callables("dynamics", dynamics, N)
+            self.dynamics = _concatenated(self.subsystems, offsets(self.state_dims),
+                                          offsets(self.control_dims))
+        else:
+            raise SparseLQGError(f"dynamics must be a function f(x, u, t) or a list of "
+                                 f"{N} (one per player's subsystem), got {dynamics!r}")
         self.stage_costs = _callables("stage_costs", stage_costs, N)
         self.terminal_costs = _callables("terminal_costs", terminal_costs, N)
         self.horizon = check_horizon("horizon", horizon)
@@ -149,15 +173,27 @@ class NonlinearGame:
         kernels = self.kernels
         t = np.int64(check_start("check_point", start, self.horizon))
         T = t + np.int64(self.horizon)
+        try:
+            checked_call(f"dynamics f(x0, u, {t})", partial(kernels.step, x0, u, t), (n,))
+        except SparseLQGError:
+            self._check_subsystems(x0, u, t)    # name the subsystem where one is to blame
+            raise
         calls: list[tuple[str, Callable[[], object], tuple[int, ...]]] = [
-            (f"dynamics f(x0, u, {t})", partial(kernels.step, x0, u, t), (n,))]
-        calls += [(f"player {i}'s stage cost stage_costs[{i}](x0, u, {t})",
-                   partial(fn, x0, u, t), ()) for i, fn in enumerate(kernels.stage_costs)]
+            (f"player {i}'s stage cost stage_costs[{i}](x0, u, {t})",
+             partial(fn, x0, u, t), ()) for i, fn in enumerate(kernels.stage_costs)]
         calls += [(f"player {i}'s terminal cost terminal_costs[{i}](x0, T)",
                    partial(fn, x0, T), ()) for i, fn in enumerate(kernels.terminal_costs)]
         for role, call, shape in calls:
             checked_call(role, call, shape)
         return x0
+
+    def _check_subsystems(self, x0: np.ndarray, u: np.ndarray, t: np.int64) -> None:
+        """Each subsystem evaluated once, uncompiled, at its slices of (x0, u)."""
+        for i, (f_i, sx, su) in enumerate(zip(self.subsystems or (), self.state_slices,
+                                              self.control_slices, strict=False)):
+            checked_call(f"player {i}'s subsystem dynamics[{i}](x0[{sx.start}:{sx.stop}], "
+                         f"u[{su.start}:{su.stop}], {t})", partial(f_i, x0[sx], u[su], t),
+                         (sx.stop - sx.start,))
 
     @cached_property
     def kernels(self) -> Kernels:
@@ -265,19 +301,54 @@ def _with_derivatives(fn: Callable) -> Callable:
     return jax.jacfwd(gradient, has_aux=True)
 
 
-def _approximate_kernel(f: Callable, stage: tuple, terminal: tuple, n: int) -> Callable:
+def _linearize_kernel(game: NonlinearGame) -> Callable:
+    """``linearize(xs, us, ts) -> (A, B, f(xs, us, ts))`` over steps, (T, n, n),
+    (T, n, m), (T, n): the dynamics' Jacobians with their values, from one trace of f,
+    or of each subsystem alone (:attr:`NonlinearGame.subsystems`: A and B are then
+    block diagonal, each block the subsystem's own)."""
     jax, jnp = require_jax()
+    n, m = game.n_states, game.n_controls
 
-    def jacobian_and_value(z, t):
-        value = f(z[:n], z[n:], t)
-        return value, value
-    dynamics = jax.vmap(jax.jacfwd(jacobian_and_value, has_aux=True))
+    def with_value(f: Callable, split: int) -> Callable:
+        def twice(z, t):
+            value = f(z[:split], z[split:], t)
+            return value, value
+        return jax.vmap(jax.jacfwd(twice, has_aux=True))
+
+    if game.subsystems is None:
+        joint = with_value(game.dynamics, n)
+
+        def linearize(xs, us, ts):
+            AB, values = joint(jnp.hstack([xs, us]), ts)
+            return AB[:, :, :n], AB[:, :, n:], values
+        return linearize
+    parts = [(with_value(f_i, sx.stop - sx.start), sx, su)
+             for f_i, sx, su in zip(game.subsystems, game.state_slices, game.control_slices,
+                                    strict=True)]
+
+    def linearize_blocks(xs, us, ts):
+        A, B, values = [], [], []
+        for derivatives, sx, su in parts:
+            AB_i, values_i = derivatives(jnp.hstack([xs[:, sx], us[:, su]]), ts)
+            split = sx.stop - sx.start
+            A.append(jnp.pad(AB_i[:, :, :split], ((0, 0), (0, 0), (sx.start, n - sx.stop))))
+            B.append(jnp.pad(AB_i[:, :, split:], ((0, 0), (0, 0), (su.start, m - su.stop))))
+            values.append(values_i)
+        return (jnp.concatenate(A, axis=1), jnp.concatenate(B, axis=1),
+                jnp.concatenate(values, axis=1))
+    return linearize_blocks
+
+
+def _approximate_kernel(game: NonlinearGame) -> Callable:
+    jax, jnp = require_jax()
+    stage, terminal, n = game.stage_costs, game.terminal_costs, game.n_states
+    linearize = _linearize_kernel(game)
 
     def approximate(xs, us, times) -> Approximation:
         """Linearised dynamics and quadraticised costs about (xs, us)."""
         ts = times[:-1]
         zs = jnp.hstack([xs[:-1], us])
-        AB, next_xs = dynamics(zs, ts)
+        A, B, next_xs = linearize(xs[:-1], us, ts)
         H, g, c = [], [], []
         for lc in stage:
             def of_z(z, t, lc=lc):
@@ -288,7 +359,7 @@ def _approximate_kernel(f: Callable, stage: tuple, terminal: tuple, n: int) -> C
             c.append(c_)
         xT, tT = xs[-1], times[-1]
         ends = [_with_derivatives(tc)(xT, tT) for tc in terminal]
-        return Approximation(AB[:, :, :n], AB[:, :, n:], next_xs - xs[1:], jnp.stack(H),
+        return Approximation(A, B, next_xs - xs[1:], jnp.stack(H),
                              jnp.stack(g), jnp.stack(c), jnp.stack([HT for HT, _ in ends]),
                              jnp.stack([gT for _, (_, gT) in ends]),
                              jnp.stack([cT for _, (cT, _) in ends]))
@@ -315,21 +386,44 @@ def closed_loop_costates(approximation: Approximation, gains: Any) -> Any:
     return jnp.concatenate([jnp.swapaxes(earlier, 0, 1), gT[:, None]], axis=1)
 
 
-def _curvature_kernel(f: Callable, n: int) -> Callable:
+def _curvature_kernel(game: NonlinearGame) -> Callable:
+    """``curvature(xs, us, times, costates)``: each player's :math:`\\sum_k λ^i_{t+1,k}
+    ∇^2 f_k(\\bar x_t, \\bar u_t)`, the dynamics' second-order term of its cost-to-go
+    (DDP), (N, T, n+m, n+m), from ``costates`` (N, T, n), each player's λ_{t+1}: one
+    Hessian of the scalar λᵀf a player and step, never f's third-order tensor; with
+    :attr:`NonlinearGame.subsystems`, one of each subsystem's λ_iᵀf_i on its own
+    (x_i, u_i), the term being block diagonal."""
     jax, jnp = require_jax()
+    n = game.n_states
 
-    def curvature(xs, us, times, costates):
-        """Each player's :math:`\\sum_k λ^i_{t+1,k} ∇^2 f_k(\\bar x_t, \\bar u_t)`, the
-        dynamics' second-order term of its cost-to-go (DDP), (N, T, n+m, n+m), from
-        ``costates`` (N, T, n), each player's λ_{t+1}: one Hessian of the scalar λᵀf
-        a player and step, never f's third-order tensor."""
-        zs = jnp.hstack([xs[:-1], us])
-
+    def weighted_hessians(f: Callable, split: int) -> Callable:
         def weighted(z, t, lam):
-            return lam @ f(z[:n], z[n:], t)
+            return lam @ f(z[:split], z[split:], t)
         per_step = jax.vmap(jax.hessian(weighted), in_axes=(0, 0, 0))
-        return jax.vmap(per_step, in_axes=(None, None, 0))(zs, times[:-1], costates)
-    return curvature
+        return jax.vmap(per_step, in_axes=(None, None, 0))
+
+    if game.subsystems is None:
+        joint = weighted_hessians(game.dynamics, n)
+
+        def curvature(xs, us, times, costates):
+            return joint(jnp.hstack([xs[:-1], us]), times[:-1], costates)
+        return curvature
+    parts = [(weighted_hessians(f_i, sx.stop - sx.start), sx, su)
+             for f_i, sx, su in zip(game.subsystems, game.state_slices, game.control_slices,
+                                    strict=True)]
+    m = game.n_controls
+
+    def curvature_blocks(xs, us, times, costates):
+        H = jnp.zeros((costates.shape[0], us.shape[0], n + m, n + m))
+        for hessians, sx, su in parts:
+            H_i = hessians(jnp.hstack([xs[:-1, sx], us[:, su]]), times[:-1],
+                           costates[:, :, sx])
+            k = sx.stop - sx.start
+            x_i, u_i = sx, slice(n + su.start, n + su.stop)
+            H = (H.at[:, :, x_i, x_i].set(H_i[..., :k, :k]).at[:, :, x_i, u_i].set(H_i[..., :k, k:])
+                 .at[:, :, u_i, x_i].set(H_i[..., k:, :k]).at[:, :, u_i, u_i].set(H_i[..., k:, k:]))
+        return H
+    return curvature_blocks
 
 
 def _psd_part(M):
@@ -395,10 +489,9 @@ class Kernels:
     def __init__(self, game: NonlinearGame) -> None:
         jax, jnp = require_jax()
         f, stage, terminal = game.dynamics, game.stage_costs, game.terminal_costs
-        n = game.n_states
         rollout = _rollout_kernel(f)
-        approximate = _approximate_kernel(f, stage, terminal, n)
-        curvature = _curvature_kernel(f, n)
+        approximate = _approximate_kernel(game)
+        curvature = _curvature_kernel(game)
         strategy = _nash_kernel(game)
 
         def second_order(xs, us, times, gains):

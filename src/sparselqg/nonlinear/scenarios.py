@@ -195,9 +195,9 @@ def intersection(horizon: int = 100, dt: float = 0.1, x0: ArrayLike | None = Non
     if x0.shape != (14,):
         raise ScenarioError(f"x0 has shape {x0.shape}, expected (14,)")
     state_dims, control_dims = (5, 5, 4), (2, 2, 2)
-    dynamics = discretize(_product([car_5d(c["inter_axle"]), car_5d(c["inter_axle"]),
-                                    unicycle_4d], state_dims, control_dims), dt,
-                          substeps=c["integration_substeps"])
+    # each player moves its own subsystem (ilqgames' ConcatenatedDynamicalSystem)
+    dynamics = [discretize(system, dt, substeps=c["integration_substeps"])
+                for system in (car_5d(c["inter_axle"]), car_5d(c["inter_axle"]), unicycle_4d)]
     lanes = _intersection_lanes(x0)
     lane_distance = [polyline_signed_distance(p) for p in lanes.values()]
     pos = ((0, 1), (5, 6), (10, 11))
