@@ -2,19 +2,29 @@
 online re-linearisation per agent-step, and where the linearisation stops being honest.
 
 Run: ``python benchmarks/bench_nonlinear_estimation.py [--horizon 60] [--rollouts 2048]
-[--sweep]``. The game is the paper's formation with 4-D unicycles
-(sparselqg.nonlinear.scenarios.unicycle_formation, consistent displacements); each
-robot has GPS, odometry and range-bearing to the two others, and process noise W
+[--sweep] [--engines-only] [--profile]``. The game is the paper's formation with 4-D
+unicycles (sparselqg.nonlinear.scenarios.unicycle_formation, consistent displacements);
+each robot has GPS, odometry and range-bearing to the two others, and process noise W
 on every state, as scenarios/unicycle_formation_sensing.toml has them (λ = 0.1).
 Compilation (first calls) is timed apart; the other numbers are medians of warm
 runs. ``--sweep`` scales every noise (W, V, the prior) and reports the consistency
 check's fraction of steps inside the χ² band.
+
+The two Monte Carlo engines are compared on the scenario file's own formation
+(``sparselqg run``'s setup: its design at λ = 0.1), in one process, the engines taking
+turns in every repeat (a load that changes between repeats hits both): each engine's
+rollouts/s (wall) and CPU seconds, min–max over the repeats, and the ratios.
+``--engines-only`` skips the rest; ``--profile`` adds where a fused chunk's CPU time
+goes (the normals, the dynamics and the sensors compiled alone, the whole chunk).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+import tomllib
+import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -33,7 +43,10 @@ from sparselqg.nonlinear import (
 from sparselqg.nonlinear import scenarios as ns
 from sparselqg.nonlinear.closed_loop import ENGINES
 from sparselqg.scenarios.formation import CONSISTENT_DISPLACEMENTS, paper_reference
-from timing import median_time, median_times
+from sparselqg.studies.nonlinear import build_nonlinear_scenario, sensing_setup
+from timing import median_time
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "unicycle_formation_sensing.toml"
 
 
 def formation(horizon: int, noise: float = 1.0):
@@ -57,13 +70,111 @@ def formation(horizon: int, noise: float = 1.0):
     return game, NonlinearObservations(sensors), prior, 0.1 * noise**4
 
 
+def scenario_design(lam: float = 0.1):
+    """The design of scenarios/unicycle_formation_sensing.toml at λ = ``lam`` (the paper
+    penalty, the default linearisation), about its nominal, as ``sparselqg run`` makes it."""
+    document = tomllib.loads(SCENARIO.read_text())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")              # JAX's float64 notice
+        scenario = build_nonlinear_scenario(document["nonlinear"])
+    setup = sensing_setup(document["sensing"], scenario)
+    result = solve_ilq_game(setup.game, scenario.x0, **document["solver"])
+    return design_about_nominal(result, setup.sensing, setup.prior_cov,
+                                regularization=sl.ConstantRegularization(lam), game=setup.game)
+
+
+def compare_engines(nl, rollouts: int, repeats: int) -> None:
+    """Both engines' rollouts/s and CPU seconds in one process, taking turns (one warm-up
+    call each first: compilation), min–max over ``repeats``, and the ratios."""
+    times = {engine: [] for engine in ENGINES}
+    load = [_load()]
+    for engine in ENGINES:
+        monte_carlo(nl, rollouts, seed=1, engine=engine)
+    for _ in range(repeats):
+        for engine in ENGINES:
+            began, began_cpu = time.perf_counter(), time.process_time()
+            monte_carlo(nl, rollouts, seed=1, engine=engine)
+            times[engine].append((time.perf_counter() - began, time.process_time() - began_cpu))
+    load.append(_load())
+    import jax
+    print(f"Monte Carlo engines on {SCENARIO.name} (λ = 0.1, {rollouts} rollouts, {repeats} "
+          f"repeats taking turns, {len(jax.local_devices())} JAX device(s), load average "
+          f"{load[0]} → {load[1]}):")
+    for engine, runs in times.items():
+        walls, cpus = (sorted(column) for column in zip(*runs, strict=True))
+        print(f"  {engine:>5}: {rollouts / walls[-1]:.0f}–{rollouts / walls[0]:.0f} rollouts/s, "
+              f"CPU {cpus[0]:.3f}–{cpus[-1]:.3f} s")
+    # each repeat's pair ran at about the same load
+    pairs = [(step[0] / fused[0], step[1] / fused[1])
+             for fused, step in zip(times["fused"], times["numpy"], strict=True)]
+    wall, cpu = (sorted(column) for column in zip(*pairs, strict=True))
+    print(f"  fused / step by step, per repeat: rollouts/s {wall[0]:.2f}–{wall[-1]:.2f}x, "
+          f"CPU {cpu[0]:.2f}–{cpu[-1]:.2f}x")
+
+
+def _load() -> str:
+    return open("/proc/loadavg").read().split()[0]
+
+
+def profile_fused(nl, repeats: int, rows: int = 1024) -> None:
+    """Where a fused chunk of ``rows`` rollouts spends its CPU time: the normals (the
+    same calls as the chunk's draw), the dynamics (the true state and every agent's
+    prediction: (N+1)·rows states a step) and every agent's sensors at the truth and
+    its innovation at a prior, each compiled alone over the T steps, against the whole
+    chunk and the step-by-step engine's."""
+    import jax
+    jnp = jax.numpy
+    game, sensing = nl.nonlinear_game, nl.sensing
+    T, N, n = game.horizon, sensing.n_agents, game.n_states
+    width = sum(map(sum, sensing.groups)) + int(np.linalg.matrix_rank(np.asarray(game.W)))
+
+    def normals():
+        stream = np.random.Generator(np.random.PCG64(np.random.SeedSequence(1, spawn_key=(0,))))
+        stream.standard_normal((rows, n))
+        stream.standard_normal((T + 1, rows, width))
+    step = jax.vmap(game.kernels.step, in_axes=(0, 0, None))
+    states = jnp.asarray(np.tile(nl.result.x[0], ((N + 1) * rows, 1)))
+    controls = jnp.asarray(np.tile(nl.result.u[0], ((N + 1) * rows, 1)))
+
+    @jax.jit
+    def dynamics(x, u):
+        return jax.lax.scan(lambda x, t: (step(x, u, t), None), x, jnp.arange(T))[0]
+    kernels = sensing.kernels
+    measure = [jax.vmap(h, in_axes=(0, None)) for h in kernels.h]
+    innovation = [jax.vmap(r, in_axes=(0, 0, None)) for r in kernels.residual]
+
+    @jax.jit
+    def sensors(x):
+        def one(shift, t):
+            total = sum(innovation[i](measure[i](x, t), x + shift, t).sum() for i in range(N))
+            return shift + 1e-12 * total, None
+        return jax.lax.scan(one, 0.0, jnp.arange(T + 1))[0]
+    parts = {"normals (numpy, the streams' calls)": normals,
+             "dynamics alone (compiled)": lambda: dynamics(states, controls).block_until_ready(),
+             "sensors alone (compiled)": lambda: sensors(states[:rows]).block_until_ready(),
+             "whole fused chunk": lambda: monte_carlo(nl, rows, seed=1),
+             "whole step-by-step chunk": lambda: monte_carlo(nl, rows, seed=1, engine="numpy")}
+    print(f"where a fused chunk of {rows} rollouts goes (CPU ms, median of {repeats}; load "
+          f"{_load()}):")
+    for name, call in parts.items():
+        print(f"  {name}: {median_time(call, repeats, clock=time.process_time) * 1e3:.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizon", type=int, default=60)
     parser.add_argument("--rollouts", type=int, default=2048)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sweep", action="store_true")
+    parser.add_argument("--engines-only", action="store_true")
+    parser.add_argument("--profile", action="store_true")
     args = parser.parse_args()
+    nl_file = scenario_design()
+    compare_engines(nl_file, args.rollouts, args.repeats)
+    if args.profile:
+        profile_fused(nl_file, args.repeats)
+    if args.engines_only:
+        return
     game, sensing, prior, lam = formation(args.horizon)
     x0 = ns.unicycle_formation(paper_reference(2 * args.horizon, 0.05),
                                CONSISTENT_DISPLACEMENTS, horizon=args.horizon).x0
@@ -95,13 +206,6 @@ def main() -> None:
     print(f"Monte Carlo: compilation about {compile_s:.2f} s; {args.rollouts} rollouts in "
           f"{mc_s:.2f} s = {args.rollouts / mc_s:.0f} rollouts/s "
           f"({args.rollouts * (args.horizon + 1) * 3 / mc_s / 1e6:.2f} M agent-steps/s)")
-    engines = {engine: median_times(lambda engine=engine: monte_carlo(
-        nl, args.rollouts, seed=1, engine=engine), args.repeats) for engine in ENGINES}
-    (fused_wall, fused_cpu), (step_wall, step_cpu) = engines["fused"], engines["numpy"]
-    print(f"  fused against step by step (engine='numpy'), the same run: wall "
-          f"{fused_wall:.2f} s against {step_wall:.2f} s ({step_wall / fused_wall:.1f}x), "
-          f"CPU {fused_cpu:.2f} s against {step_cpu:.2f} s ({step_cpu / fused_cpu:.1f}x); "
-          f"load average {open('/proc/loadavg').read().split()[0]}")
     print(f"  mean cost ± sem: {np.round(mc.mean_cost, 2).tolist()} ± "
           f"{np.round(mc.sem_cost, 2).tolist()}")
     print(f"  consistency: steps inside the 95 % band per agent {np.round(check.fraction, 2)}, "
