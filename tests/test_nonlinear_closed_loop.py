@@ -145,11 +145,12 @@ def test_the_fused_monte_carlo_is_the_step_by_step_one(linear_pair, one_unicycle
 def test_the_closed_loop_draws_the_sensors_own_noise(one_unicycle, engine):
     """The rollouts' measurement noise is the sensors' V^i, not the statistical design's
     V^i + Ω^i_t (Ω models the residual of the linearisation, which the true h makes by
-    itself): ungated (the gate alone reads the design's sensor model), the first-order
-    observations in its place give the same rollouts."""
+    itself): ungated and one gain step (the gate and the iterated update read the
+    design's sensor model), the first-order observations in its place give the same
+    rollouts."""
     from dataclasses import replace
 
-    _, nl = one_unicycle
+    nl = replace(one_unicycle[1], linearization="statistical")
     first_order = nl.sensing.linearize(nl.result.x, start=nl.result.start)
     assert np.abs(nl.observations.V[0] - first_order.V[0]).max() > 1e-4      # Ω^0_t > 0
     ours = monte_carlo(nl, 40, seed=3, engine=engine, gate=None)
@@ -202,8 +203,8 @@ def test_the_deployed_estimator_gates_as_the_monte_carlo_does(one_unicycle, line
 
     _, nl = one_unicycle
     x0 = np.asarray(nl.x0_mean)
-    deployed = AgentEstimator.from_design(nl, 0)
-    plain = AgentEstimator.from_design(nl, 0, gate=None)
+    deployed = AgentEstimator.from_design(nl, 0, iterated=None)      # one gain step
+    plain = AgentEstimator.from_design(nl, 0, gate=None, iterated=None)
     gate = design_gates(nl)[0]
     assert deployed.model.gate is not None and plain.model.gate is None
     np.testing.assert_array_equal(deployed.model.gate.limit, gate.limit)
@@ -220,6 +221,77 @@ def test_the_deployed_estimator_gates_as_the_monte_carlo_does(one_unicycle, line
     lq, _, obs, strategy, design, _, x0_lin, _ = linear_pair
     with pytest.raises(SparseLQGError, match="only an agent of a nonlinear game's design"):
         AgentEstimator(design, strategy, lq, obs, 0, x0_lin, gate=gate)
+
+
+def test_a_linear_game_s_design_is_the_linear_one_and_never_iterates(linear_pair):
+    """No sensor is nonlinear over the spread, so the default (iterated) design is the
+    linear design bit for bit, its gains not refitted, and no agent iterates."""
+    lq, game, obs, strategy, design, nl, x0, P0 = linear_pair
+    assert nl.linearization == "iterated" and nl.iterations() == [None, None]
+    for i in range(2):
+        np.testing.assert_array_equal(nl.design.K[i], design.K[i])
+        np.testing.assert_array_equal(nl.design.Sigma_post[i], design.Sigma_post[i])
+
+
+def test_the_iterated_design_is_the_statistical_one_refitted_on_its_support():
+    """The statistical design's decisions and λ, the optimal gains on them
+    (schedules.refit_design on its linearised sensors) and their covariances; each agent
+    iterates at the steps where it reads its range–bearing (the one nonlinear sensor)."""
+    from sparselqg.schedules import refit_design
+
+    game, iterated = robots(1.0, linearization="iterated")
+    _, statistical = robots(1.0, linearization="statistical")
+    ours, theirs = iterated.design, statistical.design
+    assert 0.2 < ours.overall_usage() < 0.9
+    refit = refit_design(iterated.game, iterated.result.lq_strategy, statistical.observations,
+                         statistical.prior_cov, design=theirs)
+    for i in range(2):
+        np.testing.assert_array_equal(ours.used[i], theirs.used[i])
+        np.testing.assert_array_equal(ours.lam[i], theirs.lam[i])
+        np.testing.assert_array_equal(ours.K[i], refit.K[i])
+        np.testing.assert_array_equal(ours.Sigma_post[i], refit.Sigma_post[i])
+        update = iterated.iterations()[i]
+        np.testing.assert_array_equal(update.steps, theirs.used[i][:, 2])
+        np.testing.assert_array_equal(update.prior_cov, refit.Sigma_prior[i])
+        np.testing.assert_array_equal(update.noise, statistical.observations.V[i])
+    # the refit is optimal on the support: no larger a covariance at any step
+    assert (ours.trace_post <= theirs.trace_post * (1 + 1e-9)).all()
+    assert (ours.trace_post < theirs.trace_post * (1 - 1e-3)).any()
+    assert statistical.iterations() == [None, None]
+
+
+def test_the_deployed_estimator_iterates_as_the_monte_carlo_does(one_unicycle, linear_pair):
+    """AgentEstimator.from_design iterates the update where the landmark is read: its
+    estimate is the Gauss–Newton posterior from the gain step, with the design's Σ⁻ and
+    V + Ω, and not the gain step's (iterated=None); the Monte Carlo's rollouts iterate
+    too (they differ from one gain step's), both engines alike (the twin test above)."""
+    from dataclasses import replace
+
+    from sparselqg.nonlinear.iterated import ITERATIONS, gauss_newton
+
+    _, nl = one_unicycle
+    x0, sensing = np.asarray(nl.x0_mean), nl.sensing
+    update = nl.iterations()[0]
+    assert update.steps.all()                             # λ = 0: the landmark at every step
+    deployed = AgentEstimator.from_design(nl, 0)
+    single = AgentEstimator.from_design(nl, 0, iterated=None)
+    y = np.array(sensing.measure(0, x0 + np.array([0.3, -0.2, 0.1, 0.0]), nl.result.start))
+    step, plain = deployed.step(0, y), single.step(0, y)
+    K = np.asarray(nl.design.K[0][0])
+    first = x0 + K @ deployed.model.innovation(0, y, x0)
+    np.testing.assert_allclose(plain.x_hat, first, rtol=1e-12, atol=1e-12)
+    expected = gauss_newton(
+        x0[None], first[None], y[None], np.ones(y.size, dtype=bool), update.prior_cov[0],
+        update.noise[0], lambda y, x: sensing.innovation(0, y, x, nl.result.start),
+        lambda x: sensing.jacobian(0, x, nl.result.start), ITERATIONS)[0]
+    np.testing.assert_allclose(step.x_hat, expected, rtol=1e-12, atol=1e-12)
+    assert np.linalg.norm(step.x_hat - plain.x_hat) > 1e-4
+    ours = monte_carlo(nl, 50, seed=2)
+    assert not np.allclose(ours.cost, monte_carlo(replace(nl, linearization="statistical"), 50,
+                                                 seed=2).cost)
+    lq, _, obs, strategy, design, _, x0_lin, _ = linear_pair
+    with pytest.raises(SparseLQGError, match="only an agent of a nonlinear game's design"):
+        AgentEstimator(design, strategy, lq, obs, 0, x0_lin, iterated=update)
 
 
 def test_the_monte_carlo_gates_unless_told_not_to(one_unicycle):

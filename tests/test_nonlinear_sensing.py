@@ -287,15 +287,17 @@ def test_the_statistical_linearisation_is_the_regression_over_the_spread(robots)
     assert added[1, 1] > 0.2 * robots.noise(0)[6, 6]     # the bearing's curvature: not small
 
 
-def test_the_first_order_design_is_kept_under_its_name(linear_game):
+def test_the_first_order_and_statistical_designs_are_kept_under_their_names(linear_game):
     _, result, sensing, _ = linear_game
     reg = sl.ConstantRegularization(0.5)
     first = design_about_nominal(result, sensing, np.eye(4), regularization=reg,
                                  linearization="first_order")
     assert first.linearization == "first_order"
     np.testing.assert_array_equal(first.observations.C[0], sensing.linearize(result.x).C[0])
+    assert design_about_nominal(result, sensing, np.eye(4), regularization=reg,
+                                linearization="statistical").linearization == "statistical"
     assert design_about_nominal(result, sensing, np.eye(4),
-                                regularization=reg).linearization == "statistical"
+                                regularization=reg).linearization == "iterated"
     with pytest.raises(SparseLQGError, match="linearization must be one of"):
         design_about_nominal(result, sensing, np.eye(4), regularization=reg,
                              linearization="second_order")

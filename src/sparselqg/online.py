@@ -88,6 +88,12 @@ class FeedbackModel:
     def control(self, t: int, x: np.ndarray) -> np.ndarray:
         return -x @ self.Gamma[t].T - self.alpha[t]
 
+    def refine(self, t: int, y: np.ndarray, prior: np.ndarray, x_hat: np.ndarray,
+               columns: np.ndarray) -> np.ndarray:
+        """The posterior from the gain step's ``x_hat``: itself (a nonlinear agent's
+        model iterates its update, :mod:`sparselqg.nonlinear.iterated`)."""
+        return x_hat
+
 
 class LinearModel(FeedbackModel):
     """Agent i's model of a linear game: A, B, the drift, the strategy, its sensors C
@@ -139,6 +145,9 @@ class AgentModel(Protocol):
 
     def innovation(self, t: int, y: np.ndarray, prior: np.ndarray) -> np.ndarray: ...
 
+    def refine(self, t: int, y: np.ndarray, prior: np.ndarray, x_hat: np.ndarray,
+               columns: np.ndarray) -> np.ndarray: ...
+
     def dynamics_jacobian(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray: ...
 
     def sensor_jacobian(self, t: int, x: np.ndarray) -> np.ndarray: ...
@@ -164,7 +173,8 @@ def filter_step(model: AgentModel, t: int, prior: np.ndarray, y: np.ndarray, gai
     with S the scheduled sensors' rows ``columns`` (``y`` holds all of the agent's
     rows, ``(..., p_i)``; the others are not read), and the model's innovation
     :math:`\\nu^i_t = y^i_t - C^i_t \\hat x^{i-}_t` (or :math:`y^i_t - h^i(\\hat x^{i-}_t)`),
-    control and prediction (or :math:`f(\\hat x^i_t, \\hat u^i_t)`). Returns
+    control and prediction (or :math:`f(\\hat x^i_t, \\hat u^i_t)`); a nonlinear agent's
+    model may iterate the update from there (``model.refine``). Returns
     ``(x_hat, u_hat, next_prior)``, the last two None at ``t == horizon``.
 
     The one rule of an agent's step: :class:`AgentEstimator`, the literal rollout
@@ -172,14 +182,14 @@ def filter_step(model: AgentModel, t: int, prior: np.ndarray, y: np.ndarray, gai
     (:func:`sparselqg.nonlinear.closed_loop.monte_carlo`) step with it; simulate's
     folded maps (:mod:`sparselqg.simulate.step_maps`) are its tested twin."""
     innovation = model.innovation(t, y, prior)[..., columns]
-    x_hat = prior + innovation @ gain[:, columns].T
+    x_hat = model.refine(t, y, prior, prior + innovation @ gain[:, columns].T, columns)
     if t == horizon:
         return x_hat, None, None
     u_hat = model.control(t, x_hat)
     return x_hat, u_hat, model.predict(t, x_hat, u_hat)
 
 
-#: A model of an agent: ``make(strategy, game, observations, agent[, gate])``.
+#: A model of an agent: ``make(strategy, game, observations, agent[, gate=, iterated=])``.
 ModelMaker = Callable[..., AgentModel]
 
 #: The agents' models of the kinds of game registered (:func:`register_model`), by
@@ -256,6 +266,11 @@ class AgentEstimator:
         (``nl_design.gates()[agent]``, :func:`sparselqg.nonlinear.estimation.design_gates`),
         the one the Monte Carlo plays with by default; :meth:`from_design` passes it
         unless told ``gate=None`` (or ``relinearize``, whose covariance is its own).
+    iterated : optional
+        A nonlinear game's agent only: its iterated update (``nl_design.iterations()[agent]``,
+        :func:`sparselqg.nonlinear.estimation.design_iterations`), the one the Monte Carlo
+        plays; :meth:`from_design` passes it unless told ``iterated=None`` (or
+        ``relinearize``).
 
     After each step, ``K[t]`` and ``used[t]`` hold the gain and the sensors of step
     t (with ``relinearize``, decided online), and ``Sigma_prior[t]``,
@@ -294,7 +309,7 @@ class AgentEstimator:
     def __init__(self, design: Any, strategy: Any, game: Any, observations: Any, agent: int,
                  x0_mean: ArrayLike, *, relinearize: bool = False,
                  prior_cov: ArrayLike | None = None, regularization: Any = None,
-                 gate: Any = None) -> None:
+                 gate: Any = None, iterated: Any = None) -> None:
         N = observations.n_agents
         if not _is_integer(agent) or not 0 <= agent < N:
             raise SparseLQGError(f"agent must be an integer, one of 0..{N - 1}, got {agent!r}")
@@ -315,10 +330,14 @@ class AgentEstimator:
         if make is None and gate is not None:
             raise SparseLQGError("gate: only an agent of a nonlinear game's design has a gate "
                                  "(a linear game's innovations are never gated)")
-        gated = () if gate is None else (gate,)
+        if make is None and iterated is not None:
+            raise SparseLQGError("iterated: only an agent of a nonlinear game's design "
+                                 "iterates its update (a linear game's is exact in one step)")
+        reads = {key: value for key, value in (("gate", gate), ("iterated", iterated))
+                 if value is not None}
         self.model: AgentModel = (
             LinearModel(game, strategy, observations, self.agent) if make is None
-            else make(strategy, game, observations, self.agent, *gated))
+            else make(strategy, game, observations, self.agent, **reads))
         p = int(sum(self.groups))
         self.K = (np.zeros((self.horizon + 1, n, p)) if relinearize
                   else np.asarray(design.K[agent]))
@@ -358,9 +377,10 @@ class AgentEstimator:
         ``options`` as for the class (``gate`` by default the design's, as
         :func:`~sparselqg.nonlinear.closed_loop.monte_carlo` plays it)."""
         options.setdefault("prior_cov", nl_design.prior_cov)
-        if "gate" not in options and not options.get("relinearize", False):
-            # the closed loop the Monte Carlo checked gates its nonlinear reads
-            options["gate"] = nl_design.gates()[agent]
+        if not options.get("relinearize", False):
+            # the closed loop the Monte Carlo checked gates and iterates its nonlinear reads
+            options.setdefault("gate", nl_design.gates()[agent])
+            options.setdefault("iterated", nl_design.iterations()[agent])
         game = nl_design.nonlinear_game if game is None else game
         if game is None:
             raise SparseLQGError("AgentEstimator.from_design needs the NonlinearGame: design "

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
@@ -47,7 +48,7 @@ from ..simulate.streams import (
     psd_root,
     root_entropy,
 )
-from .estimation import GATE_PROBABILITY, check_same_game, design_gates
+from .estimation import GATE_PROBABILITY, check_same_game, design_gates, design_iterations
 from .fused import (
     ChunkPlay,
     Gate,
@@ -57,6 +58,7 @@ from .fused import (
     fused_program,
     play_fused,
 )
+from .iterated import IteratedUpdate, gauss_newton
 
 if TYPE_CHECKING:
     from .estimation import NonlinearDesign
@@ -95,12 +97,15 @@ class NonlinearModel(FeedbackModel):
     sensors h and their noise, and the game's W. Every method takes a batch
     ``(b, n)`` or one state ``(n,)``; the step index seen by f and h is
     ``result.start + t``. With a ``gate`` (:func:`design_gates`) its innovations are
-    gated."""
+    gated; with ``iterated`` (:func:`design_iterations`) its updates are iterated where
+    a nonlinear sensor is read (:mod:`sparselqg.nonlinear.iterated`)."""
 
     def __init__(self, result: ILQResult, game: NonlinearGame, sensing: NonlinearObservations,
-                 agent: int, gate: Gate | None = None) -> None:
+                 agent: int, gate: Gate | None = None,
+                 iterated: IteratedUpdate | None = None) -> None:
         super().__init__(*result.absolute_strategy())
         self.start, self.sensing, self.agent, self.gate = result.start, sensing, agent, gate
+        self.iterated = iterated
         self.compiled = batched_game(game)
         n = game.n_states
         self.W = np.zeros((n, n)) if game.W is None else np.asarray(game.W, dtype=float)
@@ -113,6 +118,23 @@ class NonlinearModel(FeedbackModel):
     def innovation(self, t: int, y: np.ndarray, prior: np.ndarray) -> np.ndarray:
         innovation = self.sensing.innovation(self.agent, y, prior, self.start + t)
         return innovation if self.gate is None else self.gate.apply(t, innovation)
+
+    def refine(self, t: int, y: NDArray[np.float64], prior: NDArray[np.float64],
+               x_hat: NDArray[np.float64], columns: NDArray[np.intp]) -> NDArray[np.float64]:
+        """The iterated update's posterior from the gain step's ``x_hat`` where a
+        nonlinear sensor is read at t (:func:`~sparselqg.nonlinear.iterated.gauss_newton`),
+        else ``x_hat`` itself; one state or a batch."""
+        it = self.iterated
+        if it is None or not it.steps[t]:
+            return x_hat
+        time = self.start + t
+        batch = [np.atleast_2d(a) for a in (prior, x_hat, y)]
+        mask = np.isin(np.arange(batch[2].shape[-1]), columns)
+        out = gauss_newton(
+            *batch, mask, it.prior_cov[t], it.noise[t],
+            lambda y, x: self.sensing.innovation(self.agent, y, x, time),
+            lambda x: self.sensing.jacobian(self.agent, x, time), it.iterations)
+        return out if x_hat.ndim == 2 else out[0]
 
     def dynamics_jacobian(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return np.asarray(self.compiled.state_jacobian(x, u, self.start + t))
@@ -201,9 +223,11 @@ def _play(nl_design: NonlinearDesign, game: NonlinearGame, gate: float | None) -
     groups = [tuple(g) for g in sensing.groups]
     edges = np.cumsum([0] + [sum(g) for g in groups])
     gates = [None] * N if gate is None else design_gates(nl_design, gate)
+    iterations = design_iterations(nl_design)
     return ChunkPlay(
         information=_information(design.Sigma_post),
-        models=[NonlinearModel(result, game, sensing, i, gates[i]) for i in range(N)],
+        models=[NonlinearModel(result, game, sensing, i, gates[i], iterations[i])
+                for i in range(N)],
         gains=[np.asarray(k) for k in design.K],
         columns=[[np.flatnonzero(np.repeat(design.used[i][t], groups[i])) for t in range(T + 1)]
                  for i in range(N)],

@@ -12,13 +12,13 @@ the one design of the package, with its engines, penalties and regularisations.
 An estimator of δx and one of x differ by the known :math:`\\bar x_t` alone, so they
 have the same error, covariances and gains.
 
-Two linearisations of the sensors (``linearization=``):
+Three designs (``linearization=``):
 
 * ``"first_order"``: :math:`C^i_t = \\partial h^i/\\partial x(\\bar x_t)` and the sensors'
   V: the design of the closed loop to first order about the nominal. Its predicted
   covariances are over-confident where a sensor's curvature over the agent's spread
   is not small against the noise (docs/nonlinear_estimation.md).
-* ``"statistical"`` (the default): every sensor linearised statistically over each
+* ``"statistical"``: every sensor linearised statistically over each
   agent's spread (:meth:`NonlinearObservations.linearize_statistically`: the error's
   prior covariance :math:`\\Sigma^{i-}_t` and the covariance of its estimate about the
   nominal, from the exact moments of the linearised closed loop), which gives the
@@ -28,8 +28,19 @@ Two linearisations of the sensors (``linearization=``):
   about the spreads of the design before. The group lasso and the stacked covariance
   see each sensor as it behaves, and the closed loop (the gains on the innovation at
   the agent's prior, unchanged) meets the predicted covariances
-  (:mod:`sparselqg.nonlinear.closed_loop`'s consistency check). A linear sensor
-  keeps its first-order C and V exactly.
+  (:mod:`sparselqg.nonlinear.closed_loop`'s consistency check) while the estimate
+  stays in the spread the gain was designed over. A linear sensor keeps its
+  first-order C and V exactly.
+* ``"iterated"`` (the default): the statistical design's decisions, with the optimal
+  gains on the sensors each agent reads (:func:`sparselqg.schedules.refit_design`) and
+  an iterated update online wherever a nonlinear sensor is read
+  (:mod:`sparselqg.nonlinear.iterated`: Gauss–Newton on the read, from the design's
+  gain step, with the design's Σ⁻ and V + Ω). An estimate that one gain step leaves
+  far from the posterior, where the prior is wide against a precise read, is brought
+  to it; the refitted design's covariances are the ones such a filter meets (the
+  iteration's fixed point has the optimal gain of the read sensors). Where no sensor is
+  nonlinear over the spread it is the statistical design itself, so a linear game in
+  nonlinear form still gives the linear design bit for bit.
 
 Which LQ game the design gets: ``result.lq_game`` itself. The design reads a
 game's :math:`A_t, B_t, W_t` (the error covariance's prediction) and the strategy's
@@ -43,29 +54,31 @@ fingerprint ties it to exactly this game, so no other game would be accepted wit
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, replace
+from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .._checks import offsets
 from ..design import EstimatorDesign, design_estimator
 from ..errors import DimensionError, ScenarioWarning, SparseLQGError
 from ..game import LQGame
 from ..observation import Observations
+from ..schedules import refit_design
 from ..simulate.moments import joint_moments
 from ..simulate.play import validate_play
 from .fused import Gate
 from .game import NonlinearGame
 from .ilq import ILQResult
+from .iterated import IteratedUpdate
 from .sensors import NonlinearObservations
 
-__all__ = ["NonlinearDesign", "design_about_nominal", "design_gates", "LINEARIZATIONS",
-           "STATISTICAL_PASSES", "GATE_PROBABILITY"]
+__all__ = ["NonlinearDesign", "design_about_nominal", "design_gates", "design_iterations",
+           "LINEARIZATIONS", "STATISTICAL_PASSES", "GATE_PROBABILITY"]
 
-#: The linearisations of the sensors :func:`design_about_nominal` offers.
-LINEARIZATIONS = ("statistical", "first_order")
+#: The designs :func:`design_about_nominal` offers (module docstring), the default first.
+LINEARIZATIONS = ("iterated", "statistical", "first_order")
 
 #: The statistical design's passes after the first-order one, each about the spreads
 #: of the design before (the decisions settle within two on the formation).
@@ -100,7 +113,7 @@ class NonlinearDesign:
     x0_mean : (n,) ndarray
         Every agent's common prior mean (convention 2): the nominal's x̄_0.
     linearization : str
-        ``"statistical"`` or ``"first_order"`` (:data:`LINEARIZATIONS`).
+        ``"iterated"``, ``"statistical"`` or ``"first_order"`` (:data:`LINEARIZATIONS`).
     nonlinear_game : NonlinearGame or None
         The game whose nominal this is, when given to :func:`design_about_nominal`
         (the closed loop plays its dynamics and costs).
@@ -114,7 +127,7 @@ class NonlinearDesign:
     prior_cov: np.ndarray
     x0_mean: np.ndarray
     nonlinear_game: NonlinearGame | None = None
-    linearization: str = "statistical"
+    linearization: str = "iterated"
 
     @property
     def horizon(self) -> int:
@@ -130,6 +143,12 @@ class NonlinearDesign:
         :meth:`sparselqg.AgentEstimator.from_design` deploys."""
         return design_gates(self, probability)
 
+    def iterations(self) -> list[IteratedUpdate | None]:
+        """Each agent's iterated update (:func:`design_iterations`): the one
+        :func:`~sparselqg.nonlinear.closed_loop.monte_carlo` plays and
+        :meth:`sparselqg.AgentEstimator.from_design` deploys."""
+        return design_iterations(self)
+
     def __repr__(self) -> str:
         return (f"NonlinearDesign(N={self.n_agents}, T={self.horizon}, sensor usage "
                 f"{self.design.overall_usage():.3f}, {self.design.method}, {self.linearization})")
@@ -138,7 +157,8 @@ class NonlinearDesign:
 def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
                          prior_cov: ArrayLike, *, regularization: Any = None,
                          game: NonlinearGame | None = None,
-                         linearization: str = "statistical",
+                         linearization: Literal["iterated", "statistical",
+                                                "first_order"] = "iterated",
                          **design_estimator_kwargs: Any) -> NonlinearDesign:
     """Design every agent's sparse estimator about ``result``'s nominal.
 
@@ -154,9 +174,10 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
     game : NonlinearGame, optional
         The game ``result`` solved, kept as ``nonlinear_game`` for the closed loop
         (its sizes and W must be those of ``result.lq_game``).
-    linearization : {"statistical", "first_order"}
-        How the sensors are linearised (module docstring): statistically over the
-        agents' spreads (the default, whose covariances the closed loop meets), or
+    linearization : {"iterated", "statistical", "first_order"}
+        The design (module docstring): the statistical one's decisions with refitted
+        gains and an iterated update online (the default, whose covariances the closed
+        loop meets), the sensors linearised statistically over the agents' spreads, or
         their Jacobians at the nominal.
     regularization, **design_estimator_kwargs
         Passed to :func:`sparselqg.design_estimator` (``r_th``, ``solver``,
@@ -195,12 +216,15 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
                                     **{**design_estimator_kwargs,
                                        "store": ("K", "Sigma_prior")})
     observations = sensing.linearize(result.x, start=result.start)
-    passes = STATISTICAL_PASSES if linearization == "statistical" else 0
+    passes = 0 if linearization == "first_order" else STATISTICAL_PASSES
     made = design(observations, last=not passes)
     for k in range(passes):
         observations = sensing.linearize_statistically(
             result.x, _spreads(result, observations, made, prior_cov), start=result.start)
         made = design(observations, last=k == passes - 1)
+    if linearization == "iterated" and any(_nonlinear(observations, sensing, i).any()
+                                           for i in range(sensing.n_agents)):
+        made = _refitted(result, observations, prior_cov, made, design_estimator_kwargs)
     return NonlinearDesign(made, result, sensing, observations, result.lq_game,
                            np.array(prior_cov, dtype=float), np.array(result.x[0]), game,
                            linearization)
@@ -218,6 +242,25 @@ def _spreads(result: ILQResult, observations: Observations, design: EstimatorDes
     state = np.stack([cov[:n, :n] for _, cov in joint_moments(play)])   # (T+1, n, n)
     assert design.Sigma_prior is not None, "a pass before the last stores it"
     return [(np.asarray(S), state - np.asarray(S)) for S in design.Sigma_prior]
+
+
+def _refitted(result: ILQResult, observations: Observations, prior_cov: ArrayLike,
+              made: EstimatorDesign, kwargs: dict[str, Any]) -> EstimatorDesign:
+    """``made`` with the optimal gains on its support and their covariances
+    (:func:`sparselqg.schedules.refit_design`), its decisions, λ and the theorem's bound
+    (the group lasso's) kept."""
+    refit = refit_design(result.lq_game, result.lq_strategy, observations, prior_cov,
+                         design=made, **{key: kwargs[key] for key in REFIT_KEYS if key in kwargs})
+    return replace(made, K=refit.K, K_star=refit.K_star, Sigma_prior=refit.Sigma_prior,
+                   Sigma_post=refit.Sigma_post, trace_prior=refit.trace_prior,
+                   trace_post=refit.trace_post, norm_post=refit.norm_post,
+                   Sigma_stacked_prior=refit.Sigma_stacked_prior,
+                   Sigma_stacked_post=refit.Sigma_stacked_post,
+                   method=f"{made.method}, gains refitted on its support")
+
+
+#: The options of :func:`sparselqg.design_estimator` that the refit takes too.
+REFIT_KEYS = ("propagation", "engine", "store", "store_stacked")
 
 
 def check_same_game(game, result: ILQResult) -> None:
@@ -253,13 +296,39 @@ def design_gates(nl_design: NonlinearDesign, probability: float = GATE_PROBABILI
     for i, groups in enumerate(sensing.groups):
         C, V = np.asarray(observations.C[i]), np.asarray(observations.V[i])
         S = C @ np.asarray(design.Sigma_prior[i]) @ np.swapaxes(C, -1, -2) + V
-        noise = sensing.noise(i)
+        nonlinear = _nonlinear(observations, sensing, i)
         inverse, member = np.zeros_like(S), np.zeros((S.shape[-1], len(groups)))
         limit = np.full(len(groups), np.inf)
         for k, rows in enumerate(offsets(groups)):
             inverse[:, rows, rows] = np.linalg.inv(S[:, rows, rows])
             member[rows, k] = 1.0
-            if np.any(V[:, rows, rows] != noise[rows, rows]):
+            if nonlinear[k]:
                 limit[k] = chi2.ppf(probability, rows.stop - rows.start)
         gates.append(Gate(inverse, member, limit) if np.isfinite(limit).any() else None)
     return gates
+
+
+def design_iterations(nl_design: NonlinearDesign) -> list[IteratedUpdate | None]:
+    """Each agent's :class:`~sparselqg.nonlinear.iterated.IteratedUpdate` in an
+    ``"iterated"`` design: its Σ⁻_t and V + Ω_t, and the steps at which it reads a
+    sensor the design found nonlinear; None for an agent that never does, and for
+    every agent of another design (its filter takes one gain step)."""
+    design, observations, sensing = nl_design.design, nl_design.observations, nl_design.sensing
+    if nl_design.linearization != "iterated" or design.Sigma_prior is None:
+        return [None] * sensing.n_agents
+    updates: list[IteratedUpdate | None] = []
+    for i in range(sensing.n_agents):
+        steps = (np.asarray(design.used[i]) & _nonlinear(observations, sensing, i)).any(axis=1)
+        updates.append(IteratedUpdate(np.asarray(design.Sigma_prior[i]),
+                                      np.asarray(observations.V[i]), steps)
+                       if steps.any() else None)
+    return updates
+
+
+def _nonlinear(observations: Observations, sensing: NonlinearObservations,
+               i: int) -> NDArray[np.bool_]:
+    """(P_i,) which of agent i's sensors the design found nonlinear over its spread:
+    those with an added noise Ω (a statistical linearisation's residual)."""
+    V, noise = np.asarray(observations.V[i]), sensing.noise(i)
+    return np.array([np.any(V[:, rows, rows] != noise[rows, rows])
+                     for rows in offsets(sensing.groups[i])])

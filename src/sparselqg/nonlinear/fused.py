@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from ..simulate.streams import STREAM_BLOCK, block_streams
 from ._jax import require_jax
+from .iterated import traced_refinement
 
 if TYPE_CHECKING:
     from .game import NonlinearGame
@@ -234,6 +235,9 @@ def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable:
     game = play.compiled
     gates = [None if g is None else Gate(*(jnp.asarray(a) for a in (g.inverse, g.member, g.limit)))
              for g in play.gates]
+    refine = [None if model.iterated is None else traced_refinement(
+        model.iterated, kernels.h[i], kernels.residual[i], masks[i], start)
+        for i, model in enumerate(play.models)]
 
     def update(x, priors, noise, t):
         """Every agent's posterior (N, R, n), its errors and NEES (R, N) at step t."""
@@ -244,7 +248,10 @@ def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable:
             if gates[i] is not None:
                 nu = gates[i].apply(t, nu, jnp)
             read = jnp.where(masks[i][t], nu, 0.0)
-            estimates.append(priors[i] + read @ gains[i][t])
+            estimate = priors[i] + read @ gains[i][t]
+            if refine[i] is not None:                 # the iterated update of the read
+                estimate = refine[i](t, y, priors[i], estimate)
+            estimates.append(estimate)
         estimates = jnp.stack(estimates)
         errors = x - estimates
         nees = (jnp.zeros(errors.shape[:2]) if information is None else

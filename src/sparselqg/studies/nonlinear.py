@@ -332,7 +332,7 @@ class SensingCase:
 
 
 def _design(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
-            linearization: Linearization = "statistical") -> NonlinearDesign:
+            linearization: Linearization = "iterated") -> NonlinearDesign:
     from ..nonlinear import design_about_nominal
     with warnings.catch_warnings():
         # said once by run_nonlinear, not once per design
@@ -370,7 +370,7 @@ def with_noise_scaled(setup: SensingSetup, result: ILQResult,
 
 
 def play_case(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
-              linearization: Linearization = "statistical") -> SensingCase:
+              linearization: Linearization = "iterated") -> SensingCase:
     """Design about the nominal, play the closed loop, check the linearisation."""
     from ..nonlinear.closed_loop import consistency, monte_carlo
     began = time.perf_counter()
@@ -539,12 +539,13 @@ def _design_row(case: SensingCase) -> dict[str, Any]:
 
 def peers(setup: SensingSetup, result: ILQResult,
           cases: dict[str, SensingCase]) -> dict[str, dict[str, Any]]:
-    """The peers' table: every case's statistical design (``cases``) beside its first-order
-    design (today's), and filterpy's EKF and UKF on every sensor where filterpy is
-    installed and ``peer_rollouts`` > 0 (label -> row)."""
-    rows = {f"{label} (statistical)": _design_row(case) for label, case in cases.items()}
-    rows.update({f"{label} (first-order)": _design_row(play_case(
-        setup, result, setup.cases[label], "first_order")) for label in cases})
+    """The peers' table: every case's design (``cases``, the iterated one) beside its
+    statistical and its first-order design, and filterpy's EKF and UKF on every sensor
+    where filterpy is installed and ``peer_rollouts`` > 0 (label -> row)."""
+    rows = {f"{label} (iterated)": _design_row(case) for label, case in cases.items()}
+    for linearization, how in (("statistical", "statistical"), ("first_order", "first-order")):
+        rows.update({f"{label} ({how})": _design_row(play_case(
+            setup, result, setup.cases[label], linearization)) for label in cases})
     count = setup.settings["peer_rollouts"]
     try:
         import filterpy  # noqa: F401
@@ -832,7 +833,9 @@ def sensing_report(setup: SensingSetup, result: ILQResult, summary: dict[str, An
 def _peers_lines(setup: SensingSetup, rows: dict[str, dict[str, Any]]) -> list[str]:
     """report.md's table of the designs and their references (:func:`peers`)."""
     lines = ["", "## Beside the peers", "",
-             "Each case's statistical design (the default) and its first-order design "
+             "Each case's iterated design (the default: the statistical design's decisions "
+             "with refitted gains and an iterated update of every nonlinear read), its "
+             "statistical design (one gain step) and its first-order design "
              "(Jacobians at the nominal), and filterpy's EKF and UKF reading every sensor at "
              "every step (their NEES under each rollout's own covariance; their own random "
              "draws). NEES within: the fraction of (agent, step) whose average NEES over "

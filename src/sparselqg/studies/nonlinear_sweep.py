@@ -71,7 +71,7 @@ class NonlinearPoint:
     penalty: Literal["paper", "whitened"]
     rollouts: int
     seed: int
-    linearization: Literal["statistical", "first_order"]
+    linearization: Literal["iterated", "statistical", "first_order"]
     noise_scale: float
 
 
@@ -157,7 +157,7 @@ def parse_point(doc: dict, overrides: dict) -> NonlinearPoint:
         # two rollouts at least: the consistency check's sample covariance
         rollouts=_count("rollouts", run.get("rollouts", table.get("rollouts", 500)), 2),
         seed=_count("seed", seed, 0),
-        linearization=_choice("linearization", run.get("linearization", "statistical"),
+        linearization=_choice("linearization", run.get("linearization", "iterated"),
                               LINEARIZATIONS),
         noise_scale=_number("noise_scale", run.get("noise_scale", 1.0)))
 
