@@ -641,26 +641,62 @@ def test_the_check_point_is_at_the_solve_s_own_step_index():
 
 
 CACHED_SOLVE = """
+import hashlib
 import jax.numpy as jnp, numpy as np
 from sparselqg.nonlinear import NonlinearGame, solve_ilq_game
 game = NonlinearGame(lambda x, u, t: x + jnp.concatenate([u, u]), [lambda x, u, t: x @ x + u @ u],
                      [lambda x, t: x @ x], state_dims=[2], control_dims=[1], horizon=2)
-print(solve_ilq_game(game, np.ones(2)).converged)
+result = solve_ilq_game(game, np.ones(2))
+print(result.converged, hashlib.sha256(result.x.tobytes() + result.Gamma.tobytes()).hexdigest())
 """
 
 
 @pytest.mark.slow
 def test_compiled_programs_are_cached_in_the_user_cache_folder_unless_opted_out(tmp_path):
     """A second process finds the first one's programs (JAX's persistent cache, in
-    $XDG_CACHE_HOME/sparselqg/jax by default); SPARSELQG_JAX_CACHE=0 leaves it off."""
+    $XDG_CACHE_HOME/sparselqg/jax by default) and the iteration's program as the first
+    exported it (read, not exported again), and answers the same bits as a process
+    that traced everything itself; SPARSELQG_JAX_CACHE=0 leaves both off."""
     import os
     import subprocess
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     env["XDG_CACHE_HOME"] = str(tmp_path / "cache")
-    for opt_out in ("0", "1"):
+    cached = tmp_path / "cache" / "sparselqg" / "jax"
+    answers, saved = [], []
+    for opt_out in ("0", "1", "1"):
         run = subprocess.run([sys.executable, "-c", CACHED_SOLVE], capture_output=True,
                              text=True, env={**env, "SPARSELQG_JAX_CACHE": opt_out}, check=False)
-        assert run.stdout.strip() == "True", run.stderr
-        cached = tmp_path / "cache" / "sparselqg" / "jax"
+        converged, answer = run.stdout.split()
+        assert converged == "True", run.stderr
+        answers.append(answer)
         assert cached.is_dir() == (opt_out == "1")
-    assert len(list(cached.iterdir())) >= 5     # the kernels, each its own program
+        if opt_out == "1":
+            saved.append({path.name: path.stat().st_mtime_ns
+                          for path in (cached / "programs").glob("iterate-*.jaxexport")})
+    assert len(answers) == 3 and len(set(answers)) == 1
+    assert len(saved[0]) == 1 and saved[1] == saved[0]
+    assert len([path for path in cached.iterdir() if path.is_file()]) >= 3   # JAX's cache
+
+
+def test_a_function_s_fingerprint_is_what_it_computes_and_none_where_jax_prints_a_name():
+    """The saved programs' key: equal for the same computation, different for another
+    captured constant or another literal, None for a custom derivative rule or a
+    callback (JAX prints those by name only: two would share a key)."""
+    import jax
+    import jax.numpy as jnp
+    from sparselqg.nonlinear._compile_cache import function_fingerprint
+    from sparselqg.nonlinear._jax import require_jax
+    require_jax()       # float64 before the constants below are made
+    x = jax.ShapeDtypeStruct((2,), np.float64)
+
+    def captured(values):
+        table = jnp.asarray(values)
+        return lambda x: jnp.sum(x * table)
+    same = function_fingerprint(captured([1.0, 2.0]), x)
+    assert same is not None and function_fingerprint(captured([1.0, 2.0]), x) == same
+    assert function_fingerprint(captured([1.0, 2.0 + 1e-15]), x) != same
+    assert (function_fingerprint(lambda x: jnp.sum(0.1 * x), x)
+            != function_fingerprint(lambda x: jnp.sum(0.1000000000000001 * x), x))
+    assert function_fingerprint(lambda x: jnp.sum(jax.nn.relu(x)), x) is None
+    assert function_fingerprint(lambda x: jax.pure_callback(
+        np.sum, jax.ShapeDtypeStruct((), np.float64), x), x) is None

@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike
 from .._checks import as_float_array, check_dims, check_horizon, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
 from ._arguments import check_number, check_start, checked_call
-from ._compile_cache import enable_compilation_cache
+from ._compile_cache import enable_compilation_cache, function_fingerprint, saved_program
 from ._jax import require_jax
 
 __all__ = ["NonlinearGame", "discretize", "Kernels", "Approximation", "IterationOutcome",
@@ -75,6 +75,19 @@ def _callables(name: str, functions, N: int) -> tuple:
     return tuple(functions)
 
 
+def _all_well(point: Callable, arguments: tuple, n: int) -> bool:
+    """Whether :attr:`Kernels.point` at ``arguments`` gives a finite float64 state of
+    shape (n,) and finite float64 scalar costs (False on any failure: the caller then
+    evaluates each function alone, to name the one to blame)."""
+    try:
+        state, stage, terminal = point(*arguments)
+        values = [(state, (n,)), *((cost, ()) for cost in (*stage, *terminal))]
+        return all(value.dtype == np.float64 and value.shape == shape
+                   and bool(np.isfinite(np.asarray(value)).all()) for value, shape in values)
+    except Exception:  # noqa: BLE001 - a user function may raise anything: named after
+        return False
+
+
 def _concatenated(subsystems: tuple, state_slices: list[slice],
                   control_slices: list[slice]) -> Callable:
     """The joint dynamics of independent subsystems, each on its player's slices."""
@@ -111,7 +124,8 @@ class NonlinearGame:
         Process-noise covariance carried into the linearised LQ game (zero if omitted).
     """
 
-    def __init__(self, dynamics: Callable[..., Any], stage_costs: Sequence[Callable[..., Any]],
+    def __init__(self, dynamics: Callable[..., Any] | Sequence[Callable[..., Any]],
+                 stage_costs: Sequence[Callable[..., Any]],
                  terminal_costs: Sequence[Callable[..., Any]], *, state_dims: Sequence[int],
                  control_dims: Sequence[int], horizon: int, W: ArrayLike | None = None) -> None:
         require_jax()
@@ -158,9 +172,11 @@ class NonlinearGame:
         included), a value that is not a real float64 array, a wrong shape or a
         non-finite value is refused naming the function
         (:func:`~sparselqg.nonlinear._arguments.checked_call`). Each function
-        is evaluated compiled (:attr:`Kernels.step`, :attr:`Kernels.stage_costs`,
-        :attr:`Kernels.terminal_costs`: compiled on the first check, a few microseconds
-        after), so that a receding-horizon re-solve re-checks its new x0 at no cost."""
+        is evaluated compiled, all in one program (:attr:`Kernels.point`: compiled on
+        the first check, a few microseconds after), so that a receding-horizon re-solve
+        re-checks its new x0 at no cost; where anything is amiss, each function alone
+        (:attr:`Kernels.step`, :attr:`Kernels.stage_costs`,
+        :attr:`Kernels.terminal_costs`) to name it."""
         n, m = self.n_states, self.n_controls
         x0 = as_float_array("x0", x0)
         if x0.shape != (n,):
@@ -173,6 +189,8 @@ class NonlinearGame:
         kernels = self.kernels
         t = np.int64(check_start("check_point", start, self.horizon))
         T = t + np.int64(self.horizon)
+        if _all_well(kernels.point, (x0, u, t, T), n):
+            return x0
         try:
             checked_call(f"dynamics f(x0, u, {t})", partial(kernels.step, x0, u, t), (n,))
         except SparseLQGError:
@@ -474,9 +492,37 @@ def _nash_kernel(game: NonlinearGame) -> Callable:
                 cost, bounds)
             return level, Gamma, alpha, settled
 
+        # the loop's body is the only trace of the recursion (a first attempt outside it
+        # would trace it twice: a second's compile in every fresh process)
+        T, m = A.shape[0], B.shape[2]
+        unsettled = (first - 1, jnp.zeros((T, m, n)), jnp.zeros((T, m)), jnp.array(False))
         return jax.lax.while_loop(lambda state: ~state[3] & (state[0] < last),
-                                  lambda state: attempt(state[0] + 1), attempt(first))
+                                  lambda state: attempt(state[0] + 1), unsettled)
     return strategy
+
+
+def _fingerprint(game: NonlinearGame) -> bytes | None:
+    """A digest of the game's functions (each traced at its shapes) and dimensions, the
+    key of its saved programs (:func:`~sparselqg.nonlinear._compile_cache.saved_program`);
+    None where one of them does not print in full."""
+    jax, _ = require_jax()
+
+    def shaped(*shapes: tuple) -> list:
+        return [jax.ShapeDtypeStruct(shape, np.float64) for shape in shapes]
+    t = jax.ShapeDtypeStruct((), np.int64)
+    n, m = game.n_states, game.n_controls
+    dynamics = ([(f_i, *shaped((sx.stop - sx.start,), (su.stop - su.start,)), t)
+                 for f_i, sx, su in zip(game.subsystems, game.state_slices, game.control_slices,
+                                        strict=True)]
+                if game.subsystems is not None else [(game.dynamics, *shaped((n,), (m,)), t)])
+    parts = [function_fingerprint(*call) for call in
+             [*dynamics, *((lc, *shaped((n,), (m,)), t) for lc in game.stage_costs),
+              *((tc, *shaped((n,)), t) for tc in game.terminal_costs)]]
+    digests = [part for part in parts if part is not None]
+    if len(digests) < len(parts):
+        return None
+    shape = repr((game.state_dims, game.control_dims, game.horizon, game.subsystems is None))
+    return b"".join([*digests, shape.encode()])     # every digest is 32 bytes long
 
 
 class Kernels:
@@ -522,11 +568,14 @@ class Kernels:
             return IterationOutcome(Gamma, alpha, level, settled, costs, new_xs, new_us,
                                     within, approximation)
 
-        self.iterate = jax.jit(iterate)
+        self.iterate = saved_program("iterate", jax.jit(iterate), partial(_fingerprint, game),
+                                     (IterationOutcome, Approximation))
         self.rollout = jax.jit(rollout)
         self.second_order = jax.jit(second_order)
         self.costs = jax.jit(_costs_kernel(stage, terminal))
         self.approximate = jax.jit(approximate)
         self.step = jax.jit(f)
+        self.point = jax.jit(lambda x, u, t, T: (f(x, u, t), tuple(lc(x, u, t) for lc in stage),
+                                                 tuple(tc(x, T) for tc in terminal)))
         self.stage_costs = tuple(jax.jit(lc) for lc in stage)
         self.terminal_costs = tuple(jax.jit(tc) for tc in terminal)
