@@ -168,6 +168,7 @@ def _exported_or_jitted(name: str, jitted: Any,
     key = fingerprint()
     if key is None:
         return jitted
+    jax, _ = require_jax()
     from jax import export
     for kind in set(output_types) - _REGISTERED:
         export.register_namedtuple_serialization(
@@ -175,7 +176,7 @@ def _exported_or_jitted(name: str, jitted: Any,
         _REGISTERED.add(kind)
     path = folder / "programs" / f"{name}-{_program_key(name, key, arguments)}.jaxexport"
     try:
-        return export.deserialize(bytearray(path.read_bytes())).call
+        return jax.jit(export.deserialize(bytearray(path.read_bytes())).call)
     except Exception:  # noqa: BLE001 - absent, or written by another JAX: export anew
         pass
     exported = export.export(jitted)(*arguments)
@@ -186,4 +187,4 @@ def _exported_or_jitted(name: str, jitted: Any,
         os.replace(partial, path)       # whole or not at all, for a concurrent reader
     except OSError:
         pass                            # a read-only cache: this process still runs it
-    return exported.call
+    return jax.jit(exported.call)
