@@ -271,6 +271,21 @@ def test_jax_derivatives_match_finite_differences(name):
     finite_difference_check(scenario.game, x, 0.3 * rng.standard_normal(scenario.game.n_controls))
 
 
+def test_an_unsolvable_lq_game_is_named_from_the_iteration_s_own_approximation():
+    """Where the compiled Nash recursion settles no level (a cost whose Hessian is NaN at
+    the nominal), the package's recursion names the failure from the approximation the
+    compiled iteration made: no second program is traced (in a receding-horizon run, a
+    new program is a stall of many seconds)."""
+    import jax.numpy as jnp
+    game = NonlinearGame(lambda x, u, t: x + u, [lambda x, u, t: jnp.sqrt(x @ x) + u @ u],
+                         [lambda x, t: x @ x], state_dims=[1], control_dims=[1], horizon=3)
+    with pytest.raises(sl.SparseLQGError, match="the LQ game about the initial nominal cannot "
+                                                r"be solved: Q\[0\] at t=0 holds NaN or inf"):
+        solve_ilq_game(game, np.zeros(1))
+    assert game.kernels.second_order._cache_size() == 0
+    assert game.kernels.approximate._cache_size() == 0
+
+
 def test_a_game_of_subsystems_is_the_joint_game_differentiated_block_by_block():
     """dynamics as one function per player's subsystem (the intersection's cars and
     pedestrian) gives the Jacobians and the DDP term of the same joint dynamics

@@ -61,7 +61,7 @@ from ..errors import NotPositiveDefiniteError, SparseLQGError
 from ..game import LQGame
 from ..nash import NashStrategy, solve_feedback_nash
 from ._arguments import check_flag, check_start
-from .game import Approximation, Kernels, NonlinearGame
+from .game import Approximation, NonlinearGame
 from .ilq_options import ILQOptions, checked_options
 
 __all__ = ["ILQResult", "ILQOptions", "Iteration", "solve_ilq_game", "linearized_game"]
@@ -235,8 +235,9 @@ def _solve_iteration(kernels, trajectory, gains, second, damping, regularization
     the smallest control-block damping of :data:`DAMPINGS` from index ``first`` that
     settles the Nash recursion, else projected onto the PSD cone with
     ``regularization`` (as :func:`_solve_subproblem`). ``((Γ, α, costs, xs, us,
-    within, approximation), level)``, the arrays the host reads as NumPy arrays; None
-    where even the projected game is not settled."""
+    within, approximation), level)``, the arrays the host reads as NumPy arrays; where
+    even the projected game is not settled, ``(approximation, len(DAMPINGS))``, for the
+    package's Nash recursion to name what failed."""
     x0, xs, us, times = trajectory
     T, m, n = us.shape[0], us.shape[1], xs.shape[1]
     feedback = np.zeros((T, m, n)) if gains is None else gains
@@ -245,18 +246,10 @@ def _solve_iteration(kernels, trajectory, gains, second, damping, regularization
                               np.float64(damping), levels, np.int64(first), steps,
                               np.float64(trust_region))
     if not outcome.settled:
-        return None, len(DAMPINGS)
+        return outcome.approximation, len(DAMPINGS)
     host = (np.asarray(array) for array in (outcome.Gamma, outcome.alpha, outcome.costs,
                                             outcome.xs, outcome.us, outcome.within))
     return (*host, outcome.approximation), int(outcome.level)
-
-
-def _approximation(kernels: Kernels, xs: NDArray, us: NDArray, times: NDArray,
-                   gains: NDArray | None, second: bool) -> tuple[Approximation, Any]:
-    """The approximation and the second-order term (None without) about (xs, us)."""
-    if second:
-        return kernels.second_order(xs, us, times, gains)
-    return kernels.approximate(xs, us, times), None
 
 
 def _line_search(kernels, trajectory, Gamma, alpha, parallel, first, max_halvings,
@@ -452,15 +445,12 @@ def _solved_iteration(game: NonlinearGame, trajectory: tuple, gains: NDArray | N
                       ladders: NDArray) -> tuple:
     """:func:`_solve_iteration`'s ``(outcome, level)``; where no level settles the LQ game,
     ``(message, level)``: what the package's Nash recursion says of the projected one."""
-    kernels, (_, xs, us, times) = game.kernels, trajectory
     try:
-        outcome, level = _solve_iteration(kernels, trajectory, gains, second, mu,
+        outcome, level = _solve_iteration(game.kernels, trajectory, gains, second, mu,
                                           options.regularization, first, ladders,
                                           options.trust_region)
-        if outcome is None:     # the package's Nash recursion names the failure
-            _solve_subproblem(game, *_approximation(kernels, xs, us, times, gains,
-                                                            second),
-                              options.regularization, mu, len(DAMPINGS))
+        if isinstance(outcome, Approximation):  # the package's Nash recursion names it
+            _solve_subproblem(game, outcome, None, options.regularization, mu, len(DAMPINGS))
             raise SparseLQGError("its projected LQ game is too badly conditioned")
     except SparseLQGError as exc:
         return str(exc), len(DAMPINGS)
