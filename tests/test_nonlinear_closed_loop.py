@@ -513,6 +513,25 @@ def test_the_statistical_design_holds_where_the_first_order_one_is_overconfident
     assert check.outlying.max() <= 0.03, check.outlying
 
 
+@pytest.mark.slow
+def test_the_iterated_design_holds_where_one_gain_step_does_not():
+    """Three times the tests' noise (position spread 0.67 m against a 0.3 m range and a
+    0.06 rad bearing between robots 2-3 m apart): one gain step (the statistical design)
+    leaves 5-9 % of the rollouts outlying and the average NEES within [0.8 n, 1.25 n] at
+    39-45 % of the steps; the iterated design, the same decisions, at every step with at
+    most 0.25 % outlying (400 rollouts: the average NEES's standard deviation
+    √(2n/400) = 0.2 for n = 8, so the tolerance is eight of them wide; one outlying
+    rollout in 400 is 0.25 %, four are 1 %)."""
+    _, statistical = robots(3.0, linearization="statistical")
+    game, nl = robots(3.0, linearization="iterated")
+    np.testing.assert_array_equal(nl.design.used[0], statistical.design.used[0])
+    before = consistency(statistical, monte_carlo(statistical, 400, seed=1))
+    check = consistency(nl, monte_carlo(nl, 400, seed=1))
+    assert before.within.max() < 0.6 and before.outlying.min() > 0.03, before.summary()
+    assert check.within.min() >= 0.9, check.within
+    assert check.outlying.max() <= 0.01, check.outlying
+
+
 def range_to(own, name, point=None, other=None, sigma=0.1):
     """The distance from the robot at state indices ``own`` to a fixed point or to the
     robot at ``other``."""

@@ -104,8 +104,8 @@ def traced_refinement(update: IteratedUpdate, h: Callable[[Any, Any], Any],
     :meth:`~sparselqg.nonlinear.closed_loop.NonlinearModel.refine`: ``(t, y, prior,
     x_hat) -> posterior`` on a batch, traceable with t traced; ``h(x, t)`` and
     ``residual(y, x, t)`` the agent's stacked sensors and innovation of one state,
-    ``masks`` (T+1, p) its scheduled rows. The iterations run at every step and are
-    kept only where a nonlinear sensor is read (one compiled shape)."""
+    ``masks`` (T+1, p) its scheduled rows. The iterations run only at the steps where
+    a nonlinear sensor is read (a branch of the compiled program)."""
     from ._jax import require_jax
 
     jax, jnp = require_jax()
@@ -114,9 +114,12 @@ def traced_refinement(update: IteratedUpdate, h: Callable[[Any, Any], Any],
     jacobian = jax.vmap(jax.jacfwd(h), in_axes=(0, None))
     batched = jax.vmap(residual, in_axes=(0, 0, None))
 
+    def iterate(t: Any, y: Any, prior: Any, x_hat: Any) -> Any:
+        return gauss_newton(prior, x_hat, y, masks[t], prior_cov[t], noise[t],
+                            lambda y, x: batched(y, x, start + t),
+                            lambda x: jacobian(x, start + t), update.iterations, jnp)
+
     def refine(t: Any, y: Any, prior: Any, x_hat: Any) -> Any:
-        posterior = gauss_newton(prior, x_hat, y, masks[t], prior_cov[t], noise[t],
-                                 lambda y, x: batched(y, x, start + t),
-                                 lambda x: jacobian(x, start + t), update.iterations, jnp)
-        return jnp.where(steps[t], posterior, x_hat)
+        return jax.lax.cond(steps[t], iterate, lambda t, y, prior, x_hat: x_hat,
+                            t, y, prior, x_hat)
     return refine
