@@ -286,6 +286,28 @@ def test_an_unsolvable_lq_game_is_named_from_the_iteration_s_own_approximation()
     assert game.kernels.approximate._cache_size() == 0
 
 
+def test_an_iteration_the_compiled_recursion_cannot_settle_goes_to_the_package_s(
+        monkeypatch):
+    """Where the compiled Nash recursion settles no level (its conditioning test is ten
+    times stricter than the package's), the package's recursion solves the same LQ game
+    and the line search rolls out one step size at a time: the same solve (a receding
+    intersection re-solve stopped here, not converged, before)."""
+    from sparselqg.nonlinear import ilq
+    scenario = ns.unicycle_example(horizon=20)
+    compiled = solve_ilq_game(scenario.game, scenario.x0)
+    solve_compiled = ilq._solve_iteration
+
+    def unsettled(*arguments):
+        outcome, _ = solve_compiled(*arguments)
+        return outcome[6], len(ilq.DAMPINGS)        # its approximation, as if unsettled
+    monkeypatch.setattr(ilq, "_solve_iteration", unsettled)
+    handed = solve_ilq_game(scenario.game, scenario.x0)
+    assert compiled.converged and handed.converged, handed.reason
+    assert handed.iterations == compiled.iterations
+    np.testing.assert_allclose(handed.x, compiled.x, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(handed.Gamma, compiled.Gamma, rtol=1e-8, atol=1e-9)
+
+
 def test_a_game_of_subsystems_is_the_joint_game_differentiated_block_by_block():
     """dynamics as one function per player's subsystem (the intersection's cars and
     pedestrian) gives the Jacobians and the DDP term of the same joint dynamics

@@ -443,18 +443,37 @@ def _step_succeeded(level: int, mu: float, feedforwards: list) -> bool:
 def _solved_iteration(game: NonlinearGame, trajectory: tuple, gains: NDArray | None,
                       second: bool, mu: float, options: ILQOptions, first: int,
                       ladders: NDArray) -> tuple:
-    """:func:`_solve_iteration`'s ``(outcome, level)``; where no level settles the LQ game,
-    ``(message, level)``: what the package's Nash recursion says of the projected one."""
+    """:func:`_solve_iteration`'s ``(outcome, level)``. Where the compiled recursion
+    settles no level (its conditioning test is ten times stricter than the package's),
+    the package's Nash recursion solves the same LQ game (:func:`_handed_over`); where
+    that fails too, ``(message, level)``: what it says of the projected game."""
     try:
         outcome, level = _solve_iteration(game.kernels, trajectory, gains, second, mu,
                                           options.regularization, first, ladders,
                                           options.trust_region)
-        if isinstance(outcome, Approximation):  # the package's Nash recursion names it
-            _solve_subproblem(game, outcome, None, options.regularization, mu, len(DAMPINGS))
-            raise SparseLQGError("its projected LQ game is too badly conditioned")
+        if isinstance(outcome, Approximation):
+            return _handed_over(game, trajectory, outcome, mu, options, first, ladders)
     except SparseLQGError as exc:
         return str(exc), len(DAMPINGS)
     return outcome, level
+
+
+def _handed_over(game: NonlinearGame, trajectory: tuple, approximation: Approximation,
+                 mu: float, options: ILQOptions, first: int, ladders: NDArray) -> tuple:
+    """The iteration's outcome with the LQ game about ``approximation`` solved by the
+    package's Nash recursion (raising what it says where it fails) and the line
+    search's rollouts one by one, as :attr:`Kernels.iterate` gives them."""
+    _, strategy, level = _solve_subproblem(game, approximation, None, options.regularization,
+                                           mu, first)
+    x0, xs, us, times = trajectory
+    rollouts = [[np.asarray(a) for a in game.kernels.rollout(
+        x0, xs, us, strategy.Gamma, strategy.alpha, step, times)] for step in ladders]
+    new_xs, new_us = (np.array(part) for part in zip(*rollouts, strict=True))
+    within = (np.isfinite(new_xs).all(axis=(1, 2))
+              & (np.abs(new_xs - xs).max(axis=(1, 2)) <= options.trust_region))
+    costs = np.asarray(approximation.c).sum(axis=1) + np.asarray(approximation.cT)
+    return (strategy.Gamma, strategy.alpha, costs, new_xs, new_us, within,
+            approximation), level
 
 
 def _initial_trajectory(game: NonlinearGame, x0: ArrayLike, initial_controls, start: int
