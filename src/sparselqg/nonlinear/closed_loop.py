@@ -34,7 +34,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
@@ -119,8 +118,8 @@ class NonlinearModel(FeedbackModel):
         innovation = self.sensing.innovation(self.agent, y, prior, self.start + t)
         return innovation if self.gate is None else self.gate.apply(t, innovation)
 
-    def refine(self, t: int, y: NDArray[np.float64], prior: NDArray[np.float64],
-               x_hat: NDArray[np.float64], columns: NDArray[np.intp]) -> NDArray[np.float64]:
+    def refine(self, t: int, y: np.ndarray, prior: np.ndarray, x_hat: np.ndarray,
+               columns: np.ndarray) -> np.ndarray:
         """The iterated update's posterior from the gain step's ``x_hat`` where a
         nonlinear sensor is read at t (:func:`~sparselqg.nonlinear.iterated.gauss_newton`),
         else ``x_hat`` itself; one state or a batch."""
@@ -128,10 +127,10 @@ class NonlinearModel(FeedbackModel):
         if it is None or not it.steps[t]:
             return x_hat
         time = self.start + t
-        batch = [np.atleast_2d(a) for a in (prior, x_hat, y)]
-        mask = np.isin(np.arange(batch[2].shape[-1]), columns)
+        priors, first, reads = (np.atleast_2d(a) for a in (prior, x_hat, y))
+        mask = np.isin(np.arange(reads.shape[-1]), columns)
         out = gauss_newton(
-            *batch, mask, it.prior_cov[t], it.noise[t],
+            priors, first, reads, mask, it.prior_cov[t], it.noise[t],
             lambda y, x: self.sensing.innovation(self.agent, y, x, time),
             lambda x: self.sensing.jacobian(self.agent, x, time), it.iterations)
         return out if x_hat.ndim == 2 else out[0]

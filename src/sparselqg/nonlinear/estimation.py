@@ -318,7 +318,8 @@ def design_iterations(nl_design: NonlinearDesign) -> list[IteratedUpdate | None]
         return [None] * sensing.n_agents
     updates: list[IteratedUpdate | None] = []
     for i in range(sensing.n_agents):
-        steps = (np.asarray(design.used[i]) & _nonlinear(observations, sensing, i)).any(axis=1)
+        steps = np.any(np.asarray(design.used[i]) & _nonlinear(observations, sensing, i),
+                       axis=1)
         updates.append(IteratedUpdate(np.asarray(design.Sigma_prior[i]),
                                       np.asarray(observations.V[i]), steps)
                        if steps.any() else None)

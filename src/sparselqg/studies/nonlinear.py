@@ -543,7 +543,9 @@ def peers(setup: SensingSetup, result: ILQResult,
     statistical and its first-order design, and filterpy's EKF and UKF on every sensor
     where filterpy is installed and ``peer_rollouts`` > 0 (label -> row)."""
     rows = {f"{label} (iterated)": _design_row(case) for label, case in cases.items()}
-    for linearization, how in (("statistical", "statistical"), ("first_order", "first-order")):
+    others: tuple[tuple[Linearization, str], ...] = (("statistical", "statistical"),
+                                                      ("first_order", "first-order"))
+    for linearization, how in others:
         rows.update({f"{label} ({how})": _design_row(play_case(
             setup, result, setup.cases[label], linearization)) for label in cases})
     count = setup.settings["peer_rollouts"]
