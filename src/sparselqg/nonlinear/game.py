@@ -43,10 +43,10 @@ def discretize(dxdt: Callable, dt: float, method: str = "rk4", substeps: int = 1
                              f"{substeps!r}")
     h = dt / substeps
 
-    def euler(x, u, s):
+    def euler(x: Any, u: Any, s: Any) -> Any:
         return x + h * dxdt(x, u, s)
 
-    def rk4(x, u, s):
+    def rk4(x: Any, u: Any, s: Any) -> Any:
         k1 = dxdt(x, u, s)
         k2 = dxdt(x + 0.5 * h * k1, u, s + 0.5 * h)
         k3 = dxdt(x + 0.5 * h * k2, u, s + 0.5 * h)
@@ -54,14 +54,14 @@ def discretize(dxdt: Callable, dt: float, method: str = "rk4", substeps: int = 1
         return x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     one_step = rk4 if method == "rk4" else euler
 
-    def discrete(x, u, t):
+    def discrete(x: Any, u: Any, t: Any) -> Any:
         for k in range(substeps):
             x = one_step(x, u, t * dt + k * h)
         return x
     return discrete
 
 
-def _callables(name: str, functions, N: int) -> tuple:
+def _callables(name: str, functions: object, N: int) -> tuple[Callable[..., Any], ...]:
     """One callable per player."""
     if callable(functions) or not isinstance(functions, Sequence):
         raise DimensionError(f"{name} must be a list of {N} functions (one per player), "
@@ -93,7 +93,7 @@ def _concatenated(subsystems: tuple, state_slices: list[slice],
     """The joint dynamics of independent subsystems, each on its player's slices."""
     _, jnp = require_jax()
 
-    def dynamics(x, u, t):
+    def dynamics(x: Any, u: Any, t: Any) -> Any:
         return jnp.concatenate([f_i(x[sx], u[su], t) for f_i, sx, su
                                 in zip(subsystems, state_slices, control_slices, strict=True)])
     return dynamics
@@ -285,9 +285,10 @@ class IterationOutcome(NamedTuple):
 def _rollout_kernel(f: Callable) -> Callable:
     jax, jnp = require_jax()
 
-    def rollout(x0, xbar, ubar, gamma, alpha, step, times):
+    def rollout(x0: Any, xbar: Any, ubar: Any, gamma: Any, alpha: Any, step: Any,
+                times: Any) -> tuple[Any, Any]:
         """Play u_t = ū_t - Γ_t(x_t - x̄_t) - step·α_t from x0."""
-        def one(x, inputs):
+        def one(x: Any, inputs: tuple[Any, ...]) -> tuple[Any, tuple[Any, Any]]:
             xb, ub, G, a, t = inputs
             u = ub - G @ (x - xb) - step * a
             return f(x, u, t), (x, u)
@@ -299,7 +300,7 @@ def _rollout_kernel(f: Callable) -> Callable:
 def _costs_kernel(stage: tuple, terminal: tuple) -> Callable:
     jax, jnp = require_jax()
 
-    def costs(xs, us, times):
+    def costs(xs: Any, us: Any, times: Any) -> Any:
         """Each player's total cost of the trajectory, (N,)."""
         return jnp.stack([
             jnp.sum(jax.vmap(lc)(xs[:-1], us, times[:-1])) + tc(xs[-1], times[-1])
@@ -313,7 +314,7 @@ def _with_derivatives(fn: Callable) -> Callable:
     is most of a game's first call in a process whose compilation cache is warm."""
     jax, _ = require_jax()
 
-    def gradient(z, t):
+    def gradient(z: Any, t: Any) -> tuple[Any, tuple[Any, Any]]:
         value, g = jax.value_and_grad(fn)(z, t)
         return g, (value, g)
     return jax.jacfwd(gradient, has_aux=True)
@@ -328,7 +329,7 @@ def _linearize_kernel(game: NonlinearGame) -> Callable:
     n, m = game.n_states, game.n_controls
 
     def with_value(f: Callable, split: int) -> Callable:
-        def twice(z, t):
+        def twice(z: Any, t: Any) -> tuple[Any, Any]:
             value = f(z[:split], z[split:], t)
             return value, value
         return jax.vmap(jax.jacfwd(twice, has_aux=True))
@@ -336,7 +337,7 @@ def _linearize_kernel(game: NonlinearGame) -> Callable:
     if game.subsystems is None:
         joint = with_value(game.dynamics, n)
 
-        def linearize(xs, us, ts):
+        def linearize(xs: Any, us: Any, ts: Any) -> tuple[Any, Any, Any]:
             AB, values = joint(jnp.hstack([xs, us]), ts)
             return AB[:, :, :n], AB[:, :, n:], values
         return linearize
@@ -344,7 +345,7 @@ def _linearize_kernel(game: NonlinearGame) -> Callable:
              for f_i, sx, su in zip(game.subsystems, game.state_slices, game.control_slices,
                                     strict=True)]
 
-    def linearize_blocks(xs, us, ts):
+    def linearize_blocks(xs: Any, us: Any, ts: Any) -> tuple[Any, Any, Any]:
         A, B, values = [], [], []
         for derivatives, sx, su in parts:
             AB_i, values_i = derivatives(jnp.hstack([xs[:, sx], us[:, su]]), ts)
@@ -362,14 +363,14 @@ def _approximate_kernel(game: NonlinearGame) -> Callable:
     stage, terminal, n = game.stage_costs, game.terminal_costs, game.n_states
     linearize = _linearize_kernel(game)
 
-    def approximate(xs, us, times) -> Approximation:
+    def approximate(xs: Any, us: Any, times: Any) -> Approximation:
         """Linearised dynamics and quadraticised costs about (xs, us)."""
         ts = times[:-1]
         zs = jnp.hstack([xs[:-1], us])
         A, B, next_xs = linearize(xs[:-1], us, ts)
         H, g, c = [], [], []
         for lc in stage:
-            def of_z(z, t, lc=lc):
+            def of_z(z: Any, t: Any, lc: Callable[..., Any] = lc) -> Any:
                 return lc(z[:n], z[n:], t)
             H_, (c_, g_) = jax.vmap(_with_derivatives(of_z))(zs, ts)
             H.append(H_)
@@ -395,7 +396,7 @@ def closed_loop_costates(approximation: Approximation, gains: Any) -> Any:
     closed = A - B @ gains
     pulled = g[:, 1:, :n] - jnp.einsum("itm,tmn->itn", g[:, 1:, n:], gains[1:])
 
-    def back(lam, inputs):
+    def back(lam: Any, inputs: tuple[Any, Any]) -> tuple[Any, Any]:
         gt, Ct = inputs
         lam = gt + lam @ Ct
         return lam, lam
@@ -415,7 +416,7 @@ def _curvature_kernel(game: NonlinearGame) -> Callable:
     n = game.n_states
 
     def weighted_hessians(f: Callable, split: int) -> Callable:
-        def weighted(z, t, lam):
+        def weighted(z: Any, t: Any, lam: Any) -> Any:
             return lam @ f(z[:split], z[split:], t)
         per_step = jax.vmap(jax.hessian(weighted), in_axes=(0, 0, 0))
         return jax.vmap(per_step, in_axes=(None, None, 0))
@@ -423,7 +424,7 @@ def _curvature_kernel(game: NonlinearGame) -> Callable:
     if game.subsystems is None:
         joint = weighted_hessians(game.dynamics, n)
 
-        def curvature(xs, us, times, costates):
+        def curvature(xs: Any, us: Any, times: Any, costates: Any) -> Any:
             return joint(jnp.hstack([xs[:-1], us]), times[:-1], costates)
         return curvature
     parts = [(weighted_hessians(f_i, sx.stop - sx.start), sx, su)
@@ -431,7 +432,7 @@ def _curvature_kernel(game: NonlinearGame) -> Callable:
                                     strict=True)]
     m = game.n_controls
 
-    def curvature_blocks(xs, us, times, costates):
+    def curvature_blocks(xs: Any, us: Any, times: Any, costates: Any) -> Any:
         H = jnp.zeros((costates.shape[0], us.shape[0], n + m, n + m))
         for hessians, sx, su in parts:
             H_i = hessians(jnp.hstack([xs[:-1, sx], us[:, su]]), times[:-1],
@@ -444,7 +445,7 @@ def _curvature_kernel(game: NonlinearGame) -> Callable:
     return curvature_blocks
 
 
-def _psd_part(M):
+def _psd_part(M: Any) -> Any:
     """The nearest positive semidefinite matrices (eigenvalues clipped at 0). Traceable."""
     _, jnp = require_jax()
     w, V = jnp.linalg.eigh(0.5 * (M + jnp.swapaxes(M, -1, -2)))
@@ -473,16 +474,17 @@ def _nash_kernel(game: NonlinearGame) -> Callable:
     own = _own_blocks(game)
     no_noise = np.zeros((T, n, n))  # the noise enters κ only, never Γ or α
 
-    def symmetric(M):
+    def symmetric(M: Any) -> Any:
         return 0.5 * (M + jnp.swapaxes(M, -1, -2))
 
-    def strategy(approximation: Approximation, damping, levels, first):
+    def strategy(approximation: Approximation, damping: Any, levels: Any, first: Any
+                 ) -> tuple[Any, Any, Any, Any]:
         A, B, H, g = approximation.A, approximation.B, approximation.H, approximation.g
         HT, last = approximation.HT, levels.shape[0] - 1
         q = jnp.concatenate([g[:, :, :n], approximation.gT[:, None]], axis=1)
         cost = jnp.concatenate([approximation.c, approximation.cT[:, None]], axis=1)
 
-        def attempt(level):
+        def attempt(level: Any) -> tuple[Any, Any, Any, Any]:
             H_, HT_ = jax.lax.cond(level == last, lambda: (_psd_part(H), _psd_part(HT)),
                                    lambda: (symmetric(H), symmetric(HT)))
             R = H_[:, :, n:, n:] + (levels[level] + damping) * own
@@ -540,15 +542,16 @@ class Kernels:
         curvature = _curvature_kernel(game)
         strategy = _nash_kernel(game)
 
-        def second_order(xs, us, times, gains):
+        def second_order(xs: Any, us: Any, times: Any, gains: Any) -> tuple[Approximation, Any]:
             """:func:`approximate`'s output and the curvature term under the feedback
             ``gains`` that rolled out (xs, us): one compiled call an iteration."""
             approximation = approximate(xs, us, times)
             return approximation, curvature(xs, us, times,
                                             closed_loop_costates(approximation, gains))
 
-        def iterate(x0, xs, us, times, gains, second, damping, levels, first, steps,
-                    trust_region) -> IterationOutcome:
+        def iterate(x0: Any, xs: Any, us: Any, times: Any, gains: Any, second: Any,
+                    damping: Any, levels: Any, first: Any, steps: Any,
+                    trust_region: Any) -> IterationOutcome:
             """One iteration of the iterative LQ games on raw arrays (ilq.solve_ilq_game):
             the approximation about (xs, us), with the dynamics' second-order term under
             ``gains`` where ``second``; the LQ game's strategy (:func:`_nash_kernel`); the

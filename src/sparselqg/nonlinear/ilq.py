@@ -61,7 +61,7 @@ from ..errors import NotPositiveDefiniteError, SparseLQGError
 from ..game import LQGame
 from ..nash import NashStrategy, solve_feedback_nash
 from ._arguments import check_flag, check_start
-from .game import Approximation, NonlinearGame
+from .game import Approximation, Kernels, NonlinearGame
 from .ilq_options import ILQOptions, checked_options
 
 __all__ = ["ILQResult", "ILQOptions", "Iteration", "solve_ilq_game", "linearized_game"]
@@ -213,7 +213,9 @@ def linearized_game(game: NonlinearGame, approximation: Approximation, *,
                   S=H[:, :, :n, n:], drift=a.drift)
 
 
-def _solve_subproblem(game, approximation, curvature, regularization, damping, first):
+def _solve_subproblem(game: NonlinearGame, approximation: Approximation,
+                      curvature: ArrayLike | None, regularization: float, damping: float,
+                      first: int) -> tuple[LQGame, NashStrategy, int]:
     """The LQ game, its Nash strategy and the index in :data:`DAMPINGS` of the damping
     that made it solvable (``len(DAMPINGS)``: projected), trying from index ``first``:
     regularised only where the plain one fails."""
@@ -229,8 +231,10 @@ def _solve_subproblem(game, approximation, curvature, regularization, damping, f
     return lq, solve_feedback_nash(lq, engine="auto"), len(DAMPINGS)
 
 
-def _solve_iteration(kernels, trajectory, gains, second, damping, regularization, first,
-                     steps, trust_region):
+def _solve_iteration(kernels: Kernels, trajectory: tuple, gains: NDArray[np.float64] | None,
+                     second: bool, damping: float, regularization: float, first: int,
+                     steps: NDArray[np.float64], trust_region: float
+                     ) -> tuple[tuple[Any, ...] | Approximation, int]:
     """One compiled iteration (:attr:`Kernels.iterate`) whose LQ game is solvable: with
     the smallest control-block damping of :data:`DAMPINGS` from index ``first`` that
     settles the Nash recursion, else projected onto the PSD cone with
@@ -252,8 +256,10 @@ def _solve_iteration(kernels, trajectory, gains, second, damping, regularization
     return (*host, outcome.approximation), int(outcome.level)
 
 
-def _line_search(kernels, trajectory, Gamma, alpha, parallel, first, max_halvings,
-                 trust_region):
+def _line_search(kernels: Kernels, trajectory: tuple, Gamma: NDArray[np.float64],
+                 alpha: NDArray[np.float64], parallel: tuple[NDArray[Any], ...], first: int,
+                 max_halvings: int, trust_region: float
+                 ) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
     """``(step, xs, us)``: the longest step of the halvings from ``steps[first]`` whose
     rollout stays finite and within the trust region, read off the parallel rollouts,
     then, past them, one rollout a halving (at most ``max_halvings``); step 0 where
@@ -286,7 +292,7 @@ def _first_step(scale: float, feedforwards: list) -> float:
     return scale
 
 
-def _initial_controls(game: NonlinearGame, initial_controls) -> np.ndarray:
+def _initial_controls(game: NonlinearGame, initial_controls: ArrayLike | None) -> np.ndarray:
     T, m = game.horizon, game.n_controls
     if initial_controls is None:
         return np.zeros((T, m))
@@ -344,7 +350,7 @@ def _ladders(scale: float) -> NDArray[np.float64]:
                            scale * 0.5 ** np.arange(PARALLEL_STEPS)])
 
 
-def _step(kernels, trajectory, outcome, scale: float, feedforwards: list,
+def _step(kernels: Kernels, trajectory: tuple, outcome: tuple, scale: float, feedforwards: list,
           options: ILQOptions) -> tuple[float, float, NDArray, NDArray]:
     """``(scale, step, xs, us)``: the next first step and the line search's step and
     nominal, from the parallel rollouts of ``outcome``."""
@@ -476,8 +482,8 @@ def _handed_over(game: NonlinearGame, trajectory: tuple, approximation: Approxim
             approximation), level
 
 
-def _initial_trajectory(game: NonlinearGame, x0: ArrayLike, initial_controls, start: int
-                        ) -> tuple:
+def _initial_trajectory(game: NonlinearGame, x0: ArrayLike, initial_controls: ArrayLike | None,
+                        start: int) -> tuple:
     """``(x0, xs, us, times)``: the checked x0 and the nominal the initial controls roll
     out from it."""
     us = _initial_controls(game, initial_controls)

@@ -39,10 +39,11 @@ def nash_recursion(A: Any, B: Any, Q: Any, q: Any, R: Any, r: Any, S: Any, d: An
     for ui in slices:
         own[ui, ui] = 1.0
 
-    def swap(M):
+    def swap(M: Any) -> Any:
         return jnp.swapaxes(M, -1, -2)
 
-    def one_step(carry, inputs):
+    def one_step(carry: tuple[Any, Any, Any, Any], inputs: tuple[Any, ...]
+                 ) -> tuple[tuple[Any, Any, Any, Any], tuple[Any, Any, Any, Any, Any]]:
         Pn, pn, kn, settled = carry
         At, Bt, dt, Wt, Qt, qt, Rt, rt, St, ct = inputs
         H = jnp.concatenate([Rt[i, ui, :] + Bt[:, ui].T @ Pn[i] @ Bt
@@ -73,7 +74,7 @@ def nash_recursion(A: Any, B: Any, Q: Any, q: Any, R: Any, r: Any, S: Any, d: An
                     & jnp.all(jnp.isfinite(p)) & jnp.all(jnp.isfinite(kappa)))
         return (P, p, kappa, settled), (G, al, P, p, kappa)
 
-    def by_time(M):
+    def by_time(M: Any) -> Any:
         return jnp.swapaxes(M, 0, 1)
     last = (Q[:, -1], q[:, -1], c[:, -1], jnp.array(True))
     inputs = (A, B, d, W, by_time(Q[:, :-1]), by_time(q[:, :-1]), by_time(R), by_time(r),
