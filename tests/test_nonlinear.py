@@ -721,6 +721,7 @@ def test_a_function_s_fingerprint_is_what_it_computes_and_none_where_jax_prints_
     callback (JAX prints those by name only: two would share a key)."""
     import jax
     import jax.numpy as jnp
+
     from sparselqg.nonlinear._compile_cache import function_fingerprint
     from sparselqg.nonlinear._jax import require_jax
     require_jax()       # float64 before the constants below are made
