@@ -67,8 +67,9 @@ def test_the_fused_engine_is_the_step_by_step_one_on_the_formation(formation):
 
 def test_the_next_chunks_normals_are_drawn_while_a_chunk_plays(formation, monkeypatch):
     """A chunk's program is called, the next chunk's normals drawn, and only then the
-    chunk's answer read (JAX runs the program meanwhile); the numbers do not depend on
-    it (those of one chunk of every rollout)."""
+    chunk's answer read (JAX runs the program meanwhile) and the next chunk played: one
+    chunk in flight on the one device; the numbers do not depend on it (those of one
+    chunk of every rollout)."""
     events = []
     draw, make = fused.draw_chunk, closed_loop.fused_program
 
@@ -100,7 +101,7 @@ def test_the_next_chunks_normals_are_drawn_while_a_chunk_plays(formation, monkey
     monkeypatch.setattr(closed_loop, "fused_program", recording)
     piped = monte_carlo(formation, 2 * 1024 + 1, seed=7)      # the last chunk padded
     kinds = [kind for kind, _ in events]
-    assert kinds == ["draw", "play", "draw", "play", "read", "draw", "play", "read", "read"]
+    assert kinds == ["draw", "play", "draw", "read", "play", "draw", "read", "play", "read"]
     monkeypatch.undo()
     whole = monte_carlo(formation, 2 * 1024 + 1, seed=7, chunk=4096)
     np.testing.assert_allclose(piped.cost, whole.cost, rtol=1e-13)

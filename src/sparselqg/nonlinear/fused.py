@@ -175,11 +175,11 @@ def play_fused(program: Callable, play: ChunkPlay, root: int | list[int], chunk:
     pending: deque[tuple[int, int, tuple]] = deque()
     for index, begin in enumerate(range(0, rollouts, chunk)):
         stop = min(begin + chunk, rollouts)
-        device = devices[index % len(devices)]
-        inputs = (jax.device_put(a, device) for a in chunk_inputs(play, root, begin, stop, size))
-        pending.append((begin, stop, program(*inputs)))
-        if len(pending) > len(devices):
+        inputs = chunk_inputs(play, root, begin, stop, size)      # while the devices play
+        if len(pending) == len(devices):
             _collect(*pending.popleft(), tallies)
+        device = devices[index % len(devices)]
+        pending.append((begin, stop, program(*(jax.device_put(a, device) for a in inputs))))
     while pending:
         _collect(*pending.popleft(), tallies)
 
