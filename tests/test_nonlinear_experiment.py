@@ -123,6 +123,23 @@ def test_skipping_pattern_counts_growth_and_drops():
     assert drops == 0.5            # measured at t = 3 (drops) and t = 4 (grows)
 
 
+def test_the_honesty_claim_judges_by_the_nees_tolerance_and_the_outlying_rollouts():
+    """A design a few per cent conservative at every step with no outlying rollout is
+    honest although its average NEES leaves the χ² band (which tightens with the
+    rollouts); one within the tolerance everywhere but with 2 % of its rollouts outlying
+    is partly honest at best; one within it at 30 % of the steps is not."""
+    import sparselqg.studies.nonlinear as study
+
+    def case(within, outlying, in_band):
+        return SimpleNamespace(consistency=SimpleNamespace(
+            within=np.full(3, within), outlying=np.full(3, outlying), overall=in_band,
+            median_fraction=np.full(3, 0.3)))
+    claim = study._honesty_claim({"a": case(1.0, 0.0, 0.1), "b": case(1.0, 0.02, 0.95),
+                                  "c": case(0.3, 0.0, 0.0)})
+    assert claim["verdict"] == "a holds, b partly, c does not hold"
+    assert "a: within 1.00, outlying 0.000, average in band 0.10" in claim["numbers"]
+
+
 def test_adaptive_pattern_splits_by_dependence():
     lam = [np.array([[0.3, 5.0], [0.3, 1.0], [0.3, 2.0], [0.3, 2.0], [0.3, 2.0]])]
     used = [np.array([[0, 0], [0, 1], [1, 0], [0, 1], [0, 0]], dtype=bool)]

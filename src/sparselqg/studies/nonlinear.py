@@ -755,21 +755,31 @@ def _sparse_cost_claim(levels: dict[str, ArrayLike],
              "numbers": "; ".join(rows), "verdict": ", ".join(verdicts)}]
 
 
+#: The largest share of outlying rollouts an honest design may leave (issue 30's target).
+HONEST_OUTLYING = 0.01
+
+
 def _honesty_claim(cases: dict[str, SensingCase]) -> dict[str, str]:
-    """The design's covariance is the error covariance: its NEES consistency."""
+    """The design's covariance is the error covariance: its NEES consistency, judged by
+    the measure that does not tighten with the rollouts (the χ² band does: at 2,048
+    rollouts and n = 12 it is ±1.8 %, and a design 4 % conservative leaves it)."""
     checks = {label: c.consistency for label, c in cases.items()}
+
+    def verdict(c: Consistency) -> str:
+        within = float(c.within.mean())
+        return _verdict(within if c.outlying.max() <= HONEST_OUTLYING else min(within, 0.5))
     return {"claim": "The design's covariance is the error covariance (the "
                      "linearisation is honest)",
             "criterion": "the fraction of (agent, step) whose average NEES over the "
-                         "rollouts lies in its 95 % χ² band, and whose median NEES lies "
-                         "in its band (holds at 0.9), and the largest fraction of "
-                         "outlying rollouts (NEES beyond the χ²_n quantile 1 - 1e-6 at "
-                         "some step)",
-            "numbers": "; ".join(f"{label}: average {c.overall:.2f}, median "
-                                 f"{c.median_fraction.mean():.2f}, outlying "
-                                 f"{c.outlying.max():.3f}" for label, c in checks.items()),
-            "verdict": ", ".join(f"{label} {_verdict(c.overall)}"
-                                 for label, c in checks.items())}
+                         "rollouts lies within [0.8 n, 1.25 n] (holds at 0.9), with at "
+                         "most 1 % of the rollouts outlying (NEES beyond the χ²_n quantile "
+                         "1 - 1e-6 at some step; more: partly at best); beside it the "
+                         "fractions in the 95 % χ² bands of the average and the median",
+            "numbers": "; ".join(f"{label}: within {c.within.mean():.2f}, outlying "
+                                 f"{c.outlying.max():.3f}, average in band {c.overall:.2f}, "
+                                 f"median in band {c.median_fraction.mean():.2f}"
+                                 for label, c in checks.items()),
+            "verdict": ", ".join(f"{label} {verdict(c)}" for label, c in checks.items())}
 
 
 def _stds(std: dict[str, float]) -> str:
