@@ -9,7 +9,11 @@ control (each player's slice of its own agent's estimate, eq. actual_control), t
 stage cost and the true state's step. What makes it fast on a CPU, where a step's
 arrays are small and XLA's cost is per operation: the dynamics of the true state and
 of every agent's prediction are one call on the stacked batch; the trajectories are
-returned only when kept; the chunk's normals are drawn in one call per stream.
+returned only when kept; the chunk's normals are drawn in one call per stream. The
+chunk loop (:func:`play_fused`) draws the next chunk's normals while a chunk plays and
+sends the chunks round JAX's devices; on one core the engine cannot pass about twice
+the step-by-step engine's speed, whose compiled dynamics, sensors and normals it shares
+(BENCHMARKS.md, issue 30, fused engine, fourth pass).
 """
 
 from __future__ import annotations
