@@ -11,9 +11,10 @@ arrays are small and XLA's cost is per operation: the dynamics of the true state
 of every agent's prediction are one call on the stacked batch; the trajectories are
 returned only when kept; the chunk's normals are drawn in one call per stream. The
 chunk loop (:func:`play_fused`) draws the next chunk's normals while a chunk plays and
-sends the chunks round JAX's devices; on one core the engine cannot pass about twice
-the step-by-step engine's speed, whose compiled dynamics, sensors and normals it shares
-(BENCHMARKS.md, issue 30, fused engine, fourth pass).
+sends the chunks round JAX's devices. On one core the engine removes the step-by-step
+engine's per-step Python and dispatch only, not the compiled dynamics, sensors and
+normals that both play (on the formation at most 2.1× for the statistical design:
+BENCHMARKS.md, issue 30, fused engine, fourth pass).
 """
 
 from __future__ import annotations
