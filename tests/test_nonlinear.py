@@ -715,6 +715,26 @@ def test_compiled_programs_are_cached_in_the_user_cache_folder_unless_opted_out(
     assert len([path for path in cached.iterdir() if path.is_file()]) >= 3   # JAX's cache
 
 
+def test_a_saved_program_that_cannot_be_read_is_exported_again(tmp_path, monkeypatch):
+    """A damaged file in the cache folder (a disk full, another JAX's format) is no
+    error: the program is exported again over it, with the same answer."""
+    import jax.numpy as jnp
+    monkeypatch.setenv("SPARSELQG_JAX_CACHE_DIR", str(tmp_path))
+
+    def solved():
+        game = NonlinearGame(lambda x, u, t: x + 0.5 * jnp.concatenate([u, u]),
+                             [lambda x, u, t: x @ x + u @ u], [lambda x, t: 2.0 * x @ x],
+                             state_dims=[2], control_dims=[1], horizon=3)
+        return solve_ilq_game(game, np.ones(2))
+    first = solved()
+    [saved] = (tmp_path / "programs").glob("iterate-*.jaxexport")
+    saved.write_bytes(b"not a program")
+    again = solved()
+    np.testing.assert_array_equal(again.x, first.x)
+    np.testing.assert_array_equal(again.Gamma, first.Gamma)
+    assert saved.read_bytes() != b"not a program"
+
+
 def test_a_function_s_fingerprint_is_what_it_computes_and_none_where_jax_prints_a_name():
     """The saved programs' key: equal for the same computation, different for another
     captured constant or another literal, None for a custom derivative rule or a
