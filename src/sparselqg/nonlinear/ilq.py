@@ -93,7 +93,7 @@ class Iteration:
     point hands over to the undamped polish), whether the LQ game was regularised,
     the seconds it took and the proximal damping μ of its LQ game."""
 
-    costs: np.ndarray
+    costs: NDArray[np.float64]
     feedforward: float
     step: float
     regularized: bool
@@ -141,13 +141,13 @@ class ILQResult:
         set moved the equilibrium (docs/nonlinear.md).
     """
 
-    x: np.ndarray
-    u: np.ndarray
-    Gamma: np.ndarray
-    alpha: np.ndarray
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    Gamma: NDArray[np.float64]
+    alpha: NDArray[np.float64]
     lq_game: LQGame
     lq_strategy: NashStrategy
-    costs: np.ndarray
+    costs: NDArray[np.float64]
     history: tuple
     converged: bool
     reason: str
@@ -163,11 +163,11 @@ class ILQResult:
         """The number of LQ games solved."""
         return len(self.history)
 
-    def control(self, t: int, x: ArrayLike) -> np.ndarray:
+    def control(self, t: int, x: ArrayLike) -> NDArray[np.float64]:
         """The strategy's joint control at step t and state x."""
         return self.u[t] - self.Gamma[t] @ (np.asarray(x, dtype=float) - self.x[t]) - self.alpha[t]
 
-    def absolute_strategy(self) -> tuple[np.ndarray, np.ndarray]:
+    def absolute_strategy(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Γ, α)`` of the same strategy written ``u_t = -Γ_t x_t - α_t``, as
         :class:`~sparselqg.NashStrategy` writes one."""
         offset = self.alpha - self.u - np.einsum("tmn,tn->tm", self.Gamma, self.x[:-1])
