@@ -89,7 +89,6 @@ OUTLYING_PROBABILITY = 1.0 - 1e-6
 NEES_TOLERANCE = (0.8, 1.25)
 
 
-
 class NonlinearModel(FeedbackModel):
     """Agent i's model of a nonlinear game: the feedback about the nominal (written
     ``u = -Γ_t x - α_t``, :meth:`ILQResult.absolute_strategy`), the dynamics f, its
@@ -239,8 +238,6 @@ def _play(nl_design: NonlinearDesign, game: NonlinearGame, gate: float | None) -
         v_slices=[slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)],
         W_root=np.swapaxes(psd_root(np.asarray(nl_design.game.W, dtype=float)), -1, -2),
         control_slices=list(nl_design.game.control_slices), gates=gates)
-
-
 
 
 def _information(Sigma_post) -> np.ndarray | None:

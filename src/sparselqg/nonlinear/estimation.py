@@ -244,6 +244,10 @@ def _spreads(result: ILQResult, observations: Observations, design: EstimatorDes
     return [(np.asarray(S), state - np.asarray(S)) for S in design.Sigma_prior]
 
 
+#: The options of :func:`sparselqg.design_estimator` that the refit takes too.
+REFIT_KEYS = ("propagation", "engine", "store", "store_stacked")
+
+
 def _refitted(result: ILQResult, observations: Observations, prior_cov: ArrayLike,
               made: EstimatorDesign, kwargs: dict[str, Any]) -> EstimatorDesign:
     """``made`` with the optimal gains on its support and their covariances
@@ -257,10 +261,6 @@ def _refitted(result: ILQResult, observations: Observations, prior_cov: ArrayLik
                    Sigma_stacked_prior=refit.Sigma_stacked_prior,
                    Sigma_stacked_post=refit.Sigma_stacked_post,
                    method=f"{made.method}, gains refitted on its support")
-
-
-#: The options of :func:`sparselqg.design_estimator` that the refit takes too.
-REFIT_KEYS = ("propagation", "engine", "store", "store_stacked")
 
 
 def check_same_game(game, result: ILQResult) -> None:

@@ -24,8 +24,8 @@ from ._arguments import check_number, check_start, checked_call
 from ._compile_cache import enable_compilation_cache, function_fingerprint, saved_program
 from ._jax import require_jax
 
-__all__ = ["NonlinearGame", "discretize", "Kernels", "Approximation", "IterationOutcome",
-           "closed_loop_costates"]
+__all__ = ["NonlinearGame", "discretize", "concatenated", "Kernels", "Approximation",
+           "IterationOutcome", "closed_loop_costates"]
 
 
 def discretize(dxdt: Callable, dt: float, method: str = "rk4", substeps: int = 1) -> Callable:
@@ -88,14 +88,16 @@ def _all_well(point: Callable, arguments: tuple, n: int) -> bool:
         return False
 
 
-def _concatenated(subsystems: tuple, state_slices: list[slice],
-                  control_slices: list[slice]) -> Callable:
-    """The joint dynamics of independent subsystems, each on its player's slices."""
+def concatenated(subsystems: Sequence[Callable[..., Any]], state_dims: Sequence[int],
+                 control_dims: Sequence[int]) -> Callable[..., Any]:
+    """The joint dynamics ``f(x, u, t)`` of independent subsystems, subsystem k's
+    ``f_k(x_k, u_k, t)`` on the k-th slices of sizes ``state_dims`` and
+    ``control_dims`` (discrete or continuous alike: :func:`discretize` takes either)."""
     _, jnp = require_jax()
+    pairs = list(zip(subsystems, offsets(state_dims), offsets(control_dims), strict=True))
 
     def dynamics(x: Any, u: Any, t: Any) -> Any:
-        return jnp.concatenate([f_i(x[sx], u[su], t) for f_i, sx, su
-                                in zip(subsystems, state_slices, control_slices, strict=True)])
+        return jnp.concatenate([f_k(x[sx], u[su], t) for f_k, sx, su in pairs])
     return dynamics
 
 
@@ -141,8 +143,7 @@ class NonlinearGame:
             self.dynamics = dynamics
         elif isinstance(dynamics, Sequence) and not isinstance(dynamics, str):
             self.subsystems = _callables("dynamics", dynamics, N)
-            self.dynamics = _concatenated(self.subsystems, offsets(self.state_dims),
-                                          offsets(self.control_dims))
+            self.dynamics = concatenated(self.subsystems, self.state_dims, self.control_dims)
         else:
             raise SparseLQGError(f"dynamics must be a function f(x, u, t) or a list of "
                                  f"{N} (one per player's subsystem), got {dynamics!r}")

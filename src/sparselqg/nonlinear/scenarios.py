@@ -9,7 +9,7 @@ docs/nonlinear.md.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias
 
@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import ScenarioError
 from ._jax import require_jax
-from .game import NonlinearGame, discretize
+from .game import NonlinearGame, concatenated, discretize
 
 #: Continuous dynamics ``dxdt(x, u, time)`` on JAX arrays (what :func:`discretize` takes).
 ContinuousDynamics: TypeAlias = Callable[[Any, Any, Any], Any]
@@ -66,19 +66,6 @@ def unicycle_4d(x: Any, u: Any, time: Any) -> Any:
     """Unicycle [px, py, θ, v] with controls [ω, a]."""
     _, jnp = require_jax()
     return jnp.stack([x[3] * jnp.cos(x[2]), x[3] * jnp.sin(x[2]), u[0], u[1]])
-
-
-def _product(systems: Sequence[ContinuousDynamics], state_dims: Sequence[int],
-             control_dims: Sequence[int]) -> ContinuousDynamics:
-    """The joint continuous dynamics of independent subsystems."""
-    _, jnp = require_jax()
-    xs = np.concatenate([[0], np.cumsum(state_dims)])
-    us = np.concatenate([[0], np.cumsum(control_dims)])
-
-    def dxdt(x: Any, u: Any, time: Any) -> Any:
-        return jnp.concatenate([sys(x[xs[k]:xs[k + 1]], u[us[k]:us[k + 1]], time)
-                                for k, sys in enumerate(systems)])
-    return dxdt
 
 
 def polyline_signed_distance(points: np.ndarray) -> Callable[[Any], Any]:
@@ -299,7 +286,7 @@ def unicycle_formation(reference: ArrayLike, displacements: Mapping[tuple[int, i
     if x0.shape != (12,):
         raise ScenarioError(f"x0 has shape {x0.shape}, expected (12,)")
     dims = (4, 4, 4)
-    dynamics = discretize(_product([unicycle_4d] * 3, dims, (2, 2, 2)), dt)
+    dynamics = discretize(concatenated([unicycle_4d] * 3, dims, (2, 2, 2)), dt)
     ref_j = jnp.asarray(ref)
     weights = (leader_control_weight, follower_control_weight, follower_control_weight)
 
