@@ -1,8 +1,9 @@
 """Every function annotated where mypy requires it (issue 32, item 5), read from the
-source as tests/test_types.py reads the config: each module outside the override that
-lets the nonlinear modules being rewritten go unannotated has every parameter and
-return annotated, nested functions included (so mypy checks their bodies), and the
-rewritten iterative LQ solver, game and JAX Nash recursion are out of that override."""
+source as tests/test_types.py reads the config: each module outside any override that
+lets a module go unannotated has every parameter and return annotated, nested
+functions included (so mypy checks their bodies), and the rewritten nonlinear modules
+(the iterative LQ solver, game, JAX Nash recursion, estimation, closed loop, sensors
+and fused programs, once left unannotated) are out of every such override."""
 
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: The nonlinear modules whose rewrite is finished: annotated, checked as the rest.
 REWRITTEN = {"sparselqg.nonlinear.ilq", "sparselqg.nonlinear.game",
-             "sparselqg.nonlinear.nash_jax"}
+             "sparselqg.nonlinear.nash_jax", "sparselqg.nonlinear.estimation",
+             "sparselqg.nonlinear.closed_loop", "sparselqg.nonlinear.sensors",
+             "sparselqg.nonlinear.fused"}
 
 
 def overridden(option: str, value: object) -> set[str]:

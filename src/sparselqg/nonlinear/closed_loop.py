@@ -31,9 +31,10 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import NotFiniteError, SparseLQGError
 from ..online import FeedbackModel, filter_step
@@ -240,7 +241,7 @@ def _play(nl_design: NonlinearDesign, game: NonlinearGame, gate: float | None) -
         control_slices=list(nl_design.game.control_slices), gates=gates)
 
 
-def _information(Sigma_post) -> np.ndarray | None:
+def _information(Sigma_post: Sequence[ArrayLike] | None) -> NDArray[np.float64] | None:
     """(N, T+1, n, n) the inverses of the predicted posterior covariances, or None
     where there are none or one is singular (then no NEES)."""
     if Sigma_post is None:
@@ -254,7 +255,7 @@ def _information(Sigma_post) -> np.ndarray | None:
 def monte_carlo(nl_design: NonlinearDesign, rollouts: int,
                 seed: int | np.random.Generator = 0, *, chunk: int | None = None,
                 keep: Sequence[str] = (), game: NonlinearGame | None = None,
-                engine: str = "fused",
+                engine: Literal["fused", "numpy"] = "fused",
                 gate: float | None = GATE_PROBABILITY) -> NonlinearMonteCarlo:
     """Play the nonlinear closed loop ``rollouts`` times (module docstring).
 
@@ -352,8 +353,10 @@ def _play_step_by_step(play: ChunkPlay, root: int | list[int], chunk: int,
             {key: value[begin:stop] for key, value in tallies.kept.items()})
 
 
-def _play_chunk(play: ChunkPlay, root, begin: int, stop: int, sums, squares, nees,
-                kept) -> np.ndarray:
+def _play_chunk(play: ChunkPlay, root: int | list[int], begin: int, stop: int,
+                sums: NDArray[np.float64], squares: NDArray[np.float64],
+                nees: NDArray[np.float64] | None,
+                kept: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
     """Rollouts ``begin`` to ``stop - 1``: their (rows, N) costs; adds their errors to
     ``sums`` and ``squares`` and writes their NEES and the kept trajectories."""
     blocks, block_rows = chunk_blocks(begin, stop)
@@ -395,7 +398,7 @@ def _play_chunk(play: ChunkPlay, root, begin: int, stop: int, sums, squares, nee
 
 @functools.lru_cache(maxsize=8)
 def _fused(nl_design: NonlinearDesign, game: NonlinearGame, keep: tuple[str, ...],
-           gate: float | None) -> Callable:
+           gate: float | None) -> Callable[..., Any]:
     """The fused program of a design, its game, the trajectories kept and the gate
     (compiled once for each batch size)."""
     return fused_program(_play(nl_design, game, gate), keep)
@@ -464,7 +467,7 @@ class Consistency:
         """The fraction of (agent, step) pairs inside the band."""
         return float(self.inside.mean())
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         """Plain numbers for a summary file."""
         return {"level": self.level, "dof": self.dof, "rollouts": self.n_rollouts,
                 "band": self.band.tolist(), "fraction_inside": self.fraction.tolist(),
@@ -521,9 +524,9 @@ def consistency(nl_design: NonlinearDesign, mc: NonlinearMonteCarlo, *,
                        median_inside.mean(axis=1), outlying, within, level, n, R)
 
 
-def consistency_sweep(design_at: Callable, scales: Sequence[float], rollouts: int,
-                      seed: int | np.random.Generator = 0, *,
-                      level: float = 0.95, trusted: float = 0.8) -> dict:
+def consistency_sweep(design_at: Callable[[float], NonlinearDesign], scales: Sequence[float],
+                      rollouts: int, seed: int | np.random.Generator = 0, *,
+                      level: float = 0.95, trusted: float = 0.8) -> dict[str, Any]:
     """Where the linearisation stops being trustworthy as a noise grows.
 
     ``design_at(scale) -> NonlinearDesign`` builds the design at each noise scale

@@ -202,7 +202,7 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
         raise SparseLQGError(f"linearization must be one of {list(LINEARIZATIONS)}, got "
                              f"{linearization!r}")
 
-    def design(observations, last):
+    def design(observations: Observations, last: bool) -> EstimatorDesign:
         if last:
             return design_estimator(result.lq_game, result.lq_strategy, observations,
                                     prior_cov, regularization=regularization,
@@ -231,7 +231,7 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
 
 
 def _spreads(result: ILQResult, observations: Observations, design: EstimatorDesign,
-             prior_cov) -> list:
+             prior_cov: ArrayLike) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """Each agent's (Σ^{i-}_t, D^i_t): its prior error covariance and that of its prior
     estimate about the nominal, :math:`D = \\operatorname{Cov}(\\delta x) - \\Sigma^{i-}`
     (an estimate uncorrelated with its error), the state's deviation δx = x - x̄ from the
@@ -263,7 +263,7 @@ def _refitted(result: ILQResult, observations: Observations, prior_cov: ArrayLik
                    method=f"{made.method}, gains refitted on its support")
 
 
-def check_same_game(game, result: ILQResult) -> None:
+def check_same_game(game: object, result: ILQResult) -> None:
     """Refuse a game that cannot be the one ``result`` solved."""
     if not isinstance(game, NonlinearGame):
         raise SparseLQGError(f"game must be the NonlinearGame that result solved, got "

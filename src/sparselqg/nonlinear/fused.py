@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache, partial
 from types import ModuleType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,10 +51,12 @@ class BatchedGame:
         jax, jnp = require_jax()
         kernels = game.kernels
 
-        def stage(x, u, t):
+        # ``Any`` in the traced functions of this module: JAX tracers (JAX ships no
+        # types this package's checks can read)
+        def stage(x: Any, u: Any, t: Any) -> Any:
             return jnp.stack([cost(x, u, t) for cost in kernels.stage_costs])
 
-        def terminal(x, t):
+        def terminal(x: Any, t: Any) -> Any:
             return jnp.stack([cost(x, t) for cost in kernels.terminal_costs])
         self.f = jax.vmap(kernels.step, in_axes=(0, 0, None))
         self.stage_fn = jax.vmap(stage, in_axes=(0, 0, None))
@@ -163,7 +165,7 @@ class Tallies:
     squares: NDArray
 
 
-def play_fused(program: Callable, play: ChunkPlay, root: int | list[int], chunk: int,
+def play_fused(program: Callable[..., Any], play: ChunkPlay, root: int | list[int], chunk: int,
                tallies: Tallies) -> None:
     """Every chunk of ``chunk`` rollouts through ``program`` (:func:`fused_program`'s), into
     ``tallies``. JAX returns from a call before the program has run, so the next chunk's
@@ -218,7 +220,7 @@ def _collect(begin: int, stop: int, answer: tuple, tallies: Tallies) -> None:
     tallies.cost[begin:stop] = np.asarray(cost)[:rows]
 
 
-def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable:
+def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable[..., Any]:
     """The compiled program of a chunk: ``(x_0 (R, n), normals (T+1, R, k), valid (R,))
     -> (costs (R, N), error sums (N, T+1, n), their squares (N, T+1, n, n), NEES
     (T+1, R, N), kept)``, the sums over the ``valid`` rows only, ``kept`` the trajectories
@@ -244,18 +246,18 @@ def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable:
         model.iterated, kernels.h[i], kernels.residual[i], masks[i], start)
         for i, model in enumerate(play.models)]
 
-    def update(x, priors, noise, t):
+    def update(x: Any, priors: Any, noise: Any, t: Any) -> tuple[Any, Any, Any]:
         """Every agent's posterior (N, R, n), its errors and NEES (R, N) at step t."""
         estimates = []
-        for i in range(N):
+        for i, (gate, refinement) in enumerate(zip(gates, refine, strict=True)):
             y = measure[i](x, start + t) + noise[:, play.v_slices[i]] @ V_root[i]
             nu = residual[i](y, priors[i], start + t)
-            if gates[i] is not None:
-                nu = gates[i].apply(t, nu, jnp)
+            if gate is not None:
+                nu = gate.apply(t, nu, jnp)
             read = jnp.where(masks[i][t], nu, 0.0)
             estimate = priors[i] + read @ gains[i][t]
-            if refine[i] is not None:                 # the iterated update of the read
-                estimate = refine[i](t, y, priors[i], estimate)
+            if refinement is not None:                # the iterated update of the read
+                estimate = refinement(t, y, priors[i], estimate)
             estimates.append(estimate)
         estimates = jnp.stack(estimates)
         errors = x - estimates
@@ -263,11 +265,12 @@ def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable:
                 jnp.einsum("ira,iab,irb->ir", errors, information[:, t], errors))
         return estimates, errors, nees.T
 
-    def moments(errors, valid):
+    def moments(errors: Any, valid: Any) -> tuple[Any, Any]:
         errors = jnp.where(valid[:, None], errors, 0.0)          # the padding adds nothing
         return errors.sum(axis=1), jnp.einsum("ira,irb->iab", errors, errors)
 
-    def step(carry, inputs, valid):
+    def step(carry: tuple[Any, Any, Any], inputs: tuple[Any, Any], valid: Any
+             ) -> tuple[tuple[Any, Any, Any], dict[str, Any]]:
         x, priors, cost = carry
         noise, t = inputs
         estimates, errors, nees = update(x, priors, noise, t)
@@ -285,7 +288,7 @@ def fused_program(play: ChunkPlay, keep: tuple[str, ...]) -> Callable:
                 cost + game.stage_fn(x, u, start + t)), kept
 
     @jax.jit
-    def run(x0, noise, valid):
+    def run(x0: Any, noise: Any, valid: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         priors = jnp.broadcast_to(jnp.asarray(play.x0_mean), (N, *x0.shape))
         (x, priors, cost), out = jax.lax.scan(
             partial(step, valid=valid), (x0, priors, jnp.zeros((x0.shape[0], N))),

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_float_array, check_matrix_covariance, is_integer, offsets
 from ..errors import DimensionError, NotFiniteError, SparseLQGError
@@ -52,6 +52,9 @@ REGRESSION_POINTS = 2048
 LINEAR_RTOL = 1e-9
 
 
+# ``Any`` below: a JAX tracer (what h and the innovations see while traced) or a
+# numpy-or-JAX array (JAX ships no types this package's checks can read); in the
+# checks of a sensor's arguments, as in sparselqg._checks, a value not checked yet.
 def wrap_angle(angle: Any) -> Any:
     """``angle`` wrapped to (-π, π] (numpy or JAX arrays alike): π itself stays π,
     -π becomes π."""
@@ -75,11 +78,11 @@ class Sensor:
     """
 
     name: str
-    h: Callable
-    noise: np.ndarray
-    angles: tuple = field(default=())
+    h: Callable[..., Any]
+    noise: NDArray[np.float64]
+    angles: tuple[int, ...] = field(default=())
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise SparseLQGError(f"a sensor's name must be a non-empty string, got {self.name!r}")
         where = f"sensor {self.name!r}"
@@ -110,7 +113,8 @@ class Sensor:
         return f"Sensor({self.name!r}, p={self.size}, angles={self.angles})"
 
 
-def _indices(what: str, name: str, value, count: int | None = None) -> tuple[int, ...]:
+def _indices(what: str, name: str, value: Any,
+             count: int | None = None) -> tuple[int, ...]:
     """State indices as a tuple of non-negative ints (``count`` of them, if given)."""
     items = (value,) if is_integer(value) else value
     if isinstance(items, str) or not isinstance(items, Sequence) or not items or any(
@@ -123,7 +127,7 @@ def _indices(what: str, name: str, value, count: int | None = None) -> tuple[int
     return tuple(int(k) for k in items)
 
 
-def _sigmas(what: str, name: str, value, size: int) -> np.ndarray:
+def _sigmas(what: str, name: str, value: ArrayLike, size: int) -> NDArray[np.float64]:
     """Standard deviations, one number for every row or one per row, each > 0."""
     arr = np.atleast_1d(as_float_array(f"sensor {name!r}: {what}", value))
     if arr.ndim != 1 or arr.size not in (1, size):
@@ -134,7 +138,7 @@ def _sigmas(what: str, name: str, value, size: int) -> np.ndarray:
     return np.broadcast_to(arr, (size,))
 
 
-def _read(x, indices: tuple[int, ...]):
+def _read(x: Any, indices: tuple[int, ...]) -> Any:
     """``x[indices]``, refusing an index beyond the state (JAX would clamp it silently;
     the state's size is known while tracing)."""
     if max(indices) >= x.shape[-1]:
@@ -143,9 +147,9 @@ def _read(x, indices: tuple[int, ...]):
     return x[np.array(indices)]
 
 
-def _components(indices: tuple[int, ...]):
+def _components(indices: tuple[int, ...]) -> Callable[[Any, Any], Any]:
     """``h(x, t) = x[indices]``."""
-    def h(x, t):
+    def h(x: Any, t: Any) -> Any:
         return _read(x, indices)
     return h
 
@@ -183,7 +187,7 @@ def range_bearing(own: Sequence[int] = (0, 1, 2), target: Sequence[int] = (4, 5)
     sb = _sigmas("sigma_bearing", name, sigma_bearing, 1)[0]
     _, jnp = require_jax()
 
-    def h(x, t):
+    def h(x: Any, t: Any) -> Any:
         observer, other = _read(x, (ox, oy, heading)), _read(x, (tx, ty))
         dx, dy = other[0] - observer[0], other[1] - observer[1]
         return jnp.stack([jnp.sqrt(dx**2 + dy**2),
@@ -199,7 +203,7 @@ def linear(C: ArrayLike, noise: Any, name: str = "linear") -> Sensor:
         raise DimensionError(f"sensor {name!r}: C has shape {C.shape}, expected (p, n)")
     Cj = jnp.asarray(C)
 
-    def h(x, t):
+    def h(x: Any, t: Any) -> Any:
         return Cj @ x
     sensor = Sensor(name, h, noise)
     if sensor.size != C.shape[0]:
@@ -230,20 +234,21 @@ class _Kernels:
             self.innovation.append(jax.jit(jax.vmap(residual)))
 
 
-def _stacked(functions):
+def _stacked(functions: Sequence[Callable[..., Any]]) -> Callable[[Any, Any], Any]:
     """One agent's sensors as one function ``(x, t) -> (p_i,)``."""
     _, jnp = require_jax()
 
-    def h(x, t):
+    def h(x: Any, t: Any) -> Any:
         return jnp.concatenate([fn(x, t) for fn in functions])
     return h
 
 
-def _residual(h, mask: np.ndarray):
+def _residual(h: Callable[[Any, Any], Any],
+              mask: NDArray[np.bool_]) -> Callable[[Any, Any, Any], Any]:
     """``(y, x, t) -> y - h(x, t)``, the rows in ``mask`` wrapped to (-π, π]."""
     _, jnp = require_jax()
 
-    def residual(y, x, t):
+    def residual(y: Any, x: Any, t: Any) -> Any:
         d = y - h(x, t)
         return jnp.where(mask, wrap_angle(d), d) if mask.any() else d
     return residual
@@ -351,7 +356,8 @@ class NonlinearObservations:
                              partial(h, x, step), (s.size,),
                              f" (its noise is {s.size} × {s.size})")
 
-    def _batch(self, x, t):
+    def _batch(self, x: ArrayLike, t: ArrayLike
+               ) -> tuple[NDArray[np.float64], NDArray[np.int64], tuple[int, ...]]:
         """(b, n) states and (b,) step indices from x (..., n) and t (one index, or
         one per state), and the leading shape to give the answer back."""
         x = np.asarray(x, dtype=float)
@@ -445,7 +451,9 @@ class NonlinearObservations:
             V.append(self.noise(i) + Omega)
         return Observations(C, V, self.groups, self.names, horizon=xs.shape[0] - 1)
 
-    def _regression(self, i, xs, times, prior, deviation, jacobian):
+    def _regression(self, i: int, xs: NDArray[np.float64], times: NDArray[np.int64],
+                    prior: ArrayLike, deviation: ArrayLike, jacobian: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Agent i's (T+1, p_i, n) regression matrices and (T+1, p_i, p_i) residual
         covariances (:meth:`linearize_statistically`)."""
         steps, n = xs.shape
@@ -465,7 +473,7 @@ class NonlinearObservations:
                 C[:, rows], Omega[:, rows, :], Omega[:, :, rows] = jacobian[:, rows], 0.0, 0.0
         return C, 0.5 * (Omega + np.swapaxes(Omega, -1, -2))
 
-    def _check_finite(self, i, values, what, start):
+    def _check_finite(self, i: int, values: NDArray[np.float64], what: str, start: int) -> None:
         """Refuse (T+1, p_i, ...) values with NaN or inf, naming the sensor and step."""
         bad = ~np.isfinite(values.reshape(values.shape[0], values.shape[1], -1)).all(axis=2)
         if bad.any():
@@ -488,7 +496,7 @@ def _regression_normals(dim: int) -> np.ndarray:
     return out
 
 
-def _root(covs: np.ndarray) -> np.ndarray:
+def _root(covs: ArrayLike) -> NDArray[np.float64]:
     """(T+1, n, n) square roots L L^T = S of symmetric matrices, their negative
     eigenvalues (round-off, or a difference of covariances) clipped to zero."""
     covs = np.asarray(covs, dtype=float)
