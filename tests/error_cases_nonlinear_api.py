@@ -100,6 +100,17 @@ def consistency_sweep_rollouts(tmp):
     return consistency_sweep(lambda scale: made, [1.0], 0)
 
 
+def audit_with(design_at=None, sensing=None, rollouts=400):
+    """audit_sensors on the one-player game's GPS design (``design_at``, ``sensing``,
+    ``rollouts`` replaced where given)."""
+    def call(tmp):
+        from sparselqg.nonlinear import audit_sensors
+        made = design(game=game()())(tmp)
+        return audit_sensors(design_at or (lambda sensing: made),
+                             one_gps() if sensing is None else sensing, rollouts)
+    return call
+
+
 CASES = [
     Case("nonlinear-api-game-dims", "NonlinearGame", "state_dims for one player, control_dims "
          "for two", game(control_dims=[1, 1]), DimensionError,
@@ -214,6 +225,15 @@ CASES = [
     Case("nonlinear-api-consistency-sweep-rollouts", "consistency_sweep", "rollouts = 0",
          consistency_sweep_rollouts, SparseLQGError,
          "rollouts must be a positive integer, got 0"),
+    Case("nonlinear-api-audit-sensing", "audit_sensors", "a list for the sensing",
+         audit_with(sensing=[]), SparseLQGError,
+         "audit_sensors needs a NonlinearObservations, got list"),
+    Case("nonlinear-api-audit-rollouts", "audit_sensors", "rollouts = 0",
+         audit_with(rollouts=0), SparseLQGError, "rollouts must be a positive integer, got 0"),
+    Case("nonlinear-api-audit-design", "audit_sensors", "design_at returns a string",
+         audit_with(design_at=lambda sensing: "design"), SparseLQGError,
+         "audit_sensors: design_at must return a NonlinearDesign (design_about_nominal's), "
+         "got str"),
 ]
 
 CLI_CASES: list = []

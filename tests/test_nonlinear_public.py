@@ -20,6 +20,7 @@ NO_INPUT_TO_REFUSE = {
     "Certificate": "certify's result", "RecedingHorizonResult": "receding_horizon's result",
     "NonlinearDesign": "design_about_nominal's result",
     "NonlinearMonteCarlo": "monte_carlo's result", "Consistency": "consistency's result",
+    "SensorAudit": "audit_sensors' result",
     # inputs checked where they are used
     "ILQOptions": "its values are checked by solve_ilq_game (the nonlinear-* cases)",
     "linearized_game": "it takes the solver's own Approximation",

@@ -7,6 +7,7 @@ Importing this package does not import JAX; the first :class:`NonlinearGame` doe
 from __future__ import annotations
 
 from . import agents  # noqa: F401  registers the agents' model with sparselqg.online
+from .audit import SensorAudit, audit_sensors
 from .certificate import Certificate, certify
 from .closed_loop import (
     Consistency,
@@ -27,4 +28,4 @@ __all__ = ["NonlinearGame", "discretize", "solve_ilq_game", "ILQOptions", "ILQRe
 __all__ += ["Sensor", "gps", "odometry", "range_bearing", "linear", "wrap_angle",
             "NonlinearObservations", "NonlinearDesign", "design_about_nominal"]
 __all__ += ["monte_carlo", "NonlinearMonteCarlo", "consistency", "Consistency",
-            "consistency_sweep"]
+            "consistency_sweep", "audit_sensors", "SensorAudit"]

@@ -755,14 +755,12 @@ def _sparse_cost_claim(levels: dict[str, ArrayLike],
              "numbers": "; ".join(rows), "verdict": ", ".join(verdicts)}]
 
 
-#: The largest share of outlying rollouts an honest design may leave (issue 30's target).
-HONEST_OUTLYING = 0.01
-
-
 def _honesty_claim(cases: dict[str, SensingCase]) -> dict[str, str]:
     """The design's covariance is the error covariance: its NEES consistency, judged by
     the measure that does not tighten with the rollouts (the χ² band does: at 2,048
     rollouts and n = 12 it is ±1.8 %, and a design 4 % conservative leaves it)."""
+    from ..nonlinear.audit import HONEST_OUTLYING
+
     checks = {label: c.consistency for label, c in cases.items()}
 
     def verdict(c: Consistency) -> str:

@@ -1,0 +1,203 @@
+"""Which sensors no Gaussian design describes, found by the design's own Monte Carlo.
+
+A design about the nominal predicts each agent's error covariance, and its closed
+loop's Monte Carlo checks it (:func:`~sparselqg.nonlinear.closed_loop.consistency`).
+Where a sensor's reads make an agent's errors multi-modal, no covariance describes
+them, whatever linearisation the design uses. Two robots that range to each other are
+the plain case: a range pins a circle, so an agent whose estimate of the other robot
+starts a few spreads to one side watches it pass on the wrong side of itself at the
+closest approach, every range read agreeing (86 of 100 outlying rollouts of the
+range-only robots in the tests are such). A Gaussian filter keeps one mode; the read
+that would tell the sides apart never comes.
+
+:func:`audit_sensors` finds such sensors the way a user would: it leaves out, one at a
+time, each nonlinear sensor of an agent whose errors the design does not describe, redesigns
+without it (the group lasso then reads the others), plays the same rollouts (common
+random numbers, so the comparison is not the noise's), and keeps the leaving-out that
+makes the worst agent's share of outlying rollouts smallest; it repeats until every
+agent's check holds or no leaving-out helps. Every design it tried is in the answer,
+with its consistency and costs, so the price of honesty is plain.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SparseLQGError
+from ..simulate.play import check_count
+from .closed_loop import Consistency, consistency, monte_carlo
+from .estimation import NonlinearDesign
+from .sensors import NonlinearObservations
+
+__all__ = ["audit_sensors", "SensorAudit", "AuditTrial", "nonlinear_sensors", "without",
+           "HONEST_OUTLYING", "HONEST_WITHIN"]
+
+#: The largest share of an agent's rollouts that may be outlying (NEES beyond the χ²_n
+#: quantile :data:`~sparselqg.nonlinear.closed_loop.OUTLYING_PROBABILITY` at some step)
+#: in an honest design.
+HONEST_OUTLYING = 0.01
+
+#: The smallest fraction of an agent's steps whose average NEES lies within
+#: :data:`~sparselqg.nonlinear.closed_loop.NEES_TOLERANCE` times n in an honest design.
+HONEST_WITHIN = 0.9
+
+
+@dataclass(frozen=True)
+class AuditTrial:
+    """One design :func:`audit_sensors` played.
+
+    Attributes
+    ----------
+    left_out : tuple of (int, str)
+        The (agent, sensor name) pairs left out of this design, in the order chosen.
+    outlying, within : (N,) ndarray
+        Each agent's share of outlying rollouts and fraction of steps within tolerance.
+    mean_cost : (N,) ndarray
+        Each player's mean cost over the rollouts.
+    usage : float
+        The design's overall sensor usage.
+    """
+
+    left_out: tuple[tuple[int, str], ...]
+    outlying: np.ndarray
+    within: np.ndarray
+    mean_cost: np.ndarray
+    usage: float
+
+    @property
+    def honest(self) -> bool:
+        """Every agent within :data:`HONEST_WITHIN` with at most :data:`HONEST_OUTLYING`
+        of its rollouts outlying."""
+        return bool(self.outlying.max() <= HONEST_OUTLYING
+                    and self.within.min() >= HONEST_WITHIN)
+
+
+@dataclass(frozen=True, eq=False)
+class SensorAudit:
+    """What :func:`audit_sensors` returns.
+
+    Attributes
+    ----------
+    design : NonlinearDesign
+        The last design accepted (the first one, where nothing was left out).
+    sensing : NonlinearObservations
+        Its sensors.
+    left_out : tuple of (int, str)
+        The (agent, sensor name) pairs left out, in the order chosen.
+    consistency : Consistency
+        ``design``'s check on the audit's rollouts.
+    trials : tuple of AuditTrial
+        Every design played, the first one (nothing left out) first.
+    """
+
+    design: NonlinearDesign
+    sensing: NonlinearObservations
+    left_out: tuple[tuple[int, str], ...]
+    consistency: Consistency
+    trials: tuple[AuditTrial, ...]
+
+    @property
+    def honest(self) -> bool:
+        """Whether ``design``'s check holds (:attr:`AuditTrial.honest`)."""
+        return self._accepted.honest
+
+    @property
+    def _accepted(self) -> AuditTrial:
+        return next(t for t in self.trials if t.left_out == self.left_out)
+
+    def __repr__(self) -> str:
+        dropped = ", ".join(f"agent {i} {name!r}" for i, name in self.left_out) or "nothing"
+        return (f"SensorAudit(left out: {dropped}; honest: {self.honest}; "
+                f"{len(self.trials)} designs played)")
+
+
+def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
+                  sensing: NonlinearObservations, rollouts: int = 400,
+                  seed: int = 0) -> SensorAudit:
+    """Leave out the sensors whose reads no Gaussian design describes (module docstring).
+
+    Parameters
+    ----------
+    design_at : callable ``(sensing) -> NonlinearDesign``
+        Designs about the nominal with the sensors given, e.g. ``lambda s:
+        design_about_nominal(result, s, P0, game=game, regularization=reg)`` (the
+        game is needed for the Monte Carlo).
+    sensing : NonlinearObservations
+        Every agent's sensors; an agent keeps at least one.
+    rollouts : int
+        The rollouts of each design's Monte Carlo (400 resolves a share of 1 % by
+        four rollouts); every design plays the same ones (``seed``).
+    seed : int
+
+    Returns
+    -------
+    SensorAudit
+        Check its choice on other rollouts (another seed) before trusting it: the
+        audit chose on these.
+    """
+    if not isinstance(sensing, NonlinearObservations):
+        raise SparseLQGError("audit_sensors needs a NonlinearObservations, got "
+                             f"{type(sensing).__name__}")
+    rollouts = check_count("rollouts", rollouts)
+
+    def play(kept: NonlinearObservations, left_out: tuple[tuple[int, str], ...]
+             ) -> tuple[AuditTrial, NonlinearDesign, Consistency]:
+        design = design_at(kept)
+        if not isinstance(design, NonlinearDesign):
+            raise SparseLQGError("audit_sensors: design_at must return a NonlinearDesign "
+                                 f"(design_about_nominal's), got {type(design).__name__}")
+        mc = monte_carlo(design, rollouts, seed)
+        check = consistency(design, mc)
+        trial = AuditTrial(left_out, check.outlying, check.within, mc.mean_cost,
+                           design.design.overall_usage())
+        return trial, design, check
+
+    best, design, check = play(sensing, ())
+    trials, kept = [best], sensing
+    while not best.honest:
+        tried = [play(without(kept, i, name), (*best.left_out, (i, name)))
+                 for i in _failing(best) for name in nonlinear_sensors(design, i)
+                 if len(kept.names[i]) > 1]
+        trials += [t for t, _, _ in tried]
+        better = [candidate for candidate in tried if _worse(best, candidate[0])]
+        if not better:
+            break
+        best, design, check = min(better, key=lambda c: _rank(c[0]))
+        kept = design.sensing
+    return SensorAudit(design, kept, best.left_out, check, tuple(trials))
+
+
+def nonlinear_sensors(design: NonlinearDesign, agent: int) -> list[str]:
+    """The names of agent ``agent``'s sensors that ``design`` found nonlinear over its
+    spread (those it gates: a statistical or iterated design's, with an added noise)."""
+    gate = design.gates()[agent]
+    if gate is None:
+        return []
+    return [name for name, limit in zip(design.sensing.names[agent], gate.limit, strict=True)
+            if np.isfinite(limit)]
+
+
+def without(sensing: NonlinearObservations, agent: int, name: str) -> NonlinearObservations:
+    """``sensing`` with agent ``agent``'s sensor ``name`` left out."""
+    return NonlinearObservations([[s for s in own if not (i == agent and s.name == name)]
+                                  for i, own in enumerate(sensing.sensors)])
+
+
+def _failing(trial: AuditTrial) -> list[int]:
+    """The agents whose check does not hold."""
+    return [i for i in range(trial.outlying.size)
+            if trial.outlying[i] > HONEST_OUTLYING or trial.within[i] < HONEST_WITHIN]
+
+
+def _rank(trial: AuditTrial) -> tuple[float, float]:
+    """Smaller is more honest: the worst agent's outlying share, then its within fraction."""
+    return float(trial.outlying.max()), -float(trial.within.min())
+
+
+def _worse(a: AuditTrial, b: AuditTrial) -> bool:
+    """Whether ``b`` is strictly more honest than ``a``."""
+    return _rank(b) < _rank(a)
+

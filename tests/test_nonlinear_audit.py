@@ -1,0 +1,94 @@
+"""sparselqg.nonlinear.audit: the sensors no Gaussian design describes, found by the
+design's own Monte Carlo. Checked on other rollouts than those the audit chose on: the
+range-only robots (ranges to two landmarks and to each other, twice the tests' noise),
+whose outlying rollouts are an estimate of the other robot passing on the wrong side,
+and a noise at which the same robots' design is consistent (nothing to leave out)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+pytest.importorskip("jax")
+
+import sparselqg as sl  # noqa: E402
+from sparselqg.nonlinear import audit_sensors, consistency, design_about_nominal  # noqa: E402
+from sparselqg.nonlinear.audit import HONEST_OUTLYING, nonlinear_sensors, without  # noqa: E402
+from sparselqg.nonlinear.closed_loop import OUTLYING_PROBABILITY, monte_carlo  # noqa: E402
+from test_nonlinear_closed_loop import range_only, robots  # noqa: E402
+
+
+def audit_at(noise, lam, rollouts=400):
+    game, nl = robots(noise)
+
+    def design_at(sensing):
+        return design_about_nominal(nl.result, sensing, nl.prior_cov, game=game,
+                                    regularization=sl.ConstantRegularization(lam))
+    return design_at, audit_sensors(design_at, range_only(), rollouts, seed=1)
+
+
+def test_without_leaves_out_one_sensor_of_one_agent():
+    sensing = range_only()
+    fewer = without(sensing, 1, "other")
+    assert fewer.names[0] == sensing.names[0]
+    assert fewer.names[1] == ["landmark 0", "landmark 1", "heading+speed"]
+    assert fewer.groups[1] == (1, 1, 2)
+
+
+def wrong_side(mc, check):
+    """Of each agent's outlying rollouts, at the first outlying step, those whose estimate
+    of the other robot is at the right distance (within three range noises) but more than
+    45° away in bearing: on the wrong side of the circle the range pins."""
+    own = (slice(0, 2), slice(4, 6))
+    outlying = mc.nees > chi2.ppf(OUTLYING_PROBABILITY, check.dof)
+    found = total = 0
+    for i in range(2):
+        for r in np.flatnonzero(outlying[:, i].any(axis=1)):
+            t = np.flatnonzero(outlying[r, i])[0]
+            true = mc.x[r, t, own[1 - i]] - mc.x[r, t, own[i]]
+            guess = mc.x_hat[r, t, i, own[1 - i]] - mc.x_hat[r, t, i, own[i]]
+            turn = np.angle(complex(*true) / complex(*guess), deg=True)
+            total += 1
+            found += abs(turn) > 45 and abs(np.hypot(*true) - np.hypot(*guess)) < 3 * 0.2
+    return found, total
+
+
+@pytest.mark.slow
+def test_the_audit_leaves_out_the_range_between_range_only_robots():
+    """λ = 0.005 (about a quarter of the reads): the iterated design leaves 2.75-3.75 %
+    of the rollouts outlying and the average NEES within [0.8 n, 1.25 n] at 65-81 % of
+    the steps, most outlying rollouts an estimate on the wrong side of the other robot.
+    Leaving out both robots' range to each other, and only that, gives on other rollouts
+    (400: one outlying rollout is 0.25 %) every step within and at most 1 % outlying, at
+    less than 1 % more cost."""
+    design_at, audit = audit_at(2.0, 0.005)
+    first = audit.trials[0]
+    assert first.left_out == () and first.outlying.max() > 0.02 and not first.honest
+    assert set(audit.left_out) == {(0, "other"), (1, "other")}, audit
+    assert audit.honest
+    # every nonlinear sensor of a failing agent was tried, never a linear one
+    tried = {pair for t in audit.trials[1:] for pair in t.left_out}
+    assert {name for _, name in tried} == {"landmark 0", "landmark 1", "other"}
+
+    original = design_at(range_only())
+    mc = monte_carlo(original, 400, seed=7, keep=("x", "x_hat"))
+    found, total = wrong_side(mc, consistency(original, mc))
+    assert total >= 8 and found >= 0.75 * total, (found, total)
+
+    fresh = consistency(audit.design, monte_carlo(audit.design, 400, seed=7))
+    assert fresh.within.min() >= 0.9, fresh.within
+    assert fresh.outlying.max() <= HONEST_OUTLYING, fresh.outlying
+    chosen = next(t for t in audit.trials if t.left_out == audit.left_out)
+    assert np.all(chosen.mean_cost < 1.01 * first.mean_cost)
+
+
+@pytest.mark.slow
+def test_a_consistent_design_keeps_every_sensor():
+    """Half the tests' noise, every sensor read: the design holds, nothing is left out,
+    and the nonlinear sensors are the ranges (the odometry is linear)."""
+    _, audit = audit_at(0.5, 0.0)
+    assert audit.left_out == () and audit.honest and len(audit.trials) == 1
+    assert audit.design.design.overall_usage() == 1.0
+    for i in range(2):
+        assert nonlinear_sensors(audit.design, i) == ["landmark 0", "landmark 1", "other"]
