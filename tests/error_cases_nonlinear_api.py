@@ -100,14 +100,14 @@ def consistency_sweep_rollouts(tmp):
     return consistency_sweep(lambda scale: made, [1.0], 0)
 
 
-def audit_with(design_at=None, sensing=None, rollouts=400):
+def audit_with(design_at=None, sensing=None, rollouts=400, seed=0):
     """audit_sensors on the one-player game's GPS design (``design_at``, ``sensing``,
-    ``rollouts`` replaced where given)."""
+    ``rollouts``, ``seed`` replaced where given)."""
     def call(tmp):
         from sparselqg.nonlinear import audit_sensors
         made = design(game=game()())(tmp)
         return audit_sensors(design_at or (lambda sensing: made),
-                             one_gps() if sensing is None else sensing, rollouts)
+                             one_gps() if sensing is None else sensing, rollouts, seed)
     return call
 
 
@@ -230,6 +230,10 @@ CASES = [
          "audit_sensors needs a NonlinearObservations, got list"),
     Case("nonlinear-api-audit-rollouts", "audit_sensors", "rollouts = 0",
          audit_with(rollouts=0), SparseLQGError, "rollouts must be a positive integer, got 0"),
+    Case("nonlinear-api-audit-seed", "audit_sensors", "a Generator for the seed",
+         audit_with(seed=np.random.default_rng(0)), SparseLQGError,
+         "audit_sensors: seed must be an integer (every design plays the same rollouts), "
+         "got Generator"),
     Case("nonlinear-api-audit-design", "audit_sensors", "design_at returns a string",
          audit_with(design_at=lambda sensing: "design"), SparseLQGError,
          "audit_sensors: design_at must return a NonlinearDesign (design_about_nominal's), "

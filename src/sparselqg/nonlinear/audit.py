@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..errors import SparseLQGError
 from ..simulate.play import check_count
@@ -62,9 +63,9 @@ class AuditTrial:
     """
 
     left_out: tuple[tuple[int, str], ...]
-    outlying: np.ndarray
-    within: np.ndarray
-    mean_cost: np.ndarray
+    outlying: NDArray[np.float64]
+    within: NDArray[np.float64]
+    mean_cost: NDArray[np.float64]
     usage: float
 
     @property
@@ -131,6 +132,7 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
         The rollouts of each design's Monte Carlo (400 resolves a share of 1 % by
         four rollouts); every design plays the same ones (``seed``).
     seed : int
+        The rollouts' seed (an integer, so that every design plays the same ones).
 
     Returns
     -------
@@ -142,6 +144,10 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
         raise SparseLQGError("audit_sensors needs a NonlinearObservations, got "
                              f"{type(sensing).__name__}")
     rollouts = check_count("rollouts", rollouts)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        # a Generator would give every design other rollouts: no common random numbers
+        raise SparseLQGError(f"audit_sensors: seed must be an integer (every design plays "
+                             f"the same rollouts), got {type(seed).__name__}")
 
     def play(kept: NonlinearObservations, left_out: tuple[tuple[int, str], ...]
              ) -> tuple[AuditTrial, NonlinearDesign, Consistency]:
@@ -162,7 +168,7 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
                  for i in _failing(best) for name in nonlinear_sensors(design, i)
                  if len(kept.names[i]) > 1]
         trials += [t for t, _, _ in tried]
-        better = [candidate for candidate in tried if _worse(best, candidate[0])]
+        better = [candidate for candidate in tried if _rank(candidate[0]) < _rank(best)]
         if not better:
             break
         best, design, check = min(better, key=lambda c: _rank(c[0]))
@@ -195,9 +201,3 @@ def _failing(trial: AuditTrial) -> list[int]:
 def _rank(trial: AuditTrial) -> tuple[float, float]:
     """Smaller is more honest: the worst agent's outlying share, then its within fraction."""
     return float(trial.outlying.max()), -float(trial.within.min())
-
-
-def _worse(a: AuditTrial, b: AuditTrial) -> bool:
-    """Whether ``b`` is strictly more honest than ``a``."""
-    return _rank(b) < _rank(a)
-
