@@ -67,6 +67,14 @@ def test_differences_sees_a_change_beyond_the_agreement():
     assert differences(base, {"a": [1.0, 2.0], "b": "x"}) == ["/c"]
 
 
+#: ``sparselqg reproduce ARGV`` with matplotlib hidden: the figures (four fifths of
+#: the run's time, and compared by no test across kernels) are skipped, every number
+#: and design is written as with them (test_cli.py checks the figures).
+WITHOUT_FIGURES = ("import sys; sys.modules['matplotlib'] = None\n"
+                   "from sparselqg.cli import main\n"
+                   "sys.exit(main(['reproduce', *sys.argv[1:]]))")
+
+
 @pytest.mark.slow
 def test_the_paper_experiment_agrees_across_kernels(tmp_path):
     """`sparselqg reproduce` under each kernel the processor runs: the same
@@ -79,7 +87,7 @@ def test_the_paper_experiment_agrees_across_kernels(tmp_path):
     for kernel in kernels:
         out = tmp_path / kernel
         env = {**os.environ, "OPENBLAS_CORETYPE": kernel}
-        subprocess.run([sys.executable, "-m", "sparselqg", "reproduce", "--out", str(out),
+        subprocess.run([sys.executable, "-c", WITHOUT_FIGURES, "--out", str(out),
                         "--rollouts", "200", "--quiet"], env=env, check=True,
                        capture_output=True, timeout=600)
         designs = {path.stem: sl.load_design(path).used for path in (out / "designs").iterdir()}
