@@ -11,7 +11,9 @@ round-off-dependent number) fails here, on the developer's own machine, before
 it fails on another.
 
 Each kernel the processor supports (its instruction sets read from
-/proc/cpuinfo) runs the exposed test files in a fresh process, checked to have
+/proc/cpuinfo) runs the exposed test files (but the command-line cases of
+docs/errors.md that round-off cannot reach: :func:`unexposed_cli_cases`) in a
+fresh process, checked to have
 loaded that kernel (threadpoolctl); the kernel the suite itself just ran with is
 skipped unless ``--all`` is given; other arguments go to pytest (``-x``, ``-k
 ...``). Elsewhere (no /proc/cpuinfo, not OpenBLAS) the script says so and checks
@@ -23,8 +25,10 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import subprocess
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -34,6 +38,12 @@ ROOT = Path(__file__).resolve().parent.parent
 #: the designs' bits, the Monte Carlo's moments.
 EXPOSED = ("tests/test_covariance.py", "tests/test_errors.py", "tests/test_lasso.py",
            "tests/test_design.py", "tests/test_simulate.py")
+
+#: The test of tests/test_errors.py that runs each command-line case of docs/errors.md
+#: in a process of its own (a second each, most of the exposed files' time).
+CLI_TEST = "tests/test_errors.py::test_command_line_user_error_is_one_line_and_exit_2"
+
+_NUMBER = re.compile(r"\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 #: Each kernel and the instruction sets it needs (as /proc/cpuinfo names them).
 KERNELS = {"Sandybridge": {"avx"}, "Haswell": {"avx2", "fma"},
@@ -68,6 +78,33 @@ def loaded_kernel(kernel: str | None) -> str | None:
     return found or None
 
 
+def computes_a_number(message: str, argv: Iterable[str]) -> bool:
+    """Whether a command-line case's expected ``message`` quotes a number its ``argv``
+    does not give: a number that the run computed (a ``{≈x}`` that round-off decides,
+    a step, a size) or read from a file. Only such a message can change with the
+    kernel; the others (a missing option, a folder that holds results, a misspelt
+    key) are fixed words about the command line and the files."""
+    given = set(_NUMBER.findall(" ".join(argv)))
+    return not set(_NUMBER.findall(message.replace("{tmp}", ""))) <= given
+
+
+def unexposed_cli_cases(cases: Iterable) -> list[str]:
+    """The ids of the command-line cases (``error_cases.CliCase``) that round-off
+    cannot reach (:func:`computes_a_number`): under the suite's own kernel only. Every
+    in-process case runs under every kernel."""
+    return [case.id for case in cases
+            if not computes_a_number(case.message, [str(a) for a in case.argv])]
+
+
+def _deselected() -> list[str]:
+    """pytest's ``--deselect`` of each of :func:`unexposed_cli_cases`."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from error_cases import CLI_CASES
+
+    return [arg for case in unexposed_cli_cases(CLI_CASES)
+            for arg in ("--deselect", f"{CLI_TEST}[{case}]")]
+
+
 def _environment(kernel: str | None) -> dict:
     env = dict(os.environ)
     if kernel is not None:
@@ -86,7 +123,7 @@ def main(argv=None) -> int:
         print("blas_kernels: not OpenBLAS on an x86 processor with /proc/cpuinfo: nothing to "
               "check here")
         return 0
-    failed = []
+    failed, deselected = [], _deselected()
     for kernel in kernels:
         if kernel.lower() == current.lower() and not args.all:
             print(f"blas_kernels: {kernel}: the suite's own kernel, already run")
@@ -97,7 +134,8 @@ def main(argv=None) -> int:
             continue
         print(f"blas_kernels: {kernel}: {' '.join(EXPOSED)}", flush=True)
         rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                              *EXPOSED, *pytest_args], cwd=ROOT, env=_environment(kernel))
+                              *EXPOSED, *deselected, *pytest_args], cwd=ROOT,
+                             env=_environment(kernel))
         if rc != 0:
             failed.append(kernel)
     if failed:

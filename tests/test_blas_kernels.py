@@ -14,7 +14,17 @@ import numpy as np
 import pytest
 
 import sparselqg as sl
-from blas_kernels import KERNELS, cpu_flags, loaded_kernel, supported_kernels
+import test_errors
+from blas_kernels import (
+    CLI_TEST,
+    KERNELS,
+    computes_a_number,
+    cpu_flags,
+    loaded_kernel,
+    supported_kernels,
+    unexposed_cli_cases,
+)
+from error_cases import CLI_CASES, CliCase
 
 #: The agreement of any two kernels' results, relative to the larger magnitude
 #: (measured: 5e-16 on the paper's experiment, Haswell, SkylakeX and Sandybridge).
@@ -29,6 +39,27 @@ def test_the_kernels_are_read_off_the_processors_flags(tmp_path):
     assert supported_kernels(cpu_flags(cpuinfo)) == []
     assert cpu_flags(tmp_path / "absent") == set()
     assert supported_kernels(set().union(*KERNELS.values())) == list(KERNELS)
+
+
+def test_a_command_line_case_runs_under_every_kernel_where_its_message_computes_a_number():
+    """The cases that blas_kernels.py leaves to the suite's own kernel: those whose
+    message quotes no number beyond the command line's; a new case is sorted by the
+    same rule, so the list cannot go stale."""
+    assert computes_a_number("agent 0 at t=0: cond {≈1.9e+15}", ["run", "s.toml"])
+    assert computes_a_number("the Nash recursion overflows at t=1125", ["run", "s.toml"])
+    assert not computes_a_number("argument --horizon: expected a positive integer, got 0",
+                                 ["reproduce", "--horizon", "0"])
+    assert not computes_a_number("--out {tmp}/old already holds results", ["run", "--out", "old"])
+    cases = [CliCase("a", "", ("run", "--rollouts", "3"), "got 3"),
+             CliCase("b", "", ("run",), "got {≈3.2}")]
+    assert unexposed_cli_cases(cases) == ["a"]
+    left_out = set(unexposed_cli_cases(CLI_CASES))
+    rounded = {case.id for case in CLI_CASES if "{≈" in case.message}
+    assert rounded and not rounded & left_out
+    assert "cli-reproduce-holds" in left_out and "cli-outputs-unbounded" not in left_out
+    # the test the left-out cases are deselected from (by node id) is that one
+    file, _, name = CLI_TEST.partition("::")
+    assert file == "tests/test_errors.py" and callable(getattr(test_errors, name))
 
 
 def leaves(obj, path=""):
