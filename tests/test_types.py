@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import pkgutil
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -171,13 +172,25 @@ sl.design_estimator(sc, strategy, regularization=sl.ConstantRegularization(50.0)
 
 
 @pytest.mark.slow
+def warm_mypy_cache(folder: Path) -> Path:
+    """``folder``, a copy of the repository's .mypy_cache where mypy has run there (CI
+    runs it before the suite), so that the package, numpy and scipy are not analysed
+    from nothing again (13 s): mypy checks each cached module against its source and
+    analyses anew what changed. Where there is none, mypy starts ``folder`` itself."""
+    found = ROOT / ".mypy_cache"
+    if found.is_dir():
+        shutil.copytree(found, folder, ignore=shutil.ignore_patterns("*.lock"))
+    return folder
+
+
 def test_mypy_checks_a_typed_user_script_and_catches_a_misspelt_option(tmp_path):
     pytest.importorskip("mypy")
     script = tmp_path / "user.py"
     script.write_text(textwrap.dedent(USER_SCRIPT), encoding="utf-8")
     result = subprocess.run(
         [sys.executable, "-m", "mypy", "--no-error-summary", "--cache-dir",
-         str(tmp_path / "cache"), "--config-file", str(ROOT / "pyproject.toml"), str(script)],
+         str(warm_mypy_cache(tmp_path / "cache")), "--config-file", str(ROOT / "pyproject.toml"),
+         str(script)],
         capture_output=True, text=True, cwd=ROOT, check=False)
     errors = [line for line in result.stdout.splitlines() if ": error:" in line]
     assert len(errors) == 1 and '"solver"' in errors[0], result.stdout      # the misspelt one
