@@ -14,8 +14,9 @@ pytest.importorskip("jax")
 
 import sparselqg as sl  # noqa: E402
 from sparselqg.nonlinear import audit_sensors, consistency, design_about_nominal  # noqa: E402
-from sparselqg.nonlinear.audit import HONEST_OUTLYING, nonlinear_sensors, without  # noqa: E402
+from sparselqg.nonlinear.audit import HONEST_OUTLYING, without  # noqa: E402
 from sparselqg.nonlinear.closed_loop import OUTLYING_PROBABILITY, monte_carlo  # noqa: E402
+from sparselqg.nonlinear.estimation import nonlinear_sensors  # noqa: E402
 from test_nonlinear_closed_loop import range_only, robots  # noqa: E402
 
 
@@ -79,8 +80,7 @@ def test_the_audit_leaves_out_the_range_between_range_only_robots():
     fresh = consistency(audit.design, monte_carlo(audit.design, 400, seed=7))
     assert fresh.within.min() >= 0.9, fresh.within
     assert fresh.outlying.max() <= HONEST_OUTLYING, fresh.outlying
-    chosen = next(t for t in audit.trials if t.left_out == audit.left_out)
-    assert np.all(chosen.mean_cost < 1.01 * first.mean_cost)
+    assert np.all(audit.chosen.mean_cost < 1.01 * first.mean_cost)
 
 
 @pytest.mark.slow
@@ -91,4 +91,6 @@ def test_a_consistent_design_keeps_every_sensor():
     assert audit.left_out == () and audit.honest and len(audit.trials) == 1
     assert audit.design.design.overall_usage() == 1.0
     for i in range(2):
-        assert nonlinear_sensors(audit.design, i) == ["landmark 0", "landmark 1", "other"]
+        found = nonlinear_sensors(audit.design.observations, audit.design.sensing, i)
+        assert [name for name, f in zip(audit.sensing.names[i], found, strict=True) if f] == [
+            "landmark 0", "landmark 1", "other"]

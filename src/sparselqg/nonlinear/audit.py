@@ -30,11 +30,11 @@ from numpy.typing import NDArray
 from ..errors import SparseLQGError
 from ..simulate.play import check_count
 from .closed_loop import Consistency, consistency, monte_carlo
-from .estimation import NonlinearDesign
+from .estimation import NonlinearDesign, nonlinear_sensors
 from .sensors import NonlinearObservations
 
-__all__ = ["audit_sensors", "SensorAudit", "AuditTrial", "nonlinear_sensors", "without",
-           "HONEST_OUTLYING", "HONEST_WITHIN"]
+__all__ = ["audit_sensors", "SensorAudit", "AuditTrial", "without", "HONEST_OUTLYING",
+           "HONEST_WITHIN"]
 
 #: The largest share of an agent's rollouts that may be outlying (NEES beyond the χ²_n
 #: quantile :data:`~sparselqg.nonlinear.closed_loop.OUTLYING_PROBABILITY` at some step)
@@ -86,8 +86,8 @@ class SensorAudit:
         The last design accepted (the first one, where nothing was left out).
     sensing : NonlinearObservations
         Its sensors.
-    left_out : tuple of (int, str)
-        The (agent, sensor name) pairs left out, in the order chosen.
+    chosen : AuditTrial
+        Its trial (what it left out, its consistency and costs).
     consistency : Consistency
         ``design``'s check on the audit's rollouts.
     trials : tuple of AuditTrial
@@ -96,18 +96,19 @@ class SensorAudit:
 
     design: NonlinearDesign
     sensing: NonlinearObservations
-    left_out: tuple[tuple[int, str], ...]
+    chosen: AuditTrial
     consistency: Consistency
     trials: tuple[AuditTrial, ...]
 
     @property
-    def honest(self) -> bool:
-        """Whether ``design``'s check holds (:attr:`AuditTrial.honest`)."""
-        return self._accepted.honest
+    def left_out(self) -> tuple[tuple[int, str], ...]:
+        """The (agent, sensor name) pairs left out, in the order chosen."""
+        return self.chosen.left_out
 
     @property
-    def _accepted(self) -> AuditTrial:
-        return next(t for t in self.trials if t.left_out == self.left_out)
+    def honest(self) -> bool:
+        """Whether ``design``'s check holds (:attr:`AuditTrial.honest`)."""
+        return self.chosen.honest
 
     def __repr__(self) -> str:
         dropped = ", ".join(f"agent {i} {name!r}" for i, name in self.left_out) or "nothing"
@@ -165,7 +166,7 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
     trials, kept = [best], sensing
     while not best.honest:
         tried = [play(without(kept, i, name), (*best.left_out, (i, name)))
-                 for i in _failing(best) for name in nonlinear_sensors(design, i)
+                 for i in _failing(best) for name in _nonlinear_names(design, i)
                  if len(kept.names[i]) > 1]
         trials += [t for t, _, _ in tried]
         better = [candidate for candidate in tried if _rank(candidate[0]) < _rank(best)]
@@ -173,17 +174,15 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
             break
         best, design, check = min(better, key=lambda c: _rank(c[0]))
         kept = design.sensing
-    return SensorAudit(design, kept, best.left_out, check, tuple(trials))
+    return SensorAudit(design, kept, best, check, tuple(trials))
 
 
-def nonlinear_sensors(design: NonlinearDesign, agent: int) -> list[str]:
+def _nonlinear_names(design: NonlinearDesign, agent: int) -> list[str]:
     """The names of agent ``agent``'s sensors that ``design`` found nonlinear over its
-    spread (those it gates: a statistical or iterated design's, with an added noise)."""
-    gate = design.gates()[agent]
-    if gate is None:
-        return []
-    return [name for name, limit in zip(design.sensing.names[agent], gate.limit, strict=True)
-            if np.isfinite(limit)]
+    spread (:func:`~sparselqg.nonlinear.estimation.nonlinear_sensors`)."""
+    found = nonlinear_sensors(design.observations, design.sensing, agent)
+    return [name for name, nonlinear in zip(design.sensing.names[agent], found, strict=True)
+            if nonlinear]
 
 
 def without(sensing: NonlinearObservations, agent: int, name: str) -> NonlinearObservations:

@@ -75,7 +75,7 @@ from .iterated import IteratedUpdate
 from .sensors import NonlinearObservations
 
 __all__ = ["NonlinearDesign", "design_about_nominal", "design_gates", "design_iterations",
-           "LINEARIZATIONS", "STATISTICAL_PASSES", "GATE_PROBABILITY"]
+           "nonlinear_sensors", "LINEARIZATIONS", "STATISTICAL_PASSES", "GATE_PROBABILITY"]
 
 #: The designs :func:`design_about_nominal` offers (module docstring), the default first.
 LINEARIZATIONS = ("iterated", "statistical", "first_order")
@@ -222,7 +222,7 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
         observations = sensing.linearize_statistically(
             result.x, _spreads(result, observations, made, prior_cov), start=result.start)
         made = design(observations, last=k == passes - 1)
-    if linearization == "iterated" and any(_nonlinear(observations, sensing, i).any()
+    if linearization == "iterated" and any(nonlinear_sensors(observations, sensing, i).any()
                                            for i in range(sensing.n_agents)):
         made = _refitted(result, observations, prior_cov, made, design_estimator_kwargs)
     return NonlinearDesign(made, result, sensing, observations, result.lq_game,
@@ -296,7 +296,7 @@ def design_gates(nl_design: NonlinearDesign, probability: float = GATE_PROBABILI
     for i, groups in enumerate(sensing.groups):
         C, V = np.asarray(observations.C[i]), np.asarray(observations.V[i])
         S = C @ np.asarray(design.Sigma_prior[i]) @ np.swapaxes(C, -1, -2) + V
-        nonlinear = _nonlinear(observations, sensing, i)
+        nonlinear = nonlinear_sensors(observations, sensing, i)
         inverse, member = np.zeros_like(S), np.zeros((S.shape[-1], len(groups)))
         limit = np.full(len(groups), np.inf)
         for k, rows in enumerate(offsets(groups)):
@@ -318,7 +318,7 @@ def design_iterations(nl_design: NonlinearDesign) -> list[IteratedUpdate | None]
         return [None] * sensing.n_agents
     updates: list[IteratedUpdate | None] = []
     for i in range(sensing.n_agents):
-        steps = np.any(np.asarray(design.used[i]) & _nonlinear(observations, sensing, i),
+        steps = np.any(np.asarray(design.used[i]) & nonlinear_sensors(observations, sensing, i),
                        axis=1)
         updates.append(IteratedUpdate(np.asarray(design.Sigma_prior[i]),
                                       np.asarray(observations.V[i]), steps)
@@ -326,8 +326,8 @@ def design_iterations(nl_design: NonlinearDesign) -> list[IteratedUpdate | None]
     return updates
 
 
-def _nonlinear(observations: Observations, sensing: NonlinearObservations,
-               i: int) -> NDArray[np.bool_]:
+def nonlinear_sensors(observations: Observations, sensing: NonlinearObservations,
+                      i: int) -> NDArray[np.bool_]:
     """(P_i,) which of agent i's sensors the design found nonlinear over its spread:
     those with an added noise Ω (a statistical linearisation's residual)."""
     V, noise = np.asarray(observations.V[i]), sensing.noise(i)
