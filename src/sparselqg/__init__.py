@@ -32,12 +32,15 @@ Errors: every error the package raises is a :class:`SparseLQGError` (a
 :mod:`sparselqg.errors`; the message names the field, the agent and the step.
 
 Nonlinear games (:class:`NonlinearGame`, :func:`solve_ilq_game`, docs/nonlinear.md)
-need JAX, an optional extra. Heavy libraries (numba, cvxpy, matplotlib, dask,
-jax) load only when a function needs them: ``import sparselqg`` needs numpy and
-scipy alone.
+need JAX, an optional extra. Heavy libraries (scipy.linalg, numba, cvxpy,
+matplotlib, dask, jax) load only when a function needs them, and the nonlinear
+names when one is first used: ``import sparselqg`` loads numpy and the linear
+games' modules alone (the package needs numpy and scipy).
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 from . import (
     _startup,  # noqa: F401  (first: the command's signal handlers)
@@ -58,22 +61,24 @@ from .gains import optimal_gain, reset_rule
 from .game import LQGame
 from .lasso import group_lasso_gain
 from .nash import NashStrategy, best_response_residual, solve_feedback_nash
-from .nonlinear import (
-    Certificate,
-    ILQResult,
-    NonlinearGame,
-    RecedingHorizonResult,
-    certify,
-    discretize,
-    receding_horizon,
-    solve_ilq_game,
-)
 from .observation import Observations
 from .online import AgentEstimator
 from .regularization import ConstantRegularization, ControlAdaptiveRegularization
 from .saved import load_design, load_strategy
 from .simulate import Rollouts, expected_cost, simulate
 from .theory import reset_guarantee_bound
+
+if TYPE_CHECKING:  # imported on first use (__getattr__), typed as if imported here
+    from .nonlinear import (
+        Certificate,
+        ILQResult,
+        NonlinearGame,
+        RecedingHorizonResult,
+        certify,
+        discretize,
+        receding_horizon,
+        solve_ilq_game,
+    )
 
 __all__ = [
     "LQGame",
@@ -109,3 +114,26 @@ __all__ = [
 # The exceptions (imported above) are left out of __all__ on purpose: help(sparselqg)
 # then lists the family once, in the docstring, not seven times with ValueError's
 # inherited methods; they stay importable as sparselqg.SolverError and so on.
+
+#: The public names of :mod:`sparselqg.nonlinear`, imported on first use: its ten
+#: modules (and scipy.linalg through its sensors) would otherwise load with every
+#: ``import sparselqg``, every command-line process included, most of which never
+#: touch a nonlinear game.
+_NONLINEAR_NAMES = frozenset({"Certificate", "ILQResult", "NonlinearGame",
+                              "RecedingHorizonResult", "certify", "discretize",
+                              "receding_horizon", "solve_ilq_game"})
+
+if not TYPE_CHECKING:  # mypy reads the names' types from the imports above instead
+    def __getattr__(name: str) -> object:
+        """A name of ``_NONLINEAR_NAMES``, imported now (PEP 562) and kept here, so
+        that the next use is an ordinary attribute."""
+        if name not in _NONLINEAR_NAMES:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        from . import nonlinear
+
+        value = getattr(nonlinear, name)
+        globals()[name] = value
+        return value
+
+    def __dir__() -> list[str]:
+        return sorted(globals().keys() | _NONLINEAR_NAMES)

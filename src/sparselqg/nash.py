@@ -33,7 +33,6 @@ import weakref
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import ArrayLike
 
 from ._checks import first_non_finite, offsets
@@ -44,6 +43,7 @@ from .numerics import (
     SINGLE_THREAD_SIZE,
     cholesky_upper,
     hash_array,
+    lapack,
     single_blas_thread,
     symmetric_part,
 )
@@ -223,16 +223,16 @@ def _nash_recursion(game: LQGame) -> NashStrategy:
             _check_second_order(t, i, H[ui, ui])
         # raw LAPACK (the scipy.linalg wrappers cost more than the small solves): the
         # 1-norm as np.linalg.norm(H, 1) computes it, lu_solve's getrs
-        lu, piv, info = sla.lapack.dgetrf(H)
+        lu, piv, info = lapack().dgetrf(H)
         norm_1 = np.abs(H).sum(axis=0).max()
-        rcond = sla.lapack.dgecon(lu, norm_1, norm="1")[0] if info == 0 else 0.0
+        rcond = lapack().dgecon(lu, norm_1, norm="1")[0] if info == 0 else 0.0
         if info != 0 or rcond < RCOND_MIN:
             raise SolverError(
                 f"the stacked Nash system at t={t} is singular or badly conditioned "
                 f"(reciprocal condition number {rcond:.3g}): no unique feedback Nash "
                 "equilibrium at this step"
             )
-        sol = sla.lapack.dgetrs(lu, piv, Y)[0]
+        sol = lapack().dgetrs(lu, piv, Y)[0]
         Gamma[t], alpha[t] = sol[:, :n], sol[:, n]
         F = A - B @ Gamma[t]          # closed loop
         beta = -B @ alpha[t] + d      # closed-loop offset

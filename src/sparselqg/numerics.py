@@ -14,15 +14,15 @@ from __future__ import annotations
 import contextlib
 import functools
 from collections.abc import Iterator
+from types import ModuleType
 from typing import Any, Protocol
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
 
 from .errors import NotPositiveDefiniteError
 
 __all__ = ["symmetric_part", "mirror_upper", "cholesky_upper", "right_solve_spd",
-           "single_blas_thread", "SINGLE_THREAD_SIZE", "hash_array"]
+           "single_blas_thread", "SINGLE_THREAD_SIZE", "hash_array", "lapack"]
 
 #: Below this size (a design's stacked nN, a game's n) the work runs on one BLAS
 #: thread: OpenBLAS threads on tiny matrices cost far more than they give on a
@@ -63,6 +63,18 @@ def mirror_upper(S: np.ndarray) -> np.ndarray:
     return S
 
 
+@functools.cache
+def lapack() -> ModuleType:
+    """:mod:`scipy.linalg.lapack`, imported on first use: importing scipy.linalg
+    takes 0.2–0.3 s, which every ``sparselqg`` command paid before reading its
+    arguments, and most of the command line's refusals need no LAPACK. Cached, so
+    that a call costs tens of nanoseconds (an ``import`` in the caller costs about
+    0.6 µs, most of a small ``dpotrf``)."""
+    from scipy.linalg import lapack as module
+
+    return module
+
+
 def cholesky_upper(M: np.ndarray) -> np.ndarray | None:
     """The upper Cholesky factor R (RᵀR = M) of a symmetric matrix, or None where
     LAPACK reports it is not numerically positive definite.
@@ -70,7 +82,7 @@ def cholesky_upper(M: np.ndarray) -> np.ndarray | None:
     Raw LAPACK: at the package's sizes (p ≤ 12) the scipy.linalg wrappers cost
     more than the factorisation. Only the upper triangle of the result is R.
     """
-    factor, info = dpotrf(M, lower=0, clean=0)
+    factor, info = lapack().dpotrf(M, lower=0, clean=0)
     return factor if info == 0 else None
 
 
@@ -81,7 +93,7 @@ def right_solve_spd(M: np.ndarray, B: np.ndarray, what: str) -> np.ndarray:
     factor = cholesky_upper(M)
     if factor is None:
         raise NotPositiveDefiniteError(f"{what} is not positive definite")
-    return dpotrs(factor, B.T, lower=0)[0].T
+    return lapack().dpotrs(factor, B.T, lower=0)[0].T
 
 
 @functools.cache

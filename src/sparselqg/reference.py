@@ -21,7 +21,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg import block_diag
 
 from .design.inputs import naming  # the design loop's wording of an agent's error
 from .design.result import EstimatorDesign
@@ -80,6 +79,8 @@ def joseph_update(Sigma_prior: np.ndarray, K: list, C: list, V: list) -> np.ndar
     + \\mathbb K V \\mathbb K^\\top` with :math:`\\mathcal K = \\mathrm{blockdiag}(K_iC_i)`,
     :math:`\\mathbb K = \\mathrm{blockdiag}(K_i)` and :math:`V = \\mathrm{blockdiag}(V_i)`
     (independent observation noise, convention 3)."""
+    from scipy.linalg import block_diag  # on first use: numerics.lapack says why
+
     calK = block_diag(*[Ki @ Ci for Ki, Ci in zip(K, C, strict=True)])
     bbK = block_diag(*K)
     L = np.eye(Sigma_prior.shape[0]) - calK

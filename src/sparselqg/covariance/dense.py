@@ -9,7 +9,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from scipy.linalg import block_diag
 
 from ..numerics import mirror_upper
 from .blocks import overflow_checked
@@ -67,6 +66,8 @@ def predict_dense(Sigma: np.ndarray, A: np.ndarray, B: np.ndarray, Gamma: np.nda
 @overflow_checked
 def update_dense(Sigma_prior: np.ndarray, K: Any, C: Any, V: Any) -> np.ndarray:
     """Eq. post_cov_update in Joseph form with the block-diagonal gains built literally."""
+    from scipy.linalg import block_diag  # on first use: numerics.lapack says why
+
     KC = block_diag(*[Ki @ Ci for Ki, Ci in zip(K, C, strict=True)])
     Kbb = block_diag(*K)
     L = np.eye(Sigma_prior.shape[0]) - KC

@@ -51,13 +51,12 @@ from typing import Literal, NamedTuple, TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg.lapack import dgeqrf, dgesv, dpotrs, dtrtri
 
 from .._checks import as_float_array
 from .._optional import require
 from ..errors import DimensionError, SolverError
 from ..gains import group_layout, kalman_gain, zero_is_optimal
-from ..numerics import cholesky_upper
+from ..numerics import cholesky_upper, lapack
 from .checks import (
     ACCEPT_TOL,
     CHECK_TOL,
@@ -167,9 +166,9 @@ class _Point:
             return
         stacked = support.stacked.copy()
         stacked.flat[support.diag_idx] = np.sqrt(theta[support.col_local])
-        self.factor = dgeqrf(stacked, overwrite_a=1)[0][: support.size]
+        self.factor = lapack().dgeqrf(stacked, overwrite_a=1)[0][: support.size]
         # dpotrs and dtrtri read only the upper triangle: R itself.
-        self.Kt = dpotrs(self.factor, support.Gt, lower=0)[0]
+        self.Kt = lapack().dpotrs(self.factor, support.Gt, lower=0)[0]
         self.sq_norms = np.add.reduceat(np.einsum("ij,ij->i", self.Kt, self.Kt), support.starts)
         residual = self.Kt.T @ support.M_rows - support.S
         # λ²/(4θ) vanishes for the unpenalised groups (λ = 0, θ = 0).
@@ -206,7 +205,7 @@ def _coupling(point: _Point) -> np.ndarray:
     sup = point.support
     # (RᵀR)⁻¹ = R⁻¹R⁻ᵀ. Not dpotri: OpenBLAS threads it even for tiny matrices,
     # which costs milliseconds on a busy machine.
-    r_inv = dtrtri(point.factor, lower=0)[0] * sup.upper
+    r_inv = lapack().dtrtri(point.factor, lower=0)[0] * sup.upper
     inv = r_inv @ r_inv.T
     gram = point.Kt @ point.Kt.T
     Z = np.add.reduceat(np.add.reduceat(gram * inv, sup.starts, axis=0), sup.starts, axis=1)
@@ -230,7 +229,7 @@ def _theta_step(point: _Point, Z: np.ndarray) -> _Point | None:
     psi = 1.0 / norm - 2.0 * theta / lam
     jac = Z / (sq * norm)[:, None]
     jac.flat[:: lam.size + 1] -= 2.0 / lam
-    _, _, step, info = dgesv(jac, psi)
+    _, _, step, info = lapack().dgesv(jac, psi)
     if info != 0:
         return None
     new = theta - step
@@ -267,7 +266,7 @@ def _eta_step(point: _Point, Z: np.ndarray, prob: LassoProblem) -> _Point | None
     hess.flat[:: lam.size + 1] += lam * sq / eta**3
     chol = cholesky_upper(hess)
     if chol is not None:
-        newton = dpotrs(chol, -grad, lower=0)[0]
+        newton = lapack().dpotrs(chol, -grad, lower=0)[0]
     else:
         # Round-off can make a nearly singular Hessian indefinite: use |spectrum|.
         vals, vecs = np.linalg.eigh(hess)
