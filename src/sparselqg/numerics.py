@@ -100,6 +100,11 @@ def right_solve_spd(M: np.ndarray, B: np.ndarray, what: str) -> np.ndarray:
 def _blas_controller() -> Any:      # a ThreadpoolController (threadpoolctl has no types)
     from threadpoolctl import ThreadpoolController
 
+    # A controller limits the BLAS libraries loaded when it is made, and scipy's wheel
+    # brings its own OpenBLAS: loaded later (scipy.linalg is imported on first use), it
+    # would run threaded inside single_blas_thread(), and its sums in another order
+    # change designs by round-off (1e-18 on the swarm's).
+    lapack()
     return ThreadpoolController()
 
 
