@@ -18,12 +18,13 @@ Time axes show seconds: code step t = 0..T is drawn at ``t * dt`` (steps
 
 from __future__ import annotations
 
+import contextlib
 import io
 import itertools
 import math
 import os
 import textwrap
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -134,10 +135,42 @@ def _save(fig: Figure, stem: str | os.PathLike[str]) -> None:
         ("png", {"dpi": PNG_DPI}),
         ("pdf", {"metadata": {"CreationDate": None}}),
     )
-    for fmt, options in formats:
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format=fmt, **options)
-        atomic_write_bytes(stem.parent / f"{stem.name}.{fmt}", buffer.getvalue())
+    with _laid_out_once(fig):
+        for fmt, options in formats:
+            buffer = io.BytesIO()
+            fig.savefig(buffer, format=fmt, **options)
+            atomic_write_bytes(stem.parent / f"{stem.name}.{fmt}", buffer.getvalue())
+
+
+@contextlib.contextmanager
+def _laid_out_once(fig: Figure) -> Iterator[None]:
+    """``fig`` laid out once, at the PNG's resolution, and left so while it is saved;
+    its layout engine is given back afterwards (a notebook's figure still lays itself
+    out when resized).
+
+    A figure with a layout engine is laid out again by every ``savefig``, after an
+    extra pass over every artist to do it: for a PNG and a PDF, two layouts and two
+    extra passes (half of Fig. 2's time) where one layout gives the same picture.
+    """
+    engine = fig.get_layout_engine()
+    if engine is None:
+        yield
+        return
+    dpi = fig.dpi
+    fig.dpi = PNG_DPI         # the layout savefig computed for the PNG (text is measured)
+    try:
+        engine.execute(fig)
+    finally:
+        fig.dpi = dpi
+    # None rather than "none" (a placeholder engine, for which savefig still makes its
+    # extra pass); None takes the rc's engine where it names one, here none
+    with matplotlib.rc_context({"figure.autolayout": False,
+                                "figure.constrained_layout.use": False}):
+        fig.set_layout_engine(None)
+    try:
+        yield
+    finally:
+        fig.set_layout_engine(engine)
 
 
 def _points(usage: ArrayLike, cost: ArrayLike, **per_point: Sequence[object] | None,
@@ -294,6 +327,7 @@ def plot_sensor_usage(
         fig = Figure(figsize=(PAGE_WIDTH_IN, 0.45 + sum(height_ratios)), layout="constrained")
         grid = fig.add_gridspec(len(height_ratios), len(designs), height_ratios=height_ratios)
         norm_axis_of_agent: dict[int, Axes] = {}  # the first column's, shared along the row
+        labelled: list[Axes] = []  # the first column's panels, the only ones with y labels
         time_axis: Axes | None = None  # every panel shares the first one's time axis
         for col, (case, design) in enumerate(cases.items()):
             for row, i in enumerate(agents):
@@ -312,6 +346,7 @@ def plot_sensor_usage(
                                                  len(designs)))
                 if col == 0:
                     lane_ax.set_ylabel(f"{agent_names[i]}\nsensors")
+                    labelled += [lane_ax, norm_ax]
                 _norm_panel(norm_ax, time, np.asarray(design.norm_post)[i], dt,
                             agent_names[i] if col == 0 else None, row == len(agents) - 1)
         handles: list[Artist] = [
@@ -325,7 +360,10 @@ def plot_sensor_usage(
         if len(agents) < len(agent_names):
             shown = ", ".join(agent_names[i] for i in agents)
             fig.suptitle(f"agents shown: {shown} (of {len(agent_names)})")
-        fig.align_ylabels()
+        # only the labelled column: every aligned panel measures the tick labels of
+        # all those aligned with it on every draw and layout pass (a third of the
+        # figure's time when the other columns' unlabelled panels were aligned too)
+        fig.align_ylabels(labelled)
         return finish_figure(fig, stem)
 
 
