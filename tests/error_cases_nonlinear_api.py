@@ -169,6 +169,16 @@ CASES = [
          nl("range_bearing", sigma_bearing=0.0), SparseLQGError,
          "sensor 'range-bearing to x[4], x[5]': sigma_bearing must be positive numbers, got "
          "0.0"),
+    Case("nonlinear-api-range-to-both", "range_to", "both a target and a point",
+         nl("range_to", (0, 1), (4, 5), point=(1.0, 2.0)), SparseLQGError,
+         "range_to: give one of target= (another robot's state indices) or point= (a fixed "
+         "position)"),
+    Case("nonlinear-api-range-to-point", "range_to", "a point of three numbers",
+         nl("range_to", (0, 1), point=(1.0, 2.0, 3.0)), SparseLQGError,
+         "range_to: point must be two finite numbers (x, y), got (1.0, 2.0, 3.0)"),
+    Case("nonlinear-api-range-to-sigma", "range_to", "sigma = 0",
+         nl("range_to", (0, 1), (4, 5), sigma=0.0), SparseLQGError,
+         "sensor 'range to x[4], x[5]': sigma must be positive numbers, got 0.0"),
     Case("nonlinear-api-linear-C", "linear", "C is a vector", nl("linear", np.ones(3), np.eye(1)),
          DimensionError, "sensor 'linear': C has shape (3,), expected (p, n)"),
     Case("nonlinear-api-linear-rows", "linear", "C of 2 rows, noise 1x1",

@@ -37,7 +37,7 @@ CASES = [
          sweep(NONLINEAR + '[grid]\nlinearization = ["statistical", "second_order"]\n'),
          ScenarioError,
          "{tmp}/sweep.toml: 'grid.linearization' = 'second_order': 'linearization' must be "
-         "one of ['iterated', 'statistical', 'first_order'], got 'second_order'"),
+         "one of ['audited', 'iterated', 'statistical', 'first_order'], got 'second_order'"),
     Case("sweep-nonlinear-noise-scale", "sweep file", "noise_scale = 0",
          sweep(NONLINEAR + "[grid]\nnoise_scale = [1.0, 0.0]\n"), ScenarioError,
          "{tmp}/sweep.toml: 'grid.noise_scale' = 0.0: 'noise_scale' must be a positive "

@@ -65,8 +65,8 @@ peer_rollouts = 1
 CASES = [
     Case("nonlinear-design-linearization", "design_about_nominal",
          'linearization="second_order"', design_with(linearization="second_order"),
-         SparseLQGError, "linearization must be one of ['iterated', 'statistical', "
-         "'first_order'], got 'second_order'"),
+         SparseLQGError, "linearization must be one of ['audited', 'iterated', "
+         "'statistical', 'first_order'], got 'second_order'"),
     Case("nonlinear-statistical-spreads", "NonlinearObservations.linearize_statistically",
          "one spread for two agents", spreads(1), DimensionError,
          "spreads has 1 entries, expected one per agent (2)"),

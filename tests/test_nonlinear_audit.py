@@ -13,8 +13,14 @@ from scipy.stats import chi2
 pytest.importorskip("jax")
 
 import sparselqg as sl  # noqa: E402
+from sparselqg.errors import ScenarioWarning  # noqa: E402
 from sparselqg.nonlinear import audit_sensors, consistency, design_about_nominal  # noqa: E402
-from sparselqg.nonlinear.audit import HONEST_OUTLYING, without  # noqa: E402
+from sparselqg.nonlinear.audit import (  # noqa: E402
+    HONEST_ABOVE,
+    HONEST_OUTLYING,
+    AuditTrial,
+    without,
+)
 from sparselqg.nonlinear.closed_loop import OUTLYING_PROBABILITY, monte_carlo  # noqa: E402
 from sparselqg.nonlinear.estimation import nonlinear_sensors  # noqa: E402
 from test_nonlinear_closed_loop import range_only, robots  # noqa: E402
@@ -25,7 +31,8 @@ def audit_at(noise, lam, rollouts=400):
 
     def design_at(sensing):
         return design_about_nominal(nl.result, sensing, nl.prior_cov, game=game,
-                                    regularization=sl.ConstantRegularization(lam))
+                                    regularization=sl.ConstantRegularization(lam),
+                                    linearization="iterated")
     return design_at, audit_sensors(design_at, range_only(), rollouts, seed=1)
 
 
@@ -35,6 +42,19 @@ def test_without_leaves_out_one_sensor_of_one_agent():
     assert fewer.names[0] == sensing.names[0]
     assert fewer.names[1] == ["landmark 0", "landmark 1", "heading+speed"]
     assert fewer.groups[1] == (1, 1, 2)
+
+
+def test_only_over_confidence_fails_the_check():
+    """An agent fails where too many of its rollouts are outlying or its average NEES is
+    above the tolerance at too many steps; a conservative design (average NEES under
+    0.8 n: few steps within, none above) passes."""
+    def trial(outlying, above, within=(1.0, 1.0)):
+        return AuditTrial((), np.array(outlying), np.array(within), np.array(above),
+                          np.zeros(2), 1.0)
+    assert trial([0.0, 0.0], [0.0, 0.0], within=(0.3, 0.5)).honest
+    assert trial([HONEST_OUTLYING, 0.0], [HONEST_ABOVE, 0.0]).honest
+    assert not trial([0.0, 1.5 * HONEST_OUTLYING], [0.0, 0.0]).honest
+    assert not trial([0.0, 0.0], [1.5 * HONEST_ABOVE, 0.0]).honest
 
 
 def wrong_side(mc, check):
@@ -94,3 +114,47 @@ def test_a_consistent_design_keeps_every_sensor():
         found = nonlinear_sensors(audit.design.observations, audit.design.sensing, i)
         assert [name for name, f in zip(audit.sensing.names[i], found, strict=True) if f] == [
             "landmark 0", "landmark 1", "other"]
+
+
+@pytest.mark.slow
+def test_the_default_design_leaves_out_the_range_between_range_only_robots():
+    """Every sensor read (λ = 0): the iterated design leaves 2-4.5 % of an agent's
+    rollouts outlying (over-confident); the default design, audited, warns that it left
+    out both robots' range to each other and, on other rollouts than the audit's (400:
+    one outlying rollout is 0.25 %), holds: every step within [0.8 n, 1.25 n] and at
+    most 1 % outlying. Its reads line up with the sensors asked for, the range never
+    read."""
+    game, nl = robots(2.0)
+    sensing = range_only()
+    kwargs = dict(game=game, regularization=sl.ConstantRegularization(0.0))
+    with pytest.warns(ScenarioWarning, match=r"the audit left out agent \d's 'other', agent "
+                      r"\d's 'other'"):
+        audited = design_about_nominal(nl.result, sensing, nl.prior_cov, **kwargs)
+    assert audited.linearization == "audited"
+    assert set(audited.left_out) == {(0, "other"), (1, "other")}
+    assert all("other" not in names for names in audited.sensing.names)
+    used = audited.used_on(sensing.names)
+    for i in range(2):
+        assert used[i].shape == (31, 4) and not used[i][:, 2].any() and used[i][:, [0, 1, 3]].all()
+    iterated = design_about_nominal(nl.result, sensing, nl.prior_cov, linearization="iterated",
+                                    **kwargs)
+    before = consistency(iterated, monte_carlo(iterated, 400, seed=8))
+    after = consistency(audited, monte_carlo(audited, 400, seed=8))
+    assert before.outlying.max() > 1.5 * HONEST_OUTLYING, before.outlying
+    assert after.outlying.max() <= HONEST_OUTLYING, after.outlying
+    assert after.within.min() >= 0.9, after.within
+
+
+@pytest.mark.slow
+def test_the_default_design_of_a_consistent_one_leaves_nothing_out(recwarn):
+    """Half the tests' noise: the audit plays the design, finds it holds, and returns it
+    unchanged but for its name (no warning of a sensor left out)."""
+    game, nl = robots(0.5)
+    kwargs = dict(game=game, regularization=sl.ConstantRegularization(0.0))
+    audited = design_about_nominal(nl.result, range_only(), nl.prior_cov, **kwargs)
+    iterated = design_about_nominal(nl.result, range_only(), nl.prior_cov,
+                                    linearization="iterated", **kwargs)
+    assert audited.left_out == () and audited.linearization == "audited"
+    assert not [w for w in recwarn if "left out" in str(w.message)]
+    for i in range(2):
+        np.testing.assert_array_equal(audited.design.K[i], iterated.design.K[i])

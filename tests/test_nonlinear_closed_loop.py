@@ -224,10 +224,12 @@ def test_the_deployed_estimator_gates_as_the_monte_carlo_does(one_unicycle, line
 
 
 def test_a_linear_game_s_design_is_the_linear_one_and_never_iterates(linear_pair):
-    """No sensor is nonlinear over the spread, so the default (iterated) design is the
-    linear design bit for bit, its gains not refitted, and no agent iterates."""
+    """No sensor is nonlinear over the spread, so the default (audited) design is the
+    linear design bit for bit, its gains not refitted, no agent iterates and nothing is
+    left out (nothing could be: the audit plays no rollout)."""
     lq, game, obs, strategy, design, nl, x0, P0 = linear_pair
-    assert nl.linearization == "iterated" and nl.iterations() == [None, None]
+    assert nl.linearization == "audited" and nl.iterations() == [None, None]
+    assert nl.left_out == () and nl.sensing is not None
     for i in range(2):
         np.testing.assert_array_equal(nl.design.K[i], design.K[i])
         np.testing.assert_array_equal(nl.design.Sigma_post[i], design.Sigma_post[i])

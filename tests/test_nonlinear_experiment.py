@@ -68,12 +68,14 @@ def test_the_formation_experiment_runs_and_reports_every_claim(tmp_path):
     lines = summary_lines(written)
     assert lines[0].startswith("unicycle-formation: converged") and len(lines) == 5
     peers = sensing["peers"]
-    assert list(peers) == [f"{k} ({how})" for how in ("iterated", "statistical", "first-order")
+    assert list(peers) == [f"{k} ({how})" for how in ("audited", "statistical", "first-order")
                            for k in sensing["cases"]] + list(FILTER_PEERS.values())
     for label, row in peers.items():
         assert f"| {label} | {row['rollouts']} | {row['usage']:.3f} |" in report
         assert all(np.isfinite(row["cost_mean"])) and 0 <= row["overall_within_tolerance"] <= 1
-    assert peers["λ = 0.1 (iterated)"]["cost_mean"] == sensing["cases"]["λ = 0.1"]["cost_mean"]
+    assert peers["λ = 0.1 (audited)"]["cost_mean"] == sensing["cases"]["λ = 0.1"]["cost_mean"]
+    # the formation's design holds: its audit leaves nothing out
+    assert all(case["left_out"] == [] for case in sensing["cases"].values())
     for label in FILTER_PEERS.values():
         assert peers[label]["usage"] == 1.0 and peers[label]["rollouts"] == 3
 

@@ -33,6 +33,7 @@ from sparselqg.nonlinear import (  # noqa: E402
     linear,
     odometry,
     range_bearing,
+    range_to,
     solve_ilq_game,
     wrap_angle,
 )
@@ -66,6 +67,23 @@ def test_every_built_in_jacobian_matches_central_differences(robots):
             exact = robots.jacobian(i, x, 0)
             numeric = central_difference(lambda z, i=i: robots.measure(i, z, 0), x)
             np.testing.assert_allclose(exact, numeric, rtol=0, atol=1e-7)
+
+
+def test_range_to_is_the_distance_to_a_robot_or_a_landmark():
+    """Its value, its noise, its default names, and its Jacobian against central
+    differences (one agent: a range to the other robot and one to a landmark)."""
+    sensing = NonlinearObservations([[range_to((0, 1), (4, 5), sigma=0.2),
+                                      range_to((0, 1), point=(2.0, -1.0), sigma=0.3)]])
+    assert sensing.names[0] == ["range to x[4], x[5]", "range to (2, -1)"]
+    np.testing.assert_array_equal(sensing.noise(0), np.diag([0.2**2, 0.3**2]))
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = rng.uniform(-3, 3, size=8)
+        np.testing.assert_allclose(sensing.measure(0, x, 0), [
+            np.hypot(x[4] - x[0], x[5] - x[1]), np.hypot(2.0 - x[0], -1.0 - x[1])],
+            rtol=1e-15, atol=0)
+        np.testing.assert_allclose(sensing.jacobian(0, x, 0), central_difference(
+            lambda z: sensing.measure(0, z, 0), x), rtol=0, atol=1e-7)
 
 
 def test_the_stacked_measurement_is_each_sensor_in_order(robots):
@@ -296,8 +314,10 @@ def test_the_first_order_and_statistical_designs_are_kept_under_their_names(line
     np.testing.assert_array_equal(first.observations.C[0], sensing.linearize(result.x).C[0])
     assert design_about_nominal(result, sensing, np.eye(4), regularization=reg,
                                 linearization="statistical").linearization == "statistical"
+    assert design_about_nominal(result, sensing, np.eye(4), regularization=reg,
+                                linearization="iterated").linearization == "iterated"
     assert design_about_nominal(result, sensing, np.eye(4),
-                                regularization=reg).linearization == "iterated"
+                                regularization=reg).linearization == "audited"
     with pytest.raises(SparseLQGError, match="linearization must be one of"):
         design_about_nominal(result, sensing, np.eye(4), regularization=reg,
                              linearization="second_order")

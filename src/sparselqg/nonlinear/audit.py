@@ -17,6 +17,18 @@ random numbers, so the comparison is not the noise's), and keeps the leaving-out
 makes the worst agent's share of outlying rollouts smallest; it repeats until every
 agent's check holds or no leaving-out helps. Every design it tried is in the answer,
 with its consistency and costs, so the price of honesty is plain.
+
+The check is on over-confidence only (:attr:`AuditTrial.honest`): an agent fails where
+more than :data:`HONEST_OUTLYING` of its rollouts are outlying, or its average NEES is
+above the tolerance (1.25 n) at more than :data:`HONEST_ABOVE` of its steps. A design
+that is a little conservative (its average NEES under 0.8 n at some steps, as the
+formation's at three times its noise) misleads no one who sizes a budget by it, and
+leaving out a sensor would not cure it. The Monte Carlo is the step-by-step engine's
+(:func:`~sparselqg.nonlinear.closed_loop.monte_carlo` with ``engine="numpy"``): the
+fused engine compiles one program per design, seconds each, where the audit plays a
+few hundred rollouts of several designs; both give the same numbers to round-off.
+
+:func:`sparselqg.nonlinear.design_about_nominal` audits its default design this way.
 """
 
 from __future__ import annotations
@@ -29,21 +41,26 @@ from numpy.typing import NDArray
 
 from ..errors import SparseLQGError
 from ..simulate.play import check_count
-from .closed_loop import Consistency, consistency, monte_carlo
+from .closed_loop import NEES_TOLERANCE, Consistency, consistency, monte_carlo
 from .estimation import NonlinearDesign, nonlinear_sensors
 from .sensors import NonlinearObservations
 
-__all__ = ["audit_sensors", "SensorAudit", "AuditTrial", "without", "HONEST_OUTLYING",
-           "HONEST_WITHIN"]
+__all__ = ["audit_sensors", "audit_design", "SensorAudit", "AuditTrial", "without",
+           "HONEST_OUTLYING", "HONEST_ABOVE", "AUDIT_ROLLOUTS"]
 
 #: The largest share of an agent's rollouts that may be outlying (NEES beyond the χ²_n
 #: quantile :data:`~sparselqg.nonlinear.closed_loop.OUTLYING_PROBABILITY` at some step)
 #: in an honest design.
 HONEST_OUTLYING = 0.01
 
-#: The smallest fraction of an agent's steps whose average NEES lies within
-#: :data:`~sparselqg.nonlinear.closed_loop.NEES_TOLERANCE` times n in an honest design.
-HONEST_WITHIN = 0.9
+#: The largest fraction of an agent's steps whose average NEES lies above the upper end
+#: of :data:`~sparselqg.nonlinear.closed_loop.NEES_TOLERANCE` times n in an honest design
+#: (the issue's consistency target asks 90 % of the steps within the tolerance).
+HONEST_ABOVE = 0.1
+
+#: The rollouts an audit plays for each design: 400 resolves a share of 1 % by four
+#: rollouts.
+AUDIT_ROLLOUTS = 400
 
 
 @dataclass(frozen=True)
@@ -54,8 +71,9 @@ class AuditTrial:
     ----------
     left_out : tuple of (int, str)
         The (agent, sensor name) pairs left out of this design, in the order chosen.
-    outlying, within : (N,) ndarray
-        Each agent's share of outlying rollouts and fraction of steps within tolerance.
+    outlying, within, above : (N,) ndarray
+        Each agent's share of outlying rollouts, and the fractions of its steps whose
+        average NEES is within the tolerance and above it.
     mean_cost : (N,) ndarray
         Each player's mean cost over the rollouts.
     usage : float
@@ -65,15 +83,15 @@ class AuditTrial:
     left_out: tuple[tuple[int, str], ...]
     outlying: NDArray[np.float64]
     within: NDArray[np.float64]
+    above: NDArray[np.float64]
     mean_cost: NDArray[np.float64]
     usage: float
 
     @property
     def honest(self) -> bool:
-        """Every agent within :data:`HONEST_WITHIN` with at most :data:`HONEST_OUTLYING`
-        of its rollouts outlying."""
-        return bool(self.outlying.max() <= HONEST_OUTLYING
-                    and self.within.min() >= HONEST_WITHIN)
+        """No agent over-confident: at most :data:`HONEST_OUTLYING` of its rollouts
+        outlying and at most :data:`HONEST_ABOVE` of its steps above the tolerance."""
+        return not _failing(self)
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,7 +135,7 @@ class SensorAudit:
 
 
 def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
-                  sensing: NonlinearObservations, rollouts: int = 400,
+                  sensing: NonlinearObservations, rollouts: int = AUDIT_ROLLOUTS,
                   seed: int = 0) -> SensorAudit:
     """Leave out the sensors whose reads no Gaussian design describes (module docstring).
 
@@ -125,8 +143,8 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
     ----------
     design_at : callable ``(sensing) -> NonlinearDesign``
         Designs about the nominal with the sensors given, e.g. ``lambda s:
-        design_about_nominal(result, s, P0, game=game, regularization=reg)`` (the
-        game is needed for the Monte Carlo).
+        design_about_nominal(result, s, P0, game=game, regularization=reg,
+        linearization="iterated")`` (the game is needed for the Monte Carlo).
     sensing : NonlinearObservations
         Every agent's sensors; an agent keeps at least one.
     rollouts : int
@@ -144,28 +162,34 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
     if not isinstance(sensing, NonlinearObservations):
         raise SparseLQGError("audit_sensors needs a NonlinearObservations, got "
                              f"{type(sensing).__name__}")
+    return audit_design(_designed(design_at, sensing), design_at, rollouts, seed)
+
+
+def audit_design(first: NonlinearDesign,
+                 design_at: Callable[[NonlinearObservations], NonlinearDesign],
+                 rollouts: int = AUDIT_ROLLOUTS, seed: int = 0) -> SensorAudit:
+    """:func:`audit_sensors` from a design already made, ``first`` (``design_at`` of its
+    sensors), which the audit does not make again."""
     rollouts = check_count("rollouts", rollouts)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         # a Generator would give every design other rollouts: no common random numbers
         raise SparseLQGError(f"audit_sensors: seed must be an integer (every design plays "
                              f"the same rollouts), got {type(seed).__name__}")
 
-    def play(kept: NonlinearObservations, left_out: tuple[tuple[int, str], ...]
+    def play(design: NonlinearDesign, left_out: tuple[tuple[int, str], ...]
              ) -> tuple[AuditTrial, NonlinearDesign, Consistency]:
-        design = design_at(kept)
-        if not isinstance(design, NonlinearDesign):
-            raise SparseLQGError("audit_sensors: design_at must return a NonlinearDesign "
-                                 f"(design_about_nominal's), got {type(design).__name__}")
-        mc = monte_carlo(design, rollouts, seed)
+        mc = monte_carlo(design, rollouts, seed, engine="numpy")
         check = consistency(design, mc)
-        trial = AuditTrial(left_out, check.outlying, check.within, mc.mean_cost,
+        nees = check.nees / check.dof
+        trial = AuditTrial(left_out, check.outlying, check.within,
+                           (nees > NEES_TOLERANCE[1]).mean(axis=1), mc.mean_cost,
                            design.design.overall_usage())
         return trial, design, check
 
-    best, design, check = play(sensing, ())
-    trials, kept = [best], sensing
+    best, design, check = play(first, ())
+    trials, kept = [best], first.sensing
     while not best.honest:
-        tried = [play(without(kept, i, name), (*best.left_out, (i, name)))
+        tried = [play(_designed(design_at, without(kept, i, name)), (*best.left_out, (i, name)))
                  for i in _failing(best) for name in _nonlinear_names(design, i)
                  if len(kept.names[i]) > 1]
         trials += [t for t, _, _ in tried]
@@ -175,6 +199,15 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
         best, design, check = min(better, key=lambda c: _rank(c[0]))
         kept = design.sensing
     return SensorAudit(design, kept, best, check, tuple(trials))
+
+
+def _designed(design_at: Callable[[NonlinearObservations], NonlinearDesign],
+              sensing: NonlinearObservations) -> NonlinearDesign:
+    design = design_at(sensing)
+    if not isinstance(design, NonlinearDesign):
+        raise SparseLQGError("audit_sensors: design_at must return a NonlinearDesign "
+                             f"(design_about_nominal's), got {type(design).__name__}")
+    return design
 
 
 def _nonlinear_names(design: NonlinearDesign, agent: int) -> list[str]:
@@ -192,11 +225,12 @@ def without(sensing: NonlinearObservations, agent: int, name: str) -> NonlinearO
 
 
 def _failing(trial: AuditTrial) -> list[int]:
-    """The agents whose check does not hold."""
+    """The agents that the design is over-confident of (:attr:`AuditTrial.honest`)."""
     return [i for i in range(trial.outlying.size)
-            if trial.outlying[i] > HONEST_OUTLYING or trial.within[i] < HONEST_WITHIN]
+            if trial.outlying[i] > HONEST_OUTLYING or trial.above[i] > HONEST_ABOVE]
 
 
 def _rank(trial: AuditTrial) -> tuple[float, float]:
-    """Smaller is more honest: the worst agent's outlying share, then its within fraction."""
-    return float(trial.outlying.max()), -float(trial.within.min())
+    """Smaller is more honest: the worst agent's outlying share, then the largest
+    fraction of steps above the tolerance."""
+    return float(trial.outlying.max()), float(trial.above.max())

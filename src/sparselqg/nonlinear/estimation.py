@@ -12,7 +12,8 @@ the one design of the package, with its engines, penalties and regularisations.
 An estimator of δx and one of x differ by the known :math:`\\bar x_t` alone, so they
 have the same error, covariances and gains.
 
-Three designs (``linearization=``):
+Three designs (``linearization=``; :func:`sparselqg.nonlinear.design_about_nominal`
+adds a fourth, its default, the iterated design audited by its own Monte Carlo):
 
 * ``"first_order"``: :math:`C^i_t = \\partial h^i/\\partial x(\\bar x_t)` and the sensors'
   V: the design of the closed loop to first order about the nominal. Its predicted
@@ -31,7 +32,7 @@ Three designs (``linearization=``):
   (:mod:`sparselqg.nonlinear.closed_loop`'s consistency check) while the estimate
   stays in the spread the gain was designed over. A linear sensor keeps its
   first-order C and V exactly.
-* ``"iterated"`` (the default): the statistical design's decisions, with the optimal
+* ``"iterated"``: the statistical design's decisions, with the optimal
   gains on the sensors each agent reads (:func:`sparselqg.schedules.refit_design`) and
   an iterated update online wherever a nonlinear sensor is read
   (:mod:`sparselqg.nonlinear.iterated`: Gauss–Newton on the read, from the design's
@@ -54,6 +55,7 @@ fingerprint ties it to exactly this game, so no other game would be accepted wit
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
@@ -74,11 +76,17 @@ from .ilq import ILQResult
 from .iterated import IteratedUpdate
 from .sensors import NonlinearObservations
 
-__all__ = ["NonlinearDesign", "design_about_nominal", "design_gates", "design_iterations",
-           "nonlinear_sensors", "LINEARIZATIONS", "STATISTICAL_PASSES", "GATE_PROBABILITY"]
+__all__ = ["NonlinearDesign", "linearized_design", "design_gates", "design_iterations",
+           "nonlinear_sensors", "LINEARIZED", "ITERATED", "STATISTICAL_PASSES",
+           "GATE_PROBABILITY"]
 
-#: The designs :func:`design_about_nominal` offers (module docstring), the default first.
-LINEARIZATIONS = ("iterated", "statistical", "first_order")
+#: The designs :func:`linearized_design` makes (module docstring).
+LINEARIZED = ("iterated", "statistical", "first_order")
+
+#: The designs whose agents iterate their update of a nonlinear read: the iterated one and
+#: the audited one (:func:`sparselqg.nonlinear.design_about_nominal`'s default), which is
+#: an iterated design on the sensors its audit kept.
+ITERATED = ("iterated", "audited")
 
 #: The statistical design's passes after the first-order one, each about the spreads
 #: of the design before (the decisions settle within two on the formation).
@@ -113,10 +121,16 @@ class NonlinearDesign:
     x0_mean : (n,) ndarray
         Every agent's common prior mean (convention 2): the nominal's x̄_0.
     linearization : str
-        ``"iterated"``, ``"statistical"`` or ``"first_order"`` (:data:`LINEARIZATIONS`).
+        ``"audited"``, ``"iterated"``, ``"statistical"`` or ``"first_order"``
+        (:data:`sparselqg.nonlinear.design.DESIGNS`).
     nonlinear_game : NonlinearGame or None
-        The game whose nominal this is, when given to :func:`design_about_nominal`
-        (the closed loop plays its dynamics and costs).
+        The game whose nominal this is, when given to
+        :func:`~sparselqg.nonlinear.design_about_nominal` (the closed loop plays its
+        dynamics and costs).
+    left_out : tuple of (int, str)
+        The (agent, sensor name) pairs the audit left out of the sensors the design was
+        asked for, in the order it chose them (:mod:`sparselqg.nonlinear.audit`);
+        ``sensing`` holds the sensors kept.
     """
 
     design: EstimatorDesign
@@ -128,6 +142,7 @@ class NonlinearDesign:
     x0_mean: np.ndarray
     nonlinear_game: NonlinearGame | None = None
     linearization: str = "iterated"
+    left_out: tuple[tuple[int, str], ...] = ()
 
     @property
     def horizon(self) -> int:
@@ -136,6 +151,25 @@ class NonlinearDesign:
     @property
     def n_agents(self) -> int:
         return self.sensing.n_agents
+
+    def used_on(self, names: Sequence[Sequence[str]]) -> list[NDArray[np.bool_]]:
+        """Each agent's reads (T+1, len(names[i])) of the sensors named, by name: False
+        at every step for a sensor the design does not have (one its audit left out),
+        so that designs of one list of sensors line up whatever the audit kept."""
+        if len(names) != self.n_agents:
+            raise DimensionError(f"used_on: names must list {self.n_agents} agents' sensors, "
+                                 f"got {len(names)}")
+        used = []
+        for i, asked in enumerate(names):
+            own = np.asarray(self.design.used[i], dtype=bool)
+            column = {name: k for k, name in enumerate(self.sensing.names[i])}
+            if missing := set(column) - set(asked):
+                raise SparseLQGError(f"used_on: agent {i}'s sensors {sorted(missing)} are "
+                                     "not among the names given")
+            used.append(np.stack([own[:, column[name]] if name in column
+                                  else np.zeros(own.shape[0], dtype=bool) for name in asked],
+                                 axis=1))
+        return used
 
     def gates(self, probability: float = GATE_PROBABILITY) -> list[Gate | None]:
         """Each agent's gate on its nonlinear sensors (:func:`design_gates`): the one
@@ -154,13 +188,15 @@ class NonlinearDesign:
                 f"{self.design.overall_usage():.3f}, {self.design.method}, {self.linearization})")
 
 
-def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
-                         prior_cov: ArrayLike, *, regularization: Any = None,
-                         game: NonlinearGame | None = None,
-                         linearization: Literal["iterated", "statistical",
-                                                "first_order"] = "iterated",
-                         **design_estimator_kwargs: Any) -> NonlinearDesign:
-    """Design every agent's sparse estimator about ``result``'s nominal.
+def linearized_design(result: ILQResult, sensing: NonlinearObservations,
+                      prior_cov: ArrayLike, *, regularization: Any = None,
+                      game: NonlinearGame | None = None,
+                      linearization: Literal["iterated", "statistical",
+                                             "first_order"] = "iterated",
+                      **design_estimator_kwargs: Any) -> NonlinearDesign:
+    """Design every agent's sparse estimator about ``result``'s nominal, with its sensors
+    linearised as ``linearization`` says (:func:`sparselqg.nonlinear.design_about_nominal`
+    is the user's entry point: it adds the audited design, its default).
 
     Parameters
     ----------
@@ -176,9 +212,8 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
         (its sizes and W must be those of ``result.lq_game``).
     linearization : {"iterated", "statistical", "first_order"}
         The design (module docstring): the statistical one's decisions with refitted
-        gains and an iterated update online (the default, whose covariances the closed
-        loop meets), the sensors linearised statistically over the agents' spreads, or
-        their Jacobians at the nominal.
+        gains and an iterated update online, the sensors linearised statistically over
+        the agents' spreads, or their Jacobians at the nominal.
     regularization, **design_estimator_kwargs
         Passed to :func:`sparselqg.design_estimator` (``r_th``, ``solver``,
         ``engine``, ``penalty``, ``propagation``, ``store``, ``sensor_costs``, ...).
@@ -198,8 +233,8 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
         warnings.warn(f"design_about_nominal: the nominal did not converge ({result.reason}); "
                       "the design is about a trajectory that is no equilibrium",
                       ScenarioWarning, stacklevel=2)
-    if linearization not in LINEARIZATIONS:
-        raise SparseLQGError(f"linearization must be one of {list(LINEARIZATIONS)}, got "
+    if linearization not in LINEARIZED:
+        raise SparseLQGError(f"linearization must be one of {list(LINEARIZED)}, got "
                              f"{linearization!r}")
 
     def design(observations: Observations, last: bool) -> EstimatorDesign:
@@ -310,11 +345,11 @@ def design_gates(nl_design: NonlinearDesign, probability: float = GATE_PROBABILI
 
 def design_iterations(nl_design: NonlinearDesign) -> list[IteratedUpdate | None]:
     """Each agent's :class:`~sparselqg.nonlinear.iterated.IteratedUpdate` in an
-    ``"iterated"`` design: its Σ⁻_t and V + Ω_t, and the steps at which it reads a
+    ``"iterated"`` or ``"audited"`` design: its Σ⁻_t and V + Ω_t, and the steps at which it reads a
     sensor the design found nonlinear; None for an agent that never does, and for
     every agent of another design (its filter takes one gain step)."""
     design, observations, sensing = nl_design.design, nl_design.observations, nl_design.sensing
-    if nl_design.linearization != "iterated" or design.Sigma_prior is None:
+    if nl_design.linearization not in ITERATED or design.Sigma_prior is None:
         return [None] * sensing.n_agents
     updates: list[IteratedUpdate | None] = []
     for i in range(sensing.n_agents):

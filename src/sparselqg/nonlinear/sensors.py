@@ -39,7 +39,7 @@ from ..observation import Observations
 from ._arguments import check_start, checked_call
 from ._jax import require_jax
 
-__all__ = ["Sensor", "gps", "odometry", "range_bearing", "linear", "wrap_angle",
+__all__ = ["Sensor", "gps", "odometry", "range_bearing", "range_to", "linear", "wrap_angle",
            "NonlinearObservations", "REGRESSION_POINTS", "LINEAR_RTOL"]
 
 #: Half the number of sample points of the statistical linearisation (each point is
@@ -193,6 +193,44 @@ def range_bearing(own: Sequence[int] = (0, 1, 2), target: Sequence[int] = (4, 5)
         return jnp.stack([jnp.sqrt(dx**2 + dy**2),
                           wrap_angle(jnp.arctan2(dy, dx) - observer[2])])
     return Sensor(name, h, np.diag([sr**2, sb**2]), angles=(1,))
+
+
+def range_to(own: Sequence[int] = (0, 1), target: Sequence[int] | None = None, *,
+             point: Sequence[float] | None = None, sigma: float = 1.0,
+             name: str | None = None) -> Sensor:
+    """The distance from a robot at ``own`` = (x, y) indices to another robot at
+    ``target`` = (x, y) indices, or to a fixed ``point`` (a landmark):
+    :math:`\\|p_t - p_o\\|`, noise σ². A range pins a circle, not a point: where it is an
+    agent's only read of a direction its errors can be two-moded, which the default
+    design's audit finds (docs/nonlinear_estimation.md). Undefined where the two
+    positions coincide (the Jacobian is then refused)."""
+    label = "range_to" if name is None else f"sensor {name!r}"
+    if (target is None) == (point is None):
+        raise SparseLQGError(f"{label}: give one of target= (another robot's state "
+                             "indices) or point= (a fixed position)")
+    _, jnp = require_jax()
+    if target is not None:
+        tx, ty = _indices("target", label, target, 2)
+        name = f"range to x[{tx}], x[{ty}]" if name is None else name
+
+        def where(x: Any) -> Any:
+            return _read(x, (tx, ty))
+    else:
+        fixed = np.asarray(as_float_array(f"{label}: point", point))
+        if fixed.shape != (2,) or not np.isfinite(fixed).all():
+            raise SparseLQGError(f"{label}: point must be two finite numbers (x, y), got "
+                                 f"{point!r}")
+        name = f"range to ({fixed[0]:g}, {fixed[1]:g})" if name is None else name
+
+        def where(x: Any) -> Any:
+            return jnp.asarray(fixed)
+    ox, oy = _indices("own", name, own, 2)
+    s = _sigmas("sigma", name, sigma, 1)[0]
+
+    def h(x: Any, t: Any) -> Any:
+        observer, other = _read(x, (ox, oy)), where(x)
+        return jnp.sqrt((other[0] - observer[0]) ** 2 + (other[1] - observer[1]) ** 2)[None]
+    return Sensor(name, h, np.array([[s**2]]))
 
 
 def linear(C: ArrayLike, noise: Any, name: str = "linear") -> Sensor:

@@ -54,8 +54,8 @@ if TYPE_CHECKING:      # for the annotations only: the nonlinear package needs J
 
 #: The regularisations of the cases of a ``[sensing]`` table.
 CaseRegularization = ConstantRegularization | ControlAdaptiveRegularization
-#: design_about_nominal's ``linearization`` (its LINEARIZATIONS).
-Linearization = Literal["iterated", "statistical", "first_order"]
+#: design_about_nominal's ``linearization`` (its DESIGNS).
+Linearization = Literal["audited", "iterated", "statistical", "first_order"]
 
 __all__ = ["run_nonlinear", "build_nonlinear_scenario", "NONLINEAR_SCENARIOS", "SensingSetup",
            "sensing_setup", "run_sensing", "sensing_claims", "summary_lines", "peers",
@@ -332,7 +332,7 @@ class SensingCase:
 
 
 def _design(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
-            linearization: Linearization = "iterated") -> NonlinearDesign:
+            linearization: Linearization = "audited") -> NonlinearDesign:
     from ..nonlinear import design_about_nominal
     with warnings.catch_warnings():
         # said once by run_nonlinear, not once per design
@@ -370,7 +370,7 @@ def with_noise_scaled(setup: SensingSetup, result: ILQResult,
 
 
 def play_case(setup: SensingSetup, result: ILQResult, regularization: CaseRegularization,
-              linearization: Linearization = "iterated") -> SensingCase:
+              linearization: Linearization = "audited") -> SensingCase:
     """Design about the nominal, play the closed loop, check the linearisation."""
     from ..nonlinear.closed_loop import consistency, monte_carlo
     began = time.perf_counter()
@@ -386,8 +386,10 @@ def _case_summary(setup: SensingSetup, case: SensingCase,
                   regularization: CaseRegularization) -> dict[str, Any]:
     d, mc = case.design.design, case.monte_carlo
     from ..regularization import describe
-    return {"regularization": describe(regularization), "usage": d.overall_usage(),
-            "usage_per_sensor": [u.tolist() for u in d.sensor_usage()],
+    return {"regularization": describe(regularization), "usage": overall_usage(setup, case.design),
+            "usage_per_sensor": [u[:-1].mean(axis=0).tolist()          # convention 13
+                                 for u in case.design.used_on(setup.sensing.names)],
+            "left_out": [list(pair) for pair in case.design.left_out],
             "cost_mean": mc.mean_cost.tolist(), "cost_sem": mc.sem_cost.tolist(),
             "cost_median": np.median(mc.cost, axis=0).tolist(),
             "consistency": case.consistency.summary(), "seconds": case.seconds,
@@ -527,10 +529,12 @@ def _sqrt_psd(S: np.ndarray) -> np.ndarray:
     return Q * np.sqrt(np.clip(w, 0.0, None))
 
 
-def _design_row(case: SensingCase) -> dict[str, Any]:
+def _design_row(setup: SensingSetup, case: SensingCase) -> dict[str, Any]:
     """A design's row of the peers' table (its Monte Carlo's numbers)."""
     mc, check = case.monte_carlo, case.consistency
-    return {"usage": case.design.design.overall_usage(), "cost_mean": mc.mean_cost.tolist(),
+    return {"usage": overall_usage(setup, case.design),
+            "left_out": [list(pair) for pair in case.design.left_out],
+            "cost_mean": mc.mean_cost.tolist(),
             "cost_sem": mc.sem_cost.tolist(), "rollouts": mc.n_rollouts, "dof": check.dof,
             "mean_nees": float(check.nees.mean()),
             "overall_within_tolerance": float(check.within.mean()),
@@ -539,14 +543,14 @@ def _design_row(case: SensingCase) -> dict[str, Any]:
 
 def peers(setup: SensingSetup, result: ILQResult,
           cases: dict[str, SensingCase]) -> dict[str, dict[str, Any]]:
-    """The peers' table: every case's design (``cases``, the iterated one) beside its
+    """The peers' table: every case's design (``cases``, the audited one) beside its
     statistical and its first-order design, and filterpy's EKF and UKF on every sensor
     where filterpy is installed and ``peer_rollouts`` > 0 (label -> row)."""
-    rows = {f"{label} (iterated)": _design_row(case) for label, case in cases.items()}
+    rows = {f"{label} (audited)": _design_row(setup, case) for label, case in cases.items()}
     others: tuple[tuple[Linearization, str], ...] = (("statistical", "statistical"),
                                                       ("first_order", "first-order"))
     for linearization, how in others:
-        rows.update({f"{label} ({how})": _design_row(play_case(
+        rows.update({f"{label} ({how})": _design_row(setup, play_case(
             setup, result, setup.cases[label], linearization)) for label in cases})
     count = setup.settings["peer_rollouts"]
     try:
@@ -843,9 +847,10 @@ def sensing_report(setup: SensingSetup, result: ILQResult, summary: dict[str, An
 def _peers_lines(setup: SensingSetup, rows: dict[str, dict[str, Any]]) -> list[str]:
     """report.md's table of the designs and their references (:func:`peers`)."""
     lines = ["", "## Beside the peers", "",
-             "Each case's iterated design (the default: the statistical design's decisions "
-             "with refitted gains and an iterated update of every nonlinear read), its "
-             "statistical design (one gain step) and its first-order design "
+             "Each case's audited design (the default: the statistical design's decisions "
+             "with refitted gains and an iterated update of every nonlinear read, checked "
+             "by its own Monte Carlo and made again without any sensor that left an agent "
+             "over-confident), its statistical design (one gain step) and its first-order design "
              "(Jacobians at the nominal), and filterpy's EKF and UKF reading every sensor at "
              "every step (their NEES under each rollout's own covariance; their own random "
              "draws). NEES within: the fraction of (agent, step) whose average NEES over "
@@ -863,6 +868,14 @@ def _peers_lines(setup: SensingSetup, rows: dict[str, dict[str, Any]]) -> list[s
                      f"{row['overall_within_tolerance']:.2f} | {row['overall_inside']:.2f} | "
                      f"{row['mean_nees'] / row['dof']:.2f} | "
                      f"{max(row['outlying_fraction']):.3f} |")
+    dropped = {label: row["left_out"] for label, row in rows.items() if row.get("left_out")}
+    if dropped:
+        lines += ["", "Left out by the audit (their reads left an agent's errors in two "
+                  "modes, which no covariance describes; the usage counts them as never "
+                  "read):", ""]
+        lines += [f"* {label}: " + ", ".join(f"{setup.agent_names[i]}'s {name}"
+                                            for i, name in pairs)
+                  for label, pairs in dropped.items()]
     return lines
 
 
@@ -886,11 +899,31 @@ def _sensing_figures(setup: SensingSetup, result: ILQResult, cases: dict[str, Se
                      out: Path) -> None:
     from .plots import plot_sensor_usage
     dt = setup.scenario.params.get("dt", 1.0)
-    plot_sensor_usage({label: c.design.design for label, c in cases.items()},
+    plot_sensor_usage({label: _usage_on(setup, c.design) for label, c in cases.items()},
                       setup.sensing.names, setup.agent_names, dt, stem=out / "sensor_usage",
                       agents=None)
     sensing_events_figure(setup, result, cases, out / "sensing_events")
     consistency_figure(setup, cases, dt, out / "consistency")
+
+
+def overall_usage(setup: SensingSetup, design: NonlinearDesign) -> float:
+    """The fraction of (agent, sensor, control step) slots of the experiment's sensors
+    that ``design`` reads (a sensor its audit left out counts as never read)."""
+    return float(np.concatenate([u[:-1].ravel()
+                                 for u in design.used_on(setup.sensing.names)]).mean())
+
+
+@dataclass(frozen=True)
+class _Usage:
+    """A design's reads on the experiment's sensors and its covariance norms (what
+    :func:`~sparselqg.studies.plots.plot_sensor_usage` draws)."""
+
+    used: list[NDArray[np.bool_]]
+    norm_post: NDArray[np.float64]
+
+
+def _usage_on(setup: SensingSetup, design: NonlinearDesign) -> _Usage:
+    return _Usage(design.used_on(setup.sensing.names), np.asarray(design.design.norm_post))
 
 
 def sensing_events_figure(setup: SensingSetup, result: ILQResult,
@@ -922,7 +955,7 @@ def sensing_events_figure(setup: SensingSetup, result: ILQResult,
                 px, py = v.position
                 ax.plot(result.x[:, px], result.x[:, py], "--", color=colors[i], lw=0.7)
                 ax.plot(x[:, px], x[:, py], color=colors[i], lw=1.0)
-                used = np.asarray(case.design.design.used[i])
+                used = case.design.used_on(setup.sensing.names)[i]
                 own = used[:, :2].any(axis=1)
                 ax.plot(x[own, px], x[own, py], "o", color=colors[i], ms=2.2)
                 others = [j for j in range(len(fleet)) if j != i]
@@ -932,7 +965,7 @@ def sensing_events_figure(setup: SensingSetup, result: ILQResult,
                         ax.plot([x[t, px], x[t, qx]], [x[t, py], x[t, qy]], color=colors[i],
                                 lw=0.4, alpha=0.5)
             ax.set_title(f"({PANEL_LETTERS[k]}) {label}: usage "
-                         f"{case.design.design.overall_usage():.2f}")
+                         f"{overall_usage(setup, case.design):.2f}")
             ax.set_aspect("equal", adjustable="box")
             ax.grid(True)
         axes[0].set_xlim(*_extent(result.x, cases, [v.position[0] for v in fleet]))

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..design.penalty import PENALTIES
 from ..errors import ScenarioError, ScenarioWarning, SparseLQGError
-from ..nonlinear.estimation import LINEARIZATIONS
+from ..nonlinear.design import DESIGNS
 from .cases import regularization_from_table
 from .nonlinear import SENSING_SCHEMA, SOLVER_KEYS, build_nonlinear_scenario, sensing_setup
 
@@ -71,7 +71,7 @@ class NonlinearPoint:
     penalty: Literal["paper", "whitened"]
     rollouts: int
     seed: int
-    linearization: Literal["iterated", "statistical", "first_order"]
+    linearization: Literal["audited", "iterated", "statistical", "first_order"]
     noise_scale: float
 
 
@@ -157,8 +157,8 @@ def parse_point(doc: dict, overrides: dict) -> NonlinearPoint:
         # two rollouts at least: the consistency check's sample covariance
         rollouts=_count("rollouts", run.get("rollouts", table.get("rollouts", 500)), 2),
         seed=_count("seed", seed, 0),
-        linearization=_choice("linearization", run.get("linearization", "iterated"),
-                              LINEARIZATIONS),
+        linearization=_choice("linearization", run.get("linearization", "audited"),
+                              DESIGNS),
         noise_scale=_number("noise_scale", run.get("noise_scale", 1.0)))
 
 
