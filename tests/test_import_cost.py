@@ -1,10 +1,12 @@
 """What a process pays before it does any work: ``import sparselqg`` and the command
 line's refusals load neither scipy.linalg (0.2–0.3 s, most of the package's import)
-nor the nonlinear games' modules; their names still resolve, on first use."""
+nor the nonlinear games' modules; their names still resolve, on first use, and a
+BLAS loaded on first use inside a one-thread context runs on one thread."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -67,3 +69,24 @@ def test_every_public_name_resolves_the_nonlinear_ones_on_first_use():
     assert "NonlinearGame" in vars(sparselqg)       # kept: the next use is an attribute
     with pytest.raises(AttributeError, match="no attribute 'NonLinearGame'"):
         sparselqg.NonLinearGame  # noqa: B018  (the attribute access is the test)
+
+
+ONE_CORE_PROBE = """
+import json, threadpoolctl
+from sparselqg import _parallel, numerics
+with _parallel.one_core():
+    numerics.lapack()                    # scipy.linalg (and its OpenBLAS) loaded here
+    print(json.dumps([(lib["filepath"], lib["num_threads"])
+                      for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"]))
+"""
+
+
+def test_a_sweeps_task_holds_scipys_blas_to_one_thread_when_it_loads_it():
+    """one_core() (a sweep's or a comparison's task) keeps its promise of the same bits
+    in any process where scipy.linalg is first imported inside it."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "2", "OMP_NUM_THREADS": "2"}
+    out = subprocess.run([sys.executable, "-c", ONE_CORE_PROBE], capture_output=True,
+                         text=True, env=env, check=True).stdout
+    inside = json.loads(out)
+    assert any("scipy" in path for path, _ in inside), inside      # scipy's own OpenBLAS
+    assert all(threads == 1 for _, threads in inside), inside

@@ -52,6 +52,11 @@ def one_core() -> Iterator[None]:
     the same bits in any process."""
     from threadpoolctl import threadpool_limits
 
+    from .numerics import lapack
+
+    # scipy.linalg (with scipy's own OpenBLAS) loaded first: a limit holds only the
+    # libraries loaded when it is set (numerics._blas_controller says why that matters)
+    lapack()
     _one_core[0] += 1
     try:
         with threadpool_limits(limits=1):
