@@ -156,7 +156,8 @@ SENSING_SCHEMA: Schema = {"gps_sigma": NUMBER, "odometry_sigma": NUMBER, "range_
                   "bearing_sigma": NUMBER, "process_std": dict, "prior_std": dict,
                   "lambdas": list, "adaptive": dict, "rollouts": int, "seed": int,
                   "r_th": NUMBER, "penalty": str, "noise_scales": list, "sweep_rollouts": int,
-                  "agent_names": list, "peer_rollouts": int}
+                  "agent_names": list, "peer_rollouts": int, "gps": bool, "bearings": bool,
+                  "landmarks": list}
 #: Standard deviations per kind of vehicle state component.
 STD_SCHEMA: Schema = {"position": NUMBER, "heading": NUMBER, "speed": NUMBER, "other": NUMBER}
 SENSING_DEFAULTS: dict[str, Any] = dict(
@@ -164,7 +165,8 @@ SENSING_DEFAULTS: dict[str, Any] = dict(
     process_std=dict(position=0.02, heading=0.005, speed=0.02, other=0.005),
     prior_std=dict(position=0.5, heading=0.05, speed=0.1, other=0.02),
     lambdas=[0.0, 0.01, 0.1, 1.0], adaptive=None, rollouts=500, seed=0, r_th=0.5,
-    penalty="paper", noise_scales=[], sweep_rollouts=200, agent_names=None, peer_rollouts=100)
+    penalty="paper", noise_scales=[], sweep_rollouts=200, agent_names=None, peer_rollouts=100,
+    gps=True, bearings=True, landmarks=[])
 #: The agents' names in figures and sensor names, per scenario.
 AGENT_NAMES = {"unicycle-formation": ("R1", "R2", "R3"),
                "intersection": ("car 1", "car 2", "pedestrian")}
@@ -223,18 +225,27 @@ def vehicle_noise(fleet: list[Vehicle], std: dict[str, float], n: int) -> NDArra
 
 def vehicle_sensing(fleet: list[Vehicle], names: Sequence[str], settings: dict[str, Any],
                     ) -> tuple[NonlinearObservations, list[list[int]]]:
-    """Each agent's GPS, odometry and range–bearing to every other agent (named by the
-    other agent), and the player each sensor observes (the adaptive rule's targets)."""
-    from ..nonlinear import NonlinearObservations, gps, odometry, range_bearing
+    """Each agent's GPS (unless ``gps`` is false), odometry, range to each landmark
+    (``landmark k``) and range–bearing (range alone where ``bearings`` is false) to every
+    other agent (named by the other agent), and the player each sensor observes (the
+    adaptive rule's targets: the agent itself for its own sensors)."""
+    from ..nonlinear import NonlinearObservations, gps, odometry, range_bearing, range_to
     sensors, targets = [], []
     for i, v in enumerate(fleet):
-        own = [gps(v.position, settings["gps_sigma"], "GPS"),
-               odometry(v.speed, settings["odometry_sigma"], "odometry")]
-        own += [range_bearing((*v.position, v.heading), w.position, settings["range_sigma"],
-                              settings["bearing_sigma"], name=names[j])
-                for j, w in enumerate(fleet) if j != i]
-        sensors.append(own)
-        targets.append([i, i, *(j for j in range(len(fleet)) if j != i)])
+        own = [gps(v.position, settings["gps_sigma"], "GPS")] if settings["gps"] else []
+        own += [odometry(v.speed, settings["odometry_sigma"], "odometry")]
+        own += [range_to(v.position, point=point, sigma=settings["range_sigma"],
+                         name=f"landmark {k}") for k, point in enumerate(settings["landmarks"])]
+        others = [(j, w) for j, w in enumerate(fleet) if j != i]
+        if settings["bearings"]:
+            between = [range_bearing((*v.position, v.heading), w.position,
+                                     settings["range_sigma"], settings["bearing_sigma"],
+                                     name=names[j]) for j, w in others]
+        else:
+            between = [range_to(v.position, w.position, sigma=settings["range_sigma"],
+                                name=names[j]) for j, w in others]
+        sensors.append(own + between)
+        targets.append([i] * len(own) + [j for j, _ in others])
     return NonlinearObservations(sensors), targets
 
 
@@ -261,6 +272,13 @@ def _checked_settings(table: dict[str, Any]) -> dict[str, Any]:
     if any(v == 0 for v in settings["noise_scales"]):
         raise ScenarioError("'sensing.noise_scales' must be positive numbers, got "
                             f"{settings['noise_scales']!r}")
+    landmarks = settings["landmarks"]
+    for k, point in enumerate(landmarks):
+        if (not isinstance(point, list) or len(point) != 2 or any(
+                isinstance(c, bool) or not isinstance(c, NUMBER) or not np.isfinite(c)
+                for c in point)):
+            raise ScenarioError(f"'sensing.landmarks[{k}]' must be a position [x, y] of two "
+                                f"finite numbers, got {point!r}")
     if not settings["lambdas"] and settings["adaptive"] is None:
         raise ScenarioError("'sensing' needs 'lambdas' or 'adaptive' (no case to design)")
     for key in ("rollouts", "sweep_rollouts"):
@@ -800,9 +818,7 @@ def sensing_report(setup: SensingSetup, result: ILQResult, summary: dict[str, An
                  "are not assessed** (their numbers are shown for what they are worth; solve "
                  "to convergence, e.g. with more [solver] max_iterations or some damping, "
                  "for a verdict).", ""]),
-             f"Sensors of every agent: GPS (σ = {s['gps_sigma']}), odometry (σ = "
-             f"{s['odometry_sigma']}), range–bearing to each other agent (σ = "
-             f"{s['range_sigma']}, {s['bearing_sigma']} rad). Process noise std per step: "
+             f"Sensors of every agent: {_sensors_line(s)}. Process noise std per step: "
              f"{_stds(s['process_std'])}; prior std: {_stds(s['prior_std'])}. {s['rollouts']} "
              "rollouts, "
              f"seed {s['seed']}, r_th = {s['r_th']}, penalty {s['penalty']}.", "",
@@ -906,6 +922,18 @@ def _sensing_figures(setup: SensingSetup, result: ILQResult, cases: dict[str, Se
     consistency_figure(setup, cases, dt, out / "consistency")
 
 
+def _sensors_line(s: dict[str, Any]) -> str:
+    """report.md's words for the sensors of every agent (:func:`vehicle_sensing`)."""
+    parts = [f"GPS (σ = {s['gps_sigma']})"] if s["gps"] else []
+    parts.append(f"odometry (σ = {s['odometry_sigma']})")
+    if s["landmarks"]:
+        parts.append(f"range to each of {len(s['landmarks'])} landmarks (σ = {s['range_sigma']})")
+    parts.append(f"range–bearing to each other agent (σ = {s['range_sigma']}, "
+                 f"{s['bearing_sigma']} rad)" if s["bearings"] else
+                 f"range to each other agent (σ = {s['range_sigma']})")
+    return ", ".join(parts)
+
+
 def overall_usage(setup: SensingSetup, design: NonlinearDesign) -> float:
     """The fraction of (agent, sensor, control step) slots of the experiment's sensors
     that ``design`` reads (a sensor its audit left out counts as never read)."""
@@ -956,11 +984,11 @@ def sensing_events_figure(setup: SensingSetup, result: ILQResult,
                 ax.plot(result.x[:, px], result.x[:, py], "--", color=colors[i], lw=0.7)
                 ax.plot(x[:, px], x[:, py], color=colors[i], lw=1.0)
                 used = case.design.used_on(setup.sensing.names)[i]
-                own = used[:, :2].any(axis=1)
+                observed = np.asarray(setup.targets[i])
+                own = used[:, observed == i].any(axis=1)
                 ax.plot(x[own, px], x[own, py], "o", color=colors[i], ms=2.2)
-                others = [j for j in range(len(fleet)) if j != i]
-                for col, j in enumerate(others, start=2):
-                    qx, qy = fleet[j].position
+                for col in np.flatnonzero(observed != i):
+                    qx, qy = fleet[observed[col]].position
                     for t in np.flatnonzero(used[:, col]):
                         ax.plot([x[t, px], x[t, qx]], [x[t, py], x[t, qy]], color=colors[i],
                                 lw=0.4, alpha=0.5)
