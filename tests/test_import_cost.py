@@ -71,6 +71,25 @@ def test_every_public_name_resolves_the_nonlinear_ones_on_first_use():
         sparselqg.NonLinearGame  # noqa: B018  (the attribute access is the test)
 
 
+SHADOW_PROBE = """
+import importlib, json, pkgutil, types
+import sparselqg
+for info in pkgutil.iter_modules(sparselqg.__path__):    # nonlinear, simulate, design, ...
+    if info.name != "__main__":                            # (which runs the command)
+        importlib.import_module(f"sparselqg.{info.name}")
+print(json.dumps([name for name in sparselqg.__all__
+                  if isinstance(getattr(sparselqg, name), types.ModuleType)]))
+"""
+
+
+def test_no_public_name_is_shadowed_by_a_module_imported_before_its_first_use():
+    """A submodule's import binds its name on the package (decisions 11): a name
+    resolved on first use must not be one, or it would read as the module."""
+    out = subprocess.run([sys.executable, "-c", SHADOW_PROBE], capture_output=True,
+                         text=True, check=True).stdout
+    assert json.loads(out) == ["scenarios"]
+
+
 ONE_CORE_PROBE = """
 import json, threadpoolctl
 from sparselqg import _parallel, numerics
