@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from error_cases import Case
+from error_cases import Case, CliCase, write
 from sparselqg.errors import DimensionError, SparseLQGError
 
 
@@ -250,4 +250,20 @@ CASES = [
          "got str"),
 ]
 
-CLI_CASES: list = []
+RANGE_ONLY_SENSING = '''[nonlinear]
+scenario = "unicycle"
+horizon = 4
+
+[sensing]
+gps = false
+bearings = false
+landmarks = [[0.0, 5.0], [1.0]]
+lambdas = [0.1]
+'''
+
+CLI_CASES = [
+    CliCase("cli-nonlinear-landmark", "[sensing] a landmark of one number",
+            ("run", "u.toml", "--out", "out"),
+            "sparselqg: error: u.toml: 'sensing.landmarks[1]' must be a position [x, y] of two "
+            "finite numbers, got [1.0]", setup=write("u.toml", RANGE_ONLY_SENSING)),
+]

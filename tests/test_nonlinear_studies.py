@@ -103,3 +103,29 @@ def test_a_nominal_that_did_not_converge_gets_no_verdict_and_one_warning(tmp_pat
     verdicts = [line for line in report.splitlines() if line.startswith("### ")]
     assert len(verdicts) == len(claims)
     assert all(line.endswith(f": {NOT_ASSESSED}") for line in verdicts)
+
+
+def test_a_sensing_table_of_ranges_only_gives_ranges_to_landmarks_and_agents():
+    """gps = false, bearings = false, two landmarks: each robot reads its odometry, its
+    range to each landmark and its range to each other robot (named by it), each sensor
+    observing the robot itself or the other (the adaptive rule's targets), and the ranges
+    measure the distances."""
+    import numpy as np
+
+    from sparselqg.studies.nonlinear import build_nonlinear_scenario, sensing_setup
+    document = tomllib.loads((SCENARIOS / "unicycle_formation_sensing.toml").read_text())
+    document["nonlinear"]["horizon"] = 5
+    scenario = build_nonlinear_scenario(document["nonlinear"])
+    landmarks = [[0.0, 20.0], [-40.0, -30.0]]
+    setup = sensing_setup({**document["sensing"], "gps": False, "bearings": False,
+                           "landmarks": landmarks}, scenario)
+    assert setup.sensing.names[0] == ["odometry", "landmark 0", "landmark 1", "R2", "R3"]
+    assert setup.targets[1] == [1, 1, 1, 0, 2]
+    assert setup.sensing.angle_rows(0) == ()
+    x = np.asarray(scenario.x0, dtype=float)
+    y = setup.sensing.measure(0, x, 0)
+    p0, p1 = x[0:2], x[4:6]
+    np.testing.assert_allclose(y[1:], [np.hypot(*(np.array(landmarks[0]) - p0)),
+                                       np.hypot(*(np.array(landmarks[1]) - p0)),
+                                       np.hypot(*(p1 - p0)), np.hypot(*(x[8:10] - p0))],
+                               rtol=1e-14)
