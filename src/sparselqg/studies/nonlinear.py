@@ -934,6 +934,12 @@ def _sensors_line(s: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
+def _own_sensors(s: dict[str, Any]) -> str:
+    """The sensors an agent reads of itself, for a legend: "GPS/odometry", ..."""
+    return "/".join([*(["GPS"] if s["gps"] else []), "odometry",
+                     *(["landmark"] if s["landmarks"] else [])])
+
+
 def overall_usage(setup: SensingSetup, design: NonlinearDesign) -> float:
     """The fraction of (agent, sensor, control step) slots of the experiment's sensors
     that ``design`` reads (a sensor its audit left out counts as never read)."""
@@ -969,9 +975,15 @@ def sensing_events_figure(setup: SensingSetup, result: ILQResult,
     colors = series_colors(len(fleet))
     ncols = min(len(cases), 3)
     nrows = math.ceil(len(cases) / ncols)
+    xlim = _extent(result.x, cases, [v.position[0] for v in fleet])
+    ylim = _extent(result.x, cases, [v.position[1] for v in fleet])
     with matplotlib.rc_context(STYLE):
         width = PAGE_WIDTH_IN / ncols
-        fig = Figure(figsize=(PAGE_WIDTH_IN, 0.6 + nrows * width), layout="constrained")
+        # panels of equal aspect: each as tall as its data, plus its title and ticks
+        # (a fixed square left too little room for a title above a taller extent)
+        panel = width * (ylim[1] - ylim[0]) / (xlim[1] - xlim[0])
+        fig = Figure(figsize=(PAGE_WIDTH_IN, 0.6 + nrows * (panel + 0.3)),
+                     layout="constrained")
         axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False).ravel()
         for ax in axes[len(cases):]:
             ax.set_visible(False)
@@ -996,14 +1008,16 @@ def sensing_events_figure(setup: SensingSetup, result: ILQResult,
                          f"{overall_usage(setup, case.design):.2f}")
             ax.set_aspect("equal", adjustable="box")
             ax.grid(True)
-        axes[0].set_xlim(*_extent(result.x, cases, [v.position[0] for v in fleet]))
-        axes[0].set_ylim(*_extent(result.x, cases, [v.position[1] for v in fleet]))
+        axes[0].set_xlim(*xlim)
+        axes[0].set_ylim(*ylim)
         handles = [Line2D([], [], color=colors[i], label=name)
                    for i, name in enumerate(setup.agent_names)]
         handles += [Line2D([], [], color="0.3", ls="--", lw=0.7, label="nominal"),
                     Line2D([], [], color="0.3", marker="o", ms=2.2, ls="none",
-                           label="own GPS/odometry read"),
-                    Line2D([], [], color="0.3", lw=0.4, label="range–bearing read")]
+                           label=f"own {_own_sensors(setup.settings)} read"),
+                    Line2D([], [], color="0.3", lw=0.4,
+                           label="range–bearing read" if setup.settings["bearings"]
+                           else "range read")]
         fig.legend(handles=handles, loc="outside lower center", ncols=len(handles),
                    frameon=False)
         return finish_figure(fig, stem)
