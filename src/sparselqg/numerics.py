@@ -65,7 +65,7 @@ def mirror_upper(S: np.ndarray) -> np.ndarray:
 
 @functools.cache
 def lapack() -> ModuleType:
-    """:mod:`scipy.linalg.lapack`, imported on first use: importing scipy.linalg
+    """``scipy.linalg.lapack``, imported on first use: importing scipy.linalg
     takes 0.2–0.3 s, which every ``sparselqg`` command paid before reading its
     arguments, and most of the command line's refusals need no LAPACK. Cached, so
     that a call costs tens of nanoseconds (an ``import`` in the caller costs about
