@@ -100,7 +100,7 @@ def consistency_sweep_rollouts(tmp):
     return consistency_sweep(lambda scale: made, [1.0], 0)
 
 
-def audit_with(design_at=None, sensing=None, rollouts=400, seed=0):
+def audit_with(design_at=None, sensing=None, rollouts=1000, seed=0):
     """audit_sensors on the one-player game's GPS design (``design_at``, ``sensing``,
     ``rollouts``, ``seed`` replaced where given)."""
     def call(tmp):
@@ -239,7 +239,13 @@ CASES = [
          audit_with(sensing=[]), SparseLQGError,
          "audit_sensors needs a NonlinearObservations, got list"),
     Case("nonlinear-api-audit-rollouts", "audit_sensors", "rollouts = 0",
-         audit_with(rollouts=0), SparseLQGError, "rollouts must be a positive integer, got 0"),
+         audit_with(rollouts=0), SparseLQGError,
+         "audit_sensors: rollouts must be a positive integer, got 0"),
+    Case("nonlinear-api-audit-few", "audit_sensors", "rollouts = 400 (too few to pass anything)",
+         audit_with(rollouts=400), SparseLQGError,
+         "audit_sensors: rollouts must be at least 459, so that a design none of whose "
+         "rollouts is outlying can pass (the 99% bound on a share of 0 of them is then below "
+         "1%), got 400"),
     Case("nonlinear-api-audit-seed", "audit_sensors", "a Generator for the seed",
          audit_with(seed=np.random.default_rng(0)), SparseLQGError,
          "audit_sensors: seed must be an integer (every design plays the same rollouts), "

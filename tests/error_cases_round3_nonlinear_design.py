@@ -67,6 +67,11 @@ CASES = [
          'linearization="second_order"', design_with(linearization="second_order"),
          SparseLQGError, "linearization must be one of ['audited', 'iterated', "
          "'statistical', 'first_order'], got 'second_order'"),
+    Case("nonlinear-design-audit-rollouts", "design_about_nominal", "audit_rollouts=100",
+         design_with(audit_rollouts=100), SparseLQGError,
+         "design_about_nominal: audit_rollouts must be at least 459, so that a design none of "
+         "whose rollouts is outlying can pass (the 99% bound on a share of 0 of them is then "
+         "below 1%), got 100"),
     Case("nonlinear-statistical-spreads", "NonlinearObservations.linearize_statistically",
          "one spread for two agents", spreads(1), DimensionError,
          "spreads has 1 entries, expected one per agent (2)"),

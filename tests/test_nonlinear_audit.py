@@ -16,9 +16,12 @@ import sparselqg as sl  # noqa: E402
 from sparselqg.errors import ScenarioWarning  # noqa: E402
 from sparselqg.nonlinear import audit_sensors, consistency, design_about_nominal  # noqa: E402
 from sparselqg.nonlinear.audit import (  # noqa: E402
+    AUDIT_CONFIDENCE,
+    AUDIT_ROLLOUTS,
     HONEST_ABOVE,
     HONEST_OUTLYING,
     AuditTrial,
+    outlying_bound,
     without,
 )
 from sparselqg.nonlinear.closed_loop import OUTLYING_PROBABILITY, monte_carlo  # noqa: E402
@@ -26,7 +29,7 @@ from sparselqg.nonlinear.estimation import nonlinear_sensors  # noqa: E402
 from test_nonlinear_closed_loop import range_only, robots  # noqa: E402
 
 
-def audit_at(noise, lam, rollouts=400):
+def audit_at(noise, lam, rollouts=AUDIT_ROLLOUTS):
     game, nl = robots(noise)
 
     def design_at(sensing):
@@ -45,16 +48,23 @@ def test_without_leaves_out_one_sensor_of_one_agent():
 
 
 def test_only_over_confidence_fails_the_check():
-    """An agent fails where too many of its rollouts are outlying or its average NEES is
-    above the tolerance at too many steps; a conservative design (average NEES under
-    0.8 n: few steps within, none above) passes."""
+    """An agent fails where its outlying share may be above 1 % (the share's 99 % upper
+    confidence bound is: of 2,000 rollouts, 10 or more outlying) or its average NEES is
+    above the tolerance at more than 10 % of its steps; a conservative design (average
+    NEES under 0.8 n: few steps within, none above) passes."""
     def trial(outlying, above, within=(1.0, 1.0)):
         return AuditTrial((), np.array(outlying), np.array(within), np.array(above),
-                          np.zeros(2), 1.0)
+                          np.zeros(2), 1.0, 2000)
     assert trial([0.0, 0.0], [0.0, 0.0], within=(0.3, 0.5)).honest
-    assert trial([HONEST_OUTLYING, 0.0], [HONEST_ABOVE, 0.0]).honest
-    assert not trial([0.0, 1.5 * HONEST_OUTLYING], [0.0, 0.0]).honest
+    assert trial([9 / 2000, 0.0], [HONEST_ABOVE, 0.0]).honest
+    assert not trial([0.0, 10 / 2000], [0.0, 0.0]).honest
     assert not trial([0.0, 0.0], [1.5 * HONEST_ABOVE, 0.0]).honest
+    # the bound against scipy's binomial: a rate at the bound makes what was seen or less
+    # happen with probability 1 - confidence
+    from scipy.stats import binom
+    bound = outlying_bound([9 / 2000], 2000)[0]
+    assert binom.cdf(9, 2000, bound) == pytest.approx(1 - AUDIT_CONFIDENCE, rel=1e-6)
+    assert HONEST_OUTLYING > bound > 9 / 2000
 
 
 def wrong_side(mc, check):

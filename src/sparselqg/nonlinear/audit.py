@@ -14,13 +14,16 @@ that would tell the sides apart never comes.
 time, each nonlinear sensor of an agent whose errors the design does not describe, redesigns
 without it (the group lasso then reads the others), plays the same rollouts (common
 random numbers, so the comparison is not the noise's), and keeps the leaving-out that
-makes the worst agent's share of outlying rollouts smallest; it repeats until every
+leaves the fewest agents over-confident, then the fewest rollouts outlying; it repeats until every
 agent's check holds or no leaving-out helps. Every design it tried is in the answer,
 with its consistency and costs, so the price of honesty is plain.
 
 The check is on over-confidence only (:attr:`AuditTrial.honest`): an agent fails where
-more than :data:`HONEST_OUTLYING` of its rollouts are outlying, or its average NEES is
-above the tolerance (1.25 n) at more than :data:`HONEST_ABOVE` of its steps. A design
+its share of outlying rollouts may be above :data:`HONEST_OUTLYING` (the one-sided
+:data:`AUDIT_CONFIDENCE` upper confidence bound of the share, Clopper–Pearson's, is
+above it: a margin for the audit's own sampling error, so that a design it passes meets
+the target on other rollouts), or its average NEES is above the tolerance (1.25 n) at
+more than :data:`HONEST_ABOVE` of its steps. A design
 that is a little conservative (its average NEES under 0.8 n at some steps, as the
 formation's at three times its noise) misleads no one who sizes a budget by it, and
 leaving out a sensor would not cure it. The Monte Carlo is the step-by-step engine's
@@ -37,7 +40,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import SparseLQGError
 from ..simulate.play import check_count
@@ -46,21 +49,41 @@ from .estimation import NonlinearDesign, nonlinear_sensors
 from .sensors import NonlinearObservations
 
 __all__ = ["audit_sensors", "audit_design", "SensorAudit", "AuditTrial", "without",
-           "HONEST_OUTLYING", "HONEST_ABOVE", "AUDIT_ROLLOUTS"]
+           "check_audit_rollouts",
+           "HONEST_OUTLYING", "AUDIT_CONFIDENCE", "HONEST_ABOVE", "AUDIT_ROLLOUTS",
+           "outlying_bound"]
 
 #: The largest share of an agent's rollouts that may be outlying (NEES beyond the χ²_n
 #: quantile :data:`~sparselqg.nonlinear.closed_loop.OUTLYING_PROBABILITY` at some step)
 #: in an honest design.
 HONEST_OUTLYING = 0.01
 
+#: The confidence with which the audit holds an agent's outlying share to
+#: :data:`HONEST_OUTLYING`. At :data:`AUDIT_ROLLOUTS` rollouts it passes at most 9
+#: outlying of 2,000: a design whose rate is 0.9 % passes 1.5 times in 100 and one whose
+#: rate is 0.25 % (the formation's largest) fails 3 times in 100. A plain 1 % check of
+#: 400 rollouts passed a design whose rate is 1.5 % 28 times in 100.
+AUDIT_CONFIDENCE = 0.99
+
 #: The largest fraction of an agent's steps whose average NEES lies above the upper end
 #: of :data:`~sparselqg.nonlinear.closed_loop.NEES_TOLERANCE` times n in an honest design
 #: (the issue's consistency target asks 90 % of the steps within the tolerance).
 HONEST_ABOVE = 0.1
 
-#: The rollouts an audit plays for each design: 400 resolves a share of 1 % by four
-#: rollouts.
-AUDIT_ROLLOUTS = 400
+#: The rollouts an audit plays for each design (step by step: about 0.9 s on the
+#: formation, T = 60, n = 12).
+AUDIT_ROLLOUTS = 2000
+
+
+def outlying_bound(share: ArrayLike, rollouts: int,
+                   confidence: float = AUDIT_CONFIDENCE) -> NDArray[np.float64]:
+    """The one-sided upper confidence bound (Clopper–Pearson) of a rate of which
+    ``share`` of ``rollouts`` draws were seen."""
+    from scipy.stats import beta
+    seen = np.rint(np.asarray(share, dtype=float) * rollouts)
+    return np.where(seen >= rollouts, 1.0,
+                    beta.ppf(confidence, seen + 1, np.maximum(rollouts - seen, 1)))
+
 
 
 @dataclass(frozen=True)
@@ -76,6 +99,8 @@ class AuditTrial:
         average NEES is within the tolerance and above it.
     mean_cost : (N,) ndarray
         Each player's mean cost over the rollouts.
+    rollouts : int
+        The rollouts played.
     usage : float
         The design's overall sensor usage.
     """
@@ -86,11 +111,13 @@ class AuditTrial:
     above: NDArray[np.float64]
     mean_cost: NDArray[np.float64]
     usage: float
+    rollouts: int
 
     @property
     def honest(self) -> bool:
-        """No agent over-confident: at most :data:`HONEST_OUTLYING` of its rollouts
-        outlying and at most :data:`HONEST_ABOVE` of its steps above the tolerance."""
+        """No agent over-confident: its outlying share's upper confidence bound
+        (:func:`outlying_bound`) at most :data:`HONEST_OUTLYING` and at most
+        :data:`HONEST_ABOVE` of its steps above the tolerance."""
         return not _failing(self)
 
 
@@ -134,6 +161,19 @@ class SensorAudit:
                 f"{len(self.trials)} designs played)")
 
 
+def check_audit_rollouts(rollouts: int, what: str) -> int:
+    """``rollouts`` (named ``what`` in the error) if an audit of so many can pass a
+    design: the bound on a share of none of them outlying below :data:`HONEST_OUTLYING`."""
+    rollouts = check_count(what, rollouts)
+    if outlying_bound(0.0, rollouts) > HONEST_OUTLYING:
+        fewest = int(np.ceil(np.log(1 - AUDIT_CONFIDENCE) / np.log(1 - HONEST_OUTLYING)))
+        raise SparseLQGError(f"{what} must be at least {fewest}, so that a design none of "
+                             f"whose rollouts is outlying can pass (the "
+                             f"{AUDIT_CONFIDENCE:.0%} bound on a share of 0 of them is then "
+                             f"below {HONEST_OUTLYING:.0%}), got {rollouts}")
+    return rollouts
+
+
 def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
                   sensing: NonlinearObservations, rollouts: int = AUDIT_ROLLOUTS,
                   seed: int = 0) -> SensorAudit:
@@ -148,8 +188,8 @@ def audit_sensors(design_at: Callable[[NonlinearObservations], NonlinearDesign],
     sensing : NonlinearObservations
         Every agent's sensors; an agent keeps at least one.
     rollouts : int
-        The rollouts of each design's Monte Carlo (400 resolves a share of 1 % by
-        four rollouts); every design plays the same ones (``seed``).
+        The rollouts of each design's Monte Carlo (:data:`AUDIT_ROLLOUTS`); every
+        design plays the same ones (``seed``).
     seed : int
         The rollouts' seed (an integer, so that every design plays the same ones).
 
@@ -170,7 +210,7 @@ def audit_design(first: NonlinearDesign,
                  rollouts: int = AUDIT_ROLLOUTS, seed: int = 0) -> SensorAudit:
     """:func:`audit_sensors` from a design already made, ``first`` (``design_at`` of its
     sensors), which the audit does not make again."""
-    rollouts = check_count("rollouts", rollouts)
+    rollouts = check_audit_rollouts(rollouts, "audit_sensors: rollouts")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         # a Generator would give every design other rollouts: no common random numbers
         raise SparseLQGError(f"audit_sensors: seed must be an integer (every design plays "
@@ -183,7 +223,7 @@ def audit_design(first: NonlinearDesign,
         nees = check.nees / check.dof
         trial = AuditTrial(left_out, check.outlying, check.within,
                            (nees > NEES_TOLERANCE[1]).mean(axis=1), mc.mean_cost,
-                           design.design.overall_usage())
+                           design.design.overall_usage(), rollouts)
         return trial, design, check
 
     best, design, check = play(first, ())
@@ -226,11 +266,14 @@ def without(sensing: NonlinearObservations, agent: int, name: str) -> NonlinearO
 
 def _failing(trial: AuditTrial) -> list[int]:
     """The agents that the design is over-confident of (:attr:`AuditTrial.honest`)."""
+    bound = outlying_bound(trial.outlying, trial.rollouts)
     return [i for i in range(trial.outlying.size)
-            if trial.outlying[i] > HONEST_OUTLYING or trial.above[i] > HONEST_ABOVE]
+            if bound[i] > HONEST_OUTLYING or trial.above[i] > HONEST_ABOVE]
 
 
-def _rank(trial: AuditTrial) -> tuple[float, float]:
-    """Smaller is more honest: the worst agent's outlying share, then the largest
-    fraction of steps above the tolerance."""
-    return float(trial.outlying.max()), float(trial.above.max())
+def _rank(trial: AuditTrial) -> tuple[int, float, float]:
+    """Smaller is more honest: the agents over-confident, then the outlying shares and
+    the fractions of steps above the tolerance, summed over the agents (where two agents
+    fail alike, leaving out one's sensor helps that one only, which the worst agent's
+    share alone would not see)."""
+    return len(_failing(trial)), float(trial.outlying.sum()), float(trial.above.sum())

@@ -8,8 +8,8 @@ but a read that pins a circle, not a point (a range between two robots, where no
 else reads the bearing), can leave an agent's estimate on the wrong side of the other
 robot, every read agreeing, and no covariance describes that. Nothing local to the
 design tells such a read from a range–bearing's (docs/nonlinear_estimation.md); its
-Monte Carlo does. The audit plays a few hundred rollouts of the design (the step-by-step
-engine: a fraction of a second on the formation, nothing compiled per design) and only
+Monte Carlo does. The audit plays 2,000 rollouts of the design (the step-by-step
+engine: 0.6–2 s on the formation, nothing compiled per design) and only
 where a design it made is over-confident redesigns without the sensors it blames, with a
 warning naming them. A design none of whose sensors is nonlinear over its spread is not
 played at all (nothing could be left out): a linear game in nonlinear form still gives
@@ -25,7 +25,7 @@ from typing import Any, Literal
 from numpy.typing import ArrayLike
 
 from ..errors import ScenarioWarning, SparseLQGError
-from .audit import AUDIT_ROLLOUTS, SensorAudit, audit_design
+from .audit import AUDIT_ROLLOUTS, SensorAudit, audit_design, check_audit_rollouts
 from .estimation import LINEARIZED, NonlinearDesign, linearized_design, nonlinear_sensors
 from .game import NonlinearGame
 from .ilq import ILQResult
@@ -65,8 +65,8 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
         needs it (its Monte Carlo plays the game).
     linearization : {"audited", "iterated", "statistical", "first_order"}
         ``"audited"`` (the default): the iterated design, played over
-        ``audit_rollouts`` rollouts (seed 0) and, where that finds it over-confident of
-        an agent, made again without the nonlinear sensors that cause it
+        ``audit_rollouts`` rollouts (seed 0) and, where that finds it may be
+        over-confident of an agent, made again without the nonlinear sensors that cause it
         (:func:`~sparselqg.nonlinear.audit.audit_design`; a :class:`ScenarioWarning`
         names each one left out, and ``left_out`` holds them). Without ``game`` it is
         the iterated design, with a warning where a sensor is nonlinear. The others
@@ -89,6 +89,7 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
                              f"{linearization!r}")
     if linearization != "audited":
         return design_at(sensing, linearization)
+    check_audit_rollouts(audit_rollouts, "design_about_nominal: audit_rollouts")
     first = design_at(sensing)
     if not any(nonlinear_sensors(first.observations, first.sensing, i).any()
                for i in range(first.n_agents)):
