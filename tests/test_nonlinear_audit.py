@@ -29,16 +29,6 @@ from sparselqg.nonlinear.estimation import nonlinear_sensors  # noqa: E402
 from test_nonlinear_closed_loop import range_only, robots  # noqa: E402
 
 
-def audit_at(noise, lam, rollouts=AUDIT_ROLLOUTS):
-    game, nl = robots(noise)
-
-    def design_at(sensing):
-        return design_about_nominal(nl.result, sensing, nl.prior_cov, game=game,
-                                    regularization=sl.ConstantRegularization(lam),
-                                    linearization="iterated")
-    return design_at, audit_sensors(design_at, range_only(), rollouts, seed=1)
-
-
 def test_without_leaves_out_one_sensor_of_one_agent():
     sensing = range_only()
     fewer = without(sensing, 1, "other")
@@ -85,15 +75,27 @@ def wrong_side(mc, check):
     return found, total
 
 
+@pytest.fixture(scope="module")
+def range_only_audit():
+    """The range-only robots at twice the tests' noise, every sensor read (λ = 0): the
+    iterated design and :func:`audit_sensors` of it on the default design's rollouts
+    (seed 0), shared by the tests of the audit and of the default design."""
+    game, nl = robots(2.0)
+
+    def design_at(sensing):
+        return design_about_nominal(nl.result, sensing, nl.prior_cov, game=game,
+                                    regularization=sl.ConstantRegularization(0.0),
+                                    linearization="iterated")
+    return game, nl, design_at, audit_sensors(design_at, range_only(), AUDIT_ROLLOUTS, seed=0)
+
+
 @pytest.mark.slow
-def test_the_audit_leaves_out_the_range_between_range_only_robots():
-    """λ = 0.005 (about a quarter of the reads): the iterated design leaves 2.75-3.75 %
-    of the rollouts outlying and the average NEES within [0.8 n, 1.25 n] at 65-81 % of
-    the steps, most outlying rollouts an estimate on the wrong side of the other robot.
-    Leaving out both robots' range to each other, and only that, gives on other rollouts
-    (400: one outlying rollout is 0.25 %) every step within and at most 1 % outlying, at
-    less than 1 % more cost."""
-    design_at, audit = audit_at(2.0, 0.005)
+def test_the_audit_leaves_out_the_range_between_range_only_robots(range_only_audit):
+    """The iterated design leaves 2-4.5 % of an agent's rollouts outlying, most of them
+    an estimate on the wrong side of the other robot. Leaving out both robots' range to
+    each other, and only that, gives on other rollouts (400: one outlying rollout is
+    0.25 %) every step within and at most 1 % outlying, at less than 1 % more cost."""
+    _, _, design_at, audit = range_only_audit
     first = audit.trials[0]
     assert first.left_out == () and first.outlying.max() > 0.02 and not first.honest
     assert set(audit.left_out) == {(0, "other"), (1, "other")}, audit
@@ -114,40 +116,26 @@ def test_the_audit_leaves_out_the_range_between_range_only_robots():
 
 
 @pytest.mark.slow
-def test_a_consistent_design_keeps_every_sensor():
-    """Half the tests' noise, every sensor read: the design holds, nothing is left out,
-    and the nonlinear sensors are the ranges (the odometry is linear)."""
-    _, audit = audit_at(0.5, 0.0)
-    assert audit.left_out == () and audit.honest and len(audit.trials) == 1
-    assert audit.design.design.overall_usage() == 1.0
-    for i in range(2):
-        found = nonlinear_sensors(audit.design.observations, audit.design.sensing, i)
-        assert [name for name, f in zip(audit.sensing.names[i], found, strict=True) if f] == [
-            "landmark 0", "landmark 1", "other"]
-
-
-@pytest.mark.slow
-def test_the_default_design_leaves_out_the_range_between_range_only_robots():
-    """Every sensor read (λ = 0): the iterated design leaves 2-4.5 % of an agent's
-    rollouts outlying (over-confident); the default design, audited, warns that it left
-    out both robots' range to each other and, on other rollouts than the audit's (400:
-    one outlying rollout is 0.25 %), holds: every step within [0.8 n, 1.25 n] and at
-    most 1 % outlying. Its reads line up with the sensors asked for, the range never
-    read."""
-    game, nl = robots(2.0)
+def test_the_default_design_is_that_audit(range_only_audit):
+    """design_about_nominal without linearization= warns that it left out both robots'
+    range to each other and is the audit's design, gains bit for bit; on other rollouts
+    (400) the iterated design is over-confident and it is not: every step within
+    [0.8 n, 1.25 n], at most 1 % outlying. Its reads line up with the sensors asked
+    for, the range never read."""
+    game, nl, design_at, audit = range_only_audit
     sensing = range_only()
-    kwargs = dict(game=game, regularization=sl.ConstantRegularization(0.0))
     with pytest.warns(ScenarioWarning, match=r"the audit left out agent \d's 'other', agent "
                       r"\d's 'other'"):
-        audited = design_about_nominal(nl.result, sensing, nl.prior_cov, **kwargs)
-    assert audited.linearization == "audited"
-    assert set(audited.left_out) == {(0, "other"), (1, "other")}
+        audited = design_about_nominal(nl.result, sensing, nl.prior_cov, game=game,
+                                       regularization=sl.ConstantRegularization(0.0))
+    assert audited.linearization == "audited" and audited.left_out == audit.left_out
+    for i in range(2):
+        np.testing.assert_array_equal(audited.design.K[i], audit.design.design.K[i])
     assert all("other" not in names for names in audited.sensing.names)
     used = audited.used_on(sensing.names)
     for i in range(2):
         assert used[i].shape == (31, 4) and not used[i][:, 2].any() and used[i][:, [0, 1, 3]].all()
-    iterated = design_about_nominal(nl.result, sensing, nl.prior_cov, linearization="iterated",
-                                    **kwargs)
+    iterated = design_at(sensing)
     before = consistency(iterated, monte_carlo(iterated, 400, seed=8))
     after = consistency(audited, monte_carlo(audited, 400, seed=8))
     assert before.outlying.max() > 1.5 * HONEST_OUTLYING, before.outlying
@@ -157,14 +145,19 @@ def test_the_default_design_leaves_out_the_range_between_range_only_robots():
 
 @pytest.mark.slow
 def test_the_default_design_of_a_consistent_one_leaves_nothing_out(recwarn):
-    """Half the tests' noise: the audit plays the design, finds it holds, and returns it
-    unchanged but for its name (no warning of a sensor left out)."""
+    """Half the tests' noise, every sensor read: the audit plays the design, finds it
+    holds, and returns it unchanged but for its name (no warning of a sensor left out);
+    its nonlinear sensors are the ranges (the odometry is linear)."""
     game, nl = robots(0.5)
     kwargs = dict(game=game, regularization=sl.ConstantRegularization(0.0))
     audited = design_about_nominal(nl.result, range_only(), nl.prior_cov, **kwargs)
     iterated = design_about_nominal(nl.result, range_only(), nl.prior_cov,
                                     linearization="iterated", **kwargs)
     assert audited.left_out == () and audited.linearization == "audited"
+    assert audited.design.overall_usage() == 1.0
     assert not [w for w in recwarn if "left out" in str(w.message)]
     for i in range(2):
         np.testing.assert_array_equal(audited.design.K[i], iterated.design.K[i])
+        found = nonlinear_sensors(audited.observations, audited.sensing, i)
+        assert [name for name, f in zip(audited.sensing.names[i], found, strict=True) if f] == [
+            "landmark 0", "landmark 1", "other"]
