@@ -195,29 +195,10 @@ def linearized_design(result: ILQResult, sensing: NonlinearObservations,
                                              "first_order"] = "iterated",
                       **design_estimator_kwargs: Any) -> NonlinearDesign:
     """Design every agent's sparse estimator about ``result``'s nominal, with its sensors
-    linearised as ``linearization`` says (:func:`sparselqg.nonlinear.design_about_nominal`
-    is the user's entry point: it adds the audited design, its default).
-
-    Parameters
-    ----------
-    result : ILQResult
-        :func:`~sparselqg.nonlinear.solve_ilq_game`'s answer (a warning where it did
-        not converge: its nominal is then no equilibrium).
-    sensing : NonlinearObservations
-        One list of sensors per player.
-    prior_cov : (n, n) array_like
-        The covariance of x_0 about the nominal's x̄_0.
-    game : NonlinearGame, optional
-        The game ``result`` solved, kept as ``nonlinear_game`` for the closed loop
-        (its sizes and W must be those of ``result.lq_game``).
-    linearization : {"iterated", "statistical", "first_order"}
-        The design (module docstring): the statistical one's decisions with refitted
-        gains and an iterated update online, the sensors linearised statistically over
-        the agents' spreads, or their Jacobians at the nominal.
-    regularization, **design_estimator_kwargs
-        Passed to :func:`sparselqg.design_estimator` (``r_th``, ``solver``,
-        ``engine``, ``penalty``, ``propagation``, ``store``, ``sensor_costs``, ...).
-    """
+    linearised as ``linearization`` says: ``"iterated"``, ``"statistical"`` or
+    ``"first_order"`` (module docstring). The parameters are
+    :func:`sparselqg.nonlinear.design_about_nominal`'s, the user's entry point, which
+    adds the audited design (its default) and checks them here."""
     if not isinstance(result, ILQResult):
         raise SparseLQGError("design_about_nominal needs an ILQResult (from solve_ilq_game), "
                              f"got {type(result).__name__}")
