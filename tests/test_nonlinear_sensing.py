@@ -448,3 +448,18 @@ def test_a_step_index_beyond_int64_is_refused_naming_it():
         sensing.check_point(np.ones(4), t=10**30)
     with pytest.raises(SparseLQGError, match="linearize: start must be a non-negative integer"):
         sensing.linearize(np.ones((3, 4)), start=-1)
+
+
+def test_sensing_with_the_same_sensors_shares_their_compiled_functions(robots):
+    """A NonlinearObservations of the same Sensor objects (an audit's candidate, a sweep's
+    task) reuses each agent's compiled functions, and one that differs in agent 1's
+    sensors only recompiles agent 1's: JAX compiles once per function object."""
+    again = NonlinearObservations(robots.sensors)
+    fewer = NonlinearObservations([robots.sensors[0], robots.sensors[1][:1]])
+    for k in ("measure", "jacobian", "innovation"):
+        assert getattr(again.kernels, k)[0] is getattr(robots.kernels, k)[0]
+        assert getattr(again.kernels, k)[1] is getattr(robots.kernels, k)[1]
+        assert getattr(fewer.kernels, k)[0] is getattr(robots.kernels, k)[0]
+        assert getattr(fewer.kernels, k)[1] is not getattr(robots.kernels, k)[1]
+    x = np.random.default_rng(3).uniform(-3, 3, size=(4, 8))
+    np.testing.assert_array_equal(fewer.measure(1, x, 0), robots.measure(1, x, 0)[:, :2])

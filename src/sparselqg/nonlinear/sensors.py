@@ -30,7 +30,6 @@ from functools import cached_property, lru_cache, partial
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._checks import as_float_array, check_matrix_covariance, is_integer, offsets
@@ -253,23 +252,55 @@ def linear(C: ArrayLike, noise: Any, name: str = "linear") -> Sensor:
 class _Kernels:
     """Every agent's stacked h and its compiled batched functions (inputs with a
     leading batch axis, one step index per row); ``sensors``, each sensor's h
-    compiled alone (:meth:`NonlinearObservations.check_point`'s)."""
+    compiled alone (:meth:`NonlinearObservations.check_point`'s). An agent's are
+    shared by every NonlinearObservations that gives it the same sensors' functions
+    and angle rows (:func:`_agent_kernels`), so that sensing that differs in one
+    agent's sensors (an audit's candidates, a sweep's tasks) compiles only that
+    agent's."""
 
     def __init__(self, sensing: NonlinearObservations):
-        jax, _ = require_jax()
-        self.sensors = [tuple(jax.jit(s.h) for s in own) for own in sensing.sensors]
-        self.h, self.residual = [], []
-        self.measure, self.jacobian, self.innovation = [], [], []
-        for i, sensors in enumerate(sensing.sensors):
-            h = _stacked([s.h for s in sensors])
-            mask = np.zeros(sum(s.size for s in sensors), dtype=bool)
-            mask[list(sensing.angle_rows(i))] = True
-            residual = _residual(h, mask)
-            self.h.append(h)
-            self.residual.append(residual)
-            self.measure.append(jax.jit(jax.vmap(h)))
-            self.jacobian.append(jax.jit(jax.vmap(jax.jacfwd(h))))
-            self.innovation.append(jax.jit(jax.vmap(residual)))
+        self.sensors = [tuple(_jitted(s.h) for s in own) for own in sensing.sensors]
+        agents = [_agent_kernels(tuple(s.h for s in own), sum(s.size for s in own),
+                                 sensing.angle_rows(i))
+                  for i, own in enumerate(sensing.sensors)]
+        self.h = [a.h for a in agents]
+        self.residual = [a.residual for a in agents]
+        self.measure = [a.measure for a in agents]
+        self.jacobian = [a.jacobian for a in agents]
+        self.innovation = [a.innovation for a in agents]
+
+
+@dataclass(frozen=True)
+class _AgentKernels:
+    """One agent's stacked h, its innovation and their compiled batched forms."""
+
+    h: Callable[[Any, Any], Any]
+    residual: Callable[[Any, Any, Any], Any]
+    measure: Callable[..., Any]
+    jacobian: Callable[..., Any]
+    innovation: Callable[..., Any]
+
+
+@lru_cache(maxsize=64)
+def _agent_kernels(functions: tuple[Callable[[Any, Any], Any], ...], size: int,
+                   angle_rows: tuple[int, ...]) -> _AgentKernels:
+    """The kernels of an agent whose sensors' functions are ``functions`` (by
+    identity), stacking ``size`` rows of which ``angle_rows`` are angles: JAX compiles
+    once per function object, so one stacked h per agent's sensors compiles once."""
+    jax, _ = require_jax()
+    h = _stacked(functions)
+    mask = np.zeros(size, dtype=bool)
+    mask[list(angle_rows)] = True
+    residual = _residual(h, mask)
+    return _AgentKernels(h, residual, jax.jit(jax.vmap(h)), jax.jit(jax.vmap(jax.jacfwd(h))),
+                         jax.jit(jax.vmap(residual)))
+
+
+@lru_cache(maxsize=256)
+def _jitted(function: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
+    """``jax.jit(function)``, once per function."""
+    jax, _ = require_jax()
+    return jax.jit(function)
 
 
 def _stacked(functions: Sequence[Callable[..., Any]]) -> Callable[[Any, Any], Any]:
@@ -357,7 +388,9 @@ class NonlinearObservations:
 
     def noise(self, i: int) -> np.ndarray:
         """V^i, (p_i, p_i): the sensors' noise covariances on the diagonal blocks."""
-        return scipy.linalg.block_diag(*(s.noise for s in self.sensors[i]))
+        from scipy.linalg import block_diag  # on first use: numerics.lapack says why
+
+        return block_diag(*(s.noise for s in self.sensors[i]))
 
     def with_noise_scaled(self, scale: float) -> NonlinearObservations:
         """The same sensors with every noise covariance times ``scale``² (standard
