@@ -268,6 +268,13 @@ lambdas = [0.1]
 '''
 
 CLI_CASES = [
+    CliCase("cli-nonlinear-audit-rollouts", "[sensing] audit_rollouts = 100",
+            ("run", "u.toml", "--out", "out"),
+            "sparselqg: error: u.toml: 'sensing.audit_rollouts' must be at least 459, so that a "
+            "design none of whose rollouts is outlying can pass (the 99% bound on a share of 0 "
+            "of them is then below 1%), got 100",
+            setup=write("u.toml", RANGE_ONLY_SENSING.replace(
+                "landmarks = [[0.0, 5.0], [1.0]]", "audit_rollouts = 100"))),
     CliCase("cli-nonlinear-landmark", "[sensing] a landmark of one number",
             ("run", "u.toml", "--out", "out"),
             "sparselqg: error: u.toml: 'sensing.landmarks[1]' must be a position [x, y] of two "

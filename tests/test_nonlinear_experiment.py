@@ -35,7 +35,8 @@ def small(name: str, **sensing) -> dict:
     """A scenario file of scenarios/, shortened to run in seconds."""
     document = tomllib.loads((SCENARIOS / name).read_text())
     document["nonlinear"]["horizon"] = 12
-    document["sensing"].update(rollouts=40, sweep_rollouts=20, peer_rollouts=3, **sensing)
+    document["sensing"].update(rollouts=40, sweep_rollouts=20, peer_rollouts=3,
+                               audit_rollouts=1000, **sensing)
     return document
 
 

@@ -44,7 +44,7 @@ linearization = ["statistical", "first_order"]
 """
 COLUMNS = ["linearization", "seed", "sensor_usage", "mean_cost_R1", "mean_cost_R2",
            "mean_cost_R3", "mean_cost", "nees_within", "nees_in_band", "mean_nees_over_n",
-           "outlying_rollouts", "mean_trace_Sigma_post"]
+           "outlying_rollouts", "mean_trace_Sigma_post", "sensors_left_out"]
 
 
 def write_sweep(folder: Path, text: str = SWEEP) -> Path:

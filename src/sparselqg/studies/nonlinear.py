@@ -157,7 +157,7 @@ SENSING_SCHEMA: Schema = {"gps_sigma": NUMBER, "odometry_sigma": NUMBER, "range_
                   "lambdas": list, "adaptive": dict, "rollouts": int, "seed": int,
                   "r_th": NUMBER, "penalty": str, "noise_scales": list, "sweep_rollouts": int,
                   "agent_names": list, "peer_rollouts": int, "gps": bool, "bearings": bool,
-                  "landmarks": list}
+                  "landmarks": list, "audit_rollouts": int}
 #: Standard deviations per kind of vehicle state component.
 STD_SCHEMA: Schema = {"position": NUMBER, "heading": NUMBER, "speed": NUMBER, "other": NUMBER}
 SENSING_DEFAULTS: dict[str, Any] = dict(
@@ -166,7 +166,7 @@ SENSING_DEFAULTS: dict[str, Any] = dict(
     prior_std=dict(position=0.5, heading=0.05, speed=0.1, other=0.02),
     lambdas=[0.0, 0.01, 0.1, 1.0], adaptive=None, rollouts=500, seed=0, r_th=0.5,
     penalty="paper", noise_scales=[], sweep_rollouts=200, agent_names=None, peer_rollouts=100,
-    gps=True, bearings=True, landmarks=[])
+    gps=True, bearings=True, landmarks=[], audit_rollouts=2000)
 #: The agents' names in figures and sensor names, per scenario.
 AGENT_NAMES = {"unicycle-formation": ("R1", "R2", "R3"),
                "intersection": ("car 1", "car 2", "pedestrian")}
@@ -284,6 +284,11 @@ def _checked_settings(table: dict[str, Any]) -> dict[str, Any]:
     for key in ("rollouts", "sweep_rollouts"):
         if settings[key] < 2:
             raise ScenarioError(f"'sensing.{key}' must be at least 2, got {settings[key]!r}")
+    from ..nonlinear.audit import check_audit_rollouts
+    try:
+        check_audit_rollouts(settings["audit_rollouts"], "'sensing.audit_rollouts'")
+    except SparseLQGError as exc:
+        raise ScenarioError(str(exc)) from None
     if settings["peer_rollouts"] == 1 or settings["peer_rollouts"] < 0:
         raise ScenarioError("'sensing.peer_rollouts' must be 0 (no peers) or at least 2, got "
                             f"{settings['peer_rollouts']!r}")
@@ -359,7 +364,8 @@ def _design(setup: SensingSetup, result: ILQResult, regularization: CaseRegulari
                                     regularization=regularization, game=setup.game,
                                     r_th=setup.settings["r_th"],
                                     penalty=setup.settings["penalty"],
-                                    linearization=linearization)
+                                    linearization=linearization,
+                                    audit_rollouts=setup.settings["audit_rollouts"])
 
 
 def with_noise_scaled(setup: SensingSetup, result: ILQResult,

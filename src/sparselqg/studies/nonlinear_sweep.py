@@ -227,7 +227,7 @@ def number_columns(n_players: int) -> list[str]:
     """The numbers of a row, in ``results.csv``'s order (:func:`point_numbers`)."""
     return ["sensor_usage", *(f"mean_cost_R{i + 1}" for i in range(n_players)), "mean_cost",
             "nees_within", "nees_in_band", "mean_nees_over_n", "outlying_rollouts",
-            "mean_trace_Sigma_post"]
+            "mean_trace_Sigma_post", "sensors_left_out"]
 
 
 def point_numbers(point: NonlinearPoint, nominal: ILQResult) -> tuple[str, dict]:
@@ -241,11 +241,13 @@ def point_numbers(point: NonlinearPoint, nominal: ILQResult) -> tuple[str, dict]
     (:attr:`Consistency.overall`: inside its 95 % χ² band, which tightens with the
     rollouts), ``mean_nees_over_n`` (the average NEES over agents and steps, over n),
     ``outlying_rollouts`` (the largest fraction of an agent's rollouts whose NEES
-    passes the χ²_n quantile 1 - 1e-6 at some step) and ``mean_trace_Sigma_post``.
+    passes the χ²_n quantile 1 - 1e-6 at some step), ``mean_trace_Sigma_post`` and
+    ``sensors_left_out`` (how many sensors the default design's audit left out; the
+    usage counts them as never read).
     """
     from ..nonlinear import consistency, design_about_nominal, monte_carlo
     from .metrics import mean_trace_post
-    from .nonlinear import with_noise_scaled
+    from .nonlinear import overall_usage, with_noise_scaled
 
     setup = sensing_setup_of(point)
     regularization, label = regularization_of(point, setup)
@@ -257,16 +259,18 @@ def point_numbers(point: NonlinearPoint, nominal: ILQResult) -> tuple[str, dict]
         design = design_about_nominal(nominal, setup.sensing, setup.prior_cov,
                                       regularization=regularization, game=setup.game,
                                       r_th=point.r_th, solver=point.lasso_solver,
-                                      penalty=point.penalty, linearization=point.linearization)
+                                      penalty=point.penalty, linearization=point.linearization,
+                                      audit_rollouts=setup.settings["audit_rollouts"])
     played = monte_carlo(design, point.rollouts, point.seed)
     check = consistency(design, played)
     costs = played.mean_cost
-    numbers = {"sensor_usage": float(design.design.overall_usage()),
+    numbers = {"sensor_usage": overall_usage(setup, design),
                **{f"mean_cost_R{i + 1}": float(c) for i, c in enumerate(costs)},
                "mean_cost": float(np.sum(costs)),
                "nees_within": float(np.mean(check.within)),
                "nees_in_band": float(check.overall),
                "mean_nees_over_n": float(np.mean(check.nees)) / check.dof,
                "outlying_rollouts": float(np.max(check.outlying)),
-               "mean_trace_Sigma_post": float(np.mean(mean_trace_post(design.design)))}
+               "mean_trace_Sigma_post": float(np.mean(mean_trace_post(design.design))),
+               "sensors_left_out": float(len(design.left_out))}
     return label, numbers

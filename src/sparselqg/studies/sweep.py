@@ -798,7 +798,8 @@ def _record_problem(record: dict, task: SweepTask, sweep: Sweep) -> str | None:
 
 #: The columns of a row that cannot be negative, and what they are.
 NON_NEGATIVE = {"mean_trace_Sigma_post": "a covariance's trace",
-                "mean_nees_over_n": "an average NEES"}
+                "mean_nees_over_n": "an average NEES",
+                "sensors_left_out": "a count of sensors"}
 
 
 def _store_row(out: Path, task: SweepTask, row: dict) -> dict:
