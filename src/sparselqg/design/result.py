@@ -33,10 +33,24 @@ if TYPE_CHECKING:
     from ..observation import Observations
 
 __all__ = ["STORABLE", "BatchGain", "EstimatorDesign", "MADE_FOR", "made_for",
-           "check_made_for", "stamped", "check_store", "finish", "register_writer"]
+           "check_made_for", "stamped", "check_store", "finish", "register_writer",
+           "sensor_usage", "overall_usage"]
 
 #: The per-step arrays a design may keep (``store=``).
 STORABLE = ("K", "K_star", "Sigma_prior", "Sigma_post")
+
+
+def sensor_usage(used: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Each agent's fraction of the T control steps at which each sensor is used, of
+    its (T+1, P_i) reads ``used`` (convention 13: the last step, where no control
+    follows, is not counted)."""
+    return [np.asarray(u)[:-1].mean(axis=0) for u in used]
+
+
+def overall_usage(used: Sequence[np.ndarray]) -> float:
+    """The fraction of (agent, sensor, control step) slots of ``used`` read
+    (convention 13)."""
+    return float(np.concatenate([np.asarray(u)[:-1].ravel() for u in used]).mean())
 
 
 @dataclass(frozen=True)
@@ -125,11 +139,11 @@ class EstimatorDesign:
 
     def sensor_usage(self) -> list[np.ndarray]:
         """Fraction of the T control steps at which each sensor is used (convention 13)."""
-        return [u[:-1].mean(axis=0) for u in self.used]
+        return sensor_usage(self.used)
 
     def overall_usage(self) -> float:
         """The fraction of (agent, sensor, control step) slots used."""
-        return float(np.concatenate([u[:-1].ravel() for u in self.used]).mean())
+        return overall_usage(self.used)
 
     def to_dict(self) -> dict:
         """Every stored field by name (per-agent fields as lists of arrays; a field

@@ -14,8 +14,8 @@ that would tell the sides apart never comes.
 time, each nonlinear sensor of an agent whose errors the design does not describe, redesigns
 without it (the group lasso then reads the others), plays the same rollouts (common
 random numbers, so the comparison is not the noise's), and keeps the leaving-out that
-leaves the fewest agents over-confident, then the fewest rollouts outlying; it repeats until every
-agent's check holds or no leaving-out helps. Every design it tried is in the answer,
+leaves the fewest agents over-confident, then the fewest rollouts outlying; it repeats
+until every agent's check holds or no leaving-out helps. Every design it tried is in the answer,
 with its consistency and costs, so the price of honesty is plain.
 
 The check is on over-confidence only (:attr:`AuditTrial.honest`): an agent fails where
@@ -28,8 +28,9 @@ that is a little conservative (its average NEES under 0.8 n at some steps, as th
 formation's at three times its noise) misleads no one who sizes a budget by it, and
 leaving out a sensor would not cure it. The Monte Carlo is the step-by-step engine's
 (:func:`~sparselqg.nonlinear.closed_loop.monte_carlo` with ``engine="numpy"``): the
-fused engine compiles one program per design, seconds each, where the audit plays a
-few hundred rollouts of several designs; both give the same numbers to round-off.
+fused engine compiles one program per design, seconds each, where the audit plays
+:data:`AUDIT_ROLLOUTS` rollouts of several designs; both give the same numbers to
+round-off.
 
 :func:`sparselqg.nonlinear.design_about_nominal` audits its default design this way.
 """
@@ -83,7 +84,6 @@ def outlying_bound(share: ArrayLike, rollouts: int,
     seen = np.rint(np.asarray(share, dtype=float) * rollouts)
     return np.where(seen >= rollouts, 1.0,
                     beta.ppf(confidence, seen + 1, np.maximum(rollouts - seen, 1)))
-
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import ScenarioWarning, SparseLQGError
 from .audit import AUDIT_ROLLOUTS, SensorAudit, audit_design, check_audit_rollouts
-from .estimation import LINEARIZED, NonlinearDesign, linearized_design, nonlinear_sensors
+from .estimation import LINEARIZED, NonlinearDesign, any_nonlinear, linearized_design
 from .game import NonlinearGame
 from .ilq import ILQResult
 from .sensors import NonlinearObservations
@@ -91,8 +91,7 @@ def design_about_nominal(result: ILQResult, sensing: NonlinearObservations,
         return design_at(sensing, linearization)
     check_audit_rollouts(audit_rollouts, "design_about_nominal: audit_rollouts")
     first = design_at(sensing)
-    if not any(nonlinear_sensors(first.observations, first.sensing, i).any()
-               for i in range(first.n_agents)):
+    if not any_nonlinear(first.observations, first.sensing):
         return replace(first, linearization="audited")
     if game is None:
         warnings.warn("design_about_nominal: the audited design plays the game, and no game= "

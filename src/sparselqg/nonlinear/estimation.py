@@ -77,7 +77,7 @@ from .iterated import IteratedUpdate
 from .sensors import NonlinearObservations
 
 __all__ = ["NonlinearDesign", "linearized_design", "design_gates", "design_iterations",
-           "nonlinear_sensors", "LINEARIZED", "ITERATED", "STATISTICAL_PASSES",
+           "nonlinear_sensors", "any_nonlinear", "LINEARIZED", "ITERATED", "STATISTICAL_PASSES",
            "GATE_PROBABILITY"]
 
 #: The designs :func:`linearized_design` makes (module docstring).
@@ -238,8 +238,7 @@ def linearized_design(result: ILQResult, sensing: NonlinearObservations,
         observations = sensing.linearize_statistically(
             result.x, _spreads(result, observations, made, prior_cov), start=result.start)
         made = design(observations, last=k == passes - 1)
-    if linearization == "iterated" and any(nonlinear_sensors(observations, sensing, i).any()
-                                           for i in range(sensing.n_agents)):
+    if linearization == "iterated" and any_nonlinear(observations, sensing):
         made = _refitted(result, observations, prior_cov, made, design_estimator_kwargs)
     return NonlinearDesign(made, result, sensing, observations, result.lq_game,
                            np.array(prior_cov, dtype=float), np.array(result.x[0]), game,
@@ -340,6 +339,13 @@ def design_iterations(nl_design: NonlinearDesign) -> list[IteratedUpdate | None]
                                       np.asarray(observations.V[i]), steps)
                        if steps.any() else None)
     return updates
+
+
+def any_nonlinear(observations: Observations, sensing: NonlinearObservations) -> bool:
+    """Whether any agent has a sensor the design found nonlinear over its spread
+    (:func:`nonlinear_sensors`)."""
+    return any(nonlinear_sensors(observations, sensing, i).any()
+               for i in range(sensing.n_agents))
 
 
 def nonlinear_sensors(observations: Observations, sensing: NonlinearObservations,

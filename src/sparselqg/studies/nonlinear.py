@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..design.result import overall_usage as share_read
+from ..design.result import sensor_usage
 from ..errors import ScenarioError, ScenarioWarning, SparseLQGError
 from ..regularization import ConstantRegularization, ControlAdaptiveRegularization, number_label
 from .outputs import atomic_write_text, write_json
@@ -408,16 +410,16 @@ def play_case(setup: SensingSetup, result: ILQResult, regularization: CaseRegula
 
 def _case_summary(setup: SensingSetup, case: SensingCase,
                   regularization: CaseRegularization) -> dict[str, Any]:
-    d, mc = case.design.design, case.monte_carlo
     from ..regularization import describe
+    mc = case.monte_carlo
     return {"regularization": describe(regularization), "usage": overall_usage(setup, case.design),
-            "usage_per_sensor": [u[:-1].mean(axis=0).tolist()          # convention 13
-                                 for u in case.design.used_on(setup.sensing.names)],
+            "usage_per_sensor": [u.tolist() for u in sensor_usage(
+                case.design.used_on(setup.sensing.names))],
             "left_out": [list(pair) for pair in case.design.left_out],
             "cost_mean": mc.mean_cost.tolist(), "cost_sem": mc.sem_cost.tolist(),
             "cost_median": np.median(mc.cost, axis=0).tolist(),
             "consistency": case.consistency.summary(), "seconds": case.seconds,
-            "engine": d.engine}
+            "engine": case.design.design.engine}
 
 
 # ----------------------------------------------------------------------------- peers
@@ -940,17 +942,18 @@ def _sensors_line(s: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def _own_sensors(s: dict[str, Any]) -> str:
-    """The sensors an agent reads of itself, for a legend: "GPS/odometry", ..."""
-    return "/".join([*(["GPS"] if s["gps"] else []), "odometry",
-                     *(["landmark"] if s["landmarks"] else [])])
+def _own_sensors(setup: SensingSetup) -> str:
+    """The kinds of sensor the first agent reads of itself, for a legend:
+    "GPS/odometry", ... (its sensor names, a landmark's number dropped)."""
+    kinds = dict.fromkeys(name.rstrip("0123456789 ") for name, observed in zip(
+        setup.sensing.names[0], setup.targets[0], strict=True) if observed == 0)
+    return "/".join(kinds)
 
 
 def overall_usage(setup: SensingSetup, design: NonlinearDesign) -> float:
     """The fraction of (agent, sensor, control step) slots of the experiment's sensors
     that ``design`` reads (a sensor its audit left out counts as never read)."""
-    return float(np.concatenate([u[:-1].ravel()
-                                 for u in design.used_on(setup.sensing.names)]).mean())
+    return share_read(design.used_on(setup.sensing.names))
 
 
 @dataclass(frozen=True)
@@ -995,13 +998,14 @@ def sensing_events_figure(setup: SensingSetup, result: ILQResult,
             ax.set_visible(False)
         for k, (label, case) in enumerate(cases.items()):
             ax, x = axes[k], _first_rollout(case)
+            reads = case.design.used_on(setup.sensing.names)
             for path in setup.scenario.paths.values():
                 ax.plot(path[:, 0], path[:, 1], ":", color="0.6", lw=0.7)
             for i, v in enumerate(fleet):
                 px, py = v.position
                 ax.plot(result.x[:, px], result.x[:, py], "--", color=colors[i], lw=0.7)
                 ax.plot(x[:, px], x[:, py], color=colors[i], lw=1.0)
-                used = case.design.used_on(setup.sensing.names)[i]
+                used = reads[i]
                 observed = np.asarray(setup.targets[i])
                 own = used[:, observed == i].any(axis=1)
                 ax.plot(x[own, px], x[own, py], "o", color=colors[i], ms=2.2)
@@ -1020,7 +1024,7 @@ def sensing_events_figure(setup: SensingSetup, result: ILQResult,
                    for i, name in enumerate(setup.agent_names)]
         handles += [Line2D([], [], color="0.3", ls="--", lw=0.7, label="nominal"),
                     Line2D([], [], color="0.3", marker="o", ms=2.2, ls="none",
-                           label=f"own {_own_sensors(setup.settings)} read"),
+                           label=f"own {_own_sensors(setup)} read"),
                     Line2D([], [], color="0.3", lw=0.4,
                            label="range–bearing read" if setup.settings["bearings"]
                            else "range read")]
